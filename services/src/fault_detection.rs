@@ -1,0 +1,167 @@
+//! Fault detection unit (Section 3.4): residual r (eq. 14), its weighted norm
+//! J_eval = ‖r‖_W (eq. 15) and the threshold decision (eq. 16).
+
+use nalgebra::{Matrix2, Vector2};
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// How r2 is formed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum R2Form {
+    /// r2 = d/dt(y_r) − y_i, as in the authors' model and flight code.
+    Derivative,
+    /// r2 = y_r − y_i, as eq. 14 prints it (keeps the alarm on).
+    AsPrinted,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DetectorConfig {
+    /// Weighting matrix W of eq. 15, row-major; symmetric positive-definite.
+    pub w: [[f64; 2]; 2],
+    /// Threshold J_th of eq. 16.
+    pub j_th: f64,
+    pub r2_form: R2Form,
+}
+
+impl Default for DetectorConfig {
+    fn default() -> Self {
+        Self { w: [[2.0, 0.0], [0.0, 0.5]], j_th: 0.2, r2_form: R2Form::Derivative }
+    }
+}
+
+#[derive(Debug, Error, PartialEq)]
+pub enum DetectorError {
+    #[error("W = {0:?} is not symmetric")]
+    NotSymmetric([[f64; 2]; 2]),
+    #[error("W = {0:?} is not positive-definite")]
+    NotPositiveDefinite([[f64; 2]; 2]),
+    #[error("j_th = {0} must be a finite, non-negative number")]
+    BadThreshold(f64),
+}
+
+#[derive(Clone, Copy, Debug)]
+pub struct DetectorInput {
+    pub tick: u64,
+    /// Shared altimeter sample y_r and its derivative.
+    pub y_r: f64,
+    pub dy_r: f64,
+    /// IMU velocity y_i.
+    pub y_i: f64,
+    /// SLAM height y_v.
+    pub y_v: f64,
+}
+
+/// Output of eq. 14–16 for one evaluation.
+#[derive(Clone, Copy, Debug, PartialEq, Default, Serialize, Deserialize)]
+pub struct FaultStatus {
+    pub r1: f64,
+    pub r2: f64,
+    pub j_eval: f64,
+    /// d_tp of eq. 16: J_eval > J_th.
+    pub fault: bool,
+}
+
+/// A contiguous run of evaluations with the alarm on: ticks [first, last].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct AlarmEpisode {
+    pub first: u64,
+    pub last: u64,
+}
+
+pub struct FaultDetector {
+    w: Matrix2<f64>,
+    cfg: DetectorConfig,
+    episodes: Vec<AlarmEpisode>,
+    open: Option<AlarmEpisode>,
+}
+
+impl FaultDetector {
+    pub fn new(cfg: DetectorConfig) -> Result<Self, DetectorError> {
+        let [[a, b], [c, d]] = cfg.w;
+        let w = Matrix2::new(a, b, c, d);
+        if (b - c).abs() > 1e-12 * (1.0 + b.abs().max(c.abs())) {
+            return Err(DetectorError::NotSymmetric(cfg.w));
+        }
+        if w.cholesky().is_none() || !w.iter().all(|x| x.is_finite()) {
+            return Err(DetectorError::NotPositiveDefinite(cfg.w));
+        }
+        if !(cfg.j_th.is_finite() && cfg.j_th >= 0.0) {
+            return Err(DetectorError::BadThreshold(cfg.j_th));
+        }
+        Ok(Self { w, cfg, episodes: Vec::with_capacity(16), open: None })
+    }
+
+    pub fn step(&mut self, inp: DetectorInput) -> FaultStatus {
+        let r1 = inp.y_r - inp.y_v;
+        let r2 = match self.cfg.r2_form {
+            R2Form::Derivative => inp.dy_r - inp.y_i,
+            R2Form::AsPrinted => inp.y_r - inp.y_i,
+        };
+        let r = Vector2::new(r1, r2);
+        let j_eval = (r.dot(&(self.w * r))).sqrt();
+        let fault = j_eval > self.cfg.j_th;
+        match (&mut self.open, fault) {
+            (Some(ep), true) => ep.last = inp.tick,
+            (None, true) => self.open = Some(AlarmEpisode { first: inp.tick, last: inp.tick }),
+            (Some(_), false) => self.episodes.push(self.open.take().expect("open")),
+            (None, false) => {}
+        }
+        FaultStatus { r1, r2, j_eval, fault }
+    }
+
+    /// Alarm episodes so far, the open one included.
+    pub fn episodes(&self) -> Vec<AlarmEpisode> {
+        let mut v = self.episodes.clone();
+        v.extend(self.open);
+        v
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn inp(y_r: f64, dy_r: f64, y_i: f64, y_v: f64, tick: u64) -> DetectorInput {
+        DetectorInput { tick, y_r, dy_r, y_i, y_v }
+    }
+
+    #[test]
+    fn residual_and_weighted_norm_by_hand() {
+        let mut d = FaultDetector::new(DetectorConfig::default()).unwrap();
+        // r1 = 0.6 − 0.5 = 0.1, r2 = 0.3 − 0.1 = 0.2; J = sqrt(2·0.01 + 0.5·0.04) = sqrt(0.04) = 0.2
+        let s = d.step(inp(0.6, 0.3, 0.1, 0.5, 0));
+        assert!((s.r1 - 0.1).abs() < 1e-15 && (s.r2 - 0.2).abs() < 1e-15);
+        assert!((s.j_eval - 0.2).abs() < 1e-12);
+        // a full W: [[2, 0.5],[0.5, 1]], r = (1, −1): J² = 2 − 1 + 1 = 2
+        let mut d2 = FaultDetector::new(DetectorConfig { w: [[2.0, 0.5], [0.5, 1.0]], ..Default::default() }).unwrap();
+        let s2 = d2.step(inp(1.5, -1.0, 0.0, 0.5, 0));
+        assert!((s2.j_eval - 2f64.sqrt()).abs() < 1e-12);
+        assert!(s2.fault);
+        // the printed eq. 14 uses y_r − y_i
+        let mut d3 = FaultDetector::new(DetectorConfig { r2_form: R2Form::AsPrinted, ..Default::default() }).unwrap();
+        assert!((d3.step(inp(0.5, 0.0, 0.0, 0.5, 0)).r2 - 0.5).abs() < 1e-15);
+    }
+
+    #[test]
+    fn threshold_is_strict_and_episodes_are_recorded() {
+        let mut d = FaultDetector::new(DetectorConfig { w: [[1.0, 0.0], [0.0, 1.0]], j_th: 0.2, ..Default::default() }).unwrap();
+        let seq = [0.0, 0.2, 0.3, 0.25, 0.1, 0.5, 0.0];
+        let flags: Vec<bool> = seq.iter().enumerate().map(|(k, r1)| d.step(inp(*r1, 0.0, 0.0, 0.0, k as u64)).fault).collect();
+        assert_eq!(flags, vec![false, false, true, true, false, true, false]);
+        assert_eq!(d.episodes(), vec![AlarmEpisode { first: 2, last: 3 }, AlarmEpisode { first: 5, last: 5 }]);
+    }
+
+    #[test]
+    fn w_must_be_spd() {
+        assert!(matches!(
+            FaultDetector::new(DetectorConfig { w: [[1.0, 2.0], [2.0, 1.0]], ..Default::default() }),
+            Err(DetectorError::NotPositiveDefinite(_))
+        ));
+        assert!(matches!(
+            FaultDetector::new(DetectorConfig { w: [[1.0, 0.1], [0.0, 1.0]], ..Default::default() }),
+            Err(DetectorError::NotSymmetric(_))
+        ));
+    }
+}

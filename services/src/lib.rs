@@ -1,0 +1,14 @@
+//! hoverguard services: the paper's system as pure step functions
+//! (plant, sensors and faults, SLAM, fault detection, control laws), the
+//! scenarios that parameterise them, and the lockstep flight that wires them.
+//!
+//! No step here does I/O, reads a clock or keeps global state.
+
+pub mod fault_detection;
+pub mod faults;
+pub mod ftc_control;
+pub mod plant;
+pub mod scenario;
+pub mod sensors;
+pub mod sim;
+pub mod slam;

@@ -1,0 +1,408 @@
+//! Scenarios: every parameter of one flight, as TOML, with built-ins.
+
+use crate::fault_detection::{DetectorConfig, FaultDetector};
+use crate::faults::{FaultSpec, RngKind};
+use crate::ftc_control::{InnerConfig, Law, OuterConfig};
+use crate::plant::PlantConfig;
+use crate::sensors::SensorConfig;
+use crate::slam::SlamConfig;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use thiserror::Error;
+
+/// Scoring of a flight.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MetricConfig {
+    /// RMSE of z_ref − z over [rmse_from_s, rmse_to_s], end points included.
+    pub rmse_from_s: f64,
+    pub rmse_to_s: f64,
+    /// An alarm within this long after a fault ends still counts as its detection [s].
+    pub detection_grace_s: f64,
+}
+
+/// Published RMSE values to print beside ours.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PaperRmse {
+    pub source: String,
+    pub pd: f64,
+    pub ftc1: f64,
+    pub ftc2: f64,
+}
+
+impl PaperRmse {
+    pub fn get(&self, law: Law) -> f64 {
+        match law {
+            Law::Pd => self.pd,
+            Law::Ftc1 => self.ftc1,
+            Law::Ftc2 => self.ftc2,
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    pub name: String,
+    pub description: String,
+    /// Flight length [s]; ticks 0 … duration/tick are logged.
+    pub duration_s: f64,
+    /// Base tick = inner-loop period [ns].
+    pub tick_ns: u64,
+    /// Outer-loop period [ns] (50 ms = 20 Hz; 66 666 667 ns ≈ 15 Hz).
+    pub outer_period_ns: u64,
+    /// Shared altimeter period [ns] (200 ms = 5 Hz).
+    pub shared_period_ns: u64,
+    /// Seed of every random stream.
+    pub seed: u64,
+    pub rng: RngKind,
+    /// Law flown by `runtime launch` when none is given.
+    pub controller: Law,
+    pub metric: MetricConfig,
+    pub plant: PlantConfig,
+    pub sensors: SensorConfig,
+    pub slam: SlamConfig,
+    pub detector: DetectorConfig,
+    pub outer: OuterConfig,
+    pub inner: InnerConfig,
+    #[serde(default)]
+    pub faults: Vec<FaultSpec>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub paper_rmse: Option<PaperRmse>,
+}
+
+#[derive(Debug, Error)]
+pub enum ScenarioError {
+    #[error("{origin}: cannot read: {source}")]
+    Io { origin: String, source: std::io::Error },
+    #[error("{origin}: {message}")]
+    Parse { origin: String, message: String },
+    #[error("{origin}: field `{field}`: {problem}")]
+    Invalid { origin: String, field: String, problem: String },
+    #[error("--set {key}: {problem}")]
+    Set { key: String, problem: String },
+    #[error("unknown scenario `{0}`: not a built-in ({list}) and no such file", list = BUILTIN_NAMES.join(", "))]
+    Unknown(String),
+}
+
+const BUILTINS: [(&str, &str); 3] = [
+    ("paper-sim", include_str!("../scenarios/paper-sim.toml")),
+    ("paper-literal", include_str!("../scenarios/paper-literal.toml")),
+    ("bebop-hover", include_str!("../scenarios/bebop-hover.toml")),
+];
+
+pub const BUILTIN_NAMES: [&str; 3] = ["paper-sim", "paper-literal", "bebop-hover"];
+
+/// The TOML text of a built-in scenario.
+pub fn builtin_text(name: &str) -> Option<&'static str> {
+    BUILTINS.iter().find(|(n, _)| *n == name).map(|(_, t)| *t)
+}
+
+impl Scenario {
+    /// A built-in name, or a path to a TOML file.
+    pub fn load(name_or_path: &str) -> Result<Self, ScenarioError> {
+        if let Some(text) = builtin_text(name_or_path) {
+            return Self::from_toml(text, &format!("built-in scenario `{name_or_path}`"));
+        }
+        let path = Path::new(name_or_path);
+        if !path.exists() {
+            return Err(ScenarioError::Unknown(name_or_path.to_string()));
+        }
+        let origin = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io { origin: origin.clone(), source })?;
+        Self::from_toml(&text, &origin)
+    }
+
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self, ScenarioError> {
+        let s: Scenario = toml::from_str(text).map_err(|e| ScenarioError::Parse {
+            origin: origin.to_string(),
+            message: e.to_string().trim_end().replace('\n', "\n  "),
+        })?;
+        s.validate(origin)?;
+        Ok(s)
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a scenario always serialises")
+    }
+
+    /// Applies `key=value` overrides, e.g. `outer.kp1=0.8` or `faults.0.hi=0.3`.
+    pub fn with_sets(self, sets: &[String]) -> Result<Self, ScenarioError> {
+        if sets.is_empty() {
+            return Ok(self);
+        }
+        let mut root = toml::Value::try_from(&self).expect("a scenario always serialises");
+        for kv in sets {
+            let (key, raw) = kv.split_once('=').ok_or_else(|| ScenarioError::Set {
+                key: kv.clone(),
+                problem: "expected key=value".into(),
+            })?;
+            let key = key.trim();
+            let set_err = |problem: String| ScenarioError::Set { key: key.to_string(), problem };
+            let mut slot = &mut root;
+            let mut path = String::new();
+            for part in key.split('.') {
+                let here = if path.is_empty() { "the scenario".to_string() } else { format!("`{path}`") };
+                slot = match slot {
+                    toml::Value::Table(t) => {
+                        let fields: Vec<String> = t.keys().cloned().collect();
+                        t.get_mut(part).ok_or_else(|| {
+                            set_err(format!("{here} has no field `{part}` (fields: {})", fields.join(", ")))
+                        })?
+                    }
+                    toml::Value::Array(a) => {
+                        let n = a.len();
+                        let i: usize = part.parse().map_err(|_| set_err(format!("{here} is a list; `{part}` is not an index")))?;
+                        a.get_mut(i).ok_or_else(|| set_err(format!("{here} has {n} entries; index {i} is out of range")))?
+                    }
+                    _ => return Err(set_err(format!("{here} is a value, not a table"))),
+                };
+                if !path.is_empty() {
+                    path.push('.');
+                }
+                path.push_str(part);
+            }
+            let new = parse_set_value(raw.trim());
+            let fits = matches!(
+                (&*slot, &new),
+                (toml::Value::Float(_), toml::Value::Float(_) | toml::Value::Integer(_))
+                    | (toml::Value::Integer(_), toml::Value::Integer(_))
+                    | (toml::Value::String(_), toml::Value::String(_))
+                    | (toml::Value::Boolean(_), toml::Value::Boolean(_))
+                    | (toml::Value::Array(_), toml::Value::Array(_))
+            );
+            if !fits {
+                return Err(set_err(format!(
+                    "expected {}, got {} `{}`",
+                    type_name(slot),
+                    type_name(&new),
+                    raw.trim()
+                )));
+            }
+            *slot = match (&*slot, new) {
+                (toml::Value::Float(_), toml::Value::Integer(i)) => toml::Value::Float(i as f64),
+                (_, v) => v,
+            };
+        }
+        let s: Scenario = root.try_into().map_err(|e: toml::de::Error| ScenarioError::Set {
+            key: sets.join(" "),
+            problem: e.to_string().trim_end().to_string(),
+        })?;
+        s.validate("--set")?;
+        Ok(s)
+    }
+
+    /// Checks every field that would make a flight meaningless.
+    pub fn validate(&self, origin: &str) -> Result<(), ScenarioError> {
+        let bad = |field: &str, problem: String| ScenarioError::Invalid {
+            origin: origin.to_string(),
+            field: field.to_string(),
+            problem,
+        };
+        let pos = |field: &str, v: f64| -> Result<(), ScenarioError> {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(bad(field, format!("must be a positive, finite number, got {v}")))
+            }
+        };
+        let nonneg = |field: &str, v: f64| -> Result<(), ScenarioError> {
+            if !v.is_nan() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(bad(field, format!("must be zero or more, got {v}")))
+            }
+        };
+        let finite = |field: &str, v: f64| -> Result<(), ScenarioError> {
+            if v.is_finite() {
+                Ok(())
+            } else {
+                Err(bad(field, format!("must be finite, got {v}")))
+            }
+        };
+        pos("duration_s", self.duration_s)?;
+        if self.tick_ns == 0 {
+            return Err(bad("tick_ns", "must be positive".into()));
+        }
+        for (f, p) in [("outer_period_ns", self.outer_period_ns), ("shared_period_ns", self.shared_period_ns)] {
+            if p < self.tick_ns {
+                return Err(bad(f, format!("{p} ns is shorter than tick_ns = {} ns", self.tick_ns)));
+            }
+        }
+        if !(self.metric.rmse_from_s <= self.metric.rmse_to_s) {
+            return Err(bad("metric.rmse_from_s", "must not exceed metric.rmse_to_s".into()));
+        }
+        nonneg("metric.detection_grace_s", self.metric.detection_grace_s)?;
+        let p = &self.plant;
+        pos("plant.mass", p.mass)?;
+        pos("plant.gravity", p.gravity)?;
+        nonneg("plant.drag", p.drag)?;
+        pos("plant.rotor_radius", p.rotor_radius)?;
+        if !(p.ground_effect_z_min_factor > 1.0) {
+            return Err(bad("plant.ground_effect_z_min_factor", format!("must exceed 1 so eq. 32 stays finite, got {}", p.ground_effect_z_min_factor)));
+        }
+        nonneg("plant.actuator_tau", p.actuator_tau)?;
+        nonneg("plant.vref_filter_tau", p.vref_filter_tau)?;
+        finite("plant.z0", p.z0)?;
+        finite("plant.v0", p.v0)?;
+        finite("plant.thrust0", p.thrust0)?;
+        if p.rk4_substeps == 0 {
+            return Err(bad("plant.rk4_substeps", "must be at least 1".into()));
+        }
+        nonneg("sensors.range_noise_std", self.sensors.range_noise_std)?;
+        nonneg("sensors.imu_noise_std", self.sensors.imu_noise_std)?;
+        let s = &self.slam;
+        pos("slam.rate_hz", s.rate_hz)?;
+        if !(0.0..1.0).contains(&s.rate_jitter) {
+            return Err(bad("slam.rate_jitter", format!("must be in [0, 1), got {}", s.rate_jitter)));
+        }
+        nonneg("slam.noise_std", s.noise_std)?;
+        nonneg("slam.latency_s", s.latency_s)?;
+        if let Err(e) = FaultDetector::new(self.detector.clone()) {
+            return Err(bad("detector", e.to_string()));
+        }
+        let o = &self.outer;
+        for (f, v) in [("outer.z_ref", o.z_ref), ("outer.kp1", o.kp1), ("outer.kd1", o.kd1), ("outer.ka_pos", o.ka_pos), ("outer.ka_neg", o.ka_neg), ("outer.k_e", o.k_e), ("outer.k_s", o.k_s)] {
+            finite(f, v)?;
+        }
+        if !(o.v_ref_limit > 0.0) {
+            return Err(bad("outer.v_ref_limit", "must be positive".into()));
+        }
+        if !(o.v_ref_limit_ftc > 0.0) {
+            return Err(bad("outer.v_ref_limit_ftc", "must be positive".into()));
+        }
+        if !(o.feedback_timeout_s > 0.0) {
+            return Err(bad("outer.feedback_timeout_s", "must be positive".into()));
+        }
+        let i = &self.inner;
+        finite("inner.kp2", i.kp2)?;
+        finite("inner.ki2", i.ki2)?;
+        pos("inner.mass", i.mass)?;
+        pos("inner.gravity", i.gravity)?;
+        if !(i.u_v_limit > 0.0) || !(i.v_cmd_limit > 0.0) {
+            return Err(bad("inner.u_v_limit", "limits must be positive (inf for none)".into()));
+        }
+        for (n, f) in self.faults.iter().enumerate() {
+            let field = |x: &str| format!("faults.{n}.{x}");
+            let window = |a: f64, b: f64| -> Result<(), ScenarioError> {
+                finite(&field("start"), a)?;
+                finite(&field("end"), b)?;
+                if a > b {
+                    return Err(bad(&field("start"), format!("start {a} s is after end {b} s")));
+                }
+                Ok(())
+            };
+            match f {
+                FaultSpec::UniformBursts { lo, hi, redraw_s, windows, .. } => {
+                    finite(&field("lo"), *lo)?;
+                    finite(&field("hi"), *hi)?;
+                    pos(&field("redraw_s"), *redraw_s)?;
+                    for w in windows {
+                        window(w[0], w[1]).map_err(|_| bad(&field("windows"), format!("window {w:?} is not an ordered pair of finite times")))?;
+                    }
+                }
+                FaultSpec::Step { start, end, magnitude } => {
+                    window(*start, *end)?;
+                    finite(&field("magnitude"), *magnitude)?;
+                }
+                FaultSpec::Ramp { start, end, rate } => {
+                    window(*start, *end)?;
+                    finite(&field("rate"), *rate)?;
+                }
+                FaultSpec::StuckAt { start, end, value } => {
+                    window(*start, *end)?;
+                    finite(&field("value"), *value)?;
+                }
+                FaultSpec::Dropout { start, end } => window(*start, *end)?,
+                FaultSpec::GroundEffect { start, end, below_z, gain, exponent, redraw_s, jitter_lo } => {
+                    window(*start, *end)?;
+                    pos(&field("below_z"), *below_z)?;
+                    finite(&field("gain"), *gain)?;
+                    pos(&field("exponent"), *exponent)?;
+                    pos(&field("redraw_s"), *redraw_s)?;
+                    if !(0.0..=1.0).contains(jitter_lo) {
+                        return Err(bad(&field("jitter_lo"), format!("must be in [0, 1], got {jitter_lo}")));
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Last logged tick: duration / tick.
+    pub fn last_tick(&self) -> u64 {
+        (self.duration_s * 1e9 / self.tick_ns as f64).round() as u64
+    }
+
+    pub fn tick_s(&self) -> f64 {
+        self.tick_ns as f64 / 1e9
+    }
+}
+
+fn parse_set_value(raw: &str) -> toml::Value {
+    #[derive(Deserialize)]
+    struct W {
+        v: toml::Value,
+    }
+    match toml::from_str::<W>(&format!("v = {raw}")) {
+        Ok(w) => w.v,
+        Err(_) => toml::Value::String(raw.to_string()),
+    }
+}
+
+fn type_name(v: &toml::Value) -> &'static str {
+    match v {
+        toml::Value::String(_) => "a string",
+        toml::Value::Integer(_) => "an integer",
+        toml::Value::Float(_) => "a number",
+        toml::Value::Boolean(_) => "a boolean",
+        toml::Value::Datetime(_) => "a date",
+        toml::Value::Array(_) => "a list",
+        toml::Value::Table(_) => "a table",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn builtins_parse_and_round_trip() {
+        for n in BUILTIN_NAMES {
+            let s = Scenario::load(n).unwrap_or_else(|e| panic!("{n}: {e}"));
+            assert_eq!(s.name, n);
+            let back = Scenario::from_toml(&s.to_toml(), "round trip").unwrap();
+            assert_eq!(back, s);
+        }
+    }
+
+    #[test]
+    fn set_overrides_and_errors() {
+        let s = Scenario::load("paper-sim").unwrap();
+        let t = s.clone().with_sets(&["outer.kp1=2".into(), "faults.0.hi=0.3".into(), "rng=pcg".into()]).unwrap();
+        assert_eq!(t.outer.kp1, 2.0);
+        assert_eq!(t.rng, RngKind::Pcg);
+        let e = s.clone().with_sets(&["outer.kpp=1".into()]).unwrap_err().to_string();
+        assert!(e.contains("--set outer.kpp") && e.contains("no field `kpp`"), "{e}");
+        let e = s.clone().with_sets(&["outer.kp1=fast".into()]).unwrap_err().to_string();
+        assert!(e.contains("outer.kp1") && e.contains("expected a number"), "{e}");
+        let e = s.clone().with_sets(&["rng=mersenne".into()]).unwrap_err().to_string();
+        assert!(e.contains("mersenne"), "{e}");
+        let e = s.with_sets(&["plant.mass=-1".into()]).unwrap_err().to_string();
+        assert!(e.contains("plant.mass") && e.contains("positive"), "{e}");
+    }
+
+    #[test]
+    fn bad_files_name_the_field() {
+        let text = builtin_text("paper-sim").unwrap().replace("kp1 = 1.0", "kp1 = \"one\"");
+        let e = Scenario::from_toml(&text, "my.toml").unwrap_err().to_string();
+        assert!(e.starts_with("my.toml:") && e.contains("kp1"), "{e}");
+        let text = builtin_text("paper-sim").unwrap().replace("kd1 = 0.1", "kd1 = 0.1\nkd9 = 3");
+        let e = Scenario::from_toml(&text, "my.toml").unwrap_err().to_string();
+        assert!(e.contains("kd9"), "{e}");
+        let text = builtin_text("paper-sim").unwrap().replace("w = [[2.0, 0.0], [0.0, 0.5]]", "w = [[2.0, 0.0], [0.0, -0.5]]");
+        let e = Scenario::from_toml(&text, "my.toml").unwrap_err().to_string();
+        assert!(e.contains("detector") && e.contains("positive-definite"), "{e}");
+    }
+}

@@ -1,0 +1,323 @@
+//! The lockstep flight: the pure steps wired in REFERENCE-MODEL.md's order
+//! (sample, outer if due, inner, log, integrate) on the runtime's executor.
+
+use crate::fault_detection::{AlarmEpisode, DetectorInput, FaultDetector, FaultStatus};
+use crate::faults::{FaultModel, RngKind};
+use crate::ftc_control::{InnerInput, InnerOutput, InnerPi, Law, OuterInput, OuterLaw, OuterOutput};
+use crate::plant::{Plant, PlantInput, PlantState};
+use crate::scenario::Scenario;
+use crate::sensors::{SensorInput, SensorOutput, SharedAltimeter, Sensors};
+use crate::slam::{Pose, Slam, SlamInput};
+use hoverguard_runtime::{LoopId, LoopSpec, Lockstep, Schedule, Slot, Task, TickCtx};
+use serde::Serialize;
+
+/// Loop names of the flight schedule, shared by the lockstep run and the processes.
+pub const LOOP_INNER: &str = "inner";
+pub const LOOP_OUTER: &str = "outer";
+pub const LOOP_ALTIMETER: &str = "altimeter";
+
+/// The flight schedule of a scenario: inner on every tick, outer and the
+/// shared altimeter at their own periods.
+pub fn flight_schedule(s: &Scenario) -> Schedule {
+    Schedule::new(
+        s.tick_ns,
+        vec![
+            LoopSpec { name: LOOP_INNER.into(), period_ns: s.tick_ns, phase_ns: 0 },
+            LoopSpec { name: LOOP_OUTER.into(), period_ns: s.outer_period_ns, phase_ns: 0 },
+            LoopSpec { name: LOOP_ALTIMETER.into(), period_ns: s.shared_period_ns, phase_ns: 0 },
+        ],
+    )
+    .expect("validated scenario periods")
+}
+
+/// One row of `trace.csv`, logged at t_k before integration.
+#[derive(Clone, Copy, Debug, PartialEq, Default, Serialize)]
+pub struct TraceRow {
+    pub t: f64,
+    pub z: f64,
+    pub v: f64,
+    pub y_r: f64,
+    pub dy_r: f64,
+    pub y_i: f64,
+    pub y_v: f64,
+    pub z_ref: f64,
+    pub r1: f64,
+    pub r2: f64,
+    pub j_eval: f64,
+    pub fault: u8,
+    pub mode: u8,
+    pub v_ref: f64,
+    pub u_v: f64,
+    pub delta: f64,
+}
+
+pub const TRACE_HEADER: &str = "t,z,v,y_r,dy_r,y_i,y_v,z_ref,r1,r2,j_eval,fault,mode,v_ref,u_v,delta";
+
+impl TraceRow {
+    /// CSV line; `{:?}` prints the shortest string that reads back bit for bit.
+    pub fn csv(&self) -> String {
+        format!(
+            "{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{},{},{:?},{:?},{:?}",
+            self.t, self.z, self.v, self.y_r, self.dy_r, self.y_i, self.y_v, self.z_ref, self.r1, self.r2,
+            self.j_eval, self.fault, self.mode, self.v_ref, self.u_v, self.delta
+        )
+    }
+}
+
+/// How well the detector did in one flight.
+#[derive(Clone, Debug, PartialEq, Default, Serialize)]
+pub struct Detection {
+    /// Per fault burst: seconds from its onset to the first alarm, or None if missed.
+    pub latency_s: Vec<Option<f64>>,
+    /// Share of faulty ticks with the alarm on.
+    pub coverage: f64,
+    /// Alarm episodes that overlap no fault (plus grace).
+    pub false_alarm_episodes: usize,
+    pub alarm_episodes: usize,
+    pub bursts: usize,
+}
+
+#[derive(Clone, Debug)]
+pub struct FlightResult {
+    pub law: Law,
+    pub seed: u64,
+    pub rmse: f64,
+    pub detection: Detection,
+    pub trace: Option<Vec<TraceRow>>,
+}
+
+/// Everything passed between the tasks within a tick.
+#[derive(Default)]
+struct Bus {
+    truth: PlantState,
+    sensed: SensorOutput,
+    shared: SharedAltimeter,
+    pose: Pose,
+    status: FaultStatus,
+    outer: OuterOutput,
+    inner: InnerOutput,
+}
+
+struct SensorTask {
+    s: Sensors,
+    alt: LoopId,
+}
+impl Task<Bus> for SensorTask {
+    fn run(&mut self, ctx: &TickCtx<'_>, b: &mut Bus) {
+        b.sensed = self.s.step(SensorInput { tick: ctx.tick, z: b.truth.z, v: b.truth.v, shared_due: ctx.due(self.alt) });
+        if let Some(sh) = b.sensed.shared {
+            b.shared = sh;
+        }
+    }
+}
+
+struct SlamTask(Slam);
+impl Task<Bus> for SlamTask {
+    fn run(&mut self, ctx: &TickCtx<'_>, b: &mut Bus) {
+        if let Some(p) = self.0.step(SlamInput { tick: ctx.tick, z: b.truth.z, v: b.truth.v }) {
+            b.pose = p;
+        }
+    }
+}
+
+struct DetectTask(FaultDetector);
+impl Task<Bus> for DetectTask {
+    fn run(&mut self, ctx: &TickCtx<'_>, b: &mut Bus) {
+        b.status = self.0.step(DetectorInput {
+            tick: ctx.tick,
+            y_r: b.shared.y_r,
+            dy_r: b.shared.dy_r,
+            y_i: b.shared.y_i,
+            y_v: b.pose.y_v,
+        });
+    }
+}
+
+struct OuterTask {
+    law: OuterLaw,
+    tick_s: f64,
+}
+impl Task<Bus> for OuterTask {
+    fn run(&mut self, ctx: &TickCtx<'_>, b: &mut Bus) {
+        let age = ctx.tick.saturating_sub(b.pose.capture_tick) as f64 * self.tick_s;
+        b.outer = self.law.step(OuterInput { tick: ctx.tick, y_v: b.pose.y_v, feedback_age_s: age, status: b.status, dy_r: b.shared.dy_r });
+    }
+}
+
+/// The inner PI. It tracks x_f(t_k), which the plant owns, or v_ref(k)
+/// itself when the low-pass is off.
+struct InnerTask {
+    pi: InnerPi,
+    lowpass: bool,
+}
+struct PlantTask {
+    plant: Plant,
+}
+
+struct Recorder {
+    tick_s: f64,
+    z_ref: f64,
+    from: u64,
+    to: u64,
+    sq: f64,
+    n: u64,
+    trace: Option<Vec<TraceRow>>,
+    bursts: Vec<(u64, u64)>,
+    burst_open: Option<(u64, u64)>,
+    faulty_ticks: u64,
+    covered_ticks: u64,
+    alarm_held: bool,
+}
+
+impl Task<Bus> for Recorder {
+    fn run(&mut self, ctx: &TickCtx<'_>, b: &mut Bus) {
+        let k = ctx.tick;
+        if k >= self.from && k <= self.to {
+            let e = self.z_ref - b.truth.z;
+            self.sq += e * e;
+            self.n += 1;
+        }
+        self.alarm_held = b.status.fault;
+        if b.sensed.fault.active() {
+            self.faulty_ticks += 1;
+            self.covered_ticks += self.alarm_held as u64;
+            match &mut self.burst_open {
+                Some(bu) => bu.1 = k,
+                None => self.burst_open = Some((k, k)),
+            }
+        } else if let Some(bu) = self.burst_open.take() {
+            self.bursts.push(bu);
+        }
+        if let Some(tr) = &mut self.trace {
+            tr.push(TraceRow {
+                t: k as f64 * self.tick_s,
+                z: b.truth.z,
+                v: b.truth.v,
+                y_r: b.shared.y_r,
+                dy_r: b.shared.dy_r,
+                y_i: b.shared.y_i,
+                y_v: b.pose.y_v,
+                z_ref: self.z_ref,
+                r1: b.status.r1,
+                r2: b.status.r2,
+                j_eval: b.status.j_eval,
+                fault: b.status.fault as u8,
+                mode: b.outer.mode as u8,
+                v_ref: b.outer.v_ref,
+                u_v: b.inner.u_v,
+                delta: b.sensed.fault.delta,
+            });
+        }
+    }
+}
+
+impl Task<Bus> for InnerTask {
+    fn run(&mut self, _ctx: &TickCtx<'_>, b: &mut Bus) {
+        let v_cmd = if self.lowpass { b.truth.x_f } else { b.outer.v_ref };
+        b.inner = self.pi.step(InnerInput { y_range: b.sensed.y_range, v_cmd });
+    }
+}
+
+impl Task<Bus> for PlantTask {
+    fn run(&mut self, _ctx: &TickCtx<'_>, b: &mut Bus) {
+        b.truth = self.plant.step(PlantInput { u_z: b.inner.u_z, v_ref: b.outer.v_ref });
+    }
+}
+
+/// Flies one scenario with one law and seed.
+pub fn fly(s: &Scenario, law: Law, seed: u64, rng: RngKind, record: bool) -> FlightResult {
+    let sched = flight_schedule(s);
+    let tick_s = s.tick_s();
+    let inner_id = sched.id(LOOP_INNER).expect("inner loop");
+    let outer_id = sched.id(LOOP_OUTER).expect("outer loop");
+    let alt_id = sched.id(LOOP_ALTIMETER).expect("altimeter loop");
+    let last = s.last_tick();
+    let z0 = s.plant.z0;
+    let faults = FaultModel::new(&s.faults, rng, seed, tick_s);
+    let mut sensors = SensorTask { s: Sensors::new(s.sensors.clone(), faults, s.shared_period_ns as f64 / 1e9, seed, z0), alt: alt_id };
+    let mut slam = SlamTask(Slam::new(s.slam.clone(), s.tick_ns, seed, z0));
+    let mut detect = DetectTask(FaultDetector::new(s.detector.clone()).expect("validated W"));
+    let mut outer = OuterTask { law: OuterLaw::new(s.outer.clone(), law, s.tick_ns, s.outer_period_ns as f64 / 1e9), tick_s };
+    let mut inner = InnerTask { pi: InnerPi::new(s.inner.clone(), tick_s, z0), lowpass: s.plant.vref_filter_tau > 0.0 };
+    let mut plant = PlantTask { plant: Plant::new(s.plant.clone(), tick_s) };
+    let round = |t: f64| (t / tick_s).round() as u64;
+    let mut rec = Recorder {
+        tick_s,
+        z_ref: s.outer.z_ref,
+        from: round(s.metric.rmse_from_s),
+        to: round(s.metric.rmse_to_s),
+        sq: 0.0,
+        n: 0,
+        trace: record.then(|| Vec::with_capacity(last as usize + 1)),
+        bursts: Vec::with_capacity(16),
+        burst_open: None,
+        faulty_ticks: 0,
+        covered_ticks: 0,
+        alarm_held: false,
+    };
+    let mut bus = Bus { truth: plant.plant.state(), ..Default::default() };
+    bus.pose.y_v = z0;
+    Lockstep::new(&sched).run(
+        last,
+        &mut bus,
+        &mut [
+            Slot { loop_id: inner_id, task: &mut sensors },
+            Slot { loop_id: inner_id, task: &mut slam },
+            Slot { loop_id: outer_id, task: &mut detect },
+            Slot { loop_id: outer_id, task: &mut outer },
+            Slot { loop_id: inner_id, task: &mut inner },
+            Slot { loop_id: inner_id, task: &mut rec },
+            Slot { loop_id: inner_id, task: &mut plant },
+        ],
+    );
+    let episodes = detect.0.episodes();
+    let detection = score_detection(&mut rec, &episodes, round(s.metric.detection_grace_s), s.outer_period_ns, s.tick_ns);
+    FlightResult { law, seed, rmse: (rec.sq / rec.n.max(1) as f64).sqrt(), detection, trace: rec.trace.take() }
+}
+
+fn score_detection(rec: &mut Recorder, episodes: &[AlarmEpisode], grace_ticks: u64, outer_ns: u64, tick_ns: u64) -> Detection {
+    if let Some(b) = rec.burst_open.take() {
+        rec.bursts.push(b);
+    }
+    // an alarm decided on an outer tick holds until the next one
+    let hold = outer_ns.div_ceil(tick_ns).saturating_sub(1);
+    let held: Vec<(u64, u64)> = episodes.iter().map(|e| (e.first, e.last + hold)).collect();
+    let latency_s = rec
+        .bursts
+        .iter()
+        .map(|&(first, last)| {
+            held.iter()
+                .filter(|&&(a, b)| b >= first && a <= last + grace_ticks)
+                .map(|&(a, _)| a.max(first))
+                .min()
+                .map(|t| (t - first) as f64 * rec.tick_s)
+        })
+        .collect();
+    let false_alarm_episodes = held
+        .iter()
+        .filter(|&&(a, b)| !rec.bursts.iter().any(|&(f, l)| b >= f && a <= l + grace_ticks))
+        .count();
+    Detection {
+        latency_s,
+        coverage: if rec.faulty_ticks > 0 { rec.covered_ticks as f64 / rec.faulty_ticks as f64 } else { f64::NAN },
+        false_alarm_episodes,
+        alarm_episodes: episodes.len(),
+        bursts: rec.bursts.len(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flights_are_deterministic() {
+        let s = Scenario::load("bebop-hover").unwrap();
+        let a = fly(&s, Law::Ftc1, 3, RngKind::Pcg, true);
+        let b = fly(&s, Law::Ftc1, 3, RngKind::Pcg, true);
+        assert_eq!(a.trace, b.trace);
+        let c = fly(&s, Law::Ftc1, 4, RngKind::Pcg, true);
+        assert_ne!(a.trace, c.trace);
+        assert_eq!(a.trace.as_ref().unwrap().len() as u64, s.last_tick() + 1);
+    }
+}

@@ -1,0 +1,152 @@
+//! Emulated metric monocular SLAM (Section 3.3): y_v = z (eq. 13) plus noise,
+//! latency, frame-rate jitter and tracking loss near the ground or at speed
+//! (Section 4.3). The real SLAM bridge will take poses from outside instead.
+
+use crate::faults::pcg;
+use rand_core::RngCore;
+use rand_distr::{Distribution, Normal};
+use rand_pcg::Pcg64;
+use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SlamConfig {
+    /// Nominal pose rate [Hz].
+    pub rate_hz: f64,
+    /// Each frame interval is nominal·(1 + u), u uniform in ±rate_jitter.
+    pub rate_jitter: f64,
+    /// Gaussian noise on y_v [m]; 0 = none.
+    pub noise_std: f64,
+    /// Age of the image behind each pose [s].
+    pub latency_s: f64,
+    /// Tracking is lost while the camera is below this height [m].
+    pub lost_below_z: f64,
+    /// Tracking is lost while |ż| exceeds this speed [m/s].
+    pub lost_above_speed: f64,
+}
+
+impl Default for SlamConfig {
+    fn default() -> Self {
+        Self {
+            rate_hz: 100.0,
+            rate_jitter: 0.0,
+            noise_std: 0.0,
+            latency_s: 0.0,
+            lost_below_z: f64::NEG_INFINITY,
+            lost_above_speed: f64::INFINITY,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug)]
+pub struct SlamInput {
+    pub tick: u64,
+    pub z: f64,
+    pub v: f64,
+}
+
+/// A pose estimate as published, with its tracking flag.
+#[derive(Clone, Copy, Debug, PartialEq, Default, Serialize, Deserialize)]
+pub struct Pose {
+    /// y_v [m]; the last tracked value while tracking is lost.
+    pub y_v: f64,
+    pub tracking: bool,
+    /// Tick of the image behind the last tracked y_v.
+    pub capture_tick: u64,
+    /// Count of frames so far (tracked or not).
+    pub frame: u64,
+}
+
+pub struct Slam {
+    cfg: SlamConfig,
+    tick_ns: u64,
+    period_ns: f64,
+    next_frame_ns: u64,
+    history: VecDeque<(f64, f64)>,
+    latency_ticks: usize,
+    rng: Pcg64,
+    noise: Option<Normal<f64>>,
+    pose: Pose,
+}
+
+impl Slam {
+    pub fn new(cfg: SlamConfig, tick_ns: u64, seed: u64, z0: f64) -> Self {
+        let latency_ticks = (cfg.latency_s * 1e9 / tick_ns as f64).round().max(0.0) as usize;
+        let mut history = VecDeque::with_capacity(latency_ticks + 1);
+        history.push_back((z0, 0.0));
+        Self {
+            period_ns: 1e9 / cfg.rate_hz,
+            noise: (cfg.noise_std > 0.0).then(|| Normal::new(0.0, cfg.noise_std).expect("positive std")),
+            cfg,
+            tick_ns,
+            next_frame_ns: 0,
+            history,
+            latency_ticks,
+            rng: pcg(seed, 202),
+            pose: Pose { y_v: z0, tracking: true, capture_tick: 0, frame: 0 },
+        }
+    }
+
+    /// Runs every base tick; returns `Some` on ticks that yield a new frame.
+    pub fn step(&mut self, inp: SlamInput) -> Option<Pose> {
+        if self.history.len() > self.latency_ticks {
+            self.history.pop_front();
+        }
+        self.history.push_back((inp.z, inp.v));
+        let now_ns = inp.tick * self.tick_ns;
+        if now_ns < self.next_frame_ns {
+            return None;
+        }
+        let u = (self.rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+        let interval = self.period_ns * (1.0 + self.cfg.rate_jitter * (2.0 * u - 1.0));
+        self.next_frame_ns += interval.round().max(1.0) as u64;
+        let (z, v) = *self.history.front().expect("history is never empty");
+        let capture = inp.tick.saturating_sub((self.history.len() - 1) as u64);
+        let tracking = z >= self.cfg.lost_below_z && v.abs() <= self.cfg.lost_above_speed;
+        self.pose.frame += 1;
+        self.pose.tracking = tracking;
+        if tracking {
+            let n = self.noise.as_ref().map_or(0.0, |n| n.sample(&mut self.rng));
+            self.pose.y_v = z + n;
+            self.pose.capture_tick = capture;
+        }
+        Some(self.pose)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn noiseless_pose_is_the_height() {
+        let mut s = Slam::new(SlamConfig::default(), 10_000_000, 0, 1.0);
+        for k in 0..10 {
+            let p = s.step(SlamInput { tick: k, z: 1.0 - 0.01 * k as f64, v: -1.0 }).unwrap();
+            assert_eq!(p.y_v, 1.0 - 0.01 * k as f64);
+            assert_eq!(p.capture_tick, k);
+        }
+    }
+
+    #[test]
+    fn latency_rate_and_tracking_loss() {
+        let cfg = SlamConfig { rate_hz: 15.0, rate_jitter: 0.2, latency_s: 0.03, lost_below_z: 0.3, ..Default::default() };
+        let mut s = Slam::new(cfg, 10_000_000, 5, 1.0);
+        let mut frames = Vec::new();
+        for k in 0..1500u64 {
+            let z = if k < 1000 { 1.0 - 0.0005 * k as f64 } else { 0.2 };
+            if let Some(p) = s.step(SlamInput { tick: k, z, v: 0.0 }) {
+                frames.push((k, p));
+            }
+        }
+        // ~15 Hz over 15 s
+        assert!((frames.len() as i64 - 225).abs() < 15, "{} frames", frames.len());
+        let (k, p) = frames[20];
+        assert_eq!(p.capture_tick, k - 3);
+        assert!((p.y_v - (1.0 - 0.0005 * (k - 3) as f64)).abs() < 1e-12);
+        let last = frames.last().unwrap().1;
+        assert!(!last.tracking, "lost below 0.3 m");
+        assert!(last.capture_tick < 1403, "held the last tracked pose");
+    }
+}
