@@ -135,12 +135,15 @@ impl Plant {
         }
     }
 
-    #[inline]
-    fn deriv(&self, s: &[f64; 4], u: &PlantInput) -> [f64; 4] {
+    /// State derivative; the flags are constants so each variant compiles
+    /// without branches on the hot path.
+    #[inline(always)]
+    fn deriv<const LAG: bool, const GE: bool, const LP: bool>(&self, s: &[f64; 4], u: &PlantInput) -> [f64; 4] {
         let [z, v, t, xf] = *s;
-        let thrust = if self.inv_tau_a > 0.0 { t } else { u.u_z };
-        let t_ge = if self.cfg.ground_effect {
-            let zc = z.max(self.z_min);
+        let thrust = if LAG { t } else { u.u_z };
+        let t_ge = if GE {
+            // a plain compare (maxsd) rather than f64::max, whose NaN rule lengthens the chain
+            let zc = if z > self.z_min { z } else { self.z_min };
             let z2 = zc * zc;
             // T / (1 − R²/(16 z²)) = T·z² / (z² − R²/16), eq. 32
             thrust * z2 / (z2 - self.r2_16)
@@ -148,31 +151,45 @@ impl Plant {
             thrust
         };
         let dv = t_ge * self.inv_m - self.b_over_m * v - self.cfg.gravity;
-        let dt = (u.u_z - t) * self.inv_tau_a;
-        let dxf = (u.v_ref - xf) * self.inv_tau_f;
+        let dt = if LAG { (u.u_z - t) * self.inv_tau_a } else { 0.0 };
+        let dxf = if LP { (u.v_ref - xf) * self.inv_tau_f } else { 0.0 };
         [v, dv, dt, dxf]
+    }
+
+    fn integrate<const LAG: bool, const GE: bool, const LP: bool>(&self, u: &PlantInput) -> [f64; 4] {
+        let mut s = [self.state.z, self.state.v, self.state.thrust, self.state.x_f];
+        let h = self.h;
+        let (h2, h6) = (0.5 * h, h / 6.0);
+        for _ in 0..self.substeps {
+            let k1 = self.deriv::<LAG, GE, LP>(&s, u);
+            let k2 = self.deriv::<LAG, GE, LP>(&add(&s, &k1, h2), u);
+            let k3 = self.deriv::<LAG, GE, LP>(&add(&s, &k2, h2), u);
+            let k4 = self.deriv::<LAG, GE, LP>(&add(&s, &k3, h), u);
+            for i in 0..4 {
+                s[i] += h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+            }
+        }
+        s
     }
 
     /// Integrates from t_k to t_k+1 with the inputs held (RK4).
     pub fn step(&mut self, u: PlantInput) -> PlantState {
-        let mut s = [self.state.z, self.state.v, self.state.thrust, self.state.x_f];
-        let h = self.h;
-        for _ in 0..self.substeps {
-            let k1 = self.deriv(&s, &u);
-            let s2 = add(&s, &k1, 0.5 * h);
-            let k2 = self.deriv(&s2, &u);
-            let s3 = add(&s, &k2, 0.5 * h);
-            let k3 = self.deriv(&s3, &u);
-            let s4 = add(&s, &k3, h);
-            let k4 = self.deriv(&s4, &u);
-            for i in 0..4 {
-                s[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
-            }
-        }
-        if self.inv_tau_a == 0.0 {
+        let lag = self.inv_tau_a > 0.0;
+        let lp = self.inv_tau_f > 0.0;
+        let mut s = match (lag, self.cfg.ground_effect, lp) {
+            (true, true, true) => self.integrate::<true, true, true>(&u),
+            (true, true, false) => self.integrate::<true, true, false>(&u),
+            (true, false, true) => self.integrate::<true, false, true>(&u),
+            (true, false, false) => self.integrate::<true, false, false>(&u),
+            (false, true, true) => self.integrate::<false, true, true>(&u),
+            (false, true, false) => self.integrate::<false, true, false>(&u),
+            (false, false, true) => self.integrate::<false, false, true>(&u),
+            (false, false, false) => self.integrate::<false, false, false>(&u),
+        };
+        if !lag {
             s[2] = u.u_z;
         }
-        if self.inv_tau_f == 0.0 {
+        if !lp {
             s[3] = u.v_ref;
         }
         self.state = PlantState { z: s[0], v: s[1], thrust: s[2], x_f: s[3] };

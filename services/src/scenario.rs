@@ -115,10 +115,7 @@ impl Scenario {
     }
 
     pub fn from_toml(text: &str, origin: &str) -> Result<Self, ScenarioError> {
-        let s: Scenario = toml::from_str(text).map_err(|e| ScenarioError::Parse {
-            origin: origin.to_string(),
-            message: e.to_string().trim_end().replace('\n', "\n  "),
-        })?;
+        let s: Scenario = toml::from_str(text).map_err(|e| parse_error(text, origin, &e))?;
         s.validate(origin)?;
         Ok(s)
     }
@@ -338,6 +335,32 @@ impl Scenario {
     pub fn tick_s(&self) -> f64 {
         self.tick_ns as f64 / 1e9
     }
+}
+
+/// Names the line and the dotted field of a TOML error, e.g.
+/// `my.toml:52: field `outer.kp1`: invalid type: string "x", expected f64`.
+fn parse_error(text: &str, origin: &str, e: &toml::de::Error) -> ScenarioError {
+    let Some(span) = e.span() else {
+        return ScenarioError::Parse { origin: origin.to_string(), message: e.message().to_string() };
+    };
+    let line_no = text[..span.start.min(text.len())].matches('\n').count();
+    let lines: Vec<&str> = text.lines().collect();
+    let line = lines.get(line_no).copied().unwrap_or("");
+    let table = lines[..line_no.min(lines.len())]
+        .iter()
+        .rev()
+        .find_map(|l| {
+            let t = l.trim();
+            t.starts_with('[').then(|| t.trim_matches(|c| c == '[' || c == ']').trim().to_string())
+        });
+    let key = line.split_once('=').map(|(k, _)| k.trim()).filter(|k| !k.is_empty() && !k.starts_with('['));
+    let field = match (table, key) {
+        (Some(t), Some(k)) => format!("field `{t}.{k}`: "),
+        (None, Some(k)) => format!("field `{k}`: "),
+        (Some(t), None) => format!("table `{t}`: "),
+        (None, None) => String::new(),
+    };
+    ScenarioError::Parse { origin: format!("{origin}:{}", line_no + 1), message: format!("{field}{}", e.message()) }
 }
 
 fn parse_set_value(raw: &str) -> toml::Value {

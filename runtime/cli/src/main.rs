@@ -1,1 +1,184 @@
-fn main() {}
+//! `runtime`: the one place where the hoverguard runtime and services meet.
+
+mod campaign;
+mod plots;
+mod report;
+mod stats;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand, ValueEnum};
+use hoverguard_services::faults::RngKind;
+use hoverguard_services::ftc_control::Law;
+use hoverguard_services::scenario::{builtin_text, Scenario, ScenarioError, BUILTIN_NAMES};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(name = "runtime", version, about = "hoverguard: fault-tolerant altitude control runtime")]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Fly a scenario in the deterministic lockstep simulation.
+    Sim(SimArgs),
+    /// List or print built-in scenarios.
+    Scenario {
+        #[command(subcommand)]
+        cmd: ScenarioCmd,
+    },
+}
+
+#[derive(Subcommand)]
+enum ScenarioCmd {
+    /// Names of the built-in scenarios.
+    List,
+    /// Print a built-in scenario (or a file, resolved) as TOML.
+    Show { name: String },
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum ControllerArg {
+    Pd,
+    Ftc1,
+    Ftc2,
+    All,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum RngArg {
+    Simulink,
+    Pcg,
+}
+
+#[derive(clap::Args)]
+struct SimArgs {
+    /// Built-in scenario name or TOML file.
+    #[arg(long, default_value = "paper-sim")]
+    scenario: String,
+    #[arg(long, value_enum, default_value = "all")]
+    controller: ControllerArg,
+    /// One seed (default: the scenario's).
+    #[arg(long, conflicts_with = "seeds")]
+    seed: Option<u64>,
+    /// A Monte-Carlo campaign over seeds A..B (B excluded).
+    #[arg(long, value_parser = parse_seeds)]
+    seeds: Option<std::ops::Range<u64>>,
+    /// Random generator of the faults (default: the scenario's).
+    #[arg(long, value_enum)]
+    rng: Option<RngArg>,
+    /// Override a scenario field, e.g. --set outer.kp1=0.8 (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    sets: Vec<String>,
+    /// Write trace.csv, summary.json and figures here.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Print the summary as JSON on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+fn parse_seeds(s: &str) -> Result<std::ops::Range<u64>, String> {
+    let (a, b) = s.split_once("..").ok_or_else(|| format!("`{s}`: expected A..B, e.g. 0..200"))?;
+    let a: u64 = a.trim().parse().map_err(|_| format!("`{s}`: `{a}` is not a seed"))?;
+    let b: u64 = b.trim().parse().map_err(|_| format!("`{s}`: `{b}` is not a seed"))?;
+    if a >= b {
+        return Err(format!("`{s}`: the range is empty (B is excluded, as in Rust)"));
+    }
+    Ok(a..b)
+}
+
+/// Bad input: reported with exit status 2.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+struct Usage(String);
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let r = match cli.cmd {
+        Cmd::Sim(a) => sim(a),
+        Cmd::Scenario { cmd } => scenario(cmd),
+    };
+    match r {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            if e.downcast_ref::<ScenarioError>().is_some() || e.downcast_ref::<Usage>().is_some() {
+                ExitCode::from(2)
+            } else {
+                ExitCode::from(1)
+            }
+        }
+    }
+}
+
+fn scenario(cmd: ScenarioCmd) -> Result<()> {
+    match cmd {
+        ScenarioCmd::List => {
+            for n in BUILTIN_NAMES {
+                let s = Scenario::load(n)?;
+                println!("{n:<15} {}", s.description);
+            }
+        }
+        ScenarioCmd::Show { name } => match builtin_text(&name) {
+            Some(t) => print!("{t}"),
+            None => print!("{}", Scenario::load(&name)?.to_toml()),
+        },
+    }
+    Ok(())
+}
+
+fn sim(a: SimArgs) -> Result<()> {
+    let s = Scenario::load(&a.scenario)?.with_sets(&a.sets)?;
+    let seeds: Vec<u64> = match (&a.seeds, a.seed) {
+        (Some(r), _) => r.clone().collect(),
+        (None, Some(n)) => vec![n],
+        (None, None) => vec![s.seed],
+    };
+    let rng = match a.rng {
+        Some(RngArg::Simulink) => RngKind::Simulink,
+        Some(RngArg::Pcg) => RngKind::Pcg,
+        None => s.rng,
+    };
+    let laws: Vec<Law> = match a.controller {
+        ControllerArg::Pd => vec![Law::Pd],
+        ControllerArg::Ftc1 => vec![Law::Ftc1],
+        ControllerArg::Ftc2 => vec![Law::Ftc2],
+        ControllerArg::All => Law::ALL.to_vec(),
+    };
+    let campaign = seeds.len() > 1;
+    let out = campaign::run(&s, &laws, &seeds, rng, a.out.is_some() && !campaign, !a.json);
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&out.summary)?);
+    } else if campaign {
+        print!("{}", report::campaign_table(&out.summary));
+    } else {
+        print!("{}", report::single_seed_table(&out.summary));
+    }
+    if let Some(dir) = &a.out {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create --out {}", dir.display()))?;
+        report::write_json(&dir.join("summary.json"), &out.summary)?;
+        if campaign {
+            let per: Vec<(&str, &[f64])> =
+                out.summary.controllers.iter().map(|(k, c)| (k.as_str(), c.rmse.per_seed.as_slice())).collect();
+            plots::write_campaign_figure(dir, &per)?;
+        } else {
+            let flights: Vec<(&str, &[hoverguard_services::sim::TraceRow])> = out
+                .first_seed
+                .iter()
+                .map(|f| (f.law.name(), f.trace.as_deref().expect("trace recorded with --out")))
+                .collect();
+            for (law, rows) in &flights {
+                let name = if flights.len() == 1 { "trace.csv".to_string() } else { format!("trace-{law}.csv") };
+                report::write_trace(&dir.join(name), rows)?;
+            }
+            plots::write_figures(dir, &flights, s.detector.j_th)?;
+        }
+        if !a.json {
+            eprintln!("wrote {}", dir.display());
+        }
+    }
+    Ok(())
+}
