@@ -16,7 +16,22 @@ fn runtime_bin() -> PathBuf {
     PathBuf::from(env!("CARGO_BIN_EXE_runtime"))
 }
 
+fn plant_only() {
+    use hoverguard_services::plant::{Plant, PlantConfig, PlantInput};
+    let mut best = f64::INFINITY;
+    for _ in 0..20 {
+        let mut p = Plant::new(PlantConfig::default(), 0.01);
+        let t0 = Instant::now();
+        for k in 0..3001u64 {
+            black_box(p.step(PlantInput { u_z: black_box(4.9 + 1e-4 * (k % 7) as f64), v_ref: 0.0 }));
+        }
+        best = best.min(t0.elapsed().as_secs_f64() / 3001.0);
+    }
+    println!("plant step alone (RK4, 5 sub-steps): {:.1} ns/tick", best * 1e9);
+}
+
 fn main() {
+    plant_only();
     for name in ["paper-sim", "bebop-hover"] {
         let s = Scenario::load(name).expect("built-in scenario");
         let ticks = s.last_tick() + 1;

@@ -171,20 +171,22 @@ impl Window {
 #[derive(Clone, Debug)]
 struct Redraw {
     ticks: u64,
-    index: Option<u64>,
+    /// First tick that needs the next draw.
+    next: u64,
     value: f64,
     gen: Uniform,
 }
 
 impl Redraw {
     fn new(redraw_s: f64, tick_s: f64, gen: Uniform) -> Self {
-        Self { ticks: ((redraw_s / tick_s).round() as u64).max(1), index: None, value: 0.0, gen }
+        Self { ticks: ((redraw_s / tick_s).round() as u64).max(1), next: 0, value: 0.0, gen }
     }
+    #[inline]
     fn at(&mut self, k: u64) -> f64 {
-        let j = k / self.ticks;
-        while self.index.map_or(true, |i| i < j) {
+        // draws advance with time from t = 0, one per period, used or not
+        while k >= self.next {
             self.value = self.gen.next_f64();
-            self.index = Some(self.index.map_or(0, |i| i + 1));
+            self.next += self.ticks;
         }
         self.value
     }

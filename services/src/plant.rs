@@ -79,36 +79,147 @@ pub struct PlantInput {
     pub v_ref: f64,
 }
 
-#[derive(Clone, Debug)]
-pub struct Plant {
-    cfg: PlantConfig,
-    state: PlantState,
+/// Constants of the integration, derived once from the configuration.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Coeffs {
     h: f64,
     substeps: u32,
     inv_m: f64,
     b_over_m: f64,
+    gravity: f64,
     inv_tau_a: f64,
     inv_tau_f: f64,
     r2_16: f64,
     z_min: f64,
+    ground_effect: bool,
+}
+
+impl Coeffs {
+    /// RK4 over one tick for several plants at once. Each plant's arithmetic
+    /// is exactly that of a lone plant; interleaving them only lets the CPU
+    /// overlap their dependency chains.
+    ///
+    /// A lone flight is bound by the latency of the (z, v) chain, which holds
+    /// the division of eq. 32 at every stage, so the stages are written to keep
+    /// that chain short: with T_m = T/m and c = R²/16,
+    ///   v' = T_m·z²/(z² − c) − (b/m)·v − g = (T_m − (b/m)·v − g) + T_m·c/(z² − c),
+    /// and each stage height z + a·v_s is expanded so that it waits on one
+    /// multiply-add after the previous acceleration. T and x_f obey linear
+    /// equations of their own and are staged beside the chain.
+    #[inline(always)]
+    fn integrate<const LAG: bool, const GE: bool, const LP: bool, const N: usize>(
+        &self,
+        s: &mut [[f64; 4]; N],
+        u: &[PlantInput; N],
+    ) {
+        let h = self.h;
+        let (h2, h6) = (0.5 * h, h / 6.0);
+        let (hh2, hh, h6h) = (h2 * h2, h * h2, h6 * h);
+        let (c, zmin, bm, g, im) = (self.r2_16, self.z_min, self.b_over_m, self.gravity, self.inv_m);
+        // acceleration at height z for thrust stage T (as T/m and T·c/m) and velocity v
+        let accel = |z: f64, tm: f64, tmc: f64, v: f64| -> f64 {
+            let base = tm - bm * v - g;
+            if GE {
+                // a plain compare (maxsd) rather than f64::max, whose NaN rule lengthens the chain
+                let zc = if z > zmin { z } else { zmin };
+                base + tmc / (zc * zc - c)
+            } else {
+                base
+            }
+        };
+        for _ in 0..self.substeps {
+            for p in 0..N {
+                let [z, v, t, xf] = s[p];
+                let (uz, vr) = (u[p].u_z, u[p].v_ref);
+                // thrust stages: T' = (u_z − T)/τ
+                let (t1, t2, t3, t4, t_new) = if LAG {
+                    let d1 = (uz - t) * self.inv_tau_a;
+                    let t2 = t + h2 * d1;
+                    let d2 = (uz - t2) * self.inv_tau_a;
+                    let t3 = t + h2 * d2;
+                    let d3 = (uz - t3) * self.inv_tau_a;
+                    let t4 = t + h * d3;
+                    let d4 = (uz - t4) * self.inv_tau_a;
+                    (t, t2, t3, t4, t + h6 * (d1 + 2.0 * d2 + 2.0 * d3 + d4))
+                } else {
+                    (uz, uz, uz, uz, uz)
+                };
+                let (m1, m2, m3, m4) = (t1 * im, t2 * im, t3 * im, t4 * im);
+                let zv = z + h2 * v;
+                let a1 = accel(z, m1, m1 * c, v);
+                let v2 = v + h2 * a1;
+                let a2 = accel(zv, m2, m2 * c, v2);
+                let z3 = zv + hh2 * a1;
+                let v3 = v + h2 * a2;
+                let a3 = accel(z3, m3, m3 * c, v3);
+                let z4 = (z + h * v) + hh * a2;
+                let v4 = v + h * a3;
+                let a4 = accel(z4, m4, m4 * c, v4);
+                let xf_new = if LP {
+                    let d1 = (vr - xf) * self.inv_tau_f;
+                    let d2 = (vr - (xf + h2 * d1)) * self.inv_tau_f;
+                    let d3 = (vr - (xf + h2 * d2)) * self.inv_tau_f;
+                    let d4 = (vr - (xf + h * d3)) * self.inv_tau_f;
+                    xf + h6 * (d1 + 2.0 * d2 + 2.0 * d3 + d4)
+                } else {
+                    xf
+                };
+                // z + h/6·(v + 2v2 + 2v3 + v4), with v4 = v + h·a3 split off
+                let z_new = (z + h6 * (2.0 * v + 2.0 * v2 + 2.0 * v3)) + h6h * a3;
+                let v_new = v + h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4);
+                s[p] = [z_new, v_new, t_new, xf_new];
+            }
+        }
+    }
+
+    fn step_n<const N: usize>(&self, s: &mut [[f64; 4]; N], u: &[PlantInput; N]) {
+        let lag = self.inv_tau_a > 0.0;
+        let lp = self.inv_tau_f > 0.0;
+        match (lag, self.ground_effect, lp) {
+            (true, true, true) => self.integrate::<true, true, true, N>(s, u),
+            (true, true, false) => self.integrate::<true, true, false, N>(s, u),
+            (true, false, true) => self.integrate::<true, false, true, N>(s, u),
+            (true, false, false) => self.integrate::<true, false, false, N>(s, u),
+            (false, true, true) => self.integrate::<false, true, true, N>(s, u),
+            (false, true, false) => self.integrate::<false, true, false, N>(s, u),
+            (false, false, true) => self.integrate::<false, false, true, N>(s, u),
+            (false, false, false) => self.integrate::<false, false, false, N>(s, u),
+        }
+        for (p, u) in s.iter_mut().zip(u) {
+            if !lag {
+                p[2] = u.u_z;
+            }
+            if !lp {
+                p[3] = u.v_ref;
+            }
+        }
+    }
+}
+
+#[derive(Clone, Debug)]
+pub struct Plant {
+    cfg: PlantConfig,
+    state: PlantState,
+    c: Coeffs,
 }
 
 impl Plant {
     pub fn new(cfg: PlantConfig, tick_s: f64) -> Self {
         let substeps = cfg.rk4_substeps.max(1);
         let state = PlantState { z: cfg.z0, v: cfg.v0, thrust: cfg.thrust0, x_f: 0.0 };
-        Self {
+        let c = Coeffs {
             h: tick_s / substeps as f64,
             substeps,
             inv_m: 1.0 / cfg.mass,
             b_over_m: cfg.drag / cfg.mass,
+            gravity: cfg.gravity,
             inv_tau_a: if cfg.actuator_tau > 0.0 { 1.0 / cfg.actuator_tau } else { 0.0 },
             inv_tau_f: if cfg.vref_filter_tau > 0.0 { 1.0 / cfg.vref_filter_tau } else { 0.0 },
             r2_16: cfg.rotor_radius * cfg.rotor_radius / 16.0,
             z_min: cfg.ground_effect_z_min_factor * cfg.rotor_radius / 4.0,
-            cfg,
-            state,
-        }
+            ground_effect: cfg.ground_effect,
+        };
+        Self { cfg, state, c }
     }
 
     pub fn config(&self) -> &PlantConfig {
@@ -125,81 +236,57 @@ impl Plant {
         self.state = s;
     }
 
-    /// The velocity command the inner loop tracks at t_k: x_f, or v_ref when
-    /// the low-pass is off.
-    pub fn filtered_vref(&self, v_ref_now: f64) -> f64 {
-        if self.inv_tau_f > 0.0 {
-            self.state.x_f
-        } else {
-            v_ref_now
-        }
-    }
-
-    /// State derivative; the flags are constants so each variant compiles
-    /// without branches on the hot path.
-    #[inline(always)]
-    fn deriv<const LAG: bool, const GE: bool, const LP: bool>(&self, s: &[f64; 4], u: &PlantInput) -> [f64; 4] {
-        let [z, v, t, xf] = *s;
-        let thrust = if LAG { t } else { u.u_z };
-        let t_ge = if GE {
-            // a plain compare (maxsd) rather than f64::max, whose NaN rule lengthens the chain
-            let zc = if z > self.z_min { z } else { self.z_min };
-            let z2 = zc * zc;
-            // T / (1 − R²/(16 z²)) = T·z² / (z² − R²/16), eq. 32
-            thrust * z2 / (z2 - self.r2_16)
-        } else {
-            thrust
-        };
-        let dv = t_ge * self.inv_m - self.b_over_m * v - self.cfg.gravity;
-        let dt = if LAG { (u.u_z - t) * self.inv_tau_a } else { 0.0 };
-        let dxf = if LP { (u.v_ref - xf) * self.inv_tau_f } else { 0.0 };
-        [v, dv, dt, dxf]
-    }
-
-    fn integrate<const LAG: bool, const GE: bool, const LP: bool>(&self, u: &PlantInput) -> [f64; 4] {
-        let mut s = [self.state.z, self.state.v, self.state.thrust, self.state.x_f];
-        let h = self.h;
-        let (h2, h6) = (0.5 * h, h / 6.0);
-        for _ in 0..self.substeps {
-            let k1 = self.deriv::<LAG, GE, LP>(&s, u);
-            let k2 = self.deriv::<LAG, GE, LP>(&add(&s, &k1, h2), u);
-            let k3 = self.deriv::<LAG, GE, LP>(&add(&s, &k2, h2), u);
-            let k4 = self.deriv::<LAG, GE, LP>(&add(&s, &k3, h), u);
-            for i in 0..4 {
-                s[i] += h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
-            }
-        }
-        s
+    /// Whether the v_ref low-pass is integrated (else the inner loop uses v_ref).
+    pub fn has_vref_filter(&self) -> bool {
+        self.c.inv_tau_f > 0.0
     }
 
     /// Integrates from t_k to t_k+1 with the inputs held (RK4).
     pub fn step(&mut self, u: PlantInput) -> PlantState {
-        let lag = self.inv_tau_a > 0.0;
-        let lp = self.inv_tau_f > 0.0;
-        let mut s = match (lag, self.cfg.ground_effect, lp) {
-            (true, true, true) => self.integrate::<true, true, true>(&u),
-            (true, true, false) => self.integrate::<true, true, false>(&u),
-            (true, false, true) => self.integrate::<true, false, true>(&u),
-            (true, false, false) => self.integrate::<true, false, false>(&u),
-            (false, true, true) => self.integrate::<false, true, true>(&u),
-            (false, true, false) => self.integrate::<false, true, false>(&u),
-            (false, false, true) => self.integrate::<false, false, true>(&u),
-            (false, false, false) => self.integrate::<false, false, false>(&u),
-        };
-        if !lag {
-            s[2] = u.u_z;
-        }
-        if !lp {
-            s[3] = u.v_ref;
-        }
-        self.state = PlantState { z: s[0], v: s[1], thrust: s[2], x_f: s[3] };
+        let mut s = [to_array(&self.state)];
+        self.c.step_n::<1>(&mut s, &[u]);
+        self.state = from_array(&s[0]);
         self.state
+    }
+
+    /// Steps several plants of one configuration; bit for bit the same as
+    /// stepping each alone.
+    pub fn step_many(plants: &mut [Plant], inputs: &[PlantInput]) {
+        assert_eq!(plants.len(), inputs.len(), "one input per plant");
+        let mut i = 0;
+        while i < plants.len() {
+            let c = plants[i].c;
+            let same = |n: usize| i + n <= plants.len() && plants[i..i + n].iter().all(|p| p.c == c);
+            if same(3) {
+                let mut s: [[f64; 4]; 3] = std::array::from_fn(|p| to_array(&plants[i + p].state));
+                let u: [PlantInput; 3] = std::array::from_fn(|p| inputs[i + p]);
+                c.step_n::<3>(&mut s, &u);
+                for p in 0..3 {
+                    plants[i + p].state = from_array(&s[p]);
+                }
+                i += 3;
+            } else if same(2) {
+                let mut s: [[f64; 4]; 2] = std::array::from_fn(|p| to_array(&plants[i + p].state));
+                let u: [PlantInput; 2] = std::array::from_fn(|p| inputs[i + p]);
+                c.step_n::<2>(&mut s, &u);
+                for p in 0..2 {
+                    plants[i + p].state = from_array(&s[p]);
+                }
+                i += 2;
+            } else {
+                plants[i].step(inputs[i]);
+                i += 1;
+            }
+        }
     }
 }
 
-#[inline]
-fn add(a: &[f64; 4], k: &[f64; 4], h: f64) -> [f64; 4] {
-    [a[0] + h * k[0], a[1] + h * k[1], a[2] + h * k[2], a[3] + h * k[3]]
+fn to_array(s: &PlantState) -> [f64; 4] {
+    [s.z, s.v, s.thrust, s.x_f]
+}
+
+fn from_array(s: &[f64; 4]) -> PlantState {
+    PlantState { z: s[0], v: s[1], thrust: s[2], x_f: s[3] }
 }
 
 #[cfg(test)]
@@ -240,6 +327,23 @@ mod tests {
         // the lag gives T(0.01) = u_z·(1 − e^{−0.1}) to RK4 accuracy
         let want = 0.5 * 9.81 * (1.0 - (-0.1f64).exp());
         assert!((s.thrust - want).abs() < 1e-9, "{} vs {}", s.thrust, want);
+    }
+
+    #[test]
+    fn batched_plants_equal_lone_plants_bit_for_bit() {
+        let cfg = PlantConfig::default();
+        let mut lone: Vec<Plant> = (0..5).map(|_| Plant::new(cfg.clone(), 0.01)).collect();
+        let mut batch = lone.clone();
+        for k in 0..300 {
+            let u: Vec<PlantInput> = (0..5).map(|p| PlantInput { u_z: 4.0 + 0.3 * p as f64 + 0.001 * k as f64, v_ref: -0.1 * p as f64 }).collect();
+            for (p, u) in lone.iter_mut().zip(&u) {
+                p.step(*u);
+            }
+            Plant::step_many(&mut batch, &u);
+        }
+        for (a, b) in lone.iter().zip(&batch) {
+            assert_eq!(a.state(), b.state());
+        }
     }
 
     #[test]

@@ -151,7 +151,8 @@ struct InnerTask {
     lowpass: bool,
 }
 struct PlantTask {
-    plant: Plant,
+    plants: Vec<Plant>,
+    inputs: Vec<PlantInput>,
 }
 
 struct Recorder {
@@ -218,14 +219,38 @@ impl Task<Bus> for InnerTask {
     }
 }
 
-impl Task<Bus> for PlantTask {
-    fn run(&mut self, _ctx: &TickCtx<'_>, b: &mut Bus) {
-        b.truth = self.plant.step(PlantInput { u_z: b.inner.u_z, v_ref: b.outer.v_ref });
+/// The plants of a batch of flights, stepped together (bit for bit as alone).
+impl Task<Vec<Bus>> for PlantTask {
+    fn run(&mut self, _ctx: &TickCtx<'_>, buses: &mut Vec<Bus>) {
+        for (u, b) in self.inputs.iter_mut().zip(buses.iter()) {
+            *u = PlantInput { u_z: b.inner.u_z, v_ref: b.outer.v_ref };
+        }
+        Plant::step_many(&mut self.plants, &self.inputs);
+        for (p, b) in self.plants.iter().zip(buses.iter_mut()) {
+            b.truth = p.state();
+        }
+    }
+}
+
+/// Runs one task per flight of a batch, each on its own bus.
+struct Each<T>(Vec<T>);
+impl<T: Task<Bus>> Task<Vec<Bus>> for Each<T> {
+    fn run(&mut self, ctx: &TickCtx<'_>, buses: &mut Vec<Bus>) {
+        for (t, b) in self.0.iter_mut().zip(buses.iter_mut()) {
+            t.run(ctx, b);
+        }
     }
 }
 
 /// Flies one scenario with one law and seed.
 pub fn fly(s: &Scenario, law: Law, seed: u64, rng: RngKind, record: bool) -> FlightResult {
+    fly_laws(s, &[law], seed, rng, record).pop().expect("one flight")
+}
+
+/// Flies several laws on the same seed side by side in one lockstep run. Each
+/// flight is independent and identical to flying it alone; batching only
+/// lets the plants' integrations overlap on the CPU.
+pub fn fly_laws(s: &Scenario, laws: &[Law], seed: u64, rng: RngKind, record: bool) -> Vec<FlightResult> {
     let sched = flight_schedule(s);
     let tick_s = s.tick_s();
     let inner_id = sched.id(LOOP_INNER).expect("inner loop");
@@ -233,33 +258,62 @@ pub fn fly(s: &Scenario, law: Law, seed: u64, rng: RngKind, record: bool) -> Fli
     let alt_id = sched.id(LOOP_ALTIMETER).expect("altimeter loop");
     let last = s.last_tick();
     let z0 = s.plant.z0;
-    let faults = FaultModel::new(&s.faults, rng, seed, tick_s);
-    let mut sensors = SensorTask { s: Sensors::new(s.sensors.clone(), faults, s.shared_period_ns as f64 / 1e9, seed, z0), alt: alt_id };
-    let mut slam = SlamTask(Slam::new(s.slam.clone(), s.tick_ns, seed, z0));
-    let mut detect = DetectTask(FaultDetector::new(s.detector.clone()).expect("validated W"));
-    let mut outer = OuterTask { law: OuterLaw::new(s.outer.clone(), law, s.tick_ns, s.outer_period_ns as f64 / 1e9), tick_s };
-    let mut inner = InnerTask { pi: InnerPi::new(s.inner.clone(), tick_s, z0), lowpass: s.plant.vref_filter_tau > 0.0 };
-    let mut plant = PlantTask { plant: Plant::new(s.plant.clone(), tick_s) };
+    let n = laws.len();
     let round = |t: f64| (t / tick_s).round() as u64;
-    let mut rec = Recorder {
-        tick_s,
-        z_ref: s.outer.z_ref,
-        from: round(s.metric.rmse_from_s),
-        to: round(s.metric.rmse_to_s),
-        sq: 0.0,
-        n: 0,
-        trace: record.then(|| Vec::with_capacity(last as usize + 1)),
-        bursts: Vec::with_capacity(16),
-        burst_open: None,
-        faulty_ticks: 0,
-        covered_ticks: 0,
-        alarm_held: false,
-    };
-    let mut bus = Bus { truth: plant.plant.state(), ..Default::default() };
-    bus.pose.y_v = z0;
+    let mut sensors = Each(
+        (0..n)
+            .map(|_| SensorTask {
+                s: Sensors::new(
+                    s.sensors.clone(),
+                    FaultModel::new(&s.faults, rng, seed, tick_s),
+                    s.shared_period_ns as f64 / 1e9,
+                    seed,
+                    z0,
+                ),
+                alt: alt_id,
+            })
+            .collect(),
+    );
+    let mut slam = Each((0..n).map(|_| SlamTask(Slam::new(s.slam.clone(), s.tick_ns, seed, z0))).collect());
+    let mut detect = Each((0..n).map(|_| DetectTask(FaultDetector::new(s.detector.clone()).expect("validated W"))).collect());
+    let mut outer = Each(
+        laws.iter()
+            .map(|&law| OuterTask { law: OuterLaw::new(s.outer.clone(), law, s.tick_ns, s.outer_period_ns as f64 / 1e9), tick_s })
+            .collect(),
+    );
+    let plants: Vec<Plant> = (0..n).map(|_| Plant::new(s.plant.clone(), tick_s)).collect();
+    let lowpass = plants[0].has_vref_filter();
+    let mut inner = Each((0..n).map(|_| InnerTask { pi: InnerPi::new(s.inner.clone(), tick_s, z0), lowpass }).collect());
+    let mut rec = Each(
+        (0..n)
+            .map(|_| Recorder {
+                tick_s,
+                z_ref: s.outer.z_ref,
+                from: round(s.metric.rmse_from_s),
+                to: round(s.metric.rmse_to_s),
+                sq: 0.0,
+                n: 0,
+                trace: record.then(|| Vec::with_capacity(last as usize + 1)),
+                bursts: Vec::with_capacity(16),
+                burst_open: None,
+                faulty_ticks: 0,
+                covered_ticks: 0,
+                alarm_held: false,
+            })
+            .collect(),
+    );
+    let mut buses: Vec<Bus> = plants
+        .iter()
+        .map(|p| {
+            let mut b = Bus { truth: p.state(), ..Default::default() };
+            b.pose.y_v = z0;
+            b
+        })
+        .collect();
+    let mut plant = PlantTask { inputs: vec![PlantInput::default(); n], plants };
     Lockstep::new(&sched).run(
         last,
-        &mut bus,
+        &mut buses,
         &mut [
             Slot { loop_id: inner_id, task: &mut sensors },
             Slot { loop_id: inner_id, task: &mut slam },
@@ -270,9 +324,14 @@ pub fn fly(s: &Scenario, law: Law, seed: u64, rng: RngKind, record: bool) -> Fli
             Slot { loop_id: inner_id, task: &mut plant },
         ],
     );
-    let episodes = detect.0.episodes();
-    let detection = score_detection(&mut rec, &episodes, round(s.metric.detection_grace_s), s.outer_period_ns, s.tick_ns);
-    FlightResult { law, seed, rmse: (rec.sq / rec.n.max(1) as f64).sqrt(), detection, trace: rec.trace.take() }
+    let grace = round(s.metric.detection_grace_s);
+    laws.iter()
+        .zip(rec.0.iter_mut().zip(&detect.0))
+        .map(|(&law, (r, d))| {
+            let detection = score_detection(r, &d.0.episodes(), grace, s.outer_period_ns, s.tick_ns);
+            FlightResult { law, seed, rmse: (r.sq / r.n.max(1) as f64).sqrt(), detection, trace: r.trace.take() }
+        })
+        .collect()
 }
 
 fn score_detection(rec: &mut Recorder, episodes: &[AlarmEpisode], grace_ticks: u64, outer_ns: u64, tick_ns: u64) -> Detection {
@@ -319,5 +378,18 @@ mod tests {
         let c = fly(&s, Law::Ftc1, 4, RngKind::Pcg, true);
         assert_ne!(a.trace, c.trace);
         assert_eq!(a.trace.as_ref().unwrap().len() as u64, s.last_tick() + 1);
+    }
+
+    #[test]
+    fn side_by_side_equals_alone() {
+        for name in ["paper-sim", "bebop-hover", "paper-literal"] {
+            let s = Scenario::load(name).unwrap();
+            let together = fly_laws(&s, &Law::ALL, 2, RngKind::Pcg, true);
+            for f in together {
+                let alone = fly(&s, f.law, 2, RngKind::Pcg, true);
+                assert_eq!(f.trace, alone.trace, "{name} {:?}", f.law);
+                assert_eq!(f.rmse, alone.rmse);
+            }
+        }
     }
 }

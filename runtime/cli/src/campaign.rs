@@ -5,7 +5,7 @@ use crossbeam::channel;
 use hoverguard_services::faults::RngKind;
 use hoverguard_services::ftc_control::Law;
 use hoverguard_services::scenario::{PaperRmse, Scenario};
-use hoverguard_services::sim::{fly, FlightResult};
+use hoverguard_services::sim::{fly_laws, FlightResult};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -71,10 +71,11 @@ pub struct Outcome {
 /// Flies every (seed, law) pair, on all cores when there is more than one job.
 pub fn run(s: &Scenario, laws: &[Law], seeds: &[u64], rng: RngKind, record_first: bool, progress: bool) -> Outcome {
     let t0 = Instant::now();
-    let jobs: Vec<(usize, usize)> = (0..seeds.len()).flat_map(|i| (0..laws.len()).map(move |l| (i, l))).collect();
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(jobs.len()).max(1);
-    let bar = if progress && jobs.len() > 3 {
-        let b = ProgressBar::new(jobs.len() as u64);
+    // one job per seed: its laws fly side by side (see sim::fly_laws)
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(seeds.len()).max(1);
+    let flights = seeds.len() * laws.len();
+    let bar = if progress && seeds.len() > 1 {
+        let b = ProgressBar::new(flights as u64);
         b.set_style(
             ProgressStyle::with_template("{prefix} [{bar:40}] {pos}/{len} flights, {per_sec}, eta {eta}")
                 .expect("valid template")
@@ -85,31 +86,30 @@ pub fn run(s: &Scenario, laws: &[Law], seeds: &[u64], rng: RngKind, record_first
     } else {
         ProgressBar::hidden()
     };
-    let mut results: Vec<Vec<Option<FlightResult>>> = vec![vec![None; laws.len()]; seeds.len()];
+    let mut results: Vec<Option<Vec<FlightResult>>> = vec![None; seeds.len()];
     let next = AtomicUsize::new(0);
-    let (tx, rx) = channel::bounded::<(usize, usize, FlightResult)>(1024);
+    let (tx, rx) = channel::bounded::<(usize, Vec<FlightResult>)>(1024);
     std::thread::scope(|scope| {
         for _ in 0..threads {
             let tx = tx.clone();
-            let (jobs, next) = (&jobs, &next);
+            let next = &next;
             scope.spawn(move || loop {
-                let j = next.fetch_add(1, Ordering::Relaxed);
-                let Some(&(i, l)) = jobs.get(j) else { break };
-                let r = fly(s, laws[l], seeds[i], rng, record_first && i == 0);
-                if tx.send((i, l, r)).is_err() {
+                let i = next.fetch_add(1, Ordering::Relaxed);
+                let Some(&seed) = seeds.get(i) else { break };
+                let r = fly_laws(s, laws, seed, rng, record_first && i == 0);
+                if tx.send((i, r)).is_err() {
                     break;
                 }
             });
         }
         drop(tx);
-        for (i, l, r) in rx.iter() {
-            results[i][l] = Some(r);
-            bar.inc(1);
+        for (i, r) in rx.iter() {
+            results[i] = Some(r);
+            bar.inc(laws.len() as u64);
         }
     });
     bar.finish_and_clear();
-    let results: Vec<Vec<FlightResult>> =
-        results.into_iter().map(|row| row.into_iter().map(|r| r.expect("every job ran")).collect()).collect();
+    let results: Vec<Vec<FlightResult>> = results.into_iter().map(|r| r.expect("every seed flew")).collect();
     let pd_index = laws.iter().position(|l| *l == Law::Pd);
     let mut controllers = Vec::new();
     for (l, law) in laws.iter().enumerate() {
@@ -135,7 +135,7 @@ pub fn run(s: &Scenario, laws: &[Law], seeds: &[u64], rng: RngKind, record_first
             rmse_window_s: [s.metric.rmse_from_s, s.metric.rmse_to_s],
             controllers,
             paper: s.paper_rmse.clone(),
-            flights: jobs.len(),
+            flights,
             threads,
             elapsed_s: t0.elapsed().as_secs_f64(),
         },
