@@ -1,9 +1,18 @@
-//! hoverguard runtime: periods, schedules and executors.
+//! hoverguard runtime: periods, schedules, periodic threads, transports,
+//! latency histograms and process groups.
 //!
-//! This crate knows time and tasks; it knows nothing of control.
+//! This crate knows time, tasks, shared memory and processes; it knows
+//! nothing of control.
 
+pub mod clock;
+pub mod group;
+pub mod hist;
 pub mod lockstep;
+pub mod periodic;
+pub mod rt;
 pub mod schedule;
+pub mod signals;
+pub mod transport;
 
 pub use lockstep::{Lockstep, Slot, Task, TickCtx};
 pub use schedule::{LoopId, LoopSpec, Releases, Schedule, ScheduleError};

@@ -1,6 +1,299 @@
 //! Sample types and service names exchanged between hoverguard processes.
 //!
-//! Only plain data lives here, so that every process agrees on the layout.
+//! Only plain data lives here, so that every process agrees on the layout:
+//! `#[repr(C)]`, `ZeroCopySend`, `[f64; N]` rather than nalgebra types, and a
+//! [`Header`] on every sample. Every service name and every iceoryx2 limit
+//! is defined in this crate, in [`Stream`] and [`LIMITS`].
 
-/// Bumped on any change of a sample layout or meaning.
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Bumped on any change of a sample layout or meaning. Compared when a
+/// process opens a stream; a mismatch is refused with both versions named.
 pub const SCHEMA_VERSION: u32 = 1;
+
+/// Attribute key under which each stream records its schema version.
+pub const SCHEMA_ATTRIBUTE: &str = "hoverguard.schema_version";
+
+/// Carried by every sample.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct Header {
+    /// Logical tick k of the 10 ms base grid that this sample belongs to.
+    pub tick: u64,
+    /// Publish time, CLOCK_MONOTONIC nanoseconds.
+    pub publish_ns: u64,
+    /// Per-publisher sequence number, from 0.
+    pub seq: u64,
+    pub schema_version: u32,
+    pub _reserved: u32,
+}
+
+/// One stream: a publish-subscribe service plus the event service that wakes
+/// its subscribers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Stream {
+    Truth,
+    Altimeter,
+    Imu,
+    Pose,
+    FaultStatus,
+    VelocityRef,
+    Thrust,
+    LoopStats,
+}
+
+impl Stream {
+    pub const ALL: [Stream; 8] = [
+        Stream::Truth,
+        Stream::Altimeter,
+        Stream::Imu,
+        Stream::Pose,
+        Stream::FaultStatus,
+        Stream::VelocityRef,
+        Stream::Thrust,
+        Stream::LoopStats,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Stream::Truth => "truth",
+            Stream::Altimeter => "altimeter",
+            Stream::Imu => "imu",
+            Stream::Pose => "pose",
+            Stream::FaultStatus => "fault_status",
+            Stream::VelocityRef => "v_ref",
+            Stream::Thrust => "thrust",
+            Stream::LoopStats => "loop_stats",
+        }
+    }
+
+    /// Publish-subscribe service name of this stream in run `run`.
+    pub fn service_name(self, run: &str) -> String {
+        format!("hoverguard/{run}/{}", self.name())
+    }
+
+    /// Event service that pairs with it.
+    pub fn event_name(self, run: &str) -> String {
+        format!("hoverguard/{run}/{}/notify", self.name())
+    }
+}
+
+/// iceoryx2 limits of every stream. Whoever creates a service first fixes its
+/// limits, so every process opens every stream with these.
+#[derive(Debug, Clone, Copy)]
+pub struct Limits {
+    pub max_publishers: usize,
+    pub max_subscribers: usize,
+    pub max_nodes: usize,
+    /// Largest subscriber buffer any port may ask for.
+    pub subscriber_max_buffer: usize,
+    /// Buffer of a control-path subscriber: how many ticks it may fall behind.
+    pub control_buffer: usize,
+    /// Buffer of the launcher's monitor, which drains every few ticks.
+    pub monitor_buffer: usize,
+    /// Samples a late subscriber still receives on connection.
+    pub history: usize,
+    pub max_listeners: usize,
+    pub max_notifiers: usize,
+}
+
+pub const LIMITS: Limits = Limits {
+    max_publishers: 2,
+    max_subscribers: 8,
+    max_nodes: 16,
+    subscriber_max_buffer: 1024,
+    control_buffer: 128,
+    monitor_buffer: 1024,
+    history: 128,
+    max_listeners: 16,
+    max_notifiers: 4,
+};
+
+/// Every sample type: its stream and its header.
+pub trait Sample: Copy + core::fmt::Debug + Default + ZeroCopySend + 'static {
+    const STREAM: Stream;
+    fn header(&self) -> &Header;
+    fn header_mut(&mut self) -> &mut Header;
+    /// The first field that is not a finite number, if any.
+    fn non_finite_field(&self) -> Option<&'static str>;
+}
+
+macro_rules! sample {
+    ($t:ty, $stream:expr, [$($f:ident),*] $(, arrays [$($a:ident),*])?) => {
+        impl Sample for $t {
+            const STREAM: Stream = $stream;
+            fn header(&self) -> &Header { &self.header }
+            fn header_mut(&mut self) -> &mut Header { &mut self.header }
+            fn non_finite_field(&self) -> Option<&'static str> {
+                $( if !self.$f.is_finite() { return Some(stringify!($f)); } )*
+                $($( if !self.$a.iter().all(|x| x.is_finite()) { return Some(stringify!($a)); } )*)?
+                None
+            }
+        }
+    };
+}
+
+/// Plant state at t_k, published by `plant`: [z, v, thrust T, x_f].
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("hoverguard::PlantTruth")]
+pub struct PlantTruth {
+    pub header: Header,
+    pub z: f64,
+    pub v: f64,
+    pub thrust: f64,
+    /// The v_ref low-pass state x_f, owned by the plant.
+    pub x_f: f64,
+}
+sample!(PlantTruth, Stream::Truth, [z, v, thrust, x_f]);
+
+/// Altimeter reading of tick k, published by `sensors` every tick, with the
+/// held shared sample (y_r, dy_r, y_i) of the last 0.2 s share.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("hoverguard::AltimeterSample")]
+pub struct AltimeterSample {
+    pub header: Header,
+    /// Range reading y = z + δ for the inner loop.
+    pub y_range: f64,
+    /// [y_r, dy_r, y_i] of the shared sample.
+    pub shared: [f64; 3],
+    pub shared_tick: u64,
+    /// Injected fault δ (known only in simulation; for logs and scoring).
+    pub delta: f64,
+    pub range_valid: u8,
+    pub fault_active: u8,
+    pub _pad: [u8; 6],
+}
+sample!(AltimeterSample, Stream::Altimeter, [y_range, delta], arrays [shared]);
+
+/// IMU velocity y_i of tick k.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("hoverguard::ImuSample")]
+pub struct ImuSample {
+    pub header: Header,
+    pub y_i: f64,
+}
+sample!(ImuSample, Stream::Imu, [y_i]);
+
+/// Latest SLAM pose as of tick k, published by `slam_bridge` every tick;
+/// `frame` counts camera frames (15 Hz in bebop-hover).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("hoverguard::VisionPose")]
+pub struct VisionPose {
+    pub header: Header,
+    pub y_v: f64,
+    pub capture_tick: u64,
+    pub frame: u64,
+    pub tracking: u8,
+    pub _pad: [u8; 7],
+}
+sample!(VisionPose, Stream::Pose, [y_v]);
+
+/// Output of eqs. 14–16 at an outer tick, published by `fault_detection`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("hoverguard::FaultStatus")]
+pub struct FaultStatusSample {
+    pub header: Header,
+    pub r1: f64,
+    pub r2: f64,
+    pub j_eval: f64,
+    pub fault: u8,
+    pub _pad: [u8; 7],
+}
+sample!(FaultStatusSample, Stream::FaultStatus, [r1, r2, j_eval]);
+
+/// Outer-law output at an outer tick, published by `ftc_control`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("hoverguard::VelocityReference")]
+pub struct VelocityReference {
+    pub header: Header,
+    pub v_ref: f64,
+    pub u_pd: f64,
+    pub e: f64,
+    pub sliding_surface: f64,
+    /// 0 nominal, 1 FTC1, 2 FTC2, 3 stopped.
+    pub mode: u8,
+    pub _pad: [u8; 7],
+}
+sample!(VelocityReference, Stream::VelocityRef, [v_ref, u_pd, e, sliding_surface]);
+
+/// Inner-loop output of tick k, published by `ftc_control` for `plant`; it
+/// carries the v_ref in force so the plant can integrate its low-pass.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("hoverguard::ThrustCommand")]
+pub struct ThrustCommand {
+    pub header: Header,
+    pub u_z: f64,
+    pub u_v: f64,
+    pub v_ref: f64,
+}
+sample!(ThrustCommand, Stream::Thrust, [u_z, u_v, v_ref]);
+
+/// Progress of one periodic loop, about once a second, for the launcher.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("hoverguard::LoopStats")]
+pub struct LoopStats {
+    pub header: Header,
+    pub jobs: u64,
+    pub deadline_misses: u64,
+    pub max_lateness_ns: u64,
+    /// Loop name, NUL-padded.
+    pub name: [u8; 24],
+}
+sample!(LoopStats, Stream::LoopStats, []);
+
+impl LoopStats {
+    pub fn set_name(&mut self, s: &str) {
+        self.name = [0; 24];
+        for (d, b) in self.name.iter_mut().zip(s.bytes()) {
+            *d = b;
+        }
+    }
+    pub fn name_str(&self) -> &str {
+        let n = self.name.iter().position(|&b| b == 0).unwrap_or(self.name.len());
+        core::str::from_utf8(&self.name[..n]).unwrap_or("?")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_are_distinct_and_scoped_by_run() {
+        let mut names: Vec<String> = Stream::ALL.iter().map(|s| s.service_name("r1")).collect();
+        names.extend(Stream::ALL.iter().map(|s| s.event_name("r1")));
+        let n = names.len();
+        names.sort();
+        names.dedup();
+        assert_eq!(names.len(), n);
+        assert_ne!(Stream::Truth.service_name("a"), Stream::Truth.service_name("b"));
+    }
+
+    #[test]
+    fn non_finite_fields_are_named() {
+        let mut s = AltimeterSample::default();
+        assert_eq!(s.non_finite_field(), None);
+        s.shared[1] = f64::NAN;
+        assert_eq!(s.non_finite_field(), Some("shared"));
+        let t = PlantTruth { v: f64::INFINITY, ..Default::default() };
+        assert_eq!(t.non_finite_field(), Some("v"));
+    }
+
+    #[test]
+    fn layouts_are_stable() {
+        assert_eq!(core::mem::size_of::<Header>(), 32);
+        assert_eq!(core::mem::size_of::<PlantTruth>(), 64);
+        assert_eq!(core::mem::size_of::<AltimeterSample>(), 32 + 8 + 24 + 8 + 8 + 8);
+        let mut l = LoopStats::default();
+        l.set_name("inner");
+        assert_eq!(l.name_str(), "inner");
+    }
+}

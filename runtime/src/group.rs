@@ -1,0 +1,228 @@
+//! A supervised group of service processes.
+
+use iceoryx2::node::NodeView;
+use iceoryx2::prelude::*;
+use std::os::unix::process::{CommandExt, ExitStatusExt};
+use std::path::PathBuf;
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum GroupError {
+    #[error("service `{name}`: no executable at {path} (build the workspace: cargo build --release)")]
+    Missing { name: String, path: String },
+    #[error("service `{name}`: cannot start {path}: {source}")]
+    Spawn { name: String, path: String, source: std::io::Error },
+    #[error("service `{name}`: cannot open its log {path}: {source}")]
+    Log { name: String, path: String, source: std::io::Error },
+}
+
+pub struct ChildSpec {
+    pub name: String,
+    pub program: PathBuf,
+    pub args: Vec<String>,
+    /// stdout and stderr go here.
+    pub log: PathBuf,
+}
+
+struct Member {
+    name: String,
+    child: Child,
+    status: Option<ExitStatus>,
+}
+
+/// How a member ended.
+#[derive(Clone, Debug)]
+pub struct Exit {
+    pub name: String,
+    pub pid: u32,
+    pub status: ExitStatus,
+}
+
+impl Exit {
+    pub fn describe(&self) -> String {
+        match (self.status.code(), self.status.signal()) {
+            (Some(c), _) => format!("`{}` (pid {}) exited with status {c}", self.name, self.pid),
+            (None, Some(s)) => format!("`{}` (pid {}) was killed by signal {s} ({})", self.name, self.pid, signal_name(s)),
+            _ => format!("`{}` (pid {}) ended: {}", self.name, self.pid, self.status),
+        }
+    }
+    pub fn ok(&self) -> bool {
+        self.status.success()
+    }
+}
+
+pub fn signal_name(s: i32) -> &'static str {
+    match s {
+        libc::SIGKILL => "SIGKILL",
+        libc::SIGTERM => "SIGTERM",
+        libc::SIGINT => "SIGINT",
+        libc::SIGSEGV => "SIGSEGV",
+        libc::SIGABRT => "SIGABRT",
+        libc::SIGBUS => "SIGBUS",
+        libc::SIGFPE => "SIGFPE",
+        _ => "signal",
+    }
+}
+
+pub struct ProcessGroup {
+    members: Vec<Member>,
+}
+
+impl ProcessGroup {
+    /// Starts every child in its own process group (so that a terminal's
+    /// Ctrl-C reaches only the launcher, which stops them in order), with
+    /// SIGTERM as its parent-death signal (so that none outlives a killed launcher).
+    pub fn spawn(specs: Vec<ChildSpec>) -> Result<Self, GroupError> {
+        let mut g = ProcessGroup { members: Vec::new() };
+        for s in specs {
+            if !s.program.is_file() {
+                g.kill_all();
+                return Err(GroupError::Missing { name: s.name, path: s.program.display().to_string() });
+            }
+            let log = std::fs::File::create(&s.log)
+                .map_err(|source| GroupError::Log { name: s.name.clone(), path: s.log.display().to_string(), source })?;
+            let log2 = log.try_clone().map_err(|source| GroupError::Log { name: s.name.clone(), path: s.log.display().to_string(), source })?;
+            let mut cmd = Command::new(&s.program);
+            cmd.args(&s.args).stdin(Stdio::null()).stdout(log).stderr(log2).process_group(0);
+            // SAFETY: prctl is async-signal-safe and touches no memory of the parent.
+            unsafe {
+                cmd.pre_exec(|| {
+                    libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+                    Ok(())
+                });
+            }
+            match cmd.spawn() {
+                Ok(child) => g.members.push(Member { name: s.name, child, status: None }),
+                Err(source) => {
+                    g.kill_all();
+                    return Err(GroupError::Spawn { name: s.name, path: s.program.display().to_string(), source });
+                }
+            }
+        }
+        Ok(g)
+    }
+
+    pub fn pids(&self) -> Vec<(String, u32)> {
+        self.members.iter().map(|m| (m.name.clone(), m.child.id())).collect()
+    }
+
+    /// Members that ended since the last call.
+    pub fn poll(&mut self) -> Vec<Exit> {
+        let mut out = Vec::new();
+        for m in &mut self.members {
+            if m.status.is_none() {
+                if let Ok(Some(st)) = m.child.try_wait() {
+                    m.status = Some(st);
+                    out.push(Exit { name: m.name.clone(), pid: m.child.id(), status: st });
+                }
+            }
+        }
+        out
+    }
+
+    pub fn running(&self) -> usize {
+        self.members.iter().filter(|m| m.status.is_none()).count()
+    }
+
+    /// Waits up to `timeout` for every member to end by itself.
+    pub fn wait_all(&mut self, timeout: Duration) -> Vec<Exit> {
+        let t0 = Instant::now();
+        let mut out = Vec::new();
+        while self.running() > 0 && t0.elapsed() < timeout {
+            out.extend(self.poll());
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        out.extend(self.poll());
+        out
+    }
+
+    /// Sends SIGTERM to the members in `order` (then any others), waiting up to
+    /// `grace` for each; whatever is still alive then gets SIGKILL.
+    pub fn stop_in_order(&mut self, order: &[&str], grace: Duration) -> Vec<Exit> {
+        let mut out = self.poll();
+        let mut idx: Vec<usize> = order.iter().filter_map(|n| self.members.iter().position(|m| m.name == *n)).collect();
+        for i in 0..self.members.len() {
+            if !idx.contains(&i) {
+                idx.push(i);
+            }
+        }
+        for i in idx {
+            if self.members[i].status.is_some() {
+                continue;
+            }
+            let pid = self.members[i].child.id() as i32;
+            // SAFETY: kill on a pid we spawned and have not reaped.
+            unsafe { libc::kill(pid, libc::SIGTERM) };
+            let t0 = Instant::now();
+            while t0.elapsed() < grace {
+                if let Ok(Some(st)) = self.members[i].child.try_wait() {
+                    self.members[i].status = Some(st);
+                    out.push(Exit { name: self.members[i].name.clone(), pid: pid as u32, status: st });
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(1));
+            }
+        }
+        self.kill_all_into(&mut out);
+        out
+    }
+
+    fn kill_all_into(&mut self, out: &mut Vec<Exit>) {
+        for m in &mut self.members {
+            if m.status.is_none() {
+                let _ = m.child.kill();
+                if let Ok(st) = m.child.wait() {
+                    m.status = Some(st);
+                    out.push(Exit { name: m.name.clone(), pid: m.child.id(), status: st });
+                }
+            }
+        }
+    }
+
+    pub fn kill_all(&mut self) {
+        let mut v = Vec::new();
+        self.kill_all_into(&mut v);
+    }
+}
+
+impl Drop for ProcessGroup {
+    fn drop(&mut self) {
+        self.kill_all();
+    }
+}
+
+/// Removes what dead iceoryx2 nodes left in shared memory; returns how many
+/// dead nodes were cleaned.
+pub fn remove_dead_nodes() -> usize {
+    let mut dead = Vec::new();
+    let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
+        if let NodeState::Dead(view) = state {
+            dead.push(view);
+        }
+        CallbackProgression::Continue
+    });
+    let n = dead.len();
+    for d in dead {
+        let _ = d.try_remove_stale_resources();
+    }
+    n
+}
+
+/// Names and pids of the live iceoryx2 nodes whose name starts with `prefix`.
+pub fn live_nodes(prefix: &str) -> Vec<(String, u32)> {
+    let mut out = Vec::new();
+    let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
+        if let NodeState::Alive(view) = state {
+            if let Some(d) = view.details() {
+                let name = d.name().to_string();
+                if name.starts_with(prefix) {
+                    out.push((name, d.process_id().value() as u32));
+                }
+            }
+        }
+        CallbackProgression::Continue
+    });
+    out
+}

@@ -1,0 +1,121 @@
+//! Latency histograms (hdrhistogram), written as `.hgrm` percentile files.
+
+use hdrhistogram::Histogram;
+use serde::{Deserialize, Serialize};
+use std::io::Write;
+use std::path::Path;
+
+/// A histogram of nanosecond values from 1 ns to 100 s, 3 significant digits.
+#[derive(Clone, Debug)]
+pub struct LatencyHist {
+    h: Histogram<u64>,
+    /// Values above the range, counted rather than dropped.
+    overflow: u64,
+}
+
+/// The summary of one histogram that `summary.json` carries.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct HistSummary {
+    pub count: u64,
+    pub min_ns: u64,
+    pub p50_ns: u64,
+    pub p99_ns: u64,
+    pub p999_ns: u64,
+    pub max_ns: u64,
+    pub mean_ns: f64,
+}
+
+impl Default for LatencyHist {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl LatencyHist {
+    pub fn new() -> Self {
+        Self { h: Histogram::new_with_bounds(1, 100_000_000_000, 3).expect("valid bounds"), overflow: 0 }
+    }
+
+    #[inline]
+    pub fn record(&mut self, ns: u64) {
+        if self.h.record(ns.max(1)).is_err() {
+            self.overflow += 1;
+        }
+    }
+
+    pub fn len(&self) -> u64 {
+        self.h.len() + self.overflow
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    pub fn summary(&self) -> HistSummary {
+        if self.h.is_empty() {
+            return HistSummary::default();
+        }
+        HistSummary {
+            count: self.len(),
+            min_ns: self.h.min(),
+            p50_ns: self.h.value_at_quantile(0.5),
+            p99_ns: self.h.value_at_quantile(0.99),
+            p999_ns: self.h.value_at_quantile(0.999),
+            max_ns: self.h.max(),
+            mean_ns: self.h.mean(),
+        }
+    }
+
+    /// Writes the classic HdrHistogram percentile distribution (values in µs).
+    pub fn write_hgrm(&self, path: &Path) -> std::io::Result<()> {
+        let mut f = std::io::BufWriter::new(std::fs::File::create(path)?);
+        writeln!(f, "{:>12} {:>14} {:>10} {:>14}\n", "Value(us)", "Percentile", "TotalCount", "1/(1-Percentile)")?;
+        let mut total = 0u64;
+        for v in self.h.iter_quantiles(5) {
+            total += v.count_since_last_iteration();
+            let q = v.quantile_iterated_to();
+            let inv = if q < 1.0 { format!("{:14.2}", 1.0 / (1.0 - q)) } else { String::new() };
+            writeln!(f, "{:12.3} {:14.12} {:10} {}", v.value_iterated_to() as f64 / 1000.0, q, total, inv)?;
+        }
+        let s = self.summary();
+        writeln!(
+            f,
+            "#[Mean    = {:12.3}, StdDeviation   = {:12.3}]\n#[Max     = {:12.3}, Total count    = {:12}]\n#[Buckets = {:12}, SubBuckets     = {:12}]",
+            s.mean_ns / 1000.0,
+            self.h.stdev() / 1000.0,
+            s.max_ns as f64 / 1000.0,
+            self.len(),
+            self.h.buckets(),
+            self.h.distinct_values()
+        )?;
+        if self.overflow > 0 {
+            writeln!(f, "#[Overflow = {} values above 100 s]", self.overflow)?;
+        }
+        f.flush()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn percentiles_and_file() {
+        let mut h = LatencyHist::new();
+        for v in 1..=1000u64 {
+            h.record(v * 1000);
+        }
+        let s = h.summary();
+        assert_eq!(s.count, 1000);
+        assert!((s.p50_ns as f64 - 500_000.0).abs() < 1000.0, "{s:?}");
+        assert!((s.p99_ns as f64 - 990_000.0).abs() < 1500.0, "{s:?}");
+        assert!(s.max_ns >= 999_000);
+        let p = std::env::temp_dir().join(format!("hg-{}.hgrm", std::process::id()));
+        h.write_hgrm(&p).unwrap();
+        let text = std::fs::read_to_string(&p).unwrap();
+        assert!(text.contains("Percentile") && text.contains("Total count"));
+        let last: Vec<&str> = text.lines().filter(|l| !l.starts_with('#') && !l.trim().is_empty()).collect();
+        assert!(last.last().unwrap().contains("1000"));
+        std::fs::remove_file(p).ok();
+    }
+}

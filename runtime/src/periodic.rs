@@ -1,0 +1,156 @@
+//! Periodic loops on absolute deadlines.
+//!
+//! Release n of a loop wakes at `epoch + tick(n)·B + phase`, where tick(n) is
+//! given by the same [`Schedule`] as the lockstep run. Each wake is a
+//! `clock_nanosleep(TIMER_ABSTIME)` on that absolute time, so the loop never
+//! drifts. Every release runs, in order, even when late.
+
+use crate::clock::{monotonic_ns, sleep_until};
+use crate::hist::{HistSummary, LatencyHist};
+use crate::schedule::{LoopId, Releases, Schedule};
+use serde::{Deserialize, Serialize};
+
+/// One release of a loop.
+#[derive(Clone, Copy, Debug)]
+pub struct Release {
+    pub tick: u64,
+    /// Planned wake time (CLOCK_MONOTONIC ns).
+    pub wake_ns: u64,
+    /// The job must finish by the end of its base tick.
+    pub deadline_ns: u64,
+    /// When it actually woke.
+    pub woke_ns: u64,
+}
+
+/// Timing of one loop.
+#[derive(Clone, Debug, Default)]
+pub struct LoopTiming {
+    /// Woke − planned wake.
+    pub lateness: LatencyHist,
+    /// Between consecutive wakes.
+    pub period: LatencyHist,
+    /// Woke → job done.
+    pub exec: LatencyHist,
+    pub jobs: u64,
+    pub deadline_misses: u64,
+}
+
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct LoopReport {
+    pub name: String,
+    pub period_ns: u64,
+    pub jobs: u64,
+    pub deadline_misses: u64,
+    pub lateness: HistSummary,
+    pub period: HistSummary,
+    pub exec: HistSummary,
+}
+
+impl LoopTiming {
+    pub fn report(&self, name: &str, period_ns: u64) -> LoopReport {
+        LoopReport {
+            name: name.to_string(),
+            period_ns,
+            jobs: self.jobs,
+            deadline_misses: self.deadline_misses,
+            lateness: self.lateness.summary(),
+            period: self.period.summary(),
+            exec: self.exec.summary(),
+        }
+    }
+}
+
+pub struct Periodic {
+    schedule: Schedule,
+    id: LoopId,
+    epoch_ns: u64,
+    releases: Releases,
+    last_tick: u64,
+    prev_woke: Option<u64>,
+    pub timing: LoopTiming,
+}
+
+impl Periodic {
+    /// Runs releases of `id` from tick 0 to `last_tick` inclusive.
+    pub fn new(schedule: &Schedule, id: LoopId, epoch_ns: u64, last_tick: u64) -> Self {
+        Self {
+            releases: schedule.releases(id),
+            schedule: schedule.clone(),
+            id,
+            epoch_ns,
+            last_tick,
+            prev_woke: None,
+            timing: LoopTiming::default(),
+        }
+    }
+
+    /// Starts at `first_tick` instead of 0 (to resume a run).
+    pub fn skip_to(&mut self, first_tick: u64) {
+        while self.releases.next_tick() < first_tick {
+            let t = self.releases.next_tick();
+            self.releases.take(t);
+        }
+    }
+
+    pub fn period_ns(&self) -> u64 {
+        self.schedule.spec(self.id).period_ns
+    }
+
+    /// Sleeps until the next release and returns it; `None` after the last.
+    pub fn next(&mut self) -> Option<Release> {
+        let tick = self.releases.next_tick();
+        if tick > self.last_tick {
+            return None;
+        }
+        self.releases.take(tick);
+        let wake_ns = self.epoch_ns + self.schedule.wake_ns(self.id, tick);
+        sleep_until(wake_ns);
+        let woke_ns = monotonic_ns();
+        self.timing.lateness.record(woke_ns.saturating_sub(wake_ns));
+        if let Some(p) = self.prev_woke {
+            self.timing.period.record(woke_ns - p);
+        }
+        self.prev_woke = Some(woke_ns);
+        let deadline_ns = self.epoch_ns + (tick + 1) * self.schedule.base_ns();
+        Some(Release { tick, wake_ns, deadline_ns, woke_ns })
+    }
+
+    /// Marks the job of `r` done; returns whether it missed its deadline.
+    pub fn done(&mut self, r: &Release) -> bool {
+        let now = monotonic_ns();
+        self.timing.exec.record(now.saturating_sub(r.woke_ns));
+        self.timing.jobs += 1;
+        let miss = now > r.deadline_ns;
+        self.timing.deadline_misses += miss as u64;
+        miss
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::schedule::LoopSpec;
+
+    #[test]
+    fn releases_follow_the_schedule_on_absolute_times() {
+        let s = Schedule::new(
+            2_000_000,
+            vec![LoopSpec { name: "a".into(), period_ns: 2_000_000, phase_ns: 0 }, LoopSpec { name: "b".into(), period_ns: 5_000_000, phase_ns: 500_000 }],
+        )
+        .unwrap();
+        let epoch = monotonic_ns() + 1_000_000;
+        let mut p = Periodic::new(&s, s.id("b").unwrap(), epoch, 10);
+        let mut ticks = Vec::new();
+        while let Some(r) = p.next() {
+            assert!(r.woke_ns >= r.wake_ns, "never wakes early");
+            assert_eq!(r.wake_ns, epoch + r.tick * 2_000_000 + 500_000);
+            ticks.push(r.tick);
+            p.done(&r);
+        }
+        // releases at 0, 5, 10, 15, 20 ms -> ticks 0, 3, 5, 8, 10
+        assert_eq!(ticks, vec![0, 3, 5, 8, 10]);
+        assert_eq!(p.timing.jobs, 5);
+        assert_eq!(p.timing.lateness.len(), 5);
+        assert_eq!(p.timing.period.len(), 4);
+    }
+}
