@@ -10,7 +10,8 @@ pub fn monotonic_ns() -> u64 {
 }
 
 /// Sleeps until the absolute CLOCK_MONOTONIC time `deadline_ns` with
-/// `clock_nanosleep(TIMER_ABSTIME)`; never a relative sleep, so periods do not drift.
+/// `clock_nanosleep(TIMER_ABSTIME)`; never a relative sleep, so periods do not
+/// drift. A signal that asks the process to stop ends the sleep early.
 pub fn sleep_until(deadline_ns: u64) {
     let ts = libc::timespec {
         tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
@@ -19,7 +20,7 @@ pub fn sleep_until(deadline_ns: u64) {
     loop {
         // SAFETY: ts is valid; a null remainder is allowed with TIMER_ABSTIME.
         let r = unsafe { libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, std::ptr::null_mut()) };
-        if r != libc::EINTR {
+        if r != libc::EINTR || crate::signals::stop_requested() {
             return;
         }
     }

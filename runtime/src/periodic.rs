@@ -96,15 +96,19 @@ impl Periodic {
         self.schedule.spec(self.id).period_ns
     }
 
-    /// Sleeps until the next release and returns it; `None` after the last.
+    /// Sleeps until the next release and returns it; `None` after the last,
+    /// or once the process was asked to stop.
     pub fn next(&mut self) -> Option<Release> {
         let tick = self.releases.next_tick();
-        if tick > self.last_tick {
+        if tick > self.last_tick || crate::signals::stop_requested() {
             return None;
         }
         self.releases.take(tick);
         let wake_ns = self.epoch_ns + self.schedule.wake_ns(self.id, tick);
         sleep_until(wake_ns);
+        if crate::signals::stop_requested() {
+            return None;
+        }
         let woke_ns = monotonic_ns();
         self.timing.lateness.record(woke_ns.saturating_sub(wake_ns));
         if let Some(p) = self.prev_woke {

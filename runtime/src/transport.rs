@@ -208,7 +208,8 @@ pub struct Publisher<T: Sample> {
 
 impl<T: Sample> Publisher<T> {
     /// Stamps the header and sends: loan → write in place → send → notify.
-    pub fn publish(&mut self, tick: u64, mut value: T) -> Result<(), TransportError> {
+    /// Returns the publish time written into the header.
+    pub fn publish(&mut self, tick: u64, mut value: T) -> Result<u64, TransportError> {
         let stream = T::STREAM.name();
         if let Some(field) = value.non_finite_field() {
             return Err(TransportError::NonFinite { stream, tick, field });
@@ -217,13 +218,14 @@ impl<T: Sample> Publisher<T> {
         h.tick = tick;
         h.seq = self.seq;
         h.schema_version = self.version;
-        h.publish_ns = monotonic_ns();
+        let now = monotonic_ns();
+        h.publish_ns = now;
         self.seq += 1;
         let sample = self.publisher.loan_uninit().map_err(|e| TransportError::Send { stream, reason: format!("{e:?}") })?;
         let sample = sample.write_payload(value);
         sample.send().map_err(|e| TransportError::Send { stream, reason: format!("{e:?}") })?;
         self.notifier.notify().map_err(|e| TransportError::Send { stream, reason: format!("notify: {e:?}") })?;
-        Ok(())
+        Ok(now)
     }
 }
 

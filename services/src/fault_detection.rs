@@ -70,11 +70,35 @@ pub struct AlarmEpisode {
     pub last: u64,
 }
 
+/// Groups successive alarm decisions into episodes.
+#[derive(Clone, Debug, Default)]
+pub struct EpisodeTracker {
+    done: Vec<AlarmEpisode>,
+    open: Option<AlarmEpisode>,
+}
+
+impl EpisodeTracker {
+    pub fn update(&mut self, tick: u64, fault: bool) {
+        match (&mut self.open, fault) {
+            (Some(ep), true) => ep.last = tick,
+            (None, true) => self.open = Some(AlarmEpisode { first: tick, last: tick }),
+            (Some(_), false) => self.done.push(self.open.take().expect("open")),
+            (None, false) => {}
+        }
+    }
+
+    /// Episodes so far, the open one included.
+    pub fn episodes(&self) -> Vec<AlarmEpisode> {
+        let mut v = self.done.clone();
+        v.extend(self.open);
+        v
+    }
+}
+
 pub struct FaultDetector {
     w: Matrix2<f64>,
     cfg: DetectorConfig,
-    episodes: Vec<AlarmEpisode>,
-    open: Option<AlarmEpisode>,
+    episodes: EpisodeTracker,
 }
 
 impl FaultDetector {
@@ -90,7 +114,7 @@ impl FaultDetector {
         if !(cfg.j_th.is_finite() && cfg.j_th >= 0.0) {
             return Err(DetectorError::BadThreshold(cfg.j_th));
         }
-        Ok(Self { w, cfg, episodes: Vec::with_capacity(16), open: None })
+        Ok(Self { w, cfg, episodes: EpisodeTracker::default() })
     }
 
     pub fn step(&mut self, inp: DetectorInput) -> FaultStatus {
@@ -102,20 +126,13 @@ impl FaultDetector {
         let r = Vector2::new(r1, r2);
         let j_eval = (r.dot(&(self.w * r))).sqrt();
         let fault = j_eval > self.cfg.j_th;
-        match (&mut self.open, fault) {
-            (Some(ep), true) => ep.last = inp.tick,
-            (None, true) => self.open = Some(AlarmEpisode { first: inp.tick, last: inp.tick }),
-            (Some(_), false) => self.episodes.push(self.open.take().expect("open")),
-            (None, false) => {}
-        }
+        self.episodes.update(inp.tick, fault);
         FaultStatus { r1, r2, j_eval, fault }
     }
 
     /// Alarm episodes so far, the open one included.
     pub fn episodes(&self) -> Vec<AlarmEpisode> {
-        let mut v = self.episodes.clone();
-        v.extend(self.open);
-        v
+        self.episodes.episodes()
     }
 }
 

@@ -12,3 +12,4 @@ pub mod scenario;
 pub mod sensors;
 pub mod sim;
 pub mod slam;
+pub mod process;

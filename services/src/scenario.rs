@@ -21,6 +21,58 @@ pub struct MetricConfig {
     pub detection_grace_s: f64,
 }
 
+/// What a consumer does when the sample of its tick is late.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OnTimeout {
+    /// Keep waiting: the run stays deterministic (a miss is recorded).
+    Wait,
+    /// Use the last value and go on, as a flight would.
+    Hold,
+}
+
+/// Real-time execution of the process group (`runtime launch`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TimingConfig {
+    pub on_timeout: OnTimeout,
+    /// With `wait`, a stream silent this long past its deadline ends the run [ms].
+    pub give_up_ms: u64,
+    /// The launcher sets the epoch this far after it starts the group [ms].
+    pub startup_ms: u64,
+    /// Wake-up offset of each loop inside the 10 ms tick, following the chain [µs].
+    pub phase_plant_us: u64,
+    pub phase_sensors_us: u64,
+    pub phase_slam_us: u64,
+    pub phase_detector_us: u64,
+    pub phase_outer_us: u64,
+    pub phase_inner_us: u64,
+    /// SCHED_FIFO priority of the 100 Hz loops (plant, inner), and of the others.
+    pub fifo_priority_fast: i32,
+    pub fifo_priority_slow: i32,
+    /// CPU that every control thread is pinned to; −1 = the last CPU.
+    pub cpu: i64,
+}
+
+impl Default for TimingConfig {
+    fn default() -> Self {
+        Self {
+            on_timeout: OnTimeout::Wait,
+            give_up_ms: 2000,
+            startup_ms: 1000,
+            phase_plant_us: 0,
+            phase_sensors_us: 1000,
+            phase_slam_us: 1000,
+            phase_detector_us: 2000,
+            phase_outer_us: 3000,
+            phase_inner_us: 4000,
+            fifo_priority_fast: 80,
+            fifo_priority_slow: 70,
+            cpu: -1,
+        }
+    }
+}
+
 /// Published RMSE values to print beside ours.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -66,6 +118,8 @@ pub struct Scenario {
     pub detector: DetectorConfig,
     pub outer: OuterConfig,
     pub inner: InnerConfig,
+    #[serde(default)]
+    pub timing: TimingConfig,
     #[serde(default)]
     pub faults: Vec<FaultSpec>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -279,6 +333,31 @@ impl Scenario {
         pos("inner.gravity", i.gravity)?;
         if !(i.u_v_limit > 0.0) || !(i.v_cmd_limit > 0.0) {
             return Err(bad("inner.u_v_limit", "limits must be positive (inf for none)".into()));
+        }
+        let t = &self.timing;
+        for (f, v) in [
+            ("timing.phase_plant_us", t.phase_plant_us),
+            ("timing.phase_sensors_us", t.phase_sensors_us),
+            ("timing.phase_slam_us", t.phase_slam_us),
+            ("timing.phase_detector_us", t.phase_detector_us),
+            ("timing.phase_outer_us", t.phase_outer_us),
+            ("timing.phase_inner_us", t.phase_inner_us),
+        ] {
+            if v * 1000 >= self.tick_ns {
+                return Err(bad(f, format!("{v} µs is not inside the {} µs tick", self.tick_ns / 1000)));
+            }
+        }
+        if !(t.phase_plant_us < t.phase_sensors_us.min(t.phase_slam_us)
+            && t.phase_sensors_us.max(t.phase_slam_us) < t.phase_detector_us
+            && t.phase_detector_us < t.phase_outer_us
+            && t.phase_outer_us < t.phase_inner_us)
+        {
+            return Err(bad("timing", "phases must follow the chain: plant < sensors, slam < detector < outer < inner".into()));
+        }
+        for (f, v) in [("timing.fifo_priority_fast", t.fifo_priority_fast), ("timing.fifo_priority_slow", t.fifo_priority_slow)] {
+            if !(1..=99).contains(&v) {
+                return Err(bad(f, format!("must be a SCHED_FIFO priority in 1..=99, got {v}")));
+            }
         }
         for (n, f) in self.faults.iter().enumerate() {
             let field = |x: &str| format!("faults.{n}.{x}");

@@ -11,20 +11,33 @@ use crate::slam::{Pose, Slam, SlamInput};
 use hoverguard_runtime::{LoopId, LoopSpec, Lockstep, Schedule, Slot, Task, TickCtx};
 use serde::Serialize;
 
-/// Loop names of the flight schedule, shared by the lockstep run and the processes.
+/// Loop names of the flight schedule, shared by the lockstep run and the
+/// processes. The lockstep run uses the first three; each process wakes on
+/// its own, at its phase.
 pub const LOOP_INNER: &str = "inner";
 pub const LOOP_OUTER: &str = "outer";
 pub const LOOP_ALTIMETER: &str = "altimeter";
+pub const LOOP_PLANT: &str = "plant";
+pub const LOOP_SENSORS: &str = "sensors";
+pub const LOOP_SLAM: &str = "slam";
+pub const LOOP_DETECTOR: &str = "detector";
 
-/// The flight schedule of a scenario: inner on every tick, outer and the
-/// shared altimeter at their own periods.
+/// The flight schedule of a scenario: the one data structure from which both
+/// the lockstep simulation and the real-time processes take their release ticks.
 pub fn flight_schedule(s: &Scenario) -> Schedule {
+    let t = &s.timing;
+    let us = |v: u64| v * 1000;
+    let l = |name: &str, period_ns: u64, phase_ns: u64| LoopSpec { name: name.into(), period_ns, phase_ns };
     Schedule::new(
         s.tick_ns,
         vec![
-            LoopSpec { name: LOOP_INNER.into(), period_ns: s.tick_ns, phase_ns: 0 },
-            LoopSpec { name: LOOP_OUTER.into(), period_ns: s.outer_period_ns, phase_ns: 0 },
-            LoopSpec { name: LOOP_ALTIMETER.into(), period_ns: s.shared_period_ns, phase_ns: 0 },
+            l(LOOP_INNER, s.tick_ns, us(t.phase_inner_us)),
+            l(LOOP_OUTER, s.outer_period_ns, us(t.phase_outer_us)),
+            l(LOOP_ALTIMETER, s.shared_period_ns, us(t.phase_sensors_us)),
+            l(LOOP_PLANT, s.tick_ns, us(t.phase_plant_us)),
+            l(LOOP_SENSORS, s.tick_ns, us(t.phase_sensors_us)),
+            l(LOOP_SLAM, s.tick_ns, us(t.phase_slam_us)),
+            l(LOOP_DETECTOR, s.outer_period_ns, us(t.phase_detector_us)),
         ],
     )
     .expect("validated scenario periods")
@@ -155,33 +168,56 @@ struct PlantTask {
     inputs: Vec<PlantInput>,
 }
 
-struct Recorder {
+/// Scores a flight tick by tick: RMSE over the metric window and the
+/// detector against the injected faults. Used by the lockstep run and by the
+/// launcher, so both score alike.
+pub struct Scorer {
     tick_s: f64,
     z_ref: f64,
     from: u64,
     to: u64,
     sq: f64,
     n: u64,
-    trace: Option<Vec<TraceRow>>,
     bursts: Vec<(u64, u64)>,
     burst_open: Option<(u64, u64)>,
     faulty_ticks: u64,
     covered_ticks: u64,
-    alarm_held: bool,
+    grace_ticks: u64,
+    hold_ticks: u64,
 }
 
-impl Task<Bus> for Recorder {
-    fn run(&mut self, ctx: &TickCtx<'_>, b: &mut Bus) {
-        let k = ctx.tick;
+impl Scorer {
+    pub fn new(s: &Scenario) -> Self {
+        let tick_s = s.tick_s();
+        let round = |t: f64| (t / tick_s).round() as u64;
+        Self {
+            tick_s,
+            z_ref: s.outer.z_ref,
+            from: round(s.metric.rmse_from_s),
+            to: round(s.metric.rmse_to_s),
+            sq: 0.0,
+            n: 0,
+            bursts: Vec::with_capacity(16),
+            burst_open: None,
+            faulty_ticks: 0,
+            covered_ticks: 0,
+            grace_ticks: round(s.metric.detection_grace_s),
+            // an alarm decided on an outer tick holds until the next one
+            hold_ticks: s.outer_period_ns.div_ceil(s.tick_ns).saturating_sub(1),
+        }
+    }
+
+    /// Tick k: true height, whether a fault is injected, whether the alarm is on.
+    #[inline]
+    pub fn push(&mut self, k: u64, z: f64, fault_active: bool, alarm: bool) {
         if k >= self.from && k <= self.to {
-            let e = self.z_ref - b.truth.z;
+            let e = self.z_ref - z;
             self.sq += e * e;
             self.n += 1;
         }
-        self.alarm_held = b.status.fault;
-        if b.sensed.fault.active() {
+        if fault_active {
             self.faulty_ticks += 1;
-            self.covered_ticks += self.alarm_held as u64;
+            self.covered_ticks += alarm as u64;
             match &mut self.burst_open {
                 Some(bu) => bu.1 = k,
                 None => self.burst_open = Some((k, k)),
@@ -189,6 +225,50 @@ impl Task<Bus> for Recorder {
         } else if let Some(bu) = self.burst_open.take() {
             self.bursts.push(bu);
         }
+    }
+
+    /// RMSE and detection, given the detector's alarm episodes.
+    pub fn finish(&mut self, episodes: &[AlarmEpisode]) -> (f64, Detection) {
+        if let Some(b) = self.burst_open.take() {
+            self.bursts.push(b);
+        }
+        let held: Vec<(u64, u64)> = episodes.iter().map(|e| (e.first, e.last + self.hold_ticks)).collect();
+        let grace = self.grace_ticks;
+        let latency_s = self
+            .bursts
+            .iter()
+            .map(|&(first, last)| {
+                held.iter()
+                    .filter(|&&(a, b)| b >= first && a <= last + grace)
+                    .map(|&(a, _)| a.max(first))
+                    .min()
+                    .map(|t| (t - first) as f64 * self.tick_s)
+            })
+            .collect();
+        let false_alarm_episodes =
+            held.iter().filter(|&&(a, b)| !self.bursts.iter().any(|&(f, l)| b >= f && a <= l + grace)).count();
+        let detection = Detection {
+            latency_s,
+            coverage: if self.faulty_ticks > 0 { self.covered_ticks as f64 / self.faulty_ticks as f64 } else { f64::NAN },
+            false_alarm_episodes,
+            alarm_episodes: episodes.len(),
+            bursts: self.bursts.len(),
+        };
+        ((self.sq / self.n.max(1) as f64).sqrt(), detection)
+    }
+}
+
+struct Recorder {
+    tick_s: f64,
+    z_ref: f64,
+    score: Scorer,
+    trace: Option<Vec<TraceRow>>,
+}
+
+impl Task<Bus> for Recorder {
+    fn run(&mut self, ctx: &TickCtx<'_>, b: &mut Bus) {
+        let k = ctx.tick;
+        self.score.push(k, b.truth.z, b.sensed.fault.active(), b.status.fault);
         if let Some(tr) = &mut self.trace {
             tr.push(TraceRow {
                 t: k as f64 * self.tick_s,
@@ -259,7 +339,6 @@ pub fn fly_laws(s: &Scenario, laws: &[Law], seed: u64, rng: RngKind, record: boo
     let last = s.last_tick();
     let z0 = s.plant.z0;
     let n = laws.len();
-    let round = |t: f64| (t / tick_s).round() as u64;
     let mut sensors = Each(
         (0..n)
             .map(|_| SensorTask {
@@ -289,16 +368,8 @@ pub fn fly_laws(s: &Scenario, laws: &[Law], seed: u64, rng: RngKind, record: boo
             .map(|_| Recorder {
                 tick_s,
                 z_ref: s.outer.z_ref,
-                from: round(s.metric.rmse_from_s),
-                to: round(s.metric.rmse_to_s),
-                sq: 0.0,
-                n: 0,
+                score: Scorer::new(s),
                 trace: record.then(|| Vec::with_capacity(last as usize + 1)),
-                bursts: Vec::with_capacity(16),
-                burst_open: None,
-                faulty_ticks: 0,
-                covered_ticks: 0,
-                alarm_held: false,
             })
             .collect(),
     );
@@ -324,45 +395,13 @@ pub fn fly_laws(s: &Scenario, laws: &[Law], seed: u64, rng: RngKind, record: boo
             Slot { loop_id: inner_id, task: &mut plant },
         ],
     );
-    let grace = round(s.metric.detection_grace_s);
     laws.iter()
         .zip(rec.0.iter_mut().zip(&detect.0))
         .map(|(&law, (r, d))| {
-            let detection = score_detection(r, &d.0.episodes(), grace, s.outer_period_ns, s.tick_ns);
-            FlightResult { law, seed, rmse: (r.sq / r.n.max(1) as f64).sqrt(), detection, trace: r.trace.take() }
+            let (rmse, detection) = r.score.finish(&d.0.episodes());
+            FlightResult { law, seed, rmse, detection, trace: r.trace.take() }
         })
         .collect()
-}
-
-fn score_detection(rec: &mut Recorder, episodes: &[AlarmEpisode], grace_ticks: u64, outer_ns: u64, tick_ns: u64) -> Detection {
-    if let Some(b) = rec.burst_open.take() {
-        rec.bursts.push(b);
-    }
-    // an alarm decided on an outer tick holds until the next one
-    let hold = outer_ns.div_ceil(tick_ns).saturating_sub(1);
-    let held: Vec<(u64, u64)> = episodes.iter().map(|e| (e.first, e.last + hold)).collect();
-    let latency_s = rec
-        .bursts
-        .iter()
-        .map(|&(first, last)| {
-            held.iter()
-                .filter(|&&(a, b)| b >= first && a <= last + grace_ticks)
-                .map(|&(a, _)| a.max(first))
-                .min()
-                .map(|t| (t - first) as f64 * rec.tick_s)
-        })
-        .collect();
-    let false_alarm_episodes = held
-        .iter()
-        .filter(|&&(a, b)| !rec.bursts.iter().any(|&(f, l)| b >= f && a <= l + grace_ticks))
-        .count();
-    Detection {
-        latency_s,
-        coverage: if rec.faulty_ticks > 0 { rec.covered_ticks as f64 / rec.faulty_ticks as f64 } else { f64::NAN },
-        false_alarm_episodes,
-        alarm_episodes: episodes.len(),
-        bursts: rec.bursts.len(),
-    }
 }
 
 #[cfg(test)]

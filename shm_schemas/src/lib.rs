@@ -98,7 +98,7 @@ pub struct Limits {
 }
 
 pub const LIMITS: Limits = Limits {
-    max_publishers: 2,
+    max_publishers: 8,
     max_subscribers: 8,
     max_nodes: 16,
     subscriber_max_buffer: 1024,
@@ -106,7 +106,7 @@ pub const LIMITS: Limits = Limits {
     monitor_buffer: 1024,
     history: 128,
     max_listeners: 16,
-    max_notifiers: 4,
+    max_notifiers: 8,
 };
 
 /// Every sample type: its stream and its header.

@@ -110,6 +110,15 @@ pub fn run(s: &Scenario, laws: &[Law], seeds: &[u64], rng: RngKind, record_first
     });
     bar.finish_and_clear();
     let results: Vec<Vec<FlightResult>> = results.into_iter().map(|r| r.expect("every seed flew")).collect();
+    let first_seed = results.first().cloned().unwrap_or_default();
+    let mut summary = summarise(s, laws, seeds, rng, results);
+    summary.threads = threads;
+    summary.elapsed_s = t0.elapsed().as_secs_f64();
+    Outcome { summary, first_seed }
+}
+
+/// The summary of flights `results[seed][law]`.
+pub fn summarise(s: &Scenario, laws: &[Law], seeds: &[u64], rng: RngKind, results: Vec<Vec<FlightResult>>) -> Summary {
     let pd_index = laws.iter().position(|l| *l == Law::Pd);
     let mut controllers = Vec::new();
     for (l, law) in laws.iter().enumerate() {
@@ -126,20 +135,16 @@ pub fn run(s: &Scenario, laws: &[Law], seeds: &[u64], rng: RngKind, record_first
         let detection = summarise_detection(results.iter().map(|row| &row[l]));
         controllers.push((law.name().to_string(), ControllerSummary { rmse, detection, improvement_over_pd, beats_pd }));
     }
-    let first_seed = results.into_iter().next().unwrap_or_default();
-    Outcome {
-        summary: Summary {
-            scenario: s.name.clone(),
-            rng,
-            seeds: seeds.to_vec(),
-            rmse_window_s: [s.metric.rmse_from_s, s.metric.rmse_to_s],
-            controllers,
-            paper: s.paper_rmse.clone(),
-            flights,
-            threads,
-            elapsed_s: t0.elapsed().as_secs_f64(),
-        },
-        first_seed,
+    Summary {
+        scenario: s.name.clone(),
+        rng,
+        seeds: seeds.to_vec(),
+        rmse_window_s: [s.metric.rmse_from_s, s.metric.rmse_to_s],
+        controllers,
+        paper: s.paper_rmse.clone(),
+        flights: seeds.len() * laws.len(),
+        threads: 1,
+        elapsed_s: 0.0,
     }
 }
 

@@ -1,6 +1,7 @@
 //! `runtime`: the one place where the hoverguard runtime and services meet.
 
 mod campaign;
+mod launch;
 mod plots;
 mod report;
 mod stats;
@@ -24,6 +25,8 @@ struct Cli {
 enum Cmd {
     /// Fly a scenario in the deterministic lockstep simulation.
     Sim(SimArgs),
+    /// Fly a scenario as five OS processes over iceoryx2, on periodic real-time threads.
+    Launch(LaunchArgs),
     /// List or print built-in scenarios.
     Scenario {
         #[command(subcommand)]
@@ -80,6 +83,75 @@ struct SimArgs {
     json: bool,
 }
 
+#[derive(clap::Args)]
+struct LaunchArgs {
+    /// Built-in scenario name or TOML file.
+    #[arg(long, default_value = "bebop-hover")]
+    scenario: String,
+    /// Outer law (default: the scenario's).
+    #[arg(long, value_enum)]
+    controller: Option<LawArg>,
+    /// Seed (default: the scenario's).
+    #[arg(long)]
+    seed: Option<u64>,
+    #[arg(long, value_enum)]
+    rng: Option<RngArg>,
+    /// Flight length in seconds (default: the scenario's).
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Override a scenario field (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    sets: Vec<String>,
+    /// Output folder: trace.csv, summary.json, figures, timing/*.hgrm, logs/.
+    #[arg(long, default_value = "out/launch")]
+    out: PathBuf,
+    /// Require every real-time setting; fail if the system refuses one.
+    #[arg(long, conflicts_with = "no_rt")]
+    rt: bool,
+    /// Run without real-time settings.
+    #[arg(long)]
+    no_rt: bool,
+    /// Print the summary as JSON on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum LawArg {
+    Pd,
+    Ftc1,
+    Ftc2,
+}
+
+fn launch_cmd(a: LaunchArgs) -> Result<ExitCode> {
+    let mut sets = a.sets.clone();
+    if let Some(d) = a.duration {
+        sets.push(format!("duration_s={d}"));
+    }
+    let s = Scenario::load(&a.scenario)?.with_sets(&sets)?;
+    launch::check_out_dir(&a.out)?;
+    let law = match a.controller {
+        Some(LawArg::Pd) => Law::Pd,
+        Some(LawArg::Ftc1) => Law::Ftc1,
+        Some(LawArg::Ftc2) => Law::Ftc2,
+        None => s.controller,
+    };
+    let rng = match a.rng {
+        Some(RngArg::Simulink) => RngKind::Simulink,
+        Some(RngArg::Pcg) => RngKind::Pcg,
+        None => s.rng,
+    };
+    let rt = if a.rt {
+        hoverguard_services::process::RtMode::Require
+    } else if a.no_rt {
+        hoverguard_services::process::RtMode::Off
+    } else {
+        hoverguard_services::process::RtMode::Auto
+    };
+    let code = launch::launch(launch::LaunchArgs { seed: a.seed.unwrap_or(s.seed), scenario: s, law, rng, out: a.out, rt, json: a.json })?;
+    Ok(ExitCode::from(code.clamp(0, 255) as u8))
+}
+
 fn parse_seeds(s: &str) -> Result<std::ops::Range<u64>, String> {
     let (a, b) = s.split_once("..").ok_or_else(|| format!("`{s}`: expected A..B, e.g. 0..200"))?;
     let a: u64 = a.trim().parse().map_err(|_| format!("`{s}`: `{a}` is not a seed"))?;
@@ -93,19 +165,20 @@ fn parse_seeds(s: &str) -> Result<std::ops::Range<u64>, String> {
 /// Bad input: reported with exit status 2.
 #[derive(Debug, thiserror::Error)]
 #[error("{0}")]
-struct Usage(String);
+pub struct Usage(pub String);
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let r = match cli.cmd {
-        Cmd::Sim(a) => sim(a),
-        Cmd::Scenario { cmd } => scenario(cmd),
+        Cmd::Sim(a) => sim(a).map(|()| ExitCode::SUCCESS),
+        Cmd::Launch(a) => launch_cmd(a),
+        Cmd::Scenario { cmd } => scenario(cmd).map(|()| ExitCode::SUCCESS),
     };
     match r {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(c) => c,
         Err(e) => {
             eprintln!("error: {e:#}");
-            if e.downcast_ref::<ScenarioError>().is_some() || e.downcast_ref::<Usage>().is_some() {
+            if e.downcast_ref::<ScenarioError>().is_some() || e.downcast_ref::<Usage>().is_some() || e.chain().any(|c| c.downcast_ref::<Usage>().is_some()) {
                 ExitCode::from(2)
             } else {
                 ExitCode::from(1)

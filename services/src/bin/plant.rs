@@ -1,0 +1,4 @@
+//! The `plant` service process; started by `runtime launch`.
+fn main() -> std::process::ExitCode {
+    hoverguard_services::process::main("plant", hoverguard_services::process::plant::run)
+}

@@ -1,0 +1,189 @@
+//! `ftc_control`: two periodic threads in one process. The outer thread runs
+//! the law of eq. 17 (PD, FTC1 or FTC2) at the outer rate; the inner thread
+//! runs the PI of eq. 19 every tick. v_ref passes from outer to inner through
+//! a lock-free crossbeam channel, tagged with its tick: the inner loop of an
+//! outer tick k uses the v_ref of tick k, as in the lockstep order.
+
+use super::{Ctx, Input, Progress};
+use crate::fault_detection::FaultStatus;
+use crate::ftc_control::{InnerInput, InnerPi, Mode, OuterInput, OuterLaw, OuterOutput};
+use crate::sim::{LOOP_INNER, LOOP_OUTER};
+use anyhow::{anyhow, Result};
+use crossbeam::channel::{self, Receiver, RecvTimeoutError, Sender, TryRecvError};
+use hoverguard_runtime::clock::monotonic_ns;
+use hoverguard_runtime::periodic::Release;
+use hoverguard_runtime::signals;
+use hoverguard_runtime::transport::{LatePolicy, TransportError};
+use hoverguard_schemas::{AltimeterSample, FaultStatusSample, PlantTruth, ThrustCommand, VelocityReference, VisionPose};
+use std::time::Duration;
+
+pub fn run(ctx: &Ctx) -> Result<()> {
+    let (tx, rx) = channel::bounded::<(u64, OuterOutput)>(64);
+    std::thread::scope(|scope| {
+        let outer = std::thread::Builder::new()
+            .name("outer".into())
+            .spawn_scoped(scope, move || {
+                let r = outer_loop(ctx, tx);
+                if r.is_err() {
+                    signals::request_stop();
+                }
+                r
+            })
+            .map_err(|e| anyhow!("cannot start the outer thread: {e}"))?;
+        let inner = inner_loop(ctx, rx);
+        if inner.is_err() {
+            signals::request_stop();
+        }
+        let outer = outer.join().map_err(|_| anyhow!("the outer thread panicked"))?;
+        // report the first real failure; a stop caused by the other thread is secondary
+        match (inner, outer) {
+            (Err(e), _) if !is_stop(&e) => Err(e),
+            (_, Err(e)) if !is_stop(&e) => Err(e),
+            (Err(e), _) | (_, Err(e)) => Err(e),
+            _ => Ok(()),
+        }
+    })
+}
+
+fn is_stop(e: &anyhow::Error) -> bool {
+    matches!(e.downcast_ref::<TransportError>(), Some(TransportError::Stopped { .. }))
+}
+
+fn outer_loop(ctx: &Ctx, tx: Sender<(u64, OuterOutput)>) -> Result<()> {
+    ctx.apply_rt("outer", false)?;
+    let s = &ctx.scenario;
+    let t = ctx.transport("outer")?;
+    let mut pose = Input::<VisionPose>::new(&t)?;
+    let mut status = Input::<FaultStatusSample>::new(&t)?;
+    let mut alt = Input::<AltimeterSample>::new(&t)?;
+    let mut vref = t.publisher::<VelocityReference>()?;
+    let mut law = OuterLaw::new(s.outer.clone(), ctx.law, s.tick_ns, s.outer_period_ns as f64 / 1e9);
+    let mut p = ctx.periodic(LOOP_OUTER);
+    let mut progress = Progress::new(&t, LOOP_OUTER, ctx, p.period_ns())?;
+    let tick_s = s.tick_s();
+    let mut last = 0;
+    let result = (|| -> Result<()> {
+        while let Some(r) = p.next() {
+            let k = r.tick;
+            let v = pose.get(ctx, &r, k)?;
+            let st = status.get(ctx, &r, k)?;
+            let a = alt.get(ctx, &r, k)?;
+            let out = law.step(OuterInput {
+                tick: k,
+                y_v: v.y_v,
+                feedback_age_s: k.saturating_sub(v.capture_tick) as f64 * tick_s,
+                status: FaultStatus { r1: st.r1, r2: st.r2, j_eval: st.j_eval, fault: st.fault != 0 },
+                dy_r: a.shared[1],
+            });
+            tx.send((k, out)).map_err(|_| anyhow!("the inner thread has ended"))?;
+            vref.publish(
+                k,
+                VelocityReference {
+                    v_ref: out.v_ref,
+                    u_pd: out.u_pd,
+                    e: out.e,
+                    sliding_surface: out.sliding_surface,
+                    mode: out.mode as u8,
+                    ..Default::default()
+                },
+            )?;
+            p.done(&r);
+            last = k;
+            progress.tick(&p, &r, false)?;
+        }
+        Ok(())
+    })();
+    ctx.record_loop(LOOP_OUTER, &p, last)?;
+    ctx.record_stream("outer", &pose)?;
+    ctx.record_stream("outer", &status)?;
+    ctx.record_stream("outer", &alt)?;
+    result
+}
+
+/// The v_ref of outer tick `k` from the outer thread, under the same late
+/// policy as the streams.
+fn recv_vref(ctx: &Ctx, rx: &Receiver<(u64, OuterOutput)>, r: &Release, k: u64, current: &mut OuterOutput) -> Result<bool> {
+    let limit = match ctx.policy(r) {
+        LatePolicy::Hold => r.deadline_ns,
+        LatePolicy::Wait { give_up_ns } => give_up_ns,
+    };
+    loop {
+        match rx.try_recv() {
+            Ok((t, o)) if t == k => {
+                *current = o;
+                return Ok(monotonic_ns() > r.deadline_ns);
+            }
+            Ok((t, o)) if t < k => *current = o,
+            Ok((t, _)) => return Err(anyhow!("v_ref of outer tick {k} was skipped (got tick {t})")),
+            Err(TryRecvError::Disconnected) => return Err(anyhow!("the outer thread has ended")),
+            Err(TryRecvError::Empty) => {
+                if signals::stop_requested() {
+                    return Err(TransportError::Stopped { stream: "v_ref (in-process)" }.into());
+                }
+                let now = monotonic_ns();
+                if now >= limit {
+                    return match ctx.policy(r) {
+                        LatePolicy::Hold => Ok(true),
+                        LatePolicy::Wait { .. } => Err(TransportError::Silent {
+                            stream: "v_ref (in-process)",
+                            tick: k,
+                            waited_ms: (now - r.woke_ns) / 1_000_000,
+                        }
+                        .into()),
+                    };
+                }
+                match rx.recv_timeout(Duration::from_nanos((limit - now).min(10_000_000))) {
+                    Ok((t, o)) if t == k => {
+                        *current = o;
+                        return Ok(monotonic_ns() > r.deadline_ns);
+                    }
+                    Ok((t, o)) if t < k => *current = o,
+                    Ok((t, _)) => return Err(anyhow!("v_ref of outer tick {k} was skipped (got tick {t})")),
+                    Err(RecvTimeoutError::Timeout) => {}
+                    Err(RecvTimeoutError::Disconnected) => return Err(anyhow!("the outer thread has ended")),
+                }
+            }
+        }
+    }
+}
+
+fn inner_loop(ctx: &Ctx, rx: Receiver<(u64, OuterOutput)>) -> Result<()> {
+    ctx.apply_rt("inner", true)?;
+    let s = &ctx.scenario;
+    let t = ctx.transport("inner")?;
+    let mut alt = Input::<AltimeterSample>::new(&t)?;
+    let mut truth = Input::<PlantTruth>::new(&t)?;
+    let mut thrust = t.publisher::<ThrustCommand>()?;
+    let mut pi = InnerPi::new(s.inner.clone(), s.tick_s(), s.plant.z0);
+    let lowpass = s.plant.vref_filter_tau > 0.0;
+    let outer_id = ctx.schedule.id(LOOP_OUTER).expect("outer loop");
+    let mut outer = OuterOutput { mode: Mode::Nominal, ..Default::default() };
+    let mut p = ctx.periodic(LOOP_INNER);
+    let mut progress = Progress::new(&t, LOOP_INNER, ctx, p.period_ns())?;
+    let mut vref_late = 0u64;
+    let mut last = 0;
+    let result = (|| -> Result<()> {
+        while let Some(r) = p.next() {
+            let k = r.tick;
+            if ctx.schedule.is_due(outer_id, k) {
+                vref_late += recv_vref(ctx, &rx, &r, k, &mut outer)? as u64;
+            }
+            let a = alt.get(ctx, &r, k)?;
+            // the plant owns the low-pass x_f; its value at t_k is in truth(k)
+            let v_cmd = if lowpass { truth.get(ctx, &r, k)?.x_f } else { outer.v_ref };
+            let o = pi.step(InnerInput { y_range: a.y_range, v_cmd });
+            thrust.publish(k, ThrustCommand { u_z: o.u_z, u_v: o.u_v, v_ref: outer.v_ref, ..Default::default() })?;
+            p.done(&r);
+            last = k;
+            progress.tick(&p, &r, k == ctx.last_tick)?;
+        }
+        Ok(())
+    })();
+    if vref_late > 0 {
+        eprintln!("ftc_control: v_ref came late on {vref_late} outer ticks");
+    }
+    ctx.record_loop(LOOP_INNER, &p, last)?;
+    ctx.record_stream("inner", &alt)?;
+    ctx.record_stream("inner", &truth)?;
+    result
+}

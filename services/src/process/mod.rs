@@ -1,0 +1,334 @@
+//! The five services as OS processes: each wires pure steps to the iceoryx2
+//! transport on periodic threads, and holds no control logic of its own.
+//!
+//! Every service binary takes the same arguments from the launcher (the
+//! resolved scenario file, law, seed, epoch, run id, output folder) and
+//! writes `timing/<service>.json` plus `.hgrm` histograms when it ends.
+
+pub mod fault_detection;
+pub mod ftc_control;
+pub mod plant;
+pub mod sensors;
+pub mod slam_bridge;
+
+use crate::faults::RngKind;
+use crate::ftc_control::Law;
+use crate::scenario::{OnTimeout, Scenario, ScenarioError};
+use crate::sim::flight_schedule;
+use anyhow::{Context, Result};
+use clap::{Parser, ValueEnum};
+use hoverguard_runtime::clock::monotonic_ns;
+use hoverguard_runtime::hist::{HistSummary, LatencyHist};
+use hoverguard_runtime::periodic::{LoopReport, Periodic, Release};
+use hoverguard_runtime::rt::{self, RtReport, RtRequest};
+use hoverguard_runtime::transport::{LatePolicy, Publisher, Subscriber, Transport, TransportError};
+use hoverguard_runtime::{signals, Schedule};
+use hoverguard_schemas::{LoopStats, Sample, LIMITS, SCHEMA_VERSION};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::Mutex;
+
+/// Real-time settings: on where permitted, required, or off.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RtMode {
+    Auto,
+    Require,
+    Off,
+}
+
+#[derive(Parser, Debug)]
+#[command(about = "A hoverguard service; started by `runtime launch`")]
+pub struct ServiceArgs {
+    /// Resolved scenario TOML written by the launcher.
+    #[arg(long)]
+    pub scenario: PathBuf,
+    #[arg(long)]
+    pub controller: Law,
+    #[arg(long)]
+    pub seed: u64,
+    #[arg(long, value_enum)]
+    pub rng: RngArg,
+    /// Tick 0 wakes at this CLOCK_MONOTONIC time [ns].
+    #[arg(long)]
+    pub epoch_ns: u64,
+    /// Scopes every service name of the run.
+    #[arg(long)]
+    pub run: String,
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long, value_enum, default_value = "auto")]
+    pub rt: RtMode,
+    /// Schema version this process claims (for compatibility tests).
+    #[arg(long, hide = true, default_value_t = SCHEMA_VERSION)]
+    pub schema_version: u32,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum RngArg {
+    Simulink,
+    Pcg,
+}
+
+/// What every service knows of its run.
+pub struct Ctx {
+    pub service: &'static str,
+    pub scenario: Scenario,
+    pub law: Law,
+    pub seed: u64,
+    pub rng: RngKind,
+    pub epoch_ns: u64,
+    pub run: String,
+    pub out: PathBuf,
+    pub rt: RtMode,
+    pub schema_version: u32,
+    pub schedule: Schedule,
+    pub last_tick: u64,
+    timing: Mutex<ServiceTiming>,
+}
+
+/// Timing of one consumer of one stream.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct StreamReport {
+    pub stream: String,
+    pub consumer: String,
+    /// Publish → receive.
+    pub transport: HistSummary,
+    /// How long each wait for a tick lasted.
+    pub wait: HistSummary,
+    /// Publish → use.
+    pub age: HistSummary,
+    /// Samples that came after the consumer's deadline.
+    pub late: u64,
+    /// Ticks on which an older sample was used instead (policy `hold`).
+    pub held: u64,
+}
+
+/// What a service writes to `timing/<service>.json`.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct ServiceTiming {
+    pub service: String,
+    pub pid: u32,
+    pub mlockall: bool,
+    /// Per thread: the real-time settings in force.
+    pub threads: Vec<(String, RtReport)>,
+    pub loops: Vec<LoopReport>,
+    pub streams: Vec<StreamReport>,
+    /// Plant truth of tick k published → thrust of tick k received at the plant.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub end_to_end: Option<HistSummary>,
+    /// Last tick each loop completed.
+    pub last_ticks: Vec<(String, u64)>,
+}
+
+impl Ctx {
+    /// The late-sample policy for a release.
+    pub fn policy(&self, r: &Release) -> LatePolicy {
+        match self.scenario.timing.on_timeout {
+            OnTimeout::Hold => LatePolicy::Hold,
+            OnTimeout::Wait => LatePolicy::Wait { give_up_ns: r.deadline_ns + self.scenario.timing.give_up_ms * 1_000_000 },
+        }
+    }
+
+    pub fn transport(&self, thread: &str) -> Result<Transport, TransportError> {
+        Transport::new(&format!("hoverguard.{}.{thread}", self.service), &self.run, self.schema_version)
+    }
+
+    pub fn periodic(&self, loop_name: &str) -> Periodic {
+        let id = self.schedule.id(loop_name).expect("flight schedule loop");
+        Periodic::new(&self.schedule, id, self.epoch_ns, self.last_tick)
+    }
+
+    /// Applies the calling thread's real-time settings.
+    pub fn apply_rt(&self, thread: &str, fast: bool) -> Result<()> {
+        let t = &self.scenario.timing;
+        let cpu = if t.cpu < 0 { rt::cpu_count().saturating_sub(1) } else { t.cpu as usize };
+        let req = RtRequest {
+            enabled: self.rt != RtMode::Off,
+            fifo_priority: if fast { t.fifo_priority_fast } else { t.fifo_priority_slow },
+            cpu: Some(cpu),
+        };
+        let rep = rt::apply_thread(&req);
+        if self.rt == RtMode::Require && !rep.refused.is_empty() {
+            anyhow::bail!("--rt require: {}", rep.refused.join("; "));
+        }
+        self.timing.lock().expect("timing lock").threads.push((thread.to_string(), rep));
+        Ok(())
+    }
+
+    pub fn record_loop(&self, name: &str, p: &Periodic, last_tick: u64) -> Result<()> {
+        let rep = p.timing.report(name, p.period_ns());
+        let dir = self.timing_dir()?;
+        for (what, h) in [("lateness", &p.timing.lateness), ("period", &p.timing.period), ("exec", &p.timing.exec)] {
+            let f = dir.join(format!("{}.{name}.{what}.hgrm", self.service));
+            h.write_hgrm(&f).with_context(|| format!("cannot write {}", f.display()))?;
+        }
+        let mut t = self.timing.lock().expect("timing lock");
+        t.loops.push(rep);
+        t.last_ticks.push((name.to_string(), last_tick));
+        Ok(())
+    }
+
+    pub fn record_stream<T: Sample>(&self, consumer: &str, input: &Input<T>) -> Result<()> {
+        let stream = T::STREAM.name();
+        let dir = self.timing_dir()?;
+        for (what, h) in [("transport", &input.sub.transport), ("wait", &input.sub.wait), ("age", &input.age)] {
+            let f = dir.join(format!("{}.{consumer}.{stream}.{what}.hgrm", self.service));
+            h.write_hgrm(&f).with_context(|| format!("cannot write {}", f.display()))?;
+        }
+        self.timing.lock().expect("timing lock").streams.push(StreamReport {
+            stream: stream.to_string(),
+            consumer: format!("{}.{consumer}", self.service),
+            transport: input.sub.transport.summary(),
+            wait: input.sub.wait.summary(),
+            age: input.age.summary(),
+            late: input.late,
+            held: input.held,
+        });
+        Ok(())
+    }
+
+    pub fn record_end_to_end(&self, h: &LatencyHist) -> Result<()> {
+        let f = self.timing_dir()?.join(format!("{}.end_to_end.hgrm", self.service));
+        h.write_hgrm(&f).with_context(|| format!("cannot write {}", f.display()))?;
+        self.timing.lock().expect("timing lock").end_to_end = Some(h.summary());
+        Ok(())
+    }
+
+    fn timing_dir(&self) -> Result<PathBuf> {
+        let d = self.out.join("timing");
+        std::fs::create_dir_all(&d).with_context(|| format!("cannot create {}", d.display()))?;
+        Ok(d)
+    }
+}
+
+/// A subscribed stream as one loop consumes it: tick-addressed waits under
+/// the scenario's policy, with misses and data age recorded.
+pub struct Input<T: Sample> {
+    pub sub: Subscriber<T>,
+    pub age: LatencyHist,
+    pub late: u64,
+    pub held: u64,
+}
+
+impl<T: Sample> Input<T> {
+    pub fn new(t: &Transport) -> Result<Self, TransportError> {
+        Ok(Self { sub: t.subscriber::<T>(LIMITS.control_buffer)?, age: LatencyHist::new(), late: 0, held: 0 })
+    }
+
+    /// The sample of `tick`, waited for until the release's deadline.
+    pub fn get(&mut self, ctx: &Ctx, r: &Release, tick: u64) -> Result<T, TransportError> {
+        let got = self.sub.wait_tick(tick, r.deadline_ns, ctx.policy(r), &signals::stop_requested)?;
+        self.late += got.late as u64;
+        self.held += got.held as u64;
+        self.age.record(monotonic_ns().saturating_sub(got.value.header().publish_ns));
+        Ok(got.value)
+    }
+}
+
+/// Publishes a loop's progress to the launcher about once a second.
+pub struct Progress {
+    publisher: Publisher<LoopStats>,
+    name: String,
+    every: u64,
+}
+
+impl Progress {
+    pub fn new(t: &Transport, name: &str, ctx: &Ctx, loop_period_ns: u64) -> Result<Self, TransportError> {
+        let _ = ctx;
+        Ok(Self { publisher: t.publisher::<LoopStats>()?, name: name.to_string(), every: (1_000_000_000 / loop_period_ns).max(1) })
+    }
+
+    pub fn tick(&mut self, p: &Periodic, r: &Release, force: bool) -> Result<(), TransportError> {
+        if !force && p.timing.jobs % self.every != 0 {
+            return Ok(());
+        }
+        let mut s = LoopStats { jobs: p.timing.jobs, deadline_misses: p.timing.deadline_misses, ..Default::default() };
+        s.max_lateness_ns = p.timing.lateness.summary().max_ns;
+        s.set_name(&self.name);
+        self.publisher.publish(r.tick, s).map(|_| ())
+    }
+}
+
+fn load(service: &'static str, a: &ServiceArgs) -> Result<Ctx, ScenarioError> {
+    let scenario = Scenario::load(a.scenario.to_str().unwrap_or_default())?;
+    let schedule = flight_schedule(&scenario);
+    let last_tick = scenario.last_tick();
+    Ok(Ctx {
+        service,
+        law: a.controller,
+        seed: a.seed,
+        rng: match a.rng {
+            RngArg::Simulink => RngKind::Simulink,
+            RngArg::Pcg => RngKind::Pcg,
+        },
+        epoch_ns: a.epoch_ns,
+        run: a.run.clone(),
+        out: a.out.clone(),
+        rt: a.rt,
+        schema_version: a.schema_version,
+        schedule,
+        last_tick,
+        scenario,
+        timing: Mutex::new(ServiceTiming { service: service.to_string(), pid: std::process::id(), ..Default::default() }),
+    })
+}
+
+fn write_timing(ctx: &Ctx) -> Result<()> {
+    let t = ctx.timing.lock().expect("timing lock").clone();
+    let f = ctx.timing_dir()?.join(format!("{}.json", ctx.service));
+    std::fs::write(&f, serde_json::to_string_pretty(&t)? + "\n").with_context(|| format!("cannot write {}", f.display()))
+}
+
+/// Entry point of every service binary. Exit status: 0 when the run ended
+/// or was stopped, 2 for bad input (scenario, schema version, `--rt require`),
+/// 1 for any other failure.
+pub fn main(service: &'static str, body: fn(&Ctx) -> Result<()>) -> ExitCode {
+    signals::install();
+    signals::die_with_parent();
+    let args = ServiceArgs::parse();
+    let ctx = match load(service, &args) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("{service}: error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    if ctx.rt != RtMode::Off {
+        match rt::lock_memory() {
+            Ok(()) => ctx.timing.lock().expect("timing lock").mlockall = true,
+            Err(e) if ctx.rt == RtMode::Require => {
+                eprintln!("{service}: error: --rt require: {e}");
+                return ExitCode::from(2);
+            }
+            Err(_) => {}
+        }
+    }
+    eprintln!("{service}: pid {} run {} epoch {} ns, {:?} law, seed {}", std::process::id(), ctx.run, ctx.epoch_ns, ctx.law, ctx.seed);
+    let r = body(&ctx);
+    let w = write_timing(&ctx);
+    match r.and(w) {
+        Ok(()) => {
+            eprintln!("{service}: done{}", if signals::stop_requested() { " (stopped by request)" } else { "" });
+            ExitCode::SUCCESS
+        }
+        Err(e) if matches!(e.downcast_ref::<TransportError>(), Some(TransportError::Stopped { .. })) => {
+            eprintln!("{service}: stopped by request");
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("{service}: error: {e:#}");
+            let bad_input = matches!(
+                e.downcast_ref::<TransportError>(),
+                Some(TransportError::SchemaMismatch { .. } | TransportError::TypeMismatch { .. })
+            ) || e.to_string().starts_with("--rt require");
+            ExitCode::from(if bad_input { 2 } else { 1 })
+        }
+    }
+}
+
+/// Where the service binaries live: beside the running executable.
+pub fn binary_dir() -> PathBuf {
+    std::env::current_exe().ok().and_then(|p| p.parent().map(Path::to_path_buf)).unwrap_or_else(|| PathBuf::from("."))
+}
