@@ -33,6 +33,11 @@ pub struct LoopTiming {
     pub exec: LatencyHist,
     pub jobs: u64,
     pub deadline_misses: u64,
+    /// Ticks of the first misses (at most 32), to find them in the trace.
+    pub miss_ticks: Vec<u64>,
+    /// Tick of the largest wake-up lateness.
+    pub worst_lateness_tick: u64,
+    worst_lateness_ns: u64,
 }
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -41,6 +46,8 @@ pub struct LoopReport {
     pub period_ns: u64,
     pub jobs: u64,
     pub deadline_misses: u64,
+    pub miss_ticks: Vec<u64>,
+    pub worst_lateness_tick: u64,
     pub lateness: HistSummary,
     pub period: HistSummary,
     pub exec: HistSummary,
@@ -53,6 +60,8 @@ impl LoopTiming {
             period_ns,
             jobs: self.jobs,
             deadline_misses: self.deadline_misses,
+            miss_ticks: self.miss_ticks.clone(),
+            worst_lateness_tick: self.worst_lateness_tick,
             lateness: self.lateness.summary(),
             period: self.period.summary(),
             exec: self.exec.summary(),
@@ -110,7 +119,12 @@ impl Periodic {
             return None;
         }
         let woke_ns = monotonic_ns();
-        self.timing.lateness.record(woke_ns.saturating_sub(wake_ns));
+        let late = woke_ns.saturating_sub(wake_ns);
+        self.timing.lateness.record(late);
+        if late > self.timing.worst_lateness_ns {
+            self.timing.worst_lateness_ns = late;
+            self.timing.worst_lateness_tick = tick;
+        }
         if let Some(p) = self.prev_woke {
             self.timing.period.record(woke_ns - p);
         }
@@ -126,6 +140,9 @@ impl Periodic {
         self.timing.jobs += 1;
         let miss = now > r.deadline_ns;
         self.timing.deadline_misses += miss as u64;
+        if miss && self.timing.miss_ticks.len() < 32 {
+            self.timing.miss_ticks.push(r.tick);
+        }
         miss
     }
 }

@@ -54,6 +54,14 @@ pub fn set_fifo(priority: i32) -> Result<(), String> {
     }
 }
 
+/// Returns the calling thread to SCHED_OTHER, e.g. before it tears down, so
+/// that file writing and cleanup never delay the loops still running.
+pub fn set_other() {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: pthread_self is always valid; param is initialised.
+    unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_OTHER, &param) };
+}
+
 /// Pins the calling thread to `cpu`.
 pub fn pin(cpu: usize) -> Result<(), String> {
     let ids = core_affinity::get_core_ids().unwrap_or_default();

@@ -193,6 +193,7 @@ impl Transport {
             listener,
             last: None,
             version: self.schema_version,
+            waited: false,
             transport: LatencyHist::new(),
             wait: LatencyHist::new(),
         })
@@ -259,8 +260,10 @@ pub struct Subscriber<T: Sample> {
     listener: Listener<ipc::Service>,
     last: Option<T>,
     version: u32,
-    /// Publish → receive latency.
+    /// Publish → receive latency of samples that woke a waiting consumer
+    /// (a sample already waiting when the consumer looks has an age, not a transport time).
     pub transport: LatencyHist,
+    waited: bool,
     /// How long each wait for a tick lasted.
     pub wait: LatencyHist,
 }
@@ -275,7 +278,10 @@ impl<T: Sample> Subscriber<T> {
             let v = *s.payload();
             drop(s);
             let h = *v.header();
-            self.transport.record(monotonic_ns().saturating_sub(h.publish_ns));
+            if self.waited {
+                // it arrived while we slept on the listener: publish → receive
+                self.transport.record(monotonic_ns().saturating_sub(h.publish_ns));
+            }
             if h.schema_version != self.version {
                 return Err(TransportError::SampleVersion { stream, tick: h.tick, got: h.schema_version, want: self.version });
             }
@@ -305,6 +311,7 @@ impl<T: Sample> Subscriber<T> {
     ) -> Result<Received<T>, TransportError> {
         let stream = T::STREAM.name();
         let t0 = monotonic_ns();
+        self.waited = false;
         if let Some(l) = self.last {
             if l.header().tick == tick {
                 self.wait.record(1);
@@ -349,6 +356,7 @@ impl<T: Sample> Subscriber<T> {
             self.listener
                 .timed_wait(|_| {}, Duration::from_nanos(slice))
                 .map_err(|e| TransportError::Receive { stream, reason: format!("listener: {e:?}") })?;
+            self.waited = true;
         }
     }
 

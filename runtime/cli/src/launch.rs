@@ -495,6 +495,14 @@ fn us(ns: u64) -> String {
     }
 }
 
+fn dur(ns: u64) -> String {
+    if ns >= 1_000_000 {
+        format!("{:.2} ms", ns as f64 / 1e6)
+    } else {
+        format!("{:.1} µs", ns as f64 / 1e3)
+    }
+}
+
 fn row(o: &mut String, name: &str, what: &str, h: &HistSummary, extra: &str) {
     use std::fmt::Write;
     let _ = writeln!(
@@ -541,14 +549,14 @@ fn timing_table(timing: &[ServiceTiming], verdict: &[Verdict], rt: &RealtimeSumm
     for v in verdict {
         let _ = writeln!(
             o,
-            "{:>6} budget {:>6.2} ms: {} — {} jobs, {} deadline misses, worst wake-up lateness {} µs, worst lateness+exec {} µs ({})",
+            "{:>6} budget {:>6.2} ms: {} — {} jobs, {} deadline misses, worst wake-up lateness {}, worst lateness+exec {} ({})",
             v.budget,
             v.period_ns as f64 / 1e6,
             if v.pass { "PASS" } else { "FAIL" },
             v.jobs,
             v.deadline_misses,
-            us(v.worst_lateness_ns),
-            us(v.worst_lateness_plus_exec_ns),
+            dur(v.worst_lateness_ns),
+            dur(v.worst_lateness_plus_exec_ns),
             v.loops.join(", ")
         );
     }

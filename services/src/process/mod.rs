@@ -157,7 +157,10 @@ impl Ctx {
         Ok(())
     }
 
+    /// Records a finished loop (and leaves real-time scheduling first, so the
+    /// teardown never delays loops still running).
     pub fn record_loop(&self, name: &str, p: &Periodic, last_tick: u64) -> Result<()> {
+        rt::set_other();
         let rep = p.timing.report(name, p.period_ns());
         let dir = self.timing_dir()?;
         for (what, h) in [("lateness", &p.timing.lateness), ("period", &p.timing.period), ("exec", &p.timing.exec)] {
