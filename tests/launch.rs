@@ -253,3 +253,32 @@ fn a_schema_version_mismatch_is_refused_at_connection() {
     assert!(st.success(), "the plant stops cleanly on SIGTERM");
     assert_eq!(shm_files(), before);
 }
+
+#[test]
+fn hold_policy_flies_on_and_counts_held_samples() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let cwd = tmp("hold");
+    let out = finish(spawn_launch(
+        &["--scenario", "paper-sim", "--duration", "3", "--set", "timing.on_timeout=hold", "--no-rt", "--out", "run", "--json"],
+        &cwd,
+    ));
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let s: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(s["realtime"]["mode"], "off");
+    // every consumer reports how many samples came late and how many it held
+    let streams: Vec<&Value> = s["timing"].as_array().unwrap().iter().flat_map(|t| t["streams"].as_array().unwrap()).collect();
+    assert!(streams.len() >= 10, "{streams:?}");
+    assert!(streams.iter().all(|st| st["held"].is_u64() && st["late"].is_u64()));
+    assert_eq!(std::fs::read_to_string(cwd.join("run/trace.csv")).unwrap().lines().count(), 302);
+}
+
+#[test]
+fn bad_launch_input_exits_2() {
+    let cwd = tmp("badlaunch");
+    let out = finish(spawn_launch(&["--set", "timing.phase_inner_us=20000"], &cwd));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("timing.phase_inner_us") && err.contains("tick"), "{err}");
+    let out = finish(spawn_launch(&["--scenario", "nowhere.toml"], &cwd));
+    assert_eq!(out.status.code(), Some(2));
+}

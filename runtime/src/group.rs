@@ -226,3 +226,25 @@ pub fn live_nodes(prefix: &str) -> Vec<(String, u32)> {
     });
     out
 }
+
+/// Pids of the live and of the dead iceoryx2 nodes on this machine.
+pub fn node_pids() -> (Vec<u32>, Vec<u32>) {
+    let (mut live, mut dead) = (Vec::new(), Vec::new());
+    let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
+        match &state {
+            NodeState::Alive(v) => {
+                if let Some(d) = v.details() {
+                    live.push(d.process_id().value() as u32);
+                }
+            }
+            NodeState::Dead(v) => {
+                if let Some(d) = v.details() {
+                    dead.push(d.process_id().value() as u32);
+                }
+            }
+            _ => {}
+        }
+        CallbackProgression::Continue
+    });
+    (live, dead)
+}

@@ -317,8 +317,30 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
     let mut failure: Option<String> = None;
     let mut stopped_by: Option<i32> = None;
     let tick_s = s.tick_s();
+    let child_pids: Vec<(String, u32)> = pids.clone();
+    let mut next_node_check = epoch_ns;
+    let mut nodes_confirmed = false;
     loop {
         std::thread::sleep(Duration::from_millis(5));
+        // liveness through iceoryx2: every service must have a node by the
+        // epoch, and none of ours may be listed dead
+        if monotonic_ns() >= next_node_check {
+            next_node_check = monotonic_ns() + 200_000_000;
+            let (live, dead) = group::node_pids();
+            if let Some((n, p)) = child_pids.iter().find(|(_, p)| dead.contains(p)) {
+                if failure.is_none() {
+                    failure = Some(format!("service `{n}` (pid {p}): its iceoryx2 node is dead at CLOCK_MONOTONIC {} ns", monotonic_ns()));
+                }
+            }
+            if !nodes_confirmed {
+                let missing: Vec<&str> = child_pids.iter().filter(|(_, p)| !live.contains(p)).map(|(n, _)| n.as_str()).collect();
+                if missing.is_empty() {
+                    nodes_confirmed = true;
+                } else if !a.json {
+                    bar.println(format!("warning: no iceoryx2 node yet at the epoch for: {}", missing.join(", ")));
+                }
+            }
+        }
         for e in group.poll() {
             let ok = e.ok();
             if !ok && failure.is_none() {
@@ -534,12 +556,14 @@ fn timing_table(timing: &[ServiceTiming], verdict: &[Verdict], rt: &RealtimeSumm
     }
     for t in timing {
         for st in &t.streams {
-            if st.transport.count == 0 {
+            if st.age.count == 0 {
                 continue;
             }
             let name = format!("{} → {}", st.stream, st.consumer);
-            row(&mut o, &name, "transport", &st.transport, "");
-            row(&mut o, "", "age at use", &st.age, &format!("late {} held {}", st.late, st.held));
+            row(&mut o, &name, "age at use", &st.age, &format!("late {} held {}", st.late, st.held));
+            if st.transport.count > 0 {
+                row(&mut o, "", "transport", &st.transport, "(samples that woke a waiting consumer)");
+            }
         }
         if let Some(e) = &t.end_to_end {
             row(&mut o, "end to end: truth(k) → thrust(k)", "at plant", e, "");
