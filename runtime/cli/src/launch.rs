@@ -573,7 +573,7 @@ fn timing_table(timing: &[ServiceTiming], verdict: &[Verdict], rt: &RealtimeSumm
     for v in verdict {
         let _ = writeln!(
             o,
-            "{:>6} budget {:>6.2} ms: {} — {} jobs, {} deadline misses, worst wake-up lateness {}, worst lateness+exec {} ({})",
+            "{:>6} budget {:>6.2} ms: {} — {} jobs, {} deadline misses, worst wake-up lateness {}, worst lateness + worst exec {} ({})",
             v.budget,
             v.period_ns as f64 / 1e6,
             if v.pass { "PASS" } else { "FAIL" },
