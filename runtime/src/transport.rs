@@ -68,7 +68,11 @@ impl Transport {
             .name(&name)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
-            .map_err(|e| err(format!("{e:?}")))?;
+            .map_err(|e| {
+                err(format!(
+                    "{e:?} (iceoryx2 keeps its files in /tmp/iceoryx2 and /dev/shm: both must be writable by this user; files left by another user stop it)"
+                ))
+            })?;
         Ok(Self { node, run: run.to_string(), schema_version })
     }
 

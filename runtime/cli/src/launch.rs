@@ -320,6 +320,7 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
     let child_pids: Vec<(String, u32)> = pids.clone();
     let mut next_node_check = epoch_ns;
     let mut nodes_confirmed = false;
+    let mut next_line_tick = (5.0 / tick_s) as u64;
     loop {
         std::thread::sleep(Duration::from_millis(5));
         // liveness through iceoryx2: every service must have a node by the
@@ -357,15 +358,24 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
         }
         mon.poll()?;
         let modes = ["PD/nominal", "FTC1", "FTC2", "stopped"];
-        bar.set_position(mon.done_ticks);
-        bar.set_message(format!(
+        let line = format!(
             "t {:5.1}/{:.1} s · mode {} · alarms {} · deadline misses {}",
             mon.done_ticks as f64 * tick_s,
             s.duration_s,
             modes.get(mon.mode as usize).unwrap_or(&"?"),
             mon.episodes.episodes().len(),
             mon.misses()
-        ));
+        );
+        bar.set_position(mon.done_ticks);
+        if bar.is_hidden() {
+            // not a terminal: a plain line every 5 s of flight
+            if !a.json && mon.done_ticks >= next_line_tick {
+                eprintln!("launch: {line}");
+                next_line_tick += (5.0 / tick_s) as u64;
+            }
+        } else {
+            bar.set_message(line);
+        }
         if group.running() == 0 {
             break;
         }
@@ -419,7 +429,7 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
 
     // results
     let timing = read_timing(out)?;
-    let verdict = verdicts(s, &timing);
+    let verdict = verdicts(&timing);
     let rows = mon.trace(s, last_tick)?;
     let mut scorer = Scorer::new(s);
     for (k, r) in rows.iter().enumerate() {
@@ -458,8 +468,6 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
         print!("{}", report::single_seed_table(&summary));
         eprintln!("wrote {}", out.display());
     }
-    let all_ok = verdict.iter().all(|v| v.pass);
-    let _ = all_ok;
     Ok(0)
 }
 
@@ -479,7 +487,7 @@ fn read_timing(out: &Path) -> Result<Vec<ServiceTiming>> {
     Ok(v)
 }
 
-fn verdicts(s: &Scenario, timing: &[ServiceTiming]) -> Vec<Verdict> {
+fn verdicts(timing: &[ServiceTiming]) -> Vec<Verdict> {
     let mut by_period: BTreeMap<u64, Verdict> = BTreeMap::new();
     for t in timing {
         for l in &t.loops {
@@ -500,10 +508,9 @@ fn verdicts(s: &Scenario, timing: &[ServiceTiming]) -> Vec<Verdict> {
             v.worst_lateness_plus_exec_ns = v.worst_lateness_plus_exec_ns.max(l.lateness.max_ns + l.exec.max_ns);
         }
     }
-    let _ = s;
     let mut out: Vec<Verdict> = by_period.into_values().collect();
     for v in &mut out {
-        // each job must end within its base tick; no misses and worst case inside the tick
+        // every job of the rate ended within its tick
         v.pass = v.deadline_misses == 0;
     }
     out

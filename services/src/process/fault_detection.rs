@@ -15,7 +15,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     let mut status = t.publisher::<FaultStatusSample>()?;
     let mut det = FaultDetector::new(ctx.scenario.detector.clone())?;
     let mut p = ctx.periodic(LOOP_DETECTOR);
-    let mut progress = Progress::new(&t, LOOP_DETECTOR, ctx, p.period_ns())?;
+    let mut progress = Progress::new(&t, LOOP_DETECTOR, p.period_ns())?;
     let mut last = 0;
     let result = (|| -> Result<()> {
         while let Some(r) = p.next() {

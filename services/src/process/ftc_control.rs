@@ -59,7 +59,7 @@ fn outer_loop(ctx: &Ctx, tx: Sender<(u64, OuterOutput)>) -> Result<()> {
     let mut vref = t.publisher::<VelocityReference>()?;
     let mut law = OuterLaw::new(s.outer.clone(), ctx.law, s.tick_ns, s.outer_period_ns as f64 / 1e9);
     let mut p = ctx.periodic(LOOP_OUTER);
-    let mut progress = Progress::new(&t, LOOP_OUTER, ctx, p.period_ns())?;
+    let mut progress = Progress::new(&t, LOOP_OUTER, p.period_ns())?;
     let tick_s = s.tick_s();
     let mut last = 0;
     let result = (|| -> Result<()> {
@@ -159,7 +159,7 @@ fn inner_loop(ctx: &Ctx, rx: Receiver<(u64, OuterOutput)>) -> Result<()> {
     let outer_id = ctx.schedule.id(LOOP_OUTER).expect("outer loop");
     let mut outer = OuterOutput { mode: Mode::Nominal, ..Default::default() };
     let mut p = ctx.periodic(LOOP_INNER);
-    let mut progress = Progress::new(&t, LOOP_INNER, ctx, p.period_ns())?;
+    let mut progress = Progress::new(&t, LOOP_INNER, p.period_ns())?;
     let mut vref_late = 0u64;
     let mut last = 0;
     let result = (|| -> Result<()> {

@@ -238,8 +238,7 @@ pub struct Progress {
 }
 
 impl Progress {
-    pub fn new(t: &Transport, name: &str, ctx: &Ctx, loop_period_ns: u64) -> Result<Self, TransportError> {
-        let _ = ctx;
+    pub fn new(t: &Transport, name: &str, loop_period_ns: u64) -> Result<Self, TransportError> {
         Ok(Self { publisher: t.publisher::<LoopStats>()?, name: name.to_string(), every: (1_000_000_000 / loop_period_ns).max(1) })
     }
 

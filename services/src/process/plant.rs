@@ -17,7 +17,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     let mut thrust = Input::<ThrustCommand>::new(&t)?;
     let mut plant = Plant::new(ctx.scenario.plant.clone(), ctx.scenario.tick_s());
     let mut p = ctx.periodic(LOOP_PLANT);
-    let mut progress = Progress::new(&t, LOOP_PLANT, ctx, p.period_ns())?;
+    let mut progress = Progress::new(&t, LOOP_PLANT, p.period_ns())?;
     let mut e2e = LatencyHist::new();
     let mut last = 0;
     let result = (|| -> Result<()> {

@@ -20,7 +20,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     let shared_id = ctx.schedule.id(LOOP_ALTIMETER).expect("altimeter loop");
     let mut shared = SharedAltimeter::default();
     let mut p = ctx.periodic(LOOP_SENSORS);
-    let mut progress = Progress::new(&t, LOOP_SENSORS, ctx, p.period_ns())?;
+    let mut progress = Progress::new(&t, LOOP_SENSORS, p.period_ns())?;
     let mut last = 0;
     let result = (|| -> Result<()> {
         while let Some(r) = p.next() {

@@ -17,7 +17,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     let mut slam = Slam::new(s.slam.clone(), s.tick_ns, ctx.seed, s.plant.z0);
     let mut pose = crate::slam::Pose { y_v: s.plant.z0, tracking: true, capture_tick: 0, frame: 0 };
     let mut p = ctx.periodic(LOOP_SLAM);
-    let mut progress = Progress::new(&t, LOOP_SLAM, ctx, p.period_ns())?;
+    let mut progress = Progress::new(&t, LOOP_SLAM, p.period_ns())?;
     let mut last = 0;
     let result = (|| -> Result<()> {
         while let Some(r) = p.next() {
