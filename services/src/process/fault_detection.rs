@@ -1,7 +1,7 @@
 //! `fault_detection`: eqs. 14–16 at the outer-loop rate, on the shared
 //! altimeter sample and the vision pose of the tick.
 
-use super::{Ctx, Input, Progress};
+use super::{Ctx, Input};
 use crate::fault_detection::{DetectorInput, FaultDetector};
 use crate::sim::LOOP_DETECTOR;
 use anyhow::Result;
@@ -14,23 +14,14 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     let mut pose = Input::<VisionPose>::new(&t)?;
     let mut status = t.publisher::<FaultStatusSample>()?;
     let mut det = FaultDetector::new(ctx.scenario.detector.clone())?;
-    let mut p = ctx.periodic(LOOP_DETECTOR);
-    let mut progress = Progress::new(&t, LOOP_DETECTOR, p.period_ns())?;
-    let mut last = 0;
-    let result = (|| -> Result<()> {
-        while let Some(r) = p.next() {
-            let k = r.tick;
-            let a = alt.get(ctx, &r, k)?;
-            let v = pose.get(ctx, &r, k)?;
-            let st = det.step(DetectorInput { tick: k, y_r: a.shared[0], dy_r: a.shared[1], y_i: a.shared[2], y_v: v.y_v });
-            status.publish(k, FaultStatusSample { r1: st.r1, r2: st.r2, j_eval: st.j_eval, fault: st.fault as u8, ..Default::default() })?;
-            p.done(&r);
-            last = k;
-            progress.tick(&p, &r, k == ctx.last_tick)?;
-        }
+    let result = ctx.run_loop(&t, LOOP_DETECTOR, |r| {
+        let k = r.tick;
+        let a = alt.get(ctx, r, k)?;
+        let v = pose.get(ctx, r, k)?;
+        let st = det.step(DetectorInput { tick: k, y_r: a.shared[0], dy_r: a.shared[1], y_i: a.shared[2], y_v: v.y_v });
+        status.publish(k, FaultStatusSample { r1: st.r1, r2: st.r2, j_eval: st.j_eval, fault: st.fault as u8, ..Default::default() })?;
         Ok(())
-    })();
-    ctx.record_loop(LOOP_DETECTOR, &p, last)?;
+    });
     ctx.record_stream("main", &alt)?;
     ctx.record_stream("main", &pose)?;
     result

@@ -4,7 +4,7 @@
 //! a lock-free crossbeam channel, tagged with its tick: the inner loop of an
 //! outer tick k uses the v_ref of tick k, as in the lockstep order.
 
-use super::{Ctx, Input, Progress};
+use super::{Ctx, Input};
 use crate::fault_detection::FaultStatus;
 use crate::ftc_control::{InnerInput, InnerPi, Mode, OuterInput, OuterLaw, OuterOutput};
 use crate::sim::{LOOP_INNER, LOOP_OUTER};
@@ -58,42 +58,31 @@ fn outer_loop(ctx: &Ctx, tx: Sender<(u64, OuterOutput)>) -> Result<()> {
     let mut alt = Input::<AltimeterSample>::new(&t)?;
     let mut vref = t.publisher::<VelocityReference>()?;
     let mut law = OuterLaw::new(s.outer.clone(), ctx.law, s.tick_ns, s.outer_period_ns as f64 / 1e9);
-    let mut p = ctx.periodic(LOOP_OUTER);
-    let mut progress = Progress::new(&t, LOOP_OUTER, p.period_ns())?;
     let tick_s = s.tick_s();
-    let mut last = 0;
-    let result = (|| -> Result<()> {
-        while let Some(r) = p.next() {
-            let k = r.tick;
-            let v = pose.get(ctx, &r, k)?;
-            let st = status.get(ctx, &r, k)?;
-            let a = alt.get(ctx, &r, k)?;
-            let out = law.step(OuterInput {
-                tick: k,
-                y_v: v.y_v,
-                feedback_age_s: k.saturating_sub(v.capture_tick) as f64 * tick_s,
-                status: FaultStatus { r1: st.r1, r2: st.r2, j_eval: st.j_eval, fault: st.fault != 0 },
-                dy_r: a.shared[1],
-            });
-            tx.send((k, out)).map_err(|_| anyhow!("the inner thread has ended"))?;
-            vref.publish(
-                k,
-                VelocityReference {
-                    v_ref: out.v_ref,
-                    u_pd: out.u_pd,
-                    e: out.e,
-                    sliding_surface: out.sliding_surface,
-                    mode: out.mode as u8,
-                    ..Default::default()
-                },
-            )?;
-            p.done(&r);
-            last = k;
-            progress.tick(&p, &r, false)?;
-        }
+    let result = ctx.run_loop(&t, LOOP_OUTER, |r| {
+        let k = r.tick;
+        let v = pose.get(ctx, r, k)?;
+        let st = status.get(ctx, r, k)?;
+        let a = alt.get(ctx, r, k)?;
+        let out = law.step(OuterInput {
+            tick: k,
+            y_v: v.y_v,
+            feedback_age_s: k.saturating_sub(v.capture_tick) as f64 * tick_s,
+            status: FaultStatus { r1: st.r1, r2: st.r2, j_eval: st.j_eval, fault: st.fault != 0 },
+            dy_r: a.shared[1],
+        });
+        tx.send((k, out)).map_err(|_| anyhow!("the inner thread has ended"))?;
+        let sample = VelocityReference {
+            v_ref: out.v_ref,
+            u_pd: out.u_pd,
+            e: out.e,
+            sliding_surface: out.sliding_surface,
+            mode: out.mode as u8,
+            ..Default::default()
+        };
+        vref.publish(k, sample)?;
         Ok(())
-    })();
-    ctx.record_loop(LOOP_OUTER, &p, last)?;
+    });
     ctx.record_stream("outer", &pose)?;
     ctx.record_stream("outer", &status)?;
     ctx.record_stream("outer", &alt)?;
@@ -158,31 +147,22 @@ fn inner_loop(ctx: &Ctx, rx: Receiver<(u64, OuterOutput)>) -> Result<()> {
     let lowpass = s.plant.vref_filter_tau > 0.0;
     let outer_id = ctx.schedule.id(LOOP_OUTER).expect("outer loop");
     let mut outer = OuterOutput { mode: Mode::Nominal, ..Default::default() };
-    let mut p = ctx.periodic(LOOP_INNER);
-    let mut progress = Progress::new(&t, LOOP_INNER, p.period_ns())?;
     let mut vref_late = 0u64;
-    let mut last = 0;
-    let result = (|| -> Result<()> {
-        while let Some(r) = p.next() {
-            let k = r.tick;
-            if ctx.schedule.is_due(outer_id, k) {
-                vref_late += recv_vref(ctx, &rx, &r, k, &mut outer)? as u64;
-            }
-            let a = alt.get(ctx, &r, k)?;
-            // the plant owns the low-pass x_f; its value at t_k is in truth(k)
-            let v_cmd = if lowpass { truth.get(ctx, &r, k)?.x_f } else { outer.v_ref };
-            let o = pi.step(InnerInput { y_range: a.y_range, v_cmd });
-            thrust.publish(k, ThrustCommand { u_z: o.u_z, u_v: o.u_v, v_ref: outer.v_ref, ..Default::default() })?;
-            p.done(&r);
-            last = k;
-            progress.tick(&p, &r, k == ctx.last_tick)?;
+    let result = ctx.run_loop(&t, LOOP_INNER, |r| {
+        let k = r.tick;
+        if ctx.schedule.is_due(outer_id, k) {
+            vref_late += recv_vref(ctx, &rx, r, k, &mut outer)? as u64;
         }
+        let a = alt.get(ctx, r, k)?;
+        // the plant owns the low-pass x_f; its value at t_k is in truth(k)
+        let v_cmd = if lowpass { truth.get(ctx, r, k)?.x_f } else { outer.v_ref };
+        let o = pi.step(InnerInput { y_range: a.y_range, v_cmd });
+        thrust.publish(k, ThrustCommand { u_z: o.u_z, u_v: o.u_v, v_ref: outer.v_ref, ..Default::default() })?;
         Ok(())
-    })();
+    });
     if vref_late > 0 {
         eprintln!("ftc_control: v_ref came late on {vref_late} outer ticks");
     }
-    ctx.record_loop(LOOP_INNER, &p, last)?;
     ctx.record_stream("inner", &alt)?;
     ctx.record_stream("inner", &truth)?;
     result

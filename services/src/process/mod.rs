@@ -140,6 +140,25 @@ impl Ctx {
         Periodic::new(&self.schedule, id, self.epoch_ns, self.last_tick)
     }
 
+    /// Runs `job` on every release of `loop_name` until the last tick or a
+    /// stop request, publishes its progress, and records its timing.
+    pub fn run_loop(&self, t: &Transport, loop_name: &str, mut job: impl FnMut(&Release) -> Result<()>) -> Result<()> {
+        let mut p = self.periodic(loop_name);
+        let mut progress = Progress::new(t, loop_name, p.period_ns())?;
+        let mut last = 0;
+        let result = (|| -> Result<()> {
+            while let Some(r) = p.next() {
+                job(&r)?;
+                p.done(&r);
+                last = r.tick;
+                progress.tick(&p, &r, r.tick == self.last_tick)?;
+            }
+            Ok(())
+        })();
+        self.record_loop(loop_name, &p, last)?;
+        result
+    }
+
     /// Applies the calling thread's real-time settings.
     pub fn apply_rt(&self, thread: &str, fast: bool) -> Result<()> {
         let t = &self.scenario.timing;
@@ -159,7 +178,7 @@ impl Ctx {
 
     /// Records a finished loop (and leaves real-time scheduling first, so the
     /// teardown never delays loops still running).
-    pub fn record_loop(&self, name: &str, p: &Periodic, last_tick: u64) -> Result<()> {
+    fn record_loop(&self, name: &str, p: &Periodic, last_tick: u64) -> Result<()> {
         rt::set_other();
         let rep = p.timing.report(name, p.period_ns());
         let dir = self.timing_dir()?;

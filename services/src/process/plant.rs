@@ -2,7 +2,7 @@
 //! and the v_ref low-pass x_f, publishes them at each tick, and waits for the
 //! thrust command of that tick before integrating.
 
-use super::{Ctx, Input, Progress};
+use super::{Ctx, Input};
 use crate::plant::{Plant, PlantInput};
 use crate::sim::LOOP_PLANT;
 use anyhow::Result;
@@ -16,26 +16,17 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     let mut truth = t.publisher::<PlantTruth>()?;
     let mut thrust = Input::<ThrustCommand>::new(&t)?;
     let mut plant = Plant::new(ctx.scenario.plant.clone(), ctx.scenario.tick_s());
-    let mut p = ctx.periodic(LOOP_PLANT);
-    let mut progress = Progress::new(&t, LOOP_PLANT, p.period_ns())?;
     let mut e2e = LatencyHist::new();
-    let mut last = 0;
-    let result = (|| -> Result<()> {
-        while let Some(r) = p.next() {
-            let s = plant.state();
-            let published = truth.publish(r.tick, PlantTruth { z: s.z, v: s.v, thrust: s.thrust, x_f: s.x_f, ..Default::default() })?;
-            if r.tick < ctx.last_tick {
-                let cmd = thrust.get(ctx, &r, r.tick)?;
-                e2e.record(monotonic_ns().saturating_sub(published));
-                plant.step(PlantInput { u_z: cmd.u_z, v_ref: cmd.v_ref });
-            }
-            p.done(&r);
-            last = r.tick;
-            progress.tick(&p, &r, r.tick == ctx.last_tick)?;
+    let result = ctx.run_loop(&t, LOOP_PLANT, |r| {
+        let s = plant.state();
+        let published = truth.publish(r.tick, PlantTruth { z: s.z, v: s.v, thrust: s.thrust, x_f: s.x_f, ..Default::default() })?;
+        if r.tick < ctx.last_tick {
+            let cmd = thrust.get(ctx, r, r.tick)?;
+            e2e.record(monotonic_ns().saturating_sub(published));
+            plant.step(PlantInput { u_z: cmd.u_z, v_ref: cmd.v_ref });
         }
         Ok(())
-    })();
-    ctx.record_loop(LOOP_PLANT, &p, last)?;
+    });
     ctx.record_stream("main", &thrust)?;
     ctx.record_end_to_end(&e2e)?;
     result

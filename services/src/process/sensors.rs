@@ -1,7 +1,7 @@
 //! `sensors`: 100 Hz acquisition of the range reading and the IMU, with the
 //! shared altimeter sample every 0.2 s, from the plant's truth.
 
-use super::{Ctx, Input, Progress};
+use super::{Ctx, Input};
 use crate::faults::FaultModel;
 use crate::sensors::{SensorInput, SharedAltimeter, Sensors};
 use crate::sim::{LOOP_ALTIMETER, LOOP_SENSORS};
@@ -19,37 +19,28 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     let mut sensors = Sensors::new(s.sensors.clone(), faults, s.shared_period_ns as f64 / 1e9, ctx.seed, s.plant.z0);
     let shared_id = ctx.schedule.id(LOOP_ALTIMETER).expect("altimeter loop");
     let mut shared = SharedAltimeter::default();
-    let mut p = ctx.periodic(LOOP_SENSORS);
-    let mut progress = Progress::new(&t, LOOP_SENSORS, p.period_ns())?;
-    let mut last = 0;
-    let result = (|| -> Result<()> {
-        while let Some(r) = p.next() {
-            let k = r.tick;
-            let x = truth.get(ctx, &r, k)?;
-            let o = sensors.step(SensorInput { tick: k, z: x.z, v: x.v, shared_due: ctx.schedule.is_due(shared_id, k) });
-            if let Some(sh) = o.shared {
-                shared = sh;
-            }
-            alt.publish(
-                k,
-                AltimeterSample {
-                    y_range: o.y_range,
-                    shared: [shared.y_r, shared.dy_r, shared.y_i],
-                    shared_tick: shared.tick,
-                    delta: o.fault.delta,
-                    range_valid: o.range_valid as u8,
-                    fault_active: o.fault.active() as u8,
-                    ..Default::default()
-                },
-            )?;
-            imu.publish(k, ImuSample { y_i: o.y_i, ..Default::default() })?;
-            p.done(&r);
-            last = k;
-            progress.tick(&p, &r, k == ctx.last_tick)?;
+    let result = ctx.run_loop(&t, LOOP_SENSORS, |r| {
+        let k = r.tick;
+        let x = truth.get(ctx, r, k)?;
+        let o = sensors.step(SensorInput { tick: k, z: x.z, v: x.v, shared_due: ctx.schedule.is_due(shared_id, k) });
+        if let Some(sh) = o.shared {
+            shared = sh;
         }
+        alt.publish(
+            k,
+            AltimeterSample {
+                y_range: o.y_range,
+                shared: [shared.y_r, shared.dy_r, shared.y_i],
+                shared_tick: shared.tick,
+                delta: o.fault.delta,
+                range_valid: o.range_valid as u8,
+                fault_active: o.fault.active() as u8,
+                ..Default::default()
+            },
+        )?;
+        imu.publish(k, ImuSample { y_i: o.y_i, ..Default::default() })?;
         Ok(())
-    })();
-    ctx.record_loop(LOOP_SENSORS, &p, last)?;
+    });
     ctx.record_stream("main", &truth)?;
     result
 }
