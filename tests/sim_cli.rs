@@ -67,6 +67,12 @@ fn campaign_summary_shape() {
     let b = v["controllers"]["ftc1"]["beats_pd"].as_f64().unwrap();
     assert!((0.0..=1.0).contains(&b));
     assert!(v["controllers"]["pd"].get("beats_pd").is_none());
+    let d = tmp("campaign");
+    let out = runtime(&["sim", "--seeds", "0..4", "--rng", "pcg", "--out", d.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(&std::fs::read(d.join("campaign_rmse.png")).unwrap()[..4], b"\x89PNG");
+    let s: Value = serde_json::from_str(&std::fs::read_to_string(d.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(s["seeds"].as_array().unwrap().len(), 4);
     // a campaign is the same whatever the thread count: seed 5 alone matches
     let one = json(&["sim", "--scenario", "paper-sim", "--seed", "5", "--rng", "pcg"]);
     assert_eq!(one["controllers"]["ftc2"]["rmse"]["mean"], v["controllers"]["ftc2"]["rmse"]["per_seed"][2]);

@@ -9,7 +9,7 @@ use crate::fault_detection::FaultStatus;
 use crate::ftc_control::{InnerInput, InnerPi, Mode, OuterInput, OuterLaw, OuterOutput};
 use crate::sim::{LOOP_INNER, LOOP_OUTER};
 use anyhow::{anyhow, Result};
-use crossbeam::channel::{self, Receiver, RecvTimeoutError, Sender, TryRecvError};
+use crossbeam::channel::{self, Receiver, RecvTimeoutError, Sender};
 use hoverguard_runtime::clock::monotonic_ns;
 use hoverguard_runtime::periodic::Release;
 use hoverguard_runtime::signals;
@@ -90,28 +90,32 @@ fn outer_loop(ctx: &Ctx, tx: Sender<(u64, OuterOutput)>) -> Result<()> {
 }
 
 /// The v_ref of outer tick `k` from the outer thread, under the same late
-/// policy as the streams.
+/// policy as the streams. Returns whether it came after the deadline.
 fn recv_vref(ctx: &Ctx, rx: &Receiver<(u64, OuterOutput)>, r: &Release, k: u64, current: &mut OuterOutput) -> Result<bool> {
-    let limit = match ctx.policy(r) {
+    let policy = ctx.policy(r);
+    let limit = match policy {
         LatePolicy::Hold => r.deadline_ns,
         LatePolicy::Wait { give_up_ns } => give_up_ns,
     };
     loop {
-        match rx.try_recv() {
+        let now = monotonic_ns();
+        let slice = Duration::from_nanos(limit.saturating_sub(now).min(10_000_000));
+        match rx.recv_timeout(slice) {
             Ok((t, o)) if t == k => {
                 *current = o;
                 return Ok(monotonic_ns() > r.deadline_ns);
             }
             Ok((t, o)) if t < k => *current = o,
             Ok((t, _)) => return Err(anyhow!("v_ref of outer tick {k} was skipped (got tick {t})")),
-            Err(TryRecvError::Disconnected) => return Err(anyhow!("the outer thread has ended")),
-            Err(TryRecvError::Empty) => {
+            Err(RecvTimeoutError::Disconnected) => return Err(anyhow!("the outer thread has ended")),
+            Err(RecvTimeoutError::Timeout) => {
                 if signals::stop_requested() {
                     return Err(TransportError::Stopped { stream: "v_ref (in-process)" }.into());
                 }
                 let now = monotonic_ns();
                 if now >= limit {
-                    return match ctx.policy(r) {
+                    return match policy {
+                        // keep the v_ref in force and go on
                         LatePolicy::Hold => Ok(true),
                         LatePolicy::Wait { .. } => Err(TransportError::Silent {
                             stream: "v_ref (in-process)",
@@ -120,16 +124,6 @@ fn recv_vref(ctx: &Ctx, rx: &Receiver<(u64, OuterOutput)>, r: &Release, k: u64, 
                         }
                         .into()),
                     };
-                }
-                match rx.recv_timeout(Duration::from_nanos((limit - now).min(10_000_000))) {
-                    Ok((t, o)) if t == k => {
-                        *current = o;
-                        return Ok(monotonic_ns() > r.deadline_ns);
-                    }
-                    Ok((t, o)) if t < k => *current = o,
-                    Ok((t, _)) => return Err(anyhow!("v_ref of outer tick {k} was skipped (got tick {t})")),
-                    Err(RecvTimeoutError::Timeout) => {}
-                    Err(RecvTimeoutError::Disconnected) => return Err(anyhow!("the outer thread has ended")),
                 }
             }
         }
