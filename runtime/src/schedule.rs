@@ -158,8 +158,14 @@ impl Releases {
         // Schedule::new forbids) or passed over by a caller that jumped ahead.
         while self.next_tick <= tick {
             self.n += 1;
-            let p = self.period_ns as u128;
-            self.next_tick = ((self.n as u128 * p).div_ceil(self.base_ns as u128)) as u64;
+            self.next_tick = if self.period_ns == self.base_ns {
+                self.n
+            } else {
+                match self.n.checked_mul(self.period_ns) {
+                    Some(t) => t.div_ceil(self.base_ns),
+                    None => ((self.n as u128 * self.period_ns as u128).div_ceil(self.base_ns as u128)) as u64,
+                }
+            };
         }
         true
     }

@@ -257,7 +257,15 @@ impl Plant {
         while i < plants.len() {
             let c = plants[i].c;
             let same = |n: usize| i + n <= plants.len() && plants[i..i + n].iter().all(|p| p.c == c);
-            if same(3) {
+            if same(6) {
+                let mut s: [[f64; 4]; 6] = std::array::from_fn(|p| to_array(&plants[i + p].state));
+                let u: [PlantInput; 6] = std::array::from_fn(|p| inputs[i + p]);
+                c.step_n::<6>(&mut s, &u);
+                for p in 0..6 {
+                    plants[i + p].state = from_array(&s[p]);
+                }
+                i += 6;
+            } else if same(3) {
                 let mut s: [[f64; 4]; 3] = std::array::from_fn(|p| to_array(&plants[i + p].state));
                 let u: [PlantInput; 3] = std::array::from_fn(|p| inputs[i + p]);
                 c.step_n::<3>(&mut s, &u);

@@ -324,13 +324,19 @@ impl<T: Task<Bus>> Task<Vec<Bus>> for Each<T> {
 
 /// Flies one scenario with one law and seed.
 pub fn fly(s: &Scenario, law: Law, seed: u64, rng: RngKind, record: bool) -> FlightResult {
-    fly_laws(s, &[law], seed, rng, record).pop().expect("one flight")
+    fly_batch(s, &[(law, seed)], rng, record).pop().expect("one flight")
 }
 
-/// Flies several laws on the same seed side by side in one lockstep run. Each
-/// flight is independent and identical to flying it alone; batching only
-/// lets the plants' integrations overlap on the CPU.
+/// Flies several laws on the same seed side by side (see [`fly_batch`]).
 pub fn fly_laws(s: &Scenario, laws: &[Law], seed: u64, rng: RngKind, record: bool) -> Vec<FlightResult> {
+    let jobs: Vec<(Law, u64)> = laws.iter().map(|&l| (l, seed)).collect();
+    fly_batch(s, &jobs, rng, record)
+}
+
+/// Flies several (law, seed) flights of one scenario side by side in one
+/// lockstep run. Each flight is independent and identical to flying it alone;
+/// batching only lets the plants' integrations overlap on the CPU.
+pub fn fly_batch(s: &Scenario, jobs: &[(Law, u64)], rng: RngKind, record: bool) -> Vec<FlightResult> {
     let sched = flight_schedule(s);
     let tick_s = s.tick_s();
     let inner_id = sched.id(LOOP_INNER).expect("inner loop");
@@ -338,10 +344,10 @@ pub fn fly_laws(s: &Scenario, laws: &[Law], seed: u64, rng: RngKind, record: boo
     let alt_id = sched.id(LOOP_ALTIMETER).expect("altimeter loop");
     let last = s.last_tick();
     let z0 = s.plant.z0;
-    let n = laws.len();
+    let n = jobs.len();
     let mut sensors = Each(
-        (0..n)
-            .map(|_| SensorTask {
+        jobs.iter()
+            .map(|&(_, seed)| SensorTask {
                 s: Sensors::new(
                     s.sensors.clone(),
                     FaultModel::new(&s.faults, rng, seed, tick_s),
@@ -353,11 +359,11 @@ pub fn fly_laws(s: &Scenario, laws: &[Law], seed: u64, rng: RngKind, record: boo
             })
             .collect(),
     );
-    let mut slam = Each((0..n).map(|_| SlamTask(Slam::new(s.slam.clone(), s.tick_ns, seed, z0))).collect());
+    let mut slam = Each(jobs.iter().map(|&(_, seed)| SlamTask(Slam::new(s.slam.clone(), s.tick_ns, seed, z0))).collect());
     let mut detect = Each((0..n).map(|_| DetectTask(FaultDetector::new(s.detector.clone()).expect("validated W"))).collect());
     let mut outer = Each(
-        laws.iter()
-            .map(|&law| OuterTask { law: OuterLaw::new(s.outer.clone(), law, s.tick_ns, s.outer_period_ns as f64 / 1e9), tick_s })
+        jobs.iter()
+            .map(|&(law, _)| OuterTask { law: OuterLaw::new(s.outer.clone(), law, s.tick_ns, s.outer_period_ns as f64 / 1e9), tick_s })
             .collect(),
     );
     let plants: Vec<Plant> = (0..n).map(|_| Plant::new(s.plant.clone(), tick_s)).collect();
@@ -395,9 +401,9 @@ pub fn fly_laws(s: &Scenario, laws: &[Law], seed: u64, rng: RngKind, record: boo
             Slot { loop_id: inner_id, task: &mut plant },
         ],
     );
-    laws.iter()
+    jobs.iter()
         .zip(rec.0.iter_mut().zip(&detect.0))
-        .map(|(&law, (r, d))| {
+        .map(|(&(law, seed), (r, d))| {
             let (rmse, detection) = r.score.finish(&d.0.episodes());
             FlightResult { law, seed, rmse, detection, trace: r.trace.take() }
         })
@@ -417,6 +423,17 @@ mod tests {
         let c = fly(&s, Law::Ftc1, 4, RngKind::Pcg, true);
         assert_ne!(a.trace, c.trace);
         assert_eq!(a.trace.as_ref().unwrap().len() as u64, s.last_tick() + 1);
+    }
+
+    #[test]
+    fn a_batch_of_seeds_and_laws_equals_each_alone() {
+        let s = Scenario::load("bebop-hover").unwrap();
+        let jobs: Vec<(Law, u64)> = (0..7u64).map(|i| (Law::ALL[(i % 3) as usize], 10 + i / 2)).collect();
+        for (f, &(law, seed)) in fly_batch(&s, &jobs, RngKind::Pcg, true).iter().zip(&jobs) {
+            let alone = fly(&s, law, seed, RngKind::Pcg, true);
+            assert_eq!((f.law, f.seed), (law, seed));
+            assert_eq!(f.trace, alone.trace, "{law:?} seed {seed}");
+        }
     }
 
     #[test]

@@ -63,6 +63,7 @@ pub struct Slam {
     tick_ns: u64,
     period_ns: f64,
     next_frame_ns: u64,
+    /// (z, v) of the last latency_ticks + 1 ticks, oldest first.
     history: VecDeque<(f64, f64)>,
     latency_ticks: usize,
     rng: Pcg64,
@@ -98,8 +99,12 @@ impl Slam {
         if now_ns < self.next_frame_ns {
             return None;
         }
-        let u = (self.rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
-        let interval = self.period_ns * (1.0 + self.cfg.rate_jitter * (2.0 * u - 1.0));
+        let interval = if self.cfg.rate_jitter > 0.0 {
+            let u = (self.rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+            self.period_ns * (1.0 + self.cfg.rate_jitter * (2.0 * u - 1.0))
+        } else {
+            self.period_ns
+        };
         self.next_frame_ns += interval.round().max(1.0) as u64;
         let (z, v) = *self.history.front().expect("history is never empty");
         let capture = inp.tick.saturating_sub((self.history.len() - 1) as u64);

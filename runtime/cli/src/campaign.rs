@@ -5,7 +5,7 @@ use crossbeam::channel;
 use hoverguard_services::faults::RngKind;
 use hoverguard_services::ftc_control::Law;
 use hoverguard_services::scenario::{PaperRmse, Scenario};
-use hoverguard_services::sim::{fly_laws, FlightResult};
+use hoverguard_services::sim::{fly_batch, FlightResult};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -68,11 +68,14 @@ pub struct Outcome {
     pub first_seed: Vec<FlightResult>,
 }
 
+/// Seeds flown together in one lockstep run by a worker.
+const SEEDS_PER_JOB: usize = 2;
+
 /// Flies every (seed, law) pair, on all cores when there is more than one job.
 pub fn run(s: &Scenario, laws: &[Law], seeds: &[u64], rng: RngKind, record_first: bool, progress: bool) -> Outcome {
     let t0 = Instant::now();
     // one job per seed: its laws fly side by side (see sim::fly_laws)
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(seeds.len()).max(1);
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(seeds.len().div_ceil(SEEDS_PER_JOB)).max(1);
     let flights = seeds.len() * laws.len();
     let bar = if progress && seeds.len() > 1 {
         let b = ProgressBar::new(flights as u64);
@@ -94,11 +97,19 @@ pub fn run(s: &Scenario, laws: &[Law], seeds: &[u64], rng: RngKind, record_first
             let tx = tx.clone();
             let next = &next;
             scope.spawn(move || loop {
-                let i = next.fetch_add(1, Ordering::Relaxed);
-                let Some(&seed) = seeds.get(i) else { break };
-                let r = fly_laws(s, laws, seed, rng, record_first && i == 0);
-                if tx.send((i, r)).is_err() {
+                // SEEDS_PER_JOB seeds × all laws fly side by side in one job
+                let i = next.fetch_add(SEEDS_PER_JOB, Ordering::Relaxed);
+                if i >= seeds.len() {
                     break;
+                }
+                let chunk = &seeds[i..(i + SEEDS_PER_JOB).min(seeds.len())];
+                let batch: Vec<(Law, u64)> = chunk.iter().flat_map(|&seed| laws.iter().map(move |&l| (l, seed))).collect();
+                let mut r = fly_batch(s, &batch, rng, record_first && i == 0).into_iter();
+                for (j, _) in chunk.iter().enumerate() {
+                    let row: Vec<FlightResult> = r.by_ref().take(laws.len()).collect();
+                    if tx.send((i + j, row)).is_err() {
+                        return;
+                    }
                 }
             });
         }
