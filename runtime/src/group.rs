@@ -188,8 +188,13 @@ impl ProcessGroup {
 }
 
 impl Drop for ProcessGroup {
+    /// A group dropped on an error path is killed, and what its nodes left in
+    /// shared memory is removed, so an error never leaves processes or memory behind.
     fn drop(&mut self) {
-        self.kill_all();
+        if self.running() > 0 {
+            self.kill_all();
+            remove_dead_nodes();
+        }
     }
 }
 

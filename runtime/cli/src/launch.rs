@@ -356,7 +356,11 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
             stopped_by = signals::stop_signal();
             break;
         }
-        mon.poll()?;
+        if let Err(e) = mon.poll() {
+            // a sample the monitor cannot accept (NaN, another schema version) ends the run cleanly
+            failure = Some(format!("monitor: {e:#}"));
+            break;
+        }
         let modes = ["PD/nominal", "FTC1", "FTC2", "stopped"];
         let line = format!(
             "t {:5.1}/{:.1} s · mode {} · alarms {} · deadline misses {}",
