@@ -215,23 +215,6 @@ pub fn remove_dead_nodes() -> usize {
     n
 }
 
-/// Names and pids of the live iceoryx2 nodes whose name starts with `prefix`.
-pub fn live_nodes(prefix: &str) -> Vec<(String, u32)> {
-    let mut out = Vec::new();
-    let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
-        if let NodeState::Alive(view) = state {
-            if let Some(d) = view.details() {
-                let name = d.name().to_string();
-                if name.starts_with(prefix) {
-                    out.push((name, d.process_id().value() as u32));
-                }
-            }
-        }
-        CallbackProgression::Continue
-    });
-    out
-}
-
 /// Pids of the live and of the dead iceoryx2 nodes on this machine.
 pub fn node_pids() -> (Vec<u32>, Vec<u32>) {
     let (mut live, mut dead) = (Vec::new(), Vec::new());

@@ -93,14 +93,6 @@ impl Periodic {
         }
     }
 
-    /// Starts at `first_tick` instead of 0 (to resume a run).
-    pub fn skip_to(&mut self, first_tick: u64) {
-        while self.releases.next_tick() < first_tick {
-            let t = self.releases.next_tick();
-            self.releases.take(t);
-        }
-    }
-
     pub fn period_ns(&self) -> u64 {
         self.schedule.spec(self.id).period_ns
     }

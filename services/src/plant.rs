@@ -231,11 +231,6 @@ impl Plant {
         self.state
     }
 
-    /// Restores a published state (used to resume a restarted process).
-    pub fn set_state(&mut self, s: PlantState) {
-        self.state = s;
-    }
-
     /// Whether the v_ref low-pass is integrated (else the inner loop uses v_ref).
     pub fn has_vref_filter(&self) -> bool {
         self.c.inv_tau_f > 0.0
