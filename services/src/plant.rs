@@ -250,37 +250,30 @@ impl Plant {
         assert_eq!(plants.len(), inputs.len(), "one input per plant");
         let mut i = 0;
         while i < plants.len() {
-            let c = plants[i].c;
-            let same = |n: usize| i + n <= plants.len() && plants[i..i + n].iter().all(|p| p.c == c);
-            if same(6) {
-                let mut s: [[f64; 4]; 6] = std::array::from_fn(|p| to_array(&plants[i + p].state));
-                let u: [PlantInput; 6] = std::array::from_fn(|p| inputs[i + p]);
-                c.step_n::<6>(&mut s, &u);
-                for p in 0..6 {
-                    plants[i + p].state = from_array(&s[p]);
-                }
-                i += 6;
-            } else if same(3) {
-                let mut s: [[f64; 4]; 3] = std::array::from_fn(|p| to_array(&plants[i + p].state));
-                let u: [PlantInput; 3] = std::array::from_fn(|p| inputs[i + p]);
-                c.step_n::<3>(&mut s, &u);
-                for p in 0..3 {
-                    plants[i + p].state = from_array(&s[p]);
-                }
-                i += 3;
-            } else if same(2) {
-                let mut s: [[f64; 4]; 2] = std::array::from_fn(|p| to_array(&plants[i + p].state));
-                let u: [PlantInput; 2] = std::array::from_fn(|p| inputs[i + p]);
-                c.step_n::<2>(&mut s, &u);
-                for p in 0..2 {
-                    plants[i + p].state = from_array(&s[p]);
-                }
-                i += 2;
-            } else {
-                plants[i].step(inputs[i]);
-                i += 1;
-            }
+            let (p, u) = (&mut plants[i..], &inputs[i..]);
+            i += Self::step_chunk::<6>(p, u)
+                .or_else(|| Self::step_chunk::<3>(p, u))
+                .or_else(|| Self::step_chunk::<2>(p, u))
+                .unwrap_or_else(|| {
+                    p[0].step(u[0]);
+                    1
+                });
         }
+    }
+
+    /// Steps the first N plants together if there are N of one configuration.
+    fn step_chunk<const N: usize>(plants: &mut [Plant], inputs: &[PlantInput]) -> Option<usize> {
+        let c = plants.first()?.c;
+        if plants.len() < N || !plants[..N].iter().all(|p| p.c == c) {
+            return None;
+        }
+        let mut s: [[f64; 4]; N] = std::array::from_fn(|p| to_array(&plants[p].state));
+        let u: [PlantInput; N] = std::array::from_fn(|p| inputs[p]);
+        c.step_n::<N>(&mut s, &u);
+        for (plant, st) in plants.iter_mut().zip(&s) {
+            plant.state = from_array(st);
+        }
+        Some(N)
     }
 }
 
