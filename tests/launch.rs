@@ -118,6 +118,8 @@ fn default_launch_flies_five_processes() {
     let stdout = String::from_utf8_lossy(&out.stdout);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "stdout:\n{stdout}\nstderr:\n{stderr}");
+    // without a terminal, progress comes as plain lines: time flown, mode, alarms
+    assert!(stderr.lines().any(|l| l.starts_with("launch: t ") && l.contains("mode") && l.contains("alarms")), "{stderr}");
     // the timing table reports period and wake-up lateness of every loop
     for needle in ["ftc_control.inner (100 Hz)", "ftc_control.outer (15 Hz)", "period", "lateness", "end to end", "budget"] {
         assert!(stdout.contains(needle), "`{needle}` missing from:\n{stdout}");
