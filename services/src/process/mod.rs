@@ -172,6 +172,13 @@ impl Ctx {
         if self.rt == RtMode::Require && !rep.refused.is_empty() {
             anyhow::bail!("--rt require: {}", rep.refused.join("; "));
         }
+        eprintln!(
+            "{}.{thread}: {}, CPU {}{}",
+            self.service,
+            rep.sched_fifo.map_or("SCHED_OTHER".to_string(), |p| format!("SCHED_FIFO {p}")),
+            rep.cpu.map_or("any".to_string(), |c| c.to_string()),
+            if rep.refused.is_empty() { String::new() } else { format!(" (refused: {})", rep.refused.join("; ")) }
+        );
         self.timing.lock().expect("timing lock").threads.push((thread.to_string(), rep));
         Ok(())
     }
@@ -181,6 +188,15 @@ impl Ctx {
     fn record_loop(&self, name: &str, p: &Periodic, last_tick: u64) -> Result<()> {
         rt::set_other();
         let rep = p.timing.report(name, p.period_ns());
+        eprintln!(
+            "{}.{name}: {} jobs to tick {last_tick}, {} deadline misses, lateness p50 {:.1} µs p99 {:.1} µs max {:.1} µs",
+            self.service,
+            rep.jobs,
+            rep.deadline_misses,
+            rep.lateness.p50_ns as f64 / 1e3,
+            rep.lateness.p99_ns as f64 / 1e3,
+            rep.lateness.max_ns as f64 / 1e3
+        );
         let dir = self.timing_dir()?;
         for (what, h) in [("lateness", &p.timing.lateness), ("period", &p.timing.period), ("exec", &p.timing.exec)] {
             let f = dir.join(format!("{}.{name}.{what}.hgrm", self.service));
