@@ -7,11 +7,16 @@
 //! 2. deadline misses in a 60 s flight with `--rt`; goal: none;
 //! 3. end-to-end latency plant truth(k) → thrust(k) at the plant; goal: p99 < 1 ms.
 //!
+//! The ratio is taken round by round (cyclictest, then a flight, three times)
+//! so that both see the same minutes of host noise; the median is reported.
+//!
 //! `./scripts/setup.sh --bench && cargo bench --bench latency` (needs root for
-//! the real-time settings). HOVERGUARD_BENCH_S sets the flight length (60 s).
-//! It prints the figures and writes target/bench-latency.json; it asserts nothing.
+//! the real-time settings). HOVERGUARD_BENCH_S sets the long flight (60 s) and
+//! the total of the rounds; HOVERGUARD_BENCH_ROUNDS the rounds (3). It prints
+//! the figures and writes target/bench-latency.json; it asserts nothing.
 
 use serde_json::{json, Value};
+use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::Command;
 
@@ -62,31 +67,77 @@ fn cyclictest(cpu: usize, loops: u64) -> Option<(u64, u64, u64, u64, String)> {
     Some((quantile_from_hist(&h, 0.5), quantile_from_hist(&h, 0.99), quantile_from_hist(&h, 0.999), max, line))
 }
 
-fn main() {
-    let secs: f64 = std::env::var("HOVERGUARD_BENCH_S").ok().and_then(|v| v.parse().ok()).unwrap_or(60.0);
-    let cpu = std::thread::available_parallelism().map_or(1, |n| n.get()) - 1;
-    let loops = (secs * 100.0) as u64;
-    println!("latency benchmark: {secs} s at 100 Hz, pinned to CPU {cpu}");
-
-    let ct = cyclictest(cpu, loops);
-    match &ct {
-        Some((p50, p99, p999, max, raw)) => println!("cyclictest -m -p80 -i 10000 -a{cpu}: p50 {p50} µs, p99 {p99} µs, p99.9 {p999} µs, max {max} µs   [{raw}]"),
-        None => println!("cyclictest: not found or no histogram (run ./scripts/setup.sh --bench as root)"),
-    }
-
-    let out_dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../target/bench-launch");
+fn launch(secs: f64, out_dir: &Path) -> Option<Value> {
     let out = Command::new(env!("CARGO_BIN_EXE_runtime"))
         .args(["launch", "--rt", "--json", "--duration", &secs.to_string(), "--out", out_dir.to_str().unwrap()])
         .output()
         .expect("run runtime launch");
     if !out.status.success() {
         println!("runtime launch --rt failed:\n{}", String::from_utf8_lossy(&out.stderr));
-        return;
+        return None;
     }
-    let s: Value = serde_json::from_slice(&out.stdout).expect("summary JSON");
-    let mut report = json!({ "seconds": secs, "cpu": cpu });
+    Some(serde_json::from_slice(&out.stdout).expect("summary JSON"))
+}
+
+/// Lateness p99 [µs] of every 100 Hz loop of a launch summary.
+fn p99s(s: &Value) -> Vec<(String, f64)> {
+    let mut v = Vec::new();
+    for t in s["timing"].as_array().unwrap() {
+        for l in t["loops"].as_array().unwrap() {
+            if l["period_ns"].as_u64() == Some(10_000_000) {
+                let name = format!("{}.{}", t["service"].as_str().unwrap(), l["name"].as_str().unwrap());
+                v.push((name, l["lateness"]["p99_ns"].as_u64().unwrap_or(0) as f64 / 1000.0));
+            }
+        }
+    }
+    v
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    if v.is_empty() {
+        f64::NAN
+    } else {
+        v[v.len() / 2]
+    }
+}
+
+fn main() {
+    let secs: f64 = std::env::var("HOVERGUARD_BENCH_S").ok().and_then(|v| v.parse().ok()).unwrap_or(60.0);
+    let rounds: usize = std::env::var("HOVERGUARD_BENCH_ROUNDS").ok().and_then(|v| v.parse().ok()).unwrap_or(3);
+    let cpu = std::thread::available_parallelism().map_or(1, |n| n.get()) - 1;
+    let out_dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../target/bench-launch");
+    let round_s = (secs / rounds as f64).max(5.0);
+    println!("latency benchmark on CPU {cpu}: {rounds} rounds of cyclictest {round_s} s then runtime launch --rt {round_s} s, then one {secs} s flight");
+    // 1. the p99 ratio, round by round, so that both see the same minutes of host noise
+    let mut report = json!({ "seconds": secs, "rounds": rounds, "cpu": cpu });
+    let mut ratios: BTreeMap<String, Vec<f64>> = BTreeMap::new();
+    let mut rows = Vec::new();
+    for round in 0..rounds {
+        let Some((c50, c99, c999, cmax, _)) = cyclictest(cpu, (round_s * 100.0) as u64) else {
+            println!("cyclictest: not found or no histogram (run ./scripts/setup.sh --bench as root)");
+            break;
+        };
+        let Some(s) = launch(round_s, &out_dir) else { return };
+        let mut line = format!("round {round}: cyclictest p50/p99/p99.9/max {c50}/{c99}/{c999}/{cmax} µs;");
+        for (name, p99) in p99s(&s) {
+            let r = p99 / c99.max(1) as f64;
+            line += &format!(" {name} p99 {p99:.0} µs ({r:.2}×)");
+            ratios.entry(name).or_default().push(r);
+        }
+        println!("{line}");
+        rows.push(line);
+    }
+    for (name, r) in &ratios {
+        let m = median(r.clone());
+        println!("{name:<24} p99 ratio to cyclictest: median {m:.2}, rounds {:?} (goal ≤ 1.2)", r.iter().map(|x| (x * 100.0).round() / 100.0).collect::<Vec<_>>());
+        report[format!("{name}.p99_ratio_median")] = json!(m);
+    }
+    report["rounds_detail"] = json!(rows);
+    // 2. and 3. one long flight: deadline misses and end-to-end latency
+    let Some(s) = launch(secs, &out_dir) else { return };
     let mut misses = 0;
-    println!("{:<28}{:>9}{:>9}{:>9}{:>10}{:>8}", "runtime launch --rt", "p50 µs", "p99 µs", "p99.9 µs", "max µs", "misses");
+    println!("{:<28}{:>9}{:>9}{:>9}{:>10}{:>8}", format!("runtime launch --rt, {secs} s"), "p50 µs", "p99 µs", "p99.9 µs", "max µs", "misses");
     for t in s["timing"].as_array().unwrap() {
         for l in t["loops"].as_array().unwrap() {
             let lat = &l["lateness"];
@@ -95,12 +146,6 @@ fn main() {
             misses += m;
             let f = |k: &str| lat[k].as_u64().unwrap_or(0) as f64 / 1000.0;
             println!("{:<28}{:>9.1}{:>9.1}{:>9.1}{:>10.1}{:>8}", format!("{name} lateness"), f("p50_ns"), f("p99_ns"), f("p999_ns"), f("max_ns"), m);
-            report[format!("{name}.lateness_p99_us")] = json!(f("p99_ns"));
-            if let (Some((_, ct99, ..)), 10_000_000) = (&ct, l["period_ns"].as_u64().unwrap()) {
-                let ratio = f("p99_ns") / (*ct99).max(1) as f64;
-                println!("{:<28}  p99 ratio to cyclictest: {ratio:.2} (goal ≤ 1.2)", "");
-                report[format!("{name}.p99_ratio_to_cyclictest")] = json!(ratio);
-            }
         }
     }
     let e2e = s["timing"].as_array().unwrap().iter().find_map(|t| t.get("end_to_end").cloned()).unwrap_or(Value::Null);
@@ -114,9 +159,6 @@ fn main() {
     println!("real-time settings: {}", s["realtime"]);
     report["deadline_misses"] = json!(misses);
     report["end_to_end_p99_us"] = json!(e99);
-    if let Some((p50, p99, p999, max, _)) = ct {
-        report["cyclictest"] = json!({"p50_us": p50, "p99_us": p99, "p999_us": p999, "max_us": max});
-    }
     let f = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../target/bench-latency.json");
     std::fs::write(&f, serde_json::to_string_pretty(&report).unwrap()).ok();
     println!("wrote {}", f.display());

@@ -47,7 +47,8 @@ pub struct TimingConfig {
     pub phase_detector_us: u64,
     pub phase_outer_us: u64,
     pub phase_inner_us: u64,
-    /// SCHED_FIFO priority of the 100 Hz loops (plant, inner), and of the others.
+    /// SCHED_FIFO priority of the 100 Hz chain (plant, sensors, inner), and of
+    /// the others (vision, detector, outer).
     pub fifo_priority_fast: i32,
     pub fifo_priority_slow: i32,
     /// CPU that every control thread is pinned to; −1 = the last CPU.

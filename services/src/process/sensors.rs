@@ -9,7 +9,7 @@ use anyhow::Result;
 use hoverguard_schemas::{AltimeterSample, ImuSample, PlantTruth};
 
 pub fn run(ctx: &Ctx) -> Result<()> {
-    ctx.apply_rt("acquisition", false)?;
+    ctx.apply_rt("acquisition", true)?;
     let s = &ctx.scenario;
     let t = ctx.transport("main")?;
     let mut truth = Input::<PlantTruth>::new(&t)?;
