@@ -6,6 +6,7 @@
 
 pub mod clock;
 pub mod group;
+pub mod handoff;
 pub mod hist;
 pub mod lockstep;
 pub mod periodic;

@@ -1,24 +1,47 @@
 //! `ftc_control`: two periodic threads in one process. The outer thread runs
 //! the law of eq. 17 (PD, FTC1 or FTC2) at the outer rate; the inner thread
 //! runs the PI of eq. 19 every tick. v_ref passes from outer to inner through
-//! a lock-free crossbeam channel, tagged with its tick: the inner loop of an
-//! outer tick k uses the v_ref of tick k, as in the lockstep order.
+//! a tick-tagged `TickCell` (atomics; the writer never blocks, the reader
+//! parks rather than spins): the inner loop of an outer tick k uses the v_ref
+//! of tick k, as in the lockstep order.
 
 use super::{Ctx, Input};
 use crate::fault_detection::FaultStatus;
 use crate::ftc_control::{InnerInput, InnerPi, Mode, OuterInput, OuterLaw, OuterOutput};
 use crate::sim::{LOOP_INNER, LOOP_OUTER};
 use anyhow::{anyhow, Result};
-use crossbeam::channel::{self, Receiver, RecvTimeoutError, Sender};
 use hoverguard_runtime::clock::monotonic_ns;
+use hoverguard_runtime::handoff::{Handoff, TickCell};
 use hoverguard_runtime::periodic::Release;
 use hoverguard_runtime::signals;
 use hoverguard_runtime::transport::{LatePolicy, TransportError};
 use hoverguard_schemas::{AltimeterSample, FaultStatusSample, PlantTruth, ThrustCommand, VelocityReference, VisionPose};
-use std::time::Duration;
+
+/// OuterOutput as the words of a `TickCell`.
+fn to_words(o: &OuterOutput) -> [u64; 5] {
+    [o.v_ref.to_bits(), o.u_pd.to_bits(), o.e.to_bits(), o.sliding_surface.to_bits(), o.mode as u64]
+}
+
+fn from_words(w: [u64; 5]) -> OuterOutput {
+    let mode = match w[4] {
+        1 => Mode::Ftc1,
+        2 => Mode::Ftc2,
+        3 => Mode::Stopped,
+        _ => Mode::Nominal,
+    };
+    OuterOutput {
+        v_ref: f64::from_bits(w[0]),
+        u_pd: f64::from_bits(w[1]),
+        e: f64::from_bits(w[2]),
+        sliding_surface: f64::from_bits(w[3]),
+        mode,
+    }
+}
 
 pub fn run(ctx: &Ctx) -> Result<()> {
-    let (tx, rx) = channel::bounded::<(u64, OuterOutput)>(64);
+    // the inner loop runs on this thread; the outer thread wakes it
+    let cell = TickCell::<5>::new(std::thread::current());
+    let (tx, rx) = (&cell, &cell);
     std::thread::scope(|scope| {
         let outer = std::thread::Builder::new()
             .name("outer".into())
@@ -49,7 +72,7 @@ fn is_stop(e: &anyhow::Error) -> bool {
     matches!(e.downcast_ref::<TransportError>(), Some(TransportError::Stopped { .. }))
 }
 
-fn outer_loop(ctx: &Ctx, tx: Sender<(u64, OuterOutput)>) -> Result<()> {
+fn outer_loop(ctx: &Ctx, tx: &TickCell<5>) -> Result<()> {
     ctx.apply_rt("outer", false)?;
     let s = &ctx.scenario;
     let t = ctx.transport("outer")?;
@@ -71,7 +94,7 @@ fn outer_loop(ctx: &Ctx, tx: Sender<(u64, OuterOutput)>) -> Result<()> {
             status: FaultStatus { r1: st.r1, r2: st.r2, j_eval: st.j_eval, fault: st.fault != 0 },
             dy_r: a.shared[1],
         });
-        tx.send((k, out)).map_err(|_| anyhow!("the inner thread has ended"))?;
+        tx.publish(k, to_words(&out));
         let sample = VelocityReference {
             v_ref: out.v_ref,
             u_pd: out.u_pd,
@@ -91,46 +114,36 @@ fn outer_loop(ctx: &Ctx, tx: Sender<(u64, OuterOutput)>) -> Result<()> {
 
 /// The v_ref of outer tick `k` from the outer thread, under the same late
 /// policy as the streams. Returns whether it came after the deadline.
-fn recv_vref(ctx: &Ctx, rx: &Receiver<(u64, OuterOutput)>, r: &Release, k: u64, current: &mut OuterOutput) -> Result<bool> {
+fn recv_vref(ctx: &Ctx, rx: &TickCell<5>, r: &Release, k: u64, current: &mut OuterOutput) -> Result<bool> {
     let policy = ctx.policy(r);
     let limit = match policy {
         LatePolicy::Hold => r.deadline_ns,
         LatePolicy::Wait { give_up_ns } => give_up_ns,
     };
-    loop {
-        let now = monotonic_ns();
-        let slice = Duration::from_nanos(limit.saturating_sub(now).min(10_000_000));
-        match rx.recv_timeout(slice) {
-            Ok((t, o)) if t == k => {
-                *current = o;
-                return Ok(monotonic_ns() > r.deadline_ns);
-            }
-            Ok((t, o)) if t < k => *current = o,
-            Ok((t, _)) => return Err(anyhow!("v_ref of outer tick {k} was skipped (got tick {t})")),
-            Err(RecvTimeoutError::Disconnected) => return Err(anyhow!("the outer thread has ended")),
-            Err(RecvTimeoutError::Timeout) => {
-                if signals::stop_requested() {
-                    return Err(TransportError::Stopped { stream: "v_ref (in-process)" }.into());
-                }
-                let now = monotonic_ns();
-                if now >= limit {
-                    return match policy {
-                        // keep the v_ref in force and go on
-                        LatePolicy::Hold => Ok(true),
-                        LatePolicy::Wait { .. } => Err(TransportError::Silent {
-                            stream: "v_ref (in-process)",
-                            tick: k,
-                            waited_ms: (now - r.woke_ns) / 1_000_000,
-                        }
-                        .into()),
-                    };
-                }
-            }
+    match rx.wait_for(k, limit, &signals::stop_requested) {
+        Handoff::Ready(w) => {
+            *current = from_words(w);
+            Ok(monotonic_ns() > r.deadline_ns)
         }
+        Handoff::Lost { oldest } => match policy {
+            LatePolicy::Hold => Ok(true),
+            LatePolicy::Wait { .. } => Err(anyhow!("v_ref of outer tick {k} was overwritten (oldest held: tick {oldest})")),
+        },
+        Handoff::Stopped => Err(TransportError::Stopped { stream: "v_ref (in-process)" }.into()),
+        Handoff::TimedOut => match policy {
+            // keep the v_ref in force and go on
+            LatePolicy::Hold => Ok(true),
+            LatePolicy::Wait { .. } => Err(TransportError::Silent {
+                stream: "v_ref (in-process)",
+                tick: k,
+                waited_ms: (monotonic_ns() - r.woke_ns) / 1_000_000,
+            }
+            .into()),
+        },
     }
 }
 
-fn inner_loop(ctx: &Ctx, rx: Receiver<(u64, OuterOutput)>) -> Result<()> {
+fn inner_loop(ctx: &Ctx, rx: &TickCell<5>) -> Result<()> {
     ctx.apply_rt("inner", true)?;
     let s = &ctx.scenario;
     let t = ctx.transport("inner")?;
@@ -145,7 +158,7 @@ fn inner_loop(ctx: &Ctx, rx: Receiver<(u64, OuterOutput)>) -> Result<()> {
     let result = ctx.run_loop(&t, LOOP_INNER, |r| {
         let k = r.tick;
         if ctx.schedule.is_due(outer_id, k) {
-            vref_late += recv_vref(ctx, &rx, r, k, &mut outer)? as u64;
+            vref_late += recv_vref(ctx, rx, r, k, &mut outer)? as u64;
         }
         let a = alt.get(ctx, r, k)?;
         // the plant owns the low-pass x_f; its value at t_k is in truth(k)
