@@ -29,6 +29,11 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::Mutex;
 
+/// `--rt require` and the system refused a setting (bad input: exit 2).
+#[derive(Debug, thiserror::Error)]
+#[error("--rt require: {0}")]
+pub struct RtRefused(pub String);
+
 /// Real-time settings: on where permitted, required, or off.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -170,7 +175,7 @@ impl Ctx {
         };
         let rep = rt::apply_thread(&req);
         if self.rt == RtMode::Require && !rep.refused.is_empty() {
-            anyhow::bail!("--rt require: {}", rep.refused.join("; "));
+            return Err(RtRefused(rep.refused.join("; ")).into());
         }
         eprintln!(
             "{}.{thread}: {}, CPU {}{}",
@@ -359,7 +364,7 @@ pub fn main(service: &'static str, body: fn(&Ctx) -> Result<()>) -> ExitCode {
             let bad_input = matches!(
                 e.downcast_ref::<TransportError>(),
                 Some(TransportError::SchemaMismatch { .. } | TransportError::TypeMismatch { .. })
-            ) || e.to_string().starts_with("--rt require");
+            ) || e.downcast_ref::<RtRefused>().is_some();
             ExitCode::from(if bad_input { 2 } else { 1 })
         }
     }
