@@ -30,6 +30,8 @@ struct Member {
     name: String,
     child: Child,
     status: Option<ExitStatus>,
+    /// The last signal the group itself sent (SIGTERM to stop, SIGKILL after the grace).
+    sent: Option<i32>,
 }
 
 /// How a member ended.
@@ -38,18 +40,31 @@ pub struct Exit {
     pub name: String,
     pub pid: u32,
     pub status: ExitStatus,
+    /// The signal the group sent this member before it ended, if any: a death
+    /// by that signal is the group's own shutdown, not a failure of the member.
+    pub sent: Option<i32>,
 }
 
 impl Exit {
     pub fn describe(&self) -> String {
         match (self.status.code(), self.status.signal()) {
             (Some(c), _) => format!("`{}` (pid {}) exited with status {c}", self.name, self.pid),
+            (None, Some(s)) if self.sent == Some(s) => {
+                format!("`{}` (pid {}) was stopped by the launcher's {}", self.name, self.pid, signal_name(s))
+            }
             (None, Some(s)) => format!("`{}` (pid {}) was killed by signal {s} ({})", self.name, self.pid, signal_name(s)),
             _ => format!("`{}` (pid {}) ended: {}", self.name, self.pid, self.status),
         }
     }
     pub fn ok(&self) -> bool {
         self.status.success()
+    }
+    /// The signal that ended the member, if one did.
+    pub fn signal(&self) -> Option<i32> {
+        self.status.signal()
+    }
+    pub fn code(&self) -> Option<i32> {
+        self.status.code()
     }
 }
 
@@ -68,14 +83,16 @@ pub fn signal_name(s: i32) -> &'static str {
 
 pub struct ProcessGroup {
     members: Vec<Member>,
+    /// The iceoryx2 config of the group's run, to clean what its dead nodes left.
+    config: Config,
 }
 
 impl ProcessGroup {
     /// Starts every child in its own process group (so that a terminal's
     /// Ctrl-C reaches only the launcher, which stops them in order), with
     /// SIGTERM as its parent-death signal (so that none outlives a killed launcher).
-    pub fn spawn(specs: Vec<ChildSpec>) -> Result<Self, GroupError> {
-        let mut g = ProcessGroup { members: Vec::new() };
+    pub fn spawn(specs: Vec<ChildSpec>, config: &Config) -> Result<Self, GroupError> {
+        let mut g = ProcessGroup { members: Vec::new(), config: config.clone() };
         for s in specs {
             if !s.program.is_file() {
                 g.kill_all();
@@ -94,7 +111,7 @@ impl ProcessGroup {
                 });
             }
             match cmd.spawn() {
-                Ok(child) => g.members.push(Member { name: s.name, child, status: None }),
+                Ok(child) => g.members.push(Member { name: s.name, child, status: None, sent: None }),
                 Err(source) => {
                     g.kill_all();
                     return Err(GroupError::Spawn { name: s.name, path: s.program.display().to_string(), source });
@@ -115,7 +132,7 @@ impl ProcessGroup {
             if m.status.is_none() {
                 if let Ok(Some(st)) = m.child.try_wait() {
                     m.status = Some(st);
-                    out.push(Exit { name: m.name.clone(), pid: m.child.id(), status: st });
+                    out.push(Exit { name: m.name.clone(), pid: m.child.id(), status: st, sent: m.sent });
                 }
             }
         }
@@ -155,11 +172,12 @@ impl ProcessGroup {
             let pid = self.members[i].child.id() as i32;
             // SAFETY: kill on a pid we spawned and have not reaped.
             unsafe { libc::kill(pid, libc::SIGTERM) };
+            self.members[i].sent = Some(libc::SIGTERM);
             let t0 = Instant::now();
             while t0.elapsed() < grace {
                 if let Ok(Some(st)) = self.members[i].child.try_wait() {
                     self.members[i].status = Some(st);
-                    out.push(Exit { name: self.members[i].name.clone(), pid: pid as u32, status: st });
+                    out.push(Exit { name: self.members[i].name.clone(), pid: pid as u32, status: st, sent: Some(libc::SIGTERM) });
                     break;
                 }
                 std::thread::sleep(Duration::from_millis(1));
@@ -173,9 +191,10 @@ impl ProcessGroup {
         for m in &mut self.members {
             if m.status.is_none() {
                 let _ = m.child.kill();
+                m.sent = Some(libc::SIGKILL);
                 if let Ok(st) = m.child.wait() {
                     m.status = Some(st);
-                    out.push(Exit { name: m.name.clone(), pid: m.child.id(), status: st });
+                    out.push(Exit { name: m.name.clone(), pid: m.child.id(), status: st, sent: m.sent });
                 }
             }
         }
@@ -193,16 +212,16 @@ impl Drop for ProcessGroup {
     fn drop(&mut self) {
         if self.running() > 0 {
             self.kill_all();
-            remove_dead_nodes();
+            remove_dead_nodes(&self.config);
         }
     }
 }
 
-/// Removes what dead iceoryx2 nodes left in shared memory; returns how many
-/// dead nodes were cleaned.
-pub fn remove_dead_nodes() -> usize {
+/// Removes what dead iceoryx2 nodes under `config`'s root left in shared
+/// memory; returns how many dead nodes were cleaned.
+pub fn remove_dead_nodes(config: &Config) -> usize {
     let mut dead = Vec::new();
-    let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
+    let _ = Node::<ipc::Service>::list(config, |state| {
         if let NodeState::Dead(view) = state {
             dead.push(view);
         }
@@ -215,10 +234,10 @@ pub fn remove_dead_nodes() -> usize {
     n
 }
 
-/// Pids of the live and of the dead iceoryx2 nodes on this machine.
-pub fn node_pids() -> (Vec<u32>, Vec<u32>) {
+/// Pids of the live and of the dead iceoryx2 nodes under `config`'s root.
+pub fn node_pids(config: &Config) -> (Vec<u32>, Vec<u32>) {
     let (mut live, mut dead) = (Vec::new(), Vec::new());
-    let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
+    let _ = Node::<ipc::Service>::list(config, |state| {
         match &state {
             NodeState::Alive(v) => {
                 if let Some(d) = v.details() {

@@ -13,6 +13,7 @@ pub mod periodic;
 pub mod rt;
 pub mod schedule;
 pub mod signals;
+pub mod space;
 pub mod transport;
 
 pub use lockstep::{Lockstep, Slot, Task, TickCtx};

@@ -31,14 +31,146 @@ fn errno_str() -> String {
     std::io::Error::last_os_error().to_string()
 }
 
-/// Locks current and future pages in memory.
-pub fn lock_memory() -> Result<(), String> {
+/// Memory a service may lock beyond what it maps once set up, for a peer's
+/// restart (its segments are mapped anew) and heap growth.
+pub const LOCK_RESERVE_BYTES: u64 = 8 << 20;
+
+/// The memlock limit that `--rt` asks of a user without CAP_IPC_LOCK. The
+/// services map 13–28 MiB each once set up (measured: plant 13, slam_bridge
+/// 13, sensors 14, fault_detection 16, ftc_control 28 with one malloc arena);
+/// the lock needs that, the same again for segments mapped when a peer
+/// restarts, and [`LOCK_RESERVE_BYTES`]. 64 MiB covers the largest.
+pub const MEMLOCK_NEEDED_BYTES: u64 = 64 << 20;
+
+/// Thread stacks are sized, not left to the default, so that the footprint
+/// the lock must cover is known.
+pub const THREAD_STACK_BYTES: usize = 1 << 20;
+
+/// What this process may lock.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct MemlockLimit {
+    /// The soft RLIMIT_MEMLOCK in bytes; `None` when unlimited.
+    pub limit_bytes: Option<u64>,
+    /// CAP_IPC_LOCK (root has it) lifts the limit.
+    pub cap_ipc_lock: bool,
+}
+
+impl MemlockLimit {
+    pub fn current() -> Self {
+        let mut r = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
+        // SAFETY: getrlimit writes into the struct we pass.
+        let ok = unsafe { libc::getrlimit(libc::RLIMIT_MEMLOCK, &mut r) } == 0;
+        let limit_bytes = if !ok || r.rlim_cur == libc::RLIM_INFINITY { None } else { Some(r.rlim_cur) };
+        Self { limit_bytes, cap_ipc_lock: has_capability(CAP_IPC_LOCK) }
+    }
+
+    /// Whether `bytes` may be locked.
+    pub fn covers(&self, bytes: u64) -> bool {
+        self.cap_ipc_lock || self.limit_bytes.is_none_or(|l| l >= bytes)
+    }
+
+    pub fn describe(&self) -> String {
+        match (self.cap_ipc_lock, self.limit_bytes) {
+            (true, _) => "CAP_IPC_LOCK (no limit)".into(),
+            (false, None) => "unlimited".into(),
+            (false, Some(b)) => format!("{} KiB", b / 1024),
+        }
+    }
+}
+
+pub const CAP_SYS_NICE: u32 = 23;
+pub const CAP_IPC_LOCK: u32 = 14;
+
+/// Whether the effective capability set holds `bit` (from /proc/self/status).
+pub fn has_capability(bit: u32) -> bool {
+    let Ok(st) = std::fs::read_to_string("/proc/self/status") else { return false };
+    st.lines()
+        .find_map(|l| l.strip_prefix("CapEff:"))
+        .and_then(|v| u64::from_str_radix(v.trim(), 16).ok())
+        .is_some_and(|caps| caps & (1 << bit) != 0)
+}
+
+/// The soft RLIMIT_RTPRIO: the highest SCHED_FIFO priority a process without
+/// CAP_SYS_NICE may take (`None`: unlimited).
+pub fn rtprio_limit() -> Option<u64> {
+    let mut r = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
+    // SAFETY: getrlimit writes into the struct we pass.
+    let ok = unsafe { libc::getrlimit(libc::RLIMIT_RTPRIO, &mut r) } == 0;
+    if !ok || r.rlim_cur == libc::RLIM_INFINITY {
+        None
+    } else {
+        Some(r.rlim_cur)
+    }
+}
+
+/// What the process maps now: all of it, and the part that is shared memory
+/// whose name starts with `shm_prefix`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Footprint {
+    pub mapped_bytes: u64,
+    pub shm_bytes: u64,
+}
+
+impl Footprint {
+    pub fn now(shm_prefix: &str) -> Self {
+        let mut f = Footprint::default();
+        let Ok(maps) = std::fs::read_to_string("/proc/self/maps") else { return f };
+        let shm = format!("/dev/shm/{shm_prefix}");
+        for l in maps.lines() {
+            let mut it = l.split_whitespace();
+            let Some((a, b)) = it.next().and_then(|r| r.split_once('-')) else { continue };
+            let (Ok(a), Ok(b)) = (u64::from_str_radix(a, 16), u64::from_str_radix(b, 16)) else { continue };
+            let size = b.saturating_sub(a);
+            f.mapped_bytes += size;
+            if it.nth(4).is_some_and(|path| path.starts_with(&shm)) {
+                f.shm_bytes += size;
+            }
+        }
+        f
+    }
+
+    /// What a lock of current and future pages must be allowed for the run:
+    /// all mapped now, the shared segments again (a restarted peer maps new
+    /// ones), and a reserve.
+    pub fn lock_need(&self) -> u64 {
+        self.mapped_bytes + self.shm_bytes + LOCK_RESERVE_BYTES
+    }
+}
+
+/// Locks current and future pages, but only where the limit covers the whole
+/// run's footprint. `mlockall(MCL_FUTURE)` under a small limit succeeds, and
+/// then every later mapping past it fails with EAGAIN: thread stacks, iceoryx2
+/// segments and heap pages. iceoryx2 0.10 does not check its heap allocations
+/// (`OwningPointer::new_with_alloc` writes through a null pointer), so such a
+/// failure is a SIGSEGV in `Subscriber::new`; see `examples/mlockall_segv.rs`.
+/// Call this once the process has set up its ports and threads.
+pub fn lock_memory_for_run(shm_prefix: &str) -> Result<Footprint, String> {
+    let fp = Footprint::now(shm_prefix);
+    let lim = MemlockLimit::current();
+    if !lim.covers(fp.lock_need()) {
+        return Err(format!(
+            "mlockall: not applied: the process maps {:.1} MiB ({:.1} MiB shared) and may lock {:.1} MiB in all, over the memlock limit of {} (run `runtime doctor`)",
+            fp.mapped_bytes as f64 / 1048576.0,
+            fp.shm_bytes as f64 / 1048576.0,
+            fp.lock_need() as f64 / 1048576.0,
+            lim.describe()
+        ));
+    }
     // SAFETY: plain syscall with constant flags.
     let r = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
     if r == 0 {
-        Ok(())
+        Ok(fp)
     } else {
-        Err(format!("mlockall: {} (memlock ulimit; run as root or raise `ulimit -l`)", errno_str()))
+        Err(format!("mlockall: {}", errno_str()))
+    }
+}
+
+/// One malloc arena for all threads: glibc otherwise reserves 64 MiB of
+/// address space per thread arena, which a memory lock would have to cover.
+pub fn single_malloc_arena() {
+    // SAFETY: mallopt with a constant parameter, before other threads exist.
+    unsafe {
+        libc::mallopt(libc::M_ARENA_MAX, 1);
     }
 }
 
@@ -50,7 +182,11 @@ pub fn set_fifo(priority: i32) -> Result<(), String> {
     if r == 0 {
         Ok(())
     } else {
-        Err(format!("SCHED_FIFO {priority}: {} (needs root or CAP_SYS_NICE)", std::io::Error::from_raw_os_error(r)))
+        let limit = rtprio_limit().map_or("unlimited".to_string(), |l| l.to_string());
+        Err(format!(
+            "SCHED_FIFO {priority}: {} (rtprio limit {limit}; needs CAP_SYS_NICE or an rtprio limit of at least {priority}: run `runtime doctor`)",
+            std::io::Error::from_raw_os_error(r)
+        ))
     }
 }
 
@@ -114,24 +250,26 @@ impl DmaLatencyGuard {
     }
 }
 
-/// Tries every setting once in a throw-away thread, so that a launcher can
-/// warn once, before it starts a group, about what the system refuses.
-pub fn probe(cpu: Option<usize>) -> RtReport {
-    let mut rep = std::thread::spawn(move || apply_thread(&RtRequest { enabled: true, fifo_priority: 1, cpu }))
-        .join()
-        .unwrap_or_default();
-    // mlockall is per process; try it in a child that exits at once
-    match std::process::Command::new("/bin/sh").arg("-c").arg("ulimit -l").output() {
-        Ok(o) => {
-            let s = String::from_utf8_lossy(&o.stdout).trim().to_string();
-            // SAFETY: geteuid has no preconditions.
-            let root = unsafe { libc::geteuid() } == 0;
-            rep.mlockall = root || s == "unlimited";
-            if !rep.mlockall {
-                rep.refused.push(format!("mlockall: memlock ulimit is {s} KiB and not root"));
-            }
-        }
-        Err(e) => rep.refused.push(format!("mlockall: cannot check the memlock ulimit: {e}")),
+/// Tries every setting once, in a throw-away thread for the per-thread ones,
+/// so that a launcher can warn once, before it starts a group, about what
+/// the system refuses. `priority` is the highest SCHED_FIFO priority the run
+/// uses; the memory lock is judged against [`MEMLOCK_NEEDED_BYTES`].
+pub fn probe(cpu: Option<usize>, priority: i32) -> RtReport {
+    let mut rep = std::thread::spawn(move || {
+        let r = apply_thread(&RtRequest { enabled: true, fifo_priority: priority, cpu });
+        set_other();
+        r
+    })
+    .join()
+    .unwrap_or_default();
+    let lim = MemlockLimit::current();
+    rep.mlockall = lim.covers(MEMLOCK_NEEDED_BYTES);
+    if !rep.mlockall {
+        rep.refused.push(format!(
+            "mlockall: the memlock limit is {}, under the {} MiB a service may lock (no CAP_IPC_LOCK)",
+            lim.describe(),
+            MEMLOCK_NEEDED_BYTES >> 20
+        ));
     }
     match std::fs::OpenOptions::new().write(true).open("/dev/cpu_dma_latency") {
         Ok(_) => rep.cpu_dma_latency_zero = true,

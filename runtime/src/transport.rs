@@ -9,6 +9,7 @@
 
 use crate::clock::monotonic_ns;
 use crate::hist::LatencyHist;
+use crate::space::RunSpace;
 use hoverguard_schemas::{Sample, LIMITS, SCHEMA_ATTRIBUTE};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -60,20 +61,17 @@ pub struct Transport {
 impl Transport {
     /// `node_name` names this process in `iox2 node list`; `run` scopes every
     /// service name so that runs never meet.
-    pub fn new(node_name: &str, run: &str, schema_version: u32) -> Result<Self, TransportError> {
+    pub fn new(node_name: &str, space: &RunSpace, schema_version: u32) -> Result<Self, TransportError> {
         set_log_level(LogLevel::Error);
         let err = |reason: String| TransportError::Node { node: node_name.to_string(), reason };
         let name: NodeName = node_name.try_into().map_err(|e| err(format!("{e:?}")))?;
         let node = NodeBuilder::new()
             .name(&name)
             .signal_handling_mode(SignalHandlingMode::Disabled)
+            .config(space.config())
             .create::<ipc::Service>()
-            .map_err(|e| {
-                err(format!(
-                    "{e:?} (iceoryx2 keeps its files in /tmp/iceoryx2 and /dev/shm: both must be writable by this user; files left by another user stop it)"
-                ))
-            })?;
-        Ok(Self { node, run: run.to_string(), schema_version })
+            .map_err(|e| err(format!("{e:?} (iceoryx2 keeps this run's files in {} and /dev/shm)", space.dir().display())))?;
+        Ok(Self { node, run: space.run().to_string(), schema_version })
     }
 
     pub fn run(&self) -> &str {

@@ -1,11 +1,12 @@
 //! The typed transport over real iceoryx2 shared memory, in one process.
 
 use hoverguard_runtime::clock::monotonic_ns;
+use hoverguard_runtime::space::RunSpace;
 use hoverguard_runtime::transport::{LatePolicy, Transport, TransportError};
 use hoverguard_schemas::{PlantTruth, Sample, SCHEMA_VERSION};
 
-fn run_id(tag: &str) -> String {
-    format!("test-{tag}-{}-{}", std::process::id(), monotonic_ns() % 1_000_000)
+fn run_id(tag: &str) -> RunSpace {
+    RunSpace::open(&format!("test-{tag}-{}-{}", std::process::id(), monotonic_ns() % 1_000_000)).unwrap()
 }
 
 #[test]
@@ -34,7 +35,7 @@ fn tick_addressed_delivery_and_nan_refusal() {
         .unwrap_err();
     assert!(matches!(e, TransportError::Silent { stream: "truth", tick: 5, .. }), "{e}");
     // a sample from another thread (ports are per thread) wakes the waiter
-    let run2 = run.clone();
+    let run2 = RunSpace::open(run.run()).unwrap();
     let t = std::thread::spawn(move || {
         let c = Transport::new("tx-pub2", &run2, SCHEMA_VERSION).unwrap();
         let mut p2 = c.publisher::<PlantTruth>().unwrap();

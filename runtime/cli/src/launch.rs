@@ -9,6 +9,7 @@ use hoverguard_runtime::group::{self, ChildSpec, Exit, ProcessGroup};
 use hoverguard_runtime::hist::HistSummary;
 use hoverguard_runtime::rt::{self, DmaLatencyGuard};
 use hoverguard_runtime::signals;
+use hoverguard_runtime::space::RunSpace;
 use hoverguard_runtime::transport::{Subscriber, Transport};
 use hoverguard_schemas::{
     AltimeterSample, FaultStatusSample, LoopStats, PlantTruth, Sample, ThrustCommand, VelocityReference, VisionPose, LIMITS,
@@ -45,7 +46,25 @@ struct ServiceEntry {
     name: String,
     pid: u32,
     exit: String,
+    /// Exit status, when it exited.
+    code: Option<i32>,
+    /// The signal that ended it, when one did.
+    signal: Option<i32>,
+    /// The launcher sent that signal itself (its shutdown), so it is no failure.
+    signal_sent_by_launcher: bool,
     log: String,
+}
+
+/// What `summary.json` holds when the group did not fly to the end.
+#[derive(Serialize)]
+struct EndedSummary<'a> {
+    scenario: &'a str,
+    controller: &'a str,
+    run: &'a str,
+    outcome: String,
+    iceoryx2_root: String,
+    services: &'a [ServiceEntry],
+    realtime: RealtimeSummary,
 }
 
 #[derive(Serialize)]
@@ -58,6 +77,7 @@ struct LaunchSummary<'a> {
     run: &'a str,
     epoch_ns: u64,
     schema_version: u32,
+    iceoryx2_root: String,
     services: Vec<ServiceEntry>,
     realtime: RealtimeSummary,
     timing: Vec<ServiceTiming>,
@@ -248,7 +268,7 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
     let mut dma = None;
     if a.rt != RtMode::Off {
         let cpu = if s.timing.cpu < 0 { rt::cpu_count().saturating_sub(1) } else { s.timing.cpu as usize };
-        let probe = rt::probe(Some(cpu));
+        let probe = rt::probe(Some(cpu), s.timing.fifo_priority_fast.max(s.timing.fifo_priority_slow));
         warnings.extend(probe.refused.iter().cloned());
         match DmaLatencyGuard::hold_zero() {
             Ok(g) => dma = Some(g),
@@ -268,7 +288,9 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
 
     let run = format!("{}-{}", std::process::id(), monotonic_ns() % 1_000_000_000);
     let last_tick = s.last_tick();
-    let monitor_t = Transport::new("hoverguard.launcher", &run, SCHEMA_VERSION)?;
+    // the run's iceoryx2 files; removed when the last of its processes ends
+    let space = RunSpace::open(&run)?;
+    let monitor_t = Transport::new("hoverguard.launcher", &space, SCHEMA_VERSION)?;
     let mut mon = Monitor::new(&monitor_t, last_tick as usize + 1)?;
 
     let epoch_ns = monotonic_ns() + s.timing.startup_ms * 1_000_000;
@@ -297,7 +319,7 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
         .rev()
         .map(|n| ChildSpec { name: n.to_string(), program: dir.join(n), args: common.clone(), log: out.join("logs").join(format!("{n}.log")) })
         .collect();
-    let mut group = ProcessGroup::spawn(specs)?;
+    let mut group = ProcessGroup::spawn(specs, space.config())?;
     let pids = group.pids();
     if !a.json {
         eprintln!(
@@ -308,6 +330,7 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
             s.duration_s,
             pids.iter().map(|(n, p)| format!("{n}={p}")).collect::<Vec<_>>().join(" ")
         );
+        eprintln!("launch: iceoryx2 files in {} (`iox2` sees the run when started there)", space.dir().display());
     }
     let bar = if a.json { ProgressBar::hidden() } else { ProgressBar::new(last_tick + 1) };
     bar.set_style(ProgressStyle::with_template("{prefix} [{bar:30}] {msg}").expect("template").progress_chars("=> "));
@@ -327,7 +350,7 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
         // epoch, and none of ours may be listed dead
         if monotonic_ns() >= next_node_check {
             next_node_check = monotonic_ns() + 200_000_000;
-            let (live, dead) = group::node_pids();
+            let (live, dead) = group::node_pids(space.config());
             if let Some((n, p)) = child_pids.iter().find(|(_, p)| dead.contains(p)) {
                 if failure.is_none() {
                     failure = Some(format!("service `{n}` (pid {p}): its iceoryx2 node is dead at CLOCK_MONOTONIC {} ns", monotonic_ns()));
@@ -393,7 +416,7 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
     } else {
         exits.extend(group.wait_all(Duration::from_secs(2)));
     }
-    let cleaned = group::remove_dead_nodes();
+    let cleaned = group::remove_dead_nodes(space.config());
     if cleaned > 0 {
         eprintln!("launch: removed what {cleaned} dead node(s) left in shared memory");
     }
@@ -407,12 +430,33 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
             name: n.clone(),
             pid: *p,
             exit: exits.iter().find(|e| &e.name == n).map_or("unknown".into(), |e| e.describe()),
+            code: exits.iter().find(|e| &e.name == n).and_then(|e| e.code()),
+            signal: exits.iter().find(|e| &e.name == n).and_then(|e| e.signal()),
+            signal_sent_by_launcher: exits.iter().find(|e| &e.name == n).is_some_and(|e| e.signal().is_some() && e.signal() == e.sent),
             log: out.join("logs").join(format!("{n}.log")).display().to_string(),
         })
         .collect();
+    let realtime = RealtimeSummary {
+        mode: a.rt,
+        cpu_dma_latency_zero: a.rt != RtMode::Off && !warnings.iter().any(|w| w.contains("cpu_dma_latency")),
+        warnings,
+    };
+    let ended = |outcome: String| -> Result<()> {
+        let e = EndedSummary {
+            scenario: &s.name,
+            controller: a.law.name(),
+            run: &run,
+            outcome,
+            iceoryx2_root: space.dir().display().to_string(),
+            services: &entries,
+            realtime: realtime.clone(),
+        };
+        report::write_json(&out.join("summary.json"), &e)
+    };
     if let Some(f) = failure {
         drop(mon);
         drop(monitor_t);
+        ended(format!("failed: {f}"))?;
         eprintln!("error: {f}");
         for e in &entries {
             eprintln!("  {}  (log: {})", e.exit, e.log);
@@ -427,6 +471,7 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
     if let Some(sig) = stopped_by {
         drop(mon);
         drop(monitor_t);
+        ended(format!("stopped by {}", group::signal_name(sig)))?;
         eprintln!("launch: stopped by {}; every service ended", group::signal_name(sig));
         return Ok(128 + sig);
     }
@@ -455,8 +500,9 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
         run: &run,
         epoch_ns,
         schema_version: SCHEMA_VERSION,
+        iceoryx2_root: space.dir().display().to_string(),
         services: entries,
-        realtime: RealtimeSummary { mode: a.rt, cpu_dma_latency_zero: a.rt != RtMode::Off && !warnings.iter().any(|w| w.contains("cpu_dma_latency")), warnings },
+        realtime,
         timing,
         verdict: verdict.clone(),
         flight: &summary,

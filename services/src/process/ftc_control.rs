@@ -45,6 +45,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     std::thread::scope(|scope| {
         let outer = std::thread::Builder::new()
             .name("outer".into())
+            .stack_size(hoverguard_runtime::rt::THREAD_STACK_BYTES)
             .spawn_scoped(scope, move || {
                 let r = outer_loop(ctx, tx);
                 if r.is_err() {

@@ -21,12 +21,14 @@ use hoverguard_runtime::clock::monotonic_ns;
 use hoverguard_runtime::hist::{HistSummary, LatencyHist};
 use hoverguard_runtime::periodic::{LoopReport, Periodic, Release};
 use hoverguard_runtime::rt::{self, RtReport, RtRequest};
+use hoverguard_runtime::space::{RunSpace, SpaceError};
 use hoverguard_runtime::transport::{LatePolicy, Publisher, Subscriber, Transport, TransportError};
 use hoverguard_runtime::{signals, Schedule};
 use hoverguard_schemas::{LoopStats, Sample, LIMITS, SCHEMA_VERSION};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 
 /// `--rt require` and the system refused a setting (bad input: exit 2).
@@ -90,6 +92,10 @@ pub struct Ctx {
     pub schema_version: u32,
     pub schedule: Schedule,
     pub last_tick: u64,
+    /// The run's iceoryx2 root and prefix; dropped last, by the last process out.
+    pub space: RunSpace,
+    /// Loops not yet set up; the memory lock waits for all of them.
+    loops_pending: AtomicUsize,
     timing: Mutex<ServiceTiming>,
 }
 
@@ -116,6 +122,8 @@ pub struct ServiceTiming {
     pub service: String,
     pub pid: u32,
     pub mlockall: bool,
+    /// What the process mapped once set up, when the lock was decided.
+    pub footprint: rt::Footprint,
     /// Per thread: the real-time settings in force.
     pub threads: Vec<(String, RtReport)>,
     pub loops: Vec<LoopReport>,
@@ -137,7 +145,7 @@ impl Ctx {
     }
 
     pub fn transport(&self, thread: &str) -> Result<Transport, TransportError> {
-        Transport::new(&format!("hoverguard.{}.{thread}", self.service), &self.run, self.schema_version)
+        Transport::new(&format!("hoverguard.{}.{thread}", self.service), &self.space, self.schema_version)
     }
 
     pub fn periodic(&self, loop_name: &str) -> Periodic {
@@ -150,6 +158,7 @@ impl Ctx {
     pub fn run_loop(&self, t: &Transport, loop_name: &str, mut job: impl FnMut(&Release) -> Result<()>) -> Result<()> {
         let mut p = self.periodic(loop_name);
         let mut progress = Progress::new(t, loop_name, p.period_ns())?;
+        self.loop_ready()?;
         let mut last = 0;
         let result = (|| -> Result<()> {
             while let Some(r) = p.next() {
@@ -162,6 +171,30 @@ impl Ctx {
         })();
         self.record_loop(loop_name, &p, last)?;
         result
+    }
+
+    /// Marks one loop set up; the last one decides the memory lock, since only
+    /// then is the process's whole footprint mapped.
+    fn loop_ready(&self) -> Result<()> {
+        if self.loops_pending.fetch_sub(1, Ordering::AcqRel) != 1 || self.rt == RtMode::Off {
+            return Ok(());
+        }
+        let prefix = hoverguard_runtime::space::shm_prefix(&self.run);
+        match rt::lock_memory_for_run(&prefix) {
+            Ok(fp) => {
+                eprintln!("{}: mlockall on ({:.1} MiB mapped)", self.service, fp.mapped_bytes as f64 / 1048576.0);
+                let mut t = self.timing.lock().expect("timing lock");
+                t.mlockall = true;
+                t.footprint = fp;
+                Ok(())
+            }
+            Err(e) if self.rt == RtMode::Require => Err(RtRefused(e).into()),
+            Err(e) => {
+                eprintln!("{}: warning: {e}", self.service);
+                self.timing.lock().expect("timing lock").footprint = rt::Footprint::now(&prefix);
+                Ok(())
+            }
+        }
     }
 
     /// Applies the calling thread's real-time settings.
@@ -293,8 +326,18 @@ impl Progress {
     }
 }
 
-fn load(service: &'static str, a: &ServiceArgs) -> Result<Ctx, ScenarioError> {
+/// Why a service could not start.
+#[derive(Debug, thiserror::Error)]
+enum LoadError {
+    #[error(transparent)]
+    Scenario(#[from] ScenarioError),
+    #[error("--run: {0}")]
+    Space(#[from] SpaceError),
+}
+
+fn load(service: &'static str, loops: usize, a: &ServiceArgs) -> Result<Ctx, LoadError> {
     let scenario = Scenario::load(a.scenario.to_str().unwrap_or_default())?;
+    let space = RunSpace::open(&a.run)?;
     let schedule = flight_schedule(&scenario);
     let last_tick = scenario.last_tick();
     Ok(Ctx {
@@ -313,6 +356,8 @@ fn load(service: &'static str, a: &ServiceArgs) -> Result<Ctx, ScenarioError> {
         schedule,
         last_tick,
         scenario,
+        space,
+        loops_pending: AtomicUsize::new(loops),
         timing: Mutex::new(ServiceTiming { service: service.to_string(), pid: std::process::id(), ..Default::default() }),
     })
 }
@@ -323,30 +368,22 @@ fn write_timing(ctx: &Ctx) -> Result<()> {
     std::fs::write(&f, serde_json::to_string_pretty(&t)? + "\n").with_context(|| format!("cannot write {}", f.display()))
 }
 
-/// Entry point of every service binary. Exit status: 0 when the run ended
-/// or was stopped, 2 for bad input (scenario, schema version, `--rt require`),
-/// 1 for any other failure.
-pub fn main(service: &'static str, body: fn(&Ctx) -> Result<()>) -> ExitCode {
+/// Entry point of every service binary, which runs `loops` periodic loops.
+/// Exit status: 0 when the run ended or was stopped, 2 for bad input
+/// (scenario, run id, schema version, `--rt require`), 1 for any other failure.
+pub fn main(service: &'static str, loops: usize, body: fn(&Ctx) -> Result<()>) -> ExitCode {
+    rt::single_malloc_arena();
     signals::install();
     signals::die_with_parent();
     let args = ServiceArgs::parse();
-    let ctx = match load(service, &args) {
+    let ctx = match load(service, loops, &args) {
         Ok(c) => c,
         Err(e) => {
             eprintln!("{service}: error: {e}");
-            return ExitCode::from(2);
+            let bad_input = matches!(e, LoadError::Scenario(_) | LoadError::Space(SpaceError::RunId(_)));
+            return ExitCode::from(if bad_input { 2 } else { 1 });
         }
     };
-    if ctx.rt != RtMode::Off {
-        match rt::lock_memory() {
-            Ok(()) => ctx.timing.lock().expect("timing lock").mlockall = true,
-            Err(e) if ctx.rt == RtMode::Require => {
-                eprintln!("{service}: error: --rt require: {e}");
-                return ExitCode::from(2);
-            }
-            Err(_) => {}
-        }
-    }
     eprintln!("{service}: pid {} run {} epoch {} ns, {:?} law, seed {}", std::process::id(), ctx.run, ctx.epoch_ns, ctx.law, ctx.seed);
     let r = body(&ctx);
     let w = write_timing(&ctx);
