@@ -46,7 +46,11 @@ fn cyclictest(cpu: usize, loops: u64) -> Option<(u64, u64, u64, u64, String)> {
     let mut max = 0;
     for l in text.lines() {
         if let Some(rest) = l.strip_prefix("# Max Latencies:") {
-            max = rest.split_whitespace().next().and_then(|v| v.parse().ok()).unwrap_or(0);
+            max = rest
+                .split_whitespace()
+                .next()
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(0);
         }
         if l.starts_with('#') {
             continue;
@@ -63,17 +67,38 @@ fn cyclictest(cpu: usize, loops: u64) -> Option<(u64, u64, u64, u64, String)> {
     if h.is_empty() {
         return None;
     }
-    let line = text.lines().filter(|l| l.starts_with("# Min") || l.starts_with("# Avg") || l.starts_with("# Max Lat")).collect::<Vec<_>>().join(" ");
-    Some((quantile_from_hist(&h, 0.5), quantile_from_hist(&h, 0.99), quantile_from_hist(&h, 0.999), max, line))
+    let line = text
+        .lines()
+        .filter(|l| l.starts_with("# Min") || l.starts_with("# Avg") || l.starts_with("# Max Lat"))
+        .collect::<Vec<_>>()
+        .join(" ");
+    Some((
+        quantile_from_hist(&h, 0.5),
+        quantile_from_hist(&h, 0.99),
+        quantile_from_hist(&h, 0.999),
+        max,
+        line,
+    ))
 }
 
 fn launch(secs: f64, out_dir: &Path) -> Option<Value> {
     let out = Command::new(env!("CARGO_BIN_EXE_runtime"))
-        .args(["launch", "--rt", "--json", "--duration", &secs.to_string(), "--out", out_dir.to_str().unwrap()])
+        .args([
+            "launch",
+            "--rt",
+            "--json",
+            "--duration",
+            &secs.to_string(),
+            "--out",
+            out_dir.to_str().unwrap(),
+        ])
         .output()
         .expect("run runtime launch");
     if !out.status.success() {
-        println!("runtime launch --rt failed:\n{}", String::from_utf8_lossy(&out.stderr));
+        println!(
+            "runtime launch --rt failed:\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         return None;
     }
     Some(serde_json::from_slice(&out.stdout).expect("summary JSON"))
@@ -85,8 +110,15 @@ fn p99s(s: &Value) -> Vec<(String, f64)> {
     for t in s["timing"].as_array().unwrap() {
         for l in t["loops"].as_array().unwrap() {
             if l["period_ns"].as_u64() == Some(10_000_000) {
-                let name = format!("{}.{}", t["service"].as_str().unwrap(), l["name"].as_str().unwrap());
-                v.push((name, l["lateness"]["p99_ns"].as_u64().unwrap_or(0) as f64 / 1000.0));
+                let name = format!(
+                    "{}.{}",
+                    t["service"].as_str().unwrap(),
+                    l["name"].as_str().unwrap()
+                );
+                v.push((
+                    name,
+                    l["lateness"]["p99_ns"].as_u64().unwrap_or(0) as f64 / 1000.0,
+                ));
             }
         }
     }
@@ -103,8 +135,14 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 fn main() {
-    let secs: f64 = std::env::var("HOVERGUARD_BENCH_S").ok().and_then(|v| v.parse().ok()).unwrap_or(60.0);
-    let rounds: usize = std::env::var("HOVERGUARD_BENCH_ROUNDS").ok().and_then(|v| v.parse().ok()).unwrap_or(3);
+    let secs: f64 = std::env::var("HOVERGUARD_BENCH_S")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(60.0);
+    let rounds: usize = std::env::var("HOVERGUARD_BENCH_ROUNDS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(3);
     let cpu = std::thread::available_parallelism().map_or(1, |n| n.get()) - 1;
     let out_dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../target/bench-launch");
     let round_s = (secs / rounds as f64).max(5.0);
@@ -115,11 +153,16 @@ fn main() {
     let mut rows = Vec::new();
     for round in 0..rounds {
         let Some((c50, c99, c999, cmax, _)) = cyclictest(cpu, (round_s * 100.0) as u64) else {
-            println!("cyclictest: not found or no histogram (run ./scripts/setup.sh --bench as root)");
+            println!(
+                "cyclictest: not found or no histogram (run ./scripts/setup.sh --bench as root)"
+            );
             break;
         };
-        let Some(s) = launch(round_s, &out_dir) else { return };
-        let mut line = format!("round {round}: cyclictest p50/p99/p99.9/max {c50}/{c99}/{c999}/{cmax} µs;");
+        let Some(s) = launch(round_s, &out_dir) else {
+            return;
+        };
+        let mut line =
+            format!("round {round}: cyclictest p50/p99/p99.9/max {c50}/{c99}/{c999}/{cmax} µs;");
         for (name, p99) in p99s(&s) {
             let r = p99 / c99.max(1) as f64;
             line += &format!(" {name} p99 {p99:.0} µs ({r:.2}×)");
@@ -130,25 +173,57 @@ fn main() {
     }
     for (name, r) in &ratios {
         let m = median(r.clone());
-        println!("{name:<24} p99 ratio to cyclictest: median {m:.2}, rounds {:?} (goal ≤ 1.2)", r.iter().map(|x| (x * 100.0).round() / 100.0).collect::<Vec<_>>());
+        println!(
+            "{name:<24} p99 ratio to cyclictest: median {m:.2}, rounds {:?} (goal ≤ 1.2)",
+            r.iter()
+                .map(|x| (x * 100.0).round() / 100.0)
+                .collect::<Vec<_>>()
+        );
         report[format!("{name}.p99_ratio_median")] = json!(m);
     }
     report["rounds_detail"] = json!(rows);
     // 2. and 3. one long flight: deadline misses and end-to-end latency
-    let Some(s) = launch(secs, &out_dir) else { return };
+    let Some(s) = launch(secs, &out_dir) else {
+        return;
+    };
     let mut misses = 0;
-    println!("{:<28}{:>9}{:>9}{:>9}{:>10}{:>8}", format!("runtime launch --rt, {secs} s"), "p50 µs", "p99 µs", "p99.9 µs", "max µs", "misses");
+    println!(
+        "{:<28}{:>9}{:>9}{:>9}{:>10}{:>8}",
+        format!("runtime launch --rt, {secs} s"),
+        "p50 µs",
+        "p99 µs",
+        "p99.9 µs",
+        "max µs",
+        "misses"
+    );
     for t in s["timing"].as_array().unwrap() {
         for l in t["loops"].as_array().unwrap() {
             let lat = &l["lateness"];
-            let name = format!("{}.{}", t["service"].as_str().unwrap(), l["name"].as_str().unwrap());
+            let name = format!(
+                "{}.{}",
+                t["service"].as_str().unwrap(),
+                l["name"].as_str().unwrap()
+            );
             let m = l["deadline_misses"].as_u64().unwrap();
             misses += m;
             let f = |k: &str| lat[k].as_u64().unwrap_or(0) as f64 / 1000.0;
-            println!("{:<28}{:>9.1}{:>9.1}{:>9.1}{:>10.1}{:>8}", format!("{name} lateness"), f("p50_ns"), f("p99_ns"), f("p999_ns"), f("max_ns"), m);
+            println!(
+                "{:<28}{:>9.1}{:>9.1}{:>9.1}{:>10.1}{:>8}",
+                format!("{name} lateness"),
+                f("p50_ns"),
+                f("p99_ns"),
+                f("p999_ns"),
+                f("max_ns"),
+                m
+            );
         }
     }
-    let e2e = s["timing"].as_array().unwrap().iter().find_map(|t| t.get("end_to_end").cloned()).unwrap_or(Value::Null);
+    let e2e = s["timing"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find_map(|t| t.get("end_to_end").cloned())
+        .unwrap_or(Value::Null);
     let e99 = e2e["p99_ns"].as_u64().unwrap_or(0) as f64 / 1000.0;
     println!("deadline misses in the {secs} s flight: {misses} (goal 0)");
     println!(

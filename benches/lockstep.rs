@@ -23,11 +23,17 @@ fn plant_only() {
         let mut p = Plant::new(PlantConfig::default(), 0.01);
         let t0 = Instant::now();
         for k in 0..3001u64 {
-            black_box(p.step(PlantInput { u_z: black_box(4.9 + 1e-4 * (k % 7) as f64), v_ref: 0.0 }));
+            black_box(p.step(PlantInput {
+                u_z: black_box(4.9 + 1e-4 * (k % 7) as f64),
+                v_ref: 0.0,
+            }));
         }
         best = best.min(t0.elapsed().as_secs_f64() / 3001.0);
     }
-    println!("plant step alone (RK4, 5 sub-steps): {:.1} ns/tick", best * 1e9);
+    println!(
+        "plant step alone (RK4, 5 sub-steps): {:.1} ns/tick",
+        best * 1e9
+    );
 }
 
 fn main() {
@@ -43,7 +49,13 @@ fn main() {
         for batch in 0..5u64 {
             let t0 = Instant::now();
             for seed in 0..200 {
-                black_box(fly(&s, Law::ALL[(seed % 3) as usize], batch * 200 + seed, RngKind::Pcg, false));
+                black_box(fly(
+                    &s,
+                    Law::ALL[(seed % 3) as usize],
+                    batch * 200 + seed,
+                    RngKind::Pcg,
+                    false,
+                ));
             }
             best = best.min(t0.elapsed().as_secs_f64() / 200.0);
         }
@@ -56,11 +68,24 @@ fn main() {
     }
     let t0 = Instant::now();
     let out = Command::new(runtime_bin())
-        .args(["sim", "--scenario", "paper-sim", "--seeds", "0..1000", "--rng", "pcg", "--json"])
+        .args([
+            "sim",
+            "--scenario",
+            "paper-sim",
+            "--seeds",
+            "0..1000",
+            "--rng",
+            "pcg",
+            "--json",
+        ])
         .output()
         .expect("run the runtime binary");
     let wall = t0.elapsed().as_secs_f64();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("summary JSON");
     println!(
         "campaign paper-sim, 1000 seeds × 3 laws: {:.3} s inside the run on {} threads ({:.3} s wall with process start)",

@@ -1,25 +1,69 @@
 #!/usr/bin/env bash
 # Installs what a fresh machine lacks for hoverguard; does nothing when all is there.
-# --bench also installs what the benchmarks compare against (cyclictest).
+#   --bench       also installs what the benchmarks compare against (cyclictest)
+#   --rt [USER]   lets USER (default: $SUDO_USER) get every real-time setting
+#                 without root, as JACK and PipeWire do for audio: a group
+#                 `realtime` with rtprio 95 and unlimited memlock in
+#                 /etc/security/limits.d/, and a udev rule that gives that
+#                 group /dev/cpu_dma_latency. Needs root; only when asked.
 set -euo pipefail
+
+bench=0 rt=0 rt_user=""
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --bench) bench=1 ;;
+    --rt)
+      rt=1
+      if [ $# -gt 1 ] && [ "${2#-}" = "$2" ]; then rt_user="$2"; shift; fi
+      ;;
+    *) echo "setup.sh: unknown argument \`$1\` (use --bench, --rt [USER])" >&2; exit 2 ;;
+  esac
+  shift
+done
+
+sudo=""
+[ "$(id -u)" -ne 0 ] && sudo="sudo"
 
 need=()
 # plots are drawn with a TrueType font
 if ! ls /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf >/dev/null 2>&1 && [ -z "${HOVERGUARD_FONT:-}" ]; then
   need+=(fonts-dejavu-core)
 fi
-
 # the latency benchmark compares against cyclictest (Debian's rt-tests)
-if [ "${1:-}" = "--bench" ] && ! command -v cyclictest >/dev/null; then
+if [ "$bench" = 1 ] && ! command -v cyclictest >/dev/null; then
   need+=(rt-tests)
 fi
-
 if [ ${#need[@]} -gt 0 ]; then
   echo "setup: installing ${need[*]}" >&2
-  sudo=""
-  [ "$(id -u)" -ne 0 ] && sudo="sudo"
   $sudo apt-get update -qq
   DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq --no-install-recommends "${need[@]}"
+fi
+
+if [ "$rt" = 1 ]; then
+  rt_user="${rt_user:-${SUDO_USER:-}}"
+  if [ -z "$rt_user" ] || ! id "$rt_user" >/dev/null 2>&1; then
+    echo "setup.sh --rt: name an existing user: scripts/setup.sh --rt USER (got \`$rt_user\`)" >&2
+    exit 2
+  fi
+  $sudo groupadd -f realtime
+  $sudo usermod -aG realtime "$rt_user"
+  # SCHED_FIFO up to 95 (the loops use 70 and 80) and no memlock limit
+  printf '# hoverguard: real time for the group realtime (written by scripts/setup.sh --rt)\n@realtime - rtprio 95\n@realtime - memlock unlimited\n' |
+    $sudo tee /etc/security/limits.d/95-hoverguard-realtime.conf >/dev/null
+  # /dev/cpu_dma_latency is root's 0600 by default
+  $sudo mkdir -p /etc/udev/rules.d
+  printf '# hoverguard: the group realtime may hold /dev/cpu_dma_latency (written by scripts/setup.sh --rt)\nKERNEL=="cpu_dma_latency", GROUP="realtime", MODE="0660"\n' |
+    $sudo tee /etc/udev/rules.d/70-hoverguard-cpu-dma-latency.rules >/dev/null
+  if command -v udevadm >/dev/null && udevadm control --ping >/dev/null 2>&1; then
+    $sudo udevadm control --reload
+    $sudo udevadm trigger --sysname-match=cpu_dma_latency
+  else
+    # no udev daemon (a container or a minimal VM): apply the rule by hand until the next boot
+    $sudo chgrp realtime /dev/cpu_dma_latency
+    $sudo chmod 0660 /dev/cpu_dma_latency
+  fi
+  echo "setup: $rt_user is in the group realtime (rtprio 95, memlock unlimited, /dev/cpu_dma_latency)." >&2
+  echo "setup: it takes effect at $rt_user's next login; check with: runtime doctor" >&2
 fi
 
 command -v cargo >/dev/null || { echo "setup: cargo is missing; install Rust from https://rustup.rs" >&2; exit 1; }

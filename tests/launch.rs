@@ -14,10 +14,19 @@ use std::time::{Duration, Instant};
 /// One group at a time: they share the CPUs and the shared-memory folders.
 static SERIAL: Mutex<()> = Mutex::new(());
 
-const SERVICES: [&str; 5] = ["plant", "sensors", "slam_bridge", "fault_detection", "ftc_control"];
+const SERVICES: [&str; 5] = [
+    "plant",
+    "sensors",
+    "slam_bridge",
+    "fault_detection",
+    "ftc_control",
+];
 
 fn bin(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_BIN_EXE_runtime")).parent().unwrap().join(name)
+    Path::new(env!("CARGO_BIN_EXE_runtime"))
+        .parent()
+        .unwrap()
+        .join(name)
 }
 
 fn tmp(name: &str) -> PathBuf {
@@ -33,14 +42,18 @@ fn shm_files() -> BTreeSet<String> {
     for root in ["/dev/shm", "/tmp/iceoryx2"] {
         let mut stack = vec![PathBuf::from(root)];
         while let Some(d) = stack.pop() {
-            let Ok(rd) = std::fs::read_dir(&d) else { continue };
+            let Ok(rd) = std::fs::read_dir(&d) else {
+                continue;
+            };
             for e in rd.flatten() {
                 let p = e.path();
                 if p.is_dir() {
                     stack.push(p);
                 } else {
                     let s = p.display().to_string();
-                    if (s.contains("iox2") || s.starts_with("/tmp/iceoryx2")) && !s.ends_with("global_mgmt") {
+                    if (s.contains("iox2") || s.starts_with("/tmp/iceoryx2"))
+                        && !s.ends_with("global_mgmt")
+                    {
                         out.insert(s);
                     }
                 }
@@ -54,9 +67,15 @@ fn shm_files() -> BTreeSet<String> {
 fn children(ppid: u32) -> Vec<(u32, String, char)> {
     let mut v = Vec::new();
     for e in std::fs::read_dir("/proc").unwrap().flatten() {
-        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else { continue };
-        let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else { continue };
-        let (Some(a), Some(b)) = (stat.find('('), stat.rfind(')')) else { continue };
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+            continue;
+        };
+        let (Some(a), Some(b)) = (stat.find('('), stat.rfind(')')) else {
+            continue;
+        };
         let name = stat[a + 1..b].to_string();
         let rest: Vec<&str> = stat[b + 2..].split(' ').collect();
         let state = rest[0].chars().next().unwrap_or('?');
@@ -113,30 +132,68 @@ fn default_launch_flies_five_processes() {
     names.sort();
     let mut want: Vec<String> = SERVICES.iter().map(|s| s.to_string()).collect();
     want.sort();
-    assert_eq!(names, want, "the five services run as children of `runtime`");
+    assert_eq!(
+        names, want,
+        "the five services run as children of `runtime`"
+    );
     let out = finish(child);
     let stdout = String::from_utf8_lossy(&out.stdout);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "stdout:\n{stdout}\nstderr:\n{stderr}");
     // without a terminal, progress comes as plain lines: time flown, mode, alarms
-    assert!(stderr.lines().any(|l| l.starts_with("launch: t ") && l.contains("mode") && l.contains("alarms")), "{stderr}");
+    assert!(
+        stderr
+            .lines()
+            .any(|l| l.starts_with("launch: t ") && l.contains("mode") && l.contains("alarms")),
+        "{stderr}"
+    );
     // the timing table reports period and wake-up lateness of every loop
-    for needle in ["ftc_control.inner (100 Hz)", "ftc_control.outer (15 Hz)", "period", "lateness", "end to end", "budget"] {
-        assert!(stdout.contains(needle), "`{needle}` missing from:\n{stdout}");
+    for needle in [
+        "ftc_control.inner (100 Hz)",
+        "ftc_control.outer (15 Hz)",
+        "period",
+        "lateness",
+        "end to end",
+        "budget",
+    ] {
+        assert!(
+            stdout.contains(needle),
+            "`{needle}` missing from:\n{stdout}"
+        );
     }
     let dir = cwd.join("out/launch");
-    let s: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let s: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
     assert_eq!(s["scenario"], "bebop-hover");
     assert_eq!(s["controller"], "ftc1");
-    let listed: BTreeSet<u64> = s["services"].as_array().unwrap().iter().map(|e| e["pid"].as_u64().unwrap()).collect();
+    let listed: BTreeSet<u64> = s["services"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["pid"].as_u64().unwrap())
+        .collect();
     let seen: BTreeSet<u64> = kids.iter().map(|k| k.0 as u64).collect();
-    assert_eq!(listed, seen, "summary.json lists every service with its pid");
-    assert!(s["flight"]["controllers"]["ftc1"]["rmse"]["mean"].as_f64().unwrap() > 0.0);
+    assert_eq!(
+        listed, seen,
+        "summary.json lists every service with its pid"
+    );
+    assert!(
+        s["flight"]["controllers"]["ftc1"]["rmse"]["mean"]
+            .as_f64()
+            .unwrap()
+            > 0.0
+    );
     let trace = std::fs::read_to_string(dir.join("trace.csv")).unwrap();
     assert_eq!(trace.lines().count(), 3002, "header + 3001 ticks");
     for n in SERVICES {
-        assert!(dir.join("logs").join(format!("{n}.log")).is_file(), "log of {n}");
-        assert!(dir.join("timing").join(format!("{n}.json")).is_file(), "timing of {n}");
+        assert!(
+            dir.join("logs").join(format!("{n}.log")).is_file(),
+            "log of {n}"
+        );
+        assert!(
+            dir.join("timing").join(format!("{n}.json")).is_file(),
+            "timing of {n}"
+        );
     }
     assert!(dir.join("timing/ftc_control.inner.lateness.hgrm").is_file());
     assert!(dir.join("timing/plant.end_to_end.hgrm").is_file());
@@ -144,25 +201,69 @@ fn default_launch_flies_five_processes() {
     // the flight is the lockstep flight: same scenario, law and seed
     let sim_dir = cwd.join("sim");
     let sim = Command::new(env!("CARGO_BIN_EXE_runtime"))
-        .args(["sim", "--scenario", "bebop-hover", "--controller", "ftc1", "--out", sim_dir.to_str().unwrap()])
+        .args([
+            "sim",
+            "--scenario",
+            "bebop-hover",
+            "--controller",
+            "ftc1",
+            "--out",
+            sim_dir.to_str().unwrap(),
+        ])
         .output()
         .unwrap();
     assert!(sim.status.success());
-    assert_eq!(std::fs::read_to_string(sim_dir.join("trace.csv")).unwrap(), trace, "bebop-hover: processes = lockstep");
-    assert_eq!(shm_files(), before, "nothing of the run is left in shared memory");
+    assert_eq!(
+        std::fs::read_to_string(sim_dir.join("trace.csv")).unwrap(),
+        trace,
+        "bebop-hover: processes = lockstep"
+    );
+    assert_eq!(
+        shm_files(),
+        before,
+        "nothing of the run is left in shared memory"
+    );
 }
 
 #[test]
 fn paper_sim_as_five_processes_equals_the_lockstep_run_and_table_1() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let cwd = tmp("paper");
-    let out = finish(spawn_launch(&["--scenario", "paper-sim", "--controller", "ftc1", "--out", "run", "--json"], &cwd));
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = finish(spawn_launch(
+        &[
+            "--scenario",
+            "paper-sim",
+            "--controller",
+            "ftc1",
+            "--out",
+            "run",
+            "--json",
+        ],
+        &cwd,
+    ));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let s: Value = serde_json::from_slice(&out.stdout).expect("--json prints the summary");
-    let rmse = s["flight"]["controllers"]["ftc1"]["rmse"]["mean"].as_f64().unwrap();
-    assert!((rmse / 0.0172 - 1.0).abs() < 0.02, "FTC1 as five processes: {rmse} vs Table 1 0.0172");
+    let rmse = s["flight"]["controllers"]["ftc1"]["rmse"]["mean"]
+        .as_f64()
+        .unwrap();
+    assert!(
+        (rmse / 0.0172 - 1.0).abs() < 0.02,
+        "FTC1 as five processes: {rmse} vs Table 1 0.0172"
+    );
     let sim = Command::new(env!("CARGO_BIN_EXE_runtime"))
-        .args(["sim", "--scenario", "paper-sim", "--controller", "ftc1", "--out", cwd.join("sim").to_str().unwrap()])
+        .args([
+            "sim",
+            "--scenario",
+            "paper-sim",
+            "--controller",
+            "ftc1",
+            "--out",
+            cwd.join("sim").to_str().unwrap(),
+        ])
         .output()
         .unwrap();
     assert!(sim.status.success());
@@ -184,7 +285,7 @@ fn sigint_stops_every_child_within_a_second_and_leaves_no_shared_memory() {
     let kids = wait_for_group(pid);
     assert_eq!(kids.len(), 5);
     std::thread::sleep(Duration::from_millis(2500)); // mid-flight: past the epoch
-    // SAFETY: signalling our own child.
+                                                     // SAFETY: signalling our own child.
     unsafe { libc::kill(pid as i32, libc::SIGINT) };
     let t0 = Instant::now();
     while kids.iter().any(|k| alive(k.0)) && t0.elapsed() < Duration::from_secs(3) {
@@ -193,10 +294,17 @@ fn sigint_stops_every_child_within_a_second_and_leaves_no_shared_memory() {
     let took = t0.elapsed();
     let out = finish(child);
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(took < Duration::from_secs(1), "children took {took:?} to exit; {stderr}");
+    assert!(
+        took < Duration::from_secs(1),
+        "children took {took:?} to exit; {stderr}"
+    );
     assert_eq!(out.status.code(), Some(128 + libc::SIGINT), "{stderr}");
     assert!(stderr.contains("stopped by SIGINT"), "{stderr}");
-    assert_eq!(shm_files(), before, "nothing left under /dev/shm or /tmp/iceoryx2");
+    assert_eq!(
+        shm_files(),
+        before,
+        "nothing left under /dev/shm or /tmp/iceoryx2"
+    );
 }
 
 #[test]
@@ -208,19 +316,42 @@ fn sigkill_of_a_child_is_named_and_stops_the_group() {
     let pid = child.id();
     let kids = wait_for_group(pid);
     std::thread::sleep(Duration::from_millis(2500));
-    let victim = kids.iter().find(|k| k.1 == "sensors").expect("sensors runs").0;
+    let victim = kids
+        .iter()
+        .find(|k| k.1 == "sensors")
+        .expect("sensors runs")
+        .0;
     let killed_at = monotonic_ns();
     // SAFETY: signalling a process of our own group.
     unsafe { libc::kill(victim as i32, libc::SIGKILL) };
     let out = finish(child);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{stderr}");
-    let line = stderr.lines().find(|l| l.starts_with("error: service `sensors`")).unwrap_or_else(|| panic!("{stderr}"));
+    let line = stderr
+        .lines()
+        .find(|l| l.starts_with("error: service `sensors`"))
+        .unwrap_or_else(|| panic!("{stderr}"));
     assert!(line.contains("SIGKILL"), "{line}");
-    let seen: u64 = line.split("CLOCK_MONOTONIC ").nth(1).unwrap().split(' ').next().unwrap().parse().unwrap();
-    assert!(seen >= killed_at && seen - killed_at < 100_000_000, "noticed {} ms after the kill", (seen - killed_at) / 1_000_000);
+    let seen: u64 = line
+        .split("CLOCK_MONOTONIC ")
+        .nth(1)
+        .unwrap()
+        .split(' ')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(
+        seen >= killed_at && seen - killed_at < 100_000_000,
+        "noticed {} ms after the kill",
+        (seen - killed_at) / 1_000_000
+    );
     assert!(kids.iter().all(|k| !alive(k.0)), "the group was stopped");
-    assert_eq!(shm_files(), before, "the dead node's shared memory was removed");
+    assert_eq!(
+        shm_files(),
+        before,
+        "the dead node's shared memory was removed"
+    );
 }
 
 #[test]
@@ -229,26 +360,57 @@ fn a_schema_version_mismatch_is_refused_at_connection() {
     let before = shm_files();
     let dir = tmp("schema");
     let scenario = dir.join("scenario.toml");
-    let show = Command::new(env!("CARGO_BIN_EXE_runtime")).args(["scenario", "show", "paper-sim"]).output().unwrap();
+    let show = Command::new(env!("CARGO_BIN_EXE_runtime"))
+        .args(["scenario", "show", "paper-sim"])
+        .output()
+        .unwrap();
     std::fs::write(&scenario, &show.stdout).unwrap();
     let run = format!("schema-{}", std::process::id());
     let epoch = (monotonic_ns() + 30_000_000_000).to_string();
     let args = |v: &str| -> Vec<String> {
         [
-            "--scenario", scenario.to_str().unwrap(), "--controller", "ftc1", "--seed", "0", "--rng", "simulink", "--epoch-ns", &epoch,
-            "--run", &run, "--out", dir.to_str().unwrap(), "--rt", "off", "--schema-version", v,
+            "--scenario",
+            scenario.to_str().unwrap(),
+            "--controller",
+            "ftc1",
+            "--seed",
+            "0",
+            "--rng",
+            "simulink",
+            "--epoch-ns",
+            &epoch,
+            "--run",
+            &run,
+            "--out",
+            dir.to_str().unwrap(),
+            "--rt",
+            "off",
+            "--schema-version",
+            v,
         ]
         .iter()
         .map(|s| s.to_string())
         .collect()
     };
-    let mut plant = Command::new(bin("plant")).args(args("1")).stderr(Stdio::piped()).spawn().unwrap();
+    let mut plant = Command::new(bin("plant"))
+        .args(args("1"))
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
     // wait until the plant's streams exist
     std::thread::sleep(Duration::from_millis(500));
-    let sensors = Command::new(bin("sensors")).args(args("2")).output().unwrap();
+    let sensors = Command::new(bin("sensors"))
+        .args(args("2"))
+        .output()
+        .unwrap();
     let err = String::from_utf8_lossy(&sensors.stderr);
     assert_eq!(sensors.status.code(), Some(2), "{err}");
-    assert!(err.contains("stream `truth`") && err.contains("version 2 here") && err.contains("created with version 1"), "{err}");
+    assert!(
+        err.contains("stream `truth`")
+            && err.contains("version 2 here")
+            && err.contains("created with version 1"),
+        "{err}"
+    );
     // SAFETY: signalling our own child.
     unsafe { libc::kill(plant.id() as i32, libc::SIGTERM) };
     let st = plant.wait().unwrap();
@@ -261,26 +423,60 @@ fn hold_policy_flies_on_and_counts_held_samples() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let cwd = tmp("hold");
     let out = finish(spawn_launch(
-        &["--scenario", "paper-sim", "--duration", "3", "--set", "timing.on_timeout=hold", "--no-rt", "--out", "run", "--json"],
+        &[
+            "--scenario",
+            "paper-sim",
+            "--duration",
+            "3",
+            "--set",
+            "timing.on_timeout=hold",
+            "--no-rt",
+            "--out",
+            "run",
+            "--json",
+        ],
         &cwd,
     ));
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let s: Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(s["realtime"]["mode"], "off");
     // every consumer reports how many samples came late and how many it held
-    let streams: Vec<&Value> = s["timing"].as_array().unwrap().iter().flat_map(|t| t["streams"].as_array().unwrap()).collect();
+    let streams: Vec<&Value> = s["timing"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .flat_map(|t| t["streams"].as_array().unwrap())
+        .collect();
     assert!(streams.len() >= 10, "{streams:?}");
-    assert!(streams.iter().all(|st| st["held"].is_u64() && st["late"].is_u64()));
-    assert_eq!(std::fs::read_to_string(cwd.join("run/trace.csv")).unwrap().lines().count(), 302);
+    assert!(streams
+        .iter()
+        .all(|st| st["held"].is_u64() && st["late"].is_u64()));
+    assert_eq!(
+        std::fs::read_to_string(cwd.join("run/trace.csv"))
+            .unwrap()
+            .lines()
+            .count(),
+        302
+    );
 }
 
 #[test]
 fn bad_launch_input_exits_2() {
     let cwd = tmp("badlaunch");
-    let out = finish(spawn_launch(&["--set", "timing.phase_inner_us=20000"], &cwd));
+    let out = finish(spawn_launch(
+        &["--set", "timing.phase_inner_us=20000"],
+        &cwd,
+    ));
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{err}");
-    assert!(err.contains("timing.phase_inner_us") && err.contains("tick"), "{err}");
+    assert!(
+        err.contains("timing.phase_inner_us") && err.contains("tick"),
+        "{err}"
+    );
     let out = finish(spawn_launch(&["--scenario", "nowhere.toml"], &cwd));
     assert_eq!(out.status.code(), Some(2));
 }

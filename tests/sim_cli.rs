@@ -5,14 +5,22 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 fn runtime(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_runtime")).args(args).output().expect("run the runtime binary")
+    Command::new(env!("CARGO_BIN_EXE_runtime"))
+        .args(args)
+        .output()
+        .expect("run the runtime binary")
 }
 
 fn json(args: &[&str]) -> Value {
     let mut a = args.to_vec();
     a.push("--json");
     let out = runtime(&a);
-    assert!(out.status.success(), "{:?}: {}", args, String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{:?}: {}",
+        args,
+        String::from_utf8_lossy(&out.stderr)
+    );
     serde_json::from_slice(&out.stdout).expect("stdout is the JSON summary")
 }
 
@@ -29,10 +37,25 @@ fn tmp(name: &str) -> PathBuf {
 
 #[test]
 fn table_1_within_tolerance() {
-    let v = json(&["sim", "--scenario", "paper-sim", "--seed", "0", "--rng", "simulink"]);
-    for (law, paper, tol) in [("pd", 0.0214, 0.02), ("ftc1", 0.0172, 0.02), ("ftc2", 0.0155, 0.08)] {
+    let v = json(&[
+        "sim",
+        "--scenario",
+        "paper-sim",
+        "--seed",
+        "0",
+        "--rng",
+        "simulink",
+    ]);
+    for (law, paper, tol) in [
+        ("pd", 0.0214, 0.02),
+        ("ftc1", 0.0172, 0.02),
+        ("ftc2", 0.0155, 0.08),
+    ] {
         let got = rmse(&v, law);
-        assert!((got / paper - 1.0).abs() < tol, "{law}: {got} vs Table 1 {paper}");
+        assert!(
+            (got / paper - 1.0).abs() < tol,
+            "{law}: {got} vs Table 1 {paper}"
+        );
     }
     assert_eq!(v["scenario"], "paper-sim");
     assert_eq!(v["seeds"], serde_json::json!([0]));
@@ -49,11 +72,24 @@ fn paper_literal_makes_ftc1_worse_than_pd() {
 
 #[test]
 fn campaign_summary_shape() {
-    let v = json(&["sim", "--scenario", "paper-sim", "--seeds", "3..11", "--rng", "pcg"]);
+    let v = json(&[
+        "sim",
+        "--scenario",
+        "paper-sim",
+        "--seeds",
+        "3..11",
+        "--rng",
+        "pcg",
+    ]);
     assert_eq!(v["seeds"], serde_json::json!([3, 4, 5, 6, 7, 8, 9, 10]));
     for law in ["pd", "ftc1", "ftc2"] {
         let c = &v["controllers"][law];
-        let per: Vec<f64> = c["rmse"]["per_seed"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+        let per: Vec<f64> = c["rmse"]["per_seed"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
         assert_eq!(per.len(), 8);
         let mean = per.iter().sum::<f64>() / 8.0;
         assert!((c["rmse"]["mean"].as_f64().unwrap() - mean).abs() < 1e-12);
@@ -68,43 +104,98 @@ fn campaign_summary_shape() {
     assert!((0.0..=1.0).contains(&b));
     assert!(v["controllers"]["pd"].get("beats_pd").is_none());
     let d = tmp("campaign");
-    let out = runtime(&["sim", "--seeds", "0..4", "--rng", "pcg", "--out", d.to_str().unwrap()]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    assert_eq!(&std::fs::read(d.join("campaign_rmse.png")).unwrap()[..4], b"\x89PNG");
-    let s: Value = serde_json::from_str(&std::fs::read_to_string(d.join("summary.json")).unwrap()).unwrap();
+    let out = runtime(&[
+        "sim",
+        "--seeds",
+        "0..4",
+        "--rng",
+        "pcg",
+        "--out",
+        d.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(
+        &std::fs::read(d.join("campaign_rmse.png")).unwrap()[..4],
+        b"\x89PNG"
+    );
+    let s: Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("summary.json")).unwrap()).unwrap();
     assert_eq!(s["seeds"].as_array().unwrap().len(), 4);
     // a campaign is the same whatever the thread count: seed 5 alone matches
-    let one = json(&["sim", "--scenario", "paper-sim", "--seed", "5", "--rng", "pcg"]);
-    assert_eq!(one["controllers"]["ftc2"]["rmse"]["mean"], v["controllers"]["ftc2"]["rmse"]["per_seed"][2]);
+    let one = json(&[
+        "sim",
+        "--scenario",
+        "paper-sim",
+        "--seed",
+        "5",
+        "--rng",
+        "pcg",
+    ]);
+    assert_eq!(
+        one["controllers"]["ftc2"]["rmse"]["mean"],
+        v["controllers"]["ftc2"]["rmse"]["per_seed"][2]
+    );
 }
 
 #[test]
 fn out_dir_has_trace_summary_and_figures() {
     let d = tmp("out");
-    let out = runtime(&["sim", "--scenario", "paper-sim", "--controller", "ftc1", "--out", d.to_str().unwrap()]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = runtime(&[
+        "sim",
+        "--scenario",
+        "paper-sim",
+        "--controller",
+        "ftc1",
+        "--out",
+        d.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let trace = std::fs::read_to_string(d.join("trace.csv")).unwrap();
     let mut lines = trace.lines();
-    assert_eq!(lines.next().unwrap(), "t,z,v,y_r,dy_r,y_i,y_v,z_ref,r1,r2,j_eval,fault,mode,v_ref,u_v,delta");
-    let rows: Vec<Vec<f64>> = lines.map(|l| l.split(',').map(|x| x.parse().unwrap()).collect()).collect();
+    assert_eq!(
+        lines.next().unwrap(),
+        "t,z,v,y_r,dy_r,y_i,y_v,z_ref,r1,r2,j_eval,fault,mode,v_ref,u_v,delta"
+    );
+    let rows: Vec<Vec<f64>> = lines
+        .map(|l| l.split(',').map(|x| x.parse().unwrap()).collect())
+        .collect();
     assert_eq!(rows.len(), 3001);
     assert_eq!(rows[0][1], 1.0, "z(0) = 1 m");
     assert_eq!(rows[3000][0], 30.0);
     // the RMSE recomputed from the trace equals the summary's
-    let sq: f64 = rows.iter().filter(|r| r[0] >= 5.0 - 1e-9).map(|r| (r[7] - r[1]).powi(2)).sum();
+    let sq: f64 = rows
+        .iter()
+        .filter(|r| r[0] >= 5.0 - 1e-9)
+        .map(|r| (r[7] - r[1]).powi(2))
+        .sum();
     let n = rows.iter().filter(|r| r[0] >= 5.0 - 1e-9).count() as f64;
-    let s: Value = serde_json::from_str(&std::fs::read_to_string(d.join("summary.json")).unwrap()).unwrap();
+    let s: Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("summary.json")).unwrap()).unwrap();
     assert!(((sq / n).sqrt() - rmse(&s, "ftc1")).abs() < 1e-12);
     // the fault column is nonzero exactly inside the closed windows
     let faulty: Vec<f64> = rows.iter().filter(|r| r[15] != 0.0).map(|r| r[0]).collect();
-    assert_eq!((faulty.first().copied(), faulty.last().copied()), (Some(5.0), Some(28.0)));
+    assert_eq!(
+        (faulty.first().copied(), faulty.last().copied()),
+        (Some(5.0), Some(28.0))
+    );
     assert!(rows.iter().any(|r| r[12] == 1.0), "FTC1 mode engaged");
     for f in ["fig7_detection.png", "fig8_control.png"] {
         let b = std::fs::read(d.join(f)).unwrap();
         assert_eq!(&b[..4], b"\x89PNG", "{f}");
     }
     for f in ["fig7_detection.svg", "fig8_control.svg"] {
-        assert!(std::fs::read_to_string(d.join(f)).unwrap().contains("<svg"), "{f}");
+        assert!(
+            std::fs::read_to_string(d.join(f)).unwrap().contains("<svg"),
+            "{f}"
+        );
     }
 }
 
@@ -123,13 +214,35 @@ fn bad_input_exits_2_and_names_the_problem() {
     let text = String::from_utf8(show.stdout).unwrap();
     let bad = d.join("bad.toml");
     std::fs::write(&bad, text.replace("kp1 = 1.0", "kp1 = \"stiff\"")).unwrap();
-    assert_usage_error(&runtime(&["sim", "--scenario", bad.to_str().unwrap()]), &["bad.toml", "kp1"]);
+    assert_usage_error(
+        &runtime(&["sim", "--scenario", bad.to_str().unwrap()]),
+        &["bad.toml", "kp1"],
+    );
     let neg = d.join("neg.toml");
-    std::fs::write(&neg, text.replace("mass = 0.5\ngravity = 9.81\ndrag", "mass = -0.5\ngravity = 9.81\ndrag")).unwrap();
-    assert_usage_error(&runtime(&["sim", "--scenario", neg.to_str().unwrap()]), &["neg.toml", "plant.mass", "positive"]);
-    assert_usage_error(&runtime(&["sim", "--set", "outer.kq1=2"]), &["--set outer.kq1", "no field `kq1`"]);
-    assert_usage_error(&runtime(&["sim", "--set", "outer.kp1=true"]), &["--set outer.kp1", "expected a number", "a boolean"]);
-    assert_usage_error(&runtime(&["sim", "--scenario", "no-such-scenario"]), &["no-such-scenario", "paper-sim"]);
+    std::fs::write(
+        &neg,
+        text.replace(
+            "mass = 0.5\ngravity = 9.81\ndrag",
+            "mass = -0.5\ngravity = 9.81\ndrag",
+        ),
+    )
+    .unwrap();
+    assert_usage_error(
+        &runtime(&["sim", "--scenario", neg.to_str().unwrap()]),
+        &["neg.toml", "plant.mass", "positive"],
+    );
+    assert_usage_error(
+        &runtime(&["sim", "--set", "outer.kq1=2"]),
+        &["--set outer.kq1", "no field `kq1`"],
+    );
+    assert_usage_error(
+        &runtime(&["sim", "--set", "outer.kp1=true"]),
+        &["--set outer.kp1", "expected a number", "a boolean"],
+    );
+    assert_usage_error(
+        &runtime(&["sim", "--scenario", "no-such-scenario"]),
+        &["no-such-scenario", "paper-sim"],
+    );
     assert_usage_error(&runtime(&["sim", "--seeds", "5..5"]), &["--seeds", "empty"]);
 }
 
@@ -142,7 +255,13 @@ fn shown_scenarios_fly_like_the_built_ins() {
         let f = d.join(format!("{name}.toml"));
         std::fs::write(&f, &out.stdout).unwrap();
         let a = json(&["sim", "--scenario", name, "--controller", "ftc2"]);
-        let b = json(&["sim", "--scenario", f.to_str().unwrap(), "--controller", "ftc2"]);
+        let b = json(&[
+            "sim",
+            "--scenario",
+            f.to_str().unwrap(),
+            "--controller",
+            "ftc2",
+        ]);
         assert_eq!(a["controllers"], b["controllers"], "{name}");
     }
     let _ = Path::new(&d);
@@ -153,6 +272,12 @@ fn set_changes_the_flight() {
     let a = json(&["sim", "--controller", "pd"]);
     let b = json(&["sim", "--controller", "pd", "--set", "outer.kp1=2.0"]);
     assert_ne!(rmse(&a, "pd"), rmse(&b, "pd"));
-    let c = json(&["sim", "--controller", "pd", "--set", "faults.0.windows=[[5.0, 6.0]]"]);
+    let c = json(&[
+        "sim",
+        "--controller",
+        "pd",
+        "--set",
+        "faults.0.windows=[[5.0, 6.0]]",
+    ]);
     assert_eq!(c["controllers"]["pd"]["detection"]["bursts"], 1);
 }

@@ -25,23 +25,59 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         // as a service did at its start: the current pages fit, so this succeeds
         // SAFETY: plain syscall with constant flags.
         let r = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
-        println!("mlockall: {}", if r == 0 { "ok".to_string() } else { std::io::Error::last_os_error().to_string() });
+        println!(
+            "mlockall: {}",
+            if r == 0 {
+                "ok".to_string()
+            } else {
+                std::io::Error::last_os_error().to_string()
+            }
+        );
         // stand in for a service's stacks and histograms: take the limit
         // down to 256 KiB, outside malloc's heap
-        let mut lim = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
+        let mut lim = libc::rlimit {
+            rlim_cur: 0,
+            rlim_max: 0,
+        };
         // SAFETY: getrlimit writes into the struct we pass.
         unsafe { libc::getrlimit(libc::RLIMIT_MEMLOCK, &mut lim) };
         let status = std::fs::read_to_string("/proc/self/status")?;
-        let locked_kib: u64 = status.lines().find_map(|l| l.strip_prefix("VmLck:")).and_then(|v| v.trim().trim_end_matches(" kB").trim().parse().ok()).unwrap_or(0);
+        let locked_kib: u64 = status
+            .lines()
+            .find_map(|l| l.strip_prefix("VmLck:"))
+            .and_then(|v| v.trim().trim_end_matches(" kB").trim().parse().ok())
+            .unwrap_or(0);
         let ballast = (lim.rlim_cur as u64).saturating_sub(locked_kib * 1024 + (256 << 10));
         if lim.rlim_cur != libc::RLIM_INFINITY && ballast > 0 {
             // SAFETY: an anonymous private mapping, never unmapped before exit.
-            let p = unsafe { libc::mmap(std::ptr::null_mut(), ballast as usize, libc::PROT_READ | libc::PROT_WRITE, libc::MAP_PRIVATE | libc::MAP_ANONYMOUS, -1, 0) };
-            println!("ballast of {} KiB: {}", ballast / 1024, if p == libc::MAP_FAILED { "refused" } else { "locked" });
+            let p = unsafe {
+                libc::mmap(
+                    std::ptr::null_mut(),
+                    ballast as usize,
+                    libc::PROT_READ | libc::PROT_WRITE,
+                    libc::MAP_PRIVATE | libc::MAP_ANONYMOUS,
+                    -1,
+                    0,
+                )
+            };
+            println!(
+                "ballast of {} KiB: {}",
+                ballast / 1024,
+                if p == libc::MAP_FAILED {
+                    "refused"
+                } else {
+                    "locked"
+                }
+            );
         }
     }
-    let node = NodeBuilder::new().config(&config).create::<ipc::Service>()?;
-    let service = node.service_builder(&"mlockall-segv".try_into()?).publish_subscribe::<[u64; 8]>().open_or_create()?;
+    let node = NodeBuilder::new()
+        .config(&config)
+        .create::<ipc::Service>()?;
+    let service = node
+        .service_builder(&"mlockall-segv".try_into()?)
+        .publish_subscribe::<[u64; 8]>()
+        .open_or_create()?;
     // a subscriber allocates its connection slots on the heap: past the
     // limit, malloc returns null and iceoryx2 writes through it
     let subscriber = service.subscriber_builder().create()?;
@@ -51,7 +87,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     drop(node);
     let _ = std::fs::remove_dir_all(root);
     for e in std::fs::read_dir("/dev/shm")?.flatten() {
-        if e.file_name().to_string_lossy().starts_with(&format!("segv{}_", std::process::id())) {
+        if e.file_name()
+            .to_string_lossy()
+            .starts_with(&format!("segv{}_", std::process::id()))
+        {
             let _ = std::fs::remove_file(e.path());
         }
     }

@@ -10,12 +10,22 @@ use thiserror::Error;
 
 #[derive(Debug, Error)]
 pub enum GroupError {
-    #[error("service `{name}`: no executable at {path} (build the workspace: cargo build --release)")]
+    #[error(
+        "service `{name}`: no executable at {path} (build the workspace: cargo build --release)"
+    )]
     Missing { name: String, path: String },
     #[error("service `{name}`: cannot start {path}: {source}")]
-    Spawn { name: String, path: String, source: std::io::Error },
+    Spawn {
+        name: String,
+        path: String,
+        source: std::io::Error,
+    },
     #[error("service `{name}`: cannot open its log {path}: {source}")]
-    Log { name: String, path: String, source: std::io::Error },
+    Log {
+        name: String,
+        path: String,
+        source: std::io::Error,
+    },
 }
 
 pub struct ChildSpec {
@@ -50,9 +60,19 @@ impl Exit {
         match (self.status.code(), self.status.signal()) {
             (Some(c), _) => format!("`{}` (pid {}) exited with status {c}", self.name, self.pid),
             (None, Some(s)) if self.sent == Some(s) => {
-                format!("`{}` (pid {}) was stopped by the launcher's {}", self.name, self.pid, signal_name(s))
+                format!(
+                    "`{}` (pid {}) was stopped by the launcher's {}",
+                    self.name,
+                    self.pid,
+                    signal_name(s)
+                )
             }
-            (None, Some(s)) => format!("`{}` (pid {}) was killed by signal {s} ({})", self.name, self.pid, signal_name(s)),
+            (None, Some(s)) => format!(
+                "`{}` (pid {}) was killed by signal {s} ({})",
+                self.name,
+                self.pid,
+                signal_name(s)
+            ),
             _ => format!("`{}` (pid {}) ended: {}", self.name, self.pid, self.status),
         }
     }
@@ -92,17 +112,34 @@ impl ProcessGroup {
     /// Ctrl-C reaches only the launcher, which stops them in order), with
     /// SIGTERM as its parent-death signal (so that none outlives a killed launcher).
     pub fn spawn(specs: Vec<ChildSpec>, config: &Config) -> Result<Self, GroupError> {
-        let mut g = ProcessGroup { members: Vec::new(), config: config.clone() };
+        let mut g = ProcessGroup {
+            members: Vec::new(),
+            config: config.clone(),
+        };
         for s in specs {
             if !s.program.is_file() {
                 g.kill_all();
-                return Err(GroupError::Missing { name: s.name, path: s.program.display().to_string() });
+                return Err(GroupError::Missing {
+                    name: s.name,
+                    path: s.program.display().to_string(),
+                });
             }
-            let log = std::fs::File::create(&s.log)
-                .map_err(|source| GroupError::Log { name: s.name.clone(), path: s.log.display().to_string(), source })?;
-            let log2 = log.try_clone().map_err(|source| GroupError::Log { name: s.name.clone(), path: s.log.display().to_string(), source })?;
+            let log = std::fs::File::create(&s.log).map_err(|source| GroupError::Log {
+                name: s.name.clone(),
+                path: s.log.display().to_string(),
+                source,
+            })?;
+            let log2 = log.try_clone().map_err(|source| GroupError::Log {
+                name: s.name.clone(),
+                path: s.log.display().to_string(),
+                source,
+            })?;
             let mut cmd = Command::new(&s.program);
-            cmd.args(&s.args).stdin(Stdio::null()).stdout(log).stderr(log2).process_group(0);
+            cmd.args(&s.args)
+                .stdin(Stdio::null())
+                .stdout(log)
+                .stderr(log2)
+                .process_group(0);
             // SAFETY: prctl is async-signal-safe and touches no memory of the parent.
             unsafe {
                 cmd.pre_exec(|| {
@@ -111,10 +148,19 @@ impl ProcessGroup {
                 });
             }
             match cmd.spawn() {
-                Ok(child) => g.members.push(Member { name: s.name, child, status: None, sent: None }),
+                Ok(child) => g.members.push(Member {
+                    name: s.name,
+                    child,
+                    status: None,
+                    sent: None,
+                }),
                 Err(source) => {
                     g.kill_all();
-                    return Err(GroupError::Spawn { name: s.name, path: s.program.display().to_string(), source });
+                    return Err(GroupError::Spawn {
+                        name: s.name,
+                        path: s.program.display().to_string(),
+                        source,
+                    });
                 }
             }
         }
@@ -122,7 +168,10 @@ impl ProcessGroup {
     }
 
     pub fn pids(&self) -> Vec<(String, u32)> {
-        self.members.iter().map(|m| (m.name.clone(), m.child.id())).collect()
+        self.members
+            .iter()
+            .map(|m| (m.name.clone(), m.child.id()))
+            .collect()
     }
 
     /// Members that ended since the last call.
@@ -132,7 +181,12 @@ impl ProcessGroup {
             if m.status.is_none() {
                 if let Ok(Some(st)) = m.child.try_wait() {
                     m.status = Some(st);
-                    out.push(Exit { name: m.name.clone(), pid: m.child.id(), status: st, sent: m.sent });
+                    out.push(Exit {
+                        name: m.name.clone(),
+                        pid: m.child.id(),
+                        status: st,
+                        sent: m.sent,
+                    });
                 }
             }
         }
@@ -159,7 +213,10 @@ impl ProcessGroup {
     /// `grace` for each; whatever is still alive then gets SIGKILL.
     pub fn stop_in_order(&mut self, order: &[&str], grace: Duration) -> Vec<Exit> {
         let mut out = self.poll();
-        let mut idx: Vec<usize> = order.iter().filter_map(|n| self.members.iter().position(|m| m.name == *n)).collect();
+        let mut idx: Vec<usize> = order
+            .iter()
+            .filter_map(|n| self.members.iter().position(|m| m.name == *n))
+            .collect();
         for i in 0..self.members.len() {
             if !idx.contains(&i) {
                 idx.push(i);
@@ -177,7 +234,12 @@ impl ProcessGroup {
             while t0.elapsed() < grace {
                 if let Ok(Some(st)) = self.members[i].child.try_wait() {
                     self.members[i].status = Some(st);
-                    out.push(Exit { name: self.members[i].name.clone(), pid: pid as u32, status: st, sent: Some(libc::SIGTERM) });
+                    out.push(Exit {
+                        name: self.members[i].name.clone(),
+                        pid: pid as u32,
+                        status: st,
+                        sent: Some(libc::SIGTERM),
+                    });
                     break;
                 }
                 std::thread::sleep(Duration::from_millis(1));
@@ -194,7 +256,12 @@ impl ProcessGroup {
                 m.sent = Some(libc::SIGKILL);
                 if let Ok(st) = m.child.wait() {
                     m.status = Some(st);
-                    out.push(Exit { name: m.name.clone(), pid: m.child.id(), status: st, sent: m.sent });
+                    out.push(Exit {
+                        name: m.name.clone(),
+                        pid: m.child.id(),
+                        status: st,
+                        sent: m.sent,
+                    });
                 }
             }
         }

@@ -31,7 +31,9 @@ pub struct TickCell<const W: usize> {
 pub enum Handoff<const W: usize> {
     Ready([u64; W]),
     /// The value of the wanted tick is gone; the oldest held is of this tick.
-    Lost { oldest: u64 },
+    Lost {
+        oldest: u64,
+    },
     TimedOut,
     Stopped,
 }
@@ -39,8 +41,17 @@ pub enum Handoff<const W: usize> {
 impl<const W: usize> TickCell<W> {
     /// `reader` is the thread that waits; the writer unparks it.
     pub fn new(reader: Thread) -> Self {
-        let slots = (0..SLOTS).map(|_| Slot { seq: AtomicU64::new(0), words: std::array::from_fn(|_| AtomicU64::new(0)) }).collect();
-        Self { slots, next: AtomicU64::new(0), reader }
+        let slots = (0..SLOTS)
+            .map(|_| Slot {
+                seq: AtomicU64::new(0),
+                words: std::array::from_fn(|_| AtomicU64::new(0)),
+            })
+            .collect();
+        Self {
+            slots,
+            next: AtomicU64::new(0),
+            reader,
+        }
     }
 
     /// Stores the value of `tick` (single writer) and wakes the reader.
@@ -125,10 +136,16 @@ mod tests {
             }
         });
         for k in [0u64, 5, 10, 15] {
-            assert_eq!(cell.wait_for(k, monotonic_ns() + 2_000_000_000, &|| false), Handoff::Ready([k, 2 * k]));
+            assert_eq!(
+                cell.wait_for(k, monotonic_ns() + 2_000_000_000, &|| false),
+                Handoff::Ready([k, 2 * k])
+            );
         }
         t.join().unwrap();
-        assert_eq!(cell.wait_for(20, monotonic_ns() + 1_000_000, &|| false), Handoff::TimedOut);
+        assert_eq!(
+            cell.wait_for(20, monotonic_ns() + 1_000_000, &|| false),
+            Handoff::TimedOut
+        );
         assert_eq!(cell.wait_for(20, u64::MAX, &|| true), Handoff::Stopped);
     }
 

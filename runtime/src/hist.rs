@@ -33,7 +33,10 @@ impl Default for LatencyHist {
 
 impl LatencyHist {
     pub fn new() -> Self {
-        Self { h: Histogram::new_with_bounds(1, 100_000_000_000, 3).expect("valid bounds"), overflow: 0 }
+        Self {
+            h: Histogram::new_with_bounds(1, 100_000_000_000, 3).expect("valid bounds"),
+            overflow: 0,
+        }
     }
 
     #[inline]
@@ -69,13 +72,28 @@ impl LatencyHist {
     /// Writes the classic HdrHistogram percentile distribution (values in µs).
     pub fn write_hgrm(&self, path: &Path) -> std::io::Result<()> {
         let mut f = std::io::BufWriter::new(std::fs::File::create(path)?);
-        writeln!(f, "{:>12} {:>14} {:>10} {:>14}\n", "Value(us)", "Percentile", "TotalCount", "1/(1-Percentile)")?;
+        writeln!(
+            f,
+            "{:>12} {:>14} {:>10} {:>14}\n",
+            "Value(us)", "Percentile", "TotalCount", "1/(1-Percentile)"
+        )?;
         let mut total = 0u64;
         for v in self.h.iter_quantiles(5) {
             total += v.count_since_last_iteration();
             let q = v.quantile_iterated_to();
-            let inv = if q < 1.0 { format!("{:14.2}", 1.0 / (1.0 - q)) } else { String::new() };
-            writeln!(f, "{:12.3} {:14.12} {:10} {}", v.value_iterated_to() as f64 / 1000.0, q, total, inv)?;
+            let inv = if q < 1.0 {
+                format!("{:14.2}", 1.0 / (1.0 - q))
+            } else {
+                String::new()
+            };
+            writeln!(
+                f,
+                "{:12.3} {:14.12} {:10} {}",
+                v.value_iterated_to() as f64 / 1000.0,
+                q,
+                total,
+                inv
+            )?;
         }
         let s = self.summary();
         writeln!(
@@ -114,7 +132,10 @@ mod tests {
         h.write_hgrm(&p).unwrap();
         let text = std::fs::read_to_string(&p).unwrap();
         assert!(text.contains("Percentile") && text.contains("Total count"));
-        let last: Vec<&str> = text.lines().filter(|l| !l.starts_with('#') && !l.trim().is_empty()).collect();
+        let last: Vec<&str> = text
+            .lines()
+            .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
+            .collect();
         assert!(last.last().unwrap().contains("1000"));
         std::fs::remove_file(p).ok();
     }

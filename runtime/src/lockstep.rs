@@ -44,7 +44,8 @@ impl<'s> Lockstep<'s> {
     /// Runs ticks `0..=last_tick`. Allocates once, before the first tick.
     pub fn run<Bus>(&self, last_tick: u64, bus: &mut Bus, slots: &mut [Slot<'_, Bus>]) {
         let n = self.schedule.loops().len();
-        let mut cursors: Vec<Releases> = (0..n).map(|l| self.schedule.releases(LoopId(l))).collect();
+        let mut cursors: Vec<Releases> =
+            (0..n).map(|l| self.schedule.releases(LoopId(l))).collect();
         let mut due = vec![false; n];
         for tick in 0..=last_tick {
             for (l, c) in cursors.iter_mut().enumerate() {
@@ -77,8 +78,16 @@ mod tests {
         let s = Schedule::new(
             10,
             vec![
-                LoopSpec { name: "fast".into(), period_ns: 10, phase_ns: 0 },
-                LoopSpec { name: "slow".into(), period_ns: 25, phase_ns: 0 },
+                LoopSpec {
+                    name: "fast".into(),
+                    period_ns: 10,
+                    phase_ns: 0,
+                },
+                LoopSpec {
+                    name: "slow".into(),
+                    period_ns: 25,
+                    phase_ns: 0,
+                },
             ],
         )
         .unwrap();
@@ -90,9 +99,18 @@ mod tests {
             5,
             &mut log,
             &mut [
-                Slot { loop_id: fast, task: &mut a },
-                Slot { loop_id: slow, task: &mut b },
-                Slot { loop_id: fast, task: &mut c },
+                Slot {
+                    loop_id: fast,
+                    task: &mut a,
+                },
+                Slot {
+                    loop_id: slow,
+                    task: &mut b,
+                },
+                Slot {
+                    loop_id: fast,
+                    task: &mut c,
+                },
             ],
         );
         // slow releases at 0, 25, 50 -> ticks 0, 3, 5

@@ -122,7 +122,12 @@ impl Periodic {
         }
         self.prev_woke = Some(woke_ns);
         let deadline_ns = self.epoch_ns + (tick + 1) * self.schedule.base_ns();
-        Some(Release { tick, wake_ns, deadline_ns, woke_ns })
+        Some(Release {
+            tick,
+            wake_ns,
+            deadline_ns,
+            woke_ns,
+        })
     }
 
     /// Marks the job of `r` done; returns whether it missed its deadline.
@@ -148,7 +153,18 @@ mod tests {
     fn releases_follow_the_schedule_on_absolute_times() {
         let s = Schedule::new(
             2_000_000,
-            vec![LoopSpec { name: "a".into(), period_ns: 2_000_000, phase_ns: 0 }, LoopSpec { name: "b".into(), period_ns: 5_000_000, phase_ns: 500_000 }],
+            vec![
+                LoopSpec {
+                    name: "a".into(),
+                    period_ns: 2_000_000,
+                    phase_ns: 0,
+                },
+                LoopSpec {
+                    name: "b".into(),
+                    period_ns: 5_000_000,
+                    phase_ns: 500_000,
+                },
+            ],
         )
         .unwrap();
         let epoch = monotonic_ns() + 1_000_000;

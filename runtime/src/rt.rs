@@ -51,17 +51,36 @@ pub const THREAD_STACK_BYTES: usize = 1 << 20;
 pub struct MemlockLimit {
     /// The soft RLIMIT_MEMLOCK in bytes; `None` when unlimited.
     pub limit_bytes: Option<u64>,
+    /// The hard limit, which only CAP_SYS_RESOURCE may raise (pam_limits
+    /// applies limits.d through it).
+    pub hard_bytes: Option<u64>,
     /// CAP_IPC_LOCK (root has it) lifts the limit.
     pub cap_ipc_lock: bool,
 }
 
 impl MemlockLimit {
     pub fn current() -> Self {
-        let mut r = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
+        let mut r = libc::rlimit {
+            rlim_cur: 0,
+            rlim_max: 0,
+        };
         // SAFETY: getrlimit writes into the struct we pass.
         let ok = unsafe { libc::getrlimit(libc::RLIMIT_MEMLOCK, &mut r) } == 0;
-        let limit_bytes = if !ok || r.rlim_cur == libc::RLIM_INFINITY { None } else { Some(r.rlim_cur) };
-        Self { limit_bytes, cap_ipc_lock: has_capability(CAP_IPC_LOCK) }
+        let limit_bytes = if !ok || r.rlim_cur == libc::RLIM_INFINITY {
+            None
+        } else {
+            Some(r.rlim_cur)
+        };
+        let hard_bytes = if !ok || r.rlim_max == libc::RLIM_INFINITY {
+            None
+        } else {
+            Some(r.rlim_max)
+        };
+        Self {
+            limit_bytes,
+            hard_bytes,
+            cap_ipc_lock: has_capability(CAP_IPC_LOCK),
+        }
     }
 
     /// Whether `bytes` may be locked.
@@ -71,7 +90,7 @@ impl MemlockLimit {
 
     pub fn describe(&self) -> String {
         match (self.cap_ipc_lock, self.limit_bytes) {
-            (true, _) => "CAP_IPC_LOCK (no limit)".into(),
+            (true, _) => "lifted by CAP_IPC_LOCK".into(),
             (false, None) => "unlimited".into(),
             (false, Some(b)) => format!("{} KiB", b / 1024),
         }
@@ -83,7 +102,9 @@ pub const CAP_IPC_LOCK: u32 = 14;
 
 /// Whether the effective capability set holds `bit` (from /proc/self/status).
 pub fn has_capability(bit: u32) -> bool {
-    let Ok(st) = std::fs::read_to_string("/proc/self/status") else { return false };
+    let Ok(st) = std::fs::read_to_string("/proc/self/status") else {
+        return false;
+    };
     st.lines()
         .find_map(|l| l.strip_prefix("CapEff:"))
         .and_then(|v| u64::from_str_radix(v.trim(), 16).ok())
@@ -93,7 +114,10 @@ pub fn has_capability(bit: u32) -> bool {
 /// The soft RLIMIT_RTPRIO: the highest SCHED_FIFO priority a process without
 /// CAP_SYS_NICE may take (`None`: unlimited).
 pub fn rtprio_limit() -> Option<u64> {
-    let mut r = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
+    let mut r = libc::rlimit {
+        rlim_cur: 0,
+        rlim_max: 0,
+    };
     // SAFETY: getrlimit writes into the struct we pass.
     let ok = unsafe { libc::getrlimit(libc::RLIMIT_RTPRIO, &mut r) } == 0;
     if !ok || r.rlim_cur == libc::RLIM_INFINITY {
@@ -114,12 +138,18 @@ pub struct Footprint {
 impl Footprint {
     pub fn now(shm_prefix: &str) -> Self {
         let mut f = Footprint::default();
-        let Ok(maps) = std::fs::read_to_string("/proc/self/maps") else { return f };
+        let Ok(maps) = std::fs::read_to_string("/proc/self/maps") else {
+            return f;
+        };
         let shm = format!("/dev/shm/{shm_prefix}");
         for l in maps.lines() {
             let mut it = l.split_whitespace();
-            let Some((a, b)) = it.next().and_then(|r| r.split_once('-')) else { continue };
-            let (Ok(a), Ok(b)) = (u64::from_str_radix(a, 16), u64::from_str_radix(b, 16)) else { continue };
+            let Some((a, b)) = it.next().and_then(|r| r.split_once('-')) else {
+                continue;
+            };
+            let (Ok(a), Ok(b)) = (u64::from_str_radix(a, 16), u64::from_str_radix(b, 16)) else {
+                continue;
+            };
             let size = b.saturating_sub(a);
             f.mapped_bytes += size;
             if it.nth(4).is_some_and(|path| path.starts_with(&shm)) {
@@ -176,7 +206,9 @@ pub fn single_malloc_arena() {
 
 /// Puts the calling thread under SCHED_FIFO at `priority`.
 pub fn set_fifo(priority: i32) -> Result<(), String> {
-    let param = libc::sched_param { sched_priority: priority };
+    let param = libc::sched_param {
+        sched_priority: priority,
+    };
     // SAFETY: pthread_self is always valid; param is initialised.
     let r = unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
     if r == 0 {
@@ -245,7 +277,8 @@ impl DmaLatencyGuard {
             .write(true)
             .open("/dev/cpu_dma_latency")
             .map_err(|e| format!("/dev/cpu_dma_latency: {e}"))?;
-        f.write_all(&0i32.to_ne_bytes()).map_err(|e| format!("/dev/cpu_dma_latency: {e}"))?;
+        f.write_all(&0i32.to_ne_bytes())
+            .map_err(|e| format!("/dev/cpu_dma_latency: {e}"))?;
         Ok(Self { _file: f })
     }
 }
@@ -256,7 +289,11 @@ impl DmaLatencyGuard {
 /// uses; the memory lock is judged against [`MEMLOCK_NEEDED_BYTES`].
 pub fn probe(cpu: Option<usize>, priority: i32) -> RtReport {
     let mut rep = std::thread::spawn(move || {
-        let r = apply_thread(&RtRequest { enabled: true, fifo_priority: priority, cpu });
+        let r = apply_thread(&RtRequest {
+            enabled: true,
+            fifo_priority: priority,
+            cpu,
+        });
         set_other();
         r
     })
@@ -266,12 +303,16 @@ pub fn probe(cpu: Option<usize>, priority: i32) -> RtReport {
     rep.mlockall = lim.covers(MEMLOCK_NEEDED_BYTES);
     if !rep.mlockall {
         rep.refused.push(format!(
-            "mlockall: the memlock limit is {}, under the {} MiB a service may lock (no CAP_IPC_LOCK)",
+            "mlockall: the memlock limit is {} (hard {}), under the {} MiB a service may lock, and no CAP_IPC_LOCK",
             lim.describe(),
+            lim.hard_bytes.map_or("unlimited".to_string(), |b| format!("{} KiB", b / 1024)),
             MEMLOCK_NEEDED_BYTES >> 20
         ));
     }
-    match std::fs::OpenOptions::new().write(true).open("/dev/cpu_dma_latency") {
+    match std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/cpu_dma_latency")
+    {
         Ok(_) => rep.cpu_dma_latency_zero = true,
         Err(e) => rep.refused.push(format!("/dev/cpu_dma_latency: {e}")),
     }

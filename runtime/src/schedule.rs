@@ -29,9 +29,17 @@ pub enum ScheduleError {
     #[error("base tick must be positive")]
     ZeroBase,
     #[error("loop `{name}`: period {period_ns} ns is shorter than the base tick {base_ns} ns")]
-    PeriodBelowBase { name: String, period_ns: u64, base_ns: u64 },
+    PeriodBelowBase {
+        name: String,
+        period_ns: u64,
+        base_ns: u64,
+    },
     #[error("loop `{name}`: phase {phase_ns} ns is not inside the base tick of {base_ns} ns")]
-    PhaseOutsideTick { name: String, phase_ns: u64, base_ns: u64 },
+    PhaseOutsideTick {
+        name: String,
+        phase_ns: u64,
+        base_ns: u64,
+    },
     #[error("loop `{0}` is declared twice")]
     Duplicate(String),
     #[error("no loop named `{0}`")]
@@ -127,7 +135,12 @@ impl Schedule {
 
     /// A cursor over the release ticks of `id`, from tick 0.
     pub fn releases(&self, id: LoopId) -> Releases {
-        Releases { period_ns: self.loops[id.0].period_ns, base_ns: self.base_ns, n: 0, next_tick: 0 }
+        Releases {
+            period_ns: self.loops[id.0].period_ns,
+            base_ns: self.base_ns,
+            n: 0,
+            next_tick: 0,
+        }
     }
 }
 
@@ -163,7 +176,10 @@ impl Releases {
             } else {
                 match self.n.checked_mul(self.period_ns) {
                     Some(t) => t.div_ceil(self.base_ns),
-                    None => ((self.n as u128 * self.period_ns as u128).div_ceil(self.base_ns as u128)) as u64,
+                    None => {
+                        ((self.n as u128 * self.period_ns as u128).div_ceil(self.base_ns as u128))
+                            as u64
+                    }
                 }
             };
         }
@@ -184,10 +200,26 @@ mod tests {
         Schedule::new(
             10_000_000,
             vec![
-                LoopSpec { name: "inner".into(), period_ns: 10_000_000, phase_ns: 0 },
-                LoopSpec { name: "outer15".into(), period_ns: 66_666_667, phase_ns: 3_000_000 },
-                LoopSpec { name: "alt".into(), period_ns: 200_000_000, phase_ns: 0 },
-                LoopSpec { name: "outer20".into(), period_ns: 50_000_000, phase_ns: 0 },
+                LoopSpec {
+                    name: "inner".into(),
+                    period_ns: 10_000_000,
+                    phase_ns: 0,
+                },
+                LoopSpec {
+                    name: "outer15".into(),
+                    period_ns: 66_666_667,
+                    phase_ns: 3_000_000,
+                },
+                LoopSpec {
+                    name: "alt".into(),
+                    period_ns: 200_000_000,
+                    phase_ns: 0,
+                },
+                LoopSpec {
+                    name: "outer20".into(),
+                    period_ns: 50_000_000,
+                    phase_ns: 0,
+                },
             ],
         )
         .unwrap()
@@ -214,18 +246,42 @@ mod tests {
             for k in 0..20_000u64 {
                 assert_eq!(c.take(k), s.is_due(id, k), "loop {l} tick {k}");
             }
-            assert_eq!(s.release_tick(id, 3), (0..).filter(|&k| s.is_due(id, k)).nth(3).unwrap());
+            assert_eq!(
+                s.release_tick(id, 3),
+                (0..).filter(|&k| s.is_due(id, k)).nth(3).unwrap()
+            );
         }
     }
 
     #[test]
     fn bad_specs_are_refused() {
-        let e = Schedule::new(10, vec![LoopSpec { name: "x".into(), period_ns: 5, phase_ns: 0 }]);
+        let e = Schedule::new(
+            10,
+            vec![LoopSpec {
+                name: "x".into(),
+                period_ns: 5,
+                phase_ns: 0,
+            }],
+        );
         assert!(matches!(e, Err(ScheduleError::PeriodBelowBase { .. })));
-        let e = Schedule::new(10, vec![LoopSpec { name: "x".into(), period_ns: 20, phase_ns: 10 }]);
+        let e = Schedule::new(
+            10,
+            vec![LoopSpec {
+                name: "x".into(),
+                period_ns: 20,
+                phase_ns: 10,
+            }],
+        );
         assert!(matches!(e, Err(ScheduleError::PhaseOutsideTick { .. })));
-        let l = LoopSpec { name: "x".into(), period_ns: 20, phase_ns: 0 };
-        assert_eq!(Schedule::new(10, vec![l.clone(), l]), Err(ScheduleError::Duplicate("x".into())));
+        let l = LoopSpec {
+            name: "x".into(),
+            period_ns: 20,
+            phase_ns: 0,
+        };
+        assert_eq!(
+            Schedule::new(10, vec![l.clone(), l]),
+            Err(ScheduleError::Duplicate("x".into()))
+        );
     }
 
     #[test]

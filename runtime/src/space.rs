@@ -31,7 +31,10 @@ pub enum SpaceError {
     #[error("iceoryx2 root {path}: {reason}")]
     Root { path: String, reason: String },
     #[error("iceoryx2 root {path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
 }
 
 fn euid() -> u32 {
@@ -55,24 +58,43 @@ pub fn user_root() -> (PathBuf, RootSource) {
             return (p.join("hoverguard"), RootSource::XdgRuntimeDir);
         }
     }
-    (PathBuf::from(format!("/tmp/hoverguard-{}", euid())), RootSource::TmpPerUid)
+    (
+        PathBuf::from(format!("/tmp/hoverguard-{}", euid())),
+        RootSource::TmpPerUid,
+    )
 }
 
 /// Checks that `p` is a real folder of this user that nobody else may write.
 pub fn check_owned_dir(p: &Path) -> Result<(), SpaceError> {
     let path = p.display().to_string();
-    let m = std::fs::symlink_metadata(p).map_err(|source| SpaceError::Io { path: path.clone(), source })?;
+    let m = std::fs::symlink_metadata(p).map_err(|source| SpaceError::Io {
+        path: path.clone(),
+        source,
+    })?;
     if m.file_type().is_symlink() || !m.is_dir() {
-        return Err(SpaceError::Root { path, reason: "is not a folder (a symbolic link or a file is refused)".into() });
+        return Err(SpaceError::Root {
+            path,
+            reason: "is not a folder (a symbolic link or a file is refused)".into(),
+        });
     }
     if m.uid() != euid() {
         return Err(SpaceError::Root {
             path,
-            reason: format!("belongs to uid {}, not to this user (uid {}); remove it or set XDG_RUNTIME_DIR", m.uid(), euid()),
+            reason: format!(
+                "belongs to uid {}, not to this user (uid {}); remove it or set XDG_RUNTIME_DIR",
+                m.uid(),
+                euid()
+            ),
         });
     }
     if m.mode() & 0o022 != 0 {
-        return Err(SpaceError::Root { path, reason: format!("mode {:o} lets others write; chmod 700 it", m.mode() & 0o777) });
+        return Err(SpaceError::Root {
+            path,
+            reason: format!(
+                "mode {:o} lets others write; chmod 700 it",
+                m.mode() & 0o777
+            ),
+        });
     }
     Ok(())
 }
@@ -84,7 +106,12 @@ pub fn ensure_user_root() -> Result<PathBuf, SpaceError> {
         match std::fs::DirBuilder::new().mode(0o700).create(&root) {
             Ok(()) => {}
             Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
-            Err(source) => return Err(SpaceError::Io { path: root.display().to_string(), source }),
+            Err(source) => {
+                return Err(SpaceError::Io {
+                    path: root.display().to_string(),
+                    source,
+                })
+            }
         }
     }
     check_owned_dir(&root)?;
@@ -92,7 +119,11 @@ pub fn ensure_user_root() -> Result<PathBuf, SpaceError> {
 }
 
 pub fn check_run_id(run: &str) -> Result<(), SpaceError> {
-    let ok = !run.is_empty() && run.len() <= 40 && run.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_');
+    let ok = !run.is_empty()
+        && run.len() <= 40
+        && run
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_');
     if ok {
         Ok(())
     } else {
@@ -126,13 +157,21 @@ impl RunSpace {
         let root = ensure_user_root()?;
         sweep_dead_runs(&root, run);
         let dir = root.join(run);
-        let io = |source| SpaceError::Io { path: dir.display().to_string(), source };
+        let io = |source| SpaceError::Io {
+            path: dir.display().to_string(),
+            source,
+        };
         match std::fs::DirBuilder::new().mode(0o700).create(&dir) {
             Ok(()) => {}
             Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => check_owned_dir(&dir)?,
             Err(e) => return Err(io(e)),
         }
-        let lock = File::options().create(true).truncate(false).write(true).open(dir.join(".lock")).map_err(io)?;
+        let lock = File::options()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(dir.join(".lock"))
+            .map_err(io)?;
         if !flock(&lock, libc::LOCK_SH) {
             return Err(io(std::io::Error::last_os_error()));
         }
@@ -143,7 +182,12 @@ impl RunSpace {
         if let Ok(text) = toml::to_string(&config) {
             let _ = std::fs::write(cfg_dir.join("iceoryx2.toml"), text);
         }
-        Ok(Self { run: run.to_string(), dir, config, lock: Some(lock) })
+        Ok(Self {
+            run: run.to_string(),
+            dir,
+            config,
+            lock: Some(lock),
+        })
     }
 
     pub fn run(&self) -> &str {
@@ -193,13 +237,18 @@ impl Drop for RunSpace {
 }
 
 fn run_config(dir: &Path, run: &str) -> Result<Config, SpaceError> {
-    let bad = |reason: String| SpaceError::Root { path: dir.display().to_string(), reason };
+    let bad = |reason: String| SpaceError::Root {
+        path: dir.display().to_string(),
+        reason,
+    };
     let mut c = Config::default();
     // iceoryx2 joins entries to the root with its separator: keep the trailing one
     let root = format!("{}/", dir.display());
-    let root = IoxPath::new(root.as_bytes()).map_err(|e| bad(format!("not usable as an iceoryx2 path: {e:?}")))?;
+    let root = IoxPath::new(root.as_bytes())
+        .map_err(|e| bad(format!("not usable as an iceoryx2 path: {e:?}")))?;
     c.global.set_root_path(&root);
-    c.global.prefix = FileName::new(shm_prefix(run).as_bytes()).map_err(|e| bad(format!("prefix: {e:?}")))?;
+    c.global.prefix =
+        FileName::new(shm_prefix(run).as_bytes()).map_err(|e| bad(format!("prefix: {e:?}")))?;
     Ok(c)
 }
 
@@ -232,7 +281,10 @@ fn sweep_dead_runs(root: &Path, except: &str) {
         }
         let dir = e.path();
         // a run being created right now may not hold its lock yet
-        let age = std::fs::metadata(&dir).and_then(|m| m.modified()).ok().and_then(|t| t.elapsed().ok());
+        let age = std::fs::metadata(&dir)
+            .and_then(|m| m.modified())
+            .ok()
+            .and_then(|t| t.elapsed().ok());
         if age.is_none_or(|a| a < SWEEP_AFTER) {
             continue;
         }
@@ -252,10 +304,13 @@ pub fn runs() -> Vec<(String, bool)> {
     let mut v = Vec::new();
     for e in std::fs::read_dir(&root).into_iter().flatten().flatten() {
         let name = e.file_name().to_string_lossy().to_string();
-        let held = File::options().write(true).open(e.path().join(".lock")).is_ok_and(|f| {
-            let free = flock(&f, libc::LOCK_EX | libc::LOCK_NB);
-            !free
-        });
+        let held = File::options()
+            .write(true)
+            .open(e.path().join(".lock"))
+            .is_ok_and(|f| {
+                let free = flock(&f, libc::LOCK_EX | libc::LOCK_NB);
+                !free
+            });
         v.push((name, held));
     }
     v.sort();
@@ -264,7 +319,9 @@ pub fn runs() -> Vec<(String, bool)> {
 
 /// The permission bits of `p`.
 pub fn mode_of(p: &Path) -> Option<u32> {
-    std::fs::metadata(p).ok().map(|m| m.permissions().mode() & 0o777)
+    std::fs::metadata(p)
+        .ok()
+        .map(|m| m.permissions().mode() & 0o777)
 }
 
 #[cfg(test)]
@@ -276,7 +333,10 @@ mod tests {
         assert!(check_run_id("1234-56789").is_ok());
         assert!(check_run_id("a_b-C9").is_ok());
         for bad in ["", "a/b", "a b", "..", &"x".repeat(41)] {
-            assert!(matches!(check_run_id(bad), Err(SpaceError::RunId(_))), "{bad:?}");
+            assert!(
+                matches!(check_run_id(bad), Err(SpaceError::RunId(_))),
+                "{bad:?}"
+            );
         }
     }
 
@@ -286,18 +346,32 @@ mod tests {
         let a = RunSpace::open(&run).unwrap();
         assert_eq!(mode_of(a.dir()), Some(0o700));
         assert_eq!(mode_of(a.dir().parent().unwrap()), Some(0o700));
-        assert!(a.config().global.prefix.as_bytes().starts_with(format!("hg{}_{run}_", euid()).as_bytes()));
-        assert!(a.dir().join("config/iceoryx2.toml").is_file(), "a config for the iox2 CLI");
+        assert!(a
+            .config()
+            .global
+            .prefix
+            .as_bytes()
+            .starts_with(format!("hg{}_{run}_", euid()).as_bytes()));
+        assert!(
+            a.dir().join("config/iceoryx2.toml").is_file(),
+            "a config for the iox2 CLI"
+        );
         let b = RunSpace::open(&run).unwrap();
         // a stand-in for a segment that iceoryx2 left half-made
         let seg = PathBuf::from(format!("/dev/shm/{}half.data", shm_prefix(&run)));
         std::fs::write(&seg, b"x").unwrap();
         assert_eq!(a.files(), vec![seg.clone()]);
         drop(a);
-        assert!(seg.exists() && b.dir().exists(), "another process still holds the run");
+        assert!(
+            seg.exists() && b.dir().exists(),
+            "another process still holds the run"
+        );
         let dir = b.dir().to_path_buf();
         drop(b);
-        assert!(!seg.exists() && !dir.exists(), "the last one out removed the run");
+        assert!(
+            !seg.exists() && !dir.exists(),
+            "the last one out removed the run"
+        );
     }
 
     #[test]
@@ -312,12 +386,21 @@ mod tests {
         drop(a.lock.take());
         assert!(dir.exists());
         // older than the sweep's grace for runs being created
-        let old = libc::timespec { tv_sec: 1_000_000_000, tv_nsec: 0 };
+        let old = libc::timespec {
+            tv_sec: 1_000_000_000,
+            tv_nsec: 0,
+        };
         let c = std::ffi::CString::new(dir.display().to_string()).unwrap();
         // SAFETY: a valid path and two valid timespecs.
-        assert_eq!(unsafe { libc::utimensat(libc::AT_FDCWD, c.as_ptr(), [old, old].as_ptr(), 0) }, 0);
+        assert_eq!(
+            unsafe { libc::utimensat(libc::AT_FDCWD, c.as_ptr(), [old, old].as_ptr(), 0) },
+            0
+        );
         let other = RunSpace::open(&format!("live-{}", std::process::id())).unwrap();
-        assert!(!dir.exists() && !seg.exists(), "the next open swept the dead run");
+        assert!(
+            !dir.exists() && !seg.exists(),
+            "the next open swept the dead run"
+        );
         drop(other);
     }
 }

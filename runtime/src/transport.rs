@@ -17,7 +17,9 @@ use iceoryx2::port::publisher::Publisher as IoxPublisher;
 use iceoryx2::port::subscriber::Subscriber as IoxSubscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::attribute::{AttributeKey, AttributeValue, AttributeVerifier};
-use iceoryx2::service::builder::publish_subscribe::{PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError};
+use iceoryx2::service::builder::publish_subscribe::{
+    PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
+};
 use std::time::Duration;
 use thiserror::Error;
 
@@ -28,25 +30,61 @@ pub enum TransportError {
     #[error("stream `{stream}`: invalid service name `{name}`")]
     Name { stream: &'static str, name: String },
     #[error("stream `{stream}`: schema version {ours} here, but the service was created with version {theirs}; rebuild every process from the same source")]
-    SchemaMismatch { stream: &'static str, ours: u32, theirs: String },
+    SchemaMismatch {
+        stream: &'static str,
+        ours: u32,
+        theirs: String,
+    },
     #[error("stream `{stream}`: the sample type does not match the existing service (layout or type name differs; schema version {ours} here)")]
     TypeMismatch { stream: &'static str, ours: u32 },
     #[error("stream `{stream}`: cannot open: {reason}")]
-    Open { stream: &'static str, reason: String },
+    Open {
+        stream: &'static str,
+        reason: String,
+    },
     #[error("stream `{stream}`: cannot create a {port}: {reason}")]
-    Port { stream: &'static str, port: &'static str, reason: String },
+    Port {
+        stream: &'static str,
+        port: &'static str,
+        reason: String,
+    },
     #[error("stream `{stream}`: cannot send: {reason}")]
-    Send { stream: &'static str, reason: String },
+    Send {
+        stream: &'static str,
+        reason: String,
+    },
     #[error("stream `{stream}`: cannot receive: {reason}")]
-    Receive { stream: &'static str, reason: String },
+    Receive {
+        stream: &'static str,
+        reason: String,
+    },
     #[error("stream `{stream}`: sample of tick {tick} has a non-finite `{field}`")]
-    NonFinite { stream: &'static str, tick: u64, field: &'static str },
-    #[error("stream `{stream}`: sample of tick {tick} carries schema version {got}, expected {want}")]
-    SampleVersion { stream: &'static str, tick: u64, got: u32, want: u32 },
+    NonFinite {
+        stream: &'static str,
+        tick: u64,
+        field: &'static str,
+    },
+    #[error(
+        "stream `{stream}`: sample of tick {tick} carries schema version {got}, expected {want}"
+    )]
+    SampleVersion {
+        stream: &'static str,
+        tick: u64,
+        got: u32,
+        want: u32,
+    },
     #[error("stream `{stream}`: the sample of tick {wanted} was lost (next received: tick {got}); the subscriber fell behind its buffer")]
-    Lost { stream: &'static str, wanted: u64, got: u64 },
+    Lost {
+        stream: &'static str,
+        wanted: u64,
+        got: u64,
+    },
     #[error("stream `{stream}`: no sample for tick {tick} within {waited_ms} ms; is its producer alive?")]
-    Silent { stream: &'static str, tick: u64, waited_ms: u64 },
+    Silent {
+        stream: &'static str,
+        tick: u64,
+        waited_ms: u64,
+    },
     #[error("stopped while waiting on stream `{stream}`")]
     Stopped { stream: &'static str },
 }
@@ -61,17 +99,33 @@ pub struct Transport {
 impl Transport {
     /// `node_name` names this process in `iox2 node list`; `run` scopes every
     /// service name so that runs never meet.
-    pub fn new(node_name: &str, space: &RunSpace, schema_version: u32) -> Result<Self, TransportError> {
+    pub fn new(
+        node_name: &str,
+        space: &RunSpace,
+        schema_version: u32,
+    ) -> Result<Self, TransportError> {
         set_log_level(LogLevel::Error);
-        let err = |reason: String| TransportError::Node { node: node_name.to_string(), reason };
+        let err = |reason: String| TransportError::Node {
+            node: node_name.to_string(),
+            reason,
+        };
         let name: NodeName = node_name.try_into().map_err(|e| err(format!("{e:?}")))?;
         let node = NodeBuilder::new()
             .name(&name)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .config(space.config())
             .create::<ipc::Service>()
-            .map_err(|e| err(format!("{e:?} (iceoryx2 keeps this run's files in {} and /dev/shm)", space.dir().display())))?;
-        Ok(Self { node, run: space.run().to_string(), schema_version })
+            .map_err(|e| {
+                err(format!(
+                    "{e:?} (iceoryx2 keeps this run's files in {} and /dev/shm)",
+                    space.dir().display()
+                ))
+            })?;
+        Ok(Self {
+            node,
+            run: space.run().to_string(),
+            schema_version,
+        })
     }
 
     pub fn run(&self) -> &str {
@@ -89,16 +143,25 @@ impl Transport {
     fn version_verifier(&self, stream: &'static str) -> Result<AttributeVerifier, TransportError> {
         let bad = |e: String| TransportError::Open { stream, reason: e };
         let key = AttributeKey::try_from(SCHEMA_ATTRIBUTE).map_err(|e| bad(format!("{e:?}")))?;
-        let value = AttributeValue::try_from(self.schema_version.to_string().as_str()).map_err(|e| bad(format!("{e:?}")))?;
-        AttributeVerifier::new().require(&key, &value).map_err(|e| bad(format!("{e:?}")))
+        let value = AttributeValue::try_from(self.schema_version.to_string().as_str())
+            .map_err(|e| bad(format!("{e:?}")))?;
+        AttributeVerifier::new()
+            .require(&key, &value)
+            .map_err(|e| bad(format!("{e:?}")))
     }
 
     /// The schema version an existing service was created with.
     fn existing_version(&self, service: &ServiceName) -> String {
-        let Ok(Some(d)) = ipc::Service::details(service, self.node.config(), MessagingPattern::PublishSubscribe) else {
+        let Ok(Some(d)) = ipc::Service::details(
+            service,
+            self.node.config(),
+            MessagingPattern::PublishSubscribe,
+        ) else {
             return "unknown".into();
         };
-        let Ok(key) = AttributeKey::try_from(SCHEMA_ATTRIBUTE) else { return "unknown".into() };
+        let Ok(key) = AttributeKey::try_from(SCHEMA_ATTRIBUTE) else {
+            return "unknown".into();
+        };
         d.static_details
             .attributes()
             .key_value(&key, 0)
@@ -108,11 +171,19 @@ impl Transport {
 
     fn open_pubsub<T: Sample>(
         &self,
-    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>, TransportError> {
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+        TransportError,
+    > {
         let stream = T::STREAM.name();
         let sname = T::STREAM.service_name(&self.run);
-        let service: ServiceName =
-            sname.as_str().try_into().map_err(|_| TransportError::Name { stream, name: sname.clone() })?;
+        let service: ServiceName = sname
+            .as_str()
+            .try_into()
+            .map_err(|_| TransportError::Name {
+                stream,
+                name: sname.clone(),
+            })?;
         let verifier = self.version_verifier(stream)?;
         let mut last = None;
         for _ in 0..50 {
@@ -129,11 +200,22 @@ impl Transport {
                 .open_or_create_with_attributes(&verifier);
             match r {
                 Ok(f) => return Ok(f),
-                Err(PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(PublishSubscribeOpenError::IncompatibleAttributes)) => {
-                    return Err(TransportError::SchemaMismatch { stream, ours: self.schema_version, theirs: self.existing_version(&service) })
+                Err(PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
+                    PublishSubscribeOpenError::IncompatibleAttributes,
+                )) => {
+                    return Err(TransportError::SchemaMismatch {
+                        stream,
+                        ours: self.schema_version,
+                        theirs: self.existing_version(&service),
+                    })
                 }
-                Err(PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(PublishSubscribeOpenError::IncompatibleTypes)) => {
-                    return Err(TransportError::TypeMismatch { stream, ours: self.schema_version })
+                Err(PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
+                    PublishSubscribeOpenError::IncompatibleTypes,
+                )) => {
+                    return Err(TransportError::TypeMismatch {
+                        stream,
+                        ours: self.schema_version,
+                    })
                 }
                 // another process is creating or removing the service right now
                 Err(e) => {
@@ -142,11 +224,22 @@ impl Transport {
                 }
             }
         }
-        Err(TransportError::Open { stream, reason: last.unwrap_or_default() })
+        Err(TransportError::Open {
+            stream,
+            reason: last.unwrap_or_default(),
+        })
     }
 
-    fn open_event(&self, stream: &'static str, name: &str) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, TransportError> {
-        let service: ServiceName = name.try_into().map_err(|_| TransportError::Name { stream, name: name.to_string() })?;
+    fn open_event(
+        &self,
+        stream: &'static str,
+        name: &str,
+    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, TransportError>
+    {
+        let service: ServiceName = name.try_into().map_err(|_| TransportError::Name {
+            stream,
+            name: name.to_string(),
+        })?;
         let mut last = None;
         for _ in 0..50 {
             match self
@@ -165,17 +258,37 @@ impl Transport {
                 }
             }
         }
-        Err(TransportError::Open { stream, reason: last.unwrap_or_default() })
+        Err(TransportError::Open {
+            stream,
+            reason: last.unwrap_or_default(),
+        })
     }
 
     pub fn publisher<T: Sample>(&self) -> Result<Publisher<T>, TransportError> {
         let stream = T::STREAM.name();
         let ps = self.open_pubsub::<T>()?;
         let ev = self.open_event(stream, &T::STREAM.event_name(&self.run))?;
-        let port = |port: &'static str| move |e: String| TransportError::Port { stream, port, reason: e };
-        let publisher = ps.publisher_builder().create().map_err(|e| port("publisher")(format!("{e:?}")))?;
-        let notifier = ev.notifier_builder().create().map_err(|e| port("notifier")(format!("{e:?}")))?;
-        Ok(Publisher { publisher, notifier, seq: 0, version: self.schema_version })
+        let port = |port: &'static str| {
+            move |e: String| TransportError::Port {
+                stream,
+                port,
+                reason: e,
+            }
+        };
+        let publisher = ps
+            .publisher_builder()
+            .create()
+            .map_err(|e| port("publisher")(format!("{e:?}")))?;
+        let notifier = ev
+            .notifier_builder()
+            .create()
+            .map_err(|e| port("notifier")(format!("{e:?}")))?;
+        Ok(Publisher {
+            publisher,
+            notifier,
+            seq: 0,
+            version: self.schema_version,
+        })
     }
 
     /// A subscriber that buffers up to `buffer` samples (see `LIMITS`).
@@ -183,13 +296,22 @@ impl Transport {
         let stream = T::STREAM.name();
         let ps = self.open_pubsub::<T>()?;
         let ev = self.open_event(stream, &T::STREAM.event_name(&self.run))?;
-        let port = |port: &'static str| move |e: String| TransportError::Port { stream, port, reason: e };
+        let port = |port: &'static str| {
+            move |e: String| TransportError::Port {
+                stream,
+                port,
+                reason: e,
+            }
+        };
         let subscriber = ps
             .subscriber_builder()
             .buffer_size(buffer.min(LIMITS.subscriber_max_buffer))
             .create()
             .map_err(|e| port("subscriber")(format!("{e:?}")))?;
-        let listener = ev.listener_builder().create().map_err(|e| port("listener")(format!("{e:?}")))?;
+        let listener = ev
+            .listener_builder()
+            .create()
+            .map_err(|e| port("listener")(format!("{e:?}")))?;
         Ok(Subscriber {
             subscriber,
             listener,
@@ -215,7 +337,11 @@ impl<T: Sample> Publisher<T> {
     pub fn publish(&mut self, tick: u64, mut value: T) -> Result<u64, TransportError> {
         let stream = T::STREAM.name();
         if let Some(field) = value.non_finite_field() {
-            return Err(TransportError::NonFinite { stream, tick, field });
+            return Err(TransportError::NonFinite {
+                stream,
+                tick,
+                field,
+            });
         }
         let h = value.header_mut();
         h.tick = tick;
@@ -224,10 +350,22 @@ impl<T: Sample> Publisher<T> {
         let now = monotonic_ns();
         h.publish_ns = now;
         self.seq += 1;
-        let sample = self.publisher.loan_uninit().map_err(|e| TransportError::Send { stream, reason: format!("{e:?}") })?;
+        let sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(|e| TransportError::Send {
+                stream,
+                reason: format!("{e:?}"),
+            })?;
         let sample = sample.write_payload(value);
-        sample.send().map_err(|e| TransportError::Send { stream, reason: format!("{e:?}") })?;
-        self.notifier.notify().map_err(|e| TransportError::Send { stream, reason: format!("notify: {e:?}") })?;
+        sample.send().map_err(|e| TransportError::Send {
+            stream,
+            reason: format!("{e:?}"),
+        })?;
+        self.notifier.notify().map_err(|e| TransportError::Send {
+            stream,
+            reason: format!("notify: {e:?}"),
+        })?;
         Ok(now)
     }
 }
@@ -275,20 +413,38 @@ impl<T: Sample> Subscriber<T> {
     fn drain_until(&mut self, tick: u64) -> Result<Drained<T>, TransportError> {
         let stream = T::STREAM.name();
         loop {
-            let s = self.subscriber.receive().map_err(|e| TransportError::Receive { stream, reason: format!("{e:?}") })?;
-            let Some(s) = s else { return Ok(Drained::Empty) };
+            let s = self
+                .subscriber
+                .receive()
+                .map_err(|e| TransportError::Receive {
+                    stream,
+                    reason: format!("{e:?}"),
+                })?;
+            let Some(s) = s else {
+                return Ok(Drained::Empty);
+            };
             let v = *s.payload();
             drop(s);
             let h = *v.header();
             if self.waited {
                 // it arrived while we slept on the listener: publish → receive
-                self.transport.record(monotonic_ns().saturating_sub(h.publish_ns));
+                self.transport
+                    .record(monotonic_ns().saturating_sub(h.publish_ns));
             }
             if h.schema_version != self.version {
-                return Err(TransportError::SampleVersion { stream, tick: h.tick, got: h.schema_version, want: self.version });
+                return Err(TransportError::SampleVersion {
+                    stream,
+                    tick: h.tick,
+                    got: h.schema_version,
+                    want: self.version,
+                });
             }
             if let Some(field) = v.non_finite_field() {
-                return Err(TransportError::NonFinite { stream, tick: h.tick, field });
+                return Err(TransportError::NonFinite {
+                    stream,
+                    tick: h.tick,
+                    field,
+                });
             }
             let prev = self.last.replace(v);
             if h.tick == tick {
@@ -317,7 +473,11 @@ impl<T: Sample> Subscriber<T> {
         if let Some(l) = self.last {
             if l.header().tick == tick {
                 self.wait.record(1);
-                return Ok(Received { value: l, late: false, held: false });
+                return Ok(Received {
+                    value: l,
+                    late: false,
+                    held: false,
+                });
             }
         }
         loop {
@@ -325,12 +485,24 @@ impl<T: Sample> Subscriber<T> {
                 Drained::Found(v) => {
                     let now = monotonic_ns();
                     self.wait.record(now - t0);
-                    return Ok(Received { value: v, late: now > deadline_ns, held: false });
+                    return Ok(Received {
+                        value: v,
+                        late: now > deadline_ns,
+                        held: false,
+                    });
                 }
                 Drained::Ahead { got, prev } => {
                     return match (policy, prev) {
-                        (LatePolicy::Hold, Some(p)) => Ok(Received { value: p, late: true, held: true }),
-                        _ => Err(TransportError::Lost { stream, wanted: tick, got }),
+                        (LatePolicy::Hold, Some(p)) => Ok(Received {
+                            value: p,
+                            late: true,
+                            held: true,
+                        }),
+                        _ => Err(TransportError::Lost {
+                            stream,
+                            wanted: tick,
+                            got,
+                        }),
                     };
                 }
                 Drained::Empty => {}
@@ -346,18 +518,31 @@ impl<T: Sample> Subscriber<T> {
             if now >= limit {
                 self.wait.record(now - t0);
                 return match (policy, self.last) {
-                    (LatePolicy::Hold, Some(v)) => Ok(Received { value: v, late: true, held: true }),
-                    (LatePolicy::Hold, None) => Ok(Received { value: T::default(), late: true, held: true }),
-                    (LatePolicy::Wait { .. }, _) => {
-                        Err(TransportError::Silent { stream, tick, waited_ms: (now - t0) / 1_000_000 })
-                    }
+                    (LatePolicy::Hold, Some(v)) => Ok(Received {
+                        value: v,
+                        late: true,
+                        held: true,
+                    }),
+                    (LatePolicy::Hold, None) => Ok(Received {
+                        value: T::default(),
+                        late: true,
+                        held: true,
+                    }),
+                    (LatePolicy::Wait { .. }, _) => Err(TransportError::Silent {
+                        stream,
+                        tick,
+                        waited_ms: (now - t0) / 1_000_000,
+                    }),
                 };
             }
             // sleep on the event until a notification, at most 10 ms at a time
             let slice = (limit - now).min(10_000_000);
             self.listener
                 .timed_wait(|_| {}, Duration::from_nanos(slice))
-                .map_err(|e| TransportError::Receive { stream, reason: format!("listener: {e:?}") })?;
+                .map_err(|e| TransportError::Receive {
+                    stream,
+                    reason: format!("listener: {e:?}"),
+                })?;
             self.waited = true;
         }
     }
@@ -366,7 +551,14 @@ impl<T: Sample> Subscriber<T> {
     pub fn drain(&mut self, out: &mut Vec<T>) -> Result<(), TransportError> {
         let stream = T::STREAM.name();
         let _ = self.listener.try_wait(|_| {});
-        while let Some(s) = self.subscriber.receive().map_err(|e| TransportError::Receive { stream, reason: format!("{e:?}") })? {
+        while let Some(s) = self
+            .subscriber
+            .receive()
+            .map_err(|e| TransportError::Receive {
+                stream,
+                reason: format!("{e:?}"),
+            })?
+        {
             let v = *s.payload();
             drop(s);
             if v.header().schema_version != self.version {

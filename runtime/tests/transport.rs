@@ -6,7 +6,12 @@ use hoverguard_runtime::transport::{LatePolicy, Transport, TransportError};
 use hoverguard_schemas::{PlantTruth, Sample, SCHEMA_VERSION};
 
 fn run_id(tag: &str) -> RunSpace {
-    RunSpace::open(&format!("test-{tag}-{}-{}", std::process::id(), monotonic_ns() % 1_000_000)).unwrap()
+    RunSpace::open(&format!(
+        "test-{tag}-{}-{}",
+        std::process::id(),
+        monotonic_ns() % 1_000_000
+    ))
+    .unwrap()
 }
 
 #[test]
@@ -18,39 +23,95 @@ fn tick_addressed_delivery_and_nan_refusal() {
     let mut s = b.subscriber::<PlantTruth>(16).unwrap();
     let never = || false;
     for k in 0..5u64 {
-        p.publish(k, PlantTruth { z: k as f64, ..Default::default() }).unwrap();
+        p.publish(
+            k,
+            PlantTruth {
+                z: k as f64,
+                ..Default::default()
+            },
+        )
+        .unwrap();
     }
     // the consumer of tick 3 gets tick 3, not the newest
-    let r = s.wait_tick(3, monotonic_ns() + 50_000_000, LatePolicy::Hold, &never).unwrap();
+    let r = s
+        .wait_tick(3, monotonic_ns() + 50_000_000, LatePolicy::Hold, &never)
+        .unwrap();
     assert_eq!((r.value.header().tick, r.value.z, r.held), (3, 3.0, false));
     assert_eq!(r.value.header().schema_version, SCHEMA_VERSION);
-    let r = s.wait_tick(4, monotonic_ns() + 50_000_000, LatePolicy::Hold, &never).unwrap();
+    let r = s
+        .wait_tick(4, monotonic_ns() + 50_000_000, LatePolicy::Hold, &never)
+        .unwrap();
     assert_eq!(r.value.z, 4.0);
     // nothing for tick 5: hold gives the last value, marked late
-    let r = s.wait_tick(5, monotonic_ns() + 5_000_000, LatePolicy::Hold, &never).unwrap();
+    let r = s
+        .wait_tick(5, monotonic_ns() + 5_000_000, LatePolicy::Hold, &never)
+        .unwrap();
     assert!(r.held && r.late && r.value.z == 4.0);
     // wait gives up only at the give-up time, with an error naming the stream
     let e = s
-        .wait_tick(5, monotonic_ns() + 1_000_000, LatePolicy::Wait { give_up_ns: monotonic_ns() + 20_000_000 }, &never)
+        .wait_tick(
+            5,
+            monotonic_ns() + 1_000_000,
+            LatePolicy::Wait {
+                give_up_ns: monotonic_ns() + 20_000_000,
+            },
+            &never,
+        )
         .unwrap_err();
-    assert!(matches!(e, TransportError::Silent { stream: "truth", tick: 5, .. }), "{e}");
+    assert!(
+        matches!(
+            e,
+            TransportError::Silent {
+                stream: "truth",
+                tick: 5,
+                ..
+            }
+        ),
+        "{e}"
+    );
     // a sample from another thread (ports are per thread) wakes the waiter
     let run2 = RunSpace::open(run.run()).unwrap();
     let t = std::thread::spawn(move || {
         let c = Transport::new("tx-pub2", &run2, SCHEMA_VERSION).unwrap();
         let mut p2 = c.publisher::<PlantTruth>().unwrap();
         std::thread::sleep(std::time::Duration::from_millis(5));
-        p2.publish(5, PlantTruth { z: 5.0, ..Default::default() }).unwrap();
+        p2.publish(
+            5,
+            PlantTruth {
+                z: 5.0,
+                ..Default::default()
+            },
+        )
+        .unwrap();
         std::thread::sleep(std::time::Duration::from_millis(50));
     });
-    let r = s.wait_tick(5, monotonic_ns() + 500_000_000, LatePolicy::Hold, &never).unwrap();
+    let r = s
+        .wait_tick(5, monotonic_ns() + 500_000_000, LatePolicy::Hold, &never)
+        .unwrap();
     assert_eq!((r.value.z, r.held), (5.0, false));
     t.join().unwrap();
     // NaN never leaves the publisher
-    let e = p.publish(6, PlantTruth { z: f64::NAN, ..Default::default() }).unwrap_err();
+    let e = p
+        .publish(
+            6,
+            PlantTruth {
+                z: f64::NAN,
+                ..Default::default()
+            },
+        )
+        .unwrap_err();
     assert!(e.to_string().contains("non-finite `z`"), "{e}");
     // a stop request ends a wait at once
-    let e = s.wait_tick(7, monotonic_ns() + 1_000_000_000, LatePolicy::Wait { give_up_ns: u64::MAX }, &|| true).unwrap_err();
+    let e = s
+        .wait_tick(
+            7,
+            monotonic_ns() + 1_000_000_000,
+            LatePolicy::Wait {
+                give_up_ns: u64::MAX,
+            },
+            &|| true,
+        )
+        .unwrap_err();
     assert!(matches!(e, TransportError::Stopped { .. }));
 }
 
@@ -60,11 +121,20 @@ fn schema_mismatch_is_refused_with_both_versions() {
     let a = Transport::new("ver-a", &run, SCHEMA_VERSION).unwrap();
     let _p = a.publisher::<PlantTruth>().unwrap();
     let b = Transport::new("ver-b", &run, SCHEMA_VERSION + 1).unwrap();
-    let e = b.subscriber::<PlantTruth>(16).err().expect("mismatch refused");
+    let e = b
+        .subscriber::<PlantTruth>(16)
+        .err()
+        .expect("mismatch refused");
     let msg = e.to_string();
     assert!(msg.contains("`truth`"), "{msg}");
-    assert!(msg.contains(&format!("version {} here", SCHEMA_VERSION + 1)), "{msg}");
-    assert!(msg.contains(&format!("created with version {SCHEMA_VERSION}")), "{msg}");
+    assert!(
+        msg.contains(&format!("version {} here", SCHEMA_VERSION + 1)),
+        "{msg}"
+    );
+    assert!(
+        msg.contains(&format!("created with version {SCHEMA_VERSION}")),
+        "{msg}"
+    );
 }
 
 #[test]
@@ -77,6 +147,13 @@ fn a_lost_tick_is_reported_not_skipped() {
         p.publish(k, PlantTruth::default()).unwrap();
     }
     // a buffer of 2 kept ticks 4 and 5; tick 1 was overwritten
-    let e = s.wait_tick(1, monotonic_ns() + 10_000_000, LatePolicy::Wait { give_up_ns: 0 }, &|| false).unwrap_err();
+    let e = s
+        .wait_tick(
+            1,
+            monotonic_ns() + 10_000_000,
+            LatePolicy::Wait { give_up_ns: 0 },
+            &|| false,
+        )
+        .unwrap_err();
     assert!(matches!(e, TransportError::Lost { wanted: 1, .. }), "{e}");
 }

@@ -27,7 +27,11 @@ pub struct DetectorConfig {
 
 impl Default for DetectorConfig {
     fn default() -> Self {
-        Self { w: [[2.0, 0.0], [0.0, 0.5]], j_th: 0.2, r2_form: R2Form::Derivative }
+        Self {
+            w: [[2.0, 0.0], [0.0, 0.5]],
+            j_th: 0.2,
+            r2_form: R2Form::Derivative,
+        }
     }
 }
 
@@ -81,7 +85,12 @@ impl EpisodeTracker {
     pub fn update(&mut self, tick: u64, fault: bool) {
         match (&mut self.open, fault) {
             (Some(ep), true) => ep.last = tick,
-            (None, true) => self.open = Some(AlarmEpisode { first: tick, last: tick }),
+            (None, true) => {
+                self.open = Some(AlarmEpisode {
+                    first: tick,
+                    last: tick,
+                })
+            }
             (Some(_), false) => self.done.push(self.open.take().expect("open")),
             (None, false) => {}
         }
@@ -114,7 +123,11 @@ impl FaultDetector {
         if !(cfg.j_th.is_finite() && cfg.j_th >= 0.0) {
             return Err(DetectorError::BadThreshold(cfg.j_th));
         }
-        Ok(Self { w, cfg, episodes: EpisodeTracker::default() })
+        Ok(Self {
+            w,
+            cfg,
+            episodes: EpisodeTracker::default(),
+        })
     }
 
     pub fn step(&mut self, inp: DetectorInput) -> FaultStatus {
@@ -127,7 +140,12 @@ impl FaultDetector {
         let j_eval = (r.dot(&(self.w * r))).sqrt();
         let fault = j_eval > self.cfg.j_th;
         self.episodes.update(inp.tick, fault);
-        FaultStatus { r1, r2, j_eval, fault }
+        FaultStatus {
+            r1,
+            r2,
+            j_eval,
+            fault,
+        }
     }
 
     /// Alarm episodes so far, the open one included.
@@ -141,7 +159,13 @@ mod tests {
     use super::*;
 
     fn inp(y_r: f64, dy_r: f64, y_i: f64, y_v: f64, tick: u64) -> DetectorInput {
-        DetectorInput { tick, y_r, dy_r, y_i, y_v }
+        DetectorInput {
+            tick,
+            y_r,
+            dy_r,
+            y_i,
+            y_v,
+        }
     }
 
     #[test]
@@ -152,32 +176,61 @@ mod tests {
         assert!((s.r1 - 0.1).abs() < 1e-15 && (s.r2 - 0.2).abs() < 1e-15);
         assert!((s.j_eval - 0.2).abs() < 1e-12);
         // a full W: [[2, 0.5],[0.5, 1]], r = (1, −1): J² = 2 − 1 + 1 = 2
-        let mut d2 = FaultDetector::new(DetectorConfig { w: [[2.0, 0.5], [0.5, 1.0]], ..Default::default() }).unwrap();
+        let mut d2 = FaultDetector::new(DetectorConfig {
+            w: [[2.0, 0.5], [0.5, 1.0]],
+            ..Default::default()
+        })
+        .unwrap();
         let s2 = d2.step(inp(1.5, -1.0, 0.0, 0.5, 0));
         assert!((s2.j_eval - 2f64.sqrt()).abs() < 1e-12);
         assert!(s2.fault);
         // the printed eq. 14 uses y_r − y_i
-        let mut d3 = FaultDetector::new(DetectorConfig { r2_form: R2Form::AsPrinted, ..Default::default() }).unwrap();
+        let mut d3 = FaultDetector::new(DetectorConfig {
+            r2_form: R2Form::AsPrinted,
+            ..Default::default()
+        })
+        .unwrap();
         assert!((d3.step(inp(0.5, 0.0, 0.0, 0.5, 0)).r2 - 0.5).abs() < 1e-15);
     }
 
     #[test]
     fn threshold_is_strict_and_episodes_are_recorded() {
-        let mut d = FaultDetector::new(DetectorConfig { w: [[1.0, 0.0], [0.0, 1.0]], j_th: 0.2, ..Default::default() }).unwrap();
+        let mut d = FaultDetector::new(DetectorConfig {
+            w: [[1.0, 0.0], [0.0, 1.0]],
+            j_th: 0.2,
+            ..Default::default()
+        })
+        .unwrap();
         let seq = [0.0, 0.2, 0.3, 0.25, 0.1, 0.5, 0.0];
-        let flags: Vec<bool> = seq.iter().enumerate().map(|(k, r1)| d.step(inp(*r1, 0.0, 0.0, 0.0, k as u64)).fault).collect();
+        let flags: Vec<bool> = seq
+            .iter()
+            .enumerate()
+            .map(|(k, r1)| d.step(inp(*r1, 0.0, 0.0, 0.0, k as u64)).fault)
+            .collect();
         assert_eq!(flags, vec![false, false, true, true, false, true, false]);
-        assert_eq!(d.episodes(), vec![AlarmEpisode { first: 2, last: 3 }, AlarmEpisode { first: 5, last: 5 }]);
+        assert_eq!(
+            d.episodes(),
+            vec![
+                AlarmEpisode { first: 2, last: 3 },
+                AlarmEpisode { first: 5, last: 5 }
+            ]
+        );
     }
 
     #[test]
     fn w_must_be_spd() {
         assert!(matches!(
-            FaultDetector::new(DetectorConfig { w: [[1.0, 2.0], [2.0, 1.0]], ..Default::default() }),
+            FaultDetector::new(DetectorConfig {
+                w: [[1.0, 2.0], [2.0, 1.0]],
+                ..Default::default()
+            }),
             Err(DetectorError::NotPositiveDefinite(_))
         ));
         assert!(matches!(
-            FaultDetector::new(DetectorConfig { w: [[1.0, 0.1], [0.0, 1.0]], ..Default::default() }),
+            FaultDetector::new(DetectorConfig {
+                w: [[1.0, 0.1], [0.0, 1.0]],
+                ..Default::default()
+            }),
             Err(DetectorError::NotSymmetric(_))
         ));
     }

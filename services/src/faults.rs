@@ -33,7 +33,9 @@ impl SimulinkUniform {
         let s = seed;
         let a = s >> 16;
         let b = s & 0x8000;
-        let mut x = ((s.wrapping_sub(a << 16)).wrapping_add(b) << 16).wrapping_add(b).wrapping_add(a);
+        let mut x = ((s.wrapping_sub(a << 16)).wrapping_add(b) << 16)
+            .wrapping_add(b)
+            .wrapping_add(a);
         if x < 1 {
             x = 1_144_108_930;
         }
@@ -75,7 +77,9 @@ impl Uniform {
     /// `stream` separates independent consumers of one seed.
     pub fn new(kind: RngKind, seed: u64, stream: u64) -> Self {
         match kind {
-            RngKind::Simulink => Uniform::Simulink(SimulinkUniform::new((seed as u32).wrapping_add(stream as u32))),
+            RngKind::Simulink => Uniform::Simulink(SimulinkUniform::new(
+                (seed as u32).wrapping_add(stream as u32),
+            )),
             RngKind::Pcg => Uniform::Pcg(pcg(seed, stream)),
         }
     }
@@ -104,9 +108,19 @@ pub enum FaultSpec {
     /// The paper's fault (Section 4.2): δ = lo + (hi − lo)·u_j inside the
     /// windows, with u_j redrawn every `redraw_s` from t = 0. A negative range
     /// makes a downward fault.
-    UniformBursts { lo: f64, hi: f64, redraw_s: f64, windows: Vec<[f64; 2]>, include_end: bool },
+    UniformBursts {
+        lo: f64,
+        hi: f64,
+        redraw_s: f64,
+        windows: Vec<[f64; 2]>,
+        include_end: bool,
+    },
     /// δ = magnitude on the window; negative is a downward fault.
-    Step { start: f64, end: f64, magnitude: f64 },
+    Step {
+        start: f64,
+        end: f64,
+        magnitude: f64,
+    },
     /// A gradual fault: δ = rate·(t − start) on the window.
     Ramp { start: f64, end: f64, rate: f64 },
     /// The sensor reads a fixed value on the window.
@@ -160,7 +174,10 @@ impl Window {
         } else {
             last_f - 1.0
         };
-        Self { first, last: last.max(-1.0) as u64 }
+        Self {
+            first,
+            last: last.max(-1.0) as u64,
+        }
     }
     fn contains(&self, k: u64) -> bool {
         k >= self.first && k <= self.last
@@ -179,7 +196,12 @@ struct Redraw {
 
 impl Redraw {
     fn new(redraw_s: f64, tick_s: f64, gen: Uniform) -> Self {
-        Self { ticks: ((redraw_s / tick_s).round() as u64).max(1), next: 0, value: 0.0, gen }
+        Self {
+            ticks: ((redraw_s / tick_s).round() as u64).max(1),
+            next: 0,
+            value: 0.0,
+            gen,
+        }
     }
     #[inline]
     fn at(&mut self, k: u64) -> f64 {
@@ -194,12 +216,36 @@ impl Redraw {
 
 #[derive(Clone, Debug)]
 enum Active {
-    Bursts { lo: f64, hi: f64, windows: Vec<Window>, draw: Redraw },
-    Step { w: Window, magnitude: f64 },
-    Ramp { w: Window, start: f64, rate: f64 },
-    Stuck { w: Window, value: f64 },
-    Dropout { w: Window },
-    Ground { w: Window, below_z: f64, gain: f64, exponent: f64, jitter_lo: f64, draw: Redraw },
+    Bursts {
+        lo: f64,
+        hi: f64,
+        windows: Vec<Window>,
+        draw: Redraw,
+    },
+    Step {
+        w: Window,
+        magnitude: f64,
+    },
+    Ramp {
+        w: Window,
+        start: f64,
+        rate: f64,
+    },
+    Stuck {
+        w: Window,
+        value: f64,
+    },
+    Dropout {
+        w: Window,
+    },
+    Ground {
+        w: Window,
+        below_z: f64,
+        gain: f64,
+        exponent: f64,
+        jitter_lo: f64,
+        draw: Redraw,
+    },
 }
 
 /// The fault model: a sum of library faults, evaluated once per tick.
@@ -225,17 +271,48 @@ impl FaultModel {
                 let gen = || Uniform::new(rng, seed, i as u64);
                 let w = |a: f64, b: f64| Window::new(a, b, true, tick_s);
                 match s {
-                    FaultSpec::UniformBursts { lo, hi, redraw_s, windows, include_end } => Active::Bursts {
+                    FaultSpec::UniformBursts {
+                        lo,
+                        hi,
+                        redraw_s,
+                        windows,
+                        include_end,
+                    } => Active::Bursts {
                         lo: *lo,
                         hi: *hi,
-                        windows: windows.iter().map(|[a, b]| Window::new(*a, *b, *include_end, tick_s)).collect(),
+                        windows: windows
+                            .iter()
+                            .map(|[a, b]| Window::new(*a, *b, *include_end, tick_s))
+                            .collect(),
                         draw: Redraw::new(*redraw_s, tick_s, gen()),
                     },
-                    FaultSpec::Step { start, end, magnitude } => Active::Step { w: w(*start, *end), magnitude: *magnitude },
-                    FaultSpec::Ramp { start, end, rate } => Active::Ramp { w: w(*start, *end), start: *start, rate: *rate },
-                    FaultSpec::StuckAt { start, end, value } => Active::Stuck { w: w(*start, *end), value: *value },
+                    FaultSpec::Step {
+                        start,
+                        end,
+                        magnitude,
+                    } => Active::Step {
+                        w: w(*start, *end),
+                        magnitude: *magnitude,
+                    },
+                    FaultSpec::Ramp { start, end, rate } => Active::Ramp {
+                        w: w(*start, *end),
+                        start: *start,
+                        rate: *rate,
+                    },
+                    FaultSpec::StuckAt { start, end, value } => Active::Stuck {
+                        w: w(*start, *end),
+                        value: *value,
+                    },
                     FaultSpec::Dropout { start, end } => Active::Dropout { w: w(*start, *end) },
-                    FaultSpec::GroundEffect { start, end, below_z, gain, exponent, redraw_s, jitter_lo } => Active::Ground {
+                    FaultSpec::GroundEffect {
+                        start,
+                        end,
+                        below_z,
+                        gain,
+                        exponent,
+                        redraw_s,
+                        jitter_lo,
+                    } => Active::Ground {
                         w: w(*start, *end),
                         below_z: *below_z,
                         gain: *gain,
@@ -256,7 +333,12 @@ impl FaultModel {
         let mut out = FaultEffect::default();
         for f in &mut self.faults {
             match f {
-                Active::Bursts { lo, hi, windows, draw } => {
+                Active::Bursts {
+                    lo,
+                    hi,
+                    windows,
+                    draw,
+                } => {
                     let u = draw.at(k);
                     if windows.iter().any(|w| w.contains(k)) {
                         out.delta += *lo + (*hi - *lo) * u;
@@ -282,7 +364,14 @@ impl FaultModel {
                         out.dropout = true;
                     }
                 }
-                Active::Ground { w, below_z, gain, exponent, jitter_lo, draw } => {
+                Active::Ground {
+                    w,
+                    below_z,
+                    gain,
+                    exponent,
+                    jitter_lo,
+                    draw,
+                } => {
                     let u = draw.at(k);
                     if w.contains(k) && inp.z < *below_z {
                         let depth = ((*below_z - inp.z) / *below_z).clamp(0.0, 1.0);
@@ -320,7 +409,10 @@ mod tests {
             x = s;
         }
         for x in [1u32, 2, 127_773, 127_774, 2_147_483_646] {
-            assert_eq!(SimulinkUniform::step_schrage(x) as u64, (x as u64 * 16807) % 2_147_483_647);
+            assert_eq!(
+                SimulinkUniform::step_schrage(x) as u64,
+                (x as u64 * 16807) % 2_147_483_647
+            );
         }
     }
 
@@ -339,7 +431,9 @@ mod tests {
         let mut m = FaultModel::new(&[paper_bursts(true)], RngKind::Simulink, 0, 0.01);
         let mut g = SimulinkUniform::new(0);
         let draws: Vec<f64> = (0..150).map(|_| g.next_f64()).collect();
-        let d: Vec<f64> = (0..=3000).map(|k| m.step(FaultInput { tick: k, z: 0.5 }).delta).collect();
+        let d: Vec<f64> = (0..=3000)
+            .map(|k| m.step(FaultInput { tick: k, z: 0.5 }).delta)
+            .collect();
         assert_eq!(d[499], 0.0);
         assert_eq!(d[500], 0.01 + 0.19 * draws[25]);
         assert_eq!(d[519], 0.01 + 0.19 * draws[25]);
@@ -348,7 +442,9 @@ mod tests {
         assert_eq!(d[601], 0.0);
         assert_eq!(d[2800], 0.01 + 0.19 * draws[140]);
         let mut open = FaultModel::new(&[paper_bursts(false)], RngKind::Simulink, 0, 0.01);
-        let d2: Vec<f64> = (0..=3000).map(|k| open.step(FaultInput { tick: k, z: 0.5 }).delta).collect();
+        let d2: Vec<f64> = (0..=3000)
+            .map(|k| open.step(FaultInput { tick: k, z: 0.5 }).delta)
+            .collect();
         assert_eq!(d2[599], d[599]);
         assert_eq!(d2[600], 0.0);
         assert_eq!(d2[2800], 0.0);
@@ -357,17 +453,37 @@ mod tests {
     #[test]
     fn library_shapes() {
         let specs = vec![
-            FaultSpec::Ramp { start: 1.0, end: 2.0, rate: 0.5 },
-            FaultSpec::Step { start: 3.0, end: 3.5, magnitude: -0.1 },
+            FaultSpec::Ramp {
+                start: 1.0,
+                end: 2.0,
+                rate: 0.5,
+            },
+            FaultSpec::Step {
+                start: 3.0,
+                end: 3.5,
+                magnitude: -0.1,
+            },
         ];
         let mut m = FaultModel::new(&specs, RngKind::Pcg, 7, 0.01);
-        let d: Vec<f64> = (0..400).map(|k| m.step(FaultInput { tick: k, z: 1.0 }).delta).collect();
+        let d: Vec<f64> = (0..400)
+            .map(|k| m.step(FaultInput { tick: k, z: 1.0 }).delta)
+            .collect();
         assert_eq!(d[99], 0.0);
         assert!((d[150] - 0.25).abs() < 1e-12);
         assert_eq!(d[300], -0.1, "a downward step");
         assert_eq!(d[351], 0.0);
         let mut s = FaultModel::new(
-            &[FaultSpec::StuckAt { start: 0.0, end: 1.0, value: 0.7 }, FaultSpec::Dropout { start: 2.0, end: 2.0 }],
+            &[
+                FaultSpec::StuckAt {
+                    start: 0.0,
+                    end: 1.0,
+                    value: 0.7,
+                },
+                FaultSpec::Dropout {
+                    start: 2.0,
+                    end: 2.0,
+                },
+            ],
             RngKind::Pcg,
             0,
             0.01,
@@ -398,9 +514,18 @@ mod tests {
 
     #[test]
     fn pcg_is_seeded_and_distinct() {
-        let a: Vec<f64> = { let mut u = Uniform::new(RngKind::Pcg, 3, 0); (0..5).map(|_| u.next_f64()).collect() };
-        let b: Vec<f64> = { let mut u = Uniform::new(RngKind::Pcg, 3, 0); (0..5).map(|_| u.next_f64()).collect() };
-        let c: Vec<f64> = { let mut u = Uniform::new(RngKind::Pcg, 4, 0); (0..5).map(|_| u.next_f64()).collect() };
+        let a: Vec<f64> = {
+            let mut u = Uniform::new(RngKind::Pcg, 3, 0);
+            (0..5).map(|_| u.next_f64()).collect()
+        };
+        let b: Vec<f64> = {
+            let mut u = Uniform::new(RngKind::Pcg, 3, 0);
+            (0..5).map(|_| u.next_f64()).collect()
+        };
+        let c: Vec<f64> = {
+            let mut u = Uniform::new(RngKind::Pcg, 4, 0);
+            (0..5).map(|_| u.next_f64()).collect()
+        };
         assert_eq!(a, b);
         assert_ne!(a, c);
         assert!(a.iter().all(|x| (0.0..1.0).contains(x)));

@@ -31,7 +31,9 @@ impl std::str::FromStr for Law {
             "pd" => Ok(Law::Pd),
             "ftc1" => Ok(Law::Ftc1),
             "ftc2" => Ok(Law::Ftc2),
-            o => Err(format!("unknown controller `{o}` (expected pd, ftc1 or ftc2)")),
+            o => Err(format!(
+                "unknown controller `{o}` (expected pd, ftc1 or ftc2)"
+            )),
         }
     }
 }
@@ -173,7 +175,15 @@ pub struct OuterLaw {
 impl OuterLaw {
     /// `period_s` is the nominal outer period, used for the first derivative.
     pub fn new(cfg: OuterConfig, law: Law, tick_ns: u64, period_s: f64) -> Self {
-        Self { cfg, law, tick_ns, nominal_dt: period_s, last_tick: None, e_prev: 0.0, e_prev_smc: 0.0 }
+        Self {
+            cfg,
+            law,
+            tick_ns,
+            nominal_dt: period_s,
+            last_tick: None,
+            e_prev: 0.0,
+            e_prev_smc: 0.0,
+        }
     }
 
     pub fn law(&self) -> Law {
@@ -227,7 +237,13 @@ impl OuterLaw {
                 }
             }
         };
-        OuterOutput { v_ref, mode, e, u_pd, sliding_surface: s }
+        OuterOutput {
+            v_ref,
+            mode,
+            e,
+            u_pd,
+            sliding_surface: s,
+        }
     }
 }
 
@@ -248,7 +264,14 @@ pub struct InnerConfig {
 
 impl Default for InnerConfig {
     fn default() -> Self {
-        Self { kp2: 10.0, ki2: 10.0, u_v_limit: 9.81 / 2.0, v_cmd_limit: 1.0, mass: 0.5, gravity: 9.81 }
+        Self {
+            kp2: 10.0,
+            ki2: 10.0,
+            u_v_limit: 9.81 / 2.0,
+            v_cmd_limit: 1.0,
+            mass: 0.5,
+            gravity: 9.81,
+        }
     }
 }
 
@@ -280,7 +303,12 @@ pub struct InnerPi {
 impl InnerPi {
     /// `y0` is the previous reading at start (z(0) in the model).
     pub fn new(cfg: InnerConfig, tick_s: f64, y0: f64) -> Self {
-        Self { cfg, dt: tick_s, y_prev: y0, integral: 0.0 }
+        Self {
+            cfg,
+            dt: tick_s,
+            y_prev: y0,
+            integral: 0.0,
+        }
     }
 
     pub fn integral(&self) -> f64 {
@@ -296,7 +324,11 @@ impl InnerPi {
         let u_v = (c.kp2 * e_v + self.integral).clamp(-c.u_v_limit, c.u_v_limit);
         // forward Euler, no anti-windup
         self.integral += c.ki2 * self.dt * e_v;
-        InnerOutput { u_v, u_z: c.mass * (c.gravity + u_v), dy }
+        InnerOutput {
+            u_v,
+            u_z: c.mass * (c.gravity + u_v),
+            dy,
+        }
     }
 }
 
@@ -305,7 +337,12 @@ mod tests {
     use super::*;
 
     fn status(r2: f64, fault: bool) -> FaultStatus {
-        FaultStatus { r1: 0.0, r2, j_eval: 0.0, fault }
+        FaultStatus {
+            r1: 0.0,
+            r2,
+            j_eval: 0.0,
+            fault,
+        }
     }
 
     #[test]
@@ -316,7 +353,13 @@ mod tests {
         let cfg = OuterConfig::default();
         let run = |r2: f64| {
             let mut o = OuterLaw::new(cfg.clone(), Law::Ftc1, 10_000_000, 0.05);
-            o.step(OuterInput { tick: 0, y_v: 0.5, feedback_age_s: 0.0, status: status(r2, true), dy_r: 0.0 })
+            o.step(OuterInput {
+                tick: 0,
+                y_v: 0.5,
+                feedback_age_s: 0.0,
+                status: status(r2, true),
+                dy_r: 0.0,
+            })
         };
         // e = 0, so v_ref = k_a·r2
         assert!((run(0.5).v_ref - 0.15).abs() < 1e-15);
@@ -327,9 +370,21 @@ mod tests {
     #[test]
     fn pd_by_hand_and_switching() {
         let mut o = OuterLaw::new(OuterConfig::default(), Law::Ftc1, 10_000_000, 0.05);
-        let a = o.step(OuterInput { tick: 0, y_v: 1.0, feedback_age_s: 0.0, status: status(0.0, false), dy_r: 0.0 });
+        let a = o.step(OuterInput {
+            tick: 0,
+            y_v: 1.0,
+            feedback_age_s: 0.0,
+            status: status(0.0, false),
+            dy_r: 0.0,
+        });
         assert_eq!(a.u_pd, -0.5, "first derivative is 0");
-        let b = o.step(OuterInput { tick: 5, y_v: 0.9, feedback_age_s: 0.0, status: status(0.0, false), dy_r: 0.0 });
+        let b = o.step(OuterInput {
+            tick: 5,
+            y_v: 0.9,
+            feedback_age_s: 0.0,
+            status: status(0.0, false),
+            dy_r: 0.0,
+        });
         // e = −0.4, de = 0.1/0.05 = 2: −0.4 + 0.1·2
         assert!((b.u_pd - (-0.2)).abs() < 1e-12);
         assert_eq!(b.mode, Mode::Nominal);
@@ -342,24 +397,68 @@ mod tests {
         assert!(sliding_surface(-0.2, 0.1, 1.7) < 0.0);
         let cfg = OuterConfig::default();
         let mut o = OuterLaw::new(cfg.clone(), Law::Ftc2, 10_000_000, 0.05);
-        o.step(OuterInput { tick: 0, y_v: 0.5, feedback_age_s: 0.0, status: status(0.0, false), dy_r: 0.0 });
+        o.step(OuterInput {
+            tick: 0,
+            y_v: 0.5,
+            feedback_age_s: 0.0,
+            status: status(0.0, false),
+            dy_r: 0.0,
+        });
         // e goes 0 -> −0.01: de = −0.2, s = −0.2 − 0.017 < 0
-        let out = o.step(OuterInput { tick: 5, y_v: 0.51, feedback_age_s: 0.0, status: status(0.1, true), dy_r: 0.0 });
+        let out = o.step(OuterInput {
+            tick: 5,
+            y_v: 0.51,
+            feedback_age_s: 0.0,
+            status: status(0.1, true),
+            dy_r: 0.0,
+        });
         assert!(out.sliding_surface < 0.0);
         // model sign: u = k_e·de − k_s·sign(s) = −0.34 + 0.01
         assert!((out.v_ref - (1.7 * -0.2 + 0.01)).abs() < 1e-12);
         assert_eq!(out.mode, Mode::Ftc2);
-        let mut p = OuterLaw::new(OuterConfig { smc_sign: SmcSign::Plus, ..cfg }, Law::Ftc2, 10_000_000, 0.05);
-        p.step(OuterInput { tick: 0, y_v: 0.5, feedback_age_s: 0.0, status: status(0.0, false), dy_r: 0.0 });
-        let out = p.step(OuterInput { tick: 5, y_v: 0.51, feedback_age_s: 0.0, status: status(0.1, true), dy_r: 0.0 });
-        assert!((out.v_ref - (1.7 * -0.2 - 0.01)).abs() < 1e-12, "eq. 27 as printed");
+        let mut p = OuterLaw::new(
+            OuterConfig {
+                smc_sign: SmcSign::Plus,
+                ..cfg
+            },
+            Law::Ftc2,
+            10_000_000,
+            0.05,
+        );
+        p.step(OuterInput {
+            tick: 0,
+            y_v: 0.5,
+            feedback_age_s: 0.0,
+            status: status(0.0, false),
+            dy_r: 0.0,
+        });
+        let out = p.step(OuterInput {
+            tick: 5,
+            y_v: 0.51,
+            feedback_age_s: 0.0,
+            status: status(0.1, true),
+            dy_r: 0.0,
+        });
+        assert!(
+            (out.v_ref - (1.7 * -0.2 - 0.01)).abs() < 1e-12,
+            "eq. 27 as printed"
+        );
     }
 
     #[test]
     fn stale_feedback_stops_the_controller() {
-        let cfg = OuterConfig { feedback_timeout_s: 0.5, ..Default::default() };
+        let cfg = OuterConfig {
+            feedback_timeout_s: 0.5,
+            ..Default::default()
+        };
         let mut o = OuterLaw::new(cfg, Law::Pd, 10_000_000, 0.05);
-        let out = o.step(OuterInput { tick: 0, y_v: 1.0, feedback_age_s: 0.6, status: status(0.0, false), dy_r: 0.0 });
+        let out = o.step(OuterInput {
+            tick: 0,
+            y_v: 1.0,
+            feedback_age_s: 0.6,
+            status: status(0.0, false),
+            dy_r: 0.0,
+        });
         assert_eq!((out.v_ref, out.mode), (0.0, Mode::Stopped));
     }
 
@@ -367,15 +466,39 @@ mod tests {
     fn pi_clamp() {
         let mut pi = InnerPi::new(InnerConfig::default(), 0.01, 1.0);
         // v_cmd clamps to −1; dy = 0; e_v = −1; kp·e_v = −10 clamps to −g/2
-        let o = pi.step(InnerInput { y_range: 1.0, v_cmd: -3.0 });
+        let o = pi.step(InnerInput {
+            y_range: 1.0,
+            v_cmd: -3.0,
+        });
         assert_eq!(o.u_v, -9.81 / 2.0);
         assert!((o.u_z - 0.5 * (9.81 - 4.905)).abs() < 1e-12);
-        assert!((pi.integral() - (10.0 * 0.01 * -1.0)).abs() < 1e-15, "the integral winds up unclamped");
+        assert!(
+            (pi.integral() - (10.0 * 0.01 * -1.0)).abs() < 1e-15,
+            "the integral winds up unclamped"
+        );
         // inside the limits: e_v = 0.1 - 0 -> u = 1 + I
         let mut pi = InnerPi::new(InnerConfig::default(), 0.01, 1.0);
-        let o = pi.step(InnerInput { y_range: 1.0, v_cmd: 0.1 });
+        let o = pi.step(InnerInput {
+            y_range: 1.0,
+            v_cmd: 0.1,
+        });
         assert!((o.u_v - 1.0).abs() < 1e-12);
-        let mut lit = InnerPi::new(InnerConfig { u_v_limit: f64::INFINITY, v_cmd_limit: f64::INFINITY, ..Default::default() }, 0.01, 1.0);
-        assert_eq!(lit.step(InnerInput { y_range: 1.0, v_cmd: -3.0 }).u_v, -30.0);
+        let mut lit = InnerPi::new(
+            InnerConfig {
+                u_v_limit: f64::INFINITY,
+                v_cmd_limit: f64::INFINITY,
+                ..Default::default()
+            },
+            0.01,
+            1.0,
+        );
+        assert_eq!(
+            lit.step(InnerInput {
+                y_range: 1.0,
+                v_cmd: -3.0
+            })
+            .u_v,
+            -30.0
+        );
     }
 }

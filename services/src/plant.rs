@@ -115,7 +115,13 @@ impl Coeffs {
         let h = self.h;
         let (h2, h6) = (0.5 * h, h / 6.0);
         let (hh2, hh, h6h) = (h2 * h2, h * h2, h6 * h);
-        let (c, zmin, bm, g, im) = (self.r2_16, self.z_min, self.b_over_m, self.gravity, self.inv_m);
+        let (c, zmin, bm, g, im) = (
+            self.r2_16,
+            self.z_min,
+            self.b_over_m,
+            self.gravity,
+            self.inv_m,
+        );
         // acceleration at height z for thrust stage T (as T/m and T·c/m) and velocity v
         let accel = |z: f64, tm: f64, tmc: f64, v: f64| -> f64 {
             let base = tm - bm * v - g;
@@ -206,15 +212,28 @@ pub struct Plant {
 impl Plant {
     pub fn new(cfg: PlantConfig, tick_s: f64) -> Self {
         let substeps = cfg.rk4_substeps.max(1);
-        let state = PlantState { z: cfg.z0, v: cfg.v0, thrust: cfg.thrust0, x_f: 0.0 };
+        let state = PlantState {
+            z: cfg.z0,
+            v: cfg.v0,
+            thrust: cfg.thrust0,
+            x_f: 0.0,
+        };
         let c = Coeffs {
             h: tick_s / substeps as f64,
             substeps,
             inv_m: 1.0 / cfg.mass,
             b_over_m: cfg.drag / cfg.mass,
             gravity: cfg.gravity,
-            inv_tau_a: if cfg.actuator_tau > 0.0 { 1.0 / cfg.actuator_tau } else { 0.0 },
-            inv_tau_f: if cfg.vref_filter_tau > 0.0 { 1.0 / cfg.vref_filter_tau } else { 0.0 },
+            inv_tau_a: if cfg.actuator_tau > 0.0 {
+                1.0 / cfg.actuator_tau
+            } else {
+                0.0
+            },
+            inv_tau_f: if cfg.vref_filter_tau > 0.0 {
+                1.0 / cfg.vref_filter_tau
+            } else {
+                0.0
+            },
             r2_16: cfg.rotor_radius * cfg.rotor_radius / 16.0,
             z_min: cfg.ground_effect_z_min_factor * cfg.rotor_radius / 4.0,
             ground_effect: cfg.ground_effect,
@@ -282,7 +301,12 @@ fn to_array(s: &PlantState) -> [f64; 4] {
 }
 
 fn from_array(s: &[f64; 4]) -> PlantState {
-    PlantState { z: s[0], v: s[1], thrust: s[2], x_f: s[3] }
+    PlantState {
+        z: s[0],
+        v: s[1],
+        thrust: s[2],
+        x_f: s[3],
+    }
 }
 
 #[cfg(test)]
@@ -292,7 +316,7 @@ mod tests {
     #[test]
     fn ground_effect_ratio_by_hand() {
         let r = 4.0 * 0.0762; // 0.3048
-        // z = 0.5: R²/(16 z²) = 0.09290304/4 = 0.02322576 -> 1/0.97677424
+                              // z = 0.5: R²/(16 z²) = 0.09290304/4 = 0.02322576 -> 1/0.97677424
         let want = 1.0 / (1.0 - 0.092_903_04 / 4.0);
         assert!((ground_effect_ratio(0.5, r, 0.0) - want).abs() < 1e-15);
         assert!((ground_effect_ratio(0.5, r, 0.0) - 1.023_778_02).abs() < 1e-8);
@@ -307,10 +331,17 @@ mod tests {
 
     #[test]
     fn hover_thrust_holds_height_without_ground_effect() {
-        let cfg = PlantConfig { ground_effect: false, thrust0: 0.5 * 9.81, ..Default::default() };
+        let cfg = PlantConfig {
+            ground_effect: false,
+            thrust0: 0.5 * 9.81,
+            ..Default::default()
+        };
         let mut p = Plant::new(cfg, 0.01);
         for _ in 0..100 {
-            p.step(PlantInput { u_z: 0.5 * 9.81, v_ref: 0.0 });
+            p.step(PlantInput {
+                u_z: 0.5 * 9.81,
+                v_ref: 0.0,
+            });
         }
         assert!((p.state().z - 1.0).abs() < 1e-12);
     }
@@ -318,7 +349,10 @@ mod tests {
     #[test]
     fn thrust_starts_at_zero_so_the_vehicle_drops() {
         let mut p = Plant::new(PlantConfig::default(), 0.01);
-        let s = p.step(PlantInput { u_z: 0.5 * 9.81, v_ref: 0.0 });
+        let s = p.step(PlantInput {
+            u_z: 0.5 * 9.81,
+            v_ref: 0.0,
+        });
         assert!(s.v < 0.0 && s.z < 1.0);
         // the lag gives T(0.01) = u_z·(1 − e^{−0.1}) to RK4 accuracy
         let want = 0.5 * 9.81 * (1.0 - (-0.1f64).exp());
@@ -331,7 +365,12 @@ mod tests {
         let mut lone: Vec<Plant> = (0..5).map(|_| Plant::new(cfg.clone(), 0.01)).collect();
         let mut batch = lone.clone();
         for k in 0..300 {
-            let u: Vec<PlantInput> = (0..5).map(|p| PlantInput { u_z: 4.0 + 0.3 * p as f64 + 0.001 * k as f64, v_ref: -0.1 * p as f64 }).collect();
+            let u: Vec<PlantInput> = (0..5)
+                .map(|p| PlantInput {
+                    u_z: 4.0 + 0.3 * p as f64 + 0.001 * k as f64,
+                    v_ref: -0.1 * p as f64,
+                })
+                .collect();
             for (p, u) in lone.iter_mut().zip(&u) {
                 p.step(*u);
             }
@@ -344,10 +383,19 @@ mod tests {
 
     #[test]
     fn free_fall_matches_closed_form() {
-        let cfg = PlantConfig { ground_effect: false, drag: 0.0, actuator_tau: 0.0, z0: 10.0, ..Default::default() };
+        let cfg = PlantConfig {
+            ground_effect: false,
+            drag: 0.0,
+            actuator_tau: 0.0,
+            z0: 10.0,
+            ..Default::default()
+        };
         let mut p = Plant::new(cfg, 0.01);
         for _ in 0..100 {
-            p.step(PlantInput { u_z: 0.0, v_ref: 0.0 });
+            p.step(PlantInput {
+                u_z: 0.0,
+                v_ref: 0.0,
+            });
         }
         assert!((p.state().z - (10.0 - 0.5 * 9.81)).abs() < 1e-10);
         assert!((p.state().v + 9.81).abs() < 1e-10);

@@ -130,11 +130,18 @@ pub struct Scenario {
 #[derive(Debug, Error)]
 pub enum ScenarioError {
     #[error("{origin}: cannot read: {source}")]
-    Io { origin: String, source: std::io::Error },
+    Io {
+        origin: String,
+        source: std::io::Error,
+    },
     #[error("{origin}: {message}")]
     Parse { origin: String, message: String },
     #[error("{origin}: field `{field}`: {problem}")]
-    Invalid { origin: String, field: String, problem: String },
+    Invalid {
+        origin: String,
+        field: String,
+        problem: String,
+    },
     #[error("--set {key}: {problem}")]
     Set { key: String, problem: String },
     #[error("unknown scenario `{0}`: not a built-in ({list}) and no such file", list = BUILTIN_NAMES.join(", "))]
@@ -143,7 +150,10 @@ pub enum ScenarioError {
 
 const BUILTINS: [(&str, &str); 3] = [
     ("paper-sim", include_str!("../scenarios/paper-sim.toml")),
-    ("paper-literal", include_str!("../scenarios/paper-literal.toml")),
+    (
+        "paper-literal",
+        include_str!("../scenarios/paper-literal.toml"),
+    ),
     ("bebop-hover", include_str!("../scenarios/bebop-hover.toml")),
 ];
 
@@ -165,7 +175,10 @@ impl Scenario {
             return Err(ScenarioError::Unknown(name_or_path.to_string()));
         }
         let origin = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io { origin: origin.clone(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
+            origin: origin.clone(),
+            source,
+        })?;
         Self::from_toml(&text, &origin)
     }
 
@@ -191,22 +204,36 @@ impl Scenario {
                 problem: "expected key=value".into(),
             })?;
             let key = key.trim();
-            let set_err = |problem: String| ScenarioError::Set { key: key.to_string(), problem };
+            let set_err = |problem: String| ScenarioError::Set {
+                key: key.to_string(),
+                problem,
+            };
             let mut slot = &mut root;
             let mut path = String::new();
             for part in key.split('.') {
-                let here = if path.is_empty() { "the scenario".to_string() } else { format!("`{path}`") };
+                let here = if path.is_empty() {
+                    "the scenario".to_string()
+                } else {
+                    format!("`{path}`")
+                };
                 slot = match slot {
                     toml::Value::Table(t) => {
                         let fields: Vec<String> = t.keys().cloned().collect();
                         t.get_mut(part).ok_or_else(|| {
-                            set_err(format!("{here} has no field `{part}` (fields: {})", fields.join(", ")))
+                            set_err(format!(
+                                "{here} has no field `{part}` (fields: {})",
+                                fields.join(", ")
+                            ))
                         })?
                     }
                     toml::Value::Array(a) => {
                         let n = a.len();
-                        let i: usize = part.parse().map_err(|_| set_err(format!("{here} is a list; `{part}` is not an index")))?;
-                        a.get_mut(i).ok_or_else(|| set_err(format!("{here} has {n} entries; index {i} is out of range")))?
+                        let i: usize = part.parse().map_err(|_| {
+                            set_err(format!("{here} is a list; `{part}` is not an index"))
+                        })?;
+                        a.get_mut(i).ok_or_else(|| {
+                            set_err(format!("{here} has {n} entries; index {i} is out of range"))
+                        })?
                     }
                     _ => return Err(set_err(format!("{here} is a value, not a table"))),
                 };
@@ -218,8 +245,10 @@ impl Scenario {
             let new = parse_set_value(raw.trim());
             let fits = matches!(
                 (&*slot, &new),
-                (toml::Value::Float(_), toml::Value::Float(_) | toml::Value::Integer(_))
-                    | (toml::Value::Integer(_), toml::Value::Integer(_))
+                (
+                    toml::Value::Float(_),
+                    toml::Value::Float(_) | toml::Value::Integer(_)
+                ) | (toml::Value::Integer(_), toml::Value::Integer(_))
                     | (toml::Value::String(_), toml::Value::String(_))
                     | (toml::Value::Boolean(_), toml::Value::Boolean(_))
                     | (toml::Value::Array(_), toml::Value::Array(_))
@@ -237,10 +266,12 @@ impl Scenario {
                 (_, v) => v,
             };
         }
-        let s: Scenario = root.try_into().map_err(|e: toml::de::Error| ScenarioError::Set {
-            key: sets.join(" "),
-            problem: e.to_string().trim_end().to_string(),
-        })?;
+        let s: Scenario = root
+            .try_into()
+            .map_err(|e: toml::de::Error| ScenarioError::Set {
+                key: sets.join(" "),
+                problem: e.to_string().trim_end().to_string(),
+            })?;
         s.validate("--set")?;
         Ok(s)
     }
@@ -256,7 +287,10 @@ impl Scenario {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                Err(bad(field, format!("must be a positive, finite number, got {v}")))
+                Err(bad(
+                    field,
+                    format!("must be a positive, finite number, got {v}"),
+                ))
             }
         };
         let nonneg = |field: &str, v: f64| -> Result<(), ScenarioError> {
@@ -277,13 +311,22 @@ impl Scenario {
         if self.tick_ns == 0 {
             return Err(bad("tick_ns", "must be positive".into()));
         }
-        for (f, p) in [("outer_period_ns", self.outer_period_ns), ("shared_period_ns", self.shared_period_ns)] {
+        for (f, p) in [
+            ("outer_period_ns", self.outer_period_ns),
+            ("shared_period_ns", self.shared_period_ns),
+        ] {
             if p < self.tick_ns {
-                return Err(bad(f, format!("{p} ns is shorter than tick_ns = {} ns", self.tick_ns)));
+                return Err(bad(
+                    f,
+                    format!("{p} ns is shorter than tick_ns = {} ns", self.tick_ns),
+                ));
             }
         }
         if !(self.metric.rmse_from_s <= self.metric.rmse_to_s) {
-            return Err(bad("metric.rmse_from_s", "must not exceed metric.rmse_to_s".into()));
+            return Err(bad(
+                "metric.rmse_from_s",
+                "must not exceed metric.rmse_to_s".into(),
+            ));
         }
         nonneg("metric.detection_grace_s", self.metric.detection_grace_s)?;
         let p = &self.plant;
@@ -292,7 +335,13 @@ impl Scenario {
         nonneg("plant.drag", p.drag)?;
         pos("plant.rotor_radius", p.rotor_radius)?;
         if !(p.ground_effect_z_min_factor > 1.0) {
-            return Err(bad("plant.ground_effect_z_min_factor", format!("must exceed 1 so eq. 32 stays finite, got {}", p.ground_effect_z_min_factor)));
+            return Err(bad(
+                "plant.ground_effect_z_min_factor",
+                format!(
+                    "must exceed 1 so eq. 32 stays finite, got {}",
+                    p.ground_effect_z_min_factor
+                ),
+            ));
         }
         nonneg("plant.actuator_tau", p.actuator_tau)?;
         nonneg("plant.vref_filter_tau", p.vref_filter_tau)?;
@@ -307,7 +356,10 @@ impl Scenario {
         let s = &self.slam;
         pos("slam.rate_hz", s.rate_hz)?;
         if !(0.0..1.0).contains(&s.rate_jitter) {
-            return Err(bad("slam.rate_jitter", format!("must be in [0, 1), got {}", s.rate_jitter)));
+            return Err(bad(
+                "slam.rate_jitter",
+                format!("must be in [0, 1), got {}", s.rate_jitter),
+            ));
         }
         nonneg("slam.noise_std", s.noise_std)?;
         nonneg("slam.latency_s", s.latency_s)?;
@@ -315,7 +367,15 @@ impl Scenario {
             return Err(bad("detector", e.to_string()));
         }
         let o = &self.outer;
-        for (f, v) in [("outer.z_ref", o.z_ref), ("outer.kp1", o.kp1), ("outer.kd1", o.kd1), ("outer.ka_pos", o.ka_pos), ("outer.ka_neg", o.ka_neg), ("outer.k_e", o.k_e), ("outer.k_s", o.k_s)] {
+        for (f, v) in [
+            ("outer.z_ref", o.z_ref),
+            ("outer.kp1", o.kp1),
+            ("outer.kd1", o.kd1),
+            ("outer.ka_pos", o.ka_pos),
+            ("outer.ka_neg", o.ka_neg),
+            ("outer.k_e", o.k_e),
+            ("outer.k_s", o.k_s),
+        ] {
             finite(f, v)?;
         }
         if !(o.v_ref_limit > 0.0) {
@@ -333,7 +393,10 @@ impl Scenario {
         pos("inner.mass", i.mass)?;
         pos("inner.gravity", i.gravity)?;
         if !(i.u_v_limit > 0.0) || !(i.v_cmd_limit > 0.0) {
-            return Err(bad("inner.u_v_limit", "limits must be positive (inf for none)".into()));
+            return Err(bad(
+                "inner.u_v_limit",
+                "limits must be positive (inf for none)".into(),
+            ));
         }
         let t = &self.timing;
         for (f, v) in [
@@ -345,7 +408,10 @@ impl Scenario {
             ("timing.phase_inner_us", t.phase_inner_us),
         ] {
             if v * 1000 >= self.tick_ns {
-                return Err(bad(f, format!("{v} µs is not inside the {} µs tick", self.tick_ns / 1000)));
+                return Err(bad(
+                    f,
+                    format!("{v} µs is not inside the {} µs tick", self.tick_ns / 1000),
+                ));
             }
         }
         if !(t.phase_plant_us < t.phase_sensors_us.min(t.phase_slam_us)
@@ -353,11 +419,21 @@ impl Scenario {
             && t.phase_detector_us < t.phase_outer_us
             && t.phase_outer_us < t.phase_inner_us)
         {
-            return Err(bad("timing", "phases must follow the chain: plant < sensors, slam < detector < outer < inner".into()));
+            return Err(bad(
+                "timing",
+                "phases must follow the chain: plant < sensors, slam < detector < outer < inner"
+                    .into(),
+            ));
         }
-        for (f, v) in [("timing.fifo_priority_fast", t.fifo_priority_fast), ("timing.fifo_priority_slow", t.fifo_priority_slow)] {
+        for (f, v) in [
+            ("timing.fifo_priority_fast", t.fifo_priority_fast),
+            ("timing.fifo_priority_slow", t.fifo_priority_slow),
+        ] {
             if !(1..=99).contains(&v) {
-                return Err(bad(f, format!("must be a SCHED_FIFO priority in 1..=99, got {v}")));
+                return Err(bad(
+                    f,
+                    format!("must be a SCHED_FIFO priority in 1..=99, got {v}"),
+                ));
             }
         }
         for (n, f) in self.faults.iter().enumerate() {
@@ -366,20 +442,38 @@ impl Scenario {
                 finite(&field("start"), a)?;
                 finite(&field("end"), b)?;
                 if a > b {
-                    return Err(bad(&field("start"), format!("start {a} s is after end {b} s")));
+                    return Err(bad(
+                        &field("start"),
+                        format!("start {a} s is after end {b} s"),
+                    ));
                 }
                 Ok(())
             };
             match f {
-                FaultSpec::UniformBursts { lo, hi, redraw_s, windows, .. } => {
+                FaultSpec::UniformBursts {
+                    lo,
+                    hi,
+                    redraw_s,
+                    windows,
+                    ..
+                } => {
                     finite(&field("lo"), *lo)?;
                     finite(&field("hi"), *hi)?;
                     pos(&field("redraw_s"), *redraw_s)?;
                     for w in windows {
-                        window(w[0], w[1]).map_err(|_| bad(&field("windows"), format!("window {w:?} is not an ordered pair of finite times")))?;
+                        window(w[0], w[1]).map_err(|_| {
+                            bad(
+                                &field("windows"),
+                                format!("window {w:?} is not an ordered pair of finite times"),
+                            )
+                        })?;
                     }
                 }
-                FaultSpec::Step { start, end, magnitude } => {
+                FaultSpec::Step {
+                    start,
+                    end,
+                    magnitude,
+                } => {
                     window(*start, *end)?;
                     finite(&field("magnitude"), *magnitude)?;
                 }
@@ -392,14 +486,25 @@ impl Scenario {
                     finite(&field("value"), *value)?;
                 }
                 FaultSpec::Dropout { start, end } => window(*start, *end)?,
-                FaultSpec::GroundEffect { start, end, below_z, gain, exponent, redraw_s, jitter_lo } => {
+                FaultSpec::GroundEffect {
+                    start,
+                    end,
+                    below_z,
+                    gain,
+                    exponent,
+                    redraw_s,
+                    jitter_lo,
+                } => {
                     window(*start, *end)?;
                     pos(&field("below_z"), *below_z)?;
                     finite(&field("gain"), *gain)?;
                     pos(&field("exponent"), *exponent)?;
                     pos(&field("redraw_s"), *redraw_s)?;
                     if !(0.0..=1.0).contains(jitter_lo) {
-                        return Err(bad(&field("jitter_lo"), format!("must be in [0, 1], got {jitter_lo}")));
+                        return Err(bad(
+                            &field("jitter_lo"),
+                            format!("must be in [0, 1], got {jitter_lo}"),
+                        ));
                     }
                 }
             }
@@ -421,7 +526,10 @@ impl Scenario {
 /// `my.toml:52: field `outer.kp1`: invalid type: string "x", expected f64`.
 fn parse_error(text: &str, origin: &str, e: &toml::de::Error) -> ScenarioError {
     let Some(span) = e.span() else {
-        return ScenarioError::Parse { origin: origin.to_string(), message: e.message().to_string() };
+        return ScenarioError::Parse {
+            origin: origin.to_string(),
+            message: e.message().to_string(),
+        };
     };
     let line_no = text[..span.start.min(text.len())].matches('\n').count();
     let lines: Vec<&str> = text.lines().collect();
@@ -431,16 +539,23 @@ fn parse_error(text: &str, origin: &str, e: &toml::de::Error) -> ScenarioError {
         .rev()
         .find_map(|l| {
             let t = l.trim();
-            t.starts_with('[').then(|| t.trim_matches(|c| c == '[' || c == ']').trim().to_string())
+            t.starts_with('[')
+                .then(|| t.trim_matches(|c| c == '[' || c == ']').trim().to_string())
         });
-    let key = line.split_once('=').map(|(k, _)| k.trim()).filter(|k| !k.is_empty() && !k.starts_with('['));
+    let key = line
+        .split_once('=')
+        .map(|(k, _)| k.trim())
+        .filter(|k| !k.is_empty() && !k.starts_with('['));
     let field = match (table, key) {
         (Some(t), Some(k)) => format!("field `{t}.{k}`: "),
         (None, Some(k)) => format!("field `{k}`: "),
         (Some(t), None) => format!("table `{t}`: "),
         (None, None) => String::new(),
     };
-    ScenarioError::Parse { origin: format!("{origin}:{}", line_no + 1), message: format!("{field}{}", e.message()) }
+    ScenarioError::Parse {
+        origin: format!("{origin}:{}", line_no + 1),
+        message: format!("{field}{}", e.message()),
+    }
 }
 
 fn parse_set_value(raw: &str) -> toml::Value {
@@ -483,29 +598,73 @@ mod tests {
     #[test]
     fn set_overrides_and_errors() {
         let s = Scenario::load("paper-sim").unwrap();
-        let t = s.clone().with_sets(&["outer.kp1=2".into(), "faults.0.hi=0.3".into(), "rng=pcg".into()]).unwrap();
+        let t = s
+            .clone()
+            .with_sets(&[
+                "outer.kp1=2".into(),
+                "faults.0.hi=0.3".into(),
+                "rng=pcg".into(),
+            ])
+            .unwrap();
         assert_eq!(t.outer.kp1, 2.0);
         assert_eq!(t.rng, RngKind::Pcg);
-        let e = s.clone().with_sets(&["outer.kpp=1".into()]).unwrap_err().to_string();
-        assert!(e.contains("--set outer.kpp") && e.contains("no field `kpp`"), "{e}");
-        let e = s.clone().with_sets(&["outer.kp1=fast".into()]).unwrap_err().to_string();
-        assert!(e.contains("outer.kp1") && e.contains("expected a number"), "{e}");
-        let e = s.clone().with_sets(&["rng=mersenne".into()]).unwrap_err().to_string();
+        let e = s
+            .clone()
+            .with_sets(&["outer.kpp=1".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("--set outer.kpp") && e.contains("no field `kpp`"),
+            "{e}"
+        );
+        let e = s
+            .clone()
+            .with_sets(&["outer.kp1=fast".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("outer.kp1") && e.contains("expected a number"),
+            "{e}"
+        );
+        let e = s
+            .clone()
+            .with_sets(&["rng=mersenne".into()])
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("mersenne"), "{e}");
-        let e = s.with_sets(&["plant.mass=-1".into()]).unwrap_err().to_string();
+        let e = s
+            .with_sets(&["plant.mass=-1".into()])
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("plant.mass") && e.contains("positive"), "{e}");
     }
 
     #[test]
     fn bad_files_name_the_field() {
-        let text = builtin_text("paper-sim").unwrap().replace("kp1 = 1.0", "kp1 = \"one\"");
-        let e = Scenario::from_toml(&text, "my.toml").unwrap_err().to_string();
+        let text = builtin_text("paper-sim")
+            .unwrap()
+            .replace("kp1 = 1.0", "kp1 = \"one\"");
+        let e = Scenario::from_toml(&text, "my.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.starts_with("my.toml:") && e.contains("kp1"), "{e}");
-        let text = builtin_text("paper-sim").unwrap().replace("kd1 = 0.1", "kd1 = 0.1\nkd9 = 3");
-        let e = Scenario::from_toml(&text, "my.toml").unwrap_err().to_string();
+        let text = builtin_text("paper-sim")
+            .unwrap()
+            .replace("kd1 = 0.1", "kd1 = 0.1\nkd9 = 3");
+        let e = Scenario::from_toml(&text, "my.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("kd9"), "{e}");
-        let text = builtin_text("paper-sim").unwrap().replace("w = [[2.0, 0.0], [0.0, 0.5]]", "w = [[2.0, 0.0], [0.0, -0.5]]");
-        let e = Scenario::from_toml(&text, "my.toml").unwrap_err().to_string();
-        assert!(e.contains("detector") && e.contains("positive-definite"), "{e}");
+        let text = builtin_text("paper-sim").unwrap().replace(
+            "w = [[2.0, 0.0], [0.0, 0.5]]",
+            "w = [[2.0, 0.0], [0.0, -0.5]]",
+        );
+        let e = Scenario::from_toml(&text, "my.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("detector") && e.contains("positive-definite"),
+            "{e}"
+        );
     }
 }

@@ -17,7 +17,10 @@ pub struct SensorConfig {
 
 impl Default for SensorConfig {
     fn default() -> Self {
-        Self { range_noise_std: 0.0, imu_noise_std: 0.0 }
+        Self {
+            range_noise_std: 0.0,
+            imu_noise_std: 0.0,
+        }
     }
 }
 
@@ -72,7 +75,13 @@ pub struct Sensors {
 
 impl Sensors {
     /// `z0` seeds the previous reading of the derivative (REFERENCE-MODEL.md).
-    pub fn new(cfg: SensorConfig, faults: FaultModel, shared_period_s: f64, seed: u64, z0: f64) -> Self {
+    pub fn new(
+        cfg: SensorConfig,
+        faults: FaultModel,
+        shared_period_s: f64,
+        seed: u64,
+        z0: f64,
+    ) -> Self {
         let normal = |s: f64| (s > 0.0).then(|| Normal::new(0.0, s).expect("std checked positive"));
         Self {
             range_noise: normal(cfg.range_noise_std),
@@ -92,7 +101,10 @@ impl Sensors {
     }
 
     pub fn step(&mut self, inp: SensorInput) -> SensorOutput {
-        let fault = self.faults.step(FaultInput { tick: inp.tick, z: inp.z });
+        let fault = self.faults.step(FaultInput {
+            tick: inp.tick,
+            z: inp.z,
+        });
         let mut noise = 0.0;
         if let Some(n) = &self.range_noise {
             noise = n.sample(&mut self.rng);
@@ -116,7 +128,12 @@ impl Sensors {
                 _ => {
                     let dy_r = (y_range - self.y_r_prev) / self.shared_period_s;
                     self.y_r_prev = y_range;
-                    SharedAltimeter { y_r: y_range, dy_r, y_i, tick: inp.tick }
+                    SharedAltimeter {
+                        y_r: y_range,
+                        dy_r,
+                        y_i,
+                        tick: inp.tick,
+                    }
                 }
             };
             self.last_shared = Some(s);
@@ -124,7 +141,13 @@ impl Sensors {
         } else {
             None
         };
-        SensorOutput { y_range, range_valid, y_i, shared, fault }
+        SensorOutput {
+            y_range,
+            range_valid,
+            y_i,
+            shared,
+            fault,
+        }
     }
 }
 
@@ -135,38 +158,107 @@ mod tests {
 
     #[test]
     fn shared_sample_and_its_derivative() {
-        let f = FaultModel::new(&[FaultSpec::Step { start: 0.2, end: 1.0, magnitude: 0.1 }], RngKind::Pcg, 0, 0.01);
+        let f = FaultModel::new(
+            &[FaultSpec::Step {
+                start: 0.2,
+                end: 1.0,
+                magnitude: 0.1,
+            }],
+            RngKind::Pcg,
+            0,
+            0.01,
+        );
         let mut s = Sensors::new(SensorConfig::default(), f, 0.2, 0, 1.0);
-        let a = s.step(SensorInput { tick: 0, z: 1.0, v: 0.0, shared_due: true }).shared.unwrap();
+        let a = s
+            .step(SensorInput {
+                tick: 0,
+                z: 1.0,
+                v: 0.0,
+                shared_due: true,
+            })
+            .shared
+            .unwrap();
         assert_eq!((a.y_r, a.dy_r), (1.0, 0.0));
-        let mid = s.step(SensorInput { tick: 1, z: 0.99, v: -1.0, shared_due: false });
+        let mid = s.step(SensorInput {
+            tick: 1,
+            z: 0.99,
+            v: -1.0,
+            shared_due: false,
+        });
         assert!(mid.shared.is_none());
         assert_eq!(mid.y_range, 0.99);
-        let b = s.step(SensorInput { tick: 20, z: 0.9, v: -0.5, shared_due: true }).shared.unwrap();
+        let b = s
+            .step(SensorInput {
+                tick: 20,
+                z: 0.9,
+                v: -0.5,
+                shared_due: true,
+            })
+            .shared
+            .unwrap();
         // y_r = 0.9 + 0.1; dy_r = (1.0 − 1.0)/0.2
         assert!((b.y_r - 1.0).abs() < 1e-15);
         assert!(b.dy_r.abs() < 1e-12);
         assert_eq!(b.y_i, -0.5);
-        let c = s.step(SensorInput { tick: 40, z: 0.8, v: -0.5, shared_due: true }).shared.unwrap();
+        let c = s
+            .step(SensorInput {
+                tick: 40,
+                z: 0.8,
+                v: -0.5,
+                shared_due: true,
+            })
+            .shared
+            .unwrap();
         assert!((c.dy_r - (0.9 - 1.0) / 0.2).abs() < 1e-12);
     }
 
     #[test]
     fn dropout_holds_the_last_reading() {
-        let f = FaultModel::new(&[FaultSpec::Dropout { start: 0.01, end: 0.05 }], RngKind::Pcg, 0, 0.01);
+        let f = FaultModel::new(
+            &[FaultSpec::Dropout {
+                start: 0.01,
+                end: 0.05,
+            }],
+            RngKind::Pcg,
+            0,
+            0.01,
+        );
         let mut s = Sensors::new(SensorConfig::default(), f, 0.2, 0, 1.0);
-        s.step(SensorInput { tick: 0, z: 0.95, v: 0.0, shared_due: true });
-        let o = s.step(SensorInput { tick: 1, z: 0.5, v: 0.0, shared_due: false });
+        s.step(SensorInput {
+            tick: 0,
+            z: 0.95,
+            v: 0.0,
+            shared_due: true,
+        });
+        let o = s.step(SensorInput {
+            tick: 1,
+            z: 0.5,
+            v: 0.0,
+            shared_due: false,
+        });
         assert_eq!((o.y_range, o.range_valid), (0.95, false));
     }
 
     #[test]
     fn noise_is_seeded() {
-        let cfg = SensorConfig { range_noise_std: 0.01, imu_noise_std: 0.0 };
+        let cfg = SensorConfig {
+            range_noise_std: 0.01,
+            imu_noise_std: 0.0,
+        };
         let run = |seed| {
             let f = FaultModel::new(&[], RngKind::Pcg, seed, 0.01);
             let mut s = Sensors::new(cfg.clone(), f, 0.2, seed, 1.0);
-            (0..50).map(|k| s.step(SensorInput { tick: k, z: 1.0, v: 0.0, shared_due: false }).y_range).collect::<Vec<_>>()
+            (0..50)
+                .map(|k| {
+                    s.step(SensorInput {
+                        tick: k,
+                        z: 1.0,
+                        v: 0.0,
+                        shared_due: false,
+                    })
+                    .y_range
+                })
+                .collect::<Vec<_>>()
         };
         assert_eq!(run(1), run(1));
         assert_ne!(run(1), run(2));

@@ -3,12 +3,14 @@
 
 use crate::fault_detection::{AlarmEpisode, DetectorInput, FaultDetector, FaultStatus};
 use crate::faults::{FaultModel, RngKind};
-use crate::ftc_control::{InnerInput, InnerOutput, InnerPi, Law, OuterInput, OuterLaw, OuterOutput};
+use crate::ftc_control::{
+    InnerInput, InnerOutput, InnerPi, Law, OuterInput, OuterLaw, OuterOutput,
+};
 use crate::plant::{Plant, PlantInput, PlantState};
 use crate::scenario::Scenario;
-use crate::sensors::{SensorInput, SensorOutput, SharedAltimeter, Sensors};
+use crate::sensors::{SensorInput, SensorOutput, Sensors, SharedAltimeter};
 use crate::slam::{Pose, Slam, SlamInput};
-use hoverguard_runtime::{LoopId, LoopSpec, Lockstep, Schedule, Slot, Task, TickCtx};
+use hoverguard_runtime::{Lockstep, LoopId, LoopSpec, Schedule, Slot, Task, TickCtx};
 use serde::Serialize;
 
 /// Loop names of the flight schedule, shared by the lockstep run and the
@@ -27,7 +29,11 @@ pub const LOOP_DETECTOR: &str = "detector";
 pub fn flight_schedule(s: &Scenario) -> Schedule {
     let t = &s.timing;
     let us = |v: u64| v * 1000;
-    let l = |name: &str, period_ns: u64, phase_ns: u64| LoopSpec { name: name.into(), period_ns, phase_ns };
+    let l = |name: &str, period_ns: u64, phase_ns: u64| LoopSpec {
+        name: name.into(),
+        period_ns,
+        phase_ns,
+    };
     Schedule::new(
         s.tick_ns,
         vec![
@@ -64,15 +70,30 @@ pub struct TraceRow {
     pub delta: f64,
 }
 
-pub const TRACE_HEADER: &str = "t,z,v,y_r,dy_r,y_i,y_v,z_ref,r1,r2,j_eval,fault,mode,v_ref,u_v,delta";
+pub const TRACE_HEADER: &str =
+    "t,z,v,y_r,dy_r,y_i,y_v,z_ref,r1,r2,j_eval,fault,mode,v_ref,u_v,delta";
 
 impl TraceRow {
     /// CSV line; `{:?}` prints the shortest string that reads back bit for bit.
     pub fn csv(&self) -> String {
         format!(
             "{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{},{},{:?},{:?},{:?}",
-            self.t, self.z, self.v, self.y_r, self.dy_r, self.y_i, self.y_v, self.z_ref, self.r1, self.r2,
-            self.j_eval, self.fault, self.mode, self.v_ref, self.u_v, self.delta
+            self.t,
+            self.z,
+            self.v,
+            self.y_r,
+            self.dy_r,
+            self.y_i,
+            self.y_v,
+            self.z_ref,
+            self.r1,
+            self.r2,
+            self.j_eval,
+            self.fault,
+            self.mode,
+            self.v_ref,
+            self.u_v,
+            self.delta
         )
     }
 }
@@ -117,7 +138,12 @@ struct SensorTask {
 }
 impl Task<Bus> for SensorTask {
     fn run(&mut self, ctx: &TickCtx<'_>, b: &mut Bus) {
-        b.sensed = self.s.step(SensorInput { tick: ctx.tick, z: b.truth.z, v: b.truth.v, shared_due: ctx.due(self.alt) });
+        b.sensed = self.s.step(SensorInput {
+            tick: ctx.tick,
+            z: b.truth.z,
+            v: b.truth.v,
+            shared_due: ctx.due(self.alt),
+        });
         if let Some(sh) = b.sensed.shared {
             b.shared = sh;
         }
@@ -127,7 +153,11 @@ impl Task<Bus> for SensorTask {
 struct SlamTask(Slam);
 impl Task<Bus> for SlamTask {
     fn run(&mut self, ctx: &TickCtx<'_>, b: &mut Bus) {
-        if let Some(p) = self.0.step(SlamInput { tick: ctx.tick, z: b.truth.z, v: b.truth.v }) {
+        if let Some(p) = self.0.step(SlamInput {
+            tick: ctx.tick,
+            z: b.truth.z,
+            v: b.truth.v,
+        }) {
             b.pose = p;
         }
     }
@@ -153,7 +183,13 @@ struct OuterTask {
 impl Task<Bus> for OuterTask {
     fn run(&mut self, ctx: &TickCtx<'_>, b: &mut Bus) {
         let age = ctx.tick.saturating_sub(b.pose.capture_tick) as f64 * self.tick_s;
-        b.outer = self.law.step(OuterInput { tick: ctx.tick, y_v: b.pose.y_v, feedback_age_s: age, status: b.status, dy_r: b.shared.dy_r });
+        b.outer = self.law.step(OuterInput {
+            tick: ctx.tick,
+            y_v: b.pose.y_v,
+            feedback_age_s: age,
+            status: b.status,
+            dy_r: b.shared.dy_r,
+        });
     }
 }
 
@@ -232,7 +268,10 @@ impl Scorer {
         if let Some(b) = self.burst_open.take() {
             self.bursts.push(b);
         }
-        let held: Vec<(u64, u64)> = episodes.iter().map(|e| (e.first, e.last + self.hold_ticks)).collect();
+        let held: Vec<(u64, u64)> = episodes
+            .iter()
+            .map(|e| (e.first, e.last + self.hold_ticks))
+            .collect();
         let grace = self.grace_ticks;
         let latency_s = self
             .bursts
@@ -245,11 +284,17 @@ impl Scorer {
                     .map(|t| (t - first) as f64 * self.tick_s)
             })
             .collect();
-        let false_alarm_episodes =
-            held.iter().filter(|&&(a, b)| !self.bursts.iter().any(|&(f, l)| b >= f && a <= l + grace)).count();
+        let false_alarm_episodes = held
+            .iter()
+            .filter(|&&(a, b)| !self.bursts.iter().any(|&(f, l)| b >= f && a <= l + grace))
+            .count();
         let detection = Detection {
             latency_s,
-            coverage: if self.faulty_ticks > 0 { self.covered_ticks as f64 / self.faulty_ticks as f64 } else { f64::NAN },
+            coverage: if self.faulty_ticks > 0 {
+                self.covered_ticks as f64 / self.faulty_ticks as f64
+            } else {
+                f64::NAN
+            },
             false_alarm_episodes,
             alarm_episodes: episodes.len(),
             bursts: self.bursts.len(),
@@ -268,7 +313,8 @@ struct Recorder {
 impl Task<Bus> for Recorder {
     fn run(&mut self, ctx: &TickCtx<'_>, b: &mut Bus) {
         let k = ctx.tick;
-        self.score.push(k, b.truth.z, b.sensed.fault.active(), b.status.fault);
+        self.score
+            .push(k, b.truth.z, b.sensed.fault.active(), b.status.fault);
         if let Some(tr) = &mut self.trace {
             tr.push(TraceRow {
                 t: k as f64 * self.tick_s,
@@ -294,8 +340,15 @@ impl Task<Bus> for Recorder {
 
 impl Task<Bus> for InnerTask {
     fn run(&mut self, _ctx: &TickCtx<'_>, b: &mut Bus) {
-        let v_cmd = if self.lowpass { b.truth.x_f } else { b.outer.v_ref };
-        b.inner = self.pi.step(InnerInput { y_range: b.sensed.y_range, v_cmd });
+        let v_cmd = if self.lowpass {
+            b.truth.x_f
+        } else {
+            b.outer.v_ref
+        };
+        b.inner = self.pi.step(InnerInput {
+            y_range: b.sensed.y_range,
+            v_cmd,
+        });
     }
 }
 
@@ -303,7 +356,10 @@ impl Task<Bus> for InnerTask {
 impl Task<Vec<Bus>> for PlantTask {
     fn run(&mut self, _ctx: &TickCtx<'_>, buses: &mut Vec<Bus>) {
         for (u, b) in self.inputs.iter_mut().zip(buses.iter()) {
-            *u = PlantInput { u_z: b.inner.u_z, v_ref: b.outer.v_ref };
+            *u = PlantInput {
+                u_z: b.inner.u_z,
+                v_ref: b.outer.v_ref,
+            };
         }
         Plant::step_many(&mut self.plants, &self.inputs);
         for (p, b) in self.plants.iter().zip(buses.iter_mut()) {
@@ -324,11 +380,19 @@ impl<T: Task<Bus>> Task<Vec<Bus>> for Each<T> {
 
 /// Flies one scenario with one law and seed.
 pub fn fly(s: &Scenario, law: Law, seed: u64, rng: RngKind, record: bool) -> FlightResult {
-    fly_batch(s, &[(law, seed)], rng, record).pop().expect("one flight")
+    fly_batch(s, &[(law, seed)], rng, record)
+        .pop()
+        .expect("one flight")
 }
 
 /// Flies several laws on the same seed side by side (see [`fly_batch`]).
-pub fn fly_laws(s: &Scenario, laws: &[Law], seed: u64, rng: RngKind, record: bool) -> Vec<FlightResult> {
+pub fn fly_laws(
+    s: &Scenario,
+    laws: &[Law],
+    seed: u64,
+    rng: RngKind,
+    record: bool,
+) -> Vec<FlightResult> {
     let jobs: Vec<(Law, u64)> = laws.iter().map(|&l| (l, seed)).collect();
     fly_batch(s, &jobs, rng, record)
 }
@@ -336,7 +400,12 @@ pub fn fly_laws(s: &Scenario, laws: &[Law], seed: u64, rng: RngKind, record: boo
 /// Flies several (law, seed) flights of one scenario side by side in one
 /// lockstep run. Each flight is independent and identical to flying it alone;
 /// batching only lets the plants' integrations overlap on the CPU.
-pub fn fly_batch(s: &Scenario, jobs: &[(Law, u64)], rng: RngKind, record: bool) -> Vec<FlightResult> {
+pub fn fly_batch(
+    s: &Scenario,
+    jobs: &[(Law, u64)],
+    rng: RngKind,
+    record: bool,
+) -> Vec<FlightResult> {
     let sched = flight_schedule(s);
     let tick_s = s.tick_s();
     let inner_id = sched.id(LOOP_INNER).expect("inner loop");
@@ -359,16 +428,41 @@ pub fn fly_batch(s: &Scenario, jobs: &[(Law, u64)], rng: RngKind, record: bool) 
             })
             .collect(),
     );
-    let mut slam = Each(jobs.iter().map(|&(_, seed)| SlamTask(Slam::new(s.slam.clone(), s.tick_ns, seed, z0))).collect());
-    let mut detect = Each((0..n).map(|_| DetectTask(FaultDetector::new(s.detector.clone()).expect("validated W"))).collect());
-    let mut outer = Each(
+    let mut slam = Each(
         jobs.iter()
-            .map(|&(law, _)| OuterTask { law: OuterLaw::new(s.outer.clone(), law, s.tick_ns, s.outer_period_ns as f64 / 1e9), tick_s })
+            .map(|&(_, seed)| SlamTask(Slam::new(s.slam.clone(), s.tick_ns, seed, z0)))
             .collect(),
     );
-    let plants: Vec<Plant> = (0..n).map(|_| Plant::new(s.plant.clone(), tick_s)).collect();
+    let mut detect = Each(
+        (0..n)
+            .map(|_| DetectTask(FaultDetector::new(s.detector.clone()).expect("validated W")))
+            .collect(),
+    );
+    let mut outer = Each(
+        jobs.iter()
+            .map(|&(law, _)| OuterTask {
+                law: OuterLaw::new(
+                    s.outer.clone(),
+                    law,
+                    s.tick_ns,
+                    s.outer_period_ns as f64 / 1e9,
+                ),
+                tick_s,
+            })
+            .collect(),
+    );
+    let plants: Vec<Plant> = (0..n)
+        .map(|_| Plant::new(s.plant.clone(), tick_s))
+        .collect();
     let lowpass = plants[0].has_vref_filter();
-    let mut inner = Each((0..n).map(|_| InnerTask { pi: InnerPi::new(s.inner.clone(), tick_s, z0), lowpass }).collect());
+    let mut inner = Each(
+        (0..n)
+            .map(|_| InnerTask {
+                pi: InnerPi::new(s.inner.clone(), tick_s, z0),
+                lowpass,
+            })
+            .collect(),
+    );
     let mut rec = Each(
         (0..n)
             .map(|_| Recorder {
@@ -382,30 +476,63 @@ pub fn fly_batch(s: &Scenario, jobs: &[(Law, u64)], rng: RngKind, record: bool) 
     let mut buses: Vec<Bus> = plants
         .iter()
         .map(|p| {
-            let mut b = Bus { truth: p.state(), ..Default::default() };
+            let mut b = Bus {
+                truth: p.state(),
+                ..Default::default()
+            };
             b.pose.y_v = z0;
             b
         })
         .collect();
-    let mut plant = PlantTask { inputs: vec![PlantInput::default(); n], plants };
+    let mut plant = PlantTask {
+        inputs: vec![PlantInput::default(); n],
+        plants,
+    };
     Lockstep::new(&sched).run(
         last,
         &mut buses,
         &mut [
-            Slot { loop_id: inner_id, task: &mut sensors },
-            Slot { loop_id: inner_id, task: &mut slam },
-            Slot { loop_id: outer_id, task: &mut detect },
-            Slot { loop_id: outer_id, task: &mut outer },
-            Slot { loop_id: inner_id, task: &mut inner },
-            Slot { loop_id: inner_id, task: &mut rec },
-            Slot { loop_id: inner_id, task: &mut plant },
+            Slot {
+                loop_id: inner_id,
+                task: &mut sensors,
+            },
+            Slot {
+                loop_id: inner_id,
+                task: &mut slam,
+            },
+            Slot {
+                loop_id: outer_id,
+                task: &mut detect,
+            },
+            Slot {
+                loop_id: outer_id,
+                task: &mut outer,
+            },
+            Slot {
+                loop_id: inner_id,
+                task: &mut inner,
+            },
+            Slot {
+                loop_id: inner_id,
+                task: &mut rec,
+            },
+            Slot {
+                loop_id: inner_id,
+                task: &mut plant,
+            },
         ],
     );
     jobs.iter()
         .zip(rec.0.iter_mut().zip(&detect.0))
         .map(|(&(law, seed), (r, d))| {
             let (rmse, detection) = r.score.finish(&d.0.episodes());
-            FlightResult { law, seed, rmse, detection, trace: r.trace.take() }
+            FlightResult {
+                law,
+                seed,
+                rmse,
+                detection,
+                trace: r.trace.take(),
+            }
         })
         .collect()
 }
@@ -428,7 +555,9 @@ mod tests {
     #[test]
     fn a_batch_of_seeds_and_laws_equals_each_alone() {
         let s = Scenario::load("bebop-hover").unwrap();
-        let jobs: Vec<(Law, u64)> = (0..7u64).map(|i| (Law::ALL[(i % 3) as usize], 10 + i / 2)).collect();
+        let jobs: Vec<(Law, u64)> = (0..7u64)
+            .map(|i| (Law::ALL[(i % 3) as usize], 10 + i / 2))
+            .collect();
         for (f, &(law, seed)) in fly_batch(&s, &jobs, RngKind::Pcg, true).iter().zip(&jobs) {
             let alone = fly(&s, law, seed, RngKind::Pcg, true);
             assert_eq!((f.law, f.seed), (law, seed));

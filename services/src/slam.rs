@@ -78,14 +78,20 @@ impl Slam {
         history.push_back((z0, 0.0));
         Self {
             period_ns: 1e9 / cfg.rate_hz,
-            noise: (cfg.noise_std > 0.0).then(|| Normal::new(0.0, cfg.noise_std).expect("positive std")),
+            noise: (cfg.noise_std > 0.0)
+                .then(|| Normal::new(0.0, cfg.noise_std).expect("positive std")),
             cfg,
             tick_ns,
             next_frame_ns: 0,
             history,
             latency_ticks,
             rng: pcg(seed, 202),
-            pose: Pose { y_v: z0, tracking: true, capture_tick: 0, frame: 0 },
+            pose: Pose {
+                y_v: z0,
+                tracking: true,
+                capture_tick: 0,
+                frame: 0,
+            },
         }
     }
 
@@ -128,7 +134,13 @@ mod tests {
     fn noiseless_pose_is_the_height() {
         let mut s = Slam::new(SlamConfig::default(), 10_000_000, 0, 1.0);
         for k in 0..10 {
-            let p = s.step(SlamInput { tick: k, z: 1.0 - 0.01 * k as f64, v: -1.0 }).unwrap();
+            let p = s
+                .step(SlamInput {
+                    tick: k,
+                    z: 1.0 - 0.01 * k as f64,
+                    v: -1.0,
+                })
+                .unwrap();
             assert_eq!(p.y_v, 1.0 - 0.01 * k as f64);
             assert_eq!(p.capture_tick, k);
         }
@@ -136,17 +148,31 @@ mod tests {
 
     #[test]
     fn latency_rate_and_tracking_loss() {
-        let cfg = SlamConfig { rate_hz: 15.0, rate_jitter: 0.2, latency_s: 0.03, lost_below_z: 0.3, ..Default::default() };
+        let cfg = SlamConfig {
+            rate_hz: 15.0,
+            rate_jitter: 0.2,
+            latency_s: 0.03,
+            lost_below_z: 0.3,
+            ..Default::default()
+        };
         let mut s = Slam::new(cfg, 10_000_000, 5, 1.0);
         let mut frames = Vec::new();
         for k in 0..1500u64 {
-            let z = if k < 1000 { 1.0 - 0.0005 * k as f64 } else { 0.2 };
+            let z = if k < 1000 {
+                1.0 - 0.0005 * k as f64
+            } else {
+                0.2
+            };
             if let Some(p) = s.step(SlamInput { tick: k, z, v: 0.0 }) {
                 frames.push((k, p));
             }
         }
         // ~15 Hz over 15 s
-        assert!((frames.len() as i64 - 225).abs() < 15, "{} frames", frames.len());
+        assert!(
+            (frames.len() as i64 - 225).abs() < 15,
+            "{} frames",
+            frames.len()
+        );
         let (k, p) = frames[20];
         assert_eq!(p.capture_tick, k - 3);
         assert!((p.y_v - (1.0 - 0.0005 * (k - 3) as f64)).abs() < 1e-12);

@@ -28,8 +28,16 @@ fn independent_implementation_figures() {
     let s = Scenario::load("paper-sim").unwrap();
     let close = |a: f64, b: f64| (a / b - 1.0).abs() < 0.005;
     assert!(close(rmse(&s, Law::Pd), 0.02149), "{}", rmse(&s, Law::Pd));
-    assert!(close(rmse(&s, Law::Ftc1), 0.01727), "{}", rmse(&s, Law::Ftc1));
-    assert!(close(rmse(&s, Law::Ftc2), 0.01473), "{}", rmse(&s, Law::Ftc2));
+    assert!(
+        close(rmse(&s, Law::Ftc1), 0.01727),
+        "{}",
+        rmse(&s, Law::Ftc1)
+    );
+    assert!(
+        close(rmse(&s, Law::Ftc2), 0.01473),
+        "{}",
+        rmse(&s, Law::Ftc2)
+    );
     let mut open = s.clone();
     if let FaultSpec::UniformBursts { include_end, .. } = &mut open.faults[0] {
         *include_end = false;

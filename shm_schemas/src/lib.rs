@@ -165,7 +165,12 @@ pub struct AltimeterSample {
     pub fault_active: u8,
     pub _pad: [u8; 6],
 }
-sample!(AltimeterSample, Stream::Altimeter, [y_range, delta], arrays [shared]);
+sample!(
+    AltimeterSample,
+    Stream::Altimeter,
+    [y_range, delta],
+    arrays[shared]
+);
 
 /// IMU velocity y_i of tick k.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
@@ -220,7 +225,11 @@ pub struct VelocityReference {
     pub mode: u8,
     pub _pad: [u8; 7],
 }
-sample!(VelocityReference, Stream::VelocityRef, [v_ref, u_pd, e, sliding_surface]);
+sample!(
+    VelocityReference,
+    Stream::VelocityRef,
+    [v_ref, u_pd, e, sliding_surface]
+);
 
 /// Inner-loop output of tick k, published by `ftc_control` for `plant`; it
 /// carries the v_ref in force so the plant can integrate its low-pass.
@@ -257,7 +266,11 @@ impl LoopStats {
         }
     }
     pub fn name_str(&self) -> &str {
-        let n = self.name.iter().position(|&b| b == 0).unwrap_or(self.name.len());
+        let n = self
+            .name
+            .iter()
+            .position(|&b| b == 0)
+            .unwrap_or(self.name.len());
         core::str::from_utf8(&self.name[..n]).unwrap_or("?")
     }
 }
@@ -274,7 +287,10 @@ mod tests {
         names.sort();
         names.dedup();
         assert_eq!(names.len(), n);
-        assert_ne!(Stream::Truth.service_name("a"), Stream::Truth.service_name("b"));
+        assert_ne!(
+            Stream::Truth.service_name("a"),
+            Stream::Truth.service_name("b")
+        );
     }
 
     #[test]
@@ -283,7 +299,10 @@ mod tests {
         assert_eq!(s.non_finite_field(), None);
         s.shared[1] = f64::NAN;
         assert_eq!(s.non_finite_field(), Some("shared"));
-        let t = PlantTruth { v: f64::INFINITY, ..Default::default() };
+        let t = PlantTruth {
+            v: f64::INFINITY,
+            ..Default::default()
+        };
         assert_eq!(t.non_finite_field(), Some("v"));
     }
 
@@ -291,7 +310,10 @@ mod tests {
     fn layouts_are_stable() {
         assert_eq!(core::mem::size_of::<Header>(), 32);
         assert_eq!(core::mem::size_of::<PlantTruth>(), 64);
-        assert_eq!(core::mem::size_of::<AltimeterSample>(), 32 + 8 + 24 + 8 + 8 + 8);
+        assert_eq!(
+            core::mem::size_of::<AltimeterSample>(),
+            32 + 8 + 24 + 8 + 8 + 8
+        );
         let mut l = LoopStats::default();
         l.set_name("inner");
         assert_eq!(l.name_str(), "inner");

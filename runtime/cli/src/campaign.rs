@@ -72,17 +72,29 @@ pub struct Outcome {
 const SEEDS_PER_JOB: usize = 2;
 
 /// Flies every (seed, law) pair, on all cores when there is more than one job.
-pub fn run(s: &Scenario, laws: &[Law], seeds: &[u64], rng: RngKind, record_first: bool, progress: bool) -> Outcome {
+pub fn run(
+    s: &Scenario,
+    laws: &[Law],
+    seeds: &[u64],
+    rng: RngKind,
+    record_first: bool,
+    progress: bool,
+) -> Outcome {
     let t0 = Instant::now();
     // one job per seed: its laws fly side by side (see sim::fly_laws)
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(seeds.len().div_ceil(SEEDS_PER_JOB)).max(1);
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(seeds.len().div_ceil(SEEDS_PER_JOB))
+        .max(1);
     let flights = seeds.len() * laws.len();
     let bar = if progress && seeds.len() > 1 {
         let b = ProgressBar::new(flights as u64);
         b.set_style(
-            ProgressStyle::with_template("{prefix} [{bar:40}] {pos}/{len} flights, {per_sec}, eta {eta}")
-                .expect("valid template")
-                .progress_chars("=> "),
+            ProgressStyle::with_template(
+                "{prefix} [{bar:40}] {pos}/{len} flights, {per_sec}, eta {eta}",
+            )
+            .expect("valid template")
+            .progress_chars("=> "),
         );
         b.set_prefix(format!("{} × {} seeds", s.name, seeds.len()));
         b
@@ -103,7 +115,10 @@ pub fn run(s: &Scenario, laws: &[Law], seeds: &[u64], rng: RngKind, record_first
                     break;
                 }
                 let chunk = &seeds[i..(i + SEEDS_PER_JOB).min(seeds.len())];
-                let batch: Vec<(Law, u64)> = chunk.iter().flat_map(|&seed| laws.iter().map(move |&l| (l, seed))).collect();
+                let batch: Vec<(Law, u64)> = chunk
+                    .iter()
+                    .flat_map(|&seed| laws.iter().map(move |&l| (l, seed)))
+                    .collect();
                 let mut r = fly_batch(s, &batch, rng, record_first && i == 0).into_iter();
                 for (j, _) in chunk.iter().enumerate() {
                     let row: Vec<FlightResult> = r.by_ref().take(laws.len()).collect();
@@ -120,16 +135,28 @@ pub fn run(s: &Scenario, laws: &[Law], seeds: &[u64], rng: RngKind, record_first
         }
     });
     bar.finish_and_clear();
-    let results: Vec<Vec<FlightResult>> = results.into_iter().map(|r| r.expect("every seed flew")).collect();
+    let results: Vec<Vec<FlightResult>> = results
+        .into_iter()
+        .map(|r| r.expect("every seed flew"))
+        .collect();
     let first_seed = results.first().cloned().unwrap_or_default();
     let mut summary = summarise(s, laws, seeds, rng, results);
     summary.threads = threads;
     summary.elapsed_s = t0.elapsed().as_secs_f64();
-    Outcome { summary, first_seed }
+    Outcome {
+        summary,
+        first_seed,
+    }
 }
 
 /// The summary of flights `results[seed][law]`.
-pub fn summarise(s: &Scenario, laws: &[Law], seeds: &[u64], rng: RngKind, results: Vec<Vec<FlightResult>>) -> Summary {
+pub fn summarise(
+    s: &Scenario,
+    laws: &[Law],
+    seeds: &[u64],
+    rng: RngKind,
+    results: Vec<Vec<FlightResult>>,
+) -> Summary {
     let pd_index = laws.iter().position(|l| *l == Law::Pd);
     let mut controllers = Vec::new();
     for (l, law) in laws.iter().enumerate() {
@@ -138,13 +165,27 @@ pub fn summarise(s: &Scenario, laws: &[Law], seeds: &[u64], rng: RngKind, result
         let (improvement_over_pd, beats_pd) = match pd_index {
             Some(p) if p != l => {
                 let pd: Vec<f64> = results.iter().map(|row| row[p].rmse).collect();
-                let wins = results.iter().filter(|row| row[l].rmse < row[p].rmse).count();
-                (Some(mean(&pd) / rmse.mean - 1.0), Some(wins as f64 / seeds.len() as f64))
+                let wins = results
+                    .iter()
+                    .filter(|row| row[l].rmse < row[p].rmse)
+                    .count();
+                (
+                    Some(mean(&pd) / rmse.mean - 1.0),
+                    Some(wins as f64 / seeds.len() as f64),
+                )
             }
             _ => (None, None),
         };
         let detection = summarise_detection(results.iter().map(|row| &row[l]));
-        controllers.push((law.name().to_string(), ControllerSummary { rmse, detection, improvement_over_pd, beats_pd }));
+        controllers.push((
+            law.name().to_string(),
+            ControllerSummary {
+                rmse,
+                detection,
+                improvement_over_pd,
+                beats_pd,
+            },
+        ));
     }
     Summary {
         scenario: s.name.clone(),
@@ -160,7 +201,8 @@ pub fn summarise(s: &Scenario, laws: &[Law], seeds: &[u64], rng: RngKind, result
 }
 
 fn summarise_detection<'a>(flights: impl Iterator<Item = &'a FlightResult>) -> DetectionSummary {
-    let (mut bursts, mut lat, mut cov, mut fa, mut eps, mut n) = (0, Vec::new(), Vec::new(), 0, 0, 0usize);
+    let (mut bursts, mut lat, mut cov, mut fa, mut eps, mut n) =
+        (0, Vec::new(), Vec::new(), 0, 0, 0usize);
     for f in flights {
         n += 1;
         bursts += f.detection.bursts;
@@ -175,7 +217,11 @@ fn summarise_detection<'a>(flights: impl Iterator<Item = &'a FlightResult>) -> D
     DetectionSummary {
         bursts,
         detected: lat.len(),
-        detection_rate: if bursts > 0 { lat.len() as f64 / bursts as f64 } else { f64::NAN },
+        detection_rate: if bursts > 0 {
+            lat.len() as f64 / bursts as f64
+        } else {
+            f64::NAN
+        },
         latency_s: LatencyStats {
             mean: mean(&lat),
             p50: quantile(&lat, 0.5),
@@ -189,7 +235,10 @@ fn summarise_detection<'a>(flights: impl Iterator<Item = &'a FlightResult>) -> D
     }
 }
 
-fn ordered_map<S: serde::Serializer>(v: &[(String, ControllerSummary)], ser: S) -> Result<S::Ok, S::Error> {
+fn ordered_map<S: serde::Serializer>(
+    v: &[(String, ControllerSummary)],
+    ser: S,
+) -> Result<S::Ok, S::Error> {
     use serde::ser::SerializeMap;
     let mut m = ser.serialize_map(Some(v.len()))?;
     for (k, c) in v {

@@ -7,13 +7,13 @@ use anyhow::{anyhow, bail, Context, Result};
 use hoverguard_runtime::clock::monotonic_ns;
 use hoverguard_runtime::group::{self, ChildSpec, Exit, ProcessGroup};
 use hoverguard_runtime::hist::HistSummary;
-use hoverguard_runtime::rt::{self, DmaLatencyGuard};
+use hoverguard_runtime::rt::{self, DmaLatencyGuard, RtReport};
 use hoverguard_runtime::signals;
 use hoverguard_runtime::space::RunSpace;
 use hoverguard_runtime::transport::{Subscriber, Transport};
 use hoverguard_schemas::{
-    AltimeterSample, FaultStatusSample, LoopStats, PlantTruth, Sample, ThrustCommand, VelocityReference, VisionPose, LIMITS,
-    SCHEMA_VERSION,
+    AltimeterSample, FaultStatusSample, LoopStats, PlantTruth, Sample, ThrustCommand,
+    VelocityReference, VisionPose, LIMITS, SCHEMA_VERSION,
 };
 use hoverguard_services::fault_detection::EpisodeTracker;
 use hoverguard_services::faults::RngKind;
@@ -29,7 +29,13 @@ use std::time::Duration;
 
 /// The services, in the order they are stopped: the control chain's
 /// consumers first, the plant last.
-pub const SERVICES: [&str; 5] = ["ftc_control", "fault_detection", "slam_bridge", "sensors", "plant"];
+pub const SERVICES: [&str; 5] = [
+    "ftc_control",
+    "fault_detection",
+    "slam_bridge",
+    "sensors",
+    "plant",
+];
 
 pub struct LaunchArgs {
     pub scenario: Scenario,
@@ -125,7 +131,11 @@ struct Monitor {
     mode: u8,
 }
 
-fn store<T: Sample>(sub: &mut Subscriber<T>, into: &mut [Option<T>], buf: &mut Vec<T>) -> Result<()> {
+fn store<T: Sample>(
+    sub: &mut Subscriber<T>,
+    into: &mut [Option<T>],
+    buf: &mut Vec<T>,
+) -> Result<()> {
     buf.clear();
     sub.drain(buf)?;
     for v in buf.iter() {
@@ -201,7 +211,9 @@ impl Monitor {
         let tick_s = s.tick_s();
         for k in 0..=last_tick {
             let i = k as usize;
-            let need = |what: &str| anyhow!("the monitor has no `{what}` sample for tick {k}; the trace would be incomplete");
+            let need = |what: &str| {
+                anyhow!("the monitor has no `{what}` sample for tick {k}; the trace would be incomplete")
+            };
             let x = self.t_truth[i].ok_or_else(|| need("truth"))?;
             let a = self.t_alt[i].ok_or_else(|| need("altimeter"))?;
             let p = self.t_pose[i].ok_or_else(|| need("pose"))?;
@@ -252,8 +264,10 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
     signals::install();
     let s = &a.scenario;
     let out = &a.out;
-    std::fs::create_dir_all(out.join("logs")).with_context(|| format!("cannot create --out {}", out.display()))?;
-    std::fs::create_dir_all(out.join("timing")).with_context(|| format!("cannot create {}/timing", out.display()))?;
+    std::fs::create_dir_all(out.join("logs"))
+        .with_context(|| format!("cannot create --out {}", out.display()))?;
+    std::fs::create_dir_all(out.join("timing"))
+        .with_context(|| format!("cannot create {}/timing", out.display()))?;
     // stale files of an earlier run would be read as this run's
     for d in ["timing", "logs"] {
         for e in std::fs::read_dir(out.join(d))?.flatten() {
@@ -261,25 +275,30 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
         }
     }
     let scenario_file = out.join("scenario.toml");
-    std::fs::write(&scenario_file, s.to_toml()).with_context(|| format!("cannot write {}", scenario_file.display()))?;
+    std::fs::write(&scenario_file, s.to_toml())
+        .with_context(|| format!("cannot write {}", scenario_file.display()))?;
 
     // real-time settings: warn once here; the services apply them
     let mut warnings = Vec::new();
     let mut dma = None;
     if a.rt != RtMode::Off {
-        let cpu = if s.timing.cpu < 0 { rt::cpu_count().saturating_sub(1) } else { s.timing.cpu as usize };
-        let probe = rt::probe(Some(cpu), s.timing.fifo_priority_fast.max(s.timing.fifo_priority_slow));
+        let probe = probe_group(s);
         warnings.extend(probe.refused.iter().cloned());
         match DmaLatencyGuard::hold_zero() {
             Ok(g) => dma = Some(g),
             Err(e) => {
-                if !warnings.iter().any(|w| w.starts_with("/dev/cpu_dma_latency")) {
+                if !warnings
+                    .iter()
+                    .any(|w| w.starts_with("/dev/cpu_dma_latency"))
+                {
                     warnings.push(e)
                 }
             }
         }
         if a.rt == RtMode::Require && !warnings.is_empty() {
-            return Err(crate::Usage(format!("--rt: the system refuses: {}", warnings.join("; "))).into());
+            return Err(
+                crate::Usage(format!("--rt: the system refuses: {}", warnings.join("; "))).into(),
+            );
         }
         for w in &warnings {
             eprintln!("warning: real-time setting not in force: {w}");
@@ -289,7 +308,11 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
     let run = format!("{}-{}", std::process::id(), monotonic_ns() % 1_000_000_000);
     let last_tick = s.last_tick();
     // the run's iceoryx2 files; removed when the last of its processes ends
-    let space = RunSpace::open(&run)?;
+    let space = RunSpace::open(&run).map_err(|e| {
+        crate::Usage(format!(
+            "cannot set up the run's shared memory: {e} (see `runtime doctor`)"
+        ))
+    })?;
     let monitor_t = Transport::new("hoverguard.launcher", &space, SCHEMA_VERSION)?;
     let mut mon = Monitor::new(&monitor_t, last_tick as usize + 1)?;
 
@@ -317,7 +340,12 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
     let specs: Vec<ChildSpec> = SERVICES
         .iter()
         .rev()
-        .map(|n| ChildSpec { name: n.to_string(), program: dir.join(n), args: common.clone(), log: out.join("logs").join(format!("{n}.log")) })
+        .map(|n| ChildSpec {
+            name: n.to_string(),
+            program: dir.join(n),
+            args: common.clone(),
+            log: out.join("logs").join(format!("{n}.log")),
+        })
         .collect();
     let mut group = ProcessGroup::spawn(specs, space.config())?;
     let pids = group.pids();
@@ -328,12 +356,26 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
             a.law.name(),
             a.seed,
             s.duration_s,
-            pids.iter().map(|(n, p)| format!("{n}={p}")).collect::<Vec<_>>().join(" ")
+            pids.iter()
+                .map(|(n, p)| format!("{n}={p}"))
+                .collect::<Vec<_>>()
+                .join(" ")
         );
-        eprintln!("launch: iceoryx2 files in {} (`iox2` sees the run when started there)", space.dir().display());
+        eprintln!(
+            "launch: iceoryx2 files in {} (`iox2` sees the run when started there)",
+            space.dir().display()
+        );
     }
-    let bar = if a.json { ProgressBar::hidden() } else { ProgressBar::new(last_tick + 1) };
-    bar.set_style(ProgressStyle::with_template("{prefix} [{bar:30}] {msg}").expect("template").progress_chars("=> "));
+    let bar = if a.json {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(last_tick + 1)
+    };
+    bar.set_style(
+        ProgressStyle::with_template("{prefix} [{bar:30}] {msg}")
+            .expect("template")
+            .progress_chars("=> "),
+    );
     bar.set_prefix("flying");
 
     let mut exits: Vec<Exit> = Vec::new();
@@ -357,18 +399,29 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
                 }
             }
             if !nodes_confirmed {
-                let missing: Vec<&str> = child_pids.iter().filter(|(_, p)| !live.contains(p)).map(|(n, _)| n.as_str()).collect();
+                let missing: Vec<&str> = child_pids
+                    .iter()
+                    .filter(|(_, p)| !live.contains(p))
+                    .map(|(n, _)| n.as_str())
+                    .collect();
                 if missing.is_empty() {
                     nodes_confirmed = true;
                 } else if !a.json {
-                    bar.println(format!("warning: no iceoryx2 node yet at the epoch for: {}", missing.join(", ")));
+                    bar.println(format!(
+                        "warning: no iceoryx2 node yet at the epoch for: {}",
+                        missing.join(", ")
+                    ));
                 }
             }
         }
         for e in group.poll() {
             let ok = e.ok();
             if !ok && failure.is_none() {
-                failure = Some(format!("service {} at CLOCK_MONOTONIC {} ns", e.describe(), monotonic_ns()));
+                failure = Some(format!(
+                    "service {} at CLOCK_MONOTONIC {} ns",
+                    e.describe(),
+                    monotonic_ns()
+                ));
             }
             exits.push(e);
         }
@@ -410,7 +463,9 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
     }
     bar.finish_and_clear();
     if failure.is_some() || stopped_by.is_some() {
-        let why = failure.clone().unwrap_or_else(|| format!("stopped by {}", group::signal_name(stopped_by.unwrap_or(0))));
+        let why = failure.clone().unwrap_or_else(|| {
+            format!("stopped by {}", group::signal_name(stopped_by.unwrap_or(0)))
+        });
         eprintln!("launch: {why}; stopping the group");
         exits.extend(group.stop_in_order(&SERVICES, Duration::from_millis(500)));
     } else {
@@ -429,16 +484,27 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
         .map(|(n, p)| ServiceEntry {
             name: n.clone(),
             pid: *p,
-            exit: exits.iter().find(|e| &e.name == n).map_or("unknown".into(), |e| e.describe()),
+            exit: exits
+                .iter()
+                .find(|e| &e.name == n)
+                .map_or("unknown".into(), |e| e.describe()),
             code: exits.iter().find(|e| &e.name == n).and_then(|e| e.code()),
             signal: exits.iter().find(|e| &e.name == n).and_then(|e| e.signal()),
-            signal_sent_by_launcher: exits.iter().find(|e| &e.name == n).is_some_and(|e| e.signal().is_some() && e.signal() == e.sent),
-            log: out.join("logs").join(format!("{n}.log")).display().to_string(),
+            signal_sent_by_launcher: exits
+                .iter()
+                .find(|e| &e.name == n)
+                .is_some_and(|e| e.signal().is_some() && e.signal() == e.sent),
+            log: out
+                .join("logs")
+                .join(format!("{n}.log"))
+                .display()
+                .to_string(),
         })
         .collect();
     let realtime = RealtimeSummary {
         mode: a.rt,
-        cpu_dma_latency_zero: a.rt != RtMode::Off && !warnings.iter().any(|w| w.contains("cpu_dma_latency")),
+        cpu_dma_latency_zero: a.rt != RtMode::Off
+            && !warnings.iter().any(|w| w.contains("cpu_dma_latency")),
         warnings,
     };
     let ended = |outcome: String| -> Result<()> {
@@ -466,13 +532,18 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
                 eprintln!("  last lines of {}.log:\n{tail}", first.name);
             }
         }
-        return Ok(1);
+        // a service that refused its input or a required setting is the user's to fix
+        let first_code = exits.iter().find(|e| !e.ok()).and_then(|e| e.code());
+        return Ok(if first_code == Some(2) { 2 } else { 1 });
     }
     if let Some(sig) = stopped_by {
         drop(mon);
         drop(monitor_t);
         ended(format!("stopped by {}", group::signal_name(sig)))?;
-        eprintln!("launch: stopped by {}; every service ended", group::signal_name(sig));
+        eprintln!(
+            "launch: stopped by {}; every service ended",
+            group::signal_name(sig)
+        );
         return Ok(128 + sig);
     }
 
@@ -486,7 +557,13 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
         scorer.push(k as u64, r.z, active, r.fault != 0);
     }
     let (rmse, detection) = scorer.finish(&mon.episodes.episodes());
-    let flight = FlightResult { law: a.law, seed: a.seed, rmse, detection, trace: None };
+    let flight = FlightResult {
+        law: a.law,
+        seed: a.seed,
+        rmse,
+        detection,
+        trace: None,
+    };
     let mut summary = campaign::summarise(s, &[a.law], &[a.seed], a.rng, vec![vec![flight]]);
     summary.elapsed_s = s.duration_s;
     report::write_trace(&out.join("trace.csv"), &rows)?;
@@ -513,7 +590,10 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
     if a.json {
         println!("{}", serde_json::to_string_pretty(&launch_summary)?);
     } else {
-        print!("{}", timing_table(&launch_summary.timing, &verdict, &launch_summary.realtime));
+        print!(
+            "{}",
+            timing_table(&launch_summary.timing, &verdict, &launch_summary.realtime)
+        );
         println!();
         print!("{}", report::single_seed_table(&summary));
         eprintln!("wrote {}", out.display());
@@ -524,15 +604,25 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
 fn log_tail(p: &Path) -> Option<String> {
     let t = std::fs::read_to_string(p).ok()?;
     let lines: Vec<&str> = t.lines().collect();
-    Some(lines[lines.len().saturating_sub(6)..].iter().map(|l| format!("    {l}")).collect::<Vec<_>>().join("\n"))
+    Some(
+        lines[lines.len().saturating_sub(6)..]
+            .iter()
+            .map(|l| format!("    {l}"))
+            .collect::<Vec<_>>()
+            .join("\n"),
+    )
 }
 
 fn read_timing(out: &Path) -> Result<Vec<ServiceTiming>> {
     let mut v = Vec::new();
     for n in SERVICES.iter().rev() {
         let f = out.join("timing").join(format!("{n}.json"));
-        let text = std::fs::read_to_string(&f).with_context(|| format!("service `{n}` left no timing report at {}", f.display()))?;
-        v.push(serde_json::from_str(&text).with_context(|| format!("{}: not a timing report", f.display()))?);
+        let text = std::fs::read_to_string(&f)
+            .with_context(|| format!("service `{n}` left no timing report at {}", f.display()))?;
+        v.push(
+            serde_json::from_str(&text)
+                .with_context(|| format!("{}: not a timing report", f.display()))?,
+        );
     }
     Ok(v)
 }
@@ -555,7 +645,9 @@ fn verdicts(timing: &[ServiceTiming]) -> Vec<Verdict> {
             v.jobs += l.jobs;
             v.deadline_misses += l.deadline_misses;
             v.worst_lateness_ns = v.worst_lateness_ns.max(l.lateness.max_ns);
-            v.worst_lateness_plus_exec_ns = v.worst_lateness_plus_exec_ns.max(l.lateness.max_ns + l.exec.max_ns);
+            v.worst_lateness_plus_exec_ns = v
+                .worst_lateness_plus_exec_ns
+                .max(l.lateness.max_ns + l.exec.max_ns);
         }
     }
     let mut out: Vec<Verdict> = by_period.into_values().collect();
@@ -602,13 +694,28 @@ fn timing_table(timing: &[ServiceTiming], verdict: &[Verdict], rt: &RealtimeSumm
     use std::fmt::Write;
     let mut o = String::new();
     let _ = writeln!(o, "timing (µs unless marked ms)");
-    let _ = writeln!(o, "{:<34}{:<11}{:>9}{:>9}{:>9}{:>10}{:>9}", "loop / stream", "measure", "p50", "p99", "p99.9", "max", "count");
+    let _ = writeln!(
+        o,
+        "{:<34}{:<11}{:>9}{:>9}{:>9}{:>10}{:>9}",
+        "loop / stream", "measure", "p50", "p99", "p99.9", "max", "count"
+    );
     for t in timing {
         for l in &t.loops {
-            let name = format!("{}.{} ({:.0} Hz)", t.service, l.name, 1e9 / l.period_ns as f64);
+            let name = format!(
+                "{}.{} ({:.0} Hz)",
+                t.service,
+                l.name,
+                1e9 / l.period_ns as f64
+            );
             row(&mut o, &name, "period", &l.period, "");
             row(&mut o, "", "lateness", &l.lateness, "");
-            row(&mut o, "", "exec", &l.exec, &format!("deadline misses {}", l.deadline_misses));
+            row(
+                &mut o,
+                "",
+                "exec",
+                &l.exec,
+                &format!("deadline misses {}", l.deadline_misses),
+            );
         }
     }
     for t in timing {
@@ -617,13 +724,31 @@ fn timing_table(timing: &[ServiceTiming], verdict: &[Verdict], rt: &RealtimeSumm
                 continue;
             }
             let name = format!("{} → {}", st.stream, st.consumer);
-            row(&mut o, &name, "age at use", &st.age, &format!("late {} held {}", st.late, st.held));
+            row(
+                &mut o,
+                &name,
+                "age at use",
+                &st.age,
+                &format!("late {} held {}", st.late, st.held),
+            );
             if st.transport.count > 0 {
-                row(&mut o, "", "transport", &st.transport, "(samples that woke a waiting consumer)");
+                row(
+                    &mut o,
+                    "",
+                    "transport",
+                    &st.transport,
+                    "(samples that woke a waiting consumer)",
+                );
             }
         }
         if let Some(e) = &t.end_to_end {
-            row(&mut o, "end to end: truth(k) → thrust(k)", "at plant", e, "");
+            row(
+                &mut o,
+                "end to end: truth(k) → thrust(k)",
+                "at plant",
+                e,
+                "",
+            );
         }
     }
     let _ = writeln!(o);
@@ -643,9 +768,21 @@ fn timing_table(timing: &[ServiceTiming], verdict: &[Verdict], rt: &RealtimeSumm
     }
     let fifo: Vec<String> = timing
         .iter()
-        .flat_map(|t| t.threads.iter().map(move |(n, r)| format!("{}.{n}: {}", t.service, r.sched_fifo.map_or("SCHED_OTHER".into(), |p| format!("FIFO {p}")))))
+        .flat_map(|t| {
+            t.threads.iter().map(move |(n, r)| {
+                format!(
+                    "{}.{n}: {}",
+                    t.service,
+                    r.sched_fifo
+                        .map_or("SCHED_OTHER".into(), |p| format!("FIFO {p}"))
+                )
+            })
+        })
         .collect();
-    let pinned = timing.iter().flat_map(|t| t.threads.iter().filter_map(|(_, r)| r.cpu)).next();
+    let pinned = timing
+        .iter()
+        .flat_map(|t| t.threads.iter().filter_map(|(_, r)| r.cpu))
+        .next();
     let mlock = timing.iter().all(|t| t.mlockall);
     let _ = writeln!(
         o,
@@ -653,16 +790,100 @@ fn timing_table(timing: &[ServiceTiming], verdict: &[Verdict], rt: &RealtimeSumm
         rt.mode,
         if mlock { "on" } else { "off" },
         pinned.map_or("none".into(), |c| c.to_string()),
-        if rt.cpu_dma_latency_zero { "held" } else { "not held" },
+        if rt.cpu_dma_latency_zero {
+            "held"
+        } else {
+            "not held"
+        },
         fifo.join(", ")
     );
     o
 }
 
+/// The real-time settings the group would get. The launcher holds
+/// /dev/cpu_dma_latency itself; SCHED_FIFO, pinning and the memory lock are
+/// the services', so each service binary is asked (`--probe-rt`): file
+/// capabilities set by `setcap` belong to one binary, not to the launcher.
+pub fn probe_group(s: &Scenario) -> RtReport {
+    let cpu = if s.timing.cpu < 0 {
+        rt::cpu_count().saturating_sub(1)
+    } else {
+        s.timing.cpu as usize
+    };
+    let prio = s.timing.fifo_priority_fast.max(s.timing.fifo_priority_slow);
+    let own = rt::probe(None, prio);
+    let mut rep = RtReport {
+        sched_fifo: Some(prio),
+        mlockall: true,
+        cpu: Some(cpu),
+        cpu_dma_latency_zero: own.cpu_dma_latency_zero,
+        refused: own
+            .refused
+            .into_iter()
+            .filter(|r| r.starts_with("/dev/cpu_dma_latency"))
+            .collect(),
+    };
+    // one line per refusal, naming the services it applies to
+    let mut why: Vec<(String, Vec<&str>)> = Vec::new();
+    let mut add = |w: String, n: &'static str| match why.iter_mut().find(|(x, _)| *x == w) {
+        Some((_, v)) => v.push(n),
+        None => why.push((w, vec![n])),
+    };
+    let dir = binary_dir();
+    for n in SERVICES.iter().rev() {
+        let path = dir.join(n);
+        let got = std::process::Command::new(&path)
+            .args(["--probe-rt", &prio.to_string(), &cpu.to_string()])
+            .stdin(std::process::Stdio::null())
+            .output()
+            .map_err(|e| format!("cannot run {} --probe-rt: {e}", path.display()))
+            .and_then(|o| {
+                serde_json::from_slice::<RtReport>(&o.stdout)
+                    .map_err(|e| format!("{} --probe-rt: {e}", path.display()))
+            });
+        match got {
+            Ok(r) => {
+                if r.sched_fifo.is_none() {
+                    rep.sched_fifo = None;
+                }
+                rep.mlockall &= r.mlockall;
+                if r.cpu.is_none() {
+                    rep.cpu = None;
+                }
+                for w in r
+                    .refused
+                    .into_iter()
+                    .filter(|w| !w.starts_with("/dev/cpu_dma_latency"))
+                {
+                    add(w, n);
+                }
+            }
+            Err(e) => {
+                rep.sched_fifo = None;
+                rep.mlockall = false;
+                rep.cpu = None;
+                add(e, n);
+            }
+        }
+    }
+    for (w, names) in why {
+        let whom = if names.len() == SERVICES.len() {
+            "every service".to_string()
+        } else {
+            names.join(", ")
+        };
+        rep.refused.push(format!("{w} [{whom}]"));
+    }
+    rep
+}
+
 /// Errors of a launch that are the user's input.
 pub fn check_out_dir(p: &Path) -> Result<()> {
     if p.exists() && !p.is_dir() {
-        bail!(crate::Usage(format!("--out {}: exists and is not a folder", p.display())));
+        bail!(crate::Usage(format!(
+            "--out {}: exists and is not a folder",
+            p.display()
+        )));
     }
     Ok(())
 }

@@ -1,6 +1,7 @@
 //! `runtime`: the one place where the hoverguard runtime and services meet.
 
 mod campaign;
+mod doctor;
 mod launch;
 mod plots;
 mod report;
@@ -15,7 +16,11 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "runtime", version, about = "hoverguard: fault-tolerant altitude control runtime")]
+#[command(
+    name = "runtime",
+    version,
+    about = "hoverguard: fault-tolerant altitude control runtime"
+)]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
@@ -27,6 +32,16 @@ enum Cmd {
     Sim(SimArgs),
     /// Fly a scenario as five OS processes over iceoryx2, on periodic real-time threads.
     Launch(LaunchArgs),
+    /// Check what real time needs on this machine, with a fix per line; exit 0
+    /// when `runtime launch --rt` would get every setting, 1 otherwise.
+    Doctor {
+        /// The scenario whose priorities and CPU to check.
+        #[arg(long, default_value = "bebop-hover")]
+        scenario: String,
+        /// Print the checks as JSON on stdout.
+        #[arg(long)]
+        json: bool,
+    },
     /// List or print built-in scenarios.
     Scenario {
         #[command(subcommand)]
@@ -148,16 +163,34 @@ fn launch_cmd(a: LaunchArgs) -> Result<ExitCode> {
     } else {
         hoverguard_services::process::RtMode::Auto
     };
-    let code = launch::launch(launch::LaunchArgs { seed: a.seed.unwrap_or(s.seed), scenario: s, law, rng, out: a.out, rt, json: a.json })?;
+    let code = launch::launch(launch::LaunchArgs {
+        seed: a.seed.unwrap_or(s.seed),
+        scenario: s,
+        law,
+        rng,
+        out: a.out,
+        rt,
+        json: a.json,
+    })?;
     Ok(ExitCode::from(code.clamp(0, 255) as u8))
 }
 
 fn parse_seeds(s: &str) -> Result<std::ops::Range<u64>, String> {
-    let (a, b) = s.split_once("..").ok_or_else(|| format!("`{s}`: expected A..B, e.g. 0..200"))?;
-    let a: u64 = a.trim().parse().map_err(|_| format!("`{s}`: `{a}` is not a seed"))?;
-    let b: u64 = b.trim().parse().map_err(|_| format!("`{s}`: `{b}` is not a seed"))?;
+    let (a, b) = s
+        .split_once("..")
+        .ok_or_else(|| format!("`{s}`: expected A..B, e.g. 0..200"))?;
+    let a: u64 = a
+        .trim()
+        .parse()
+        .map_err(|_| format!("`{s}`: `{a}` is not a seed"))?;
+    let b: u64 = b
+        .trim()
+        .parse()
+        .map_err(|_| format!("`{s}`: `{b}` is not a seed"))?;
     if a >= b {
-        return Err(format!("`{s}`: the range is empty (B is excluded, as in Rust)"));
+        return Err(format!(
+            "`{s}`: the range is empty (B is excluded, as in Rust)"
+        ));
     }
     Ok(a..b)
 }
@@ -173,18 +206,37 @@ fn main() -> ExitCode {
         Cmd::Sim(a) => sim(a).map(|()| ExitCode::SUCCESS),
         Cmd::Launch(a) => launch_cmd(a),
         Cmd::Scenario { cmd } => scenario(cmd).map(|()| ExitCode::SUCCESS),
+        Cmd::Doctor { scenario, json } => doctor_cmd(&scenario, json),
     };
     match r {
         Ok(c) => c,
         Err(e) => {
             eprintln!("error: {e:#}");
-            if e.downcast_ref::<ScenarioError>().is_some() || e.downcast_ref::<Usage>().is_some() || e.chain().any(|c| c.downcast_ref::<Usage>().is_some()) {
+            if e.downcast_ref::<ScenarioError>().is_some()
+                || e.downcast_ref::<Usage>().is_some()
+                || e.chain().any(|c| c.downcast_ref::<Usage>().is_some())
+            {
                 ExitCode::from(2)
             } else {
                 ExitCode::from(1)
             }
         }
     }
+}
+
+fn doctor_cmd(scenario: &str, json: bool) -> Result<ExitCode> {
+    let s = Scenario::load(scenario)?;
+    let r = doctor::run(&s);
+    if json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        print!("{}", doctor::table(&r));
+    }
+    Ok(if r.rt_ready {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
 }
 
 fn scenario(cmd: ScenarioCmd) -> Result<()> {
@@ -222,7 +274,14 @@ fn sim(a: SimArgs) -> Result<()> {
         ControllerArg::All => Law::ALL.to_vec(),
     };
     let campaign = seeds.len() > 1;
-    let out = campaign::run(&s, &laws, &seeds, rng, a.out.is_some() && !campaign, !a.json);
+    let out = campaign::run(
+        &s,
+        &laws,
+        &seeds,
+        rng,
+        a.out.is_some() && !campaign,
+        !a.json,
+    );
     if a.json {
         println!("{}", serde_json::to_string_pretty(&out.summary)?);
     } else if campaign {
@@ -231,20 +290,34 @@ fn sim(a: SimArgs) -> Result<()> {
         print!("{}", report::single_seed_table(&out.summary));
     }
     if let Some(dir) = &a.out {
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create --out {}", dir.display()))?;
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("cannot create --out {}", dir.display()))?;
         report::write_json(&dir.join("summary.json"), &out.summary)?;
         if campaign {
-            let per: Vec<(&str, &[f64])> =
-                out.summary.controllers.iter().map(|(k, c)| (k.as_str(), c.rmse.per_seed.as_slice())).collect();
+            let per: Vec<(&str, &[f64])> = out
+                .summary
+                .controllers
+                .iter()
+                .map(|(k, c)| (k.as_str(), c.rmse.per_seed.as_slice()))
+                .collect();
             plots::write_campaign_figure(dir, &per)?;
         } else {
             let flights: Vec<(&str, &[hoverguard_services::sim::TraceRow])> = out
                 .first_seed
                 .iter()
-                .map(|f| (f.law.name(), f.trace.as_deref().expect("trace recorded with --out")))
+                .map(|f| {
+                    (
+                        f.law.name(),
+                        f.trace.as_deref().expect("trace recorded with --out"),
+                    )
+                })
                 .collect();
             for (law, rows) in &flights {
-                let name = if flights.len() == 1 { "trace.csv".to_string() } else { format!("trace-{law}.csv") };
+                let name = if flights.len() == 1 {
+                    "trace.csv".to_string()
+                } else {
+                    format!("trace-{law}.csv")
+                };
                 report::write_trace(&dir.join(name), rows)?;
             }
             plots::write_figures(dir, &flights, s.detector.j_th)?;

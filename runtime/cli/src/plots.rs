@@ -72,10 +72,19 @@ fn panel<DB: DrawingBackend>(
         .y_label_area_size(52)
         .build_cartesian_2d(0.0..t_max, (lo - pad)..(hi + pad))
         .map_err(err)?;
-    chart.configure_mesh().x_desc("t [s]").y_desc(y_label).light_line_style(WHITE.mix(0.0)).draw().map_err(err)?;
+    chart
+        .configure_mesh()
+        .x_desc("t [s]")
+        .y_desc(y_label)
+        .light_line_style(WHITE.mix(0.0))
+        .draw()
+        .map_err(err)?;
     for (name, color, f) in series {
         chart
-            .draw_series(LineSeries::new(rows.iter().map(|r| (r.t, f(r))), color.stroke_width(1)))
+            .draw_series(LineSeries::new(
+                rows.iter().map(|r| (r.t, f(r))),
+                color.stroke_width(1),
+            ))
             .map_err(err)?
             .label(name)
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], color));
@@ -100,7 +109,11 @@ const C_TH: RGBColor = RGBColor(127, 127, 127);
 const C_U: RGBColor = RGBColor(255, 127, 14);
 
 /// Figure 7: per law, sensors and reference (top) and detection (bottom).
-fn fig7<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, flights: &[(&str, &[TraceRow])], j_th: f64) -> Result<()> {
+fn fig7<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    flights: &[(&str, &[TraceRow])],
+    j_th: f64,
+) -> Result<()> {
     root.fill(&WHITE).map_err(err)?;
     let cols = root.split_evenly((2, flights.len()));
     for (i, (law, rows)) in flights.iter().enumerate() {
@@ -126,7 +139,11 @@ fn fig7<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, flights: &[(&str, &[Tr
             vec![
                 ("J_eval (eq. 15)", C_J, Box::new(|r: &TraceRow| r.j_eval)),
                 ("J_th", C_TH, Box::new(move |_: &TraceRow| j_th)),
-                ("fault flag ×0.5", C_YR, Box::new(|r: &TraceRow| 0.5 * r.fault as f64)),
+                (
+                    "fault flag ×0.5",
+                    C_YR,
+                    Box::new(|r: &TraceRow| 0.5 * r.fault as f64),
+                ),
             ],
         )?;
     }
@@ -134,7 +151,10 @@ fn fig7<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, flights: &[(&str, &[Tr
 }
 
 /// Figure 8: the outer control action v_ref of each law.
-fn fig8<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, flights: &[(&str, &[TraceRow])]) -> Result<()> {
+fn fig8<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    flights: &[(&str, &[TraceRow])],
+) -> Result<()> {
     root.fill(&WHITE).map_err(err)?;
     let cells = root.split_evenly((flights.len(), 1));
     for (i, (law, rows)) in flights.iter().enumerate() {
@@ -156,24 +176,51 @@ pub fn write_figures(dir: &Path, flights: &[(&str, &[TraceRow])], j_th: f64) -> 
     let (w7, h7) = (520 * n.max(1), 640);
     let (w8, h8) = (900, 240 * n.max(1));
     let p = |name: &str| dir.join(name);
-    fig7(BitMapBackend::new(&p("fig7_detection.png"), (w7, h7)).into_drawing_area(), flights, j_th)
-        .context("fig7_detection.png")?;
-    fig7(SVGBackend::new(&p("fig7_detection.svg"), (w7, h7)).into_drawing_area(), flights, j_th)
-        .context("fig7_detection.svg")?;
-    fig8(BitMapBackend::new(&p("fig8_control.png"), (w8, h8)).into_drawing_area(), flights).context("fig8_control.png")?;
-    fig8(SVGBackend::new(&p("fig8_control.svg"), (w8, h8)).into_drawing_area(), flights).context("fig8_control.svg")?;
+    fig7(
+        BitMapBackend::new(&p("fig7_detection.png"), (w7, h7)).into_drawing_area(),
+        flights,
+        j_th,
+    )
+    .context("fig7_detection.png")?;
+    fig7(
+        SVGBackend::new(&p("fig7_detection.svg"), (w7, h7)).into_drawing_area(),
+        flights,
+        j_th,
+    )
+    .context("fig7_detection.svg")?;
+    fig8(
+        BitMapBackend::new(&p("fig8_control.png"), (w8, h8)).into_drawing_area(),
+        flights,
+    )
+    .context("fig8_control.png")?;
+    fig8(
+        SVGBackend::new(&p("fig8_control.svg"), (w8, h8)).into_drawing_area(),
+        flights,
+    )
+    .context("fig8_control.svg")?;
     Ok(())
 }
 
 /// Campaign figure: the RMSE of each law over seeds, as histograms.
 pub fn write_campaign_figure(dir: &Path, per_law: &[(&str, &[f64])]) -> Result<()> {
     ensure_font()?;
-    fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, per_law: &[(&str, &[f64])]) -> Result<()> {
+    fn draw<DB: DrawingBackend>(
+        root: DrawingArea<DB, Shift>,
+        per_law: &[(&str, &[f64])],
+    ) -> Result<()> {
         root.fill(&WHITE).map_err(err)?;
-        let all: Vec<f64> = per_law.iter().flat_map(|(_, v)| v.iter().copied()).filter(|v| v.is_finite()).collect();
+        let all: Vec<f64> = per_law
+            .iter()
+            .flat_map(|(_, v)| v.iter().copied())
+            .filter(|v| v.is_finite())
+            .collect();
         let lo = all.iter().copied().fold(f64::INFINITY, f64::min);
         let hi = all.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        let (lo, hi) = if lo < hi { (lo, hi) } else { (lo - 1e-3, hi + 1e-3) };
+        let (lo, hi) = if lo < hi {
+            (lo, hi)
+        } else {
+            (lo - 1e-3, hi + 1e-3)
+        };
         let bins = 40usize;
         let w = (hi - lo) / bins as f64;
         let hist = |v: &[f64]| {
@@ -183,7 +230,11 @@ pub fn write_campaign_figure(dir: &Path, per_law: &[(&str, &[f64])]) -> Result<(
             }
             h
         };
-        let max_count = per_law.iter().map(|(_, v)| hist(v).into_iter().max().unwrap_or(0)).max().unwrap_or(1);
+        let max_count = per_law
+            .iter()
+            .map(|(_, v)| hist(v).into_iter().max().unwrap_or(0))
+            .max()
+            .unwrap_or(1);
         let mut chart = ChartBuilder::on(&root)
             .caption("RMSE of z_ref − z over seeds", ("sans-serif", 18))
             .margin(10)
@@ -191,7 +242,12 @@ pub fn write_campaign_figure(dir: &Path, per_law: &[(&str, &[f64])]) -> Result<(
             .y_label_area_size(48)
             .build_cartesian_2d(lo..hi, 0usize..(max_count + 1))
             .map_err(err)?;
-        chart.configure_mesh().x_desc("RMSE [m]").y_desc("seeds").draw().map_err(err)?;
+        chart
+            .configure_mesh()
+            .x_desc("RMSE [m]")
+            .y_desc("seeds")
+            .draw()
+            .map_err(err)?;
         for ((name, v), color) in per_law.iter().zip([C_YR, C_YV, C_REF]) {
             let h = hist(v);
             chart
@@ -201,12 +257,26 @@ pub fn write_campaign_figure(dir: &Path, per_law: &[(&str, &[f64])]) -> Result<(
                 }))
                 .map_err(err)?
                 .label(*name)
-                .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 12, y + 5)], color.mix(0.6).filled()));
+                .legend(move |(x, y)| {
+                    Rectangle::new([(x, y - 5), (x + 12, y + 5)], color.mix(0.6).filled())
+                });
         }
-        chart.configure_series_labels().background_style(WHITE.mix(0.85)).border_style(BLACK).draw().map_err(err)?;
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .draw()
+            .map_err(err)?;
         root.present().map_err(err)
     }
-    draw(BitMapBackend::new(&dir.join("campaign_rmse.png"), (900, 480)).into_drawing_area(), per_law)
-        .context("campaign_rmse.png")?;
-    draw(SVGBackend::new(&dir.join("campaign_rmse.svg"), (900, 480)).into_drawing_area(), per_law).context("campaign_rmse.svg")
+    draw(
+        BitMapBackend::new(&dir.join("campaign_rmse.png"), (900, 480)).into_drawing_area(),
+        per_law,
+    )
+    .context("campaign_rmse.png")?;
+    draw(
+        SVGBackend::new(&dir.join("campaign_rmse.svg"), (900, 480)).into_drawing_area(),
+        per_law,
+    )
+    .context("campaign_rmse.svg")
 }

@@ -66,13 +66,20 @@ pub fn single_seed_table(s: &Summary) -> String {
         let _ = writeln!(o);
         let _ = write!(o, "{:<22}", "ours vs paper");
         for l in &laws {
-            let v = l.0.parse().map(|law| l.1.rmse.mean / p.get(law) - 1.0).unwrap_or(f64::NAN);
+            let v =
+                l.0.parse()
+                    .map(|law| l.1.rmse.mean / p.get(law) - 1.0)
+                    .unwrap_or(f64::NAN);
             let _ = write!(o, "{:>12}", pct(v));
         }
         let _ = writeln!(o);
     }
     let _ = writeln!(o);
-    let _ = writeln!(o, "{:<8}{:>10}{:>16}{:>11}{:>14}", "law", "detected", "latency [s]", "coverage", "false alarms");
+    let _ = writeln!(
+        o,
+        "{:<8}{:>10}{:>16}{:>11}{:>14}",
+        "law", "detected", "latency [s]", "coverage", "false alarms"
+    );
     for l in &laws {
         let d = &l.1.detection;
         let _ = writeln!(
@@ -80,7 +87,11 @@ pub fn single_seed_table(s: &Summary) -> String {
             "{:<8}{:>10}{:>16}{:>11}{:>14}",
             l.0,
             format!("{}/{}", d.detected, d.bursts),
-            format!("{} (max {})", num(d.latency_s.mean, 2), num(d.latency_s.max, 2)),
+            format!(
+                "{} (max {})",
+                num(d.latency_s.mean, 2),
+                num(d.latency_s.max, 2)
+            ),
             pct(d.coverage_mean).trim_start_matches('+').to_string(),
             d.false_alarm_episodes_total
         );
@@ -91,7 +102,10 @@ pub fn single_seed_table(s: &Summary) -> String {
 /// Monte-Carlo table: mean, std, 95 % CI, share beating PD, detection.
 pub fn campaign_table(s: &Summary) -> String {
     let mut o = String::new();
-    let (a, b) = (s.seeds.first().copied().unwrap_or(0), s.seeds.last().copied().unwrap_or(0) + 1);
+    let (a, b) = (
+        s.seeds.first().copied().unwrap_or(0),
+        s.seeds.last().copied().unwrap_or(0) + 1,
+    );
     let _ = writeln!(
         o,
         "{} · seeds {a}..{b} ({} seeds) · {:?} generator · {} flights in {:.2} s on {} threads",
@@ -105,7 +119,16 @@ pub fn campaign_table(s: &Summary) -> String {
     let _ = writeln!(
         o,
         "{:<6}{:>10}{:>10}{:>22}{:>10}{:>10}{:>10}{:>17}{:>10}{:>9}",
-        "law", "RMSE", "std", "95 % CI", "impr.", "beats PD", "detected", "latency mean/p95", "coverage", "FA/flt"
+        "law",
+        "RMSE",
+        "std",
+        "95 % CI",
+        "impr.",
+        "beats PD",
+        "detected",
+        "latency mean/p95",
+        "coverage",
+        "FA/flt"
     );
     for (l, c) in s.controllers.iter().map(|(l, c)| (l, c)) {
         let d = &c.detection;
@@ -117,9 +140,14 @@ pub fn campaign_table(s: &Summary) -> String {
             num(c.rmse.std, 5),
             format!("[{}, {}]", num(c.rmse.ci95[0], 5), num(c.rmse.ci95[1], 5)),
             c.improvement_over_pd.map_or("—".into(), pct),
-            c.beats_pd.map_or("—".into(), |x| format!("{:.1} %", 100.0 * x)),
+            c.beats_pd
+                .map_or("—".into(), |x| format!("{:.1} %", 100.0 * x)),
             format!("{:.1} %", 100.0 * d.detection_rate),
-            format!("{} / {} s", num(d.latency_s.mean, 2), num(d.latency_s.p95, 2)),
+            format!(
+                "{} / {} s",
+                num(d.latency_s.mean, 2),
+                num(d.latency_s.p95, 2)
+            ),
             format!("{:.1} %", 100.0 * d.coverage_mean),
             num(d.false_alarm_episodes_per_flight, 2),
         );
@@ -128,13 +156,15 @@ pub fn campaign_table(s: &Summary) -> String {
 }
 
 pub fn write_trace(path: &Path, rows: &[TraceRow]) -> Result<()> {
-    let f = std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+    let f =
+        std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
     let mut w = std::io::BufWriter::new(f);
     writeln!(w, "{TRACE_HEADER}")?;
     for r in rows {
         writeln!(w, "{}", r.csv())?;
     }
-    w.flush().with_context(|| format!("cannot write {}", path.display()))?;
+    w.flush()
+        .with_context(|| format!("cannot write {}", path.display()))?;
     Ok(())
 }
 

@@ -18,8 +18,23 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         let k = r.tick;
         let a = alt.get(ctx, r, k)?;
         let v = pose.get(ctx, r, k)?;
-        let st = det.step(DetectorInput { tick: k, y_r: a.shared[0], dy_r: a.shared[1], y_i: a.shared[2], y_v: v.y_v });
-        status.publish(k, FaultStatusSample { r1: st.r1, r2: st.r2, j_eval: st.j_eval, fault: st.fault as u8, ..Default::default() })?;
+        let st = det.step(DetectorInput {
+            tick: k,
+            y_r: a.shared[0],
+            dy_r: a.shared[1],
+            y_i: a.shared[2],
+            y_v: v.y_v,
+        });
+        status.publish(
+            k,
+            FaultStatusSample {
+                r1: st.r1,
+                r2: st.r2,
+                j_eval: st.j_eval,
+                fault: st.fault as u8,
+                ..Default::default()
+            },
+        )?;
         Ok(())
     });
     ctx.record_stream("main", &alt)?;

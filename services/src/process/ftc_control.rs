@@ -15,11 +15,19 @@ use hoverguard_runtime::handoff::{Handoff, TickCell};
 use hoverguard_runtime::periodic::Release;
 use hoverguard_runtime::signals;
 use hoverguard_runtime::transport::{LatePolicy, TransportError};
-use hoverguard_schemas::{AltimeterSample, FaultStatusSample, PlantTruth, ThrustCommand, VelocityReference, VisionPose};
+use hoverguard_schemas::{
+    AltimeterSample, FaultStatusSample, PlantTruth, ThrustCommand, VelocityReference, VisionPose,
+};
 
 /// OuterOutput as the words of a `TickCell`.
 fn to_words(o: &OuterOutput) -> [u64; 5] {
-    [o.v_ref.to_bits(), o.u_pd.to_bits(), o.e.to_bits(), o.sliding_surface.to_bits(), o.mode as u64]
+    [
+        o.v_ref.to_bits(),
+        o.u_pd.to_bits(),
+        o.e.to_bits(),
+        o.sliding_surface.to_bits(),
+        o.mode as u64,
+    ]
 }
 
 fn from_words(w: [u64; 5]) -> OuterOutput {
@@ -58,7 +66,9 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         if inner.is_err() {
             signals::request_stop();
         }
-        let outer = outer.join().map_err(|_| anyhow!("the outer thread panicked"))?;
+        let outer = outer
+            .join()
+            .map_err(|_| anyhow!("the outer thread panicked"))?;
         // report the first real failure; a stop caused by the other thread is secondary
         match (inner, outer) {
             (Err(e), _) if !is_stop(&e) => Err(e),
@@ -70,7 +80,10 @@ pub fn run(ctx: &Ctx) -> Result<()> {
 }
 
 fn is_stop(e: &anyhow::Error) -> bool {
-    matches!(e.downcast_ref::<TransportError>(), Some(TransportError::Stopped { .. }))
+    matches!(
+        e.downcast_ref::<TransportError>(),
+        Some(TransportError::Stopped { .. })
+    )
 }
 
 fn outer_loop(ctx: &Ctx, tx: &TickCell<5>) -> Result<()> {
@@ -81,7 +94,12 @@ fn outer_loop(ctx: &Ctx, tx: &TickCell<5>) -> Result<()> {
     let mut status = Input::<FaultStatusSample>::new(&t)?;
     let mut alt = Input::<AltimeterSample>::new(&t)?;
     let mut vref = t.publisher::<VelocityReference>()?;
-    let mut law = OuterLaw::new(s.outer.clone(), ctx.law, s.tick_ns, s.outer_period_ns as f64 / 1e9);
+    let mut law = OuterLaw::new(
+        s.outer.clone(),
+        ctx.law,
+        s.tick_ns,
+        s.outer_period_ns as f64 / 1e9,
+    );
     let tick_s = s.tick_s();
     let result = ctx.run_loop(&t, LOOP_OUTER, |r| {
         let k = r.tick;
@@ -92,7 +110,12 @@ fn outer_loop(ctx: &Ctx, tx: &TickCell<5>) -> Result<()> {
             tick: k,
             y_v: v.y_v,
             feedback_age_s: k.saturating_sub(v.capture_tick) as f64 * tick_s,
-            status: FaultStatus { r1: st.r1, r2: st.r2, j_eval: st.j_eval, fault: st.fault != 0 },
+            status: FaultStatus {
+                r1: st.r1,
+                r2: st.r2,
+                j_eval: st.j_eval,
+                fault: st.fault != 0,
+            },
             dy_r: a.shared[1],
         });
         tx.publish(k, to_words(&out));
@@ -115,7 +138,13 @@ fn outer_loop(ctx: &Ctx, tx: &TickCell<5>) -> Result<()> {
 
 /// The v_ref of outer tick `k` from the outer thread, under the same late
 /// policy as the streams. Returns whether it came after the deadline.
-fn recv_vref(ctx: &Ctx, rx: &TickCell<5>, r: &Release, k: u64, current: &mut OuterOutput) -> Result<bool> {
+fn recv_vref(
+    ctx: &Ctx,
+    rx: &TickCell<5>,
+    r: &Release,
+    k: u64,
+    current: &mut OuterOutput,
+) -> Result<bool> {
     let policy = ctx.policy(r);
     let limit = match policy {
         LatePolicy::Hold => r.deadline_ns,
@@ -128,9 +157,14 @@ fn recv_vref(ctx: &Ctx, rx: &TickCell<5>, r: &Release, k: u64, current: &mut Out
         }
         Handoff::Lost { oldest } => match policy {
             LatePolicy::Hold => Ok(true),
-            LatePolicy::Wait { .. } => Err(anyhow!("v_ref of outer tick {k} was overwritten (oldest held: tick {oldest})")),
+            LatePolicy::Wait { .. } => Err(anyhow!(
+                "v_ref of outer tick {k} was overwritten (oldest held: tick {oldest})"
+            )),
         },
-        Handoff::Stopped => Err(TransportError::Stopped { stream: "v_ref (in-process)" }.into()),
+        Handoff::Stopped => Err(TransportError::Stopped {
+            stream: "v_ref (in-process)",
+        }
+        .into()),
         Handoff::TimedOut => match policy {
             // keep the v_ref in force and go on
             LatePolicy::Hold => Ok(true),
@@ -154,7 +188,10 @@ fn inner_loop(ctx: &Ctx, rx: &TickCell<5>) -> Result<()> {
     let mut pi = InnerPi::new(s.inner.clone(), s.tick_s(), s.plant.z0);
     let lowpass = s.plant.vref_filter_tau > 0.0;
     let outer_id = ctx.schedule.id(LOOP_OUTER).expect("outer loop");
-    let mut outer = OuterOutput { mode: Mode::Nominal, ..Default::default() };
+    let mut outer = OuterOutput {
+        mode: Mode::Nominal,
+        ..Default::default()
+    };
     let mut vref_late = 0u64;
     let result = ctx.run_loop(&t, LOOP_INNER, |r| {
         let k = r.tick;
@@ -163,9 +200,24 @@ fn inner_loop(ctx: &Ctx, rx: &TickCell<5>) -> Result<()> {
         }
         let a = alt.get(ctx, r, k)?;
         // the plant owns the low-pass x_f; its value at t_k is in truth(k)
-        let v_cmd = if lowpass { truth.get(ctx, r, k)?.x_f } else { outer.v_ref };
-        let o = pi.step(InnerInput { y_range: a.y_range, v_cmd });
-        thrust.publish(k, ThrustCommand { u_z: o.u_z, u_v: o.u_v, v_ref: outer.v_ref, ..Default::default() })?;
+        let v_cmd = if lowpass {
+            truth.get(ctx, r, k)?.x_f
+        } else {
+            outer.v_ref
+        };
+        let o = pi.step(InnerInput {
+            y_range: a.y_range,
+            v_cmd,
+        });
+        thrust.publish(
+            k,
+            ThrustCommand {
+                u_z: o.u_z,
+                u_v: o.u_v,
+                v_ref: outer.v_ref,
+                ..Default::default()
+            },
+        )?;
         Ok(())
     });
     if vref_late > 0 {

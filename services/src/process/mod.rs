@@ -140,12 +140,18 @@ impl Ctx {
     pub fn policy(&self, r: &Release) -> LatePolicy {
         match self.scenario.timing.on_timeout {
             OnTimeout::Hold => LatePolicy::Hold,
-            OnTimeout::Wait => LatePolicy::Wait { give_up_ns: r.deadline_ns + self.scenario.timing.give_up_ms * 1_000_000 },
+            OnTimeout::Wait => LatePolicy::Wait {
+                give_up_ns: r.deadline_ns + self.scenario.timing.give_up_ms * 1_000_000,
+            },
         }
     }
 
     pub fn transport(&self, thread: &str) -> Result<Transport, TransportError> {
-        Transport::new(&format!("hoverguard.{}.{thread}", self.service), &self.space, self.schema_version)
+        Transport::new(
+            &format!("hoverguard.{}.{thread}", self.service),
+            &self.space,
+            self.schema_version,
+        )
     }
 
     pub fn periodic(&self, loop_name: &str) -> Periodic {
@@ -155,7 +161,12 @@ impl Ctx {
 
     /// Runs `job` on every release of `loop_name` until the last tick or a
     /// stop request, publishes its progress, and records its timing.
-    pub fn run_loop(&self, t: &Transport, loop_name: &str, mut job: impl FnMut(&Release) -> Result<()>) -> Result<()> {
+    pub fn run_loop(
+        &self,
+        t: &Transport,
+        loop_name: &str,
+        mut job: impl FnMut(&Release) -> Result<()>,
+    ) -> Result<()> {
         let mut p = self.periodic(loop_name);
         let mut progress = Progress::new(t, loop_name, p.period_ns())?;
         self.loop_ready()?;
@@ -182,7 +193,11 @@ impl Ctx {
         let prefix = hoverguard_runtime::space::shm_prefix(&self.run);
         match rt::lock_memory_for_run(&prefix) {
             Ok(fp) => {
-                eprintln!("{}: mlockall on ({:.1} MiB mapped)", self.service, fp.mapped_bytes as f64 / 1048576.0);
+                eprintln!(
+                    "{}: mlockall on ({:.1} MiB mapped)",
+                    self.service,
+                    fp.mapped_bytes as f64 / 1048576.0
+                );
                 let mut t = self.timing.lock().expect("timing lock");
                 t.mlockall = true;
                 t.footprint = fp;
@@ -200,10 +215,18 @@ impl Ctx {
     /// Applies the calling thread's real-time settings.
     pub fn apply_rt(&self, thread: &str, fast: bool) -> Result<()> {
         let t = &self.scenario.timing;
-        let cpu = if t.cpu < 0 { rt::cpu_count().saturating_sub(1) } else { t.cpu as usize };
+        let cpu = if t.cpu < 0 {
+            rt::cpu_count().saturating_sub(1)
+        } else {
+            t.cpu as usize
+        };
         let req = RtRequest {
             enabled: self.rt != RtMode::Off,
-            fifo_priority: if fast { t.fifo_priority_fast } else { t.fifo_priority_slow },
+            fifo_priority: if fast {
+                t.fifo_priority_fast
+            } else {
+                t.fifo_priority_slow
+            },
             cpu: Some(cpu),
         };
         let rep = rt::apply_thread(&req);
@@ -213,11 +236,20 @@ impl Ctx {
         eprintln!(
             "{}.{thread}: {}, CPU {}{}",
             self.service,
-            rep.sched_fifo.map_or("SCHED_OTHER".to_string(), |p| format!("SCHED_FIFO {p}")),
+            rep.sched_fifo
+                .map_or("SCHED_OTHER".to_string(), |p| format!("SCHED_FIFO {p}")),
             rep.cpu.map_or("any".to_string(), |c| c.to_string()),
-            if rep.refused.is_empty() { String::new() } else { format!(" (refused: {})", rep.refused.join("; ")) }
+            if rep.refused.is_empty() {
+                String::new()
+            } else {
+                format!(" (refused: {})", rep.refused.join("; "))
+            }
         );
-        self.timing.lock().expect("timing lock").threads.push((thread.to_string(), rep));
+        self.timing
+            .lock()
+            .expect("timing lock")
+            .threads
+            .push((thread.to_string(), rep));
         Ok(())
     }
 
@@ -236,9 +268,14 @@ impl Ctx {
             rep.lateness.max_ns as f64 / 1e3
         );
         let dir = self.timing_dir()?;
-        for (what, h) in [("lateness", &p.timing.lateness), ("period", &p.timing.period), ("exec", &p.timing.exec)] {
+        for (what, h) in [
+            ("lateness", &p.timing.lateness),
+            ("period", &p.timing.period),
+            ("exec", &p.timing.exec),
+        ] {
             let f = dir.join(format!("{}.{name}.{what}.hgrm", self.service));
-            h.write_hgrm(&f).with_context(|| format!("cannot write {}", f.display()))?;
+            h.write_hgrm(&f)
+                .with_context(|| format!("cannot write {}", f.display()))?;
         }
         let mut t = self.timing.lock().expect("timing lock");
         t.loops.push(rep);
@@ -249,25 +286,37 @@ impl Ctx {
     pub fn record_stream<T: Sample>(&self, consumer: &str, input: &Input<T>) -> Result<()> {
         let stream = T::STREAM.name();
         let dir = self.timing_dir()?;
-        for (what, h) in [("transport", &input.sub.transport), ("wait", &input.sub.wait), ("age", &input.age)] {
+        for (what, h) in [
+            ("transport", &input.sub.transport),
+            ("wait", &input.sub.wait),
+            ("age", &input.age),
+        ] {
             let f = dir.join(format!("{}.{consumer}.{stream}.{what}.hgrm", self.service));
-            h.write_hgrm(&f).with_context(|| format!("cannot write {}", f.display()))?;
+            h.write_hgrm(&f)
+                .with_context(|| format!("cannot write {}", f.display()))?;
         }
-        self.timing.lock().expect("timing lock").streams.push(StreamReport {
-            stream: stream.to_string(),
-            consumer: format!("{}.{consumer}", self.service),
-            transport: input.sub.transport.summary(),
-            wait: input.sub.wait.summary(),
-            age: input.age.summary(),
-            late: input.late,
-            held: input.held,
-        });
+        self.timing
+            .lock()
+            .expect("timing lock")
+            .streams
+            .push(StreamReport {
+                stream: stream.to_string(),
+                consumer: format!("{}.{consumer}", self.service),
+                transport: input.sub.transport.summary(),
+                wait: input.sub.wait.summary(),
+                age: input.age.summary(),
+                late: input.late,
+                held: input.held,
+            });
         Ok(())
     }
 
     pub fn record_end_to_end(&self, h: &LatencyHist) -> Result<()> {
-        let f = self.timing_dir()?.join(format!("{}.end_to_end.hgrm", self.service));
-        h.write_hgrm(&f).with_context(|| format!("cannot write {}", f.display()))?;
+        let f = self
+            .timing_dir()?
+            .join(format!("{}.end_to_end.hgrm", self.service));
+        h.write_hgrm(&f)
+            .with_context(|| format!("cannot write {}", f.display()))?;
         self.timing.lock().expect("timing lock").end_to_end = Some(h.summary());
         Ok(())
     }
@@ -290,15 +339,23 @@ pub struct Input<T: Sample> {
 
 impl<T: Sample> Input<T> {
     pub fn new(t: &Transport) -> Result<Self, TransportError> {
-        Ok(Self { sub: t.subscriber::<T>(LIMITS.control_buffer)?, age: LatencyHist::new(), late: 0, held: 0 })
+        Ok(Self {
+            sub: t.subscriber::<T>(LIMITS.control_buffer)?,
+            age: LatencyHist::new(),
+            late: 0,
+            held: 0,
+        })
     }
 
     /// The sample of `tick`, waited for until the release's deadline.
     pub fn get(&mut self, ctx: &Ctx, r: &Release, tick: u64) -> Result<T, TransportError> {
-        let got = self.sub.wait_tick(tick, r.deadline_ns, ctx.policy(r), &signals::stop_requested)?;
+        let got =
+            self.sub
+                .wait_tick(tick, r.deadline_ns, ctx.policy(r), &signals::stop_requested)?;
         self.late += got.late as u64;
         self.held += got.held as u64;
-        self.age.record(monotonic_ns().saturating_sub(got.value.header().publish_ns));
+        self.age
+            .record(monotonic_ns().saturating_sub(got.value.header().publish_ns));
         Ok(got.value)
     }
 }
@@ -312,14 +369,22 @@ pub struct Progress {
 
 impl Progress {
     pub fn new(t: &Transport, name: &str, loop_period_ns: u64) -> Result<Self, TransportError> {
-        Ok(Self { publisher: t.publisher::<LoopStats>()?, name: name.to_string(), every: (1_000_000_000 / loop_period_ns).max(1) })
+        Ok(Self {
+            publisher: t.publisher::<LoopStats>()?,
+            name: name.to_string(),
+            every: (1_000_000_000 / loop_period_ns).max(1),
+        })
     }
 
     pub fn tick(&mut self, p: &Periodic, r: &Release, force: bool) -> Result<(), TransportError> {
         if !force && p.timing.jobs % self.every != 0 {
             return Ok(());
         }
-        let mut s = LoopStats { jobs: p.timing.jobs, deadline_misses: p.timing.deadline_misses, ..Default::default() };
+        let mut s = LoopStats {
+            jobs: p.timing.jobs,
+            deadline_misses: p.timing.deadline_misses,
+            ..Default::default()
+        };
         s.max_lateness_ns = p.timing.lateness.summary().max_ns;
         s.set_name(&self.name);
         self.publisher.publish(r.tick, s).map(|_| ())
@@ -358,14 +423,19 @@ fn load(service: &'static str, loops: usize, a: &ServiceArgs) -> Result<Ctx, Loa
         scenario,
         space,
         loops_pending: AtomicUsize::new(loops),
-        timing: Mutex::new(ServiceTiming { service: service.to_string(), pid: std::process::id(), ..Default::default() }),
+        timing: Mutex::new(ServiceTiming {
+            service: service.to_string(),
+            pid: std::process::id(),
+            ..Default::default()
+        }),
     })
 }
 
 fn write_timing(ctx: &Ctx) -> Result<()> {
     let t = ctx.timing.lock().expect("timing lock").clone();
     let f = ctx.timing_dir()?.join(format!("{}.json", ctx.service));
-    std::fs::write(&f, serde_json::to_string_pretty(&t)? + "\n").with_context(|| format!("cannot write {}", f.display()))
+    std::fs::write(&f, serde_json::to_string_pretty(&t)? + "\n")
+        .with_context(|| format!("cannot write {}", f.display()))
 }
 
 /// Entry point of every service binary, which runs `loops` periodic loops.
@@ -373,6 +443,9 @@ fn write_timing(ctx: &Ctx) -> Result<()> {
 /// (scenario, run id, schema version, `--rt require`), 1 for any other failure.
 pub fn main(service: &'static str, loops: usize, body: fn(&Ctx) -> Result<()>) -> ExitCode {
     rt::single_malloc_arena();
+    if let Some(code) = probe_rt() {
+        return code;
+    }
     signals::install();
     signals::die_with_parent();
     let args = ServiceArgs::parse();
@@ -380,19 +453,41 @@ pub fn main(service: &'static str, loops: usize, body: fn(&Ctx) -> Result<()>) -
         Ok(c) => c,
         Err(e) => {
             eprintln!("{service}: error: {e}");
-            let bad_input = matches!(e, LoadError::Scenario(_) | LoadError::Space(SpaceError::RunId(_)));
+            let bad_input = matches!(
+                e,
+                LoadError::Scenario(_) | LoadError::Space(SpaceError::RunId(_))
+            );
             return ExitCode::from(if bad_input { 2 } else { 1 });
         }
     };
-    eprintln!("{service}: pid {} run {} epoch {} ns, {:?} law, seed {}", std::process::id(), ctx.run, ctx.epoch_ns, ctx.law, ctx.seed);
+    eprintln!(
+        "{service}: pid {} run {} epoch {} ns, {:?} law, seed {}",
+        std::process::id(),
+        ctx.run,
+        ctx.epoch_ns,
+        ctx.law,
+        ctx.seed
+    );
     let r = body(&ctx);
     let w = write_timing(&ctx);
     match r.and(w) {
         Ok(()) => {
-            eprintln!("{service}: done{}", if signals::stop_requested() { " (stopped by request)" } else { "" });
+            eprintln!(
+                "{service}: done{}",
+                if signals::stop_requested() {
+                    " (stopped by request)"
+                } else {
+                    ""
+                }
+            );
             ExitCode::SUCCESS
         }
-        Err(e) if matches!(e.downcast_ref::<TransportError>(), Some(TransportError::Stopped { .. })) => {
+        Err(e)
+            if matches!(
+                e.downcast_ref::<TransportError>(),
+                Some(TransportError::Stopped { .. })
+            ) =>
+        {
             eprintln!("{service}: stopped by request");
             ExitCode::SUCCESS
         }
@@ -407,7 +502,35 @@ pub fn main(service: &'static str, loops: usize, body: fn(&Ctx) -> Result<()>) -
     }
 }
 
+/// `<service> --probe-rt PRIORITY CPU`: prints, as JSON, the real-time
+/// settings this binary would get (file capabilities set by `setcap` are per
+/// binary, so the launcher and `runtime doctor` ask each one).
+fn probe_rt() -> Option<ExitCode> {
+    let a: Vec<String> = std::env::args().skip(1).collect();
+    if a.first().map(String::as_str) != Some("--probe-rt") {
+        return None;
+    }
+    let (Some(Ok(prio)), Some(Ok(cpu))) = (
+        a.get(1).map(|p| p.parse::<i32>()),
+        a.get(2).map(|c| c.parse::<usize>()),
+    ) else {
+        eprintln!("--probe-rt: expected PRIORITY CPU, got {:?}", &a[1..]);
+        return Some(ExitCode::from(2));
+    };
+    match serde_json::to_string(&rt::probe(Some(cpu), prio)) {
+        Ok(j) => println!("{j}"),
+        Err(e) => {
+            eprintln!("--probe-rt: {e}");
+            return Some(ExitCode::from(1));
+        }
+    }
+    Some(ExitCode::SUCCESS)
+}
+
 /// Where the service binaries live: beside the running executable.
 pub fn binary_dir() -> PathBuf {
-    std::env::current_exe().ok().and_then(|p| p.parent().map(Path::to_path_buf)).unwrap_or_else(|| PathBuf::from("."))
+    std::env::current_exe()
+        .ok()
+        .and_then(|p| p.parent().map(Path::to_path_buf))
+        .unwrap_or_else(|| PathBuf::from("."))
 }

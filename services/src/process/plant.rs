@@ -19,11 +19,23 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     let mut e2e = LatencyHist::new();
     let result = ctx.run_loop(&t, LOOP_PLANT, |r| {
         let s = plant.state();
-        let published = truth.publish(r.tick, PlantTruth { z: s.z, v: s.v, thrust: s.thrust, x_f: s.x_f, ..Default::default() })?;
+        let published = truth.publish(
+            r.tick,
+            PlantTruth {
+                z: s.z,
+                v: s.v,
+                thrust: s.thrust,
+                x_f: s.x_f,
+                ..Default::default()
+            },
+        )?;
         if r.tick < ctx.last_tick {
             let cmd = thrust.get(ctx, r, r.tick)?;
             e2e.record(monotonic_ns().saturating_sub(published));
-            plant.step(PlantInput { u_z: cmd.u_z, v_ref: cmd.v_ref });
+            plant.step(PlantInput {
+                u_z: cmd.u_z,
+                v_ref: cmd.v_ref,
+            });
         }
         Ok(())
     });

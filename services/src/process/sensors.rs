@@ -3,7 +3,7 @@
 
 use super::{Ctx, Input};
 use crate::faults::FaultModel;
-use crate::sensors::{SensorInput, SharedAltimeter, Sensors};
+use crate::sensors::{SensorInput, Sensors, SharedAltimeter};
 use crate::sim::{LOOP_ALTIMETER, LOOP_SENSORS};
 use anyhow::Result;
 use hoverguard_schemas::{AltimeterSample, ImuSample, PlantTruth};
@@ -16,13 +16,24 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     let mut alt = t.publisher::<AltimeterSample>()?;
     let mut imu = t.publisher::<ImuSample>()?;
     let faults = FaultModel::new(&s.faults, ctx.rng, ctx.seed, s.tick_s());
-    let mut sensors = Sensors::new(s.sensors.clone(), faults, s.shared_period_ns as f64 / 1e9, ctx.seed, s.plant.z0);
+    let mut sensors = Sensors::new(
+        s.sensors.clone(),
+        faults,
+        s.shared_period_ns as f64 / 1e9,
+        ctx.seed,
+        s.plant.z0,
+    );
     let shared_id = ctx.schedule.id(LOOP_ALTIMETER).expect("altimeter loop");
     let mut shared = SharedAltimeter::default();
     let result = ctx.run_loop(&t, LOOP_SENSORS, |r| {
         let k = r.tick;
         let x = truth.get(ctx, r, k)?;
-        let o = sensors.step(SensorInput { tick: k, z: x.z, v: x.v, shared_due: ctx.schedule.is_due(shared_id, k) });
+        let o = sensors.step(SensorInput {
+            tick: k,
+            z: x.z,
+            v: x.v,
+            shared_due: ctx.schedule.is_due(shared_id, k),
+        });
         if let Some(sh) = o.shared {
             shared = sh;
         }
@@ -38,7 +49,13 @@ pub fn run(ctx: &Ctx) -> Result<()> {
                 ..Default::default()
             },
         )?;
-        imu.publish(k, ImuSample { y_i: o.y_i, ..Default::default() })?;
+        imu.publish(
+            k,
+            ImuSample {
+                y_i: o.y_i,
+                ..Default::default()
+            },
+        )?;
         Ok(())
     });
     ctx.record_stream("main", &truth)?;

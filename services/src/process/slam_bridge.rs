@@ -15,11 +15,20 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     let mut truth = Input::<PlantTruth>::new(&t)?;
     let mut pose_out = t.publisher::<VisionPose>()?;
     let mut slam = Slam::new(s.slam.clone(), s.tick_ns, ctx.seed, s.plant.z0);
-    let mut pose = Pose { y_v: s.plant.z0, tracking: true, capture_tick: 0, frame: 0 };
+    let mut pose = Pose {
+        y_v: s.plant.z0,
+        tracking: true,
+        capture_tick: 0,
+        frame: 0,
+    };
     let result = ctx.run_loop(&t, LOOP_SLAM, |r| {
         let k = r.tick;
         let x = truth.get(ctx, r, k)?;
-        if let Some(np) = slam.step(SlamInput { tick: k, z: x.z, v: x.v }) {
+        if let Some(np) = slam.step(SlamInput {
+            tick: k,
+            z: x.z,
+            v: x.v,
+        }) {
             pose = np;
         }
         let sample = VisionPose {

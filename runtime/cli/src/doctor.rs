@@ -1,0 +1,559 @@
+//! `runtime doctor`: what real time needs on this machine, line by line, with
+//! the fix for each. Its exit status predicts `runtime launch --rt`: 0 when
+//! every setting the launch requires would be granted, 1 otherwise. The
+//! required lines use the very probe the launcher runs (`rt::probe`).
+
+use hoverguard_runtime::rt::{self, MemlockLimit, MEMLOCK_NEEDED_BYTES};
+use hoverguard_runtime::space::{self, RootSource};
+use hoverguard_services::scenario::Scenario;
+use serde::Serialize;
+use std::os::unix::fs::MetadataExt;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Verdict {
+    Ok,
+    /// Works, but costs wake-up lateness.
+    Warn,
+    /// A setting `--rt` requires is refused.
+    Fail,
+    Info,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Check {
+    pub check: String,
+    pub value: String,
+    pub verdict: Verdict,
+    /// `runtime launch --rt` refuses to start without it.
+    pub required: bool,
+    pub fix: String,
+}
+
+#[derive(Serialize)]
+pub struct Report {
+    pub user: String,
+    pub uid: u32,
+    pub scenario: String,
+    /// `runtime launch --rt` would get every setting.
+    pub rt_ready: bool,
+    pub checks: Vec<Check>,
+}
+
+fn read(p: &str) -> Option<String> {
+    std::fs::read_to_string(p)
+        .ok()
+        .map(|s| s.trim().to_string())
+}
+
+fn row(check: &str, value: String, verdict: Verdict, required: bool, fix: &str) -> Check {
+    Check {
+        check: check.into(),
+        value,
+        verdict,
+        required,
+        fix: fix.into(),
+    }
+}
+
+fn user_name(uid: u32) -> String {
+    read("/etc/passwd")
+        .and_then(|t| {
+            t.lines()
+                .find(|l| l.split(':').nth(2) == Some(&uid.to_string()))
+                .map(|l| l.split(':').next().unwrap_or("").to_string())
+        })
+        .unwrap_or_else(|| format!("uid {uid}"))
+}
+
+fn group_name(gid: u32) -> String {
+    read("/etc/group")
+        .and_then(|t| {
+            t.lines()
+                .find(|l| l.split(':').nth(2) == Some(&gid.to_string()))
+                .map(|l| l.split(':').next().unwrap_or("").to_string())
+        })
+        .unwrap_or_else(|| format!("gid {gid}"))
+}
+
+/// Parses a CPU list such as `1,3-5` (sysfs format).
+fn cpu_list(s: &str) -> Vec<usize> {
+    let mut v = Vec::new();
+    for part in s.split(',').map(str::trim).filter(|p| !p.is_empty()) {
+        match part.split_once('-') {
+            Some((a, b)) => {
+                if let (Ok(a), Ok(b)) = (a.parse::<usize>(), b.parse::<usize>()) {
+                    v.extend(a..=b);
+                }
+            }
+            None => v.extend(part.parse::<usize>().ok()),
+        }
+    }
+    v
+}
+
+pub fn run(s: &Scenario) -> Report {
+    // SAFETY: geteuid has no preconditions.
+    let uid = unsafe { libc::geteuid() };
+    let t = &s.timing;
+    let cpu = if t.cpu < 0 {
+        rt::cpu_count().saturating_sub(1)
+    } else {
+        t.cpu as usize
+    };
+    let prio = t.fifo_priority_fast.max(t.fifo_priority_slow);
+    let probe = crate::launch::probe_group(s);
+    let refused = |key: &str| {
+        probe
+            .refused
+            .iter()
+            .find(|r| r.starts_with(key))
+            .cloned()
+            .unwrap_or_default()
+    };
+    let mut c = Vec::new();
+
+    // the kernel
+    let version = read("/proc/sys/kernel/osrelease").unwrap_or_default();
+    let build = read("/proc/sys/kernel/version").unwrap_or_default();
+    let is_rt =
+        read("/sys/kernel/realtime").as_deref() == Some("1") || build.contains("PREEMPT_RT");
+    c.push(row(
+        "kernel",
+        format!(
+            "{version}, {}",
+            if is_rt {
+                "PREEMPT_RT"
+            } else {
+                "not PREEMPT_RT"
+            }
+        ),
+        if is_rt { Verdict::Ok } else { Verdict::Warn },
+        false,
+        if is_rt {
+            ""
+        } else {
+            "boot a PREEMPT_RT kernel (Debian: linux-image-rt-amd64) for bounded wake-up lateness"
+        },
+    ));
+    let cmdline = read("/proc/cmdline").unwrap_or_default();
+    let preempt = read("/sys/kernel/debug/sched/preempt")
+        .and_then(|m| {
+            m.split_whitespace()
+                .find(|w| w.starts_with('('))
+                .map(|w| w.trim_matches(|ch| ch == '(' || ch == ')').to_string())
+        })
+        .or_else(|| {
+            cmdline
+                .split_whitespace()
+                .find_map(|w| w.strip_prefix("preempt="))
+                .map(str::to_string)
+        });
+    let (pv, pverdict) = match (&preempt, is_rt) {
+        (_, true) => ("rt".to_string(), Verdict::Ok),
+        (Some(m), _) if m == "full" => (m.clone(), Verdict::Ok),
+        (Some(m), _) => (m.clone(), Verdict::Warn),
+        (None, _) if build.contains("PREEMPT_DYNAMIC") => (
+            "dynamic; mode not readable (debugfs not mounted)".into(),
+            Verdict::Warn,
+        ),
+        (None, _) if build.contains("PREEMPT ") => ("full (built in)".into(), Verdict::Ok),
+        (None, _) => ("voluntary or none".into(), Verdict::Warn),
+    };
+    c.push(row(
+        "preempt mode",
+        pv,
+        pverdict,
+        false,
+        if pverdict == Verdict::Ok {
+            ""
+        } else {
+            "boot with preempt=full"
+        },
+    ));
+
+    // scheduling and memory: what --rt requires
+    let rtprio = rt::rtprio_limit().map_or("unlimited".to_string(), |l| l.to_string());
+    c.push(row(
+        &format!("SCHED_FIFO {prio}"),
+        match probe.sched_fifo {
+            Some(_) => format!("granted to every service (rtprio limit {rtprio})"),
+            None => refused("SCHED_FIFO"),
+        },
+        if probe.sched_fifo.is_some() { Verdict::Ok } else { Verdict::Fail },
+        true,
+        if probe.sched_fifo.is_some() {
+            ""
+        } else {
+            "sudo scripts/setup.sh --rt $USER (limits.d: rtprio 95 for group realtime; log in again), or sudo setcap cap_sys_nice+ep on runtime and the five service binaries"
+        },
+    ));
+    let rt_runtime = read("/proc/sys/kernel/sched_rt_runtime_us").unwrap_or_default();
+    let rt_period = read("/proc/sys/kernel/sched_rt_period_us").unwrap_or_default();
+    c.push(row(
+        "RT throttling",
+        if rt_runtime == "-1" {
+            "off".into()
+        } else {
+            format!("{rt_runtime} of {rt_period} µs")
+        },
+        Verdict::Info,
+        false,
+        "",
+    ));
+    let lim = MemlockLimit::current();
+    c.push(row(
+        "memory lock",
+        if probe.mlockall {
+            format!("granted to every service (memlock limit {}; a service may lock up to {} MiB)", lim.describe(), MEMLOCK_NEEDED_BYTES >> 20)
+        } else {
+            refused("mlockall")
+        },
+        if probe.mlockall { Verdict::Ok } else { Verdict::Fail },
+        true,
+        if probe.mlockall {
+            ""
+        } else {
+            "sudo scripts/setup.sh --rt $USER (limits.d: memlock unlimited for group realtime; log in again), or sudo setcap cap_ipc_lock+ep on the service binaries"
+        },
+    ));
+    for (name, bit) in [
+        ("CAP_SYS_NICE", rt::CAP_SYS_NICE),
+        ("CAP_IPC_LOCK", rt::CAP_IPC_LOCK),
+    ] {
+        let v = format!("{} in `runtime doctor` (file capabilities from setcap are per binary; the lines above asked each service)", yes(rt::has_capability(bit)));
+        c.push(row(name, v, Verdict::Info, false, ""));
+    }
+    let dma = std::fs::metadata("/dev/cpu_dma_latency")
+        .map(|m| {
+            format!(
+                "{}:{} {:o}",
+                user_name(m.uid()),
+                group_name(m.gid()),
+                m.mode() & 0o777
+            )
+        })
+        .unwrap_or_else(|_| "absent".into());
+    c.push(row(
+        "/dev/cpu_dma_latency",
+        if probe.cpu_dma_latency_zero { format!("writable ({dma})") } else { format!("{} ({dma})", refused("/dev/cpu_dma_latency")) },
+        if probe.cpu_dma_latency_zero { Verdict::Ok } else { Verdict::Fail },
+        true,
+        if probe.cpu_dma_latency_zero {
+            ""
+        } else {
+            "sudo scripts/setup.sh --rt $USER (udev rule: group realtime, mode 0660); it keeps idle CPUs out of deep sleep, the largest cut in lateness on a VM"
+        },
+    ));
+    c.push(row(
+        "CPU pinning",
+        match probe.cpu {
+            Some(n) => format!("CPU {n} of {}", rt::cpu_count()),
+            None => refused("pin"),
+        },
+        if probe.cpu.is_some() {
+            Verdict::Ok
+        } else {
+            Verdict::Fail
+        },
+        true,
+        if probe.cpu.is_some() {
+            ""
+        } else {
+            "set timing.cpu to a CPU this process may use"
+        },
+    ));
+
+    // the CPUs
+    let gov: Vec<String> = (0..rt::cpu_count())
+        .filter_map(|i| {
+            read(&format!(
+                "/sys/devices/system/cpu/cpu{i}/cpufreq/scaling_governor"
+            ))
+        })
+        .collect();
+    let (gv, gverdict) = if gov.is_empty() {
+        ("not exposed (no cpufreq driver)".to_string(), Verdict::Info)
+    } else if gov.iter().all(|g| g == "performance") {
+        ("performance".into(), Verdict::Ok)
+    } else {
+        (gov.join(", "), Verdict::Warn)
+    };
+    c.push(row(
+        "CPU frequency governor",
+        gv,
+        gverdict,
+        false,
+        if gverdict == Verdict::Warn {
+            "sudo cpupower frequency-set -g performance"
+        } else {
+            ""
+        },
+    ));
+    let driver = read("/sys/devices/system/cpu/cpuidle/current_driver");
+    let mut states = Vec::new();
+    for i in 0..16 {
+        let (Some(n), Some(l)) = (
+            read(&format!(
+                "/sys/devices/system/cpu/cpu{cpu}/cpuidle/state{i}/name"
+            )),
+            read(&format!(
+                "/sys/devices/system/cpu/cpu{cpu}/cpuidle/state{i}/latency"
+            )),
+        ) else {
+            break;
+        };
+        states.push(format!("{n} {l} µs"));
+    }
+    c.push(row(
+        "idle states",
+        format!(
+            "{}; {}",
+            match (&driver, states.is_empty()) {
+                (_, false) => format!(
+                    "{} on CPU {cpu}: {}",
+                    driver.clone().unwrap_or_default(),
+                    states.join(", ")
+                ),
+                (Some(d), true) => format!("cpuidle driver {d}, no states: an idle vCPU halts"),
+                (None, true) => "no cpuidle driver: an idle vCPU halts".into(),
+            },
+            if probe.cpu_dma_latency_zero {
+                "the launcher holds cpu_dma_latency at 0 µs"
+            } else {
+                "nothing keeps idle CPUs awake"
+            }
+        ),
+        if probe.cpu_dma_latency_zero {
+            Verdict::Ok
+        } else {
+            Verdict::Warn
+        },
+        false,
+        if probe.cpu_dma_latency_zero {
+            ""
+        } else {
+            "let the launcher hold /dev/cpu_dma_latency (see that line), or boot with idle=poll"
+        },
+    ));
+    let smt = read("/sys/devices/system/cpu/smt/control").unwrap_or_else(|| "not exposed".into());
+    let smt_on = read("/sys/devices/system/cpu/smt/active").as_deref() == Some("1");
+    c.push(row(
+        "SMT",
+        format!("{smt}{}", if smt_on { ", active" } else { "" }),
+        if smt_on { Verdict::Warn } else { Verdict::Ok },
+        false,
+        if smt_on { "echo off | sudo tee /sys/devices/system/cpu/smt/control (a sibling thread shares the RT core)" } else { "" },
+    ));
+    let isolated = cpu_list(&read("/sys/devices/system/cpu/isolated").unwrap_or_default());
+    let nohz = cpu_list(&read("/sys/devices/system/cpu/nohz_full").unwrap_or_default());
+    let iso_fix = format!("boot with isolcpus={cpu} nohz_full={cpu} rcu_nocbs={cpu} (the loops run on CPU {cpu}: timing.cpu)");
+    c.push(row(
+        "isolated CPUs",
+        if isolated.is_empty() {
+            "none".into()
+        } else {
+            format!("{isolated:?}")
+        },
+        if isolated.contains(&cpu) {
+            Verdict::Ok
+        } else {
+            Verdict::Warn
+        },
+        false,
+        if isolated.contains(&cpu) {
+            ""
+        } else {
+            &iso_fix
+        },
+    ));
+    c.push(row(
+        "nohz_full",
+        if nohz.is_empty() {
+            "none".into()
+        } else {
+            format!("{nohz:?}")
+        },
+        if nohz.contains(&cpu) {
+            Verdict::Ok
+        } else {
+            Verdict::Warn
+        },
+        false,
+        if nohz.contains(&cpu) { "" } else { &iso_fix },
+    ));
+    let mask = read("/proc/irq/default_smp_affinity").unwrap_or_default();
+    let mask_bits = u128::from_str_radix(&mask.replace(',', ""), 16).unwrap_or(0);
+    let irq_on_cpu = mask_bits & (1u128 << cpu.min(127)) != 0;
+    let irq_fix = format!("keep interrupts off CPU {cpu}: write a mask without it to /proc/irq/default_smp_affinity and /proc/irq/*/smp_affinity (or irqbalance --banirq)");
+    c.push(row(
+        "IRQ affinity",
+        format!(
+            "default mask {mask}{}",
+            if irq_on_cpu {
+                format!(", includes CPU {cpu}")
+            } else {
+                format!(", CPU {cpu} spared")
+            }
+        ),
+        if irq_on_cpu {
+            Verdict::Warn
+        } else {
+            Verdict::Ok
+        },
+        false,
+        if irq_on_cpu { &irq_fix } else { "" },
+    ));
+
+    // shared memory
+    let (root, source) = space::user_root();
+    let src = match source {
+        RootSource::XdgRuntimeDir => "$XDG_RUNTIME_DIR",
+        RootSource::TmpPerUid => "per-uid fallback ($XDG_RUNTIME_DIR unset)",
+    };
+    let (rv, rverdict) = match std::fs::symlink_metadata(&root) {
+        Err(_) => (
+            format!(
+                "{} ({src}), made mode 700 at the first launch",
+                root.display()
+            ),
+            Verdict::Ok,
+        ),
+        Ok(m) => match space::check_owned_dir(&root) {
+            Ok(()) => {
+                let runs = space::runs();
+                let live = runs.iter().filter(|r| r.1).count();
+                (
+                    format!(
+                        "{} ({src}), owner {} mode {:o}, {live} live run(s), {} left by dead runs",
+                        root.display(),
+                        user_name(m.uid()),
+                        m.mode() & 0o777,
+                        runs.len() - live
+                    ),
+                    Verdict::Ok,
+                )
+            }
+            Err(e) => (e.to_string(), Verdict::Fail),
+        },
+    };
+    c.push(row(
+        "iceoryx2 root",
+        rv,
+        rverdict,
+        true,
+        if rverdict == Verdict::Ok { "" } else { "remove that folder (it is not this user's), or set XDG_RUNTIME_DIR to a folder of this user" },
+    ));
+    let shm = statvfs("/dev/shm");
+    let (sv, sverdict) = match shm {
+        Some((total, free)) => (
+            format!(
+                "{:.1} GiB, {:.1} GiB free",
+                total as f64 / 1073741824.0,
+                free as f64 / 1073741824.0
+            ),
+            if free >= 256 << 20 {
+                Verdict::Ok
+            } else {
+                Verdict::Warn
+            },
+        ),
+        None => ("not mounted".into(), Verdict::Warn),
+    };
+    c.push(row(
+        "/dev/shm",
+        sv,
+        sverdict,
+        false,
+        if sverdict == Verdict::Ok {
+            ""
+        } else {
+            "sudo mount -o remount,size=1G /dev/shm"
+        },
+    ));
+
+    let rt_ready = c
+        .iter()
+        .all(|x| !(x.required && x.verdict == Verdict::Fail));
+    Report {
+        user: user_name(uid),
+        uid,
+        scenario: s.name.clone(),
+        rt_ready,
+        checks: c,
+    }
+}
+
+fn yes(b: bool) -> &'static str {
+    if b {
+        "yes"
+    } else {
+        "no"
+    }
+}
+
+fn statvfs(p: &str) -> Option<(u64, u64)> {
+    let c = std::ffi::CString::new(p).ok()?;
+    // SAFETY: a zeroed statvfs is valid for statvfs to fill.
+    let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
+    // SAFETY: a valid path and a struct to fill.
+    if unsafe { libc::statvfs(c.as_ptr(), &mut st) } != 0 {
+        return None;
+    }
+    Some((
+        st.f_blocks as u64 * st.f_frsize as u64,
+        st.f_bavail as u64 * st.f_frsize as u64,
+    ))
+}
+
+pub fn table(r: &Report) -> String {
+    use std::fmt::Write;
+    let mut o = String::new();
+    let _ = writeln!(
+        o,
+        "runtime doctor · user {} (uid {}) · scenario {}",
+        r.user, r.uid, r.scenario
+    );
+    let w = r
+        .checks
+        .iter()
+        .map(|c| c.check.chars().count())
+        .max()
+        .unwrap_or(10)
+        .max(5)
+        + 2;
+    let _ = writeln!(o, "{:<w$}{:<6}{}", "check", "", "value / fix");
+    for c in &r.checks {
+        let v = match c.verdict {
+            Verdict::Ok => "ok",
+            Verdict::Warn => "warn",
+            Verdict::Fail => "FAIL",
+            Verdict::Info => "·",
+        };
+        let _ = writeln!(
+            o,
+            "{:<w$}{:<6}{}{}",
+            c.check,
+            v,
+            c.value,
+            if c.required {
+                "  [required by --rt]"
+            } else {
+                ""
+            }
+        );
+        if !c.fix.is_empty() {
+            let _ = writeln!(o, "{:<w$}{:<6}fix: {}", "", "", c.fix);
+        }
+    }
+    let _ = writeln!(
+        o,
+        "\n{}",
+        if r.rt_ready {
+            "verdict: `runtime launch --rt` gets every real-time setting (exit 0)"
+        } else {
+            "verdict: `runtime launch --rt` would refuse to start (exit 2); plain `runtime launch` flies with the settings marked ok (exit 1 here)"
+        }
+    );
+    o
+}
