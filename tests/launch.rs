@@ -22,11 +22,25 @@ const SERVICES: [&str; 5] = [
     "ftc_control",
 ];
 
+/// The folder of `runtime` and the five service binaries: beside the test's
+/// own build, or `HOVERGUARD_BIN_DIR` (CI copies them where a normal user may
+/// run them).
+fn bin_dir() -> PathBuf {
+    match std::env::var_os("HOVERGUARD_BIN_DIR") {
+        Some(d) => PathBuf::from(d),
+        None => Path::new(env!("CARGO_BIN_EXE_runtime"))
+            .parent()
+            .unwrap()
+            .to_path_buf(),
+    }
+}
+
 fn bin(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_BIN_EXE_runtime"))
-        .parent()
-        .unwrap()
-        .join(name)
+    bin_dir().join(name)
+}
+
+fn runtime_bin() -> PathBuf {
+    bin("runtime")
 }
 
 fn tmp(name: &str) -> PathBuf {
@@ -36,31 +50,60 @@ fn tmp(name: &str) -> PathBuf {
     d
 }
 
-/// Files of iceoryx2 under /dev/shm and /tmp/iceoryx2, minus its one global file.
-fn shm_files() -> BTreeSet<String> {
+fn euid() -> u32 {
+    // SAFETY: geteuid has no preconditions.
+    unsafe { libc::geteuid() }
+}
+
+/// What iceoryx2 keeps for `uid`: its segments in /dev/shm (hoverguard's
+/// `hg<uid>_` prefix, or iceoryx2's default `iox2_` owned by that uid) and
+/// the run folders in that user's iceoryx2 root.
+fn shm_files_of(uid: u32, root: &Path) -> BTreeSet<String> {
+    use std::os::unix::fs::MetadataExt;
     let mut out = BTreeSet::new();
-    for root in ["/dev/shm", "/tmp/iceoryx2"] {
-        let mut stack = vec![PathBuf::from(root)];
-        while let Some(d) = stack.pop() {
-            let Ok(rd) = std::fs::read_dir(&d) else {
-                continue;
-            };
-            for e in rd.flatten() {
-                let p = e.path();
-                if p.is_dir() {
-                    stack.push(p);
-                } else {
-                    let s = p.display().to_string();
-                    if (s.contains("iox2") || s.starts_with("/tmp/iceoryx2"))
-                        && !s.ends_with("global_mgmt")
-                    {
-                        out.insert(s);
-                    }
-                }
-            }
+    for e in std::fs::read_dir("/dev/shm").unwrap().flatten() {
+        let n = e.file_name().to_string_lossy().to_string();
+        let owner = e.metadata().map(|m| m.uid()).ok();
+        if n.starts_with(&format!("hg{uid}_"))
+            || (n.starts_with("iox2_") && owner == Some(uid) && !n.ends_with("global_mgmt"))
+        {
+            out.insert(e.path().display().to_string());
         }
     }
+    for e in std::fs::read_dir(root).into_iter().flatten().flatten() {
+        out.insert(e.path().display().to_string());
+    }
     out
+}
+
+fn shm_files() -> BTreeSet<String> {
+    shm_files_of(euid(), &hoverguard_runtime::space::user_root().0)
+}
+
+/// Every service of a finished launch ended by itself, or by the launcher's
+/// own shutdown, or by a signal the test sent (`sent_by_test`): none died by
+/// a signal nobody sent (a SIGSEGV, an abort).
+fn assert_no_foreign_signal(summary: &Value, sent_by_test: &[&str]) {
+    for e in summary["services"]
+        .as_array()
+        .expect("summary lists the services")
+    {
+        let name = e["name"].as_str().unwrap();
+        if let Some(sig) = e["signal"].as_i64() {
+            assert!(
+                e["signal_sent_by_launcher"] == true || sent_by_test.contains(&name),
+                "`{name}` died by signal {sig}, which neither the test nor the launcher sent: {e}"
+            );
+        }
+    }
+}
+
+fn summary_of(dir: &Path) -> Value {
+    let f = dir.join("summary.json");
+    serde_json::from_str(
+        &std::fs::read_to_string(&f).unwrap_or_else(|e| panic!("{}: {e}", f.display())),
+    )
+    .unwrap()
 }
 
 /// (pid, name, state) of the children of `ppid`.
@@ -94,7 +137,7 @@ fn alive(pid: u32) -> bool {
 }
 
 fn spawn_launch(args: &[&str], cwd: &Path) -> Child {
-    Command::new(env!("CARGO_BIN_EXE_runtime"))
+    Command::new(runtime_bin())
         .arg("launch")
         .args(args)
         .current_dir(cwd)
@@ -165,6 +208,7 @@ fn default_launch_flies_five_processes() {
     let s: Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
     assert_eq!(s["scenario"], "bebop-hover");
+    assert_no_foreign_signal(&s, &[]);
     assert_eq!(s["controller"], "ftc1");
     let listed: BTreeSet<u64> = s["services"]
         .as_array()
@@ -200,7 +244,7 @@ fn default_launch_flies_five_processes() {
     assert!(dir.join("fig7_detection.png").is_file() && dir.join("fig8_control.svg").is_file());
     // the flight is the lockstep flight: same scenario, law and seed
     let sim_dir = cwd.join("sim");
-    let sim = Command::new(env!("CARGO_BIN_EXE_runtime"))
+    let sim = Command::new(runtime_bin())
         .args([
             "sim",
             "--scenario",
@@ -247,6 +291,7 @@ fn paper_sim_as_five_processes_equals_the_lockstep_run_and_table_1() {
         String::from_utf8_lossy(&out.stderr)
     );
     let s: Value = serde_json::from_slice(&out.stdout).expect("--json prints the summary");
+    assert_no_foreign_signal(&s, &[]);
     let rmse = s["flight"]["controllers"]["ftc1"]["rmse"]["mean"]
         .as_f64()
         .unwrap();
@@ -254,7 +299,7 @@ fn paper_sim_as_five_processes_equals_the_lockstep_run_and_table_1() {
         (rmse / 0.0172 - 1.0).abs() < 0.02,
         "FTC1 as five processes: {rmse} vs Table 1 0.0172"
     );
-    let sim = Command::new(env!("CARGO_BIN_EXE_runtime"))
+    let sim = Command::new(runtime_bin())
         .args([
             "sim",
             "--scenario",
@@ -300,6 +345,7 @@ fn sigint_stops_every_child_within_a_second_and_leaves_no_shared_memory() {
     );
     assert_eq!(out.status.code(), Some(128 + libc::SIGINT), "{stderr}");
     assert!(stderr.contains("stopped by SIGINT"), "{stderr}");
+    assert_no_foreign_signal(&summary_of(&cwd.join("run")), &[]);
     assert_eq!(
         shm_files(),
         before,
@@ -347,6 +393,19 @@ fn sigkill_of_a_child_is_named_and_stops_the_group() {
         (seen - killed_at) / 1_000_000
     );
     assert!(kids.iter().all(|k| !alive(k.0)), "the group was stopped");
+    let summary = summary_of(&cwd.join("run"));
+    assert_no_foreign_signal(&summary, &["sensors"]);
+    let sensors = summary["services"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|e| e["name"] == "sensors")
+        .unwrap();
+    assert_eq!(
+        sensors["signal"],
+        libc::SIGKILL,
+        "summary.json names the signal: {sensors}"
+    );
     assert_eq!(
         shm_files(),
         before,
@@ -360,7 +419,7 @@ fn a_schema_version_mismatch_is_refused_at_connection() {
     let before = shm_files();
     let dir = tmp("schema");
     let scenario = dir.join("scenario.toml");
-    let show = Command::new(env!("CARGO_BIN_EXE_runtime"))
+    let show = Command::new(runtime_bin())
         .args(["scenario", "show", "paper-sim"])
         .output()
         .unwrap();
@@ -443,6 +502,7 @@ fn hold_policy_flies_on_and_counts_held_samples() {
         String::from_utf8_lossy(&out.stderr)
     );
     let s: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_no_foreign_signal(&s, &[]);
     assert_eq!(s["realtime"]["mode"], "off");
     // every consumer reports how many samples came late and how many it held
     let streams: Vec<&Value> = s["timing"]
@@ -479,4 +539,269 @@ fn bad_launch_input_exits_2() {
     );
     let out = finish(spawn_launch(&["--scenario", "nowhere.toml"], &cwd));
     assert_eq!(out.status.code(), Some(2));
+}
+
+/// A normal user to fly as, from root: `HOVERGUARD_TEST_USER`, by default
+/// `hoverguard`, created (without a home) if missing.
+fn test_user() -> (String, u32) {
+    let name = std::env::var("HOVERGUARD_TEST_USER").unwrap_or_else(|_| "hoverguard".into());
+    let uid = |n: &str| -> Option<u32> {
+        let o = Command::new("id").args(["-u", n]).output().ok()?;
+        String::from_utf8_lossy(&o.stdout)
+            .trim()
+            .parse()
+            .ok()
+            .filter(|_| o.status.success())
+    };
+    if uid(&name).is_none() {
+        let st = Command::new("useradd")
+            .args(["--no-create-home", "--shell", "/usr/sbin/nologin", &name])
+            .status()
+            .unwrap();
+        assert!(st.success(), "cannot create the test user `{name}`");
+    }
+    let u = uid(&name).unwrap();
+    assert_ne!(u, 0, "HOVERGUARD_TEST_USER must not be root");
+    (name, u)
+}
+
+/// The binaries, copied where any user may run them (the build may sit in
+/// root's home, which a normal user cannot enter).
+fn shared_bin_dir() -> PathBuf {
+    use std::os::unix::fs::PermissionsExt;
+    let d = std::env::temp_dir().join(format!("hoverguard-bin-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    std::fs::set_permissions(&d, std::fs::Permissions::from_mode(0o755)).unwrap();
+    for n in std::iter::once("runtime").chain(SERVICES) {
+        let to = d.join(n);
+        if !to.exists() {
+            std::fs::copy(bin(n), &to).unwrap();
+        }
+    }
+    d
+}
+
+/// A folder the user owns, for a flight's output.
+fn user_dir(name: &str, uid: u32) -> PathBuf {
+    let d = tmp(name);
+    // SAFETY: a valid path and ids.
+    let c = std::ffi::CString::new(d.display().to_string()).unwrap();
+    assert_eq!(unsafe { libc::chown(c.as_ptr(), uid, uid) }, 0);
+    d
+}
+
+/// `runtime ARGS` as `user` (None: this process's user), in `cwd`.
+fn runtime_as(user: Option<&str>, bins: &Path, cwd: &Path, args: &[&str]) -> Command {
+    let mut c = match user {
+        Some(u) => {
+            let mut c = Command::new("runuser");
+            c.args(["-u", u, "--"]).arg(bins.join("runtime"));
+            c
+        }
+        None => Command::new(bins.join("runtime")),
+    };
+    c.args(args)
+        .current_dir(cwd)
+        .env_remove("XDG_RUNTIME_DIR")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    c
+}
+
+/// `runtime doctor` predicts `runtime launch --rt`: exit 0 with exit 0, and
+/// exit 1 with exit 2. Run as this process's user and, from root, as a
+/// normal user too.
+#[test]
+fn doctor_predicts_launch_rt() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let mut users: Vec<Option<(String, u32)>> = vec![None];
+    if euid() == 0 {
+        users.push(Some(test_user()));
+    }
+    let bins = if euid() == 0 {
+        shared_bin_dir()
+    } else {
+        bin_dir()
+    };
+    for u in users {
+        let (name, uid) = u.clone().map_or((None, euid()), |(n, i)| (Some(n), i));
+        let cwd = user_dir(&format!("doctor-{uid}"), uid);
+        let doc = runtime_as(name.as_deref(), &bins, &cwd, &["doctor", "--json"])
+            .output()
+            .unwrap();
+        let report: Value = serde_json::from_slice(&doc.stdout).unwrap_or_else(|e| {
+            panic!(
+                "doctor --json: {e}: {}",
+                String::from_utf8_lossy(&doc.stderr)
+            )
+        });
+        let checks = report["checks"].as_array().unwrap();
+        for what in [
+            "kernel",
+            "preempt mode",
+            "memory lock",
+            "CAP_SYS_NICE",
+            "CAP_IPC_LOCK",
+            "/dev/cpu_dma_latency",
+            "CPU frequency governor",
+            "idle states",
+            "SMT",
+            "isolated CPUs",
+            "nohz_full",
+            "IRQ affinity",
+            "iceoryx2 root",
+            "/dev/shm",
+        ] {
+            assert!(
+                checks.iter().any(|c| c["check"] == what),
+                "doctor checks {what}: {report}"
+            );
+        }
+        assert!(checks
+            .iter()
+            .any(|c| c["check"].as_str().unwrap().starts_with("SCHED_FIFO")));
+        // every failing line names its fix
+        assert!(
+            checks
+                .iter()
+                .filter(|c| c["verdict"] == "fail")
+                .all(|c| !c["fix"].as_str().unwrap().is_empty()),
+            "{report}"
+        );
+        let launch = runtime_as(
+            name.as_deref(),
+            &bins,
+            &cwd,
+            &["launch", "--rt", "--duration", "2", "--out", "run"],
+        )
+        .output()
+        .unwrap();
+        let err = String::from_utf8_lossy(&launch.stderr);
+        match doc.status.code() {
+            Some(0) => {
+                assert_eq!(report["rt_ready"], true);
+                assert_eq!(
+                    launch.status.code(),
+                    Some(0),
+                    "doctor said ready (uid {uid}); launch --rt: {err}"
+                );
+                assert_no_foreign_signal(&summary_of(&cwd.join("run")), &[]);
+            }
+            Some(1) => {
+                assert_eq!(report["rt_ready"], false);
+                assert_eq!(
+                    launch.status.code(),
+                    Some(2),
+                    "doctor said not ready (uid {uid}); launch --rt: {err}"
+                );
+                // the refusal names the setting that doctor failed
+                let failed: Vec<&str> = checks
+                    .iter()
+                    .filter(|c| c["verdict"] == "fail")
+                    .map(|c| c["check"].as_str().unwrap())
+                    .collect();
+                let named = failed.iter().any(|f| {
+                    (f.starts_with("SCHED_FIFO") && err.contains("SCHED_FIFO"))
+                        || (*f == "memory lock" && err.contains("mlockall"))
+                        || (*f == "/dev/cpu_dma_latency" && err.contains("cpu_dma_latency"))
+                });
+                assert!(
+                    named,
+                    "launch --rt names a setting doctor failed ({failed:?}): {err}"
+                );
+            }
+            other => panic!(
+                "doctor exited {other:?}: {}",
+                String::from_utf8_lossy(&doc.stderr)
+            ),
+        }
+        // XDG_RUNTIME_DIR was removed: the per-uid fallback
+        let root = PathBuf::from(format!("/tmp/hoverguard-{uid}"));
+        assert!(
+            shm_files_of(uid, &root).is_empty(),
+            "uid {uid} left {:?}",
+            shm_files_of(uid, &root)
+        );
+    }
+}
+
+/// Root, then a normal user, then root again, then both at once: each flight
+/// exits 0, no service dies by a signal, and neither leaves anything in
+/// /dev/shm or in its iceoryx2 root. Needs root (CI runs it as root; the
+/// normal-user pass skips it by name).
+#[test]
+fn root_and_a_normal_user_fly_in_turn_and_together() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    assert_eq!(euid(), 0, "this test switches users: run it as root (the normal-user pass skips it with --skip root_and_a_normal_user)");
+    let (user, uid) = test_user();
+    let bins = shared_bin_dir();
+    let user_root = PathBuf::from(format!("/tmp/hoverguard-{uid}"));
+    // XDG_RUNTIME_DIR is removed for these flights: the per-uid fallback
+    let root_root = PathBuf::from("/tmp/hoverguard-0");
+    let flight = |who: Option<&str>, tag: &str| -> (Child, PathBuf) {
+        let owner = if who.is_some() { uid } else { 0 };
+        let cwd = user_dir(tag, owner);
+        let c = runtime_as(
+            who,
+            &bins,
+            &cwd,
+            &[
+                "launch",
+                "--scenario",
+                "paper-sim",
+                "--duration",
+                "2",
+                "--out",
+                "run",
+            ],
+        )
+        .spawn()
+        .unwrap();
+        (c, cwd)
+    };
+    let check = |(c, cwd): (Child, PathBuf), tag: &str| {
+        let out = c.wait_with_output().unwrap();
+        assert!(
+            out.status.success(),
+            "{tag}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let s = summary_of(&cwd.join("run"));
+        assert_no_foreign_signal(&s, &[]);
+        assert_eq!(
+            std::fs::read_to_string(cwd.join("run/trace.csv"))
+                .unwrap()
+                .lines()
+                .count(),
+            202,
+            "{tag}: a whole trace"
+        );
+    };
+    let clean = |tag: &str| {
+        assert!(
+            shm_files_of(0, &root_root).is_empty(),
+            "after {tag}, root left {:?}",
+            shm_files_of(0, &root_root)
+        );
+        assert!(
+            shm_files_of(uid, &user_root).is_empty(),
+            "after {tag}, {user} left {:?}",
+            shm_files_of(uid, &user_root)
+        );
+    };
+    check(flight(None, "turn-root-1"), "root");
+    clean("root");
+    check(flight(Some(&user), "turn-user"), "user");
+    clean("user");
+    check(flight(None, "turn-root-2"), "root again");
+    clean("root again");
+    let a = flight(None, "both-root");
+    let b = flight(Some(&user), "both-user");
+    check(a, "root, together");
+    check(b, "user, together");
+    clean("both together");
+    // the user's root is the user's own, mode 0700
+    use std::os::unix::fs::MetadataExt;
+    let m = std::fs::metadata(&user_root).unwrap();
+    assert_eq!((m.uid(), m.mode() & 0o777), (uid, 0o700));
 }
