@@ -47,7 +47,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .find_map(|l| l.strip_prefix("VmLck:"))
             .and_then(|v| v.trim().trim_end_matches(" kB").trim().parse().ok())
             .unwrap_or(0);
-        let ballast = (lim.rlim_cur as u64).saturating_sub(locked_kib * 1024 + (256 << 10));
+        let ballast = lim.rlim_cur.saturating_sub(locked_kib * 1024 + (256 << 10));
         if lim.rlim_cur != libc::RLIM_INFINITY && ballast > 0 {
             // SAFETY: an anonymous private mapping, never unmapped before exit.
             let p = unsafe {

@@ -99,7 +99,7 @@ impl Periodic {
 
     /// Sleeps until the next release and returns it; `None` after the last,
     /// or once the process was asked to stop.
-    pub fn next(&mut self) -> Option<Release> {
+    pub fn next_release(&mut self) -> Option<Release> {
         let tick = self.releases.next_tick();
         if tick > self.last_tick || crate::signals::stop_requested() {
             return None;
@@ -170,7 +170,7 @@ mod tests {
         let epoch = monotonic_ns() + 1_000_000;
         let mut p = Periodic::new(&s, s.id("b").unwrap(), epoch, 10);
         let mut ticks = Vec::new();
-        while let Some(r) = p.next() {
+        while let Some(r) = p.next_release() {
             assert!(r.woke_ns >= r.wake_ns, "never wakes early");
             assert_eq!(r.wake_ns, epoch + r.tick * 2_000_000 + 500_000);
             ticks.push(r.tick);

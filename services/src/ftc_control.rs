@@ -473,7 +473,7 @@ mod tests {
         assert_eq!(o.u_v, -9.81 / 2.0);
         assert!((o.u_z - 0.5 * (9.81 - 4.905)).abs() < 1e-12);
         assert!(
-            (pi.integral() - (10.0 * 0.01 * -1.0)).abs() < 1e-15,
+            (pi.integral() + 10.0 * 0.01).abs() < 1e-15,
             "the integral winds up unclamped"
         );
         // inside the limits: e_v = 0.1 - 0 -> u = 1 + I

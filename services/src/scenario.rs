@@ -322,7 +322,7 @@ impl Scenario {
                 ));
             }
         }
-        if !(self.metric.rmse_from_s <= self.metric.rmse_to_s) {
+        if !ordered(self.metric.rmse_from_s, self.metric.rmse_to_s) {
             return Err(bad(
                 "metric.rmse_from_s",
                 "must not exceed metric.rmse_to_s".into(),
@@ -334,7 +334,7 @@ impl Scenario {
         pos("plant.gravity", p.gravity)?;
         nonneg("plant.drag", p.drag)?;
         pos("plant.rotor_radius", p.rotor_radius)?;
-        if !(p.ground_effect_z_min_factor > 1.0) {
+        if !above(p.ground_effect_z_min_factor, 1.0) {
             return Err(bad(
                 "plant.ground_effect_z_min_factor",
                 format!(
@@ -378,13 +378,13 @@ impl Scenario {
         ] {
             finite(f, v)?;
         }
-        if !(o.v_ref_limit > 0.0) {
+        if !above(o.v_ref_limit, 0.0) {
             return Err(bad("outer.v_ref_limit", "must be positive".into()));
         }
-        if !(o.v_ref_limit_ftc > 0.0) {
+        if !above(o.v_ref_limit_ftc, 0.0) {
             return Err(bad("outer.v_ref_limit_ftc", "must be positive".into()));
         }
-        if !(o.feedback_timeout_s > 0.0) {
+        if !above(o.feedback_timeout_s, 0.0) {
             return Err(bad("outer.feedback_timeout_s", "must be positive".into()));
         }
         let i = &self.inner;
@@ -392,7 +392,7 @@ impl Scenario {
         finite("inner.ki2", i.ki2)?;
         pos("inner.mass", i.mass)?;
         pos("inner.gravity", i.gravity)?;
-        if !(i.u_v_limit > 0.0) || !(i.v_cmd_limit > 0.0) {
+        if !above(i.u_v_limit, 0.0) || !above(i.v_cmd_limit, 0.0) {
             return Err(bad(
                 "inner.u_v_limit",
                 "limits must be positive (inf for none)".into(),
@@ -581,6 +581,16 @@ fn type_name(v: &toml::Value) -> &'static str {
     }
 }
 
+/// `x > floor`, false for NaN: validation reads `!above(x, 0.0)` as "not a positive number".
+fn above(x: f64, floor: f64) -> bool {
+    x > floor
+}
+
+/// `a <= b`, false when either is NaN.
+fn ordered(a: f64, b: f64) -> bool {
+    a <= b
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -668,3 +678,4 @@ mod tests {
         );
     }
 }
+

@@ -522,7 +522,7 @@ pub fn table(r: &Report) -> String {
         .unwrap_or(10)
         .max(5)
         + 2;
-    let _ = writeln!(o, "{:<w$}{:<6}{}", "check", "", "value / fix");
+    let _ = writeln!(o, "{:<w$}{:<6}value / fix", "check", "");
     for c in &r.checks {
         let v = match c.verdict {
             Verdict::Ok => "ok",

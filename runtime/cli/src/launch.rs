@@ -553,7 +553,7 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
     let rows = mon.trace(s, last_tick)?;
     let mut scorer = Scorer::new(s);
     for (k, r) in rows.iter().enumerate() {
-        let active = mon.t_alt[k].map_or(false, |x| x.fault_active != 0);
+        let active = mon.t_alt[k].is_some_and(|x| x.fault_active != 0);
         scorer.push(k as u64, r.z, active, r.fault != 0);
     }
     let (rmse, detection) = scorer.finish(&mon.episodes.episodes());

@@ -60,7 +60,7 @@ fn panel<DB: DrawingBackend>(
             }
         }
     }
-    if !(lo < hi) {
+    if lo.partial_cmp(&hi) != Some(std::cmp::Ordering::Less) {
         lo -= 0.5;
         hi += 0.5;
     }

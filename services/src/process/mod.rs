@@ -172,7 +172,7 @@ impl Ctx {
         self.loop_ready()?;
         let mut last = 0;
         let result = (|| -> Result<()> {
-            while let Some(r) = p.next() {
+            while let Some(r) = p.next_release() {
                 job(&r)?;
                 p.done(&r);
                 last = r.tick;
@@ -377,7 +377,7 @@ impl Progress {
     }
 
     pub fn tick(&mut self, p: &Periodic, r: &Release, force: bool) -> Result<(), TransportError> {
-        if !force && p.timing.jobs % self.every != 0 {
+        if !force && !p.timing.jobs.is_multiple_of(self.every) {
             return Ok(());
         }
         let mut s = LoopStats {
