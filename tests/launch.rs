@@ -481,7 +481,7 @@ fn a_schema_version_mismatch_is_refused_at_connection() {
 fn hold_policy_flies_on_and_counts_held_samples() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let cwd = tmp("hold");
-    let out = finish(spawn_launch(
+    let child = spawn_launch(
         &[
             "--scenario",
             "paper-sim",
@@ -495,7 +495,21 @@ fn hold_policy_flies_on_and_counts_held_samples() {
             "--json",
         ],
         &cwd,
-    ));
+    );
+    // stall the SLAM bridge for 300 ms mid-flight: its consumers must hold
+    let kids = wait_for_group(child.id());
+    let slam = kids
+        .iter()
+        .find(|k| k.1 == "slam_bridge")
+        .expect("slam_bridge runs")
+        .0 as i32;
+    std::thread::sleep(Duration::from_millis(2000));
+    // SAFETY: signalling a process of our own group.
+    unsafe { libc::kill(slam, libc::SIGSTOP) };
+    std::thread::sleep(Duration::from_millis(300));
+    // SAFETY: as above.
+    unsafe { libc::kill(slam, libc::SIGCONT) };
+    let out = finish(child);
     assert!(
         out.status.success(),
         "{}",
@@ -515,6 +529,15 @@ fn hold_policy_flies_on_and_counts_held_samples() {
     assert!(streams
         .iter()
         .all(|st| st["held"].is_u64() && st["late"].is_u64()));
+    let held_pose: u64 = streams
+        .iter()
+        .filter(|st| st["stream"] == "pose")
+        .map(|st| st["held"].as_u64().unwrap())
+        .sum();
+    assert!(
+        held_pose > 0,
+        "a 300 ms stall of slam_bridge made its consumers hold: {streams:?}"
+    );
     assert_eq!(
         std::fs::read_to_string(cwd.join("run/trace.csv"))
             .unwrap()
@@ -584,9 +607,11 @@ fn shared_bin_dir() -> PathBuf {
 /// A folder the user owns, for a flight's output.
 fn user_dir(name: &str, uid: u32) -> PathBuf {
     let d = tmp(name);
-    // SAFETY: a valid path and ids.
-    let c = std::ffi::CString::new(d.display().to_string()).unwrap();
-    assert_eq!(unsafe { libc::chown(c.as_ptr(), uid, uid) }, 0);
+    if uid != euid() {
+        let c = std::ffi::CString::new(d.display().to_string()).unwrap();
+        // SAFETY: a valid path; gid -1 leaves the group as it is.
+        assert_eq!(unsafe { libc::chown(c.as_ptr(), uid, u32::MAX) }, 0);
+    }
     d
 }
 

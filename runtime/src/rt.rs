@@ -23,8 +23,75 @@ pub struct RtReport {
     pub mlockall: bool,
     pub cpu: Option<usize>,
     pub cpu_dma_latency_zero: bool,
-    /// One line per setting that was asked for and refused.
-    pub refused: Vec<String>,
+    /// Every setting that was asked for and refused.
+    pub refused: Vec<Refusal>,
+}
+
+/// A real-time setting the system refused, and why.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize, thiserror::Error)]
+#[serde(tag = "setting", rename_all = "snake_case")]
+pub enum Refusal {
+    #[error("SCHED_FIFO {priority}: {reason} (rtprio limit {rtprio_limit}; needs CAP_SYS_NICE or an rtprio limit of at least {priority})")]
+    Fifo {
+        priority: i32,
+        reason: String,
+        rtprio_limit: String,
+    },
+    #[error("pin to CPU {cpu}: {reason}")]
+    Pin { cpu: usize, reason: String },
+    /// The limit does not cover what a service may lock (`need_bytes`).
+    #[error("mlockall: {need} over the memlock limit of {limit} (hard {hard}) and no CAP_IPC_LOCK", need = mib_text(*need_bytes, *mapped_bytes), limit = limit.describe(), hard = limit.hard_bytes.map_or("unlimited".to_string(), |b| format!("{} KiB", b / 1024)))]
+    MemoryLimit {
+        need_bytes: u64,
+        mapped_bytes: Option<u64>,
+        limit: MemlockLimit,
+    },
+    #[error("mlockall: {reason}")]
+    MemoryLock { reason: String },
+    #[error("/dev/cpu_dma_latency: {reason}")]
+    CpuDmaLatency { reason: String },
+    /// A binary could not be asked what it may do (`--probe-rt`).
+    #[error("cannot ask {binary} what it may do: {reason}")]
+    Probe { binary: String, reason: String },
+}
+
+fn mib_text(need: u64, mapped: Option<u64>) -> String {
+    match mapped {
+        Some(m) => format!(
+            "the process maps {:.1} MiB and may lock {:.1} MiB in all,",
+            m as f64 / 1048576.0,
+            need as f64 / 1048576.0
+        ),
+        None => format!("a service may lock up to {} MiB,", need >> 20),
+    }
+}
+
+/// The setting a [`Refusal`] is about.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Setting {
+    Fifo,
+    Pin,
+    MemoryLock,
+    CpuDmaLatency,
+}
+
+impl Refusal {
+    /// The setting refused; `None` when nothing could be asked (a failed probe
+    /// refuses every setting).
+    pub fn setting(&self) -> Option<Setting> {
+        match self {
+            Refusal::Fifo { .. } => Some(Setting::Fifo),
+            Refusal::Pin { .. } => Some(Setting::Pin),
+            Refusal::MemoryLimit { .. } | Refusal::MemoryLock { .. } => Some(Setting::MemoryLock),
+            Refusal::CpuDmaLatency { .. } => Some(Setting::CpuDmaLatency),
+            Refusal::Probe { .. } => None,
+        }
+    }
+
+    /// Whether this refusal denies `s`.
+    pub fn denies(&self, s: Setting) -> bool {
+        self.setting().is_none_or(|x| x == s)
+    }
 }
 
 fn errno_str() -> String {
@@ -47,7 +114,7 @@ pub const MEMLOCK_NEEDED_BYTES: u64 = 64 << 20;
 pub const THREAD_STACK_BYTES: usize = 1 << 20;
 
 /// What this process may lock.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct MemlockLimit {
     /// The soft RLIMIT_MEMLOCK in bytes; `None` when unlimited.
     pub limit_bytes: Option<u64>,
@@ -174,24 +241,24 @@ impl Footprint {
 /// (`OwningPointer::new_with_alloc` writes through a null pointer), so such a
 /// failure is a SIGSEGV in `Subscriber::new`; see `examples/mlockall_segv.rs`.
 /// Call this once the process has set up its ports and threads.
-pub fn lock_memory_for_run(shm_prefix: &str) -> Result<Footprint, String> {
+pub fn lock_memory_for_run(shm_prefix: &str) -> Result<Footprint, Refusal> {
     let fp = Footprint::now(shm_prefix);
-    let lim = MemlockLimit::current();
-    if !lim.covers(fp.lock_need()) {
-        return Err(format!(
-            "mlockall: not applied: the process maps {:.1} MiB ({:.1} MiB shared) and may lock {:.1} MiB in all, over the memlock limit of {} (run `runtime doctor`)",
-            fp.mapped_bytes as f64 / 1048576.0,
-            fp.shm_bytes as f64 / 1048576.0,
-            fp.lock_need() as f64 / 1048576.0,
-            lim.describe()
-        ));
+    let limit = MemlockLimit::current();
+    if !limit.covers(fp.lock_need()) {
+        return Err(Refusal::MemoryLimit {
+            need_bytes: fp.lock_need(),
+            mapped_bytes: Some(fp.mapped_bytes),
+            limit,
+        });
     }
     // SAFETY: plain syscall with constant flags.
     let r = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
     if r == 0 {
         Ok(fp)
     } else {
-        Err(format!("mlockall: {}", errno_str()))
+        Err(Refusal::MemoryLock {
+            reason: errno_str(),
+        })
     }
 }
 
@@ -205,7 +272,7 @@ pub fn single_malloc_arena() {
 }
 
 /// Puts the calling thread under SCHED_FIFO at `priority`.
-pub fn set_fifo(priority: i32) -> Result<(), String> {
+pub fn set_fifo(priority: i32) -> Result<(), Refusal> {
     let param = libc::sched_param {
         sched_priority: priority,
     };
@@ -214,11 +281,11 @@ pub fn set_fifo(priority: i32) -> Result<(), String> {
     if r == 0 {
         Ok(())
     } else {
-        let limit = rtprio_limit().map_or("unlimited".to_string(), |l| l.to_string());
-        Err(format!(
-            "SCHED_FIFO {priority}: {} (rtprio limit {limit}; needs CAP_SYS_NICE or an rtprio limit of at least {priority}: run `runtime doctor`)",
-            std::io::Error::from_raw_os_error(r)
-        ))
+        Err(Refusal::Fifo {
+            priority,
+            reason: std::io::Error::from_raw_os_error(r).to_string(),
+            rtprio_limit: rtprio_limit().map_or("unlimited".to_string(), |l| l.to_string()),
+        })
     }
 }
 
@@ -231,13 +298,17 @@ pub fn set_other() {
 }
 
 /// Pins the calling thread to `cpu`.
-pub fn pin(cpu: usize) -> Result<(), String> {
+pub fn pin(cpu: usize) -> Result<(), Refusal> {
     let ids = core_affinity::get_core_ids().unwrap_or_default();
-    match ids.into_iter().find(|c| c.id == cpu) {
-        Some(id) if core_affinity::set_for_current(id) => Ok(()),
-        Some(_) => Err(format!("pin to CPU {cpu}: refused by the system")),
-        None => Err(format!("pin to CPU {cpu}: no such CPU")),
-    }
+    let reason = match ids.into_iter().find(|c| c.id == cpu) {
+        Some(id) if core_affinity::set_for_current(id) => return Ok(()),
+        Some(_) => "refused by the system",
+        None => "no such CPU for this process",
+    };
+    Err(Refusal::Pin {
+        cpu,
+        reason: reason.into(),
+    })
 }
 
 /// Number of CPUs this process may run on.
@@ -272,13 +343,15 @@ pub struct DmaLatencyGuard {
 }
 
 impl DmaLatencyGuard {
-    pub fn hold_zero() -> Result<Self, String> {
+    pub fn hold_zero() -> Result<Self, Refusal> {
+        let refused = |e: std::io::Error| Refusal::CpuDmaLatency {
+            reason: e.to_string(),
+        };
         let mut f = std::fs::OpenOptions::new()
             .write(true)
             .open("/dev/cpu_dma_latency")
-            .map_err(|e| format!("/dev/cpu_dma_latency: {e}"))?;
-        f.write_all(&0i32.to_ne_bytes())
-            .map_err(|e| format!("/dev/cpu_dma_latency: {e}"))?;
+            .map_err(refused)?;
+        f.write_all(&0i32.to_ne_bytes()).map_err(refused)?;
         Ok(Self { _file: f })
     }
 }
@@ -299,22 +372,18 @@ pub fn probe(cpu: Option<usize>, priority: i32) -> RtReport {
     })
     .join()
     .unwrap_or_default();
-    let lim = MemlockLimit::current();
-    rep.mlockall = lim.covers(MEMLOCK_NEEDED_BYTES);
+    let limit = MemlockLimit::current();
+    rep.mlockall = limit.covers(MEMLOCK_NEEDED_BYTES);
     if !rep.mlockall {
-        rep.refused.push(format!(
-            "mlockall: the memlock limit is {} (hard {}), under the {} MiB a service may lock, and no CAP_IPC_LOCK",
-            lim.describe(),
-            lim.hard_bytes.map_or("unlimited".to_string(), |b| format!("{} KiB", b / 1024)),
-            MEMLOCK_NEEDED_BYTES >> 20
-        ));
+        rep.refused.push(Refusal::MemoryLimit {
+            need_bytes: MEMLOCK_NEEDED_BYTES,
+            mapped_bytes: None,
+            limit,
+        });
     }
-    match std::fs::OpenOptions::new()
-        .write(true)
-        .open("/dev/cpu_dma_latency")
-    {
+    match DmaLatencyGuard::hold_zero() {
         Ok(_) => rep.cpu_dma_latency_zero = true,
-        Err(e) => rep.refused.push(format!("/dev/cpu_dma_latency: {e}")),
+        Err(e) => rep.refused.push(e),
     }
     rep
 }

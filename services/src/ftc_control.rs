@@ -113,6 +113,43 @@ pub enum Mode {
     Stopped = 3,
 }
 
+/// A mode code that no [`Mode`] has (a sample from another build, or corrupt).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("unknown mode code {0} (known: 0 nominal, 1 FTC1, 2 FTC2, 3 stopped)")]
+pub struct UnknownMode(pub u64);
+
+impl TryFrom<u64> for Mode {
+    type Error = UnknownMode;
+    fn try_from(code: u64) -> Result<Self, UnknownMode> {
+        match code {
+            0 => Ok(Mode::Nominal),
+            1 => Ok(Mode::Ftc1),
+            2 => Ok(Mode::Ftc2),
+            3 => Ok(Mode::Stopped),
+            c => Err(UnknownMode(c)),
+        }
+    }
+}
+
+impl TryFrom<u8> for Mode {
+    type Error = UnknownMode;
+    fn try_from(code: u8) -> Result<Self, UnknownMode> {
+        Mode::try_from(code as u64)
+    }
+}
+
+impl Mode {
+    /// How the mode reads in progress lines and reports.
+    pub fn label(self) -> &'static str {
+        match self {
+            Mode::Nominal => "PD/nominal",
+            Mode::Ftc1 => "FTC1",
+            Mode::Ftc2 => "FTC2",
+            Mode::Stopped => "stopped",
+        }
+    }
+}
+
 #[derive(Clone, Copy, Debug)]
 pub struct OuterInput {
     pub tick: u64,

@@ -347,6 +347,49 @@ mod tests {
     }
 
     #[test]
+    fn ground_effect_hover_equilibrium_follows_eq_32() {
+        // in ground effect the rotors lift T·z²/(z² − R²/16): hovering at z
+        // needs T = m·g·(1 − R²/(16 z²)), less than m·g (eq. 32)
+        let r = 4.0 * 0.0762;
+        let z = 0.3;
+        let hover = 0.5 * 9.81 * (1.0 - r * r / (16.0 * z * z));
+        let cfg = PlantConfig {
+            z0: z,
+            thrust0: hover,
+            ..Default::default()
+        };
+        let mut p = Plant::new(cfg.clone(), 0.01);
+        for _ in 0..200 {
+            p.step(PlantInput {
+                u_z: hover,
+                v_ref: 0.0,
+            });
+        }
+        assert!(
+            (p.state().z - z).abs() < 1e-9 && p.state().v.abs() < 1e-9,
+            "{:?}",
+            p.state()
+        );
+        // the out-of-ground-effect hover thrust m·g climbs there
+        let cfg = PlantConfig {
+            thrust0: 0.5 * 9.81,
+            ..cfg
+        };
+        let mut p = Plant::new(cfg, 0.01);
+        let s = p.step(PlantInput {
+            u_z: 0.5 * 9.81,
+            v_ref: 0.0,
+        });
+        let want_accel = 9.81 * (1.0 / (1.0 - r * r / (16.0 * z * z)) - 1.0);
+        assert!(
+            (s.v / 0.01 - want_accel).abs() < 0.01 * want_accel,
+            "v after one tick {} vs a·t {}",
+            s.v,
+            want_accel * 0.01
+        );
+    }
+
+    #[test]
     fn thrust_starts_at_zero_so_the_vehicle_drops() {
         let mut p = Plant::new(PlantConfig::default(), 0.01);
         let s = p.step(PlantInput {

@@ -542,6 +542,64 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_scorer_counts_rmse_latency_coverage_and_false_alarms() {
+        let s = Scenario::load("paper-sim").unwrap(); // RMSE over [5, 30] s, grace 0.4 s, outer 50 ms
+        let mut sc = Scorer::new(&s);
+        let z_ref = s.outer.z_ref;
+        for k in 0..=3000u64 {
+            let z = if (1000..1100).contains(&k) {
+                z_ref - 0.1
+            } else {
+                z_ref
+            };
+            let burst_a = (600..700).contains(&k); // alarmed from 610
+            let burst_b = (1500..1550).contains(&k); // missed
+            sc.push(k, z, burst_a || burst_b, burst_a && k >= 610);
+        }
+        let episodes = [
+            AlarmEpisode {
+                first: 610,
+                last: 690,
+            },
+            AlarmEpisode {
+                first: 2000,
+                last: 2010,
+            },
+        ];
+        let (rmse, d) = sc.finish(&episodes);
+        // 100 ticks 0.1 m off among the 2501 ticks of [5, 30] s
+        assert!(
+            (rmse - (100.0 * 0.01 / 2501.0f64).sqrt()).abs() < 1e-15,
+            "{rmse}"
+        );
+        assert_eq!(d.bursts, 2);
+        assert_eq!(d.latency_s.len(), 2);
+        assert!(
+            (d.latency_s[0].unwrap() - 0.10).abs() < 1e-12,
+            "{:?}",
+            d.latency_s
+        );
+        assert_eq!(d.latency_s[1], None, "burst B was never alarmed");
+        assert!((d.coverage - 90.0 / 150.0).abs() < 1e-12, "{}", d.coverage);
+        assert_eq!((d.alarm_episodes, d.false_alarm_episodes), (2, 1));
+        // an alarm within the grace after a burst's end is not a false alarm
+        let mut sc = Scorer::new(&s);
+        for k in 0..=3000u64 {
+            sc.push(k, z_ref, (600..700).contains(&k), false);
+        }
+        let (_, d) = sc.finish(&[AlarmEpisode {
+            first: 699 + 30,
+            last: 699 + 35,
+        }]);
+        assert_eq!(d.false_alarm_episodes, 0);
+        assert!(
+            (d.latency_s[0].unwrap() - 1.29).abs() < 1e-12,
+            "{:?}",
+            d.latency_s
+        );
+    }
+
+    #[test]
     fn flights_are_deterministic() {
         let s = Scenario::load("bebop-hover").unwrap();
         let a = fly(&s, Law::Ftc1, 3, RngKind::Pcg, true);

@@ -38,11 +38,30 @@ fn independent_implementation_figures() {
         "{}",
         rmse(&s, Law::Ftc2)
     );
+}
+
+#[test]
+fn ftc2_with_open_windows_and_with_a_fault_free_28_s_sample() {
+    let s = Scenario::load("paper-sim").unwrap();
+    let close = |a: f64, b: f64| (a / b - 1.0).abs() < 0.005;
+    // README: "with open windows FTC2 is 0.01585" (include_end = false)
     let mut open = s.clone();
-    if let FaultSpec::UniformBursts { include_end, .. } = &mut open.faults[0] {
-        *include_end = false;
+    match &mut open.faults[0] {
+        FaultSpec::UniformBursts { include_end, .. } => *include_end = false,
+        other => panic!("paper-sim's first fault is the bursts, not {other:?}"),
     }
-    eprintln!("ftc2 open windows: {}", rmse(&open, Law::Ftc2));
+    let got = rmse(&open, Law::Ftc2);
+    assert!(close(got, 0.01585), "FTC2, every window open: {got}");
+    // REFERENCE-MODEL.md: "If the sample at 28 s is fault-free, FTC2 becomes
+    // 0.01569": the last window ends one tick earlier, the others stay closed
+    let only_28 = s
+        .with_sets(&["faults.0.windows=[[5.0, 6.0], [15.0, 17.0], [25.0, 27.99]]".to_string()])
+        .unwrap();
+    let got = rmse(&only_28, Law::Ftc2);
+    assert!(
+        close(got, 0.01569),
+        "FTC2, only the 28 s sample fault-free: {got}"
+    );
 }
 
 #[test]

@@ -319,3 +319,138 @@ mod tests {
         assert_eq!(l.name_str(), "inner");
     }
 }
+
+#[cfg(test)]
+mod layout {
+    //! The layout of every sample type, pinned to [`SCHEMA_VERSION`]: a change
+    //! of any field's offset, size or type, or of a type's size, changes the
+    //! fingerprint, and must come with a new schema version.
+    use super::*;
+
+    fn type_of<T>(_: &T) -> &'static str {
+        core::any::type_name::<T>()
+    }
+
+    macro_rules! layout {
+        ($t:ty { $($f:ident),* }) => {{
+            let v = <$t>::default();
+            let mut s = format!("{} {}:", stringify!($t), core::mem::size_of::<$t>());
+            $( s += &format!(" {}@{}+{}:{}", stringify!($f), core::mem::offset_of!($t, $f), core::mem::size_of_val(&v.$f), type_of(&v.$f)); )*
+            s
+        }};
+    }
+
+    fn layouts() -> Vec<String> {
+        vec![
+            layout!(Header {
+                tick,
+                publish_ns,
+                seq,
+                schema_version,
+                _reserved
+            }),
+            layout!(PlantTruth {
+                header,
+                z,
+                v,
+                thrust,
+                x_f
+            }),
+            layout!(AltimeterSample {
+                header,
+                y_range,
+                shared,
+                shared_tick,
+                delta,
+                range_valid,
+                fault_active,
+                _pad
+            }),
+            layout!(ImuSample { header, y_i }),
+            layout!(VisionPose {
+                header,
+                y_v,
+                capture_tick,
+                frame,
+                tracking,
+                _pad
+            }),
+            layout!(FaultStatusSample {
+                header,
+                r1,
+                r2,
+                j_eval,
+                fault,
+                _pad
+            }),
+            layout!(VelocityReference {
+                header,
+                v_ref,
+                u_pd,
+                e,
+                sliding_surface,
+                mode,
+                _pad
+            }),
+            layout!(ThrustCommand {
+                header,
+                u_z,
+                u_v,
+                v_ref
+            }),
+            layout!(LoopStats {
+                header,
+                jobs,
+                deadline_misses,
+                max_lateness_ns,
+                name
+            }),
+        ]
+    }
+
+    /// FNV-1a over the layout text: stable across builds and platforms of one
+    /// pointer width.
+    fn fingerprint(text: &str) -> u64 {
+        text.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+            (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
+        })
+    }
+
+    /// (schema version, fingerprint of its layouts). A layout change adds a
+    /// line here and bumps SCHEMA_VERSION.
+    const PINNED: &[(u32, u64)] = &[(1, 0xef9ca505c73382ea)];
+
+    #[test]
+    fn every_sample_layout_is_pinned_to_the_schema_version() {
+        let text = layouts().join("\n");
+        let fp = fingerprint(&text);
+        let pinned = PINNED
+            .iter()
+            .find(|(v, _)| *v == SCHEMA_VERSION)
+            .map(|p| p.1);
+        assert_eq!(
+            pinned,
+            Some(fp),
+            "the sample layouts of SCHEMA_VERSION {SCHEMA_VERSION} changed (fingerprint {fp:#018x}); bump SCHEMA_VERSION and pin the new fingerprint:\n{text}"
+        );
+    }
+
+    #[test]
+    fn the_fingerprint_sees_two_swapped_fields() {
+        #[derive(Default)]
+        #[repr(C)]
+        struct A {
+            x: f64,
+            y: f64,
+        }
+        #[derive(Default)]
+        #[repr(C)]
+        struct B {
+            y: f64,
+            x: f64,
+        }
+        let a = layout!(A { x, y }).replace("A ", "T ");
+        let b = layout!(B { x, y }).replace("B ", "T ");
+        assert_ne!(fingerprint(&a), fingerprint(&b), "{a} / {b}");
+    }
+}

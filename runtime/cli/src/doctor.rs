@@ -3,7 +3,7 @@
 //! every setting the launch requires would be granted, 1 otherwise. The
 //! required lines use the very probe the launcher runs (`rt::probe`).
 
-use hoverguard_runtime::rt::{self, MemlockLimit, MEMLOCK_NEEDED_BYTES};
+use hoverguard_runtime::rt::{self, MemlockLimit, Setting, MEMLOCK_NEEDED_BYTES};
 use hoverguard_runtime::space::{self, RootSource};
 use hoverguard_services::scenario::Scenario;
 use serde::Serialize;
@@ -102,15 +102,9 @@ pub fn run(s: &Scenario) -> Report {
         t.cpu as usize
     };
     let prio = t.fifo_priority_fast.max(t.fifo_priority_slow);
-    let probe = crate::launch::probe_group(s);
-    let refused = |key: &str| {
-        probe
-            .refused
-            .iter()
-            .find(|r| r.starts_with(key))
-            .cloned()
-            .unwrap_or_default()
-    };
+    let group = crate::launch::probe_group(s);
+    let refused = |setting: Setting| group.line(setting).unwrap_or_default();
+    let probe = &group.report;
     let mut c = Vec::new();
 
     // the kernel
@@ -178,14 +172,14 @@ pub fn run(s: &Scenario) -> Report {
         &format!("SCHED_FIFO {prio}"),
         match probe.sched_fifo {
             Some(_) => format!("granted to every service (rtprio limit {rtprio})"),
-            None => refused("SCHED_FIFO"),
+            None => refused(Setting::Fifo),
         },
         if probe.sched_fifo.is_some() { Verdict::Ok } else { Verdict::Fail },
         true,
         if probe.sched_fifo.is_some() {
             ""
         } else {
-            "sudo scripts/setup.sh --rt $USER (limits.d: rtprio 95 for group realtime; log in again), or sudo setcap cap_sys_nice+ep on runtime and the five service binaries"
+            "sudo scripts/setup.sh --rt $USER (limits.d: rtprio 95 for group realtime; log in again), or sudo setcap cap_sys_nice,cap_ipc_lock+ep on each of the five service binaries"
         },
     ));
     let rt_runtime = read("/proc/sys/kernel/sched_rt_runtime_us").unwrap_or_default();
@@ -207,14 +201,14 @@ pub fn run(s: &Scenario) -> Report {
         if probe.mlockall {
             format!("granted to every service (memlock limit {}; a service may lock up to {} MiB)", lim.describe(), MEMLOCK_NEEDED_BYTES >> 20)
         } else {
-            refused("mlockall")
+            refused(Setting::MemoryLock)
         },
         if probe.mlockall { Verdict::Ok } else { Verdict::Fail },
         true,
         if probe.mlockall {
             ""
         } else {
-            "sudo scripts/setup.sh --rt $USER (limits.d: memlock unlimited for group realtime; log in again), or sudo setcap cap_ipc_lock+ep on the service binaries"
+            "sudo scripts/setup.sh --rt $USER (limits.d: memlock unlimited for group realtime; log in again), or sudo setcap cap_sys_nice,cap_ipc_lock+ep on each of the five service binaries"
         },
     ));
     for (name, bit) in [
@@ -236,7 +230,7 @@ pub fn run(s: &Scenario) -> Report {
         .unwrap_or_else(|_| "absent".into());
     c.push(row(
         "/dev/cpu_dma_latency",
-        if probe.cpu_dma_latency_zero { format!("writable ({dma})") } else { format!("{} ({dma})", refused("/dev/cpu_dma_latency")) },
+        if probe.cpu_dma_latency_zero { format!("writable ({dma})") } else { format!("{} ({dma})", refused(Setting::CpuDmaLatency)) },
         if probe.cpu_dma_latency_zero { Verdict::Ok } else { Verdict::Fail },
         true,
         if probe.cpu_dma_latency_zero {
@@ -249,7 +243,7 @@ pub fn run(s: &Scenario) -> Report {
         "CPU pinning",
         match probe.cpu {
             Some(n) => format!("CPU {n} of {}", rt::cpu_count()),
-            None => refused("pin"),
+            None => refused(Setting::Pin),
         },
         if probe.cpu.is_some() {
             Verdict::Ok

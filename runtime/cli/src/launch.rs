@@ -7,7 +7,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use hoverguard_runtime::clock::monotonic_ns;
 use hoverguard_runtime::group::{self, ChildSpec, Exit, ProcessGroup};
 use hoverguard_runtime::hist::HistSummary;
-use hoverguard_runtime::rt::{self, DmaLatencyGuard, RtReport};
+use hoverguard_runtime::rt::{self, DmaLatencyGuard, Refusal, RtReport, Setting};
 use hoverguard_runtime::signals;
 use hoverguard_runtime::space::RunSpace;
 use hoverguard_runtime::transport::{Subscriber, Transport};
@@ -17,7 +17,7 @@ use hoverguard_schemas::{
 };
 use hoverguard_services::fault_detection::EpisodeTracker;
 use hoverguard_services::faults::RngKind;
-use hoverguard_services::ftc_control::Law;
+use hoverguard_services::ftc_control::{Law, Mode};
 use hoverguard_services::process::{binary_dir, RtMode, ServiceTiming};
 use hoverguard_services::scenario::Scenario;
 use hoverguard_services::sim::{flight_schedule, FlightResult, Scorer, TraceRow, LOOP_OUTER};
@@ -283,17 +283,12 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
     let mut dma = None;
     if a.rt != RtMode::Off {
         let probe = probe_group(s);
-        warnings.extend(probe.refused.iter().cloned());
+        warnings = probe.lines();
         match DmaLatencyGuard::hold_zero() {
             Ok(g) => dma = Some(g),
-            Err(e) => {
-                if !warnings
-                    .iter()
-                    .any(|w| w.starts_with("/dev/cpu_dma_latency"))
-                {
-                    warnings.push(e)
-                }
-            }
+            // the probe already named it, unless it changed since
+            Err(e) if probe.line(Setting::CpuDmaLatency).is_none() => warnings.push(e.to_string()),
+            Err(_) => {}
         }
         if a.rt == RtMode::Require && !warnings.is_empty() {
             return Err(
@@ -303,7 +298,11 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
         for w in &warnings {
             eprintln!("warning: real-time setting not in force: {w}");
         }
+        if !warnings.is_empty() {
+            eprintln!("launch: flying without them; `runtime doctor` gives the fix for each");
+        }
     }
+    let dma_held = dma.is_some();
 
     let run = format!("{}-{}", std::process::id(), monotonic_ns() % 1_000_000_000);
     let last_tick = s.last_tick();
@@ -437,12 +436,12 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
             failure = Some(format!("monitor: {e:#}"));
             break;
         }
-        let modes = ["PD/nominal", "FTC1", "FTC2", "stopped"];
+
         let line = format!(
             "t {:5.1}/{:.1} s · mode {} · alarms {} · deadline misses {}",
             mon.done_ticks as f64 * tick_s,
             s.duration_s,
-            modes.get(mon.mode as usize).unwrap_or(&"?"),
+            Mode::try_from(mon.mode).map_or("unknown", Mode::label),
             mon.episodes.episodes().len(),
             mon.misses()
         );
@@ -503,8 +502,7 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
         .collect();
     let realtime = RealtimeSummary {
         mode: a.rt,
-        cpu_dma_latency_zero: a.rt != RtMode::Off
-            && !warnings.iter().any(|w| w.contains("cpu_dma_latency")),
+        cpu_dma_latency_zero: dma_held,
         warnings,
     };
     let ended = |outcome: String| -> Result<()> {
@@ -800,11 +798,40 @@ fn timing_table(timing: &[ServiceTiming], verdict: &[Verdict], rt: &RealtimeSumm
     o
 }
 
+/// What the group would get: the settings in force, and each refusal with
+/// the services it applies to (none: the launcher's own).
+pub struct GroupProbe {
+    pub report: RtReport,
+    pub refused: Vec<(Refusal, Vec<&'static str>)>,
+}
+
+impl GroupProbe {
+    /// One line per refusal, naming whom it concerns.
+    pub fn lines(&self) -> Vec<String> {
+        self.refused
+            .iter()
+            .map(|(r, names)| match names.len() {
+                0 => r.to_string(),
+                n if n == SERVICES.len() => format!("{r} [every service]"),
+                _ => format!("{r} [{}]", names.join(", ")),
+            })
+            .collect()
+    }
+
+    /// The line of the first refusal that denies `s`.
+    pub fn line(&self, s: Setting) -> Option<String> {
+        self.refused
+            .iter()
+            .position(|(r, _)| r.denies(s))
+            .map(|i| self.lines()[i].clone())
+    }
+}
+
 /// The real-time settings the group would get. The launcher holds
 /// /dev/cpu_dma_latency itself; SCHED_FIFO, pinning and the memory lock are
 /// the services', so each service binary is asked (`--probe-rt`): file
 /// capabilities set by `setcap` belong to one binary, not to the launcher.
-pub fn probe_group(s: &Scenario) -> RtReport {
+pub fn probe_group(s: &Scenario) -> GroupProbe {
     let cpu = if s.timing.cpu < 0 {
         rt::cpu_count().saturating_sub(1)
     } else {
@@ -812,69 +839,65 @@ pub fn probe_group(s: &Scenario) -> RtReport {
     };
     let prio = s.timing.fifo_priority_fast.max(s.timing.fifo_priority_slow);
     let own = rt::probe(None, prio);
-    let mut rep = RtReport {
+    let mut report = RtReport {
         sched_fifo: Some(prio),
         mlockall: true,
         cpu: Some(cpu),
         cpu_dma_latency_zero: own.cpu_dma_latency_zero,
-        refused: own
-            .refused
-            .into_iter()
-            .filter(|r| r.starts_with("/dev/cpu_dma_latency"))
-            .collect(),
+        refused: Vec::new(),
     };
-    // one line per refusal, naming the services it applies to
-    let mut why: Vec<(String, Vec<&str>)> = Vec::new();
-    let mut add = |w: String, n: &'static str| match why.iter_mut().find(|(x, _)| *x == w) {
-        Some((_, v)) => v.push(n),
-        None => why.push((w, vec![n])),
-    };
+    let mut refused: Vec<(Refusal, Vec<&'static str>)> = own
+        .refused
+        .into_iter()
+        .filter(|r| matches!(r, Refusal::CpuDmaLatency { .. }))
+        .map(|r| (r, Vec::new()))
+        .collect();
     let dir = binary_dir();
     for n in SERVICES.iter().rev() {
         let path = dir.join(n);
+        let probe = |reason: String| Refusal::Probe {
+            binary: path.display().to_string(),
+            reason,
+        };
         let got = std::process::Command::new(&path)
             .args(["--probe-rt", &prio.to_string(), &cpu.to_string()])
             .stdin(std::process::Stdio::null())
             .output()
-            .map_err(|e| format!("cannot run {} --probe-rt: {e}", path.display()))
+            .map_err(|e| probe(e.to_string()))
             .and_then(|o| {
                 serde_json::from_slice::<RtReport>(&o.stdout)
-                    .map_err(|e| format!("{} --probe-rt: {e}", path.display()))
+                    .map_err(|e| probe(format!("its answer is not a report: {e}")))
             });
-        match got {
+        let theirs = match got {
             Ok(r) => {
                 if r.sched_fifo.is_none() {
-                    rep.sched_fifo = None;
+                    report.sched_fifo = None;
                 }
-                rep.mlockall &= r.mlockall;
+                report.mlockall &= r.mlockall;
                 if r.cpu.is_none() {
-                    rep.cpu = None;
+                    report.cpu = None;
                 }
-                for w in r
-                    .refused
+                r.refused
                     .into_iter()
-                    .filter(|w| !w.starts_with("/dev/cpu_dma_latency"))
-                {
-                    add(w, n);
-                }
+                    .filter(|w| !matches!(w, Refusal::CpuDmaLatency { .. }))
+                    .collect()
             }
             Err(e) => {
-                rep.sched_fifo = None;
-                rep.mlockall = false;
-                rep.cpu = None;
-                add(e, n);
+                report.sched_fifo = None;
+                report.mlockall = false;
+                report.cpu = None;
+                vec![e]
+            }
+        };
+        for w in theirs {
+            match refused.iter_mut().find(|(x, _)| *x == w) {
+                Some((_, v)) => v.push(n),
+                None => refused.push((w, vec![n])),
             }
         }
     }
-    for (w, names) in why {
-        let whom = if names.len() == SERVICES.len() {
-            "every service".to_string()
-        } else {
-            names.join(", ")
-        };
-        rep.refused.push(format!("{w} [{whom}]"));
-    }
-    rep
+    report.refused = refused.iter().map(|(r, _)| r.clone()).collect();
+    GroupProbe { report, refused }
 }
 
 /// Errors of a launch that are the user's input.

@@ -30,20 +30,15 @@ fn to_words(o: &OuterOutput) -> [u64; 5] {
     ]
 }
 
-fn from_words(w: [u64; 5]) -> OuterOutput {
-    let mode = match w[4] {
-        1 => Mode::Ftc1,
-        2 => Mode::Ftc2,
-        3 => Mode::Stopped,
-        _ => Mode::Nominal,
-    };
-    OuterOutput {
+fn from_words(w: [u64; 5]) -> Result<OuterOutput, crate::ftc_control::UnknownMode> {
+    let mode = Mode::try_from(w[4])?;
+    Ok(OuterOutput {
         v_ref: f64::from_bits(w[0]),
         u_pd: f64::from_bits(w[1]),
         e: f64::from_bits(w[2]),
         sliding_surface: f64::from_bits(w[3]),
         mode,
-    }
+    })
 }
 
 pub fn run(ctx: &Ctx) -> Result<()> {
@@ -152,7 +147,7 @@ fn recv_vref(
     };
     match rx.wait_for(k, limit, &signals::stop_requested) {
         Handoff::Ready(w) => {
-            *current = from_words(w);
+            *current = from_words(w)?;
             Ok(monotonic_ns() > r.deadline_ns)
         }
         Handoff::Lost { oldest } => match policy {

@@ -33,8 +33,8 @@ use std::sync::Mutex;
 
 /// `--rt require` and the system refused a setting (bad input: exit 2).
 #[derive(Debug, thiserror::Error)]
-#[error("--rt require: {0}")]
-pub struct RtRefused(pub String);
+#[error("--rt require: {}", .0.iter().map(|r| r.to_string()).collect::<Vec<_>>().join("; "))]
+pub struct RtRefused(pub Vec<rt::Refusal>);
 
 /// Real-time settings: on where permitted, required, or off.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
@@ -203,7 +203,7 @@ impl Ctx {
                 t.footprint = fp;
                 Ok(())
             }
-            Err(e) if self.rt == RtMode::Require => Err(RtRefused(e).into()),
+            Err(e) if self.rt == RtMode::Require => Err(RtRefused(vec![e]).into()),
             Err(e) => {
                 eprintln!("{}: warning: {e}", self.service);
                 self.timing.lock().expect("timing lock").footprint = rt::Footprint::now(&prefix);
@@ -231,7 +231,7 @@ impl Ctx {
         };
         let rep = rt::apply_thread(&req);
         if self.rt == RtMode::Require && !rep.refused.is_empty() {
-            return Err(RtRefused(rep.refused.join("; ")).into());
+            return Err(RtRefused(rep.refused.clone()).into());
         }
         eprintln!(
             "{}.{thread}: {}, CPU {}{}",
@@ -242,7 +242,14 @@ impl Ctx {
             if rep.refused.is_empty() {
                 String::new()
             } else {
-                format!(" (refused: {})", rep.refused.join("; "))
+                format!(
+                    " (refused: {})",
+                    rep.refused
+                        .iter()
+                        .map(|r| r.to_string())
+                        .collect::<Vec<_>>()
+                        .join("; ")
+                )
             }
         );
         self.timing
