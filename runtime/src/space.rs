@@ -30,6 +30,12 @@ pub enum SpaceError {
     RunId(String),
     #[error("iceoryx2 root {path}: {reason}")]
     Root { path: String, reason: String },
+    #[error("iceoryx2 root {path}: not usable as an iceoryx2 {what}: {source}")]
+    Name {
+        path: String,
+        what: &'static str,
+        source: iceoryx2::prelude::SemanticStringError,
+    },
     #[error("iceoryx2 root {path}: {source}")]
     Io {
         path: String,
@@ -237,18 +243,21 @@ impl Drop for RunSpace {
 }
 
 fn run_config(dir: &Path, run: &str) -> Result<Config, SpaceError> {
-    let bad = |reason: String| SpaceError::Root {
-        path: dir.display().to_string(),
-        reason,
-    };
     let mut c = Config::default();
     // iceoryx2 joins entries to the root with its separator: keep the trailing one
     let root = format!("{}/", dir.display());
-    let root = IoxPath::new(root.as_bytes())
-        .map_err(|e| bad(format!("not usable as an iceoryx2 path: {e:?}")))?;
+    let root = IoxPath::new(root.as_bytes()).map_err(|source| SpaceError::Name {
+        path: dir.display().to_string(),
+        what: "path",
+        source,
+    })?;
     c.global.set_root_path(&root);
     c.global.prefix =
-        FileName::new(shm_prefix(run).as_bytes()).map_err(|e| bad(format!("prefix: {e:?}")))?;
+        FileName::new(shm_prefix(run).as_bytes()).map_err(|source| SpaceError::Name {
+            path: dir.display().to_string(),
+            what: "file prefix",
+            source,
+        })?;
     Ok(c)
 }
 

@@ -15,6 +15,7 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher as IoxPublisher;
 use iceoryx2::port::subscriber::Subscriber as IoxSubscriber;
+use iceoryx2::prelude::SemanticStringError;
 use iceoryx2::prelude::*;
 use iceoryx2::service::attribute::{AttributeKey, AttributeValue, AttributeVerifier};
 use iceoryx2::service::builder::publish_subscribe::{
@@ -25,8 +26,12 @@ use thiserror::Error;
 
 #[derive(Debug, Error)]
 pub enum TransportError {
-    #[error("cannot create iceoryx2 node `{node}`: {reason}")]
-    Node { node: String, reason: String },
+    #[error("cannot create iceoryx2 node `{node}` (this run's files are in {dir}): {source}")]
+    Node {
+        node: String,
+        dir: String,
+        source: Source,
+    },
     #[error("stream `{stream}`: invalid service name `{name}`")]
     Name { stream: &'static str, name: String },
     #[error("stream `{stream}`: schema version {ours} here, but the service was created with version {theirs}; rebuild every process from the same source")]
@@ -37,26 +42,28 @@ pub enum TransportError {
     },
     #[error("stream `{stream}`: the sample type does not match the existing service (layout or type name differs; schema version {ours} here)")]
     TypeMismatch { stream: &'static str, ours: u32 },
-    #[error("stream `{stream}`: cannot open: {reason}")]
+    #[error("stream `{stream}`: cannot open: {source}")]
     Open {
         stream: &'static str,
-        reason: String,
+        source: Source,
     },
-    #[error("stream `{stream}`: cannot create a {port}: {reason}")]
+    #[error("stream `{stream}`: cannot create a {port}: {source}")]
     Port {
         stream: &'static str,
         port: &'static str,
-        reason: String,
+        source: Source,
     },
-    #[error("stream `{stream}`: cannot send: {reason}")]
+    #[error("stream `{stream}`: cannot {what}: {source}")]
     Send {
         stream: &'static str,
-        reason: String,
+        what: &'static str,
+        source: Source,
     },
-    #[error("stream `{stream}`: cannot receive: {reason}")]
+    #[error("stream `{stream}`: cannot {what}: {source}")]
     Receive {
         stream: &'static str,
-        reason: String,
+        what: &'static str,
+        source: Source,
     },
     #[error("stream `{stream}`: sample of tick {tick} has a non-finite `{field}`")]
     NonFinite {
@@ -89,6 +96,9 @@ pub enum TransportError {
     Stopped { stream: &'static str },
 }
 
+/// An iceoryx2 error, kept as the source of a [`TransportError`].
+pub type Source = Box<dyn std::error::Error + Send + Sync + 'static>;
+
 /// One iceoryx2 node of a run: the factory of its ports.
 pub struct Transport {
     node: Node<ipc::Service>,
@@ -105,22 +115,20 @@ impl Transport {
         schema_version: u32,
     ) -> Result<Self, TransportError> {
         set_log_level(LogLevel::Error);
-        let err = |reason: String| TransportError::Node {
+        let err = |source: Source| TransportError::Node {
             node: node_name.to_string(),
-            reason,
+            dir: space.dir().display().to_string(),
+            source,
         };
-        let name: NodeName = node_name.try_into().map_err(|e| err(format!("{e:?}")))?;
+        let name: NodeName = node_name
+            .try_into()
+            .map_err(|e: SemanticStringError| err(e.into()))?;
         let node = NodeBuilder::new()
             .name(&name)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .config(space.config())
             .create::<ipc::Service>()
-            .map_err(|e| {
-                err(format!(
-                    "{e:?} (iceoryx2 keeps this run's files in {} and /dev/shm)",
-                    space.dir().display()
-                ))
-            })?;
+            .map_err(|e| err(e.into()))?;
         Ok(Self {
             node,
             run: space.run().to_string(),
@@ -141,13 +149,13 @@ impl Transport {
     }
 
     fn version_verifier(&self, stream: &'static str) -> Result<AttributeVerifier, TransportError> {
-        let bad = |e: String| TransportError::Open { stream, reason: e };
-        let key = AttributeKey::try_from(SCHEMA_ATTRIBUTE).map_err(|e| bad(format!("{e:?}")))?;
+        let bad = |source: Source| TransportError::Open { stream, source };
+        let key = AttributeKey::try_from(SCHEMA_ATTRIBUTE).map_err(|e| bad(e.into()))?;
         let value = AttributeValue::try_from(self.schema_version.to_string().as_str())
-            .map_err(|e| bad(format!("{e:?}")))?;
+            .map_err(|e| bad(e.into()))?;
         AttributeVerifier::new()
             .require(&key, &value)
-            .map_err(|e| bad(format!("{e:?}")))
+            .map_err(|e| bad(e.into()))
     }
 
     /// The schema version an existing service was created with.
@@ -219,14 +227,14 @@ impl Transport {
                 }
                 // another process is creating or removing the service right now
                 Err(e) => {
-                    last = Some(format!("{e:?}"));
+                    last = Some(Source::from(e));
                     std::thread::sleep(Duration::from_millis(10));
                 }
             }
         }
         Err(TransportError::Open {
             stream,
-            reason: last.unwrap_or_default(),
+            source: last.unwrap_or_else(|| "no attempt was made".into()),
         })
     }
 
@@ -253,14 +261,14 @@ impl Transport {
             {
                 Ok(f) => return Ok(f),
                 Err(e) => {
-                    last = Some(format!("{e:?}"));
+                    last = Some(Source::from(e));
                     std::thread::sleep(Duration::from_millis(10));
                 }
             }
         }
         Err(TransportError::Open {
             stream,
-            reason: last.unwrap_or_default(),
+            source: last.unwrap_or_else(|| "no attempt was made".into()),
         })
     }
 
@@ -269,20 +277,20 @@ impl Transport {
         let ps = self.open_pubsub::<T>()?;
         let ev = self.open_event(stream, &T::STREAM.event_name(&self.run))?;
         let port = |port: &'static str| {
-            move |e: String| TransportError::Port {
+            move |source: Source| TransportError::Port {
                 stream,
                 port,
-                reason: e,
+                source,
             }
         };
         let publisher = ps
             .publisher_builder()
             .create()
-            .map_err(|e| port("publisher")(format!("{e:?}")))?;
+            .map_err(|e| port("publisher")(e.into()))?;
         let notifier = ev
             .notifier_builder()
             .create()
-            .map_err(|e| port("notifier")(format!("{e:?}")))?;
+            .map_err(|e| port("notifier")(e.into()))?;
         Ok(Publisher {
             publisher,
             notifier,
@@ -297,21 +305,21 @@ impl Transport {
         let ps = self.open_pubsub::<T>()?;
         let ev = self.open_event(stream, &T::STREAM.event_name(&self.run))?;
         let port = |port: &'static str| {
-            move |e: String| TransportError::Port {
+            move |source: Source| TransportError::Port {
                 stream,
                 port,
-                reason: e,
+                source,
             }
         };
         let subscriber = ps
             .subscriber_builder()
             .buffer_size(buffer.min(LIMITS.subscriber_max_buffer))
             .create()
-            .map_err(|e| port("subscriber")(format!("{e:?}")))?;
+            .map_err(|e| port("subscriber")(e.into()))?;
         let listener = ev
             .listener_builder()
             .create()
-            .map_err(|e| port("listener")(format!("{e:?}")))?;
+            .map_err(|e| port("listener")(e.into()))?;
         Ok(Subscriber {
             subscriber,
             listener,
@@ -355,16 +363,19 @@ impl<T: Sample> Publisher<T> {
             .loan_uninit()
             .map_err(|e| TransportError::Send {
                 stream,
-                reason: format!("{e:?}"),
+                what: "loan a sample",
+                source: e.into(),
             })?;
         let sample = sample.write_payload(value);
         sample.send().map_err(|e| TransportError::Send {
             stream,
-            reason: format!("{e:?}"),
+            what: "send",
+            source: e.into(),
         })?;
         self.notifier.notify().map_err(|e| TransportError::Send {
             stream,
-            reason: format!("notify: {e:?}"),
+            what: "notify",
+            source: e.into(),
         })?;
         Ok(now)
     }
@@ -418,7 +429,8 @@ impl<T: Sample> Subscriber<T> {
                 .receive()
                 .map_err(|e| TransportError::Receive {
                     stream,
-                    reason: format!("{e:?}"),
+                    what: "receive",
+                    source: e.into(),
                 })?;
             let Some(s) = s else {
                 return Ok(Drained::Empty);
@@ -541,7 +553,8 @@ impl<T: Sample> Subscriber<T> {
                 .timed_wait(|_| {}, Duration::from_nanos(slice))
                 .map_err(|e| TransportError::Receive {
                     stream,
-                    reason: format!("listener: {e:?}"),
+                    what: "wait on the listener",
+                    source: e.into(),
                 })?;
             self.waited = true;
         }
@@ -556,7 +569,8 @@ impl<T: Sample> Subscriber<T> {
             .receive()
             .map_err(|e| TransportError::Receive {
                 stream,
-                reason: format!("{e:?}"),
+                what: "receive",
+                source: e.into(),
             })?
         {
             let v = *s.payload();

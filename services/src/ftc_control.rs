@@ -5,7 +5,19 @@ use crate::fault_detection::FaultStatus;
 use serde::{Deserialize, Serialize};
 
 /// The outer law used while a fault is flagged (eq. 17).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    PartialEq,
+    Eq,
+    Hash,
+    Serialize,
+    Deserialize,
+    PartialOrd,
+    Ord,
+    clap::ValueEnum,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum Law {
     Pd,
@@ -20,20 +32,6 @@ impl Law {
             Law::Pd => "pd",
             Law::Ftc1 => "ftc1",
             Law::Ftc2 => "ftc2",
-        }
-    }
-}
-
-impl std::str::FromStr for Law {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "pd" => Ok(Law::Pd),
-            "ftc1" => Ok(Law::Ftc1),
-            "ftc2" => Ok(Law::Ftc2),
-            o => Err(format!(
-                "unknown controller `{o}` (expected pd, ftc1 or ftc2)"
-            )),
         }
     }
 }

@@ -51,8 +51,20 @@ pub struct TimingConfig {
     /// the others (vision, detector, outer).
     pub fifo_priority_fast: i32,
     pub fifo_priority_slow: i32,
-    /// CPU that every control thread is pinned to; −1 = the last CPU.
-    pub cpu: i64,
+    /// CPU that every control thread is pinned to; unset: the last CPU.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cpu: Option<usize>,
+}
+
+/// Fields that may be unset (absent from the TOML), and so set by `--set`.
+const OPTIONAL_FIELDS: &[&str] = &["timing.cpu"];
+
+impl TimingConfig {
+    /// The CPU the control threads are pinned to.
+    pub fn pin_cpu(&self) -> usize {
+        self.cpu
+            .unwrap_or_else(|| hoverguard_runtime::rt::cpu_count().saturating_sub(1))
+    }
 }
 
 impl Default for TimingConfig {
@@ -69,7 +81,7 @@ impl Default for TimingConfig {
             phase_inner_us: 200,
             fifo_priority_fast: 80,
             fifo_priority_slow: 70,
-            cpu: -1,
+            cpu: None,
         }
     }
 }
@@ -216,6 +228,12 @@ impl Scenario {
                 } else {
                     format!("`{path}`")
                 };
+                // an optional field that is unset has no entry yet
+                if let toml::Value::Table(t) = &mut *slot {
+                    if !t.contains_key(part) && OPTIONAL_FIELDS.contains(&key) {
+                        t.insert(part.to_string(), parse_set_value(raw.trim()));
+                    }
+                }
                 slot = match slot {
                     toml::Value::Table(t) => {
                         let fields: Vec<String> = t.keys().cloned().collect();
@@ -603,6 +621,30 @@ mod tests {
             let back = Scenario::from_toml(&s.to_toml(), "round trip").unwrap();
             assert_eq!(back, s);
         }
+    }
+
+    #[test]
+    fn the_pinned_cpu_is_optional_and_settable() {
+        let s = Scenario::load("bebop-hover").unwrap();
+        assert_eq!(s.timing.cpu, None, "unset: the last CPU");
+        let s = s.with_sets(&["timing.cpu=0".to_string()]).unwrap();
+        assert_eq!((s.timing.cpu, s.timing.pin_cpu()), (Some(0), 0));
+        // the resolved file a launcher writes reads back the same
+        assert_eq!(
+            Scenario::from_toml(&s.to_toml(), "resolved")
+                .unwrap()
+                .timing
+                .cpu,
+            Some(0)
+        );
+        let e = Scenario::load("bebop-hover")
+            .unwrap()
+            .with_sets(&["timing.cpu=-1".to_string()])
+            .unwrap_err();
+        assert!(
+            e.to_string().contains("timing.cpu") || e.to_string().contains("cpu"),
+            "{e}"
+        );
     }
 
     #[test]

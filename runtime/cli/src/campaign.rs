@@ -54,7 +54,7 @@ pub struct Summary {
     pub rmse_window_s: [f64; 2],
     /// In the order pd, ftc1, ftc2 (a JSON object keyed by law).
     #[serde(serialize_with = "ordered_map")]
-    pub controllers: Vec<(String, ControllerSummary)>,
+    pub controllers: Vec<(Law, ControllerSummary)>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub paper: Option<PaperRmse>,
     pub flights: usize,
@@ -178,7 +178,7 @@ pub fn summarise(
         };
         let detection = summarise_detection(results.iter().map(|row| &row[l]));
         controllers.push((
-            law.name().to_string(),
+            *law,
             ControllerSummary {
                 rmse,
                 detection,
@@ -236,13 +236,13 @@ fn summarise_detection<'a>(flights: impl Iterator<Item = &'a FlightResult>) -> D
 }
 
 fn ordered_map<S: serde::Serializer>(
-    v: &[(String, ControllerSummary)],
+    v: &[(Law, ControllerSummary)],
     ser: S,
 ) -> Result<S::Ok, S::Error> {
     use serde::ser::SerializeMap;
     let mut m = ser.serialize_map(Some(v.len()))?;
     for (k, c) in v {
-        m.serialize_entry(k, c)?;
+        m.serialize_entry(k.name(), c)?;
     }
     m.end()
 }

@@ -96,11 +96,7 @@ pub fn run(s: &Scenario) -> Report {
     // SAFETY: geteuid has no preconditions.
     let uid = unsafe { libc::geteuid() };
     let t = &s.timing;
-    let cpu = if t.cpu < 0 {
-        rt::cpu_count().saturating_sub(1)
-    } else {
-        t.cpu as usize
-    };
+    let cpu = t.pin_cpu();
     let prio = t.fifo_priority_fast.max(t.fifo_priority_slow);
     let group = crate::launch::probe_group(s);
     let refused = |setting: Setting| group.line(setting).unwrap_or_default();

@@ -245,19 +245,11 @@ impl Monitor {
     }
 }
 
-fn rng_arg(r: RngKind) -> &'static str {
-    match r {
-        RngKind::Simulink => "simulink",
-        RngKind::Pcg => "pcg",
-    }
-}
-
-fn rt_arg(r: RtMode) -> &'static str {
-    match r {
-        RtMode::Auto => "auto",
-        RtMode::Require => "require",
-        RtMode::Off => "off",
-    }
+/// A value as its service binary's flag takes it: the one clap name.
+fn arg<T: clap::ValueEnum>(v: T) -> String {
+    v.to_possible_value()
+        .map(|p| p.get_name().to_string())
+        .unwrap_or_default()
 }
 
 pub fn launch(a: LaunchArgs) -> Result<i32> {
@@ -325,7 +317,7 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
         "--seed".into(),
         a.seed.to_string(),
         "--rng".into(),
-        rng_arg(a.rng).into(),
+        arg(a.rng),
         "--epoch-ns".into(),
         epoch_ns.to_string(),
         "--run".into(),
@@ -333,7 +325,7 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
         "--out".into(),
         out.display().to_string(),
         "--rt".into(),
-        rt_arg(a.rt).into(),
+        arg(a.rt),
     ];
     // start in chain order: the plant first
     let specs: Vec<ChildSpec> = SERVICES
@@ -832,11 +824,7 @@ impl GroupProbe {
 /// the services', so each service binary is asked (`--probe-rt`): file
 /// capabilities set by `setcap` belong to one binary, not to the launcher.
 pub fn probe_group(s: &Scenario) -> GroupProbe {
-    let cpu = if s.timing.cpu < 0 {
-        rt::cpu_count().saturating_sub(1)
-    } else {
-        s.timing.cpu as usize
-    };
+    let cpu = s.timing.pin_cpu();
     let prio = s.timing.fifo_priority_fast.max(s.timing.fifo_priority_slow);
     let own = rt::probe(None, prio);
     let mut report = RtReport {

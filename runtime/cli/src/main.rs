@@ -57,18 +57,21 @@ enum ScenarioCmd {
     Show { name: String },
 }
 
-#[derive(Clone, Copy, ValueEnum)]
-enum ControllerArg {
-    Pd,
-    Ftc1,
-    Ftc2,
+/// `--controller` of `sim`: one law, or `all` of them.
+#[derive(Clone, Copy)]
+enum Laws {
+    One(Law),
     All,
 }
 
-#[derive(Clone, Copy, ValueEnum)]
-enum RngArg {
-    Simulink,
-    Pcg,
+fn parse_laws(s: &str) -> Result<Laws, String> {
+    if s == "all" {
+        return Ok(Laws::All);
+    }
+    Law::from_str(s, false).map(Laws::One).map_err(|_| {
+        let names: Vec<&str> = Law::ALL.iter().map(|l| l.name()).collect();
+        format!("`{s}`: expected {} or all", names.join(", "))
+    })
 }
 
 #[derive(clap::Args)]
@@ -76,8 +79,9 @@ struct SimArgs {
     /// Built-in scenario name or TOML file.
     #[arg(long, default_value = "paper-sim")]
     scenario: String,
-    #[arg(long, value_enum, default_value = "all")]
-    controller: ControllerArg,
+    /// pd, ftc1, ftc2 or all.
+    #[arg(long, default_value = "all", value_parser = parse_laws)]
+    controller: Laws,
     /// One seed (default: the scenario's).
     #[arg(long, conflicts_with = "seeds")]
     seed: Option<u64>,
@@ -86,7 +90,7 @@ struct SimArgs {
     seeds: Option<std::ops::Range<u64>>,
     /// Random generator of the faults (default: the scenario's).
     #[arg(long, value_enum)]
-    rng: Option<RngArg>,
+    rng: Option<RngKind>,
     /// Override a scenario field, e.g. --set outer.kp1=0.8 (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     sets: Vec<String>,
@@ -105,12 +109,12 @@ struct LaunchArgs {
     scenario: String,
     /// Outer law (default: the scenario's).
     #[arg(long, value_enum)]
-    controller: Option<LawArg>,
+    controller: Option<Law>,
     /// Seed (default: the scenario's).
     #[arg(long)]
     seed: Option<u64>,
     #[arg(long, value_enum)]
-    rng: Option<RngArg>,
+    rng: Option<RngKind>,
     /// Flight length in seconds (default: the scenario's).
     #[arg(long)]
     duration: Option<f64>,
@@ -131,13 +135,6 @@ struct LaunchArgs {
     json: bool,
 }
 
-#[derive(Clone, Copy, ValueEnum)]
-enum LawArg {
-    Pd,
-    Ftc1,
-    Ftc2,
-}
-
 fn launch_cmd(a: LaunchArgs) -> Result<ExitCode> {
     let mut sets = a.sets.clone();
     if let Some(d) = a.duration {
@@ -145,17 +142,8 @@ fn launch_cmd(a: LaunchArgs) -> Result<ExitCode> {
     }
     let s = Scenario::load(&a.scenario)?.with_sets(&sets)?;
     launch::check_out_dir(&a.out)?;
-    let law = match a.controller {
-        Some(LawArg::Pd) => Law::Pd,
-        Some(LawArg::Ftc1) => Law::Ftc1,
-        Some(LawArg::Ftc2) => Law::Ftc2,
-        None => s.controller,
-    };
-    let rng = match a.rng {
-        Some(RngArg::Simulink) => RngKind::Simulink,
-        Some(RngArg::Pcg) => RngKind::Pcg,
-        None => s.rng,
-    };
+    let law = a.controller.unwrap_or(s.controller);
+    let rng = a.rng.unwrap_or(s.rng);
     let rt = if a.rt {
         hoverguard_services::process::RtMode::Require
     } else if a.no_rt {
@@ -262,16 +250,10 @@ fn sim(a: SimArgs) -> Result<()> {
         (None, Some(n)) => vec![n],
         (None, None) => vec![s.seed],
     };
-    let rng = match a.rng {
-        Some(RngArg::Simulink) => RngKind::Simulink,
-        Some(RngArg::Pcg) => RngKind::Pcg,
-        None => s.rng,
-    };
+    let rng = a.rng.unwrap_or(s.rng);
     let laws: Vec<Law> = match a.controller {
-        ControllerArg::Pd => vec![Law::Pd],
-        ControllerArg::Ftc1 => vec![Law::Ftc1],
-        ControllerArg::Ftc2 => vec![Law::Ftc2],
-        ControllerArg::All => Law::ALL.to_vec(),
+        Laws::One(l) => vec![l],
+        Laws::All => Law::ALL.to_vec(),
     };
     let campaign = seeds.len() > 1;
     let out = campaign::run(
@@ -298,7 +280,7 @@ fn sim(a: SimArgs) -> Result<()> {
                 .summary
                 .controllers
                 .iter()
-                .map(|(k, c)| (k.as_str(), c.rmse.per_seed.as_slice()))
+                .map(|(k, c)| (k.name(), c.rmse.per_seed.as_slice()))
                 .collect();
             plots::write_campaign_figure(dir, &per)?;
         } else {

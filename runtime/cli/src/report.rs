@@ -2,6 +2,7 @@
 
 use crate::campaign::Summary;
 use anyhow::{Context, Result};
+use hoverguard_services::ftc_control::Law;
 use hoverguard_services::sim::{TraceRow, TRACE_HEADER};
 use std::fmt::Write as _;
 use std::io::Write;
@@ -26,7 +27,7 @@ fn num(x: f64, digits: usize) -> String {
 /// Table 1 shape: RMSE and improvement per law, the paper's numbers beside.
 pub fn single_seed_table(s: &Summary) -> String {
     let mut o = String::new();
-    let laws: Vec<&(String, crate::campaign::ControllerSummary)> = s.controllers.iter().collect();
+    let laws: Vec<&(Law, crate::campaign::ControllerSummary)> = s.controllers.iter().collect();
     let _ = writeln!(
         o,
         "{} · seed {} · {:?} generator · RMSE of z_ref − z over [{}, {}] s",
@@ -34,7 +35,7 @@ pub fn single_seed_table(s: &Summary) -> String {
     );
     let _ = write!(o, "{:<22}", "");
     for l in &laws {
-        let _ = write!(o, "{:>12}", l.0.to_uppercase());
+        let _ = write!(o, "{:>12}", l.0.name().to_uppercase());
     }
     let _ = writeln!(o);
     let _ = write!(o, "{:<22}", "RMSE [m]");
@@ -50,26 +51,22 @@ pub fn single_seed_table(s: &Summary) -> String {
     if let Some(p) = &s.paper {
         let _ = write!(o, "{:<22}", format!("paper ({})", p.source));
         for l in &laws {
-            let v = l.0.parse().map(|law| p.get(law)).unwrap_or(f64::NAN);
+            let v = p.get(l.0);
             let _ = write!(o, "{:>12}", num(v, 4));
         }
         let _ = writeln!(o);
         let _ = write!(o, "{:<22}", "paper improvement");
         for l in &laws {
-            let law = l.0.parse().ok();
-            let v = match law {
-                Some(hoverguard_services::ftc_control::Law::Pd) | None => f64::NAN,
-                Some(law) => p.pd / p.get(law) - 1.0,
+            let v = match l.0 {
+                Law::Pd => f64::NAN,
+                law => p.pd / p.get(law) - 1.0,
             };
             let _ = write!(o, "{:>12}", pct(v));
         }
         let _ = writeln!(o);
         let _ = write!(o, "{:<22}", "ours vs paper");
         for l in &laws {
-            let v =
-                l.0.parse()
-                    .map(|law| l.1.rmse.mean / p.get(law) - 1.0)
-                    .unwrap_or(f64::NAN);
+            let v = l.1.rmse.mean / p.get(l.0) - 1.0;
             let _ = write!(o, "{:>12}", pct(v));
         }
         let _ = writeln!(o);
@@ -85,7 +82,7 @@ pub fn single_seed_table(s: &Summary) -> String {
         let _ = writeln!(
             o,
             "{:<8}{:>10}{:>16}{:>11}{:>14}",
-            l.0,
+            l.0.name(),
             format!("{}/{}", d.detected, d.bursts),
             format!(
                 "{} (max {})",
@@ -135,7 +132,7 @@ pub fn campaign_table(s: &Summary) -> String {
         let _ = writeln!(
             o,
             "{:<6}{:>10}{:>10}{:>22}{:>10}{:>10}{:>10}{:>17}{:>10}{:>9}",
-            l,
+            l.name(),
             num(c.rmse.mean, 5),
             num(c.rmse.std, 5),
             format!("[{}, {}]", num(c.rmse.ci95[0], 5), num(c.rmse.ci95[1], 5)),

@@ -51,12 +51,12 @@ pub struct ServiceArgs {
     /// Resolved scenario TOML written by the launcher.
     #[arg(long)]
     pub scenario: PathBuf,
-    #[arg(long)]
+    #[arg(long, value_enum)]
     pub controller: Law,
     #[arg(long)]
     pub seed: u64,
     #[arg(long, value_enum)]
-    pub rng: RngArg,
+    pub rng: RngKind,
     /// Tick 0 wakes at this CLOCK_MONOTONIC time [ns].
     #[arg(long)]
     pub epoch_ns: u64,
@@ -70,12 +70,6 @@ pub struct ServiceArgs {
     /// Schema version this process claims (for compatibility tests).
     #[arg(long, hide = true, default_value_t = SCHEMA_VERSION)]
     pub schema_version: u32,
-}
-
-#[derive(Clone, Copy, Debug, ValueEnum)]
-pub enum RngArg {
-    Simulink,
-    Pcg,
 }
 
 /// What every service knows of its run.
@@ -215,11 +209,7 @@ impl Ctx {
     /// Applies the calling thread's real-time settings.
     pub fn apply_rt(&self, thread: &str, fast: bool) -> Result<()> {
         let t = &self.scenario.timing;
-        let cpu = if t.cpu < 0 {
-            rt::cpu_count().saturating_sub(1)
-        } else {
-            t.cpu as usize
-        };
+        let cpu = t.pin_cpu();
         let req = RtRequest {
             enabled: self.rt != RtMode::Off,
             fifo_priority: if fast {
@@ -416,10 +406,7 @@ fn load(service: &'static str, loops: usize, a: &ServiceArgs) -> Result<Ctx, Loa
         service,
         law: a.controller,
         seed: a.seed,
-        rng: match a.rng {
-            RngArg::Simulink => RngKind::Simulink,
-            RngArg::Pcg => RngKind::Pcg,
-        },
+        rng: a.rng,
         epoch_ns: a.epoch_ns,
         run: a.run.clone(),
         out: a.out.clone(),
