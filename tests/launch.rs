@@ -760,6 +760,17 @@ fn root_and_a_normal_user_fly_in_turn_and_together() {
     assert_eq!(euid(), 0, "this test switches users: run it as root (the normal-user pass skips it with --skip root_and_a_normal_user)");
     let (user, uid) = test_user();
     let bins = shared_bin_dir();
+    // iceoryx2's default root, as root's own iceoryx2 programs leave it (0750):
+    // it used to stop every other user's node
+    let default_root = Path::new("/tmp/iceoryx2");
+    let made_default_root = !default_root.exists();
+    if made_default_root {
+        use std::os::unix::fs::DirBuilderExt;
+        std::fs::DirBuilder::new()
+            .mode(0o750)
+            .create(default_root)
+            .unwrap();
+    }
     let user_root = PathBuf::from(format!("/tmp/hoverguard-{uid}"));
     // XDG_RUNTIME_DIR is removed for these flights: the per-uid fallback
     let root_root = PathBuf::from("/tmp/hoverguard-0");
@@ -829,4 +840,7 @@ fn root_and_a_normal_user_fly_in_turn_and_together() {
     use std::os::unix::fs::MetadataExt;
     let m = std::fs::metadata(&user_root).unwrap();
     assert_eq!((m.uid(), m.mode() & 0o777), (uid, 0o700));
+    if made_default_root {
+        let _ = std::fs::remove_dir(default_root);
+    }
 }

@@ -6,12 +6,28 @@
 //! on one CPU: a higher-priority reader that spun on a half-written slot
 //! would keep the lower-priority writer from ever finishing it (a lock-free
 //! queue such as crossbeam's array channel can do exactly that).
+//!
+//! [`tick_cell`] gives one [`CellWriter`] and one [`CellReader`]; neither can
+//! be cloned, and publishing takes `&mut`, so the seqlock's single writer is
+//! a fact of the types. The protocol is model-checked with loom:
+//! `RUSTFLAGS="--cfg loom" cargo test -p hoverguard-runtime --release --lib handoff`.
 
+#[cfg(loom)]
+use loom::sync::atomic::{fence, AtomicU64, Ordering};
+#[cfg(loom)]
+use loom::sync::Arc;
+#[cfg(not(loom))]
 use std::sync::atomic::{fence, AtomicU64, Ordering};
+#[cfg(not(loom))]
+use std::sync::Arc;
 use std::thread::Thread;
 use std::time::Duration;
 
+/// Slots of the ring; loom explores a ring of two, so that a slot is rewritten.
+#[cfg(not(loom))]
 const SLOTS: usize = 16;
+#[cfg(loom)]
+const SLOTS: usize = 2;
 
 struct Slot<const W: usize> {
     /// 0 empty; odd while being written; 2·(tick + 1) once it holds `tick`.
@@ -19,11 +35,21 @@ struct Slot<const W: usize> {
     words: [AtomicU64; W],
 }
 
-/// Values of `W` words, each tagged with its tick; one writer, one reader.
-pub struct TickCell<const W: usize> {
+struct Inner<const W: usize> {
     slots: Vec<Slot<W>>,
-    next: AtomicU64,
-    reader: Thread,
+    /// The thread that waits; the writer unparks it.
+    reader: Option<Thread>,
+}
+
+/// The one writer of a tick cell.
+pub struct CellWriter<const W: usize> {
+    inner: Arc<Inner<W>>,
+    next: usize,
+}
+
+/// The one reader of a tick cell.
+pub struct CellReader<const W: usize> {
+    inner: Arc<Inner<W>>,
 }
 
 /// What a wait for one tick found.
@@ -38,51 +64,62 @@ pub enum Handoff<const W: usize> {
     Stopped,
 }
 
-impl<const W: usize> TickCell<W> {
-    /// `reader` is the thread that waits; the writer unparks it.
-    pub fn new(reader: Thread) -> Self {
-        let slots = (0..SLOTS)
-            .map(|_| Slot {
-                seq: AtomicU64::new(0),
-                words: std::array::from_fn(|_| AtomicU64::new(0)),
-            })
-            .collect();
-        Self {
-            slots,
-            next: AtomicU64::new(0),
-            reader,
-        }
-    }
+/// A cell for values of `W` words tagged with their tick. `reader` is the
+/// thread that will wait on the [`CellReader`] (`None`: it never parks).
+pub fn tick_cell<const W: usize>(reader: Option<Thread>) -> (CellWriter<W>, CellReader<W>) {
+    let slots = (0..SLOTS)
+        .map(|_| Slot {
+            seq: AtomicU64::new(0),
+            words: std::array::from_fn(|_| AtomicU64::new(0)),
+        })
+        .collect();
+    let inner = Arc::new(Inner { slots, reader });
+    (
+        CellWriter {
+            inner: inner.clone(),
+            next: 0,
+        },
+        CellReader { inner },
+    )
+}
 
-    /// Stores the value of `tick` (single writer) and wakes the reader.
-    pub fn publish(&self, tick: u64, value: [u64; W]) {
-        let n = self.next.fetch_add(1, Ordering::Relaxed) as usize % SLOTS;
-        let slot = &self.slots[n];
+impl<const W: usize> CellWriter<W> {
+    /// Stores the value of `tick` and wakes the reader.
+    pub fn publish(&mut self, tick: u64, value: [u64; W]) {
+        let slot = &self.inner.slots[self.next % SLOTS];
+        self.next = self.next.wrapping_add(1);
         let s = slot.seq.load(Ordering::Relaxed);
         slot.seq.store(s | 1, Ordering::Relaxed);
+        // the odd sequence is visible before any word changes
         fence(Ordering::Release);
         for (w, v) in slot.words.iter().zip(value) {
             w.store(v, Ordering::Relaxed);
         }
         slot.seq.store(2 * (tick + 1), Ordering::Release);
-        self.reader.unpark();
+        if let Some(r) = &self.inner.reader {
+            r.unpark();
+        }
     }
+}
 
+impl<const W: usize> CellReader<W> {
     fn read(slot: &Slot<W>) -> Option<(u64, [u64; W])> {
         let s1 = slot.seq.load(Ordering::Acquire);
         if s1 == 0 || s1 & 1 == 1 {
             return None;
         }
         let v = std::array::from_fn(|i| slot.words[i].load(Ordering::Relaxed));
+        // the words are read before the sequence is checked again
         fence(Ordering::Acquire);
         (slot.seq.load(Ordering::Relaxed) == s1).then_some((s1 / 2 - 1, v))
     }
 
-    /// The value of `tick` if it is there; never waits.
+    /// The value of `tick` if it is there; never waits. `Err(oldest)` when it
+    /// was overwritten: every slot holds a later tick.
     pub fn try_get(&self, tick: u64) -> Result<Option<[u64; W]>, u64> {
         let mut oldest = u64::MAX;
         let mut full = 0;
-        for slot in &self.slots {
+        for slot in &self.inner.slots {
             if let Some((t, v)) = Self::read(slot) {
                 if t == tick {
                     return Ok(Some(v));
@@ -91,7 +128,6 @@ impl<const W: usize> TickCell<W> {
                 full += 1;
             }
         }
-        // every slot holds a later tick: the wanted one was overwritten
         if full == SLOTS && oldest > tick {
             return Err(oldest);
         }
@@ -119,16 +155,14 @@ impl<const W: usize> TickCell<W> {
     }
 }
 
-#[cfg(test)]
+#[cfg(all(test, not(loom)))]
 mod tests {
     use super::*;
     use crate::clock::monotonic_ns;
-    use std::sync::Arc;
 
     #[test]
     fn values_arrive_by_tick_across_threads() {
-        let cell = Arc::new(TickCell::<2>::new(std::thread::current()));
-        let w = cell.clone();
+        let (mut w, r) = tick_cell::<2>(Some(std::thread::current()));
         let t = std::thread::spawn(move || {
             for k in [0u64, 5, 10, 15] {
                 std::thread::sleep(Duration::from_millis(2));
@@ -137,26 +171,56 @@ mod tests {
         });
         for k in [0u64, 5, 10, 15] {
             assert_eq!(
-                cell.wait_for(k, monotonic_ns() + 2_000_000_000, &|| false),
+                r.wait_for(k, monotonic_ns() + 2_000_000_000, &|| false),
                 Handoff::Ready([k, 2 * k])
             );
         }
         t.join().unwrap();
         assert_eq!(
-            cell.wait_for(20, monotonic_ns() + 1_000_000, &|| false),
+            r.wait_for(20, monotonic_ns() + 1_000_000, &|| false),
             Handoff::TimedOut
         );
-        assert_eq!(cell.wait_for(20, u64::MAX, &|| true), Handoff::Stopped);
+        assert_eq!(r.wait_for(20, u64::MAX, &|| true), Handoff::Stopped);
     }
 
     #[test]
     fn an_overwritten_tick_is_reported() {
-        let cell = TickCell::<1>::new(std::thread::current());
+        let (mut w, r) = tick_cell::<1>(None);
         for k in 0..40u64 {
-            cell.publish(k, [k]);
+            w.publish(k, [k]);
         }
-        assert_eq!(cell.try_get(39), Ok(Some([39])));
-        assert_eq!(cell.try_get(30), Ok(Some([30])));
-        assert_eq!(cell.try_get(3), Err(24));
+        assert_eq!(r.try_get(39), Ok(Some([39])));
+        assert_eq!(r.try_get(30), Ok(Some([30])));
+        assert_eq!(r.try_get(3), Err(24));
+    }
+}
+
+#[cfg(all(test, loom))]
+mod loom_model {
+    use super::*;
+
+    /// Every interleaving of a writer that rewrites a slot with a reader that
+    /// looks meanwhile: a value read is always whole, and of the tick asked.
+    #[test]
+    fn a_reader_never_sees_a_torn_or_wrong_value() {
+        loom::model(|| {
+            let (mut w, r) = tick_cell::<2>(None);
+            let t = loom::thread::spawn(move || {
+                for k in 0..3u64 {
+                    // slot 0 holds tick 0, then tick 2
+                    w.publish(k, [k, 100 + k]);
+                }
+            });
+            for k in [0u64, 2] {
+                match r.try_get(k) {
+                    Ok(Some(v)) => assert_eq!(v, [k, 100 + k], "tick {k}"),
+                    Ok(None) => {}
+                    Err(oldest) => assert!(oldest > k, "lost {k}, oldest {oldest}"),
+                }
+            }
+            t.join().unwrap();
+            assert_eq!(r.try_get(2), Ok(Some([2, 102])));
+            assert_eq!(r.try_get(0), Err(1), "tick 0 was overwritten by tick 2");
+        });
     }
 }

@@ -1,7 +1,7 @@
 //! `ftc_control`: two periodic threads in one process. The outer thread runs
 //! the law of eq. 17 (PD, FTC1 or FTC2) at the outer rate; the inner thread
 //! runs the PI of eq. 19 every tick. v_ref passes from outer to inner through
-//! a tick-tagged `TickCell` (atomics; the writer never blocks, the reader
+//! a tick-tagged cell (`runtime::handoff`) (atomics; the writer never blocks, the reader
 //! parks rather than spins): the inner loop of an outer tick k uses the v_ref
 //! of tick k, as in the lockstep order.
 
@@ -11,7 +11,7 @@ use crate::ftc_control::{InnerInput, InnerPi, Mode, OuterInput, OuterLaw, OuterO
 use crate::sim::{LOOP_INNER, LOOP_OUTER};
 use anyhow::{anyhow, Result};
 use hoverguard_runtime::clock::monotonic_ns;
-use hoverguard_runtime::handoff::{Handoff, TickCell};
+use hoverguard_runtime::handoff::{tick_cell, CellReader, CellWriter, Handoff};
 use hoverguard_runtime::periodic::Release;
 use hoverguard_runtime::signals;
 use hoverguard_runtime::transport::{LatePolicy, TransportError};
@@ -19,7 +19,7 @@ use hoverguard_schemas::{
     AltimeterSample, FaultStatusSample, PlantTruth, ThrustCommand, VelocityReference, VisionPose,
 };
 
-/// OuterOutput as the words of a `TickCell`.
+/// OuterOutput as the words of the handoff cell.
 fn to_words(o: &OuterOutput) -> [u64; 5] {
     [
         o.v_ref.to_bits(),
@@ -43,8 +43,7 @@ fn from_words(w: [u64; 5]) -> Result<OuterOutput, crate::ftc_control::UnknownMod
 
 pub fn run(ctx: &Ctx) -> Result<()> {
     // the inner loop runs on this thread; the outer thread wakes it
-    let cell = TickCell::<5>::new(std::thread::current());
-    let (tx, rx) = (&cell, &cell);
+    let (tx, rx) = tick_cell::<5>(Some(std::thread::current()));
     std::thread::scope(|scope| {
         let outer = std::thread::Builder::new()
             .name("outer".into())
@@ -57,7 +56,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
                 r
             })
             .map_err(|e| anyhow!("cannot start the outer thread: {e}"))?;
-        let inner = inner_loop(ctx, rx);
+        let inner = inner_loop(ctx, &rx);
         if inner.is_err() {
             signals::request_stop();
         }
@@ -81,7 +80,7 @@ fn is_stop(e: &anyhow::Error) -> bool {
     )
 }
 
-fn outer_loop(ctx: &Ctx, tx: &TickCell<5>) -> Result<()> {
+fn outer_loop(ctx: &Ctx, mut tx: CellWriter<5>) -> Result<()> {
     ctx.apply_rt("outer", false)?;
     let s = &ctx.scenario;
     let t = ctx.transport("outer")?;
@@ -135,7 +134,7 @@ fn outer_loop(ctx: &Ctx, tx: &TickCell<5>) -> Result<()> {
 /// policy as the streams. Returns whether it came after the deadline.
 fn recv_vref(
     ctx: &Ctx,
-    rx: &TickCell<5>,
+    rx: &CellReader<5>,
     r: &Release,
     k: u64,
     current: &mut OuterOutput,
@@ -173,7 +172,7 @@ fn recv_vref(
     }
 }
 
-fn inner_loop(ctx: &Ctx, rx: &TickCell<5>) -> Result<()> {
+fn inner_loop(ctx: &Ctx, rx: &CellReader<5>) -> Result<()> {
     ctx.apply_rt("inner", true)?;
     let s = &ctx.scenario;
     let t = ctx.transport("inner")?;
