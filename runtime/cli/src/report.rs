@@ -2,8 +2,12 @@
 
 use crate::campaign::Summary;
 use anyhow::{Context, Result};
+use hoverguard_runtime::hist::HistSummary;
 use hoverguard_services::ftc_control::Law;
+use hoverguard_services::process::{RtMode, ServiceTiming};
 use hoverguard_services::sim::{TraceRow, TRACE_HEADER};
+use serde::Serialize;
+use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::io::Write;
 use std::path::Path;
@@ -168,4 +172,198 @@ pub fn write_trace(path: &Path, rows: &[TraceRow]) -> Result<()> {
 pub fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
     let text = serde_json::to_string_pretty(value)?;
     std::fs::write(path, text + "\n").with_context(|| format!("cannot write {}", path.display()))
+}
+
+// ---- the launch's timing: verdicts per rate and the table ----
+
+#[derive(Serialize, Clone)]
+pub struct RealtimeSummary {
+    pub mode: RtMode,
+    pub cpu_dma_latency_zero: bool,
+    pub warnings: Vec<String>,
+}
+
+#[derive(Serialize, Clone)]
+pub struct Verdict {
+    pub budget: String,
+    pub period_ns: u64,
+    pub loops: Vec<String>,
+    pub jobs: u64,
+    pub deadline_misses: u64,
+    pub worst_lateness_ns: u64,
+    pub worst_lateness_plus_exec_ns: u64,
+    pub pass: bool,
+}
+
+pub fn verdicts(timing: &[ServiceTiming]) -> Vec<Verdict> {
+    let mut by_period: BTreeMap<u64, Verdict> = BTreeMap::new();
+    for t in timing {
+        for l in &t.loops {
+            let v = by_period.entry(l.period_ns).or_insert_with(|| Verdict {
+                budget: format!("{:.0} Hz", 1e9 / l.period_ns as f64),
+                period_ns: l.period_ns,
+                loops: Vec::new(),
+                jobs: 0,
+                deadline_misses: 0,
+                worst_lateness_ns: 0,
+                worst_lateness_plus_exec_ns: 0,
+                pass: true,
+            });
+            v.loops.push(format!("{}.{}", t.service, l.name));
+            v.jobs += l.jobs;
+            v.deadline_misses += l.deadline_misses;
+            v.worst_lateness_ns = v.worst_lateness_ns.max(l.lateness.max_ns);
+            v.worst_lateness_plus_exec_ns = v
+                .worst_lateness_plus_exec_ns
+                .max(l.lateness.max_ns + l.exec.max_ns);
+        }
+    }
+    let mut out: Vec<Verdict> = by_period.into_values().collect();
+    for v in &mut out {
+        // every job of the rate ended within its tick
+        v.pass = v.deadline_misses == 0;
+    }
+    out
+}
+
+fn us(ns: u64) -> String {
+    if ns >= 10_000_000 {
+        format!("{:.1}ms", ns as f64 / 1e6)
+    } else {
+        format!("{:.1}", ns as f64 / 1e3)
+    }
+}
+
+fn dur(ns: u64) -> String {
+    if ns >= 1_000_000 {
+        format!("{:.2} ms", ns as f64 / 1e6)
+    } else {
+        format!("{:.1} µs", ns as f64 / 1e3)
+    }
+}
+
+fn row(o: &mut String, name: &str, what: &str, h: &HistSummary, extra: &str) {
+    use std::fmt::Write;
+    let _ = writeln!(
+        o,
+        "{:<34}{:<11}{:>9}{:>9}{:>9}{:>10}{:>9}  {}",
+        name,
+        what,
+        us(h.p50_ns),
+        us(h.p99_ns),
+        us(h.p999_ns),
+        us(h.max_ns),
+        h.count,
+        extra
+    );
+}
+
+pub fn timing_table(timing: &[ServiceTiming], verdict: &[Verdict], rt: &RealtimeSummary) -> String {
+    use std::fmt::Write;
+    let mut o = String::new();
+    let _ = writeln!(o, "timing (µs unless marked ms)");
+    let _ = writeln!(
+        o,
+        "{:<34}{:<11}{:>9}{:>9}{:>9}{:>10}{:>9}",
+        "loop / stream", "measure", "p50", "p99", "p99.9", "max", "count"
+    );
+    for t in timing {
+        for l in &t.loops {
+            let name = format!(
+                "{}.{} ({:.0} Hz)",
+                t.service,
+                l.name,
+                1e9 / l.period_ns as f64
+            );
+            row(&mut o, &name, "period", &l.period, "");
+            row(&mut o, "", "lateness", &l.lateness, "");
+            row(
+                &mut o,
+                "",
+                "exec",
+                &l.exec,
+                &format!("deadline misses {}", l.deadline_misses),
+            );
+        }
+    }
+    for t in timing {
+        for st in &t.streams {
+            if st.age.count == 0 {
+                continue;
+            }
+            let name = format!("{} → {}", st.stream, st.consumer);
+            row(
+                &mut o,
+                &name,
+                "age at use",
+                &st.age,
+                &format!("late {} held {}", st.late, st.held),
+            );
+            if st.transport.count > 0 {
+                row(
+                    &mut o,
+                    "",
+                    "transport",
+                    &st.transport,
+                    "(samples that woke a waiting consumer)",
+                );
+            }
+        }
+        if let Some(e) = &t.end_to_end {
+            row(
+                &mut o,
+                "end to end: truth(k) → thrust(k)",
+                "at plant",
+                e,
+                "",
+            );
+        }
+    }
+    let _ = writeln!(o);
+    for v in verdict {
+        let _ = writeln!(
+            o,
+            "{:>6} budget {:>6.2} ms: {} — {} jobs, {} deadline misses, worst wake-up lateness {}, worst lateness + worst exec {} ({})",
+            v.budget,
+            v.period_ns as f64 / 1e6,
+            if v.pass { "PASS" } else { "FAIL" },
+            v.jobs,
+            v.deadline_misses,
+            dur(v.worst_lateness_ns),
+            dur(v.worst_lateness_plus_exec_ns),
+            v.loops.join(", ")
+        );
+    }
+    let fifo: Vec<String> = timing
+        .iter()
+        .flat_map(|t| {
+            t.threads.iter().map(move |(n, r)| {
+                format!(
+                    "{}.{n}: {}",
+                    t.service,
+                    r.sched_fifo
+                        .map_or("SCHED_OTHER".into(), |p| format!("FIFO {p}"))
+                )
+            })
+        })
+        .collect();
+    let pinned = timing
+        .iter()
+        .flat_map(|t| t.threads.iter().filter_map(|(_, r)| r.cpu))
+        .next();
+    let mlock = timing.iter().all(|t| t.mlockall);
+    let _ = writeln!(
+        o,
+        "real-time settings: {:?}; mlockall {}; pinned to CPU {}; cpu_dma_latency=0 {}; {}",
+        rt.mode,
+        if mlock { "on" } else { "off" },
+        pinned.map_or("none".into(), |c| c.to_string()),
+        if rt.cpu_dma_latency_zero {
+            "held"
+        } else {
+            "not held"
+        },
+        fifo.join(", ")
+    );
+    o
 }

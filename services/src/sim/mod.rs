@@ -1,7 +1,7 @@
 //! The lockstep flight: the pure steps wired in REFERENCE-MODEL.md's order
 //! (sample, outer if due, inner, log, integrate) on the runtime's executor.
 
-use crate::fault_detection::{AlarmEpisode, DetectorInput, FaultDetector, FaultStatus};
+use crate::fault_detection::{DetectorInput, FaultDetector, FaultStatus};
 use crate::faults::{FaultModel, RngKind};
 use crate::ftc_control::{
     InnerInput, InnerOutput, InnerPi, Law, OuterInput, OuterLaw, OuterOutput,
@@ -11,7 +11,12 @@ use crate::scenario::Scenario;
 use crate::sensors::{SensorInput, SensorOutput, Sensors, SharedAltimeter};
 use crate::slam::{Pose, Slam, SlamInput};
 use hoverguard_runtime::{Lockstep, LoopId, LoopSpec, Schedule, Slot, Task, TickCtx};
-use serde::Serialize;
+
+mod scoring;
+mod trace;
+
+pub use scoring::{Detection, Scorer};
+pub use trace::{TraceRow, TRACE_HEADER};
 
 /// Loop names of the flight schedule, shared by the lockstep run and the
 /// processes. The lockstep run uses the first three; each process wakes on
@@ -47,68 +52,6 @@ pub fn flight_schedule(s: &Scenario) -> Schedule {
         ],
     )
     .expect("validated scenario periods")
-}
-
-/// One row of `trace.csv`, logged at t_k before integration.
-#[derive(Clone, Copy, Debug, PartialEq, Default, Serialize)]
-pub struct TraceRow {
-    pub t: f64,
-    pub z: f64,
-    pub v: f64,
-    pub y_r: f64,
-    pub dy_r: f64,
-    pub y_i: f64,
-    pub y_v: f64,
-    pub z_ref: f64,
-    pub r1: f64,
-    pub r2: f64,
-    pub j_eval: f64,
-    pub fault: u8,
-    pub mode: u8,
-    pub v_ref: f64,
-    pub u_v: f64,
-    pub delta: f64,
-}
-
-pub const TRACE_HEADER: &str =
-    "t,z,v,y_r,dy_r,y_i,y_v,z_ref,r1,r2,j_eval,fault,mode,v_ref,u_v,delta";
-
-impl TraceRow {
-    /// CSV line; `{:?}` prints the shortest string that reads back bit for bit.
-    pub fn csv(&self) -> String {
-        format!(
-            "{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{},{},{:?},{:?},{:?}",
-            self.t,
-            self.z,
-            self.v,
-            self.y_r,
-            self.dy_r,
-            self.y_i,
-            self.y_v,
-            self.z_ref,
-            self.r1,
-            self.r2,
-            self.j_eval,
-            self.fault,
-            self.mode,
-            self.v_ref,
-            self.u_v,
-            self.delta
-        )
-    }
-}
-
-/// How well the detector did in one flight.
-#[derive(Clone, Debug, PartialEq, Default, Serialize)]
-pub struct Detection {
-    /// Per fault burst: seconds from its onset to the first alarm, or None if missed.
-    pub latency_s: Vec<Option<f64>>,
-    /// Share of faulty ticks with the alarm on.
-    pub coverage: f64,
-    /// Alarm episodes that overlap no fault (plus grace).
-    pub false_alarm_episodes: usize,
-    pub alarm_episodes: usize,
-    pub bursts: usize,
 }
 
 #[derive(Clone, Debug)]
@@ -202,105 +145,6 @@ struct InnerTask {
 struct PlantTask {
     plants: Vec<Plant>,
     inputs: Vec<PlantInput>,
-}
-
-/// Scores a flight tick by tick: RMSE over the metric window and the
-/// detector against the injected faults. Used by the lockstep run and by the
-/// launcher, so both score alike.
-pub struct Scorer {
-    tick_s: f64,
-    z_ref: f64,
-    from: u64,
-    to: u64,
-    sq: f64,
-    n: u64,
-    bursts: Vec<(u64, u64)>,
-    burst_open: Option<(u64, u64)>,
-    faulty_ticks: u64,
-    covered_ticks: u64,
-    grace_ticks: u64,
-    hold_ticks: u64,
-}
-
-impl Scorer {
-    pub fn new(s: &Scenario) -> Self {
-        let tick_s = s.tick_s();
-        let round = |t: f64| (t / tick_s).round() as u64;
-        Self {
-            tick_s,
-            z_ref: s.outer.z_ref,
-            from: round(s.metric.rmse_from_s),
-            to: round(s.metric.rmse_to_s),
-            sq: 0.0,
-            n: 0,
-            bursts: Vec::with_capacity(16),
-            burst_open: None,
-            faulty_ticks: 0,
-            covered_ticks: 0,
-            grace_ticks: round(s.metric.detection_grace_s),
-            // an alarm decided on an outer tick holds until the next one
-            hold_ticks: s.outer_period_ns.div_ceil(s.tick_ns).saturating_sub(1),
-        }
-    }
-
-    /// Tick k: true height, whether a fault is injected, whether the alarm is on.
-    #[inline]
-    pub fn push(&mut self, k: u64, z: f64, fault_active: bool, alarm: bool) {
-        if k >= self.from && k <= self.to {
-            let e = self.z_ref - z;
-            self.sq += e * e;
-            self.n += 1;
-        }
-        if fault_active {
-            self.faulty_ticks += 1;
-            self.covered_ticks += alarm as u64;
-            match &mut self.burst_open {
-                Some(bu) => bu.1 = k,
-                None => self.burst_open = Some((k, k)),
-            }
-        } else if let Some(bu) = self.burst_open.take() {
-            self.bursts.push(bu);
-        }
-    }
-
-    /// RMSE and detection, given the detector's alarm episodes.
-    pub fn finish(&mut self, episodes: &[AlarmEpisode]) -> (f64, Detection) {
-        if let Some(b) = self.burst_open.take() {
-            self.bursts.push(b);
-        }
-        let held: Vec<(u64, u64)> = episodes
-            .iter()
-            .map(|e| (e.first, e.last + self.hold_ticks))
-            .collect();
-        let grace = self.grace_ticks;
-        let latency_s = self
-            .bursts
-            .iter()
-            .map(|&(first, last)| {
-                held.iter()
-                    .filter(|&&(a, b)| b >= first && a <= last + grace)
-                    .map(|&(a, _)| a.max(first))
-                    .min()
-                    .map(|t| (t - first) as f64 * self.tick_s)
-            })
-            .collect();
-        let false_alarm_episodes = held
-            .iter()
-            .filter(|&&(a, b)| !self.bursts.iter().any(|&(f, l)| b >= f && a <= l + grace))
-            .count();
-        let detection = Detection {
-            latency_s,
-            coverage: if self.faulty_ticks > 0 {
-                self.covered_ticks as f64 / self.faulty_ticks as f64
-            } else {
-                f64::NAN
-            },
-            false_alarm_episodes,
-            alarm_episodes: episodes.len(),
-            bursts: self.bursts.len(),
-        };
-        ((self.sq / self.n.max(1) as f64).sqrt(), detection)
-    }
 }
 
 struct Recorder {
@@ -540,64 +384,6 @@ pub fn fly_batch(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn the_scorer_counts_rmse_latency_coverage_and_false_alarms() {
-        let s = Scenario::load("paper-sim").unwrap(); // RMSE over [5, 30] s, grace 0.4 s, outer 50 ms
-        let mut sc = Scorer::new(&s);
-        let z_ref = s.outer.z_ref;
-        for k in 0..=3000u64 {
-            let z = if (1000..1100).contains(&k) {
-                z_ref - 0.1
-            } else {
-                z_ref
-            };
-            let burst_a = (600..700).contains(&k); // alarmed from 610
-            let burst_b = (1500..1550).contains(&k); // missed
-            sc.push(k, z, burst_a || burst_b, burst_a && k >= 610);
-        }
-        let episodes = [
-            AlarmEpisode {
-                first: 610,
-                last: 690,
-            },
-            AlarmEpisode {
-                first: 2000,
-                last: 2010,
-            },
-        ];
-        let (rmse, d) = sc.finish(&episodes);
-        // 100 ticks 0.1 m off among the 2501 ticks of [5, 30] s
-        assert!(
-            (rmse - (100.0 * 0.01 / 2501.0f64).sqrt()).abs() < 1e-15,
-            "{rmse}"
-        );
-        assert_eq!(d.bursts, 2);
-        assert_eq!(d.latency_s.len(), 2);
-        assert!(
-            (d.latency_s[0].unwrap() - 0.10).abs() < 1e-12,
-            "{:?}",
-            d.latency_s
-        );
-        assert_eq!(d.latency_s[1], None, "burst B was never alarmed");
-        assert!((d.coverage - 90.0 / 150.0).abs() < 1e-12, "{}", d.coverage);
-        assert_eq!((d.alarm_episodes, d.false_alarm_episodes), (2, 1));
-        // an alarm within the grace after a burst's end is not a false alarm
-        let mut sc = Scorer::new(&s);
-        for k in 0..=3000u64 {
-            sc.push(k, z_ref, (600..700).contains(&k), false);
-        }
-        let (_, d) = sc.finish(&[AlarmEpisode {
-            first: 699 + 30,
-            last: 699 + 35,
-        }]);
-        assert_eq!(d.false_alarm_episodes, 0);
-        assert!(
-            (d.latency_s[0].unwrap() - 1.29).abs() < 1e-12,
-            "{:?}",
-            d.latency_s
-        );
-    }
 
     #[test]
     fn flights_are_deterministic() {

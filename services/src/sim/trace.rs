@@ -1,0 +1,52 @@
+//! The trace of a flight: one row per tick, as `trace.csv` holds it.
+
+use serde::Serialize;
+
+/// One row of `trace.csv`, logged at t_k before integration.
+#[derive(Clone, Copy, Debug, PartialEq, Default, Serialize)]
+pub struct TraceRow {
+    pub t: f64,
+    pub z: f64,
+    pub v: f64,
+    pub y_r: f64,
+    pub dy_r: f64,
+    pub y_i: f64,
+    pub y_v: f64,
+    pub z_ref: f64,
+    pub r1: f64,
+    pub r2: f64,
+    pub j_eval: f64,
+    pub fault: u8,
+    pub mode: u8,
+    pub v_ref: f64,
+    pub u_v: f64,
+    pub delta: f64,
+}
+
+pub const TRACE_HEADER: &str =
+    "t,z,v,y_r,dy_r,y_i,y_v,z_ref,r1,r2,j_eval,fault,mode,v_ref,u_v,delta";
+
+impl TraceRow {
+    /// CSV line; `{:?}` prints the shortest string that reads back bit for bit.
+    pub fn csv(&self) -> String {
+        format!(
+            "{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{},{},{:?},{:?},{:?}",
+            self.t,
+            self.z,
+            self.v,
+            self.y_r,
+            self.dy_r,
+            self.y_i,
+            self.y_v,
+            self.z_ref,
+            self.r1,
+            self.r2,
+            self.j_eval,
+            self.fault,
+            self.mode,
+            self.v_ref,
+            self.u_v,
+            self.delta
+        )
+    }
+}
