@@ -1,0 +1,366 @@
+//! Scenarios: every parameter of one flight, as TOML, with built-ins.
+
+use crate::fault_detection::DetectorConfig;
+use crate::faults::{FaultSpec, RngKind};
+use crate::ftc_control::{InnerConfig, Law, OuterConfig};
+use crate::plant::PlantConfig;
+use crate::sensors::SensorConfig;
+use crate::slam::SlamConfig;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use thiserror::Error;
+
+mod overrides;
+mod validate;
+
+/// Scoring of a flight.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MetricConfig {
+    /// RMSE of z_ref − z over [rmse_from_s, rmse_to_s], end points included.
+    pub rmse_from_s: f64,
+    pub rmse_to_s: f64,
+    /// An alarm within this long after a fault ends still counts as its detection [s].
+    pub detection_grace_s: f64,
+}
+
+/// What a consumer does when the sample of its tick is late.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OnTimeout {
+    /// Keep waiting: the run stays deterministic (a miss is recorded).
+    Wait,
+    /// Use the last value and go on, as a flight would.
+    Hold,
+}
+
+/// Real-time execution of the process group (`runtime launch`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TimingConfig {
+    pub on_timeout: OnTimeout,
+    /// With `wait`, a stream silent this long past its deadline ends the run [ms].
+    pub give_up_ms: u64,
+    /// The launcher sets the epoch this far after it starts the group [ms].
+    pub startup_ms: u64,
+    /// Wake-up offset of each loop inside the 10 ms tick, following the chain [µs].
+    pub phase_plant_us: u64,
+    pub phase_sensors_us: u64,
+    pub phase_slam_us: u64,
+    pub phase_detector_us: u64,
+    pub phase_outer_us: u64,
+    pub phase_inner_us: u64,
+    /// SCHED_FIFO priority of the 100 Hz chain (plant, sensors, inner), and of
+    /// the others (vision, detector, outer).
+    pub fifo_priority_fast: i32,
+    pub fifo_priority_slow: i32,
+    /// CPU that every control thread is pinned to; unset: the last CPU.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cpu: Option<usize>,
+}
+
+impl TimingConfig {
+    /// The CPU the control threads are pinned to.
+    pub fn pin_cpu(&self) -> usize {
+        self.cpu
+            .unwrap_or_else(|| hoverguard_runtime::rt::cpu_count().saturating_sub(1))
+    }
+}
+
+impl Default for TimingConfig {
+    fn default() -> Self {
+        Self {
+            on_timeout: OnTimeout::Wait,
+            give_up_ms: 2000,
+            startup_ms: 1000,
+            phase_plant_us: 0,
+            phase_sensors_us: 50,
+            phase_slam_us: 50,
+            phase_detector_us: 100,
+            phase_outer_us: 150,
+            phase_inner_us: 200,
+            fifo_priority_fast: 80,
+            fifo_priority_slow: 70,
+            cpu: None,
+        }
+    }
+}
+
+/// Published RMSE values to print beside ours.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PaperRmse {
+    pub source: String,
+    pub pd: f64,
+    pub ftc1: f64,
+    pub ftc2: f64,
+}
+
+impl PaperRmse {
+    pub fn get(&self, law: Law) -> f64 {
+        match law {
+            Law::Pd => self.pd,
+            Law::Ftc1 => self.ftc1,
+            Law::Ftc2 => self.ftc2,
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    pub name: String,
+    pub description: String,
+    /// Flight length [s]; ticks 0 … duration/tick are logged.
+    pub duration_s: f64,
+    /// Base tick = inner-loop period [ns].
+    pub tick_ns: u64,
+    /// Outer-loop period [ns] (50 ms = 20 Hz; 66 666 667 ns ≈ 15 Hz).
+    pub outer_period_ns: u64,
+    /// Shared altimeter period [ns] (200 ms = 5 Hz).
+    pub shared_period_ns: u64,
+    /// Seed of every random stream.
+    pub seed: u64,
+    pub rng: RngKind,
+    /// Law flown by `runtime launch` when none is given.
+    pub controller: Law,
+    pub metric: MetricConfig,
+    pub plant: PlantConfig,
+    pub sensors: SensorConfig,
+    pub slam: SlamConfig,
+    pub detector: DetectorConfig,
+    pub outer: OuterConfig,
+    pub inner: InnerConfig,
+    #[serde(default)]
+    pub timing: TimingConfig,
+    #[serde(default)]
+    pub faults: Vec<FaultSpec>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub paper_rmse: Option<PaperRmse>,
+}
+
+#[derive(Debug, Error)]
+pub enum ScenarioError {
+    #[error("{origin}: cannot read: {source}")]
+    Io {
+        origin: String,
+        source: std::io::Error,
+    },
+    #[error("{origin}: {message}")]
+    Parse { origin: String, message: String },
+    #[error("{origin}: field `{field}`: {problem}")]
+    Invalid {
+        origin: String,
+        field: String,
+        problem: String,
+    },
+    #[error("--set {key}: {problem}")]
+    Set { key: String, problem: String },
+    #[error("unknown scenario `{0}`: not a built-in ({list}) and no such file", list = BUILTIN_NAMES.join(", "))]
+    Unknown(String),
+}
+
+const BUILTINS: [(&str, &str); 3] = [
+    ("paper-sim", include_str!("../../scenarios/paper-sim.toml")),
+    (
+        "paper-literal",
+        include_str!("../../scenarios/paper-literal.toml"),
+    ),
+    (
+        "bebop-hover",
+        include_str!("../../scenarios/bebop-hover.toml"),
+    ),
+];
+
+pub const BUILTIN_NAMES: [&str; 3] = ["paper-sim", "paper-literal", "bebop-hover"];
+
+/// The TOML text of a built-in scenario.
+pub fn builtin_text(name: &str) -> Option<&'static str> {
+    BUILTINS.iter().find(|(n, _)| *n == name).map(|(_, t)| *t)
+}
+
+impl Scenario {
+    /// A built-in name, or a path to a TOML file.
+    pub fn load(name_or_path: &str) -> Result<Self, ScenarioError> {
+        if let Some(text) = builtin_text(name_or_path) {
+            return Self::from_toml(text, &format!("built-in scenario `{name_or_path}`"));
+        }
+        let path = Path::new(name_or_path);
+        if !path.exists() {
+            return Err(ScenarioError::Unknown(name_or_path.to_string()));
+        }
+        let origin = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
+            origin: origin.clone(),
+            source,
+        })?;
+        Self::from_toml(&text, &origin)
+    }
+
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self, ScenarioError> {
+        let s: Scenario = toml::from_str(text).map_err(|e| parse_error(text, origin, &e))?;
+        s.validate(origin)?;
+        Ok(s)
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a scenario always serialises")
+    }
+
+    /// Last logged tick: duration / tick.
+    pub fn last_tick(&self) -> u64 {
+        (self.duration_s * 1e9 / self.tick_ns as f64).round() as u64
+    }
+
+    pub fn tick_s(&self) -> f64 {
+        self.tick_ns as f64 / 1e9
+    }
+}
+
+/// Names the line and the dotted field of a TOML error, e.g.
+/// `my.toml:52: field `outer.kp1`: invalid type: string "x", expected f64`.
+fn parse_error(text: &str, origin: &str, e: &toml::de::Error) -> ScenarioError {
+    let Some(span) = e.span() else {
+        return ScenarioError::Parse {
+            origin: origin.to_string(),
+            message: e.message().to_string(),
+        };
+    };
+    let line_no = text[..span.start.min(text.len())].matches('\n').count();
+    let lines: Vec<&str> = text.lines().collect();
+    let line = lines.get(line_no).copied().unwrap_or("");
+    let table = lines[..line_no.min(lines.len())]
+        .iter()
+        .rev()
+        .find_map(|l| {
+            let t = l.trim();
+            t.starts_with('[')
+                .then(|| t.trim_matches(|c| c == '[' || c == ']').trim().to_string())
+        });
+    let key = line
+        .split_once('=')
+        .map(|(k, _)| k.trim())
+        .filter(|k| !k.is_empty() && !k.starts_with('['));
+    let field = match (table, key) {
+        (Some(t), Some(k)) => format!("field `{t}.{k}`: "),
+        (None, Some(k)) => format!("field `{k}`: "),
+        (Some(t), None) => format!("table `{t}`: "),
+        (None, None) => String::new(),
+    };
+    ScenarioError::Parse {
+        origin: format!("{origin}:{}", line_no + 1),
+        message: format!("{field}{}", e.message()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn builtins_parse_and_round_trip() {
+        for n in BUILTIN_NAMES {
+            let s = Scenario::load(n).unwrap_or_else(|e| panic!("{n}: {e}"));
+            assert_eq!(s.name, n);
+            let back = Scenario::from_toml(&s.to_toml(), "round trip").unwrap();
+            assert_eq!(back, s);
+        }
+    }
+
+    #[test]
+    fn the_pinned_cpu_is_optional_and_settable() {
+        let s = Scenario::load("bebop-hover").unwrap();
+        assert_eq!(s.timing.cpu, None, "unset: the last CPU");
+        let s = s.with_sets(&["timing.cpu=0".to_string()]).unwrap();
+        assert_eq!((s.timing.cpu, s.timing.pin_cpu()), (Some(0), 0));
+        // the resolved file a launcher writes reads back the same
+        assert_eq!(
+            Scenario::from_toml(&s.to_toml(), "resolved")
+                .unwrap()
+                .timing
+                .cpu,
+            Some(0)
+        );
+        let e = Scenario::load("bebop-hover")
+            .unwrap()
+            .with_sets(&["timing.cpu=-1".to_string()])
+            .unwrap_err();
+        assert!(
+            e.to_string().contains("timing.cpu") || e.to_string().contains("cpu"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn set_overrides_and_errors() {
+        let s = Scenario::load("paper-sim").unwrap();
+        let t = s
+            .clone()
+            .with_sets(&[
+                "outer.kp1=2".into(),
+                "faults.0.hi=0.3".into(),
+                "rng=pcg".into(),
+            ])
+            .unwrap();
+        assert_eq!(t.outer.kp1, 2.0);
+        assert_eq!(t.rng, RngKind::Pcg);
+        let e = s
+            .clone()
+            .with_sets(&["outer.kpp=1".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("--set outer.kpp") && e.contains("no field `kpp`"),
+            "{e}"
+        );
+        let e = s
+            .clone()
+            .with_sets(&["outer.kp1=fast".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("outer.kp1") && e.contains("expected a number"),
+            "{e}"
+        );
+        let e = s
+            .clone()
+            .with_sets(&["rng=mersenne".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("mersenne"), "{e}");
+        let e = s
+            .with_sets(&["plant.mass=-1".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("plant.mass") && e.contains("positive"), "{e}");
+    }
+
+    #[test]
+    fn bad_files_name_the_field() {
+        let text = builtin_text("paper-sim")
+            .unwrap()
+            .replace("kp1 = 1.0", "kp1 = \"one\"");
+        let e = Scenario::from_toml(&text, "my.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("my.toml:") && e.contains("kp1"), "{e}");
+        let text = builtin_text("paper-sim")
+            .unwrap()
+            .replace("kd1 = 0.1", "kd1 = 0.1\nkd9 = 3");
+        let e = Scenario::from_toml(&text, "my.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("kd9"), "{e}");
+        let text = builtin_text("paper-sim").unwrap().replace(
+            "w = [[2.0, 0.0], [0.0, 0.5]]",
+            "w = [[2.0, 0.0], [0.0, -0.5]]",
+        );
+        let e = Scenario::from_toml(&text, "my.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("detector") && e.contains("positive-definite"),
+            "{e}"
+        );
+    }
+}

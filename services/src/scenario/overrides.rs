@@ -1,0 +1,122 @@
+//! `--set key=value`: overrides of any scenario field by its dotted path.
+
+use super::{Scenario, ScenarioError};
+use serde::Deserialize;
+
+/// Fields that may be unset (absent from the TOML), and so set by `--set`.
+const OPTIONAL_FIELDS: &[&str] = &["timing.cpu"];
+
+impl Scenario {
+    /// Applies `key=value` overrides, e.g. `outer.kp1=0.8` or `faults.0.hi=0.3`.
+    pub fn with_sets(self, sets: &[String]) -> Result<Self, ScenarioError> {
+        if sets.is_empty() {
+            return Ok(self);
+        }
+        let mut root = toml::Value::try_from(&self).expect("a scenario always serialises");
+        for kv in sets {
+            let (key, raw) = kv.split_once('=').ok_or_else(|| ScenarioError::Set {
+                key: kv.clone(),
+                problem: "expected key=value".into(),
+            })?;
+            let key = key.trim();
+            let set_err = |problem: String| ScenarioError::Set {
+                key: key.to_string(),
+                problem,
+            };
+            let mut slot = &mut root;
+            let mut path = String::new();
+            for part in key.split('.') {
+                let here = if path.is_empty() {
+                    "the scenario".to_string()
+                } else {
+                    format!("`{path}`")
+                };
+                // an optional field that is unset has no entry yet
+                if let toml::Value::Table(t) = &mut *slot {
+                    if !t.contains_key(part) && OPTIONAL_FIELDS.contains(&key) {
+                        t.insert(part.to_string(), parse_set_value(raw.trim()));
+                    }
+                }
+                slot = match slot {
+                    toml::Value::Table(t) => {
+                        let fields: Vec<String> = t.keys().cloned().collect();
+                        t.get_mut(part).ok_or_else(|| {
+                            set_err(format!(
+                                "{here} has no field `{part}` (fields: {})",
+                                fields.join(", ")
+                            ))
+                        })?
+                    }
+                    toml::Value::Array(a) => {
+                        let n = a.len();
+                        let i: usize = part.parse().map_err(|_| {
+                            set_err(format!("{here} is a list; `{part}` is not an index"))
+                        })?;
+                        a.get_mut(i).ok_or_else(|| {
+                            set_err(format!("{here} has {n} entries; index {i} is out of range"))
+                        })?
+                    }
+                    _ => return Err(set_err(format!("{here} is a value, not a table"))),
+                };
+                if !path.is_empty() {
+                    path.push('.');
+                }
+                path.push_str(part);
+            }
+            let new = parse_set_value(raw.trim());
+            let fits = matches!(
+                (&*slot, &new),
+                (
+                    toml::Value::Float(_),
+                    toml::Value::Float(_) | toml::Value::Integer(_)
+                ) | (toml::Value::Integer(_), toml::Value::Integer(_))
+                    | (toml::Value::String(_), toml::Value::String(_))
+                    | (toml::Value::Boolean(_), toml::Value::Boolean(_))
+                    | (toml::Value::Array(_), toml::Value::Array(_))
+            );
+            if !fits {
+                return Err(set_err(format!(
+                    "expected {}, got {} `{}`",
+                    type_name(slot),
+                    type_name(&new),
+                    raw.trim()
+                )));
+            }
+            *slot = match (&*slot, new) {
+                (toml::Value::Float(_), toml::Value::Integer(i)) => toml::Value::Float(i as f64),
+                (_, v) => v,
+            };
+        }
+        let s: Scenario = root
+            .try_into()
+            .map_err(|e: toml::de::Error| ScenarioError::Set {
+                key: sets.join(" "),
+                problem: e.to_string().trim_end().to_string(),
+            })?;
+        s.validate("--set")?;
+        Ok(s)
+    }
+}
+
+fn parse_set_value(raw: &str) -> toml::Value {
+    #[derive(Deserialize)]
+    struct W {
+        v: toml::Value,
+    }
+    match toml::from_str::<W>(&format!("v = {raw}")) {
+        Ok(w) => w.v,
+        Err(_) => toml::Value::String(raw.to_string()),
+    }
+}
+
+fn type_name(v: &toml::Value) -> &'static str {
+    match v {
+        toml::Value::String(_) => "a string",
+        toml::Value::Integer(_) => "an integer",
+        toml::Value::Float(_) => "a number",
+        toml::Value::Boolean(_) => "a boolean",
+        toml::Value::Datetime(_) => "a date",
+        toml::Value::Array(_) => "a list",
+        toml::Value::Table(_) => "a table",
+    }
+}
