@@ -84,10 +84,6 @@ impl Schedule {
         self.base_ns
     }
 
-    pub fn base_s(&self) -> f64 {
-        self.base_ns as f64 / 1e9
-    }
-
     pub fn loops(&self) -> &[LoopSpec] {
         &self.loops
     }

@@ -20,7 +20,7 @@ use iceoryx2::config::Config;
 use iceoryx2::prelude::{FileName, Path as IoxPath, SemanticString};
 use std::fs::File;
 use std::os::fd::AsRawFd;
-use std::os::unix::fs::{DirBuilderExt, MetadataExt, PermissionsExt};
+use std::os::unix::fs::{DirBuilderExt, MetadataExt};
 use std::path::{Path, PathBuf};
 use thiserror::Error;
 
@@ -327,10 +327,9 @@ pub fn runs() -> Vec<(String, bool)> {
 }
 
 /// The permission bits of `p`.
-pub fn mode_of(p: &Path) -> Option<u32> {
-    std::fs::metadata(p)
-        .ok()
-        .map(|m| m.permissions().mode() & 0o777)
+#[cfg(test)]
+fn mode_of(p: &Path) -> Option<u32> {
+    std::fs::metadata(p).ok().map(|m| m.mode() & 0o777)
 }
 
 #[cfg(test)]

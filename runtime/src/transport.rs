@@ -144,10 +144,6 @@ impl Transport {
         self.schema_version
     }
 
-    pub fn node(&self) -> &Node<ipc::Service> {
-        &self.node
-    }
-
     fn version_verifier(&self, stream: &'static str) -> Result<AttributeVerifier, TransportError> {
         let bad = |source: Source| TransportError::Open { stream, source };
         let key = AttributeKey::try_from(SCHEMA_ATTRIBUTE).map_err(|e| bad(e.into()))?;
