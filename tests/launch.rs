@@ -844,3 +844,111 @@ fn root_and_a_normal_user_fly_in_turn_and_together() {
         let _ = std::fs::remove_dir(default_root);
     }
 }
+
+/// With `$XDG_RUNTIME_DIR` (a desktop session) the iceoryx2 root is
+/// `$XDG_RUNTIME_DIR/hoverguard`; one that belongs to another user (as after
+/// `su` without `-l`) is ignored for the per-uid fallback. Either way the
+/// flight leaves nothing behind.
+#[test]
+fn the_iceoryx2_root_follows_xdg_runtime_dir() {
+    use std::os::unix::fs::PermissionsExt;
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let cwd = tmp("xdg");
+    // short: iceoryx2's sockets must fit a unix socket path
+    let xdg = PathBuf::from(format!("/tmp/hgx-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&xdg);
+    std::fs::create_dir_all(&xdg).unwrap();
+    std::fs::set_permissions(&xdg, std::fs::Permissions::from_mode(0o700)).unwrap();
+    let doctor = |xdg: &Path| -> Value {
+        let o = Command::new(runtime_bin())
+            .args(["doctor", "--json"])
+            .env("XDG_RUNTIME_DIR", xdg)
+            .output()
+            .unwrap();
+        serde_json::from_slice(&o.stdout).unwrap()
+    };
+    let root_line = |v: &Value| -> String {
+        v["checks"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|c| c["check"] == "iceoryx2 root")
+            .unwrap()["value"]
+            .as_str()
+            .unwrap()
+            .to_string()
+    };
+    let line = root_line(&doctor(&xdg));
+    assert!(
+        line.starts_with(&format!(
+            "{} ($XDG_RUNTIME_DIR)",
+            xdg.join("hoverguard").display()
+        )),
+        "{line}"
+    );
+    let out = Command::new(runtime_bin())
+        .args([
+            "launch",
+            "--scenario",
+            "paper-sim",
+            "--duration",
+            "1",
+            "--no-rt",
+            "--out",
+            "run",
+        ])
+        .current_dir(&cwd)
+        .env("XDG_RUNTIME_DIR", &xdg)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains(&format!(
+            "iceoryx2 files in {}",
+            xdg.join("hoverguard").display()
+        )),
+        "{err}"
+    );
+    assert_no_foreign_signal(&summary_of(&cwd.join("run")), &[]);
+    assert!(
+        shm_files_of(euid(), &xdg.join("hoverguard")).is_empty(),
+        "{:?}",
+        shm_files_of(euid(), &xdg.join("hoverguard"))
+    );
+    // a runtime dir of another user is not ours: the per-uid fallback
+    if euid() == 0 {
+        let (_, uid) = test_user();
+        let theirs = cwd.join("theirs");
+        std::fs::create_dir_all(&theirs).unwrap();
+        let c = std::ffi::CString::new(theirs.display().to_string()).unwrap();
+        // SAFETY: a valid path; gid -1 keeps the group.
+        assert_eq!(unsafe { libc::chown(c.as_ptr(), uid, u32::MAX) }, 0);
+        let line = root_line(&doctor(&theirs));
+        assert!(
+            line.starts_with("/tmp/hoverguard-0 (per-uid fallback"),
+            "{line}"
+        );
+    }
+    // a runtime dir too long for iceoryx2's sockets is refused up front, by name
+    let deep = cwd.join("d".repeat(60));
+    std::fs::create_dir_all(&deep).unwrap();
+    std::fs::set_permissions(&deep, std::fs::Permissions::from_mode(0o700)).unwrap();
+    let out = Command::new(runtime_bin())
+        .args(["launch", "--duration", "1", "--out", "run2"])
+        .current_dir(&cwd)
+        .env("XDG_RUNTIME_DIR", &deep)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("unix socket path") && err.contains("XDG_RUNTIME_DIR"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&xdg);
+}

@@ -124,6 +124,49 @@ pub fn ensure_user_root() -> Result<PathBuf, SpaceError> {
     Ok(root)
 }
 
+/// The longest path of a unix socket (`sun_path` holds 108 bytes with its NUL).
+const SOCKET_PATH_MAX: usize = 107;
+
+/// iceoryx2 puts each event's unix datagram socket in the root as
+/// `<prefix><u128 id>.event`: the root must leave room for the longest.
+fn check_socket_room(dir: &Path, run: &str) -> Result<(), SpaceError> {
+    let longest = dir.as_os_str().len() + 1 + shm_prefix(run).len() + 39 + ".event".len();
+    if longest > SOCKET_PATH_MAX {
+        return Err(SpaceError::Root {
+            path: dir.display().to_string(),
+            reason: format!(
+                "too long: iceoryx2's event sockets in it would need {longest} bytes, over the {SOCKET_PATH_MAX} of a unix socket path; set XDG_RUNTIME_DIR to a shorter folder, or use a shorter --run"
+            ),
+        });
+    }
+    Ok(())
+}
+
+/// Whether runs of the launcher fit under `root` (its longest run id).
+pub fn check_root_room(root: &Path) -> Result<(), SpaceError> {
+    let run = new_run_id(u32::MAX, u64::MAX);
+    check_socket_room(&root.join(&run), &run)
+}
+
+/// A run id of 10 characters or so, unique on this machine: the launcher's
+/// pid and the time, in base 36 (short ids keep socket paths short).
+pub fn new_run_id(pid: u32, now_ns: u64) -> String {
+    fn b36(mut n: u64) -> String {
+        let digits = b"0123456789abcdefghijklmnopqrstuvwxyz";
+        let mut v = Vec::new();
+        loop {
+            v.push(digits[(n % 36) as usize]);
+            n /= 36;
+            if n == 0 {
+                break;
+            }
+        }
+        v.reverse();
+        String::from_utf8(v).expect("ascii digits")
+    }
+    format!("{}-{}", b36(pid as u64), b36(now_ns % 36u64.pow(6)))
+}
+
 pub fn check_run_id(run: &str) -> Result<(), SpaceError> {
     let ok = !run.is_empty()
         && run.len() <= 40
@@ -163,6 +206,7 @@ impl RunSpace {
         let root = ensure_user_root()?;
         sweep_dead_runs(&root, run);
         let dir = root.join(run);
+        check_socket_room(&dir, run)?;
         let io = |source| SpaceError::Io {
             path: dir.display().to_string(),
             source,
@@ -335,6 +379,16 @@ fn mode_of(p: &Path) -> Option<u32> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn run_ids_are_short_and_a_root_too_long_for_sockets_is_refused() {
+        let id = new_run_id(4_194_304, u64::MAX);
+        assert!(check_run_id(&id).is_ok() && id.len() <= 12, "{id}");
+        let long = PathBuf::from(format!("/tmp/{}", "d".repeat(60)));
+        let e = check_socket_room(&long, &id).unwrap_err();
+        assert!(e.to_string().contains("unix socket path"), "{e}");
+        assert!(check_socket_room(Path::new("/run/user/1000/hoverguard/x"), &id).is_ok());
+    }
 
     #[test]
     fn run_ids_are_checked() {

@@ -402,6 +402,13 @@ pub fn run(s: &Scenario) -> Report {
         RootSource::TmpPerUid => "per-uid fallback ($XDG_RUNTIME_DIR unset)",
     };
     let (rv, rverdict) = match std::fs::symlink_metadata(&root) {
+        _ if space::check_root_room(&root).is_err() => (
+            space::check_root_room(&root)
+                .err()
+                .map(|e| e.to_string())
+                .unwrap_or_default(),
+            Verdict::Fail,
+        ),
         Err(_) => (
             format!(
                 "{} ({src}), made mode 700 at the first launch",
@@ -432,7 +439,11 @@ pub fn run(s: &Scenario) -> Report {
         rv,
         rverdict,
         true,
-        if rverdict == Verdict::Ok { "" } else { "remove that folder (it is not this user's), or set XDG_RUNTIME_DIR to a folder of this user" },
+        match (rverdict, space::check_root_room(&root).is_err()) {
+            (Verdict::Ok, _) => "",
+            (_, true) => "set XDG_RUNTIME_DIR to a shorter folder of this user, or unset it for /tmp/hoverguard-<uid>",
+            _ => "remove that folder (it is not this user's), or set XDG_RUNTIME_DIR to a folder of this user",
+        },
     ));
     let shm = statvfs("/dev/shm");
     let (sv, sverdict) = match shm {

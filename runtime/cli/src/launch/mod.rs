@@ -143,7 +143,7 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
     }
     let dma_held = dma.is_some();
 
-    let run = format!("{}-{}", std::process::id(), monotonic_ns() % 1_000_000_000);
+    let run = hoverguard_runtime::space::new_run_id(std::process::id(), monotonic_ns());
     let last_tick = s.last_tick();
     // the run's iceoryx2 files; removed when the last of its processes ends
     let space = RunSpace::open(&run).map_err(|e| {
