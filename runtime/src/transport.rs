@@ -26,7 +26,7 @@ use thiserror::Error;
 
 #[derive(Debug, Error)]
 pub enum TransportError {
-    #[error("cannot create iceoryx2 node `{node}` (this run's files are in {dir}): {source}")]
+    #[error("cannot create iceoryx2 node `{node}` (this run's files are in {dir})")]
     Node {
         node: String,
         dir: String,
@@ -42,24 +42,24 @@ pub enum TransportError {
     },
     #[error("stream `{stream}`: the sample type does not match the existing service (layout or type name differs; schema version {ours} here)")]
     TypeMismatch { stream: &'static str, ours: u32 },
-    #[error("stream `{stream}`: cannot open: {source}")]
+    #[error("stream `{stream}`: cannot open")]
     Open {
         stream: &'static str,
         source: Source,
     },
-    #[error("stream `{stream}`: cannot create a {port}: {source}")]
+    #[error("stream `{stream}`: cannot create a {port}")]
     Port {
         stream: &'static str,
         port: &'static str,
         source: Source,
     },
-    #[error("stream `{stream}`: cannot {what}: {source}")]
+    #[error("stream `{stream}`: cannot {what}")]
     Send {
         stream: &'static str,
         what: &'static str,
         source: Source,
     },
-    #[error("stream `{stream}`: cannot {what}: {source}")]
+    #[error("stream `{stream}`: cannot {what}")]
     Receive {
         stream: &'static str,
         what: &'static str,
@@ -96,7 +96,8 @@ pub enum TransportError {
     Stopped { stream: &'static str },
 }
 
-/// An iceoryx2 error, kept as the source of a [`TransportError`].
+/// An iceoryx2 error, kept as the source of a [`TransportError`]: the
+/// messages leave it out, and `{:#}` (anyhow) prints the chain.
 pub type Source = Box<dyn std::error::Error + Send + Sync + 'static>;
 
 /// One iceoryx2 node of a run: the factory of its ports.

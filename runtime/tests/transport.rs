@@ -6,12 +6,9 @@ use hoverguard_runtime::transport::{LatePolicy, Transport, TransportError};
 use hoverguard_schemas::{PlantTruth, Sample, SCHEMA_VERSION};
 
 fn run_id(tag: &str) -> RunSpace {
-    RunSpace::open(&format!(
-        "test-{tag}-{}-{}",
-        std::process::id(),
-        monotonic_ns() % 1_000_000
-    ))
-    .unwrap()
+    // short: iceoryx2's event sockets live in the run's folder
+    let id = hoverguard_runtime::space::new_run_id(std::process::id(), monotonic_ns());
+    RunSpace::open(&format!("t{tag}-{id}")).unwrap()
 }
 
 #[test]
