@@ -56,7 +56,7 @@ fn euid() -> u32 {
 }
 
 /// What iceoryx2 keeps for `uid`: its segments in /dev/shm (hoverguard's
-/// `hg<uid>_` prefix, or iceoryx2's default `iox2_` owned by that uid) and
+/// `hg…_` prefixes, or iceoryx2's default `iox2_`, owned by that uid) and
 /// the run folders in that user's iceoryx2 root.
 fn shm_files_of(uid: u32, root: &Path) -> BTreeSet<String> {
     use std::os::unix::fs::MetadataExt;
@@ -64,7 +64,7 @@ fn shm_files_of(uid: u32, root: &Path) -> BTreeSet<String> {
     for e in std::fs::read_dir("/dev/shm").unwrap().flatten() {
         let n = e.file_name().to_string_lossy().to_string();
         let owner = e.metadata().map(|m| m.uid()).ok();
-        if n.starts_with(&format!("hg{uid}_"))
+        if (n.starts_with("hg") && owner == Some(uid))
             || (n.starts_with("iox2_") && owner == Some(uid) && !n.ends_with("global_mgmt"))
         {
             out.insert(e.path().display().to_string());
@@ -951,4 +951,41 @@ fn the_iceoryx2_root_follows_xdg_runtime_dir() {
         "{err}"
     );
     let _ = std::fs::remove_dir_all(&xdg);
+}
+
+/// A launcher killed outright (SIGKILL, no handler runs): its children get
+/// SIGTERM as their parent-death signal, stop, and the last of them removes
+/// the run's files.
+#[test]
+fn a_killed_launcher_leaves_no_process_and_no_shared_memory() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let before = shm_files();
+    let cwd = tmp("killed-launcher");
+    let child = spawn_launch(&["--out", "run"], &cwd);
+    let pid = child.id();
+    let kids = wait_for_group(pid);
+    assert_eq!(kids.len(), 5);
+    std::thread::sleep(Duration::from_millis(2500));
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+    let _ = finish(child);
+    let t0 = Instant::now();
+    while (kids.iter().any(|k| alive(k.0)) || shm_files() != before)
+        && t0.elapsed() < Duration::from_secs(5)
+    {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(
+        kids.iter().all(|k| !alive(k.0)),
+        "every service ended after its launcher was killed"
+    );
+    assert_eq!(shm_files(), before, "the services removed the run's files");
+    // each stopped by the SIGTERM of its parent-death signal: cleanly, with its log
+    for n in SERVICES {
+        let log = std::fs::read_to_string(cwd.join("run/logs").join(format!("{n}.log"))).unwrap();
+        assert!(
+            log.contains("stopped by request") || log.contains("done"),
+            "{n}: {log}"
+        );
+    }
 }

@@ -7,7 +7,7 @@
 //!   another's (iceoryx2's default `/tmp/iceoryx2` is made 0750 by whoever
 //!   comes first).
 //! - A run keeps its iceoryx2 files in `<root>/<run>/` and names its
-//!   `/dev/shm` segments `hg<uid>_<run>_…`, so runs stay apart by run id and
+//!   `/dev/shm` segments `hg<hash of uid and run>_…`, so runs stay apart by run id and
 //!   everything a run made can be found and removed by name, even a segment
 //!   that iceoryx2 left half-made after a failed creation.
 //! - Each process of a run holds a shared `flock` on `<root>/<run>/.lock`.
@@ -144,7 +144,8 @@ fn check_socket_room(dir: &Path, run: &str) -> Result<(), SpaceError> {
 
 /// Whether runs of the launcher fit under `root` (its longest run id).
 pub fn check_root_room(root: &Path) -> Result<(), SpaceError> {
-    let run = new_run_id(u32::MAX, u64::MAX);
+    // PID_MAX_LIMIT: 2^22 on 64-bit Linux
+    let run = new_run_id(1 << 22, u64::MAX);
     check_socket_room(&root.join(&run), &run)
 }
 
@@ -181,8 +182,22 @@ pub fn check_run_id(run: &str) -> Result<(), SpaceError> {
 }
 
 /// The `/dev/shm` name prefix of a run of this user.
+/// `hg` and ten base-36 digits of a hash of the uid and the run id: unique to
+/// the run, and short, because iceoryx2 also names each event's unix socket
+/// (at most 107 bytes of path) with it.
 pub fn shm_prefix(run: &str) -> String {
-    format!("hg{}_{run}_", euid())
+    let h = format!("{}:{run}", euid())
+        .bytes()
+        .fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+            (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
+        });
+    let mut n = h % 36u64.pow(10);
+    let mut digits = [b'0'; 10];
+    for d in digits.iter_mut().rev() {
+        *d = b"0123456789abcdefghijklmnopqrstuvwxyz"[(n % 36) as usize];
+        n /= 36;
+    }
+    format!("hg{}_", std::str::from_utf8(&digits).expect("ascii digits"))
 }
 
 /// One run's share of the user's root, held while a process takes part in it.
@@ -408,12 +423,12 @@ mod tests {
         let a = RunSpace::open(&run).unwrap();
         assert_eq!(mode_of(a.dir()), Some(0o700));
         assert_eq!(mode_of(a.dir().parent().unwrap()), Some(0o700));
-        assert!(a
-            .config()
-            .global
-            .prefix
-            .as_bytes()
-            .starts_with(format!("hg{}_{run}_", euid()).as_bytes()));
+        assert_eq!(
+            a.config().global.prefix.as_bytes(),
+            shm_prefix(&run).as_bytes()
+        );
+        assert_eq!(shm_prefix(&run).len(), 13);
+        assert_ne!(shm_prefix(&run), shm_prefix("another"));
         assert!(
             a.dir().join("config/iceoryx2.toml").is_file(),
             "a config for the iox2 CLI"
