@@ -55,8 +55,23 @@ pub struct TimingConfig {
     pub fifo_priority_fast: i32,
     pub fifo_priority_slow: i32,
     /// CPU that every control thread is pinned to; unset: the last CPU.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        deserialize_with = "cpu_field"
+    )]
     pub cpu: Option<usize>,
+}
+
+/// `timing.cpu`: a CPU number. The old `-1` ("the last CPU") is now said by
+/// leaving the field out, and is refused with that advice.
+fn cpu_field<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<usize>, D::Error> {
+    let v = i64::deserialize(d)?;
+    usize::try_from(v).map(Some).map_err(|_| {
+        serde::de::Error::custom(format!(
+            "{v} is not a CPU; leave `cpu` out to pin to the last CPU (it used to be -1)"
+        ))
+    })
 }
 
 impl TimingConfig {
@@ -234,6 +249,8 @@ fn parse_error(text: &str, origin: &str, e: &toml::de::Error) -> ScenarioError {
         .rev()
         .find_map(|l| {
             let t = l.trim();
+            // `[timing]   # a comment` names the table `timing`
+            let t = t.split('#').next().unwrap_or("").trim();
             t.starts_with('[')
                 .then(|| t.trim_matches(|c| c == '[' || c == ']').trim().to_string())
         });
@@ -286,7 +303,19 @@ mod tests {
             .with_sets(&["timing.cpu=-1".to_string()])
             .unwrap_err();
         assert!(
-            e.to_string().contains("timing.cpu") || e.to_string().contains("cpu"),
+            e.to_string().contains("timing.cpu") && e.to_string().contains("leave `cpu` out"),
+            "{e}"
+        );
+        // a file of the old form is refused with the new advice, at its line and field
+        let old = builtin_text("bebop-hover")
+            .unwrap()
+            .replace("# cpu = 1  ", "cpu = -1   ");
+        assert!(old.contains("cpu = -1"));
+        let e = Scenario::from_toml(&old, "old.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("field `timing.cpu`") && e.contains("leave `cpu` out"),
             "{e}"
         );
     }
