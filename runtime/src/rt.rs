@@ -240,9 +240,9 @@ impl Footprint {
 /// segments and heap pages. iceoryx2 0.10 does not check its heap allocations
 /// (`OwningPointer::new_with_alloc` writes through a null pointer), so such a
 /// failure is a SIGSEGV in `Subscriber::new`; see `examples/mlockall_segv.rs`.
-/// Call this once the process has set up its ports and threads.
-pub fn lock_memory_for_run(shm_prefix: &str) -> Result<Footprint, Refusal> {
-    let fp = Footprint::now(shm_prefix);
+/// Call this once the process has set up its ports and threads, with what
+/// it maps then.
+pub fn lock_memory_for_run(fp: &Footprint) -> Result<(), Refusal> {
     let limit = MemlockLimit::current();
     if !limit.covers(fp.lock_need()) {
         return Err(Refusal::MemoryLimit {
@@ -254,7 +254,7 @@ pub fn lock_memory_for_run(shm_prefix: &str) -> Result<Footprint, Refusal> {
     // SAFETY: plain syscall with constant flags.
     let r = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
     if r == 0 {
-        Ok(fp)
+        Ok(())
     } else {
         Err(Refusal::MemoryLock {
             reason: errno_str(),

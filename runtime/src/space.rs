@@ -263,6 +263,11 @@ impl RunSpace {
         &self.dir
     }
 
+    /// The `/dev/shm` name prefix of the run.
+    pub fn shm_prefix(&self) -> String {
+        shm_prefix(&self.run)
+    }
+
     /// The iceoryx2 config of every node of the run.
     pub fn config(&self) -> &Config {
         &self.config

@@ -184,23 +184,21 @@ impl Ctx {
         if self.loops_pending.fetch_sub(1, Ordering::AcqRel) != 1 || self.rt == RtMode::Off {
             return Ok(());
         }
-        let prefix = hoverguard_runtime::space::shm_prefix(&self.run);
-        match rt::lock_memory_for_run(&prefix) {
-            Ok(fp) => {
+        let fp = rt::Footprint::now(&self.space.shm_prefix());
+        self.timing.lock().expect("timing lock").footprint = fp;
+        match rt::lock_memory_for_run(&fp) {
+            Ok(()) => {
                 eprintln!(
                     "{}: mlockall on ({:.1} MiB mapped)",
                     self.service,
                     fp.mapped_bytes as f64 / 1048576.0
                 );
-                let mut t = self.timing.lock().expect("timing lock");
-                t.mlockall = true;
-                t.footprint = fp;
+                self.timing.lock().expect("timing lock").mlockall = true;
                 Ok(())
             }
             Err(e) if self.rt == RtMode::Require => Err(RtRefused(vec![e]).into()),
             Err(e) => {
                 eprintln!("{}: warning: {e}", self.service);
-                self.timing.lock().expect("timing lock").footprint = rt::Footprint::now(&prefix);
                 Ok(())
             }
         }
