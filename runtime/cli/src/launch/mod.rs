@@ -92,6 +92,20 @@ struct LaunchSummary<'a> {
     flight: &'a Summary,
 }
 
+/// Collects the members that ended; the first that failed is the failure.
+fn record_exits(group: &mut ProcessGroup, exits: &mut Vec<Exit>, failure: &mut Option<String>) {
+    for e in group.poll() {
+        if !e.ok() && failure.is_none() {
+            *failure = Some(format!(
+                "service {} at CLOCK_MONOTONIC {} ns",
+                e.describe(),
+                monotonic_ns()
+            ));
+        }
+        exits.push(e);
+    }
+}
+
 /// A value as its service binary's flag takes it: the one clap name.
 fn arg<T: clap::ValueEnum>(v: T) -> String {
     v.to_possible_value()
@@ -226,12 +240,22 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
     let mut next_line_tick = (5.0 / tick_s) as u64;
     loop {
         std::thread::sleep(Duration::from_millis(5));
+        record_exits(&mut group, &mut exits, &mut failure);
         // liveness through iceoryx2: every service must have a node by the
-        // epoch, and none of ours may be listed dead
+        // epoch, and none of ours may be listed dead while its process runs
+        // (a process that ended is judged by its exit status: its node is
+        // listed dead for a moment while it tears down)
         if monotonic_ns() >= next_node_check {
             next_node_check = monotonic_ns() + 200_000_000;
             let (live, dead) = group::node_pids(space.config());
-            if let Some((n, p)) = child_pids.iter().find(|(_, p)| dead.contains(p)) {
+            if child_pids.iter().any(|(_, p)| dead.contains(p)) {
+                record_exits(&mut group, &mut exits, &mut failure);
+            }
+            let ended = |p: &u32| exits.iter().any(|e| e.pid == *p);
+            if let Some((n, p)) = child_pids
+                .iter()
+                .find(|(_, p)| dead.contains(p) && !ended(p))
+            {
                 if failure.is_none() {
                     failure = Some(format!("service `{n}` (pid {p}): its iceoryx2 node is dead at CLOCK_MONOTONIC {} ns", monotonic_ns()));
                 }
@@ -251,17 +275,6 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
                     ));
                 }
             }
-        }
-        for e in group.poll() {
-            let ok = e.ok();
-            if !ok && failure.is_none() {
-                failure = Some(format!(
-                    "service {} at CLOCK_MONOTONIC {} ns",
-                    e.describe(),
-                    monotonic_ns()
-                ));
-            }
-            exits.push(e);
         }
         if failure.is_some() {
             break;
