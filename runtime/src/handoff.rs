@@ -20,6 +20,7 @@ use loom::sync::Arc;
 use std::sync::atomic::{fence, AtomicU64, Ordering};
 #[cfg(not(loom))]
 use std::sync::Arc;
+use std::sync::OnceLock;
 use std::thread::Thread;
 use std::time::Duration;
 
@@ -29,33 +30,34 @@ const SLOTS: usize = 16;
 #[cfg(loom)]
 const SLOTS: usize = 2;
 
-struct Slot<const W: usize> {
+struct Slot {
     /// 0 empty; odd while being written; 2·(tick + 1) once it holds `tick`.
     seq: AtomicU64,
-    words: [AtomicU64; W],
+    words: Box<[AtomicU64]>,
 }
 
-struct Inner<const W: usize> {
-    slots: Vec<Slot<W>>,
-    /// The thread that waits; the writer unparks it.
-    reader: Option<Thread>,
+struct Inner {
+    slots: Vec<Slot>,
+    /// The thread that waits, once it registered; the writer unparks it.
+    reader: OnceLock<Thread>,
 }
 
 /// The one writer of a tick cell.
-pub struct CellWriter<const W: usize> {
-    inner: Arc<Inner<W>>,
+pub struct CellWriter {
+    inner: Arc<Inner>,
     next: usize,
 }
 
 /// The one reader of a tick cell.
-pub struct CellReader<const W: usize> {
-    inner: Arc<Inner<W>>,
+pub struct CellReader {
+    inner: Arc<Inner>,
 }
 
 /// What a wait for one tick found.
 #[derive(Debug, PartialEq, Eq)]
-pub enum Handoff<const W: usize> {
-    Ready([u64; W]),
+pub enum Handoff {
+    /// The value was copied into the caller's words.
+    Ready,
     /// The value of the wanted tick is gone; the oldest held is of this tick.
     Lost {
         oldest: u64,
@@ -64,16 +66,19 @@ pub enum Handoff<const W: usize> {
     Stopped,
 }
 
-/// A cell for values of `W` words tagged with their tick. `reader` is the
-/// thread that will wait on the [`CellReader`] (`None`: it never parks).
-pub fn tick_cell<const W: usize>(reader: Option<Thread>) -> (CellWriter<W>, CellReader<W>) {
+/// A cell for values of `words` words tagged with their tick. The thread
+/// that will wait on the [`CellReader`] calls [`CellReader::register`] first.
+pub fn tick_cell(words: usize) -> (CellWriter, CellReader) {
     let slots = (0..SLOTS)
         .map(|_| Slot {
             seq: AtomicU64::new(0),
-            words: std::array::from_fn(|_| AtomicU64::new(0)),
+            words: (0..words).map(|_| AtomicU64::new(0)).collect(),
         })
         .collect();
-    let inner = Arc::new(Inner { slots, reader });
+    let inner = Arc::new(Inner {
+        slots,
+        reader: OnceLock::new(),
+    });
     (
         CellWriter {
             inner: inner.clone(),
@@ -83,9 +88,9 @@ pub fn tick_cell<const W: usize>(reader: Option<Thread>) -> (CellWriter<W>, Cell
     )
 }
 
-impl<const W: usize> CellWriter<W> {
+impl CellWriter {
     /// Stores the value of `tick` and wakes the reader.
-    pub fn publish(&mut self, tick: u64, value: [u64; W]) {
+    pub fn publish(&mut self, tick: u64, value: &[u64]) {
         let slot = &self.inner.slots[self.next % SLOTS];
         self.next = self.next.wrapping_add(1);
         let s = slot.seq.load(Ordering::Relaxed);
@@ -93,36 +98,45 @@ impl<const W: usize> CellWriter<W> {
         // the odd sequence is visible before any word changes
         fence(Ordering::Release);
         for (w, v) in slot.words.iter().zip(value) {
-            w.store(v, Ordering::Relaxed);
+            w.store(*v, Ordering::Relaxed);
         }
         slot.seq.store(2 * (tick + 1), Ordering::Release);
-        if let Some(r) = &self.inner.reader {
+        if let Some(r) = self.inner.reader.get() {
             r.unpark();
         }
     }
 }
 
-impl<const W: usize> CellReader<W> {
-    fn read(slot: &Slot<W>) -> Option<(u64, [u64; W])> {
+impl CellReader {
+    /// Makes the calling thread the one the writer wakes (once, before its
+    /// first wait; a wait that misses a wake-up still polls every 10 ms).
+    pub fn register(&self) {
+        let _ = self.inner.reader.set(std::thread::current());
+    }
+
+    /// Copies the slot into `out`; its tick if the copy is whole.
+    fn read(slot: &Slot, out: &mut [u64]) -> Option<u64> {
         let s1 = slot.seq.load(Ordering::Acquire);
         if s1 == 0 || s1 & 1 == 1 {
             return None;
         }
-        let v = std::array::from_fn(|i| slot.words[i].load(Ordering::Relaxed));
+        for (o, w) in out.iter_mut().zip(slot.words.iter()) {
+            *o = w.load(Ordering::Relaxed);
+        }
         // the words are read before the sequence is checked again
         fence(Ordering::Acquire);
-        (slot.seq.load(Ordering::Relaxed) == s1).then_some((s1 / 2 - 1, v))
+        (slot.seq.load(Ordering::Relaxed) == s1).then_some(s1 / 2 - 1)
     }
 
-    /// The value of `tick` if it is there; never waits. `Err(oldest)` when it
-    /// was overwritten: every slot holds a later tick.
-    pub fn try_get(&self, tick: u64) -> Result<Option<[u64; W]>, u64> {
+    /// Copies the value of `tick` into `out` if it is there; never waits.
+    /// `Err(oldest)` when it was overwritten: every slot holds a later tick.
+    pub fn try_get(&self, tick: u64, out: &mut [u64]) -> Result<bool, u64> {
         let mut oldest = u64::MAX;
         let mut full = 0;
         for slot in &self.inner.slots {
-            if let Some((t, v)) = Self::read(slot) {
+            if let Some(t) = Self::read(slot, out) {
                 if t == tick {
-                    return Ok(Some(v));
+                    return Ok(true);
                 }
                 oldest = oldest.min(t);
                 full += 1;
@@ -131,17 +145,23 @@ impl<const W: usize> CellReader<W> {
         if full == SLOTS && oldest > tick {
             return Err(oldest);
         }
-        Ok(None)
+        Ok(false)
     }
 
     /// Waits, parked, for the value of `tick` until `limit_ns` (CLOCK_MONOTONIC),
     /// polling `stop` at least every 10 ms.
-    pub fn wait_for(&self, tick: u64, limit_ns: u64, stop: &dyn Fn() -> bool) -> Handoff<W> {
+    pub fn wait_for(
+        &self,
+        tick: u64,
+        limit_ns: u64,
+        stop: &dyn Fn() -> bool,
+        out: &mut [u64],
+    ) -> Handoff {
         loop {
-            match self.try_get(tick) {
-                Ok(Some(v)) => return Handoff::Ready(v),
+            match self.try_get(tick, out) {
+                Ok(true) => return Handoff::Ready,
                 Err(oldest) => return Handoff::Lost { oldest },
-                Ok(None) => {}
+                Ok(false) => {}
             }
             if stop() {
                 return Handoff::Stopped;
@@ -162,36 +182,40 @@ mod tests {
 
     #[test]
     fn values_arrive_by_tick_across_threads() {
-        let (mut w, r) = tick_cell::<2>(Some(std::thread::current()));
+        let (mut w, r) = tick_cell(2);
+        r.register();
         let t = std::thread::spawn(move || {
             for k in [0u64, 5, 10, 15] {
                 std::thread::sleep(Duration::from_millis(2));
-                w.publish(k, [k, k * 2]);
+                w.publish(k, &[k, k * 2]);
             }
         });
+        let mut v = [0u64; 2];
         for k in [0u64, 5, 10, 15] {
             assert_eq!(
-                r.wait_for(k, monotonic_ns() + 2_000_000_000, &|| false),
-                Handoff::Ready([k, 2 * k])
+                r.wait_for(k, monotonic_ns() + 2_000_000_000, &|| false, &mut v),
+                Handoff::Ready
             );
+            assert_eq!(v, [k, 2 * k]);
         }
         t.join().unwrap();
         assert_eq!(
-            r.wait_for(20, monotonic_ns() + 1_000_000, &|| false),
+            r.wait_for(20, monotonic_ns() + 1_000_000, &|| false, &mut v),
             Handoff::TimedOut
         );
-        assert_eq!(r.wait_for(20, u64::MAX, &|| true), Handoff::Stopped);
+        assert_eq!(r.wait_for(20, u64::MAX, &|| true, &mut v), Handoff::Stopped);
     }
 
     #[test]
     fn an_overwritten_tick_is_reported() {
-        let (mut w, r) = tick_cell::<1>(None);
+        let (mut w, r) = tick_cell(1);
         for k in 0..40u64 {
-            w.publish(k, [k]);
+            w.publish(k, &[k]);
         }
-        assert_eq!(r.try_get(39), Ok(Some([39])));
-        assert_eq!(r.try_get(30), Ok(Some([30])));
-        assert_eq!(r.try_get(3), Err(24));
+        let mut v = [0u64];
+        assert_eq!((r.try_get(39, &mut v), v), (Ok(true), [39]));
+        assert_eq!((r.try_get(30, &mut v), v), (Ok(true), [30]));
+        assert_eq!(r.try_get(3, &mut v), Err(24));
     }
 }
 
@@ -204,23 +228,24 @@ mod loom_model {
     #[test]
     fn a_reader_never_sees_a_torn_or_wrong_value() {
         loom::model(|| {
-            let (mut w, r) = tick_cell::<2>(None);
+            let (mut w, r) = tick_cell(2);
             let t = loom::thread::spawn(move || {
                 for k in 0..3u64 {
                     // slot 0 holds tick 0, then tick 2
-                    w.publish(k, [k, 100 + k]);
+                    w.publish(k, &[k, 100 + k]);
                 }
             });
+            let mut v = [0u64; 2];
             for k in [0u64, 2] {
-                match r.try_get(k) {
-                    Ok(Some(v)) => assert_eq!(v, [k, 100 + k], "tick {k}"),
-                    Ok(None) => {}
+                match r.try_get(k, &mut v) {
+                    Ok(true) => assert_eq!(v, [k, 100 + k], "tick {k}"),
+                    Ok(false) => {}
                     Err(oldest) => assert!(oldest > k, "lost {k}, oldest {oldest}"),
                 }
             }
             t.join().unwrap();
-            assert_eq!(r.try_get(2), Ok(Some([2, 102])));
-            assert_eq!(r.try_get(0), Err(1), "tick 0 was overwritten by tick 2");
+            assert_eq!((r.try_get(2, &mut v), v), (Ok(true), [2, 102]));
+            assert_eq!(r.try_get(0, &mut v), Err(1), "tick 0 was overwritten by tick 2");
         });
     }
 }

@@ -18,7 +18,12 @@ pub struct TickCtx<'a> {
     due: &'a [bool],
 }
 
-impl TickCtx<'_> {
+impl<'a> TickCtx<'a> {
+    /// `due[l]`: whether loop `l` of the schedule is released on `tick`.
+    pub fn new(tick: u64, due: &'a [bool]) -> Self {
+        Self { tick, due }
+    }
+
     /// Whether loop `id` is released on this tick.
     #[inline]
     pub fn due(&self, id: LoopId) -> bool {
@@ -43,11 +48,22 @@ impl<'s> Lockstep<'s> {
 
     /// Runs ticks `0..=last_tick`. Allocates once, before the first tick.
     pub fn run<Bus>(&self, last_tick: u64, bus: &mut Bus, slots: &mut [Slot<'_, Bus>]) {
+        self.run_range(0, last_tick, bus, slots)
+    }
+
+    /// Runs ticks `from..=to`, as the same ticks of a run from 0 (a flight
+    /// resumed from snapshots).
+    pub fn run_range<Bus>(&self, from: u64, to: u64, bus: &mut Bus, slots: &mut [Slot<'_, Bus>]) {
         let n = self.schedule.loops().len();
         let mut cursors: Vec<Releases> =
             (0..n).map(|l| self.schedule.releases(LoopId(l))).collect();
         let mut due = vec![false; n];
-        for tick in 0..=last_tick {
+        for tick in 0..from.min(to.saturating_add(1)) {
+            for c in cursors.iter_mut() {
+                c.take(tick);
+            }
+        }
+        for tick in from..=to {
             for (l, c) in cursors.iter_mut().enumerate() {
                 due[l] = c.take(tick);
             }

@@ -180,8 +180,8 @@ impl Transport {
         iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
         TransportError,
     > {
-        let stream = T::STREAM.name();
-        let sname = T::STREAM.service_name(&self.run);
+        let stream = T::NAME;
+        let sname = hoverguard_schemas::service_name(&self.run, T::NAME);
         let service: ServiceName = sname
             .as_str()
             .try_into()
@@ -201,6 +201,7 @@ impl Transport {
                 .max_nodes(LIMITS.max_nodes)
                 .subscriber_max_buffer_size(LIMITS.subscriber_max_buffer)
                 .history_size(LIMITS.history)
+                .subscriber_max_borrowed_samples(LIMITS.max_borrowed)
                 .enable_safe_overflow(true)
                 .open_or_create_with_attributes(&verifier);
             match r {
@@ -270,9 +271,9 @@ impl Transport {
     }
 
     pub fn publisher<T: Sample>(&self) -> Result<Publisher<T>, TransportError> {
-        let stream = T::STREAM.name();
+        let stream = T::NAME;
         let ps = self.open_pubsub::<T>()?;
-        let ev = self.open_event(stream, &T::STREAM.event_name(&self.run))?;
+        let ev = self.open_event(stream, &hoverguard_schemas::event_name(&self.run, T::NAME))?;
         let port = |port: &'static str| {
             move |source: Source| TransportError::Port {
                 stream,
@@ -298,9 +299,9 @@ impl Transport {
 
     /// A subscriber that buffers up to `buffer` samples (see `LIMITS`).
     pub fn subscriber<T: Sample>(&self, buffer: usize) -> Result<Subscriber<T>, TransportError> {
-        let stream = T::STREAM.name();
+        let stream = T::NAME;
         let ps = self.open_pubsub::<T>()?;
-        let ev = self.open_event(stream, &T::STREAM.event_name(&self.run))?;
+        let ev = self.open_event(stream, &hoverguard_schemas::event_name(&self.run, T::NAME))?;
         let port = |port: &'static str| {
             move |source: Source| TransportError::Port {
                 stream,
@@ -321,6 +322,8 @@ impl Transport {
             subscriber,
             listener,
             last: None,
+            ahead: None,
+            fallback: T::default(),
             version: self.schema_version,
             waited: false,
             transport: LatencyHist::new(),
@@ -336,35 +339,71 @@ pub struct Publisher<T: Sample> {
     version: u32,
 }
 
+/// A sample loaned from shared memory, written in place and then sent with
+/// [`Publisher::send`]; dropping it unsent returns it.
+pub struct Loan<T: Sample>(iceoryx2::sample_mut::SampleMut<ipc::Service, T, ()>);
+
+impl<T: Sample> std::ops::Deref for Loan<T> {
+    type Target = T;
+    fn deref(&self) -> &T {
+        self.0.payload()
+    }
+}
+
+impl<T: Sample> std::ops::DerefMut for Loan<T> {
+    fn deref_mut(&mut self) -> &mut T {
+        self.0.payload_mut()
+    }
+}
+
 impl<T: Sample> Publisher<T> {
-    /// Stamps the header and sends: loan → write in place → send → notify.
-    /// Returns the publish time written into the header.
-    pub fn publish(&mut self, tick: u64, mut value: T) -> Result<u64, TransportError> {
-        let stream = T::STREAM.name();
-        if let Some(field) = value.non_finite_field() {
+    /// A sample in shared memory, set to `T::default()`, for the caller to
+    /// write in place.
+    pub fn loan(&mut self) -> Result<Loan<T>, TransportError> {
+        self.publisher
+            .loan()
+            .map(Loan)
+            .map_err(|e| TransportError::Send {
+                stream: T::NAME,
+                what: "loan a sample",
+                source: e.into(),
+            })
+    }
+
+    /// Stamps the header of a written loan and sends it: validate → send →
+    /// notify. Returns the publish time written into the header.
+    pub fn send(&mut self, tick: u64, mut loan: Loan<T>) -> Result<u64, TransportError> {
+        let now = self.stamp(tick, &mut loan)?;
+        self.transmit(loan)?;
+        Ok(now)
+    }
+
+    /// Validates a written loan and stamps its header for tick `tick`;
+    /// returns the publish time written.
+    pub fn stamp(&mut self, tick: u64, loan: &mut Loan<T>) -> Result<u64, TransportError> {
+        if let Err(field) = loan.validate() {
             return Err(TransportError::NonFinite {
-                stream,
+                stream: T::NAME,
                 tick,
                 field,
             });
         }
-        let h = value.header_mut();
-        h.tick = tick;
-        h.seq = self.seq;
-        h.schema_version = self.version;
         let now = monotonic_ns();
-        h.publish_ns = now;
+        *loan.header_mut() = hoverguard_schemas::Header {
+            tick,
+            publish_ns: now,
+            seq: self.seq,
+            schema_version: self.version,
+            _reserved: 0,
+        };
         self.seq += 1;
-        let sample = self
-            .publisher
-            .loan_uninit()
-            .map_err(|e| TransportError::Send {
-                stream,
-                what: "loan a sample",
-                source: e.into(),
-            })?;
-        let sample = sample.write_payload(value);
-        sample.send().map_err(|e| TransportError::Send {
+        Ok(now)
+    }
+
+    /// Sends a stamped loan and wakes the subscribers.
+    pub fn transmit(&mut self, loan: Loan<T>) -> Result<(), TransportError> {
+        let stream = T::NAME;
+        loan.0.send().map_err(|e| TransportError::Send {
             stream,
             what: "send",
             source: e.into(),
@@ -374,7 +413,14 @@ impl<T: Sample> Publisher<T> {
             what: "notify",
             source: e.into(),
         })?;
-        Ok(now)
+        Ok(())
+    }
+
+    /// Loans, writes `value` and sends (for small samples built elsewhere).
+    pub fn publish(&mut self, tick: u64, value: T) -> Result<u64, TransportError> {
+        let mut loan = self.loan()?;
+        *loan = value;
+        self.send(tick, loan)
     }
 }
 
@@ -387,26 +433,37 @@ pub enum LatePolicy {
     Hold,
 }
 
-/// The outcome of waiting for one tick.
+/// The outcome of waiting for one tick: the sample, borrowed from shared
+/// memory (or the subscriber's default when nothing ever came).
 #[derive(Clone, Copy, Debug)]
-pub struct Received<T> {
-    pub value: T,
+pub struct Received<'a, T> {
+    pub value: &'a T,
     /// The sample came after the deadline (a deadline miss).
     pub late: bool,
     /// `value` is an older sample held because the wanted one did not come.
     pub held: bool,
 }
 
-enum Drained<T> {
-    Found(T),
-    Ahead { got: u64, prev: Option<T> },
+enum Drained {
+    Found,
+    /// A later tick came first: the wanted one was overwritten or never sent.
+    Ahead {
+        got: u64,
+    },
     Empty,
 }
+
+type IoxSample<T> = iceoryx2::sample::Sample<ipc::Service, T, ()>;
 
 pub struct Subscriber<T: Sample> {
     subscriber: IoxSubscriber<ipc::Service, T, ()>,
     listener: Listener<ipc::Service>,
-    last: Option<T>,
+    /// The sample in use, still in shared memory.
+    last: Option<IoxSample<T>>,
+    /// A sample of a later tick than the one waited for, kept for its tick.
+    ahead: Option<IoxSample<T>>,
+    /// What a consumer holds before any sample came.
+    fallback: T,
     version: u32,
     /// Publish → receive latency of samples that woke a waiting consumer
     /// (a sample already waiting when the consumer looks has an age, not a transport time).
@@ -417,51 +474,61 @@ pub struct Subscriber<T: Sample> {
 }
 
 impl<T: Sample> Subscriber<T> {
-    /// Drains received samples up to `tick`.
-    fn drain_until(&mut self, tick: u64) -> Result<Drained<T>, TransportError> {
-        let stream = T::STREAM.name();
+    /// The sample in use: the last one received, borrowed.
+    pub fn current(&self) -> &T {
+        self.last.as_ref().map_or(&self.fallback, |s| s.payload())
+    }
+
+    fn check(&self, s: &IoxSample<T>) -> Result<(), TransportError> {
+        let v = s.payload();
+        let h = v.header();
+        if h.schema_version != self.version {
+            return Err(TransportError::SampleVersion {
+                stream: T::NAME,
+                tick: h.tick,
+                got: h.schema_version,
+                want: self.version,
+            });
+        }
+        v.validate().map_err(|field| TransportError::NonFinite {
+            stream: T::NAME,
+            tick: h.tick,
+            field,
+        })
+    }
+
+    /// Takes received samples up to `tick`, each checked; the one of `tick`
+    /// becomes current. A later one is kept aside, and the current one stays.
+    fn drain_until(&mut self, tick: u64) -> Result<Drained, TransportError> {
         loop {
-            let s = self
-                .subscriber
-                .receive()
-                .map_err(|e| TransportError::Receive {
-                    stream,
-                    what: "receive",
-                    source: e.into(),
-                })?;
-            let Some(s) = s else {
-                return Ok(Drained::Empty);
+            let s = match self.ahead.take() {
+                Some(s) => s,
+                None => {
+                    let got = self.subscriber.receive().map_err(|e| TransportError::Receive {
+                        stream: T::NAME,
+                        what: "receive",
+                        source: e.into(),
+                    })?;
+                    let Some(s) = got else {
+                        return Ok(Drained::Empty);
+                    };
+                    if self.waited {
+                        // it arrived while we slept on the listener: publish → receive
+                        self.transport
+                            .record(monotonic_ns().saturating_sub(s.payload().header().publish_ns));
+                    }
+                    self.check(&s)?;
+                    s
+                }
             };
-            let v = *s.payload();
-            drop(s);
-            let h = *v.header();
-            if self.waited {
-                // it arrived while we slept on the listener: publish → receive
-                self.transport
-                    .record(monotonic_ns().saturating_sub(h.publish_ns));
+            let t = s.payload().header().tick;
+            if t > tick {
+                self.ahead = Some(s);
+                return Ok(Drained::Ahead { got: t });
             }
-            if h.schema_version != self.version {
-                return Err(TransportError::SampleVersion {
-                    stream,
-                    tick: h.tick,
-                    got: h.schema_version,
-                    want: self.version,
-                });
-            }
-            if let Some(field) = v.non_finite_field() {
-                return Err(TransportError::NonFinite {
-                    stream,
-                    tick: h.tick,
-                    field,
-                });
-            }
-            let prev = self.last.replace(v);
-            if h.tick == tick {
-                return Ok(Drained::Found(v));
-            }
-            if h.tick > tick {
-                // a later tick came first: the wanted one was overwritten or never sent
-                return Ok(Drained::Ahead { got: h.tick, prev });
+            self.last = Some(s);
+            if t == tick {
+                return Ok(Drained::Found);
             }
         }
     }
@@ -475,38 +542,24 @@ impl<T: Sample> Subscriber<T> {
         deadline_ns: u64,
         policy: LatePolicy,
         stop: &dyn Fn() -> bool,
-    ) -> Result<Received<T>, TransportError> {
-        let stream = T::STREAM.name();
+    ) -> Result<Received<'_, T>, TransportError> {
+        let stream = T::NAME;
         let t0 = monotonic_ns();
         self.waited = false;
-        if let Some(l) = self.last {
-            if l.header().tick == tick {
-                self.wait.record(1);
-                return Ok(Received {
-                    value: l,
-                    late: false,
-                    held: false,
-                });
-            }
+        if self.current_tick() == Some(tick) {
+            self.wait.record(1);
+            return Ok(self.received(false, false));
         }
         loop {
             match self.drain_until(tick)? {
-                Drained::Found(v) => {
+                Drained::Found => {
                     let now = monotonic_ns();
                     self.wait.record(now - t0);
-                    return Ok(Received {
-                        value: v,
-                        late: now > deadline_ns,
-                        held: false,
-                    });
+                    return Ok(self.received(now > deadline_ns, false));
                 }
-                Drained::Ahead { got, prev } => {
-                    return match (policy, prev) {
-                        (LatePolicy::Hold, Some(p)) => Ok(Received {
-                            value: p,
-                            late: true,
-                            held: true,
-                        }),
+                Drained::Ahead { got } => {
+                    return match (policy, self.last.is_some()) {
+                        (LatePolicy::Hold, true) => Ok(self.received(true, true)),
                         _ => Err(TransportError::Lost {
                             stream,
                             wanted: tick,
@@ -526,18 +579,10 @@ impl<T: Sample> Subscriber<T> {
             };
             if now >= limit {
                 self.wait.record(now - t0);
-                return match (policy, self.last) {
-                    (LatePolicy::Hold, Some(v)) => Ok(Received {
-                        value: v,
-                        late: true,
-                        held: true,
-                    }),
-                    (LatePolicy::Hold, None) => Ok(Received {
-                        value: T::default(),
-                        late: true,
-                        held: true,
-                    }),
-                    (LatePolicy::Wait { .. }, _) => Err(TransportError::Silent {
+                return match policy {
+                    // the last sample, or the default before any came
+                    LatePolicy::Hold => Ok(self.received(true, true)),
+                    LatePolicy::Wait { .. } => Err(TransportError::Silent {
                         stream,
                         tick,
                         waited_ms: (now - t0) / 1_000_000,
@@ -557,37 +602,52 @@ impl<T: Sample> Subscriber<T> {
         }
     }
 
-    /// Every sample received since the last call (for monitors).
+    fn current_tick(&self) -> Option<u64> {
+        self.last.as_ref().map(|s| s.payload().header().tick)
+    }
+
+    fn received(&self, late: bool, held: bool) -> Received<'_, T> {
+        Received {
+            value: self.current(),
+            late,
+            held,
+        }
+    }
+
+    /// Copies of every sample received since the last call (for monitors,
+    /// which keep a log); the last one stays current.
     pub fn drain(&mut self, out: &mut Vec<T>) -> Result<(), TransportError> {
-        let stream = T::STREAM.name();
         let _ = self.listener.try_wait(|_| {});
+        if let Some(s) = self.ahead.take() {
+            out.push(*s.payload());
+            self.last = Some(s);
+        }
         while let Some(s) = self
             .subscriber
             .receive()
             .map_err(|e| TransportError::Receive {
-                stream,
+                stream: T::NAME,
                 what: "receive",
                 source: e.into(),
             })?
         {
-            let v = *s.payload();
-            drop(s);
-            if v.header().schema_version != self.version {
+            let h = *s.payload().header();
+            if h.schema_version != self.version {
                 return Err(TransportError::SampleVersion {
-                    stream,
-                    tick: v.header().tick,
-                    got: v.header().schema_version,
+                    stream: T::NAME,
+                    tick: h.tick,
+                    got: h.schema_version,
                     want: self.version,
                 });
             }
-            self.last = Some(v);
-            out.push(v);
+            out.push(*s.payload());
+            self.last = Some(s);
         }
         Ok(())
     }
 
-    /// The last sample received.
+    /// A copy of the last sample received.
     pub fn last(&self) -> Option<T> {
-        self.last
+        self.last.as_ref().map(|s| *s.payload())
     }
 }

@@ -78,7 +78,7 @@ pub struct AlarmEpisode {
 #[derive(Clone, Debug, Default)]
 pub struct EpisodeTracker {
     done: Vec<AlarmEpisode>,
-    open: Option<AlarmEpisode>,
+    pub(crate) open: Option<AlarmEpisode>,
 }
 
 impl EpisodeTracker {
@@ -107,7 +107,7 @@ impl EpisodeTracker {
 pub struct FaultDetector {
     w: Matrix2<f64>,
     cfg: DetectorConfig,
-    episodes: EpisodeTracker,
+    pub(crate) episodes: EpisodeTracker,
 }
 
 impl FaultDetector {

@@ -2,7 +2,7 @@
 //! generators: the Simulink-exact one of REFERENCE-MODEL.md and PCG.
 
 use rand_core::{RngCore, SeedableRng};
-use rand_pcg::Pcg64;
+use crate::rng::Pcg64;
 use serde::{Deserialize, Serialize};
 
 /// Which uniform generator drives random faults.
@@ -248,6 +248,41 @@ enum Active {
     },
 }
 
+/// Most faults of one scenario: the snapshot of a sensors node is fixed-size.
+pub const MAX_FAULTS: usize = 8;
+
+/// The state of one fault's random draw: the tick that needs the next draw,
+/// the value in force and the generator's words (zero for a fault without one).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct DrawState {
+    pub next: u64,
+    pub value: f64,
+    pub gen: [u64; 4],
+}
+
+impl Redraw {
+    fn state(&self) -> DrawState {
+        DrawState {
+            next: self.next,
+            value: self.value,
+            gen: match &self.gen {
+                Uniform::Simulink(g) => [g.x as u64, 0, 0, 0],
+                Uniform::Pcg(g) => g.words(),
+            },
+        }
+    }
+
+    fn set_state(&mut self, d: &DrawState) {
+        self.next = d.next;
+        self.value = d.value;
+        match &mut self.gen {
+            Uniform::Simulink(g) => g.x = d.gen[0] as u32,
+            Uniform::Pcg(g) => *g = Pcg64::from_words(d.gen),
+        }
+    }
+}
+
 /// The fault model: a sum of library faults, evaluated once per tick.
 #[derive(Clone, Debug)]
 pub struct FaultModel {
@@ -263,6 +298,25 @@ pub struct FaultInput {
 }
 
 impl FaultModel {
+    /// The random draws' states, by fault index.
+    pub fn draws(&self) -> [DrawState; MAX_FAULTS] {
+        let mut d = [DrawState::default(); MAX_FAULTS];
+        for (o, f) in d.iter_mut().zip(&self.faults) {
+            if let Active::Bursts { draw, .. } | Active::Ground { draw, .. } = f {
+                *o = draw.state();
+            }
+        }
+        d
+    }
+
+    pub fn set_draws(&mut self, d: &[DrawState; MAX_FAULTS]) {
+        for (f, s) in self.faults.iter_mut().zip(d) {
+            if let Active::Bursts { draw, .. } | Active::Ground { draw, .. } = f {
+                draw.set_state(s);
+            }
+        }
+    }
+
     pub fn new(specs: &[FaultSpec], rng: RngKind, seed: u64, tick_s: f64) -> Self {
         let faults = specs
             .iter()

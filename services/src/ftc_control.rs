@@ -202,9 +202,9 @@ pub struct OuterLaw {
     law: Law,
     tick_ns: u64,
     nominal_dt: f64,
-    last_tick: Option<u64>,
-    e_prev: f64,
-    e_prev_smc: f64,
+    pub(crate) last_tick: Option<u64>,
+    pub(crate) e_prev: f64,
+    pub(crate) e_prev_smc: f64,
 }
 
 impl OuterLaw {
@@ -331,8 +331,8 @@ pub struct InnerOutput {
 pub struct InnerPi {
     cfg: InnerConfig,
     dt: f64,
-    y_prev: f64,
-    integral: f64,
+    pub(crate) y_prev: f64,
+    pub(crate) integral: f64,
 }
 
 impl InnerPi {

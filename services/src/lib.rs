@@ -7,9 +7,14 @@
 pub mod fault_detection;
 pub mod faults;
 pub mod ftc_control;
+pub mod graph;
+pub mod node;
+pub mod nodes;
 pub mod plant;
 pub mod process;
+pub mod rng;
 pub mod scenario;
 pub mod sensors;
 pub mod sim;
 pub mod slam;
+pub mod state;

@@ -250,6 +250,11 @@ impl Plant {
         self.state
     }
 
+    /// Puts the plant in state `s` (a restored snapshot).
+    pub fn set_state(&mut self, s: PlantState) {
+        self.state = s;
+    }
+
     /// Whether the v_ref low-pass is integrated (else the inner loop uses v_ref).
     pub fn has_vref_filter(&self) -> bool {
         self.c.inv_tau_f > 0.0

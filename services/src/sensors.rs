@@ -3,7 +3,7 @@
 
 use crate::faults::{pcg, FaultEffect, FaultInput, FaultModel};
 use rand_distr::{Distribution, Normal};
-use rand_pcg::Pcg64;
+use crate::rng::Pcg64;
 use serde::{Deserialize, Serialize};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -63,7 +63,7 @@ pub struct SensorOutput {
 
 pub struct Sensors {
     cfg: SensorConfig,
-    faults: FaultModel,
+    pub(crate) faults: FaultModel,
     shared_period_s: f64,
     last_range: f64,
     last_shared: Option<SharedAltimeter>,
@@ -73,7 +73,32 @@ pub struct Sensors {
     imu_noise: Option<Normal<f64>>,
 }
 
+/// The sensors' memory between ticks (the fault model's draws apart).
+#[derive(Clone, Debug, PartialEq)]
+pub struct SensorState {
+    pub rng: Pcg64,
+    pub last_range: f64,
+    pub y_r_prev: f64,
+    pub last_shared: Option<SharedAltimeter>,
+}
+
 impl Sensors {
+    pub fn state(&self) -> SensorState {
+        SensorState {
+            rng: self.rng.clone(),
+            last_range: self.last_range,
+            y_r_prev: self.y_r_prev,
+            last_shared: self.last_shared,
+        }
+    }
+
+    pub fn set_state(&mut self, s: SensorState) {
+        self.rng = s.rng;
+        self.last_range = s.last_range;
+        self.y_r_prev = s.y_r_prev;
+        self.last_shared = s.last_shared;
+    }
+
     /// `z0` seeds the previous reading of the derivative (REFERENCE-MODEL.md).
     pub fn new(
         cfg: SensorConfig,

@@ -5,7 +5,7 @@
 use crate::faults::pcg;
 use rand_core::RngCore;
 use rand_distr::{Distribution, Normal};
-use rand_pcg::Pcg64;
+use crate::rng::Pcg64;
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 
@@ -62,13 +62,13 @@ pub struct Slam {
     cfg: SlamConfig,
     tick_ns: u64,
     period_ns: f64,
-    next_frame_ns: u64,
+    pub(crate) next_frame_ns: u64,
     /// (z, v) of the last latency_ticks + 1 ticks, oldest first.
-    history: VecDeque<(f64, f64)>,
-    latency_ticks: usize,
-    rng: Pcg64,
+    pub(crate) history: VecDeque<(f64, f64)>,
+    pub(crate) latency_ticks: usize,
+    pub(crate) rng: Pcg64,
     noise: Option<Normal<f64>>,
-    pose: Pose,
+    pub(crate) pose: Pose,
 }
 
 impl Slam {

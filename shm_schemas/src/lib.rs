@@ -5,6 +5,7 @@
 //! [`Header`] on every sample. Every service name and every iceoryx2 limit
 //! is defined in this crate, in [`Stream`] and [`LIMITS`].
 
+use bytemuck::{Pod, Zeroable};
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Bumped on any change of a sample layout or meaning. Compared when a
@@ -15,7 +16,7 @@ pub const SCHEMA_VERSION: u32 = 1;
 pub const SCHEMA_ATTRIBUTE: &str = "hoverguard.schema_version";
 
 /// Carried by every sample.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
 pub struct Header {
     /// Logical tick k of the 10 ms base grid that this sample belongs to.
@@ -28,54 +29,59 @@ pub struct Header {
     pub _reserved: u32,
 }
 
-/// One stream: a publish-subscribe service plus the event service that wakes
-/// its subscribers.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum Stream {
-    Truth,
-    Altimeter,
-    Imu,
-    Pose,
-    FaultStatus,
-    VelocityRef,
-    Thrust,
-    LoopStats,
+/// The service name of stream `name` in run `run`.
+pub fn service_name(run: &str, name: &str) -> String {
+    format!("hoverguard/{run}/{name}")
 }
 
-impl Stream {
-    pub const ALL: [Stream; 8] = [
-        Stream::Truth,
-        Stream::Altimeter,
-        Stream::Imu,
-        Stream::Pose,
-        Stream::FaultStatus,
-        Stream::VelocityRef,
-        Stream::Thrust,
-        Stream::LoopStats,
-    ];
+/// The event service that pairs with stream `name` and wakes its subscribers.
+pub fn event_name(run: &str, name: &str) -> String {
+    format!("hoverguard/{run}/{name}/notify")
+}
 
-    pub fn name(self) -> &'static str {
-        match self {
-            Stream::Truth => "truth",
-            Stream::Altimeter => "altimeter",
-            Stream::Imu => "imu",
-            Stream::Pose => "pose",
-            Stream::FaultStatus => "fault_status",
-            Stream::VelocityRef => "v_ref",
-            Stream::Thrust => "thrust",
-            Stream::LoopStats => "loop_stats",
+/// Declares the built-in streams, one entry each: variant, name, sample type.
+macro_rules! streams {
+    ($($v:ident = $name:literal : $t:ty),* $(,)?) => {
+        /// The built-in streams: a publish-subscribe service plus the event
+        /// service that wakes its subscribers. A node may also publish a stream
+        /// of its own: any [`Sample`] names its stream.
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+        pub enum Stream { $($v),* }
+
+        impl Stream {
+            pub const ALL: &'static [Stream] = &[$(Stream::$v),*];
+
+            pub const fn name(self) -> &'static str {
+                match self { $(Stream::$v => $name),* }
+            }
+
+            /// Publish-subscribe service name of this stream in run `run`.
+            pub fn service_name(self, run: &str) -> String {
+                service_name(run, self.name())
+            }
+
+            /// Event service that pairs with it.
+            pub fn event_name(self, run: &str) -> String {
+                event_name(run, self.name())
+            }
+
+            /// Size of the stream's sample type.
+            pub fn sample_size(self) -> usize {
+                match self { $(Stream::$v => core::mem::size_of::<$t>()),* }
+            }
         }
-    }
+    };
+}
 
-    /// Publish-subscribe service name of this stream in run `run`.
-    pub fn service_name(self, run: &str) -> String {
-        format!("hoverguard/{run}/{}", self.name())
-    }
-
-    /// Event service that pairs with it.
-    pub fn event_name(self, run: &str) -> String {
-        format!("hoverguard/{run}/{}/notify", self.name())
-    }
+streams! {
+    Truth = "truth": PlantTruth,
+    Altimeter = "altimeter": AltimeterSample,
+    Imu = "imu": ImuSample,
+    Pose = "pose": VisionPose,
+    FaultStatus = "fault_status": FaultStatusSample,
+    VelocityRef = "v_ref": VelocityReference,
+    Thrust = "thrust": ThrustCommand,
+    LoopStats = "loop_stats": LoopStats,
 }
 
 /// iceoryx2 limits of every stream. Whoever creates a service first fixes its
@@ -93,6 +99,9 @@ pub struct Limits {
     pub monitor_buffer: usize,
     /// Samples a late subscriber still receives on connection.
     pub history: usize,
+    /// Samples a subscriber may hold borrowed at once: the one in use and
+    /// one of a later tick, plus one being received.
+    pub max_borrowed: usize,
     pub max_listeners: usize,
     pub max_notifiers: usize,
 }
@@ -105,36 +114,46 @@ pub const LIMITS: Limits = Limits {
     control_buffer: 128,
     monitor_buffer: 1024,
     history: 128,
+    max_borrowed: 4,
     max_listeners: 16,
     max_notifiers: 8,
 };
 
-/// Every sample type: its stream and its header.
-pub trait Sample: Copy + core::fmt::Debug + Default + ZeroCopySend + 'static {
-    const STREAM: Stream;
+/// Every sample type: its stream, its header, and what a consumer checks.
+///
+/// `Pod` (no padding, every bit pattern valid) lets a sample cross a thread
+/// as plain words and be borrowed straight from shared memory.
+pub trait Sample:
+    Copy + core::fmt::Debug + Default + ZeroCopySend + bytemuck::Pod + Send + Sync + 'static
+{
+    /// The stream's name, unique in a run.
+    const NAME: &'static str;
     fn header(&self) -> &Header;
     fn header_mut(&mut self) -> &mut Header;
-    /// The first field that is not a finite number, if any.
-    fn non_finite_field(&self) -> Option<&'static str>;
+    /// The first field a consumer reads that is not a finite number, if any.
+    fn validate(&self) -> Result<(), &'static str>;
 }
 
+/// Implements [`Sample`] for a `#[repr(C)]` type with a `header` field:
+/// `sample!(Type, "stream_name", [finite fields], arrays [finite array fields])`.
+#[macro_export]
 macro_rules! sample {
     ($t:ty, $stream:expr, [$($f:ident),*] $(, arrays [$($a:ident),*])?) => {
-        impl Sample for $t {
-            const STREAM: Stream = $stream;
-            fn header(&self) -> &Header { &self.header }
-            fn header_mut(&mut self) -> &mut Header { &mut self.header }
-            fn non_finite_field(&self) -> Option<&'static str> {
-                $( if !self.$f.is_finite() { return Some(stringify!($f)); } )*
-                $($( if !self.$a.iter().all(|x| x.is_finite()) { return Some(stringify!($a)); } )*)?
-                None
+        impl $crate::Sample for $t {
+            const NAME: &'static str = $stream;
+            fn header(&self) -> &$crate::Header { &self.header }
+            fn header_mut(&mut self) -> &mut $crate::Header { &mut self.header }
+            fn validate(&self) -> Result<(), &'static str> {
+                $( if !self.$f.is_finite() { return Err(stringify!($f)); } )*
+                $($( if !self.$a.iter().all(|x| x.is_finite()) { return Err(stringify!($a)); } )*)?
+                Ok(())
             }
         }
     };
 }
 
 /// Plant state at t_k, published by `plant`: [z, v, thrust T, x_f].
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
 #[type_name("hoverguard::PlantTruth")]
 pub struct PlantTruth {
@@ -145,11 +164,11 @@ pub struct PlantTruth {
     /// The v_ref low-pass state x_f, owned by the plant.
     pub x_f: f64,
 }
-sample!(PlantTruth, Stream::Truth, [z, v, thrust, x_f]);
+sample!(PlantTruth, Stream::Truth.name(), [z, v, thrust, x_f]);
 
 /// Altimeter reading of tick k, published by `sensors` every tick, with the
 /// held shared sample (y_r, dy_r, y_i) of the last 0.2 s share.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
 #[type_name("hoverguard::AltimeterSample")]
 pub struct AltimeterSample {
@@ -165,26 +184,24 @@ pub struct AltimeterSample {
     pub fault_active: u8,
     pub _pad: [u8; 6],
 }
-sample!(
-    AltimeterSample,
-    Stream::Altimeter,
+sample!(AltimeterSample, Stream::Altimeter.name(),
     [y_range, delta],
     arrays[shared]
 );
 
 /// IMU velocity y_i of tick k.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
 #[type_name("hoverguard::ImuSample")]
 pub struct ImuSample {
     pub header: Header,
     pub y_i: f64,
 }
-sample!(ImuSample, Stream::Imu, [y_i]);
+sample!(ImuSample, Stream::Imu.name(), [y_i]);
 
 /// Latest SLAM pose as of tick k, published by `slam_bridge` every tick;
 /// `frame` counts camera frames (15 Hz in bebop-hover).
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
 #[type_name("hoverguard::VisionPose")]
 pub struct VisionPose {
@@ -195,10 +212,10 @@ pub struct VisionPose {
     pub tracking: u8,
     pub _pad: [u8; 7],
 }
-sample!(VisionPose, Stream::Pose, [y_v]);
+sample!(VisionPose, Stream::Pose.name(), [y_v]);
 
 /// Output of eqs. 14–16 at an outer tick, published by `fault_detection`.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
 #[type_name("hoverguard::FaultStatus")]
 pub struct FaultStatusSample {
@@ -209,10 +226,10 @@ pub struct FaultStatusSample {
     pub fault: u8,
     pub _pad: [u8; 7],
 }
-sample!(FaultStatusSample, Stream::FaultStatus, [r1, r2, j_eval]);
+sample!(FaultStatusSample, Stream::FaultStatus.name(), [r1, r2, j_eval]);
 
 /// Outer-law output at an outer tick, published by `ftc_control`.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
 #[type_name("hoverguard::VelocityReference")]
 pub struct VelocityReference {
@@ -225,15 +242,13 @@ pub struct VelocityReference {
     pub mode: u8,
     pub _pad: [u8; 7],
 }
-sample!(
-    VelocityReference,
-    Stream::VelocityRef,
+sample!(VelocityReference, Stream::VelocityRef.name(),
     [v_ref, u_pd, e, sliding_surface]
 );
 
 /// Inner-loop output of tick k, published by `ftc_control` for `plant`; it
 /// carries the v_ref in force so the plant can integrate its low-pass.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
 #[type_name("hoverguard::ThrustCommand")]
 pub struct ThrustCommand {
@@ -242,10 +257,10 @@ pub struct ThrustCommand {
     pub u_v: f64,
     pub v_ref: f64,
 }
-sample!(ThrustCommand, Stream::Thrust, [u_z, u_v, v_ref]);
+sample!(ThrustCommand, Stream::Thrust.name(), [u_z, u_v, v_ref]);
 
 /// Progress of one periodic loop, about once a second, for the launcher.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
 #[type_name("hoverguard::LoopStats")]
 pub struct LoopStats {
@@ -256,7 +271,7 @@ pub struct LoopStats {
     /// Loop name, NUL-padded.
     pub name: [u8; 24],
 }
-sample!(LoopStats, Stream::LoopStats, []);
+sample!(LoopStats, Stream::LoopStats.name(), []);
 
 impl LoopStats {
     pub fn set_name(&mut self, s: &str) {
@@ -296,14 +311,14 @@ mod tests {
     #[test]
     fn non_finite_fields_are_named() {
         let mut s = AltimeterSample::default();
-        assert_eq!(s.non_finite_field(), None);
+        assert_eq!(s.validate(), Ok(()));
         s.shared[1] = f64::NAN;
-        assert_eq!(s.non_finite_field(), Some("shared"));
+        assert_eq!(s.validate(), Err("shared"));
         let t = PlantTruth {
             v: f64::INFINITY,
             ..Default::default()
         };
-        assert_eq!(t.non_finite_field(), Some("v"));
+        assert_eq!(t.validate(), Err("v"));
     }
 
     #[test]

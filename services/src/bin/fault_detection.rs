@@ -1,8 +1,4 @@
 //! The `fault_detection` service process; started by `runtime launch`.
 fn main() -> std::process::ExitCode {
-    hoverguard_services::process::main(
-        "fault_detection",
-        1,
-        hoverguard_services::process::fault_detection::run,
-    )
+    hoverguard_services::process::main("fault_detection")
 }

@@ -1,4 +1,4 @@
 //! The `sensors` service process; started by `runtime launch`.
 fn main() -> std::process::ExitCode {
-    hoverguard_services::process::main("sensors", 1, hoverguard_services::process::sensors::run)
+    hoverguard_services::process::main("sensors")
 }

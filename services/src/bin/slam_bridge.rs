@@ -1,8 +1,4 @@
 //! The `slam_bridge` service process; started by `runtime launch`.
 fn main() -> std::process::ExitCode {
-    hoverguard_services::process::main(
-        "slam_bridge",
-        1,
-        hoverguard_services::process::slam_bridge::run,
-    )
+    hoverguard_services::process::main("slam_bridge")
 }

@@ -1,30 +1,30 @@
-//! The five services as OS processes: each wires pure steps to the iceoryx2
-//! transport on periodic threads, and holds no control logic of its own.
+//! The generic service process: it hosts the graph's nodes of one service,
+//! each on a periodic thread, over the iceoryx2 transport. It knows no
+//! control: the nodes are the same impls the lockstep flight runs.
 //!
 //! Every service binary takes the same arguments from the launcher (the
 //! resolved scenario file, law, seed, epoch, run id, output folder) and
 //! writes `timing/<service>.json` plus `.hgrm` histograms when it ends.
 
-pub mod fault_detection;
-pub mod ftc_control;
-pub mod plant;
-pub mod sensors;
-pub mod slam_bridge;
+mod ports;
+mod runner;
+
+pub use ports::{InPort, OutPort, PortMaker};
+pub use runner::run_node;
 
 use crate::faults::RngKind;
 use crate::ftc_control::Law;
 use crate::scenario::{OnTimeout, Scenario, ScenarioError};
-use crate::sim::flight_schedule;
+use crate::graph::{flight_graph, Graph, NodeDecl};
 use anyhow::{Context, Result};
 use clap::{Parser, ValueEnum};
-use hoverguard_runtime::clock::monotonic_ns;
 use hoverguard_runtime::hist::{HistSummary, LatencyHist};
 use hoverguard_runtime::periodic::{LoopReport, Periodic, Release};
 use hoverguard_runtime::rt::{self, RtReport, RtRequest};
 use hoverguard_runtime::space::{RunSpace, SpaceError};
-use hoverguard_runtime::transport::{LatePolicy, Publisher, Subscriber, Transport, TransportError};
+use hoverguard_runtime::transport::{LatePolicy, Publisher, Transport, TransportError};
 use hoverguard_runtime::{signals, Schedule};
-use hoverguard_schemas::{LoopStats, Sample, LIMITS, SCHEMA_VERSION};
+use hoverguard_schemas::{LoopStats, Sample, SCHEMA_VERSION};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -73,8 +73,9 @@ pub struct ServiceArgs {
 }
 
 /// What every service knows of its run.
-pub struct Ctx {
+pub struct Host {
     pub service: &'static str,
+    pub graph: Graph,
     pub scenario: Scenario,
     pub law: Law,
     pub seed: u64,
@@ -91,6 +92,8 @@ pub struct Ctx {
     /// Loops not yet set up; the memory lock waits for all of them.
     loops_pending: AtomicUsize,
     timing: Mutex<ServiceTiming>,
+    /// In-process handoffs between this service's nodes, taken by their ports.
+    cells: ports::Cells,
 }
 
 /// Timing of one consumer of one stream.
@@ -129,7 +132,7 @@ pub struct ServiceTiming {
     pub last_ticks: Vec<(String, u64)>,
 }
 
-impl Ctx {
+impl Host {
     /// The late-sample policy for a release.
     pub fn policy(&self, r: &Release) -> LatePolicy {
         match self.scenario.timing.on_timeout {
@@ -204,18 +207,14 @@ impl Ctx {
         }
     }
 
-    /// Applies the calling thread's real-time settings.
-    pub fn apply_rt(&self, thread: &str, fast: bool) -> Result<()> {
-        let t = &self.scenario.timing;
-        let cpu = t.pin_cpu();
+    /// Applies the calling thread's real-time settings: the node's priority
+    /// from the graph, on the scenario's CPU.
+    pub fn apply_rt(&self, node: &NodeDecl) -> Result<()> {
+        let thread = node.name;
         let req = RtRequest {
             enabled: self.rt != RtMode::Off,
-            fifo_priority: if fast {
-                t.fifo_priority_fast
-            } else {
-                t.fifo_priority_slow
-            },
-            cpu: Some(cpu),
+            fifo_priority: self.graph.priority(&self.scenario, node),
+            cpu: Some(self.scenario.timing.pin_cpu()),
         };
         let rep = rt::apply_thread(&req);
         if self.rt == RtMode::Require && !rep.refused.is_empty() {
@@ -278,14 +277,11 @@ impl Ctx {
         Ok(())
     }
 
-    pub fn record_stream<T: Sample>(&self, consumer: &str, input: &Input<T>) -> Result<()> {
-        let stream = T::STREAM.name();
+    pub fn record_stream<T: Sample>(&self, consumer: &str, input: &InPort<T>) -> Result<()> {
+        let stream = T::NAME;
         let dir = self.timing_dir()?;
-        for (what, h) in [
-            ("transport", &input.sub.transport),
-            ("wait", &input.sub.wait),
-            ("age", &input.age),
-        ] {
+        let (transport, wait) = input.hists();
+        for (what, h) in [("transport", transport), ("wait", wait), ("age", &input.age)] {
             let f = dir.join(format!("{}.{consumer}.{stream}.{what}.hgrm", self.service));
             h.write_hgrm(&f)
                 .with_context(|| format!("cannot write {}", f.display()))?;
@@ -297,8 +293,8 @@ impl Ctx {
             .push(StreamReport {
                 stream: stream.to_string(),
                 consumer: format!("{}.{consumer}", self.service),
-                transport: input.sub.transport.summary(),
-                wait: input.sub.wait.summary(),
+                transport: transport.summary(),
+                wait: wait.summary(),
                 age: input.age.summary(),
                 late: input.late,
                 held: input.held,
@@ -320,38 +316,6 @@ impl Ctx {
         let d = self.out.join("timing");
         std::fs::create_dir_all(&d).with_context(|| format!("cannot create {}", d.display()))?;
         Ok(d)
-    }
-}
-
-/// A subscribed stream as one loop consumes it: tick-addressed waits under
-/// the scenario's policy, with misses and data age recorded.
-pub struct Input<T: Sample> {
-    pub sub: Subscriber<T>,
-    pub age: LatencyHist,
-    pub late: u64,
-    pub held: u64,
-}
-
-impl<T: Sample> Input<T> {
-    pub fn new(t: &Transport) -> Result<Self, TransportError> {
-        Ok(Self {
-            sub: t.subscriber::<T>(LIMITS.control_buffer)?,
-            age: LatencyHist::new(),
-            late: 0,
-            held: 0,
-        })
-    }
-
-    /// The sample of `tick`, waited for until the release's deadline.
-    pub fn get(&mut self, ctx: &Ctx, r: &Release, tick: u64) -> Result<T, TransportError> {
-        let got =
-            self.sub
-                .wait_tick(tick, r.deadline_ns, ctx.policy(r), &signals::stop_requested)?;
-        self.late += got.late as u64;
-        self.held += got.held as u64;
-        self.age
-            .record(monotonic_ns().saturating_sub(got.value.header().publish_ns));
-        Ok(got.value)
     }
 }
 
@@ -393,15 +357,25 @@ enum LoadError {
     Scenario(#[from] ScenarioError),
     #[error("--run: {0}")]
     Space(#[from] SpaceError),
+    #[error("the flight graph has no node in service `{0}`")]
+    NoNodes(&'static str),
 }
 
-fn load(service: &'static str, loops: usize, a: &ServiceArgs) -> Result<Ctx, LoadError> {
+fn load(service: &'static str, graph: Graph, a: &ServiceArgs) -> Result<Host, LoadError> {
     let scenario = Scenario::load(a.scenario.to_str().unwrap_or_default())?;
+    graph.validate(&scenario, &a.scenario.display().to_string())?;
     let space = RunSpace::open(&a.run)?;
-    let schedule = flight_schedule(&scenario);
+    let schedule = graph.schedule(&scenario);
     let last_tick = scenario.last_tick();
-    Ok(Ctx {
+    let nodes: Vec<&NodeDecl> = graph.nodes.iter().filter(|n| n.service == service).collect();
+    if nodes.is_empty() {
+        return Err(LoadError::NoNodes(service));
+    }
+    let loops = nodes.len();
+    let cells = ports::Cells::for_service(&graph, service);
+    Ok(Host {
         service,
+        cells,
         law: a.controller,
         seed: a.seed,
         rng: a.rng,
@@ -414,6 +388,7 @@ fn load(service: &'static str, loops: usize, a: &ServiceArgs) -> Result<Ctx, Loa
         last_tick,
         scenario,
         space,
+        graph,
         loops_pending: AtomicUsize::new(loops),
         timing: Mutex::new(ServiceTiming {
             service: service.to_string(),
@@ -423,17 +398,22 @@ fn load(service: &'static str, loops: usize, a: &ServiceArgs) -> Result<Ctx, Loa
     })
 }
 
-fn write_timing(ctx: &Ctx) -> Result<()> {
+fn write_timing(ctx: &Host) -> Result<()> {
     let t = ctx.timing.lock().expect("timing lock").clone();
     let f = ctx.timing_dir()?.join(format!("{}.json", ctx.service));
     std::fs::write(&f, serde_json::to_string_pretty(&t)? + "\n")
         .with_context(|| format!("cannot write {}", f.display()))
 }
 
-/// Entry point of every service binary, which runs `loops` periodic loops.
+/// Entry point of every service binary of the flight graph.
+pub fn main(service: &'static str) -> ExitCode {
+    main_with(service, flight_graph())
+}
+
+/// Hosts `service`'s nodes of `graph`, one periodic thread each.
 /// Exit status: 0 when the run ended or was stopped, 2 for bad input
 /// (scenario, run id, schema version, `--rt require`), 1 for any other failure.
-pub fn main(service: &'static str, loops: usize, body: fn(&Ctx) -> Result<()>) -> ExitCode {
+pub fn main_with(service: &'static str, graph: Graph) -> ExitCode {
     rt::single_malloc_arena();
     if let Some(code) = probe_rt() {
         return code;
@@ -441,13 +421,13 @@ pub fn main(service: &'static str, loops: usize, body: fn(&Ctx) -> Result<()>) -
     signals::install();
     signals::die_with_parent();
     let args = ServiceArgs::parse();
-    let ctx = match load(service, loops, &args) {
+    let ctx = match load(service, graph, &args) {
         Ok(c) => c,
         Err(e) => {
             eprintln!("{service}: error: {e}");
             let bad_input = matches!(
                 e,
-                LoadError::Scenario(_) | LoadError::Space(SpaceError::RunId(_))
+                LoadError::Scenario(_) | LoadError::Space(SpaceError::RunId(_)) | LoadError::NoNodes(_)
             );
             return ExitCode::from(if bad_input { 2 } else { 1 });
         }
@@ -460,7 +440,7 @@ pub fn main(service: &'static str, loops: usize, body: fn(&Ctx) -> Result<()>) -
         ctx.law,
         ctx.seed
     );
-    let r = body(&ctx);
+    let r = runner::host(&ctx);
     let w = write_timing(&ctx);
     match r.and(w) {
         Ok(()) => {

@@ -7,6 +7,7 @@ use crate::plant::PlantConfig;
 use crate::sensors::SensorConfig;
 use crate::slam::SlamConfig;
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 use std::path::Path;
 use thiserror::Error;
 
@@ -43,13 +44,10 @@ pub struct TimingConfig {
     pub give_up_ms: u64,
     /// The launcher sets the epoch this far after it starts the group [ms].
     pub startup_ms: u64,
-    /// Wake-up offset of each loop inside the 10 ms tick, following the chain [µs].
-    pub phase_plant_us: u64,
-    pub phase_sensors_us: u64,
-    pub phase_slam_us: u64,
-    pub phase_detector_us: u64,
-    pub phase_outer_us: u64,
-    pub phase_inner_us: u64,
+    /// Wake-up offset of each loop inside the 10 ms tick [µs], by loop name;
+    /// a loop left out keeps the flight graph's default.
+    #[serde(default)]
+    pub phase_us: BTreeMap<String, u64>,
     /// SCHED_FIFO priority of the 100 Hz chain (plant, sensors, inner), and of
     /// the others (vision, detector, outer).
     pub fifo_priority_fast: i32,
@@ -88,12 +86,7 @@ impl Default for TimingConfig {
             on_timeout: OnTimeout::Wait,
             give_up_ms: 2000,
             startup_ms: 1000,
-            phase_plant_us: 0,
-            phase_sensors_us: 50,
-            phase_slam_us: 50,
-            phase_detector_us: 100,
-            phase_outer_us: 150,
-            phase_inner_us: 200,
+            phase_us: BTreeMap::new(),
             fifo_priority_fast: 80,
             fifo_priority_slow: 70,
             cpu: None,
@@ -266,8 +259,21 @@ fn parse_error(text: &str, origin: &str, e: &toml::de::Error) -> ScenarioError {
     };
     ScenarioError::Parse {
         origin: format!("{origin}:{}", line_no + 1),
-        message: format!("{field}{}", e.message()),
+        message: format!("{field}{}{}", e.message(), moved_field_hint(key.unwrap_or(""))),
     }
+}
+
+/// `timing.phase_<loop>_us` became `timing.phase_us.<loop>`.
+pub(crate) fn moved_phase(key: &str) -> Option<String> {
+    let k = key.strip_prefix("timing.").unwrap_or(key);
+    let l = k.strip_prefix("phase_")?.strip_suffix("_us")?;
+    (!l.is_empty()).then(|| format!("timing.phase_us.{l}"))
+}
+
+fn moved_field_hint(key: &str) -> String {
+    moved_phase(key).map_or(String::new(), |n| {
+        format!(" (the phases moved: write `{n}`, in table [timing.phase_us])")
+    })
 }
 
 #[cfg(test)]

@@ -18,7 +18,9 @@ impl Scenario {
                 key: kv.clone(),
                 problem: "expected key=value".into(),
             })?;
-            let key = key.trim();
+            // the old phase paths keep working
+            let moved = super::moved_phase(key.trim());
+            let key = moved.as_deref().unwrap_or(key.trim());
             let set_err = |problem: String| ScenarioError::Set {
                 key: key.to_string(),
                 problem,
@@ -33,7 +35,9 @@ impl Scenario {
                 };
                 // an optional field that is unset has no entry yet
                 if let toml::Value::Table(t) = &mut *slot {
-                    if !t.contains_key(part) && OPTIONAL_FIELDS.contains(&key) {
+                    let optional = OPTIONAL_FIELDS.contains(&key)
+                        || (path == "timing.phase_us" && key.starts_with("timing.phase_us."));
+                    if !t.contains_key(part) && optional {
                         t.insert(part.to_string(), parse_set_value(raw.trim()));
                     }
                 }

@@ -129,32 +129,6 @@ impl Scenario {
         }
         let t = &self.timing;
         for (f, v) in [
-            ("timing.phase_plant_us", t.phase_plant_us),
-            ("timing.phase_sensors_us", t.phase_sensors_us),
-            ("timing.phase_slam_us", t.phase_slam_us),
-            ("timing.phase_detector_us", t.phase_detector_us),
-            ("timing.phase_outer_us", t.phase_outer_us),
-            ("timing.phase_inner_us", t.phase_inner_us),
-        ] {
-            if v * 1000 >= self.tick_ns {
-                return Err(bad(
-                    f,
-                    format!("{v} µs is not inside the {} µs tick", self.tick_ns / 1000),
-                ));
-            }
-        }
-        if !(t.phase_plant_us < t.phase_sensors_us.min(t.phase_slam_us)
-            && t.phase_sensors_us.max(t.phase_slam_us) < t.phase_detector_us
-            && t.phase_detector_us < t.phase_outer_us
-            && t.phase_outer_us < t.phase_inner_us)
-        {
-            return Err(bad(
-                "timing",
-                "phases must follow the chain: plant < sensors, slam < detector < outer < inner"
-                    .into(),
-            ));
-        }
-        for (f, v) in [
             ("timing.fifo_priority_fast", t.fifo_priority_fast),
             ("timing.fifo_priority_slow", t.fifo_priority_slow),
         ] {
@@ -238,7 +212,29 @@ impl Scenario {
                 }
             }
         }
-        Ok(())
+        // caps that keep every node's snapshot fixed-size
+        if self.faults.len() > crate::faults::MAX_FAULTS {
+            return Err(bad(
+                "faults",
+                format!(
+                    "{} faults; a scenario holds at most {}",
+                    self.faults.len(),
+                    crate::faults::MAX_FAULTS
+                ),
+            ));
+        }
+        let latency_ticks = (self.slam.latency_s * 1e9 / self.tick_ns as f64).round();
+        if latency_ticks > crate::state::MAX_SLAM_LATENCY_TICKS as f64 {
+            return Err(bad(
+                "slam.latency_s",
+                format!(
+                    "{} s is {latency_ticks} ticks; at most {} ticks of latency are held",
+                    self.slam.latency_s,
+                    crate::state::MAX_SLAM_LATENCY_TICKS
+                ),
+            ));
+        }
+        crate::graph::flight_graph().validate(self, origin)
     }
 }
 

@@ -1,57 +1,26 @@
-//! The lockstep flight: the pure steps wired in REFERENCE-MODEL.md's order
-//! (sample, outer if due, inner, log, integrate) on the runtime's executor.
+//! The lockstep flight: the graph's nodes on the runtime's deterministic
+//! executor, over an in-memory bus of the same samples the processes send.
+//! Each tick runs the due nodes in the graph's order (sample, outer if due,
+//! inner, log, integrate: REFERENCE-MODEL.md's order, derived from the edges).
 
-use crate::fault_detection::{DetectorInput, FaultDetector, FaultStatus};
-use crate::faults::{FaultModel, RngKind};
-use crate::ftc_control::{
-    InnerInput, InnerOutput, InnerPi, Law, OuterInput, OuterLaw, OuterOutput,
-};
-use crate::plant::{Plant, PlantInput, PlantState};
+use crate::fault_detection::EpisodeTracker;
+use crate::faults::RngKind;
+use crate::ftc_control::Law;
+use crate::graph::{flight_graph, Graph, LockstepNode};
+use crate::node::{BatchIo, Bus, Node, NodeError, Ports, RunArgs, Wiring};
 use crate::scenario::Scenario;
-use crate::sensors::{SensorInput, SensorOutput, Sensors, SharedAltimeter};
-use crate::slam::{Pose, Slam, SlamInput};
-use hoverguard_runtime::{Lockstep, LoopId, LoopSpec, Schedule, Slot, Task, TickCtx};
+use hoverguard_runtime::{Lockstep, LoopId, Schedule, Slot, Task, TickCtx};
+use hoverguard_schemas::{FaultStatusSample, Sample};
 
 mod scoring;
 mod trace;
 
 pub use scoring::{Detection, Scorer};
-pub use trace::{TraceRow, TRACE_HEADER};
+pub use trace::{row, TraceRow, TraceStreams, TRACE_HEADER};
 
-/// Loop names of the flight schedule, shared by the lockstep run and the
-/// processes. The lockstep run uses the first three; each process wakes on
-/// its own, at its phase.
-pub const LOOP_INNER: &str = "inner";
-pub const LOOP_OUTER: &str = "outer";
-pub const LOOP_ALTIMETER: &str = "altimeter";
-pub const LOOP_PLANT: &str = "plant";
-pub const LOOP_SENSORS: &str = "sensors";
-pub const LOOP_SLAM: &str = "slam";
-pub const LOOP_DETECTOR: &str = "detector";
-
-/// The flight schedule of a scenario: the one data structure from which both
-/// the lockstep simulation and the real-time processes take their release ticks.
+/// The schedule of the built-in flight graph.
 pub fn flight_schedule(s: &Scenario) -> Schedule {
-    let t = &s.timing;
-    let us = |v: u64| v * 1000;
-    let l = |name: &str, period_ns: u64, phase_ns: u64| LoopSpec {
-        name: name.into(),
-        period_ns,
-        phase_ns,
-    };
-    Schedule::new(
-        s.tick_ns,
-        vec![
-            l(LOOP_INNER, s.tick_ns, us(t.phase_inner_us)),
-            l(LOOP_OUTER, s.outer_period_ns, us(t.phase_outer_us)),
-            l(LOOP_ALTIMETER, s.shared_period_ns, us(t.phase_sensors_us)),
-            l(LOOP_PLANT, s.tick_ns, us(t.phase_plant_us)),
-            l(LOOP_SENSORS, s.tick_ns, us(t.phase_sensors_us)),
-            l(LOOP_SLAM, s.tick_ns, us(t.phase_slam_us)),
-            l(LOOP_DETECTOR, s.outer_period_ns, us(t.phase_detector_us)),
-        ],
-    )
-    .expect("validated scenario periods")
+    flight_graph().schedule(s)
 }
 
 #[derive(Clone, Debug)]
@@ -63,162 +32,264 @@ pub struct FlightResult {
     pub trace: Option<Vec<TraceRow>>,
 }
 
-/// Everything passed between the tasks within a tick.
-#[derive(Default)]
-struct Bus {
-    truth: PlantState,
-    sensed: SensorOutput,
-    shared: SharedAltimeter,
-    pose: Pose,
-    status: FaultStatus,
-    outer: OuterOutput,
-    inner: InnerOutput,
+/// One node type across the flights of a batch.
+pub struct NodeBatch<N: Node> {
+    nodes: Vec<N>,
+    wiring: Vec<Wiring<N>>,
 }
 
-struct SensorTask {
-    s: Sensors,
-    alt: LoopId,
+impl<N: Node> NodeBatch<N> {
+    pub(crate) fn new(s: &Scenario, flights: &[RunArgs], buses: &[Bus]) -> Result<Self, NodeError> {
+        Ok(Self {
+            nodes: flights
+                .iter()
+                .map(|a| N::new(s, a))
+                .collect::<Result<_, _>>()?,
+            wiring: buses
+                .iter()
+                .map(|b| Wiring {
+                    ins: N::In::resolve(b),
+                    outs: N::Out::resolve(b),
+                })
+                .collect(),
+        })
+    }
 }
-impl Task<Bus> for SensorTask {
-    fn run(&mut self, ctx: &TickCtx<'_>, b: &mut Bus) {
-        b.sensed = self.s.step(SensorInput {
-            tick: ctx.tick,
-            z: b.truth.z,
-            v: b.truth.v,
-            shared_due: ctx.due(self.alt),
-        });
-        if let Some(sh) = b.sensed.shared {
-            b.shared = sh;
+
+impl<N: Node> Task<()> for NodeBatch<N> {
+    fn run(&mut self, ctx: &TickCtx<'_>, _: &mut ()) {
+        N::step_batch(
+            &mut self.nodes,
+            ctx,
+            &mut BatchIo {
+                wiring: &self.wiring,
+            },
+        );
+        for w in &self.wiring {
+            N::Out::stamp(w.outs, ctx.tick + N::LEAD);
         }
     }
 }
 
-struct SlamTask(Slam);
-impl Task<Bus> for SlamTask {
-    fn run(&mut self, ctx: &TickCtx<'_>, b: &mut Bus) {
-        if let Some(p) = self.0.step(SlamInput {
-            tick: ctx.tick,
-            z: b.truth.z,
-            v: b.truth.v,
-        }) {
-            b.pose = p;
+impl<N: Node> LockstepNode for NodeBatch<N> {
+    fn initial(&mut self) {
+        let mut io = BatchIo {
+            wiring: &self.wiring,
+        };
+        for (i, n) in self.nodes.iter().enumerate() {
+            let (_, out) = io.get(i);
+            n.initial(out);
+        }
+        for w in &self.wiring {
+            N::Out::stamp(w.outs, 0);
         }
     }
-}
 
-struct DetectTask(FaultDetector);
-impl Task<Bus> for DetectTask {
-    fn run(&mut self, ctx: &TickCtx<'_>, b: &mut Bus) {
-        b.status = self.0.step(DetectorInput {
-            tick: ctx.tick,
-            y_r: b.shared.y_r,
-            dy_r: b.shared.dy_r,
-            y_i: b.shared.y_i,
-            y_v: b.pose.y_v,
-        });
+    fn snapshots(&self) -> Vec<Vec<u8>> {
+        self.nodes
+            .iter()
+            .map(|n| bytemuck::bytes_of(&n.snapshot()).to_vec())
+            .collect()
+    }
+
+    fn restore(&mut self, i: usize, bytes: &[u8]) -> Result<(), String> {
+        let st: N::State = bytemuck::try_pod_read_unaligned(bytes).map_err(|e| {
+            format!(
+                "a snapshot of {} bytes does not fit a state of {} bytes: {e}",
+                bytes.len(),
+                std::mem::size_of::<N::State>()
+            )
+        })?;
+        let n = self.nodes.get_mut(i).ok_or("no such flight")?;
+        n.restore(&st);
+        Ok(())
     }
 }
 
-struct OuterTask {
-    law: OuterLaw,
-    tick_s: f64,
-}
-impl Task<Bus> for OuterTask {
-    fn run(&mut self, ctx: &TickCtx<'_>, b: &mut Bus) {
-        let age = ctx.tick.saturating_sub(b.pose.capture_tick) as f64 * self.tick_s;
-        b.outer = self.law.step(OuterInput {
-            tick: ctx.tick,
-            y_v: b.pose.y_v,
-            feedback_age_s: age,
-            status: b.status,
-            dy_r: b.shared.dy_r,
-        });
-    }
-}
-
-/// The inner PI. It tracks x_f(t_k), which the plant owns, or v_ref(k)
-/// itself when the low-pass is off.
-struct InnerTask {
-    pi: InnerPi,
-    lowpass: bool,
-}
-struct PlantTask {
-    plants: Vec<Plant>,
-    inputs: Vec<PlantInput>,
-}
-
+/// Logs and scores every flight of a batch from its bus, each tick, with the
+/// same row function as the launcher's monitor.
 struct Recorder {
     tick_s: f64,
     z_ref: f64,
+    detector: Option<LoopId>,
+    flights: Vec<Record>,
+}
+
+struct Record {
+    ptrs: <TraceStreams as Ports>::Ptrs,
     score: Scorer,
+    episodes: EpisodeTracker,
     trace: Option<Vec<TraceRow>>,
 }
 
-impl Task<Bus> for Recorder {
-    fn run(&mut self, ctx: &TickCtx<'_>, b: &mut Bus) {
+impl Task<()> for Recorder {
+    fn run(&mut self, ctx: &TickCtx<'_>, _: &mut ()) {
         let k = ctx.tick;
-        self.score
-            .push(k, b.truth.z, b.sensed.fault.active(), b.status.fault);
-        if let Some(tr) = &mut self.trace {
-            tr.push(TraceRow {
-                t: k as f64 * self.tick_s,
-                z: b.truth.z,
-                v: b.truth.v,
-                y_r: b.shared.y_r,
-                dy_r: b.shared.dy_r,
-                y_i: b.shared.y_i,
-                y_v: b.pose.y_v,
-                z_ref: self.z_ref,
-                r1: b.status.r1,
-                r2: b.status.r2,
-                j_eval: b.status.j_eval,
-                fault: b.status.fault as u8,
-                mode: b.outer.mode as u8,
-                v_ref: b.outer.v_ref,
-                u_v: b.inner.u_v,
-                delta: b.sensed.fault.delta,
-            });
+        let evaluated = self.detector.is_some_and(|d| ctx.due(d));
+        for f in &mut self.flights {
+            // SAFETY: the recorder runs between nodes' steps, so nothing
+            // else borrows the slots; the buses outlive the run.
+            let samples = unsafe { TraceStreams::refs(f.ptrs) };
+            let (x, a, _, st, _, _) = samples;
+            f.score.push(k, x.z, a.fault_active != 0, st.fault != 0);
+            if evaluated {
+                f.episodes.update(k, st.fault != 0);
+            }
+            if let Some(tr) = &mut f.trace {
+                tr.push(row(k, self.tick_s, self.z_ref, samples));
+            }
         }
     }
 }
 
-impl Task<Bus> for InnerTask {
-    fn run(&mut self, _ctx: &TickCtx<'_>, b: &mut Bus) {
-        let v_cmd = if self.lowpass {
-            b.truth.x_f
-        } else {
-            b.outer.v_ref
+/// A lockstep run of a graph over a batch of flights, built and ready.
+pub struct Flight {
+    schedule: Schedule,
+    last_tick: u64,
+    /// Node batches by graph index, and the recorder's place among them.
+    nodes: Vec<Box<dyn LockstepNode>>,
+    order: Vec<usize>,
+    loop_of: Vec<LoopId>,
+    recorder: Recorder,
+    jobs: Vec<(Law, u64)>,
+    buses: Vec<Bus>,
+}
+
+impl Flight {
+    /// Builds every node of `graph` for each (law, seed) flight.
+    pub fn new(
+        graph: &Graph,
+        s: &Scenario,
+        jobs: &[(Law, u64)],
+        rng: RngKind,
+        record: bool,
+    ) -> Result<Self, NodeError> {
+        let schedule = graph.schedule(s);
+        let mut buses: Vec<Bus> = jobs
+            .iter()
+            .map(|_| {
+                let mut b = Bus::new();
+                for n in &graph.nodes {
+                    n.kind.add_slots(&mut b);
+                }
+                TraceStreams::add_to(&mut b);
+                b
+            })
+            .collect();
+        let flights: Vec<RunArgs> = jobs
+            .iter()
+            .map(|&(law, seed)| RunArgs {
+                law,
+                seed,
+                rng,
+                schedule: schedule.clone(),
+            })
+            .collect();
+        let nodes = graph
+            .nodes
+            .iter()
+            .map(|n| n.kind.lockstep(s, &flights, &buses))
+            .collect::<Result<Vec<_>, _>>()?;
+        let last_tick = s.last_tick();
+        let recorder = Recorder {
+            tick_s: s.tick_s(),
+            z_ref: s.outer.z_ref,
+            detector: graph
+                .producer(FaultStatusSample::NAME)
+                .and_then(|d| schedule.id(graph.nodes[d].name).ok()),
+            flights: buses
+                .iter_mut()
+                .map(|b| Record {
+                    ptrs: TraceStreams::resolve(b),
+                    score: Scorer::new(s),
+                    episodes: EpisodeTracker::default(),
+                    trace: record.then(|| Vec::with_capacity(last_tick as usize + 1)),
+                })
+                .collect(),
         };
-        b.inner = self.pi.step(InnerInput {
-            y_range: b.sensed.y_range,
-            v_cmd,
-        });
+        let loop_of = graph
+            .nodes
+            .iter()
+            .map(|n| schedule.id(n.name).expect("a loop per node"))
+            .collect();
+        Ok(Self {
+            order: graph.lockstep_order(&TraceStreams::names()),
+            loop_of,
+            schedule,
+            last_tick,
+            nodes,
+            recorder,
+            jobs: jobs.to_vec(),
+            buses,
+        })
     }
-}
 
-/// The plants of a batch of flights, stepped together (bit for bit as alone).
-impl Task<Vec<Bus>> for PlantTask {
-    fn run(&mut self, _ctx: &TickCtx<'_>, buses: &mut Vec<Bus>) {
-        for (u, b) in self.inputs.iter_mut().zip(buses.iter()) {
-            *u = PlantInput {
-                u_z: b.inner.u_z,
-                v_ref: b.outer.v_ref,
-            };
+    /// Runs ticks `from..=to` (0 writes the leading nodes' tick-0 outputs first).
+    pub fn run(&mut self, from: u64, to: u64) {
+        if from == 0 {
+            for n in &mut self.nodes {
+                n.initial();
+            }
         }
-        Plant::step_many(&mut self.plants, &self.inputs);
-        for (p, b) in self.plants.iter().zip(buses.iter_mut()) {
-            b.truth = p.state();
+        let n = self.nodes.len();
+        let (nodes, recorder) = (&mut self.nodes, &mut self.recorder);
+        let mut slots: Vec<Slot<'_, ()>> = Vec::with_capacity(n + 1);
+        // the recorder runs every tick, on the first node's loop rate
+        let every = self.loop_of[0];
+        let mut by_index: Vec<Option<&mut Box<dyn LockstepNode>>> =
+            nodes.iter_mut().map(Some).collect();
+        let mut rec = Some(recorder);
+        for &i in &self.order {
+            if i == n {
+                slots.push(Slot {
+                    loop_id: every,
+                    task: rec.take().expect("one recorder"),
+                });
+            } else {
+                let node = by_index[i].take().expect("each node once");
+                slots.push(Slot {
+                    loop_id: self.loop_of[i],
+                    task: node.as_mut(),
+                });
+            }
         }
+        Lockstep::new(&self.schedule).run_range(from, to.min(self.last_tick), &mut (), &mut slots);
     }
-}
 
-/// Runs one task per flight of a batch, each on its own bus.
-struct Each<T>(Vec<T>);
-impl<T: Task<Bus>> Task<Vec<Bus>> for Each<T> {
-    fn run(&mut self, ctx: &TickCtx<'_>, buses: &mut Vec<Bus>) {
-        for (t, b) in self.0.iter_mut().zip(buses.iter_mut()) {
-            t.run(ctx, b);
-        }
+    pub fn last_tick(&self) -> u64 {
+        self.last_tick
+    }
+
+    /// Node `i`'s snapshot of every flight, as bytes.
+    pub fn snapshots(&self, node: usize) -> Vec<Vec<u8>> {
+        self.nodes[node].snapshots()
+    }
+
+    /// Restores node `i` of flight `f` from bytes.
+    pub fn restore(&mut self, node: usize, flight: usize, bytes: &[u8]) -> Result<(), String> {
+        self.nodes[node].restore(flight, bytes)
+    }
+
+    /// A copy of stream `T`'s sample of flight `f`, as it stands.
+    pub fn sample<T: Sample>(&self, flight: usize) -> T {
+        self.buses[flight].get::<T>()
+    }
+
+    pub fn finish(self) -> Vec<FlightResult> {
+        self.jobs
+            .iter()
+            .zip(self.recorder.flights)
+            .map(|(&(law, seed), mut r)| {
+                let (rmse, detection) = r.score.finish(&r.episodes.episodes());
+                FlightResult {
+                    law,
+                    seed,
+                    rmse,
+                    detection,
+                    trace: r.trace,
+                }
+            })
+            .collect()
     }
 }
 
@@ -250,135 +321,20 @@ pub fn fly_batch(
     rng: RngKind,
     record: bool,
 ) -> Vec<FlightResult> {
-    let sched = flight_schedule(s);
-    let tick_s = s.tick_s();
-    let inner_id = sched.id(LOOP_INNER).expect("inner loop");
-    let outer_id = sched.id(LOOP_OUTER).expect("outer loop");
-    let alt_id = sched.id(LOOP_ALTIMETER).expect("altimeter loop");
-    let last = s.last_tick();
-    let z0 = s.plant.z0;
-    let n = jobs.len();
-    let mut sensors = Each(
-        jobs.iter()
-            .map(|&(_, seed)| SensorTask {
-                s: Sensors::new(
-                    s.sensors.clone(),
-                    FaultModel::new(&s.faults, rng, seed, tick_s),
-                    s.shared_period_ns as f64 / 1e9,
-                    seed,
-                    z0,
-                ),
-                alt: alt_id,
-            })
-            .collect(),
-    );
-    let mut slam = Each(
-        jobs.iter()
-            .map(|&(_, seed)| SlamTask(Slam::new(s.slam.clone(), s.tick_ns, seed, z0)))
-            .collect(),
-    );
-    let mut detect = Each(
-        (0..n)
-            .map(|_| DetectTask(FaultDetector::new(s.detector.clone()).expect("validated W")))
-            .collect(),
-    );
-    let mut outer = Each(
-        jobs.iter()
-            .map(|&(law, _)| OuterTask {
-                law: OuterLaw::new(
-                    s.outer.clone(),
-                    law,
-                    s.tick_ns,
-                    s.outer_period_ns as f64 / 1e9,
-                ),
-                tick_s,
-            })
-            .collect(),
-    );
-    let plants: Vec<Plant> = (0..n)
-        .map(|_| Plant::new(s.plant.clone(), tick_s))
-        .collect();
-    let lowpass = plants[0].has_vref_filter();
-    let mut inner = Each(
-        (0..n)
-            .map(|_| InnerTask {
-                pi: InnerPi::new(s.inner.clone(), tick_s, z0),
-                lowpass,
-            })
-            .collect(),
-    );
-    let mut rec = Each(
-        (0..n)
-            .map(|_| Recorder {
-                tick_s,
-                z_ref: s.outer.z_ref,
-                score: Scorer::new(s),
-                trace: record.then(|| Vec::with_capacity(last as usize + 1)),
-            })
-            .collect(),
-    );
-    let mut buses: Vec<Bus> = plants
-        .iter()
-        .map(|p| {
-            let mut b = Bus {
-                truth: p.state(),
-                ..Default::default()
-            };
-            b.pose.y_v = z0;
-            b
-        })
-        .collect();
-    let mut plant = PlantTask {
-        inputs: vec![PlantInput::default(); n],
-        plants,
-    };
-    Lockstep::new(&sched).run(
-        last,
-        &mut buses,
-        &mut [
-            Slot {
-                loop_id: inner_id,
-                task: &mut sensors,
-            },
-            Slot {
-                loop_id: inner_id,
-                task: &mut slam,
-            },
-            Slot {
-                loop_id: outer_id,
-                task: &mut detect,
-            },
-            Slot {
-                loop_id: outer_id,
-                task: &mut outer,
-            },
-            Slot {
-                loop_id: inner_id,
-                task: &mut inner,
-            },
-            Slot {
-                loop_id: inner_id,
-                task: &mut rec,
-            },
-            Slot {
-                loop_id: inner_id,
-                task: &mut plant,
-            },
-        ],
-    );
-    jobs.iter()
-        .zip(rec.0.iter_mut().zip(&detect.0))
-        .map(|(&(law, seed), (r, d))| {
-            let (rmse, detection) = r.score.finish(&d.0.episodes());
-            FlightResult {
-                law,
-                seed,
-                rmse,
-                detection,
-                trace: r.trace.take(),
-            }
-        })
-        .collect()
+    fly_graph(&flight_graph(), s, jobs, rng, record).expect("a validated scenario builds its nodes")
+}
+
+/// Flies `graph` (the flight graph, or one extended with nodes of its own).
+pub fn fly_graph(
+    graph: &Graph,
+    s: &Scenario,
+    jobs: &[(Law, u64)],
+    rng: RngKind,
+    record: bool,
+) -> Result<Vec<FlightResult>, NodeError> {
+    let mut f = Flight::new(graph, s, jobs, rng, record)?;
+    f.run(0, f.last_tick());
+    Ok(f.finish())
 }
 
 #[cfg(test)]

@@ -1,6 +1,54 @@
 //! The trace of a flight: one row per tick, as `trace.csv` holds it.
 
+use hoverguard_schemas::{
+    AltimeterSample, FaultStatusSample, PlantTruth, ThrustCommand, VelocityReference, VisionPose,
+};
 use serde::Serialize;
+
+/// The streams a trace row is made of, in [`row`]'s order.
+pub type TraceStreams = (
+    PlantTruth,
+    AltimeterSample,
+    VisionPose,
+    FaultStatusSample,
+    VelocityReference,
+    ThrustCommand,
+);
+
+/// The row of tick `k` from the samples in force at k: the one function by
+/// which the lockstep recorder and the launcher's monitor log a flight.
+pub fn row(
+    k: u64,
+    tick_s: f64,
+    z_ref: f64,
+    (x, a, p, st, vr, th): (
+        &PlantTruth,
+        &AltimeterSample,
+        &VisionPose,
+        &FaultStatusSample,
+        &VelocityReference,
+        &ThrustCommand,
+    ),
+) -> TraceRow {
+    TraceRow {
+        t: k as f64 * tick_s,
+        z: x.z,
+        v: x.v,
+        y_r: a.shared[0],
+        dy_r: a.shared[1],
+        y_i: a.shared[2],
+        y_v: p.y_v,
+        z_ref,
+        r1: st.r1,
+        r2: st.r2,
+        j_eval: st.j_eval,
+        fault: st.fault,
+        mode: vr.mode,
+        v_ref: vr.v_ref,
+        u_v: th.u_v,
+        delta: a.delta,
+    }
+}
 
 /// One row of `trace.csv`, logged at t_k before integration.
 #[derive(Clone, Copy, Debug, PartialEq, Default, Serialize)]

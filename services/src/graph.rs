@@ -1,0 +1,441 @@
+//! The flight graph as data: which nodes exist, which service (process)
+//! hosts each, its loop's period and phase, its FIFO priority class, and the
+//! streams that connect them (from each node's typed inputs and outputs).
+//!
+//! Both executors, the launcher and the tests take everything from here:
+//! the schedule, the lockstep order, the phase-chain check, the services,
+//! their stop order, and the streams a monitor records.
+
+use crate::node::{Bus, Node, NodeError, Ports, RunArgs};
+use crate::nodes::{DetectorNode, InnerNode, OuterNode, SensorsNode, SlamNode};
+use crate::plant::Plant;
+use crate::scenario::{Scenario, ScenarioError};
+use hoverguard_runtime::{LoopSpec, Schedule, Task};
+use std::collections::BTreeMap;
+use std::marker::PhantomData;
+use std::sync::Arc;
+
+/// The sub-rate of the sensors node: the shared altimeter sample (0.2 s).
+pub const LOOP_ALTIMETER: &str = "altimeter";
+
+/// Which of the scenario's periods a loop runs at.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Period {
+    /// The base tick (`tick_ns`, 100 Hz).
+    Tick,
+    /// The outer loop (`outer_period_ns`).
+    Outer,
+    /// The shared altimeter sample (`shared_period_ns`).
+    Shared,
+}
+
+impl Period {
+    pub fn ns(self, s: &Scenario) -> u64 {
+        match self {
+            Period::Tick => s.tick_ns,
+            Period::Outer => s.outer_period_ns,
+            Period::Shared => s.shared_period_ns,
+        }
+    }
+}
+
+/// SCHED_FIFO class of a node's thread: `timing.fifo_priority_fast` (the
+/// 100 Hz chain) or `timing.fifo_priority_slow`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Class {
+    Fast,
+    Slow,
+}
+
+/// One entry of the graph: a node, its loop and its host.
+#[derive(Clone)]
+pub struct NodeDecl {
+    /// Node name, also the name of its loop.
+    pub name: &'static str,
+    /// The service (process) that hosts it.
+    pub service: &'static str,
+    pub period: Period,
+    /// Default wake-up offset inside the tick [µs]; `timing.phase_us.<name>` overrides it.
+    pub phase_us: u64,
+    pub class: Class,
+    pub kind: Arc<dyn NodeKind>,
+}
+
+impl NodeDecl {
+    pub fn of<N: Node>(
+        name: &'static str,
+        service: &'static str,
+        period: Period,
+        phase_us: u64,
+        class: Class,
+    ) -> Self {
+        Self {
+            name,
+            service,
+            period,
+            phase_us,
+            class,
+            kind: Arc::new(KindOf::<N>(PhantomData)),
+        }
+    }
+
+    pub fn inputs(&self) -> Vec<&'static str> {
+        self.kind.inputs()
+    }
+
+    pub fn outputs(&self) -> Vec<&'static str> {
+        self.kind.outputs()
+    }
+}
+
+/// A loop without a node of its own: a sub-rate a node checks with `ctx.due`.
+#[derive(Clone, Debug)]
+pub struct SubLoop {
+    pub name: &'static str,
+    pub period: Period,
+    /// Its phase is its owner's.
+    pub owner: &'static str,
+}
+
+/// The nodes and sub-rates of a flight.
+#[derive(Clone)]
+pub struct Graph {
+    pub nodes: Vec<NodeDecl>,
+    pub sub_loops: Vec<SubLoop>,
+}
+
+/// The paper's flight: five services, six nodes. Adding a node is one entry here.
+pub fn flight_graph() -> Graph {
+    use Class::*;
+    use Period::*;
+    Graph {
+        nodes: vec![
+            NodeDecl::of::<Plant>("plant", "plant", Tick, 0, Fast),
+            NodeDecl::of::<SensorsNode>("sensors", "sensors", Tick, 50, Fast),
+            NodeDecl::of::<SlamNode>("slam", "slam_bridge", Tick, 50, Slow),
+            NodeDecl::of::<DetectorNode>("detector", "fault_detection", Outer, 100, Slow),
+            NodeDecl::of::<OuterNode>("outer", "ftc_control", Outer, 150, Slow),
+            NodeDecl::of::<InnerNode>("inner", "ftc_control", Tick, 200, Fast),
+        ],
+        sub_loops: vec![SubLoop {
+            name: LOOP_ALTIMETER,
+            period: Shared,
+            owner: "sensors",
+        }],
+    }
+}
+
+/// A node's place in a resolved graph.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Edge {
+    pub stream: &'static str,
+    pub producer: usize,
+    pub consumer: usize,
+}
+
+impl Graph {
+    /// Adds a node (a test's, or an extension's).
+    pub fn with(mut self, n: NodeDecl) -> Self {
+        self.nodes.push(n);
+        self
+    }
+
+    pub fn node(&self, name: &str) -> Option<&NodeDecl> {
+        self.nodes.iter().find(|n| n.name == name)
+    }
+
+    /// The node that publishes `stream`.
+    pub fn producer(&self, stream: &str) -> Option<usize> {
+        self.nodes.iter().position(|n| n.outputs().contains(&stream))
+    }
+
+    /// Every stream between two nodes.
+    pub fn edges(&self) -> Vec<Edge> {
+        let mut e = Vec::new();
+        for (c, n) in self.nodes.iter().enumerate() {
+            for s in n.inputs() {
+                if let Some(p) = self.producer(s) {
+                    e.push(Edge {
+                        stream: s,
+                        producer: p,
+                        consumer: c,
+                    });
+                }
+            }
+        }
+        e
+    }
+
+    /// Every stream the graph publishes, in node order.
+    pub fn streams(&self) -> Vec<&'static str> {
+        self.nodes.iter().flat_map(|n| n.outputs()).collect()
+    }
+
+    /// The phase of node `n` under scenario `s` [ns].
+    pub fn phase_ns(&self, s: &Scenario, n: &NodeDecl) -> u64 {
+        s.timing.phase_us.get(n.name).copied().unwrap_or(n.phase_us) * 1000
+    }
+
+    /// The FIFO priority of node `n` under scenario `s`.
+    pub fn priority(&self, s: &Scenario, n: &NodeDecl) -> i32 {
+        match n.class {
+            Class::Fast => s.timing.fifo_priority_fast,
+            Class::Slow => s.timing.fifo_priority_slow,
+        }
+    }
+
+    /// The schedule both executors take their release ticks from: one loop
+    /// per node, then the sub-rates.
+    pub fn schedule(&self, s: &Scenario) -> Schedule {
+        let mut loops: Vec<LoopSpec> = self
+            .nodes
+            .iter()
+            .map(|n| LoopSpec {
+                name: n.name.into(),
+                period_ns: n.period.ns(s),
+                phase_ns: self.phase_ns(s, n),
+            })
+            .collect();
+        for l in &self.sub_loops {
+            let phase_ns = self.node(l.owner).map_or(0, |o| self.phase_ns(s, o));
+            loops.push(LoopSpec {
+                name: l.name.into(),
+                period_ns: l.period.ns(s),
+                phase_ns,
+            });
+        }
+        Schedule::new(s.tick_ns, loops).expect("periods validated by Scenario::validate")
+    }
+
+    /// The services in the order of the chain (by their first node's phase),
+    /// each with its nodes.
+    pub fn services(&self, s: &Scenario) -> Vec<(&'static str, Vec<&NodeDecl>)> {
+        let mut out: Vec<(&'static str, Vec<&NodeDecl>)> = Vec::new();
+        for n in &self.nodes {
+            match out.iter_mut().find(|(name, _)| *name == n.service) {
+                Some((_, v)) => v.push(n),
+                None => out.push((n.service, vec![n])),
+            }
+        }
+        let first = |v: &Vec<&NodeDecl>| v.iter().map(|n| self.phase_ns(s, n)).min();
+        out.sort_by_key(|(_, v)| first(v));
+        out
+    }
+
+    /// Services in the order they are stopped: the chain's consumers first,
+    /// its source (the plant) last.
+    pub fn stop_order(&self, s: &Scenario) -> Vec<&'static str> {
+        self.services(s).into_iter().rev().map(|(n, _)| n).collect()
+    }
+
+    /// The order of one lockstep tick: a producer before its consumers,
+    /// except that a node whose outputs lead (the plant) runs after the
+    /// consumers of its outputs, which read this tick's value first.
+    /// `observer_inputs` places an observer (the recorder) the same way;
+    /// its slot in the result is `nodes.len()`.
+    pub fn lockstep_order(&self, observer_inputs: &[&'static str]) -> Vec<usize> {
+        let n = self.nodes.len();
+        let ins = |i: usize| -> Vec<&'static str> {
+            if i == n {
+                observer_inputs.to_vec()
+            } else {
+                self.nodes[i].inputs()
+            }
+        };
+        // before[a] holds every b that must run before a
+        let mut before: Vec<Vec<usize>> = vec![Vec::new(); n + 1];
+        for c in 0..=n {
+            for s in ins(c) {
+                if let Some(p) = self.producer(s) {
+                    if p == c {
+                        continue;
+                    }
+                    if self.nodes[p].kind.lead() == 0 {
+                        before[c].push(p);
+                    } else {
+                        before[p].push(c);
+                    }
+                }
+            }
+        }
+        let mut done = vec![false; n + 1];
+        let mut order = Vec::with_capacity(n + 1);
+        while order.len() < n + 1 {
+            let next = (0..=n).find(|&i| !done[i] && before[i].iter().all(|&b| done[b]));
+            // a cycle was refused by `validate`; never loop on one
+            let i = next.unwrap_or_else(|| (0..=n).find(|&i| !done[i]).expect("a node left"));
+            done[i] = true;
+            order.push(i);
+        }
+        order
+    }
+
+    /// Checks the graph against a scenario: every input has one producer,
+    /// no stream has two, phases lie inside the tick and follow every edge.
+    pub fn validate(&self, s: &Scenario, origin: &str) -> Result<(), ScenarioError> {
+        let bad = |field: &str, problem: String| ScenarioError::Invalid {
+            origin: origin.to_string(),
+            field: field.to_string(),
+            problem,
+        };
+        for (name, _) in &s.timing.phase_us {
+            if self.node(name).is_none() {
+                return Err(bad(
+                    &format!("timing.phase_us.{name}"),
+                    format!(
+                        "no loop `{name}`; the loops are {}",
+                        self.nodes
+                            .iter()
+                            .map(|n| n.name)
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    ),
+                ));
+            }
+        }
+        let mut seen: BTreeMap<&str, &str> = BTreeMap::new();
+        for n in &self.nodes {
+            let (ins, outs) = (n.inputs(), n.outputs());
+            for o in &outs {
+                if let Some(other) = seen.insert(o, n.name) {
+                    return Err(bad(
+                        "graph",
+                        format!("stream `{o}` is published by both `{other}` and `{}`", n.name),
+                    ));
+                }
+                if ins.contains(o) {
+                    return Err(bad(
+                        "graph",
+                        format!("node `{}` both reads and writes `{o}`", n.name),
+                    ));
+                }
+            }
+            let phase = self.phase_ns(s, n);
+            if phase >= s.tick_ns {
+                return Err(bad(
+                    &format!("timing.phase_us.{}", n.name),
+                    format!(
+                        "{} µs is not inside the {} µs tick",
+                        phase / 1000,
+                        s.tick_ns / 1000
+                    ),
+                ));
+            }
+        }
+        for n in &self.nodes {
+            for i in n.inputs() {
+                if self.producer(i).is_none() {
+                    return Err(bad(
+                        "graph",
+                        format!("node `{}` reads `{i}`, which no node publishes", n.name),
+                    ));
+                }
+            }
+        }
+        for e in self.edges() {
+            let (p, c) = (&self.nodes[e.producer], &self.nodes[e.consumer]);
+            // a leading consumer publishes first and then waits for its input
+            if c.kind.lead() > 0 {
+                continue;
+            }
+            let (pp, cp) = (self.phase_ns(s, p), self.phase_ns(s, c));
+            if pp >= cp {
+                return Err(bad(
+                    &format!("timing.phase_us.{}", c.name),
+                    format!(
+                        "phases must follow the chain: `{}` ({} µs) feeds `{}` ({} µs) through `{}`, so it must wake first",
+                        p.name,
+                        pp / 1000,
+                        c.name,
+                        cp / 1000,
+                        e.stream
+                    ),
+                ));
+            }
+        }
+        let order = self.lockstep_order(&[]);
+        let pos = |i: usize| order.iter().position(|&o| o == i).unwrap_or(0);
+        for e in self.edges() {
+            let lead = self.nodes[e.producer].kind.lead() > 0;
+            if !lead && pos(e.producer) > pos(e.consumer) {
+                return Err(bad(
+                    "graph",
+                    format!(
+                        "`{}` and `{}` feed each other within a tick (through `{}`); one of them must lead by a tick",
+                        self.nodes[e.producer].name, self.nodes[e.consumer].name, e.stream
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The type-erased face of one `Node` type, for both executors.
+pub trait NodeKind: Send + Sync {
+    fn inputs(&self) -> Vec<&'static str>;
+    fn outputs(&self) -> Vec<&'static str>;
+    fn lead(&self) -> u64;
+    /// Size of the sample of output `stream`.
+    fn output_size(&self, stream: &str) -> Option<usize>;
+    /// Adds the node's slots to a lockstep bus.
+    fn add_slots(&self, bus: &mut Bus);
+    /// The node of every flight of a batch, wired to each flight's bus.
+    fn lockstep(
+        &self,
+        s: &Scenario,
+        flights: &[RunArgs],
+        buses: &[Bus],
+    ) -> Result<Box<dyn LockstepNode>, NodeError>;
+    /// Runs the node as one periodic thread of a service process.
+    fn run_process(&self, host: &crate::process::Host, node: &NodeDecl) -> anyhow::Result<()>;
+}
+
+/// A node of a batch of lockstep flights.
+pub trait LockstepNode: Task<()> {
+    /// Writes the outputs of tick 0 of a leading node.
+    fn initial(&mut self);
+    /// Each flight's snapshot, as bytes.
+    fn snapshots(&self) -> Vec<Vec<u8>>;
+    /// Restores flight `i` from bytes of [`LockstepNode::snapshots`].
+    fn restore(&mut self, i: usize, bytes: &[u8]) -> Result<(), String>;
+}
+
+pub(crate) struct KindOf<N>(pub(crate) PhantomData<fn() -> N>);
+
+impl<N: Node> NodeKind for KindOf<N> {
+    fn inputs(&self) -> Vec<&'static str> {
+        N::In::names()
+    }
+
+    fn outputs(&self) -> Vec<&'static str> {
+        N::Out::names()
+    }
+
+    fn lead(&self) -> u64 {
+        N::LEAD
+    }
+
+    fn output_size(&self, stream: &str) -> Option<usize> {
+        let i = N::Out::names().iter().position(|n| *n == stream)?;
+        N::Out::sizes().get(i).copied()
+    }
+
+    fn add_slots(&self, bus: &mut Bus) {
+        N::In::add_to(bus);
+        N::Out::add_to(bus);
+    }
+
+    fn lockstep(
+        &self,
+        s: &Scenario,
+        flights: &[RunArgs],
+        buses: &[Bus],
+    ) -> Result<Box<dyn LockstepNode>, NodeError> {
+        Ok(Box::new(crate::sim::NodeBatch::<N>::new(s, flights, buses)?))
+    }
+
+    fn run_process(&self, host: &crate::process::Host, node: &NodeDecl) -> anyhow::Result<()> {
+        crate::process::run_node::<N>(host, node)
+    }
+}

@@ -1,0 +1,286 @@
+//! A node: one periodic loop of the flight as one pure step over typed
+//! samples. Both executors run the same impl: the lockstep flight
+//! ([`crate::sim`]) over an in-memory bus, and the process runner
+//! ([`crate::process`]) over iceoryx2 shared memory, where the inputs are
+//! borrowed from received samples and the outputs are the loans themselves.
+
+use crate::faults::RngKind;
+use crate::ftc_control::Law;
+use crate::scenario::Scenario;
+use crate::process::{Host, InPort, OutPort, PortMaker};
+use hoverguard_runtime::periodic::Release;
+use hoverguard_runtime::transport::{Loan, TransportError};
+use hoverguard_runtime::{Schedule, TickCtx};
+use hoverguard_schemas::Sample;
+use std::any::Any;
+use std::cell::UnsafeCell;
+
+/// What a node knows of its flight beyond the scenario.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct RunArgs {
+    pub law: Law,
+    pub seed: u64,
+    pub rng: RngKind,
+    /// The flight's schedule, for a node that checks a sub-rate with `ctx.due`.
+    pub schedule: Schedule,
+}
+
+/// Why a node could not be built from its scenario.
+#[derive(Debug, thiserror::Error)]
+#[error("node `{node}`: {problem}")]
+pub struct NodeError {
+    pub node: &'static str,
+    pub problem: String,
+}
+
+/// One periodic loop as a pure step: it reads borrowed input samples, writes
+/// its output samples in place, and does no I/O.
+pub trait Node: Send + Sized + 'static {
+    /// The samples it reads (a tuple of [`Sample`] types).
+    type In: Ports;
+    /// The samples it writes (a tuple of [`Sample`] types).
+    type Out: Ports;
+    /// Its whole state as one fixed-size plain sample (see [`Node::snapshot`]).
+    type State: bytemuck::Pod + Default + Send;
+
+    fn new(s: &Scenario, a: &RunArgs) -> Result<Self, NodeError>;
+
+    /// One release at `ctx.tick`. Every output field is written from the
+    /// node's state: an executor may hand in a fresh loan or last tick's slot.
+    fn step(
+        &mut self,
+        ctx: &TickCtx<'_>,
+        input: <Self::In as Ports>::Refs<'_>,
+        out: <Self::Out as Ports>::Muts<'_>,
+    );
+
+    /// Outputs of tick 0, for a node whose outputs lead its inputs by a tick
+    /// ([`Node::LEAD`] = 1): the plant's truth(0) exists before any thrust.
+    fn initial(&self, _out: <Self::Out as Ports>::Muts<'_>) {}
+
+    /// Outputs of step k are the samples of tick k + LEAD.
+    const LEAD: u64 = 0;
+
+    /// The whole state: random generators, filters, integrators, queues,
+    /// open alarm episodes. Restoring it into a node built from the same
+    /// scenario continues the flight bit for bit.
+    fn snapshot(&self) -> Self::State;
+    fn restore(&mut self, s: &Self::State);
+
+    /// Steps the same node of several flights of one tick (the lockstep
+    /// executor's batch). Override to share work across flights; the result
+    /// must equal stepping each alone.
+    fn step_batch(nodes: &mut [Self], ctx: &TickCtx<'_>, io: &mut BatchIo<'_, Self>) {
+        for (i, n) in nodes.iter_mut().enumerate() {
+            let (input, out) = io.get(i);
+            n.step(ctx, input, out);
+        }
+    }
+}
+
+/// Resolved slots of one flight's bus for one node: inputs then outputs.
+pub struct Wiring<N: Node> {
+    pub(crate) ins: <N::In as Ports>::Ptrs,
+    pub(crate) outs: <N::Out as Ports>::Ptrs,
+}
+
+/// The inputs and outputs of each flight of a batch, one flight at a time.
+pub struct BatchIo<'a, N: Node> {
+    pub(crate) wiring: &'a [Wiring<N>],
+}
+
+impl<N: Node> BatchIo<'_, N> {
+    pub fn len(&self) -> usize {
+        self.wiring.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.wiring.is_empty()
+    }
+
+    /// Flight `i`'s inputs and outputs, borrowed until the next call.
+    pub fn get(
+        &mut self,
+        i: usize,
+    ) -> (
+        <N::In as Ports>::Refs<'_>,
+        <N::Out as Ports>::Muts<'_>,
+    ) {
+        let w = &self.wiring[i];
+        // SAFETY: every slot is its own heap cell of its bus, which outlives
+        // the batch; `Graph` checks that a node's inputs and outputs are
+        // distinct streams, so these references never alias; `&mut self`
+        // keeps one flight's references alive at a time.
+        unsafe { (N::In::refs(w.ins), N::Out::muts(w.outs)) }
+    }
+}
+
+/// One flight's samples in lockstep: a slot per stream of the graph, each in
+/// a cell of its own so that a node may read some while it writes others.
+pub struct Bus {
+    slots: Vec<(&'static str, Box<dyn Any + Send>)>,
+}
+
+impl Bus {
+    pub(crate) fn new() -> Self {
+        Self { slots: Vec::new() }
+    }
+
+    /// Adds the slot of stream `T::NAME` if it is not there yet.
+    pub(crate) fn add<T: Sample>(&mut self) {
+        if !self.slots.iter().any(|(n, _)| *n == T::NAME) {
+            self.slots
+                .push((T::NAME, Box::new(UnsafeCell::new(T::default()))));
+        }
+    }
+
+    /// The slot of `T`'s stream. Panics when the graph has no such stream
+    /// or it carries another type: a graph bug, caught when the flight is built.
+    pub(crate) fn ptr<T: Sample>(&self) -> *mut T {
+        let (_, b) = self
+            .slots
+            .iter()
+            .find(|(n, _)| *n == T::NAME)
+            .unwrap_or_else(|| panic!("no bus slot for stream `{}`", T::NAME));
+        b.downcast_ref::<UnsafeCell<T>>()
+            .unwrap_or_else(|| panic!("stream `{}` carries another type", T::NAME))
+            .get()
+    }
+
+    /// A copy of stream `T`'s sample.
+    pub fn get<T: Sample>(&self) -> T {
+        // SAFETY: no reference into the slot outlives a node's step.
+        unsafe { *self.ptr::<T>() }
+    }
+}
+
+// SAFETY: a bus moves between threads whole; its slots are only reached
+// through `&mut`-scoped batches.
+unsafe impl Sync for Bus {}
+
+/// A tuple of sample types: the inputs or outputs of a node.
+pub trait Ports: 'static {
+    type Refs<'a>;
+    type Muts<'a>;
+    /// Raw slot pointers of one bus, resolved once per flight.
+    type Ptrs: Copy + Send;
+    /// Stream names, in tuple order.
+    fn names() -> Vec<&'static str>;
+    /// Adds the tuple's slots to a bus.
+    fn add_to(bus: &mut Bus);
+    fn resolve(bus: &Bus) -> Self::Ptrs;
+    /// # Safety
+    /// The pointers come from one live bus and nothing else borrows them.
+    unsafe fn refs<'a>(p: Self::Ptrs) -> Self::Refs<'a>;
+    /// # Safety
+    /// As for [`Ports::refs`], and the pointers are distinct.
+    unsafe fn muts<'a>(p: Self::Ptrs) -> Self::Muts<'a>;
+    /// Stamps the tick into every sample's header.
+    fn stamp(p: Self::Ptrs, tick: u64);
+    /// Sample sizes, in tuple order.
+    fn sizes() -> Vec<usize>;
+
+    // The same tuple as a process's ports.
+    type InPorts;
+    type OutPorts;
+    type Loans;
+    fn open_in(m: &PortMaker<'_>) -> anyhow::Result<Self::InPorts>;
+    fn open_out(m: &PortMaker<'_>) -> anyhow::Result<Self::OutPorts>;
+    /// Waits for every input in force at tick `k`.
+    fn wait_in(p: &mut Self::InPorts, h: &Host, r: &Release, k: u64) -> anyhow::Result<()>;
+    fn in_refs(p: &Self::InPorts) -> Self::Refs<'_>;
+    fn loan(p: &mut Self::OutPorts) -> Result<Self::Loans, TransportError>;
+    fn loan_muts(l: &mut Self::Loans) -> Self::Muts<'_>;
+    /// Sends every loan as the samples of `tick`; the publish time of the first.
+    fn send(p: &mut Self::OutPorts, l: Self::Loans, tick: u64) -> Result<u64, TransportError>;
+    fn record_in(p: &Self::InPorts, h: &Host, consumer: &str) -> anyhow::Result<()>;
+}
+
+/// A raw pointer that may cross threads with the bus it points into.
+#[derive(Debug)]
+pub struct SlotPtr<T>(pub(crate) *mut T);
+impl<T> Clone for SlotPtr<T> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+impl<T> Copy for SlotPtr<T> {}
+// SAFETY: see `Bus`.
+unsafe impl<T: Send> Send for SlotPtr<T> {}
+
+macro_rules! ports {
+    ($($t:ident . $i:tt),*) => {
+        impl<$($t: Sample),*> Ports for ($($t,)*) {
+            type Refs<'a> = ($(&'a $t,)*);
+            type Muts<'a> = ($(&'a mut $t,)*);
+            type Ptrs = ($(SlotPtr<$t>,)*);
+            fn names() -> Vec<&'static str> {
+                vec![$($t::NAME),*]
+            }
+            fn add_to(_bus: &mut Bus) {
+                $(_bus.add::<$t>();)*
+            }
+            fn resolve(_bus: &Bus) -> Self::Ptrs {
+                ($(SlotPtr(_bus.ptr::<$t>()),)*)
+            }
+            #[allow(clippy::unused_unit)]
+            unsafe fn refs<'a>(_p: Self::Ptrs) -> Self::Refs<'a> {
+                ($(&*_p.$i.0,)*)
+            }
+            #[allow(clippy::unused_unit)]
+            unsafe fn muts<'a>(_p: Self::Ptrs) -> Self::Muts<'a> {
+                ($(&mut *_p.$i.0,)*)
+            }
+            fn stamp(_p: Self::Ptrs, _tick: u64) {
+                // SAFETY: called between steps, when nothing borrows the slots.
+                $(unsafe { (*_p.$i.0).header_mut().tick = _tick; })*
+            }
+            fn sizes() -> Vec<usize> {
+                vec![$(size_of::<$t>()),*]
+            }
+
+            type InPorts = ($(InPort<$t>,)*);
+            type OutPorts = ($(OutPort<$t>,)*);
+            type Loans = ($(Loan<$t>,)*);
+            fn open_in(_m: &PortMaker<'_>) -> anyhow::Result<Self::InPorts> {
+                Ok(($(_m.input::<$t>()?,)*))
+            }
+            fn open_out(_m: &PortMaker<'_>) -> anyhow::Result<Self::OutPorts> {
+                Ok(($(_m.output::<$t>()?,)*))
+            }
+            fn wait_in(_p: &mut Self::InPorts, _h: &Host, _r: &Release, _k: u64) -> anyhow::Result<()> {
+                $(_p.$i.wait(_h, _r, _k)?;)*
+                Ok(())
+            }
+            #[allow(clippy::unused_unit)]
+            fn in_refs(_p: &Self::InPorts) -> Self::Refs<'_> {
+                ($(_p.$i.get(),)*)
+            }
+            fn loan(_p: &mut Self::OutPorts) -> Result<Self::Loans, TransportError> {
+                Ok(($(_p.$i.loan()?,)*))
+            }
+            #[allow(clippy::unused_unit)]
+            fn loan_muts(_l: &mut Self::Loans) -> Self::Muts<'_> {
+                ($(&mut *_l.$i,)*)
+            }
+            #[allow(unused_mut)]
+            fn send(_p: &mut Self::OutPorts, _l: Self::Loans, _tick: u64) -> Result<u64, TransportError> {
+                let mut first = None;
+                $(let t = _p.$i.send(_tick, _l.$i)?; first.get_or_insert(t);)*
+                Ok(first.unwrap_or(0))
+            }
+            fn record_in(_p: &Self::InPorts, _h: &Host, _consumer: &str) -> anyhow::Result<()> {
+                $(_h.record_stream(_consumer, &_p.$i)?;)*
+                Ok(())
+            }
+        }
+    };
+}
+
+ports!();
+ports!(A.0);
+ports!(A.0, B.1);
+ports!(A.0, B.1, C.2);
+ports!(A.0, B.1, C.2, D.3);
+ports!(A.0, B.1, C.2, D.3, E.4);
+ports!(A.0, B.1, C.2, D.3, E.4, F.5);

@@ -1,0 +1,327 @@
+//! The flight's six loops as [`Node`]s: each maps samples to one pure step
+//! and back, and nothing else. The graph that connects them is
+//! [`crate::graph::flight_graph`].
+
+use crate::fault_detection::{DetectorInput, FaultDetector, FaultStatus};
+use crate::faults::FaultModel;
+use crate::ftc_control::{InnerInput, InnerPi, OuterInput, OuterLaw};
+use crate::graph::LOOP_ALTIMETER;
+use crate::node::{BatchIo, Node, NodeError, RunArgs};
+use crate::plant::{Plant, PlantInput, PlantState};
+use crate::scenario::Scenario;
+use crate::sensors::{SensorInput, Sensors, SharedAltimeter};
+use crate::slam::{Pose, Slam, SlamInput};
+use crate::state;
+use hoverguard_runtime::{LoopId, TickCtx};
+use hoverguard_schemas::{
+    AltimeterSample, FaultStatusSample, ImuSample, PlantTruth, ThrustCommand, VelocityReference,
+    VisionPose,
+};
+
+/// The plant (eqs. 1–5, 32): it owns z, v, T and the v_ref low-pass x_f.
+/// Its truth leads its input by a tick: step k integrates to t_k+1.
+impl Node for Plant {
+    type In = (ThrustCommand,);
+    type Out = (PlantTruth,);
+    type State = state::PlantNodeState;
+    const LEAD: u64 = 1;
+
+    fn new(s: &Scenario, _a: &RunArgs) -> Result<Self, NodeError> {
+        Ok(Plant::new(s.plant.clone(), s.tick_s()))
+    }
+
+    fn initial(&self, (truth,): (&mut PlantTruth,)) {
+        write_truth(truth, &self.state());
+    }
+
+    fn step(&mut self, _ctx: &TickCtx<'_>, (u,): (&ThrustCommand,), (truth,): (&mut PlantTruth,)) {
+        let s = Plant::step(
+            self,
+            PlantInput {
+                u_z: u.u_z,
+                v_ref: u.v_ref,
+            },
+        );
+        write_truth(truth, &s);
+    }
+
+    /// Integrates the plants of a batch side by side (`Plant::step_many`).
+    fn step_batch(nodes: &mut [Self], _ctx: &TickCtx<'_>, io: &mut BatchIo<'_, Self>) {
+        const CHUNK: usize = 48;
+        let mut u = [PlantInput::default(); CHUNK];
+        for (c, plants) in nodes.chunks_mut(CHUNK).enumerate() {
+            for (i, ui) in u.iter_mut().enumerate().take(plants.len()) {
+                let ((cmd,), _) = io.get(c * CHUNK + i);
+                *ui = PlantInput {
+                    u_z: cmd.u_z,
+                    v_ref: cmd.v_ref,
+                };
+            }
+            Plant::step_many(plants, &u[..plants.len()]);
+            for (i, p) in plants.iter().enumerate() {
+                let (_, (truth,)) = io.get(c * CHUNK + i);
+                write_truth(truth, &p.state());
+            }
+        }
+    }
+
+    fn snapshot(&self) -> Self::State {
+        state::PlantNodeState::of(&self.state())
+    }
+
+    fn restore(&mut self, s: &Self::State) {
+        self.set_state(s.get());
+    }
+}
+
+fn write_truth(t: &mut PlantTruth, s: &PlantState) {
+    t.z = s.z;
+    t.v = s.v;
+    t.thrust = s.thrust;
+    t.x_f = s.x_f;
+}
+
+/// 100 Hz acquisition of range and IMU, with the 0.2 s shared sample.
+pub struct SensorsNode {
+    sensors: Sensors,
+    /// The shared sample in force, held between shares.
+    shared: SharedAltimeter,
+    altimeter: LoopId,
+}
+
+impl Node for SensorsNode {
+    type In = (PlantTruth,);
+    type Out = (AltimeterSample, ImuSample);
+    type State = state::SensorsState;
+
+    fn new(s: &Scenario, a: &RunArgs) -> Result<Self, NodeError> {
+        let faults = FaultModel::new(&s.faults, a.rng, a.seed, s.tick_s());
+        Ok(Self {
+            sensors: Sensors::new(
+                s.sensors.clone(),
+                faults,
+                s.shared_period_ns as f64 / 1e9,
+                a.seed,
+                s.plant.z0,
+            ),
+            shared: SharedAltimeter::default(),
+            altimeter: a.schedule.id(LOOP_ALTIMETER).map_err(|e| NodeError {
+                node: "sensors",
+                problem: e.to_string(),
+            })?,
+        })
+    }
+
+    fn step(
+        &mut self,
+        ctx: &TickCtx<'_>,
+        (x,): (&PlantTruth,),
+        (alt, imu): (&mut AltimeterSample, &mut ImuSample),
+    ) {
+        let o = self.sensors.step(SensorInput {
+            tick: ctx.tick,
+            z: x.z,
+            v: x.v,
+            shared_due: ctx.due(self.altimeter),
+        });
+        if let Some(sh) = o.shared {
+            self.shared = sh;
+        }
+        alt.y_range = o.y_range;
+        alt.shared = [self.shared.y_r, self.shared.dy_r, self.shared.y_i];
+        alt.shared_tick = self.shared.tick;
+        alt.delta = o.fault.delta;
+        alt.range_valid = o.range_valid as u8;
+        alt.fault_active = o.fault.active() as u8;
+        imu.y_i = o.y_i;
+    }
+
+    fn snapshot(&self) -> Self::State {
+        state::SensorsState::of(&self.sensors, &self.shared)
+    }
+
+    fn restore(&mut self, s: &Self::State) {
+        self.shared = s.restore_into(&mut self.sensors);
+    }
+}
+
+/// The metric monocular SLAM pose: its latest pose every tick, a new frame
+/// at the scenario's rate.
+pub struct SlamNode(Slam);
+
+impl Node for SlamNode {
+    type In = (PlantTruth,);
+    type Out = (VisionPose,);
+    type State = state::SlamState;
+
+    fn new(s: &Scenario, a: &RunArgs) -> Result<Self, NodeError> {
+        Ok(Self(Slam::new(s.slam.clone(), s.tick_ns, a.seed, s.plant.z0)))
+    }
+
+    fn step(&mut self, ctx: &TickCtx<'_>, (x,): (&PlantTruth,), (p,): (&mut VisionPose,)) {
+        self.0.step(SlamInput {
+            tick: ctx.tick,
+            z: x.z,
+            v: x.v,
+        });
+        let pose: &Pose = &self.0.pose;
+        p.y_v = pose.y_v;
+        p.capture_tick = pose.capture_tick;
+        p.frame = pose.frame;
+        p.tracking = pose.tracking as u8;
+    }
+
+    fn snapshot(&self) -> Self::State {
+        state::SlamState::of(&self.0)
+    }
+
+    fn restore(&mut self, s: &Self::State) {
+        s.restore_into(&mut self.0);
+    }
+}
+
+/// Eqs. 14–16 at the outer rate on the shared sample and the pose.
+pub struct DetectorNode(FaultDetector);
+
+impl Node for DetectorNode {
+    type In = (AltimeterSample, VisionPose);
+    type Out = (FaultStatusSample,);
+    type State = state::DetectorState;
+
+    fn new(s: &Scenario, _a: &RunArgs) -> Result<Self, NodeError> {
+        FaultDetector::new(s.detector.clone())
+            .map(Self)
+            .map_err(|e| NodeError {
+                node: "detector",
+                problem: e.to_string(),
+            })
+    }
+
+    fn step(
+        &mut self,
+        ctx: &TickCtx<'_>,
+        (a, v): (&AltimeterSample, &VisionPose),
+        (st,): (&mut FaultStatusSample,),
+    ) {
+        let o = self.0.step(DetectorInput {
+            tick: ctx.tick,
+            y_r: a.shared[0],
+            dy_r: a.shared[1],
+            y_i: a.shared[2],
+            y_v: v.y_v,
+        });
+        st.r1 = o.r1;
+        st.r2 = o.r2;
+        st.j_eval = o.j_eval;
+        st.fault = o.fault as u8;
+    }
+
+    fn snapshot(&self) -> Self::State {
+        state::DetectorState::of(&self.0)
+    }
+
+    fn restore(&mut self, s: &Self::State) {
+        s.restore_into(&mut self.0);
+    }
+}
+
+/// The outer law of eq. 17 (PD, FTC1 or FTC2) on the pose.
+pub struct OuterNode {
+    law: OuterLaw,
+    tick_s: f64,
+}
+
+impl Node for OuterNode {
+    type In = (VisionPose, FaultStatusSample, AltimeterSample);
+    type Out = (VelocityReference,);
+    type State = state::OuterState;
+
+    fn new(s: &Scenario, a: &RunArgs) -> Result<Self, NodeError> {
+        Ok(Self {
+            law: OuterLaw::new(
+                s.outer.clone(),
+                a.law,
+                s.tick_ns,
+                s.outer_period_ns as f64 / 1e9,
+            ),
+            tick_s: s.tick_s(),
+        })
+    }
+
+    fn step(
+        &mut self,
+        ctx: &TickCtx<'_>,
+        (v, st, a): (&VisionPose, &FaultStatusSample, &AltimeterSample),
+        (out,): (&mut VelocityReference,),
+    ) {
+        let k = ctx.tick;
+        let o = self.law.step(OuterInput {
+            tick: k,
+            y_v: v.y_v,
+            feedback_age_s: k.saturating_sub(v.capture_tick) as f64 * self.tick_s,
+            status: FaultStatus {
+                r1: st.r1,
+                r2: st.r2,
+                j_eval: st.j_eval,
+                fault: st.fault != 0,
+            },
+            dy_r: a.shared[1],
+        });
+        out.v_ref = o.v_ref;
+        out.u_pd = o.u_pd;
+        out.e = o.e;
+        out.sliding_surface = o.sliding_surface;
+        out.mode = o.mode as u8;
+    }
+
+    fn snapshot(&self) -> Self::State {
+        state::OuterState::of(&self.law)
+    }
+
+    fn restore(&mut self, s: &Self::State) {
+        s.restore_into(&mut self.law);
+    }
+}
+
+/// The inner PI of eq. 19 on the range reading. It tracks x_f(t_k), which
+/// the plant owns, or v_ref itself when the low-pass is off.
+pub struct InnerNode {
+    pi: InnerPi,
+    lowpass: bool,
+}
+
+impl Node for InnerNode {
+    type In = (AltimeterSample, PlantTruth, VelocityReference);
+    type Out = (ThrustCommand,);
+    type State = state::InnerState;
+
+    fn new(s: &Scenario, _a: &RunArgs) -> Result<Self, NodeError> {
+        Ok(Self {
+            pi: InnerPi::new(s.inner.clone(), s.tick_s(), s.plant.z0),
+            lowpass: s.plant.vref_filter_tau > 0.0,
+        })
+    }
+
+    fn step(
+        &mut self,
+        _ctx: &TickCtx<'_>,
+        (a, x, r): (&AltimeterSample, &PlantTruth, &VelocityReference),
+        (u,): (&mut ThrustCommand,),
+    ) {
+        let o = self.pi.step(InnerInput {
+            y_range: a.y_range,
+            v_cmd: if self.lowpass { x.x_f } else { r.v_ref },
+        });
+        u.u_z = o.u_z;
+        u.u_v = o.u_v;
+        u.v_ref = r.v_ref;
+    }
+
+    fn snapshot(&self) -> Self::State {
+        state::InnerState::of(&self.pi)
+    }
+
+    fn restore(&mut self, s: &Self::State) {
+        s.restore_into(&mut self.pi);
+    }
+}

@@ -1,0 +1,286 @@
+//! A node's ports in a process. An input is borrowed from the sample in
+//! shared memory (or, from a node of the same service, copied out of the
+//! in-process tick handoff); an output is the loan itself, written in place
+//! by the node's step and then stamped and sent.
+
+use super::Host;
+use crate::graph::Graph;
+use anyhow::{anyhow, Result};
+use hoverguard_runtime::clock::monotonic_ns;
+use hoverguard_runtime::handoff::{tick_cell, CellReader, CellWriter, Handoff};
+use hoverguard_runtime::hist::LatencyHist;
+use hoverguard_runtime::periodic::Release;
+use hoverguard_runtime::signals;
+use hoverguard_runtime::transport::{LatePolicy, Loan, Publisher, Subscriber, Transport, TransportError};
+use hoverguard_runtime::LoopId;
+use hoverguard_schemas::{Sample, LIMITS};
+use std::sync::Mutex;
+
+/// The handoffs between nodes of one service, made before their threads
+/// start and taken by the ports that use them.
+#[derive(Default)]
+pub(crate) struct Cells {
+    writers: Mutex<Vec<(&'static str, CellWriter)>>,
+    readers: Mutex<Vec<(&'static str, &'static str, CellReader)>>,
+}
+
+impl Cells {
+    /// One handoff per stream whose producer and consumer share `service`
+    /// (the first such consumer; others read shared memory).
+    pub(crate) fn for_service(g: &Graph, service: &str) -> Self {
+        let c = Cells::default();
+        for e in g.edges() {
+            let (p, k) = (&g.nodes[e.producer], &g.nodes[e.consumer]);
+            if p.service != service || k.service != service {
+                continue;
+            }
+            let mut w = c.writers.lock().expect("cells");
+            if w.iter().any(|(s, _)| *s == e.stream) {
+                continue;
+            }
+            let (tx, rx) = tick_cell(sample_words(stream_size(g, e.stream)));
+            w.push((e.stream, tx));
+            c.readers.lock().expect("cells").push((e.stream, k.name, rx));
+        }
+        c
+    }
+
+    fn writer(&self, stream: &str) -> Option<CellWriter> {
+        let mut w = self.writers.lock().expect("cells");
+        let i = w.iter().position(|(s, _)| *s == stream)?;
+        Some(w.swap_remove(i).1)
+    }
+
+    fn reader(&self, stream: &str, consumer: &str) -> Option<CellReader> {
+        let mut r = self.readers.lock().expect("cells");
+        let i = r
+            .iter()
+            .position(|(s, c, _)| *s == stream && *c == consumer)?;
+        Some(r.swap_remove(i).2)
+    }
+}
+
+fn stream_size(g: &Graph, stream: &str) -> usize {
+    g.producer(stream)
+        .and_then(|p| g.nodes[p].kind.output_size(stream))
+        .unwrap_or(0)
+}
+
+fn sample_words(bytes: usize) -> usize {
+    bytes.div_ceil(8)
+}
+
+fn to_words<T: Sample>(v: &T, words: &mut [u64]) {
+    let b = bytemuck::bytes_of(v);
+    bytemuck::cast_slice_mut::<u64, u8>(words)[..b.len()].copy_from_slice(b);
+}
+
+fn from_words<T: Sample>(words: &[u64]) -> T {
+    bytemuck::pod_read_unaligned(&bytemuck::cast_slice::<u64, u8>(words)[..size_of::<T>()])
+}
+
+/// Makes the ports of one node thread.
+pub struct PortMaker<'a> {
+    pub(crate) host: &'a Host,
+    pub(crate) transport: &'a Transport,
+    pub(crate) node: &'static str,
+}
+
+impl PortMaker<'_> {
+    pub fn input<T: Sample>(&self) -> Result<InPort<T>> {
+        let g = &self.host.graph;
+        let p = g
+            .producer(T::NAME)
+            .ok_or_else(|| anyhow!("stream `{}` has no producer in the graph", T::NAME))?;
+        let producer = &g.nodes[p];
+        let src = match self.host.cells.reader(T::NAME, self.node) {
+            Some(rx) => {
+                rx.register();
+                Src::Local {
+                    rx,
+                    words: vec![0; sample_words(size_of::<T>())],
+                    value: T::default(),
+                    tick: None,
+                    waited: LatencyHist::new(),
+                    transport: LatencyHist::new(),
+                }
+            }
+            None => Src::Shm(self.transport.subscriber::<T>(LIMITS.control_buffer)?),
+        };
+        Ok(InPort {
+            src,
+            producer: self.host.schedule.id(producer.name)?,
+            lead: producer.kind.lead(),
+            age: LatencyHist::new(),
+            late: 0,
+            held: 0,
+        })
+    }
+
+    pub fn output<T: Sample>(&self) -> Result<OutPort<T>> {
+        Ok(OutPort {
+            publisher: self.transport.publisher::<T>()?,
+            local: self
+                .host
+                .cells
+                .writer(T::NAME)
+                .map(|w| (w, vec![0; sample_words(size_of::<T>())])),
+        })
+    }
+}
+
+enum Src<T: Sample> {
+    Shm(Subscriber<T>),
+    Local {
+        rx: CellReader,
+        words: Vec<u64>,
+        value: T,
+        tick: Option<u64>,
+        waited: LatencyHist,
+        transport: LatencyHist,
+    },
+}
+
+/// One input of a node: tick-addressed waits under the scenario's policy,
+/// with misses and data age recorded.
+pub struct InPort<T: Sample> {
+    src: Src<T>,
+    producer: LoopId,
+    lead: u64,
+    /// Publish → use.
+    pub age: LatencyHist,
+    /// Samples that came after the consumer's deadline.
+    pub late: u64,
+    /// Ticks on which an older sample was used instead (policy `hold`).
+    pub held: u64,
+}
+
+impl<T: Sample> InPort<T> {
+    /// The tick of the newest sample that exists at tick k: its producer's
+    /// latest release at or before k − lead, plus lead.
+    fn wanted(&self, h: &Host, k: u64) -> u64 {
+        if k < self.lead {
+            return 0;
+        }
+        let mut t = k - self.lead;
+        while t > 0 && !h.schedule.is_due(self.producer, t) {
+            t -= 1;
+        }
+        t + self.lead
+    }
+
+    /// Waits for the sample in force at tick `k`.
+    pub fn wait(&mut self, h: &Host, r: &Release, k: u64) -> Result<()> {
+        let want = self.wanted(h, k);
+        let policy = h.policy(r);
+        let publish_ns = match &mut self.src {
+            Src::Shm(sub) => {
+                let got = sub.wait_tick(want, r.deadline_ns, policy, &signals::stop_requested)?;
+                self.late += got.late as u64;
+                self.held += got.held as u64;
+                got.value.header().publish_ns
+            }
+            Src::Local {
+                rx,
+                words,
+                value,
+                tick,
+                waited,
+                transport,
+            } => {
+                if *tick != Some(want) {
+                    let t0 = monotonic_ns();
+                    let limit = match policy {
+                        LatePolicy::Hold => r.deadline_ns,
+                        LatePolicy::Wait { give_up_ns } => give_up_ns,
+                    };
+                    match rx.wait_for(want, limit, &signals::stop_requested, words) {
+                        Handoff::Ready => {
+                            let now = monotonic_ns();
+                            *value = from_words(words);
+                            *tick = Some(want);
+                            self.late += (now > r.deadline_ns) as u64;
+                            waited.record(now - t0);
+                            transport.record(now.saturating_sub(value.header().publish_ns));
+                        }
+                        Handoff::Stopped => {
+                            return Err(TransportError::Stopped { stream: T::NAME }.into())
+                        }
+                        Handoff::Lost { oldest } => match policy {
+                            LatePolicy::Hold => {
+                                self.late += 1;
+                                self.held += 1;
+                            }
+                            LatePolicy::Wait { .. } => {
+                                return Err(anyhow!(
+                                    "`{}` of tick {want} was overwritten in the in-process handoff (oldest held: tick {oldest})",
+                                    T::NAME
+                                ))
+                            }
+                        },
+                        Handoff::TimedOut => match policy {
+                            // keep the value in force and go on
+                            LatePolicy::Hold => {
+                                self.late += 1;
+                                self.held += 1;
+                            }
+                            LatePolicy::Wait { .. } => {
+                                return Err(TransportError::Silent {
+                                    stream: T::NAME,
+                                    tick: want,
+                                    waited_ms: (monotonic_ns() - r.woke_ns) / 1_000_000,
+                                }
+                                .into())
+                            }
+                        },
+                    }
+                }
+                value.header().publish_ns
+            }
+        };
+        self.age.record(monotonic_ns().saturating_sub(publish_ns));
+        Ok(())
+    }
+
+    /// The sample in use, borrowed.
+    pub fn get(&self) -> &T {
+        match &self.src {
+            Src::Shm(sub) => sub.current(),
+            Src::Local { value, .. } => value,
+        }
+    }
+
+    /// (publish → receive, wait) histograms.
+    pub fn hists(&self) -> (&LatencyHist, &LatencyHist) {
+        match &self.src {
+            Src::Shm(sub) => (&sub.transport, &sub.wait),
+            Src::Local {
+                transport, waited, ..
+            } => (transport, waited),
+        }
+    }
+}
+
+/// One output of a node: loans from shared memory; a copy goes to the
+/// in-process handoff when a node of the same service reads it.
+pub struct OutPort<T: Sample> {
+    publisher: Publisher<T>,
+    local: Option<(CellWriter, Vec<u64>)>,
+}
+
+impl<T: Sample> OutPort<T> {
+    pub fn loan(&mut self) -> Result<Loan<T>, TransportError> {
+        self.publisher.loan()
+    }
+
+    /// Stamps and sends a written loan as the sample of `tick`.
+    pub fn send(&mut self, tick: u64, mut loan: Loan<T>) -> Result<u64, TransportError> {
+        let now = self.publisher.stamp(tick, &mut loan)?;
+        if let Some((w, words)) = &mut self.local {
+            to_words(&*loan, words);
+            w.publish(tick, words);
+        }
+        self.publisher.transmit(loan)?;
+        Ok(now)
+    }
+}

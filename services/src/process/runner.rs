@@ -1,0 +1,133 @@
+//! The loan → step → send cycle of one node on its periodic thread, and the
+//! host that runs every node of a service, one thread each.
+
+use super::{Host, PortMaker};
+use crate::graph::NodeDecl;
+use crate::node::{Node, Ports, RunArgs};
+use anyhow::{anyhow, Result};
+use hoverguard_runtime::clock::monotonic_ns;
+use hoverguard_runtime::hist::LatencyHist;
+use hoverguard_runtime::transport::TransportError;
+use hoverguard_runtime::{signals, LoopId, TickCtx};
+
+/// Runs every node of the host's service, each on its own thread; the
+/// first real failure is reported, and a stop it caused in the others is not.
+pub(super) fn host(h: &Host) -> Result<()> {
+    let nodes: Vec<&NodeDecl> = h
+        .graph
+        .nodes
+        .iter()
+        .filter(|n| n.service == h.service)
+        .collect();
+    let results: Vec<Result<()>> = std::thread::scope(|scope| {
+        let threads: Vec<_> = nodes
+            .iter()
+            .map(|n| {
+                std::thread::Builder::new()
+                    .name(n.name.into())
+                    .stack_size(hoverguard_runtime::rt::THREAD_STACK_BYTES)
+                    .spawn_scoped(scope, move || {
+                        let r = n.kind.run_process(h, n);
+                        if r.is_err() {
+                            signals::request_stop();
+                        }
+                        r
+                    })
+            })
+            .collect();
+        threads
+            .into_iter()
+            .zip(&nodes)
+            .map(|(t, n)| match t {
+                Ok(t) => t
+                    .join()
+                    .unwrap_or_else(|_| Err(anyhow!("the `{}` thread panicked", n.name))),
+                Err(e) => {
+                    signals::request_stop();
+                    Err(anyhow!("cannot start the `{}` thread: {e}", n.name))
+                }
+            })
+            .collect()
+    });
+    let mut first_stop = None;
+    for r in results {
+        match r {
+            Err(e) if !is_stop(&e) => return Err(e),
+            Err(e) => first_stop = first_stop.or(Some(e)),
+            Ok(()) => {}
+        }
+    }
+    first_stop.map_or(Ok(()), Err)
+}
+
+fn is_stop(e: &anyhow::Error) -> bool {
+    matches!(
+        e.downcast_ref::<TransportError>(),
+        Some(TransportError::Stopped { .. })
+    )
+}
+
+/// Runs node `N` as declared by `decl` on the calling thread: real-time
+/// settings, ports, then every release until the last tick or a stop.
+pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
+    h.apply_rt(decl)?;
+    let t = h.transport(decl.name)?;
+    let maker = PortMaker {
+        host: h,
+        transport: &t,
+        node: decl.name,
+    };
+    let mut ins = N::In::open_in(&maker)?;
+    let mut outs = N::Out::open_out(&maker)?;
+    let args = RunArgs {
+        law: h.law,
+        seed: h.seed,
+        rng: h.rng,
+        schedule: h.schedule.clone(),
+    };
+    let mut node = N::new(&h.scenario, &args)?;
+    // a leading node's outputs of step k are tick k + LEAD's samples; they
+    // are sent when that tick's release comes (tick 0's from `initial`)
+    let mut pending = None;
+    if N::LEAD > 0 {
+        let mut l = N::Out::loan(&mut outs)?;
+        node.initial(N::Out::loan_muts(&mut l));
+        pending = Some((0, l));
+    }
+    let loops = h.schedule.loops().len();
+    let mut due = vec![false; loops];
+    // a leading node's round trip: its output of tick k sent → its input of k received
+    let mut round_trip = LatencyHist::new();
+    let result = h.run_loop(&t, decl.name, |r| {
+        let k = r.tick;
+        let mut sent_ns = None;
+        if let Some((tick, l)) = pending.take() {
+            sent_ns = Some(N::Out::send(&mut outs, l, tick)?);
+        }
+        if N::LEAD > 0 && k >= h.last_tick {
+            // its step would only make samples past the flight
+            return Ok(());
+        }
+        N::In::wait_in(&mut ins, h, r, k)?;
+        if let Some(s) = sent_ns {
+            round_trip.record(monotonic_ns().saturating_sub(s));
+        }
+        for (l, d) in due.iter_mut().enumerate() {
+            *d = h.schedule.is_due(LoopId(l), k);
+        }
+        let ctx = TickCtx::new(k, &due);
+        let mut loans = N::Out::loan(&mut outs)?;
+        node.step(&ctx, N::In::in_refs(&ins), N::Out::loan_muts(&mut loans));
+        if N::LEAD == 0 {
+            N::Out::send(&mut outs, loans, k)?;
+        } else {
+            pending = Some((k + N::LEAD, loans));
+        }
+        Ok(())
+    });
+    N::In::record_in(&ins, h, decl.name)?;
+    if N::LEAD > 0 {
+        h.record_end_to_end(&round_trip)?;
+    }
+    result
+}

@@ -1,0 +1,250 @@
+//! The nodes' snapshots: each a fixed-size plain sample of a node's whole
+//! state, so that it can be turned into bytes, kept, and restored into a
+//! fresh node (a restarted process) to continue the flight bit for bit.
+//! Configuration is not state: a node is rebuilt from its scenario first.
+
+use crate::fault_detection::{AlarmEpisode, FaultDetector};
+use crate::faults::{DrawState, MAX_FAULTS};
+use crate::ftc_control::{InnerPi, OuterLaw};
+use crate::plant::PlantState;
+use crate::rng::Pcg64;
+use crate::sensors::{SensorState, Sensors, SharedAltimeter};
+use crate::slam::{Pose, Slam};
+use bytemuck::{Pod, Zeroable};
+use std::collections::VecDeque;
+
+/// Most ticks of SLAM latency a snapshot holds (`slam.latency_s` ≤ 63 ticks).
+pub const MAX_SLAM_LATENCY_TICKS: usize = 63;
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct PlantNodeState {
+    pub z: f64,
+    pub v: f64,
+    pub thrust: f64,
+    pub x_f: f64,
+}
+
+impl PlantNodeState {
+    pub fn of(s: &PlantState) -> Self {
+        Self {
+            z: s.z,
+            v: s.v,
+            thrust: s.thrust,
+            x_f: s.x_f,
+        }
+    }
+
+    pub fn get(&self) -> PlantState {
+        PlantState {
+            z: self.z,
+            v: self.v,
+            thrust: self.thrust,
+            x_f: self.x_f,
+        }
+    }
+}
+
+/// A shared altimeter sample, with a presence flag where it is optional.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct SharedState {
+    pub present: u64,
+    pub tick: u64,
+    pub y_r: f64,
+    pub dy_r: f64,
+    pub y_i: f64,
+}
+
+impl SharedState {
+    fn of(s: Option<&SharedAltimeter>) -> Self {
+        s.map_or(Self::default(), |s| Self {
+            present: 1,
+            tick: s.tick,
+            y_r: s.y_r,
+            dy_r: s.dy_r,
+            y_i: s.y_i,
+        })
+    }
+
+    fn get(&self) -> Option<SharedAltimeter> {
+        (self.present != 0).then_some(SharedAltimeter {
+            y_r: self.y_r,
+            dy_r: self.dy_r,
+            y_i: self.y_i,
+            tick: self.tick,
+        })
+    }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct SensorsState {
+    /// Noise generator of range and IMU.
+    pub rng: [u64; 4],
+    pub last_range: f64,
+    pub y_r_prev: f64,
+    /// The sensor's last shared sample (eq. 13's derivative memory).
+    pub last_shared: SharedState,
+    /// The shared sample the node publishes until the next share.
+    pub held: SharedState,
+    /// Each fault's random draw, by fault index (MAX_FAULTS).
+    pub draws: [DrawState; MAX_FAULTS],
+}
+
+impl SensorsState {
+    pub fn of(s: &Sensors, held: &SharedAltimeter) -> Self {
+        let st: SensorState = s.state();
+        Self {
+            rng: st.rng.words(),
+            last_range: st.last_range,
+            y_r_prev: st.y_r_prev,
+            last_shared: SharedState::of(st.last_shared.as_ref()),
+            held: SharedState::of(Some(held)),
+            draws: s.faults.draws(),
+        }
+    }
+
+    /// Restores the sensors and returns the held shared sample.
+    pub fn restore_into(&self, s: &mut Sensors) -> SharedAltimeter {
+        s.set_state(SensorState {
+            rng: Pcg64::from_words(self.rng),
+            last_range: self.last_range,
+            y_r_prev: self.y_r_prev,
+            last_shared: self.last_shared.get(),
+        });
+        s.faults.set_draws(&self.draws);
+        self.held.get().unwrap_or_default()
+    }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+pub struct SlamState {
+    pub rng: [u64; 4],
+    pub next_frame_ns: u64,
+    pub y_v: f64,
+    pub capture_tick: u64,
+    pub frame: u64,
+    pub tracking: u64,
+    /// Entries of the latency queue in use, oldest first.
+    pub queued: u64,
+    /// (z, v) of each queued tick.
+    pub history: [[f64; 2]; MAX_SLAM_LATENCY_TICKS + 1],
+}
+
+impl Default for SlamState {
+    fn default() -> Self {
+        Self::zeroed()
+    }
+}
+
+impl SlamState {
+    pub fn of(s: &Slam) -> Self {
+        let mut st = Self {
+            rng: s.rng.words(),
+            next_frame_ns: s.next_frame_ns,
+            y_v: s.pose.y_v,
+            capture_tick: s.pose.capture_tick,
+            frame: s.pose.frame,
+            tracking: s.pose.tracking as u64,
+            queued: s.history.len() as u64,
+            ..Self::zeroed()
+        };
+        for (o, (z, v)) in st.history.iter_mut().zip(&s.history) {
+            *o = [*z, *v];
+        }
+        st
+    }
+
+    pub fn restore_into(&self, s: &mut Slam) {
+        s.rng = Pcg64::from_words(self.rng);
+        s.next_frame_ns = self.next_frame_ns;
+        s.pose = Pose {
+            y_v: self.y_v,
+            capture_tick: self.capture_tick,
+            frame: self.frame,
+            tracking: self.tracking != 0,
+        };
+        let n = (self.queued as usize).min(self.history.len());
+        s.history = self.history[..n]
+            .iter()
+            .map(|h| (h[0], h[1]))
+            .collect::<VecDeque<_>>();
+    }
+}
+
+/// The detector is memoryless but for its open alarm episode; closed
+/// episodes are in its outputs (the fault flag) and in reports.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct DetectorState {
+    pub open: u64,
+    pub first: u64,
+    pub last: u64,
+}
+
+impl DetectorState {
+    pub fn of(d: &FaultDetector) -> Self {
+        d.episodes.open.map_or(Self::default(), |e| Self {
+            open: 1,
+            first: e.first,
+            last: e.last,
+        })
+    }
+
+    pub fn restore_into(&self, d: &mut FaultDetector) {
+        d.episodes = Default::default();
+        d.episodes.open = (self.open != 0).then_some(AlarmEpisode {
+            first: self.first,
+            last: self.last,
+        });
+    }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct OuterState {
+    pub has_last: u64,
+    pub last_tick: u64,
+    pub e_prev: f64,
+    pub e_prev_smc: f64,
+}
+
+impl OuterState {
+    pub fn of(l: &OuterLaw) -> Self {
+        Self {
+            has_last: l.last_tick.is_some() as u64,
+            last_tick: l.last_tick.unwrap_or(0),
+            e_prev: l.e_prev,
+            e_prev_smc: l.e_prev_smc,
+        }
+    }
+
+    pub fn restore_into(&self, l: &mut OuterLaw) {
+        l.last_tick = (self.has_last != 0).then_some(self.last_tick);
+        l.e_prev = self.e_prev;
+        l.e_prev_smc = self.e_prev_smc;
+    }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct InnerState {
+    pub y_prev: f64,
+    pub integral: f64,
+}
+
+impl InnerState {
+    pub fn of(p: &InnerPi) -> Self {
+        Self {
+            y_prev: p.y_prev,
+            integral: p.integral,
+        }
+    }
+
+    pub fn restore_into(&self, p: &mut InnerPi) {
+        p.y_prev = self.y_prev;
+        p.integral = self.integral;
+    }
+}
