@@ -14,13 +14,13 @@ use std::time::{Duration, Instant};
 /// One group at a time: they share the CPUs and the shared-memory folders.
 static SERIAL: Mutex<()> = Mutex::new(());
 
-const SERVICES: [&str; 5] = [
-    "plant",
-    "sensors",
-    "slam_bridge",
-    "fault_detection",
-    "ftc_control",
-];
+/// The flight graph's services, plant first (from the graph itself).
+fn services() -> Vec<&'static str> {
+    let s = hoverguard_services::scenario::Scenario::load("bebop-hover").unwrap();
+    let mut v = hoverguard_services::graph::flight_graph().stop_order(&s);
+    v.reverse();
+    v
+}
 
 /// The folder of `runtime` and the five service binaries: beside the test's
 /// own build, or `HOVERGUARD_BIN_DIR` (CI copies them where a normal user may
@@ -173,7 +173,7 @@ fn default_launch_flies_five_processes() {
     let kids = wait_for_group(pid);
     let mut names: Vec<String> = kids.iter().map(|k| k.1.clone()).collect();
     names.sort();
-    let mut want: Vec<String> = SERVICES.iter().map(|s| s.to_string()).collect();
+    let mut want: Vec<String> = services().iter().map(|s| s.to_string()).collect();
     want.sort();
     assert_eq!(
         names, want,
@@ -229,7 +229,7 @@ fn default_launch_flies_five_processes() {
     );
     let trace = std::fs::read_to_string(dir.join("trace.csv")).unwrap();
     assert_eq!(trace.lines().count(), 3002, "header + 3001 ticks");
-    for n in SERVICES {
+    for n in services() {
         assert!(
             dir.join("logs").join(format!("{n}.log")).is_file(),
             "log of {n}"
@@ -556,8 +556,9 @@ fn bad_launch_input_exits_2() {
     ));
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{err}");
+    // the old path still sets the phase; the error names the new one
     assert!(
-        err.contains("timing.phase_inner_us") && err.contains("tick"),
+        err.contains("timing.phase_us.inner") && err.contains("tick"),
         "{err}"
     );
     let out = finish(spawn_launch(&["--scenario", "nowhere.toml"], &cwd));
@@ -595,7 +596,7 @@ fn shared_bin_dir() -> PathBuf {
     let d = std::env::temp_dir().join(format!("hoverguard-bin-{}", std::process::id()));
     std::fs::create_dir_all(&d).unwrap();
     std::fs::set_permissions(&d, std::fs::Permissions::from_mode(0o755)).unwrap();
-    for n in std::iter::once("runtime").chain(SERVICES) {
+    for n in std::iter::once("runtime").chain(services()) {
         let to = d.join(n);
         if !to.exists() {
             std::fs::copy(bin(n), &to).unwrap();
@@ -981,7 +982,7 @@ fn a_killed_launcher_leaves_no_process_and_no_shared_memory() {
     );
     assert_eq!(shm_files(), before, "the services removed the run's files");
     // each stopped by the SIGTERM of its parent-death signal: cleanly, with its log
-    for n in SERVICES {
+    for n in services() {
         let log = std::fs::read_to_string(cwd.join("run/logs").join(format!("{n}.log"))).unwrap();
         assert!(
             log.contains("stopped by request") || log.contains("done"),

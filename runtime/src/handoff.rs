@@ -245,7 +245,11 @@ mod loom_model {
             }
             t.join().unwrap();
             assert_eq!((r.try_get(2, &mut v), v), (Ok(true), [2, 102]));
-            assert_eq!(r.try_get(0, &mut v), Err(1), "tick 0 was overwritten by tick 2");
+            assert_eq!(
+                r.try_get(0, &mut v),
+                Err(1),
+                "tick 0 was overwritten by tick 2"
+            );
         });
     }
 }

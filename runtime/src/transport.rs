@@ -504,11 +504,14 @@ impl<T: Sample> Subscriber<T> {
             let s = match self.ahead.take() {
                 Some(s) => s,
                 None => {
-                    let got = self.subscriber.receive().map_err(|e| TransportError::Receive {
-                        stream: T::NAME,
-                        what: "receive",
-                        source: e.into(),
-                    })?;
+                    let got = self
+                        .subscriber
+                        .receive()
+                        .map_err(|e| TransportError::Receive {
+                            stream: T::NAME,
+                            what: "receive",
+                            source: e.into(),
+                        })?;
                     let Some(s) = got else {
                         return Ok(Drained::Empty);
                     };

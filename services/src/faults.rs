@@ -1,8 +1,8 @@
 //! Altimeter fault library (eq. 13: y_r = z + δ) and the two uniform
 //! generators: the Simulink-exact one of REFERENCE-MODEL.md and PCG.
 
-use rand_core::{RngCore, SeedableRng};
 use crate::rng::Pcg64;
+use rand_core::{RngCore, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 /// Which uniform generator drives random faults.

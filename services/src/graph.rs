@@ -10,7 +10,7 @@ use crate::node::{Bus, Node, NodeError, Ports, RunArgs};
 use crate::nodes::{DetectorNode, InnerNode, OuterNode, SensorsNode, SlamNode};
 use crate::plant::Plant;
 use crate::scenario::{Scenario, ScenarioError};
-use hoverguard_runtime::{LoopSpec, Schedule, Task};
+use hoverguard_runtime::{LoopId, LoopSpec, Schedule, Task};
 use std::collections::BTreeMap;
 use std::marker::PhantomData;
 use std::sync::Arc;
@@ -125,6 +125,28 @@ pub fn flight_graph() -> Graph {
     }
 }
 
+/// The tick of the newest sample of a stream that exists at tick `k`: its
+/// producer's latest release at or before k − lead, plus lead. A consumer
+/// waits for it; between a slow producer's releases it is the one in force.
+pub fn tick_in_force(schedule: &Schedule, producer: LoopId, lead: u64, k: u64) -> u64 {
+    if k < lead {
+        return 0;
+    }
+    let mut t = k - lead;
+    while t > 0 && !schedule.is_due(producer, t) {
+        t -= 1;
+    }
+    t + lead
+}
+
+impl Graph {
+    /// (producer loop, lead) of `stream` in `schedule`.
+    pub fn source(&self, schedule: &Schedule, stream: &str) -> Option<(LoopId, u64)> {
+        let p = &self.nodes[self.producer(stream)?];
+        Some((schedule.id(p.name).ok()?, p.kind.lead()))
+    }
+}
+
 /// A node's place in a resolved graph.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Edge {
@@ -146,7 +168,9 @@ impl Graph {
 
     /// The node that publishes `stream`.
     pub fn producer(&self, stream: &str) -> Option<usize> {
-        self.nodes.iter().position(|n| n.outputs().contains(&stream))
+        self.nodes
+            .iter()
+            .position(|n| n.outputs().contains(&stream))
     }
 
     /// Every stream between two nodes.
@@ -300,7 +324,10 @@ impl Graph {
                 if let Some(other) = seen.insert(o, n.name) {
                     return Err(bad(
                         "graph",
-                        format!("stream `{o}` is published by both `{other}` and `{}`", n.name),
+                        format!(
+                            "stream `{o}` is published by both `{other}` and `{}`",
+                            n.name
+                        ),
                     ));
                 }
                 if ins.contains(o) {
@@ -432,7 +459,9 @@ impl<N: Node> NodeKind for KindOf<N> {
         flights: &[RunArgs],
         buses: &[Bus],
     ) -> Result<Box<dyn LockstepNode>, NodeError> {
-        Ok(Box::new(crate::sim::NodeBatch::<N>::new(s, flights, buses)?))
+        Ok(Box::new(crate::sim::NodeBatch::<N>::new(
+            s, flights, buses,
+        )?))
     }
 
     fn run_process(&self, host: &crate::process::Host, node: &NodeDecl) -> anyhow::Result<()> {

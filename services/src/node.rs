@@ -6,8 +6,8 @@
 
 use crate::faults::RngKind;
 use crate::ftc_control::Law;
-use crate::scenario::Scenario;
 use crate::process::{Host, InPort, OutPort, PortMaker};
+use crate::scenario::Scenario;
 use hoverguard_runtime::periodic::Release;
 use hoverguard_runtime::transport::{Loan, TransportError};
 use hoverguard_runtime::{Schedule, TickCtx};
@@ -99,13 +99,7 @@ impl<N: Node> BatchIo<'_, N> {
     }
 
     /// Flight `i`'s inputs and outputs, borrowed until the next call.
-    pub fn get(
-        &mut self,
-        i: usize,
-    ) -> (
-        <N::In as Ports>::Refs<'_>,
-        <N::Out as Ports>::Muts<'_>,
-    ) {
+    pub fn get(&mut self, i: usize) -> (<N::In as Ports>::Refs<'_>, <N::Out as Ports>::Muts<'_>) {
         let w = &self.wiring[i];
         // SAFETY: every slot is its own heap cell of its bus, which outlives
         // the batch; `Graph` checks that a node's inputs and outputs are

@@ -155,7 +155,12 @@ impl Node for SlamNode {
     type State = state::SlamState;
 
     fn new(s: &Scenario, a: &RunArgs) -> Result<Self, NodeError> {
-        Ok(Self(Slam::new(s.slam.clone(), s.tick_ns, a.seed, s.plant.z0)))
+        Ok(Self(Slam::new(
+            s.slam.clone(),
+            s.tick_ns,
+            a.seed,
+            s.plant.z0,
+        )))
     }
 
     fn step(&mut self, ctx: &TickCtx<'_>, (x,): (&PlantTruth,), (p,): (&mut VisionPose,)) {

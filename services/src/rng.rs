@@ -94,7 +94,10 @@ mod tests {
             let n = Normal::<f64>::new(0.0, 1.0).unwrap();
             for _ in 0..1000 {
                 assert_eq!(ours.next_u64(), theirs.next_u64());
-                assert_eq!(n.sample(&mut ours).to_bits(), n.sample(&mut theirs).to_bits());
+                assert_eq!(
+                    n.sample(&mut ours).to_bits(),
+                    n.sample(&mut theirs).to_bits()
+                );
             }
             let mut a = Pcg64::seed_from_u64(seed);
             let mut b = rand_pcg::Pcg64::seed_from_u64(seed);

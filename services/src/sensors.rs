@@ -2,8 +2,8 @@
 //! sample and its derivative that the fault detector sees (Section 4.2).
 
 use crate::faults::{pcg, FaultEffect, FaultInput, FaultModel};
-use rand_distr::{Distribution, Normal};
 use crate::rng::Pcg64;
+use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -3,9 +3,9 @@
 //! (Section 4.3). The real SLAM bridge will take poses from outside instead.
 
 use crate::faults::pcg;
+use crate::rng::Pcg64;
 use rand_core::RngCore;
 use rand_distr::{Distribution, Normal};
-use crate::rng::Pcg64;
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 

@@ -184,7 +184,9 @@ pub struct AltimeterSample {
     pub fault_active: u8,
     pub _pad: [u8; 6],
 }
-sample!(AltimeterSample, Stream::Altimeter.name(),
+sample!(
+    AltimeterSample,
+    Stream::Altimeter.name(),
     [y_range, delta],
     arrays[shared]
 );
@@ -226,7 +228,11 @@ pub struct FaultStatusSample {
     pub fault: u8,
     pub _pad: [u8; 7],
 }
-sample!(FaultStatusSample, Stream::FaultStatus.name(), [r1, r2, j_eval]);
+sample!(
+    FaultStatusSample,
+    Stream::FaultStatus.name(),
+    [r1, r2, j_eval]
+);
 
 /// Outer-law output at an outer tick, published by `ftc_control`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
@@ -242,7 +248,9 @@ pub struct VelocityReference {
     pub mode: u8,
     pub _pad: [u8; 7],
 }
-sample!(VelocityReference, Stream::VelocityRef.name(),
+sample!(
+    VelocityReference,
+    Stream::VelocityRef.name(),
     [v_ref, u_pd, e, sliding_surface]
 );
 

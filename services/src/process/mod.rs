@@ -14,8 +14,8 @@ pub use runner::run_node;
 
 use crate::faults::RngKind;
 use crate::ftc_control::Law;
-use crate::scenario::{OnTimeout, Scenario, ScenarioError};
 use crate::graph::{flight_graph, Graph, NodeDecl};
+use crate::scenario::{OnTimeout, Scenario, ScenarioError};
 use anyhow::{Context, Result};
 use clap::{Parser, ValueEnum};
 use hoverguard_runtime::hist::{HistSummary, LatencyHist};
@@ -281,7 +281,11 @@ impl Host {
         let stream = T::NAME;
         let dir = self.timing_dir()?;
         let (transport, wait) = input.hists();
-        for (what, h) in [("transport", transport), ("wait", wait), ("age", &input.age)] {
+        for (what, h) in [
+            ("transport", transport),
+            ("wait", wait),
+            ("age", &input.age),
+        ] {
             let f = dir.join(format!("{}.{consumer}.{stream}.{what}.hgrm", self.service));
             h.write_hgrm(&f)
                 .with_context(|| format!("cannot write {}", f.display()))?;
@@ -367,7 +371,11 @@ fn load(service: &'static str, graph: Graph, a: &ServiceArgs) -> Result<Host, Lo
     let space = RunSpace::open(&a.run)?;
     let schedule = graph.schedule(&scenario);
     let last_tick = scenario.last_tick();
-    let nodes: Vec<&NodeDecl> = graph.nodes.iter().filter(|n| n.service == service).collect();
+    let nodes: Vec<&NodeDecl> = graph
+        .nodes
+        .iter()
+        .filter(|n| n.service == service)
+        .collect();
     if nodes.is_empty() {
         return Err(LoadError::NoNodes(service));
     }
@@ -427,7 +435,9 @@ pub fn main_with(service: &'static str, graph: Graph) -> ExitCode {
             eprintln!("{service}: error: {e}");
             let bad_input = matches!(
                 e,
-                LoadError::Scenario(_) | LoadError::Space(SpaceError::RunId(_)) | LoadError::NoNodes(_)
+                LoadError::Scenario(_)
+                    | LoadError::Space(SpaceError::RunId(_))
+                    | LoadError::NoNodes(_)
             );
             return ExitCode::from(if bad_input { 2 } else { 1 });
         }

@@ -11,7 +11,9 @@ use hoverguard_runtime::handoff::{tick_cell, CellReader, CellWriter, Handoff};
 use hoverguard_runtime::hist::LatencyHist;
 use hoverguard_runtime::periodic::Release;
 use hoverguard_runtime::signals;
-use hoverguard_runtime::transport::{LatePolicy, Loan, Publisher, Subscriber, Transport, TransportError};
+use hoverguard_runtime::transport::{
+    LatePolicy, Loan, Publisher, Subscriber, Transport, TransportError,
+};
 use hoverguard_runtime::LoopId;
 use hoverguard_schemas::{Sample, LIMITS};
 use std::sync::Mutex;
@@ -40,7 +42,10 @@ impl Cells {
             }
             let (tx, rx) = tick_cell(sample_words(stream_size(g, e.stream)));
             w.push((e.stream, tx));
-            c.readers.lock().expect("cells").push((e.stream, k.name, rx));
+            c.readers
+                .lock()
+                .expect("cells")
+                .push((e.stream, k.name, rx));
         }
         c
     }
@@ -156,22 +161,9 @@ pub struct InPort<T: Sample> {
 }
 
 impl<T: Sample> InPort<T> {
-    /// The tick of the newest sample that exists at tick k: its producer's
-    /// latest release at or before k − lead, plus lead.
-    fn wanted(&self, h: &Host, k: u64) -> u64 {
-        if k < self.lead {
-            return 0;
-        }
-        let mut t = k - self.lead;
-        while t > 0 && !h.schedule.is_due(self.producer, t) {
-            t -= 1;
-        }
-        t + self.lead
-    }
-
     /// Waits for the sample in force at tick `k`.
     pub fn wait(&mut self, h: &Host, r: &Release, k: u64) -> Result<()> {
-        let want = self.wanted(h, k);
+        let want = crate::graph::tick_in_force(&h.schedule, self.producer, self.lead, k);
         let policy = h.policy(r);
         let publish_ns = match &mut self.src {
             Src::Shm(sub) => {

@@ -259,7 +259,11 @@ fn parse_error(text: &str, origin: &str, e: &toml::de::Error) -> ScenarioError {
     };
     ScenarioError::Parse {
         origin: format!("{origin}:{}", line_no + 1),
-        message: format!("{field}{}{}", e.message(), moved_field_hint(key.unwrap_or(""))),
+        message: format!(
+            "{field}{}{}",
+            e.message(),
+            moved_field_hint(key.unwrap_or(""))
+        ),
     }
 }
 

@@ -152,6 +152,7 @@ pub struct Flight {
     loop_of: Vec<LoopId>,
     recorder: Recorder,
     jobs: Vec<(Law, u64)>,
+    rng: RngKind,
     buses: Vec<Bus>,
 }
 
@@ -220,6 +221,7 @@ impl Flight {
             nodes,
             recorder,
             jobs: jobs.to_vec(),
+            rng,
             buses,
         })
     }
@@ -268,6 +270,29 @@ impl Flight {
     /// Restores node `i` of flight `f` from bytes.
     pub fn restore(&mut self, node: usize, flight: usize, bytes: &[u8]) -> Result<(), String> {
         self.nodes[node].restore(flight, bytes)
+    }
+
+    /// Replaces node `node` of every flight with a fresh one built with
+    /// `seed` (a restarted process), wired to the same buses.
+    pub fn renew_node(
+        &mut self,
+        graph: &Graph,
+        s: &Scenario,
+        node: usize,
+        seed: u64,
+    ) -> Result<(), NodeError> {
+        let flights: Vec<RunArgs> = self
+            .jobs
+            .iter()
+            .map(|&(law, _)| RunArgs {
+                law,
+                seed,
+                rng: self.rng,
+                schedule: self.schedule.clone(),
+            })
+            .collect();
+        self.nodes[node] = graph.nodes[node].kind.lockstep(s, &flights, &self.buses)?;
+        Ok(())
     }
 
     /// A copy of stream `T`'s sample of flight `f`, as it stands.

@@ -18,6 +18,7 @@ use hoverguard_runtime::transport::Transport;
 use hoverguard_schemas::SCHEMA_VERSION;
 use hoverguard_services::faults::RngKind;
 use hoverguard_services::ftc_control::{Law, Mode};
+use hoverguard_services::graph::flight_graph;
 use hoverguard_services::process::{binary_dir, RtMode, ServiceTiming};
 use hoverguard_services::scenario::Scenario;
 use hoverguard_services::sim::{FlightResult, Scorer};
@@ -28,15 +29,11 @@ use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-/// The services, in the order they are stopped: the control chain's
-/// consumers first, the plant last.
-pub const SERVICES: [&str; 5] = [
-    "ftc_control",
-    "fault_detection",
-    "slam_bridge",
-    "sensors",
-    "plant",
-];
+/// The flight graph's services, in the order they are stopped: the
+/// chain's consumers first, its source (the plant) last.
+pub fn stop_order(s: &Scenario) -> Vec<&'static str> {
+    flight_graph().stop_order(s)
+}
 
 pub struct LaunchArgs {
     pub scenario: Scenario,
@@ -166,7 +163,7 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
         ))
     })?;
     let monitor_t = Transport::new("hoverguard.launcher", &space, SCHEMA_VERSION)?;
-    let mut mon = Monitor::new(&monitor_t, last_tick as usize + 1)?;
+    let mut mon = Monitor::new(&monitor_t, &flight_graph(), s, last_tick as usize + 1)?;
 
     let epoch_ns = monotonic_ns() + s.timing.startup_ms * 1_000_000;
     let dir = binary_dir();
@@ -189,7 +186,8 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
         arg(a.rt),
     ];
     // start in chain order: the plant first
-    let specs: Vec<ChildSpec> = SERVICES
+    let services = stop_order(s);
+    let specs: Vec<ChildSpec> = services
         .iter()
         .rev()
         .map(|n| ChildSpec {
@@ -318,7 +316,7 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
             format!("stopped by {}", group::signal_name(stopped_by.unwrap_or(0)))
         });
         eprintln!("launch: {why}; stopping the group");
-        exits.extend(group.stop_in_order(&SERVICES, Duration::from_millis(500)));
+        exits.extend(group.stop_in_order(&services, Duration::from_millis(500)));
     } else {
         exits.extend(group.wait_all(Duration::from_secs(2)));
     }
@@ -398,13 +396,15 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
     }
 
     // results
-    let timing = read_timing(out)?;
+    let timing = read_timing(out, &services)?;
     let verdict = verdicts(&timing);
     let rows = mon.trace(s, last_tick)?;
     let mut scorer = Scorer::new(s);
-    for (k, r) in rows.iter().enumerate() {
-        let active = mon.t_alt[k].is_some_and(|x| x.fault_active != 0);
-        scorer.push(k as u64, r.z, active, r.fault != 0);
+    for k in 0..rows.len() as u64 {
+        let (z, active, alarm) = mon
+            .score_inputs(k)
+            .ok_or_else(|| anyhow::anyhow!("the monitor lost tick {k}"))?;
+        scorer.push(k, z, active, alarm);
     }
     let (rmse, detection) = scorer.finish(&mon.episodes.episodes());
     let flight = FlightResult {
@@ -463,9 +463,9 @@ fn log_tail(p: &Path) -> Option<String> {
     )
 }
 
-fn read_timing(out: &Path) -> Result<Vec<ServiceTiming>> {
+fn read_timing(out: &Path, services: &[&str]) -> Result<Vec<ServiceTiming>> {
     let mut v = Vec::new();
-    for n in SERVICES.iter().rev() {
+    for n in services.iter().rev() {
         let f = out.join("timing").join(format!("{n}.json"));
         let text = std::fs::read_to_string(&f)
             .with_context(|| format!("service `{n}` left no timing report at {}", f.display()))?;

@@ -1,70 +1,92 @@
-//! The launcher's monitor: every stream's samples by tick, the progress of
-//! every loop, and the trace rebuilt from them.
+//! The launcher's monitor: every stream of the trace by tick, the progress
+//! of every loop, and the trace rebuilt from them with the same row function
+//! as the lockstep recorder.
 
 use anyhow::{anyhow, Result};
 use hoverguard_runtime::transport::{Subscriber, Transport};
+use hoverguard_runtime::Schedule;
 use hoverguard_schemas::{
-    AltimeterSample, FaultStatusSample, LoopStats, PlantTruth, Sample, ThrustCommand,
-    VelocityReference, VisionPose, LIMITS,
+    AltimeterSample, FaultStatusSample, LoopStats, Sample, ThrustCommand, VelocityReference, LIMITS,
 };
 use hoverguard_services::fault_detection::EpisodeTracker;
+use hoverguard_services::graph::{tick_in_force, Graph};
 use hoverguard_services::scenario::Scenario;
-use hoverguard_services::sim::{flight_schedule, TraceRow, LOOP_OUTER};
+use hoverguard_services::sim::{row, TraceRow};
 use std::collections::BTreeMap;
+
+/// One stream's samples, by tick, and when each tick's sample is in force.
+pub(super) struct TickLog<T: Sample> {
+    sub: Subscriber<T>,
+    by_tick: Vec<Option<T>>,
+    /// (producer loop, lead) in the flight's schedule.
+    source: (hoverguard_runtime::LoopId, u64),
+    buf: Vec<T>,
+}
+
+impl<T: Sample> TickLog<T> {
+    fn new(t: &Transport, g: &Graph, sched: &Schedule, ticks: usize) -> Result<Self> {
+        Ok(Self {
+            sub: t.subscriber(LIMITS.monitor_buffer)?,
+            by_tick: vec![None; ticks],
+            source: g
+                .source(sched, T::NAME)
+                .ok_or_else(|| anyhow!("the flight graph publishes no `{}`", T::NAME))?,
+            buf: Vec::new(),
+        })
+    }
+
+    /// Takes what arrived; returns it for the caller to look at.
+    fn poll(&mut self) -> Result<&[T]> {
+        self.buf.clear();
+        self.sub.drain(&mut self.buf)?;
+        for v in &self.buf {
+            if let Some(slot) = self.by_tick.get_mut(v.header().tick as usize) {
+                *slot = Some(*v);
+            }
+        }
+        Ok(&self.buf)
+    }
+
+    /// The sample in force at tick k; an error names the hole.
+    fn at(&self, sched: &Schedule, k: u64) -> Result<&T> {
+        let t = tick_in_force(sched, self.source.0, self.source.1, k);
+        self.by_tick[t as usize].as_ref().ok_or_else(|| {
+            anyhow!(
+                "the monitor has no `{}` sample for tick {t}; the trace would be incomplete",
+                T::NAME
+            )
+        })
+    }
+}
 
 /// Tick-indexed samples seen by the launcher's monitor.
 pub struct Monitor {
-    pub(super) truth: Subscriber<PlantTruth>,
-    pub(super) alt: Subscriber<AltimeterSample>,
-    pub(super) pose: Subscriber<VisionPose>,
-    pub(super) status: Subscriber<FaultStatusSample>,
-    pub(super) vref: Subscriber<VelocityReference>,
-    pub(super) thrust: Subscriber<ThrustCommand>,
-    pub(super) stats: Subscriber<LoopStats>,
-    pub(super) t_truth: Vec<Option<PlantTruth>>,
-    pub(super) t_alt: Vec<Option<AltimeterSample>>,
-    pub(super) t_pose: Vec<Option<VisionPose>>,
-    pub(super) t_status: Vec<Option<FaultStatusSample>>,
-    pub(super) t_vref: Vec<Option<VelocityReference>>,
-    pub(super) t_thrust: Vec<Option<ThrustCommand>>,
+    schedule: Schedule,
+    truth: TickLog<hoverguard_schemas::PlantTruth>,
+    alt: TickLog<AltimeterSample>,
+    pose: TickLog<hoverguard_schemas::VisionPose>,
+    status: TickLog<FaultStatusSample>,
+    vref: TickLog<VelocityReference>,
+    thrust: TickLog<ThrustCommand>,
+    stats: Subscriber<LoopStats>,
     pub(super) loops: BTreeMap<String, LoopStats>,
     pub(super) done_ticks: u64,
     pub(super) episodes: EpisodeTracker,
     pub(super) mode: u8,
 }
 
-fn store<T: Sample>(
-    sub: &mut Subscriber<T>,
-    into: &mut [Option<T>],
-    buf: &mut Vec<T>,
-) -> Result<()> {
-    buf.clear();
-    sub.drain(buf)?;
-    for v in buf.iter() {
-        if let Some(slot) = into.get_mut(v.header().tick as usize) {
-            *slot = Some(*v);
-        }
-    }
-    Ok(())
-}
-
 impl Monitor {
-    pub fn new(t: &Transport, ticks: usize) -> Result<Self> {
-        let b = LIMITS.monitor_buffer;
+    pub fn new(t: &Transport, g: &Graph, s: &Scenario, ticks: usize) -> Result<Self> {
+        let sched = g.schedule(s);
         Ok(Self {
-            truth: t.subscriber(b)?,
-            alt: t.subscriber(b)?,
-            pose: t.subscriber(b)?,
-            status: t.subscriber(b)?,
-            vref: t.subscriber(b)?,
-            thrust: t.subscriber(b)?,
-            stats: t.subscriber(b)?,
-            t_truth: vec![None; ticks],
-            t_alt: vec![None; ticks],
-            t_pose: vec![None; ticks],
-            t_status: vec![None; ticks],
-            t_vref: vec![None; ticks],
-            t_thrust: vec![None; ticks],
+            truth: TickLog::new(t, g, &sched, ticks)?,
+            alt: TickLog::new(t, g, &sched, ticks)?,
+            pose: TickLog::new(t, g, &sched, ticks)?,
+            status: TickLog::new(t, g, &sched, ticks)?,
+            vref: TickLog::new(t, g, &sched, ticks)?,
+            thrust: TickLog::new(t, g, &sched, ticks)?,
+            stats: t.subscriber(LIMITS.monitor_buffer)?,
+            schedule: sched,
             loops: BTreeMap::new(),
             done_ticks: 0,
             episodes: EpisodeTracker::default(),
@@ -73,22 +95,16 @@ impl Monitor {
     }
 
     pub fn poll(&mut self) -> Result<()> {
-        store(&mut self.truth, &mut self.t_truth, &mut Vec::new())?;
-        store(&mut self.alt, &mut self.t_alt, &mut Vec::new())?;
-        store(&mut self.pose, &mut self.t_pose, &mut Vec::new())?;
-        let mut st = Vec::new();
-        store(&mut self.status, &mut self.t_status, &mut st)?;
-        for s in &st {
+        self.truth.poll()?;
+        self.alt.poll()?;
+        self.pose.poll()?;
+        for s in self.status.poll()? {
             self.episodes.update(s.header.tick, s.fault != 0);
         }
-        let mut vr = Vec::new();
-        store(&mut self.vref, &mut self.t_vref, &mut vr)?;
-        if let Some(v) = vr.last() {
+        if let Some(v) = self.vref.poll()?.last() {
             self.mode = v.mode;
         }
-        let mut th = Vec::new();
-        store(&mut self.thrust, &mut self.t_thrust, &mut th)?;
-        if let Some(t) = th.last() {
+        if let Some(t) = self.thrust.poll()?.last() {
             self.done_ticks = self.done_ticks.max(t.header.tick + 1);
         }
         let mut ls = Vec::new();
@@ -105,44 +121,32 @@ impl Monitor {
 
     /// The trace, row for row as `runtime sim` logs it; errors name the first hole.
     pub fn trace(&self, s: &Scenario, last_tick: u64) -> Result<Vec<TraceRow>> {
-        let sched = flight_schedule(s);
-        let outer = sched.id(LOOP_OUTER).expect("outer loop");
-        let mut rows = Vec::with_capacity(last_tick as usize + 1);
-        let mut status = FaultStatusSample::default();
-        let mut vref = VelocityReference::default();
-        let tick_s = s.tick_s();
-        for k in 0..=last_tick {
-            let i = k as usize;
-            let need = |what: &str| {
-                anyhow!("the monitor has no `{what}` sample for tick {k}; the trace would be incomplete")
-            };
-            let x = self.t_truth[i].ok_or_else(|| need("truth"))?;
-            let a = self.t_alt[i].ok_or_else(|| need("altimeter"))?;
-            let p = self.t_pose[i].ok_or_else(|| need("pose"))?;
-            if sched.is_due(outer, k) {
-                status = self.t_status[i].ok_or_else(|| need("fault_status"))?;
-                vref = self.t_vref[i].ok_or_else(|| need("v_ref"))?;
-            }
-            let th = self.t_thrust[i].ok_or_else(|| need("thrust"))?;
-            rows.push(TraceRow {
-                t: k as f64 * tick_s,
-                z: x.z,
-                v: x.v,
-                y_r: a.shared[0],
-                dy_r: a.shared[1],
-                y_i: a.shared[2],
-                y_v: p.y_v,
-                z_ref: s.outer.z_ref,
-                r1: status.r1,
-                r2: status.r2,
-                j_eval: status.j_eval,
-                fault: status.fault,
-                mode: vref.mode,
-                v_ref: vref.v_ref,
-                u_v: th.u_v,
-                delta: a.delta,
-            });
-        }
-        Ok(rows)
+        let sc = &self.schedule;
+        (0..=last_tick)
+            .map(|k| {
+                Ok(row(
+                    k,
+                    s.tick_s(),
+                    s.outer.z_ref,
+                    (
+                        self.truth.at(sc, k)?,
+                        self.alt.at(sc, k)?,
+                        self.pose.at(sc, k)?,
+                        self.status.at(sc, k)?,
+                        self.vref.at(sc, k)?,
+                        self.thrust.at(sc, k)?,
+                    ),
+                ))
+            })
+            .collect()
+    }
+
+    /// What the scorer takes at tick k: (true height, fault injected, alarm on).
+    pub fn score_inputs(&self, k: u64) -> Option<(f64, bool, bool)> {
+        let sc = &self.schedule;
+        let x = self.truth.at(sc, k).ok()?;
+        let a = self.alt.at(sc, k).ok()?;
+        let st = self.status.at(sc, k).ok()?;
+        Some((x.z, a.fault_active != 0, st.fault != 0))
     }
 }

@@ -1,6 +1,5 @@
 //! What real-time settings the group would get, asked of each service binary.
 
-use super::SERVICES;
 use hoverguard_runtime::rt::{self, Refusal, RtReport, Setting};
 use hoverguard_services::process::binary_dir;
 use hoverguard_services::scenario::Scenario;
@@ -10,6 +9,8 @@ use hoverguard_services::scenario::Scenario;
 pub struct GroupProbe {
     pub report: RtReport,
     pub refused: Vec<(Refusal, Vec<&'static str>)>,
+    /// How many service binaries were asked.
+    pub services: usize,
 }
 
 impl GroupProbe {
@@ -19,7 +20,7 @@ impl GroupProbe {
             .iter()
             .map(|(r, names)| match names.len() {
                 0 => r.to_string(),
-                n if n == SERVICES.len() => format!("{r} [every service]"),
+                n if n == self.services => format!("{r} [every service]"),
                 _ => format!("{r} [{}]", names.join(", ")),
             })
             .collect()
@@ -56,7 +57,8 @@ pub fn probe_group(s: &Scenario) -> GroupProbe {
         .map(|r| (r, Vec::new()))
         .collect();
     let dir = binary_dir();
-    for n in SERVICES.iter().rev() {
+    let services = super::stop_order(s);
+    for &n in services.iter().rev() {
         let path = dir.join(n);
         let probe = |reason: String| Refusal::Probe {
             binary: path.display().to_string(),
@@ -100,5 +102,9 @@ pub fn probe_group(s: &Scenario) -> GroupProbe {
         }
     }
     report.refused = refused.iter().map(|(r, _)| r.clone()).collect();
-    GroupProbe { report, refused }
+    GroupProbe {
+        report,
+        refused,
+        services: services.len(),
+    }
 }
