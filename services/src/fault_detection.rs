@@ -104,6 +104,18 @@ impl EpisodeTracker {
     }
 }
 
+impl DetectorConfig {
+    /// W symmetric positive-definite, J_th finite and non-negative.
+    pub fn validate(
+        &self,
+        c: &crate::scenario::Check,
+    ) -> Result<(), crate::scenario::ScenarioError> {
+        FaultDetector::new(self.clone())
+            .map(|_| ())
+            .map_err(|e| c.bad("", e.to_string()))
+    }
+}
+
 pub struct FaultDetector {
     w: Matrix2<f64>,
     cfg: DetectorConfig,

@@ -248,6 +248,100 @@ enum Active {
     },
 }
 
+/// Checks every fault of a scenario (`c` is the `faults` table).
+pub fn validate_faults(
+    faults: &[FaultSpec],
+    c: &crate::scenario::Check,
+) -> Result<(), crate::scenario::ScenarioError> {
+    // a cap that keeps the sensors node's snapshot fixed-size
+    if faults.len() > MAX_FAULTS {
+        return Err(c.bad(
+            "",
+            format!(
+                "{} faults; a scenario holds at most {MAX_FAULTS}",
+                faults.len()
+            ),
+        ));
+    }
+    for (n, f) in faults.iter().enumerate() {
+        f.validate(&c.at(&n.to_string()))?;
+    }
+    Ok(())
+}
+
+impl FaultSpec {
+    pub fn validate(
+        &self,
+        c: &crate::scenario::Check,
+    ) -> Result<(), crate::scenario::ScenarioError> {
+        let window = |a: f64, b: f64| -> Result<(), crate::scenario::ScenarioError> {
+            c.finite("start", a)?;
+            c.finite("end", b)?;
+            if a > b {
+                return Err(c.bad("start", format!("start {a} s is after end {b} s")));
+            }
+            Ok(())
+        };
+        match self {
+            FaultSpec::UniformBursts {
+                lo,
+                hi,
+                redraw_s,
+                windows,
+                ..
+            } => {
+                c.finite("lo", *lo)?;
+                c.finite("hi", *hi)?;
+                c.pos("redraw_s", *redraw_s)?;
+                for w in windows {
+                    window(w[0], w[1]).map_err(|_| {
+                        c.bad(
+                            "windows",
+                            format!("window {w:?} is not an ordered pair of finite times"),
+                        )
+                    })?;
+                }
+            }
+            FaultSpec::Step {
+                start,
+                end,
+                magnitude,
+            } => {
+                window(*start, *end)?;
+                c.finite("magnitude", *magnitude)?;
+            }
+            FaultSpec::Ramp { start, end, rate } => {
+                window(*start, *end)?;
+                c.finite("rate", *rate)?;
+            }
+            FaultSpec::StuckAt { start, end, value } => {
+                window(*start, *end)?;
+                c.finite("value", *value)?;
+            }
+            FaultSpec::Dropout { start, end } => window(*start, *end)?,
+            FaultSpec::GroundEffect {
+                start,
+                end,
+                below_z,
+                gain,
+                exponent,
+                redraw_s,
+                jitter_lo,
+            } => {
+                window(*start, *end)?;
+                c.pos("below_z", *below_z)?;
+                c.finite("gain", *gain)?;
+                c.pos("exponent", *exponent)?;
+                c.pos("redraw_s", *redraw_s)?;
+                if !(0.0..=1.0).contains(jitter_lo) {
+                    return Err(c.bad("jitter_lo", format!("must be in [0, 1], got {jitter_lo}")));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Most faults of one scenario: the snapshot of a sensors node is fixed-size.
 pub const MAX_FAULTS: usize = 8;
 

@@ -197,6 +197,42 @@ pub fn sliding_surface(de: f64, e: f64, k_e: f64) -> f64 {
     de + k_e * e
 }
 
+impl OuterConfig {
+    pub fn validate(
+        &self,
+        c: &crate::scenario::Check,
+    ) -> Result<(), crate::scenario::ScenarioError> {
+        for (f, v) in [
+            ("z_ref", self.z_ref),
+            ("kp1", self.kp1),
+            ("kd1", self.kd1),
+            ("ka_pos", self.ka_pos),
+            ("ka_neg", self.ka_neg),
+            ("k_e", self.k_e),
+            ("k_s", self.k_s),
+        ] {
+            c.finite(f, v)?;
+        }
+        c.limit("v_ref_limit", self.v_ref_limit)?;
+        c.limit("v_ref_limit_ftc", self.v_ref_limit_ftc)?;
+        c.limit("feedback_timeout_s", self.feedback_timeout_s)
+    }
+}
+
+impl InnerConfig {
+    pub fn validate(
+        &self,
+        c: &crate::scenario::Check,
+    ) -> Result<(), crate::scenario::ScenarioError> {
+        c.finite("kp2", self.kp2)?;
+        c.finite("ki2", self.ki2)?;
+        c.pos("mass", self.mass)?;
+        c.pos("gravity", self.gravity)?;
+        c.limit("u_v_limit", self.u_v_limit)?;
+        c.limit("v_cmd_limit", self.v_cmd_limit)
+    }
+}
+
 pub struct OuterLaw {
     cfg: OuterConfig,
     law: Law,

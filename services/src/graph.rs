@@ -211,6 +211,15 @@ impl Graph {
     /// The schedule both executors take their release ticks from: one loop
     /// per node, then the sub-rates.
     pub fn schedule(&self, s: &Scenario) -> Schedule {
+        self.try_schedule(s)
+            .expect("periods validated by Scenario::validate")
+    }
+
+    /// The schedule, or why its periods or phases cannot make one.
+    pub fn try_schedule(
+        &self,
+        s: &Scenario,
+    ) -> Result<Schedule, hoverguard_runtime::ScheduleError> {
         let mut loops: Vec<LoopSpec> = self
             .nodes
             .iter()
@@ -228,7 +237,7 @@ impl Graph {
                 phase_ns,
             });
         }
-        Schedule::new(s.tick_ns, loops).expect("periods validated by Scenario::validate")
+        Schedule::new(s.tick_ns, loops)
     }
 
     /// The services in the order of the chain (by their first node's phase),
@@ -302,7 +311,7 @@ impl Graph {
             field: field.to_string(),
             problem,
         };
-        for (name, _) in &s.timing.phase_us {
+        for name in s.timing.phase_us.keys() {
             if self.node(name).is_none() {
                 return Err(bad(
                     &format!("timing.phase_us.{name}"),

@@ -204,6 +204,7 @@ unsafe impl<T: Send> Send for SlotPtr<T> {}
 
 macro_rules! ports {
     ($($t:ident . $i:tt),*) => {
+        #[allow(clippy::unused_unit)]
         impl<$($t: Sample),*> Ports for ($($t,)*) {
             type Refs<'a> = ($(&'a $t,)*);
             type Muts<'a> = ($(&'a mut $t,)*);

@@ -52,6 +52,37 @@ impl Default for PlantConfig {
     }
 }
 
+impl PlantConfig {
+    pub fn validate(
+        &self,
+        c: &crate::scenario::Check,
+    ) -> Result<(), crate::scenario::ScenarioError> {
+        c.pos("mass", self.mass)?;
+        c.pos("gravity", self.gravity)?;
+        c.nonneg("drag", self.drag)?;
+        c.pos("rotor_radius", self.rotor_radius)?;
+        // eq. 32 stays finite only above z = R/4
+        if self.ground_effect_z_min_factor.partial_cmp(&1.0) != Some(std::cmp::Ordering::Greater) {
+            return Err(c.bad(
+                "ground_effect_z_min_factor",
+                format!(
+                    "must exceed 1 so eq. 32 stays finite, got {}",
+                    self.ground_effect_z_min_factor
+                ),
+            ));
+        }
+        c.nonneg("actuator_tau", self.actuator_tau)?;
+        c.nonneg("vref_filter_tau", self.vref_filter_tau)?;
+        c.finite("z0", self.z0)?;
+        c.finite("v0", self.v0)?;
+        c.finite("thrust0", self.thrust0)?;
+        if self.rk4_substeps == 0 {
+            return Err(c.bad("rk4_substeps", "must be at least 1"));
+        }
+        Ok(())
+    }
+}
+
 /// Ground-effect thrust ratio T_IGE / T_OGE of eq. 32, with z clamped to
 /// `z_min` so that it stays finite.
 pub fn ground_effect_ratio(z: f64, rotor_radius: f64, z_min: f64) -> f64 {

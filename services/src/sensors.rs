@@ -24,6 +24,16 @@ impl Default for SensorConfig {
     }
 }
 
+impl SensorConfig {
+    pub fn validate(
+        &self,
+        c: &crate::scenario::Check,
+    ) -> Result<(), crate::scenario::ScenarioError> {
+        c.nonneg("range_noise_std", self.range_noise_std)?;
+        c.nonneg("imu_noise_std", self.imu_noise_std)
+    }
+}
+
 /// The shared altimeter sample, held between shared ticks.
 #[derive(Clone, Copy, Debug, PartialEq, Default, Serialize, Deserialize)]
 pub struct SharedAltimeter {

@@ -46,6 +46,37 @@ pub struct SlamInput {
     pub v: f64,
 }
 
+impl SlamConfig {
+    /// `tick_ns` bounds the latency a snapshot holds.
+    pub fn validate(
+        &self,
+        c: &crate::scenario::Check,
+        tick_ns: u64,
+    ) -> Result<(), crate::scenario::ScenarioError> {
+        c.pos("rate_hz", self.rate_hz)?;
+        if !(0.0..1.0).contains(&self.rate_jitter) {
+            return Err(c.bad(
+                "rate_jitter",
+                format!("must be in [0, 1), got {}", self.rate_jitter),
+            ));
+        }
+        c.nonneg("noise_std", self.noise_std)?;
+        c.nonneg("latency_s", self.latency_s)?;
+        let ticks = (self.latency_s * 1e9 / tick_ns as f64).round();
+        let cap = crate::state::MAX_SLAM_LATENCY_TICKS;
+        if ticks > cap as f64 {
+            return Err(c.bad(
+                "latency_s",
+                format!(
+                    "{} s is {ticks} ticks; at most {cap} ticks of latency are held",
+                    self.latency_s
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// A pose estimate as published, with its tracking flag.
 #[derive(Clone, Copy, Debug, PartialEq, Default, Serialize, Deserialize)]
 pub struct Pose {

@@ -101,16 +101,18 @@ impl PortMaker<'_> {
         let src = match self.host.cells.reader(T::NAME, self.node) {
             Some(rx) => {
                 rx.register();
-                Src::Local {
+                Src::Local(Box::new(Local {
                     rx,
                     words: vec![0; sample_words(size_of::<T>())],
                     value: T::default(),
                     tick: None,
                     waited: LatencyHist::new(),
                     transport: LatencyHist::new(),
-                }
+                }))
             }
-            None => Src::Shm(self.transport.subscriber::<T>(LIMITS.control_buffer)?),
+            None => Src::Shm(Box::new(
+                self.transport.subscriber::<T>(LIMITS.control_buffer)?,
+            )),
         };
         Ok(InPort {
             src,
@@ -135,15 +137,18 @@ impl PortMaker<'_> {
 }
 
 enum Src<T: Sample> {
-    Shm(Subscriber<T>),
-    Local {
-        rx: CellReader,
-        words: Vec<u64>,
-        value: T,
-        tick: Option<u64>,
-        waited: LatencyHist,
-        transport: LatencyHist,
-    },
+    Shm(Box<Subscriber<T>>),
+    Local(Box<Local<T>>),
+}
+
+/// An input from a node of the same service, through the tick handoff.
+struct Local<T> {
+    rx: CellReader,
+    words: Vec<u64>,
+    value: T,
+    tick: Option<u64>,
+    waited: LatencyHist,
+    transport: LatencyHist,
 }
 
 /// One input of a node: tick-addressed waits under the scenario's policy,
@@ -172,14 +177,15 @@ impl<T: Sample> InPort<T> {
                 self.held += got.held as u64;
                 got.value.header().publish_ns
             }
-            Src::Local {
-                rx,
-                words,
-                value,
-                tick,
-                waited,
-                transport,
-            } => {
+            Src::Local(l) => {
+                let Local {
+                    rx,
+                    words,
+                    value,
+                    tick,
+                    waited,
+                    transport,
+                } = &mut **l;
                 if *tick != Some(want) {
                     let t0 = monotonic_ns();
                     let limit = match policy {
@@ -238,7 +244,7 @@ impl<T: Sample> InPort<T> {
     pub fn get(&self) -> &T {
         match &self.src {
             Src::Shm(sub) => sub.current(),
-            Src::Local { value, .. } => value,
+            Src::Local(l) => &l.value,
         }
     }
 
@@ -246,9 +252,7 @@ impl<T: Sample> InPort<T> {
     pub fn hists(&self) -> (&LatencyHist, &LatencyHist) {
         match &self.src {
             Src::Shm(sub) => (&sub.transport, &sub.wait),
-            Src::Local {
-                transport, waited, ..
-            } => (transport, waited),
+            Src::Local(l) => (&l.transport, &l.waited),
         }
     }
 }

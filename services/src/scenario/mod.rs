@@ -11,8 +11,11 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use thiserror::Error;
 
+mod check;
 mod overrides;
 mod validate;
+
+pub use check::Check;
 
 /// Scoring of a flight.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

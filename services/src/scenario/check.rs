@@ -1,0 +1,79 @@
+//! The checker each config's `validate()` uses: it names the file (or
+//! `--set`), the dotted field and what is wrong.
+
+use super::ScenarioError;
+
+/// Checks fields under `prefix` (e.g. `plant`) of a scenario from `origin`.
+pub struct Check<'a> {
+    origin: &'a str,
+    prefix: String,
+}
+
+impl<'a> Check<'a> {
+    pub fn new(origin: &'a str) -> Self {
+        Self {
+            origin,
+            prefix: String::new(),
+        }
+    }
+
+    /// The checker of a sub-table: `plant`, `faults.2`, …
+    pub fn at(&self, table: &str) -> Check<'a> {
+        Check {
+            origin: self.origin,
+            prefix: self.field(table),
+        }
+    }
+
+    fn field(&self, f: &str) -> String {
+        if self.prefix.is_empty() {
+            f.to_string()
+        } else if f.is_empty() {
+            self.prefix.clone()
+        } else {
+            format!("{}.{f}", self.prefix)
+        }
+    }
+
+    /// The error for field `f`.
+    pub fn bad(&self, f: &str, problem: impl Into<String>) -> ScenarioError {
+        ScenarioError::Invalid {
+            origin: self.origin.to_string(),
+            field: self.field(f),
+            problem: problem.into(),
+        }
+    }
+
+    pub fn pos(&self, f: &str, v: f64) -> Result<(), ScenarioError> {
+        if v.is_finite() && v > 0.0 {
+            Ok(())
+        } else {
+            Err(self.bad(f, format!("must be a positive, finite number, got {v}")))
+        }
+    }
+
+    pub fn nonneg(&self, f: &str, v: f64) -> Result<(), ScenarioError> {
+        if !v.is_nan() && v >= 0.0 {
+            Ok(())
+        } else {
+            Err(self.bad(f, format!("must be zero or more, got {v}")))
+        }
+    }
+
+    pub fn finite(&self, f: &str, v: f64) -> Result<(), ScenarioError> {
+        if v.is_finite() {
+            Ok(())
+        } else {
+            Err(self.bad(f, format!("must be finite, got {v}")))
+        }
+    }
+
+    /// `v > 0`, where infinity means "no limit"; false for NaN.
+    pub fn limit(&self, f: &str, v: f64) -> Result<(), ScenarioError> {
+        if v > 0.0 {
+            Ok(())
+        } else {
+            Err(self.bad(f, format!("must be positive (inf for none), got {v}")))
+        }
+    }
+}
