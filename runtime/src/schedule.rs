@@ -119,6 +119,15 @@ impl Schedule {
         ((n as u128 * p).div_ceil(b)) as u64
     }
 
+    /// The latest release tick of loop `id` at or before `tick`: release
+    /// n = ⌊tick·B / P⌋ runs on ⌈n·P / B⌉.
+    pub fn last_release_at_or_before(&self, id: LoopId, tick: u64) -> u64 {
+        let p = self.loops[id.0].period_ns as u128;
+        let b = self.base_ns as u128;
+        let n = tick as u128 * b / p;
+        (n * p).div_ceil(b) as u64
+    }
+
     /// Wake-up time of loop `id` on `tick`, relative to the epoch.
     pub fn wake_ns(&self, id: LoopId, tick: u64) -> u64 {
         tick * self.base_ns + self.loops[id.0].phase_ns
@@ -191,6 +200,27 @@ impl Releases {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_last_release_is_the_latest_due_tick() {
+        let s = Schedule::new(
+            10_000_000,
+            vec![LoopSpec {
+                name: "outer".into(),
+                period_ns: 66_666_667,
+                phase_ns: 0,
+            }],
+        )
+        .unwrap();
+        let id = LoopId(0);
+        let mut last = 0;
+        for t in 0..2000 {
+            if s.is_due(id, t) {
+                last = t;
+            }
+            assert_eq!(s.last_release_at_or_before(id, t), last, "tick {t}");
+        }
+    }
 
     fn sched() -> Schedule {
         Schedule::new(

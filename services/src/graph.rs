@@ -132,11 +132,7 @@ pub fn tick_in_force(schedule: &Schedule, producer: LoopId, lead: u64, k: u64) -
     if k < lead {
         return 0;
     }
-    let mut t = k - lead;
-    while t > 0 && !schedule.is_due(producer, t) {
-        t -= 1;
-    }
-    t + lead
+    schedule.last_release_at_or_before(producer, k - lead) + lead
 }
 
 impl Graph {

@@ -87,6 +87,8 @@ pub struct Wiring<N: Node> {
 /// The inputs and outputs of each flight of a batch, one flight at a time.
 pub struct BatchIo<'a, N: Node> {
     pub(crate) wiring: &'a [Wiring<N>],
+    /// The tick whose samples the outputs are (stamped into their headers).
+    pub(crate) tick: u64,
 }
 
 impl<N: Node> BatchIo<'_, N> {
@@ -99,12 +101,14 @@ impl<N: Node> BatchIo<'_, N> {
     }
 
     /// Flight `i`'s inputs and outputs, borrowed until the next call.
+    #[inline]
     pub fn get(&mut self, i: usize) -> (<N::In as Ports>::Refs<'_>, <N::Out as Ports>::Muts<'_>) {
         let w = &self.wiring[i];
         // SAFETY: every slot is its own heap cell of its bus, which outlives
         // the batch; `Graph` checks that a node's inputs and outputs are
         // distinct streams, so these references never alias; `&mut self`
         // keeps one flight's references alive at a time.
+        N::Out::stamp(w.outs, self.tick);
         unsafe { (N::In::refs(w.ins), N::Out::muts(w.outs)) }
     }
 }
@@ -169,7 +173,7 @@ pub trait Ports: 'static {
     /// # Safety
     /// As for [`Ports::refs`], and the pointers are distinct.
     unsafe fn muts<'a>(p: Self::Ptrs) -> Self::Muts<'a>;
-    /// Stamps the tick into every sample's header.
+    /// Stamps the tick into every sample's header (nothing may borrow them).
     fn stamp(p: Self::Ptrs, tick: u64);
     /// Sample sizes, in tuple order.
     fn sizes() -> Vec<usize>;
@@ -226,8 +230,9 @@ macro_rules! ports {
             unsafe fn muts<'a>(_p: Self::Ptrs) -> Self::Muts<'a> {
                 ($(&mut *_p.$i.0,)*)
             }
+            #[inline]
             fn stamp(_p: Self::Ptrs, _tick: u64) {
-                // SAFETY: called between steps, when nothing borrows the slots.
+                // SAFETY: called before a step, when nothing borrows the slots.
                 $(unsafe { (*_p.$i.0).header_mut().tick = _tick; })*
             }
             fn sizes() -> Vec<usize> {

@@ -47,7 +47,8 @@ impl Node for Plant {
 
     /// Integrates the plants of a batch side by side (`Plant::step_many`).
     fn step_batch(nodes: &mut [Self], _ctx: &TickCtx<'_>, io: &mut BatchIo<'_, Self>) {
-        const CHUNK: usize = 48;
+        // step_many takes six plants at a time; a chunk of six is one of its steps
+        const CHUNK: usize = 6;
         let mut u = [PlantInput::default(); CHUNK];
         for (c, plants) in nodes.chunks_mut(CHUNK).enumerate() {
             for (i, ui) in u.iter_mut().enumerate().take(plants.len()) {

@@ -8,7 +8,7 @@ use anyhow::{anyhow, Result};
 use hoverguard_runtime::clock::monotonic_ns;
 use hoverguard_runtime::hist::LatencyHist;
 use hoverguard_runtime::transport::TransportError;
-use hoverguard_runtime::{signals, LoopId, TickCtx};
+use hoverguard_runtime::{signals, LoopId, Releases, TickCtx};
 
 /// Runs every node of the host's service, each on its own thread; the
 /// first real failure is reported, and a stop it caused in the others is not.
@@ -94,8 +94,10 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
         node.initial(N::Out::loan_muts(&mut l));
         pending = Some((0, l));
     }
+    // which loops are due at each release: cursors over every loop's releases
     let loops = h.schedule.loops().len();
     let mut due = vec![false; loops];
+    let mut cursors: Vec<Releases> = (0..loops).map(|l| h.schedule.releases(LoopId(l))).collect();
     // a leading node's round trip: its output of tick k sent → its input of k received
     let mut round_trip = LatencyHist::new();
     let result = h.run_loop(&t, decl.name, |r| {
@@ -112,8 +114,12 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
         if let Some(s) = sent_ns {
             round_trip.record(monotonic_ns().saturating_sub(s));
         }
-        for (l, d) in due.iter_mut().enumerate() {
-            *d = h.schedule.is_due(LoopId(l), k);
+        for (d, c) in due.iter_mut().zip(cursors.iter_mut()) {
+            // releases this node's loop passed over are not due now
+            while c.next_tick() < k {
+                c.take(c.next_tick());
+            }
+            *d = c.next_tick() == k && c.take(k);
         }
         let ctx = TickCtx::new(k, &due);
         let mut loans = N::Out::loan(&mut outs)?;

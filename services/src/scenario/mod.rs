@@ -334,6 +334,61 @@ mod tests {
     }
 
     #[test]
+    fn phases_are_a_map_by_loop_and_the_old_paths_are_handled() {
+        let s = Scenario::load("bebop-hover").unwrap();
+        let g = crate::graph::flight_graph();
+        let inner = g.node("inner").unwrap();
+        assert_eq!(g.phase_ns(&s, inner), 200_000);
+        // the old --set path still sets it
+        let t = s
+            .clone()
+            .with_sets(&["timing.phase_inner_us=300".into()])
+            .unwrap();
+        assert_eq!(g.phase_ns(&t, inner), 300_000);
+        // a loop left out keeps the graph's default; an unknown one is refused
+        let t = s
+            .clone()
+            .with_sets(&["timing.phase_us.inner=250".into()])
+            .unwrap();
+        assert_eq!(g.phase_ns(&t, inner), 250_000);
+        let e = s
+            .clone()
+            .with_sets(&["timing.phase_us.nowhere=5".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("timing.phase_us.nowhere") && e.contains("no loop"),
+            "{e}"
+        );
+        // phases must follow the edges: the detector reads sensors' altimeter
+        let e = s
+            .clone()
+            .with_sets(&["timing.phase_us.detector=40".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("timing.phase_us.detector")
+                && e.contains("`sensors` (50 µs) feeds `detector` (40 µs)"),
+            "{e}"
+        );
+        // a file of the old form names the new path
+        let old = builtin_text("bebop-hover")
+            .unwrap()
+            .replace("[timing.phase_us]", "[old_phases]")
+            .replace(
+                "give_up_ms = 2000",
+                "give_up_ms = 2000\nphase_inner_us = 200",
+            );
+        let e = Scenario::from_toml(&old, "old.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("phase_inner_us") && e.contains("timing.phase_us.inner"),
+            "{e}"
+        );
+    }
+
+    #[test]
     fn set_overrides_and_errors() {
         let s = Scenario::load("paper-sim").unwrap();
         let t = s

@@ -63,11 +63,9 @@ impl<N: Node> Task<()> for NodeBatch<N> {
             ctx,
             &mut BatchIo {
                 wiring: &self.wiring,
+                tick: ctx.tick + N::LEAD,
             },
         );
-        for w in &self.wiring {
-            N::Out::stamp(w.outs, ctx.tick + N::LEAD);
-        }
     }
 }
 
@@ -75,13 +73,11 @@ impl<N: Node> LockstepNode for NodeBatch<N> {
     fn initial(&mut self) {
         let mut io = BatchIo {
             wiring: &self.wiring,
+            tick: 0,
         };
         for (i, n) in self.nodes.iter().enumerate() {
             let (_, out) = io.get(i);
             n.initial(out);
-        }
-        for w in &self.wiring {
-            N::Out::stamp(w.outs, 0);
         }
     }
 
