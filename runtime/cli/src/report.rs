@@ -242,11 +242,11 @@ fn dur(ns: u64) -> String {
     }
 }
 
-fn row(o: &mut String, name: &str, what: &str, h: &HistSummary, extra: &str) {
+fn row(o: &mut String, w: usize, name: &str, what: &str, h: &HistSummary, extra: &str) {
     use std::fmt::Write;
     let _ = writeln!(
         o,
-        "{:<34}{:<11}{:>9}{:>9}{:>9}{:>10}{:>9}  {}",
+        "{:<w$}{:<11}{:>9}{:>9}{:>9}{:>10}{:>9}  {}",
         name,
         what,
         us(h.p50_ns),
@@ -262,9 +262,25 @@ pub fn timing_table(timing: &[ServiceTiming], verdict: &[Verdict], rt: &Realtime
     use std::fmt::Write;
     let mut o = String::new();
     let _ = writeln!(o, "timing (µs unless marked ms)");
+    // the name column fits the longest loop or stream label
+    let w = 2 + timing
+        .iter()
+        .flat_map(|t| {
+            t.loops
+                .iter()
+                .map(move |l| t.service.chars().count() + l.name.chars().count() + 10)
+                .chain(
+                    t.streams
+                        .iter()
+                        .map(|st| st.stream.chars().count() + st.consumer.chars().count() + 3),
+                )
+        })
+        .chain([34])
+        .max()
+        .unwrap_or(34);
     let _ = writeln!(
         o,
-        "{:<34}{:<11}{:>9}{:>9}{:>9}{:>10}{:>9}",
+        "{:<w$}{:<11}{:>9}{:>9}{:>9}{:>10}{:>9}",
         "loop / stream", "measure", "p50", "p99", "p99.9", "max", "count"
     );
     for t in timing {
@@ -275,10 +291,11 @@ pub fn timing_table(timing: &[ServiceTiming], verdict: &[Verdict], rt: &Realtime
                 l.name,
                 1e9 / l.period_ns as f64
             );
-            row(&mut o, &name, "period", &l.period, "");
-            row(&mut o, "", "lateness", &l.lateness, "");
+            row(&mut o, w, &name, "period", &l.period, "");
+            row(&mut o, w, "", "lateness", &l.lateness, "");
             row(
                 &mut o,
+                w,
                 "",
                 "exec",
                 &l.exec,
@@ -294,6 +311,7 @@ pub fn timing_table(timing: &[ServiceTiming], verdict: &[Verdict], rt: &Realtime
             let name = format!("{} → {}", st.stream, st.consumer);
             row(
                 &mut o,
+                w,
                 &name,
                 "age at use",
                 &st.age,
@@ -302,6 +320,7 @@ pub fn timing_table(timing: &[ServiceTiming], verdict: &[Verdict], rt: &Realtime
             if st.transport.count > 0 {
                 row(
                     &mut o,
+                    w,
                     "",
                     "transport",
                     &st.transport,
@@ -312,6 +331,7 @@ pub fn timing_table(timing: &[ServiceTiming], verdict: &[Verdict], rt: &Realtime
         if let Some(e) = &t.end_to_end {
             row(
                 &mut o,
+                w,
                 "end to end: truth(k) → thrust(k)",
                 "at plant",
                 e,
