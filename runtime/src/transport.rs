@@ -648,9 +648,4 @@ impl<T: Sample> Subscriber<T> {
         }
         Ok(())
     }
-
-    /// A copy of the last sample received.
-    pub fn last(&self) -> Option<T> {
-        self.last.as_ref().map(|s| *s.payload())
-    }
 }

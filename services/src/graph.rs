@@ -186,11 +186,6 @@ impl Graph {
         e
     }
 
-    /// Every stream the graph publishes, in node order.
-    pub fn streams(&self) -> Vec<&'static str> {
-        self.nodes.iter().flat_map(|n| n.outputs()).collect()
-    }
-
     /// The phase of node `n` under scenario `s` [ns].
     pub fn phase_ns(&self, s: &Scenario, n: &NodeDecl) -> u64 {
         s.timing.phase_us.get(n.name).copied().unwrap_or(n.phase_us) * 1000

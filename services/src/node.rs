@@ -92,14 +92,6 @@ pub struct BatchIo<'a, N: Node> {
 }
 
 impl<N: Node> BatchIo<'_, N> {
-    pub fn len(&self) -> usize {
-        self.wiring.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.wiring.is_empty()
-    }
-
     /// Flight `i`'s inputs and outputs, borrowed until the next call.
     #[inline]
     pub fn get(&mut self, i: usize) -> (<N::In as Ports>::Refs<'_>, <N::Out as Ports>::Muts<'_>) {

@@ -64,13 +64,26 @@ macro_rules! streams {
             pub fn event_name(self, run: &str) -> String {
                 event_name(run, self.name())
             }
-
-            /// Size of the stream's sample type.
-            pub fn sample_size(self) -> usize {
-                match self { $(Stream::$v => core::mem::size_of::<$t>()),* }
-            }
         }
+
+        // each entry's sample type names the entry's stream
+        $(const _: () = assert!(same_str(<$t as Sample>::NAME, $name));)*
     };
+}
+
+const fn same_str(a: &str, b: &str) -> bool {
+    let (a, b) = (a.as_bytes(), b.as_bytes());
+    if a.len() != b.len() {
+        return false;
+    }
+    let mut i = 0;
+    while i < a.len() {
+        if a[i] != b[i] {
+            return false;
+        }
+        i += 1;
+    }
+    true
 }
 
 streams! {
