@@ -479,9 +479,9 @@ impl<T: Sample> Subscriber<T> {
         self.last.as_ref().map_or(&self.fallback, |s| s.payload())
     }
 
-    fn check(&self, s: &IoxSample<T>) -> Result<(), TransportError> {
-        let v = s.payload();
-        let h = v.header();
+    /// A sample of another schema version is refused, naming both.
+    fn check_version(&self, s: &IoxSample<T>) -> Result<(), TransportError> {
+        let h = s.payload().header();
         if h.schema_version != self.version {
             return Err(TransportError::SampleVersion {
                 stream: T::NAME,
@@ -490,6 +490,14 @@ impl<T: Sample> Subscriber<T> {
                 want: self.version,
             });
         }
+        Ok(())
+    }
+
+    /// Version, then the fields a consumer reads.
+    fn check(&self, s: &IoxSample<T>) -> Result<(), TransportError> {
+        self.check_version(s)?;
+        let v = s.payload();
+        let h = v.header();
         v.validate().map_err(|field| TransportError::NonFinite {
             stream: T::NAME,
             tick: h.tick,
@@ -634,15 +642,7 @@ impl<T: Sample> Subscriber<T> {
                 source: e.into(),
             })?
         {
-            let h = *s.payload().header();
-            if h.schema_version != self.version {
-                return Err(TransportError::SampleVersion {
-                    stream: T::NAME,
-                    tick: h.tick,
-                    got: h.schema_version,
-                    want: self.version,
-                });
-            }
+            self.check_version(&s)?;
             out.push(*s.payload());
             self.last = Some(s);
         }

@@ -191,12 +191,67 @@ impl Graph {
         s.timing.phase_us.get(n.name).copied().unwrap_or(n.phase_us) * 1000
     }
 
-    /// The FIFO priority of node `n` under scenario `s`.
+    /// The FIFO priority of node `n` under scenario `s`: `timing.priority.<loop>`,
+    /// else its class's.
     pub fn priority(&self, s: &Scenario, n: &NodeDecl) -> i32 {
-        match n.class {
-            Class::Fast => s.timing.fifo_priority_fast,
-            Class::Slow => s.timing.fifo_priority_slow,
+        s.timing
+            .priority
+            .get(n.name)
+            .copied()
+            .unwrap_or(match n.class {
+                Class::Fast => s.timing.fifo_priority_fast,
+                Class::Slow => s.timing.fifo_priority_slow,
+            })
+    }
+
+    /// The CPU of node `n`'s thread: `timing.cpu_of.<loop>`, else `timing.cpu`,
+    /// else the last CPU.
+    pub fn cpu(&self, s: &Scenario, n: &NodeDecl) -> usize {
+        s.timing
+            .cpu_of
+            .get(n.name)
+            .copied()
+            .unwrap_or_else(|| s.timing.pin_cpu())
+    }
+
+    /// The resolved table, one row per node, for people to read.
+    pub fn table(&self, s: &Scenario) -> String {
+        use std::fmt::Write;
+        let mut o = String::new();
+        let _ = writeln!(
+            o,
+            "{:<10}{:<17}{:>12}{:>10}{:>6}{:>5}  {:<36}writes",
+            "node", "service", "period", "phase", "FIFO", "CPU", "reads"
+        );
+        for n in &self.nodes {
+            let lead = if n.kind.lead() > 0 {
+                " (leads 1 tick)"
+            } else {
+                ""
+            };
+            let _ = writeln!(
+                o,
+                "{:<10}{:<17}{:>9.3} ms{:>7} µs{:>6}{:>5}  {:<36}{}{lead}",
+                n.name,
+                n.service,
+                n.period.ns(s) as f64 / 1e6,
+                self.phase_ns(s, n) / 1000,
+                self.priority(s, n),
+                self.cpu(s, n),
+                n.inputs().join(", "),
+                n.outputs().join(", ")
+            );
         }
+        for l in &self.sub_loops {
+            let _ = writeln!(
+                o,
+                "sub-rate `{}` of {}: every {:.3} ms",
+                l.name,
+                l.owner,
+                l.period.ns(s) as f64 / 1e6
+            );
+        }
+        o
     }
 
     /// The schedule both executors take their release ticks from: one loop
@@ -302,10 +357,17 @@ impl Graph {
             field: field.to_string(),
             problem,
         };
-        for name in s.timing.phase_us.keys() {
+        let named = s
+            .timing
+            .phase_us
+            .keys()
+            .map(|k| ("phase_us", k))
+            .chain(s.timing.priority.keys().map(|k| ("priority", k)))
+            .chain(s.timing.cpu_of.keys().map(|k| ("cpu_of", k)));
+        for (table, name) in named {
             if self.node(name).is_none() {
                 return Err(bad(
-                    &format!("timing.phase_us.{name}"),
+                    &format!("timing.{table}.{name}"),
                     format!(
                         "no loop `{name}`; the loops are {}",
                         self.nodes
@@ -314,6 +376,14 @@ impl Graph {
                             .collect::<Vec<_>>()
                             .join(", ")
                     ),
+                ));
+            }
+        }
+        for (name, p) in &s.timing.priority {
+            if !(1..=99).contains(p) {
+                return Err(bad(
+                    &format!("timing.priority.{name}"),
+                    format!("must be a SCHED_FIFO priority in 1..=99, got {p}"),
                 ));
             }
         }

@@ -97,7 +97,13 @@ pub fn run(s: &Scenario) -> Report {
     let uid = unsafe { libc::geteuid() };
     let t = &s.timing;
     let cpu = t.pin_cpu();
-    let prio = t.fifo_priority_fast.max(t.fifo_priority_slow);
+    let g = hoverguard_services::graph::flight_graph();
+    let prio = g
+        .nodes
+        .iter()
+        .map(|n| g.priority(s, n))
+        .max()
+        .unwrap_or(t.fifo_priority_fast);
     let group = crate::launch::probe_group(s);
     let refused = |setting: Setting| group.line(setting).unwrap_or_default();
     let probe = &group.report;

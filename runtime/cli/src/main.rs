@@ -55,6 +55,14 @@ enum ScenarioCmd {
     List,
     /// Print a built-in scenario (or a file, resolved) as TOML.
     Show { name: String },
+    /// Print the flight graph as the scenario resolves it: each node's
+    /// service, period, phase, FIFO priority, CPU and streams.
+    Graph {
+        name: String,
+        /// Overrides, as for `sim` and `launch`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        sets: Vec<String>,
+    },
 }
 
 /// `--controller` of `sim`: one law, or `all` of them.
@@ -239,6 +247,10 @@ fn scenario(cmd: ScenarioCmd) -> Result<()> {
             Some(t) => print!("{t}"),
             None => print!("{}", Scenario::load(&name)?.to_toml()),
         },
+        ScenarioCmd::Graph { name, sets } => {
+            let s = Scenario::load(&name)?.with_sets(&sets)?;
+            print!("{}", hoverguard_services::graph::flight_graph().table(&s));
+        }
     }
     Ok(())
 }

@@ -214,7 +214,7 @@ impl Host {
         let req = RtRequest {
             enabled: self.rt != RtMode::Off,
             fifo_priority: self.graph.priority(&self.scenario, node),
-            cpu: Some(self.scenario.timing.pin_cpu()),
+            cpu: Some(self.graph.cpu(&self.scenario, node)),
         };
         let rep = rt::apply_thread(&req);
         if self.rt == RtMode::Require && !rep.refused.is_empty() {

@@ -51,6 +51,12 @@ pub struct TimingConfig {
     /// a loop left out keeps the flight graph's default.
     #[serde(default)]
     pub phase_us: BTreeMap<String, u64>,
+    /// SCHED_FIFO priority of one loop's thread, by loop name, over its class's.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub priority: BTreeMap<String, i32>,
+    /// CPU of one loop's thread, by loop name, over `cpu`.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub cpu_of: BTreeMap<String, usize>,
     /// SCHED_FIFO priority of the 100 Hz chain (plant, sensors, inner), and of
     /// the others (vision, detector, outer).
     pub fifo_priority_fast: i32,
@@ -90,6 +96,8 @@ impl Default for TimingConfig {
             give_up_ms: 2000,
             startup_ms: 1000,
             phase_us: BTreeMap::new(),
+            priority: BTreeMap::new(),
+            cpu_of: BTreeMap::new(),
             fifo_priority_fast: 80,
             fifo_priority_slow: 70,
             cpu: None,
@@ -371,6 +379,28 @@ mod tests {
                 && e.contains("`sensors` (50 µs) feeds `detector` (40 µs)"),
             "{e}"
         );
+        // priority and CPU per loop, over the class's and `timing.cpu`
+        let t = s
+            .clone()
+            .with_sets(&[
+                "timing.priority.slam=60".into(),
+                "timing.cpu_of.slam=0".into(),
+            ])
+            .unwrap();
+        let slam = g.node("slam").unwrap();
+        assert_eq!((g.priority(&t, slam), g.cpu(&t, slam)), (60, 0));
+        assert_eq!(g.priority(&t, inner), t.timing.fifo_priority_fast);
+        let e = s
+            .clone()
+            .with_sets(&["timing.priority.slam=100".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("timing.priority.slam") && e.contains("1..=99"),
+            "{e}"
+        );
+        // the resolved file reads back the same
+        assert_eq!(Scenario::from_toml(&t.to_toml(), "resolved").unwrap(), t);
         // a file of the old form names the new path
         let old = builtin_text("bebop-hover")
             .unwrap()

@@ -6,6 +6,9 @@ use serde::Deserialize;
 /// Fields that may be unset (absent from the TOML), and so set by `--set`.
 const OPTIONAL_FIELDS: &[&str] = &["timing.cpu"];
 
+/// Tables keyed by loop name, whose entries `--set` may add.
+const LOOP_MAPS: &[&str] = &["timing.phase_us", "timing.priority", "timing.cpu_of"];
+
 impl Scenario {
     /// Applies `key=value` overrides, e.g. `outer.kp1=0.8` or `faults.0.hi=0.3`.
     pub fn with_sets(self, sets: &[String]) -> Result<Self, ScenarioError> {
@@ -36,9 +39,20 @@ impl Scenario {
                 // an optional field that is unset has no entry yet
                 if let toml::Value::Table(t) = &mut *slot {
                     let optional = OPTIONAL_FIELDS.contains(&key)
-                        || (path == "timing.phase_us" && key.starts_with("timing.phase_us."));
+                        || (LOOP_MAPS.contains(&path.as_str())
+                            && key
+                                .strip_prefix(path.as_str())
+                                .is_some_and(|r| r.starts_with('.')));
                     if !t.contains_key(part) && optional {
                         t.insert(part.to_string(), parse_set_value(raw.trim()));
+                    }
+                    let here_path = if path.is_empty() {
+                        part.to_string()
+                    } else {
+                        format!("{path}.{part}")
+                    };
+                    if !t.contains_key(part) && LOOP_MAPS.contains(&here_path.as_str()) {
+                        t.insert(part.to_string(), toml::Value::Table(Default::default()));
                     }
                 }
                 slot = match slot {

@@ -1,6 +1,7 @@
 //! What real-time settings the group would get, asked of each service binary.
 
 use hoverguard_runtime::rt::{self, Refusal, RtReport, Setting};
+use hoverguard_services::graph::flight_graph;
 use hoverguard_services::process::binary_dir;
 use hoverguard_services::scenario::Scenario;
 
@@ -40,8 +41,14 @@ impl GroupProbe {
 /// the services', so each service binary is asked (`--probe-rt`): file
 /// capabilities set by `setcap` belong to one binary, not to the launcher.
 pub fn probe_group(s: &Scenario) -> GroupProbe {
+    let g = flight_graph();
     let cpu = s.timing.pin_cpu();
-    let prio = s.timing.fifo_priority_fast.max(s.timing.fifo_priority_slow);
+    let prio = g
+        .nodes
+        .iter()
+        .map(|n| g.priority(s, n))
+        .max()
+        .unwrap_or(s.timing.fifo_priority_fast);
     let own = rt::probe(None, prio);
     let mut report = RtReport {
         sched_fifo: Some(prio),
@@ -58,7 +65,19 @@ pub fn probe_group(s: &Scenario) -> GroupProbe {
         .collect();
     let dir = binary_dir();
     let services = super::stop_order(s);
-    for &n in services.iter().rev() {
+    // each service is asked for its highest priority on each of its CPUs
+    let asks: Vec<(&'static str, i32, usize)> = g
+        .services(s)
+        .into_iter()
+        .flat_map(|(name, nodes)| {
+            let prio = nodes.iter().map(|n| g.priority(s, n)).max().unwrap_or(prio);
+            let mut cpus: Vec<usize> = nodes.iter().map(|n| g.cpu(s, n)).collect();
+            cpus.sort_unstable();
+            cpus.dedup();
+            cpus.into_iter().map(move |c| (name, prio, c))
+        })
+        .collect();
+    for &(n, prio, cpu) in &asks {
         let path = dir.join(n);
         let probe = |reason: String| Refusal::Probe {
             binary: path.display().to_string(),
@@ -96,7 +115,8 @@ pub fn probe_group(s: &Scenario) -> GroupProbe {
         };
         for w in theirs {
             match refused.iter_mut().find(|(x, _)| *x == w) {
-                Some((_, v)) => v.push(n),
+                Some((_, v)) if !v.contains(&n) => v.push(n),
+                Some(_) => {}
                 None => refused.push((w, vec![n])),
             }
         }
