@@ -160,12 +160,11 @@ impl Host {
     /// stop request, publishes its progress, and records its timing.
     pub fn run_loop(
         &self,
-        t: &Transport,
+        mut progress: Progress,
         loop_name: &str,
         mut job: impl FnMut(&Release) -> Result<()>,
     ) -> Result<()> {
         let mut p = self.periodic(loop_name);
-        let mut progress = Progress::new(t, loop_name, p.period_ns())?;
         self.loop_ready()?;
         let mut last = 0;
         let result = (|| -> Result<()> {

@@ -1,7 +1,7 @@
 //! The loan → step → send cycle of one node on its periodic thread, and the
 //! host that runs every node of a service, one thread each.
 
-use super::{Host, PortMaker};
+use super::{Host, PortMaker, Progress};
 use crate::graph::NodeDecl;
 use crate::node::{Node, Ports, RunArgs};
 use anyhow::{anyhow, Result};
@@ -70,7 +70,8 @@ fn is_stop(e: &anyhow::Error) -> bool {
 /// Runs node `N` as declared by `decl` on the calling thread: real-time
 /// settings, ports, then every release until the last tick or a stop.
 pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
-    h.apply_rt(decl)?;
+    // set up at normal priority: a set-up step of iceoryx2 that waits on
+    // another process must never spin above it on a shared CPU
     let t = h.transport(decl.name)?;
     let maker = PortMaker {
         host: h,
@@ -95,12 +96,14 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
         pending = Some((0, l));
     }
     // which loops are due at each release: cursors over every loop's releases
+    let progress = Progress::new(&t, decl.name, decl.period.ns(&h.scenario))?;
+    h.apply_rt(decl)?;
     let loops = h.schedule.loops().len();
     let mut due = vec![false; loops];
     let mut cursors: Vec<Releases> = (0..loops).map(|l| h.schedule.releases(LoopId(l))).collect();
     // a leading node's round trip: its output of tick k sent → its input of k received
     let mut round_trip = LatencyHist::new();
-    let result = h.run_loop(&t, decl.name, |r| {
+    let result = h.run_loop(progress, decl.name, |r| {
         let k = r.tick;
         let mut sent_ns = None;
         if let Some((tick, l)) = pending.take() {
