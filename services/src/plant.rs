@@ -71,8 +71,8 @@ impl PlantConfig {
                 ),
             ));
         }
-        c.nonneg("actuator_tau", self.actuator_tau)?;
-        c.nonneg("vref_filter_tau", self.vref_filter_tau)?;
+        c.finite_nonneg("actuator_tau", self.actuator_tau)?;
+        c.finite_nonneg("vref_filter_tau", self.vref_filter_tau)?;
         c.finite("z0", self.z0)?;
         c.finite("v0", self.v0)?;
         c.finite("thrust0", self.thrust0)?;

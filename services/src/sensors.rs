@@ -29,8 +29,8 @@ impl SensorConfig {
         &self,
         c: &crate::scenario::Check,
     ) -> Result<(), crate::scenario::ScenarioError> {
-        c.nonneg("range_noise_std", self.range_noise_std)?;
-        c.nonneg("imu_noise_std", self.imu_noise_std)
+        c.finite_nonneg("range_noise_std", self.range_noise_std)?;
+        c.finite_nonneg("imu_noise_std", self.imu_noise_std)
     }
 }
 

@@ -60,8 +60,8 @@ impl SlamConfig {
                 format!("must be in [0, 1), got {}", self.rate_jitter),
             ));
         }
-        c.nonneg("noise_std", self.noise_std)?;
-        c.nonneg("latency_s", self.latency_s)?;
+        c.finite_nonneg("noise_std", self.noise_std)?;
+        c.finite_nonneg("latency_s", self.latency_s)?;
         let ticks = (self.latency_s * 1e9 / tick_ns as f64).round();
         let cap = crate::state::MAX_SLAM_LATENCY_TICKS;
         if ticks > cap as f64 {

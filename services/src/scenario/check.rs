@@ -60,6 +60,15 @@ impl<'a> Check<'a> {
         }
     }
 
+    /// Zero or more, and finite (a standard deviation, a time constant).
+    pub fn finite_nonneg(&self, f: &str, v: f64) -> Result<(), ScenarioError> {
+        if v.is_finite() && v >= 0.0 {
+            Ok(())
+        } else {
+            Err(self.bad(f, format!("must be a finite number, zero or more, got {v}")))
+        }
+    }
+
     pub fn finite(&self, f: &str, v: f64) -> Result<(), ScenarioError> {
         if v.is_finite() {
             Ok(())

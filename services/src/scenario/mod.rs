@@ -455,6 +455,15 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("mersenne"), "{e}");
+        // infinite or huge values are refused by name, never a panic or an abort
+        for (set, field) in [
+            ("sensors.range_noise_std=inf", "sensors.range_noise_std"),
+            ("slam.noise_std=inf", "slam.noise_std"),
+            ("slam.latency_s=1e12", "slam.latency_s"),
+        ] {
+            let e = s.clone().with_sets(&[set.into()]).unwrap_err().to_string();
+            assert!(e.contains(field), "{set}: {e}");
+        }
         let e = s
             .with_sets(&["plant.mass=-1".into()])
             .unwrap_err()
