@@ -479,6 +479,17 @@ impl<T: Sample> Subscriber<T> {
         self.last.as_ref().map_or(&self.fallback, |s| s.payload())
     }
 
+    /// The next received sample, if any, still in shared memory.
+    fn receive_one(&self) -> Result<Option<IoxSample<T>>, TransportError> {
+        self.subscriber
+            .receive()
+            .map_err(|e| TransportError::Receive {
+                stream: T::NAME,
+                what: "receive",
+                source: e.into(),
+            })
+    }
+
     /// A sample of another schema version is refused, naming both.
     fn check_version(&self, s: &IoxSample<T>) -> Result<(), TransportError> {
         let h = s.payload().header();
@@ -512,15 +523,7 @@ impl<T: Sample> Subscriber<T> {
             let s = match self.ahead.take() {
                 Some(s) => s,
                 None => {
-                    let got = self
-                        .subscriber
-                        .receive()
-                        .map_err(|e| TransportError::Receive {
-                            stream: T::NAME,
-                            what: "receive",
-                            source: e.into(),
-                        })?;
-                    let Some(s) = got else {
+                    let Some(s) = self.receive_one()? else {
                         return Ok(Drained::Empty);
                     };
                     if self.waited {
@@ -633,15 +636,7 @@ impl<T: Sample> Subscriber<T> {
             out.push(*s.payload());
             self.last = Some(s);
         }
-        while let Some(s) = self
-            .subscriber
-            .receive()
-            .map_err(|e| TransportError::Receive {
-                stream: T::NAME,
-                what: "receive",
-                source: e.into(),
-            })?
-        {
+        while let Some(s) = self.receive_one()? {
             self.check_version(&s)?;
             out.push(*s.payload());
             self.last = Some(s);
