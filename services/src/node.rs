@@ -144,10 +144,6 @@ impl Bus {
     }
 }
 
-// SAFETY: a bus moves between threads whole; its slots are only reached
-// through `&mut`-scoped batches.
-unsafe impl Sync for Bus {}
-
 /// A tuple of sample types: the inputs or outputs of a node.
 pub trait Ports: 'static {
     type Refs<'a>;
