@@ -34,6 +34,8 @@ pub struct ChildSpec {
     pub args: Vec<String>,
     /// stdout and stderr go here.
     pub log: PathBuf,
+    /// Append to the log (a restarted member) instead of truncating it.
+    pub append: bool,
 }
 
 struct Member {
@@ -117,18 +119,46 @@ impl ProcessGroup {
             config: config.clone(),
         };
         for s in specs {
-            if !s.program.is_file() {
+            if let Err(e) = g.start(s) {
                 g.kill_all();
+                return Err(e);
+            }
+        }
+        Ok(g)
+    }
+
+    /// Starts a member again under `s.name` once its last process has ended.
+    pub fn respawn(&mut self, s: ChildSpec) -> Result<u32, GroupError> {
+        if let Some(i) = self
+            .members
+            .iter()
+            .position(|m| m.name == s.name && m.status.is_some())
+        {
+            self.members.remove(i);
+        }
+        self.start(s)?;
+        Ok(self.members.last().map_or(0, |m| m.child.id()))
+    }
+
+    fn start(&mut self, s: ChildSpec) -> Result<(), GroupError> {
+        {
+            if !s.program.is_file() {
                 return Err(GroupError::Missing {
                     name: s.name,
                     path: s.program.display().to_string(),
                 });
             }
-            let log = std::fs::File::create(&s.log).map_err(|source| GroupError::Log {
-                name: s.name.clone(),
-                path: s.log.display().to_string(),
-                source,
-            })?;
+            let log = std::fs::OpenOptions::new()
+                .create(true)
+                .write(true)
+                .append(s.append)
+                .truncate(!s.append)
+                .open(&s.log)
+                .map_err(|source| GroupError::Log {
+                    name: s.name.clone(),
+                    path: s.log.display().to_string(),
+                    source,
+                })?;
             let log2 = log.try_clone().map_err(|source| GroupError::Log {
                 name: s.name.clone(),
                 path: s.log.display().to_string(),
@@ -148,14 +178,13 @@ impl ProcessGroup {
                 });
             }
             match cmd.spawn() {
-                Ok(child) => g.members.push(Member {
+                Ok(child) => self.members.push(Member {
                     name: s.name,
                     child,
                     status: None,
                     sent: None,
                 }),
                 Err(source) => {
-                    g.kill_all();
                     return Err(GroupError::Spawn {
                         name: s.name,
                         path: s.program.display().to_string(),
@@ -164,7 +193,31 @@ impl ProcessGroup {
                 }
             }
         }
-        Ok(g)
+        Ok(())
+    }
+
+    /// The pid of the running member `name`.
+    pub fn pid_of(&self, name: &str) -> Option<u32> {
+        self.members
+            .iter()
+            .find(|m| m.name == name && m.status.is_none())
+            .map(|m| m.child.id())
+    }
+
+    /// Sends `sig` to the running member `name` (SIGKILL of a stalled one);
+    /// its exit then reports the signal as the group's own.
+    pub fn signal(&mut self, name: &str, sig: i32) -> bool {
+        let Some(m) = self
+            .members
+            .iter_mut()
+            .find(|m| m.name == name && m.status.is_none())
+        else {
+            return false;
+        };
+        // SAFETY: kill on a pid we spawned and have not reaped.
+        unsafe { libc::kill(m.child.id() as i32, sig) };
+        m.sent = Some(sig);
+        true
     }
 
     pub fn pids(&self) -> Vec<(String, u32)> {
@@ -299,6 +352,44 @@ pub fn remove_dead_nodes(config: &Config) -> usize {
         let _ = d.try_remove_stale_resources();
     }
     n
+}
+
+/// Removes what the dead iceoryx2 nodes named `<prefix>…` under `config`'s
+/// root left, so that their port slots are free for a replacement; nodes of
+/// other services and of other runs are not touched. Returns how many it cleaned.
+pub fn remove_dead_nodes_named(config: &Config, prefix: &str) -> usize {
+    let mut dead = Vec::new();
+    let _ = Node::<ipc::Service>::list(config, |state| {
+        if let NodeState::Dead(view) = state {
+            let ours = view
+                .details()
+                .as_ref()
+                .is_some_and(|d| d.name().as_str().starts_with(prefix));
+            if ours {
+                dead.push(view);
+            }
+        }
+        CallbackProgression::Continue
+    });
+    let mut n = 0;
+    for d in dead {
+        n += d.try_remove_stale_resources().is_ok() as usize;
+    }
+    n
+}
+
+/// Names of the live iceoryx2 nodes under `config`'s root.
+pub fn live_node_names(config: &Config) -> Vec<String> {
+    let mut v = Vec::new();
+    let _ = Node::<ipc::Service>::list(config, |state| {
+        if let NodeState::Alive(view) = state {
+            if let Some(d) = view.details() {
+                v.push(d.name().as_str().to_string());
+            }
+        }
+        CallbackProgression::Continue
+    });
+    v
 }
 
 /// Pids of the live and of the dead iceoryx2 nodes under `config`'s root.

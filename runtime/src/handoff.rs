@@ -154,7 +154,7 @@ impl CellReader {
         &self,
         tick: u64,
         limit_ns: u64,
-        stop: &dyn Fn() -> bool,
+        stop: &mut dyn FnMut() -> bool,
         out: &mut [u64],
     ) -> Handoff {
         loop {
@@ -193,17 +193,20 @@ mod tests {
         let mut v = [0u64; 2];
         for k in [0u64, 5, 10, 15] {
             assert_eq!(
-                r.wait_for(k, monotonic_ns() + 2_000_000_000, &|| false, &mut v),
+                r.wait_for(k, monotonic_ns() + 2_000_000_000, &mut || false, &mut v),
                 Handoff::Ready
             );
             assert_eq!(v, [k, 2 * k]);
         }
         t.join().unwrap();
         assert_eq!(
-            r.wait_for(20, monotonic_ns() + 1_000_000, &|| false, &mut v),
+            r.wait_for(20, monotonic_ns() + 1_000_000, &mut || false, &mut v),
             Handoff::TimedOut
         );
-        assert_eq!(r.wait_for(20, u64::MAX, &|| true, &mut v), Handoff::Stopped);
+        assert_eq!(
+            r.wait_for(20, u64::MAX, &mut || true, &mut v),
+            Handoff::Stopped
+        );
     }
 
     #[test]

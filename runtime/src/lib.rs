@@ -5,11 +5,13 @@
 //! nothing of control.
 
 pub mod clock;
+pub mod files;
 pub mod group;
 pub mod handoff;
 pub mod hist;
 pub mod lockstep;
 pub mod periodic;
+pub mod restore;
 pub mod rt;
 pub mod schedule;
 pub mod signals;

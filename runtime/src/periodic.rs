@@ -93,6 +93,36 @@ impl Periodic {
         }
     }
 
+    /// Drops the releases before `tick`: a restarted node rejoins there.
+    pub fn skip_before(&mut self, tick: u64) {
+        while self.releases.next_tick() < tick.min(self.last_tick + 1) {
+            let t = self.releases.next_tick();
+            self.releases.take(t);
+        }
+    }
+
+    /// Drops the releases that wake before `now_ns`; returns the first kept
+    /// tick (a node that rejoins under `hold` joins the schedule as it stands).
+    pub fn skip_past(&mut self, now_ns: u64) -> u64 {
+        loop {
+            let t = self.releases.next_tick();
+            if t > self.last_tick
+                || self
+                    .epoch_ns
+                    .saturating_add(self.schedule.wake_ns(self.id, t))
+                    >= now_ns
+            {
+                return t;
+            }
+            self.releases.take(t);
+        }
+    }
+
+    /// Every release up to the last tick has been taken.
+    pub fn finished(&self) -> bool {
+        self.releases.next_tick() > self.last_tick
+    }
+
     pub fn period_ns(&self) -> u64 {
         self.schedule.spec(self.id).period_ns
     }

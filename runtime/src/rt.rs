@@ -312,6 +312,16 @@ pub fn pin(cpu: usize) -> Result<(), Refusal> {
 }
 
 /// Number of CPUs this process may run on.
+/// Keeps the calling thread (and the threads it starts) off `busy`, when
+/// another CPU exists: a restarted service sets up there, away from the
+/// real-time chain, before its threads take their own CPUs. Returns the CPU
+/// used, if any.
+pub fn avoid_cpus(busy: &[usize]) -> Option<usize> {
+    let ids = core_affinity::get_core_ids().unwrap_or_default();
+    let free = ids.iter().find(|c| !busy.contains(&c.id))?;
+    core_affinity::set_for_current(*free).then_some(free.id)
+}
+
 pub fn cpu_count() -> usize {
     core_affinity::get_core_ids().map_or(1, |v| v.len().max(1))
 }

@@ -10,11 +10,13 @@
 use crate::clock::monotonic_ns;
 use crate::hist::LatencyHist;
 use crate::space::RunSpace;
-use hoverguard_schemas::{Sample, LIMITS, SCHEMA_ATTRIBUTE};
+use hoverguard_schemas::{history_of, publishers_allowed, Sample, LIMITS, SCHEMA_ATTRIBUTE};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher as IoxPublisher;
+use iceoryx2::port::publisher::PublisherCreateError;
 use iceoryx2::port::subscriber::Subscriber as IoxSubscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::SemanticStringError;
 use iceoryx2::prelude::*;
 use iceoryx2::service::attribute::{AttributeKey, AttributeValue, AttributeVerifier};
@@ -46,6 +48,11 @@ pub enum TransportError {
     Open {
         stream: &'static str,
         source: Source,
+    },
+    #[error("stream `{stream}`: it allows {allowed} publisher(s) and has them; a control stream takes no second publisher while its owner lives")]
+    PublisherTaken {
+        stream: &'static str,
+        allowed: usize,
     },
     #[error("stream `{stream}`: cannot create a {port}")]
     Port {
@@ -105,6 +112,7 @@ pub struct Transport {
     node: Node<ipc::Service>,
     run: String,
     schema_version: u32,
+    incarnation: u32,
 }
 
 impl Transport {
@@ -134,7 +142,14 @@ impl Transport {
             node,
             run: space.run().to_string(),
             schema_version,
+            incarnation: 0,
         })
+    }
+
+    /// Stamps `n` as the incarnation of every sample this node's publishers send.
+    pub fn with_incarnation(mut self, n: u32) -> Self {
+        self.incarnation = n;
+        self
     }
 
     pub fn run(&self) -> &str {
@@ -176,12 +191,12 @@ impl Transport {
 
     fn open_pubsub<T: Sample>(
         &self,
+        stream: &'static str,
     ) -> Result<
         iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
         TransportError,
     > {
-        let stream = T::NAME;
-        let sname = hoverguard_schemas::service_name(&self.run, T::NAME);
+        let sname = hoverguard_schemas::service_name(&self.run, stream);
         let service: ServiceName = sname
             .as_str()
             .try_into()
@@ -196,11 +211,11 @@ impl Transport {
                 .node
                 .service_builder(&service)
                 .publish_subscribe::<T>()
-                .max_publishers(LIMITS.max_publishers)
+                .max_publishers(publishers_allowed(stream))
                 .max_subscribers(LIMITS.max_subscribers)
                 .max_nodes(LIMITS.max_nodes)
                 .subscriber_max_buffer_size(LIMITS.subscriber_max_buffer)
-                .history_size(LIMITS.history)
+                .history_size(history_of(stream))
                 .subscriber_max_borrowed_samples(LIMITS.max_borrowed)
                 .enable_safe_overflow(true)
                 .open_or_create_with_attributes(&verifier);
@@ -271,9 +286,17 @@ impl Transport {
     }
 
     pub fn publisher<T: Sample>(&self) -> Result<Publisher<T>, TransportError> {
-        let stream = T::NAME;
-        let ps = self.open_pubsub::<T>()?;
-        let ev = self.open_event(stream, &hoverguard_schemas::event_name(&self.run, T::NAME))?;
+        self.publisher_at(T::NAME)
+    }
+
+    /// A publisher of `T` samples on stream `stream` (a node's state stream,
+    /// whose name is the node's).
+    pub fn publisher_at<T: Sample>(
+        &self,
+        stream: &'static str,
+    ) -> Result<Publisher<T>, TransportError> {
+        let ps = self.open_pubsub::<T>(stream)?;
+        let ev = self.open_event(stream, &hoverguard_schemas::event_name(&self.run, stream))?;
         let port = |port: &'static str| {
             move |source: Source| TransportError::Port {
                 stream,
@@ -281,10 +304,13 @@ impl Transport {
                 source,
             }
         };
-        let publisher = ps
-            .publisher_builder()
-            .create()
-            .map_err(|e| port("publisher")(e.into()))?;
+        let publisher = ps.publisher_builder().create().map_err(|e| match e {
+            PublisherCreateError::ExceedsMaxSupportedPublishers => TransportError::PublisherTaken {
+                stream,
+                allowed: publishers_allowed(stream),
+            },
+            e => port("publisher")(e.into()),
+        })?;
         let notifier = ev
             .notifier_builder()
             .create()
@@ -294,14 +320,24 @@ impl Transport {
             notifier,
             seq: 0,
             version: self.schema_version,
+            incarnation: self.incarnation,
+            stream,
         })
     }
 
     /// A subscriber that buffers up to `buffer` samples (see `LIMITS`).
     pub fn subscriber<T: Sample>(&self, buffer: usize) -> Result<Subscriber<T>, TransportError> {
-        let stream = T::NAME;
-        let ps = self.open_pubsub::<T>()?;
-        let ev = self.open_event(stream, &hoverguard_schemas::event_name(&self.run, T::NAME))?;
+        self.subscriber_at(T::NAME, buffer)
+    }
+
+    /// A subscriber of `T` samples on stream `stream`.
+    pub fn subscriber_at<T: Sample>(
+        &self,
+        stream: &'static str,
+        buffer: usize,
+    ) -> Result<Subscriber<T>, TransportError> {
+        let ps = self.open_pubsub::<T>(stream)?;
+        let ev = self.open_event(stream, &hoverguard_schemas::event_name(&self.run, stream))?;
         let port = |port: &'static str| {
             move |source: Source| TransportError::Port {
                 stream,
@@ -325,6 +361,10 @@ impl Transport {
             ahead: None,
             fallback: T::default(),
             version: self.schema_version,
+            stream,
+            origin: None,
+            restarts_seen: 0,
+            gaps: 0,
             waited: false,
             transport: LatencyHist::new(),
             wait: LatencyHist::new(),
@@ -337,6 +377,8 @@ pub struct Publisher<T: Sample> {
     notifier: Notifier<ipc::Service>,
     seq: u64,
     version: u32,
+    incarnation: u32,
+    stream: &'static str,
 }
 
 /// A sample loaned from shared memory, written in place and then sent with
@@ -364,7 +406,7 @@ impl<T: Sample> Publisher<T> {
             .loan()
             .map(Loan)
             .map_err(|e| TransportError::Send {
-                stream: T::NAME,
+                stream: self.stream,
                 what: "loan a sample",
                 source: e.into(),
             })
@@ -383,7 +425,7 @@ impl<T: Sample> Publisher<T> {
     pub fn stamp(&mut self, tick: u64, loan: &mut Loan<T>) -> Result<u64, TransportError> {
         if let Err(field) = loan.validate() {
             return Err(TransportError::NonFinite {
-                stream: T::NAME,
+                stream: self.stream,
                 tick,
                 field,
             });
@@ -394,15 +436,26 @@ impl<T: Sample> Publisher<T> {
             publish_ns: now,
             seq: self.seq,
             schema_version: self.version,
-            _reserved: 0,
+            incarnation: self.incarnation,
         };
         self.seq += 1;
         Ok(now)
     }
 
+    /// Delivers history to subscribers that connected since the last send:
+    /// a node that waits calls it, so that a restarted consumer gets the
+    /// samples it must redo while nothing is being sent.
+    pub fn update_connections(&self) {
+        let _ = self.publisher.update_connections();
+    }
+
+    pub fn stream(&self) -> &'static str {
+        self.stream
+    }
+
     /// Sends a stamped loan and wakes the subscribers.
     pub fn transmit(&mut self, loan: Loan<T>) -> Result<(), TransportError> {
-        let stream = T::NAME;
+        let stream = self.stream;
         loan.0.send().map_err(|e| TransportError::Send {
             stream,
             what: "send",
@@ -465,6 +518,13 @@ pub struct Subscriber<T: Sample> {
     /// What a consumer holds before any sample came.
     fallback: T,
     version: u32,
+    stream: &'static str,
+    /// (incarnation, seq) of the last sample taken.
+    origin: Option<(u32, u64)>,
+    /// Samples that came from a new incarnation of their publisher.
+    pub restarts_seen: u64,
+    /// Samples whose seq skipped within one incarnation.
+    pub gaps: u64,
     /// Publish → receive latency of samples that woke a waiting consumer
     /// (a sample already waiting when the consumer looks has an age, not a transport time).
     pub transport: LatencyHist,
@@ -480,14 +540,29 @@ impl<T: Sample> Subscriber<T> {
     }
 
     /// The next received sample, if any, still in shared memory.
-    fn receive_one(&self) -> Result<Option<IoxSample<T>>, TransportError> {
-        self.subscriber
+    fn receive_one(&mut self) -> Result<Option<IoxSample<T>>, TransportError> {
+        let s = self
+            .subscriber
             .receive()
             .map_err(|e| TransportError::Receive {
-                stream: T::NAME,
+                stream: self.stream,
                 what: "receive",
                 source: e.into(),
-            })
+            })?;
+        if let Some(s) = &s {
+            let h = s.payload().header();
+            match self.origin {
+                Some((inc, _)) if inc != h.incarnation => self.restarts_seen += 1,
+                Some((_, seq)) if h.seq != seq + 1 => self.gaps += 1,
+                _ => {}
+            }
+            self.origin = Some((h.incarnation, h.seq));
+        }
+        Ok(s)
+    }
+
+    pub fn stream(&self) -> &'static str {
+        self.stream
     }
 
     /// A sample of another schema version is refused, naming both.
@@ -495,7 +570,7 @@ impl<T: Sample> Subscriber<T> {
         let h = s.payload().header();
         if h.schema_version != self.version {
             return Err(TransportError::SampleVersion {
-                stream: T::NAME,
+                stream: self.stream,
                 tick: h.tick,
                 got: h.schema_version,
                 want: self.version,
@@ -510,7 +585,7 @@ impl<T: Sample> Subscriber<T> {
         let v = s.payload();
         let h = v.header();
         v.validate().map_err(|field| TransportError::NonFinite {
-            stream: T::NAME,
+            stream: self.stream,
             tick: h.tick,
             field,
         })
@@ -548,16 +623,17 @@ impl<T: Sample> Subscriber<T> {
     }
 
     /// Waits for the sample of `tick`. Past `deadline_ns` (CLOCK_MONOTONIC) the
-    /// sample is a deadline miss, handled by `policy`. `stop` is polled so that
-    /// a stop request never leaves the caller hanging.
+    /// sample is a deadline miss, handled by `policy`. `between` runs before
+    /// each sleep of at most 10 ms (heartbeats, connection updates) and
+    /// returns true to stop, so that a stop request never leaves the caller hanging.
     pub fn wait_tick(
         &mut self,
         tick: u64,
         deadline_ns: u64,
         policy: LatePolicy,
-        stop: &dyn Fn() -> bool,
+        between: &mut dyn FnMut() -> bool,
     ) -> Result<Received<'_, T>, TransportError> {
-        let stream = T::NAME;
+        let stream = self.stream;
         let t0 = monotonic_ns();
         self.waited = false;
         if self.current_tick() == Some(tick) {
@@ -584,7 +660,7 @@ impl<T: Sample> Subscriber<T> {
                 Drained::Empty => {}
             }
             let now = monotonic_ns();
-            if stop() {
+            if between() {
                 return Err(TransportError::Stopped { stream });
             }
             let limit = match policy {

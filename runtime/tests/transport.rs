@@ -18,7 +18,7 @@ fn tick_addressed_delivery_and_nan_refusal() {
     let b = Transport::new("tx-sub", &run, SCHEMA_VERSION).unwrap();
     let mut p = a.publisher::<PlantTruth>().unwrap();
     let mut s = b.subscriber::<PlantTruth>(16).unwrap();
-    let never = || false;
+    let mut never = || false;
     for k in 0..5u64 {
         p.publish(
             k,
@@ -31,17 +31,17 @@ fn tick_addressed_delivery_and_nan_refusal() {
     }
     // the consumer of tick 3 gets tick 3, not the newest
     let r = s
-        .wait_tick(3, monotonic_ns() + 50_000_000, LatePolicy::Hold, &never)
+        .wait_tick(3, monotonic_ns() + 50_000_000, LatePolicy::Hold, &mut never)
         .unwrap();
     assert_eq!((r.value.header().tick, r.value.z, r.held), (3, 3.0, false));
     assert_eq!(r.value.header().schema_version, SCHEMA_VERSION);
     let r = s
-        .wait_tick(4, monotonic_ns() + 50_000_000, LatePolicy::Hold, &never)
+        .wait_tick(4, monotonic_ns() + 50_000_000, LatePolicy::Hold, &mut never)
         .unwrap();
     assert_eq!(r.value.z, 4.0);
     // nothing for tick 5: hold gives the last value, marked late
     let r = s
-        .wait_tick(5, monotonic_ns() + 5_000_000, LatePolicy::Hold, &never)
+        .wait_tick(5, monotonic_ns() + 5_000_000, LatePolicy::Hold, &mut never)
         .unwrap();
     assert!(r.held && r.late && r.value.z == 4.0);
     // wait gives up only at the give-up time, with an error naming the stream
@@ -52,7 +52,7 @@ fn tick_addressed_delivery_and_nan_refusal() {
             LatePolicy::Wait {
                 give_up_ns: monotonic_ns() + 20_000_000,
             },
-            &never,
+            &mut never,
         )
         .unwrap_err();
     assert!(
@@ -83,7 +83,12 @@ fn tick_addressed_delivery_and_nan_refusal() {
         std::thread::sleep(std::time::Duration::from_millis(50));
     });
     let r = s
-        .wait_tick(5, monotonic_ns() + 500_000_000, LatePolicy::Hold, &never)
+        .wait_tick(
+            5,
+            monotonic_ns() + 500_000_000,
+            LatePolicy::Hold,
+            &mut never,
+        )
         .unwrap();
     assert_eq!((r.value.z, r.held), (5.0, false));
     t.join().unwrap();
@@ -106,7 +111,7 @@ fn tick_addressed_delivery_and_nan_refusal() {
             LatePolicy::Wait {
                 give_up_ns: u64::MAX,
             },
-            &|| true,
+            &mut || true,
         )
         .unwrap_err();
     assert!(matches!(e, TransportError::Stopped { .. }));
@@ -149,7 +154,7 @@ fn a_lost_tick_is_reported_not_skipped() {
             1,
             monotonic_ns() + 10_000_000,
             LatePolicy::Wait { give_up_ns: 0 },
-            &|| false,
+            &mut || false,
         )
         .unwrap_err();
     assert!(matches!(e, TransportError::Lost { wanted: 1, .. }), "{e}");

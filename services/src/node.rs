@@ -172,8 +172,16 @@ pub trait Ports: 'static {
     type Loans;
     fn open_in(m: &PortMaker<'_>) -> anyhow::Result<Self::InPorts>;
     fn open_out(m: &PortMaker<'_>) -> anyhow::Result<Self::OutPorts>;
-    /// Waits for every input in force at tick `k`.
-    fn wait_in(p: &mut Self::InPorts, h: &Host, r: &Release, k: u64) -> anyhow::Result<()>;
+    /// Waits for every input in force at tick `k`; `between` runs between waits.
+    fn wait_in(
+        p: &mut Self::InPorts,
+        h: &Host,
+        r: &Release,
+        k: u64,
+        between: &mut dyn FnMut() -> bool,
+    ) -> anyhow::Result<()>;
+    /// Delivers history to subscribers that connected since the last send.
+    fn refresh(p: &Self::OutPorts);
     fn in_refs(p: &Self::InPorts) -> Self::Refs<'_>;
     fn loan(p: &mut Self::OutPorts) -> Result<Self::Loans, TransportError>;
     fn loan_muts(l: &mut Self::Loans) -> Self::Muts<'_>;
@@ -236,9 +244,18 @@ macro_rules! ports {
             fn open_out(_m: &PortMaker<'_>) -> anyhow::Result<Self::OutPorts> {
                 Ok(($(_m.output::<$t>()?,)*))
             }
-            fn wait_in(_p: &mut Self::InPorts, _h: &Host, _r: &Release, _k: u64) -> anyhow::Result<()> {
-                $(_p.$i.wait(_h, _r, _k)?;)*
+            fn wait_in(
+                _p: &mut Self::InPorts,
+                _h: &Host,
+                _r: &Release,
+                _k: u64,
+                _between: &mut dyn FnMut() -> bool,
+            ) -> anyhow::Result<()> {
+                $(_p.$i.wait(_h, _r, _k, _between)?;)*
                 Ok(())
+            }
+            fn refresh(_p: &Self::OutPorts) {
+                $(_p.$i.update_connections();)*
             }
             #[allow(clippy::unused_unit)]
             fn in_refs(_p: &Self::InPorts) -> Self::Refs<'_> {

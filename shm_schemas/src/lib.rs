@@ -10,7 +10,7 @@ use iceoryx2::prelude::ZeroCopySend;
 
 /// Bumped on any change of a sample layout or meaning. Compared when a
 /// process opens a stream; a mismatch is refused with both versions named.
-pub const SCHEMA_VERSION: u32 = 1;
+pub const SCHEMA_VERSION: u32 = 2;
 
 /// Attribute key under which each stream records its schema version.
 pub const SCHEMA_ATTRIBUTE: &str = "hoverguard.schema_version";
@@ -26,7 +26,16 @@ pub struct Header {
     /// Per-publisher sequence number, from 0.
     pub seq: u64,
     pub schema_version: u32,
-    pub _reserved: u32,
+    /// How many times the publishing service was restarted: `seq` starts
+    /// again at 0 in each incarnation, which is no replay and no gap.
+    pub incarnation: u32,
+}
+
+impl Header {
+    /// No sample ever came: a consumer's placeholder, never to be used as data.
+    pub fn is_void(&self) -> bool {
+        self.schema_version == 0
+    }
 }
 
 /// The service name of stream `name` in run `run`.
@@ -95,6 +104,43 @@ streams! {
     VelocityRef = "v_ref": VelocityReference,
     Thrust = "thrust": ThrustCommand,
     LoopStats = "loop_stats": LoopStats,
+}
+
+/// The control streams: each allows exactly one publisher, so that no second
+/// process can command the vehicle while the owner lives.
+pub const CONTROL_STREAMS: &[Stream] = &[
+    Stream::Truth,
+    Stream::Altimeter,
+    Stream::Imu,
+    Stream::Pose,
+    Stream::FaultStatus,
+    Stream::VelocityRef,
+    Stream::Thrust,
+];
+
+/// The stream on which node `node` publishes its snapshot every tick.
+pub fn state_stream(node: &str) -> String {
+    format!("state/{node}")
+}
+
+/// Publishers a stream allows: one for the control and state streams.
+pub fn publishers_allowed(stream: &str) -> usize {
+    if stream.starts_with("state/") || CONTROL_STREAMS.iter().any(|s| s.name() == stream) {
+        1
+    } else {
+        LIMITS.max_publishers
+    }
+}
+
+/// Samples a late subscriber receives on connection: a replacement of a
+/// restarted node needs the inputs of the ticks it redoes; a state stream
+/// needs only its last snapshot.
+pub fn history_of(stream: &str) -> usize {
+    if stream.starts_with("state/") {
+        1
+    } else {
+        LIMITS.history
+    }
 }
 
 /// iceoryx2 limits of every stream. Whoever creates a service first fixes its
@@ -280,7 +326,8 @@ pub struct ThrustCommand {
 }
 sample!(ThrustCommand, Stream::Thrust.name(), [u_z, u_v, v_ref]);
 
-/// Progress of one periodic loop, about once a second, for the launcher.
+/// Progress of one periodic loop, every 50 ms and while it waits: the
+/// launcher's heartbeat of each node.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
 #[type_name("hoverguard::LoopStats")]
@@ -289,10 +336,40 @@ pub struct LoopStats {
     pub jobs: u64,
     pub deadline_misses: u64,
     pub max_lateness_ns: u64,
+    /// The tick of its last release (a heartbeat repeats it while it waits).
+    pub last_tick: u64,
+    /// 1 while it waits on an input, 0 while it runs its releases.
+    pub waiting: u64,
     /// Loop name, NUL-padded.
     pub name: [u8; 24],
 }
 sample!(LoopStats, Stream::LoopStats.name(), []);
+
+/// Largest node state a snapshot carries.
+pub const MAX_STATE_BYTES: usize = 4096;
+
+/// A node's whole state, published after each of its releases on
+/// [`state_stream`]: restoring it and running from `resume_tick` continues
+/// the node bit for bit (the launcher keeps the last few for a restart).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Pod, Zeroable)]
+#[repr(C)]
+#[type_name("hoverguard::NodeSnapshot")]
+pub struct NodeSnapshot {
+    pub header: Header,
+    /// The first release the node has not run.
+    pub resume_tick: u64,
+    /// Bytes of `state` in use.
+    pub len: u32,
+    pub _pad: u32,
+    pub state: [u8; MAX_STATE_BYTES],
+}
+
+impl Default for NodeSnapshot {
+    fn default() -> Self {
+        Zeroable::zeroed()
+    }
+}
+sample!(NodeSnapshot, "state", []);
 
 impl LoopStats {
     pub fn set_name(&mut self, s: &str) {
@@ -383,7 +460,7 @@ mod layout {
                 publish_ns,
                 seq,
                 schema_version,
-                _reserved
+                incarnation
             }),
             layout!(PlantTruth {
                 header,
@@ -439,7 +516,16 @@ mod layout {
                 jobs,
                 deadline_misses,
                 max_lateness_ns,
+                last_tick,
+                waiting,
                 name
+            }),
+            layout!(NodeSnapshot {
+                header,
+                resume_tick,
+                len,
+                _pad,
+                state
             }),
         ]
     }
@@ -454,7 +540,7 @@ mod layout {
 
     /// (schema version, fingerprint of its layouts). A layout change adds a
     /// line here and bumps SCHEMA_VERSION.
-    const PINNED: &[(u32, u64)] = &[(1, 0xef9ca505c73382ea)];
+    const PINNED: &[(u32, u64)] = &[(1, 0xef9ca505c73382ea), (2, 0x4ad7f57ef489b5ba)];
 
     #[test]
     fn every_sample_layout_is_pinned_to_the_schema_version() {

@@ -170,8 +170,10 @@ pub fn write_trace(path: &Path, rows: &[TraceRow]) -> Result<()> {
 }
 
 pub fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
-    let text = serde_json::to_string_pretty(value)?;
-    std::fs::write(path, text + "\n").with_context(|| format!("cannot write {}", path.display()))
+    // a temporary name, then a rename: a crash never leaves half a result
+    let text = serde_json::to_string_pretty(value)? + "\n";
+    hoverguard_runtime::files::write_atomic(path, text.as_bytes())
+        .with_context(|| format!("cannot write {}", path.display()))
 }
 
 // ---- the launch's timing: verdicts per rate and the table ----

@@ -18,8 +18,10 @@ use crate::graph::{flight_graph, Graph, NodeDecl};
 use crate::scenario::{OnTimeout, Scenario, ScenarioError};
 use anyhow::{Context, Result};
 use clap::{Parser, ValueEnum};
+use hoverguard_runtime::clock::monotonic_ns;
 use hoverguard_runtime::hist::{HistSummary, LatencyHist};
 use hoverguard_runtime::periodic::{LoopReport, Periodic, Release};
+use hoverguard_runtime::restore::{NodeRestore, RestoreError, RestoreFile};
 use hoverguard_runtime::rt::{self, RtReport, RtRequest};
 use hoverguard_runtime::space::{RunSpace, SpaceError};
 use hoverguard_runtime::transport::{LatePolicy, Publisher, Transport, TransportError};
@@ -70,6 +72,12 @@ pub struct ServiceArgs {
     /// Schema version this process claims (for compatibility tests).
     #[arg(long, hide = true, default_value_t = SCHEMA_VERSION)]
     pub schema_version: u32,
+    /// How many times the launcher restarted this service in this run.
+    #[arg(long, default_value_t = 0)]
+    pub incarnation: u32,
+    /// Snapshots of this service's nodes to restore before rejoining.
+    #[arg(long)]
+    pub restore: Option<PathBuf>,
 }
 
 /// What every service knows of its run.
@@ -85,6 +93,10 @@ pub struct Host {
     pub out: PathBuf,
     pub rt: RtMode,
     pub schema_version: u32,
+    /// Restarts of this service so far: stamped into every sample header.
+    pub incarnation: u32,
+    /// What each node restores before it rejoins (a restart).
+    pub restore: Vec<NodeRestore>,
     pub schedule: Schedule,
     pub last_tick: u64,
     /// The run's iceoryx2 root and prefix; dropped last, by the last process out.
@@ -111,6 +123,12 @@ pub struct StreamReport {
     pub late: u64,
     /// Ticks on which an older sample was used instead (policy `hold`).
     pub held: u64,
+    /// Samples from a new incarnation of a restarted producer.
+    #[serde(default)]
+    pub producer_restarts: u64,
+    /// Samples whose sequence number skipped within one incarnation.
+    #[serde(default)]
+    pub seq_gaps: u64,
 }
 
 /// What a service writes to `timing/<service>.json`.
@@ -144,11 +162,17 @@ impl Host {
     }
 
     pub fn transport(&self, thread: &str) -> Result<Transport, TransportError> {
-        Transport::new(
+        Ok(Transport::new(
             &format!("hoverguard.{}.{thread}", self.service),
             &self.space,
             self.schema_version,
-        )
+        )?
+        .with_incarnation(self.incarnation))
+    }
+
+    /// The snapshot node `name` restores, if this is a restart that has one.
+    pub fn restore_of(&self, name: &str) -> Option<&NodeRestore> {
+        self.restore.iter().find(|r| r.node == name)
     }
 
     pub fn periodic(&self, loop_name: &str) -> Periodic {
@@ -157,22 +181,40 @@ impl Host {
     }
 
     /// Runs `job` on every release of `loop_name` until the last tick or a
-    /// stop request, publishes its progress, and records its timing.
+    /// stop request, publishes its progress, and records its timing. A
+    /// restarted loop rejoins at `resume` under `wait` (the first release it
+    /// has not run, so nothing is skipped), and at the schedule's next
+    /// release under `hold`.
     pub fn run_loop(
         &self,
         mut progress: Progress,
         loop_name: &str,
-        mut job: impl FnMut(&Release) -> Result<()>,
+        resume: u64,
+        mut job: impl FnMut(&Release, &mut Progress) -> Result<()>,
     ) -> Result<()> {
         let mut p = self.periodic(loop_name);
         self.loop_ready()?;
+        if self.incarnation > 0 {
+            let first = match self.scenario.timing.on_timeout {
+                OnTimeout::Wait => {
+                    p.skip_before(resume);
+                    resume
+                }
+                // a margin past now, so that the first release is not late
+                OnTimeout::Hold => p.skip_past(monotonic_ns() + 2_000_000),
+            };
+            eprintln!(
+                "{}.{loop_name}: incarnation {} rejoins at tick {first} (restored state of tick {resume})",
+                self.service, self.incarnation
+            );
+        }
         let mut last = 0;
         let result = (|| -> Result<()> {
             while let Some(r) = p.next_release() {
-                job(&r)?;
+                job(&r, &mut progress)?;
                 p.done(&r);
                 last = r.tick;
-                progress.tick(&p, &r, r.tick == self.last_tick)?;
+                progress.tick(&p, &r, p.finished())?;
             }
             Ok(())
         })();
@@ -301,6 +343,8 @@ impl Host {
                 age: input.age.summary(),
                 late: input.late,
                 held: input.held,
+                producer_restarts: input.restarts_and_gaps().0,
+                seq_gaps: input.restarts_and_gaps().1,
             });
         Ok(())
     }
@@ -322,34 +366,57 @@ impl Host {
     }
 }
 
-/// Publishes a loop's progress to the launcher about once a second.
+/// A loop's heartbeat and progress for the launcher: at most every
+/// [`Progress::EVERY_NS`], after a release and while it waits on an input,
+/// so that only a stopped, livelocked or hung loop falls silent.
 pub struct Progress {
     publisher: Publisher<LoopStats>,
-    name: String,
-    every: u64,
+    last: LoopStats,
+    last_ns: u64,
 }
 
 impl Progress {
-    pub fn new(t: &Transport, name: &str, loop_period_ns: u64) -> Result<Self, TransportError> {
-        Ok(Self {
+    pub const EVERY_NS: u64 = 20_000_000;
+
+    pub fn new(t: &Transport, name: &str) -> Result<Self, TransportError> {
+        let mut last = LoopStats::default();
+        last.set_name(name);
+        let mut p = Self {
             publisher: t.publisher::<LoopStats>()?,
-            name: name.to_string(),
-            every: (1_000_000_000 / loop_period_ns).max(1),
-        })
+            last,
+            last_ns: 0,
+        };
+        // the first heartbeat says the loop is set up
+        p.send(1)?;
+        Ok(p)
+    }
+
+    fn send(&mut self, waiting: u64) -> Result<(), TransportError> {
+        self.last.waiting = waiting;
+        self.last_ns = monotonic_ns();
+        self.publisher
+            .publish(self.last.last_tick, self.last)
+            .map(|_| ())
     }
 
     pub fn tick(&mut self, p: &Periodic, r: &Release, force: bool) -> Result<(), TransportError> {
-        if !force && !p.timing.jobs.is_multiple_of(self.every) {
+        self.last.jobs = p.timing.jobs;
+        self.last.deadline_misses = p.timing.deadline_misses;
+        self.last.last_tick = r.tick;
+        if !force && monotonic_ns().saturating_sub(self.last_ns) < Self::EVERY_NS {
             return Ok(());
         }
-        let mut s = LoopStats {
-            jobs: p.timing.jobs,
-            deadline_misses: p.timing.deadline_misses,
-            ..Default::default()
-        };
-        s.max_lateness_ns = p.timing.lateness.summary().max_ns;
-        s.set_name(&self.name);
-        self.publisher.publish(r.tick, s).map(|_| ())
+        self.last.max_lateness_ns = p.timing.lateness.summary().max_ns;
+        self.send(0)
+    }
+
+    /// A heartbeat while the loop waits (throttled; errors are left to the
+    /// next release's publish).
+    pub fn beat(&mut self) {
+        if monotonic_ns().saturating_sub(self.last_ns) >= Self::EVERY_NS {
+            let _ = self.send(1);
+            self.publisher.update_connections();
+        }
     }
 }
 
@@ -362,6 +429,15 @@ enum LoadError {
     Space(#[from] SpaceError),
     #[error("the flight graph has no node in service `{0}`")]
     NoNodes(&'static str),
+    #[error("--restore: {0}")]
+    Restore(#[from] RestoreError),
+    #[error("--restore {path}: it is for service `{theirs}`, incarnation {inc}; this is `{ours}`")]
+    RestoreFor {
+        path: String,
+        theirs: String,
+        inc: u32,
+        ours: &'static str,
+    },
 }
 
 fn load(service: &'static str, graph: Graph, a: &ServiceArgs) -> Result<Host, LoadError> {
@@ -380,6 +456,21 @@ fn load(service: &'static str, graph: Graph, a: &ServiceArgs) -> Result<Host, Lo
     }
     let loops = nodes.len();
     let cells = ports::Cells::for_service(&graph, service);
+    let restore = match &a.restore {
+        None => Vec::new(),
+        Some(p) => {
+            let f = RestoreFile::read(p)?;
+            if f.service != service || f.incarnation != a.incarnation {
+                return Err(LoadError::RestoreFor {
+                    path: p.display().to_string(),
+                    theirs: f.service,
+                    inc: f.incarnation,
+                    ours: service,
+                });
+            }
+            f.nodes
+        }
+    };
     Ok(Host {
         service,
         cells,
@@ -391,6 +482,8 @@ fn load(service: &'static str, graph: Graph, a: &ServiceArgs) -> Result<Host, Lo
         out: a.out.clone(),
         rt: a.rt,
         schema_version: a.schema_version,
+        incarnation: a.incarnation,
+        restore,
         schedule,
         last_tick,
         scenario,
@@ -408,7 +501,8 @@ fn load(service: &'static str, graph: Graph, a: &ServiceArgs) -> Result<Host, Lo
 fn write_timing(ctx: &Host) -> Result<()> {
     let t = ctx.timing.lock().expect("timing lock").clone();
     let f = ctx.timing_dir()?.join(format!("{}.json", ctx.service));
-    std::fs::write(&f, serde_json::to_string_pretty(&t)? + "\n")
+    let text = serde_json::to_string_pretty(&t)? + "\n";
+    hoverguard_runtime::files::write_atomic(&f, text.as_bytes())
         .with_context(|| format!("cannot write {}", f.display()))
 }
 
@@ -437,18 +531,33 @@ pub fn main_with(service: &'static str, graph: Graph) -> ExitCode {
                 LoadError::Scenario(_)
                     | LoadError::Space(SpaceError::RunId(_))
                     | LoadError::NoNodes(_)
+                    | LoadError::Restore(_)
+                    | LoadError::RestoreFor { .. }
             );
             return ExitCode::from(if bad_input { 2 } else { 1 });
         }
     };
     eprintln!(
-        "{service}: pid {} run {} epoch {} ns, {:?} law, seed {}",
+        "{service}: pid {} run {} epoch {} ns, {:?} law, seed {}, incarnation {}",
         std::process::id(),
         ctx.run,
         ctx.epoch_ns,
         ctx.law,
-        ctx.seed
+        ctx.seed,
+        ctx.incarnation
     );
+    if ctx.incarnation > 0 && ctx.rt != RtMode::Off {
+        // set up away from the real-time chain; each thread takes its CPU when ready
+        let busy: Vec<usize> = ctx
+            .graph
+            .nodes
+            .iter()
+            .map(|n| ctx.graph.cpu(&ctx.scenario, n))
+            .collect();
+        if let Some(c) = rt::avoid_cpus(&busy) {
+            eprintln!("{service}: restart sets up on CPU {c}, off the real-time chain");
+        }
+    }
     let r = runner::host(&ctx);
     let w = write_timing(&ctx);
     match r.and(w) {

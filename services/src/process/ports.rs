@@ -10,7 +10,6 @@ use hoverguard_runtime::clock::monotonic_ns;
 use hoverguard_runtime::handoff::{tick_cell, CellReader, CellWriter, Handoff};
 use hoverguard_runtime::hist::LatencyHist;
 use hoverguard_runtime::periodic::Release;
-use hoverguard_runtime::signals;
 use hoverguard_runtime::transport::{
     LatePolicy, Loan, Publisher, Subscriber, Transport, TransportError,
 };
@@ -166,13 +165,20 @@ pub struct InPort<T: Sample> {
 }
 
 impl<T: Sample> InPort<T> {
-    /// Waits for the sample in force at tick `k`.
-    pub fn wait(&mut self, h: &Host, r: &Release, k: u64) -> Result<()> {
+    /// Waits for the sample in force at tick `k`; `between` runs between
+    /// waits (heartbeat, connection updates) and returns true to stop.
+    pub fn wait(
+        &mut self,
+        h: &Host,
+        r: &Release,
+        k: u64,
+        between: &mut dyn FnMut() -> bool,
+    ) -> Result<()> {
         let want = crate::graph::tick_in_force(&h.schedule, self.producer, self.lead, k);
         let policy = h.policy(r);
         let publish_ns = match &mut self.src {
             Src::Shm(sub) => {
-                let got = sub.wait_tick(want, r.deadline_ns, policy, &signals::stop_requested)?;
+                let got = sub.wait_tick(want, r.deadline_ns, policy, between)?;
                 self.late += got.late as u64;
                 self.held += got.held as u64;
                 got.value.header().publish_ns
@@ -192,7 +198,7 @@ impl<T: Sample> InPort<T> {
                         LatePolicy::Hold => r.deadline_ns,
                         LatePolicy::Wait { give_up_ns } => give_up_ns,
                     };
-                    match rx.wait_for(want, limit, &signals::stop_requested, words) {
+                    match rx.wait_for(want, limit, between, words) {
                         Handoff::Ready => {
                             let now = monotonic_ns();
                             *value = from_words(words);
@@ -248,6 +254,14 @@ impl<T: Sample> InPort<T> {
         }
     }
 
+    /// (samples from a new incarnation of the producer, seq gaps within one).
+    pub fn restarts_and_gaps(&self) -> (u64, u64) {
+        match &self.src {
+            Src::Shm(sub) => (sub.restarts_seen, sub.gaps),
+            Src::Local(_) => (0, 0),
+        }
+    }
+
     /// (publish → receive, wait) histograms.
     pub fn hists(&self) -> (&LatencyHist, &LatencyHist) {
         match &self.src {
@@ -267,6 +281,11 @@ pub struct OutPort<T: Sample> {
 impl<T: Sample> OutPort<T> {
     pub fn loan(&mut self) -> Result<Loan<T>, TransportError> {
         self.publisher.loan()
+    }
+
+    /// Delivers history to subscribers that connected since the last send.
+    pub fn update_connections(&self) {
+        self.publisher.update_connections();
     }
 
     /// Stamps and sends a written loan as the sample of `tick`.

@@ -4,11 +4,12 @@
 use super::{Host, PortMaker, Progress};
 use crate::graph::NodeDecl;
 use crate::node::{Node, Ports, RunArgs};
-use anyhow::{anyhow, Result};
+use anyhow::{anyhow, bail, Result};
 use hoverguard_runtime::clock::monotonic_ns;
 use hoverguard_runtime::hist::LatencyHist;
-use hoverguard_runtime::transport::TransportError;
+use hoverguard_runtime::transport::{Publisher, TransportError};
 use hoverguard_runtime::{signals, LoopId, Releases, TickCtx};
+use hoverguard_schemas::{state_stream, NodeSnapshot, MAX_STATE_BYTES};
 
 /// Runs every node of the host's service, each on its own thread; the
 /// first real failure is reported, and a stop it caused in the others is not.
@@ -67,9 +68,28 @@ fn is_stop(e: &anyhow::Error) -> bool {
     )
 }
 
+/// Publishes a node's snapshot after each release: the launcher keeps the
+/// last few, and a restart hands one back.
+struct StatePort {
+    publisher: Publisher<NodeSnapshot>,
+}
+
+impl StatePort {
+    fn publish<N: Node>(&mut self, node: &N, resume_tick: u64) -> Result<(), TransportError> {
+        let st = node.snapshot();
+        let bytes = bytemuck::bytes_of(&st);
+        let mut loan = self.publisher.loan()?;
+        loan.resume_tick = resume_tick;
+        loan.len = bytes.len() as u32;
+        loan.state[..bytes.len()].copy_from_slice(bytes);
+        self.publisher.send(resume_tick, loan).map(|_| ())
+    }
+}
+
 /// Runs node `N` as declared by `decl` on the calling thread: real-time
 /// settings, ports, then every release until the last tick or a stop.
 pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
+    const { assert!(size_of::<N::State>() <= MAX_STATE_BYTES) };
     // set up at normal priority: a set-up step of iceoryx2 that waits on
     // another process must never spin above it on a shared CPU
     let t = h.transport(decl.name)?;
@@ -80,6 +100,10 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
     };
     let mut ins = N::In::open_in(&maker)?;
     let mut outs = N::Out::open_out(&maker)?;
+    let stream: &'static str = Box::leak(state_stream(decl.name).into_boxed_str());
+    let mut state = StatePort {
+        publisher: t.publisher_at::<NodeSnapshot>(stream)?,
+    };
     let args = RunArgs {
         law: h.law,
         seed: h.seed,
@@ -87,33 +111,61 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
         schedule: h.schedule.clone(),
     };
     let mut node = N::new(&h.scenario, &args)?;
-    // a leading node's outputs of step k are tick k + LEAD's samples; they
-    // are sent when that tick's release comes (tick 0's from `initial`)
-    let mut pending = None;
-    if N::LEAD > 0 {
-        let mut l = N::Out::loan(&mut outs)?;
-        node.initial(N::Out::loan_muts(&mut l));
-        pending = Some((0, l));
+    let mut resume = 0;
+    if let Some(r) = h.restore_of(decl.name) {
+        if r.state.len() != size_of::<N::State>() {
+            bail!(
+                "node `{}`: the snapshot to restore has {} bytes; its state has {}",
+                decl.name,
+                r.state.len(),
+                size_of::<N::State>()
+            );
+        }
+        node.restore(&bytemuck::pod_read_unaligned(&r.state));
+        resume = r.resume_tick;
     }
-    // which loops are due at each release: cursors over every loop's releases
-    let progress = Progress::new(&t, decl.name, decl.period.ns(&h.scenario))?;
+    // a leading node's outputs of step k are tick k + LEAD's samples; they
+    // are sent when that tick's release comes (the first from `initial`,
+    // which writes them from the node's state, restored or new)
+    let mut pending = None;
+    let progress = Progress::new(&t, decl.name)?;
     h.apply_rt(decl)?;
+    // which loops are due at each release: cursors over every loop's releases
     let loops = h.schedule.loops().len();
     let mut due = vec![false; loops];
     let mut cursors: Vec<Releases> = (0..loops).map(|l| h.schedule.releases(LoopId(l))).collect();
     // a leading node's round trip: its output of tick k sent → its input of k received
     let mut round_trip = LatencyHist::new();
-    let result = h.run_loop(progress, decl.name, |r| {
+    let mut first = true;
+    let result = h.run_loop(progress, decl.name, resume, |r, progress| {
         let k = r.tick;
+        if N::LEAD > 0 && std::mem::take(&mut first) {
+            let mut l = N::Out::loan(&mut outs)?;
+            node.initial(N::Out::loan_muts(&mut l));
+            pending = Some((k, l));
+        }
         let mut sent_ns = None;
         if let Some((tick, l)) = pending.take() {
             sent_ns = Some(N::Out::send(&mut outs, l, tick)?);
+            // sent tick k, has not stepped release k: it resumes there
+            state.publish(&node, k)?;
         }
         if N::LEAD > 0 && k >= h.last_tick {
             // its step would only make samples past the flight
             return Ok(());
         }
-        N::In::wait_in(&mut ins, h, r, k)?;
+        {
+            let outs = &outs;
+            let state = &state;
+            let mut between = || {
+                progress.beat();
+                // a restarted consumer gets its history from waiting producers
+                N::Out::refresh(outs);
+                state.publisher.update_connections();
+                signals::stop_requested()
+            };
+            N::In::wait_in(&mut ins, h, r, k, &mut between)?;
+        }
         if let Some(s) = sent_ns {
             round_trip.record(monotonic_ns().saturating_sub(s));
         }
@@ -129,6 +181,7 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
         node.step(&ctx, N::In::in_refs(&ins), N::Out::loan_muts(&mut loans));
         if N::LEAD == 0 {
             N::Out::send(&mut outs, loans, k)?;
+            state.publish(&node, k + 1)?;
         } else {
             pending = Some((k + N::LEAD, loans));
         }

@@ -13,7 +13,10 @@ use thiserror::Error;
 
 mod check;
 mod overrides;
+mod supervision;
 mod validate;
+
+pub use supervision::{RestartPolicy, SupervisionConfig};
 
 pub use check::Check;
 
@@ -152,6 +155,8 @@ pub struct Scenario {
     pub inner: InnerConfig,
     #[serde(default)]
     pub timing: TimingConfig,
+    #[serde(default)]
+    pub supervision: SupervisionConfig,
     #[serde(default)]
     pub faults: Vec<FaultSpec>,
     #[serde(default, skip_serializing_if = "Option::is_none")]

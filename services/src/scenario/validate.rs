@@ -22,6 +22,11 @@ impl Scenario {
         self.outer.validate(&c.at("outer"))?;
         self.inner.validate(&c.at("inner"))?;
         self.timing.validate(&c.at("timing"))?;
+        self.supervision.validate(
+            &c.at("supervision"),
+            &g.stop_order(self),
+            self.timing.give_up_ms,
+        )?;
         crate::faults::validate_faults(&self.faults, &c.at("faults"))?;
         g.validate(self, origin)
     }

@@ -7,10 +7,12 @@ use crate::{plots, report};
 
 mod monitor;
 mod probe;
+mod supervise;
 
 use anyhow::{bail, Context, Result};
 use hoverguard_runtime::clock::monotonic_ns;
 use hoverguard_runtime::group::{self, ChildSpec, Exit, ProcessGroup};
+use hoverguard_runtime::restore::RestoreFile;
 use hoverguard_runtime::rt::{DmaLatencyGuard, Setting};
 use hoverguard_runtime::signals;
 use hoverguard_runtime::space::RunSpace;
@@ -28,6 +30,7 @@ pub use probe::probe_group;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
+use supervise::{EventLog, GiveUp, Snapshots, Supervisor};
 
 /// The flight graph's services, in the order they are stopped: the
 /// chain's consumers first, its source (the plant) last.
@@ -69,6 +72,7 @@ struct EndedSummary<'a> {
     iceoryx2_root: String,
     services: &'a [ServiceEntry],
     realtime: RealtimeSummary,
+    supervision: &'a SupervisionSummary,
 }
 
 #[derive(Serialize)]
@@ -84,23 +88,10 @@ struct LaunchSummary<'a> {
     iceoryx2_root: String,
     services: Vec<ServiceEntry>,
     realtime: RealtimeSummary,
+    supervision: SupervisionSummary,
     timing: Vec<ServiceTiming>,
     verdict: Vec<Verdict>,
     flight: &'a Summary,
-}
-
-/// Collects the members that ended; the first that failed is the failure.
-fn record_exits(group: &mut ProcessGroup, exits: &mut Vec<Exit>, failure: &mut Option<String>) {
-    for e in group.poll() {
-        if !e.ok() && failure.is_none() {
-            *failure = Some(format!(
-                "service {} at CLOCK_MONOTONIC {} ns",
-                e.describe(),
-                monotonic_ns()
-            ));
-        }
-        exits.push(e);
-    }
 }
 
 /// A value as its service binary's flag takes it: the one clap name.
@@ -110,20 +101,90 @@ fn arg<T: clap::ValueEnum>(v: T) -> String {
         .unwrap_or_default()
 }
 
+/// Files of a finished run that a new run into the same `--out` replaces.
+const RESULT_FILES: &[&str] = &[
+    "summary.json",
+    "trace.csv",
+    "events.jsonl",
+    "scenario.toml",
+    "fig7_detection.png",
+    "fig7_detection.svg",
+    "fig8_control.png",
+    "fig8_control.svg",
+];
+
+/// An exclusive `flock` on `<out>/.launch.lock`, held for the whole launch:
+/// a second launch into the same `--out` is refused and the first undisturbed.
+struct OutLock(#[allow(dead_code)] std::fs::File);
+
+impl OutLock {
+    fn take(out: &Path) -> Result<Self> {
+        let p = out.join(".launch.lock");
+        let f = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .read(true)
+            .write(true)
+            .open(&p)
+            .with_context(|| format!("cannot open {}", p.display()))?;
+        // SAFETY: flock on a descriptor we own.
+        let ok = unsafe {
+            libc::flock(
+                std::os::fd::AsRawFd::as_raw_fd(&f),
+                libc::LOCK_EX | libc::LOCK_NB,
+            ) == 0
+        };
+        if !ok {
+            let holder = std::fs::read_to_string(&p).unwrap_or_default();
+            return Err(crate::Usage(format!(
+                "--out {}: another launch is writing there ({}); give another --out or wait for it",
+                out.display(),
+                holder.trim()
+            ))
+            .into());
+        }
+        use std::io::Write;
+        let mut w = &f;
+        let _ = f.set_len(0);
+        let _ = writeln!(w, "pid {}", std::process::id());
+        Ok(Self(f))
+    }
+}
+
+/// Removes what an earlier run left in `out`, so that no stale result
+/// survives a failed run: its result files, and the files of `timing/`,
+/// `logs/` and `restore/` (nothing else in `out` is touched).
+fn clear_results(out: &Path) -> Result<()> {
+    for f in RESULT_FILES {
+        let p = out.join(f);
+        match std::fs::remove_file(&p) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(e).with_context(|| format!("cannot remove {}", p.display())),
+        }
+    }
+    for d in ["timing", "logs", "restore"] {
+        let dir = out.join(d);
+        std::fs::create_dir_all(&dir)
+            .with_context(|| format!("cannot create {}", dir.display()))?;
+        for e in std::fs::read_dir(&dir)?.flatten() {
+            if e.file_type().is_ok_and(|t| t.is_file()) {
+                std::fs::remove_file(e.path())
+                    .with_context(|| format!("cannot remove {}", e.path().display()))?;
+            }
+        }
+    }
+    Ok(())
+}
+
 pub fn launch(a: LaunchArgs) -> Result<i32> {
     signals::install();
     let s = &a.scenario;
     let out = &a.out;
-    std::fs::create_dir_all(out.join("logs"))
+    std::fs::create_dir_all(out)
         .with_context(|| format!("cannot create --out {}", out.display()))?;
-    std::fs::create_dir_all(out.join("timing"))
-        .with_context(|| format!("cannot create {}/timing", out.display()))?;
-    // stale files of an earlier run would be read as this run's
-    for d in ["timing", "logs"] {
-        for e in std::fs::read_dir(out.join(d))?.flatten() {
-            let _ = std::fs::remove_file(e.path());
-        }
-    }
+    let _lock = OutLock::take(out)?;
+    clear_results(out)?;
     let scenario_file = out.join("scenario.toml");
     std::fs::write(&scenario_file, s.to_toml())
         .with_context(|| format!("cannot write {}", scenario_file.display()))?;
@@ -162,10 +223,21 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
             "cannot set up the run's shared memory: {e} (see `runtime doctor`)"
         ))
     })?;
+    let graph = flight_graph();
+    let sched = graph.schedule(s);
     let monitor_t = Transport::new("hoverguard.launcher", &space, SCHEMA_VERSION)?;
-    let mut mon = Monitor::new(&monitor_t, &flight_graph(), s, last_tick as usize + 1)?;
+    let mut mon = Monitor::new(
+        &monitor_t,
+        &graph,
+        s,
+        last_tick as usize + 1,
+        &out.join("trace.csv"),
+    )?;
+    let mut snaps = Snapshots::new(&monitor_t, &graph)?;
 
     let epoch_ns = monotonic_ns() + s.timing.startup_ms * 1_000_000;
+    let events = EventLog::create(&out.join("events.jsonl"), epoch_ns)?;
+    let mut sup = Supervisor::new(&graph, s, epoch_ns, events);
     let dir = binary_dir();
     let common: Vec<String> = vec![
         "--scenario".into(),
@@ -185,20 +257,34 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
         "--rt".into(),
         arg(a.rt),
     ];
+    let spec = |n: &str, extra: Vec<String>, append: bool| ChildSpec {
+        name: n.to_string(),
+        program: dir.join(n),
+        args: common.iter().cloned().chain(extra).collect(),
+        log: out.join("logs").join(format!("{n}.log")),
+        append,
+    };
     // start in chain order: the plant first
     let services = stop_order(s);
     let specs: Vec<ChildSpec> = services
         .iter()
         .rev()
-        .map(|n| ChildSpec {
-            name: n.to_string(),
-            program: dir.join(n),
-            args: common.clone(),
-            log: out.join("logs").join(format!("{n}.log")),
-        })
+        .map(|n| spec(n, Vec::new(), false))
         .collect();
     let mut group = ProcessGroup::spawn(specs, space.config())?;
     let pids = group.pids();
+    sup.events.emit(
+        "launch",
+        serde_json::json!({
+            "run": run,
+            "scenario": s.name,
+            "controller": a.law.name(),
+            "seed": a.seed,
+            "on_timeout": s.timing.on_timeout,
+            "supervision": s.supervision,
+            "pids": pids.iter().map(|(n, p)| (n.clone(), *p)).collect::<std::collections::BTreeMap<_, _>>(),
+        }),
+    );
     if !a.json {
         eprintln!(
             "launch: {} · {} · seed {} · {:.1} s · run {run} · {}",
@@ -229,71 +315,111 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
     bar.set_prefix("flying");
 
     let mut exits: Vec<Exit> = Vec::new();
-    let mut failure: Option<String> = None;
+    let mut failure: Option<GiveUp> = None;
     let mut stopped_by: Option<i32> = None;
     let tick_s = s.tick_s();
-    let child_pids: Vec<(String, u32)> = pids.clone();
-    let mut next_node_check = epoch_ns;
-    let mut nodes_confirmed = false;
+    let mut nodes_checked = false;
     let mut next_line_tick = (5.0 / tick_s) as u64;
     loop {
         std::thread::sleep(Duration::from_millis(5));
-        record_exits(&mut group, &mut exits, &mut failure);
-        // liveness through iceoryx2: every service must have a node by the
-        // epoch, and none of ours may be listed dead while its process runs
-        // (a process that ended is judged by its exit status: its node is
-        // listed dead for a moment while it tears down)
-        if monotonic_ns() >= next_node_check {
-            next_node_check = monotonic_ns() + 200_000_000;
-            let (live, dead) = group::node_pids(space.config());
-            if child_pids.iter().any(|(_, p)| dead.contains(p)) {
-                record_exits(&mut group, &mut exits, &mut failure);
+        // the data first: what a dying service sent is read before it is judged
+        let polled = mon.poll().and_then(|()| snaps.poll());
+        if let Err(e) = polled {
+            // a sample the monitor cannot accept (NaN, another schema version) ends the run cleanly
+            failure = Some(GiveUp {
+                why: format!("monitor: {e:#}"),
+                code: 1,
+            });
+            break;
+        }
+        for e in group.poll() {
+            mon.poll().ok();
+            snaps.poll().ok();
+            if let Err(g) = sup.on_exit(&e, &mon) {
+                failure = failure.or(Some(g));
             }
-            let ended = |p: &u32| exits.iter().any(|e| e.pid == *p);
-            if let Some((n, p)) = child_pids
-                .iter()
-                .find(|(_, p)| dead.contains(p) && !ended(p))
-            {
-                if failure.is_none() {
-                    failure = Some(format!("service `{n}` (pid {p}): its iceoryx2 node is dead at CLOCK_MONOTONIC {} ns", monotonic_ns()));
+            exits.push(e);
+        }
+        if failure.is_some() {
+            break;
+        }
+        sup.check_stalls(&mon, &mut |name| group.signal(name, libc::SIGKILL));
+        for r in sup.due() {
+            // read what the dead node sent, then free its port slots
+            mon.poll().ok();
+            snaps.poll().ok();
+            let cleaned = supervise::clean_dead(&space, r.service);
+            let restore = snaps.choose(&graph, &sched, s, r.service);
+            let file = out
+                .join("restore")
+                .join(format!("{}.{}.json", r.service, r.incarnation));
+            let rf = RestoreFile {
+                service: r.service.to_string(),
+                incarnation: r.incarnation,
+                nodes: restore.clone(),
+            };
+            let started = rf.write(&file).map_err(|e| e.to_string()).and_then(|()| {
+                let extra = vec![
+                    "--incarnation".to_string(),
+                    r.incarnation.to_string(),
+                    "--restore".to_string(),
+                    file.display().to_string(),
+                ];
+                group
+                    .respawn(spec(r.service, extra, true))
+                    .map_err(|e| e.to_string())
+            });
+            match started {
+                Ok(pid) => {
+                    sup.restarted(&r, pid, &restore, cleaned);
+                    if !a.json {
+                        bar.println(format!(
+                            "launch: restarted `{}` (incarnation {}, pid {pid})",
+                            r.service, r.incarnation
+                        ));
+                    }
                 }
-            }
-            if !nodes_confirmed {
-                let missing: Vec<&str> = child_pids
-                    .iter()
-                    .filter(|(_, p)| !live.contains(p))
-                    .map(|(n, _)| n.as_str())
-                    .collect();
-                if missing.is_empty() {
-                    nodes_confirmed = true;
-                } else if !a.json {
-                    bar.println(format!(
-                        "warning: no iceoryx2 node yet at the epoch for: {}",
-                        missing.join(", ")
-                    ));
+                Err(why) => {
+                    failure = Some(sup.restart_failed(&r, why));
                 }
             }
         }
         if failure.is_some() {
             break;
         }
+        sup.check_rejoins(&mon);
+        if !nodes_checked && monotonic_ns() >= epoch_ns {
+            // liveness through iceoryx2: every service has a node by the epoch
+            nodes_checked = true;
+            let live = group::live_node_names(space.config());
+            let missing: Vec<&str> = services
+                .iter()
+                .copied()
+                .filter(|n| {
+                    let prefix = format!("hoverguard.{n}.");
+                    !live.iter().any(|l| l.starts_with(&prefix))
+                })
+                .collect();
+            if !missing.is_empty() && !a.json {
+                bar.println(format!(
+                    "warning: no iceoryx2 node yet at the epoch for: {}",
+                    missing.join(", ")
+                ));
+            }
+        }
         if signals::stop_requested() {
             stopped_by = signals::stop_signal();
             break;
         }
-        if let Err(e) = mon.poll() {
-            // a sample the monitor cannot accept (NaN, another schema version) ends the run cleanly
-            failure = Some(format!("monitor: {e:#}"));
-            break;
-        }
 
         let line = format!(
-            "t {:5.1}/{:.1} s · mode {} · alarms {} · deadline misses {}",
+            "t {:5.1}/{:.1} s · mode {} · alarms {} · deadline misses {} · restarts {}",
             mon.done_ticks as f64 * tick_s,
             s.duration_s,
             Mode::try_from(mon.mode).map_or("unknown", Mode::label),
             mon.episodes.episodes().len(),
-            mon.misses()
+            mon.misses(),
+            sup.counts.restarts
         );
         bar.set_position(mon.done_ticks);
         if bar.is_hidden() {
@@ -305,16 +431,16 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
         } else {
             bar.set_message(line);
         }
-        if group.running() == 0 {
+        if sup.all_completed() || (group.running() == 0 && !sup.restarting()) {
             break;
         }
-        // a service that is alive but never reaches the epoch is caught by its peers' give-up
     }
     bar.finish_and_clear();
     if failure.is_some() || stopped_by.is_some() {
-        let why = failure.clone().unwrap_or_else(|| {
+        let why = failure.as_ref().map(|f| f.why.clone()).unwrap_or_else(|| {
             format!("stopped by {}", group::signal_name(stopped_by.unwrap_or(0)))
         });
+        sup.close(&why);
         eprintln!("launch: {why}; stopping the group");
         exits.extend(group.stop_in_order(&services, Duration::from_millis(500)));
     } else {
@@ -327,27 +453,27 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
     mon.poll().ok();
     drop(dma);
 
-    // the first failure is the one to report; later exits are its consequence
-    let entries: Vec<ServiceEntry> = pids
+    // the last incarnation of each service is the one its entry describes
+    let last_exit = |n: &str| exits.iter().rev().find(|e| e.name == n);
+    let entries: Vec<ServiceEntry> = services
         .iter()
-        .map(|(n, p)| ServiceEntry {
-            name: n.clone(),
-            pid: *p,
-            exit: exits
-                .iter()
-                .find(|e| &e.name == n)
-                .map_or("unknown".into(), |e| e.describe()),
-            code: exits.iter().find(|e| &e.name == n).and_then(|e| e.code()),
-            signal: exits.iter().find(|e| &e.name == n).and_then(|e| e.signal()),
-            signal_sent_by_launcher: exits
-                .iter()
-                .find(|e| &e.name == n)
-                .is_some_and(|e| e.signal().is_some() && e.signal() == e.sent),
-            log: out
-                .join("logs")
-                .join(format!("{n}.log"))
-                .display()
-                .to_string(),
+        .rev()
+        .map(|n| {
+            let e = last_exit(n);
+            ServiceEntry {
+                name: n.to_string(),
+                pid: e.map_or(0, |e| e.pid),
+                exit: e.map_or("unknown".into(), |e| e.describe()),
+                code: e.and_then(|e| e.code()),
+                signal: e.and_then(|e| e.signal()),
+                signal_sent_by_launcher: e
+                    .is_some_and(|e| e.signal().is_some() && e.signal() == e.sent),
+                log: out
+                    .join("logs")
+                    .join(format!("{n}.log"))
+                    .display()
+                    .to_string(),
+            }
         })
         .collect();
     let realtime = RealtimeSummary {
@@ -355,7 +481,8 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
         cpu_dma_latency_zero: dma_held,
         warnings,
     };
-    let ended = |outcome: String| -> Result<()> {
+    let supervision = SupervisionSummary::of(&sup.counts, &[]);
+    let ended = |outcome: String, supervision: &SupervisionSummary| -> Result<()> {
         let e = EndedSummary {
             scenario: &s.name,
             controller: a.law.name(),
@@ -364,14 +491,19 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
             iceoryx2_root: space.dir().display().to_string(),
             services: &entries,
             realtime: realtime.clone(),
+            supervision,
         };
         report::write_json(&out.join("summary.json"), &e)
     };
     if let Some(f) = failure {
+        // what is written of the trace stays; its end is where the flight stopped
+        let _ = mon.finish();
         drop(mon);
+        drop(snaps);
         drop(monitor_t);
-        ended(format!("failed: {f}"))?;
-        eprintln!("error: {f}");
+        // an I/O error here is reported after the failure, never instead of it
+        let written = ended(format!("failed: {}", f.why), &supervision);
+        eprintln!("error: {}", f.why);
         for e in &entries {
             eprintln!("  {}  (log: {})", e.exit, e.log);
         }
@@ -380,14 +512,20 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
                 eprintln!("  last lines of {}.log:\n{tail}", first.name);
             }
         }
-        // a service that refused its input or a required setting is the user's to fix
-        let first_code = exits.iter().find(|e| !e.ok()).and_then(|e| e.code());
-        return Ok(if first_code == Some(2) { 2 } else { 1 });
+        if let Err(e) = written {
+            eprintln!("error: also: {e:#}");
+        }
+        return Ok(f.code);
     }
     if let Some(sig) = stopped_by {
+        let _ = mon.finish();
         drop(mon);
+        drop(snaps);
         drop(monitor_t);
-        ended(format!("stopped by {}", group::signal_name(sig)))?;
+        ended(
+            format!("stopped by {}", group::signal_name(sig)),
+            &supervision,
+        )?;
         eprintln!(
             "launch: stopped by {}; every service ended",
             group::signal_name(sig)
@@ -397,8 +535,9 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
 
     // results
     let timing = read_timing(out, &services)?;
+    let supervision = SupervisionSummary::of(&sup.counts, &timing);
     let verdict = verdicts(&timing);
-    let rows = mon.trace(s, last_tick)?;
+    let rows = mon.finish()?.to_vec();
     let mut scorer = Scorer::new(s);
     for k in 0..rows.len() as u64 {
         let (z, active, alarm) = mon
@@ -416,7 +555,6 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
     };
     let mut summary = campaign::summarise(s, &[a.law], &[a.seed], a.rng, vec![vec![flight]]);
     summary.elapsed_s = s.duration_s;
-    report::write_trace(&out.join("trace.csv"), &rows)?;
     plots::write_figures(out, &[(a.law.name(), &rows)], s.detector.j_th)?;
     let launch_summary = LaunchSummary {
         scenario: &s.name,
@@ -430,12 +568,14 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
         iceoryx2_root: space.dir().display().to_string(),
         services: entries,
         realtime,
+        supervision,
         timing,
         verdict: verdict.clone(),
         flight: &summary,
     };
     report::write_json(&out.join("summary.json"), &launch_summary)?;
     drop(mon);
+    drop(snaps);
     drop(monitor_t);
     if a.json {
         println!("{}", serde_json::to_string_pretty(&launch_summary)?);
@@ -446,9 +586,52 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
         );
         println!();
         print!("{}", report::single_seed_table(&summary));
+        let sv = &launch_summary.supervision;
+        if sv.restarts > 0 || sv.failures > 0 {
+            println!(
+                "\nsupervision: {} failures, {} restarts ({} after a stall), {} rejoined; restart time {}",
+                sv.failures,
+                sv.restarts,
+                sv.stalls_killed,
+                sv.recoveries,
+                sv.restart_ms
+                    .iter()
+                    .map(|m| format!("{m:.0} ms"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+        }
         eprintln!("wrote {}", out.display());
     }
     Ok(0)
+}
+
+/// The supervision's counts in `summary.json`.
+#[derive(Serialize, Clone, Debug, Default)]
+pub struct SupervisionSummary {
+    pub failures: u64,
+    pub restarts: u64,
+    pub stalls_killed: u64,
+    pub recoveries: u64,
+    pub given_up: u64,
+    /// Ticks on which a consumer held an older sample (its input timed out).
+    pub input_timeouts: u64,
+    /// Death → the replacement's first release sent [ms], per restart.
+    pub restart_ms: Vec<f64>,
+}
+
+impl SupervisionSummary {
+    fn of(c: &supervise::Counts, timing: &[ServiceTiming]) -> Self {
+        Self {
+            failures: c.failures,
+            restarts: c.restarts,
+            stalls_killed: c.stalls_killed,
+            recoveries: c.recoveries,
+            given_up: c.given_up,
+            input_timeouts: timing.iter().flat_map(|t| &t.streams).map(|s| s.held).sum(),
+            restart_ms: c.restart_ms.clone(),
+        }
+    }
 }
 
 fn log_tail(p: &Path) -> Option<String> {

@@ -1,8 +1,8 @@
-//! The launcher's monitor: every stream of the trace by tick, the progress
+//! The launcher's monitor: every stream of the trace by tick, the heartbeat
 //! of every loop, and the trace rebuilt from them with the same row function
-//! as the lockstep recorder.
+//! as the lockstep recorder, streamed to `trace.csv` as the flight goes.
 
-use anyhow::{anyhow, Result};
+use anyhow::{anyhow, Context, Result};
 use hoverguard_runtime::transport::{Subscriber, Transport};
 use hoverguard_runtime::Schedule;
 use hoverguard_schemas::{
@@ -10,9 +10,11 @@ use hoverguard_schemas::{
 };
 use hoverguard_services::fault_detection::EpisodeTracker;
 use hoverguard_services::graph::{tick_in_force, Graph};
-use hoverguard_services::scenario::Scenario;
-use hoverguard_services::sim::{row, TraceRow};
+use hoverguard_services::scenario::{OnTimeout, Scenario};
+use hoverguard_services::sim::{row, TraceRow, TRACE_HEADER};
 use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::Path;
 
 /// One stream's samples, by tick, and when each tick's sample is in force.
 pub(super) struct TickLog<T: Sample> {
@@ -21,6 +23,8 @@ pub(super) struct TickLog<T: Sample> {
     /// (producer loop, lead) in the flight's schedule.
     source: (hoverguard_runtime::LoopId, u64),
     buf: Vec<T>,
+    /// The latest tick received.
+    newest: Option<u64>,
 }
 
 impl<T: Sample> TickLog<T> {
@@ -32,36 +36,78 @@ impl<T: Sample> TickLog<T> {
                 .source(sched, T::NAME)
                 .ok_or_else(|| anyhow!("the flight graph publishes no `{}`", T::NAME))?,
             buf: Vec::new(),
+            newest: None,
         })
     }
 
-    /// Takes what arrived; returns it for the caller to look at.
+    /// Takes what arrived; returns it for the caller to look at. The first
+    /// sample of a tick stays: a restarted producer's redo of a tick (the
+    /// same values under `wait`) does not replace what consumers were sent.
     fn poll(&mut self) -> Result<&[T]> {
         self.buf.clear();
         self.sub.drain(&mut self.buf)?;
         for v in &self.buf {
-            if let Some(slot) = self.by_tick.get_mut(v.header().tick as usize) {
+            let t = v.header().tick;
+            if let Some(slot @ None) = self.by_tick.get_mut(t as usize) {
                 *slot = Some(*v);
             }
+            self.newest = Some(self.newest.map_or(t, |n| n.max(t)));
         }
         Ok(&self.buf)
     }
 
-    /// The sample in force at tick k; an error names the hole.
-    fn at(&self, sched: &Schedule, k: u64) -> Result<&T> {
+    /// The sample in force at tick k. Under `hold` a tick whose sample never
+    /// came (its producer was down) has the last earlier one, as its
+    /// consumers had, once the stream has moved past it or the flight ended.
+    /// `Ok(None)`: not yet known.
+    fn at(&self, sched: &Schedule, k: u64, hold: bool, ended: bool) -> Result<Option<&T>> {
         let t = tick_in_force(sched, self.source.0, self.source.1, k);
-        self.by_tick[t as usize].as_ref().ok_or_else(|| {
-            anyhow!(
+        if let Some(v) = self.by_tick.get(t as usize).and_then(Option::as_ref) {
+            return Ok(Some(v));
+        }
+        let settled = ended || self.newest.is_some_and(|n| n > t);
+        if !settled {
+            return Ok(None);
+        }
+        if hold {
+            if let Some(v) = self.by_tick[..t as usize].iter().rev().flatten().next() {
+                return Ok(Some(v));
+            }
+        }
+        if ended || !hold {
+            if !ended {
+                // under `wait` a later tick came first: this one is lost
+                return Err(anyhow!(
+                    "the monitor has no `{}` sample for tick {t}, and tick {} came; the trace would have a hole",
+                    T::NAME,
+                    self.newest.unwrap_or(0)
+                ));
+            }
+            return Err(anyhow!(
                 "the monitor has no `{}` sample for tick {t}; the trace would be incomplete",
                 T::NAME
-            )
-        })
+            ));
+        }
+        Ok(None)
     }
+}
+
+/// What the scorer takes at a tick: (true height, fault injected, alarm on).
+type Score = (f64, bool, bool);
+
+/// The last heartbeat of one loop.
+#[derive(Clone, Copy, Debug)]
+pub struct Beat {
+    pub stats: LoopStats,
+    /// When the loop sent it (CLOCK_MONOTONIC of the loop's process).
+    pub sent_ns: u64,
+    pub incarnation: u32,
 }
 
 /// Tick-indexed samples seen by the launcher's monitor.
 pub struct Monitor {
     schedule: Schedule,
+    hold: bool,
     truth: TickLog<hoverguard_schemas::PlantTruth>,
     alt: TickLog<AltimeterSample>,
     pose: TickLog<hoverguard_schemas::VisionPose>,
@@ -69,15 +115,27 @@ pub struct Monitor {
     vref: TickLog<VelocityReference>,
     thrust: TickLog<ThrustCommand>,
     stats: Subscriber<LoopStats>,
-    pub(super) loops: BTreeMap<String, LoopStats>,
+    pub(super) beats: BTreeMap<String, Beat>,
     pub(super) done_ticks: u64,
     pub(super) episodes: EpisodeTracker,
     pub(super) mode: u8,
+    /// Rows written so far, kept for the scorer and the plots.
+    pub(super) rows: Vec<TraceRow>,
+    scores: Vec<Score>,
+    trace: Option<std::io::BufWriter<std::fs::File>>,
+    z_ref: f64,
+    tick_s: f64,
+    last_tick: u64,
 }
 
 impl Monitor {
-    pub fn new(t: &Transport, g: &Graph, s: &Scenario, ticks: usize) -> Result<Self> {
+    pub fn new(t: &Transport, g: &Graph, s: &Scenario, ticks: usize, trace: &Path) -> Result<Self> {
         let sched = g.schedule(s);
+        let f = std::fs::File::create(trace)
+            .with_context(|| format!("cannot create {}", trace.display()))?;
+        let mut w = std::io::BufWriter::new(f);
+        writeln!(w, "{TRACE_HEADER}")
+            .with_context(|| format!("cannot write {}", trace.display()))?;
         Ok(Self {
             truth: TickLog::new(t, g, &sched, ticks)?,
             alt: TickLog::new(t, g, &sched, ticks)?,
@@ -87,13 +145,21 @@ impl Monitor {
             thrust: TickLog::new(t, g, &sched, ticks)?,
             stats: t.subscriber(LIMITS.monitor_buffer)?,
             schedule: sched,
-            loops: BTreeMap::new(),
+            hold: s.timing.on_timeout == OnTimeout::Hold,
+            beats: BTreeMap::new(),
             done_ticks: 0,
             episodes: EpisodeTracker::default(),
             mode: 0,
+            rows: Vec::new(),
+            scores: Vec::new(),
+            trace: Some(w),
+            z_ref: s.outer.z_ref,
+            tick_s: s.tick_s(),
+            last_tick: s.last_tick(),
         })
     }
 
+    /// Takes what arrived and appends the rows it completed to `trace.csv`.
     pub fn poll(&mut self) -> Result<()> {
         self.truth.poll()?;
         self.alt.poll()?;
@@ -110,43 +176,79 @@ impl Monitor {
         let mut ls = Vec::new();
         self.stats.drain(&mut ls)?;
         for l in ls {
-            self.loops.insert(l.name_str().to_string(), l);
+            self.beats.insert(
+                l.name_str().to_string(),
+                Beat {
+                    stats: l,
+                    sent_ns: l.header.publish_ns,
+                    incarnation: l.header.incarnation,
+                },
+            );
+        }
+        self.write_rows(false)
+    }
+
+    /// Row k and what the scorer takes at k: (true height, fault injected, alarm on).
+    fn row_at(&self, k: u64, ended: bool) -> Result<Option<(TraceRow, Score)>> {
+        let (sc, h) = (&self.schedule, self.hold);
+        let (Some(x), Some(a), Some(p), Some(st), Some(v), Some(u)) = (
+            self.truth.at(sc, k, h, ended)?,
+            self.alt.at(sc, k, h, ended)?,
+            self.pose.at(sc, k, h, ended)?,
+            self.status.at(sc, k, h, ended)?,
+            self.vref.at(sc, k, h, ended)?,
+            self.thrust.at(sc, k, h, ended)?,
+        ) else {
+            return Ok(None);
+        };
+        Ok(Some((
+            row(k, self.tick_s, self.z_ref, (x, a, p, st, v, u)),
+            (x.z, a.fault_active != 0, st.fault != 0),
+        )))
+    }
+
+    /// Writes every row that is complete; `ended`: the flight is over, and
+    /// every row must be.
+    fn write_rows(&mut self, ended: bool) -> Result<()> {
+        let mut n = 0;
+        while (self.rows.len() as u64) <= self.last_tick {
+            let k = self.rows.len() as u64;
+            match self.row_at(k, ended)? {
+                Some((r, score)) => {
+                    if let Some(w) = &mut self.trace {
+                        writeln!(w, "{}", r.csv()).context("cannot write trace.csv")?;
+                    }
+                    self.rows.push(r);
+                    self.scores.push(score);
+                    n += 1;
+                }
+                None => break,
+            }
+        }
+        if n > 0 {
+            if let Some(w) = &mut self.trace {
+                w.flush().context("cannot write trace.csv")?;
+            }
         }
         Ok(())
     }
 
-    pub fn misses(&self) -> u64 {
-        self.loops.values().map(|l| l.deadline_misses).sum()
+    /// The flight is over: the rest of the trace, complete or an error that
+    /// names its first hole.
+    pub fn finish(&mut self) -> Result<&[TraceRow]> {
+        self.write_rows(true)?;
+        if let Some(mut w) = self.trace.take() {
+            w.flush().context("cannot write trace.csv")?;
+        }
+        Ok(&self.rows)
     }
 
-    /// The trace, row for row as `runtime sim` logs it; errors name the first hole.
-    pub fn trace(&self, s: &Scenario, last_tick: u64) -> Result<Vec<TraceRow>> {
-        let sc = &self.schedule;
-        (0..=last_tick)
-            .map(|k| {
-                Ok(row(
-                    k,
-                    s.tick_s(),
-                    s.outer.z_ref,
-                    (
-                        self.truth.at(sc, k)?,
-                        self.alt.at(sc, k)?,
-                        self.pose.at(sc, k)?,
-                        self.status.at(sc, k)?,
-                        self.vref.at(sc, k)?,
-                        self.thrust.at(sc, k)?,
-                    ),
-                ))
-            })
-            .collect()
+    pub fn misses(&self) -> u64 {
+        self.beats.values().map(|b| b.stats.deadline_misses).sum()
     }
 
     /// What the scorer takes at tick k: (true height, fault injected, alarm on).
     pub fn score_inputs(&self, k: u64) -> Option<(f64, bool, bool)> {
-        let sc = &self.schedule;
-        let x = self.truth.at(sc, k).ok()?;
-        let a = self.alt.at(sc, k).ok()?;
-        let st = self.status.at(sc, k).ok()?;
-        Some((x.z, a.fault_active != 0, st.fault != 0))
+        self.scores.get(k as usize).copied()
     }
 }

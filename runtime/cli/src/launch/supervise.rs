@@ -1,0 +1,619 @@
+//! The launcher as the flight's watchdog: it classifies how each service
+//! ended or hung, restarts it under its policy with the state its nodes last
+//! published, and logs every step to `events.jsonl` as it happens.
+
+use super::monitor::Monitor;
+use anyhow::{Context, Result};
+use hoverguard_runtime::clock::monotonic_ns;
+use hoverguard_runtime::group::{self, Exit};
+use hoverguard_runtime::restore::NodeRestore;
+use hoverguard_runtime::transport::{Subscriber, Transport};
+use hoverguard_runtime::Schedule;
+use hoverguard_schemas::{state_stream, NodeSnapshot};
+use hoverguard_services::graph::{tick_in_force, Graph};
+use hoverguard_services::scenario::{OnTimeout, RestartPolicy, Scenario, SupervisionConfig};
+use serde::Serialize;
+use serde_json::{json, Value};
+use std::collections::{BTreeMap, VecDeque};
+use std::io::Write;
+use std::path::Path;
+
+/// `events.jsonl`: one JSON object per line, written and flushed as it happens.
+pub struct EventLog {
+    file: std::fs::File,
+    epoch_ns: u64,
+}
+
+impl EventLog {
+    pub fn create(path: &Path, epoch_ns: u64) -> Result<Self> {
+        Ok(Self {
+            file: std::fs::File::create(path)
+                .with_context(|| format!("cannot create {}", path.display()))?,
+            epoch_ns,
+        })
+    }
+
+    /// Appends `{"event": kind, "t_ns": …, "flight_s": …, …fields}`. An I/O
+    /// error is reported once on stderr and never ends the flight.
+    pub fn emit(&mut self, kind: &str, fields: Value) {
+        let now = monotonic_ns();
+        let mut m = serde_json::Map::new();
+        m.insert("event".into(), kind.into());
+        m.insert("t_ns".into(), now.into());
+        let flight_s = (now as i128 - self.epoch_ns as i128) as f64 / 1e9;
+        m.insert("flight_s".into(), json!((flight_s * 1e3).round() / 1e3));
+        if let Value::Object(f) = fields {
+            m.extend(f);
+        }
+        let line = Value::Object(m).to_string() + "\n";
+        if let Err(e) = self.file.write_all(line.as_bytes()) {
+            eprintln!("warning: cannot append to events.jsonl: {e}");
+        }
+    }
+}
+
+/// How a service ended or hung.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Class {
+    /// Exit 0 after its last release: no failure.
+    Completed,
+    /// Exit 0 before the flight's end.
+    EarlyExit,
+    /// Exit with a status other than 0.
+    Error,
+    /// Killed by a signal the launcher did not send.
+    Signal,
+    /// No heartbeat for `stall_ms`: killed by the launcher.
+    Stall,
+    /// Ended by the launcher's own shutdown.
+    Stopped,
+}
+
+impl Class {
+    fn label(self) -> &'static str {
+        match self {
+            Class::Completed => "completed",
+            Class::EarlyExit => "early_exit",
+            Class::Error => "error",
+            Class::Signal => "signal",
+            Class::Stall => "stall",
+            Class::Stopped => "stopped",
+        }
+    }
+}
+
+/// The last snapshots of every node, kept by the launcher so that they
+/// outlive the node.
+pub struct Snapshots {
+    subs: Vec<(&'static str, Subscriber<NodeSnapshot>)>,
+    kept: BTreeMap<&'static str, VecDeque<(u64, Vec<u8>)>>,
+    buf: Vec<NodeSnapshot>,
+}
+
+/// Snapshots kept per node: enough to go back past a slow loop's release.
+const KEPT: usize = 32;
+
+impl Snapshots {
+    pub fn new(t: &Transport, g: &Graph) -> Result<Self> {
+        let mut subs = Vec::new();
+        for n in &g.nodes {
+            let stream: &'static str = Box::leak(state_stream(n.name).into_boxed_str());
+            subs.push((n.name, t.subscriber_at::<NodeSnapshot>(stream, 64)?));
+        }
+        Ok(Self {
+            subs,
+            kept: BTreeMap::new(),
+            buf: Vec::new(),
+        })
+    }
+
+    pub fn poll(&mut self) -> Result<()> {
+        for (node, sub) in &mut self.subs {
+            self.buf.clear();
+            sub.drain(&mut self.buf)?;
+            let q = self.kept.entry(node).or_default();
+            for s in &self.buf {
+                let len = (s.len as usize).min(s.state.len());
+                // a redo after a restart publishes older ticks again: keep them in order
+                while q.back().is_some_and(|(r, _)| *r >= s.resume_tick) {
+                    q.pop_back();
+                }
+                q.push_back((s.resume_tick, s.state[..len].to_vec()));
+                if q.len() > KEPT {
+                    q.pop_front();
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The latest snapshot of `node` that resumes at or before `tick`.
+    fn at_or_before(&self, node: &str, tick: u64) -> Option<&(u64, Vec<u8>)> {
+        self.kept.get(node)?.iter().rev().find(|(r, _)| *r <= tick)
+    }
+
+    /// What each node of `service` restores. Under `hold` the last snapshot.
+    /// Under `wait` the one before it, so that the replacement redoes the
+    /// last release: its samples may have died unread with the process.
+    /// Then every node in the service goes back far enough to make again the
+    /// sample in force at its in-service consumers' resume ticks.
+    pub fn choose(
+        &self,
+        g: &Graph,
+        sched: &Schedule,
+        s: &Scenario,
+        service: &str,
+    ) -> Vec<NodeRestore> {
+        let nodes: Vec<usize> = (0..g.nodes.len())
+            .filter(|&i| g.nodes[i].service == service)
+            .collect();
+        let mut resume: BTreeMap<usize, Option<u64>> = BTreeMap::new();
+        for &i in &nodes {
+            let q = self.kept.get(g.nodes[i].name);
+            let pick = match (s.timing.on_timeout, q) {
+                (_, None) => None,
+                (OnTimeout::Hold, Some(q)) => q.back().map(|(r, _)| *r),
+                (OnTimeout::Wait, Some(q)) => q.iter().rev().nth(1).or(q.back()).map(|(r, _)| *r),
+            };
+            resume.insert(i, pick);
+        }
+        if s.timing.on_timeout == OnTimeout::Wait {
+            loop {
+                let mut changed = false;
+                for e in g.edges() {
+                    if !(nodes.contains(&e.producer) && nodes.contains(&e.consumer)) {
+                        continue;
+                    }
+                    let p = &g.nodes[e.producer];
+                    let Ok(id) = sched.id(p.name) else { continue };
+                    let c_resume = resume[&e.consumer].unwrap_or(0);
+                    let need = tick_in_force(sched, id, p.kind.lead(), c_resume);
+                    if let Some(r) = resume[&e.producer] {
+                        if r > need {
+                            let back = self.at_or_before(p.name, need).map(|(r, _)| *r);
+                            resume.insert(e.producer, back);
+                            changed = true;
+                        }
+                    }
+                }
+                if !changed {
+                    break;
+                }
+            }
+        }
+        nodes
+            .iter()
+            .filter_map(|&i| {
+                let name = g.nodes[i].name;
+                let r = resume[&i]?;
+                let (r, state) = self.at_or_before(name, r)?;
+                Some(NodeRestore {
+                    node: name.to_string(),
+                    resume_tick: *r,
+                    state: state.clone(),
+                })
+            })
+            .collect()
+    }
+}
+
+/// Where one service stands.
+#[derive(Clone, Debug)]
+enum Phase {
+    Running,
+    /// Ended; restarted at `at_ns`.
+    Down {
+        died_ns: u64,
+        at_ns: u64,
+    },
+    /// Restarted; not yet published.
+    Joining {
+        died_ns: u64,
+    },
+    Completed,
+    GivenUp,
+}
+
+struct Svc {
+    name: &'static str,
+    nodes: Vec<&'static str>,
+    /// Each node's last release tick in the flight.
+    last_release: Vec<u64>,
+    streams: Vec<&'static str>,
+    incarnation: u32,
+    spawned_ns: u64,
+    restarts: VecDeque<u64>,
+    phase: Phase,
+    stall_killed: bool,
+}
+
+/// What the supervision counted, dora-style.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct Counts {
+    pub failures: u64,
+    pub restarts: u64,
+    pub stalls_killed: u64,
+    pub recoveries: u64,
+    pub given_up: u64,
+    /// Death → the replacement's first release sent, per restart [ms].
+    pub restart_ms: Vec<f64>,
+}
+
+/// Why the group must stop.
+pub struct GiveUp {
+    pub why: String,
+    /// The exit status the launcher returns.
+    pub code: i32,
+}
+
+pub struct Supervisor {
+    cfg: SupervisionConfig,
+    epoch_ns: u64,
+    svcs: Vec<Svc>,
+    pub counts: Counts,
+    pub events: EventLog,
+    last_check_ns: u64,
+}
+
+/// A restart the launcher is to make now.
+pub struct Restart {
+    pub service: &'static str,
+    pub incarnation: u32,
+}
+
+impl Supervisor {
+    pub fn new(g: &Graph, s: &Scenario, epoch_ns: u64, events: EventLog) -> Self {
+        let sched = g.schedule(s);
+        let last = s.last_tick();
+        let svcs = g
+            .stop_order(s)
+            .into_iter()
+            .rev()
+            .map(|name| {
+                let nodes: Vec<_> = g.nodes.iter().filter(|n| n.service == name).collect();
+                Svc {
+                    name,
+                    last_release: nodes
+                        .iter()
+                        .map(|n| {
+                            sched
+                                .id(n.name)
+                                .map_or(last, |id| sched.last_release_at_or_before(id, last))
+                        })
+                        .collect(),
+                    streams: nodes.iter().flat_map(|n| n.outputs()).collect(),
+                    nodes: nodes.iter().map(|n| n.name).collect(),
+                    incarnation: 0,
+                    spawned_ns: monotonic_ns(),
+                    restarts: VecDeque::new(),
+                    phase: Phase::Running,
+                    stall_killed: false,
+                }
+            })
+            .collect();
+        Self {
+            cfg: s.supervision.clone(),
+            epoch_ns,
+            svcs,
+            counts: Counts::default(),
+            events,
+            last_check_ns: monotonic_ns(),
+        }
+    }
+
+    /// Every service has completed its flight.
+    pub fn all_completed(&self) -> bool {
+        self.svcs
+            .iter()
+            .all(|s| matches!(s.phase, Phase::Completed))
+    }
+
+    /// A restart is pending or under way.
+    pub fn restarting(&self) -> bool {
+        self.svcs
+            .iter()
+            .any(|s| matches!(s.phase, Phase::Down { .. } | Phase::Joining { .. }))
+    }
+
+    fn classify(&self, svc: &Svc, e: &Exit, mon: &Monitor) -> Class {
+        if svc.stall_killed {
+            return Class::Stall;
+        }
+        match (e.code(), e.signal()) {
+            (Some(0), _) => {
+                let done = svc.nodes.iter().zip(&svc.last_release).all(|(n, last)| {
+                    mon.beats.get(*n).is_some_and(|b| {
+                        b.incarnation == svc.incarnation && b.stats.last_tick >= *last
+                    })
+                });
+                if done {
+                    Class::Completed
+                } else {
+                    Class::EarlyExit
+                }
+            }
+            (Some(_), _) => Class::Error,
+            (None, Some(s)) if e.sent == Some(s) => Class::Stopped,
+            _ => Class::Signal,
+        }
+    }
+
+    /// Handles one member's end; an error when the group must stop.
+    pub fn on_exit(&mut self, e: &Exit, mon: &Monitor) -> Result<(), GiveUp> {
+        let now = monotonic_ns();
+        let Some(i) = self.svcs.iter().position(|s| s.name == e.name) else {
+            return Ok(());
+        };
+        let class = self.classify(&self.svcs[i], e, mon);
+        let cfg = self.cfg.clone();
+        let svc = &mut self.svcs[i];
+        svc.stall_killed = false;
+        if class == Class::Completed {
+            svc.phase = Phase::Completed;
+            return Ok(());
+        }
+        if class == Class::Stopped {
+            return Ok(());
+        }
+        let last_beat = svc
+            .nodes
+            .iter()
+            .filter_map(|n| mon.beats.get(*n))
+            .filter(|b| b.incarnation == svc.incarnation)
+            .map(|b| b.sent_ns)
+            .max();
+        self.counts.failures += 1;
+        let (name, inc, streams) = (svc.name, svc.incarnation, svc.streams.clone());
+        self.events.emit(
+            "failure",
+            json!({
+                "service": name,
+                "class": class.label(),
+                "pid": e.pid,
+                "incarnation": inc,
+                "code": e.code(),
+                "signal": e.signal(),
+                "exit": e.describe(),
+                // the last sign of life → detection: an upper bound of the detection latency
+                "detection_latency_ms": last_beat.map(|b| now.saturating_sub(b) as f64 / 1e6),
+            }),
+        );
+        for s in &streams {
+            self.events
+                .emit("stream_missing", json!({"stream": s, "producer": name}));
+        }
+        let policy = cfg.policy(name);
+        let restart = match (policy, class) {
+            (RestartPolicy::Never, _) => false,
+            (RestartPolicy::Always, _) => true,
+            (RestartPolicy::OnFailure, Class::EarlyExit) => false,
+            (RestartPolicy::OnFailure, Class::Error) => e.code() != Some(2),
+            (RestartPolicy::OnFailure, _) => true,
+        };
+        let code = if e.code() == Some(2) { 2 } else { 1 };
+        if !restart {
+            return Err(self.give_up(
+                i,
+                format!(
+                    "service {} at CLOCK_MONOTONIC {now} ns ({}; restart policy {})",
+                    e.describe(),
+                    class.label(),
+                    policy.label()
+                ),
+                code,
+            ));
+        }
+        let svc = &mut self.svcs[i];
+        let window_ns = (cfg.restart_window_s * 1e9) as u64;
+        while svc
+            .restarts
+            .front()
+            .is_some_and(|t| now.saturating_sub(*t) > window_ns)
+        {
+            svc.restarts.pop_front();
+        }
+        if svc.restarts.len() as u32 >= cfg.max_restarts {
+            let n = svc.restarts.len();
+            return Err(self.give_up(
+                i,
+                format!(
+                    "service {} ({}), after {n} restarts within {} s (max_restarts {})",
+                    e.describe(),
+                    class.label(),
+                    cfg.restart_window_s,
+                    cfg.max_restarts
+                ),
+                1,
+            ));
+        }
+        let delay_ms = cfg.backoff_ms(svc.restarts.len() as u32 + 1);
+        svc.phase = Phase::Down {
+            died_ns: now,
+            at_ns: now + delay_ms * 1_000_000,
+        };
+        let inc = svc.incarnation + 1;
+        self.events.emit(
+            "restart_scheduled",
+            json!({"service": name, "incarnation": inc, "delay_ms": delay_ms}),
+        );
+        Ok(())
+    }
+
+    fn give_up(&mut self, i: usize, why: String, code: i32) -> GiveUp {
+        let svc = &mut self.svcs[i];
+        svc.phase = Phase::GivenUp;
+        self.counts.given_up += 1;
+        let name = svc.name;
+        self.events.emit(
+            "gave_up",
+            json!({"service": name, "why": why, "terminal": true}),
+        );
+        GiveUp { why, code }
+    }
+
+    /// Kills every service with a node silent for `stall_ms`; returns them.
+    pub fn check_stalls(&mut self, mon: &Monitor, kill: &mut dyn FnMut(&str) -> bool) {
+        let now = monotonic_ns();
+        let gap = now.saturating_sub(self.last_check_ns);
+        self.last_check_ns = now;
+        let stall_ns = self.cfg.stall_ms * 1_000_000;
+        // the launcher itself was held up: its view of the heartbeats is old
+        if gap > stall_ns / 2 || now < self.epoch_ns + stall_ns {
+            return;
+        }
+        for i in 0..self.svcs.len() {
+            let svc = &self.svcs[i];
+            if !matches!(svc.phase, Phase::Running | Phase::Joining { .. }) || svc.stall_killed {
+                continue;
+            }
+            // a restarted service has its start-up to show a heartbeat
+            let since = svc.spawned_ns.max(self.epoch_ns);
+            let silent = svc
+                .nodes
+                .iter()
+                .zip(&svc.last_release)
+                .find_map(|(n, last)| {
+                    let b = mon
+                        .beats
+                        .get(*n)
+                        .filter(|b| b.incarnation == svc.incarnation);
+                    if b.is_some_and(|b| b.stats.last_tick >= *last && b.stats.waiting == 0) {
+                        return None; // done with its releases
+                    }
+                    let from = b.map_or(since, |b| b.sent_ns.max(since));
+                    let quiet = now.saturating_sub(from);
+                    // not even set up yet: twice the threshold
+                    let limit = if b.is_none() { 2 * stall_ns } else { stall_ns };
+                    (quiet > limit).then_some((*n, quiet))
+                });
+            if let Some((node, quiet)) = silent {
+                let name = svc.name;
+                if kill(name) {
+                    self.svcs[i].stall_killed = true;
+                    self.counts.stalls_killed += 1;
+                    self.events.emit(
+                        "stall",
+                        json!({
+                            "service": name,
+                            "node": node,
+                            "silent_ms": quiet as f64 / 1e6,
+                            "stall_ms": self.cfg.stall_ms,
+                            "action": "SIGKILL, then restart by policy",
+                        }),
+                    );
+                }
+            }
+        }
+    }
+
+    /// Restarts that are due now.
+    pub fn due(&mut self) -> Vec<Restart> {
+        let now = monotonic_ns();
+        let mut v = Vec::new();
+        for svc in &mut self.svcs {
+            if let Phase::Down { died_ns, at_ns } = svc.phase {
+                if now >= at_ns {
+                    svc.incarnation += 1;
+                    svc.restarts.push_back(now);
+                    svc.spawned_ns = now;
+                    svc.phase = Phase::Joining { died_ns };
+                    v.push(Restart {
+                        service: svc.name,
+                        incarnation: svc.incarnation,
+                    });
+                }
+            }
+        }
+        v
+    }
+
+    /// A restart was made: logged with what it restores.
+    pub fn restarted(&mut self, r: &Restart, pid: u32, restore: &[NodeRestore], cleaned: usize) {
+        self.counts.restarts += 1;
+        let nodes: Vec<Value> = restore
+            .iter()
+            .map(|n| json!({"node": n.node, "resume_tick": n.resume_tick, "bytes": n.state.len()}))
+            .collect();
+        self.events.emit(
+            "restart",
+            json!({
+                "service": r.service,
+                "incarnation": r.incarnation,
+                "pid": pid,
+                "dead_nodes_cleaned": cleaned,
+                "restore": nodes,
+            }),
+        );
+    }
+
+    /// A restart that could not be made ends the group.
+    pub fn restart_failed(&mut self, r: &Restart, why: String) -> GiveUp {
+        let i = self
+            .svcs
+            .iter()
+            .position(|s| s.name == r.service)
+            .unwrap_or(0);
+        self.give_up(i, format!("cannot restart `{}`: {why}", r.service), 1)
+    }
+
+    /// Services whose replacement has run a release: they rejoined.
+    pub fn check_rejoins(&mut self, mon: &Monitor) {
+        for i in 0..self.svcs.len() {
+            let svc = &self.svcs[i];
+            let Phase::Joining { died_ns } = svc.phase else {
+                continue;
+            };
+            let beats: Vec<_> = svc
+                .nodes
+                .iter()
+                .filter_map(|n| mon.beats.get(*n))
+                .filter(|b| b.incarnation == svc.incarnation && b.stats.jobs >= 1)
+                .collect();
+            if beats.len() < svc.nodes.len() {
+                continue;
+            }
+            let first = beats.iter().map(|b| b.sent_ns).min().unwrap_or(died_ns);
+            let ms = first.saturating_sub(died_ns) as f64 / 1e6;
+            let (name, inc, streams) = (svc.name, svc.incarnation, svc.streams.clone());
+            let ticks: Vec<Value> = beats
+                .iter()
+                .map(|b| json!({"node": b.stats.name_str(), "tick": b.stats.last_tick}))
+                .collect();
+            self.svcs[i].phase = Phase::Running;
+            self.counts.recoveries += 1;
+            self.counts.restart_ms.push(ms);
+            self.events.emit(
+                "rejoined",
+                json!({
+                    "service": name,
+                    "incarnation": inc,
+                    "restart_ms": ms,
+                    "at": ticks,
+                    "terminal": true,
+                }),
+            );
+            for s in &streams {
+                self.events
+                    .emit("stream_recovered", json!({"stream": s, "producer": name}));
+            }
+        }
+    }
+
+    /// The group is stopping: every restart still open gets its terminal event.
+    pub fn close(&mut self, why: &str) {
+        for i in 0..self.svcs.len() {
+            if matches!(
+                self.svcs[i].phase,
+                Phase::Down { .. } | Phase::Joining { .. }
+            ) {
+                let _ = self.give_up(i, format!("the group stopped: {why}"), 1);
+            }
+        }
+    }
+}
+
+/// Cleans what the dead nodes of `service` left, so its port slots are free.
+pub fn clean_dead(space: &hoverguard_runtime::space::RunSpace, service: &str) -> usize {
+    group::remove_dead_nodes_named(space.config(), &format!("hoverguard.{service}."))
+}
