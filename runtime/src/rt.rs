@@ -297,13 +297,28 @@ pub fn set_other() {
     unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_OTHER, &param) };
 }
 
+/// The CPUs this process was started on, read once: a restarted service
+/// narrows its own mask while it sets up, and its threads must still find
+/// the CPUs of the graph.
+fn process_cpus() -> &'static [usize] {
+    static CPUS: std::sync::OnceLock<Vec<usize>> = std::sync::OnceLock::new();
+    CPUS.get_or_init(|| {
+        core_affinity::get_core_ids()
+            .unwrap_or_default()
+            .into_iter()
+            .map(|c| c.id)
+            .collect()
+    })
+}
+
 /// Pins the calling thread to `cpu`.
 pub fn pin(cpu: usize) -> Result<(), Refusal> {
-    let ids = core_affinity::get_core_ids().unwrap_or_default();
-    let reason = match ids.into_iter().find(|c| c.id == cpu) {
-        Some(id) if core_affinity::set_for_current(id) => return Ok(()),
-        Some(_) => "refused by the system",
-        None => "no such CPU for this process",
+    let reason = if !process_cpus().contains(&cpu) {
+        "no such CPU for this process"
+    } else if core_affinity::set_for_current(core_affinity::CoreId { id: cpu }) {
+        return Ok(());
+    } else {
+        "refused by the system"
     };
     Err(Refusal::Pin {
         cpu,
@@ -311,19 +326,18 @@ pub fn pin(cpu: usize) -> Result<(), Refusal> {
     })
 }
 
-/// Number of CPUs this process may run on.
 /// Keeps the calling thread (and the threads it starts) off `busy`, when
 /// another CPU exists: a restarted service sets up there, away from the
 /// real-time chain, before its threads take their own CPUs. Returns the CPU
 /// used, if any.
 pub fn avoid_cpus(busy: &[usize]) -> Option<usize> {
-    let ids = core_affinity::get_core_ids().unwrap_or_default();
-    let free = ids.iter().find(|c| !busy.contains(&c.id))?;
-    core_affinity::set_for_current(*free).then_some(free.id)
+    let free = *process_cpus().iter().find(|c| !busy.contains(c))?;
+    core_affinity::set_for_current(core_affinity::CoreId { id: free }).then_some(free)
 }
 
+/// Number of CPUs this process may run on (as started).
 pub fn cpu_count() -> usize {
-    core_affinity::get_core_ids().map_or(1, |v| v.len().max(1))
+    process_cpus().len().max(1)
 }
 
 /// Applies a thread's request; returns what was in force.

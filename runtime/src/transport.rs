@@ -10,7 +10,7 @@
 use crate::clock::monotonic_ns;
 use crate::hist::LatencyHist;
 use crate::space::RunSpace;
-use hoverguard_schemas::{history_of, publishers_allowed, Sample, LIMITS, SCHEMA_ATTRIBUTE};
+use hoverguard_schemas::{limits_of, Sample, LIMITS, SCHEMA_ATTRIBUTE};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher as IoxPublisher;
@@ -124,6 +124,7 @@ impl Transport {
         schema_version: u32,
     ) -> Result<Self, TransportError> {
         set_log_level(LogLevel::Error);
+
         let err = |source: Source| TransportError::Node {
             node: node_name.to_string(),
             dir: space.dir().display().to_string(),
@@ -205,17 +206,19 @@ impl Transport {
                 name: sname.clone(),
             })?;
         let verifier = self.version_verifier(stream)?;
+        let lim = limits_of(stream);
+
         let mut last = None;
         for _ in 0..50 {
             let r = self
                 .node
                 .service_builder(&service)
                 .publish_subscribe::<T>()
-                .max_publishers(publishers_allowed(stream))
-                .max_subscribers(LIMITS.max_subscribers)
+                .max_publishers(lim.max_publishers)
+                .max_subscribers(lim.max_subscribers)
                 .max_nodes(LIMITS.max_nodes)
-                .subscriber_max_buffer_size(LIMITS.subscriber_max_buffer)
-                .history_size(history_of(stream))
+                .subscriber_max_buffer_size(lim.subscriber_max_buffer)
+                .history_size(lim.history)
                 .subscriber_max_borrowed_samples(LIMITS.max_borrowed)
                 .enable_safe_overflow(true)
                 .open_or_create_with_attributes(&verifier);
@@ -304,13 +307,27 @@ impl Transport {
                 source,
             }
         };
-        let publisher = ps.publisher_builder().create().map_err(|e| match e {
-            PublisherCreateError::ExceedsMaxSupportedPublishers => TransportError::PublisherTaken {
-                stream,
-                allowed: publishers_allowed(stream),
-            },
-            e => port("publisher")(e.into()),
-        })?;
+        // a restarted node may find its dead predecessor's slot still taken
+        // for a moment: the launcher frees it while this process sets up
+        let patience_ns = if self.incarnation > 0 { 1_000_000_000 } else { 0 };
+        let t0 = monotonic_ns();
+        let publisher = loop {
+            match ps.publisher_builder().create() {
+                Ok(p) => break p,
+                Err(PublisherCreateError::ExceedsMaxSupportedPublishers)
+                    if monotonic_ns() - t0 < patience_ns =>
+                {
+                    std::thread::sleep(Duration::from_millis(2));
+                }
+                Err(PublisherCreateError::ExceedsMaxSupportedPublishers) => {
+                    return Err(TransportError::PublisherTaken {
+                        stream,
+                        allowed: limits_of(stream).max_publishers,
+                    })
+                }
+                Err(e) => return Err(port("publisher")(e.into())),
+            }
+        };
         let notifier = ev
             .notifier_builder()
             .create()
@@ -347,7 +364,7 @@ impl Transport {
         };
         let subscriber = ps
             .subscriber_builder()
-            .buffer_size(buffer.min(LIMITS.subscriber_max_buffer))
+            .buffer_size(buffer.min(limits_of(stream).subscriber_max_buffer))
             .create()
             .map_err(|e| port("subscriber")(e.into()))?;
         let listener = ev

@@ -66,6 +66,14 @@ fn tick_addressed_delivery_and_nan_refusal() {
         ),
         "{e}"
     );
+    // a control stream takes one publisher: a second is refused while the first lives
+    let other = Transport::new("tx-intruder", &run, SCHEMA_VERSION).unwrap();
+    let e = other.publisher::<PlantTruth>().err().expect("refused");
+    assert!(
+        matches!(e, TransportError::PublisherTaken { stream: "truth", allowed: 1 }),
+        "{e}"
+    );
+    drop(p);
     // a sample from another thread (ports are per thread) wakes the waiter
     let run2 = RunSpace::open(run.run()).unwrap();
     let t = std::thread::spawn(move || {
@@ -92,6 +100,8 @@ fn tick_addressed_delivery_and_nan_refusal() {
         .unwrap();
     assert_eq!((r.value.z, r.held), (5.0, false));
     t.join().unwrap();
+    // the slot is free again once that publisher is gone
+    let mut p = other.publisher::<PlantTruth>().unwrap();
     // NaN never leaves the publisher
     let e = p
         .publish(

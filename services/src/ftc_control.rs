@@ -109,11 +109,13 @@ pub enum Mode {
     Ftc2 = 2,
     /// Feedback too old: the controller stopped.
     Stopped = 3,
+    /// The vision service is down: altitude held on the altimeter (an alarm).
+    AltimeterHold = 4,
 }
 
 /// A mode code that no [`Mode`] has (a sample from another build, or corrupt).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
-#[error("unknown mode code {0} (known: 0 nominal, 1 FTC1, 2 FTC2, 3 stopped)")]
+#[error("unknown mode code {0} (known: 0 nominal, 1 FTC1, 2 FTC2, 3 stopped, 4 altimeter hold)")]
 pub struct UnknownMode(pub u64);
 
 impl TryFrom<u64> for Mode {
@@ -124,6 +126,7 @@ impl TryFrom<u64> for Mode {
             1 => Ok(Mode::Ftc1),
             2 => Ok(Mode::Ftc2),
             3 => Ok(Mode::Stopped),
+            4 => Ok(Mode::AltimeterHold),
             c => Err(UnknownMode(c)),
         }
     }
@@ -144,6 +147,7 @@ impl Mode {
             Mode::Ftc1 => "FTC1",
             Mode::Ftc2 => "FTC2",
             Mode::Stopped => "stopped",
+            Mode::AltimeterHold => "altimeter hold",
         }
     }
 }
@@ -384,6 +388,18 @@ impl InnerPi {
 
     pub fn integral(&self) -> f64 {
         self.integral
+    }
+
+    /// Its thrust while its range input is down: the integral's, without
+    /// integrating or differentiating a reading that does not change.
+    pub fn hold(&self) -> InnerOutput {
+        let c = &self.cfg;
+        let u_v = self.integral.clamp(-c.u_v_limit, c.u_v_limit);
+        InnerOutput {
+            u_v,
+            u_z: c.mass * (c.gravity + u_v),
+            dy: 0.0,
+        }
     }
 
     pub fn step(&mut self, inp: InnerInput) -> InnerOutput {

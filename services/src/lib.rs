@@ -4,6 +4,7 @@
 //!
 //! No step here does I/O, reads a clock or keeps global state.
 
+pub mod degraded;
 pub mod fault_detection;
 pub mod faults;
 pub mod ftc_control;

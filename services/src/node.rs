@@ -229,7 +229,12 @@ macro_rules! ports {
             #[inline]
             fn stamp(_p: Self::Ptrs, _tick: u64) {
                 // SAFETY: called before a step, when nothing borrows the slots.
-                $(unsafe { (*_p.$i.0).header_mut().tick = _tick; })*
+                // and the schema version: a header without one is a void sample
+                $(unsafe {
+                    let h = (*_p.$i.0).header_mut();
+                    h.tick = _tick;
+                    h.schema_version = hoverguard_schemas::SCHEMA_VERSION;
+                })*
             }
             fn sizes() -> Vec<usize> {
                 vec![$(size_of::<$t>()),*]

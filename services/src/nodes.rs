@@ -4,10 +4,11 @@
 
 use crate::fault_detection::{DetectorInput, FaultDetector, FaultStatus};
 use crate::faults::FaultModel;
-use crate::ftc_control::{InnerInput, InnerPi, OuterInput, OuterLaw};
+use crate::ftc_control::{InnerInput, InnerPi, Mode, OuterInput, OuterLaw};
 use crate::graph::LOOP_ALTIMETER;
 use crate::node::{BatchIo, Node, NodeError, RunArgs};
-use crate::plant::{Plant, PlantInput, PlantState};
+use crate::degraded::{age_s, plant_command, DegradedConfig};
+use crate::plant::{CommandPath, Plant, PlantInput, PlantState};
 use crate::scenario::Scenario;
 use crate::sensors::{SensorInput, Sensors, SharedAltimeter};
 use crate::slam::{Pose, Slam, SlamInput};
@@ -27,41 +28,42 @@ impl Node for Plant {
     const LEAD: u64 = 1;
 
     fn new(s: &Scenario, _a: &RunArgs) -> Result<Self, NodeError> {
-        Ok(Plant::new(s.plant.clone(), s.tick_s()))
+        let mut p = Plant::new(s.plant.clone(), s.tick_s());
+        p.command_path = CommandPath {
+            degraded: s.degraded.clone(),
+            guard: s.guard.clone(),
+            tick_s: s.tick_s(),
+        };
+        Ok(p)
     }
 
     fn initial(&self, (truth,): (&mut PlantTruth,)) {
         write_truth(truth, &self.state());
     }
 
-    fn step(&mut self, _ctx: &TickCtx<'_>, (u,): (&ThrustCommand,), (truth,): (&mut PlantTruth,)) {
-        let s = Plant::step(
-            self,
-            PlantInput {
-                u_z: u.u_z,
-                v_ref: u.v_ref,
-            },
-        );
+    fn step(&mut self, ctx: &TickCtx<'_>, (u,): (&ThrustCommand,), (truth,): (&mut PlantTruth,)) {
+        let (input, command) = command_in(self, ctx.tick, u);
+        let s = Plant::step(self, input);
         write_truth(truth, &s);
+        truth.command = command;
     }
 
     /// Integrates the plants of a batch side by side (`Plant::step_many`).
-    fn step_batch(nodes: &mut [Self], _ctx: &TickCtx<'_>, io: &mut BatchIo<'_, Self>) {
+    fn step_batch(nodes: &mut [Self], ctx: &TickCtx<'_>, io: &mut BatchIo<'_, Self>) {
         // step_many takes six plants at a time; a chunk of six is one of its steps
         const CHUNK: usize = 6;
         let mut u = [PlantInput::default(); CHUNK];
+        let mut cmd = [0u64; CHUNK];
         for (c, plants) in nodes.chunks_mut(CHUNK).enumerate() {
-            for (i, ui) in u.iter_mut().enumerate().take(plants.len()) {
-                let ((cmd,), _) = io.get(c * CHUNK + i);
-                *ui = PlantInput {
-                    u_z: cmd.u_z,
-                    v_ref: cmd.v_ref,
-                };
+            for (i, p) in plants.iter().enumerate() {
+                let ((th,), _) = io.get(c * CHUNK + i);
+                (u[i], cmd[i]) = command_in(p, ctx.tick, th);
             }
             Plant::step_many(plants, &u[..plants.len()]);
             for (i, p) in plants.iter().enumerate() {
                 let (_, (truth,)) = io.get(c * CHUNK + i);
                 write_truth(truth, &p.state());
+                truth.command = cmd[i];
             }
         }
     }
@@ -73,6 +75,21 @@ impl Node for Plant {
     fn restore(&mut self, s: &Self::State) {
         self.set_state(s.get());
     }
+}
+
+/// The plant's input path: the command guard, and the hover thrust while
+/// the controller is down (`crate::degraded`).
+fn command_in(p: &Plant, k: u64, u: &ThrustCommand) -> (PlantInput, u64) {
+    let cp = &p.command_path;
+    let (u_z, v_ref, command) = plant_command(
+        u.u_z,
+        u.v_ref,
+        age_s(k, &u.header, cp.tick_s),
+        p.hover_thrust(),
+        &cp.degraded,
+        &cp.guard,
+    );
+    (PlantInput { u_z, v_ref }, command)
 }
 
 fn write_truth(t: &mut PlantTruth, s: &PlantState) {
@@ -235,6 +252,9 @@ impl Node for DetectorNode {
 pub struct OuterNode {
     law: OuterLaw,
     tick_s: f64,
+    degraded: DegradedConfig,
+    /// How long a held command lasts with the vision service down [s].
+    vision_hold_s: f64,
 }
 
 impl Node for OuterNode {
@@ -251,6 +271,8 @@ impl Node for OuterNode {
                 s.outer_period_ns as f64 / 1e9,
             ),
             tick_s: s.tick_s(),
+            degraded: s.degraded.clone(),
+            vision_hold_s: s.degraded.vision_hold_s.min(s.outer.feedback_timeout_s),
         })
     }
 
@@ -261,23 +283,50 @@ impl Node for OuterNode {
         (out,): (&mut VelocityReference,),
     ) {
         let k = ctx.tick;
+        let d = &self.degraded;
+        let mut status = FaultStatus {
+            r1: st.r1,
+            r2: st.r2,
+            j_eval: st.j_eval,
+            fault: st.fault != 0,
+        };
+        // detector down: PD (no fault, no r2)
+        if age_s(k, &st.header, self.tick_s) > d.detector_down_s {
+            status = FaultStatus::default();
+        }
+        // vision down: the command on the last pose for a while, then the
+        // altitude on the altimeter (a pose that never came: at once)
+        let vision_age = age_s(k, &v.header, self.tick_s);
+        let (y_v, feedback_age_s, altimeter) = if vision_age <= d.vision_down_s {
+            (
+                v.y_v,
+                k.saturating_sub(v.capture_tick) as f64 * self.tick_s,
+                false,
+            )
+        } else if vision_age <= d.vision_down_s + self.vision_hold_s {
+            (v.y_v, 0.0, false)
+        } else {
+            (a.shared[0], 0.0, true)
+        };
+        if altimeter {
+            status = FaultStatus::default();
+        }
         let o = self.law.step(OuterInput {
             tick: k,
-            y_v: v.y_v,
-            feedback_age_s: k.saturating_sub(v.capture_tick) as f64 * self.tick_s,
-            status: FaultStatus {
-                r1: st.r1,
-                r2: st.r2,
-                j_eval: st.j_eval,
-                fault: st.fault != 0,
-            },
+            y_v,
+            feedback_age_s,
+            status,
             dy_r: a.shared[1],
         });
         out.v_ref = o.v_ref;
         out.u_pd = o.u_pd;
         out.e = o.e;
         out.sliding_surface = o.sliding_surface;
-        out.mode = o.mode as u8;
+        out.mode = if altimeter {
+            Mode::AltimeterHold as u8
+        } else {
+            o.mode as u8
+        };
     }
 
     fn snapshot(&self) -> Self::State {
@@ -294,6 +343,8 @@ impl Node for OuterNode {
 pub struct InnerNode {
     pi: InnerPi,
     lowpass: bool,
+    tick_s: f64,
+    sensors_down_s: f64,
 }
 
 impl Node for InnerNode {
@@ -305,19 +356,26 @@ impl Node for InnerNode {
         Ok(Self {
             pi: InnerPi::new(s.inner.clone(), s.tick_s(), s.plant.z0),
             lowpass: s.plant.vref_filter_tau > 0.0,
+            tick_s: s.tick_s(),
+            sensors_down_s: s.degraded.sensors_down_s,
         })
     }
 
     fn step(
         &mut self,
-        _ctx: &TickCtx<'_>,
+        ctx: &TickCtx<'_>,
         (a, x, r): (&AltimeterSample, &PlantTruth, &VelocityReference),
         (u,): (&mut ThrustCommand,),
     ) {
-        let o = self.pi.step(InnerInput {
-            y_range: a.y_range,
-            v_cmd: if self.lowpass { x.x_f } else { r.v_ref },
-        });
+        // sensors down: hold the thrust rather than integrate a frozen reading
+        let o = if age_s(ctx.tick, &a.header, self.tick_s) > self.sensors_down_s {
+            self.pi.hold()
+        } else {
+            self.pi.step(InnerInput {
+                y_range: a.y_range,
+                v_cmd: if self.lowpass { x.x_f } else { r.v_ref },
+            })
+        };
         u.u_z = o.u_z;
         u.u_v = o.u_v;
         u.v_ref = r.v_ref;

@@ -238,6 +238,24 @@ pub struct Plant {
     cfg: PlantConfig,
     state: PlantState,
     c: Coeffs,
+    /// The command guard and the controller-down mode of its input path.
+    pub(crate) command_path: CommandPath,
+}
+
+/// The plant's input path as a node: what it does with a command that is
+/// out of range, or too old.
+#[derive(Clone, Debug, Default)]
+pub(crate) struct CommandPath {
+    pub degraded: crate::degraded::DegradedConfig,
+    pub guard: crate::degraded::GuardConfig,
+    pub tick_s: f64,
+}
+
+impl Plant {
+    /// The hover thrust m·g [N].
+    pub fn hover_thrust(&self) -> f64 {
+        self.cfg.mass * self.cfg.gravity
+    }
 }
 
 impl Plant {
@@ -269,7 +287,12 @@ impl Plant {
             z_min: cfg.ground_effect_z_min_factor * cfg.rotor_radius / 4.0,
             ground_effect: cfg.ground_effect,
         };
-        Self { cfg, state, c }
+        Self {
+            cfg,
+            state,
+            c,
+            command_path: CommandPath::default(),
+        }
     }
 
     pub fn config(&self) -> &PlantConfig {

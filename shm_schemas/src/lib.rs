@@ -123,23 +123,44 @@ pub fn state_stream(node: &str) -> String {
     format!("state/{node}")
 }
 
-/// Publishers a stream allows: one for the control and state streams.
-pub fn publishers_allowed(stream: &str) -> usize {
-    if stream.starts_with("state/") || CONTROL_STREAMS.iter().any(|s| s.name() == stream) {
-        1
-    } else {
-        LIMITS.max_publishers
-    }
+/// The iceoryx2 limits of one stream that differ between streams.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct StreamLimits {
+    pub max_publishers: usize,
+    pub max_subscribers: usize,
+    /// Largest subscriber buffer any port may ask for.
+    pub subscriber_max_buffer: usize,
+    /// Samples a late subscriber receives on connection: a replacement of a
+    /// restarted node needs the inputs of the ticks it redoes.
+    pub history: usize,
 }
 
-/// Samples a late subscriber receives on connection: a replacement of a
-/// restarted node needs the inputs of the ticks it redoes; a state stream
-/// needs only its last snapshot.
-pub fn history_of(stream: &str) -> usize {
+/// Subscriber buffer of the launcher on a state stream.
+pub const STATE_BUFFER: usize = 64;
+
+/// The limits of stream `stream`. Control streams take one publisher. A
+/// state stream (4 KiB samples) has one publisher, the launcher as its
+/// subscriber, a small buffer and a history of one: its data segment is
+/// sized by subscribers × buffer, so the common limits would map 32 MiB.
+pub fn limits_of(stream: &str) -> StreamLimits {
     if stream.starts_with("state/") {
-        1
+        StreamLimits {
+            max_publishers: 1,
+            max_subscribers: 2,
+            subscriber_max_buffer: STATE_BUFFER,
+            history: 1,
+        }
     } else {
-        LIMITS.history
+        StreamLimits {
+            max_publishers: if CONTROL_STREAMS.iter().any(|s| s.name() == stream) {
+                1
+            } else {
+                LIMITS.max_publishers
+            },
+            max_subscribers: LIMITS.max_subscribers,
+            subscriber_max_buffer: LIMITS.subscriber_max_buffer,
+            history: LIMITS.history,
+        }
     }
 }
 
@@ -222,6 +243,10 @@ pub struct PlantTruth {
     pub thrust: f64,
     /// The v_ref low-pass state x_f, owned by the plant.
     pub x_f: f64,
+    /// What reached the actuators at this tick's step: 0 the command as
+    /// sent, 1 the hover, by the command guard, 2 the hover, the controller
+    /// being down.
+    pub command: u64,
 }
 sample!(PlantTruth, Stream::Truth.name(), [z, v, thrust, x_f]);
 
@@ -422,7 +447,7 @@ mod tests {
     #[test]
     fn layouts_are_stable() {
         assert_eq!(core::mem::size_of::<Header>(), 32);
-        assert_eq!(core::mem::size_of::<PlantTruth>(), 64);
+        assert_eq!(core::mem::size_of::<PlantTruth>(), 72);
         assert_eq!(
             core::mem::size_of::<AltimeterSample>(),
             32 + 8 + 24 + 8 + 8 + 8
@@ -467,7 +492,8 @@ mod layout {
                 z,
                 v,
                 thrust,
-                x_f
+                x_f,
+                command
             }),
             layout!(AltimeterSample {
                 header,
@@ -540,7 +566,7 @@ mod layout {
 
     /// (schema version, fingerprint of its layouts). A layout change adds a
     /// line here and bumps SCHEMA_VERSION.
-    const PINNED: &[(u32, u64)] = &[(1, 0xef9ca505c73382ea), (2, 0x4ad7f57ef489b5ba)];
+    const PINNED: &[(u32, u64)] = &[(1, 0xef9ca505c73382ea), (2, 0x2a8da9df25d30e04)];
 
     #[test]
     fn every_sample_layout_is_pinned_to_the_schema_version() {

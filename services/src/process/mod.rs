@@ -95,6 +95,8 @@ pub struct Host {
     pub schema_version: u32,
     /// Restarts of this service so far: stamped into every sample header.
     pub incarnation: u32,
+    /// When the process started (CLOCK_MONOTONIC).
+    pub started_ns: u64,
     /// What each node restores before it rejoins (a restart).
     pub restore: Vec<NodeRestore>,
     pub schedule: Schedule,
@@ -106,7 +108,11 @@ pub struct Host {
     timing: Mutex<ServiceTiming>,
     /// In-process handoffs between this service's nodes, taken by their ports.
     cells: ports::Cells,
+    /// A restart's memory lock, made after the rejoin.
+    late_lock: Mutex<Option<LateLock>>,
 }
+
+type LateLock = std::thread::JoinHandle<(Result<(), rt::Refusal>, u64)>;
 
 /// Timing of one consumer of one stream.
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
@@ -204,8 +210,10 @@ impl Host {
                 OnTimeout::Hold => p.skip_past(monotonic_ns() + 2_000_000),
             };
             eprintln!(
-                "{}.{loop_name}: incarnation {} rejoins at tick {first} (restored state of tick {resume})",
-                self.service, self.incarnation
+                "{}.{loop_name}: incarnation {} rejoins at tick {first} (restored state of tick {resume}), {:.1} ms after the process started",
+                self.service,
+                self.incarnation,
+                monotonic_ns().saturating_sub(self.started_ns) as f64 / 1e6
             );
         }
         let mut last = 0;
@@ -230,12 +238,63 @@ impl Host {
         }
         let fp = rt::Footprint::now(&self.space.shm_prefix());
         self.timing.lock().expect("timing lock").footprint = fp;
+        if self.incarnation > 0 {
+            // a restart rejoins first and faults its pages in afterwards, off
+            // the real-time CPU and priority: the flight is waiting for it
+            let busy = self.rt_cpus();
+            let t = std::thread::Builder::new()
+                .name("memory-lock".into())
+                .spawn(move || {
+                    rt::set_other();
+                    rt::avoid_cpus(&busy);
+                    let t0 = monotonic_ns();
+                    let r = rt::lock_memory_for_run(&fp);
+                    (r, monotonic_ns().saturating_sub(t0))
+                })?;
+            *self.late_lock.lock().expect("late lock") = Some(t);
+            return Ok(());
+        }
         match rt::lock_memory_for_run(&fp) {
             Ok(()) => {
                 eprintln!(
                     "{}: mlockall on ({:.1} MiB mapped)",
                     self.service,
                     fp.mapped_bytes as f64 / 1048576.0
+                );
+                self.timing.lock().expect("timing lock").mlockall = true;
+                Ok(())
+            }
+            Err(e) if self.rt == RtMode::Require => Err(RtRefused(vec![e]).into()),
+            Err(e) => {
+                eprintln!("{}: warning: {e}", self.service);
+                Ok(())
+            }
+        }
+    }
+
+    /// The CPUs of the graph's real-time threads.
+    fn rt_cpus(&self) -> Vec<usize> {
+        self.graph
+            .nodes
+            .iter()
+            .map(|n| self.graph.cpu(&self.scenario, n))
+            .collect()
+    }
+
+    /// Waits for a restart's memory lock and records it.
+    fn join_late_lock(&self) -> Result<()> {
+        let Some(t) = self.late_lock.lock().expect("late lock").take() else {
+            return Ok(());
+        };
+        let (r, ns) = t
+            .join()
+            .map_err(|_| anyhow::anyhow!("the memory-lock thread panicked"))?;
+        match r {
+            Ok(()) => {
+                eprintln!(
+                    "{}: mlockall on, after the rejoin ({:.1} ms)",
+                    self.service,
+                    ns as f64 / 1e6
                 );
                 self.timing.lock().expect("timing lock").mlockall = true;
                 Ok(())
@@ -403,7 +462,9 @@ impl Progress {
         self.last.jobs = p.timing.jobs;
         self.last.deadline_misses = p.timing.deadline_misses;
         self.last.last_tick = r.tick;
-        if !force && monotonic_ns().saturating_sub(self.last_ns) < Self::EVERY_NS {
+        // the first release's beat is never held back: it says the loop rejoined
+        let first = p.timing.jobs == 1;
+        if !force && !first && monotonic_ns().saturating_sub(self.last_ns) < Self::EVERY_NS {
             return Ok(());
         }
         self.last.max_lateness_ns = p.timing.lateness.summary().max_ns;
@@ -440,7 +501,12 @@ enum LoadError {
     },
 }
 
-fn load(service: &'static str, graph: Graph, a: &ServiceArgs) -> Result<Host, LoadError> {
+fn load(
+    service: &'static str,
+    graph: Graph,
+    a: &ServiceArgs,
+    started_ns: u64,
+) -> Result<Host, LoadError> {
     let scenario = Scenario::load(a.scenario.to_str().unwrap_or_default())?;
     graph.validate(&scenario, &a.scenario.display().to_string())?;
     let space = RunSpace::open(&a.run)?;
@@ -483,6 +549,7 @@ fn load(service: &'static str, graph: Graph, a: &ServiceArgs) -> Result<Host, Lo
         rt: a.rt,
         schema_version: a.schema_version,
         incarnation: a.incarnation,
+        started_ns,
         restore,
         schedule,
         last_tick,
@@ -490,6 +557,7 @@ fn load(service: &'static str, graph: Graph, a: &ServiceArgs) -> Result<Host, Lo
         space,
         graph,
         loops_pending: AtomicUsize::new(loops),
+        late_lock: Mutex::new(None),
         timing: Mutex::new(ServiceTiming {
             service: service.to_string(),
             pid: std::process::id(),
@@ -515,6 +583,7 @@ pub fn main(service: &'static str) -> ExitCode {
 /// Exit status: 0 when the run ended or was stopped, 2 for bad input
 /// (scenario, run id, schema version, `--rt require`), 1 for any other failure.
 pub fn main_with(service: &'static str, graph: Graph) -> ExitCode {
+    let started_ns = monotonic_ns();
     rt::single_malloc_arena();
     if let Some(code) = probe_rt() {
         return code;
@@ -522,7 +591,7 @@ pub fn main_with(service: &'static str, graph: Graph) -> ExitCode {
     signals::install();
     signals::die_with_parent();
     let args = ServiceArgs::parse();
-    let ctx = match load(service, graph, &args) {
+    let ctx = match load(service, graph, &args, started_ns) {
         Ok(c) => c,
         Err(e) => {
             eprintln!("{service}: error: {e}");
@@ -546,19 +615,19 @@ pub fn main_with(service: &'static str, graph: Graph) -> ExitCode {
         ctx.seed,
         ctx.incarnation
     );
+    if ctx.incarnation > 0 {
+        eprintln!(
+            "{service}: loaded {:.1} ms after the process started",
+            monotonic_ns().saturating_sub(started_ns) as f64 / 1e6
+        );
+    }
     if ctx.incarnation > 0 && ctx.rt != RtMode::Off {
         // set up away from the real-time chain; each thread takes its CPU when ready
-        let busy: Vec<usize> = ctx
-            .graph
-            .nodes
-            .iter()
-            .map(|n| ctx.graph.cpu(&ctx.scenario, n))
-            .collect();
-        if let Some(c) = rt::avoid_cpus(&busy) {
+        if let Some(c) = rt::avoid_cpus(&ctx.rt_cpus()) {
             eprintln!("{service}: restart sets up on CPU {c}, off the real-time chain");
         }
     }
-    let r = runner::host(&ctx);
+    let r = runner::host(&ctx).and(ctx.join_late_lock());
     let w = write_timing(&ctx);
     match r.and(w) {
         Ok(()) => {

@@ -111,6 +111,14 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
         schedule: h.schedule.clone(),
     };
     let mut node = N::new(&h.scenario, &args)?;
+    if h.incarnation > 0 {
+        eprintln!(
+            "{}.{}: ports open {:.1} ms after the process started",
+            h.service,
+            decl.name,
+            monotonic_ns().saturating_sub(h.started_ns) as f64 / 1e6
+        );
+    }
     let mut resume = 0;
     if let Some(r) = h.restore_of(decl.name) {
         if r.state.len() != size_of::<N::State>() {

@@ -158,6 +158,10 @@ pub struct Scenario {
     #[serde(default)]
     pub supervision: SupervisionConfig,
     #[serde(default)]
+    pub degraded: crate::degraded::DegradedConfig,
+    #[serde(default)]
+    pub guard: crate::degraded::GuardConfig,
+    #[serde(default)]
     pub faults: Vec<FaultSpec>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub paper_rmse: Option<PaperRmse>,

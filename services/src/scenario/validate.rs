@@ -22,6 +22,8 @@ impl Scenario {
         self.outer.validate(&c.at("outer"))?;
         self.inner.validate(&c.at("inner"))?;
         self.timing.validate(&c.at("timing"))?;
+        self.degraded.validate(&c.at("degraded"))?;
+        self.guard.validate(&c.at("guard"))?;
         self.supervision.validate(
             &c.at("supervision"),
             &g.stop_order(self),

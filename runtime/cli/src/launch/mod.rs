@@ -346,9 +346,9 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
         sup.check_stalls(&mon, &mut |name| group.signal(name, libc::SIGKILL));
         for r in sup.due() {
             // read what the dead node sent, then free its port slots
+            let prep0 = monotonic_ns();
             mon.poll().ok();
             snaps.poll().ok();
-            let cleaned = supervise::clean_dead(&space, r.service);
             let restore = snaps.choose(&graph, &sched, s, r.service);
             let file = out
                 .join("restore")
@@ -369,9 +369,14 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
                     .respawn(spec(r.service, extra, true))
                     .map_err(|e| e.to_string())
             });
+            // the replacement sets up meanwhile, and waits for its publisher slots
+            let spawned_ms = (monotonic_ns() - prep0) as f64 / 1e6;
+            let cleaned = supervise::clean_dead(&space, r.service);
+            let clean_ms = (monotonic_ns() - prep0) as f64 / 1e6 - spawned_ms;
             match started {
                 Ok(pid) => {
-                    sup.restarted(&r, pid, &restore, cleaned);
+                    let prep_ms = spawned_ms;
+                    sup.restarted(&r, pid, &restore, cleaned, (clean_ms, prep_ms));
                     if !a.json {
                         bar.println(format!(
                             "launch: restarted `{}` (incarnation {}, pid {pid})",

@@ -25,6 +25,8 @@ pub(super) struct TickLog<T: Sample> {
     buf: Vec<T>,
     /// The latest tick received.
     newest: Option<u64>,
+    /// (incarnation, publish time) of the first sample of each incarnation.
+    firsts: Vec<(u32, u64)>,
 }
 
 impl<T: Sample> TickLog<T> {
@@ -37,6 +39,7 @@ impl<T: Sample> TickLog<T> {
                 .ok_or_else(|| anyhow!("the flight graph publishes no `{}`", T::NAME))?,
             buf: Vec::new(),
             newest: None,
+            firsts: Vec::new(),
         })
     }
 
@@ -52,6 +55,10 @@ impl<T: Sample> TickLog<T> {
                 *slot = Some(*v);
             }
             self.newest = Some(self.newest.map_or(t, |n| n.max(t)));
+            let h = v.header();
+            if !self.firsts.iter().any(|(i, _)| *i == h.incarnation) {
+                self.firsts.push((h.incarnation, h.publish_ns));
+            }
         }
         Ok(&self.buf)
     }
@@ -241,6 +248,28 @@ impl Monitor {
             w.flush().context("cannot write trace.csv")?;
         }
         Ok(&self.rows)
+    }
+
+    /// When the first sample of incarnation `inc` was published on any of
+    /// `streams` (of those the monitor logs).
+    pub fn first_sample(&self, streams: &[&str], inc: u32) -> Option<u64> {
+        let of = |name: &str, f: &[(u32, u64)]| {
+            streams
+                .contains(&name)
+                .then(|| f.iter().find(|(i, _)| *i == inc).map(|x| x.1))
+                .flatten()
+        };
+        [
+            of(hoverguard_schemas::PlantTruth::NAME, &self.truth.firsts),
+            of(AltimeterSample::NAME, &self.alt.firsts),
+            of(hoverguard_schemas::VisionPose::NAME, &self.pose.firsts),
+            of(FaultStatusSample::NAME, &self.status.firsts),
+            of(VelocityReference::NAME, &self.vref.firsts),
+            of(ThrustCommand::NAME, &self.thrust.firsts),
+        ]
+        .into_iter()
+        .flatten()
+        .min()
     }
 
     pub fn misses(&self) -> u64 {

@@ -99,7 +99,7 @@ impl Snapshots {
         let mut subs = Vec::new();
         for n in &g.nodes {
             let stream: &'static str = Box::leak(state_stream(n.name).into_boxed_str());
-            subs.push((n.name, t.subscriber_at::<NodeSnapshot>(stream, 64)?));
+            subs.push((n.name, t.subscriber_at::<NodeSnapshot>(stream, hoverguard_schemas::STATE_BUFFER)?));
         }
         Ok(Self {
             subs,
@@ -529,7 +529,14 @@ impl Supervisor {
     }
 
     /// A restart was made: logged with what it restores.
-    pub fn restarted(&mut self, r: &Restart, pid: u32, restore: &[NodeRestore], cleaned: usize) {
+    pub fn restarted(
+        &mut self,
+        r: &Restart,
+        pid: u32,
+        restore: &[NodeRestore],
+        cleaned: usize,
+        (clean_ms, prep_ms): (f64, f64),
+    ) {
         self.counts.restarts += 1;
         let nodes: Vec<Value> = restore
             .iter()
@@ -542,6 +549,9 @@ impl Supervisor {
                 "incarnation": r.incarnation,
                 "pid": pid,
                 "dead_nodes_cleaned": cleaned,
+                // snapshot choice, restore file and spawn; then the dead nodes' clean-up
+                "spawn_ms": prep_ms,
+                "clean_ms": clean_ms,
                 "restore": nodes,
             }),
         );
@@ -573,7 +583,11 @@ impl Supervisor {
             if beats.len() < svc.nodes.len() {
                 continue;
             }
-            let first = beats.iter().map(|b| b.sent_ns).min().unwrap_or(died_ns);
+            // death → the first sample it published again (or its first beat)
+            let first = mon
+                .first_sample(&svc.streams, svc.incarnation)
+                .or_else(|| beats.iter().map(|b| b.sent_ns).min())
+                .unwrap_or(died_ns);
             let ms = first.saturating_sub(died_ns) as f64 / 1e6;
             let (name, inc, streams) = (svc.name, svc.incarnation, svc.streams.clone());
             let ticks: Vec<Value> = beats
