@@ -64,6 +64,9 @@ impl DegradedConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct GuardConfig {
+    /// Off only to reproduce a model without one (paper-literal diverges,
+    /// and that is its result).
+    pub enabled: bool,
     /// Largest thrust, as a multiple of the hover thrust m·g.
     pub max_thrust_factor: f64,
     /// Largest |v_ref| [m/s].
@@ -73,6 +76,7 @@ pub struct GuardConfig {
 impl Default for GuardConfig {
     fn default() -> Self {
         Self {
+            enabled: true,
             max_thrust_factor: 2.0,
             max_v_ref: 2.0,
         }
@@ -127,7 +131,7 @@ pub fn plant_command(
     }
     let thrust_ok = u_z.is_finite() && (0.0..=g.max_thrust_factor * hover_n).contains(&u_z);
     let v_ok = v_ref.is_finite() && v_ref.abs() <= g.max_v_ref;
-    if thrust_ok && v_ok {
+    if !g.enabled || (thrust_ok && v_ok) {
         (u_z, v_ref, COMMAND_AS_SENT)
     } else {
         (hover_n, 0.0, COMMAND_GUARDED)

@@ -290,9 +290,11 @@ impl Node for OuterNode {
             j_eval: st.j_eval,
             fault: st.fault != 0,
         };
+        let mut degraded = 0;
         // detector down: PD (no fault, no r2)
         if age_s(k, &st.header, self.tick_s) > d.detector_down_s {
             status = FaultStatus::default();
+            degraded |= 1;
         }
         // vision down: the command on the last pose for a while, then the
         // altitude on the altimeter (a pose that never came: at once)
@@ -304,8 +306,10 @@ impl Node for OuterNode {
                 false,
             )
         } else if vision_age <= d.vision_down_s + self.vision_hold_s {
+            degraded |= 2;
             (v.y_v, 0.0, false)
         } else {
+            degraded |= 2 | 4;
             (a.shared[0], 0.0, true)
         };
         if altimeter {
@@ -322,6 +326,7 @@ impl Node for OuterNode {
         out.u_pd = o.u_pd;
         out.e = o.e;
         out.sliding_surface = o.sliding_surface;
+        out.degraded = degraded;
         out.mode = if altimeter {
             Mode::AltimeterHold as u8
         } else {
@@ -368,7 +373,9 @@ impl Node for InnerNode {
         (u,): (&mut ThrustCommand,),
     ) {
         // sensors down: hold the thrust rather than integrate a frozen reading
-        let o = if age_s(ctx.tick, &a.header, self.tick_s) > self.sensors_down_s {
+        let down = age_s(ctx.tick, &a.header, self.tick_s) > self.sensors_down_s;
+        u.degraded = down as u64;
+        let o = if down {
             self.pi.hold()
         } else {
             self.pi.step(InnerInput {

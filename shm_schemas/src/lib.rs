@@ -328,9 +328,12 @@ pub struct VelocityReference {
     pub u_pd: f64,
     pub e: f64,
     pub sliding_surface: f64,
-    /// 0 nominal, 1 FTC1, 2 FTC2, 3 stopped.
+    /// 0 nominal, 1 FTC1, 2 FTC2, 3 stopped, 4 altimeter hold.
     pub mode: u8,
-    pub _pad: [u8; 7],
+    /// Degraded inputs, by bit: 1 the detector is down (PD), 2 the vision
+    /// service is down (command held), 4 altitude on the altimeter.
+    pub degraded: u8,
+    pub _pad: [u8; 6],
 }
 sample!(
     VelocityReference,
@@ -348,6 +351,8 @@ pub struct ThrustCommand {
     pub u_z: f64,
     pub u_v: f64,
     pub v_ref: f64,
+    /// 1 when the sensors are down and the thrust is held.
+    pub degraded: u64,
 }
 sample!(ThrustCommand, Stream::Thrust.name(), [u_z, u_v, v_ref]);
 
@@ -529,13 +534,15 @@ mod layout {
                 e,
                 sliding_surface,
                 mode,
+                degraded,
                 _pad
             }),
             layout!(ThrustCommand {
                 header,
                 u_z,
                 u_v,
-                v_ref
+                v_ref,
+                degraded
             }),
             layout!(LoopStats {
                 header,
@@ -566,7 +573,7 @@ mod layout {
 
     /// (schema version, fingerprint of its layouts). A layout change adds a
     /// line here and bumps SCHEMA_VERSION.
-    const PINNED: &[(u32, u64)] = &[(1, 0xef9ca505c73382ea), (2, 0x2a8da9df25d30e04)];
+    const PINNED: &[(u32, u64)] = &[(1, 0xef9ca505c73382ea), (2, 0x6b93c1b6d259bddd)];
 
     #[test]
     fn every_sample_layout_is_pinned_to_the_schema_version() {

@@ -332,6 +332,9 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
             });
             break;
         }
+        for (kind, v) in mon.notes.drain(..) {
+            sup.events.emit(kind, v);
+        }
         for e in group.poll() {
             mon.poll().ok();
             snaps.poll().ok();

@@ -99,6 +99,30 @@ impl<T: Sample> TickLog<T> {
     }
 }
 
+/// Notes a degraded mode (`bit` of `bits`) entered or left at `tick`.
+fn note_bit(
+    notes: &mut Vec<(&'static str, serde_json::Value)>,
+    state: &mut u64,
+    bit: u64,
+    bits: u64,
+    mode: &str,
+    tick: u64,
+) {
+    let (was, is) = (*state & bit != 0, bits & bit != 0);
+    if was != is {
+        let kind = if mode.starts_with("guard") {
+            "guard"
+        } else {
+            "degraded_mode"
+        };
+        notes.push((
+            kind,
+            serde_json::json!({"mode": mode, "state": if is { "entered" } else { "left" }, "tick": tick}),
+        ));
+        *state ^= bit;
+    }
+}
+
 /// What the scorer takes at a tick: (true height, fault injected, alarm on).
 type Score = (f64, bool, bool);
 
@@ -124,6 +148,11 @@ pub struct Monitor {
     stats: Subscriber<LoopStats>,
     pub(super) beats: BTreeMap<String, Beat>,
     pub(super) done_ticks: u64,
+    /// Events seen in the samples (guard, degraded modes), for `events.jsonl`.
+    pub(super) notes: Vec<(&'static str, serde_json::Value)>,
+    command_bits: u64,
+    outer_bits: u64,
+    inner_bits: u64,
     pub(super) episodes: EpisodeTracker,
     pub(super) mode: u8,
     /// Rows written so far, kept for the scorer and the plots.
@@ -155,6 +184,10 @@ impl Monitor {
             hold: s.timing.on_timeout == OnTimeout::Hold,
             beats: BTreeMap::new(),
             done_ticks: 0,
+            notes: Vec::new(),
+            command_bits: 0,
+            outer_bits: 0,
+            inner_bits: 0,
             episodes: EpisodeTracker::default(),
             mode: 0,
             rows: Vec::new(),
@@ -168,17 +201,34 @@ impl Monitor {
 
     /// Takes what arrived and appends the rows it completed to `trace.csv`.
     pub fn poll(&mut self) -> Result<()> {
-        self.truth.poll()?;
+        for x in self.truth.poll()? {
+            // truth(k+1) says what the actuators applied at step k
+            let tick = x.header.tick.saturating_sub(1);
+            for (bit, mode) in [
+                (1, "guard: command out of range, hover applied"),
+                (2, "controller down: hover thrust"),
+            ] {
+                note_bit(&mut self.notes, &mut self.command_bits, bit, (x.command == bit) as u64 * bit, mode, tick);
+            }
+        }
         self.alt.poll()?;
         self.pose.poll()?;
         for s in self.status.poll()? {
             self.episodes.update(s.header.tick, s.fault != 0);
         }
-        if let Some(v) = self.vref.poll()?.last() {
+        for v in self.vref.poll()? {
             self.mode = v.mode;
+            for (bit, mode) in [
+                (1, "detector down: outer law falls back to PD"),
+                (2, "vision down: outer command held"),
+                (4, "vision down: altitude held on the altimeter (alarm)"),
+            ] {
+                note_bit(&mut self.notes, &mut self.outer_bits, bit, v.degraded as u64, mode, v.header.tick);
+            }
         }
-        if let Some(t) = self.thrust.poll()?.last() {
+        for t in self.thrust.poll()? {
             self.done_ticks = self.done_ticks.max(t.header.tick + 1);
+            note_bit(&mut self.notes, &mut self.inner_bits, 1, t.degraded, "sensors down: inner loop holds its thrust", t.header.tick);
         }
         let mut ls = Vec::new();
         self.stats.drain(&mut ls)?;
