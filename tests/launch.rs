@@ -354,11 +354,14 @@ fn sigint_stops_every_child_within_a_second_and_leaves_no_shared_memory() {
 }
 
 #[test]
-fn sigkill_of_a_child_is_named_and_stops_the_group() {
+fn sigkill_of_a_child_under_restart_never_is_named_and_stops_the_group() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let before = shm_files();
     let cwd = tmp("sigkill");
-    let child = spawn_launch(&["--out", "run"], &cwd);
+    let child = spawn_launch(
+        &["--out", "run", "--set", "supervision.restart=never"],
+        &cwd,
+    );
     let pid = child.id();
     let kids = wait_for_group(pid);
     std::thread::sleep(Duration::from_millis(2500));
@@ -988,5 +991,381 @@ fn a_killed_launcher_leaves_no_process_and_no_shared_memory() {
             log.contains("stopped by request") || log.contains("done"),
             "{n}: {log}"
         );
+    }
+}
+
+// ---- supervision: restarts with state, stalls, degraded modes, nothing lost ----
+
+/// The events of a run's `events.jsonl`.
+fn events_of(dir: &Path) -> Vec<Value> {
+    let f = dir.join("events.jsonl");
+    std::fs::read_to_string(&f)
+        .unwrap_or_else(|e| panic!("{}: {e}", f.display()))
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{l}: {e}")))
+        .collect()
+}
+
+fn has_event(ev: &[Value], kind: &str, service: &str) -> bool {
+    ev.iter()
+        .any(|e| e["event"] == kind && e["service"] == service)
+}
+
+/// Flies `runtime launch` with `args`, runs `act` on the group's pids
+/// `after_ms` after the group is up, and returns the run's folder and output.
+fn fly_and(
+    name: &str,
+    args: &[&str],
+    after_ms: u64,
+    act: impl FnOnce(&[(u32, String, char)]),
+) -> (PathBuf, Output) {
+    let cwd = tmp(name);
+    let mut a = vec!["--out", "run", "--no-rt"];
+    a.extend_from_slice(args);
+    let child = spawn_launch(&a, &cwd);
+    let kids = wait_for_group(child.id());
+    assert_eq!(kids.len(), 5, "{kids:?}");
+    std::thread::sleep(Duration::from_millis(after_ms));
+    act(&kids);
+    (cwd.join("run"), finish(child))
+}
+
+fn pid_of(kids: &[(u32, String, char)], name: &str) -> i32 {
+    kids.iter()
+        .find(|k| k.1 == name)
+        .unwrap_or_else(|| panic!("{name} runs: {kids:?}"))
+        .0 as i32
+}
+
+fn signal(pid: i32, sig: i32) {
+    // SAFETY: signalling a process of the test's own launch.
+    unsafe { libc::kill(pid, sig) };
+}
+
+/// `trace.csv` as (t, z) rows.
+fn trace_tz(dir: &Path) -> Vec<(f64, f64)> {
+    std::fs::read_to_string(dir.join("trace.csv"))
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let mut f = l.split(',');
+            let t: f64 = f.next().unwrap().parse().unwrap();
+            let z: f64 = f.next().unwrap().parse().unwrap();
+            (t, z)
+        })
+        .collect()
+}
+
+/// RMSE of z_ref − z from `t0` on.
+fn rmse_from(rows: &[(f64, f64)], z_ref: f64, t0: f64) -> f64 {
+    let e: Vec<f64> = rows
+        .iter()
+        .filter(|r| r.0 >= t0)
+        .map(|r| (z_ref - r.1).powi(2))
+        .collect();
+    (e.iter().sum::<f64>() / e.len() as f64).sqrt()
+}
+
+/// The lockstep trace of a launch's resolved scenario.
+fn sim_trace(dir: &Path, law: &str) -> String {
+    let out = dir.parent().unwrap().join("sim");
+    let o = Command::new(runtime_bin())
+        .args(["sim", "--scenario"])
+        .arg(dir.join("scenario.toml"))
+        .args(["--controller", law, "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    std::fs::read_to_string(out.join("trace.csv")).unwrap()
+}
+
+#[test]
+fn survival_under_hold_sigkill_of_each_service_mid_flight() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let before = shm_files();
+    let args = [
+        "--duration",
+        "8",
+        "--set",
+        "timing.on_timeout=hold",
+        "--controller",
+        "ftc1",
+    ];
+    let (base, out) = fly_and("hold-base", &args, 0, |_| {});
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let z_ref = 0.5;
+    // the kill comes about 3 s into the flight (1 s start-up, then 2 s)
+    let kill_t = 2.0;
+    let base_rmse = rmse_from(&trace_tz(&base), z_ref, kill_t);
+    for victim in services() {
+        let (dir, out) = fly_and(&format!("hold-{victim}"), &args, 3000, |k| {
+            signal(pid_of(k, victim), libc::SIGKILL)
+        });
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "kill {victim}: {err}");
+        let ev = events_of(&dir);
+        for kind in ["failure", "restart", "rejoined"] {
+            assert!(has_event(&ev, kind, victim), "kill {victim}: no {kind} in {ev:?}");
+        }
+        let failure = ev.iter().find(|e| e["event"] == "failure").unwrap();
+        assert_eq!(failure["class"], "signal", "{failure}");
+        assert_eq!(failure["signal"], libc::SIGKILL, "{failure}");
+        let rows = trace_tz(&dir);
+        assert_eq!(rows.len(), 801, "kill {victim}: every row is there");
+        let rmse = rmse_from(&rows, z_ref, kill_t);
+        assert!(
+            rmse <= 1.25 * base_rmse.max(1e-3),
+            "kill {victim}: RMSE after the kill {rmse} vs {base_rmse} without"
+        );
+        let z_min = rows.iter().map(|r| r.1).fold(f64::INFINITY, f64::min);
+        assert!(z_min > 0.1, "kill {victim}: z fell to {z_min}");
+        let s = summary_of(&dir);
+        assert_eq!(s["supervision"]["restarts"], 1, "{}", s["supervision"]);
+        assert_eq!(s["supervision"]["recoveries"], 1, "{}", s["supervision"]);
+        assert_eq!(shm_files(), before, "kill {victim}: nothing of the run is left");
+    }
+}
+
+#[test]
+fn deterministic_restart_under_wait_sigkill_of_each_service() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let args = ["--duration", "6", "--controller", "ftc1"];
+    for victim in services() {
+        let (dir, out) = fly_and(&format!("wait-{victim}"), &args, 2500, |k| {
+            signal(pid_of(k, victim), libc::SIGKILL)
+        });
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "kill {victim}: {err}");
+        let ev = events_of(&dir);
+        assert!(has_event(&ev, "rejoined", victim), "kill {victim}: {ev:?}");
+        let launch = std::fs::read_to_string(dir.join("trace.csv")).unwrap();
+        assert!(
+            launch == sim_trace(&dir, "ftc1"),
+            "kill {victim}: the trace differs from the lockstep run's"
+        );
+        if victim == "ftc_control" {
+            state_really_restored(&dir);
+        }
+    }
+}
+
+/// The inner loop's state handed to the restarted ftc_control equals the
+/// lockstep flight's at that tick (the integral, bit for bit).
+fn state_really_restored(dir: &Path) {
+    use hoverguard_services::faults::RngKind;
+    use hoverguard_services::ftc_control::Law;
+    use hoverguard_services::graph::flight_graph;
+    use hoverguard_services::scenario::Scenario;
+    use hoverguard_services::sim::Flight;
+    let f: Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("restore/ftc_control.1.json")).unwrap(),
+    )
+    .unwrap();
+    let inner = f["nodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|n| n["node"] == "inner")
+        .expect("the inner loop was restored");
+    let resume = inner["resume_tick"].as_u64().unwrap();
+    let bytes: Vec<u8> = inner["state"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|b| b.as_u64().unwrap() as u8)
+        .collect();
+    let s = Scenario::load(dir.join("scenario.toml").to_str().unwrap()).unwrap();
+    let g = flight_graph();
+    let i = g.nodes.iter().position(|n| n.name == "inner").unwrap();
+    let mut fl = Flight::new(&g, &s, &[(Law::Ftc1, s.seed)], RngKind::Pcg, false).unwrap();
+    fl.run(0, resume - 1);
+    let lockstep = &fl.snapshots(i)[0];
+    let integral = |b: &[u8]| f64::from_le_bytes(b[8..16].try_into().unwrap());
+    assert!(resume > 100, "restored mid-flight, at tick {resume}");
+    assert_eq!(
+        integral(&bytes).to_bits(),
+        integral(lockstep).to_bits(),
+        "inner integral at tick {resume}"
+    );
+    assert_eq!(&bytes, lockstep);
+}
+
+#[test]
+fn stalls_sigstop_of_the_plant_is_killed_and_restarted_a_short_one_of_slam_is_ridden_through() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    // the plant stopped for 2 s under `wait`: a stall, caught below give_up_ms
+    let (dir, out) = fly_and("stall-plant", &["--duration", "6"], 2500, |k| {
+        let p = pid_of(k, "plant");
+        signal(p, libc::SIGSTOP);
+        std::thread::sleep(Duration::from_millis(2000));
+        signal(p, libc::SIGCONT);
+    });
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let ev = events_of(&dir);
+    let stall = ev
+        .iter()
+        .find(|e| e["event"] == "stall")
+        .unwrap_or_else(|| panic!("{ev:?}"));
+    assert_eq!(stall["service"], "plant");
+    let silent = stall["silent_ms"].as_f64().unwrap();
+    assert!(silent < 2000.0, "detected below give_up_ms: {silent} ms");
+    let failures: Vec<&Value> = ev.iter().filter(|e| e["event"] == "failure").collect();
+    assert_eq!(failures.len(), 1, "no other service failed: {failures:?}");
+    assert_eq!(failures[0]["class"], "stall");
+    assert!(has_event(&ev, "rejoined", "plant"), "{ev:?}");
+    assert!(std::fs::read_to_string(dir.join("trace.csv")).unwrap() == sim_trace(&dir, "ftc1"));
+
+    // slam_bridge stopped for 300 ms under `hold`: a degraded mode, no restart
+    let (dir, out) = fly_and(
+        "stall-slam",
+        &["--duration", "5", "--set", "timing.on_timeout=hold"],
+        2500,
+        |k| {
+            let p = pid_of(k, "slam_bridge");
+            signal(p, libc::SIGSTOP);
+            std::thread::sleep(Duration::from_millis(300));
+            signal(p, libc::SIGCONT);
+        },
+    );
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let ev = events_of(&dir);
+    assert!(
+        !ev.iter().any(|e| e["event"] == "restart" || e["event"] == "failure"),
+        "{ev:?}"
+    );
+    assert!(
+        ev.iter().any(|e| e["event"] == "degraded_mode"
+            && e["mode"].as_str().unwrap().starts_with("vision down")
+            && e["state"] == "entered"),
+        "{ev:?}"
+    );
+}
+
+#[test]
+fn a_restart_loop_past_max_restarts_stops_the_group_with_a_terminal_event() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let before = shm_files();
+    let (dir, out) = fly_and(
+        "restart-loop",
+        &["--duration", "8", "--set", "supervision.max_restarts=1"],
+        2500,
+        |k| {
+            let launcher = std::process::id();
+            let _ = launcher;
+            signal(pid_of(k, "sensors"), libc::SIGKILL);
+            // the replacement, once it runs: killed again
+            let t0 = Instant::now();
+            while t0.elapsed() < Duration::from_secs(5) {
+                std::thread::sleep(Duration::from_millis(300));
+                let again = children(std::process::id())
+                    .into_iter()
+                    .flat_map(|c| children(c.0))
+                    .find(|c| c.1 == "sensors" && c.0 != pid_of(k, "sensors") as u32);
+                if let Some(c) = again {
+                    signal(c.0 as i32, libc::SIGKILL);
+                    return;
+                }
+            }
+        },
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    let ev = events_of(&dir);
+    let last = ev.last().unwrap();
+    let gave_up = ev
+        .iter()
+        .find(|e| e["event"] == "gave_up")
+        .unwrap_or_else(|| panic!("{ev:?}"));
+    assert_eq!(gave_up["terminal"], true);
+    assert!(gave_up["why"].as_str().unwrap().contains("max_restarts"), "{gave_up}");
+    // every restart ended in a terminal event: the first rejoined, the second gave up
+    assert!(has_event(&ev, "rejoined", "sensors"), "{ev:?}");
+    let _ = last;
+    assert!(summary_of(&dir)["outcome"].as_str().unwrap().starts_with("failed"));
+    assert_eq!(shm_files(), before, "nothing of the run is left");
+}
+
+#[test]
+fn nothing_lost_a_launcher_stall_no_stale_results_default_out_twice_one_launch_per_out() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    // the launcher stopped for 1.5 s: its buffers hold, and no row is lost
+    let cwd = tmp("launcher-stall");
+    let child = spawn_launch(&["--duration", "5", "--no-rt", "--out", "run"], &cwd);
+    let launcher = child.id() as i32;
+    wait_for_group(child.id());
+    std::thread::sleep(Duration::from_millis(2500));
+    signal(launcher, libc::SIGSTOP);
+    std::thread::sleep(Duration::from_millis(1500));
+    signal(launcher, libc::SIGCONT);
+    let out = finish(child);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let dir = cwd.join("run");
+    assert!(std::fs::read_to_string(dir.join("trace.csv")).unwrap() == sim_trace(&dir, "ftc1"));
+    assert!(
+        !events_of(&dir).iter().any(|e| e["event"] == "stall"),
+        "the launcher's own stall is not a service's"
+    );
+
+    // a second launch into the --out of a running one is refused, exit 2
+    let busy = spawn_launch(&["--duration", "4", "--no-rt", "--out", "run"], &cwd);
+    wait_for_group(busy.id());
+    let second = Command::new(runtime_bin())
+        .args(["launch", "--duration", "1", "--no-rt", "--out", "run"])
+        .current_dir(&cwd)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&second.stderr);
+    assert_eq!(second.status.code(), Some(2), "{err}");
+    assert!(err.contains("another launch is writing there"), "{err}");
+    let out = finish(busy);
+    assert!(out.status.success(), "the running launch is undisturbed: {}", String::from_utf8_lossy(&out.stderr));
+    let finished_run = summary_of(&dir)["run"].clone();
+
+    // a failed run into the same --out leaves none of the finished run's results
+    let (_, out) = fly_and("launcher-stall", &["--duration", "6", "--set", "supervision.restart=never"], 2500, |k| {
+        signal(pid_of(k, "slam_bridge"), libc::SIGKILL)
+    });
+    assert_eq!(out.status.code(), Some(1));
+    let s = summary_of(&dir);
+    assert!(s["outcome"].as_str().unwrap().starts_with("failed"), "{s}");
+    assert_ne!(s["run"], finished_run);
+    assert!(!dir.join("fig7_detection.png").exists(), "no stale figure");
+    let rows = std::fs::read_to_string(dir.join("trace.csv")).unwrap().lines().count();
+    assert!(rows < 602, "the trace is this run's, up to the failure: {rows} lines");
+
+    // the README's default --out, twice in a row
+    let cwd = tmp("default-out");
+    for _ in 0..2 {
+        let o = Command::new(runtime_bin())
+            .args(["launch", "--duration", "1", "--no-rt"])
+            .current_dir(&cwd)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        assert!(cwd.join("out/launch/summary.json").exists());
+    }
+}
+
+#[test]
+fn every_shared_memory_file_of_a_run_is_its_owners_alone() {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let before = shm_files();
+    let mut seen = Vec::new();
+    let (_, out) = fly_and("perms", &["--duration", "3"], 1500, |_| {
+        for f in shm_files().difference(&before) {
+            let Ok(m) = std::fs::metadata(f) else { continue };
+            if m.is_file() && f.starts_with("/dev/shm/") {
+                seen.push((f.clone(), m.permissions().mode() & 0o777, m.uid()));
+            }
+        }
+    });
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(seen.len() > 20, "the run's segments were seen: {seen:?}");
+    for (f, mode, uid) in &seen {
+        assert_eq!(mode & 0o077, 0, "{f} has mode {mode:o}");
+        assert_eq!(*uid, euid(), "{f}");
     }
 }

@@ -268,6 +268,29 @@ impl RunSpace {
         shm_prefix(&self.run)
     }
 
+    /// Makes the run's segments in /dev/shm its owner's alone. iceoryx2 makes
+    /// its global management segment (a node counter) world-writable on
+    /// purpose, for a domain shared by users; a run is one user's.
+    pub fn restrict_segments(&self) {
+        use std::os::unix::fs::PermissionsExt;
+        let prefix = self.shm_prefix();
+        for e in std::fs::read_dir("/dev/shm").into_iter().flatten().flatten() {
+            let n = e.file_name();
+            let n = n.to_string_lossy();
+            if !n.starts_with(&prefix) {
+                continue;
+            }
+            if let Ok(m) = e.metadata() {
+                if m.is_file() && m.uid() == euid() && m.permissions().mode() & 0o077 != 0 {
+                    let _ = std::fs::set_permissions(
+                        e.path(),
+                        std::fs::Permissions::from_mode(m.permissions().mode() & 0o700),
+                    );
+                }
+            }
+        }
+    }
+
     /// The iceoryx2 config of every node of the run.
     pub fn config(&self) -> &Config {
         &self.config

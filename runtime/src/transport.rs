@@ -139,6 +139,8 @@ impl Transport {
             .config(space.config())
             .create::<ipc::Service>()
             .map_err(|e| err(e.into()))?;
+        // the first node of a run made iceoryx2's world-writable counter segment
+        space.restrict_segments();
         Ok(Self {
             node,
             run: space.run().to_string(),
