@@ -1094,7 +1094,11 @@ fn survival_under_hold_sigkill_of_each_service_mid_flight() {
         "ftc1",
     ];
     let (base, out) = fly_and("hold-base", &args, 0, |_| {});
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let z_ref = 0.5;
     // the kill comes about 3 s into the flight (1 s start-up, then 2 s)
     let kill_t = 2.0;
@@ -1107,7 +1111,10 @@ fn survival_under_hold_sigkill_of_each_service_mid_flight() {
         assert!(out.status.success(), "kill {victim}: {err}");
         let ev = events_of(&dir);
         for kind in ["failure", "restart", "rejoined"] {
-            assert!(has_event(&ev, kind, victim), "kill {victim}: no {kind} in {ev:?}");
+            assert!(
+                has_event(&ev, kind, victim),
+                "kill {victim}: no {kind} in {ev:?}"
+            );
         }
         let failure = ev.iter().find(|e| e["event"] == "failure").unwrap();
         assert_eq!(failure["class"], "signal", "{failure}");
@@ -1124,7 +1131,11 @@ fn survival_under_hold_sigkill_of_each_service_mid_flight() {
         let s = summary_of(&dir);
         assert_eq!(s["supervision"]["restarts"], 1, "{}", s["supervision"]);
         assert_eq!(s["supervision"]["recoveries"], 1, "{}", s["supervision"]);
-        assert_eq!(shm_files(), before, "kill {victim}: nothing of the run is left");
+        assert_eq!(
+            shm_files(),
+            before,
+            "kill {victim}: nothing of the run is left"
+        );
     }
 }
 
@@ -1202,7 +1213,11 @@ fn stalls_sigstop_of_the_plant_is_killed_and_restarted_a_short_one_of_slam_is_ri
         std::thread::sleep(Duration::from_millis(2000));
         signal(p, libc::SIGCONT);
     });
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let ev = events_of(&dir);
     let stall = ev
         .iter()
@@ -1229,10 +1244,15 @@ fn stalls_sigstop_of_the_plant_is_killed_and_restarted_a_short_one_of_slam_is_ri
             signal(p, libc::SIGCONT);
         },
     );
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let ev = events_of(&dir);
     assert!(
-        !ev.iter().any(|e| e["event"] == "restart" || e["event"] == "failure"),
+        !ev.iter()
+            .any(|e| e["event"] == "restart" || e["event"] == "failure"),
         "{ev:?}"
     );
     assert!(
@@ -1279,11 +1299,17 @@ fn a_restart_loop_past_max_restarts_stops_the_group_with_a_terminal_event() {
         .find(|e| e["event"] == "gave_up")
         .unwrap_or_else(|| panic!("{ev:?}"));
     assert_eq!(gave_up["terminal"], true);
-    assert!(gave_up["why"].as_str().unwrap().contains("max_restarts"), "{gave_up}");
+    assert!(
+        gave_up["why"].as_str().unwrap().contains("max_restarts"),
+        "{gave_up}"
+    );
     // every restart ended in a terminal event: the first rejoined, the second gave up
     assert!(has_event(&ev, "rejoined", "sensors"), "{ev:?}");
     let _ = last;
-    assert!(summary_of(&dir)["outcome"].as_str().unwrap().starts_with("failed"));
+    assert!(summary_of(&dir)["outcome"]
+        .as_str()
+        .unwrap()
+        .starts_with("failed"));
     assert_eq!(shm_files(), before, "nothing of the run is left");
 }
 
@@ -1300,7 +1326,11 @@ fn nothing_lost_a_launcher_stall_no_stale_results_default_out_twice_one_launch_p
     std::thread::sleep(Duration::from_millis(1500));
     signal(launcher, libc::SIGCONT);
     let out = finish(child);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let dir = cwd.join("run");
     assert!(std::fs::read_to_string(dir.join("trace.csv")).unwrap() == sim_trace(&dir, "ftc1"));
     assert!(
@@ -1320,20 +1350,33 @@ fn nothing_lost_a_launcher_stall_no_stale_results_default_out_twice_one_launch_p
     assert_eq!(second.status.code(), Some(2), "{err}");
     assert!(err.contains("another launch is writing there"), "{err}");
     let out = finish(busy);
-    assert!(out.status.success(), "the running launch is undisturbed: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "the running launch is undisturbed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let finished_run = summary_of(&dir)["run"].clone();
 
     // a failed run into the same --out leaves none of the finished run's results
-    let (_, out) = fly_and("launcher-stall", &["--duration", "6", "--set", "supervision.restart=never"], 2500, |k| {
-        signal(pid_of(k, "slam_bridge"), libc::SIGKILL)
-    });
+    let (_, out) = fly_and(
+        "launcher-stall",
+        &["--duration", "6", "--set", "supervision.restart=never"],
+        2500,
+        |k| signal(pid_of(k, "slam_bridge"), libc::SIGKILL),
+    );
     assert_eq!(out.status.code(), Some(1));
     let s = summary_of(&dir);
     assert!(s["outcome"].as_str().unwrap().starts_with("failed"), "{s}");
     assert_ne!(s["run"], finished_run);
     assert!(!dir.join("fig7_detection.png").exists(), "no stale figure");
-    let rows = std::fs::read_to_string(dir.join("trace.csv")).unwrap().lines().count();
-    assert!(rows < 602, "the trace is this run's, up to the failure: {rows} lines");
+    let rows = std::fs::read_to_string(dir.join("trace.csv"))
+        .unwrap()
+        .lines()
+        .count();
+    assert!(
+        rows < 602,
+        "the trace is this run's, up to the failure: {rows} lines"
+    );
 
     // the README's default --out, twice in a row
     let cwd = tmp("default-out");
@@ -1356,13 +1399,19 @@ fn every_shared_memory_file_of_a_run_is_its_owners_alone() {
     let mut seen = Vec::new();
     let (_, out) = fly_and("perms", &["--duration", "3"], 1500, |_| {
         for f in shm_files().difference(&before) {
-            let Ok(m) = std::fs::metadata(f) else { continue };
+            let Ok(m) = std::fs::metadata(f) else {
+                continue;
+            };
             if m.is_file() && f.starts_with("/dev/shm/") {
                 seen.push((f.clone(), m.permissions().mode() & 0o777, m.uid()));
             }
         }
     });
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert!(seen.len() > 20, "the run's segments were seen: {seen:?}");
     for (f, mode, uid) in &seen {
         assert_eq!(mode & 0o077, 0, "{f} has mode {mode:o}");

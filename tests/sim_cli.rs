@@ -281,3 +281,147 @@ fn set_changes_the_flight() {
     ]);
     assert_eq!(c["controllers"]["pd"]["detection"]["bursts"], 1);
 }
+
+/// Every `--set` path of a scenario, as dotted keys (`faults.0.start`).
+fn set_paths(v: &toml::Value, prefix: &str, out: &mut Vec<String>) {
+    match v {
+        toml::Value::Table(t) => {
+            for (k, x) in t {
+                let p = if prefix.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{prefix}.{k}")
+                };
+                set_paths(x, &p, out);
+            }
+        }
+        toml::Value::Array(a) if a.iter().all(|x| x.is_table()) && !a.is_empty() => {
+            for (i, x) in a.iter().enumerate() {
+                set_paths(x, &format!("{prefix}.{i}"), out);
+            }
+        }
+        _ => out.push(prefix.to_string()),
+    }
+}
+
+/// Random values of every type to every `--set` path: the answer is a
+/// flight (exit 0) or a named refusal (exit 2), never a panic, an abort or
+/// a hang. Bounded in time (HOVERGUARD_FUZZ_S, 90 s); the cases are seeded.
+#[test]
+fn fuzz_every_set_path_exits_0_or_2() {
+    use std::time::{Duration, Instant};
+    let text = String::from_utf8(runtime(&["scenario", "show", "bebop-hover"]).stdout).unwrap();
+    let v: toml::Value = toml::from_str(&text).unwrap();
+    let mut paths = Vec::new();
+    set_paths(&v, "", &mut paths);
+    paths.extend(
+        [
+            "timing.priority.inner",
+            "timing.cpu_of.plant",
+            "supervision.restart_of.plant",
+        ]
+        .map(String::from),
+    );
+    assert!(paths.len() > 60, "{paths:?}");
+    const VALUES: &[&str] = &[
+        "0",
+        "1",
+        "-1",
+        "0.5",
+        "-0.5",
+        "2.5",
+        "1e12",
+        "-1e12",
+        "1e300",
+        "-1e300",
+        "1e-300",
+        "inf",
+        "-inf",
+        "nan",
+        "18446744073709551615",
+        "9223372036854775807",
+        "-9223372036854775808",
+        "99999999999",
+        "true",
+        "false",
+        "\"x\"",
+        "\"never\"",
+        "\"always\"",
+        "\"hold\"",
+        "[]",
+        "[1, 2]",
+        "[[0.0, 1.0]]",
+        "{}",
+    ];
+    let budget = Duration::from_secs(
+        std::env::var("HOVERGUARD_FUZZ_S")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(90),
+    );
+    let dir = tmp("fuzz");
+    let t0 = Instant::now();
+    let mut rng: u64 = 0x9e37_79b9_7f4a_7c15;
+    let mut next = |n: usize| {
+        rng ^= rng << 13;
+        rng ^= rng >> 7;
+        rng ^= rng << 17;
+        (rng % n as u64) as usize
+    };
+    let (mut cases, mut flown) = (0, 0);
+    // every path once with a random value, then random pairs until the budget
+    let mut i = 0;
+    while t0.elapsed() < budget {
+        let p = if i < paths.len() {
+            paths[i].clone()
+        } else {
+            paths[next(paths.len())].clone()
+        };
+        i += 1;
+        let kv = format!("{p}={}", VALUES[next(VALUES.len())]);
+        let mut child = Command::new(env!("CARGO_BIN_EXE_runtime"))
+            .args(["sim", "--scenario", "bebop-hover", "--controller", "pd"])
+            .args(["--set", "duration_s=0.3", "--set", &kv, "--out"])
+            .arg(&dir)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let started = Instant::now();
+        let status = loop {
+            if let Some(s) = child.try_wait().unwrap() {
+                break s;
+            }
+            if started.elapsed() > Duration::from_secs(20) {
+                let _ = child.kill();
+                panic!("--set {kv}: no answer within 20 s (a hang)");
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        };
+        let mut err = String::new();
+        use std::io::Read;
+        child
+            .stderr
+            .take()
+            .unwrap()
+            .read_to_string(&mut err)
+            .unwrap();
+        assert!(
+            matches!(status.code(), Some(0) | Some(2)),
+            "--set {kv}: {status} (a panic or an abort):\n{err}"
+        );
+        if status.code() == Some(2) {
+            assert!(err.contains("error"), "--set {kv}: exit 2 says why: {err}");
+        }
+        cases += 1;
+        flown += (status.code() == Some(0)) as usize;
+    }
+    eprintln!(
+        "fuzz: {cases} cases over {} paths, {flown} flew",
+        paths.len()
+    );
+    assert!(
+        cases >= paths.len(),
+        "every path was tried once ({cases} cases)"
+    );
+}

@@ -274,7 +274,11 @@ impl RunSpace {
     pub fn restrict_segments(&self) {
         use std::os::unix::fs::PermissionsExt;
         let prefix = self.shm_prefix();
-        for e in std::fs::read_dir("/dev/shm").into_iter().flatten().flatten() {
+        for e in std::fs::read_dir("/dev/shm")
+            .into_iter()
+            .flatten()
+            .flatten()
+        {
             let n = e.file_name();
             let n = n.to_string_lossy();
             if !n.starts_with(&prefix) {

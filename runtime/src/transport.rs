@@ -311,7 +311,11 @@ impl Transport {
         };
         // a restarted node may find its dead predecessor's slot still taken
         // for a moment: the launcher frees it while this process sets up
-        let patience_ns = if self.incarnation > 0 { 1_000_000_000 } else { 0 };
+        let patience_ns = if self.incarnation > 0 {
+            1_000_000_000
+        } else {
+            0
+        };
         let t0 = monotonic_ns();
         let publisher = loop {
             match ps.publisher_builder().create() {

@@ -70,7 +70,13 @@ fn tick_addressed_delivery_and_nan_refusal() {
     let other = Transport::new("tx-intruder", &run, SCHEMA_VERSION).unwrap();
     let e = other.publisher::<PlantTruth>().err().expect("refused");
     assert!(
-        matches!(e, TransportError::PublisherTaken { stream: "truth", allowed: 1 }),
+        matches!(
+            e,
+            TransportError::PublisherTaken {
+                stream: "truth",
+                allowed: 1
+            }
+        ),
         "{e}"
     );
     drop(p);

@@ -89,7 +89,10 @@ impl GuardConfig {
         {
             return Err(c.bad(
                 "max_thrust_factor",
-                format!("must be in [1, 100] (× m·g), got {}", self.max_thrust_factor),
+                format!(
+                    "must be in [1, 100] (× m·g), got {}",
+                    self.max_thrust_factor
+                ),
             ));
         }
         if !(self.max_v_ref.is_finite() && self.max_v_ref > 0.0 && self.max_v_ref <= 100.0) {

@@ -2,12 +2,12 @@
 //! and back, and nothing else. The graph that connects them is
 //! [`crate::graph::flight_graph`].
 
+use crate::degraded::{age_s, plant_command, DegradedConfig};
 use crate::fault_detection::{DetectorInput, FaultDetector, FaultStatus};
 use crate::faults::FaultModel;
 use crate::ftc_control::{InnerInput, InnerPi, Mode, OuterInput, OuterLaw};
 use crate::graph::LOOP_ALTIMETER;
 use crate::node::{BatchIo, Node, NodeError, RunArgs};
-use crate::degraded::{age_s, plant_command, DegradedConfig};
 use crate::plant::{CommandPath, Plant, PlantInput, PlantState};
 use crate::scenario::Scenario;
 use crate::sensors::{SensorInput, Sensors, SharedAltimeter};

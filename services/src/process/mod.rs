@@ -472,12 +472,14 @@ impl Progress {
     }
 
     /// A heartbeat while the loop waits (throttled; errors are left to the
-    /// next release's publish).
-    pub fn beat(&mut self) {
-        if monotonic_ns().saturating_sub(self.last_ns) >= Self::EVERY_NS {
-            let _ = self.send(1);
-            self.publisher.update_connections();
+    /// next release's publish). True when one was sent.
+    pub fn beat(&mut self) -> bool {
+        if monotonic_ns().saturating_sub(self.last_ns) < Self::EVERY_NS {
+            return false;
         }
+        let _ = self.send(1);
+        self.publisher.update_connections();
+        true
     }
 }
 

@@ -176,9 +176,18 @@ impl<T: Sample> InPort<T> {
     ) -> Result<()> {
         let want = crate::graph::tick_in_force(&h.schedule, self.producer, self.lead, k);
         let policy = h.policy(r);
+        // under `hold` a wait ends a tenth of a tick before the deadline, so
+        // that the release still makes it with the held value
+        let by = match policy {
+            LatePolicy::Hold => r
+                .deadline_ns
+                .saturating_sub(h.schedule.base_ns() / 10)
+                .max(r.woke_ns),
+            LatePolicy::Wait { .. } => r.deadline_ns,
+        };
         let publish_ns = match &mut self.src {
             Src::Shm(sub) => {
-                let got = sub.wait_tick(want, r.deadline_ns, policy, between)?;
+                let got = sub.wait_tick(want, by, policy, between)?;
                 self.late += got.late as u64;
                 self.held += got.held as u64;
                 got.value.header().publish_ns
@@ -195,7 +204,7 @@ impl<T: Sample> InPort<T> {
                 if *tick != Some(want) {
                     let t0 = monotonic_ns();
                     let limit = match policy {
-                        LatePolicy::Hold => r.deadline_ns,
+                        LatePolicy::Hold => by,
                         LatePolicy::Wait { give_up_ns } => give_up_ns,
                     };
                     match rx.wait_for(want, limit, between, words) {

@@ -166,10 +166,13 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
             let outs = &outs;
             let state = &state;
             let mut between = || {
-                progress.beat();
-                // a restarted consumer gets its history from waiting producers
-                N::Out::refresh(outs);
-                state.publisher.update_connections();
+                // a restarted consumer gets its history from waiting producers;
+                // at the heartbeat's pace, since a connection update that meets
+                // a dead subscriber not yet cleaned up costs milliseconds
+                if progress.beat() {
+                    N::Out::refresh(outs);
+                    state.publisher.update_connections();
+                }
                 signals::stop_requested()
             };
             N::In::wait_in(&mut ins, h, r, k, &mut between)?;

@@ -11,6 +11,43 @@ impl Scenario {
     pub fn validate(&self, origin: &str) -> Result<(), ScenarioError> {
         let c = Check::new(origin);
         c.pos("duration_s", self.duration_s)?;
+        if self.duration_s > MAX_DURATION_S {
+            return Err(c.bad(
+                "duration_s",
+                format!(
+                    "must be at most {MAX_DURATION_S} s (a day), got {}",
+                    self.duration_s
+                ),
+            ));
+        }
+        if !(MIN_TICK_NS..=MAX_PERIOD_NS).contains(&self.tick_ns) {
+            return Err(c.bad(
+                "tick_ns",
+                format!(
+                    "must be in [{MIN_TICK_NS}, {MAX_PERIOD_NS}] ns, got {}",
+                    self.tick_ns
+                ),
+            ));
+        }
+        for (f, v) in [
+            ("outer_period_ns", self.outer_period_ns),
+            ("shared_period_ns", self.shared_period_ns),
+        ] {
+            if v > MAX_PERIOD_NS {
+                return Err(c.bad(f, format!("must be at most {MAX_PERIOD_NS} ns, got {v}")));
+            }
+        }
+        // a trace row per tick is kept: bound the ticks, not just the seconds
+        let ticks = self.duration_s * 1e9 / self.tick_ns as f64;
+        if ticks > MAX_TICKS as f64 {
+            return Err(c.bad(
+                "duration_s",
+                format!(
+                    "{} s at tick_ns = {} is {ticks:.0} ticks; at most {MAX_TICKS}",
+                    self.duration_s, self.tick_ns
+                ),
+            ));
+        }
         let g = flight_graph();
         g.try_schedule(self)
             .map_err(|e| schedule_error(&c, &g, e))?;
@@ -77,8 +114,27 @@ impl super::MetricConfig {
     }
 }
 
+/// A flight lasts at most a day, in at most ten million ticks.
+pub const MAX_DURATION_S: f64 = 86_400.0;
+pub const MAX_TICKS: u64 = 10_000_000;
+/// Periods from 0.1 ms to a minute.
+pub const MIN_TICK_NS: u64 = 100_000;
+pub const MAX_PERIOD_NS: u64 = 60_000_000_000;
+
 impl super::TimingConfig {
     pub fn validate(&self, c: &Check) -> Result<(), ScenarioError> {
+        if !(10..=600_000).contains(&self.give_up_ms) {
+            return Err(c.bad(
+                "give_up_ms",
+                format!("must be in [10, 600000] ms, got {}", self.give_up_ms),
+            ));
+        }
+        if self.startup_ms > 60_000 {
+            return Err(c.bad(
+                "startup_ms",
+                format!("must be at most 60000 ms, got {}", self.startup_ms),
+            ));
+        }
         for (f, v) in [
             ("fifo_priority_fast", self.fifo_priority_fast),
             ("fifo_priority_slow", self.fifo_priority_slow),

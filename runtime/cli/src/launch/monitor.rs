@@ -208,7 +208,14 @@ impl Monitor {
                 (1, "guard: command out of range, hover applied"),
                 (2, "controller down: hover thrust"),
             ] {
-                note_bit(&mut self.notes, &mut self.command_bits, bit, (x.command == bit) as u64 * bit, mode, tick);
+                note_bit(
+                    &mut self.notes,
+                    &mut self.command_bits,
+                    bit,
+                    (x.command == bit) as u64 * bit,
+                    mode,
+                    tick,
+                );
             }
         }
         self.alt.poll()?;
@@ -223,12 +230,26 @@ impl Monitor {
                 (2, "vision down: outer command held"),
                 (4, "vision down: altitude held on the altimeter (alarm)"),
             ] {
-                note_bit(&mut self.notes, &mut self.outer_bits, bit, v.degraded as u64, mode, v.header.tick);
+                note_bit(
+                    &mut self.notes,
+                    &mut self.outer_bits,
+                    bit,
+                    v.degraded as u64,
+                    mode,
+                    v.header.tick,
+                );
             }
         }
         for t in self.thrust.poll()? {
             self.done_ticks = self.done_ticks.max(t.header.tick + 1);
-            note_bit(&mut self.notes, &mut self.inner_bits, 1, t.degraded, "sensors down: inner loop holds its thrust", t.header.tick);
+            note_bit(
+                &mut self.notes,
+                &mut self.inner_bits,
+                1,
+                t.degraded,
+                "sensors down: inner loop holds its thrust",
+                t.header.tick,
+            );
         }
         let mut ls = Vec::new();
         self.stats.drain(&mut ls)?;

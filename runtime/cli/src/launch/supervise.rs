@@ -99,7 +99,10 @@ impl Snapshots {
         let mut subs = Vec::new();
         for n in &g.nodes {
             let stream: &'static str = Box::leak(state_stream(n.name).into_boxed_str());
-            subs.push((n.name, t.subscriber_at::<NodeSnapshot>(stream, hoverguard_schemas::STATE_BUFFER)?));
+            subs.push((
+                n.name,
+                t.subscriber_at::<NodeSnapshot>(stream, hoverguard_schemas::STATE_BUFFER)?,
+            ));
         }
         Ok(Self {
             subs,
