@@ -254,13 +254,18 @@ impl Host {
             *self.late_lock.lock().expect("late lock") = Some(t);
             return Ok(());
         }
-        match rt::lock_memory_for_run(&fp) {
+        self.record_lock(
+            rt::lock_memory_for_run(&fp),
+            format!("{:.1} MiB mapped", fp.mapped_bytes as f64 / 1048576.0),
+        )
+    }
+
+    /// Records the outcome of the memory lock: on, refused under `--rt
+    /// require` (an error), or a warning.
+    fn record_lock(&self, r: Result<(), rt::Refusal>, how: String) -> Result<()> {
+        match r {
             Ok(()) => {
-                eprintln!(
-                    "{}: mlockall on ({:.1} MiB mapped)",
-                    self.service,
-                    fp.mapped_bytes as f64 / 1048576.0
-                );
+                eprintln!("{}: mlockall on ({how})", self.service);
                 self.timing.lock().expect("timing lock").mlockall = true;
                 Ok(())
             }
@@ -289,22 +294,7 @@ impl Host {
         let (r, ns) = t
             .join()
             .map_err(|_| anyhow::anyhow!("the memory-lock thread panicked"))?;
-        match r {
-            Ok(()) => {
-                eprintln!(
-                    "{}: mlockall on, after the rejoin ({:.1} ms)",
-                    self.service,
-                    ns as f64 / 1e6
-                );
-                self.timing.lock().expect("timing lock").mlockall = true;
-                Ok(())
-            }
-            Err(e) if self.rt == RtMode::Require => Err(RtRefused(vec![e]).into()),
-            Err(e) => {
-                eprintln!("{}: warning: {e}", self.service);
-                Ok(())
-            }
-        }
+        self.record_lock(r, format!("after the rejoin, {:.1} ms", ns as f64 / 1e6))
     }
 
     /// Applies the calling thread's real-time settings: the node's priority
