@@ -1418,3 +1418,89 @@ fn every_shared_memory_file_of_a_run_is_its_owners_alone() {
         assert_eq!(*uid, euid(), "{f}");
     }
 }
+
+#[test]
+fn the_guard_replaces_an_out_of_range_thrust_from_a_test_publisher_with_the_hover() {
+    use hoverguard_runtime::space::RunSpace;
+    use hoverguard_runtime::transport::{LatePolicy, Transport};
+    use hoverguard_schemas::{PlantTruth, ThrustCommand, LIMITS, SCHEMA_VERSION};
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let before = shm_files();
+    // the plant alone, and this test as the only publisher of `thrust`
+    let dir = tmp("guard");
+    let scenario = dir.join("scenario.toml");
+    let show = Command::new(runtime_bin())
+        .args(["scenario", "show", "bebop-hover"])
+        .output()
+        .unwrap();
+    let text = String::from_utf8(show.stdout).unwrap();
+    assert!(text.contains("duration_s = 30.0"), "{text}");
+    std::fs::write(
+        &scenario,
+        text.replace("duration_s = 30.0", "duration_s = 1.0"),
+    )
+    .unwrap();
+    let run = format!("guard-{}", std::process::id());
+    let epoch = monotonic_ns() + 1_500_000_000;
+    let plant = Command::new(bin("plant"))
+        .args(["--scenario", scenario.to_str().unwrap()])
+        .args(["--controller", "ftc1", "--seed", "0", "--rng", "pcg"])
+        .args(["--epoch-ns", &epoch.to_string(), "--run", &run])
+        .args(["--out", dir.to_str().unwrap(), "--rt", "off"])
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let space = RunSpace::open(&run).unwrap();
+    let t = Transport::new("hoverguard.test", &space, SCHEMA_VERSION).unwrap();
+    let mut thrust = t.publisher::<ThrustCommand>().unwrap();
+    let mut truth = t.subscriber::<PlantTruth>(LIMITS.control_buffer).unwrap();
+    let hover = 0.5 * 9.81;
+    let bad = [30u64, 31, 60];
+    let mut commands = Vec::new();
+    let mut never = || false;
+    for k in 0..100u64 {
+        let x = *truth
+            .wait_tick(
+                k,
+                monotonic_ns() + 5_000_000_000,
+                LatePolicy::Wait {
+                    give_up_ns: monotonic_ns() + 5_000_000_000,
+                },
+                &mut never,
+            )
+            .unwrap_or_else(|e| panic!("truth({k}): {e}"))
+            .value;
+        commands.push(x.command);
+        // a NaN cannot leave a publisher; an absurd thrust can
+        let u_z = match k {
+            30 => 1e3,
+            31 => -5.0,
+            _ => hover,
+        };
+        let v_ref = if k == 60 { 50.0 } else { 0.0 };
+        thrust
+            .publish(
+                k,
+                ThrustCommand {
+                    u_z,
+                    u_v: 0.0,
+                    v_ref,
+                    ..Default::default()
+                },
+            )
+            .unwrap();
+    }
+    let out = plant.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // truth(k+1) says what step k applied: the guard's hover at the bad ticks only
+    for (k, c) in commands.iter().enumerate().skip(1) {
+        let want = if bad.contains(&(k as u64 - 1)) { 1 } else { 0 };
+        assert_eq!(*c, want, "truth({k}).command");
+    }
+    drop((thrust, truth, t, space));
+    assert_eq!(shm_files(), before, "nothing of the run is left");
+}
