@@ -1042,27 +1042,29 @@ fn signal(pid: i32, sig: i32) {
     unsafe { libc::kill(pid, sig) };
 }
 
-/// `trace.csv` as (t, z) rows.
-fn trace_tz(dir: &Path) -> Vec<(f64, f64)> {
+/// `trace.csv` as (t, z, z_ref) rows.
+fn trace_tz(dir: &Path) -> Vec<(f64, f64, f64)> {
     std::fs::read_to_string(dir.join("trace.csv"))
         .unwrap()
         .lines()
         .skip(1)
         .map(|l| {
-            let mut f = l.split(',');
-            let t: f64 = f.next().unwrap().parse().unwrap();
-            let z: f64 = f.next().unwrap().parse().unwrap();
-            (t, z)
+            let f: Vec<f64> = l
+                .split(',')
+                .map(|x| x.parse().unwrap_or(f64::NAN))
+                .collect();
+            // t, z, v, y_r, dy_r, y_i, y_v, z_ref, …
+            (f[0], f[1], f[7])
         })
         .collect()
 }
 
 /// RMSE of z_ref − z from `t0` on.
-fn rmse_from(rows: &[(f64, f64)], z_ref: f64, t0: f64) -> f64 {
+fn rmse_from(rows: &[(f64, f64, f64)], t0: f64) -> f64 {
     let e: Vec<f64> = rows
         .iter()
         .filter(|r| r.0 >= t0)
-        .map(|r| (z_ref - r.1).powi(2))
+        .map(|r| (r.2 - r.1).powi(2))
         .collect();
     (e.iter().sum::<f64>() / e.len() as f64).sqrt()
 }
@@ -1099,10 +1101,9 @@ fn survival_under_hold_sigkill_of_each_service_mid_flight() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let z_ref = 0.5;
     // the kill comes about 3 s into the flight (1 s start-up, then 2 s)
     let kill_t = 2.0;
-    let base_rmse = rmse_from(&trace_tz(&base), z_ref, kill_t);
+    let base_rmse = rmse_from(&trace_tz(&base), kill_t);
     for victim in services() {
         let (dir, out) = fly_and(&format!("hold-{victim}"), &args, 3000, |k| {
             signal(pid_of(k, victim), libc::SIGKILL)
@@ -1121,9 +1122,12 @@ fn survival_under_hold_sigkill_of_each_service_mid_flight() {
         assert_eq!(failure["signal"], libc::SIGKILL, "{failure}");
         let rows = trace_tz(&dir);
         assert_eq!(rows.len(), 801, "kill {victim}: every row is there");
-        let rmse = rmse_from(&rows, z_ref, kill_t);
+        let rmse = rmse_from(&rows, kill_t);
+        eprintln!(
+            "kill {victim}: RMSE after the kill {rmse:.5} m, without a kill {base_rmse:.5} m"
+        );
         assert!(
-            rmse <= 1.25 * base_rmse.max(1e-3),
+            base_rmse > 0.0 && rmse <= 1.25 * base_rmse,
             "kill {victim}: RMSE after the kill {rmse} vs {base_rmse} without"
         );
         let z_min = rows.iter().map(|r| r.1).fold(f64::INFINITY, f64::min);
@@ -1356,14 +1360,28 @@ fn nothing_lost_a_launcher_stall_no_stale_results_default_out_twice_one_launch_p
         String::from_utf8_lossy(&out.stderr)
     );
     let finished_run = summary_of(&dir)["run"].clone();
+    assert!(
+        dir.join("fig7_detection.png").exists(),
+        "the finished run's figure"
+    );
 
     // a failed run into the same --out leaves none of the finished run's results
-    let (_, out) = fly_and(
-        "launcher-stall",
-        &["--duration", "6", "--set", "supervision.restart=never"],
-        2500,
-        |k| signal(pid_of(k, "slam_bridge"), libc::SIGKILL),
+    let child = spawn_launch(
+        &[
+            "--duration",
+            "6",
+            "--no-rt",
+            "--out",
+            "run",
+            "--set",
+            "supervision.restart=never",
+        ],
+        &cwd,
     );
+    let kids = wait_for_group(child.id());
+    std::thread::sleep(Duration::from_millis(2500));
+    signal(pid_of(&kids, "slam_bridge"), libc::SIGKILL);
+    let out = finish(child);
     assert_eq!(out.status.code(), Some(1));
     let s = summary_of(&dir);
     assert!(s["outcome"].as_str().unwrap().starts_with("failed"), "{s}");
