@@ -391,25 +391,3 @@ pub fn live_node_names(config: &Config) -> Vec<String> {
     });
     v
 }
-
-/// Pids of the live and of the dead iceoryx2 nodes under `config`'s root.
-pub fn node_pids(config: &Config) -> (Vec<u32>, Vec<u32>) {
-    let (mut live, mut dead) = (Vec::new(), Vec::new());
-    let _ = Node::<ipc::Service>::list(config, |state| {
-        match &state {
-            NodeState::Alive(v) => {
-                if let Some(d) = v.details() {
-                    live.push(d.process_id().value() as u32);
-                }
-            }
-            NodeState::Dead(v) => {
-                if let Some(d) = v.details() {
-                    dead.push(d.process_id().value() as u32);
-                }
-            }
-            _ => {}
-        }
-        CallbackProgression::Continue
-    });
-    (live, dead)
-}

@@ -54,6 +54,12 @@ impl LatencyHist {
         self.len() == 0
     }
 
+    /// The largest value recorded (0 when empty), without the quantile walks
+    /// of [`LatencyHist::summary`]: a periodic loop asks for it often.
+    pub fn max_ns(&self) -> u64 {
+        self.h.max()
+    }
+
     pub fn summary(&self) -> HistSummary {
         if self.h.is_empty() {
             return HistSummary::default();

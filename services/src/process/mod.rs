@@ -457,7 +457,7 @@ impl Progress {
         if !force && !first && monotonic_ns().saturating_sub(self.last_ns) < Self::EVERY_NS {
             return Ok(());
         }
-        self.last.max_lateness_ns = p.timing.lateness.summary().max_ns;
+        self.last.max_lateness_ns = p.timing.lateness.max_ns();
         self.send(0)
     }
 
