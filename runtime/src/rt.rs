@@ -252,8 +252,21 @@ pub fn lock_memory_for_run(fp: &Footprint) -> Result<(), Refusal> {
         });
     }
     // SAFETY: plain syscall with constant flags.
-    let r = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
-    if r == 0 {
+    if unsafe { libc::mlockall(libc::MCL_CURRENT) } != 0 {
+        return Err(Refusal::MemoryLock {
+            reason: errno_str(),
+        });
+    }
+    // Later mappings (a restarted peer's segments) are locked as their pages
+    // are touched, not populated whole at mmap: MCL_FUTURE alone made a
+    // subscriber's first receive from a replacement publisher fault in the
+    // whole segment, 0.7-1.2 ms inside the real-time job (measured in
+    // `cargo bench --bench restart`). Without MCL_CURRENT this call keeps the
+    // current locks (mm/mlock.c, apply_mlockall_flags).
+    // SAFETY: as above.
+    let r = unsafe { libc::mlockall(libc::MCL_FUTURE | libc::MCL_ONFAULT) };
+    // SAFETY: as above; a kernel before 4.4 has no MCL_ONFAULT (EINVAL)
+    if r == 0 || unsafe { libc::mlockall(libc::MCL_FUTURE) } == 0 {
         Ok(())
     } else {
         Err(Refusal::MemoryLock {

@@ -682,10 +682,11 @@ impl<T: Sample> Subscriber<T> {
                 }
                 Drained::Empty => {}
             }
-            let now = monotonic_ns();
             if between() {
                 return Err(TransportError::Stopped { stream });
             }
+            // after `between`, which may take a connection update's time
+            let now = monotonic_ns();
             let limit = match policy {
                 LatePolicy::Hold => deadline_ns,
                 LatePolicy::Wait { give_up_ns } => give_up_ns.max(deadline_ns),
@@ -704,15 +705,52 @@ impl<T: Sample> Subscriber<T> {
             }
             // sleep on the event until a notification, at most 10 ms at a time
             let slice = (limit - now).min(10_000_000);
+            self.sleep_on_listener(slice)?;
+            self.waited = true;
+        }
+    }
+
+    /// Sleeps until the listener is notified or `slice_ns` passed, to the
+    /// microsecond. Not iceoryx2's `timed_wait`: that is a socket receive
+    /// time-out, which the kernel rounds up to whole jiffies (up to 4 ms late
+    /// at HZ=250), so a `hold` wait meant to end before its deadline ended
+    /// past it. `ppoll` sleeps on an hrtimer.
+    fn sleep_on_listener(&self, slice_ns: u64) -> Result<(), TransportError> {
+        let stream = self.stream;
+        // SAFETY: the descriptor lives as long as the listener and is only polled
+        let fd = unsafe { self.listener.file_descriptor().native_handle() };
+        let mut p = libc::pollfd {
+            fd,
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        let ts = libc::timespec {
+            tv_sec: (slice_ns / 1_000_000_000) as libc::time_t,
+            tv_nsec: (slice_ns % 1_000_000_000) as libc::c_long,
+        };
+        // SAFETY: one valid pollfd, a valid timespec, no signal mask change
+        let r = unsafe { libc::ppoll(&mut p, 1, &ts, std::ptr::null()) };
+        if r < 0 {
+            let e = std::io::Error::last_os_error();
+            if e.kind() != std::io::ErrorKind::Interrupted {
+                return Err(TransportError::Receive {
+                    stream,
+                    what: "poll the listener",
+                    source: e.into(),
+                });
+            }
+        }
+        if r > 0 {
+            // consume the notifications; the samples are taken by the caller
             self.listener
-                .timed_wait(|_| {}, Duration::from_nanos(slice))
+                .try_wait(|_| {})
                 .map_err(|e| TransportError::Receive {
                     stream,
                     what: "wait on the listener",
                     source: e.into(),
                 })?;
-            self.waited = true;
         }
+        Ok(())
     }
 
     fn current_tick(&self) -> Option<u64> {
