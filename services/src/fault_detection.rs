@@ -55,6 +55,9 @@ pub struct DetectorInput {
     pub y_i: f64,
     /// SLAM height y_v.
     pub y_v: f64,
+    /// The altimeter's sample was non-finite and rejected; y_r, dy_r and y_i
+    /// are the last good ones. The alarm goes up.
+    pub rejected: bool,
 }
 
 /// Output of eq. 14–16 for one evaluation.
@@ -150,7 +153,7 @@ impl FaultDetector {
         };
         let r = Vector2::new(r1, r2);
         let j_eval = (r.dot(&(self.w * r))).sqrt();
-        let fault = j_eval > self.cfg.j_th;
+        let fault = j_eval > self.cfg.j_th || inp.rejected;
         self.episodes.update(inp.tick, fault);
         FaultStatus {
             r1,
@@ -177,6 +180,7 @@ mod tests {
             dy_r,
             y_i,
             y_v,
+            rejected: false,
         }
     }
 

@@ -123,10 +123,59 @@ pub enum FaultSpec {
     },
     /// A gradual fault: δ = rate·(t − start) on the window.
     Ramp { start: f64, end: f64, rate: f64 },
-    /// The sensor reads a fixed value on the window.
+    /// The sensor reads a fixed value on the window. PX4: `stuck`.
+    #[serde(alias = "stuck")]
     StuckAt { start: f64, end: f64, value: f64 },
-    /// The sensor delivers no new value on the window; the consumer holds the last.
+    /// The sensor delivers no new value on the window; the consumer holds the
+    /// last. PX4: `off`.
+    #[serde(alias = "off")]
     Dropout { start: f64, end: f64 },
+    /// PX4 `garbage`: the reading is NaN, ±inf or a random value. A
+    /// non-finite reading reaches its consumers flagged and is rejected there.
+    Garbage {
+        start: f64,
+        end: f64,
+        #[serde(default)]
+        values: GarbageValues,
+        /// [lo, hi] of `values = "random"`.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        range: Option<[f64; 2]>,
+    },
+    /// PX4 `wrong`: y = scale·x + offset on the window.
+    Wrong {
+        start: f64,
+        end: f64,
+        #[serde(default)]
+        offset: f64,
+        #[serde(default = "one")]
+        scale: f64,
+    },
+    /// `SIM_SONAR_GLITCH`: on each tick of the window, with the fault's
+    /// `probability`, the sensor reads `max_range`.
+    Spikes {
+        start: f64,
+        end: f64,
+        max_range: f64,
+    },
+    /// `SIM_BARO_DRIFT`: a bias that grows at `rate` [unit/s] and walks with
+    /// `sigma` [unit/√s] from the window's start; gone at its end.
+    Drift {
+        start: f64,
+        end: f64,
+        rate: f64,
+        #[serde(default)]
+        sigma: f64,
+    },
+    /// PX4 `intermittent`: on the window the sensor stops and resumes, for
+    /// exponential times of means `mean_off_s` and `mean_on_s`, off first.
+    Intermittent {
+        start: f64,
+        end: f64,
+        mean_on_s: f64,
+        mean_off_s: f64,
+    },
+    /// Vision only: tracking lost on the window, relocalised at its end.
+    TrackingLoss { start: f64, end: f64 },
     /// Height-dependent fault of the ground effect (Section 4.1): below
     /// `below_z`, δ = gain·((below_z − z)/below_z)^exponent, optionally
     /// scaled by a fresh uniform in [jitter_lo, 1] every `redraw_s` and
@@ -142,21 +191,147 @@ pub enum FaultSpec {
     },
 }
 
+fn one() -> f64 {
+    1.0
+}
+
+/// What `garbage` reads.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum GarbageValues {
+    #[default]
+    Nan,
+    Inf,
+    NegInf,
+    /// NaN, +inf or −inf, drawn each tick.
+    NonFinite,
+    /// Uniform in `range`, finite: only the residual can tell.
+    Random,
+}
+
+/// Which sensor a fault acts on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Target {
+    /// The range/baro altimeter, y = z + δ (eq. 13). PX4: `distance_sensor`, `baro`.
+    #[default]
+    #[serde(alias = "distance_sensor", alias = "baro")]
+    Altimeter,
+    /// The IMU's vertical velocity y_i. PX4: `accel`.
+    #[serde(alias = "accel")]
+    Imu,
+    /// The SLAM pose y_v. PX4: `vio`.
+    #[serde(alias = "vio")]
+    Vision,
+}
+
+impl Target {
+    pub fn name(self) -> &'static str {
+        match self {
+            Target::Altimeter => "altimeter",
+            Target::Imu => "imu",
+            Target::Vision => "vision",
+        }
+    }
+}
+
+/// One `[[faults]]` entry: a kind with its parameters, the sensor it acts
+/// on (`target`, the altimeter unless given; vision for `tracking_loss`) and
+/// an optional `probability` (toxicity) of acting on each tick of its window.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Fault {
+    pub target: Target,
+    pub probability: Option<f64>,
+    pub spec: FaultSpec,
+}
+
+impl From<FaultSpec> for Fault {
+    fn from(spec: FaultSpec) -> Self {
+        let target = match spec {
+            FaultSpec::TrackingLoss { .. } => Target::Vision,
+            _ => Target::Altimeter,
+        };
+        Self {
+            target,
+            probability: None,
+            spec,
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for Fault {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        use serde::de::Error;
+        let mut t = toml::Table::deserialize(d)?;
+        let target = t
+            .remove("target")
+            .map(|v| {
+                Target::deserialize(v)
+                    .map_err(|e| D::Error::custom(format!("field `target`: {}", e.message())))
+            })
+            .transpose()?;
+        let probability = t
+            .remove("probability")
+            .map(|v| {
+                f64::deserialize(v)
+                    .map_err(|e| D::Error::custom(format!("field `probability`: {}", e.message())))
+            })
+            .transpose()?;
+        let spec = FaultSpec::deserialize(toml::Value::Table(t))
+            .map_err(|e| D::Error::custom(e.message()))?;
+        let mut f = Fault::from(spec);
+        if let Some(t) = target {
+            f.target = t;
+        }
+        f.probability = probability;
+        Ok(f)
+    }
+}
+
+impl Serialize for Fault {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::Error;
+        let mut t = match toml::Value::try_from(&self.spec) {
+            Ok(toml::Value::Table(t)) => t,
+            Ok(_) => return Err(S::Error::custom("a fault is a table")),
+            Err(e) => return Err(S::Error::custom(e.to_string())),
+        };
+        if self.target != Fault::from(self.spec.clone()).target {
+            t.insert("target".into(), self.target.name().into());
+        }
+        if let Some(p) = self.probability {
+            t.insert("probability".into(), p.into());
+        }
+        t.serialize(s)
+    }
+}
+
 /// What the fault model does to one reading.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 pub struct FaultEffect {
     /// Additive fault δ [m].
     pub delta: f64,
-    /// Replace the reading with this value.
+    /// Replace the reading with this value (`stuck_at`).
     pub stuck: Option<f64>,
-    /// No new reading.
+    /// Replace the reading with this value, which may be non-finite
+    /// (`garbage`, `spikes`); over `stuck`.
+    pub replace: Option<f64>,
+    /// No new reading (`dropout`, `intermittent`; for vision, tracking lost).
     pub dropout: bool,
 }
 
 impl FaultEffect {
     pub fn active(&self) -> bool {
-        self.delta != 0.0 || self.stuck.is_some() || self.dropout
+        self.delta != 0.0 || self.stuck.is_some() || self.replace.is_some() || self.dropout
     }
+}
+
+/// The effects of one tick, by target.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct FaultEffects {
+    pub altimeter: FaultEffect,
+    pub imu: FaultEffect,
+    pub vision: FaultEffect,
 }
 
 #[derive(Clone, Debug)]
@@ -238,6 +413,38 @@ enum Active {
     Dropout {
         w: Window,
     },
+    Garbage {
+        w: Window,
+        values: GarbageValues,
+        range: [f64; 2],
+        gen: Uniform,
+    },
+    Wrong {
+        w: Window,
+        offset: f64,
+        scale: f64,
+    },
+    Spikes {
+        w: Window,
+        max_range: f64,
+    },
+    Drift {
+        w: Window,
+        rate: f64,
+        sigma: f64,
+        bias: f64,
+        gen: Uniform,
+    },
+    Intermittent {
+        w: Window,
+        mean_on_ticks: f64,
+        mean_off_ticks: f64,
+        /// In an outage.
+        off: bool,
+        /// The tick of the next toggle.
+        next: u64,
+        gen: Uniform,
+    },
     Ground {
         w: Window,
         below_z: f64,
@@ -250,7 +457,7 @@ enum Active {
 
 /// Checks every fault of a scenario (`c` is the `faults` table).
 pub fn validate_faults(
-    faults: &[FaultSpec],
+    faults: &[Fault],
     c: &crate::scenario::Check,
 ) -> Result<(), crate::scenario::ScenarioError> {
     // a cap that keeps the sensors node's snapshot fixed-size
@@ -269,7 +476,68 @@ pub fn validate_faults(
     Ok(())
 }
 
+impl Fault {
+    pub fn validate(
+        &self,
+        c: &crate::scenario::Check,
+    ) -> Result<(), crate::scenario::ScenarioError> {
+        if let Some(p) = self.probability {
+            if !(p.is_finite() && p > 0.0 && p <= 1.0) {
+                return Err(c.bad("probability", format!("must be in (0, 1], got {p}")));
+            }
+        }
+        let kind = self.spec.kind();
+        match (self.target, &self.spec) {
+            (Target::Vision, FaultSpec::TrackingLoss { .. }) => {}
+            (Target::Vision, _) => {
+                return Err(c.bad(
+                    "target",
+                    format!("`{kind}` does not act on vision; vision takes `tracking_loss`"),
+                ))
+            }
+            (t, FaultSpec::TrackingLoss { .. }) => {
+                return Err(c.bad(
+                    "target",
+                    format!("`tracking_loss` acts on vision, not on the {}", t.name()),
+                ))
+            }
+            (Target::Imu, FaultSpec::GroundEffect { .. }) => {
+                return Err(c.bad(
+                    "target",
+                    "`ground_effect` depends on the height: it acts on the altimeter only",
+                ))
+            }
+            _ => {}
+        }
+        if matches!(self.spec, FaultSpec::Spikes { .. }) && self.probability.is_none() {
+            return Err(c.bad(
+                "probability",
+                "`spikes` needs the probability of a spike on each tick",
+            ));
+        }
+        self.spec.validate(c)
+    }
+}
+
 impl FaultSpec {
+    /// The kind's name, as a scenario writes it.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            FaultSpec::UniformBursts { .. } => "uniform_bursts",
+            FaultSpec::Step { .. } => "step",
+            FaultSpec::Ramp { .. } => "ramp",
+            FaultSpec::StuckAt { .. } => "stuck_at",
+            FaultSpec::Dropout { .. } => "dropout",
+            FaultSpec::Garbage { .. } => "garbage",
+            FaultSpec::Wrong { .. } => "wrong",
+            FaultSpec::Spikes { .. } => "spikes",
+            FaultSpec::Drift { .. } => "drift",
+            FaultSpec::Intermittent { .. } => "intermittent",
+            FaultSpec::TrackingLoss { .. } => "tracking_loss",
+            FaultSpec::GroundEffect { .. } => "ground_effect",
+        }
+    }
+
     pub fn validate(
         &self,
         c: &crate::scenario::Check,
@@ -318,7 +586,71 @@ impl FaultSpec {
                 window(*start, *end)?;
                 c.finite("value", *value)?;
             }
-            FaultSpec::Dropout { start, end } => window(*start, *end)?,
+            FaultSpec::Dropout { start, end } | FaultSpec::TrackingLoss { start, end } => {
+                window(*start, *end)?
+            }
+            FaultSpec::Garbage {
+                start,
+                end,
+                values,
+                range,
+            } => {
+                window(*start, *end)?;
+                match (values, range) {
+                    (GarbageValues::Random, None) => {
+                        return Err(c.bad("range", "`values = \"random\"` needs `range = [lo, hi]`"))
+                    }
+                    (GarbageValues::Random, Some([lo, hi])) => {
+                        c.finite("range", *lo)?;
+                        c.finite("range", *hi)?;
+                        if lo > hi {
+                            return Err(c.bad("range", format!("[{lo}, {hi}] is not ordered")));
+                        }
+                    }
+                    (_, Some(_)) => {
+                        return Err(c.bad("range", "only `values = \"random\"` takes a range"))
+                    }
+                    (_, None) => {}
+                }
+            }
+            FaultSpec::Wrong {
+                start,
+                end,
+                offset,
+                scale,
+            } => {
+                window(*start, *end)?;
+                c.finite("offset", *offset)?;
+                c.finite("scale", *scale)?;
+            }
+            FaultSpec::Spikes {
+                start,
+                end,
+                max_range,
+            } => {
+                window(*start, *end)?;
+                c.finite("max_range", *max_range)?;
+            }
+            FaultSpec::Drift {
+                start,
+                end,
+                rate,
+                sigma,
+            } => {
+                window(*start, *end)?;
+                c.finite("rate", *rate)?;
+                c.finite_nonneg("sigma", *sigma)?;
+            }
+            FaultSpec::Intermittent {
+                start,
+                end,
+                mean_on_s,
+                mean_off_s,
+            } => {
+                window(*start, *end)?;
+                c.pos("mean_on_s", *mean_on_s)?;
+                c.pos("mean_off_s", *mean_off_s)?;
+            }
             FaultSpec::GroundEffect {
                 start,
                 end,
@@ -345,197 +677,424 @@ impl FaultSpec {
 /// Most faults of one scenario: the snapshot of a sensors node is fixed-size.
 pub const MAX_FAULTS: usize = 8;
 
-/// The state of one fault's random draw: the tick that needs the next draw,
-/// the value in force and the generator's words (zero for a fault without one).
+/// The state of one fault's random draws: the tick of its next event, the
+/// value in force, its generator's words, and its probability gate's (zero
+/// where a fault has none).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct DrawState {
     pub next: u64,
     pub value: f64,
     pub gen: [u64; 4],
+    pub gate: [u64; 4],
 }
 
-impl Redraw {
-    fn state(&self) -> DrawState {
-        DrawState {
-            next: self.next,
-            value: self.value,
-            gen: match &self.gen {
-                Uniform::Simulink(g) => [g.x as u64, 0, 0, 0],
-                Uniform::Pcg(g) => g.words(),
-            },
-        }
-    }
-
-    fn set_state(&mut self, d: &DrawState) {
-        self.next = d.next;
-        self.value = d.value;
-        match &mut self.gen {
-            Uniform::Simulink(g) => g.x = d.gen[0] as u32,
-            Uniform::Pcg(g) => *g = Pcg64::from_words(d.gen),
-        }
+fn gen_words(g: &Uniform) -> [u64; 4] {
+    match g {
+        Uniform::Simulink(g) => [g.x as u64, 0, 0, 0],
+        Uniform::Pcg(g) => g.words(),
     }
 }
 
-/// The fault model: a sum of library faults, evaluated once per tick.
+fn set_gen(g: &mut Uniform, w: [u64; 4]) {
+    match g {
+        Uniform::Simulink(g) => g.x = w[0] as u32,
+        Uniform::Pcg(g) => *g = Pcg64::from_words(w),
+    }
+}
+
+/// Stream ids of the probability gates, apart from the faults' own (0..MAX_FAULTS).
+const GATE_STREAM: u64 = 64;
+
+/// One fault of a model: its slot in the scenario's list, its target, its
+/// probability gate, and its kind's state.
+#[derive(Clone, Debug)]
+struct Entry {
+    index: usize,
+    target: Target,
+    gate: Option<(f64, Uniform)>,
+    kind: Active,
+}
+
+/// The fault model: a sum of library faults on some targets, evaluated once
+/// per tick.
 #[derive(Clone, Debug)]
 pub struct FaultModel {
-    faults: Vec<Active>,
+    faults: Vec<Entry>,
     tick_s: f64,
 }
 
-/// Inputs of one evaluation: the tick and the true height.
+/// Inputs of one evaluation: the tick, the true height and vertical velocity.
 #[derive(Clone, Copy, Debug)]
 pub struct FaultInput {
     pub tick: u64,
     pub z: f64,
+    pub v: f64,
 }
 
 impl FaultModel {
     /// The random draws' states, by fault index.
     pub fn draws(&self) -> [DrawState; MAX_FAULTS] {
         let mut d = [DrawState::default(); MAX_FAULTS];
-        for (o, f) in d.iter_mut().zip(&self.faults) {
-            if let Active::Bursts { draw, .. } | Active::Ground { draw, .. } = f {
-                *o = draw.state();
+        for e in &self.faults {
+            let o = &mut d[e.index];
+            match &e.kind {
+                Active::Bursts { draw, .. } | Active::Ground { draw, .. } => {
+                    (o.next, o.value, o.gen) = (draw.next, draw.value, gen_words(&draw.gen))
+                }
+                Active::Garbage { gen, .. } => o.gen = gen_words(gen),
+                Active::Drift { bias, gen, .. } => (o.value, o.gen) = (*bias, gen_words(gen)),
+                Active::Intermittent { off, next, gen, .. } => {
+                    (o.next, o.value, o.gen) = (*next, *off as u8 as f64, gen_words(gen))
+                }
+                _ => {}
+            }
+            if let Some((_, g)) = &e.gate {
+                o.gate = gen_words(g);
             }
         }
         d
     }
 
     pub fn set_draws(&mut self, d: &[DrawState; MAX_FAULTS]) {
-        for (f, s) in self.faults.iter_mut().zip(d) {
-            if let Active::Bursts { draw, .. } | Active::Ground { draw, .. } = f {
-                draw.set_state(s);
+        for e in &mut self.faults {
+            let s = &d[e.index];
+            match &mut e.kind {
+                Active::Bursts { draw, .. } | Active::Ground { draw, .. } => {
+                    draw.next = s.next;
+                    draw.value = s.value;
+                    set_gen(&mut draw.gen, s.gen);
+                }
+                Active::Garbage { gen, .. } => set_gen(gen, s.gen),
+                Active::Drift { bias, gen, .. } => {
+                    *bias = s.value;
+                    set_gen(gen, s.gen);
+                }
+                Active::Intermittent { off, next, gen, .. } => {
+                    *next = s.next;
+                    *off = s.value != 0.0;
+                    set_gen(gen, s.gen);
+                }
+                _ => {}
+            }
+            if let Some((_, g)) = &mut e.gate {
+                set_gen(g, s.gate);
             }
         }
     }
 
-    pub fn new(specs: &[FaultSpec], rng: RngKind, seed: u64, tick_s: f64) -> Self {
-        let faults = specs
+    /// The faults of `targets`; each draws from streams of its own index, so
+    /// that adding a fault never shifts another's draws.
+    pub fn new(faults: &[Fault], targets: &[Target], rng: RngKind, seed: u64, tick_s: f64) -> Self {
+        let faults = faults
             .iter()
             .enumerate()
-            .map(|(i, s)| {
-                let gen = || Uniform::new(rng, seed, i as u64);
-                let w = |a: f64, b: f64| Window::new(a, b, true, tick_s);
-                match s {
-                    FaultSpec::UniformBursts {
-                        lo,
-                        hi,
-                        redraw_s,
-                        windows,
-                        include_end,
-                    } => Active::Bursts {
-                        lo: *lo,
-                        hi: *hi,
-                        windows: windows
-                            .iter()
-                            .map(|[a, b]| Window::new(*a, *b, *include_end, tick_s))
-                            .collect(),
-                        draw: Redraw::new(*redraw_s, tick_s, gen()),
-                    },
-                    FaultSpec::Step {
-                        start,
-                        end,
-                        magnitude,
-                    } => Active::Step {
-                        w: w(*start, *end),
-                        magnitude: *magnitude,
-                    },
-                    FaultSpec::Ramp { start, end, rate } => Active::Ramp {
-                        w: w(*start, *end),
-                        start: *start,
-                        rate: *rate,
-                    },
-                    FaultSpec::StuckAt { start, end, value } => Active::Stuck {
-                        w: w(*start, *end),
-                        value: *value,
-                    },
-                    FaultSpec::Dropout { start, end } => Active::Dropout { w: w(*start, *end) },
-                    FaultSpec::GroundEffect {
-                        start,
-                        end,
-                        below_z,
-                        gain,
-                        exponent,
-                        redraw_s,
-                        jitter_lo,
-                    } => Active::Ground {
-                        w: w(*start, *end),
-                        below_z: *below_z,
-                        gain: *gain,
-                        exponent: *exponent,
-                        jitter_lo: *jitter_lo,
-                        draw: Redraw::new(*redraw_s, tick_s, gen()),
-                    },
-                }
+            .filter(|(_, f)| targets.contains(&f.target))
+            .map(|(i, f)| Entry {
+                index: i,
+                target: f.target,
+                gate: f
+                    .probability
+                    .map(|p| (p, Uniform::new(rng, seed, GATE_STREAM + i as u64))),
+                kind: Active::new(&f.spec, Uniform::new(rng, seed, i as u64), tick_s),
             })
             .collect();
         Self { faults, tick_s }
     }
 
-    /// Fault effect at tick k. Must be called once per tick in order: random
+    /// Fault effects at tick k. Must be called once per tick in order: random
     /// draws advance with time, from t = 0, whether or not a window is open.
-    pub fn step(&mut self, inp: FaultInput) -> FaultEffect {
+    pub fn step(&mut self, inp: FaultInput) -> FaultEffects {
         let k = inp.tick;
-        let mut out = FaultEffect::default();
-        for f in &mut self.faults {
-            match f {
-                Active::Bursts {
-                    lo,
-                    hi,
-                    windows,
-                    draw,
-                } => {
-                    let u = draw.at(k);
-                    if windows.iter().any(|w| w.contains(k)) {
-                        out.delta += *lo + (*hi - *lo) * u;
-                    }
-                }
-                Active::Step { w, magnitude } => {
-                    if w.contains(k) {
-                        out.delta += *magnitude;
-                    }
-                }
-                Active::Ramp { w, start, rate } => {
-                    if w.contains(k) {
-                        out.delta += *rate * (k as f64 * self.tick_s - *start);
-                    }
-                }
-                Active::Stuck { w, value } => {
-                    if w.contains(k) {
-                        out.stuck = Some(*value);
-                    }
-                }
-                Active::Dropout { w } => {
-                    if w.contains(k) {
-                        out.dropout = true;
-                    }
-                }
-                Active::Ground {
-                    w,
-                    below_z,
-                    gain,
-                    exponent,
-                    jitter_lo,
-                    draw,
-                } => {
-                    let u = draw.at(k);
-                    if w.contains(k) && inp.z < *below_z {
-                        let depth = ((*below_z - inp.z) / *below_z).clamp(0.0, 1.0);
-                        let scale = *jitter_lo + (1.0 - *jitter_lo) * u;
-                        out.delta += *gain * depth.powf(*exponent) * scale;
-                    }
-                }
-            }
+        let mut out = FaultEffects::default();
+        for e in &mut self.faults {
+            // the gate draws every tick, so its stream depends on time alone
+            let gated = match &mut e.gate {
+                Some((p, g)) => g.next_f64() < *p,
+                None => true,
+            };
+            let (o, x) = match e.target {
+                Target::Altimeter => (&mut out.altimeter, inp.z),
+                Target::Imu => (&mut out.imu, inp.v),
+                Target::Vision => (&mut out.vision, inp.z),
+            };
+            e.kind.apply(k, x, inp.z, self.tick_s, gated, o);
         }
         out
     }
 }
 
+impl Active {
+    fn new(s: &FaultSpec, gen: Uniform, tick_s: f64) -> Self {
+        let w = |a: f64, b: f64| Window::new(a, b, true, tick_s);
+        match s {
+            FaultSpec::UniformBursts {
+                lo,
+                hi,
+                redraw_s,
+                windows,
+                include_end,
+            } => Active::Bursts {
+                lo: *lo,
+                hi: *hi,
+                windows: windows
+                    .iter()
+                    .map(|[a, b]| Window::new(*a, *b, *include_end, tick_s))
+                    .collect(),
+                draw: Redraw::new(*redraw_s, tick_s, gen),
+            },
+            FaultSpec::Step {
+                start,
+                end,
+                magnitude,
+            } => Active::Step {
+                w: w(*start, *end),
+                magnitude: *magnitude,
+            },
+            FaultSpec::Ramp { start, end, rate } => Active::Ramp {
+                w: w(*start, *end),
+                start: *start,
+                rate: *rate,
+            },
+            FaultSpec::StuckAt { start, end, value } => Active::Stuck {
+                w: w(*start, *end),
+                value: *value,
+            },
+            FaultSpec::Dropout { start, end } | FaultSpec::TrackingLoss { start, end } => {
+                Active::Dropout { w: w(*start, *end) }
+            }
+            FaultSpec::Garbage {
+                start,
+                end,
+                values,
+                range,
+            } => Active::Garbage {
+                w: w(*start, *end),
+                values: *values,
+                range: range.unwrap_or([0.0, 0.0]),
+                gen,
+            },
+            FaultSpec::Wrong {
+                start,
+                end,
+                offset,
+                scale,
+            } => Active::Wrong {
+                w: w(*start, *end),
+                offset: *offset,
+                scale: *scale,
+            },
+            FaultSpec::Spikes {
+                start,
+                end,
+                max_range,
+            } => Active::Spikes {
+                w: w(*start, *end),
+                max_range: *max_range,
+            },
+            FaultSpec::Drift {
+                start,
+                end,
+                rate,
+                sigma,
+            } => Active::Drift {
+                w: w(*start, *end),
+                rate: *rate,
+                sigma: *sigma,
+                bias: 0.0,
+                gen,
+            },
+            FaultSpec::Intermittent {
+                start,
+                end,
+                mean_on_s,
+                mean_off_s,
+            } => {
+                let w = w(*start, *end);
+                Active::Intermittent {
+                    next: w.first,
+                    w,
+                    mean_on_ticks: mean_on_s / tick_s,
+                    mean_off_ticks: mean_off_s / tick_s,
+                    off: false,
+                    gen,
+                }
+            }
+            FaultSpec::GroundEffect {
+                start,
+                end,
+                below_z,
+                gain,
+                exponent,
+                redraw_s,
+                jitter_lo,
+            } => Active::Ground {
+                w: w(*start, *end),
+                below_z: *below_z,
+                gain: *gain,
+                exponent: *exponent,
+                jitter_lo: *jitter_lo,
+                draw: Redraw::new(*redraw_s, tick_s, gen),
+            },
+        }
+    }
+
+    /// Adds this fault's effect at tick `k` on a reading of true value `x`
+    /// (`z` the height, for the ground effect); `gated` is its probability
+    /// gate's verdict for this tick.
+    fn apply(&mut self, k: u64, x: f64, z: f64, tick_s: f64, gated: bool, out: &mut FaultEffect) {
+        match self {
+            Active::Bursts {
+                lo,
+                hi,
+                windows,
+                draw,
+            } => {
+                let u = draw.at(k);
+                if gated && windows.iter().any(|w| w.contains(k)) {
+                    out.delta += *lo + (*hi - *lo) * u;
+                }
+            }
+            Active::Step { w, magnitude } => {
+                if gated && w.contains(k) {
+                    out.delta += *magnitude;
+                }
+            }
+            Active::Ramp { w, start, rate } => {
+                if gated && w.contains(k) {
+                    out.delta += *rate * (k as f64 * tick_s - *start);
+                }
+            }
+            Active::Stuck { w, value } => {
+                if gated && w.contains(k) {
+                    out.stuck = Some(*value);
+                }
+            }
+            Active::Dropout { w } => {
+                if gated && w.contains(k) {
+                    out.dropout = true;
+                }
+            }
+            Active::Garbage {
+                w,
+                values,
+                range,
+                gen,
+            } => {
+                // one draw a tick from t = 0 where the values are drawn
+                let u = match values {
+                    GarbageValues::NonFinite | GarbageValues::Random => gen.next_f64(),
+                    _ => 0.0,
+                };
+                if gated && w.contains(k) {
+                    out.replace = Some(match values {
+                        GarbageValues::Nan => f64::NAN,
+                        GarbageValues::Inf => f64::INFINITY,
+                        GarbageValues::NegInf => f64::NEG_INFINITY,
+                        GarbageValues::NonFinite => [f64::NAN, f64::INFINITY, f64::NEG_INFINITY]
+                            [((u * 3.0) as usize).min(2)],
+                        GarbageValues::Random => range[0] + (range[1] - range[0]) * u,
+                    });
+                }
+            }
+            Active::Wrong { w, offset, scale } => {
+                if gated && w.contains(k) {
+                    // y = scale·x + offset, as an additive δ
+                    out.delta += (*scale - 1.0) * x + *offset;
+                }
+            }
+            Active::Spikes { w, max_range } => {
+                if gated && w.contains(k) {
+                    out.replace = Some(*max_range);
+                }
+            }
+            Active::Drift {
+                w,
+                rate,
+                sigma,
+                bias,
+                gen,
+            } => {
+                // a Gaussian step by Box–Muller, two draws a tick from t = 0
+                let n = if *sigma > 0.0 {
+                    let (u1, u2) = (gen.next_f64(), gen.next_f64());
+                    (-2.0 * (1.0 - u1).ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+                } else {
+                    0.0
+                };
+                if w.contains(k) {
+                    *bias += *rate * tick_s + *sigma * tick_s.sqrt() * n;
+                    if gated {
+                        out.delta += *bias;
+                    }
+                } else {
+                    *bias = 0.0;
+                }
+            }
+            Active::Intermittent {
+                w,
+                mean_on_ticks,
+                mean_off_ticks,
+                off,
+                next,
+                gen,
+            } => {
+                if !w.contains(k) {
+                    *off = false;
+                    return;
+                }
+                // toggles at exponential times, drawn as each phase begins
+                while k >= *next {
+                    *off = !*off;
+                    let mean = if *off {
+                        *mean_off_ticks
+                    } else {
+                        *mean_on_ticks
+                    };
+                    let u = gen.next_f64();
+                    *next += ((-(1.0 - u).ln() * mean).round() as u64).max(1);
+                }
+                if gated && *off {
+                    out.dropout = true;
+                }
+            }
+            Active::Ground {
+                w,
+                below_z,
+                gain,
+                exponent,
+                jitter_lo,
+                draw,
+            } => {
+                let u = draw.at(k);
+                if gated && w.contains(k) && z < *below_z {
+                    let depth = ((*below_z - z) / *below_z).clamp(0.0, 1.0);
+                    let scale = *jitter_lo + (1.0 - *jitter_lo) * u;
+                    out.delta += *gain * depth.powf(*exponent) * scale;
+                }
+            }
+        }
+    }
+}
+
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
+
+    pub(crate) fn model(specs: &[FaultSpec], rng: RngKind, seed: u64, tick_s: f64) -> FaultModel {
+        let f: Vec<Fault> = specs.iter().cloned().map(Fault::from).collect();
+        FaultModel::new(
+            &f,
+            &[Target::Altimeter, Target::Imu, Target::Vision],
+            rng,
+            seed,
+            tick_s,
+        )
+    }
+
+    pub(crate) fn at(tick: u64, z: f64) -> FaultInput {
+        FaultInput { tick, z, v: 0.0 }
+    }
 
     #[test]
     fn simulink_seed_zero_first_draws() {
@@ -576,11 +1135,11 @@ mod tests {
 
     #[test]
     fn bursts_draw_from_time_zero_and_respect_windows() {
-        let mut m = FaultModel::new(&[paper_bursts(true)], RngKind::Simulink, 0, 0.01);
+        let mut m = model(&[paper_bursts(true)], RngKind::Simulink, 0, 0.01);
         let mut g = SimulinkUniform::new(0);
         let draws: Vec<f64> = (0..150).map(|_| g.next_f64()).collect();
         let d: Vec<f64> = (0..=3000)
-            .map(|k| m.step(FaultInput { tick: k, z: 0.5 }).delta)
+            .map(|k| m.step(at(k, 0.5)).altimeter.delta)
             .collect();
         assert_eq!(d[499], 0.0);
         assert_eq!(d[500], 0.01 + 0.19 * draws[25]);
@@ -589,9 +1148,9 @@ mod tests {
         assert_eq!(d[600], 0.01 + 0.19 * draws[30]);
         assert_eq!(d[601], 0.0);
         assert_eq!(d[2800], 0.01 + 0.19 * draws[140]);
-        let mut open = FaultModel::new(&[paper_bursts(false)], RngKind::Simulink, 0, 0.01);
+        let mut open = model(&[paper_bursts(false)], RngKind::Simulink, 0, 0.01);
         let d2: Vec<f64> = (0..=3000)
-            .map(|k| open.step(FaultInput { tick: k, z: 0.5 }).delta)
+            .map(|k| open.step(at(k, 0.5)).altimeter.delta)
             .collect();
         assert_eq!(d2[599], d[599]);
         assert_eq!(d2[600], 0.0);
@@ -612,15 +1171,15 @@ mod tests {
                 magnitude: -0.1,
             },
         ];
-        let mut m = FaultModel::new(&specs, RngKind::Pcg, 7, 0.01);
+        let mut m = model(&specs, RngKind::Pcg, 7, 0.01);
         let d: Vec<f64> = (0..400)
-            .map(|k| m.step(FaultInput { tick: k, z: 1.0 }).delta)
+            .map(|k| m.step(at(k, 1.0)).altimeter.delta)
             .collect();
         assert_eq!(d[99], 0.0);
         assert!((d[150] - 0.25).abs() < 1e-12);
         assert_eq!(d[300], -0.1, "a downward step");
         assert_eq!(d[351], 0.0);
-        let mut s = FaultModel::new(
+        let mut s = model(
             &[
                 FaultSpec::StuckAt {
                     start: 0.0,
@@ -636,9 +1195,9 @@ mod tests {
             0,
             0.01,
         );
-        assert_eq!(s.step(FaultInput { tick: 50, z: 1.0 }).stuck, Some(0.7));
-        assert!(!s.step(FaultInput { tick: 150, z: 1.0 }).active());
-        assert!(s.step(FaultInput { tick: 200, z: 1.0 }).dropout);
+        assert_eq!(s.step(at(50, 1.0)).altimeter.stuck, Some(0.7));
+        assert!(!s.step(at(150, 1.0)).altimeter.active());
+        assert!(s.step(at(200, 1.0)).altimeter.dropout);
     }
 
     #[test]
@@ -652,10 +1211,10 @@ mod tests {
             redraw_s: 0.2,
             jitter_lo: 1.0,
         };
-        let mut m = FaultModel::new(&[spec], RngKind::Pcg, 0, 0.01);
-        assert_eq!(m.step(FaultInput { tick: 0, z: 0.7 }).delta, 0.0);
-        let a = m.step(FaultInput { tick: 1, z: 0.45 }).delta;
-        let b = m.step(FaultInput { tick: 2, z: 0.30 }).delta;
+        let mut m = model(&[spec], RngKind::Pcg, 0, 0.01);
+        assert_eq!(m.step(at(0, 0.7)).altimeter.delta, 0.0);
+        let a = m.step(at(1, 0.45)).altimeter.delta;
+        let b = m.step(at(2, 0.30)).altimeter.delta;
         assert!((a - 0.3 * 0.25).abs() < 1e-12);
         assert!((b - 0.3 * 0.5).abs() < 1e-12);
     }

@@ -403,8 +403,18 @@ impl InnerPi {
     }
 
     pub fn step(&mut self, inp: InnerInput) -> InnerOutput {
+        self.step_over(inp, 1)
+    }
+
+    /// A step whose reading comes `ticks` ticks after the last one used (its
+    /// inputs in between were rejected): the derivative spans them.
+    pub fn step_over(&mut self, inp: InnerInput, ticks: u64) -> InnerOutput {
         let c = &self.cfg;
-        let dy = (inp.y_range - self.y_prev) / self.dt;
+        let dy = if ticks <= 1 {
+            (inp.y_range - self.y_prev) / self.dt
+        } else {
+            (inp.y_range - self.y_prev) / (self.dt * ticks as f64)
+        };
         self.y_prev = inp.y_range;
         let v_cmd = inp.v_cmd.clamp(-c.v_cmd_limit, c.v_cmd_limit);
         let e_v = v_cmd - dy;

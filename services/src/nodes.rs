@@ -4,7 +4,7 @@
 
 use crate::degraded::{age_s, plant_command, DegradedConfig};
 use crate::fault_detection::{DetectorInput, FaultDetector, FaultStatus};
-use crate::faults::FaultModel;
+use crate::faults::{FaultInput, FaultModel, Target};
 use crate::ftc_control::{InnerInput, InnerPi, Mode, OuterInput, OuterLaw};
 use crate::graph::LOOP_ALTIMETER;
 use crate::node::{BatchIo, Node, NodeError, RunArgs};
@@ -16,8 +16,19 @@ use crate::state;
 use hoverguard_runtime::{LoopId, TickCtx};
 use hoverguard_schemas::{
     AltimeterSample, FaultStatusSample, ImuSample, PlantTruth, ThrustCommand, VelocityReference,
-    VisionPose,
+    VisionPose, SENSOR_RANGE_NONFINITE, SENSOR_SHARED_NONFINITE,
 };
+
+/// The shared sample [y_r, dy_r, y_i] a consumer may act on: this one, or
+/// the last good one when this one is flagged non-finite. True when rejected.
+fn good_shared(a: &AltimeterSample, last_good: &mut [f64; 3]) -> bool {
+    if a.flags & SENSOR_SHARED_NONFINITE != 0 {
+        true
+    } else {
+        *last_good = a.shared;
+        false
+    }
+}
 
 /// The plant (eqs. 1–5, 32): it owns z, v, T and the v_ref low-pass x_f.
 /// Its truth leads its input by a tick: step k integrates to t_k+1.
@@ -113,7 +124,13 @@ impl Node for SensorsNode {
     type State = state::SensorsState;
 
     fn new(s: &Scenario, a: &RunArgs) -> Result<Self, NodeError> {
-        let faults = FaultModel::new(&s.faults, a.rng, a.seed, s.tick_s());
+        let faults = FaultModel::new(
+            &s.faults,
+            &[Target::Altimeter, Target::Imu],
+            a.rng,
+            a.seed,
+            s.tick_s(),
+        );
         Ok(Self {
             sensors: Sensors::new(
                 s.sensors.clone(),
@@ -150,8 +167,23 @@ impl Node for SensorsNode {
         alt.shared_tick = self.shared.tick;
         alt.delta = o.fault.delta;
         alt.range_valid = o.range_valid as u8;
-        alt.fault_active = o.fault.active() as u8;
+        alt.fault_active = (o.fault.active() || o.imu_fault.active()) as u8;
+        // a non-finite reading is data: flagged for the consumers to reject
+        alt.flags = if o.y_range.is_finite() {
+            0
+        } else {
+            SENSOR_RANGE_NONFINITE
+        } | if alt.shared.iter().all(|x| x.is_finite()) {
+            0
+        } else {
+            SENSOR_SHARED_NONFINITE
+        };
         imu.y_i = o.y_i;
+        imu.flags = if o.y_i.is_finite() {
+            0
+        } else {
+            SENSOR_RANGE_NONFINITE
+        };
     }
 
     fn snapshot(&self) -> Self::State {
@@ -164,8 +196,11 @@ impl Node for SensorsNode {
 }
 
 /// The metric monocular SLAM pose: its latest pose every tick, a new frame
-/// at the scenario's rate.
-pub struct SlamNode(Slam);
+/// at the scenario's rate; tracking lost on demand by vision faults.
+pub struct SlamNode {
+    pub(crate) slam: Slam,
+    pub(crate) faults: FaultModel,
+}
 
 impl Node for SlamNode {
     type In = (PlantTruth,);
@@ -173,21 +208,29 @@ impl Node for SlamNode {
     type State = state::SlamState;
 
     fn new(s: &Scenario, a: &RunArgs) -> Result<Self, NodeError> {
-        Ok(Self(Slam::new(
-            s.slam.clone(),
-            s.tick_ns,
-            a.seed,
-            s.plant.z0,
-        )))
+        Ok(Self {
+            slam: Slam::new(s.slam.clone(), s.tick_ns, a.seed, s.plant.z0),
+            faults: FaultModel::new(&s.faults, &[Target::Vision], a.rng, a.seed, s.tick_s()),
+        })
     }
 
     fn step(&mut self, ctx: &TickCtx<'_>, (x,): (&PlantTruth,), (p,): (&mut VisionPose,)) {
-        self.0.step(SlamInput {
+        let lost = self
+            .faults
+            .step(FaultInput {
+                tick: ctx.tick,
+                z: x.z,
+                v: x.v,
+            })
+            .vision
+            .dropout;
+        self.slam.step(SlamInput {
             tick: ctx.tick,
             z: x.z,
             v: x.v,
+            lost,
         });
-        let pose: &Pose = &self.0.pose;
+        let pose: &Pose = &self.slam.pose;
         p.y_v = pose.y_v;
         p.capture_tick = pose.capture_tick;
         p.frame = pose.frame;
@@ -195,16 +238,25 @@ impl Node for SlamNode {
     }
 
     fn snapshot(&self) -> Self::State {
-        state::SlamState::of(&self.0)
+        state::SlamState::of(self)
     }
 
     fn restore(&mut self, s: &Self::State) {
-        s.restore_into(&mut self.0);
+        s.restore_into(self);
     }
 }
 
-/// Eqs. 14–16 at the outer rate on the shared sample and the pose.
-pub struct DetectorNode(FaultDetector);
+/// Eqs. 14–16 at the outer rate on the shared sample and the pose. A
+/// non-finite shared sample is rejected: the residual uses the last good one
+/// and the alarm is raised, since the altimeter is plainly faulty.
+pub struct DetectorNode {
+    pub(crate) det: FaultDetector,
+    /// The last finite shared sample [y_r, dy_r, y_i].
+    pub(crate) last_good: [f64; 3],
+    /// Shared samples rejected, and the tick of the last one.
+    pub(crate) rejected: u64,
+    pub(crate) rejected_tick: Option<u64>,
+}
 
 impl Node for DetectorNode {
     type In = (AltimeterSample, VisionPose);
@@ -213,7 +265,12 @@ impl Node for DetectorNode {
 
     fn new(s: &Scenario, _a: &RunArgs) -> Result<Self, NodeError> {
         FaultDetector::new(s.detector.clone())
-            .map(Self)
+            .map(|det| Self {
+                det,
+                last_good: [s.plant.z0, 0.0, 0.0],
+                rejected: 0,
+                rejected_tick: None,
+            })
             .map_err(|e| NodeError {
                 node: "detector",
                 problem: e.to_string(),
@@ -226,35 +283,46 @@ impl Node for DetectorNode {
         (a, v): (&AltimeterSample, &VisionPose),
         (st,): (&mut FaultStatusSample,),
     ) {
-        let o = self.0.step(DetectorInput {
+        let rejected = good_shared(a, &mut self.last_good);
+        if rejected && self.rejected_tick != Some(a.shared_tick) {
+            // counted once per sample, which is held over several evaluations
+            self.rejected += 1;
+            self.rejected_tick = Some(a.shared_tick);
+        }
+        let [y_r, dy_r, y_i] = self.last_good;
+        let o = self.det.step(DetectorInput {
             tick: ctx.tick,
-            y_r: a.shared[0],
-            dy_r: a.shared[1],
-            y_i: a.shared[2],
+            y_r,
+            dy_r,
+            y_i,
             y_v: v.y_v,
+            rejected,
         });
         st.r1 = o.r1;
         st.r2 = o.r2;
         st.j_eval = o.j_eval;
         st.fault = o.fault as u8;
+        st.rejected = rejected as u8;
     }
 
     fn snapshot(&self) -> Self::State {
-        state::DetectorState::of(&self.0)
+        state::DetectorState::of(self)
     }
 
     fn restore(&mut self, s: &Self::State) {
-        s.restore_into(&mut self.0);
+        s.restore_into(self);
     }
 }
 
 /// The outer law of eq. 17 (PD, FTC1 or FTC2) on the pose.
 pub struct OuterNode {
-    law: OuterLaw,
+    pub(crate) law: OuterLaw,
     tick_s: f64,
     degraded: DegradedConfig,
     /// How long a held command lasts with the vision service down [s].
     vision_hold_s: f64,
+    /// The last finite shared sample [y_r, dy_r, y_i].
+    pub(crate) last_good: [f64; 3],
 }
 
 impl Node for OuterNode {
@@ -273,6 +341,7 @@ impl Node for OuterNode {
             tick_s: s.tick_s(),
             degraded: s.degraded.clone(),
             vision_hold_s: s.degraded.vision_hold_s.min(s.outer.feedback_timeout_s),
+            last_good: [s.plant.z0, 0.0, 0.0],
         })
     }
 
@@ -283,6 +352,8 @@ impl Node for OuterNode {
         (out,): (&mut VelocityReference,),
     ) {
         let k = ctx.tick;
+        good_shared(a, &mut self.last_good);
+        let [good_y_r, good_dy_r, _] = self.last_good;
         let d = &self.degraded;
         let mut status = FaultStatus {
             r1: st.r1,
@@ -310,7 +381,7 @@ impl Node for OuterNode {
             (v.y_v, 0.0, false)
         } else {
             degraded |= 2 | 4;
-            (a.shared[0], 0.0, true)
+            (good_y_r, 0.0, true)
         };
         if altimeter {
             status = FaultStatus::default();
@@ -320,7 +391,7 @@ impl Node for OuterNode {
             y_v,
             feedback_age_s,
             status,
-            dy_r: a.shared[1],
+            dy_r: good_dy_r,
         });
         out.v_ref = o.v_ref;
         out.u_pd = o.u_pd;
@@ -335,21 +406,24 @@ impl Node for OuterNode {
     }
 
     fn snapshot(&self) -> Self::State {
-        state::OuterState::of(&self.law)
+        state::OuterState::of(self)
     }
 
     fn restore(&mut self, s: &Self::State) {
-        s.restore_into(&mut self.law);
+        s.restore_into(self);
     }
 }
 
 /// The inner PI of eq. 19 on the range reading. It tracks x_f(t_k), which
 /// the plant owns, or v_ref itself when the low-pass is off.
 pub struct InnerNode {
-    pi: InnerPi,
+    pub(crate) pi: InnerPi,
     lowpass: bool,
     tick_s: f64,
     sensors_down_s: f64,
+    /// Non-finite range readings rejected, and the ticks since the last good one.
+    pub(crate) rejected: u64,
+    pub(crate) gap: u64,
 }
 
 impl Node for InnerNode {
@@ -363,6 +437,8 @@ impl Node for InnerNode {
             lowpass: s.plant.vref_filter_tau > 0.0,
             tick_s: s.tick_s(),
             sensors_down_s: s.degraded.sensors_down_s,
+            rejected: 0,
+            gap: 0,
         })
     }
 
@@ -375,13 +451,22 @@ impl Node for InnerNode {
         // sensors down: hold the thrust rather than integrate a frozen reading
         let down = age_s(ctx.tick, &a.header, self.tick_s) > self.sensors_down_s;
         u.degraded = down as u64;
-        let o = if down {
+        let garbage = a.flags & SENSOR_RANGE_NONFINITE != 0;
+        self.rejected += garbage as u64;
+        let o = if down || garbage {
+            // a rejected reading: the thrust of the integral, the last good
+            // reading kept as the derivative's base
+            self.gap += garbage as u64;
             self.pi.hold()
         } else {
-            self.pi.step(InnerInput {
-                y_range: a.y_range,
-                v_cmd: if self.lowpass { x.x_f } else { r.v_ref },
-            })
+            let gap = std::mem::take(&mut self.gap);
+            self.pi.step_over(
+                InnerInput {
+                    y_range: a.y_range,
+                    v_cmd: if self.lowpass { x.x_f } else { r.v_ref },
+                },
+                gap + 1,
+            )
         };
         u.u_z = o.u_z;
         u.u_v = o.u_v;
@@ -389,10 +474,10 @@ impl Node for InnerNode {
     }
 
     fn snapshot(&self) -> Self::State {
-        state::InnerState::of(&self.pi)
+        state::InnerState::of(self)
     }
 
     fn restore(&mut self, s: &Self::State) {
-        s.restore_into(&mut self.pi);
+        s.restore_into(self);
     }
 }

@@ -69,6 +69,8 @@ pub struct SensorOutput {
     pub shared: Option<SharedAltimeter>,
     /// The injected fault, for the log and for scoring detection.
     pub fault: FaultEffect,
+    /// The fault on the IMU.
+    pub imu_fault: FaultEffect,
 }
 
 pub struct Sensors {
@@ -76,6 +78,7 @@ pub struct Sensors {
     pub(crate) faults: FaultModel,
     shared_period_s: f64,
     last_range: f64,
+    last_y_i: f64,
     last_shared: Option<SharedAltimeter>,
     y_r_prev: f64,
     rng: Pcg64,
@@ -88,6 +91,7 @@ pub struct Sensors {
 pub struct SensorState {
     pub rng: Pcg64,
     pub last_range: f64,
+    pub last_y_i: f64,
     pub y_r_prev: f64,
     pub last_shared: Option<SharedAltimeter>,
 }
@@ -97,6 +101,7 @@ impl Sensors {
         SensorState {
             rng: self.rng.clone(),
             last_range: self.last_range,
+            last_y_i: self.last_y_i,
             y_r_prev: self.y_r_prev,
             last_shared: self.last_shared,
         }
@@ -105,6 +110,7 @@ impl Sensors {
     pub fn set_state(&mut self, s: SensorState) {
         self.rng = s.rng;
         self.last_range = s.last_range;
+        self.last_y_i = s.last_y_i;
         self.y_r_prev = s.y_r_prev;
         self.last_shared = s.last_shared;
     }
@@ -125,6 +131,7 @@ impl Sensors {
             faults,
             shared_period_s,
             last_range: z0,
+            last_y_i: 0.0,
             last_shared: None,
             y_r_prev: z0,
             rng: pcg(seed, 101),
@@ -136,33 +143,40 @@ impl Sensors {
     }
 
     pub fn step(&mut self, inp: SensorInput) -> SensorOutput {
-        let fault = self.faults.step(FaultInput {
+        let fx = self.faults.step(FaultInput {
             tick: inp.tick,
             z: inp.z,
+            v: inp.v,
         });
         let mut noise = 0.0;
         if let Some(n) = &self.range_noise {
             noise = n.sample(&mut self.rng);
         }
-        let (y_range, range_valid) = if fault.dropout {
-            (self.last_range, false)
-        } else if let Some(v) = fault.stuck {
-            (v, true)
-        } else {
-            (inp.z + fault.delta + noise, true)
-        };
+        let (y_range, range_valid) = reading(&fx.altimeter, |d| inp.z + d + noise, self.last_range);
         self.last_range = y_range;
         let mut y_i = inp.v;
         if let Some(n) = &self.imu_noise {
             y_i += n.sample(&mut self.rng);
         }
+        // δ only where a fault acts, so that a clean −0.0 stays −0.0
+        let d_i = fx.imu.delta;
+        let (y_i, _) = reading(
+            &fx.imu,
+            |_| if d_i != 0.0 { y_i + d_i } else { y_i },
+            self.last_y_i,
+        );
+        self.last_y_i = y_i;
         let shared = if inp.shared_due {
             let s = match (range_valid, self.last_shared) {
                 // nothing new: hold the previous sample
                 (false, Some(prev)) => prev,
                 _ => {
                     let dy_r = (y_range - self.y_r_prev) / self.shared_period_s;
-                    self.y_r_prev = y_range;
+                    // a non-finite reading has no derivative and is no base
+                    // for the next one
+                    if y_range.is_finite() {
+                        self.y_r_prev = y_range;
+                    }
                     SharedAltimeter {
                         y_r: y_range,
                         dy_r,
@@ -181,8 +195,24 @@ impl Sensors {
             range_valid,
             y_i,
             shared,
-            fault,
+            fault: fx.altimeter,
+            imu_fault: fx.imu,
         }
+    }
+}
+
+/// A reading under a fault: `clean(δ)` is the true value with δ and its
+/// noise, `last` the reading held through a dropout. Returns it and whether
+/// it is new.
+fn reading(f: &FaultEffect, clean: impl FnOnce(f64) -> f64, last: f64) -> (f64, bool) {
+    if f.dropout {
+        (last, false)
+    } else if let Some(v) = f.replace {
+        (v, true)
+    } else if let Some(v) = f.stuck {
+        (v, true)
+    } else {
+        (clean(f.delta), true)
     }
 }
 
@@ -193,7 +223,7 @@ mod tests {
 
     #[test]
     fn shared_sample_and_its_derivative() {
-        let f = FaultModel::new(
+        let f = crate::faults::tests::model(
             &[FaultSpec::Step {
                 start: 0.2,
                 end: 1.0,
@@ -249,7 +279,7 @@ mod tests {
 
     #[test]
     fn dropout_holds_the_last_reading() {
-        let f = FaultModel::new(
+        let f = crate::faults::tests::model(
             &[FaultSpec::Dropout {
                 start: 0.01,
                 end: 0.05,
@@ -281,7 +311,7 @@ mod tests {
             imu_noise_std: 0.0,
         };
         let run = |seed| {
-            let f = FaultModel::new(&[], RngKind::Pcg, seed, 0.01);
+            let f = crate::faults::tests::model(&[], RngKind::Pcg, seed, 0.01);
             let mut s = Sensors::new(cfg.clone(), f, 0.2, seed, 1.0);
             (0..50)
                 .map(|k| {

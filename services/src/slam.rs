@@ -44,6 +44,8 @@ pub struct SlamInput {
     pub tick: u64,
     pub z: f64,
     pub v: f64,
+    /// Tracking lost on demand (a `tracking_loss` fault); relocalised when it ends.
+    pub lost: bool,
 }
 
 impl SlamConfig {
@@ -145,7 +147,8 @@ impl Slam {
         self.next_frame_ns += interval.round().max(1.0) as u64;
         let (z, v) = *self.history.front().expect("history is never empty");
         let capture = inp.tick.saturating_sub((self.history.len() - 1) as u64);
-        let tracking = z >= self.cfg.lost_below_z && v.abs() <= self.cfg.lost_above_speed;
+        let tracking =
+            !inp.lost && z >= self.cfg.lost_below_z && v.abs() <= self.cfg.lost_above_speed;
         self.pose.frame += 1;
         self.pose.tracking = tracking;
         if tracking {
@@ -170,6 +173,7 @@ mod tests {
                     tick: k,
                     z: 1.0 - 0.01 * k as f64,
                     v: -1.0,
+                    lost: false,
                 })
                 .unwrap();
             assert_eq!(p.y_v, 1.0 - 0.01 * k as f64);
@@ -194,7 +198,12 @@ mod tests {
             } else {
                 0.2
             };
-            if let Some(p) = s.step(SlamInput { tick: k, z, v: 0.0 }) {
+            if let Some(p) = s.step(SlamInput {
+                tick: k,
+                z,
+                v: 0.0,
+                lost: false,
+            }) {
                 frames.push((k, p));
             }
         }

@@ -3,13 +3,13 @@
 //! fresh node (a restarted process) to continue the flight bit for bit.
 //! Configuration is not state: a node is rebuilt from its scenario first.
 
-use crate::fault_detection::{AlarmEpisode, FaultDetector};
+use crate::fault_detection::AlarmEpisode;
 use crate::faults::{DrawState, MAX_FAULTS};
-use crate::ftc_control::{InnerPi, OuterLaw};
+use crate::nodes::{DetectorNode, InnerNode, OuterNode, SlamNode};
 use crate::plant::PlantState;
 use crate::rng::Pcg64;
 use crate::sensors::{SensorState, Sensors, SharedAltimeter};
-use crate::slam::{Pose, Slam};
+use crate::slam::Pose;
 use bytemuck::{Pod, Zeroable};
 use std::collections::VecDeque;
 
@@ -83,6 +83,7 @@ pub struct SensorsState {
     /// Noise generator of range and IMU.
     pub rng: [u64; 4],
     pub last_range: f64,
+    pub last_y_i: f64,
     pub y_r_prev: f64,
     /// The sensor's last shared sample (eq. 13's derivative memory).
     pub last_shared: SharedState,
@@ -98,6 +99,7 @@ impl SensorsState {
         Self {
             rng: st.rng.words(),
             last_range: st.last_range,
+            last_y_i: st.last_y_i,
             y_r_prev: st.y_r_prev,
             last_shared: SharedState::of(st.last_shared.as_ref()),
             held: SharedState::of(Some(held)),
@@ -110,6 +112,7 @@ impl SensorsState {
         s.set_state(SensorState {
             rng: Pcg64::from_words(self.rng),
             last_range: self.last_range,
+            last_y_i: self.last_y_i,
             y_r_prev: self.y_r_prev,
             last_shared: self.last_shared.get(),
         });
@@ -131,6 +134,8 @@ pub struct SlamState {
     pub queued: u64,
     /// (z, v) of each queued tick.
     pub history: [[f64; 2]; MAX_SLAM_LATENCY_TICKS + 1],
+    /// The vision faults' draws, by fault index.
+    pub draws: [DrawState; MAX_FAULTS],
 }
 
 impl Default for SlamState {
@@ -140,7 +145,8 @@ impl Default for SlamState {
 }
 
 impl SlamState {
-    pub fn of(s: &Slam) -> Self {
+    pub fn of(n: &SlamNode) -> Self {
+        let s = &n.slam;
         let mut st = Self {
             rng: s.rng.words(),
             next_frame_ns: s.next_frame_ns,
@@ -149,6 +155,7 @@ impl SlamState {
             frame: s.pose.frame,
             tracking: s.pose.tracking as u64,
             queued: s.history.len() as u64,
+            draws: n.faults.draws(),
             ..Self::zeroed()
         };
         for (o, (z, v)) in st.history.iter_mut().zip(&s.history) {
@@ -157,7 +164,9 @@ impl SlamState {
         st
     }
 
-    pub fn restore_into(&self, s: &mut Slam) {
+    pub fn restore_into(&self, n: &mut SlamNode) {
+        n.faults.set_draws(&self.draws);
+        let s = &mut n.slam;
         s.rng = Pcg64::from_words(self.rng);
         s.next_frame_ns = self.next_frame_ns;
         s.pose = Pose {
@@ -174,31 +183,48 @@ impl SlamState {
     }
 }
 
-/// The detector is memoryless but for its open alarm episode; closed
-/// episodes are in its outputs (the fault flag) and in reports.
+/// The detector is memoryless but for its open alarm episode and the last
+/// good shared sample; closed episodes are in its outputs (the fault flag)
+/// and in reports.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
 pub struct DetectorState {
     pub open: u64,
     pub first: u64,
     pub last: u64,
+    pub last_good: [f64; 3],
+    pub rejected: u64,
+    pub has_rejected_tick: u64,
+    pub rejected_tick: u64,
 }
 
 impl DetectorState {
-    pub fn of(d: &FaultDetector) -> Self {
-        d.episodes.open.map_or(Self::default(), |e| Self {
-            open: 1,
-            first: e.first,
-            last: e.last,
-        })
+    pub fn of(n: &DetectorNode) -> Self {
+        let (open, first, last) = n
+            .det
+            .episodes
+            .open
+            .map_or((0, 0, 0), |e| (1, e.first, e.last));
+        Self {
+            open,
+            first,
+            last,
+            last_good: n.last_good,
+            rejected: n.rejected,
+            has_rejected_tick: n.rejected_tick.is_some() as u64,
+            rejected_tick: n.rejected_tick.unwrap_or(0),
+        }
     }
 
-    pub fn restore_into(&self, d: &mut FaultDetector) {
-        d.episodes = Default::default();
-        d.episodes.open = (self.open != 0).then_some(AlarmEpisode {
+    pub fn restore_into(&self, n: &mut DetectorNode) {
+        n.det.episodes = Default::default();
+        n.det.episodes.open = (self.open != 0).then_some(AlarmEpisode {
             first: self.first,
             last: self.last,
         });
+        n.last_good = self.last_good;
+        n.rejected = self.rejected;
+        n.rejected_tick = (self.has_rejected_tick != 0).then_some(self.rejected_tick);
     }
 }
 
@@ -209,22 +235,27 @@ pub struct OuterState {
     pub last_tick: u64,
     pub e_prev: f64,
     pub e_prev_smc: f64,
+    pub last_good: [f64; 3],
 }
 
 impl OuterState {
-    pub fn of(l: &OuterLaw) -> Self {
+    pub fn of(n: &OuterNode) -> Self {
+        let l = &n.law;
         Self {
             has_last: l.last_tick.is_some() as u64,
             last_tick: l.last_tick.unwrap_or(0),
             e_prev: l.e_prev,
             e_prev_smc: l.e_prev_smc,
+            last_good: n.last_good,
         }
     }
 
-    pub fn restore_into(&self, l: &mut OuterLaw) {
+    pub fn restore_into(&self, n: &mut OuterNode) {
+        let l = &mut n.law;
         l.last_tick = (self.has_last != 0).then_some(self.last_tick);
         l.e_prev = self.e_prev;
         l.e_prev_smc = self.e_prev_smc;
+        n.last_good = self.last_good;
     }
 }
 
@@ -233,18 +264,24 @@ impl OuterState {
 pub struct InnerState {
     pub y_prev: f64,
     pub integral: f64,
+    pub rejected: u64,
+    pub gap: u64,
 }
 
 impl InnerState {
-    pub fn of(p: &InnerPi) -> Self {
+    pub fn of(n: &InnerNode) -> Self {
         Self {
-            y_prev: p.y_prev,
-            integral: p.integral,
+            y_prev: n.pi.y_prev,
+            integral: n.pi.integral,
+            rejected: n.rejected,
+            gap: n.gap,
         }
     }
 
-    pub fn restore_into(&self, p: &mut InnerPi) {
-        p.y_prev = self.y_prev;
-        p.integral = self.integral;
+    pub fn restore_into(&self, n: &mut InnerNode) {
+        n.pi.y_prev = self.y_prev;
+        n.pi.integral = self.integral;
+        n.rejected = self.rejected;
+        n.gap = self.gap;
     }
 }

@@ -46,7 +46,7 @@ fn ftc2_with_open_windows_and_with_a_fault_free_28_s_sample() {
     let close = |a: f64, b: f64| (a / b - 1.0).abs() < 0.005;
     // README: "with open windows FTC2 is 0.01585" (include_end = false)
     let mut open = s.clone();
-    match &mut open.faults[0] {
+    match &mut open.faults[0].spec {
         FaultSpec::UniformBursts { include_end, .. } => *include_end = false,
         other => panic!("paper-sim's first fault is the bursts, not {other:?}"),
     }

@@ -10,7 +10,7 @@ use iceoryx2::prelude::ZeroCopySend;
 
 /// Bumped on any change of a sample layout or meaning. Compared when a
 /// process opens a stream; a mismatch is refused with both versions named.
-pub const SCHEMA_VERSION: u32 = 2;
+pub const SCHEMA_VERSION: u32 = 3;
 
 /// Attribute key under which each stream records its schema version.
 pub const SCHEMA_ATTRIBUTE: &str = "hoverguard.schema_version";
@@ -266,14 +266,40 @@ pub struct AltimeterSample {
     pub delta: f64,
     pub range_valid: u8,
     pub fault_active: u8,
-    pub _pad: [u8; 6],
+    /// Which readings are not finite (a sensor fault, `SENSOR_*` bits): data
+    /// for the consumers to reject, not a transport error.
+    pub flags: u8,
+    pub _pad: [u8; 5],
 }
-sample!(
-    AltimeterSample,
-    Stream::Altimeter.name(),
-    [y_range, delta],
-    arrays[shared]
-);
+
+/// `flags` bit: `y_range` is not finite.
+pub const SENSOR_RANGE_NONFINITE: u8 = 1;
+/// `flags` bit: a value of the shared sample is not finite.
+pub const SENSOR_SHARED_NONFINITE: u8 = 2;
+
+impl Sample for AltimeterSample {
+    const NAME: &'static str = Stream::Altimeter.name();
+    fn header(&self) -> &Header {
+        &self.header
+    }
+    fn header_mut(&mut self) -> &mut Header {
+        &mut self.header
+    }
+    /// A non-finite reading must be flagged; an unflagged one is a fault of
+    /// the producer and refused.
+    fn validate(&self) -> Result<(), &'static str> {
+        if !self.delta.is_finite() {
+            return Err("delta");
+        }
+        if !self.y_range.is_finite() && self.flags & SENSOR_RANGE_NONFINITE == 0 {
+            return Err("y_range");
+        }
+        if !self.shared.iter().all(|x| x.is_finite()) && self.flags & SENSOR_SHARED_NONFINITE == 0 {
+            return Err("shared");
+        }
+        Ok(())
+    }
+}
 
 /// IMU velocity y_i of tick k.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
@@ -282,8 +308,26 @@ sample!(
 pub struct ImuSample {
     pub header: Header,
     pub y_i: f64,
+    /// `SENSOR_RANGE_NONFINITE` when y_i is not finite (a sensor fault).
+    pub flags: u8,
+    pub _pad: [u8; 7],
 }
-sample!(ImuSample, Stream::Imu.name(), [y_i]);
+
+impl Sample for ImuSample {
+    const NAME: &'static str = Stream::Imu.name();
+    fn header(&self) -> &Header {
+        &self.header
+    }
+    fn header_mut(&mut self) -> &mut Header {
+        &mut self.header
+    }
+    fn validate(&self) -> Result<(), &'static str> {
+        if !self.y_i.is_finite() && self.flags & SENSOR_RANGE_NONFINITE == 0 {
+            return Err("y_i");
+        }
+        Ok(())
+    }
+}
 
 /// Latest SLAM pose as of tick k, published by `slam_bridge` every tick;
 /// `frame` counts camera frames (15 Hz in bebop-hover).
@@ -310,7 +354,10 @@ pub struct FaultStatusSample {
     pub r2: f64,
     pub j_eval: f64,
     pub fault: u8,
-    pub _pad: [u8; 7],
+    /// This evaluation rejected a non-finite altimeter sample and raised the
+    /// alarm on it (the residual used the last good one).
+    pub rejected: u8,
+    pub _pad: [u8; 6],
 }
 sample!(
     FaultStatusSample,
@@ -508,9 +555,15 @@ mod layout {
                 delta,
                 range_valid,
                 fault_active,
+                flags,
                 _pad
             }),
-            layout!(ImuSample { header, y_i }),
+            layout!(ImuSample {
+                header,
+                y_i,
+                flags,
+                _pad
+            }),
             layout!(VisionPose {
                 header,
                 y_v,
@@ -525,6 +578,7 @@ mod layout {
                 r2,
                 j_eval,
                 fault,
+                rejected,
                 _pad
             }),
             layout!(VelocityReference {
@@ -573,7 +627,11 @@ mod layout {
 
     /// (schema version, fingerprint of its layouts). A layout change adds a
     /// line here and bumps SCHEMA_VERSION.
-    const PINNED: &[(u32, u64)] = &[(1, 0xef9ca505c73382ea), (2, 0x6b93c1b6d259bddd)];
+    const PINNED: &[(u32, u64)] = &[
+        (1, 0xef9ca505c73382ea),
+        (2, 0x6b93c1b6d259bddd),
+        (3, 0xc37dd2120461a2b8),
+    ];
 
     #[test]
     fn every_sample_layout_is_pinned_to_the_schema_version() {

@@ -1,7 +1,7 @@
 //! Scenarios: every parameter of one flight, as TOML, with built-ins.
 
 use crate::fault_detection::DetectorConfig;
-use crate::faults::{FaultSpec, RngKind};
+use crate::faults::{Fault, RngKind};
 use crate::ftc_control::{InnerConfig, Law, OuterConfig};
 use crate::plant::PlantConfig;
 use crate::sensors::SensorConfig;
@@ -162,7 +162,7 @@ pub struct Scenario {
     #[serde(default)]
     pub guard: crate::degraded::GuardConfig,
     #[serde(default)]
-    pub faults: Vec<FaultSpec>,
+    pub faults: Vec<Fault>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub paper_rmse: Option<PaperRmse>,
 }

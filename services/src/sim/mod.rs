@@ -15,7 +15,7 @@ use hoverguard_schemas::{FaultStatusSample, Sample};
 mod scoring;
 mod trace;
 
-pub use scoring::{Detection, Scorer};
+pub use scoring::{Detection, Scorer, TickScore};
 pub use trace::{row, TraceRow, TraceStreams, TRACE_HEADER};
 
 /// The schedule of the built-in flight graph.
@@ -127,7 +127,7 @@ impl Task<()> for Recorder {
             // else borrows the slots; the buses outlive the run.
             let samples = unsafe { TraceStreams::refs(f.ptrs) };
             let (x, a, _, st, _, _) = samples;
-            f.score.push(k, x.z, a.fault_active != 0, st.fault != 0);
+            f.score.push(k, TickScore::of(x, a, st));
             if evaluated {
                 f.episodes.update(k, st.fault != 0);
             }

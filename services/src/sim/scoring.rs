@@ -3,6 +3,7 @@
 
 use crate::fault_detection::AlarmEpisode;
 use crate::scenario::Scenario;
+use hoverguard_schemas::{AltimeterSample, FaultStatusSample, PlantTruth, SENSOR_RANGE_NONFINITE};
 use serde::Serialize;
 
 /// How well the detector did in one flight.
@@ -16,6 +17,35 @@ pub struct Detection {
     pub false_alarm_episodes: usize,
     pub alarm_episodes: usize,
     pub bursts: usize,
+    /// Ticks whose range reading was non-finite, so rejected by the inner loop.
+    pub rejected_readings: u64,
+    /// Ticks whose fault status came from a rejected (non-finite) shared
+    /// sample, with the alarm raised on it.
+    pub rejected_shared_ticks: u64,
+}
+
+/// What one tick contributes to the score, from the samples in force.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct TickScore {
+    pub z: f64,
+    pub fault_active: bool,
+    pub alarm: bool,
+    pub rejected_reading: bool,
+    pub rejected_shared: bool,
+}
+
+impl TickScore {
+    /// The one function by which the lockstep recorder and the launcher's
+    /// monitor score a tick.
+    pub fn of(x: &PlantTruth, a: &AltimeterSample, st: &FaultStatusSample) -> Self {
+        Self {
+            z: x.z,
+            fault_active: a.fault_active != 0,
+            alarm: st.fault != 0,
+            rejected_reading: a.flags & SENSOR_RANGE_NONFINITE != 0,
+            rejected_shared: st.rejected != 0,
+        }
+    }
 }
 
 /// Scores a flight tick by tick: RMSE over the metric window and the
@@ -34,6 +64,8 @@ pub struct Scorer {
     covered_ticks: u64,
     grace_ticks: u64,
     hold_ticks: u64,
+    rejected_readings: u64,
+    rejected_shared_ticks: u64,
 }
 
 impl Scorer {
@@ -54,12 +86,23 @@ impl Scorer {
             grace_ticks: round(s.metric.detection_grace_s),
             // an alarm decided on an outer tick holds until the next one
             hold_ticks: s.outer_period_ns.div_ceil(s.tick_ns).saturating_sub(1),
+            rejected_readings: 0,
+            rejected_shared_ticks: 0,
         }
     }
 
-    /// Tick k: true height, whether a fault is injected, whether the alarm is on.
+    /// Tick k: true height, whether a fault is injected, whether the alarm
+    /// is on, and what was rejected.
     #[inline]
-    pub fn push(&mut self, k: u64, z: f64, fault_active: bool, alarm: bool) {
+    pub fn push(&mut self, k: u64, t: TickScore) {
+        let TickScore {
+            z,
+            fault_active,
+            alarm,
+            ..
+        } = t;
+        self.rejected_readings += t.rejected_reading as u64;
+        self.rejected_shared_ticks += t.rejected_shared as u64;
         if k >= self.from && k <= self.to {
             let e = self.z_ref - z;
             self.sq += e * e;
@@ -112,6 +155,8 @@ impl Scorer {
             false_alarm_episodes,
             alarm_episodes: episodes.len(),
             bursts: self.bursts.len(),
+            rejected_readings: self.rejected_readings,
+            rejected_shared_ticks: self.rejected_shared_ticks,
         };
         ((self.sq / self.n.max(1) as f64).sqrt(), detection)
     }
@@ -134,7 +179,15 @@ mod tests {
             };
             let burst_a = (600..700).contains(&k); // alarmed from 610
             let burst_b = (1500..1550).contains(&k); // missed
-            sc.push(k, z, burst_a || burst_b, burst_a && k >= 610);
+            sc.push(
+                k,
+                TickScore {
+                    z,
+                    fault_active: burst_a || burst_b,
+                    alarm: burst_a && k >= 610,
+                    ..Default::default()
+                },
+            );
         }
         let episodes = [
             AlarmEpisode {
@@ -165,7 +218,14 @@ mod tests {
         // an alarm within the grace after a burst's end is not a false alarm
         let mut sc = Scorer::new(&s);
         for k in 0..=3000u64 {
-            sc.push(k, z_ref, (600..700).contains(&k), false);
+            sc.push(
+                k,
+                TickScore {
+                    z: z_ref,
+                    fault_active: (600..700).contains(&k),
+                    ..Default::default()
+                },
+            );
         }
         let (_, d) = sc.finish(&[AlarmEpisode {
             first: 699 + 30,

@@ -548,10 +548,10 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
     let rows = mon.finish()?.to_vec();
     let mut scorer = Scorer::new(s);
     for k in 0..rows.len() as u64 {
-        let (z, active, alarm) = mon
+        let t = mon
             .score_inputs(k)
             .ok_or_else(|| anyhow::anyhow!("the monitor lost tick {k}"))?;
-        scorer.push(k, z, active, alarm);
+        scorer.push(k, t);
     }
     let (rmse, detection) = scorer.finish(&mon.episodes.episodes());
     let flight = FlightResult {

@@ -124,7 +124,7 @@ fn note_bit(
 }
 
 /// What the scorer takes at a tick: (true height, fault injected, alarm on).
-type Score = (f64, bool, bool);
+type Score = hoverguard_services::sim::TickScore;
 
 /// The last heartbeat of one loop.
 #[derive(Clone, Copy, Debug)]
@@ -281,7 +281,7 @@ impl Monitor {
         };
         Ok(Some((
             row(k, self.tick_s, self.z_ref, (x, a, p, st, v, u)),
-            (x.z, a.fault_active != 0, st.fault != 0),
+            Score::of(x, a, st),
         )))
     }
 
@@ -348,7 +348,7 @@ impl Monitor {
     }
 
     /// What the scorer takes at tick k: (true height, fault injected, alarm on).
-    pub fn score_inputs(&self, k: u64) -> Option<(f64, bool, bool)> {
+    pub fn score_inputs(&self, k: u64) -> Option<Score> {
         self.scores.get(k as usize).copied()
     }
 }
