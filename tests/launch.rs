@@ -1522,3 +1522,104 @@ fn the_guard_replaces_an_out_of_range_thrust_from_a_test_publisher_with_the_hove
     drop((thrust, truth, t, space));
     assert_eq!(shm_files(), before, "nothing of the run is left");
 }
+
+/// Sensor faults of every new kind, on three targets, as the test harness
+/// writes them: the altimeter's NaN/±inf bursts, spikes at the maximum
+/// range, a wrong IMU and a tracking loss on demand.
+const SENSOR_FAULTS: &str = r#"
+[[faults]]
+kind = "garbage"
+start = 2.0
+end = 2.6
+values = "non_finite"
+
+[[faults]]
+kind = "spikes"
+start = 3.0
+end = 4.0
+max_range = 5.0
+probability = 0.1
+
+[[faults]]
+kind = "wrong"
+target = "imu"
+start = 4.5
+end = 5.0
+offset = 0.2
+
+[[faults]]
+kind = "tracking_loss"
+start = 5.5
+end = 6.0
+"#;
+
+#[test]
+fn non_finite_sensor_readings_are_data_rejected_alike_by_five_processes_and_the_lockstep_run() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let before = shm_files();
+    let cwd = tmp("sensor-faults");
+    let scenario = cwd.join("sensor-faults.toml");
+    let text = hoverguard_services::scenario::builtin_text("bebop-hover").unwrap();
+    std::fs::write(&scenario, format!("{text}\n{SENSOR_FAULTS}")).unwrap();
+    let out = finish(spawn_launch(
+        &[
+            "--scenario",
+            scenario.to_str().unwrap(),
+            "--controller",
+            "ftc1",
+            "--duration",
+            "8",
+            "--out",
+            "run",
+            "--no-rt",
+            "--json",
+        ],
+        &cwd,
+    ));
+    assert!(
+        out.status.success(),
+        "a NaN reading is data, not a transport error: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s: Value = serde_json::from_slice(&out.stdout).expect("--json prints the summary");
+    let det = &s["flight"]["controllers"]["ftc1"]["detection"];
+    // 2.0..=2.6 s at 100 Hz: 61 readings, every one rejected by the inner loop
+    assert_eq!(det["rejected_readings_total"], 61, "{det}");
+    assert!(
+        det["rejected_shared_ticks_total"].as_u64().unwrap() > 0,
+        "the detector rejected the shared samples: {det}"
+    );
+    let dir = cwd.join("run");
+    let rows = trace_tz(&dir);
+    let z_min = rows.iter().map(|r| r.1).fold(f64::INFINITY, f64::min);
+    assert!(z_min > 0.1, "z fell to {z_min}");
+    let a = std::fs::read_to_string(dir.join("trace.csv")).unwrap();
+    let garbage_rows = a
+        .lines()
+        .filter(|l| matches!(l.split(',').nth(3), Some("NaN" | "inf" | "-inf")))
+        .count();
+    assert!(
+        garbage_rows > 0,
+        "the garbage reaches the trace as it was read"
+    );
+    // the alarm is up while the altimeter reads garbage
+    let alarm_in_garbage = a
+        .lines()
+        .skip(1)
+        .filter(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            let t: f64 = f[0].parse().unwrap();
+            (2.25..2.6).contains(&t) && f[11] == "1"
+        })
+        .count();
+    assert!(
+        alarm_in_garbage >= 30,
+        "alarm on {alarm_in_garbage} ticks of the garbage"
+    );
+    let b = sim_trace(&dir, "ftc1");
+    assert_eq!(a.lines().count(), b.lines().count());
+    for (i, (x, y)) in a.lines().zip(b.lines()).enumerate() {
+        assert_eq!(x, y, "trace.csv differs from the lockstep run at line {i}");
+    }
+    assert_eq!(shm_files(), before, "nothing of the run is left");
+}

@@ -1237,4 +1237,367 @@ pub(crate) mod tests {
         assert_ne!(a, c);
         assert!(a.iter().all(|x| (0.0..1.0).contains(x)));
     }
+
+    fn parse(text: &str) -> Result<Vec<Fault>, String> {
+        #[derive(Deserialize)]
+        struct F {
+            faults: Vec<Fault>,
+        }
+        toml::from_str::<F>(text)
+            .map(|f| f.faults)
+            .map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn px4_aliases_targets_and_probability_parse_and_round_trip() {
+        let f = parse(
+            r#"
+[[faults]]
+kind = "off"
+start = 1.0
+end = 2.0
+[[faults]]
+kind = "stuck"
+target = "distance_sensor"
+start = 1.0
+end = 2.0
+value = 0.3
+[[faults]]
+kind = "tracking_loss"
+start = 3.0
+end = 4.0
+[[faults]]
+kind = "wrong"
+target = "accel"
+start = 0.0
+end = 1.0
+offset = 0.2
+probability = 0.5
+"#,
+        )
+        .unwrap();
+        assert_eq!(
+            f[0].spec,
+            FaultSpec::Dropout {
+                start: 1.0,
+                end: 2.0
+            }
+        );
+        assert!(matches!(f[1].spec, FaultSpec::StuckAt { value, .. } if value == 0.3));
+        assert_eq!(f[1].target, Target::Altimeter);
+        assert_eq!(
+            f[2].target,
+            Target::Vision,
+            "tracking_loss defaults to vision"
+        );
+        assert_eq!((f[3].target, f[3].probability), (Target::Imu, Some(0.5)));
+        assert!(matches!(f[3].spec, FaultSpec::Wrong { scale, .. } if scale == 1.0));
+        // written back with the canonical names, and read again the same
+        #[derive(Serialize)]
+        struct W<'a> {
+            faults: &'a [Fault],
+        }
+        let text = toml::to_string(&W { faults: &f }).unwrap();
+        assert!(text.contains("kind = \"dropout\"") && text.contains("target = \"imu\""));
+        assert_eq!(parse(&text).unwrap(), f);
+        // a wrong field is named
+        let e = parse("[[faults]]\nkind = \"spikes\"\nstart = 0.0\nend = 1.0\nmax_rang = 5.0\n")
+            .unwrap_err();
+        assert!(e.contains("max_rang"), "{e}");
+        let e = parse("[[faults]]\nkind = \"off\"\nstart = 0.0\nend = 1.0\ntarget = \"lidar\"\n")
+            .unwrap_err();
+        assert!(e.contains("target") && e.contains("lidar"), "{e}");
+    }
+
+    #[test]
+    fn targets_and_kinds_that_do_not_fit_are_refused_by_name() {
+        let c = crate::scenario::Check::new("s.toml").at("faults").at("0");
+        let bad = |f: Fault, field: &str| {
+            let e = f.validate(&c).unwrap_err().to_string();
+            assert!(e.contains(&format!("faults.0.{field}")), "{e}");
+        };
+        let w = |spec: FaultSpec, target: Target, probability: Option<f64>| Fault {
+            target,
+            probability,
+            spec,
+        };
+        let step = FaultSpec::Step {
+            start: 0.0,
+            end: 1.0,
+            magnitude: 0.1,
+        };
+        bad(w(step.clone(), Target::Vision, None), "target");
+        bad(
+            w(
+                FaultSpec::TrackingLoss {
+                    start: 0.0,
+                    end: 1.0,
+                },
+                Target::Altimeter,
+                None,
+            ),
+            "target",
+        );
+        bad(w(step.clone(), Target::Altimeter, Some(1.5)), "probability");
+        bad(w(step.clone(), Target::Altimeter, Some(0.0)), "probability");
+        let spikes = FaultSpec::Spikes {
+            start: 0.0,
+            end: 1.0,
+            max_range: 5.0,
+        };
+        bad(w(spikes.clone(), Target::Altimeter, None), "probability");
+        assert!(w(spikes, Target::Altimeter, Some(0.1)).validate(&c).is_ok());
+        bad(
+            w(
+                FaultSpec::Garbage {
+                    start: 0.0,
+                    end: 1.0,
+                    values: GarbageValues::Random,
+                    range: None,
+                },
+                Target::Altimeter,
+                None,
+            ),
+            "range",
+        );
+        assert!(w(step, Target::Imu, None).validate(&c).is_ok());
+    }
+
+    fn one(spec: FaultSpec, target: Target, probability: Option<f64>, seed: u64) -> FaultModel {
+        FaultModel::new(
+            &[Fault {
+                target,
+                probability,
+                spec,
+            }],
+            &[Target::Altimeter, Target::Imu, Target::Vision],
+            RngKind::Pcg,
+            seed,
+            0.01,
+        )
+    }
+
+    #[test]
+    fn garbage_wrong_and_spikes_shape_the_reading() {
+        let mut g = one(
+            FaultSpec::Garbage {
+                start: 1.0,
+                end: 2.0,
+                values: GarbageValues::NonFinite,
+                range: None,
+            },
+            Target::Altimeter,
+            None,
+            3,
+        );
+        let r: Vec<Option<f64>> = (0..300)
+            .map(|k| g.step(at(k, 0.5)).altimeter.replace)
+            .collect();
+        assert!(r[..100].iter().all(Option::is_none) && r[201..].iter().all(Option::is_none));
+        let w: Vec<f64> = r[100..=200].iter().map(|x| x.unwrap()).collect();
+        assert!(w.iter().all(|x| !x.is_finite()));
+        assert!(w.iter().any(|x| x.is_nan()));
+        assert!(w.iter().any(|x| *x == f64::INFINITY) && w.iter().any(|x| *x == f64::NEG_INFINITY));
+        let mut rnd = one(
+            FaultSpec::Garbage {
+                start: 0.0,
+                end: 1.0,
+                values: GarbageValues::Random,
+                range: Some([-3.0, 7.0]),
+            },
+            Target::Altimeter,
+            None,
+            3,
+        );
+        let v: Vec<f64> = (0..100)
+            .map(|k| rnd.step(at(k, 0.5)).altimeter.replace.unwrap())
+            .collect();
+        assert!(v.iter().all(|x| (-3.0..7.0).contains(x)));
+        assert!(v.windows(2).any(|p| p[0] != p[1]));
+        // wrong: y = 1.1·x + 0.2 on the IMU's velocity, not on the altimeter
+        let mut wr = one(
+            FaultSpec::Wrong {
+                start: 0.0,
+                end: 1.0,
+                offset: 0.2,
+                scale: 1.1,
+            },
+            Target::Imu,
+            None,
+            0,
+        );
+        let e = wr.step(FaultInput {
+            tick: 5,
+            z: 0.5,
+            v: 2.0,
+        });
+        assert!((2.0 + e.imu.delta - (1.1 * 2.0 + 0.2)).abs() < 1e-12);
+        assert!(!e.altimeter.active());
+        // spikes: the share of spiking ticks is the probability
+        let mut sp = one(
+            FaultSpec::Spikes {
+                start: 0.0,
+                end: 100.0,
+                max_range: 5.0,
+            },
+            Target::Altimeter,
+            Some(0.1),
+            9,
+        );
+        let n = (0..10_000)
+            .filter(|&k| sp.step(at(k, 0.5)).altimeter.replace == Some(5.0))
+            .count();
+        // binomial(10 000, 0.1): σ = 30
+        assert!(
+            (900..=1100).contains(&n),
+            "{n} spikes in 10 000 ticks at p = 0.1"
+        );
+    }
+
+    #[test]
+    fn drift_walks_from_its_start_and_intermittent_alternates() {
+        let mut d = one(
+            FaultSpec::Drift {
+                start: 1.0,
+                end: 3.0,
+                rate: 0.1,
+                sigma: 0.0,
+            },
+            Target::Altimeter,
+            None,
+            0,
+        );
+        let x: Vec<f64> = (0..400)
+            .map(|k| d.step(at(k, 0.5)).altimeter.delta)
+            .collect();
+        assert_eq!(x[99], 0.0);
+        assert!((x[200] - 0.1 * 1.01).abs() < 1e-9, "{}", x[200]);
+        assert!((x[300] - 0.1 * 2.01).abs() < 1e-9);
+        assert_eq!(x[301], 0.0, "gone at the window's end");
+        // with σ the walk spreads as σ·√t around the trend
+        let spread: Vec<f64> = (0..400)
+            .map(|seed| {
+                let mut m = one(
+                    FaultSpec::Drift {
+                        start: 0.0,
+                        end: 10.0,
+                        rate: 0.0,
+                        sigma: 0.5,
+                    },
+                    Target::Altimeter,
+                    None,
+                    seed,
+                );
+                (0..400)
+                    .map(|k| m.step(at(k, 0.5)).altimeter.delta)
+                    .last()
+                    .unwrap()
+            })
+            .collect();
+        let var = spread.iter().map(|x| x * x).sum::<f64>() / spread.len() as f64;
+        // σ²·t = 0.25·4 = 1; the sample variance of 400 is within ±25 %
+        assert!((0.75..1.25).contains(&var), "variance {var}");
+        let mut i = one(
+            FaultSpec::Intermittent {
+                start: 0.0,
+                end: 100.0,
+                mean_on_s: 0.5,
+                mean_off_s: 0.2,
+            },
+            Target::Altimeter,
+            None,
+            1,
+        );
+        let off: Vec<bool> = (0..10_000)
+            .map(|k| i.step(at(k, 0.5)).altimeter.dropout)
+            .collect();
+        assert!(off[0], "an outage first");
+        let share = off.iter().filter(|x| **x).count() as f64 / off.len() as f64;
+        // 0.2 / (0.2 + 0.5) ≈ 0.29 over about 140 cycles
+        assert!((0.2..0.38).contains(&share), "share off {share}");
+        let toggles = off.windows(2).filter(|p| p[0] != p[1]).count();
+        assert!((200..=360).contains(&toggles), "{toggles} toggles");
+    }
+
+    #[test]
+    fn adding_a_fault_never_shifts_another_s_draws() {
+        let bursts = paper_bursts(true);
+        let alone = model(&[bursts.clone()], RngKind::Pcg, 4, 0.01);
+        let with = FaultModel::new(
+            &[
+                bursts.into(),
+                Fault {
+                    target: Target::Imu,
+                    probability: Some(0.3),
+                    spec: FaultSpec::Garbage {
+                        start: 0.0,
+                        end: 30.0,
+                        values: GarbageValues::NonFinite,
+                        range: None,
+                    },
+                },
+            ],
+            &[Target::Altimeter, Target::Imu],
+            RngKind::Pcg,
+            4,
+            0.01,
+        );
+        let (mut a, mut b) = (alone, with);
+        for k in 0..3000 {
+            assert_eq!(
+                a.step(at(k, 0.5)).altimeter,
+                b.step(at(k, 0.5)).altimeter,
+                "tick {k}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_restored_model_draws_on_as_the_original() {
+        let faults: Vec<Fault> = vec![
+            paper_bursts(true).into(),
+            Fault {
+                target: Target::Altimeter,
+                probability: Some(0.4),
+                spec: FaultSpec::Drift {
+                    start: 0.5,
+                    end: 20.0,
+                    rate: 0.01,
+                    sigma: 0.1,
+                },
+            },
+            FaultSpec::Intermittent {
+                start: 1.0,
+                end: 20.0,
+                mean_on_s: 0.3,
+                mean_off_s: 0.1,
+            }
+            .into(),
+            Fault {
+                target: Target::Imu,
+                probability: None,
+                spec: FaultSpec::Garbage {
+                    start: 0.0,
+                    end: 20.0,
+                    values: GarbageValues::Random,
+                    range: Some([0.0, 1.0]),
+                },
+            },
+        ];
+        let all = [Target::Altimeter, Target::Imu];
+        let mut a = FaultModel::new(&faults, &all, RngKind::Pcg, 11, 0.01);
+        for k in 0..777 {
+            a.step(at(k, 0.5));
+        }
+        let mut b = FaultModel::new(&faults, &all, RngKind::Pcg, 11, 0.01);
+        b.set_draws(&a.draws());
+        for k in 777..2000 {
+            let (x, y) = (a.step(at(k, 0.5)), b.step(at(k, 0.5)));
+            assert_eq!(x.altimeter, y.altimeter, "tick {k}");
+            assert_eq!(
+                x.imu.replace.map(f64::to_bits),
+                y.imu.replace.map(f64::to_bits)
+            );
+        }
+    }
 }

@@ -440,6 +440,22 @@ mod tests {
             .unwrap();
         assert_eq!(t.outer.kp1, 2.0);
         assert_eq!(t.rng, RngKind::Pcg);
+        // a fault's optional fields may be set where they are absent
+        let f = s
+            .clone()
+            .with_sets(&[
+                "faults.0.probability=0.5".into(),
+                "faults.0.target=baro".into(),
+            ])
+            .unwrap();
+        assert_eq!(f.faults[0].probability, Some(0.5));
+        assert_eq!(f.faults[0].target, crate::faults::Target::Altimeter);
+        let e = s
+            .clone()
+            .with_sets(&["faults.0.probability=2".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("faults.0.probability"), "{e}");
         let e = s
             .clone()
             .with_sets(&["outer.kpp=1".into()])

@@ -38,7 +38,13 @@ impl Scenario {
                 };
                 // an optional field that is unset has no entry yet
                 if let toml::Value::Table(t) = &mut *slot {
+                    // a fault's `target` and `probability` may be absent
+                    let fault_optional = path
+                        .strip_prefix("faults.")
+                        .is_some_and(|i| i.parse::<usize>().is_ok())
+                        && ["target", "probability"].contains(&part);
                     let optional = OPTIONAL_FIELDS.contains(&key)
+                        || fault_optional
                         || (LOOP_MAPS.contains(&path.as_str())
                             && key
                                 .strip_prefix(path.as_str())
