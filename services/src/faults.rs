@@ -1397,7 +1397,7 @@ probability = 0.5
         let w: Vec<f64> = r[100..=200].iter().map(|x| x.unwrap()).collect();
         assert!(w.iter().all(|x| !x.is_finite()));
         assert!(w.iter().any(|x| x.is_nan()));
-        assert!(w.iter().any(|x| *x == f64::INFINITY) && w.iter().any(|x| *x == f64::NEG_INFINITY));
+        assert!(w.contains(&f64::INFINITY) && w.contains(&f64::NEG_INFINITY));
         let mut rnd = one(
             FaultSpec::Garbage {
                 start: 0.0,
@@ -1522,7 +1522,7 @@ probability = 0.5
     #[test]
     fn adding_a_fault_never_shifts_another_s_draws() {
         let bursts = paper_bursts(true);
-        let alone = model(&[bursts.clone()], RngKind::Pcg, 4, 0.01);
+        let alone = model(std::slice::from_ref(&bursts), RngKind::Pcg, 4, 0.01);
         let with = FaultModel::new(
             &[
                 bursts.into(),
