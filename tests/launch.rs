@@ -1623,3 +1623,125 @@ fn non_finite_sensor_readings_are_data_rejected_alike_by_five_processes_and_the_
     }
     assert_eq!(shm_files(), before, "nothing of the run is left");
 }
+
+/// Process faults as the scenario's data, injected by the launcher.
+const PROCESS_FAULTS: &str = r#"
+[[faults]]
+kind = "kill"
+target = "ftc_control"
+at = 2.5
+
+[[faults]]
+kind = "hang"
+target = "fault_detection"
+at = 3.5
+
+[[faults]]
+kind = "exit"
+target = "sensors"
+at = 4.5
+code = 3
+
+[[faults]]
+kind = "stall"
+target = "slam_bridge"
+start = 5.5
+end = 5.8
+
+[[faults]]
+kind = "cpu_hog"
+start = 6.2
+end = 7.2
+priority = 90
+"#;
+
+#[test]
+fn process_faults_of_the_scenario_are_injected_named_and_recovered() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let before = shm_files();
+    let cwd = tmp("process-faults");
+    let scenario = cwd.join("process-faults.toml");
+    let text = hoverguard_services::scenario::builtin_text("bebop-hover").unwrap();
+    std::fs::write(&scenario, format!("{text}\n{PROCESS_FAULTS}")).unwrap();
+    let out = finish(spawn_launch(
+        &[
+            "--scenario",
+            scenario.to_str().unwrap(),
+            "--controller",
+            "ftc1",
+            "--duration",
+            "9",
+            "--set",
+            "timing.on_timeout=hold",
+            "--out",
+            "run",
+            "--no-rt",
+        ],
+        &cwd,
+    ));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let dir = cwd.join("run");
+    let ev = events_of(&dir);
+    let injected = |kind: &str, target: &str| {
+        ev.iter().any(|e| {
+            e["event"] == "fault_injected"
+                && e["kind"] == kind
+                && e["target"].as_str().is_some_and(|t| t.starts_with(target))
+                && e.get("not_done").is_none()
+        })
+    };
+    for (kind, target) in [
+        ("kill", "ftc_control"),
+        ("hang", "fault_detection"),
+        ("exit", "sensors"),
+        ("stall", "slam_bridge"),
+        ("cpu_hog", "cpu"),
+    ] {
+        assert!(injected(kind, target), "no {kind} of {target} in {ev:?}");
+    }
+    assert!(ev.iter().any(|e| e["event"] == "fault_cleared"
+        && e["kind"] == "stall"
+        && e.get("not_done").is_none()));
+    let failure_of = |svc: &str| {
+        ev.iter()
+            .find(|e| e["event"] == "failure" && e["service"] == svc)
+            .unwrap_or_else(|| panic!("no failure of {svc} in {ev:?}"))
+            .clone()
+    };
+    // each end classified by what it was, then the service rejoined
+    let k = failure_of("ftc_control");
+    assert_eq!(
+        (k["class"].as_str(), k["signal"].as_i64()),
+        (Some("signal"), Some(9)),
+        "{k}"
+    );
+    let h = failure_of("fault_detection");
+    assert_eq!(h["class"], "stall", "a hang is a stall: {h}");
+    let x = failure_of("sensors");
+    assert_eq!(
+        (x["class"].as_str(), x["code"].as_i64()),
+        (Some("error"), Some(3)),
+        "{x}"
+    );
+    for svc in ["ftc_control", "fault_detection", "sensors"] {
+        assert!(
+            has_event(&ev, "rejoined", svc),
+            "{svc} did not rejoin: {ev:?}"
+        );
+    }
+    // 300 ms stopped is below stall_ms: ridden through, no restart
+    assert!(
+        !ev.iter()
+            .any(|e| e["event"] == "failure" && e["service"] == "slam_bridge"),
+        "{ev:?}"
+    );
+    let rows = trace_tz(&dir);
+    assert_eq!(rows.len(), 901, "every row is there");
+    let z_min = rows.iter().map(|r| r.1).fold(f64::INFINITY, f64::min);
+    assert!(z_min > 0.1, "z fell to {z_min}");
+    assert_eq!(shm_files(), before, "nothing of the run is left");
+}

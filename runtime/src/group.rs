@@ -220,6 +220,17 @@ impl ProcessGroup {
         true
     }
 
+    /// Sends `sig` to the running member `name` as an outside fault would
+    /// (a fault-injection harness): its exit is not the group's own doing.
+    pub fn signal_from_outside(&mut self, name: &str, sig: i32) -> bool {
+        let Some(pid) = self.pid_of(name) else {
+            return false;
+        };
+        // SAFETY: kill on a pid we spawned and have not reaped.
+        unsafe { libc::kill(pid as i32, sig) };
+        true
+    }
+
     pub fn pids(&self) -> Vec<(String, u32)> {
         self.members
             .iter()

@@ -176,6 +176,24 @@ pub enum FaultSpec {
     },
     /// Vision only: tracking lost on the window, relocalised at its end.
     TrackingLoss { start: f64, end: f64 },
+    /// Process: SIGKILL of the target service at `at`.
+    Kill { at: f64 },
+    /// Process: SIGSTOP of the target service on the window, then SIGCONT.
+    Stall { start: f64, end: f64 },
+    /// Process: the target service exits with `code` at `at`.
+    Exit { at: f64, code: i32 },
+    /// Process: the target service's nodes stop stepping at `at`, alive.
+    Hang { at: f64 },
+    /// A competing busy thread on `cpu` (the control CPU unless given) on the
+    /// window, under SCHED_FIFO `priority` or, without one, SCHED_OTHER.
+    CpuHog {
+        start: f64,
+        end: f64,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        cpu: Option<usize>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        priority: Option<i32>,
+    },
     /// Height-dependent fault of the ground effect (Section 4.1): below
     /// `below_z`, δ = gain·((below_z − z)/below_z)^exponent, optionally
     /// scaled by a fresh uniform in [jitter_lo, 1] every `redraw_s` and
@@ -209,29 +227,58 @@ pub enum GarbageValues {
     Random,
 }
 
-/// Which sensor a fault acts on.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
+/// What a fault acts on: a sensor, a service's process, or a CPU.
+#[derive(Clone, Debug, PartialEq, Eq, Default)]
 pub enum Target {
     /// The range/baro altimeter, y = z + δ (eq. 13). PX4: `distance_sensor`, `baro`.
     #[default]
-    #[serde(alias = "distance_sensor", alias = "baro")]
     Altimeter,
     /// The IMU's vertical velocity y_i. PX4: `accel`.
-    #[serde(alias = "accel")]
     Imu,
     /// The SLAM pose y_v. PX4: `vio`.
-    #[serde(alias = "vio")]
     Vision,
+    /// A service's process, by its name in the flight graph (`runtime launch` only).
+    Service(String),
+    /// A CPU of the machine (`cpu_hog`; `runtime launch` only).
+    Cpu,
 }
 
 impl Target {
-    pub fn name(self) -> &'static str {
+    pub fn name(&self) -> &str {
         match self {
             Target::Altimeter => "altimeter",
             Target::Imu => "imu",
             Target::Vision => "vision",
+            Target::Service(s) => s,
+            Target::Cpu => "cpu",
         }
+    }
+
+    pub fn parse(s: &str) -> Self {
+        match s {
+            "altimeter" | "distance_sensor" | "baro" => Target::Altimeter,
+            "imu" | "accel" => Target::Imu,
+            "vision" | "vio" => Target::Vision,
+            "cpu" => Target::Cpu,
+            other => Target::Service(other.to_string()),
+        }
+    }
+
+    /// A sensor, whose faults fly in both executors.
+    pub fn is_sensor(&self) -> bool {
+        matches!(self, Target::Altimeter | Target::Imu | Target::Vision)
+    }
+}
+
+impl Serialize for Target {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.name())
+    }
+}
+
+impl<'de> Deserialize<'de> for Target {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        Ok(Target::parse(&String::deserialize(d)?))
     }
 }
 
@@ -249,6 +296,12 @@ impl From<FaultSpec> for Fault {
     fn from(spec: FaultSpec) -> Self {
         let target = match spec {
             FaultSpec::TrackingLoss { .. } => Target::Vision,
+            FaultSpec::CpuHog { .. } => Target::Cpu,
+            // a process fault names its service; validation says so
+            FaultSpec::Kill { .. }
+            | FaultSpec::Stall { .. }
+            | FaultSpec::Exit { .. }
+            | FaultSpec::Hang { .. } => Target::Service(String::new()),
             _ => Target::Altimeter,
         };
         Self {
@@ -296,7 +349,7 @@ impl Serialize for Fault {
             Ok(_) => return Err(S::Error::custom("a fault is a table")),
             Err(e) => return Err(S::Error::custom(e.to_string())),
         };
-        if self.target != Fault::from(self.spec.clone()).target {
+        if self.target != Fault::from(self.spec.clone()).target || !self.target.is_sensor() {
             t.insert("target".into(), self.target.name().into());
         }
         if let Some(p) = self.probability {
@@ -445,6 +498,8 @@ enum Active {
         next: u64,
         gen: Uniform,
     },
+    /// A process or CPU fault, which the launcher injects.
+    Inert,
     Ground {
         w: Window,
         below_z: f64,
@@ -487,7 +542,45 @@ impl Fault {
             }
         }
         let kind = self.spec.kind();
-        match (self.target, &self.spec) {
+        let process = matches!(
+            self.spec,
+            FaultSpec::Kill { .. }
+                | FaultSpec::Stall { .. }
+                | FaultSpec::Exit { .. }
+                | FaultSpec::Hang { .. }
+        );
+        match (&self.target, &self.spec) {
+            (Target::Cpu, FaultSpec::CpuHog { .. }) => {}
+            (_, FaultSpec::CpuHog { .. }) => {
+                return Err(c.bad("target", "`cpu_hog` acts on a CPU: `target = \"cpu\"`"))
+            }
+            (Target::Service(name), _) if process => {
+                let names = crate::graph::flight_service_names();
+                if !names.contains(&name.as_str()) {
+                    return Err(c.bad(
+                        "target",
+                        format!(
+                            "`{kind}` acts on a service ({}), got `{name}`",
+                            names.join(", ")
+                        ),
+                    ));
+                }
+            }
+            (t, _) if process => {
+                return Err(c.bad(
+                    "target",
+                    format!("`{kind}` acts on a service, not on the {}", t.name()),
+                ))
+            }
+            (Target::Service(name), _) => {
+                return Err(c.bad(
+                    "target",
+                    format!("`{kind}` acts on a sensor; `{name}` is none (altimeter, imu, vision)"),
+                ))
+            }
+            (Target::Cpu, _) => {
+                return Err(c.bad("target", format!("`{kind}` does not act on a CPU")))
+            }
             (Target::Vision, FaultSpec::TrackingLoss { .. }) => {}
             (Target::Vision, _) => {
                 return Err(c.bad(
@@ -508,6 +601,12 @@ impl Fault {
                 ))
             }
             _ => {}
+        }
+        if self.probability.is_some() && !self.target.is_sensor() {
+            return Err(c.bad(
+                "probability",
+                format!("`{kind}` happens once; a probability is for sensor faults"),
+            ));
         }
         if matches!(self.spec, FaultSpec::Spikes { .. }) && self.probability.is_none() {
             return Err(c.bad(
@@ -534,6 +633,11 @@ impl FaultSpec {
             FaultSpec::Drift { .. } => "drift",
             FaultSpec::Intermittent { .. } => "intermittent",
             FaultSpec::TrackingLoss { .. } => "tracking_loss",
+            FaultSpec::Kill { .. } => "kill",
+            FaultSpec::Stall { .. } => "stall",
+            FaultSpec::Exit { .. } => "exit",
+            FaultSpec::Hang { .. } => "hang",
+            FaultSpec::CpuHog { .. } => "cpu_hog",
             FaultSpec::GroundEffect { .. } => "ground_effect",
         }
     }
@@ -586,8 +690,31 @@ impl FaultSpec {
                 window(*start, *end)?;
                 c.finite("value", *value)?;
             }
-            FaultSpec::Dropout { start, end } | FaultSpec::TrackingLoss { start, end } => {
-                window(*start, *end)?
+            FaultSpec::Dropout { start, end }
+            | FaultSpec::TrackingLoss { start, end }
+            | FaultSpec::Stall { start, end } => window(*start, *end)?,
+            FaultSpec::Kill { at } | FaultSpec::Hang { at } => c.finite_nonneg("at", *at)?,
+            FaultSpec::Exit { at, code } => {
+                c.finite_nonneg("at", *at)?;
+                if !(1..=255).contains(code) {
+                    return Err(c.bad("code", format!("an error exit is 1..=255, got {code}")));
+                }
+            }
+            FaultSpec::CpuHog {
+                start,
+                end,
+                priority,
+                ..
+            } => {
+                window(*start, *end)?;
+                if let Some(p) = priority {
+                    if !(1..=99).contains(p) {
+                        return Err(c.bad(
+                            "priority",
+                            format!("must be a SCHED_FIFO priority in 1..=99, got {p}"),
+                        ));
+                    }
+                }
             }
             FaultSpec::Garbage {
                 start,
@@ -792,7 +919,7 @@ impl FaultModel {
             .filter(|(_, f)| targets.contains(&f.target))
             .map(|(i, f)| Entry {
                 index: i,
-                target: f.target,
+                target: f.target.clone(),
                 gate: f
                     .probability
                     .map(|p| (p, Uniform::new(rng, seed, GATE_STREAM + i as u64))),
@@ -817,6 +944,8 @@ impl FaultModel {
                 Target::Altimeter => (&mut out.altimeter, inp.z),
                 Target::Imu => (&mut out.imu, inp.v),
                 Target::Vision => (&mut out.vision, inp.z),
+                // the launcher injects them; never in a sensor model
+                Target::Service(_) | Target::Cpu => continue,
             };
             e.kind.apply(k, x, inp.z, self.tick_s, gated, o);
         }
@@ -920,6 +1049,12 @@ impl Active {
                     gen,
                 }
             }
+            // the launcher's: never in a sensor model
+            FaultSpec::Kill { .. }
+            | FaultSpec::Stall { .. }
+            | FaultSpec::Exit { .. }
+            | FaultSpec::Hang { .. }
+            | FaultSpec::CpuHog { .. } => Active::Inert,
             FaultSpec::GroundEffect {
                 start,
                 end,
@@ -944,6 +1079,7 @@ impl Active {
     /// gate's verdict for this tick.
     fn apply(&mut self, k: u64, x: f64, z: f64, tick_s: f64, gated: bool, out: &mut FaultEffect) {
         match self {
+            Active::Inert => {}
             Active::Bursts {
                 lo,
                 hi,
@@ -1290,7 +1426,10 @@ probability = 0.5
             Target::Vision,
             "tracking_loss defaults to vision"
         );
-        assert_eq!((f[3].target, f[3].probability), (Target::Imu, Some(0.5)));
+        assert_eq!(
+            (f[3].target.clone(), f[3].probability),
+            (Target::Imu, Some(0.5))
+        );
         assert!(matches!(f[3].spec, FaultSpec::Wrong { scale, .. } if scale == 1.0));
         // written back with the canonical names, and read again the same
         #[derive(Serialize)]

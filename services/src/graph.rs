@@ -125,6 +125,17 @@ pub fn flight_graph() -> Graph {
     }
 }
 
+/// The services of the flight graph, in the order of its nodes.
+pub fn flight_service_names() -> Vec<&'static str> {
+    let mut v: Vec<&'static str> = Vec::new();
+    for n in flight_graph().nodes {
+        if !v.contains(&n.service) {
+            v.push(n.service);
+        }
+    }
+    v
+}
+
 /// The tick of the newest sample of a stream that exists at tick `k`: its
 /// producer's latest release at or before k − lead, plus lead. A consumer
 /// waits for it; between a slow producer's releases it is the one in force.

@@ -257,6 +257,20 @@ fn scenario(cmd: ScenarioCmd) -> Result<()> {
 
 fn sim(a: SimArgs) -> Result<()> {
     let s = Scenario::load(&a.scenario)?.with_sets(&a.sets)?;
+    // process and CPU faults need processes: `runtime launch` injects them
+    let skipped: Vec<String> = s
+        .faults
+        .iter()
+        .enumerate()
+        .filter(|(_, f)| !f.target.is_sensor())
+        .map(|(i, f)| format!("faults.{i} ({} of {})", f.spec.kind(), f.target.name()))
+        .collect();
+    if !skipped.is_empty() {
+        eprintln!(
+            "warning: the lockstep run has no processes; skipped {} (`runtime launch` injects them)",
+            skipped.join(", ")
+        );
+    }
     let seeds: Vec<u64> = match (&a.seeds, a.seed) {
         (Some(r), _) => r.clone().collect(),
         (None, Some(n)) => vec![n],

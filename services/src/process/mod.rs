@@ -581,6 +581,7 @@ pub fn main_with(service: &'static str, graph: Graph) -> ExitCode {
         return code;
     }
     signals::install();
+    signals::install_injection();
     signals::die_with_parent();
     let args = ServiceArgs::parse();
     let ctx = match load(service, graph, &args, started_ns) {

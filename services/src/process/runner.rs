@@ -147,6 +147,21 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
     let mut first = true;
     let result = h.run_loop(progress, decl.name, resume, |r, progress| {
         let k = r.tick;
+        // a process fault of the test harness, acted out here (`runtime inject`)
+        match signals::injected() {
+            Some(signals::Injected::Exit(code)) => {
+                eprintln!("{}: injected fault: exit {code} at tick {k}", decl.name);
+                std::process::exit(code);
+            }
+            Some(signals::Injected::Hang) => {
+                eprintln!("{}: injected fault: hang at tick {k}", decl.name);
+                while !signals::stop_requested() {
+                    std::thread::sleep(std::time::Duration::from_millis(10));
+                }
+                return Err(anyhow!("stopped while hung by an injected fault"));
+            }
+            None => {}
+        }
         if N::LEAD > 0 && std::mem::take(&mut first) {
             let mut l = N::Out::loan(&mut outs)?;
             node.initial(N::Out::loan_muts(&mut l));

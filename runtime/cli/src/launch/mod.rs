@@ -5,6 +5,7 @@ use crate::campaign::{self, Summary};
 use crate::report::{timing_table, verdicts, RealtimeSummary, Verdict};
 use crate::{plots, report};
 
+mod inject;
 mod monitor;
 mod probe;
 mod supervise;
@@ -314,6 +315,7 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
     );
     bar.set_prefix("flying");
 
+    let mut inj = inject::Injector::new(s, s.timing.pin_cpu());
     let mut exits: Vec<Exit> = Vec::new();
     let mut failure: Option<GiveUp> = None;
     let mut stopped_by: Option<i32> = None;
@@ -345,6 +347,10 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
         }
         if failure.is_some() {
             break;
+        }
+        if !inj.is_empty() {
+            let flight_s = (monotonic_ns() as f64 - epoch_ns as f64) / 1e9;
+            inj.poll(flight_s, &mut group, &mut sup.events);
         }
         sup.check_stalls(&mon, &mut |name| group.signal(name, libc::SIGKILL));
         for r in sup.due() {
@@ -444,6 +450,7 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
         }
     }
     bar.finish_and_clear();
+    inj.finish(&mut group);
     if failure.is_some() || stopped_by.is_some() {
         let why = failure.as_ref().map(|f| f.why.clone()).unwrap_or_else(|| {
             format!("stopped by {}", group::signal_name(stopped_by.unwrap_or(0)))

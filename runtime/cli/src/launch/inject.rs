@@ -1,0 +1,254 @@
+//! Process and CPU faults of a scenario (`kill`, `stall`, `exit`, `hang`,
+//! `cpu_hog`), injected by the launcher at their flight times. Sensor faults
+//! are the services' own (`services::faults`); these are the launcher's,
+//! since only it sees the processes. Each injection and each end is an event.
+
+use super::supervise::EventLog;
+use hoverguard_runtime::group::ProcessGroup;
+use hoverguard_runtime::rt;
+use hoverguard_runtime::signals::{self, Injected};
+use hoverguard_services::faults::{FaultSpec, Target};
+use hoverguard_services::scenario::Scenario;
+use serde_json::json;
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+
+#[derive(Debug)]
+enum What {
+    Kill(String),
+    Stop(String),
+    Cont(String),
+    Exit(String, i32),
+    Hang(String),
+    HogStart { cpu: usize, priority: Option<i32> },
+    HogEnd,
+}
+
+#[derive(Debug)]
+struct Action {
+    t_s: f64,
+    /// The fault's index in the scenario's list.
+    fault: usize,
+    what: What,
+}
+
+struct Hog {
+    fault: usize,
+    stop: Arc<AtomicBool>,
+    thread: JoinHandle<()>,
+}
+
+/// The launcher's schedule of process and CPU faults.
+pub struct Injector {
+    actions: VecDeque<Action>,
+    hogs: Vec<Hog>,
+    /// Services stopped by a `stall`, with the pid that was stopped.
+    stopped: Vec<(String, u32)>,
+}
+
+impl Injector {
+    /// `control_cpu`: where a `cpu_hog` without a `cpu` competes.
+    pub fn new(s: &Scenario, control_cpu: usize) -> Self {
+        let mut actions = Vec::new();
+        for (i, f) in s.faults.iter().enumerate() {
+            let svc = || f.target.name().to_string();
+            let mut at = |t_s: f64, what: What| {
+                actions.push(Action {
+                    t_s,
+                    fault: i,
+                    what,
+                })
+            };
+            match (&f.target, &f.spec) {
+                (Target::Service(_), FaultSpec::Kill { at: t }) => at(*t, What::Kill(svc())),
+                (Target::Service(_), FaultSpec::Stall { start, end }) => {
+                    at(*start, What::Stop(svc()));
+                    at(*end, What::Cont(svc()));
+                }
+                (Target::Service(_), FaultSpec::Exit { at: t, code }) => {
+                    at(*t, What::Exit(svc(), *code))
+                }
+                (Target::Service(_), FaultSpec::Hang { at: t }) => at(*t, What::Hang(svc())),
+                (
+                    Target::Cpu,
+                    FaultSpec::CpuHog {
+                        start,
+                        end,
+                        cpu,
+                        priority,
+                    },
+                ) => {
+                    at(
+                        *start,
+                        What::HogStart {
+                            cpu: cpu.unwrap_or(control_cpu),
+                            priority: *priority,
+                        },
+                    );
+                    at(*end, What::HogEnd);
+                }
+                _ => {}
+            }
+        }
+        // stable: a stall's end before a later start at the same time
+        actions.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
+        Self {
+            actions: actions.into(),
+            hogs: Vec::new(),
+            stopped: Vec::new(),
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.actions.is_empty()
+    }
+
+    /// Injects what is due at flight time `flight_s`.
+    pub fn poll(&mut self, flight_s: f64, group: &mut ProcessGroup, ev: &mut EventLog) {
+        while self.actions.front().is_some_and(|a| a.t_s <= flight_s) {
+            let Some(a) = self.actions.pop_front() else {
+                break;
+            };
+            let fault = a.fault;
+            let mut note = |kind: &str, name: &str, target: &str, ok: Result<(), String>| {
+                let mut v = json!({"fault": fault, "kind": name, "target": target});
+                if let Err(e) = ok {
+                    v["not_done"] = e.into();
+                }
+                ev.emit(kind, v);
+            };
+            let pid_of = |n: &str| group.pid_of(n).ok_or(format!("`{n}` is not running"));
+            match &a.what {
+                What::Kill(n) => {
+                    let r = pid_of(n).map(|_| {
+                        group.signal_from_outside(n, libc::SIGKILL);
+                    });
+                    note("fault_injected", "kill", n, r)
+                }
+                What::Stop(n) => {
+                    let r = pid_of(n).map(|pid| {
+                        group.signal_from_outside(n, libc::SIGSTOP);
+                        self.stopped.push((n.clone(), pid));
+                    });
+                    note("fault_injected", "stall", n, r)
+                }
+                What::Cont(n) => {
+                    let r = self.resume(n, group);
+                    note("fault_cleared", "stall", n, r)
+                }
+                What::Exit(n, code) => {
+                    let r = pid_of(n).and_then(|pid| {
+                        signals::inject(pid, Injected::Exit(*code)).map_err(|e| e.to_string())
+                    });
+                    note("fault_injected", "exit", n, r)
+                }
+                What::Hang(n) => {
+                    let r = pid_of(n).and_then(|pid| {
+                        signals::inject(pid, Injected::Hang).map_err(|e| e.to_string())
+                    });
+                    note("fault_injected", "hang", n, r)
+                }
+                What::HogStart { cpu, priority } => {
+                    let mut v = json!({"fault": fault, "kind": "cpu_hog", "target": format!("cpu {cpu}"),
+                        "priority": priority});
+                    match self.start_hog(fault, *cpu, *priority) {
+                        Ok(None) => {}
+                        Ok(Some(refused)) => v["refused"] = refused.into(),
+                        Err(e) => v["not_done"] = e.into(),
+                    }
+                    ev.emit("fault_injected", v);
+                }
+                What::HogEnd => {
+                    let r = self.end_hog(fault);
+                    note("fault_cleared", "cpu_hog", "cpu", r)
+                }
+            }
+        }
+    }
+
+    /// SIGCONT to the pid a stall stopped, if it is still that service's
+    /// process (the stall detector may have replaced it meanwhile).
+    fn resume(&mut self, n: &str, group: &mut ProcessGroup) -> Result<(), String> {
+        let Some(i) = self.stopped.iter().position(|(s, _)| s == n) else {
+            return Err(format!("`{n}` was not stopped"));
+        };
+        let (_, pid) = self.stopped.remove(i);
+        if group.pid_of(n) == Some(pid) {
+            group.signal_from_outside(n, libc::SIGCONT);
+            Ok(())
+        } else {
+            Err(format!(
+                "pid {pid} of `{n}` is gone (replaced after a stall)"
+            ))
+        }
+    }
+
+    /// Starts a busy thread on `cpu`. Ok(None) when it runs as asked,
+    /// Ok(Some(why)) when it runs under SCHED_OTHER because the FIFO priority
+    /// was refused (a normal user without RLIMIT_RTPRIO).
+    fn start_hog(
+        &mut self,
+        fault: usize,
+        cpu: usize,
+        priority: Option<i32>,
+    ) -> Result<Option<String>, String> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let s2 = stop.clone();
+        let (tx, rx) = std::sync::mpsc::channel();
+        let thread = std::thread::Builder::new()
+            .name("cpu-hog".into())
+            .spawn(move || {
+                let placed = rt::pin(cpu).map_err(|e| e.to_string()).map(|()| {
+                    priority.and_then(|p| {
+                        rt::set_fifo(p)
+                            .err()
+                            .map(|e| format!("SCHED_FIFO {p} refused ({e}); SCHED_OTHER"))
+                    })
+                });
+                let ok = placed.is_ok();
+                let _ = tx.send(placed);
+                // a competing load: spin until told to stop
+                while ok && !s2.load(Ordering::Relaxed) {
+                    std::hint::spin_loop();
+                }
+                rt::set_other();
+            })
+            .map_err(|e| e.to_string())?;
+        let placed = rx
+            .recv()
+            .unwrap_or_else(|_| Err("the hog thread died".into()));
+        self.hogs.push(Hog {
+            fault,
+            stop,
+            thread,
+        });
+        placed
+    }
+
+    fn end_hog(&mut self, fault: usize) -> Result<(), String> {
+        let Some(i) = self.hogs.iter().position(|h| h.fault == fault) else {
+            return Err("no hog of this fault runs".into());
+        };
+        let h = self.hogs.remove(i);
+        h.stop.store(true, Ordering::Relaxed);
+        h.thread
+            .join()
+            .map_err(|_| "the hog thread panicked".to_string())
+    }
+
+    /// Ends every fault still in force: hogs stop, stopped services resume
+    /// (so that they can be stopped in order and leave nothing behind).
+    pub fn finish(&mut self, group: &mut ProcessGroup) {
+        for h in self.hogs.drain(..) {
+            h.stop.store(true, Ordering::Relaxed);
+            let _ = h.thread.join();
+        }
+        for (n, pid) in std::mem::take(&mut self.stopped) {
+            if group.pid_of(&n) == Some(pid) {
+                group.signal_from_outside(&n, libc::SIGCONT);
+            }
+        }
+    }
+}
