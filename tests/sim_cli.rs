@@ -425,3 +425,72 @@ fn fuzz_every_set_path_exits_0_or_2() {
         "every path was tried once ({cases} cases)"
     );
 }
+
+#[test]
+fn few_false_alarms_without_faults_over_200_seeds_the_start_up_apart() {
+    for sc in ["paper-sim", "paper-literal", "bebop-hover"] {
+        let v = json(&[
+            "sim",
+            "--scenario",
+            sc,
+            "--seeds",
+            "0..200",
+            "--rng",
+            "pcg",
+            "--set",
+            "faults=[]",
+        ]);
+        for law in ["pd", "ftc1", "ftc2"] {
+            let d = &v["controllers"][law]["detection"];
+            let fa = d["false_alarm_episodes_per_flight"].as_f64().unwrap();
+            assert!(
+                fa <= 0.005,
+                "{sc} {law}: {fa} false alarms per flight after 1 s"
+            );
+            assert!(d["false_alarm_episodes_startup_per_flight"].is_f64(), "{d}");
+            assert_eq!(d["bursts"], 0, "{sc}: no fault, no burst");
+        }
+    }
+}
+
+#[test]
+fn process_faults_are_skipped_by_the_lockstep_run_and_it_says_so() {
+    let dir = tmp("process-faults-sim");
+    let f = dir.join("s.toml");
+    let base = String::from_utf8(runtime(&["scenario", "show", "bebop-hover"]).stdout).unwrap();
+    std::fs::write(
+        &f,
+        format!("{base}\n[[faults]]\nkind = \"kill\"\ntarget = \"ftc_control\"\nat = 2.0\n"),
+    )
+    .unwrap();
+    let out = runtime(&[
+        "sim",
+        "--scenario",
+        f.to_str().unwrap(),
+        "--set",
+        "duration_s=3",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("skipped faults.3 (kill of ftc_control)"),
+        "{err}"
+    );
+    // a process fault on no service is refused, naming the field
+    std::fs::write(
+        &f,
+        format!("{base}\n[[faults]]\nkind = \"kill\"\ntarget = \"autopilot\"\nat = 2.0\n"),
+    )
+    .unwrap();
+    let out = runtime(&["sim", "--scenario", f.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("faults.3.target") && err.contains("autopilot"),
+        "{err}"
+    );
+}

@@ -31,6 +31,8 @@ pub struct DetectionSummary {
     pub coverage_mean: f64,
     pub false_alarm_episodes_total: usize,
     pub false_alarm_episodes_per_flight: f64,
+    /// False alarms of the start-up transient (before `metric.startup_s`), apart.
+    pub false_alarm_episodes_startup_per_flight: f64,
     pub alarm_episodes_per_flight: f64,
     /// Non-finite sensor samples rejected by their consumers, over all
     /// seeds: range readings (ticks), shared samples (ticks in force).
@@ -207,10 +209,11 @@ pub fn summarise(
 fn summarise_detection<'a>(flights: impl Iterator<Item = &'a FlightResult>) -> DetectionSummary {
     let (mut bursts, mut lat, mut cov, mut fa, mut eps, mut n) =
         (0, Vec::new(), Vec::new(), 0, 0, 0usize);
-    let (mut rej_r, mut rej_s) = (0, 0);
+    let (mut rej_r, mut rej_s, mut fa0) = (0, 0, 0);
     for f in flights {
         n += 1;
         rej_r += f.detection.rejected_readings;
+        fa0 += f.detection.false_alarm_episodes_startup;
         rej_s += f.detection.rejected_shared_ticks;
         bursts += f.detection.bursts;
         lat.extend(f.detection.latency_s.iter().flatten().copied());
@@ -238,6 +241,7 @@ fn summarise_detection<'a>(flights: impl Iterator<Item = &'a FlightResult>) -> D
         coverage_mean: mean(&cov),
         false_alarm_episodes_total: fa,
         false_alarm_episodes_per_flight: fa as f64 / n.max(1) as f64,
+        false_alarm_episodes_startup_per_flight: fa0 as f64 / n.max(1) as f64,
         alarm_episodes_per_flight: eps as f64 / n.max(1) as f64,
         rejected_readings_total: rej_r,
         rejected_shared_ticks_total: rej_s,

@@ -29,6 +29,14 @@ pub struct MetricConfig {
     pub rmse_to_s: f64,
     /// An alarm within this long after a fault ends still counts as its detection [s].
     pub detection_grace_s: f64,
+    /// False alarms that begin before this time are the start-up transient,
+    /// counted apart from the flight's [s].
+    #[serde(default = "default_startup_s")]
+    pub startup_s: f64,
+}
+
+fn default_startup_s() -> f64 {
+    1.0
 }
 
 /// What a consumer does when the sample of its tick is late.

@@ -110,7 +110,8 @@ impl super::MetricConfig {
         {
             return Err(c.bad("rmse_from_s", "must not exceed metric.rmse_to_s"));
         }
-        c.nonneg("detection_grace_s", self.detection_grace_s)
+        c.nonneg("detection_grace_s", self.detection_grace_s)?;
+        c.nonneg("startup_s", self.startup_s)
     }
 }
 

@@ -13,8 +13,11 @@ pub struct Detection {
     pub latency_s: Vec<Option<f64>>,
     /// Share of faulty ticks with the alarm on.
     pub coverage: f64,
-    /// Alarm episodes that overlap no fault (plus grace).
+    /// Alarm episodes that overlap no fault (plus grace) and begin after
+    /// the start-up (`metric.startup_s`).
     pub false_alarm_episodes: usize,
+    /// Those that begin during the start-up transient.
+    pub false_alarm_episodes_startup: usize,
     pub alarm_episodes: usize,
     pub bursts: usize,
     /// Ticks whose range reading was non-finite, so rejected by the inner loop.
@@ -66,6 +69,7 @@ pub struct Scorer {
     hold_ticks: u64,
     rejected_readings: u64,
     rejected_shared_ticks: u64,
+    startup_ticks: u64,
 }
 
 impl Scorer {
@@ -88,6 +92,7 @@ impl Scorer {
             hold_ticks: s.outer_period_ns.div_ceil(s.tick_ns).saturating_sub(1),
             rejected_readings: 0,
             rejected_shared_ticks: 0,
+            startup_ticks: round(s.metric.startup_s),
         }
     }
 
@@ -141,10 +146,10 @@ impl Scorer {
                     .map(|t| (t - first) as f64 * self.tick_s)
             })
             .collect();
-        let false_alarm_episodes = held
+        let (startup, flight): (Vec<(u64, u64)>, Vec<(u64, u64)>) = held
             .iter()
             .filter(|&&(a, b)| !self.bursts.iter().any(|&(f, l)| b >= f && a <= l + grace))
-            .count();
+            .partition(|&&(a, _)| a < self.startup_ticks);
         let detection = Detection {
             latency_s,
             coverage: if self.faulty_ticks > 0 {
@@ -152,7 +157,8 @@ impl Scorer {
             } else {
                 f64::NAN
             },
-            false_alarm_episodes,
+            false_alarm_episodes: flight.len(),
+            false_alarm_episodes_startup: startup.len(),
             alarm_episodes: episodes.len(),
             bursts: self.bursts.len(),
             rejected_readings: self.rejected_readings,
@@ -190,6 +196,11 @@ mod tests {
             );
         }
         let episodes = [
+            // the start-up transient: before metric.startup_s = 1 s
+            AlarmEpisode {
+                first: 41,
+                last: 60,
+            },
             AlarmEpisode {
                 first: 610,
                 last: 690,
@@ -214,7 +225,14 @@ mod tests {
         );
         assert_eq!(d.latency_s[1], None, "burst B was never alarmed");
         assert!((d.coverage - 90.0 / 150.0).abs() < 1e-12, "{}", d.coverage);
-        assert_eq!((d.alarm_episodes, d.false_alarm_episodes), (2, 1));
+        assert_eq!(
+            (
+                d.alarm_episodes,
+                d.false_alarm_episodes,
+                d.false_alarm_episodes_startup
+            ),
+            (3, 1, 1)
+        );
         // an alarm within the grace after a burst's end is not a false alarm
         let mut sc = Scorer::new(&s);
         for k in 0..=3000u64 {
