@@ -146,10 +146,12 @@ impl Scorer {
                     .map(|t| (t - first) as f64 * self.tick_s)
             })
             .collect();
-        let (startup, flight): (Vec<(u64, u64)>, Vec<(u64, u64)>) = held
+        let false_starts: Vec<u64> = held
             .iter()
             .filter(|&&(a, b)| !self.bursts.iter().any(|&(f, l)| b >= f && a <= l + grace))
-            .partition(|&&(a, _)| a < self.startup_ticks);
+            .map(|&(a, _)| a)
+            .collect();
+        let startup = false_starts.iter().filter(|&&a| a < self.startup_ticks).count();
         let detection = Detection {
             latency_s,
             coverage: if self.faulty_ticks > 0 {
@@ -157,8 +159,8 @@ impl Scorer {
             } else {
                 f64::NAN
             },
-            false_alarm_episodes: flight.len(),
-            false_alarm_episodes_startup: startup.len(),
+            false_alarm_episodes: false_starts.len() - startup,
+            false_alarm_episodes_startup: startup,
             alarm_episodes: episodes.len(),
             bursts: self.bursts.len(),
             rejected_readings: self.rejected_readings,
