@@ -1523,6 +1523,27 @@ fn the_guard_replaces_an_out_of_range_thrust_from_a_test_publisher_with_the_hove
     assert_eq!(shm_files(), before, "nothing of the run is left");
 }
 
+/// Flies bebop-hover with `faults` appended, FTC1, into `run` under a
+/// fresh folder; returns the folder and the launcher's output.
+fn fly_bebop_with(name: &str, faults: &str, args: &[&str]) -> (PathBuf, Output) {
+    let cwd = tmp(name);
+    let scenario = cwd.join(format!("{name}.toml"));
+    let text = hoverguard_services::scenario::builtin_text("bebop-hover").unwrap();
+    std::fs::write(&scenario, format!("{text}\n{faults}")).unwrap();
+    let mut a = vec![
+        "--scenario",
+        scenario.to_str().unwrap(),
+        "--controller",
+        "ftc1",
+        "--out",
+        "run",
+        "--no-rt",
+    ];
+    a.extend_from_slice(args);
+    let out = finish(spawn_launch(&a, &cwd));
+    (cwd, out)
+}
+
 /// Sensor faults of every new kind, on three targets, as the test harness
 /// writes them: the altimeter's NaN/±inf bursts, spikes at the maximum
 /// range, a wrong IMU and a tracking loss on demand.
@@ -1557,25 +1578,11 @@ end = 6.0
 fn non_finite_sensor_readings_are_data_rejected_alike_by_five_processes_and_the_lockstep_run() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let before = shm_files();
-    let cwd = tmp("sensor-faults");
-    let scenario = cwd.join("sensor-faults.toml");
-    let text = hoverguard_services::scenario::builtin_text("bebop-hover").unwrap();
-    std::fs::write(&scenario, format!("{text}\n{SENSOR_FAULTS}")).unwrap();
-    let out = finish(spawn_launch(
-        &[
-            "--scenario",
-            scenario.to_str().unwrap(),
-            "--controller",
-            "ftc1",
-            "--duration",
-            "8",
-            "--out",
-            "run",
-            "--no-rt",
-            "--json",
-        ],
-        &cwd,
-    ));
+    let (cwd, out) = fly_bebop_with(
+        "sensor-faults",
+        SENSOR_FAULTS,
+        &["--duration", "8", "--json"],
+    );
     assert!(
         out.status.success(),
         "a NaN reading is data, not a transport error: {}",
@@ -1659,26 +1666,11 @@ priority = 90
 fn process_faults_of_the_scenario_are_injected_named_and_recovered() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let before = shm_files();
-    let cwd = tmp("process-faults");
-    let scenario = cwd.join("process-faults.toml");
-    let text = hoverguard_services::scenario::builtin_text("bebop-hover").unwrap();
-    std::fs::write(&scenario, format!("{text}\n{PROCESS_FAULTS}")).unwrap();
-    let out = finish(spawn_launch(
-        &[
-            "--scenario",
-            scenario.to_str().unwrap(),
-            "--controller",
-            "ftc1",
-            "--duration",
-            "9",
-            "--set",
-            "timing.on_timeout=hold",
-            "--out",
-            "run",
-            "--no-rt",
-        ],
-        &cwd,
-    ));
+    let (cwd, out) = fly_bebop_with(
+        "process-faults",
+        PROCESS_FAULTS,
+        &["--duration", "9", "--set", "timing.on_timeout=hold"],
+    );
     assert!(
         out.status.success(),
         "{}",

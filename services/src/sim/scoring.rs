@@ -151,7 +151,10 @@ impl Scorer {
             .filter(|&&(a, b)| !self.bursts.iter().any(|&(f, l)| b >= f && a <= l + grace))
             .map(|&(a, _)| a)
             .collect();
-        let startup = false_starts.iter().filter(|&&a| a < self.startup_ticks).count();
+        let startup = false_starts
+            .iter()
+            .filter(|&&a| a < self.startup_ticks)
+            .count();
         let detection = Detection {
             latency_s,
             coverage: if self.faulty_ticks > 0 {
