@@ -1737,3 +1737,87 @@ fn process_faults_of_the_scenario_are_injected_named_and_recovered() {
     assert!(z_min > 0.1, "z fell to {z_min}");
     assert_eq!(shm_files(), before, "nothing of the run is left");
 }
+
+/// Transport faults on four streams, injected in their publishers' runners.
+const TRANSPORT_FAULTS: &str = r#"
+[[faults]]
+kind = "corrupt"
+target = "thrust"
+start = 3.0
+end = 4.5
+probability = 0.5
+bits = 3
+
+[[faults]]
+kind = "drop"
+target = "pose"
+start = 2.0
+end = 5.0
+probability = 0.2
+
+[[faults]]
+kind = "stale"
+target = "altimeter"
+start = 5.5
+end = 6.0
+probability = 0.3
+
+[[faults]]
+kind = "duplicate"
+target = "fault_status"
+start = 6.0
+end = 6.5
+"#;
+
+fn stream_report<'a>(t: &'a Value, stream: &str, consumer: &str) -> &'a Value {
+    t["streams"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["stream"] == stream && s["consumer"] == consumer)
+        .unwrap_or_else(|| panic!("no {stream} → {consumer} in {t}"))
+}
+
+#[test]
+fn transport_faults_corrupt_and_stale_samples_are_never_used_and_the_flight_completes() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let before = shm_files();
+    let (cwd, out) = fly_bebop_with(
+        "transport-faults",
+        TRANSPORT_FAULTS,
+        &["--duration", "8", "--set", "timing.on_timeout=hold"],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let dir = cwd.join("run");
+    let timing = |svc: &str| -> Value {
+        serde_json::from_str(
+            &std::fs::read_to_string(dir.join(format!("timing/{svc}.json"))).unwrap(),
+        )
+        .unwrap()
+    };
+    // half of 151 thrust samples corrupted: each rejected by its checksum
+    let plant = timing("plant");
+    let th = stream_report(&plant, "thrust", "plant.plant");
+    let corrupt = th["corrupt_rejected"].as_u64().unwrap();
+    assert!((50..=151).contains(&corrupt), "{th}");
+    // a stale altimeter sample (the previous tick's header) is never taken
+    let ftc = timing("ftc_control");
+    let alt = stream_report(&ftc, "altimeter", "ftc_control.inner");
+    assert!(alt["stale_rejected"].as_u64().unwrap() > 0, "{alt}");
+    // a duplicated fault status is dropped as stale too
+    let fs = stream_report(&ftc, "fault_status", "ftc_control.outer");
+    assert!(fs["stale_rejected"].as_u64().unwrap() > 0, "{fs}");
+    // dropped poses are seq gaps at their consumer
+    let det = timing("fault_detection");
+    let pose = stream_report(&det, "pose", "fault_detection.detector");
+    assert!(pose["seq_gaps"].as_u64().unwrap() > 0, "{pose}");
+    let rows = trace_tz(&dir);
+    assert_eq!(rows.len(), 801, "every row is there");
+    let z_min = rows.iter().map(|r| r.1).fold(f64::INFINITY, f64::min);
+    assert!(z_min > 0.1, "z fell to {z_min}");
+    assert_eq!(shm_files(), before, "nothing of the run is left");
+}

@@ -388,6 +388,8 @@ impl Transport {
             origin: None,
             restarts_seen: 0,
             gaps: 0,
+            corrupt: 0,
+            stale: 0,
             waited: false,
             transport: LatencyHist::new(),
             wait: LatencyHist::new(),
@@ -460,7 +462,10 @@ impl<T: Sample> Publisher<T> {
             seq: self.seq,
             schema_version: self.version,
             incarnation: self.incarnation,
+            checksum: 0,
         };
+        // last: over everything the consumer will read
+        loan.header_mut().checksum = hoverguard_schemas::checksum(&**loan);
         self.seq += 1;
         Ok(now)
     }
@@ -548,6 +553,11 @@ pub struct Subscriber<T: Sample> {
     pub restarts_seen: u64,
     /// Samples whose seq skipped within one incarnation.
     pub gaps: u64,
+    /// Samples whose checksum failed: dropped, never acted on.
+    pub corrupt: u64,
+    /// Samples of a tick no newer than the one in use, from the same
+    /// incarnation: dropped, never acted on.
+    pub stale: u64,
     /// Publish → receive latency of samples that woke a waiting consumer
     /// (a sample already waiting when the consumer looks has an age, not a transport time).
     pub transport: LatencyHist,
@@ -574,6 +584,13 @@ impl<T: Sample> Subscriber<T> {
             })?;
         if let Some(s) = &s {
             let h = s.payload().header();
+            // another schema version has another layout: refused, not "corrupt"
+            if h.schema_version == self.version
+                && h.checksum != hoverguard_schemas::checksum(s.payload())
+            {
+                self.corrupt += 1;
+                return self.receive_one();
+            }
             match self.origin {
                 Some((inc, _)) if inc != h.incarnation => self.restarts_seen += 1,
                 Some((_, seq)) if h.seq != seq + 1 => self.gaps += 1,
@@ -637,6 +654,14 @@ impl<T: Sample> Subscriber<T> {
             if t > tick {
                 self.ahead = Some(s);
                 return Ok(Drained::Ahead { got: t });
+            }
+            // a tick no newer than the one in use is stale (a duplicate, a
+            // repeated header): dropped, never acted on
+            if self.current_tick().is_some_and(|c| t <= c)
+                && self.last_incarnation() == Some(s.payload().header().incarnation)
+            {
+                self.stale += 1;
+                continue;
             }
             self.last = Some(s);
             if t == tick {
@@ -755,6 +780,10 @@ impl<T: Sample> Subscriber<T> {
 
     fn current_tick(&self) -> Option<u64> {
         self.last.as_ref().map(|s| s.payload().header().tick)
+    }
+
+    fn last_incarnation(&self) -> Option<u32> {
+        self.last.as_ref().map(|s| s.payload().header().incarnation)
     }
 
     fn received(&self, late: bool, held: bool) -> Received<'_, T> {

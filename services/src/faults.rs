@@ -176,6 +176,21 @@ pub enum FaultSpec {
     },
     /// Vision only: tracking lost on the window, relocalised at its end.
     TrackingLoss { start: f64, end: f64 },
+    /// Transport: a sample of the target stream is not sent, with the
+    /// fault's `probability`, on the window.
+    Drop { start: f64, end: f64 },
+    /// Transport: `bits` random bits of the payload flip after the checksum
+    /// is written; the consumers reject the sample.
+    Corrupt {
+        start: f64,
+        end: f64,
+        #[serde(default = "one_bit")]
+        bits: u32,
+    },
+    /// Transport: the sample goes out again under the previous tick's header.
+    Stale { start: f64, end: f64 },
+    /// Transport: the sample is sent twice.
+    Duplicate { start: f64, end: f64 },
     /// Process: SIGKILL of the target service at `at`.
     Kill { at: f64 },
     /// Process: SIGSTOP of the target service on the window, then SIGCONT.
@@ -213,6 +228,10 @@ fn one() -> f64 {
     1.0
 }
 
+fn one_bit() -> u32 {
+    1
+}
+
 /// What `garbage` reads.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
@@ -239,6 +258,9 @@ pub enum Target {
     Vision,
     /// A service's process, by its name in the flight graph (`runtime launch` only).
     Service(String),
+    /// A stream, by its name (`runtime launch` only): its publisher's runner
+    /// injects the fault, so no node knows of it.
+    Stream(String),
     /// A CPU of the machine (`cpu_hog`; `runtime launch` only).
     Cpu,
 }
@@ -249,7 +271,7 @@ impl Target {
             Target::Altimeter => "altimeter",
             Target::Imu => "imu",
             Target::Vision => "vision",
-            Target::Service(s) => s,
+            Target::Service(s) | Target::Stream(s) => s,
             Target::Cpu => "cpu",
         }
     }
@@ -260,6 +282,13 @@ impl Target {
             "imu" | "accel" => Target::Imu,
             "vision" | "vio" => Target::Vision,
             "cpu" => Target::Cpu,
+            other
+                if hoverguard_schemas::Stream::ALL
+                    .iter()
+                    .any(|x| x.name() == other) =>
+            {
+                Target::Stream(other.to_string())
+            }
             other => Target::Service(other.to_string()),
         }
     }
@@ -302,6 +331,10 @@ impl From<FaultSpec> for Fault {
             | FaultSpec::Stall { .. }
             | FaultSpec::Exit { .. }
             | FaultSpec::Hang { .. } => Target::Service(String::new()),
+            FaultSpec::Drop { .. }
+            | FaultSpec::Corrupt { .. }
+            | FaultSpec::Stale { .. }
+            | FaultSpec::Duplicate { .. } => Target::Stream(String::new()),
             _ => Target::Altimeter,
         };
         Self {
@@ -334,7 +367,14 @@ impl<'de> Deserialize<'de> for Fault {
             .map_err(|e| D::Error::custom(e.message()))?;
         let mut f = Fault::from(spec);
         if let Some(t) = target {
-            f.target = t;
+            // `altimeter` and `imu` are sensors and streams: a transport
+            // fault means the stream
+            f.target = match (&t, &f.target) {
+                (Target::Altimeter | Target::Imu, Target::Stream(_)) => {
+                    Target::Stream(t.name().to_string())
+                }
+                _ => t,
+            };
         }
         f.probability = probability;
         Ok(f)
@@ -549,7 +589,44 @@ impl Fault {
                 | FaultSpec::Exit { .. }
                 | FaultSpec::Hang { .. }
         );
+        let transport = matches!(
+            self.spec,
+            FaultSpec::Drop { .. }
+                | FaultSpec::Corrupt { .. }
+                | FaultSpec::Stale { .. }
+                | FaultSpec::Duplicate { .. }
+        );
+        let streams: Vec<&str> = hoverguard_schemas::Stream::ALL
+            .iter()
+            .map(|x| x.name())
+            .collect();
         match (&self.target, &self.spec) {
+            (Target::Stream(name), _) if transport && !streams.contains(&name.as_str()) => {
+                return Err(c.bad(
+                    "target",
+                    format!(
+                        "`{kind}` acts on a stream ({}), got `{name}`",
+                        streams.join(", ")
+                    ),
+                ))
+            }
+            (Target::Stream(_), _) if transport => {}
+            (t, _) if transport => {
+                return Err(c.bad(
+                    "target",
+                    format!(
+                        "`{kind}` acts on a stream ({}), not on `{}`",
+                        streams.join(", "),
+                        t.name()
+                    ),
+                ))
+            }
+            (Target::Stream(name), _) => {
+                return Err(c.bad(
+                    "target",
+                    format!("`{kind}` does not act on a stream; `{name}` is one"),
+                ))
+            }
             (Target::Cpu, FaultSpec::CpuHog { .. }) => {}
             (_, FaultSpec::CpuHog { .. }) => {
                 return Err(c.bad("target", "`cpu_hog` acts on a CPU: `target = \"cpu\"`"))
@@ -602,7 +679,13 @@ impl Fault {
             }
             _ => {}
         }
-        if self.probability.is_some() && !self.target.is_sensor() {
+        if matches!(self.spec, FaultSpec::Drop { .. }) && self.probability.is_none() {
+            return Err(c.bad(
+                "probability",
+                "`drop` needs the probability of a sample being dropped",
+            ));
+        }
+        if self.probability.is_some() && !self.target.is_sensor() && !transport {
             return Err(c.bad(
                 "probability",
                 format!("`{kind}` happens once; a probability is for sensor faults"),
@@ -633,6 +716,10 @@ impl FaultSpec {
             FaultSpec::Drift { .. } => "drift",
             FaultSpec::Intermittent { .. } => "intermittent",
             FaultSpec::TrackingLoss { .. } => "tracking_loss",
+            FaultSpec::Drop { .. } => "drop",
+            FaultSpec::Corrupt { .. } => "corrupt",
+            FaultSpec::Stale { .. } => "stale",
+            FaultSpec::Duplicate { .. } => "duplicate",
             FaultSpec::Kill { .. } => "kill",
             FaultSpec::Stall { .. } => "stall",
             FaultSpec::Exit { .. } => "exit",
@@ -692,7 +779,16 @@ impl FaultSpec {
             }
             FaultSpec::Dropout { start, end }
             | FaultSpec::TrackingLoss { start, end }
-            | FaultSpec::Stall { start, end } => window(*start, *end)?,
+            | FaultSpec::Stall { start, end }
+            | FaultSpec::Drop { start, end }
+            | FaultSpec::Stale { start, end }
+            | FaultSpec::Duplicate { start, end } => window(*start, *end)?,
+            FaultSpec::Corrupt { start, end, bits } => {
+                window(*start, *end)?;
+                if !(1..=64).contains(bits) {
+                    return Err(c.bad("bits", format!("flips 1..=64 bits, got {bits}")));
+                }
+            }
             FaultSpec::Kill { at } | FaultSpec::Hang { at } => c.finite_nonneg("at", *at)?,
             FaultSpec::Exit { at, code } => {
                 c.finite_nonneg("at", *at)?;
@@ -945,7 +1041,7 @@ impl FaultModel {
                 Target::Imu => (&mut out.imu, inp.v),
                 Target::Vision => (&mut out.vision, inp.z),
                 // the launcher injects them; never in a sensor model
-                Target::Service(_) | Target::Cpu => continue,
+                Target::Service(_) | Target::Stream(_) | Target::Cpu => continue,
             };
             e.kind.apply(k, x, inp.z, self.tick_s, gated, o);
         }
@@ -1049,8 +1145,12 @@ impl Active {
                     gen,
                 }
             }
-            // the launcher's: never in a sensor model
-            FaultSpec::Kill { .. }
+            // the launcher's and the runner's: never in a sensor model
+            FaultSpec::Drop { .. }
+            | FaultSpec::Corrupt { .. }
+            | FaultSpec::Stale { .. }
+            | FaultSpec::Duplicate { .. }
+            | FaultSpec::Kill { .. }
             | FaultSpec::Stall { .. }
             | FaultSpec::Exit { .. }
             | FaultSpec::Hang { .. }
@@ -1443,9 +1543,12 @@ probability = 0.5
         let e = parse("[[faults]]\nkind = \"spikes\"\nstart = 0.0\nend = 1.0\nmax_rang = 5.0\n")
             .unwrap_err();
         assert!(e.contains("max_rang"), "{e}");
-        let e = parse("[[faults]]\nkind = \"off\"\nstart = 0.0\nend = 1.0\ntarget = \"lidar\"\n")
-            .unwrap_err();
-        assert!(e.contains("target") && e.contains("lidar"), "{e}");
+        // an unknown target reads as a service name; validation names it
+        let f = parse("[[faults]]\nkind = \"off\"\nstart = 0.0\nend = 1.0\ntarget = \"lidar\"\n")
+            .unwrap();
+        let c = crate::scenario::Check::new("s.toml").at("faults").at("0");
+        let e = f[0].validate(&c).unwrap_err().to_string();
+        assert!(e.contains("faults.0.target") && e.contains("lidar"), "{e}");
     }
 
     #[test]
@@ -1738,5 +1841,42 @@ probability = 0.5
                 y.imu.replace.map(f64::to_bits)
             );
         }
+    }
+
+    #[test]
+    fn transport_and_process_faults_need_a_stream_a_service_or_the_cpu() {
+        let c = crate::scenario::Check::new("s.toml").at("faults").at("0");
+        let one = |text: &str| parse(&format!("[[faults]]\n{text}")).unwrap().remove(0);
+        let ok = |text: &str| one(text).validate(&c).map_err(|e| e.to_string());
+        // `altimeter` names the stream for a transport fault
+        let f = one("kind = \"stale\"\ntarget = \"altimeter\"\nstart = 0.0\nend = 1.0");
+        assert_eq!(f.target, Target::Stream("altimeter".into()));
+        assert!(f.validate(&c).is_ok());
+        let e = ok("kind = \"drop\"\ntarget = \"pose\"\nstart = 0.0\nend = 1.0").unwrap_err();
+        assert!(e.contains("faults.0.probability"), "{e}");
+        let e =
+            ok("kind = \"corrupt\"\ntarget = \"ftc_control\"\nstart = 0.0\nend = 1.0").unwrap_err();
+        assert!(e.contains("faults.0.target") && e.contains("thrust"), "{e}");
+        let e = ok("kind = \"kill\"\ntarget = \"thrust\"\nat = 1.0").unwrap_err();
+        assert!(e.contains("faults.0.target"), "{e}");
+        let e = ok("kind = \"exit\"\ntarget = \"sensors\"\nat = 1.0\ncode = 0").unwrap_err();
+        assert!(e.contains("faults.0.code"), "{e}");
+        let e = ok("kind = \"step\"\ntarget = \"plant\"\nstart = 0.0\nend = 1.0\nmagnitude = 0.1")
+            .unwrap_err();
+        assert!(e.contains("acts on a sensor"), "{e}");
+        let e = ok("kind = \"hang\"\ntarget = \"plant\"\nat = 1.0\nprobability = 0.5").unwrap_err();
+        assert!(e.contains("faults.0.probability"), "{e}");
+        assert!(ok("kind = \"cpu_hog\"\nstart = 1.0\nend = 2.0\npriority = 75").is_ok());
+        let e = ok("kind = \"cpu_hog\"\nstart = 1.0\nend = 2.0\npriority = 120").unwrap_err();
+        assert!(e.contains("faults.0.priority"), "{e}");
+        // none of them enters a sensor model
+        let mut m = FaultModel::new(
+            &[one("kind = \"kill\"\ntarget = \"plant\"\nat = 0.0")],
+            &[Target::Altimeter, Target::Imu, Target::Vision],
+            RngKind::Pcg,
+            0,
+            0.01,
+        );
+        assert_eq!(m.step(at(0, 0.5)), FaultEffects::default());
     }
 }

@@ -10,7 +10,7 @@ use iceoryx2::prelude::ZeroCopySend;
 
 /// Bumped on any change of a sample layout or meaning. Compared when a
 /// process opens a stream; a mismatch is refused with both versions named.
-pub const SCHEMA_VERSION: u32 = 3;
+pub const SCHEMA_VERSION: u32 = 4;
 
 /// Attribute key under which each stream records its schema version.
 pub const SCHEMA_ATTRIBUTE: &str = "hoverguard.schema_version";
@@ -29,6 +29,22 @@ pub struct Header {
     /// How many times the publishing service was restarted: `seq` starts
     /// again at 0 in each incarnation, which is no replay and no gap.
     pub incarnation: u32,
+    /// FNV-1a of the whole sample with this field zero ([`checksum`]),
+    /// written last by the publisher and checked by every consumer: a sample
+    /// that fails it is corrupt, never acted on.
+    pub checksum: u64,
+}
+
+/// The checksum of a sample: FNV-1a (64 bit) over its bytes, with the
+/// header's `checksum` taken as zero.
+pub fn checksum<T: Sample>(s: &T) -> u64 {
+    let mut c = *s;
+    c.header_mut().checksum = 0;
+    bytemuck::bytes_of(&c)
+        .iter()
+        .fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+            (h ^ *b as u64).wrapping_mul(0x0100_0000_01b3)
+        })
 }
 
 impl Header {
@@ -537,7 +553,8 @@ mod layout {
                 publish_ns,
                 seq,
                 schema_version,
-                incarnation
+                incarnation,
+                checksum
             }),
             layout!(PlantTruth {
                 header,
@@ -631,6 +648,7 @@ mod layout {
         (1, 0xef9ca505c73382ea),
         (2, 0x6b93c1b6d259bddd),
         (3, 0xc37dd2120461a2b8),
+        (4, 0x5b91e838ffbb759e),
     ];
 
     #[test]

@@ -135,6 +135,12 @@ pub struct StreamReport {
     /// Samples whose sequence number skipped within one incarnation.
     #[serde(default)]
     pub seq_gaps: u64,
+    /// Samples whose checksum failed, dropped unused.
+    #[serde(default)]
+    pub corrupt_rejected: u64,
+    /// Samples of a tick no newer than the one in use, dropped unused.
+    #[serde(default)]
+    pub stale_rejected: u64,
 }
 
 /// What a service writes to `timing/<service>.json`.
@@ -394,6 +400,8 @@ impl Host {
                 held: input.held,
                 producer_restarts: input.restarts_and_gaps().0,
                 seq_gaps: input.restarts_and_gaps().1,
+                corrupt_rejected: input.rejected().0,
+                stale_rejected: input.rejected().1,
             });
         Ok(())
     }

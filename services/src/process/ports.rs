@@ -4,6 +4,7 @@
 //! by the node's step and then stamped and sent.
 
 use super::Host;
+use crate::faults::{FaultSpec, Target};
 use crate::graph::Graph;
 use anyhow::{anyhow, Result};
 use hoverguard_runtime::clock::monotonic_ns;
@@ -124,6 +125,18 @@ impl PortMaker<'_> {
     }
 
     pub fn output<T: Sample>(&self) -> Result<OutPort<T>> {
+        let faults = link_faults(self.host, T::NAME);
+        for f in &faults {
+            eprintln!(
+                "{}: transport fault {:?} on `{}`, ticks {}..={}, probability {}",
+                self.node,
+                f.kind,
+                T::NAME,
+                f.first,
+                f.last,
+                f.probability
+            );
+        }
         Ok(OutPort {
             publisher: self.transport.publisher::<T>()?,
             local: self
@@ -131,6 +144,9 @@ impl PortMaker<'_> {
                 .cells
                 .writer(T::NAME)
                 .map(|w| (w, vec![0; sample_words(size_of::<T>())])),
+            faults,
+            last_tick: None,
+            injected: [0; 4],
         })
     }
 }
@@ -271,6 +287,14 @@ impl<T: Sample> InPort<T> {
         }
     }
 
+    /// Samples whose checksum failed, and stale ones, dropped unused.
+    pub fn rejected(&self) -> (u64, u64) {
+        match &self.src {
+            Src::Shm(sub) => (sub.corrupt, sub.stale),
+            Src::Local(_) => (0, 0),
+        }
+    }
+
     /// (publish → receive, wait) histograms.
     pub fn hists(&self) -> (&LatencyHist, &LatencyHist) {
         match &self.src {
@@ -281,10 +305,79 @@ impl<T: Sample> InPort<T> {
 }
 
 /// One output of a node: loans from shared memory; a copy goes to the
-/// in-process handoff when a node of the same service reads it.
+/// in-process handoff when a node of the same service reads it. The
+/// scenario's transport faults on its stream are injected here, so that no
+/// node knows of them.
 pub struct OutPort<T: Sample> {
     publisher: Publisher<T>,
     local: Option<(CellWriter, Vec<u64>)>,
+    faults: Vec<LinkFault>,
+    /// The tick last sent, which a `stale` fault repeats.
+    last_tick: Option<u64>,
+    /// Samples dropped, corrupted, sent stale and duplicated so far.
+    pub injected: [u64; 4],
+}
+
+/// A transport fault on one stream: its window in ticks, its probability
+/// and its kind.
+#[derive(Clone, Debug)]
+struct LinkFault {
+    index: u64,
+    seed: u64,
+    first: u64,
+    last: u64,
+    probability: f64,
+    kind: LinkKind,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum LinkKind {
+    Drop,
+    Corrupt(u32),
+    Stale,
+    Duplicate,
+}
+
+/// A uniform draw in [0, 1) from (seed, fault, tick, lane) alone, so that a
+/// restarted publisher draws what the first one would have (SplitMix64).
+fn draw(seed: u64, fault: u64, tick: u64, lane: u64) -> f64 {
+    let mut z = seed
+        ^ fault.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ tick.wrapping_mul(0xBF58_476D_1CE4_E5B9)
+        ^ lane.wrapping_mul(0x94D0_49BB_1331_11EB);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^= z >> 31;
+    (z >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+}
+
+/// The transport faults of `stream` in the scenario.
+fn link_faults(h: &Host, stream: &str) -> Vec<LinkFault> {
+    let tick_s = h.scenario.tick_s();
+    let t = |x: f64| (x / tick_s).round().max(0.0) as u64;
+    h.scenario
+        .faults
+        .iter()
+        .enumerate()
+        .filter(|(_, f)| f.target == Target::Stream(stream.to_string()))
+        .filter_map(|(i, f)| {
+            let (start, end, kind) = match f.spec {
+                FaultSpec::Drop { start, end } => (start, end, LinkKind::Drop),
+                FaultSpec::Corrupt { start, end, bits } => (start, end, LinkKind::Corrupt(bits)),
+                FaultSpec::Stale { start, end } => (start, end, LinkKind::Stale),
+                FaultSpec::Duplicate { start, end } => (start, end, LinkKind::Duplicate),
+                _ => return None,
+            };
+            Some(LinkFault {
+                index: i as u64,
+                seed: h.seed,
+                first: t(start),
+                last: t(end),
+                probability: f.probability.unwrap_or(1.0),
+                kind,
+            })
+        })
+        .collect()
 }
 
 impl<T: Sample> OutPort<T> {
@@ -297,14 +390,77 @@ impl<T: Sample> OutPort<T> {
         self.publisher.update_connections();
     }
 
-    /// Stamps and sends a written loan as the sample of `tick`.
+    /// The transport faults acting on the sample of `tick`.
+    fn faults_at(&self, tick: u64) -> impl Iterator<Item = &LinkFault> + '_ {
+        self.faults.iter().filter(move |f| {
+            (f.first..=f.last).contains(&tick)
+                && (f.probability >= 1.0 || draw(f.seed, f.index, tick, 0) < f.probability)
+        })
+    }
+
+    /// Stamps and sends a written loan as the sample of `tick`, with the
+    /// stream's transport faults.
     pub fn send(&mut self, tick: u64, mut loan: Loan<T>) -> Result<u64, TransportError> {
-        let now = self.publisher.stamp(tick, &mut loan)?;
-        if let Some((w, words)) = &mut self.local {
-            to_words(&*loan, words);
-            w.publish(tick, words);
+        if self.faults.is_empty() {
+            let now = self.publisher.stamp(tick, &mut loan)?;
+            if let Some((w, words)) = &mut self.local {
+                to_words(&*loan, words);
+                w.publish(tick, words);
+            }
+            self.publisher.transmit(loan)?;
+            return Ok(now);
         }
+        let (mut dropped, mut stale, mut dup, mut flip) = (false, false, false, None);
+        for f in self.faults_at(tick) {
+            match f.kind {
+                LinkKind::Drop => dropped = true,
+                LinkKind::Stale => stale = true,
+                LinkKind::Duplicate => dup = true,
+                LinkKind::Corrupt(bits) => flip = Some((bits, f.seed, f.index)),
+            }
+        }
+        if dropped {
+            // lost on the way: its sequence number is spent, so the
+            // consumers see the gap
+            self.injected[0] += 1;
+            self.last_tick = Some(tick);
+            return self.publisher.stamp(tick, &mut loan);
+        }
+        // stale: the previous tick's header again, which no consumer takes
+        let t = match (stale, self.last_tick) {
+            (true, Some(prev)) => {
+                self.injected[2] += 1;
+                prev
+            }
+            _ => tick,
+        };
+        let now = self.publisher.stamp(t, &mut loan)?;
+        if let Some((bits, seed, index)) = flip {
+            // after the checksum: bits of the payload, past the header
+            let head = size_of::<hoverguard_schemas::Header>();
+            let bytes = bytemuck::bytes_of_mut(&mut *loan);
+            let n = (bytes.len() - head) * 8;
+            for b in 0..bits as u64 {
+                let i = ((draw(seed, index, tick, 1 + b) * n as f64) as usize).min(n - 1);
+                bytes[head + i / 8] ^= 1 << (i % 8);
+            }
+            self.injected[1] += 1;
+        } else if let Some((w, words)) = &mut self.local {
+            // the in-process handoff has no checksum: a corrupt sample skips it
+            to_words(&*loan, words);
+            w.publish(t, words);
+        }
+        let copy = *loan;
         self.publisher.transmit(loan)?;
+        if dup {
+            let mut again = self.publisher.loan()?;
+            *again = copy;
+            self.publisher.transmit(again)?;
+            self.injected[3] += 1;
+        }
+        if t == tick {
+            self.last_tick = Some(tick);
+        }
         Ok(now)
     }
 }
