@@ -514,11 +514,11 @@ mod tests {
 
     #[test]
     fn layouts_are_stable() {
-        assert_eq!(core::mem::size_of::<Header>(), 32);
-        assert_eq!(core::mem::size_of::<PlantTruth>(), 72);
+        assert_eq!(core::mem::size_of::<Header>(), 40);
+        assert_eq!(core::mem::size_of::<PlantTruth>(), 80);
         assert_eq!(
             core::mem::size_of::<AltimeterSample>(),
-            32 + 8 + 24 + 8 + 8 + 8
+            40 + 8 + 24 + 8 + 8 + 8
         );
         let mut l = LoopStats::default();
         l.set_name("inner");
