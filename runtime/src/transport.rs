@@ -589,7 +589,7 @@ impl<T: Sample> Subscriber<T> {
                 && h.checksum != hoverguard_schemas::checksum(s.payload())
             {
                 self.corrupt += 1;
-                return self.receive_one();
+                return self.receive_one(); // bounded by the buffer
             }
             match self.origin {
                 Some((inc, _)) if inc != h.incarnation => self.restarts_seen += 1,
@@ -655,12 +655,7 @@ impl<T: Sample> Subscriber<T> {
                 self.ahead = Some(s);
                 return Ok(Drained::Ahead { got: t });
             }
-            // a tick no newer than the one in use is stale (a duplicate, a
-            // repeated header): dropped, never acted on
-            if self.current_tick().is_some_and(|c| t <= c)
-                && self.last_incarnation() == Some(s.payload().header().incarnation)
-            {
-                self.stale += 1;
+            if self.drop_if_stale(&s) {
                 continue;
             }
             self.last = Some(s);
@@ -782,8 +777,16 @@ impl<T: Sample> Subscriber<T> {
         self.last.as_ref().map(|s| s.payload().header().tick)
     }
 
-    fn last_incarnation(&self) -> Option<u32> {
-        self.last.as_ref().map(|s| s.payload().header().incarnation)
+    /// A tick no newer than the one in use, from the same incarnation, is
+    /// stale (a duplicate, a repeated header): counted, never acted on.
+    fn drop_if_stale(&mut self, s: &IoxSample<T>) -> bool {
+        let h = s.payload().header();
+        let stale = self.last.as_ref().is_some_and(|c| {
+            let c = c.payload().header();
+            h.tick <= c.tick && h.incarnation == c.incarnation
+        });
+        self.stale += stale as u64;
+        stale
     }
 
     fn received(&self, late: bool, held: bool) -> Received<'_, T> {
