@@ -191,6 +191,19 @@ pub enum FaultSpec {
     Stale { start: f64, end: f64 },
     /// Transport: the sample is sent twice.
     Duplicate { start: f64, end: f64 },
+    /// Transport (`SIM_BARO_DELAY`, Toxiproxy `latency`): the sample leaves
+    /// `delay_ms` ± `jitter_ms` (uniform) late, in order, at the first send
+    /// of its publisher at or after that time.
+    Delay {
+        start: f64,
+        end: f64,
+        delay_ms: f64,
+        #[serde(default)]
+        jitter_ms: f64,
+    },
+    /// Transport: the sample is held back and sent after the next one, which
+    /// makes it stale on arrival.
+    Reorder { start: f64, end: f64 },
     /// Process: SIGKILL of the target service at `at`.
     Kill { at: f64 },
     /// Process: SIGSTOP of the target service on the window, then SIGCONT.
@@ -331,10 +344,7 @@ impl From<FaultSpec> for Fault {
             | FaultSpec::Stall { .. }
             | FaultSpec::Exit { .. }
             | FaultSpec::Hang { .. } => Target::Service(String::new()),
-            FaultSpec::Drop { .. }
-            | FaultSpec::Corrupt { .. }
-            | FaultSpec::Stale { .. }
-            | FaultSpec::Duplicate { .. } => Target::Stream(String::new()),
+            _ if spec.is_transport() => Target::Stream(String::new()),
             _ => Target::Altimeter,
         };
         Self {
@@ -589,13 +599,7 @@ impl Fault {
                 | FaultSpec::Exit { .. }
                 | FaultSpec::Hang { .. }
         );
-        let transport = matches!(
-            self.spec,
-            FaultSpec::Drop { .. }
-                | FaultSpec::Corrupt { .. }
-                | FaultSpec::Stale { .. }
-                | FaultSpec::Duplicate { .. }
-        );
+        let transport = self.spec.is_transport();
         let streams: Vec<&str> = hoverguard_schemas::Stream::ALL
             .iter()
             .map(|x| x.name())
@@ -702,6 +706,49 @@ impl Fault {
 }
 
 impl FaultSpec {
+    /// A fault of the transport, injected by a stream's publisher.
+    pub fn is_transport(&self) -> bool {
+        matches!(
+            self,
+            FaultSpec::Drop { .. }
+                | FaultSpec::Corrupt { .. }
+                | FaultSpec::Stale { .. }
+                | FaultSpec::Duplicate { .. }
+                | FaultSpec::Delay { .. }
+                | FaultSpec::Reorder { .. }
+        )
+    }
+
+    /// When the fault acts: its windows [start, end] in seconds; an instant
+    /// fault (`kill`, `exit`, `hang`) gives [at, at].
+    pub fn intervals(&self) -> Vec<[f64; 2]> {
+        match self {
+            FaultSpec::UniformBursts { windows, .. } => windows.clone(),
+            FaultSpec::Kill { at } | FaultSpec::Exit { at, .. } | FaultSpec::Hang { at } => {
+                vec![[*at, *at]]
+            }
+            FaultSpec::Step { start, end, .. }
+            | FaultSpec::Ramp { start, end, .. }
+            | FaultSpec::StuckAt { start, end, .. }
+            | FaultSpec::Dropout { start, end }
+            | FaultSpec::Garbage { start, end, .. }
+            | FaultSpec::Wrong { start, end, .. }
+            | FaultSpec::Spikes { start, end, .. }
+            | FaultSpec::Drift { start, end, .. }
+            | FaultSpec::Intermittent { start, end, .. }
+            | FaultSpec::TrackingLoss { start, end }
+            | FaultSpec::Drop { start, end }
+            | FaultSpec::Corrupt { start, end, .. }
+            | FaultSpec::Stale { start, end }
+            | FaultSpec::Duplicate { start, end }
+            | FaultSpec::Delay { start, end, .. }
+            | FaultSpec::Reorder { start, end }
+            | FaultSpec::Stall { start, end }
+            | FaultSpec::CpuHog { start, end, .. }
+            | FaultSpec::GroundEffect { start, end, .. } => vec![[*start, *end]],
+        }
+    }
+
     /// The kind's name, as a scenario writes it.
     pub fn kind(&self) -> &'static str {
         match self {
@@ -720,6 +767,8 @@ impl FaultSpec {
             FaultSpec::Corrupt { .. } => "corrupt",
             FaultSpec::Stale { .. } => "stale",
             FaultSpec::Duplicate { .. } => "duplicate",
+            FaultSpec::Delay { .. } => "delay",
+            FaultSpec::Reorder { .. } => "reorder",
             FaultSpec::Kill { .. } => "kill",
             FaultSpec::Stall { .. } => "stall",
             FaultSpec::Exit { .. } => "exit",
@@ -782,7 +831,28 @@ impl FaultSpec {
             | FaultSpec::Stall { start, end }
             | FaultSpec::Drop { start, end }
             | FaultSpec::Stale { start, end }
+            | FaultSpec::Reorder { start, end }
             | FaultSpec::Duplicate { start, end } => window(*start, *end)?,
+            FaultSpec::Delay {
+                start,
+                end,
+                delay_ms,
+                jitter_ms,
+            } => {
+                window(*start, *end)?;
+                if !(delay_ms.is_finite() && (0.0..=10_000.0).contains(delay_ms)) {
+                    return Err(c.bad(
+                        "delay_ms",
+                        format!("must be in [0, 10000] ms, got {delay_ms}"),
+                    ));
+                }
+                if !(jitter_ms.is_finite() && (0.0..=*delay_ms).contains(jitter_ms)) {
+                    return Err(c.bad(
+                        "jitter_ms",
+                        format!("must be in [0, delay_ms = {delay_ms}] ms, got {jitter_ms}"),
+                    ));
+                }
+            }
             FaultSpec::Corrupt { start, end, bits } => {
                 window(*start, *end)?;
                 if !(1..=64).contains(bits) {
@@ -1150,6 +1220,8 @@ impl Active {
             | FaultSpec::Corrupt { .. }
             | FaultSpec::Stale { .. }
             | FaultSpec::Duplicate { .. }
+            | FaultSpec::Delay { .. }
+            | FaultSpec::Reorder { .. }
             | FaultSpec::Kill { .. }
             | FaultSpec::Stall { .. }
             | FaultSpec::Exit { .. }

@@ -109,19 +109,52 @@ impl<N: Node> BatchIo<'_, N> {
 /// a cell of its own so that a node may read some while it writes others.
 pub struct Bus {
     slots: Vec<(&'static str, Box<dyn Any + Send>)>,
+    raw: Vec<RawSlot>,
+}
+
+/// A slot seen as bytes, for what acts on every stream alike (the lockstep
+/// form of transport faults).
+#[derive(Clone, Copy)]
+pub(crate) struct RawSlot {
+    pub name: &'static str,
+    pub size: usize,
+    pub ptr: SlotPtr<u8>,
+    /// (header tick, [`Sample::link_key`]) of the sample at `ptr`.
+    pub key: unsafe fn(*const u8) -> (u64, u64),
+}
+
+/// # Safety
+/// `p` points at a live `T`.
+unsafe fn key_of<T: Sample>(p: *const u8) -> (u64, u64) {
+    let s = &*(p as *const T);
+    (s.header().tick, s.link_key(s.header().tick))
 }
 
 impl Bus {
     pub(crate) fn new() -> Self {
-        Self { slots: Vec::new() }
+        Self {
+            slots: Vec::new(),
+            raw: Vec::new(),
+        }
     }
 
     /// Adds the slot of stream `T::NAME` if it is not there yet.
     pub(crate) fn add<T: Sample>(&mut self) {
         if !self.slots.iter().any(|(n, _)| *n == T::NAME) {
-            self.slots
-                .push((T::NAME, Box::new(UnsafeCell::new(T::default()))));
+            let cell = Box::new(UnsafeCell::new(T::default()));
+            self.raw.push(RawSlot {
+                name: T::NAME,
+                size: size_of::<T>(),
+                ptr: SlotPtr(cell.get() as *mut u8),
+                key: key_of::<T>,
+            });
+            self.slots.push((T::NAME, cell));
         }
+    }
+
+    /// Stream `name`'s slot as bytes.
+    pub(crate) fn raw(&self, name: &str) -> Option<RawSlot> {
+        self.raw.iter().find(|r| r.name == name).copied()
     }
 
     /// The slot of `T`'s stream. Panics when the graph has no such stream

@@ -228,15 +228,23 @@ pub trait Sample:
     fn header_mut(&mut self) -> &mut Header;
     /// The first field a consumer reads that is not a finite number, if any.
     fn validate(&self) -> Result<(), &'static str>;
+    /// What one measurement of the stream is, for a transport fault's draw:
+    /// the tick, or a field the stream names (the pose's `frame`, which is
+    /// sent again every tick until the next one), so that a lost measurement
+    /// stays lost in every copy.
+    fn link_key(&self, tick: u64) -> u64 {
+        tick
+    }
 }
 
 /// Implements [`Sample`] for a `#[repr(C)]` type with a `header` field:
 /// `sample!(Type, "stream_name", [finite fields], arrays [finite array fields])`.
 #[macro_export]
 macro_rules! sample {
-    ($t:ty, $stream:expr, [$($f:ident),*] $(, arrays [$($a:ident),*])?) => {
+    ($t:ty, $stream:expr, [$($f:ident),*] $(, arrays [$($a:ident),*])? $(, key $k:ident)?) => {
         impl $crate::Sample for $t {
             const NAME: &'static str = $stream;
+            $(fn link_key(&self, _tick: u64) -> u64 { self.$k })?
             fn header(&self) -> &$crate::Header { &self.header }
             fn header_mut(&mut self) -> &mut $crate::Header { &mut self.header }
             fn validate(&self) -> Result<(), &'static str> {
@@ -358,7 +366,7 @@ pub struct VisionPose {
     pub tracking: u8,
     pub _pad: [u8; 7],
 }
-sample!(VisionPose, Stream::Pose.name(), [y_v]);
+sample!(VisionPose, Stream::Pose.name(), [y_v], key frame);
 
 /// Output of eqs. 14–16 at an outer tick, published by `fault_detection`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]

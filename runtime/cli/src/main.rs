@@ -262,7 +262,7 @@ fn sim(a: SimArgs) -> Result<()> {
         .faults
         .iter()
         .enumerate()
-        .filter(|(_, f)| !f.target.is_sensor())
+        .filter(|(_, f)| !f.target.is_sensor() && !f.spec.is_transport())
         .map(|(i, f)| format!("faults.{i} ({} of {})", f.spec.kind(), f.target.name()))
         .collect();
     if !skipped.is_empty() {

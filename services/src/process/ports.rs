@@ -4,8 +4,8 @@
 //! by the node's step and then stamped and sent.
 
 use super::Host;
-use crate::faults::{FaultSpec, Target};
 use crate::graph::Graph;
+use crate::link::{draw, link_faults, LinkFault, LinkKind};
 use anyhow::{anyhow, Result};
 use hoverguard_runtime::clock::monotonic_ns;
 use hoverguard_runtime::handoff::{tick_cell, CellReader, CellWriter, Handoff};
@@ -121,11 +121,15 @@ impl PortMaker<'_> {
             age: LatencyHist::new(),
             late: 0,
             held: 0,
+            used: SeqLog::new(
+                self.host,
+                format!("{}.{}.{}.used", self.host.service, self.node, T::NAME),
+            ),
         })
     }
 
     pub fn output<T: Sample>(&self) -> Result<OutPort<T>> {
-        let faults = link_faults(self.host, T::NAME);
+        let faults = link_faults(&self.host.scenario, T::NAME);
         for f in &faults {
             eprintln!(
                 "{}: transport fault {:?} on `{}`, ticks {}..={}, probability {}",
@@ -145,8 +149,12 @@ impl PortMaker<'_> {
                 .writer(T::NAME)
                 .map(|w| (w, vec![0; sample_words(size_of::<T>())])),
             faults,
+            seed: self.host.seed,
             last_tick: None,
-            injected: [0; 4],
+            delayed: Default::default(),
+            held_back: None,
+            injected: [0; 6],
+            corrupted: SeqLog::new(self.host, format!("{}.corrupted", T::NAME)),
         })
     }
 }
@@ -178,6 +186,16 @@ pub struct InPort<T: Sample> {
     pub late: u64,
     /// Ticks on which an older sample was used instead (policy `hold`).
     pub held: u64,
+    /// (incarnation, seq) of every sample from shared memory that a step used.
+    used: SeqLog,
+}
+
+impl<T: Sample> Drop for InPort<T> {
+    fn drop(&mut self) {
+        if let Err(e) = self.used.write() {
+            eprintln!("cannot write the used seqs of `{}`: {e}", T::NAME);
+        }
+    }
 }
 
 impl<T: Sample> InPort<T> {
@@ -206,6 +224,7 @@ impl<T: Sample> InPort<T> {
                 let got = sub.wait_tick(want, by, policy, between)?;
                 self.late += got.late as u64;
                 self.held += got.held as u64;
+                self.used.push(got.value.header());
                 got.value.header().publish_ns
             }
             Src::Local(l) => {
@@ -312,72 +331,85 @@ pub struct OutPort<T: Sample> {
     publisher: Publisher<T>,
     local: Option<(CellWriter, Vec<u64>)>,
     faults: Vec<LinkFault>,
+    seed: u64,
     /// The tick last sent, which a `stale` fault repeats.
     last_tick: Option<u64>,
-    /// Samples dropped, corrupted, sent stale and duplicated so far.
-    pub injected: [u64; 4],
+    /// Samples a `delay` holds, stamped, in order: (due ns, sample).
+    delayed: std::collections::VecDeque<(u64, T)>,
+    /// The sample a `reorder` holds back until the next one is sent.
+    held_back: Option<T>,
+    /// Samples dropped, corrupted, sent stale, duplicated, delayed and
+    /// reordered so far, in [`LINK_KINDS`]' order.
+    pub injected: [u64; 6],
+    /// (incarnation, seq) of every corrupted sample, written to
+    /// `seqs/<stream>.corrupted` when the port closes.
+    corrupted: SeqLog,
 }
 
-/// A transport fault on one stream: its window in ticks, its probability
-/// and its kind.
-#[derive(Clone, Debug)]
-struct LinkFault {
-    index: u64,
-    seed: u64,
-    first: u64,
-    last: u64,
-    probability: f64,
-    kind: LinkKind,
+/// The names of [`OutPort::injected`]'s counters.
+const LINK_KINDS: [&str; 6] = ["drop", "corrupt", "stale", "duplicate", "delay", "reorder"];
+
+/// The (incarnation, seq) pairs of one stream that a port saw, for the
+/// harness's check that no corrupt sample is ever used. Only kept when the
+/// scenario injects transport faults.
+pub(crate) struct SeqLog {
+    path: Option<std::path::PathBuf>,
+    seqs: Vec<(u32, u64)>,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq)]
-enum LinkKind {
-    Drop,
-    Corrupt(u32),
-    Stale,
-    Duplicate,
+impl SeqLog {
+    fn new(h: &Host, file: String) -> Self {
+        let on = h.scenario.faults.iter().any(|f| f.spec.is_transport());
+        Self {
+            path: on.then(|| h.out.join("seqs").join(file)),
+            seqs: Vec::new(),
+        }
+    }
+
+    fn push(&mut self, h: &hoverguard_schemas::Header) {
+        if self.path.is_some() && self.seqs.last() != Some(&(h.incarnation, h.seq)) {
+            self.seqs.push((h.incarnation, h.seq));
+        }
+    }
+
+    /// One `incarnation seq` line per sample, appended (a restarted port
+    /// adds to what its predecessor wrote).
+    fn write(&mut self) -> std::io::Result<()> {
+        let Some(p) = &self.path else { return Ok(()) };
+        use std::io::Write;
+        if let Some(d) = p.parent() {
+            std::fs::create_dir_all(d)?;
+        }
+        let mut f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(p)?;
+        let mut text = String::new();
+        for (i, q) in self.seqs.drain(..) {
+            text.push_str(&format!("{i} {q}\n"));
+        }
+        f.write_all(text.as_bytes())
+    }
 }
 
-/// A uniform draw in [0, 1) from (seed, fault, tick, lane) alone, so that a
-/// restarted publisher draws what the first one would have (SplitMix64).
-fn draw(seed: u64, fault: u64, tick: u64, lane: u64) -> f64 {
-    let mut z = seed
-        ^ fault.wrapping_mul(0x9E37_79B9_7F4A_7C15)
-        ^ tick.wrapping_mul(0xBF58_476D_1CE4_E5B9)
-        ^ lane.wrapping_mul(0x94D0_49BB_1331_11EB);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^= z >> 31;
-    (z >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
-}
-
-/// The transport faults of `stream` in the scenario.
-fn link_faults(h: &Host, stream: &str) -> Vec<LinkFault> {
-    let tick_s = h.scenario.tick_s();
-    let t = |x: f64| (x / tick_s).round().max(0.0) as u64;
-    h.scenario
-        .faults
-        .iter()
-        .enumerate()
-        .filter(|(_, f)| f.target == Target::Stream(stream.to_string()))
-        .filter_map(|(i, f)| {
-            let (start, end, kind) = match f.spec {
-                FaultSpec::Drop { start, end } => (start, end, LinkKind::Drop),
-                FaultSpec::Corrupt { start, end, bits } => (start, end, LinkKind::Corrupt(bits)),
-                FaultSpec::Stale { start, end } => (start, end, LinkKind::Stale),
-                FaultSpec::Duplicate { start, end } => (start, end, LinkKind::Duplicate),
-                _ => return None,
-            };
-            Some(LinkFault {
-                index: i as u64,
-                seed: h.seed,
-                first: t(start),
-                last: t(end),
-                probability: f.probability.unwrap_or(1.0),
-                kind,
-            })
-        })
-        .collect()
+impl<T: Sample> Drop for OutPort<T> {
+    fn drop(&mut self) {
+        // what a delay still holds leaves now, late, rather than never
+        if let Err(e) = self.release_delayed(0, true) {
+            eprintln!("cannot send the delayed samples of `{}`: {e}", T::NAME);
+        }
+        if !self.faults.is_empty() {
+            let n: Vec<String> = LINK_KINDS
+                .iter()
+                .zip(self.injected)
+                .map(|(k, n)| format!("{k} {n}"))
+                .collect();
+            eprintln!("`{}`: transport faults injected: {}", T::NAME, n.join(", "));
+        }
+        if let Err(e) = self.corrupted.write() {
+            eprintln!("cannot write the corrupted seqs of `{}`: {e}", T::NAME);
+        }
+    }
 }
 
 impl<T: Sample> OutPort<T> {
@@ -390,12 +422,10 @@ impl<T: Sample> OutPort<T> {
         self.publisher.update_connections();
     }
 
-    /// The transport faults acting on the sample of `tick`.
-    fn faults_at(&self, tick: u64) -> impl Iterator<Item = &LinkFault> + '_ {
-        self.faults.iter().filter(move |f| {
-            (f.first..=f.last).contains(&tick)
-                && (f.probability >= 1.0 || draw(f.seed, f.index, tick, 0) < f.probability)
-        })
+    /// The transport faults acting on the sample of `tick`, measurement `key`.
+    fn faults_at(&self, tick: u64, key: u64) -> impl Iterator<Item = &LinkFault> + '_ {
+        let seed = self.seed;
+        self.faults.iter().filter(move |f| f.hits(seed, tick, key))
     }
 
     /// Stamps and sends a written loan as the sample of `tick`, with the
@@ -411,12 +441,19 @@ impl<T: Sample> OutPort<T> {
             return Ok(now);
         }
         let (mut dropped, mut stale, mut dup, mut flip) = (false, false, false, None);
-        for f in self.faults_at(tick) {
+        let (mut delay, mut reorder) = (None, false);
+        let key = loan.link_key(tick);
+        for f in self.faults_at(tick, key) {
             match f.kind {
                 LinkKind::Drop => dropped = true,
                 LinkKind::Stale => stale = true,
                 LinkKind::Duplicate => dup = true,
-                LinkKind::Corrupt(bits) => flip = Some((bits, f.seed, f.index)),
+                LinkKind::Corrupt(bits) => flip = Some((bits, f.index)),
+                LinkKind::Delay(..) => {
+                    let ns = f.delay_ns(self.seed, key);
+                    delay = Some(delay.unwrap_or(0).max(ns));
+                }
+                LinkKind::Reorder => reorder = true,
             }
         }
         if dropped {
@@ -424,7 +461,9 @@ impl<T: Sample> OutPort<T> {
             // consumers see the gap
             self.injected[0] += 1;
             self.last_tick = Some(tick);
-            return self.publisher.stamp(tick, &mut loan);
+            let now = self.publisher.stamp(tick, &mut loan)?;
+            self.release_delayed(now, false)?;
+            return Ok(now);
         }
         // stale: the previous tick's header again, which no consumer takes
         let t = match (stale, self.last_tick) {
@@ -435,32 +474,78 @@ impl<T: Sample> OutPort<T> {
             _ => tick,
         };
         let now = self.publisher.stamp(t, &mut loan)?;
-        if let Some((bits, seed, index)) = flip {
+        if t == tick {
+            self.last_tick = Some(tick);
+        }
+        let corrupt = flip.is_some();
+        if let Some((bits, index)) = flip {
             // after the checksum: bits of the payload, past the header
             let head = size_of::<hoverguard_schemas::Header>();
             let bytes = bytemuck::bytes_of_mut(&mut *loan);
             let n = (bytes.len() - head) * 8;
             for b in 0..bits as u64 {
-                let i = ((draw(seed, index, tick, 1 + b) * n as f64) as usize).min(n - 1);
+                let i = ((draw(self.seed, index, tick, 1 + b) * n as f64) as usize).min(n - 1);
                 bytes[head + i / 8] ^= 1 << (i % 8);
             }
             self.injected[1] += 1;
-        } else if let Some((w, words)) = &mut self.local {
-            // the in-process handoff has no checksum: a corrupt sample skips it
-            to_words(&*loan, words);
-            w.publish(t, words);
+            self.corrupted.push(loan.header());
         }
         let copy = *loan;
-        self.publisher.transmit(loan)?;
+        if let Some(d) = delay {
+            // in order: never due before what is already held
+            self.injected[4] += 1;
+            let due = self.delayed.back().map_or(0, |x| x.0).max(now + d);
+            self.delayed.push_back((due, copy));
+            drop(loan);
+            self.release_delayed(monotonic_ns(), false)?;
+            return Ok(now);
+        }
+        // what was delayed and is due goes first
+        self.release_delayed(now, false)?;
+        if reorder && self.held_back.is_none() {
+            self.injected[5] += 1;
+            self.held_back = Some(copy);
+            return Ok(now);
+        }
+        self.deliver(loan, corrupt)?;
         if dup {
             let mut again = self.publisher.loan()?;
             *again = copy;
             self.publisher.transmit(again)?;
             self.injected[3] += 1;
         }
-        if t == tick {
-            self.last_tick = Some(tick);
+        if let Some(late) = self.held_back.take() {
+            // after the newer one: stale on arrival
+            let mut l = self.publisher.loan()?;
+            *l = late;
+            self.publisher.transmit(l)?;
         }
         Ok(now)
+    }
+
+    /// Sends a stamped sample, and to the in-process handoff unless corrupt
+    /// (the handoff has no checksum).
+    fn deliver(&mut self, loan: Loan<T>, corrupt: bool) -> Result<(), TransportError> {
+        if !corrupt {
+            if let Some((w, words)) = &mut self.local {
+                to_words(&*loan, words);
+                w.publish(loan.header().tick, words);
+            }
+        }
+        self.publisher.transmit(loan)
+    }
+
+    /// Sends the delayed samples due by `now` (all of them with `all`).
+    fn release_delayed(&mut self, now: u64, all: bool) -> Result<(), TransportError> {
+        while self.delayed.front().is_some_and(|x| all || x.0 <= now) {
+            let Some((_, s)) = self.delayed.pop_front() else {
+                break;
+            };
+            let mut l = self.publisher.loan()?;
+            *l = s;
+            let corrupt = hoverguard_schemas::checksum(&*l) != l.header().checksum;
+            self.deliver(l, corrupt)?;
+        }
+        Ok(())
     }
 }

@@ -12,6 +12,7 @@ use crate::scenario::Scenario;
 use hoverguard_runtime::{Lockstep, LoopId, Schedule, Slot, Task, TickCtx};
 use hoverguard_schemas::{FaultStatusSample, Sample};
 
+mod link;
 mod scoring;
 mod trace;
 
@@ -138,6 +139,11 @@ impl Task<()> for Recorder {
     }
 }
 
+enum Gated<'a> {
+    Plain(&'a mut dyn LockstepNode),
+    Gate(link::WithGate<'a>),
+}
+
 /// A lockstep run of a graph over a batch of flights, built and ready.
 pub struct Flight {
     schedule: Schedule,
@@ -149,6 +155,8 @@ pub struct Flight {
     recorder: Recorder,
     jobs: Vec<(Law, u64)>,
     rng: RngKind,
+    /// The transport faults on each node's outputs, if any.
+    gates: Vec<Option<link::Gate>>,
     buses: Vec<Bus>,
 }
 
@@ -209,7 +217,9 @@ impl Flight {
             .iter()
             .map(|n| schedule.id(n.name).expect("a loop per node"))
             .collect();
+        let seeds: Vec<u64> = jobs.iter().map(|j| j.1).collect();
         Ok(Self {
+            gates: link::Gate::for_graph(graph, s, &buses, &seeds),
             order: graph.lockstep_order(&TraceStreams::names()),
             loop_of,
             schedule,
@@ -231,11 +241,22 @@ impl Flight {
         }
         let n = self.nodes.len();
         let (nodes, recorder) = (&mut self.nodes, &mut self.recorder);
+        // a node whose outputs suffer transport faults runs inside its gate
+        let mut tasks: Vec<Gated<'_>> = nodes
+            .iter_mut()
+            .zip(self.gates.iter_mut())
+            .map(|(node, g)| match g {
+                Some(gate) => Gated::Gate(link::WithGate {
+                    node: node.as_mut(),
+                    gate,
+                }),
+                None => Gated::Plain(node.as_mut()),
+            })
+            .collect();
         let mut slots: Vec<Slot<'_, ()>> = Vec::with_capacity(n + 1);
         // the recorder runs every tick, on the first node's loop rate
         let every = self.loop_of[0];
-        let mut by_index: Vec<Option<&mut Box<dyn LockstepNode>>> =
-            nodes.iter_mut().map(Some).collect();
+        let mut by_index: Vec<Option<&mut Gated<'_>>> = tasks.iter_mut().map(Some).collect();
         let mut rec = Some(recorder);
         for &i in &self.order {
             if i == n {
@@ -244,10 +265,13 @@ impl Flight {
                     task: rec.take().expect("one recorder"),
                 });
             } else {
-                let node = by_index[i].take().expect("each node once");
+                let task: &mut dyn Task<()> = match by_index[i].take().expect("each node once") {
+                    Gated::Gate(w) => w,
+                    Gated::Plain(t) => *t,
+                };
                 slots.push(Slot {
                     loop_id: self.loop_of[i],
-                    task: node.as_mut(),
+                    task,
                 });
             }
         }
