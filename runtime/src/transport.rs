@@ -389,6 +389,7 @@ impl Transport {
             restarts_seen: 0,
             gaps: 0,
             corrupt: 0,
+            verify: true,
             stale: 0,
             waited: false,
             transport: LatencyHist::new(),
@@ -555,6 +556,9 @@ pub struct Subscriber<T: Sample> {
     pub gaps: u64,
     /// Samples whose checksum failed: dropped, never acted on.
     pub corrupt: u64,
+    /// Whether checksums are checked; off only for a fault-injection
+    /// harness's twin that shows what the check prevents.
+    pub verify: bool,
     /// Samples of a tick no newer than the one in use, from the same
     /// incarnation: dropped, never acted on.
     pub stale: u64,
@@ -585,7 +589,8 @@ impl<T: Sample> Subscriber<T> {
         if let Some(s) = &s {
             let h = s.payload().header();
             // another schema version has another layout: refused, not "corrupt"
-            if h.schema_version == self.version
+            if self.verify
+                && h.schema_version == self.version
                 && h.checksum != hoverguard_schemas::checksum(s.payload())
             {
                 self.corrupt += 1;

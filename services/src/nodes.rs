@@ -16,13 +16,14 @@ use crate::state;
 use hoverguard_runtime::{LoopId, TickCtx};
 use hoverguard_schemas::{
     AltimeterSample, FaultStatusSample, ImuSample, PlantTruth, ThrustCommand, VelocityReference,
-    VisionPose, SENSOR_RANGE_NONFINITE, SENSOR_SHARED_NONFINITE,
+    VisionPose, SENSOR_RANGE_NONFINITE, SENSOR_RANGE_NO_ECHO, SENSOR_RANGE_REJECT,
+    SENSOR_SHARED_NONFINITE, SENSOR_SHARED_NO_ECHO, SENSOR_SHARED_REJECT,
 };
 
 /// The shared sample [y_r, dy_r, y_i] a consumer may act on: this one, or
 /// the last good one when this one is flagged non-finite. True when rejected.
-fn good_shared(a: &AltimeterSample, last_good: &mut [f64; 3]) -> bool {
-    if a.flags & SENSOR_SHARED_NONFINITE != 0 {
+fn good_shared(a: &AltimeterSample, last_good: &mut [f64; 3], reject: bool) -> bool {
+    if reject && a.flags & SENSOR_SHARED_REJECT != 0 {
         true
     } else {
         *last_good = a.shared;
@@ -116,6 +117,7 @@ pub struct SensorsNode {
     /// The shared sample in force, held between shares.
     shared: SharedAltimeter,
     altimeter: LoopId,
+    max_range: Option<f64>,
 }
 
 impl Node for SensorsNode {
@@ -140,6 +142,7 @@ impl Node for SensorsNode {
                 s.plant.z0,
             ),
             shared: SharedAltimeter::default(),
+            max_range: s.sensors.max_range,
             altimeter: a.schedule.id(LOOP_ALTIMETER).map_err(|e| NodeError {
                 node: "sensors",
                 problem: e.to_string(),
@@ -178,6 +181,15 @@ impl Node for SensorsNode {
         } else {
             SENSOR_SHARED_NONFINITE
         };
+        if let Some(m) = self.max_range {
+            // no echo: at the sensor's maximum range
+            if o.y_range >= m {
+                alt.flags |= SENSOR_RANGE_NO_ECHO;
+            }
+            if alt.shared[0] >= m {
+                alt.flags |= SENSOR_SHARED_NO_ECHO;
+            }
+        }
         imu.y_i = o.y_i;
         imu.flags = if o.y_i.is_finite() {
             0
@@ -256,6 +268,7 @@ pub struct DetectorNode {
     /// Shared samples rejected, and the tick of the last one.
     pub(crate) rejected: u64,
     pub(crate) rejected_tick: Option<u64>,
+    reject: bool,
 }
 
 impl Node for DetectorNode {
@@ -268,6 +281,7 @@ impl Node for DetectorNode {
             .map(|det| Self {
                 det,
                 last_good: [s.plant.z0, 0.0, 0.0],
+                reject: s.mitigation.reject_invalid,
                 rejected: 0,
                 rejected_tick: None,
             })
@@ -283,7 +297,7 @@ impl Node for DetectorNode {
         (a, v): (&AltimeterSample, &VisionPose),
         (st,): (&mut FaultStatusSample,),
     ) {
-        let rejected = good_shared(a, &mut self.last_good);
+        let rejected = good_shared(a, &mut self.last_good, self.reject);
         if rejected && self.rejected_tick != Some(a.shared_tick) {
             // counted once per sample, which is held over several evaluations
             self.rejected += 1;
@@ -323,6 +337,7 @@ pub struct OuterNode {
     vision_hold_s: f64,
     /// The last finite shared sample [y_r, dy_r, y_i].
     pub(crate) last_good: [f64; 3],
+    reject: bool,
 }
 
 impl Node for OuterNode {
@@ -342,6 +357,7 @@ impl Node for OuterNode {
             degraded: s.degraded.clone(),
             vision_hold_s: s.degraded.vision_hold_s.min(s.outer.feedback_timeout_s),
             last_good: [s.plant.z0, 0.0, 0.0],
+            reject: s.mitigation.reject_invalid,
         })
     }
 
@@ -352,7 +368,7 @@ impl Node for OuterNode {
         (out,): (&mut VelocityReference,),
     ) {
         let k = ctx.tick;
-        good_shared(a, &mut self.last_good);
+        good_shared(a, &mut self.last_good, self.reject);
         let [good_y_r, good_dy_r, _] = self.last_good;
         let d = &self.degraded;
         let mut status = FaultStatus {
@@ -424,6 +440,7 @@ pub struct InnerNode {
     /// Non-finite range readings rejected, and the ticks since the last good one.
     pub(crate) rejected: u64,
     pub(crate) gap: u64,
+    reject: bool,
 }
 
 impl Node for InnerNode {
@@ -439,6 +456,7 @@ impl Node for InnerNode {
             sensors_down_s: s.degraded.sensors_down_s,
             rejected: 0,
             gap: 0,
+            reject: s.mitigation.reject_invalid,
         })
     }
 
@@ -451,7 +469,7 @@ impl Node for InnerNode {
         // sensors down: hold the thrust rather than integrate a frozen reading
         let down = age_s(ctx.tick, &a.header, self.tick_s) > self.sensors_down_s;
         u.degraded = down as u64;
-        let garbage = a.flags & SENSOR_RANGE_NONFINITE != 0;
+        let garbage = self.reject && a.flags & SENSOR_RANGE_REJECT != 0;
         self.rejected += garbage as u64;
         let o = if down || garbage {
             // a rejected reading: the thrust of the integral, the last good

@@ -13,6 +13,11 @@ pub struct SensorConfig {
     pub range_noise_std: f64,
     /// Standard deviation of Gaussian noise on the IMU velocity [m/s]; 0 = none.
     pub imu_noise_std: f64,
+    /// The range sensor's maximum range [m]: a reading at or past it means
+    /// no echo (PX4's `max_distance`), flagged for its consumers to reject.
+    /// Unset: no such rule.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_range: Option<f64>,
 }
 
 impl Default for SensorConfig {
@@ -20,6 +25,7 @@ impl Default for SensorConfig {
         Self {
             range_noise_std: 0.0,
             imu_noise_std: 0.0,
+            max_range: None,
         }
     }
 }
@@ -30,6 +36,9 @@ impl SensorConfig {
         c: &crate::scenario::Check,
     ) -> Result<(), crate::scenario::ScenarioError> {
         c.finite_nonneg("range_noise_std", self.range_noise_std)?;
+        if let Some(m) = self.max_range {
+            c.pos("max_range", m)?;
+        }
         c.finite_nonneg("imu_noise_std", self.imu_noise_std)
     }
 }

@@ -300,6 +300,14 @@ pub struct AltimeterSample {
 pub const SENSOR_RANGE_NONFINITE: u8 = 1;
 /// `flags` bit: a value of the shared sample is not finite.
 pub const SENSOR_SHARED_NONFINITE: u8 = 2;
+/// `flags` bit: `y_range` is at the sensor's maximum range: no echo.
+pub const SENSOR_RANGE_NO_ECHO: u8 = 4;
+/// `flags` bit: the shared y_r is at the sensor's maximum range.
+pub const SENSOR_SHARED_NO_ECHO: u8 = 8;
+/// The bits of a range reading its consumers reject.
+pub const SENSOR_RANGE_REJECT: u8 = SENSOR_RANGE_NONFINITE | SENSOR_RANGE_NO_ECHO;
+/// The bits of a shared sample its consumers reject.
+pub const SENSOR_SHARED_REJECT: u8 = SENSOR_SHARED_NONFINITE | SENSOR_SHARED_NO_ECHO;
 
 impl Sample for AltimeterSample {
     const NAME: &'static str = Stream::Altimeter.name();

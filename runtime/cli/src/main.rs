@@ -2,6 +2,7 @@
 
 mod campaign;
 mod doctor;
+mod harness;
 mod launch;
 mod plots;
 mod report;
@@ -39,6 +40,25 @@ enum Cmd {
         #[arg(long, default_value = "bebop-hover")]
         scenario: String,
         /// Print the checks as JSON on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Run a fault-injection campaign: each case flies with its faults and
+    /// is checked against its expectations, and so is its twin with the
+    /// case's mitigation off, which must break at least one. Exit 0 when
+    /// every case passes, 1 when one fails, 2 on a bad campaign file.
+    Inject {
+        /// The campaign file (see tests/campaigns/).
+        #[arg(long)]
+        campaign: PathBuf,
+        /// Output folder: report.json, report.md, a folder per flight.
+        #[arg(long, default_value = "out/inject")]
+        out: PathBuf,
+        /// Flights at a time. Launched flights pin real-time threads to the
+        /// control CPU, so more than one at a time changes their timing.
+        #[arg(long, default_value_t = 1)]
+        jobs: usize,
+        /// Print the report as JSON on stdout.
         #[arg(long)]
         json: bool,
     },
@@ -203,6 +223,12 @@ fn main() -> ExitCode {
         Cmd::Launch(a) => launch_cmd(a),
         Cmd::Scenario { cmd } => scenario(cmd).map(|()| ExitCode::SUCCESS),
         Cmd::Doctor { scenario, json } => doctor_cmd(&scenario, json),
+        Cmd::Inject {
+            campaign,
+            out,
+            jobs,
+            json,
+        } => inject_cmd(&campaign, &out, jobs, json),
     };
     match r {
         Ok(c) => c,
@@ -218,6 +244,30 @@ fn main() -> ExitCode {
             }
         }
     }
+}
+
+fn inject_cmd(
+    campaign: &std::path::Path,
+    out: &std::path::Path,
+    jobs: usize,
+    json: bool,
+) -> Result<ExitCode> {
+    if jobs == 0 {
+        return Err(Usage("--jobs: must be at least 1".into()).into());
+    }
+    let c = harness::load_campaign(campaign)?;
+    let r = harness::run(&c, out, jobs, !json)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        print!("{}", r.table());
+        eprintln!("wrote {}", out.display());
+    }
+    Ok(if r.all_passed() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
 }
 
 fn doctor_cmd(scenario: &str, json: bool) -> Result<ExitCode> {

@@ -110,9 +110,11 @@ impl PortMaker<'_> {
                     transport: LatencyHist::new(),
                 }))
             }
-            None => Src::Shm(Box::new(
-                self.transport.subscriber::<T>(LIMITS.control_buffer)?,
-            )),
+            None => {
+                let mut sub = self.transport.subscriber::<T>(LIMITS.control_buffer)?;
+                sub.verify = self.host.scenario.mitigation.verify_checksum;
+                Src::Shm(Box::new(sub))
+            }
         };
         Ok(InPort {
             src,

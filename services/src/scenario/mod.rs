@@ -136,6 +136,28 @@ impl PaperRmse {
     }
 }
 
+/// The defences against faulty data. Each is on; a fault-injection
+/// harness's twin turns one off to show what it prevents (`runtime inject`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MitigationConfig {
+    /// Consumers reject a sensor reading flagged invalid (non-finite, or no
+    /// echo at `sensors.max_range`), keep the last good one and tell the
+    /// detector.
+    pub reject_invalid: bool,
+    /// Subscribers check each sample's checksum and drop a corrupt one.
+    pub verify_checksum: bool,
+}
+
+impl Default for MitigationConfig {
+    fn default() -> Self {
+        Self {
+            reject_invalid: true,
+            verify_checksum: true,
+        }
+    }
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Scenario {
@@ -169,6 +191,8 @@ pub struct Scenario {
     pub degraded: crate::degraded::DegradedConfig,
     #[serde(default)]
     pub guard: crate::degraded::GuardConfig,
+    #[serde(default)]
+    pub mitigation: MitigationConfig,
     #[serde(default)]
     pub faults: Vec<Fault>,
     #[serde(default, skip_serializing_if = "Option::is_none")]

@@ -3,7 +3,7 @@
 
 use crate::fault_detection::AlarmEpisode;
 use crate::scenario::Scenario;
-use hoverguard_schemas::{AltimeterSample, FaultStatusSample, PlantTruth, SENSOR_RANGE_NONFINITE};
+use hoverguard_schemas::{AltimeterSample, FaultStatusSample, PlantTruth, SENSOR_RANGE_REJECT};
 use serde::Serialize;
 
 /// How well the detector did in one flight.
@@ -45,7 +45,7 @@ impl TickScore {
             z: x.z,
             fault_active: a.fault_active != 0,
             alarm: st.fault != 0,
-            rejected_reading: a.flags & SENSOR_RANGE_NONFINITE != 0,
+            rejected_reading: a.flags & SENSOR_RANGE_REJECT != 0,
             rejected_shared: st.rejected != 0,
         }
     }

@@ -1,7 +1,8 @@
 //! Process and CPU faults of a scenario (`kill`, `stall`, `exit`, `hang`,
-//! `cpu_hog`), injected by the launcher at their flight times. Sensor faults
-//! are the services' own (`services::faults`); these are the launcher's,
-//! since only it sees the processes. Each injection and each end is an event.
+//! `cpu_hog`), injected by the launcher at their flight times. Sensor and
+//! transport faults are the services' own (`services::faults`,
+//! `services::link`); the launcher only names their windows. Each injection
+//! and each end is an event.
 
 use super::supervise::EventLog;
 use hoverguard_runtime::group::ProcessGroup;
@@ -22,8 +23,14 @@ enum What {
     Cont(String),
     Exit(String, i32),
     Hang(String),
-    HogStart { cpu: usize, priority: Option<i32> },
+    HogStart {
+        cpu: usize,
+        priority: Option<i32>,
+    },
     HogEnd,
+    /// A sensor or transport fault's window opens (true) or closes: the
+    /// services inject it; the launcher only names it in the event log.
+    Window(bool, &'static str, String),
 }
 
 #[derive(Debug)]
@@ -88,6 +95,12 @@ impl Injector {
                         },
                     );
                     at(*end, What::HogEnd);
+                }
+                (t, spec) if t.is_sensor() || spec.is_transport() => {
+                    for [a, b] in spec.intervals() {
+                        at(a, What::Window(true, spec.kind(), t.name().to_string()));
+                        at(b, What::Window(false, spec.kind(), t.name().to_string()));
+                    }
                 }
                 _ => {}
             }
@@ -164,6 +177,16 @@ impl Injector {
                     let r = self.end_hog(fault);
                     note("fault_cleared", "cpu_hog", "cpu", r)
                 }
+                What::Window(open, kind, target) => note(
+                    if *open {
+                        "fault_injected"
+                    } else {
+                        "fault_cleared"
+                    },
+                    kind,
+                    target,
+                    Ok(()),
+                ),
             }
         }
     }

@@ -151,6 +151,8 @@ pub struct Monitor {
     /// Events seen in the samples (guard, degraded modes), for `events.jsonl`.
     pub(super) notes: Vec<(&'static str, serde_json::Value)>,
     command_bits: u64,
+    /// The detector's alarm as last seen.
+    alarm_on: bool,
     outer_bits: u64,
     inner_bits: u64,
     pub(super) episodes: EpisodeTracker,
@@ -186,6 +188,7 @@ impl Monitor {
             done_ticks: 0,
             notes: Vec::new(),
             command_bits: 0,
+            alarm_on: false,
             outer_bits: 0,
             inner_bits: 0,
             episodes: EpisodeTracker::default(),
@@ -222,6 +225,18 @@ impl Monitor {
         self.pose.poll()?;
         for s in self.status.poll()? {
             self.episodes.update(s.header.tick, s.fault != 0);
+            if (s.fault != 0) != self.alarm_on {
+                // the detector's verdict: a sensor fault found, or gone
+                self.alarm_on = s.fault != 0;
+                self.notes.push((
+                    "alarm",
+                    serde_json::json!({
+                        "state": if self.alarm_on { "raised" } else { "cleared" },
+                        "tick": s.header.tick,
+                        "j_eval": s.j_eval,
+                    }),
+                ));
+            }
         }
         for v in self.vref.poll()? {
             self.mode = v.mode;

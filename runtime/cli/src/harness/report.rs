@@ -1,0 +1,387 @@
+//! The verdicts of a campaign: per case and expectation, the bound, what
+//! the case measured and what its twin measured; the pass/fail table, and
+//! `report.json` / `report.md`.
+
+use super::case::{Campaign, Case, Expect};
+use super::measure::Measured;
+use serde::Serialize;
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Check {
+    pub expectation: String,
+    pub bound: String,
+    pub case: String,
+    pub case_ok: bool,
+    pub twin: String,
+    pub twin_ok: bool,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct CaseReport {
+    pub name: String,
+    pub origin: String,
+    pub description: String,
+    pub mitigation_off_in_twin: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub skipped: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+    pub checks: Vec<Check>,
+    /// Every expectation held in the case.
+    pub case_passed: bool,
+    /// The twin broke at least one expectation.
+    pub twin_failed: bool,
+    pub passed: bool,
+    pub case_measured: Option<Measured>,
+    pub twin_measured: Option<Measured>,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Report {
+    pub campaign: String,
+    pub description: String,
+    pub cases: Vec<CaseReport>,
+    pub passed: usize,
+    pub failed: usize,
+    pub skipped: usize,
+}
+
+fn f(x: f64) -> String {
+    if x.is_nan() {
+        "NaN".into()
+    } else if x.abs() >= 100.0 || x == 0.0 {
+        format!("{x:.0}")
+    } else {
+        format!("{x:.4}")
+    }
+}
+
+/// (expectation, bound, measured text, holds) for every expectation set.
+fn checks(e: &Expect, m: &Measured) -> Vec<(String, String, String, bool)> {
+    let mut out = Vec::new();
+    let mut add =
+        |n: &str, bound: String, got: String, ok: bool| out.push((n.to_string(), bound, got, ok));
+    if let Some(want) = e.completed {
+        let got = if m.completed {
+            "yes".to_string()
+        } else {
+            format!(
+                "no ({})",
+                m.outcome
+                    .clone()
+                    .unwrap_or_else(|| format!("exit {:?}", m.exit_code))
+            )
+        };
+        add("completed", format!("{want}"), got, m.completed == want);
+    }
+    if let Some(b) = e.z_min {
+        add("z_min [m]", format!("≥ {b}"), f(m.z_min), m.z_min >= b);
+    }
+    if let Some(b) = e.z_max {
+        add("z_max [m]", format!("≤ {b}"), f(m.z_max), m.z_max <= b);
+    }
+    if let Some(b) = e.max_deviation {
+        add(
+            "max |z − z_ref| [m]",
+            format!("≤ {b}"),
+            f(m.max_deviation),
+            m.max_deviation <= b,
+        );
+    }
+    if let Some(b) = e.rmse_max {
+        add("RMSE [m]", format!("≤ {b}"), f(m.rmse), m.rmse <= b);
+    }
+    if let Some(b) = e.detected_within_s {
+        let ok = m.bursts > 0
+            && m.detection_rate == Some(1.0)
+            && m.detection_latency_max_s.is_some_and(|l| l <= b);
+        let got = format!(
+            "{}/{} bursts, worst {}",
+            (m.detection_rate.unwrap_or(0.0) * m.bursts as f64).round(),
+            m.bursts,
+            m.detection_latency_max_s
+                .map_or("—".into(), |l| format!("{l:.2} s"))
+        );
+        add("detected within [s]", format!("≤ {b}"), got, ok);
+    }
+    if let Some(b) = e.false_alarms_max {
+        add(
+            "false alarms / flight",
+            format!("≤ {b}"),
+            f(m.false_alarms_per_flight),
+            m.false_alarms_per_flight <= b,
+        );
+    }
+    if let Some(b) = e.restart_within_ms {
+        let worst = m.restart_ms.iter().copied().fold(f64::NAN, f64::max);
+        let ok = !m.restart_ms.is_empty() && worst <= b;
+        let got = if m.restart_ms.is_empty() {
+            "no restart".to_string()
+        } else {
+            format!("{} restarts, worst {worst:.0} ms", m.restart_ms.len())
+        };
+        add("restart within [ms]", format!("≤ {b}"), got, ok);
+    }
+    if let Some(b) = e.restarts_max {
+        add(
+            "restarts",
+            format!("≤ {b}"),
+            m.restarts.to_string(),
+            m.restarts <= b,
+        );
+    }
+    if let Some(b) = e.rejected_min {
+        add(
+            "readings rejected",
+            format!("≥ {b}"),
+            m.rejected_readings.to_string(),
+            m.rejected_readings >= b,
+        );
+    }
+    if let Some(b) = e.corrupted_min {
+        let n = m.corrupted.unwrap_or(0);
+        add("samples corrupted", format!("≥ {b}"), n.to_string(), n >= b);
+    }
+    if let Some(b) = e.corrupt_used_max {
+        let n = m.corrupt_used.unwrap_or(u64::MAX);
+        add(
+            "corrupt samples used",
+            format!("≤ {b}"),
+            m.corrupt_used.map_or("—".into(), |n| n.to_string()),
+            n <= b,
+        );
+    }
+    if let Some(b) = e.deadline_miss_share_max {
+        let got = m.deadline_miss_share.unwrap_or(1.0);
+        add(
+            "deadline misses (share)",
+            format!("≤ {b}"),
+            format!("{:.4}", got),
+            got <= b,
+        );
+    }
+    if e.no_shm_left == Some(true) {
+        let ok = m.shm_left.is_empty();
+        let got = if ok {
+            "none".to_string()
+        } else {
+            m.shm_left.join(" ")
+        };
+        add("left in shared memory", "none".into(), got, ok);
+    }
+    if e.events_logged == Some(true) {
+        let ok = m.unlogged.is_empty();
+        let got = if ok {
+            "all".to_string()
+        } else {
+            m.unlogged.join("; ")
+        };
+        add("faults and recoveries logged", "all".into(), got, ok);
+    }
+    out
+}
+
+impl CaseReport {
+    pub fn skipped(c: &Case, why: String) -> Self {
+        Self {
+            name: c.name.clone(),
+            origin: c.origin.clone(),
+            description: c.description.clone(),
+            mitigation_off_in_twin: c.twin.mitigation.label().into(),
+            skipped: Some(why),
+            error: None,
+            checks: Vec::new(),
+            case_passed: false,
+            twin_failed: false,
+            passed: false,
+            case_measured: None,
+            twin_measured: None,
+        }
+    }
+
+    pub fn judge(c: &Case, m: anyhow::Result<Measured>, t: anyhow::Result<Measured>) -> Self {
+        let mut r = Self::skipped(c, String::new());
+        r.skipped = None;
+        let (m, t) = match (m, t) {
+            (Ok(m), Ok(t)) => (m, t),
+            (m, t) => {
+                let e = [m.err(), t.err()]
+                    .into_iter()
+                    .flatten()
+                    .map(|e| format!("{e:#}"))
+                    .collect::<Vec<_>>()
+                    .join("; ");
+                r.error = Some(e);
+                return r;
+            }
+        };
+        let e = c.expectations();
+        let (cm, tm) = (checks(&e, &m), checks(&e, &t));
+        r.checks = cm
+            .into_iter()
+            .zip(tm)
+            .map(|((n, bound, got, ok), (_, _, tgot, tok))| Check {
+                expectation: n,
+                bound,
+                case: got,
+                case_ok: ok,
+                twin: tgot,
+                twin_ok: tok,
+            })
+            .collect();
+        r.case_passed = r.checks.iter().all(|x| x.case_ok);
+        r.twin_failed = r.checks.iter().any(|x| !x.twin_ok);
+        r.passed = r.case_passed && r.twin_failed;
+        r.case_measured = Some(m);
+        r.twin_measured = Some(t);
+        r
+    }
+}
+
+impl Report {
+    pub fn new(c: &Campaign, cases: Vec<CaseReport>) -> Self {
+        let skipped = cases.iter().filter(|x| x.skipped.is_some()).count();
+        let passed = cases.iter().filter(|x| x.passed).count();
+        Self {
+            campaign: c.file.display().to_string(),
+            description: c.description.clone(),
+            failed: cases.len() - passed - skipped,
+            passed,
+            skipped,
+            cases,
+        }
+    }
+
+    pub fn all_passed(&self) -> bool {
+        self.failed == 0
+    }
+
+    /// The pass/fail table: one row per case and expectation.
+    pub fn table(&self) -> String {
+        let mut rows: Vec<[String; 6]> = vec![[
+            "case".into(),
+            "expectation".into(),
+            "bound".into(),
+            "measured".into(),
+            "twin (mitigation off)".into(),
+            "verdict".into(),
+        ]];
+        for c in &self.cases {
+            if let Some(why) = &c.skipped {
+                rows.push([
+                    c.name.clone(),
+                    "—".into(),
+                    "—".into(),
+                    "—".into(),
+                    "—".into(),
+                    format!("SKIPPED: {why}"),
+                ]);
+                continue;
+            }
+            if let Some(e) = &c.error {
+                rows.push([
+                    c.name.clone(),
+                    "—".into(),
+                    "—".into(),
+                    "—".into(),
+                    "—".into(),
+                    format!("ERROR: {e}"),
+                ]);
+                continue;
+            }
+            for (i, x) in c.checks.iter().enumerate() {
+                rows.push([
+                    if i == 0 {
+                        c.name.clone()
+                    } else {
+                        String::new()
+                    },
+                    x.expectation.clone(),
+                    x.bound.clone(),
+                    format!("{} {}", if x.case_ok { "✓" } else { "✗" }, x.case),
+                    format!("{} {}", if x.twin_ok { "✓" } else { "✗" }, x.twin),
+                    String::new(),
+                ]);
+            }
+            let verdict = match (c.case_passed, c.twin_failed) {
+                (true, true) => "PASS".to_string(),
+                (false, _) => "FAIL: an expectation broke".to_string(),
+                (true, false) => "FAIL: the twin broke none (vacuous)".to_string(),
+            };
+            rows.push([
+                String::new(),
+                format!("twin: {} off", c.mitigation_off_in_twin),
+                String::new(),
+                String::new(),
+                String::new(),
+                verdict,
+            ]);
+        }
+        let widths: Vec<usize> = (0..6)
+            .map(|i| {
+                rows.iter()
+                    .map(|r| r[i].chars().count())
+                    .max()
+                    .unwrap_or(0)
+                    .min(60)
+            })
+            .collect();
+        let mut s = String::new();
+        for r in &rows {
+            let cells: Vec<String> = r
+                .iter()
+                .zip(&widths)
+                .map(|(c, w)| {
+                    let n = c.chars().count();
+                    format!("{c}{}", " ".repeat(w.saturating_sub(n)))
+                })
+                .collect();
+            s.push_str(cells.join("  ").trim_end());
+            s.push('\n');
+        }
+        s.push_str(&format!(
+            "{} passed, {} failed, {} skipped\n",
+            self.passed, self.failed, self.skipped
+        ));
+        s
+    }
+
+    pub fn markdown(&self) -> String {
+        let mut s = format!(
+            "# Fault-injection campaign `{}`\n\n{}\n\n| case | expectation | bound | measured | twin (mitigation off) | verdict |\n|---|---|---|---|---|---|\n",
+            self.campaign, self.description
+        );
+        for c in &self.cases {
+            if let Some(why) = &c.skipped {
+                s.push_str(&format!("| {} | | | | | skipped: {why} |\n", c.name));
+                continue;
+            }
+            if let Some(e) = &c.error {
+                s.push_str(&format!("| {} | | | | | error: {e} |\n", c.name));
+                continue;
+            }
+            for (i, x) in c.checks.iter().enumerate() {
+                s.push_str(&format!(
+                    "| {} | {} | {} | {} {} | {} {} | |\n",
+                    if i == 0 { c.name.as_str() } else { "" },
+                    x.expectation,
+                    x.bound,
+                    if x.case_ok { "✓" } else { "✗" },
+                    x.case.replace('|', "/"),
+                    if x.twin_ok { "✓" } else { "✗" },
+                    x.twin.replace('|', "/"),
+                ));
+            }
+            s.push_str(&format!(
+                "| | twin: {} off | | | | **{}** |\n",
+                c.mitigation_off_in_twin,
+                if c.passed { "PASS" } else { "FAIL" }
+            ));
+        }
+        s.push_str(&format!(
+            "\n{} passed, {} failed, {} skipped. Figures: `<case>/figure.png`, `<case>.twin/figure.png`.\n",
+            self.passed, self.failed, self.skipped
+        ));
+        s
+    }
+}
