@@ -181,9 +181,10 @@ impl Sensors {
                 (false, Some(prev)) => prev,
                 _ => {
                     let dy_r = (y_range - self.y_r_prev) / self.shared_period_s;
-                    // a non-finite reading has no derivative and is no base
-                    // for the next one
-                    if y_range.is_finite() {
+                    // a non-finite or no-echo reading has no derivative and
+                    // is no base for the next one
+                    let echo = self.cfg.max_range.is_none_or(|m| y_range < m);
+                    if y_range.is_finite() && echo {
                         self.y_r_prev = y_range;
                     }
                     SharedAltimeter {
@@ -318,6 +319,7 @@ mod tests {
         let cfg = SensorConfig {
             range_noise_std: 0.01,
             imu_noise_std: 0.0,
+            max_range: None,
         };
         let run = |seed| {
             let f = crate::faults::tests::model(&[], RngKind::Pcg, seed, 0.01);

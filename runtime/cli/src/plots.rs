@@ -390,17 +390,19 @@ pub fn write_case_figure(
                     PathElement::new([(x, y), (x + 14, y)], color.stroke_width(2))
                 });
         }
-        for (t, label) in &m.marks {
+        for (i, (t, label)) in m.marks.iter().enumerate() {
             chart
                 .draw_series(std::iter::once(PathElement::new(
                     [(*t, lo), (*t, hi)],
                     BLACK.mix(0.6).stroke_width(1),
                 )))
                 .map_err(err)?;
+            // staggered, and short: a degraded mode's name before its colon
+            let short = label.split(':').next().unwrap_or(label).to_string();
             chart
                 .draw_series(std::iter::once(Text::new(
-                    label.clone(),
-                    (*t, lo + 0.04 * (hi - lo)),
+                    short,
+                    (*t, lo + (0.03 + 0.045 * (i % 6) as f64) * (hi - lo)),
                     ("sans-serif", 11),
                 )))
                 .map_err(err)?;

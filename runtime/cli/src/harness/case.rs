@@ -295,7 +295,14 @@ pub fn load_campaign(path: &Path) -> anyhow::Result<Campaign> {
         let s = s
             .with_sets(&sets)
             .and_then(|s| s.validate(&origin_case).map(|()| s))
-            .map_err(|e| Usage(format!("{origin_case}: {e}")))?;
+            .map_err(|e| {
+                let m = e.to_string();
+                if m.starts_with(&origin_case) {
+                    Usage(m)
+                } else {
+                    Usage(format!("{origin_case}: {m}"))
+                }
+            })?;
         if c.executor == Executor::Launch
             && has_transport
             && s.timing.on_timeout != OnTimeout::Hold

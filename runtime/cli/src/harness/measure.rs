@@ -257,7 +257,7 @@ pub fn measure(
     } else {
         (None, None)
     };
-    let deadline_miss_share = summary["timing"].as_array().map(|ts| {
+    let deadline_miss_share = summary["timing"].as_array().and_then(|ts| {
         let (mut jobs, mut misses) = (0u64, 0u64);
         for t in ts {
             for l in t["loops"].as_array().into_iter().flatten() {
@@ -265,11 +265,7 @@ pub fn measure(
                 misses += l["deadline_misses"].as_u64().unwrap_or(0);
             }
         }
-        if jobs == 0 {
-            1.0
-        } else {
-            misses as f64 / jobs as f64
-        }
+        (jobs > 0).then(|| misses as f64 / jobs as f64)
     });
     let mut faults = Vec::new();
     for f in &s.faults {

@@ -152,12 +152,12 @@ fn checks(e: &Expect, m: &Measured) -> Vec<(String, String, String, bool)> {
         );
     }
     if let Some(b) = e.deadline_miss_share_max {
-        let got = m.deadline_miss_share.unwrap_or(1.0);
         add(
             "deadline misses (share)",
             format!("≤ {b}"),
-            format!("{:.4}", got),
-            got <= b,
+            m.deadline_miss_share
+                .map_or("— (no timing written)".into(), |x| format!("{x:.4}")),
+            m.deadline_miss_share.is_some_and(|x| x <= b),
         );
     }
     if e.no_shm_left == Some(true) {

@@ -1,0 +1,219 @@
+//! The fault-injection harness end to end: every campaign of
+//! tests/campaigns/ through `runtime inject`, as real processes; each case
+//! must hold its expectations and its twin (mitigation off) must break one.
+
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn runtime() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_runtime"))
+}
+
+fn campaigns() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/campaigns")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("hoverguard-inject-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// Runs one campaign and returns its report.
+fn inject(file: &str) -> (std::process::Output, Value, PathBuf) {
+    let out = tmp(file.trim_end_matches(".toml"));
+    let o = Command::new(runtime())
+        .args(["inject", "--campaign"])
+        .arg(campaigns().join(file))
+        .arg("--out")
+        .arg(&out)
+        .current_dir(&out)
+        .output()
+        .unwrap();
+    let report: Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("report.json")).unwrap_or_else(|e| {
+            panic!(
+                "{file}: no report.json ({e}): {}",
+                String::from_utf8_lossy(&o.stderr)
+            )
+        }),
+    )
+    .unwrap();
+    (o, report, out)
+}
+
+/// Every case named held every expectation, and its twin broke at least
+/// one; each flight has its figure.
+fn assert_cases(file: &str, names: &[&str]) -> Value {
+    let (o, r, out) = inject(file);
+    let table = String::from_utf8_lossy(&o.stdout);
+    let fifo_skipped: Vec<&str> = r["cases"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|c| c["skipped"].is_string())
+        .map(|c| c["name"].as_str().unwrap())
+        .collect();
+    for n in names {
+        let c = r["cases"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|c| c["name"] == *n)
+            .unwrap_or_else(|| panic!("{file}: no case `{n}`"));
+        if fifo_skipped.contains(n) {
+            eprintln!("{file}: `{n}` skipped: {}", c["skipped"]);
+            continue;
+        }
+        assert_eq!(
+            c["case_passed"], true,
+            "{file}: `{n}` broke an expectation:\n{table}"
+        );
+        assert_eq!(
+            c["twin_failed"], true,
+            "{file}: the twin of `{n}` broke none:\n{table}"
+        );
+        let checks = c["checks"].as_array().unwrap();
+        assert!(checks.iter().all(|x| x["case_ok"] == true));
+        assert!(checks.iter().any(|x| x["twin_ok"] == false));
+        // the defaults of every launched case are among the checks
+        for e in [
+            "completed",
+            "z_min [m]",
+            "left in shared memory",
+            "faults and recoveries logged",
+        ] {
+            assert!(
+                checks
+                    .iter()
+                    .any(|x| x["expectation"] == e && x["case_ok"] == true),
+                "{file}: `{n}` does not check `{e}`"
+            );
+        }
+        for d in [n.to_string(), format!("{n}.twin")] {
+            assert!(out.join(&d).join("figure.png").is_file(), "{d}/figure.png");
+            assert!(out.join(&d).join("figure.svg").is_file(), "{d}/figure.svg");
+        }
+    }
+    assert!(out.join("report.md").is_file());
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{file}: exit {:?}\n{table}",
+        o.status.code()
+    );
+    let _ = std::fs::remove_dir_all(&out);
+    r
+}
+
+#[test]
+fn sensor_campaign() {
+    let r = assert_cases(
+        "sensor.toml",
+        &["paper-bursts", "ramp", "negative", "garbage-nan", "spikes"],
+    );
+    // NaN garbage: flagged and rejected, counted
+    let c = r["cases"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["name"] == "garbage-nan")
+        .unwrap();
+    assert!(c["case_measured"]["rejected_readings"].as_u64().unwrap() >= 20);
+}
+
+#[test]
+fn transport_campaign_corruption_is_never_acted_on() {
+    let r = assert_cases(
+        "transport.toml",
+        &["vision-drop-20", "altimeter-delay", "thrust-corrupt"],
+    );
+    let c = r["cases"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["name"] == "thrust-corrupt")
+        .unwrap();
+    // the injector's (stream, seq) log against the consumers' logs
+    let m = &c["case_measured"];
+    assert!(m["corrupted"].as_u64().unwrap() >= 50, "{m}");
+    assert_eq!(m["corrupt_used"], 0, "{m}");
+    // with the check off, the plant used corrupted commands
+    assert!(c["twin_measured"]["corrupt_used"].as_u64().unwrap() > 0);
+}
+
+#[test]
+fn process_campaign() {
+    assert_cases(
+        "process.toml",
+        &["sigkill-each", "detector-hang", "cpu-hog"],
+    );
+}
+
+#[test]
+fn a_bad_campaign_file_is_exit_2_naming_file_line_and_field() {
+    let dir = tmp("bad");
+    let cases = [
+        (
+            "unknown.toml",
+            "[campaign]\ndescription = \"x\"\n\n[[case]]\nname = \"a\"\n[case.expect]\nz_minimum = 0.1\n[case.twin]\nmitigation = \"ftc\"\n",
+            ":7",
+            "z_minimum",
+        ),
+        (
+            "twin.toml",
+            "[campaign]\ndescription = \"x\"\n\n[[case]]\nname = \"a\"\n[case.expect]\n[case.twin]\nmitigation = \"luck\"\n",
+            ":8",
+            "luck",
+        ),
+        (
+            "fault.toml",
+            "[campaign]\ndescription = \"x\"\n\n[[case]]\nname = \"a\"\n[[case.faults]]\nkind = \"kill\"\ntarget = \"nobody\"\nat = 1.0\n[case.expect]\n[case.twin]\nmitigation = \"restart\"\n",
+            ":5",
+            "target",
+        ),
+        (
+            "bound.toml",
+            "[campaign]\ndescription = \"x\"\n\n[[case]]\nname = \"a\"\n[case.expect]\nrmse_max = -1.0\n[case.twin]\nmitigation = \"ftc\"\n",
+            ":5",
+            "expect.rmse_max",
+        ),
+        (
+            "hold.toml",
+            "[campaign]\ndescription = \"x\"\n\n[[case]]\nname = \"a\"\n[[case.faults]]\nkind = \"duplicate\"\ntarget = \"thrust\"\nstart = 1.0\nend = 2.0\n[case.expect]\n[case.twin]\nmitigation = \"checksum\"\n",
+            ":5",
+            "on_timeout",
+        ),
+        ("empty.toml", "case = []\n[campaign]\ndescription = \"x\"\n", "empty.toml", "no [[case]]"),
+    ];
+    for (name, text, line, field) in cases {
+        let f = dir.join(name);
+        std::fs::write(&f, text).unwrap();
+        let o = Command::new(runtime())
+            .args(["inject", "--campaign"])
+            .arg(&f)
+            .arg("--out")
+            .arg(dir.join("out"))
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{name}: {err}");
+        assert!(
+            err.contains(&format!("{name}{line}")) || err.contains(line),
+            "{name}: {err}"
+        );
+        assert!(err.contains(name), "{name}: names the file: {err}");
+        assert!(err.contains(field), "{name}: names `{field}`: {err}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+    let o = Command::new(runtime())
+        .args(["inject", "--campaign"])
+        .arg(dir.join("missing.toml"))
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("missing.toml"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
