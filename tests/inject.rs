@@ -5,6 +5,10 @@
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::Command;
+use std::sync::Mutex;
+
+/// Launched flights pin their loops to the control CPU: one campaign at a time.
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
 fn runtime() -> PathBuf {
     PathBuf::from(env!("CARGO_BIN_EXE_runtime"))
@@ -23,6 +27,7 @@ fn tmp(name: &str) -> PathBuf {
 
 /// Runs one campaign and returns its report.
 fn inject(file: &str) -> (std::process::Output, Value, PathBuf) {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let out = tmp(file.trim_end_matches(".toml"));
     let o = Command::new(runtime())
         .args(["inject", "--campaign"])

@@ -587,8 +587,9 @@ impl Fault {
         c: &crate::scenario::Check,
     ) -> Result<(), crate::scenario::ScenarioError> {
         if let Some(p) = self.probability {
-            if !(p.is_finite() && p > 0.0 && p <= 1.0) {
-                return Err(c.bad("probability", format!("must be in (0, 1], got {p}")));
+            // 0 is a fault that never acts: the first point of a sweep
+            if !(p.is_finite() && (0.0..=1.0).contains(&p)) {
+                return Err(c.bad("probability", format!("must be in [0, 1], got {p}")));
             }
         }
         let kind = self.spec.kind();

@@ -122,6 +122,10 @@ struct SimArgs {
     /// Override a scenario field, e.g. --set outer.kp1=0.8 (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     sets: Vec<String>,
+    /// Repeat the campaign for each value of one field, e.g.
+    /// --sweep faults.3.probability=0,0.1,0.3,0.5 (needs --seeds).
+    #[arg(long, value_name = "KEY=V1,V2,...", requires = "seeds")]
+    sweep: Option<String>,
     /// Write trace.csv, summary.json and figures here.
     #[arg(long)]
     out: Option<PathBuf>,
@@ -246,6 +250,73 @@ fn main() -> ExitCode {
     }
 }
 
+/// `sim --seeds … --sweep KEY=V1,V2,…`: one campaign per value, side by side.
+fn sweep(
+    s: &Scenario,
+    spec: &str,
+    laws: &[Law],
+    seeds: &[u64],
+    rng: hoverguard_services::faults::RngKind,
+    out: Option<&std::path::Path>,
+    json: bool,
+) -> Result<()> {
+    let (key, values) = spec
+        .split_once('=')
+        .ok_or_else(|| Usage(format!("--sweep {spec}: expected KEY=V1,V2,...")))?;
+    let values: Vec<&str> = values
+        .split(',')
+        .map(str::trim)
+        .filter(|v| !v.is_empty())
+        .collect();
+    if values.len() < 2 {
+        return Err(Usage(format!("--sweep {spec}: give at least two values")).into());
+    }
+    let mut points = Vec::new();
+    for v in &values {
+        let sv = s
+            .clone()
+            .with_sets(&[format!("{key}={v}")])
+            .map_err(|e| Usage(format!("--sweep {key}={v}: {e}")))?;
+        if !json {
+            eprintln!("sweep: {key} = {v}");
+        }
+        let o = campaign::run(&sv, laws, seeds, rng, false, !json);
+        points.push((v.to_string(), o.summary));
+    }
+    let table = report::sweep_table(key, &points);
+    if json {
+        let j: Vec<serde_json::Value> = points
+            .iter()
+            .map(|(v, sm)| serde_json::json!({"value": v, "summary": sm}))
+            .collect();
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&serde_json::json!({"key": key, "points": j}))?
+        );
+    } else {
+        print!("{table}");
+    }
+    if let Some(dir) = out {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("cannot create --out {}", dir.display()))?;
+        let j: Vec<serde_json::Value> = points
+            .iter()
+            .map(|(v, sm)| serde_json::json!({"value": v, "summary": sm}))
+            .collect();
+        report::write_json(
+            &dir.join("sweep.json"),
+            &serde_json::json!({"key": key, "points": j}),
+        )?;
+        std::fs::write(dir.join("sweep.md"), &table)
+            .with_context(|| format!("cannot write {}", dir.join("sweep.md").display()))?;
+        plots::write_sweep_figure(dir, key, &points)?;
+        if !json {
+            eprintln!("wrote {}", dir.display());
+        }
+    }
+    Ok(())
+}
+
 fn inject_cmd(
     campaign: &std::path::Path,
     out: &std::path::Path,
@@ -331,6 +402,9 @@ fn sim(a: SimArgs) -> Result<()> {
         Laws::One(l) => vec![l],
         Laws::All => Law::ALL.to_vec(),
     };
+    if let Some(sw) = &a.sweep {
+        return sweep(&s, sw, &laws, &seeds, rng, a.out.as_deref(), a.json);
+    }
     let campaign = seeds.len() > 1;
     let out = campaign::run(
         &s,

@@ -389,3 +389,46 @@ pub fn timing_table(timing: &[ServiceTiming], verdict: &[Verdict], rt: &Realtime
     );
     o
 }
+
+/// A sweep: per law, the mean RMSE and its 95 % CI at each value.
+pub fn sweep_table(key: &str, points: &[(String, Summary)]) -> String {
+    let mut s = format!("mean RMSE [m] (95 % CI) over {key}\n");
+    let n = points.first().map_or(0, |p| p.1.seeds.len());
+    s.push_str(&format!("{:<6}", "law"));
+    for (v, _) in points {
+        s.push_str(&format!(
+            "  {:>28}",
+            format!("{key} = {v}")
+                .chars()
+                .rev()
+                .take(28)
+                .collect::<String>()
+                .chars()
+                .rev()
+                .collect::<String>()
+        ));
+    }
+    s.push('\n');
+    let laws: Vec<_> = points.first().map_or(Vec::new(), |p| {
+        p.1.controllers.iter().map(|c| c.0).collect()
+    });
+    for law in laws {
+        s.push_str(&format!("{:<6}", law.name()));
+        for (_, sm) in points {
+            let cell =
+                sm.controllers
+                    .iter()
+                    .find(|c| c.0 == law)
+                    .map_or("—".to_string(), |(_, c)| {
+                        format!(
+                            "{:.5} [{:.5}, {:.5}]",
+                            c.rmse.mean, c.rmse.ci95[0], c.rmse.ci95[1]
+                        )
+                    });
+            s.push_str(&format!("  {cell:>28}"));
+        }
+        s.push('\n');
+    }
+    s.push_str(&format!("{n} seeds per point\n"));
+    s
+}
