@@ -222,3 +222,82 @@ fn a_bad_campaign_file_is_exit_2_naming_file_line_and_field() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("missing.toml"));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+fn chaos(seed: u64, extra: &[&str], out: &Path) -> (std::process::Output, Value) {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let o = Command::new(runtime())
+        .args([
+            "chaos",
+            "--seed",
+            &seed.to_string(),
+            "--duration",
+            "20",
+            "--out",
+        ])
+        .arg(out)
+        .args(extra)
+        .current_dir(out.parent().unwrap())
+        .output()
+        .unwrap();
+    let r: Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("chaos.json")).unwrap_or_else(|e| {
+            panic!(
+                "no chaos.json ({e}): {}",
+                String::from_utf8_lossy(&o.stderr)
+            )
+        }),
+    )
+    .unwrap();
+    (o, r)
+}
+
+#[test]
+fn a_chaos_flight_survives_and_a_broken_one_shrinks_to_a_case_that_fails_again() {
+    let dir = tmp("chaos");
+    let (o, r) = chaos(3, &[], &dir.join("ok"));
+    let table = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{table}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(r["faults_injected_total"].as_u64().unwrap() >= 12, "{r}");
+    assert!(r["faults_injected"].as_object().unwrap().len() >= 5, "{r}");
+    assert_eq!(r["ground_contacts"], 0);
+    assert_eq!(r["bad_samples_acted_on"], 0);
+    assert_eq!(r["unrecovered_services"].as_array().unwrap().len(), 0);
+    assert_eq!(r["leaked_files"].as_array().unwrap().len(), 0);
+    assert_eq!(r["failures"], r["recoveries"], "{r}");
+    assert!(dir.join("ok/flight/figure.png").is_file());
+    // mitigation off (a test-only flag): the same seed fails, and is shrunk
+    let (o, r) = chaos(3, &["--break-mitigation"], &dir.join("broken"));
+    assert_eq!(
+        o.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+    let case = PathBuf::from(r["shrunk_case"].as_str().expect("a shrunk case"));
+    let n = r["shrunk_faults"].as_u64().unwrap();
+    assert!(n >= 1 && n < r["faults_scheduled"].as_u64().unwrap(), "{r}");
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let o = Command::new(runtime())
+        .args(["inject", "--campaign"])
+        .arg(&case)
+        .arg("--out")
+        .arg(dir.join("replay"))
+        .output()
+        .unwrap();
+    assert_eq!(
+        o.status.code(),
+        Some(1),
+        "the shrunk case fails again: {}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+    let rep: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("replay/report.json")).unwrap())
+            .unwrap();
+    assert_eq!(rep["cases"][0]["case_passed"], false);
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -565,15 +565,33 @@ pub fn validate_faults(
     faults: &[Fault],
     c: &crate::scenario::Check,
 ) -> Result<(), crate::scenario::ScenarioError> {
-    // a cap that keeps the sensors node's snapshot fixed-size
-    if faults.len() > MAX_FAULTS {
+    // caps that keep the sensor nodes' snapshots fixed-size and the
+    // faults' random streams apart from their gates'
+    if faults.len() > MAX_LIST {
         return Err(c.bad(
             "",
             format!(
-                "{} faults; a scenario holds at most {MAX_FAULTS}",
+                "{} faults; a scenario holds at most {MAX_LIST}",
                 faults.len()
             ),
         ));
+    }
+    let sensor = faults.iter().filter(|f| f.target.is_sensor()).count();
+    if sensor > MAX_FAULTS {
+        return Err(c.bad(
+            "",
+            format!(
+                "{sensor} sensor faults; a scenario holds at most {MAX_FAULTS} (a `uniform_bursts` takes any number of windows)"
+            ),
+        ));
+    }
+    if let Some(last) = faults.iter().rposition(|f| f.target.is_sensor()) {
+        if last as u64 >= GATE_STREAM {
+            return Err(c.bad(
+                &last.to_string(),
+                format!("a sensor fault must be among the first {GATE_STREAM} entries"),
+            ));
+        }
     }
     for (n, f) in faults.iter().enumerate() {
         f.validate(&c.at(&n.to_string()))?;
@@ -970,6 +988,8 @@ impl FaultSpec {
 
 /// Most faults of one scenario: the snapshot of a sensors node is fixed-size.
 pub const MAX_FAULTS: usize = 8;
+/// Faults of every level in one scenario (a chaos flight has a hundred).
+pub const MAX_LIST: usize = 1024;
 
 /// The state of one fault's random draws: the tick of its next event, the
 /// value in force, its generator's words, and its probability gate's (zero
@@ -1004,7 +1024,8 @@ const GATE_STREAM: u64 = 64;
 /// probability gate, and its kind's state.
 #[derive(Clone, Debug)]
 struct Entry {
-    index: usize,
+    /// Its place among the scenario's sensor faults: its snapshot slot.
+    slot: usize,
     target: Target,
     gate: Option<(f64, Uniform)>,
     kind: Active,
@@ -1031,7 +1052,7 @@ impl FaultModel {
     pub fn draws(&self) -> [DrawState; MAX_FAULTS] {
         let mut d = [DrawState::default(); MAX_FAULTS];
         for e in &self.faults {
-            let o = &mut d[e.index];
+            let o = &mut d[e.slot];
             match &e.kind {
                 Active::Bursts { draw, .. } | Active::Ground { draw, .. } => {
                     (o.next, o.value, o.gen) = (draw.next, draw.value, gen_words(&draw.gen))
@@ -1052,7 +1073,7 @@ impl FaultModel {
 
     pub fn set_draws(&mut self, d: &[DrawState; MAX_FAULTS]) {
         for e in &mut self.faults {
-            let s = &d[e.index];
+            let s = &d[e.slot];
             match &mut e.kind {
                 Active::Bursts { draw, .. } | Active::Ground { draw, .. } => {
                     draw.next = s.next;
@@ -1080,12 +1101,20 @@ impl FaultModel {
     /// The faults of `targets`; each draws from streams of its own index, so
     /// that adding a fault never shifts another's draws.
     pub fn new(faults: &[Fault], targets: &[Target], rng: RngKind, seed: u64, tick_s: f64) -> Self {
+        let slots: Vec<usize> = faults
+            .iter()
+            .scan(0, |n, f| {
+                let here = *n;
+                *n += f.target.is_sensor() as usize;
+                Some(here)
+            })
+            .collect();
         let faults = faults
             .iter()
             .enumerate()
             .filter(|(_, f)| targets.contains(&f.target))
             .map(|(i, f)| Entry {
-                index: i,
+                slot: slots[i],
                 target: f.target.clone(),
                 gate: f
                     .probability

@@ -62,6 +62,27 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Fly one long chaos flight: faults of every kind and level drawn from
+    /// the seed (a new one every 0.4–1.6 s at rate 1). A failing flight is
+    /// shrunk to a small case that `runtime inject` replays. Exit 0 when it
+    /// passes, 1 when it fails.
+    Chaos {
+        #[arg(long)]
+        seed: u64,
+        /// Flight length [s].
+        #[arg(long, default_value_t = 120.0)]
+        duration: f64,
+        /// Mean faults per second.
+        #[arg(long, default_value_t = 1.0)]
+        rate: f64,
+        #[arg(long, default_value = "out/chaos")]
+        out: PathBuf,
+        #[arg(long)]
+        json: bool,
+        /// Test only: switch off the checks that reject bad data.
+        #[arg(long, hide = true)]
+        break_mitigation: bool,
+    },
     /// List or print built-in scenarios.
     Scenario {
         #[command(subcommand)]
@@ -233,6 +254,21 @@ fn main() -> ExitCode {
             jobs,
             json,
         } => inject_cmd(&campaign, &out, jobs, json),
+        Cmd::Chaos {
+            seed,
+            duration,
+            rate,
+            out,
+            json,
+            break_mitigation,
+        } => chaos_cmd(harness::chaos::ChaosArgs {
+            seed,
+            duration_s: duration,
+            rate,
+            out,
+            break_mitigation,
+            json,
+        }),
     };
     match r {
         Ok(c) => c,
@@ -315,6 +351,21 @@ fn sweep(
         }
     }
     Ok(())
+}
+
+fn chaos_cmd(a: harness::chaos::ChaosArgs) -> Result<ExitCode> {
+    let r = harness::chaos::run(&a)?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        print!("{}", harness::chaos::table(&r));
+        eprintln!("wrote {}", a.out.display());
+    }
+    Ok(if r.passed {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
 }
 
 fn inject_cmd(

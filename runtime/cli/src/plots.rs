@@ -298,7 +298,6 @@ pub fn write_case_figure(
     role: crate::harness::Role,
     m: &crate::harness::Measured,
 ) -> Result<()> {
-    ensure_font()?;
     let title = format!(
         "{} ({}, {}{})",
         case.name,
@@ -310,6 +309,12 @@ pub fn write_case_figure(
             String::new()
         }
     );
+    write_flight_figure(dir, &title, m)
+}
+
+/// The figure of one measured flight, `figure.png` and `figure.svg`.
+pub fn write_flight_figure(dir: &Path, title: &str, m: &crate::harness::Measured) -> Result<()> {
+    ensure_font()?;
     fn draw<DB: DrawingBackend>(
         root: DrawingArea<DB, Shift>,
         title: &str,
@@ -447,13 +452,13 @@ pub fn write_case_figure(
     }
     draw(
         BitMapBackend::new(&dir.join("figure.png"), (1000, 520)).into_drawing_area(),
-        &title,
+        title,
         m,
     )
     .context("figure.png")?;
     draw(
         SVGBackend::new(&dir.join("figure.svg"), (1000, 520)).into_drawing_area(),
-        &title,
+        title,
         m,
     )
     .context("figure.svg")

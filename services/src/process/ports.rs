@@ -356,7 +356,7 @@ const LINK_KINDS: [&str; 6] = ["drop", "corrupt", "stale", "duplicate", "delay",
 /// scenario injects transport faults.
 pub(crate) struct SeqLog {
     path: Option<std::path::PathBuf>,
-    seqs: Vec<(u32, u64)>,
+    seqs: Vec<(u32, u64, u64)>,
 }
 
 impl SeqLog {
@@ -369,12 +369,14 @@ impl SeqLog {
     }
 
     fn push(&mut self, h: &hoverguard_schemas::Header) {
-        if self.path.is_some() && self.seqs.last() != Some(&(h.incarnation, h.seq)) {
-            self.seqs.push((h.incarnation, h.seq));
+        if self.path.is_some()
+            && self.seqs.last().map(|x| (x.0, x.1)) != Some((h.incarnation, h.seq))
+        {
+            self.seqs.push((h.incarnation, h.seq, h.tick));
         }
     }
 
-    /// One `incarnation seq` line per sample, appended (a restarted port
+    /// One `incarnation seq tick` line per sample, appended (a restarted port
     /// adds to what its predecessor wrote).
     fn write(&mut self) -> std::io::Result<()> {
         let Some(p) = &self.path else { return Ok(()) };
@@ -387,8 +389,8 @@ impl SeqLog {
             .append(true)
             .open(p)?;
         let mut text = String::new();
-        for (i, q) in self.seqs.drain(..) {
-            text.push_str(&format!("{i} {q}\n"));
+        for (i, q, t) in self.seqs.drain(..) {
+            text.push_str(&format!("{i} {q} {t}\n"));
         }
         f.write_all(text.as_bytes())
     }

@@ -3,13 +3,13 @@
 //! summary, the seq logs under `seqs/`, and what is left of the run in
 //! /dev/shm and the iceoryx2 root.
 
-use super::case::{Case, Executor};
+use super::case::Executor;
 use anyhow::Result;
 use hoverguard_services::ftc_control::Law;
 use hoverguard_services::scenario::Scenario;
 use serde::Serialize;
 use serde_json::Value;
-use std::collections::BTreeSet;
+use std::collections::BTreeMap;
 use std::path::Path;
 
 /// A fault's interval in the flight, as the figure shades it.
@@ -57,6 +57,8 @@ pub struct Measured {
     /// Faults without a `fault_injected` event, failures without a recovery.
     pub unlogged: Vec<String>,
     pub faults: Vec<Interval>,
+    /// Flight time of the first corrupt sample a consumer used [s].
+    pub first_corrupt_used_s: Option<f64>,
     /// (flight time, label): restarts and degraded modes entered.
     pub marks: Vec<(f64, String)>,
     #[serde(skip)]
@@ -108,9 +110,9 @@ fn events_of(p: &Path) -> Vec<Value> {
         .collect()
 }
 
-/// (incarnation, seq) lines of the seq logs whose name ends in `suffix`,
-/// by stream.
-fn seqs(dir: &Path, suffix: &str) -> Vec<(String, BTreeSet<(u32, u64)>)> {
+/// (incarnation, seq) of the `incarnation seq tick` lines of the seq logs
+/// whose name ends in `suffix`, by stream, with each one's tick.
+fn seqs(dir: &Path, suffix: &str) -> Vec<(String, BTreeMap<(u32, u64), u64>)> {
     let mut out = Vec::new();
     for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
         let name = e.file_name().to_string_lossy().to_string();
@@ -123,8 +125,9 @@ fn seqs(dir: &Path, suffix: &str) -> Vec<(String, BTreeSet<(u32, u64)>)> {
             .unwrap_or_default()
             .lines()
             .filter_map(|l| {
-                let (a, b) = l.split_once(' ')?;
-                Some((a.parse().ok()?, b.parse().ok()?))
+                let mut w = l.split_whitespace().map(|x| x.parse::<u64>().ok());
+                let (i, q, t) = (w.next()??, w.next()??, w.next()??);
+                Some(((i as u32, q), t))
             })
             .collect();
         out.push((stream, set));
@@ -157,7 +160,7 @@ fn shm_left(summary: &Value) -> Vec<String> {
 }
 
 pub fn measure(
-    case: &Case,
+    executor: Executor,
     s: &Scenario,
     law: Law,
     run: &Path,
@@ -165,7 +168,7 @@ pub fn measure(
 ) -> Result<Measured> {
     let summary = read_json(&run.join("summary.json")).unwrap_or(Value::Null);
     let trace = trace_of(&run.join("trace.csv"));
-    let flight = match case.executor {
+    let flight = match executor {
         Executor::Launch => &summary["flight"],
         Executor::Sim => &summary,
     };
@@ -212,7 +215,7 @@ pub fn measure(
             _ => {}
         }
     }
-    if case.executor == Executor::Launch {
+    if executor == Executor::Launch {
         for (i, f) in s.faults.iter().enumerate() {
             let named = events.iter().any(|e| {
                 e["event"] == "fault_injected" && e["fault"] == i && e.get("not_done").is_none()
@@ -239,20 +242,21 @@ pub fn measure(
         }
     }
     let restarts = summary["supervision"]["restarts"].as_u64().unwrap_or(0);
-    let (corrupted, corrupt_used) = if case.executor == Executor::Launch {
+    let mut first_used_corrupt: Option<u64> = None;
+    let (corrupted, corrupt_used) = if executor == Executor::Launch {
         let dir = run.join("seqs");
         let bad = seqs(&dir, ".corrupted");
         let used = seqs(&dir, ".used");
         let n: u64 = bad.iter().map(|(_, s)| s.len() as u64).sum();
-        let hit: u64 = bad
-            .iter()
-            .map(|(stream, b)| {
-                used.iter()
-                    .filter(|(u, _)| u == stream)
-                    .map(|(_, u)| b.intersection(u).count() as u64)
-                    .sum::<u64>()
-            })
-            .sum();
+        let mut hit = 0u64;
+        for (stream, b) in &bad {
+            for (_, u) in used.iter().filter(|(u, _)| u == stream) {
+                for (_, t) in b.iter().filter(|(k, _)| u.contains_key(k)) {
+                    hit += 1;
+                    first_used_corrupt = Some(first_used_corrupt.map_or(*t, |x: u64| x.min(*t)));
+                }
+            }
+        }
         (Some(n), Some(hit))
     } else {
         (None, None)
@@ -311,12 +315,13 @@ pub fn measure(
         corrupted,
         corrupt_used,
         deadline_miss_share,
-        shm_left: if case.executor == Executor::Launch {
+        shm_left: if executor == Executor::Launch {
             shm_left(&summary)
         } else {
             Vec::new()
         },
         unlogged,
+        first_corrupt_used_s: first_used_corrupt.map(|t| t as f64 * s.tick_s()),
         faults,
         marks,
         trace,

@@ -7,6 +7,7 @@
 //! violate at least one of them: a case cannot pass vacuously.
 
 mod case;
+pub mod chaos;
 mod measure;
 mod report;
 
@@ -161,12 +162,18 @@ fn fly(exe: &Path, case: &Case, role: Role, dir: &Path) -> Result<measure::Measu
         .stderr(log)
         .status()
         .with_context(|| format!("cannot start {}", exe.display()))?;
-    measure::measure(case, &scenario, law, &dir.join("run"), status.code())
+    measure::measure(
+        case.executor,
+        &scenario,
+        law,
+        &dir.join("run"),
+        status.code(),
+    )
 }
 
 /// Whether this process may ask for SCHED_FIFO (a case that needs it is
 /// skipped, with the reason, where it may not).
-fn fifo_permitted() -> bool {
+pub(crate) fn fifo_permitted() -> bool {
     let r = hoverguard_runtime::rt::probe(None, 1);
     !r.refused
         .iter()

@@ -1,0 +1,823 @@
+//! `runtime chaos`: one long flight in which faults of every kind and level
+//! arrive at random from the seed, as Jepsen's nemeses do. A failing flight
+//! is shrunk to a small subset of its faults that still fails, and written
+//! out as an `inject` case that replays it.
+
+use super::case::Executor;
+use super::measure::{self, Measured};
+use crate::Usage;
+use anyhow::{Context, Result};
+use hoverguard_services::faults::{Fault, FaultSpec, GarbageValues, Target};
+use hoverguard_services::ftc_control::Law;
+use hoverguard_services::link::draw;
+use hoverguard_services::scenario::Scenario;
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+pub struct ChaosArgs {
+    pub seed: u64,
+    pub duration_s: f64,
+    /// Mean faults per second.
+    pub rate: f64,
+    pub out: PathBuf,
+    /// Test only: fly with the checks that reject bad data switched off, so
+    /// that a chaos flight fails and shrinking has something to shrink.
+    pub break_mitigation: bool,
+    pub json: bool,
+}
+
+/// The settings of every chaos flight on top of bebop-hover: a hover from
+/// the start, `hold`, a range sensor with a maximum range, and the plant
+/// (the vehicle's physics, not the flight computer) on the other CPU.
+const BASE_SETS: &[&str] = &[
+    "plant.z0=0.5",
+    "plant.thrust0=4.905",
+    "timing.on_timeout=hold",
+    "sensors.max_range=3.0",
+    "timing.cpu_of.plant=0",
+    "metric.rmse_from_s=2.0",
+];
+
+/// What `--break-mitigation` switches off.
+const BROKEN: &[&str] = &[
+    "mitigation.verify_checksum=false",
+    "mitigation.reject_invalid=false",
+];
+
+/// Draws in [0, 1) from the seed alone, one stream per use.
+struct Draws {
+    seed: u64,
+    n: u64,
+}
+
+impl Draws {
+    fn u(&mut self) -> f64 {
+        self.n += 1;
+        draw(self.seed, 0xC4A0_5000, self.n, 7)
+    }
+    fn range(&mut self, a: f64, b: f64) -> f64 {
+        a + (b - a) * self.u()
+    }
+    fn pick<'a, T>(&mut self, xs: &'a [T]) -> &'a T {
+        &xs[((self.u() * xs.len() as f64) as usize).min(xs.len() - 1)]
+    }
+}
+
+const SERVICES: [&str; 5] = [
+    "plant",
+    "sensors",
+    "slam_bridge",
+    "fault_detection",
+    "ftc_control",
+];
+
+fn r3(x: f64) -> f64 {
+    (x * 1000.0).round() / 1000.0
+}
+
+/// The fault schedule of a seed: a new fault every 0.4–1.6 s (mean 1 s) at
+/// rate 1, from t = 2 s to a second before the end. Sensor faults first (a
+/// scenario holds at most eight: two bursts entries, which take any number
+/// of windows, and one each of six other kinds), then
+/// the rest. Kills, exits and hangs keep the restart policy's window: at most
+/// three per service a minute, 1.5 s apart on one service, 0.5 s apart in all.
+pub fn schedule(seed: u64, duration_s: f64, rate: f64, fifo: bool) -> Vec<Fault> {
+    let mut d = Draws { seed, n: 0 };
+    let mut up: Vec<[f64; 2]> = Vec::new();
+    let mut down: Vec<[f64; 2]> = Vec::new();
+    let mut sensor: Vec<Fault> = Vec::new();
+    let mut rest: Vec<Fault> = Vec::new();
+    let mut proc_times: Vec<(f64, &str)> = Vec::new();
+    let mut hog_free_at = 0.0;
+    let mut t = 2.0;
+    let end = duration_s - 1.0;
+    let f = |spec: FaultSpec, target: Target, p: Option<f64>| Fault {
+        target,
+        probability: p,
+        spec,
+    };
+    while t < end {
+        let level = d.u();
+        if level < 0.4 {
+            // sensor level
+            let w = |d: &mut Draws, a: f64, b: f64| (r3(t), r3((t + d.range(a, b)).min(end)));
+            let kind = *d.pick(&[
+                "bursts", "bursts", "down", "ramp", "step", "garbage", "spikes", "drift",
+                "tracking",
+            ]);
+            let taken = |s: &[Fault], k: &str| s.iter().any(|x| x.spec.kind() == k);
+            // a kind already in the list (one entry each) becomes a burst
+            let kind = match kind {
+                "ramp" if taken(&sensor, "ramp") => "bursts",
+                "step" if taken(&sensor, "step") => "down",
+                "garbage" if taken(&sensor, "garbage") => "bursts",
+                "spikes" if taken(&sensor, "spikes") => "bursts",
+                "drift" if taken(&sensor, "drift") => "down",
+                "tracking" if taken(&sensor, "tracking_loss") => "down",
+                k => k,
+            };
+            match kind {
+                "bursts" => {
+                    let (a, b) = w(&mut d, 0.5, 2.0);
+                    up.push([a, b]);
+                }
+                "down" => {
+                    let (a, b) = w(&mut d, 0.5, 2.0);
+                    down.push([a, b]);
+                }
+                "ramp" => {
+                    let (start, end) = w(&mut d, 2.0, 4.0);
+                    let rate = r3(d.range(0.02, 0.05));
+                    sensor.push(f(
+                        FaultSpec::Ramp { start, end, rate },
+                        Target::Altimeter,
+                        None,
+                    ));
+                }
+                "step" => {
+                    let (start, end) = w(&mut d, 1.0, 3.0);
+                    let sign = if d.u() < 0.5 { -1.0 } else { 1.0 };
+                    let magnitude = r3(sign * d.range(0.05, 0.15));
+                    sensor.push(f(
+                        FaultSpec::Step {
+                            start,
+                            end,
+                            magnitude,
+                        },
+                        Target::Altimeter,
+                        None,
+                    ));
+                }
+                "garbage" => {
+                    let (start, end) = w(&mut d, 0.5, 1.5);
+                    sensor.push(f(
+                        FaultSpec::Garbage {
+                            start,
+                            end,
+                            values: GarbageValues::NonFinite,
+                            range: None,
+                        },
+                        Target::Altimeter,
+                        Some(0.2),
+                    ));
+                }
+                "spikes" => {
+                    let (start, end) = w(&mut d, 1.0, 3.0);
+                    sensor.push(f(
+                        FaultSpec::Spikes {
+                            start,
+                            end,
+                            max_range: 3.0,
+                        },
+                        Target::Altimeter,
+                        Some(0.1),
+                    ));
+                }
+                "drift" => {
+                    let (start, end) = w(&mut d, 2.0, 4.0);
+                    let rate = r3(d.range(0.01, 0.03));
+                    sensor.push(f(
+                        FaultSpec::Drift {
+                            start,
+                            end,
+                            rate,
+                            sigma: 0.005,
+                        },
+                        Target::Altimeter,
+                        None,
+                    ));
+                }
+                _ => {
+                    let (start, end) = w(&mut d, 0.2, 0.8);
+                    sensor.push(f(
+                        FaultSpec::TrackingLoss { start, end },
+                        Target::Vision,
+                        None,
+                    ));
+                }
+            }
+        } else if level < 0.7 {
+            // transport level
+            let (start, stop) = (r3(t), r3((t + d.range(0.5, 2.0)).min(end)));
+            let (spec, stream, p) = match *d.pick(&[0, 1, 2, 3, 4, 5, 6]) {
+                0 => (
+                    FaultSpec::Drop { start, end: stop },
+                    "pose",
+                    Some(r3(d.range(0.1, 0.3))),
+                ),
+                1 => (
+                    FaultSpec::Delay {
+                        start,
+                        end: stop,
+                        delay_ms: 30.0,
+                        jitter_ms: 10.0,
+                    },
+                    "altimeter",
+                    None,
+                ),
+                2 => (
+                    FaultSpec::Corrupt {
+                        start,
+                        end: stop,
+                        bits: 3,
+                    },
+                    "thrust",
+                    Some(0.1),
+                ),
+                3 => (
+                    FaultSpec::Corrupt {
+                        start,
+                        end: stop,
+                        bits: 1,
+                    },
+                    "altimeter",
+                    Some(0.1),
+                ),
+                4 => (FaultSpec::Stale { start, end: stop }, "v_ref", Some(0.2)),
+                5 => (
+                    FaultSpec::Duplicate { start, end: stop },
+                    "fault_status",
+                    Some(0.3),
+                ),
+                _ => (
+                    FaultSpec::Reorder { start, end: stop },
+                    "altimeter",
+                    Some(0.1),
+                ),
+            };
+            rest.push(f(spec, Target::Stream(stream.into()), p));
+        } else if level < 0.9 {
+            // process level, within the restart policy's window
+            let svc = *d.pick(&SERVICES);
+            let recent = proc_times
+                .iter()
+                .filter(|(x, s)| *s == svc && t - x < 60.0)
+                .count();
+            let near = proc_times
+                .iter()
+                .any(|(x, s)| t - x < 0.5 || (*s == svc && t - x < 1.5));
+            let kind = d.u();
+            if kind < 0.25 {
+                // a stall shorter than the stall threshold is ridden through
+                let (start, stop) = (r3(t), r3(t + d.range(0.05, 0.3)));
+                rest.push(f(
+                    FaultSpec::Stall { start, end: stop },
+                    Target::Service(svc.into()),
+                    None,
+                ));
+            } else if recent < 3 && !near {
+                let at = r3(t);
+                let spec = if kind < 0.6 {
+                    FaultSpec::Kill { at }
+                } else if kind < 0.8 {
+                    FaultSpec::Exit { at, code: 1 }
+                } else {
+                    FaultSpec::Hang { at }
+                };
+                proc_times.push((t, svc));
+                rest.push(f(spec, Target::Service(svc.into()), None));
+            } else {
+                let (start, stop) = (r3(t), r3(t + d.range(0.05, 0.3)));
+                rest.push(f(
+                    FaultSpec::Stall { start, end: stop },
+                    Target::Service(svc.into()),
+                    None,
+                ));
+            }
+        } else if t >= hog_free_at {
+            // CPU level: one hog at a time, under the loops' priorities
+            let (start, stop) = (r3(t), r3((t + d.range(0.3, 1.0)).min(end)));
+            hog_free_at = stop + 0.5;
+            rest.push(f(
+                FaultSpec::CpuHog {
+                    start,
+                    end: stop,
+                    cpu: None,
+                    priority: fifo.then_some(50),
+                },
+                Target::Cpu,
+                None,
+            ));
+        }
+        t += d.range(0.4, 1.6) / rate;
+    }
+    let mut out = Vec::new();
+    for (ws, lo, hi) in [(up, 0.01, 0.2), (down, -0.2, -0.01)] {
+        if !ws.is_empty() {
+            out.push(Fault {
+                target: Target::Altimeter,
+                probability: None,
+                spec: FaultSpec::UniformBursts {
+                    lo,
+                    hi,
+                    redraw_s: 0.2,
+                    windows: ws,
+                    include_end: true,
+                },
+            });
+        }
+    }
+    out.extend(sensor);
+    out.extend(rest);
+    out
+}
+
+/// The faults of a schedule, one per window (a burst window is one fault).
+fn count(faults: &[Fault]) -> usize {
+    faults.iter().map(|f| f.spec.intervals().len()).sum()
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct ChaosReport {
+    pub seed: u64,
+    pub duration_s: f64,
+    pub rate: f64,
+    pub broken_mitigation: bool,
+    pub faults_scheduled: usize,
+    pub faults_injected: BTreeMap<String, u64>,
+    pub faults_injected_total: u64,
+    pub failures: u64,
+    pub recoveries: u64,
+    pub alarms_raised: u64,
+    pub ground_contacts: u64,
+    pub worst_z: f64,
+    pub unrecovered_services: Vec<String>,
+    /// Corrupt samples a consumer used, and invalid readings acted on.
+    pub bad_samples_acted_on: u64,
+    pub leaked_files: Vec<String>,
+    pub completed: bool,
+    pub passed: bool,
+    /// When it failed: the shrunk case, as `runtime inject` replays it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub shrunk_case: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub shrunk_faults: Option<usize>,
+}
+
+fn scenario_with(base: &Scenario, faults: Vec<Fault>, duration_s: f64) -> Result<Scenario> {
+    let mut s = base.clone();
+    s.faults = faults;
+    let s = s
+        .with_sets(&[
+            format!("duration_s={duration_s}"),
+            format!("metric.rmse_to_s={duration_s}"),
+        ])
+        .map_err(|e| anyhow::anyhow!("chaos scenario: {e}"))?;
+    s.validate("chaos scenario")
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok(s)
+}
+
+/// Flies `s` as a launch into `dir` and measures it.
+fn fly(exe: &Path, s: &Scenario, dir: &Path, bar: &ProgressBar) -> Result<Measured> {
+    if dir.exists() {
+        std::fs::remove_dir_all(dir).with_context(|| format!("cannot clear {}", dir.display()))?;
+    }
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let file = dir.join("scenario.in.toml");
+    std::fs::write(&file, s.to_toml())
+        .with_context(|| format!("cannot write {}", file.display()))?;
+    let log = std::fs::File::create(dir.join("runtime.log"))?;
+    let mut child = Command::new(exe)
+        .arg("launch")
+        .arg("--scenario")
+        .arg(&file)
+        .arg("--out")
+        .arg(dir.join("run"))
+        .stdin(Stdio::null())
+        .stdout(log.try_clone()?)
+        .stderr(log)
+        .spawn()
+        .with_context(|| format!("cannot start {}", exe.display()))?;
+    let t0 = Instant::now();
+    let status = loop {
+        if let Some(st) = child.try_wait()? {
+            break st;
+        }
+        bar.set_position((t0.elapsed().as_secs_f64() * 10.0).min(s.duration_s * 10.0) as u64);
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    measure::measure(
+        Executor::Launch,
+        s,
+        s.controller,
+        &dir.join("run"),
+        status.code(),
+    )
+}
+
+/// What a chaos flight shows, and the time of its first violation (if any).
+fn judge(m: &Measured, s: &Scenario, dir: &Path) -> (ChaosReport, Option<f64>) {
+    let events: Vec<serde_json::Value> = std::fs::read_to_string(dir.join("run/events.jsonl"))
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect();
+    let mut by_kind: BTreeMap<String, u64> = BTreeMap::new();
+    let (mut failures, mut recoveries, mut alarms) = (0, 0, 0);
+    let mut first_bad: Option<f64> = None;
+    let mut bad_at = |t: f64| first_bad = Some(first_bad.map_or(t, |x: f64| x.min(t)));
+    let mut unrecovered = Vec::new();
+    for (k, e) in events.iter().enumerate() {
+        match e["event"].as_str().unwrap_or("") {
+            "fault_injected" if e.get("not_done").is_none() => {
+                *by_kind
+                    .entry(e["kind"].as_str().unwrap_or("?").to_string())
+                    .or_default() += 1
+            }
+            "failure" => {
+                failures += 1;
+                let svc = &e["service"];
+                if !events[k..]
+                    .iter()
+                    .any(|x| x["event"] == "rejoined" && x["service"] == *svc)
+                {
+                    unrecovered.push(svc.as_str().unwrap_or("?").to_string());
+                    bad_at(e["flight_s"].as_f64().unwrap_or(0.0));
+                }
+            }
+            "rejoined" => recoveries += 1,
+            "alarm" if e["state"] == "raised" => alarms += 1,
+            _ => {}
+        }
+    }
+    // ground contacts: episodes below 0.1 m
+    let mut contacts = 0;
+    let mut below = false;
+    for p in &m.trace {
+        let b = !(p.z >= 0.1);
+        if b && !below {
+            contacts += 1;
+            bad_at(p.t);
+        }
+        below = b;
+    }
+    // invalid readings acted on: flagged ones, when rejection is off
+    let mut acted = m.corrupt_used.unwrap_or(0);
+    if let Some(t) = m.first_corrupt_used_s {
+        bad_at(t);
+    }
+    if !s.mitigation.reject_invalid {
+        let flagged = m
+            .trace
+            .iter()
+            .filter(|p| !p.y_r.is_finite() || p.y_r >= s.sensors.max_range.unwrap_or(f64::INFINITY))
+            .count() as u64;
+        if let Some(p) = m
+            .trace
+            .iter()
+            .find(|p| !p.y_r.is_finite() || p.y_r >= s.sensors.max_range.unwrap_or(f64::INFINITY))
+        {
+            bad_at(p.t);
+        }
+        acted += flagged;
+    }
+    if !m.completed {
+        let t = m.trace.last().map_or(0.0, |p| p.t);
+        bad_at(t);
+    }
+    let total: u64 = by_kind.values().sum();
+    let passed = m.completed
+        && contacts == 0
+        && unrecovered.is_empty()
+        && acted == 0
+        && m.shm_left.is_empty();
+    (
+        ChaosReport {
+            seed: 0,
+            duration_s: s.duration_s,
+            rate: 0.0,
+            broken_mitigation: false,
+            faults_scheduled: count(&s.faults),
+            faults_injected: by_kind,
+            faults_injected_total: total,
+            failures,
+            recoveries,
+            alarms_raised: alarms,
+            ground_contacts: contacts,
+            worst_z: m.z_min,
+            unrecovered_services: unrecovered,
+            bad_samples_acted_on: acted,
+            leaked_files: m.shm_left.clone(),
+            completed: m.completed,
+            passed,
+            shrunk_case: None,
+            shrunk_faults: None,
+        },
+        first_bad,
+    )
+}
+
+pub fn run(a: &ChaosArgs) -> Result<ChaosReport> {
+    if !(a.duration_s.is_finite() && (5.0..=3600.0).contains(&a.duration_s)) {
+        return Err(Usage(format!(
+            "--duration: must be in [5, 3600] s, got {}",
+            a.duration_s
+        ))
+        .into());
+    }
+    if !(a.rate.is_finite() && a.rate > 0.0 && a.rate <= 10.0) {
+        return Err(Usage(format!(
+            "--rate: must be in (0, 10] faults/s, got {}",
+            a.rate
+        ))
+        .into());
+    }
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("cannot create --out {}", a.out.display()))?;
+    let exe = std::env::current_exe().context("cannot find the `runtime` binary")?;
+    let mut sets: Vec<String> = BASE_SETS.iter().map(|x| x.to_string()).collect();
+    if a.break_mitigation {
+        sets.extend(BROKEN.iter().map(|x| x.to_string()));
+    }
+    let base = Scenario::load("bebop-hover")?.with_sets(&sets)?;
+    let faults = schedule(a.seed, a.duration_s, a.rate, super::fifo_permitted());
+    let s = scenario_with(&base, faults.clone(), a.duration_s)?;
+    let bar = if a.json {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new((a.duration_s * 10.0) as u64)
+    };
+    bar.set_style(
+        ProgressStyle::with_template("{prefix} [{bar:30}] {msg}")
+            .expect("template")
+            .progress_chars("=> "),
+    );
+    bar.set_prefix(format!("chaos seed {}", a.seed));
+    bar.set_message(format!("{} faults over {} s", count(&faults), a.duration_s));
+    let dir = a.out.join("flight");
+    let m = fly(&exe, &s, &dir, &bar)?;
+    let (mut r, first_bad) = judge(&m, &s, &dir);
+    (r.seed, r.rate, r.broken_mitigation) = (a.seed, a.rate, a.break_mitigation);
+    if let Err(e) = crate::plots::write_flight_figure(
+        &dir,
+        &format!("chaos seed {} ({} faults)", a.seed, r.faults_injected_total),
+        &m,
+    ) {
+        eprintln!("warning: chaos figure: {e:#}");
+    }
+    if !r.passed {
+        let t_fail = first_bad.unwrap_or(a.duration_s);
+        bar.set_prefix("shrinking");
+        let (kept, dur) = shrink(&exe, &base, &faults, t_fail, a, &bar)?;
+        let file = write_case(&a.out, &base, &kept, dur, a)?;
+        r.shrunk_faults = Some(kept.len());
+        r.shrunk_case = Some(file.display().to_string());
+    }
+    bar.finish_and_clear();
+    crate::report::write_json(&a.out.join("chaos.json"), &r)?;
+    Ok(r)
+}
+
+/// The smallest subset of `faults` (one-at-a-time minimal, after dropping
+/// whatever starts after the failure) that still fails, and the flight
+/// length that shows it.
+fn shrink(
+    exe: &Path,
+    base: &Scenario,
+    faults: &[Fault],
+    t_fail: f64,
+    a: &ChaosArgs,
+    bar: &ProgressBar,
+) -> Result<(Vec<Fault>, f64)> {
+    let dur = (t_fail + 2.0).clamp(5.0, a.duration_s);
+    let mut kept: Vec<Fault> = faults
+        .iter()
+        .filter(|f| f.spec.intervals().iter().any(|w| w[0] <= t_fail))
+        .cloned()
+        .map(|mut f| {
+            // windows after the failure go too
+            if let FaultSpec::UniformBursts { windows, .. } = &mut f.spec {
+                windows.retain(|w| w[0] <= t_fail);
+            }
+            f
+        })
+        .collect();
+    let mut trial = 0;
+    let fails = |set: &[Fault], trial: &mut usize| -> Result<bool> {
+        *trial += 1;
+        bar.set_message(format!("trial {trial}: {} faults", set.len()));
+        let s = scenario_with(base, set.to_vec(), dur)?;
+        let dir = a.out.join("shrink").join(format!("trial-{trial}"));
+        let m = fly(exe, &s, &dir, bar)?;
+        Ok(!judge(&m, &s, &dir).0.passed)
+    };
+    if !fails(&kept, &mut trial)? {
+        // it needed what came later: keep everything
+        return Ok((faults.to_vec(), a.duration_s));
+    }
+    // ddmin: remove chunks, halving their size, while it still fails
+    let mut chunk = kept.len().div_ceil(2).max(1);
+    while chunk >= 1 && trial < 24 {
+        let mut i = 0;
+        let mut removed = false;
+        while i < kept.len() && trial < 24 {
+            let mut without = kept.clone();
+            without.drain(i..(i + chunk).min(kept.len()));
+            if !without.is_empty() && fails(&without, &mut trial)? {
+                kept = without;
+                removed = true;
+            } else {
+                i += chunk;
+            }
+        }
+        if chunk == 1 && !removed {
+            break;
+        }
+        chunk = if chunk == 1 { 1 } else { chunk.div_ceil(2) };
+    }
+    Ok((kept, dur))
+}
+
+/// Writes the shrunk flight as a campaign of one case, `shrunk.toml`, with
+/// the chaos flight's expectations; its base scenario goes beside it.
+fn write_case(
+    out: &Path,
+    base: &Scenario,
+    kept: &[Fault],
+    dur: f64,
+    a: &ChaosArgs,
+) -> Result<PathBuf> {
+    let mut b = base.clone();
+    b.faults.clear();
+    let scen = out.join("shrunk-scenario.toml");
+    std::fs::write(&scen, b.to_toml())
+        .with_context(|| format!("cannot write {}", scen.display()))?;
+    let mut case = toml::Table::new();
+    case.insert(
+        "name".into(),
+        format!("chaos-seed-{}-shrunk", a.seed).into(),
+    );
+    case.insert(
+        "description".into(),
+        format!(
+            "chaos seed {} ({} s, rate {}), shrunk to {} faults",
+            a.seed,
+            a.duration_s,
+            a.rate,
+            kept.len()
+        )
+        .into(),
+    );
+    case.insert("scenario".into(), "shrunk-scenario.toml".into());
+    case.insert("controller".into(), Law::Ftc1.name().into());
+    case.insert("duration_s".into(), dur.into());
+    case.insert(
+        "set".into(),
+        toml::Value::Array(vec![format!("metric.rmse_to_s={dur}").into()]),
+    );
+    let faults: Vec<toml::Value> = kept
+        .iter()
+        .map(|f| toml::Value::try_from(f).map_err(|e| anyhow::anyhow!("fault: {e}")))
+        .collect::<Result<_>>()?;
+    case.insert("faults".into(), toml::Value::Array(faults));
+    let mut expect = toml::Table::new();
+    expect.insert("corrupt_used_max".into(), 0.into());
+    case.insert("expect".into(), expect.into());
+    let mut twin = toml::Table::new();
+    twin.insert("mitigation".into(), "checksum".into());
+    case.insert("twin".into(), twin.into());
+    let mut meta = toml::Table::new();
+    meta.insert(
+        "description".into(),
+        format!(
+            "A failing chaos flight (seed {}), shrunk: `runtime inject` replays it",
+            a.seed
+        )
+        .into(),
+    );
+    let mut root = toml::Table::new();
+    root.insert("campaign".into(), meta.into());
+    root.insert("case".into(), toml::Value::Array(vec![case.into()]));
+    let text = format!(
+        "# Written by `runtime chaos --seed {} --duration {}{}`.\n{}",
+        a.seed,
+        a.duration_s,
+        if a.break_mitigation {
+            " --break-mitigation"
+        } else {
+            ""
+        },
+        toml::to_string(&root).map_err(|e| anyhow::anyhow!("shrunk case: {e}"))?
+    );
+    let file = out.join("shrunk.toml");
+    std::fs::write(&file, text).with_context(|| format!("cannot write {}", file.display()))?;
+    Ok(file)
+}
+
+/// The chaos report as a table.
+pub fn table(r: &ChaosReport) -> String {
+    let mut s = format!(
+        "chaos seed {} · {} s · {} faults/s{}\n",
+        r.seed,
+        r.duration_s,
+        r.rate,
+        if r.broken_mitigation {
+            " · MITIGATION BROKEN (test flag)"
+        } else {
+            ""
+        }
+    );
+    let kinds: Vec<String> = r
+        .faults_injected
+        .iter()
+        .map(|(k, n)| format!("{k} {n}"))
+        .collect();
+    s.push_str(&format!(
+        "faults injected      {} ({})\n",
+        r.faults_injected_total,
+        kinds.join(", ")
+    ));
+    s.push_str(&format!(
+        "failures detected    {} (alarms raised {})\n",
+        r.failures, r.alarms_raised
+    ));
+    s.push_str(&format!("recoveries           {}\n", r.recoveries));
+    s.push_str(&format!("ground contacts      {}\n", r.ground_contacts));
+    s.push_str(&format!("worst z              {:.3} m\n", r.worst_z));
+    s.push_str(&format!(
+        "unrecovered services {}\n",
+        if r.unrecovered_services.is_empty() {
+            "0".to_string()
+        } else {
+            r.unrecovered_services.join(", ")
+        }
+    ));
+    s.push_str(&format!(
+        "bad samples acted on {}\n",
+        r.bad_samples_acted_on
+    ));
+    s.push_str(&format!("leaked files         {}\n", r.leaked_files.len()));
+    s.push_str(&format!("completed            {}\n", r.completed));
+    s.push_str(&format!(
+        "verdict              {}\n",
+        if r.passed { "PASS" } else { "FAIL" }
+    ));
+    if let Some(c) = &r.shrunk_case {
+        s.push_str(&format!(
+            "shrunk to {} faults: runtime inject --campaign {c}\n",
+            r.shrunk_faults.unwrap_or(0)
+        ));
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_seed_gives_one_schedule_within_the_limits() {
+        let a = schedule(7, 120.0, 1.0, true);
+        assert_eq!(
+            a,
+            schedule(7, 120.0, 1.0, true),
+            "the same seed, the same faults"
+        );
+        assert_ne!(a, schedule(8, 120.0, 1.0, true));
+        // a new fault every 0.4–1.6 s over 117 s: about 117
+        let n = count(&a);
+
+        assert!((90..=150).contains(&n), "{n} faults");
+        // it validates: at most eight sensor entries, sensor faults first
+        let base = Scenario::load("bebop-hover")
+            .unwrap()
+            .with_sets(&BASE_SETS.iter().map(|x| x.to_string()).collect::<Vec<_>>())
+            .unwrap();
+        scenario_with(&base, a.clone(), 120.0).unwrap();
+        // kills, exits and hangs: at most three per service in any minute
+        for svc in SERVICES {
+            let times: Vec<f64> = a
+                .iter()
+                .filter(|f| f.target == Target::Service(svc.into()))
+                .filter_map(|f| match f.spec {
+                    FaultSpec::Kill { at }
+                    | FaultSpec::Exit { at, .. }
+                    | FaultSpec::Hang { at } => Some(at),
+                    _ => None,
+                })
+                .collect();
+            for t in &times {
+                let within = times
+                    .iter()
+                    .filter(|x| (*x - t).abs() < 60.0 && *x >= t)
+                    .count();
+                assert!(within <= 3, "{svc}: {times:?}");
+            }
+            // a stall stays under the stall threshold
+            for f in a.iter().filter(|f| f.target == Target::Service(svc.into())) {
+                if let FaultSpec::Stall { start, end } = f.spec {
+                    assert!(end - start <= 0.3 + 1e-9);
+                }
+            }
+        }
+        // every level is there
+        for k in ["uniform_bursts", "drop", "corrupt", "kill", "cpu_hog"] {
+            assert!(a.iter().any(|f| f.spec.kind() == k), "no {k}");
+        }
+    }
+}
