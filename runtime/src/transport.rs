@@ -578,23 +578,29 @@ impl<T: Sample> Subscriber<T> {
 
     /// The next received sample, if any, still in shared memory.
     fn receive_one(&mut self) -> Result<Option<IoxSample<T>>, TransportError> {
-        let s = self
-            .subscriber
-            .receive()
-            .map_err(|e| TransportError::Receive {
-                stream: self.stream,
-                what: "receive",
-                source: e.into(),
-            })?;
-        if let Some(s) = &s {
-            let h = s.payload().header();
+        loop {
+            let Some(s) = self
+                .subscriber
+                .receive()
+                .map_err(|e| TransportError::Receive {
+                    stream: self.stream,
+                    what: "receive",
+                    source: e.into(),
+                })?
+            else {
+                return Ok(None);
+            };
+            let h = *s.payload().header();
             // another schema version has another layout: refused, not "corrupt"
             if self.verify
                 && h.schema_version == self.version
                 && h.checksum != hoverguard_schemas::checksum(s.payload())
             {
+                // released before the next is taken: a run of corrupt
+                // samples never holds more than one borrow
+                drop(s);
                 self.corrupt += 1;
-                return self.receive_one(); // bounded by the buffer
+                continue;
             }
             match self.origin {
                 Some((inc, _)) if inc != h.incarnation => self.restarts_seen += 1,
@@ -602,8 +608,8 @@ impl<T: Sample> Subscriber<T> {
                 _ => {}
             }
             self.origin = Some((h.incarnation, h.seq));
+            return Ok(Some(s));
         }
-        Ok(s)
     }
 
     pub fn stream(&self) -> &'static str {

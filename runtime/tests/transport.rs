@@ -175,3 +175,35 @@ fn a_lost_tick_is_reported_not_skipped() {
         .unwrap_err();
     assert!(matches!(e, TransportError::Lost { wanted: 1, .. }), "{e}");
 }
+
+#[test]
+fn a_run_of_corrupt_samples_is_dropped_one_borrow_at_a_time() {
+    let run = run_id("cr");
+    let a = Transport::new("cr-pub", &run, SCHEMA_VERSION).unwrap();
+    let b = Transport::new("cr-sub", &run, SCHEMA_VERSION).unwrap();
+    let mut p = a.publisher::<PlantTruth>().unwrap();
+    let mut s = b.subscriber::<PlantTruth>(16).unwrap();
+    let mut never = || false;
+    // more corrupt samples in a row than a subscriber may borrow at once
+    let n = hoverguard_schemas::LIMITS.max_borrowed as u64 * 3;
+    for k in 0..n {
+        let mut l = p.loan().unwrap();
+        *l = PlantTruth::default();
+        p.stamp(k, &mut l).unwrap();
+        l.z = 1.0; // after the checksum
+        p.transmit(l).unwrap();
+    }
+    p.publish(
+        n,
+        PlantTruth {
+            z: 2.0,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let r = s
+        .wait_tick(n, monotonic_ns() + 50_000_000, LatePolicy::Hold, &mut never)
+        .unwrap();
+    assert_eq!((r.value.header().tick, r.value.z), (n, 2.0));
+    assert_eq!(s.corrupt, n);
+}

@@ -40,6 +40,19 @@ fn err<E: std::fmt::Display>(e: E) -> anyhow::Error {
     anyhow!("plot: {e}")
 }
 
+/// Draws one figure twice, `<stem>.png` and `<stem>.svg`, with
+/// `draw(area, args…)`, a function generic over the backend.
+macro_rules! png_and_svg {
+    ($dir:expr, $stem:literal, $size:expr, $draw:ident, $($arg:expr),*) => {{
+        let png = $dir.join(concat!($stem, ".png"));
+        $draw(BitMapBackend::new(&png, $size).into_drawing_area(), $($arg),*)
+            .context(concat!($stem, ".png"))?;
+        let svg = $dir.join(concat!($stem, ".svg"));
+        $draw(SVGBackend::new(&svg, $size).into_drawing_area(), $($arg),*)
+            .context(concat!($stem, ".svg"))
+    }};
+}
+
 type Series<'a> = (&'a str, RGBColor, Box<dyn Fn(&TraceRow) -> f64 + 'a>);
 
 fn panel<DB: DrawingBackend>(
@@ -175,30 +188,8 @@ pub fn write_figures(dir: &Path, flights: &[(&str, &[TraceRow])], j_th: f64) -> 
     let n = flights.len() as u32;
     let (w7, h7) = (520 * n.max(1), 640);
     let (w8, h8) = (900, 240 * n.max(1));
-    let p = |name: &str| dir.join(name);
-    fig7(
-        BitMapBackend::new(&p("fig7_detection.png"), (w7, h7)).into_drawing_area(),
-        flights,
-        j_th,
-    )
-    .context("fig7_detection.png")?;
-    fig7(
-        SVGBackend::new(&p("fig7_detection.svg"), (w7, h7)).into_drawing_area(),
-        flights,
-        j_th,
-    )
-    .context("fig7_detection.svg")?;
-    fig8(
-        BitMapBackend::new(&p("fig8_control.png"), (w8, h8)).into_drawing_area(),
-        flights,
-    )
-    .context("fig8_control.png")?;
-    fig8(
-        SVGBackend::new(&p("fig8_control.svg"), (w8, h8)).into_drawing_area(),
-        flights,
-    )
-    .context("fig8_control.svg")?;
-    Ok(())
+    png_and_svg!(dir, "fig7_detection", (w7, h7), fig7, flights, j_th)?;
+    png_and_svg!(dir, "fig8_control", (w8, h8), fig8, flights)
 }
 
 /// Campaign figure: the RMSE of each law over seeds, as histograms.
@@ -269,16 +260,7 @@ pub fn write_campaign_figure(dir: &Path, per_law: &[(&str, &[f64])]) -> Result<(
             .map_err(err)?;
         root.present().map_err(err)
     }
-    draw(
-        BitMapBackend::new(&dir.join("campaign_rmse.png"), (900, 480)).into_drawing_area(),
-        per_law,
-    )
-    .context("campaign_rmse.png")?;
-    draw(
-        SVGBackend::new(&dir.join("campaign_rmse.svg"), (900, 480)).into_drawing_area(),
-        per_law,
-    )
-    .context("campaign_rmse.svg")
+    png_and_svg!(dir, "campaign_rmse", (900, 480), draw, per_law)
 }
 
 /// Shades of the fault intervals of a case figure, one per fault kind.
@@ -450,18 +432,7 @@ pub fn write_flight_figure(dir: &Path, title: &str, m: &crate::harness::Measured
             .map_err(err)?;
         root.present().map_err(err)
     }
-    draw(
-        BitMapBackend::new(&dir.join("figure.png"), (1000, 520)).into_drawing_area(),
-        title,
-        m,
-    )
-    .context("figure.png")?;
-    draw(
-        SVGBackend::new(&dir.join("figure.svg"), (1000, 520)).into_drawing_area(),
-        title,
-        m,
-    )
-    .context("figure.svg")
+    png_and_svg!(dir, "figure", (1000, 520), draw, title, m)
 }
 
 /// A sweep's figure: each law's mean RMSE against the swept value, with its
@@ -572,18 +543,5 @@ pub fn write_sweep_figure(
             .map_err(err)?;
         root.present().map_err(err)
     }
-    draw(
-        BitMapBackend::new(&dir.join("sweep.png"), (900, 520)).into_drawing_area(),
-        key,
-        &xs,
-        points,
-    )
-    .context("sweep.png")?;
-    draw(
-        SVGBackend::new(&dir.join("sweep.svg"), (900, 520)).into_drawing_area(),
-        key,
-        &xs,
-        points,
-    )
-    .context("sweep.svg")
+    png_and_svg!(dir, "sweep", (900, 520), draw, key, &xs, points)
 }
