@@ -58,10 +58,21 @@ pub struct NodeDecl {
     /// Default wake-up offset inside the tick [µs]; `timing.phase_us.<name>` overrides it.
     pub phase_us: u64,
     pub class: Class,
+    /// It simulates the vehicle (the plant), which is not code of the flight
+    /// computer: its thread runs on another CPU than the control threads,
+    /// where there is one, so that a fault on the control CPU (a `cpu_hog`)
+    /// does not also stop the vehicle's physics.
+    pub vehicle: bool,
     pub kind: Arc<dyn NodeKind>,
 }
 
 impl NodeDecl {
+    /// Marks the node as the vehicle's (see [`NodeDecl::vehicle`]).
+    pub fn on_vehicle(mut self) -> Self {
+        self.vehicle = true;
+        self
+    }
+
     pub fn of<N: Node>(
         name: &'static str,
         service: &'static str,
@@ -75,6 +86,7 @@ impl NodeDecl {
             period,
             phase_us,
             class,
+            vehicle: false,
             kind: Arc::new(KindOf::<N>(PhantomData)),
         }
     }
@@ -110,7 +122,7 @@ pub fn flight_graph() -> Graph {
     use Period::*;
     Graph {
         nodes: vec![
-            NodeDecl::of::<Plant>("plant", "plant", Tick, 0, Fast),
+            NodeDecl::of::<Plant>("plant", "plant", Tick, 0, Fast).on_vehicle(),
             NodeDecl::of::<SensorsNode>("sensors", "sensors", Tick, 50, Fast),
             NodeDecl::of::<SlamNode>("slam", "slam_bridge", Tick, 50, Slow),
             NodeDecl::of::<DetectorNode>("detector", "fault_detection", Outer, 100, Slow),
@@ -215,14 +227,19 @@ impl Graph {
             })
     }
 
-    /// The CPU of node `n`'s thread: `timing.cpu_of.<loop>`, else `timing.cpu`,
-    /// else the last CPU.
+    /// The CPU of node `n`'s thread: `timing.cpu_of.<loop>`, else for the
+    /// vehicle's node the CPU before the control CPU (on two CPUs, the other
+    /// one), else `timing.cpu`, else the last CPU.
     pub fn cpu(&self, s: &Scenario, n: &NodeDecl) -> usize {
-        s.timing
-            .cpu_of
-            .get(n.name)
-            .copied()
-            .unwrap_or_else(|| s.timing.pin_cpu())
+        s.timing.cpu_of.get(n.name).copied().unwrap_or_else(|| {
+            let control = s.timing.pin_cpu();
+            let cpus = hoverguard_runtime::rt::cpu_count();
+            if n.vehicle && cpus >= 2 {
+                (control + cpus - 1) % cpus
+            } else {
+                control
+            }
+        })
     }
 
     /// The resolved table, one row per node, for people to read.

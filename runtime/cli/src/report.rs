@@ -369,17 +369,38 @@ pub fn timing_table(timing: &[ServiceTiming], verdict: &[Verdict], rt: &Realtime
             })
         })
         .collect();
-    let pinned = timing
+    // the control CPU, and any thread placed elsewhere (the plant)
+    let cpus: Vec<(String, usize)> = timing
         .iter()
-        .flat_map(|t| t.threads.iter().filter_map(|(_, r)| r.cpu))
-        .next();
+        .flat_map(|t| {
+            t.threads
+                .iter()
+                .filter_map(move |(n, r)| r.cpu.map(|c| (format!("{}.{n}", t.service), c)))
+        })
+        .collect();
+    let control = cpus
+        .iter()
+        .map(|x| x.1)
+        .max_by_key(|c| cpus.iter().filter(|x| x.1 == *c).count());
+    let elsewhere: Vec<String> = cpus
+        .iter()
+        .filter(|x| Some(x.1) != control)
+        .map(|(n, c)| format!("{n} on CPU {c}"))
+        .collect();
+    let pinned = control.map(|c| {
+        if elsewhere.is_empty() {
+            c.to_string()
+        } else {
+            format!("{c} ({})", elsewhere.join(", "))
+        }
+    });
     let mlock = timing.iter().all(|t| t.mlockall);
     let _ = writeln!(
         o,
         "real-time settings: {:?}; mlockall {}; pinned to CPU {}; cpu_dma_latency=0 {}; {}",
         rt.mode,
         if mlock { "on" } else { "off" },
-        pinned.map_or("none".into(), |c| c.to_string()),
+        pinned.unwrap_or_else(|| "none".into()),
         if rt.cpu_dma_latency_zero {
             "held"
         } else {

@@ -31,14 +31,13 @@ pub struct ChaosArgs {
 }
 
 /// The settings of every chaos flight on top of bebop-hover: a hover from
-/// the start, `hold`, a range sensor with a maximum range, and the plant
-/// (the vehicle's physics, not the flight computer) on the other CPU.
+/// the start, `hold`, and a range sensor with a maximum range. (The plant,
+/// the vehicle's physics, runs on the other CPU, as the graph places it.)
 const BASE_SETS: &[&str] = &[
     "plant.z0=0.5",
     "plant.thrust0=4.905",
     "timing.on_timeout=hold",
     "sensors.max_range=3.0",
-    "timing.cpu_of.plant=0",
     "metric.rmse_from_s=2.0",
 ];
 
