@@ -431,6 +431,15 @@ mod tests {
         let slam = g.node("slam").unwrap();
         assert_eq!((g.priority(&t, slam), g.cpu(&t, slam)), (60, 0));
         assert_eq!(g.priority(&t, inner), t.timing.fifo_priority_fast);
+        // the vehicle's plant runs off the control CPU, where there is another
+        let plant = g.node("plant").unwrap();
+        let control = s.timing.pin_cpu();
+        assert_eq!(g.cpu(&s, inner), control);
+        if hoverguard_runtime::rt::cpu_count() >= 2 {
+            assert_ne!(g.cpu(&s, plant), control);
+        }
+        let t0 = s.clone().with_sets(&["timing.cpu_of.plant=1".into()]).unwrap();
+        assert_eq!(g.cpu(&t0, plant), 1);
         let e = s
             .clone()
             .with_sets(&["timing.priority.slam=100".into()])
