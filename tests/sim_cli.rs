@@ -494,3 +494,79 @@ fn process_faults_are_skipped_by_the_lockstep_run_and_it_says_so() {
         "{err}"
     );
 }
+
+#[test]
+fn a_sweep_flies_one_campaign_per_value_with_transport_faults_in_lockstep() {
+    let f = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../tests/campaigns/lockstep/vision-loss.toml"
+    );
+    let sweep = json(&[
+        "sim",
+        "--scenario",
+        f,
+        "--seeds",
+        "0..20",
+        "--controller",
+        "ftc2",
+        "--sweep",
+        "faults.3.probability=0,0.5",
+    ]);
+    let p = sweep["points"].as_array().unwrap();
+    assert_eq!(p.len(), 2);
+    // a probability of 0 never acts: bebop-hover itself, seed by seed
+    let plain = json(&[
+        "sim",
+        "--scenario",
+        "bebop-hover",
+        "--seeds",
+        "0..20",
+        "--controller",
+        "ftc2",
+    ]);
+    let per = |v: &Value| v["controllers"]["ftc2"]["rmse"]["per_seed"].clone();
+    assert_eq!(per(&p[0]["summary"]), per(&plain));
+    // half the frames lost: every flight differs
+    let (a, b) = (per(&p[0]["summary"]), per(&p[1]["summary"]));
+    let differ = a
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(b.as_array().unwrap())
+        .filter(|(x, y)| x != y)
+        .count();
+    assert_eq!(differ, 20);
+    let dir = tmp("sweep");
+    let out = runtime(&[
+        "sim",
+        "--scenario",
+        f,
+        "--seeds",
+        "0..4",
+        "--sweep",
+        "faults.3.probability=0,0.3",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for n in ["sweep.json", "sweep.md", "sweep.png", "sweep.svg"] {
+        assert!(dir.join(n).is_file(), "{n}");
+    }
+    // bad sweeps are exit 2, naming the flag
+    for bad in [
+        "faults.3.probability=0.1",
+        "faults.3.probability",
+        "faults.3.probability=0,2",
+    ] {
+        let o = runtime(&["sim", "--scenario", f, "--seeds", "0..2", "--sweep", bad]);
+        assert_eq!(o.status.code(), Some(2), "{bad}");
+        assert!(
+            String::from_utf8_lossy(&o.stderr).contains("--sweep"),
+            "{bad}"
+        );
+    }
+}

@@ -1683,9 +1683,14 @@ probability = 0.5
             "target",
         );
         bad(w(step.clone(), Target::Altimeter, Some(1.5)), "probability");
-        bad(w(step.clone(), Target::Altimeter, Some(-0.1)), "probability");
+        bad(
+            w(step.clone(), Target::Altimeter, Some(-0.1)),
+            "probability",
+        );
         // 0 never acts: the first point of a sweep
-        assert!(w(step.clone(), Target::Altimeter, Some(0.0)).validate(&c).is_ok());
+        assert!(w(step.clone(), Target::Altimeter, Some(0.0))
+            .validate(&c)
+            .is_ok());
         let spikes = FaultSpec::Spikes {
             start: 0.0,
             end: 1.0,

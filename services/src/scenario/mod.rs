@@ -438,7 +438,10 @@ mod tests {
         if hoverguard_runtime::rt::cpu_count() >= 2 {
             assert_ne!(g.cpu(&s, plant), control);
         }
-        let t0 = s.clone().with_sets(&["timing.cpu_of.plant=1".into()]).unwrap();
+        let t0 = s
+            .clone()
+            .with_sets(&["timing.cpu_of.plant=1".into()])
+            .unwrap();
         assert_eq!(g.cpu(&t0, plant), 1);
         let e = s
             .clone()
