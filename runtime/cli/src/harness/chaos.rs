@@ -448,7 +448,8 @@ fn judge(m: &Measured, s: &Scenario, dir: &Path) -> (ChaosReport, Option<f64>) {
     let mut contacts = 0;
     let mut below = false;
     for p in &m.trace {
-        let b = !(p.z >= 0.1);
+        // a NaN height is no flight either
+        let b = p.z.is_nan() || p.z < 0.1;
         if b && !below {
             contacts += 1;
             bad_at(p.t);

@@ -110,9 +110,12 @@ fn events_of(p: &Path) -> Vec<Value> {
         .collect()
 }
 
-/// (incarnation, seq) of the `incarnation seq tick` lines of the seq logs
-/// whose name ends in `suffix`, by stream, with each one's tick.
-fn seqs(dir: &Path, suffix: &str) -> Vec<(String, BTreeMap<(u32, u64), u64>)> {
+/// The samples a seq log names: (incarnation, seq) → tick.
+type SeqSet = BTreeMap<(u32, u64), u64>;
+
+/// The `incarnation seq tick` lines of the seq logs whose name ends in
+/// `suffix`, by stream.
+fn seqs(dir: &Path, suffix: &str) -> Vec<(String, SeqSet)> {
     let mut out = Vec::new();
     for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
         let name = e.file_name().to_string_lossy().to_string();

@@ -364,7 +364,7 @@ impl Report {
                 s.push_str(&format!(
                     "| {} | {} | {} | {} {} | {} {} | |\n",
                     if i == 0 { c.name.as_str() } else { "" },
-                    x.expectation,
+                    x.expectation.replace('|', "\\|"),
                     x.bound,
                     if x.case_ok { "✓" } else { "✗" },
                     x.case.replace('|', "/"),
