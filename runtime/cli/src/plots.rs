@@ -263,6 +263,9 @@ pub fn write_campaign_figure(dir: &Path, per_law: &[(&str, &[f64])]) -> Result<(
     png_and_svg!(dir, "campaign_rmse", (900, 480), draw, per_law)
 }
 
+/// Beyond this many faults or marks, a figure draws them unlabelled.
+const MAX_LABELS: usize = 24;
+
 /// Shades of the fault intervals of a case figure, one per fault kind.
 const FAULT_SHADES: [RGBColor; 4] = [
     RGBColor(255, 187, 120),
@@ -346,13 +349,16 @@ pub fn write_flight_figure(dir: &Path, title: &str, m: &crate::harness::Measured
                     shade.mix(0.45).filled(),
                 )))
                 .map_err(err)?;
-            chart
-                .draw_series(std::iter::once(Text::new(
-                    iv.label.clone(),
-                    (iv.start_s, hi - (0.04 + 0.05 * (k % 4) as f64) * (hi - lo)),
-                    ("sans-serif", 12),
-                )))
-                .map_err(err)?;
+            // a long history (a chaos flight) keeps its shades, not its labels
+            if m.faults.len() <= MAX_LABELS {
+                chart
+                    .draw_series(std::iter::once(Text::new(
+                        iv.label.clone(),
+                        (iv.start_s, hi - (0.04 + 0.05 * (k % 4) as f64) * (hi - lo)),
+                        ("sans-serif", 12),
+                    )))
+                    .map_err(err)?;
+            }
         }
         for (name, color, get) in [
             (
@@ -386,13 +392,15 @@ pub fn write_flight_figure(dir: &Path, title: &str, m: &crate::harness::Measured
                 .map_err(err)?;
             // staggered, and short: a degraded mode's name before its colon
             let short = label.split(':').next().unwrap_or(label).to_string();
-            chart
-                .draw_series(std::iter::once(Text::new(
-                    short,
-                    (*t, lo + (0.03 + 0.045 * (i % 6) as f64) * (hi - lo)),
-                    ("sans-serif", 11),
-                )))
-                .map_err(err)?;
+            if m.marks.len() <= MAX_LABELS {
+                chart
+                    .draw_series(std::iter::once(Text::new(
+                        short,
+                        (*t, lo + (0.03 + 0.045 * (i % 6) as f64) * (hi - lo)),
+                        ("sans-serif", 11),
+                    )))
+                    .map_err(err)?;
+            }
         }
         chart
             .configure_series_labels()
