@@ -21,7 +21,8 @@ use hoverguard_schemas::{
 };
 
 /// The shared sample [y_r, dy_r, y_i] a consumer may act on: this one, or
-/// the last good one when this one is flagged non-finite. True when rejected.
+/// the last good one when this one is flagged invalid and `reject` is on.
+/// True when rejected.
 fn good_shared(a: &AltimeterSample, last_good: &mut [f64; 3], reject: bool) -> bool {
     if reject && a.flags & SENSOR_SHARED_REJECT != 0 {
         true
@@ -117,7 +118,6 @@ pub struct SensorsNode {
     /// The shared sample in force, held between shares.
     shared: SharedAltimeter,
     altimeter: LoopId,
-    max_range: Option<f64>,
 }
 
 impl Node for SensorsNode {
@@ -142,7 +142,6 @@ impl Node for SensorsNode {
                 s.plant.z0,
             ),
             shared: SharedAltimeter::default(),
-            max_range: s.sensors.max_range,
             altimeter: a.schedule.id(LOOP_ALTIMETER).map_err(|e| NodeError {
                 node: "sensors",
                 problem: e.to_string(),
@@ -181,7 +180,7 @@ impl Node for SensorsNode {
         } else {
             SENSOR_SHARED_NONFINITE
         };
-        if let Some(m) = self.max_range {
+        if let Some(m) = self.sensors.config().max_range {
             // no echo: at the sensor's maximum range
             if o.y_range >= m {
                 alt.flags |= SENSOR_RANGE_NO_ECHO;
@@ -437,7 +436,7 @@ pub struct InnerNode {
     lowpass: bool,
     tick_s: f64,
     sensors_down_s: f64,
-    /// Non-finite range readings rejected, and the ticks since the last good one.
+    /// Invalid range readings rejected, and the ticks since the last good one.
     pub(crate) rejected: u64,
     pub(crate) gap: u64,
     reject: bool,

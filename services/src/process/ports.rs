@@ -336,8 +336,8 @@ pub struct OutPort<T: Sample> {
     seed: u64,
     /// The tick last sent, which a `stale` fault repeats.
     last_tick: Option<u64>,
-    /// Samples a `delay` holds, stamped, in order: (due ns, sample).
-    delayed: std::collections::VecDeque<(u64, T)>,
+    /// Samples a `delay` holds, stamped, in order: (due ns, sample, corrupt).
+    delayed: std::collections::VecDeque<(u64, T, bool)>,
     /// The sample a `reorder` holds back until the next one is sent.
     held_back: Option<T>,
     /// Samples dropped, corrupted, sent stale, duplicated, delayed and
@@ -437,11 +437,7 @@ impl<T: Sample> OutPort<T> {
     pub fn send(&mut self, tick: u64, mut loan: Loan<T>) -> Result<u64, TransportError> {
         if self.faults.is_empty() {
             let now = self.publisher.stamp(tick, &mut loan)?;
-            if let Some((w, words)) = &mut self.local {
-                to_words(&*loan, words);
-                w.publish(tick, words);
-            }
-            self.publisher.transmit(loan)?;
+            self.deliver(loan, false)?;
             return Ok(now);
         }
         let (mut dropped, mut stale, mut dup, mut flip) = (false, false, false, None);
@@ -499,7 +495,7 @@ impl<T: Sample> OutPort<T> {
             // in order: never due before what is already held
             self.injected[4] += 1;
             let due = self.delayed.back().map_or(0, |x| x.0).max(now + d);
-            self.delayed.push_back((due, copy));
+            self.delayed.push_back((due, copy, corrupt));
             drop(loan);
             self.release_delayed(monotonic_ns(), false)?;
             return Ok(now);
@@ -542,12 +538,11 @@ impl<T: Sample> OutPort<T> {
     /// Sends the delayed samples due by `now` (all of them with `all`).
     fn release_delayed(&mut self, now: u64, all: bool) -> Result<(), TransportError> {
         while self.delayed.front().is_some_and(|x| all || x.0 <= now) {
-            let Some((_, s)) = self.delayed.pop_front() else {
+            let Some((_, s, corrupt)) = self.delayed.pop_front() else {
                 break;
             };
             let mut l = self.publisher.loan()?;
             *l = s;
-            let corrupt = hoverguard_schemas::checksum(&*l) != l.header().checksum;
             self.deliver(l, corrupt)?;
         }
         Ok(())

@@ -70,6 +70,9 @@ pub struct Scorer {
     rejected_readings: u64,
     rejected_shared_ticks: u64,
     startup_ticks: u64,
+    /// Whether flagged readings are rejected (`mitigation.reject_invalid`):
+    /// off, they are used, and none counts as rejected.
+    reject: bool,
 }
 
 impl Scorer {
@@ -93,6 +96,7 @@ impl Scorer {
             rejected_readings: 0,
             rejected_shared_ticks: 0,
             startup_ticks: round(s.metric.startup_s),
+            reject: s.mitigation.reject_invalid,
         }
     }
 
@@ -106,7 +110,7 @@ impl Scorer {
             alarm,
             ..
         } = t;
-        self.rejected_readings += t.rejected_reading as u64;
+        self.rejected_readings += (self.reject && t.rejected_reading) as u64;
         self.rejected_shared_ticks += t.rejected_shared as u64;
         if k >= self.from && k <= self.to {
             let e = self.z_ref - z;

@@ -410,12 +410,8 @@ fn fly(exe: &Path, s: &Scenario, dir: &Path, bar: &ProgressBar) -> Result<Measur
 }
 
 /// What a chaos flight shows, and the time of its first violation (if any).
-fn judge(m: &Measured, s: &Scenario, dir: &Path) -> (ChaosReport, Option<f64>) {
-    let events: Vec<serde_json::Value> = std::fs::read_to_string(dir.join("run/events.jsonl"))
-        .unwrap_or_default()
-        .lines()
-        .filter_map(|l| serde_json::from_str(l).ok())
-        .collect();
+fn judge(m: &Measured, s: &Scenario) -> (ChaosReport, Option<f64>) {
+    let events = &m.events;
     let mut by_kind: BTreeMap<String, u64> = BTreeMap::new();
     let (mut failures, mut recoveries, mut alarms) = (0, 0, 0);
     let mut first_bad: Option<f64> = None;
@@ -462,19 +458,12 @@ fn judge(m: &Measured, s: &Scenario, dir: &Path) -> (ChaosReport, Option<f64>) {
         bad_at(t);
     }
     if !s.mitigation.reject_invalid {
-        let flagged = m
-            .trace
-            .iter()
-            .filter(|p| !p.y_r.is_finite() || p.y_r >= s.sensors.max_range.unwrap_or(f64::INFINITY))
-            .count() as u64;
-        if let Some(p) = m
-            .trace
-            .iter()
-            .find(|p| !p.y_r.is_finite() || p.y_r >= s.sensors.max_range.unwrap_or(f64::INFINITY))
-        {
+        let max = s.sensors.max_range.unwrap_or(f64::INFINITY);
+        let invalid = |p: &&super::Point| !p.y_r.is_finite() || p.y_r >= max;
+        if let Some(p) = m.trace.iter().find(invalid) {
             bad_at(p.t);
         }
-        acted += flagged;
+        acted += m.trace.iter().filter(invalid).count() as u64;
     }
     if !m.completed {
         let t = m.trace.last().map_or(0.0, |p| p.t);
@@ -551,7 +540,7 @@ pub fn run(a: &ChaosArgs) -> Result<ChaosReport> {
     bar.set_message(format!("{} faults over {} s", count(&faults), a.duration_s));
     let dir = a.out.join("flight");
     let m = fly(&exe, &s, &dir, &bar)?;
-    let (mut r, first_bad) = judge(&m, &s, &dir);
+    let (mut r, first_bad) = judge(&m, &s);
     (r.seed, r.rate, r.broken_mitigation) = (a.seed, a.rate, a.break_mitigation);
     if let Err(e) = crate::plots::write_flight_figure(
         &dir,
@@ -604,7 +593,7 @@ fn shrink(
         let s = scenario_with(base, set.to_vec(), dur)?;
         let dir = a.out.join("shrink").join(format!("trial-{trial}"));
         let m = fly(exe, &s, &dir, bar)?;
-        Ok(!judge(&m, &s, &dir).0.passed)
+        Ok(!judge(&m, &s).0.passed)
     };
     if !fails(&kept, &mut trial)? {
         // it needed what came later: keep everything

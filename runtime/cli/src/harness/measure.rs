@@ -63,6 +63,9 @@ pub struct Measured {
     pub marks: Vec<(f64, String)>,
     #[serde(skip)]
     pub trace: Vec<Point>,
+    /// `events.jsonl`, as read.
+    #[serde(skip)]
+    pub events: Vec<Value>,
 }
 
 fn read_json(p: &Path) -> Option<Value> {
@@ -307,12 +310,7 @@ pub fn measure(
         false_alarms_per_flight: det["false_alarm_episodes_per_flight"]
             .as_f64()
             .unwrap_or(f64::NAN),
-        // flagged, but not rejected when the twin turned rejection off
-        rejected_readings: if s.mitigation.reject_invalid {
-            det["rejected_readings_total"].as_u64().unwrap_or(0)
-        } else {
-            0
-        },
+        rejected_readings: det["rejected_readings_total"].as_u64().unwrap_or(0),
         restarts,
         restart_ms,
         corrupted,
@@ -328,5 +326,6 @@ pub fn measure(
         faults,
         marks,
         trace,
+        events,
     })
 }

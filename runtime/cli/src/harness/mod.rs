@@ -80,8 +80,12 @@ pub fn run(c: &Campaign, out: &Path, jobs: usize, show: bool) -> Result<Report> 
         }
     });
     bar.finish_and_clear();
-    let mut results = results.into_inner().expect("results");
-    results.sort_by_key(|(i, r, _)| (*i, *r == Role::Twin));
+    let mut results: std::collections::BTreeMap<(usize, bool), Result<measure::Measured>> = results
+        .into_inner()
+        .expect("results")
+        .into_iter()
+        .map(|(i, r, m)| ((i, r == Role::Twin), m))
+        .collect();
     let mut cases = Vec::new();
     for (i, case) in c.cases.iter().enumerate() {
         if let Some(why) = case.skip_reason(fifo) {
@@ -89,11 +93,9 @@ pub fn run(c: &Campaign, out: &Path, jobs: usize, show: bool) -> Result<Report> 
             continue;
         }
         let mut of = |role: Role| -> Result<measure::Measured> {
-            let k = results
-                .iter()
-                .position(|(j, r, _)| *j == i && *r == role)
-                .expect("every flight ran");
-            std::mem::replace(&mut results[k].2, Err(anyhow::anyhow!("taken")))
+            results
+                .remove(&(i, role == Role::Twin))
+                .expect("every flight ran")
         };
         let (m, t) = (of(Role::Case), of(Role::Twin));
         let r = CaseReport::judge(case, m, t);
