@@ -54,6 +54,31 @@ impl<'s> Lockstep<'s> {
     /// Runs ticks `from..=to`, as the same ticks of a run from 0 (a flight
     /// resumed from snapshots).
     pub fn run_range<Bus>(&self, from: u64, to: u64, bus: &mut Bus, slots: &mut [Slot<'_, Bus>]) {
+        self.run_inner(from, to, bus, slots, None)
+    }
+
+    /// As [`Lockstep::run_range`], timing each slot's runs: `cost[i]` gets
+    /// (total ns, runs) of slot i. The clock read is counted in; a caller
+    /// subtracts [`clock_pair_ns`] per run.
+    pub fn run_range_timed<Bus>(
+        &self,
+        from: u64,
+        to: u64,
+        bus: &mut Bus,
+        slots: &mut [Slot<'_, Bus>],
+        cost: &mut [(u64, u64)],
+    ) {
+        self.run_inner(from, to, bus, slots, Some(cost))
+    }
+
+    fn run_inner<Bus>(
+        &self,
+        from: u64,
+        to: u64,
+        bus: &mut Bus,
+        slots: &mut [Slot<'_, Bus>],
+        mut cost: Option<&mut [(u64, u64)]>,
+    ) {
         let n = self.schedule.loops().len();
         let mut cursors: Vec<Releases> =
             (0..n).map(|l| self.schedule.releases(LoopId(l))).collect();
@@ -68,13 +93,33 @@ impl<'s> Lockstep<'s> {
                 due[l] = c.take(tick);
             }
             let ctx = TickCtx { tick, due: &due };
-            for slot in slots.iter_mut() {
+            for (i, slot) in slots.iter_mut().enumerate() {
                 if due[slot.loop_id.0] {
-                    slot.task.run(&ctx, bus);
+                    match cost.as_deref_mut() {
+                        None => slot.task.run(&ctx, bus),
+                        Some(c) => {
+                            let t0 = crate::clock::monotonic_ns();
+                            slot.task.run(&ctx, bus);
+                            c[i].0 += crate::clock::monotonic_ns() - t0;
+                            c[i].1 += 1;
+                        }
+                    }
                 }
             }
         }
     }
+}
+
+/// What one pair of clock reads costs, the least of many: the part of a
+/// timed run that is the clock's.
+pub fn clock_pair_ns() -> u64 {
+    (0..1000)
+        .map(|_| {
+            let t0 = crate::clock::monotonic_ns();
+            crate::clock::monotonic_ns() - t0
+        })
+        .min()
+        .unwrap_or(0)
 }
 
 #[cfg(test)]

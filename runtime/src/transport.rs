@@ -382,6 +382,7 @@ impl Transport {
             listener,
             last: None,
             ahead: None,
+            retired: None,
             fallback: T::default(),
             version: self.schema_version,
             stream,
@@ -436,6 +437,24 @@ impl<T: Sample> Publisher<T> {
                 what: "loan a sample",
                 source: e.into(),
             })
+    }
+
+    /// A sample in shared memory holding whatever bytes its chunk last held,
+    /// for a writer that overwrites all of it (an image): `loan` would write
+    /// `T::default()` first, a second pass over a megabyte.
+    pub fn loan_in_place(&mut self) -> Result<Loan<T>, TransportError> {
+        let uninit = self
+            .publisher
+            .loan_uninit()
+            .map_err(|e| TransportError::Send {
+                stream: self.stream,
+                what: "loan a sample",
+                source: e.into(),
+            })?;
+        // SAFETY: T is Pod, so every bit pattern is a valid T, and the chunk
+        // is mapped shared memory, zero-filled when created and since then
+        // only ever written with whole T values.
+        Ok(Loan(unsafe { uninit.assume_init() }))
     }
 
     /// Stamps the header of a written loan and sends it: validate → send →
@@ -544,6 +563,10 @@ pub struct Subscriber<T: Sample> {
     last: Option<IoxSample<T>>,
     /// A sample of a later tick than the one waited for, kept for its tick.
     ahead: Option<IoxSample<T>>,
+    /// The sample that was current before `last`: released at the start of
+    /// the next wait, not while a new sample is being taken (off the
+    /// receive path; iceoryx2's release is an atomic queue push).
+    retired: Option<IoxSample<T>>,
     /// What a consumer holds before any sample came.
     fallback: T,
     version: u32,
@@ -669,11 +692,45 @@ impl<T: Sample> Subscriber<T> {
             if self.drop_if_stale(&s) {
                 continue;
             }
-            self.last = Some(s);
+            self.retired = self.last.replace(s);
             if t == tick {
                 return Ok(Drained::Found);
             }
         }
+    }
+
+    /// The sample of `tick` if it has come, without sleeping: a busy-polling
+    /// consumer on a CPU of its own calls it in a loop.
+    pub fn try_tick(&mut self, tick: u64) -> Result<Option<&T>, TransportError> {
+        self.waited = false;
+        self.retired = None;
+        if self.current_tick() != Some(tick) {
+            match self.drain_until(tick)? {
+                Drained::Found => {}
+                Drained::Ahead { got } => {
+                    return Err(TransportError::Lost {
+                        stream: self.stream,
+                        wanted: tick,
+                        got,
+                    })
+                }
+                Drained::Empty => return Ok(None),
+            }
+        }
+        Ok(Some(self.current()))
+    }
+
+    /// Consumes the wake-ups waiting on the listener: a busy-polling
+    /// consumer, which never sleeps on it, calls it off its timed path.
+    pub fn clear_notifications(&self) -> Result<(), TransportError> {
+        self.listener
+            .try_wait(|_| {})
+            .map(|_| ())
+            .map_err(|e| TransportError::Receive {
+                stream: self.stream,
+                what: "clear the listener",
+                source: e.into(),
+            })
     }
 
     /// Waits for the sample of `tick`. Past `deadline_ns` (CLOCK_MONOTONIC) the
@@ -688,6 +745,7 @@ impl<T: Sample> Subscriber<T> {
         between: &mut dyn FnMut() -> bool,
     ) -> Result<Received<'_, T>, TransportError> {
         let stream = self.stream;
+        self.retired = None;
         let t0 = monotonic_ns();
         self.waited = false;
         if self.current_tick() == Some(tick) {

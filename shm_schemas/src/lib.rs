@@ -10,7 +10,7 @@ use iceoryx2::prelude::ZeroCopySend;
 
 /// Bumped on any change of a sample layout or meaning. Compared when a
 /// process opens a stream; a mismatch is refused with both versions named.
-pub const SCHEMA_VERSION: u32 = 4;
+pub const SCHEMA_VERSION: u32 = 5;
 
 /// Attribute key under which each stream records its schema version.
 pub const SCHEMA_ATTRIBUTE: &str = "hoverguard.schema_version";
@@ -35,16 +35,49 @@ pub struct Header {
     pub checksum: u64,
 }
 
-/// The checksum of a sample: FNV-1a (64 bit) over its bytes, with the
-/// header's `checksum` taken as zero.
+/// The checksum of a sample: an FNV-1a-style hash over its first
+/// [`Sample::CHECKED_BYTES`] bytes in 64-bit words, four independent lanes so
+/// that it is not one serial multiply chain, with the header's `checksum`
+/// taken as zero. Read in place: a megabyte sample is never copied.
 pub fn checksum<T: Sample>(s: &T) -> u64 {
-    let mut c = *s;
-    c.header_mut().checksum = 0;
-    bytemuck::bytes_of(&c)
-        .iter()
-        .fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
-            (h ^ *b as u64).wrapping_mul(0x0100_0000_01b3)
-        })
+    const P: u64 = 0x0100_0000_01b3;
+    let bytes = bytemuck::bytes_of(s);
+    let len = bytes.len().min(T::CHECKED_BYTES);
+    // the word that holds the checksum, counted as zero
+    let at = (s.header() as *const Header as usize - s as *const T as usize)
+        + core::mem::offset_of!(Header, checksum);
+    let mut h = [
+        0xcbf2_9ce4_8422_2325u64,
+        0x8422_2325_cbf2_9ce4,
+        0x9ce4_8422_2325_cbf2,
+        0x2325_cbf2_9ce4_8422,
+    ];
+    let word = |i: usize| {
+        if i == at {
+            0
+        } else {
+            let mut w = [0u8; 8];
+            let end = (i + 8).min(len);
+            w[..end - i].copy_from_slice(&bytes[i..end]);
+            u64::from_le_bytes(w)
+        }
+    };
+    let mut i = 0;
+    while i + 32 <= len {
+        for (l, h) in h.iter_mut().enumerate() {
+            *h = (*h ^ word(i + 8 * l)).wrapping_mul(P);
+        }
+        i += 32;
+    }
+    let mut l = 0;
+    while i < len {
+        h[l] = (h[l] ^ word(i)).wrapping_mul(P);
+        i += 8;
+        l += 1;
+    }
+    h.iter().fold(len as u64, |acc, x| {
+        (acc ^ x).wrapping_mul(P).rotate_left(29)
+    })
 }
 
 impl Header {
@@ -159,7 +192,15 @@ pub const STATE_BUFFER: usize = 64;
 /// subscriber, a small buffer and a history of one: its data segment is
 /// sized by subscribers × buffer, so the common limits would map 32 MiB.
 pub fn limits_of(stream: &str) -> StreamLimits {
-    if stream.starts_with("state/") {
+    if stream.starts_with(BULK_PREFIX) {
+        // a segment holds subscribers × buffer chunks: megabyte chunks stay few
+        StreamLimits {
+            max_publishers: 1,
+            max_subscribers: 2,
+            subscriber_max_buffer: 2,
+            history: 0,
+        }
+    } else if stream.starts_with("state/") {
         StreamLimits {
             max_publishers: 1,
             max_subscribers: 2,
@@ -179,6 +220,10 @@ pub fn limits_of(stream: &str) -> StreamLimits {
         }
     }
 }
+
+/// Streams of bulk samples (images, the benchmark's payloads) are named
+/// under this prefix: one publisher, two subscribers, no history.
+pub const BULK_PREFIX: &str = "bulk/";
 
 /// iceoryx2 limits of every stream. Whoever creates a service first fixes its
 /// limits, so every process opens every stream with these.
@@ -224,6 +269,11 @@ pub trait Sample:
 {
     /// The stream's name, unique in a run.
     const NAME: &'static str;
+    /// Bytes from the start that [`checksum`] covers: all of a control
+    /// sample. A bulk sample (an image) starts with its header and covers
+    /// only that: its integrity is the header and `seq`, so that a megabyte
+    /// is not hashed twice a frame.
+    const CHECKED_BYTES: usize = usize::MAX;
     fn header(&self) -> &Header;
     fn header_mut(&mut self) -> &mut Header;
     /// The first field a consumer reads that is not a finite number, if any.
@@ -502,6 +552,32 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_checksum_sees_every_bit_but_its_own_field() {
+        let mut t = PlantTruth {
+            z: 0.5,
+            v: -0.1,
+            thrust: 4.2,
+            command: 1,
+            ..Default::default()
+        };
+        t.header.tick = 7;
+        let c = checksum(&t);
+        t.header.checksum = 0xdead_beef;
+        assert_eq!(checksum(&t), c, "its own field is not covered");
+        let n = core::mem::size_of::<PlantTruth>();
+        for byte in 0..n {
+            if (32..40).contains(&byte) {
+                continue; // the checksum field
+            }
+            for bit in 0..8 {
+                let mut f = t;
+                bytemuck::bytes_of_mut(&mut f)[byte] ^= 1 << bit;
+                assert_ne!(checksum(&f), c, "flip of bit {bit} of byte {byte}");
+            }
+        }
+    }
+
+    #[test]
     fn names_are_distinct_and_scoped_by_run() {
         let mut names: Vec<String> = Stream::ALL.iter().map(|s| s.service_name("r1")).collect();
         names.extend(Stream::ALL.iter().map(|s| s.event_name("r1")));
@@ -665,6 +741,8 @@ mod layout {
         (2, 0x6b93c1b6d259bddd),
         (3, 0xc37dd2120461a2b8),
         (4, 0x5b91e838ffbb759e),
+        // 5: the checksum's hash (four word lanes), layouts as in 4
+        (5, 0x5b91e838ffbb759e),
     ];
 
     #[test]

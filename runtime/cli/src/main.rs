@@ -1,5 +1,6 @@
 //! `runtime`: the one place where the hoverguard runtime and services meet.
 
+mod bench;
 mod campaign;
 mod doctor;
 mod harness;
@@ -83,6 +84,15 @@ enum Cmd {
         #[arg(long, hide = true)]
         break_mitigation: bool,
     },
+    /// Latency benchmarks, side by side in one run: the transport against raw
+    /// iceoryx2, a Unix socket, UDP and crossbeam; a lone periodic thread
+    /// against cyclictest; the five services' loops in a real flight, traced,
+    /// with each tail's cause; the control loop end to end; what each step
+    /// costs. Writes bench.json, bench.md, .hgrm files and a figure.
+    Bench(bench::BenchArgs),
+    /// The sending process of one transport benchmark row.
+    #[command(hide = true)]
+    BenchPeer(bench::transport::PeerArgs),
     /// List or print built-in scenarios.
     Scenario {
         #[command(subcommand)]
@@ -248,6 +258,8 @@ fn main() -> ExitCode {
         Cmd::Launch(a) => launch_cmd(a),
         Cmd::Scenario { cmd } => scenario(cmd).map(|()| ExitCode::SUCCESS),
         Cmd::Doctor { scenario, json } => doctor_cmd(&scenario, json),
+        Cmd::Bench(a) => bench_cmd(&a),
+        Cmd::BenchPeer(a) => bench::transport::peer(a).map(|()| ExitCode::SUCCESS),
         Cmd::Inject {
             campaign,
             out,
@@ -510,4 +522,16 @@ fn sim(a: SimArgs) -> Result<()> {
         }
     }
     Ok(())
+}
+
+fn bench_cmd(a: &bench::BenchArgs) -> Result<ExitCode> {
+    let r = bench::run(a)?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        let md = std::fs::read_to_string(a.out.join("bench.md")).unwrap_or_default();
+        println!("{md}");
+        println!("wrote {}", a.out.join("bench.json").display());
+    }
+    Ok(ExitCode::SUCCESS)
 }

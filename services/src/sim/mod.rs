@@ -158,9 +158,14 @@ pub struct Flight {
     /// The transport faults on each node's outputs, if any.
     gates: Vec<Option<link::Gate>>,
     buses: Vec<Bus>,
+    names: Vec<&'static str>,
 }
 
 impl Flight {
+    fn node_name(&self, i: usize) -> String {
+        self.names.get(i).copied().unwrap_or("recorder").to_string()
+    }
+
     /// Builds every node of `graph` for each (law, seed) flight.
     pub fn new(
         graph: &Graph,
@@ -229,11 +234,29 @@ impl Flight {
             jobs: jobs.to_vec(),
             rng,
             buses,
+            names: graph.nodes.iter().map(|n| n.name).collect(),
         })
     }
 
     /// Runs ticks `from..=to` (0 writes the leading nodes' tick-0 outputs first).
     pub fn run(&mut self, from: u64, to: u64) {
+        self.run_inner(from, to, None)
+    }
+
+    /// Runs as [`Flight::run`] and returns each step's cost: (node or
+    /// `recorder`, total ns, runs), the clock's own cost not taken off.
+    pub fn run_timed(&mut self, from: u64, to: u64) -> Vec<(String, u64, u64)> {
+        let mut cost = vec![(0, 0); self.nodes.len() + 1];
+        self.run_inner(from, to, Some(&mut cost));
+        let names: Vec<String> = self.order.iter().map(|&i| self.node_name(i)).collect();
+        names
+            .into_iter()
+            .zip(cost)
+            .map(|(n, (ns, runs))| (n, ns, runs))
+            .collect()
+    }
+
+    fn run_inner(&mut self, from: u64, to: u64, cost: Option<&mut [(u64, u64)]>) {
         if from == 0 {
             for n in &mut self.nodes {
                 n.initial();
@@ -275,7 +298,11 @@ impl Flight {
                 });
             }
         }
-        Lockstep::new(&self.schedule).run_range(from, to.min(self.last_tick), &mut (), &mut slots);
+        let ls = Lockstep::new(&self.schedule);
+        match cost {
+            None => ls.run_range(from, to.min(self.last_tick), &mut (), &mut slots),
+            Some(c) => ls.run_range_timed(from, to.min(self.last_tick), &mut (), &mut slots, c),
+        }
     }
 
     pub fn last_tick(&self) -> u64 {

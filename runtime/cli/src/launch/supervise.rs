@@ -541,6 +541,11 @@ impl Supervisor {
         (clean_ms, prep_ms): (f64, f64),
     ) {
         self.counts.restarts += 1;
+        // the stall clock starts after the launcher's clean-up (once 1.5 s in
+        // CI): that time is not the replacement's silence
+        if let Some(svc) = self.svcs.iter_mut().find(|s| s.name == r.service) {
+            svc.spawned_ns = monotonic_ns();
+        }
         let nodes: Vec<Value> = restore
             .iter()
             .map(|n| json!({"node": n.node, "resume_tick": n.resume_tick, "bytes": n.state.len()}))

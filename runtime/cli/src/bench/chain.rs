@@ -1,0 +1,350 @@
+//! The five services' loops in a real `runtime launch`, traced: each loop's
+//! wake-up lateness, the part of it spent queued behind another thread of
+//! the flight, the causes of its tails, the control loop end to end and the
+//! deadline misses, per CPU layout.
+
+use super::trace::{self, Cause, StealSample, Timeline, Tracer};
+use anyhow::{anyhow, Context, Result};
+use hoverguard_runtime::clock::monotonic_ns;
+use hoverguard_services::graph::flight_graph;
+use hoverguard_services::scenario::Scenario;
+use serde_json::{json, Value};
+use std::collections::{BTreeMap, HashSet};
+use std::path::Path;
+use std::process::Command;
+
+/// A CPU layout: its name, what it means and the scenario overrides.
+pub struct Layout {
+    pub name: &'static str,
+    pub about: &'static str,
+    pub sets: &'static [&'static str],
+}
+
+pub const LAYOUTS: [Layout; 2] = [
+    Layout {
+        name: "plant_off_chain",
+        about: "the default: the plant (the vehicle's side) on CPU 0, the 100 Hz chain's other loops on the control CPU",
+        sets: &[],
+    },
+    Layout {
+        name: "one_cpu",
+        about: "every loop on the control CPU",
+        sets: &["timing.cpu_of.plant=1"],
+    },
+];
+
+/// Flies one `runtime launch` of `secs` with `sets`, traced when `tracer` is
+/// given; returns the summary.
+fn launch(secs: f64, sets: &[&str], out: &Path, rt: bool) -> Result<Value> {
+    let exe = std::env::current_exe()?;
+    let mut cmd = Command::new(exe);
+    cmd.args(["launch", "--json", "--duration", &secs.to_string(), "--out"])
+        .arg(out);
+    if rt {
+        cmd.arg("--rt");
+    }
+    for s in sets {
+        cmd.args(["--set", s]);
+    }
+    let o = cmd.output().context("cannot run runtime launch")?;
+    if !o.status.success() {
+        return Err(anyhow!(
+            "runtime launch failed ({}): {}",
+            o.status,
+            String::from_utf8_lossy(&o.stderr).trim()
+        ));
+    }
+    serde_json::from_slice(&o.stdout).context("launch --json printed no summary")
+}
+
+/// The loops of the scenario: name → (service, period, phase, cpu).
+fn loops(sets: &[&str]) -> Result<BTreeMap<String, (String, u64, u64, usize)>> {
+    let s = Scenario::load("bebop-hover")?
+        .with_sets(&sets.iter().map(|s| s.to_string()).collect::<Vec<_>>())?;
+    let g = flight_graph();
+    let sched = g.schedule(&s);
+    let mut m = BTreeMap::new();
+    for n in &g.nodes {
+        let spec = sched.spec(sched.id(n.name).map_err(|e| anyhow!("{e}"))?);
+        let cpu = g.cpu(&s, n);
+        m.insert(
+            n.name.to_string(),
+            (n.service.to_string(), spec.period_ns, spec.phase_ns, cpu),
+        );
+    }
+    Ok(m)
+}
+
+fn q(v: &[u64], p: f64) -> u64 {
+    if v.is_empty() {
+        return 0;
+    }
+    let mut s = v.to_vec();
+    s.sort_unstable();
+    s[((p * s.len() as f64).ceil() as usize).clamp(1, s.len()) - 1]
+}
+
+pub struct ChainRun {
+    pub layout: &'static str,
+    pub summary: Value,
+    pub traced: Option<Traced>,
+}
+
+/// What the trace of a flight shows.
+pub struct Traced {
+    pub loops: Vec<Value>,
+    pub causes: BTreeMap<Cause, u64>,
+    pub tails: u64,
+    pub misses: Vec<Value>,
+    pub lost_events: bool,
+    /// For each tail on an idle CPU: the share of its lateness before the
+    /// timer's interrupt ran (the vCPU woken from its halt) and after.
+    pub idle_irq_share: Vec<f64>,
+}
+
+/// Flies `layout` for `secs`; traces it when tracefs is there.
+pub fn fly(
+    layout: &Layout,
+    secs: f64,
+    out: &Path,
+    rt: bool,
+    trace_it: bool,
+    threshold_ns: u64,
+) -> Result<ChainRun> {
+    let dir = out.join(format!("launch-{}", layout.name));
+    let tracer = if trace_it {
+        Some(Tracer::start(
+            layout.name,
+            (secs as u64 * 1024).clamp(8192, 98304),
+        )?)
+    } else {
+        None
+    };
+    let summary = launch(secs, layout.sets, &dir, rt)?;
+    let traced = match tracer {
+        Some(t) => {
+            let (events, steal, lost) = t.finish()?;
+            Some(analyse(
+                &summary,
+                layout,
+                &events,
+                &steal,
+                lost,
+                threshold_ns,
+            )?)
+        }
+        None => None,
+    };
+    Ok(ChainRun {
+        layout: layout.name,
+        summary,
+        traced,
+    })
+}
+
+fn analyse(
+    summary: &Value,
+    layout: &Layout,
+    events: &[trace::Event],
+    steal: &[StealSample],
+    lost: bool,
+    threshold_ns: u64,
+) -> Result<Traced> {
+    let loops = loops(layout.sets)?;
+    let epoch = summary["epoch_ns"].as_u64().unwrap_or(0);
+    let base = 10_000_000u64;
+    let pids: HashSet<u32> = summary["timing"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .filter_map(|t| t["pid"].as_u64().map(|p| p as u32))
+        .collect();
+    let tl = Timeline::build(events, &|_, tgid| tgid.is_some_and(|t| pids.contains(&t)));
+    let ours = |pid: u32| tl.tgid(pid).is_some_and(|t| pids.contains(&t));
+    let mut by_loop: BTreeMap<&str, Vec<&trace::Wake>> = BTreeMap::new();
+    for w in &tl.wakes {
+        let Some((_, period, phase, _)) = loops.get(&w.comm) else {
+            continue;
+        };
+        let _ = period;
+        // a periodic release sits on the base grid plus the loop's phase
+        // (a listener's time-out does not)
+        if w.expires_ns >= epoch + phase && (w.expires_ns - epoch - phase).is_multiple_of(base) {
+            by_loop
+                .entry(loops.get_key_value(&w.comm).unwrap().0)
+                .or_default()
+                .push(w);
+        }
+    }
+    let mut causes: BTreeMap<Cause, u64> = BTreeMap::new();
+    let mut idle_irq_share = Vec::new();
+    let mut tails = 0;
+    let mut rows = Vec::new();
+    for (name, (service, period, phase, cpu)) in &loops {
+        let ws = by_loop.get(name.as_str()).cloned().unwrap_or_default();
+        let late: Vec<u64> = ws.iter().map(|w| w.lateness_ns()).collect();
+        let (mut queued, mut total) = (0u64, 0u64);
+        let mut mine: BTreeMap<Cause, u64> = BTreeMap::new();
+        for w in &ws {
+            let (c, flight) =
+                trace::attribute(&tl, steal, w.cpu, w.expires_ns, w.running_ns, w.pid, &ours);
+            queued += flight;
+            total += w.lateness_ns();
+            if w.lateness_ns() > threshold_ns {
+                if c == Cause::IdleExit {
+                    if let Some(x) = w.expired_ns {
+                        idle_irq_share
+                            .push(x.saturating_sub(w.expires_ns) as f64 / w.lateness_ns() as f64);
+                    }
+                }
+                *mine.entry(c).or_default() += 1;
+                *causes.entry(c).or_default() += 1;
+                tails += 1;
+            }
+        }
+        rows.push(json!({
+            "loop": name,
+            "service": service,
+            "cpu": cpu,
+            "period_ns": period,
+            "phase_ns": phase,
+            "traced_wakes": ws.len(),
+            "trace_p50_ns": q(&late, 0.5),
+            "trace_p99_ns": q(&late, 0.99),
+            "trace_max_ns": late.iter().max().copied().unwrap_or(0),
+            "queued_share": if total > 0 { queued as f64 / total as f64 } else { 0.0 },
+            "tails": mine.values().sum::<u64>(),
+            "tail_causes": mine.iter().map(|(c, n)| (c.name().to_string(), json!(n))).collect::<serde_json::Map<_, _>>(),
+        }));
+    }
+    // each deadline miss: the wake of its tick, and what its CPU did then
+    let mut misses = Vec::new();
+    for t in summary["timing"].as_array().into_iter().flatten() {
+        for l in t["loops"].as_array().into_iter().flatten() {
+            let name = l["name"].as_str().unwrap_or("");
+            let Some((_, _, phase, cpu)) = loops.get(name) else {
+                continue;
+            };
+            for tick in l["miss_ticks"].as_array().into_iter().flatten() {
+                let tick = tick.as_u64().unwrap_or(0);
+                let e = epoch + tick * base + phase;
+                let w = by_loop
+                    .get(name)
+                    .and_then(|v| v.iter().find(|w| w.expires_ns == e));
+                let me = w.map_or(0, |w| w.pid);
+                let (cause, _) = trace::attribute(&tl, steal, *cpu, e, e + base - phase, me, &ours);
+                misses.push(json!({
+                    "loop": name,
+                    "tick": tick,
+                    "lateness_ns": w.map(|w| w.lateness_ns()),
+                    "cause": cause.name(),
+                }));
+            }
+        }
+    }
+    Ok(Traced {
+        loops: rows,
+        causes,
+        tails,
+        misses,
+        lost_events: lost,
+        idle_irq_share,
+    })
+}
+
+/// The check of the rule: a thread of ours that overruns 15 ms on the
+/// control CPU must be the cause of the wake-ups it delays.
+pub fn overrun_check(cpu: usize) -> Result<Value> {
+    const OVERRUN_NS: u64 = 15_000_000;
+    let tracer = Tracer::start("check", 8192)?;
+    let t0 = monotonic_ns() + 20_000_000;
+    let victim = std::thread::Builder::new()
+        .name("bench-victim".into())
+        .spawn(move || {
+            let _ = hoverguard_runtime::rt::set_fifo(80);
+            let _ = hoverguard_runtime::rt::pin(cpu);
+            for k in 1..=60u64 {
+                hoverguard_runtime::clock::sleep_until(t0 + k * 10_000_000);
+            }
+            hoverguard_runtime::rt::set_other();
+        })?;
+    let hog = std::thread::Builder::new()
+        .name("bench-overrun".into())
+        .spawn(move || {
+            let _ = hoverguard_runtime::rt::set_fifo(81);
+            let _ = hoverguard_runtime::rt::pin(cpu);
+            hoverguard_runtime::clock::sleep_until(t0 + 305_000_000);
+            let end = monotonic_ns() + OVERRUN_NS;
+            while monotonic_ns() < end {
+                std::hint::spin_loop();
+            }
+            hoverguard_runtime::rt::set_other();
+        })?;
+    let _ = victim.join();
+    let _ = hog.join();
+    let (events, steal, _) = tracer.finish()?;
+    let me = std::process::id();
+    let tl = Timeline::build(&events, &|_, tgid| tgid == Some(me));
+    let ours = |pid: u32| tl.tgid(pid) == Some(me);
+    let mut delayed = Vec::new();
+    for w in tl.wakes.iter().filter(|w| w.comm == "bench-victim") {
+        if w.lateness_ns() > 1_000_000 {
+            let (c, _) =
+                trace::attribute(&tl, &steal, w.cpu, w.expires_ns, w.running_ns, w.pid, &ours);
+            delayed.push((w.lateness_ns(), c));
+        }
+    }
+    let met = !delayed.is_empty() && delayed.iter().all(|d| d.1 == Cause::FlightThread);
+    Ok(json!({
+        "rule": "a wake-up late by more than 1 ms while a thread of ours spins 15 ms on its CPU",
+        "overrun_ms": OVERRUN_NS / 1_000_000,
+        "delayed_wakes": delayed.iter().map(|d| json!({"lateness_ns": d.0, "cause": d.1.name()})).collect::<Vec<_>>(),
+        "classified_as_ours": met,
+    }))
+}
+
+/// End to end and its hops, from a flight's summary.
+pub fn end_to_end(summary: &Value, sets: &[&str]) -> Result<Value> {
+    let loops = loops(sets)?;
+    let mut e2e = Value::Null;
+    let mut hops = Vec::new();
+    for t in summary["timing"].as_array().into_iter().flatten() {
+        if let Some(e) = t.get("end_to_end") {
+            e2e = e.clone();
+        }
+        for s in t["streams"].as_array().into_iter().flatten() {
+            // a transport time exists only for samples that woke a sleeping consumer
+            let woke = s["transport"]["count"].as_u64().unwrap_or(0) > 0;
+            let tr = |k: &str| {
+                if woke {
+                    s["transport"][k].clone()
+                } else {
+                    Value::Null
+                }
+            };
+            hops.push(json!({
+                "stream": s["stream"],
+                "consumer": s["consumer"],
+                "woke_consumer": s["transport"]["count"],
+                "transport_p50_ns": tr("p50_ns"),
+                "transport_p99_ns": tr("p99_ns"),
+                "wait_p50_ns": s["wait"]["p50_ns"],
+                "wait_p99_ns": s["wait"]["p99_ns"],
+            }));
+        }
+    }
+    // truth(k) leaves the plant at its phase; thrust(k) leaves the inner
+    // loop at its phase: that offset is the time-triggered chain's floor
+    let phase = |n: &str| loops.get(n).map_or(0, |l| l.2);
+    let floor = phase("inner").saturating_sub(phase("plant"));
+    Ok(json!({
+        "p50_ns": e2e["p50_ns"],
+        "p99_ns": e2e["p99_ns"],
+        "p999_ns": e2e["p999_ns"],
+        "max_ns": e2e["max_ns"],
+        "samples": e2e["count"],
+        "floor_ns": floor,
+        "floor_rule": "the designed phase of the inner loop after the plant's: truth(k) is read at the inner loop's release, thrust(k) sent at its end",
+        "hops": hops,
+    }))
+}

@@ -1,0 +1,611 @@
+//! Tail attribution from the kernel's tracepoints (tracefs, an instance of
+//! our own) and the guest's steal time.
+//!
+//! A timer wake-up of a thread is the `hrtimer_start` of its
+//! `hrtimer_wakeup` timer (its expiry E), then the `sched_switch` that runs
+//! the thread (S). Its lateness is S − E, what cyclictest measures. What the
+//! thread's CPU did in [E, S] is read off the switches and the interrupt
+//! entries and exits, microsecond by microsecond.
+//!
+//! The rule, fixed before measuring: the cause of a late wake-up is the
+//! activity that takes most of [E, S]:
+//! - another thread of the flight (ours: queueing);
+//! - another process (kernel threads included);
+//! - an interrupt (hard or soft);
+//! - the CPU idle: a host stall when the steal counter of that CPU rose
+//!   within 10 ms of the interval, else the exit from an idle state;
+//! - unattributed when nothing was traced there.
+
+use anyhow::{Context, Result};
+use serde::Serialize;
+use std::collections::{BTreeMap, HashMap};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+const ROOT: &str = "/sys/kernel/tracing";
+const EVENTS: [&str; 8] = [
+    "sched/sched_switch",
+    "sched/sched_wakeup",
+    "timer/hrtimer_start",
+    "timer/hrtimer_expire_entry",
+    "irq/irq_handler_entry",
+    "irq/irq_handler_exit",
+    "irq/softirq_entry",
+    "irq/softirq_exit",
+];
+
+/// Why tracing is not possible here, if it is not.
+pub fn unavailable() -> Option<String> {
+    let root = PathBuf::from(ROOT);
+    if !root.join("instances").is_dir() {
+        // tracefs may exist but not be mounted
+        let _ = std::process::Command::new("mount")
+            .args(["-t", "tracefs", "nodev", ROOT])
+            .output();
+    }
+    if !root.join("instances").is_dir() {
+        return Some(format!("{ROOT} is not mounted (tracefs needs root)"));
+    }
+    for e in EVENTS {
+        if !root.join("events").join(e).is_dir() {
+            return Some(format!("the kernel has no tracepoint {e}"));
+        }
+    }
+    None
+}
+
+/// A tracefs instance recording our events, and a steal-time sampler.
+pub struct Tracer {
+    dir: PathBuf,
+    stop: Arc<AtomicBool>,
+    steal: Option<std::thread::JoinHandle<Vec<StealSample>>>,
+}
+
+/// Steal time per CPU [USER_HZ ticks] at a CLOCK_MONOTONIC time.
+#[derive(Clone, Debug)]
+pub struct StealSample {
+    pub t_ns: u64,
+    pub steal: Vec<u64>,
+}
+
+fn steal_now() -> Vec<u64> {
+    let text = std::fs::read_to_string("/proc/stat").unwrap_or_default();
+    text.lines()
+        .filter(|l| l.starts_with("cpu") && l.as_bytes().get(3).is_some_and(u8::is_ascii_digit))
+        .map(|l| {
+            l.split_whitespace()
+                .nth(8)
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(0)
+        })
+        .collect()
+}
+
+impl Tracer {
+    pub fn start(tag: &str, buffer_kb: u64) -> Result<Self> {
+        let dir = PathBuf::from(ROOT)
+            .join("instances")
+            .join(format!("hoverguard-{tag}-{}", std::process::id()));
+        if dir.exists() {
+            let _ = std::fs::remove_dir(&dir);
+        }
+        std::fs::create_dir(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        let w = |f: &str, v: &str| {
+            std::fs::write(dir.join(f), v)
+                .with_context(|| format!("cannot write {f} in {}", dir.display()))
+        };
+        w("buffer_size_kb", &buffer_kb.to_string())?;
+        w("trace_clock", "mono")?;
+        w("options/record-tgid", "1")?;
+        for e in EVENTS {
+            w(&format!("events/{e}/enable"), "1")?;
+        }
+        w("tracing_on", "1")?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let s2 = stop.clone();
+        let steal = std::thread::Builder::new()
+            .name("bench-steal".into())
+            .spawn(move || {
+                let _ = hoverguard_runtime::rt::pin(0);
+                let mut v = Vec::new();
+                while !s2.load(Ordering::Relaxed) {
+                    v.push(StealSample {
+                        t_ns: hoverguard_runtime::clock::monotonic_ns(),
+                        steal: steal_now(),
+                    });
+                    std::thread::sleep(std::time::Duration::from_millis(10));
+                }
+                v
+            })
+            .ok();
+        Ok(Self { dir, stop, steal })
+    }
+
+    /// Stops recording; returns the parsed trace and the steal samples.
+    pub fn finish(mut self) -> Result<(Vec<Event>, Vec<StealSample>, bool)> {
+        let _ = std::fs::write(self.dir.join("tracing_on"), "0");
+        self.stop.store(true, Ordering::Relaxed);
+        let steal = self
+            .steal
+            .take()
+            .and_then(|h| h.join().ok())
+            .unwrap_or_default();
+        let text = std::fs::read_to_string(self.dir.join("trace"))
+            .with_context(|| format!("cannot read {}/trace", self.dir.display()))?;
+        // a full ring buffer overwrote its oldest events
+        let lost = text
+            .lines()
+            .take(8)
+            .find_map(|l| l.split_once("entries-in-buffer/entries-written:"))
+            .and_then(|(_, r)| {
+                r.split_whitespace()
+                    .next()?
+                    .split_once('/')
+                    .map(|(a, b)| a != b)
+            })
+            .unwrap_or(false);
+        let events = text.lines().filter_map(parse_line).collect();
+        Ok((events, steal, lost))
+    }
+}
+
+impl Drop for Tracer {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        let _ = std::fs::write(self.dir.join("tracing_on"), "0");
+        for e in EVENTS {
+            let _ = std::fs::write(self.dir.join(format!("events/{e}/enable")), "0");
+        }
+        let _ = std::fs::remove_dir(&self.dir);
+    }
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub enum Kind {
+    Switch {
+        prev_pid: u32,
+        next_pid: u32,
+        next_comm: String,
+    },
+    TimerStart {
+        timer: String,
+        expires_ns: u64,
+    },
+    TimerExpire {
+        timer: String,
+        now_ns: u64,
+    },
+    IrqEntry,
+    IrqExit,
+    Other,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct Event {
+    pub ts_ns: u64,
+    pub cpu: usize,
+    pub pid: u32,
+    pub tgid: Option<u32>,
+    pub kind: Kind,
+}
+
+fn field<'a>(fields: &'a str, key: &str) -> Option<&'a str> {
+    let i = fields.find(key)?;
+    // a key at the start or after a space, not inside another key
+    if i > 0 && !fields.as_bytes()[i - 1].is_ascii_whitespace() {
+        return field(&fields[i + key.len()..], key);
+    }
+    let v = &fields[i + key.len()..];
+    Some(v.split_whitespace().next().unwrap_or(""))
+}
+
+/// One line of tracefs text with record-tgid:
+/// `comm-pid (tgid) [cpu] flags secs.micros: event: fields`.
+pub fn parse_line(l: &str) -> Option<Event> {
+    let i = l.find(") [")?;
+    let left = &l[..i];
+    let open = left.rfind('(')?;
+    let tgid = left[open + 1..].trim().parse().ok();
+    let head = left[..open].trim_end();
+    let pid = head.rsplit_once('-')?.1.parse().ok()?;
+    let right = &l[i + 3..];
+    let close = right.find(']')?;
+    let cpu = right[..close].trim().parse().ok()?;
+    let mut it = right[close + 1..].split_whitespace();
+    let _flags = it.next()?;
+    let ts = it.next()?.trim_end_matches(':');
+    let (s, us) = ts.split_once('.')?;
+    let ts_ns = s.parse::<u64>().ok()? * 1_000_000_000 + us.parse::<u64>().ok()? * 1000;
+    let name = it.next()?.trim_end_matches(':');
+    let at = l.find(&format!(" {name}: "))? + name.len() + 3;
+    let fields = &l[at..];
+    let kind = match name {
+        "sched_switch" => Kind::Switch {
+            prev_pid: field(fields, "prev_pid=")?.parse().ok()?,
+            next_pid: field(fields, "next_pid=")?.parse().ok()?,
+            next_comm: field(fields, "next_comm=")?.to_string(),
+        },
+        "hrtimer_start" if field(fields, "function=") == Some("hrtimer_wakeup") => {
+            Kind::TimerStart {
+                timer: field(fields, "hrtimer=")?.to_string(),
+                expires_ns: field(fields, "softexpires=")?.parse().ok()?,
+            }
+        }
+        "hrtimer_expire_entry" if field(fields, "function=") == Some("hrtimer_wakeup") => {
+            Kind::TimerExpire {
+                timer: field(fields, "hrtimer=")?.to_string(),
+                now_ns: field(fields, "now=")?.parse().ok()?,
+            }
+        }
+        "irq_handler_entry" | "softirq_entry" => Kind::IrqEntry,
+        "irq_handler_exit" | "softirq_exit" => Kind::IrqExit,
+        _ => Kind::Other,
+    };
+    Some(Event {
+        ts_ns,
+        cpu,
+        pid,
+        tgid,
+        kind,
+    })
+}
+
+/// One timer wake-up of a thread.
+#[derive(Clone, Debug, Serialize)]
+pub struct Wake {
+    pub pid: u32,
+    pub comm: String,
+    pub cpu: usize,
+    pub expires_ns: u64,
+    /// When the timer's interrupt ran its callback.
+    pub expired_ns: Option<u64>,
+    pub running_ns: u64,
+}
+
+impl Wake {
+    pub fn lateness_ns(&self) -> u64 {
+        self.running_ns.saturating_sub(self.expires_ns)
+    }
+}
+
+/// What a CPU did, as intervals: (start, end, pid) of tasks, (start, end) of interrupts.
+#[derive(Default)]
+struct Cpu {
+    runs: Vec<(u64, u64, u32)>,
+    irqs: Vec<(u64, u64)>,
+}
+
+/// The timeline of every CPU and the timer wake-ups of the threads `want`
+/// asks for (by pid).
+pub struct Timeline {
+    cpus: Vec<Cpu>,
+    tgid_of: HashMap<u32, u32>,
+    pub wakes: Vec<Wake>,
+    first_ns: u64,
+    last_ns: u64,
+}
+
+impl Timeline {
+    pub fn build(events: &[Event], want: &dyn Fn(u32, Option<u32>) -> bool) -> Self {
+        let ncpu = events.iter().map(|e| e.cpu + 1).max().unwrap_or(0);
+        let mut cpus: Vec<Cpu> = (0..ncpu).map(|_| Cpu::default()).collect();
+        let mut current: Vec<Option<(u64, u32)>> = vec![None; ncpu];
+        let mut irq_open: Vec<Option<u64>> = vec![None; ncpu];
+        let mut tgid_of = HashMap::new();
+        let mut pending: HashMap<u32, (String, u64, Option<u64>)> = HashMap::new();
+        let mut by_timer: HashMap<String, u32> = HashMap::new();
+        let mut wakes = Vec::new();
+        let mut ev: Vec<&Event> = events.iter().collect();
+        ev.sort_by_key(|e| e.ts_ns);
+        for e in &ev {
+            if let Some(t) = e.tgid {
+                tgid_of.insert(e.pid, t);
+            }
+            match &e.kind {
+                Kind::Switch {
+                    prev_pid,
+                    next_pid,
+                    next_comm,
+                } => {
+                    if let Some((from, pid)) = current[e.cpu].take() {
+                        cpus[e.cpu].runs.push((from, e.ts_ns, pid));
+                    } else if let Some(first) = ev.first() {
+                        cpus[e.cpu].runs.push((first.ts_ns, e.ts_ns, *prev_pid));
+                    }
+                    current[e.cpu] = Some((e.ts_ns, *next_pid));
+                    if let Some((timer, exp, expired)) = pending.remove(next_pid) {
+                        by_timer.remove(&timer);
+                        if e.ts_ns >= exp {
+                            wakes.push(Wake {
+                                pid: *next_pid,
+                                comm: next_comm.clone(),
+                                cpu: e.cpu,
+                                expires_ns: exp,
+                                expired_ns: expired,
+                                running_ns: e.ts_ns,
+                            });
+                        }
+                    }
+                }
+                Kind::TimerStart { timer, expires_ns } if want(e.pid, e.tgid) => {
+                    pending.insert(e.pid, (timer.clone(), *expires_ns, None));
+                    by_timer.insert(timer.clone(), e.pid);
+                }
+                Kind::TimerExpire { timer, now_ns } => {
+                    if let Some(pid) = by_timer.get(timer) {
+                        if let Some(p) = pending.get_mut(pid) {
+                            p.2 = Some(*now_ns);
+                        }
+                    }
+                }
+                Kind::IrqEntry => irq_open[e.cpu] = Some(e.ts_ns),
+                Kind::IrqExit => {
+                    if let Some(t) = irq_open[e.cpu].take() {
+                        cpus[e.cpu].irqs.push((t, e.ts_ns));
+                    }
+                }
+                _ => {}
+            }
+        }
+        let last_ns = ev.last().map_or(0, |e| e.ts_ns);
+        for (c, cur) in current.iter().enumerate() {
+            if let Some((from, pid)) = cur {
+                cpus[c].runs.push((*from, last_ns, *pid));
+            }
+        }
+        Self {
+            cpus,
+            tgid_of,
+            wakes,
+            first_ns: ev.first().map_or(0, |e| e.ts_ns),
+            last_ns,
+        }
+    }
+
+    pub fn tgid(&self, pid: u32) -> Option<u32> {
+        self.tgid_of.get(&pid).copied()
+    }
+
+    /// Time [ns] of [from, to] on `cpu` spent: (in interrupts, in each
+    /// other pid, idle). The thread `me` itself is left out.
+    fn split(&self, cpu: usize, from: u64, to: u64, me: u32) -> (u64, BTreeMap<u32, u64>, u64) {
+        let Some(c) = self.cpus.get(cpu) else {
+            return (0, BTreeMap::new(), 0);
+        };
+        let ov = |a: u64, b: u64| b.min(to).saturating_sub(a.max(from));
+        let irq: u64 = c.irqs.iter().map(|&(a, b)| ov(a, b)).sum();
+        let mut tasks = BTreeMap::new();
+        let mut idle = 0;
+        // runs are in time order: start from the first that may overlap
+        let start = c.runs.partition_point(|r| r.1 < from);
+        for &(a, b, pid) in &c.runs[start..] {
+            if a > to {
+                break;
+            }
+            let t = ov(a, b);
+            if pid == 0 {
+                idle += t;
+            } else if pid != me {
+                *tasks.entry(pid).or_insert(0) += t;
+            }
+        }
+        // interrupts interrupt the task or the idle loop: not counted twice
+        (irq, tasks, idle.saturating_sub(irq))
+    }
+
+    pub fn covers(&self, from: u64, to: u64) -> bool {
+        from >= self.first_ns && to <= self.last_ns
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Cause {
+    FlightThread,
+    OtherProcess,
+    Interrupt,
+    IdleExit,
+    HostStall,
+    Unattributed,
+}
+
+impl Cause {
+    pub const ALL: [Cause; 6] = [
+        Cause::FlightThread,
+        Cause::OtherProcess,
+        Cause::Interrupt,
+        Cause::IdleExit,
+        Cause::HostStall,
+        Cause::Unattributed,
+    ];
+    pub fn name(self) -> &'static str {
+        match self {
+            Cause::FlightThread => "flight_thread",
+            Cause::OtherProcess => "other_process",
+            Cause::Interrupt => "interrupt",
+            Cause::IdleExit => "idle_exit",
+            Cause::HostStall => "host_stall",
+            Cause::Unattributed => "unattributed",
+        }
+    }
+}
+
+/// Did the steal counter of `cpu` rise within 10 ms of [from, to]?
+pub fn stole(steal: &[StealSample], cpu: usize, from: u64, to: u64) -> bool {
+    let margin = 10_000_000;
+    let before = steal
+        .iter()
+        .rev()
+        .find(|s| s.t_ns <= from.saturating_sub(margin));
+    let after = steal.iter().find(|s| s.t_ns >= to + margin);
+    match (before, after) {
+        (Some(a), Some(b)) => b.steal.get(cpu) > a.steal.get(cpu),
+        _ => false,
+    }
+}
+
+/// The cause of [from, to] on `cpu` for thread `me`, by the rule above;
+/// `ours(pid)` tells the flight's threads. Also returns the share of the
+/// interval that other flight threads ran (queueing).
+pub fn attribute(
+    tl: &Timeline,
+    steal: &[StealSample],
+    cpu: usize,
+    from: u64,
+    to: u64,
+    me: u32,
+    ours: &dyn Fn(u32) -> bool,
+) -> (Cause, u64) {
+    if to <= from || !tl.covers(from, to) {
+        return (Cause::Unattributed, 0);
+    }
+    let (irq, tasks, idle) = tl.split(cpu, from, to, me);
+    let flight: u64 = tasks.iter().filter(|(p, _)| ours(**p)).map(|x| x.1).sum();
+    let other: u64 = tasks.iter().filter(|(p, _)| !ours(**p)).map(|x| x.1).sum();
+    let best = [
+        (flight, Cause::FlightThread),
+        (other, Cause::OtherProcess),
+        (irq, Cause::Interrupt),
+        (idle, Cause::IdleExit),
+    ]
+    .into_iter()
+    .max_by_key(|x| x.0)
+    .expect("four");
+    let cause = match best {
+        (0, _) => Cause::Unattributed,
+        (_, Cause::IdleExit) if stole(steal, cpu, from, to) => Cause::HostStall,
+        (_, c) => c,
+    };
+    (cause, flight)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tracefs_lines_parse() {
+        let l = "           inner-4242    (   4240) [001] d..2. 23527.233339: sched_switch: prev_comm=swapper/1 prev_pid=0 prev_prio=120 prev_state=R ==> next_comm=inner next_pid=4242 next_prio=19";
+        let e = parse_line(l).unwrap();
+        assert_eq!(
+            (e.pid, e.tgid, e.cpu, e.ts_ns),
+            (4242, Some(4240), 1, 23_527_233_339_000)
+        );
+        assert_eq!(
+            e.kind,
+            Kind::Switch {
+                prev_pid: 0,
+                next_pid: 4242,
+                next_comm: "inner".into()
+            }
+        );
+        let l = "          <idle>-0       (-------) [000] d.h1. 23527.236015: hrtimer_expire_entry: hrtimer=00000000ab26fac1 function=hrtimer_wakeup now=23527236013991";
+        let e = parse_line(l).unwrap();
+        assert_eq!(e.tgid, None);
+        assert!(matches!(
+            e.kind,
+            Kind::TimerExpire {
+                now_ns: 23527236013991,
+                ..
+            }
+        ));
+        let l = " kworker/1:1-34 (34) [001] d..1. 1.000001: hrtimer_start: hrtimer=ab function=hrtimer_wakeup expires=2000 softexpires=1990 mode=ABS was_armed=0";
+        let e = parse_line(l).unwrap();
+        assert_eq!(e.pid, 34);
+        assert!(matches!(
+            e.kind,
+            Kind::TimerStart {
+                expires_ns: 1990,
+                ..
+            }
+        ));
+    }
+
+    fn ev(ts_us: u64, cpu: usize, pid: u32, kind: Kind) -> Event {
+        Event {
+            ts_ns: ts_us * 1000,
+            cpu,
+            pid,
+            tgid: Some(if pid == 0 { 0 } else { 100 + pid / 10 }),
+            kind,
+        }
+    }
+
+    fn sw(prev: u32, next: u32) -> Kind {
+        Kind::Switch {
+            prev_pid: prev,
+            next_pid: next,
+            next_comm: format!("t{next}"),
+        }
+    }
+
+    #[test]
+    fn a_wake_behind_another_flight_thread_is_queueing_and_one_on_an_idle_cpu_is_not() {
+        // thread 11 sleeps until 1000 µs; thread 12 (the same flight) runs
+        // 990..1500; 11 runs at 1500
+        let e = vec![
+            ev(0, 1, 0, sw(0, 11)),
+            ev(
+                10,
+                1,
+                11,
+                Kind::TimerStart {
+                    timer: "a".into(),
+                    expires_ns: 1_000_000,
+                },
+            ),
+            ev(11, 1, 11, sw(11, 0)),
+            ev(990, 1, 0, sw(0, 12)),
+            ev(
+                1000,
+                1,
+                12,
+                Kind::TimerExpire {
+                    timer: "a".into(),
+                    now_ns: 1_000_500,
+                },
+            ),
+            ev(1500, 1, 12, sw(12, 11)),
+            // then a wake on an idle CPU, 40 µs late, nothing else running
+            ev(
+                1510,
+                1,
+                11,
+                Kind::TimerStart {
+                    timer: "a".into(),
+                    expires_ns: 3_000_000,
+                },
+            ),
+            ev(1511, 1, 11, sw(11, 0)),
+            ev(3040, 1, 0, sw(0, 11)),
+            ev(4000, 1, 11, sw(11, 0)),
+        ];
+        let tl = Timeline::build(&e, &|pid, _| pid == 11);
+        assert_eq!(tl.wakes.len(), 2);
+        let w = &tl.wakes[0];
+        assert_eq!(w.lateness_ns(), 500_000);
+        let ours = |p: u32| (11..20).contains(&p);
+        let (c, q) = attribute(&tl, &[], w.cpu, w.expires_ns, w.running_ns, w.pid, &ours);
+        assert_eq!((c, q), (Cause::FlightThread, 500_000));
+        let w = &tl.wakes[1];
+        let (c, _) = attribute(&tl, &[], w.cpu, w.expires_ns, w.running_ns, w.pid, &ours);
+        assert_eq!(c, Cause::IdleExit);
+        // the same idle interval with the steal counter rising: the host
+        let steal = vec![
+            StealSample {
+                t_ns: 0,
+                steal: vec![0, 5],
+            },
+            StealSample {
+                t_ns: 20_000_000,
+                steal: vec![0, 6],
+            },
+        ];
+        let (c, _) = attribute(&tl, &steal, w.cpu, w.expires_ns, w.running_ns, w.pid, &ours);
+        assert_eq!(c, Cause::HostStall);
+        // another process instead of a flight thread
+        let (c, _) = attribute(&tl, &[], 1, 990_000, 1_500_000, 11, &|p| p == 11);
+        assert_eq!(c, Cause::OtherProcess);
+    }
+}

@@ -1,0 +1,189 @@
+//! `runtime bench` in its tiny mode: bench.json is well formed and sane.
+//! No timing is asserted: a benchmark reports, its test checks the report.
+
+use serde_json::Value;
+use std::path::PathBuf;
+use std::process::Command;
+
+fn runtime() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_runtime"))
+}
+
+fn quantiles_ordered(x: &Value, what: &str) {
+    let g = |k: &str| {
+        x[k].as_u64()
+            .unwrap_or_else(|| panic!("{what}: no {k} in {x}"))
+    };
+    let (p50, p99, p999, max) = (g("p50_ns"), g("p99_ns"), g("p999_ns"), g("max_ns"));
+    assert!(
+        p50 <= p99 && p99 <= p999 && p999 <= max,
+        "{what}: p50 {p50} p99 {p99} p99.9 {p999} max {max}"
+    );
+}
+
+fn proc_first(key: &str) -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .unwrap()
+        .lines()
+        .find_map(|l| {
+            l.strip_prefix(key)
+                .map(|r| r.trim_start_matches([' ', '\t', ':']).to_string())
+        })
+        .unwrap_or_else(|| "unknown".into())
+}
+
+#[test]
+fn a_tiny_bench_writes_a_well_formed_sane_report() {
+    let out = std::env::temp_dir().join(format!("hoverguard-bench-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let o = Command::new(runtime())
+        .args(["bench", "--tiny", "--json", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "runtime bench --tiny: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let r: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("bench.json")).unwrap()).unwrap();
+    let stdout: Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(stdout["ratios"], r["ratios"], "--json prints bench.json");
+    for k in [
+        "machine",
+        "transport",
+        "periodic",
+        "chain",
+        "causes",
+        "end_to_end",
+        "compute",
+        "ratios",
+    ] {
+        assert!(
+            r.get(k).is_some_and(|v| !v.is_null()),
+            "no `{k}` in bench.json"
+        );
+    }
+    // the machine's facts are those of /proc
+    let m = &r["machine"];
+    assert_eq!(m["cpu_model"].as_str().unwrap(), proc_first("model name"));
+    let cores = std::fs::read_to_string("/proc/cpuinfo")
+        .unwrap()
+        .lines()
+        .filter(|l| l.starts_with("processor"))
+        .count();
+    assert_eq!(m["cores"].as_u64().unwrap() as usize, cores);
+    assert_eq!(
+        m["kernel"].as_str().unwrap(),
+        std::fs::read_to_string("/proc/sys/kernel/osrelease")
+            .unwrap()
+            .trim()
+    );
+    assert!(m["preempt_rt"].is_boolean() && m["commit"].is_string());
+    // every transport row: the requested samples, its pattern checked,
+    // ordered quantiles, and its .hgrm
+    let t = &r["transport"];
+    let want = t["samples_per_row"].as_u64().unwrap();
+    let rows = t["rows"].as_array().unwrap();
+    let kinds: std::collections::BTreeSet<&str> = rows
+        .iter()
+        .map(|x| x["transport"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        kinds.into_iter().collect::<Vec<_>>(),
+        [
+            "crossbeam",
+            "iceoryx2",
+            "iceoryx2-header",
+            "layer",
+            "udp",
+            "uds"
+        ]
+    );
+    for x in rows {
+        let what = format!("{} {} {}", x["transport"], x["payload_bytes"], x["mode"]);
+        assert_eq!(x["samples"].as_u64(), Some(want), "{what}");
+        assert_eq!(x["pattern_verified"], true, "{what}");
+        assert_eq!(x["pattern_errors"], 0, "{what}");
+        assert!(x["pattern_checked"].as_u64().unwrap() >= want, "{what}");
+        quantiles_ordered(x, &what);
+        assert!(out.join(x["hgrm"].as_str().unwrap()).is_file(), "{what}");
+    }
+    // four payloads for the iceoryx2 rows, UDP only where a datagram holds it
+    for x in rows.iter().filter(|x| x["transport"] == "udp") {
+        assert!(x["payload_bytes"].as_u64().unwrap() <= 65_507);
+    }
+    let sizes: std::collections::BTreeSet<u64> = rows
+        .iter()
+        .filter(|x| x["transport"] == "iceoryx2")
+        .map(|x| x["payload_bytes"].as_u64().unwrap())
+        .collect();
+    assert_eq!(
+        sizes.into_iter().collect::<Vec<_>>(),
+        [64, 4096, 65536, 1_228_800]
+    );
+    // the periodic rounds: ordered quantiles on both sides
+    for rate in r["periodic"]["rates"].as_array().unwrap() {
+        for rd in rate["rounds"].as_array().unwrap() {
+            quantiles_ordered(&rd["hoverguard"], "hoverguard periodic");
+            if !rd["cyclictest"].is_null() {
+                quantiles_ordered(&rd["cyclictest"], "cyclictest");
+            }
+        }
+    }
+    // the chain: every loop of the flight, with ordered lateness
+    let layouts = r["chain"]["layouts"].as_array().unwrap();
+    assert!(layouts.len() >= 2);
+    let flights = layouts
+        .iter()
+        .flat_map(|l| l["rounds"].as_array().unwrap())
+        .chain([&r["chain"]["flight"]]);
+    for f in flights {
+        let loops = f["loops"].as_array().unwrap();
+        assert_eq!(loops.len(), 6, "six loops in {}", f["layout"]);
+        for x in loops {
+            quantiles_ordered(&x["lateness"], x["loop"].as_str().unwrap());
+            assert_eq!(x["lateness"]["count"], x["jobs"], "{}", x["loop"]);
+        }
+    }
+    quantiles_ordered(&r["end_to_end"], "end to end");
+    // the causes: shares of the tails add up to one, when traced
+    let c = &r["causes"];
+    if c["available"] == true && c["tails"].as_u64().unwrap() > 0 {
+        let sum: f64 = c["shares"]
+            .as_object()
+            .unwrap()
+            .values()
+            .map(|v| v.as_f64().unwrap())
+            .sum();
+        assert!((sum - 1.0).abs() < 1e-9, "shares sum to {sum}");
+    }
+    // the named ratios, each {value, goal, met}
+    for k in [
+        "layer_vs_raw_p50",
+        "layer_vs_raw_p99",
+        "iceoryx2_vs_uds_1p2mib_p50",
+        "iceoryx2_flatness_64b_to_1p2mib",
+        "lone_periodic_vs_cyclictest_p99",
+        "chain_inner_vs_cyclictest_p99",
+    ] {
+        let x = &r["ratios"][k];
+        assert!(x["goal"].is_number() && x["met"].is_boolean(), "{k}: {x}");
+        assert!(x.get("value").is_some(), "{k}: {x}");
+    }
+    // compute: a cost for every node of the flight graph
+    let steps = r["compute"]["step_ns"].as_array().unwrap();
+    for n in ["plant", "sensors", "slam", "detector", "outer", "inner"] {
+        assert!(
+            steps
+                .iter()
+                .any(|s| s["node"] == n && s["steps"].as_u64().unwrap() > 0),
+            "no step cost of {n}"
+        );
+    }
+    assert!(out.join("bench.md").is_file());
+    assert!(out.join("latency_vs_payload.png").is_file());
+    assert!(out.join("latency_vs_payload.svg").is_file());
+    let _ = std::fs::remove_dir_all(&out);
+}
