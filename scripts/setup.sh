@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Installs what a fresh machine lacks for hoverguard; does nothing when all is there.
-#   --bench       also installs what the benchmarks compare against (cyclictest)
+#   --bench       kept for older instructions: cyclictest is always installed now
 #   --rt [USER]   lets USER (default: $SUDO_USER) get every real-time setting
 #                 without root, as JACK and PipeWire do for audio: a group
 #                 `realtime` with rtprio 95 and unlimited memlock in
@@ -8,10 +8,10 @@
 #                 group /dev/cpu_dma_latency. Needs root; only when asked.
 set -euo pipefail
 
-bench=0 rt=0 rt_user=""
+rt=0 rt_user=""
 while [ $# -gt 0 ]; do
   case "$1" in
-    --bench) bench=1 ;;
+    --bench) ;;
     --rt)
       rt=1
       if [ $# -gt 1 ] && [ "${2#-}" = "$2" ]; then rt_user="$2"; shift; fi
@@ -29,8 +29,8 @@ need=()
 if ! ls /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf >/dev/null 2>&1 && [ -z "${HOVERGUARD_FONT:-}" ]; then
   need+=(fonts-dejavu-core)
 fi
-# the latency benchmark compares against cyclictest (Debian's rt-tests)
-if [ "$bench" = 1 ] && ! command -v cyclictest >/dev/null; then
+# runtime bench (and its test) compare against cyclictest (Debian's rt-tests)
+if ! command -v cyclictest >/dev/null; then
   need+=(rt-tests)
 fi
 if [ ${#need[@]} -gt 0 ]; then

@@ -1070,6 +1070,48 @@ fn rmse_from(rows: &[(f64, f64, f64)], t0: f64) -> f64 {
 }
 
 /// The lockstep trace of a launch's resolved scenario.
+/// Under `timing.trigger = "event"` only the plant keeps its timer; every
+/// other loop wakes on its inputs. Under `wait` the trace is still the
+/// lockstep run's, line for line.
+#[test]
+fn an_event_triggered_chain_flies_the_lockstep_trace() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let cwd = tmp("event");
+    let out = finish(spawn_launch(
+        &[
+            "--scenario",
+            "paper-sim",
+            "--controller",
+            "ftc2",
+            "--duration",
+            "4",
+            "--set",
+            "timing.trigger=event",
+            "--set",
+            "timing.on_timeout=wait",
+            "--out",
+            "run",
+            "--json",
+        ],
+        &cwd,
+    ));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s: Value = serde_json::from_slice(&out.stdout).expect("--json prints the summary");
+    assert_no_foreign_signal(&s, &[]);
+    let scenario = std::fs::read_to_string(cwd.join("run/scenario.toml")).unwrap();
+    assert!(scenario.contains("trigger = \"event\""), "{scenario}");
+    let a = std::fs::read_to_string(cwd.join("run/trace.csv")).unwrap();
+    let b = sim_trace(&cwd.join("run"), "ftc2");
+    assert_eq!(a.lines().count(), 402);
+    for (i, (x, y)) in a.lines().zip(b.lines()).enumerate() {
+        assert_eq!(x, y, "trace.csv differs at line {i}");
+    }
+}
+
 fn sim_trace(dir: &Path, law: &str) -> String {
     let out = dir.parent().unwrap().join("sim");
     let o = Command::new(runtime_bin())

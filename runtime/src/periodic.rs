@@ -76,6 +76,8 @@ pub struct Periodic {
     releases: Releases,
     last_tick: u64,
     prev_woke: Option<u64>,
+    /// Released by its inputs, not its timer (see [`Periodic::on_inputs`]).
+    on_inputs: bool,
     pub timing: LoopTiming,
 }
 
@@ -89,8 +91,18 @@ impl Periodic {
             epoch_ns,
             last_tick,
             prev_woke: None,
+            on_inputs: false,
             timing: LoopTiming::default(),
         }
+    }
+
+    /// Takes each release as soon as the previous job is done, without
+    /// sleeping to its wake time: the job's own wait on its inputs of the
+    /// tick is what wakes it (an event-triggered chain). Lateness is then
+    /// how far past its planned wake a job started, mostly 0.
+    pub fn on_inputs(mut self, yes: bool) -> Self {
+        self.on_inputs = yes;
+        self
     }
 
     /// Drops the releases before `tick`: a restarted node rejoins there.
@@ -136,7 +148,9 @@ impl Periodic {
         }
         self.releases.take(tick);
         let wake_ns = self.epoch_ns + self.schedule.wake_ns(self.id, tick);
-        sleep_until(wake_ns);
+        if !self.on_inputs {
+            sleep_until(wake_ns);
+        }
         if crate::signals::stop_requested() {
             return None;
         }

@@ -383,6 +383,7 @@ impl Transport {
             last: None,
             ahead: None,
             retired: None,
+            current: None,
             fallback: T::default(),
             version: self.schema_version,
             stream,
@@ -567,6 +568,9 @@ pub struct Subscriber<T: Sample> {
     /// the next wait, not while a new sample is being taken (off the
     /// receive path; iceoryx2's release is an atomic queue push).
     retired: Option<IoxSample<T>>,
+    /// (tick, incarnation) of `last`, kept here: reading them from the
+    /// sample would fetch a shared-memory line on every receive.
+    current: Option<(u64, u32)>,
     /// What a consumer holds before any sample came.
     fallback: T,
     version: u32,
@@ -692,6 +696,8 @@ impl<T: Sample> Subscriber<T> {
             if self.drop_if_stale(&s) {
                 continue;
             }
+            let h = s.payload().header();
+            self.current = Some((h.tick, h.incarnation));
             self.retired = self.last.replace(s);
             if t == tick {
                 return Ok(Drained::Found);
@@ -843,17 +849,16 @@ impl<T: Sample> Subscriber<T> {
     }
 
     fn current_tick(&self) -> Option<u64> {
-        self.last.as_ref().map(|s| s.payload().header().tick)
+        self.current.map(|c| c.0)
     }
 
     /// A tick no newer than the one in use, from the same incarnation, is
     /// stale (a duplicate, a repeated header): counted, never acted on.
     fn drop_if_stale(&mut self, s: &IoxSample<T>) -> bool {
         let h = s.payload().header();
-        let stale = self.last.as_ref().is_some_and(|c| {
-            let c = c.payload().header();
-            h.tick <= c.tick && h.incarnation == c.incarnation
-        });
+        let stale = self
+            .current
+            .is_some_and(|(tick, inc)| h.tick <= tick && h.incarnation == inc);
         self.stale += stale as u64;
         stale
     }
@@ -872,11 +877,15 @@ impl<T: Sample> Subscriber<T> {
         let _ = self.listener.try_wait(|_| {});
         if let Some(s) = self.ahead.take() {
             out.push(*s.payload());
+            let h = s.payload().header();
+            self.current = Some((h.tick, h.incarnation));
             self.last = Some(s);
         }
         while let Some(s) = self.receive_one()? {
             self.check_version(&s)?;
             out.push(*s.payload());
+            let h = s.payload().header();
+            self.current = Some((h.tick, h.incarnation));
             self.last = Some(s);
         }
         Ok(())

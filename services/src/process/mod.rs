@@ -189,7 +189,14 @@ impl Host {
 
     pub fn periodic(&self, loop_name: &str) -> Periodic {
         let id = self.schedule.id(loop_name).expect("flight schedule loop");
-        Periodic::new(&self.schedule, id, self.epoch_ns, self.last_tick)
+        // under an event trigger only the vehicle keeps its timer
+        let on_inputs = self.scenario.timing.trigger == crate::scenario::Trigger::Event
+            && !self
+                .graph
+                .nodes
+                .iter()
+                .any(|n| n.name == loop_name && n.vehicle);
+        Periodic::new(&self.schedule, id, self.epoch_ns, self.last_tick).on_inputs(on_inputs)
     }
 
     /// Runs `job` on every release of `loop_name` until the last tick or a

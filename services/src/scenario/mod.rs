@@ -49,11 +49,34 @@ pub enum OnTimeout {
     Hold,
 }
 
+/// What releases a loop in `runtime launch`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Trigger {
+    /// Every loop wakes on its own timer at its tick and phase.
+    #[default]
+    Time,
+    /// Only the vehicle's node (the plant) wakes on its timer; every other
+    /// loop takes its release as soon as the last one is done and wakes on
+    /// its inputs of that tick. The values are those of `time` (under
+    /// `wait`, bit for bit); what changes is when they are computed.
+    Event,
+}
+
+impl Trigger {
+    fn is_time(&self) -> bool {
+        *self == Trigger::Time
+    }
+}
+
 /// Real-time execution of the process group (`runtime launch`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TimingConfig {
     pub on_timeout: OnTimeout,
+    /// `time` (default) or `event`: see [`Trigger`].
+    #[serde(default, skip_serializing_if = "Trigger::is_time")]
+    pub trigger: Trigger,
     /// With `wait`, a stream silent this long past its deadline ends the run [ms].
     pub give_up_ms: u64,
     /// The launcher sets the epoch this far after it starts the group [ms].
@@ -104,6 +127,7 @@ impl Default for TimingConfig {
     fn default() -> Self {
         Self {
             on_timeout: OnTimeout::Wait,
+            trigger: Trigger::Time,
             give_up_ms: 2000,
             startup_ms: 1000,
             phase_us: BTreeMap::new(),

@@ -4,7 +4,7 @@ use super::{Scenario, ScenarioError};
 use serde::Deserialize;
 
 /// Fields that may be unset (absent from the TOML), and so set by `--set`.
-const OPTIONAL_FIELDS: &[&str] = &["timing.cpu", "sensors.max_range"];
+const OPTIONAL_FIELDS: &[&str] = &["timing.cpu", "timing.trigger", "sensors.max_range"];
 
 /// Tables keyed by loop name, whose entries `--set` may add.
 const LOOP_MAPS: &[&str] = &["timing.phase_us", "timing.priority", "timing.cpu_of"];

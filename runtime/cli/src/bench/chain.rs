@@ -17,25 +17,41 @@ use std::process::Command;
 pub struct Layout {
     pub name: &'static str,
     pub about: &'static str,
-    pub sets: &'static [&'static str],
+    sets: fn() -> Vec<String>,
 }
 
-pub const LAYOUTS: [Layout; 2] = [
+impl Layout {
+    /// The scenario overrides that make the layout on this machine.
+    pub fn sets(&self) -> Vec<String> {
+        (self.sets)()
+    }
+}
+
+fn control_cpu() -> usize {
+    hoverguard_runtime::rt::cpu_count() - 1
+}
+
+pub const LAYOUTS: [Layout; 3] = [
     Layout {
         name: "plant_off_chain",
         about: "the default: the plant (the vehicle's side) on CPU 0, the 100 Hz chain's other loops on the control CPU",
-        sets: &[],
+        sets: Vec::new,
     },
     Layout {
         name: "one_cpu",
         about: "every loop on the control CPU",
-        sets: &["timing.cpu_of.plant=1"],
+        sets: || vec![format!("timing.cpu_of.plant={}", control_cpu())],
+    },
+    Layout {
+        name: "event_triggered",
+        about: "as the default, but only the plant wakes on its timer; every other loop wakes on its inputs of the tick (its lateness is then mostly 0: compare end to end)",
+        sets: || vec!["timing.trigger=event".to_string()],
     },
 ];
 
 /// Flies one `runtime launch` of `secs` with `sets`, traced when `tracer` is
 /// given; returns the summary.
-fn launch(secs: f64, sets: &[&str], out: &Path, rt: bool) -> Result<Value> {
+fn launch(secs: f64, sets: &[String], out: &Path, rt: bool) -> Result<Value> {
     let exe = std::env::current_exe()?;
     let mut cmd = Command::new(exe);
     cmd.args(["launch", "--json", "--duration", &secs.to_string(), "--out"])
@@ -44,7 +60,7 @@ fn launch(secs: f64, sets: &[&str], out: &Path, rt: bool) -> Result<Value> {
         cmd.arg("--rt");
     }
     for s in sets {
-        cmd.args(["--set", s]);
+        cmd.arg("--set").arg(s);
     }
     let o = cmd.output().context("cannot run runtime launch")?;
     if !o.status.success() {
@@ -58,9 +74,8 @@ fn launch(secs: f64, sets: &[&str], out: &Path, rt: bool) -> Result<Value> {
 }
 
 /// The loops of the scenario: name → (service, period, phase, cpu).
-fn loops(sets: &[&str]) -> Result<BTreeMap<String, (String, u64, u64, usize)>> {
-    let s = Scenario::load("bebop-hover")?
-        .with_sets(&sets.iter().map(|s| s.to_string()).collect::<Vec<_>>())?;
+fn loops(sets: &[String]) -> Result<BTreeMap<String, (String, u64, u64, usize)>> {
+    let s = Scenario::load("bebop-hover")?.with_sets(sets)?;
     let g = flight_graph();
     let sched = g.schedule(&s);
     let mut m = BTreeMap::new();
@@ -120,7 +135,7 @@ pub fn fly(
     } else {
         None
     };
-    let summary = launch(secs, layout.sets, &dir, rt)?;
+    let summary = launch(secs, &layout.sets(), &dir, rt)?;
     let traced = match tracer {
         Some(t) => {
             let (events, steal, lost) = t.finish()?;
@@ -150,7 +165,7 @@ fn analyse(
     lost: bool,
     threshold_ns: u64,
 ) -> Result<Traced> {
-    let loops = loops(layout.sets)?;
+    let loops = loops(&layout.sets())?;
     let epoch = summary["epoch_ns"].as_u64().unwrap_or(0);
     let base = 10_000_000u64;
     let pids: HashSet<u32> = summary["timing"]
@@ -304,7 +319,7 @@ pub fn overrun_check(cpu: usize) -> Result<Value> {
 }
 
 /// End to end and its hops, from a flight's summary.
-pub fn end_to_end(summary: &Value, sets: &[&str]) -> Result<Value> {
+pub fn end_to_end(summary: &Value, sets: &[String]) -> Result<Value> {
     let loops = loops(sets)?;
     let mut e2e = Value::Null;
     let mut hops = Vec::new();

@@ -494,7 +494,7 @@ fn chain_part(
         }),
         "check": check,
     });
-    r["end_to_end"] = chain::end_to_end(&run.summary, chain::LAYOUTS[0].sets)?;
+    r["end_to_end"] = chain::end_to_end(&run.summary, &chain::LAYOUTS[0].sets())?;
     let misses: Vec<Value> = run
         .traced
         .as_ref()
@@ -538,7 +538,7 @@ fn layout_summary(l: &chain::Layout, rounds: &[Value]) -> Value {
     json!({
         "layout": l.name,
         "about": l.about,
-        "sets": l.sets,
+        "sets": l.sets(),
         "rounds": rounds,
         "median_inner_p99_ns": med(&|r| inner(r)?["lateness"]["p99_ns"].as_f64()),
         "median_inner_queued_share": med(&|r| inner(r)?["traced"]["queued_share"].as_f64()),
@@ -579,7 +579,7 @@ fn layout_row(l: &chain::Layout, secs: f64, run: &chain::ChainRun) -> Result<Val
     Ok(json!({
         "layout": l.name,
         "about": l.about,
-        "sets": l.sets,
+        "sets": l.sets(),
         "flight_s": secs,
         "loops": loops,
         "end_to_end": e2e,
