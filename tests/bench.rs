@@ -86,9 +86,11 @@ fn a_tiny_bench_writes_a_well_formed_sane_report() {
     let t = &r["transport"];
     let want = t["samples_per_row"].as_u64().unwrap();
     let rows = t["rows"].as_array().unwrap();
+    // Zenoh's rows exist only in a build with the `zenoh` feature
     let kinds: std::collections::BTreeSet<&str> = rows
         .iter()
         .map(|x| x["transport"].as_str().unwrap())
+        .filter(|k| *k != "zenoh")
         .collect();
     assert_eq!(
         kinds.into_iter().collect::<Vec<_>>(),

@@ -108,7 +108,7 @@ impl Plan {
                 samples: 100_000,
                 warmup: 2000,
                 rounds: 10,
-                periodic_s: [5.0, 10.0, 15.0],
+                periodic_s: [4.0, 8.0, 10.0],
                 chain_s: 60.0,
                 layout_rounds: 3,
                 layout_s: 20.0,
@@ -266,7 +266,14 @@ fn transport_part(plan: &Plan, only: &[transport::Kind], out: &Path, show: bool)
                     // the header read matters only where nothing else costs more
                     continue;
                 }
-                if kind == Kind::Udp && bytes > UDP_MAX {
+                if kind == Kind::Zenoh && !cfg!(feature = "zenoh") {
+                    skipped.push(transport::Skipped {
+                        transport: kind.name(),
+                        payload_bytes: bytes,
+                        mode: mode.name(),
+                        why: "built without the zenoh feature (cargo build --release --features zenoh)".into(),
+                    });
+                } else if kind == Kind::Udp && bytes > UDP_MAX {
                     skipped.push(transport::Skipped {
                         transport: kind.name(),
                         payload_bytes: bytes,
