@@ -1318,13 +1318,27 @@ fn a_restart_loop_past_max_restarts_stops_the_group_with_a_terminal_event() {
         &["--duration", "8", "--set", "supervision.max_restarts=1"],
         2500,
         |k| {
-            let launcher = std::process::id();
-            let _ = launcher;
             signal(pid_of(k, "sensors"), libc::SIGKILL);
-            // the replacement, once it runs: killed again
+            // the replacement, once it has rejoined (the launcher's clean-up
+            // of the dead node may take ~1 s first): killed again
+            let events = std::env::temp_dir()
+                .join(format!(
+                    "hoverguard-launch-{}-restart-loop",
+                    std::process::id()
+                ))
+                .join("run/events.jsonl");
+            let rejoined = || {
+                std::fs::read_to_string(&events).is_ok_and(|t| {
+                    t.lines()
+                        .any(|l| l.contains("\"rejoined\"") && l.contains("\"sensors\""))
+                })
+            };
             let t0 = Instant::now();
             while t0.elapsed() < Duration::from_secs(5) {
-                std::thread::sleep(Duration::from_millis(300));
+                std::thread::sleep(Duration::from_millis(50));
+                if !rejoined() {
+                    continue;
+                }
                 let again = children(std::process::id())
                     .into_iter()
                     .flat_map(|c| children(c.0))
