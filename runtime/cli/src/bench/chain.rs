@@ -178,17 +178,13 @@ fn analyse(
     let ours = |pid: u32| tl.tgid(pid).is_some_and(|t| pids.contains(&t));
     let mut by_loop: BTreeMap<&str, Vec<&trace::Wake>> = BTreeMap::new();
     for w in &tl.wakes {
-        let Some((_, period, phase, _)) = loops.get(&w.comm) else {
+        let Some((name, (_, _, phase, _))) = loops.get_key_value(&w.comm) else {
             continue;
         };
-        let _ = period;
         // a periodic release sits on the base grid plus the loop's phase
         // (a listener's time-out does not)
         if w.expires_ns >= epoch + phase && (w.expires_ns - epoch - phase).is_multiple_of(base) {
-            by_loop
-                .entry(loops.get_key_value(&w.comm).unwrap().0)
-                .or_default()
-                .push(w);
+            by_loop.entry(name).or_default().push(w);
         }
     }
     let mut causes: BTreeMap<Cause, u64> = BTreeMap::new();
