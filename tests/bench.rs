@@ -150,6 +150,23 @@ fn a_tiny_bench_writes_a_well_formed_sane_report() {
         }
     }
     quantiles_ordered(&r["end_to_end"], "end to end");
+    // each layout's floor: the designed phase when time-triggered, the sum
+    // of its critical path's three hops when event-triggered
+    let floor_of = |name: &str| {
+        let l = layouts.iter().find(|l| l["layout"] == name).unwrap();
+        l["rounds"][0]["floor"].clone()
+    };
+    assert_eq!(floor_of("plant_off_chain")["floor_ns"], 200_000);
+    assert_eq!(floor_of("tight_phases")["floor_ns"], 100_000);
+    let ev = floor_of("event_triggered");
+    let hops = ev["hops"].as_array().unwrap();
+    assert_eq!(hops.len(), 3, "{ev}");
+    let sum: u64 = hops.iter().map(|h| h["hop_p50_ns"].as_u64().unwrap()).sum();
+    assert!(sum > 0 && ev["floor_ns"] == sum, "{ev}");
+    // what each part took
+    for k in ["transport", "periodic", "chain", "compute"] {
+        assert!(r["parts_s"][k].as_f64().unwrap() > 0.0, "parts_s.{k}");
+    }
     // the causes: shares of the tails add up to one, when traced
     let c = &r["causes"];
     if c["available"] == true && c["tails"].as_u64().unwrap() > 0 {

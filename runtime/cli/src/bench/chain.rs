@@ -31,7 +31,7 @@ fn control_cpu() -> usize {
     hoverguard_runtime::rt::cpu_count() - 1
 }
 
-pub const LAYOUTS: [Layout; 3] = [
+pub const LAYOUTS: [Layout; 4] = [
     Layout {
         name: "plant_off_chain",
         about: "the default: the plant (the vehicle's side) on CPU 0, the 100 Hz chain's other loops on the control CPU",
@@ -41,6 +41,16 @@ pub const LAYOUTS: [Layout; 3] = [
         name: "one_cpu",
         about: "every loop on the control CPU",
         sets: || vec![format!("timing.cpu_of.plant={}", control_cpu())],
+    },
+    Layout {
+        name: "tight_phases",
+        about: "as the default, with the phases halved (sensors and SLAM 25 µs, detector 50, outer 75, inner 100): half the designed floor; a consumer woken before its input waits for it",
+        sets: || {
+            [("sensors", 25), ("slam", 25), ("detector", 50), ("outer", 75), ("inner", 100)]
+                .iter()
+                .map(|(n, us)| format!("timing.phase_us.{n}={us}"))
+                .collect()
+        },
     },
     Layout {
         name: "event_triggered",
@@ -187,6 +197,16 @@ fn analyse(
             by_loop.entry(name).or_default().push(w);
         }
     }
+    // wake-ups by another thread: an input's notification (the event
+    // trigger's, or a wait under `wait`), from sched_wakeup to running
+    let mut by_input: BTreeMap<&str, Vec<&trace::InputWake>> = BTreeMap::new();
+    for w in &tl.input_wakes {
+        if let Some(name) = loops.get_key_value(&w.comm).map(|x| x.0) {
+            if ours(w.pid) {
+                by_input.entry(name).or_default().push(w);
+            }
+        }
+    }
     let mut causes: BTreeMap<Cause, u64> = BTreeMap::new();
     let mut idle_irq_share = Vec::new();
     let mut tails = 0;
@@ -213,8 +233,35 @@ fn analyse(
                 tails += 1;
             }
         }
+        let iw = by_input.get(name.as_str()).cloned().unwrap_or_default();
+        let lat: Vec<u64> = iw.iter().map(|w| w.latency_ns()).collect();
+        let (mut iq, mut itotal) = (0u64, 0u64);
+        let mut icauses: BTreeMap<Cause, u64> = BTreeMap::new();
+        let mut wakers: BTreeMap<String, u64> = BTreeMap::new();
+        for w in &iw {
+            let (c, flight) =
+                trace::attribute(&tl, steal, w.cpu, w.woken_ns, w.running_ns, w.pid, &ours);
+            iq += flight;
+            itotal += w.latency_ns();
+            *icauses.entry(c).or_default() += 1;
+            let who = match w.waker {
+                0 => "an interrupt".to_string(),
+                p => tl.comm(p).unwrap_or("unknown").to_string(),
+            };
+            *wakers.entry(who).or_default() += 1;
+        }
+        let input_wakes = json!({
+            "count": iw.len(),
+            "p50_ns": q(&lat, 0.5),
+            "p99_ns": q(&lat, 0.99),
+            "max_ns": lat.iter().max().copied().unwrap_or(0),
+            "queued_share": if itotal > 0 { iq as f64 / itotal as f64 } else { 0.0 },
+            "causes": icauses.iter().map(|(c, n)| (c.name().to_string(), json!(n))).collect::<serde_json::Map<_, _>>(),
+            "wakers": wakers,
+        });
         rows.push(json!({
             "loop": name,
+            "input_wakes": input_wakes,
             "service": service,
             "cpu": cpu,
             "period_ns": period,

@@ -36,7 +36,7 @@ pub enum Part {
 #[derive(clap::Args, Debug)]
 pub struct BenchArgs {
     /// Under 3 minutes: 20 000 samples a transport row, 3 periodic rounds,
-    /// 10 s flights. Without it, the full run: 100 000 samples, 10 rounds,
+    /// 8 s flights. Without it, the full run: 100 000 samples, 10 rounds,
     /// a 60 s flight (under 20 minutes).
     #[arg(long)]
     pub quick: bool,
@@ -98,7 +98,7 @@ impl Plan {
                 periodic_s: [2.0, 3.0, 3.0],
                 chain_s: 0.0,
                 layout_rounds: 1,
-                layout_s: 10.0,
+                layout_s: 8.0,
                 campaign_seeds: 300,
                 step_flights: 30,
             }
@@ -206,17 +206,27 @@ pub fn run(a: &BenchArgs) -> Result<Value> {
         "machine": machine(&cyc),
         "mode": plan.mode,
     });
+    // how long each part took: what a mode's budget is spent on
+    let mut parts_s = serde_json::Map::new();
+    let mut lap = Instant::now();
+    let mut took = |name: &str| {
+        parts_s.insert(name.into(), json!(lap.elapsed().as_secs_f64()));
+        lap = Instant::now();
+    };
     if want(Part::Transport) {
         r["transport"] = transport_part(&plan, &a.transport, out, show)?;
+        took("transport");
     }
     let mut cyclic_p99_100hz = None;
     if want(Part::Periodic) {
         let (v, c) = periodic_part(&plan, cyc.is_some(), show)?;
         r["periodic"] = v;
         cyclic_p99_100hz = c;
+        took("periodic");
     }
     if want(Part::Chain) {
         chain_part(&plan, out, show, cyclic_p99_100hz, &mut r)?;
+        took("chain");
     }
     if want(Part::Compute) {
         let b = bar(show, 4, "compute");
@@ -235,7 +245,9 @@ pub fn run(a: &BenchArgs) -> Result<Value> {
             "campaign": camp,
             "checksum_1p2mib_ns": report::checksum_cost(),
         });
+        took("compute");
     }
+    r["parts_s"] = json!(parts_s);
     r["ratios"] = report::ratios(&r);
     r["goals"] = report::goals(&r);
     r["elapsed_s"] = json!(t0.elapsed().as_secs_f64());
@@ -271,7 +283,7 @@ fn transport_part(plan: &Plan, only: &[transport::Kind], out: &Path, show: bool)
                         transport: kind.name(),
                         payload_bytes: bytes,
                         mode: mode.name(),
-                        why: "built without the zenoh feature (cargo build --release --features zenoh)".into(),
+                        why: "built without the zenoh feature (cargo build --release --workspace --features hoverguard-cli/zenoh)".into(),
                     });
                 } else if kind == Kind::Udp && bytes > UDP_MAX {
                     skipped.push(transport::Skipped {
@@ -297,7 +309,8 @@ fn transport_part(plan: &Plan, only: &[transport::Kind], out: &Path, show: bool)
     let mut rows = Vec::new();
     for (kind, bytes, mode) in todo {
         b.set_message(format!("{} {} B {}", kind.name(), bytes, mode.name()));
-        let row = transport::measure(
+        let t = Instant::now();
+        let mut row = transport::measure(
             kind,
             bytes,
             mode,
@@ -306,6 +319,7 @@ fn transport_part(plan: &Plan, only: &[transport::Kind], out: &Path, show: bool)
             &out.join("transport"),
         )
         .with_context(|| format!("transport {} {bytes} B {}", kind.name(), mode.name()))?;
+        row.elapsed_s = t.elapsed().as_secs_f64();
         rows.push(row);
         b.inc(1);
     }
@@ -467,7 +481,6 @@ fn chain_part(
         "flight": layout_row(&chain::LAYOUTS[0], flight_s, &run)?,
         "realtime": rt,
         "layouts": layouts,
-        "event_triggered": "not built: every consumer still wakes on its own timer (see the README's notes)",
     });
     let (shares, counts, tails, lost) = match &run.traced {
         Some(t) => {
@@ -550,10 +563,69 @@ fn layout_summary(l: &chain::Layout, rounds: &[Value]) -> Value {
         "median_inner_p99_ns": med(&|r| inner(r)?["lateness"]["p99_ns"].as_f64()),
         "median_inner_queued_share": med(&|r| inner(r)?["traced"]["queued_share"].as_f64()),
         "median_end_to_end_p99_ns": med(&|r| r["end_to_end"]["p99_ns"].as_f64()),
+        "median_end_to_end_p50_ns": med(&|r| r["end_to_end"]["p50_ns"].as_f64()),
+        "median_floor_ns": med(&|r| r["floor"]["floor_ns"].as_f64()),
         "median_worst_loop_p99_ns": med(&|r| {
             r["loops"].as_array()?.iter().filter_map(|x| x["lateness"]["p99_ns"].as_f64()).reduce(f64::max)
         }),
     })
+}
+
+/// The hops of the critical path, truth(k) → thrust(k) at the plant:
+/// (stream, consuming loop).
+const CRITICAL_PATH: [(&str, &str); 3] = [
+    ("truth", "sensors"),
+    ("altimeter", "inner"),
+    ("thrust", "plant"),
+];
+
+/// A layout's floor end to end. Time-triggered: the inner loop's designed
+/// phase after the plant's. Event-triggered: the sum of the critical path's
+/// hops, each at its median (publish to receive), and of that the kernel's
+/// part (sched_waking to running, from the trace).
+fn floor(l: &chain::Layout, run: &chain::ChainRun) -> Result<Value> {
+    let sets = l.sets();
+    let s = hoverguard_services::scenario::Scenario::load("bebop-hover")?.with_sets(&sets)?;
+    if s.timing.trigger == hoverguard_services::scenario::Trigger::Time {
+        let g = hoverguard_services::graph::flight_graph();
+        let ph = |n: &str| g.node(n).map_or(0, |d| g.phase_ns(&s, d));
+        return Ok(json!({
+            "rule": "the inner loop's designed phase after the plant's",
+            "floor_ns": ph("inner").saturating_sub(ph("plant")),
+        }));
+    }
+    let mut hops = Vec::new();
+    let (mut sum, mut kernel) = (0u64, 0u64);
+    for (stream, consumer) in CRITICAL_PATH {
+        let hop = run.summary["timing"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .flat_map(|t| t["streams"].as_array().into_iter().flatten())
+            .find(|x| {
+                x["stream"] == stream
+                    && x["consumer"]
+                        .as_str()
+                        .is_some_and(|c| c.ends_with(&format!(".{consumer}")))
+            })
+            .and_then(|x| x["transport"]["p50_ns"].as_u64())
+            .unwrap_or(0);
+        let wake = run
+            .traced
+            .as_ref()
+            .and_then(|t| t.loops.iter().find(|x| x["loop"] == consumer))
+            .and_then(|x| x["input_wakes"]["p50_ns"].as_u64())
+            .unwrap_or(0);
+        sum += hop;
+        kernel += wake;
+        hops.push(json!({"stream": stream, "consumer": consumer, "hop_p50_ns": hop, "kernel_wake_p50_ns": wake}));
+    }
+    Ok(json!({
+        "rule": "the sum of the critical path's hops (truth → sensors, altimeter → inner, thrust → plant) at their medians",
+        "floor_ns": sum,
+        "kernel_wake_ns": kernel,
+        "hops": hops,
+    }))
 }
 
 fn layout_row(l: &chain::Layout, secs: f64, run: &chain::ChainRun) -> Result<Value> {
@@ -590,6 +662,7 @@ fn layout_row(l: &chain::Layout, secs: f64, run: &chain::ChainRun) -> Result<Val
         "flight_s": secs,
         "loops": loops,
         "end_to_end": e2e,
+        "floor": floor(l, run)?,
         "realtime": run.summary["realtime"],
     }))
 }

@@ -359,11 +359,11 @@ pub fn markdown(r: &Value) -> String {
                 .and_then(|l| l["rounds"].as_array())
                 .map_or(0, |v| v.len())
         );
-        let _ = writeln!(s, "| layout | inner p99 | inner queued | worst loop p99 | end to end p99 |\n|---|---:|---:|---:|---:|");
+        let _ = writeln!(s, "| layout | inner p99 | inner queued | worst loop p99 | end to end p50 | p99 | floor |\n|---|---:|---:|---:|---:|---:|---:|");
         for l in ls {
             let _ = writeln!(
                 s,
-                "| {} ({}) | {} | {} | {} | {} |",
+                "| {} ({}) | {} | {} | {} | {} | {} | {} |",
                 l["layout"].as_str().unwrap_or(""),
                 l["about"].as_str().unwrap_or(""),
                 us(&l["median_inner_p99_ns"]),
@@ -371,8 +371,55 @@ pub fn markdown(r: &Value) -> String {
                     .as_f64()
                     .map_or("–".into(), |q| format!("{:.0} %", q * 100.0)),
                 us(&l["median_worst_loop_p99_ns"]),
-                us(&l["median_end_to_end_p99_ns"])
+                us(&l["median_end_to_end_p50_ns"]),
+                us(&l["median_end_to_end_p99_ns"]),
+                us(&l["median_floor_ns"])
             );
+        }
+        // what wakes each loop that waits on its inputs, from the trace
+        for l in ls {
+            let Some(r0) = l["rounds"].as_array().and_then(|v| v.first()) else {
+                continue;
+            };
+            let _ = writeln!(
+                s,
+                "\nWake-ups by an input in the {} layout (sched_waking to running; first round) [µs]:\n",
+                l["layout"].as_str().unwrap_or("")
+            );
+            let _ = writeln!(s, "| loop | wakes | p50 | p99 | queued | causes | woken most by |\n|---|---:|---:|---:|---:|---|---|");
+            for x in r0["loops"].as_array().into_iter().flatten() {
+                let w = &x["traced"]["input_wakes"];
+                if !w.is_object() {
+                    continue;
+                }
+                let join = |v: &Value| {
+                    let mut kv: Vec<(String, u64)> = v
+                        .as_object()
+                        .into_iter()
+                        .flatten()
+                        .map(|(k, n)| (k.clone(), n.as_u64().unwrap_or(0)))
+                        .collect();
+                    kv.sort_by_key(|x| std::cmp::Reverse(x.1));
+                    kv.iter()
+                        .take(3)
+                        .map(|(k, n)| format!("{k} {n}"))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                };
+                let _ = writeln!(
+                    s,
+                    "| {} | {} | {} | {} | {} | {} | {} |",
+                    x["loop"].as_str().unwrap_or(""),
+                    w["count"],
+                    us(&w["p50_ns"]),
+                    us(&w["p99_ns"]),
+                    w["queued_share"]
+                        .as_f64()
+                        .map_or("–".into(), |q| format!("{:.0} %", q * 100.0)),
+                    join(&w["causes"]),
+                    join(&w["wakers"])
+                );
+            }
         }
         s.push('\n');
     }

@@ -15,6 +15,10 @@
 //! - the CPU idle: a host stall when the steal counter of that CPU rose
 //!   within 10 ms of the interval, else the exit from an idle state;
 //! - unattributed when nothing was traced there.
+//!
+//! A wake-up by another thread (an input's notification) runs from the
+//! `sched_waking` of the thread, in its waker's context, to the switch that
+//! runs it, and is attributed by the same rule.
 
 use anyhow::{Context, Result};
 use serde::Serialize;
@@ -24,9 +28,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 const ROOT: &str = "/sys/kernel/tracing";
-const EVENTS: [&str; 8] = [
+const EVENTS: [&str; 9] = [
     "sched/sched_switch",
     "sched/sched_wakeup",
+    "sched/sched_waking",
     "timer/hrtimer_start",
     "timer/hrtimer_expire_entry",
     "irq/irq_handler_entry",
@@ -165,6 +170,8 @@ impl Drop for Tracer {
 pub enum Kind {
     Switch {
         prev_pid: u32,
+        /// The thread switched out went to sleep (its state is not R).
+        prev_sleeps: bool,
         next_pid: u32,
         next_comm: String,
     },
@@ -175,6 +182,12 @@ pub enum Kind {
     TimerExpire {
         timer: String,
         now_ns: u64,
+    },
+    /// `sched_waking` of thread `pid`: the start of its wake-up, in the
+    /// waker's context (`sched_wakeup` of a thread on another CPU comes
+    /// later, from that CPU's interrupt, after its exit from idle).
+    Wakeup {
+        pid: u32,
     },
     IrqEntry,
     IrqExit,
@@ -223,6 +236,7 @@ pub fn parse_line(l: &str) -> Option<Event> {
     let kind = match name {
         "sched_switch" => Kind::Switch {
             prev_pid: field(fields, "prev_pid=")?.parse().ok()?,
+            prev_sleeps: !field(fields, "prev_state=")?.starts_with('R'),
             next_pid: field(fields, "next_pid=")?.parse().ok()?,
             next_comm: field(fields, "next_comm=")?.to_string(),
         },
@@ -238,6 +252,9 @@ pub fn parse_line(l: &str) -> Option<Event> {
                 now_ns: field(fields, "now=")?.parse().ok()?,
             }
         }
+        "sched_waking" => Kind::Wakeup {
+            pid: field(fields, "pid=")?.parse().ok()?,
+        },
         "irq_handler_entry" | "softirq_entry" => Kind::IrqEntry,
         "irq_handler_exit" | "softirq_exit" => Kind::IrqExit,
         _ => Kind::Other,
@@ -269,6 +286,25 @@ impl Wake {
     }
 }
 
+/// One wake-up of a thread by another thread (an input's notification, a
+/// futex), not by its own timer: `sched_waking` to the switch that runs it.
+#[derive(Clone, Debug, Serialize)]
+pub struct InputWake {
+    pub pid: u32,
+    pub comm: String,
+    pub cpu: usize,
+    pub woken_ns: u64,
+    pub running_ns: u64,
+    /// The thread that woke it (0: an interrupt or the idle task).
+    pub waker: u32,
+}
+
+impl InputWake {
+    pub fn latency_ns(&self) -> u64 {
+        self.running_ns.saturating_sub(self.woken_ns)
+    }
+}
+
 /// What a CPU did, as intervals: (start, end, pid) of tasks, (start, end) of interrupts.
 #[derive(Default)]
 struct Cpu {
@@ -281,7 +317,9 @@ struct Cpu {
 pub struct Timeline {
     cpus: Vec<Cpu>,
     tgid_of: HashMap<u32, u32>,
+    comm_of: HashMap<u32, String>,
     pub wakes: Vec<Wake>,
+    pub input_wakes: Vec<InputWake>,
     first_ns: u64,
     last_ns: u64,
 }
@@ -296,6 +334,9 @@ impl Timeline {
         let mut pending: HashMap<u32, (String, u64, Option<u64>)> = HashMap::new();
         let mut by_timer: HashMap<String, u32> = HashMap::new();
         let mut wakes = Vec::new();
+        let mut woken: HashMap<u32, (u64, u32)> = HashMap::new();
+        let mut input_wakes = Vec::new();
+        let mut comm_of = HashMap::new();
         let mut ev: Vec<&Event> = events.iter().collect();
         ev.sort_by_key(|e| e.ts_ns);
         for e in &ev {
@@ -305,18 +346,29 @@ impl Timeline {
             match &e.kind {
                 Kind::Switch {
                     prev_pid,
+                    prev_sleeps,
                     next_pid,
                     next_comm,
                 } => {
+                    // a wake-up while it still ran is not one it waits for
+                    if *prev_sleeps {
+                        woken.remove(prev_pid);
+                    }
                     if let Some((from, pid)) = current[e.cpu].take() {
                         cpus[e.cpu].runs.push((from, e.ts_ns, pid));
                     } else if let Some(first) = ev.first() {
                         cpus[e.cpu].runs.push((first.ts_ns, e.ts_ns, *prev_pid));
                     }
                     current[e.cpu] = Some((e.ts_ns, *next_pid));
+                    comm_of
+                        .entry(*next_pid)
+                        .or_insert_with(|| next_comm.clone());
+                    let by_input = woken.remove(next_pid);
+                    let mut timed = false;
                     if let Some((timer, exp, expired)) = pending.remove(next_pid) {
                         by_timer.remove(&timer);
                         if e.ts_ns >= exp {
+                            timed = true;
                             wakes.push(Wake {
                                 pid: *next_pid,
                                 comm: next_comm.clone(),
@@ -327,6 +379,22 @@ impl Timeline {
                             });
                         }
                     }
+                    // woken before its timer (or with none): by another thread
+                    if let (false, Some((at, waker))) = (timed, by_input) {
+                        input_wakes.push(InputWake {
+                            pid: *next_pid,
+                            comm: next_comm.clone(),
+                            cpu: e.cpu,
+                            woken_ns: at,
+                            running_ns: e.ts_ns,
+                            waker,
+                        });
+                    }
+                }
+                // the first wake-up since it slept; a timer's comes from
+                // its interrupt, on no thread of a flight
+                Kind::Wakeup { pid } => {
+                    woken.entry(*pid).or_insert((e.ts_ns, e.pid));
                 }
                 Kind::TimerStart { timer, expires_ns } if want(e.pid, e.tgid) => {
                     pending.insert(e.pid, (timer.clone(), *expires_ns, None));
@@ -357,7 +425,9 @@ impl Timeline {
         Self {
             cpus,
             tgid_of,
+            comm_of,
             wakes,
+            input_wakes,
             first_ns: ev.first().map_or(0, |e| e.ts_ns),
             last_ns,
         }
@@ -365,6 +435,11 @@ impl Timeline {
 
     pub fn tgid(&self, pid: u32) -> Option<u32> {
         self.tgid_of.get(&pid).copied()
+    }
+
+    /// The name a thread ran under, as the trace saw it.
+    pub fn comm(&self, pid: u32) -> Option<&str> {
+        self.comm_of.get(&pid).map(String::as_str)
     }
 
     /// Time [ns] of [from, to] on `cpu` spent: (in interrupts, in each
@@ -496,6 +571,7 @@ mod tests {
             e.kind,
             Kind::Switch {
                 prev_pid: 0,
+                prev_sleeps: false,
                 next_pid: 4242,
                 next_comm: "inner".into()
             }
@@ -535,9 +611,34 @@ mod tests {
     fn sw(prev: u32, next: u32) -> Kind {
         Kind::Switch {
             prev_pid: prev,
+            prev_sleeps: true,
             next_pid: next,
             next_comm: format!("t{next}"),
         }
+    }
+
+    #[test]
+    fn a_wake_by_another_thread_runs_from_its_wakeup_and_not_from_an_older_one() {
+        let e = vec![
+            ev(0, 1, 0, sw(0, 11)),
+            // 12 wakes 11 while 11 still runs: no wake-up 11 waits for
+            ev(5, 0, 12, Kind::Wakeup { pid: 11 }),
+            ev(10, 1, 11, sw(11, 12)),
+            // 11 asleep; 12 wakes it at 100 µs and runs on until 160
+            ev(100, 1, 12, Kind::Wakeup { pid: 11 }),
+            ev(160, 1, 12, sw(12, 11)),
+            ev(200, 1, 11, sw(11, 0)),
+        ];
+        let tl = Timeline::build(&e, &|_, _| true);
+        assert!(tl.wakes.is_empty());
+        // 12's run came from no wake-up in the trace; 11's second from 12's
+        assert_eq!(tl.input_wakes.len(), 1, "{:?}", tl.input_wakes);
+        let w = &tl.input_wakes[0];
+        assert_eq!((w.woken_ns, w.latency_ns(), w.waker), (100_000, 60_000, 12));
+        assert_eq!(tl.comm(12), Some("t12"));
+        let ours = |p: u32| (11..20).contains(&p);
+        let (c, q) = attribute(&tl, &[], w.cpu, w.woken_ns, w.running_ns, w.pid, &ours);
+        assert_eq!((c, q), (Cause::FlightThread, 60_000));
     }
 
     #[test]

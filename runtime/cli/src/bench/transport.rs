@@ -138,6 +138,8 @@ pub struct Row {
     pub receiver_cpu: usize,
     pub sched_fifo: bool,
     pub hgrm: String,
+    /// Wall time of the row, its processes' start included [s].
+    pub elapsed_s: f64,
 }
 
 /// A row that was not measured, and why.
@@ -355,6 +357,7 @@ pub fn measure(
         receiver_cpu: rx_cpu,
         sched_fifo: fifo,
         hgrm: format!("transport/{name}"),
+        elapsed_s: 0.0,
     })
 }
 
