@@ -20,3 +20,4 @@ pub mod sensors;
 pub mod sim;
 pub mod slam;
 pub mod state;
+pub mod vision;

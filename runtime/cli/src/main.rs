@@ -2,6 +2,7 @@
 
 mod bench;
 mod campaign;
+mod depth;
 mod doctor;
 mod harness;
 mod launch;
@@ -93,6 +94,10 @@ enum Cmd {
     /// The sending process of one transport benchmark row.
     #[command(hide = true)]
     BenchPeer(bench::transport::PeerArgs),
+    /// Write one synthetic depth image (eq. 12) for a camera --height metres
+    /// above a flat ground: PFM in metres (NaN: no ground), or a 16-bit PNG
+    /// at 5000 = 1 m (0: no ground), as TUM and ORB-SLAM read it.
+    Depth(depth::DepthArgs),
     /// List or print built-in scenarios.
     Scenario {
         #[command(subcommand)]
@@ -259,6 +264,7 @@ fn main() -> ExitCode {
         Cmd::Scenario { cmd } => scenario(cmd).map(|()| ExitCode::SUCCESS),
         Cmd::Doctor { scenario, json } => doctor_cmd(&scenario, json),
         Cmd::Bench(a) => bench_cmd(&a),
+        Cmd::Depth(a) => depth::run(&a).map(|()| ExitCode::SUCCESS),
         Cmd::BenchPeer(a) => bench::transport::peer(a).map(|()| ExitCode::SUCCESS),
         Cmd::Inject {
             campaign,
@@ -526,7 +532,12 @@ fn sim(a: SimArgs) -> Result<()> {
 
 fn bench_cmd(a: &bench::BenchArgs) -> Result<ExitCode> {
     let r = bench::run(a)?;
-    if a.json {
+    if a.plot_from.is_some() {
+        eprintln!(
+            "wrote {}",
+            a.out.join("latency_vs_payload.{png,svg}").display()
+        );
+    } else if a.json {
         println!("{}", serde_json::to_string_pretty(&r)?);
     } else {
         let md = std::fs::read_to_string(a.out.join("bench.md")).unwrap_or_default();

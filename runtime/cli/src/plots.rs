@@ -570,6 +570,7 @@ pub fn write_bench_figure(dir: &Path, rows: &serde_json::Value) -> Result<()> {
             ("uds", RGBColor(214, 39, 40)),
             ("udp", RGBColor(255, 127, 14)),
             ("crossbeam", RGBColor(148, 103, 189)),
+            ("zenoh", RGBColor(140, 86, 75)),
         ];
         let us = |x: &serde_json::Value, k: &str| x[k].as_f64().map(|v| (v / 1000.0).max(0.01));
         let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);

@@ -235,7 +235,7 @@ fn analyse(
         }
         let iw = by_input.get(name.as_str()).cloned().unwrap_or_default();
         let lat: Vec<u64> = iw.iter().map(|w| w.latency_ns()).collect();
-        let (mut iq, mut itotal) = (0u64, 0u64);
+        let (mut iq, mut itotal, mut by_waker) = (0u64, 0u64, 0u64);
         let mut icauses: BTreeMap<Cause, u64> = BTreeMap::new();
         let mut wakers: BTreeMap<String, u64> = BTreeMap::new();
         for w in &iw {
@@ -243,6 +243,11 @@ fn analyse(
                 trace::attribute(&tl, steal, w.cpu, w.woken_ns, w.running_ns, w.pid, &ours);
             iq += flight;
             itotal += w.latency_ns();
+            // a producer on the same CPU at the same priority runs on after
+            // its notification: the consumer waits for it to block
+            if w.waker != 0 {
+                by_waker += tl.ran(w.cpu, w.woken_ns, w.running_ns, w.waker);
+            }
             *icauses.entry(c).or_default() += 1;
             let who = match w.waker {
                 0 => "an interrupt".to_string(),
@@ -256,6 +261,7 @@ fn analyse(
             "p99_ns": q(&lat, 0.99),
             "max_ns": lat.iter().max().copied().unwrap_or(0),
             "queued_share": if itotal > 0 { iq as f64 / itotal as f64 } else { 0.0 },
+            "waker_share": if itotal > 0 { by_waker as f64 / itotal as f64 } else { 0.0 },
             "causes": icauses.iter().map(|(c, n)| (c.name().to_string(), json!(n))).collect::<serde_json::Map<_, _>>(),
             "wakers": wakers,
         });

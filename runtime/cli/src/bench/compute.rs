@@ -132,3 +132,47 @@ pub fn campaign(seeds: u64, div_ns: f64) -> Result<Value> {
         "vs_floor": elapsed / floor,
     }))
 }
+
+/// The cost of one 640×480 frame of the vision pipeline's pure parts, on
+/// this CPU: rendering the textured ground, and the synthetic depth of
+/// eq. 12 in f32 and in u16 [ns per frame, the best of `frames`].
+pub fn vision_frame_ns(frames: u32) -> Value {
+    use hoverguard_services::vision::{depth, render, CameraConfig, CameraPose, TextureConfig};
+    let cfg = CameraConfig::default();
+    let n = (cfg.width * cfg.height) as usize;
+    let (mut px, mut f, mut q) = (vec![0u8; n], vec![0f32; n], vec![0u16; n]);
+    let tex = TextureConfig::default();
+    let best = |work: &mut dyn FnMut(u32)| {
+        let mut b = f64::INFINITY;
+        for i in 0..frames.max(1) {
+            let t0 = Instant::now();
+            work(i);
+            b = b.min(t0.elapsed().as_nanos() as f64);
+        }
+        b
+    };
+    // a camera that climbs through the frames, as in a flight
+    let pose = |i: u32| {
+        CameraPose::of_vehicle(
+            &cfg,
+            nalgebra::Vector3::new(0.0, 0.0, 1.0 + 0.01 * i as f64),
+        )
+    };
+    let render_ns = best(&mut |i| render::render(&cfg, &pose(i), &tex, black_box(&mut px)));
+    let depth_f32_ns = best(&mut |i| {
+        let p = pose(i);
+        depth::fill_f32(&cfg, &p, p.height(), black_box(&mut f))
+    });
+    let depth_u16_ns = best(&mut |i| {
+        let p = pose(i);
+        depth::fill_u16(&cfg, &p, p.height(), black_box(&mut q))
+    });
+    json!({
+        "width": cfg.width,
+        "height": cfg.height,
+        "frames": frames,
+        "render_ns": render_ns,
+        "depth_f32_ns": depth_f32_ns,
+        "depth_u16_ns": depth_u16_ns,
+    })
+}

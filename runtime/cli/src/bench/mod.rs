@@ -36,7 +36,7 @@ pub enum Part {
 #[derive(clap::Args, Debug)]
 pub struct BenchArgs {
     /// Under 3 minutes: 20 000 samples a transport row, 3 periodic rounds,
-    /// 8 s flights. Without it, the full run: 100 000 samples, 10 rounds,
+    /// 6 s flights. Without it, the full run: 100 000 samples, 10 rounds,
     /// a 60 s flight (under 20 minutes).
     #[arg(long)]
     pub quick: bool,
@@ -55,6 +55,10 @@ pub struct BenchArgs {
     /// Print bench.json on stdout.
     #[arg(long)]
     pub json: bool,
+    /// Measure nothing: draw the latency-vs-payload figure of a saved
+    /// bench.json into --out.
+    #[arg(long, value_name = "BENCH_JSON")]
+    pub plot_from: Option<PathBuf>,
 }
 
 /// How much of everything a mode measures.
@@ -95,10 +99,10 @@ impl Plan {
                 samples: 20_000,
                 warmup: 1000,
                 rounds: 3,
-                periodic_s: [2.0, 3.0, 3.0],
+                periodic_s: [2.0, 2.5, 2.0],
                 chain_s: 0.0,
                 layout_rounds: 1,
-                layout_s: 8.0,
+                layout_s: 6.0,
                 campaign_seeds: 300,
                 step_flights: 30,
             }
@@ -111,7 +115,7 @@ impl Plan {
                 periodic_s: [4.0, 8.0, 10.0],
                 chain_s: 60.0,
                 layout_rounds: 3,
-                layout_s: 20.0,
+                layout_s: 15.0,
                 campaign_seeds: 1000,
                 step_flights: 200,
             }
@@ -199,6 +203,22 @@ pub fn run(a: &BenchArgs) -> Result<Value> {
     let out = &a.out;
     std::fs::create_dir_all(out)
         .with_context(|| format!("cannot create --out {}", out.display()))?;
+    if let Some(f) = &a.plot_from {
+        let text = std::fs::read_to_string(f).map_err(|e| {
+            crate::Usage(format!("--plot-from {}: cannot read it: {e}", f.display()))
+        })?;
+        let r: Value = serde_json::from_str(&text)
+            .map_err(|e| crate::Usage(format!("--plot-from {}: not JSON: {e}", f.display())))?;
+        if !r["transport"]["rows"].is_array() {
+            return Err(crate::Usage(format!(
+                "--plot-from {}: no field `transport.rows`",
+                f.display()
+            ))
+            .into());
+        }
+        crate::plots::write_bench_figure(out, &r["transport"]["rows"])?;
+        return Ok(r);
+    }
     let want = |p: Part| a.only.is_empty() || a.only.contains(&p);
     let show = !a.json;
     let cyc = periodic::cyclictest_version();
@@ -244,6 +264,7 @@ pub fn run(a: &BenchArgs) -> Result<Value> {
             "lockstep": {"scenario": "paper-sim", "flights_per_s_one_core": fps, "ns_per_flight_tick": ns_tick},
             "campaign": camp,
             "checksum_1p2mib_ns": report::checksum_cost(),
+            "vision_frame": compute::vision_frame_ns(if plan.mode == "tiny" { 2 } else { 15 }),
         });
         took("compute");
     }

@@ -121,6 +121,14 @@ pub fn ratios(r: &Value) -> Value {
         }
     };
     let (l50, w50) = worst(&raw, &layer_vs("p50_ns"));
+    // the layer against raw iceoryx2 that reads the header first, as the
+    // layer must: what the layer's checks cost beyond that read
+    let header: Vec<&Value> = rows
+        .iter()
+        .copied()
+        .filter(|x| x["transport"] == "iceoryx2-header")
+        .collect();
+    let (lh50, wh50) = worst(&header, &layer_vs("p50_ns"));
     let (l99, w99) = worst(&raw, &layer_vs("p99_ns"));
     // the Unix socket over iceoryx2 at 1.2 MiB: the least of the modes
     let big = 1_228_800u64;
@@ -164,7 +172,7 @@ pub fn ratios(r: &Value) -> Value {
         .as_ref()
         .and_then(|x| x["traced"]["queued_share"].as_f64());
     json!({
-        "layer_vs_raw_p50": ratio(l50, 1.1, true, json!({"worst_at": w50})),
+        "layer_vs_raw_p50": ratio(l50, 1.1, true, json!({"worst_at": w50, "poll_vs_header_read": lh50, "poll_vs_header_read_worst_at": wh50})),
         "layer_vs_raw_p99": ratio(l99, 1.3, true, json!({"worst_at": w99})),
         "iceoryx2_vs_uds_1p2mib_p50": ratio(uds_min, 20.0, false, json!({"per_mode": uds})),
         "iceoryx2_flatness_64b_to_1p2mib": ratio(flat, 1.5, true, json!({"worst_at": wflat})),
@@ -386,7 +394,7 @@ pub fn markdown(r: &Value) -> String {
                 "\nWake-ups by an input in the {} layout (sched_waking to running; first round) [µs]:\n",
                 l["layout"].as_str().unwrap_or("")
             );
-            let _ = writeln!(s, "| loop | wakes | p50 | p99 | queued | causes | woken most by |\n|---|---:|---:|---:|---:|---|---|");
+            let _ = writeln!(s, "| loop | wakes | p50 | p99 | queued | of it, the waker | causes | woken most by |\n|---|---:|---:|---:|---:|---:|---|---|");
             for x in r0["loops"].as_array().into_iter().flatten() {
                 let w = &x["traced"]["input_wakes"];
                 if !w.is_object() {
@@ -406,16 +414,19 @@ pub fn markdown(r: &Value) -> String {
                         .collect::<Vec<_>>()
                         .join(", ")
                 };
+                let pct = |v: &Value| {
+                    v.as_f64()
+                        .map_or("–".into(), |q| format!("{:.0} %", q * 100.0))
+                };
                 let _ = writeln!(
                     s,
-                    "| {} | {} | {} | {} | {} | {} | {} |",
+                    "| {} | {} | {} | {} | {} | {} | {} | {} |",
                     x["loop"].as_str().unwrap_or(""),
                     w["count"],
                     us(&w["p50_ns"]),
                     us(&w["p99_ns"]),
-                    w["queued_share"]
-                        .as_f64()
-                        .map_or("–".into(), |q| format!("{:.0} %", q * 100.0)),
+                    pct(&w["queued_share"]),
+                    pct(&w["waker_share"]),
                     join(&w["causes"]),
                     join(&w["wakers"])
                 );
@@ -513,6 +524,15 @@ pub fn markdown(r: &Value) -> String {
             c["flights"], num(&c["elapsed_s"], 3), c["threads"], c["floor_rule"].as_str().unwrap_or(""), num(&c["floor_s"], 3), num(&c["vs_floor"], 1),
             num(&k["division_ns"], 2), us(&k["checksum_1p2mib_ns"]["every_byte_ns"]), k["checksum_1p2mib_ns"]["header_only_ns"]
         );
+        let v = &k["vision_frame"];
+        if v.is_object() {
+            let ms = |x: &Value| num(&json!(x.as_f64().map(|n| n / 1e6)), 2);
+            let _ = writeln!(
+                s,
+                "Vision, one {}×{} frame on one core (best of {}): rendering the ground {} ms, the depth of eq. 12 {} ms in f32, {} ms in u16.\n",
+                v["width"], v["height"], v["frames"], ms(&v["render_ns"]), ms(&v["depth_f32_ns"]), ms(&v["depth_u16_ns"])
+            );
+        }
     }
     let _ = writeln!(
         s,

@@ -469,6 +469,15 @@ impl Timeline {
         (irq, tasks, idle.saturating_sub(irq))
     }
 
+    /// Time [ns] that thread `pid` ran on `cpu` within [from, to].
+    pub fn ran(&self, cpu: usize, from: u64, to: u64, pid: u32) -> u64 {
+        self.split(cpu, from, to, 0)
+            .1
+            .get(&pid)
+            .copied()
+            .unwrap_or(0)
+    }
+
     pub fn covers(&self, from: u64, to: u64) -> bool {
         from >= self.first_ns && to <= self.last_ns
     }

@@ -1,0 +1,186 @@
+//! `runtime depth`: the files it writes read back as the formats define
+//! them and hold eq. 12; bad flags are named, with exit 2.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+fn runtime() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_runtime"))
+}
+
+fn dir(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("hoverguard-depth-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn depth(args: &[&str]) -> std::process::Output {
+    Command::new(runtime())
+        .arg("depth")
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+/// Reads a one-channel PFM into rows top to bottom.
+fn read_pfm(bytes: &[u8]) -> (usize, usize, Vec<f32>) {
+    // three text lines: "Pf", "W H", scale
+    let mut lines = 0;
+    let mut at = 0;
+    while lines < 3 {
+        if bytes[at] == b'\n' {
+            lines += 1;
+        }
+        at += 1;
+    }
+    let head = std::str::from_utf8(&bytes[..at]).unwrap();
+    let mut it = head.split_whitespace();
+    assert_eq!(it.next(), Some("Pf"));
+    let w: usize = it.next().unwrap().parse().unwrap();
+    let h: usize = it.next().unwrap().parse().unwrap();
+    let scale: f64 = it.next().unwrap().parse().unwrap();
+    assert!(scale < 0.0, "little-endian is a negative scale");
+    let data = &bytes[at..];
+    assert_eq!(data.len(), w * h * 4);
+    let mut px = vec![0f32; w * h];
+    // rows are stored bottom to top
+    for (r, row) in data.chunks_exact(w * 4).enumerate() {
+        let y = h - 1 - r;
+        for (x, b) in row.chunks_exact(4).enumerate() {
+            px[y * w + x] = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+        }
+    }
+    (w, h, px)
+}
+
+/// z-depth of pixel (u, v) of a level camera `h` up, `angle` to the horizon,
+/// written independently of the crate: the ray's world direction met with
+/// the ground plane.
+fn expected(h: f64, angle_deg: f64, (fx, fy, cx, cy): (f64, f64, f64, f64), u: f64, v: f64) -> f64 {
+    let a = angle_deg.to_radians();
+    let (x, y) = ((u - cx) / fx, (v - cy) / fy);
+    // world (forward, left, up) of camera right, down, axis
+    let right = [0.0, -1.0, 0.0];
+    let down = [a.sin(), 0.0, -a.cos()];
+    let axis = [a.cos(), 0.0, a.sin()];
+    let dz = x * right[2] + y * down[2] + axis[2];
+    assert!(dz < 0.0);
+    // the ray's parameter at the ground; l's axis component is 1
+    h / -dz
+}
+
+#[test]
+fn a_pfm_holds_eq12_bottom_row_first() {
+    let d = dir("pfm");
+    let out = d.join("d.pfm");
+    let o = depth(&["--height", "1.5", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (w, h, px) = read_pfm(&std::fs::read(&out).unwrap());
+    assert_eq!((w, h), (640, 480));
+    let k = (525.0, 525.0, 319.5, 239.5);
+    for (u, v) in [
+        (0, 0),
+        (639, 0),
+        (320, 240),
+        (0, 479),
+        (639, 479),
+        (100, 400),
+    ] {
+        let want = expected(1.5, -83.0, k, u as f64, v as f64);
+        let got = px[v * w + u] as f64;
+        assert!(
+            (got - want).abs() <= 1e-6 * want,
+            "({u}, {v}): {got} vs {want}"
+        );
+    }
+    // the top of the image looks further: depth grows upwards in the image
+    assert!(px[0] > px[479 * w]);
+}
+
+#[test]
+fn a_png_is_16_bit_at_5000_per_metre_and_0_above_the_horizon() {
+    let d = dir("png");
+    let out = d.join("d.png");
+    let o = depth(&[
+        "--height",
+        "0.8",
+        "--angle",
+        "-20",
+        "--width",
+        "64",
+        "--height-px",
+        "48",
+        "--fx",
+        "50",
+        "--fy",
+        "50",
+        "--cx",
+        "31.5",
+        "--cy",
+        "23.5",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let dec = png::Decoder::new(std::fs::File::open(&out).unwrap());
+    let mut r = dec.read_info().unwrap();
+    let mut buf = vec![0; r.output_buffer_size()];
+    let info = r.next_frame(&mut buf).unwrap();
+    assert_eq!((info.width, info.height), (64, 48));
+    assert_eq!(info.bit_depth, png::BitDepth::Sixteen);
+    assert_eq!(info.color_type, png::ColorType::Grayscale);
+    let k = (50.0, 50.0, 31.5, 23.5);
+    let (mut zero, mut valid) = (0, 0);
+    for v in 0..48 {
+        for u in 0..64 {
+            let i = 2 * (v * 64 + u);
+            let got = u16::from_be_bytes([buf[i], buf[i + 1]]);
+            // 20° below the horizon with a ±25° view: the top rows see sky
+            let a = (-20f64).to_radians();
+            let dz = ((v as f64 - 23.5) / 50.0) * -a.cos() + a.sin();
+            if dz >= 0.0 {
+                assert_eq!(got, 0, "({u}, {v}) looks above the horizon");
+                zero += 1;
+                continue;
+            }
+            let want = expected(0.8, -20.0, k, u as f64, v as f64) * 5000.0;
+            if want >= 65535.5 {
+                assert_eq!(got, 0, "beyond u16's 13.1 m");
+                zero += 1;
+            } else {
+                assert_eq!(got, want.round() as u16, "({u}, {v})");
+                valid += 1;
+            }
+        }
+    }
+    assert!(zero > 0 && valid > 0);
+}
+
+#[test]
+fn bad_flags_are_named_with_exit_2() {
+    let d = dir("bad");
+    let out = d.join("d.pfm");
+    let o = out.to_str().unwrap();
+    for (args, names) in [
+        (vec!["--height", "-1", "--out", o], "--height"),
+        (vec!["--height", "NaN", "--out", o], "--height"),
+        (
+            vec!["--height", "1", "--angle", "120", "--out", o],
+            "--angle",
+        ),
+        (vec!["--height", "1", "--fx", "0", "--out", o], "--fx"),
+        (vec!["--height", "1", "--width", "0", "--out", o], "--width"),
+        (
+            vec!["--height", "1", "--width", "4000", "--out", o],
+            "--width",
+        ),
+        (vec!["--height", "1", "--out", "/tmp/x.jpg"], "--out"),
+    ] {
+        let r = depth(&args);
+        let err = String::from_utf8_lossy(&r.stderr);
+        assert_eq!(r.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(names), "{args:?}: {err}");
+    }
+    assert!(!out.exists(), "nothing written on bad input");
+}
