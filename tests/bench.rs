@@ -190,6 +190,15 @@ fn a_tiny_bench_writes_a_well_formed_sane_report() {
         let x = &r["ratios"][k];
         assert!(x["goal"].is_number() && x["met"].is_boolean(), "{k}: {x}");
         assert!(x.get("value").is_some(), "{k}: {x}");
+        // a goal measured and missed says why, from the run
+        if x["met"] == false && !x["value"].is_null() {
+            assert!(x["why"].as_str().is_some_and(|w| !w.is_empty()), "{k}: {x}");
+        }
+    }
+    for g in r["goals"].as_array().unwrap() {
+        if g["met"] == false && !g["value"].is_null() {
+            assert!(g["why"].as_str().is_some_and(|w| !w.is_empty()), "{g}");
+        }
     }
     // compute: a cost for every node of the flight graph
     let steps = r["compute"]["step_ns"].as_array().unwrap();

@@ -184,3 +184,93 @@ fn bad_flags_are_named_with_exit_2() {
     }
     assert!(!out.exists(), "nothing written on bad input");
 }
+
+/// A TUM file of a camera climbing and swaying, optionally shifted up by
+/// `dz` and late by `dt`.
+fn tum_file(path: &std::path::Path, dz: f64, dt: f64) {
+    let mut s = String::from("# timestamp tx ty tz qx qy qz qw\n");
+    for i in 0..90 {
+        let t = i as f64 / 15.0;
+        let (x, y, z) = (0.2 * t.sin(), 0.05 * t, 1.0 + 0.3 * t + dz);
+        // a camera pitched down, turning slowly about z
+        let (h, p) = (0.1 * t / 2.0, -0.7f64);
+        let (qw, qx, qy, qz) = (
+            h.cos() * p.cos(),
+            -h.sin() * p.sin(),
+            h.cos() * p.sin(),
+            h.sin() * p.cos(),
+        );
+        s.push_str(&format!(
+            "{:.6} {x:.9} {y:.9} {z:.9} {qx:.9} {qy:.9} {qz:.9} {qw:.9}\n",
+            t + dt
+        ));
+    }
+    std::fs::write(path, s).unwrap();
+}
+
+fn trajectory(args: &[&str]) -> std::process::Output {
+    Command::new(runtime())
+        .arg("trajectory")
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn trajectory_errors_are_evo_s_and_bad_files_are_named() {
+    let d = dir("traj");
+    let (r, e) = (d.join("ref.txt"), d.join("est.txt"));
+    tum_file(&r, 0.0, 0.0);
+    tum_file(&e, 0.02, 0.004);
+    let out = d.join("eval.json");
+    let run = |align: &str| {
+        let o = trajectory(&[
+            "--reference",
+            r.to_str().unwrap(),
+            "--estimate",
+            e.to_str().unwrap(),
+            "--align",
+            align,
+            "--json",
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        let file: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+        assert_eq!(v, file, "--out holds what --json prints");
+        v
+    };
+    // unaligned: every position is 2 cm off; the relative motions are not
+    let v = run("none");
+    assert_eq!(v["ate_m"]["pairs"], 90);
+    let rmse = v["ate_m"]["stats"]["rmse"].as_f64().unwrap();
+    assert!((rmse - 0.02).abs() < 1e-6, "{rmse}");
+    assert!(v["rpe_m"]["stats"]["max"].as_f64().unwrap() < 1e-6);
+    // aligned, the shift is taken out
+    let v = run("se3");
+    assert!(v["ate_m"]["stats"]["rmse"].as_f64().unwrap() < 1e-6);
+    // bad input: the file, its line and the field, exit 2
+    std::fs::write(&e, "# c\n0.0 0 0 1 0 0 0 1\n0.1 0 zero 1 0 0 0 1\n").unwrap();
+    let o = trajectory(&[
+        "--reference",
+        r.to_str().unwrap(),
+        "--estimate",
+        e.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("--estimate") && err.contains("line 3") && err.contains("`ty`"),
+        "{err}"
+    );
+    let o = trajectory(&[
+        "--reference",
+        "/nonexistent.txt",
+        "--estimate",
+        e.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--reference /nonexistent.txt"));
+}

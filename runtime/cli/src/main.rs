@@ -9,6 +9,7 @@ mod launch;
 mod plots;
 mod report;
 mod stats;
+mod trajectory;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
@@ -98,6 +99,10 @@ enum Cmd {
     /// above a flat ground: PFM in metres (NaN: no ground), or a 16-bit PNG
     /// at 5000 = 1 m (0: no ground), as TUM and ORB-SLAM read it.
     Depth(depth::DepthArgs),
+    /// The absolute trajectory error (ATE) and relative pose error (RPE) of
+    /// an estimated TUM trajectory against a reference, as evo computes
+    /// them on the translation part.
+    Trajectory(trajectory::TrajectoryArgs),
     /// List or print built-in scenarios.
     Scenario {
         #[command(subcommand)]
@@ -265,6 +270,7 @@ fn main() -> ExitCode {
         Cmd::Doctor { scenario, json } => doctor_cmd(&scenario, json),
         Cmd::Bench(a) => bench_cmd(&a),
         Cmd::Depth(a) => depth::run(&a).map(|()| ExitCode::SUCCESS),
+        Cmd::Trajectory(a) => trajectory::run(&a).map(|()| ExitCode::SUCCESS),
         Cmd::BenchPeer(a) => bench::transport::peer(a).map(|()| ExitCode::SUCCESS),
         Cmd::Inject {
             campaign,

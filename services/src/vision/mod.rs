@@ -6,6 +6,7 @@
 pub mod camera;
 pub mod depth;
 pub mod render;
+pub mod tum;
 
 pub use camera::{CameraConfig, CameraPose};
 pub use depth::DEPTH_SCALE;

@@ -55,11 +55,62 @@ fn splitmix(mut x: u64) -> u64 {
     x ^ (x >> 31)
 }
 
-/// A tile's gray in [0.1, 0.9].
+/// A tile's gray in [0.1, 0.9]: one hash of the seed and both indices.
 #[inline]
 fn tile(seed: u64, i: i64, j: i64) -> f64 {
-    let h = splitmix(seed ^ splitmix((i as u64) ^ splitmix(j as u64).rotate_left(17)));
-    0.1 + 0.8 * ((h >> 11) as f64 / (1u64 << 53) as f64)
+    let key = seed
+        ^ (i as u64).wrapping_mul(0xD6E8_FEB8_6659_FD93)
+        ^ (j as u64)
+            .wrapping_mul(0xA076_1D64_78BD_642F)
+            .rotate_left(29);
+    0.1 + 0.8 * ((splitmix(key) >> 11) as f64 / (1u64 << 53) as f64)
+}
+
+/// One layer of tiles, with the four tiles around the last point kept:
+/// neighbouring pixels fall among the same four (a 12 cm tile spans about
+/// 60 pixels at 1 m), so most pixels hash nothing.
+struct Layer {
+    seed: u64,
+    side: f64,
+    at: (i64, i64),
+    gray: [f64; 4],
+}
+
+impl Layer {
+    fn new(seed: u64, side: f64) -> Self {
+        Self {
+            seed,
+            side,
+            at: (i64::MIN, i64::MIN),
+            gray: [0.0; 4],
+        }
+    }
+
+    /// As [`tiles`], from the kept four when they are the same.
+    #[inline]
+    fn gray(&mut self, x: f64, y: f64, blur: f64) -> f64 {
+        let gx = x / self.side - 0.5;
+        let gy = y / self.side - 0.5;
+        let (fi, fj) = (gx.floor(), gy.floor());
+        let (i, j) = (fi as i64, fj as i64);
+        if (i, j) != self.at {
+            let s = self.seed;
+            self.gray = [
+                tile(s, i, j),
+                tile(s, i + 1, j),
+                tile(s, i, j + 1),
+                tile(s, i + 1, j + 1),
+            ];
+            self.at = (i, j);
+        }
+        let w = self.side / blur;
+        let sx = step((gx - fi - 0.5) * w);
+        let sy = step((gy - fj - 0.5) * w);
+        let [a, b, c, d] = self.gray;
+        let top = a + (b - a) * sx;
+        let bottom = c + (d - c) * sx;
+        top + (bottom - top) * sy
+    }
 }
 
 /// A smooth step from 0 to 1 over t in [−½, ½].
@@ -87,6 +138,11 @@ fn tiles(seed: u64, side: f64, x: f64, y: f64, blur: f64) -> f64 {
     top + (bottom - top) * sy
 }
 
+/// The fine layer's turn: 30°, as (sin, cos).
+const TURN: (f64, f64) = (0.5, 0.866_025_403_784_438_6);
+const FINE_SEED: u64 = 0xF1;
+const FINE_SIDE: f64 = 0.37;
+
 impl TextureConfig {
     /// The ground's gray in [0, 1] at (x, y) [m], filtered over `blur` [m].
     pub fn gray(&self, x: f64, y: f64, blur: f64) -> f64 {
@@ -95,10 +151,41 @@ impl TextureConfig {
             TextureKind::Tiles => {
                 let blur = blur.max(self.edge_m);
                 let coarse = tiles(self.seed, self.tile_m, x, y, blur);
-                // the fine layer, turned 30°
-                let (s, c) = (0.5, 0.75f64.sqrt());
+                let (s, c) = TURN;
                 let (xr, yr) = (c * x - s * y, s * x + c * y);
-                let fine = tiles(self.seed ^ 0xF1, self.tile_m * 0.37, xr, yr, blur);
+                let fine = tiles(self.seed ^ FINE_SEED, self.tile_m * FINE_SIDE, xr, yr, blur);
+                0.7 * coarse + 0.3 * fine
+            }
+        }
+    }
+}
+
+/// The ground's texture for one frame: [`TextureConfig::gray`] with each
+/// layer's last four tiles kept.
+struct Sampler<'a> {
+    tex: &'a TextureConfig,
+    coarse: Layer,
+    fine: Layer,
+}
+
+impl<'a> Sampler<'a> {
+    fn new(tex: &'a TextureConfig) -> Self {
+        Self {
+            tex,
+            coarse: Layer::new(tex.seed, tex.tile_m),
+            fine: Layer::new(tex.seed ^ FINE_SEED, tex.tile_m * FINE_SIDE),
+        }
+    }
+
+    #[inline]
+    fn gray(&mut self, x: f64, y: f64, blur: f64) -> f64 {
+        match self.tex.kind {
+            TextureKind::Flat => FLAT_GRAY,
+            TextureKind::Tiles => {
+                let blur = blur.max(self.tex.edge_m);
+                let coarse = self.coarse.gray(x, y, blur);
+                let (s, c) = TURN;
+                let fine = self.fine.gray(c * x - s * y, s * x + c * y, blur);
                 0.7 * coarse + 0.3 * fine
             }
         }
@@ -121,6 +208,7 @@ pub fn render(cfg: &CameraConfig, pose: &CameraPose, tex: &TextureConfig, out: &
     let (w0, wu, wv) = (r * l0, r * du, r * dv);
     let (n0, nu, nv) = (l0.dot(&down), du.dot(&down), dv.dot(&down));
     let f = cfg.fx.min(cfg.fy);
+    let mut tx = Sampler::new(tex);
     for j in 0..rows {
         let (row_w, row_n) = (w0 + wv * j as f64, n0 + nv * j as f64);
         for i in 0..w {
@@ -132,11 +220,34 @@ pub fn render(cfg: &CameraConfig, pose: &CameraPose, tex: &TextureConfig, out: &
                 // a pixel's footprint on the ground, at most: d/f across
                 // the ray, stretched by the incidence |l|/lᵀ(down)
                 let footprint = d * dir.norm() / (f * ln);
-                tex.gray(p.x, p.y, footprint)
+                tx.gray(p.x, p.y, footprint)
             } else {
                 SKY_GRAY
             };
             out[j * w + i] = (g * 255.0).round().clamp(0.0, 255.0) as u8;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_kept_tiles_give_the_texture_bit_for_bit() {
+        let tex = TextureConfig::default();
+        let mut s = Sampler::new(&tex);
+        // a walk that stays among the same tiles, then jumps, and comes back
+        let mut x = 0.0f64;
+        for k in 0..5000 {
+            x += if k % 700 == 0 { 3.1 } else { 0.0007 };
+            let y = -0.4 + 0.0003 * k as f64 - (k % 1300 == 0) as u8 as f64 * 2.0;
+            let blur = 0.001 + 0.00001 * (k % 97) as f64;
+            assert_eq!(
+                s.gray(x, y, blur).to_bits(),
+                tex.gray(x, y, blur).to_bits(),
+                "at {k}"
+            );
         }
     }
 }

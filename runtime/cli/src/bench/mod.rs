@@ -271,6 +271,7 @@ pub fn run(a: &BenchArgs) -> Result<Value> {
     r["parts_s"] = json!(parts_s);
     r["ratios"] = report::ratios(&r);
     r["goals"] = report::goals(&r);
+    report::explain(&mut r);
     r["elapsed_s"] = json!(t0.elapsed().as_secs_f64());
     let text = serde_json::to_string_pretty(&r)?;
     hoverguard_runtime::files::write_atomic(&out.join("bench.json"), text.as_bytes())

@@ -186,6 +186,129 @@ pub fn ratios(r: &Value) -> Value {
     })
 }
 
+/// A ratio measured in this run and missed.
+fn missed(ratios: &Value, k: &str) -> bool {
+    ratios[k]["met"] == false && !ratios[k]["value"].is_null()
+}
+
+/// For each missed goal, why, in this run's own measurements: filled into
+/// `why` beside the ratio or goal.
+pub fn explain(r: &mut Value) {
+    let rows = rows(r);
+    let at = |w: &Value| -> Option<(u64, String)> {
+        let (b, m) = w.as_str()?.split_once(" B ")?;
+        Some((b.parse().ok()?, m.to_string()))
+    };
+    let ns = |t: &str, b: u64, m: &str, k: &str| {
+        find(&rows, t, b, m)
+            .and_then(|x| x[k].as_u64())
+            .map_or("–".to_string(), |v| format!("{v} ns"))
+    };
+    let mut why: Vec<(&str, String)> = Vec::new();
+    let ratio = &r["ratios"];
+    // raw iceoryx2's own spread of `k` over the payloads of mode `m`
+    let spread = |m: &str, k: &str| {
+        let v: Vec<u64> = rows
+            .iter()
+            .filter(|x| x["transport"] == "iceoryx2" && x["mode"] == m)
+            .filter_map(|x| x[k].as_u64())
+            .collect();
+        (
+            v.iter().min().copied().unwrap_or(0),
+            v.iter().max().copied().unwrap_or(0),
+        )
+    };
+    if missed(ratio, "layer_vs_raw_p50") {
+        if let Some((b, m)) = at(&ratio["layer_vs_raw_p50"]["worst_at"]) {
+            let head = format!(
+                "worst at {b} B {m}: raw iceoryx2 {}, the layer {}",
+                ns("iceoryx2", b, &m, "p50_ns"),
+                ns("layer", b, &m, "p50_ns")
+            );
+            let w = if m.starts_with("poll") {
+                format!(
+                    "{head}, raw iceoryx2 that reads the header first {}; the layer must read the header (a cache line the sender has just written on the other core) before it acts, and against that row it is {} at worst",
+                    ns("iceoryx2-header", b, &m, "p50_ns"),
+                    num(&ratio["layer_vs_raw_p50"]["poll_vs_header_read"], 2)
+                )
+            } else {
+                let (lo, hi) = spread(&m, "p50_ns");
+                format!(
+                    "{head}; in an event mode the median is a wake-up, and raw iceoryx2's own median over that mode's payloads spans {lo}–{hi} ns"
+                )
+            };
+            why.push(("layer_vs_raw_p50", w));
+        }
+    }
+    if missed(ratio, "layer_vs_raw_p99") {
+        if let Some((b, m)) = at(&ratio["layer_vs_raw_p99"]["worst_at"]) {
+            let (lo, hi) = spread(&m, "p99_ns");
+            why.push(("layer_vs_raw_p99", format!(
+                "worst at {b} B {m}: raw iceoryx2 {}, the layer {}; raw iceoryx2's own p99 over the payloads of that mode spans {lo}–{hi} ns: a row's p99 moves between rows a few seconds apart by about as much as the layer costs",
+                ns("iceoryx2", b, &m, "p99_ns"), ns("layer", b, &m, "p99_ns"))));
+        }
+    }
+    if missed(ratio, "iceoryx2_vs_uds_1p2mib_p50") {
+        let m = "event_other_cpu";
+        let big = 1_228_800;
+        why.push(("iceoryx2_vs_uds_1p2mib_p50", format!(
+            "least across CPUs, where iceoryx2's latency is its wake-up: {} at 1.2 MiB against {} at 64 B, while the socket's copy of 1.2 MiB took {}",
+            ns("iceoryx2", big, m, "p50_ns"), ns("iceoryx2", 64, m, "p50_ns"), ns("uds", big, m, "p50_ns"))));
+    }
+    if missed(ratio, "iceoryx2_flatness_64b_to_1p2mib") {
+        if let Some((b, m)) = at(&ratio["iceoryx2_flatness_64b_to_1p2mib"]["worst_at"]) {
+            why.push(("iceoryx2_flatness_64b_to_1p2mib", format!(
+                "worst at {m}: iceoryx2 {} at {b} B against {} at 64 B (a cross-CPU wake-up's median, or a polling receive whose lines left the cache behind a megabyte)",
+                ns("iceoryx2", b, &m, "p50_ns"), ns("iceoryx2", 64, &m, "p50_ns"))));
+        }
+    }
+    if missed(ratio, "lone_periodic_vs_cyclictest_p99") {
+        why.push((
+            "lone_periodic_vs_cyclictest_p99",
+            format!(
+                "the interval over the rounds is [{}, {}]",
+                num(&ratio["lone_periodic_vs_cyclictest_p99"]["ci"]["low"], 2),
+                num(&ratio["lone_periodic_vs_cyclictest_p99"]["ci"]["high"], 2)
+            ),
+        ));
+    }
+    if missed(ratio, "chain_inner_vs_cyclictest_p99") {
+        why.push(("chain_inner_vs_cyclictest_p99", format!(
+            "the inner loop spent {} of its lateness queued behind the flight's other threads on its CPU",
+            ratio["chain_inner_vs_cyclictest_p99"]["queued_share"]
+                .as_f64()
+                .map_or("–".into(), |q| format!("{:.0} %", q * 100.0)))));
+    }
+    for (k, w) in why {
+        r["ratios"][k]["why"] = json!(w);
+    }
+    let e = &r["end_to_end"];
+    let thrust = e["hops"]
+        .as_array()
+        .and_then(|v| v.iter().find(|h| h["stream"] == "thrust").cloned())
+        .unwrap_or(Value::Null);
+    let e2e_why = format!(
+        "the default layout's floor is {} by design (the inner loop's phase); the thrust hop took {} at p50 and {} at p99; the inner loop's lateness p99 was {} in that flight",
+        us(&e["floor_ns"]) + " µs",
+        us(&thrust["transport_p50_ns"]) + " µs",
+        us(&thrust["transport_p99_ns"]) + " µs",
+        us(&r["ratios"]["chain_inner_vs_cyclictest_p99"]["inner_p99_ns"]) + " µs"
+    );
+    let misses = r["deadline_misses"]["list"].clone();
+    if let Some(goals) = r["goals"].as_array_mut() {
+        for g in goals {
+            if g["met"] == true || g["value"].is_null() {
+                continue;
+            }
+            if g["name"] == "end_to_end_p99_ns" {
+                g["why"] = json!(e2e_why);
+            } else if g["name"] == "deadline_misses_not_host_stalls" {
+                g["why"] = json!(format!("the misses and their causes: {misses}"));
+            }
+        }
+    }
+}
+
 pub fn goals(r: &Value) -> Value {
     let e2e = r["end_to_end"]["p99_ns"].as_f64();
     let misses = r["deadline_misses"]["not_host_stall"].as_f64();
@@ -558,6 +681,23 @@ pub fn markdown(r: &Value) -> String {
             g["goal_is"].as_str().unwrap_or(""),
             g["goal"],
             if g["met"] == true { "yes" } else { "**no**" }
+        );
+    }
+    let mut missed = String::new();
+    for (name, _) in MEANING {
+        if let Some(w) = r["ratios"][name]["why"].as_str() {
+            let _ = writeln!(missed, "- `{name}`: {w}.");
+        }
+    }
+    for g in r["goals"].as_array().into_iter().flatten() {
+        if let Some(w) = g["why"].as_str() {
+            let _ = writeln!(missed, "- `{}`: {w}.", g["name"].as_str().unwrap_or(""));
+        }
+    }
+    if !missed.is_empty() {
+        let _ = writeln!(
+            s,
+            "\nWhy each missed goal was missed, from this run:\n\n{missed}"
         );
     }
     s
