@@ -321,6 +321,24 @@ mod tests {
             .collect()
     }
 
+    /// `r` with every pose mapped by `f`, at the same times.
+    fn mapped(
+        r: &[StampedPose],
+        f: impl Fn(&Isometry3<f64>) -> Isometry3<f64>,
+    ) -> Vec<StampedPose> {
+        r.iter()
+            .map(|p| StampedPose {
+                t: p.t,
+                pose: f(&p.pose),
+            })
+            .collect()
+    }
+
+    /// A pose with its position mapped by `f`.
+    fn moved_by(p: &Isometry3<f64>, f: impl Fn(Vector3<f64>) -> Vector3<f64>) -> Isometry3<f64> {
+        Isometry3::from_parts(Translation3::from(f(p.translation.vector)), p.rotation)
+    }
+
     fn wavy(t: f64) -> Isometry3<f64> {
         Isometry3::from_parts(
             Translation3::new(0.3 * t.sin(), 0.1 * t, 1.0 + 0.5 * (0.7 * t).cos()),
@@ -386,41 +404,17 @@ mod tests {
             Translation3::new(0.5, -0.2, 0.1),
             UnitQuaternion::from_euler_angles(0.2, -0.1, 0.7),
         );
-        let moved: Vec<StampedPose> = r
-            .iter()
-            .map(|p| StampedPose {
-                t: p.t,
-                pose: g * p.pose,
-            })
-            .collect();
+        let moved = mapped(&r, |p| g * p);
         let a = ate(&r, &moved, 0.01, Align::Se3);
         assert_eq!(a.pairs, 120);
         assert!(a.stats.unwrap().rmse < 1e-9);
         // a pure shift, unaligned: every error is the shift
         let shift = Vector3::new(0.0, 0.0, 0.03);
-        let up: Vec<StampedPose> = r
-            .iter()
-            .map(|p| StampedPose {
-                t: p.t,
-                pose: Isometry3::from_parts(
-                    Translation3::from(p.pose.translation.vector + shift),
-                    p.pose.rotation,
-                ),
-            })
-            .collect();
+        let up = mapped(&r, |p| moved_by(p, |v| v + shift));
         let s = ate(&r, &up, 0.01, Align::None).stats.unwrap();
         assert!((s.rmse - 0.03).abs() < 1e-12 && (s.max - s.min).abs() < 1e-12);
         // a scaled copy: Sim3 finds the scale, SE3 cannot
-        let half: Vec<StampedPose> = r
-            .iter()
-            .map(|p| StampedPose {
-                t: p.t,
-                pose: Isometry3::from_parts(
-                    Translation3::from(p.pose.translation.vector * 0.5),
-                    p.pose.rotation,
-                ),
-            })
-            .collect();
+        let half = mapped(&r, |p| moved_by(p, |v| v * 0.5));
         let sim = ate(&r, &half, 0.01, Align::Sim3);
         assert!((sim.scale - 2.0).abs() < 1e-9 && sim.stats.unwrap().rmse < 1e-9);
         assert!(ate(&r, &half, 0.01, Align::Se3).stats.unwrap().rmse > 0.01);
@@ -430,21 +424,11 @@ mod tests {
     fn the_rpe_ignores_a_constant_offset_and_sees_a_jump() {
         let r = traj(60, wavy);
         let g = Isometry3::translation(1.0, 2.0, 3.0);
-        let moved: Vec<StampedPose> = r
-            .iter()
-            .map(|p| StampedPose {
-                t: p.t,
-                pose: g * p.pose,
-            })
-            .collect();
+        let moved = mapped(&r, |p| g * p);
         assert!(rpe(&r, &moved, 0.01, 1).stats.unwrap().max < 1e-12);
         // one estimated pose 5 cm off: the two relative motions around it
         let mut jump = r.clone();
-        let p = jump[30].pose;
-        jump[30].pose = Isometry3::from_parts(
-            Translation3::from(p.translation.vector + Vector3::new(0.0, 0.0, 0.05)),
-            p.rotation,
-        );
+        jump[30].pose = moved_by(&jump[30].pose, |v| v + Vector3::new(0.0, 0.0, 0.05));
         let s = rpe(&r, &jump, 0.01, 1).stats.unwrap();
         assert_eq!(s.count, 59);
         assert!((s.max - 0.05).abs() < 1e-9, "{}", s.max);
