@@ -86,7 +86,8 @@ impl Layer {
         }
     }
 
-    /// As [`tiles`], from the kept four when they are the same.
+    /// The layer's gray at (x, y): between the centres of four tiles,
+    /// edges blended over `blur`; the four are looked up only when they change.
     #[inline]
     fn gray(&mut self, x: f64, y: f64, blur: f64) -> f64 {
         let gx = x / self.side - 0.5;
@@ -120,24 +121,6 @@ fn step(t: f64) -> f64 {
     s * s * (3.0 - 2.0 * s)
 }
 
-/// One layer of tiles of side `side` at (x, y), edges blended over `blur`.
-#[inline]
-fn tiles(seed: u64, side: f64, x: f64, y: f64, blur: f64) -> f64 {
-    // between the centres of four tiles: where (x, y) is among them
-    let gx = x / side - 0.5;
-    let gy = y / side - 0.5;
-    let (i, j) = (gx.floor(), gy.floor());
-    let w = side / blur;
-    let sx = step((gx - i - 0.5) * w);
-    let sy = step((gy - j - 0.5) * w);
-    let (i, j) = (i as i64, j as i64);
-    let (a, b) = (tile(seed, i, j), tile(seed, i + 1, j));
-    let (c, d) = (tile(seed, i, j + 1), tile(seed, i + 1, j + 1));
-    let top = a + (b - a) * sx;
-    let bottom = c + (d - c) * sx;
-    top + (bottom - top) * sy
-}
-
 /// The fine layer's turn: 30°, as (sin, cos).
 const TURN: (f64, f64) = (0.5, 0.866_025_403_784_438_6);
 const FINE_SEED: u64 = 0xF1;
@@ -146,22 +129,11 @@ const FINE_SIDE: f64 = 0.37;
 impl TextureConfig {
     /// The ground's gray in [0, 1] at (x, y) [m], filtered over `blur` [m].
     pub fn gray(&self, x: f64, y: f64, blur: f64) -> f64 {
-        match self.kind {
-            TextureKind::Flat => FLAT_GRAY,
-            TextureKind::Tiles => {
-                let blur = blur.max(self.edge_m);
-                let coarse = tiles(self.seed, self.tile_m, x, y, blur);
-                let (s, c) = TURN;
-                let (xr, yr) = (c * x - s * y, s * x + c * y);
-                let fine = tiles(self.seed ^ FINE_SEED, self.tile_m * FINE_SIDE, xr, yr, blur);
-                0.7 * coarse + 0.3 * fine
-            }
-        }
+        Sampler::new(self).gray(x, y, blur)
     }
 }
 
-/// The ground's texture for one frame: [`TextureConfig::gray`] with each
-/// layer's last four tiles kept.
+/// The ground's texture for one frame, each layer's last four tiles kept.
 struct Sampler<'a> {
     tex: &'a TextureConfig,
     coarse: Layer,
@@ -234,7 +206,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_kept_tiles_give_the_texture_bit_for_bit() {
+    fn the_kept_tiles_give_what_a_fresh_lookup_gives_bit_for_bit() {
         let tex = TextureConfig::default();
         let mut s = Sampler::new(&tex);
         // a walk that stays among the same tiles, then jumps, and comes back

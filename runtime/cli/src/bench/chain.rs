@@ -198,7 +198,7 @@ fn analyse(
         }
     }
     // wake-ups by another thread: an input's notification (the event
-    // trigger's, or a wait under `wait`), from sched_wakeup to running
+    // trigger's, or a wait under `wait`), from sched_waking to running
     let mut by_input: BTreeMap<&str, Vec<&trace::InputWake>> = BTreeMap::new();
     for w in &tl.input_wakes {
         if let Some(name) = loops.get_key_value(&w.comm).map(|x| x.0) {
