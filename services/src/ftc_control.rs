@@ -109,7 +109,7 @@ pub enum Mode {
     Ftc2 = 2,
     /// Feedback too old: the controller stopped.
     Stopped = 3,
-    /// The vision service is down: altitude held on the altimeter (an alarm).
+    /// Vision is down or has no map yet: altitude held on the altimeter.
     AltimeterHold = 4,
 }
 

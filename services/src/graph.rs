@@ -7,7 +7,7 @@
 //! their stop order, and the streams a monitor records.
 
 use crate::node::{Bus, Node, NodeError, Ports, RunArgs};
-use crate::nodes::{DetectorNode, InnerNode, OuterNode, SensorsNode, SlamNode};
+use crate::nodes::{DetectorNode, InnerNode, OuterNode, SensorsNode, SlamNode, TrackedSlamNode};
 use crate::plant::Plant;
 use crate::scenario::{Scenario, ScenarioError};
 use hoverguard_runtime::{LoopId, LoopSpec, Schedule, Task};
@@ -116,6 +116,12 @@ pub struct Graph {
     pub sub_loops: Vec<SubLoop>,
 }
 
+/// The flight graph of scenario `s`: the paper's, with the vision node its
+/// `slam.source` names.
+pub fn graph_of(s: &Scenario) -> Graph {
+    flight_graph().for_scenario(s)
+}
+
 /// The paper's flight: five services, six nodes. Adding a node is one entry here.
 pub fn flight_graph() -> Graph {
     use Class::*;
@@ -159,6 +165,17 @@ pub fn tick_in_force(schedule: &Schedule, producer: LoopId, lead: u64, k: u64) -
 }
 
 impl Graph {
+    /// The same graph with the vision node that `s.slam.source` names, in
+    /// the same service, loop and phase.
+    pub fn for_scenario(mut self, s: &Scenario) -> Self {
+        if s.slam.source == crate::slam::SlamSource::Tracked {
+            if let Some(n) = self.nodes.iter_mut().find(|n| n.name == "slam") {
+                n.kind = Arc::new(KindOf::<TrackedSlamNode>(PhantomData));
+            }
+        }
+        self
+    }
+
     /// (producer loop, lead) of `stream` in `schedule`.
     pub fn source(&self, schedule: &Schedule, stream: &str) -> Option<(LoopId, u64)> {
         let p = &self.nodes[self.producer(stream)?];

@@ -1,4 +1,4 @@
-//! The flight's six loops as [`Node`]s: each maps samples to one pure step
+//! The flight's loops as [`Node`]s: each maps samples to one pure step
 //! and back, and nothing else. The graph that connects them is
 //! [`crate::graph::flight_graph`].
 
@@ -11,14 +11,19 @@ use crate::node::{BatchIo, Node, NodeError, RunArgs};
 use crate::plant::{CommandPath, Plant, PlantInput, PlantState};
 use crate::scenario::Scenario;
 use crate::sensors::{SensorInput, Sensors, SharedAltimeter};
-use crate::slam::{Pose, Slam, SlamInput};
+use crate::slam::{Pose, Slam, SlamInput, VisionInitConfig};
 use crate::state;
+use crate::vision::odometry::{Odometry, Outcome};
+use crate::vision::{depth, render, CameraConfig, CameraPose, TextureConfig};
 use hoverguard_runtime::{LoopId, TickCtx};
 use hoverguard_schemas::{
     AltimeterSample, FaultStatusSample, ImuSample, PlantTruth, ThrustCommand, VelocityReference,
     VisionPose, SENSOR_RANGE_NONFINITE, SENSOR_RANGE_NO_ECHO, SENSOR_RANGE_REJECT,
-    SENSOR_SHARED_NONFINITE, SENSOR_SHARED_NO_ECHO, SENSOR_SHARED_REJECT,
+    SENSOR_SHARED_NONFINITE, SENSOR_SHARED_NO_ECHO, SENSOR_SHARED_REJECT, TRACKING_LOST,
+    TRACKING_OK, TRACKING_UNINITIALISED,
 };
+use nalgebra::Vector3;
+use std::collections::VecDeque;
 
 /// The shared sample [y_r, dy_r, y_i] a consumer may act on: this one, or
 /// the last good one when this one is flagged invalid and `reject` is on.
@@ -257,6 +262,203 @@ impl Node for SlamNode {
     }
 }
 
+/// The `tracked` vision source: at each frame of the emulated source's
+/// timing, the ground is rendered from the camera at the capture's height
+/// (the simulated world, as the plant is) and tracked from its pixels
+/// (`vision::odometry`). The first map waits for a height judged fault-free
+/// (`slam.init`, on r2 and the IMU's speed); until then the pose says
+/// `TRACKING_UNINITIALISED`.
+pub struct TrackedSlamNode {
+    /// The frame timing and latency (its noise is not used).
+    pub(crate) slam: Slam,
+    pub(crate) faults: FaultModel,
+    cam: CameraConfig,
+    tex: TextureConfig,
+    init: VisionInitConfig,
+    odo: Odometry,
+    tick_s: f64,
+    /// The first tick of the current run of ticks judged fault-free.
+    pub(crate) ok_since: Option<u64>,
+    pub(crate) initialised: bool,
+    /// The range readings of the last latency + mean ticks, oldest first.
+    pub(crate) ranges: VecDeque<f64>,
+    frame: Vec<u8>,
+    depth: Vec<f32>,
+    pose: VisionPose,
+}
+
+impl TrackedSlamNode {
+    /// Judges tick `k`'s altimeter: fault-free when neither reading is
+    /// flagged, |r2| = |dy_r − y_i| and |y_i| are small.
+    fn judge(&mut self, k: u64, a: &AltimeterSample) {
+        let [_, dy_r, y_i] = a.shared;
+        let ok = a.flags & (SENSOR_RANGE_REJECT | SENSOR_SHARED_REJECT) == 0
+            && (dy_r - y_i).abs() <= self.init.r2_max
+            && y_i.abs() <= self.init.speed_max;
+        self.ok_since = if ok { self.ok_since.or(Some(k)) } else { None };
+        let keep = self.slam.latency_ticks() + self.mean_ticks();
+        if self.ranges.len() > keep {
+            self.ranges.pop_front();
+        }
+        self.ranges.push_back(a.y_range);
+    }
+
+    fn mean_ticks(&self) -> usize {
+        ((self.init.mean_s / self.tick_s).round() as usize).max(1)
+    }
+
+    /// The height of the first depth image for a frame captured `age` ticks
+    /// ago: the range readings over `mean_s` up to the capture, fitted by a
+    /// straight line and read at the capture, when the judgement has held
+    /// for `hold_s` by then.
+    fn judged_height(&self, now: u64, age: u64) -> Option<f64> {
+        let since = self.ok_since?;
+        let hold = (self.init.hold_s / self.tick_s).round() as u64;
+        if now.saturating_sub(age) < since + hold {
+            return None;
+        }
+        let end = self.ranges.len().checked_sub(age as usize + 1)?;
+        let n = self.mean_ticks().min(end + 1);
+        let ys: Vec<f64> = self.ranges.range(end + 1 - n..=end).copied().collect();
+        // least squares over x = 0 … n−1, read at x = n − 1 (the capture)
+        let nf = n as f64;
+        let xm = (nf - 1.0) / 2.0;
+        let ym = ys.iter().sum::<f64>() / nf;
+        let (mut sxy, mut sxx) = (0.0, 0.0);
+        for (i, y) in ys.iter().enumerate() {
+            let dx = i as f64 - xm;
+            sxy += dx * (y - ym);
+            sxx += dx * dx;
+        }
+        let slope = if sxx > 0.0 { sxy / sxx } else { 0.0 };
+        Some(ym + slope * (nf - 1.0 - xm))
+    }
+
+    /// A new, empty map: the next frame judged fault-free starts it.
+    pub(crate) fn restart_map(&mut self, was_initialised: bool) {
+        self.odo.reset();
+        self.initialised = false;
+        if was_initialised {
+            self.pose.tracking = TRACKING_UNINITIALISED;
+        }
+    }
+}
+
+impl Node for TrackedSlamNode {
+    type In = (PlantTruth, AltimeterSample);
+    type Out = (VisionPose,);
+    type State = state::TrackedSlamState;
+
+    fn new(s: &Scenario, a: &RunArgs) -> Result<Self, NodeError> {
+        let c = &s.slam.camera;
+        let px = (c.width * c.height) as usize;
+        Ok(Self {
+            slam: Slam::new(s.slam.clone(), s.tick_ns, a.seed, s.plant.z0),
+            faults: FaultModel::new(&s.faults, &[Target::Vision], a.rng, a.seed, s.tick_s()),
+            cam: c.clone(),
+            tex: s.slam.texture.clone(),
+            init: s.slam.init.clone(),
+            odo: Odometry::new(c, &s.slam.tracked, crate::faults::pcg(a.seed, 203)),
+            tick_s: s.tick_s(),
+            ok_since: None,
+            initialised: false,
+            ranges: VecDeque::new(),
+            frame: vec![0; px],
+            depth: vec![0.0; px],
+            pose: VisionPose {
+                y_v: s.plant.z0,
+                tracking: TRACKING_UNINITIALISED,
+                ..Default::default()
+            },
+        })
+    }
+
+    fn step(
+        &mut self,
+        ctx: &TickCtx<'_>,
+        (x, a): (&PlantTruth, &AltimeterSample),
+        (p,): (&mut VisionPose,),
+    ) {
+        let k = ctx.tick;
+        let lost = self
+            .faults
+            .step(FaultInput {
+                tick: k,
+                z: x.z,
+                v: x.v,
+            })
+            .vision
+            .dropout;
+        self.judge(k, a);
+        let inp = SlamInput {
+            tick: k,
+            z: x.z,
+            v: x.v,
+            lost,
+        };
+        if let Some(c) = self.slam.capture(&inp) {
+            self.pose.frame += 1;
+            let cam = CameraPose::of_vehicle(&self.cam, Vector3::new(0.0, 0.0, c.z));
+            render::render(&self.cam, &cam, &self.tex, &mut self.frame);
+            let outcome = if self.initialised {
+                self.odo.step(&self.frame, lost)
+            } else {
+                match self.judged_height(k, k - c.tick) {
+                    Some(h0) if !lost => {
+                        // eq. 12 at the judged height, the camera level
+                        let at = CameraPose::of_vehicle(&self.cam, Vector3::new(0.0, 0.0, h0));
+                        depth::fill_f32(&self.cam, &at, at.height(), &mut self.depth);
+                        self.initialised = self.odo.initialise(&self.frame, &self.depth, h0);
+                        if self.initialised {
+                            Outcome::Tracked {
+                                pose: at,
+                                y_v: h0,
+                                inliers: self.odo.points().len(),
+                                keyframe: true,
+                                relocalised: false,
+                            }
+                        } else {
+                            Outcome::Uninitialised
+                        }
+                    }
+                    _ => Outcome::Uninitialised,
+                }
+            };
+            match outcome {
+                Outcome::Tracked { y_v, .. } => {
+                    self.pose.y_v = y_v;
+                    self.pose.capture_tick = c.tick;
+                    self.pose.tracking = TRACKING_OK;
+                }
+                Outcome::Lost => self.pose.tracking = TRACKING_LOST,
+                Outcome::Uninitialised => self.pose.tracking = TRACKING_UNINITIALISED,
+            }
+        }
+        p.y_v = self.pose.y_v;
+        p.capture_tick = self.pose.capture_tick;
+        p.frame = self.pose.frame;
+        p.tracking = self.pose.tracking;
+    }
+
+    fn snapshot(&self) -> Self::State {
+        let mut st = state::TrackedSlamState::of(self);
+        st.timing.y_v = self.pose.y_v;
+        st.timing.capture_tick = self.pose.capture_tick;
+        st.timing.frame = self.pose.frame;
+        st.timing.tracking = self.pose.tracking as u64;
+        st
+    }
+
+    fn restore(&mut self, s: &Self::State) {
+        s.restore_into(self);
+        self.pose.y_v = s.timing.y_v;
+        self.pose.capture_tick = s.timing.capture_tick;
+        self.pose.frame = s.timing.frame;
+        // the map is not in the snapshot: a new one is judged and started
+        self.pose.tracking = TRACKING_UNINITIALISED;
+    }
+}
+
 /// Eqs. 14–16 at the outer rate on the shared sample and the pose. A
 /// non-finite shared sample is rejected: the residual uses the last good one
 /// and the alarm is raised, since the altimeter is plainly faulty.
@@ -303,12 +505,18 @@ impl Node for DetectorNode {
             self.rejected_tick = Some(a.shared_tick);
         }
         let [y_r, dy_r, y_i] = self.last_good;
+        // before vision's first map there is no y_v: r1 = 0, r2 alone
+        let y_v = if v.tracking == TRACKING_UNINITIALISED {
+            y_r
+        } else {
+            v.y_v
+        };
         let o = self.det.step(DetectorInput {
             tick: ctx.tick,
             y_r,
             dy_r,
             y_i,
-            y_v: v.y_v,
+            y_v,
             rejected,
         });
         st.r1 = o.r1;
@@ -385,7 +593,11 @@ impl Node for OuterNode {
         // vision down: the command on the last pose for a while, then the
         // altitude on the altimeter (a pose that never came: at once)
         let vision_age = age_s(k, &v.header, self.tick_s);
-        let (y_v, feedback_age_s, altimeter) = if vision_age <= d.vision_down_s {
+        let (y_v, feedback_age_s, altimeter) = if v.tracking == TRACKING_UNINITIALISED {
+            // vision has no map yet: the altitude on the altimeter
+            degraded |= 4;
+            (good_y_r, 0.0, true)
+        } else if vision_age <= d.vision_down_s {
             (
                 v.y_v,
                 k.saturating_sub(v.capture_tick) as f64 * self.tick_s,

@@ -1,6 +1,7 @@
-//! Emulated metric monocular SLAM (Section 3.3): y_v = z (eq. 13) plus noise,
-//! latency, frame-rate jitter and tracking loss near the ground or at speed
-//! (Section 4.3). The real SLAM bridge will take poses from outside instead.
+//! The vision source's settings, and the emulated metric monocular SLAM
+//! (Section 3.3): y_v = z (eq. 13) plus noise, latency, frame-rate jitter and
+//! tracking loss near the ground or at speed (Section 4.3). The `tracked`
+//! source (`vision::odometry`) shares its frame timing and latency.
 
 use crate::faults::pcg;
 use crate::rng::Pcg64;
@@ -24,6 +25,61 @@ pub struct SlamConfig {
     pub lost_below_z: f64,
     /// Tracking is lost while |ż| exceeds this speed [m/s].
     pub lost_above_speed: f64,
+    /// Where y_v comes from.
+    #[serde(default)]
+    pub source: SlamSource,
+    /// The camera of the `tracked` source.
+    #[serde(default)]
+    pub camera: crate::vision::CameraConfig,
+    /// The ground it sees.
+    #[serde(default)]
+    pub texture: crate::vision::TextureConfig,
+    #[serde(default)]
+    pub tracked: crate::vision::odometry::TrackedConfig,
+    /// When the height behind the first depth image is judged fault-free.
+    #[serde(default)]
+    pub init: VisionInitConfig,
+}
+
+/// `slam.source`: where the pose comes from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SlamSource {
+    /// The truth plus noise, latency, jitter and tracking loss.
+    #[default]
+    Emulated,
+    /// Rendered frames tracked from pixels (`vision::odometry`).
+    Tracked,
+}
+
+/// The height of the first synthetic depth image must be fault-free
+/// (Section 3.3), and vision cannot judge it, since r1 needs a y_v: it is
+/// judged on r2 (the altimeter's rate against the IMU) and on the IMU's speed,
+/// both small for `hold_s` on end.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct VisionInitConfig {
+    /// How long both must hold [s].
+    pub hold_s: f64,
+    /// |r2| = |dy_r − y_i| at most [m/s].
+    pub r2_max: f64,
+    /// |y_i| at most [m/s].
+    pub speed_max: f64,
+    /// The height is the range readings' straight-line fit over this long
+    /// up to the capture, at the capture [s]: less noise than one reading,
+    /// and no lag at a steady speed.
+    pub mean_s: f64,
+}
+
+impl Default for VisionInitConfig {
+    fn default() -> Self {
+        Self {
+            hold_s: 0.5,
+            r2_max: 0.1,
+            speed_max: 0.1,
+            mean_s: 0.2,
+        }
+    }
 }
 
 impl Default for SlamConfig {
@@ -35,6 +91,11 @@ impl Default for SlamConfig {
             latency_s: 0.0,
             lost_below_z: f64::NEG_INFINITY,
             lost_above_speed: f64::INFINITY,
+            source: SlamSource::Emulated,
+            camera: Default::default(),
+            texture: Default::default(),
+            tracked: Default::default(),
+            init: Default::default(),
         }
     }
 }
@@ -75,8 +136,33 @@ impl SlamConfig {
                 ),
             ));
         }
+        self.camera.validate(&c.at("camera"))?;
+        self.tracked.validate(&c.at("tracked"))?;
+        let t = c.at("texture");
+        t.pos("tile_m", self.texture.tile_m)?;
+        t.pos("edge_m", self.texture.edge_m)?;
+        let i = c.at("init");
+        i.finite_nonneg("hold_s", self.init.hold_s)?;
+        i.pos("r2_max", self.init.r2_max)?;
+        i.pos("speed_max", self.init.speed_max)?;
+        i.finite_nonneg("mean_s", self.init.mean_s)?;
+        let held = ((self.latency_s + self.init.mean_s) * 1e9 / tick_ns as f64).round();
+        if held > cap as f64 {
+            return Err(i.bad(
+                "mean_s",
+                format!("latency and mean_s are {held} ticks; at most {cap} are held"),
+            ));
+        }
         Ok(())
     }
+}
+
+/// A frame's capture: its tick and the truth then.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Capture {
+    pub tick: u64,
+    pub z: f64,
+    pub v: f64,
 }
 
 /// A pose estimate as published, with its tracking flag.
@@ -130,6 +216,22 @@ impl Slam {
 
     /// Runs every base tick; returns `Some` on ticks that yield a new frame.
     pub fn step(&mut self, inp: SlamInput) -> Option<Pose> {
+        let c = self.capture(&inp)?;
+        let tracking =
+            !inp.lost && c.z >= self.cfg.lost_below_z && c.v.abs() <= self.cfg.lost_above_speed;
+        self.pose.frame += 1;
+        self.pose.tracking = tracking;
+        if tracking {
+            let n = self.noise.as_ref().map_or(0.0, |n| n.sample(&mut self.rng));
+            self.pose.y_v = c.z + n;
+            self.pose.capture_tick = c.tick;
+        }
+        Some(self.pose)
+    }
+
+    /// The frame timing alone: every base tick, `Some` on a tick whose frame
+    /// is ready, with the capture `latency_s` earlier.
+    pub fn capture(&mut self, inp: &SlamInput) -> Option<Capture> {
         if self.history.len() > self.latency_ticks {
             self.history.pop_front();
         }
@@ -146,17 +248,16 @@ impl Slam {
         };
         self.next_frame_ns += interval.round().max(1.0) as u64;
         let (z, v) = *self.history.front().expect("history is never empty");
-        let capture = inp.tick.saturating_sub((self.history.len() - 1) as u64);
-        let tracking =
-            !inp.lost && z >= self.cfg.lost_below_z && v.abs() <= self.cfg.lost_above_speed;
-        self.pose.frame += 1;
-        self.pose.tracking = tracking;
-        if tracking {
-            let n = self.noise.as_ref().map_or(0.0, |n| n.sample(&mut self.rng));
-            self.pose.y_v = z + n;
-            self.pose.capture_tick = capture;
-        }
-        Some(self.pose)
+        Some(Capture {
+            tick: inp.tick.saturating_sub((self.history.len() - 1) as u64),
+            z,
+            v,
+        })
+    }
+
+    /// Ticks between a capture and its frame being ready.
+    pub fn latency_ticks(&self) -> usize {
+        self.latency_ticks
     }
 }
 

@@ -4,8 +4,9 @@
 //! Configuration is not state: a node is rebuilt from its scenario first.
 
 use crate::fault_detection::AlarmEpisode;
+use crate::faults::FaultModel;
 use crate::faults::{DrawState, MAX_FAULTS};
-use crate::nodes::{DetectorNode, InnerNode, OuterNode, SlamNode};
+use crate::nodes::{DetectorNode, InnerNode, OuterNode, SlamNode, TrackedSlamNode};
 use crate::plant::PlantState;
 use crate::rng::Pcg64;
 use crate::sensors::{SensorState, Sensors, SharedAltimeter};
@@ -146,7 +147,14 @@ impl Default for SlamState {
 
 impl SlamState {
     pub fn of(n: &SlamNode) -> Self {
-        let s = &n.slam;
+        Self::of_parts(&n.slam, &n.faults)
+    }
+
+    pub fn restore_into(&self, n: &mut SlamNode) {
+        self.restore_parts(&mut n.slam, &mut n.faults);
+    }
+
+    fn of_parts(s: &crate::slam::Slam, faults: &FaultModel) -> Self {
         let mut st = Self {
             rng: s.rng.words(),
             next_frame_ns: s.next_frame_ns,
@@ -155,7 +163,7 @@ impl SlamState {
             frame: s.pose.frame,
             tracking: s.pose.tracking as u64,
             queued: s.history.len() as u64,
-            draws: n.faults.draws(),
+            draws: faults.draws(),
             ..Self::zeroed()
         };
         for (o, (z, v)) in st.history.iter_mut().zip(&s.history) {
@@ -164,9 +172,8 @@ impl SlamState {
         st
     }
 
-    pub fn restore_into(&self, n: &mut SlamNode) {
-        n.faults.set_draws(&self.draws);
-        let s = &mut n.slam;
+    fn restore_parts(&self, s: &mut crate::slam::Slam, faults: &mut FaultModel) {
+        faults.set_draws(&self.draws);
         s.rng = Pcg64::from_words(self.rng);
         s.next_frame_ns = self.next_frame_ns;
         s.pose = Pose {
@@ -180,6 +187,52 @@ impl SlamState {
             .iter()
             .map(|h| (h[0], h[1]))
             .collect::<VecDeque<_>>();
+    }
+}
+
+/// The tracked source's frame timing, its judgement of the first height,
+/// and its pose. Not its map: the frames it was tracked on are not kept, so
+/// a restored node starts a new map, judged again (flying on the altimeter
+/// until then).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+pub struct TrackedSlamState {
+    pub timing: SlamState,
+    /// The first tick of the run of ticks judged fault-free, plus one (0: none).
+    pub ok_since: u64,
+    pub initialised: u64,
+    pub queued: u64,
+    /// The range readings of the last ticks, oldest first.
+    pub ranges: [f64; MAX_SLAM_LATENCY_TICKS + 1],
+}
+
+impl Default for TrackedSlamState {
+    fn default() -> Self {
+        Self::zeroed()
+    }
+}
+
+impl TrackedSlamState {
+    pub fn of(n: &TrackedSlamNode) -> Self {
+        let mut st = Self {
+            timing: SlamState::of_parts(&n.slam, &n.faults),
+            ok_since: n.ok_since.map_or(0, |t| t + 1),
+            initialised: n.initialised as u64,
+            queued: n.ranges.len() as u64,
+            ..Self::zeroed()
+        };
+        for (o, y) in st.ranges.iter_mut().zip(&n.ranges) {
+            *o = *y;
+        }
+        st
+    }
+
+    pub fn restore_into(&self, n: &mut TrackedSlamNode) {
+        self.timing.restore_parts(&mut n.slam, &mut n.faults);
+        n.ok_since = self.ok_since.checked_sub(1);
+        let k = (self.queued as usize).min(self.ranges.len());
+        n.ranges = self.ranges[..k].iter().copied().collect();
+        n.restart_map(self.initialised != 0);
     }
 }
 

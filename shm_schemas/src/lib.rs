@@ -10,7 +10,7 @@ use iceoryx2::prelude::ZeroCopySend;
 
 /// Bumped on any change of a sample layout or meaning. Compared when a
 /// process opens a stream; a mismatch is refused with both versions named.
-pub const SCHEMA_VERSION: u32 = 5;
+pub const SCHEMA_VERSION: u32 = 6;
 
 /// Attribute key under which each stream records its schema version.
 pub const SCHEMA_ATTRIBUTE: &str = "hoverguard.schema_version";
@@ -421,10 +421,19 @@ pub struct VisionPose {
     pub y_v: f64,
     pub capture_tick: u64,
     pub frame: u64,
+    /// `TRACKING_LOST`, `TRACKING_OK` or `TRACKING_UNINITIALISED`.
     pub tracking: u8,
     pub _pad: [u8; 7],
 }
 sample!(VisionPose, Stream::Pose.name(), [y_v], key frame);
+
+/// `VisionPose::tracking`: lost; y_v is the last tracked value.
+pub const TRACKING_LOST: u8 = 0;
+/// `VisionPose::tracking`: y_v is of `capture_tick`'s frame.
+pub const TRACKING_OK: u8 = 1;
+/// `VisionPose::tracking`: vision waits for a height judged fault-free to
+/// start its map; y_v means nothing, and consumers fly on the altimeter.
+pub const TRACKING_UNINITIALISED: u8 = 2;
 
 /// Output of eqs. 14–16 at an outer tick, published by `fault_detection`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]

@@ -61,7 +61,6 @@ fn camera(a: &DepthArgs) -> Result<CameraConfig, Usage> {
         cy: a.cy,
         angle_deg: a.angle,
         mount_m: [0.0; 3],
-        ..CameraConfig::default()
     };
     cfg.validate(&Check::new("runtime depth"))
         .map_err(|e| match e {

@@ -515,6 +515,7 @@ fn load(
     started_ns: u64,
 ) -> Result<Host, LoadError> {
     let scenario = Scenario::load(a.scenario.to_str().unwrap_or_default())?;
+    let graph = graph.for_scenario(&scenario);
     graph.validate(&scenario, &a.scenario.display().to_string())?;
     let space = RunSpace::open(&a.run)?;
     let schedule = graph.schedule(&scenario);

@@ -3,7 +3,7 @@
 //! phases are checked by building the flight's schedule and graph.
 
 use super::{Check, Scenario, ScenarioError};
-use crate::graph::{flight_graph, Period};
+use crate::graph::Period;
 use hoverguard_runtime::ScheduleError;
 
 impl Scenario {
@@ -48,7 +48,7 @@ impl Scenario {
                 ),
             ));
         }
-        let g = flight_graph();
+        let g = crate::graph::graph_of(self);
         g.try_schedule(self)
             .map_err(|e| schedule_error(&c, &g, e))?;
         self.metric.validate(&c.at("metric"))?;

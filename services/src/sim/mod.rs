@@ -6,7 +6,7 @@
 use crate::fault_detection::EpisodeTracker;
 use crate::faults::RngKind;
 use crate::ftc_control::Law;
-use crate::graph::{flight_graph, Graph, LockstepNode};
+use crate::graph::{graph_of, Graph, LockstepNode};
 use crate::node::{BatchIo, Bus, Node, NodeError, Ports, RunArgs, Wiring};
 use crate::scenario::Scenario;
 use hoverguard_runtime::{Lockstep, LoopId, Schedule, Slot, Task, TickCtx};
@@ -21,7 +21,7 @@ pub use trace::{row, TraceRow, TraceStreams, TRACE_HEADER};
 
 /// The schedule of the built-in flight graph.
 pub fn flight_schedule(s: &Scenario) -> Schedule {
-    flight_graph().schedule(s)
+    graph_of(s).schedule(s)
 }
 
 #[derive(Clone, Debug)]
@@ -393,7 +393,7 @@ pub fn fly_batch(
     rng: RngKind,
     record: bool,
 ) -> Vec<FlightResult> {
-    fly_graph(&flight_graph(), s, jobs, rng, record).expect("a validated scenario builds its nodes")
+    fly_graph(&graph_of(s), s, jobs, rng, record).expect("a validated scenario builds its nodes")
 }
 
 /// Flies `graph` (the flight graph, or one extended with nodes of its own).

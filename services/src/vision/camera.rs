@@ -32,8 +32,6 @@ pub struct CameraConfig {
     pub angle_deg: f64,
     /// The optical centre in the body frame (x forward, y left, z up) [m].
     pub mount_m: [f64; 3],
-    /// Nominal frame rate [Hz].
-    pub rate_hz: f64,
 }
 
 impl Default for CameraConfig {
@@ -47,7 +45,6 @@ impl Default for CameraConfig {
             cy: 239.5,
             angle_deg: -83.0,
             mount_m: [0.09, 0.0, 0.0],
-            rate_hz: 15.0,
         }
     }
 }
@@ -87,7 +84,6 @@ impl CameraConfig {
         for (i, m) in self.mount_m.iter().enumerate() {
             c.finite(&format!("mount_m[{i}]"), *m)?;
         }
-        c.pos("rate_hz", self.rate_hz)?;
         Ok(())
     }
 

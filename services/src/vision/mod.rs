@@ -5,6 +5,9 @@
 
 pub mod camera;
 pub mod depth;
+pub mod features;
+pub mod odometry;
+pub mod pnp;
 pub mod render;
 pub mod tum;
 

@@ -72,6 +72,7 @@ fn tile(seed: u64, i: i64, j: i64) -> f64 {
 struct Layer {
     seed: u64,
     side: f64,
+    inv_side: f64,
     at: (i64, i64),
     gray: [f64; 4],
 }
@@ -81,19 +82,21 @@ impl Layer {
         Self {
             seed,
             side,
+            inv_side: 1.0 / side,
             at: (i64::MIN, i64::MIN),
             gray: [0.0; 4],
         }
     }
 
     /// The layer's gray at (x, y): between the centres of four tiles,
-    /// edges blended over `blur`; the four are looked up only when they change.
+    /// edges blended over the blur 1/`inv_blur`; the four are looked up only
+    /// when they change. Products, not quotients: a frame is 300 000 of these.
     #[inline]
-    fn gray(&mut self, x: f64, y: f64, blur: f64) -> f64 {
-        let gx = x / self.side - 0.5;
-        let gy = y / self.side - 0.5;
-        let (fi, fj) = (gx.floor(), gy.floor());
-        let (i, j) = (fi as i64, fj as i64);
+    fn gray(&mut self, x: f64, y: f64, inv_blur: f64) -> f64 {
+        let gx = x * self.inv_side - 0.5;
+        let gy = y * self.inv_side - 0.5;
+        let (i, j) = (floor(gx), floor(gy));
+        let (fi, fj) = (i as f64, j as f64);
         if (i, j) != self.at {
             let s = self.seed;
             self.gray = [
@@ -104,7 +107,7 @@ impl Layer {
             ];
             self.at = (i, j);
         }
-        let w = self.side / blur;
+        let w = self.side * inv_blur;
         let sx = step((gx - fi - 0.5) * w);
         let sy = step((gy - fj - 0.5) * w);
         let [a, b, c, d] = self.gray;
@@ -112,6 +115,14 @@ impl Layer {
         let bottom = c + (d - c) * sx;
         top + (bottom - top) * sy
     }
+}
+
+/// ⌊x⌋ by truncation: a default x86-64 build has no SSE4.1 `roundsd`, and
+/// `f64::floor` is a libm call there (18 % of a tracked flight's time).
+#[inline]
+fn floor(x: f64) -> i64 {
+    let t = x as i64;
+    t - ((t as f64) > x) as i64
 }
 
 /// A smooth step from 0 to 1 over t in [−½, ½].
@@ -154,10 +165,10 @@ impl<'a> Sampler<'a> {
         match self.tex.kind {
             TextureKind::Flat => FLAT_GRAY,
             TextureKind::Tiles => {
-                let blur = blur.max(self.tex.edge_m);
-                let coarse = self.coarse.gray(x, y, blur);
+                let inv_blur = 1.0 / blur.max(self.tex.edge_m);
+                let coarse = self.coarse.gray(x, y, inv_blur);
                 let (s, c) = TURN;
-                let fine = self.fine.gray(c * x - s * y, s * x + c * y, blur);
+                let fine = self.fine.gray(c * x - s * y, s * x + c * y, inv_blur);
                 0.7 * coarse + 0.3 * fine
             }
         }
@@ -179,7 +190,7 @@ pub fn render(cfg: &CameraConfig, pose: &CameraPose, tex: &TextureConfig, out: &
     );
     let (w0, wu, wv) = (r * l0, r * du, r * dv);
     let (n0, nu, nv) = (l0.dot(&down), du.dot(&down), dv.dot(&down));
-    let f = cfg.fx.min(cfg.fy);
+    let inv_f = 1.0 / cfg.fx.min(cfg.fy);
     let mut tx = Sampler::new(tex);
     for j in 0..rows {
         let (row_w, row_n) = (w0 + wv * j as f64, n0 + nv * j as f64);
@@ -187,16 +198,18 @@ pub fn render(cfg: &CameraConfig, pose: &CameraPose, tex: &TextureConfig, out: &
             let ln = row_n + nu * i as f64;
             let g = if h > 0.0 && ln > 0.0 {
                 let dir = row_w + wu * i as f64;
-                let d = h / ln;
-                let p = pose.centre + dir * d;
+                let inv_ln = 1.0 / ln;
+                let d = h * inv_ln;
+                let (px, py) = (pose.centre.x + dir.x * d, pose.centre.y + dir.y * d);
                 // a pixel's footprint on the ground, at most: d/f across
                 // the ray, stretched by the incidence |l|/lᵀ(down)
-                let footprint = d * dir.norm() / (f * ln);
-                tx.gray(p.x, p.y, footprint)
+                let footprint = d * dir.norm() * inv_ln * inv_f;
+                tx.gray(px, py, footprint)
             } else {
                 SKY_GRAY
             };
-            out[j * w + i] = (g * 255.0).round().clamp(0.0, 255.0) as u8;
+            // rounds half up; `as` saturates to [0, 255]
+            out[j * w + i] = (g * 255.0 + 0.5) as u8;
         }
     }
 }

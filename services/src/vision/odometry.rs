@@ -1,0 +1,539 @@
+//! The `tracked` vision source: a metric visual odometry in the way
+//! ORB-SLAM2's RGB-D mode works, from pixels alone.
+//!
+//! - **Initialisation.** Corners of the first frame get their depth from the
+//!   synthetic depth image (eq. 12 at a height judged fault-free), which makes
+//!   them 3D map points on the ground. The world frame is the ground's, with
+//!   the vehicle level at (0, 0, h₀): the origin keyframe, fixed from then on.
+//! - **Tracking.** Each point is tracked from the last frame by pyramidal
+//!   Lucas–Kanade, started where the constant-velocity pose predicts it; the
+//!   pose comes from P3P + RANSAC and a refinement on the inliers.
+//! - **Keyframes.** When too few points remain, corners of the current frame
+//!   become new points, by intersecting their rays with the ground from the
+//!   *tracked* pose: eq. 12 at the tracked height, never the altimeter's.
+//! - **Loss and relocalisation.** Too few inliers (or a loss on demand) loses
+//!   tracking; then each frame is matched against the last keyframe until the
+//!   pose is found again. Nothing is reported while lost.
+//!
+//! Why the altimeter's faults cannot reach y_v after initialisation: nothing
+//! here reads it again.
+
+use super::camera::{ray, CameraConfig, CameraPose};
+use super::features::{detect, track, DetectConfig, KltConfig, Plane, Pyramid};
+use super::pnp::{ransac, Intrinsics, Match, Pose, RansacConfig};
+use crate::rng::Pcg64;
+use nalgebra::{Matrix3, Vector2, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// Settings of the `tracked` source (`[slam.tracked]`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrackedConfig {
+    /// Points in the map at most.
+    pub max_points: usize,
+    /// A keyframe is added when fewer points than this are tracked.
+    pub keyframe_below: usize,
+    /// FAST's threshold [gray levels].
+    pub fast_threshold: u8,
+    /// Fewer inliers than this is a tracking loss.
+    pub min_inliers: usize,
+    /// RANSAC's inlier threshold [px].
+    pub inlier_px: f64,
+    /// Pyramid levels of the tracker.
+    pub pyramid_levels: usize,
+}
+
+impl Default for TrackedConfig {
+    fn default() -> Self {
+        Self {
+            max_points: 150,
+            keyframe_below: 80,
+            fast_threshold: 10,
+            min_inliers: 15,
+            inlier_px: 2.0,
+            pyramid_levels: 4,
+        }
+    }
+}
+
+impl TrackedConfig {
+    pub fn validate(
+        &self,
+        c: &crate::scenario::Check,
+    ) -> Result<(), crate::scenario::ScenarioError> {
+        if !(8..=MAX_POINTS).contains(&self.max_points) {
+            return Err(c.bad(
+                "max_points",
+                format!("must be in [8, {MAX_POINTS}], got {}", self.max_points),
+            ));
+        }
+        if self.keyframe_below > self.max_points {
+            return Err(c.bad(
+                "keyframe_below",
+                format!(
+                    "{} is over max_points ({})",
+                    self.keyframe_below, self.max_points
+                ),
+            ));
+        }
+        if !(4..=self.max_points).contains(&self.min_inliers) {
+            return Err(c.bad(
+                "min_inliers",
+                format!("must be in [4, max_points], got {}", self.min_inliers),
+            ));
+        }
+        c.pos("inlier_px", self.inlier_px)?;
+        if !(1..=6).contains(&self.pyramid_levels) {
+            return Err(c.bad(
+                "pyramid_levels",
+                format!("must be in [1, 6], got {}", self.pyramid_levels),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The most map points a tracker holds (the bound of its snapshot).
+pub const MAX_POINTS: usize = 2048;
+
+/// A map point: on the ground, in the world, and where it was last seen.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MapPoint {
+    pub world: Vector3<f64>,
+    pub pixel: Vector2<f64>,
+}
+
+struct Keyframe {
+    pyramid: Pyramid,
+    points: Vec<MapPoint>,
+    pose: Pose,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TrackState {
+    /// No map yet: waiting for a frame with enough corners.
+    Uninitialised,
+    Tracking,
+    Lost,
+}
+
+/// What one frame gave.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Outcome {
+    /// The camera pose, the vehicle's altitude y_v from it, the inliers and
+    /// whether this frame became a keyframe (or relocalised).
+    Tracked {
+        pose: CameraPose,
+        y_v: f64,
+        inliers: usize,
+        keyframe: bool,
+        relocalised: bool,
+    },
+    Lost,
+    Uninitialised,
+}
+
+/// Counts over a flight.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Counts {
+    pub frames: u64,
+    pub tracked: u64,
+    pub keyframes: u64,
+    pub losses: u64,
+    pub relocalisations: u64,
+}
+
+pub struct Odometry {
+    cam: CameraConfig,
+    k: Intrinsics,
+    cfg: TrackedConfig,
+    detect: DetectConfig,
+    klt: KltConfig,
+    ransac: RansacConfig,
+    state: TrackState,
+    points: Vec<MapPoint>,
+    prev: Option<Pyramid>,
+    pose: Option<Pose>,
+    /// The last frame-to-frame motion, for the constant-velocity prediction.
+    motion: Option<Pose>,
+    keyframe: Option<Keyframe>,
+    rng: Pcg64,
+    pub counts: Counts,
+}
+
+fn compose(a: &Pose, b: &Pose) -> Pose {
+    Pose {
+        r: a.r * b.r,
+        t: a.r * b.t + a.t,
+    }
+}
+
+fn inverse(a: &Pose) -> Pose {
+    let rt = a.r.transpose();
+    Pose {
+        r: rt,
+        t: -(rt * a.t),
+    }
+}
+
+/// x_c = R·x_w + t of a camera pose.
+pub fn pose_of_camera(c: &CameraPose) -> Pose {
+    let r = c.r_wc.transpose();
+    Pose {
+        r,
+        t: -(r * c.centre),
+    }
+}
+
+pub fn camera_of_pose(p: &Pose) -> CameraPose {
+    let r_wc = p.r.transpose();
+    CameraPose {
+        r_wc,
+        centre: -(r_wc * p.t),
+    }
+}
+
+/// The vehicle's altitude from its camera's pose: the body origin is the
+/// optical centre less the mount, turned by R_wb = R_wc·R_bcᵀ.
+pub fn altitude_of(cam: &CameraConfig, c: &CameraPose) -> f64 {
+    let r_wb: Matrix3<f64> = c.r_wc * cam.r_body_camera().transpose();
+    (c.centre - r_wb * Vector3::from(cam.mount_m)).z
+}
+
+impl Odometry {
+    pub fn new(cam: &CameraConfig, cfg: &TrackedConfig, rng: Pcg64) -> Self {
+        Self {
+            k: Intrinsics {
+                fx: cam.fx,
+                fy: cam.fy,
+                cx: cam.cx,
+                cy: cam.cy,
+            },
+            cam: cam.clone(),
+            detect: DetectConfig {
+                fast_threshold: cfg.fast_threshold,
+                ..Default::default()
+            },
+            klt: KltConfig::default(),
+            ransac: RansacConfig {
+                threshold_px: cfg.inlier_px,
+                min_inliers: cfg.min_inliers,
+                ..Default::default()
+            },
+            cfg: cfg.clone(),
+            state: TrackState::Uninitialised,
+            points: Vec::new(),
+            prev: None,
+            pose: None,
+            motion: None,
+            keyframe: None,
+            rng,
+            counts: Counts::default(),
+        }
+    }
+
+    pub fn state(&self) -> TrackState {
+        self.state
+    }
+
+    pub fn points(&self) -> &[MapPoint] {
+        &self.points
+    }
+
+    fn pyramid(&self, frame: &[u8]) -> Pyramid {
+        let (w, h) = (self.cam.width as usize, self.cam.height as usize);
+        Pyramid::new(Plane::of_u8(w, h, frame), self.cfg.pyramid_levels)
+    }
+
+    /// Corners of `frame` away from the tracked points, best first, at most `room`.
+    fn corners(&self, frame: &[u8], room: usize) -> Vec<(f64, f64)> {
+        let (w, h) = (self.cam.width as usize, self.cam.height as usize);
+        let cell = self.detect.cell_px.max(1);
+        let cw = w.div_ceil(cell);
+        let mut taken = vec![false; cw * h.div_ceil(cell)];
+        for p in &self.points {
+            let (i, j) = (p.pixel.x as usize / cell, p.pixel.y as usize / cell);
+            if let Some(t) = taken.get_mut(j * cw + i) {
+                *t = true;
+            }
+        }
+        detect(frame, w, h, &self.detect, &|i, j| taken[j * cw + i])
+            .into_iter()
+            .take(room)
+            .map(|c| (c.x, c.y))
+            .collect()
+    }
+
+    /// Starts the map on `frame`, with `depth` its synthetic depth image
+    /// (metres, NaN where invalid) made at vehicle altitude `h0`. False when
+    /// the frame has too few corners (a textureless ground): no map, no pose.
+    pub fn initialise(&mut self, frame: &[u8], depth: &[f32], h0: f64) -> bool {
+        let cam = CameraPose::of_vehicle(&self.cam, Vector3::new(0.0, 0.0, h0));
+        self.points.clear();
+        let w = self.cam.width as usize;
+        for (u, v) in self.corners(frame, self.cfg.max_points) {
+            let d = depth[v as usize * w + u as usize];
+            if d.is_finite() && d > 0.0 {
+                self.points.push(MapPoint {
+                    world: cam.centre + cam.r_wc * (ray(&self.cam, u, v) * d as f64),
+                    pixel: Vector2::new(u, v),
+                });
+            }
+        }
+        if self.points.len() < self.cfg.min_inliers {
+            self.points.clear();
+            self.state = TrackState::Uninitialised;
+            return false;
+        }
+        let pose = pose_of_camera(&cam);
+        let pyramid = self.pyramid(frame);
+        self.keyframe = Some(Keyframe {
+            pyramid: pyramid.clone(),
+            points: self.points.clone(),
+            pose,
+        });
+        self.prev = Some(pyramid);
+        self.pose = Some(pose);
+        self.motion = None;
+        self.state = TrackState::Tracking;
+        self.counts.keyframes += 1;
+        true
+    }
+
+    /// Forgets the map: the next initialisation starts a new one.
+    pub fn reset(&mut self) {
+        self.state = TrackState::Uninitialised;
+        self.points.clear();
+        self.prev = None;
+        self.pose = None;
+        self.motion = None;
+        self.keyframe = None;
+    }
+
+    /// Tracks `frame`. `lose` drops tracking on demand (a `tracking_loss`
+    /// fault): the map is kept, and relocalisation starts when it ends.
+    pub fn step(&mut self, frame: &[u8], lose: bool) -> Outcome {
+        self.counts.frames += 1;
+        match self.state {
+            TrackState::Uninitialised => return Outcome::Uninitialised,
+            _ if lose => {
+                self.lose();
+                return Outcome::Lost;
+            }
+            TrackState::Tracking => {}
+            TrackState::Lost => return self.relocalise(frame),
+        }
+        let pyr = self.pyramid(frame);
+        let last = self.pose.expect("tracking has a pose");
+        let predicted = self.motion.as_ref().map_or(last, |m| compose(m, &last));
+        let prev = self.prev.take().expect("tracking has a last frame");
+        let from: Vec<MapPoint> = std::mem::take(&mut self.points);
+        match self.solve(&prev, &pyr, &from, &predicted) {
+            Some((pose, kept)) => {
+                self.motion = Some(compose(&pose, &inverse(&last)));
+                self.accept(frame, pyr, pose, kept, false)
+            }
+            None => {
+                self.lose();
+                Outcome::Lost
+            }
+        }
+    }
+
+    fn lose(&mut self) {
+        if self.state == TrackState::Tracking {
+            self.counts.losses += 1;
+        }
+        self.state = TrackState::Lost;
+        self.points.clear();
+        self.prev = None;
+        self.motion = None;
+    }
+
+    /// Tracks `from` (seen in `prev`) into `next` and solves the pose.
+    fn solve(
+        &mut self,
+        prev: &Pyramid,
+        next: &Pyramid,
+        from: &[MapPoint],
+        predicted: &Pose,
+    ) -> Option<(Pose, Vec<MapPoint>)> {
+        let mut seen = Vec::with_capacity(from.len());
+        let mut ms = Vec::with_capacity(from.len());
+        for p in from {
+            let guess = self
+                .k
+                .project(&predicted.apply(&p.world))
+                .unwrap_or(p.pixel);
+            if let Some((x, y)) = track(
+                prev,
+                next,
+                (p.pixel.x, p.pixel.y),
+                (guess.x, guess.y),
+                &self.klt,
+            ) {
+                let pixel = Vector2::new(x, y);
+                seen.push(MapPoint {
+                    world: p.world,
+                    pixel,
+                });
+                ms.push(Match {
+                    world: p.world,
+                    pixel,
+                });
+            }
+        }
+        let (pose, inl) = ransac(&self.k, &ms, Some(predicted), &self.ransac, &mut self.rng)?;
+        let kept = seen
+            .into_iter()
+            .zip(inl)
+            .filter_map(|(p, i)| i.then_some(p))
+            .collect();
+        Some((pose, kept))
+    }
+
+    /// Matches the last keyframe against `frame`, from the last known pose.
+    fn relocalise(&mut self, frame: &[u8]) -> Outcome {
+        let Some(kf) = self.keyframe.take() else {
+            return Outcome::Lost;
+        };
+        let pyr = self.pyramid(frame);
+        let guess = self.pose.unwrap_or(kf.pose);
+        let found = self.solve(&kf.pyramid, &pyr, &kf.points, &guess);
+        self.keyframe = Some(kf);
+        match found {
+            Some((pose, kept)) => {
+                self.counts.relocalisations += 1;
+                self.state = TrackState::Tracking;
+                self.motion = None;
+                self.accept(frame, pyr, pose, kept, true)
+            }
+            None => Outcome::Lost,
+        }
+    }
+
+    fn accept(
+        &mut self,
+        frame: &[u8],
+        pyr: Pyramid,
+        pose: Pose,
+        kept: Vec<MapPoint>,
+        relocalised: bool,
+    ) -> Outcome {
+        let inliers = kept.len();
+        self.points = kept;
+        let cam = camera_of_pose(&pose);
+        let keyframe = self.points.len() < self.cfg.keyframe_below;
+        if keyframe {
+            // new points at the tracked pose: their rays meet the ground
+            // z = 0, which is eq. 12 at the tracked height and attitude
+            let room = self.cfg.max_points - self.points.len();
+            for (u, v) in self.corners(frame, room) {
+                let dir = cam.r_wc * ray(&self.cam, u, v);
+                if dir.z < -1e-9 && cam.centre.z > 0.0 {
+                    let world = cam.centre + dir * (-cam.centre.z / dir.z);
+                    self.points.push(MapPoint {
+                        world,
+                        pixel: Vector2::new(u, v),
+                    });
+                }
+            }
+            self.keyframe = Some(Keyframe {
+                pyramid: pyr.clone(),
+                points: self.points.clone(),
+                pose,
+            });
+            self.counts.keyframes += 1;
+        }
+        self.prev = Some(pyr);
+        self.pose = Some(pose);
+        self.counts.tracked += 1;
+        Outcome::Tracked {
+            pose: cam,
+            y_v: altitude_of(&self.cam, &cam),
+            inliers,
+            keyframe,
+            relocalised,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::faults::pcg;
+    use crate::vision::{depth, render, TextureConfig, TextureKind};
+
+    fn frame(cam: &CameraConfig, tex: &TextureConfig, z: f64) -> Vec<u8> {
+        let mut f = vec![0u8; (cam.width * cam.height) as usize];
+        let pose = CameraPose::of_vehicle(cam, Vector3::new(0.0, 0.0, z));
+        render::render(cam, &pose, tex, &mut f);
+        f
+    }
+
+    fn depth_at(cam: &CameraConfig, z: f64) -> Vec<f32> {
+        let pose = CameraPose::of_vehicle(cam, Vector3::new(0.0, 0.0, z));
+        let mut d = vec![0f32; (cam.width * cam.height) as usize];
+        depth::fill_f32(cam, &pose, pose.height(), &mut d);
+        d
+    }
+
+    #[test]
+    fn a_descent_is_tracked_to_the_millimetre_through_keyframes() {
+        let cam = CameraConfig::default();
+        let tex = TextureConfig::default();
+        let mut odo = Odometry::new(&cam, &TrackedConfig::default(), pcg(1, 203));
+        assert!(odo.initialise(&frame(&cam, &tex, 1.0), &depth_at(&cam, 1.0), 1.0));
+        let mut sq = 0.0;
+        let n = 90;
+        for k in 1..=n {
+            // 1.0 m to 0.46 m at 0.4 m/s, 15 frames a second
+            let z = 1.0 - 0.006 * k as f64;
+            match odo.step(&frame(&cam, &tex, z), false) {
+                Outcome::Tracked { y_v, .. } => sq += (y_v - z) * (y_v - z),
+                o => panic!("frame {k} at {z} m: {o:?}"),
+            }
+        }
+        let rmse = (sq / n as f64).sqrt();
+        assert!(rmse < 1e-3, "rmse {rmse} m");
+        assert!(odo.counts.keyframes >= 2, "{:?}", odo.counts);
+    }
+
+    #[test]
+    fn a_textureless_ground_is_never_initialised_and_gives_no_height() {
+        let cam = CameraConfig::default();
+        let tex = TextureConfig {
+            kind: TextureKind::Flat,
+            ..Default::default()
+        };
+        let mut odo = Odometry::new(&cam, &TrackedConfig::default(), pcg(1, 203));
+        let f = frame(&cam, &tex, 1.0);
+        assert!(!odo.initialise(&f, &depth_at(&cam, 1.0), 1.0));
+        assert_eq!(odo.step(&f, false), Outcome::Uninitialised);
+    }
+
+    #[test]
+    fn a_loss_on_demand_relocalises_against_the_keyframe() {
+        let cam = CameraConfig::default();
+        let tex = TextureConfig::default();
+        let mut odo = Odometry::new(&cam, &TrackedConfig::default(), pcg(2, 203));
+        assert!(odo.initialise(&frame(&cam, &tex, 0.8), &depth_at(&cam, 0.8), 0.8));
+        assert!(matches!(
+            odo.step(&frame(&cam, &tex, 0.79), false),
+            Outcome::Tracked { .. }
+        ));
+        assert_eq!(odo.step(&frame(&cam, &tex, 0.78), true), Outcome::Lost);
+        assert_eq!(odo.state(), TrackState::Lost);
+        match odo.step(&frame(&cam, &tex, 0.775), false) {
+            Outcome::Tracked {
+                y_v, relocalised, ..
+            } => {
+                assert!(relocalised);
+                assert!((y_v - 0.775).abs() < 1e-3, "{y_v}");
+            }
+            o => panic!("{o:?}"),
+        }
+        assert_eq!(odo.counts.relocalisations, 1);
+        assert_eq!(odo.counts.losses, 1);
+    }
+}

@@ -1,0 +1,213 @@
+//! The `tracked` vision source in lockstep: tracked from rendered pixels,
+//! accurate at capture and at use, blind on a textureless ground, and deaf
+//! to the altimeter once its map is started (Section 3.3).
+
+use hoverguard_runtime::TickCtx;
+use hoverguard_schemas::{
+    AltimeterSample, PlantTruth, VisionPose, TRACKING_OK, TRACKING_UNINITIALISED,
+};
+use hoverguard_services::faults::RngKind;
+use hoverguard_services::ftc_control::Law;
+use hoverguard_services::graph::graph_of;
+use hoverguard_services::node::{Node, RunArgs};
+use hoverguard_services::nodes::TrackedSlamNode;
+use hoverguard_services::scenario::Scenario;
+use hoverguard_services::sim::{fly, Flight};
+
+const SEED: u64 = 0;
+
+fn tracked(extra: &[&str]) -> Scenario {
+    let mut sets = vec![
+        "slam.source=tracked".to_string(),
+        // the tracked node reads the altimeter, so it wakes after `sensors`
+        "timing.phase_us.slam=75".to_string(),
+    ];
+    sets.extend(extra.iter().map(|s| s.to_string()));
+    Scenario::load("bebop-hover")
+        .unwrap()
+        .with_sets(&sets)
+        .unwrap()
+}
+
+fn rms(e: &[f64]) -> f64 {
+    (e.iter().map(|x| x * x).sum::<f64>() / e.len().max(1) as f64).sqrt()
+}
+
+#[test]
+fn tracked_vision_is_within_millimetres_at_capture_and_at_use_and_ftc1_still_wins() {
+    let s = tracked(&[]);
+    let jobs = [(Law::Pd, SEED), (Law::Ftc1, SEED)];
+    let mut f = Flight::new(&graph_of(&s), &s, &jobs, RngKind::Pcg, true).unwrap();
+    let last = f.last_tick();
+    let mut z = vec![vec![f64::NAN; last as usize + 2]; jobs.len()];
+    let mut capture_err = vec![Vec::new(); jobs.len()];
+    let mut frame = vec![0u64; jobs.len()];
+    let mut first_ok = vec![None; jobs.len()];
+    for k in 0..=last {
+        f.run(k, k);
+        for i in 0..jobs.len() {
+            let x = f.sample::<PlantTruth>(i);
+            z[i][x.header.tick as usize] = x.z;
+            let p = f.sample::<VisionPose>(i);
+            if p.frame != frame[i] {
+                frame[i] = p.frame;
+                if p.tracking == TRACKING_OK {
+                    first_ok[i].get_or_insert(k);
+                    capture_err[i].push(p.y_v - z[i][p.capture_tick as usize]);
+                }
+            }
+        }
+    }
+    let results = f.finish();
+    for i in 0..jobs.len() {
+        let ok = first_ok[i].expect("vision initialised");
+        // the vehicle starts descending from 1 m: the first map waits for a hover
+        assert!(ok > 0, "initialised at tick {ok}");
+        let e = rms(&capture_err[i]);
+        assert!(
+            e < 3e-3,
+            "{:?}: {e} m at capture over {} frames",
+            jobs[i].0,
+            capture_err[i].len()
+        );
+        assert!(
+            capture_err[i].len() > 300,
+            "{} tracked frames",
+            capture_err[i].len()
+        );
+        // at use, against the emulated source's own error on the same seed
+        let emulated = fly(
+            &Scenario::load("bebop-hover").unwrap(),
+            jobs[i].0,
+            SEED,
+            RngKind::Pcg,
+            true,
+        );
+        let at_use = |rows: &[hoverguard_services::sim::TraceRow]| {
+            rms(&rows
+                .iter()
+                .filter(|r| r.t >= s.metric.rmse_from_s)
+                .map(|r| r.y_v - r.z)
+                .collect::<Vec<_>>())
+        };
+        let mine = at_use(results[i].trace.as_ref().unwrap());
+        let theirs = at_use(emulated.trace.as_ref().unwrap());
+        assert!(
+            mine <= theirs + 3e-3,
+            "{:?}: at use {mine} m against emulated {theirs} m",
+            jobs[i].0
+        );
+    }
+    assert!(
+        results[1].rmse < results[0].rmse,
+        "FTC1 {} against PD {}",
+        results[1].rmse,
+        results[0].rmse
+    );
+}
+
+#[test]
+fn a_textureless_ground_gives_no_height_and_the_flight_stays_on_the_altimeter() {
+    let s = tracked(&["slam.texture.kind=flat", "duration_s=6"]);
+    let mut f = Flight::new(&graph_of(&s), &s, &[(Law::Ftc1, SEED)], RngKind::Pcg, true).unwrap();
+    let mut frames = 0;
+    for k in 0..=f.last_tick() {
+        f.run(k, k);
+        let p = f.sample::<VisionPose>(0);
+        assert_eq!(p.tracking, TRACKING_UNINITIALISED, "tick {k}");
+        assert_eq!(p.y_v, s.plant.z0, "tick {k}: a height was invented");
+        frames = p.frame;
+    }
+    assert!(frames > 80, "{frames} frames were seen");
+    let trace = f.finish().pop().unwrap().trace.unwrap();
+    // altimeter hold (mode 4) from start to end
+    assert!(trace.iter().all(|r| r.mode == 4));
+}
+
+/// Steps the tracked node alone on a recorded flight: its truth, and an
+/// altimeter made from it with `fault(tick)` added to every reading and to dy_r.
+fn open_loop(
+    s: &Scenario,
+    rows: &[hoverguard_services::sim::TraceRow],
+    fault: &dyn Fn(u64) -> f64,
+) -> Vec<VisionPose> {
+    let args = RunArgs {
+        law: Law::Ftc1,
+        seed: SEED,
+        rng: RngKind::Pcg,
+        schedule: graph_of(s).schedule(s),
+    };
+    let mut node = TrackedSlamNode::new(s, &args).unwrap();
+    let mut out = Vec::new();
+    for (k, r) in rows.iter().enumerate() {
+        let k = k as u64;
+        let d = fault(k);
+        let truth = PlantTruth {
+            z: r.z,
+            v: r.v,
+            ..Default::default()
+        };
+        let alt = AltimeterSample {
+            y_range: r.z + d,
+            shared: [r.y_r + d, r.dy_r + 4.0 * d, r.y_i],
+            ..Default::default()
+        };
+        let mut p = VisionPose::default();
+        node.step(&TickCtx::new(k, &[]), (&truth, &alt), (&mut p,));
+        out.push(p);
+    }
+    out
+}
+
+#[test]
+fn after_initialisation_an_altimeter_fault_cannot_reach_y_v_and_during_it_delays_it() {
+    let s = tracked(&["duration_s=12"]);
+    let rows = fly(
+        &Scenario::load("bebop-hover")
+            .unwrap()
+            .with_sets(&["duration_s=12".into()])
+            .unwrap(),
+        Law::Ftc1,
+        SEED,
+        RngKind::Pcg,
+        true,
+    )
+    .trace
+    .unwrap();
+    let clean = open_loop(&s, &rows, &|_| 0.0);
+    let init = clean
+        .iter()
+        .position(|p| p.tracking == TRACKING_OK)
+        .expect("initialised on a clean altimeter") as u64;
+    // a fault from 0.5 s after the first map to the end: the same y_v, bit for bit
+    let faulty = open_loop(&s, &rows, &|k| {
+        if k > init + 50 {
+            0.3 + 0.05 * (k % 7) as f64
+        } else {
+            0.0
+        }
+    });
+    assert_eq!(clean.len(), faulty.len());
+    for (k, (a, b)) in clean.iter().zip(&faulty).enumerate() {
+        assert_eq!(
+            (a.y_v.to_bits(), a.tracking, a.capture_tick),
+            (b.y_v.to_bits(), b.tracking, b.capture_tick),
+            "tick {k}"
+        );
+    }
+    assert!(clean.iter().filter(|p| p.tracking == TRACKING_OK).count() > 100);
+    // a fault present until 2 s after that: no map until it has ended
+    let until = init + 200;
+    let late = open_loop(&s, &rows, &|k| if k <= until { 0.2 } else { 0.0 });
+    let late_init = late
+        .iter()
+        .position(|p| p.tracking == TRACKING_OK)
+        .expect("initialised once the fault ended") as u64;
+    assert!(
+        late_init > until,
+        "initialised at tick {late_init}, the fault ended at {until}"
+    );
+    assert!(late[..late_init as usize]
+        .iter()
+        .all(|p| p.tracking == TRACKING_UNINITIALISED));
+}
