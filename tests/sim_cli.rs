@@ -162,7 +162,7 @@ fn out_dir_has_trace_summary_and_figures() {
     let mut lines = trace.lines();
     assert_eq!(
         lines.next().unwrap(),
-        "t,z,v,y_r,dy_r,y_i,y_v,z_ref,r1,r2,j_eval,fault,mode,v_ref,u_v,delta"
+        "t,z,v,y_r,dy_r,y_i,y_v,z_ref,r1,r2,j_eval,fault,mode,v_ref,u_v,delta,capture_tick,tracking"
     );
     let rows: Vec<Vec<f64>> = lines
         .map(|l| l.split(',').map(|x| x.parse().unwrap()).collect())

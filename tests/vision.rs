@@ -274,3 +274,103 @@ fn trajectory_errors_are_evo_s_and_bad_files_are_named() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--reference /nonexistent.txt"));
 }
+
+/// The columns of a trace.csv by name.
+fn trace_columns(text: &str) -> (Vec<String>, Vec<Vec<String>>) {
+    let mut lines = text.lines();
+    let head = lines.next().unwrap().split(',').map(String::from).collect();
+    let rows = lines
+        .map(|l| l.split(',').map(String::from).collect())
+        .collect();
+    (head, rows)
+}
+
+#[test]
+fn a_replayed_orb_slam_trajectory_gives_its_altitude_as_five_processes_and_in_lockstep() {
+    use hoverguard_services::vision::{CameraConfig, CameraPose};
+    use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+    let d = dir("replay");
+    // a known trajectory, from 1 s on: the SLAM initialised at 1 s
+    let z = |t: f64| 0.9 + 0.15 * (0.8 * t).sin();
+    let cam = CameraConfig::default();
+    let c0 = CameraPose::of_vehicle(&cam, Vector3::new(0.0, 0.0, z(1.0)));
+    let mut text = String::from("# timestamp tx ty tz qx qy qz qw\n");
+    for k in 100..=600 {
+        let t = k as f64 * 0.01;
+        // camera i in camera 0's frame (ORB-SLAM's convention): level, so
+        // the same axes, moved by R_wc0ᵀ·(c_i − c_0)
+        let ci = CameraPose::of_vehicle(&cam, Vector3::new(0.0, 0.0, z(t)));
+        let p = Isometry3::from_parts(
+            Translation3::from(c0.r_wc.transpose() * (ci.centre - c0.centre)),
+            UnitQuaternion::identity(),
+        );
+        let tr = p.translation.vector;
+        text.push_str(&format!(
+            "{t:.6} {:.12} {:.12} {:.12} 0 0 0 1\n",
+            tr.x, tr.y, tr.z
+        ));
+    }
+    let file = d.join("CameraTrajectory.txt");
+    std::fs::write(&file, text).unwrap();
+    let sets = [
+        "--set".to_string(),
+        "slam.source=replay".to_string(),
+        "--set".to_string(),
+        format!("slam.replay_file={}", file.display()),
+        "--set".to_string(),
+        format!("slam.replay_height_m={}", z(1.0)),
+    ];
+    let run = |cmd: &str, out: &str| {
+        let o = Command::new(runtime())
+            .current_dir(&d)
+            .args([
+                cmd,
+                "--scenario",
+                "bebop-hover",
+                "--controller",
+                "ftc1",
+                "--out",
+                out,
+            ])
+            .args(if cmd == "launch" {
+                vec!["--duration", "6"]
+            } else {
+                vec!["--set", "duration_s=6"]
+            })
+            .args(&sets)
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "{cmd}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        std::fs::read_to_string(d.join(out).join("trace.csv")).unwrap()
+    };
+    let launched = run("launch", "run");
+    let (head, rows) = trace_columns(&launched);
+    let col = |name: &str| head.iter().position(|h| h == name).unwrap();
+    let (y_v, cap, trk) = (col("y_v"), col("capture_tick"), col("tracking"));
+    let mut ok = 0;
+    for r in &rows {
+        match r[trk].as_str() {
+            "1" => {
+                ok += 1;
+                let t = r[cap].parse::<f64>().unwrap() * 0.01;
+                let y: f64 = r[y_v].parse().unwrap();
+                assert!(
+                    (y - z(t)).abs() < 1e-9,
+                    "capture at {t} s: y_v {y}, trajectory {}",
+                    z(t)
+                );
+                assert!(t >= 1.0 - 1e-9);
+            }
+            // before the first pose: no map yet, the flight on the altimeter
+            "2" => assert!(r[0].parse::<f64>().unwrap() < 1.2, "{r:?}"),
+            other => panic!("tracking {other} at {r:?}"),
+        }
+    }
+    assert!(ok > 400, "{ok} rows on the replay");
+    // the lockstep run flies the same trace
+    assert_eq!(launched, run("sim", "sim"));
+}

@@ -7,7 +7,9 @@
 //! their stop order, and the streams a monitor records.
 
 use crate::node::{Bus, Node, NodeError, Ports, RunArgs};
-use crate::nodes::{DetectorNode, InnerNode, OuterNode, SensorsNode, SlamNode, TrackedSlamNode};
+use crate::nodes::{
+    DetectorNode, InnerNode, OuterNode, ReplaySlamNode, SensorsNode, SlamNode, TrackedSlamNode,
+};
 use crate::plant::Plant;
 use crate::scenario::{Scenario, ScenarioError};
 use hoverguard_runtime::{LoopId, LoopSpec, Schedule, Task};
@@ -168,10 +170,14 @@ impl Graph {
     /// The same graph with the vision node that `s.slam.source` names, in
     /// the same service, loop and phase.
     pub fn for_scenario(mut self, s: &Scenario) -> Self {
-        if s.slam.source == crate::slam::SlamSource::Tracked {
-            if let Some(n) = self.nodes.iter_mut().find(|n| n.name == "slam") {
-                n.kind = Arc::new(KindOf::<TrackedSlamNode>(PhantomData));
-            }
+        use crate::slam::SlamSource;
+        let kind: Option<Arc<dyn NodeKind>> = match s.slam.source {
+            SlamSource::Emulated => None,
+            SlamSource::Tracked => Some(Arc::new(KindOf::<TrackedSlamNode>(PhantomData))),
+            SlamSource::Replay => Some(Arc::new(KindOf::<ReplaySlamNode>(PhantomData))),
+        };
+        if let (Some(kind), Some(n)) = (kind, self.nodes.iter_mut().find(|n| n.name == "slam")) {
+            n.kind = kind;
         }
         self
     }

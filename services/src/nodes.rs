@@ -459,6 +459,97 @@ impl Node for TrackedSlamNode {
     }
 }
 
+/// The `replay` vision source: a real SLAM's recorded camera trajectory,
+/// turned into y_v through the camera's angle, mount and the replay's
+/// initial height, at the emulated source's frame timing and latency.
+/// It reads nothing of the altimeter.
+pub struct ReplaySlamNode {
+    pub(crate) slam: Slam,
+    pub(crate) faults: FaultModel,
+    /// (t, y_v) of each replayed pose.
+    track: Vec<(f64, f64)>,
+    tick_s: f64,
+    pose: VisionPose,
+}
+
+impl Node for ReplaySlamNode {
+    type In = (PlantTruth,);
+    type Out = (VisionPose,);
+    type State = state::SlamState;
+
+    fn new(s: &Scenario, a: &RunArgs) -> Result<Self, NodeError> {
+        let track = s
+            .slam
+            .replay(&crate::scenario::Check::new("scenario").at("slam"))
+            .map_err(|e| NodeError {
+                node: "slam",
+                problem: e.to_string(),
+            })?;
+        Ok(Self {
+            slam: Slam::new(s.slam.clone(), s.tick_ns, a.seed, s.plant.z0),
+            faults: FaultModel::new(&s.faults, &[Target::Vision], a.rng, a.seed, s.tick_s()),
+            track,
+            tick_s: s.tick_s(),
+            pose: VisionPose {
+                y_v: s.plant.z0,
+                tracking: TRACKING_UNINITIALISED,
+                ..Default::default()
+            },
+        })
+    }
+
+    fn step(&mut self, ctx: &TickCtx<'_>, (x,): (&PlantTruth,), (p,): (&mut VisionPose,)) {
+        let lost = self
+            .faults
+            .step(FaultInput {
+                tick: ctx.tick,
+                z: x.z,
+                v: x.v,
+            })
+            .vision
+            .dropout;
+        let inp = SlamInput {
+            tick: ctx.tick,
+            z: x.z,
+            v: x.v,
+            lost,
+        };
+        if let Some(c) = self.slam.capture(&inp) {
+            self.pose.frame += 1;
+            match crate::slam::replay_at(&self.track, c.tick as f64 * self.tick_s) {
+                Ok(y_v) if !lost => {
+                    self.pose.y_v = y_v;
+                    self.pose.capture_tick = c.tick;
+                    self.pose.tracking = TRACKING_OK;
+                }
+                Err(true) => self.pose.tracking = TRACKING_UNINITIALISED,
+                _ => self.pose.tracking = TRACKING_LOST,
+            }
+        }
+        p.y_v = self.pose.y_v;
+        p.capture_tick = self.pose.capture_tick;
+        p.frame = self.pose.frame;
+        p.tracking = self.pose.tracking;
+    }
+
+    fn snapshot(&self) -> Self::State {
+        let mut st = state::SlamState::of_parts(&self.slam, &self.faults);
+        st.y_v = self.pose.y_v;
+        st.capture_tick = self.pose.capture_tick;
+        st.frame = self.pose.frame;
+        st.tracking = self.pose.tracking as u64;
+        st
+    }
+
+    fn restore(&mut self, s: &Self::State) {
+        s.restore_parts(&mut self.slam, &mut self.faults);
+        self.pose.y_v = s.y_v;
+        self.pose.capture_tick = s.capture_tick;
+        self.pose.frame = s.frame;
+        self.pose.tracking = s.tracking as u8;
+    }
+}
+
 /// Eqs. 14–16 at the outer rate on the shared sample and the pose. A
 /// non-finite shared sample is rejected: the residual uses the last good one
 /// and the alarm is raised, since the altimeter is plainly faulty.

@@ -39,6 +39,15 @@ pub struct SlamConfig {
     /// When the height behind the first depth image is judged fault-free.
     #[serde(default)]
     pub init: VisionInitConfig,
+    /// The `replay` source's TUM trajectory: camera poses relative to the
+    /// first camera frame (ORB-SLAM's `CameraTrajectory.txt`), timestamps in
+    /// flight seconds.
+    #[serde(default)]
+    pub replay_file: String,
+    /// The vehicle's altitude at the replay's first pose [m] (the height
+    /// its SLAM was initialised at).
+    #[serde(default)]
+    pub replay_height_m: f64,
 }
 
 /// `slam.source`: where the pose comes from.
@@ -50,6 +59,9 @@ pub enum SlamSource {
     Emulated,
     /// Rendered frames tracked from pixels (`vision::odometry`).
     Tracked,
+    /// A real SLAM's recorded trajectory (`slam.replay_file`), at the
+    /// emulated source's frame timing.
+    Replay,
 }
 
 /// The height of the first synthetic depth image must be fault-free
@@ -96,6 +108,8 @@ impl Default for SlamConfig {
             texture: Default::default(),
             tracked: Default::default(),
             init: Default::default(),
+            replay_file: String::new(),
+            replay_height_m: 0.0,
         }
     }
 }
@@ -146,6 +160,9 @@ impl SlamConfig {
         i.pos("r2_max", self.init.r2_max)?;
         i.pos("speed_max", self.init.speed_max)?;
         i.finite_nonneg("mean_s", self.init.mean_s)?;
+        if self.source == SlamSource::Replay {
+            self.replay(c)?;
+        }
         let held = ((self.latency_s + self.init.mean_s) * 1e9 / tick_ns as f64).round();
         if held > cap as f64 {
             return Err(i.bad(
@@ -155,6 +172,69 @@ impl SlamConfig {
         }
         Ok(())
     }
+}
+
+impl SlamConfig {
+    /// The replay's (t, y_v) at each pose: the first camera frame is the
+    /// camera of a level vehicle at `replay_height_m`, so camera i is
+    /// T_w,c0 · T_c0,ci, and y_v is its body origin's height.
+    pub fn replay(
+        &self,
+        c: &crate::scenario::Check,
+    ) -> Result<Vec<(f64, f64)>, crate::scenario::ScenarioError> {
+        use crate::vision::{odometry::altitude_of, tum, CameraPose};
+        if self.replay_file.is_empty() {
+            return Err(c.bad("replay_file", "source = \"replay\" needs a TUM file"));
+        }
+        c.pos("replay_height_m", self.replay_height_m)?;
+        let text = std::fs::read_to_string(&self.replay_file).map_err(|e| {
+            c.bad(
+                "replay_file",
+                format!("cannot read {}: {e}", self.replay_file),
+            )
+        })?;
+        let poses = tum::parse(&text)
+            .map_err(|e| c.bad("replay_file", format!("{}: {e}", self.replay_file)))?;
+        if poses.is_empty() {
+            return Err(c.bad("replay_file", format!("{} has no pose", self.replay_file)));
+        }
+        let c0 = CameraPose::of_vehicle(
+            &self.camera,
+            nalgebra::Vector3::new(0.0, 0.0, self.replay_height_m),
+        );
+        Ok(poses
+            .iter()
+            .map(|p| {
+                let r = p.pose.rotation.to_rotation_matrix().into_inner();
+                let ci = CameraPose {
+                    r_wc: c0.r_wc * r,
+                    centre: c0.r_wc * p.pose.translation.vector + c0.centre,
+                };
+                (p.t, altitude_of(&self.camera, &ci))
+            })
+            .collect())
+    }
+}
+
+/// y_v at time `t` [s] from a replay's (t, y_v): linear between the poses
+/// around it. `Err(true)` before the first pose (not initialised yet),
+/// `Err(false)` after the last (lost).
+pub fn replay_at(track: &[(f64, f64)], t: f64) -> Result<f64, bool> {
+    const EPS: f64 = 1e-9;
+    let (first, last) = (track.first().ok_or(false)?, track.last().ok_or(false)?);
+    if t < first.0 - EPS {
+        return Err(true);
+    }
+    if t > last.0 + EPS {
+        return Err(false);
+    }
+    let i = track.partition_point(|p| p.0 < t - EPS);
+    let b = track[i.min(track.len() - 1)];
+    if (b.0 - t).abs() <= EPS || i == 0 {
+        return Ok(b.1);
+    }
+    let a = track[i - 1];
+    Ok(a.1 + (b.1 - a.1) * (t - a.0) / (b.0 - a.0))
 }
 
 /// A frame's capture: its tick and the truth then.

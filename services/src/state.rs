@@ -154,7 +154,7 @@ impl SlamState {
         self.restore_parts(&mut n.slam, &mut n.faults);
     }
 
-    fn of_parts(s: &crate::slam::Slam, faults: &FaultModel) -> Self {
+    pub(crate) fn of_parts(s: &crate::slam::Slam, faults: &FaultModel) -> Self {
         let mut st = Self {
             rng: s.rng.words(),
             next_frame_ns: s.next_frame_ns,
@@ -172,7 +172,7 @@ impl SlamState {
         st
     }
 
-    fn restore_parts(&self, s: &mut crate::slam::Slam, faults: &mut FaultModel) {
+    pub(crate) fn restore_parts(&self, s: &mut crate::slam::Slam, faults: &mut FaultModel) {
         faults.set_draws(&self.draws);
         s.rng = Pcg64::from_words(self.rng);
         s.next_frame_ns = self.next_frame_ns;

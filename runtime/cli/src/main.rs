@@ -534,6 +534,17 @@ fn sim(a: SimArgs) -> Result<()> {
                     format!("trace-{law}.csv")
                 };
                 report::write_trace(&dir.join(name), rows)?;
+                let suffix = if flights.len() == 1 {
+                    String::new()
+                } else {
+                    format!("-{law}")
+                };
+                let (vision, truth) = report::vision_tum(rows, s.tick_s());
+                for (file, text) in [("vision", vision), ("groundtruth", truth)] {
+                    let f = dir.join(format!("{file}{suffix}.tum"));
+                    hoverguard_runtime::files::write_atomic(&f, text.as_bytes())
+                        .with_context(|| format!("cannot write {}", f.display()))?;
+                }
             }
             plots::write_figures(dir, &flights, s.detector.j_th)?;
         }

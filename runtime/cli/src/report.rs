@@ -169,6 +169,31 @@ pub fn write_trace(path: &Path, rows: &[TraceRow]) -> Result<()> {
     Ok(())
 }
 
+/// A flight's vision source as TUM trajectories of the vehicle, for
+/// `runtime trajectory`: the estimate (0, 0, y_v) at the capture time of
+/// each new tracked frame, and the truth (0, 0, z) at every tick. Level
+/// attitudes: the plant is one-dimensional.
+pub fn vision_tum(rows: &[TraceRow], tick_s: f64) -> (String, String) {
+    use hoverguard_services::vision::tum::{write, StampedPose};
+    use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+    let at = |t: f64, z: f64| StampedPose {
+        t,
+        pose: Isometry3::from_parts(Translation3::new(0.0, 0.0, z), UnitQuaternion::identity()),
+    };
+    let mut last = None;
+    let estimate: Vec<StampedPose> = rows
+        .iter()
+        .filter(|r| r.tracking == hoverguard_schemas::TRACKING_OK)
+        .filter(|r| last.replace(r.capture_tick) != Some(r.capture_tick))
+        .map(|r| at(r.capture_tick as f64 * tick_s, r.y_v))
+        .collect();
+    let truth: Vec<StampedPose> = rows.iter().map(|r| at(r.t, r.z)).collect();
+    (
+        write(&estimate, "hoverguard: y_v at each tracked frame's capture"),
+        write(&truth, "hoverguard: the truth z at every tick"),
+    )
+}
+
 pub fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
     // a temporary name, then a rename: a crash never leaves half a result
     let text = serde_json::to_string_pretty(value)? + "\n";

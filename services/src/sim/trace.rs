@@ -47,6 +47,8 @@ pub fn row(
         v_ref: vr.v_ref,
         u_v: th.u_v,
         delta: a.delta,
+        capture_tick: p.capture_tick,
+        tracking: p.tracking,
     }
 }
 
@@ -69,16 +71,20 @@ pub struct TraceRow {
     pub v_ref: f64,
     pub u_v: f64,
     pub delta: f64,
+    /// The tick of the frame behind y_v, and the vision source's state
+    /// (`TRACKING_*`).
+    pub capture_tick: u64,
+    pub tracking: u8,
 }
 
 pub const TRACE_HEADER: &str =
-    "t,z,v,y_r,dy_r,y_i,y_v,z_ref,r1,r2,j_eval,fault,mode,v_ref,u_v,delta";
+    "t,z,v,y_r,dy_r,y_i,y_v,z_ref,r1,r2,j_eval,fault,mode,v_ref,u_v,delta,capture_tick,tracking";
 
 impl TraceRow {
     /// CSV line; `{:?}` prints the shortest string that reads back bit for bit.
     pub fn csv(&self) -> String {
         format!(
-            "{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{},{},{:?},{:?},{:?}",
+            "{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{},{},{:?},{:?},{:?},{},{}",
             self.t,
             self.z,
             self.v,
@@ -94,7 +100,9 @@ impl TraceRow {
             self.mode,
             self.v_ref,
             self.u_v,
-            self.delta
+            self.delta,
+            self.capture_tick,
+            self.tracking
         )
     }
 }
