@@ -374,3 +374,130 @@ fn a_replayed_orb_slam_trajectory_gives_its_altitude_as_five_processes_and_in_lo
     // the lockstep run flies the same trace
     assert_eq!(launched, run("sim", "sim"));
 }
+
+/// A 16-bit gray PNG's samples.
+fn read_png16(path: &std::path::Path) -> Vec<u16> {
+    let mut r = png::Decoder::new(std::fs::File::open(path).unwrap())
+        .read_info()
+        .unwrap();
+    let mut buf = vec![0; r.output_buffer_size()];
+    let info = r.next_frame(&mut buf).unwrap();
+    assert_eq!(
+        (info.bit_depth, info.color_type),
+        (png::BitDepth::Sixteen, png::ColorType::Grayscale)
+    );
+    buf.chunks_exact(2)
+        .map(|b| u16::from_be_bytes([b[0], b[1]]))
+        .collect()
+}
+
+#[test]
+fn a_dumped_tum_rgbd_folder_reads_back_as_eq12_and_the_trace() {
+    use hoverguard_services::vision::{depth, CameraConfig, CameraPose};
+    use nalgebra::Vector3;
+    let d = dir("dump");
+    let common = [
+        "--scenario",
+        "bebop-hover",
+        "--controller",
+        "ftc1",
+        "--seed",
+        "3",
+    ];
+    let dump = |height: &str, out: &str| {
+        let o = Command::new(runtime())
+            .arg("dump-rgbd")
+            .args(common)
+            .args(["--set", "duration_s=4", "--depth-height", height, "--out"])
+            .arg(d.join(out))
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    dump("truth", "truth");
+    let sim = Command::new(runtime())
+        .arg("sim")
+        .args(common)
+        .args(["--set", "duration_s=4", "--out"])
+        .arg(d.join("sim"))
+        .output()
+        .unwrap();
+    assert!(sim.status.success());
+    // the trace's z by tick
+    let (head, rows) = trace_columns(&std::fs::read_to_string(d.join("sim/trace.csv")).unwrap());
+    let zc = head.iter().position(|h| h == "z").unwrap();
+    let z: Vec<f64> = rows.iter().map(|r| r[zc].parse().unwrap()).collect();
+    let cam = CameraConfig::default();
+    // groundtruth: the camera above the trace's z at every tick
+    let gt = std::fs::read_to_string(d.join("truth/groundtruth.txt")).unwrap();
+    let gt: Vec<Vec<f64>> = gt
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .map(|l| l.split_whitespace().map(|x| x.parse().unwrap()).collect())
+        .collect();
+    assert_eq!(gt.len(), z.len());
+    for (k, g) in gt.iter().enumerate() {
+        assert!((g[0] - k as f64 * 0.01).abs() < 1e-6);
+        assert!(
+            (g[3] - cam.mount_m[2] - z[k]).abs() < 1e-8,
+            "tick {k}: {} against {}",
+            g[3],
+            z[k]
+        );
+    }
+    // each depth PNG is eq. 12 at the truth of its capture, at 5000 = 1 m
+    let assoc = std::fs::read_to_string(d.join("truth/associations.txt")).unwrap();
+    let pairs: Vec<Vec<&str>> = assoc
+        .lines()
+        .map(|l| l.split_whitespace().collect())
+        .collect();
+    assert!(pairs.len() > 35, "{} frames", pairs.len());
+    let mut want = vec![0u16; (cam.width * cam.height) as usize];
+    for p in pairs.iter().step_by(9) {
+        assert!(d.join("truth").join(p[1]).exists());
+        let k = (p[2].parse::<f64>().unwrap() / 0.01).round() as usize;
+        let pose = CameraPose::of_vehicle(&cam, Vector3::new(0.0, 0.0, z[k]));
+        depth::fill_u16(&cam, &pose, pose.height(), &mut want);
+        assert_eq!(read_png16(&d.join("truth").join(p[3])), want, "{}", p[3]);
+    }
+    let yaml = std::fs::read_to_string(d.join("truth/orbslam_rgbd.yaml")).unwrap();
+    assert!(
+        yaml.starts_with("%YAML:1.0")
+            && yaml.contains("DepthMapFactor: 5000.0")
+            && yaml.contains("Camera.fx: 525.0")
+    );
+    // at the judged height: no depth until the judgement, then one image throughout
+    dump("init", "init");
+    let lines = |f: &str| -> Vec<String> {
+        std::fs::read_to_string(d.join("init").join(f))
+            .unwrap()
+            .lines()
+            .filter(|l| !l.starts_with('#'))
+            .map(String::from)
+            .collect()
+    };
+    let (rgb, dep) = (lines("rgb.txt"), lines("depth.txt"));
+    assert!(
+        !dep.is_empty() && dep.len() < rgb.len(),
+        "{} depth of {} frames",
+        dep.len(),
+        rgb.len()
+    );
+    let first = read_png16(
+        &d.join("init")
+            .join(dep[0].split_whitespace().nth(1).unwrap()),
+    );
+    let last = read_png16(
+        &d.join("init")
+            .join(dep[dep.len() - 1].split_whitespace().nth(1).unwrap()),
+    );
+    assert_eq!(first, last);
+    // bad input: a flag named, exit 2
+    let o = Command::new(runtime())
+        .args(["dump-rgbd", "--depth-height", "sky", "--out"])
+        .arg(d.join("x"))
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--depth-height"));
+}

@@ -11,7 +11,7 @@ use crate::node::{BatchIo, Node, NodeError, RunArgs};
 use crate::plant::{CommandPath, Plant, PlantInput, PlantState};
 use crate::scenario::Scenario;
 use crate::sensors::{SensorInput, Sensors, SharedAltimeter};
-use crate::slam::{Pose, Slam, SlamInput, VisionInitConfig};
+use crate::slam::{InitJudge, Pose, Slam, SlamInput};
 use crate::state;
 use crate::vision::odometry::{Odometry, Outcome};
 use crate::vision::{depth, render, CameraConfig, CameraPose, TextureConfig};
@@ -23,7 +23,6 @@ use hoverguard_schemas::{
     TRACKING_OK, TRACKING_UNINITIALISED,
 };
 use nalgebra::Vector3;
-use std::collections::VecDeque;
 
 /// The shared sample [y_r, dy_r, y_i] a consumer may act on: this one, or
 /// the last good one when this one is flagged invalid and `reject` is on.
@@ -274,66 +273,15 @@ pub struct TrackedSlamNode {
     pub(crate) faults: FaultModel,
     cam: CameraConfig,
     tex: TextureConfig,
-    init: VisionInitConfig,
+    pub(crate) judge: InitJudge,
     odo: Odometry,
-    tick_s: f64,
-    /// The first tick of the current run of ticks judged fault-free.
-    pub(crate) ok_since: Option<u64>,
     pub(crate) initialised: bool,
-    /// The range readings of the last latency + mean ticks, oldest first.
-    pub(crate) ranges: VecDeque<f64>,
     frame: Vec<u8>,
     depth: Vec<f32>,
     pose: VisionPose,
 }
 
 impl TrackedSlamNode {
-    /// Judges tick `k`'s altimeter: fault-free when neither reading is
-    /// flagged, |r2| = |dy_r − y_i| and |y_i| are small.
-    fn judge(&mut self, k: u64, a: &AltimeterSample) {
-        let [_, dy_r, y_i] = a.shared;
-        let ok = a.flags & (SENSOR_RANGE_REJECT | SENSOR_SHARED_REJECT) == 0
-            && (dy_r - y_i).abs() <= self.init.r2_max
-            && y_i.abs() <= self.init.speed_max;
-        self.ok_since = if ok { self.ok_since.or(Some(k)) } else { None };
-        let keep = self.slam.latency_ticks() + self.mean_ticks();
-        if self.ranges.len() > keep {
-            self.ranges.pop_front();
-        }
-        self.ranges.push_back(a.y_range);
-    }
-
-    fn mean_ticks(&self) -> usize {
-        ((self.init.mean_s / self.tick_s).round() as usize).max(1)
-    }
-
-    /// The height of the first depth image for a frame captured `age` ticks
-    /// ago: the range readings over `mean_s` up to the capture, fitted by a
-    /// straight line and read at the capture, when the judgement has held
-    /// for `hold_s` by then.
-    fn judged_height(&self, now: u64, age: u64) -> Option<f64> {
-        let since = self.ok_since?;
-        let hold = (self.init.hold_s / self.tick_s).round() as u64;
-        if now.saturating_sub(age) < since + hold {
-            return None;
-        }
-        let end = self.ranges.len().checked_sub(age as usize + 1)?;
-        let n = self.mean_ticks().min(end + 1);
-        let ys: Vec<f64> = self.ranges.range(end + 1 - n..=end).copied().collect();
-        // least squares over x = 0 … n−1, read at x = n − 1 (the capture)
-        let nf = n as f64;
-        let xm = (nf - 1.0) / 2.0;
-        let ym = ys.iter().sum::<f64>() / nf;
-        let (mut sxy, mut sxx) = (0.0, 0.0);
-        for (i, y) in ys.iter().enumerate() {
-            let dx = i as f64 - xm;
-            sxy += dx * (y - ym);
-            sxx += dx * dx;
-        }
-        let slope = if sxx > 0.0 { sxy / sxx } else { 0.0 };
-        Some(ym + slope * (nf - 1.0 - xm))
-    }
-
     /// A new, empty map: the next frame judged fault-free starts it.
     pub(crate) fn restart_map(&mut self, was_initialised: bool) {
         self.odo.reset();
@@ -357,12 +305,9 @@ impl Node for TrackedSlamNode {
             faults: FaultModel::new(&s.faults, &[Target::Vision], a.rng, a.seed, s.tick_s()),
             cam: c.clone(),
             tex: s.slam.texture.clone(),
-            init: s.slam.init.clone(),
+            judge: InitJudge::new(&s.slam, s.tick_s()),
             odo: Odometry::new(c, &s.slam.tracked, crate::faults::pcg(a.seed, 203)),
-            tick_s: s.tick_s(),
-            ok_since: None,
             initialised: false,
-            ranges: VecDeque::new(),
             frame: vec![0; px],
             depth: vec![0.0; px],
             pose: VisionPose {
@@ -389,7 +334,9 @@ impl Node for TrackedSlamNode {
             })
             .vision
             .dropout;
-        self.judge(k, a);
+        let [_, dy_r, y_i] = a.shared;
+        let valid = a.flags & (SENSOR_RANGE_REJECT | SENSOR_SHARED_REJECT) == 0;
+        self.judge.step(a.y_range, dy_r, y_i, valid, k);
         let inp = SlamInput {
             tick: k,
             z: x.z,
@@ -403,7 +350,7 @@ impl Node for TrackedSlamNode {
             let outcome = if self.initialised {
                 self.odo.step(&self.frame, lost)
             } else {
-                match self.judged_height(k, k - c.tick) {
+                match self.judge.height(k, k - c.tick) {
                     Some(h0) if !lost => {
                         // eq. 12 at the judged height, the camera level
                         let at = CameraPose::of_vehicle(&self.cam, Vector3::new(0.0, 0.0, h0));

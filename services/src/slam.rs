@@ -237,6 +237,78 @@ pub fn replay_at(track: &[(f64, f64)], t: f64) -> Result<f64, bool> {
     Ok(a.1 + (b.1 - a.1) * (t - a.0) / (b.0 - a.0))
 }
 
+/// The judgement of `slam.init`, tick by tick: whether the altimeter is
+/// fault-free by r2 and the IMU's speed, and the height it then gives.
+/// One function for the `tracked` node and for `runtime dump-rgbd`.
+#[derive(Clone, Debug)]
+pub struct InitJudge {
+    cfg: VisionInitConfig,
+    tick_s: f64,
+    /// Range readings kept: the latency and the fit's window.
+    keep: usize,
+    /// The first tick of the current run of ticks judged fault-free.
+    pub(crate) ok_since: Option<u64>,
+    /// The range readings of the last `keep` + 1 ticks, oldest first.
+    pub(crate) ranges: VecDeque<f64>,
+}
+
+impl InitJudge {
+    pub fn new(slam: &SlamConfig, tick_s: f64) -> Self {
+        let latency = (slam.latency_s / tick_s).round().max(0.0) as usize;
+        let mut j = Self {
+            cfg: slam.init.clone(),
+            tick_s,
+            keep: 0,
+            ok_since: None,
+            ranges: VecDeque::new(),
+        };
+        j.keep = latency + j.fit_ticks();
+        j
+    }
+
+    fn fit_ticks(&self) -> usize {
+        ((self.cfg.mean_s / self.tick_s).round() as usize).max(1)
+    }
+
+    /// Tick `k`'s altimeter: the range reading y, the shared dy_r and y_i,
+    /// and whether no reading is flagged invalid.
+    pub fn step(&mut self, y: f64, dy_r: f64, y_i: f64, valid: bool, k: u64) {
+        let ok = valid && (dy_r - y_i).abs() <= self.cfg.r2_max && y_i.abs() <= self.cfg.speed_max;
+        self.ok_since = if ok { self.ok_since.or(Some(k)) } else { None };
+        if self.ranges.len() > self.keep {
+            self.ranges.pop_front();
+        }
+        self.ranges.push_back(y);
+    }
+
+    /// The height for a frame captured `age` ticks before tick `now`: the
+    /// range readings over `mean_s` up to the capture, fitted by a straight
+    /// line and read at the capture, when the judgement has held for
+    /// `hold_s` by then (and still holds).
+    pub fn height(&self, now: u64, age: u64) -> Option<f64> {
+        let since = self.ok_since?;
+        let hold = (self.cfg.hold_s / self.tick_s).round() as u64;
+        if now.saturating_sub(age) < since + hold {
+            return None;
+        }
+        let end = self.ranges.len().checked_sub(age as usize + 1)?;
+        let n = self.fit_ticks().min(end + 1);
+        let ys: Vec<f64> = self.ranges.range(end + 1 - n..=end).copied().collect();
+        // least squares over x = 0 … n−1, read at x = n − 1 (the capture)
+        let nf = n as f64;
+        let xm = (nf - 1.0) / 2.0;
+        let ym = ys.iter().sum::<f64>() / nf;
+        let (mut sxy, mut sxx) = (0.0, 0.0);
+        for (i, y) in ys.iter().enumerate() {
+            let dx = i as f64 - xm;
+            sxy += dx * (y - ym);
+            sxx += dx * dx;
+        }
+        let slope = if sxx > 0.0 { sxy / sxx } else { 0.0 };
+        Some(ym + slope * (nf - 1.0 - xm))
+    }
+}
+
 /// A frame's capture: its tick and the truth then.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Capture {

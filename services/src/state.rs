@@ -216,12 +216,12 @@ impl TrackedSlamState {
     pub fn of(n: &TrackedSlamNode) -> Self {
         let mut st = Self {
             timing: SlamState::of_parts(&n.slam, &n.faults),
-            ok_since: n.ok_since.map_or(0, |t| t + 1),
+            ok_since: n.judge.ok_since.map_or(0, |t| t + 1),
             initialised: n.initialised as u64,
-            queued: n.ranges.len() as u64,
+            queued: n.judge.ranges.len() as u64,
             ..Self::zeroed()
         };
-        for (o, y) in st.ranges.iter_mut().zip(&n.ranges) {
+        for (o, y) in st.ranges.iter_mut().zip(&n.judge.ranges) {
             *o = *y;
         }
         st
@@ -229,9 +229,9 @@ impl TrackedSlamState {
 
     pub fn restore_into(&self, n: &mut TrackedSlamNode) {
         self.timing.restore_parts(&mut n.slam, &mut n.faults);
-        n.ok_since = self.ok_since.checked_sub(1);
+        n.judge.ok_since = self.ok_since.checked_sub(1);
         let k = (self.queued as usize).min(self.ranges.len());
-        n.ranges = self.ranges[..k].iter().copied().collect();
+        n.judge.ranges = self.ranges[..k].iter().copied().collect();
         n.restart_map(self.initialised != 0);
     }
 }

@@ -4,6 +4,7 @@ mod bench;
 mod campaign;
 mod depth;
 mod doctor;
+mod dump;
 mod harness;
 mod launch;
 mod plots;
@@ -103,6 +104,11 @@ enum Cmd {
     /// an estimated TUM trajectory against a reference, as evo computes
     /// them on the translation part.
     Trajectory(trajectory::TrajectoryArgs),
+    /// Fly one lockstep flight and write it as a TUM RGB-D folder (rgb/,
+    /// depth/ at 5000 = 1 m, rgb.txt, depth.txt, associations.txt,
+    /// groundtruth.txt, ORB-SLAM2 settings), the depth eq. 12 at the height
+    /// --depth-height names.
+    DumpRgbd(dump::DumpArgs),
     /// List or print built-in scenarios.
     Scenario {
         #[command(subcommand)]
@@ -279,6 +285,7 @@ fn main() -> ExitCode {
         Cmd::Bench(a) => bench_cmd(&a),
         Cmd::Depth(a) => depth::run(&a).map(|()| ExitCode::SUCCESS),
         Cmd::Trajectory(a) => trajectory::run(&a).map(|()| ExitCode::SUCCESS),
+        Cmd::DumpRgbd(a) => dump::run(&a).map(|()| ExitCode::SUCCESS),
         Cmd::BenchPeer(a) => bench::transport::peer(a).map(|()| ExitCode::SUCCESS),
         Cmd::Inject {
             campaign,
