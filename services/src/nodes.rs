@@ -230,21 +230,8 @@ impl Node for SlamNode {
     }
 
     fn step(&mut self, ctx: &TickCtx<'_>, (x,): (&PlantTruth,), (p,): (&mut VisionPose,)) {
-        let lost = self
-            .faults
-            .step(FaultInput {
-                tick: ctx.tick,
-                z: x.z,
-                v: x.v,
-            })
-            .vision
-            .dropout;
-        self.slam.step(SlamInput {
-            tick: ctx.tick,
-            z: x.z,
-            v: x.v,
-            lost,
-        });
+        let inp = vision_input(&mut self.faults, ctx.tick, x);
+        self.slam.step(inp);
         let pose: &Pose = &self.slam.pose;
         p.y_v = pose.y_v;
         p.capture_tick = pose.capture_tick;
@@ -259,6 +246,33 @@ impl Node for SlamNode {
     fn restore(&mut self, s: &Self::State) {
         s.restore_into(self);
     }
+}
+
+/// A vision node's input of tick k: the truth, and whether a vision fault
+/// loses tracking on demand.
+fn vision_input(faults: &mut FaultModel, tick: u64, x: &PlantTruth) -> SlamInput {
+    let lost = faults
+        .step(FaultInput {
+            tick,
+            z: x.z,
+            v: x.v,
+        })
+        .vision
+        .dropout;
+    SlamInput {
+        tick,
+        z: x.z,
+        v: x.v,
+        lost,
+    }
+}
+
+/// Writes a vision node's pose into its output (all but the header).
+fn publish(pose: &VisionPose, p: &mut VisionPose) {
+    p.y_v = pose.y_v;
+    p.capture_tick = pose.capture_tick;
+    p.frame = pose.frame;
+    p.tracking = pose.tracking;
 }
 
 /// The `tracked` vision source: at each frame of the emulated source's
@@ -325,24 +339,11 @@ impl Node for TrackedSlamNode {
         (p,): (&mut VisionPose,),
     ) {
         let k = ctx.tick;
-        let lost = self
-            .faults
-            .step(FaultInput {
-                tick: k,
-                z: x.z,
-                v: x.v,
-            })
-            .vision
-            .dropout;
+        let inp = vision_input(&mut self.faults, k, x);
+        let lost = inp.lost;
         let [_, dy_r, y_i] = a.shared;
         let valid = a.flags & (SENSOR_RANGE_REJECT | SENSOR_SHARED_REJECT) == 0;
         self.judge.step(a.y_range, dy_r, y_i, valid, k);
-        let inp = SlamInput {
-            tick: k,
-            z: x.z,
-            v: x.v,
-            lost,
-        };
         if let Some(c) = self.slam.capture(&inp) {
             self.pose.frame += 1;
             let cam = CameraPose::of_vehicle(&self.cam, Vector3::new(0.0, 0.0, c.z));
@@ -381,10 +382,7 @@ impl Node for TrackedSlamNode {
                 Outcome::Uninitialised => self.pose.tracking = TRACKING_UNINITIALISED,
             }
         }
-        p.y_v = self.pose.y_v;
-        p.capture_tick = self.pose.capture_tick;
-        p.frame = self.pose.frame;
-        p.tracking = self.pose.tracking;
+        publish(&self.pose, p);
     }
 
     fn snapshot(&self) -> Self::State {
@@ -446,21 +444,8 @@ impl Node for ReplaySlamNode {
     }
 
     fn step(&mut self, ctx: &TickCtx<'_>, (x,): (&PlantTruth,), (p,): (&mut VisionPose,)) {
-        let lost = self
-            .faults
-            .step(FaultInput {
-                tick: ctx.tick,
-                z: x.z,
-                v: x.v,
-            })
-            .vision
-            .dropout;
-        let inp = SlamInput {
-            tick: ctx.tick,
-            z: x.z,
-            v: x.v,
-            lost,
-        };
+        let inp = vision_input(&mut self.faults, ctx.tick, x);
+        let lost = inp.lost;
         if let Some(c) = self.slam.capture(&inp) {
             self.pose.frame += 1;
             match crate::slam::replay_at(&self.track, c.tick as f64 * self.tick_s) {
@@ -473,10 +458,7 @@ impl Node for ReplaySlamNode {
                 _ => self.pose.tracking = TRACKING_LOST,
             }
         }
-        p.y_v = self.pose.y_v;
-        p.capture_tick = self.pose.capture_tick;
-        p.frame = self.pose.frame;
-        p.tracking = self.pose.tracking;
+        publish(&self.pose, p);
     }
 
     fn snapshot(&self) -> Self::State {

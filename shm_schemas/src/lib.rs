@@ -752,6 +752,8 @@ mod layout {
         (4, 0x5b91e838ffbb759e),
         // 5: the checksum's hash (four word lanes), layouts as in 4
         (5, 0x5b91e838ffbb759e),
+        // 6: `VisionPose::tracking` gains 2, no map yet; layouts as in 4
+        (6, 0x5b91e838ffbb759e),
     ];
 
     #[test]
