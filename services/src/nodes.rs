@@ -319,7 +319,7 @@ impl Node for TrackedSlamNode {
             faults: FaultModel::new(&s.faults, &[Target::Vision], a.rng, a.seed, s.tick_s()),
             cam: c.clone(),
             tex: s.slam.texture.clone(),
-            judge: InitJudge::new(&s.slam, s.tick_s()),
+            judge: InitJudge::new(&s.slam, s.tick_ns),
             odo: Odometry::new(c, &s.slam.tracked, crate::faults::pcg(a.seed, 203)),
             initialised: false,
             frame: vec![0; px],
@@ -346,13 +346,20 @@ impl Node for TrackedSlamNode {
         self.judge.step(a.y_range, dy_r, y_i, valid, k);
         if let Some(c) = self.slam.capture(&inp) {
             self.pose.frame += 1;
-            let cam = CameraPose::of_vehicle(&self.cam, Vector3::new(0.0, 0.0, c.z));
-            render::render(&self.cam, &cam, &self.tex, &mut self.frame);
+            // a frame nothing will track is not rendered: before the first
+            // map, only the one whose height is judged is used
+            let h0 = (!self.initialised && !lost)
+                .then(|| self.judge.height(k, k - c.tick))
+                .flatten();
+            if self.initialised || h0.is_some() {
+                let cam = CameraPose::of_vehicle(&self.cam, Vector3::new(0.0, 0.0, c.z));
+                render::render(&self.cam, &cam, &self.tex, &mut self.frame);
+            }
             let outcome = if self.initialised {
                 self.odo.step(&self.frame, lost)
             } else {
-                match self.judge.height(k, k - c.tick) {
-                    Some(h0) if !lost => {
+                match h0 {
+                    Some(h0) => {
                         // eq. 12 at the judged height, the camera level
                         let at = CameraPose::of_vehicle(&self.cam, Vector3::new(0.0, 0.0, h0));
                         depth::fill_f32(&self.cam, &at, at.height(), &mut self.depth);
@@ -387,18 +394,13 @@ impl Node for TrackedSlamNode {
 
     fn snapshot(&self) -> Self::State {
         let mut st = state::TrackedSlamState::of(self);
-        st.timing.y_v = self.pose.y_v;
-        st.timing.capture_tick = self.pose.capture_tick;
-        st.timing.frame = self.pose.frame;
-        st.timing.tracking = self.pose.tracking as u64;
+        st.timing.set_pose(&self.pose);
         st
     }
 
     fn restore(&mut self, s: &Self::State) {
         s.restore_into(self);
-        self.pose.y_v = s.timing.y_v;
-        self.pose.capture_tick = s.timing.capture_tick;
-        self.pose.frame = s.timing.frame;
+        publish(&s.timing.pose(), &mut self.pose);
         // the map is not in the snapshot: a new one is judged and started
         self.pose.tracking = TRACKING_UNINITIALISED;
     }
@@ -463,19 +465,13 @@ impl Node for ReplaySlamNode {
 
     fn snapshot(&self) -> Self::State {
         let mut st = state::SlamState::of_parts(&self.slam, &self.faults);
-        st.y_v = self.pose.y_v;
-        st.capture_tick = self.pose.capture_tick;
-        st.frame = self.pose.frame;
-        st.tracking = self.pose.tracking as u64;
+        st.set_pose(&self.pose);
         st
     }
 
     fn restore(&mut self, s: &Self::State) {
         s.restore_parts(&mut self.slam, &mut self.faults);
-        self.pose.y_v = s.y_v;
-        self.pose.capture_tick = s.capture_tick;
-        self.pose.frame = s.frame;
-        self.pose.tracking = s.tracking as u8;
+        publish(&s.pose(), &mut self.pose);
     }
 }
 

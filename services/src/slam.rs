@@ -139,7 +139,7 @@ impl SlamConfig {
         }
         c.finite_nonneg("noise_std", self.noise_std)?;
         c.finite_nonneg("latency_s", self.latency_s)?;
-        let ticks = (self.latency_s * 1e9 / tick_ns as f64).round();
+        let ticks = self.latency_ticks(tick_ns) as f64;
         let cap = crate::state::MAX_SLAM_LATENCY_TICKS;
         if ticks > cap as f64 {
             return Err(c.bad(
@@ -175,6 +175,12 @@ impl SlamConfig {
 }
 
 impl SlamConfig {
+    /// Ticks between a frame's capture and its pose: `latency_s` on the
+    /// base tick. One rounding for every source and for `dump-rgbd`.
+    pub fn latency_ticks(&self, tick_ns: u64) -> usize {
+        (self.latency_s * 1e9 / tick_ns as f64).round().max(0.0) as usize
+    }
+
     /// The replay's (t, y_v) at each pose: the first camera frame is the
     /// camera of a level vehicle at `replay_height_m`, so camera i is
     /// T_w,c0 · T_c0,ci, and y_v is its body origin's height.
@@ -253,11 +259,11 @@ pub struct InitJudge {
 }
 
 impl InitJudge {
-    pub fn new(slam: &SlamConfig, tick_s: f64) -> Self {
-        let latency = (slam.latency_s / tick_s).round().max(0.0) as usize;
+    pub fn new(slam: &SlamConfig, tick_ns: u64) -> Self {
+        let latency = slam.latency_ticks(tick_ns);
         let mut j = Self {
             cfg: slam.init.clone(),
-            tick_s,
+            tick_s: tick_ns as f64 / 1e9,
             keep: 0,
             ok_since: None,
             ranges: VecDeque::new(),
@@ -293,13 +299,13 @@ impl InitJudge {
         }
         let end = self.ranges.len().checked_sub(age as usize + 1)?;
         let n = self.fit_ticks().min(end + 1);
-        let ys: Vec<f64> = self.ranges.range(end + 1 - n..=end).copied().collect();
+        let ys = || self.ranges.range(end + 1 - n..=end);
         // least squares over x = 0 … n−1, read at x = n − 1 (the capture)
         let nf = n as f64;
         let xm = (nf - 1.0) / 2.0;
-        let ym = ys.iter().sum::<f64>() / nf;
+        let ym = ys().sum::<f64>() / nf;
         let (mut sxy, mut sxx) = (0.0, 0.0);
-        for (i, y) in ys.iter().enumerate() {
+        for (i, y) in ys().enumerate() {
             let dx = i as f64 - xm;
             sxy += dx * (y - ym);
             sxx += dx * dx;
@@ -344,7 +350,7 @@ pub struct Slam {
 
 impl Slam {
     pub fn new(cfg: SlamConfig, tick_ns: u64, seed: u64, z0: f64) -> Self {
-        let latency_ticks = (cfg.latency_s * 1e9 / tick_ns as f64).round().max(0.0) as usize;
+        let latency_ticks = cfg.latency_ticks(tick_ns);
         let mut history = VecDeque::with_capacity(latency_ticks + 1);
         history.push_back((z0, 0.0));
         Self {
@@ -405,11 +411,6 @@ impl Slam {
             z,
             v,
         })
-    }
-
-    /// Ticks between a capture and its frame being ready.
-    pub fn latency_ticks(&self) -> usize {
-        self.latency_ticks
     }
 }
 

@@ -172,6 +172,24 @@ impl SlamState {
         st
     }
 
+    /// The published pose of a source that keeps its own (tracked, replay).
+    pub(crate) fn set_pose(&mut self, p: &hoverguard_schemas::VisionPose) {
+        self.y_v = p.y_v;
+        self.capture_tick = p.capture_tick;
+        self.frame = p.frame;
+        self.tracking = p.tracking as u64;
+    }
+
+    pub(crate) fn pose(&self) -> hoverguard_schemas::VisionPose {
+        hoverguard_schemas::VisionPose {
+            y_v: self.y_v,
+            capture_tick: self.capture_tick,
+            frame: self.frame,
+            tracking: self.tracking as u8,
+            ..Default::default()
+        }
+    }
+
     pub(crate) fn restore_parts(&self, s: &mut crate::slam::Slam, faults: &mut FaultModel) {
         faults.set_draws(&self.draws);
         s.rng = Pcg64::from_words(self.rng);

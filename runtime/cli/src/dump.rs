@@ -125,12 +125,12 @@ pub fn run(a: &DumpArgs) -> Result<()> {
     let law = a.controller.unwrap_or(s.controller);
     let seed = a.seed.unwrap_or(s.seed);
     let tick_s = s.tick_s();
-    let latency = (s.slam.latency_s / tick_s).round() as u64;
+    let latency = s.slam.latency_ticks(s.tick_ns) as u64;
     let cam = &s.slam.camera;
     let (w, h) = (cam.width, cam.height);
     let mut f = Flight::new(&graph_of(&s), &s, &[(law, seed)], s.rng, false)?;
     let last = f.last_tick();
-    let mut judge = InitJudge::new(&s.slam, tick_s);
+    let mut judge = InitJudge::new(&s.slam, s.tick_ns);
     let mut h0: Option<f64> = None;
     let (mut z, mut y) = (
         vec![f64::NAN; last as usize + 2],
