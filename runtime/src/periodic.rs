@@ -78,6 +78,9 @@ pub struct Periodic {
     prev_woke: Option<u64>,
     /// Released by its inputs, not its timer (see [`Periodic::on_inputs`]).
     on_inputs: bool,
+    /// A job's deadline is the loop's next release, not the end of its tick
+    /// (see [`Periodic::deadline_at_next_release`]).
+    to_next_release: bool,
     pub timing: LoopTiming,
 }
 
@@ -92,6 +95,7 @@ impl Periodic {
             last_tick,
             prev_woke: None,
             on_inputs: false,
+            to_next_release: false,
             timing: LoopTiming::default(),
         }
     }
@@ -102,6 +106,14 @@ impl Periodic {
     /// how far past its planned wake a job started, mostly 0.
     pub fn on_inputs(mut self, yes: bool) -> Self {
         self.on_inputs = yes;
+        self
+    }
+
+    /// The job of a release is due at the loop's next release (its wake
+    /// time), not at the end of its tick: a node whose outputs are the
+    /// samples of its next release may take its period.
+    pub fn deadline_at_next_release(mut self, yes: bool) -> Self {
+        self.to_next_release = yes;
         self
     }
 
@@ -165,7 +177,11 @@ impl Periodic {
             self.timing.period.record(woke_ns - p);
         }
         self.prev_woke = Some(woke_ns);
-        let deadline_ns = self.epoch_ns + (tick + 1) * self.schedule.base_ns();
+        let deadline_ns = if self.to_next_release {
+            self.epoch_ns + self.schedule.wake_ns(self.id, self.releases.next_tick())
+        } else {
+            self.epoch_ns + (tick + 1) * self.schedule.base_ns()
+        };
         Some(Release {
             tick,
             wake_ns,

@@ -8,7 +8,8 @@
 
 use crate::node::{Bus, Node, NodeError, Ports, RunArgs};
 use crate::nodes::{
-    DetectorNode, InnerNode, OuterNode, ReplaySlamNode, SensorsNode, SlamNode, TrackedSlamNode,
+    CameraNode, DetectorNode, InnerNode, OuterNode, ReplaySlamNode, SensorsNode, SlamNode,
+    TrackedSlamNode,
 };
 use crate::plant::Plant;
 use crate::scenario::{Scenario, ScenarioError};
@@ -29,6 +30,8 @@ pub enum Period {
     Outer,
     /// The shared altimeter sample (`shared_period_ns`).
     Shared,
+    /// The camera's frames (`slam.rate_hz`).
+    Frame,
 }
 
 impl Period {
@@ -37,6 +40,7 @@ impl Period {
             Period::Tick => s.tick_ns,
             Period::Outer => s.outer_period_ns,
             Period::Shared => s.shared_period_ns,
+            Period::Frame => s.slam.frame_period_ns(),
         }
     }
 }
@@ -65,6 +69,9 @@ pub struct NodeDecl {
     /// where there is one, so that a fault on the control CPU (a `cpu_hog`)
     /// does not also stop the vehicle's physics.
     pub vehicle: bool,
+    /// Its job is due at its loop's next release, not at the end of its
+    /// tick: a leading node's, or one whose only consumers lead (the camera).
+    pub due_at_next_release: bool,
     pub kind: Arc<dyn NodeKind>,
 }
 
@@ -72,6 +79,12 @@ impl NodeDecl {
     /// Marks the node as the vehicle's (see [`NodeDecl::vehicle`]).
     pub fn on_vehicle(mut self) -> Self {
         self.vehicle = true;
+        self
+    }
+
+    /// Makes its job due at its next release (see [`NodeDecl::due_at_next_release`]).
+    pub fn due_at_next_release(mut self) -> Self {
+        self.due_at_next_release = true;
         self
     }
 
@@ -89,6 +102,7 @@ impl NodeDecl {
             phase_us,
             class,
             vehicle: false,
+            due_at_next_release: N::LEAD > 0,
             kind: Arc::new(KindOf::<N>(PhantomData)),
         }
     }
@@ -157,13 +171,13 @@ pub fn flight_service_names() -> Vec<&'static str> {
 }
 
 /// The tick of the newest sample of a stream that exists at tick `k`: its
-/// producer's latest release at or before k − lead, plus lead. A consumer
-/// waits for it; between a slow producer's releases it is the one in force.
-pub fn tick_in_force(schedule: &Schedule, producer: LoopId, lead: u64, k: u64) -> u64 {
-    if k < lead {
-        return 0;
-    }
-    schedule.last_release_at_or_before(producer, k - lead) + lead
+/// producer's latest release at or before k. A consumer waits for it;
+/// between a slow producer's releases it is the one in force. A leading
+/// producer's sample of that release is the output of its step at the
+/// release before (or of `initial`, at tick 0), so the tick is the same
+/// whatever the lead.
+pub fn tick_in_force(schedule: &Schedule, producer: LoopId, _lead: u64, k: u64) -> u64 {
+    schedule.last_release_at_or_before(producer, k)
 }
 
 impl Graph {
@@ -177,7 +191,24 @@ impl Graph {
             SlamSource::Replay => Some(Arc::new(KindOf::<ReplaySlamNode>(PhantomData))),
         };
         if let (Some(kind), Some(n)) = (kind, self.nodes.iter_mut().find(|n| n.name == "slam")) {
+            n.due_at_next_release = kind.lead() > 0;
             n.kind = kind;
+        }
+        if s.slam.source == SlamSource::Tracked {
+            // the tracker steps on each frame and publishes at the next,
+            // so that a frame's tracking has a frame period of time
+            if let Some(n) = self.nodes.iter_mut().find(|n| n.name == "slam") {
+                n.period = Period::Frame;
+            }
+            // the camera is the vehicle's, beside the plant: its rendering
+            // is the simulated world's, not the flight computer's work
+            let at = self.nodes.iter().position(|n| n.name == "slam").unwrap_or(0);
+            self.nodes.insert(
+                at,
+                NodeDecl::of::<CameraNode>("camera", "camera", Period::Frame, 10, Class::Slow)
+                    .on_vehicle()
+                    .due_at_next_release(),
+            );
         }
         self
     }
@@ -276,7 +307,7 @@ impl Graph {
         );
         for n in &self.nodes {
             let lead = if n.kind.lead() > 0 {
-                " (leads 1 tick)"
+                " (leads 1 release)"
             } else {
                 ""
             };
@@ -534,6 +565,7 @@ pub trait NodeKind: Send + Sync {
         s: &Scenario,
         flights: &[RunArgs],
         buses: &[Bus],
+        staged: bool,
     ) -> Result<Box<dyn LockstepNode>, NodeError>;
     /// Runs the node as one periodic thread of a service process.
     fn run_process(&self, host: &crate::process::Host, node: &NodeDecl) -> anyhow::Result<()>;
@@ -541,6 +573,9 @@ pub trait NodeKind: Send + Sync {
 
 /// A node of a batch of lockstep flights.
 pub trait LockstepNode: Task<()> {
+    /// The task that turns a staged node's outputs into its flights'
+    /// samples at its releases (see `sim::NodeBatch`), if it is staged.
+    fn commit(&self) -> Option<Box<dyn Task<()>>>;
     /// Writes the outputs of tick 0 of a leading node.
     fn initial(&mut self);
     /// Each flight's snapshot, as bytes.
@@ -579,9 +614,10 @@ impl<N: Node> NodeKind for KindOf<N> {
         s: &Scenario,
         flights: &[RunArgs],
         buses: &[Bus],
+        staged: bool,
     ) -> Result<Box<dyn LockstepNode>, NodeError> {
         Ok(Box::new(crate::sim::NodeBatch::<N>::new(
-            s, flights, buses,
+            s, flights, buses, staged,
         )?))
     }
 

@@ -54,11 +54,13 @@ pub trait Node: Send + Sized + 'static {
         out: <Self::Out as Ports>::Muts<'_>,
     );
 
-    /// Outputs of tick 0, for a node whose outputs lead its inputs by a tick
-    /// ([`Node::LEAD`] = 1): the plant's truth(0) exists before any thrust.
+    /// Outputs of tick 0, for a node whose outputs lead its inputs by a
+    /// release ([`Node::LEAD`] = 1): the plant's truth(0) exists before any thrust.
     fn initial(&self, _out: <Self::Out as Ports>::Muts<'_>) {}
 
-    /// Outputs of step k are the samples of tick k + LEAD.
+    /// 1: the outputs of a step are the samples of the node's next release
+    /// (tick k + 1 on a loop of every tick), so that its step may take up to
+    /// its period; 0: of the step's own tick.
     const LEAD: u64 = 0;
 
     /// The whole state: random generators, filters, integrators, queues,
@@ -198,6 +200,10 @@ pub trait Ports: 'static {
     fn stamp(p: Self::Ptrs, tick: u64);
     /// Sample sizes, in tuple order.
     fn sizes() -> Vec<usize>;
+    /// Copies every sample of `from` over `to`.
+    /// # Safety
+    /// As for [`Ports::muts`], for both sets of pointers, which are distinct.
+    unsafe fn copy(from: Self::Ptrs, to: Self::Ptrs);
 
     // The same tuple as a process's ports.
     type InPorts;
@@ -271,6 +277,9 @@ macro_rules! ports {
             }
             fn sizes() -> Vec<usize> {
                 vec![$(size_of::<$t>()),*]
+            }
+            unsafe fn copy(_from: Self::Ptrs, _to: Self::Ptrs) {
+                $(core::ptr::copy_nonoverlapping(_from.$i.0 as *const $t, _to.$i.0, 1);)*
             }
 
             type InPorts = ($(InPort<$t>,)*);

@@ -17,7 +17,7 @@ use crate::vision::odometry::{Odometry, Outcome};
 use crate::vision::{depth, render, CameraConfig, CameraPose, TextureConfig};
 use hoverguard_runtime::{LoopId, TickCtx};
 use hoverguard_schemas::{
-    AltimeterSample, FaultStatusSample, ImuSample, PlantTruth, ThrustCommand, VelocityReference,
+    AltimeterSample, CameraFrame, FaultStatusSample, ImuSample, PlantTruth, ThrustCommand, VelocityReference,
     VisionPose, SENSOR_RANGE_NONFINITE, SENSOR_RANGE_NO_ECHO, SENSOR_RANGE_REJECT,
     SENSOR_SHARED_NONFINITE, SENSOR_SHARED_NO_ECHO, SENSOR_SHARED_REJECT, TRACKING_LOST,
     TRACKING_OK, TRACKING_UNINITIALISED,
@@ -275,24 +275,70 @@ fn publish(pose: &VisionPose, p: &mut VisionPose) {
     p.tracking = pose.tracking;
 }
 
-/// The `tracked` vision source: at each frame of the emulated source's
-/// timing, the ground is rendered from the camera at the capture's height
-/// (the simulated world, as the plant is) and tracked from its pixels
-/// (`vision::odometry`). The first map waits for a height judged fault-free
-/// (`slam.init`, on r2 and the IMU's speed); until then the pose says
-/// `TRACKING_UNINITIALISED`.
-pub struct TrackedSlamNode {
-    /// The frame timing and latency (its noise is not used).
-    pub(crate) slam: Slam,
+/// The camera: at each frame release it renders the textured ground from
+/// the camera at the vehicle's true height (the simulated world, as the
+/// plant is) straight into the frame's loan. A vision fault (tracking loss
+/// near the ground or at speed, or on demand) marks the frame unusable and
+/// leaves it unrendered. It runs beside the plant, on the vehicle's CPU.
+pub struct CameraNode {
     pub(crate) faults: FaultModel,
     cam: CameraConfig,
     tex: TextureConfig,
+    pub(crate) frames: u64,
+}
+
+impl Node for CameraNode {
+    type In = (PlantTruth,);
+    type Out = (CameraFrame,);
+    type State = state::CameraState;
+
+    fn new(s: &Scenario, a: &RunArgs) -> Result<Self, NodeError> {
+        Ok(Self {
+            faults: FaultModel::new(&s.faults, &[Target::Vision], a.rng, a.seed, s.tick_s()),
+            cam: s.slam.camera.clone(),
+            tex: s.slam.texture.clone(),
+            frames: 0,
+        })
+    }
+
+    fn step(&mut self, ctx: &TickCtx<'_>, (x,): (&PlantTruth,), (f,): (&mut CameraFrame,)) {
+        let k = ctx.tick;
+        let lost = vision_input(&mut self.faults, k, x).lost;
+        self.frames += 1;
+        f.capture_tick = k;
+        f.frame = self.frames;
+        f.width = self.cam.width;
+        f.height = self.cam.height;
+        f.unusable = lost as u8;
+        if !lost {
+            let px = (self.cam.width * self.cam.height) as usize;
+            let pose = CameraPose::of_vehicle(&self.cam, Vector3::new(0.0, 0.0, x.z));
+            render::render(&self.cam, &pose, &self.tex, &mut f.pixels[..px]);
+        }
+    }
+
+    fn snapshot(&self) -> Self::State {
+        state::CameraState::of(self)
+    }
+
+    fn restore(&mut self, s: &Self::State) {
+        s.restore_into(self);
+    }
+}
+
+/// The `tracked` vision source: it tracks each camera frame from its pixels
+/// (`vision::odometry`) and publishes the pose at the next frame, so that
+/// a frame has a frame period to be tracked in (`LEAD`). The first map
+/// waits for a height judged fault-free (`slam.init`, on r2 and the IMU's
+/// speed); until then the pose says `TRACKING_UNINITIALISED`. After it, the
+/// node reads nothing of the altimeter.
+pub struct TrackedSlamNode {
+    cam: CameraConfig,
     pub(crate) judge: InitJudge,
     odo: Odometry,
     pub(crate) initialised: bool,
-    frame: Vec<u8>,
     depth: Vec<f32>,
-    pose: VisionPose,
+    pub(crate) pose: VisionPose,
 }
 
 impl TrackedSlamNode {
@@ -307,22 +353,19 @@ impl TrackedSlamNode {
 }
 
 impl Node for TrackedSlamNode {
-    type In = (PlantTruth, AltimeterSample);
+    type In = (CameraFrame, AltimeterSample);
     type Out = (VisionPose,);
     type State = state::TrackedSlamState;
+    const LEAD: u64 = 1;
 
     fn new(s: &Scenario, a: &RunArgs) -> Result<Self, NodeError> {
         let c = &s.slam.camera;
         let px = (c.width * c.height) as usize;
         Ok(Self {
-            slam: Slam::new(s.slam.clone(), s.tick_ns, a.seed, s.plant.z0),
-            faults: FaultModel::new(&s.faults, &[Target::Vision], a.rng, a.seed, s.tick_s()),
             cam: c.clone(),
-            tex: s.slam.texture.clone(),
             judge: InitJudge::new(&s.slam, s.tick_ns),
             odo: Odometry::new(c, &s.slam.tracked, crate::faults::pcg(a.seed, 203)),
             initialised: false,
-            frame: vec![0; px],
             depth: vec![0.0; px],
             pose: VisionPose {
                 y_v: s.plant.z0,
@@ -332,77 +375,69 @@ impl Node for TrackedSlamNode {
         })
     }
 
+    fn initial(&self, (p,): (&mut VisionPose,)) {
+        publish(&self.pose, p);
+    }
+
     fn step(
         &mut self,
         ctx: &TickCtx<'_>,
-        (x, a): (&PlantTruth, &AltimeterSample),
+        (f, a): (&CameraFrame, &AltimeterSample),
         (p,): (&mut VisionPose,),
     ) {
         let k = ctx.tick;
-        let inp = vision_input(&mut self.faults, k, x);
-        let lost = inp.lost;
         let [_, dy_r, y_i] = a.shared;
         let valid = a.flags & (SENSOR_RANGE_REJECT | SENSOR_SHARED_REJECT) == 0;
         self.judge.step(a.y_range, dy_r, y_i, valid, k);
-        if let Some(c) = self.slam.capture(&inp) {
-            self.pose.frame += 1;
-            // a frame nothing will track is not rendered: before the first
-            // map, only the one whose height is judged is used
-            let h0 = (!self.initialised && !lost)
-                .then(|| self.judge.height(k, k - c.tick))
-                .flatten();
-            if self.initialised || h0.is_some() {
-                let cam = CameraPose::of_vehicle(&self.cam, Vector3::new(0.0, 0.0, c.z));
-                render::render(&self.cam, &cam, &self.tex, &mut self.frame);
-            }
-            let outcome = if self.initialised {
-                self.odo.step(&self.frame, lost)
-            } else {
-                match h0 {
-                    Some(h0) => {
-                        // eq. 12 at the judged height, the camera level
-                        let at = CameraPose::of_vehicle(&self.cam, Vector3::new(0.0, 0.0, h0));
-                        depth::fill_f32(&self.cam, &at, at.height(), &mut self.depth);
-                        self.initialised = self.odo.initialise(&self.frame, &self.depth, h0);
-                        if self.initialised {
-                            Outcome::Tracked {
-                                pose: at,
-                                y_v: h0,
-                                inliers: self.odo.points().len(),
-                                keyframe: true,
-                                relocalised: false,
-                            }
-                        } else {
-                            Outcome::Uninitialised
+        let lost = f.unusable != 0;
+        let px = (self.cam.width * self.cam.height) as usize;
+        let frame = &f.pixels[..px.min(f.pixels.len())];
+        self.pose.frame = f.frame;
+        let outcome = if self.initialised {
+            self.odo.step(frame, lost)
+        } else {
+            match (!lost)
+                .then(|| self.judge.height(k, k.saturating_sub(f.capture_tick)))
+                .flatten()
+            {
+                Some(h0) => {
+                    // eq. 12 at the judged height, the camera level
+                    let at = CameraPose::of_vehicle(&self.cam, Vector3::new(0.0, 0.0, h0));
+                    depth::fill_f32(&self.cam, &at, at.height(), &mut self.depth);
+                    self.initialised = self.odo.initialise(frame, &self.depth, h0);
+                    if self.initialised {
+                        Outcome::Tracked {
+                            pose: at,
+                            y_v: h0,
+                            inliers: self.odo.points().len(),
+                            keyframe: true,
+                            relocalised: false,
                         }
+                    } else {
+                        Outcome::Uninitialised
                     }
-                    _ => Outcome::Uninitialised,
                 }
-            };
-            match outcome {
-                Outcome::Tracked { y_v, .. } => {
-                    self.pose.y_v = y_v;
-                    self.pose.capture_tick = c.tick;
-                    self.pose.tracking = TRACKING_OK;
-                }
-                Outcome::Lost => self.pose.tracking = TRACKING_LOST,
-                Outcome::Uninitialised => self.pose.tracking = TRACKING_UNINITIALISED,
+                None => Outcome::Uninitialised,
             }
+        };
+        match outcome {
+            Outcome::Tracked { y_v, .. } => {
+                self.pose.y_v = y_v;
+                self.pose.capture_tick = f.capture_tick;
+                self.pose.tracking = TRACKING_OK;
+            }
+            Outcome::Lost => self.pose.tracking = TRACKING_LOST,
+            Outcome::Uninitialised => self.pose.tracking = TRACKING_UNINITIALISED,
         }
         publish(&self.pose, p);
     }
 
     fn snapshot(&self) -> Self::State {
-        let mut st = state::TrackedSlamState::of(self);
-        st.timing.set_pose(&self.pose);
-        st
+        state::TrackedSlamState::of(self)
     }
 
     fn restore(&mut self, s: &Self::State) {
         s.restore_into(self);
-        publish(&s.timing.pose(), &mut self.pose);
-        // the map is not in the snapshot: a new one is judged and started
-        self.pose.tracking = TRACKING_UNINITIALISED;
     }
 }
 

@@ -89,7 +89,7 @@ impl Default for VisionInitConfig {
             hold_s: 0.5,
             r2_max: 0.1,
             speed_max: 0.1,
-            mean_s: 0.2,
+            mean_s: 0.4,
         }
     }
 }
@@ -181,6 +181,12 @@ impl SlamConfig {
         (self.latency_s * 1e9 / tick_ns as f64).round().max(0.0) as usize
     }
 
+    /// The camera's frame period, `rate_hz` in integer nanoseconds: the
+    /// loop of the `camera` and `tracked` nodes.
+    pub fn frame_period_ns(&self) -> u64 {
+        (1e9 / self.rate_hz).round() as u64
+    }
+
     /// The replay's (t, y_v) at each pose: the first camera frame is the
     /// camera of a level vehicle at `replay_height_m`, so camera i is
     /// T_w,c0 · T_c0,ci, and y_v is its body origin's height.
@@ -243,24 +249,25 @@ pub fn replay_at(track: &[(f64, f64)], t: f64) -> Result<f64, bool> {
     Ok(a.1 + (b.1 - a.1) * (t - a.0) / (b.0 - a.0))
 }
 
-/// The judgement of `slam.init`, tick by tick: whether the altimeter is
-/// fault-free by r2 and the IMU's speed, and the height it then gives.
-/// One function for the `tracked` node and for `runtime dump-rgbd`.
+/// The judgement of `slam.init`: whether the altimeter is fault-free by r2
+/// and the IMU's speed, and the height it then gives. It may be stepped at
+/// any ticks (every tick in `runtime dump-rgbd`, at each frame in the
+/// `tracked` node); its windows are in time. One function for both.
 #[derive(Clone, Debug)]
 pub struct InitJudge {
     cfg: VisionInitConfig,
     tick_s: f64,
-    /// Range readings kept: the latency and the fit's window.
-    keep: usize,
-    /// The first tick of the current run of ticks judged fault-free.
+    /// Ticks of readings kept behind the newest: the latency and the fit's window.
+    keep: u64,
+    /// The first tick of the current run of readings judged fault-free.
     pub(crate) ok_since: Option<u64>,
-    /// The range readings of the last `keep` + 1 ticks, oldest first.
-    pub(crate) ranges: VecDeque<f64>,
+    /// (tick, range reading) of the readings kept, oldest first.
+    pub(crate) ranges: VecDeque<(u64, f64)>,
 }
 
 impl InitJudge {
     pub fn new(slam: &SlamConfig, tick_ns: u64) -> Self {
-        let latency = slam.latency_ticks(tick_ns);
+        let latency = slam.latency_ticks(tick_ns) as u64;
         let mut j = Self {
             cfg: slam.init.clone(),
             tick_s: tick_ns as f64 / 1e9,
@@ -272,8 +279,9 @@ impl InitJudge {
         j
     }
 
-    fn fit_ticks(&self) -> usize {
-        ((self.cfg.mean_s / self.tick_s).round() as usize).max(1)
+    /// The readings the fit may use: those less than `mean_s` before the capture.
+    fn fit_ticks(&self) -> u64 {
+        ((self.cfg.mean_s / self.tick_s).round() as u64).max(1)
     }
 
     /// Tick `k`'s altimeter: the range reading y, the shared dy_r and y_i,
@@ -281,39 +289,54 @@ impl InitJudge {
     pub fn step(&mut self, y: f64, dy_r: f64, y_i: f64, valid: bool, k: u64) {
         let ok = valid && (dy_r - y_i).abs() <= self.cfg.r2_max && y_i.abs() <= self.cfg.speed_max;
         self.ok_since = if ok { self.ok_since.or(Some(k)) } else { None };
-        if self.ranges.len() > self.keep {
+        while self
+            .ranges
+            .front()
+            .is_some_and(|&(t, _)| t + self.keep < k || self.ranges.len() >= MAX_JUDGED)
+        {
             self.ranges.pop_front();
         }
-        self.ranges.push_back(y);
+        self.ranges.push_back((k, y));
     }
 
     /// The height for a frame captured `age` ticks before tick `now`: the
     /// range readings over `mean_s` up to the capture, fitted by a straight
-    /// line and read at the capture, when the judgement has held for
+    /// line in time and read at the capture, when the judgement has held for
     /// `hold_s` by then (and still holds).
     pub fn height(&self, now: u64, age: u64) -> Option<f64> {
         let since = self.ok_since?;
         let hold = (self.cfg.hold_s / self.tick_s).round() as u64;
-        if now.saturating_sub(age) < since + hold {
+        let capture = now.checked_sub(age)?;
+        if capture < since + hold {
             return None;
         }
-        let end = self.ranges.len().checked_sub(age as usize + 1)?;
-        let n = self.fit_ticks().min(end + 1);
-        let ys = || self.ranges.range(end + 1 - n..=end);
-        // least squares over x = 0 … n−1, read at x = n − 1 (the capture)
+        let fit = self.fit_ticks();
+        let ys = || {
+            self.ranges
+                .iter()
+                .filter(move |&&(t, _)| t <= capture && t + fit > capture)
+        };
+        let n = ys().count();
+        if n == 0 {
+            return None;
+        }
+        // least squares in x = t − capture, read at x = 0 (the capture)
         let nf = n as f64;
-        let xm = (nf - 1.0) / 2.0;
-        let ym = ys().sum::<f64>() / nf;
+        let xm = ys().map(|&(t, _)| t as f64 - capture as f64).sum::<f64>() / nf;
+        let ym = ys().map(|&(_, y)| y).sum::<f64>() / nf;
         let (mut sxy, mut sxx) = (0.0, 0.0);
-        for (i, y) in ys().enumerate() {
-            let dx = i as f64 - xm;
+        for &(t, y) in ys() {
+            let dx = t as f64 - capture as f64 - xm;
             sxy += dx * (y - ym);
             sxx += dx * dx;
         }
         let slope = if sxx > 0.0 { sxy / sxx } else { 0.0 };
-        Some(ym + slope * (nf - 1.0 - xm))
+        Some(ym - slope * xm)
     }
 }
+
+/// Most readings an [`InitJudge`] keeps (its snapshot's size).
+pub const MAX_JUDGED: usize = crate::state::MAX_SLAM_LATENCY_TICKS + 1;
 
 /// A frame's capture: its tick and the truth then.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -208,20 +208,50 @@ impl SlamState {
     }
 }
 
-/// The tracked source's frame timing, its judgement of the first height,
-/// and its pose. Not its map: the frames it was tracked on are not kept, so
-/// a restored node starts a new map, judged again (flying on the altimeter
-/// until then).
+/// The camera's fault draws and frame count.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+pub struct CameraState {
+    pub draws: [DrawState; MAX_FAULTS],
+    pub frames: u64,
+}
+
+impl Default for CameraState {
+    fn default() -> Self {
+        Self::zeroed()
+    }
+}
+
+impl CameraState {
+    pub fn of(n: &crate::nodes::CameraNode) -> Self {
+        Self {
+            draws: n.faults.draws(),
+            frames: n.frames,
+        }
+    }
+
+    pub fn restore_into(&self, n: &mut crate::nodes::CameraNode) {
+        n.faults.set_draws(&self.draws);
+        n.frames = self.frames;
+    }
+}
+
+/// The tracked source's judgement of the first height and its pose. Not
+/// its map: the frames it was tracked on are not kept, so a restored node
+/// starts a new map, judged again (flying on the altimeter until then).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
 pub struct TrackedSlamState {
-    pub timing: SlamState,
-    /// The first tick of the run of ticks judged fault-free, plus one (0: none).
+    pub y_v: f64,
+    pub capture_tick: u64,
+    pub frame: u64,
+    pub tracking: u64,
+    /// The first tick of the run of readings judged fault-free, plus one (0: none).
     pub ok_since: u64,
     pub initialised: u64,
     pub queued: u64,
-    /// The range readings of the last ticks, oldest first.
-    pub ranges: [f64; MAX_SLAM_LATENCY_TICKS + 1],
+    /// (tick, range reading) of the readings kept, oldest first.
+    pub ranges: [[f64; 2]; crate::slam::MAX_JUDGED],
 }
 
 impl Default for TrackedSlamState {
@@ -233,23 +263,29 @@ impl Default for TrackedSlamState {
 impl TrackedSlamState {
     pub fn of(n: &TrackedSlamNode) -> Self {
         let mut st = Self {
-            timing: SlamState::of_parts(&n.slam, &n.faults),
+            y_v: n.pose.y_v,
+            capture_tick: n.pose.capture_tick,
+            frame: n.pose.frame,
+            tracking: n.pose.tracking as u64,
             ok_since: n.judge.ok_since.map_or(0, |t| t + 1),
             initialised: n.initialised as u64,
             queued: n.judge.ranges.len() as u64,
             ..Self::zeroed()
         };
-        for (o, y) in st.ranges.iter_mut().zip(&n.judge.ranges) {
-            *o = *y;
+        for (o, &(t, y)) in st.ranges.iter_mut().zip(&n.judge.ranges) {
+            *o = [t as f64, y];
         }
         st
     }
 
     pub fn restore_into(&self, n: &mut TrackedSlamNode) {
-        self.timing.restore_parts(&mut n.slam, &mut n.faults);
+        n.pose.y_v = self.y_v;
+        n.pose.capture_tick = self.capture_tick;
+        n.pose.frame = self.frame;
+        n.pose.tracking = self.tracking as u8;
         n.judge.ok_since = self.ok_since.checked_sub(1);
         let k = (self.queued as usize).min(self.ranges.len());
-        n.judge.ranges = self.ranges[..k].iter().copied().collect();
+        n.judge.ranges = self.ranges[..k].iter().map(|r| (r[0] as u64, r[1])).collect();
         n.restart_map(self.initialised != 0);
     }
 }

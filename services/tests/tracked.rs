@@ -4,13 +4,13 @@
 
 use hoverguard_runtime::TickCtx;
 use hoverguard_schemas::{
-    AltimeterSample, PlantTruth, VisionPose, TRACKING_OK, TRACKING_UNINITIALISED,
+    AltimeterSample, CameraFrame, PlantTruth, VisionPose, TRACKING_OK, TRACKING_UNINITIALISED,
 };
 use hoverguard_services::faults::RngKind;
 use hoverguard_services::ftc_control::Law;
 use hoverguard_services::graph::graph_of;
 use hoverguard_services::node::{Node, RunArgs};
-use hoverguard_services::nodes::TrackedSlamNode;
+use hoverguard_services::nodes::{CameraNode, TrackedSlamNode};
 use hoverguard_services::scenario::Scenario;
 use hoverguard_services::sim::{fly, Flight};
 
@@ -19,8 +19,6 @@ const SEED: u64 = 0;
 fn tracked(extra: &[&str]) -> Scenario {
     let mut sets = vec![
         "slam.source=tracked".to_string(),
-        // the tracked node reads the altimeter, so it wakes after `sensors`
-        "timing.phase_us.slam=75".to_string(),
     ];
     sets.extend(extra.iter().map(|s| s.to_string()));
     Scenario::load("bebop-hover")
@@ -124,23 +122,31 @@ fn a_textureless_ground_gives_no_height_and_the_flight_stays_on_the_altimeter() 
     assert!(trace.iter().all(|r| r.mode == 4));
 }
 
-/// Steps the tracked node alone on a recorded flight: its truth, and an
-/// altimeter made from it with `fault(tick)` added to every reading and to dy_r.
+/// Steps the camera and the tracked node alone on a recorded flight, at
+/// their frame releases: its truth, and an altimeter made from it with
+/// `fault(tick)` added to every reading and to dy_r. One pose per release.
 fn open_loop(
     s: &Scenario,
     rows: &[hoverguard_services::sim::TraceRow],
     fault: &dyn Fn(u64) -> f64,
 ) -> Vec<VisionPose> {
+    let schedule = graph_of(s).schedule(s);
+    let frames = schedule.id("slam").unwrap();
     let args = RunArgs {
         law: Law::Ftc1,
         seed: SEED,
         rng: RngKind::Pcg,
-        schedule: graph_of(s).schedule(s),
+        schedule: schedule.clone(),
     };
+    let mut camera = CameraNode::new(s, &args).unwrap();
     let mut node = TrackedSlamNode::new(s, &args).unwrap();
+    let mut frame: Box<CameraFrame> = Box::default();
     let mut out = Vec::new();
     for (k, r) in rows.iter().enumerate() {
         let k = k as u64;
+        if !schedule.is_due(frames, k) {
+            continue;
+        }
         let d = fault(k);
         let truth = PlantTruth {
             z: r.z,
@@ -152,8 +158,10 @@ fn open_loop(
             shared: [r.y_r + d, r.dy_r + 4.0 * d, r.y_i],
             ..Default::default()
         };
+        let ctx = TickCtx::new(k, &[]);
+        camera.step(&ctx, (&truth,), (&mut *frame,));
         let mut p = VisionPose::default();
-        node.step(&TickCtx::new(k, &[]), (&truth, &alt), (&mut p,));
+        node.step(&ctx, (&*frame, &alt), (&mut p,));
         out.push(p);
     }
     out
@@ -178,7 +186,8 @@ fn after_initialisation_an_altimeter_fault_cannot_reach_y_v_and_during_it_delays
     let init = clean
         .iter()
         .position(|p| p.tracking == TRACKING_OK)
-        .expect("initialised on a clean altimeter") as u64;
+        .map(|i| clean[i].capture_tick)
+        .expect("initialised on a clean altimeter");
     // a fault from 0.5 s after the first map to the end: the same y_v, bit for bit
     let faulty = open_loop(&s, &rows, &|k| {
         if k > init + 50 {
@@ -195,19 +204,21 @@ fn after_initialisation_an_altimeter_fault_cannot_reach_y_v_and_during_it_delays
             "tick {k}"
         );
     }
-    assert!(clean.iter().filter(|p| p.tracking == TRACKING_OK).count() > 100);
+    assert!(clean.iter().filter(|p| p.tracking == TRACKING_OK).count() > 80);
     // a fault present until 2 s after that: no map until it has ended
     let until = init + 200;
     let late = open_loop(&s, &rows, &|k| if k <= until { 0.2 } else { 0.0 });
     let late_init = late
         .iter()
         .position(|p| p.tracking == TRACKING_OK)
-        .expect("initialised once the fault ended") as u64;
+        .map(|i| late[i].capture_tick)
+        .expect("initialised once the fault ended");
     assert!(
         late_init > until,
         "initialised at tick {late_init}, the fault ended at {until}"
     );
-    assert!(late[..late_init as usize]
+    assert!(late
         .iter()
+        .take_while(|p| p.tracking != TRACKING_OK)
         .all(|p| p.tracking == TRACKING_UNINITIALISED));
 }

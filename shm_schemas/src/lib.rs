@@ -10,7 +10,7 @@ use iceoryx2::prelude::ZeroCopySend;
 
 /// Bumped on any change of a sample layout or meaning. Compared when a
 /// process opens a stream; a mismatch is refused with both versions named.
-pub const SCHEMA_VERSION: u32 = 6;
+pub const SCHEMA_VERSION: u32 = 7;
 
 /// Attribute key under which each stream records its schema version.
 pub const SCHEMA_ATTRIBUTE: &str = "hoverguard.schema_version";
@@ -153,6 +153,7 @@ streams! {
     VelocityRef = "v_ref": VelocityReference,
     Thrust = "thrust": ThrustCommand,
     LoopStats = "loop_stats": LoopStats,
+    Frame = "bulk/frame": CameraFrame,
 }
 
 /// The control streams: each allows exactly one publisher, so that no second
@@ -166,6 +167,12 @@ pub const CONTROL_STREAMS: &[Stream] = &[
     Stream::VelocityRef,
     Stream::Thrust,
 ];
+
+/// Stream `stream`'s name as a part of a file name: `/` (of `bulk/` and
+/// `state/`) becomes `+`.
+pub fn file_stem(stream: &str) -> String {
+    stream.replace('/', "+")
+}
 
 /// The stream on which node `node` publishes its snapshot every tick.
 pub fn state_stream(node: &str) -> String {
@@ -434,6 +441,70 @@ pub const TRACKING_OK: u8 = 1;
 /// `VisionPose::tracking`: vision waits for a height judged fault-free to
 /// start its map; y_v means nothing, and consumers fly on the altimeter.
 pub const TRACKING_UNINITIALISED: u8 = 2;
+
+/// Pixels of the largest camera frame: 640×480, the default.
+pub const FRAME_MAX_PIXELS: usize = 640 * 480;
+
+/// One grayscale camera frame, published by `camera` at each frame release
+/// and read in place by the vision node: rendered straight into the loan,
+/// never copied. Row-major, `width`×`height` u8 pixels from `pixels[0]`;
+/// the rest of `pixels` is unused.
+#[derive(Clone, Copy, Debug)]
+#[repr(C)]
+pub struct CameraFrame {
+    pub header: Header,
+    /// The tick of the exposure (the truth the frame shows).
+    pub capture_tick: u64,
+    /// Frames the camera has produced, this one included.
+    pub frame: u64,
+    pub width: u32,
+    pub height: u32,
+    /// 1 when the frame cannot be tracked (a vision fault: the camera too
+    /// close, too fast or blinded); the vision node reports tracking loss.
+    pub unusable: u8,
+    pub _pad: [u8; 7],
+    pub pixels: [u8; FRAME_MAX_PIXELS],
+}
+
+// SAFETY: repr(C); a Pod header, u64s, u32s, then u8s summing to a multiple
+// of 8: no padding, and any bit pattern is a valid frame.
+unsafe impl Zeroable for CameraFrame {}
+// SAFETY: as above.
+unsafe impl Pod for CameraFrame {}
+// SAFETY: plain data with no pointers, one layout in every process.
+unsafe impl ZeroCopySend for CameraFrame {
+    unsafe fn type_name() -> &'static str {
+        "hoverguard::CameraFrame"
+    }
+}
+
+impl Default for CameraFrame {
+    fn default() -> Self {
+        Zeroable::zeroed()
+    }
+}
+
+impl Sample for CameraFrame {
+    const NAME: &'static str = Stream::Frame.name();
+    // a frame's integrity is its header and sequence: 300 KiB are not
+    // hashed at 15 Hz (the bench measures what that would cost)
+    const CHECKED_BYTES: usize = core::mem::size_of::<Header>() + 32;
+    fn header(&self) -> &Header {
+        &self.header
+    }
+    fn header_mut(&mut self) -> &mut Header {
+        &mut self.header
+    }
+    fn validate(&self) -> Result<(), &'static str> {
+        if self.width as usize * self.height as usize > FRAME_MAX_PIXELS {
+            return Err("width");
+        }
+        Ok(())
+    }
+    fn link_key(&self, _tick: u64) -> u64 {
+        self.frame
+    }
+}
 
 /// Output of eqs. 14–16 at an outer tick, published by `fault_detection`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
@@ -725,6 +796,16 @@ mod layout {
                 waiting,
                 name
             }),
+            layout!(CameraFrame {
+                header,
+                capture_tick,
+                frame,
+                width,
+                height,
+                unusable,
+                _pad,
+                pixels
+            }),
             layout!(NodeSnapshot {
                 header,
                 resume_tick,
@@ -754,6 +835,8 @@ mod layout {
         (5, 0x5b91e838ffbb759e),
         // 6: `VisionPose::tracking` gains 2, no map yet; layouts as in 4
         (6, 0x5b91e838ffbb759e),
+        // 7: the camera's frame, `bulk/frame`
+        (7, 0xd010b97732ec4526),
     ];
 
     #[test]

@@ -131,6 +131,8 @@ pub fn run(a: &DumpArgs) -> Result<()> {
     let mut f = Flight::new(&graph_of(&s), &s, &[(law, seed)], s.rng, false)?;
     let last = f.last_tick();
     let mut judge = InitJudge::new(&s.slam, s.tick_ns);
+    let sched = hoverguard_services::sim::flight_schedule(&s);
+    let camera = sched.id("camera").ok();
     let mut h0: Option<f64> = None;
     let (mut z, mut y) = (
         vec![f64::NAN; last as usize + 2],
@@ -163,13 +165,24 @@ pub fn run(a: &DumpArgs) -> Result<()> {
         y[k as usize] = al.y_range;
         let valid = al.flags & (SENSOR_RANGE_REJECT | SENSOR_SHARED_REJECT) == 0;
         judge.step(al.y_range, al.shared[1], al.shared[2], valid, k);
-        let p = f.sample::<VisionPose>(0);
-        if p.frame == frame_no || k < latency {
-            continue;
-        }
-        frame_no = p.frame;
-        // the frame's capture: `latency_s` before it is ready, as every source has it
-        let c = k - latency;
+        let c = match camera {
+            // the camera's frames: captured at each of its releases
+            Some(id) => {
+                if !sched.is_due(id, k) {
+                    continue;
+                }
+                k
+            }
+            None => {
+                let p = f.sample::<VisionPose>(0);
+                if p.frame == frame_no || k < latency {
+                    continue;
+                }
+                frame_no = p.frame;
+                // the frame's capture: `latency_s` before it is ready
+                k - latency
+            }
+        };
         let at = c as f64 * tick_s;
         let name = format!("{at:.6}");
         let pose = CameraPose::of_vehicle(cam, Vector3::new(0.0, 0.0, z[c as usize]));

@@ -220,14 +220,6 @@ fn launch_cmd(a: LaunchArgs) -> Result<ExitCode> {
         sets.push(format!("duration_s={d}"));
     }
     let s = Scenario::load(&a.scenario)?.with_sets(&sets)?;
-    if s.slam.source == hoverguard_services::slam::SlamSource::Tracked {
-        // measured: 1206 of 3204 jobs at 100 Hz missed in an 8 s flight
-        eprintln!(
-            "warning: slam.source = \"tracked\" renders and tracks each frame inside slam_bridge's \
-             loop, on the control CPU (35-100 ms a frame); the camera node off the control chain \
-             is not built yet, so expect the 100 Hz and 15 Hz budgets to fail"
-        );
-    }
     launch::check_out_dir(&a.out)?;
     let law = a.controller.unwrap_or(s.controller);
     let rng = a.rng.unwrap_or(s.rng);

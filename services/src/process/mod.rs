@@ -196,7 +196,14 @@ impl Host {
                 .nodes
                 .iter()
                 .any(|n| n.name == loop_name && n.vehicle);
-        Periodic::new(&self.schedule, id, self.epoch_ns, self.last_tick).on_inputs(on_inputs)
+        // a leading node's outputs are due at its next release
+        let leads = self
+            .graph
+            .node(loop_name)
+            .is_some_and(|n| n.due_at_next_release);
+        Periodic::new(&self.schedule, id, self.epoch_ns, self.last_tick)
+            .on_inputs(on_inputs)
+            .deadline_at_next_release(leads)
     }
 
     /// Runs `job` on every release of `loop_name` until the last tick or a
@@ -389,7 +396,11 @@ impl Host {
             ("wait", wait),
             ("age", &input.age),
         ] {
-            let f = dir.join(format!("{}.{consumer}.{stream}.{what}.hgrm", self.service));
+            let f = dir.join(format!(
+                "{}.{consumer}.{}.{what}.hgrm",
+                self.service,
+                hoverguard_schemas::file_stem(stream)
+            ));
             h.write_hgrm(&f)
                 .with_context(|| format!("cannot write {}", f.display()))?;
         }

@@ -125,7 +125,12 @@ impl PortMaker<'_> {
             held: 0,
             used: SeqLog::new(
                 self.host,
-                format!("{}.{}.{}.used", self.host.service, self.node, T::NAME),
+                format!(
+                    "{}.{}.{}.used",
+                    self.host.service,
+                    self.node,
+                    hoverguard_schemas::file_stem(T::NAME)
+                ),
             ),
         })
     }
@@ -156,7 +161,10 @@ impl PortMaker<'_> {
             delayed: Default::default(),
             held_back: None,
             injected: [0; 6],
-            corrupted: SeqLog::new(self.host, format!("{}.corrupted", T::NAME)),
+            corrupted: SeqLog::new(
+                self.host,
+                format!("{}.corrupted", hoverguard_schemas::file_stem(T::NAME)),
+            ),
         })
     }
 }

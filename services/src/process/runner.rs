@@ -132,10 +132,12 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
         node.restore(&bytemuck::pod_read_unaligned(&r.state));
         resume = r.resume_tick;
     }
-    // a leading node's outputs of step k are tick k + LEAD's samples; they
-    // are sent when that tick's release comes (the first from `initial`,
-    // which writes them from the node's state, restored or new)
+    // a leading node's outputs of its step at a release are the samples of
+    // its next release; they are sent when that release comes (the first
+    // from `initial`, which writes them from the node's state, restored or new)
     let mut pending = None;
+    let own = h.schedule.id(decl.name)?;
+    let mut next_own = h.schedule.releases(own);
     let progress = Progress::new(&t, decl.name)?;
     h.apply_rt(decl)?;
     // which loops are due at each release: cursors over every loop's releases
@@ -173,7 +175,10 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
             // sent tick k, has not stepped release k: it resumes there
             state.publish(&node, k)?;
         }
-        if N::LEAD > 0 && k >= h.last_tick {
+        while next_own.next_tick() <= k {
+            next_own.take(next_own.next_tick());
+        }
+        if N::LEAD > 0 && next_own.next_tick() > h.last_tick {
             // its step would only make samples past the flight
             return Ok(());
         }
@@ -209,12 +214,13 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
             N::Out::send(&mut outs, loans, k)?;
             state.publish(&node, k + 1)?;
         } else {
-            pending = Some((k + N::LEAD, loans));
+            pending = Some((next_own.next_tick(), loans));
         }
         Ok(())
     });
     N::In::record_in(&ins, h, decl.name)?;
-    if N::LEAD > 0 {
+    // the vehicle's round trip is the chain's end to end: truth(k) → thrust(k)
+    if N::LEAD > 0 && decl.vehicle {
         h.record_end_to_end(&round_trip)?;
     }
     result

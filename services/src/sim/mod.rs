@@ -37,10 +37,38 @@ pub struct FlightResult {
 pub struct NodeBatch<N: Node> {
     nodes: Vec<N>,
     wiring: Vec<Wiring<N>>,
+    /// A leading node on a loop slower than the tick writes its outputs
+    /// here: they become the flight's samples at its next release
+    /// ([`Commit`]), not at the ticks in between.
+    _staging: Vec<Bus>,
+    /// (staged, flight's) outputs of each flight, when staged.
+    pairs: Vec<(<N::Out as Ports>::Ptrs, <N::Out as Ports>::Ptrs)>,
 }
 
 impl<N: Node> NodeBatch<N> {
-    pub(crate) fn new(s: &Scenario, flights: &[RunArgs], buses: &[Bus]) -> Result<Self, NodeError> {
+    pub(crate) fn new(
+        s: &Scenario,
+        flights: &[RunArgs],
+        buses: &[Bus],
+        staged: bool,
+    ) -> Result<Self, NodeError> {
+        let staging: Vec<Bus> = if staged {
+            buses
+                .iter()
+                .map(|_| {
+                    let mut b = Bus::new();
+                    N::Out::add_to(&mut b);
+                    b
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        let pairs = staging
+            .iter()
+            .zip(buses)
+            .map(|(st, b)| (N::Out::resolve(st), N::Out::resolve(b)))
+            .collect();
         Ok(Self {
             nodes: flights
                 .iter()
@@ -48,12 +76,32 @@ impl<N: Node> NodeBatch<N> {
                 .collect::<Result<_, _>>()?,
             wiring: buses
                 .iter()
-                .map(|b| Wiring {
+                .enumerate()
+                .map(|(i, b)| Wiring {
                     ins: N::In::resolve(b),
-                    outs: N::Out::resolve(b),
+                    outs: staging.get(i).map_or_else(|| N::Out::resolve(b), N::Out::resolve),
                 })
                 .collect(),
+            _staging: staging,
+            pairs,
         })
+    }
+}
+
+/// Hands a staged node's outputs to its flights at the node's release,
+/// before any node of that tick runs.
+pub(crate) struct Commit<N: Node> {
+    pairs: Vec<(<N::Out as Ports>::Ptrs, <N::Out as Ports>::Ptrs)>,
+}
+
+impl<N: Node> Task<()> for Commit<N> {
+    fn run(&mut self, ctx: &TickCtx<'_>, _: &mut ()) {
+        for &(from, to) in &self.pairs {
+            // SAFETY: both are cells of live buses (the batch's staging and
+            // the flight's), distinct; no step runs during a commit.
+            unsafe { N::Out::copy(from, to) };
+            N::Out::stamp(to, ctx.tick);
+        }
     }
 }
 
@@ -71,6 +119,14 @@ impl<N: Node> Task<()> for NodeBatch<N> {
 }
 
 impl<N: Node> LockstepNode for NodeBatch<N> {
+    fn commit(&self) -> Option<Box<dyn Task<()>>> {
+        (!self.pairs.is_empty()).then(|| {
+            Box::new(Commit::<N> {
+                pairs: self.pairs.clone(),
+            }) as Box<dyn Task<()>>
+        })
+    }
+
     fn initial(&mut self) {
         let mut io = BatchIo {
             wiring: &self.wiring,
@@ -159,6 +215,8 @@ pub struct Flight {
     gates: Vec<Option<link::Gate>>,
     buses: Vec<Bus>,
     names: Vec<&'static str>,
+    /// The commit of each staged node (by graph index).
+    commits: Vec<Option<Box<dyn Task<()>>>>,
 }
 
 impl Flight {
@@ -198,8 +256,13 @@ impl Flight {
         let nodes = graph
             .nodes
             .iter()
-            .map(|n| n.kind.lockstep(s, &flights, &buses))
+            .map(|n| {
+                let id = schedule.id(n.name).expect("a loop per node");
+                let slow = schedule.spec(id).period_ns != schedule.base_ns();
+                n.kind.lockstep(s, &flights, &buses, n.kind.lead() > 0 && slow)
+            })
             .collect::<Result<Vec<_>, _>>()?;
+        let commits = nodes.iter().map(|n| n.commit()).collect();
         let last_tick = s.last_tick();
         let recorder = Recorder {
             tick_s: s.tick_s(),
@@ -235,6 +298,7 @@ impl Flight {
             rng,
             buses,
             names: graph.nodes.iter().map(|n| n.name).collect(),
+            commits,
         })
     }
 
@@ -263,7 +327,7 @@ impl Flight {
             }
         }
         let n = self.nodes.len();
-        let (nodes, recorder) = (&mut self.nodes, &mut self.recorder);
+        let (nodes, recorder, commits) = (&mut self.nodes, &mut self.recorder, &mut self.commits);
         // a node whose outputs suffer transport faults runs inside its gate
         let mut tasks: Vec<Gated<'_>> = nodes
             .iter_mut()
@@ -276,7 +340,16 @@ impl Flight {
                 None => Gated::Plain(node.as_mut()),
             })
             .collect();
-        let mut slots: Vec<Slot<'_, ()>> = Vec::with_capacity(n + 1);
+        let mut slots: Vec<Slot<'_, ()>> = Vec::with_capacity(2 * n + 1);
+        // a staged node's outputs become samples first thing at its release
+        for (i, c) in commits.iter_mut().enumerate() {
+            if let Some(c) = c {
+                slots.push(Slot {
+                    loop_id: self.loop_of[i],
+                    task: c.as_mut(),
+                });
+            }
+        }
         // the recorder runs every tick, on the first node's loop rate
         let every = self.loop_of[0];
         let mut by_index: Vec<Option<&mut Gated<'_>>> = tasks.iter_mut().map(Some).collect();
@@ -338,7 +411,11 @@ impl Flight {
                 schedule: self.schedule.clone(),
             })
             .collect();
-        self.nodes[node] = graph.nodes[node].kind.lockstep(s, &flights, &self.buses)?;
+        let staged = self.commits[node].is_some();
+        self.nodes[node] = graph.nodes[node]
+            .kind
+            .lockstep(s, &flights, &self.buses, staged)?;
+        self.commits[node] = self.nodes[node].commit();
         Ok(())
     }
 

@@ -21,7 +21,7 @@ use hoverguard_runtime::transport::Transport;
 use hoverguard_schemas::SCHEMA_VERSION;
 use hoverguard_services::faults::RngKind;
 use hoverguard_services::ftc_control::{Law, Mode};
-use hoverguard_services::graph::flight_graph;
+use hoverguard_services::graph::graph_of;
 use hoverguard_services::process::{binary_dir, RtMode, ServiceTiming};
 use hoverguard_services::scenario::Scenario;
 use hoverguard_services::sim::{FlightResult, Scorer};
@@ -36,7 +36,7 @@ use supervise::{EventLog, GiveUp, Snapshots, Supervisor};
 /// The flight graph's services, in the order they are stopped: the
 /// chain's consumers first, its source (the plant) last.
 pub fn stop_order(s: &Scenario) -> Vec<&'static str> {
-    flight_graph().stop_order(s)
+    graph_of(s).stop_order(s)
 }
 
 pub struct LaunchArgs {
@@ -224,7 +224,7 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
             "cannot set up the run's shared memory: {e} (see `runtime doctor`)"
         ))
     })?;
-    let graph = flight_graph();
+    let graph = graph_of(s);
     let sched = graph.schedule(s);
     let monitor_t = Transport::new("hoverguard.launcher", &space, SCHEMA_VERSION)?;
     let mut mon = Monitor::new(

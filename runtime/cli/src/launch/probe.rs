@@ -1,7 +1,7 @@
 //! What real-time settings the group would get, asked of each service binary.
 
 use hoverguard_runtime::rt::{self, Refusal, RtReport, Setting};
-use hoverguard_services::graph::flight_graph;
+use hoverguard_services::graph::graph_of;
 use hoverguard_services::process::binary_dir;
 use hoverguard_services::scenario::Scenario;
 
@@ -41,7 +41,7 @@ impl GroupProbe {
 /// the services', so each service binary is asked (`--probe-rt`): file
 /// capabilities set by `setcap` belong to one binary, not to the launcher.
 pub fn probe_group(s: &Scenario) -> GroupProbe {
-    let g = flight_graph();
+    let g = graph_of(s);
     let cpu = s.timing.pin_cpu();
     let prio = g
         .nodes
