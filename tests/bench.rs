@@ -112,7 +112,7 @@ fn a_tiny_bench_writes_a_well_formed_sane_report() {
         quantiles_ordered(x, &what);
         assert!(out.join(x["hgrm"].as_str().unwrap()).is_file(), "{what}");
     }
-    // four payloads for the iceoryx2 rows, UDP only where a datagram holds it
+    // five payloads for the iceoryx2 rows, UDP only where a datagram holds it
     for x in rows.iter().filter(|x| x["transport"] == "udp") {
         assert!(x["payload_bytes"].as_u64().unwrap() <= 65_507);
     }
@@ -123,7 +123,7 @@ fn a_tiny_bench_writes_a_well_formed_sane_report() {
         .collect();
     assert_eq!(
         sizes.into_iter().collect::<Vec<_>>(),
-        [64, 4096, 65536, 1_228_800]
+        [64, 4096, 65536, 307_200, 1_228_800]
     );
     // the periodic rounds: ordered quantiles on both sides
     for rate in r["periodic"]["rates"].as_array().unwrap() {

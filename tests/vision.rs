@@ -375,6 +375,62 @@ fn a_replayed_orb_slam_trajectory_gives_its_altitude_as_five_processes_and_in_lo
     assert_eq!(launched, run("sim", "sim"));
 }
 
+#[test]
+fn tracked_from_pixels_as_six_processes_flies_the_lockstep_trace_and_reads_frames_in_place() {
+    let d = dir("tracked");
+    let run = |cmd: &str, out: &str| {
+        let o = Command::new(runtime())
+            .current_dir(&d)
+            .args([
+                cmd,
+                "--scenario",
+                "bebop-hover",
+                "--controller",
+                "ftc1",
+                "--out",
+                out,
+                "--set",
+                "slam.source=tracked",
+            ])
+            .args(if cmd == "launch" {
+                vec!["--duration", "5"]
+            } else {
+                vec!["--set", "duration_s=5"]
+            })
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "{cmd}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        (
+            std::fs::read_to_string(d.join(out).join("trace.csv")).unwrap(),
+            String::from_utf8_lossy(&o.stdout).to_string(),
+        )
+    };
+    let (launched, report) = run("launch", "run");
+    // the camera is a process of its own, and its frames reach the tracker
+    // through shared memory, one per release (75 in 5 s at 15 Hz)
+    let frames = report
+        .lines()
+        .find(|l| l.starts_with("bulk/frame → slam_bridge.slam") && l.contains("age at use"))
+        .unwrap_or_else(|| panic!("no frame stream in the report:\n{report}"));
+    let toks: Vec<&str> = frames.split_whitespace().collect();
+    let at = toks.iter().position(|t| *t == "use").unwrap();
+    // p50, p99, p99.9, max, then the count of samples used
+    let n: u64 = toks[at + 5].parse().unwrap();
+    assert!((70..=75).contains(&n), "{n} frames used: {frames}");
+    assert!(frames.contains("late 0 held 0"), "{frames}");
+    let (head, rows) = trace_columns(&launched);
+    let trk = head.iter().position(|h| h == "tracking").unwrap();
+    assert!(
+        rows.iter().filter(|r| r[trk] == "1").count() > 200,
+        "tracked from pixels for most of the flight"
+    );
+    assert_eq!(launched, run("sim", "sim").0);
+}
+
 /// A 16-bit gray PNG's samples.
 fn read_png16(path: &std::path::Path) -> Vec<u16> {
     let mut r = png::Decoder::new(std::fs::File::open(path).unwrap())

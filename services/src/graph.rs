@@ -72,6 +72,11 @@ pub struct NodeDecl {
     /// Its job is due at its loop's next release, not at the end of its
     /// tick: a leading node's, or one whose only consumers lead (the camera).
     pub due_at_next_release: bool,
+    /// 0, or for a leading node: the outputs of its step at release r are
+    /// the samples of tick r + `lead_ticks` (1 for the plant; the tracked
+    /// vision node's `slam.latency_s`, set by [`Graph::for_scenario`]). At
+    /// most the spacing of its loop's releases.
+    pub lead_ticks: u64,
     pub kind: Arc<dyn NodeKind>,
 }
 
@@ -103,6 +108,7 @@ impl NodeDecl {
             class,
             vehicle: false,
             due_at_next_release: N::LEAD > 0,
+            lead_ticks: N::LEAD,
             kind: Arc::new(KindOf::<N>(PhantomData)),
         }
     }
@@ -171,13 +177,15 @@ pub fn flight_service_names() -> Vec<&'static str> {
 }
 
 /// The tick of the newest sample of a stream that exists at tick `k`: its
-/// producer's latest release at or before k. A consumer waits for it;
-/// between a slow producer's releases it is the one in force. A leading
-/// producer's sample of that release is the output of its step at the
-/// release before (or of `initial`, at tick 0), so the tick is the same
-/// whatever the lead.
-pub fn tick_in_force(schedule: &Schedule, producer: LoopId, _lead: u64, k: u64) -> u64 {
-    schedule.last_release_at_or_before(producer, k)
+/// producer's latest release at or before k − lead, plus lead (`lead_ticks`;
+/// before the first such release, tick 0, the leading node's `initial`). A
+/// consumer waits for it; between a slow producer's samples it is the one
+/// in force.
+pub fn tick_in_force(schedule: &Schedule, producer: LoopId, lead: u64, k: u64) -> u64 {
+    if k < lead {
+        return 0;
+    }
+    schedule.last_release_at_or_before(producer, k - lead) + lead
 }
 
 impl Graph {
@@ -192,17 +200,23 @@ impl Graph {
         };
         if let (Some(kind), Some(n)) = (kind, self.nodes.iter_mut().find(|n| n.name == "slam")) {
             n.due_at_next_release = kind.lead() > 0;
+            n.lead_ticks = kind.lead();
             n.kind = kind;
         }
         if s.slam.source == SlamSource::Tracked {
-            // the tracker steps on each frame and publishes at the next,
-            // so that a frame's tracking has a frame period of time
+            // the tracker steps on each frame and publishes its pose
+            // `latency_s` after the capture: that long to track it in
             if let Some(n) = self.nodes.iter_mut().find(|n| n.name == "slam") {
                 n.period = Period::Frame;
+                n.lead_ticks = s.slam.latency_ticks(s.tick_ns) as u64;
             }
             // the camera is the vehicle's, beside the plant: its rendering
             // is the simulated world's, not the flight computer's work
-            let at = self.nodes.iter().position(|n| n.name == "slam").unwrap_or(0);
+            let at = self
+                .nodes
+                .iter()
+                .position(|n| n.name == "slam")
+                .unwrap_or(0);
             self.nodes.insert(
                 at,
                 NodeDecl::of::<CameraNode>("camera", "camera", Period::Frame, 10, Class::Slow)
@@ -216,7 +230,7 @@ impl Graph {
     /// (producer loop, lead) of `stream` in `schedule`.
     pub fn source(&self, schedule: &Schedule, stream: &str) -> Option<(LoopId, u64)> {
         let p = &self.nodes[self.producer(stream)?];
-        Some((schedule.id(p.name).ok()?, p.kind.lead()))
+        Some((schedule.id(p.name).ok()?, p.lead_ticks))
     }
 }
 
@@ -306,10 +320,14 @@ impl Graph {
             "node", "service", "period", "phase", "FIFO", "CPU", "reads"
         );
         for n in &self.nodes {
-            let lead = if n.kind.lead() > 0 {
-                " (leads 1 release)"
+            let lead = if n.lead_ticks > 0 {
+                format!(
+                    " (leads {} tick{})",
+                    n.lead_ticks,
+                    if n.lead_ticks == 1 { "" } else { "s" }
+                )
             } else {
-                ""
+                String::new()
             };
             let _ = writeln!(
                 o,
@@ -532,6 +550,33 @@ impl Graph {
                 ));
             }
         }
+        if let Ok(sched) = self.try_schedule(s) {
+            for n in self.nodes.iter().filter(|n| n.kind.lead() > 0) {
+                let Ok(id) = sched.id(n.name) else { continue };
+                // the closest two releases: at most one output may be pending
+                let p = sched.spec(id).period_ns;
+                let spacing = (p / s.tick_ns).max(1);
+                if n.lead_ticks == 0 || n.lead_ticks > spacing {
+                    return Err(if n.name == "slam" {
+                        bad(
+                            "slam.latency_s",
+                            format!(
+                                "{} ticks: the tracked source publishes each frame's pose `latency_s` after its capture, which must be 1 to {spacing} ticks (its frames are {spacing} or more ticks apart)",
+                                n.lead_ticks
+                            ),
+                        )
+                    } else {
+                        bad(
+                            "graph",
+                            format!(
+                                "node `{}` publishes {} ticks after each release; it must be 1 to {spacing} (its loop's releases are {spacing} or more ticks apart)",
+                                n.name, n.lead_ticks
+                            ),
+                        )
+                    });
+                }
+            }
+        }
         let order = self.lockstep_order(&[]);
         let pos = |i: usize| order.iter().position(|&o| o == i).unwrap_or(0);
         for e in self.edges() {
@@ -557,6 +602,8 @@ pub trait NodeKind: Send + Sync {
     fn lead(&self) -> u64;
     /// Size of the sample of output `stream`.
     fn output_size(&self, stream: &str) -> Option<usize>;
+    /// The largest sample it reads or writes.
+    fn largest_sample(&self) -> usize;
     /// Adds the node's slots to a lockstep bus.
     fn add_slots(&self, bus: &mut Bus);
     /// The node of every flight of a batch, wired to each flight's bus.
@@ -566,6 +613,7 @@ pub trait NodeKind: Send + Sync {
         flights: &[RunArgs],
         buses: &[Bus],
         staged: bool,
+        lead_ticks: u64,
     ) -> Result<Box<dyn LockstepNode>, NodeError>;
     /// Runs the node as one periodic thread of a service process.
     fn run_process(&self, host: &crate::process::Host, node: &NodeDecl) -> anyhow::Result<()>;
@@ -604,6 +652,14 @@ impl<N: Node> NodeKind for KindOf<N> {
         N::Out::sizes().get(i).copied()
     }
 
+    fn largest_sample(&self) -> usize {
+        N::In::sizes()
+            .into_iter()
+            .chain(N::Out::sizes())
+            .max()
+            .unwrap_or(0)
+    }
+
     fn add_slots(&self, bus: &mut Bus) {
         N::In::add_to(bus);
         N::Out::add_to(bus);
@@ -615,9 +671,10 @@ impl<N: Node> NodeKind for KindOf<N> {
         flights: &[RunArgs],
         buses: &[Bus],
         staged: bool,
+        lead_ticks: u64,
     ) -> Result<Box<dyn LockstepNode>, NodeError> {
         Ok(Box::new(crate::sim::NodeBatch::<N>::new(
-            s, flights, buses, staged,
+            s, flights, buses, staged, lead_ticks,
         )?))
     }
 

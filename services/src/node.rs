@@ -58,9 +58,9 @@ pub trait Node: Send + Sized + 'static {
     /// release ([`Node::LEAD`] = 1): the plant's truth(0) exists before any thrust.
     fn initial(&self, _out: <Self::Out as Ports>::Muts<'_>) {}
 
-    /// 1: the outputs of a step are the samples of the node's next release
-    /// (tick k + 1 on a loop of every tick), so that its step may take up to
-    /// its period; 0: of the step's own tick.
+    /// 1: the outputs of a step at release k are the samples of a later
+    /// tick, k + `NodeDecl::lead_ticks` (k + 1 for the plant), so that its
+    /// step may take that long; 0: of the step's own tick.
     const LEAD: u64 = 0;
 
     /// The whole state: random generators, filters, integrators, queues,

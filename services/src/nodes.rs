@@ -17,10 +17,10 @@ use crate::vision::odometry::{Odometry, Outcome};
 use crate::vision::{depth, render, CameraConfig, CameraPose, TextureConfig};
 use hoverguard_runtime::{LoopId, TickCtx};
 use hoverguard_schemas::{
-    AltimeterSample, CameraFrame, FaultStatusSample, ImuSample, PlantTruth, ThrustCommand, VelocityReference,
-    VisionPose, SENSOR_RANGE_NONFINITE, SENSOR_RANGE_NO_ECHO, SENSOR_RANGE_REJECT,
-    SENSOR_SHARED_NONFINITE, SENSOR_SHARED_NO_ECHO, SENSOR_SHARED_REJECT, TRACKING_LOST,
-    TRACKING_OK, TRACKING_UNINITIALISED,
+    AltimeterSample, CameraFrame, FaultStatusSample, ImuSample, PlantTruth, ThrustCommand,
+    VelocityReference, VisionPose, SENSOR_RANGE_NONFINITE, SENSOR_RANGE_NO_ECHO,
+    SENSOR_RANGE_REJECT, SENSOR_SHARED_NONFINITE, SENSOR_SHARED_NO_ECHO, SENSOR_SHARED_REJECT,
+    TRACKING_LOST, TRACKING_OK, TRACKING_UNINITIALISED,
 };
 use nalgebra::Vector3;
 
@@ -339,6 +339,10 @@ pub struct TrackedSlamNode {
     pub(crate) initialised: bool,
     depth: Vec<f32>,
     pub(crate) pose: VisionPose,
+    /// The ticks of the requests to re-initialise (`slam.init.reinit_s`), in order.
+    reinit_at: Vec<u64>,
+    /// Requests served so far.
+    pub(crate) reinits: u64,
 }
 
 impl TrackedSlamNode {
@@ -372,6 +376,18 @@ impl Node for TrackedSlamNode {
                 tracking: TRACKING_UNINITIALISED,
                 ..Default::default()
             },
+            reinit_at: {
+                let mut v: Vec<u64> = s
+                    .slam
+                    .init
+                    .reinit_s
+                    .iter()
+                    .map(|t| (t / s.tick_s()).round() as u64)
+                    .collect();
+                v.sort_unstable();
+                v
+            },
+            reinits: 0,
         })
     }
 
@@ -389,6 +405,16 @@ impl Node for TrackedSlamNode {
         let [_, dy_r, y_i] = a.shared;
         let valid = a.flags & (SENSOR_RANGE_REJECT | SENSOR_SHARED_REJECT) == 0;
         self.judge.step(a.y_range, dy_r, y_i, valid, k);
+        // a request to re-initialise: a new map from a height judged again
+        while self
+            .reinit_at
+            .get(self.reinits as usize)
+            .is_some_and(|&t| t <= f.capture_tick)
+        {
+            self.reinits += 1;
+            let was = self.initialised;
+            self.restart_map(was);
+        }
         let lost = f.unusable != 0;
         let px = (self.cam.width * self.cam.height) as usize;
         let frame = &f.pixels[..px.min(f.pixels.len())];

@@ -81,7 +81,14 @@ pub struct VisionInitConfig {
     /// up to the capture, at the capture [s]: less noise than one reading,
     /// and no lag at a steady speed.
     pub mean_s: f64,
+    /// Requests to re-initialise, at these flight times [s]: at its first
+    /// frame from then on, the tracked source drops its map and starts a new
+    /// one from a height judged again (flying on the altimeter meanwhile).
+    pub reinit_s: Vec<f64>,
 }
+
+/// Most requests to re-initialise a flight may hold (`slam.init.reinit_s`).
+pub const MAX_REINIT_REQUESTS: usize = 16;
 
 impl Default for VisionInitConfig {
     fn default() -> Self {
@@ -90,6 +97,7 @@ impl Default for VisionInitConfig {
             r2_max: 0.1,
             speed_max: 0.1,
             mean_s: 0.4,
+            reinit_s: Vec::new(),
         }
     }
 }
@@ -160,6 +168,23 @@ impl SlamConfig {
         i.pos("r2_max", self.init.r2_max)?;
         i.pos("speed_max", self.init.speed_max)?;
         i.finite_nonneg("mean_s", self.init.mean_s)?;
+        if self.init.reinit_s.len() > MAX_REINIT_REQUESTS {
+            return Err(i.bad(
+                "reinit_s",
+                format!(
+                    "{} requests; at most {MAX_REINIT_REQUESTS}",
+                    self.init.reinit_s.len()
+                ),
+            ));
+        }
+        for (n, t) in self.init.reinit_s.iter().enumerate() {
+            if !(t.is_finite() && *t >= 0.0) {
+                return Err(i.bad(
+                    "reinit_s",
+                    format!("request {n} is at {t} s: a flight time, finite and not negative"),
+                ));
+            }
+        }
         if self.source == SlamSource::Replay {
             self.replay(c)?;
         }

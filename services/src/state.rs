@@ -250,6 +250,8 @@ pub struct TrackedSlamState {
     pub ok_since: u64,
     pub initialised: u64,
     pub queued: u64,
+    /// Requests to re-initialise served.
+    pub reinits: u64,
     /// (tick, range reading) of the readings kept, oldest first.
     pub ranges: [[f64; 2]; crate::slam::MAX_JUDGED],
 }
@@ -270,6 +272,7 @@ impl TrackedSlamState {
             ok_since: n.judge.ok_since.map_or(0, |t| t + 1),
             initialised: n.initialised as u64,
             queued: n.judge.ranges.len() as u64,
+            reinits: n.reinits,
             ..Self::zeroed()
         };
         for (o, &(t, y)) in st.ranges.iter_mut().zip(&n.judge.ranges) {
@@ -284,8 +287,12 @@ impl TrackedSlamState {
         n.pose.frame = self.frame;
         n.pose.tracking = self.tracking as u8;
         n.judge.ok_since = self.ok_since.checked_sub(1);
+        n.reinits = self.reinits;
         let k = (self.queued as usize).min(self.ranges.len());
-        n.judge.ranges = self.ranges[..k].iter().map(|r| (r[0] as u64, r[1])).collect();
+        n.judge.ranges = self.ranges[..k]
+            .iter()
+            .map(|r| (r[0] as u64, r[1]))
+            .collect();
         n.restart_map(self.initialised != 0);
     }
 }

@@ -17,9 +17,7 @@ use hoverguard_services::sim::{fly, Flight};
 const SEED: u64 = 0;
 
 fn tracked(extra: &[&str]) -> Scenario {
-    let mut sets = vec![
-        "slam.source=tracked".to_string(),
-    ];
+    let mut sets = vec!["slam.source=tracked".to_string()];
     sets.extend(extra.iter().map(|s| s.to_string()));
     Scenario::load("bebop-hover")
         .unwrap()
@@ -221,4 +219,80 @@ fn after_initialisation_an_altimeter_fault_cannot_reach_y_v_and_during_it_delays
         .iter()
         .take_while(|p| p.tracking != TRACKING_OK)
         .all(|p| p.tracking == TRACKING_UNINITIALISED));
+}
+
+/// The pose of each tick of a lockstep flight, with the truth at its capture.
+fn poses(s: &Scenario) -> Vec<(VisionPose, f64)> {
+    let mut f = Flight::new(&graph_of(s), s, &[(Law::Ftc1, SEED)], RngKind::Pcg, false).unwrap();
+    let mut z = vec![f64::NAN; f.last_tick() as usize + 2];
+    let mut out = Vec::new();
+    for k in 0..=f.last_tick() {
+        f.run(k, k);
+        let x = f.sample::<PlantTruth>(0);
+        z[x.header.tick as usize] = x.z;
+        let p = f.sample::<VisionPose>(0);
+        out.push((p, z[p.capture_tick as usize]));
+    }
+    out
+}
+
+#[test]
+fn a_request_to_reinitialise_starts_a_new_map_only_from_a_height_judged_again() {
+    // an altimeter ramp of 0.15 m/s from 7 to 8.5 s: r2 sees it all along
+    let base = [
+        "duration_s=13",
+        "faults.1.start=7.0",
+        "faults.1.end=8.5",
+        "faults.1.rate=0.15",
+    ];
+    let without = poses(&tracked(&base));
+    let mut with_sets = base.to_vec();
+    with_sets.push("slam.init.reinit_s=[7.5]");
+    let with = poses(&tracked(&with_sets));
+    let request = 750;
+    // without the request, the map started before the fault tracks through it
+    assert!(without[request..1300]
+        .iter()
+        .all(|(p, _)| p.tracking == TRACKING_OK));
+    // with it, the first frame after the request drops the map, and no new
+    // one starts while the ramp lasts, nor before the judgement has held 0.5 s
+    let dropped = (request..with.len())
+        .find(|&k| with[k].0.tracking == TRACKING_UNINITIALISED)
+        .expect("the request dropped the map");
+    assert!(dropped <= request + 14, "dropped at tick {dropped}");
+    let again = (dropped..with.len())
+        .find(|&k| with[k].0.tracking == TRACKING_OK)
+        .expect("a new map once the altimeter is judged fault-free");
+    assert!(
+        with[again].0.capture_tick >= 900,
+        "the new map's frame was captured at tick {}",
+        with[again].0.capture_tick
+    );
+    // before the request, the two flights are the same
+    for k in 0..request {
+        assert_eq!(with[k].0, without[k].0, "tick {k}");
+    }
+    // and the new map is as accurate as the first
+    let errs: Vec<f64> = with[again..]
+        .iter()
+        .filter(|(p, _)| p.tracking == TRACKING_OK)
+        .map(|(p, z)| p.y_v - z)
+        .collect();
+    assert!(errs.len() > 100, "{} poses on the new map", errs.len());
+    assert!(rms(&errs) < 3e-3, "{} m on the new map", rms(&errs));
+}
+
+#[test]
+fn requests_to_reinitialise_are_checked() {
+    for (set, want) in [
+        ("slam.init.reinit_s=[-1.0]", "reinit_s"),
+        ("slam.init.reinit_s=[nan]", "reinit_s"),
+    ] {
+        let e = Scenario::load("bebop-hover")
+            .unwrap()
+            .with_sets(&[set.into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains(want), "{set}: {e}");
+    }
 }

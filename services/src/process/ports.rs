@@ -119,7 +119,7 @@ impl PortMaker<'_> {
         Ok(InPort {
             src,
             producer: self.host.schedule.id(producer.name)?,
-            lead: producer.kind.lead(),
+            lead: producer.lead_ticks,
             age: LatencyHist::new(),
             late: 0,
             held: 0,
@@ -426,7 +426,12 @@ impl<T: Sample> Drop for OutPort<T> {
 
 impl<T: Sample> OutPort<T> {
     pub fn loan(&mut self) -> Result<Loan<T>, TransportError> {
-        self.publisher.loan()
+        if T::NAME.starts_with(hoverguard_schemas::BULK_PREFIX) {
+            // an image is rendered over its chunk: no pass writing defaults first
+            self.publisher.loan_in_place()
+        } else {
+            self.publisher.loan()
+        }
     }
 
     /// Delivers history to subscribers that connected since the last send.

@@ -26,7 +26,11 @@ pub(super) fn host(h: &Host) -> Result<()> {
             .map(|n| {
                 std::thread::Builder::new()
                     .name(n.name.into())
-                    .stack_size(hoverguard_runtime::rt::THREAD_STACK_BYTES)
+                    // a port's send may move a whole sample (a transport
+                    // fault's delayed copy): room for a few of a frame
+                    .stack_size(
+                        hoverguard_runtime::rt::THREAD_STACK_BYTES + 4 * n.kind.largest_sample(),
+                    )
                     .spawn_scoped(scope, move || {
                         let r = n.kind.run_process(h, n);
                         if r.is_err() {
@@ -132,9 +136,12 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
         node.restore(&bytemuck::pod_read_unaligned(&r.state));
         resume = r.resume_tick;
     }
-    // a leading node's outputs of its step at a release are the samples of
-    // its next release; they are sent when that release comes (the first
-    // from `initial`, which writes them from the node's state, restored or new)
+    // a leading node's outputs of its step at release k are the samples of
+    // tick k + lead: sent when its next release comes if that is the tick
+    // (the plant), else as soon as they are made (the tracker, whose next
+    // consumers wake at its next release); the first from `initial`, which
+    // writes them from the node's state, restored or new
+    let lead = decl.lead_ticks;
     let mut pending = None;
     let own = h.schedule.id(decl.name)?;
     let mut next_own = h.schedule.releases(own);
@@ -178,7 +185,7 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
         while next_own.next_tick() <= k {
             next_own.take(next_own.next_tick());
         }
-        if N::LEAD > 0 && next_own.next_tick() > h.last_tick {
+        if N::LEAD > 0 && k + lead > h.last_tick {
             // its step would only make samples past the flight
             return Ok(());
         }
@@ -214,7 +221,13 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
             N::Out::send(&mut outs, loans, k)?;
             state.publish(&node, k + 1)?;
         } else {
-            pending = Some((next_own.next_tick(), loans));
+            let at = k + lead;
+            if at == next_own.next_tick() {
+                pending = Some((at, loans));
+            } else {
+                N::Out::send(&mut outs, loans, at)?;
+                state.publish(&node, next_own.next_tick())?;
+            }
         }
         Ok(())
     });

@@ -43,6 +43,10 @@ pub struct NodeBatch<N: Node> {
     _staging: Vec<Bus>,
     /// (staged, flight's) outputs of each flight, when staged.
     pairs: Vec<(<N::Out as Ports>::Ptrs, <N::Out as Ports>::Ptrs)>,
+    /// Ticks from a step to its outputs' tick.
+    lead_ticks: u64,
+    /// The tick the staged outputs are of (u64::MAX: none pending).
+    due: std::sync::Arc<std::sync::atomic::AtomicU64>,
 }
 
 impl<N: Node> NodeBatch<N> {
@@ -51,6 +55,7 @@ impl<N: Node> NodeBatch<N> {
         flights: &[RunArgs],
         buses: &[Bus],
         staged: bool,
+        lead_ticks: u64,
     ) -> Result<Self, NodeError> {
         let staging: Vec<Bus> = if staged {
             buses
@@ -79,23 +84,33 @@ impl<N: Node> NodeBatch<N> {
                 .enumerate()
                 .map(|(i, b)| Wiring {
                     ins: N::In::resolve(b),
-                    outs: staging.get(i).map_or_else(|| N::Out::resolve(b), N::Out::resolve),
+                    outs: staging
+                        .get(i)
+                        .map_or_else(|| N::Out::resolve(b), N::Out::resolve),
                 })
                 .collect(),
             _staging: staging,
             pairs,
+            lead_ticks,
+            due: std::sync::Arc::new(std::sync::atomic::AtomicU64::new(u64::MAX)),
         })
     }
 }
 
-/// Hands a staged node's outputs to its flights at the node's release,
-/// before any node of that tick runs.
+/// Hands a staged node's outputs to its flights at the tick they are of,
+/// before any node of that tick runs. It runs every tick.
 pub(crate) struct Commit<N: Node> {
     pairs: Vec<(<N::Out as Ports>::Ptrs, <N::Out as Ports>::Ptrs)>,
+    due: std::sync::Arc<std::sync::atomic::AtomicU64>,
 }
 
 impl<N: Node> Task<()> for Commit<N> {
     fn run(&mut self, ctx: &TickCtx<'_>, _: &mut ()) {
+        use std::sync::atomic::Ordering::Relaxed;
+        if self.due.load(Relaxed) != ctx.tick {
+            return;
+        }
+        self.due.store(u64::MAX, Relaxed);
         for &(from, to) in &self.pairs {
             // SAFETY: both are cells of live buses (the batch's staging and
             // the flight's), distinct; no step runs during a commit.
@@ -112,9 +127,15 @@ impl<N: Node> Task<()> for NodeBatch<N> {
             ctx,
             &mut BatchIo {
                 wiring: &self.wiring,
-                tick: ctx.tick + N::LEAD,
+                tick: ctx.tick + self.lead_ticks,
             },
         );
+        if !self.pairs.is_empty() {
+            self.due.store(
+                ctx.tick + self.lead_ticks,
+                std::sync::atomic::Ordering::Relaxed,
+            );
+        }
     }
 }
 
@@ -123,6 +144,7 @@ impl<N: Node> LockstepNode for NodeBatch<N> {
         (!self.pairs.is_empty()).then(|| {
             Box::new(Commit::<N> {
                 pairs: self.pairs.clone(),
+                due: self.due.clone(),
             }) as Box<dyn Task<()>>
         })
     }
@@ -135,6 +157,9 @@ impl<N: Node> LockstepNode for NodeBatch<N> {
         for (i, n) in self.nodes.iter().enumerate() {
             let (_, out) = io.get(i);
             n.initial(out);
+        }
+        if !self.pairs.is_empty() {
+            self.due.store(0, std::sync::atomic::Ordering::Relaxed);
         }
     }
 
@@ -258,8 +283,16 @@ impl Flight {
             .iter()
             .map(|n| {
                 let id = schedule.id(n.name).expect("a loop per node");
-                let slow = schedule.spec(id).period_ns != schedule.base_ns();
-                n.kind.lockstep(s, &flights, &buses, n.kind.lead() > 0 && slow)
+                // a leading node whose outputs are of its next tick (the
+                // plant) writes the bus directly: the same as staging them
+                let direct = schedule.spec(id).period_ns == schedule.base_ns() && n.lead_ticks == 1;
+                n.kind.lockstep(
+                    s,
+                    &flights,
+                    &buses,
+                    n.lead_ticks > 0 && !direct,
+                    n.lead_ticks,
+                )
             })
             .collect::<Result<Vec<_>, _>>()?;
         let commits = nodes.iter().map(|n| n.commit()).collect();
@@ -310,9 +343,14 @@ impl Flight {
     /// Runs as [`Flight::run`] and returns each step's cost: (node or
     /// `recorder`, total ns, runs), the clock's own cost not taken off.
     pub fn run_timed(&mut self, from: u64, to: u64) -> Vec<(String, u64, u64)> {
-        let mut cost = vec![(0, 0); self.nodes.len() + 1];
+        // the slots: each staged node's commit, then the nodes in order
+        let mut names: Vec<String> = (0..self.nodes.len())
+            .filter(|&i| self.commits[i].is_some())
+            .map(|i| format!("{}.commit", self.node_name(i)))
+            .collect();
+        names.extend(self.order.iter().map(|&i| self.node_name(i)));
+        let mut cost = vec![(0, 0); names.len()];
         self.run_inner(from, to, Some(&mut cost));
-        let names: Vec<String> = self.order.iter().map(|&i| self.node_name(i)).collect();
         names
             .into_iter()
             .zip(cost)
@@ -341,14 +379,12 @@ impl Flight {
             })
             .collect();
         let mut slots: Vec<Slot<'_, ()>> = Vec::with_capacity(2 * n + 1);
-        // a staged node's outputs become samples first thing at its release
-        for (i, c) in commits.iter_mut().enumerate() {
-            if let Some(c) = c {
-                slots.push(Slot {
-                    loop_id: self.loop_of[i],
-                    task: c.as_mut(),
-                });
-            }
+        // a staged node's outputs become samples first thing at their tick
+        for c in commits.iter_mut().flatten() {
+            slots.push(Slot {
+                loop_id: self.loop_of[0],
+                task: c.as_mut(),
+            });
         }
         // the recorder runs every tick, on the first node's loop rate
         let every = self.loop_of[0];
@@ -412,9 +448,11 @@ impl Flight {
             })
             .collect();
         let staged = self.commits[node].is_some();
-        self.nodes[node] = graph.nodes[node]
-            .kind
-            .lockstep(s, &flights, &self.buses, staged)?;
+        let lead = graph.nodes[node].lead_ticks;
+        self.nodes[node] =
+            graph.nodes[node]
+                .kind
+                .lockstep(s, &flights, &self.buses, staged, lead)?;
         self.commits[node] = self.nodes[node].commit();
         Ok(())
     }

@@ -6,7 +6,7 @@ use anyhow::{Context, Result};
 use hoverguard_runtime::lockstep::clock_pair_ns;
 use hoverguard_services::faults::RngKind;
 use hoverguard_services::ftc_control::Law;
-use hoverguard_services::graph::flight_graph;
+use hoverguard_services::graph::{flight_graph, graph_of};
 use hoverguard_services::scenario::Scenario;
 use hoverguard_services::sim::{fly, Flight};
 use serde::Serialize;
@@ -136,6 +136,32 @@ pub fn campaign(seeds: u64, div_ns: f64) -> Result<Value> {
 /// The cost of one 640×480 frame of the vision pipeline's pure parts, on
 /// this CPU: rendering the textured ground, and the synthetic depth of
 /// eq. 12 in f32 and in u16 [ns per frame, the best of `frames`].
+/// What a frame costs in a `tracked` flight of bebop-hover, in lockstep on
+/// one core: the camera's step (rendering into the frame) and the tracked
+/// node's (corners, Lucas–Kanade, P3P and RANSAC, keyframes; the first
+/// map's depth of eq. 12 once), each a mean over the flight's frames.
+pub fn tracked_frame_ns(duration_s: f64) -> Result<Value> {
+    let s = Scenario::load("bebop-hover")
+        .context("the benchmark's scenario")?
+        .with_sets(&[
+            "slam.source=tracked".into(),
+            format!("duration_s={duration_s}"),
+        ])
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut f = Flight::new(&graph_of(&s), &s, &[(Law::Ftc1, 0)], RngKind::Pcg, false)
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let last = f.last_tick();
+    let c = f.run_timed(0, last);
+    let of = |name: &str| c.iter().find(|x| x.0 == name).map(|x| (x.1, x.2));
+    let per = |x: Option<(u64, u64)>| x.map(|(ns, n)| ns as f64 / n.max(1) as f64);
+    Ok(json!({
+        "duration_s": duration_s,
+        "frames": of("camera").map(|x| x.1),
+        "camera_ns_per_frame": per(of("camera")),
+        "tracker_ns_per_frame": per(of("slam")),
+    }))
+}
+
 pub fn vision_frame_ns(frames: u32) -> Value {
     use hoverguard_services::vision::{depth, render, CameraConfig, CameraPose, TextureConfig};
     let cfg = CameraConfig::default();

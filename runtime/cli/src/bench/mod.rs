@@ -265,6 +265,7 @@ pub fn run(a: &BenchArgs) -> Result<Value> {
             "campaign": camp,
             "checksum_1p2mib_ns": report::checksum_cost(),
             "vision_frame": compute::vision_frame_ns(if plan.mode == "tiny" { 2 } else { 15 }),
+            "tracked_frame": compute::tracked_frame_ns(if plan.mode == "tiny" { 2.0 } else { 30.0 })?,
         });
         took("compute");
     }

@@ -151,6 +151,23 @@ pub fn ratios(r: &Value) -> Value {
             Some(p(x, "p50_ns")? / p(small, "p50_ns")?.max(1.0))
         },
     );
+    // a camera frame and a depth image through hoverguard's layer, as the
+    // flight sends them, against a 64 B sample in the same mode
+    let frame_flat = |bytes: u64| {
+        worst(
+            &rows
+                .iter()
+                .copied()
+                .filter(|x| x["transport"] == "layer" && x["payload_bytes"] == bytes)
+                .collect::<Vec<_>>(),
+            &|x| {
+                let small = find(&rows, "layer", 64, x["mode"].as_str()?)?;
+                Some(p(x, "p50_ns")? / p(small, "p50_ns")?.max(1.0))
+            },
+        )
+    };
+    let (fr300, wfr300) = frame_flat(307_200);
+    let (fr1p2, wfr1p2) = frame_flat(big);
     let rate100 = r["periodic"]["rates"]
         .as_array()
         .and_then(|v| v.iter().find(|x| x["rate_hz"] == 100.0));
@@ -176,6 +193,8 @@ pub fn ratios(r: &Value) -> Value {
         "layer_vs_raw_p99": ratio(l99, 1.3, true, json!({"worst_at": w99})),
         "iceoryx2_vs_uds_1p2mib_p50": ratio(uds_min, 20.0, false, json!({"per_mode": uds})),
         "iceoryx2_flatness_64b_to_1p2mib": ratio(flat, 1.5, true, json!({"worst_at": wflat})),
+        "layer_frame_300kib_vs_64b_p50": ratio(fr300, 1.5, true, json!({"worst_at": wfr300})),
+        "layer_depth_1p2mib_vs_64b_p50": ratio(fr1p2, 1.5, true, json!({"worst_at": wfr1p2})),
         "lone_periodic_vs_cyclictest_p99": ratio(lone, 1.2, true, json!({"ci": ci, "rate_hz": 100})),
         "chain_inner_vs_cyclictest_p99": ratio(
             inner_p99.zip(cyc).map(|(a, b)| a / b.max(1.0)),
@@ -329,11 +348,13 @@ fn num(v: &Value, digits: usize) -> String {
 }
 
 /// What each ratio means, in one sentence.
-const MEANING: [(&str, &str); 6] = [
+const MEANING: [(&str, &str); 8] = [
     ("layer_vs_raw_p50", "what hoverguard's typed layer (header, checksum, sequence and staleness checks) adds to raw iceoryx2 at the median, worst row"),
     ("layer_vs_raw_p99", "the same at p99"),
     ("iceoryx2_vs_uds_1p2mib_p50", "how many times faster iceoryx2 moves a 1.2 MiB depth image than a Unix socket, least over the modes"),
     ("iceoryx2_flatness_64b_to_1p2mib", "iceoryx2's median at 1.2 MiB over its median at 64 B: zero copy means the size costs nothing"),
+    ("layer_frame_300kib_vs_64b_p50", "hoverguard's layer: a 300 KiB camera frame's median over a 64 B sample's, worst over the modes (the issue's goal: within 1.5×)"),
+    ("layer_depth_1p2mib_vs_64b_p50", "hoverguard's layer: a 1.2 MiB depth image's median over a 64 B sample's, worst over the modes"),
     ("lone_periodic_vs_cyclictest_p99", "a lone hoverguard loop's p99 wake-up lateness over cyclictest's, median of interleaved rounds: the runtime's own overhead"),
     ("chain_inner_vs_cyclictest_p99", "the inner loop's p99 lateness in a real flight over cyclictest's: overhead plus queueing behind the flight's other threads"),
 ];
@@ -654,6 +675,15 @@ pub fn markdown(r: &Value) -> String {
                 s,
                 "Vision, one {}×{} frame on one core (best of {}): rendering the ground {} ms, the depth of eq. 12 {} ms in f32, {} ms in u16.\n",
                 v["width"], v["height"], v["frames"], ms(&v["render_ns"]), ms(&v["depth_f32_ns"]), ms(&v["depth_u16_ns"])
+            );
+        }
+        let t = &k["tracked_frame"];
+        if t.is_object() {
+            let ms = |x: &Value| num(&json!(x.as_f64().map(|n| n / 1e6)), 2);
+            let _ = writeln!(
+                s,
+                "A `tracked` flight of {} s in lockstep ({} frames), per frame: the camera's step (rendering into the frame) {} ms, the tracker's {} ms.\n",
+                t["duration_s"], t["frames"], ms(&t["camera_ns_per_frame"]), ms(&t["tracker_ns_per_frame"])
             );
         }
     }

@@ -27,7 +27,9 @@ use std::time::Duration;
 
 /// Total sample sizes [bytes]: a small sample, a page, 64 KiB and a 640×480
 /// f32 depth image.
-pub const PAYLOADS: [usize; 4] = [64, 4096, 65536, 1_228_800];
+/// The payloads: a control sample, a page, 64 KiB, a camera frame
+/// (640×480 u8, 300 KiB) and a depth image (640×480 f32, 1.2 MiB).
+pub const PAYLOADS: [usize; 5] = [64, 4096, 65536, 307_200, 1_228_800];
 /// The largest UDP datagram on IPv4 loopback.
 pub const UDP_MAX: usize = 65_507;
 const HEADER_WORDS: usize = core::mem::size_of::<Header>() / 8;
@@ -237,6 +239,7 @@ macro_rules! by_size {
             64 => $f::<{ words(64) }>($($a),*),
             4096 => $f::<{ words(4096) }>($($a),*),
             65536 => $f::<{ words(65536) }>($($a),*),
+            307_200 => $f::<{ words(307_200) }>($($a),*),
             1_228_800 => $f::<{ words(1_228_800) }>($($a),*),
             b => Err(anyhow!("payload of {b} bytes: not one of {PAYLOADS:?}")),
         }

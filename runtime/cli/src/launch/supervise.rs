@@ -171,7 +171,7 @@ impl Snapshots {
                     let p = &g.nodes[e.producer];
                     let Ok(id) = sched.id(p.name) else { continue };
                     let c_resume = resume[&e.consumer].unwrap_or(0);
-                    let need = tick_in_force(sched, id, p.kind.lead(), c_resume);
+                    let need = tick_in_force(sched, id, p.lead_ticks, c_resume);
                     if let Some(r) = resume[&e.producer] {
                         if r > need {
                             let back = self.at_or_before(p.name, need).map(|(r, _)| *r);
