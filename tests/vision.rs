@@ -1,7 +1,7 @@
 //! `runtime depth`: the files it writes read back as the formats define
 //! them and hold eq. 12; bad flags are named, with exit 2.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 fn runtime() -> PathBuf {
@@ -285,6 +285,41 @@ fn trace_columns(text: &str) -> (Vec<String>, Vec<Vec<String>>) {
     (head, rows)
 }
 
+/// `runtime launch` or `runtime sim` of bebop-hover with FTC1 for `secs`
+/// seconds in `d`, with `sets`: its trace and its stdout.
+fn fly_ftc1(d: &Path, cmd: &str, out: &str, secs: u32, sets: &[String]) -> (String, String) {
+    let secs = secs.to_string();
+    let duration = format!("duration_s={secs}");
+    let o = Command::new(runtime())
+        .current_dir(d)
+        .args([
+            cmd,
+            "--scenario",
+            "bebop-hover",
+            "--controller",
+            "ftc1",
+            "--out",
+            out,
+        ])
+        .args(if cmd == "launch" {
+            ["--duration", secs.as_str()]
+        } else {
+            ["--set", duration.as_str()]
+        })
+        .args(sets)
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "{cmd}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    (
+        std::fs::read_to_string(d.join(out).join("trace.csv")).unwrap(),
+        String::from_utf8_lossy(&o.stdout).to_string(),
+    )
+}
+
 #[test]
 fn a_replayed_orb_slam_trajectory_gives_its_altitude_as_five_processes_and_in_lockstep() {
     use hoverguard_services::vision::{CameraConfig, CameraPose};
@@ -320,33 +355,7 @@ fn a_replayed_orb_slam_trajectory_gives_its_altitude_as_five_processes_and_in_lo
         "--set".to_string(),
         format!("slam.replay_height_m={}", z(1.0)),
     ];
-    let run = |cmd: &str, out: &str| {
-        let o = Command::new(runtime())
-            .current_dir(&d)
-            .args([
-                cmd,
-                "--scenario",
-                "bebop-hover",
-                "--controller",
-                "ftc1",
-                "--out",
-                out,
-            ])
-            .args(if cmd == "launch" {
-                vec!["--duration", "6"]
-            } else {
-                vec!["--set", "duration_s=6"]
-            })
-            .args(&sets)
-            .output()
-            .unwrap();
-        assert!(
-            o.status.success(),
-            "{cmd}: {}",
-            String::from_utf8_lossy(&o.stderr)
-        );
-        std::fs::read_to_string(d.join(out).join("trace.csv")).unwrap()
-    };
+    let run = |cmd: &str, out: &str| fly_ftc1(&d, cmd, out, 6, &sets).0;
     let launched = run("launch", "run");
     let (head, rows) = trace_columns(&launched);
     let col = |name: &str| head.iter().position(|h| h == name).unwrap();
@@ -378,37 +387,8 @@ fn a_replayed_orb_slam_trajectory_gives_its_altitude_as_five_processes_and_in_lo
 #[test]
 fn tracked_from_pixels_as_six_processes_flies_the_lockstep_trace_and_reads_frames_in_place() {
     let d = dir("tracked");
-    let run = |cmd: &str, out: &str| {
-        let o = Command::new(runtime())
-            .current_dir(&d)
-            .args([
-                cmd,
-                "--scenario",
-                "bebop-hover",
-                "--controller",
-                "ftc1",
-                "--out",
-                out,
-                "--set",
-                "slam.source=tracked",
-            ])
-            .args(if cmd == "launch" {
-                vec!["--duration", "5"]
-            } else {
-                vec!["--set", "duration_s=5"]
-            })
-            .output()
-            .unwrap();
-        assert!(
-            o.status.success(),
-            "{cmd}: {}",
-            String::from_utf8_lossy(&o.stderr)
-        );
-        (
-            std::fs::read_to_string(d.join(out).join("trace.csv")).unwrap(),
-            String::from_utf8_lossy(&o.stdout).to_string(),
-        )
-    };
+    let sets = ["--set".to_string(), "slam.source=tracked".to_string()];
+    let run = |cmd: &str, out: &str| fly_ftc1(&d, cmd, out, 5, &sets);
     let (launched, report) = run("launch", "run");
     // the camera is a process of its own, and its frames reach the tracker
     // through shared memory, one per release (75 in 5 s at 15 Hz)

@@ -34,6 +34,12 @@ pub struct FlightResult {
 }
 
 /// One node type across the flights of a batch.
+/// A staged output slot and the flight's slot it is copied into.
+type OutPair<N> = (
+    <<N as Node>::Out as Ports>::Ptrs,
+    <<N as Node>::Out as Ports>::Ptrs,
+);
+
 pub struct NodeBatch<N: Node> {
     nodes: Vec<N>,
     wiring: Vec<Wiring<N>>,
@@ -42,7 +48,7 @@ pub struct NodeBatch<N: Node> {
     /// ([`Commit`]), not at the ticks in between.
     _staging: Vec<Bus>,
     /// (staged, flight's) outputs of each flight, when staged.
-    pairs: Vec<(<N::Out as Ports>::Ptrs, <N::Out as Ports>::Ptrs)>,
+    pairs: Vec<OutPair<N>>,
     /// Ticks from a step to its outputs' tick.
     lead_ticks: u64,
     /// The tick the staged outputs are of (u64::MAX: none pending).
@@ -100,7 +106,7 @@ impl<N: Node> NodeBatch<N> {
 /// Hands a staged node's outputs to its flights at the tick they are of,
 /// before any node of that tick runs. It runs every tick.
 pub(crate) struct Commit<N: Node> {
-    pairs: Vec<(<N::Out as Ports>::Ptrs, <N::Out as Ports>::Ptrs)>,
+    pairs: Vec<OutPair<N>>,
     due: std::sync::Arc<std::sync::atomic::AtomicU64>,
 }
 
