@@ -196,7 +196,7 @@ impl Host {
                 .nodes
                 .iter()
                 .any(|n| n.name == loop_name && n.vehicle);
-        // a leading node's outputs are due at its next release
+        // a leading node's job (and the camera's) is due at its next release
         let leads = self
             .graph
             .node(loop_name)

@@ -143,8 +143,7 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
     // writes them from the node's state, restored or new
     let lead = decl.lead_ticks;
     let mut pending = None;
-    let own = h.schedule.id(decl.name)?;
-    let mut next_own = h.schedule.releases(own);
+    let own = h.schedule.id(decl.name)?.0;
     let progress = Progress::new(&t, decl.name)?;
     h.apply_rt(decl)?;
     // which loops are due at each release: cursors over every loop's releases
@@ -182,9 +181,6 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
             // sent tick k, has not stepped release k: it resumes there
             state.publish(&node, k)?;
         }
-        while next_own.next_tick() <= k {
-            next_own.take(next_own.next_tick());
-        }
         if N::LEAD > 0 && k + lead > h.last_tick {
             // its step would only make samples past the flight
             return Ok(());
@@ -221,12 +217,14 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
             N::Out::send(&mut outs, loans, k)?;
             state.publish(&node, k + 1)?;
         } else {
+            // the own loop's cursor, past release k: its next release
+            let next = cursors[own].next_tick();
             let at = k + lead;
-            if at == next_own.next_tick() {
+            if at == next {
                 pending = Some((at, loans));
             } else {
                 N::Out::send(&mut outs, loans, at)?;
-                state.publish(&node, next_own.next_tick())?;
+                state.publish(&node, next)?;
             }
         }
         Ok(())
