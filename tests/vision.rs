@@ -385,6 +385,122 @@ fn a_replayed_orb_slam_trajectory_gives_its_altitude_as_five_processes_and_in_lo
 }
 
 #[test]
+fn an_external_slam_s_pose_lines_over_udp_give_its_altitude_in_a_launched_flight() {
+    use hoverguard_services::vision::{CameraConfig, CameraPose};
+    use nalgebra::Vector3;
+    let d = dir("external");
+    // lockstep has no outside: refused with the field named
+    let o = Command::new(runtime())
+        .args([
+            "sim",
+            "--scenario",
+            "bebop-hover",
+            "--set",
+            "slam.source=external",
+        ])
+        .args(["--set", "slam.replay_height_m=1"])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("slam.source") && err.contains("runtime launch"),
+        "{err}"
+    );
+    // a free loopback port for the flight to listen on
+    let port = std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    // a known trajectory from 1 s to 5 s, about 14 Hz, lost from 3.0 to 3.3 s
+    let z = |t: f64| 0.9 + 0.15 * (0.8 * t).sin();
+    let cam = CameraConfig::default();
+    let c0 = CameraPose::of_vehicle(&cam, Vector3::new(0.0, 0.0, z(1.0)));
+    let mut lines = String::from("# timestamp tx ty tz qx qy qz qw state\n");
+    for k in (100..=500).step_by(7) {
+        let t = k as f64 * 0.01;
+        let ci = CameraPose::of_vehicle(&cam, Vector3::new(0.0, 0.0, z(t)));
+        let tr = c0.r_wc.transpose() * (ci.centre - c0.centre);
+        let state = if (300..=330).contains(&k) {
+            "lost"
+        } else {
+            "ok"
+        };
+        lines.push_str(&format!(
+            "{t:.6} {:.12} {:.12} {:.12} 0 0 0 1 {state}\n",
+            tr.x, tr.y, tr.z
+        ));
+    }
+    // the SLAM resends its poses until the flight ends, as a file sent early
+    // (a garbage datagram among them is rejected, and the flight goes on)
+    let done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let sender = {
+        let done = done.clone();
+        std::thread::spawn(move || {
+            let tx = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+            let to = ("127.0.0.1", port);
+            while !done.load(std::sync::atomic::Ordering::Relaxed) {
+                let _ = tx.send_to(b"not a pose\n", to);
+                for chunk in lines.lines().collect::<Vec<_>>().chunks(16) {
+                    let _ = tx.send_to(chunk.join("\n").as_bytes(), to);
+                }
+                std::thread::sleep(std::time::Duration::from_millis(100));
+            }
+        })
+    };
+    let sets = [
+        "--set".to_string(),
+        "slam.source=external".to_string(),
+        "--set".to_string(),
+        format!("slam.external_listen=127.0.0.1:{port}"),
+        "--set".to_string(),
+        format!("slam.replay_height_m={}", z(1.0)),
+    ];
+    let (launched, _) = fly_ftc1(&d, "launch", "run", 6, &sets);
+    done.store(true, std::sync::atomic::Ordering::Relaxed);
+    sender.join().unwrap();
+    let (head, rows) = trace_columns(&launched);
+    let col = |name: &str| head.iter().position(|h| h == name).unwrap();
+    let (y_v, cap, trk) = (col("y_v"), col("capture_tick"), col("tracking"));
+    let (mut ok, mut lost, mut timed_out) = (0, 0, 0);
+    for r in &rows {
+        let now: f64 = r[0].parse().unwrap();
+        match r[trk].as_str() {
+            "1" => {
+                ok += 1;
+                let t = r[cap].parse::<f64>().unwrap() * 0.01;
+                let y: f64 = r[y_v].parse().unwrap();
+                assert!(
+                    (y - z(t)).abs() < 1e-9,
+                    "at {now} s: y_v {y}, pose of {t} s {}",
+                    z(t)
+                );
+                // the newest pose at or before the tick, never a later one;
+                // after the last (4.99 s), held until the timeout
+                let newest = 4.99f64.min(now);
+                assert!(t <= now + 1e-9, "at {now} s: pose of {t} s");
+                assert!(newest - t < 0.07 + 1e-9, "at {now} s: pose of {t} s");
+                assert!(
+                    now - t <= 0.5 + 1e-9,
+                    "at {now} s: pose of {t} s, timed out"
+                );
+            }
+            "0" if (3.0..3.4).contains(&now) => lost += 1,
+            "0" if now > 4.99 + 0.5 => timed_out += 1,
+            "2" => assert!(now < 1.0 + 1e-9, "uninitialised at {now} s"),
+            other => panic!("tracking {other} at {r:?}"),
+        }
+    }
+    assert!(ok > 300, "{ok} rows on the external poses");
+    assert!(lost >= 25, "{lost} rows lost where the SLAM said so");
+    assert!(
+        timed_out >= 40,
+        "{timed_out} rows lost after the poses stopped"
+    );
+}
+
+#[test]
 fn tracked_from_pixels_as_six_processes_flies_the_lockstep_trace_and_reads_frames_in_place() {
     let d = dir("tracked");
     let sets = ["--set".to_string(), "slam.source=tracked".to_string()];

@@ -9,6 +9,7 @@ pub mod files;
 pub mod group;
 pub mod handoff;
 pub mod hist;
+pub mod ingress;
 pub mod lockstep;
 pub mod periodic;
 pub mod restore;

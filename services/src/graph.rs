@@ -8,8 +8,8 @@
 
 use crate::node::{Bus, Node, NodeError, Ports, RunArgs};
 use crate::nodes::{
-    CameraNode, DetectorNode, InnerNode, OuterNode, ReplaySlamNode, SensorsNode, SlamNode,
-    TrackedSlamNode,
+    CameraNode, DetectorNode, ExternalSlamNode, InnerNode, OuterNode, ReplaySlamNode, SensorsNode,
+    SlamNode, TrackedSlamNode,
 };
 use crate::plant::Plant;
 use crate::scenario::{Scenario, ScenarioError};
@@ -197,6 +197,7 @@ impl Graph {
             SlamSource::Emulated => None,
             SlamSource::Tracked => Some(Arc::new(KindOf::<TrackedSlamNode>(PhantomData))),
             SlamSource::Replay => Some(Arc::new(KindOf::<ReplaySlamNode>(PhantomData))),
+            SlamSource::External => Some(Arc::new(KindOf::<ExternalSlamNode>(PhantomData))),
         };
         if let (Some(kind), Some(n)) = (kind, self.nodes.iter_mut().find(|n| n.name == "slam")) {
             n.due_at_next_release = kind.lead() > 0;

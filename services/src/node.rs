@@ -54,6 +54,20 @@ pub trait Node: Send + Sized + 'static {
         out: <Self::Out as Ports>::Muts<'_>,
     );
 
+    /// An outside input it listens to, a loopback UDP address (the
+    /// `external` vision source's), or None. Only the processes have an
+    /// outside: the lockstep executor refuses such a node.
+    fn ingress(&self) -> Option<std::net::SocketAddr> {
+        None
+    }
+
+    /// One datagram of the ingress, handed in before the step of the first
+    /// release after it arrived: the lines taken, and the first bad line's
+    /// problem. Pure: the executor does the I/O.
+    fn offer(&mut self, _datagram: &[u8]) -> (usize, Option<String>) {
+        (0, None)
+    }
+
     /// Outputs of tick 0, for a node whose outputs lead its inputs by a
     /// release ([`Node::LEAD`] = 1): the plant's truth(0) exists before any thrust.
     fn initial(&self, _out: <Self::Out as Ports>::Muts<'_>) {}

@@ -536,6 +536,94 @@ impl Node for ReplaySlamNode {
     }
 }
 
+/// The `external` vision source: a real SLAM running beside the flight,
+/// whose poses come in as UDP lines (`vision::external`). At each tick it
+/// publishes the newest pose stamped at or before the tick's time, turned
+/// into y_v as a replay's is; none yet is uninitialised, a pose older than
+/// `slam.external_timeout_s` is lost. It reads nothing of the altimeter
+/// (the truth only for the scenario's vision faults, as `replay` does).
+pub struct ExternalSlamNode {
+    pub(crate) faults: FaultModel,
+    pub(crate) poses: crate::vision::external::ExternalPoses,
+    listen: std::net::SocketAddr,
+    tick_s: f64,
+    timeout_s: f64,
+    /// The capture time of the pose in use [s], and its state.
+    pub(crate) used: Option<(f64, u8)>,
+    pub(crate) pose: VisionPose,
+}
+
+impl Node for ExternalSlamNode {
+    type In = (PlantTruth,);
+    type Out = (VisionPose,);
+    type State = state::ExternalSlamState;
+
+    fn new(s: &Scenario, a: &RunArgs) -> Result<Self, NodeError> {
+        let listen = s
+            .slam
+            .external_addr(&crate::scenario::Check::new("scenario").at("slam"))
+            .map_err(|e| NodeError {
+                node: "slam",
+                problem: e.to_string(),
+            })?;
+        Ok(Self {
+            faults: FaultModel::new(&s.faults, &[Target::Vision], a.rng, a.seed, s.tick_s()),
+            poses: crate::vision::external::ExternalPoses::new(
+                &s.slam.camera,
+                s.slam.replay_height_m,
+            ),
+            listen,
+            tick_s: s.tick_s(),
+            timeout_s: s.slam.external_timeout_s,
+            used: None,
+            pose: VisionPose {
+                y_v: s.plant.z0,
+                tracking: TRACKING_UNINITIALISED,
+                ..Default::default()
+            },
+        })
+    }
+
+    fn ingress(&self) -> Option<std::net::SocketAddr> {
+        Some(self.listen)
+    }
+
+    fn offer(&mut self, datagram: &[u8]) -> (usize, Option<String>) {
+        self.poses.offer(datagram)
+    }
+
+    fn step(&mut self, ctx: &TickCtx<'_>, (x,): (&PlantTruth,), (p,): (&mut VisionPose,)) {
+        let lost = vision_input(&mut self.faults, ctx.tick, x).lost;
+        // half a tick of slack: a capture time is a tick's time in decimals
+        let now = ctx.tick as f64 * self.tick_s;
+        if let Some(r) = self.poses.take_at(now + 0.5 * self.tick_s) {
+            if self.used.is_none_or(|(t, _)| r.t > t) {
+                self.pose.frame += 1;
+                self.used = Some((r.t, r.tracking));
+                if r.tracking == TRACKING_OK {
+                    self.pose.y_v = r.y_v;
+                    self.pose.capture_tick = (r.t / self.tick_s).round() as u64;
+                }
+            }
+        }
+        self.pose.tracking = match self.used {
+            None => TRACKING_UNINITIALISED,
+            Some(_) if lost => TRACKING_LOST,
+            Some((t, s)) if s == TRACKING_OK && now - t > self.timeout_s => TRACKING_LOST,
+            Some((_, s)) => s,
+        };
+        publish(&self.pose, p);
+    }
+
+    fn snapshot(&self) -> Self::State {
+        state::ExternalSlamState::of(self)
+    }
+
+    fn restore(&mut self, s: &Self::State) {
+        s.restore_into(self);
+    }
+}
+
 /// Eqs. 14–16 at the outer rate on the shared sample and the pose. A
 /// non-finite shared sample is rejected: the residual uses the last good one
 /// and the alarm is raised, since the altimeter is plainly faulty.

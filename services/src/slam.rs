@@ -44,10 +44,26 @@ pub struct SlamConfig {
     /// flight seconds.
     #[serde(default)]
     pub replay_file: String,
-    /// The vehicle's altitude at the replay's first pose [m] (the height
-    /// its SLAM was initialised at).
+    /// The vehicle's altitude at the first pose of a `replay` or
+    /// `external` trajectory [m] (the height its SLAM was initialised at).
     #[serde(default)]
     pub replay_height_m: f64,
+    /// Where the `external` source listens for pose lines: a loopback UDP
+    /// address.
+    #[serde(default = "default_external_listen")]
+    pub external_listen: String,
+    /// The `external` source reports tracking lost when its newest pose is
+    /// older than this [s]: a SLAM that stopped sending is not a height.
+    #[serde(default = "default_external_timeout")]
+    pub external_timeout_s: f64,
+}
+
+fn default_external_listen() -> String {
+    "127.0.0.1:14660".into()
+}
+
+fn default_external_timeout() -> f64 {
+    0.5
 }
 
 /// `slam.source`: where the pose comes from.
@@ -62,6 +78,10 @@ pub enum SlamSource {
     /// A real SLAM's recorded trajectory (`slam.replay_file`), at the
     /// emulated source's frame timing.
     Replay,
+    /// A real SLAM running beside the flight: its poses as UDP lines on
+    /// loopback (`slam.external_listen`, `vision::external`). Only in
+    /// `runtime launch`: the lockstep run has no outside.
+    External,
 }
 
 /// The height of the first synthetic depth image must be fault-free
@@ -118,6 +138,8 @@ impl Default for SlamConfig {
             init: Default::default(),
             replay_file: String::new(),
             replay_height_m: 0.0,
+            external_listen: default_external_listen(),
+            external_timeout_s: default_external_timeout(),
         }
     }
 }
@@ -188,6 +210,11 @@ impl SlamConfig {
         if self.source == SlamSource::Replay {
             self.replay(c)?;
         }
+        if self.source == SlamSource::External {
+            self.external_addr(c)?;
+            c.pos("replay_height_m", self.replay_height_m)?;
+            c.pos("external_timeout_s", self.external_timeout_s)?;
+        }
         let held = ((self.latency_s + self.init.mean_s) * 1e9 / tick_ns as f64).round();
         if held > cap as f64 {
             return Err(i.bad(
@@ -212,6 +239,32 @@ impl SlamConfig {
         (1e9 / self.rate_hz).round() as u64
     }
 
+    /// The `external` source's address: UDP on loopback, a fixed port.
+    pub fn external_addr(
+        &self,
+        c: &crate::scenario::Check,
+    ) -> Result<std::net::SocketAddr, crate::scenario::ScenarioError> {
+        let a: std::net::SocketAddr = self.external_listen.parse().map_err(|e| {
+            c.bad(
+                "external_listen",
+                format!("`{}` is not an address:port ({e})", self.external_listen),
+            )
+        })?;
+        if !a.ip().is_loopback() {
+            return Err(c.bad(
+                "external_listen",
+                format!("{a} is not a loopback address: poses are taken from this machine only"),
+            ));
+        }
+        if a.port() == 0 {
+            return Err(c.bad(
+                "external_listen",
+                "port 0 would be a random port the SLAM cannot know",
+            ));
+        }
+        Ok(a)
+    }
+
     /// The replay's (t, y_v) at each pose: the first camera frame is the
     /// camera of a level vehicle at `replay_height_m`, so camera i is
     /// T_w,c0 · T_c0,ci, and y_v is its body origin's height.
@@ -219,7 +272,7 @@ impl SlamConfig {
         &self,
         c: &crate::scenario::Check,
     ) -> Result<Vec<(f64, f64)>, crate::scenario::ScenarioError> {
-        use crate::vision::{odometry::altitude_of, tum, CameraPose};
+        use crate::vision::{tum, CameraPose};
         if self.replay_file.is_empty() {
             return Err(c.bad("replay_file", "source = \"replay\" needs a TUM file"));
         }
@@ -241,16 +294,25 @@ impl SlamConfig {
         );
         Ok(poses
             .iter()
-            .map(|p| {
-                let r = p.pose.rotation.to_rotation_matrix().into_inner();
-                let ci = CameraPose {
-                    r_wc: c0.r_wc * r,
-                    centre: c0.r_wc * p.pose.translation.vector + c0.centre,
-                };
-                (p.t, altitude_of(&self.camera, &ci))
-            })
+            .map(|p| (p.t, first_frame_altitude(&self.camera, &c0, &p.pose)))
             .collect())
     }
+}
+
+/// y_v of a camera pose in ORB-SLAM's convention (relative to the first
+/// camera frame `c0`, in the world): camera i is T_w,c0 · T_c0,ci, and y_v
+/// is its body origin's height.
+pub fn first_frame_altitude(
+    cam: &crate::vision::CameraConfig,
+    c0: &crate::vision::CameraPose,
+    p: &nalgebra::Isometry3<f64>,
+) -> f64 {
+    let r = p.rotation.to_rotation_matrix().into_inner();
+    let ci = crate::vision::CameraPose {
+        r_wc: c0.r_wc * r,
+        centre: c0.r_wc * p.translation.vector + c0.centre,
+    };
+    crate::vision::odometry::altitude_of(cam, &ci)
 }
 
 /// y_v at time `t` [s] from a replay's (t, y_v): linear between the poses

@@ -297,6 +297,72 @@ impl TrackedSlamState {
     }
 }
 
+/// Poses an `external` snapshot holds ahead of the flight's time.
+pub const MAX_EXTERNAL_HELD: usize = 32;
+
+/// The `external` source's pose, the pose in use and the first poses held
+/// ahead (a SLAM that sent a whole file at once); a restart binds the
+/// address again and takes new datagrams from then on.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+pub struct ExternalSlamState {
+    pub y_v: f64,
+    pub capture_tick: u64,
+    pub frame: u64,
+    pub tracking: u64,
+    /// 1 + the state of the pose in use (0: none yet), and its time [s].
+    pub used: u64,
+    pub used_t: f64,
+    pub held: u64,
+    /// (t, y_v, tracking) of each pose held, oldest first.
+    pub ahead: [[f64; 3]; MAX_EXTERNAL_HELD],
+    pub draws: [DrawState; MAX_FAULTS],
+}
+
+impl Default for ExternalSlamState {
+    fn default() -> Self {
+        Self::zeroed()
+    }
+}
+
+impl ExternalSlamState {
+    pub fn of(n: &crate::nodes::ExternalSlamNode) -> Self {
+        let mut st = Self {
+            y_v: n.pose.y_v,
+            capture_tick: n.pose.capture_tick,
+            frame: n.pose.frame,
+            tracking: n.pose.tracking as u64,
+            used: n.used.map_or(0, |(_, s)| 1 + s as u64),
+            used_t: n.used.map_or(0.0, |(t, _)| t),
+            draws: n.faults.draws(),
+            ..Self::zeroed()
+        };
+        for (o, r) in st.ahead.iter_mut().zip(n.poses.held()) {
+            *o = [r.t, r.y_v, r.tracking as f64];
+            st.held += 1;
+        }
+        st
+    }
+
+    pub fn restore_into(&self, n: &mut crate::nodes::ExternalSlamNode) {
+        n.pose.y_v = self.y_v;
+        n.pose.capture_tick = self.capture_tick;
+        n.pose.frame = self.frame;
+        n.pose.tracking = self.tracking as u8;
+        n.used = self.used.checked_sub(1).map(|s| (self.used_t, s as u8));
+        n.faults.set_draws(&self.draws);
+        n.poses.clear();
+        let k = (self.held as usize).min(MAX_EXTERNAL_HELD);
+        for a in &self.ahead[..k] {
+            n.poses.hold(crate::vision::external::Record {
+                t: a[0],
+                y_v: a[1],
+                tracking: a[2] as u8,
+            });
+        }
+    }
+}
+
 /// The detector is memoryless but for its open alarm episode and the last
 /// good shared sample; closed episodes are in its outputs (the fault flag)
 /// and in reports.

@@ -111,6 +111,7 @@ fn settings(s: &Scenario) -> String {
 
 pub fn run(a: &DumpArgs) -> Result<()> {
     let s = Scenario::load(&a.scenario)?.with_sets(&a.sets)?;
+    crate::refuse_outside(&s, &a.scenario, "runtime dump-rgbd")?;
     if a.out.join("associations.txt").exists() {
         return Err(Usage(format!(
             "--out {}: it holds a dump already",

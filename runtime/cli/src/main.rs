@@ -317,6 +317,23 @@ fn main() -> ExitCode {
     }
 }
 
+/// A lockstep run has no outside: the `external` vision source is refused.
+pub(crate) fn refuse_outside(s: &Scenario, origin: &str, cmd: &str) -> Result<(), ScenarioError> {
+    if s.slam.source == hoverguard_services::slam::SlamSource::External {
+        return Err(hoverguard_services::scenario::Check::new(origin)
+            .at("slam")
+            .bad(
+                "source",
+                format!(
+                    "\"external\" takes poses from a SLAM running beside the flight, \
+                     which `{cmd}` (lockstep) does not have: fly it with `runtime launch`, \
+                     or record its poses and use \"replay\""
+                ),
+            ));
+    }
+    Ok(())
+}
+
 /// `sim --seeds … --sweep KEY=V1,V2,…`: one campaign per value, side by side.
 fn sweep(
     s: &Scenario,
@@ -460,6 +477,7 @@ fn scenario(cmd: ScenarioCmd) -> Result<()> {
 
 fn sim(a: SimArgs) -> Result<()> {
     let s = Scenario::load(&a.scenario)?.with_sets(&a.sets)?;
+    refuse_outside(&s, &a.scenario, "runtime sim")?;
     // process and CPU faults need processes: `runtime launch` injects them
     let skipped: Vec<String> = s
         .faults

@@ -7,6 +7,7 @@ use crate::node::{Node, Ports, RunArgs};
 use anyhow::{anyhow, bail, Result};
 use hoverguard_runtime::clock::monotonic_ns;
 use hoverguard_runtime::hist::LatencyHist;
+use hoverguard_runtime::ingress::UdpIngress;
 use hoverguard_runtime::transport::{Publisher, TransportError};
 use hoverguard_runtime::{signals, LoopId, Releases, TickCtx};
 use hoverguard_schemas::{state_stream, NodeSnapshot, MAX_STATE_BYTES};
@@ -136,6 +137,17 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
         node.restore(&bytemuck::pod_read_unaligned(&r.state));
         resume = r.resume_tick;
     }
+    // an outside input (a real SLAM's poses): read at each release without
+    // blocking, handed to the node before its step
+    let mut ingress = match node.ingress() {
+        Some(a) => {
+            let i = UdpIngress::bind(a).map_err(|e| anyhow!("node `{}`: {e}", decl.name))?;
+            eprintln!("{}: listening for pose lines on UDP {a}", decl.name);
+            Some(i)
+        }
+        None => None,
+    };
+    let (mut lines, mut bad) = (0u64, 0u64);
     // a leading node's outputs of its step at release k are the samples of
     // tick k + lead: sent when its next release comes if that is the tick
     // (the plant), else as soon as they are made (the tracker, whose next
@@ -210,6 +222,21 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
             }
             *d = c.next_tick() == k && c.take(k);
         }
+        if let Some(i) = ingress.as_mut() {
+            i.drain(|d| {
+                let (n, e) = node.offer(d);
+                lines += n as u64;
+                if let Some(e) = e {
+                    bad += 1;
+                    if bad <= 5 {
+                        eprintln!(
+                            "{}: a datagram before tick {k} was partly rejected: {e}",
+                            decl.name
+                        );
+                    }
+                }
+            })?;
+        }
         let ctx = TickCtx::new(k, &due);
         let mut loans = N::Out::loan(&mut outs)?;
         node.step(&ctx, N::In::in_refs(&ins), N::Out::loan_muts(&mut loans));
@@ -229,6 +256,14 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
         }
         Ok(())
     });
+    if let Some(i) = &ingress {
+        eprintln!(
+            "{}: UDP {}: {} datagrams, {lines} pose lines taken, {bad} datagrams with a rejected line",
+            decl.name,
+            i.addr(),
+            i.datagrams
+        );
+    }
     N::In::record_in(&ins, h, decl.name)?;
     // the vehicle's round trip is the chain's end to end: truth(k) → thrust(k)
     if N::LEAD > 0 && decl.vehicle {

@@ -80,11 +80,25 @@ impl<N: Node> NodeBatch<N> {
             .zip(buses)
             .map(|(st, b)| (N::Out::resolve(st), N::Out::resolve(b)))
             .collect();
+        let nodes: Vec<N> = flights
+            .iter()
+            .map(|a| N::new(s, a))
+            .collect::<Result<_, _>>()?;
+        if let Some(a) = nodes.first().and_then(|n| n.ingress()) {
+            return Err(NodeError {
+                node: std::any::type_name::<N>()
+                    .rsplit("::")
+                    .next()
+                    .unwrap_or("node"),
+                problem: format!(
+                    "it listens on UDP {a} (slam.source = \"external\"), an outside input \
+                     that only `runtime launch` has; record the poses and fly them in lockstep \
+                     with slam.source = \"replay\""
+                ),
+            });
+        }
         Ok(Self {
-            nodes: flights
-                .iter()
-                .map(|a| N::new(s, a))
-                .collect::<Result<_, _>>()?,
+            nodes,
             wiring: buses
                 .iter()
                 .enumerate()

@@ -5,6 +5,7 @@
 
 pub mod camera;
 pub mod depth;
+pub mod external;
 pub mod features;
 pub mod odometry;
 pub mod pnp;

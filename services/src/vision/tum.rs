@@ -53,41 +53,54 @@ pub fn parse(text: &str) -> Result<Vec<StampedPose>, TumError> {
                 got: words.len(),
             });
         }
-        let mut v = [0f64; 8];
-        for (k, w) in words.iter().enumerate() {
-            v[k] = w
-                .parse::<f64>()
-                .ok()
-                .filter(|x| x.is_finite())
-                .ok_or_else(|| TumError::Number {
-                    line,
-                    field: FIELDS[k],
-                    text: w.to_string(),
-                })?;
-        }
-        let q = Quaternion::new(v[7], v[4], v[5], v[6]);
-        let norm = q.norm();
-        if (norm - 1.0).abs() > 1e-3 {
-            return Err(TumError::Quaternion { line, norm });
-        }
-        if let Some(p) = out.last() {
-            if v[0] <= p.t {
+        let p = pose_of_words(line, &words)?;
+        if let Some(prev) = out.last() {
+            if p.t <= prev.t {
                 return Err(TumError::Order {
                     line,
-                    t: v[0],
-                    prev: p.t,
+                    t: p.t,
+                    prev: prev.t,
                 });
             }
         }
-        out.push(StampedPose {
-            t: v[0],
-            pose: Isometry3::from_parts(
-                Translation3::new(v[1], v[2], v[3]),
-                UnitQuaternion::from_quaternion(q),
-            ),
-        });
+        out.push(p);
     }
     Ok(out)
+}
+
+/// The pose of one line's eight words (`timestamp tx ty tz qx qy qz qw`):
+/// finite numbers, and a quaternion of unit norm within 1e-3, normalised.
+pub fn pose_of_words(line: usize, words: &[&str]) -> Result<StampedPose, TumError> {
+    if words.len() != 8 {
+        return Err(TumError::Fields {
+            line,
+            got: words.len(),
+        });
+    }
+    let mut v = [0f64; 8];
+    for (k, w) in words.iter().enumerate() {
+        v[k] = w
+            .parse::<f64>()
+            .ok()
+            .filter(|x| x.is_finite())
+            .ok_or_else(|| TumError::Number {
+                line,
+                field: FIELDS[k],
+                text: w.to_string(),
+            })?;
+    }
+    let q = Quaternion::new(v[7], v[4], v[5], v[6]);
+    let norm = q.norm();
+    if (norm - 1.0).abs() > 1e-3 {
+        return Err(TumError::Quaternion { line, norm });
+    }
+    Ok(StampedPose {
+        t: v[0],
+        pose: Isometry3::from_parts(
+            Translation3::new(v[1], v[2], v[3]),
+            UnitQuaternion::from_quaternion(q),
+        ),
+    })
 }
 
 /// Writes a TUM trajectory, with a comment line first.
