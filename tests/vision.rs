@@ -524,6 +524,45 @@ fn tracked_from_pixels_as_six_processes_flies_the_lockstep_trace_and_reads_frame
         rows.iter().filter(|r| r[trk] == "1").count() > 200,
         "tracked from pixels for most of the flight"
     );
+    // the depth stream, read in place by the launcher as an outside RGB-D
+    // consumer would: one image per frame, eq. 12 bit for bit at the height
+    // the tracker's map started from, from its first frame on
+    let cap = head.iter().position(|h| h == "capture_tick").unwrap();
+    let y_v = head.iter().position(|h| h == "y_v").unwrap();
+    let first = rows.iter().find(|r| r[trk] == "1").unwrap();
+    let depth = std::fs::read_to_string(d.join("run").join("depth.csv")).unwrap();
+    let (dh, drows) = trace_columns(&depth);
+    assert_eq!(
+        dh,
+        [
+            "tick",
+            "capture_tick",
+            "frame",
+            "valid",
+            "height_m",
+            "pixels",
+            "eq12_equal"
+        ]
+    );
+    assert!(
+        (70..=76).contains(&drows.len()),
+        "{} depth images",
+        drows.len()
+    );
+    let valid: Vec<&Vec<String>> = drows.iter().filter(|r| r[3] == "1").collect();
+    assert!(valid.len() > 20, "{} valid depth images", valid.len());
+    assert_eq!(
+        valid[0][1], first[cap],
+        "the first depth is of the map's first frame"
+    );
+    for r in &valid {
+        assert_eq!(r[4], first[y_v], "depth at the judged height: {r:?}");
+        assert_eq!(
+            (r[5].as_str(), r[6].as_str()),
+            ("307200", "307200"),
+            "{r:?}"
+        );
+    }
     assert_eq!(launched, run("sim", "sim").0);
 }
 

@@ -221,7 +221,7 @@ impl Transport {
                 .max_nodes(LIMITS.max_nodes)
                 .subscriber_max_buffer_size(lim.subscriber_max_buffer)
                 .history_size(lim.history)
-                .subscriber_max_borrowed_samples(LIMITS.max_borrowed)
+                .subscriber_max_borrowed_samples(lim.max_borrowed)
                 .enable_safe_overflow(true)
                 .open_or_create_with_attributes(&verifier);
             match r {
@@ -384,7 +384,9 @@ impl Transport {
             ahead: None,
             retired: None,
             current: None,
-            fallback: T::default(),
+            // on the heap, zeroed in place: a sample may be megabytes
+            // SAFETY: `T: Pod`, so all-zero bytes are a valid `T`
+            fallback: unsafe { Box::<T>::new_zeroed().assume_init() },
             version: self.schema_version,
             stream,
             origin: None,
@@ -572,7 +574,7 @@ pub struct Subscriber<T: Sample> {
     /// sample would fetch a shared-memory line on every receive.
     current: Option<(u64, u32)>,
     /// What a consumer holds before any sample came.
-    fallback: T,
+    fallback: Box<T>,
     version: u32,
     stream: &'static str,
     /// (incarnation, seq) of the last sample taken.
@@ -869,6 +871,31 @@ impl<T: Sample> Subscriber<T> {
             late,
             held,
         }
+    }
+
+    /// Hands every sample received since the last call to `f`, borrowed in
+    /// place (a monitor of megabyte images copies nothing); the last one
+    /// stays current. Returns how many.
+    pub fn drain_with(&mut self, mut f: impl FnMut(&T)) -> Result<usize, TransportError> {
+        let _ = self.listener.try_wait(|_| {});
+        let mut n = 0;
+        if let Some(s) = self.ahead.take() {
+            f(s.payload());
+            n += 1;
+            let h = s.payload().header();
+            self.current = Some((h.tick, h.incarnation));
+            self.last = Some(s);
+        }
+        while let Some(s) = self.receive_one()? {
+            self.check_version(&s)?;
+            f(s.payload());
+            n += 1;
+            let h = s.payload().header();
+            self.current = Some((h.tick, h.incarnation));
+            // the one before is released here: at most two held
+            self.last = Some(s);
+        }
+        Ok(n)
     }
 
     /// Copies of every sample received since the last call (for monitors,

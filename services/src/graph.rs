@@ -8,8 +8,8 @@
 
 use crate::node::{Bus, Node, NodeError, Ports, RunArgs};
 use crate::nodes::{
-    CameraNode, DetectorNode, ExternalSlamNode, InnerNode, OuterNode, ReplaySlamNode, SensorsNode,
-    SlamNode, TrackedSlamNode,
+    CameraNode, DepthNode, DetectorNode, ExternalSlamNode, InnerNode, OuterNode, ReplaySlamNode,
+    SensorsNode, SlamNode, TrackedSlamNode,
 };
 use crate::plant::Plant;
 use crate::scenario::{Scenario, ScenarioError};
@@ -224,6 +224,12 @@ impl Graph {
                     .on_vehicle()
                     .due_at_next_release(),
             );
+            // eq. 12's depth beside each frame, for an RGB-D SLAM; it leads
+            // as the tracker does, since its frame comes after the capture
+            let mut depth =
+                NodeDecl::of::<DepthNode>("depth", "slam_bridge", Period::Frame, 60, Class::Slow);
+            depth.lead_ticks = s.slam.latency_ticks(s.tick_ns) as u64;
+            self.nodes.insert(at + 2, depth);
         }
         self
     }

@@ -157,7 +157,11 @@ impl Bus {
     /// Adds the slot of stream `T::NAME` if it is not there yet.
     pub(crate) fn add<T: Sample>(&mut self) {
         if !self.slots.iter().any(|(n, _)| *n == T::NAME) {
-            let cell = Box::new(UnsafeCell::new(T::default()));
+            // zeroed in place, on the heap: a sample may be megabytes (a
+            // depth image), too large to pass through a thread's stack
+            // SAFETY: `T: Pod`, all-zero bytes are a valid `T` (and its
+            // `Default`); `UnsafeCell<T>` has `T`'s layout
+            let cell: Box<UnsafeCell<T>> = unsafe { Box::new_zeroed().assume_init() };
             self.raw.push(RawSlot {
                 name: T::NAME,
                 size: size_of::<T>(),
@@ -184,6 +188,12 @@ impl Bus {
         b.downcast_ref::<UnsafeCell<T>>()
             .unwrap_or_else(|| panic!("stream `{}` carries another type", T::NAME))
             .get()
+    }
+
+    /// Stream `T`'s sample, borrowed for `f`.
+    pub fn with<T: Sample, R>(&self, f: impl FnOnce(&T) -> R) -> R {
+        // SAFETY: as `get`; the borrow ends with `f`, before any step.
+        f(unsafe { &*self.ptr::<T>() })
     }
 
     /// A copy of stream `T`'s sample.

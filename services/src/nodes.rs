@@ -376,17 +376,7 @@ impl Node for TrackedSlamNode {
                 tracking: TRACKING_UNINITIALISED,
                 ..Default::default()
             },
-            reinit_at: {
-                let mut v: Vec<u64> = s
-                    .slam
-                    .init
-                    .reinit_s
-                    .iter()
-                    .map(|t| (t / s.tick_s()).round() as u64)
-                    .collect();
-                v.sort_unstable();
-                v
-            },
+            reinit_at: reinit_ticks(s),
             reinits: 0,
         })
     }
@@ -465,6 +455,111 @@ impl Node for TrackedSlamNode {
     fn restore(&mut self, s: &Self::State) {
         s.restore_into(self);
     }
+}
+
+/// Eq. 12's depth image paired with each frame, for an RGB-D SLAM (the
+/// paper's ORB-SLAM2 takes frames and depth): at the height judged
+/// fault-free by `slam.init`, the same judgement as the tracked source's,
+/// held from then on; a request to re-initialise judges it again. Before a
+/// height is judged the image is published with `valid` = 0. It leads as
+/// the tracker does (its frame is rendered after the capture tick).
+pub struct DepthNode {
+    cam: CameraConfig,
+    pub(crate) judge: InitJudge,
+    /// The height judged fault-free, once judged.
+    pub(crate) height: Option<f64>,
+    reinit_at: Vec<u64>,
+    pub(crate) reinits: u64,
+}
+
+impl Node for DepthNode {
+    type In = (CameraFrame, AltimeterSample);
+    type Out = (hoverguard_schemas::DepthImage,);
+    type State = state::DepthState;
+    const LEAD: u64 = 1;
+
+    fn new(s: &Scenario, _a: &RunArgs) -> Result<Self, NodeError> {
+        Ok(Self {
+            cam: s.slam.camera.clone(),
+            judge: InitJudge::new(&s.slam, s.tick_ns),
+            height: None,
+            reinit_at: reinit_ticks(s),
+            reinits: 0,
+        })
+    }
+
+    fn initial(&self, (d,): (&mut hoverguard_schemas::DepthImage,)) {
+        // tick 0's image pairs with no frame yet: no depth
+        d.capture_tick = 0;
+        d.frame = 0;
+        d.width = self.cam.width;
+        d.height = self.cam.height;
+        d.height_m = 0.0;
+        d.valid = 0;
+    }
+
+    fn step(
+        &mut self,
+        ctx: &TickCtx<'_>,
+        (f, a): (&CameraFrame, &AltimeterSample),
+        (d,): (&mut hoverguard_schemas::DepthImage,),
+    ) {
+        let k = ctx.tick;
+        let [_, dy_r, y_i] = a.shared;
+        let valid = a.flags & (SENSOR_RANGE_REJECT | SENSOR_SHARED_REJECT) == 0;
+        self.judge.step(a.y_range, dy_r, y_i, valid, k);
+        while self
+            .reinit_at
+            .get(self.reinits as usize)
+            .is_some_and(|&t| t <= f.capture_tick)
+        {
+            self.reinits += 1;
+            self.height = None;
+        }
+        if self.height.is_none() {
+            self.height = self.judge.height(k, k.saturating_sub(f.capture_tick));
+        }
+        d.capture_tick = f.capture_tick;
+        d.frame = f.frame;
+        d.width = self.cam.width;
+        d.height = self.cam.height;
+        let px = (self.cam.width * self.cam.height) as usize;
+        match self.height {
+            Some(h0) => {
+                // eq. 12 at the judged height, the camera level, as the
+                // tracker's first map and `runtime dump-rgbd --depth-height init`
+                let at = CameraPose::of_vehicle(&self.cam, Vector3::new(0.0, 0.0, h0));
+                depth::fill_f32(&self.cam, &at, at.height(), &mut d.depth[..px]);
+                d.height_m = h0;
+                d.valid = 1;
+            }
+            None => {
+                d.height_m = 0.0;
+                d.valid = 0;
+            }
+        }
+    }
+
+    fn snapshot(&self) -> Self::State {
+        state::DepthState::of(self)
+    }
+
+    fn restore(&mut self, s: &Self::State) {
+        s.restore_into(self);
+    }
+}
+
+/// The ticks of the requests to re-initialise (`slam.init.reinit_s`), in order.
+fn reinit_ticks(s: &Scenario) -> Vec<u64> {
+    let mut v: Vec<u64> = s
+        .slam
+        .init
+        .reinit_s
+        .iter()
+        .map(|t| (t / s.tick_s()).round() as u64)
+        .collect();
+    v.sort_unstable();
+    v
 }
 
 /// The `replay` vision source: a real SLAM's recorded camera trajectory,

@@ -297,6 +297,55 @@ impl TrackedSlamState {
     }
 }
 
+/// The depth node's judgement of the first height, and the height.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+pub struct DepthState {
+    /// The first tick of the run of readings judged fault-free, plus one (0: none).
+    pub ok_since: u64,
+    /// 1 once a height is judged, and the height [m].
+    pub judged: u64,
+    pub height_m: f64,
+    pub reinits: u64,
+    pub queued: u64,
+    /// (tick, range reading) of the readings kept, oldest first.
+    pub ranges: [[f64; 2]; crate::slam::MAX_JUDGED],
+}
+
+impl Default for DepthState {
+    fn default() -> Self {
+        Self::zeroed()
+    }
+}
+
+impl DepthState {
+    pub fn of(n: &crate::nodes::DepthNode) -> Self {
+        let mut st = Self {
+            ok_since: n.judge.ok_since.map_or(0, |t| t + 1),
+            judged: n.height.is_some() as u64,
+            height_m: n.height.unwrap_or(0.0),
+            reinits: n.reinits,
+            queued: n.judge.ranges.len() as u64,
+            ..Self::zeroed()
+        };
+        for (o, &(t, y)) in st.ranges.iter_mut().zip(&n.judge.ranges) {
+            *o = [t as f64, y];
+        }
+        st
+    }
+
+    pub fn restore_into(&self, n: &mut crate::nodes::DepthNode) {
+        n.judge.ok_since = self.ok_since.checked_sub(1);
+        n.height = (self.judged != 0).then_some(self.height_m);
+        n.reinits = self.reinits;
+        let k = (self.queued as usize).min(self.ranges.len());
+        n.judge.ranges = self.ranges[..k]
+            .iter()
+            .map(|r| (r[0] as u64, r[1]))
+            .collect();
+    }
+}
+
 /// Poses an `external` snapshot holds ahead of the flight's time.
 pub const MAX_EXTERNAL_HELD: usize = 32;
 

@@ -296,3 +296,82 @@ fn requests_to_reinitialise_are_checked() {
         assert!(e.contains(want), "{set}: {e}");
     }
 }
+
+/// (publish tick, capture tick, frame, valid, height, pixels equal to eq. 12)
+/// of every depth image of a lockstep flight, and (capture tick, y_v) of the
+/// tracker's first pose; `resume_at`: the depth node is replaced there by a
+/// fresh one restored from its snapshot.
+type DepthRow = (u64, u64, u64, u8, f64, usize);
+
+fn depth_images(s: &Scenario, resume_at: Option<u64>) -> (Vec<DepthRow>, (u64, f64)) {
+    use hoverguard_schemas::DepthImage;
+    use hoverguard_services::vision::{depth, CameraPose};
+    let g = graph_of(s);
+    let node = g.nodes.iter().position(|n| n.name == "depth").unwrap();
+    let lead = g.nodes[node].lead_ticks;
+    let cam = &s.slam.camera;
+    let mut f = Flight::new(&g, s, &[(Law::Ftc1, SEED)], RngKind::Pcg, false).unwrap();
+    let mut scratch = vec![0f32; (cam.width * cam.height) as usize];
+    let (mut rows, mut first_ok) = (Vec::new(), None);
+    for k in 0..=f.last_tick() {
+        if Some(k) == resume_at {
+            let bytes = f.snapshots(node).pop().unwrap();
+            f.renew_node(&g, s, node, SEED + 1000).unwrap();
+            f.restore(node, 0, &bytes).unwrap();
+        }
+        f.run(k, k);
+        let p = f.sample::<VisionPose>(0);
+        if p.tracking == TRACKING_OK && first_ok.is_none() {
+            first_ok = Some((p.capture_tick, p.y_v));
+        }
+        let frame = f.with_sample::<CameraFrame, _>(0, |c| (c.capture_tick, c.frame));
+        f.with_sample::<DepthImage, _>(0, |d| {
+            if d.header.tick != k || k == 0 {
+                return;
+            }
+            // paired with the frame of its capture, published `lead` after it
+            assert_eq!(d.capture_tick + lead, k);
+            assert_eq!((d.capture_tick, d.frame), frame, "tick {k}");
+            let equal = if d.valid != 0 {
+                let at = CameraPose::of_vehicle(cam, nalgebra::Vector3::new(0.0, 0.0, d.height_m));
+                depth::fill_f32(cam, &at, at.height(), &mut scratch);
+                scratch
+                    .iter()
+                    .zip(&d.depth[..scratch.len()])
+                    .filter(|(a, b)| a.to_bits() == b.to_bits())
+                    .count()
+            } else {
+                0
+            };
+            rows.push((k, d.capture_tick, d.frame, d.valid, d.height_m, equal));
+        });
+    }
+    (rows, first_ok.expect("the tracker initialised"))
+}
+
+#[test]
+fn the_depth_stream_is_eq12_at_the_tracker_s_judged_height_paired_with_each_frame_and_resumes() {
+    let s = tracked(&["duration_s=8"]);
+    let (rows, (first_capture, h0)) = depth_images(&s, None);
+    assert!(rows.len() >= 115, "{} images in 8 s", rows.len());
+    let valid: Vec<&DepthRow> = rows.iter().filter(|r| r.3 != 0).collect();
+    // no depth before the height is judged; from then on, one height and
+    // every pixel eq. 12 of it (NaN above the horizon included)
+    assert_eq!(
+        valid[0].1, first_capture,
+        "the tracker's first map and the first depth"
+    );
+    assert!(
+        valid.iter().all(|r| r.4 == h0),
+        "one height, the tracker's {h0}"
+    );
+    assert!(valid.iter().all(|r| r.5 == 640 * 480));
+    assert!(rows
+        .iter()
+        .filter(|r| r.3 == 0)
+        .all(|r| r.1 < first_capture));
+    assert!(valid.len() > rows.len() / 2);
+    // resumed from its snapshot, mid-flight, it publishes the same images
+    let (resumed, _) = depth_images(&s, Some(500));
+    assert_eq!(resumed, rows);
+}

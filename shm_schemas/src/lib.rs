@@ -10,7 +10,7 @@ use iceoryx2::prelude::ZeroCopySend;
 
 /// Bumped on any change of a sample layout or meaning. Compared when a
 /// process opens a stream; a mismatch is refused with both versions named.
-pub const SCHEMA_VERSION: u32 = 7;
+pub const SCHEMA_VERSION: u32 = 8;
 
 /// Attribute key under which each stream records its schema version.
 pub const SCHEMA_ATTRIBUTE: &str = "hoverguard.schema_version";
@@ -154,6 +154,7 @@ streams! {
     Thrust = "thrust": ThrustCommand,
     LoopStats = "loop_stats": LoopStats,
     Frame = "bulk/frame": CameraFrame,
+    Depth = "bulk/depth": DepthImage,
 }
 
 /// The control streams: each allows exactly one publisher, so that no second
@@ -189,6 +190,8 @@ pub struct StreamLimits {
     /// Samples a late subscriber receives on connection: a replacement of a
     /// restarted node needs the inputs of the ticks it redoes.
     pub history: usize,
+    /// Samples a subscriber may hold at once.
+    pub max_borrowed: usize,
 }
 
 /// Subscriber buffer of the launcher on a state stream.
@@ -206,6 +209,8 @@ pub fn limits_of(stream: &str) -> StreamLimits {
             max_subscribers: 2,
             subscriber_max_buffer: 2,
             history: 0,
+            // the one in use and the next: each is a chunk of every segment
+            max_borrowed: 2,
         }
     } else if stream.starts_with("state/") {
         StreamLimits {
@@ -213,6 +218,7 @@ pub fn limits_of(stream: &str) -> StreamLimits {
             max_subscribers: 2,
             subscriber_max_buffer: STATE_BUFFER,
             history: 1,
+            max_borrowed: LIMITS.max_borrowed,
         }
     } else {
         StreamLimits {
@@ -224,6 +230,7 @@ pub fn limits_of(stream: &str) -> StreamLimits {
             max_subscribers: LIMITS.max_subscribers,
             subscriber_max_buffer: LIMITS.subscriber_max_buffer,
             history: LIMITS.history,
+            max_borrowed: LIMITS.max_borrowed,
         }
     }
 }
@@ -498,6 +505,71 @@ impl Sample for CameraFrame {
     fn validate(&self) -> Result<(), &'static str> {
         if self.width as usize * self.height as usize > FRAME_MAX_PIXELS {
             return Err("width");
+        }
+        Ok(())
+    }
+    fn link_key(&self, _tick: u64) -> u64 {
+        self.frame
+    }
+}
+
+/// The synthetic depth image of eq. 12 paired with one camera frame,
+/// published by `slam_bridge` for an RGB-D SLAM: z-depth in metres, f32,
+/// row-major like the frame; NaN where a pixel's ray misses the ground.
+/// Written in place into the loan and read in place.
+#[derive(Clone, Copy, Debug)]
+#[repr(C)]
+pub struct DepthImage {
+    pub header: Header,
+    /// The capture tick of the frame it pairs with.
+    pub capture_tick: u64,
+    /// That frame's number (`CameraFrame::frame`).
+    pub frame: u64,
+    /// The height it was made from [m] (the height judged fault-free).
+    pub height_m: f64,
+    pub width: u32,
+    pub height: u32,
+    /// 1 once a height is judged fault-free; 0 before (no depth yet: the
+    /// pixels mean nothing).
+    pub valid: u8,
+    pub _pad: [u8; 7],
+    pub depth: [f32; FRAME_MAX_PIXELS],
+}
+
+// SAFETY: repr(C); a Pod header, u64s, an f64, u32s, 8 u8s, then f32s: no
+// padding, and any bit pattern is a valid image.
+unsafe impl Zeroable for DepthImage {}
+// SAFETY: as above.
+unsafe impl Pod for DepthImage {}
+// SAFETY: plain data with no pointers, one layout in every process.
+unsafe impl ZeroCopySend for DepthImage {
+    unsafe fn type_name() -> &'static str {
+        "hoverguard::DepthImage"
+    }
+}
+
+impl Default for DepthImage {
+    fn default() -> Self {
+        Zeroable::zeroed()
+    }
+}
+
+impl Sample for DepthImage {
+    const NAME: &'static str = Stream::Depth.name();
+    // as a frame's: the header and the metadata, not 1.2 MiB
+    const CHECKED_BYTES: usize = core::mem::size_of::<Header>() + 40;
+    fn header(&self) -> &Header {
+        &self.header
+    }
+    fn header_mut(&mut self) -> &mut Header {
+        &mut self.header
+    }
+    fn validate(&self) -> Result<(), &'static str> {
+        if self.width as usize * self.height as usize > FRAME_MAX_PIXELS {
+            return Err("width");
+        }
+        if self.valid != 0 && !(self.height_m.is_finite() && self.height_m > 0.0) {
+            return Err("height_m");
         }
         Ok(())
     }
@@ -806,6 +878,17 @@ mod layout {
                 _pad,
                 pixels
             }),
+            layout!(DepthImage {
+                header,
+                capture_tick,
+                frame,
+                height_m,
+                width,
+                height,
+                valid,
+                _pad,
+                depth
+            }),
             layout!(NodeSnapshot {
                 header,
                 resume_tick,
@@ -837,6 +920,8 @@ mod layout {
         (6, 0x5b91e838ffbb759e),
         // 7: the camera's frame, `bulk/frame`
         (7, 0xd010b97732ec4526),
+        // 8: eq. 12's depth paired with each frame, `bulk/depth`
+        (8, 0xc5972abcca7b6eab),
     ];
 
     #[test]

@@ -477,6 +477,12 @@ impl Flight {
         Ok(())
     }
 
+    /// Stream `T`'s sample of flight `flight` as it stands, borrowed for `f`
+    /// (no copy of a megabyte image).
+    pub fn with_sample<T: Sample, R>(&self, flight: usize, f: impl FnOnce(&T) -> R) -> R {
+        self.buses[flight].with::<T, R>(f)
+    }
+
     /// A copy of stream `T`'s sample of flight `f`, as it stands.
     pub fn sample<T: Sample>(&self, flight: usize) -> T {
         self.buses[flight].get::<T>()

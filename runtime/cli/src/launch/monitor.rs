@@ -135,6 +135,72 @@ pub struct Beat {
     pub incarnation: u32,
 }
 
+/// The depth stream as an outside RGB-D consumer sees it: each image read
+/// in place, its pairing and its pixels checked against eq. 12 at the
+/// height it names, one row of `depth.csv` each.
+struct DepthCheck {
+    sub: Subscriber<hoverguard_schemas::DepthImage>,
+    cam: hoverguard_services::vision::CameraConfig,
+    scratch: Vec<f32>,
+    out: std::io::BufWriter<std::fs::File>,
+    path: std::path::PathBuf,
+}
+
+impl DepthCheck {
+    fn new(t: &Transport, s: &Scenario, path: std::path::PathBuf) -> Result<Self> {
+        let f = std::fs::File::create(&path)
+            .with_context(|| format!("cannot create {}", path.display()))?;
+        let mut out = std::io::BufWriter::new(f);
+        writeln!(
+            out,
+            "tick,capture_tick,frame,valid,height_m,pixels,eq12_equal"
+        )
+        .with_context(|| format!("cannot write {}", path.display()))?;
+        let cam = s.slam.camera.clone();
+        Ok(Self {
+            sub: t.subscriber(2)?,
+            scratch: vec![0.0; (cam.width * cam.height) as usize],
+            cam,
+            out,
+            path,
+        })
+    }
+
+    fn poll(&mut self) -> Result<()> {
+        let (cam, scratch, out) = (&self.cam, &mut self.scratch, &mut self.out);
+        let mut err = None;
+        self.sub.drain_with(|d| {
+            let px = (d.width as usize * d.height as usize).min(d.depth.len());
+            // bit for bit, NaN where a ray misses the ground as NaN
+            let equal = if d.valid != 0 && px == scratch.len() {
+                let at = hoverguard_services::vision::CameraPose::of_vehicle(
+                    cam,
+                    nalgebra::Vector3::new(0.0, 0.0, d.height_m),
+                );
+                hoverguard_services::vision::depth::fill_f32(cam, &at, at.height(), scratch);
+                scratch
+                    .iter()
+                    .zip(&d.depth[..px])
+                    .filter(|(a, b)| a.to_bits() == b.to_bits())
+                    .count()
+            } else {
+                0
+            };
+            if let Err(e) = writeln!(
+                out,
+                "{},{},{},{},{},{px},{equal}",
+                d.header.tick, d.capture_tick, d.frame, d.valid, d.height_m
+            ) {
+                err.get_or_insert(e);
+            }
+        })?;
+        match err {
+            Some(e) => Err(e).with_context(|| format!("cannot write {}", self.path.display())),
+            None => Ok(()),
+        }
+    }
+}
+
 /// Tick-indexed samples seen by the launcher's monitor.
 pub struct Monitor {
     schedule: Schedule,
@@ -146,6 +212,8 @@ pub struct Monitor {
     vref: TickLog<VelocityReference>,
     thrust: TickLog<ThrustCommand>,
     stats: Subscriber<LoopStats>,
+    /// With a depth stream in the graph: its check, `depth.csv`.
+    depth: Option<DepthCheck>,
     pub(super) beats: BTreeMap<String, Beat>,
     pub(super) done_ticks: u64,
     /// Events seen in the samples (guard, degraded modes), for `events.jsonl`.
@@ -182,6 +250,10 @@ impl Monitor {
             vref: TickLog::new(t, g, &sched, ticks)?,
             thrust: TickLog::new(t, g, &sched, ticks)?,
             stats: t.subscriber(LIMITS.monitor_buffer)?,
+            depth: match g.producer(hoverguard_schemas::DepthImage::NAME) {
+                Some(_) => Some(DepthCheck::new(t, s, trace.with_file_name("depth.csv"))?),
+                None => None,
+            },
             schedule: sched,
             hold: s.timing.on_timeout == OnTimeout::Hold,
             beats: BTreeMap::new(),
@@ -223,6 +295,9 @@ impl Monitor {
         }
         self.alt.poll()?;
         self.pose.poll()?;
+        if let Some(d) = &mut self.depth {
+            d.poll()?;
+        }
         for s in self.status.poll()? {
             self.episodes.update(s.header.tick, s.fault != 0);
             if (s.fault != 0) != self.alarm_on {
@@ -332,6 +407,12 @@ impl Monitor {
         self.write_rows(true)?;
         if let Some(mut w) = self.trace.take() {
             w.flush().context("cannot write trace.csv")?;
+        }
+        if let Some(mut d) = self.depth.take() {
+            d.poll()?;
+            d.out
+                .flush()
+                .with_context(|| format!("cannot write {}", d.path.display()))?;
         }
         Ok(&self.rows)
     }
