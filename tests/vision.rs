@@ -456,6 +456,9 @@ fn an_external_slam_s_pose_lines_over_udp_give_its_altitude_in_a_launched_flight
         format!("slam.external_listen=127.0.0.1:{port}"),
         "--set".to_string(),
         format!("slam.replay_height_m={}", z(1.0)),
+        // the frames and depth a real SLAM would take, through shared memory
+        "--set".to_string(),
+        "slam.external_frames=true".to_string(),
     ];
     let (launched, _) = fly_ftc1(&d, "launch", "run", 6, &sets);
     done.store(true, std::sync::atomic::Ordering::Relaxed);
@@ -493,6 +496,18 @@ fn an_external_slam_s_pose_lines_over_udp_give_its_altitude_in_a_launched_flight
         }
     }
     assert!(ok > 300, "{ok} rows on the external poses");
+    // one depth image per frame, eq. 12 bit for bit once a height is judged
+    let depth = std::fs::read_to_string(d.join("run").join("depth.csv")).unwrap();
+    let (_, drows) = trace_columns(&depth);
+    assert!(
+        (85..=91).contains(&drows.len()),
+        "{} depth images",
+        drows.len()
+    );
+    let valid: Vec<&Vec<String>> = drows.iter().filter(|r| r[3] == "1").collect();
+    // the vehicle flies the fake trajectory: its height is judged steady late
+    assert!(valid.len() > 10, "{} valid depth images", valid.len());
+    assert!(valid.iter().all(|r| r[5] == "307200" && r[6] == "307200"));
     assert!(lost >= 25, "{lost} rows lost where the SLAM said so");
     assert!(
         timed_out >= 40,

@@ -204,13 +204,17 @@ impl Graph {
             n.lead_ticks = kind.lead();
             n.kind = kind;
         }
-        if s.slam.source == SlamSource::Tracked {
+        let tracked = s.slam.source == SlamSource::Tracked;
+        if tracked {
             // the tracker steps on each frame and publishes its pose
             // `latency_s` after the capture: that long to track it in
             if let Some(n) = self.nodes.iter_mut().find(|n| n.name == "slam") {
                 n.period = Period::Frame;
                 n.lead_ticks = s.slam.latency_ticks(s.tick_ns) as u64;
             }
+        }
+        // frames and depth for the tracker, or for a real SLAM outside
+        if tracked || (s.slam.source == SlamSource::External && s.slam.external_frames) {
             // the camera is the vehicle's, beside the plant: its rendering
             // is the simulated world's, not the flight computer's work
             let at = self

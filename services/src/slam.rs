@@ -56,6 +56,10 @@ pub struct SlamConfig {
     /// older than this [s]: a SLAM that stopped sending is not a height.
     #[serde(default = "default_external_timeout")]
     pub external_timeout_s: f64,
+    /// With `external`: the camera's frames and eq. 12's depth too
+    /// (`bulk/frame`, `bulk/depth`), for a real SLAM to consume.
+    #[serde(default)]
+    pub external_frames: bool,
 }
 
 fn default_external_listen() -> String {
@@ -140,6 +144,7 @@ impl Default for SlamConfig {
             replay_height_m: 0.0,
             external_listen: default_external_listen(),
             external_timeout_s: default_external_timeout(),
+            external_frames: false,
         }
     }
 }
