@@ -561,8 +561,11 @@ enum Active {
 }
 
 /// Checks every fault of a scenario (`c` is the `faults` table).
+/// `services`: the services of the scenario's flight graph, which a
+/// process fault may target (with `tracked`, the camera's too).
 pub fn validate_faults(
     faults: &[Fault],
+    services: &[&str],
     c: &crate::scenario::Check,
 ) -> Result<(), crate::scenario::ScenarioError> {
     // caps that keep the sensor nodes' snapshots fixed-size and the
@@ -594,15 +597,25 @@ pub fn validate_faults(
         }
     }
     for (n, f) in faults.iter().enumerate() {
-        f.validate(&c.at(&n.to_string()))?;
+        f.validate_in(&c.at(&n.to_string()), services)?;
     }
     Ok(())
 }
 
 impl Fault {
+    /// As in the paper's flight graph (its five services).
     pub fn validate(
         &self,
         c: &crate::scenario::Check,
+    ) -> Result<(), crate::scenario::ScenarioError> {
+        self.validate_in(c, &crate::graph::flight_service_names())
+    }
+
+    /// `services`: those a process fault may target.
+    pub fn validate_in(
+        &self,
+        c: &crate::scenario::Check,
+        services: &[&str],
     ) -> Result<(), crate::scenario::ScenarioError> {
         if let Some(p) = self.probability {
             // 0 is a fault that never acts: the first point of a sweep
@@ -655,7 +668,7 @@ impl Fault {
                 return Err(c.bad("target", "`cpu_hog` acts on a CPU: `target = \"cpu\"`"))
             }
             (Target::Service(name), _) if process => {
-                let names = crate::graph::flight_service_names();
+                let names = services;
                 if !names.contains(&name.as_str()) {
                     return Err(c.bad(
                         "target",

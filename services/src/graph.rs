@@ -165,15 +165,9 @@ pub fn flight_graph() -> Graph {
     }
 }
 
-/// The services of the flight graph, in the order of its nodes.
+/// The services of the paper's flight graph, in the order of its nodes.
 pub fn flight_service_names() -> Vec<&'static str> {
-    let mut v: Vec<&'static str> = Vec::new();
-    for n in flight_graph().nodes {
-        if !v.contains(&n.service) {
-            v.push(n.service);
-        }
-    }
-    v
+    flight_graph().service_names()
 }
 
 /// The tick of the newest sample of a stream that exists at tick `k`: its
@@ -236,6 +230,17 @@ impl Graph {
             self.nodes.insert(at + 2, depth);
         }
         self
+    }
+
+    /// Its services, in the order of its nodes.
+    pub fn service_names(&self) -> Vec<&'static str> {
+        let mut v: Vec<&'static str> = Vec::new();
+        for n in &self.nodes {
+            if !v.contains(&n.service) {
+                v.push(n.service);
+            }
+        }
+        v
     }
 
     /// (producer loop, lead) of `stream` in `schedule`.

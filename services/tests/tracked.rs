@@ -375,3 +375,21 @@ fn the_depth_stream_is_eq12_at_the_tracker_s_judged_height_paired_with_each_fram
     let (resumed, _) = depth_images(&s, Some(500));
     assert_eq!(resumed, rows);
 }
+
+#[test]
+fn a_process_fault_may_target_the_camera_only_where_the_graph_has_one() {
+    let kill = |source: &str| {
+        let mut s = Scenario::load("bebop-hover")
+            .unwrap()
+            .with_sets(&[format!("slam.source={source}")])
+            .unwrap();
+        let f: hoverguard_services::faults::Fault =
+            toml::from_str("kind = \"kill\"\ntarget = \"camera\"\nat = 2.0\n").unwrap();
+        s.faults.push(f);
+        s.validate("test").map_err(|e| e.to_string())
+    };
+    assert!(kill("tracked").is_ok(), "{:?}", kill("tracked"));
+    let e = kill("emulated").unwrap_err();
+    assert!(e.contains("target") && e.contains("got `camera`"), "{e}");
+    assert!(e.contains("slam_bridge"), "{e}");
+}

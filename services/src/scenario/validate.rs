@@ -66,7 +66,7 @@ impl Scenario {
             &g.stop_order(self),
             self.timing.give_up_ms,
         )?;
-        crate::faults::validate_faults(&self.faults, &c.at("faults"))?;
+        crate::faults::validate_faults(&self.faults, &g.service_names(), &c.at("faults"))?;
         g.validate(self, origin)
     }
 }
