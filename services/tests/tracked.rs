@@ -393,3 +393,38 @@ fn a_process_fault_may_target_the_camera_only_where_the_graph_has_one() {
     assert!(e.contains("target") && e.contains("got `camera`"), "{e}");
     assert!(e.contains("slam_bridge"), "{e}");
 }
+
+/// A transport fault on `pose` acts on the tracker's poses as they are
+/// published, at their tick (after the commit of a staged node), as the
+/// process executor's publisher does.
+#[test]
+fn a_transport_fault_on_the_tracked_pose_acts_where_it_is_published() {
+    let s = tracked(&["duration_s=7"]);
+    let base = fly(&s, Law::Ftc1, SEED, RngKind::Pcg, true).trace.unwrap();
+    let mut dropped_s = s.clone();
+    let f: hoverguard_services::faults::Fault = toml::from_str(
+        "kind = \"drop\"\ntarget = \"pose\"\nstart = 5.0\nend = 6.0\nprobability = 1.0\n",
+    )
+    .unwrap();
+    dropped_s.faults.push(f);
+    dropped_s.validate("test").unwrap();
+    let dropped = fly(&dropped_s, Law::Ftc1, SEED, RngKind::Pcg, true)
+        .trace
+        .unwrap();
+    let window = |tr: &[hoverguard_services::sim::TraceRow]| -> Vec<f64> {
+        tr.iter()
+            .filter(|r| r.t >= 5.05 && r.t <= 6.0)
+            .map(|r| r.y_v)
+            .collect()
+    };
+    assert!(
+        window(&dropped).windows(2).all(|w| w[0] == w[1]),
+        "no new pose"
+    );
+    assert!(window(&base).windows(2).any(|w| w[0] != w[1]));
+    assert_eq!(
+        dropped[..495],
+        base[..495],
+        "nothing changes before the fault"
+    );
+}

@@ -5,7 +5,7 @@
 //! step of its producer at or after its due time, unless a newer sample got
 //! there first; a duplicate changes nothing.
 
-use crate::graph::{Graph, LockstepNode};
+use crate::graph::Graph;
 use crate::link::{link_faults, LinkFault, LinkKind};
 use crate::node::{Bus, RawSlot};
 use crate::scenario::Scenario;
@@ -90,6 +90,11 @@ impl Gate {
             for f in &mut g.flights {
                 // SAFETY: as in `save`
                 let slot = unsafe { std::slice::from_raw_parts_mut(f.raw.ptr.0, f.raw.size) };
+                // nothing published this run (a staged node's commit that
+                // was not due): no sample to act on
+                if *slot == f.saved[..] {
+                    continue;
+                }
                 let (tick, key) = unsafe { (f.raw.key)(f.raw.ptr.0) };
                 let mut lost = false;
                 let mut delay = None;
@@ -125,9 +130,10 @@ impl Gate {
     }
 }
 
-/// A node with the transport faults of its outputs.
+/// A node with the transport faults of its outputs: the node's run, or
+/// for a staged node its commit, which is when its samples are published.
 pub(super) struct WithGate<'a> {
-    pub node: &'a mut dyn LockstepNode,
+    pub node: &'a mut dyn Task<()>,
     pub gate: &'a mut Gate,
 }
 

@@ -386,10 +386,35 @@ impl Flight {
         }
         let n = self.nodes.len();
         let (nodes, recorder, commits) = (&mut self.nodes, &mut self.recorder, &mut self.commits);
-        // a node whose outputs suffer transport faults runs inside its gate
+        // a node whose outputs suffer transport faults publishes inside its
+        // gate: its run, or a staged node's commit
+        let mut gates: Vec<Option<&mut link::Gate>> =
+            self.gates.iter_mut().map(Option::as_mut).collect();
+        let mut slots: Vec<Slot<'_, ()>> = Vec::with_capacity(2 * n + 1);
+        let mut gated_commits: Vec<link::WithGate<'_>> = Vec::new();
+        // a staged node's outputs become samples first thing at their tick
+        for (i, c) in commits.iter_mut().enumerate() {
+            let Some(c) = c else { continue };
+            match gates[i].take() {
+                Some(gate) => gated_commits.push(link::WithGate {
+                    node: c.as_mut(),
+                    gate,
+                }),
+                None => slots.push(Slot {
+                    loop_id: self.loop_of[0],
+                    task: c.as_mut(),
+                }),
+            }
+        }
+        for w in gated_commits.iter_mut() {
+            slots.push(Slot {
+                loop_id: self.loop_of[0],
+                task: w,
+            });
+        }
         let mut tasks: Vec<Gated<'_>> = nodes
             .iter_mut()
-            .zip(self.gates.iter_mut())
+            .zip(gates)
             .map(|(node, g)| match g {
                 Some(gate) => Gated::Gate(link::WithGate {
                     node: node.as_mut(),
@@ -398,14 +423,6 @@ impl Flight {
                 None => Gated::Plain(node.as_mut()),
             })
             .collect();
-        let mut slots: Vec<Slot<'_, ()>> = Vec::with_capacity(2 * n + 1);
-        // a staged node's outputs become samples first thing at their tick
-        for c in commits.iter_mut().flatten() {
-            slots.push(Slot {
-                loop_id: self.loop_of[0],
-                task: c.as_mut(),
-            });
-        }
         // the recorder runs every tick, on the first node's loop rate
         let every = self.loop_of[0];
         let mut by_index: Vec<Option<&mut Gated<'_>>> = tasks.iter_mut().map(Some).collect();
