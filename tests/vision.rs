@@ -320,6 +320,20 @@ fn fly_ftc1(d: &Path, cmd: &str, out: &str, secs: u32, sets: &[String]) -> (Stri
     )
 }
 
+/// The capture time [s] of a trace row's pose, whose y_v must be the
+/// trajectory `z` there, within 1e-9 m.
+fn capture_on(r: &[String], cap: usize, y_v: usize, z: &dyn Fn(f64) -> f64) -> f64 {
+    let t = r[cap].parse::<f64>().unwrap() * 0.01;
+    let y: f64 = r[y_v].parse().unwrap();
+    assert!(
+        (y - z(t)).abs() < 1e-9,
+        "at {} s: y_v {y}, the trajectory at its capture ({t} s) {}",
+        r[0],
+        z(t)
+    );
+    t
+}
+
 #[test]
 fn a_replayed_orb_slam_trajectory_gives_its_altitude_as_five_processes_and_in_lockstep() {
     use hoverguard_services::vision::{CameraConfig, CameraPose};
@@ -365,13 +379,7 @@ fn a_replayed_orb_slam_trajectory_gives_its_altitude_as_five_processes_and_in_lo
         match r[trk].as_str() {
             "1" => {
                 ok += 1;
-                let t = r[cap].parse::<f64>().unwrap() * 0.01;
-                let y: f64 = r[y_v].parse().unwrap();
-                assert!(
-                    (y - z(t)).abs() < 1e-9,
-                    "capture at {t} s: y_v {y}, trajectory {}",
-                    z(t)
-                );
+                let t = capture_on(r, cap, y_v, &z);
                 assert!(t >= 1.0 - 1e-9);
             }
             // before the first pose: no map yet, the flight on the altimeter
@@ -472,13 +480,7 @@ fn an_external_slam_s_pose_lines_over_udp_give_its_altitude_in_a_launched_flight
         match r[trk].as_str() {
             "1" => {
                 ok += 1;
-                let t = r[cap].parse::<f64>().unwrap() * 0.01;
-                let y: f64 = r[y_v].parse().unwrap();
-                assert!(
-                    (y - z(t)).abs() < 1e-9,
-                    "at {now} s: y_v {y}, pose of {t} s {}",
-                    z(t)
-                );
+                let t = capture_on(r, cap, y_v, &z);
                 // the newest pose at or before the tick, never a later one;
                 // after the last (4.99 s), held until the timeout
                 let newest = 4.99f64.min(now);

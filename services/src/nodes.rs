@@ -392,16 +392,9 @@ impl Node for TrackedSlamNode {
         (p,): (&mut VisionPose,),
     ) {
         let k = ctx.tick;
-        let [_, dy_r, y_i] = a.shared;
-        let valid = a.flags & (SENSOR_RANGE_REJECT | SENSOR_SHARED_REJECT) == 0;
-        self.judge.step(a.y_range, dy_r, y_i, valid, k);
+        judge_step(&mut self.judge, a, k);
         // a request to re-initialise: a new map from a height judged again
-        while self
-            .reinit_at
-            .get(self.reinits as usize)
-            .is_some_and(|&t| t <= f.capture_tick)
-        {
-            self.reinits += 1;
+        for _ in 0..reinits_due(&self.reinit_at, &mut self.reinits, f.capture_tick) {
             let was = self.initialised;
             self.restart_map(was);
         }
@@ -505,15 +498,8 @@ impl Node for DepthNode {
         (d,): (&mut hoverguard_schemas::DepthImage,),
     ) {
         let k = ctx.tick;
-        let [_, dy_r, y_i] = a.shared;
-        let valid = a.flags & (SENSOR_RANGE_REJECT | SENSOR_SHARED_REJECT) == 0;
-        self.judge.step(a.y_range, dy_r, y_i, valid, k);
-        while self
-            .reinit_at
-            .get(self.reinits as usize)
-            .is_some_and(|&t| t <= f.capture_tick)
-        {
-            self.reinits += 1;
+        judge_step(&mut self.judge, a, k);
+        if reinits_due(&self.reinit_at, &mut self.reinits, f.capture_tick) > 0 {
             self.height = None;
         }
         if self.height.is_none() {
@@ -547,6 +533,32 @@ impl Node for DepthNode {
     fn restore(&mut self, s: &Self::State) {
         s.restore_into(self);
     }
+}
+
+/// A vision source's setting refused when its node is built.
+fn slam_setting(e: crate::scenario::ScenarioError) -> NodeError {
+    NodeError {
+        node: "slam",
+        problem: e.to_string(),
+    }
+}
+
+/// Steps the first height's judge on the altimeter sample of release `k`.
+fn judge_step(judge: &mut InitJudge, a: &AltimeterSample, k: u64) {
+    let [_, dy_r, y_i] = a.shared;
+    let valid = a.flags & (SENSOR_RANGE_REJECT | SENSOR_SHARED_REJECT) == 0;
+    judge.step(a.y_range, dy_r, y_i, valid, k);
+}
+
+/// Serves the requests to re-initialise due by the frame captured at
+/// `capture`: how many were served now.
+fn reinits_due(at: &[u64], served: &mut u64, capture: u64) -> u64 {
+    let mut n = 0;
+    while at.get(*served as usize).is_some_and(|&t| t <= capture) {
+        *served += 1;
+        n += 1;
+    }
+    n
 }
 
 /// The ticks of the requests to re-initialise (`slam.init.reinit_s`), in order.
@@ -584,10 +596,7 @@ impl Node for ReplaySlamNode {
         let track = s
             .slam
             .replay(&crate::scenario::Check::new("scenario").at("slam"))
-            .map_err(|e| NodeError {
-                node: "slam",
-                problem: e.to_string(),
-            })?;
+            .map_err(slam_setting)?;
         Ok(Self {
             slam: Slam::new(s.slam.clone(), s.tick_ns, a.seed, s.plant.z0),
             faults: FaultModel::new(&s.faults, &[Target::Vision], a.rng, a.seed, s.tick_s()),
@@ -657,10 +666,7 @@ impl Node for ExternalSlamNode {
         let listen = s
             .slam
             .external_addr(&crate::scenario::Check::new("scenario").at("slam"))
-            .map_err(|e| NodeError {
-                node: "slam",
-                problem: e.to_string(),
-            })?;
+            .map_err(slam_setting)?;
         Ok(Self {
             faults: FaultModel::new(&s.faults, &[Target::Vision], a.rng, a.seed, s.tick_s()),
             poses: crate::vision::external::ExternalPoses::new(

@@ -264,21 +264,18 @@ impl Default for TrackedSlamState {
 
 impl TrackedSlamState {
     pub fn of(n: &TrackedSlamNode) -> Self {
-        let mut st = Self {
+        let (ok_since, queued, ranges) = judge_fields(&n.judge);
+        Self {
             y_v: n.pose.y_v,
             capture_tick: n.pose.capture_tick,
             frame: n.pose.frame,
             tracking: n.pose.tracking as u64,
-            ok_since: n.judge.ok_since.map_or(0, |t| t + 1),
+            ok_since,
             initialised: n.initialised as u64,
-            queued: n.judge.ranges.len() as u64,
+            queued,
             reinits: n.reinits,
-            ..Self::zeroed()
-        };
-        for (o, &(t, y)) in st.ranges.iter_mut().zip(&n.judge.ranges) {
-            *o = [t as f64, y];
+            ranges,
         }
-        st
     }
 
     pub fn restore_into(&self, n: &mut TrackedSlamNode) {
@@ -286,15 +283,32 @@ impl TrackedSlamState {
         n.pose.capture_tick = self.capture_tick;
         n.pose.frame = self.frame;
         n.pose.tracking = self.tracking as u8;
-        n.judge.ok_since = self.ok_since.checked_sub(1);
+        restore_judge(&mut n.judge, (self.ok_since, self.queued, self.ranges));
         n.reinits = self.reinits;
-        let k = (self.queued as usize).min(self.ranges.len());
-        n.judge.ranges = self.ranges[..k]
-            .iter()
-            .map(|r| (r[0] as u64, r[1]))
-            .collect();
         n.restart_map(self.initialised != 0);
     }
+}
+
+/// The judge of the first height as plain fields: (ok_since + 1 or 0,
+/// readings kept, the readings).
+type JudgeFields = (u64, u64, [[f64; 2]; crate::slam::MAX_JUDGED]);
+
+fn judge_fields(j: &crate::slam::InitJudge) -> JudgeFields {
+    let mut ranges = [[0.0; 2]; crate::slam::MAX_JUDGED];
+    for (o, &(t, y)) in ranges.iter_mut().zip(&j.ranges) {
+        *o = [t as f64, y];
+    }
+    (
+        j.ok_since.map_or(0, |t| t + 1),
+        j.ranges.len() as u64,
+        ranges,
+    )
+}
+
+fn restore_judge(j: &mut crate::slam::InitJudge, (ok_since, queued, ranges): JudgeFields) {
+    j.ok_since = ok_since.checked_sub(1);
+    let k = (queued as usize).min(ranges.len());
+    j.ranges = ranges[..k].iter().map(|r| (r[0] as u64, r[1])).collect();
 }
 
 /// The depth node's judgement of the first height, and the height.
@@ -320,29 +334,21 @@ impl Default for DepthState {
 
 impl DepthState {
     pub fn of(n: &crate::nodes::DepthNode) -> Self {
-        let mut st = Self {
-            ok_since: n.judge.ok_since.map_or(0, |t| t + 1),
+        let (ok_since, queued, ranges) = judge_fields(&n.judge);
+        Self {
+            ok_since,
             judged: n.height.is_some() as u64,
             height_m: n.height.unwrap_or(0.0),
             reinits: n.reinits,
-            queued: n.judge.ranges.len() as u64,
-            ..Self::zeroed()
-        };
-        for (o, &(t, y)) in st.ranges.iter_mut().zip(&n.judge.ranges) {
-            *o = [t as f64, y];
+            queued,
+            ranges,
         }
-        st
     }
 
     pub fn restore_into(&self, n: &mut crate::nodes::DepthNode) {
-        n.judge.ok_since = self.ok_since.checked_sub(1);
+        restore_judge(&mut n.judge, (self.ok_since, self.queued, self.ranges));
         n.height = (self.judged != 0).then_some(self.height_m);
         n.reinits = self.reinits;
-        let k = (self.queued as usize).min(self.ranges.len());
-        n.judge.ranges = self.ranges[..k]
-            .iter()
-            .map(|r| (r[0] as u64, r[1]))
-            .collect();
     }
 }
 

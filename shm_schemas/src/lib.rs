@@ -473,23 +473,36 @@ pub struct CameraFrame {
     pub pixels: [u8; FRAME_MAX_PIXELS],
 }
 
-// SAFETY: repr(C); a Pod header, u64s, u32s, then u8s summing to a multiple
-// of 8: no padding, and any bit pattern is a valid frame.
-unsafe impl Zeroable for CameraFrame {}
-// SAFETY: as above.
-unsafe impl Pod for CameraFrame {}
-// SAFETY: plain data with no pointers, one layout in every process.
-unsafe impl ZeroCopySend for CameraFrame {
-    unsafe fn type_name() -> &'static str {
-        "hoverguard::CameraFrame"
-    }
+/// The traits a bulk sample's array too long for the derives needs, and a
+/// zeroed `Default`.
+macro_rules! bulk_sample {
+    ($t:ty, $name:literal) => {
+        // SAFETY (every use): repr(C) and no padding, asserted beside each
+        // use; any bit pattern is a valid sample
+        unsafe impl Zeroable for $t {}
+        // SAFETY: as above.
+        unsafe impl Pod for $t {}
+        // SAFETY: plain data with no pointers, one layout in every process.
+        unsafe impl ZeroCopySend for $t {
+            unsafe fn type_name() -> &'static str {
+                $name
+            }
+        }
+
+        impl Default for $t {
+            fn default() -> Self {
+                Zeroable::zeroed()
+            }
+        }
+    };
 }
 
-impl Default for CameraFrame {
-    fn default() -> Self {
-        Zeroable::zeroed()
-    }
-}
+// a Pod header, u64s, u32s, then u8s summing to a multiple of 8
+bulk_sample!(CameraFrame, "hoverguard::CameraFrame");
+const _: () = assert!(
+    core::mem::size_of::<CameraFrame>()
+        == core::mem::size_of::<Header>() + 8 + 8 + 4 + 4 + 1 + 7 + FRAME_MAX_PIXELS
+);
 
 impl Sample for CameraFrame {
     const NAME: &'static str = Stream::Frame.name();
@@ -536,23 +549,12 @@ pub struct DepthImage {
     pub depth: [f32; FRAME_MAX_PIXELS],
 }
 
-// SAFETY: repr(C); a Pod header, u64s, an f64, u32s, 8 u8s, then f32s: no
-// padding, and any bit pattern is a valid image.
-unsafe impl Zeroable for DepthImage {}
-// SAFETY: as above.
-unsafe impl Pod for DepthImage {}
-// SAFETY: plain data with no pointers, one layout in every process.
-unsafe impl ZeroCopySend for DepthImage {
-    unsafe fn type_name() -> &'static str {
-        "hoverguard::DepthImage"
-    }
-}
-
-impl Default for DepthImage {
-    fn default() -> Self {
-        Zeroable::zeroed()
-    }
-}
+// a Pod header, u64s, an f64, u32s, 8 u8s, then f32s
+bulk_sample!(DepthImage, "hoverguard::DepthImage");
+const _: () = assert!(
+    core::mem::size_of::<DepthImage>()
+        == core::mem::size_of::<Header>() + 8 + 8 + 8 + 4 + 4 + 1 + 7 + 4 * FRAME_MAX_PIXELS
+);
 
 impl Sample for DepthImage {
     const NAME: &'static str = Stream::Depth.name();
