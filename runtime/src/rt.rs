@@ -106,8 +106,10 @@ pub const LOCK_RESERVE_BYTES: u64 = 8 << 20;
 /// services map 13–28 MiB each once set up (measured: plant 13, slam_bridge
 /// 13, sensors 14, fault_detection 16, ftc_control 28 with one malloc arena);
 /// the lock needs that, the same again for segments mapped when a peer
-/// restarts, and [`LOCK_RESERVE_BYTES`]. 64 MiB covers the largest.
-pub const MEMLOCK_NEEDED_BYTES: u64 = 64 << 20;
+/// restarts, and [`LOCK_RESERVE_BYTES`]. With `slam.source = "tracked"`,
+/// slam_bridge maps 48 MiB (the frame and depth segments) and may lock
+/// 79 MiB in all, measured as a normal user. 96 MiB covers the largest.
+pub const MEMLOCK_NEEDED_BYTES: u64 = 96 << 20;
 
 /// Thread stacks are sized, not left to the default, so that the footprint
 /// the lock must cover is known.
