@@ -411,8 +411,7 @@ impl Node for TrackedSlamNode {
             {
                 Some(h0) => {
                     // eq. 12 at the judged height, the camera level
-                    let at = CameraPose::of_vehicle(&self.cam, Vector3::new(0.0, 0.0, h0));
-                    depth::fill_f32(&self.cam, &at, at.height(), &mut self.depth);
+                    let at = depth::fill_level_f32(&self.cam, h0, &mut self.depth);
                     self.initialised = self.odo.initialise(frame, &self.depth, h0);
                     if self.initialised {
                         Outcome::Tracked {
@@ -461,6 +460,9 @@ pub struct DepthNode {
     pub(crate) judge: InitJudge,
     /// The height judged fault-free, once judged.
     pub(crate) height: Option<f64>,
+    /// Eq. 12 at that height: the same image every frame, filled once and
+    /// copied into each loan.
+    image: Option<(f64, Vec<f32>)>,
     reinit_at: Vec<u64>,
     pub(crate) reinits: u64,
 }
@@ -476,6 +478,7 @@ impl Node for DepthNode {
             cam: s.slam.camera.clone(),
             judge: InitJudge::new(&s.slam, s.tick_ns),
             height: None,
+            image: None,
             reinit_at: reinit_ticks(s),
             reinits: 0,
         })
@@ -514,8 +517,14 @@ impl Node for DepthNode {
             Some(h0) => {
                 // eq. 12 at the judged height, the camera level, as the
                 // tracker's first map and `runtime dump-rgbd --depth-height init`
-                let at = CameraPose::of_vehicle(&self.cam, Vector3::new(0.0, 0.0, h0));
-                depth::fill_f32(&self.cam, &at, at.height(), &mut d.depth[..px]);
+                if self.image.as_ref().is_none_or(|(h, _)| *h != h0) {
+                    let mut v = vec![0.0; px];
+                    depth::fill_level_f32(&self.cam, h0, &mut v);
+                    self.image = Some((h0, v));
+                }
+                if let Some((_, v)) = &self.image {
+                    d.depth[..px].copy_from_slice(v);
+                }
                 d.height_m = h0;
                 d.valid = 1;
             }

@@ -305,7 +305,7 @@ type DepthRow = (u64, u64, u64, u8, f64, usize);
 
 fn depth_images(s: &Scenario, resume_at: Option<u64>) -> (Vec<DepthRow>, (u64, f64)) {
     use hoverguard_schemas::DepthImage;
-    use hoverguard_services::vision::{depth, CameraPose};
+    use hoverguard_services::vision::depth;
     let g = graph_of(s);
     let node = g.nodes.iter().position(|n| n.name == "depth").unwrap();
     let lead = g.nodes[node].lead_ticks;
@@ -333,8 +333,7 @@ fn depth_images(s: &Scenario, resume_at: Option<u64>) -> (Vec<DepthRow>, (u64, f
             assert_eq!(d.capture_tick + lead, k);
             assert_eq!((d.capture_tick, d.frame), frame, "tick {k}");
             let equal = if d.valid != 0 {
-                let at = CameraPose::of_vehicle(cam, nalgebra::Vector3::new(0.0, 0.0, d.height_m));
-                depth::fill_f32(cam, &at, at.height(), &mut scratch);
+                depth::fill_level_f32(cam, d.height_m, &mut scratch);
                 scratch
                     .iter()
                     .zip(&d.depth[..scratch.len()])

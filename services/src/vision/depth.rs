@@ -49,6 +49,14 @@ fn each(cfg: &CameraConfig, pose: &CameraPose, h: f64, mut f: impl FnMut(usize, 
     }
 }
 
+/// Eq. 12 for the camera of a level vehicle at height `h` (the first map's,
+/// the depth stream's): the pose it was made from, and `out` filled.
+pub fn fill_level_f32(cfg: &CameraConfig, h: f64, out: &mut [f32]) -> CameraPose {
+    let at = CameraPose::of_vehicle(cfg, Vector3::new(0.0, 0.0, h));
+    fill_f32(cfg, &at, at.height(), out);
+    at
+}
+
 /// Fills `out` (row-major, width × height) with the z-depth [m]; NaN where
 /// the ray misses the ground.
 pub fn fill_f32(cfg: &CameraConfig, pose: &CameraPose, h: f64, out: &mut [f32]) {

@@ -141,7 +141,9 @@ pub struct Beat {
 struct DepthCheck {
     sub: Subscriber<hoverguard_schemas::DepthImage>,
     cam: hoverguard_services::vision::CameraConfig,
+    /// Eq. 12 at the height of the last image checked, and that height.
     scratch: Vec<f32>,
+    scratch_h: Option<f64>,
     out: std::io::BufWriter<std::fs::File>,
     path: std::path::PathBuf,
 }
@@ -160,6 +162,7 @@ impl DepthCheck {
         Ok(Self {
             sub: t.subscriber(2)?,
             scratch: vec![0.0; (cam.width * cam.height) as usize],
+            scratch_h: None,
             cam,
             out,
             path,
@@ -167,17 +170,22 @@ impl DepthCheck {
     }
 
     fn poll(&mut self) -> Result<()> {
-        let (cam, scratch, out) = (&self.cam, &mut self.scratch, &mut self.out);
+        let (cam, scratch, scratch_h, out) = (
+            &self.cam,
+            &mut self.scratch,
+            &mut self.scratch_h,
+            &mut self.out,
+        );
         let mut err = None;
         self.sub.drain_with(|d| {
             let px = (d.width as usize * d.height as usize).min(d.depth.len());
             // bit for bit, NaN where a ray misses the ground as NaN
             let equal = if d.valid != 0 && px == scratch.len() {
-                let at = hoverguard_services::vision::CameraPose::of_vehicle(
-                    cam,
-                    nalgebra::Vector3::new(0.0, 0.0, d.height_m),
-                );
-                hoverguard_services::vision::depth::fill_f32(cam, &at, at.height(), scratch);
+                // one height from the judgement on: filled again only if it changes
+                if *scratch_h != Some(d.height_m) {
+                    hoverguard_services::vision::depth::fill_level_f32(cam, d.height_m, scratch);
+                    *scratch_h = Some(d.height_m);
+                }
                 scratch
                     .iter()
                     .zip(&d.depth[..px])
