@@ -5,9 +5,9 @@ use crossbeam::channel;
 use hoverguard_services::faults::RngKind;
 use hoverguard_services::ftc_control::Law;
 use hoverguard_services::scenario::{PaperRmse, Scenario};
-use hoverguard_services::sim::{fly_batch, FlightResult};
+use hoverguard_services::sim::{fly_batch, Detection, FlightResult};
 use indicatif::{ProgressBar, ProgressStyle};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
@@ -44,6 +44,9 @@ pub struct DetectionSummary {
 pub struct ControllerSummary {
     pub rmse: RmseStats,
     pub detection: DetectionSummary,
+    /// Per seed, in the order of `seeds`: what the detection statistics are
+    /// made of, so that shards merge to exactly this summary.
+    pub per_seed_detection: Vec<FlightDetection>,
     /// PD/FTC − 1 on mean RMSE (the paper's convention); absent for PD.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub improvement_over_pd: Option<f64>,
@@ -64,8 +67,114 @@ pub struct Summary {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub paper: Option<PaperRmse>,
     pub flights: usize,
+    /// What the flights were: a shard's merge refuses any other.
+    pub provenance: Provenance,
+    /// Set when this is one shard of a campaign (`--shard i/n`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub shard: Option<crate::shard::ShardInfo>,
     pub threads: usize,
     pub elapsed_s: f64,
+}
+
+/// What a campaign's flights depend on, besides their seeds.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Provenance {
+    /// FNV-1a 64 of the resolved scenario's TOML (after every `--set`).
+    pub scenario_hash: String,
+    pub laws: Vec<String>,
+    /// The fault generator.
+    pub generator: RngKind,
+    /// The commit the binary was built from.
+    pub commit: String,
+    /// The whole campaign's seeds, A..B (B excluded); a shard flies part of them.
+    pub campaign_seeds: [u64; 2],
+}
+
+impl Provenance {
+    pub fn of(s: &Scenario, laws: &[Law], seeds: &[u64], rng: RngKind) -> Self {
+        Self {
+            scenario_hash: scenario_hash(s),
+            laws: laws.iter().map(|l| l.name().to_string()).collect(),
+            generator: rng,
+            commit: env!("HOVERGUARD_COMMIT").to_string(),
+            campaign_seeds: match (seeds.first(), seeds.last()) {
+                (Some(&a), Some(&b)) => [a, b + 1],
+                _ => [0, 0],
+            },
+        }
+    }
+}
+
+/// FNV-1a 64 over the scenario as TOML: a stable name for "the same flights".
+pub fn scenario_hash(s: &Scenario) -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in s.to_toml().bytes() {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    format!("{h:016x}")
+}
+
+/// One flight's detection, as a shard carries it: JSON has no NaN, so the
+/// values that may be NaN are optional (null).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FlightDetection {
+    pub latency_s: Vec<Option<f64>>,
+    pub coverage: Option<f64>,
+    pub false_alarm_episodes: usize,
+    pub false_alarm_episodes_startup: usize,
+    pub alarm_episodes: usize,
+    pub bursts: usize,
+    pub rejected_readings: u64,
+    pub rejected_shared_ticks: u64,
+}
+
+impl FlightDetection {
+    pub fn of(d: &Detection) -> Self {
+        Self {
+            latency_s: d.latency_s.clone(),
+            coverage: Some(d.coverage).filter(|c| !c.is_nan()),
+            false_alarm_episodes: d.false_alarm_episodes,
+            false_alarm_episodes_startup: d.false_alarm_episodes_startup,
+            alarm_episodes: d.alarm_episodes,
+            bursts: d.bursts,
+            rejected_readings: d.rejected_readings,
+            rejected_shared_ticks: d.rejected_shared_ticks,
+        }
+    }
+
+    pub fn detection(&self) -> Detection {
+        Detection {
+            latency_s: self.latency_s.clone(),
+            coverage: self.coverage.unwrap_or(f64::NAN),
+            false_alarm_episodes: self.false_alarm_episodes,
+            false_alarm_episodes_startup: self.false_alarm_episodes_startup,
+            alarm_episodes: self.alarm_episodes,
+            bursts: self.bursts,
+            rejected_readings: self.rejected_readings,
+            rejected_shared_ticks: self.rejected_shared_ticks,
+        }
+    }
+}
+
+/// What a summary says of its scenario, apart from the flights.
+#[derive(Clone, Debug)]
+pub struct Meta {
+    pub scenario: String,
+    pub rmse_window_s: [f64; 2],
+    pub paper: Option<PaperRmse>,
+    pub provenance: Provenance,
+}
+
+impl Meta {
+    pub fn of(s: &Scenario, laws: &[Law], seeds: &[u64], rng: RngKind) -> Self {
+        Self {
+            scenario: s.name.clone(),
+            rmse_window_s: [s.metric.rmse_from_s, s.metric.rmse_to_s],
+            paper: s.paper_rmse.clone(),
+            provenance: Provenance::of(s, laws, seeds, rng),
+        }
+    }
 }
 
 pub struct Outcome {
@@ -86,27 +195,46 @@ pub fn run(
     record_first: bool,
     progress: bool,
 ) -> Outcome {
+    let bar = if progress && seeds.len() > 1 {
+        let b = flights_bar(seeds.len() * laws.len());
+        b.set_prefix(format!("{} × {} seeds", s.name, seeds.len()));
+        b
+    } else {
+        ProgressBar::hidden()
+    };
+    let o = run_with(s, laws, seeds, rng, record_first, &bar);
+    bar.finish_and_clear();
+    o
+}
+
+/// A bar over `n` flights.
+pub fn flights_bar(n: usize) -> ProgressBar {
+    let b = ProgressBar::new(n as u64);
+    b.set_style(
+        ProgressStyle::with_template(
+            "{prefix} [{bar:40}] {pos}/{len} flights, {per_sec}, eta {eta}",
+        )
+        .expect("valid template")
+        .progress_chars("=> "),
+    );
+    b
+}
+
+/// As [`run`], counting the flights on `bar`.
+pub fn run_with(
+    s: &Scenario,
+    laws: &[Law],
+    seeds: &[u64],
+    rng: RngKind,
+    record_first: bool,
+    bar: &ProgressBar,
+) -> Outcome {
     let t0 = Instant::now();
     // one job per seed: its laws fly side by side (see sim::fly_laws)
     let threads = std::thread::available_parallelism()
         .map_or(1, |n| n.get())
         .min(seeds.len().div_ceil(SEEDS_PER_JOB))
         .max(1);
-    let flights = seeds.len() * laws.len();
-    let bar = if progress && seeds.len() > 1 {
-        let b = ProgressBar::new(flights as u64);
-        b.set_style(
-            ProgressStyle::with_template(
-                "{prefix} [{bar:40}] {pos}/{len} flights, {per_sec}, eta {eta}",
-            )
-            .expect("valid template")
-            .progress_chars("=> "),
-        );
-        b.set_prefix(format!("{} × {} seeds", s.name, seeds.len()));
-        b
-    } else {
-        ProgressBar::hidden()
-    };
     let mut results: Vec<Option<Vec<FlightResult>>> = vec![None; seeds.len()];
     let next = AtomicUsize::new(0);
     let (tx, rx) = channel::bounded::<(usize, Vec<FlightResult>)>(1024);
@@ -140,7 +268,6 @@ pub fn run(
             bar.inc(laws.len() as u64);
         }
     });
-    bar.finish_and_clear();
     let results: Vec<Vec<FlightResult>> = results
         .into_iter()
         .map(|r| r.expect("every seed flew"))
@@ -158,6 +285,18 @@ pub fn run(
 /// The summary of flights `results[seed][law]`.
 pub fn summarise(
     s: &Scenario,
+    laws: &[Law],
+    seeds: &[u64],
+    rng: RngKind,
+    results: Vec<Vec<FlightResult>>,
+) -> Summary {
+    summarise_meta(&Meta::of(s, laws, seeds, rng), laws, seeds, rng, results)
+}
+
+/// The summary of flights `results[seed][law]` of the scenario `meta` names:
+/// what a merge of shards calls, with no scenario at hand.
+pub fn summarise_meta(
+    meta: &Meta,
     laws: &[Law],
     seeds: &[u64],
     rng: RngKind,
@@ -188,19 +327,25 @@ pub fn summarise(
             ControllerSummary {
                 rmse,
                 detection,
+                per_seed_detection: results
+                    .iter()
+                    .map(|row| FlightDetection::of(&row[l].detection))
+                    .collect(),
                 improvement_over_pd,
                 beats_pd,
             },
         ));
     }
     Summary {
-        scenario: s.name.clone(),
+        scenario: meta.scenario.clone(),
         rng,
         seeds: seeds.to_vec(),
-        rmse_window_s: [s.metric.rmse_from_s, s.metric.rmse_to_s],
+        rmse_window_s: meta.rmse_window_s,
         controllers,
-        paper: s.paper_rmse.clone(),
+        paper: meta.paper.clone(),
         flights: seeds.len() * laws.len(),
+        provenance: meta.provenance.clone(),
+        shard: None,
         threads: 1,
         elapsed_s: 0.0,
     }

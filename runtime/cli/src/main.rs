@@ -9,7 +9,9 @@ mod harness;
 mod launch;
 mod plots;
 mod report;
+mod shard;
 mod stats;
+mod sweep;
 mod trajectory;
 
 use anyhow::{Context, Result};
@@ -37,6 +39,24 @@ enum Cmd {
     Sim(SimArgs),
     /// Fly a scenario as five OS processes over iceoryx2, on periodic real-time threads.
     Launch(LaunchArgs),
+    /// Merge the shards of a campaign (`sim --seeds … --shard`) or of a sweep
+    /// into exactly the unsharded run's result. Refuses (exit 2) a missing,
+    /// overlapping or mismatched shard, naming the seeds or the files.
+    Merge {
+        /// The shards' JSON files (`--json` output, or the files `--out` wrote).
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+        /// Write the merged summary.json (or sweep.json, .csv and figures) here.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Print the merged result as JSON on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Sweep scenario fields over a grid: every point flies the same seeds
+    /// (common random numbers). Writes sweep.csv, sweep.json and a figure
+    /// (lines for one axis, heat maps for two).
+    Sweep(sweep::SweepArgs),
     /// Check what real time needs on this machine, with a fix per line; exit 0
     /// when `runtime launch --rt` would get every setting, 1 otherwise.
     Doctor {
@@ -132,20 +152,35 @@ enum ScenarioCmd {
     },
 }
 
-/// `--controller` of `sim`: one law, or `all` of them.
-#[derive(Clone, Copy)]
-enum Laws {
+/// `--controller` of `sim`: one law, a list, or `all` of them.
+#[derive(Clone, Debug)]
+pub(crate) enum Laws {
     One(Law),
+    Some(Vec<Law>),
     All,
 }
 
-fn parse_laws(s: &str) -> Result<Laws, String> {
+pub(crate) fn parse_laws(s: &str) -> Result<Laws, String> {
     if s == "all" {
         return Ok(Laws::All);
     }
-    Law::from_str(s, false).map(Laws::One).map_err(|_| {
-        let names: Vec<&str> = Law::ALL.iter().map(|l| l.name()).collect();
-        format!("`{s}`: expected {} or all", names.join(", "))
+    let mut laws = Vec::new();
+    for part in s.split(',').map(str::trim) {
+        let l = Law::from_str(part, false).map_err(|_| {
+            let names: Vec<&str> = Law::ALL.iter().map(|l| l.name()).collect();
+            format!(
+                "`{part}`: expected {} (or a list of them), or all",
+                names.join(", ")
+            )
+        })?;
+        if laws.contains(&l) {
+            return Err(format!("`{s}`: {} twice", l.name()));
+        }
+        laws.push(l);
+    }
+    Ok(match laws.as_slice() {
+        [l] => Laws::One(*l),
+        _ => Laws::Some(laws),
     })
 }
 
@@ -173,6 +208,13 @@ struct SimArgs {
     /// --sweep faults.3.probability=0,0.1,0.3,0.5 (needs --seeds).
     #[arg(long, value_name = "KEY=V1,V2,...", requires = "seeds")]
     sweep: Option<String>,
+    /// Fly shard I of N of --seeds A..B (0 ≤ I < N): seeds A + ⌊I·L/N⌋ ..
+    /// A + ⌊(I+1)·L/N⌋ of the L seeds. `auto` takes I and N from a job
+    /// array (Slurm); `auto/N` gives N where the environment has none
+    /// (a Kubernetes indexed Job, AWS Batch). With --out, the shard is
+    /// written to DIR/shard-I-of-N.json, and not flown again if it is there.
+    #[arg(long, value_parser = shard::parse_spec, requires = "seeds", conflicts_with = "sweep")]
+    shard: Option<shard::ShardSpec>,
     /// Write trace.csv, summary.json and figures here.
     #[arg(long)]
     out: Option<PathBuf>,
@@ -242,7 +284,7 @@ fn launch_cmd(a: LaunchArgs) -> Result<ExitCode> {
     Ok(ExitCode::from(code.clamp(0, 255) as u8))
 }
 
-fn parse_seeds(s: &str) -> Result<std::ops::Range<u64>, String> {
+pub(crate) fn parse_seeds(s: &str) -> Result<std::ops::Range<u64>, String> {
     let (a, b) = s
         .split_once("..")
         .ok_or_else(|| format!("`{s}`: expected A..B, e.g. 0..200"))?;
@@ -272,6 +314,8 @@ fn main() -> ExitCode {
     let r = match cli.cmd {
         Cmd::Sim(a) => sim(a).map(|()| ExitCode::SUCCESS),
         Cmd::Launch(a) => launch_cmd(a),
+        Cmd::Merge { files, out, json } => merge_cmd(&files, out.as_deref(), json),
+        Cmd::Sweep(a) => sweep::run(&a).map(|()| ExitCode::SUCCESS),
         Cmd::Scenario { cmd } => scenario(cmd).map(|()| ExitCode::SUCCESS),
         Cmd::Doctor { scenario, json } => doctor_cmd(&scenario, json),
         Cmd::Bench(a) => bench_cmd(&a),
@@ -498,10 +542,11 @@ fn sim(a: SimArgs) -> Result<()> {
         (None, None) => vec![s.seed],
     };
     let rng = a.rng.unwrap_or(s.rng);
-    let laws: Vec<Law> = match a.controller {
-        Laws::One(l) => vec![l],
-        Laws::All => Law::ALL.to_vec(),
-    };
+    let laws = a.controller.list();
+    if let Some(spec) = &a.shard {
+        let range = a.seeds.clone().expect("clap: --shard requires --seeds");
+        return sim_shard(&s, spec, range, &laws, rng, a.out.as_deref(), a.json);
+    }
     if let Some(sw) = &a.sweep {
         return sweep(&s, sw, &laws, &seeds, rng, a.out.as_deref(), a.json);
     }
@@ -570,6 +615,110 @@ fn sim(a: SimArgs) -> Result<()> {
         }
     }
     Ok(())
+}
+
+impl Laws {
+    pub(crate) fn list(&self) -> Vec<Law> {
+        match self {
+            Laws::One(l) => vec![*l],
+            Laws::Some(v) => v.clone(),
+            Laws::All => Law::ALL.to_vec(),
+        }
+    }
+}
+
+/// `sim --seeds A..B --shard …`: one shard of the campaign, its JSON in the
+/// shape of a whole run's with the shard's seeds and `shard` beside them.
+fn sim_shard(
+    s: &Scenario,
+    spec: &shard::ShardSpec,
+    range: std::ops::Range<u64>,
+    laws: &[Law],
+    rng: RngKind,
+    out: Option<&std::path::Path>,
+    json: bool,
+) -> Result<()> {
+    let info = shard::resolve(spec, &|k| std::env::var(k).ok())?;
+    let seeds: Vec<u64> = shard::split(range.clone(), info.index, info.count).collect();
+    let all: Vec<u64> = range.clone().collect();
+    let provenance = campaign::Provenance::of(s, laws, &all, rng);
+    let file = out.map(|d| shard::campaign_file(d, &info));
+    if let Some(f) = &file {
+        if let Some(text) = shard::existing(f, &provenance, &seeds)? {
+            eprintln!(
+                "shard {}/{}: {} is there from an earlier run; not flown again",
+                info.index,
+                info.count,
+                f.display()
+            );
+            if json {
+                print!("{text}");
+            }
+            return Ok(());
+        }
+    }
+    if !json {
+        eprintln!(
+            "shard {}/{} (from {}): seeds {} of {}..{}",
+            info.index,
+            info.count,
+            info.from,
+            if seeds.is_empty() {
+                "none".to_string()
+            } else {
+                shard::ranges(&seeds)
+            },
+            range.start,
+            range.end
+        );
+    }
+    let mut summary = campaign::run(s, laws, &seeds, rng, false, !json).summary;
+    summary.provenance = provenance;
+    summary.shard = Some(info);
+    if json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else if !seeds.is_empty() {
+        print!("{}", report::campaign_table(&summary));
+    }
+    if let (Some(dir), Some(f)) = (out, &file) {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("cannot create --out {}", dir.display()))?;
+        report::write_json(f, &summary)?;
+        if !json {
+            eprintln!("wrote {}", f.display());
+        }
+    }
+    Ok(())
+}
+
+/// `runtime merge FILES…`: the shards of a campaign, or of a sweep.
+fn merge_cmd(files: &[PathBuf], out: Option<&std::path::Path>, json: bool) -> Result<ExitCode> {
+    if sweep::is_sweep_file(files.first().expect("clap: at least one file"))? {
+        let r = sweep::merge(files)?;
+        sweep::report(&r, out, json)?;
+        return Ok(ExitCode::SUCCESS);
+    }
+    let summary = shard::merge_campaign(files)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else {
+        print!("{}", report::campaign_table(&summary));
+    }
+    if let Some(dir) = out {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("cannot create --out {}", dir.display()))?;
+        report::write_json(&dir.join("summary.json"), &summary)?;
+        let per: Vec<(&str, &[f64])> = summary
+            .controllers
+            .iter()
+            .map(|(k, c)| (k.name(), c.rmse.per_seed.as_slice()))
+            .collect();
+        plots::write_campaign_figure(dir, &per)?;
+        if !json {
+            eprintln!("wrote {}", dir.display());
+        }
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 fn bench_cmd(a: &bench::BenchArgs) -> Result<ExitCode> {

@@ -1,0 +1,398 @@
+//! Campaigns at scale, through the built binary: shards of a campaign and
+//! their exact merge, resuming an interrupted campaign, and sweeps.
+
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn runtime_env(args: &[&str], env: &[(&str, &str)]) -> Output {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_runtime"));
+    c.args(args);
+    // a job array's variables of the test's own environment must not leak in
+    for v in [
+        "SLURM_ARRAY_TASK_ID",
+        "SLURM_ARRAY_TASK_MIN",
+        "SLURM_ARRAY_TASK_STEP",
+        "SLURM_ARRAY_TASK_COUNT",
+        "JOB_COMPLETION_INDEX",
+        "AWS_BATCH_JOB_ARRAY_INDEX",
+    ] {
+        c.env_remove(v);
+    }
+    c.envs(env.iter().copied());
+    c.output().expect("run the runtime binary")
+}
+
+fn runtime(args: &[&str]) -> Output {
+    runtime_env(args, &[])
+}
+
+fn ok(out: &Output, what: &str) -> Value {
+    assert!(
+        out.status.success(),
+        "{what}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("stdout is JSON")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("hoverguard-scale-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// The JSON less what may differ between a merge and the unsharded run.
+fn comparable(mut v: Value) -> Value {
+    let o = v.as_object_mut().unwrap();
+    for k in ["elapsed_s", "threads", "shard"] {
+        o.remove(k);
+    }
+    v
+}
+
+fn files(dir: &Path) -> Vec<String> {
+    let mut f: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path().display().to_string())
+        .filter(|p| p.ends_with(".json"))
+        .collect();
+    f.sort();
+    f
+}
+
+fn merge(paths: &[String]) -> Output {
+    let mut a = vec!["merge"];
+    a.extend(paths.iter().map(String::as_str));
+    a.push("--json");
+    runtime(&a)
+}
+
+const SCENARIO: &str = "bebop-hover";
+const SEEDS: &str = "3..20";
+
+fn whole() -> Value {
+    ok(
+        &runtime(&["sim", "--scenario", SCENARIO, "--seeds", SEEDS, "--json"]),
+        "the unsharded campaign",
+    )
+}
+
+#[test]
+fn any_sharding_merges_to_exactly_the_unsharded_campaign() {
+    let want = comparable(whole());
+    assert_eq!(want["seeds"].as_array().unwrap().len(), 17);
+    assert!(
+        want["controllers"]["ftc1"]["per_seed_detection"]
+            .as_array()
+            .unwrap()
+            .len()
+            == 17
+    );
+    // 17 seeds in 5 shards (sizes 3 and 4), in 40 (most empty), and a
+    // Slurm-style array 1-4 whose index does not start at 0
+    for (name, n) in [("five", 5u64), ("forty", 40)] {
+        let dir = tmp(name);
+        for i in 0..n {
+            let d = dir.display().to_string();
+            let out = runtime(&[
+                "sim",
+                "--scenario",
+                SCENARIO,
+                "--seeds",
+                SEEDS,
+                "--shard",
+                &format!("{i}/{n}"),
+                "--out",
+                &d,
+                "--json",
+            ]);
+            let shard = ok(&out, "a shard");
+            assert_eq!(shard["shard"]["index"], i);
+            assert_eq!(
+                shard["provenance"]["campaign_seeds"],
+                serde_json::json!([3, 20])
+            );
+        }
+        let got = ok(&merge(&files(&dir)), "merge");
+        assert_eq!(comparable(got), want, "{n} shards");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    let dir = tmp("slurm");
+    let mut sizes = Vec::new();
+    for id in 1..=4 {
+        let d = dir.display().to_string();
+        let id = id.to_string();
+        let out = runtime_env(
+            &[
+                "sim",
+                "--scenario",
+                SCENARIO,
+                "--seeds",
+                SEEDS,
+                "--shard",
+                "auto",
+                "--out",
+                &d,
+                "--json",
+            ],
+            &[
+                ("SLURM_ARRAY_TASK_ID", &id),
+                ("SLURM_ARRAY_TASK_MIN", "1"),
+                ("SLURM_ARRAY_TASK_COUNT", "4"),
+            ],
+        );
+        let s = ok(&out, "a Slurm task's shard");
+        assert_eq!(s["shard"]["from"], "slurm");
+        sizes.push(s["seeds"].as_array().unwrap().len());
+    }
+    assert_eq!(sizes, [4, 4, 4, 5], "⌊i·17/4⌋ splits");
+    assert_eq!(comparable(ok(&merge(&files(&dir)), "merge")), want);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn assert_usage(out: &Output, needles: &[&str]) {
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "exit 2 expected: {err}");
+    for n in needles {
+        assert!(err.contains(n), "`{n}` not in: {err}");
+    }
+}
+
+#[test]
+fn bad_shard_sets_are_refused_naming_the_seeds_or_the_files() {
+    let dir = tmp("bad");
+    let d = dir.display().to_string();
+    for i in 0..3 {
+        let out = runtime(&[
+            "sim",
+            "--scenario",
+            SCENARIO,
+            "--seeds",
+            SEEDS,
+            "--shard",
+            &format!("{i}/3"),
+            "--out",
+            &d,
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let f = |i: u64| format!("{d}/shard-{i}-of-3.json");
+    // missing: shard 1 holds 8..14
+    assert_usage(&merge(&[f(0), f(2)]), &["8..14", "in no file"]);
+    // overlapping
+    assert_usage(
+        &merge(&[f(0), f(1), f(1), f(2)]),
+        &["8..14", "in both", "shard-1-of-3.json"],
+    );
+    // another scenario: a --set changes its hash
+    let other = format!("{d}/other");
+    let out = runtime(&[
+        "sim",
+        "--scenario",
+        SCENARIO,
+        "--seeds",
+        SEEDS,
+        "--set",
+        "outer.kp1=0.7",
+        "--shard",
+        "1/3",
+        "--out",
+        &other,
+    ]);
+    assert!(out.status.success());
+    assert_usage(
+        &merge(&[f(0), format!("{other}/shard-1-of-3.json"), f(2)]),
+        &["other/shard-1-of-3.json", "scenario hash"],
+    );
+    // not a campaign's file
+    let junk = format!("{d}/junk.json");
+    std::fs::write(&junk, "{\"seeds\": 3}").unwrap();
+    assert_usage(&merge(&[junk]), &["junk.json", "not a campaign"]);
+    // a shard of another campaign in --out is not overwritten
+    let out = runtime(&[
+        "sim",
+        "--scenario",
+        SCENARIO,
+        "--seeds",
+        "3..30",
+        "--shard",
+        "0/3",
+        "--out",
+        &d,
+    ]);
+    assert_usage(&out, &["shard-0-of-3.json", "another campaign"]);
+    // bad specs and environments
+    assert_usage(
+        &runtime(&["sim", "--seeds", SEEDS, "--shard", "3/3"]),
+        &["--shard", "below the count"],
+    );
+    assert_usage(
+        &runtime(&["sim", "--seeds", SEEDS, "--shard", "auto"]),
+        &["--shard auto", "SLURM_ARRAY_TASK_ID"],
+    );
+    assert_usage(
+        &runtime_env(
+            &["sim", "--seeds", SEEDS, "--shard", "auto"],
+            &[("JOB_COMPLETION_INDEX", "2")],
+        ),
+        &["auto/N"],
+    );
+    assert_usage(
+        &runtime_env(
+            &["sim", "--seeds", SEEDS, "--shard", "auto"],
+            &[
+                ("SLURM_ARRAY_TASK_ID", "9"),
+                ("SLURM_ARRAY_TASK_MIN", "1"),
+                ("SLURM_ARRAY_TASK_COUNT", "4"),
+            ],
+        ),
+        &["index 8", "count 4"],
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn an_interrupted_campaign_flies_only_the_missing_shards() {
+    let dir = tmp("resume");
+    let d = dir.display().to_string();
+    let run = |i: u64| {
+        runtime(&[
+            "sim",
+            "--scenario",
+            SCENARIO,
+            "--seeds",
+            SEEDS,
+            "--shard",
+            &format!("{i}/4"),
+            "--out",
+            &d,
+        ])
+    };
+    assert!(run(0).status.success() && run(2).status.success());
+    let before = std::fs::read(format!("{d}/shard-0-of-4.json")).unwrap();
+    // the second pass: 0 and 2 are there and are not flown again
+    for i in 0..4 {
+        let out = run(i);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{err}");
+        assert_eq!(
+            err.contains("not flown again"),
+            i % 2 == 0,
+            "shard {i}: {err}"
+        );
+    }
+    assert_eq!(
+        std::fs::read(format!("{d}/shard-0-of-4.json")).unwrap(),
+        before
+    );
+    assert_eq!(
+        comparable(ok(&merge(&files(&dir)), "merge")),
+        comparable(whole())
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn sweep_args<'a>(out: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
+    let mut a = vec![
+        "sweep",
+        "--scenario",
+        SCENARIO,
+        "--grid",
+        "outer.ka_pos=0:1:3",
+        "--grid",
+        "outer.ka_neg=0,0.2",
+        "--seeds",
+        "0..12",
+        "--controller",
+        "pd,ftc1",
+        "--out",
+        out,
+    ];
+    a.extend_from_slice(extra);
+    a
+}
+
+#[test]
+fn a_sweep_flies_every_point_on_the_same_seeds_and_its_shards_merge_exactly() {
+    let dir = tmp("sweep");
+    let d = dir.display().to_string();
+    let whole = ok(&runtime(&sweep_args(&d, &["--json"])), "the sweep");
+    let rows = whole["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 3 * 2 * 2);
+    for f in ["sweep.csv", "sweep.json", "sweep.png", "sweep.svg"] {
+        assert!(dir.join(f).is_file(), "{f}");
+    }
+    let csv = std::fs::read_to_string(dir.join("sweep.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + rows.len());
+    assert!(csv.starts_with("outer.ka_pos,outer.ka_neg,law,"));
+    // common random numbers: PD does not read ka_pos or ka_neg, so every
+    // point flies it to the same RMSE; FTC1 with both gains 0 is PD
+    let at = |pos: &str, neg: &str, law: &str| {
+        rows.iter()
+            .find(|r| r["values"] == serde_json::json!([pos, neg]) && r["law"] == law)
+            .unwrap_or_else(|| panic!("no row {pos} {neg} {law}"))["rmse_mean"]
+            .as_f64()
+            .unwrap()
+    };
+    let pd = at("0", "0", "pd");
+    for pos in ["0", "0.5", "1"] {
+        for neg in ["0", "0.2"] {
+            assert_eq!(at(pos, neg, "pd"), pd);
+        }
+    }
+    assert_eq!(at("0", "0", "ftc1"), pd);
+    assert_ne!(at("0.5", "0.2", "ftc1"), pd);
+    // the same point as a campaign gives the same numbers
+    let c = ok(
+        &runtime(&[
+            "sim",
+            "--scenario",
+            SCENARIO,
+            "--seeds",
+            "0..12",
+            "--controller",
+            "pd,ftc1",
+            "--set",
+            "outer.ka_pos=0.5",
+            "--set",
+            "outer.ka_neg=0.2",
+            "--json",
+        ]),
+        "one point as a campaign",
+    );
+    assert_eq!(
+        c["controllers"]["ftc1"]["rmse"]["mean"].as_f64().unwrap(),
+        at("0.5", "0.2", "ftc1")
+    );
+    // shards of the grid's six points: 4 of them, and a merge
+    let sd = format!("{d}/shards");
+    for i in 0..4 {
+        let out = runtime(&sweep_args(&sd, &["--shard", &format!("{i}/4")]));
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let shards = files(Path::new(&sd));
+    assert_eq!(shards.len(), 4);
+    let merged = ok(&merge(&shards), "the sweep's merge");
+    assert_eq!(comparable(merged), comparable(whole.clone()));
+    assert_usage(&merge(&shards[1..]), &["0..1", "in no file"]);
+    // bad axes
+    assert_usage(
+        &runtime(&sweep_args(&d, &["--grid", "outer.kp1=1:2"])),
+        &["--grid outer.kp1=1:2", "A:B:N"],
+    );
+    assert_usage(
+        &runtime(&sweep_args(&d, &["--grid", "outer.nope=1,2"])),
+        &["--grid", "outer.nope"],
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
