@@ -10,6 +10,7 @@ pub mod group;
 pub mod handoff;
 pub mod hist;
 pub mod ingress;
+pub mod lanes;
 pub mod lockstep;
 pub mod periodic;
 pub mod restore;

@@ -1141,8 +1141,17 @@ impl FaultModel {
     /// Fault effects at tick k. Must be called once per tick in order: random
     /// draws advance with time, from t = 0, whether or not a window is open.
     pub fn step(&mut self, inp: FaultInput) -> FaultEffects {
-        let k = inp.tick;
         let mut out = FaultEffects::default();
+        self.step_into(inp, &mut out);
+        out
+    }
+
+    /// As [`FaultModel::step`], into `out` (reset first): the 144-byte
+    /// result is not copied out of a return slot (a memcpy call, measured
+    /// at a tenth of a campaign's time).
+    pub fn step_into(&mut self, inp: FaultInput, out: &mut FaultEffects) {
+        let k = inp.tick;
+        *out = FaultEffects::default();
         for e in &mut self.faults {
             // the gate draws every tick, so its stream depends on time alone
             let gated = match &mut e.gate {
@@ -1158,7 +1167,6 @@ impl FaultModel {
             };
             e.kind.apply(k, x, inp.z, self.tick_s, gated, o);
         }
-        out
     }
 }
 

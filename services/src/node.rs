@@ -23,6 +23,9 @@ pub struct RunArgs {
     pub rng: RngKind,
     /// The flight's schedule, for a node that checks a sub-rate with `ctx.due`.
     pub schedule: Schedule,
+    /// The SIMD level at which a batch of this node's flights steps (the
+    /// plant's; bit for bit the same at every level).
+    pub lanes: hoverguard_runtime::lanes::Lanes,
 }
 
 /// Why a node could not be built from its scenario.

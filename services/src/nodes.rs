@@ -4,7 +4,7 @@
 
 use crate::degraded::{age_s, plant_command, DegradedConfig};
 use crate::fault_detection::{DetectorInput, FaultDetector, FaultStatus};
-use crate::faults::{FaultInput, FaultModel, Target};
+use crate::faults::{FaultEffects, FaultInput, FaultModel, Target};
 use crate::ftc_control::{InnerInput, InnerPi, Mode, OuterInput, OuterLaw};
 use crate::graph::LOOP_ALTIMETER;
 use crate::node::{BatchIo, Node, NodeError, RunArgs};
@@ -44,8 +44,9 @@ impl Node for Plant {
     type State = state::PlantNodeState;
     const LEAD: u64 = 1;
 
-    fn new(s: &Scenario, _a: &RunArgs) -> Result<Self, NodeError> {
+    fn new(s: &Scenario, a: &RunArgs) -> Result<Self, NodeError> {
         let mut p = Plant::new(s.plant.clone(), s.tick_s());
+        p.set_lanes(a.lanes);
         p.command_path = CommandPath {
             degraded: s.degraded.clone(),
             guard: s.guard.clone(),
@@ -67,18 +68,19 @@ impl Node for Plant {
 
     /// Integrates the plants of a batch side by side (`Plant::step_many`).
     fn step_batch(nodes: &mut [Self], ctx: &TickCtx<'_>, io: &mut BatchIo<'_, Self>) {
-        // step_many takes six plants at a time; a chunk of six is one of its steps
-        const CHUNK: usize = 6;
+        // a chunk is one of step_many's groups at the widest level
+        const CHUNK: usize = 16;
+        let chunk = nodes.first().map_or(1, |p| Plant::group_size(p.lanes));
         let mut u = [PlantInput::default(); CHUNK];
         let mut cmd = [0u64; CHUNK];
-        for (c, plants) in nodes.chunks_mut(CHUNK).enumerate() {
+        for (c, plants) in nodes.chunks_mut(chunk.min(CHUNK)).enumerate() {
             for (i, p) in plants.iter().enumerate() {
-                let ((th,), _) = io.get(c * CHUNK + i);
+                let ((th,), _) = io.get(c * chunk + i);
                 (u[i], cmd[i]) = command_in(p, ctx.tick, th);
             }
             Plant::step_many(plants, &u[..plants.len()]);
             for (i, p) in plants.iter().enumerate() {
-                let (_, (truth,)) = io.get(c * CHUNK + i);
+                let (_, (truth,)) = io.get(c * chunk + i);
                 write_truth(truth, &p.state());
                 truth.command = cmd[i];
             }
@@ -251,14 +253,16 @@ impl Node for SlamNode {
 /// A vision node's input of tick k: the truth, and whether a vision fault
 /// loses tracking on demand.
 fn vision_input(faults: &mut FaultModel, tick: u64, x: &PlantTruth) -> SlamInput {
-    let lost = faults
-        .step(FaultInput {
+    let mut fx = FaultEffects::default();
+    faults.step_into(
+        FaultInput {
             tick,
             z: x.z,
             v: x.v,
-        })
-        .vision
-        .dropout;
+        },
+        &mut fx,
+    );
+    let lost = fx.vision.dropout;
     SlamInput {
         tick,
         z: x.z,

@@ -2,6 +2,7 @@
 //! actuator lag, drag, the ground effect of eq. 32 and the v_ref low-pass,
 //! integrated with RK4 between ticks.
 
+use hoverguard_runtime::lanes::Lanes;
 use serde::{Deserialize, Serialize};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -209,6 +210,112 @@ impl Coeffs {
         }
     }
 
+    /// As [`Coeffs::integrate`], on N plants held as structure of arrays:
+    /// the loop over plants is one of whole vectors, with the same IEEE
+    /// operations in the same order for each plant (no fused multiply-add:
+    /// Rust never contracts), so every plant ends bit for bit as alone. The
+    /// ground-effect floor is a compare and a select, a lane mask.
+    #[inline(always)]
+    fn integrate_soa<const LAG: bool, const GE: bool, const LP: bool, const N: usize>(
+        &self,
+        s: &mut Soa<N>,
+    ) {
+        let h = self.h;
+        let (h2, h6) = (0.5 * h, h / 6.0);
+        let (hh2, hh, h6h) = (h2 * h2, h * h2, h6 * h);
+        let (c, zmin, bm, g, im, ita, itf) = (
+            self.r2_16,
+            self.z_min,
+            self.b_over_m,
+            self.gravity,
+            self.inv_m,
+            self.inv_tau_a,
+            self.inv_tau_f,
+        );
+        #[inline(always)]
+        fn accel<const GE: bool>(
+            z: f64,
+            tm: f64,
+            tmc: f64,
+            v: f64,
+            k: (f64, f64, f64, f64),
+        ) -> f64 {
+            let (bm, g, zmin, c) = k;
+            let base = tm - bm * v - g;
+            if GE {
+                let zc = if z > zmin { z } else { zmin };
+                base + tmc / (zc * zc - c)
+            } else {
+                base
+            }
+        }
+        let k = (bm, g, zmin, c);
+        for _ in 0..self.substeps {
+            for p in 0..N {
+                let (z, v, t, xf) = (s.z[p], s.v[p], s.t[p], s.xf[p]);
+                let (uz, vr) = (s.uz[p], s.vr[p]);
+                let (t1, t2, t3, t4, t_new) = if LAG {
+                    let d1 = (uz - t) * ita;
+                    let t2 = t + h2 * d1;
+                    let d2 = (uz - t2) * ita;
+                    let t3 = t + h2 * d2;
+                    let d3 = (uz - t3) * ita;
+                    let t4 = t + h * d3;
+                    let d4 = (uz - t4) * ita;
+                    (t, t2, t3, t4, t + h6 * (d1 + 2.0 * d2 + 2.0 * d3 + d4))
+                } else {
+                    (uz, uz, uz, uz, uz)
+                };
+                let (m1, m2, m3, m4) = (t1 * im, t2 * im, t3 * im, t4 * im);
+                let zv = z + h2 * v;
+                let a1 = accel::<GE>(z, m1, m1 * c, v, k);
+                let v2 = v + h2 * a1;
+                let a2 = accel::<GE>(zv, m2, m2 * c, v2, k);
+                let z3 = zv + hh2 * a1;
+                let v3 = v + h2 * a2;
+                let a3 = accel::<GE>(z3, m3, m3 * c, v3, k);
+                let z4 = (z + h * v) + hh * a2;
+                let v4 = v + h * a3;
+                let a4 = accel::<GE>(z4, m4, m4 * c, v4, k);
+                let xf_new = if LP {
+                    let d1 = (vr - xf) * itf;
+                    let d2 = (vr - (xf + h2 * d1)) * itf;
+                    let d3 = (vr - (xf + h2 * d2)) * itf;
+                    let d4 = (vr - (xf + h * d3)) * itf;
+                    xf + h6 * (d1 + 2.0 * d2 + 2.0 * d3 + d4)
+                } else {
+                    xf
+                };
+                s.z[p] = (z + h6 * (2.0 * v + 2.0 * v2 + 2.0 * v3)) + h6h * a3;
+                s.v[p] = v + h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4);
+                s.t[p] = t_new;
+                s.xf[p] = xf_new;
+            }
+        }
+    }
+
+    #[inline(always)]
+    fn step_soa<const N: usize>(&self, s: &mut Soa<N>) {
+        let lag = self.inv_tau_a > 0.0;
+        let lp = self.inv_tau_f > 0.0;
+        match (lag, self.ground_effect, lp) {
+            (true, true, true) => self.integrate_soa::<true, true, true, N>(s),
+            (true, true, false) => self.integrate_soa::<true, true, false, N>(s),
+            (true, false, true) => self.integrate_soa::<true, false, true, N>(s),
+            (true, false, false) => self.integrate_soa::<true, false, false, N>(s),
+            (false, true, true) => self.integrate_soa::<false, true, true, N>(s),
+            (false, true, false) => self.integrate_soa::<false, true, false, N>(s),
+            (false, false, true) => self.integrate_soa::<false, false, true, N>(s),
+            (false, false, false) => self.integrate_soa::<false, false, false, N>(s),
+        }
+        if !lag {
+            s.t = s.uz;
+        }
+        if !lp {
+            s.xf = s.vr;
+        }
+    }
+
     fn step_n<const N: usize>(&self, s: &mut [[f64; 4]; N], u: &[PlantInput; N]) {
         let lag = self.inv_tau_a > 0.0;
         let lp = self.inv_tau_f > 0.0;
@@ -233,11 +340,53 @@ impl Coeffs {
     }
 }
 
+/// N plants' states and inputs, one array per variable.
+#[derive(Clone, Copy)]
+struct Soa<const N: usize> {
+    z: [f64; N],
+    v: [f64; N],
+    t: [f64; N],
+    xf: [f64; N],
+    uz: [f64; N],
+    vr: [f64; N],
+}
+
+// One copy of the kernel per level, compiled for that level's registers;
+// `Lanes::supported` is checked before any is called.
+fn soa_sse2<const N: usize>(c: &Coeffs, s: &mut Soa<N>) {
+    c.step_soa(s)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn soa_avx2<const N: usize>(c: &Coeffs, s: &mut Soa<N>) {
+    c.step_soa(s)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn soa_avx512<const N: usize>(c: &Coeffs, s: &mut Soa<N>) {
+    c.step_soa(s)
+}
+
+/// Plants stepped together per group: two vectors, so that the CPU
+/// overlaps their division chains.
+const fn group(l: Lanes) -> usize {
+    match l {
+        Lanes::Scalar => 6,
+        Lanes::Sse2 => 4,
+        Lanes::Avx2 => 8,
+        Lanes::Avx512 => 16,
+    }
+}
+
 #[derive(Clone, Debug)]
 pub struct Plant {
     cfg: PlantConfig,
     state: PlantState,
     c: Coeffs,
+    /// How a batch of plants is stepped: bit for bit the same at every level.
+    pub(crate) lanes: Lanes,
     /// The command guard and the controller-down mode of its input path.
     pub(crate) command_path: CommandPath,
 }
@@ -291,6 +440,7 @@ impl Plant {
             cfg,
             state,
             c,
+            lanes: Lanes::Scalar,
             command_path: CommandPath::default(),
         }
     }
@@ -322,11 +472,51 @@ impl Plant {
         self.state
     }
 
+    /// The level at which [`Plant::step_many`] steps a batch this plant leads.
+    pub fn set_lanes(&mut self, l: Lanes) {
+        self.lanes = if l.supported() { l } else { Lanes::Scalar };
+    }
+
+    /// Plants that [`Plant::step_many`] takes in one group at `l`.
+    pub fn group_size(l: Lanes) -> usize {
+        group(l)
+    }
+
     /// Steps several plants of one configuration; bit for bit the same as
-    /// stepping each alone.
+    /// stepping each alone. The first plant's level says how: in groups of
+    /// two vectors of SIMD lanes, the rest as below.
     pub fn step_many(plants: &mut [Plant], inputs: &[PlantInput]) {
         assert_eq!(plants.len(), inputs.len(), "one input per plant");
         let mut i = 0;
+        let lanes = plants.first().map_or(Lanes::Scalar, |p| p.lanes);
+        while i < plants.len() {
+            let (p, u) = (&mut plants[i..], &inputs[i..]);
+            let done = match lanes {
+                Lanes::Scalar => None,
+                Lanes::Sse2 => Self::step_soa_chunk::<4>(p, u, soa_sse2::<4>)
+                    .or_else(|| Self::step_soa_chunk::<2>(p, u, soa_sse2::<2>)),
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: set_lanes keeps only levels this CPU supports
+                Lanes::Avx2 => {
+                    Self::step_soa_chunk::<8>(p, u, |c, s| unsafe { soa_avx2::<8>(c, s) }).or_else(
+                        || Self::step_soa_chunk::<4>(p, u, |c, s| unsafe { soa_avx2::<4>(c, s) }),
+                    )
+                }
+                #[cfg(target_arch = "x86_64")]
+                Lanes::Avx512 => {
+                    Self::step_soa_chunk::<16>(p, u, |c, s| unsafe { soa_avx512::<16>(c, s) })
+                        .or_else(|| {
+                            Self::step_soa_chunk::<8>(p, u, |c, s| unsafe { soa_avx512::<8>(c, s) })
+                        })
+                }
+                #[cfg(not(target_arch = "x86_64"))]
+                _ => None,
+            };
+            match done {
+                Some(n) => i += n,
+                None => break,
+            }
+        }
         while i < plants.len() {
             let (p, u) = (&mut plants[i..], &inputs[i..]);
             i += Self::step_chunk::<6>(p, u)
@@ -337,6 +527,36 @@ impl Plant {
                     1
                 });
         }
+    }
+
+    /// Steps the first N plants as lanes if there are N of one configuration.
+    fn step_soa_chunk<const N: usize>(
+        plants: &mut [Plant],
+        inputs: &[PlantInput],
+        kernel: impl Fn(&Coeffs, &mut Soa<N>),
+    ) -> Option<usize> {
+        let c = plants.first()?.c;
+        if plants.len() < N || !plants[..N].iter().all(|p| p.c == c) {
+            return None;
+        }
+        let mut s = Soa {
+            z: std::array::from_fn(|p| plants[p].state.z),
+            v: std::array::from_fn(|p| plants[p].state.v),
+            t: std::array::from_fn(|p| plants[p].state.thrust),
+            xf: std::array::from_fn(|p| plants[p].state.x_f),
+            uz: std::array::from_fn(|p| inputs[p].u_z),
+            vr: std::array::from_fn(|p| inputs[p].v_ref),
+        };
+        kernel(&c, &mut s);
+        for (p, plant) in plants[..N].iter_mut().enumerate() {
+            plant.state = PlantState {
+                z: s.z[p],
+                v: s.v[p],
+                thrust: s.t[p],
+                x_f: s.xf[p],
+            };
+        }
+        Some(N)
     }
 
     /// Steps the first N plants together if there are N of one configuration.
@@ -371,6 +591,82 @@ fn from_array(s: &[f64; 4]) -> PlantState {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn lanes_step_every_plant_bit_for_bit_as_alone() {
+        // states near and below the ground-effect floor, fast and slow,
+        // lag and filter on and off, and non-finite inputs
+        let mut rng = 0x9e37_79b9_7f4a_7c15u64;
+        let mut draw = || {
+            rng ^= rng << 13;
+            rng ^= rng >> 7;
+            rng ^= rng << 17;
+            (rng >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for (lag, ge, lp) in [
+            (0.05, true, 0.1),
+            (0.0, true, 0.0),
+            (0.05, false, 0.0),
+            (0.0, false, 0.2),
+        ] {
+            let cfg = PlantConfig {
+                actuator_tau: lag,
+                ground_effect: ge,
+                vref_filter_tau: lp,
+                ..Default::default()
+            };
+            for lanes in Lanes::ALL.into_iter().filter(|l| l.supported()) {
+                let n = 37;
+                let mut many: Vec<Plant> = (0..n)
+                    .map(|_| {
+                        let mut p = Plant::new(cfg.clone(), 0.01);
+                        p.set_state(PlantState {
+                            z: -0.05 + 2.0 * draw(),
+                            v: 4.0 * draw() - 2.0,
+                            thrust: 10.0 * draw(),
+                            x_f: draw() - 0.5,
+                        });
+                        p.set_lanes(lanes);
+                        p
+                    })
+                    .collect();
+                let mut alone = many.clone();
+                for k in 0..50 {
+                    let u: Vec<PlantInput> = (0..n)
+                        .map(|i| PlantInput {
+                            u_z: match (k + i) % 23 {
+                                0 => f64::NAN,
+                                1 => f64::INFINITY,
+                                _ => 10.0 * draw(),
+                            },
+                            v_ref: draw() - 0.5,
+                        })
+                        .collect();
+                    Plant::step_many(&mut many, &u);
+                    for (p, u) in alone.iter_mut().zip(&u) {
+                        p.step(*u);
+                    }
+                    for (i, (a, b)) in many.iter().zip(&alone).enumerate() {
+                        // every NaN alike: IEEE 754 leaves a NaN result's sign and payload open
+                        let bits = |s: PlantState| {
+                            [s.z, s.v, s.thrust, s.x_f].map(|x| {
+                                if x.is_nan() {
+                                    u64::MAX
+                                } else {
+                                    x.to_bits()
+                                }
+                            })
+                        };
+                        assert_eq!(
+                            bits(a.state()),
+                            bits(b.state()),
+                            "{lanes} plant {i} tick {k}"
+                        );
+                    }
+                }
+            }
+        }
+    }
 
     #[test]
     fn ground_effect_ratio_by_hand() {

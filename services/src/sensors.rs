@@ -1,7 +1,7 @@
 //! Range/baro altimeter and IMU (eq. 13), with the shared 0.2 s altimeter
 //! sample and its derivative that the fault detector sees (Section 4.2).
 
-use crate::faults::{pcg, FaultEffect, FaultInput, FaultModel};
+use crate::faults::{pcg, FaultEffect, FaultEffects, FaultInput, FaultModel};
 use crate::rng::Pcg64;
 use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
@@ -152,11 +152,15 @@ impl Sensors {
     }
 
     pub fn step(&mut self, inp: SensorInput) -> SensorOutput {
-        let fx = self.faults.step(FaultInput {
-            tick: inp.tick,
-            z: inp.z,
-            v: inp.v,
-        });
+        let mut fx = FaultEffects::default();
+        self.faults.step_into(
+            FaultInput {
+                tick: inp.tick,
+                z: inp.z,
+                v: inp.v,
+            },
+            &mut fx,
+        );
         let mut noise = 0.0;
         if let Some(n) = &self.range_noise {
             noise = n.sample(&mut self.rng);

@@ -28,6 +28,7 @@ fn args(s: &Scenario) -> RunArgs {
         seed: 5,
         rng: RngKind::Pcg,
         schedule: graph_of(s).schedule(s),
+        lanes: hoverguard_runtime::lanes::Lanes::Scalar,
     }
 }
 

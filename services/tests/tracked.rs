@@ -135,6 +135,7 @@ fn open_loop(
         seed: SEED,
         rng: RngKind::Pcg,
         schedule: schedule.clone(),
+        lanes: hoverguard_runtime::lanes::Lanes::Scalar,
     };
     let mut camera = CameraNode::new(s, &args).unwrap();
     let mut node = TrackedSlamNode::new(s, &args).unwrap();

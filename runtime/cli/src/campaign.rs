@@ -2,10 +2,12 @@
 
 use crate::stats::{mean, quantile, rmse_stats, RmseStats};
 use crossbeam::channel;
+use hoverguard_runtime::lanes::Lanes;
 use hoverguard_services::faults::RngKind;
 use hoverguard_services::ftc_control::Law;
+use hoverguard_services::plant::Plant;
 use hoverguard_services::scenario::{PaperRmse, Scenario};
-use hoverguard_services::sim::{fly_batch, Detection, FlightResult};
+use hoverguard_services::sim::{fly_batch_at, Detection, FlightResult};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -74,6 +76,10 @@ pub struct Summary {
     pub shard: Option<crate::shard::ShardInfo>,
     pub threads: usize,
     pub elapsed_s: f64,
+    /// The SIMD level the batches flew at: how, not what (every level
+    /// gives the same flights), so not in the JSON.
+    #[serde(skip)]
+    pub lanes: Option<Lanes>,
 }
 
 /// What a campaign's flights depend on, besides their seeds.
@@ -194,6 +200,7 @@ pub fn run(
     rng: RngKind,
     record_first: bool,
     progress: bool,
+    lanes: Lanes,
 ) -> Outcome {
     let bar = if progress && seeds.len() > 1 {
         let b = flights_bar(seeds.len() * laws.len());
@@ -202,7 +209,7 @@ pub fn run(
     } else {
         ProgressBar::hidden()
     };
-    let o = run_with(s, laws, seeds, rng, record_first, &bar);
+    let o = run_with(s, laws, seeds, rng, record_first, &bar, lanes);
     bar.finish_and_clear();
     o
 }
@@ -228,12 +235,18 @@ pub fn run_with(
     rng: RngKind,
     record_first: bool,
     bar: &ProgressBar,
+    lanes: Lanes,
 ) -> Outcome {
     let t0 = Instant::now();
+    // a job's seeds × laws fill whole groups of the level's lanes
+    let seeds_per_job = match lanes {
+        Lanes::Scalar => SEEDS_PER_JOB,
+        l => Plant::group_size(l),
+    };
     // one job per seed: its laws fly side by side (see sim::fly_laws)
     let threads = std::thread::available_parallelism()
         .map_or(1, |n| n.get())
-        .min(seeds.len().div_ceil(SEEDS_PER_JOB))
+        .min(seeds.len().div_ceil(seeds_per_job))
         .max(1);
     let mut results: Vec<Option<Vec<FlightResult>>> = vec![None; seeds.len()];
     let next = AtomicUsize::new(0);
@@ -243,17 +256,17 @@ pub fn run_with(
             let tx = tx.clone();
             let next = &next;
             scope.spawn(move || loop {
-                // SEEDS_PER_JOB seeds × all laws fly side by side in one job
-                let i = next.fetch_add(SEEDS_PER_JOB, Ordering::Relaxed);
+                // seeds_per_job seeds × all laws fly side by side in one job
+                let i = next.fetch_add(seeds_per_job, Ordering::Relaxed);
                 if i >= seeds.len() {
                     break;
                 }
-                let chunk = &seeds[i..(i + SEEDS_PER_JOB).min(seeds.len())];
+                let chunk = &seeds[i..(i + seeds_per_job).min(seeds.len())];
                 let batch: Vec<(Law, u64)> = chunk
                     .iter()
                     .flat_map(|&seed| laws.iter().map(move |&l| (l, seed)))
                     .collect();
-                let mut r = fly_batch(s, &batch, rng, record_first && i == 0).into_iter();
+                let mut r = fly_batch_at(s, &batch, rng, record_first && i == 0, lanes).into_iter();
                 for (j, _) in chunk.iter().enumerate() {
                     let row: Vec<FlightResult> = r.by_ref().take(laws.len()).collect();
                     if tx.send((i + j, row)).is_err() {
@@ -275,6 +288,7 @@ pub fn run_with(
     let first_seed = results.first().cloned().unwrap_or_default();
     let mut summary = summarise(s, laws, seeds, rng, results);
     summary.threads = threads;
+    summary.lanes = Some(lanes);
     summary.elapsed_s = t0.elapsed().as_secs_f64();
     Outcome {
         summary,
@@ -346,6 +360,7 @@ pub fn summarise_meta(
         flights: seeds.len() * laws.len(),
         provenance: meta.provenance.clone(),
         shard: None,
+        lanes: None,
         threads: 1,
         elapsed_s: 0.0,
     }

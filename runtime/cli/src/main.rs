@@ -16,6 +16,7 @@ mod trajectory;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
+use hoverguard_runtime::lanes::Lanes;
 use hoverguard_services::faults::RngKind;
 use hoverguard_services::ftc_control::Law;
 use hoverguard_services::scenario::{builtin_text, Scenario, ScenarioError, BUILTIN_NAMES};
@@ -160,6 +161,10 @@ pub(crate) enum Laws {
     All,
 }
 
+pub(crate) fn parse_lanes(s: &str) -> Result<Lanes, String> {
+    Lanes::parse(s).map(|l| l.unwrap_or_else(Lanes::detect))
+}
+
 pub(crate) fn parse_laws(s: &str) -> Result<Laws, String> {
     if s == "all" {
         return Ok(Laws::All);
@@ -215,6 +220,11 @@ struct SimArgs {
     /// written to DIR/shard-I-of-N.json, and not flown again if it is there.
     #[arg(long, value_parser = shard::parse_spec, requires = "seeds", conflicts_with = "sweep")]
     shard: Option<shard::ShardSpec>,
+    /// The SIMD level a campaign's batches fly at: auto (the widest this
+    /// CPU has), scalar, sse2, avx2 or avx512. Every level flies the same
+    /// flights, bit for bit.
+    #[arg(long, default_value = "auto", value_parser = parse_lanes)]
+    lanes: Lanes,
     /// Write trace.csv, summary.json and figures here.
     #[arg(long)]
     out: Option<PathBuf>,
@@ -379,15 +389,22 @@ pub(crate) fn refuse_outside(s: &Scenario, origin: &str, cmd: &str) -> Result<()
 }
 
 /// `sim --seeds … --sweep KEY=V1,V2,…`: one campaign per value, side by side.
+/// How a campaign's flights fly: which laws, the generator, the SIMD level.
+struct Flying<'a> {
+    laws: &'a [Law],
+    rng: RngKind,
+    lanes: Lanes,
+}
+
 fn sweep(
     s: &Scenario,
     spec: &str,
-    laws: &[Law],
     seeds: &[u64],
-    rng: hoverguard_services::faults::RngKind,
+    how: &Flying<'_>,
     out: Option<&std::path::Path>,
     json: bool,
 ) -> Result<()> {
+    let (laws, rng, lanes) = (how.laws, how.rng, how.lanes);
     let (key, values) = spec
         .split_once('=')
         .ok_or_else(|| Usage(format!("--sweep {spec}: expected KEY=V1,V2,...")))?;
@@ -408,7 +425,7 @@ fn sweep(
         if !json {
             eprintln!("sweep: {key} = {v}");
         }
-        let o = campaign::run(&sv, laws, seeds, rng, false, !json);
+        let o = campaign::run(&sv, laws, seeds, rng, false, !json, lanes);
         points.push((v.to_string(), o.summary));
     }
     let table = report::sweep_table(key, &points);
@@ -545,10 +562,20 @@ fn sim(a: SimArgs) -> Result<()> {
     let laws = a.controller.list();
     if let Some(spec) = &a.shard {
         let range = a.seeds.clone().expect("clap: --shard requires --seeds");
-        return sim_shard(&s, spec, range, &laws, rng, a.out.as_deref(), a.json);
+        let how = Flying {
+            laws: &laws,
+            rng,
+            lanes: a.lanes,
+        };
+        return sim_shard(&s, spec, range, &how, a.out.as_deref(), a.json);
     }
     if let Some(sw) = &a.sweep {
-        return sweep(&s, sw, &laws, &seeds, rng, a.out.as_deref(), a.json);
+        let how = Flying {
+            laws: &laws,
+            rng,
+            lanes: a.lanes,
+        };
+        return sweep(&s, sw, &seeds, &how, a.out.as_deref(), a.json);
     }
     let campaign = seeds.len() > 1;
     let out = campaign::run(
@@ -558,6 +585,7 @@ fn sim(a: SimArgs) -> Result<()> {
         rng,
         a.out.is_some() && !campaign,
         !a.json,
+        a.lanes,
     );
     if a.json {
         println!("{}", serde_json::to_string_pretty(&out.summary)?);
@@ -633,11 +661,11 @@ fn sim_shard(
     s: &Scenario,
     spec: &shard::ShardSpec,
     range: std::ops::Range<u64>,
-    laws: &[Law],
-    rng: RngKind,
+    how: &Flying<'_>,
     out: Option<&std::path::Path>,
     json: bool,
 ) -> Result<()> {
+    let (laws, rng, lanes) = (how.laws, how.rng, how.lanes);
     let info = shard::resolve(spec, &|k| std::env::var(k).ok())?;
     let seeds: Vec<u64> = shard::split(range.clone(), info.index, info.count).collect();
     let all: Vec<u64> = range.clone().collect();
@@ -672,7 +700,7 @@ fn sim_shard(
             range.end
         );
     }
-    let mut summary = campaign::run(s, laws, &seeds, rng, false, !json).summary;
+    let mut summary = campaign::run(s, laws, &seeds, rng, false, !json, lanes).summary;
     summary.provenance = provenance;
     summary.shard = Some(info);
     if json {

@@ -109,13 +109,14 @@ pub fn campaign_table(s: &Summary) -> String {
     );
     let _ = writeln!(
         o,
-        "{} · seeds {a}..{b} ({} seeds) · {:?} generator · {} flights in {:.2} s on {} threads",
+        "{} · seeds {a}..{b} ({} seeds) · {:?} generator · {} flights in {:.2} s on {} threads{}",
         s.scenario,
         s.seeds.len(),
         s.rng,
         s.flights,
         s.elapsed_s,
-        s.threads
+        s.threads,
+        s.lanes.map_or(String::new(), |l| format!(", {l} lanes"))
     );
     let _ = writeln!(
         o,

@@ -4,9 +4,10 @@
 
 use crate::campaign::{self, Provenance, Summary};
 use crate::shard::{self, ShardInfo, ShardSpec};
-use crate::{parse_laws, parse_seeds, plots, refuse_outside, Laws, Usage};
+use crate::{parse_lanes, parse_laws, parse_seeds, plots, refuse_outside, Laws, Usage};
 use anyhow::{Context, Result};
 use clap::ValueEnum;
+use hoverguard_runtime::lanes::Lanes;
 use hoverguard_services::faults::RngKind;
 use hoverguard_services::ftc_control::Law;
 use hoverguard_services::scenario::Scenario;
@@ -32,6 +33,9 @@ pub struct SweepArgs {
     controller: Laws,
     #[arg(long, value_enum)]
     rng: Option<RngKind>,
+    /// The SIMD level, as for `sim`.
+    #[arg(long, default_value = "auto", value_parser = parse_lanes)]
+    lanes: Lanes,
     /// Override a scenario field at every point (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     sets: Vec<String>,
@@ -133,7 +137,7 @@ pub fn parse_axis(spec: &str) -> Result<Axis, Usage> {
                 } else {
                     a + (b - a) * k as f64 / (n - 1) as f64
                 };
-                format!("{x}")
+                decimal(x)
             })
             .collect()
     } else {
@@ -151,6 +155,26 @@ pub fn parse_axis(spec: &str) -> Result<Axis, Usage> {
         key: key.to_string(),
         values,
     })
+}
+
+/// `x` to 12 significant digits, trailing zeros dropped: a range's steps
+/// print as they were meant (0.15, not 0.15000000000000002).
+fn decimal(x: f64) -> String {
+    if x == 0.0 {
+        return "0".into();
+    }
+    let prec = (11 - x.abs().log10().floor() as i32).clamp(0, 300) as usize;
+    let s = format!("{x:.prec$}");
+    let s = if s.contains('.') {
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        s
+    };
+    if s == "-0" {
+        "0".into()
+    } else {
+        s
+    }
 }
 
 /// The values of point `p`, first axis slowest.
@@ -276,7 +300,7 @@ pub fn run(a: &SweepArgs) -> Result<()> {
     let mut threads = 1;
     for (k, (p, v, sv)) in scenarios.iter().enumerate() {
         bar.set_prefix(format!("point {}/{}", k + 1, scenarios.len()));
-        let o = campaign::run_with(sv, &laws, &seeds, rng, false, &bar);
+        let o = campaign::run_with(sv, &laws, &seeds, rng, false, &bar, a.lanes);
         threads = threads.max(o.summary.threads);
         rows.extend(rows_of(*p, v, &o.summary));
     }
@@ -511,6 +535,14 @@ mod tests {
         assert_eq!(a.values[0], "0.2");
         assert_eq!(a.values[10], "1.2");
         assert_eq!(a.values[5], "0.7");
+        let j = parse_axis("detector.j_th=0.05:0.5:10").unwrap();
+        assert_eq!(j.values[2], "0.15");
+        assert_eq!(j.values[7], "0.4");
+        assert_eq!(parse_axis("k=-1:1:3").unwrap().values, ["-1", "0", "1"]);
+        assert_eq!(
+            parse_axis("k=1000:3000:3").unwrap().values,
+            ["1000", "2000", "3000"]
+        );
         let l = parse_axis("slam.source=emulated,tracked").unwrap();
         assert_eq!(l.values, ["emulated", "tracked"]);
         for bad in [

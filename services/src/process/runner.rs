@@ -114,6 +114,8 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
         seed: h.seed,
         rng: h.rng,
         schedule: h.schedule.clone(),
+        // one plant a process: there is no batch to step as lanes
+        lanes: hoverguard_runtime::lanes::Lanes::Scalar,
     };
     let mut node = N::new(&h.scenario, &args)?;
     if h.incarnation > 0 {

@@ -9,6 +9,7 @@ use crate::ftc_control::Law;
 use crate::graph::{graph_of, Graph, LockstepNode};
 use crate::node::{BatchIo, Bus, Node, NodeError, Ports, RunArgs, Wiring};
 use crate::scenario::Scenario;
+use hoverguard_runtime::lanes::Lanes;
 use hoverguard_runtime::{Lockstep, LoopId, Schedule, Slot, Task, TickCtx};
 use hoverguard_schemas::{FaultStatusSample, Sample};
 
@@ -256,6 +257,7 @@ pub struct Flight {
     recorder: Recorder,
     jobs: Vec<(Law, u64)>,
     rng: RngKind,
+    lanes: Lanes,
     /// The transport faults on each node's outputs, if any.
     gates: Vec<Option<link::Gate>>,
     buses: Vec<Bus>,
@@ -269,13 +271,26 @@ impl Flight {
         self.names.get(i).copied().unwrap_or("recorder").to_string()
     }
 
-    /// Builds every node of `graph` for each (law, seed) flight.
+    /// Builds every node of `graph` for each (law, seed) flight, the
+    /// batch stepped at the widest SIMD level of this CPU.
     pub fn new(
         graph: &Graph,
         s: &Scenario,
         jobs: &[(Law, u64)],
         rng: RngKind,
         record: bool,
+    ) -> Result<Self, NodeError> {
+        Self::new_at(graph, s, jobs, rng, record, Lanes::detect())
+    }
+
+    /// As [`Flight::new`], stepping the batch at SIMD level `lanes`.
+    pub fn new_at(
+        graph: &Graph,
+        s: &Scenario,
+        jobs: &[(Law, u64)],
+        rng: RngKind,
+        record: bool,
+        lanes: Lanes,
     ) -> Result<Self, NodeError> {
         let schedule = graph.schedule(s);
         let mut buses: Vec<Bus> = jobs
@@ -296,6 +311,7 @@ impl Flight {
                 seed,
                 rng,
                 schedule: schedule.clone(),
+                lanes,
             })
             .collect();
         let nodes = graph
@@ -349,6 +365,7 @@ impl Flight {
             recorder,
             jobs: jobs.to_vec(),
             rng,
+            lanes,
             buses,
             names: graph.nodes.iter().map(|n| n.name).collect(),
             commits,
@@ -482,6 +499,7 @@ impl Flight {
                 seed,
                 rng: self.rng,
                 schedule: self.schedule.clone(),
+                lanes: self.lanes,
             })
             .collect();
         let staged = self.commits[node].is_some();
@@ -551,7 +569,21 @@ pub fn fly_batch(
     rng: RngKind,
     record: bool,
 ) -> Vec<FlightResult> {
-    fly_graph(&graph_of(s), s, jobs, rng, record).expect("a validated scenario builds its nodes")
+    fly_batch_at(s, jobs, rng, record, Lanes::detect())
+}
+
+/// As [`fly_batch`], the batch stepped at SIMD level `lanes`.
+pub fn fly_batch_at(
+    s: &Scenario,
+    jobs: &[(Law, u64)],
+    rng: RngKind,
+    record: bool,
+    lanes: Lanes,
+) -> Vec<FlightResult> {
+    let mut f = Flight::new_at(&graph_of(s), s, jobs, rng, record, lanes)
+        .expect("a validated scenario builds its nodes");
+    f.run(0, f.last_tick());
+    f.finish()
 }
 
 /// Flies `graph` (the flight graph, or one extended with nodes of its own).
@@ -592,6 +624,36 @@ mod tests {
             let alone = fly(&s, law, seed, RngKind::Pcg, true);
             assert_eq!((f.law, f.seed), (law, seed));
             assert_eq!(f.trace, alone.trace, "{law:?} seed {seed}");
+        }
+    }
+
+    #[test]
+    fn every_flight_of_a_batch_equals_it_alone_at_every_simd_level() {
+        let levels: Vec<Lanes> = Lanes::ALL.into_iter().filter(|l| l.supported()).collect();
+        assert!(levels.contains(&Lanes::Sse2) || !cfg!(target_arch = "x86_64"));
+        for name in crate::scenario::BUILTIN_NAMES {
+            let s = Scenario::load(name).unwrap();
+            // 19 flights: whole groups of every level and a tail
+            let jobs: Vec<(Law, u64)> = (0..19u64)
+                .map(|i| (Law::ALL[(i % 3) as usize], 40 + i / 3))
+                .collect();
+            let alone: Vec<FlightResult> = jobs
+                .iter()
+                .map(|&(l, seed)| {
+                    fly_batch_at(&s, &[(l, seed)], RngKind::Pcg, true, Lanes::Scalar).remove(0)
+                })
+                .collect();
+            for &lanes in &levels {
+                let together = fly_batch_at(&s, &jobs, RngKind::Pcg, true, lanes);
+                for (f, a) in together.iter().zip(&alone) {
+                    assert_eq!(
+                        f.trace, a.trace,
+                        "{name} {:?} seed {} at {lanes}",
+                        f.law, f.seed
+                    );
+                    assert_eq!(f.rmse.to_bits(), a.rmse.to_bits());
+                }
+            }
         }
     }
 

@@ -1,0 +1,284 @@
+//! Campaigns at scale: the SIMD levels side by side in one run, the old
+//! build against this one, 10⁶ flights, the merge of 1000 shards, and the
+//! projected wall time on N nodes.
+//!
+//! `cargo bench --bench scale` — prints a table and writes
+//! target/bench-scale.json; asserts nothing about time. With
+//! `HOVERGUARD_OLD_RUNTIME=path/to/old/runtime`, that binary's campaign is
+//! timed in the same interleaved rounds. `HOVERGUARD_SCALE_FLIGHTS` sets the
+//! size of the big campaign (default 10⁶).
+
+use hoverguard_runtime::lanes::Lanes;
+use hoverguard_services::plant::{Plant, PlantConfig, PlantInput};
+use std::hint::black_box;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Instant;
+
+fn runtime_bin() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_runtime"))
+}
+
+/// Wall seconds, the summary's own `elapsed_s` and the peak RSS [KiB] of one `runtime` run.
+fn timed(bin: &Path, args: &[&str]) -> (f64, f64, u64) {
+    let t0 = Instant::now();
+    let out = Command::new("/usr/bin/time")
+        .arg("-f")
+        .arg("maxrss_kib=%M")
+        .arg(bin)
+        .args(args)
+        .output()
+        .or_else(|_| Command::new(bin).args(args).output())
+        .expect("run the runtime binary");
+    let wall = t0.elapsed().as_secs_f64();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{bin:?} {args:?}: {err}");
+    let rss = err
+        .lines()
+        .find_map(|l| l.strip_prefix("maxrss_kib="))
+        .and_then(|v| v.trim().parse().ok())
+        .unwrap_or(0);
+    let inside = serde_json::from_slice::<serde_json::Value>(&out.stdout)
+        .ok()
+        .and_then(|v| v["elapsed_s"].as_f64())
+        .unwrap_or(f64::NAN);
+    (wall, inside, rss)
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    if v.is_empty() {
+        f64::NAN
+    } else {
+        v[v.len() / 2]
+    }
+}
+
+/// ns per plant-tick of `Plant::step_many` on 48 plants at `lanes`, best of 20.
+fn plant_ns(lanes: Lanes) -> f64 {
+    let n = 48;
+    let mut best = f64::INFINITY;
+    for _ in 0..20 {
+        let mut plants: Vec<Plant> = (0..n)
+            .map(|_| {
+                let mut p = Plant::new(PlantConfig::default(), 0.01);
+                p.set_lanes(lanes);
+                p
+            })
+            .collect();
+        let t0 = Instant::now();
+        for k in 0..3001u64 {
+            let u: [PlantInput; 48] = std::array::from_fn(|i| PlantInput {
+                u_z: black_box(4.9 + 1e-4 * ((k + i as u64) % 7) as f64),
+                v_ref: 0.0,
+            });
+            Plant::step_many(&mut plants, &u);
+        }
+        black_box(&plants);
+        best = best.min(t0.elapsed().as_secs_f64() / (3001.0 * n as f64));
+    }
+    best * 1e9
+}
+
+fn main() {
+    let bin = runtime_bin();
+    let old = std::env::var_os("HOVERGUARD_OLD_RUNTIME").map(PathBuf::from);
+    let levels: Vec<Lanes> = Lanes::ALL.into_iter().filter(|l| l.supported()).collect();
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    println!(
+        "levels this CPU has: {}",
+        levels
+            .iter()
+            .map(|l| l.name())
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+
+    println!("\nplant step_many, 48 plants (ns per plant-tick, best of 20):");
+    let mut plant = serde_json::Map::new();
+    for &l in &levels {
+        let ns = plant_ns(l);
+        println!("  {:<7} {ns:6.1}", l.name());
+        plant.insert(l.name().into(), ns.into());
+    }
+
+    // the 1000-seed campaign, each level (and the old build) once a round, 5 rounds
+    let campaign = [
+        "sim",
+        "--scenario",
+        "paper-sim",
+        "--seeds",
+        "0..1000",
+        "--controller",
+        "all",
+        "--json",
+    ];
+    let mut runs: Vec<(String, Vec<f64>, Vec<f64>)> = Vec::new();
+    if old.is_some() {
+        runs.push(("old build".into(), vec![], vec![]));
+    }
+    for l in &levels {
+        runs.push((l.name().into(), vec![], vec![]));
+    }
+    for _round in 0..5 {
+        for (name, wall, inside) in runs.iter_mut() {
+            let (w, i, _) = if name == "old build" {
+                timed(old.as_deref().unwrap(), &campaign)
+            } else {
+                let mut a = campaign.to_vec();
+                a.extend(["--lanes", name.as_str()]);
+                timed(&bin, &a)
+            };
+            wall.push(w);
+            inside.push(i);
+        }
+    }
+    println!("\npaper-sim, 1000 seeds × 3 laws, {threads} threads, 5 interleaved rounds (s inside the run; wall with process start):");
+    let scalar = median(runs.iter().find(|r| r.0 == "scalar").unwrap().2.clone());
+    let mut camp = serde_json::Map::new();
+    for (name, wall, inside) in &runs {
+        let m = median(inside.clone());
+        let (lo, hi) = (
+            inside.iter().copied().fold(f64::INFINITY, f64::min),
+            inside.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        );
+        let per_core = 3000.0 / m / threads as f64;
+        println!(
+            "  {name:<9} median {m:.3} s (range {lo:.3}–{hi:.3}; wall {:.3}), {:.0} flights/s/core, {:.2}× scalar",
+            median(wall.clone()),
+            per_core,
+            scalar / m
+        );
+        camp.insert(
+            name.clone(),
+            serde_json::json!({"median_s": m, "min_s": lo, "max_s": hi, "wall_median_s": median(wall.clone()),
+                "flights_per_s_per_core": per_core, "speedup_over_scalar": scalar / m}),
+        );
+    }
+
+    // the big campaign: time and memory
+    let flights: u64 = std::env::var("HOVERGUARD_SCALE_FLIGHTS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(1_000_000);
+    let seeds = flights.div_ceil(3);
+    let range = format!("0..{seeds}");
+    let (wall, inside, rss) = timed(
+        &bin,
+        &[
+            "sim",
+            "--scenario",
+            "paper-sim",
+            "--seeds",
+            &range,
+            "--controller",
+            "all",
+            "--json",
+        ],
+    );
+    println!(
+        "\n{} flights (paper-sim, {seeds} seeds × 3 laws): {inside:.1} s inside the run, {wall:.1} s wall, peak RSS {:.0} MiB",
+        seeds * 3,
+        rss as f64 / 1024.0
+    );
+    let big_rate = (seeds * 3) as f64 / inside / threads as f64;
+
+    // merges of one 10 000-seed campaign cut in 1000 shards and in 10: the
+    // cost per file and per flight
+    let merge_of = |n: u64| -> (f64, u64, f64) {
+        let dir =
+            std::env::temp_dir().join(format!("hoverguard-scale-bench-{}-{n}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let t0 = Instant::now();
+        for i in 0..n {
+            timed(
+                &bin,
+                &[
+                    "sim",
+                    "--scenario",
+                    "paper-sim",
+                    "--seeds",
+                    "0..10000",
+                    "--controller",
+                    "all",
+                    "--shard",
+                    &format!("{i}/{n}"),
+                    "--out",
+                    dir.to_str().unwrap(),
+                    "--json",
+                ],
+            );
+        }
+        let fly_s = t0.elapsed().as_secs_f64();
+        let files: Vec<String> = (0..n)
+            .map(|i| {
+                dir.join(format!("shard-{i}-of-{n}.json"))
+                    .display()
+                    .to_string()
+            })
+            .collect();
+        let mut args = vec!["merge"];
+        args.extend(files.iter().map(String::as_str));
+        args.push("--json");
+        let m = median((0..3).map(|_| timed(&bin, &args).0).collect());
+        let bytes: u64 = files
+            .iter()
+            .map(|f| std::fs::metadata(f).map_or(0, |m| m.len()))
+            .sum();
+        let _ = std::fs::remove_dir_all(&dir);
+        (m, bytes, fly_s)
+    };
+    let (m1000, bytes, fly1000) = merge_of(1000);
+    let (m10, _, _) = merge_of(10);
+    println!(
+        "10 000 seeds × 3 laws in 1000 shards (flown one process each in {fly1000:.1} s, {:.1} MB of JSON): merged in {m1000:.2} s; in 10 shards: {m10:.2} s (medians of 3)",
+        bytes as f64 / 1e6
+    );
+    let per_file = ((m1000 - m10) / 990.0).max(0.0);
+    let per_flight = (m10 - 10.0 * per_file).max(0.0) / 30_000.0;
+
+    // projection: F flights on N nodes of c cores at the measured rate, one
+    // shard a node, then one merge of N files and F flights' records
+    let rate = big_rate;
+    println!(
+        "\nprojected wall time at {:.0} flights/s/core (the big campaign's rate), {threads} cores a node, one shard a node, merge {:.2} ms a file + {:.2} µs a flight:",
+        rate,
+        per_file * 1e3,
+        per_flight * 1e6
+    );
+    let mut proj = Vec::new();
+    for f in [1e6f64, 1e7, 1e8] {
+        let mut line = format!("  {f:.0e} flights:");
+        for nodes in [1u64, 10, 100, 1000] {
+            let fly = f / (rate * threads as f64 * nodes as f64);
+            let merge = per_file * nodes as f64 + per_flight * f;
+            let t = fly + merge;
+            line.push_str(&format!("  {nodes} nodes {}", human(t)));
+            proj.push(serde_json::json!({"flights": f, "nodes": nodes, "fly_s": fly, "merge_s": merge, "total_s": t}));
+        }
+        println!("{line}");
+    }
+    let report = serde_json::json!({
+        "levels": levels.iter().map(|l| l.name()).collect::<Vec<_>>(),
+        "threads": threads,
+        "plant_ns_per_plant_tick": plant,
+        "campaign_1000_seeds": camp,
+        "big": {"flights": seeds * 3, "inside_s": inside, "wall_s": wall, "peak_rss_kib": rss},
+        "merge": {"shards_1000_s": m1000, "shards_10_s": m10, "bytes_1000": bytes, "per_file_s": per_file, "per_flight_s": per_flight},
+        "projection": proj,
+    });
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../target/bench-scale.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&report).unwrap())
+        .expect("write the report");
+    println!("\nwrote {}", path.display());
+}
+
+fn human(s: f64) -> String {
+    if s < 120.0 {
+        format!("{s:.1} s")
+    } else if s < 7200.0 {
+        format!("{:.1} min", s / 60.0)
+    } else {
+        format!("{:.1} h", s / 3600.0)
+    }
+}
