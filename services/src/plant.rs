@@ -127,9 +127,10 @@ struct Coeffs {
 }
 
 impl Coeffs {
-    /// RK4 over one tick for several plants at once. Each plant's arithmetic
-    /// is exactly that of a lone plant; interleaving them only lets the CPU
-    /// overlap their dependency chains.
+    /// One RK4 sub-step of one plant, [z, v, T, x_f] with inputs (u_z, v_ref):
+    /// the one text of the integration, which every layout and SIMD level
+    /// runs, so that each plant's arithmetic is the same IEEE operations in
+    /// the same order everywhere (no fused multiply-add: Rust never contracts).
     ///
     /// A lone flight is bound by the latency of the (z, v) chain, which holds
     /// the division of eq. 32 at every stage, so the stages are written to keep
@@ -139,11 +140,12 @@ impl Coeffs {
     /// multiply-add after the previous acceleration. T and x_f obey linear
     /// equations of their own and are staged beside the chain.
     #[inline(always)]
-    fn integrate<const LAG: bool, const GE: bool, const LP: bool, const N: usize>(
+    fn substep<const LAG: bool, const GE: bool, const LP: bool>(
         &self,
-        s: &mut [[f64; 4]; N],
-        u: &[PlantInput; N],
-    ) {
+        s: [f64; 4],
+        uz: f64,
+        vr: f64,
+    ) -> [f64; 4] {
         let h = self.h;
         let (h2, h6) = (0.5 * h, h / 6.0);
         let (hh2, hh, h6h) = (h2 * h2, h * h2, h6 * h);
@@ -158,138 +160,84 @@ impl Coeffs {
         let accel = |z: f64, tm: f64, tmc: f64, v: f64| -> f64 {
             let base = tm - bm * v - g;
             if GE {
-                // a plain compare (maxsd) rather than f64::max, whose NaN rule lengthens the chain
+                // a compare and a select (a lane mask), not f64::max, whose NaN
+                // rule lengthens the chain
                 let zc = if z > zmin { z } else { zmin };
                 base + tmc / (zc * zc - c)
             } else {
                 base
             }
         };
+        let [z, v, t, xf] = s;
+        // thrust stages: T' = (u_z − T)/τ
+        let (t1, t2, t3, t4, t_new) = if LAG {
+            let d1 = (uz - t) * self.inv_tau_a;
+            let t2 = t + h2 * d1;
+            let d2 = (uz - t2) * self.inv_tau_a;
+            let t3 = t + h2 * d2;
+            let d3 = (uz - t3) * self.inv_tau_a;
+            let t4 = t + h * d3;
+            let d4 = (uz - t4) * self.inv_tau_a;
+            (t, t2, t3, t4, t + h6 * (d1 + 2.0 * d2 + 2.0 * d3 + d4))
+        } else {
+            (uz, uz, uz, uz, uz)
+        };
+        let (m1, m2, m3, m4) = (t1 * im, t2 * im, t3 * im, t4 * im);
+        let zv = z + h2 * v;
+        let a1 = accel(z, m1, m1 * c, v);
+        let v2 = v + h2 * a1;
+        let a2 = accel(zv, m2, m2 * c, v2);
+        let z3 = zv + hh2 * a1;
+        let v3 = v + h2 * a2;
+        let a3 = accel(z3, m3, m3 * c, v3);
+        let z4 = (z + h * v) + hh * a2;
+        let v4 = v + h * a3;
+        let a4 = accel(z4, m4, m4 * c, v4);
+        let xf_new = if LP {
+            let d1 = (vr - xf) * self.inv_tau_f;
+            let d2 = (vr - (xf + h2 * d1)) * self.inv_tau_f;
+            let d3 = (vr - (xf + h2 * d2)) * self.inv_tau_f;
+            let d4 = (vr - (xf + h * d3)) * self.inv_tau_f;
+            xf + h6 * (d1 + 2.0 * d2 + 2.0 * d3 + d4)
+        } else {
+            xf
+        };
+        // z + h/6·(v + 2v2 + 2v3 + v4), with v4 = v + h·a3 split off
+        let z_new = (z + h6 * (2.0 * v + 2.0 * v2 + 2.0 * v3)) + h6h * a3;
+        let v_new = v + h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4);
+        [z_new, v_new, t_new, xf_new]
+    }
+
+    /// RK4 over one tick for several plants at once, interleaved so that
+    /// the CPU overlaps their dependency chains.
+    #[inline(always)]
+    fn integrate<const LAG: bool, const GE: bool, const LP: bool, const N: usize>(
+        &self,
+        s: &mut [[f64; 4]; N],
+        u: &[PlantInput; N],
+    ) {
         for _ in 0..self.substeps {
             for p in 0..N {
-                let [z, v, t, xf] = s[p];
-                let (uz, vr) = (u[p].u_z, u[p].v_ref);
-                // thrust stages: T' = (u_z − T)/τ
-                let (t1, t2, t3, t4, t_new) = if LAG {
-                    let d1 = (uz - t) * self.inv_tau_a;
-                    let t2 = t + h2 * d1;
-                    let d2 = (uz - t2) * self.inv_tau_a;
-                    let t3 = t + h2 * d2;
-                    let d3 = (uz - t3) * self.inv_tau_a;
-                    let t4 = t + h * d3;
-                    let d4 = (uz - t4) * self.inv_tau_a;
-                    (t, t2, t3, t4, t + h6 * (d1 + 2.0 * d2 + 2.0 * d3 + d4))
-                } else {
-                    (uz, uz, uz, uz, uz)
-                };
-                let (m1, m2, m3, m4) = (t1 * im, t2 * im, t3 * im, t4 * im);
-                let zv = z + h2 * v;
-                let a1 = accel(z, m1, m1 * c, v);
-                let v2 = v + h2 * a1;
-                let a2 = accel(zv, m2, m2 * c, v2);
-                let z3 = zv + hh2 * a1;
-                let v3 = v + h2 * a2;
-                let a3 = accel(z3, m3, m3 * c, v3);
-                let z4 = (z + h * v) + hh * a2;
-                let v4 = v + h * a3;
-                let a4 = accel(z4, m4, m4 * c, v4);
-                let xf_new = if LP {
-                    let d1 = (vr - xf) * self.inv_tau_f;
-                    let d2 = (vr - (xf + h2 * d1)) * self.inv_tau_f;
-                    let d3 = (vr - (xf + h2 * d2)) * self.inv_tau_f;
-                    let d4 = (vr - (xf + h * d3)) * self.inv_tau_f;
-                    xf + h6 * (d1 + 2.0 * d2 + 2.0 * d3 + d4)
-                } else {
-                    xf
-                };
-                // z + h/6·(v + 2v2 + 2v3 + v4), with v4 = v + h·a3 split off
-                let z_new = (z + h6 * (2.0 * v + 2.0 * v2 + 2.0 * v3)) + h6h * a3;
-                let v_new = v + h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4);
-                s[p] = [z_new, v_new, t_new, xf_new];
+                s[p] = self.substep::<LAG, GE, LP>(s[p], u[p].u_z, u[p].v_ref);
             }
         }
     }
 
     /// As [`Coeffs::integrate`], on N plants held as structure of arrays:
-    /// the loop over plants is one of whole vectors, with the same IEEE
-    /// operations in the same order for each plant (no fused multiply-add:
-    /// Rust never contracts), so every plant ends bit for bit as alone. The
-    /// ground-effect floor is a compare and a select, a lane mask.
+    /// the loop over plants is one of whole vectors.
     #[inline(always)]
     fn integrate_soa<const LAG: bool, const GE: bool, const LP: bool, const N: usize>(
         &self,
         s: &mut Soa<N>,
     ) {
-        let h = self.h;
-        let (h2, h6) = (0.5 * h, h / 6.0);
-        let (hh2, hh, h6h) = (h2 * h2, h * h2, h6 * h);
-        let (c, zmin, bm, g, im, ita, itf) = (
-            self.r2_16,
-            self.z_min,
-            self.b_over_m,
-            self.gravity,
-            self.inv_m,
-            self.inv_tau_a,
-            self.inv_tau_f,
-        );
-        #[inline(always)]
-        fn accel<const GE: bool>(
-            z: f64,
-            tm: f64,
-            tmc: f64,
-            v: f64,
-            k: (f64, f64, f64, f64),
-        ) -> f64 {
-            let (bm, g, zmin, c) = k;
-            let base = tm - bm * v - g;
-            if GE {
-                let zc = if z > zmin { z } else { zmin };
-                base + tmc / (zc * zc - c)
-            } else {
-                base
-            }
-        }
-        let k = (bm, g, zmin, c);
         for _ in 0..self.substeps {
             for p in 0..N {
-                let (z, v, t, xf) = (s.z[p], s.v[p], s.t[p], s.xf[p]);
-                let (uz, vr) = (s.uz[p], s.vr[p]);
-                let (t1, t2, t3, t4, t_new) = if LAG {
-                    let d1 = (uz - t) * ita;
-                    let t2 = t + h2 * d1;
-                    let d2 = (uz - t2) * ita;
-                    let t3 = t + h2 * d2;
-                    let d3 = (uz - t3) * ita;
-                    let t4 = t + h * d3;
-                    let d4 = (uz - t4) * ita;
-                    (t, t2, t3, t4, t + h6 * (d1 + 2.0 * d2 + 2.0 * d3 + d4))
-                } else {
-                    (uz, uz, uz, uz, uz)
-                };
-                let (m1, m2, m3, m4) = (t1 * im, t2 * im, t3 * im, t4 * im);
-                let zv = z + h2 * v;
-                let a1 = accel::<GE>(z, m1, m1 * c, v, k);
-                let v2 = v + h2 * a1;
-                let a2 = accel::<GE>(zv, m2, m2 * c, v2, k);
-                let z3 = zv + hh2 * a1;
-                let v3 = v + h2 * a2;
-                let a3 = accel::<GE>(z3, m3, m3 * c, v3, k);
-                let z4 = (z + h * v) + hh * a2;
-                let v4 = v + h * a3;
-                let a4 = accel::<GE>(z4, m4, m4 * c, v4, k);
-                let xf_new = if LP {
-                    let d1 = (vr - xf) * itf;
-                    let d2 = (vr - (xf + h2 * d1)) * itf;
-                    let d3 = (vr - (xf + h2 * d2)) * itf;
-                    let d4 = (vr - (xf + h * d3)) * itf;
-                    xf + h6 * (d1 + 2.0 * d2 + 2.0 * d3 + d4)
-                } else {
-                    xf
-                };
-                s.z[p] = (z + h6 * (2.0 * v + 2.0 * v2 + 2.0 * v3)) + h6h * a3;
-                s.v[p] = v + h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4);
-                s.t[p] = t_new;
-                s.xf[p] = xf_new;
+                let [z, v, t, xf] = self.substep::<LAG, GE, LP>(
+                    [s.z[p], s.v[p], s.t[p], s.xf[p]],
+                    s.uz[p],
+                    s.vr[p],
+                );
+                (s.z[p], s.v[p], s.t[p], s.xf[p]) = (z, v, t, xf);
             }
         }
     }
