@@ -454,7 +454,9 @@ fn sweep(
         )?;
         std::fs::write(dir.join("sweep.md"), &table)
             .with_context(|| format!("cannot write {}", dir.join("sweep.md").display()))?;
-        plots::write_sweep_figure(dir, key, &points)?;
+        if let Some(r) = sweep::of_campaigns(key, &points) {
+            plots::write_grid_figures(dir, &r)?;
+        }
         if !json {
             eprintln!("wrote {}", dir.display());
         }

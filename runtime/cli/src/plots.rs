@@ -443,117 +443,6 @@ pub fn write_flight_figure(dir: &Path, title: &str, m: &crate::harness::Measured
     png_and_svg!(dir, "figure", (1000, 520), draw, title, m)
 }
 
-/// A sweep's figure: each law's mean RMSE against the swept value, with its
-/// 95 % CI as error bars.
-pub fn write_sweep_figure(
-    dir: &Path,
-    key: &str,
-    points: &[(String, crate::campaign::Summary)],
-) -> Result<()> {
-    ensure_font()?;
-    let xs: Vec<f64> = points
-        .iter()
-        .map(|(v, _)| v.parse::<f64>())
-        .collect::<Result<_, _>>()
-        .map_err(|_| anyhow!("--sweep {key}: the figure needs numeric values"))?;
-    fn draw<DB: DrawingBackend>(
-        root: DrawingArea<DB, Shift>,
-        key: &str,
-        xs: &[f64],
-        points: &[(String, crate::campaign::Summary)],
-    ) -> Result<()> {
-        root.fill(&WHITE).map_err(err)?;
-        let (x0, x1) = (
-            xs.iter().copied().fold(f64::INFINITY, f64::min),
-            xs.iter().copied().fold(f64::NEG_INFINITY, f64::max),
-        );
-        let pad = 0.05 * (x1 - x0).max(1e-9);
-        let mut lo = f64::INFINITY;
-        let mut hi = f64::NEG_INFINITY;
-        for (_, sm) in points {
-            for (_, c) in &sm.controllers {
-                lo = lo.min(c.rmse.ci95[0]);
-                hi = hi.max(c.rmse.ci95[1]);
-            }
-        }
-        let ypad = 0.1 * (hi - lo).max(1e-6);
-        let n = points.first().map_or(0, |p| p.1.seeds.len());
-        let mut chart = ChartBuilder::on(&root)
-            .caption(
-                format!("mean RMSE of z_ref − z, 95 % CI, {n} seeds, against {key}"),
-                ("sans-serif", 16),
-            )
-            .margin(10)
-            .x_label_area_size(36)
-            .y_label_area_size(60)
-            .build_cartesian_2d((x0 - pad)..(x1 + pad), (lo - ypad)..(hi + ypad))
-            .map_err(err)?;
-        chart
-            .configure_mesh()
-            .x_desc(key)
-            .y_desc("RMSE [m]")
-            .draw()
-            .map_err(err)?;
-        let laws: Vec<_> = points.first().map_or(Vec::new(), |p| {
-            p.1.controllers.iter().map(|c| c.0).collect()
-        });
-        for (k, (law, color)) in laws.iter().zip([C_YR, C_YV, C_REF]).enumerate() {
-            // side by side: each law's bars a little apart
-            let dx = (k as f64 - 1.0) * pad * 0.3;
-            let pts: Vec<(f64, f64, f64, f64)> = xs
-                .iter()
-                .zip(points)
-                .filter_map(|(x, (_, sm))| {
-                    let c = &sm.controllers.iter().find(|c| c.0 == *law)?.1;
-                    Some((x + dx, c.rmse.mean, c.rmse.ci95[0], c.rmse.ci95[1]))
-                })
-                .collect();
-            chart
-                .draw_series(LineSeries::new(
-                    pts.iter().map(|p| (p.0, p.1)),
-                    color.stroke_width(2),
-                ))
-                .map_err(err)?
-                .label(law.name())
-                .legend(move |(x, y)| {
-                    PathElement::new([(x, y), (x + 14, y)], color.stroke_width(2))
-                });
-            // the CI as a bar with caps
-            let cap = pad * 0.15;
-            chart
-                .draw_series(pts.iter().flat_map(|p| {
-                    [
-                        PathElement::new([(p.0, p.2), (p.0, p.3)], color.stroke_width(1)),
-                        PathElement::new(
-                            [(p.0 - cap, p.2), (p.0 + cap, p.2)],
-                            color.stroke_width(1),
-                        ),
-                        PathElement::new(
-                            [(p.0 - cap, p.3), (p.0 + cap, p.3)],
-                            color.stroke_width(1),
-                        ),
-                    ]
-                }))
-                .map_err(err)?;
-            chart
-                .draw_series(
-                    pts.iter()
-                        .map(|p| Circle::new((p.0, p.1), 3, color.filled())),
-                )
-                .map_err(err)?;
-        }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperLeft)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .draw()
-            .map_err(err)?;
-        root.present().map_err(err)
-    }
-    png_and_svg!(dir, "sweep", (900, 520), draw, key, &xs, points)
-}
-
 /// Latency against payload size, one panel per mode, as iceoryx2's own
 /// comparison draws it: log-log, p50 solid, p99 faint.
 pub fn write_bench_figure(dir: &Path, rows: &serde_json::Value) -> Result<()> {
@@ -765,7 +654,7 @@ fn draw_sweep_lines<DB: DrawingBackend>(
         .y_desc("RMSE [m]")
         .x_label_formatter(&|x: &f64| {
             if numeric {
-                format!("{x}")
+                crate::sweep::decimal(*x)
             } else {
                 labels.get(x.round() as usize).cloned().unwrap_or_default()
             }

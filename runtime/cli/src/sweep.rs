@@ -159,7 +159,7 @@ pub fn parse_axis(spec: &str) -> Result<Axis, Usage> {
 
 /// `x` to 12 significant digits, trailing zeros dropped: a range's steps
 /// print as they were meant (0.15, not 0.15000000000000002).
-fn decimal(x: f64) -> String {
+pub(crate) fn decimal(x: f64) -> String {
     if x == 0.0 {
         return "0".into();
     }
@@ -199,7 +199,7 @@ fn point_scenario(base: &Scenario, axes: &[Axis], values: &[String]) -> Result<S
         .map_err(|e| Usage(format!("--grid at {}: {e}", sets.join(", "))))
 }
 
-fn rows_of(point: u64, values: &[String], sm: &Summary) -> Vec<Row> {
+pub fn rows_of(point: u64, values: &[String], sm: &Summary) -> Vec<Row> {
     sm.controllers
         .iter()
         .map(|(law, c)| {
@@ -329,6 +329,31 @@ pub fn run(a: &SweepArgs) -> Result<()> {
         return Ok(());
     }
     report(&r, Some(&a.out), a.json)
+}
+
+/// `sim --sweep`'s campaigns, one per value of `key`, as a one-axis sweep
+/// (for its figures).
+pub fn of_campaigns(key: &str, points: &[(String, Summary)]) -> Option<SweepResult> {
+    let first = &points.first()?.1;
+    Some(SweepResult {
+        kind: "sweep".into(),
+        scenario: first.scenario.clone(),
+        axes: vec![Axis {
+            key: key.to_string(),
+            values: points.iter().map(|p| p.0.clone()).collect(),
+        }],
+        points_total: points.len() as u64,
+        points: (0..points.len() as u64).collect(),
+        provenance: first.provenance.clone(),
+        shard: None,
+        rows: points
+            .iter()
+            .enumerate()
+            .flat_map(|(i, (v, sm))| rows_of(i as u64, std::slice::from_ref(v), sm))
+            .collect(),
+        threads: first.threads,
+        elapsed_s: points.iter().map(|p| p.1.elapsed_s).sum(),
+    })
 }
 
 /// The table on stdout (or the JSON), and with `out` the files and figures.
