@@ -70,10 +70,13 @@ impl Node for Plant {
     fn step_batch(nodes: &mut [Self], ctx: &TickCtx<'_>, io: &mut BatchIo<'_, Self>) {
         // a chunk is one of step_many's groups at the widest level
         const CHUNK: usize = 16;
-        let chunk = nodes.first().map_or(1, |p| Plant::group_size(p.lanes));
+        let chunk = nodes
+            .first()
+            .map_or(1, |p| Plant::group_size(p.lanes))
+            .min(CHUNK);
         let mut u = [PlantInput::default(); CHUNK];
         let mut cmd = [0u64; CHUNK];
-        for (c, plants) in nodes.chunks_mut(chunk.min(CHUNK)).enumerate() {
+        for (c, plants) in nodes.chunks_mut(chunk).enumerate() {
             for (i, p) in plants.iter().enumerate() {
                 let ((th,), _) = io.get(c * chunk + i);
                 (u[i], cmd[i]) = command_in(p, ctx.tick, th);

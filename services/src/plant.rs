@@ -208,88 +208,84 @@ impl Coeffs {
         [z_new, v_new, t_new, xf_new]
     }
 
-    /// RK4 over one tick for several plants at once, interleaved so that
-    /// the CPU overlaps their dependency chains.
+    /// RK4 over one tick for the N plants of `b`, interleaved so that the
+    /// CPU overlaps their dependency chains (or, laid out as `Soa`, in
+    /// whole vectors).
     #[inline(always)]
-    fn integrate<const LAG: bool, const GE: bool, const LP: bool, const N: usize>(
-        &self,
-        s: &mut [[f64; 4]; N],
-        u: &[PlantInput; N],
-    ) {
+    fn integrate<const LAG: bool, const GE: bool, const LP: bool, B: Batch>(&self, b: &mut B) {
         for _ in 0..self.substeps {
-            for p in 0..N {
-                s[p] = self.substep::<LAG, GE, LP>(s[p], u[p].u_z, u[p].v_ref);
+            for p in 0..B::N {
+                let (s, uz, vr) = b.get(p);
+                b.set(p, self.substep::<LAG, GE, LP>(s, uz, vr));
             }
         }
     }
 
-    /// As [`Coeffs::integrate`], on N plants held as structure of arrays:
-    /// the loop over plants is one of whole vectors.
+    /// One tick of the plants of `b`.
     #[inline(always)]
-    fn integrate_soa<const LAG: bool, const GE: bool, const LP: bool, const N: usize>(
-        &self,
-        s: &mut Soa<N>,
-    ) {
-        for _ in 0..self.substeps {
-            for p in 0..N {
-                let [z, v, t, xf] = self.substep::<LAG, GE, LP>(
-                    [s.z[p], s.v[p], s.t[p], s.xf[p]],
-                    s.uz[p],
-                    s.vr[p],
-                );
-                (s.z[p], s.v[p], s.t[p], s.xf[p]) = (z, v, t, xf);
-            }
-        }
-    }
-
-    #[inline(always)]
-    fn step_soa<const N: usize>(&self, s: &mut Soa<N>) {
+    fn run<B: Batch>(&self, b: &mut B) {
         let lag = self.inv_tau_a > 0.0;
         let lp = self.inv_tau_f > 0.0;
         match (lag, self.ground_effect, lp) {
-            (true, true, true) => self.integrate_soa::<true, true, true, N>(s),
-            (true, true, false) => self.integrate_soa::<true, true, false, N>(s),
-            (true, false, true) => self.integrate_soa::<true, false, true, N>(s),
-            (true, false, false) => self.integrate_soa::<true, false, false, N>(s),
-            (false, true, true) => self.integrate_soa::<false, true, true, N>(s),
-            (false, true, false) => self.integrate_soa::<false, true, false, N>(s),
-            (false, false, true) => self.integrate_soa::<false, false, true, N>(s),
-            (false, false, false) => self.integrate_soa::<false, false, false, N>(s),
+            (true, true, true) => self.integrate::<true, true, true, B>(b),
+            (true, true, false) => self.integrate::<true, true, false, B>(b),
+            (true, false, true) => self.integrate::<true, false, true, B>(b),
+            (true, false, false) => self.integrate::<true, false, false, B>(b),
+            (false, true, true) => self.integrate::<false, true, true, B>(b),
+            (false, true, false) => self.integrate::<false, true, false, B>(b),
+            (false, false, true) => self.integrate::<false, false, true, B>(b),
+            (false, false, false) => self.integrate::<false, false, false, B>(b),
         }
-        if !lag {
-            s.t = s.uz;
-        }
-        if !lp {
-            s.xf = s.vr;
-        }
-    }
-
-    fn step_n<const N: usize>(&self, s: &mut [[f64; 4]; N], u: &[PlantInput; N]) {
-        let lag = self.inv_tau_a > 0.0;
-        let lp = self.inv_tau_f > 0.0;
-        match (lag, self.ground_effect, lp) {
-            (true, true, true) => self.integrate::<true, true, true, N>(s, u),
-            (true, true, false) => self.integrate::<true, true, false, N>(s, u),
-            (true, false, true) => self.integrate::<true, false, true, N>(s, u),
-            (true, false, false) => self.integrate::<true, false, false, N>(s, u),
-            (false, true, true) => self.integrate::<false, true, true, N>(s, u),
-            (false, true, false) => self.integrate::<false, true, false, N>(s, u),
-            (false, false, true) => self.integrate::<false, false, true, N>(s, u),
-            (false, false, false) => self.integrate::<false, false, false, N>(s, u),
-        }
-        for (p, u) in s.iter_mut().zip(u) {
-            if !lag {
-                p[2] = u.u_z;
-            }
-            if !lp {
-                p[3] = u.v_ref;
+        if !(lag && lp) {
+            // without the lag (filter), T (x_f) follows its input at once
+            for p in 0..B::N {
+                let (mut s, uz, vr) = b.get(p);
+                if !lag {
+                    s[2] = uz;
+                }
+                if !lp {
+                    s[3] = vr;
+                }
+                b.set(p, s);
             }
         }
     }
 }
 
-/// N plants' states and inputs, one array per variable.
-#[derive(Clone, Copy)]
+/// N plants' states [z, v, T, x_f] and inputs (u_z, v_ref), in some layout.
+trait Batch {
+    const N: usize;
+    fn gather(plants: &[Plant], inputs: &[PlantInput]) -> Self;
+    fn get(&self, p: usize) -> ([f64; 4], f64, f64);
+    fn set(&mut self, p: usize, s: [f64; 4]);
+}
+
+/// One array per plant: the interleaved scalar layout.
+struct Aos<const N: usize> {
+    s: [[f64; 4]; N],
+    u: [PlantInput; N],
+}
+
+impl<const N: usize> Batch for Aos<N> {
+    const N: usize = N;
+    #[inline(always)]
+    fn gather(plants: &[Plant], inputs: &[PlantInput]) -> Self {
+        Self {
+            s: std::array::from_fn(|p| to_array(&plants[p].state)),
+            u: std::array::from_fn(|p| inputs[p]),
+        }
+    }
+    #[inline(always)]
+    fn get(&self, p: usize) -> ([f64; 4], f64, f64) {
+        (self.s[p], self.u[p].u_z, self.u[p].v_ref)
+    }
+    #[inline(always)]
+    fn set(&mut self, p: usize, s: [f64; 4]) {
+        self.s[p] = s;
+    }
+}
+
+/// N plants' states and inputs, one array per variable: the lanes' layout.
 struct Soa<const N: usize> {
     z: [f64; N],
     v: [f64; N],
@@ -299,32 +295,57 @@ struct Soa<const N: usize> {
     vr: [f64; N],
 }
 
+impl<const N: usize> Batch for Soa<N> {
+    const N: usize = N;
+    #[inline(always)]
+    fn gather(plants: &[Plant], inputs: &[PlantInput]) -> Self {
+        Self {
+            z: std::array::from_fn(|p| plants[p].state.z),
+            v: std::array::from_fn(|p| plants[p].state.v),
+            t: std::array::from_fn(|p| plants[p].state.thrust),
+            xf: std::array::from_fn(|p| plants[p].state.x_f),
+            uz: std::array::from_fn(|p| inputs[p].u_z),
+            vr: std::array::from_fn(|p| inputs[p].v_ref),
+        }
+    }
+    #[inline(always)]
+    fn get(&self, p: usize) -> ([f64; 4], f64, f64) {
+        (
+            [self.z[p], self.v[p], self.t[p], self.xf[p]],
+            self.uz[p],
+            self.vr[p],
+        )
+    }
+    #[inline(always)]
+    fn set(&mut self, p: usize, s: [f64; 4]) {
+        [self.z[p], self.v[p], self.t[p], self.xf[p]] = s;
+    }
+}
+
 // One copy of the kernel per level, compiled for that level's registers;
 // `Lanes::supported` is checked before any is called.
 fn soa_sse2<const N: usize>(c: &Coeffs, s: &mut Soa<N>) {
-    c.step_soa(s)
+    c.run(s)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 fn soa_avx2<const N: usize>(c: &Coeffs, s: &mut Soa<N>) {
-    c.step_soa(s)
+    c.run(s)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 fn soa_avx512<const N: usize>(c: &Coeffs, s: &mut Soa<N>) {
-    c.step_soa(s)
+    c.run(s)
 }
 
 /// Plants stepped together per group: two vectors, so that the CPU
 /// overlaps their division chains.
-const fn group(l: Lanes) -> usize {
+fn group(l: Lanes) -> usize {
     match l {
         Lanes::Scalar => 6,
-        Lanes::Sse2 => 4,
-        Lanes::Avx2 => 8,
-        Lanes::Avx512 => 16,
+        l => 2 * l.width(),
     }
 }
 
@@ -414,9 +435,9 @@ impl Plant {
 
     /// Integrates from t_k to t_k+1 with the inputs held (RK4).
     pub fn step(&mut self, u: PlantInput) -> PlantState {
-        let mut s = [to_array(&self.state)];
-        self.c.step_n::<1>(&mut s, &[u]);
-        self.state = from_array(&s[0]);
+        let mut b = Aos::<1>::gather(std::slice::from_ref(self), &[u]);
+        self.c.run(&mut b);
+        self.state = from_array(&b.s[0]);
         self.state
     }
 
@@ -441,20 +462,22 @@ impl Plant {
             let (p, u) = (&mut plants[i..], &inputs[i..]);
             let done = match lanes {
                 Lanes::Scalar => None,
-                Lanes::Sse2 => Self::step_soa_chunk::<4>(p, u, soa_sse2::<4>)
-                    .or_else(|| Self::step_soa_chunk::<2>(p, u, soa_sse2::<2>)),
+                Lanes::Sse2 => Self::step_group::<Soa<4>>(p, u, soa_sse2::<4>)
+                    .or_else(|| Self::step_group::<Soa<2>>(p, u, soa_sse2::<2>)),
                 #[cfg(target_arch = "x86_64")]
                 // SAFETY: set_lanes keeps only levels this CPU supports
                 Lanes::Avx2 => {
-                    Self::step_soa_chunk::<8>(p, u, |c, s| unsafe { soa_avx2::<8>(c, s) }).or_else(
-                        || Self::step_soa_chunk::<4>(p, u, |c, s| unsafe { soa_avx2::<4>(c, s) }),
+                    Self::step_group::<Soa<8>>(p, u, |c, s| unsafe { soa_avx2::<8>(c, s) }).or_else(
+                        || Self::step_group::<Soa<4>>(p, u, |c, s| unsafe { soa_avx2::<4>(c, s) }),
                     )
                 }
                 #[cfg(target_arch = "x86_64")]
                 Lanes::Avx512 => {
-                    Self::step_soa_chunk::<16>(p, u, |c, s| unsafe { soa_avx512::<16>(c, s) })
+                    Self::step_group::<Soa<16>>(p, u, |c, s| unsafe { soa_avx512::<16>(c, s) })
                         .or_else(|| {
-                            Self::step_soa_chunk::<8>(p, u, |c, s| unsafe { soa_avx512::<8>(c, s) })
+                            Self::step_group::<Soa<8>>(p, u, |c, s| unsafe {
+                                soa_avx512::<8>(c, s)
+                            })
                         })
                 }
                 #[cfg(not(target_arch = "x86_64"))]
@@ -467,9 +490,9 @@ impl Plant {
         }
         while i < plants.len() {
             let (p, u) = (&mut plants[i..], &inputs[i..]);
-            i += Self::step_chunk::<6>(p, u)
-                .or_else(|| Self::step_chunk::<3>(p, u))
-                .or_else(|| Self::step_chunk::<2>(p, u))
+            i += Self::step_group::<Aos<6>>(p, u, Coeffs::run)
+                .or_else(|| Self::step_group::<Aos<3>>(p, u, Coeffs::run))
+                .or_else(|| Self::step_group::<Aos<2>>(p, u, Coeffs::run))
                 .unwrap_or_else(|| {
                     p[0].step(u[0]);
                     1
@@ -477,49 +500,23 @@ impl Plant {
         }
     }
 
-    /// Steps the first N plants as lanes if there are N of one configuration.
-    fn step_soa_chunk<const N: usize>(
+    /// Steps the first `B::N` plants together, laid out as `B`, if there are
+    /// that many of one configuration.
+    fn step_group<B: Batch>(
         plants: &mut [Plant],
         inputs: &[PlantInput],
-        kernel: impl Fn(&Coeffs, &mut Soa<N>),
+        kernel: impl Fn(&Coeffs, &mut B),
     ) -> Option<usize> {
         let c = plants.first()?.c;
-        if plants.len() < N || !plants[..N].iter().all(|p| p.c == c) {
+        if plants.len() < B::N || !plants[..B::N].iter().all(|p| p.c == c) {
             return None;
         }
-        let mut s = Soa {
-            z: std::array::from_fn(|p| plants[p].state.z),
-            v: std::array::from_fn(|p| plants[p].state.v),
-            t: std::array::from_fn(|p| plants[p].state.thrust),
-            xf: std::array::from_fn(|p| plants[p].state.x_f),
-            uz: std::array::from_fn(|p| inputs[p].u_z),
-            vr: std::array::from_fn(|p| inputs[p].v_ref),
-        };
-        kernel(&c, &mut s);
-        for (p, plant) in plants[..N].iter_mut().enumerate() {
-            plant.state = PlantState {
-                z: s.z[p],
-                v: s.v[p],
-                thrust: s.t[p],
-                x_f: s.xf[p],
-            };
+        let mut b = B::gather(plants, inputs);
+        kernel(&c, &mut b);
+        for (p, plant) in plants[..B::N].iter_mut().enumerate() {
+            plant.state = from_array(&b.get(p).0);
         }
-        Some(N)
-    }
-
-    /// Steps the first N plants together if there are N of one configuration.
-    fn step_chunk<const N: usize>(plants: &mut [Plant], inputs: &[PlantInput]) -> Option<usize> {
-        let c = plants.first()?.c;
-        if plants.len() < N || !plants[..N].iter().all(|p| p.c == c) {
-            return None;
-        }
-        let mut s: [[f64; 4]; N] = std::array::from_fn(|p| to_array(&plants[p].state));
-        let u: [PlantInput; N] = std::array::from_fn(|p| inputs[p]);
-        c.step_n::<N>(&mut s, &u);
-        for (plant, st) in plants.iter_mut().zip(&s) {
-            plant.state = from_array(st);
-        }
-        Some(N)
+        Some(B::N)
     }
 }
 

@@ -48,7 +48,7 @@ pub struct ControllerSummary {
     pub detection: DetectionSummary,
     /// Per seed, in the order of `seeds`: what the detection statistics are
     /// made of, so that shards merge to exactly this summary.
-    pub per_seed_detection: Vec<FlightDetection>,
+    pub per_seed_detection: Vec<Detection>,
     /// PD/FTC − 1 on mean RMSE (the paper's convention); absent for PD.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub improvement_over_pd: Option<f64>,
@@ -97,17 +97,23 @@ pub struct Provenance {
 }
 
 impl Provenance {
-    pub fn of(s: &Scenario, laws: &[Law], seeds: &[u64], rng: RngKind) -> Self {
+    /// Of a campaign over `seeds` (A..B).
+    pub fn of(s: &Scenario, laws: &[Law], seeds: std::ops::Range<u64>, rng: RngKind) -> Self {
         Self {
             scenario_hash: scenario_hash(s),
             laws: laws.iter().map(|l| l.name().to_string()).collect(),
             generator: rng,
             commit: env!("HOVERGUARD_COMMIT").to_string(),
-            campaign_seeds: match (seeds.first(), seeds.last()) {
-                (Some(&a), Some(&b)) => [a, b + 1],
-                _ => [0, 0],
-            },
+            campaign_seeds: [seeds.start, seeds.end],
         }
+    }
+}
+
+/// The range A..B that a campaign's seeds (a range, or one seed) span.
+pub fn span(seeds: &[u64]) -> std::ops::Range<u64> {
+    match (seeds.first(), seeds.last()) {
+        (Some(&a), Some(&b)) => a..b + 1,
+        _ => 0..0,
     }
 }
 
@@ -119,48 +125,6 @@ pub fn scenario_hash(s: &Scenario) -> String {
         h = h.wrapping_mul(0x0100_0000_01b3);
     }
     format!("{h:016x}")
-}
-
-/// One flight's detection, as a shard carries it: JSON has no NaN, so the
-/// values that may be NaN are optional (null).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct FlightDetection {
-    pub latency_s: Vec<Option<f64>>,
-    pub coverage: Option<f64>,
-    pub false_alarm_episodes: usize,
-    pub false_alarm_episodes_startup: usize,
-    pub alarm_episodes: usize,
-    pub bursts: usize,
-    pub rejected_readings: u64,
-    pub rejected_shared_ticks: u64,
-}
-
-impl FlightDetection {
-    pub fn of(d: &Detection) -> Self {
-        Self {
-            latency_s: d.latency_s.clone(),
-            coverage: Some(d.coverage).filter(|c| !c.is_nan()),
-            false_alarm_episodes: d.false_alarm_episodes,
-            false_alarm_episodes_startup: d.false_alarm_episodes_startup,
-            alarm_episodes: d.alarm_episodes,
-            bursts: d.bursts,
-            rejected_readings: d.rejected_readings,
-            rejected_shared_ticks: d.rejected_shared_ticks,
-        }
-    }
-
-    pub fn detection(&self) -> Detection {
-        Detection {
-            latency_s: self.latency_s.clone(),
-            coverage: self.coverage.unwrap_or(f64::NAN),
-            false_alarm_episodes: self.false_alarm_episodes,
-            false_alarm_episodes_startup: self.false_alarm_episodes_startup,
-            alarm_episodes: self.alarm_episodes,
-            bursts: self.bursts,
-            rejected_readings: self.rejected_readings,
-            rejected_shared_ticks: self.rejected_shared_ticks,
-        }
-    }
 }
 
 /// What a summary says of its scenario, apart from the flights.
@@ -178,7 +142,7 @@ impl Meta {
             scenario: s.name.clone(),
             rmse_window_s: [s.metric.rmse_from_s, s.metric.rmse_to_s],
             paper: s.paper_rmse.clone(),
-            provenance: Provenance::of(s, laws, seeds, rng),
+            provenance: Provenance::of(s, laws, span(seeds), rng),
         }
     }
 }
@@ -341,10 +305,7 @@ pub fn summarise_meta(
             ControllerSummary {
                 rmse,
                 detection,
-                per_seed_detection: results
-                    .iter()
-                    .map(|row| FlightDetection::of(&row[l].detection))
-                    .collect(),
+                per_seed_detection: results.iter().map(|row| row[l].detection.clone()).collect(),
                 improvement_over_pd,
                 beats_pd,
             },

@@ -388,7 +388,6 @@ pub(crate) fn refuse_outside(s: &Scenario, origin: &str, cmd: &str) -> Result<()
     Ok(())
 }
 
-/// `sim --seeds … --sweep KEY=V1,V2,…`: one campaign per value, side by side.
 /// How a campaign's flights fly: which laws, the generator, the SIMD level.
 struct Flying<'a> {
     laws: &'a [Law],
@@ -396,6 +395,7 @@ struct Flying<'a> {
     lanes: Lanes,
 }
 
+/// `sim --seeds … --sweep KEY=V1,V2,…`: one campaign per value, side by side.
 fn sweep(
     s: &Scenario,
     spec: &str,
@@ -670,8 +670,7 @@ fn sim_shard(
     let (laws, rng, lanes) = (how.laws, how.rng, how.lanes);
     let info = shard::resolve(spec, &|k| std::env::var(k).ok())?;
     let seeds: Vec<u64> = shard::split(range.clone(), info.index, info.count).collect();
-    let all: Vec<u64> = range.clone().collect();
-    let provenance = campaign::Provenance::of(s, laws, &all, rng);
+    let provenance = campaign::Provenance::of(s, laws, range.clone(), rng);
     let file = out.map(|d| shard::campaign_file(d, &info));
     if let Some(f) = &file {
         if let Some(text) = shard::existing(f, &provenance, &seeds)? {

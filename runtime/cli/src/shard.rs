@@ -5,14 +5,14 @@
 //! one, empty when n > L. The split is fixed, so a shard can be flown again
 //! anywhere and give the same file.
 
-use crate::campaign::{summarise_meta, FlightDetection, Meta, Provenance, Summary};
+use crate::campaign::{summarise_meta, Meta, Provenance, Summary};
 use crate::Usage;
 use anyhow::{Context, Result};
 use clap::ValueEnum;
 use hoverguard_services::faults::RngKind;
 use hoverguard_services::ftc_control::Law;
 use hoverguard_services::scenario::PaperRmse;
-use hoverguard_services::sim::FlightResult;
+use hoverguard_services::sim::{Detection, FlightResult};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::ops::Range;
@@ -184,7 +184,7 @@ struct RmseFile {
 #[derive(Deserialize)]
 struct ControllerFile {
     rmse: RmseFile,
-    per_seed_detection: Vec<FlightDetection>,
+    per_seed_detection: Vec<Detection>,
 }
 
 /// What a merge needs of a campaign's JSON (a shard's, or a whole run's).
@@ -371,7 +371,7 @@ pub fn merge_campaign(paths: &[PathBuf]) -> Result<Summary> {
                         law: *law,
                         seed,
                         rmse: c.rmse.per_seed[pos].unwrap_or(f64::NAN),
-                        detection: c.per_seed_detection[pos].detection(),
+                        detection: c.per_seed_detection[pos].clone(),
                         trace: None,
                     }
                 })

@@ -264,7 +264,7 @@ pub fn run(a: &SweepArgs) -> Result<()> {
             scenarios.push((p, v, sv));
         }
     }
-    let provenance = Provenance::of(&base, &laws, &seeds, rng);
+    let provenance = Provenance::of(&base, &laws, a.seeds.clone(), rng);
     let file = match &info {
         Some(s) => a
             .out

@@ -4,14 +4,16 @@
 use crate::fault_detection::AlarmEpisode;
 use crate::scenario::Scenario;
 use hoverguard_schemas::{AltimeterSample, FaultStatusSample, PlantTruth, SENSOR_RANGE_REJECT};
-use serde::Serialize;
+use serde::{Deserialize, Deserializer, Serialize};
 
-/// How well the detector did in one flight.
-#[derive(Clone, Debug, PartialEq, Default, Serialize)]
+/// How well the detector did in one flight. As JSON (a campaign shard's
+/// per-seed detection) a NaN coverage is null, and reads back as NaN.
+#[derive(Clone, Debug, PartialEq, Default, Serialize, Deserialize)]
 pub struct Detection {
     /// Per fault burst: seconds from its onset to the first alarm, or None if missed.
     pub latency_s: Vec<Option<f64>>,
-    /// Share of faulty ticks with the alarm on.
+    /// Share of faulty ticks with the alarm on (NaN without faulty ticks).
+    #[serde(deserialize_with = "nan_if_null")]
     pub coverage: f64,
     /// Alarm episodes that overlap no fault (plus grace) and begin after
     /// the start-up (`metric.startup_s`).
@@ -25,6 +27,10 @@ pub struct Detection {
     /// Ticks whose fault status came from a rejected (non-finite) shared
     /// sample, with the alarm raised on it.
     pub rejected_shared_ticks: u64,
+}
+
+fn nan_if_null<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
 /// What one tick contributes to the score, from the samples in force.
