@@ -409,23 +409,55 @@ impl Serialize for Fault {
     }
 }
 
-/// What the fault model does to one reading.
+/// What the fault model does to one reading. 24 bytes: every sensor node
+/// resets and reads three of them a tick.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 pub struct FaultEffect {
     /// Additive fault δ [m].
     pub delta: f64,
-    /// Replace the reading with this value (`stuck_at`).
-    pub stuck: Option<f64>,
-    /// Replace the reading with this value, which may be non-finite
-    /// (`garbage`, `spikes`); over `stuck`.
-    pub replace: Option<f64>,
+    /// The value in place of the reading, when `holds` is not [`HOLD_NONE`].
+    value: f64,
+    holds: u8,
     /// No new reading (`dropout`, `intermittent`; for vision, tracking lost).
     pub dropout: bool,
 }
 
+const HOLD_NONE: u8 = 0;
+/// `value` is a `stuck_at` value.
+const HOLD_STUCK: u8 = 1;
+/// `value` replaces the reading, and may be non-finite (`garbage`,
+/// `spikes`); it wins over a stuck value.
+const HOLD_REPLACE: u8 = 2;
+
 impl FaultEffect {
     pub fn active(&self) -> bool {
-        self.delta != 0.0 || self.stuck.is_some() || self.replace.is_some() || self.dropout
+        self.delta != 0.0 || self.holds != HOLD_NONE || self.dropout
+    }
+
+    /// The value a `stuck_at` fault holds the reading at, unless a
+    /// replacing fault acts too.
+    pub fn stuck(&self) -> Option<f64> {
+        (self.holds == HOLD_STUCK).then_some(self.value)
+    }
+
+    /// The value that replaces the reading (`garbage`, `spikes`).
+    pub fn replace(&self) -> Option<f64> {
+        (self.holds == HOLD_REPLACE).then_some(self.value)
+    }
+
+    /// The value the reading is, whatever its δ: replaced, else stuck.
+    pub fn held(&self) -> Option<f64> {
+        (self.holds != HOLD_NONE).then_some(self.value)
+    }
+
+    fn set_stuck(&mut self, v: f64) {
+        if self.holds != HOLD_REPLACE {
+            (self.value, self.holds) = (v, HOLD_STUCK);
+        }
+    }
+
+    fn set_replace(&mut self, v: f64) {
+        (self.value, self.holds) = (v, HOLD_REPLACE);
     }
 }
 
@@ -457,6 +489,7 @@ impl Window {
             last: last.max(-1.0) as u64,
         }
     }
+    #[inline]
     fn contains(&self, k: u64) -> bool {
         k >= self.first && k <= self.last
     }
@@ -535,6 +568,8 @@ enum Active {
         w: Window,
         rate: f64,
         sigma: f64,
+        /// √tick_s, the Wiener step's scale, computed once
+        sqrt_tick_s: f64,
         bias: f64,
         gen: Uniform,
     },
@@ -1050,6 +1085,10 @@ struct Entry {
 pub struct FaultModel {
     faults: Vec<Entry>,
     tick_s: f64,
+    /// No fault acts before this tick, and none need step until then: the
+    /// effects are none without a look at the faults (most ticks of a
+    /// flight are outside every window).
+    quiet_until: u64,
 }
 
 /// Inputs of one evaluation: the tick, the true height and vertical velocity.
@@ -1085,6 +1124,8 @@ impl FaultModel {
     }
 
     pub fn set_draws(&mut self, d: &[DrawState; MAX_FAULTS]) {
+        // judged again at the next step
+        self.quiet_until = 0;
         for e in &mut self.faults {
             let s = &d[e.slot];
             match &mut e.kind {
@@ -1135,7 +1176,17 @@ impl FaultModel {
                 kind: Active::new(&f.spec, Uniform::new(rng, seed, i as u64), tick_s),
             })
             .collect();
-        Self { faults, tick_s }
+        Self {
+            faults,
+            tick_s,
+            quiet_until: 0,
+        }
+    }
+
+    /// No fault acts on these targets: every tick's effects are none, and
+    /// nothing draws.
+    pub fn is_empty(&self) -> bool {
+        self.faults.is_empty()
     }
 
     /// Fault effects at tick k. Must be called once per tick in order: random
@@ -1149,9 +1200,13 @@ impl FaultModel {
     /// As [`FaultModel::step`], into `out` (reset first): the 144-byte
     /// result is not copied out of a return slot (a memcpy call, measured
     /// at a tenth of a campaign's time).
+    #[inline]
     pub fn step_into(&mut self, inp: FaultInput, out: &mut FaultEffects) {
         let k = inp.tick;
         *out = FaultEffects::default();
+        if k < self.quiet_until {
+            return;
+        }
         for e in &mut self.faults {
             // the gate draws every tick, so its stream depends on time alone
             let gated = match &mut e.gate {
@@ -1166,6 +1221,56 @@ impl FaultModel {
                 Target::Service(_) | Target::Stream(_) | Target::Cpu => continue,
             };
             e.kind.apply(k, x, inp.z, self.tick_s, gated, o);
+        }
+        self.quiet_until = self
+            .faults
+            .iter()
+            .map(|e| e.quiet_from(k + 1))
+            .min()
+            .unwrap_or(u64::MAX);
+    }
+}
+
+impl Window {
+    /// The first tick from `k` on inside the window (u64::MAX: none).
+    fn next_open(&self, k: u64) -> u64 {
+        if k > self.last || self.first > self.last {
+            u64::MAX
+        } else {
+            k.max(self.first)
+        }
+    }
+}
+
+impl Entry {
+    /// The first tick from `k` on at which this fault may act or must step;
+    /// before it, it has no effect and changes no state. A redrawn uniform
+    /// (bursts, ground effect) catches its draws up when next read, so its
+    /// values stay those of one draw a period from t = 0. A gate, and the
+    /// faults that draw or integrate every tick, step every tick.
+    fn quiet_from(&self, k: u64) -> u64 {
+        if self.gate.is_some() {
+            return k;
+        }
+        match &self.kind {
+            Active::Inert => u64::MAX,
+            Active::Bursts { windows, .. } => windows
+                .iter()
+                .map(|w| w.next_open(k))
+                .min()
+                .unwrap_or(u64::MAX),
+            Active::Step { w, .. }
+            | Active::Ramp { w, .. }
+            | Active::Stuck { w, .. }
+            | Active::Dropout { w }
+            | Active::Wrong { w, .. }
+            | Active::Spikes { w, .. }
+            | Active::Ground { w, .. } => w.next_open(k),
+            Active::Garbage { w, values, .. } => match values {
+                GarbageValues::NonFinite | GarbageValues::Random => k,
+                _ => w.next_open(k),
+            },
+            Active::Drift { .. } | Active::Intermittent { .. } => k,
         }
     }
 }
@@ -1247,6 +1352,7 @@ impl Active {
                 w: w(*start, *end),
                 rate: *rate,
                 sigma: *sigma,
+                sqrt_tick_s: tick_s.sqrt(),
                 bias: 0.0,
                 gen,
             },
@@ -1300,6 +1406,7 @@ impl Active {
     /// Adds this fault's effect at tick `k` on a reading of true value `x`
     /// (`z` the height, for the ground effect); `gated` is its probability
     /// gate's verdict for this tick.
+    #[inline]
     fn apply(&mut self, k: u64, x: f64, z: f64, tick_s: f64, gated: bool, out: &mut FaultEffect) {
         match self {
             Active::Inert => {}
@@ -1309,9 +1416,8 @@ impl Active {
                 windows,
                 draw,
             } => {
-                let u = draw.at(k);
                 if gated && windows.iter().any(|w| w.contains(k)) {
-                    out.delta += *lo + (*hi - *lo) * u;
+                    out.delta += *lo + (*hi - *lo) * draw.at(k);
                 }
             }
             Active::Step { w, magnitude } => {
@@ -1326,7 +1432,7 @@ impl Active {
             }
             Active::Stuck { w, value } => {
                 if gated && w.contains(k) {
-                    out.stuck = Some(*value);
+                    out.set_stuck(*value);
                 }
             }
             Active::Dropout { w } => {
@@ -1346,7 +1452,7 @@ impl Active {
                     _ => 0.0,
                 };
                 if gated && w.contains(k) {
-                    out.replace = Some(match values {
+                    out.set_replace(match values {
                         GarbageValues::Nan => f64::NAN,
                         GarbageValues::Inf => f64::INFINITY,
                         GarbageValues::NegInf => f64::NEG_INFINITY,
@@ -1364,13 +1470,14 @@ impl Active {
             }
             Active::Spikes { w, max_range } => {
                 if gated && w.contains(k) {
-                    out.replace = Some(*max_range);
+                    out.set_replace(*max_range);
                 }
             }
             Active::Drift {
                 w,
                 rate,
                 sigma,
+                sqrt_tick_s,
                 bias,
                 gen,
             } => {
@@ -1382,7 +1489,7 @@ impl Active {
                     0.0
                 };
                 if w.contains(k) {
-                    *bias += *rate * tick_s + *sigma * tick_s.sqrt() * n;
+                    *bias += *rate * tick_s + *sigma * *sqrt_tick_s * n;
                     if gated {
                         out.delta += *bias;
                     }
@@ -1425,8 +1532,8 @@ impl Active {
                 jitter_lo,
                 draw,
             } => {
-                let u = draw.at(k);
                 if gated && w.contains(k) && z < *below_z {
+                    let u = draw.at(k);
                     let depth = ((*below_z - z) / *below_z).clamp(0.0, 1.0);
                     let scale = *jitter_lo + (1.0 - *jitter_lo) * u;
                     out.delta += *gain * depth.powf(*exponent) * scale;
@@ -1554,7 +1661,7 @@ pub(crate) mod tests {
             0,
             0.01,
         );
-        assert_eq!(s.step(at(50, 1.0)).altimeter.stuck, Some(0.7));
+        assert_eq!(s.step(at(50, 1.0)).altimeter.stuck(), Some(0.7));
         assert!(!s.step(at(150, 1.0)).altimeter.active());
         assert!(s.step(at(200, 1.0)).altimeter.dropout);
     }
@@ -1763,7 +1870,7 @@ probability = 0.5
             3,
         );
         let r: Vec<Option<f64>> = (0..300)
-            .map(|k| g.step(at(k, 0.5)).altimeter.replace)
+            .map(|k| g.step(at(k, 0.5)).altimeter.replace())
             .collect();
         assert!(r[..100].iter().all(Option::is_none) && r[201..].iter().all(Option::is_none));
         let w: Vec<f64> = r[100..=200].iter().map(|x| x.unwrap()).collect();
@@ -1782,7 +1889,7 @@ probability = 0.5
             3,
         );
         let v: Vec<f64> = (0..100)
-            .map(|k| rnd.step(at(k, 0.5)).altimeter.replace.unwrap())
+            .map(|k| rnd.step(at(k, 0.5)).altimeter.replace().unwrap())
             .collect();
         assert!(v.iter().all(|x| (-3.0..7.0).contains(x)));
         assert!(v.windows(2).any(|p| p[0] != p[1]));
@@ -1817,7 +1924,7 @@ probability = 0.5
             9,
         );
         let n = (0..10_000)
-            .filter(|&k| sp.step(at(k, 0.5)).altimeter.replace == Some(5.0))
+            .filter(|&k| sp.step(at(k, 0.5)).altimeter.replace() == Some(5.0))
             .count();
         // binomial(10 000, 0.1): σ = 30
         assert!(
@@ -1967,8 +2074,8 @@ probability = 0.5
             let (x, y) = (a.step(at(k, 0.5)), b.step(at(k, 0.5)));
             assert_eq!(x.altimeter, y.altimeter, "tick {k}");
             assert_eq!(
-                x.imu.replace.map(f64::to_bits),
-                y.imu.replace.map(f64::to_bits)
+                x.imu.replace().map(f64::to_bits),
+                y.imu.replace().map(f64::to_bits)
             );
         }
     }

@@ -255,16 +255,19 @@ impl Node for SlamNode {
 
 /// A vision node's input of tick k: the truth, and whether a vision fault
 /// loses tracking on demand.
+#[inline]
 fn vision_input(faults: &mut FaultModel, tick: u64, x: &PlantTruth) -> SlamInput {
     let mut fx = FaultEffects::default();
-    faults.step_into(
-        FaultInput {
-            tick,
-            z: x.z,
-            v: x.v,
-        },
-        &mut fx,
-    );
+    if !faults.is_empty() {
+        faults.step_into(
+            FaultInput {
+                tick,
+                z: x.z,
+                v: x.v,
+            },
+            &mut fx,
+        );
+    }
     let lost = fx.vision.dropout;
     SlamInput {
         tick,

@@ -127,6 +127,23 @@ struct Coeffs {
 }
 
 impl Coeffs {
+    /// Every field's bits: two plants whose words are equal step alike.
+    /// Compared as words, without branches, since a batch compares them per
+    /// group and tick.
+    fn words(&self) -> [u64; 9] {
+        [
+            self.h.to_bits(),
+            self.substeps as u64 | (self.ground_effect as u64) << 32,
+            self.inv_m.to_bits(),
+            self.b_over_m.to_bits(),
+            self.gravity.to_bits(),
+            self.inv_tau_a.to_bits(),
+            self.inv_tau_f.to_bits(),
+            self.r2_16.to_bits(),
+            self.z_min.to_bits(),
+        ]
+    }
+
     /// One RK4 sub-step of one plant, [z, v, T, x_f] with inputs (u_z, v_ref):
     /// the one text of the integration, which every layout and SIMD level
     /// runs, so that each plant's arithmetic is the same IEEE operations in
@@ -508,7 +525,9 @@ impl Plant {
         kernel: impl Fn(&Coeffs, &mut B),
     ) -> Option<usize> {
         let c = plants.first()?.c;
-        if plants.len() < B::N || !plants[..B::N].iter().all(|p| p.c == c) {
+        let w = c.words();
+        let differ = |p: &Plant| p.c.words().iter().zip(&w).fold(0, |d, (a, b)| d | (a ^ b));
+        if plants.len() < B::N || plants[..B::N].iter().fold(0, |d, p| d | differ(p)) != 0 {
             return None;
         }
         let mut b = B::gather(plants, inputs);

@@ -151,16 +151,19 @@ impl Sensors {
         &self.cfg
     }
 
+    #[inline]
     pub fn step(&mut self, inp: SensorInput) -> SensorOutput {
         let mut fx = FaultEffects::default();
-        self.faults.step_into(
-            FaultInput {
-                tick: inp.tick,
-                z: inp.z,
-                v: inp.v,
-            },
-            &mut fx,
-        );
+        if !self.faults.is_empty() {
+            self.faults.step_into(
+                FaultInput {
+                    tick: inp.tick,
+                    z: inp.z,
+                    v: inp.v,
+                },
+                &mut fx,
+            );
+        }
         let mut noise = 0.0;
         if let Some(n) = &self.range_noise {
             noise = n.sample(&mut self.rng);
@@ -221,9 +224,7 @@ impl Sensors {
 fn reading(f: &FaultEffect, clean: impl FnOnce(f64) -> f64, last: f64) -> (f64, bool) {
     if f.dropout {
         (last, false)
-    } else if let Some(v) = f.replace {
-        (v, true)
-    } else if let Some(v) = f.stuck {
+    } else if let Some(v) = f.held() {
         (v, true)
     } else {
         (clean(f.delta), true)

@@ -454,6 +454,8 @@ pub struct Slam {
     cfg: SlamConfig,
     tick_ns: u64,
     period_ns: f64,
+    /// The frame interval without jitter, rounded once.
+    period_step_ns: u64,
     pub(crate) next_frame_ns: u64,
     /// (z, v) of the last latency_ticks + 1 ticks, oldest first.
     pub(crate) history: VecDeque<(f64, f64)>,
@@ -470,6 +472,7 @@ impl Slam {
         history.push_back((z0, 0.0));
         Self {
             period_ns: 1e9 / cfg.rate_hz,
+            period_step_ns: (1e9 / cfg.rate_hz).round().max(1.0) as u64,
             noise: (cfg.noise_std > 0.0)
                 .then(|| Normal::new(0.0, cfg.noise_std).expect("positive std")),
             cfg,
@@ -488,6 +491,7 @@ impl Slam {
     }
 
     /// Runs every base tick; returns `Some` on ticks that yield a new frame.
+    #[inline]
     pub fn step(&mut self, inp: SlamInput) -> Option<Pose> {
         let c = self.capture(&inp)?;
         let tracking =
@@ -504,22 +508,29 @@ impl Slam {
 
     /// The frame timing alone: every base tick, `Some` on a tick whose frame
     /// is ready, with the capture `latency_s` earlier.
+    #[inline]
     pub fn capture(&mut self, inp: &SlamInput) -> Option<Capture> {
-        if self.history.len() > self.latency_ticks {
-            self.history.pop_front();
+        match self.history.front_mut() {
+            // no latency: the one entry is this tick's
+            Some(h) if self.latency_ticks == 0 => *h = (inp.z, inp.v),
+            _ => {
+                if self.history.len() > self.latency_ticks {
+                    self.history.pop_front();
+                }
+                self.history.push_back((inp.z, inp.v));
+            }
         }
-        self.history.push_back((inp.z, inp.v));
         let now_ns = inp.tick * self.tick_ns;
         if now_ns < self.next_frame_ns {
             return None;
         }
-        let interval = if self.cfg.rate_jitter > 0.0 {
+        self.next_frame_ns += if self.cfg.rate_jitter > 0.0 {
             let u = (self.rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
-            self.period_ns * (1.0 + self.cfg.rate_jitter * (2.0 * u - 1.0))
+            let interval = self.period_ns * (1.0 + self.cfg.rate_jitter * (2.0 * u - 1.0));
+            interval.round().max(1.0) as u64
         } else {
-            self.period_ns
+            self.period_step_ns
         };
-        self.next_frame_ns += interval.round().max(1.0) as u64;
         let (z, v) = *self.history.front().expect("history is never empty");
         Some(Capture {
             tick: inp.tick.saturating_sub((self.history.len() - 1) as u64),

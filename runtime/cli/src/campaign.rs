@@ -153,9 +153,6 @@ pub struct Outcome {
     pub first_seed: Vec<FlightResult>,
 }
 
-/// Seeds flown together in one lockstep run by a worker.
-const SEEDS_PER_JOB: usize = 2;
-
 /// Flies every (seed, law) pair, on all cores when there is more than one job.
 pub fn run(
     s: &Scenario,
@@ -202,52 +199,55 @@ pub fn run_with(
     lanes: Lanes,
 ) -> Outcome {
     let t0 = Instant::now();
-    // a job's seeds × laws fill whole groups of the level's lanes
-    let seeds_per_job = match lanes {
-        Lanes::Scalar => SEEDS_PER_JOB,
-        l => Plant::group_size(l),
-    };
-    // one job per seed: its laws fly side by side (see sim::fly_laws)
+    // a job is one group of the level's lanes: (seed, law) pairs in seed
+    // order, so that a seed's laws may fall in two jobs. Each flight is bit
+    // for bit what it is alone, so the grouping is free; the group's size
+    // is what fits the L1 cache: 24 flights a job (whole seeds) missed it
+    // 42 times a flight-tick, 8 flights 8 times (cachegrind, paper-sim).
+    let per_job = Plant::group_size(lanes);
+    let pairs: Vec<(Law, u64)> = seeds
+        .iter()
+        .flat_map(|&seed| laws.iter().map(move |&l| (l, seed)))
+        .collect();
     let threads = std::thread::available_parallelism()
         .map_or(1, |n| n.get())
-        .min(seeds.len().div_ceil(seeds_per_job))
+        .min(pairs.len().div_ceil(per_job))
         .max(1);
-    let mut results: Vec<Option<Vec<FlightResult>>> = vec![None; seeds.len()];
+    let mut flights: Vec<Option<FlightResult>> = vec![None; pairs.len()];
     let next = AtomicUsize::new(0);
     let (tx, rx) = channel::bounded::<(usize, Vec<FlightResult>)>(1024);
     std::thread::scope(|scope| {
         for _ in 0..threads {
             let tx = tx.clone();
-            let next = &next;
+            let (next, pairs) = (&next, &pairs);
             scope.spawn(move || loop {
-                // seeds_per_job seeds × all laws fly side by side in one job
-                let i = next.fetch_add(seeds_per_job, Ordering::Relaxed);
-                if i >= seeds.len() {
+                let i = next.fetch_add(per_job, Ordering::Relaxed);
+                if i >= pairs.len() {
                     break;
                 }
-                let chunk = &seeds[i..(i + seeds_per_job).min(seeds.len())];
-                let batch: Vec<(Law, u64)> = chunk
-                    .iter()
-                    .flat_map(|&seed| laws.iter().map(move |&l| (l, seed)))
-                    .collect();
-                let mut r = fly_batch_at(s, &batch, rng, record_first && i == 0, lanes).into_iter();
-                for (j, _) in chunk.iter().enumerate() {
-                    let row: Vec<FlightResult> = r.by_ref().take(laws.len()).collect();
-                    if tx.send((i + j, row)).is_err() {
-                        return;
-                    }
+                let batch = &pairs[i..(i + per_job).min(pairs.len())];
+                // the first seed's flights keep their traces
+                let record = record_first && i < laws.len();
+                if tx
+                    .send((i, fly_batch_at(s, batch, rng, record, lanes)))
+                    .is_err()
+                {
+                    return;
                 }
             });
         }
         drop(tx);
         for (i, r) in rx.iter() {
-            results[i] = Some(r);
-            bar.inc(laws.len() as u64);
+            bar.inc(r.len() as u64);
+            for (j, f) in r.into_iter().enumerate() {
+                flights[i + j] = Some(f);
+            }
         }
     });
-    let results: Vec<Vec<FlightResult>> = results
-        .into_iter()
-        .map(|r| r.expect("every seed flew"))
+    let mut flights = flights.into_iter().map(|f| f.expect("every flight flew"));
+    let results: Vec<Vec<FlightResult>> = seeds
+        .iter()
+        .map(|_| flights.by_ref().take(laws.len()).collect())
         .collect();
     let first_seed = results.first().cloned().unwrap_or_default();
     let mut summary = summarise(s, laws, seeds, rng, results);
