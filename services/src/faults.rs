@@ -1202,11 +1202,15 @@ impl FaultModel {
     /// at a tenth of a campaign's time).
     #[inline]
     pub fn step_into(&mut self, inp: FaultInput, out: &mut FaultEffects) {
-        let k = inp.tick;
         *out = FaultEffects::default();
-        if k < self.quiet_until {
-            return;
+        // inline: a quiet tick costs its caller a compare, not a call
+        if inp.tick >= self.quiet_until {
+            self.step_faults(inp, out);
         }
+    }
+
+    fn step_faults(&mut self, inp: FaultInput, out: &mut FaultEffects) {
+        let k = inp.tick;
         for e in &mut self.faults {
             // the gate draws every tick, so its stream depends on time alone
             let gated = match &mut e.gate {

@@ -257,8 +257,8 @@ impl Node for SlamNode {
 /// loses tracking on demand.
 #[inline]
 fn vision_input(faults: &mut FaultModel, tick: u64, x: &PlantTruth) -> SlamInput {
-    let mut fx = FaultEffects::default();
-    if !faults.is_empty() {
+    let lost = !faults.is_empty() && {
+        let mut fx = FaultEffects::default();
         faults.step_into(
             FaultInput {
                 tick,
@@ -267,8 +267,8 @@ fn vision_input(faults: &mut FaultModel, tick: u64, x: &PlantTruth) -> SlamInput
             },
             &mut fx,
         );
-    }
-    let lost = fx.vision.dropout;
+        fx.vision.dropout
+    };
     SlamInput {
         tick,
         z: x.z,

@@ -128,8 +128,6 @@ struct Coeffs {
 
 impl Coeffs {
     /// Every field's bits: two plants whose words are equal step alike.
-    /// Compared as words, without branches, since a batch compares them per
-    /// group and tick.
     fn words(&self) -> [u64; 9] {
         [
             self.h.to_bits(),
@@ -366,11 +364,28 @@ fn group(l: Lanes) -> usize {
     }
 }
 
+/// A number for each distinct set of coefficients met in this process,
+/// equal exactly when their bits are.
+fn coeffs_id(c: &Coeffs) -> u32 {
+    use std::collections::HashMap;
+    use std::sync::{Mutex, OnceLock};
+    static IDS: OnceLock<Mutex<HashMap<[u64; 9], u32>>> = OnceLock::new();
+    let mut ids = IDS
+        .get_or_init(Default::default)
+        .lock()
+        .unwrap_or_else(|e| e.into_inner());
+    let next = ids.len() as u32;
+    *ids.entry(c.words()).or_insert(next)
+}
+
 #[derive(Clone, Debug)]
 pub struct Plant {
     cfg: PlantConfig,
     state: PlantState,
     c: Coeffs,
+    /// Equal for plants of equal coefficients (see [`coeffs_id`]): a group
+    /// is checked with one compare a plant, not nine words.
+    coeffs_id: u32,
     /// How a batch of plants is stepped: bit for bit the same at every level.
     pub(crate) lanes: Lanes,
     /// The command guard and the controller-down mode of its input path.
@@ -425,6 +440,7 @@ impl Plant {
         Self {
             cfg,
             state,
+            coeffs_id: coeffs_id(&c),
             c,
             lanes: Lanes::Scalar,
             command_path: CommandPath::default(),
@@ -524,10 +540,8 @@ impl Plant {
         inputs: &[PlantInput],
         kernel: impl Fn(&Coeffs, &mut B),
     ) -> Option<usize> {
-        let c = plants.first()?.c;
-        let w = c.words();
-        let differ = |p: &Plant| p.c.words().iter().zip(&w).fold(0, |d, (a, b)| d | (a ^ b));
-        if plants.len() < B::N || plants[..B::N].iter().fold(0, |d, p| d | differ(p)) != 0 {
+        let (c, id) = plants.first().map(|p| (p.c, p.coeffs_id))?;
+        if plants.len() < B::N || !plants[..B::N].iter().all(|p| p.coeffs_id == id) {
             return None;
         }
         let mut b = B::gather(plants, inputs);

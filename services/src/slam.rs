@@ -510,16 +510,20 @@ impl Slam {
     /// is ready, with the capture `latency_s` earlier.
     #[inline]
     pub fn capture(&mut self, inp: &SlamInput) -> Option<Capture> {
-        match self.history.front_mut() {
-            // no latency: the one entry is this tick's
-            Some(h) if self.latency_ticks == 0 => *h = (inp.z, inp.v),
+        // no latency: the one entry is this tick's
+        let now = match self.history.front_mut() {
+            Some(h) if self.latency_ticks == 0 => {
+                *h = (inp.z, inp.v);
+                true
+            }
             _ => {
                 if self.history.len() > self.latency_ticks {
                     self.history.pop_front();
                 }
                 self.history.push_back((inp.z, inp.v));
+                false
             }
-        }
+        };
         let now_ns = inp.tick * self.tick_ns;
         if now_ns < self.next_frame_ns {
             return None;
@@ -531,6 +535,13 @@ impl Slam {
         } else {
             self.period_step_ns
         };
+        if now {
+            return Some(Capture {
+                tick: inp.tick,
+                z: inp.z,
+                v: inp.v,
+            });
+        }
         let (z, v) = *self.history.front().expect("history is never empty");
         Some(Capture {
             tick: inp.tick.saturating_sub((self.history.len() - 1) as u64),
