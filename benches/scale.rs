@@ -120,7 +120,12 @@ fn main() {
     for l in &levels {
         runs.push((l.name().into(), vec![], vec![]));
     }
-    for _round in 0..5 {
+    let rounds: usize = std::env::var("HOVERGUARD_SCALE_ROUNDS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(5)
+        .max(1);
+    for _round in 0..rounds {
         for (name, wall, inside) in runs.iter_mut() {
             let (w, i, _) = if name == "old build" {
                 timed(old.as_deref().unwrap(), &campaign)
@@ -133,7 +138,7 @@ fn main() {
             inside.push(i);
         }
     }
-    println!("\npaper-sim, 1000 seeds × 3 laws, {threads} threads, 5 interleaved rounds (s inside the run; wall with process start):");
+    println!("\npaper-sim, 1000 seeds × 3 laws, {threads} threads, {rounds} interleaved rounds (s inside the run; wall with process start):");
     let scalar = median(runs.iter().find(|r| r.0 == "scalar").unwrap().2.clone());
     let mut camp = serde_json::Map::new();
     for (name, wall, inside) in &runs {
@@ -155,6 +160,34 @@ fn main() {
                 "flights_per_s_per_core": per_core, "speedup_over_scalar": scalar / m}),
         );
     }
+
+    // ratios within a round, where the VM's drift cancels: median and range
+    println!("\npaired ratios (one per round, median and range):");
+    let mut paired = serde_json::Map::new();
+    let refs: Vec<&str> = ["old build", "scalar"]
+        .into_iter()
+        .filter(|r| runs.iter().any(|x| x.0 == *r))
+        .collect();
+    for (name, _, inside) in &runs {
+        for &r in &refs {
+            if name == r || (r == "scalar" && name == "old build") {
+                continue;
+            }
+            let base = &runs.iter().find(|x| x.0 == r).unwrap().2;
+            let q: Vec<f64> = inside.iter().zip(base).map(|(a, b)| a / b).collect();
+            let (lo, hi) = (
+                q.iter().copied().fold(f64::INFINITY, f64::min),
+                q.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+            );
+            let m = median(q);
+            println!("  {name:<7} / {r:<9} {m:.3} ({lo:.3}–{hi:.3})");
+            paired.insert(
+                format!("{name}/{r}"),
+                serde_json::json!({"median": m, "min": lo, "max": hi}),
+            );
+        }
+    }
+    camp.insert("paired_ratios".into(), paired.into());
 
     // the big campaign: time and memory
     let flights: u64 = std::env::var("HOVERGUARD_SCALE_FLIGHTS")
