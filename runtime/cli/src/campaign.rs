@@ -380,3 +380,51 @@ fn ordered_map<S: serde::Serializer>(
     }
     m.end()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hoverguard_services::sim::fly;
+
+    /// A job is one lane group of (seed, law) pairs, so a seed's laws may
+    /// fly in two jobs: every per-seed value must still be its own flight's,
+    /// at every level, with seeds that fill no group evenly.
+    #[test]
+    fn per_seed_values_are_each_flights_own_whatever_the_grouping() {
+        let s = Scenario::load("bebop-hover").unwrap();
+        let laws = Law::ALL;
+        let seeds: Vec<u64> = (3..10).collect();
+        let alone: Vec<Vec<FlightResult>> = seeds
+            .iter()
+            .map(|&seed| {
+                laws.iter()
+                    .map(|&l| fly(&s, l, seed, RngKind::Pcg, false))
+                    .collect()
+            })
+            .collect();
+        for lanes in Lanes::ALL.into_iter().filter(|l| l.supported()) {
+            let o = run(&s, &laws, &seeds, RngKind::Pcg, true, false, lanes);
+            assert_eq!(o.summary.seeds, seeds);
+            for (li, (law, c)) in o.summary.controllers.iter().enumerate() {
+                assert_eq!(*law, laws[li]);
+                for (i, a) in alone.iter().enumerate() {
+                    assert_eq!(
+                        c.rmse.per_seed[i].to_bits(),
+                        a[li].rmse.to_bits(),
+                        "{lanes:?} {law:?} seed {}",
+                        seeds[i]
+                    );
+                    // as JSON: a NaN coverage (no faulty tick) is null on both sides
+                    let json = |d: &Detection| serde_json::to_value(d).unwrap();
+                    assert_eq!(json(&c.per_seed_detection[i]), json(&a[li].detection));
+                }
+            }
+            // the first seed's flights keep their traces, in law order
+            assert_eq!(o.first_seed.len(), laws.len());
+            for (f, &l) in o.first_seed.iter().zip(&laws) {
+                assert_eq!((f.law, f.seed), (l, seeds[0]));
+                assert!(f.trace.as_ref().is_some_and(|t| !t.is_empty()));
+            }
+        }
+    }
+}
