@@ -399,27 +399,8 @@ fn a_sweep_flies_every_point_on_the_same_seeds_and_its_shards_merge_exactly() {
 
 #[test]
 fn every_simd_level_flies_the_same_campaign_and_a_missing_one_is_refused() {
-    let at = |l: &str| {
-        comparable(ok(
-            &runtime(&[
-                "sim",
-                "--scenario",
-                SCENARIO,
-                "--seeds",
-                SEEDS,
-                "--lanes",
-                l,
-                "--json",
-            ]),
-            l,
-        ))
-    };
-    let scalar = at("scalar");
-    assert_eq!(at("auto"), scalar);
-    // sse2 is x86-64's baseline; avx2 and avx512 where this CPU has them
-    let mut flown = 0;
-    for l in ["sse2", "avx2", "avx512"] {
-        let out = runtime(&[
+    let fly = |l: &str| {
+        runtime(&[
             "sim",
             "--scenario",
             SCENARIO,
@@ -428,7 +409,15 @@ fn every_simd_level_flies_the_same_campaign_and_a_missing_one_is_refused() {
             "--lanes",
             l,
             "--json",
-        ]);
+        ])
+    };
+    let at = |l: &str| comparable(ok(&fly(l), l));
+    let scalar = at("scalar");
+    assert_eq!(at("auto"), scalar);
+    // sse2 is x86-64's baseline; avx2 and avx512 where this CPU has them
+    let mut flown = 0;
+    for l in ["sse2", "avx2", "avx512"] {
+        let out = fly(l);
         if out.status.success() {
             assert_eq!(
                 comparable(serde_json::from_slice(&out.stdout).unwrap()),

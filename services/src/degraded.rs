@@ -110,15 +110,7 @@ pub fn age_s(k: u64, h: &Header, tick_s: f64) -> f64 {
     if h.is_void() {
         f64::INFINITY
     } else {
-        let d = k.saturating_sub(h.tick);
-        // as i64: one conversion instruction where u64 → f64 takes a dozen
-        // (the same value below 2⁶³); every node asks this each release
-        let d = if d < 1 << 63 {
-            d as i64 as f64
-        } else {
-            d as f64
-        };
-        d * tick_s
+        k.saturating_sub(h.tick) as f64 * tick_s
     }
 }
 

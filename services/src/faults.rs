@@ -1183,12 +1183,6 @@ impl FaultModel {
         }
     }
 
-    /// No fault acts on these targets: every tick's effects are none, and
-    /// nothing draws.
-    pub fn is_empty(&self) -> bool {
-        self.faults.is_empty()
-    }
-
     /// Fault effects at tick k. Must be called once per tick in order: random
     /// draws advance with time, from t = 0, whether or not a window is open.
     pub fn step(&mut self, inp: FaultInput) -> FaultEffects {

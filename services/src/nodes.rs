@@ -257,18 +257,16 @@ impl Node for SlamNode {
 /// loses tracking on demand.
 #[inline]
 fn vision_input(faults: &mut FaultModel, tick: u64, x: &PlantTruth) -> SlamInput {
-    let lost = !faults.is_empty() && {
-        let mut fx = FaultEffects::default();
-        faults.step_into(
-            FaultInput {
-                tick,
-                z: x.z,
-                v: x.v,
-            },
-            &mut fx,
-        );
-        fx.vision.dropout
-    };
+    let mut fx = FaultEffects::default();
+    faults.step_into(
+        FaultInput {
+            tick,
+            z: x.z,
+            v: x.v,
+        },
+        &mut fx,
+    );
+    let lost = fx.vision.dropout;
     SlamInput {
         tick,
         z: x.z,

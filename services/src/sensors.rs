@@ -154,16 +154,14 @@ impl Sensors {
     #[inline]
     pub fn step(&mut self, inp: SensorInput) -> SensorOutput {
         let mut fx = FaultEffects::default();
-        if !self.faults.is_empty() {
-            self.faults.step_into(
-                FaultInput {
-                    tick: inp.tick,
-                    z: inp.z,
-                    v: inp.v,
-                },
-                &mut fx,
-            );
-        }
+        self.faults.step_into(
+            FaultInput {
+                tick: inp.tick,
+                z: inp.z,
+                v: inp.v,
+            },
+            &mut fx,
+        );
         let mut noise = 0.0;
         if let Some(n) = &self.range_noise {
             noise = n.sample(&mut self.rng);
