@@ -620,6 +620,9 @@ pub trait NodeKind: Send + Sync {
     fn output_size(&self, stream: &str) -> Option<usize>;
     /// The largest sample it reads or writes.
     fn largest_sample(&self) -> usize;
+    /// Its snapshots are `BulkSnapshot`s on `bulk/state/<node>` (its state
+    /// outgrows the 4 KiB of a `NodeSnapshot`).
+    fn bulk_state(&self) -> bool;
     /// Adds the node's slots to a lockstep bus.
     fn add_slots(&self, bus: &mut Bus);
     /// The node of every flight of a batch, wired to each flight's bus.
@@ -646,6 +649,11 @@ pub trait LockstepNode: Task<()> {
     fn snapshots(&self) -> Vec<Vec<u8>>;
     /// Restores flight `i` from bytes of [`LockstepNode::snapshots`].
     fn restore(&mut self, i: usize, bytes: &[u8]) -> Result<(), String>;
+    /// Takes over the staged outputs that `old` (the same node, replaced by
+    /// this one) made and that are not yet due: once made, a sample is the
+    /// transport's, and outlives its maker, as it does between processes.
+    fn take_staged(&mut self, old: &mut dyn LockstepNode);
+    fn as_any_mut(&mut self) -> &mut dyn std::any::Any;
 }
 
 pub(crate) struct KindOf<N>(pub(crate) PhantomData<fn() -> N>);
@@ -674,6 +682,10 @@ impl<N: Node> NodeKind for KindOf<N> {
             .chain(N::Out::sizes())
             .max()
             .unwrap_or(0)
+    }
+
+    fn bulk_state(&self) -> bool {
+        N::BULK_STATE_BYTES > 0
     }
 
     fn add_slots(&self, bus: &mut Bus) {

@@ -86,6 +86,29 @@ pub trait Node: Send + Sized + 'static {
     fn snapshot(&self) -> Self::State;
     fn restore(&mut self, s: &Self::State);
 
+    /// The most bytes of state beyond [`Node::State`]'s fixed size: a
+    /// tracker's map and the frames it tracks from. 0 for most nodes.
+    const BULK_STATE_BYTES: usize = 0;
+
+    /// Writes the state beyond `State` into `out` (`BULK_STATE_BYTES`
+    /// long) and returns the bytes used.
+    fn snapshot_bulk(&self, _out: &mut [u8]) -> usize {
+        0
+    }
+
+    /// Restores what [`Node::snapshot_bulk`] wrote; on an error the node
+    /// is as it was.
+    fn restore_bulk(&mut self, bytes: &[u8]) -> Result<(), String> {
+        if bytes.is_empty() {
+            Ok(())
+        } else {
+            Err(format!(
+                "{} bytes of bulk state for a node that has none",
+                bytes.len()
+            ))
+        }
+    }
+
     /// Steps the same node of several flights of one tick (the lockstep
     /// executor's batch). Override to share work across flights; the result
     /// must equal stepping each alone.
@@ -95,6 +118,44 @@ pub trait Node: Send + Sized + 'static {
             n.step(ctx, input, out);
         }
     }
+}
+
+/// A node's whole snapshot as bytes: its `State`, then its bulk state.
+pub fn snapshot_bytes<N: Node>(n: &N) -> Vec<u8> {
+    let mut v = bytemuck::bytes_of(&n.snapshot()).to_vec();
+    let fixed = v.len();
+    if N::BULK_STATE_BYTES > 0 {
+        v.resize(fixed + N::BULK_STATE_BYTES, 0);
+        let used = n.snapshot_bulk(&mut v[fixed..]);
+        v.truncate(fixed + used);
+    }
+    v
+}
+
+/// Restores a snapshot made by [`snapshot_bytes`] (or carried by a
+/// `NodeSnapshot`/`BulkSnapshot` sample); bytes of another size are refused.
+pub fn restore_bytes<N: Node>(n: &mut N, bytes: &[u8]) -> Result<(), String> {
+    let fixed = std::mem::size_of::<N::State>();
+    let fits = bytes.len() == fixed
+        || (N::BULK_STATE_BYTES > 0
+            && (fixed..=fixed + N::BULK_STATE_BYTES).contains(&bytes.len()));
+    if !fits {
+        return Err(format!(
+            "a snapshot of {} bytes does not fit a state of {fixed} bytes{}",
+            bytes.len(),
+            if N::BULK_STATE_BYTES > 0 {
+                format!(" and at most {} of bulk state", N::BULK_STATE_BYTES)
+            } else {
+                String::new()
+            }
+        ));
+    }
+    let st: N::State = bytemuck::try_pod_read_unaligned(&bytes[..fixed])
+        .map_err(|e| format!("a snapshot of {fixed} bytes: {e}"))?;
+    // the bulk first: its errors leave the node as it was
+    n.restore_bulk(&bytes[fixed..])?;
+    n.restore(&st);
+    Ok(())
 }
 
 /// Resolved slots of one flight's bus for one node: inputs then outputs.

@@ -455,6 +455,19 @@ impl Node for TrackedSlamNode {
     fn restore(&mut self, s: &Self::State) {
         s.restore_into(self);
     }
+
+    // the map, and the last frame and keyframe it is tracked from: a
+    // restarted tracker goes on with its map, as every node with its state
+    const BULK_STATE_BYTES: usize =
+        crate::vision::odometry::snapshot_bytes(hoverguard_schemas::FRAME_MAX_PIXELS);
+
+    fn snapshot_bulk(&self, out: &mut [u8]) -> usize {
+        self.odo.snapshot_into(out)
+    }
+
+    fn restore_bulk(&mut self, bytes: &[u8]) -> Result<(), String> {
+        self.odo.restore_from(bytes)
+    }
 }
 
 /// Eq. 12's depth image paired with each frame, for an RGB-D SLAM (the

@@ -285,7 +285,8 @@ impl TrackedSlamState {
         n.pose.tracking = self.tracking as u8;
         restore_judge(&mut n.judge, (self.ok_since, self.queued, self.ranges));
         n.reinits = self.reinits;
-        n.restart_map(self.initialised != 0);
+        // the map itself is the node's bulk state (`Odometry::restore_from`)
+        n.initialised = self.initialised != 0;
     }
 }
 

@@ -428,3 +428,97 @@ fn a_transport_fault_on_the_tracked_pose_acts_where_it_is_published() {
         "nothing changes before the fault"
     );
 }
+
+/// The tracked flight with a tracking loss from 4.0 to 4.4 s, recorded.
+fn lossy() -> Scenario {
+    let mut s = tracked(&["duration_s=7"]);
+    let f: hoverguard_services::faults::Fault =
+        toml::from_str("kind = \"tracking_loss\"\nstart = 4.0\nend = 4.4\n").unwrap();
+    s.faults.push(f);
+    s.validate("test").unwrap();
+    s
+}
+
+/// Flies to tick `k`, then, with `restore`, swaps the vision node for a
+/// fresh one built with another seed and restored from its snapshot's
+/// bytes (without, the fresh node alone), and flies on.
+fn tracked_resumed(
+    s: &Scenario,
+    k: u64,
+    restore: bool,
+) -> (Vec<hoverguard_services::sim::TraceRow>, usize) {
+    let g = graph_of(s);
+    let node = g.nodes.iter().position(|n| n.name == "slam").unwrap();
+    let mut f = Flight::new(&g, s, &[(Law::Ftc1, SEED)], RngKind::Pcg, true).unwrap();
+    f.run(0, k);
+    let bytes = f.snapshots(node).pop().unwrap();
+    f.renew_node(&g, s, node, SEED + 1000).unwrap();
+    if restore {
+        f.restore(node, 0, &bytes).unwrap();
+    }
+    f.run(k + 1, f.last_tick());
+    (f.finish().pop().unwrap().trace.unwrap(), bytes.len())
+}
+
+#[test]
+fn a_restored_tracker_goes_on_with_its_map_bit_for_bit_tracking_lost_and_relocalised() {
+    let s = lossy();
+    let want = fly(&s, Law::Ftc1, SEED, RngKind::Pcg, true).trace.unwrap();
+    let tracking = |k: usize| want[k].tracking;
+    // the flight has each state: no map yet, tracking, lost, tracking again
+    let (uninit, before, lost, after) = (20, 300, 425, 600);
+    assert_eq!(tracking(uninit), TRACKING_UNINITIALISED);
+    assert_eq!(tracking(before), TRACKING_OK);
+    assert_eq!(tracking(lost), hoverguard_schemas::TRACKING_LOST);
+    assert_eq!(tracking(after), TRACKING_OK);
+    for k in [uninit, before, 301, 302, lost, after] {
+        let (got, len) = tracked_resumed(&s, k as u64, true);
+        assert!(
+            got == want,
+            "restored at tick {k}: diverges from tick {}",
+            got.iter().zip(&want).position(|(a, b)| a != b).unwrap_or(0)
+        );
+        // with a map, the snapshot holds it and the frames it tracks from:
+        // the last one and the keyframe's, or while lost the keyframe's
+        let frames = match k {
+            _ if k == lost => 1,
+            _ if k >= before => 2,
+            _ => 0,
+        };
+        assert!(
+            (frames * 640 * 480..(frames + 1) * 640 * 480).contains(&len),
+            "{len} bytes at tick {k}"
+        );
+    }
+    // a fresh tracker alone starts a new map: the check above can fail
+    let (alone, _) = tracked_resumed(&s, before as u64, false);
+    assert!(alone != want, "a fresh tracker without the snapshot");
+    assert!(alone[before..before + 20]
+        .iter()
+        .any(|r| r.tracking == TRACKING_UNINITIALISED));
+}
+
+#[test]
+fn a_tracker_s_snapshot_cut_short_or_of_another_camera_is_refused_naming_why() {
+    let s = tracked(&["duration_s=4"]);
+    let g = graph_of(&s);
+    let node = g.nodes.iter().position(|n| n.name == "slam").unwrap();
+    let mut f = Flight::new(&g, &s, &[(Law::Ftc1, SEED)], RngKind::Pcg, false).unwrap();
+    f.run(0, 300);
+    let bytes = f.snapshots(node).pop().unwrap();
+    let e = f
+        .restore(node, 0, &bytes[..bytes.len() - 1000])
+        .unwrap_err();
+    assert!(e.contains("ends inside a frame"), "{e}");
+    let mut junk = bytes.clone();
+    junk.push(0);
+    let e = f.restore(node, 0, &junk).unwrap_err();
+    assert!(e.contains("after the tracker's snapshot"), "{e}");
+    // a smaller camera's tracker
+    let small = tracked(&["duration_s=4", "slam.camera.height=400"]);
+    let mut f2 = Flight::new(&g, &small, &[(Law::Ftc1, SEED)], RngKind::Pcg, false).unwrap();
+    let e = f2.restore(node, 0, &bytes).unwrap_err();
+    assert!(e.contains("for a camera of 256000"), "{e}");
+    // and a whole one is taken, after all of these
+    f.restore(node, 0, &bytes).unwrap();
+}

@@ -10,7 +10,7 @@ use iceoryx2::prelude::ZeroCopySend;
 
 /// Bumped on any change of a sample layout or meaning. Compared when a
 /// process opens a stream; a mismatch is refused with both versions named.
-pub const SCHEMA_VERSION: u32 = 8;
+pub const SCHEMA_VERSION: u32 = 9;
 
 /// Attribute key under which each stream records its schema version.
 pub const SCHEMA_ATTRIBUTE: &str = "hoverguard.schema_version";
@@ -178,6 +178,12 @@ pub fn file_stem(stream: &str) -> String {
 /// The stream on which node `node` publishes its snapshot every tick.
 pub fn state_stream(node: &str) -> String {
     format!("state/{node}")
+}
+
+/// The stream of node `node`'s snapshots when they are [`BulkSnapshot`]s:
+/// a `bulk/` stream, whose few chunks keep its segment small.
+pub fn bulk_state_stream(node: &str) -> String {
+    format!("{BULK_PREFIX}state/{node}")
 }
 
 /// The iceoryx2 limits of one stream that differ between streams.
@@ -551,6 +557,34 @@ pub struct DepthImage {
 
 // a Pod header, u64s, an f64, u32s, 8 u8s, then f32s
 bulk_sample!(DepthImage, "hoverguard::DepthImage");
+// a Pod header, a u64, two u32s, then u8s summing to a multiple of 8
+bulk_sample!(BulkSnapshot, "hoverguard::BulkSnapshot");
+const _: () = assert!(
+    core::mem::size_of::<BulkSnapshot>()
+        == core::mem::size_of::<Header>() + 8 + 4 + 4 + MAX_BULK_STATE_BYTES
+        && MAX_BULK_STATE_BYTES % 8 == 0
+);
+
+impl Sample for BulkSnapshot {
+    const NAME: &'static str = "bulk/state";
+    // as a frame's: the header and the sequence, not the megabyte
+    const CHECKED_BYTES: usize = core::mem::size_of::<Header>() + 16;
+    fn header(&self) -> &Header {
+        &self.header
+    }
+    fn header_mut(&mut self) -> &mut Header {
+        &mut self.header
+    }
+    fn validate(&self) -> Result<(), &'static str> {
+        if self.len as usize > MAX_BULK_STATE_BYTES {
+            return Err("len");
+        }
+        Ok(())
+    }
+    fn link_key(&self, _tick: u64) -> u64 {
+        self.resume_tick
+    }
+}
 const _: () = assert!(
     core::mem::size_of::<DepthImage>()
         == core::mem::size_of::<Header>() + 8 + 8 + 8 + 4 + 4 + 1 + 7 + 4 * FRAME_MAX_PIXELS
@@ -683,6 +717,25 @@ impl Default for NodeSnapshot {
     }
 }
 sample!(NodeSnapshot, "state", []);
+
+/// Largest state a bulk snapshot carries: two frames' pixels (a tracker's
+/// last frame and its keyframe's) and 192 KiB for its map and the rest.
+pub const MAX_BULK_STATE_BYTES: usize = 2 * FRAME_MAX_PIXELS + 192 * 1024;
+
+/// The snapshot of a node whose state outgrows [`NodeSnapshot`] (the
+/// tracked vision source's map and frames), on [`bulk_state_stream`]: the
+/// same meaning, written in place into the loan.
+#[derive(Clone, Copy, Debug)]
+#[repr(C)]
+pub struct BulkSnapshot {
+    pub header: Header,
+    /// The first release the node has not run.
+    pub resume_tick: u64,
+    /// Bytes of `state` in use.
+    pub len: u32,
+    pub _pad: u32,
+    pub state: [u8; MAX_BULK_STATE_BYTES],
+}
 
 impl LoopStats {
     pub fn set_name(&mut self, s: &str) {
@@ -898,6 +951,13 @@ mod layout {
                 _pad,
                 state
             }),
+            layout!(BulkSnapshot {
+                header,
+                resume_tick,
+                len,
+                _pad,
+                state
+            }),
         ]
     }
 
@@ -924,6 +984,8 @@ mod layout {
         (7, 0xd010b97732ec4526),
         // 8: eq. 12's depth paired with each frame, `bulk/depth`
         (8, 0xc5972abcca7b6eab),
+        // 9: a node's snapshot too large for 4 KiB, `bulk/state/<node>`
+        (9, 0x822b8383f34d8526),
     ];
 
     #[test]

@@ -4,13 +4,16 @@
 use super::{Host, PortMaker, Progress};
 use crate::graph::NodeDecl;
 use crate::node::{Node, Ports, RunArgs};
-use anyhow::{anyhow, bail, Result};
+use anyhow::{anyhow, Result};
 use hoverguard_runtime::clock::monotonic_ns;
 use hoverguard_runtime::hist::LatencyHist;
 use hoverguard_runtime::ingress::UdpIngress;
 use hoverguard_runtime::transport::{Publisher, TransportError};
 use hoverguard_runtime::{signals, LoopId, Releases, TickCtx};
-use hoverguard_schemas::{state_stream, NodeSnapshot, MAX_STATE_BYTES};
+use hoverguard_schemas::{
+    bulk_state_stream, state_stream, BulkSnapshot, NodeSnapshot, MAX_BULK_STATE_BYTES,
+    MAX_STATE_BYTES,
+};
 
 /// Runs every node of the host's service, each on its own thread; the
 /// first real failure is reported, and a stop it caused in the others is not.
@@ -74,27 +77,61 @@ fn is_stop(e: &anyhow::Error) -> bool {
 }
 
 /// Publishes a node's snapshot after each release: the launcher keeps the
-/// last few, and a restart hands one back.
-struct StatePort {
-    publisher: Publisher<NodeSnapshot>,
+/// last few, and a restart hands one back. A node with bulk state (the
+/// tracker's map and frames) publishes `BulkSnapshot`s on a `bulk/` stream.
+enum StatePort {
+    Fixed(Publisher<NodeSnapshot>),
+    Bulk(Publisher<BulkSnapshot>),
 }
 
 impl StatePort {
+    fn open<N: Node>(t: &hoverguard_runtime::transport::Transport, node: &str) -> Result<Self> {
+        const { assert!(size_of::<N::State>() <= MAX_STATE_BYTES) };
+        const { assert!(size_of::<N::State>() + N::BULK_STATE_BYTES <= MAX_BULK_STATE_BYTES) };
+        Ok(if N::BULK_STATE_BYTES > 0 {
+            let stream: &'static str = Box::leak(bulk_state_stream(node).into_boxed_str());
+            StatePort::Bulk(t.publisher_at::<BulkSnapshot>(stream)?)
+        } else {
+            let stream: &'static str = Box::leak(state_stream(node).into_boxed_str());
+            StatePort::Fixed(t.publisher_at::<NodeSnapshot>(stream)?)
+        })
+    }
+
+    fn update_connections(&self) {
+        match self {
+            StatePort::Fixed(p) => p.update_connections(),
+            StatePort::Bulk(p) => p.update_connections(),
+        }
+    }
+
     fn publish<N: Node>(&mut self, node: &N, resume_tick: u64) -> Result<(), TransportError> {
         let st = node.snapshot();
-        let bytes = bytemuck::bytes_of(&st);
-        let mut loan = self.publisher.loan()?;
-        loan.resume_tick = resume_tick;
-        loan.len = bytes.len() as u32;
-        loan.state[..bytes.len()].copy_from_slice(bytes);
-        self.publisher.send(resume_tick, loan).map(|_| ())
+        let fixed = bytemuck::bytes_of(&st);
+        match self {
+            StatePort::Fixed(p) => {
+                let mut loan = p.loan()?;
+                loan.resume_tick = resume_tick;
+                loan.len = fixed.len() as u32;
+                loan.state[..fixed.len()].copy_from_slice(fixed);
+                p.send(resume_tick, loan).map(|_| ())
+            }
+            StatePort::Bulk(p) => {
+                // written in place: a megabyte is never built on the stack
+                let mut loan = p.loan_in_place()?;
+                loan.resume_tick = resume_tick;
+                loan.state[..fixed.len()].copy_from_slice(fixed);
+                let end = fixed.len() + N::BULK_STATE_BYTES;
+                let used = node.snapshot_bulk(&mut loan.state[fixed.len()..end]);
+                loan.len = (fixed.len() + used) as u32;
+                p.send(resume_tick, loan).map(|_| ())
+            }
+        }
     }
 }
 
 /// Runs node `N` as declared by `decl` on the calling thread: real-time
 /// settings, ports, then every release until the last tick or a stop.
 pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
-    const { assert!(size_of::<N::State>() <= MAX_STATE_BYTES) };
     // set up at normal priority: a set-up step of iceoryx2 that waits on
     // another process must never spin above it on a shared CPU
     let t = h.transport(decl.name)?;
@@ -105,10 +142,7 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
     };
     let mut ins = N::In::open_in(&maker)?;
     let mut outs = N::Out::open_out(&maker)?;
-    let stream: &'static str = Box::leak(state_stream(decl.name).into_boxed_str());
-    let mut state = StatePort {
-        publisher: t.publisher_at::<NodeSnapshot>(stream)?,
-    };
+    let mut state = StatePort::open::<N>(&t, decl.name)?;
     let args = RunArgs {
         law: h.law,
         seed: h.seed,
@@ -128,15 +162,8 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
     }
     let mut resume = 0;
     if let Some(r) = h.restore_of(decl.name) {
-        if r.state.len() != size_of::<N::State>() {
-            bail!(
-                "node `{}`: the snapshot to restore has {} bytes; its state has {}",
-                decl.name,
-                r.state.len(),
-                size_of::<N::State>()
-            );
-        }
-        node.restore(&bytemuck::pod_read_unaligned(&r.state));
+        crate::node::restore_bytes(&mut node, &r.state)
+            .map_err(|e| anyhow!("node `{}`: the snapshot to restore: {e}", decl.name))?;
         resume = r.resume_tick;
     }
     // an outside input (a real SLAM's poses): read at each release without
@@ -208,7 +235,7 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
                 // a dead subscriber not yet cleaned up costs milliseconds
                 if progress.beat() {
                     N::Out::refresh(outs);
-                    state.publisher.update_connections();
+                    state.update_connections();
                 }
                 signals::stop_requested()
             };

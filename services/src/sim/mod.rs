@@ -185,23 +185,32 @@ impl<N: Node> LockstepNode for NodeBatch<N> {
     }
 
     fn snapshots(&self) -> Vec<Vec<u8>> {
-        self.nodes
-            .iter()
-            .map(|n| bytemuck::bytes_of(&n.snapshot()).to_vec())
-            .collect()
+        self.nodes.iter().map(crate::node::snapshot_bytes).collect()
     }
 
     fn restore(&mut self, i: usize, bytes: &[u8]) -> Result<(), String> {
-        let st: N::State = bytemuck::try_pod_read_unaligned(bytes).map_err(|e| {
-            format!(
-                "a snapshot of {} bytes does not fit a state of {} bytes: {e}",
-                bytes.len(),
-                std::mem::size_of::<N::State>()
-            )
-        })?;
         let n = self.nodes.get_mut(i).ok_or("no such flight")?;
-        n.restore(&st);
-        Ok(())
+        crate::node::restore_bytes(n, bytes)
+    }
+
+    fn take_staged(&mut self, old: &mut dyn LockstepNode) {
+        use std::sync::atomic::Ordering::Relaxed;
+        let Some(old) = old.as_any_mut().downcast_mut::<NodeBatch<N>>() else {
+            return;
+        };
+        if old.pairs.len() != self.pairs.len() || old.due.load(Relaxed) == u64::MAX {
+            return;
+        }
+        for (o, n) in old.pairs.iter().zip(&self.pairs) {
+            // SAFETY: two staging buses' cells of the same ports, distinct;
+            // no step runs during a renewal.
+            unsafe { N::Out::copy(o.0, n.0) };
+        }
+        self.due.store(old.due.load(Relaxed), Relaxed);
+    }
+
+    fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
+        self
     }
 }
 
@@ -504,10 +513,11 @@ impl Flight {
             .collect();
         let staged = self.commits[node].is_some();
         let lead = graph.nodes[node].lead_ticks;
-        self.nodes[node] =
-            graph.nodes[node]
-                .kind
-                .lockstep(s, &flights, &self.buses, staged, lead)?;
+        let mut fresh = graph.nodes[node]
+            .kind
+            .lockstep(s, &flights, &self.buses, staged, lead)?;
+        fresh.take_staged(self.nodes[node].as_mut());
+        self.nodes[node] = fresh;
         self.commits[node] = self.nodes[node].commit();
         Ok(())
     }

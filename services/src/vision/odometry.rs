@@ -96,6 +96,134 @@ impl TrackedConfig {
 /// The most map points a tracker holds (the bound of its snapshot).
 pub const MAX_POINTS: usize = 2048;
 
+/// Bytes of a map point in a snapshot: world (3 f64) and pixel (2 f64).
+const POINT_BYTES: usize = 5 * 8;
+
+/// The most bytes of [`Odometry::snapshot_into`] for frames of `pixels`:
+/// the fixed fields, two point sets (the tracked points and the
+/// keyframe's) and two frames (the last one, which Lucas–Kanade tracks
+/// from, and the keyframe's, which relocalisation matches against).
+pub const fn snapshot_bytes(pixels: usize) -> usize {
+    SNAPSHOT_HEAD + 2 * (8 + MAX_POINTS * POINT_BYTES) + 2 * (8 + pixels)
+}
+
+/// The fixed fields of a snapshot: tag, size, state, generator, counts,
+/// pose, motion and the keyframe's pose (each pose 12 f64 and a flag).
+const SNAPSHOT_HEAD: usize = 8 + 8 + 8 + 32 + 40 + 3 * (8 + 96);
+
+/// "HGODOM1\0": a snapshot's first word, so that other bytes are refused.
+const SNAPSHOT_TAG: u64 = u64::from_le_bytes(*b"HGODOM1\0");
+
+/// Writes little-endian words into a byte slice.
+struct Put<'a> {
+    out: &'a mut [u8],
+    at: usize,
+}
+
+impl Put<'_> {
+    fn u64(&mut self, v: u64) {
+        self.out[self.at..self.at + 8].copy_from_slice(&v.to_le_bytes());
+        self.at += 8;
+    }
+    fn f64(&mut self, v: f64) {
+        self.u64(v.to_bits());
+    }
+    fn pose(&mut self, p: Option<&Pose>) {
+        self.u64(p.is_some() as u64);
+        let p = p.copied().unwrap_or(Pose {
+            r: Matrix3::zeros(),
+            t: Vector3::zeros(),
+        });
+        p.r.iter().chain(p.t.iter()).for_each(|&v| self.f64(v));
+    }
+    fn points(&mut self, ps: &[MapPoint]) {
+        self.u64(ps.len() as u64);
+        for p in ps {
+            p.world
+                .iter()
+                .chain(p.pixel.iter())
+                .for_each(|&v| self.f64(v));
+        }
+    }
+    /// A frame's pixels, from its pyramid's base (u8 values held as f32).
+    fn frame(&mut self, p: Option<&Pyramid>, pixels: usize) {
+        self.u64(p.is_some() as u64);
+        if let Some(p) = p {
+            for (o, &v) in self.out[self.at..self.at + pixels]
+                .iter_mut()
+                .zip(&p.levels[0].px)
+            {
+                *o = v as u8;
+            }
+            self.at += pixels;
+        }
+    }
+}
+
+/// Reads what [`Put`] wrote; every read is checked against the end.
+struct Get<'a> {
+    b: &'a [u8],
+    at: usize,
+}
+
+impl Get<'_> {
+    fn u64(&mut self) -> Result<u64, String> {
+        let w = self
+            .b
+            .get(self.at..self.at + 8)
+            .ok_or_else(|| format!("the tracker's snapshot ends at byte {}", self.b.len()))?;
+        self.at += 8;
+        Ok(u64::from_le_bytes(w.try_into().expect("8 bytes")))
+    }
+    fn f64(&mut self) -> Result<f64, String> {
+        self.u64().map(f64::from_bits)
+    }
+    fn flag(&mut self) -> Result<bool, String> {
+        match self.u64()? {
+            0 => Ok(false),
+            1 => Ok(true),
+            v => Err(format!("a flag of {v} at byte {}", self.at - 8)),
+        }
+    }
+    fn pose(&mut self) -> Result<Option<Pose>, String> {
+        let some = self.flag()?;
+        let mut v = [0.0; 12];
+        for x in &mut v {
+            *x = self.f64()?;
+        }
+        Ok(some.then(|| Pose {
+            r: Matrix3::from_column_slice(&v[..9]),
+            t: Vector3::new(v[9], v[10], v[11]),
+        }))
+    }
+    fn points(&mut self) -> Result<Vec<MapPoint>, String> {
+        let n = self.u64()? as usize;
+        if n > MAX_POINTS {
+            return Err(format!(
+                "{n} map points, over the {MAX_POINTS} a tracker holds"
+            ));
+        }
+        (0..n)
+            .map(|_| {
+                Ok(MapPoint {
+                    world: Vector3::new(self.f64()?, self.f64()?, self.f64()?),
+                    pixel: Vector2::new(self.f64()?, self.f64()?),
+                })
+            })
+            .collect()
+    }
+    fn frame(&mut self, pixels: usize) -> Result<Option<&[u8]>, String> {
+        if !self.flag()? {
+            return Ok(None);
+        }
+        let f = self.b.get(self.at..self.at + pixels).ok_or_else(|| {
+            format!("the tracker's snapshot ends inside a frame of {pixels} pixels")
+        })?;
+        self.at += pixels;
+        Ok(Some(f))
+    }
+}
+
 /// A map point: on the ground, in the world, and where it was last seen.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct MapPoint {
@@ -234,6 +362,117 @@ impl Odometry {
 
     pub fn state(&self) -> TrackState {
         self.state
+    }
+
+    fn pixels(&self) -> usize {
+        (self.cam.width * self.cam.height) as usize
+    }
+
+    /// Writes the whole state (the map, the last frame and the keyframe's
+    /// pixels, the poses, the generator and the counts) into `out`, at
+    /// least [`snapshot_bytes`] long for this camera; returns the bytes used.
+    pub fn snapshot_into(&self, out: &mut [u8]) -> usize {
+        let px = self.pixels();
+        let mut w = Put { out, at: 0 };
+        w.u64(SNAPSHOT_TAG);
+        w.u64(px as u64);
+        w.u64(match self.state {
+            TrackState::Uninitialised => 0,
+            TrackState::Tracking => 1,
+            TrackState::Lost => 2,
+        });
+        self.rng.words().into_iter().for_each(|v| w.u64(v));
+        let c = &self.counts;
+        [
+            c.frames,
+            c.tracked,
+            c.keyframes,
+            c.losses,
+            c.relocalisations,
+        ]
+        .into_iter()
+        .for_each(|v| w.u64(v));
+        w.pose(self.pose.as_ref());
+        w.pose(self.motion.as_ref());
+        w.pose(self.keyframe.as_ref().map(|k| &k.pose));
+        w.points(&self.points);
+        w.points(self.keyframe.as_ref().map_or(&[][..], |k| &k.points));
+        w.frame(self.prev.as_ref(), px);
+        w.frame(self.keyframe.as_ref().map(|k| &k.pyramid), px);
+        w.at
+    }
+
+    /// Restores what [`Odometry::snapshot_into`] wrote, from a tracker of
+    /// the same camera and settings; on an error nothing changes.
+    pub fn restore_from(&mut self, bytes: &[u8]) -> Result<(), String> {
+        let px = self.pixels();
+        let mut r = Get { b: bytes, at: 0 };
+        if r.u64()? != SNAPSHOT_TAG {
+            return Err("not a tracker's snapshot".into());
+        }
+        let n = r.u64()?;
+        if n != px as u64 {
+            return Err(format!(
+                "a snapshot of {n}-pixel frames for a camera of {px}"
+            ));
+        }
+        let state = match r.u64()? {
+            0 => TrackState::Uninitialised,
+            1 => TrackState::Tracking,
+            2 => TrackState::Lost,
+            v => return Err(format!("tracking state {v}")),
+        };
+        let mut words = [0u64; 4];
+        for x in &mut words {
+            *x = r.u64()?;
+        }
+        let counts = Counts {
+            frames: r.u64()?,
+            tracked: r.u64()?,
+            keyframes: r.u64()?,
+            losses: r.u64()?,
+            relocalisations: r.u64()?,
+        };
+        let pose = r.pose()?;
+        let motion = r.pose()?;
+        let kf_pose = r.pose()?;
+        let points = r.points()?;
+        let kf_points = r.points()?;
+        let prev = r.frame(px)?.map(|f| self.pyramid(f));
+        let kf_pyramid = r.frame(px)?.map(|f| self.pyramid(f));
+        if r.at != bytes.len() {
+            return Err(format!(
+                "{} bytes after the tracker's snapshot",
+                bytes.len() - r.at
+            ));
+        }
+        let keyframe = match (kf_pose, kf_pyramid) {
+            (Some(pose), Some(pyramid)) => Some(Keyframe {
+                pyramid,
+                points: kf_points,
+                pose,
+            }),
+            (None, None) => None,
+            _ => return Err("a keyframe without its pose or its frame".into()),
+        };
+        // what `step` relies on of each state
+        let whole = match state {
+            TrackState::Uninitialised => true,
+            TrackState::Tracking => pose.is_some() && prev.is_some(),
+            TrackState::Lost => true,
+        };
+        if !whole {
+            return Err("tracking without a pose or a last frame".into());
+        }
+        self.state = state;
+        self.rng = Pcg64::from_words(words);
+        self.counts = counts;
+        self.pose = pose;
+        self.motion = motion;
+        self.points = points;
+        self.prev = prev;
+        self.keyframe = keyframe;
+        Ok(())
     }
 
     pub fn points(&self) -> &[MapPoint] {

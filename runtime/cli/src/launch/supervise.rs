@@ -9,7 +9,7 @@ use hoverguard_runtime::group::{self, Exit};
 use hoverguard_runtime::restore::NodeRestore;
 use hoverguard_runtime::transport::{Subscriber, Transport};
 use hoverguard_runtime::Schedule;
-use hoverguard_schemas::{state_stream, NodeSnapshot};
+use hoverguard_schemas::{bulk_state_stream, state_stream, BulkSnapshot, NodeSnapshot};
 use hoverguard_services::graph::{tick_in_force, Graph};
 use hoverguard_services::scenario::{OnTimeout, RestartPolicy, Scenario, SupervisionConfig};
 use serde::Serialize;
@@ -86,47 +86,69 @@ impl Class {
 /// The last snapshots of every node, kept by the launcher so that they
 /// outlive the node.
 pub struct Snapshots {
-    subs: Vec<(&'static str, Subscriber<NodeSnapshot>)>,
+    subs: Vec<(&'static str, StateSub)>,
     kept: BTreeMap<&'static str, VecDeque<(u64, Vec<u8>)>>,
-    buf: Vec<NodeSnapshot>,
+}
+
+/// A node's snapshot stream, by the size of its state.
+enum StateSub {
+    Fixed(Subscriber<NodeSnapshot>),
+    Bulk(Subscriber<BulkSnapshot>),
 }
 
 /// Snapshots kept per node: enough to go back past a slow loop's release.
 const KEPT: usize = 32;
+/// Bulk snapshots kept (the tracker's, 0.8 MiB each, at 15 Hz): 0.5 s of them.
+const KEPT_BULK: usize = 8;
+
+/// Appends one snapshot to a node's queue of kept ones.
+fn keep(q: &mut VecDeque<(u64, Vec<u8>)>, resume_tick: u64, state: &[u8], cap: usize) {
+    // a redo after a restart publishes older ticks again: keep them in order
+    while q.back().is_some_and(|(r, _)| *r >= resume_tick) {
+        q.pop_back();
+    }
+    q.push_back((resume_tick, state.to_vec()));
+    if q.len() > cap {
+        q.pop_front();
+    }
+}
 
 impl Snapshots {
     pub fn new(t: &Transport, g: &Graph) -> Result<Self> {
         let mut subs = Vec::new();
         for n in &g.nodes {
-            let stream: &'static str = Box::leak(state_stream(n.name).into_boxed_str());
-            subs.push((
-                n.name,
-                t.subscriber_at::<NodeSnapshot>(stream, hoverguard_schemas::STATE_BUFFER)?,
-            ));
+            let sub = if n.kind.bulk_state() {
+                let stream: &'static str = Box::leak(bulk_state_stream(n.name).into_boxed_str());
+                let buffer = hoverguard_schemas::limits_of(stream).subscriber_max_buffer;
+                StateSub::Bulk(t.subscriber_at::<BulkSnapshot>(stream, buffer)?)
+            } else {
+                let stream: &'static str = Box::leak(state_stream(n.name).into_boxed_str());
+                StateSub::Fixed(
+                    t.subscriber_at::<NodeSnapshot>(stream, hoverguard_schemas::STATE_BUFFER)?,
+                )
+            };
+            subs.push((n.name, sub));
         }
         Ok(Self {
             subs,
             kept: BTreeMap::new(),
-            buf: Vec::new(),
         })
     }
 
     pub fn poll(&mut self) -> Result<()> {
         for (node, sub) in &mut self.subs {
-            self.buf.clear();
-            sub.drain(&mut self.buf)?;
             let q = self.kept.entry(node).or_default();
-            for s in &self.buf {
-                let len = (s.len as usize).min(s.state.len());
-                // a redo after a restart publishes older ticks again: keep them in order
-                while q.back().is_some_and(|(r, _)| *r >= s.resume_tick) {
-                    q.pop_back();
-                }
-                q.push_back((s.resume_tick, s.state[..len].to_vec()));
-                if q.len() > KEPT {
-                    q.pop_front();
-                }
-            }
+            // read in place: a bulk snapshot is copied once, into the queue
+            match sub {
+                StateSub::Fixed(sub) => sub.drain_with(|s| {
+                    let len = (s.len as usize).min(s.state.len());
+                    keep(q, s.resume_tick, &s.state[..len], KEPT)
+                })?,
+                StateSub::Bulk(sub) => sub.drain_with(|s| {
+                    let len = (s.len as usize).min(s.state.len());
+                    keep(q, s.resume_tick, &s.state[..len], KEPT_BULK)
+                })?,
+            };
         }
         Ok(())
     }
