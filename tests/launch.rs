@@ -149,10 +149,14 @@ fn spawn_launch(args: &[&str], cwd: &Path) -> Child {
 
 /// Waits until the launcher has its five children; returns them by name.
 fn wait_for_group(launcher: u32) -> Vec<(u32, String, char)> {
+    wait_for_n(launcher, 5)
+}
+
+fn wait_for_n(launcher: u32, n: usize) -> Vec<(u32, String, char)> {
     let t0 = Instant::now();
     loop {
         let c = children(launcher);
-        if c.len() == 5 || t0.elapsed() > Duration::from_secs(10) {
+        if c.len() == n || t0.elapsed() > Duration::from_secs(10) {
             return c;
         }
         std::thread::sleep(Duration::from_millis(20));
@@ -1019,12 +1023,23 @@ fn fly_and(
     after_ms: u64,
     act: impl FnOnce(&[(u32, String, char)]),
 ) -> (PathBuf, Output) {
+    fly_group_and(name, args, 5, after_ms, act)
+}
+
+/// As [`fly_and`], for a graph of `services` processes.
+fn fly_group_and(
+    name: &str,
+    args: &[&str],
+    services: usize,
+    after_ms: u64,
+    act: impl FnOnce(&[(u32, String, char)]),
+) -> (PathBuf, Output) {
     let cwd = tmp(name);
     let mut a = vec!["--out", "run", "--no-rt"];
     a.extend_from_slice(args);
     let child = spawn_launch(&a, &cwd);
-    let kids = wait_for_group(child.id());
-    assert_eq!(kids.len(), 5, "{kids:?}");
+    let kids = wait_for_n(child.id(), services);
+    assert_eq!(kids.len(), services, "{kids:?}");
     std::thread::sleep(Duration::from_millis(after_ms));
     act(&kids);
     (cwd.join("run"), finish(child))
@@ -1204,6 +1219,60 @@ fn deterministic_restart_under_wait_sigkill_of_each_service() {
         );
         if victim == "ftc_control" {
             state_really_restored(&dir);
+        }
+    }
+}
+
+#[test]
+fn deterministic_restart_under_wait_of_the_tracker_with_its_map_and_of_the_camera() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    // killed 5 s after the group is up: after the map started (~2 s of
+    // flight), whatever the start-up took
+    let args = [
+        "--duration",
+        "8",
+        "--controller",
+        "ftc1",
+        "--set",
+        "slam.source=tracked",
+    ];
+    for victim in ["slam_bridge", "camera"] {
+        let (dir, out) = fly_group_and(&format!("wait-tracked-{victim}"), &args, 6, 5000, |k| {
+            signal(pid_of(k, victim), libc::SIGKILL)
+        });
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "kill {victim}: {err}");
+        let ev = events_of(&dir);
+        assert!(has_event(&ev, "rejoined", victim), "kill {victim}: {ev:?}");
+        let launch = std::fs::read_to_string(dir.join("trace.csv")).unwrap();
+        assert!(
+            launch == sim_trace(&dir, "ftc1"),
+            "kill {victim}: the trace differs from the lockstep run's"
+        );
+        if victim == "slam_bridge" {
+            // the tracker came back with its map and the two frames it
+            // tracks from, and never started a new map
+            let restart = ev
+                .iter()
+                .find(|e| e["event"] == "restart" && e["service"] == victim)
+                .unwrap();
+            let slam = restart["restore"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .find(|n| n["node"] == "slam")
+                .unwrap();
+            assert!(slam["bytes"].as_u64().unwrap() > 2 * 640 * 480, "{restart}");
+            let tracking: Vec<&str> = launch
+                .lines()
+                .skip(1)
+                .map(|l| l.rsplit(',').next().unwrap())
+                .collect();
+            let first = tracking.iter().position(|t| *t == "1").unwrap();
+            assert!(
+                tracking[first..].iter().all(|t| *t == "1"),
+                "tracked without a new map from its first pose on"
+            );
         }
     }
 }

@@ -208,7 +208,18 @@ pub const STATE_BUFFER: usize = 64;
 /// subscriber, a small buffer and a history of one: its data segment is
 /// sized by subscribers × buffer, so the common limits would map 32 MiB.
 pub fn limits_of(stream: &str) -> StreamLimits {
-    if stream.starts_with(BULK_PREFIX) {
+    if stream == Stream::Frame.name() {
+        // as any bulk stream, but a restarted tracker (or depth node) redoes
+        // its last release or two from frames it had read: the camera keeps
+        // the last three for a late subscriber, which buffers them
+        StreamLimits {
+            max_publishers: 1,
+            max_subscribers: 2,
+            subscriber_max_buffer: 4,
+            history: 3,
+            max_borrowed: 2,
+        }
+    } else if stream.starts_with(BULK_PREFIX) {
         // a segment holds subscribers × buffer chunks: megabyte chunks stay few
         StreamLimits {
             max_publishers: 1,
