@@ -542,8 +542,9 @@ fn tracked_from_pixels_as_six_processes_flies_the_lockstep_trace_and_reads_frame
         "tracked from pixels for most of the flight"
     );
     // the depth stream, read in place by the launcher as an outside RGB-D
-    // consumer would: one image per frame, eq. 12 bit for bit at the height
-    // the tracker's map started from, from its first frame on
+    // consumer would: one image per frame, eq. 12 bit for bit at one judged
+    // height; the tracker's map starts on the first one's frame, and its
+    // first pose is of the next frame
     let cap = head.iter().position(|h| h == "capture_tick").unwrap();
     let y_v = head.iter().position(|h| h == "y_v").unwrap();
     let first = rows.iter().find(|r| r[trk] == "1").unwrap();
@@ -568,12 +569,17 @@ fn tracked_from_pixels_as_six_processes_flies_the_lockstep_trace_and_reads_frame
     );
     let valid: Vec<&Vec<String>> = drows.iter().filter(|r| r[3] == "1").collect();
     assert!(valid.len() > 20, "{} valid depth images", valid.len());
+    let at = drows.iter().position(|r| r[3] == "1").unwrap();
     assert_eq!(
-        valid[0][1], first[cap],
-        "the first depth is of the map's first frame"
+        drows[at + 1][1],
+        first[cap],
+        "the first pose is of the frame after the first depth's"
     );
+    let h0: f64 = valid[0][4].parse().unwrap();
+    let y0: f64 = first[y_v].parse().unwrap();
+    assert!((y0 - h0).abs() < 0.01, "first pose {y0}, map at {h0}");
     for r in &valid {
-        assert_eq!(r[4], first[y_v], "depth at the judged height: {r:?}");
+        assert_eq!(r[4], valid[0][4], "depth at the judged height: {r:?}");
         assert_eq!(
             (r[5].as_str(), r[6].as_str()),
             ("307200", "307200"),

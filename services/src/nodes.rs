@@ -336,16 +336,19 @@ impl Node for CameraNode {
 
 /// The `tracked` vision source: it tracks each camera frame from its pixels
 /// (`vision::odometry`) and publishes the pose at the next frame, so that
-/// a frame has a frame period to be tracked in (`LEAD`). The first map
-/// waits for a height judged fault-free (`slam.init`, on r2 and the IMU's
-/// speed); until then the pose says `TRACKING_UNINITIALISED`. After it, the
-/// node reads nothing of the altimeter.
+/// a frame has a frame period to be tracked in (`LEAD`). Its inputs are the
+/// frames and the depth stream, nothing else: its first map starts on the
+/// first frame whose eq. 12 depth is valid (the depth node's height judged
+/// fault-free by `slam.init`), with that image's depths, and it then tracks
+/// the frame at hand from it. Until then the pose says
+/// `TRACKING_UNINITIALISED`.
 pub struct TrackedSlamNode {
     cam: CameraConfig,
-    pub(crate) judge: InitJudge,
     odo: Odometry,
     pub(crate) initialised: bool,
-    depth: Vec<f32>,
+    /// While no map: the number and pixels of the last frame, which the
+    /// depth of a later release pairs with (its depth comes `lead` after it).
+    pub(crate) last: Option<(u64, Vec<u8>)>,
     pub(crate) pose: VisionPose,
     /// The ticks of the requests to re-initialise (`slam.init.reinit_s`), in order.
     reinit_at: Vec<u64>,
@@ -354,31 +357,34 @@ pub struct TrackedSlamNode {
 }
 
 impl TrackedSlamNode {
-    /// A new, empty map: the next frame judged fault-free starts it.
+    /// A new, empty map: a depth image made after the request starts it.
     pub(crate) fn restart_map(&mut self, was_initialised: bool) {
         self.odo.reset();
         self.initialised = false;
+        self.last = None;
         if was_initialised {
             self.pose.tracking = TRACKING_UNINITIALISED;
         }
     }
+
+    fn pixels(&self) -> usize {
+        (self.cam.width * self.cam.height) as usize
+    }
 }
 
 impl Node for TrackedSlamNode {
-    type In = (CameraFrame, AltimeterSample);
+    type In = (CameraFrame, hoverguard_schemas::DepthImage);
     type Out = (VisionPose,);
     type State = state::TrackedSlamState;
     const LEAD: u64 = 1;
 
     fn new(s: &Scenario, a: &RunArgs) -> Result<Self, NodeError> {
         let c = &s.slam.camera;
-        let px = (c.width * c.height) as usize;
         Ok(Self {
             cam: c.clone(),
-            judge: InitJudge::new(&s.slam, s.tick_ns),
             odo: Odometry::new(c, &s.slam.tracked, crate::faults::pcg(a.seed, 203)),
             initialised: false,
-            depth: vec![0.0; px],
+            last: None,
             pose: VisionPose {
                 y_v: s.plant.z0,
                 tracking: TRACKING_UNINITIALISED,
@@ -395,47 +401,42 @@ impl Node for TrackedSlamNode {
 
     fn step(
         &mut self,
-        ctx: &TickCtx<'_>,
-        (f, a): (&CameraFrame, &AltimeterSample),
+        _ctx: &TickCtx<'_>,
+        (f, d): (&CameraFrame, &hoverguard_schemas::DepthImage),
         (p,): (&mut VisionPose,),
     ) {
-        let k = ctx.tick;
-        judge_step(&mut self.judge, a, k);
         // a request to re-initialise: a new map from a height judged again
+        // (the depth node serves the same requests at the same frames)
         for _ in 0..reinits_due(&self.reinit_at, &mut self.reinits, f.capture_tick) {
             let was = self.initialised;
             self.restart_map(was);
         }
         let lost = f.unusable != 0;
-        let px = (self.cam.width * self.cam.height) as usize;
+        let px = self.pixels();
         let frame = &f.pixels[..px.min(f.pixels.len())];
         self.pose.frame = f.frame;
+        if !self.initialised {
+            // the depth in force pairs with an earlier frame: the kept one's
+            let paired = d.valid != 0
+                && d.width == self.cam.width
+                && d.height == self.cam.height
+                && self.last.as_ref().is_some_and(|(n, _)| *n == d.frame);
+            if paired {
+                let (_, pixels) = self.last.take().expect("paired with the kept frame");
+                self.initialised = self.odo.initialise(&pixels, &d.depth[..px], d.height_m);
+            }
+        }
         let outcome = if self.initialised {
             self.odo.step(frame, lost)
         } else {
-            match (!lost)
-                .then(|| self.judge.height(k, k.saturating_sub(f.capture_tick)))
-                .flatten()
-            {
-                Some(h0) => {
-                    // eq. 12 at the judged height, the camera level
-                    let at = depth::fill_level_f32(&self.cam, h0, &mut self.depth);
-                    self.initialised = self.odo.initialise(frame, &self.depth, h0);
-                    if self.initialised {
-                        Outcome::Tracked {
-                            pose: at,
-                            y_v: h0,
-                            inliers: self.odo.points().len(),
-                            keyframe: true,
-                            relocalised: false,
-                        }
-                    } else {
-                        Outcome::Uninitialised
-                    }
-                }
-                None => Outcome::Uninitialised,
-            }
+            Outcome::Uninitialised
         };
+        if !self.initialised && !lost {
+            // kept for the depth of this frame, which a later release reads
+            let (n, pixels) = self.last.get_or_insert_with(|| (0, vec![0; px]));
+            *n = f.frame;
+            pixels.copy_from_slice(frame);
+        }
         match outcome {
             Outcome::Tracked { y_v, .. } => {
                 self.pose.y_v = y_v;
@@ -456,17 +457,45 @@ impl Node for TrackedSlamNode {
         s.restore_into(self);
     }
 
-    // the map, and the last frame and keyframe it is tracked from: a
-    // restarted tracker goes on with its map, as every node with its state
+    // the map, the last frame and the keyframe it is tracked from (or, with
+    // no map yet, the frame kept for its depth): a restarted tracker goes on
+    // with its map, as every node with its state
     const BULK_STATE_BYTES: usize =
-        crate::vision::odometry::snapshot_bytes(hoverguard_schemas::FRAME_MAX_PIXELS);
+        crate::vision::odometry::snapshot_bytes(hoverguard_schemas::FRAME_MAX_PIXELS)
+            + 16
+            + hoverguard_schemas::FRAME_MAX_PIXELS;
 
     fn snapshot_bulk(&self, out: &mut [u8]) -> usize {
-        self.odo.snapshot_into(out)
+        // the kept frame first (its number, its length, its pixels), then the map
+        let (n, pixels) = self
+            .last
+            .as_ref()
+            .map_or((0, &[][..]), |(n, p)| (*n, &p[..]));
+        out[..8].copy_from_slice(&n.to_le_bytes());
+        out[8..16].copy_from_slice(&(pixels.len() as u64).to_le_bytes());
+        let at = 16 + pixels.len();
+        out[16..at].copy_from_slice(pixels);
+        at + self.odo.snapshot_into(&mut out[at..])
     }
 
     fn restore_bulk(&mut self, bytes: &[u8]) -> Result<(), String> {
-        self.odo.restore_from(bytes)
+        let px = self.pixels();
+        let word = |i: usize| {
+            bytes
+                .get(i..i + 8)
+                .map(|w| u64::from_le_bytes(w.try_into().expect("8 bytes")))
+                .ok_or("the tracker's snapshot ends before its kept frame")
+        };
+        let (n, len) = (word(0)?, word(8)?);
+        let last = match len {
+            0 => None,
+            l if l == px as u64 && bytes.len() >= 16 + px => Some((n, bytes[16..16 + px].to_vec())),
+            l => return Err(format!("a kept frame of {l} pixels for a camera of {px}")),
+        };
+        self.odo
+            .restore_from(&bytes[16 + last.as_ref().map_or(0, |_| px)..])?;
+        self.last = last;
+        Ok(())
     }
 }
 

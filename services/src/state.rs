@@ -236,9 +236,8 @@ impl CameraState {
     }
 }
 
-/// The tracked source's judgement of the first height and its pose. Not
-/// its map: the frames it was tracked on are not kept, so a restored node
-/// starts a new map, judged again (flying on the altimeter until then).
+/// The tracked source's pose and flags; its map and frames are its bulk
+/// state (`TrackedSlamNode::snapshot_bulk`).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
 pub struct TrackedSlamState {
@@ -246,14 +245,9 @@ pub struct TrackedSlamState {
     pub capture_tick: u64,
     pub frame: u64,
     pub tracking: u64,
-    /// The first tick of the run of readings judged fault-free, plus one (0: none).
-    pub ok_since: u64,
     pub initialised: u64,
-    pub queued: u64,
     /// Requests to re-initialise served.
     pub reinits: u64,
-    /// (tick, range reading) of the readings kept, oldest first.
-    pub ranges: [[f64; 2]; crate::slam::MAX_JUDGED],
 }
 
 impl Default for TrackedSlamState {
@@ -264,17 +258,13 @@ impl Default for TrackedSlamState {
 
 impl TrackedSlamState {
     pub fn of(n: &TrackedSlamNode) -> Self {
-        let (ok_since, queued, ranges) = judge_fields(&n.judge);
         Self {
             y_v: n.pose.y_v,
             capture_tick: n.pose.capture_tick,
             frame: n.pose.frame,
             tracking: n.pose.tracking as u64,
-            ok_since,
             initialised: n.initialised as u64,
-            queued,
             reinits: n.reinits,
-            ranges,
         }
     }
 
@@ -283,9 +273,9 @@ impl TrackedSlamState {
         n.pose.capture_tick = self.capture_tick;
         n.pose.frame = self.frame;
         n.pose.tracking = self.tracking as u8;
-        restore_judge(&mut n.judge, (self.ok_since, self.queued, self.ranges));
         n.reinits = self.reinits;
-        // the map itself is the node's bulk state (`Odometry::restore_from`)
+        // the map and the kept frame are the node's bulk state
+        // (`Odometry::restore_from`)
         n.initialised = self.initialised != 0;
     }
 }

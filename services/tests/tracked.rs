@@ -4,13 +4,14 @@
 
 use hoverguard_runtime::TickCtx;
 use hoverguard_schemas::{
-    AltimeterSample, CameraFrame, PlantTruth, VisionPose, TRACKING_OK, TRACKING_UNINITIALISED,
+    AltimeterSample, CameraFrame, DepthImage, PlantTruth, VisionPose, TRACKING_OK,
+    TRACKING_UNINITIALISED,
 };
 use hoverguard_services::faults::RngKind;
 use hoverguard_services::ftc_control::Law;
 use hoverguard_services::graph::graph_of;
 use hoverguard_services::node::{Node, RunArgs};
-use hoverguard_services::nodes::{CameraNode, TrackedSlamNode};
+use hoverguard_services::nodes::{CameraNode, DepthNode, TrackedSlamNode};
 use hoverguard_services::scenario::Scenario;
 use hoverguard_services::sim::{fly, Flight};
 
@@ -120,9 +121,12 @@ fn a_textureless_ground_gives_no_height_and_the_flight_stays_on_the_altimeter() 
     assert!(trace.iter().all(|r| r.mode == 4));
 }
 
-/// Steps the camera and the tracked node alone on a recorded flight, at
-/// their frame releases: its truth, and an altimeter made from it with
-/// `fault(tick)` added to every reading and to dy_r. One pose per release.
+/// Steps the camera, the depth node and the tracked node alone on a
+/// recorded flight, at their frame releases: its truth, and an altimeter
+/// made from it with `fault(tick)` added to every reading and to dy_r, which
+/// only the depth node reads. A depth image is in force from the next
+/// release on (it leads by `latency_s`, under a frame period). One pose per
+/// release.
 fn open_loop(
     s: &Scenario,
     rows: &[hoverguard_services::sim::TraceRow],
@@ -139,7 +143,10 @@ fn open_loop(
     };
     let mut camera = CameraNode::new(s, &args).unwrap();
     let mut node = TrackedSlamNode::new(s, &args).unwrap();
+    let mut depth_node = DepthNode::new(s, &args).unwrap();
     let mut frame: Box<CameraFrame> = Box::default();
+    let mut depth: Box<DepthImage> = Box::default();
+    let mut next_depth: Box<DepthImage> = Box::default();
     let mut out = Vec::new();
     for (k, r) in rows.iter().enumerate() {
         let k = k as u64;
@@ -160,7 +167,9 @@ fn open_loop(
         let ctx = TickCtx::new(k, &[]);
         camera.step(&ctx, (&truth,), (&mut *frame,));
         let mut p = VisionPose::default();
-        node.step(&ctx, (&*frame, &alt), (&mut p,));
+        std::mem::swap(&mut depth, &mut next_depth);
+        node.step(&ctx, (&*frame, &*depth), (&mut p,));
+        depth_node.step(&ctx, (&*frame, &alt), (&mut *next_depth,));
         out.push(p);
     }
     out
@@ -350,22 +359,26 @@ fn depth_images(s: &Scenario, resume_at: Option<u64>) -> (Vec<DepthRow>, (u64, f
 }
 
 #[test]
-fn the_depth_stream_is_eq12_at_the_tracker_s_judged_height_paired_with_each_frame_and_resumes() {
+fn the_depth_stream_is_eq12_at_the_judged_height_paired_with_each_frame_starts_the_map_and_resumes()
+{
     let s = tracked(&["duration_s=8"]);
-    let (rows, (first_capture, h0)) = depth_images(&s, None);
+    let (rows, (first_capture, y_v)) = depth_images(&s, None);
     assert!(rows.len() >= 115, "{} images in 8 s", rows.len());
     let valid: Vec<&DepthRow> = rows.iter().filter(|r| r.3 != 0).collect();
     // no depth before the height is judged; from then on, one height and
     // every pixel eq. 12 of it (NaN above the horizon included)
-    assert_eq!(
-        valid[0].1, first_capture,
-        "the tracker's first map and the first depth"
-    );
-    assert!(
-        valid.iter().all(|r| r.4 == h0),
-        "one height, the tracker's {h0}"
-    );
+    let h0 = valid[0].4;
+    assert!(valid.iter().all(|r| r.4 == h0), "one height, {h0}");
     assert!(valid.iter().all(|r| r.5 == 640 * 480));
+    // the tracker's map starts on the first frame with a depth, which it
+    // reads at its next release: its first pose is of the next frame
+    let first = rows.iter().position(|r| r.3 != 0).unwrap();
+    assert_eq!(
+        rows[first + 1].1,
+        first_capture,
+        "the tracker's first pose is of the frame after the first depth's"
+    );
+    assert!((y_v - h0).abs() < 0.01, "first pose {y_v}, map at {h0}");
     assert!(rows
         .iter()
         .filter(|r| r.3 == 0)
@@ -480,10 +493,10 @@ fn a_restored_tracker_goes_on_with_its_map_bit_for_bit_tracking_lost_and_relocal
         );
         // with a map, the snapshot holds it and the frames it tracks from:
         // the last one and the keyframe's, or while lost the keyframe's
+        // (no map yet: the frame kept for its depth)
         let frames = match k {
-            _ if k == lost => 1,
-            _ if k >= before => 2,
-            _ => 0,
+            _ if k == lost || k == uninit => 1,
+            _ => 2,
         };
         assert!(
             (frames * 640 * 480..(frames + 1) * 640 * 480).contains(&len),

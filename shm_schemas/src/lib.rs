@@ -209,14 +209,16 @@ pub const STATE_BUFFER: usize = 64;
 /// sized by subscribers × buffer, so the common limits would map 32 MiB.
 pub fn limits_of(stream: &str) -> StreamLimits {
     if stream == Stream::Frame.name() {
-        // as any bulk stream, but a restarted tracker (or depth node) redoes
-        // its last release or two from frames it had read: the camera keeps
-        // the last three for a late subscriber, which buffers them
+        // as any bulk stream, but a restarted tracker and depth node redo
+        // up to two releases from frames they had read, while the camera
+        // runs up to two frames past them (the flight waits at the outer
+        // loop): the camera keeps the last six for a late subscriber, which
+        // buffers them
         StreamLimits {
             max_publishers: 1,
             max_subscribers: 2,
-            subscriber_max_buffer: 4,
-            history: 3,
+            subscriber_max_buffer: 6,
+            history: 6,
             max_borrowed: 2,
         }
     } else if stream.starts_with(BULK_PREFIX) {
@@ -729,9 +731,10 @@ impl Default for NodeSnapshot {
 }
 sample!(NodeSnapshot, "state", []);
 
-/// Largest state a bulk snapshot carries: two frames' pixels (a tracker's
-/// last frame and its keyframe's) and 192 KiB for its map and the rest.
-pub const MAX_BULK_STATE_BYTES: usize = 2 * FRAME_MAX_PIXELS + 192 * 1024;
+/// Largest state a bulk snapshot carries: three frames' pixels (a
+/// tracker's last frame, its keyframe's and one kept for its depth) and
+/// 192 KiB for its map and the rest.
+pub const MAX_BULK_STATE_BYTES: usize = 3 * FRAME_MAX_PIXELS + 192 * 1024;
 
 /// The snapshot of a node whose state outgrows [`NodeSnapshot`] (the
 /// tracked vision source's map and frames), on [`bulk_state_stream`]: the
@@ -996,7 +999,7 @@ mod layout {
         // 8: eq. 12's depth paired with each frame, `bulk/depth`
         (8, 0xc5972abcca7b6eab),
         // 9: a node's snapshot too large for 4 KiB, `bulk/state/<node>`
-        (9, 0x822b8383f34d8526),
+        (9, 0xac1273e10c4a7d33),
     ];
 
     #[test]
