@@ -575,7 +575,7 @@ bulk_sample!(BulkSnapshot, "hoverguard::BulkSnapshot");
 const _: () = assert!(
     core::mem::size_of::<BulkSnapshot>()
         == core::mem::size_of::<Header>() + 8 + 4 + 4 + MAX_BULK_STATE_BYTES
-        && MAX_BULK_STATE_BYTES % 8 == 0
+        && MAX_BULK_STATE_BYTES.is_multiple_of(8)
 );
 
 impl Sample for BulkSnapshot {
