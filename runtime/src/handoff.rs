@@ -69,7 +69,13 @@ pub enum Handoff {
 /// A cell for values of `words` words tagged with their tick. The thread
 /// that will wait on the [`CellReader`] calls [`CellReader::register`] first.
 pub fn tick_cell(words: usize) -> (CellWriter, CellReader) {
-    let slots = (0..SLOTS)
+    tick_cell_of(words, SLOTS)
+}
+
+/// As [`tick_cell`] with a ring of `slots` (at least 2): a megabyte sample
+/// takes few, since a reader looks through every slot it holds.
+pub fn tick_cell_of(words: usize, slots: usize) -> (CellWriter, CellReader) {
+    let slots = (0..slots.max(2))
         .map(|_| Slot {
             seq: AtomicU64::new(0),
             words: (0..words).map(|_| AtomicU64::new(0)).collect(),
@@ -91,7 +97,7 @@ pub fn tick_cell(words: usize) -> (CellWriter, CellReader) {
 impl CellWriter {
     /// Stores the value of `tick` and wakes the reader.
     pub fn publish(&mut self, tick: u64, value: &[u64]) {
-        let slot = &self.inner.slots[self.next % SLOTS];
+        let slot = &self.inner.slots[self.next % self.inner.slots.len()];
         self.next = self.next.wrapping_add(1);
         let s = slot.seq.load(Ordering::Relaxed);
         slot.seq.store(s | 1, Ordering::Relaxed);
@@ -142,7 +148,7 @@ impl CellReader {
                 full += 1;
             }
         }
-        if full == SLOTS && oldest > tick {
+        if full == self.inner.slots.len() && oldest > tick {
             return Err(oldest);
         }
         Ok(false)

@@ -107,9 +107,12 @@ pub const LOCK_RESERVE_BYTES: u64 = 8 << 20;
 /// 13, sensors 14, fault_detection 16, ftc_control 28 with one malloc arena);
 /// the lock needs that, the same again for segments mapped when a peer
 /// restarts, and [`LOCK_RESERVE_BYTES`]. With `slam.source = "tracked"`,
-/// slam_bridge maps 48 MiB (the frame and depth segments) and may lock
-/// 79 MiB in all, measured as a normal user. 96 MiB covers the largest.
-pub const MEMLOCK_NEEDED_BYTES: u64 = 96 << 20;
+/// slam_bridge maps 65.5 MiB once flying, 35.9 of them shared (the frame
+/// segment twice, with six frames kept for a restarted tracker; the depth
+/// segment; the tracker's bulk snapshots), and may lock 109 MiB in all.
+/// 128 MiB covers the largest. (96 MiB did before the tracker's snapshot
+/// held its map: 48 mapped, 79 in all.)
+pub const MEMLOCK_NEEDED_BYTES: u64 = 128 << 20;
 
 /// Thread stacks are sized, not left to the default, so that the footprint
 /// the lock must cover is known.

@@ -618,8 +618,9 @@ pub trait NodeKind: Send + Sync {
     fn lead(&self) -> u64;
     /// Size of the sample of output `stream`.
     fn output_size(&self, stream: &str) -> Option<usize>;
-    /// The largest sample it reads or writes.
-    fn largest_sample(&self) -> usize;
+    /// The largest sample it writes (a port's send may move one over its
+    /// thread's stack; inputs are read in place or into the heap).
+    fn largest_output(&self) -> usize;
     /// Its snapshots are `BulkSnapshot`s on `bulk/state/<node>` (its state
     /// outgrows the 4 KiB of a `NodeSnapshot`).
     fn bulk_state(&self) -> bool;
@@ -676,12 +677,8 @@ impl<N: Node> NodeKind for KindOf<N> {
         N::Out::sizes().get(i).copied()
     }
 
-    fn largest_sample(&self) -> usize {
-        N::In::sizes()
-            .into_iter()
-            .chain(N::Out::sizes())
-            .max()
-            .unwrap_or(0)
+    fn largest_output(&self) -> usize {
+        N::Out::sizes().into_iter().max().unwrap_or(0)
     }
 
     fn bulk_state(&self) -> bool {

@@ -459,18 +459,15 @@ impl Node for TrackedSlamNode {
 
     // the map, the last frame and the keyframe it is tracked from (or, with
     // no map yet, the frame kept for its depth): a restarted tracker goes on
-    // with its map, as every node with its state
+    // with its map, as every node with its state. Two frames at most: a
+    // frame is kept only while the odometry is reset, which holds none.
     const BULK_STATE_BYTES: usize =
-        crate::vision::odometry::snapshot_bytes(hoverguard_schemas::FRAME_MAX_PIXELS)
-            + 16
-            + hoverguard_schemas::FRAME_MAX_PIXELS;
+        crate::vision::odometry::snapshot_bytes(hoverguard_schemas::FRAME_MAX_PIXELS) + 16;
 
     fn snapshot_bulk(&self, out: &mut [u8]) -> usize {
         // the kept frame first (its number, its length, its pixels), then the map
-        let (n, pixels) = self
-            .last
-            .as_ref()
-            .map_or((0, &[][..]), |(n, p)| (*n, &p[..]));
+        let kept = self.last.as_ref().filter(|_| !self.initialised);
+        let (n, pixels) = kept.map_or((0, &[][..]), |(n, p)| (*n, &p[..]));
         out[..8].copy_from_slice(&n.to_le_bytes());
         out[8..16].copy_from_slice(&(pixels.len() as u64).to_le_bytes());
         let at = 16 + pixels.len();
@@ -501,7 +498,7 @@ impl Node for TrackedSlamNode {
 
 /// Eq. 12's depth image paired with each frame, for an RGB-D SLAM (the
 /// paper's ORB-SLAM2 takes frames and depth): at the height judged
-/// fault-free by `slam.init`, the same judgement as the tracked source's,
+/// fault-free by `slam.init` (the tracked source's first map is made from it),
 /// held from then on; a request to re-initialise judges it again. Before a
 /// height is judged the image is published with `valid` = 0. It leads as
 /// the tracker does (its frame is rendered after the capture tick).
@@ -565,8 +562,8 @@ impl Node for DepthNode {
         let px = (self.cam.width * self.cam.height) as usize;
         match self.height {
             Some(h0) => {
-                // eq. 12 at the judged height, the camera level, as the
-                // tracker's first map and `runtime dump-rgbd --depth-height init`
+                // eq. 12 at the judged height, the camera level: the
+                // tracker's first map, as `runtime dump-rgbd --depth-height init`
                 if self.image.as_ref().is_none_or(|(h, _)| *h != h0) {
                     let mut v = vec![0.0; px];
                     depth::fill_level_f32(&self.cam, h0, &mut v);

@@ -183,8 +183,11 @@ pub fn state_stream(node: &str) -> String {
 /// The stream of node `node`'s snapshots when they are [`BulkSnapshot`]s:
 /// a `bulk/` stream, whose few chunks keep its segment small.
 pub fn bulk_state_stream(node: &str) -> String {
-    format!("{BULK_PREFIX}state/{node}")
+    format!("{BULK_STATE_PREFIX}{node}")
 }
+
+/// The prefix of [`bulk_state_stream`]s.
+pub const BULK_STATE_PREFIX: &str = "bulk/state/";
 
 /// The iceoryx2 limits of one stream that differ between streams.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -219,6 +222,16 @@ pub fn limits_of(stream: &str) -> StreamLimits {
             max_subscribers: 2,
             subscriber_max_buffer: 6,
             history: 6,
+            max_borrowed: 2,
+        }
+    } else if stream.starts_with(BULK_STATE_PREFIX) {
+        // one subscriber, the launcher, and megabyte chunks: as few as work
+        StreamLimits {
+            max_publishers: 1,
+            max_subscribers: 1,
+            subscriber_max_buffer: 2,
+            history: 0,
+            // the one held as current and the one being received
             max_borrowed: 2,
         }
     } else if stream.starts_with(BULK_PREFIX) {
@@ -731,10 +744,10 @@ impl Default for NodeSnapshot {
 }
 sample!(NodeSnapshot, "state", []);
 
-/// Largest state a bulk snapshot carries: three frames' pixels (a
-/// tracker's last frame, its keyframe's and one kept for its depth) and
-/// 192 KiB for its map and the rest.
-pub const MAX_BULK_STATE_BYTES: usize = 3 * FRAME_MAX_PIXELS + 192 * 1024;
+/// Largest state a bulk snapshot carries: two frames' pixels (a tracker's
+/// last frame and its keyframe's, or with no map the frame kept for its
+/// depth) and 192 KiB for its map and the rest.
+pub const MAX_BULK_STATE_BYTES: usize = 2 * FRAME_MAX_PIXELS + 192 * 1024;
 
 /// The snapshot of a node whose state outgrows [`NodeSnapshot`] (the
 /// tracked vision source's map and frames), on [`bulk_state_stream`]: the
@@ -999,7 +1012,7 @@ mod layout {
         // 8: eq. 12's depth paired with each frame, `bulk/depth`
         (8, 0xc5972abcca7b6eab),
         // 9: a node's snapshot too large for 4 KiB, `bulk/state/<node>`
-        (9, 0xac1273e10c4a7d33),
+        (9, 0x822b8383f34d8526),
     ];
 
     #[test]

@@ -8,7 +8,7 @@ use crate::graph::Graph;
 use crate::link::{draw, link_faults, LinkFault, LinkKind};
 use anyhow::{anyhow, Result};
 use hoverguard_runtime::clock::monotonic_ns;
-use hoverguard_runtime::handoff::{tick_cell, CellReader, CellWriter, Handoff};
+use hoverguard_runtime::handoff::{tick_cell_of, CellReader, CellWriter, Handoff};
 use hoverguard_runtime::hist::LatencyHist;
 use hoverguard_runtime::periodic::Release;
 use hoverguard_runtime::transport::{
@@ -36,11 +36,20 @@ impl Cells {
             if p.service != service || k.service != service {
                 continue;
             }
+            // a bulk sample (the depth image to the tracker, once a frame)
+            // gets a ring of two: a subscriber of its own would map the
+            // whole segment again (12 MiB of memory to lock), where two
+            // slots are 2.4 MiB and the copies 0.1 ms a frame
+            let slots = if e.stream.starts_with(hoverguard_schemas::BULK_PREFIX) {
+                2
+            } else {
+                16
+            };
             let mut w = c.writers.lock().expect("cells");
             if w.iter().any(|(s, _)| *s == e.stream) {
                 continue;
             }
-            let (tx, rx) = tick_cell(sample_words(stream_size(g, e.stream)));
+            let (tx, rx) = tick_cell_of(sample_words(stream_size(g, e.stream)), slots);
             w.push((e.stream, tx));
             c.readers
                 .lock()
@@ -80,8 +89,10 @@ fn to_words<T: Sample>(v: &T, words: &mut [u64]) {
     bytemuck::cast_slice_mut::<u64, u8>(words)[..b.len()].copy_from_slice(b);
 }
 
-fn from_words<T: Sample>(words: &[u64]) -> T {
-    bytemuck::pod_read_unaligned(&bytemuck::cast_slice::<u64, u8>(words)[..size_of::<T>()])
+/// Overwrites `v` in place (a megabyte sample never crosses the stack).
+fn from_words<T: Sample>(words: &[u64], v: &mut T) {
+    bytemuck::bytes_of_mut(v)
+        .copy_from_slice(&bytemuck::cast_slice::<u64, u8>(words)[..size_of::<T>()]);
 }
 
 /// Makes the ports of one node thread.
@@ -104,7 +115,10 @@ impl PortMaker<'_> {
                 Src::Local(Box::new(Local {
                     rx,
                     words: vec![0; sample_words(size_of::<T>())],
-                    value: T::default(),
+                    // SAFETY: a Sample is Pod: all-zero bytes are a valid
+                    // one; zeroed on the heap, as a bulk sample would not
+                    // fit the thread's stack
+                    value: unsafe { Box::<T>::new_zeroed().assume_init() },
                     tick: None,
                     waited: LatencyHist::new(),
                     transport: LatencyHist::new(),
@@ -178,7 +192,7 @@ enum Src<T: Sample> {
 struct Local<T> {
     rx: CellReader,
     words: Vec<u64>,
-    value: T,
+    value: Box<T>,
     tick: Option<u64>,
     waited: LatencyHist,
     transport: LatencyHist,
@@ -255,7 +269,7 @@ impl<T: Sample> InPort<T> {
                     match rx.wait_for(want, limit, between, words) {
                         Handoff::Ready => {
                             let now = monotonic_ns();
-                            *value = from_words(words);
+                            from_words(words, &mut **value);
                             *tick = Some(want);
                             self.late += (now > r.deadline_ns) as u64;
                             waited.record(now - t0);

@@ -33,7 +33,7 @@ pub(super) fn host(h: &Host) -> Result<()> {
                     // a port's send may move a whole sample (a transport
                     // fault's delayed copy): room for a few of a frame
                     .stack_size(
-                        hoverguard_runtime::rt::THREAD_STACK_BYTES + 4 * n.kind.largest_sample(),
+                        hoverguard_runtime::rt::THREAD_STACK_BYTES + 4 * n.kind.largest_output(),
                     )
                     .spawn_scoped(scope, move || {
                         let r = n.kind.run_process(h, n);
