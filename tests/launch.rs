@@ -1200,23 +1200,38 @@ fn survival_under_hold_sigkill_of_each_service_mid_flight() {
     }
 }
 
+/// Flies FTC1 with `args` as `services` processes, SIGKILLs `victim`
+/// `after_ms` after the group is up, and checks that it rejoined and that
+/// the trace equals the lockstep run's: the run's folder, events and trace.
+fn killed_flies_the_lockstep_trace(
+    name: &str,
+    args: &[&str],
+    services: usize,
+    after_ms: u64,
+    victim: &str,
+) -> (PathBuf, Vec<Value>, String) {
+    let (dir, out) = fly_group_and(name, args, services, after_ms, |k| {
+        signal(pid_of(k, victim), libc::SIGKILL)
+    });
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "kill {victim}: {err}");
+    let ev = events_of(&dir);
+    assert!(has_event(&ev, "rejoined", victim), "kill {victim}: {ev:?}");
+    let launch = std::fs::read_to_string(dir.join("trace.csv")).unwrap();
+    assert!(
+        launch == sim_trace(&dir, "ftc1"),
+        "kill {victim}: the trace differs from the lockstep run's"
+    );
+    (dir, ev, launch)
+}
+
 #[test]
 fn deterministic_restart_under_wait_sigkill_of_each_service() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let args = ["--duration", "6", "--controller", "ftc1"];
     for victim in services() {
-        let (dir, out) = fly_and(&format!("wait-{victim}"), &args, 2500, |k| {
-            signal(pid_of(k, victim), libc::SIGKILL)
-        });
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert!(out.status.success(), "kill {victim}: {err}");
-        let ev = events_of(&dir);
-        assert!(has_event(&ev, "rejoined", victim), "kill {victim}: {ev:?}");
-        let launch = std::fs::read_to_string(dir.join("trace.csv")).unwrap();
-        assert!(
-            launch == sim_trace(&dir, "ftc1"),
-            "kill {victim}: the trace differs from the lockstep run's"
-        );
+        let (dir, _, _) =
+            killed_flies_the_lockstep_trace(&format!("wait-{victim}"), &args, 5, 2500, victim);
         if victim == "ftc_control" {
             state_really_restored(&dir);
         }
@@ -1237,17 +1252,12 @@ fn deterministic_restart_under_wait_of_the_tracker_with_its_map_and_of_the_camer
         "slam.source=tracked",
     ];
     for victim in ["slam_bridge", "camera"] {
-        let (dir, out) = fly_group_and(&format!("wait-tracked-{victim}"), &args, 6, 5000, |k| {
-            signal(pid_of(k, victim), libc::SIGKILL)
-        });
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert!(out.status.success(), "kill {victim}: {err}");
-        let ev = events_of(&dir);
-        assert!(has_event(&ev, "rejoined", victim), "kill {victim}: {ev:?}");
-        let launch = std::fs::read_to_string(dir.join("trace.csv")).unwrap();
-        assert!(
-            launch == sim_trace(&dir, "ftc1"),
-            "kill {victim}: the trace differs from the lockstep run's"
+        let (_, ev, launch) = killed_flies_the_lockstep_trace(
+            &format!("wait-tracked-{victim}"),
+            &args,
+            6,
+            5000,
+            victim,
         );
         if victim == "slam_bridge" {
             // the tracker came back with its map and the two frames it

@@ -140,6 +140,17 @@ impl CellReader {
         let mut oldest = u64::MAX;
         let mut full = 0;
         for slot in &self.inner.slots {
+            // only the slot that says it holds `tick` is copied: a ring of
+            // megabyte samples is not read through
+            let s = slot.seq.load(Ordering::Relaxed);
+            if s == 0 || s & 1 == 1 {
+                continue;
+            }
+            if s / 2 - 1 != tick {
+                oldest = oldest.min(s / 2 - 1);
+                full += 1;
+                continue;
+            }
             if let Some(t) = Self::read(slot, out) {
                 if t == tick {
                     return Ok(true);

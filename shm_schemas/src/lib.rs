@@ -222,7 +222,9 @@ pub fn limits_of(stream: &str) -> StreamLimits {
             max_subscribers: 2,
             subscriber_max_buffer: 6,
             history: 6,
-            max_borrowed: 2,
+            // catching up through them, a consumer holds the frame in
+            // force and one ahead while it receives the next
+            max_borrowed: 3,
         }
     } else if stream.starts_with(BULK_STATE_PREFIX) {
         // one subscriber, the launcher, and megabyte chunks: as few as work

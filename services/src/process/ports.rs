@@ -37,11 +37,12 @@ impl Cells {
                 continue;
             }
             // a bulk sample (the depth image to the tracker, once a frame)
-            // gets a ring of two: a subscriber of its own would map the
-            // whole segment again (12 MiB of memory to lock), where two
-            // slots are 2.4 MiB and the copies 0.1 ms a frame
+            // gets a ring of eight, enough for a restarted depth node to
+            // redo the six frames `bulk/frame` keeps ahead of a restarted
+            // tracker; a subscriber of its own would map the whole segment
+            // again and buffer two
             let slots = if e.stream.starts_with(hoverguard_schemas::BULK_PREFIX) {
-                2
+                8
             } else {
                 16
             };
