@@ -421,9 +421,11 @@ impl Node for TrackedSlamNode {
                 && d.width == self.cam.width
                 && d.height == self.cam.height
                 && self.last.as_ref().is_some_and(|(n, _)| *n == d.frame);
-            if paired {
-                let (_, pixels) = self.last.take().expect("paired with the kept frame");
-                self.initialised = self.odo.initialise(&pixels, &d.depth[..px], d.height_m);
+            if let Some((_, pixels)) = self.last.as_ref().filter(|_| paired) {
+                self.initialised = self.odo.initialise(pixels, &d.depth[..px], d.height_m);
+            }
+            if self.initialised {
+                self.last = None;
             }
         }
         let outcome = if self.initialised {
