@@ -239,6 +239,9 @@ impl InnerConfig {
 
 pub struct OuterLaw {
     cfg: OuterConfig,
+    gains: OuterGains,
+    /// Equal for laws of equal gains (`crate::lanes::intern`).
+    pub(crate) gains_id: u32,
     law: Law,
     tick_ns: u64,
     nominal_dt: f64,
@@ -250,7 +253,10 @@ pub struct OuterLaw {
 impl OuterLaw {
     /// `period_s` is the nominal outer period, used for the first derivative.
     pub fn new(cfg: OuterConfig, law: Law, tick_ns: u64, period_s: f64) -> Self {
+        let gains = OuterGains::of(&cfg);
         Self {
+            gains_id: crate::lanes::intern(&gains.words()),
+            gains,
             cfg,
             law,
             tick_ns,
@@ -266,6 +272,23 @@ impl OuterLaw {
     }
 
     pub fn step(&mut self, inp: OuterInput) -> OuterOutput {
+        let t = self.admit(&inp);
+        let [v_ref, u_pd, s] = outer_text(&self.gains, t);
+        self.e_prev = t.e;
+        self.e_prev_smc = t.e;
+        OuterOutput {
+            v_ref,
+            mode: mode_of(t.stopped, t.law, self.law),
+            e: t.e,
+            u_pd,
+            sliding_surface: s,
+        }
+    }
+
+    /// The step's bookkeeping, before its arithmetic: the derivative's
+    /// interval and its first value, the stop and the law in force.
+    #[inline(always)]
+    fn admit(&mut self, inp: &OuterInput) -> OuterTick {
         let c = &self.cfg;
         let e = c.z_ref - inp.y_v;
         let dt = match self.last_tick {
@@ -277,47 +300,210 @@ impl OuterLaw {
             }
         };
         self.last_tick = Some(inp.tick);
-        // eq. 18, ż_ref = 0
-        let u_pd = c.kp1 * e + c.kd1 * (e - self.e_prev) / dt;
-        // eq. 26–27, z̈_ref = 0; e_prev,smc starts at 0
-        let de = (e - self.e_prev_smc) / dt;
-        let s = sliding_surface(de, e, c.k_e);
-        self.e_prev = e;
-        self.e_prev_smc = e;
-
-        let u_nom = u_pd.clamp(-c.v_ref_limit, c.v_ref_limit);
-        let (v_ref, mode) = if inp.feedback_age_s > c.feedback_timeout_s {
-            (0.0, Mode::Stopped)
-        } else if !inp.status.fault {
-            (u_nom, Mode::Nominal)
-        } else {
-            match self.law {
-                Law::Pd => (u_nom, Mode::Nominal),
-                Law::Ftc1 => {
-                    let sel = match c.ka_sign {
-                        KaSign::R2 => inp.status.r2,
-                        KaSign::DyR => inp.dy_r,
-                    };
-                    // eq. 23–24: u_a = k_a·r2
-                    let u = u_nom + ka_select(sel, c.ka_pos, c.ka_neg) * inp.status.r2;
-                    (u.clamp(-c.v_ref_limit_ftc, c.v_ref_limit_ftc), Mode::Ftc1)
-                }
-                Law::Ftc2 => {
-                    let ks = match c.smc_sign {
-                        SmcSign::Minus => -c.k_s,
-                        SmcSign::Plus => c.k_s,
-                    };
-                    let u = c.k_e * de + ks * sign(s);
-                    (u.clamp(-c.v_ref_limit_ftc, c.v_ref_limit_ftc), Mode::Ftc2)
-                }
-            }
-        };
-        OuterOutput {
-            v_ref,
-            mode,
+        OuterTick {
             e,
-            u_pd,
-            sliding_surface: s,
+            e_prev: self.e_prev,
+            e_prev_smc: self.e_prev_smc,
+            dt,
+            stopped: (inp.feedback_age_s > c.feedback_timeout_s) as u64,
+            // eq. 17: the FTC term only while a fault is flagged
+            law: if inp.status.fault { self.law as u64 } else { 0 },
+            sel: match c.ka_sign {
+                KaSign::R2 => inp.status.r2,
+                KaSign::DyR => inp.dy_r,
+            },
+            r2: inp.status.r2,
+        }
+    }
+}
+
+/// The outer law's constants as its one text reads them.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct OuterGains {
+    kp1: f64,
+    kd1: f64,
+    ka_pos: f64,
+    ka_neg: f64,
+    k_e: f64,
+    /// ∓k_s of eq. 27, by `smc_sign`.
+    ks: f64,
+    v_ref_limit: f64,
+    v_ref_limit_ftc: f64,
+}
+
+impl OuterGains {
+    fn of(c: &OuterConfig) -> Self {
+        Self {
+            kp1: c.kp1,
+            kd1: c.kd1,
+            ka_pos: c.ka_pos,
+            ka_neg: c.ka_neg,
+            k_e: c.k_e,
+            ks: match c.smc_sign {
+                SmcSign::Minus => -c.k_s,
+                SmcSign::Plus => c.k_s,
+            },
+            v_ref_limit: c.v_ref_limit,
+            v_ref_limit_ftc: c.v_ref_limit_ftc,
+        }
+    }
+
+    fn words(&self) -> [u64; 8] {
+        [
+            self.kp1,
+            self.kd1,
+            self.ka_pos,
+            self.ka_neg,
+            self.k_e,
+            self.ks,
+            self.v_ref_limit,
+            self.v_ref_limit_ftc,
+        ]
+        .map(f64::to_bits)
+    }
+}
+
+/// What one release gives the outer law's arithmetic.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct OuterTick {
+    e: f64,
+    e_prev: f64,
+    e_prev_smc: f64,
+    dt: f64,
+    /// Feedback too old: v_ref = 0.
+    stopped: u64,
+    /// `Law as u64` while a fault is flagged, else 0 (PD).
+    law: u64,
+    /// The signal that picks k_a± (eq. 24), and r2.
+    sel: f64,
+    r2: f64,
+}
+
+/// One release of the outer law for one flight: PD (eq. 18), FTC1 (eqs.
+/// 23–24), FTC2 (eqs. 26–27) and the switch of eq. 17, every branch a
+/// select. The one text of the lone step and of every SIMD level; returns
+/// [v_ref, u_pd, s].
+#[inline(always)]
+fn outer_text(g: &OuterGains, t: OuterTick) -> [f64; 3] {
+    use crate::lanes::{clamp, select};
+    let e = t.e;
+    // eq. 18, ż_ref = 0
+    let u_pd = g.kp1 * e + g.kd1 * (e - t.e_prev) / t.dt;
+    // eq. 26–27, z̈_ref = 0; e_prev,smc starts at 0
+    let de = (e - t.e_prev_smc) / t.dt;
+    let s = sliding_surface(de, e, g.k_e);
+    let u_nom = clamp(u_pd, -g.v_ref_limit, g.v_ref_limit);
+    // eq. 23–24: u_a = k_a·r2, k_a+ when the selector is positive
+    let ka = select((t.sel > 0.0) as u64, g.ka_pos, g.ka_neg);
+    let u_ftc1 = u_nom + ka * t.r2;
+    // sign(s) as two masks: −1, 0 or +1 (0 for NaN, as `sign`)
+    let sgn = select((s > 0.0) as u64, 1.0, select((s < 0.0) as u64, -1.0, 0.0));
+    let u_ftc2 = g.k_e * de + g.ks * sgn;
+    let ftc = clamp(
+        select((t.law == Law::Ftc1 as u64) as u64, u_ftc1, u_ftc2),
+        -g.v_ref_limit_ftc,
+        g.v_ref_limit_ftc,
+    );
+    let nominal = (t.law == Law::Pd as u64) as u64;
+    let v_ref = select(t.stopped, 0.0, select(nominal, u_nom, ftc));
+    [v_ref, u_pd, s]
+}
+
+/// The mode a release is in (eq. 17).
+#[inline(always)]
+fn mode_of(stopped: u64, in_force: u64, law: Law) -> Mode {
+    if stopped != 0 {
+        Mode::Stopped
+    } else if in_force == Law::Pd as u64 {
+        Mode::Nominal
+    } else if law == Law::Ftc1 {
+        Mode::Ftc1
+    } else {
+        Mode::Ftc2
+    }
+}
+
+/// The outer laws of up to [`WIDTH`](crate::lanes::WIDTH) flights of one
+/// release and one set of gains (their laws may differ), for
+/// [`crate::lanes::run`].
+pub(crate) struct OuterLanes<const N: usize> {
+    gains: OuterGains,
+    e: [f64; N],
+    e_prev: [f64; N],
+    e_prev_smc: [f64; N],
+    dt: [f64; N],
+    stopped: [u64; N],
+    law: [u64; N],
+    sel: [f64; N],
+    r2: [f64; N],
+    v_ref: [f64; N],
+    u_pd: [f64; N],
+    s: [f64; N],
+}
+
+impl<const N: usize> OuterLanes<N> {
+    pub(crate) fn of(o: &OuterLaw) -> Self {
+        // an unused lane steps harmlessly: an interval of 1 s
+        Self {
+            gains: o.gains,
+            e: [0.0; N],
+            e_prev: [0.0; N],
+            e_prev_smc: [0.0; N],
+            dt: [1.0; N],
+            stopped: [0; N],
+            law: [0; N],
+            sel: [0.0; N],
+            r2: [0.0; N],
+            v_ref: [0.0; N],
+            u_pd: [0.0; N],
+            s: [0.0; N],
+        }
+    }
+
+    /// Lane `i` to step `o` (of the lanes' gains: the same `gains_id`).
+    pub(crate) fn set(&mut self, i: usize, o: &mut OuterLaw, inp: &OuterInput) {
+        debug_assert_eq!(o.gains, self.gains);
+        let t = o.admit(inp);
+        self.e[i] = t.e;
+        self.e_prev[i] = t.e_prev;
+        self.e_prev_smc[i] = t.e_prev_smc;
+        self.dt[i] = t.dt;
+        self.stopped[i] = t.stopped;
+        self.law[i] = t.law;
+        self.sel[i] = t.sel;
+        self.r2[i] = t.r2;
+    }
+
+    /// Lane `i`'s output, its state put back into `o`.
+    pub(crate) fn take(&self, i: usize, o: &mut OuterLaw) -> OuterOutput {
+        let e = self.e[i];
+        o.e_prev = e;
+        o.e_prev_smc = e;
+        OuterOutput {
+            v_ref: self.v_ref[i],
+            mode: mode_of(self.stopped[i], self.law[i], o.law),
+            e,
+            u_pd: self.u_pd[i],
+            sliding_surface: self.s[i],
+        }
+    }
+}
+
+impl<const N: usize> crate::lanes::Kernel for OuterLanes<N> {
+    #[inline(always)]
+    fn run(&mut self) {
+        for p in 0..N {
+            let t = OuterTick {
+                e: self.e[p],
+                e_prev: self.e_prev[p],
+                e_prev_smc: self.e_prev_smc[p],
+                dt: self.dt[p],
+                stopped: self.stopped[p],
+                law: self.law[p],
+                sel: self.sel[p],
+                r2: self.r2[p],
+            };
+            [self.v_ref[p], self.u_pd[p], self.s[p]] = outer_text(&self.gains, t);
         }
     }
 }
@@ -369,17 +555,95 @@ pub struct InnerOutput {
 
 /// Inner velocity PI of eq. 19 on the differentiated range reading.
 pub struct InnerPi {
-    cfg: InnerConfig,
+    gains: PiGains,
+    /// Equal for PIs of equal gains (`crate::lanes::intern`).
+    pub(crate) gains_id: u32,
     dt: f64,
     pub(crate) y_prev: f64,
     pub(crate) integral: f64,
 }
 
+/// Eq. 19's constants as its one text reads them.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub(crate) struct PiGains {
+    kp2: f64,
+    /// k_i2·T_v, the integral's increment per unit of e_v.
+    ki2_dt: f64,
+    u_v_limit: f64,
+    v_cmd_limit: f64,
+    mass: f64,
+    gravity: f64,
+}
+
+impl PiGains {
+    #[inline(always)]
+    fn words(&self) -> [f64; 6] {
+        [
+            self.kp2,
+            self.ki2_dt,
+            self.u_v_limit,
+            self.v_cmd_limit,
+            self.mass,
+            self.gravity,
+        ]
+    }
+}
+
+/// One tick of the PI for one flight: a step over `span` seconds since the
+/// last reading used, or (`hold`) the thrust of the integral alone, without
+/// integrating or differentiating. The one text of the lone step, the hold
+/// and every SIMD level; returns [u_v, u_z, dy, y_prev, integral].
+#[inline(always)]
+fn pi_text(
+    g: &PiGains,
+    y_prev: f64,
+    integral: f64,
+    (y, v_cmd, span): (f64, f64, f64),
+    hold: u64,
+) -> [f64; 5] {
+    use crate::lanes::{clamp, select};
+    let dy = (y - y_prev) / span;
+    let v_cmd = clamp(v_cmd, -g.v_cmd_limit, g.v_cmd_limit);
+    let e_v = v_cmd - dy;
+    let u_v = clamp(
+        select(hold, integral, g.kp2 * e_v + integral),
+        -g.u_v_limit,
+        g.u_v_limit,
+    );
+    [
+        u_v,
+        g.mass * (g.gravity + u_v),
+        select(hold, 0.0, dy),
+        select(hold, y_prev, y),
+        // forward Euler, no anti-windup
+        select(hold, integral, integral + g.ki2_dt * e_v),
+    ]
+}
+
+/// What one tick gives the PI: a reading `ticks` ticks after the last one
+/// used, or a hold.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct PiTick {
+    pub y: f64,
+    pub v_cmd: f64,
+    pub ticks: u64,
+    pub hold: bool,
+}
+
 impl InnerPi {
     /// `y0` is the previous reading at start (z(0) in the model).
-    pub fn new(cfg: InnerConfig, tick_s: f64, y0: f64) -> Self {
+    pub fn new(c: InnerConfig, tick_s: f64, y0: f64) -> Self {
+        let gains = PiGains {
+            kp2: c.kp2,
+            ki2_dt: c.ki2 * tick_s,
+            u_v_limit: c.u_v_limit,
+            v_cmd_limit: c.v_cmd_limit,
+            mass: c.mass,
+            gravity: c.gravity,
+        };
         Self {
-            cfg,
+            gains_id: crate::lanes::intern(&gains.words().map(f64::to_bits)),
+            gains,
             dt: tick_s,
             y_prev: y0,
             integral: 0.0,
@@ -392,14 +656,13 @@ impl InnerPi {
 
     /// Its thrust while its range input is down: the integral's, without
     /// integrating or differentiating a reading that does not change.
-    pub fn hold(&self) -> InnerOutput {
-        let c = &self.cfg;
-        let u_v = self.integral.clamp(-c.u_v_limit, c.u_v_limit);
-        InnerOutput {
-            u_v,
-            u_z: c.mass * (c.gravity + u_v),
-            dy: 0.0,
-        }
+    pub fn hold(&mut self) -> InnerOutput {
+        self.apply(PiTick {
+            y: self.y_prev,
+            v_cmd: 0.0,
+            ticks: 1,
+            hold: true,
+        })
     }
 
     pub fn step(&mut self, inp: InnerInput) -> InnerOutput {
@@ -409,22 +672,101 @@ impl InnerPi {
     /// A step whose reading comes `ticks` ticks after the last one used (its
     /// inputs in between were rejected): the derivative spans them.
     pub fn step_over(&mut self, inp: InnerInput, ticks: u64) -> InnerOutput {
-        let c = &self.cfg;
-        let dy = if ticks <= 1 {
-            (inp.y_range - self.y_prev) / self.dt
+        self.apply(PiTick {
+            y: inp.y_range,
+            v_cmd: inp.v_cmd,
+            ticks,
+            hold: false,
+        })
+    }
+
+    /// The derivative's span [s] for a reading `ticks` ticks after the last.
+    #[inline(always)]
+    fn span(&self, ticks: u64) -> f64 {
+        if ticks <= 1 {
+            self.dt
         } else {
-            (inp.y_range - self.y_prev) / (self.dt * ticks as f64)
-        };
-        self.y_prev = inp.y_range;
-        let v_cmd = inp.v_cmd.clamp(-c.v_cmd_limit, c.v_cmd_limit);
-        let e_v = v_cmd - dy;
-        let u_v = (c.kp2 * e_v + self.integral).clamp(-c.u_v_limit, c.u_v_limit);
-        // forward Euler, no anti-windup
-        self.integral += c.ki2 * self.dt * e_v;
-        InnerOutput {
-            u_v,
-            u_z: c.mass * (c.gravity + u_v),
-            dy,
+            self.dt * ticks as f64
+        }
+    }
+
+    pub(crate) fn apply(&mut self, t: PiTick) -> InnerOutput {
+        let [u_v, u_z, dy, y_prev, integral] = pi_text(
+            &self.gains,
+            self.y_prev,
+            self.integral,
+            (t.y, t.v_cmd, self.span(t.ticks)),
+            t.hold as u64,
+        );
+        self.y_prev = y_prev;
+        self.integral = integral;
+        InnerOutput { u_v, u_z, dy }
+    }
+}
+
+/// The PIs of up to [`WIDTH`](crate::lanes::WIDTH) flights of one tick and
+/// one set of gains, one array per variable, for [`crate::lanes::run`].
+pub(crate) struct PiLanes<const N: usize> {
+    gains: PiGains,
+    y_prev: [f64; N],
+    integral: [f64; N],
+    y: [f64; N],
+    v_cmd: [f64; N],
+    span: [f64; N],
+    hold: [u64; N],
+    u_v: [f64; N],
+    u_z: [f64; N],
+}
+
+impl<const N: usize> PiLanes<N> {
+    /// Lanes for PIs of `pi`'s gains.
+    pub(crate) fn of(pi: &InnerPi) -> Self {
+        // an unused lane steps harmlessly: a span of 1 s, no NaN
+        Self {
+            gains: pi.gains,
+            y_prev: [0.0; N],
+            integral: [0.0; N],
+            y: [0.0; N],
+            v_cmd: [0.0; N],
+            span: [1.0; N],
+            hold: [0; N],
+            u_v: [0.0; N],
+            u_z: [0.0; N],
+        }
+    }
+
+    /// Lane `i` to step `pi` (of the lanes' gains: the same `gains_id`).
+    pub(crate) fn set(&mut self, i: usize, pi: &InnerPi, t: PiTick) {
+        debug_assert_eq!(pi.gains, self.gains);
+        self.y_prev[i] = pi.y_prev;
+        self.integral[i] = pi.integral;
+        self.y[i] = t.y;
+        self.v_cmd[i] = t.v_cmd;
+        self.span[i] = pi.span(t.ticks);
+        self.hold[i] = t.hold as u64;
+    }
+
+    /// Lane `i`'s (u_v, u_z), its new state put back into `pi`.
+    pub(crate) fn take(&self, i: usize, pi: &mut InnerPi) -> (f64, f64) {
+        pi.y_prev = self.y_prev[i];
+        pi.integral = self.integral[i];
+        (self.u_v[i], self.u_z[i])
+    }
+}
+
+impl<const N: usize> crate::lanes::Kernel for PiLanes<N> {
+    #[inline(always)]
+    fn run(&mut self) {
+        for p in 0..N {
+            let [u_v, u_z, _, y_prev, integral] = pi_text(
+                &self.gains,
+                self.y_prev[p],
+                self.integral[p],
+                (self.y[p], self.v_cmd[p], self.span[p]),
+                self.hold[p],
+            );
+            (self.u_v[p], self.u_z[p]) = (u_v, u_z);
+            (self.y_prev[p], self.integral[p]) = (y_prev, integral);
         }
     }
 }
@@ -597,5 +939,255 @@ mod tests {
             .u_v,
             -30.0
         );
+    }
+
+    /// Eq. 19 as it was written before the one text: branches and
+    /// `f64::clamp`, the reference the lanes must equal.
+    fn pi_by_branches(c: &InnerConfig, dt: f64, st: &mut (f64, f64), t: PiTick) -> (f64, f64) {
+        let (y_prev, integral) = st;
+        if t.hold {
+            let u_v = integral.clamp(-c.u_v_limit, c.u_v_limit);
+            return (u_v, c.mass * (c.gravity + u_v));
+        }
+        let dy = if t.ticks <= 1 {
+            (t.y - *y_prev) / dt
+        } else {
+            (t.y - *y_prev) / (dt * t.ticks as f64)
+        };
+        *y_prev = t.y;
+        let v_cmd = t.v_cmd.clamp(-c.v_cmd_limit, c.v_cmd_limit);
+        let e_v = v_cmd - dy;
+        let u_v = (c.kp2 * e_v + *integral).clamp(-c.u_v_limit, c.u_v_limit);
+        *integral += c.ki2 * dt * e_v;
+        (u_v, c.mass * (c.gravity + u_v))
+    }
+
+    #[test]
+    fn pi_lanes_equal_eq19_by_branches_bit_for_bit_at_every_level() {
+        use crate::lanes::{run, WIDTH};
+        use hoverguard_runtime::lanes::Lanes;
+        let mut rng = 0x2545_f491_4f6c_dd1du64;
+        let mut draw = || {
+            rng ^= rng << 13;
+            rng ^= rng >> 7;
+            rng ^= rng << 17;
+            (rng >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let bits = |x: f64| if x.is_nan() { u64::MAX } else { x.to_bits() };
+        for lanes in Lanes::ALL.into_iter().filter(|l| l.supported()) {
+            for inf in [false, true] {
+                // one set of gains (a batch's lanes share them), finite or not
+                let cfg = InnerConfig {
+                    kp2: 20.0 * draw(),
+                    ki2: 20.0 * draw(),
+                    u_v_limit: if inf { f64::INFINITY } else { 5.0 * draw() },
+                    v_cmd_limit: if inf { f64::INFINITY } else { 2.0 * draw() },
+                    mass: 0.1 + draw(),
+                    gravity: 9.81,
+                };
+                let cfgs = vec![cfg; WIDTH];
+                let mut pis: Vec<InnerPi> = cfgs
+                    .iter()
+                    .map(|c| InnerPi::new(c.clone(), 0.01, 0.5))
+                    .collect();
+                let mut alone: Vec<InnerPi> = cfgs
+                    .iter()
+                    .map(|c| InnerPi::new(c.clone(), 0.01, 0.5))
+                    .collect();
+                let mut refs: Vec<(f64, f64)> = vec![(0.5, 0.0); WIDTH];
+                for k in 0..400usize {
+                    let mut l = PiLanes::<WIDTH>::of(&pis[0]);
+                    let ticks: Vec<PiTick> = (0..WIDTH)
+                        .map(|i| PiTick {
+                            y: match (k + 3 * i) % 29 {
+                                0 => f64::NAN,
+                                1 => f64::INFINITY,
+                                2 => -0.0,
+                                _ => 0.5 + 0.1 * (draw() - 0.5),
+                            },
+                            v_cmd: 4.0 * (draw() - 0.5),
+                            ticks: 1 + (k + i) as u64 % 4 / 3 * (1 + (k % 5) as u64),
+                            hold: (k * 7 + i) % 11 == 0,
+                        })
+                        .collect();
+                    for (i, t) in ticks.iter().enumerate() {
+                        l.set(i, &pis[i], *t);
+                    }
+                    run(lanes, &mut l);
+                    for (i, t) in ticks.into_iter().enumerate() {
+                        let (u_v, u_z) = l.take(i, &mut pis[i]);
+                        let (ru_v, ru_z) = pi_by_branches(&cfgs[i], 0.01, &mut refs[i], t);
+                        let got = [u_v, u_z, pis[i].y_prev, pis[i].integral].map(bits);
+                        let want = [ru_v, ru_z, refs[i].0, refs[i].1].map(bits);
+                        assert_eq!(got, want, "{lanes}, tick {k}, lane {i}: {t:?}");
+                        // a lone step is the same text
+                        let o = alone[i].apply(t);
+                        let lone = [o.u_v, o.u_z, alone[i].y_prev, alone[i].integral].map(bits);
+                        assert_eq!(lone, want, "alone, tick {k}, lane {i}: {t:?}");
+                        // a state gone non-finite stays so: start that lane afresh
+                        if !(refs[i].0.is_finite() && refs[i].1.is_finite()) {
+                            refs[i] = (0.5, 0.0);
+                            pis[i] = InnerPi::new(cfgs[i].clone(), 0.01, 0.5);
+                            alone[i] = InnerPi::new(cfgs[i].clone(), 0.01, 0.5);
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Eq. 17's law as it was written before the one text: branches,
+    /// `f64::clamp`, `sign` and `ka_select`; the reference of the lanes.
+    /// `st` is (last tick, e_prev, e_prev_smc).
+    fn outer_by_branches(
+        c: &OuterConfig,
+        law: Law,
+        st: &mut (Option<u64>, f64, f64),
+        inp: OuterInput,
+    ) -> OuterOutput {
+        let e = c.z_ref - inp.y_v;
+        let dt = match st.0 {
+            Some(t) => ((inp.tick - t) as u128 * 10_000_000u128) as f64 / 1e9,
+            None => {
+                st.1 = e;
+                0.05
+            }
+        };
+        st.0 = Some(inp.tick);
+        let u_pd = c.kp1 * e + c.kd1 * (e - st.1) / dt;
+        let de = (e - st.2) / dt;
+        let s = sliding_surface(de, e, c.k_e);
+        (st.1, st.2) = (e, e);
+        let u_nom = u_pd.clamp(-c.v_ref_limit, c.v_ref_limit);
+        let (v_ref, mode) = if inp.feedback_age_s > c.feedback_timeout_s {
+            (0.0, Mode::Stopped)
+        } else if !inp.status.fault {
+            (u_nom, Mode::Nominal)
+        } else {
+            match law {
+                Law::Pd => (u_nom, Mode::Nominal),
+                Law::Ftc1 => {
+                    let sel = match c.ka_sign {
+                        KaSign::R2 => inp.status.r2,
+                        KaSign::DyR => inp.dy_r,
+                    };
+                    let u = u_nom + ka_select(sel, c.ka_pos, c.ka_neg) * inp.status.r2;
+                    (u.clamp(-c.v_ref_limit_ftc, c.v_ref_limit_ftc), Mode::Ftc1)
+                }
+                Law::Ftc2 => {
+                    let ks = match c.smc_sign {
+                        SmcSign::Minus => -c.k_s,
+                        SmcSign::Plus => c.k_s,
+                    };
+                    let u = c.k_e * de + ks * sign(s);
+                    (u.clamp(-c.v_ref_limit_ftc, c.v_ref_limit_ftc), Mode::Ftc2)
+                }
+            }
+        };
+        OuterOutput {
+            v_ref,
+            mode,
+            e,
+            u_pd,
+            sliding_surface: s,
+        }
+    }
+
+    #[test]
+    fn outer_lanes_of_mixed_laws_equal_eq17_by_branches_bit_for_bit_at_every_level() {
+        use crate::lanes::{run, WIDTH};
+        use hoverguard_runtime::lanes::Lanes;
+        let mut rng = 0x9e37_79b9_7f4a_7c15u64;
+        let mut draw = || {
+            rng ^= rng << 13;
+            rng ^= rng >> 7;
+            rng ^= rng << 17;
+            (rng >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let bits = |o: &OuterOutput| {
+            [o.v_ref, o.e, o.u_pd, o.sliding_surface].map(|x| {
+                if x.is_nan() {
+                    u64::MAX
+                } else {
+                    x.to_bits()
+                }
+            })
+        };
+        let mut switched = [0usize; 5];
+        for lanes in Lanes::ALL.into_iter().filter(|l| l.supported()) {
+            for (ka_sign, smc_sign, limited) in [
+                (KaSign::R2, SmcSign::Minus, false),
+                (KaSign::DyR, SmcSign::Plus, true),
+            ] {
+                let lim = |x: f64| if limited { x } else { f64::INFINITY };
+                let cfg = OuterConfig {
+                    ka_sign,
+                    smc_sign,
+                    v_ref_limit: lim(0.4),
+                    v_ref_limit_ftc: lim(0.3),
+                    feedback_timeout_s: 0.5,
+                    ..Default::default()
+                };
+                // every lane a law of its own, as a campaign's group has them
+                let laws: Vec<Law> = (0..WIDTH).map(|i| Law::ALL[i % 3]).collect();
+                let mut lanes_of: Vec<OuterLaw> = laws
+                    .iter()
+                    .map(|&l| OuterLaw::new(cfg.clone(), l, 10_000_000, 0.05))
+                    .collect();
+                let mut alone: Vec<OuterLaw> = laws
+                    .iter()
+                    .map(|&l| OuterLaw::new(cfg.clone(), l, 10_000_000, 0.05))
+                    .collect();
+                let mut refs = vec![(None, 0.0, 0.0); WIDTH];
+                let mut tick = 0u64;
+                for k in 0..300usize {
+                    tick += 6 + (k % 2) as u64;
+                    let inps: Vec<OuterInput> = (0..WIDTH)
+                        .map(|i| OuterInput {
+                            tick,
+                            y_v: match (k + 5 * i) % 37 {
+                                0 => f64::NAN,
+                                1 => 0.5, // e = 0: sign 0
+                                _ => 0.3 + 0.4 * draw(),
+                            },
+                            feedback_age_s: if (k + i) % 17 == 0 { 0.6 } else { 0.1 },
+                            status: FaultStatus {
+                                r1: 0.0,
+                                r2: if (k + i) % 13 == 0 { 0.0 } else { draw() - 0.5 },
+                                j_eval: 0.0,
+                                fault: (k / 7 + i) % 3 != 0,
+                            },
+                            dy_r: draw() - 0.5,
+                        })
+                        .collect();
+                    let mut l = OuterLanes::<WIDTH>::of(&lanes_of[0]);
+                    for (i, inp) in inps.iter().enumerate() {
+                        l.set(i, &mut lanes_of[i], inp);
+                    }
+                    run(lanes, &mut l);
+                    for (i, inp) in inps.into_iter().enumerate() {
+                        let got = l.take(i, &mut lanes_of[i]);
+                        let want = outer_by_branches(&cfg, laws[i], &mut refs[i], inp);
+                        let lone = alone[i].step(inp);
+                        let at = format!("{lanes}, release {k}, lane {i} ({:?}): {inp:?}", laws[i]);
+                        assert_eq!((bits(&got), got.mode), (bits(&want), want.mode), "{at}");
+                        assert_eq!(
+                            (bits(&lone), lone.mode),
+                            (bits(&want), want.mode),
+                            "alone, {at}"
+                        );
+                        switched[want.mode as usize] += 1;
+                        // a state gone non-finite stays so: start that lane afresh
+                        if !(refs[i].1.is_finite() && refs[i].2.is_finite()) {
+                            refs[i] = (None, 0.0, 0.0);
+                            lanes_of[i] = OuterLaw::new(cfg.clone(), laws[i], 10_000_000, 0.05);
+                            alone[i] = OuterLaw::new(cfg.clone(), laws[i], 10_000_000, 0.05);
+                        }
+                    }
+                }
+            }
+        }
+        // every mode but the altimeter hold (the node's, not the law's) was met
+        assert!(switched[..4].iter().all(|&n| n > 0), "{switched:?}");
     }
 }

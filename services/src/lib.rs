@@ -9,6 +9,7 @@ pub mod fault_detection;
 pub mod faults;
 pub mod ftc_control;
 pub mod graph;
+pub mod lanes;
 pub mod link;
 pub mod node;
 pub mod nodes;

@@ -5,7 +5,9 @@
 use crate::degraded::{age_s, plant_command, DegradedConfig};
 use crate::fault_detection::{DetectorInput, FaultDetector, FaultStatus};
 use crate::faults::{FaultEffects, FaultInput, FaultModel, Target};
-use crate::ftc_control::{InnerInput, InnerPi, Mode, OuterInput, OuterLaw};
+use crate::ftc_control::{
+    InnerPi, Mode, OuterInput, OuterLanes, OuterLaw, OuterOutput, PiLanes, PiTick,
+};
 use crate::graph::LOOP_ALTIMETER;
 use crate::node::{BatchIo, Node, NodeError, RunArgs};
 use crate::plant::{CommandPath, Plant, PlantInput, PlantState};
@@ -15,6 +17,7 @@ use crate::slam::{InitJudge, Pose, Slam, SlamInput};
 use crate::state;
 use crate::vision::odometry::{Odometry, Outcome};
 use crate::vision::{depth, render, CameraConfig, CameraPose, TextureConfig};
+use hoverguard_runtime::lanes::Lanes;
 use hoverguard_runtime::{LoopId, TickCtx};
 use hoverguard_schemas::{
     AltimeterSample, CameraFrame, FaultStatusSample, ImuSample, PlantTruth, ThrustCommand,
@@ -869,36 +872,21 @@ pub struct OuterNode {
     /// The last finite shared sample [y_r, dy_r, y_i].
     pub(crate) last_good: [f64; 3],
     reject: bool,
+    /// The level at which a batch of these steps its laws (`crate::lanes`).
+    lanes: Lanes,
 }
 
-impl Node for OuterNode {
-    type In = (VisionPose, FaultStatusSample, AltimeterSample);
-    type Out = (VelocityReference,);
-    type State = state::OuterState;
-
-    fn new(s: &Scenario, a: &RunArgs) -> Result<Self, NodeError> {
-        Ok(Self {
-            law: OuterLaw::new(
-                s.outer.clone(),
-                a.law,
-                s.tick_ns,
-                s.outer_period_ns as f64 / 1e9,
-            ),
-            tick_s: s.tick_s(),
-            degraded: s.degraded.clone(),
-            vision_hold_s: s.degraded.vision_hold_s.min(s.outer.feedback_timeout_s),
-            last_good: [s.plant.z0, 0.0, 0.0],
-            reject: s.mitigation.reject_invalid,
-        })
-    }
-
-    fn step(
+impl OuterNode {
+    /// The release's degraded modes, before the law: what the law is fed
+    /// with the detector or vision down, or no map yet; and whether the
+    /// altitude comes from the altimeter. Writes `out.degraded`.
+    #[inline(always)]
+    fn admit(
         &mut self,
-        ctx: &TickCtx<'_>,
+        k: u64,
         (v, st, a): (&VisionPose, &FaultStatusSample, &AltimeterSample),
-        (out,): (&mut VelocityReference,),
-    ) {
-        let k = ctx.tick;
+        out: &mut VelocityReference,
+    ) -> (OuterInput, bool) {
         good_shared(a, &mut self.last_good, self.reject);
         let [good_y_r, good_dy_r, _] = self.last_good;
         let d = &self.degraded;
@@ -937,23 +925,97 @@ impl Node for OuterNode {
         if altimeter {
             status = FaultStatus::default();
         }
-        let o = self.law.step(OuterInput {
+        out.degraded = degraded;
+        let inp = OuterInput {
             tick: k,
             y_v,
             feedback_age_s,
             status,
             dy_r: good_dy_r,
-        });
-        out.v_ref = o.v_ref;
-        out.u_pd = o.u_pd;
-        out.e = o.e;
-        out.sliding_surface = o.sliding_surface;
-        out.degraded = degraded;
-        out.mode = if altimeter {
-            Mode::AltimeterHold as u8
-        } else {
-            o.mode as u8
         };
+        (inp, altimeter)
+    }
+}
+
+fn write_v_ref(out: &mut VelocityReference, o: &OuterOutput, altimeter: bool) {
+    out.v_ref = o.v_ref;
+    out.u_pd = o.u_pd;
+    out.e = o.e;
+    out.sliding_surface = o.sliding_surface;
+    out.mode = if altimeter {
+        Mode::AltimeterHold as u8
+    } else {
+        o.mode as u8
+    };
+}
+
+impl Node for OuterNode {
+    type In = (VisionPose, FaultStatusSample, AltimeterSample);
+    type Out = (VelocityReference,);
+    type State = state::OuterState;
+
+    fn new(s: &Scenario, a: &RunArgs) -> Result<Self, NodeError> {
+        Ok(Self {
+            law: OuterLaw::new(
+                s.outer.clone(),
+                a.law,
+                s.tick_ns,
+                s.outer_period_ns as f64 / 1e9,
+            ),
+            tick_s: s.tick_s(),
+            degraded: s.degraded.clone(),
+            vision_hold_s: s.degraded.vision_hold_s.min(s.outer.feedback_timeout_s),
+            last_good: [s.plant.z0, 0.0, 0.0],
+            reject: s.mitigation.reject_invalid,
+            lanes: a.lanes,
+        })
+    }
+
+    fn step(
+        &mut self,
+        ctx: &TickCtx<'_>,
+        input: (&VisionPose, &FaultStatusSample, &AltimeterSample),
+        (out,): (&mut VelocityReference,),
+    ) {
+        let (inp, altimeter) = self.admit(ctx.tick, input, out);
+        let o = self.law.step(inp);
+        write_v_ref(out, &o, altimeter);
+    }
+
+    /// The laws of a batch in SIMD lanes (`OuterLanes`, eq. 17's switch a
+    /// mask), the degraded modes per flight; each flight bit for bit as alone.
+    fn step_batch(nodes: &mut [Self], ctx: &TickCtx<'_>, io: &mut BatchIo<'_, Self>) {
+        const W: usize = crate::lanes::WIDTH;
+        let lanes = nodes.first().map_or(Lanes::Scalar, |n| n.lanes);
+        for (c, chunk) in nodes.chunks_mut(W).enumerate() {
+            // lanes share their gains (a sweep over them steps one at a time)
+            let id = chunk[0].law.gains_id;
+            if lanes == Lanes::Scalar
+                || chunk.len() == 1
+                || chunk.iter().any(|n| n.law.gains_id != id)
+            {
+                for (i, n) in chunk.iter_mut().enumerate() {
+                    let (input, out) = io.get(c * W + i);
+                    n.step(ctx, input, out);
+                }
+                continue;
+            }
+            let mut l = OuterLanes::<W>::of(&chunk[0].law);
+            let mut outs = [(std::ptr::null_mut::<VelocityReference>(), false); W];
+            for (i, n) in chunk.iter_mut().enumerate() {
+                let (input, (out,)) = io.get(c * W + i);
+                let (inp, altimeter) = n.admit(ctx.tick, input, out);
+                l.set(i, &mut n.law, &inp);
+                outs[i] = (out, altimeter);
+            }
+            crate::lanes::run(lanes, &mut l);
+            for (i, n) in chunk.iter_mut().enumerate() {
+                // SAFETY: each is its own flight's v_ref cell (BatchIo::get),
+                // which outlives the batch; no other reference to it is live
+                let (out, altimeter) = (unsafe { &mut *outs[i].0 }, outs[i].1);
+                write_v_ref(out, &l.take(i, &mut n.law), altimeter);
+            }
+        }
     }
 
     fn snapshot(&self) -> Self::State {
@@ -976,6 +1038,41 @@ pub struct InnerNode {
     pub(crate) rejected: u64,
     pub(crate) gap: u64,
     reject: bool,
+    /// The level at which a batch of these steps its PIs (`crate::lanes`).
+    lanes: Lanes,
+}
+
+impl InnerNode {
+    /// The tick's bookkeeping, before the PI's arithmetic: the sensors-down
+    /// mode and the rejection of a flagged reading (both a hold: the thrust
+    /// of the integral, the last good reading kept as the derivative's base).
+    #[inline(always)]
+    fn admit(
+        &mut self,
+        k: u64,
+        (a, x, r): (&AltimeterSample, &PlantTruth, &VelocityReference),
+        u: &mut ThrustCommand,
+    ) -> PiTick {
+        // sensors down: hold the thrust rather than integrate a frozen reading
+        let down = age_s(k, &a.header, self.tick_s) > self.sensors_down_s;
+        u.degraded = down as u64;
+        u.v_ref = r.v_ref;
+        let garbage = self.reject && a.flags & SENSOR_RANGE_REJECT != 0;
+        self.rejected += garbage as u64;
+        let hold = down || garbage;
+        let ticks = if hold {
+            self.gap += garbage as u64;
+            1
+        } else {
+            std::mem::take(&mut self.gap) + 1
+        };
+        PiTick {
+            y: a.y_range,
+            v_cmd: if self.lowpass { x.x_f } else { r.v_ref },
+            ticks,
+            hold,
+        }
+    }
 }
 
 impl Node for InnerNode {
@@ -983,7 +1080,7 @@ impl Node for InnerNode {
     type Out = (ThrustCommand,);
     type State = state::InnerState;
 
-    fn new(s: &Scenario, _a: &RunArgs) -> Result<Self, NodeError> {
+    fn new(s: &Scenario, a: &RunArgs) -> Result<Self, NodeError> {
         Ok(Self {
             pi: InnerPi::new(s.inner.clone(), s.tick_s(), s.plant.z0),
             lowpass: s.plant.vref_filter_tau > 0.0,
@@ -992,38 +1089,56 @@ impl Node for InnerNode {
             rejected: 0,
             gap: 0,
             reject: s.mitigation.reject_invalid,
+            lanes: a.lanes,
         })
     }
 
     fn step(
         &mut self,
         ctx: &TickCtx<'_>,
-        (a, x, r): (&AltimeterSample, &PlantTruth, &VelocityReference),
+        input: (&AltimeterSample, &PlantTruth, &VelocityReference),
         (u,): (&mut ThrustCommand,),
     ) {
-        // sensors down: hold the thrust rather than integrate a frozen reading
-        let down = age_s(ctx.tick, &a.header, self.tick_s) > self.sensors_down_s;
-        u.degraded = down as u64;
-        let garbage = self.reject && a.flags & SENSOR_RANGE_REJECT != 0;
-        self.rejected += garbage as u64;
-        let o = if down || garbage {
-            // a rejected reading: the thrust of the integral, the last good
-            // reading kept as the derivative's base
-            self.gap += garbage as u64;
-            self.pi.hold()
-        } else {
-            let gap = std::mem::take(&mut self.gap);
-            self.pi.step_over(
-                InnerInput {
-                    y_range: a.y_range,
-                    v_cmd: if self.lowpass { x.x_f } else { r.v_ref },
-                },
-                gap + 1,
-            )
-        };
+        let t = self.admit(ctx.tick, input, u);
+        let o = self.pi.apply(t);
         u.u_z = o.u_z;
         u.u_v = o.u_v;
-        u.v_ref = r.v_ref;
+    }
+
+    /// The PIs of a batch in SIMD lanes (`PiLanes`), the bookkeeping per
+    /// flight; each flight bit for bit as alone.
+    fn step_batch(nodes: &mut [Self], ctx: &TickCtx<'_>, io: &mut BatchIo<'_, Self>) {
+        const W: usize = crate::lanes::WIDTH;
+        let lanes = nodes.first().map_or(Lanes::Scalar, |n| n.lanes);
+        for (c, chunk) in nodes.chunks_mut(W).enumerate() {
+            // lanes share their gains (a sweep over them steps one at a time)
+            let id = chunk[0].pi.gains_id;
+            if lanes == Lanes::Scalar
+                || chunk.len() == 1
+                || chunk.iter().any(|n| n.pi.gains_id != id)
+            {
+                for (i, n) in chunk.iter_mut().enumerate() {
+                    let (input, out) = io.get(c * W + i);
+                    n.step(ctx, input, out);
+                }
+                continue;
+            }
+            let mut l = PiLanes::<W>::of(&chunk[0].pi);
+            let mut outs = [std::ptr::null_mut::<ThrustCommand>(); W];
+            for (i, n) in chunk.iter_mut().enumerate() {
+                let (input, (u,)) = io.get(c * W + i);
+                let t = n.admit(ctx.tick, input, u);
+                l.set(i, &n.pi, t);
+                outs[i] = u;
+            }
+            crate::lanes::run(lanes, &mut l);
+            for (i, n) in chunk.iter_mut().enumerate() {
+                // SAFETY: each is its own flight's thrust cell (BatchIo::get),
+                // which outlives the batch; no other reference to it is live
+                let u = unsafe { &mut *outs[i] };
+                (u.u_v, u.u_z) = l.take(i, &mut n.pi);
+            }
+        }
     }
 
     fn snapshot(&self) -> Self::State {

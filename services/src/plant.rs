@@ -367,15 +367,7 @@ fn group(l: Lanes) -> usize {
 /// A number for each distinct set of coefficients met in this process,
 /// equal exactly when their bits are.
 fn coeffs_id(c: &Coeffs) -> u32 {
-    use std::collections::HashMap;
-    use std::sync::{Mutex, OnceLock};
-    static IDS: OnceLock<Mutex<HashMap<[u64; 9], u32>>> = OnceLock::new();
-    let mut ids = IDS
-        .get_or_init(Default::default)
-        .lock()
-        .unwrap_or_else(|e| e.into_inner());
-    let next = ids.len() as u32;
-    *ids.entry(c.words()).or_insert(next)
+    crate::lanes::intern(&c.words())
 }
 
 #[derive(Clone, Debug)]
