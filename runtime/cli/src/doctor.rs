@@ -181,7 +181,7 @@ pub fn run(s: &Scenario) -> Report {
         if probe.sched_fifo.is_some() {
             ""
         } else {
-            "sudo scripts/setup.sh --rt $USER (limits.d: rtprio 95 for group realtime; log in again), or sudo setcap cap_sys_nice,cap_ipc_lock+ep on each of the five service binaries"
+            "sudo scripts/setup.sh --rt $USER (limits.d: rtprio 95 for group realtime; log in again), or sudo setcap cap_sys_nice,cap_ipc_lock+ep on each service binary (five; six with slam.source = tracked, whose camera is one)"
         },
     ));
     let rt_runtime = read("/proc/sys/kernel/sched_rt_runtime_us").unwrap_or_default();
@@ -210,7 +210,7 @@ pub fn run(s: &Scenario) -> Report {
         if probe.mlockall {
             ""
         } else {
-            "sudo scripts/setup.sh --rt $USER (limits.d: memlock unlimited for group realtime; log in again), or sudo setcap cap_sys_nice,cap_ipc_lock+ep on each of the five service binaries"
+            "sudo scripts/setup.sh --rt $USER (limits.d: memlock unlimited for group realtime; log in again), or sudo setcap cap_sys_nice,cap_ipc_lock+ep on each service binary (five; six with slam.source = tracked, whose camera is one)"
         },
     ));
     for (name, bit) in [
