@@ -1,7 +1,7 @@
 //! Fault detection unit (Section 3.4): residual r (eq. 14), its weighted norm
 //! J_eval = ‖r‖_W (eq. 15) and the threshold decision (eq. 16).
 
-use nalgebra::{Matrix2, Vector2};
+use nalgebra::Matrix2;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -120,9 +120,48 @@ impl DetectorConfig {
 }
 
 pub struct FaultDetector {
-    w: Matrix2<f64>,
-    cfg: DetectorConfig,
+    consts: DetectorConsts,
+    /// Equal for detectors of equal constants (`crate::lanes::intern`).
+    pub(crate) consts_id: u32,
     pub(crate) episodes: EpisodeTracker,
+}
+
+/// Eqs. 14–16's constants as their one text reads them.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct DetectorConsts {
+    /// W row-major: w00, w01, w10, w11.
+    w: [f64; 4],
+    j_th: f64,
+    /// 1: r2 = dy_r − y_i; 0: r2 = y_r − y_i.
+    derivative: u64,
+}
+
+impl DetectorConsts {
+    fn words(&self) -> [u64; 6] {
+        let [a, b, c, d] = self.w.map(f64::to_bits);
+        [a, b, c, d, self.j_th.to_bits(), self.derivative]
+    }
+}
+
+/// One evaluation for one flight: r (eq. 14), J_eval = √(rᵀ W r) (eq. 15)
+/// and d_tp (eq. 16, or a rejected sample). The one text of the lone step
+/// and of every SIMD level, its operations in nalgebra's order for
+/// `r.dot(&(W * r))` (W·r row by row, then r₀·(Wr)₀ + r₁·(Wr)₁); returns
+/// (r1, r2, J_eval, fault).
+#[inline(always)]
+fn detector_text(
+    k: &DetectorConsts,
+    [y_r, dy_r, y_i, y_v]: [f64; 4],
+    rejected: u64,
+) -> ([f64; 3], u64) {
+    use crate::lanes::select;
+    let r1 = y_r - y_v;
+    let r2 = select(k.derivative, dy_r - y_i, y_r - y_i);
+    let [w00, w01, w10, w11] = k.w;
+    let (wr0, wr1) = (w00 * r1 + w01 * r2, w10 * r1 + w11 * r2);
+    let j_eval = (r1 * wr0 + r2 * wr1).sqrt();
+    let fault = ((j_eval > k.j_th) as u64) | rejected;
+    ([r1, r2, j_eval], fault)
 }
 
 impl FaultDetector {
@@ -138,23 +177,31 @@ impl FaultDetector {
         if !(cfg.j_th.is_finite() && cfg.j_th >= 0.0) {
             return Err(DetectorError::BadThreshold(cfg.j_th));
         }
+        let consts = DetectorConsts {
+            w: [a, b, c, d],
+            j_th: cfg.j_th,
+            derivative: (cfg.r2_form == R2Form::Derivative) as u64,
+        };
         Ok(Self {
-            w,
-            cfg,
+            consts_id: crate::lanes::intern(&consts.words()),
+            consts,
             episodes: EpisodeTracker::default(),
         })
     }
 
     pub fn step(&mut self, inp: DetectorInput) -> FaultStatus {
-        let r1 = inp.y_r - inp.y_v;
-        let r2 = match self.cfg.r2_form {
-            R2Form::Derivative => inp.dy_r - inp.y_i,
-            R2Form::AsPrinted => inp.y_r - inp.y_i,
-        };
-        let r = Vector2::new(r1, r2);
-        let j_eval = (r.dot(&(self.w * r))).sqrt();
-        let fault = j_eval > self.cfg.j_th || inp.rejected;
-        self.episodes.update(inp.tick, fault);
+        let ([r1, r2, j_eval], fault) = detector_text(
+            &self.consts,
+            [inp.y_r, inp.dy_r, inp.y_i, inp.y_v],
+            inp.rejected as u64,
+        );
+        self.finish(inp.tick, [r1, r2, j_eval], fault)
+    }
+
+    /// An evaluation's status, its alarm counted into the episodes.
+    fn finish(&mut self, tick: u64, [r1, r2, j_eval]: [f64; 3], fault: u64) -> FaultStatus {
+        let fault = fault != 0;
+        self.episodes.update(tick, fault);
         FaultStatus {
             r1,
             r2,
@@ -166,6 +213,65 @@ impl FaultDetector {
     /// Alarm episodes so far, the open one included.
     pub fn episodes(&self) -> Vec<AlarmEpisode> {
         self.episodes.episodes()
+    }
+}
+
+/// The detectors of up to [`WIDTH`](crate::lanes::WIDTH) flights of one
+/// evaluation and one set of constants, for [`crate::lanes::run`].
+pub(crate) struct DetectorLanes<const N: usize> {
+    consts: DetectorConsts,
+    /// y_r, dy_r, y_i, y_v.
+    inp: [[f64; N]; 4],
+    rejected: [u64; N],
+    out: [[f64; N]; 3],
+    fault: [u64; N],
+}
+
+impl<const N: usize> DetectorLanes<N> {
+    pub(crate) fn of(d: &FaultDetector) -> Self {
+        Self {
+            consts: d.consts,
+            inp: [[0.0; N]; 4],
+            rejected: [0; N],
+            out: [[0.0; N]; 3],
+            fault: [0; N],
+        }
+    }
+
+    /// Lane `i` to evaluate `inp` (for a detector of the lanes' constants).
+    pub(crate) fn set(&mut self, i: usize, inp: &DetectorInput) {
+        for (x, v) in self
+            .inp
+            .iter_mut()
+            .zip([inp.y_r, inp.dy_r, inp.y_i, inp.y_v])
+        {
+            x[i] = v;
+        }
+        self.rejected[i] = inp.rejected as u64;
+    }
+
+    /// Lane `i`'s status, counted into `d`'s episodes at `tick`.
+    pub(crate) fn take(&self, i: usize, d: &mut FaultDetector, tick: u64) -> FaultStatus {
+        debug_assert_eq!(d.consts, self.consts);
+        let [r1, r2, j] = &self.out;
+        d.finish(tick, [r1[i], r2[i], j[i]], self.fault[i])
+    }
+}
+
+impl<const N: usize> crate::lanes::Kernel for DetectorLanes<N> {
+    #[inline(always)]
+    fn run(&mut self) {
+        for p in 0..N {
+            let (out, fault) = detector_text(
+                &self.consts,
+                std::array::from_fn(|j| self.inp[j][p]),
+                self.rejected[p],
+            );
+            for (o, v) in self.out.iter_mut().zip(out) {
+                o[p] = v;
+            }
+            self.fault[p] = fault;
+        }
     }
 }
 
@@ -249,5 +355,101 @@ mod tests {
             }),
             Err(DetectorError::NotSymmetric(_))
         ));
+    }
+
+    /// Eqs. 14–16 as they were written before the one text: nalgebra's
+    /// `r.dot(&(W * r))` and branches; the reference of the lanes.
+    fn by_nalgebra(cfg: &DetectorConfig, inp: &DetectorInput) -> ([u64; 3], bool) {
+        use nalgebra::Vector2;
+        let [[a, b], [c, d]] = cfg.w;
+        let w = Matrix2::new(a, b, c, d);
+        let r1 = inp.y_r - inp.y_v;
+        let r2 = match cfg.r2_form {
+            R2Form::Derivative => inp.dy_r - inp.y_i,
+            R2Form::AsPrinted => inp.y_r - inp.y_i,
+        };
+        let r = Vector2::new(r1, r2);
+        let j = (r.dot(&(w * r))).sqrt();
+        ([r1, r2, j].map(f64::to_bits), j > cfg.j_th || inp.rejected)
+    }
+
+    #[test]
+    fn detector_lanes_equal_nalgebra_s_eq15_bit_for_bit_at_every_level() {
+        use crate::lanes::{run, WIDTH};
+        use hoverguard_runtime::lanes::Lanes;
+        let mut rng = 0x5851_f42d_4c95_7f2du64;
+        let mut draw = || {
+            rng ^= rng << 13;
+            rng ^= rng >> 7;
+            rng ^= rng << 17;
+            (rng >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut alarms = [0usize; 2];
+        for lanes in Lanes::ALL.into_iter().filter(|l| l.supported()) {
+            for (w, r2_form) in [
+                ([[2.0, 0.0], [0.0, 0.5]], R2Form::Derivative),
+                ([[2.0, 0.5], [0.5, 1.0]], R2Form::AsPrinted),
+                ([[1.3, -0.4], [-0.4, 0.7]], R2Form::Derivative),
+            ] {
+                let cfg = DetectorConfig {
+                    w,
+                    j_th: 0.2,
+                    r2_form,
+                };
+                let mut dets: Vec<FaultDetector> = (0..WIDTH)
+                    .map(|_| FaultDetector::new(cfg.clone()).unwrap())
+                    .collect();
+                let mut alone: Vec<FaultDetector> = (0..WIDTH)
+                    .map(|_| FaultDetector::new(cfg.clone()).unwrap())
+                    .collect();
+                for k in 0..300u64 {
+                    let inps: Vec<DetectorInput> = (0..WIDTH as u64)
+                        .map(|i| {
+                            let odd = (k + 3 * i) % 23;
+                            let y_r = 0.5 + 0.3 * (draw() - 0.5);
+                            DetectorInput {
+                                tick: 7 * k,
+                                y_r: if odd == 0 { f64::NAN } else { y_r },
+                                dy_r: if odd == 1 {
+                                    f64::INFINITY
+                                } else {
+                                    draw() - 0.5
+                                },
+                                y_i: draw() - 0.5,
+                                // r1 = 0 exactly, now and then
+                                y_v: if odd == 2 {
+                                    y_r
+                                } else {
+                                    0.5 + 0.3 * (draw() - 0.5)
+                                },
+                                rejected: odd == 3,
+                            }
+                        })
+                        .collect();
+                    let mut l = DetectorLanes::<WIDTH>::of(&dets[0]);
+                    for (i, inp) in inps.iter().enumerate() {
+                        l.set(i, inp);
+                    }
+                    run(lanes, &mut l);
+                    for (i, inp) in inps.iter().enumerate() {
+                        let (want, fault) = by_nalgebra(&cfg, inp);
+                        let got = l.take(i, &mut dets[i], inp.tick);
+                        let lone = alone[i].step(*inp);
+                        let bits = |s: &FaultStatus| [s.r1, s.r2, s.j_eval].map(f64::to_bits);
+                        assert_eq!(
+                            (bits(&got), got.fault),
+                            (want, fault),
+                            "{lanes} {k} {i}: {inp:?}"
+                        );
+                        assert_eq!((bits(&lone), lone.fault), (want, fault), "alone {k} {i}");
+                        alarms[fault as usize] += 1;
+                    }
+                }
+                for (d, a) in dets.iter().zip(&alone) {
+                    assert_eq!(d.episodes(), a.episodes());
+                }
+            }
+        }
+        assert!(alarms.iter().all(|&n| n > 100), "{alarms:?}");
     }
 }

@@ -3,7 +3,7 @@
 //! [`crate::graph::flight_graph`].
 
 use crate::degraded::{age_s, plant_command, DegradedConfig};
-use crate::fault_detection::{DetectorInput, FaultDetector, FaultStatus};
+use crate::fault_detection::{DetectorInput, DetectorLanes, FaultDetector, FaultStatus};
 use crate::faults::{FaultEffects, FaultInput, FaultModel, Target};
 use crate::ftc_control::{
     InnerPi, Mode, OuterInput, OuterLanes, OuterLaw, OuterOutput, PiLanes, PiTick,
@@ -797,34 +797,15 @@ pub struct DetectorNode {
     pub(crate) rejected: u64,
     pub(crate) rejected_tick: Option<u64>,
     reject: bool,
+    /// The level at which a batch of these evaluates (`crate::lanes`).
+    lanes: Lanes,
 }
 
-impl Node for DetectorNode {
-    type In = (AltimeterSample, VisionPose);
-    type Out = (FaultStatusSample,);
-    type State = state::DetectorState;
-
-    fn new(s: &Scenario, _a: &RunArgs) -> Result<Self, NodeError> {
-        FaultDetector::new(s.detector.clone())
-            .map(|det| Self {
-                det,
-                last_good: [s.plant.z0, 0.0, 0.0],
-                reject: s.mitigation.reject_invalid,
-                rejected: 0,
-                rejected_tick: None,
-            })
-            .map_err(|e| NodeError {
-                node: "detector",
-                problem: e.to_string(),
-            })
-    }
-
-    fn step(
-        &mut self,
-        ctx: &TickCtx<'_>,
-        (a, v): (&AltimeterSample, &VisionPose),
-        (st,): (&mut FaultStatusSample,),
-    ) {
+impl DetectorNode {
+    /// The evaluation's inputs: the last good shared sample (a rejected one
+    /// counted once), and y_v, or y_r itself before vision's first map.
+    #[inline(always)]
+    fn admit(&mut self, k: u64, (a, v): (&AltimeterSample, &VisionPose)) -> DetectorInput {
         let rejected = good_shared(a, &mut self.last_good, self.reject);
         if rejected && self.rejected_tick != Some(a.shared_tick) {
             // counted once per sample, which is held over several evaluations
@@ -838,19 +819,91 @@ impl Node for DetectorNode {
         } else {
             v.y_v
         };
-        let o = self.det.step(DetectorInput {
-            tick: ctx.tick,
+        DetectorInput {
+            tick: k,
             y_r,
             dy_r,
             y_i,
             y_v,
             rejected,
-        });
-        st.r1 = o.r1;
-        st.r2 = o.r2;
-        st.j_eval = o.j_eval;
-        st.fault = o.fault as u8;
-        st.rejected = rejected as u8;
+        }
+    }
+}
+
+fn write_status(st: &mut FaultStatusSample, o: &FaultStatus, rejected: bool) {
+    st.r1 = o.r1;
+    st.r2 = o.r2;
+    st.j_eval = o.j_eval;
+    st.fault = o.fault as u8;
+    st.rejected = rejected as u8;
+}
+
+impl Node for DetectorNode {
+    type In = (AltimeterSample, VisionPose);
+    type Out = (FaultStatusSample,);
+    type State = state::DetectorState;
+
+    fn new(s: &Scenario, a: &RunArgs) -> Result<Self, NodeError> {
+        FaultDetector::new(s.detector.clone())
+            .map(|det| Self {
+                det,
+                last_good: [s.plant.z0, 0.0, 0.0],
+                reject: s.mitigation.reject_invalid,
+                rejected: 0,
+                rejected_tick: None,
+                lanes: a.lanes,
+            })
+            .map_err(|e| NodeError {
+                node: "detector",
+                problem: e.to_string(),
+            })
+    }
+
+    fn step(
+        &mut self,
+        ctx: &TickCtx<'_>,
+        input: (&AltimeterSample, &VisionPose),
+        (st,): (&mut FaultStatusSample,),
+    ) {
+        let inp = self.admit(ctx.tick, input);
+        let o = self.det.step(inp);
+        write_status(st, &o, inp.rejected);
+    }
+
+    /// The detectors of a batch in SIMD lanes (`DetectorLanes`), the
+    /// rejections and alarm episodes per flight; each flight bit for bit as alone.
+    fn step_batch(nodes: &mut [Self], ctx: &TickCtx<'_>, io: &mut BatchIo<'_, Self>) {
+        const W: usize = crate::lanes::WIDTH;
+        let lanes = nodes.first().map_or(Lanes::Scalar, |n| n.lanes);
+        for (c, chunk) in nodes.chunks_mut(W).enumerate() {
+            // lanes share their constants (a sweep over them steps one at a time)
+            let id = chunk[0].det.consts_id;
+            if lanes == Lanes::Scalar
+                || chunk.len() == 1
+                || chunk.iter().any(|n| n.det.consts_id != id)
+            {
+                for (i, n) in chunk.iter_mut().enumerate() {
+                    let (input, out) = io.get(c * W + i);
+                    n.step(ctx, input, out);
+                }
+                continue;
+            }
+            let mut l = DetectorLanes::<W>::of(&chunk[0].det);
+            let mut outs = [(std::ptr::null_mut::<FaultStatusSample>(), false); W];
+            for (i, n) in chunk.iter_mut().enumerate() {
+                let (input, (st,)) = io.get(c * W + i);
+                let inp = n.admit(ctx.tick, input);
+                l.set(i, &inp);
+                outs[i] = (st, inp.rejected);
+            }
+            crate::lanes::run(lanes, &mut l);
+            for (i, n) in chunk.iter_mut().enumerate() {
+                // SAFETY: each is its own flight's status cell (BatchIo::get),
+                // which outlives the batch; no other reference to it is live
+                let (st, rejected) = (unsafe { &mut *outs[i].0 }, outs[i].1);
+                write_status(st, &l.take(i, &mut n.det, ctx.tick), rejected);
+            }
+        }
     }
 
     fn snapshot(&self) -> Self::State {
