@@ -377,13 +377,7 @@ mod tests {
     fn detector_lanes_equal_nalgebra_s_eq15_bit_for_bit_at_every_level() {
         use crate::lanes::{run, WIDTH};
         use hoverguard_runtime::lanes::Lanes;
-        let mut rng = 0x5851_f42d_4c95_7f2du64;
-        let mut draw = || {
-            rng ^= rng << 13;
-            rng ^= rng >> 7;
-            rng ^= rng << 17;
-            (rng >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut draw = crate::lanes::draws(0x5851_f42d_4c95_7f2du64);
         let mut alarms = [0usize; 2];
         for lanes in Lanes::ALL.into_iter().filter(|l| l.supported()) {
             for (w, r2_form) in [

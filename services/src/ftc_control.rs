@@ -966,13 +966,7 @@ mod tests {
     fn pi_lanes_equal_eq19_by_branches_bit_for_bit_at_every_level() {
         use crate::lanes::{run, WIDTH};
         use hoverguard_runtime::lanes::Lanes;
-        let mut rng = 0x2545_f491_4f6c_dd1du64;
-        let mut draw = || {
-            rng ^= rng << 13;
-            rng ^= rng >> 7;
-            rng ^= rng << 17;
-            (rng >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut draw = crate::lanes::draws(0x2545_f491_4f6c_dd1du64);
         let bits = |x: f64| if x.is_nan() { u64::MAX } else { x.to_bits() };
         for lanes in Lanes::ALL.into_iter().filter(|l| l.supported()) {
             for inf in [false, true] {
@@ -1097,13 +1091,7 @@ mod tests {
     fn outer_lanes_of_mixed_laws_equal_eq17_by_branches_bit_for_bit_at_every_level() {
         use crate::lanes::{run, WIDTH};
         use hoverguard_runtime::lanes::Lanes;
-        let mut rng = 0x9e37_79b9_7f4a_7c15u64;
-        let mut draw = || {
-            rng ^= rng << 13;
-            rng ^= rng >> 7;
-            rng ^= rng << 17;
-            (rng >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut draw = crate::lanes::draws(0x9e37_79b9_7f4a_7c15u64);
         let bits = |o: &OuterOutput| {
             [o.v_ref, o.e, o.u_pd, o.sliding_surface].map(|x| {
                 if x.is_nan() {

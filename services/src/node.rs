@@ -185,6 +185,82 @@ impl<N: Node> BatchIo<'_, N> {
     }
 }
 
+impl<N: Node> BatchIo<'_, N> {
+    /// Flight `i`'s outputs again, after a [`BatchIo::get`] of this tick
+    /// stamped them, borrowed until the next call.
+    #[inline]
+    pub fn outs(&mut self, i: usize) -> <N::Out as Ports>::Muts<'_> {
+        // SAFETY: as for `get`
+        unsafe { N::Out::muts(self.wiring[i].outs) }
+    }
+}
+
+/// A node whose arithmetic a batch runs in SIMD lanes (`crate::lanes`):
+/// its bookkeeping per flight, its step's one text over the lanes. Each
+/// flight is bit for bit what its lone `step` makes.
+pub(crate) trait InLanes: Node {
+    /// The step's lanes, of `self`'s constants.
+    type Lanes: crate::lanes::Kernel;
+    /// What a flight's bookkeeping keeps for its output.
+    type Kept: Copy + Default;
+    /// The level this node's batch steps at.
+    fn lanes(&self) -> hoverguard_runtime::lanes::Lanes;
+    /// Equal for nodes whose constants are equal: only those share lanes.
+    fn consts_id(&self) -> u32;
+    fn new_lanes(&self) -> Self::Lanes;
+    /// The flight's bookkeeping, its inputs into lane `i`.
+    fn set(
+        &mut self,
+        tick: u64,
+        l: &mut Self::Lanes,
+        i: usize,
+        input: <Self::In as Ports>::Refs<'_>,
+        out: <Self::Out as Ports>::Muts<'_>,
+    ) -> Self::Kept;
+    /// Lane `i`'s result into the flight's state and outputs.
+    fn take(
+        &mut self,
+        tick: u64,
+        l: &Self::Lanes,
+        i: usize,
+        kept: Self::Kept,
+        out: <Self::Out as Ports>::Muts<'_>,
+    );
+}
+
+/// [`Node::step_batch`] for an [`InLanes`] node: chunks of
+/// [`WIDTH`](crate::lanes::WIDTH) flights of one set of constants step in
+/// lanes, the rest (a lone flight, mixed constants, the scalar level) alone.
+pub(crate) fn step_in_lanes<N: InLanes>(
+    nodes: &mut [N],
+    ctx: &TickCtx<'_>,
+    io: &mut BatchIo<'_, N>,
+) {
+    use hoverguard_runtime::lanes::Lanes;
+    const W: usize = crate::lanes::WIDTH;
+    let lanes = nodes.first().map_or(Lanes::Scalar, |n| n.lanes());
+    for (c, chunk) in nodes.chunks_mut(W).enumerate() {
+        let id = chunk[0].consts_id();
+        if lanes == Lanes::Scalar || chunk.len() == 1 || chunk.iter().any(|n| n.consts_id() != id) {
+            for (i, n) in chunk.iter_mut().enumerate() {
+                let (input, out) = io.get(c * W + i);
+                n.step(ctx, input, out);
+            }
+            continue;
+        }
+        let mut l = chunk[0].new_lanes();
+        let mut kept = [N::Kept::default(); W];
+        for (i, n) in chunk.iter_mut().enumerate() {
+            let (input, out) = io.get(c * W + i);
+            kept[i] = n.set(ctx.tick, &mut l, i, input, out);
+        }
+        crate::lanes::run(lanes, &mut l);
+        for (i, n) in chunk.iter_mut().enumerate() {
+            n.take(ctx.tick, &l, i, kept[i], io.outs(c * W + i));
+        }
+    }
+}
+
 /// One flight's samples in lockstep: a slot per stream of the graph, each in
 /// a cell of its own so that a node may read some while it writes others.
 pub struct Bus {

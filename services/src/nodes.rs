@@ -9,7 +9,7 @@ use crate::ftc_control::{
     InnerPi, Mode, OuterInput, OuterLanes, OuterLaw, OuterOutput, PiLanes, PiTick,
 };
 use crate::graph::LOOP_ALTIMETER;
-use crate::node::{BatchIo, Node, NodeError, RunArgs};
+use crate::node::{step_in_lanes, BatchIo, InLanes, Node, NodeError, RunArgs};
 use crate::plant::{CommandPath, Plant, PlantInput, PlantState};
 use crate::scenario::Scenario;
 use crate::sensors::{SensorInput, Sensors, SharedAltimeter};
@@ -838,6 +838,45 @@ fn write_status(st: &mut FaultStatusSample, o: &FaultStatus, rejected: bool) {
     st.rejected = rejected as u8;
 }
 
+impl InLanes for DetectorNode {
+    type Lanes = DetectorLanes<{ crate::lanes::WIDTH }>;
+    /// Whether the shared sample was rejected.
+    type Kept = bool;
+    fn lanes(&self) -> Lanes {
+        self.lanes
+    }
+    fn consts_id(&self) -> u32 {
+        self.det.consts_id
+    }
+    fn new_lanes(&self) -> Self::Lanes {
+        DetectorLanes::of(&self.det)
+    }
+    #[inline(always)]
+    fn set(
+        &mut self,
+        tick: u64,
+        l: &mut Self::Lanes,
+        i: usize,
+        input: (&AltimeterSample, &VisionPose),
+        _: (&mut FaultStatusSample,),
+    ) -> bool {
+        let inp = self.admit(tick, input);
+        l.set(i, &inp);
+        inp.rejected
+    }
+    #[inline(always)]
+    fn take(
+        &mut self,
+        tick: u64,
+        l: &Self::Lanes,
+        i: usize,
+        rejected: bool,
+        (st,): (&mut FaultStatusSample,),
+    ) {
+        write_status(st, &l.take(i, &mut self.det, tick), rejected);
+    }
+}
+
 impl Node for DetectorNode {
     type In = (AltimeterSample, VisionPose);
     type Out = (FaultStatusSample,);
@@ -873,37 +912,7 @@ impl Node for DetectorNode {
     /// The detectors of a batch in SIMD lanes (`DetectorLanes`), the
     /// rejections and alarm episodes per flight; each flight bit for bit as alone.
     fn step_batch(nodes: &mut [Self], ctx: &TickCtx<'_>, io: &mut BatchIo<'_, Self>) {
-        const W: usize = crate::lanes::WIDTH;
-        let lanes = nodes.first().map_or(Lanes::Scalar, |n| n.lanes);
-        for (c, chunk) in nodes.chunks_mut(W).enumerate() {
-            // lanes share their constants (a sweep over them steps one at a time)
-            let id = chunk[0].det.consts_id;
-            if lanes == Lanes::Scalar
-                || chunk.len() == 1
-                || chunk.iter().any(|n| n.det.consts_id != id)
-            {
-                for (i, n) in chunk.iter_mut().enumerate() {
-                    let (input, out) = io.get(c * W + i);
-                    n.step(ctx, input, out);
-                }
-                continue;
-            }
-            let mut l = DetectorLanes::<W>::of(&chunk[0].det);
-            let mut outs = [(std::ptr::null_mut::<FaultStatusSample>(), false); W];
-            for (i, n) in chunk.iter_mut().enumerate() {
-                let (input, (st,)) = io.get(c * W + i);
-                let inp = n.admit(ctx.tick, input);
-                l.set(i, &inp);
-                outs[i] = (st, inp.rejected);
-            }
-            crate::lanes::run(lanes, &mut l);
-            for (i, n) in chunk.iter_mut().enumerate() {
-                // SAFETY: each is its own flight's status cell (BatchIo::get),
-                // which outlives the batch; no other reference to it is live
-                let (st, rejected) = (unsafe { &mut *outs[i].0 }, outs[i].1);
-                write_status(st, &l.take(i, &mut n.det, ctx.tick), rejected);
-            }
-        }
+        step_in_lanes(nodes, ctx, io)
     }
 
     fn snapshot(&self) -> Self::State {
@@ -1002,6 +1011,45 @@ fn write_v_ref(out: &mut VelocityReference, o: &OuterOutput, altimeter: bool) {
     };
 }
 
+impl InLanes for OuterNode {
+    type Lanes = OuterLanes<{ crate::lanes::WIDTH }>;
+    /// Whether the altitude came from the altimeter.
+    type Kept = bool;
+    fn lanes(&self) -> Lanes {
+        self.lanes
+    }
+    fn consts_id(&self) -> u32 {
+        self.law.gains_id
+    }
+    fn new_lanes(&self) -> Self::Lanes {
+        OuterLanes::of(&self.law)
+    }
+    #[inline(always)]
+    fn set(
+        &mut self,
+        tick: u64,
+        l: &mut Self::Lanes,
+        i: usize,
+        input: (&VisionPose, &FaultStatusSample, &AltimeterSample),
+        (out,): (&mut VelocityReference,),
+    ) -> bool {
+        let (inp, altimeter) = self.admit(tick, input, out);
+        l.set(i, &mut self.law, &inp);
+        altimeter
+    }
+    #[inline(always)]
+    fn take(
+        &mut self,
+        _: u64,
+        l: &Self::Lanes,
+        i: usize,
+        altimeter: bool,
+        (out,): (&mut VelocityReference,),
+    ) {
+        write_v_ref(out, &l.take(i, &mut self.law), altimeter);
+    }
+}
+
 impl Node for OuterNode {
     type In = (VisionPose, FaultStatusSample, AltimeterSample);
     type Out = (VelocityReference,);
@@ -1038,37 +1086,7 @@ impl Node for OuterNode {
     /// The laws of a batch in SIMD lanes (`OuterLanes`, eq. 17's switch a
     /// mask), the degraded modes per flight; each flight bit for bit as alone.
     fn step_batch(nodes: &mut [Self], ctx: &TickCtx<'_>, io: &mut BatchIo<'_, Self>) {
-        const W: usize = crate::lanes::WIDTH;
-        let lanes = nodes.first().map_or(Lanes::Scalar, |n| n.lanes);
-        for (c, chunk) in nodes.chunks_mut(W).enumerate() {
-            // lanes share their gains (a sweep over them steps one at a time)
-            let id = chunk[0].law.gains_id;
-            if lanes == Lanes::Scalar
-                || chunk.len() == 1
-                || chunk.iter().any(|n| n.law.gains_id != id)
-            {
-                for (i, n) in chunk.iter_mut().enumerate() {
-                    let (input, out) = io.get(c * W + i);
-                    n.step(ctx, input, out);
-                }
-                continue;
-            }
-            let mut l = OuterLanes::<W>::of(&chunk[0].law);
-            let mut outs = [(std::ptr::null_mut::<VelocityReference>(), false); W];
-            for (i, n) in chunk.iter_mut().enumerate() {
-                let (input, (out,)) = io.get(c * W + i);
-                let (inp, altimeter) = n.admit(ctx.tick, input, out);
-                l.set(i, &mut n.law, &inp);
-                outs[i] = (out, altimeter);
-            }
-            crate::lanes::run(lanes, &mut l);
-            for (i, n) in chunk.iter_mut().enumerate() {
-                // SAFETY: each is its own flight's v_ref cell (BatchIo::get),
-                // which outlives the batch; no other reference to it is live
-                let (out, altimeter) = (unsafe { &mut *outs[i].0 }, outs[i].1);
-                write_v_ref(out, &l.take(i, &mut n.law), altimeter);
-            }
-        }
+        step_in_lanes(nodes, ctx, io)
     }
 
     fn snapshot(&self) -> Self::State {
@@ -1128,6 +1146,36 @@ impl InnerNode {
     }
 }
 
+impl InLanes for InnerNode {
+    type Lanes = PiLanes<{ crate::lanes::WIDTH }>;
+    type Kept = ();
+    fn lanes(&self) -> Lanes {
+        self.lanes
+    }
+    fn consts_id(&self) -> u32 {
+        self.pi.gains_id
+    }
+    fn new_lanes(&self) -> Self::Lanes {
+        PiLanes::of(&self.pi)
+    }
+    #[inline(always)]
+    fn set(
+        &mut self,
+        tick: u64,
+        l: &mut Self::Lanes,
+        i: usize,
+        input: (&AltimeterSample, &PlantTruth, &VelocityReference),
+        (u,): (&mut ThrustCommand,),
+    ) {
+        let t = self.admit(tick, input, u);
+        l.set(i, &self.pi, t);
+    }
+    #[inline(always)]
+    fn take(&mut self, _: u64, l: &Self::Lanes, i: usize, _: (), (u,): (&mut ThrustCommand,)) {
+        (u.u_v, u.u_z) = l.take(i, &mut self.pi);
+    }
+}
+
 impl Node for InnerNode {
     type In = (AltimeterSample, PlantTruth, VelocityReference);
     type Out = (ThrustCommand,);
@@ -1161,37 +1209,7 @@ impl Node for InnerNode {
     /// The PIs of a batch in SIMD lanes (`PiLanes`), the bookkeeping per
     /// flight; each flight bit for bit as alone.
     fn step_batch(nodes: &mut [Self], ctx: &TickCtx<'_>, io: &mut BatchIo<'_, Self>) {
-        const W: usize = crate::lanes::WIDTH;
-        let lanes = nodes.first().map_or(Lanes::Scalar, |n| n.lanes);
-        for (c, chunk) in nodes.chunks_mut(W).enumerate() {
-            // lanes share their gains (a sweep over them steps one at a time)
-            let id = chunk[0].pi.gains_id;
-            if lanes == Lanes::Scalar
-                || chunk.len() == 1
-                || chunk.iter().any(|n| n.pi.gains_id != id)
-            {
-                for (i, n) in chunk.iter_mut().enumerate() {
-                    let (input, out) = io.get(c * W + i);
-                    n.step(ctx, input, out);
-                }
-                continue;
-            }
-            let mut l = PiLanes::<W>::of(&chunk[0].pi);
-            let mut outs = [std::ptr::null_mut::<ThrustCommand>(); W];
-            for (i, n) in chunk.iter_mut().enumerate() {
-                let (input, (u,)) = io.get(c * W + i);
-                let t = n.admit(ctx.tick, input, u);
-                l.set(i, &n.pi, t);
-                outs[i] = u;
-            }
-            crate::lanes::run(lanes, &mut l);
-            for (i, n) in chunk.iter_mut().enumerate() {
-                // SAFETY: each is its own flight's thrust cell (BatchIo::get),
-                // which outlives the batch; no other reference to it is live
-                let u = unsafe { &mut *outs[i] };
-                (u.u_v, u.u_z) = l.take(i, &mut n.pi);
-            }
-        }
+        step_in_lanes(nodes, ctx, io)
     }
 
     fn snapshot(&self) -> Self::State {

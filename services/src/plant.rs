@@ -566,13 +566,7 @@ mod tests {
     fn lanes_step_every_plant_bit_for_bit_as_alone() {
         // states near and below the ground-effect floor, fast and slow,
         // lag and filter on and off, and non-finite inputs
-        let mut rng = 0x9e37_79b9_7f4a_7c15u64;
-        let mut draw = || {
-            rng ^= rng << 13;
-            rng ^= rng >> 7;
-            rng ^= rng << 17;
-            (rng >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut draw = crate::lanes::draws(0x9e37_79b9_7f4a_7c15u64);
         for (lag, ge, lp) in [
             (0.05, true, 0.1),
             (0.0, true, 0.0),
