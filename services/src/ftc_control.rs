@@ -176,7 +176,8 @@ pub struct OuterOutput {
     pub sliding_surface: f64,
 }
 
-/// Simulink's sign: −1, 0 or +1.
+/// Simulink's sign: −1, 0 or +1 (0 for NaN); two selects in lanes.
+#[inline(always)]
 pub fn sign(x: f64) -> f64 {
     if x > 0.0 {
         1.0
@@ -188,6 +189,7 @@ pub fn sign(x: f64) -> f64 {
 }
 
 /// k_a of eq. 24: k_a+ when the selecting signal is positive, else k_a−.
+#[inline(always)]
 pub fn ka_select(selector: f64, ka_pos: f64, ka_neg: f64) -> f64 {
     if selector > 0.0 {
         ka_pos
@@ -364,8 +366,8 @@ impl OuterGains {
 }
 
 /// What one release gives the outer law's arithmetic.
-#[derive(Clone, Copy, Debug, Default)]
-pub(crate) struct OuterTick {
+#[derive(Clone, Copy, Debug)]
+struct OuterTick {
     e: f64,
     e_prev: f64,
     e_prev_smc: f64,
@@ -393,12 +395,9 @@ fn outer_text(g: &OuterGains, t: OuterTick) -> [f64; 3] {
     let de = (e - t.e_prev_smc) / t.dt;
     let s = sliding_surface(de, e, g.k_e);
     let u_nom = clamp(u_pd, -g.v_ref_limit, g.v_ref_limit);
-    // eq. 23–24: u_a = k_a·r2, k_a+ when the selector is positive
-    let ka = select((t.sel > 0.0) as u64, g.ka_pos, g.ka_neg);
-    let u_ftc1 = u_nom + ka * t.r2;
-    // sign(s) as two masks: −1, 0 or +1 (0 for NaN, as `sign`)
-    let sgn = select((s > 0.0) as u64, 1.0, select((s < 0.0) as u64, -1.0, 0.0));
-    let u_ftc2 = g.k_e * de + g.ks * sgn;
+    // eq. 23–24: u_a = k_a·r2
+    let u_ftc1 = u_nom + ka_select(t.sel, g.ka_pos, g.ka_neg) * t.r2;
+    let u_ftc2 = g.k_e * de + g.ks * sign(s);
     let ftc = clamp(
         select((t.law == Law::Ftc1 as u64) as u64, u_ftc1, u_ftc2),
         -g.v_ref_limit_ftc,
