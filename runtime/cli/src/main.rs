@@ -211,6 +211,9 @@ struct SimArgs {
     /// Override a scenario field, e.g. --set outer.kp1=0.8 (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     sets: Vec<String>,
+    /// Flight length in seconds (default: the scenario's).
+    #[arg(long)]
+    duration: Option<f64>,
     /// Repeat the campaign for each value of one field, e.g.
     /// --sweep faults.3.probability=0,0.1,0.3,0.5 (needs --seeds).
     #[arg(long, value_name = "KEY=V1,V2,...", requires = "seeds")]
@@ -275,11 +278,7 @@ struct LaunchArgs {
 }
 
 fn launch_cmd(a: LaunchArgs) -> Result<ExitCode> {
-    let mut sets = a.sets.clone();
-    if let Some(d) = a.duration {
-        sets.push(format!("duration_s={d}"));
-    }
-    let s = Scenario::load(&a.scenario)?.with_sets(&sets)?;
+    let s = load_scenario(&a.scenario, &a.sets, a.duration)?;
     launch::check_out_dir(&a.out)?;
     let law = a.controller.unwrap_or(s.controller);
     let rng = a.rng.unwrap_or(s.rng);
@@ -546,8 +545,18 @@ fn scenario(cmd: ScenarioCmd) -> Result<()> {
     Ok(())
 }
 
+/// The scenario `--scenario`, `--set` and `--duration` name, as `sim` and
+/// `launch` read them (`--duration S` is `--set duration_s=S`, applied last).
+fn load_scenario(name: &str, sets: &[String], duration: Option<f64>) -> Result<Scenario, ScenarioError> {
+    let mut sets = sets.to_vec();
+    if let Some(d) = duration {
+        sets.push(format!("duration_s={d}"));
+    }
+    Scenario::load(name)?.with_sets(&sets)
+}
+
 fn sim(a: SimArgs) -> Result<()> {
-    let s = Scenario::load(&a.scenario)?.with_sets(&a.sets)?;
+    let s = load_scenario(&a.scenario, &a.sets, a.duration)?;
     refuse_outside(&s, &a.scenario, "runtime sim")?;
     // process and CPU faults need processes: `runtime launch` injects them
     let skipped: Vec<String> = s
