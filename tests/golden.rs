@@ -40,7 +40,11 @@ fn check(name: &str, got: &[u8]) {
     }
     let want = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     if want != got {
-        let at = want.iter().zip(got).position(|(a, b)| a != b).unwrap_or(want.len().min(got.len()));
+        let at = want
+            .iter()
+            .zip(got)
+            .position(|(a, b)| a != b)
+            .unwrap_or(want.len().min(got.len()));
         let line = want[..at].iter().filter(|&&b| b == b'\n').count() + 1;
         panic!(
             "{name}: differs from the golden at byte {at} (line {line}); {} bytes against {}",
@@ -80,7 +84,15 @@ fn json_hash(args: &[&str]) -> String {
 
 #[test]
 fn table_1_prints_the_same_digits() {
-    let out = runtime(&["sim", "--scenario", "paper-sim", "--seed", "0", "--rng", "simulink"]);
+    let out = runtime(&[
+        "sim",
+        "--scenario",
+        "paper-sim",
+        "--seed",
+        "0",
+        "--rng",
+        "simulink",
+    ]);
     check("table1.txt", &out);
     finish();
 }
@@ -91,8 +103,17 @@ fn one_trace_csv_is_the_same_bytes() {
     let _ = std::fs::remove_dir_all(&dir);
     let d = dir.to_str().unwrap();
     runtime(&[
-        "sim", "--scenario", "paper-sim", "--seed", "0", "--rng", "simulink", "--controller",
-        "ftc1", "--out", d,
+        "sim",
+        "--scenario",
+        "paper-sim",
+        "--seed",
+        "0",
+        "--rng",
+        "simulink",
+        "--controller",
+        "ftc1",
+        "--out",
+        d,
     ]);
     let trace = std::fs::read(dir.join("trace.csv")).unwrap();
     let _ = std::fs::remove_dir_all(&dir);
@@ -103,7 +124,10 @@ fn one_trace_csv_is_the_same_bytes() {
 #[test]
 fn every_builtin_scenario_shows_the_same_text() {
     for name in ["paper-sim", "paper-literal", "bebop-hover"] {
-        check(&format!("scenario-{name}.toml"), &runtime(&["scenario", "show", name]));
+        check(
+            &format!("scenario-{name}.toml"),
+            &runtime(&["scenario", "show", name]),
+        );
     }
     finish();
 }
@@ -120,11 +144,28 @@ const CAMPAIGNS: [(&str, &str); 4] = [
 #[test]
 fn every_builtin_campaign_gives_the_same_json() {
     for (s, rng) in CAMPAIGNS {
-        let base = ["sim", "--scenario", s, "--controller", "all", "--seeds", "0..1000", "--rng", rng, "--json"];
-        check(&format!("campaign-{s}-{rng}.sha256"), json_hash(&base).as_bytes());
+        let base = [
+            "sim",
+            "--scenario",
+            s,
+            "--controller",
+            "all",
+            "--seeds",
+            "0..1000",
+            "--rng",
+            rng,
+            "--json",
+        ];
+        check(
+            &format!("campaign-{s}-{rng}.sha256"),
+            json_hash(&base).as_bytes(),
+        );
         let mut sums = base.to_vec();
         sums.push("--sums-only");
-        check(&format!("campaign-{s}-{rng}-sums.sha256"), json_hash(&sums).as_bytes());
+        check(
+            &format!("campaign-{s}-{rng}-sums.sha256"),
+            json_hash(&sums).as_bytes(),
+        );
     }
     finish();
 }

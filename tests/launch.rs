@@ -17,7 +17,7 @@ static SERIAL: Mutex<()> = Mutex::new(());
 /// The flight graph's services, plant first (from the graph itself).
 fn services() -> Vec<&'static str> {
     let s = hoverguard_services::scenario::Scenario::load("bebop-hover").unwrap();
-    let mut v = hoverguard_services::graph::flight_graph().stop_order(&s);
+    let mut v = hoverguard_services::flight::flight_graph().stop_order(&s);
     v.reverse();
     v
 }
@@ -1291,8 +1291,8 @@ fn deterministic_restart_under_wait_of_the_tracker_with_its_map_and_of_the_camer
 /// lockstep flight's at that tick (the integral, bit for bit).
 fn state_really_restored(dir: &Path) {
     use hoverguard_services::faults::RngKind;
+    use hoverguard_services::flight::flight_graph;
     use hoverguard_services::ftc_control::Law;
-    use hoverguard_services::graph::flight_graph;
     use hoverguard_services::scenario::Scenario;
     use hoverguard_services::sim::Flight;
     let f: Value = serde_json::from_str(

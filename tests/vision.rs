@@ -336,7 +336,7 @@ fn capture_on(r: &[String], cap: usize, y_v: usize, z: &dyn Fn(f64) -> f64) -> f
 
 #[test]
 fn a_replayed_orb_slam_trajectory_gives_its_altitude_as_five_processes_and_in_lockstep() {
-    use hoverguard_services::vision::{CameraConfig, CameraPose};
+    use hoverguard_services::vision::camera::{CameraConfig, CameraPose};
     use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
     let d = dir("replay");
     // a known trajectory, from 1 s on: the SLAM initialised at 1 s
@@ -394,7 +394,7 @@ fn a_replayed_orb_slam_trajectory_gives_its_altitude_as_five_processes_and_in_lo
 
 #[test]
 fn an_external_slam_s_pose_lines_over_udp_give_its_altitude_in_a_launched_flight() {
-    use hoverguard_services::vision::{CameraConfig, CameraPose};
+    use hoverguard_services::vision::camera::{CameraConfig, CameraPose};
     use nalgebra::Vector3;
     let d = dir("external");
     // lockstep has no outside: refused with the field named
@@ -607,7 +607,10 @@ fn read_png16(path: &std::path::Path) -> Vec<u16> {
 
 #[test]
 fn a_dumped_tum_rgbd_folder_reads_back_as_eq12_and_the_trace() {
-    use hoverguard_services::vision::{depth, CameraConfig, CameraPose};
+    use hoverguard_services::vision::{
+        camera::{CameraConfig, CameraPose},
+        depth,
+    };
     use nalgebra::Vector3;
     let d = dir("dump");
     let common = [

@@ -21,4 +21,4 @@ pub mod space;
 pub mod transport;
 
 pub use lockstep::{Lockstep, Slot, Task, TickCtx};
-pub use schedule::{LoopId, LoopSpec, Releases, Schedule, ScheduleError};
+pub use schedule::{tick_in_force, LoopId, LoopSpec, Releases, Schedule, ScheduleError};

@@ -197,6 +197,18 @@ impl Releases {
     }
 }
 
+/// The tick of the newest sample of a stream that exists at tick `k`: its
+/// producer's latest release at or before k − lead, plus lead (`lead_ticks`;
+/// before the first such release, tick 0, the leading node's `initial`). A
+/// consumer waits for it; between a slow producer's samples it is the one
+/// in force.
+pub fn tick_in_force(schedule: &Schedule, producer: LoopId, lead: u64, k: u64) -> u64 {
+    if k < lead {
+        return 0;
+    }
+    schedule.last_release_at_or_before(producer, k - lead) + lead
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

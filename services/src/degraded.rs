@@ -5,7 +5,7 @@
 //! `wait`, every input is the one in force, so none of this ever acts there
 //! and Table 1 does not move.
 
-use crate::scenario::{Check, ScenarioError};
+use crate::check::{Check, ScenarioError};
 use hoverguard_schemas::Header;
 use serde::{Deserialize, Serialize};
 

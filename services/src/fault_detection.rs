@@ -109,10 +109,7 @@ impl EpisodeTracker {
 
 impl DetectorConfig {
     /// W symmetric positive-definite, J_th finite and non-negative.
-    pub fn validate(
-        &self,
-        c: &crate::scenario::Check,
-    ) -> Result<(), crate::scenario::ScenarioError> {
+    pub fn validate(&self, c: &crate::check::Check) -> Result<(), crate::check::ScenarioError> {
         FaultDetector::new(self.clone())
             .map(|_| ())
             .map_err(|e| c.bad("", e.to_string()))

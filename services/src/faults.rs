@@ -601,8 +601,8 @@ enum Active {
 pub fn validate_faults(
     faults: &[Fault],
     services: &[&str],
-    c: &crate::scenario::Check,
-) -> Result<(), crate::scenario::ScenarioError> {
+    c: &crate::check::Check,
+) -> Result<(), crate::check::ScenarioError> {
     // caps that keep the sensor nodes' snapshots fixed-size and the
     // faults' random streams apart from their gates'
     if faults.len() > MAX_LIST {
@@ -638,20 +638,12 @@ pub fn validate_faults(
 }
 
 impl Fault {
-    /// As in the paper's flight graph (its five services).
-    pub fn validate(
-        &self,
-        c: &crate::scenario::Check,
-    ) -> Result<(), crate::scenario::ScenarioError> {
-        self.validate_in(c, &crate::graph::flight_service_names())
-    }
-
     /// `services`: those a process fault may target.
     pub fn validate_in(
         &self,
-        c: &crate::scenario::Check,
+        c: &crate::check::Check,
         services: &[&str],
-    ) -> Result<(), crate::scenario::ScenarioError> {
+    ) -> Result<(), crate::check::ScenarioError> {
         if let Some(p) = self.probability {
             // 0 is a fault that never acts: the first point of a sweep
             if !(p.is_finite() && (0.0..=1.0).contains(&p)) {
@@ -845,11 +837,8 @@ impl FaultSpec {
         }
     }
 
-    pub fn validate(
-        &self,
-        c: &crate::scenario::Check,
-    ) -> Result<(), crate::scenario::ScenarioError> {
-        let window = |a: f64, b: f64| -> Result<(), crate::scenario::ScenarioError> {
+    pub fn validate(&self, c: &crate::check::Check) -> Result<(), crate::check::ScenarioError> {
+        let window = |a: f64, b: f64| -> Result<(), crate::check::ScenarioError> {
             c.finite("start", a)?;
             c.finite("end", b)?;
             if a > b {
@@ -1774,16 +1763,22 @@ probability = 0.5
         // an unknown target reads as a service name; validation names it
         let f = parse("[[faults]]\nkind = \"off\"\nstart = 0.0\nend = 1.0\ntarget = \"lidar\"\n")
             .unwrap();
-        let c = crate::scenario::Check::new("s.toml").at("faults").at("0");
-        let e = f[0].validate(&c).unwrap_err().to_string();
+        let c = crate::check::Check::new("s.toml").at("faults").at("0");
+        let e = f[0]
+            .validate_in(&c, &crate::flight::flight_service_names())
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("faults.0.target") && e.contains("lidar"), "{e}");
     }
 
     #[test]
     fn targets_and_kinds_that_do_not_fit_are_refused_by_name() {
-        let c = crate::scenario::Check::new("s.toml").at("faults").at("0");
+        let c = crate::check::Check::new("s.toml").at("faults").at("0");
         let bad = |f: Fault, field: &str| {
-            let e = f.validate(&c).unwrap_err().to_string();
+            let e = f
+                .validate_in(&c, &crate::flight::flight_service_names())
+                .unwrap_err()
+                .to_string();
             assert!(e.contains(&format!("faults.0.{field}")), "{e}");
         };
         let w = |spec: FaultSpec, target: Target, probability: Option<f64>| Fault {
@@ -1815,7 +1810,7 @@ probability = 0.5
         );
         // 0 never acts: the first point of a sweep
         assert!(w(step.clone(), Target::Altimeter, Some(0.0))
-            .validate(&c)
+            .validate_in(&c, &crate::flight::flight_service_names())
             .is_ok());
         let spikes = FaultSpec::Spikes {
             start: 0.0,
@@ -1823,7 +1818,9 @@ probability = 0.5
             max_range: 5.0,
         };
         bad(w(spikes.clone(), Target::Altimeter, None), "probability");
-        assert!(w(spikes, Target::Altimeter, Some(0.1)).validate(&c).is_ok());
+        assert!(w(spikes, Target::Altimeter, Some(0.1))
+            .validate_in(&c, &crate::flight::flight_service_names())
+            .is_ok());
         bad(
             w(
                 FaultSpec::Garbage {
@@ -1837,7 +1834,9 @@ probability = 0.5
             ),
             "range",
         );
-        assert!(w(step, Target::Imu, None).validate(&c).is_ok());
+        assert!(w(step, Target::Imu, None)
+            .validate_in(&c, &crate::flight::flight_service_names())
+            .is_ok());
     }
 
     fn one(spec: FaultSpec, target: Target, probability: Option<f64>, seed: u64) -> FaultModel {
@@ -2080,13 +2079,19 @@ probability = 0.5
 
     #[test]
     fn transport_and_process_faults_need_a_stream_a_service_or_the_cpu() {
-        let c = crate::scenario::Check::new("s.toml").at("faults").at("0");
+        let c = crate::check::Check::new("s.toml").at("faults").at("0");
         let one = |text: &str| parse(&format!("[[faults]]\n{text}")).unwrap().remove(0);
-        let ok = |text: &str| one(text).validate(&c).map_err(|e| e.to_string());
+        let ok = |text: &str| {
+            one(text)
+                .validate_in(&c, &crate::flight::flight_service_names())
+                .map_err(|e| e.to_string())
+        };
         // `altimeter` names the stream for a transport fault
         let f = one("kind = \"stale\"\ntarget = \"altimeter\"\nstart = 0.0\nend = 1.0");
         assert_eq!(f.target, Target::Stream("altimeter".into()));
-        assert!(f.validate(&c).is_ok());
+        assert!(f
+            .validate_in(&c, &crate::flight::flight_service_names())
+            .is_ok());
         let e = ok("kind = \"drop\"\ntarget = \"pose\"\nstart = 0.0\nend = 1.0").unwrap_err();
         assert!(e.contains("faults.0.probability"), "{e}");
         let e =

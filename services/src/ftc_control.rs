@@ -204,10 +204,7 @@ pub fn sliding_surface(de: f64, e: f64, k_e: f64) -> f64 {
 }
 
 impl OuterConfig {
-    pub fn validate(
-        &self,
-        c: &crate::scenario::Check,
-    ) -> Result<(), crate::scenario::ScenarioError> {
+    pub fn validate(&self, c: &crate::check::Check) -> Result<(), crate::check::ScenarioError> {
         for (f, v) in [
             ("z_ref", self.z_ref),
             ("kp1", self.kp1),
@@ -226,10 +223,7 @@ impl OuterConfig {
 }
 
 impl InnerConfig {
-    pub fn validate(
-        &self,
-        c: &crate::scenario::Check,
-    ) -> Result<(), crate::scenario::ScenarioError> {
+    pub fn validate(&self, c: &crate::check::Check) -> Result<(), crate::check::ScenarioError> {
         c.finite("kp2", self.kp2)?;
         c.finite("ki2", self.ki2)?;
         c.pos("mass", self.mass)?;

@@ -1,25 +1,30 @@
 //! The flight graph as data: which nodes exist, which service (process)
+
 //! hosts each, its loop's period and phase, its FIFO priority class, and the
+
 //! streams that connect them (from each node's typed inputs and outputs).
+
 //!
+
 //! Both executors, the launcher and the tests take everything from here:
+
 //! the schedule, the lockstep order, the phase-chain check, the services,
+
 //! their stop order, and the streams a monitor records.
 
-use crate::node::{Bus, Node, NodeError, Ports, RunArgs};
-use crate::nodes::{
-    CameraNode, DepthNode, DetectorNode, ExternalSlamNode, InnerNode, OuterNode, ReplaySlamNode,
-    SensorsNode, SlamNode, TrackedSlamNode,
-};
-use crate::plant::Plant;
-use crate::scenario::{Scenario, ScenarioError};
-use hoverguard_runtime::{LoopId, LoopSpec, Schedule, Task};
-use std::collections::BTreeMap;
-use std::marker::PhantomData;
-use std::sync::Arc;
+use crate::node::{Bus, NodeError, RunArgs};
 
-/// The sub-rate of the sensors node: the shared altimeter sample (0.2 s).
-pub const LOOP_ALTIMETER: &str = "altimeter";
+use crate::check::ScenarioError;
+
+use crate::process::host::{Host, LoopFacts, StreamFacts};
+
+use crate::scenario::Scenario;
+
+use hoverguard_runtime::{LoopId, LoopSpec, Schedule, Task};
+
+use std::collections::BTreeMap;
+
+use std::sync::Arc;
 
 /// Which of the scenario's periods a loop runs at.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -93,26 +98,6 @@ impl NodeDecl {
         self
     }
 
-    pub fn of<N: Node>(
-        name: &'static str,
-        service: &'static str,
-        period: Period,
-        phase_us: u64,
-        class: Class,
-    ) -> Self {
-        Self {
-            name,
-            service,
-            period,
-            phase_us,
-            class,
-            vehicle: false,
-            due_at_next_release: N::LEAD > 0,
-            lead_ticks: N::LEAD,
-            kind: Arc::new(KindOf::<N>(PhantomData)),
-        }
-    }
-
     pub fn inputs(&self) -> Vec<&'static str> {
         self.kind.inputs()
     }
@@ -138,100 +123,7 @@ pub struct Graph {
     pub sub_loops: Vec<SubLoop>,
 }
 
-/// The flight graph of scenario `s`: the paper's, with the vision node its
-/// `slam.source` names.
-pub fn graph_of(s: &Scenario) -> Graph {
-    flight_graph().for_scenario(s)
-}
-
-/// The paper's flight: five services, six nodes. Adding a node is one entry here.
-pub fn flight_graph() -> Graph {
-    use Class::*;
-    use Period::*;
-    Graph {
-        nodes: vec![
-            NodeDecl::of::<Plant>("plant", "plant", Tick, 0, Fast).on_vehicle(),
-            NodeDecl::of::<SensorsNode>("sensors", "sensors", Tick, 50, Fast),
-            NodeDecl::of::<SlamNode>("slam", "slam_bridge", Tick, 50, Slow),
-            NodeDecl::of::<DetectorNode>("detector", "fault_detection", Outer, 100, Slow),
-            NodeDecl::of::<OuterNode>("outer", "ftc_control", Outer, 150, Slow),
-            NodeDecl::of::<InnerNode>("inner", "ftc_control", Tick, 200, Fast),
-        ],
-        sub_loops: vec![SubLoop {
-            name: LOOP_ALTIMETER,
-            period: Shared,
-            owner: "sensors",
-        }],
-    }
-}
-
-/// The services of the paper's flight graph, in the order of its nodes.
-pub fn flight_service_names() -> Vec<&'static str> {
-    flight_graph().service_names()
-}
-
-/// The tick of the newest sample of a stream that exists at tick `k`: its
-/// producer's latest release at or before k − lead, plus lead (`lead_ticks`;
-/// before the first such release, tick 0, the leading node's `initial`). A
-/// consumer waits for it; between a slow producer's samples it is the one
-/// in force.
-pub fn tick_in_force(schedule: &Schedule, producer: LoopId, lead: u64, k: u64) -> u64 {
-    if k < lead {
-        return 0;
-    }
-    schedule.last_release_at_or_before(producer, k - lead) + lead
-}
-
 impl Graph {
-    /// The same graph with the vision node that `s.slam.source` names, in
-    /// the same service, loop and phase.
-    pub fn for_scenario(mut self, s: &Scenario) -> Self {
-        use crate::slam::SlamSource;
-        let kind: Option<Arc<dyn NodeKind>> = match s.slam.source {
-            SlamSource::Emulated => None,
-            SlamSource::Tracked => Some(Arc::new(KindOf::<TrackedSlamNode>(PhantomData))),
-            SlamSource::Replay => Some(Arc::new(KindOf::<ReplaySlamNode>(PhantomData))),
-            SlamSource::External => Some(Arc::new(KindOf::<ExternalSlamNode>(PhantomData))),
-        };
-        if let (Some(kind), Some(n)) = (kind, self.nodes.iter_mut().find(|n| n.name == "slam")) {
-            n.due_at_next_release = kind.lead() > 0;
-            n.lead_ticks = kind.lead();
-            n.kind = kind;
-        }
-        let tracked = s.slam.source == SlamSource::Tracked;
-        if tracked {
-            // the tracker steps on each frame and publishes its pose
-            // `latency_s` after the capture: that long to track it in
-            if let Some(n) = self.nodes.iter_mut().find(|n| n.name == "slam") {
-                n.period = Period::Frame;
-                n.lead_ticks = s.slam.latency_ticks(s.tick_ns) as u64;
-            }
-        }
-        // frames and depth for the tracker, or for a real SLAM outside
-        if tracked || (s.slam.source == SlamSource::External && s.slam.external_frames) {
-            // the camera is the vehicle's, beside the plant: its rendering
-            // is the simulated world's, not the flight computer's work
-            let at = self
-                .nodes
-                .iter()
-                .position(|n| n.name == "slam")
-                .unwrap_or(0);
-            self.nodes.insert(
-                at,
-                NodeDecl::of::<CameraNode>("camera", "camera", Period::Frame, 10, Class::Slow)
-                    .on_vehicle()
-                    .due_at_next_release(),
-            );
-            // eq. 12's depth beside each frame, for an RGB-D SLAM; it leads
-            // as the tracker does, since its frame comes after the capture
-            let mut depth =
-                NodeDecl::of::<DepthNode>("depth", "slam_bridge", Period::Frame, 60, Class::Slow);
-            depth.lead_ticks = s.slam.latency_ticks(s.tick_ns) as u64;
-            self.nodes.insert(at + 2, depth);
-        }
-        self
-    }
-
     /// Its services, in the order of its nodes.
     pub fn service_names(&self) -> Vec<&'static str> {
         let mut v: Vec<&'static str> = Vec::new();
@@ -291,6 +183,52 @@ impl Graph {
             }
         }
         e
+    }
+
+    /// The facts a service keeps of every loop (see [`LoopFacts`]).
+    pub fn loop_facts(&self, s: &Scenario) -> Vec<LoopFacts> {
+        self.nodes
+            .iter()
+            .map(|n| LoopFacts {
+                name: n.name,
+                vehicle: n.vehicle,
+                due_at_next_release: n.due_at_next_release,
+                priority: self.priority(s, n),
+                cpu: self.cpu(s, n),
+            })
+            .collect()
+    }
+
+    /// Every stream with its producer (see [`StreamFacts`]).
+    pub fn stream_facts(&self) -> Vec<StreamFacts> {
+        self.nodes
+            .iter()
+            .flat_map(|n| {
+                n.outputs().into_iter().map(|stream| StreamFacts {
+                    stream,
+                    producer: n.name,
+                    lead: n.lead_ticks,
+                })
+            })
+            .collect()
+    }
+
+    /// (stream, consumer, sample bytes) of each edge inside `service`.
+    pub fn local_edges(&self, service: &str) -> Vec<(&'static str, &'static str, usize)> {
+        self.edges()
+            .into_iter()
+            .filter(|e| {
+                self.nodes[e.producer].service == service
+                    && self.nodes[e.consumer].service == service
+            })
+            .map(|e| {
+                let size = self.nodes[e.producer]
+                    .kind
+                    .output_size(e.stream)
+                    .unwrap_or(0);
+                (e.stream, self.nodes[e.consumer].name, size)
+            })
+            .collect()
     }
 
     /// The phase of node `n` under scenario `s` [ns].
@@ -636,7 +574,7 @@ pub trait NodeKind: Send + Sync {
         lead_ticks: u64,
     ) -> Result<Box<dyn LockstepNode>, NodeError>;
     /// Runs the node as one periodic thread of a service process.
-    fn run_process(&self, host: &crate::process::Host, node: &NodeDecl) -> anyhow::Result<()>;
+    fn run_process(&self, host: &Host, node: &NodeDecl) -> anyhow::Result<()>;
 }
 
 /// A node of a batch of lockstep flights.
@@ -655,55 +593,4 @@ pub trait LockstepNode: Task<()> {
     /// transport's, and outlives its maker, as it does between processes.
     fn take_staged(&mut self, old: &mut dyn LockstepNode);
     fn as_any_mut(&mut self) -> &mut dyn std::any::Any;
-}
-
-pub(crate) struct KindOf<N>(pub(crate) PhantomData<fn() -> N>);
-
-impl<N: Node> NodeKind for KindOf<N> {
-    fn inputs(&self) -> Vec<&'static str> {
-        N::In::names()
-    }
-
-    fn outputs(&self) -> Vec<&'static str> {
-        N::Out::names()
-    }
-
-    fn lead(&self) -> u64 {
-        N::LEAD
-    }
-
-    fn output_size(&self, stream: &str) -> Option<usize> {
-        let i = N::Out::names().iter().position(|n| *n == stream)?;
-        N::Out::sizes().get(i).copied()
-    }
-
-    fn largest_output(&self) -> usize {
-        N::Out::sizes().into_iter().max().unwrap_or(0)
-    }
-
-    fn bulk_state(&self) -> bool {
-        N::BULK_STATE_BYTES > 0
-    }
-
-    fn add_slots(&self, bus: &mut Bus) {
-        N::In::add_to(bus);
-        N::Out::add_to(bus);
-    }
-
-    fn lockstep(
-        &self,
-        s: &Scenario,
-        flights: &[RunArgs],
-        buses: &[Bus],
-        staged: bool,
-        lead_ticks: u64,
-    ) -> Result<Box<dyn LockstepNode>, NodeError> {
-        Ok(Box::new(crate::sim::NodeBatch::<N>::new(
-            s, flights, buses, staged, lead_ticks,
-        )?))
-    }
-
-    fn run_process(&self, host: &crate::process::Host, node: &NodeDecl) -> anyhow::Result<()> {
-        crate::process::run_node::<N>(host, node)
-    }
 }

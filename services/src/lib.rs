@@ -4,11 +4,14 @@
 //!
 //! No step here does I/O, reads a clock or keeps global state.
 
+pub mod check;
 pub mod degraded;
 pub mod fault_detection;
 pub mod faults;
+pub mod flight;
 pub mod ftc_control;
 pub mod graph;
+pub mod kind;
 pub mod lanes;
 pub mod link;
 pub mod node;
@@ -20,5 +23,4 @@ pub mod scenario;
 pub mod sensors;
 pub mod sim;
 pub mod slam;
-pub mod state;
 pub mod vision;

@@ -6,7 +6,8 @@
 
 use crate::faults::RngKind;
 use crate::ftc_control::Law;
-use crate::process::{Host, InPort, OutPort, PortMaker};
+use crate::process::host::Host;
+use crate::process::ports::{InPort, OutPort, PortMaker};
 use crate::scenario::Scenario;
 use hoverguard_runtime::periodic::Release;
 use hoverguard_runtime::transport::{Loan, TransportError};
@@ -484,7 +485,7 @@ macro_rules! ports {
                 Ok(first.unwrap_or(0))
             }
             fn record_in(_p: &Self::InPorts, _h: &Host, _consumer: &str) -> anyhow::Result<()> {
-                $(_h.record_stream(_consumer, &_p.$i)?;)*
+                $(_p.$i.record(_h, _consumer)?;)*
                 Ok(())
             }
         }

@@ -54,10 +54,7 @@ impl Default for PlantConfig {
 }
 
 impl PlantConfig {
-    pub fn validate(
-        &self,
-        c: &crate::scenario::Check,
-    ) -> Result<(), crate::scenario::ScenarioError> {
+    pub fn validate(&self, c: &crate::check::Check) -> Result<(), crate::check::ScenarioError> {
         c.pos("mass", self.mass)?;
         c.pos("gravity", self.gravity)?;
         c.nonneg("drag", self.drag)?;

@@ -31,10 +31,7 @@ impl Default for SensorConfig {
 }
 
 impl SensorConfig {
-    pub fn validate(
-        &self,
-        c: &crate::scenario::Check,
-    ) -> Result<(), crate::scenario::ScenarioError> {
+    pub fn validate(&self, c: &crate::check::Check) -> Result<(), crate::check::ScenarioError> {
         c.finite_nonneg("range_noise_std", self.range_noise_std)?;
         if let Some(m) = self.max_range {
             c.pos("max_range", m)?;

@@ -30,10 +30,10 @@ pub struct SlamConfig {
     pub source: SlamSource,
     /// The camera of the `tracked` source.
     #[serde(default)]
-    pub camera: crate::vision::CameraConfig,
+    pub camera: crate::vision::camera::CameraConfig,
     /// The ground it sees.
     #[serde(default)]
-    pub texture: crate::vision::TextureConfig,
+    pub texture: crate::vision::render::TextureConfig,
     #[serde(default)]
     pub tracked: crate::vision::odometry::TrackedConfig,
     /// When the height behind the first depth image is judged fault-free.
@@ -162,9 +162,9 @@ impl SlamConfig {
     /// `tick_ns` bounds the latency a snapshot holds.
     pub fn validate(
         &self,
-        c: &crate::scenario::Check,
+        c: &crate::check::Check,
         tick_ns: u64,
-    ) -> Result<(), crate::scenario::ScenarioError> {
+    ) -> Result<(), crate::check::ScenarioError> {
         c.pos("rate_hz", self.rate_hz)?;
         if !(0.0..1.0).contains(&self.rate_jitter) {
             return Err(c.bad(
@@ -175,7 +175,7 @@ impl SlamConfig {
         c.finite_nonneg("noise_std", self.noise_std)?;
         c.finite_nonneg("latency_s", self.latency_s)?;
         let ticks = self.latency_ticks(tick_ns) as f64;
-        let cap = crate::state::MAX_SLAM_LATENCY_TICKS;
+        let cap = MAX_SLAM_LATENCY_TICKS;
         if ticks > cap as f64 {
             return Err(c.bad(
                 "latency_s",
@@ -247,8 +247,8 @@ impl SlamConfig {
     /// The `external` source's address: UDP on loopback, a fixed port.
     pub fn external_addr(
         &self,
-        c: &crate::scenario::Check,
-    ) -> Result<std::net::SocketAddr, crate::scenario::ScenarioError> {
+        c: &crate::check::Check,
+    ) -> Result<std::net::SocketAddr, crate::check::ScenarioError> {
         let a: std::net::SocketAddr = self.external_listen.parse().map_err(|e| {
             c.bad(
                 "external_listen",
@@ -275,9 +275,9 @@ impl SlamConfig {
     /// T_w,c0 · T_c0,ci, and y_v is its body origin's height.
     pub fn replay(
         &self,
-        c: &crate::scenario::Check,
-    ) -> Result<Vec<(f64, f64)>, crate::scenario::ScenarioError> {
-        use crate::vision::{tum, CameraPose};
+        c: &crate::check::Check,
+    ) -> Result<Vec<(f64, f64)>, crate::check::ScenarioError> {
+        use crate::vision::{camera::CameraPose, tum};
         if self.replay_file.is_empty() {
             return Err(c.bad("replay_file", "source = \"replay\" needs a TUM file"));
         }
@@ -299,25 +299,14 @@ impl SlamConfig {
         );
         Ok(poses
             .iter()
-            .map(|p| (p.t, first_frame_altitude(&self.camera, &c0, &p.pose)))
+            .map(|p| {
+                (
+                    p.t,
+                    crate::vision::odometry::first_frame_altitude(&self.camera, &c0, &p.pose),
+                )
+            })
             .collect())
     }
-}
-
-/// y_v of a camera pose in ORB-SLAM's convention (relative to the first
-/// camera frame `c0`, in the world): camera i is T_w,c0 · T_c0,ci, and y_v
-/// is its body origin's height.
-pub fn first_frame_altitude(
-    cam: &crate::vision::CameraConfig,
-    c0: &crate::vision::CameraPose,
-    p: &nalgebra::Isometry3<f64>,
-) -> f64 {
-    let r = p.rotation.to_rotation_matrix().into_inner();
-    let ci = crate::vision::CameraPose {
-        r_wc: c0.r_wc * r,
-        centre: c0.r_wc * p.translation.vector + c0.centre,
-    };
-    crate::vision::odometry::altitude_of(cam, &ci)
 }
 
 /// y_v at time `t` [s] from a replay's (t, y_v): linear between the poses
@@ -428,7 +417,10 @@ impl InitJudge {
 }
 
 /// Most readings an [`InitJudge`] keeps (its snapshot's size).
-pub const MAX_JUDGED: usize = crate::state::MAX_SLAM_LATENCY_TICKS + 1;
+/// Most ticks of SLAM latency a snapshot holds (`slam.latency_s` ≤ 63 ticks).
+pub const MAX_SLAM_LATENCY_TICKS: usize = 63;
+
+pub const MAX_JUDGED: usize = MAX_SLAM_LATENCY_TICKS + 1;
 
 /// A frame's capture: its tick and the truth then.
 #[derive(Clone, Copy, Debug, PartialEq)]

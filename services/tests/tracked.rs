@@ -8,8 +8,8 @@ use hoverguard_schemas::{
     TRACKING_UNINITIALISED,
 };
 use hoverguard_services::faults::RngKind;
+use hoverguard_services::flight::graph_of;
 use hoverguard_services::ftc_control::Law;
-use hoverguard_services::graph::graph_of;
 use hoverguard_services::node::{Node, RunArgs};
 use hoverguard_services::nodes::{CameraNode, DepthNode, TrackedSlamNode};
 use hoverguard_services::scenario::Scenario;

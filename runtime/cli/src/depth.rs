@@ -5,10 +5,13 @@
 //!   bottom to top, metres, NaN where the ray misses the ground;
 //! - `.png`: 16-bit gray at 5000 = 1 m (TUM, ORB-SLAM), 0 where invalid.
 
-use crate::Usage;
+use crate::args::Usage;
 use anyhow::{Context, Result};
-use hoverguard_services::scenario::{Check, ScenarioError};
-use hoverguard_services::vision::{depth, CameraConfig, CameraPose};
+use hoverguard_services::check::{Check, ScenarioError};
+use hoverguard_services::vision::{
+    camera::{CameraConfig, CameraPose},
+    depth,
+};
 use nalgebra::Vector3;
 use std::io::Write;
 use std::path::{Path, PathBuf};

@@ -97,14 +97,14 @@ pub fn run(s: &Scenario) -> Report {
     let uid = unsafe { libc::geteuid() };
     let t = &s.timing;
     let cpu = t.pin_cpu();
-    let g = hoverguard_services::graph::flight_graph();
+    let g = hoverguard_services::flight::flight_graph();
     let prio = g
         .nodes
         .iter()
         .map(|n| g.priority(s, n))
         .max()
         .unwrap_or(t.fifo_priority_fast);
-    let group = crate::launch::probe_group(s);
+    let group = crate::launch::probe_group(s, &hoverguard_services::flight::graph_of(s));
     let refused = |setting: Setting| group.line(setting).unwrap_or_default();
     let probe = &group.report;
     let mut c = Vec::new();

@@ -8,18 +8,18 @@
 //! the first frame after the judgement; no depth before it), `altimeter`
 //! (the range reading at the capture, faults and all), or `truth`.
 
-use crate::Usage;
+use crate::args::Usage;
 use anyhow::{Context, Result};
 use hoverguard_schemas::{
     AltimeterSample, PlantTruth, VisionPose, SENSOR_RANGE_REJECT, SENSOR_SHARED_REJECT,
 };
+use hoverguard_services::flight::graph_of;
 use hoverguard_services::ftc_control::Law;
-use hoverguard_services::graph::graph_of;
 use hoverguard_services::scenario::Scenario;
 use hoverguard_services::sim::Flight;
 use hoverguard_services::slam::InitJudge;
 use hoverguard_services::vision::tum::{write, StampedPose};
-use hoverguard_services::vision::{depth, render, CameraPose};
+use hoverguard_services::vision::{camera::CameraPose, depth, render};
 use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use std::fmt::Write as _;
@@ -111,7 +111,7 @@ fn settings(s: &Scenario) -> String {
 
 pub fn run(a: &DumpArgs) -> Result<()> {
     let s = Scenario::load(&a.scenario)?.with_sets(&a.sets)?;
-    crate::refuse_outside(&s, &a.scenario, "runtime dump-rgbd")?;
+    crate::args::refuse_outside(&s, &a.scenario, "runtime dump-rgbd")?;
     if a.out.join("associations.txt").exists() {
         return Err(Usage(format!(
             "--out {}: it holds a dump already",

@@ -1,5 +1,6 @@
 //! `runtime`: the one place where the hoverguard runtime and services meet.
 
+mod args;
 mod bench;
 mod campaign;
 mod depth;
@@ -12,16 +13,19 @@ mod plots;
 mod report;
 mod shard;
 mod stats;
+mod summary;
 mod sums;
 mod sweep;
 mod trajectory;
 
 use anyhow::{Context, Result};
-use clap::{Parser, Subcommand, ValueEnum};
+use args::{parse_lanes, parse_laws, parse_seeds, refuse_outside, Laws, Usage};
+use clap::{Parser, Subcommand};
 use hoverguard_runtime::lanes::Lanes;
+use hoverguard_services::check::ScenarioError;
 use hoverguard_services::faults::RngKind;
 use hoverguard_services::ftc_control::Law;
-use hoverguard_services::scenario::{builtin_text, Scenario, ScenarioError, BUILTIN_NAMES};
+use hoverguard_services::scenario::{builtin_text, Scenario, BUILTIN_NAMES};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -155,42 +159,6 @@ enum ScenarioCmd {
     },
 }
 
-/// `--controller` of `sim`: one law, a list, or `all` of them.
-#[derive(Clone, Debug)]
-pub(crate) enum Laws {
-    One(Law),
-    Some(Vec<Law>),
-    All,
-}
-
-pub(crate) fn parse_lanes(s: &str) -> Result<Lanes, String> {
-    Lanes::parse(s).map(|l| l.unwrap_or_else(Lanes::detect))
-}
-
-pub(crate) fn parse_laws(s: &str) -> Result<Laws, String> {
-    if s == "all" {
-        return Ok(Laws::All);
-    }
-    let mut laws = Vec::new();
-    for part in s.split(',').map(str::trim) {
-        let l = Law::from_str(part, false).map_err(|_| {
-            let names: Vec<&str> = Law::ALL.iter().map(|l| l.name()).collect();
-            format!(
-                "`{part}`: expected {} (or a list of them), or all",
-                names.join(", ")
-            )
-        })?;
-        if laws.contains(&l) {
-            return Err(format!("`{s}`: {} twice", l.name()));
-        }
-        laws.push(l);
-    }
-    Ok(match laws.as_slice() {
-        [l] => Laws::One(*l),
-        _ => Laws::Some(laws),
-    })
-}
-
 #[derive(clap::Args)]
 struct SimArgs {
     /// Built-in scenario name or TOML file.
@@ -283,11 +251,11 @@ fn launch_cmd(a: LaunchArgs) -> Result<ExitCode> {
     let law = a.controller.unwrap_or(s.controller);
     let rng = a.rng.unwrap_or(s.rng);
     let rt = if a.rt {
-        hoverguard_services::process::RtMode::Require
+        hoverguard_services::process::host::RtMode::Require
     } else if a.no_rt {
-        hoverguard_services::process::RtMode::Off
+        hoverguard_services::process::host::RtMode::Off
     } else {
-        hoverguard_services::process::RtMode::Auto
+        hoverguard_services::process::host::RtMode::Auto
     };
     let code = launch::launch(launch::LaunchArgs {
         seed: a.seed.unwrap_or(s.seed),
@@ -300,31 +268,6 @@ fn launch_cmd(a: LaunchArgs) -> Result<ExitCode> {
     })?;
     Ok(ExitCode::from(code.clamp(0, 255) as u8))
 }
-
-pub(crate) fn parse_seeds(s: &str) -> Result<std::ops::Range<u64>, String> {
-    let (a, b) = s
-        .split_once("..")
-        .ok_or_else(|| format!("`{s}`: expected A..B, e.g. 0..200"))?;
-    let a: u64 = a
-        .trim()
-        .parse()
-        .map_err(|_| format!("`{s}`: `{a}` is not a seed"))?;
-    let b: u64 = b
-        .trim()
-        .parse()
-        .map_err(|_| format!("`{s}`: `{b}` is not a seed"))?;
-    if a >= b {
-        return Err(format!(
-            "`{s}`: the range is empty (B is excluded, as in Rust)"
-        ));
-    }
-    Ok(a..b)
-}
-
-/// Bad input: reported with exit status 2.
-#[derive(Debug, thiserror::Error)]
-#[error("{0}")]
-pub struct Usage(pub String);
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
@@ -376,23 +319,6 @@ fn main() -> ExitCode {
             }
         }
     }
-}
-
-/// A lockstep run has no outside: the `external` vision source is refused.
-pub(crate) fn refuse_outside(s: &Scenario, origin: &str, cmd: &str) -> Result<(), ScenarioError> {
-    if s.slam.source == hoverguard_services::slam::SlamSource::External {
-        return Err(hoverguard_services::scenario::Check::new(origin)
-            .at("slam")
-            .bad(
-                "source",
-                format!(
-                    "\"external\" takes poses from a SLAM running beside the flight, \
-                     which `{cmd}` (lockstep) does not have: fly it with `runtime launch`, \
-                     or record its poses and use \"replay\""
-                ),
-            ));
-    }
-    Ok(())
 }
 
 /// How a campaign's flights fly: which laws, the generator, the SIMD level.
@@ -462,7 +388,7 @@ fn sweep(
         std::fs::write(dir.join("sweep.md"), &table)
             .with_context(|| format!("cannot write {}", dir.join("sweep.md").display()))?;
         if let Some(r) = sweep::of_campaigns(key, &points) {
-            plots::write_grid_figures(dir, &r)?;
+            sweep::figure::write_grid_figures(dir, &r)?;
         }
         if !json {
             eprintln!("wrote {}", dir.display());
@@ -539,7 +465,7 @@ fn scenario(cmd: ScenarioCmd) -> Result<()> {
         },
         ScenarioCmd::Graph { name, sets } => {
             let s = Scenario::load(&name)?.with_sets(&sets)?;
-            print!("{}", hoverguard_services::graph::graph_of(&s).table(&s));
+            print!("{}", hoverguard_services::flight::graph_of(&s).table(&s));
         }
     }
     Ok(())
@@ -547,7 +473,11 @@ fn scenario(cmd: ScenarioCmd) -> Result<()> {
 
 /// The scenario `--scenario`, `--set` and `--duration` name, as `sim` and
 /// `launch` read them (`--duration S` is `--set duration_s=S`, applied last).
-fn load_scenario(name: &str, sets: &[String], duration: Option<f64>) -> Result<Scenario, ScenarioError> {
+fn load_scenario(
+    name: &str,
+    sets: &[String],
+    duration: Option<f64>,
+) -> Result<Scenario, ScenarioError> {
     let mut sets = sets.to_vec();
     if let Some(d) = duration {
         sets.push(format!("duration_s={d}"));
@@ -673,16 +603,6 @@ fn sim(a: SimArgs) -> Result<()> {
     Ok(())
 }
 
-impl Laws {
-    pub(crate) fn list(&self) -> Vec<Law> {
-        match self {
-            Laws::One(l) => vec![*l],
-            Laws::Some(v) => v.clone(),
-            Laws::All => Law::ALL.to_vec(),
-        }
-    }
-}
-
 /// `sim --seeds A..B --shard …`: one shard of the campaign, its JSON in the
 /// shape of a whole run's with the shard's seeds and `shard` beside them.
 fn sim_shard(
@@ -696,7 +616,7 @@ fn sim_shard(
     let (laws, rng, lanes) = (how.laws, how.rng, how.lanes);
     let info = shard::resolve(spec, &|k| std::env::var(k).ok())?;
     let seeds: Vec<u64> = shard::split(range.clone(), info.index, info.count).collect();
-    let provenance = campaign::Provenance::of(s, laws, range.clone(), rng);
+    let provenance = summary::Provenance::of(s, laws, range.clone(), rng);
     let file = out.map(|d| shard::campaign_file(d, &info));
     if let Some(f) = &file {
         if let Some(text) = shard::existing(f, &provenance, &seeds)? {
@@ -748,7 +668,7 @@ fn sim_sums(
     let seeds = info.as_ref().map_or(range.clone(), |i| {
         shard::split(range.clone(), i.index, i.count)
     });
-    let provenance = campaign::Provenance::of(s, laws, range.clone(), rng);
+    let provenance = summary::Provenance::of(s, laws, range.clone(), rng);
     let file = match (out, &info) {
         (Some(d), Some(i)) => Some(shard::campaign_file(d, i)),
         (Some(d), None) => Some(d.join("summary.json")),
@@ -778,7 +698,7 @@ fn sim_sums(
 }
 
 /// A shard's file found from an earlier run: said, and printed with --json.
-fn reuse(text: &str, i: &shard::ShardInfo, f: &std::path::Path, json: bool) {
+fn reuse(text: &str, i: &summary::ShardInfo, f: &std::path::Path, json: bool) {
     eprintln!(
         "shard {}/{}: {} is there from an earlier run; not flown again",
         i.index,

@@ -1,10 +1,10 @@
 //! Tables for people, files for scripts.
 
-use crate::campaign::Summary;
+use crate::summary::Summary;
 use anyhow::{Context, Result};
 use hoverguard_runtime::hist::HistSummary;
 use hoverguard_services::ftc_control::Law;
-use hoverguard_services::process::{RtMode, ServiceTiming};
+use hoverguard_services::process::host::{RtMode, ServiceTiming};
 use hoverguard_services::sim::{TraceRow, TRACE_HEADER};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -31,7 +31,7 @@ fn num(x: f64, digits: usize) -> String {
 /// Table 1 shape: RMSE and improvement per law, the paper's numbers beside.
 pub fn single_seed_table(s: &Summary) -> String {
     let mut o = String::new();
-    let laws: Vec<&(Law, crate::campaign::ControllerSummary)> = s.controllers.iter().collect();
+    let laws: Vec<&(Law, crate::summary::ControllerSummary)> = s.controllers.iter().collect();
     let _ = writeln!(
         o,
         "{} · seed {} · {:?} generator · RMSE of z_ref − z over [{}, {}] s",
@@ -158,7 +158,7 @@ struct LawRow<'a> {
     rmse: [f64; 4],
     /// The improvement over PD, and the share of seeds beating it.
     vs_pd: [Option<f64>; 2],
-    detection: &'a crate::campaign::DetectionSummary,
+    detection: &'a crate::summary::DetectionSummary,
 }
 
 fn law_table<'a>(head: &str, rows: impl Iterator<Item = LawRow<'a>>) -> String {

@@ -5,15 +5,16 @@
 //! one, empty when n > L. The split is fixed, so a shard can be flown again
 //! anywhere and give the same file.
 
-use crate::campaign::{summarise_meta, Meta, Provenance, Summary};
-use crate::Usage;
+use crate::args::Usage;
+use crate::summary::ShardInfo;
+use crate::summary::{summarise_meta, Meta, Provenance, Summary};
 use anyhow::{Context, Result};
 use clap::ValueEnum;
 use hoverguard_services::faults::RngKind;
 use hoverguard_services::ftc_control::Law;
 use hoverguard_services::scenario::PaperRmse;
 use hoverguard_services::sim::{Detection, FlightResult};
-use serde::{Deserialize, Serialize};
+use serde::Deserialize;
 use std::collections::BTreeMap;
 use std::ops::Range;
 use std::path::{Path, PathBuf};
@@ -29,15 +30,6 @@ pub enum ShardSpec {
     Auto {
         count: Option<u64>,
     },
-}
-
-/// Which shard this is, and where its index came from.
-#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub struct ShardInfo {
-    pub index: u64,
-    pub count: u64,
-    /// `flag`, `slurm`, `kubernetes` or `aws-batch`.
-    pub from: String,
 }
 
 pub fn parse_spec(s: &str) -> Result<ShardSpec, String> {
@@ -187,8 +179,6 @@ pub fn file_kind(path: &Path) -> Result<Option<String>> {
 pub fn campaign_file(dir: &Path, s: &ShardInfo) -> PathBuf {
     dir.join(format!("shard-{}-of-{}.json", s.index, s.count))
 }
-
-// ---- reading shard files back ----
 
 #[derive(Deserialize)]
 struct RmseFile {

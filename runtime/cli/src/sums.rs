@@ -6,10 +6,10 @@
 //! count per value is small and gives the per-seed mode's quantiles, max
 //! and mean exactly.
 
-use crate::campaign::{DetectionSummary, LatencyStats, Provenance};
+use crate::args::Usage;
 use crate::exact::ExactSum;
 use crate::stats::t975;
-use crate::Usage;
+use crate::summary::{DetectionSummary, LatencyStats, Provenance};
 use anyhow::Result;
 use clap::ValueEnum;
 use hoverguard_services::faults::RngKind;
@@ -262,7 +262,7 @@ pub struct SumsSummary {
     pub flights: u64,
     pub provenance: Provenance,
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub shard: Option<crate::shard::ShardInfo>,
+    pub shard: Option<crate::summary::ShardInfo>,
     pub threads: usize,
     pub elapsed_s: f64,
 }
@@ -302,7 +302,7 @@ impl CampaignSums {
 
     pub fn summary(
         &self,
-        meta: &crate::campaign::Meta,
+        meta: &crate::summary::Meta,
         rng: RngKind,
         seeds: Vec<[u64; 2]>,
     ) -> SumsSummary {
@@ -491,7 +491,7 @@ pub fn merge(paths: &[PathBuf]) -> Result<SumsSummary> {
             all.sums[l].merge(&f.controllers[law.name()].sums);
         }
     }
-    let meta = crate::campaign::Meta {
+    let meta = crate::summary::Meta {
         scenario: first.scenario.clone(),
         rmse_window_s: first.rmse_window_s,
         paper: first.paper.clone(),

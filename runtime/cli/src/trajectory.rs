@@ -2,7 +2,7 @@
 //! against a reference one, as `evo_ape` / `evo_rpe` compute them on the
 //! translation part; printed, and written to JSON with `--out`.
 
-use crate::Usage;
+use crate::args::Usage;
 use anyhow::{Context, Result};
 use hoverguard_services::vision::tum::{self, Align, StampedPose};
 use serde_json::json;

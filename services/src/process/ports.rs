@@ -3,12 +3,11 @@
 //! in-process tick handoff); an output is the loan itself, written in place
 //! by the node's step and then stamped and sent.
 
-use super::Host;
-use crate::graph::Graph;
+use super::host::{sample_words, Host, StreamReport};
 use crate::link::{draw, link_faults, LinkFault, LinkKind};
 use anyhow::{anyhow, Result};
 use hoverguard_runtime::clock::monotonic_ns;
-use hoverguard_runtime::handoff::{tick_cell_of, CellReader, CellWriter, Handoff};
+use hoverguard_runtime::handoff::{CellReader, CellWriter, Handoff};
 use hoverguard_runtime::hist::LatencyHist;
 use hoverguard_runtime::periodic::Release;
 use hoverguard_runtime::transport::{
@@ -16,74 +15,6 @@ use hoverguard_runtime::transport::{
 };
 use hoverguard_runtime::LoopId;
 use hoverguard_schemas::{Sample, LIMITS};
-use std::sync::Mutex;
-
-/// The handoffs between nodes of one service, made before their threads
-/// start and taken by the ports that use them.
-#[derive(Default)]
-pub(crate) struct Cells {
-    writers: Mutex<Vec<(&'static str, CellWriter)>>,
-    readers: Mutex<Vec<(&'static str, &'static str, CellReader)>>,
-}
-
-impl Cells {
-    /// One handoff per stream whose producer and consumer share `service`
-    /// (the first such consumer; others read shared memory).
-    pub(crate) fn for_service(g: &Graph, service: &str) -> Self {
-        let c = Cells::default();
-        for e in g.edges() {
-            let (p, k) = (&g.nodes[e.producer], &g.nodes[e.consumer]);
-            if p.service != service || k.service != service {
-                continue;
-            }
-            // a bulk sample (the depth image to the tracker, once a frame)
-            // gets a ring of eight, enough for a restarted depth node to
-            // redo the six frames `bulk/frame` keeps ahead of a restarted
-            // tracker; a subscriber of its own would map the whole segment
-            // again and buffer two
-            let slots = if e.stream.starts_with(hoverguard_schemas::BULK_PREFIX) {
-                8
-            } else {
-                16
-            };
-            let mut w = c.writers.lock().expect("cells");
-            if w.iter().any(|(s, _)| *s == e.stream) {
-                continue;
-            }
-            let (tx, rx) = tick_cell_of(sample_words(stream_size(g, e.stream)), slots);
-            w.push((e.stream, tx));
-            c.readers
-                .lock()
-                .expect("cells")
-                .push((e.stream, k.name, rx));
-        }
-        c
-    }
-
-    fn writer(&self, stream: &str) -> Option<CellWriter> {
-        let mut w = self.writers.lock().expect("cells");
-        let i = w.iter().position(|(s, _)| *s == stream)?;
-        Some(w.swap_remove(i).1)
-    }
-
-    fn reader(&self, stream: &str, consumer: &str) -> Option<CellReader> {
-        let mut r = self.readers.lock().expect("cells");
-        let i = r
-            .iter()
-            .position(|(s, c, _)| *s == stream && *c == consumer)?;
-        Some(r.swap_remove(i).2)
-    }
-}
-
-fn stream_size(g: &Graph, stream: &str) -> usize {
-    g.producer(stream)
-        .and_then(|p| g.nodes[p].kind.output_size(stream))
-        .unwrap_or(0)
-}
-
-fn sample_words(bytes: usize) -> usize {
-    bytes.div_ceil(8)
-}
 
 fn to_words<T: Sample>(v: &T, words: &mut [u64]) {
     let b = bytemuck::bytes_of(v);
@@ -105,11 +36,10 @@ pub struct PortMaker<'a> {
 
 impl PortMaker<'_> {
     pub fn input<T: Sample>(&self) -> Result<InPort<T>> {
-        let g = &self.host.graph;
-        let p = g
-            .producer(T::NAME)
+        let producer = self
+            .host
+            .stream_facts(T::NAME)
             .ok_or_else(|| anyhow!("stream `{}` has no producer in the graph", T::NAME))?;
-        let producer = &g.nodes[p];
         let src = match self.host.cells.reader(T::NAME, self.node) {
             Some(rx) => {
                 rx.register();
@@ -133,8 +63,8 @@ impl PortMaker<'_> {
         };
         Ok(InPort {
             src,
-            producer: self.host.schedule.id(producer.name)?,
-            lead: producer.lead_ticks,
+            producer: self.host.schedule.id(producer.producer)?,
+            lead: producer.lead,
             age: LatencyHist::new(),
             late: 0,
             held: 0,
@@ -233,7 +163,7 @@ impl<T: Sample> InPort<T> {
         k: u64,
         between: &mut dyn FnMut() -> bool,
     ) -> Result<()> {
-        let want = crate::graph::tick_in_force(&h.schedule, self.producer, self.lead, k);
+        let want = hoverguard_runtime::tick_in_force(&h.schedule, self.producer, self.lead, k);
         let policy = h.policy(r);
         // under `hold` a wait ends a tenth of a tick before the deadline, so
         // that the release still makes it with the held value
@@ -340,6 +270,29 @@ impl<T: Sample> InPort<T> {
     }
 
     /// (publish → receive, wait) histograms.
+    /// Records this input's timing with its host, as `consumer`'s.
+    pub fn record(&self, h: &Host, consumer: &str) -> Result<()> {
+        let (transport, wait) = self.hists();
+        let report = StreamReport {
+            stream: T::NAME.to_string(),
+            consumer: format!("{}.{consumer}", h.service),
+            transport: transport.summary(),
+            wait: wait.summary(),
+            age: self.age.summary(),
+            late: self.late,
+            held: self.held,
+            producer_restarts: self.restarts_and_gaps().0,
+            seq_gaps: self.restarts_and_gaps().1,
+            corrupt_rejected: self.rejected().0,
+            stale_rejected: self.rejected().1,
+        };
+        h.record_stream(
+            consumer,
+            [("transport", transport), ("wait", wait), ("age", &self.age)],
+            report,
+        )
+    }
+
     pub fn hists(&self) -> (&LatencyHist, &LatencyHist) {
         match &self.src {
             Src::Shm(sub) => (&sub.transport, &sub.wait),

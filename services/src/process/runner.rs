@@ -1,8 +1,9 @@
 //! The loan → step → send cycle of one node on its periodic thread, and the
 //! host that runs every node of a service, one thread each.
 
-use super::{Host, PortMaker, Progress};
-use crate::graph::NodeDecl;
+use super::host::{Host, Progress};
+use super::ports::PortMaker;
+use crate::graph::{Graph, NodeDecl};
 use crate::node::{Node, Ports, RunArgs};
 use anyhow::{anyhow, Result};
 use hoverguard_runtime::clock::monotonic_ns;
@@ -17,9 +18,8 @@ use hoverguard_schemas::{
 
 /// Runs every node of the host's service, each on its own thread; the
 /// first real failure is reported, and a stop it caused in the others is not.
-pub(super) fn host(h: &Host) -> Result<()> {
-    let nodes: Vec<&NodeDecl> = h
-        .graph
+pub(super) fn host(h: &Host, graph: &Graph) -> Result<()> {
+    let nodes: Vec<&NodeDecl> = graph
         .nodes
         .iter()
         .filter(|n| n.service == h.service)
@@ -186,7 +186,7 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
     let mut pending = None;
     let own = h.schedule.id(decl.name)?.0;
     let progress = Progress::new(&t, decl.name)?;
-    h.apply_rt(decl)?;
+    h.apply_rt(decl.name)?;
     // which loops are due at each release: cursors over every loop's releases
     let loops = h.schedule.loops().len();
     let mut due = vec![false; loops];

@@ -1,5 +1,6 @@
 //! Scenarios: every parameter of one flight, as TOML, with built-ins.
 
+use crate::check::ScenarioError;
 use crate::fault_detection::DetectorConfig;
 use crate::faults::{Fault, RngKind};
 use crate::ftc_control::{InnerConfig, Law, OuterConfig};
@@ -9,16 +10,12 @@ use crate::slam::SlamConfig;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::Path;
-use thiserror::Error;
 
-mod check;
 mod overrides;
 mod supervision;
-mod validate;
+pub mod validate;
 
 pub use supervision::{RestartPolicy, SupervisionConfig};
-
-pub use check::Check;
 
 /// Scoring of a flight.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -223,27 +220,6 @@ pub struct Scenario {
     pub paper_rmse: Option<PaperRmse>,
 }
 
-#[derive(Debug, Error)]
-pub enum ScenarioError {
-    #[error("{origin}: cannot read: {source}")]
-    Io {
-        origin: String,
-        source: std::io::Error,
-    },
-    #[error("{origin}: {message}")]
-    Parse { origin: String, message: String },
-    #[error("{origin}: field `{field}`: {problem}")]
-    Invalid {
-        origin: String,
-        field: String,
-        problem: String,
-    },
-    #[error("--set {key}: {problem}")]
-    Set { key: String, problem: String },
-    #[error("unknown scenario `{0}`: not a built-in ({list}) and no such file", list = BUILTIN_NAMES.join(", "))]
-    Unknown(String),
-}
-
 const BUILTINS: [(&str, &str); 3] = [
     ("paper-sim", include_str!("../../scenarios/paper-sim.toml")),
     (
@@ -264,27 +240,33 @@ pub fn builtin_text(name: &str) -> Option<&'static str> {
 }
 
 impl Scenario {
-    /// A built-in name, or a path to a TOML file.
-    pub fn load(name_or_path: &str) -> Result<Self, ScenarioError> {
+    /// The text of a built-in name or of a TOML file, and its origin for
+    /// errors; `Scenario::load` (`crate::flight`) parses and checks it.
+    pub fn read(name_or_path: &str) -> Result<(String, String), ScenarioError> {
         if let Some(text) = builtin_text(name_or_path) {
-            return Self::from_toml(text, &format!("built-in scenario `{name_or_path}`"));
+            return Ok((
+                text.to_string(),
+                format!("built-in scenario `{name_or_path}`"),
+            ));
         }
         let path = Path::new(name_or_path);
         if !path.exists() {
-            return Err(ScenarioError::Unknown(name_or_path.to_string()));
+            return Err(ScenarioError::Unknown {
+                name: name_or_path.to_string(),
+                builtins: &BUILTIN_NAMES,
+            });
         }
         let origin = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
             origin: origin.clone(),
             source,
         })?;
-        Self::from_toml(&text, &origin)
+        Ok((text, origin))
     }
 
-    pub fn from_toml(text: &str, origin: &str) -> Result<Self, ScenarioError> {
-        let s: Scenario = toml::from_str(text).map_err(|e| parse_error(text, origin, &e))?;
-        s.validate(origin)?;
-        Ok(s)
+    /// TOML text as a scenario, unchecked (`Scenario::from_toml` checks it).
+    pub fn parse(text: &str, origin: &str) -> Result<Self, ScenarioError> {
+        toml::from_str(text).map_err(|e| parse_error(text, origin, &e))
     }
 
     pub fn to_toml(&self) -> String {
@@ -409,7 +391,7 @@ mod tests {
     #[test]
     fn phases_are_a_map_by_loop_and_the_old_paths_are_handled() {
         let s = Scenario::load("bebop-hover").unwrap();
-        let g = crate::graph::flight_graph();
+        let g = crate::flight::flight_graph();
         let inner = g.node("inner").unwrap();
         assert_eq!(g.phase_ns(&s, inner), 200_000);
         // the old --set path still sets it

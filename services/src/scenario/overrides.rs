@@ -1,6 +1,7 @@
 //! `--set key=value`: overrides of any scenario field by its dotted path.
 
-use super::{Scenario, ScenarioError};
+use super::Scenario;
+use crate::check::ScenarioError;
 use serde::Deserialize;
 
 /// Fields that may be unset (absent from the TOML), and so set by `--set`.
@@ -10,11 +11,9 @@ const OPTIONAL_FIELDS: &[&str] = &["timing.cpu", "timing.trigger", "sensors.max_
 const LOOP_MAPS: &[&str] = &["timing.phase_us", "timing.priority", "timing.cpu_of"];
 
 impl Scenario {
-    /// Applies `key=value` overrides, e.g. `outer.kp1=0.8` or `faults.0.hi=0.3`.
-    pub fn with_sets(self, sets: &[String]) -> Result<Self, ScenarioError> {
-        if sets.is_empty() {
-            return Ok(self);
-        }
+    /// Applies `key=value` overrides, unchecked (`Scenario::with_sets`,
+    /// in `crate::flight`, checks the result).
+    pub fn apply_sets(self, sets: &[String]) -> Result<Self, ScenarioError> {
         let mut root = toml::Value::try_from(&self).expect("a scenario always serialises");
         for kv in sets {
             let (key, raw) = kv.split_once('=').ok_or_else(|| ScenarioError::Set {
@@ -111,14 +110,11 @@ impl Scenario {
                 (_, v) => v,
             };
         }
-        let s: Scenario = root
-            .try_into()
+        root.try_into()
             .map_err(|e: toml::de::Error| ScenarioError::Set {
                 key: sets.join(" "),
                 problem: e.to_string().trim_end().to_string(),
-            })?;
-        s.validate("--set")?;
-        Ok(s)
+            })
     }
 }
 

@@ -1,7 +1,7 @@
 //! How `runtime launch` supervises the services of a flight: restart
 //! policies, their limits and back-off, and the stall threshold.
 
-use super::{Check, ScenarioError};
+use crate::check::{Check, ScenarioError};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 

@@ -2,29 +2,26 @@
 //! executor, over an in-memory bus of the same samples the processes send.
 //! Each tick runs the due nodes in the graph's order (sample, outer if due,
 //! inner, log, integrate: REFERENCE-MODEL.md's order, derived from the edges).
-
 use crate::fault_detection::EpisodeTracker;
 use crate::faults::RngKind;
+use crate::flight::graph_of;
 use crate::ftc_control::Law;
-use crate::graph::{graph_of, Graph, LockstepNode};
-use crate::node::{BatchIo, Bus, Node, NodeError, Ports, RunArgs, Wiring};
+use crate::graph::{Graph, LockstepNode};
+use crate::node::{Bus, NodeError, Ports, RunArgs};
 use crate::scenario::Scenario;
 use hoverguard_runtime::lanes::Lanes;
 use hoverguard_runtime::{Lockstep, LoopId, Schedule, Slot, Task, TickCtx};
 use hoverguard_schemas::{FaultStatusSample, Sample};
-
+pub mod batch;
 mod link;
 mod scoring;
 mod trace;
-
 pub use scoring::{Detection, Scorer, TickScore};
 pub use trace::{row, TraceRow, TraceStreams, TRACE_HEADER};
-
 /// The schedule of the built-in flight graph.
 pub fn flight_schedule(s: &Scenario) -> Schedule {
     graph_of(s).schedule(s)
 }
-
 #[derive(Clone, Debug)]
 pub struct FlightResult {
     pub law: Law,
@@ -33,187 +30,6 @@ pub struct FlightResult {
     pub detection: Detection,
     pub trace: Option<Vec<TraceRow>>,
 }
-
-/// One node type across the flights of a batch.
-/// A staged output slot and the flight's slot it is copied into.
-type OutPair<N> = (
-    <<N as Node>::Out as Ports>::Ptrs,
-    <<N as Node>::Out as Ports>::Ptrs,
-);
-
-pub struct NodeBatch<N: Node> {
-    nodes: Vec<N>,
-    wiring: Vec<Wiring<N>>,
-    /// A leading node on a loop slower than the tick writes its outputs
-    /// here: they become the flight's samples at its next release
-    /// ([`Commit`]), not at the ticks in between.
-    _staging: Vec<Bus>,
-    /// (staged, flight's) outputs of each flight, when staged.
-    pairs: Vec<OutPair<N>>,
-    /// Ticks from a step to its outputs' tick.
-    lead_ticks: u64,
-    /// The tick the staged outputs are of (u64::MAX: none pending).
-    due: std::sync::Arc<std::sync::atomic::AtomicU64>,
-}
-
-impl<N: Node> NodeBatch<N> {
-    pub(crate) fn new(
-        s: &Scenario,
-        flights: &[RunArgs],
-        buses: &[Bus],
-        staged: bool,
-        lead_ticks: u64,
-    ) -> Result<Self, NodeError> {
-        let staging: Vec<Bus> = if staged {
-            buses
-                .iter()
-                .map(|_| {
-                    let mut b = Bus::new();
-                    N::Out::add_to(&mut b);
-                    b
-                })
-                .collect()
-        } else {
-            Vec::new()
-        };
-        let pairs = staging
-            .iter()
-            .zip(buses)
-            .map(|(st, b)| (N::Out::resolve(st), N::Out::resolve(b)))
-            .collect();
-        let nodes: Vec<N> = flights
-            .iter()
-            .map(|a| N::new(s, a))
-            .collect::<Result<_, _>>()?;
-        if let Some(a) = nodes.first().and_then(|n| n.ingress()) {
-            return Err(NodeError {
-                node: std::any::type_name::<N>()
-                    .rsplit("::")
-                    .next()
-                    .unwrap_or("node"),
-                problem: format!(
-                    "it listens on UDP {a} (slam.source = \"external\"), an outside input \
-                     that only `runtime launch` has; record the poses and fly them in lockstep \
-                     with slam.source = \"replay\""
-                ),
-            });
-        }
-        Ok(Self {
-            nodes,
-            wiring: buses
-                .iter()
-                .enumerate()
-                .map(|(i, b)| Wiring {
-                    ins: N::In::resolve(b),
-                    outs: staging
-                        .get(i)
-                        .map_or_else(|| N::Out::resolve(b), N::Out::resolve),
-                })
-                .collect(),
-            _staging: staging,
-            pairs,
-            lead_ticks,
-            due: std::sync::Arc::new(std::sync::atomic::AtomicU64::new(u64::MAX)),
-        })
-    }
-}
-
-/// Hands a staged node's outputs to its flights at the tick they are of,
-/// before any node of that tick runs. It runs every tick.
-pub(crate) struct Commit<N: Node> {
-    pairs: Vec<OutPair<N>>,
-    due: std::sync::Arc<std::sync::atomic::AtomicU64>,
-}
-
-impl<N: Node> Task<()> for Commit<N> {
-    fn run(&mut self, ctx: &TickCtx<'_>, _: &mut ()) {
-        use std::sync::atomic::Ordering::Relaxed;
-        if self.due.load(Relaxed) != ctx.tick {
-            return;
-        }
-        self.due.store(u64::MAX, Relaxed);
-        for &(from, to) in &self.pairs {
-            // SAFETY: both are cells of live buses (the batch's staging and
-            // the flight's), distinct; no step runs during a commit.
-            unsafe { N::Out::copy(from, to) };
-            N::Out::stamp(to, ctx.tick);
-        }
-    }
-}
-
-impl<N: Node> Task<()> for NodeBatch<N> {
-    fn run(&mut self, ctx: &TickCtx<'_>, _: &mut ()) {
-        N::step_batch(
-            &mut self.nodes,
-            ctx,
-            &mut BatchIo {
-                wiring: &self.wiring,
-                tick: ctx.tick + self.lead_ticks,
-            },
-        );
-        if !self.pairs.is_empty() {
-            self.due.store(
-                ctx.tick + self.lead_ticks,
-                std::sync::atomic::Ordering::Relaxed,
-            );
-        }
-    }
-}
-
-impl<N: Node> LockstepNode for NodeBatch<N> {
-    fn commit(&self) -> Option<Box<dyn Task<()>>> {
-        (!self.pairs.is_empty()).then(|| {
-            Box::new(Commit::<N> {
-                pairs: self.pairs.clone(),
-                due: self.due.clone(),
-            }) as Box<dyn Task<()>>
-        })
-    }
-
-    fn initial(&mut self) {
-        let mut io = BatchIo {
-            wiring: &self.wiring,
-            tick: 0,
-        };
-        for (i, n) in self.nodes.iter().enumerate() {
-            let (_, out) = io.get(i);
-            n.initial(out);
-        }
-        if !self.pairs.is_empty() {
-            self.due.store(0, std::sync::atomic::Ordering::Relaxed);
-        }
-    }
-
-    fn snapshots(&self) -> Vec<Vec<u8>> {
-        self.nodes.iter().map(crate::node::snapshot_bytes).collect()
-    }
-
-    fn restore(&mut self, i: usize, bytes: &[u8]) -> Result<(), String> {
-        let n = self.nodes.get_mut(i).ok_or("no such flight")?;
-        crate::node::restore_bytes(n, bytes)
-    }
-
-    fn take_staged(&mut self, old: &mut dyn LockstepNode) {
-        use std::sync::atomic::Ordering::Relaxed;
-        let Some(old) = old.as_any_mut().downcast_mut::<NodeBatch<N>>() else {
-            return;
-        };
-        if old.pairs.len() != self.pairs.len() || old.due.load(Relaxed) == u64::MAX {
-            return;
-        }
-        for (o, n) in old.pairs.iter().zip(&self.pairs) {
-            // SAFETY: two staging buses' cells of the same ports, distinct;
-            // no step runs during a renewal.
-            unsafe { N::Out::copy(o.0, n.0) };
-        }
-        self.due.store(old.due.load(Relaxed), Relaxed);
-    }
-
-    fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
-        self
-    }
-}
-
 /// Logs and scores every flight of a batch from its bus, each tick, with the
 /// same row function as the launcher's monitor.
 struct Recorder {
@@ -222,14 +38,12 @@ struct Recorder {
     detector: Option<LoopId>,
     flights: Vec<Record>,
 }
-
 struct Record {
     ptrs: <TraceStreams as Ports>::Ptrs,
     score: Scorer,
     episodes: EpisodeTracker,
     trace: Option<Vec<TraceRow>>,
 }
-
 impl Task<()> for Recorder {
     fn run(&mut self, ctx: &TickCtx<'_>, _: &mut ()) {
         let k = ctx.tick;
@@ -249,12 +63,10 @@ impl Task<()> for Recorder {
         }
     }
 }
-
 enum Gated<'a> {
     Plain(&'a mut dyn LockstepNode),
     Gate(link::WithGate<'a>),
 }
-
 /// A lockstep run of a graph over a batch of flights, built and ready.
 pub struct Flight {
     schedule: Schedule,
@@ -274,7 +86,6 @@ pub struct Flight {
     /// The commit of each staged node (by graph index).
     commits: Vec<Option<Box<dyn Task<()>>>>,
 }
-
 impl Flight {
     fn node_name(&self, i: usize) -> String {
         self.names.get(i).copied().unwrap_or("recorder").to_string()
@@ -550,14 +361,12 @@ impl Flight {
             .collect()
     }
 }
-
 /// Flies one scenario with one law and seed.
 pub fn fly(s: &Scenario, law: Law, seed: u64, rng: RngKind, record: bool) -> FlightResult {
     fly_batch(s, &[(law, seed)], rng, record)
         .pop()
         .expect("one flight")
 }
-
 /// Flies several laws on the same seed side by side (see [`fly_batch`]).
 pub fn fly_laws(
     s: &Scenario,
@@ -569,7 +378,6 @@ pub fn fly_laws(
     let jobs: Vec<(Law, u64)> = laws.iter().map(|&l| (l, seed)).collect();
     fly_batch(s, &jobs, rng, record)
 }
-
 /// Flies several (law, seed) flights of one scenario side by side in one
 /// lockstep run. Each flight is independent and identical to flying it alone;
 /// batching only lets the plants' integrations overlap on the CPU.
@@ -581,7 +389,6 @@ pub fn fly_batch(
 ) -> Vec<FlightResult> {
     fly_batch_at(s, jobs, rng, record, Lanes::detect())
 }
-
 /// As [`fly_batch`], the batch stepped at SIMD level `lanes`.
 pub fn fly_batch_at(
     s: &Scenario,
@@ -595,7 +402,6 @@ pub fn fly_batch_at(
     f.run(0, f.last_tick());
     f.finish()
 }
-
 /// Flies `graph` (the flight graph, or one extended with nodes of its own).
 pub fn fly_graph(
     graph: &Graph,
@@ -608,7 +414,6 @@ pub fn fly_graph(
     f.run(0, f.last_tick());
     Ok(f.finish())
 }
-
 #[cfg(test)]
 mod tests {
     use super::*;

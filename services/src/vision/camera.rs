@@ -11,7 +11,7 @@
 //! the usual pinhole convention; the paper's l = [(x₀ − x)/f, (y₀ − y)/f, 1]ᵀ
 //! is this mirrored through the principal point.
 
-use crate::scenario::{Check, ScenarioError};
+use crate::check::{Check, ScenarioError};
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 

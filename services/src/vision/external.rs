@@ -18,8 +18,8 @@
 //! at flight time t the source uses the newest pose stamped at or before t.
 //! A resent pose (same timestamp) replaces the one held.
 
+use super::camera::{CameraConfig, CameraPose};
 use super::tum::{pose_of_words, StampedPose};
-use super::{CameraConfig, CameraPose};
 use hoverguard_schemas::{TRACKING_LOST, TRACKING_OK, TRACKING_UNINITIALISED};
 use std::collections::VecDeque;
 
@@ -68,7 +68,9 @@ impl ExternalPoses {
                 Ok(Some((p, tracking))) => {
                     self.hold(Record {
                         t: p.t,
-                        y_v: crate::slam::first_frame_altitude(&self.cam, &self.c0, &p.pose),
+                        y_v: crate::vision::odometry::first_frame_altitude(
+                            &self.cam, &self.c0, &p.pose,
+                        ),
                         tracking,
                     });
                     taken += 1;

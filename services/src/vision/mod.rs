@@ -12,13 +12,11 @@ pub mod pnp;
 pub mod render;
 pub mod tum;
 
-pub use camera::{CameraConfig, CameraPose};
-pub use depth::DEPTH_SCALE;
-pub use render::{TextureConfig, TextureKind};
-
 #[cfg(test)]
 mod tests {
-    use super::camera::{project, ray};
+    use super::camera::{project, ray, CameraConfig, CameraPose};
+    use super::depth::DEPTH_SCALE;
+    use super::render::{TextureConfig, TextureKind};
     use super::*;
     use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, Unit, Vector3};
 

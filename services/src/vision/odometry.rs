@@ -57,10 +57,7 @@ impl Default for TrackedConfig {
 }
 
 impl TrackedConfig {
-    pub fn validate(
-        &self,
-        c: &crate::scenario::Check,
-    ) -> Result<(), crate::scenario::ScenarioError> {
+    pub fn validate(&self, c: &crate::check::Check) -> Result<(), crate::check::ScenarioError> {
         if !(8..=MAX_POINTS).contains(&self.max_points) {
             return Err(c.bad(
                 "max_points",
@@ -697,11 +694,30 @@ impl Odometry {
     }
 }
 
+/// y_v of a camera pose in ORB-SLAM's convention (relative to the first
+/// camera frame `c0`, in the world): camera i is T_w,c0 · T_c0,ci, and y_v
+/// is its body origin's height.
+pub fn first_frame_altitude(
+    cam: &crate::vision::camera::CameraConfig,
+    c0: &crate::vision::camera::CameraPose,
+    p: &nalgebra::Isometry3<f64>,
+) -> f64 {
+    let r = p.rotation.to_rotation_matrix().into_inner();
+    let ci = crate::vision::camera::CameraPose {
+        r_wc: c0.r_wc * r,
+        centre: c0.r_wc * p.translation.vector + c0.centre,
+    };
+    altitude_of(cam, &ci)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::faults::pcg;
-    use crate::vision::{depth, render, TextureConfig, TextureKind};
+    use crate::vision::{
+        depth,
+        render::{self, TextureConfig, TextureKind},
+    };
 
     fn frame(cam: &CameraConfig, tex: &TextureConfig, z: f64) -> Vec<u8> {
         let mut f = vec![0u8; (cam.width * cam.height) as usize];

@@ -6,7 +6,7 @@
 use super::trace::{self, Cause, StealSample, Timeline, Tracer};
 use anyhow::{anyhow, Context, Result};
 use hoverguard_runtime::clock::monotonic_ns;
-use hoverguard_services::graph::flight_graph;
+use hoverguard_services::flight::flight_graph;
 use hoverguard_services::scenario::Scenario;
 use serde_json::{json, Value};
 use std::collections::{BTreeMap, HashSet};

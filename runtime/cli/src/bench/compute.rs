@@ -5,8 +5,8 @@
 use anyhow::{Context, Result};
 use hoverguard_runtime::lockstep::clock_pair_ns;
 use hoverguard_services::faults::RngKind;
+use hoverguard_services::flight::{flight_graph, graph_of};
 use hoverguard_services::ftc_control::Law;
-use hoverguard_services::graph::{flight_graph, graph_of};
 use hoverguard_services::scenario::Scenario;
 use hoverguard_services::sim::{fly, Flight};
 use serde::Serialize;
@@ -163,7 +163,11 @@ pub fn tracked_frame_ns(duration_s: f64) -> Result<Value> {
 }
 
 pub fn vision_frame_ns(frames: u32) -> Value {
-    use hoverguard_services::vision::{depth, render, CameraConfig, CameraPose, TextureConfig};
+    use hoverguard_services::vision::{
+        camera::{CameraConfig, CameraPose},
+        depth,
+        render::{self, TextureConfig},
+    };
     let cfg = CameraConfig::default();
     let n = (cfg.width * cfg.height) as usize;
     let (mut px, mut f, mut q) = (vec![0u8; n], vec![0f32; n], vec![0u16; n]);

@@ -205,12 +205,13 @@ pub fn run(a: &BenchArgs) -> Result<Value> {
         .with_context(|| format!("cannot create --out {}", out.display()))?;
     if let Some(f) = &a.plot_from {
         let text = std::fs::read_to_string(f).map_err(|e| {
-            crate::Usage(format!("--plot-from {}: cannot read it: {e}", f.display()))
+            crate::args::Usage(format!("--plot-from {}: cannot read it: {e}", f.display()))
         })?;
-        let r: Value = serde_json::from_str(&text)
-            .map_err(|e| crate::Usage(format!("--plot-from {}: not JSON: {e}", f.display())))?;
+        let r: Value = serde_json::from_str(&text).map_err(|e| {
+            crate::args::Usage(format!("--plot-from {}: not JSON: {e}", f.display()))
+        })?;
         if !r["transport"]["rows"].is_array() {
-            return Err(crate::Usage(format!(
+            return Err(crate::args::Usage(format!(
                 "--plot-from {}: no field `transport.rows`",
                 f.display()
             ))
@@ -610,7 +611,7 @@ fn floor(l: &chain::Layout, run: &chain::ChainRun) -> Result<Value> {
     let sets = l.sets();
     let s = hoverguard_services::scenario::Scenario::load("bebop-hover")?.with_sets(&sets)?;
     if s.timing.trigger == hoverguard_services::scenario::Trigger::Time {
-        let g = hoverguard_services::graph::flight_graph();
+        let g = hoverguard_services::flight::flight_graph();
         let ph = |n: &str| g.node(n).map_or(0, |d| g.phase_ns(&s, d));
         return Ok(json!({
             "rule": "the inner loop's designed phase after the plant's",

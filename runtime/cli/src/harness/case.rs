@@ -2,8 +2,7 @@
 //! faults, `[case.expect]` and `[case.twin]`. Every error names the file,
 //! the line and the field.
 
-use super::Role;
-use crate::Usage;
+use crate::args::Usage;
 use hoverguard_services::faults::Fault;
 use hoverguard_services::ftc_control::Law;
 use hoverguard_services::scenario::{OnTimeout, Scenario};
@@ -414,4 +413,28 @@ pub fn load_campaign(path: &Path) -> anyhow::Result<Campaign> {
         description: f.campaign.description,
         cases,
     })
+}
+/// One flight of a case: the case itself or its twin.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Role {
+    Case,
+    Twin,
+}
+
+impl Role {
+    pub fn label(self) -> &'static str {
+        match self {
+            Role::Case => "case",
+            Role::Twin => "twin",
+        }
+    }
+}
+
+/// Whether this process may ask for SCHED_FIFO (a case that needs it is
+/// skipped, with the reason, where it may not).
+pub fn fifo_permitted() -> bool {
+    let r = hoverguard_runtime::rt::probe(None, 1);
+    !r.refused
+        .iter()
+        .any(|x| x.setting() == Some(hoverguard_runtime::rt::Setting::Fifo))
 }

@@ -5,7 +5,7 @@
 
 use super::case::Executor;
 use super::measure::{self, Measured};
-use crate::Usage;
+use crate::args::Usage;
 use anyhow::{Context, Result};
 use hoverguard_services::faults::{Fault, FaultSpec, GarbageValues, Target};
 use hoverguard_services::ftc_control::Law;
@@ -524,7 +524,7 @@ pub fn run(a: &ChaosArgs) -> Result<ChaosReport> {
         sets.extend(BROKEN.iter().map(|x| x.to_string()));
     }
     let base = Scenario::load("bebop-hover")?.with_sets(&sets)?;
-    let faults = schedule(a.seed, a.duration_s, a.rate, super::fifo_permitted());
+    let faults = schedule(a.seed, a.duration_s, a.rate, super::case::fifo_permitted());
     let s = scenario_with(&base, faults.clone(), a.duration_s)?;
     let bar = if a.json {
         ProgressBar::hidden()
@@ -542,7 +542,7 @@ pub fn run(a: &ChaosArgs) -> Result<ChaosReport> {
     let m = fly(&exe, &s, &dir, &bar)?;
     let (mut r, first_bad) = judge(&m, &s);
     (r.seed, r.rate, r.broken_mitigation) = (a.seed, a.rate, a.break_mitigation);
-    if let Err(e) = crate::plots::write_flight_figure(
+    if let Err(e) = super::figure::write_flight_figure(
         &dir,
         &format!("chaos seed {} ({} faults)", a.seed, r.faults_injected_total),
         &m,

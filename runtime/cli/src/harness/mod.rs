@@ -8,10 +8,11 @@
 
 mod case;
 pub mod chaos;
+pub mod figure;
 mod measure;
 mod report;
 
-pub use case::{load_campaign, Campaign, Case};
+pub use case::{fifo_permitted, load_campaign, Campaign, Case, Role};
 pub use measure::{Measured, Point};
 pub use report::{CaseReport, Report};
 
@@ -20,22 +21,6 @@ use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::Mutex;
-
-/// One flight of a case: the case itself or its twin.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Role {
-    Case,
-    Twin,
-}
-
-impl Role {
-    pub fn label(self) -> &'static str {
-        match self {
-            Role::Case => "case",
-            Role::Twin => "twin",
-        }
-    }
-}
 
 /// Runs every case of the campaign and its twin, `jobs` flights at a time,
 /// and writes `report.json`, `report.md` and a figure per flight into `out`.
@@ -105,7 +90,7 @@ pub fn run(c: &Campaign, out: &Path, jobs: usize, show: bool) -> Result<Report> 
         ] {
             if let Some(m) = m {
                 let dir = flight_dir(out, case, role);
-                if let Err(e) = crate::plots::write_case_figure(&dir, case, role, m) {
+                if let Err(e) = figure::write_case_figure(&dir, case, role, m) {
                     eprintln!(
                         "warning: figure of `{}` ({}): {e:#}",
                         case.name,
@@ -171,13 +156,4 @@ fn fly(exe: &Path, case: &Case, role: Role, dir: &Path) -> Result<measure::Measu
         &dir.join("run"),
         status.code(),
     )
-}
-
-/// Whether this process may ask for SCHED_FIFO (a case that needs it is
-/// skipped, with the reason, where it may not).
-pub(crate) fn fifo_permitted() -> bool {
-    let r = hoverguard_runtime::rt::probe(None, 1);
-    !r.refused
-        .iter()
-        .any(|x| x.setting() == Some(hoverguard_runtime::rt::Setting::Fifo))
 }

@@ -1,8 +1,9 @@
 //! `runtime launch`: starts the five services as OS processes on one epoch,
 //! supervises them, shows progress, and gathers trace, timing and results.
 
-use crate::campaign::{self, Summary};
+use crate::campaign;
 use crate::report::{timing_table, verdicts, RealtimeSummary, Verdict};
+use crate::summary::Summary;
 use crate::{plots, report};
 
 mod inject;
@@ -20,9 +21,10 @@ use hoverguard_runtime::space::RunSpace;
 use hoverguard_runtime::transport::Transport;
 use hoverguard_schemas::SCHEMA_VERSION;
 use hoverguard_services::faults::RngKind;
+use hoverguard_services::flight::graph_of;
 use hoverguard_services::ftc_control::{Law, Mode};
-use hoverguard_services::graph::graph_of;
-use hoverguard_services::process::{binary_dir, RtMode, ServiceTiming};
+use hoverguard_services::process::binary_dir;
+use hoverguard_services::process::host::{RtMode, ServiceTiming};
 use hoverguard_services::scenario::Scenario;
 use hoverguard_services::sim::{FlightResult, Scorer};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -32,12 +34,6 @@ use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 use supervise::{EventLog, GiveUp, Snapshots, Supervisor};
-
-/// The flight graph's services, in the order they are stopped: the
-/// chain's consumers first, its source (the plant) last.
-pub fn stop_order(s: &Scenario) -> Vec<&'static str> {
-    graph_of(s).stop_order(s)
-}
 
 pub struct LaunchArgs {
     pub scenario: Scenario,
@@ -137,7 +133,7 @@ impl OutLock {
         };
         if !ok {
             let holder = std::fs::read_to_string(&p).unwrap_or_default();
-            return Err(crate::Usage(format!(
+            return Err(crate::args::Usage(format!(
                 "--out {}: another launch is writing there ({}); give another --out or wait for it",
                 out.display(),
                 holder.trim()
@@ -181,6 +177,7 @@ fn clear_results(out: &Path) -> Result<()> {
 pub fn launch(a: LaunchArgs) -> Result<i32> {
     signals::install();
     let s = &a.scenario;
+    let graph = graph_of(s);
     let out = &a.out;
     std::fs::create_dir_all(out)
         .with_context(|| format!("cannot create --out {}", out.display()))?;
@@ -194,7 +191,7 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
     let mut warnings = Vec::new();
     let mut dma = None;
     if a.rt != RtMode::Off {
-        let probe = probe_group(s);
+        let probe = probe_group(s, &graph);
         warnings = probe.lines();
         match DmaLatencyGuard::hold_zero() {
             Ok(g) => dma = Some(g),
@@ -203,9 +200,11 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
             Err(_) => {}
         }
         if a.rt == RtMode::Require && !warnings.is_empty() {
-            return Err(
-                crate::Usage(format!("--rt: the system refuses: {}", warnings.join("; "))).into(),
-            );
+            return Err(crate::args::Usage(format!(
+                "--rt: the system refuses: {}",
+                warnings.join("; ")
+            ))
+            .into());
         }
         for w in &warnings {
             eprintln!("warning: real-time setting not in force: {w}");
@@ -220,11 +219,10 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
     let last_tick = s.last_tick();
     // the run's iceoryx2 files; removed when the last of its processes ends
     let space = RunSpace::open(&run).map_err(|e| {
-        crate::Usage(format!(
+        crate::args::Usage(format!(
             "cannot set up the run's shared memory: {e} (see `runtime doctor`)"
         ))
     })?;
-    let graph = graph_of(s);
     let sched = graph.schedule(s);
     let monitor_t = Transport::new("hoverguard.launcher", &space, SCHEMA_VERSION)?;
     let mut mon = Monitor::new(
@@ -266,7 +264,7 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
         append,
     };
     // start in chain order: the plant first
-    let services = stop_order(s);
+    let services = graph.stop_order(s);
     let specs: Vec<ChildSpec> = services
         .iter()
         .rev()
@@ -678,7 +676,7 @@ fn read_timing(out: &Path, services: &[&str]) -> Result<Vec<ServiceTiming>> {
 /// Errors of a launch that are the user's input.
 pub fn check_out_dir(p: &Path) -> Result<()> {
     if p.exists() && !p.is_dir() {
-        bail!(crate::Usage(format!(
+        bail!(crate::args::Usage(format!(
             "--out {}: exists and is not a folder",
             p.display()
         )));

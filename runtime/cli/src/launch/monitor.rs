@@ -3,13 +3,14 @@
 //! as the lockstep recorder, streamed to `trace.csv` as the flight goes.
 
 use anyhow::{anyhow, Context, Result};
+use hoverguard_runtime::tick_in_force;
 use hoverguard_runtime::transport::{Subscriber, Transport};
 use hoverguard_runtime::Schedule;
 use hoverguard_schemas::{
     AltimeterSample, FaultStatusSample, LoopStats, Sample, ThrustCommand, VelocityReference, LIMITS,
 };
 use hoverguard_services::fault_detection::EpisodeTracker;
-use hoverguard_services::graph::{tick_in_force, Graph};
+use hoverguard_services::graph::Graph;
 use hoverguard_services::scenario::{OnTimeout, Scenario};
 use hoverguard_services::sim::{row, TraceRow, TRACE_HEADER};
 use std::collections::BTreeMap;
@@ -140,7 +141,7 @@ pub struct Beat {
 /// height it names, one row of `depth.csv` each.
 struct DepthCheck {
     sub: Subscriber<hoverguard_schemas::DepthImage>,
-    cam: hoverguard_services::vision::CameraConfig,
+    cam: hoverguard_services::vision::camera::CameraConfig,
     /// Eq. 12 at the height of the last image checked, and that height.
     scratch: Vec<f32>,
     scratch_h: Option<f64>,

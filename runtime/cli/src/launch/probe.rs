@@ -1,7 +1,7 @@
 //! What real-time settings the group would get, asked of each service binary.
 
 use hoverguard_runtime::rt::{self, Refusal, RtReport, Setting};
-use hoverguard_services::graph::graph_of;
+use hoverguard_services::graph::Graph;
 use hoverguard_services::process::binary_dir;
 use hoverguard_services::scenario::Scenario;
 
@@ -40,8 +40,7 @@ impl GroupProbe {
 /// /dev/cpu_dma_latency itself; SCHED_FIFO, pinning and the memory lock are
 /// the services', so each service binary is asked (`--probe-rt`): file
 /// capabilities set by `setcap` belong to one binary, not to the launcher.
-pub fn probe_group(s: &Scenario) -> GroupProbe {
-    let g = graph_of(s);
+pub fn probe_group(s: &Scenario, g: &Graph) -> GroupProbe {
     let cpu = s.timing.pin_cpu();
     let prio = g
         .nodes
@@ -64,7 +63,7 @@ pub fn probe_group(s: &Scenario) -> GroupProbe {
         .map(|r| (r, Vec::new()))
         .collect();
     let dir = binary_dir();
-    let services = super::stop_order(s);
+    let services = g.stop_order(s);
     // each service is asked for its highest priority on each of its CPUs
     let asks: Vec<(&'static str, i32, usize)> = g
         .services(s)

@@ -2,16 +2,20 @@
 //! seeds (common random numbers), so that the differences between points
 //! are the fields' and not the noise's.
 
-use crate::campaign::{self, Provenance, Summary};
-use crate::shard::{self, ShardInfo, ShardSpec};
-use crate::{parse_lanes, parse_laws, parse_seeds, plots, refuse_outside, Laws, Usage};
+pub mod figure;
+pub mod grid;
+
+use crate::args::{parse_lanes, parse_laws, parse_seeds, refuse_outside, Laws, Usage};
+use crate::campaign;
+use crate::shard::{self, ShardSpec};
+use crate::summary::{Provenance, Summary};
 use anyhow::{Context, Result};
 use clap::ValueEnum;
+use grid::{decimal, Axis, Row, SweepResult};
 use hoverguard_runtime::lanes::Lanes;
 use hoverguard_services::faults::RngKind;
 use hoverguard_services::ftc_control::Law;
 use hoverguard_services::scenario::Scenario;
-use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -53,52 +57,6 @@ pub struct SweepArgs {
     /// Print the result as JSON on stdout.
     #[arg(long)]
     json: bool,
-}
-
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Axis {
-    pub key: String,
-    /// As given to --set.
-    pub values: Vec<String>,
-}
-
-/// One grid point and one law. Values that may be NaN are null when they are.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Row {
-    pub point: u64,
-    pub values: Vec<String>,
-    pub law: String,
-    pub seeds: usize,
-    pub rmse_mean: Option<f64>,
-    pub rmse_std: Option<f64>,
-    pub rmse_ci95: [Option<f64>; 2],
-    /// Share of seeds whose RMSE is below PD's at this point.
-    pub beats_pd: Option<f64>,
-    pub improvement_over_pd: Option<f64>,
-    pub detection_rate: Option<f64>,
-    pub detection_latency_mean_s: Option<f64>,
-    pub detection_latency_p50_s: Option<f64>,
-    pub detection_latency_p95_s: Option<f64>,
-    pub false_alarms_per_flight: Option<f64>,
-    pub startup_false_alarms_per_flight: Option<f64>,
-}
-
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct SweepResult {
-    /// [`KIND`].
-    pub kind: String,
-    pub scenario: String,
-    pub axes: Vec<Axis>,
-    pub points_total: u64,
-    /// The grid points in this file (all of them, but in a shard).
-    pub points: Vec<u64>,
-    /// Of the scenario before the grid (after --set), the laws, the seeds.
-    pub provenance: Provenance,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub shard: Option<ShardInfo>,
-    pub rows: Vec<Row>,
-    pub threads: usize,
-    pub elapsed_s: f64,
 }
 
 fn fin(x: f64) -> Option<f64> {
@@ -158,26 +116,6 @@ pub fn parse_axis(spec: &str) -> Result<Axis, Usage> {
         key: key.to_string(),
         values,
     })
-}
-
-/// `x` to 12 significant digits, trailing zeros dropped: a range's steps
-/// print as they were meant (0.15, not 0.15000000000000002).
-pub(crate) fn decimal(x: f64) -> String {
-    if x == 0.0 {
-        return "0".into();
-    }
-    let prec = (11 - x.abs().log10().floor() as i32).clamp(0, 300) as usize;
-    let s = format!("{x:.prec$}");
-    let s = if s.contains('.') {
-        s.trim_end_matches('0').trim_end_matches('.').to_string()
-    } else {
-        s
-    };
-    if s == "-0" {
-        "0".into()
-    } else {
-        s
-    }
 }
 
 /// The values of point `p`, first axis slowest.
@@ -373,7 +311,7 @@ pub fn report(r: &SweepResult, out: Option<&Path>, json: bool) -> Result<()> {
         let csv = dir.join("sweep.csv");
         hoverguard_runtime::files::write_atomic(&csv, self::csv(r).as_bytes())
             .with_context(|| format!("cannot write {}", csv.display()))?;
-        plots::write_grid_figures(dir, r)?;
+        figure::write_grid_figures(dir, r)?;
         if !json {
             eprintln!("wrote {}", dir.display());
         }

@@ -1,7 +1,31 @@
 //! The checker each config's `validate()` uses: it names the file (or
-//! `--set`), the dotted field and what is wrong.
+//! `--set`), the dotted field and what is wrong; and the error it gives.
+//! The bottom of the crate: every config's module may use it.
 
-use super::ScenarioError;
+/// Why a scenario was refused: the file or flag, the field, the problem.
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    #[error("{origin}: cannot read: {source}")]
+    Io {
+        origin: String,
+        source: std::io::Error,
+    },
+    #[error("{origin}: {message}")]
+    Parse { origin: String, message: String },
+    #[error("{origin}: field `{field}`: {problem}")]
+    Invalid {
+        origin: String,
+        field: String,
+        problem: String,
+    },
+    #[error("--set {key}: {problem}")]
+    Set { key: String, problem: String },
+    #[error("unknown scenario `{name}`: not a built-in ({}) and no such file", builtins.join(", "))]
+    Unknown {
+        name: String,
+        builtins: &'static [&'static str],
+    },
+}
 
 /// Checks fields under `prefix` (e.g. `plant`) of a scenario from `origin`.
 pub struct Check<'a> {

@@ -1,0 +1,222 @@
+//! The paper's flight: its graph's table (the nodes, their services,
+//! periods, phases and classes), the vision node `slam.source` swaps in,
+//! and the checks and loading of a scenario against that graph. The top
+//! of the crate's world: the executors' entry points build on it.
+
+use crate::check::{Check, ScenarioError};
+use crate::faults::validate_faults;
+use crate::graph::{Class, Graph, NodeDecl, Period, SubLoop};
+use crate::kind::KindOf;
+use crate::nodes::{
+    CameraNode, DepthNode, DetectorNode, ExternalSlamNode, InnerNode, OuterNode, ReplaySlamNode,
+    SensorsNode, SlamNode, TrackedSlamNode, LOOP_ALTIMETER,
+};
+use crate::plant::Plant;
+use crate::scenario::validate::{MAX_DURATION_S, MAX_PERIOD_NS, MAX_TICKS, MIN_TICK_NS};
+use crate::scenario::Scenario;
+use hoverguard_runtime::ScheduleError;
+use std::marker::PhantomData;
+use std::sync::Arc;
+
+/// The flight graph of scenario `s`: the paper's, with the vision node its
+/// `slam.source` names.
+pub fn graph_of(s: &Scenario) -> Graph {
+    flight_graph().for_scenario(s)
+}
+
+/// The paper's flight: five services, six nodes. Adding a node is one entry here.
+pub fn flight_graph() -> Graph {
+    use Class::*;
+    use Period::*;
+    Graph {
+        nodes: vec![
+            NodeDecl::of::<Plant>("plant", "plant", Tick, 0, Fast).on_vehicle(),
+            NodeDecl::of::<SensorsNode>("sensors", "sensors", Tick, 50, Fast),
+            NodeDecl::of::<SlamNode>("slam", "slam_bridge", Tick, 50, Slow),
+            NodeDecl::of::<DetectorNode>("detector", "fault_detection", Outer, 100, Slow),
+            NodeDecl::of::<OuterNode>("outer", "ftc_control", Outer, 150, Slow),
+            NodeDecl::of::<InnerNode>("inner", "ftc_control", Tick, 200, Fast),
+        ],
+        sub_loops: vec![SubLoop {
+            name: LOOP_ALTIMETER,
+            period: Shared,
+            owner: "sensors",
+        }],
+    }
+}
+
+/// The services of the paper's flight graph, in the order of its nodes.
+pub fn flight_service_names() -> Vec<&'static str> {
+    flight_graph().service_names()
+}
+
+impl Graph {
+    /// The same graph with the vision node that `s.slam.source` names, in
+    /// the same service, loop and phase.
+    pub fn for_scenario(mut self, s: &Scenario) -> Self {
+        use crate::graph::NodeKind;
+        use crate::slam::SlamSource;
+        let kind: Option<Arc<dyn NodeKind>> = match s.slam.source {
+            SlamSource::Emulated => None,
+            SlamSource::Tracked => Some(Arc::new(KindOf::<TrackedSlamNode>(PhantomData))),
+            SlamSource::Replay => Some(Arc::new(KindOf::<ReplaySlamNode>(PhantomData))),
+            SlamSource::External => Some(Arc::new(KindOf::<ExternalSlamNode>(PhantomData))),
+        };
+        if let (Some(kind), Some(n)) = (kind, self.nodes.iter_mut().find(|n| n.name == "slam")) {
+            n.due_at_next_release = kind.lead() > 0;
+            n.lead_ticks = kind.lead();
+            n.kind = kind;
+        }
+        let tracked = s.slam.source == SlamSource::Tracked;
+        if tracked {
+            // the tracker steps on each frame and publishes its pose
+            // `latency_s` after the capture: that long to track it in
+            if let Some(n) = self.nodes.iter_mut().find(|n| n.name == "slam") {
+                n.period = Period::Frame;
+                n.lead_ticks = s.slam.latency_ticks(s.tick_ns) as u64;
+            }
+        }
+        // frames and depth for the tracker, or for a real SLAM outside
+        if tracked || (s.slam.source == SlamSource::External && s.slam.external_frames) {
+            // the camera is the vehicle's, beside the plant: its rendering
+            // is the simulated world's, not the flight computer's work
+            let at = self
+                .nodes
+                .iter()
+                .position(|n| n.name == "slam")
+                .unwrap_or(0);
+            self.nodes.insert(
+                at,
+                NodeDecl::of::<CameraNode>("camera", "camera", Period::Frame, 10, Class::Slow)
+                    .on_vehicle()
+                    .due_at_next_release(),
+            );
+            // eq. 12's depth beside each frame, for an RGB-D SLAM; it leads
+            // as the tracker does, since its frame comes after the capture
+            let mut depth =
+                NodeDecl::of::<DepthNode>("depth", "slam_bridge", Period::Frame, 60, Class::Slow);
+            depth.lead_ticks = s.slam.latency_ticks(s.tick_ns) as u64;
+            self.nodes.insert(at + 2, depth);
+        }
+        self
+    }
+}
+
+impl Scenario {
+    /// A built-in name, or a path to a TOML file, checked.
+    pub fn load(name_or_path: &str) -> Result<Self, ScenarioError> {
+        let (text, origin) = Scenario::read(name_or_path)?;
+        Self::from_toml(&text, &origin)
+    }
+
+    /// A scenario's TOML text, checked.
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self, ScenarioError> {
+        let s = Scenario::parse(text, origin)?;
+        s.validate(origin)?;
+        Ok(s)
+    }
+
+    /// Applies `key=value` overrides, e.g. `outer.kp1=0.8` or
+    /// `faults.0.hi=0.3`, and checks the result.
+    pub fn with_sets(self, sets: &[String]) -> Result<Self, ScenarioError> {
+        if sets.is_empty() {
+            return Ok(self);
+        }
+        let s = self.apply_sets(sets)?;
+        s.validate("--set")?;
+        Ok(s)
+    }
+
+    /// Checks every field that would make a flight meaningless.
+    pub fn validate(&self, origin: &str) -> Result<(), ScenarioError> {
+        let c = Check::new(origin);
+        c.pos("duration_s", self.duration_s)?;
+        if self.duration_s > MAX_DURATION_S {
+            return Err(c.bad(
+                "duration_s",
+                format!(
+                    "must be at most {MAX_DURATION_S} s (a day), got {}",
+                    self.duration_s
+                ),
+            ));
+        }
+        if !(MIN_TICK_NS..=MAX_PERIOD_NS).contains(&self.tick_ns) {
+            return Err(c.bad(
+                "tick_ns",
+                format!(
+                    "must be in [{MIN_TICK_NS}, {MAX_PERIOD_NS}] ns, got {}",
+                    self.tick_ns
+                ),
+            ));
+        }
+        for (f, v) in [
+            ("outer_period_ns", self.outer_period_ns),
+            ("shared_period_ns", self.shared_period_ns),
+        ] {
+            if v > MAX_PERIOD_NS {
+                return Err(c.bad(f, format!("must be at most {MAX_PERIOD_NS} ns, got {v}")));
+            }
+        }
+        // a trace row per tick is kept: bound the ticks, not just the seconds
+        let ticks = self.duration_s * 1e9 / self.tick_ns as f64;
+        if ticks > MAX_TICKS as f64 {
+            return Err(c.bad(
+                "duration_s",
+                format!(
+                    "{} s at tick_ns = {} is {ticks:.0} ticks; at most {MAX_TICKS}",
+                    self.duration_s, self.tick_ns
+                ),
+            ));
+        }
+        let g = graph_of(self);
+        g.try_schedule(self)
+            .map_err(|e| schedule_error(&c, &g, e))?;
+        self.metric.validate(&c.at("metric"))?;
+        self.plant.validate(&c.at("plant"))?;
+        self.sensors.validate(&c.at("sensors"))?;
+        self.slam.validate(&c.at("slam"), self.tick_ns)?;
+        self.detector.validate(&c.at("detector"))?;
+        self.outer.validate(&c.at("outer"))?;
+        self.inner.validate(&c.at("inner"))?;
+        self.timing.validate(&c.at("timing"))?;
+        self.degraded.validate(&c.at("degraded"))?;
+        self.guard.validate(&c.at("guard"))?;
+        self.supervision.validate(
+            &c.at("supervision"),
+            &g.stop_order(self),
+            self.timing.give_up_ms,
+        )?;
+        validate_faults(&self.faults, &g.service_names(), &c.at("faults"))?;
+        g.validate(self, origin)
+    }
+}
+
+/// A schedule's refusal, as the scenario field that caused it.
+fn schedule_error(c: &Check, g: &Graph, e: ScheduleError) -> ScenarioError {
+    let period_field = |loop_name: &str| {
+        let p = g
+            .nodes
+            .iter()
+            .find(|n| n.name == loop_name)
+            .map(|n| n.period)
+            .or_else(|| {
+                g.sub_loops
+                    .iter()
+                    .find(|l| l.name == loop_name)
+                    .map(|l| l.period)
+            });
+        match p {
+            Some(Period::Outer) => "outer_period_ns",
+            Some(Period::Shared) => "shared_period_ns",
+            _ => "tick_ns",
+        }
+    };
+    match &e {
+        ScheduleError::ZeroBase => c.bad("tick_ns", "must be positive"),
+        ScheduleError::PeriodBelowBase { name, .. } => c.bad(period_field(name), e.to_string()),
+        ScheduleError::PhaseOutsideTick { name, .. } => {
+            c.bad(&format!("timing.phase_us.{name}"), e.to_string())
+        }
+        ScheduleError::Duplicate(_) | ScheduleError::Unknown(_) => c.bad("graph", e.to_string()),
+    }
+}

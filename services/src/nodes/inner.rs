@@ -1,0 +1,173 @@
+//! The inner node: the velocity PI on the altimeter (eq. 19), and the guard.
+
+#[allow(unused_imports)]
+use super::shared::*;
+use crate::degraded::age_s;
+use crate::ftc_control::InnerPi;
+use crate::ftc_control::PiLanes;
+use crate::ftc_control::PiTick;
+use crate::node::step_in_lanes;
+use crate::node::BatchIo;
+use crate::node::InLanes;
+use crate::node::Node;
+use crate::node::NodeError;
+use crate::node::RunArgs;
+use crate::scenario::Scenario;
+use bytemuck::Pod;
+use bytemuck::Zeroable;
+use hoverguard_runtime::lanes::Lanes;
+use hoverguard_runtime::TickCtx;
+use hoverguard_schemas::AltimeterSample;
+use hoverguard_schemas::PlantTruth;
+use hoverguard_schemas::ThrustCommand;
+use hoverguard_schemas::VelocityReference;
+use hoverguard_schemas::SENSOR_RANGE_REJECT;
+/// The inner PI of eq. 19 on the range reading. It tracks x_f(t_k), which
+/// the plant owns, or v_ref itself when the low-pass is off.
+pub struct InnerNode {
+    pub(crate) pi: InnerPi,
+    lowpass: bool,
+    tick_s: f64,
+    sensors_down_s: f64,
+    /// Invalid range readings rejected, and the ticks since the last good one.
+    pub(crate) rejected: u64,
+    pub(crate) gap: u64,
+    reject: bool,
+    /// The level at which a batch of these steps its PIs (`crate::lanes`).
+    lanes: Lanes,
+}
+
+impl InnerNode {
+    /// The tick's bookkeeping, before the PI's arithmetic: the sensors-down
+    /// mode and the rejection of a flagged reading (both a hold: the thrust
+    /// of the integral, the last good reading kept as the derivative's base).
+    #[inline(always)]
+    fn admit(
+        &mut self,
+        k: u64,
+        (a, x, r): (&AltimeterSample, &PlantTruth, &VelocityReference),
+        u: &mut ThrustCommand,
+    ) -> PiTick {
+        // sensors down: hold the thrust rather than integrate a frozen reading
+        let down = age_s(k, &a.header, self.tick_s) > self.sensors_down_s;
+        u.degraded = down as u64;
+        u.v_ref = r.v_ref;
+        let garbage = self.reject && a.flags & SENSOR_RANGE_REJECT != 0;
+        self.rejected += garbage as u64;
+        let hold = down || garbage;
+        let ticks = if hold {
+            self.gap += garbage as u64;
+            1
+        } else {
+            std::mem::take(&mut self.gap) + 1
+        };
+        PiTick {
+            y: a.y_range,
+            v_cmd: if self.lowpass { x.x_f } else { r.v_ref },
+            ticks,
+            hold,
+        }
+    }
+}
+
+impl InLanes for InnerNode {
+    type Lanes = PiLanes<{ crate::lanes::WIDTH }>;
+    type Kept = ();
+    fn lanes(&self) -> Lanes {
+        self.lanes
+    }
+    fn consts_id(&self) -> u32 {
+        self.pi.gains_id
+    }
+    fn new_lanes(&self) -> Self::Lanes {
+        PiLanes::of(&self.pi)
+    }
+    #[inline(always)]
+    fn set(
+        &mut self,
+        tick: u64,
+        l: &mut Self::Lanes,
+        i: usize,
+        input: (&AltimeterSample, &PlantTruth, &VelocityReference),
+        (u,): (&mut ThrustCommand,),
+    ) {
+        let t = self.admit(tick, input, u);
+        l.set(i, &self.pi, t);
+    }
+    #[inline(always)]
+    fn take(&mut self, _: u64, l: &Self::Lanes, i: usize, _: (), (u,): (&mut ThrustCommand,)) {
+        (u.u_v, u.u_z) = l.take(i, &mut self.pi);
+    }
+}
+
+impl Node for InnerNode {
+    type In = (AltimeterSample, PlantTruth, VelocityReference);
+    type Out = (ThrustCommand,);
+    type State = InnerState;
+
+    fn new(s: &Scenario, a: &RunArgs) -> Result<Self, NodeError> {
+        Ok(Self {
+            pi: InnerPi::new(s.inner.clone(), s.tick_s(), s.plant.z0),
+            lowpass: s.plant.vref_filter_tau > 0.0,
+            tick_s: s.tick_s(),
+            sensors_down_s: s.degraded.sensors_down_s,
+            rejected: 0,
+            gap: 0,
+            reject: s.mitigation.reject_invalid,
+            lanes: a.lanes,
+        })
+    }
+
+    fn step(
+        &mut self,
+        ctx: &TickCtx<'_>,
+        input: (&AltimeterSample, &PlantTruth, &VelocityReference),
+        (u,): (&mut ThrustCommand,),
+    ) {
+        let t = self.admit(ctx.tick, input, u);
+        let o = self.pi.apply(t);
+        u.u_z = o.u_z;
+        u.u_v = o.u_v;
+    }
+
+    /// The PIs of a batch in SIMD lanes (`PiLanes`), the bookkeeping per
+    /// flight; each flight bit for bit as alone.
+    fn step_batch(nodes: &mut [Self], ctx: &TickCtx<'_>, io: &mut BatchIo<'_, Self>) {
+        step_in_lanes(nodes, ctx, io)
+    }
+
+    fn snapshot(&self) -> Self::State {
+        InnerState::of(self)
+    }
+
+    fn restore(&mut self, s: &Self::State) {
+        s.restore_into(self);
+    }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct InnerState {
+    pub y_prev: f64,
+    pub integral: f64,
+    pub rejected: u64,
+    pub gap: u64,
+}
+
+impl InnerState {
+    pub fn of(n: &InnerNode) -> Self {
+        Self {
+            y_prev: n.pi.y_prev,
+            integral: n.pi.integral,
+            rejected: n.rejected,
+            gap: n.gap,
+        }
+    }
+
+    pub fn restore_into(&self, n: &mut InnerNode) {
+        n.pi.y_prev = self.y_prev;
+        n.pi.integral = self.integral;
+        n.rejected = self.rejected;
+        n.gap = self.gap;
+    }
+}

@@ -1,0 +1,232 @@
+//! The outer node: PD, FTC1 or FTC2 on the SLAM height (eqs. 17–27).
+
+#[allow(unused_imports)]
+use super::shared::*;
+use crate::degraded::age_s;
+use crate::degraded::DegradedConfig;
+use crate::fault_detection::FaultStatus;
+use crate::ftc_control::Mode;
+use crate::ftc_control::OuterInput;
+use crate::ftc_control::OuterLanes;
+use crate::ftc_control::OuterLaw;
+use crate::ftc_control::OuterOutput;
+use crate::node::step_in_lanes;
+use crate::node::BatchIo;
+use crate::node::InLanes;
+use crate::node::Node;
+use crate::node::NodeError;
+use crate::node::RunArgs;
+use crate::scenario::Scenario;
+use bytemuck::Pod;
+use bytemuck::Zeroable;
+use hoverguard_runtime::lanes::Lanes;
+use hoverguard_runtime::TickCtx;
+use hoverguard_schemas::AltimeterSample;
+use hoverguard_schemas::FaultStatusSample;
+use hoverguard_schemas::VelocityReference;
+use hoverguard_schemas::VisionPose;
+use hoverguard_schemas::TRACKING_UNINITIALISED;
+/// The outer law of eq. 17 (PD, FTC1 or FTC2) on the pose.
+pub struct OuterNode {
+    pub(crate) law: OuterLaw,
+    tick_s: f64,
+    degraded: DegradedConfig,
+    /// How long a held command lasts with the vision service down [s].
+    vision_hold_s: f64,
+    /// The last finite shared sample [y_r, dy_r, y_i].
+    pub(crate) last_good: [f64; 3],
+    reject: bool,
+    /// The level at which a batch of these steps its laws (`crate::lanes`).
+    lanes: Lanes,
+}
+
+impl OuterNode {
+    /// The release's degraded modes, before the law: what the law is fed
+    /// with the detector or vision down, or no map yet; and whether the
+    /// altitude comes from the altimeter. Writes `out.degraded`.
+    #[inline(always)]
+    fn admit(
+        &mut self,
+        k: u64,
+        (v, st, a): (&VisionPose, &FaultStatusSample, &AltimeterSample),
+        out: &mut VelocityReference,
+    ) -> (OuterInput, bool) {
+        good_shared(a, &mut self.last_good, self.reject);
+        let [good_y_r, good_dy_r, _] = self.last_good;
+        let d = &self.degraded;
+        let mut status = FaultStatus {
+            r1: st.r1,
+            r2: st.r2,
+            j_eval: st.j_eval,
+            fault: st.fault != 0,
+        };
+        let mut degraded = 0;
+        // detector down: PD (no fault, no r2)
+        if age_s(k, &st.header, self.tick_s) > d.detector_down_s {
+            status = FaultStatus::default();
+            degraded |= 1;
+        }
+        // vision down: the command on the last pose for a while, then the
+        // altitude on the altimeter (a pose that never came: at once)
+        let vision_age = age_s(k, &v.header, self.tick_s);
+        let (y_v, feedback_age_s, altimeter) = if v.tracking == TRACKING_UNINITIALISED {
+            // vision has no map yet: the altitude on the altimeter
+            degraded |= 4;
+            (good_y_r, 0.0, true)
+        } else if vision_age <= d.vision_down_s {
+            (
+                v.y_v,
+                k.saturating_sub(v.capture_tick) as f64 * self.tick_s,
+                false,
+            )
+        } else if vision_age <= d.vision_down_s + self.vision_hold_s {
+            degraded |= 2;
+            (v.y_v, 0.0, false)
+        } else {
+            degraded |= 2 | 4;
+            (good_y_r, 0.0, true)
+        };
+        if altimeter {
+            status = FaultStatus::default();
+        }
+        out.degraded = degraded;
+        let inp = OuterInput {
+            tick: k,
+            y_v,
+            feedback_age_s,
+            status,
+            dy_r: good_dy_r,
+        };
+        (inp, altimeter)
+    }
+}
+
+fn write_v_ref(out: &mut VelocityReference, o: &OuterOutput, altimeter: bool) {
+    out.v_ref = o.v_ref;
+    out.u_pd = o.u_pd;
+    out.e = o.e;
+    out.sliding_surface = o.sliding_surface;
+    out.mode = if altimeter {
+        Mode::AltimeterHold as u8
+    } else {
+        o.mode as u8
+    };
+}
+
+impl InLanes for OuterNode {
+    type Lanes = OuterLanes<{ crate::lanes::WIDTH }>;
+    /// Whether the altitude came from the altimeter.
+    type Kept = bool;
+    fn lanes(&self) -> Lanes {
+        self.lanes
+    }
+    fn consts_id(&self) -> u32 {
+        self.law.gains_id
+    }
+    fn new_lanes(&self) -> Self::Lanes {
+        OuterLanes::of(&self.law)
+    }
+    #[inline(always)]
+    fn set(
+        &mut self,
+        tick: u64,
+        l: &mut Self::Lanes,
+        i: usize,
+        input: (&VisionPose, &FaultStatusSample, &AltimeterSample),
+        (out,): (&mut VelocityReference,),
+    ) -> bool {
+        let (inp, altimeter) = self.admit(tick, input, out);
+        l.set(i, &mut self.law, &inp);
+        altimeter
+    }
+    #[inline(always)]
+    fn take(
+        &mut self,
+        _: u64,
+        l: &Self::Lanes,
+        i: usize,
+        altimeter: bool,
+        (out,): (&mut VelocityReference,),
+    ) {
+        write_v_ref(out, &l.take(i, &mut self.law), altimeter);
+    }
+}
+
+impl Node for OuterNode {
+    type In = (VisionPose, FaultStatusSample, AltimeterSample);
+    type Out = (VelocityReference,);
+    type State = OuterState;
+
+    fn new(s: &Scenario, a: &RunArgs) -> Result<Self, NodeError> {
+        Ok(Self {
+            law: OuterLaw::new(
+                s.outer.clone(),
+                a.law,
+                s.tick_ns,
+                s.outer_period_ns as f64 / 1e9,
+            ),
+            tick_s: s.tick_s(),
+            degraded: s.degraded.clone(),
+            vision_hold_s: s.degraded.vision_hold_s.min(s.outer.feedback_timeout_s),
+            last_good: [s.plant.z0, 0.0, 0.0],
+            reject: s.mitigation.reject_invalid,
+            lanes: a.lanes,
+        })
+    }
+
+    fn step(
+        &mut self,
+        ctx: &TickCtx<'_>,
+        input: (&VisionPose, &FaultStatusSample, &AltimeterSample),
+        (out,): (&mut VelocityReference,),
+    ) {
+        let (inp, altimeter) = self.admit(ctx.tick, input, out);
+        let o = self.law.step(inp);
+        write_v_ref(out, &o, altimeter);
+    }
+
+    /// The laws of a batch in SIMD lanes (`OuterLanes`, eq. 17's switch a
+    /// mask), the degraded modes per flight; each flight bit for bit as alone.
+    fn step_batch(nodes: &mut [Self], ctx: &TickCtx<'_>, io: &mut BatchIo<'_, Self>) {
+        step_in_lanes(nodes, ctx, io)
+    }
+
+    fn snapshot(&self) -> Self::State {
+        OuterState::of(self)
+    }
+
+    fn restore(&mut self, s: &Self::State) {
+        s.restore_into(self);
+    }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct OuterState {
+    pub has_last: u64,
+    pub last_tick: u64,
+    pub e_prev: f64,
+    pub e_prev_smc: f64,
+    pub last_good: [f64; 3],
+}
+
+impl OuterState {
+    pub fn of(n: &OuterNode) -> Self {
+        let l = &n.law;
+        Self {
+            has_last: l.last_tick.is_some() as u64,
+            last_tick: l.last_tick.unwrap_or(0),
+            e_prev: l.e_prev,
+            e_prev_smc: l.e_prev_smc,
+            last_good: n.last_good,
+        }
+    }
+
+    pub fn restore_into(&self, n: &mut OuterNode) {
+        let l = &mut n.law;
+        l.last_tick = (self.has_last != 0).then_some(self.last_tick);
+        l.e_prev = self.e_prev;
+        l.e_prev_smc = self.e_prev_smc;
+        n.last_good = self.last_good;
+    }
+}

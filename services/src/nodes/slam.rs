@@ -1,0 +1,145 @@
+//! The emulated SLAM node: y_v from the truth with noise, latency and rate jitter.
+
+#[allow(unused_imports)]
+use super::shared::*;
+use crate::faults::DrawState;
+use crate::faults::FaultModel;
+use crate::faults::Target;
+use crate::faults::MAX_FAULTS;
+use crate::node::Node;
+use crate::node::NodeError;
+use crate::node::RunArgs;
+use crate::rng::Pcg64;
+use crate::scenario::Scenario;
+use crate::slam::Pose;
+use crate::slam::Slam;
+use crate::slam::MAX_SLAM_LATENCY_TICKS;
+use bytemuck::Pod;
+use bytemuck::Zeroable;
+use hoverguard_runtime::TickCtx;
+use hoverguard_schemas::PlantTruth;
+use hoverguard_schemas::VisionPose;
+use std::collections::VecDeque;
+/// The metric monocular SLAM pose: its latest pose every tick, a new frame
+/// at the scenario's rate; tracking lost on demand by vision faults.
+pub struct SlamNode {
+    pub(crate) slam: Slam,
+    pub(crate) faults: FaultModel,
+}
+
+impl Node for SlamNode {
+    type In = (PlantTruth,);
+    type Out = (VisionPose,);
+    type State = SlamState;
+
+    fn new(s: &Scenario, a: &RunArgs) -> Result<Self, NodeError> {
+        Ok(Self {
+            slam: Slam::new(s.slam.clone(), s.tick_ns, a.seed, s.plant.z0),
+            faults: FaultModel::new(&s.faults, &[Target::Vision], a.rng, a.seed, s.tick_s()),
+        })
+    }
+
+    fn step(&mut self, ctx: &TickCtx<'_>, (x,): (&PlantTruth,), (p,): (&mut VisionPose,)) {
+        let inp = vision_input(&mut self.faults, ctx.tick, x);
+        self.slam.step(inp);
+        let pose: &Pose = &self.slam.pose;
+        p.y_v = pose.y_v;
+        p.capture_tick = pose.capture_tick;
+        p.frame = pose.frame;
+        p.tracking = pose.tracking as u8;
+    }
+
+    fn snapshot(&self) -> Self::State {
+        SlamState::of(self)
+    }
+
+    fn restore(&mut self, s: &Self::State) {
+        s.restore_into(self);
+    }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+pub struct SlamState {
+    pub rng: [u64; 4],
+    pub next_frame_ns: u64,
+    pub y_v: f64,
+    pub capture_tick: u64,
+    pub frame: u64,
+    pub tracking: u64,
+    /// Entries of the latency queue in use, oldest first.
+    pub queued: u64,
+    /// (z, v) of each queued tick.
+    pub history: [[f64; 2]; MAX_SLAM_LATENCY_TICKS + 1],
+    /// The vision faults' draws, by fault index.
+    pub draws: [DrawState; MAX_FAULTS],
+}
+
+impl Default for SlamState {
+    fn default() -> Self {
+        Self::zeroed()
+    }
+}
+
+impl SlamState {
+    pub fn of(n: &SlamNode) -> Self {
+        Self::of_parts(&n.slam, &n.faults)
+    }
+
+    pub fn restore_into(&self, n: &mut SlamNode) {
+        self.restore_parts(&mut n.slam, &mut n.faults);
+    }
+
+    pub(crate) fn of_parts(s: &crate::slam::Slam, faults: &FaultModel) -> Self {
+        let mut st = Self {
+            rng: s.rng.words(),
+            next_frame_ns: s.next_frame_ns,
+            y_v: s.pose.y_v,
+            capture_tick: s.pose.capture_tick,
+            frame: s.pose.frame,
+            tracking: s.pose.tracking as u64,
+            queued: s.history.len() as u64,
+            draws: faults.draws(),
+            ..Self::zeroed()
+        };
+        for (o, (z, v)) in st.history.iter_mut().zip(&s.history) {
+            *o = [*z, *v];
+        }
+        st
+    }
+
+    /// The published pose of a source that keeps its own (tracked, replay).
+    pub(crate) fn set_pose(&mut self, p: &hoverguard_schemas::VisionPose) {
+        self.y_v = p.y_v;
+        self.capture_tick = p.capture_tick;
+        self.frame = p.frame;
+        self.tracking = p.tracking as u64;
+    }
+
+    pub(crate) fn pose(&self) -> hoverguard_schemas::VisionPose {
+        hoverguard_schemas::VisionPose {
+            y_v: self.y_v,
+            capture_tick: self.capture_tick,
+            frame: self.frame,
+            tracking: self.tracking as u8,
+            ..Default::default()
+        }
+    }
+
+    pub(crate) fn restore_parts(&self, s: &mut crate::slam::Slam, faults: &mut FaultModel) {
+        faults.set_draws(&self.draws);
+        s.rng = Pcg64::from_words(self.rng);
+        s.next_frame_ns = self.next_frame_ns;
+        s.pose = Pose {
+            y_v: self.y_v,
+            capture_tick: self.capture_tick,
+            frame: self.frame,
+            tracking: self.tracking != 0,
+        };
+        let n = (self.queued as usize).min(self.history.len());
+        s.history = self.history[..n]
+            .iter()
+            .map(|h| (h[0], h[1]))
+            .collect::<VecDeque<_>>();
+    }
+}

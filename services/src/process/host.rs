@@ -1,0 +1,563 @@
+//! What every service process knows of its run (`Host`): its arguments,
+//! the scenario, the schedule, the facts of the flight graph's loops and
+//! streams it needs, its real-time settings, and the timing it records.
+//! Below the ports and the node trait; it knows no node type.
+
+use crate::faults::RngKind;
+use crate::ftc_control::Law;
+use crate::scenario::{OnTimeout, Scenario};
+use anyhow::{Context, Result};
+use clap::{Parser, ValueEnum};
+use hoverguard_runtime::clock::monotonic_ns;
+use hoverguard_runtime::handoff::{tick_cell_of, CellReader, CellWriter};
+use hoverguard_runtime::hist::{HistSummary, LatencyHist};
+use hoverguard_runtime::periodic::{LoopReport, Periodic, Release};
+use hoverguard_runtime::restore::NodeRestore;
+use hoverguard_runtime::rt::{self, RtReport, RtRequest};
+use hoverguard_runtime::space::RunSpace;
+use hoverguard_runtime::transport::{LatePolicy, Publisher, Transport, TransportError};
+use hoverguard_runtime::Schedule;
+use hoverguard_schemas::{LoopStats, SCHEMA_VERSION};
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
+
+/// `--rt require` and the system refused a setting (bad input: exit 2).
+#[derive(Debug, thiserror::Error)]
+#[error("--rt require: {}", .0.iter().map(|r| r.to_string()).collect::<Vec<_>>().join("; "))]
+pub struct RtRefused(pub Vec<rt::Refusal>);
+
+/// Real-time settings: on where permitted, required, or off.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RtMode {
+    Auto,
+    Require,
+    Off,
+}
+
+#[derive(Parser, Debug)]
+#[command(about = "A hoverguard service; started by `runtime launch`")]
+pub struct ServiceArgs {
+    /// Resolved scenario TOML written by the launcher.
+    #[arg(long)]
+    pub scenario: PathBuf,
+    #[arg(long, value_enum)]
+    pub controller: Law,
+    #[arg(long)]
+    pub seed: u64,
+    #[arg(long, value_enum)]
+    pub rng: RngKind,
+    /// Tick 0 wakes at this CLOCK_MONOTONIC time [ns].
+    #[arg(long)]
+    pub epoch_ns: u64,
+    /// Scopes every service name of the run.
+    #[arg(long)]
+    pub run: String,
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long, value_enum, default_value = "auto")]
+    pub rt: RtMode,
+    /// Schema version this process claims (for compatibility tests).
+    #[arg(long, hide = true, default_value_t = SCHEMA_VERSION)]
+    pub schema_version: u32,
+    /// How many times the launcher restarted this service in this run.
+    #[arg(long, default_value_t = 0)]
+    pub incarnation: u32,
+    /// Snapshots of this service's nodes to restore before rejoining.
+    #[arg(long)]
+    pub restore: Option<PathBuf>,
+}
+
+/// What every service knows of its run.
+pub struct Host {
+    pub service: &'static str,
+    /// Every loop of the flight graph, this service's and the others'.
+    pub loops: Vec<LoopFacts>,
+    /// Every stream of the flight graph, with its producer.
+    pub streams: Vec<StreamFacts>,
+    pub scenario: Scenario,
+    pub law: Law,
+    pub seed: u64,
+    pub rng: RngKind,
+    pub epoch_ns: u64,
+    pub run: String,
+    pub out: PathBuf,
+    pub rt: RtMode,
+    pub schema_version: u32,
+    /// Restarts of this service so far: stamped into every sample header.
+    pub incarnation: u32,
+    /// When the process started (CLOCK_MONOTONIC).
+    pub started_ns: u64,
+    /// What each node restores before it rejoins (a restart).
+    pub restore: Vec<NodeRestore>,
+    pub schedule: Schedule,
+    pub last_tick: u64,
+    /// The run's iceoryx2 root and prefix; dropped last, by the last process out.
+    pub space: RunSpace,
+    /// Loops not yet set up; the memory lock waits for all of them.
+    pub(crate) loops_pending: AtomicUsize,
+    pub(crate) timing: Mutex<ServiceTiming>,
+    /// In-process handoffs between this service's nodes, taken by their ports.
+    pub(crate) cells: Cells,
+    /// A restart's memory lock, made after the rejoin.
+    pub(crate) late_lock: Mutex<Option<LateLock>>,
+}
+
+type LateLock = std::thread::JoinHandle<(Result<(), rt::Refusal>, u64)>;
+
+/// Timing of one consumer of one stream.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct StreamReport {
+    pub stream: String,
+    pub consumer: String,
+    /// Publish → receive.
+    pub transport: HistSummary,
+    /// How long each wait for a tick lasted.
+    pub wait: HistSummary,
+    /// Publish → use.
+    pub age: HistSummary,
+    /// Samples that came after the consumer's deadline.
+    pub late: u64,
+    /// Ticks on which an older sample was used instead (policy `hold`).
+    pub held: u64,
+    /// Samples from a new incarnation of a restarted producer.
+    #[serde(default)]
+    pub producer_restarts: u64,
+    /// Samples whose sequence number skipped within one incarnation.
+    #[serde(default)]
+    pub seq_gaps: u64,
+    /// Samples whose checksum failed, dropped unused.
+    #[serde(default)]
+    pub corrupt_rejected: u64,
+    /// Samples of a tick no newer than the one in use, dropped unused.
+    #[serde(default)]
+    pub stale_rejected: u64,
+}
+
+/// What a service writes to `timing/<service>.json`.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct ServiceTiming {
+    pub service: String,
+    pub pid: u32,
+    pub mlockall: bool,
+    /// What the process mapped once set up, when the lock was decided.
+    pub footprint: rt::Footprint,
+    /// Per thread: the real-time settings in force.
+    pub threads: Vec<(String, RtReport)>,
+    pub loops: Vec<LoopReport>,
+    pub streams: Vec<StreamReport>,
+    /// Plant truth of tick k published → thrust of tick k received at the plant.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub end_to_end: Option<HistSummary>,
+    /// Last tick each loop completed.
+    pub last_ticks: Vec<(String, u64)>,
+}
+
+impl Host {
+    /// The late-sample policy for a release.
+    pub fn policy(&self, r: &Release) -> LatePolicy {
+        match self.scenario.timing.on_timeout {
+            OnTimeout::Hold => LatePolicy::Hold,
+            OnTimeout::Wait => LatePolicy::Wait {
+                give_up_ns: r.deadline_ns + self.scenario.timing.give_up_ms * 1_000_000,
+            },
+        }
+    }
+
+    pub fn transport(&self, thread: &str) -> Result<Transport, TransportError> {
+        Ok(Transport::new(
+            &format!("hoverguard.{}.{thread}", self.service),
+            &self.space,
+            self.schema_version,
+        )?
+        .with_incarnation(self.incarnation))
+    }
+
+    /// The snapshot node `name` restores, if this is a restart that has one.
+    pub fn restore_of(&self, name: &str) -> Option<&NodeRestore> {
+        self.restore.iter().find(|r| r.node == name)
+    }
+
+    pub fn periodic(&self, loop_name: &str) -> Periodic {
+        let id = self.schedule.id(loop_name).expect("flight schedule loop");
+        // under an event trigger only the vehicle keeps its timer
+        let facts = self.loop_facts(loop_name);
+        let on_inputs = self.scenario.timing.trigger == crate::scenario::Trigger::Event
+            && !facts.is_some_and(|n| n.vehicle);
+        // a leading node's job (and the camera's) is due at its next release
+        let leads = facts.is_some_and(|n| n.due_at_next_release);
+        Periodic::new(&self.schedule, id, self.epoch_ns, self.last_tick)
+            .on_inputs(on_inputs)
+            .deadline_at_next_release(leads)
+    }
+
+    /// Runs `job` on every release of `loop_name` until the last tick or a
+    /// stop request, publishes its progress, and records its timing. A
+    /// restarted loop rejoins at `resume` under `wait` (the first release it
+    /// has not run, so nothing is skipped), and at the schedule's next
+    /// release under `hold`.
+    pub fn run_loop(
+        &self,
+        mut progress: Progress,
+        loop_name: &str,
+        resume: u64,
+        mut job: impl FnMut(&Release, &mut Progress) -> Result<()>,
+    ) -> Result<()> {
+        let mut p = self.periodic(loop_name);
+        self.loop_ready()?;
+        if self.incarnation > 0 {
+            let first = match self.scenario.timing.on_timeout {
+                OnTimeout::Wait => {
+                    p.skip_before(resume);
+                    resume
+                }
+                // a margin past now, so that the first release is not late
+                OnTimeout::Hold => p.skip_past(monotonic_ns() + 2_000_000),
+            };
+            eprintln!(
+                "{}.{loop_name}: incarnation {} rejoins at tick {first} (restored state of tick {resume}), {:.1} ms after the process started",
+                self.service,
+                self.incarnation,
+                monotonic_ns().saturating_sub(self.started_ns) as f64 / 1e6
+            );
+        }
+        let mut last = 0;
+        let result = (|| -> Result<()> {
+            while let Some(r) = p.next_release() {
+                job(&r, &mut progress)?;
+                p.done(&r);
+                last = r.tick;
+                progress.tick(&p, &r, p.finished())?;
+            }
+            Ok(())
+        })();
+        self.record_loop(loop_name, &p, last)?;
+        result
+    }
+
+    /// Marks one loop set up; the last one decides the memory lock, since only
+    /// then is the process's whole footprint mapped.
+    fn loop_ready(&self) -> Result<()> {
+        if self.loops_pending.fetch_sub(1, Ordering::AcqRel) != 1 || self.rt == RtMode::Off {
+            return Ok(());
+        }
+        let fp = rt::Footprint::now(&self.space.shm_prefix());
+        self.timing.lock().expect("timing lock").footprint = fp;
+        if self.incarnation > 0 {
+            // a restart rejoins first and faults its pages in afterwards, off
+            // the real-time CPU and priority: the flight is waiting for it
+            let busy = self.rt_cpus();
+            let t = std::thread::Builder::new()
+                .name("memory-lock".into())
+                .spawn(move || {
+                    rt::set_other();
+                    rt::avoid_cpus(&busy);
+                    let t0 = monotonic_ns();
+                    let r = rt::lock_memory_for_run(&fp);
+                    (r, monotonic_ns().saturating_sub(t0))
+                })?;
+            *self.late_lock.lock().expect("late lock") = Some(t);
+            return Ok(());
+        }
+        self.record_lock(
+            rt::lock_memory_for_run(&fp),
+            format!("{:.1} MiB mapped", fp.mapped_bytes as f64 / 1048576.0),
+        )
+    }
+
+    /// Records the outcome of the memory lock: on, refused under `--rt
+    /// require` (an error), or a warning.
+    fn record_lock(&self, r: Result<(), rt::Refusal>, how: String) -> Result<()> {
+        match r {
+            Ok(()) => {
+                eprintln!("{}: mlockall on ({how})", self.service);
+                self.timing.lock().expect("timing lock").mlockall = true;
+                Ok(())
+            }
+            Err(e) if self.rt == RtMode::Require => Err(RtRefused(vec![e]).into()),
+            Err(e) => {
+                eprintln!("{}: warning: {e}", self.service);
+                Ok(())
+            }
+        }
+    }
+
+    /// The CPUs of the graph's real-time threads.
+    pub(crate) fn rt_cpus(&self) -> Vec<usize> {
+        self.loops.iter().map(|n| n.cpu).collect()
+    }
+
+    /// The facts of loop `name` of the flight graph.
+    pub fn loop_facts(&self, name: &str) -> Option<&LoopFacts> {
+        self.loops.iter().find(|n| n.name == name)
+    }
+
+    /// The producer of `stream` in the flight graph.
+    pub fn stream_facts(&self, stream: &str) -> Option<&StreamFacts> {
+        self.streams.iter().find(|s| s.stream == stream)
+    }
+
+    /// Waits for a restart's memory lock and records it.
+    pub(crate) fn join_late_lock(&self) -> Result<()> {
+        let Some(t) = self.late_lock.lock().expect("late lock").take() else {
+            return Ok(());
+        };
+        let (r, ns) = t
+            .join()
+            .map_err(|_| anyhow::anyhow!("the memory-lock thread panicked"))?;
+        self.record_lock(r, format!("after the rejoin, {:.1} ms", ns as f64 / 1e6))
+    }
+
+    /// Applies the calling thread's real-time settings: the node's priority
+    /// from the graph, on the scenario's CPU.
+    pub fn apply_rt(&self, thread: &str) -> Result<()> {
+        let node = self
+            .loop_facts(thread)
+            .ok_or_else(|| anyhow::anyhow!("no loop `{thread}` in the flight graph"))?;
+        let req = RtRequest {
+            enabled: self.rt != RtMode::Off,
+            fifo_priority: node.priority,
+            cpu: Some(node.cpu),
+        };
+        let rep = rt::apply_thread(&req);
+        if self.rt == RtMode::Require && !rep.refused.is_empty() {
+            return Err(RtRefused(rep.refused.clone()).into());
+        }
+        eprintln!(
+            "{}.{thread}: {}, CPU {}{}",
+            self.service,
+            rep.sched_fifo
+                .map_or("SCHED_OTHER".to_string(), |p| format!("SCHED_FIFO {p}")),
+            rep.cpu.map_or("any".to_string(), |c| c.to_string()),
+            if rep.refused.is_empty() {
+                String::new()
+            } else {
+                format!(
+                    " (refused: {})",
+                    rep.refused
+                        .iter()
+                        .map(|r| r.to_string())
+                        .collect::<Vec<_>>()
+                        .join("; ")
+                )
+            }
+        );
+        self.timing
+            .lock()
+            .expect("timing lock")
+            .threads
+            .push((thread.to_string(), rep));
+        Ok(())
+    }
+
+    /// Records a finished loop (and leaves real-time scheduling first, so the
+    /// teardown never delays loops still running).
+    fn record_loop(&self, name: &str, p: &Periodic, last_tick: u64) -> Result<()> {
+        rt::set_other();
+        let rep = p.timing.report(name, p.period_ns());
+        eprintln!(
+            "{}.{name}: {} jobs to tick {last_tick}, {} deadline misses, lateness p50 {:.1} µs p99 {:.1} µs max {:.1} µs",
+            self.service,
+            rep.jobs,
+            rep.deadline_misses,
+            rep.lateness.p50_ns as f64 / 1e3,
+            rep.lateness.p99_ns as f64 / 1e3,
+            rep.lateness.max_ns as f64 / 1e3
+        );
+        let dir = self.timing_dir()?;
+        for (what, h) in [
+            ("lateness", &p.timing.lateness),
+            ("period", &p.timing.period),
+            ("exec", &p.timing.exec),
+        ] {
+            let f = dir.join(format!("{}.{name}.{what}.hgrm", self.service));
+            h.write_hgrm(&f)
+                .with_context(|| format!("cannot write {}", f.display()))?;
+        }
+        let mut t = self.timing.lock().expect("timing lock");
+        t.loops.push(rep);
+        t.last_ticks.push((name.to_string(), last_tick));
+        Ok(())
+    }
+
+    /// Records one input stream's timing: its histograms as `.hgrm`
+    /// files, its summary in `timing/<service>.json`.
+    pub fn record_stream(
+        &self,
+        consumer: &str,
+        hists: [(&str, &LatencyHist); 3],
+        report: StreamReport,
+    ) -> Result<()> {
+        let dir = self.timing_dir()?;
+        for (what, h) in hists {
+            let f = dir.join(format!(
+                "{}.{consumer}.{}.{what}.hgrm",
+                self.service,
+                hoverguard_schemas::file_stem(&report.stream)
+            ));
+            h.write_hgrm(&f)
+                .with_context(|| format!("cannot write {}", f.display()))?;
+        }
+        self.timing
+            .lock()
+            .expect("timing lock")
+            .streams
+            .push(report);
+        Ok(())
+    }
+
+    pub fn record_end_to_end(&self, h: &LatencyHist) -> Result<()> {
+        let f = self
+            .timing_dir()?
+            .join(format!("{}.end_to_end.hgrm", self.service));
+        h.write_hgrm(&f)
+            .with_context(|| format!("cannot write {}", f.display()))?;
+        self.timing.lock().expect("timing lock").end_to_end = Some(h.summary());
+        Ok(())
+    }
+
+    pub(crate) fn timing_dir(&self) -> Result<PathBuf> {
+        let d = self.out.join("timing");
+        std::fs::create_dir_all(&d).with_context(|| format!("cannot create {}", d.display()))?;
+        Ok(d)
+    }
+}
+
+/// A loop's heartbeat and progress for the launcher: at most every
+/// [`Progress::EVERY_NS`], after a release and while it waits on an input,
+/// so that only a stopped, livelocked or hung loop falls silent.
+pub struct Progress {
+    publisher: Publisher<LoopStats>,
+    last: LoopStats,
+    last_ns: u64,
+}
+
+impl Progress {
+    pub const EVERY_NS: u64 = 20_000_000;
+
+    pub fn new(t: &Transport, name: &str) -> Result<Self, TransportError> {
+        let mut last = LoopStats::default();
+        last.set_name(name);
+        let mut p = Self {
+            publisher: t.publisher::<LoopStats>()?,
+            last,
+            last_ns: 0,
+        };
+        // the first heartbeat says the loop is set up
+        p.send(1)?;
+        Ok(p)
+    }
+
+    fn send(&mut self, waiting: u64) -> Result<(), TransportError> {
+        self.last.waiting = waiting;
+        self.last_ns = monotonic_ns();
+        self.publisher
+            .publish(self.last.last_tick, self.last)
+            .map(|_| ())
+    }
+
+    pub fn tick(&mut self, p: &Periodic, r: &Release, force: bool) -> Result<(), TransportError> {
+        self.last.jobs = p.timing.jobs;
+        self.last.deadline_misses = p.timing.deadline_misses;
+        self.last.last_tick = r.tick;
+        // the first release's beat is never held back: it says the loop rejoined
+        let first = p.timing.jobs == 1;
+        if !force && !first && monotonic_ns().saturating_sub(self.last_ns) < Self::EVERY_NS {
+            return Ok(());
+        }
+        self.last.max_lateness_ns = p.timing.lateness.max_ns();
+        self.send(0)
+    }
+
+    /// A heartbeat while the loop waits (throttled; errors are left to the
+    /// next release's publish). True when one was sent.
+    pub fn beat(&mut self) -> bool {
+        if monotonic_ns().saturating_sub(self.last_ns) < Self::EVERY_NS {
+            return false;
+        }
+        let _ = self.send(1);
+        self.publisher.update_connections();
+        true
+    }
+}
+
+/// The handoffs between nodes of one service, made before their threads
+/// start and taken by the ports that use them.
+#[derive(Default)]
+pub(crate) struct Cells {
+    writers: Mutex<Vec<(&'static str, CellWriter)>>,
+    readers: Mutex<Vec<(&'static str, &'static str, CellReader)>>,
+}
+
+impl Cells {
+    /// One handoff per stream of `local`, (stream, consumer, sample
+    /// bytes): those whose producer and consumer share this service (the
+    /// first such consumer; others read shared memory).
+    pub(crate) fn new(local: &[(&'static str, &'static str, usize)]) -> Self {
+        let c = Cells::default();
+        for &(stream, consumer, bytes) in local {
+            // a bulk sample (the depth image to the tracker, once a frame)
+            // gets a ring of eight, enough for a restarted depth node to
+            // redo the six frames `bulk/frame` keeps ahead of a restarted
+            // tracker; a subscriber of its own would map the whole segment
+            // again and buffer two
+            let slots = if stream.starts_with(hoverguard_schemas::BULK_PREFIX) {
+                8
+            } else {
+                16
+            };
+            let mut w = c.writers.lock().expect("cells");
+            if w.iter().any(|(s, _)| *s == stream) {
+                continue;
+            }
+            let (tx, rx) = tick_cell_of(sample_words(bytes), slots);
+            w.push((stream, tx));
+            c.readers
+                .lock()
+                .expect("cells")
+                .push((stream, consumer, rx));
+        }
+        c
+    }
+
+    pub(crate) fn writer(&self, stream: &str) -> Option<CellWriter> {
+        let mut w = self.writers.lock().expect("cells");
+        let i = w.iter().position(|(s, _)| *s == stream)?;
+        Some(w.swap_remove(i).1)
+    }
+
+    pub(crate) fn reader(&self, stream: &str, consumer: &str) -> Option<CellReader> {
+        let mut r = self.readers.lock().expect("cells");
+        let i = r
+            .iter()
+            .position(|(s, c, _)| *s == stream && *c == consumer)?;
+        Some(r.swap_remove(i).2)
+    }
+}
+
+pub(crate) fn sample_words(bytes: usize) -> usize {
+    bytes.div_ceil(8)
+}
+
+/// What a service knows of one loop of the flight graph: enough to time
+/// it, give it its real-time settings and keep its releases.
+#[derive(Clone, Debug)]
+pub struct LoopFacts {
+    pub name: &'static str,
+    /// The vehicle's (the plant's): it keeps its timer under an event trigger.
+    pub vehicle: bool,
+    pub due_at_next_release: bool,
+    pub priority: i32,
+    pub cpu: usize,
+}
+
+/// The producer of one stream of the flight graph.
+#[derive(Clone, Debug)]
+pub struct StreamFacts {
+    pub stream: &'static str,
+    pub producer: &'static str,
+    /// The producer's `lead_ticks`.
+    pub lead: u64,
+}
