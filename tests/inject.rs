@@ -25,8 +25,8 @@ fn tmp(name: &str) -> PathBuf {
     d
 }
 
-/// Runs one campaign and returns its report.
-fn inject(file: &str) -> (std::process::Output, Value, PathBuf) {
+/// Runs one campaign (with `extra` flags) and returns its report.
+fn inject(file: &str, extra: &[&str]) -> (std::process::Output, Value, PathBuf) {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let out = tmp(file.trim_end_matches(".toml"));
     let o = Command::new(runtime())
@@ -34,6 +34,7 @@ fn inject(file: &str) -> (std::process::Output, Value, PathBuf) {
         .arg(campaigns().join(file))
         .arg("--out")
         .arg(&out)
+        .args(extra)
         .current_dir(&out)
         .output()
         .unwrap();
@@ -51,8 +52,8 @@ fn inject(file: &str) -> (std::process::Output, Value, PathBuf) {
 
 /// Every case named held every expectation, and its twin broke at least
 /// one; each flight has its figure.
-fn assert_cases(file: &str, names: &[&str]) -> Value {
-    let (o, r, out) = inject(file);
+fn assert_cases(file: &str, extra: &[&str], names: &[&str]) -> Value {
+    let (o, r, out) = inject(file, extra);
     let table = String::from_utf8_lossy(&o.stdout);
     let fifo_skipped: Vec<&str> = r["cases"]
         .as_array()
@@ -115,8 +116,11 @@ fn assert_cases(file: &str, names: &[&str]) -> Value {
 
 #[test]
 fn sensor_campaign() {
+    // its results are data (every case flies under `wait`): a clock four
+    // times real time flies the same flights
     let r = assert_cases(
         "sensor.toml",
+        &["--time-scale", "4"],
         &["paper-bursts", "ramp", "negative", "garbage-nan", "spikes"],
     );
     // NaN garbage: flagged and rejected, counted
@@ -133,6 +137,7 @@ fn sensor_campaign() {
 fn transport_campaign_corruption_is_never_acted_on() {
     let r = assert_cases(
         "transport.toml",
+        &[],
         &["vision-drop-20", "altimeter-delay", "thrust-corrupt"],
     );
     let c = r["cases"]
@@ -153,6 +158,7 @@ fn transport_campaign_corruption_is_never_acted_on() {
 fn process_campaign() {
     assert_cases(
         "process.toml",
+        &[],
         &["sigkill-each", "detector-hang", "cpu-hog"],
     );
 }
@@ -300,4 +306,42 @@ fn a_chaos_flight_survives_and_a_broken_one_shrinks_to_a_case_that_fails_again()
             .unwrap();
     assert_eq!(rep["cases"][0]["case_passed"], false);
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A faster clock is refused where a case's result depends on real time,
+/// naming the case and why, before anything flies.
+#[test]
+fn a_time_scale_is_refused_for_a_case_that_needs_real_time() {
+    // process.toml's first case under `wait`: its restart latency still counts
+    let waits = tmp("scale-wait");
+    let text = std::fs::read_to_string(campaigns().join("process.toml")).unwrap();
+    let wait_file = waits.join("process-wait.toml");
+    std::fs::write(
+        &wait_file,
+        text.replacen("on_timeout = \"hold\"", "on_timeout = \"wait\"", 1),
+    )
+    .unwrap();
+    for (file, case, why) in [
+        (campaigns().join("transport.toml"), "vision-drop-20", "hold"),
+        (wait_file, "sigkill-each", "restart_within_ms"),
+    ] {
+        let out = tmp(&format!("scale-{case}"));
+        let o = Command::new(runtime())
+            .args(["inject", "--time-scale", "4", "--campaign"])
+            .arg(&file)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{}: {err}", file.display());
+        assert!(
+            err.contains(&format!("case `{case}`")) && err.contains(why),
+            "{}: {err}",
+            file.display()
+        );
+        assert!(!out.join(case).exists(), "{}: nothing flew", file.display());
+        let _ = std::fs::remove_dir_all(&out);
+    }
+    let _ = std::fs::remove_dir_all(&waits);
 }

@@ -277,6 +277,7 @@ fn default_launch_flies_five_processes() {
 fn paper_sim_as_five_processes_equals_the_lockstep_run_and_table_1() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let cwd = tmp("paper");
+    // the claim is data (under `wait`): on a clock four times real time
     let out = finish(spawn_launch(
         &[
             "--scenario",
@@ -286,6 +287,8 @@ fn paper_sim_as_five_processes_equals_the_lockstep_run_and_table_1() {
             "--out",
             "run",
             "--json",
+            "--time-scale",
+            "4",
         ],
         &cwd,
     ));
@@ -296,6 +299,10 @@ fn paper_sim_as_five_processes_equals_the_lockstep_run_and_table_1() {
     );
     let s: Value = serde_json::from_slice(&out.stdout).expect("--json prints the summary");
     assert_no_foreign_signal(&s, &[]);
+    assert_eq!(
+        s["time_scale"], 4,
+        "the summary says its clock was not real time"
+    );
     let rmse = s["flight"]["controllers"]["ftc1"]["rmse"]["mean"]
         .as_f64()
         .unwrap();
@@ -569,6 +576,19 @@ fn bad_launch_input_exits_2() {
         "{err}"
     );
     let out = finish(spawn_launch(&["--scenario", "nowhere.toml"], &cwd));
+    assert_eq!(out.status.code(), Some(2));
+    // a faster clock only where the flight is data
+    let out = finish(spawn_launch(
+        &["--time-scale", "4", "--set", "timing.on_timeout=hold"],
+        &cwd,
+    ));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("--time-scale 4") && err.contains("hold"),
+        "{err}"
+    );
+    let out = finish(spawn_launch(&["--time-scale", "0"], &cwd));
     assert_eq!(out.status.code(), Some(2));
 }
 

@@ -16,11 +16,17 @@ pub fn monotonic_ns() -> u64 {
 /// `clock_nanosleep(TIMER_ABSTIME)`; never a relative sleep, so periods do not
 /// drift. A signal that asks the process to stop ends the sleep early.
 pub fn sleep_until(deadline_ns: u64) {
-    let ts = libc::timespec {
-        tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
-        tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
-    };
     loop {
+        // a stop request's signal wakes only the thread it lands on: a
+        // thread asleep far ahead (before the epoch) looks again every
+        // STOP_POLL_NS; the last sleep is to the deadline itself
+        let now = monotonic_ns();
+        let far = deadline_ns.saturating_sub(now) > 2 * STOP_POLL_NS;
+        let until = if far { now + STOP_POLL_NS } else { deadline_ns };
+        let ts = libc::timespec {
+            tv_sec: (until / 1_000_000_000) as libc::time_t,
+            tv_nsec: (until % 1_000_000_000) as libc::c_long,
+        };
         // SAFETY: ts is valid; a null remainder is allowed with TIMER_ABSTIME.
         let r = unsafe {
             libc::clock_nanosleep(
@@ -30,11 +36,14 @@ pub fn sleep_until(deadline_ns: u64) {
                 std::ptr::null_mut(),
             )
         };
-        if r != libc::EINTR || crate::signals::stop_requested() {
+        if crate::signals::stop_requested() || (!far && r != libc::EINTR) {
             return;
         }
     }
 }
+
+/// How often a long sleep looks for a stop request.
+pub const STOP_POLL_NS: u64 = 100_000_000;
 
 #[cfg(test)]
 mod tests {

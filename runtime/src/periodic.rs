@@ -81,6 +81,9 @@ pub struct Periodic {
     /// A job's deadline is the loop's next release, not the end of its tick
     /// (see [`Periodic::deadline_at_next_release`]).
     to_next_release: bool,
+    /// Wall-clock time runs this many times faster than the schedule's
+    /// (see [`Periodic::time_scale`]).
+    scale: u64,
     pub timing: LoopTiming,
 }
 
@@ -96,6 +99,7 @@ impl Periodic {
             prev_woke: None,
             on_inputs: false,
             to_next_release: false,
+            scale: 1,
             timing: LoopTiming::default(),
         }
     }
@@ -117,6 +121,21 @@ impl Periodic {
         self
     }
 
+    /// Runs the schedule `n` times faster than real time (n ≥ 1): release
+    /// and deadline times are the schedule's offsets from the epoch over
+    /// `n`. Which ticks release is the schedule's alone, so a flight whose
+    /// result is data (consumers that wait for their inputs) computes the
+    /// same at any scale; its timing is then not the vehicle's.
+    pub fn time_scale(mut self, n: u64) -> Self {
+        self.scale = n.max(1);
+        self
+    }
+
+    /// The wall-clock time of an offset `ns` from the epoch.
+    fn at(&self, ns: u64) -> u64 {
+        self.epoch_ns.saturating_add(ns / self.scale)
+    }
+
     /// Drops the releases before `tick`: a restarted node rejoins there.
     pub fn skip_before(&mut self, tick: u64) {
         while self.releases.next_tick() < tick.min(self.last_tick + 1) {
@@ -130,12 +149,7 @@ impl Periodic {
     pub fn skip_past(&mut self, now_ns: u64) -> u64 {
         loop {
             let t = self.releases.next_tick();
-            if t > self.last_tick
-                || self
-                    .epoch_ns
-                    .saturating_add(self.schedule.wake_ns(self.id, t))
-                    >= now_ns
-            {
+            if t > self.last_tick || self.at(self.schedule.wake_ns(self.id, t)) >= now_ns {
                 return t;
             }
             self.releases.take(t);
@@ -159,7 +173,7 @@ impl Periodic {
             return None;
         }
         self.releases.take(tick);
-        let wake_ns = self.epoch_ns + self.schedule.wake_ns(self.id, tick);
+        let wake_ns = self.at(self.schedule.wake_ns(self.id, tick));
         if !self.on_inputs {
             sleep_until(wake_ns);
         }
@@ -178,9 +192,9 @@ impl Periodic {
         }
         self.prev_woke = Some(woke_ns);
         let deadline_ns = if self.to_next_release {
-            self.epoch_ns + self.schedule.wake_ns(self.id, self.releases.next_tick())
+            self.at(self.schedule.wake_ns(self.id, self.releases.next_tick()))
         } else {
-            self.epoch_ns + (tick + 1) * self.schedule.base_ns()
+            self.at((tick + 1) * self.schedule.base_ns())
         };
         Some(Release {
             tick,
@@ -241,5 +255,32 @@ mod tests {
         assert_eq!(p.timing.jobs, 5);
         assert_eq!(p.timing.lateness.len(), 5);
         assert_eq!(p.timing.period.len(), 4);
+    }
+
+    #[test]
+    fn a_time_scale_keeps_the_releases_and_divides_their_times() {
+        let s = Schedule::new(
+            2_000_000,
+            vec![LoopSpec {
+                name: "b".into(),
+                period_ns: 5_000_000,
+                phase_ns: 500_000,
+            }],
+        )
+        .unwrap();
+        let epoch = monotonic_ns() + 1_000_000;
+        let mut p = Periodic::new(&s, s.id("b").unwrap(), epoch, 10).time_scale(4);
+        let mut ticks = Vec::new();
+        while let Some(r) = p.next_release() {
+            assert_eq!(r.wake_ns, epoch + (r.tick * 2_000_000 + 500_000) / 4);
+            assert_eq!(r.deadline_ns, epoch + (r.tick + 1) * 2_000_000 / 4);
+            ticks.push(r.tick);
+            p.done(&r);
+        }
+        assert_eq!(
+            ticks,
+            vec![0, 3, 5, 8, 10],
+            "the same releases as at scale 1"
+        );
     }
 }

@@ -92,6 +92,11 @@ enum Cmd {
         /// Print the report as JSON on stdout.
         #[arg(long)]
         json: bool,
+        /// Fly the launched cases N times faster than real time (see
+        /// `launch --time-scale`); refused for a case whose result depends
+        /// on real time.
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=64))]
+        time_scale: u64,
     },
     /// Fly one long chaos flight: faults of every kind and level drawn from
     /// the seed (a new one every 0.4–1.6 s at rate 1). A failing flight is
@@ -243,6 +248,12 @@ struct LaunchArgs {
     /// Print the summary as JSON on stdout.
     #[arg(long)]
     json: bool,
+    /// Fly the schedule N times faster than real time (1 to 64), for a
+    /// flight whose result is data: only under `timing.on_timeout = "wait"`,
+    /// where every consumer waits for its inputs, so the trace is the same
+    /// at any scale; the timing is then not the vehicle's.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=64))]
+    time_scale: u64,
 }
 
 fn launch_cmd(a: LaunchArgs) -> Result<ExitCode> {
@@ -265,6 +276,7 @@ fn launch_cmd(a: LaunchArgs) -> Result<ExitCode> {
         out: a.out,
         rt,
         json: a.json,
+        time_scale: a.time_scale,
     })?;
     Ok(ExitCode::from(code.clamp(0, 255) as u8))
 }
@@ -288,7 +300,8 @@ fn main() -> ExitCode {
             out,
             jobs,
             json,
-        } => inject_cmd(&campaign, &out, jobs, json),
+            time_scale,
+        } => inject_cmd(&campaign, &out, harness::Flying { jobs, time_scale }, json),
         Cmd::Chaos {
             seed,
             duration,
@@ -415,14 +428,14 @@ fn chaos_cmd(a: harness::chaos::ChaosArgs) -> Result<ExitCode> {
 fn inject_cmd(
     campaign: &std::path::Path,
     out: &std::path::Path,
-    jobs: usize,
+    how: harness::Flying,
     json: bool,
 ) -> Result<ExitCode> {
-    if jobs == 0 {
+    if how.jobs == 0 {
         return Err(Usage("--jobs: must be at least 1".into()).into());
     }
     let c = harness::load_campaign(campaign)?;
-    let r = harness::run(&c, out, jobs, !json)?;
+    let r = harness::run(&c, out, how, !json)?;
     if json {
         println!("{}", serde_json::to_string_pretty(&r)?);
     } else {

@@ -37,7 +37,9 @@ pub enum RtMode {
     Off,
 }
 
-#[derive(Parser, Debug)]
+/// A service's command line: [`ServiceArgs::to_args`] writes it (the
+/// launcher, the tests), clap parses it (the service), one definition.
+#[derive(Parser, Debug, Clone, PartialEq)]
 #[command(about = "A hoverguard service; started by `runtime launch`")]
 pub struct ServiceArgs {
     /// Resolved scenario TOML written by the launcher.
@@ -68,6 +70,47 @@ pub struct ServiceArgs {
     /// Snapshots of this service's nodes to restore before rejoining.
     #[arg(long)]
     pub restore: Option<PathBuf>,
+    /// The flight's clock runs this many times faster than real time
+    /// (`runtime launch --time-scale`; only under `on_timeout = "wait"`).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=64))]
+    pub time_scale: u64,
+}
+
+impl ServiceArgs {
+    /// The command line that parses back to `self` (the program name aside).
+    pub fn to_args(&self) -> Vec<String> {
+        fn name<T: ValueEnum>(v: T) -> String {
+            v.to_possible_value()
+                .map(|p| p.get_name().to_string())
+                .unwrap_or_default()
+        }
+        let mut a: Vec<String> = [
+            ("--scenario", self.scenario.display().to_string()),
+            ("--controller", name(self.controller)),
+            ("--seed", self.seed.to_string()),
+            ("--rng", name(self.rng)),
+            ("--epoch-ns", self.epoch_ns.to_string()),
+            ("--run", self.run.clone()),
+            ("--out", self.out.display().to_string()),
+            ("--rt", name(self.rt)),
+        ]
+        .into_iter()
+        .flat_map(|(k, v)| [k.to_string(), v])
+        .collect();
+        if self.schema_version != SCHEMA_VERSION {
+            a.extend(["--schema-version".into(), self.schema_version.to_string()]);
+        }
+        if self.incarnation != 0 {
+            a.extend(["--incarnation".into(), self.incarnation.to_string()]);
+        }
+        if let Some(r) = &self.restore {
+            a.extend(["--restore".into(), r.display().to_string()]);
+        }
+        if self.time_scale != 1 {
+            a.extend(["--time-scale".into(), self.time_scale.to_string()]);
+        }
+        a
+    }
 }
 
 /// What every service knows of its run.
@@ -88,6 +131,8 @@ pub struct Host {
     pub schema_version: u32,
     /// Restarts of this service so far: stamped into every sample header.
     pub incarnation: u32,
+    /// The flight's clock against real time (`ServiceArgs::time_scale`).
+    pub time_scale: u64,
     /// When the process started (CLOCK_MONOTONIC).
     pub started_ns: u64,
     /// What each node restores before it rejoins (a restart).
@@ -191,6 +236,7 @@ impl Host {
         Periodic::new(&self.schedule, id, self.epoch_ns, self.last_tick)
             .on_inputs(on_inputs)
             .deadline_at_next_release(leads)
+            .time_scale(self.time_scale)
     }
 
     /// Runs `job` on every release of `loop_name` until the last tick or a
@@ -560,4 +606,40 @@ pub struct StreamFacts {
     pub producer: &'static str,
     /// The producer's `lead_ticks`.
     pub lead: u64,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every field away from its default, and every field at it.
+    #[test]
+    fn service_args_written_parse_back_to_themselves() {
+        let full = ServiceArgs {
+            scenario: PathBuf::from("/tmp/a run/scenario.toml"),
+            controller: Law::Ftc2,
+            seed: 18_446_744_073_709_551_615,
+            rng: RngKind::Simulink,
+            epoch_ns: 123_456_789_012,
+            run: "r1f2".into(),
+            out: PathBuf::from("out/launch"),
+            rt: RtMode::Require,
+            schema_version: SCHEMA_VERSION + 1,
+            incarnation: 3,
+            restore: Some(PathBuf::from("out/launch/restore/plant.3.json")),
+            time_scale: 4,
+        };
+        let plain = ServiceArgs {
+            schema_version: SCHEMA_VERSION,
+            incarnation: 0,
+            restore: None,
+            time_scale: 1,
+            rt: RtMode::Auto,
+            ..full.clone()
+        };
+        for a in [full, plain] {
+            let argv = std::iter::once("plant".to_string()).chain(a.to_args());
+            assert_eq!(ServiceArgs::try_parse_from(argv).unwrap(), a);
+        }
+    }
 }

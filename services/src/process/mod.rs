@@ -100,6 +100,7 @@ fn load(
         rt: a.rt,
         schema_version: a.schema_version,
         incarnation: a.incarnation,
+        time_scale: a.time_scale,
         started_ns,
         restore,
         schedule,

@@ -224,6 +224,34 @@ impl Case {
     }
 }
 
+impl Case {
+    /// Refuses a faster clock (`inject --time-scale`) for a case whose
+    /// result depends on real time: a flight or twin under `hold`, or an
+    /// expectation of restart latency or deadline misses.
+    pub fn check_time_scale(&self, scale: u64) -> Result<(), Usage> {
+        use hoverguard_services::scenario::OnTimeout;
+        let why = if [&self.scenario, &self.twin_scenario]
+            .iter()
+            .any(|s| s.timing.on_timeout == OnTimeout::Hold)
+        {
+            Some("it flies under timing.on_timeout = \"hold\"")
+        } else if self.expect.restart_within_ms.is_some() {
+            Some("it expects a restart latency (restart_within_ms)")
+        } else if self.expect.deadline_miss_share_max.is_some() {
+            Some("it expects a share of deadline misses (deadline_miss_share_max)")
+        } else {
+            None
+        };
+        match why {
+            Some(why) => Err(Usage(format!(
+                "--time-scale {scale}: case `{}`'s result depends on real time: {why}; fly this campaign at --time-scale 1",
+                self.name
+            ))),
+            None => Ok(()),
+        }
+    }
+}
+
 /// Reads and checks a campaign file; any problem is a [`Usage`] error that
 /// names the file, the line and the field.
 pub fn load_campaign(path: &Path) -> anyhow::Result<Campaign> {

@@ -24,7 +24,26 @@ use std::sync::Mutex;
 
 /// Runs every case of the campaign and its twin, `jobs` flights at a time,
 /// and writes `report.json`, `report.md` and a figure per flight into `out`.
-pub fn run(c: &Campaign, out: &Path, jobs: usize, show: bool) -> Result<Report> {
+/// How a campaign's flights fly: at a time, and on what clock.
+#[derive(Clone, Copy, Debug)]
+pub struct Flying {
+    /// Flights at a time.
+    pub jobs: usize,
+    /// The launched flights' clock against real time (`launch --time-scale`).
+    pub time_scale: u64,
+}
+
+pub fn run(c: &Campaign, out: &Path, how: Flying, show: bool) -> Result<Report> {
+    let jobs = how.jobs;
+    if how.time_scale > 1 {
+        for case in c
+            .cases
+            .iter()
+            .filter(|k| k.executor == case::Executor::Launch)
+        {
+            case.check_time_scale(how.time_scale)?;
+        }
+    }
     std::fs::create_dir_all(out)
         .with_context(|| format!("cannot create --out {}", out.display()))?;
     let exe = std::env::current_exe().context("cannot find the `runtime` binary")?;
@@ -58,7 +77,7 @@ pub fn run(c: &Campaign, out: &Path, jobs: usize, show: bool) -> Result<Report> 
                 let case = &c.cases[i];
                 bar.set_message(format!("{} ({})", case.name, role.label()));
                 let dir = flight_dir(out, case, role);
-                let m = fly(&exe, case, role, &dir);
+                let m = fly(&exe, case, role, &dir, how.time_scale);
                 results.lock().expect("results").push((i, role, m));
                 bar.inc(1);
             });
@@ -116,7 +135,13 @@ fn flight_dir(out: &Path, case: &Case, role: Role) -> PathBuf {
 }
 
 /// Flies one flight as a child `runtime` and measures what it wrote.
-fn fly(exe: &Path, case: &Case, role: Role, dir: &Path) -> Result<measure::Measured> {
+fn fly(
+    exe: &Path,
+    case: &Case,
+    role: Role,
+    dir: &Path,
+    time_scale: u64,
+) -> Result<measure::Measured> {
     if dir.exists() {
         std::fs::remove_dir_all(dir).with_context(|| format!("cannot clear {}", dir.display()))?;
     }
@@ -130,6 +155,7 @@ fn fly(exe: &Path, case: &Case, role: Role, dir: &Path) -> Result<measure::Measu
     match case.executor {
         case::Executor::Launch => {
             cmd.arg("launch").arg("--out").arg(dir.join("run"));
+            cmd.arg("--time-scale").arg(time_scale.to_string());
         }
         case::Executor::Sim => {
             cmd.arg("sim").arg("--out").arg(dir.join("run"));

@@ -24,7 +24,7 @@ use hoverguard_services::faults::RngKind;
 use hoverguard_services::flight::graph_of;
 use hoverguard_services::ftc_control::{Law, Mode};
 use hoverguard_services::process::binary_dir;
-use hoverguard_services::process::host::{RtMode, ServiceTiming};
+use hoverguard_services::process::host::{RtMode, ServiceArgs, ServiceTiming};
 use hoverguard_services::scenario::Scenario;
 use hoverguard_services::sim::{FlightResult, Scorer};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -33,7 +33,7 @@ pub use probe::probe_group;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
-use supervise::{EventLog, GiveUp, Snapshots, Supervisor};
+use supervise::{EventLog, FlightClock, GiveUp, Snapshots, Supervisor};
 
 pub struct LaunchArgs {
     pub scenario: Scenario,
@@ -43,6 +43,8 @@ pub struct LaunchArgs {
     pub out: PathBuf,
     pub rt: RtMode,
     pub json: bool,
+    /// The flight's clock against real time (1: real time).
+    pub time_scale: u64,
 }
 
 #[derive(Serialize)]
@@ -72,6 +74,10 @@ struct EndedSummary<'a> {
     supervision: &'a SupervisionSummary,
 }
 
+fn is_real_time(scale: &u64) -> bool {
+    *scale == 1
+}
+
 #[derive(Serialize)]
 struct LaunchSummary<'a> {
     scenario: &'a str,
@@ -82,6 +88,10 @@ struct LaunchSummary<'a> {
     run: &'a str,
     epoch_ns: u64,
     schema_version: u32,
+    /// The flight's clock against real time, when not 1 (`--time-scale`):
+    /// its periods, deadlines and latencies are then not the vehicle's.
+    #[serde(skip_serializing_if = "is_real_time")]
+    time_scale: u64,
     iceoryx2_root: String,
     services: Vec<ServiceEntry>,
     realtime: RealtimeSummary,
@@ -89,13 +99,6 @@ struct LaunchSummary<'a> {
     timing: Vec<ServiceTiming>,
     verdict: Vec<Verdict>,
     flight: &'a Summary,
-}
-
-/// A value as its service binary's flag takes it: the one clap name.
-fn arg<T: clap::ValueEnum>(v: T) -> String {
-    v.to_possible_value()
-        .map(|p| p.get_name().to_string())
-        .unwrap_or_default()
 }
 
 /// Files of a finished run that a new run into the same `--out` replaces.
@@ -177,6 +180,13 @@ fn clear_results(out: &Path) -> Result<()> {
 pub fn launch(a: LaunchArgs) -> Result<i32> {
     signals::install();
     let s = &a.scenario;
+    if a.time_scale > 1 && s.timing.on_timeout != hoverguard_services::scenario::OnTimeout::Wait {
+        return Err(crate::args::Usage(format!(
+            "--time-scale {}: the scenario's timing.on_timeout is \"hold\", whose flight depends on real time; a faster clock flies only under \"wait\"",
+            a.time_scale
+        ))
+        .into());
+    }
     let graph = graph_of(s);
     let out = &a.out;
     std::fs::create_dir_all(out)
@@ -235,31 +245,31 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
     let mut snaps = Snapshots::new(&monitor_t, &graph)?;
 
     let epoch_ns = monotonic_ns() + s.timing.startup_ms * 1_000_000;
-    let events = EventLog::create(&out.join("events.jsonl"), epoch_ns)?;
+    let clock = FlightClock {
+        epoch_ns,
+        scale: a.time_scale,
+    };
+    let events = EventLog::create(&out.join("events.jsonl"), clock)?;
     let mut sup = Supervisor::new(&graph, s, epoch_ns, events);
     let dir = binary_dir();
-    let common: Vec<String> = vec![
-        "--scenario".into(),
-        scenario_file.display().to_string(),
-        "--controller".into(),
-        a.law.name().into(),
-        "--seed".into(),
-        a.seed.to_string(),
-        "--rng".into(),
-        arg(a.rng),
-        "--epoch-ns".into(),
-        epoch_ns.to_string(),
-        "--run".into(),
-        run.clone(),
-        "--out".into(),
-        out.display().to_string(),
-        "--rt".into(),
-        arg(a.rt),
-    ];
-    let spec = |n: &str, extra: Vec<String>, append: bool| ChildSpec {
+    let service_args = ServiceArgs {
+        scenario: scenario_file.clone(),
+        controller: a.law,
+        seed: a.seed,
+        rng: a.rng,
+        epoch_ns,
+        run: run.clone(),
+        out: out.clone(),
+        rt: a.rt,
+        schema_version: SCHEMA_VERSION,
+        incarnation: 0,
+        restore: None,
+        time_scale: a.time_scale,
+    };
+    let spec = |n: &str, args: &ServiceArgs, append: bool| ChildSpec {
         name: n.to_string(),
         program: dir.join(n),
-        args: common.iter().cloned().chain(extra).collect(),
+        args: args.to_args(),
         log: out.join("logs").join(format!("{n}.log")),
         append,
     };
@@ -268,7 +278,7 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
     let specs: Vec<ChildSpec> = services
         .iter()
         .rev()
-        .map(|n| spec(n, Vec::new(), false))
+        .map(|n| spec(n, &service_args, false))
         .collect();
     let mut group = ProcessGroup::spawn(specs, space.config())?;
     let pids = group.pids();
@@ -347,7 +357,7 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
             break;
         }
         if !inj.is_empty() {
-            let flight_s = (monotonic_ns() as f64 - epoch_ns as f64) / 1e9;
+            let flight_s = clock.flight_s(monotonic_ns());
             inj.poll(flight_s, &mut group, &mut sup.events);
         }
         sup.check_stalls(&mon, &mut |name| group.signal(name, libc::SIGKILL));
@@ -366,14 +376,13 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
                 nodes: restore.clone(),
             };
             let started = rf.write(&file).map_err(|e| e.to_string()).and_then(|()| {
-                let extra = vec![
-                    "--incarnation".to_string(),
-                    r.incarnation.to_string(),
-                    "--restore".to_string(),
-                    file.display().to_string(),
-                ];
+                let again = ServiceArgs {
+                    incarnation: r.incarnation,
+                    restore: Some(file.clone()),
+                    ..service_args.clone()
+                };
                 group
-                    .respawn(spec(r.service, extra, true))
+                    .respawn(spec(r.service, &again, true))
                     .map_err(|e| e.to_string())
             });
             // the replacement sets up meanwhile, and waits for its publisher slots
@@ -578,6 +587,7 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
         run: &run,
         epoch_ns,
         schema_version: SCHEMA_VERSION,
+        time_scale: a.time_scale,
         iceoryx2_root: space.dir().display().to_string(),
         services: entries,
         realtime,
@@ -597,6 +607,12 @@ pub fn launch(a: LaunchArgs) -> Result<i32> {
             "{}",
             timing_table(&launch_summary.timing, &verdict, &launch_summary.realtime)
         );
+        if a.time_scale > 1 {
+            println!(
+                "time scale {}: the flight's clock ran {} times faster than real time; the periods and deadlines above are the schedule's over {}",
+                a.time_scale, a.time_scale, a.time_scale
+            );
+        }
         println!();
         print!("{}", report::single_seed_table(&summary));
         let sv = &launch_summary.supervision;

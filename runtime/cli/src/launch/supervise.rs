@@ -19,18 +19,33 @@ use std::collections::{BTreeMap, VecDeque};
 use std::io::Write;
 use std::path::Path;
 
+/// The flight's time from the wall clock: since the epoch, times the
+/// time scale (`launch --time-scale`; 1 in real time).
+#[derive(Clone, Copy, Debug)]
+pub struct FlightClock {
+    pub epoch_ns: u64,
+    pub scale: u64,
+}
+
+impl FlightClock {
+    /// Flight time [s] at CLOCK_MONOTONIC `now_ns` (negative before the epoch).
+    pub fn flight_s(&self, now_ns: u64) -> f64 {
+        (now_ns as i128 - self.epoch_ns as i128) as f64 * self.scale as f64 / 1e9
+    }
+}
+
 /// `events.jsonl`: one JSON object per line, written and flushed as it happens.
 pub struct EventLog {
     file: std::fs::File,
-    epoch_ns: u64,
+    clock: FlightClock,
 }
 
 impl EventLog {
-    pub fn create(path: &Path, epoch_ns: u64) -> Result<Self> {
+    pub fn create(path: &Path, clock: FlightClock) -> Result<Self> {
         Ok(Self {
             file: std::fs::File::create(path)
                 .with_context(|| format!("cannot create {}", path.display()))?,
-            epoch_ns,
+            clock,
         })
     }
 
@@ -41,7 +56,7 @@ impl EventLog {
         let mut m = serde_json::Map::new();
         m.insert("event".into(), kind.into());
         m.insert("t_ns".into(), now.into());
-        let flight_s = (now as i128 - self.epoch_ns as i128) as f64 / 1e9;
+        let flight_s = self.clock.flight_s(now);
         m.insert("flight_s".into(), json!((flight_s * 1e3).round() / 1e3));
         if let Value::Object(f) = fields {
             m.extend(f);
