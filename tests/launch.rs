@@ -1160,13 +1160,26 @@ fn sim_trace(dir: &Path, law: &str) -> String {
     std::fs::read_to_string(out.join("trace.csv")).unwrap()
 }
 
+/// SIGKILLs each of `victims` in turn, `gap_ms` apart, from the group's
+/// first pids (each is killed once, so a restarted one is never hit).
+fn kill_each_in_turn(kids: &[(u32, String, char)], victims: &[&str], gap_ms: u64) {
+    for (i, victim) in victims.iter().enumerate() {
+        if i > 0 {
+            std::thread::sleep(Duration::from_millis(gap_ms));
+        }
+        signal(pid_of(kids, victim), libc::SIGKILL);
+    }
+}
+
+/// One flight that SIGKILLs every service in turn under `hold`: each is
+/// named, restarted and rejoins, and the flight flies on.
 #[test]
 fn survival_under_hold_sigkill_of_each_service_mid_flight() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let before = shm_files();
     let args = [
         "--duration",
-        "8",
+        "11",
         "--set",
         "timing.on_timeout=hold",
         "--controller",
@@ -1178,133 +1191,123 @@ fn survival_under_hold_sigkill_of_each_service_mid_flight() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    // the kill comes about 3 s into the flight (1 s start-up, then 2 s)
+    // the first kill comes about 2 s into the flight (1 s start-up, then
+    // 3 s), the others every 1.5 s after it
     let kill_t = 2.0;
     let base_rmse = rmse_from(&trace_tz(&base), kill_t);
-    for victim in services() {
-        let (dir, out) = fly_and(&format!("hold-{victim}"), &args, 3000, |k| {
-            signal(pid_of(k, victim), libc::SIGKILL)
-        });
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert!(out.status.success(), "kill {victim}: {err}");
-        let ev = events_of(&dir);
+    let victims = services();
+    let (dir, out) = fly_and("hold-each", &args, 3000, |k| {
+        kill_each_in_turn(k, &victims, 1500)
+    });
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "kill each: {err}");
+    let ev = events_of(&dir);
+    for victim in &victims {
         for kind in ["failure", "restart", "rejoined"] {
             assert!(
                 has_event(&ev, kind, victim),
                 "kill {victim}: no {kind} in {ev:?}"
             );
         }
-        let failure = ev.iter().find(|e| e["event"] == "failure").unwrap();
+        let failure = ev
+            .iter()
+            .find(|e| e["event"] == "failure" && e["service"] == *victim)
+            .unwrap();
         assert_eq!(failure["class"], "signal", "{failure}");
         assert_eq!(failure["signal"], libc::SIGKILL, "{failure}");
-        let rows = trace_tz(&dir);
-        assert_eq!(rows.len(), 801, "kill {victim}: every row is there");
-        let rmse = rmse_from(&rows, kill_t);
-        eprintln!(
-            "kill {victim}: RMSE after the kill {rmse:.5} m, without a kill {base_rmse:.5} m"
-        );
-        assert!(
-            base_rmse > 0.0 && rmse <= 1.25 * base_rmse,
-            "kill {victim}: RMSE after the kill {rmse} vs {base_rmse} without"
-        );
-        let z_min = rows.iter().map(|r| r.1).fold(f64::INFINITY, f64::min);
-        assert!(z_min > 0.1, "kill {victim}: z fell to {z_min}");
-        let s = summary_of(&dir);
-        assert_eq!(s["supervision"]["restarts"], 1, "{}", s["supervision"]);
-        assert_eq!(s["supervision"]["recoveries"], 1, "{}", s["supervision"]);
-        assert_eq!(
-            shm_files(),
-            before,
-            "kill {victim}: nothing of the run is left"
-        );
     }
-}
-
-/// Flies FTC1 with `args` as `services` processes, SIGKILLs `victim`
-/// `after_ms` after the group is up, and checks that it rejoined and that
-/// the trace equals the lockstep run's: the run's folder, events and trace.
-fn killed_flies_the_lockstep_trace(
-    name: &str,
-    args: &[&str],
-    services: usize,
-    after_ms: u64,
-    victim: &str,
-) -> (PathBuf, Vec<Value>, String) {
-    let (dir, out) = fly_group_and(name, args, services, after_ms, |k| {
-        signal(pid_of(k, victim), libc::SIGKILL)
-    });
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "kill {victim}: {err}");
-    let ev = events_of(&dir);
-    assert!(has_event(&ev, "rejoined", victim), "kill {victim}: {ev:?}");
-    let launch = std::fs::read_to_string(dir.join("trace.csv")).unwrap();
+    let rows = trace_tz(&dir);
+    assert_eq!(rows.len(), 1101, "kill each: every row is there");
+    let rmse = rmse_from(&rows, kill_t);
+    eprintln!("kill each: RMSE after the first kill {rmse:.5} m, without a kill {base_rmse:.5} m");
     assert!(
-        launch == sim_trace(&dir, "ftc1"),
-        "kill {victim}: the trace differs from the lockstep run's"
+        base_rmse > 0.0 && rmse <= 1.25 * base_rmse,
+        "kill each: RMSE after the first kill {rmse} vs {base_rmse} without"
     );
-    (dir, ev, launch)
+    let z_min = rows.iter().map(|r| r.1).fold(f64::INFINITY, f64::min);
+    assert!(z_min > 0.1, "kill each: z fell to {z_min}");
+    let s = summary_of(&dir);
+    let n = victims.len() as u64;
+    assert_eq!(s["supervision"]["restarts"], n, "{}", s["supervision"]);
+    assert_eq!(s["supervision"]["recoveries"], n, "{}", s["supervision"]);
+    assert_eq!(shm_files(), before, "kill each: nothing of the run is left");
 }
 
+/// One flight that SIGKILLs every service in turn under `wait`: each
+/// rejoins where it left, and the trace is the lockstep run's, byte for byte.
 #[test]
 fn deterministic_restart_under_wait_sigkill_of_each_service() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let args = ["--duration", "6", "--controller", "ftc1"];
-    for victim in services() {
-        let (dir, _, _) =
-            killed_flies_the_lockstep_trace(&format!("wait-{victim}"), &args, 5, 2500, victim);
-        if victim == "ftc_control" {
-            state_really_restored(&dir);
-        }
+    let args = ["--duration", "10", "--controller", "ftc1"];
+    let victims = services();
+    let (dir, out) = fly_and("wait-each", &args, 2500, |k| {
+        kill_each_in_turn(k, &victims, 1500)
+    });
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "kill each: {err}");
+    let ev = events_of(&dir);
+    for victim in &victims {
+        assert!(has_event(&ev, "rejoined", victim), "kill {victim}: {ev:?}");
     }
+    let launch = std::fs::read_to_string(dir.join("trace.csv")).unwrap();
+    assert!(
+        launch == sim_trace(&dir, "ftc1"),
+        "kill each: the trace differs from the lockstep run's"
+    );
+    state_really_restored(&dir);
 }
 
 #[test]
 fn deterministic_restart_under_wait_of_the_tracker_with_its_map_and_of_the_camera() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    // killed 5 s after the group is up: after the map started (~2 s of
-    // flight), whatever the start-up took
+    // the tracker killed 5 s after the group is up: after the map started
+    // (~2 s of flight), whatever the start-up took; the camera 1.5 s later
     let args = [
         "--duration",
-        "8",
+        "9",
         "--controller",
         "ftc1",
         "--set",
         "slam.source=tracked",
     ];
-    for victim in ["slam_bridge", "camera"] {
-        let (_, ev, launch) = killed_flies_the_lockstep_trace(
-            &format!("wait-tracked-{victim}"),
-            &args,
-            6,
-            5000,
-            victim,
-        );
-        if victim == "slam_bridge" {
-            // the tracker came back with its map and the two frames it
-            // tracks from, and never started a new map
-            let restart = ev
-                .iter()
-                .find(|e| e["event"] == "restart" && e["service"] == victim)
-                .unwrap();
-            let slam = restart["restore"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .find(|n| n["node"] == "slam")
-                .unwrap();
-            assert!(slam["bytes"].as_u64().unwrap() > 2 * 640 * 480, "{restart}");
-            let tracking: Vec<&str> = launch
-                .lines()
-                .skip(1)
-                .map(|l| l.rsplit(',').next().unwrap())
-                .collect();
-            let first = tracking.iter().position(|t| *t == "1").unwrap();
-            assert!(
-                tracking[first..].iter().all(|t| *t == "1"),
-                "tracked without a new map from its first pose on"
-            );
-        }
+    let victims = ["slam_bridge", "camera"];
+    let (dir, out) = fly_group_and("wait-tracked", &args, 6, 5000, |k| {
+        kill_each_in_turn(k, &victims, 1500)
+    });
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "kill each: {err}");
+    let ev = events_of(&dir);
+    for victim in victims {
+        assert!(has_event(&ev, "rejoined", victim), "kill {victim}: {ev:?}");
     }
+    let launch = std::fs::read_to_string(dir.join("trace.csv")).unwrap();
+    assert!(
+        launch == sim_trace(&dir, "ftc1"),
+        "kill each: the trace differs from the lockstep run's"
+    );
+    // the tracker came back with its map and the two frames it tracks
+    // from, and never started a new map
+    let restart = ev
+        .iter()
+        .find(|e| e["event"] == "restart" && e["service"] == "slam_bridge")
+        .unwrap();
+    let slam = restart["restore"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|n| n["node"] == "slam")
+        .unwrap();
+    assert!(slam["bytes"].as_u64().unwrap() > 2 * 640 * 480, "{restart}");
+    let tracking: Vec<&str> = launch
+        .lines()
+        .skip(1)
+        .map(|l| l.rsplit(',').next().unwrap())
+        .collect();
+    let first = tracking.iter().position(|t| *t == "1").unwrap();
+    assert!(
+        tracking[first..].iter().all(|t| *t == "1"),
+        "tracked without a new map from its first pose on"
+    );
 }
 
 /// The inner loop's state handed to the restarted ftc_control equals the

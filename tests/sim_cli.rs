@@ -306,7 +306,8 @@ fn set_paths(v: &toml::Value, prefix: &str, out: &mut Vec<String>) {
 
 /// Random values of every type to every `--set` path: the answer is a
 /// flight (exit 0) or a named refusal (exit 2), never a panic, an abort or
-/// a hang. Bounded in time (HOVERGUARD_FUZZ_S, 90 s); the cases are seeded.
+/// a hang. Bounded in time (HOVERGUARD_FUZZ_S, 45 s on two workers, as
+/// many cases as 90 s on one); the cases are seeded.
 #[test]
 fn fuzz_every_set_path_exits_0_or_2() {
     use std::time::{Duration, Instant};
@@ -357,32 +358,46 @@ fn fuzz_every_set_path_exits_0_or_2() {
         std::env::var("HOVERGUARD_FUZZ_S")
             .ok()
             .and_then(|s| s.parse().ok())
-            .unwrap_or(90),
+            .unwrap_or(45),
     );
     let dir = tmp("fuzz");
     let t0 = Instant::now();
-    let mut rng: u64 = 0x9e37_79b9_7f4a_7c15;
-    let mut next = |n: usize| {
-        rng ^= rng << 13;
-        rng ^= rng >> 7;
-        rng ^= rng << 17;
-        (rng % n as u64) as usize
-    };
-    let (mut cases, mut flown) = (0, 0);
-    // every path once with a random value, then random pairs until the budget
-    let mut i = 0;
-    while t0.elapsed() < budget {
+    // the cases in their seeded order, taken by two workers (both cores)
+    struct Draw {
+        rng: u64,
+        i: usize,
+    }
+    let draw = std::sync::Mutex::new(Draw {
+        rng: 0x9e37_79b9_7f4a_7c15,
+        i: 0,
+    });
+    let next_case = || -> Option<String> {
+        if t0.elapsed() >= budget {
+            return None;
+        }
+        let mut d = draw.lock().unwrap();
+        let i = d.i;
+        let mut next = |n: usize| {
+            d.rng ^= d.rng << 13;
+            d.rng ^= d.rng >> 7;
+            d.rng ^= d.rng << 17;
+            (d.rng % n as u64) as usize
+        };
+        // every path once with a random value, then random pairs until the budget
         let p = if i < paths.len() {
             paths[i].clone()
         } else {
             paths[next(paths.len())].clone()
         };
-        i += 1;
-        let kv = format!("{p}={}", VALUES[next(VALUES.len())]);
+        let v = VALUES[next(VALUES.len())];
+        d.i += 1;
+        Some(format!("{p}={v}"))
+    };
+    let one = |kv: &str, out: &Path| -> bool {
         let mut child = Command::new(env!("CARGO_BIN_EXE_runtime"))
             .args(["sim", "--scenario", "bebop-hover", "--controller", "pd"])
-            .args(["--set", "duration_s=0.3", "--set", &kv, "--out"])
-            .arg(&dir)
+            .args(["--set", "duration_s=0.3", "--set", kv, "--out"])
+            .arg(out)
             .stdout(std::process::Stdio::null())
             .stderr(std::process::Stdio::piped())
             .spawn()
@@ -413,9 +428,28 @@ fn fuzz_every_set_path_exits_0_or_2() {
         if status.code() == Some(2) {
             assert!(err.contains("error"), "--set {kv}: exit 2 says why: {err}");
         }
-        cases += 1;
-        flown += (status.code() == Some(0)) as usize;
-    }
+        status.code() == Some(0)
+    };
+    let (cases, flown) = std::thread::scope(|scope| {
+        let workers: Vec<_> = (0..2)
+            .map(|w| {
+                let out = dir.join(format!("w{w}"));
+                let (next_case, one) = (&next_case, &one);
+                scope.spawn(move || {
+                    let (mut cases, mut flown) = (0usize, 0usize);
+                    while let Some(kv) = next_case() {
+                        cases += 1;
+                        flown += one(&kv, &out) as usize;
+                    }
+                    (cases, flown)
+                })
+            })
+            .collect();
+        workers
+            .into_iter()
+            .map(|w| w.join().unwrap())
+            .fold((0, 0), |a, b| (a.0 + b.0, a.1 + b.1))
+    });
     eprintln!(
         "fuzz: {cases} cases over {} paths, {flown} flew",
         paths.len()
