@@ -117,10 +117,10 @@ fn assert_cases(file: &str, extra: &[&str], names: &[&str]) -> Value {
 #[test]
 fn sensor_campaign() {
     // its results are data (every case flies under `wait`): a clock four
-    // times real time flies the same flights
+    // times real time, two flights at a time, flies the same flights
     let r = assert_cases(
         "sensor.toml",
-        &["--time-scale", "4"],
+        &["--time-scale", "4", "--jobs", "2"],
         &["paper-bursts", "ramp", "negative", "garbage-nan", "spikes"],
     );
     // NaN garbage: flagged and rejected, counted

@@ -4,6 +4,9 @@
 //! names a bound on supervision itself.
 
 use hoverguard_runtime::clock::monotonic_ns;
+use hoverguard_services::faults::RngKind;
+use hoverguard_services::ftc_control::Law;
+use hoverguard_services::process::host::{RtMode, ServiceArgs};
 use serde_json::Value;
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -161,6 +164,33 @@ fn wait_for_n(launcher: u32, n: usize) -> Vec<(u32, String, char)> {
         }
         std::thread::sleep(Duration::from_millis(20));
     }
+}
+
+/// A service's command line for a process the test starts itself (FTC1,
+/// seed 0, no real time), written by the services' own `ServiceArgs`.
+fn service_args(
+    scenario: &Path,
+    rng: RngKind,
+    epoch_ns: u64,
+    run: &str,
+    out: &Path,
+    schema_version: u32,
+) -> Vec<String> {
+    ServiceArgs {
+        scenario: scenario.to_path_buf(),
+        controller: Law::Ftc1,
+        seed: 0,
+        rng,
+        epoch_ns,
+        run: run.to_string(),
+        out: out.to_path_buf(),
+        rt: RtMode::Off,
+        schema_version,
+        incarnation: 0,
+        restore: None,
+        time_scale: 1,
+    }
+    .to_args()
 }
 
 fn finish(child: Child) -> Output {
@@ -439,43 +469,16 @@ fn a_schema_version_mismatch_is_refused_at_connection() {
         .unwrap();
     std::fs::write(&scenario, &show.stdout).unwrap();
     let run = format!("schema-{}", std::process::id());
-    let epoch = (monotonic_ns() + 30_000_000_000).to_string();
-    let args = |v: &str| -> Vec<String> {
-        [
-            "--scenario",
-            scenario.to_str().unwrap(),
-            "--controller",
-            "ftc1",
-            "--seed",
-            "0",
-            "--rng",
-            "simulink",
-            "--epoch-ns",
-            &epoch,
-            "--run",
-            &run,
-            "--out",
-            dir.to_str().unwrap(),
-            "--rt",
-            "off",
-            "--schema-version",
-            v,
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .collect()
-    };
+    let epoch = monotonic_ns() + 30_000_000_000;
+    let args = |v: u32| service_args(&scenario, RngKind::Simulink, epoch, &run, &dir, v);
     let mut plant = Command::new(bin("plant"))
-        .args(args("1"))
+        .args(args(1))
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
     // wait until the plant's streams exist
     std::thread::sleep(Duration::from_millis(500));
-    let sensors = Command::new(bin("sensors"))
-        .args(args("2"))
-        .output()
-        .unwrap();
+    let sensors = Command::new(bin("sensors")).args(args(2)).output().unwrap();
     let err = String::from_utf8_lossy(&sensors.stderr);
     assert_eq!(sensors.status.code(), Some(2), "{err}");
     assert!(
@@ -1313,9 +1316,7 @@ fn deterministic_restart_under_wait_of_the_tracker_with_its_map_and_of_the_camer
 /// The inner loop's state handed to the restarted ftc_control equals the
 /// lockstep flight's at that tick (the integral, bit for bit).
 fn state_really_restored(dir: &Path) {
-    use hoverguard_services::faults::RngKind;
     use hoverguard_services::flight::flight_graph;
-    use hoverguard_services::ftc_control::Law;
     use hoverguard_services::scenario::Scenario;
     use hoverguard_services::sim::Flight;
     let f: Value = serde_json::from_str(
@@ -1619,10 +1620,14 @@ fn the_guard_replaces_an_out_of_range_thrust_from_a_test_publisher_with_the_hove
     let run = format!("guard-{}", std::process::id());
     let epoch = monotonic_ns() + 1_500_000_000;
     let plant = Command::new(bin("plant"))
-        .args(["--scenario", scenario.to_str().unwrap()])
-        .args(["--controller", "ftc1", "--seed", "0", "--rng", "pcg"])
-        .args(["--epoch-ns", &epoch.to_string(), "--run", &run])
-        .args(["--out", dir.to_str().unwrap(), "--rt", "off"])
+        .args(service_args(
+            &scenario,
+            RngKind::Pcg,
+            epoch,
+            &run,
+            &dir,
+            SCHEMA_VERSION,
+        ))
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
@@ -1736,10 +1741,11 @@ end = 6.0
 fn non_finite_sensor_readings_are_data_rejected_alike_by_five_processes_and_the_lockstep_run() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let before = shm_files();
+    // data under `wait`: on a clock four times real time
     let (cwd, out) = fly_bebop_with(
         "sensor-faults",
         SENSOR_FAULTS,
-        &["--duration", "8", "--json"],
+        &["--duration", "8", "--json", "--time-scale", "4"],
     );
     assert!(
         out.status.success(),

@@ -182,27 +182,24 @@ fn lockstep() -> (Vec<f64>, ErrorStats) {
 }
 
 fn service_args(scenario: &str, epoch_ns: u64, run: &str, out: &str) -> Vec<String> {
-    [
-        "--scenario",
-        scenario,
-        "--controller",
-        "ftc1",
-        "--seed",
-        "4",
-        "--rng",
-        "pcg",
-        "--epoch-ns",
-        &epoch_ns.to_string(),
-        "--run",
-        run,
-        "--out",
-        out,
-        "--rt",
-        "off",
-    ]
-    .iter()
-    .map(|a| a.to_string())
-    .collect()
+    use hoverguard_services::faults::RngKind;
+    use hoverguard_services::ftc_control::Law;
+    use hoverguard_services::process::host::{RtMode, ServiceArgs};
+    ServiceArgs {
+        scenario: scenario.into(),
+        controller: Law::Ftc1,
+        seed: 4,
+        rng: RngKind::Pcg,
+        epoch_ns,
+        run: run.into(),
+        out: out.into(),
+        rt: RtMode::Off,
+        schema_version: hoverguard_schemas::SCHEMA_VERSION,
+        incarnation: 0,
+        restore: None,
+        time_scale: 1,
+    }
+    .to_args()
 }
 
 /// The five service binaries plus this one as `probe`, on one epoch; the

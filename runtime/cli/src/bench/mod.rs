@@ -89,7 +89,7 @@ impl Plan {
                 periodic_s: [0.2, 0.3, 0.5],
                 chain_s: 0.0,
                 layout_rounds: 1,
-                layout_s: 3.0,
+                layout_s: 1.5,
                 campaign_seeds: 20,
                 step_flights: 3,
             }
