@@ -202,7 +202,9 @@ fn default_launch_flies_five_processes() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let before = shm_files();
     let cwd = tmp("default");
-    let child = spawn_launch(&[], &cwd);
+    // the default flight, whose claim is data (the trace under `wait`, the
+    // outputs), on a clock four times real time
+    let child = spawn_launch(&["--time-scale", "4"], &cwd);
     let pid = child.id();
     let kids = wait_for_group(pid);
     let mut names: Vec<String> = kids.iter().map(|k| k.1.clone()).collect();
@@ -1241,10 +1243,19 @@ fn survival_under_hold_sigkill_of_each_service_mid_flight() {
 #[test]
 fn deterministic_restart_under_wait_sigkill_of_each_service() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let args = ["--duration", "10", "--controller", "ftc1"];
+    // data under `wait`: on a clock twice real time, the kills at about
+    // 1, 2.5, 4, 5.5 and 7 s of flight
+    let args = [
+        "--duration",
+        "10",
+        "--controller",
+        "ftc1",
+        "--time-scale",
+        "2",
+    ];
     let victims = services();
-    let (dir, out) = fly_and("wait-each", &args, 2500, |k| {
-        kill_each_in_turn(k, &victims, 1500)
+    let (dir, out) = fly_and("wait-each", &args, 1500, |k| {
+        kill_each_in_turn(k, &victims, 750)
     });
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "kill each: {err}");
@@ -1263,8 +1274,9 @@ fn deterministic_restart_under_wait_sigkill_of_each_service() {
 #[test]
 fn deterministic_restart_under_wait_of_the_tracker_with_its_map_and_of_the_camera() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    // the tracker killed 5 s after the group is up: after the map started
-    // (~2 s of flight), whatever the start-up took; the camera 1.5 s later
+    // on a clock twice real time: the tracker killed 3 s after the group
+    // is up, after the map started (~2 s of flight), whatever the start-up
+    // took; the camera 1.5 s of flight later
     let args = [
         "--duration",
         "9",
@@ -1272,10 +1284,12 @@ fn deterministic_restart_under_wait_of_the_tracker_with_its_map_and_of_the_camer
         "ftc1",
         "--set",
         "slam.source=tracked",
+        "--time-scale",
+        "2",
     ];
     let victims = ["slam_bridge", "camera"];
-    let (dir, out) = fly_group_and("wait-tracked", &args, 6, 5000, |k| {
-        kill_each_in_turn(k, &victims, 1500)
+    let (dir, out) = fly_group_and("wait-tracked", &args, 6, 3000, |k| {
+        kill_each_in_turn(k, &victims, 750)
     });
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "kill each: {err}");

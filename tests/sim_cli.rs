@@ -282,6 +282,44 @@ fn set_changes_the_flight() {
     assert_eq!(c["controllers"]["pd"]["detection"]["bursts"], 1);
 }
 
+/// `sim --duration S` is `launch --duration S`: `--set duration_s=S`, with
+/// the same refusal of a bad value.
+#[test]
+fn duration_flies_as_long_as_launch_s() {
+    let dir = tmp("duration");
+    let by_flag = dir.join("flag");
+    let by_set = dir.join("set");
+    for (out, how) in [
+        (&by_flag, ["--duration", "12"]),
+        (&by_set, ["--set", "duration_s=12"]),
+    ] {
+        let o = runtime(
+            &[
+                &[
+                    "sim",
+                    "--controller",
+                    "ftc1",
+                    "--out",
+                    out.to_str().unwrap(),
+                ][..],
+                &how[..],
+            ]
+            .concat(),
+        );
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let a = std::fs::read_to_string(by_flag.join("trace.csv")).unwrap();
+    assert_eq!(a.lines().count(), 1202, "header + 1201 ticks of 12 s");
+    assert_eq!(
+        a,
+        std::fs::read_to_string(by_set.join("trace.csv")).unwrap()
+    );
+    let bad = runtime(&["sim", "--duration=-3"]);
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert_eq!(bad.status.code(), Some(2), "{err}");
+    assert!(err.contains("duration_s"), "{err}");
+}
+
 /// Every `--set` path of a scenario, as dotted keys (`faults.0.start`).
 fn set_paths(v: &toml::Value, prefix: &str, out: &mut Vec<String>) {
     match v {

@@ -268,7 +268,7 @@ fn launch_cmd(a: LaunchArgs) -> Result<ExitCode> {
     } else {
         hoverguard_services::process::host::RtMode::Auto
     };
-    let code = launch::launch(launch::LaunchArgs {
+    let code = launch::launch(&launch::LaunchArgs {
         seed: a.seed.unwrap_or(s.seed),
         scenario: s,
         law,

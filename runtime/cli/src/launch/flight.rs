@@ -1,0 +1,691 @@
+//! One launch in its phases: set-up (the `--out` folder, real time, the
+//! run's shared memory, the services started on one epoch), the flight
+//! (data, exits, faults, stalls and restarts, progress), teardown (the group
+//! stopped or waited for, what dead nodes left removed) and the report.
+
+use super::inject::Injector;
+use super::monitor::Monitor;
+use super::probe::probe_group;
+use super::results::{
+    clear_results, log_tail, read_timing, EndedSummary, LaunchSummary, OutLock, ServiceEntry,
+    SupervisionSummary,
+};
+use super::supervise::{self, EventLog, FlightClock, GiveUp, Restart, Snapshots, Supervisor};
+use crate::args::Usage;
+use crate::report::{timing_table, verdicts, RealtimeSummary};
+use crate::{campaign, plots, report};
+use anyhow::{Context, Result};
+use hoverguard_runtime::clock::monotonic_ns;
+use hoverguard_runtime::group::{self, ChildSpec, Exit, ProcessGroup};
+use hoverguard_runtime::restore::RestoreFile;
+use hoverguard_runtime::rt::{DmaLatencyGuard, Setting};
+use hoverguard_runtime::signals;
+use hoverguard_runtime::space::RunSpace;
+use hoverguard_runtime::transport::Transport;
+use hoverguard_runtime::Schedule;
+use hoverguard_schemas::SCHEMA_VERSION;
+use hoverguard_services::faults::RngKind;
+use hoverguard_services::flight::graph_of;
+use hoverguard_services::ftc_control::{Law, Mode};
+use hoverguard_services::graph::Graph;
+use hoverguard_services::process::binary_dir;
+use hoverguard_services::process::host::{RtMode, ServiceArgs};
+use hoverguard_services::scenario::{OnTimeout, Scenario};
+use hoverguard_services::sim::{FlightResult, Scorer};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::PathBuf;
+use std::time::Duration;
+
+pub struct LaunchArgs {
+    pub scenario: Scenario,
+    pub law: Law,
+    pub seed: u64,
+    pub rng: RngKind,
+    pub out: PathBuf,
+    pub rt: RtMode,
+    pub json: bool,
+    /// The flight's clock against real time (1: real time).
+    pub time_scale: u64,
+}
+
+/// What the set-up holds for the whole launch.
+struct SetUp {
+    _lock: OutLock,
+    scenario_file: PathBuf,
+    /// Real-time settings the system refuses, one line each.
+    warnings: Vec<String>,
+    dma: Option<DmaLatencyGuard>,
+    dma_held: bool,
+    run: String,
+    /// The run's iceoryx2 files; removed when the last of its processes ends.
+    space: RunSpace,
+}
+
+/// The launcher's own view of the streams, dropped in this order.
+struct Io {
+    mon: Monitor,
+    snaps: Snapshots,
+    _transport: Transport,
+}
+
+/// How the flight ended: a failure, a stop request, or neither.
+#[derive(Default)]
+struct Ended {
+    failure: Option<GiveUp>,
+    stopped_by: Option<i32>,
+}
+
+/// A launch: the graph built once, and what each phase hands the next.
+pub struct Launch<'a> {
+    a: &'a LaunchArgs,
+    graph: Graph,
+    sched: Schedule,
+    /// The services, in the graph's stop order (consumers first).
+    services: Vec<&'static str>,
+    setup: SetUp,
+    io: Option<Io>,
+    sup: Supervisor,
+    group: ProcessGroup,
+    service_args: ServiceArgs,
+    clock: FlightClock,
+    exits: Vec<Exit>,
+}
+
+/// Flies `a` and returns the launcher's exit code.
+pub fn launch(a: &LaunchArgs) -> Result<i32> {
+    signals::install();
+    if a.time_scale > 1 && a.scenario.timing.on_timeout != OnTimeout::Wait {
+        return Err(Usage(format!(
+            "--time-scale {}: the scenario's timing.on_timeout is \"hold\", whose flight depends on real time; a faster clock flies only under \"wait\"",
+            a.time_scale
+        ))
+        .into());
+    }
+    let graph = graph_of(&a.scenario);
+    let setup = set_up(a, &graph)?;
+    let mut l = Launch::start(a, graph, setup)?;
+    let mut inj = Injector::new(&a.scenario, a.scenario.timing.pin_cpu());
+    let ended = l.fly(&mut inj);
+    l.tear_down(&ended, &mut inj);
+    l.report(ended)
+}
+
+/// The `--out` folder, the real-time settings and the run's shared memory.
+fn set_up(a: &LaunchArgs, graph: &Graph) -> Result<SetUp> {
+    let (s, out) = (&a.scenario, &a.out);
+    std::fs::create_dir_all(out)
+        .with_context(|| format!("cannot create --out {}", out.display()))?;
+    let lock = OutLock::take(out)?;
+    clear_results(out)?;
+    let scenario_file = out.join("scenario.toml");
+    std::fs::write(&scenario_file, s.to_toml())
+        .with_context(|| format!("cannot write {}", scenario_file.display()))?;
+    // real-time settings: warn once here; the services apply them
+    let mut warnings = Vec::new();
+    let mut dma = None;
+    if a.rt != RtMode::Off {
+        let probe = probe_group(s, graph);
+        warnings = probe.lines();
+        match DmaLatencyGuard::hold_zero() {
+            Ok(g) => dma = Some(g),
+            // the probe already named it, unless it changed since
+            Err(e) if probe.line(Setting::CpuDmaLatency).is_none() => warnings.push(e.to_string()),
+            Err(_) => {}
+        }
+        if a.rt == RtMode::Require && !warnings.is_empty() {
+            return Err(Usage(format!("--rt: the system refuses: {}", warnings.join("; "))).into());
+        }
+        for w in &warnings {
+            eprintln!("warning: real-time setting not in force: {w}");
+        }
+        if !warnings.is_empty() {
+            eprintln!("launch: flying without them; `runtime doctor` gives the fix for each");
+        }
+    }
+    let run = hoverguard_runtime::space::new_run_id(std::process::id(), monotonic_ns());
+    let space = RunSpace::open(&run).map_err(|e| {
+        Usage(format!(
+            "cannot set up the run's shared memory: {e} (see `runtime doctor`)"
+        ))
+    })?;
+    Ok(SetUp {
+        _lock: lock,
+        scenario_file,
+        warnings,
+        dma_held: dma.is_some(),
+        dma,
+        run,
+        space,
+    })
+}
+
+impl<'a> Launch<'a> {
+    /// The monitor, the supervisor and the services, started on one epoch.
+    fn start(a: &'a LaunchArgs, graph: Graph, setup: SetUp) -> Result<Self> {
+        let (s, out) = (&a.scenario, &a.out);
+        let sched = graph.schedule(s);
+        let transport = Transport::new("hoverguard.launcher", &setup.space, SCHEMA_VERSION)?;
+        let ticks = s.last_tick() as usize + 1;
+        let mon = Monitor::new(&transport, &graph, s, ticks, &out.join("trace.csv"))?;
+        let snaps = Snapshots::new(&transport, &graph)?;
+        let epoch_ns = monotonic_ns() + s.timing.startup_ms * 1_000_000;
+        let clock = FlightClock {
+            epoch_ns,
+            scale: a.time_scale,
+        };
+        let events = EventLog::create(&out.join("events.jsonl"), clock)?;
+        let sup = Supervisor::new(&graph, s, epoch_ns, events);
+        let service_args = ServiceArgs {
+            scenario: setup.scenario_file.clone(),
+            controller: a.law,
+            seed: a.seed,
+            rng: a.rng,
+            epoch_ns,
+            run: setup.run.clone(),
+            out: out.clone(),
+            rt: a.rt,
+            schema_version: SCHEMA_VERSION,
+            incarnation: 0,
+            restore: None,
+            time_scale: a.time_scale,
+        };
+        let services = graph.stop_order(s);
+        // start in chain order: the plant first
+        let specs: Vec<ChildSpec> = services
+            .iter()
+            .rev()
+            .map(|n| spec(out, n, &service_args, false))
+            .collect();
+        let group = ProcessGroup::spawn(specs, setup.space.config())?;
+        let mut l = Self {
+            a,
+            graph,
+            sched,
+            services,
+            setup,
+            io: Some(Io {
+                mon,
+                snaps,
+                _transport: transport,
+            }),
+            sup,
+            group,
+            service_args,
+            clock,
+            exits: Vec::new(),
+        };
+        l.announce();
+        Ok(l)
+    }
+
+    fn io(&mut self) -> &mut Io {
+        self.io
+            .as_mut()
+            .expect("the streams are open until the report")
+    }
+
+    /// The `launch` event, and the header lines.
+    fn announce(&mut self) {
+        let (a, s) = (self.a, &self.a.scenario);
+        let pids = self.group.pids();
+        let run = self.setup.run.clone();
+        self.sup.events.emit(
+            "launch",
+            serde_json::json!({
+                "run": run,
+                "scenario": s.name,
+                "controller": a.law.name(),
+                "seed": a.seed,
+                "on_timeout": s.timing.on_timeout,
+                "supervision": s.supervision,
+                "pids": pids.iter().map(|(n, p)| (n.clone(), *p)).collect::<std::collections::BTreeMap<_, _>>(),
+            }),
+        );
+        if !a.json {
+            eprintln!(
+                "launch: {} · {} · seed {} · {:.1} s · run {run} · {}",
+                s.name,
+                a.law.name(),
+                a.seed,
+                s.duration_s,
+                pids.iter()
+                    .map(|(n, p)| format!("{n}={p}"))
+                    .collect::<Vec<_>>()
+                    .join(" ")
+            );
+            eprintln!(
+                "launch: iceoryx2 files in {} (`iox2` sees the run when started there)",
+                self.setup.space.dir().display()
+            );
+        }
+    }
+
+    /// The flight: every 5 ms the data, the exits, the faults due, the
+    /// stalls, the restarts due, the rejoins and the progress.
+    fn fly(&mut self, inj: &mut Injector) -> Ended {
+        let (a, s) = (self.a, &self.a.scenario);
+        let bar = progress_bar(a.json, s.last_tick() + 1);
+        let tick_s = s.tick_s();
+        let mut nodes_checked = false;
+        let mut next_line_tick = (5.0 / tick_s) as u64;
+        let mut ended = Ended::default();
+        loop {
+            std::thread::sleep(Duration::from_millis(5));
+            // the data first: what a dying service sent is read before it is judged
+            if let Err(g) = self.poll_data() {
+                ended.failure = Some(g);
+                break;
+            }
+            ended.failure = self.reap();
+            if ended.failure.is_some() {
+                break;
+            }
+            if !inj.is_empty() {
+                let flight_s = self.clock.flight_s(monotonic_ns());
+                inj.poll(flight_s, &mut self.group, &mut self.sup.events);
+            }
+            let (sup, group, io) = (
+                &mut self.sup,
+                &mut self.group,
+                self.io.as_ref().expect("open"),
+            );
+            sup.check_stalls(&io.mon, &mut |name| group.signal(name, libc::SIGKILL));
+            for r in self.sup.due() {
+                if let Err(g) = self.restart(&r, &bar) {
+                    ended.failure = Some(g);
+                }
+            }
+            if ended.failure.is_some() {
+                break;
+            }
+            let io = self.io.as_ref().expect("open");
+            self.sup.check_rejoins(&io.mon);
+            if !nodes_checked && monotonic_ns() >= self.clock.epoch_ns {
+                nodes_checked = true;
+                self.check_nodes(&bar);
+            }
+            if signals::stop_requested() {
+                ended.stopped_by = signals::stop_signal();
+                break;
+            }
+            self.show_progress(&bar, &mut next_line_tick);
+            if self.sup.all_completed() || (self.group.running() == 0 && !self.sup.restarting()) {
+                break;
+            }
+        }
+        bar.finish_and_clear();
+        ended
+    }
+
+    /// Reads what the streams brought; a sample the monitor cannot accept
+    /// (NaN, another schema version) ends the run cleanly.
+    fn poll_data(&mut self) -> Result<(), GiveUp> {
+        let io = self.io();
+        let polled = io.mon.poll().and_then(|()| io.snaps.poll());
+        if let Err(e) = polled {
+            return Err(GiveUp {
+                why: format!("monitor: {e:#}"),
+                code: 1,
+            });
+        }
+        let notes: Vec<_> = self.io().mon.notes.drain(..).collect();
+        for (kind, v) in notes {
+            self.sup.events.emit(kind, v);
+        }
+        Ok(())
+    }
+
+    /// Judges each service that ended; the first failure past the policy.
+    fn reap(&mut self) -> Option<GiveUp> {
+        let mut failure = None;
+        for e in self.group.poll() {
+            let io = self.io.as_mut().expect("open");
+            io.mon.poll().ok();
+            io.snaps.poll().ok();
+            if let Err(g) = self.sup.on_exit(&e, &io.mon) {
+                failure = failure.or(Some(g));
+            }
+            self.exits.push(e);
+        }
+        failure
+    }
+
+    /// Restarts one service with its nodes' last snapshots.
+    fn restart(&mut self, r: &Restart, bar: &ProgressBar) -> Result<(), GiveUp> {
+        let out = &self.a.out;
+        // read what the dead node sent, then free its port slots
+        let prep0 = monotonic_ns();
+        let io = self.io.as_mut().expect("open");
+        io.mon.poll().ok();
+        io.snaps.poll().ok();
+        let restore = io
+            .snaps
+            .choose(&self.graph, &self.sched, &self.a.scenario, r.service);
+        let file = out
+            .join("restore")
+            .join(format!("{}.{}.json", r.service, r.incarnation));
+        let rf = RestoreFile {
+            service: r.service.to_string(),
+            incarnation: r.incarnation,
+            nodes: restore.clone(),
+        };
+        let started = rf.write(&file).map_err(|e| e.to_string()).and_then(|()| {
+            let again = ServiceArgs {
+                incarnation: r.incarnation,
+                restore: Some(file.clone()),
+                ..self.service_args.clone()
+            };
+            self.group
+                .respawn(spec(out, r.service, &again, true))
+                .map_err(|e| e.to_string())
+        });
+        // the replacement sets up meanwhile, and waits for its publisher slots
+        let spawned_ms = (monotonic_ns() - prep0) as f64 / 1e6;
+        let cleaned = supervise::clean_dead(&self.setup.space, r.service);
+        let clean_ms = (monotonic_ns() - prep0) as f64 / 1e6 - spawned_ms;
+        match started {
+            Ok(pid) => {
+                self.sup
+                    .restarted(r, pid, &restore, cleaned, (clean_ms, spawned_ms));
+                if !self.a.json {
+                    bar.println(format!(
+                        "launch: restarted `{}` (incarnation {}, pid {pid})",
+                        r.service, r.incarnation
+                    ));
+                }
+                Ok(())
+            }
+            Err(why) => Err(self.sup.restart_failed(r, why)),
+        }
+    }
+
+    /// Liveness through iceoryx2: every service has a node by the epoch.
+    fn check_nodes(&self, bar: &ProgressBar) {
+        let live = group::live_node_names(self.setup.space.config());
+        let missing: Vec<&str> = self
+            .services
+            .iter()
+            .copied()
+            .filter(|n| {
+                let prefix = format!("hoverguard.{n}.");
+                !live.iter().any(|l| l.starts_with(&prefix))
+            })
+            .collect();
+        if !missing.is_empty() && !self.a.json {
+            bar.println(format!(
+                "warning: no iceoryx2 node yet at the epoch for: {}",
+                missing.join(", ")
+            ));
+        }
+    }
+
+    /// The progress bar, or a plain line every 5 s of flight without a terminal.
+    fn show_progress(&self, bar: &ProgressBar, next_line_tick: &mut u64) {
+        let s = &self.a.scenario;
+        let tick_s = s.tick_s();
+        let mon = &self.io.as_ref().expect("open").mon;
+        let line = format!(
+            "t {:5.1}/{:.1} s · mode {} · alarms {} · deadline misses {} · restarts {}",
+            mon.done_ticks as f64 * tick_s,
+            s.duration_s,
+            Mode::try_from(mon.mode).map_or("unknown", Mode::label),
+            mon.episodes.episodes().len(),
+            mon.misses(),
+            self.sup.counts.restarts
+        );
+        bar.set_position(mon.done_ticks);
+        if bar.is_hidden() {
+            if !self.a.json && mon.done_ticks >= *next_line_tick {
+                eprintln!("launch: {line}");
+                *next_line_tick += (5.0 / tick_s) as u64;
+            }
+        } else {
+            bar.set_message(line);
+        }
+    }
+
+    /// Ends the faults, stops (or waits for) the group, removes what dead
+    /// nodes left, reads the last data, and lets go of `/dev/cpu_dma_latency`.
+    fn tear_down(&mut self, ended: &Ended, inj: &mut Injector) {
+        inj.finish(&mut self.group);
+        if ended.failure.is_some() || ended.stopped_by.is_some() {
+            let why = ended
+                .failure
+                .as_ref()
+                .map(|f| f.why.clone())
+                .unwrap_or_else(|| {
+                    format!(
+                        "stopped by {}",
+                        group::signal_name(ended.stopped_by.unwrap_or(0))
+                    )
+                });
+            self.sup.close(&why);
+            eprintln!("launch: {why}; stopping the group");
+            let stopped = self
+                .group
+                .stop_in_order(&self.services, Duration::from_millis(500));
+            self.exits.extend(stopped);
+        } else {
+            let waited = self.group.wait_all(Duration::from_secs(2));
+            self.exits.extend(waited);
+        }
+        let cleaned = group::remove_dead_nodes(self.setup.space.config());
+        if cleaned > 0 {
+            eprintln!("launch: removed what {cleaned} dead node(s) left in shared memory");
+        }
+        self.io().mon.poll().ok();
+        self.setup.dma = None;
+    }
+
+    /// Each service's entry in `summary.json`: its last incarnation's end.
+    fn entries(&self) -> Vec<ServiceEntry> {
+        let last_exit = |n: &str| self.exits.iter().rev().find(|e| e.name == n);
+        self.services
+            .iter()
+            .rev()
+            .map(|n| {
+                let e = last_exit(n);
+                ServiceEntry {
+                    name: n.to_string(),
+                    pid: e.map_or(0, |e| e.pid),
+                    exit: e.map_or("unknown".into(), |e| e.describe()),
+                    code: e.and_then(|e| e.code()),
+                    signal: e.and_then(|e| e.signal()),
+                    signal_sent_by_launcher: e
+                        .is_some_and(|e| e.signal().is_some() && e.signal() == e.sent),
+                    log: self
+                        .a
+                        .out
+                        .join("logs")
+                        .join(format!("{n}.log"))
+                        .display()
+                        .to_string(),
+                }
+            })
+            .collect()
+    }
+
+    fn realtime(&self) -> RealtimeSummary {
+        RealtimeSummary {
+            mode: self.a.rt,
+            cpu_dma_latency_zero: self.setup.dma_held,
+            warnings: self.setup.warnings.clone(),
+        }
+    }
+
+    /// The report: a failed or stopped flight's summary and exit code, or
+    /// the flight's timing, verdicts, results and figures.
+    fn report(mut self, ended: Ended) -> Result<i32> {
+        let entries = self.entries();
+        let supervision = SupervisionSummary::of(&self.sup.counts, &[]);
+        if let Some(f) = ended.failure {
+            // what is written of the trace stays; its end is where the flight stopped
+            self.close_streams();
+            // an I/O error here is reported after the failure, never instead of it
+            let written = self.write_ended(format!("failed: {}", f.why), &entries, &supervision);
+            eprintln!("error: {}", f.why);
+            for e in &entries {
+                eprintln!("  {}  (log: {})", e.exit, e.log);
+            }
+            if let Some(first) = self.exits.iter().find(|e| !e.ok()) {
+                let log = self.a.out.join("logs").join(format!("{}.log", first.name));
+                if let Some(tail) = log_tail(&log) {
+                    eprintln!("  last lines of {}.log:\n{tail}", first.name);
+                }
+            }
+            if let Err(e) = written {
+                eprintln!("error: also: {e:#}");
+            }
+            return Ok(f.code);
+        }
+        if let Some(sig) = ended.stopped_by {
+            self.close_streams();
+            let why = format!("stopped by {}", group::signal_name(sig));
+            self.write_ended(why.clone(), &entries, &supervision)?;
+            eprintln!("launch: {why}; every service ended");
+            return Ok(128 + sig);
+        }
+        self.report_results(entries)
+    }
+
+    /// Ends the trace and drops the launcher's subscribers.
+    fn close_streams(&mut self) {
+        if let Some(mut io) = self.io.take() {
+            let _ = io.mon.finish();
+        }
+    }
+
+    fn write_ended(
+        &self,
+        outcome: String,
+        entries: &[ServiceEntry],
+        supervision: &SupervisionSummary,
+    ) -> Result<()> {
+        let e = EndedSummary {
+            scenario: &self.a.scenario.name,
+            controller: self.a.law.name(),
+            run: &self.setup.run,
+            outcome,
+            iceoryx2_root: self.setup.space.dir().display().to_string(),
+            services: entries,
+            realtime: self.realtime(),
+            supervision,
+        };
+        report::write_json(&self.a.out.join("summary.json"), &e)
+    }
+
+    /// A completed flight: scored, summarised, drawn and printed.
+    fn report_results(mut self, entries: Vec<ServiceEntry>) -> Result<i32> {
+        let (a, s, out) = (self.a, &self.a.scenario, &self.a.out);
+        let timing = read_timing(out, &self.services)?;
+        let supervision = SupervisionSummary::of(&self.sup.counts, &timing);
+        let verdict = verdicts(&timing);
+        let mut io = self.io.take().expect("open");
+        let rows = io.mon.finish()?.to_vec();
+        let mut scorer = Scorer::new(s);
+        for k in 0..rows.len() as u64 {
+            let t = io
+                .mon
+                .score_inputs(k)
+                .ok_or_else(|| anyhow::anyhow!("the monitor lost tick {k}"))?;
+            scorer.push(k, t);
+        }
+        let (rmse, detection) = scorer.finish(&io.mon.episodes.episodes());
+        let flight = FlightResult {
+            law: a.law,
+            seed: a.seed,
+            rmse,
+            detection,
+            trace: None,
+        };
+        let mut summary = campaign::summarise(s, &[a.law], &[a.seed], a.rng, vec![vec![flight]]);
+        summary.elapsed_s = s.duration_s;
+        plots::write_figures(out, &[(a.law.name(), &rows)], s.detector.j_th)?;
+        let launch_summary = LaunchSummary {
+            scenario: &s.name,
+            controller: a.law.name(),
+            seed: a.seed,
+            rng: a.rng,
+            duration_s: s.duration_s,
+            run: &self.setup.run,
+            epoch_ns: self.clock.epoch_ns,
+            schema_version: SCHEMA_VERSION,
+            time_scale: a.time_scale,
+            iceoryx2_root: self.setup.space.dir().display().to_string(),
+            services: entries,
+            realtime: self.realtime(),
+            supervision,
+            timing,
+            verdict: verdict.clone(),
+            flight: &summary,
+        };
+        report::write_json(&out.join("summary.json"), &launch_summary)?;
+        drop(io);
+        if a.json {
+            println!("{}", serde_json::to_string_pretty(&launch_summary)?);
+        } else {
+            print_results(a, &launch_summary, &verdict, &summary);
+        }
+        Ok(0)
+    }
+}
+
+/// The timing table, the flight's result and the supervision's counts.
+fn print_results(
+    a: &LaunchArgs,
+    l: &LaunchSummary<'_>,
+    verdict: &[crate::report::Verdict],
+    summary: &crate::summary::Summary,
+) {
+    print!("{}", timing_table(&l.timing, verdict, &l.realtime));
+    if a.time_scale > 1 {
+        println!(
+            "time scale {}: the flight's clock ran {} times faster than real time; the periods and deadlines above are the schedule's over {}",
+            a.time_scale, a.time_scale, a.time_scale
+        );
+    }
+    println!();
+    print!("{}", report::single_seed_table(summary));
+    let sv = &l.supervision;
+    if sv.restarts > 0 || sv.failures > 0 {
+        println!(
+            "\nsupervision: {} failures, {} restarts ({} after a stall), {} rejoined; restart time {}",
+            sv.failures,
+            sv.restarts,
+            sv.stalls_killed,
+            sv.recoveries,
+            sv.restart_ms
+                .iter()
+                .map(|m| format!("{m:.0} ms"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
+    eprintln!("wrote {}", a.out.display());
+}
+
+/// A service's child: its binary beside `runtime`, its log under `out`.
+fn spec(out: &std::path::Path, n: &str, args: &ServiceArgs, append: bool) -> ChildSpec {
+    ChildSpec {
+        name: n.to_string(),
+        program: binary_dir().join(n),
+        args: args.to_args(),
+        log: out.join("logs").join(format!("{n}.log")),
+        append,
+    }
+}
+
+fn progress_bar(hidden: bool, len: u64) -> ProgressBar {
+    let bar = if hidden {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(len)
+    };
+    bar.set_style(
+        ProgressStyle::with_template("{prefix} [{bar:30}] {msg}")
+            .expect("template")
+            .progress_chars("=> "),
+    );
+    bar.set_prefix("flying");
+    bar
+}

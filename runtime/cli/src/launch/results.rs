@@ -1,0 +1,194 @@
+//! What a launch writes and reads back: the `--out` lock and the stale
+//! results it clears, `summary.json`'s shapes, the services' timing files.
+
+use crate::report::{RealtimeSummary, Verdict};
+use crate::summary::Summary;
+use anyhow::{Context, Result};
+use hoverguard_services::faults::RngKind;
+use hoverguard_services::process::host::ServiceTiming;
+use serde::Serialize;
+use std::path::Path;
+
+#[derive(Serialize)]
+pub(super) struct ServiceEntry {
+    pub(super) name: String,
+    pub(super) pid: u32,
+    pub(super) exit: String,
+    /// Exit status, when it exited.
+    pub(super) code: Option<i32>,
+    /// The signal that ended it, when one did.
+    pub(super) signal: Option<i32>,
+    /// The launcher sent that signal itself (its shutdown), so it is no failure.
+    pub(super) signal_sent_by_launcher: bool,
+    pub(super) log: String,
+}
+
+/// What `summary.json` holds when the group did not fly to the end.
+#[derive(Serialize)]
+pub(super) struct EndedSummary<'a> {
+    pub(super) scenario: &'a str,
+    pub(super) controller: &'a str,
+    pub(super) run: &'a str,
+    pub(super) outcome: String,
+    pub(super) iceoryx2_root: String,
+    pub(super) services: &'a [ServiceEntry],
+    pub(super) realtime: RealtimeSummary,
+    pub(super) supervision: &'a SupervisionSummary,
+}
+
+pub(super) fn is_real_time(scale: &u64) -> bool {
+    *scale == 1
+}
+
+#[derive(Serialize)]
+pub(super) struct LaunchSummary<'a> {
+    pub(super) scenario: &'a str,
+    pub(super) controller: &'a str,
+    pub(super) seed: u64,
+    pub(super) rng: RngKind,
+    pub(super) duration_s: f64,
+    pub(super) run: &'a str,
+    pub(super) epoch_ns: u64,
+    pub(super) schema_version: u32,
+    /// The flight's clock against real time, when not 1 (`--time-scale`):
+    /// its periods, deadlines and latencies are then not the vehicle's.
+    #[serde(skip_serializing_if = "is_real_time")]
+    pub(super) time_scale: u64,
+    pub(super) iceoryx2_root: String,
+    pub(super) services: Vec<ServiceEntry>,
+    pub(super) realtime: RealtimeSummary,
+    pub(super) supervision: SupervisionSummary,
+    pub(super) timing: Vec<ServiceTiming>,
+    pub(super) verdict: Vec<Verdict>,
+    pub(super) flight: &'a Summary,
+}
+
+/// Files of a finished run that a new run into the same `--out` replaces.
+pub(super) const RESULT_FILES: &[&str] = &[
+    "summary.json",
+    "trace.csv",
+    "events.jsonl",
+    "scenario.toml",
+    "fig7_detection.png",
+    "fig7_detection.svg",
+    "fig8_control.png",
+    "fig8_control.svg",
+];
+
+/// An exclusive `flock` on `<out>/.launch.lock`, held for the whole launch:
+/// a second launch into the same `--out` is refused and the first undisturbed.
+pub(super) struct OutLock(#[allow(dead_code)] std::fs::File);
+
+impl OutLock {
+    pub(super) fn take(out: &Path) -> Result<Self> {
+        let p = out.join(".launch.lock");
+        let f = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .read(true)
+            .write(true)
+            .open(&p)
+            .with_context(|| format!("cannot open {}", p.display()))?;
+        // SAFETY: flock on a descriptor we own.
+        let ok = unsafe {
+            libc::flock(
+                std::os::fd::AsRawFd::as_raw_fd(&f),
+                libc::LOCK_EX | libc::LOCK_NB,
+            ) == 0
+        };
+        if !ok {
+            let holder = std::fs::read_to_string(&p).unwrap_or_default();
+            return Err(crate::args::Usage(format!(
+                "--out {}: another launch is writing there ({}); give another --out or wait for it",
+                out.display(),
+                holder.trim()
+            ))
+            .into());
+        }
+        use std::io::Write;
+        let mut w = &f;
+        let _ = f.set_len(0);
+        let _ = writeln!(w, "pid {}", std::process::id());
+        Ok(Self(f))
+    }
+}
+
+/// Removes what an earlier run left in `out`, so that no stale result
+/// survives a failed run: its result files, and the files of `timing/`,
+/// `logs/` and `restore/` (nothing else in `out` is touched).
+pub(super) fn clear_results(out: &Path) -> Result<()> {
+    for f in RESULT_FILES {
+        let p = out.join(f);
+        match std::fs::remove_file(&p) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(e).with_context(|| format!("cannot remove {}", p.display())),
+        }
+    }
+    for d in ["timing", "logs", "restore"] {
+        let dir = out.join(d);
+        std::fs::create_dir_all(&dir)
+            .with_context(|| format!("cannot create {}", dir.display()))?;
+        for e in std::fs::read_dir(&dir)?.flatten() {
+            if e.file_type().is_ok_and(|t| t.is_file()) {
+                std::fs::remove_file(e.path())
+                    .with_context(|| format!("cannot remove {}", e.path().display()))?;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The supervision's counts in `summary.json`.
+#[derive(Serialize, Clone, Debug, Default)]
+pub(super) struct SupervisionSummary {
+    pub failures: u64,
+    pub restarts: u64,
+    pub stalls_killed: u64,
+    pub recoveries: u64,
+    pub given_up: u64,
+    /// Ticks on which a consumer held an older sample (its input timed out).
+    pub input_timeouts: u64,
+    /// Death → the replacement's first release sent [ms], per restart.
+    pub restart_ms: Vec<f64>,
+}
+
+impl SupervisionSummary {
+    pub(super) fn of(c: &super::supervise::Counts, timing: &[ServiceTiming]) -> Self {
+        Self {
+            failures: c.failures,
+            restarts: c.restarts,
+            stalls_killed: c.stalls_killed,
+            recoveries: c.recoveries,
+            given_up: c.given_up,
+            input_timeouts: timing.iter().flat_map(|t| &t.streams).map(|s| s.held).sum(),
+            restart_ms: c.restart_ms.clone(),
+        }
+    }
+}
+
+pub(super) fn log_tail(p: &Path) -> Option<String> {
+    let t = std::fs::read_to_string(p).ok()?;
+    let lines: Vec<&str> = t.lines().collect();
+    Some(
+        lines[lines.len().saturating_sub(6)..]
+            .iter()
+            .map(|l| format!("    {l}"))
+            .collect::<Vec<_>>()
+            .join("\n"),
+    )
+}
+
+pub(super) fn read_timing(out: &Path, services: &[&str]) -> Result<Vec<ServiceTiming>> {
+    let mut v = Vec::new();
+    for n in services.iter().rev() {
+        let f = out.join("timing").join(format!("{n}.json"));
+        let text = std::fs::read_to_string(&f)
+            .with_context(|| format!("service `{n}` left no timing report at {}", f.display()))?;
+        v.push(
+            serde_json::from_str(&text)
+                .with_context(|| format!("{}: not a timing report", f.display()))?,
+        );
+    }
+    Ok(v)
+}
