@@ -82,17 +82,20 @@ fn json_hash(args: &[&str]) -> String {
     format!("{:x}\n", Sha256::digest(text.as_bytes()))
 }
 
+/// Table 1's flight: paper-sim, seed 0, Simulink's generator.
+const TABLE_1: [&str; 7] = [
+    "sim",
+    "--scenario",
+    "paper-sim",
+    "--seed",
+    "0",
+    "--rng",
+    "simulink",
+];
+
 #[test]
 fn table_1_prints_the_same_digits() {
-    let out = runtime(&[
-        "sim",
-        "--scenario",
-        "paper-sim",
-        "--seed",
-        "0",
-        "--rng",
-        "simulink",
-    ]);
+    let out = runtime(&TABLE_1);
     check("table1.txt", &out);
     finish();
 }
@@ -102,19 +105,7 @@ fn one_trace_csv_is_the_same_bytes() {
     let dir = std::env::temp_dir().join(format!("hoverguard-golden-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let d = dir.to_str().unwrap();
-    runtime(&[
-        "sim",
-        "--scenario",
-        "paper-sim",
-        "--seed",
-        "0",
-        "--rng",
-        "simulink",
-        "--controller",
-        "ftc1",
-        "--out",
-        d,
-    ]);
+    runtime(&[&TABLE_1[..], &["--controller", "ftc1", "--out", d]].concat());
     let trace = std::fs::read(dir.join("trace.csv")).unwrap();
     let _ = std::fs::remove_dir_all(&dir);
     check("trace-paper-sim-ftc1.csv", &trace);
