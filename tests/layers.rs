@@ -90,13 +90,8 @@ fn strip(src: &str) -> String {
             let len = if rest.get(1) == Some(&b'\\') {
                 rest[2..].iter().position(|&c| c == b'\'').map(|p| p + 3)
             } else {
-                let ch = std::str::from_utf8(&rest[1..rest.len().min(6)])
-                    .ok()
-                    .or_else(|| std::str::from_utf8(&rest[1..rest.len().min(5)]).ok())
-                    .or_else(|| std::str::from_utf8(&rest[1..rest.len().min(4)]).ok())
-                    .or_else(|| std::str::from_utf8(&rest[1..rest.len().min(3)]).ok())
-                    .and_then(|s| s.chars().next());
-                ch.and_then(|c| {
+                // `'` is ASCII, so the next byte starts a char
+                src[i + 1..].chars().next().and_then(|c| {
                     let n = c.len_utf8();
                     (rest.get(1 + n) == Some(&b'\'')).then_some(n + 2)
                 })

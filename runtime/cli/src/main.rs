@@ -301,7 +301,7 @@ fn main() -> ExitCode {
             jobs,
             json,
             time_scale,
-        } => inject_cmd(&campaign, &out, harness::Flying { jobs, time_scale }, json),
+        } => inject_cmd(&campaign, &out, harness::Pace { jobs, time_scale }, json),
         Cmd::Chaos {
             seed,
             duration,
@@ -428,7 +428,7 @@ fn chaos_cmd(a: harness::chaos::ChaosArgs) -> Result<ExitCode> {
 fn inject_cmd(
     campaign: &std::path::Path,
     out: &std::path::Path,
-    how: harness::Flying,
+    how: harness::Pace,
     json: bool,
 ) -> Result<ExitCode> {
     if how.jobs == 0 {

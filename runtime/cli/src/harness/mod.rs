@@ -26,14 +26,14 @@ use std::sync::Mutex;
 /// and writes `report.json`, `report.md` and a figure per flight into `out`.
 /// How a campaign's flights fly: at a time, and on what clock.
 #[derive(Clone, Copy, Debug)]
-pub struct Flying {
+pub struct Pace {
     /// Flights at a time.
     pub jobs: usize,
     /// The launched flights' clock against real time (`launch --time-scale`).
     pub time_scale: u64,
 }
 
-pub fn run(c: &Campaign, out: &Path, how: Flying, show: bool) -> Result<Report> {
+pub fn run(c: &Campaign, out: &Path, how: Pace, show: bool) -> Result<Report> {
     let jobs = how.jobs;
     if how.time_scale > 1 {
         for case in c
