@@ -3,8 +3,8 @@
 //!
 //! `cargo bench --bench lockstep` — prints figures; asserts nothing about time.
 
-use hoverguard_services::faults::RngKind;
 use hoverguard_services::ftc_control::Law;
+use hoverguard_services::rng::RngKind;
 use hoverguard_services::scenario::Scenario;
 use hoverguard_services::sim::fly;
 use std::hint::black_box;

@@ -4,9 +4,9 @@
 //! names a bound on supervision itself.
 
 use hoverguard_runtime::clock::monotonic_ns;
-use hoverguard_services::faults::RngKind;
 use hoverguard_services::ftc_control::Law;
 use hoverguard_services::process::host::{RtMode, ServiceArgs};
+use hoverguard_services::rng::RngKind;
 use serde_json::Value;
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};

@@ -299,6 +299,31 @@ fn module_of(rel: &str) -> Vec<String> {
     parts
 }
 
+/// The files of the modules that `rel` declares under `#[cfg(test)]`
+/// (`name.rs` or `name/mod.rs` beside or under it).
+fn test_children(rel: &str, code: &str) -> Vec<String> {
+    let dir = match rel.rsplit_once('/') {
+        Some((d, "mod.rs" | "lib.rs" | "main.rs")) => format!("{d}/"),
+        None if matches!(rel, "mod.rs" | "lib.rs" | "main.rs") => String::new(),
+        _ => format!("{}/", rel.trim_end_matches(".rs")),
+    };
+    let mut out = Vec::new();
+    let mut rest = code;
+    while let Some(at) = rest.find("#[cfg(test)]") {
+        let t = rest[at + "#[cfg(test)]".len()..].trim_start();
+        let t = t.strip_prefix("pub(crate) ").unwrap_or(t);
+        if let Some(name) = t.strip_prefix("mod ").and_then(|m| m.split_once(';')) {
+            let name = name.0.trim();
+            if !name.contains('{') {
+                out.push(format!("{dir}{name}.rs"));
+                out.push(format!("{dir}{name}/mod.rs"));
+            }
+        }
+        rest = &rest[at + 1..];
+    }
+    out
+}
+
 fn read_crate(src: &Path) -> Vec<File> {
     let mut rels = Vec::new();
     let mut stack = vec![src.to_path_buf()];
@@ -320,6 +345,17 @@ fn read_crate(src: &Path) -> Vec<File> {
         }
     }
     rels.sort();
+    // a file declared under `#[cfg(test)] mod name;` is a test module too
+    let tests: BTreeSet<String> = rels
+        .iter()
+        .flat_map(|rel| {
+            test_children(
+                rel,
+                &strip(&std::fs::read_to_string(src.join(rel)).unwrap()),
+            )
+        })
+        .collect();
+    rels.retain(|r| !tests.contains(r));
     rels.iter()
         .map(|rel| {
             let text = std::fs::read_to_string(src.join(rel)).unwrap();

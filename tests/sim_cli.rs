@@ -402,11 +402,11 @@ fn fuzz_every_set_path_exits_0_or_2() {
     let t0 = Instant::now();
     // the cases in their seeded order, taken by two workers (both cores)
     struct Draw {
-        rng: u64,
+        rng: hoverguard_services::rng::XorShift64,
         i: usize,
     }
     let draw = std::sync::Mutex::new(Draw {
-        rng: 0x9e37_79b9_7f4a_7c15,
+        rng: hoverguard_services::rng::XorShift64(0x9e37_79b9_7f4a_7c15),
         i: 0,
     });
     let next_case = || -> Option<String> {
@@ -415,12 +415,7 @@ fn fuzz_every_set_path_exits_0_or_2() {
         }
         let mut d = draw.lock().unwrap();
         let i = d.i;
-        let mut next = |n: usize| {
-            d.rng ^= d.rng << 13;
-            d.rng ^= d.rng >> 7;
-            d.rng ^= d.rng << 17;
-            (d.rng % n as u64) as usize
-        };
+        let mut next = |n: usize| (d.rng.next_u64() % n as u64) as usize;
         // every path once with a random value, then random pairs until the budget
         let p = if i < paths.len() {
             paths[i].clone()

@@ -101,6 +101,16 @@ impl<'a> Check<'a> {
         }
     }
 
+    /// A window `[start, end]` of finite, ordered times.
+    pub fn window(&self, start: f64, end: f64) -> Result<(), ScenarioError> {
+        self.finite("start", start)?;
+        self.finite("end", end)?;
+        if start > end {
+            return Err(self.bad("start", format!("start {start} s is after end {end} s")));
+        }
+        Ok(())
+    }
+
     /// `v > 0`, where infinity means "no limit"; false for NaN.
     pub fn limit(&self, f: &str, v: f64) -> Result<(), ScenarioError> {
         if v > 0.0 {

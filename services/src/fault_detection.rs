@@ -374,7 +374,8 @@ mod tests {
     fn detector_lanes_equal_nalgebra_s_eq15_bit_for_bit_at_every_level() {
         use crate::lanes::{run, WIDTH};
         use hoverguard_runtime::lanes::Lanes;
-        let mut draw = crate::lanes::draws(0x5851_f42d_4c95_7f2du64);
+        let mut g = crate::rng::XorShift64(0x5851_f42d_4c95_7f2d);
+        let mut draw = move || g.next_f64();
         let mut alarms = [0usize; 2];
         for lanes in Lanes::ALL.into_iter().filter(|l| l.supported()) {
             for (w, r2_form) in [

@@ -959,7 +959,8 @@ mod tests {
     fn pi_lanes_equal_eq19_by_branches_bit_for_bit_at_every_level() {
         use crate::lanes::{run, WIDTH};
         use hoverguard_runtime::lanes::Lanes;
-        let mut draw = crate::lanes::draws(0x2545_f491_4f6c_dd1du64);
+        let mut g = crate::rng::XorShift64(0x2545_f491_4f6c_dd1d);
+        let mut draw = move || g.next_f64();
         let bits = |x: f64| if x.is_nan() { u64::MAX } else { x.to_bits() };
         for lanes in Lanes::ALL.into_iter().filter(|l| l.supported()) {
             for inf in [false, true] {
@@ -1084,7 +1085,8 @@ mod tests {
     fn outer_lanes_of_mixed_laws_equal_eq17_by_branches_bit_for_bit_at_every_level() {
         use crate::lanes::{run, WIDTH};
         use hoverguard_runtime::lanes::Lanes;
-        let mut draw = crate::lanes::draws(0x9e37_79b9_7f4a_7c15u64);
+        let mut g = crate::rng::XorShift64(0x9e37_79b9_7f4a_7c15);
+        let mut draw = move || g.next_f64();
         let bits = |o: &OuterOutput| {
             [o.v_ref, o.e, o.u_pd, o.sliding_surface].map(|x| {
                 if x.is_nan() {

@@ -86,18 +86,6 @@ pub fn select(m: u64, a: f64, b: f64) -> f64 {
     }
 }
 
-/// A seeded xorshift of uniform draws in [0, 1), for the lanes' tests.
-#[cfg(test)]
-pub(crate) fn draws(seed: u64) -> impl FnMut() -> f64 {
-    let mut rng = seed;
-    move || {
-        rng ^= rng << 13;
-        rng ^= rng >> 7;
-        rng ^= rng << 17;
-        (rng >> 11) as f64 / (1u64 << 53) as f64
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -4,7 +4,8 @@
 //! run lose the same measurements, and a restarted publisher draws what the
 //! first one would have.
 
-use crate::faults::{FaultSpec, Target};
+use crate::faults::{FaultSpec, Target, TransportFault};
+use crate::rng::draw;
 use crate::scenario::Scenario;
 
 /// One transport fault on one stream: its window in ticks, its probability
@@ -40,18 +41,6 @@ impl LinkKind {
     }
 }
 
-/// A uniform draw in [0, 1) from (seed, fault, key, lane) alone (SplitMix64).
-pub fn draw(seed: u64, fault: u64, key: u64, lane: u64) -> f64 {
-    let mut z = seed
-        ^ fault.wrapping_mul(0x9E37_79B9_7F4A_7C15)
-        ^ key.wrapping_mul(0xBF58_476D_1CE4_E5B9)
-        ^ lane.wrapping_mul(0x94D0_49BB_1331_11EB);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^= z >> 31;
-    (z >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
-}
-
 impl LinkFault {
     /// Whether the fault hits the sample of `tick` whose measurement is `key`.
     pub fn hits(&self, seed: u64, tick: u64, key: u64) -> bool {
@@ -81,23 +70,21 @@ pub fn link_faults(s: &Scenario, stream: &str) -> Vec<LinkFault> {
         .enumerate()
         .filter(|(_, f)| f.target == Target::Stream(stream.to_string()))
         .filter_map(|(i, f)| {
-            let (start, end, kind) = match f.spec {
-                FaultSpec::Drop { start, end } => (start, end, LinkKind::Drop),
-                FaultSpec::Corrupt { start, end, bits } => (start, end, LinkKind::Corrupt(bits)),
-                FaultSpec::Stale { start, end } => (start, end, LinkKind::Stale),
-                FaultSpec::Duplicate { start, end } => (start, end, LinkKind::Duplicate),
-                FaultSpec::Delay {
-                    start,
-                    end,
+            let FaultSpec::Transport(spec) = &f.spec else {
+                return None;
+            };
+            let [start, end] = spec.window();
+            let kind = match *spec {
+                TransportFault::Drop { .. } => LinkKind::Drop,
+                TransportFault::Corrupt { bits, .. } => LinkKind::Corrupt(bits),
+                TransportFault::Stale { .. } => LinkKind::Stale,
+                TransportFault::Duplicate { .. } => LinkKind::Duplicate,
+                TransportFault::Delay {
                     delay_ms,
                     jitter_ms,
-                } => (
-                    start,
-                    end,
-                    LinkKind::Delay((delay_ms * 1e6) as u64, (jitter_ms * 1e6) as u64),
-                ),
-                FaultSpec::Reorder { start, end } => (start, end, LinkKind::Reorder),
-                _ => return None,
+                    ..
+                } => LinkKind::Delay((delay_ms * 1e6) as u64, (jitter_ms * 1e6) as u64),
+                TransportFault::Reorder { .. } => LinkKind::Reorder,
             };
             Some(LinkFault {
                 index: i as u64,

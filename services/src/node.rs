@@ -4,10 +4,10 @@
 //! ([`crate::process`]) over iceoryx2 shared memory, where the inputs are
 //! borrowed from received samples and the outputs are the loans themselves.
 
-use crate::faults::RngKind;
 use crate::ftc_control::Law;
 use crate::process::host::Host;
 use crate::process::ports::{InPort, OutPort, PortMaker};
+use crate::rng::RngKind;
 use crate::scenario::Scenario;
 use hoverguard_runtime::periodic::Release;
 use hoverguard_runtime::transport::{Loan, TransportError};

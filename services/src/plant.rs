@@ -563,7 +563,8 @@ mod tests {
     fn lanes_step_every_plant_bit_for_bit_as_alone() {
         // states near and below the ground-effect floor, fast and slow,
         // lag and filter on and off, and non-finite inputs
-        let mut draw = crate::lanes::draws(0x9e37_79b9_7f4a_7c15u64);
+        let mut g = crate::rng::XorShift64(0x9e37_79b9_7f4a_7c15);
+        let mut draw = move || g.next_f64();
         for (lag, ge, lp) in [
             (0.05, true, 0.1),
             (0.0, true, 0.0),

@@ -1,7 +1,8 @@
 //! Range/baro altimeter and IMU (eq. 13), with the shared 0.2 s altimeter
 //! sample and its derivative that the fault detector sees (Section 4.2).
 
-use crate::faults::{pcg, FaultEffect, FaultEffects, FaultInput, FaultModel};
+use crate::faults::{FaultEffect, FaultEffects, FaultInput, FaultModel};
+use crate::rng::pcg;
 use crate::rng::Pcg64;
 use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
@@ -229,12 +230,13 @@ fn reading(f: &FaultEffect, clean: impl FnOnce(f64) -> f64, last: f64) -> (f64, 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::faults::{FaultSpec, RngKind};
+    use crate::faults::SensorFault;
+    use crate::rng::RngKind;
 
     #[test]
     fn shared_sample_and_its_derivative() {
         let f = crate::faults::tests::model(
-            &[FaultSpec::Step {
+            &[SensorFault::Step {
                 start: 0.2,
                 end: 1.0,
                 magnitude: 0.1,
@@ -290,7 +292,7 @@ mod tests {
     #[test]
     fn dropout_holds_the_last_reading() {
         let f = crate::faults::tests::model(
-            &[FaultSpec::Dropout {
+            &[SensorFault::Dropout {
                 start: 0.01,
                 end: 0.05,
             }],

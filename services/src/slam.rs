@@ -3,7 +3,7 @@
 //! tracking loss near the ground or at speed (Section 4.3). The `tracked`
 //! source (`vision::odometry`) shares its frame timing and latency.
 
-use crate::faults::pcg;
+use crate::rng::pcg;
 use crate::rng::Pcg64;
 use rand_core::RngCore;
 use rand_distr::{Distribution, Normal};

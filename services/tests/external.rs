@@ -4,11 +4,11 @@
 
 use hoverguard_runtime::TickCtx;
 use hoverguard_schemas::{PlantTruth, VisionPose, TRACKING_LOST, TRACKING_OK};
-use hoverguard_services::faults::RngKind;
 use hoverguard_services::flight::graph_of;
 use hoverguard_services::ftc_control::Law;
 use hoverguard_services::node::{Node, RunArgs};
 use hoverguard_services::nodes::ExternalSlamNode;
+use hoverguard_services::rng::RngKind;
 use hoverguard_services::scenario::Scenario;
 use hoverguard_services::sim::Flight;
 

@@ -12,11 +12,11 @@ use hoverguard_runtime::space::{new_run_id, RunSpace};
 use hoverguard_runtime::transport::{Subscriber, Transport};
 use hoverguard_runtime::TickCtx;
 use hoverguard_schemas::{sample, Header, PlantTruth, Sample, VisionPose, LIMITS, SCHEMA_VERSION};
-use hoverguard_services::faults::RngKind;
 use hoverguard_services::flight::flight_graph;
 use hoverguard_services::ftc_control::Law;
 use hoverguard_services::graph::{Class, Graph, NodeDecl, Period};
 use hoverguard_services::node::{Node, NodeError, RunArgs};
+use hoverguard_services::rng::RngKind;
 use hoverguard_services::scenario::Scenario;
 use hoverguard_services::sim::Flight;
 use iceoryx2::prelude::ZeroCopySend;
@@ -182,9 +182,9 @@ fn lockstep() -> (Vec<f64>, ErrorStats) {
 }
 
 fn service_args(scenario: &str, epoch_ns: u64, run: &str, out: &str) -> Vec<String> {
-    use hoverguard_services::faults::RngKind;
     use hoverguard_services::ftc_control::Law;
     use hoverguard_services::process::host::{RtMode, ServiceArgs};
+    use hoverguard_services::rng::RngKind;
     ServiceArgs {
         scenario: scenario.into(),
         controller: Law::Ftc1,

@@ -2,9 +2,9 @@
 //! inside an alarm episode, turned into bytes and restored into a fresh node
 //! built with another seed, the flight goes on bit for bit.
 
-use hoverguard_services::faults::RngKind;
 use hoverguard_services::flight::flight_graph;
 use hoverguard_services::ftc_control::Law;
+use hoverguard_services::rng::RngKind;
 use hoverguard_services::scenario::Scenario;
 use hoverguard_services::sim::{Flight, TraceRow};
 

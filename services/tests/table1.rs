@@ -1,7 +1,8 @@
 //! Table 1 of the paper from the authors' model, seed 0, Simulink generator.
 
-use hoverguard_services::faults::{FaultSpec, RngKind};
+use hoverguard_services::faults::{FaultSpec, SensorFault};
 use hoverguard_services::ftc_control::Law;
+use hoverguard_services::rng::RngKind;
 use hoverguard_services::scenario::Scenario;
 use hoverguard_services::sim::fly;
 
@@ -47,7 +48,7 @@ fn ftc2_with_open_windows_and_with_a_fault_free_28_s_sample() {
     // README: "with open windows FTC2 is 0.01585" (include_end = false)
     let mut open = s.clone();
     match &mut open.faults[0].spec {
-        FaultSpec::UniformBursts { include_end, .. } => *include_end = false,
+        FaultSpec::Sensor(SensorFault::UniformBursts { include_end, .. }) => *include_end = false,
         other => panic!("paper-sim's first fault is the bursts, not {other:?}"),
     }
     let got = rmse(&open, Law::Ftc2);

@@ -7,11 +7,11 @@ use hoverguard_schemas::{
     AltimeterSample, CameraFrame, DepthImage, PlantTruth, VisionPose, TRACKING_OK,
     TRACKING_UNINITIALISED,
 };
-use hoverguard_services::faults::RngKind;
 use hoverguard_services::flight::graph_of;
 use hoverguard_services::ftc_control::Law;
 use hoverguard_services::node::{Node, RunArgs};
 use hoverguard_services::nodes::{CameraNode, DepthNode, TrackedSlamNode};
+use hoverguard_services::rng::RngKind;
 use hoverguard_services::scenario::Scenario;
 use hoverguard_services::sim::{fly, Flight};
 

@@ -3,9 +3,9 @@
 use crate::summary::{summarise_meta, Meta, Summary};
 use crossbeam::channel;
 use hoverguard_runtime::lanes::Lanes;
-use hoverguard_services::faults::RngKind;
 use hoverguard_services::ftc_control::Law;
 use hoverguard_services::plant::Plant;
+use hoverguard_services::rng::RngKind;
 use hoverguard_services::scenario::Scenario;
 use hoverguard_services::sim::{fly_batch_at, FlightResult};
 use indicatif::{ProgressBar, ProgressStyle};

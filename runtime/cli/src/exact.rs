@@ -239,13 +239,8 @@ mod tests {
     }
 
     fn xorshift(seed: u64) -> impl FnMut() -> u64 {
-        let mut x = seed | 1;
-        move || {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            x
-        }
+        let mut g = hoverguard_services::rng::XorShift64(seed | 1);
+        move || g.next_u64()
     }
 
     /// Multiples of 2^-e with |n| < 2^60: their exact sum is an i128 times

@@ -5,8 +5,8 @@
 
 use crate::stats::{mean, quantile, rmse_stats, RmseStats};
 use hoverguard_runtime::lanes::Lanes;
-use hoverguard_services::faults::RngKind;
 use hoverguard_services::ftc_control::Law;
+use hoverguard_services::rng::RngKind;
 use hoverguard_services::scenario::{PaperRmse, Scenario};
 use hoverguard_services::sim::{Detection, FlightResult};
 use serde::{Deserialize, Serialize};

@@ -65,7 +65,7 @@ impl Node for TrackedSlamNode {
         let c = &s.slam.camera;
         Ok(Self {
             cam: c.clone(),
-            odo: Odometry::new(c, &s.slam.tracked, crate::faults::pcg(a.seed, 203)),
+            odo: Odometry::new(c, &s.slam.tracked, crate::rng::pcg(a.seed, 203)),
             initialised: false,
             last: None,
             pose: VisionPose {

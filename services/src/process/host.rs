@@ -3,8 +3,8 @@
 //! streams it needs, its real-time settings, and the timing it records.
 //! Below the ports and the node trait; it knows no node type.
 
-use crate::faults::RngKind;
 use crate::ftc_control::Law;
+use crate::rng::RngKind;
 use crate::scenario::{OnTimeout, Scenario};
 use anyhow::{Context, Result};
 use clap::{Parser, ValueEnum};

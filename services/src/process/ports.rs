@@ -4,7 +4,8 @@
 //! by the node's step and then stamped and sent.
 
 use super::host::{sample_words, Host, StreamReport};
-use crate::link::{draw, link_faults, LinkFault, LinkKind};
+use crate::link::{link_faults, LinkFault, LinkKind};
+use crate::rng::draw;
 use anyhow::{anyhow, Result};
 use hoverguard_runtime::clock::monotonic_ns;
 use hoverguard_runtime::handoff::{CellReader, CellWriter, Handoff};

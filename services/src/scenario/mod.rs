@@ -2,9 +2,10 @@
 
 use crate::check::ScenarioError;
 use crate::fault_detection::DetectorConfig;
-use crate::faults::{Fault, RngKind};
+use crate::faults::Fault;
 use crate::ftc_control::{InnerConfig, Law, OuterConfig};
 use crate::plant::PlantConfig;
+use crate::rng::RngKind;
 use crate::sensors::SensorConfig;
 use crate::slam::SlamConfig;
 use serde::{Deserialize, Serialize};
@@ -295,7 +296,8 @@ fn parse_error(text: &str, origin: &str, e: &toml::de::Error) -> ScenarioError {
     let line_no = text[..span.start.min(text.len())].matches('\n').count();
     let lines: Vec<&str> = text.lines().collect();
     let line = lines.get(line_no).copied().unwrap_or("");
-    let table = lines[..line_no.min(lines.len())]
+    // the error's own line may be its table's header (`[[faults]]`)
+    let table = lines[..(line_no + 1).min(lines.len())]
         .iter()
         .rev()
         .find_map(|l| {

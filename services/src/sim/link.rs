@@ -147,8 +147,8 @@ impl Task<()> for WithGate<'_> {
 
 #[cfg(test)]
 mod tests {
-    use crate::faults::RngKind;
     use crate::ftc_control::Law;
+    use crate::rng::RngKind;
     use crate::scenario::Scenario;
     use crate::sim::{fly, TraceRow};
 

@@ -3,11 +3,11 @@
 //! Each tick runs the due nodes in the graph's order (sample, outer if due,
 //! inner, log, integrate: REFERENCE-MODEL.md's order, derived from the edges).
 use crate::fault_detection::EpisodeTracker;
-use crate::faults::RngKind;
 use crate::flight::graph_of;
 use crate::ftc_control::Law;
 use crate::graph::{Graph, LockstepNode};
 use crate::node::{Bus, NodeError, Ports, RunArgs};
+use crate::rng::RngKind;
 use crate::scenario::Scenario;
 use hoverguard_runtime::lanes::Lanes;
 use hoverguard_runtime::{Lockstep, LoopId, Schedule, Slot, Task, TickCtx};

@@ -713,7 +713,7 @@ pub fn first_frame_altitude(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::faults::pcg;
+    use crate::rng::pcg;
     use crate::vision::{
         depth,
         render::{self, TextureConfig, TextureKind},

@@ -303,7 +303,7 @@ pub fn refine(k: &Intrinsics, ms: &[Match], inlier: &[bool], start: &Pose) -> Po
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::faults::pcg;
+    use crate::rng::pcg;
     use nalgebra::Unit;
 
     fn uniform(rng: &mut Pcg64, a: f64, b: f64) -> f64 {

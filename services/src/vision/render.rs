@@ -47,14 +47,6 @@ impl Default for TextureConfig {
 pub const FLAT_GRAY: f64 = 0.5;
 pub const SKY_GRAY: f64 = 0.85;
 
-#[inline]
-fn splitmix(mut x: u64) -> u64 {
-    x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    x ^ (x >> 31)
-}
-
 /// A tile's gray in [0.1, 0.9]: one hash of the seed and both indices.
 #[inline]
 fn tile(seed: u64, i: i64, j: i64) -> f64 {
@@ -63,7 +55,7 @@ fn tile(seed: u64, i: i64, j: i64) -> f64 {
         ^ (j as u64)
             .wrapping_mul(0xA076_1D64_78BD_642F)
             .rotate_left(29);
-    0.1 + 0.8 * ((splitmix(key) >> 11) as f64 / (1u64 << 53) as f64)
+    0.1 + 0.8 * crate::rng::unit_f64(crate::rng::splitmix64(key))
 }
 
 /// One layer of tiles, with the four tiles around the last point kept:

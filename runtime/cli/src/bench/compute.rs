@@ -4,9 +4,9 @@
 
 use anyhow::{Context, Result};
 use hoverguard_runtime::lockstep::clock_pair_ns;
-use hoverguard_services::faults::RngKind;
 use hoverguard_services::flight::{flight_graph, graph_of};
 use hoverguard_services::ftc_control::Law;
+use hoverguard_services::rng::RngKind;
 use hoverguard_services::scenario::Scenario;
 use hoverguard_services::sim::{fly, Flight};
 use serde::Serialize;

@@ -7,9 +7,11 @@ use super::case::Executor;
 use super::measure::{self, Measured};
 use crate::args::Usage;
 use anyhow::{Context, Result};
-use hoverguard_services::faults::{Fault, FaultSpec, GarbageValues, Target};
+use hoverguard_services::faults::{
+    CpuFault, Fault, FaultSpec, GarbageValues, ProcessFault, SensorFault, Target, TransportFault,
+};
 use hoverguard_services::ftc_control::Law;
-use hoverguard_services::link::draw;
+use hoverguard_services::rng::draw;
 use hoverguard_services::scenario::Scenario;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
@@ -85,244 +87,262 @@ fn r3(x: f64) -> f64 {
 /// the rest. Kills, exits and hangs keep the restart policy's window: at most
 /// three per service a minute, 1.5 s apart on one service, 0.5 s apart in all.
 pub fn schedule(seed: u64, duration_s: f64, rate: f64, fifo: bool) -> Vec<Fault> {
-    let mut d = Draws { seed, n: 0 };
-    let mut up: Vec<[f64; 2]> = Vec::new();
-    let mut down: Vec<[f64; 2]> = Vec::new();
-    let mut sensor: Vec<Fault> = Vec::new();
-    let mut rest: Vec<Fault> = Vec::new();
-    let mut proc_times: Vec<(f64, &str)> = Vec::new();
-    let mut hog_free_at = 0.0;
-    let mut t = 2.0;
-    let end = duration_s - 1.0;
-    let f = |spec: FaultSpec, target: Target, p: Option<f64>| Fault {
-        target,
-        probability: p,
-        spec,
+    let mut s = Schedule {
+        d: Draws { seed, n: 0 },
+        up: Vec::new(),
+        down: Vec::new(),
+        sensor: Vec::new(),
+        rest: Vec::new(),
+        proc_times: Vec::new(),
+        hog_free_at: 0.0,
+        end: duration_s - 1.0,
     };
-    while t < end {
-        let level = d.u();
+    let mut t = 2.0;
+    while t < s.end {
+        let level = s.d.u();
         if level < 0.4 {
-            // sensor level
-            let w = |d: &mut Draws, a: f64, b: f64| (r3(t), r3((t + d.range(a, b)).min(end)));
-            let kind = *d.pick(&[
-                "bursts", "bursts", "down", "ramp", "step", "garbage", "spikes", "drift",
-                "tracking",
-            ]);
-            let taken = |s: &[Fault], k: &str| s.iter().any(|x| x.spec.kind() == k);
-            // a kind already in the list (one entry each) becomes a burst
-            let kind = match kind {
-                "ramp" if taken(&sensor, "ramp") => "bursts",
-                "step" if taken(&sensor, "step") => "down",
-                "garbage" if taken(&sensor, "garbage") => "bursts",
-                "spikes" if taken(&sensor, "spikes") => "bursts",
-                "drift" if taken(&sensor, "drift") => "down",
-                "tracking" if taken(&sensor, "tracking_loss") => "down",
-                k => k,
-            };
-            match kind {
-                "bursts" => {
-                    let (a, b) = w(&mut d, 0.5, 2.0);
-                    up.push([a, b]);
-                }
-                "down" => {
-                    let (a, b) = w(&mut d, 0.5, 2.0);
-                    down.push([a, b]);
-                }
-                "ramp" => {
-                    let (start, end) = w(&mut d, 2.0, 4.0);
-                    let rate = r3(d.range(0.02, 0.05));
-                    sensor.push(f(
-                        FaultSpec::Ramp { start, end, rate },
-                        Target::Altimeter,
-                        None,
-                    ));
-                }
-                "step" => {
-                    let (start, end) = w(&mut d, 1.0, 3.0);
-                    let sign = if d.u() < 0.5 { -1.0 } else { 1.0 };
-                    let magnitude = r3(sign * d.range(0.05, 0.15));
-                    sensor.push(f(
-                        FaultSpec::Step {
-                            start,
-                            end,
-                            magnitude,
-                        },
-                        Target::Altimeter,
-                        None,
-                    ));
-                }
-                "garbage" => {
-                    let (start, end) = w(&mut d, 0.5, 1.5);
-                    sensor.push(f(
-                        FaultSpec::Garbage {
-                            start,
-                            end,
-                            values: GarbageValues::NonFinite,
-                            range: None,
-                        },
-                        Target::Altimeter,
-                        Some(0.2),
-                    ));
-                }
-                "spikes" => {
-                    let (start, end) = w(&mut d, 1.0, 3.0);
-                    sensor.push(f(
-                        FaultSpec::Spikes {
-                            start,
-                            end,
-                            max_range: 3.0,
-                        },
-                        Target::Altimeter,
-                        Some(0.1),
-                    ));
-                }
-                "drift" => {
-                    let (start, end) = w(&mut d, 2.0, 4.0);
-                    let rate = r3(d.range(0.01, 0.03));
-                    sensor.push(f(
-                        FaultSpec::Drift {
-                            start,
-                            end,
-                            rate,
-                            sigma: 0.005,
-                        },
-                        Target::Altimeter,
-                        None,
-                    ));
-                }
-                _ => {
-                    let (start, end) = w(&mut d, 0.2, 0.8);
-                    sensor.push(f(
-                        FaultSpec::TrackingLoss { start, end },
-                        Target::Vision,
-                        None,
-                    ));
-                }
-            }
+            s.sensor_level(t);
         } else if level < 0.7 {
-            // transport level
-            let (start, stop) = (r3(t), r3((t + d.range(0.5, 2.0)).min(end)));
-            let (spec, stream, p) = match *d.pick(&[0, 1, 2, 3, 4, 5, 6]) {
-                0 => (
-                    FaultSpec::Drop { start, end: stop },
-                    "pose",
-                    Some(r3(d.range(0.1, 0.3))),
-                ),
-                1 => (
-                    FaultSpec::Delay {
-                        start,
-                        end: stop,
-                        delay_ms: 30.0,
-                        jitter_ms: 10.0,
-                    },
-                    "altimeter",
-                    None,
-                ),
-                2 => (
-                    FaultSpec::Corrupt {
-                        start,
-                        end: stop,
-                        bits: 3,
-                    },
-                    "thrust",
-                    Some(0.1),
-                ),
-                3 => (
-                    FaultSpec::Corrupt {
-                        start,
-                        end: stop,
-                        bits: 1,
-                    },
-                    "altimeter",
-                    Some(0.1),
-                ),
-                4 => (FaultSpec::Stale { start, end: stop }, "v_ref", Some(0.2)),
-                5 => (
-                    FaultSpec::Duplicate { start, end: stop },
-                    "fault_status",
-                    Some(0.3),
-                ),
-                _ => (
-                    FaultSpec::Reorder { start, end: stop },
-                    "altimeter",
-                    Some(0.1),
-                ),
-            };
-            rest.push(f(spec, Target::Stream(stream.into()), p));
+            s.transport_level(t);
         } else if level < 0.9 {
-            // process level, within the restart policy's window
-            let svc = *d.pick(&SERVICES);
-            let recent = proc_times
-                .iter()
-                .filter(|(x, s)| *s == svc && t - x < 60.0)
-                .count();
-            let near = proc_times
-                .iter()
-                .any(|(x, s)| t - x < 0.5 || (*s == svc && t - x < 1.5));
-            let kind = d.u();
-            if kind < 0.25 {
-                // a stall shorter than the stall threshold is ridden through
-                let (start, stop) = (r3(t), r3(t + d.range(0.05, 0.3)));
-                rest.push(f(
-                    FaultSpec::Stall { start, end: stop },
-                    Target::Service(svc.into()),
-                    None,
-                ));
-            } else if recent < 3 && !near {
-                let at = r3(t);
-                let spec = if kind < 0.6 {
-                    FaultSpec::Kill { at }
-                } else if kind < 0.8 {
-                    FaultSpec::Exit { at, code: 1 }
-                } else {
-                    FaultSpec::Hang { at }
-                };
-                proc_times.push((t, svc));
-                rest.push(f(spec, Target::Service(svc.into()), None));
-            } else {
-                let (start, stop) = (r3(t), r3(t + d.range(0.05, 0.3)));
-                rest.push(f(
-                    FaultSpec::Stall { start, end: stop },
-                    Target::Service(svc.into()),
-                    None,
-                ));
-            }
-        } else if t >= hog_free_at {
-            // CPU level: one hog at a time, under the loops' priorities
-            let (start, stop) = (r3(t), r3((t + d.range(0.3, 1.0)).min(end)));
-            hog_free_at = stop + 0.5;
-            rest.push(f(
-                FaultSpec::CpuHog {
-                    start,
-                    end: stop,
-                    cpu: None,
-                    priority: fifo.then_some(50),
-                },
-                Target::Cpu,
-                None,
-            ));
+            s.process_level(t);
+        } else if t >= s.hog_free_at {
+            s.cpu_level(t, fifo);
         }
-        t += d.range(0.4, 1.6) / rate;
+        t += s.d.range(0.4, 1.6) / rate;
     }
-    let mut out = Vec::new();
-    for (ws, lo, hi) in [(up, 0.01, 0.2), (down, -0.2, -0.01)] {
-        if !ws.is_empty() {
-            out.push(Fault {
-                target: Target::Altimeter,
-                probability: None,
-                spec: FaultSpec::UniformBursts {
+    s.finish()
+}
+
+/// A schedule being drawn: the windows of the two bursts entries, the
+/// other sensor faults, the rest, and what keeps the restart policy's and
+/// the hogs' spacing.
+struct Schedule {
+    d: Draws,
+    up: Vec<[f64; 2]>,
+    down: Vec<[f64; 2]>,
+    sensor: Vec<Fault>,
+    rest: Vec<Fault>,
+    proc_times: Vec<(f64, &'static str)>,
+    hog_free_at: f64,
+    end: f64,
+}
+
+fn fault(spec: impl Into<FaultSpec>, target: Target, probability: Option<f64>) -> Fault {
+    Fault {
+        target,
+        probability,
+        spec: spec.into(),
+    }
+}
+
+impl Schedule {
+    /// A window from `t` lasting a draw in [a, b] s, cut at the end.
+    fn window(&mut self, t: f64, a: f64, b: f64) -> (f64, f64) {
+        (r3(t), r3((t + self.d.range(a, b)).min(self.end)))
+    }
+
+    fn sensor_level(&mut self, t: f64) {
+        let kind = *self.d.pick(&[
+            "bursts", "bursts", "down", "ramp", "step", "garbage", "spikes", "drift", "tracking",
+        ]);
+        let taken = |s: &[Fault], k: &str| s.iter().any(|x| x.spec.kind() == k);
+        // a kind already in the list (one entry each) becomes a burst
+        let kind = match kind {
+            "ramp" if taken(&self.sensor, "ramp") => "bursts",
+            "step" if taken(&self.sensor, "step") => "down",
+            "garbage" if taken(&self.sensor, "garbage") => "bursts",
+            "spikes" if taken(&self.sensor, "spikes") => "bursts",
+            "drift" if taken(&self.sensor, "drift") => "down",
+            "tracking" if taken(&self.sensor, "tracking_loss") => "down",
+            k => k,
+        };
+        let f = match kind {
+            "bursts" => {
+                let (a, b) = self.window(t, 0.5, 2.0);
+                return self.up.push([a, b]);
+            }
+            "down" => {
+                let (a, b) = self.window(t, 0.5, 2.0);
+                return self.down.push([a, b]);
+            }
+            "ramp" => {
+                let (start, end) = self.window(t, 2.0, 4.0);
+                let rate = r3(self.d.range(0.02, 0.05));
+                fault(
+                    SensorFault::Ramp { start, end, rate },
+                    Target::Altimeter,
+                    None,
+                )
+            }
+            "step" => {
+                let (start, end) = self.window(t, 1.0, 3.0);
+                let sign = if self.d.u() < 0.5 { -1.0 } else { 1.0 };
+                let magnitude = r3(sign * self.d.range(0.05, 0.15));
+                let spec = SensorFault::Step {
+                    start,
+                    end,
+                    magnitude,
+                };
+                fault(spec, Target::Altimeter, None)
+            }
+            "garbage" => {
+                let (start, end) = self.window(t, 0.5, 1.5);
+                let spec = SensorFault::Garbage {
+                    start,
+                    end,
+                    values: GarbageValues::NonFinite,
+                    range: None,
+                };
+                fault(spec, Target::Altimeter, Some(0.2))
+            }
+            "spikes" => {
+                let (start, end) = self.window(t, 1.0, 3.0);
+                let spec = SensorFault::Spikes {
+                    start,
+                    end,
+                    max_range: 3.0,
+                };
+                fault(spec, Target::Altimeter, Some(0.1))
+            }
+            "drift" => {
+                let (start, end) = self.window(t, 2.0, 4.0);
+                let rate = r3(self.d.range(0.01, 0.03));
+                let spec = SensorFault::Drift {
+                    start,
+                    end,
+                    rate,
+                    sigma: 0.005,
+                };
+                fault(spec, Target::Altimeter, None)
+            }
+            _ => {
+                let (start, end) = self.window(t, 0.2, 0.8);
+                fault(
+                    SensorFault::TrackingLoss { start, end },
+                    Target::Vision,
+                    None,
+                )
+            }
+        };
+        self.sensor.push(f);
+    }
+
+    fn transport_level(&mut self, t: f64) {
+        let (start, end) = self.window(t, 0.5, 2.0);
+        let (spec, stream, p) = match *self.d.pick(&[0, 1, 2, 3, 4, 5, 6]) {
+            0 => (
+                TransportFault::Drop { start, end },
+                "pose",
+                Some(r3(self.d.range(0.1, 0.3))),
+            ),
+            1 => (
+                TransportFault::Delay {
+                    start,
+                    end,
+                    delay_ms: 30.0,
+                    jitter_ms: 10.0,
+                },
+                "altimeter",
+                None,
+            ),
+            2 => (
+                TransportFault::Corrupt {
+                    start,
+                    end,
+                    bits: 3,
+                },
+                "thrust",
+                Some(0.1),
+            ),
+            3 => (
+                TransportFault::Corrupt {
+                    start,
+                    end,
+                    bits: 1,
+                },
+                "altimeter",
+                Some(0.1),
+            ),
+            4 => (TransportFault::Stale { start, end }, "v_ref", Some(0.2)),
+            5 => (
+                TransportFault::Duplicate { start, end },
+                "fault_status",
+                Some(0.3),
+            ),
+            _ => (
+                TransportFault::Reorder { start, end },
+                "altimeter",
+                Some(0.1),
+            ),
+        };
+        self.rest
+            .push(fault(spec, Target::Stream(stream.into()), p));
+    }
+
+    /// Within the restart policy's window.
+    fn process_level(&mut self, t: f64) {
+        let svc = *self.d.pick(&SERVICES);
+        let recent = self
+            .proc_times
+            .iter()
+            .filter(|(x, s)| *s == svc && t - x < 60.0)
+            .count();
+        let near = self
+            .proc_times
+            .iter()
+            .any(|(x, s)| t - x < 0.5 || (*s == svc && t - x < 1.5));
+        let kind = self.d.u();
+        let spec = if kind >= 0.25 && recent < 3 && !near {
+            let at = r3(t);
+            self.proc_times.push((t, svc));
+            if kind < 0.6 {
+                ProcessFault::Kill { at }
+            } else if kind < 0.8 {
+                ProcessFault::Exit { at, code: 1 }
+            } else {
+                ProcessFault::Hang { at }
+            }
+        } else {
+            // a stall shorter than the stall threshold is ridden through
+            let (start, end) = (r3(t), r3(t + self.d.range(0.05, 0.3)));
+            ProcessFault::Stall { start, end }
+        };
+        self.rest
+            .push(fault(spec, Target::Service(svc.into()), None));
+    }
+
+    /// One hog at a time, under the loops' priorities.
+    fn cpu_level(&mut self, t: f64, fifo: bool) {
+        let (start, end) = self.window(t, 0.3, 1.0);
+        self.hog_free_at = end + 0.5;
+        let spec = CpuFault::CpuHog {
+            start,
+            end,
+            cpu: None,
+            priority: fifo.then_some(50),
+        };
+        self.rest.push(fault(spec, Target::Cpu, None));
+    }
+
+    fn finish(self) -> Vec<Fault> {
+        let mut out = Vec::new();
+        for (ws, lo, hi) in [(self.up, 0.01, 0.2), (self.down, -0.2, -0.01)] {
+            if !ws.is_empty() {
+                let spec = SensorFault::UniformBursts {
                     lo,
                     hi,
                     redraw_s: 0.2,
                     windows: ws,
                     include_end: true,
-                },
-            });
+                };
+                out.push(fault(spec, Target::Altimeter, None));
+            }
         }
+        out.extend(self.sensor);
+        out.extend(self.rest);
+        out
     }
-    out.extend(sensor);
-    out.extend(rest);
-    out
 }
 
 /// The faults of a schedule, one per window (a burst window is one fault).
@@ -580,7 +600,7 @@ fn shrink(
         .cloned()
         .map(|mut f| {
             // windows after the failure go too
-            if let FaultSpec::UniformBursts { windows, .. } = &mut f.spec {
+            if let FaultSpec::Sensor(SensorFault::UniformBursts { windows, .. }) = &mut f.spec {
                 windows.retain(|w| w[0] <= t_fail);
             }
             f
@@ -784,9 +804,11 @@ mod tests {
                 .iter()
                 .filter(|f| f.target == Target::Service(svc.into()))
                 .filter_map(|f| match f.spec {
-                    FaultSpec::Kill { at }
-                    | FaultSpec::Exit { at, .. }
-                    | FaultSpec::Hang { at } => Some(at),
+                    FaultSpec::Process(
+                        ProcessFault::Kill { at }
+                        | ProcessFault::Exit { at, .. }
+                        | ProcessFault::Hang { at },
+                    ) => Some(at),
                     _ => None,
                 })
                 .collect();
@@ -799,7 +821,7 @@ mod tests {
             }
             // a stall stays under the stall threshold
             for f in a.iter().filter(|f| f.target == Target::Service(svc.into())) {
-                if let FaultSpec::Stall { start, end } = f.spec {
+                if let FaultSpec::Process(ProcessFault::Stall { start, end }) = f.spec {
                     assert!(end - start <= 0.3 + 1e-9);
                 }
             }

@@ -8,7 +8,7 @@ use super::supervise::EventLog;
 use hoverguard_runtime::group::ProcessGroup;
 use hoverguard_runtime::rt;
 use hoverguard_runtime::signals::{self, Injected};
-use hoverguard_services::faults::{FaultSpec, Target};
+use hoverguard_services::faults::{CpuFault, FaultSpec, ProcessFault, Target};
 use hoverguard_services::scenario::Scenario;
 use serde_json::json;
 use std::collections::VecDeque;
@@ -69,23 +69,23 @@ impl Injector {
                 })
             };
             match (&f.target, &f.spec) {
-                (Target::Service(_), FaultSpec::Kill { at: t }) => at(*t, What::Kill(svc())),
-                (Target::Service(_), FaultSpec::Stall { start, end }) => {
-                    at(*start, What::Stop(svc()));
-                    at(*end, What::Cont(svc()));
-                }
-                (Target::Service(_), FaultSpec::Exit { at: t, code }) => {
-                    at(*t, What::Exit(svc(), *code))
-                }
-                (Target::Service(_), FaultSpec::Hang { at: t }) => at(*t, What::Hang(svc())),
+                (Target::Service(_), FaultSpec::Process(p)) => match *p {
+                    ProcessFault::Kill { at: t } => at(t, What::Kill(svc())),
+                    ProcessFault::Stall { start, end } => {
+                        at(start, What::Stop(svc()));
+                        at(end, What::Cont(svc()));
+                    }
+                    ProcessFault::Exit { at: t, code } => at(t, What::Exit(svc(), code)),
+                    ProcessFault::Hang { at: t } => at(t, What::Hang(svc())),
+                },
                 (
                     Target::Cpu,
-                    FaultSpec::CpuHog {
+                    FaultSpec::Cpu(CpuFault::CpuHog {
                         start,
                         end,
                         cpu,
                         priority,
-                    },
+                    }),
                 ) => {
                     at(
                         *start,
@@ -272,6 +272,68 @@ impl Injector {
             if group.pid_of(&n) == Some(pid) {
                 group.signal_from_outside(&n, libc::SIGCONT);
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hoverguard_services::faults::Fault;
+
+    /// The recipe for a fault kind, its launcher step (see
+    /// `services/tests/fault_kinds.rs`): every kind of the library's
+    /// examples has its actions, at its times.
+    #[test]
+    fn the_launcher_acts_on_every_process_and_cpu_kind_and_names_the_others() {
+        #[derive(serde::Deserialize)]
+        struct List {
+            faults: Vec<Fault>,
+        }
+        let l: List =
+            toml::from_str(include_str!("../../../../services/tests/fault_kinds.toml")).unwrap();
+        for f in l.faults {
+            let k = f.spec.kind();
+            let mut s = Scenario::load("paper-sim").unwrap();
+            s.faults = vec![f.clone()];
+            let got: Vec<(f64, String)> = Injector::new(&s, 1)
+                .actions
+                .iter()
+                .map(|a| (a.t_s, format!("{:?}", a.what)))
+                .collect();
+            let svc = f.target.name();
+            let want: Vec<(f64, String)> = match &f.spec {
+                FaultSpec::Process(ProcessFault::Kill { at }) => {
+                    vec![(*at, format!("Kill({svc:?})"))]
+                }
+                FaultSpec::Process(ProcessFault::Hang { at }) => {
+                    vec![(*at, format!("Hang({svc:?})"))]
+                }
+                FaultSpec::Process(ProcessFault::Exit { at, code }) => {
+                    vec![(*at, format!("Exit({svc:?}, {code})"))]
+                }
+                FaultSpec::Process(ProcessFault::Stall { start, end }) => vec![
+                    (*start, format!("Stop({svc:?})")),
+                    (*end, format!("Cont({svc:?})")),
+                ],
+                FaultSpec::Cpu(CpuFault::CpuHog {
+                    start,
+                    end,
+                    priority,
+                    ..
+                }) => vec![
+                    (
+                        *start,
+                        format!("HogStart {{ cpu: 1, priority: {priority:?} }}"),
+                    ),
+                    (*end, "HogEnd".to_string()),
+                ],
+                FaultSpec::Sensor(_) | FaultSpec::Transport(_) => vec![
+                    (1.0, format!("Window(true, {k:?}, {svc:?})")),
+                    (2.0, format!("Window(false, {k:?}, {svc:?})")),
+                ],
+            };
+            assert_eq!(got, want, "`{k}`");
         }
     }
 }

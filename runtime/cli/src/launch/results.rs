@@ -4,8 +4,8 @@
 use crate::report::{RealtimeSummary, Verdict};
 use crate::summary::Summary;
 use anyhow::{Context, Result};
-use hoverguard_services::faults::RngKind;
 use hoverguard_services::process::host::ServiceTiming;
+use hoverguard_services::rng::RngKind;
 use serde::Serialize;
 use std::path::Path;
 
