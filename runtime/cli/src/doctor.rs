@@ -3,6 +3,7 @@
 //! every setting the launch requires would be granted, 1 otherwise. The
 //! required lines use the very probe the launcher runs (`rt::probe`).
 
+use crate::launch::GroupProbe;
 use hoverguard_runtime::rt::{self, MemlockLimit, Setting, MEMLOCK_NEEDED_BYTES};
 use hoverguard_runtime::space::{self, RootSource};
 use hoverguard_services::scenario::Scenario;
@@ -105,11 +106,25 @@ pub fn run(s: &Scenario) -> Report {
         .max()
         .unwrap_or(t.fifo_priority_fast);
     let group = crate::launch::probe_group(s, &hoverguard_services::flight::graph_of(s));
-    let refused = |setting: Setting| group.line(setting).unwrap_or_default();
-    let probe = &group.report;
     let mut c = Vec::new();
+    kernel(&mut c);
+    real_time(&mut c, &group, prio);
+    cpus(&mut c, cpu, group.report.cpu_dma_latency_zero);
+    shared_memory(&mut c);
+    let rt_ready = c
+        .iter()
+        .all(|x| !(x.required && x.verdict == Verdict::Fail));
+    Report {
+        user: user_name(uid),
+        uid,
+        scenario: s.name.clone(),
+        rt_ready,
+        checks: c,
+    }
+}
 
-    // the kernel
+/// The kernel: PREEMPT_RT and the preemption mode.
+fn kernel(c: &mut Vec<Check>) {
     let version = read("/proc/sys/kernel/osrelease").unwrap_or_default();
     let build = read("/proc/sys/kernel/version").unwrap_or_default();
     let is_rt =
@@ -167,8 +182,13 @@ pub fn run(s: &Scenario) -> Report {
             "boot with preempt=full"
         },
     ));
+}
 
-    // scheduling and memory: what --rt requires
+/// Scheduling and memory: what `--rt` requires, as the launcher's probe of
+/// every service found it.
+fn real_time(c: &mut Vec<Check>, group: &GroupProbe, prio: i32) {
+    let refused = |setting: Setting| group.line(setting).unwrap_or_default();
+    let probe = &group.report;
     let rtprio = rt::rtprio_limit().map_or("unlimited".to_string(), |l| l.to_string());
     c.push(row(
         &format!("SCHED_FIFO {prio}"),
@@ -259,8 +279,10 @@ pub fn run(s: &Scenario) -> Report {
             "set timing.cpu to a CPU this process may use"
         },
     ));
+}
 
-    // the CPUs
+/// The CPUs: frequency, idle states, SMT, isolation, interrupts.
+fn cpus(c: &mut Vec<Check>, cpu: usize, dma_held: bool) {
     let gov: Vec<String> = (0..rt::cpu_count())
         .filter_map(|i| {
             read(&format!(
@@ -314,19 +336,15 @@ pub fn run(s: &Scenario) -> Report {
                 (Some(d), true) => format!("cpuidle driver {d}, no states: an idle vCPU halts"),
                 (None, true) => "no cpuidle driver: an idle vCPU halts".into(),
             },
-            if probe.cpu_dma_latency_zero {
+            if dma_held {
                 "the launcher holds cpu_dma_latency at 0 µs"
             } else {
                 "nothing keeps idle CPUs awake"
             }
         ),
-        if probe.cpu_dma_latency_zero {
-            Verdict::Ok
-        } else {
-            Verdict::Warn
-        },
+        if dma_held { Verdict::Ok } else { Verdict::Warn },
         false,
-        if probe.cpu_dma_latency_zero {
+        if dma_held {
             ""
         } else {
             "let the launcher hold /dev/cpu_dma_latency (see that line), or boot with idle=poll"
@@ -341,6 +359,12 @@ pub fn run(s: &Scenario) -> Report {
         false,
         if smt_on { "echo off | sudo tee /sys/devices/system/cpu/smt/control (a sibling thread shares the RT core)" } else { "" },
     ));
+    isolation(c, cpu);
+}
+
+/// Whether the control CPU is kept apart: isolated, tickless, spared
+/// interrupts.
+fn isolation(c: &mut Vec<Check>, cpu: usize) {
     let isolated = cpu_list(&read("/sys/devices/system/cpu/isolated").unwrap_or_default());
     let nohz = cpu_list(&read("/sys/devices/system/cpu/nohz_full").unwrap_or_default());
     let iso_fix = format!("boot with isolcpus={cpu} nohz_full={cpu} rcu_nocbs={cpu} (the loops run on CPU {cpu}: timing.cpu)");
@@ -400,8 +424,10 @@ pub fn run(s: &Scenario) -> Report {
         false,
         if irq_on_cpu { &irq_fix } else { "" },
     ));
+}
 
-    // shared memory
+/// Shared memory: the iceoryx2 root and /dev/shm.
+fn shared_memory(c: &mut Vec<Check>) {
     let (root, source) = space::user_root();
     let src = match source {
         RootSource::XdgRuntimeDir => "$XDG_RUNTIME_DIR",
@@ -478,17 +504,6 @@ pub fn run(s: &Scenario) -> Report {
             "sudo mount -o remount,size=1G /dev/shm"
         },
     ));
-
-    let rt_ready = c
-        .iter()
-        .all(|x| !(x.required && x.verdict == Verdict::Fail));
-    Report {
-        user: user_name(uid),
-        uid,
-        scenario: s.name.clone(),
-        rt_ready,
-        checks: c,
-    }
 }
 
 fn yes(b: bool) -> &'static str {

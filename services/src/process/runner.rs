@@ -129,20 +129,9 @@ impl StatePort {
     }
 }
 
-/// Runs node `N` as declared by `decl` on the calling thread: real-time
-/// settings, ports, then every release until the last tick or a stop.
-pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
-    // set up at normal priority: a set-up step of iceoryx2 that waits on
-    // another process must never spin above it on a shared CPU
-    let t = h.transport(decl.name)?;
-    let maker = PortMaker {
-        host: h,
-        transport: &t,
-        node: decl.name,
-    };
-    let mut ins = N::In::open_in(&maker)?;
-    let mut outs = N::Out::open_out(&maker)?;
-    let mut state = StatePort::open::<N>(&t, decl.name)?;
+/// The node built from the host's scenario, and restored from its
+/// snapshot on a restart: with the first release it has not run.
+fn new_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<(N, u64)> {
     let args = RunArgs {
         law: h.law,
         seed: h.seed,
@@ -166,16 +155,64 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
             .map_err(|e| anyhow!("node `{}`: the snapshot to restore: {e}", decl.name))?;
         resume = r.resume_tick;
     }
-    // an outside input (a real SLAM's poses): read at each release without
-    // blocking, handed to the node before its step
-    let mut ingress = match node.ingress() {
-        Some(a) => {
-            let i = UdpIngress::bind(a).map_err(|e| anyhow!("node `{}`: {e}", decl.name))?;
-            eprintln!("{}: listening for pose lines on UDP {a}", decl.name);
-            Some(i)
-        }
-        None => None,
+    Ok((node, resume))
+}
+
+/// An outside input (a real SLAM's poses): read at each release without
+/// blocking, handed to the node before its step.
+fn open_ingress<N: Node>(node: &N, name: &str) -> Result<Option<UdpIngress>> {
+    let Some(a) = node.ingress() else {
+        return Ok(None);
     };
+    let i = UdpIngress::bind(a).map_err(|e| anyhow!("node `{name}`: {e}"))?;
+    eprintln!("{name}: listening for pose lines on UDP {a}");
+    Ok(Some(i))
+}
+
+/// A process fault of the test harness, acted out here (`runtime inject`).
+fn act_injected(name: &str, k: u64) -> Result<()> {
+    match signals::injected() {
+        Some(signals::Injected::Exit(code)) => {
+            eprintln!("{name}: injected fault: exit {code} at tick {k}");
+            std::process::exit(code);
+        }
+        Some(signals::Injected::Hang) => {
+            eprintln!("{name}: injected fault: hang at tick {k}");
+            while !signals::stop_requested() {
+                std::thread::sleep(std::time::Duration::from_millis(10));
+            }
+            Err(anyhow!("stopped while hung by an injected fault"))
+        }
+        None => Ok(()),
+    }
+}
+
+/// Which loops are due at release `k`; releases a loop passed over are not.
+fn mark_due(due: &mut [bool], cursors: &mut [Releases], k: u64) {
+    for (d, c) in due.iter_mut().zip(cursors.iter_mut()) {
+        while c.next_tick() < k {
+            c.take(c.next_tick());
+        }
+        *d = c.next_tick() == k && c.take(k);
+    }
+}
+
+/// Runs node `N` as declared by `decl` on the calling thread: real-time
+/// settings, ports, then every release until the last tick or a stop.
+pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
+    // set up at normal priority: a set-up step of iceoryx2 that waits on
+    // another process must never spin above it on a shared CPU
+    let t = h.transport(decl.name)?;
+    let maker = PortMaker {
+        host: h,
+        transport: &t,
+        node: decl.name,
+    };
+    let mut ins = N::In::open_in(&maker)?;
+    let mut outs = N::Out::open_out(&maker)?;
+    let mut state = StatePort::open::<N>(&t, decl.name)?;
+    let (mut node, resume) = new_node::<N>(h, decl)?;
+    let mut ingress = open_ingress(&node, decl.name)?;
     let (mut lines, mut bad) = (0u64, 0u64);
     // a leading node's outputs of its step at release k are the samples of
     // tick k + lead: sent when its next release comes if that is the tick
@@ -196,21 +233,7 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
     let mut first = true;
     let result = h.run_loop(progress, decl.name, resume, |r, progress| {
         let k = r.tick;
-        // a process fault of the test harness, acted out here (`runtime inject`)
-        match signals::injected() {
-            Some(signals::Injected::Exit(code)) => {
-                eprintln!("{}: injected fault: exit {code} at tick {k}", decl.name);
-                std::process::exit(code);
-            }
-            Some(signals::Injected::Hang) => {
-                eprintln!("{}: injected fault: hang at tick {k}", decl.name);
-                while !signals::stop_requested() {
-                    std::thread::sleep(std::time::Duration::from_millis(10));
-                }
-                return Err(anyhow!("stopped while hung by an injected fault"));
-            }
-            None => {}
-        }
+        act_injected(decl.name, k)?;
         if N::LEAD > 0 && std::mem::take(&mut first) {
             let mut l = N::Out::loan(&mut outs)?;
             node.initial(N::Out::loan_muts(&mut l));
@@ -244,13 +267,7 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
         if let Some(s) = sent_ns {
             round_trip.record(monotonic_ns().saturating_sub(s));
         }
-        for (d, c) in due.iter_mut().zip(cursors.iter_mut()) {
-            // releases this node's loop passed over are not due now
-            while c.next_tick() < k {
-                c.take(c.next_tick());
-            }
-            *d = c.next_tick() == k && c.take(k);
-        }
+        mark_due(&mut due, &mut cursors, k);
         if let Some(i) = ingress.as_mut() {
             i.drain(|d| {
                 let (n, e) = node.offer(d);

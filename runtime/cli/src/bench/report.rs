@@ -361,6 +361,20 @@ const MEANING: [(&str, &str); 8] = [
 
 pub fn markdown(r: &Value) -> String {
     let mut s = String::new();
+    md_machine(&mut s, r);
+    md_transport(&mut s, r);
+    md_periodic(&mut s, r);
+    md_chain(&mut s, r);
+    md_causes(&mut s, r);
+    md_end_to_end(&mut s, r);
+    md_misses(&mut s, r);
+    md_compute(&mut s, r);
+    md_ratios(&mut s, r);
+    s
+}
+
+/// The machine and the real time in force.
+fn md_machine(s: &mut String, r: &Value) {
     let m = &r["machine"];
     let _ = writeln!(
         s,
@@ -387,6 +401,10 @@ pub fn markdown(r: &Value) -> String {
         m["cyclictest"].as_str().unwrap_or("")
     );
     let _ = writeln!(s, "- commit: {}\n", m["commit"].as_str().unwrap_or(""));
+}
+
+/// One way between two processes.
+fn md_transport(s: &mut String, r: &Value) {
     if let Some(rows) = r["transport"]["rows"].as_array() {
         let _ = writeln!(s, "## Transport, one way between two processes [µs]\n");
         let _ = writeln!(
@@ -429,6 +447,10 @@ pub fn markdown(r: &Value) -> String {
         }
         s.push('\n');
     }
+}
+
+/// The lone periodic thread against cyclictest.
+fn md_periodic(s: &mut String, r: &Value) {
     if let Some(rates) = r["periodic"]["rates"].as_array() {
         let _ = writeln!(s, "## The lone periodic thread against cyclictest [µs]\n");
         let _ = writeln!(s, "| rate | round | hoverguard p50 | p99 | max | cyclictest p50 | p99 | max | p99 ratio |");
@@ -462,6 +484,10 @@ pub fn markdown(r: &Value) -> String {
         }
         s.push('\n');
     }
+}
+
+/// The five services in a real launch, and the layouts.
+fn md_chain(s: &mut String, r: &Value) {
     if let Some(ls) = r["chain"]["layouts"].as_array() {
         let _ = writeln!(s, "## The chain: the five services in a real launch [µs]\n");
         let l = &r["chain"]["flight"];
@@ -578,6 +604,10 @@ pub fn markdown(r: &Value) -> String {
         }
         s.push('\n');
     }
+}
+
+/// The causes of the tails.
+fn md_causes(s: &mut String, r: &Value) {
     let c = &r["causes"];
     if c.is_object() {
         let _ = writeln!(s, "## Causes of the tails\n");
@@ -611,6 +641,10 @@ pub fn markdown(r: &Value) -> String {
             let _ = writeln!(s, "Not measured: {}.\n", c["why"].as_str().unwrap_or(""));
         }
     }
+}
+
+/// truth(k) to thrust(k), hop by hop.
+fn md_end_to_end(s: &mut String, r: &Value) {
     let e = &r["end_to_end"];
     if e.is_object() {
         let _ = writeln!(s, "## The control loop end to end [µs]\n");
@@ -630,6 +664,10 @@ pub fn markdown(r: &Value) -> String {
         }
         s.push('\n');
     }
+}
+
+/// Each deadline miss.
+fn md_misses(s: &mut String, r: &Value) {
     let d = &r["deadline_misses"];
     if d.is_object() {
         let _ = writeln!(
@@ -649,6 +687,10 @@ pub fn markdown(r: &Value) -> String {
         }
         s.push('\n');
     }
+}
+
+/// The steps' and the campaigns' compute.
+fn md_compute(s: &mut String, r: &Value) {
     let k = &r["compute"];
     if k.is_object() {
         let _ = writeln!(s, "## Compute\n\n| step | ns |\n|---|---:|");
@@ -687,6 +729,10 @@ pub fn markdown(r: &Value) -> String {
             );
         }
     }
+}
+
+/// The ratios against their goals, and why a missed one was missed.
+fn md_ratios(s: &mut String, r: &Value) {
     let _ = writeln!(
         s,
         "## Ratios\n\n| ratio | value | goal | met | meaning |\n|---|---:|---:|---|---|"
@@ -730,5 +776,4 @@ pub fn markdown(r: &Value) -> String {
             "\nWhy each missed goal was missed, from this run:\n\n{missed}"
         );
     }
-    s
 }

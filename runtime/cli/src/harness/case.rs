@@ -275,166 +275,8 @@ pub fn load_campaign(path: &Path) -> anyhow::Result<Campaign> {
     let mut cases: Vec<Case> = Vec::new();
     for c in f.cases {
         let line = line_of(c.name.span().start);
-        let name = c.name.into_inner();
-        let at = format!("{origin}:{line}");
-        let bad = |field: &str, problem: String| -> anyhow::Error {
-            Usage(format!("{at}: case `{name}`: field `{field}`: {problem}")).into()
-        };
-        if name.is_empty()
-            || !name
-                .chars()
-                .all(|ch| ch.is_ascii_alphanumeric() || ch == '-' || ch == '_')
-        {
-            return Err(bad(
-                "name",
-                "must be letters, digits, `-` or `_` (it names a folder)".into(),
-            ));
-        }
-        if cases.iter().any(|x| x.name == name) {
-            return Err(bad("name", "another case has this name".into()));
-        }
-        // a scenario file is relative to the campaign file
-        let scen = if hoverguard_services::scenario::builtin_text(&c.scenario).is_some() {
-            c.scenario.clone()
-        } else {
-            dir.join(&c.scenario).display().to_string()
-        };
-        let base = Scenario::load(&scen).map_err(|e| bad("scenario", e.to_string()))?;
-        let has_transport = c.faults.iter().any(|x| x.spec.is_transport());
-        let mut s = base;
-        if !c.keep_faults {
-            s.faults.clear();
-        }
-        s.faults.extend(c.faults);
-        let mut sets = Vec::new();
-        if let Some(d) = c.duration_s {
-            sets.push(format!("duration_s={d}"));
-        }
-        if let Some(p) = c.on_timeout {
-            let p = match p {
-                OnTimeout::Wait => "wait",
-                OnTimeout::Hold => "hold",
-            };
-            sets.push(format!("timing.on_timeout={p}"));
-        }
-        sets.extend(c.set.iter().cloned());
-        let origin_case = format!("{at}: case `{name}`");
-        let s = s
-            .with_sets(&sets)
-            .and_then(|s| s.validate(&origin_case).map(|()| s))
-            .map_err(|e| {
-                let m = e.to_string();
-                if m.starts_with(&origin_case) {
-                    Usage(m)
-                } else {
-                    Usage(format!("{origin_case}: {m}"))
-                }
-            })?;
-        if c.executor == Executor::Launch
-            && has_transport
-            && s.timing.on_timeout != OnTimeout::Hold
-            && c.twin.mitigation != Mitigation::Hold
-        {
-            return Err(bad(
-                "on_timeout",
-                "a launched case with transport faults flies under `hold` (under `wait` a lost sample ends the run by design): write on_timeout = \"hold\"".into(),
-            ));
-        }
-        if c.executor == Executor::Sim {
-            let e = &c.expect;
-            for (f, set) in [
-                ("restart_within_ms", e.restart_within_ms.is_some()),
-                ("restarts_max", e.restarts_max.is_some()),
-                ("corrupted_min", e.corrupted_min.is_some()),
-                ("corrupt_used_max", e.corrupt_used_max.is_some()),
-                (
-                    "deadline_miss_share_max",
-                    e.deadline_miss_share_max.is_some(),
-                ),
-                ("no_shm_left", e.no_shm_left.is_some()),
-                ("events_logged", e.events_logged.is_some()),
-            ] {
-                if set {
-                    return Err(bad(
-                        &format!("expect.{f}"),
-                        "is measured on processes: it needs executor = \"launch\"".into(),
-                    ));
-                }
-            }
-            if matches!(
-                c.twin.mitigation,
-                Mitigation::Restart
-                    | Mitigation::Hold
-                    | Mitigation::RtPriority
-                    | Mitigation::Checksum
-            ) {
-                return Err(bad(
-                    "twin.mitigation",
-                    format!(
-                        "`{}` acts on processes: it needs executor = \"launch\"",
-                        c.twin.mitigation.label()
-                    ),
-                ));
-            }
-            if let Some(f) = s
-                .faults
-                .iter()
-                .find(|f| !f.target.is_sensor() && !f.spec.is_transport())
-            {
-                return Err(bad(
-                    "faults",
-                    format!(
-                        "`{}` of `{}` needs processes: it needs executor = \"launch\"",
-                        f.spec.kind(),
-                        f.target.name()
-                    ),
-                ));
-            }
-        }
-        for (f, v) in [
-            ("z_min", c.expect.z_min),
-            ("z_max", c.expect.z_max),
-            ("max_deviation", c.expect.max_deviation),
-            ("rmse_max", c.expect.rmse_max),
-            ("detected_within_s", c.expect.detected_within_s),
-            ("false_alarms_max", c.expect.false_alarms_max),
-            ("restart_within_ms", c.expect.restart_within_ms),
-            ("deadline_miss_share_max", c.expect.deadline_miss_share_max),
-        ] {
-            if let Some(v) = v {
-                if !v.is_finite() || v < 0.0 {
-                    return Err(bad(
-                        &format!("expect.{f}"),
-                        format!("must be a finite number ≥ 0, got {v}"),
-                    ));
-                }
-            }
-        }
-        let mut twin_sets: Vec<String> = c
-            .twin
-            .mitigation
-            .sets()
-            .iter()
-            .map(|x| x.to_string())
-            .collect();
-        twin_sets.extend(c.twin.set.iter().cloned());
-        let twin_scenario = s
-            .clone()
-            .with_sets(&twin_sets)
-            .map_err(|e| Usage(format!("{origin_case}: twin: {e}")))?;
-        cases.push(Case {
-            name,
-            description: c.description,
-            origin: at,
-            executor: c.executor,
-            controller: c.controller,
-            seed: c.seed,
-            requires: c.requires,
-            expect: c.expect,
-            twin: c.twin,
-            scenario: s,
-            twin_scenario,
-        });
+        let case = load_case(c, &format!("{origin}:{line}"), dir, &cases)?;
+        cases.push(case);
     }
     Ok(Campaign {
         file: path.to_path_buf(),
@@ -442,6 +284,185 @@ pub fn load_campaign(path: &Path) -> anyhow::Result<Campaign> {
         cases,
     })
 }
+/// Reads and checks one `[[case]]` (at `at`, `file:line`); `taken`: the
+/// cases before it.
+fn load_case(c: CaseFile, at: &str, dir: &Path, taken: &[Case]) -> anyhow::Result<Case> {
+    let name = c.name.into_inner();
+    let at = at.to_string();
+    let bad = |field: &str, problem: String| -> anyhow::Error {
+        Usage(format!("{at}: case `{name}`: field `{field}`: {problem}")).into()
+    };
+    if name.is_empty()
+        || !name
+            .chars()
+            .all(|ch| ch.is_ascii_alphanumeric() || ch == '-' || ch == '_')
+    {
+        return Err(bad(
+            "name",
+            "must be letters, digits, `-` or `_` (it names a folder)".into(),
+        ));
+    }
+    if taken.iter().any(|x| x.name == name) {
+        return Err(bad("name", "another case has this name".into()));
+    }
+    // a scenario file is relative to the campaign file
+    let scen = if hoverguard_services::scenario::builtin_text(&c.scenario).is_some() {
+        c.scenario.clone()
+    } else {
+        dir.join(&c.scenario).display().to_string()
+    };
+    let base = Scenario::load(&scen).map_err(|e| bad("scenario", e.to_string()))?;
+    let has_transport = c.faults.iter().any(|x| x.spec.is_transport());
+    let mut s = base;
+    if !c.keep_faults {
+        s.faults.clear();
+    }
+    s.faults.extend(c.faults);
+    let mut sets = Vec::new();
+    if let Some(d) = c.duration_s {
+        sets.push(format!("duration_s={d}"));
+    }
+    if let Some(p) = c.on_timeout {
+        let p = match p {
+            OnTimeout::Wait => "wait",
+            OnTimeout::Hold => "hold",
+        };
+        sets.push(format!("timing.on_timeout={p}"));
+    }
+    sets.extend(c.set.iter().cloned());
+    let origin_case = format!("{at}: case `{name}`");
+    let s = s
+        .with_sets(&sets)
+        .and_then(|s| s.validate(&origin_case).map(|()| s))
+        .map_err(|e| {
+            let m = e.to_string();
+            if m.starts_with(&origin_case) {
+                Usage(m)
+            } else {
+                Usage(format!("{origin_case}: {m}"))
+            }
+        })?;
+    if c.executor == Executor::Launch
+        && has_transport
+        && s.timing.on_timeout != OnTimeout::Hold
+        && c.twin.mitigation != Mitigation::Hold
+    {
+        return Err(bad(
+            "on_timeout",
+            "a launched case with transport faults flies under `hold` (under `wait` a lost sample ends the run by design): write on_timeout = \"hold\"".into(),
+        ));
+    }
+    if c.executor == Executor::Sim {
+        sim_only(&c.expect, &c.twin.mitigation, &s, &bad)?;
+    }
+    expect_numbers(&c.expect, &bad)?;
+    let mut twin_sets: Vec<String> = c
+        .twin
+        .mitigation
+        .sets()
+        .iter()
+        .map(|x| x.to_string())
+        .collect();
+    twin_sets.extend(c.twin.set.iter().cloned());
+    let twin_scenario = s
+        .clone()
+        .with_sets(&twin_sets)
+        .map_err(|e| Usage(format!("{origin_case}: twin: {e}")))?;
+    Ok(Case {
+        name,
+        description: c.description,
+        origin: at,
+        executor: c.executor,
+        controller: c.controller,
+        seed: c.seed,
+        requires: c.requires,
+        expect: c.expect,
+        twin: c.twin,
+        scenario: s,
+        twin_scenario,
+    })
+}
+
+/// What a lockstep case may not ask: measures, mitigations and faults of
+/// processes.
+fn sim_only(
+    e: &Expect,
+    mitigation: &Mitigation,
+    s: &Scenario,
+    bad: &dyn Fn(&str, String) -> anyhow::Error,
+) -> anyhow::Result<()> {
+    for (f, set) in [
+        ("restart_within_ms", e.restart_within_ms.is_some()),
+        ("restarts_max", e.restarts_max.is_some()),
+        ("corrupted_min", e.corrupted_min.is_some()),
+        ("corrupt_used_max", e.corrupt_used_max.is_some()),
+        (
+            "deadline_miss_share_max",
+            e.deadline_miss_share_max.is_some(),
+        ),
+        ("no_shm_left", e.no_shm_left.is_some()),
+        ("events_logged", e.events_logged.is_some()),
+    ] {
+        if set {
+            return Err(bad(
+                &format!("expect.{f}"),
+                "is measured on processes: it needs executor = \"launch\"".into(),
+            ));
+        }
+    }
+    if matches!(
+        *mitigation,
+        Mitigation::Restart | Mitigation::Hold | Mitigation::RtPriority | Mitigation::Checksum
+    ) {
+        return Err(bad(
+            "twin.mitigation",
+            format!(
+                "`{}` acts on processes: it needs executor = \"launch\"",
+                mitigation.label()
+            ),
+        ));
+    }
+    if let Some(f) = s
+        .faults
+        .iter()
+        .find(|f| !f.target.is_sensor() && !f.spec.is_transport())
+    {
+        return Err(bad(
+            "faults",
+            format!(
+                "`{}` of `{}` needs processes: it needs executor = \"launch\"",
+                f.spec.kind(),
+                f.target.name()
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// Every number an expectation holds is finite and ≥ 0.
+fn expect_numbers(e: &Expect, bad: &dyn Fn(&str, String) -> anyhow::Error) -> anyhow::Result<()> {
+    for (f, v) in [
+        ("z_min", e.z_min),
+        ("z_max", e.z_max),
+        ("max_deviation", e.max_deviation),
+        ("rmse_max", e.rmse_max),
+        ("detected_within_s", e.detected_within_s),
+        ("false_alarms_max", e.false_alarms_max),
+        ("restart_within_ms", e.restart_within_ms),
+        ("deadline_miss_share_max", e.deadline_miss_share_max),
+    ] {
+        if let Some(v) = v {
+            if !v.is_finite() || v < 0.0 {
+                return Err(bad(
+                    &format!("expect.{f}"),
+                    format!("must be a finite number ≥ 0, got {v}"),
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
 /// One flight of a case: the case itself or its twin.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Role {

@@ -165,6 +165,98 @@ fn shm_left(summary: &Value) -> Vec<String> {
     left
 }
 
+/// The restarts' times [ms] and the figure's marks (deaths, rejoins,
+/// degraded modes), from the event log.
+fn restarts_and_marks(events: &[Value]) -> (Vec<f64>, Vec<(f64, String)>) {
+    let mut restart_ms = Vec::new();
+    let mut marks = Vec::new();
+    for e in events {
+        let t = e["flight_s"].as_f64().unwrap_or(0.0);
+        match e["event"].as_str().unwrap_or("") {
+            "rejoined" => {
+                if let Some(ms) = e["restart_ms"].as_f64() {
+                    restart_ms.push(ms);
+                }
+                marks.push((
+                    t,
+                    format!("{} rejoined", e["service"].as_str().unwrap_or("?")),
+                ));
+            }
+            "failure" => marks.push((t, format!("{} died", e["service"].as_str().unwrap_or("?")))),
+            "degraded_mode" if e["state"] == "entered" => {
+                marks.push((t, e["mode"].as_str().unwrap_or("degraded").to_string()))
+            }
+            _ => {}
+        }
+    }
+    (restart_ms, marks)
+}
+
+/// A completed launch's faults without their `fault_injected` event, and
+/// failures without their recovery.
+fn unlogged(s: &Scenario, events: &[Value]) -> Vec<String> {
+    let mut unlogged = Vec::new();
+    for (i, f) in s.faults.iter().enumerate() {
+        let named = events.iter().any(|e| {
+            e["event"] == "fault_injected" && e["fault"] == i && e.get("not_done").is_none()
+        });
+        // a fault that opens after the flight's end is never injected
+        let starts = f.spec.intervals().first().map_or(0.0, |w| w[0]);
+        if !named && starts <= s.duration_s {
+            unlogged.push(format!(
+                "faults.{i} ({}) has no fault_injected event",
+                f.spec.kind()
+            ));
+        }
+    }
+    for (k, e) in events.iter().enumerate() {
+        if e["event"] == "failure" {
+            let svc = &e["service"];
+            let recovered = events[k..]
+                .iter()
+                .any(|x| x["event"] == "rejoined" && x["service"] == *svc);
+            if !recovered {
+                unlogged.push(format!("the failure of {svc} has no recovery"));
+            }
+        }
+    }
+    unlogged
+}
+
+/// The corrupted samples, those a consumer used, and the first used one's
+/// tick, from the seq logs in `dir`.
+fn corrupt_counts(dir: &Path) -> (u64, u64, Option<u64>) {
+    let mut first_used_corrupt: Option<u64> = None;
+    let bad = seqs(dir, ".corrupted");
+    let used = seqs(dir, ".used");
+    let n: u64 = bad.iter().map(|(_, s)| s.len() as u64).sum();
+    let mut hit = 0u64;
+    for (stream, b) in &bad {
+        for (_, u) in used.iter().filter(|(u, _)| u == stream) {
+            for (_, t) in b.iter().filter(|(k, _)| u.contains_key(k)) {
+                hit += 1;
+                first_used_corrupt = Some(first_used_corrupt.map_or(*t, |x: u64| x.min(*t)));
+            }
+        }
+    }
+    (n, hit, first_used_corrupt)
+}
+
+/// Every fault's windows, labelled for the figure.
+fn fault_intervals(s: &Scenario) -> Vec<Interval> {
+    let mut faults = Vec::new();
+    for f in &s.faults {
+        for [a, b] in f.spec.intervals() {
+            faults.push(Interval {
+                label: format!("{} ({})", f.spec.kind(), f.target.name()),
+                start_s: a,
+                end_s: b,
+            });
+        }
+    }
+    faults
+}
+
 pub fn measure(
     executor: Executor,
     s: &Scenario,
@@ -199,73 +291,18 @@ pub fn measure(
             .fold(0.0, f64::max)
     };
     let events = events_of(&run.join("events.jsonl"));
-    let mut restart_ms = Vec::new();
-    let mut marks = Vec::new();
-    let mut unlogged = Vec::new();
-    for e in &events {
-        let t = e["flight_s"].as_f64().unwrap_or(0.0);
-        match e["event"].as_str().unwrap_or("") {
-            "rejoined" => {
-                if let Some(ms) = e["restart_ms"].as_f64() {
-                    restart_ms.push(ms);
-                }
-                marks.push((
-                    t,
-                    format!("{} rejoined", e["service"].as_str().unwrap_or("?")),
-                ));
-            }
-            "failure" => marks.push((t, format!("{} died", e["service"].as_str().unwrap_or("?")))),
-            "degraded_mode" if e["state"] == "entered" => {
-                marks.push((t, e["mode"].as_str().unwrap_or("degraded").to_string()))
-            }
-            _ => {}
-        }
-    }
-    if executor == Executor::Launch {
-        for (i, f) in s.faults.iter().enumerate() {
-            let named = events.iter().any(|e| {
-                e["event"] == "fault_injected" && e["fault"] == i && e.get("not_done").is_none()
-            });
-            // a fault that opens after the flight's end is never injected
-            let starts = f.spec.intervals().first().map_or(0.0, |w| w[0]);
-            if !named && starts <= s.duration_s && completed {
-                unlogged.push(format!(
-                    "faults.{i} ({}) has no fault_injected event",
-                    f.spec.kind()
-                ));
-            }
-        }
-        for (k, e) in events.iter().enumerate() {
-            if e["event"] == "failure" {
-                let svc = &e["service"];
-                let recovered = events[k..]
-                    .iter()
-                    .any(|x| x["event"] == "rejoined" && x["service"] == *svc);
-                if !recovered && completed {
-                    unlogged.push(format!("the failure of {svc} has no recovery"));
-                }
-            }
-        }
-    }
-    let restarts = summary["supervision"]["restarts"].as_u64().unwrap_or(0);
-    let mut first_used_corrupt: Option<u64> = None;
-    let (corrupted, corrupt_used) = if executor == Executor::Launch {
-        let dir = run.join("seqs");
-        let bad = seqs(&dir, ".corrupted");
-        let used = seqs(&dir, ".used");
-        let n: u64 = bad.iter().map(|(_, s)| s.len() as u64).sum();
-        let mut hit = 0u64;
-        for (stream, b) in &bad {
-            for (_, u) in used.iter().filter(|(u, _)| u == stream) {
-                for (_, t) in b.iter().filter(|(k, _)| u.contains_key(k)) {
-                    hit += 1;
-                    first_used_corrupt = Some(first_used_corrupt.map_or(*t, |x: u64| x.min(*t)));
-                }
-            }
-        }
-        (Some(n), Some(hit))
+    let (restart_ms, marks) = restarts_and_marks(&events);
+    let unlogged = if executor == Executor::Launch && completed {
+        unlogged(s, &events)
     } else {
-        (None, None)
+        Vec::new()
+    };
+    let restarts = summary["supervision"]["restarts"].as_u64().unwrap_or(0);
+    let (corrupted, corrupt_used, first_used_corrupt) = if executor == Executor::Launch {
+        let (n, hit, first) = corrupt_counts(&run.join("seqs"));
+        (Some(n), Some(hit), first)
+    } else {
+        (None, None, None)
     };
     let deadline_miss_share = summary["timing"].as_array().and_then(|ts| {
         let (mut jobs, mut misses) = (0u64, 0u64);
@@ -277,16 +314,7 @@ pub fn measure(
         }
         (jobs > 0).then(|| misses as f64 / jobs as f64)
     });
-    let mut faults = Vec::new();
-    for f in &s.faults {
-        for [a, b] in f.spec.intervals() {
-            faults.push(Interval {
-                label: format!("{} ({})", f.spec.kind(), f.target.name()),
-                start_s: a,
-                end_s: b,
-            });
-        }
-    }
+    let faults = fault_intervals(s);
     Ok(Measured {
         law: law.name().to_string(),
         exit_code,

@@ -14,7 +14,7 @@ use anyhow::{bail, Result};
 use std::path::Path;
 
 pub use flight::{launch, LaunchArgs};
-pub use probe::probe_group;
+pub use probe::{probe_group, GroupProbe};
 
 /// Errors of a launch that are the user's input.
 pub fn check_out_dir(p: &Path) -> Result<()> {

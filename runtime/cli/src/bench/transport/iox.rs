@@ -1,0 +1,55 @@
+//! The raw iceoryx2 ports of a row, with the limits the layer gives a
+//! bulk stream.
+
+use super::sample::*;
+use super::spec::*;
+use anyhow::{Context, Result};
+use hoverguard_runtime::space::RunSpace;
+use iceoryx2::prelude::*;
+
+pub(super) fn iox_node(
+    space: &RunSpace,
+    kind: Kind,
+    bytes: usize,
+    mode: Mode,
+) -> Result<(IoxNode, String)> {
+    let node = NodeBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .config(space.config())
+        .create::<ipc::Service>()
+        .context("iceoryx2 node")?;
+    let stream = hoverguard_schemas::service_name(space.run(), stream_name(kind, bytes, mode));
+    Ok((node, stream))
+}
+
+/// The raw service: the same limits the layer gives a bulk stream.
+pub(super) fn iox_service<const W: usize>(
+    node: &IoxNode,
+    stream: &str,
+) -> Result<
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, Bulk<W>, ()>,
+> {
+    let lim = hoverguard_schemas::limits_of(hoverguard_schemas::BULK_PREFIX);
+    let name: ServiceName = stream.try_into().with_context(|| stream.to_string())?;
+    node.service_builder(&name)
+        .publish_subscribe::<Bulk<W>>()
+        .max_publishers(lim.max_publishers)
+        .max_subscribers(lim.max_subscribers)
+        .subscriber_max_buffer_size(lim.subscriber_max_buffer)
+        .history_size(lim.history)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .with_context(|| format!("iceoryx2 service {stream}"))
+}
+
+pub(super) fn iox_event(
+    node: &IoxNode,
+    stream: &str,
+) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>> {
+    let e = format!("{stream}/notify");
+    let name: ServiceName = e.as_str().try_into().with_context(|| e.clone())?;
+    node.service_builder(&name)
+        .event()
+        .open_or_create()
+        .with_context(|| format!("iceoryx2 event {e}"))
+}

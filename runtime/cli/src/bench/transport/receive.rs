@@ -1,0 +1,290 @@
+//! The receiving side of a process pair, and the sender process it
+//! starts.
+
+use super::iox::*;
+use super::sample::*;
+use super::spec::*;
+use anyhow::{anyhow, bail, Context, Result};
+use hoverguard_runtime::clock::monotonic_ns;
+use hoverguard_runtime::rt;
+use hoverguard_runtime::space::RunSpace;
+use hoverguard_runtime::transport::{LatePolicy, Transport};
+use std::io::Read;
+use std::os::fd::AsRawFd;
+use std::os::unix::net::{UnixDatagram, UnixListener, UnixStream};
+use std::os::unix::process::CommandExt;
+use std::process::{Child, Command};
+use std::time::Duration;
+
+/// The sender process, with the answer socket as its fd 3; killed if it
+/// outlives its row.
+pub(super) struct Peer {
+    child: Child,
+    answer: UnixDatagram,
+}
+
+impl Peer {
+    fn spawn(
+        kind: Kind,
+        bytes: usize,
+        mode: Mode,
+        count: u64,
+        cpu: usize,
+        to: &str,
+    ) -> Result<Self> {
+        let (mine, theirs) = UnixDatagram::pair()?;
+        let fd = theirs.as_raw_fd();
+        let exe = std::env::current_exe()?;
+        let mut cmd = Command::new(exe);
+        cmd.args([
+            "bench-peer",
+            "--transport",
+            kind.name(),
+            "--bytes",
+            &bytes.to_string(),
+            "--mode",
+            &mode.name().replace('_', "-"),
+            "--count",
+            &count.to_string(),
+            "--cpu",
+            &cpu.to_string(),
+            "--to",
+            to,
+        ]);
+        // the child would inherit this thread's FIFO class and single CPU,
+        // and its own pinning could not leave that CPU: it starts plain
+        let mut all: libc::cpu_set_t = unsafe { core::mem::zeroed() };
+        for c in 0..rt::cpu_count()
+            .max(libc::CPU_SETSIZE as usize)
+            .min(libc::CPU_SETSIZE as usize)
+        {
+            // SAFETY: c is below CPU_SETSIZE
+            unsafe { libc::CPU_SET(c, &mut all) };
+        }
+        // SAFETY: dup2, sched_setaffinity and sched_setscheduler are plain
+        // system calls, safe between fork and exec; fd 3 becomes the socket.
+        unsafe {
+            cmd.pre_exec(move || {
+                if libc::dup2(fd, 3) < 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &all);
+                let p = libc::sched_param { sched_priority: 0 };
+                libc::sched_setscheduler(0, libc::SCHED_OTHER, &p);
+                Ok(())
+            });
+        }
+        let child = cmd.spawn().context("cannot start the sender process")?;
+        drop(theirs);
+        mine.set_read_timeout(Some(PATIENCE))?;
+        let mut p = Self {
+            child,
+            answer: mine,
+        };
+        let mut b = [0u8; 1];
+        p.answer
+            .recv(&mut b)
+            .map_err(|e| anyhow!("the sender never got ready: {e}"))?;
+        if let Ok(Some(st)) = p.child.try_wait() {
+            bail!("the sender exited at start: {st}");
+        }
+        Ok(p)
+    }
+    fn answer(&self) -> Result<()> {
+        self.answer
+            .send(&[1])
+            .map(|_| ())
+            .map_err(|e| anyhow!("the sender is gone: {e}"))
+    }
+    fn finish(mut self) -> Result<()> {
+        let t0 = monotonic_ns();
+        loop {
+            if let Some(st) = self.child.try_wait()? {
+                return if st.success() {
+                    Ok(())
+                } else {
+                    Err(anyhow!("the sender failed: {st}"))
+                };
+            }
+            if monotonic_ns() - t0 > 5_000_000_000 {
+                bail!("the sender did not exit");
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+}
+
+impl Drop for Peer {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// The receiving side of a process pair.
+pub(super) fn receive<const W: usize>(
+    kind: Kind,
+    mode: Mode,
+    count: u64,
+    warmup: u64,
+    tx_cpu: usize,
+) -> Result<Tally> {
+    let bytes = core::mem::size_of::<Bulk<W>>();
+    let mut tally = Tally::new();
+    let run = format!("bench-{}", std::process::id());
+    match kind {
+        Kind::Iceoryx2 | Kind::Iceoryx2Header => {
+            let space = RunSpace::open(&run)?;
+            let (node, stream) = iox_node(&space, kind, bytes, mode)?;
+            let ps = iox_service::<W>(&node, &stream)?;
+            let sub = ps
+                .subscriber_builder()
+                .buffer_size(2)
+                .create()
+                .context("subscriber")?;
+            let ev = iox_event(&node, &stream)?;
+            let listener = ev.listener_builder().create().context("listener")?;
+            let peer = Peer::spawn(kind, bytes, mode, count, tx_cpu, &run)?;
+            for seq in 0..count {
+                let t0 = monotonic_ns();
+                let s = loop {
+                    if let Some(s) = sub.receive().context("receive")? {
+                        break s;
+                    }
+                    if expired(t0) {
+                        bail!("iceoryx2: sample {seq} never came");
+                    }
+                    if !mode.polls() {
+                        listener
+                            .timed_wait(|_| {}, Duration::from_millis(100))
+                            .context("listener")?;
+                    }
+                };
+                let p = s.payload();
+                let early = kind == Kind::Iceoryx2Header
+                    && std::hint::black_box(p.header.tick) != std::hint::black_box(seq);
+                let got = monotonic_ns();
+                let ok = !early && p.header.tick == seq && check(&p.data, seq);
+                tally.take(seq, warmup, p.header.publish_ns, got, ok);
+                drop(s);
+                peer.answer()?;
+            }
+            peer.finish()?;
+        }
+        Kind::Layer => {
+            let space = RunSpace::open(&run)?;
+            let t = Transport::new(
+                &format!("bench-rx-{}", kind.name()),
+                &space,
+                hoverguard_schemas::SCHEMA_VERSION,
+            )?;
+            let stream = stream_name(kind, bytes, mode);
+            let mut sub = t.subscriber_at::<Bulk<W>>(stream, 2)?;
+            let peer = Peer::spawn(kind, bytes, mode, count, tx_cpu, &run)?;
+            for seq in 0..count {
+                let t0 = monotonic_ns();
+                let (got, sent, ok) = if mode.polls() {
+                    loop {
+                        if let Some(p) = sub.try_tick(seq)? {
+                            let got = monotonic_ns();
+                            break (got, p.header.publish_ns, check(&p.data, seq));
+                        }
+                        if expired(t0) {
+                            bail!("layer: sample {seq} never came");
+                        }
+                    }
+                } else {
+                    let limit = t0 + PATIENCE.as_nanos() as u64;
+                    let r = sub.wait_tick(
+                        seq,
+                        limit,
+                        LatePolicy::Wait { give_up_ns: limit },
+                        &mut || false,
+                    )?;
+                    let got = monotonic_ns();
+                    (got, r.value.header.publish_ns, check(&r.value.data, seq))
+                };
+                tally.take(seq, warmup, sent, got, ok);
+                if mode.polls() {
+                    sub.clear_notifications()?;
+                }
+                peer.answer()?;
+            }
+            peer.finish()?;
+        }
+        Kind::Uds => {
+            let path = std::env::temp_dir().join(format!("hoverguard-bench-{run}.sock"));
+            let _ = std::fs::remove_file(&path);
+            let listener = UnixListener::bind(&path)?;
+            listener.set_nonblocking(true)?;
+            let peer = Peer::spawn(kind, bytes, mode, count, tx_cpu, &path.to_string_lossy())?;
+            let t0 = monotonic_ns();
+            let mut sock = loop {
+                match listener.accept() {
+                    Ok((s, _)) => break s,
+                    Err(e) if e.kind() == std::io::ErrorKind::WouldBlock && !expired(t0) => {
+                        std::thread::sleep(Duration::from_millis(1))
+                    }
+                    Err(e) => {
+                        let _ = std::fs::remove_file(&path);
+                        bail!("uds: no connection: {e}");
+                    }
+                }
+            };
+            let _ = std::fs::remove_file(&path);
+            sock.set_nonblocking(mode.polls())?;
+            sock.set_read_timeout(Some(PATIENCE))?;
+            let mut buf = vec![0u64; bytes / 8];
+            for seq in 0..count {
+                read_all(&mut sock, bytemuck::cast_slice_mut(&mut buf))?;
+                let got = monotonic_ns();
+                let ok = buf[0] == seq && check(&buf[HEADER_WORDS..], seq);
+                tally.take(seq, warmup, buf[1], got, ok);
+                peer.answer()?;
+            }
+            peer.finish()?;
+        }
+        Kind::Udp => {
+            let sock = std::net::UdpSocket::bind("127.0.0.1:0")?;
+            let port = sock.local_addr()?.port();
+            sock.set_nonblocking(mode.polls())?;
+            sock.set_read_timeout(Some(PATIENCE))?;
+            let peer = Peer::spawn(kind, bytes, mode, count, tx_cpu, &port.to_string())?;
+            let mut buf = vec![0u64; bytes / 8];
+            for seq in 0..count {
+                let t0 = monotonic_ns();
+                let n = loop {
+                    match sock.recv(bytemuck::cast_slice_mut(&mut buf)) {
+                        Ok(n) => break n,
+                        Err(e) if e.kind() == std::io::ErrorKind::WouldBlock && !expired(t0) => {}
+                        Err(e) => bail!("udp: sample {seq}: {e}"),
+                    }
+                };
+                let got = monotonic_ns();
+                let ok = n == bytes && buf[0] == seq && check(&buf[HEADER_WORDS..], seq);
+                tally.take(seq, warmup, buf[1], got, ok);
+                peer.answer()?;
+            }
+            peer.finish()?;
+        }
+        Kind::Zenoh => bail!("built without the zenoh feature"),
+        Kind::Crossbeam => unreachable!("in-process"),
+    }
+    Ok(tally)
+}
+
+pub(super) fn read_all(sock: &mut UnixStream, buf: &mut [u8]) -> Result<()> {
+    let t0 = monotonic_ns();
+    let mut at = 0;
+    while at < buf.len() {
+        match sock.read(&mut buf[at..]) {
+            Ok(0) => bail!("uds: the sender closed"),
+            Ok(n) => at += n,
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock && !expired(t0) => {}
+            Err(e) => bail!("uds: {e}"),
+        }
+    }
+    Ok(())
+}

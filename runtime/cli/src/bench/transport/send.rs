@@ -1,0 +1,131 @@
+//! `runtime bench-peer`: the sending process of one row.
+
+use super::iox::*;
+use super::sample::*;
+use super::spec::*;
+use anyhow::{anyhow, bail, Context, Result};
+use hoverguard_runtime::clock::monotonic_ns;
+use hoverguard_runtime::space::RunSpace;
+use hoverguard_runtime::transport::Transport;
+use hoverguard_schemas::Header;
+use std::io::Write;
+use std::os::fd::FromRawFd;
+use std::os::unix::net::{UnixDatagram, UnixStream};
+
+/// What the peer process is told.
+#[derive(clap::Args, Debug, Clone)]
+pub struct PeerArgs {
+    #[arg(long, value_enum)]
+    pub transport: Kind,
+    #[arg(long)]
+    pub bytes: usize,
+    #[arg(long, value_enum)]
+    pub mode: Mode,
+    /// Samples to send, warm-up included.
+    #[arg(long)]
+    pub count: u64,
+    #[arg(long)]
+    pub cpu: usize,
+    /// iceoryx2: the run; uds: the socket path; udp: the port.
+    #[arg(long)]
+    pub to: String,
+}
+
+/// `runtime bench-peer`: the sending process of one row.
+pub fn peer(a: PeerArgs) -> Result<()> {
+    // SAFETY: the parent made fd 3 our end of the answer socket pair
+    let answer = unsafe { UnixDatagram::from_raw_fd(3) };
+    answer.set_read_timeout(Some(PATIENCE))?;
+    // zenoh goes real time once its session (and its threads) exist
+    if a.transport != Kind::Zenoh {
+        real_time(a.cpu);
+    }
+    by_size!(a.bytes, send(&a, &answer))
+}
+
+pub(super) fn send<const W: usize>(a: &PeerArgs, answer: &UnixDatagram) -> Result<()> {
+    let bytes = core::mem::size_of::<Bulk<W>>();
+    let ready = || answer.send(&[0]).map(|_| ()).context("cannot say ready");
+    match a.transport {
+        Kind::Iceoryx2 | Kind::Iceoryx2Header => {
+            let space = RunSpace::open(&a.to)?;
+            let (node, stream) = iox_node(&space, a.transport, bytes, a.mode)?;
+            let ps = iox_service::<W>(&node, &stream)?;
+            let publisher = ps.publisher_builder().create().context("publisher")?;
+            let ev = iox_event(&node, &stream)?;
+            let notifier = ev.notifier_builder().create().context("notifier")?;
+            ready()?;
+            for seq in 0..a.count {
+                let mut s = publisher.loan_uninit().context("loan")?;
+                let p = s.payload_mut().as_mut_ptr();
+                // SAFETY: the chunk is mapped shared memory of size_of::<Bulk<W>>();
+                // every word is written here before the sample is sent.
+                let s = unsafe {
+                    let data = core::ptr::addr_of_mut!((*p).data) as *mut u64;
+                    for j in 0..W {
+                        data.add(j).write(pattern(seq, j));
+                    }
+                    core::ptr::addr_of_mut!((*p).header).write(Header {
+                        tick: seq,
+                        publish_ns: monotonic_ns(),
+                        seq,
+                        ..Header::default()
+                    });
+                    s.assume_init()
+                };
+                s.send().context("send")?;
+                if !a.mode.polls() {
+                    notifier.notify().context("notify")?;
+                }
+                answered(answer)?;
+            }
+        }
+        Kind::Layer => {
+            let space = RunSpace::open(&a.to)?;
+            let t = Transport::new(
+                &format!("bench-tx-{}", a.transport.name()),
+                &space,
+                hoverguard_schemas::SCHEMA_VERSION,
+            )?;
+            let mut publisher =
+                t.publisher_at::<Bulk<W>>(stream_name(a.transport, bytes, a.mode))?;
+            ready()?;
+            for seq in 0..a.count {
+                let mut l = publisher.loan_in_place()?;
+                fill(&mut l.data, seq);
+                publisher.send(seq, l)?;
+                answered(answer)?;
+            }
+        }
+        Kind::Uds => {
+            let mut sock =
+                UnixStream::connect(&a.to).with_context(|| format!("connect {}", a.to))?;
+            ready()?;
+            let mut buf = vec![0u64; bytes / 8];
+            for seq in 0..a.count {
+                stamp_copy(&mut buf, seq);
+                sock.write_all(bytemuck::cast_slice(&buf))?;
+                answered(answer)?;
+            }
+        }
+        Kind::Udp => {
+            let sock = std::net::UdpSocket::bind("127.0.0.1:0")?;
+            sock.connect(format!("127.0.0.1:{}", a.to))?;
+            ready()?;
+            let mut buf = vec![0u64; bytes / 8];
+            for seq in 0..a.count {
+                stamp_copy(&mut buf, seq);
+                sock.send(bytemuck::cast_slice(&buf))?;
+                answered(answer)?;
+            }
+        }
+        Kind::Zenoh => {
+            #[cfg(feature = "zenoh")]
+            super::zenoh_rows::send(a, bytes, answer)?;
+            #[cfg(not(feature = "zenoh"))]
+            bail!("built without the zenoh feature");
+        }
+        Kind::Crossbeam => bail!("crossbeam runs in one process"),
+    }
+    Ok(())
+}
