@@ -411,6 +411,20 @@ impl Graph {
             field: field.to_string(),
             problem,
         };
+        self.check_names(s, &bad)?;
+        self.check_streams(s, &bad)?;
+        self.check_phases(s, &bad)?;
+        self.check_leads(s, &bad)?;
+        self.check_order(&bad)?;
+        Ok(())
+    }
+
+    /// Every loop a `timing` table names exists, and priorities are FIFO's.
+    fn check_names(
+        &self,
+        s: &Scenario,
+        bad: &dyn Fn(&str, String) -> ScenarioError,
+    ) -> Result<(), ScenarioError> {
         let named = s
             .timing
             .phase_us
@@ -441,6 +455,16 @@ impl Graph {
                 ));
             }
         }
+        Ok(())
+    }
+
+    /// One producer a stream, none reading its own output, every input
+    /// published, every phase inside the tick.
+    fn check_streams(
+        &self,
+        s: &Scenario,
+        bad: &dyn Fn(&str, String) -> ScenarioError,
+    ) -> Result<(), ScenarioError> {
         let mut seen: BTreeMap<&str, &str> = BTreeMap::new();
         for n in &self.nodes {
             let (ins, outs) = (n.inputs(), n.outputs());
@@ -483,6 +507,15 @@ impl Graph {
                 }
             }
         }
+        Ok(())
+    }
+
+    /// Phases follow every edge: a producer wakes before its consumer.
+    fn check_phases(
+        &self,
+        s: &Scenario,
+        bad: &dyn Fn(&str, String) -> ScenarioError,
+    ) -> Result<(), ScenarioError> {
         for e in self.edges() {
             let (p, c) = (&self.nodes[e.producer], &self.nodes[e.consumer]);
             // a leading consumer publishes first and then waits for its input
@@ -492,18 +525,27 @@ impl Graph {
             let (pp, cp) = (self.phase_ns(s, p), self.phase_ns(s, c));
             if pp >= cp {
                 return Err(bad(
-                    &format!("timing.phase_us.{}", c.name),
-                    format!(
-                        "phases must follow the chain: `{}` ({} µs) feeds `{}` ({} µs) through `{}`, so it must wake first",
-                        p.name,
-                        pp / 1000,
-                        c.name,
-                        cp / 1000,
-                        e.stream
-                    ),
-                ));
+                &format!("timing.phase_us.{}", c.name),
+                format!(
+                    "phases must follow the chain: `{}` ({} µs) feeds `{}` ({} µs) through `{}`, so it must wake first",
+                    p.name,
+                    pp / 1000,
+                    c.name,
+                    cp / 1000,
+                    e.stream
+                ),
+            ));
             }
         }
+        Ok(())
+    }
+
+    /// A leading node publishes 1 to its releases' spacing in ticks later.
+    fn check_leads(
+        &self,
+        s: &Scenario,
+        bad: &dyn Fn(&str, String) -> ScenarioError,
+    ) -> Result<(), ScenarioError> {
         if let Ok(sched) = self.try_schedule(s) {
             for n in self.nodes.iter().filter(|n| n.kind.lead() > 0) {
                 let Ok(id) = sched.id(n.name) else { continue };
@@ -513,36 +555,44 @@ impl Graph {
                 if n.lead_ticks == 0 || n.lead_ticks > spacing {
                     return Err(if n.name == "slam" {
                         bad(
-                            "slam.latency_s",
-                            format!(
-                                "{} ticks: the tracked source publishes each frame's pose `latency_s` after its capture, which must be 1 to {spacing} ticks (its frames are {spacing} or more ticks apart)",
-                                n.lead_ticks
-                            ),
-                        )
+                        "slam.latency_s",
+                        format!(
+                            "{} ticks: the tracked source publishes each frame's pose `latency_s` after its capture, which must be 1 to {spacing} ticks (its frames are {spacing} or more ticks apart)",
+                            n.lead_ticks
+                        ),
+                    )
                     } else {
                         bad(
-                            "graph",
-                            format!(
-                                "node `{}` publishes {} ticks after each release; it must be 1 to {spacing} (its loop's releases are {spacing} or more ticks apart)",
-                                n.name, n.lead_ticks
-                            ),
-                        )
+                        "graph",
+                        format!(
+                            "node `{}` publishes {} ticks after each release; it must be 1 to {spacing} (its loop's releases are {spacing} or more ticks apart)",
+                            n.name, n.lead_ticks
+                        ),
+                    )
                     });
                 }
             }
         }
+        Ok(())
+    }
+
+    /// No two nodes feed each other within a tick.
+    fn check_order(
+        &self,
+        bad: &dyn Fn(&str, String) -> ScenarioError,
+    ) -> Result<(), ScenarioError> {
         let order = self.lockstep_order(&[]);
         let pos = |i: usize| order.iter().position(|&o| o == i).unwrap_or(0);
         for e in self.edges() {
             let lead = self.nodes[e.producer].kind.lead() > 0;
             if !lead && pos(e.producer) > pos(e.consumer) {
                 return Err(bad(
-                    "graph",
-                    format!(
-                        "`{}` and `{}` feed each other within a tick (through `{}`); one of them must lead by a tick",
-                        self.nodes[e.producer].name, self.nodes[e.consumer].name, e.stream
-                    ),
-                ));
+                "graph",
+                format!(
+                    "`{}` and `{}` feed each other within a tick (through `{}`); one of them must lead by a tick",
+                    self.nodes[e.producer].name, self.nodes[e.consumer].name, e.stream
+                ),
+            ));
             }
         }
         Ok(())

@@ -109,20 +109,61 @@ fn settings(s: &Scenario) -> String {
     )
 }
 
+/// `--out` holds no dump yet, and its `rgb/` and `depth/` exist.
+fn prepare_out(out: &Path) -> Result<()> {
+    if out.join("associations.txt").exists() {
+        return Err(Usage(format!("--out {}: it holds a dump already", out.display())).into());
+    }
+    for sub in ["rgb", "depth"] {
+        std::fs::create_dir_all(out.join(sub))
+            .map_err(|e| Usage(format!("--out {}: cannot create it: {e}", out.display())))?;
+    }
+    Ok(())
+}
+
+/// The TUM lists (rgb, depth, associations), the ground truth of heights
+/// `z` by tick, and ORB-SLAM's settings.
+fn write_lists(
+    out: &Path,
+    s: &Scenario,
+    z: &[f64],
+    [rgb_txt, depth_txt, assoc]: [String; 3],
+) -> Result<()> {
+    let tick_s = s.tick_s();
+    let cam = &s.slam.camera;
+    let truth: Vec<StampedPose> = (0..z.len())
+        .map(|k| {
+            stamped(
+                k as f64 * tick_s,
+                &CameraPose::of_vehicle(cam, Vector3::new(0.0, 0.0, z[k])),
+            )
+        })
+        .collect();
+    let files = [
+        ("rgb.txt", rgb_txt),
+        ("depth.txt", depth_txt),
+        ("associations.txt", assoc),
+        (
+            "groundtruth.txt",
+            write(
+                &truth,
+                "hoverguard dump-rgbd: the camera's pose in the world, every tick",
+            ),
+        ),
+        ("orbslam_rgbd.yaml", settings(s)),
+    ];
+    for (name, text) in files {
+        let p = out.join(name);
+        hoverguard_runtime::files::write_atomic(&p, text.as_bytes())
+            .with_context(|| format!("cannot write {}", p.display()))?;
+    }
+    Ok(())
+}
+
 pub fn run(a: &DumpArgs) -> Result<()> {
     let s = Scenario::load(&a.scenario)?.with_sets(&a.sets)?;
     crate::args::refuse_outside(&s, &a.scenario, "runtime dump-rgbd")?;
-    if a.out.join("associations.txt").exists() {
-        return Err(Usage(format!(
-            "--out {}: it holds a dump already",
-            a.out.display()
-        ))
-        .into());
-    }
-    for sub in ["rgb", "depth"] {
-        std::fs::create_dir_all(a.out.join(sub))
-            .map_err(|e| Usage(format!("--out {}: cannot create it: {e}", a.out.display())))?;
-    }
+    prepare_out(&a.out)?;
     let law = a.controller.unwrap_or(s.controller);
     let seed = a.seed.unwrap_or(s.seed);
     let tick_s = s.tick_s();
@@ -218,32 +259,12 @@ pub fn run(a: &DumpArgs) -> Result<()> {
         }
     }
     bar.finish_and_clear();
-    let truth: Vec<StampedPose> = (0..=last as usize)
-        .map(|k| {
-            stamped(
-                k as f64 * tick_s,
-                &CameraPose::of_vehicle(cam, Vector3::new(0.0, 0.0, z[k])),
-            )
-        })
-        .collect();
-    let files = [
-        ("rgb.txt", rgb_txt),
-        ("depth.txt", depth_txt),
-        ("associations.txt", assoc),
-        (
-            "groundtruth.txt",
-            write(
-                &truth,
-                "hoverguard dump-rgbd: the camera's pose in the world, every tick",
-            ),
-        ),
-        ("orbslam_rgbd.yaml", settings(&s)),
-    ];
-    for (name, text) in files {
-        let p = a.out.join(name);
-        hoverguard_runtime::files::write_atomic(&p, text.as_bytes())
-            .with_context(|| format!("cannot write {}", p.display()))?;
-    }
+    write_lists(
+        &a.out,
+        &s,
+        &z[..=last as usize],
+        [rgb_txt, depth_txt, assoc],
+    )?;
     eprintln!(
         "wrote {} frames with depth at the {:?} height{} to {}",
         frames,

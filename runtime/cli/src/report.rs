@@ -427,6 +427,13 @@ pub fn timing_table(timing: &[ServiceTiming], verdict: &[Verdict], rt: &Realtime
             v.loops.join(", ")
         );
     }
+    real_time_line(&mut o, timing, rt);
+    o
+}
+
+/// The real-time settings in force: classes, memory lock, the CPUs.
+fn real_time_line(o: &mut String, timing: &[ServiceTiming], rt: &RealtimeSummary) {
+    use std::fmt::Write;
     let fifo: Vec<String> = timing
         .iter()
         .flat_map(|t| {
@@ -479,7 +486,6 @@ pub fn timing_table(timing: &[ServiceTiming], verdict: &[Verdict], rt: &Realtime
         },
         fifo.join(", ")
     );
-    o
 }
 
 /// A sweep: per law, the mean RMSE and its 95 % CI at each value.

@@ -234,37 +234,7 @@ fn analyse(
             }
         }
         let iw = by_input.get(name.as_str()).cloned().unwrap_or_default();
-        let lat: Vec<u64> = iw.iter().map(|w| w.latency_ns()).collect();
-        let (mut iq, mut itotal, mut by_waker) = (0u64, 0u64, 0u64);
-        let mut icauses: BTreeMap<Cause, u64> = BTreeMap::new();
-        let mut wakers: BTreeMap<String, u64> = BTreeMap::new();
-        for w in &iw {
-            let (c, flight) =
-                trace::attribute(&tl, steal, w.cpu, w.woken_ns, w.running_ns, w.pid, &ours);
-            iq += flight;
-            itotal += w.latency_ns();
-            // a producer on the same CPU at the same priority runs on after
-            // its notification: the consumer waits for it to block
-            if w.waker != 0 {
-                by_waker += tl.ran(w.cpu, w.woken_ns, w.running_ns, w.waker);
-            }
-            *icauses.entry(c).or_default() += 1;
-            let who = match w.waker {
-                0 => "an interrupt".to_string(),
-                p => tl.comm(p).unwrap_or("unknown").to_string(),
-            };
-            *wakers.entry(who).or_default() += 1;
-        }
-        let input_wakes = json!({
-            "count": iw.len(),
-            "p50_ns": q(&lat, 0.5),
-            "p99_ns": q(&lat, 0.99),
-            "max_ns": lat.iter().max().copied().unwrap_or(0),
-            "queued_share": if itotal > 0 { iq as f64 / itotal as f64 } else { 0.0 },
-            "waker_share": if itotal > 0 { by_waker as f64 / itotal as f64 } else { 0.0 },
-            "causes": icauses.iter().map(|(c, n)| (c.name().to_string(), json!(n))).collect::<serde_json::Map<_, _>>(),
-            "wakers": wakers,
-        });
+        let input_wakes = input_wakes(&tl, steal, &iw, &ours);
         rows.push(json!({
             "loop": name,
             "input_wakes": input_wakes,
@@ -281,7 +251,68 @@ fn analyse(
             "tail_causes": mine.iter().map(|(c, n)| (c.name().to_string(), json!(n))).collect::<serde_json::Map<_, _>>(),
         }));
     }
-    // each deadline miss: the wake of its tick, and what its CPU did then
+    let misses = misses(summary, &loops, &by_loop, &tl, steal, &ours);
+    Ok(Traced {
+        loops: rows,
+        causes,
+        tails,
+        misses,
+        lost_events: lost,
+        idle_irq_share,
+    })
+}
+
+/// The wake-ups of one loop by its inputs: their latency, the share spent
+/// queued and behind the waker, their causes and who woke it.
+fn input_wakes(
+    tl: &Timeline,
+    steal: &[StealSample],
+    iw: &[&trace::InputWake],
+    ours: &dyn Fn(u32) -> bool,
+) -> Value {
+    let lat: Vec<u64> = iw.iter().map(|w| w.latency_ns()).collect();
+    let (mut iq, mut itotal, mut by_waker) = (0u64, 0u64, 0u64);
+    let mut icauses: BTreeMap<Cause, u64> = BTreeMap::new();
+    let mut wakers: BTreeMap<String, u64> = BTreeMap::new();
+    for w in iw {
+        let (c, flight) = trace::attribute(tl, steal, w.cpu, w.woken_ns, w.running_ns, w.pid, ours);
+        iq += flight;
+        itotal += w.latency_ns();
+        // a producer on the same CPU at the same priority runs on after
+        // its notification: the consumer waits for it to block
+        if w.waker != 0 {
+            by_waker += tl.ran(w.cpu, w.woken_ns, w.running_ns, w.waker);
+        }
+        *icauses.entry(c).or_default() += 1;
+        let who = match w.waker {
+            0 => "an interrupt".to_string(),
+            p => tl.comm(p).unwrap_or("unknown").to_string(),
+        };
+        *wakers.entry(who).or_default() += 1;
+    }
+    json!({
+        "count": iw.len(),
+        "p50_ns": q(&lat, 0.5),
+        "p99_ns": q(&lat, 0.99),
+        "max_ns": lat.iter().max().copied().unwrap_or(0),
+        "queued_share": if itotal > 0 { iq as f64 / itotal as f64 } else { 0.0 },
+        "waker_share": if itotal > 0 { by_waker as f64 / itotal as f64 } else { 0.0 },
+        "causes": icauses.iter().map(|(c, n)| (c.name().to_string(), json!(n))).collect::<serde_json::Map<_, _>>(),
+        "wakers": wakers,
+    })
+}
+
+/// Each deadline miss: the wake of its tick, and what its CPU did then.
+fn misses(
+    summary: &Value,
+    loops: &BTreeMap<String, (String, u64, u64, usize)>,
+    by_loop: &BTreeMap<&str, Vec<&trace::Wake>>,
+    tl: &Timeline,
+    steal: &[StealSample],
+    ours: &dyn Fn(u32) -> bool,
+) -> Vec<Value> {
+    let epoch = summary["epoch_ns"].as_u64().unwrap_or(0);
+    let base = 10_000_000u64;
     let mut misses = Vec::new();
     for t in summary["timing"].as_array().into_iter().flatten() {
         for l in t["loops"].as_array().into_iter().flatten() {
@@ -296,7 +327,7 @@ fn analyse(
                     .get(name)
                     .and_then(|v| v.iter().find(|w| w.expires_ns == e));
                 let me = w.map_or(0, |w| w.pid);
-                let (cause, _) = trace::attribute(&tl, steal, *cpu, e, e + base - phase, me, &ours);
+                let (cause, _) = trace::attribute(tl, steal, *cpu, e, e + base - phase, me, ours);
                 misses.push(json!({
                     "loop": name,
                     "tick": tick,
@@ -306,14 +337,7 @@ fn analyse(
             }
         }
     }
-    Ok(Traced {
-        loops: rows,
-        causes,
-        tails,
-        misses,
-        lost_events: lost,
-        idle_irq_share,
-    })
+    misses
 }
 
 /// The check of the rule: a thread of ours that overruns 15 ms on the

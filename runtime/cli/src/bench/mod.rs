@@ -539,6 +539,13 @@ fn chain_part(
         "check": check,
     });
     r["end_to_end"] = chain::end_to_end(&run.summary, &chain::LAYOUTS[0].sets())?;
+    r["deadline_misses"] = deadline_misses(&run, flight_s, rt);
+    Ok(())
+}
+
+/// The default layout's deadline misses, each with its cause where the
+/// trace saw it.
+fn deadline_misses(run: &chain::ChainRun, flight_s: f64, rt: bool) -> Value {
     let misses: Vec<Value> = run
         .traced
         .as_ref()
@@ -553,7 +560,7 @@ fn chain_part(
         .sum();
     let not_host = misses.iter().filter(|m| m["cause"] != "host_stall").count() as u64
         + total.saturating_sub(misses.len() as u64);
-    r["deadline_misses"] = json!({
+    json!({
         "layout": run.layout,
         "flight_s": flight_s,
         "rt": rt,
@@ -561,8 +568,7 @@ fn chain_part(
         "attributed": misses.len(),
         "not_host_stall": not_host,
         "list": misses,
-    });
-    Ok(())
+    })
 }
 
 /// A layout over its rounds: each round's row, and the medians of what

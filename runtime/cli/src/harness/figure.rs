@@ -76,35 +76,7 @@ pub fn write_flight_figure(dir: &Path, title: &str, m: &crate::harness::Measured
             .light_line_style(WHITE.mix(0.0))
             .draw()
             .map_err(err)?;
-        let mut kinds: Vec<&str> = Vec::new();
-        for iv in &m.faults {
-            let k = match kinds.iter().position(|x| *x == iv.label) {
-                Some(k) => k,
-                None => {
-                    kinds.push(&iv.label);
-                    kinds.len() - 1
-                }
-            };
-            let shade = FAULT_SHADES[k % FAULT_SHADES.len()];
-            // an instant fault (a kill) gets a visible width
-            let b = iv.end_s.max(iv.start_s + t_max / 300.0);
-            chart
-                .draw_series(std::iter::once(Rectangle::new(
-                    [(iv.start_s, lo), (b, hi)],
-                    shade.mix(0.45).filled(),
-                )))
-                .map_err(err)?;
-            // a long history (a chaos flight) keeps its shades, not its labels
-            if m.faults.len() <= MAX_LABELS {
-                chart
-                    .draw_series(std::iter::once(Text::new(
-                        iv.label.clone(),
-                        (iv.start_s, hi - (0.04 + 0.05 * (k % 4) as f64) * (hi - lo)),
-                        ("sans-serif", 12),
-                    )))
-                    .map_err(err)?;
-            }
-        }
+        shade_faults(&mut chart, m, (lo, hi), t_max)?;
         for (name, color, get) in [
             (
                 "z",
@@ -128,25 +100,7 @@ pub fn write_flight_figure(dir: &Path, title: &str, m: &crate::harness::Measured
                     PathElement::new([(x, y), (x + 14, y)], color.stroke_width(2))
                 });
         }
-        for (i, (t, label)) in m.marks.iter().enumerate() {
-            chart
-                .draw_series(std::iter::once(PathElement::new(
-                    [(*t, lo), (*t, hi)],
-                    BLACK.mix(0.6).stroke_width(1),
-                )))
-                .map_err(err)?;
-            // staggered, and short: a degraded mode's name before its colon
-            let short = label.split(':').next().unwrap_or(label).to_string();
-            if m.marks.len() <= MAX_LABELS {
-                chart
-                    .draw_series(std::iter::once(Text::new(
-                        short,
-                        (*t, lo + (0.03 + 0.045 * (i % 6) as f64) * (hi - lo)),
-                        ("sans-serif", 11),
-                    )))
-                    .map_err(err)?;
-            }
-        }
+        draw_marks(&mut chart, m, (lo, hi))?;
         chart
             .configure_series_labels()
             .position(SeriesLabelPosition::LowerRight)
@@ -154,36 +108,121 @@ pub fn write_flight_figure(dir: &Path, title: &str, m: &crate::harness::Measured
             .border_style(BLACK)
             .draw()
             .map_err(err)?;
-        let mut alarm = ChartBuilder::on(&bottom)
-            .margin(8)
-            .x_label_area_size(30)
-            .y_label_area_size(52)
-            .build_cartesian_2d(0.0..t_max, -0.1..1.1)
-            .map_err(err)?;
-        alarm
-            .configure_mesh()
-            .x_desc("t [s]")
-            .y_desc("alarm")
-            .y_labels(2)
-            .light_line_style(WHITE.mix(0.0))
-            .draw()
-            .map_err(err)?;
-        for iv in &m.faults {
-            let b = iv.end_s.max(iv.start_s + t_max / 300.0);
-            alarm
-                .draw_series(std::iter::once(Rectangle::new(
-                    [(iv.start_s, -0.1), (b, 1.1)],
-                    FAULT_SHADES[0].mix(0.25).filled(),
-                )))
-                .map_err(err)?;
-        }
-        alarm
-            .draw_series(LineSeries::new(
-                tr.iter().map(|p| (p.t, p.alarm as u8 as f64)),
-                C_J.stroke_width(2),
-            ))
-            .map_err(err)?;
+        draw_alarm(&bottom, m, t_max)?;
         root.present().map_err(err)
     }
     png_and_svg!(dir, "figure", (1000, 520), draw, title, m)
+}
+
+type Chart<'a, DB> = ChartContext<
+    'a,
+    DB,
+    Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+>;
+
+/// Each fault a shaded interval, a shade per kind, labelled unless there
+/// are too many.
+fn shade_faults<DB: DrawingBackend>(
+    chart: &mut Chart<'_, DB>,
+    m: &crate::harness::Measured,
+    (lo, hi): (f64, f64),
+    t_max: f64,
+) -> Result<()> {
+    let mut kinds: Vec<&str> = Vec::new();
+    for iv in &m.faults {
+        let k = match kinds.iter().position(|x| *x == iv.label) {
+            Some(k) => k,
+            None => {
+                kinds.push(&iv.label);
+                kinds.len() - 1
+            }
+        };
+        let shade = FAULT_SHADES[k % FAULT_SHADES.len()];
+        // an instant fault (a kill) gets a visible width
+        let b = iv.end_s.max(iv.start_s + t_max / 300.0);
+        chart
+            .draw_series(std::iter::once(Rectangle::new(
+                [(iv.start_s, lo), (b, hi)],
+                shade.mix(0.45).filled(),
+            )))
+            .map_err(err)?;
+        // a long history (a chaos flight) keeps its shades, not its labels
+        if m.faults.len() <= MAX_LABELS {
+            chart
+                .draw_series(std::iter::once(Text::new(
+                    iv.label.clone(),
+                    (iv.start_s, hi - (0.04 + 0.05 * (k % 4) as f64) * (hi - lo)),
+                    ("sans-serif", 12),
+                )))
+                .map_err(err)?;
+        }
+    }
+    Ok(())
+}
+
+/// Each death, rejoin and degraded mode a marked instant.
+fn draw_marks<DB: DrawingBackend>(
+    chart: &mut Chart<'_, DB>,
+    m: &crate::harness::Measured,
+    (lo, hi): (f64, f64),
+) -> Result<()> {
+    for (i, (t, label)) in m.marks.iter().enumerate() {
+        chart
+            .draw_series(std::iter::once(PathElement::new(
+                [(*t, lo), (*t, hi)],
+                BLACK.mix(0.6).stroke_width(1),
+            )))
+            .map_err(err)?;
+        // staggered, and short: a degraded mode's name before its colon
+        let short = label.split(':').next().unwrap_or(label).to_string();
+        if m.marks.len() <= MAX_LABELS {
+            chart
+                .draw_series(std::iter::once(Text::new(
+                    short,
+                    (*t, lo + (0.03 + 0.045 * (i % 6) as f64) * (hi - lo)),
+                    ("sans-serif", 11),
+                )))
+                .map_err(err)?;
+        }
+    }
+    Ok(())
+}
+
+/// The alarm below the heights, over the faults' intervals.
+fn draw_alarm<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    m: &crate::harness::Measured,
+    t_max: f64,
+) -> Result<()> {
+    let tr = &m.trace;
+    let mut alarm = ChartBuilder::on(area)
+        .margin(8)
+        .x_label_area_size(30)
+        .y_label_area_size(52)
+        .build_cartesian_2d(0.0..t_max, -0.1..1.1)
+        .map_err(err)?;
+    alarm
+        .configure_mesh()
+        .x_desc("t [s]")
+        .y_desc("alarm")
+        .y_labels(2)
+        .light_line_style(WHITE.mix(0.0))
+        .draw()
+        .map_err(err)?;
+    for iv in &m.faults {
+        let b = iv.end_s.max(iv.start_s + t_max / 300.0);
+        alarm
+            .draw_series(std::iter::once(Rectangle::new(
+                [(iv.start_s, -0.1), (b, 1.1)],
+                FAULT_SHADES[0].mix(0.25).filled(),
+            )))
+            .map_err(err)?;
+    }
+    alarm
+        .draw_series(LineSeries::new(
+            tr.iter().map(|p| (p.t, p.alarm as u8 as f64)),
+            C_J.stroke_width(2),
+        ))
+        .map_err(err)?;
+    Ok(())
 }

@@ -58,6 +58,13 @@ fn f(x: f64) -> String {
 
 /// (expectation, bound, measured text, holds) for every expectation set.
 fn checks(e: &Expect, m: &Measured) -> Vec<(String, String, String, bool)> {
+    let mut out = flight_checks(e, m);
+    out.extend(process_checks(e, m));
+    out
+}
+
+/// What the trace and the summary show: the flight's bounds and detection.
+fn flight_checks(e: &Expect, m: &Measured) -> Vec<(String, String, String, bool)> {
     let mut out = Vec::new();
     let mut add =
         |n: &str, bound: String, got: String, ok: bool| out.push((n.to_string(), bound, got, ok));
@@ -112,6 +119,15 @@ fn checks(e: &Expect, m: &Measured) -> Vec<(String, String, String, bool)> {
             m.false_alarms_per_flight <= b,
         );
     }
+    out
+}
+
+/// The rest: restarts, rejected readings, and what only processes show
+/// (corruption, deadlines, shared memory, the event log).
+fn process_checks(e: &Expect, m: &Measured) -> Vec<(String, String, String, bool)> {
+    let mut out = Vec::new();
+    let mut add =
+        |n: &str, bound: String, got: String, ok: bool| out.push((n.to_string(), bound, got, ok));
     if let Some(b) = e.restart_within_ms {
         let worst = m.restart_ms.iter().copied().fold(f64::NAN, f64::max);
         let ok = !m.restart_ms.is_empty() && worst <= b;

@@ -131,148 +131,193 @@ pub(super) fn receive<const W: usize>(
     warmup: u64,
     tx_cpu: usize,
 ) -> Result<Tally> {
-    let bytes = core::mem::size_of::<Bulk<W>>();
-    let mut tally = Tally::new();
-    let run = format!("bench-{}", std::process::id());
+    let mut r = Rx {
+        kind,
+        mode,
+        count,
+        warmup,
+        tx_cpu,
+        run: format!("bench-{}", std::process::id()),
+        tally: Tally::new(),
+    };
     match kind {
-        Kind::Iceoryx2 | Kind::Iceoryx2Header => {
-            let space = RunSpace::open(&run)?;
-            let (node, stream) = iox_node(&space, kind, bytes, mode)?;
-            let ps = iox_service::<W>(&node, &stream)?;
-            let sub = ps
-                .subscriber_builder()
-                .buffer_size(2)
-                .create()
-                .context("subscriber")?;
-            let ev = iox_event(&node, &stream)?;
-            let listener = ev.listener_builder().create().context("listener")?;
-            let peer = Peer::spawn(kind, bytes, mode, count, tx_cpu, &run)?;
-            for seq in 0..count {
-                let t0 = monotonic_ns();
-                let s = loop {
-                    if let Some(s) = sub.receive().context("receive")? {
-                        break s;
-                    }
-                    if expired(t0) {
-                        bail!("iceoryx2: sample {seq} never came");
-                    }
-                    if !mode.polls() {
-                        listener
-                            .timed_wait(|_| {}, Duration::from_millis(100))
-                            .context("listener")?;
-                    }
-                };
-                let p = s.payload();
-                let early = kind == Kind::Iceoryx2Header
-                    && std::hint::black_box(p.header.tick) != std::hint::black_box(seq);
-                let got = monotonic_ns();
-                let ok = !early && p.header.tick == seq && check(&p.data, seq);
-                tally.take(seq, warmup, p.header.publish_ns, got, ok);
-                drop(s);
-                peer.answer()?;
-            }
-            peer.finish()?;
-        }
-        Kind::Layer => {
-            let space = RunSpace::open(&run)?;
-            let t = Transport::new(
-                &format!("bench-rx-{}", kind.name()),
-                &space,
-                hoverguard_schemas::SCHEMA_VERSION,
-            )?;
-            let stream = stream_name(kind, bytes, mode);
-            let mut sub = t.subscriber_at::<Bulk<W>>(stream, 2)?;
-            let peer = Peer::spawn(kind, bytes, mode, count, tx_cpu, &run)?;
-            for seq in 0..count {
-                let t0 = monotonic_ns();
-                let (got, sent, ok) = if mode.polls() {
-                    loop {
-                        if let Some(p) = sub.try_tick(seq)? {
-                            let got = monotonic_ns();
-                            break (got, p.header.publish_ns, check(&p.data, seq));
-                        }
-                        if expired(t0) {
-                            bail!("layer: sample {seq} never came");
-                        }
-                    }
-                } else {
-                    let limit = t0 + PATIENCE.as_nanos() as u64;
-                    let r = sub.wait_tick(
-                        seq,
-                        limit,
-                        LatePolicy::Wait { give_up_ns: limit },
-                        &mut || false,
-                    )?;
-                    let got = monotonic_ns();
-                    (got, r.value.header.publish_ns, check(&r.value.data, seq))
-                };
-                tally.take(seq, warmup, sent, got, ok);
-                if mode.polls() {
-                    sub.clear_notifications()?;
-                }
-                peer.answer()?;
-            }
-            peer.finish()?;
-        }
-        Kind::Uds => {
-            let path = std::env::temp_dir().join(format!("hoverguard-bench-{run}.sock"));
-            let _ = std::fs::remove_file(&path);
-            let listener = UnixListener::bind(&path)?;
-            listener.set_nonblocking(true)?;
-            let peer = Peer::spawn(kind, bytes, mode, count, tx_cpu, &path.to_string_lossy())?;
-            let t0 = monotonic_ns();
-            let mut sock = loop {
-                match listener.accept() {
-                    Ok((s, _)) => break s,
-                    Err(e) if e.kind() == std::io::ErrorKind::WouldBlock && !expired(t0) => {
-                        std::thread::sleep(Duration::from_millis(1))
-                    }
-                    Err(e) => {
-                        let _ = std::fs::remove_file(&path);
-                        bail!("uds: no connection: {e}");
-                    }
-                }
-            };
-            let _ = std::fs::remove_file(&path);
-            sock.set_nonblocking(mode.polls())?;
-            sock.set_read_timeout(Some(PATIENCE))?;
-            let mut buf = vec![0u64; bytes / 8];
-            for seq in 0..count {
-                read_all(&mut sock, bytemuck::cast_slice_mut(&mut buf))?;
-                let got = monotonic_ns();
-                let ok = buf[0] == seq && check(&buf[HEADER_WORDS..], seq);
-                tally.take(seq, warmup, buf[1], got, ok);
-                peer.answer()?;
-            }
-            peer.finish()?;
-        }
-        Kind::Udp => {
-            let sock = std::net::UdpSocket::bind("127.0.0.1:0")?;
-            let port = sock.local_addr()?.port();
-            sock.set_nonblocking(mode.polls())?;
-            sock.set_read_timeout(Some(PATIENCE))?;
-            let peer = Peer::spawn(kind, bytes, mode, count, tx_cpu, &port.to_string())?;
-            let mut buf = vec![0u64; bytes / 8];
-            for seq in 0..count {
-                let t0 = monotonic_ns();
-                let n = loop {
-                    match sock.recv(bytemuck::cast_slice_mut(&mut buf)) {
-                        Ok(n) => break n,
-                        Err(e) if e.kind() == std::io::ErrorKind::WouldBlock && !expired(t0) => {}
-                        Err(e) => bail!("udp: sample {seq}: {e}"),
-                    }
-                };
-                let got = monotonic_ns();
-                let ok = n == bytes && buf[0] == seq && check(&buf[HEADER_WORDS..], seq);
-                tally.take(seq, warmup, buf[1], got, ok);
-                peer.answer()?;
-            }
-            peer.finish()?;
-        }
+        Kind::Iceoryx2 | Kind::Iceoryx2Header => r.iox::<W>()?,
+        Kind::Layer => r.layer::<W>()?,
+        Kind::Uds => r.uds::<W>()?,
+        Kind::Udp => r.udp::<W>()?,
         Kind::Zenoh => bail!("built without the zenoh feature"),
         Kind::Crossbeam => unreachable!("in-process"),
     }
-    Ok(tally)
+    Ok(r.tally)
+}
+
+/// One row's receiving side: what it measures, and its tally.
+struct Rx {
+    kind: Kind,
+    mode: Mode,
+    count: u64,
+    warmup: u64,
+    tx_cpu: usize,
+    run: String,
+    tally: Tally,
+}
+
+impl Rx {
+    /// Starts this row's sender, to send to `to`.
+    fn peer(&self, bytes: usize, to: &str) -> Result<Peer> {
+        Peer::spawn(self.kind, bytes, self.mode, self.count, self.tx_cpu, to)
+    }
+
+    /// Raw iceoryx2, with or without a look at the header first.
+    fn iox<const W: usize>(&mut self) -> Result<()> {
+        let bytes = core::mem::size_of::<Bulk<W>>();
+        let space = RunSpace::open(&self.run)?;
+        let (node, stream) = iox_node(&space, self.kind, bytes, self.mode)?;
+        let ps = iox_service::<W>(&node, &stream)?;
+        let sub = ps
+            .subscriber_builder()
+            .buffer_size(2)
+            .create()
+            .context("subscriber")?;
+        let ev = iox_event(&node, &stream)?;
+        let listener = ev.listener_builder().create().context("listener")?;
+        let peer = self.peer(bytes, &self.run)?;
+        for seq in 0..self.count {
+            let t0 = monotonic_ns();
+            let s = loop {
+                if let Some(s) = sub.receive().context("receive")? {
+                    break s;
+                }
+                if expired(t0) {
+                    bail!("iceoryx2: sample {seq} never came");
+                }
+                if !self.mode.polls() {
+                    listener
+                        .timed_wait(|_| {}, Duration::from_millis(100))
+                        .context("listener")?;
+                }
+            };
+            let p = s.payload();
+            let early = self.kind == Kind::Iceoryx2Header
+                && std::hint::black_box(p.header.tick) != std::hint::black_box(seq);
+            let got = monotonic_ns();
+            let ok = !early && p.header.tick == seq && check(&p.data, seq);
+            self.tally
+                .take(seq, self.warmup, p.header.publish_ns, got, ok);
+            drop(s);
+            peer.answer()?;
+        }
+        peer.finish()?;
+        Ok(())
+    }
+
+    /// Hoverguard's typed layer.
+    fn layer<const W: usize>(&mut self) -> Result<()> {
+        let bytes = core::mem::size_of::<Bulk<W>>();
+        let space = RunSpace::open(&self.run)?;
+        let t = Transport::new(
+            &format!("bench-rx-{}", self.kind.name()),
+            &space,
+            hoverguard_schemas::SCHEMA_VERSION,
+        )?;
+        let stream = stream_name(self.kind, bytes, self.mode);
+        let mut sub = t.subscriber_at::<Bulk<W>>(stream, 2)?;
+        let peer = self.peer(bytes, &self.run)?;
+        for seq in 0..self.count {
+            let t0 = monotonic_ns();
+            let (got, sent, ok) = if self.mode.polls() {
+                loop {
+                    if let Some(p) = sub.try_tick(seq)? {
+                        let got = monotonic_ns();
+                        break (got, p.header.publish_ns, check(&p.data, seq));
+                    }
+                    if expired(t0) {
+                        bail!("layer: sample {seq} never came");
+                    }
+                }
+            } else {
+                let limit = t0 + PATIENCE.as_nanos() as u64;
+                let r = sub.wait_tick(
+                    seq,
+                    limit,
+                    LatePolicy::Wait { give_up_ns: limit },
+                    &mut || false,
+                )?;
+                let got = monotonic_ns();
+                (got, r.value.header.publish_ns, check(&r.value.data, seq))
+            };
+            self.tally.take(seq, self.warmup, sent, got, ok);
+            if self.mode.polls() {
+                sub.clear_notifications()?;
+            }
+            peer.answer()?;
+        }
+        peer.finish()?;
+        Ok(())
+    }
+
+    /// A Unix domain stream socket.
+    fn uds<const W: usize>(&mut self) -> Result<()> {
+        let bytes = core::mem::size_of::<Bulk<W>>();
+        let path = std::env::temp_dir().join(format!("hoverguard-bench-{}.sock", self.run));
+        let _ = std::fs::remove_file(&path);
+        let listener = UnixListener::bind(&path)?;
+        listener.set_nonblocking(true)?;
+        let peer = self.peer(bytes, &path.to_string_lossy())?;
+        let t0 = monotonic_ns();
+        let mut sock = loop {
+            match listener.accept() {
+                Ok((s, _)) => break s,
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock && !expired(t0) => {
+                    std::thread::sleep(Duration::from_millis(1))
+                }
+                Err(e) => {
+                    let _ = std::fs::remove_file(&path);
+                    bail!("uds: no connection: {e}");
+                }
+            }
+        };
+        let _ = std::fs::remove_file(&path);
+        sock.set_nonblocking(self.mode.polls())?;
+        sock.set_read_timeout(Some(PATIENCE))?;
+        let mut buf = vec![0u64; bytes / 8];
+        for seq in 0..self.count {
+            read_all(&mut sock, bytemuck::cast_slice_mut(&mut buf))?;
+            let got = monotonic_ns();
+            let ok = buf[0] == seq && check(&buf[HEADER_WORDS..], seq);
+            self.tally.take(seq, self.warmup, buf[1], got, ok);
+            peer.answer()?;
+        }
+        peer.finish()?;
+        Ok(())
+    }
+
+    /// UDP on loopback.
+    fn udp<const W: usize>(&mut self) -> Result<()> {
+        let bytes = core::mem::size_of::<Bulk<W>>();
+        let sock = std::net::UdpSocket::bind("127.0.0.1:0")?;
+        let port = sock.local_addr()?.port();
+        sock.set_nonblocking(self.mode.polls())?;
+        sock.set_read_timeout(Some(PATIENCE))?;
+        let peer = self.peer(bytes, &port.to_string())?;
+        let mut buf = vec![0u64; bytes / 8];
+        for seq in 0..self.count {
+            let t0 = monotonic_ns();
+            let n = loop {
+                match sock.recv(bytemuck::cast_slice_mut(&mut buf)) {
+                    Ok(n) => break n,
+                    Err(e) if e.kind() == std::io::ErrorKind::WouldBlock && !expired(t0) => {}
+                    Err(e) => bail!("udp: sample {seq}: {e}"),
+                }
+            };
+            let got = monotonic_ns();
+            let ok = n == bytes && buf[0] == seq && check(&buf[HEADER_WORDS..], seq);
+            self.tally.take(seq, self.warmup, buf[1], got, ok);
+            peer.answer()?;
+        }
+        peer.finish()?;
+        Ok(())
+    }
 }
 
 pub(super) fn read_all(sock: &mut UnixStream, buf: &mut [u8]) -> Result<()> {

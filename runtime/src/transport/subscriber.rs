@@ -1,0 +1,402 @@
+//! A stream's subscriber: it sleeps on its listener until the sample of
+//! the tick it needs arrives, under the late policy.
+
+use crate::clock::monotonic_ns;
+use crate::hist::LatencyHist;
+use hoverguard_schemas::Sample;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::subscriber::Subscriber as IoxSubscriber;
+use iceoryx2::prelude::*;
+
+use super::error::*;
+
+/// What to do when the sample of a tick is late.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LatePolicy {
+    /// Keep waiting (the result stays deterministic); give up only after `give_up_ns`.
+    Wait { give_up_ns: u64 },
+    /// Use the last sample received and go on, as a flight must.
+    Hold,
+}
+
+/// The outcome of waiting for one tick: the sample, borrowed from shared
+/// memory (or the subscriber's default when nothing ever came).
+#[derive(Clone, Copy, Debug)]
+pub struct Received<'a, T> {
+    pub value: &'a T,
+    /// The sample came after the deadline (a deadline miss).
+    pub late: bool,
+    /// `value` is an older sample held because the wanted one did not come.
+    pub held: bool,
+}
+
+enum Drained {
+    Found,
+    /// A later tick came first: the wanted one was overwritten or never sent.
+    Ahead {
+        got: u64,
+    },
+    Empty,
+}
+
+type IoxSample<T> = iceoryx2::sample::Sample<ipc::Service, T, ()>;
+
+pub struct Subscriber<T: Sample> {
+    pub(super) subscriber: IoxSubscriber<ipc::Service, T, ()>,
+    pub(super) listener: Listener<ipc::Service>,
+    /// The sample in use, still in shared memory.
+    pub(super) last: Option<IoxSample<T>>,
+    /// A sample of a later tick than the one waited for, kept for its tick.
+    pub(super) ahead: Option<IoxSample<T>>,
+    /// The sample that was current before `last`: released at the start of
+    /// the next wait, not while a new sample is being taken (off the
+    /// receive path; iceoryx2's release is an atomic queue push).
+    pub(super) retired: Option<IoxSample<T>>,
+    /// (tick, incarnation) of `last`, kept here: reading them from the
+    /// sample would fetch a shared-memory line on every receive.
+    pub(super) current: Option<(u64, u32)>,
+    /// What a consumer holds before any sample came.
+    pub(super) fallback: Box<T>,
+    pub(super) version: u32,
+    pub(super) stream: &'static str,
+    /// (incarnation, seq) of the last sample taken.
+    pub(super) origin: Option<(u32, u64)>,
+    /// Samples that came from a new incarnation of their publisher.
+    pub restarts_seen: u64,
+    /// Samples whose seq skipped within one incarnation.
+    pub gaps: u64,
+    /// Samples whose checksum failed: dropped, never acted on.
+    pub corrupt: u64,
+    /// Whether checksums are checked; off only for a fault-injection
+    /// harness's twin that shows what the check prevents.
+    pub verify: bool,
+    /// Samples of a tick no newer than the one in use, from the same
+    /// incarnation: dropped, never acted on.
+    pub stale: u64,
+    /// Publish → receive latency of samples that woke a waiting consumer
+    /// (a sample already waiting when the consumer looks has an age, not a transport time).
+    pub transport: LatencyHist,
+    pub(super) waited: bool,
+    /// How long each wait for a tick lasted.
+    pub wait: LatencyHist,
+}
+
+impl<T: Sample> Subscriber<T> {
+    /// The sample in use: the last one received, borrowed.
+    pub fn current(&self) -> &T {
+        self.last.as_ref().map_or(&self.fallback, |s| s.payload())
+    }
+
+    /// The next received sample, if any, still in shared memory.
+    fn receive_one(&mut self) -> Result<Option<IoxSample<T>>, TransportError> {
+        loop {
+            let Some(s) = self
+                .subscriber
+                .receive()
+                .map_err(|e| TransportError::Receive {
+                    stream: self.stream,
+                    what: "receive",
+                    source: e.into(),
+                })?
+            else {
+                return Ok(None);
+            };
+            let h = *s.payload().header();
+            // another schema version has another layout: refused, not "corrupt"
+            if self.verify
+                && h.schema_version == self.version
+                && h.checksum != hoverguard_schemas::checksum(s.payload())
+            {
+                // released before the next is taken: a run of corrupt
+                // samples never holds more than one borrow
+                drop(s);
+                self.corrupt += 1;
+                continue;
+            }
+            match self.origin {
+                Some((inc, _)) if inc != h.incarnation => self.restarts_seen += 1,
+                Some((_, seq)) if h.seq != seq + 1 => self.gaps += 1,
+                _ => {}
+            }
+            self.origin = Some((h.incarnation, h.seq));
+            return Ok(Some(s));
+        }
+    }
+
+    pub fn stream(&self) -> &'static str {
+        self.stream
+    }
+
+    /// A sample of another schema version is refused, naming both.
+    fn check_version(&self, s: &IoxSample<T>) -> Result<(), TransportError> {
+        let h = s.payload().header();
+        if h.schema_version != self.version {
+            return Err(TransportError::SampleVersion {
+                stream: self.stream,
+                tick: h.tick,
+                got: h.schema_version,
+                want: self.version,
+            });
+        }
+        Ok(())
+    }
+
+    /// Version, then the fields a consumer reads.
+    fn check(&self, s: &IoxSample<T>) -> Result<(), TransportError> {
+        self.check_version(s)?;
+        let v = s.payload();
+        let h = v.header();
+        v.validate().map_err(|field| TransportError::NonFinite {
+            stream: self.stream,
+            tick: h.tick,
+            field,
+        })
+    }
+
+    /// Takes received samples up to `tick`, each checked; the one of `tick`
+    /// becomes current. A later one is kept aside, and the current one stays.
+    fn drain_until(&mut self, tick: u64) -> Result<Drained, TransportError> {
+        loop {
+            let s = match self.ahead.take() {
+                Some(s) => s,
+                None => {
+                    let Some(s) = self.receive_one()? else {
+                        return Ok(Drained::Empty);
+                    };
+                    if self.waited {
+                        // it arrived while we slept on the listener: publish → receive
+                        self.transport
+                            .record(monotonic_ns().saturating_sub(s.payload().header().publish_ns));
+                    }
+                    self.check(&s)?;
+                    s
+                }
+            };
+            let t = s.payload().header().tick;
+            if t > tick {
+                self.ahead = Some(s);
+                return Ok(Drained::Ahead { got: t });
+            }
+            if self.drop_if_stale(&s) {
+                continue;
+            }
+            let h = s.payload().header();
+            self.current = Some((h.tick, h.incarnation));
+            self.retired = self.last.replace(s);
+            if t == tick {
+                return Ok(Drained::Found);
+            }
+        }
+    }
+
+    /// The sample of `tick` if it has come, without sleeping: a busy-polling
+    /// consumer on a CPU of its own calls it in a loop.
+    pub fn try_tick(&mut self, tick: u64) -> Result<Option<&T>, TransportError> {
+        self.waited = false;
+        self.retired = None;
+        if self.current_tick() != Some(tick) {
+            match self.drain_until(tick)? {
+                Drained::Found => {}
+                Drained::Ahead { got } => {
+                    return Err(TransportError::Lost {
+                        stream: self.stream,
+                        wanted: tick,
+                        got,
+                    })
+                }
+                Drained::Empty => return Ok(None),
+            }
+        }
+        Ok(Some(self.current()))
+    }
+
+    /// Consumes the wake-ups waiting on the listener: a busy-polling
+    /// consumer, which never sleeps on it, calls it off its timed path.
+    pub fn clear_notifications(&self) -> Result<(), TransportError> {
+        self.listener
+            .try_wait(|_| {})
+            .map(|_| ())
+            .map_err(|e| TransportError::Receive {
+                stream: self.stream,
+                what: "clear the listener",
+                source: e.into(),
+            })
+    }
+
+    /// Waits for the sample of `tick`. Past `deadline_ns` (CLOCK_MONOTONIC) the
+    /// sample is a deadline miss, handled by `policy`. `between` runs before
+    /// each sleep of at most 10 ms (heartbeats, connection updates) and
+    /// returns true to stop, so that a stop request never leaves the caller hanging.
+    pub fn wait_tick(
+        &mut self,
+        tick: u64,
+        deadline_ns: u64,
+        policy: LatePolicy,
+        between: &mut dyn FnMut() -> bool,
+    ) -> Result<Received<'_, T>, TransportError> {
+        let stream = self.stream;
+        self.retired = None;
+        let t0 = monotonic_ns();
+        self.waited = false;
+        if self.current_tick() == Some(tick) {
+            self.wait.record(1);
+            return Ok(self.received(false, false));
+        }
+        loop {
+            match self.drain_until(tick)? {
+                Drained::Found => {
+                    let now = monotonic_ns();
+                    self.wait.record(now - t0);
+                    return Ok(self.received(now > deadline_ns, false));
+                }
+                Drained::Ahead { got } => {
+                    return match (policy, self.last.is_some()) {
+                        (LatePolicy::Hold, true) => Ok(self.received(true, true)),
+                        _ => Err(TransportError::Lost {
+                            stream,
+                            wanted: tick,
+                            got,
+                        }),
+                    };
+                }
+                Drained::Empty => {}
+            }
+            if between() {
+                return Err(TransportError::Stopped { stream });
+            }
+            // after `between`, which may take a connection update's time
+            let now = monotonic_ns();
+            let limit = match policy {
+                LatePolicy::Hold => deadline_ns,
+                LatePolicy::Wait { give_up_ns } => give_up_ns.max(deadline_ns),
+            };
+            if now >= limit {
+                self.wait.record(now - t0);
+                return match policy {
+                    // the last sample, or the default before any came
+                    LatePolicy::Hold => Ok(self.received(true, true)),
+                    LatePolicy::Wait { .. } => Err(TransportError::Silent {
+                        stream,
+                        tick,
+                        waited_ms: (now - t0) / 1_000_000,
+                    }),
+                };
+            }
+            // sleep on the event until a notification, at most 10 ms at a time
+            let slice = (limit - now).min(10_000_000);
+            self.sleep_on_listener(slice)?;
+            self.waited = true;
+        }
+    }
+
+    /// Sleeps until the listener is notified or `slice_ns` passed, to the
+    /// microsecond. Not iceoryx2's `timed_wait`: that is a socket receive
+    /// time-out, which the kernel rounds up to whole jiffies (up to 4 ms late
+    /// at HZ=250), so a `hold` wait meant to end before its deadline ended
+    /// past it. `ppoll` sleeps on an hrtimer.
+    fn sleep_on_listener(&self, slice_ns: u64) -> Result<(), TransportError> {
+        let stream = self.stream;
+        // SAFETY: the descriptor lives as long as the listener and is only polled
+        let fd = unsafe { self.listener.file_descriptor().native_handle() };
+        let mut p = libc::pollfd {
+            fd,
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        let ts = libc::timespec {
+            tv_sec: (slice_ns / 1_000_000_000) as libc::time_t,
+            tv_nsec: (slice_ns % 1_000_000_000) as libc::c_long,
+        };
+        // SAFETY: one valid pollfd, a valid timespec, no signal mask change
+        let r = unsafe { libc::ppoll(&mut p, 1, &ts, std::ptr::null()) };
+        if r < 0 {
+            let e = std::io::Error::last_os_error();
+            if e.kind() != std::io::ErrorKind::Interrupted {
+                return Err(TransportError::Receive {
+                    stream,
+                    what: "poll the listener",
+                    source: e.into(),
+                });
+            }
+        }
+        if r > 0 {
+            // consume the notifications; the samples are taken by the caller
+            self.listener
+                .try_wait(|_| {})
+                .map_err(|e| TransportError::Receive {
+                    stream,
+                    what: "wait on the listener",
+                    source: e.into(),
+                })?;
+        }
+        Ok(())
+    }
+
+    fn current_tick(&self) -> Option<u64> {
+        self.current.map(|c| c.0)
+    }
+
+    /// A tick no newer than the one in use, from the same incarnation, is
+    /// stale (a duplicate, a repeated header): counted, never acted on.
+    fn drop_if_stale(&mut self, s: &IoxSample<T>) -> bool {
+        let h = s.payload().header();
+        let stale = self
+            .current
+            .is_some_and(|(tick, inc)| h.tick <= tick && h.incarnation == inc);
+        self.stale += stale as u64;
+        stale
+    }
+
+    fn received(&self, late: bool, held: bool) -> Received<'_, T> {
+        Received {
+            value: self.current(),
+            late,
+            held,
+        }
+    }
+
+    /// Hands every sample received since the last call to `f`, borrowed in
+    /// place (a monitor of megabyte images copies nothing); the last one
+    /// stays current. Returns how many.
+    pub fn drain_with(&mut self, mut f: impl FnMut(&T)) -> Result<usize, TransportError> {
+        let _ = self.listener.try_wait(|_| {});
+        let mut n = 0;
+        if let Some(s) = self.ahead.take() {
+            f(s.payload());
+            n += 1;
+            let h = s.payload().header();
+            self.current = Some((h.tick, h.incarnation));
+            self.last = Some(s);
+        }
+        while let Some(s) = self.receive_one()? {
+            self.check_version(&s)?;
+            f(s.payload());
+            n += 1;
+            let h = s.payload().header();
+            self.current = Some((h.tick, h.incarnation));
+            // the one before is released here: at most two held
+            self.last = Some(s);
+        }
+        Ok(n)
+    }
+
+    /// Copies of every sample received since the last call (for monitors,
+    /// which keep a log); the last one stays current.
+    pub fn drain(&mut self, out: &mut Vec<T>) -> Result<(), TransportError> {
+        let _ = self.listener.try_wait(|_| {});
+        if let Some(s) = self.ahead.take() {
+            out.push(*s.payload());
+            let h = s.payload().header();
+            self.current = Some((h.tick, h.incarnation));
+            self.last = Some(s);
+        }
+        while let Some(s) = self.receive_one()? {
+            self.check_version(&s)?;
+            out.push(*s.payload());
+            let h = s.payload().header();
+            self.current = Some((h.tick, h.incarnation));
+            self.last = Some(s);
+        }
+        Ok(())
+    }
+}
