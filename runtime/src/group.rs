@@ -14,13 +14,13 @@ pub enum GroupError {
         "service `{name}`: no executable at {path} (build the workspace: cargo build --release)"
     )]
     Missing { name: String, path: String },
-    #[error("service `{name}`: cannot start {path}: {source}")]
+    #[error("service `{name}`: cannot start {path}")]
     Spawn {
         name: String,
         path: String,
         source: std::io::Error,
     },
-    #[error("service `{name}`: cannot open its log {path}: {source}")]
+    #[error("service `{name}`: cannot open its log {path}")]
     Log {
         name: String,
         path: String,

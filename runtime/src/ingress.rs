@@ -10,12 +10,12 @@ pub const MAX_PER_RELEASE: usize = 256;
 /// Why the ingress cannot listen or read.
 #[derive(Debug, thiserror::Error)]
 pub enum IngressError {
-    #[error("cannot listen on UDP {addr}: {source}")]
+    #[error("cannot listen on UDP {addr}")]
     Bind {
         addr: SocketAddr,
         source: std::io::Error,
     },
-    #[error("UDP {addr}: {source}")]
+    #[error("UDP {addr}")]
     Recv {
         addr: SocketAddr,
         source: std::io::Error,

@@ -63,27 +63,36 @@ impl Lanes {
     }
 
     /// `auto` (None: detect) or a level's name; a level this CPU lacks is an error.
-    pub fn parse(s: &str) -> Result<Option<Self>, String> {
+    pub fn parse(s: &str) -> Result<Option<Self>, LanesError> {
         if s == "auto" {
             return Ok(None);
         }
         let l = Self::ALL
             .into_iter()
             .find(|l| l.name() == s)
-            .ok_or_else(|| format!("`{s}`: expected auto, scalar, sse2, avx2 or avx512"))?;
+            .ok_or_else(|| LanesError::Unknown(s.to_string()))?;
         if !l.supported() {
-            return Err(format!(
-                "`{s}`: this CPU lacks it (it has {})",
-                Self::ALL
+            return Err(LanesError::Unsupported {
+                name: s.to_string(),
+                has: Self::ALL
                     .iter()
                     .filter(|l| l.supported())
                     .map(|l| l.name())
                     .collect::<Vec<_>>()
-                    .join(", ")
-            ));
+                    .join(", "),
+            });
         }
         Ok(Some(l))
     }
+}
+
+/// A SIMD level refused by name.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum LanesError {
+    #[error("`{0}`: expected auto, scalar, sse2, avx2 or avx512")]
+    Unknown(String),
+    #[error("`{name}`: this CPU lacks it (it has {has})")]
+    Unsupported { name: String, has: String },
 }
 
 impl std::fmt::Display for Lanes {

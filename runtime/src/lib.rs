@@ -5,6 +5,7 @@
 //! nothing of control.
 
 pub mod clock;
+pub mod errors;
 pub mod files;
 pub mod group;
 pub mod handoff;

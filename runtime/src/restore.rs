@@ -23,12 +23,12 @@ pub struct RestoreFile {
 
 #[derive(Debug, thiserror::Error)]
 pub enum RestoreError {
-    #[error("restore file {path}: {source}")]
+    #[error("restore file {path}")]
     Io {
         path: String,
         source: std::io::Error,
     },
-    #[error("restore file {path}: not a restore file: {source}")]
+    #[error("restore file {path}: not a restore file")]
     Format {
         path: String,
         source: serde_json::Error,

@@ -30,13 +30,13 @@ pub enum SpaceError {
     RunId(String),
     #[error("iceoryx2 root {path}: {reason}")]
     Root { path: String, reason: String },
-    #[error("iceoryx2 root {path}: not usable as an iceoryx2 {what}: {source}")]
+    #[error("iceoryx2 root {path}: not usable as an iceoryx2 {what}")]
     Name {
         path: String,
         what: &'static str,
         source: iceoryx2::prelude::SemanticStringError,
     },
-    #[error("iceoryx2 root {path}: {source}")]
+    #[error("iceoryx2 root {path}")]
     Io {
         path: String,
         source: std::io::Error,

@@ -5,7 +5,7 @@
 /// Why a scenario was refused: the file or flag, the field, the problem.
 #[derive(Debug, thiserror::Error)]
 pub enum ScenarioError {
-    #[error("{origin}: cannot read: {source}")]
+    #[error("{origin}: cannot read")]
     Io {
         origin: String,
         source: std::io::Error,
@@ -119,4 +119,26 @@ impl<'a> Check<'a> {
             Err(self.bad(f, format!("must be positive (inf for none), got {v}")))
         }
     }
+}
+
+/// Why a node could not be built from its scenario.
+#[derive(Debug, thiserror::Error)]
+pub enum NodeError {
+    /// Its part of the scenario was refused.
+    #[error("node `{node}`")]
+    Config {
+        node: &'static str,
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
+    /// Its loop is not in the flight's schedule.
+    #[error("node `{node}`")]
+    Schedule {
+        node: &'static str,
+        source: hoverguard_runtime::ScheduleError,
+    },
+    #[error("node `{node}`: it listens on UDP {addr} (slam.source = \"external\"), an outside input that only `runtime launch` has; record the poses and fly them in lockstep with slam.source = \"replay\"")]
+    OutsideInput {
+        node: &'static str,
+        addr: std::net::SocketAddr,
+    },
 }

@@ -624,7 +624,11 @@ pub trait NodeKind: Send + Sync {
         lead_ticks: u64,
     ) -> Result<Box<dyn LockstepNode>, NodeError>;
     /// Runs the node as one periodic thread of a service process.
-    fn run_process(&self, host: &Host, node: &NodeDecl) -> anyhow::Result<()>;
+    fn run_process(
+        &self,
+        host: &Host,
+        node: &NodeDecl,
+    ) -> Result<(), crate::process::error::ProcessError>;
 }
 
 /// A node of a batch of lockstep flights.
@@ -637,7 +641,7 @@ pub trait LockstepNode: Task<()> {
     /// Each flight's snapshot, as bytes.
     fn snapshots(&self) -> Vec<Vec<u8>>;
     /// Restores flight `i` from bytes of [`LockstepNode::snapshots`].
-    fn restore(&mut self, i: usize, bytes: &[u8]) -> Result<(), String>;
+    fn restore(&mut self, i: usize, bytes: &[u8]) -> Result<(), crate::snapshot::SnapshotError>;
     /// Takes over the staged outputs that `old` (the same node, replaced by
     /// this one) made and that are not yet due: once made, a sample is the
     /// transport's, and outlives its maker, as it does between processes.

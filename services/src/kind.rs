@@ -80,7 +80,11 @@ impl<N: Node> NodeKind for KindOf<N> {
         )?))
     }
 
-    fn run_process(&self, host: &Host, node: &NodeDecl) -> anyhow::Result<()> {
+    fn run_process(
+        &self,
+        host: &Host,
+        node: &NodeDecl,
+    ) -> Result<(), crate::process::error::ProcessError> {
         crate::process::runner::run_node::<N>(host, node)
     }
 }

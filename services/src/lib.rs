@@ -23,4 +23,5 @@ pub mod scenario;
 pub mod sensors;
 pub mod sim;
 pub mod slam;
+pub mod snapshot;
 pub mod vision;

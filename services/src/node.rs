@@ -5,16 +5,22 @@
 //! borrowed from received samples and the outputs are the loans themselves.
 
 use crate::ftc_control::Law;
+use crate::process::error::ProcessError;
 use crate::process::host::Host;
 use crate::process::ports::{InPort, OutPort, PortMaker};
 use crate::rng::RngKind;
 use crate::scenario::Scenario;
+use crate::snapshot::SnapshotError;
 use hoverguard_runtime::periodic::Release;
 use hoverguard_runtime::transport::{Loan, TransportError};
 use hoverguard_runtime::{Schedule, TickCtx};
 use hoverguard_schemas::Sample;
 use std::any::Any;
 use std::cell::UnsafeCell;
+
+/// Why a node could not be built: the trait's error, defined with the
+/// checks it wraps.
+pub use crate::check::NodeError;
 
 /// What a node knows of its flight beyond the scenario.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -27,14 +33,6 @@ pub struct RunArgs {
     /// The SIMD level at which a batch of this node's flights steps (the
     /// plant's; bit for bit the same at every level).
     pub lanes: hoverguard_runtime::lanes::Lanes,
-}
-
-/// Why a node could not be built from its scenario.
-#[derive(Debug, thiserror::Error)]
-#[error("node `{node}`: {problem}")]
-pub struct NodeError {
-    pub node: &'static str,
-    pub problem: String,
 }
 
 /// One periodic loop as a pure step: it reads borrowed input samples, writes
@@ -99,14 +97,11 @@ pub trait Node: Send + Sized + 'static {
 
     /// Restores what [`Node::snapshot_bulk`] wrote; on an error the node
     /// is as it was.
-    fn restore_bulk(&mut self, bytes: &[u8]) -> Result<(), String> {
+    fn restore_bulk(&mut self, bytes: &[u8]) -> Result<(), SnapshotError> {
         if bytes.is_empty() {
             Ok(())
         } else {
-            Err(format!(
-                "{} bytes of bulk state for a node that has none",
-                bytes.len()
-            ))
+            Err(SnapshotError::BulkForNone(bytes.len()))
         }
     }
 
@@ -135,24 +130,20 @@ pub fn snapshot_bytes<N: Node>(n: &N) -> Vec<u8> {
 
 /// Restores a snapshot made by [`snapshot_bytes`] (or carried by a
 /// `NodeSnapshot`/`BulkSnapshot` sample); bytes of another size are refused.
-pub fn restore_bytes<N: Node>(n: &mut N, bytes: &[u8]) -> Result<(), String> {
+pub fn restore_bytes<N: Node>(n: &mut N, bytes: &[u8]) -> Result<(), SnapshotError> {
     let fixed = std::mem::size_of::<N::State>();
     let fits = bytes.len() == fixed
         || (N::BULK_STATE_BYTES > 0
             && (fixed..=fixed + N::BULK_STATE_BYTES).contains(&bytes.len()));
     if !fits {
-        return Err(format!(
-            "a snapshot of {} bytes does not fit a state of {fixed} bytes{}",
-            bytes.len(),
-            if N::BULK_STATE_BYTES > 0 {
-                format!(" and at most {} of bulk state", N::BULK_STATE_BYTES)
-            } else {
-                String::new()
-            }
-        ));
+        return Err(SnapshotError::Size {
+            got: bytes.len(),
+            fixed,
+            bulk_max: N::BULK_STATE_BYTES,
+        });
     }
     let st: N::State = bytemuck::try_pod_read_unaligned(&bytes[..fixed])
-        .map_err(|e| format!("a snapshot of {fixed} bytes: {e}"))?;
+        .map_err(|cast| SnapshotError::Cast { fixed, cast })?;
     // the bulk first: its errors leave the node as it was
     n.restore_bulk(&bytes[fixed..])?;
     n.restore(&st);
@@ -372,8 +363,8 @@ pub trait Ports: 'static {
     type InPorts;
     type OutPorts;
     type Loans;
-    fn open_in(m: &PortMaker<'_>) -> anyhow::Result<Self::InPorts>;
-    fn open_out(m: &PortMaker<'_>) -> anyhow::Result<Self::OutPorts>;
+    fn open_in(m: &PortMaker<'_>) -> Result<Self::InPorts, ProcessError>;
+    fn open_out(m: &PortMaker<'_>) -> Result<Self::OutPorts, ProcessError>;
     /// Waits for every input in force at tick `k`; `between` runs between waits.
     fn wait_in(
         p: &mut Self::InPorts,
@@ -381,7 +372,7 @@ pub trait Ports: 'static {
         r: &Release,
         k: u64,
         between: &mut dyn FnMut() -> bool,
-    ) -> anyhow::Result<()>;
+    ) -> Result<(), ProcessError>;
     /// Delivers history to subscribers that connected since the last send.
     fn refresh(p: &Self::OutPorts);
     fn in_refs(p: &Self::InPorts) -> Self::Refs<'_>;
@@ -389,7 +380,7 @@ pub trait Ports: 'static {
     fn loan_muts(l: &mut Self::Loans) -> Self::Muts<'_>;
     /// Sends every loan as the samples of `tick`; the publish time of the first.
     fn send(p: &mut Self::OutPorts, l: Self::Loans, tick: u64) -> Result<u64, TransportError>;
-    fn record_in(p: &Self::InPorts, h: &Host, consumer: &str) -> anyhow::Result<()>;
+    fn record_in(p: &Self::InPorts, h: &Host, consumer: &str) -> Result<(), ProcessError>;
 }
 
 /// A raw pointer that may cross threads with the bus it points into.
@@ -448,10 +439,10 @@ macro_rules! ports {
             type InPorts = ($(InPort<$t>,)*);
             type OutPorts = ($(OutPort<$t>,)*);
             type Loans = ($(Loan<$t>,)*);
-            fn open_in(_m: &PortMaker<'_>) -> anyhow::Result<Self::InPorts> {
+            fn open_in(_m: &PortMaker<'_>) -> Result<Self::InPorts, ProcessError> {
                 Ok(($(_m.input::<$t>()?,)*))
             }
-            fn open_out(_m: &PortMaker<'_>) -> anyhow::Result<Self::OutPorts> {
+            fn open_out(_m: &PortMaker<'_>) -> Result<Self::OutPorts, ProcessError> {
                 Ok(($(_m.output::<$t>()?,)*))
             }
             fn wait_in(
@@ -460,7 +451,7 @@ macro_rules! ports {
                 _r: &Release,
                 _k: u64,
                 _between: &mut dyn FnMut() -> bool,
-            ) -> anyhow::Result<()> {
+            ) -> Result<(), ProcessError> {
                 $(_p.$i.wait(_h, _r, _k, _between)?;)*
                 Ok(())
             }
@@ -484,7 +475,7 @@ macro_rules! ports {
                 $(let t = _p.$i.send(_tick, _l.$i)?; first.get_or_insert(t);)*
                 Ok(first.unwrap_or(0))
             }
-            fn record_in(_p: &Self::InPorts, _h: &Host, _consumer: &str) -> anyhow::Result<()> {
+            fn record_in(_p: &Self::InPorts, _h: &Host, _consumer: &str) -> Result<(), ProcessError> {
                 $(_p.$i.record(_h, _consumer)?;)*
                 Ok(())
             }

@@ -91,6 +91,9 @@ fn a_snapshot_of_the_wrong_size_is_refused() {
     let g = flight_graph();
     let mut f = Flight::new(&g, &s, &[(Law::Pd, 0)], RngKind::Pcg, false).unwrap();
     let bytes = f.snapshots(0).pop().unwrap();
-    let e = f.restore(1, 0, &bytes[..bytes.len().min(8)]).unwrap_err();
+    let e = f
+        .restore(1, 0, &bytes[..bytes.len().min(8)])
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("does not fit"), "{e}");
 }

@@ -521,16 +521,17 @@ fn a_tracker_s_snapshot_cut_short_or_of_another_camera_is_refused_naming_why() {
     let bytes = f.snapshots(node).pop().unwrap();
     let e = f
         .restore(node, 0, &bytes[..bytes.len() - 1000])
-        .unwrap_err();
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("ends inside a frame"), "{e}");
     let mut junk = bytes.clone();
     junk.push(0);
-    let e = f.restore(node, 0, &junk).unwrap_err();
+    let e = f.restore(node, 0, &junk).unwrap_err().to_string();
     assert!(e.contains("after the tracker's snapshot"), "{e}");
     // a smaller camera's tracker
     let small = tracked(&["duration_s=4", "slam.camera.height=400"]);
     let mut f2 = Flight::new(&g, &small, &[(Law::Ftc1, SEED)], RngKind::Pcg, false).unwrap();
-    let e = f2.restore(node, 0, &bytes).unwrap_err();
+    let e = f2.restore(node, 0, &bytes).unwrap_err().to_string();
     assert!(e.contains("for a camera of 256000"), "{e}");
     // and a whole one is taken, after all of these
     f.restore(node, 0, &bytes).unwrap();

@@ -18,7 +18,9 @@ pub(crate) enum Laws {
 }
 
 pub(crate) fn parse_lanes(s: &str) -> Result<Lanes, String> {
-    Lanes::parse(s).map(|l| l.unwrap_or_else(Lanes::detect))
+    Lanes::parse(s)
+        .map(|l| l.unwrap_or_else(Lanes::detect))
+        .map_err(|e| e.to_string())
 }
 
 pub(crate) fn parse_laws(s: &str) -> Result<Laws, String> {

@@ -4,6 +4,7 @@
 //! required lines use the very probe the launcher runs (`rt::probe`).
 
 use crate::launch::GroupProbe;
+use hoverguard_runtime::errors::chain;
 use hoverguard_runtime::rt::{self, MemlockLimit, Setting, MEMLOCK_NEEDED_BYTES};
 use hoverguard_runtime::space::{self, RootSource};
 use hoverguard_services::scenario::Scenario;
@@ -437,7 +438,7 @@ fn shared_memory(c: &mut Vec<Check>) {
         _ if space::check_root_room(&root).is_err() => (
             space::check_root_room(&root)
                 .err()
-                .map(|e| e.to_string())
+                .map(|e| chain(&e))
                 .unwrap_or_default(),
             Verdict::Fail,
         ),
@@ -463,7 +464,7 @@ fn shared_memory(c: &mut Vec<Check>) {
                     Verdict::Ok,
                 )
             }
-            Err(e) => (e.to_string(), Verdict::Fail),
+            Err(e) => (chain(&e), Verdict::Fail),
         },
     };
     c.push(row(

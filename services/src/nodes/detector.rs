@@ -128,9 +128,9 @@ impl Node for DetectorNode {
                 rejected_tick: None,
                 lanes: a.lanes,
             })
-            .map_err(|e| NodeError {
+            .map_err(|e| NodeError::Config {
                 node: "detector",
-                problem: e.to_string(),
+                source: Box::new(e),
             })
     }
 

@@ -59,10 +59,13 @@ impl Node for SensorsNode {
                 s.plant.z0,
             ),
             shared: SharedAltimeter::default(),
-            altimeter: a.schedule.id(LOOP_ALTIMETER).map_err(|e| NodeError {
-                node: "sensors",
-                problem: e.to_string(),
-            })?,
+            altimeter: a
+                .schedule
+                .id(LOOP_ALTIMETER)
+                .map_err(|source| NodeError::Schedule {
+                    node: "sensors",
+                    source,
+                })?,
         })
     }
 

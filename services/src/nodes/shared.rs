@@ -56,9 +56,9 @@ pub(super) fn publish(pose: &VisionPose, p: &mut VisionPose) {
 
 /// A vision source's setting refused when its node is built.
 pub(super) fn slam_setting(e: crate::check::ScenarioError) -> NodeError {
-    NodeError {
+    NodeError::Config {
         node: "slam",
-        problem: e.to_string(),
+        source: Box::new(e),
     }
 }
 

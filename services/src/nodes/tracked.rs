@@ -1,11 +1,12 @@
 //! The tracked vision node: monocular odometry on the camera's frames, its map started from eq. 12's depth.
 
-#[allow(unused_imports)]
 use super::shared::*;
 use crate::node::Node;
 use crate::node::NodeError;
 use crate::node::RunArgs;
 use crate::scenario::Scenario;
+#[allow(unused_imports)]
+use crate::snapshot::SnapshotError;
 use crate::vision::camera::CameraConfig;
 use crate::vision::odometry::Odometry;
 use crate::vision::odometry::Outcome;
@@ -160,19 +161,25 @@ impl Node for TrackedSlamNode {
         at + self.odo.snapshot_into(&mut out[at..])
     }
 
-    fn restore_bulk(&mut self, bytes: &[u8]) -> Result<(), String> {
+    fn restore_bulk(&mut self, bytes: &[u8]) -> Result<(), SnapshotError> {
         let px = self.pixels();
         let word = |i: usize| {
             bytes
                 .get(i..i + 8)
                 .map(|w| u64::from_le_bytes(w.try_into().expect("8 bytes")))
-                .ok_or("the tracker's snapshot ends before its kept frame")
+                .ok_or(SnapshotError::NoKeptFrame)
         };
         let (n, len) = (word(0)?, word(8)?);
         let last = match len {
             0 => None,
             l if l == px as u64 && bytes.len() >= 16 + px => Some((n, bytes[16..16 + px].to_vec())),
-            l => return Err(format!("a kept frame of {l} pixels for a camera of {px}")),
+            l => {
+                return Err(SnapshotError::Frame {
+                    what: "a kept frame",
+                    pixels: l,
+                    camera: px,
+                })
+            }
         };
         self.odo
             .restore_from(&bytes[16 + last.as_ref().map_or(0, |_| px)..])?;

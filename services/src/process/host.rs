@@ -3,10 +3,10 @@
 //! streams it needs, its real-time settings, and the timing it records.
 //! Below the ports and the node trait; it knows no node type.
 
+use super::error::{ProcessError, RtRefused};
 use crate::ftc_control::Law;
 use crate::rng::RngKind;
 use crate::scenario::{OnTimeout, Scenario};
-use anyhow::{Context, Result};
 use clap::{Parser, ValueEnum};
 use hoverguard_runtime::clock::monotonic_ns;
 use hoverguard_runtime::handoff::{tick_cell_of, CellReader, CellWriter};
@@ -22,11 +22,6 @@ use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
-
-/// `--rt require` and the system refused a setting (bad input: exit 2).
-#[derive(Debug, thiserror::Error)]
-#[error("--rt require: {}", .0.iter().map(|r| r.to_string()).collect::<Vec<_>>().join("; "))]
-pub struct RtRefused(pub Vec<rt::Refusal>);
 
 /// Real-time settings: on where permitted, required, or off.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
@@ -249,8 +244,8 @@ impl Host {
         mut progress: Progress,
         loop_name: &str,
         resume: u64,
-        mut job: impl FnMut(&Release, &mut Progress) -> Result<()>,
-    ) -> Result<()> {
+        mut job: impl FnMut(&Release, &mut Progress) -> Result<(), ProcessError>,
+    ) -> Result<(), ProcessError> {
         let mut p = self.periodic(loop_name);
         self.loop_ready()?;
         if self.incarnation > 0 {
@@ -270,7 +265,7 @@ impl Host {
             );
         }
         let mut last = 0;
-        let result = (|| -> Result<()> {
+        let result = (|| -> Result<(), ProcessError> {
             while let Some(r) = p.next_release() {
                 job(&r, &mut progress)?;
                 p.done(&r);
@@ -285,7 +280,7 @@ impl Host {
 
     /// Marks one loop set up; the last one decides the memory lock, since only
     /// then is the process's whole footprint mapped.
-    fn loop_ready(&self) -> Result<()> {
+    fn loop_ready(&self) -> Result<(), ProcessError> {
         if self.loops_pending.fetch_sub(1, Ordering::AcqRel) != 1 || self.rt == RtMode::Off {
             return Ok(());
         }
@@ -303,6 +298,10 @@ impl Host {
                     let t0 = monotonic_ns();
                     let r = rt::lock_memory_for_run(&fp);
                     (r, monotonic_ns().saturating_sub(t0))
+                })
+                .map_err(|source| ProcessError::Spawn {
+                    thread: "memory-lock".into(),
+                    source,
                 })?;
             *self.late_lock.lock().expect("late lock") = Some(t);
             return Ok(());
@@ -315,7 +314,7 @@ impl Host {
 
     /// Records the outcome of the memory lock: on, refused under `--rt
     /// require` (an error), or a warning.
-    fn record_lock(&self, r: Result<(), rt::Refusal>, how: String) -> Result<()> {
+    fn record_lock(&self, r: Result<(), rt::Refusal>, how: String) -> Result<(), ProcessError> {
         match r {
             Ok(()) => {
                 eprintln!("{}: mlockall on ({how})", self.service);
@@ -346,22 +345,22 @@ impl Host {
     }
 
     /// Waits for a restart's memory lock and records it.
-    pub(crate) fn join_late_lock(&self) -> Result<()> {
+    pub(crate) fn join_late_lock(&self) -> Result<(), ProcessError> {
         let Some(t) = self.late_lock.lock().expect("late lock").take() else {
             return Ok(());
         };
         let (r, ns) = t
             .join()
-            .map_err(|_| anyhow::anyhow!("the memory-lock thread panicked"))?;
+            .map_err(|_| ProcessError::Panicked("memory-lock".into()))?;
         self.record_lock(r, format!("after the rejoin, {:.1} ms", ns as f64 / 1e6))
     }
 
     /// Applies the calling thread's real-time settings: the node's priority
     /// from the graph, on the scenario's CPU.
-    pub fn apply_rt(&self, thread: &str) -> Result<()> {
+    pub fn apply_rt(&self, thread: &str) -> Result<(), ProcessError> {
         let node = self
             .loop_facts(thread)
-            .ok_or_else(|| anyhow::anyhow!("no loop `{thread}` in the flight graph"))?;
+            .ok_or_else(|| ProcessError::NoLoop(thread.to_string()))?;
         let req = RtRequest {
             enabled: self.rt != RtMode::Off,
             fifo_priority: node.priority,
@@ -400,7 +399,7 @@ impl Host {
 
     /// Records a finished loop (and leaves real-time scheduling first, so the
     /// teardown never delays loops still running).
-    fn record_loop(&self, name: &str, p: &Periodic, last_tick: u64) -> Result<()> {
+    fn record_loop(&self, name: &str, p: &Periodic, last_tick: u64) -> Result<(), ProcessError> {
         rt::set_other();
         let rep = p.timing.report(name, p.period_ns());
         eprintln!(
@@ -419,8 +418,10 @@ impl Host {
             ("exec", &p.timing.exec),
         ] {
             let f = dir.join(format!("{}.{name}.{what}.hgrm", self.service));
-            h.write_hgrm(&f)
-                .with_context(|| format!("cannot write {}", f.display()))?;
+            h.write_hgrm(&f).map_err(|source| ProcessError::Write {
+                path: f.clone(),
+                source,
+            })?;
         }
         let mut t = self.timing.lock().expect("timing lock");
         t.loops.push(rep);
@@ -435,7 +436,7 @@ impl Host {
         consumer: &str,
         hists: [(&str, &LatencyHist); 3],
         report: StreamReport,
-    ) -> Result<()> {
+    ) -> Result<(), ProcessError> {
         let dir = self.timing_dir()?;
         for (what, h) in hists {
             let f = dir.join(format!(
@@ -443,8 +444,10 @@ impl Host {
                 self.service,
                 hoverguard_schemas::file_stem(&report.stream)
             ));
-            h.write_hgrm(&f)
-                .with_context(|| format!("cannot write {}", f.display()))?;
+            h.write_hgrm(&f).map_err(|source| ProcessError::Write {
+                path: f.clone(),
+                source,
+            })?;
         }
         self.timing
             .lock()
@@ -454,19 +457,24 @@ impl Host {
         Ok(())
     }
 
-    pub fn record_end_to_end(&self, h: &LatencyHist) -> Result<()> {
+    pub fn record_end_to_end(&self, h: &LatencyHist) -> Result<(), ProcessError> {
         let f = self
             .timing_dir()?
             .join(format!("{}.end_to_end.hgrm", self.service));
-        h.write_hgrm(&f)
-            .with_context(|| format!("cannot write {}", f.display()))?;
+        h.write_hgrm(&f).map_err(|source| ProcessError::Write {
+            path: f.clone(),
+            source,
+        })?;
         self.timing.lock().expect("timing lock").end_to_end = Some(h.summary());
         Ok(())
     }
 
-    pub(crate) fn timing_dir(&self) -> Result<PathBuf> {
+    pub(crate) fn timing_dir(&self) -> Result<PathBuf, ProcessError> {
         let d = self.out.join("timing");
-        std::fs::create_dir_all(&d).with_context(|| format!("cannot create {}", d.display()))?;
+        std::fs::create_dir_all(&d).map_err(|source| ProcessError::Create {
+            path: d.clone(),
+            source,
+        })?;
         Ok(d)
     }
 }

@@ -6,6 +6,7 @@
 //! resolved scenario file, law, seed, epoch, run id, output folder) and
 //! writes `timing/<service>.json` plus `.hgrm` histograms when it ends.
 
+pub mod error;
 pub mod host;
 pub mod ports;
 pub mod runner;
@@ -14,16 +15,16 @@ use crate::check::ScenarioError;
 use crate::flight::flight_graph;
 use crate::graph::{Graph, NodeDecl};
 use crate::scenario::Scenario;
-use anyhow::{Context, Result};
 use clap::Parser;
+use error::ProcessError;
 use host::Cells;
-use host::{Host, RtMode, RtRefused, ServiceArgs, ServiceTiming};
+use host::{Host, RtMode, ServiceArgs, ServiceTiming};
 use hoverguard_runtime::clock::monotonic_ns;
+use hoverguard_runtime::errors::Chain;
 use hoverguard_runtime::restore::{RestoreError, RestoreFile};
 use hoverguard_runtime::rt::{self};
 use hoverguard_runtime::signals;
 use hoverguard_runtime::space::{RunSpace, SpaceError};
-use hoverguard_runtime::transport::TransportError;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::atomic::AtomicUsize;
@@ -34,11 +35,11 @@ use std::sync::Mutex;
 enum LoadError {
     #[error(transparent)]
     Scenario(#[from] ScenarioError),
-    #[error("--run: {0}")]
+    #[error("--run")]
     Space(#[from] SpaceError),
     #[error("the flight graph has no node in service `{0}`")]
     NoNodes(&'static str),
-    #[error("--restore: {0}")]
+    #[error("--restore")]
     Restore(#[from] RestoreError),
     #[error("--restore {path}: it is for service `{theirs}`, incarnation {inc}; this is `{ours}`")]
     RestoreFor {
@@ -118,12 +119,12 @@ fn load(
     Ok((host, graph))
 }
 
-fn write_timing(ctx: &Host) -> Result<()> {
+fn write_timing(ctx: &Host) -> Result<(), ProcessError> {
     let t = ctx.timing.lock().expect("timing lock").clone();
     let f = ctx.timing_dir()?.join(format!("{}.json", ctx.service));
-    let text = serde_json::to_string_pretty(&t)? + "\n";
+    let text = serde_json::to_string_pretty(&t).map_err(ProcessError::Timing)? + "\n";
     hoverguard_runtime::files::write_atomic(&f, text.as_bytes())
-        .with_context(|| format!("cannot write {}", f.display()))
+        .map_err(|source| ProcessError::Write { path: f, source })
 }
 
 /// Entry point of every service binary of the flight graph.
@@ -147,7 +148,7 @@ pub fn main_with(service: &'static str, graph: Graph) -> ExitCode {
     let (ctx, graph) = match load(service, graph, &args, started_ns) {
         Ok(c) => c,
         Err(e) => {
-            eprintln!("{service}: error: {e}");
+            eprintln!("{service}: error: {}", Chain(&e));
             let bad_input = matches!(
                 e,
                 LoadError::Scenario(_)
@@ -194,22 +195,13 @@ pub fn main_with(service: &'static str, graph: Graph) -> ExitCode {
             );
             ExitCode::SUCCESS
         }
-        Err(e)
-            if matches!(
-                e.downcast_ref::<TransportError>(),
-                Some(TransportError::Stopped { .. })
-            ) =>
-        {
+        Err(e) if e.is_stop() => {
             eprintln!("{service}: stopped by request");
             ExitCode::SUCCESS
         }
         Err(e) => {
-            eprintln!("{service}: error: {e:#}");
-            let bad_input = matches!(
-                e.downcast_ref::<TransportError>(),
-                Some(TransportError::SchemaMismatch { .. } | TransportError::TypeMismatch { .. })
-            ) || e.downcast_ref::<RtRefused>().is_some();
-            ExitCode::from(if bad_input { 2 } else { 1 })
+            eprintln!("{service}: error: {}", Chain(&e));
+            ExitCode::from(if e.is_bad_input() { 2 } else { 1 })
         }
     }
 }

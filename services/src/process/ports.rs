@@ -3,10 +3,10 @@
 //! in-process tick handoff); an output is the loan itself, written in place
 //! by the node's step and then stamped and sent.
 
+use super::error::ProcessError;
 use super::host::{sample_words, Host, StreamReport};
 use crate::link::{link_faults, LinkFault, LinkKind};
 use crate::rng::draw;
-use anyhow::{anyhow, Result};
 use hoverguard_runtime::clock::monotonic_ns;
 use hoverguard_runtime::handoff::{CellReader, CellWriter, Handoff};
 use hoverguard_runtime::hist::LatencyHist;
@@ -36,11 +36,11 @@ pub struct PortMaker<'a> {
 }
 
 impl PortMaker<'_> {
-    pub fn input<T: Sample>(&self) -> Result<InPort<T>> {
+    pub fn input<T: Sample>(&self) -> Result<InPort<T>, ProcessError> {
         let producer = self
             .host
             .stream_facts(T::NAME)
-            .ok_or_else(|| anyhow!("stream `{}` has no producer in the graph", T::NAME))?;
+            .ok_or(ProcessError::NoProducer(T::NAME))?;
         let src = match self.host.cells.reader(T::NAME, self.node) {
             Some(rx) => {
                 rx.register();
@@ -81,7 +81,7 @@ impl PortMaker<'_> {
         })
     }
 
-    pub fn output<T: Sample>(&self) -> Result<OutPort<T>> {
+    pub fn output<T: Sample>(&self) -> Result<OutPort<T>, ProcessError> {
         let faults = link_faults(&self.host.scenario, T::NAME);
         for f in &faults {
             eprintln!(
@@ -163,7 +163,7 @@ impl<T: Sample> InPort<T> {
         r: &Release,
         k: u64,
         between: &mut dyn FnMut() -> bool,
-    ) -> Result<()> {
+    ) -> Result<(), ProcessError> {
         let want = hoverguard_runtime::tick_in_force(&h.schedule, self.producer, self.lead, k);
         let policy = h.policy(r);
         // under `hold` a wait ends a tenth of a tick before the deadline, so
@@ -216,10 +216,11 @@ impl<T: Sample> InPort<T> {
                                 self.held += 1;
                             }
                             LatePolicy::Wait { .. } => {
-                                return Err(anyhow!(
-                                    "`{}` of tick {want} was overwritten in the in-process handoff (oldest held: tick {oldest})",
-                                    T::NAME
-                                ))
+                                return Err(ProcessError::Overwritten {
+                                    stream: T::NAME,
+                                    tick: want,
+                                    oldest,
+                                })
                             }
                         },
                         Handoff::TimedOut => match policy {
@@ -272,7 +273,7 @@ impl<T: Sample> InPort<T> {
 
     /// (publish → receive, wait) histograms.
     /// Records this input's timing with its host, as `consumer`'s.
-    pub fn record(&self, h: &Host, consumer: &str) -> Result<()> {
+    pub fn record(&self, h: &Host, consumer: &str) -> Result<(), ProcessError> {
         let (transport, wait) = self.hists();
         let report = StreamReport {
             stream: T::NAME.to_string(),

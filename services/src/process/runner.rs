@@ -1,11 +1,11 @@
 //! The loan → step → send cycle of one node on its periodic thread, and the
 //! host that runs every node of a service, one thread each.
 
+use super::error::ProcessError;
 use super::host::{Host, Progress};
 use super::ports::PortMaker;
 use crate::graph::{Graph, NodeDecl};
 use crate::node::{Node, Ports, RunArgs};
-use anyhow::{anyhow, Result};
 use hoverguard_runtime::clock::monotonic_ns;
 use hoverguard_runtime::hist::LatencyHist;
 use hoverguard_runtime::ingress::UdpIngress;
@@ -18,13 +18,13 @@ use hoverguard_schemas::{
 
 /// Runs every node of the host's service, each on its own thread; the
 /// first real failure is reported, and a stop it caused in the others is not.
-pub(super) fn host(h: &Host, graph: &Graph) -> Result<()> {
+pub(super) fn host(h: &Host, graph: &Graph) -> Result<(), ProcessError> {
     let nodes: Vec<&NodeDecl> = graph
         .nodes
         .iter()
         .filter(|n| n.service == h.service)
         .collect();
-    let results: Vec<Result<()>> = std::thread::scope(|scope| {
+    let results: Vec<Result<(), ProcessError>> = std::thread::scope(|scope| {
         let threads: Vec<_> = nodes
             .iter()
             .map(|n| {
@@ -50,10 +50,13 @@ pub(super) fn host(h: &Host, graph: &Graph) -> Result<()> {
             .map(|(t, n)| match t {
                 Ok(t) => t
                     .join()
-                    .unwrap_or_else(|_| Err(anyhow!("the `{}` thread panicked", n.name))),
+                    .unwrap_or_else(|_| Err(ProcessError::Panicked(n.name.to_string()))),
                 Err(e) => {
                     signals::request_stop();
-                    Err(anyhow!("cannot start the `{}` thread: {e}", n.name))
+                    Err(ProcessError::Spawn {
+                        thread: n.name.to_string(),
+                        source: e,
+                    })
                 }
             })
             .collect()
@@ -61,19 +64,12 @@ pub(super) fn host(h: &Host, graph: &Graph) -> Result<()> {
     let mut first_stop = None;
     for r in results {
         match r {
-            Err(e) if !is_stop(&e) => return Err(e),
+            Err(e) if !e.is_stop() => return Err(e),
             Err(e) => first_stop = first_stop.or(Some(e)),
             Ok(()) => {}
         }
     }
     first_stop.map_or(Ok(()), Err)
-}
-
-fn is_stop(e: &anyhow::Error) -> bool {
-    matches!(
-        e.downcast_ref::<TransportError>(),
-        Some(TransportError::Stopped { .. })
-    )
 }
 
 /// Publishes a node's snapshot after each release: the launcher keeps the
@@ -85,7 +81,10 @@ enum StatePort {
 }
 
 impl StatePort {
-    fn open<N: Node>(t: &hoverguard_runtime::transport::Transport, node: &str) -> Result<Self> {
+    fn open<N: Node>(
+        t: &hoverguard_runtime::transport::Transport,
+        node: &str,
+    ) -> Result<Self, TransportError> {
         const { assert!(size_of::<N::State>() <= MAX_STATE_BYTES) };
         const { assert!(size_of::<N::State>() + N::BULK_STATE_BYTES <= MAX_BULK_STATE_BYTES) };
         Ok(if N::BULK_STATE_BYTES > 0 {
@@ -131,7 +130,7 @@ impl StatePort {
 
 /// The node built from the host's scenario, and restored from its
 /// snapshot on a restart: with the first release it has not run.
-fn new_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<(N, u64)> {
+fn new_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<(N, u64), ProcessError> {
     let args = RunArgs {
         law: h.law,
         seed: h.seed,
@@ -151,8 +150,12 @@ fn new_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<(N, u64)> {
     }
     let mut resume = 0;
     if let Some(r) = h.restore_of(decl.name) {
-        crate::node::restore_bytes(&mut node, &r.state)
-            .map_err(|e| anyhow!("node `{}`: the snapshot to restore: {e}", decl.name))?;
+        crate::node::restore_bytes(&mut node, &r.state).map_err(|source| {
+            ProcessError::Snapshot {
+                node: decl.name,
+                source,
+            }
+        })?;
         resume = r.resume_tick;
     }
     Ok((node, resume))
@@ -160,17 +163,17 @@ fn new_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<(N, u64)> {
 
 /// An outside input (a real SLAM's poses): read at each release without
 /// blocking, handed to the node before its step.
-fn open_ingress<N: Node>(node: &N, name: &str) -> Result<Option<UdpIngress>> {
+fn open_ingress<N: Node>(node: &N, name: &'static str) -> Result<Option<UdpIngress>, ProcessError> {
     let Some(a) = node.ingress() else {
         return Ok(None);
     };
-    let i = UdpIngress::bind(a).map_err(|e| anyhow!("node `{name}`: {e}"))?;
+    let i = UdpIngress::bind(a).map_err(|source| ProcessError::Ingress { node: name, source })?;
     eprintln!("{name}: listening for pose lines on UDP {a}");
     Ok(Some(i))
 }
 
 /// A process fault of the test harness, acted out here (`runtime inject`).
-fn act_injected(name: &str, k: u64) -> Result<()> {
+fn act_injected(name: &str, k: u64) -> Result<(), ProcessError> {
     match signals::injected() {
         Some(signals::Injected::Exit(code)) => {
             eprintln!("{name}: injected fault: exit {code} at tick {k}");
@@ -181,7 +184,7 @@ fn act_injected(name: &str, k: u64) -> Result<()> {
             while !signals::stop_requested() {
                 std::thread::sleep(std::time::Duration::from_millis(10));
             }
-            Err(anyhow!("stopped while hung by an injected fault"))
+            Err(ProcessError::HungStopped)
         }
         None => Ok(()),
     }
@@ -199,7 +202,7 @@ fn mark_due(due: &mut [bool], cursors: &mut [Releases], k: u64) {
 
 /// Runs node `N` as declared by `decl` on the calling thread: real-time
 /// settings, ports, then every release until the last tick or a stop.
-pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
+pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<(), ProcessError> {
     // set up at normal priority: a set-up step of iceoryx2 that waits on
     // another process must never spin above it on a shared CPU
     let t = h.transport(decl.name)?;
@@ -281,6 +284,10 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<()> {
                         );
                     }
                 }
+            })
+            .map_err(|source| ProcessError::Ingress {
+                node: decl.name,
+                source,
             })?;
         }
         let ctx = TickCtx::new(k, &due);

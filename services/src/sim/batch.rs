@@ -5,6 +5,7 @@
 use crate::graph::LockstepNode;
 use crate::node::{BatchIo, Bus, Node, NodeError, Ports, RunArgs, Wiring};
 use crate::scenario::Scenario;
+use crate::snapshot::SnapshotError;
 use hoverguard_runtime::{Task, TickCtx};
 
 /// One node type across the flights of a batch.
@@ -59,16 +60,12 @@ impl<N: Node> NodeBatch<N> {
             .map(|a| N::new(s, a))
             .collect::<Result<_, _>>()?;
         if let Some(a) = nodes.first().and_then(|n| n.ingress()) {
-            return Err(NodeError {
+            return Err(NodeError::OutsideInput {
                 node: std::any::type_name::<N>()
                     .rsplit("::")
                     .next()
                     .unwrap_or("node"),
-                problem: format!(
-                    "it listens on UDP {a} (slam.source = \"external\"), an outside input \
-                     that only `runtime launch` has; record the poses and fly them in lockstep \
-                     with slam.source = \"replay\""
-                ),
+                addr: a,
             });
         }
         Ok(Self {
@@ -161,8 +158,8 @@ impl<N: Node> LockstepNode for NodeBatch<N> {
         self.nodes.iter().map(crate::node::snapshot_bytes).collect()
     }
 
-    fn restore(&mut self, i: usize, bytes: &[u8]) -> Result<(), String> {
-        let n = self.nodes.get_mut(i).ok_or("no such flight")?;
+    fn restore(&mut self, i: usize, bytes: &[u8]) -> Result<(), SnapshotError> {
+        let n = self.nodes.get_mut(i).ok_or(SnapshotError::NoFlight(i))?;
         crate::node::restore_bytes(n, bytes)
     }
 

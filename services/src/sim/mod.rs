@@ -298,7 +298,12 @@ impl Flight {
     }
 
     /// Restores node `i` of flight `f` from bytes.
-    pub fn restore(&mut self, node: usize, flight: usize, bytes: &[u8]) -> Result<(), String> {
+    pub fn restore(
+        &mut self,
+        node: usize,
+        flight: usize,
+        bytes: &[u8],
+    ) -> Result<(), crate::snapshot::SnapshotError> {
         self.nodes[node].restore(flight, bytes)
     }
 

@@ -19,7 +19,7 @@
 //! A resent pose (same timestamp) replaces the one held.
 
 use super::camera::{CameraConfig, CameraPose};
-use super::tum::{pose_of_words, StampedPose};
+use super::tum::{pose_of_words, StampedPose, TumError};
 use hoverguard_schemas::{TRACKING_LOST, TRACKING_OK, TRACKING_UNINITIALISED};
 use std::collections::VecDeque;
 
@@ -76,7 +76,7 @@ impl ExternalPoses {
                     taken += 1;
                 }
                 Err(e) => {
-                    bad.get_or_insert(e);
+                    bad.get_or_insert(e.to_string());
                 }
             }
         }
@@ -117,7 +117,7 @@ impl ExternalPoses {
 }
 
 /// One line: None for a blank or comment line.
-pub fn parse_line(line: usize, raw: &str) -> Result<Option<(StampedPose, u8)>, String> {
+pub fn parse_line(line: usize, raw: &str) -> Result<Option<(StampedPose, u8)>, TumError> {
     let l = raw.split('#').next().unwrap_or("").trim();
     if l.is_empty() {
         return Ok(None);
@@ -132,24 +132,18 @@ pub fn parse_line(line: usize, raw: &str) -> Result<Option<(StampedPose, u8)>, S
                 "lost" => TRACKING_LOST,
                 "uninitialised" | "uninitialized" => TRACKING_UNINITIALISED,
                 other => {
-                    return Err(format!(
-                        "line {line}: tracking state `{other}` is not ok, lost or uninitialised"
-                    ))
+                    return Err(TumError::Tracking {
+                        line,
+                        state: other.to_string(),
+                    })
                 }
             },
         ),
-        n => {
-            return Err(format!(
-                "line {line}: expected timestamp tx ty tz qx qy qz qw [state], got {n} words"
-            ))
-        }
+        got => return Err(TumError::Words { line, got }),
     };
-    let p = pose_of_words(line, pose).map_err(|e| e.to_string())?;
+    let p = pose_of_words(line, pose)?;
     if p.t < 0.0 {
-        return Err(format!(
-            "line {line}: timestamp {} is before the flight",
-            p.t
-        ));
+        return Err(TumError::BeforeFlight { line, t: p.t });
     }
     Ok(Some((p, tracking)))
 }

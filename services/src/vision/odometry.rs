@@ -22,6 +22,7 @@ use super::camera::{ray, CameraConfig, CameraPose};
 use super::features::{detect, track, DetectConfig, KltConfig, Plane, Pyramid};
 use super::pnp::{ransac, Intrinsics, Match, Pose, RansacConfig};
 use crate::rng::Pcg64;
+use crate::snapshot::SnapshotError;
 use nalgebra::{Matrix3, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -164,25 +165,28 @@ struct Get<'a> {
 }
 
 impl Get<'_> {
-    fn u64(&mut self) -> Result<u64, String> {
+    fn u64(&mut self) -> Result<u64, SnapshotError> {
         let w = self
             .b
             .get(self.at..self.at + 8)
-            .ok_or_else(|| format!("the tracker's snapshot ends at byte {}", self.b.len()))?;
+            .ok_or(SnapshotError::Truncated(self.b.len()))?;
         self.at += 8;
         Ok(u64::from_le_bytes(w.try_into().expect("8 bytes")))
     }
-    fn f64(&mut self) -> Result<f64, String> {
+    fn f64(&mut self) -> Result<f64, SnapshotError> {
         self.u64().map(f64::from_bits)
     }
-    fn flag(&mut self) -> Result<bool, String> {
+    fn flag(&mut self) -> Result<bool, SnapshotError> {
         match self.u64()? {
             0 => Ok(false),
             1 => Ok(true),
-            v => Err(format!("a flag of {v} at byte {}", self.at - 8)),
+            value => Err(SnapshotError::Flag {
+                value,
+                at: self.at - 8,
+            }),
         }
     }
-    fn pose(&mut self) -> Result<Option<Pose>, String> {
+    fn pose(&mut self) -> Result<Option<Pose>, SnapshotError> {
         let some = self.flag()?;
         let mut v = [0.0; 12];
         for x in &mut v {
@@ -193,12 +197,10 @@ impl Get<'_> {
             t: Vector3::new(v[9], v[10], v[11]),
         }))
     }
-    fn points(&mut self) -> Result<Vec<MapPoint>, String> {
+    fn points(&mut self) -> Result<Vec<MapPoint>, SnapshotError> {
         let n = self.u64()? as usize;
         if n > MAX_POINTS {
-            return Err(format!(
-                "{n} map points, over the {MAX_POINTS} a tracker holds"
-            ));
+            return Err(SnapshotError::Points { n, max: MAX_POINTS });
         }
         (0..n)
             .map(|_| {
@@ -209,13 +211,14 @@ impl Get<'_> {
             })
             .collect()
     }
-    fn frame(&mut self, pixels: usize) -> Result<Option<&[u8]>, String> {
+    fn frame(&mut self, pixels: usize) -> Result<Option<&[u8]>, SnapshotError> {
         if !self.flag()? {
             return Ok(None);
         }
-        let f = self.b.get(self.at..self.at + pixels).ok_or_else(|| {
-            format!("the tracker's snapshot ends inside a frame of {pixels} pixels")
-        })?;
+        let f = self
+            .b
+            .get(self.at..self.at + pixels)
+            .ok_or(SnapshotError::FrameCut(pixels))?;
         self.at += pixels;
         Ok(Some(f))
     }
@@ -401,23 +404,25 @@ impl Odometry {
 
     /// Restores what [`Odometry::snapshot_into`] wrote, from a tracker of
     /// the same camera and settings; on an error nothing changes.
-    pub fn restore_from(&mut self, bytes: &[u8]) -> Result<(), String> {
+    pub fn restore_from(&mut self, bytes: &[u8]) -> Result<(), SnapshotError> {
         let px = self.pixels();
         let mut r = Get { b: bytes, at: 0 };
         if r.u64()? != SNAPSHOT_TAG {
-            return Err("not a tracker's snapshot".into());
+            return Err(SnapshotError::NotTracker);
         }
         let n = r.u64()?;
         if n != px as u64 {
-            return Err(format!(
-                "a snapshot of {n}-pixel frames for a camera of {px}"
-            ));
+            return Err(SnapshotError::Frame {
+                what: "frames",
+                pixels: n,
+                camera: px,
+            });
         }
         let state = match r.u64()? {
             0 => TrackState::Uninitialised,
             1 => TrackState::Tracking,
             2 => TrackState::Lost,
-            v => return Err(format!("tracking state {v}")),
+            v => return Err(SnapshotError::TrackState(v)),
         };
         let mut words = [0u64; 4];
         for x in &mut words {
@@ -438,10 +443,7 @@ impl Odometry {
         let prev = r.frame(px)?.map(|f| self.pyramid(f));
         let kf_pyramid = r.frame(px)?.map(|f| self.pyramid(f));
         if r.at != bytes.len() {
-            return Err(format!(
-                "{} bytes after the tracker's snapshot",
-                bytes.len() - r.at
-            ));
+            return Err(SnapshotError::Trailing(bytes.len() - r.at));
         }
         let keyframe = match (kf_pose, kf_pyramid) {
             (Some(pose), Some(pyramid)) => Some(Keyframe {
@@ -450,7 +452,11 @@ impl Odometry {
                 pose,
             }),
             (None, None) => None,
-            _ => return Err("a keyframe without its pose or its frame".into()),
+            _ => {
+                return Err(SnapshotError::Inconsistent(
+                    "a keyframe without its pose or its frame",
+                ))
+            }
         };
         // what `step` relies on of each state
         let whole = match state {
@@ -459,7 +465,9 @@ impl Odometry {
             TrackState::Lost => true,
         };
         if !whole {
-            return Err("tracking without a pose or a last frame".into());
+            return Err(SnapshotError::Inconsistent(
+                "tracking without a pose or a last frame",
+            ));
         }
         self.state = state;
         self.rng = Pcg64::from_words(words);

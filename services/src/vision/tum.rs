@@ -31,6 +31,12 @@ pub enum TumError {
     Quaternion { line: usize, norm: f64 },
     #[error("line {line}: timestamp {t} is not after the previous one, {prev}")]
     Order { line: usize, t: f64, prev: f64 },
+    #[error("line {line}: tracking state `{state}` is not ok, lost or uninitialised")]
+    Tracking { line: usize, state: String },
+    #[error("line {line}: expected timestamp tx ty tz qx qy qz qw [state], got {got} words")]
+    Words { line: usize, got: usize },
+    #[error("line {line}: timestamp {t} is before the flight")]
+    BeforeFlight { line: usize, t: f64 },
 }
 
 const FIELDS: [&str; 8] = ["timestamp", "tx", "ty", "tz", "qx", "qy", "qz", "qw"];

@@ -3,6 +3,7 @@
 //! the line and the field.
 
 use crate::args::Usage;
+use hoverguard_runtime::errors::chain;
 use hoverguard_services::faults::Fault;
 use hoverguard_services::ftc_control::Law;
 use hoverguard_services::scenario::{OnTimeout, Scenario};
@@ -311,7 +312,7 @@ fn load_case(c: CaseFile, at: &str, dir: &Path, taken: &[Case]) -> anyhow::Resul
     } else {
         dir.join(&c.scenario).display().to_string()
     };
-    let base = Scenario::load(&scen).map_err(|e| bad("scenario", e.to_string()))?;
+    let base = Scenario::load(&scen).map_err(|e| bad("scenario", chain(&e)))?;
     let has_transport = c.faults.iter().any(|x| x.spec.is_transport());
     let mut s = base;
     if !c.keep_faults {
@@ -335,7 +336,7 @@ fn load_case(c: CaseFile, at: &str, dir: &Path, taken: &[Case]) -> anyhow::Resul
         .with_sets(&sets)
         .and_then(|s| s.validate(&origin_case).map(|()| s))
         .map_err(|e| {
-            let m = e.to_string();
+            let m = chain(&e);
             if m.starts_with(&origin_case) {
                 Usage(m)
             } else {
@@ -367,7 +368,7 @@ fn load_case(c: CaseFile, at: &str, dir: &Path, taken: &[Case]) -> anyhow::Resul
     let twin_scenario = s
         .clone()
         .with_sets(&twin_sets)
-        .map_err(|e| Usage(format!("{origin_case}: twin: {e}")))?;
+        .map_err(|e| Usage(format!("{origin_case}: twin: {}", chain(&e))))?;
     Ok(Case {
         name,
         description: c.description,

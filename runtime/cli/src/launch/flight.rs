@@ -16,6 +16,7 @@ use crate::report::{timing_table, verdicts, RealtimeSummary};
 use crate::{campaign, plots, report};
 use anyhow::{Context, Result};
 use hoverguard_runtime::clock::monotonic_ns;
+use hoverguard_runtime::errors::chain;
 use hoverguard_runtime::group::{self, ChildSpec, Exit, ProcessGroup};
 use hoverguard_runtime::restore::RestoreFile;
 use hoverguard_runtime::rt::{DmaLatencyGuard, Setting};
@@ -369,7 +370,7 @@ impl<'a> Launch<'a> {
             incarnation: r.incarnation,
             nodes: restore.clone(),
         };
-        let started = rf.write(&file).map_err(|e| e.to_string()).and_then(|()| {
+        let started = rf.write(&file).map_err(|e| chain(&e)).and_then(|()| {
             let again = ServiceArgs {
                 incarnation: r.incarnation,
                 restore: Some(file.clone()),
@@ -377,7 +378,7 @@ impl<'a> Launch<'a> {
             };
             self.group
                 .respawn(spec(out, r.service, &again, true))
-                .map_err(|e| e.to_string())
+                .map_err(|e| chain(&e))
         });
         // the replacement sets up meanwhile, and waits for its publisher slots
         let spawned_ms = (monotonic_ns() - prep0) as f64 / 1e6;
