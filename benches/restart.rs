@@ -12,6 +12,7 @@
 //!
 //! `cargo bench --bench restart` (the real-time settings where permitted).
 
+use hoverguard_runtime::hist::quantile;
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -42,14 +43,6 @@ fn children_named(ppid: u32, name: &str) -> Vec<u32> {
         }
     }
     v
-}
-
-fn quantile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    let i = ((q * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len()) - 1;
-    sorted[i]
 }
 
 fn main() {

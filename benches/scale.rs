@@ -45,13 +45,8 @@ fn timed(bin: &Path, args: &[&str]) -> (f64, f64, u64) {
     (wall, inside, rss)
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    if v.is_empty() {
-        f64::NAN
-    } else {
-        v[v.len() / 2]
-    }
+fn median(v: Vec<f64>) -> f64 {
+    hoverguard_runtime::hist::median(&v)
 }
 
 /// ns per plant-tick of `Plant::step_many` on 48 plants at `lanes`, best of 20.

@@ -77,7 +77,7 @@ impl LatencyHist {
 
     /// Writes the classic HdrHistogram percentile distribution (values in µs).
     pub fn write_hgrm(&self, path: &Path) -> std::io::Result<()> {
-        let mut f = std::io::BufWriter::new(std::fs::File::create(path)?);
+        let mut f: Vec<u8> = Vec::new();
         writeln!(
             f,
             "{:>12} {:>14} {:>10} {:>14}\n",
@@ -115,13 +115,55 @@ impl LatencyHist {
         if self.overflow > 0 {
             writeln!(f, "#[Overflow = {} values above 100 s]", self.overflow)?;
         }
-        f.flush()
+        crate::files::write_atomic(path, &f)
     }
+}
+
+/// The quantile `q` of sorted samples by R-7 (Hyndman and Fan's type 7,
+/// numpy's and R's default): the one definition for samples outside a
+/// histogram; every campaign's JSON depends on its bits. NaN when empty.
+pub fn quantile(sorted: &[f64], q: f64) -> f64 {
+    quantile_of(sorted.len() as u64, q, |i| sorted[i as usize])
+}
+
+/// [`quantile`] of `n` sorted samples that `at(i)` gives by rank, for a
+/// sample held as counts (a campaign's exact sums).
+pub fn quantile_of(n: u64, q: f64, at: impl Fn(u64) -> f64) -> f64 {
+    if n == 0 {
+        return f64::NAN;
+    }
+    let pos = q * (n - 1) as f64;
+    let (i, f) = (pos.floor() as u64, pos.fract());
+    if i + 1 < n {
+        at(i) * (1.0 - f) + at(i + 1) * f
+    } else {
+        at(i)
+    }
+}
+
+/// [`quantile`] 0.5 of unsorted samples: the midpoint of the middle two
+/// for an even count, bit for bit.
+pub fn median(v: &[f64]) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    quantile(&s, 0.5)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn r7_quantiles_by_hand_and_the_median_is_the_midpoint() {
+        assert_eq!(quantile(&[1.0, 2.0, 3.0], 0.5), 2.0);
+        assert_eq!(quantile(&[1.0, 3.0], 0.25), 1.5);
+        assert_eq!(quantile(&[1.0, 2.0, 3.0, 4.0], 0.95), 3.8499999999999996);
+        assert!(quantile(&[], 0.5).is_nan());
+        // the midpoint 0.5·(a + b) of the old medians, bit for bit
+        for (a, b) in [(0.1, 0.7), (1e-300, 3.0), (-2.5, 1e17), (0.3, 0.3)] {
+            assert_eq!(median(&[b, a]).to_bits(), (0.5 * (a + b)).to_bits());
+        }
+    }
 
     #[test]
     fn percentiles_and_file() {

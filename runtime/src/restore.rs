@@ -46,7 +46,7 @@ impl RestoreFile {
             path: path.display().to_string(),
             source,
         })?;
-        crate::files::write_atomic(path, text.as_bytes()).map_err(io)
+        crate::files::write_atomic_unsynced(path, text.as_bytes()).map_err(io)
     }
 
     pub fn read(path: &Path) -> Result<Self, RestoreError> {

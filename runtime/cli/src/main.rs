@@ -398,7 +398,7 @@ fn sweep(
             &dir.join("sweep.json"),
             &serde_json::json!({"key": key, "points": j}),
         )?;
-        std::fs::write(dir.join("sweep.md"), &table)
+        hoverguard_runtime::files::write_atomic(&dir.join("sweep.md"), table.as_bytes())
             .with_context(|| format!("cannot write {}", dir.join("sweep.md").display()))?;
         if let Some(r) = sweep::of_campaigns(key, &points) {
             sweep::figure::write_grid_figures(dir, &r)?;

@@ -62,20 +62,6 @@ pub fn rmse_stats(per_seed: Vec<f64>) -> RmseStats {
     }
 }
 
-/// Value at quantile q of sorted data, by linear interpolation.
-pub fn quantile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    let pos = q * (sorted.len() - 1) as f64;
-    let (i, f) = (pos.floor() as usize, pos.fract());
-    if i + 1 < sorted.len() {
-        sorted[i] * (1.0 - f) + sorted[i + 1] * f
-    } else {
-        sorted[i]
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -89,8 +75,6 @@ mod tests {
         assert!(
             (s.ci95[0] - (2.5 - half)).abs() < 1e-12 && (s.ci95[1] - (2.5 + half)).abs() < 1e-12
         );
-        assert_eq!(quantile(&[1.0, 2.0, 3.0], 0.5), 2.0);
-        assert_eq!(quantile(&[1.0, 3.0], 0.25), 1.5);
         // the expansion meets the table smoothly: t(31) just below t(30), above z
         assert!(t975(31) < t975(30) && t975(31) > 1.96 && (t975(1000) - 1.962).abs() < 1e-3);
         let one = rmse_stats(vec![0.5]);

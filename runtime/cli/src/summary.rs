@@ -3,7 +3,8 @@
 //! place in its campaign. What the campaign, shard, sums and report files
 //! share; it runs no flight.
 
-use crate::stats::{mean, quantile, rmse_stats, RmseStats};
+use crate::stats::{mean, rmse_stats, RmseStats};
+use hoverguard_runtime::hist::quantile;
 use hoverguard_runtime::lanes::Lanes;
 use hoverguard_services::ftc_control::Law;
 use hoverguard_services::rng::RngKind;

@@ -135,18 +135,10 @@ impl LawSums {
         f64::NAN
     }
 
-    /// `stats::quantile` of the sorted latencies, from their counts.
+    /// The one quantile (`hist::quantile_of`) of the sorted latencies, from
+    /// their counts.
     fn latency_quantile(&self, n: u64, q: f64) -> f64 {
-        if n == 0 {
-            return f64::NAN;
-        }
-        let pos = q * (n - 1) as f64;
-        let (i, f) = (pos.floor() as u64, pos.fract());
-        if i + 1 < n {
-            self.latency_at(i) * (1.0 - f) + self.latency_at(i + 1) * f
-        } else {
-            self.latency_at(i)
-        }
+        hoverguard_runtime::hist::quantile_of(n, q, |i| self.latency_at(i))
     }
 
     pub fn detection(&self) -> DetectionSummary {
@@ -564,7 +556,10 @@ mod tests {
             sorted.sort_by(f64::total_cmp);
             let n = sorted.len() as u64;
             for q in [0.0, 0.5, 0.95, 1.0] {
-                let (a, b) = (s.latency_quantile(n, q), crate::stats::quantile(&sorted, q));
+                let (a, b) = (
+                    s.latency_quantile(n, q),
+                    hoverguard_runtime::hist::quantile(&sorted, q),
+                );
                 assert!(
                     a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan()),
                     "{list:?} q {q}"

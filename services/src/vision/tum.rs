@@ -196,11 +196,7 @@ impl Stats {
         let var = e.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n;
         let mut s = e.to_vec();
         s.sort_by(f64::total_cmp);
-        let median = if s.len() % 2 == 1 {
-            s[s.len() / 2]
-        } else {
-            0.5 * (s[s.len() / 2 - 1] + s[s.len() / 2])
-        };
+        let median = hoverguard_runtime::hist::quantile(&s, 0.5);
         Some(Self {
             count: e.len(),
             rmse: (sse / n).sqrt(),

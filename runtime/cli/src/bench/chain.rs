@@ -100,13 +100,15 @@ fn loops(sets: &[String]) -> Result<BTreeMap<String, (String, u64, u64, usize)>>
     Ok(m)
 }
 
+/// The one quantile (`hist::quantile`, R-7) of lateness samples [ns],
+/// rounded to a ns; 0 for none.
 fn q(v: &[u64], p: f64) -> u64 {
     if v.is_empty() {
         return 0;
     }
-    let mut s = v.to_vec();
-    s.sort_unstable();
-    s[((p * s.len() as f64).ceil() as usize).clamp(1, s.len()) - 1]
+    let mut s: Vec<f64> = v.iter().map(|&x| x as f64).collect();
+    s.sort_by(f64::total_cmp);
+    hoverguard_runtime::hist::quantile(&s, p).round() as u64
 }
 
 pub struct ChainRun {

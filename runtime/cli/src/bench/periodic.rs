@@ -151,11 +151,7 @@ pub fn median_ci(v: &[f64]) -> (f64, f64, f64, f64) {
     if n == 0 {
         return (f64::NAN, f64::NAN, f64::NAN, 0.0);
     }
-    let med = if n % 2 == 1 {
-        s[n / 2]
-    } else {
-        0.5 * (s[n / 2 - 1] + s[n / 2])
-    };
+    let med = hoverguard_runtime::hist::quantile(&s, 0.5);
     // P(B ≤ j) for B ~ Binomial(n, 1/2)
     let cdf = |j: usize| -> f64 {
         let mut c = 1.0f64;

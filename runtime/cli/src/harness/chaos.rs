@@ -398,7 +398,7 @@ fn fly(exe: &Path, s: &Scenario, dir: &Path, bar: &ProgressBar) -> Result<Measur
     }
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let file = dir.join("scenario.in.toml");
-    std::fs::write(&file, s.to_toml())
+    hoverguard_runtime::files::write_atomic(&file, s.to_toml().as_bytes())
         .with_context(|| format!("cannot write {}", file.display()))?;
     let log = std::fs::File::create(dir.join("runtime.log"))?;
     let mut child = Command::new(exe)
@@ -654,7 +654,7 @@ fn write_case(
     let mut b = base.clone();
     b.faults.clear();
     let scen = out.join("shrunk-scenario.toml");
-    std::fs::write(&scen, b.to_toml())
+    hoverguard_runtime::files::write_atomic(&scen, b.to_toml().as_bytes())
         .with_context(|| format!("cannot write {}", scen.display()))?;
     let mut case = toml::Table::new();
     case.insert(
@@ -714,7 +714,8 @@ fn write_case(
         toml::to_string(&root).map_err(|e| anyhow::anyhow!("shrunk case: {e}"))?
     );
     let file = out.join("shrunk.toml");
-    std::fs::write(&file, text).with_context(|| format!("cannot write {}", file.display()))?;
+    hoverguard_runtime::files::write_atomic(&file, text.as_bytes())
+        .with_context(|| format!("cannot write {}", file.display()))?;
     Ok(file)
 }
 

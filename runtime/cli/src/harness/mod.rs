@@ -122,7 +122,7 @@ pub fn run(c: &Campaign, out: &Path, how: Pace, show: bool) -> Result<Report> {
     }
     let report = Report::new(c, cases);
     crate::report::write_json(&out.join("report.json"), &report)?;
-    std::fs::write(out.join("report.md"), report.markdown())
+    hoverguard_runtime::files::write_atomic(&out.join("report.md"), report.markdown().as_bytes())
         .with_context(|| format!("cannot write {}", out.join("report.md").display()))?;
     Ok(report)
 }
@@ -148,7 +148,7 @@ fn fly(
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let scenario = case.scenario_of(role)?;
     let file = dir.join("scenario.in.toml");
-    std::fs::write(&file, scenario.to_toml())
+    hoverguard_runtime::files::write_atomic(&file, scenario.to_toml().as_bytes())
         .with_context(|| format!("cannot write {}", file.display()))?;
     let law = case.law_of(role, &scenario);
     let mut cmd = Command::new(exe);

@@ -119,7 +119,7 @@ fn set_up(a: &LaunchArgs, graph: &Graph) -> Result<SetUp> {
     let lock = OutLock::take(out)?;
     clear_results(out)?;
     let scenario_file = out.join("scenario.toml");
-    std::fs::write(&scenario_file, s.to_toml())
+    hoverguard_runtime::files::write_atomic(&scenario_file, s.to_toml().as_bytes())
         .with_context(|| format!("cannot write {}", scenario_file.display()))?;
     // real-time settings: warn once here; the services apply them
     let mut warnings = Vec::new();
