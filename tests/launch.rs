@@ -17,6 +17,27 @@ use std::time::{Duration, Instant};
 /// One group at a time: they share the CPUs and the shared-memory folders.
 static SERIAL: Mutex<()> = Mutex::new(());
 
+/// A launch test's hold on the machine: one flight at a time, and the
+/// shared memory as it was before, to find nothing of the run left after.
+struct Alone {
+    _serial: std::sync::MutexGuard<'static, ()>,
+    before: BTreeSet<String>,
+}
+
+impl Alone {
+    fn new() -> Self {
+        let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+        Self {
+            _serial,
+            before: shm_files(),
+        }
+    }
+
+    fn assert_clean(&self, what: &str) {
+        assert_eq!(shm_files(), self.before, "{what}");
+    }
+}
+
 /// The flight graph's services, plant first (from the graph itself).
 fn services() -> Vec<&'static str> {
     let s = hoverguard_services::scenario::Scenario::load("bebop-hover").unwrap();
@@ -199,8 +220,7 @@ fn finish(child: Child) -> Output {
 
 #[test]
 fn default_launch_flies_five_processes() {
-    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let before = shm_files();
+    let alone = Alone::new();
     let cwd = tmp("default");
     // the default flight, whose claim is data (the trace under `wait`, the
     // outputs), on a clock four times real time
@@ -300,7 +320,7 @@ fn default_launch_flies_five_processes() {
     );
     assert_eq!(
         shm_files(),
-        before,
+        alone.before,
         "nothing of the run is left in shared memory"
     );
 }
@@ -365,8 +385,7 @@ fn paper_sim_as_five_processes_equals_the_lockstep_run_and_table_1() {
 
 #[test]
 fn sigint_stops_every_child_within_a_second_and_leaves_no_shared_memory() {
-    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let before = shm_files();
+    let alone = Alone::new();
     let cwd = tmp("sigint");
     let child = spawn_launch(&["--out", "run"], &cwd);
     let pid = child.id();
@@ -391,15 +410,14 @@ fn sigint_stops_every_child_within_a_second_and_leaves_no_shared_memory() {
     assert_no_foreign_signal(&summary_of(&cwd.join("run")), &[]);
     assert_eq!(
         shm_files(),
-        before,
+        alone.before,
         "nothing left under /dev/shm or /tmp/iceoryx2"
     );
 }
 
 #[test]
 fn sigkill_of_a_child_under_restart_never_is_named_and_stops_the_group() {
-    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let before = shm_files();
+    let alone = Alone::new();
     let cwd = tmp("sigkill");
     let child = spawn_launch(
         &["--out", "run", "--set", "supervision.restart=never"],
@@ -454,15 +472,14 @@ fn sigkill_of_a_child_under_restart_never_is_named_and_stops_the_group() {
     );
     assert_eq!(
         shm_files(),
-        before,
+        alone.before,
         "the dead node's shared memory was removed"
     );
 }
 
 #[test]
 fn a_schema_version_mismatch_is_refused_at_connection() {
-    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let before = shm_files();
+    let alone = Alone::new();
     let dir = tmp("schema");
     let scenario = dir.join("scenario.toml");
     let show = Command::new(runtime_bin())
@@ -493,7 +510,7 @@ fn a_schema_version_mismatch_is_refused_at_connection() {
     unsafe { libc::kill(plant.id() as i32, libc::SIGTERM) };
     let st = plant.wait().unwrap();
     assert!(st.success(), "the plant stops cleanly on SIGTERM");
-    assert_eq!(shm_files(), before);
+    alone.assert_clean("nothing of the run is left");
 }
 
 #[test]
@@ -991,8 +1008,7 @@ fn the_iceoryx2_root_follows_xdg_runtime_dir() {
 /// the run's files.
 #[test]
 fn a_killed_launcher_leaves_no_process_and_no_shared_memory() {
-    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let before = shm_files();
+    let alone = Alone::new();
     let cwd = tmp("killed-launcher");
     let child = spawn_launch(&["--out", "run"], &cwd);
     let pid = child.id();
@@ -1003,7 +1019,7 @@ fn a_killed_launcher_leaves_no_process_and_no_shared_memory() {
     unsafe { libc::kill(pid as i32, libc::SIGKILL) };
     let _ = finish(child);
     let t0 = Instant::now();
-    while (kids.iter().any(|k| alive(k.0)) || shm_files() != before)
+    while (kids.iter().any(|k| alive(k.0)) || shm_files() != alone.before)
         && t0.elapsed() < Duration::from_secs(5)
     {
         std::thread::sleep(Duration::from_millis(20));
@@ -1012,7 +1028,7 @@ fn a_killed_launcher_leaves_no_process_and_no_shared_memory() {
         kids.iter().all(|k| !alive(k.0)),
         "every service ended after its launcher was killed"
     );
-    assert_eq!(shm_files(), before, "the services removed the run's files");
+    alone.assert_clean("the services removed the run's files");
     // each stopped by the SIGTERM of its parent-death signal: cleanly, with its log
     for n in services() {
         let log = std::fs::read_to_string(cwd.join("run/logs").join(format!("{n}.log"))).unwrap();
@@ -1180,8 +1196,7 @@ fn kill_each_in_turn(kids: &[(u32, String, char)], victims: &[&str], gap_ms: u64
 /// named, restarted and rejoins, and the flight flies on.
 #[test]
 fn survival_under_hold_sigkill_of_each_service_mid_flight() {
-    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let before = shm_files();
+    let alone = Alone::new();
     let args = [
         "--duration",
         "11",
@@ -1235,7 +1250,7 @@ fn survival_under_hold_sigkill_of_each_service_mid_flight() {
     let n = victims.len() as u64;
     assert_eq!(s["supervision"]["restarts"], n, "{}", s["supervision"]);
     assert_eq!(s["supervision"]["recoveries"], n, "{}", s["supervision"]);
-    assert_eq!(shm_files(), before, "kill each: nothing of the run is left");
+    alone.assert_clean("kill each: nothing of the run is left");
 }
 
 /// One flight that SIGKILLs every service in turn under `wait`: each
@@ -1428,8 +1443,7 @@ fn stalls_sigstop_of_the_plant_is_killed_and_restarted_a_short_one_of_slam_is_ri
 
 #[test]
 fn a_restart_loop_past_max_restarts_stops_the_group_with_a_terminal_event() {
-    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let before = shm_files();
+    let alone = Alone::new();
     let (dir, out) = fly_and(
         "restart-loop",
         &["--duration", "8", "--set", "supervision.max_restarts=1"],
@@ -1487,7 +1501,7 @@ fn a_restart_loop_past_max_restarts_stops_the_group_with_a_terminal_event() {
         .as_str()
         .unwrap()
         .starts_with("failed"));
-    assert_eq!(shm_files(), before, "nothing of the run is left");
+    alone.assert_clean("nothing of the run is left");
 }
 
 #[test]
@@ -1585,11 +1599,10 @@ fn nothing_lost_a_launcher_stall_no_stale_results_default_out_twice_one_launch_p
 #[test]
 fn every_shared_memory_file_of_a_run_is_its_owners_alone() {
     use std::os::unix::fs::{MetadataExt, PermissionsExt};
-    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let before = shm_files();
+    let alone = Alone::new();
     let mut seen = Vec::new();
     let (_, out) = fly_and("perms", &["--duration", "3"], 1500, |_| {
-        for f in shm_files().difference(&before) {
+        for f in shm_files().difference(&alone.before) {
             let Ok(m) = std::fs::metadata(f) else {
                 continue;
             };
@@ -1615,8 +1628,7 @@ fn the_guard_replaces_an_out_of_range_thrust_from_a_test_publisher_with_the_hove
     use hoverguard_runtime::space::RunSpace;
     use hoverguard_runtime::transport::{LatePolicy, Transport};
     use hoverguard_schemas::{PlantTruth, ThrustCommand, LIMITS, SCHEMA_VERSION};
-    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let before = shm_files();
+    let alone = Alone::new();
     // the plant alone, and this test as the only publisher of `thrust`
     let dir = tmp("guard");
     let scenario = dir.join("scenario.toml");
@@ -1697,12 +1709,13 @@ fn the_guard_replaces_an_out_of_range_thrust_from_a_test_publisher_with_the_hove
         assert_eq!(*c, want, "truth({k}).command");
     }
     drop((thrust, truth, t, space));
-    assert_eq!(shm_files(), before, "nothing of the run is left");
+    alone.assert_clean("nothing of the run is left");
 }
 
 /// Flies bebop-hover with `faults` appended, FTC1, into `run` under a
-/// fresh folder; returns the folder and the launcher's output.
-fn fly_bebop_with(name: &str, faults: &str, args: &[&str]) -> (PathBuf, Output) {
+/// fresh folder, which must succeed (`why` says why it should); returns the
+/// folder and the launcher's output.
+fn fly_bebop_with(name: &str, faults: &str, args: &[&str], why: &str) -> (PathBuf, Output) {
     let cwd = tmp(name);
     let scenario = cwd.join(format!("{name}.toml"));
     let text = hoverguard_services::scenario::builtin_text("bebop-hover").unwrap();
@@ -1718,6 +1731,11 @@ fn fly_bebop_with(name: &str, faults: &str, args: &[&str]) -> (PathBuf, Output) 
     ];
     a.extend_from_slice(args);
     let out = finish(spawn_launch(&a, &cwd));
+    assert!(
+        out.status.success(),
+        "{why}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     (cwd, out)
 }
 
@@ -1753,18 +1771,13 @@ end = 6.0
 
 #[test]
 fn non_finite_sensor_readings_are_data_rejected_alike_by_five_processes_and_the_lockstep_run() {
-    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let before = shm_files();
+    let alone = Alone::new();
     // data under `wait`: on a clock four times real time
     let (cwd, out) = fly_bebop_with(
         "sensor-faults",
         SENSOR_FAULTS,
         &["--duration", "8", "--json", "--time-scale", "4"],
-    );
-    assert!(
-        out.status.success(),
-        "a NaN reading is data, not a transport error: {}",
-        String::from_utf8_lossy(&out.stderr)
+        "a NaN reading is data, not a transport error",
     );
     let s: Value = serde_json::from_slice(&out.stdout).expect("--json prints the summary");
     let det = &s["flight"]["controllers"]["ftc1"]["detection"];
@@ -1806,7 +1819,7 @@ fn non_finite_sensor_readings_are_data_rejected_alike_by_five_processes_and_the_
     for (i, (x, y)) in a.lines().zip(b.lines()).enumerate() {
         assert_eq!(x, y, "trace.csv differs from the lockstep run at line {i}");
     }
-    assert_eq!(shm_files(), before, "nothing of the run is left");
+    alone.assert_clean("nothing of the run is left");
 }
 
 /// Process faults as the scenario's data, injected by the launcher.
@@ -1842,17 +1855,12 @@ priority = 90
 
 #[test]
 fn process_faults_of_the_scenario_are_injected_named_and_recovered() {
-    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let before = shm_files();
-    let (cwd, out) = fly_bebop_with(
+    let alone = Alone::new();
+    let (cwd, _) = fly_bebop_with(
         "process-faults",
         PROCESS_FAULTS,
         &["--duration", "9", "--set", "timing.on_timeout=hold"],
-    );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+        "process faults are ridden through",
     );
     let dir = cwd.join("run");
     let ev = events_of(&dir);
@@ -1913,7 +1921,7 @@ fn process_faults_of_the_scenario_are_injected_named_and_recovered() {
     assert_eq!(rows.len(), 901, "every row is there");
     let z_min = rows.iter().map(|r| r.1).fold(f64::INFINITY, f64::min);
     assert!(z_min > 0.1, "z fell to {z_min}");
-    assert_eq!(shm_files(), before, "nothing of the run is left");
+    alone.assert_clean("nothing of the run is left");
 }
 
 /// Transport faults on four streams, injected in their publishers' runners.
@@ -1958,17 +1966,12 @@ fn stream_report<'a>(t: &'a Value, stream: &str, consumer: &str) -> &'a Value {
 
 #[test]
 fn transport_faults_corrupt_and_stale_samples_are_never_used_and_the_flight_completes() {
-    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let before = shm_files();
-    let (cwd, out) = fly_bebop_with(
+    let alone = Alone::new();
+    let (cwd, _) = fly_bebop_with(
         "transport-faults",
         TRANSPORT_FAULTS,
         &["--duration", "8", "--set", "timing.on_timeout=hold"],
-    );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+        "transport faults are ridden through",
     );
     let dir = cwd.join("run");
     let timing = |svc: &str| -> Value {
@@ -1997,5 +2000,5 @@ fn transport_faults_corrupt_and_stale_samples_are_never_used_and_the_flight_comp
     assert_eq!(rows.len(), 801, "every row is there");
     let z_min = rows.iter().map(|r| r.1).fold(f64::INFINITY, f64::min);
     assert!(z_min > 0.1, "z fell to {z_min}");
-    assert_eq!(shm_files(), before, "nothing of the run is left");
+    alone.assert_clean("nothing of the run is left");
 }

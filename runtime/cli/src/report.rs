@@ -5,11 +5,10 @@ use anyhow::{Context, Result};
 use hoverguard_runtime::hist::HistSummary;
 use hoverguard_services::ftc_control::Law;
 use hoverguard_services::process::host::{RtMode, ServiceTiming};
-use hoverguard_services::sim::{TraceRow, TRACE_HEADER};
+use hoverguard_services::sim::{TraceRow, TraceWriter};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
-use std::io::Write;
 use std::path::Path;
 
 fn pct(x: f64) -> String {
@@ -203,16 +202,13 @@ fn law_table<'a>(head: &str, rows: impl Iterator<Item = LawRow<'a>>) -> String {
 }
 
 pub fn write_trace(path: &Path, rows: &[TraceRow]) -> Result<()> {
-    let f =
-        std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
-    let mut w = std::io::BufWriter::new(f);
-    writeln!(w, "{TRACE_HEADER}")?;
+    let mut w = TraceWriter::new(Vec::new())?;
     for r in rows {
-        writeln!(w, "{}", r.csv())?;
+        w.row(r)?;
     }
-    w.flush()
-        .with_context(|| format!("cannot write {}", path.display()))?;
-    Ok(())
+    let bytes = w.into_bytes()?;
+    hoverguard_runtime::files::write_atomic(path, &bytes)
+        .with_context(|| format!("cannot write {}", path.display()))
 }
 
 /// A flight's vision source as TUM trajectories of the vehicle, for

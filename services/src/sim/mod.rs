@@ -17,7 +17,7 @@ mod link;
 mod scoring;
 mod trace;
 pub use scoring::{Detection, Scorer, TickScore};
-pub use trace::{row, TraceRow, TraceStreams, TRACE_HEADER};
+pub use trace::{read_trace, row, TraceRow, TraceStreams, TraceWriter, TRACE_HEADER};
 /// The schedule of the built-in flight graph.
 pub fn flight_schedule(s: &Scenario) -> Schedule {
     graph_of(s).schedule(s)

@@ -3,7 +3,7 @@
 use hoverguard_schemas::{
     AltimeterSample, FaultStatusSample, PlantTruth, ThrustCommand, VelocityReference, VisionPose,
 };
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// The streams a trace row is made of, in [`row`]'s order.
 pub type TraceStreams = (
@@ -53,23 +53,37 @@ pub fn row(
 }
 
 /// One row of `trace.csv`, logged at t_k before integration.
-#[derive(Clone, Copy, Debug, PartialEq, Default, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Default, Serialize, Deserialize)]
 pub struct TraceRow {
+    #[serde(serialize_with = "shortest")]
     pub t: f64,
+    #[serde(serialize_with = "shortest")]
     pub z: f64,
+    #[serde(serialize_with = "shortest")]
     pub v: f64,
+    #[serde(serialize_with = "shortest")]
     pub y_r: f64,
+    #[serde(serialize_with = "shortest")]
     pub dy_r: f64,
+    #[serde(serialize_with = "shortest")]
     pub y_i: f64,
+    #[serde(serialize_with = "shortest")]
     pub y_v: f64,
+    #[serde(serialize_with = "shortest")]
     pub z_ref: f64,
+    #[serde(serialize_with = "shortest")]
     pub r1: f64,
+    #[serde(serialize_with = "shortest")]
     pub r2: f64,
+    #[serde(serialize_with = "shortest")]
     pub j_eval: f64,
     pub fault: u8,
     pub mode: u8,
+    #[serde(serialize_with = "shortest")]
     pub v_ref: f64,
+    #[serde(serialize_with = "shortest")]
     pub u_v: f64,
+    #[serde(serialize_with = "shortest")]
     pub delta: f64,
     /// The tick of the frame behind y_v, and the vision source's state
     /// (`TRACKING_*`).
@@ -80,29 +94,87 @@ pub struct TraceRow {
 pub const TRACE_HEADER: &str =
     "t,z,v,y_r,dy_r,y_i,y_v,z_ref,r1,r2,j_eval,fault,mode,v_ref,u_v,delta,capture_tick,tracking";
 
-impl TraceRow {
-    /// CSV line; `{:?}` prints the shortest string that reads back bit for bit.
-    pub fn csv(&self) -> String {
-        format!(
-            "{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{},{},{:?},{:?},{:?},{},{}",
-            self.t,
-            self.z,
-            self.v,
-            self.y_r,
-            self.dy_r,
-            self.y_i,
-            self.y_v,
-            self.z_ref,
-            self.r1,
-            self.r2,
-            self.j_eval,
-            self.fault,
-            self.mode,
-            self.v_ref,
-            self.u_v,
-            self.delta,
-            self.capture_tick,
-            self.tracking
-        )
+/// An f64 as `{:?}` writes it, the shortest text that reads back bit for
+/// bit; the csv crate's own would differ (5e-5 as `0.00005`) and move every
+/// trace's bytes.
+fn shortest<S: serde::Serializer>(x: &f64, s: S) -> Result<S::Ok, S::Error> {
+    s.collect_str(&format_args!("{x:?}"))
+}
+
+/// `trace.csv` as it is written: its header at once (a flight that ends
+/// before its first row still names its columns), then a line a row.
+pub struct TraceWriter<W: std::io::Write>(csv::Writer<W>);
+
+impl<W: std::io::Write> TraceWriter<W> {
+    pub fn new(w: W) -> csv::Result<Self> {
+        let mut c = csv::WriterBuilder::new().has_headers(false).from_writer(w);
+        c.write_record(TRACE_HEADER.split(','))?;
+        Ok(Self(c))
+    }
+
+    pub fn row(&mut self, r: &TraceRow) -> csv::Result<()> {
+        self.0.serialize(r)
+    }
+
+    pub fn flush(&mut self) -> std::io::Result<()> {
+        self.0.flush()
+    }
+
+    /// The writer, flushed.
+    pub fn into_inner(self) -> csv::Result<W> {
+        self.0.into_inner().map_err(|e| e.into_error().into())
+    }
+}
+
+impl TraceWriter<Vec<u8>> {
+    /// The whole file, for an atomic write.
+    pub fn into_bytes(self) -> csv::Result<Vec<u8>> {
+        self.into_inner()
+    }
+}
+
+/// The rows of a `trace.csv`; a row that does not read as one is left out,
+/// and a file of other columns has none.
+pub fn read_trace<R: std::io::Read>(r: R) -> Vec<TraceRow> {
+    csv::Reader::from_reader(r)
+        .deserialize()
+        .filter_map(Result::ok)
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_row_reads_back_bit_for_bit_and_writes_as_debug_prints() {
+        let r = TraceRow {
+            t: 0.01,
+            z: 5e-5,
+            v: -0.0,
+            y_r: f64::NAN,
+            dy_r: f64::INFINITY,
+            y_i: 1e300,
+            fault: 1,
+            capture_tick: 7,
+            ..Default::default()
+        };
+        let mut w = TraceWriter::new(Vec::new()).unwrap();
+        w.row(&r).unwrap();
+        w.flush().unwrap();
+        let text = String::from_utf8(w.into_bytes().unwrap()).unwrap();
+        let line = text.lines().nth(1).unwrap();
+        assert_eq!(
+            line,
+            "0.01,5e-5,-0.0,NaN,inf,1e300,0.0,0.0,0.0,0.0,0.0,1,0,0.0,0.0,0.0,7,0"
+        );
+        assert_eq!(text.lines().next(), Some(TRACE_HEADER));
+        let back = read_trace(text.as_bytes());
+        assert_eq!(back.len(), 1);
+        assert_eq!(back[0].z.to_bits(), r.z.to_bits());
+        assert_eq!(back[0].v.to_bits(), r.v.to_bits());
+        assert!(back[0].y_r.is_nan() && back[0].dy_r == f64::INFINITY);
+        // a header of other columns: no rows
+        assert!(read_trace("a,b\n1,2\n".as_bytes()).is_empty());
     }
 }

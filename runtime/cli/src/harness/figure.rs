@@ -101,13 +101,7 @@ pub fn write_flight_figure(dir: &Path, title: &str, m: &crate::harness::Measured
                 });
         }
         draw_marks(&mut chart, m, (lo, hi))?;
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::LowerRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .draw()
-            .map_err(err)?;
+        legend(&mut chart, SeriesLabelPosition::LowerRight, None)?;
         draw_alarm(&bottom, m, t_max)?;
         root.present().map_err(err)
     }

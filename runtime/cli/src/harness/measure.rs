@@ -73,34 +73,18 @@ fn read_json(p: &Path) -> Option<Value> {
 }
 
 fn trace_of(p: &Path) -> Vec<Point> {
-    let Ok(text) = std::fs::read_to_string(p) else {
+    let Ok(f) = std::fs::File::open(p) else {
         return Vec::new();
     };
-    let mut lines = text.lines();
-    let head: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
-    let col = |n: &str| head.iter().position(|h| *h == n);
-    let (Some(t), Some(z), Some(zr), Some(yr), Some(yv), Some(f)) = (
-        col("t"),
-        col("z"),
-        col("z_ref"),
-        col("y_r"),
-        col("y_v"),
-        col("fault"),
-    ) else {
-        return Vec::new();
-    };
-    lines
-        .filter_map(|l| {
-            let v: Vec<&str> = l.split(',').collect();
-            let num = |i: usize| v.get(i).and_then(|x| x.parse::<f64>().ok());
-            Some(Point {
-                t: num(t)?,
-                z: num(z)?,
-                z_ref: num(zr)?,
-                y_r: num(yr)?,
-                y_v: num(yv)?,
-                alarm: num(f)? != 0.0,
-            })
+    hoverguard_services::sim::read_trace(std::io::BufReader::new(f))
+        .iter()
+        .map(|r| Point {
+            t: r.t,
+            z: r.z,
+            z_ref: r.z_ref,
+            y_r: r.y_r,
+            y_v: r.y_v,
+            alarm: r.fault != 0,
         })
         .collect()
 }

@@ -58,16 +58,19 @@ fn f(x: f64) -> String {
 
 /// (expectation, bound, measured text, holds) for every expectation set.
 fn checks(e: &Expect, m: &Measured) -> Vec<(String, String, String, bool)> {
-    let mut out = flight_checks(e, m);
-    out.extend(process_checks(e, m));
-    out
-}
-
-/// What the trace and the summary show: the flight's bounds and detection.
-fn flight_checks(e: &Expect, m: &Measured) -> Vec<(String, String, String, bool)> {
     let mut out = Vec::new();
     let mut add =
         |n: &str, bound: String, got: String, ok: bool| out.push((n.to_string(), bound, got, ok));
+    flight_checks(e, m, &mut add);
+    process_checks(e, m, &mut add);
+    out
+}
+
+/// Adds one check: (expectation, bound, measured text, holds).
+type Add<'a> = dyn FnMut(&str, String, String, bool) + 'a;
+
+/// What the trace and the summary show: the flight's bounds and detection.
+fn flight_checks(e: &Expect, m: &Measured, add: &mut Add<'_>) {
     if let Some(want) = e.completed {
         let got = if m.completed {
             "yes".to_string()
@@ -119,15 +122,11 @@ fn flight_checks(e: &Expect, m: &Measured) -> Vec<(String, String, String, bool)
             m.false_alarms_per_flight <= b,
         );
     }
-    out
 }
 
 /// The rest: restarts, rejected readings, and what only processes show
 /// (corruption, deadlines, shared memory, the event log).
-fn process_checks(e: &Expect, m: &Measured) -> Vec<(String, String, String, bool)> {
-    let mut out = Vec::new();
-    let mut add =
-        |n: &str, bound: String, got: String, ok: bool| out.push((n.to_string(), bound, got, ok));
+fn process_checks(e: &Expect, m: &Measured, add: &mut Add<'_>) {
     if let Some(b) = e.restart_within_ms {
         let worst = m.restart_ms.iter().copied().fold(f64::NAN, f64::max);
         let ok = !m.restart_ms.is_empty() && worst <= b;
@@ -194,7 +193,6 @@ fn process_checks(e: &Expect, m: &Measured) -> Vec<(String, String, String, bool
         };
         add("faults and recoveries logged", "all".into(), got, ok);
     }
-    out
 }
 
 impl CaseReport {

@@ -12,7 +12,7 @@ use hoverguard_schemas::{
 use hoverguard_services::fault_detection::EpisodeTracker;
 use hoverguard_services::graph::Graph;
 use hoverguard_services::scenario::{OnTimeout, Scenario};
-use hoverguard_services::sim::{row, TraceRow, TRACE_HEADER};
+use hoverguard_services::sim::{row, TraceRow, TraceWriter};
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::Path;
@@ -237,7 +237,7 @@ pub struct Monitor {
     /// Rows written so far, kept for the scorer and the plots.
     pub(super) rows: Vec<TraceRow>,
     scores: Vec<Score>,
-    trace: Option<std::io::BufWriter<std::fs::File>>,
+    trace: Option<TraceWriter<std::fs::File>>,
     z_ref: f64,
     tick_s: f64,
     last_tick: u64,
@@ -248,9 +248,7 @@ impl Monitor {
         let sched = g.schedule(s);
         let f = std::fs::File::create(trace)
             .with_context(|| format!("cannot create {}", trace.display()))?;
-        let mut w = std::io::BufWriter::new(f);
-        writeln!(w, "{TRACE_HEADER}")
-            .with_context(|| format!("cannot write {}", trace.display()))?;
+        let w = TraceWriter::new(f).with_context(|| format!("cannot write {}", trace.display()))?;
         Ok(Self {
             truth: TickLog::new(t, g, &sched, ticks)?,
             alt: TickLog::new(t, g, &sched, ticks)?,
@@ -393,7 +391,7 @@ impl Monitor {
             match self.row_at(k, ended)? {
                 Some((r, score)) => {
                     if let Some(w) = &mut self.trace {
-                        writeln!(w, "{}", r.csv()).context("cannot write trace.csv")?;
+                        w.row(&r).context("cannot write trace.csv")?;
                     }
                     self.rows.push(r);
                     self.scores.push(score);
@@ -414,8 +412,11 @@ impl Monitor {
     /// names its first hole.
     pub fn finish(&mut self) -> Result<&[TraceRow]> {
         self.write_rows(true)?;
-        if let Some(mut w) = self.trace.take() {
-            w.flush().context("cannot write trace.csv")?;
+        if let Some(w) = self.trace.take() {
+            // a result file: synced when the flight is over
+            w.into_inner()
+                .and_then(|f| Ok(f.sync_all()?))
+                .context("cannot write trace.csv")?;
         }
         if let Some(mut d) = self.depth.take() {
             d.poll()?;

@@ -93,14 +93,7 @@ pub fn write_bench_figure(dir: &Path, rows: &serde_json::Value) -> Result<()> {
                     ))
                     .map_err(err)?;
             }
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::UpperLeft)
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK)
-                .label_font(("sans-serif", 11))
-                .draw()
-                .map_err(err)?;
+            legend(&mut chart, SeriesLabelPosition::UpperLeft, Some(11))?;
         }
         root.present().map_err(err)
     }

@@ -35,6 +35,23 @@ pub(crate) fn ensure_font() -> Result<()> {
     .map_err(|e| anyhow!(e))
 }
 
+/// The legend as every figure draws it: on a light box at `pos`, in the
+/// figure's label font (`font` px; plotters' default when None).
+pub(crate) fn legend<'a, DB: DrawingBackend + 'a, CT: plotters::coord::CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    pos: SeriesLabelPosition,
+    font: Option<u32>,
+) -> Result<()> {
+    let mut l = chart.configure_series_labels();
+    l.position(pos)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK);
+    if let Some(px) = font {
+        l.label_font(("sans-serif", px));
+    }
+    l.draw().map_err(err)
+}
+
 pub(crate) fn err<E: std::fmt::Display>(e: E) -> anyhow::Error {
     anyhow!("plot: {e}")
 }
@@ -102,14 +119,7 @@ pub(crate) fn panel<DB: DrawingBackend>(
             .label(name)
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], color));
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 12))
-        .position(SeriesLabelPosition::UpperRight)
-        .draw()
-        .map_err(err)?;
+    legend(&mut chart, SeriesLabelPosition::UpperRight, Some(12))?;
     Ok(())
 }
 
