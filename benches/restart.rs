@@ -25,24 +25,13 @@ fn env_u64(k: &str, d: u64) -> u64 {
         .unwrap_or(d)
 }
 
+/// The live children of `ppid` named `name`.
 fn children_named(ppid: u32, name: &str) -> Vec<u32> {
-    let mut v = Vec::new();
-    for e in std::fs::read_dir("/proc").unwrap().flatten() {
-        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
-            continue;
-        };
-        let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
-            continue;
-        };
-        let (Some(a), Some(b)) = (stat.find('('), stat.rfind(')')) else {
-            continue;
-        };
-        let rest: Vec<&str> = stat[b + 2..].split(' ').collect();
-        if &stat[a + 1..b] == name && rest[1].parse::<u32>().ok() == Some(ppid) && rest[0] != "Z" {
-            v.push(pid);
-        }
-    }
-    v
+    hoverguard_runtime::group::children_of(ppid)
+        .into_iter()
+        .filter(|(_, n, state)| n == name && *state != 'Z')
+        .map(|(pid, _, _)| pid)
+        .collect()
 }
 
 fn main() {
@@ -86,8 +75,8 @@ fn main() {
         let pids = children_named(launcher, "ftc_control");
         match pids.first() {
             Some(&p) if p != last_pid => {
-                // SAFETY: a child of the launch this bench started.
-                unsafe { libc::kill(p as i32, libc::SIGKILL) };
+                // a child of the launch this bench started
+                hoverguard_runtime::group::kill(p, hoverguard_runtime::group::Signal::KILL);
                 last_pid = p;
                 killed += 1;
                 bar.inc(1);

@@ -4,6 +4,7 @@
 //! names a bound on supervision itself.
 
 use hoverguard_runtime::clock::monotonic_ns;
+use hoverguard_runtime::group::Signal;
 use hoverguard_services::ftc_control::Law;
 use hoverguard_services::process::host::{RtMode, ServiceArgs};
 use hoverguard_services::rng::RngKind;
@@ -24,13 +25,23 @@ struct Alone {
     before: BTreeSet<String>,
 }
 
+/// The turn of one group on the machine (a test that fails leaves it).
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 impl Alone {
     fn new() -> Self {
-        let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
         Self {
-            _serial,
+            _serial: serial(),
             before: shm_files(),
         }
+    }
+
+    /// Alone, in a fresh folder of the test's own (see [`tmp`]).
+    fn in_tmp(name: &str) -> (Self, PathBuf) {
+        let alone = Self::new();
+        (alone, tmp(name))
     }
 
     fn assert_clean(&self, what: &str) {
@@ -75,8 +86,7 @@ fn tmp(name: &str) -> PathBuf {
 }
 
 fn euid() -> u32 {
-    // SAFETY: geteuid has no preconditions.
-    unsafe { libc::geteuid() }
+    rustix::process::geteuid().as_raw()
 }
 
 /// What iceoryx2 keeps for `uid`: its segments in /dev/shm (hoverguard's
@@ -132,25 +142,7 @@ fn summary_of(dir: &Path) -> Value {
 
 /// (pid, name, state) of the children of `ppid`.
 fn children(ppid: u32) -> Vec<(u32, String, char)> {
-    let mut v = Vec::new();
-    for e in std::fs::read_dir("/proc").unwrap().flatten() {
-        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
-            continue;
-        };
-        let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
-            continue;
-        };
-        let (Some(a), Some(b)) = (stat.find('('), stat.rfind(')')) else {
-            continue;
-        };
-        let name = stat[a + 1..b].to_string();
-        let rest: Vec<&str> = stat[b + 2..].split(' ').collect();
-        let state = rest[0].chars().next().unwrap_or('?');
-        if rest[1].parse::<u32>().ok() == Some(ppid) {
-            v.push((pid, name, state));
-        }
-    }
-    v
+    hoverguard_runtime::group::children_of(ppid)
 }
 
 fn alive(pid: u32) -> bool {
@@ -218,10 +210,28 @@ fn finish(child: Child) -> Output {
     child.wait_with_output().expect("launcher output")
 }
 
+/// `out` of a run that had to succeed (`why` and its stderr otherwise).
+fn succeeded(out: Output, why: &str) -> Output {
+    assert!(
+        out.status.success(),
+        "{why}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+/// The `--json` summary of a launch that had to succeed, with no service
+/// dead by a signal nobody sent.
+fn json_summary(out: Output) -> Value {
+    let out = succeeded(out, "the launch");
+    let s: Value = serde_json::from_slice(&out.stdout).expect("--json prints the summary");
+    assert_no_foreign_signal(&s, &[]);
+    s
+}
+
 #[test]
 fn default_launch_flies_five_processes() {
-    let alone = Alone::new();
-    let cwd = tmp("default");
+    let (alone, cwd) = Alone::in_tmp("default");
     // the default flight, whose claim is data (the trace under `wait`, the
     // outputs), on a clock four times real time
     let child = spawn_launch(&["--time-scale", "4"], &cwd);
@@ -327,10 +337,10 @@ fn default_launch_flies_five_processes() {
 
 #[test]
 fn paper_sim_as_five_processes_equals_the_lockstep_run_and_table_1() {
-    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _g = serial();
     let cwd = tmp("paper");
     // the claim is data (under `wait`): on a clock four times real time
-    let out = finish(spawn_launch(
+    let s = json_summary(finish(spawn_launch(
         &[
             "--scenario",
             "paper-sim",
@@ -343,14 +353,7 @@ fn paper_sim_as_five_processes_equals_the_lockstep_run_and_table_1() {
             "4",
         ],
         &cwd,
-    ));
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let s: Value = serde_json::from_slice(&out.stdout).expect("--json prints the summary");
-    assert_no_foreign_signal(&s, &[]);
+    )));
     assert_eq!(
         s["time_scale"], 4,
         "the summary says its clock was not real time"
@@ -385,15 +388,13 @@ fn paper_sim_as_five_processes_equals_the_lockstep_run_and_table_1() {
 
 #[test]
 fn sigint_stops_every_child_within_a_second_and_leaves_no_shared_memory() {
-    let alone = Alone::new();
-    let cwd = tmp("sigint");
+    let (alone, cwd) = Alone::in_tmp("sigint");
     let child = spawn_launch(&["--out", "run"], &cwd);
     let pid = child.id();
     let kids = wait_for_group(pid);
     assert_eq!(kids.len(), 5);
     std::thread::sleep(Duration::from_millis(2500)); // mid-flight: past the epoch
-                                                     // SAFETY: signalling our own child.
-    unsafe { libc::kill(pid as i32, libc::SIGINT) };
+    signal(pid as i32, Signal::INT);
     let t0 = Instant::now();
     while kids.iter().any(|k| alive(k.0)) && t0.elapsed() < Duration::from_secs(3) {
         std::thread::sleep(Duration::from_millis(5));
@@ -405,7 +406,11 @@ fn sigint_stops_every_child_within_a_second_and_leaves_no_shared_memory() {
         took < Duration::from_secs(1),
         "children took {took:?} to exit; {stderr}"
     );
-    assert_eq!(out.status.code(), Some(128 + libc::SIGINT), "{stderr}");
+    assert_eq!(
+        out.status.code(),
+        Some(128 + Signal::INT.as_raw()),
+        "{stderr}"
+    );
     assert!(stderr.contains("stopped by SIGINT"), "{stderr}");
     assert_no_foreign_signal(&summary_of(&cwd.join("run")), &[]);
     assert_eq!(
@@ -417,8 +422,7 @@ fn sigint_stops_every_child_within_a_second_and_leaves_no_shared_memory() {
 
 #[test]
 fn sigkill_of_a_child_under_restart_never_is_named_and_stops_the_group() {
-    let alone = Alone::new();
-    let cwd = tmp("sigkill");
+    let (alone, cwd) = Alone::in_tmp("sigkill");
     let child = spawn_launch(
         &["--out", "run", "--set", "supervision.restart=never"],
         &cwd,
@@ -432,8 +436,7 @@ fn sigkill_of_a_child_under_restart_never_is_named_and_stops_the_group() {
         .expect("sensors runs")
         .0;
     let killed_at = monotonic_ns();
-    // SAFETY: signalling a process of our own group.
-    unsafe { libc::kill(victim as i32, libc::SIGKILL) };
+    signal(victim as i32, Signal::KILL);
     let out = finish(child);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{stderr}");
@@ -467,7 +470,7 @@ fn sigkill_of_a_child_under_restart_never_is_named_and_stops_the_group() {
         .unwrap();
     assert_eq!(
         sensors["signal"],
-        libc::SIGKILL,
+        Signal::KILL.as_raw(),
         "summary.json names the signal: {sensors}"
     );
     assert_eq!(
@@ -506,8 +509,7 @@ fn a_schema_version_mismatch_is_refused_at_connection() {
             && err.contains("created with version 1"),
         "{err}"
     );
-    // SAFETY: signalling our own child.
-    unsafe { libc::kill(plant.id() as i32, libc::SIGTERM) };
+    signal(plant.id() as i32, Signal::TERM);
     let st = plant.wait().unwrap();
     assert!(st.success(), "the plant stops cleanly on SIGTERM");
     alone.assert_clean("nothing of the run is left");
@@ -515,7 +517,7 @@ fn a_schema_version_mismatch_is_refused_at_connection() {
 
 #[test]
 fn hold_policy_flies_on_and_counts_held_samples() {
-    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _g = serial();
     let cwd = tmp("hold");
     let child = spawn_launch(
         &[
@@ -540,19 +542,10 @@ fn hold_policy_flies_on_and_counts_held_samples() {
         .expect("slam_bridge runs")
         .0 as i32;
     std::thread::sleep(Duration::from_millis(2000));
-    // SAFETY: signalling a process of our own group.
-    unsafe { libc::kill(slam, libc::SIGSTOP) };
+    signal(slam, Signal::STOP);
     std::thread::sleep(Duration::from_millis(300));
-    // SAFETY: as above.
-    unsafe { libc::kill(slam, libc::SIGCONT) };
-    let out = finish(child);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let s: Value = serde_json::from_slice(&out.stdout).unwrap();
-    assert_no_foreign_signal(&s, &[]);
+    signal(slam, Signal::CONT);
+    let s = json_summary(finish(child));
     assert_eq!(s["realtime"]["mode"], "off");
     // every consumer reports how many samples came late and how many it held
     let streams: Vec<&Value> = s["timing"]
@@ -658,9 +651,8 @@ fn shared_bin_dir() -> PathBuf {
 fn user_dir(name: &str, uid: u32) -> PathBuf {
     let d = tmp(name);
     if uid != euid() {
-        let c = std::ffi::CString::new(d.display().to_string()).unwrap();
-        // SAFETY: a valid path; gid -1 leaves the group as it is.
-        assert_eq!(unsafe { libc::chown(c.as_ptr(), uid, u32::MAX) }, 0);
+        // no gid: the group stays as it is
+        std::os::unix::fs::chown(&d, Some(uid), None).unwrap();
     }
     d
 }
@@ -688,7 +680,7 @@ fn runtime_as(user: Option<&str>, bins: &Path, cwd: &Path, args: &[&str]) -> Com
 /// normal user too.
 #[test]
 fn doctor_predicts_launch_rt() {
-    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _g = serial();
     let mut users: Vec<Option<(String, u32)>> = vec![None];
     if euid() == 0 {
         users.push(Some(test_user()));
@@ -806,7 +798,7 @@ fn doctor_predicts_launch_rt() {
 /// normal-user pass skips it by name).
 #[test]
 fn root_and_a_normal_user_fly_in_turn_and_together() {
-    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _g = serial();
     assert_eq!(euid(), 0, "this test switches users: run it as root (the normal-user pass skips it with --skip root_and_a_normal_user)");
     let (user, uid) = test_user();
     let bins = shared_bin_dir();
@@ -902,7 +894,7 @@ fn root_and_a_normal_user_fly_in_turn_and_together() {
 #[test]
 fn the_iceoryx2_root_follows_xdg_runtime_dir() {
     use std::os::unix::fs::PermissionsExt;
-    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _g = serial();
     let cwd = tmp("xdg");
     // short: iceoryx2's sockets must fit a unix socket path
     let xdg = PathBuf::from(format!("/tmp/hgx-{}", std::process::id()));
@@ -951,11 +943,7 @@ fn the_iceoryx2_root_follows_xdg_runtime_dir() {
         .env("XDG_RUNTIME_DIR", &xdg)
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = succeeded(out, "the run");
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
         err.contains(&format!(
@@ -975,9 +963,8 @@ fn the_iceoryx2_root_follows_xdg_runtime_dir() {
         let (_, uid) = test_user();
         let theirs = cwd.join("theirs");
         std::fs::create_dir_all(&theirs).unwrap();
-        let c = std::ffi::CString::new(theirs.display().to_string()).unwrap();
-        // SAFETY: a valid path; gid -1 keeps the group.
-        assert_eq!(unsafe { libc::chown(c.as_ptr(), uid, u32::MAX) }, 0);
+        // no gid: the group stays as it is
+        std::os::unix::fs::chown(&theirs, Some(uid), None).unwrap();
         let line = root_line(&doctor(&theirs));
         assert!(
             line.starts_with("/tmp/hoverguard-0 (per-uid fallback"),
@@ -1008,15 +995,13 @@ fn the_iceoryx2_root_follows_xdg_runtime_dir() {
 /// the run's files.
 #[test]
 fn a_killed_launcher_leaves_no_process_and_no_shared_memory() {
-    let alone = Alone::new();
-    let cwd = tmp("killed-launcher");
+    let (alone, cwd) = Alone::in_tmp("killed-launcher");
     let child = spawn_launch(&["--out", "run"], &cwd);
     let pid = child.id();
     let kids = wait_for_group(pid);
     assert_eq!(kids.len(), 5);
     std::thread::sleep(Duration::from_millis(2500));
-    // SAFETY: signalling our own child.
-    unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+    signal(pid as i32, Signal::KILL);
     let _ = finish(child);
     let t0 = Instant::now();
     while (kids.iter().any(|k| alive(k.0)) || shm_files() != alone.before)
@@ -1093,9 +1078,8 @@ fn pid_of(kids: &[(u32, String, char)], name: &str) -> i32 {
         .0 as i32
 }
 
-fn signal(pid: i32, sig: i32) {
-    // SAFETY: signalling a process of the test's own launch.
-    unsafe { libc::kill(pid, sig) };
+fn signal(pid: i32, sig: Signal) {
+    hoverguard_runtime::group::kill(pid as u32, sig);
 }
 
 /// `trace.csv` as (t, z, z_ref) rows.
@@ -1131,9 +1115,9 @@ fn rmse_from(rows: &[(f64, f64, f64)], t0: f64) -> f64 {
 /// lockstep run's, line for line.
 #[test]
 fn an_event_triggered_chain_flies_the_lockstep_trace() {
-    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _g = serial();
     let cwd = tmp("event");
-    let out = finish(spawn_launch(
+    json_summary(finish(spawn_launch(
         &[
             "--scenario",
             "paper-sim",
@@ -1150,14 +1134,7 @@ fn an_event_triggered_chain_flies_the_lockstep_trace() {
             "--json",
         ],
         &cwd,
-    ));
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let s: Value = serde_json::from_slice(&out.stdout).expect("--json prints the summary");
-    assert_no_foreign_signal(&s, &[]);
+    )));
     let scenario = std::fs::read_to_string(cwd.join("run/scenario.toml")).unwrap();
     assert!(scenario.contains("trigger = \"event\""), "{scenario}");
     let a = std::fs::read_to_string(cwd.join("run/trace.csv")).unwrap();
@@ -1188,7 +1165,7 @@ fn kill_each_in_turn(kids: &[(u32, String, char)], victims: &[&str], gap_ms: u64
         if i > 0 {
             std::thread::sleep(Duration::from_millis(gap_ms));
         }
-        signal(pid_of(kids, victim), libc::SIGKILL);
+        signal(pid_of(kids, victim), Signal::KILL);
     }
 }
 
@@ -1206,11 +1183,7 @@ fn survival_under_hold_sigkill_of_each_service_mid_flight() {
         "ftc1",
     ];
     let (base, out) = fly_and("hold-base", &args, 0, |_| {});
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    succeeded(out, "the run");
     // the first kill comes about 2 s into the flight (1 s start-up, then
     // 3 s), the others every 1.5 s after it
     let kill_t = 2.0;
@@ -1234,7 +1207,7 @@ fn survival_under_hold_sigkill_of_each_service_mid_flight() {
             .find(|e| e["event"] == "failure" && e["service"] == *victim)
             .unwrap();
         assert_eq!(failure["class"], "signal", "{failure}");
-        assert_eq!(failure["signal"], libc::SIGKILL, "{failure}");
+        assert_eq!(failure["signal"], Signal::KILL.as_raw(), "{failure}");
     }
     let rows = trace_tz(&dir);
     assert_eq!(rows.len(), 1101, "kill each: every row is there");
@@ -1257,7 +1230,7 @@ fn survival_under_hold_sigkill_of_each_service_mid_flight() {
 /// rejoins where it left, and the trace is the lockstep run's, byte for byte.
 #[test]
 fn deterministic_restart_under_wait_sigkill_of_each_service() {
-    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _g = serial();
     // data under `wait`: on a clock twice real time, the kills at about
     // 1, 2.5, 4, 5.5 and 7 s of flight
     let args = [
@@ -1288,7 +1261,7 @@ fn deterministic_restart_under_wait_sigkill_of_each_service() {
 
 #[test]
 fn deterministic_restart_under_wait_of_the_tracker_with_its_map_and_of_the_camera() {
-    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _g = serial();
     // on a clock twice real time: the tracker killed 3 s after the group
     // is up, after the map started (~2 s of flight), whatever the start-up
     // took; the camera 1.5 s of flight later
@@ -1383,19 +1356,15 @@ fn state_really_restored(dir: &Path) {
 
 #[test]
 fn stalls_sigstop_of_the_plant_is_killed_and_restarted_a_short_one_of_slam_is_ridden_through() {
-    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _g = serial();
     // the plant stopped for 2 s under `wait`: a stall, caught below give_up_ms
     let (dir, out) = fly_and("stall-plant", &["--duration", "6"], 2500, |k| {
         let p = pid_of(k, "plant");
-        signal(p, libc::SIGSTOP);
+        signal(p, Signal::STOP);
         std::thread::sleep(Duration::from_millis(2000));
-        signal(p, libc::SIGCONT);
+        signal(p, Signal::CONT);
     });
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    succeeded(out, "the run");
     let ev = events_of(&dir);
     let stall = ev
         .iter()
@@ -1417,16 +1386,12 @@ fn stalls_sigstop_of_the_plant_is_killed_and_restarted_a_short_one_of_slam_is_ri
         2500,
         |k| {
             let p = pid_of(k, "slam_bridge");
-            signal(p, libc::SIGSTOP);
+            signal(p, Signal::STOP);
             std::thread::sleep(Duration::from_millis(300));
-            signal(p, libc::SIGCONT);
+            signal(p, Signal::CONT);
         },
     );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    succeeded(out, "the run");
     let ev = events_of(&dir);
     assert!(
         !ev.iter()
@@ -1449,7 +1414,7 @@ fn a_restart_loop_past_max_restarts_stops_the_group_with_a_terminal_event() {
         &["--duration", "8", "--set", "supervision.max_restarts=1"],
         2500,
         |k| {
-            signal(pid_of(k, "sensors"), libc::SIGKILL);
+            signal(pid_of(k, "sensors"), Signal::KILL);
             // the replacement, once it has rejoined (the launcher's clean-up
             // of the dead node may take ~1 s first): killed again
             let events = std::env::temp_dir()
@@ -1475,7 +1440,7 @@ fn a_restart_loop_past_max_restarts_stops_the_group_with_a_terminal_event() {
                     .flat_map(|c| children(c.0))
                     .find(|c| c.1 == "sensors" && c.0 != pid_of(k, "sensors") as u32);
                 if let Some(c) = again {
-                    signal(c.0 as i32, libc::SIGKILL);
+                    signal(c.0 as i32, Signal::KILL);
                     return;
                 }
             }
@@ -1506,22 +1471,18 @@ fn a_restart_loop_past_max_restarts_stops_the_group_with_a_terminal_event() {
 
 #[test]
 fn nothing_lost_a_launcher_stall_no_stale_results_default_out_twice_one_launch_per_out() {
-    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _g = serial();
     // the launcher stopped for 1.5 s: its buffers hold, and no row is lost
     let cwd = tmp("launcher-stall");
     let child = spawn_launch(&["--duration", "5", "--no-rt", "--out", "run"], &cwd);
     let launcher = child.id() as i32;
     wait_for_group(child.id());
     std::thread::sleep(Duration::from_millis(2500));
-    signal(launcher, libc::SIGSTOP);
+    signal(launcher, Signal::STOP);
     std::thread::sleep(Duration::from_millis(1500));
-    signal(launcher, libc::SIGCONT);
+    signal(launcher, Signal::CONT);
     let out = finish(child);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    succeeded(out, "the run");
     let dir = cwd.join("run");
     assert!(std::fs::read_to_string(dir.join("trace.csv")).unwrap() == sim_trace(&dir, "ftc1"));
     assert!(
@@ -1567,7 +1528,7 @@ fn nothing_lost_a_launcher_stall_no_stale_results_default_out_twice_one_launch_p
     );
     let kids = wait_for_group(child.id());
     std::thread::sleep(Duration::from_millis(2500));
-    signal(pid_of(&kids, "slam_bridge"), libc::SIGKILL);
+    signal(pid_of(&kids, "slam_bridge"), Signal::KILL);
     let out = finish(child);
     assert_eq!(out.status.code(), Some(1));
     let s = summary_of(&dir);
@@ -1611,11 +1572,7 @@ fn every_shared_memory_file_of_a_run_is_its_owners_alone() {
             }
         }
     });
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    succeeded(out, "the run");
     assert!(seen.len() > 20, "the run's segments were seen: {seen:?}");
     for (f, mode, uid) in &seen {
         assert_eq!(mode & 0o077, 0, "{f} has mode {mode:o}");
@@ -1698,11 +1655,7 @@ fn the_guard_replaces_an_out_of_range_thrust_from_a_test_publisher_with_the_hove
             .unwrap();
     }
     let out = plant.wait_with_output().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    succeeded(out, "the run");
     // truth(k+1) says what step k applied: the guard's hover at the bad ticks only
     for (k, c) in commands.iter().enumerate().skip(1) {
         let want = if bad.contains(&(k as u64 - 1)) { 1 } else { 0 };
@@ -1742,32 +1695,7 @@ fn fly_bebop_with(name: &str, faults: &str, args: &[&str], why: &str) -> (PathBu
 /// Sensor faults of every new kind, on three targets, as the test harness
 /// writes them: the altimeter's NaN/±inf bursts, spikes at the maximum
 /// range, a wrong IMU and a tracking loss on demand.
-const SENSOR_FAULTS: &str = r#"
-[[faults]]
-kind = "garbage"
-start = 2.0
-end = 2.6
-values = "non_finite"
-
-[[faults]]
-kind = "spikes"
-start = 3.0
-end = 4.0
-max_range = 5.0
-probability = 0.1
-
-[[faults]]
-kind = "wrong"
-target = "imu"
-start = 4.5
-end = 5.0
-offset = 0.2
-
-[[faults]]
-kind = "tracking_loss"
-start = 5.5
-end = 6.0
-"#;
+const SENSOR_FAULTS: &str = include_str!("faults/sensor.toml");
 
 #[test]
 fn non_finite_sensor_readings_are_data_rejected_alike_by_five_processes_and_the_lockstep_run() {
@@ -1823,35 +1751,7 @@ fn non_finite_sensor_readings_are_data_rejected_alike_by_five_processes_and_the_
 }
 
 /// Process faults as the scenario's data, injected by the launcher.
-const PROCESS_FAULTS: &str = r#"
-[[faults]]
-kind = "kill"
-target = "ftc_control"
-at = 2.5
-
-[[faults]]
-kind = "hang"
-target = "fault_detection"
-at = 3.5
-
-[[faults]]
-kind = "exit"
-target = "sensors"
-at = 4.5
-code = 3
-
-[[faults]]
-kind = "stall"
-target = "slam_bridge"
-start = 5.5
-end = 5.8
-
-[[faults]]
-kind = "cpu_hog"
-start = 6.2
-end = 7.2
-priority = 90
-"#;
+const PROCESS_FAULTS: &str = include_str!("faults/process.toml");
 
 #[test]
 fn process_faults_of_the_scenario_are_injected_named_and_recovered() {
@@ -1925,35 +1825,7 @@ fn process_faults_of_the_scenario_are_injected_named_and_recovered() {
 }
 
 /// Transport faults on four streams, injected in their publishers' runners.
-const TRANSPORT_FAULTS: &str = r#"
-[[faults]]
-kind = "corrupt"
-target = "thrust"
-start = 3.0
-end = 4.5
-probability = 0.5
-bits = 3
-
-[[faults]]
-kind = "drop"
-target = "pose"
-start = 2.0
-end = 5.0
-probability = 0.2
-
-[[faults]]
-kind = "stale"
-target = "altimeter"
-start = 5.5
-end = 6.0
-probability = 0.3
-
-[[faults]]
-kind = "duplicate"
-target = "fault_status"
-start = 6.0
-end = 6.5
-"#;
+const TRANSPORT_FAULTS: &str = include_str!("faults/transport.toml");
 
 fn stream_report<'a>(t: &'a Value, stream: &str, consumer: &str) -> &'a Value {
     t["streams"]

@@ -827,3 +827,50 @@ fn every_path_form_is_read() {
         assert!(code.contains(inline), "{inline}");
     }
 }
+
+/// Every `.rs` file of the workspace's code (targets and builds left out).
+fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
+    let Ok(rd) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in rd.flatten() {
+        let p = e.path();
+        let name = e.file_name();
+        if p.is_dir() {
+            if name != "target" && !name.to_string_lossy().starts_with('.') {
+                rust_files(&p, out);
+            }
+        } else if p.extension().is_some_and(|x| x == "rs") {
+            out.push(p);
+        }
+    }
+}
+
+#[test]
+fn libc_is_called_from_one_audited_module_alone() {
+    let root = repo().canonicalize().unwrap();
+    let audited = root.join("runtime/src/sys.rs");
+    let mut files = Vec::new();
+    for d in ["shm_schemas", "runtime", "services", "tests", "benches"] {
+        rust_files(&root.join(d), &mut files);
+    }
+    assert!(files.contains(&audited), "{} is read", audited.display());
+    let mut found = Vec::new();
+    for f in &files {
+        let code = strip(&std::fs::read_to_string(f).unwrap());
+        let n = code.matches("libc::").count();
+        if n > 0 && *f != audited {
+            found.push(format!("{}: {n} libc:: paths", f.display()));
+        }
+    }
+    assert!(
+        found.is_empty(),
+        "libc belongs in runtime/src/sys.rs; rustix or std elsewhere:\n{}",
+        found.join("\n")
+    );
+    // and only the runtime's manifest names it
+    for m in ["shm_schemas", "services", "runtime/cli"] {
+        let t = std::fs::read_to_string(root.join(m).join("Cargo.toml")).unwrap();
+        assert!(!t.contains("libc"), "{m}/Cargo.toml depends on libc");
+    }
+}

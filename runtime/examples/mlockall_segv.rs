@@ -14,6 +14,8 @@
 //! leaves `/dev/shm/segv<pid>_*` and `/tmp/mlockall-segv-<pid>/` behind.
 
 use iceoryx2::prelude::*;
+use rustix::mm::{mlockall, mmap_anonymous, MapFlags, MlockAllFlags, ProtFlags};
+use rustix::process::{getrlimit, Resource};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     set_log_level(LogLevel::Error);
@@ -23,51 +25,38 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     config.global.prefix = FileName::new(format!("segv{}_", std::process::id()).as_bytes())?;
     if std::env::args().nth(1).as_deref() != Some("--no-lock") {
         // as a service did at its start: the current pages fit, so this succeeds
-        // SAFETY: plain syscall with constant flags.
-        let r = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+        let r = mlockall(MlockAllFlags::CURRENT | MlockAllFlags::FUTURE);
         println!(
             "mlockall: {}",
-            if r == 0 {
-                "ok".to_string()
-            } else {
-                std::io::Error::last_os_error().to_string()
+            match r {
+                Ok(()) => "ok".to_string(),
+                Err(e) => e.to_string(),
             }
         );
         // stand in for a service's stacks and histograms: take the limit
         // down to 256 KiB, outside malloc's heap
-        let mut lim = libc::rlimit {
-            rlim_cur: 0,
-            rlim_max: 0,
-        };
-        // SAFETY: getrlimit writes into the struct we pass.
-        unsafe { libc::getrlimit(libc::RLIMIT_MEMLOCK, &mut lim) };
+        let lim = getrlimit(Resource::Memlock).current;
         let status = std::fs::read_to_string("/proc/self/status")?;
         let locked_kib: u64 = status
             .lines()
             .find_map(|l| l.strip_prefix("VmLck:"))
             .and_then(|v| v.trim().trim_end_matches(" kB").trim().parse().ok())
             .unwrap_or(0);
-        let ballast = lim.rlim_cur.saturating_sub(locked_kib * 1024 + (256 << 10));
-        if lim.rlim_cur != libc::RLIM_INFINITY && ballast > 0 {
+        let ballast = lim.map_or(0, |l| l.saturating_sub(locked_kib * 1024 + (256 << 10)));
+        if ballast > 0 {
             // SAFETY: an anonymous private mapping, never unmapped before exit.
             let p = unsafe {
-                libc::mmap(
+                mmap_anonymous(
                     std::ptr::null_mut(),
                     ballast as usize,
-                    libc::PROT_READ | libc::PROT_WRITE,
-                    libc::MAP_PRIVATE | libc::MAP_ANONYMOUS,
-                    -1,
-                    0,
+                    ProtFlags::READ | ProtFlags::WRITE,
+                    MapFlags::PRIVATE,
                 )
             };
             println!(
                 "ballast of {} KiB: {}",
                 ballast / 1024,
-                if p == libc::MAP_FAILED {
-                    "refused"
-                } else {
-                    "locked"
-                }
+                if p.is_err() { "refused" } else { "locked" }
             );
         }
     }

@@ -1,14 +1,13 @@
 //! CLOCK_MONOTONIC time and absolute-deadline sleeps.
 
+use rustix::io::Errno;
+use rustix::thread::{clock_nanosleep_absolute, ClockId};
+use rustix::time::Timespec;
+
 /// Now, in CLOCK_MONOTONIC nanoseconds.
 #[inline]
 pub fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: ts is a valid, writable timespec.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    let ts = rustix::time::clock_gettime(ClockId::Monotonic);
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
@@ -23,20 +22,12 @@ pub fn sleep_until(deadline_ns: u64) {
         let now = monotonic_ns();
         let far = deadline_ns.saturating_sub(now) > 2 * STOP_POLL_NS;
         let until = if far { now + STOP_POLL_NS } else { deadline_ns };
-        let ts = libc::timespec {
-            tv_sec: (until / 1_000_000_000) as libc::time_t,
-            tv_nsec: (until % 1_000_000_000) as libc::c_long,
+        let ts = Timespec {
+            tv_sec: (until / 1_000_000_000) as i64,
+            tv_nsec: (until % 1_000_000_000) as i64,
         };
-        // SAFETY: ts is valid; a null remainder is allowed with TIMER_ABSTIME.
-        let r = unsafe {
-            libc::clock_nanosleep(
-                libc::CLOCK_MONOTONIC,
-                libc::TIMER_ABSTIME,
-                &ts,
-                std::ptr::null_mut(),
-            )
-        };
-        if crate::signals::stop_requested() || (!far && r != libc::EINTR) {
+        let r = clock_nanosleep_absolute(ClockId::Monotonic, &ts);
+        if crate::signals::stop_requested() || (!far && r != Err(Errno::INTR)) {
             return;
         }
     }

@@ -2,6 +2,9 @@
 
 use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
+/// The signals a group's members are sent (and `rustix`'s own type).
+pub use rustix::process::Signal;
+use rustix::process::{kill_process, set_parent_process_death_signal, Pid};
 use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::PathBuf;
 use std::process::{Child, Command, ExitStatus, Stdio};
@@ -91,16 +94,48 @@ impl Exit {
 }
 
 pub fn signal_name(s: i32) -> &'static str {
-    match s {
-        libc::SIGKILL => "SIGKILL",
-        libc::SIGTERM => "SIGTERM",
-        libc::SIGINT => "SIGINT",
-        libc::SIGSEGV => "SIGSEGV",
-        libc::SIGABRT => "SIGABRT",
-        libc::SIGBUS => "SIGBUS",
-        libc::SIGFPE => "SIGFPE",
+    match Signal::from_named_raw(s) {
+        Some(Signal::KILL) => "SIGKILL",
+        Some(Signal::TERM) => "SIGTERM",
+        Some(Signal::INT) => "SIGINT",
+        Some(Signal::SEGV) => "SIGSEGV",
+        Some(Signal::ABORT) => "SIGABRT",
+        Some(Signal::BUS) => "SIGBUS",
+        Some(Signal::FPE) => "SIGFPE",
         _ => "signal",
     }
+}
+
+/// Sends `sig` to process `pid`; a pid that is gone (or 0) is no error of
+/// the caller's, as its exit is seen by its parent.
+pub fn kill(pid: u32, sig: Signal) {
+    if let Some(p) = Pid::from_raw(pid as i32) {
+        let _ = kill_process(p, sig);
+    }
+}
+
+/// (pid, name, state) of the processes whose parent is `ppid`, from
+/// /proc/*/stat: a group as a test or a bench sees it from outside.
+pub fn children_of(ppid: u32) -> Vec<(u32, String, char)> {
+    let mut v = Vec::new();
+    for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+            continue;
+        };
+        let (Some(a), Some(b)) = (stat.find('('), stat.rfind(')')) else {
+            continue;
+        };
+        let name = stat.get(a + 1..b).unwrap_or("").to_string();
+        let rest: Vec<&str> = stat.get(b + 2..).unwrap_or("").split(' ').collect();
+        let state = rest.first().and_then(|s| s.chars().next()).unwrap_or('?');
+        if rest.get(1).and_then(|p| p.parse::<u32>().ok()) == Some(ppid) {
+            v.push((pid, name, state));
+        }
+    }
+    v
 }
 
 pub struct ProcessGroup {
@@ -173,7 +208,7 @@ impl ProcessGroup {
             // SAFETY: prctl is async-signal-safe and touches no memory of the parent.
             unsafe {
                 cmd.pre_exec(|| {
-                    libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+                    let _ = set_parent_process_death_signal(Some(Signal::TERM));
                     Ok(())
                 });
             }
@@ -206,7 +241,7 @@ impl ProcessGroup {
 
     /// Sends `sig` to the running member `name` (SIGKILL of a stalled one);
     /// its exit then reports the signal as the group's own.
-    pub fn signal(&mut self, name: &str, sig: i32) -> bool {
+    pub fn signal(&mut self, name: &str, sig: Signal) -> bool {
         let Some(m) = self
             .members
             .iter_mut()
@@ -214,20 +249,19 @@ impl ProcessGroup {
         else {
             return false;
         };
-        // SAFETY: kill on a pid we spawned and have not reaped.
-        unsafe { libc::kill(m.child.id() as i32, sig) };
-        m.sent = Some(sig);
+        // a pid we spawned and have not reaped
+        kill(m.child.id(), sig);
+        m.sent = Some(sig.as_raw());
         true
     }
 
     /// Sends `sig` to the running member `name` as an outside fault would
     /// (a fault-injection harness): its exit is not the group's own doing.
-    pub fn signal_from_outside(&mut self, name: &str, sig: i32) -> bool {
+    pub fn signal_from_outside(&mut self, name: &str, sig: Signal) -> bool {
         let Some(pid) = self.pid_of(name) else {
             return false;
         };
-        // SAFETY: kill on a pid we spawned and have not reaped.
-        unsafe { libc::kill(pid as i32, sig) };
+        kill(pid, sig);
         true
     }
 
@@ -290,19 +324,18 @@ impl ProcessGroup {
             if self.members[i].status.is_some() {
                 continue;
             }
-            let pid = self.members[i].child.id() as i32;
-            // SAFETY: kill on a pid we spawned and have not reaped.
-            unsafe { libc::kill(pid, libc::SIGTERM) };
-            self.members[i].sent = Some(libc::SIGTERM);
+            let pid = self.members[i].child.id();
+            kill(pid, Signal::TERM);
+            self.members[i].sent = Some(Signal::TERM.as_raw());
             let t0 = Instant::now();
             while t0.elapsed() < grace {
                 if let Ok(Some(st)) = self.members[i].child.try_wait() {
                     self.members[i].status = Some(st);
                     out.push(Exit {
                         name: self.members[i].name.clone(),
-                        pid: pid as u32,
+                        pid,
                         status: st,
-                        sent: Some(libc::SIGTERM),
+                        sent: Some(Signal::TERM.as_raw()),
                     });
                     break;
                 }
@@ -317,7 +350,7 @@ impl ProcessGroup {
         for m in &mut self.members {
             if m.status.is_none() {
                 let _ = m.child.kill();
-                m.sent = Some(libc::SIGKILL);
+                m.sent = Some(Signal::KILL.as_raw());
                 if let Ok(st) = m.child.wait() {
                     m.status = Some(st);
                     out.push(Exit {
@@ -401,4 +434,26 @@ pub fn live_node_names(config: &Config) -> Vec<String> {
         CallbackProgression::Continue
     });
     v
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_child_is_seen_from_outside_by_name_and_state() {
+        let mut c = Command::new("sleep").arg("5").spawn().unwrap();
+        let me = std::process::id();
+        let seen = children_of(me);
+        let _ = c.kill();
+        let _ = c.wait();
+        assert!(
+            seen.iter()
+                .any(|(pid, name, state)| *pid == c.id() && name == "sleep" && *state != 'Z'),
+            "{seen:?}"
+        );
+        assert_eq!(signal_name(Signal::KILL.as_raw()), "SIGKILL");
+        assert_eq!(signal_name(Signal::ABORT.as_raw()), "SIGABRT");
+        assert_eq!(signal_name(Signal::USR2.as_raw()), "signal");
+    }
 }

@@ -19,6 +19,7 @@ pub mod rt;
 pub mod schedule;
 pub mod signals;
 pub mod space;
+pub mod sys;
 pub mod transport;
 
 pub use lockstep::{Lockstep, Slot, Task, TickCtx};

@@ -2,6 +2,8 @@
 //! /dev/cpu_dma_latency request. Each is applied where the system permits it;
 //! what was in force is reported, and what was refused says why.
 
+use rustix::mm::{mlockall, MlockAllFlags};
+use rustix::process::{getrlimit, Resource};
 use serde::{Deserialize, Serialize};
 use std::fs::File;
 use std::io::Write;
@@ -94,10 +96,6 @@ impl Refusal {
     }
 }
 
-fn errno_str() -> String {
-    std::io::Error::last_os_error().to_string()
-}
-
 /// Memory a service may lock beyond what it maps once set up, for a peer's
 /// restart (its segments are mapped anew) and heap growth.
 pub const LOCK_RESERVE_BYTES: u64 = 8 << 20;
@@ -132,25 +130,11 @@ pub struct MemlockLimit {
 
 impl MemlockLimit {
     pub fn current() -> Self {
-        let mut r = libc::rlimit {
-            rlim_cur: 0,
-            rlim_max: 0,
-        };
-        // SAFETY: getrlimit writes into the struct we pass.
-        let ok = unsafe { libc::getrlimit(libc::RLIMIT_MEMLOCK, &mut r) } == 0;
-        let limit_bytes = if !ok || r.rlim_cur == libc::RLIM_INFINITY {
-            None
-        } else {
-            Some(r.rlim_cur)
-        };
-        let hard_bytes = if !ok || r.rlim_max == libc::RLIM_INFINITY {
-            None
-        } else {
-            Some(r.rlim_max)
-        };
+        // None is RLIM_INFINITY
+        let r = getrlimit(Resource::Memlock);
         Self {
-            limit_bytes,
-            hard_bytes,
+            limit_bytes: r.current,
+            hard_bytes: r.maximum,
             cap_ipc_lock: has_capability(CAP_IPC_LOCK),
         }
     }
@@ -172,31 +156,18 @@ impl MemlockLimit {
 pub const CAP_SYS_NICE: u32 = 23;
 pub const CAP_IPC_LOCK: u32 = 14;
 
-/// Whether the effective capability set holds `bit` (from /proc/self/status).
+/// Whether the effective capability set holds `bit` (capget).
 pub fn has_capability(bit: u32) -> bool {
-    let Ok(st) = std::fs::read_to_string("/proc/self/status") else {
-        return false;
-    };
-    st.lines()
-        .find_map(|l| l.strip_prefix("CapEff:"))
-        .and_then(|v| u64::from_str_radix(v.trim(), 16).ok())
-        .is_some_and(|caps| caps & (1 << bit) != 0)
+    rustix::thread::capabilities(None).is_ok_and(|c| {
+        c.effective
+            .contains(rustix::thread::CapabilitySet::from_bits_retain(1 << bit))
+    })
 }
 
 /// The soft RLIMIT_RTPRIO: the highest SCHED_FIFO priority a process without
 /// CAP_SYS_NICE may take (`None`: unlimited).
 pub fn rtprio_limit() -> Option<u64> {
-    let mut r = libc::rlimit {
-        rlim_cur: 0,
-        rlim_max: 0,
-    };
-    // SAFETY: getrlimit writes into the struct we pass.
-    let ok = unsafe { libc::getrlimit(libc::RLIMIT_RTPRIO, &mut r) } == 0;
-    if !ok || r.rlim_cur == libc::RLIM_INFINITY {
-        None
-    } else {
-        Some(r.rlim_cur)
-    }
+    getrlimit(Resource::Rtprio).current
 }
 
 /// What the process maps now: all of it, and the part that is shared memory
@@ -256,10 +227,9 @@ pub fn lock_memory_for_run(fp: &Footprint) -> Result<(), Refusal> {
             limit,
         });
     }
-    // SAFETY: plain syscall with constant flags.
-    if unsafe { libc::mlockall(libc::MCL_CURRENT) } != 0 {
+    if let Err(e) = mlockall(MlockAllFlags::CURRENT) {
         return Err(Refusal::MemoryLock {
-            reason: errno_str(),
+            reason: e.to_string(),
         });
     }
     // Later mappings (a restarted peer's segments) are locked as their pages
@@ -268,51 +238,30 @@ pub fn lock_memory_for_run(fp: &Footprint) -> Result<(), Refusal> {
     // whole segment, 0.7-1.2 ms inside the real-time job (measured in
     // `cargo bench --bench restart`). Without MCL_CURRENT this call keeps the
     // current locks (mm/mlock.c, apply_mlockall_flags).
-    // SAFETY: as above.
-    let r = unsafe { libc::mlockall(libc::MCL_FUTURE | libc::MCL_ONFAULT) };
-    // SAFETY: as above; a kernel before 4.4 has no MCL_ONFAULT (EINVAL)
-    if r == 0 || unsafe { libc::mlockall(libc::MCL_FUTURE) } == 0 {
-        Ok(())
-    } else {
-        Err(Refusal::MemoryLock {
-            reason: errno_str(),
+    // A kernel before 4.4 has no MCL_ONFAULT (EINVAL).
+    mlockall(MlockAllFlags::FUTURE | MlockAllFlags::ONFAULT)
+        .or_else(|_| mlockall(MlockAllFlags::FUTURE))
+        .map_err(|e| Refusal::MemoryLock {
+            reason: e.to_string(),
         })
-    }
 }
 
-/// One malloc arena for all threads: glibc otherwise reserves 64 MiB of
-/// address space per thread arena, which a memory lock would have to cover.
-pub fn single_malloc_arena() {
-    // SAFETY: mallopt with a constant parameter, before other threads exist.
-    unsafe {
-        libc::mallopt(libc::M_ARENA_MAX, 1);
-    }
-}
+pub use crate::sys::single_malloc_arena;
 
 /// Puts the calling thread under SCHED_FIFO at `priority`.
 pub fn set_fifo(priority: i32) -> Result<(), Refusal> {
-    let param = libc::sched_param {
-        sched_priority: priority,
-    };
-    // SAFETY: pthread_self is always valid; param is initialised.
-    let r = unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
-    if r == 0 {
-        Ok(())
-    } else {
-        Err(Refusal::Fifo {
-            priority,
-            reason: std::io::Error::from_raw_os_error(r).to_string(),
-            rtprio_limit: rtprio_limit().map_or("unlimited".to_string(), |l| l.to_string()),
-        })
-    }
+    crate::sys::set_thread_class(Some(priority)).map_err(|e| Refusal::Fifo {
+        priority,
+        reason: e.to_string(),
+        rtprio_limit: rtprio_limit().map_or("unlimited".to_string(), |l| l.to_string()),
+    })
 }
 
 /// Returns the calling thread to SCHED_OTHER, e.g. before it tears down, so
 /// that file writing and cleanup never delay the loops still running.
 pub fn set_other() {
-    let param = libc::sched_param { sched_priority: 0 };
-    // SAFETY: pthread_self is always valid; param is initialised.
-    unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_OTHER, &param) };
+    // SCHED_OTHER at priority 0 is always allowed
+    let _ = crate::sys::set_thread_class(None);
 }
 
 /// The CPUs this process was started on, read once: a restarted service

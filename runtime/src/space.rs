@@ -18,8 +18,8 @@
 
 use iceoryx2::config::Config;
 use iceoryx2::prelude::{FileName, Path as IoxPath, SemanticString};
+use rustix::fs::FlockOperation;
 use std::fs::File;
-use std::os::fd::AsRawFd;
 use std::os::unix::fs::{DirBuilderExt, MetadataExt};
 use std::path::{Path, PathBuf};
 use thiserror::Error;
@@ -44,8 +44,7 @@ pub enum SpaceError {
 }
 
 fn euid() -> u32 {
-    // SAFETY: geteuid has no preconditions.
-    unsafe { libc::geteuid() }
+    rustix::process::geteuid().as_raw()
 }
 
 /// Where the root comes from, for `runtime doctor`.
@@ -208,9 +207,8 @@ pub struct RunSpace {
     lock: Option<File>,
 }
 
-fn flock(f: &File, op: i32) -> bool {
-    // SAFETY: flock on a descriptor we own.
-    unsafe { libc::flock(f.as_raw_fd(), op) == 0 }
+fn flock(f: &File, op: FlockOperation) -> bool {
+    rustix::fs::flock(f, op).is_ok()
 }
 
 impl RunSpace {
@@ -237,7 +235,7 @@ impl RunSpace {
             .write(true)
             .open(dir.join(".lock"))
             .map_err(io)?;
-        if !flock(&lock, libc::LOCK_SH) {
+        if !flock(&lock, FlockOperation::LockShared) {
             return Err(io(std::io::Error::last_os_error()));
         }
         let config = run_config(&dir, run)?;
@@ -326,7 +324,7 @@ impl Drop for RunSpace {
     /// The last process of a run removes its files.
     fn drop(&mut self) {
         if let Some(lock) = self.lock.take() {
-            if flock(&lock, libc::LOCK_EX | libc::LOCK_NB) {
+            if flock(&lock, FlockOperation::NonBlockingLockExclusive) {
                 remove_run(&self.dir, &self.run);
             }
         }
@@ -389,7 +387,7 @@ fn sweep_dead_runs(root: &Path, except: &str) {
             continue;
         }
         let free = match File::options().write(true).open(dir.join(".lock")) {
-            Ok(lock) => flock(&lock, libc::LOCK_EX | libc::LOCK_NB),
+            Ok(lock) => flock(&lock, FlockOperation::NonBlockingLockExclusive),
             Err(_) => true,
         };
         if free {
@@ -408,7 +406,7 @@ pub fn runs() -> Vec<(String, bool)> {
             .write(true)
             .open(e.path().join(".lock"))
             .is_ok_and(|f| {
-                let free = flock(&f, libc::LOCK_EX | libc::LOCK_NB);
+                let free = flock(&f, FlockOperation::NonBlockingLockExclusive);
                 !free
             });
         v.push((name, held));
@@ -495,16 +493,11 @@ mod tests {
         drop(a.lock.take());
         assert!(dir.exists());
         // older than the sweep's grace for runs being created
-        let old = libc::timespec {
-            tv_sec: 1_000_000_000,
-            tv_nsec: 0,
-        };
-        let c = std::ffi::CString::new(dir.display().to_string()).unwrap();
-        // SAFETY: a valid path and two valid timespecs.
-        assert_eq!(
-            unsafe { libc::utimensat(libc::AT_FDCWD, c.as_ptr(), [old, old].as_ptr(), 0) },
-            0
-        );
+        let old = std::time::UNIX_EPOCH + std::time::Duration::from_secs(1_000_000_000);
+        let times = std::fs::FileTimes::new()
+            .set_accessed(old)
+            .set_modified(old);
+        File::open(&dir).unwrap().set_times(times).unwrap();
         let other = RunSpace::open(&format!("live-{}", std::process::id())).unwrap();
         assert!(
             !dir.exists() && !seg.exists(),

@@ -224,8 +224,9 @@ pub(crate) struct DetectorLanes<const N: usize> {
     fault: [u64; N],
 }
 
-impl<const N: usize> DetectorLanes<N> {
-    pub(crate) fn of(d: &FaultDetector) -> Self {
+impl<const N: usize> crate::lanes::LanesOf for DetectorLanes<N> {
+    type Consts = FaultDetector;
+    fn of(d: &FaultDetector) -> Self {
         Self {
             consts: d.consts,
             inp: [[0.0; N]; 4],
@@ -234,7 +235,12 @@ impl<const N: usize> DetectorLanes<N> {
             fault: [0; N],
         }
     }
+    fn consts_id(d: &FaultDetector) -> u32 {
+        d.consts_id
+    }
+}
 
+impl<const N: usize> DetectorLanes<N> {
     /// Lane `i` to evaluate `inp` (for a detector of the lanes' constants).
     pub(crate) fn set(&mut self, i: usize, inp: &DetectorInput) {
         for (x, v) in self
@@ -372,7 +378,7 @@ mod tests {
 
     #[test]
     fn detector_lanes_equal_nalgebra_s_eq15_bit_for_bit_at_every_level() {
-        use crate::lanes::{run, WIDTH};
+        use crate::lanes::{run, LanesOf, WIDTH};
         use hoverguard_runtime::lanes::Lanes;
         let mut g = crate::rng::XorShift64(0x5851_f42d_4c95_7f2d);
         let mut draw = move || g.next_f64();

@@ -434,8 +434,9 @@ pub(crate) struct OuterLanes<const N: usize> {
     s: [f64; N],
 }
 
-impl<const N: usize> OuterLanes<N> {
-    pub(crate) fn of(o: &OuterLaw) -> Self {
+impl<const N: usize> crate::lanes::LanesOf for OuterLanes<N> {
+    type Consts = OuterLaw;
+    fn of(o: &OuterLaw) -> Self {
         // an unused lane steps harmlessly: an interval of 1 s
         Self {
             gains: o.gains,
@@ -452,7 +453,12 @@ impl<const N: usize> OuterLanes<N> {
             s: [0.0; N],
         }
     }
+    fn consts_id(o: &OuterLaw) -> u32 {
+        o.gains_id
+    }
+}
 
+impl<const N: usize> OuterLanes<N> {
     /// Lane `i` to step `o` (of the lanes' gains: the same `gains_id`).
     pub(crate) fn set(&mut self, i: usize, o: &mut OuterLaw, inp: &OuterInput) {
         debug_assert_eq!(o.gains, self.gains);
@@ -711,9 +717,10 @@ pub(crate) struct PiLanes<const N: usize> {
     u_z: [f64; N],
 }
 
-impl<const N: usize> PiLanes<N> {
+impl<const N: usize> crate::lanes::LanesOf for PiLanes<N> {
+    type Consts = InnerPi;
     /// Lanes for PIs of `pi`'s gains.
-    pub(crate) fn of(pi: &InnerPi) -> Self {
+    fn of(pi: &InnerPi) -> Self {
         // an unused lane steps harmlessly: a span of 1 s, no NaN
         Self {
             gains: pi.gains,
@@ -727,7 +734,12 @@ impl<const N: usize> PiLanes<N> {
             u_z: [0.0; N],
         }
     }
+    fn consts_id(pi: &InnerPi) -> u32 {
+        pi.gains_id
+    }
+}
 
+impl<const N: usize> PiLanes<N> {
     /// Lane `i` to step `pi` (of the lanes' gains: the same `gains_id`).
     pub(crate) fn set(&mut self, i: usize, pi: &InnerPi, t: PiTick) {
         debug_assert_eq!(pi.gains, self.gains);
@@ -957,7 +969,7 @@ mod tests {
 
     #[test]
     fn pi_lanes_equal_eq19_by_branches_bit_for_bit_at_every_level() {
-        use crate::lanes::{run, WIDTH};
+        use crate::lanes::{run, LanesOf, WIDTH};
         use hoverguard_runtime::lanes::Lanes;
         let mut g = crate::rng::XorShift64(0x2545_f491_4f6c_dd1d);
         let mut draw = move || g.next_f64();
@@ -1083,7 +1095,7 @@ mod tests {
 
     #[test]
     fn outer_lanes_of_mixed_laws_equal_eq17_by_branches_bit_for_bit_at_every_level() {
-        use crate::lanes::{run, WIDTH};
+        use crate::lanes::{run, LanesOf, WIDTH};
         use hoverguard_runtime::lanes::Lanes;
         let mut g = crate::rng::XorShift64(0x9e37_79b9_7f4a_7c15);
         let mut draw = move || g.next_f64();

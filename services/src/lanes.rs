@@ -21,6 +21,16 @@ pub trait Kernel {
     fn run(&mut self);
 }
 
+/// Lanes made of one set of constants: a batch fills one only with flights
+/// whose constants are equal (the same [`LanesOf::consts_id`]).
+pub trait LanesOf: Kernel {
+    /// A law, a PI, a detector: what the lanes take their constants from.
+    type Consts;
+    fn of(c: &Self::Consts) -> Self;
+    /// Equal for equal constants.
+    fn consts_id(c: &Self::Consts) -> u32;
+}
+
 /// Runs `k` at level `l` (one the CPU supports: `Lanes::supported`).
 #[inline]
 pub fn run<K: Kernel>(l: Lanes, k: &mut K) {

@@ -5,6 +5,7 @@
 //! borrowed from received samples and the outputs are the loans themselves.
 
 use crate::ftc_control::Law;
+use crate::lanes::LanesOf;
 use crate::process::error::ProcessError;
 use crate::process::host::Host;
 use crate::process::ports::{InPort, OutPort, PortMaker};
@@ -190,14 +191,16 @@ impl<N: Node> BatchIo<'_, N> {
 /// flight is bit for bit what its lone `step` makes.
 pub(crate) trait InLanes: Node {
     /// The step's lanes, of `self`'s constants.
-    type Lanes: crate::lanes::Kernel;
+    type Lanes: LanesOf;
     /// What a flight's bookkeeping keeps for its output.
     type Kept: Copy + Default;
-    /// The level this node's batch steps at.
-    fn lanes(&self) -> hoverguard_runtime::lanes::Lanes;
-    /// Equal for nodes whose constants are equal: only those share lanes.
-    fn consts_id(&self) -> u32;
-    fn new_lanes(&self) -> Self::Lanes;
+    /// The level this node's batch steps at, and the constants of its lanes.
+    fn consts(
+        &self,
+    ) -> (
+        hoverguard_runtime::lanes::Lanes,
+        &<Self::Lanes as LanesOf>::Consts,
+    );
     /// The flight's bookkeeping, its inputs into lane `i`.
     fn set(
         &mut self,
@@ -228,17 +231,18 @@ pub(crate) fn step_in_lanes<N: InLanes>(
 ) {
     use hoverguard_runtime::lanes::Lanes;
     const W: usize = crate::lanes::WIDTH;
-    let lanes = nodes.first().map_or(Lanes::Scalar, |n| n.lanes());
+    let lanes = nodes.first().map_or(Lanes::Scalar, |n| n.consts().0);
+    let id_of = |n: &N| N::Lanes::consts_id(n.consts().1);
     for (c, chunk) in nodes.chunks_mut(W).enumerate() {
-        let id = chunk[0].consts_id();
-        if lanes == Lanes::Scalar || chunk.len() == 1 || chunk.iter().any(|n| n.consts_id() != id) {
+        let id = id_of(&chunk[0]);
+        if lanes == Lanes::Scalar || chunk.len() == 1 || chunk.iter().any(|n| id_of(n) != id) {
             for (i, n) in chunk.iter_mut().enumerate() {
                 let (input, out) = io.get(c * W + i);
                 n.step(ctx, input, out);
             }
             continue;
         }
-        let mut l = chunk[0].new_lanes();
+        let mut l = N::Lanes::of(chunk[0].consts().1);
         let mut kept = [N::Kept::default(); W];
         for (i, n) in chunk.iter_mut().enumerate() {
             let (input, out) = io.get(c * W + i);

@@ -95,8 +95,7 @@ fn cpu_list(s: &str) -> Vec<usize> {
 }
 
 pub fn run(s: &Scenario) -> Report {
-    // SAFETY: geteuid has no preconditions.
-    let uid = unsafe { libc::geteuid() };
+    let uid = rustix::process::geteuid().as_raw();
     let t = &s.timing;
     let cpu = t.pin_cpu();
     let g = hoverguard_services::flight::flight_graph();
@@ -516,17 +515,8 @@ fn yes(b: bool) -> &'static str {
 }
 
 fn statvfs(p: &str) -> Option<(u64, u64)> {
-    let c = std::ffi::CString::new(p).ok()?;
-    // SAFETY: a zeroed statvfs is valid for statvfs to fill.
-    let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
-    // SAFETY: a valid path and a struct to fill.
-    if unsafe { libc::statvfs(c.as_ptr(), &mut st) } != 0 {
-        return None;
-    }
-    Some((
-        st.f_blocks as u64 * st.f_frsize as u64,
-        st.f_bavail as u64 * st.f_frsize as u64,
-    ))
+    let st = rustix::fs::statvfs(p).ok()?;
+    Some((st.f_blocks * st.f_frsize, st.f_bavail * st.f_frsize))
 }
 
 pub fn table(r: &Report) -> String {

@@ -7,6 +7,9 @@ use hoverguard_schemas::Sample;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber as IoxSubscriber;
 use iceoryx2::prelude::*;
+use rustix::event::{PollFd, PollFlags, Timespec};
+use rustix::io::Errno;
+use std::os::fd::BorrowedFd;
 
 use super::error::*;
 
@@ -298,27 +301,25 @@ impl<T: Sample> Subscriber<T> {
         let stream = self.stream;
         // SAFETY: the descriptor lives as long as the listener and is only polled
         let fd = unsafe { self.listener.file_descriptor().native_handle() };
-        let mut p = libc::pollfd {
-            fd,
-            events: libc::POLLIN,
-            revents: 0,
+        // SAFETY: as above, borrowed only for this poll
+        let fd = unsafe { BorrowedFd::borrow_raw(fd) };
+        let mut p = [PollFd::from_borrowed_fd(fd, PollFlags::IN)];
+        let ts = Timespec {
+            tv_sec: (slice_ns / 1_000_000_000) as i64,
+            tv_nsec: (slice_ns % 1_000_000_000) as i64,
         };
-        let ts = libc::timespec {
-            tv_sec: (slice_ns / 1_000_000_000) as libc::time_t,
-            tv_nsec: (slice_ns % 1_000_000_000) as libc::c_long,
-        };
-        // SAFETY: one valid pollfd, a valid timespec, no signal mask change
-        let r = unsafe { libc::ppoll(&mut p, 1, &ts, std::ptr::null()) };
-        if r < 0 {
-            let e = std::io::Error::last_os_error();
-            if e.kind() != std::io::ErrorKind::Interrupted {
+        // rustix polls with ppoll and the timespec as given
+        let r = match rustix::event::poll(&mut p, Some(&ts)) {
+            Ok(n) => n,
+            Err(Errno::INTR) => 0,
+            Err(e) => {
                 return Err(TransportError::Receive {
                     stream,
                     what: "poll the listener",
-                    source: e.into(),
+                    source: std::io::Error::from(e).into(),
                 });
             }
-        }
+        };
         if r > 0 {
             // consume the notifications; the samples are taken by the caller
             self.listener

@@ -78,14 +78,8 @@ impl InLanes for DetectorNode {
     type Lanes = DetectorLanes<{ crate::lanes::WIDTH }>;
     /// Whether the shared sample was rejected.
     type Kept = bool;
-    fn lanes(&self) -> Lanes {
-        self.lanes
-    }
-    fn consts_id(&self) -> u32 {
-        self.det.consts_id
-    }
-    fn new_lanes(&self) -> Self::Lanes {
-        DetectorLanes::of(&self.det)
+    fn consts(&self) -> (Lanes, &FaultDetector) {
+        (self.lanes, &self.det)
     }
     #[inline(always)]
     fn set(

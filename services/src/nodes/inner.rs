@@ -73,14 +73,8 @@ impl InnerNode {
 impl InLanes for InnerNode {
     type Lanes = PiLanes<{ crate::lanes::WIDTH }>;
     type Kept = ();
-    fn lanes(&self) -> Lanes {
-        self.lanes
-    }
-    fn consts_id(&self) -> u32 {
-        self.pi.gains_id
-    }
-    fn new_lanes(&self) -> Self::Lanes {
-        PiLanes::of(&self.pi)
+    fn consts(&self) -> (Lanes, &InnerPi) {
+        (self.lanes, &self.pi)
     }
     #[inline(always)]
     fn set(

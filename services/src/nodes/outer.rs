@@ -117,14 +117,8 @@ impl InLanes for OuterNode {
     type Lanes = OuterLanes<{ crate::lanes::WIDTH }>;
     /// Whether the altitude came from the altimeter.
     type Kept = bool;
-    fn lanes(&self) -> Lanes {
-        self.lanes
-    }
-    fn consts_id(&self) -> u32 {
-        self.law.gains_id
-    }
-    fn new_lanes(&self) -> Self::Lanes {
-        OuterLanes::of(&self.law)
+    fn consts(&self) -> (Lanes, &OuterLaw) {
+        (self.lanes, &self.law)
     }
     #[inline(always)]
     fn set(

@@ -21,6 +21,7 @@ pub mod transport;
 
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
+use rustix::mm::{mlockall, MlockAllFlags};
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -361,7 +362,7 @@ fn transport_part(plan: &Plan, only: &[transport::Kind], out: &Path, show: bool)
 fn periodic_part(plan: &Plan, have_cyclictest: bool, show: bool) -> Result<(Value, Option<u64>)> {
     let cpu = hoverguard_runtime::rt::cpu_count() - 1;
     // the memory lock and the C-state request, as cyclictest -m and its default
-    let locked = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } == 0;
+    let locked = mlockall(MlockAllFlags::CURRENT | MlockAllFlags::FUTURE).is_ok();
     let dma = hoverguard_runtime::rt::DmaLatencyGuard::hold_zero().ok();
     let b = bar(show, (plan.rounds * RATES.len()) as u64, "periodic");
     let mut rates = Vec::new();
@@ -421,7 +422,7 @@ fn periodic_part(plan: &Plan, have_cyclictest: bool, show: bool) -> Result<(Valu
     b.finish_and_clear();
     drop(dma);
     if locked {
-        unsafe { libc::munlockall() };
+        let _ = rustix::mm::munlockall();
     }
     Ok((
         json!({

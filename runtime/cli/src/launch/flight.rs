@@ -17,7 +17,7 @@ use crate::{campaign, plots, report};
 use anyhow::{Context, Result};
 use hoverguard_runtime::clock::monotonic_ns;
 use hoverguard_runtime::errors::chain;
-use hoverguard_runtime::group::{self, ChildSpec, Exit, ProcessGroup};
+use hoverguard_runtime::group::{self, ChildSpec, Exit, ProcessGroup, Signal};
 use hoverguard_runtime::restore::RestoreFile;
 use hoverguard_runtime::rt::{DmaLatencyGuard, Setting};
 use hoverguard_runtime::signals;
@@ -290,7 +290,7 @@ impl<'a> Launch<'a> {
                 &mut self.group,
                 self.io.as_ref().expect("open"),
             );
-            sup.check_stalls(&io.mon, &mut |name| group.signal(name, libc::SIGKILL));
+            sup.check_stalls(&io.mon, &mut |name| group.signal(name, Signal::KILL));
             for r in self.sup.due() {
                 if let Err(g) = self.restart(&r, &bar) {
                     ended.failure = Some(g);

@@ -5,7 +5,7 @@
 //! and each end is an event.
 
 use super::supervise::EventLog;
-use hoverguard_runtime::group::ProcessGroup;
+use hoverguard_runtime::group::{ProcessGroup, Signal};
 use hoverguard_runtime::rt;
 use hoverguard_runtime::signals::{self, Injected};
 use hoverguard_services::faults::{CpuFault, FaultSpec, ProcessFault, Target};
@@ -136,13 +136,13 @@ impl Injector {
             match &a.what {
                 What::Kill(n) => {
                     let r = pid_of(n).map(|_| {
-                        group.signal_from_outside(n, libc::SIGKILL);
+                        group.signal_from_outside(n, Signal::KILL);
                     });
                     note("fault_injected", "kill", n, r)
                 }
                 What::Stop(n) => {
                     let r = pid_of(n).map(|pid| {
-                        group.signal_from_outside(n, libc::SIGSTOP);
+                        group.signal_from_outside(n, Signal::STOP);
                         self.stopped.push((n.clone(), pid));
                     });
                     note("fault_injected", "stall", n, r)
@@ -199,7 +199,7 @@ impl Injector {
         };
         let (_, pid) = self.stopped.remove(i);
         if group.pid_of(n) == Some(pid) {
-            group.signal_from_outside(n, libc::SIGCONT);
+            group.signal_from_outside(n, Signal::CONT);
             Ok(())
         } else {
             Err(format!(
@@ -270,7 +270,7 @@ impl Injector {
         }
         for (n, pid) in std::mem::take(&mut self.stopped) {
             if group.pid_of(&n) == Some(pid) {
-                group.signal_from_outside(&n, libc::SIGCONT);
+                group.signal_from_outside(&n, Signal::CONT);
             }
         }
     }

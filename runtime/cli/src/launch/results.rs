@@ -89,13 +89,8 @@ impl OutLock {
             .write(true)
             .open(&p)
             .with_context(|| format!("cannot open {}", p.display()))?;
-        // SAFETY: flock on a descriptor we own.
-        let ok = unsafe {
-            libc::flock(
-                std::os::fd::AsRawFd::as_raw_fd(&f),
-                libc::LOCK_EX | libc::LOCK_NB,
-            ) == 0
-        };
+        let ok =
+            rustix::fs::flock(&f, rustix::fs::FlockOperation::NonBlockingLockExclusive).is_ok();
         if !ok {
             let holder = std::fs::read_to_string(&p).unwrap_or_default();
             return Err(crate::args::Usage(format!(

@@ -6,9 +6,10 @@ use super::sample::*;
 use super::spec::*;
 use anyhow::{anyhow, bail, Context, Result};
 use hoverguard_runtime::clock::monotonic_ns;
-use hoverguard_runtime::rt;
 use hoverguard_runtime::space::RunSpace;
+use hoverguard_runtime::sys;
 use hoverguard_runtime::transport::{LatePolicy, Transport};
+use rustix::thread::{sched_setaffinity, CpuSet};
 use std::io::Read;
 use std::os::fd::AsRawFd;
 use std::os::unix::net::{UnixDatagram, UnixListener, UnixStream};
@@ -53,24 +54,17 @@ impl Peer {
         ]);
         // the child would inherit this thread's FIFO class and single CPU,
         // and its own pinning could not leave that CPU: it starts plain
-        let mut all: libc::cpu_set_t = unsafe { core::mem::zeroed() };
-        for c in 0..rt::cpu_count()
-            .max(libc::CPU_SETSIZE as usize)
-            .min(libc::CPU_SETSIZE as usize)
-        {
-            // SAFETY: c is below CPU_SETSIZE
-            unsafe { libc::CPU_SET(c, &mut all) };
+        let mut all = CpuSet::new();
+        for c in 0..CpuSet::MAX_CPU {
+            all.set(c);
         }
         // SAFETY: dup2, sched_setaffinity and sched_setscheduler are plain
         // system calls, safe between fork and exec; fd 3 becomes the socket.
         unsafe {
             cmd.pre_exec(move || {
-                if libc::dup2(fd, 3) < 0 {
-                    return Err(std::io::Error::last_os_error());
-                }
-                libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &all);
-                let p = libc::sched_param { sched_priority: 0 };
-                libc::sched_setscheduler(0, libc::SCHED_OTHER, &p);
+                sys::dup_onto(fd, 3)?;
+                let _ = sched_setaffinity(None, &all);
+                let _ = sys::set_process_class_other();
                 Ok(())
             });
         }
