@@ -43,8 +43,8 @@ pub trait Node: Send + Sized + 'static {
     type In: Ports;
     /// The samples it writes (a tuple of [`Sample`] types).
     type Out: Ports;
-    /// Its whole state as one fixed-size plain sample (see [`Node::snapshot`]).
-    type State: bytemuck::Pod + Default + Send;
+    /// Its whole state as one fixed-size plain sample (see [`NodeState`]).
+    type State: NodeState<Self>;
 
     fn new(s: &Scenario, a: &RunArgs) -> Result<Self, NodeError>;
 
@@ -80,11 +80,14 @@ pub trait Node: Send + Sized + 'static {
     /// step may take that long; 0: of the step's own tick.
     const LEAD: u64 = 0;
 
-    /// The whole state: random generators, filters, integrators, queues,
-    /// open alarm episodes. Restoring it into a node built from the same
-    /// scenario continues the flight bit for bit.
-    fn snapshot(&self) -> Self::State;
-    fn restore(&mut self, s: &Self::State);
+    /// The whole state, by [`NodeState::of`]: what a restart restores.
+    fn snapshot(&self) -> Self::State {
+        Self::State::of(self)
+    }
+    /// [`NodeState::restore_into`] this node.
+    fn restore(&mut self, s: &Self::State) {
+        s.restore_into(self);
+    }
 
     /// The most bytes of state beyond [`Node::State`]'s fixed size: a
     /// tracker's map and the frames it tracks from. 0 for most nodes.
@@ -184,6 +187,20 @@ impl<N: Node> BatchIo<'_, N> {
         // SAFETY: as for `get`
         unsafe { N::Out::muts(self.wiring[i].outs) }
     }
+}
+
+/// A node's whole state as one fixed-size plain sample: random generators,
+/// filters, integrators, queues, open alarm episodes. Restoring it into a
+/// node built from the same scenario continues the flight bit for bit.
+pub trait NodeState<N>: bytemuck::Pod + Default + Send {
+    fn of(n: &N) -> Self;
+    fn restore_into(&self, n: &mut N);
+}
+
+/// A node with no state beyond its scenario.
+impl<N> NodeState<N> for () {
+    fn of(_: &N) -> Self {}
+    fn restore_into(&self, _: &mut N) {}
 }
 
 /// A node whose arithmetic a batch runs in SIMD lanes (`crate::lanes`):

@@ -15,7 +15,7 @@ use hoverguard_schemas::{sample, Header, PlantTruth, Sample, VisionPose, LIMITS,
 use hoverguard_services::flight::flight_graph;
 use hoverguard_services::ftc_control::Law;
 use hoverguard_services::graph::{Class, Graph, NodeDecl, Period};
-use hoverguard_services::node::{Node, NodeError, RunArgs};
+use hoverguard_services::node::{Node, NodeError, NodeState, RunArgs};
 use hoverguard_services::rng::RngKind;
 use hoverguard_services::scenario::Scenario;
 use hoverguard_services::sim::Flight;
@@ -69,9 +69,6 @@ impl Node for ErrorNode {
     ) {
         e.error = x.z - p.y_v;
     }
-
-    fn snapshot(&self) {}
-    fn restore(&mut self, _s: &()) {}
 }
 
 #[derive(Default)]
@@ -102,17 +99,19 @@ impl Node for StatsNode {
         o.max_abs = self.max_abs;
         o.ticks = self.ticks;
     }
+}
 
-    fn snapshot(&self) -> StatsState {
+impl NodeState<StatsNode> for StatsState {
+    fn of(n: &StatsNode) -> Self {
         StatsState {
-            max_abs: self.max_abs,
-            ticks: self.ticks,
+            max_abs: n.max_abs,
+            ticks: n.ticks,
         }
     }
 
-    fn restore(&mut self, s: &StatsState) {
-        self.max_abs = s.max_abs;
-        self.ticks = s.ticks;
+    fn restore_into(&self, n: &mut StatsNode) {
+        n.max_abs = self.max_abs;
+        n.ticks = self.ticks;
     }
 }
 

@@ -8,6 +8,7 @@ use crate::faults::Target;
 use crate::faults::MAX_FAULTS;
 use crate::node::Node;
 use crate::node::NodeError;
+use crate::node::NodeState;
 use crate::node::RunArgs;
 use crate::scenario::Scenario;
 use crate::vision::camera::CameraConfig;
@@ -61,14 +62,6 @@ impl Node for CameraNode {
             render::render(&self.cam, &pose, &self.tex, &mut f.pixels[..px]);
         }
     }
-
-    fn snapshot(&self) -> Self::State {
-        CameraState::of(self)
-    }
-
-    fn restore(&mut self, s: &Self::State) {
-        s.restore_into(self);
-    }
 }
 
 /// The camera's fault draws and frame count.
@@ -85,15 +78,15 @@ impl Default for CameraState {
     }
 }
 
-impl CameraState {
-    pub fn of(n: &CameraNode) -> Self {
+impl NodeState<CameraNode> for CameraState {
+    fn of(n: &CameraNode) -> Self {
         Self {
             draws: n.faults.draws(),
             frames: n.frames,
         }
     }
 
-    pub fn restore_into(&self, n: &mut CameraNode) {
+    fn restore_into(&self, n: &mut CameraNode) {
         n.faults.set_draws(&self.draws);
         n.frames = self.frames;
     }

@@ -4,6 +4,7 @@
 use super::shared::*;
 use crate::node::Node;
 use crate::node::NodeError;
+use crate::node::NodeState;
 use crate::node::RunArgs;
 use crate::scenario::Scenario;
 use crate::slam::InitJudge;
@@ -99,14 +100,6 @@ impl Node for DepthNode {
             }
         }
     }
-
-    fn snapshot(&self) -> Self::State {
-        DepthState::of(self)
-    }
-
-    fn restore(&mut self, s: &Self::State) {
-        s.restore_into(self);
-    }
 }
 
 /// The depth node's judgement of the first height, and the height.
@@ -130,8 +123,8 @@ impl Default for DepthState {
     }
 }
 
-impl DepthState {
-    pub fn of(n: &DepthNode) -> Self {
+impl NodeState<DepthNode> for DepthState {
+    fn of(n: &DepthNode) -> Self {
         let (ok_since, queued, ranges) = judge_fields(&n.judge);
         Self {
             ok_since,
@@ -143,7 +136,7 @@ impl DepthState {
         }
     }
 
-    pub fn restore_into(&self, n: &mut DepthNode) {
+    fn restore_into(&self, n: &mut DepthNode) {
         restore_judge(&mut n.judge, (self.ok_since, self.queued, self.ranges));
         n.height = (self.judged != 0).then_some(self.height_m);
         n.reinits = self.reinits;

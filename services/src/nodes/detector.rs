@@ -12,6 +12,7 @@ use crate::node::BatchIo;
 use crate::node::InLanes;
 use crate::node::Node;
 use crate::node::NodeError;
+use crate::node::NodeState;
 use crate::node::RunArgs;
 use crate::scenario::Scenario;
 use bytemuck::Pod;
@@ -144,14 +145,6 @@ impl Node for DetectorNode {
     fn step_batch(nodes: &mut [Self], ctx: &TickCtx<'_>, io: &mut BatchIo<'_, Self>) {
         step_in_lanes(nodes, ctx, io)
     }
-
-    fn snapshot(&self) -> Self::State {
-        DetectorState::of(self)
-    }
-
-    fn restore(&mut self, s: &Self::State) {
-        s.restore_into(self);
-    }
 }
 
 /// The detector is memoryless but for its open alarm episode and the last
@@ -169,8 +162,8 @@ pub struct DetectorState {
     pub rejected_tick: u64,
 }
 
-impl DetectorState {
-    pub fn of(n: &DetectorNode) -> Self {
+impl NodeState<DetectorNode> for DetectorState {
+    fn of(n: &DetectorNode) -> Self {
         let (open, first, last) = n
             .det
             .episodes
@@ -187,7 +180,7 @@ impl DetectorState {
         }
     }
 
-    pub fn restore_into(&self, n: &mut DetectorNode) {
+    fn restore_into(&self, n: &mut DetectorNode) {
         n.det.episodes = Default::default();
         n.det.episodes.open = (self.open != 0).then_some(AlarmEpisode {
             first: self.first,

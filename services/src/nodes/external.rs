@@ -8,6 +8,7 @@ use crate::faults::Target;
 use crate::faults::MAX_FAULTS;
 use crate::node::Node;
 use crate::node::NodeError;
+use crate::node::NodeState;
 use crate::node::RunArgs;
 use crate::scenario::Scenario;
 use bytemuck::Pod;
@@ -93,14 +94,6 @@ impl Node for ExternalSlamNode {
         };
         publish(&self.pose, p);
     }
-
-    fn snapshot(&self) -> Self::State {
-        ExternalSlamState::of(self)
-    }
-
-    fn restore(&mut self, s: &Self::State) {
-        s.restore_into(self);
-    }
 }
 
 /// Poses an `external` snapshot holds ahead of the flight's time.
@@ -131,8 +124,8 @@ impl Default for ExternalSlamState {
     }
 }
 
-impl ExternalSlamState {
-    pub fn of(n: &ExternalSlamNode) -> Self {
+impl NodeState<ExternalSlamNode> for ExternalSlamState {
+    fn of(n: &ExternalSlamNode) -> Self {
         let mut st = Self {
             y_v: n.pose.y_v,
             capture_tick: n.pose.capture_tick,
@@ -150,7 +143,7 @@ impl ExternalSlamState {
         st
     }
 
-    pub fn restore_into(&self, n: &mut ExternalSlamNode) {
+    fn restore_into(&self, n: &mut ExternalSlamNode) {
         n.pose.y_v = self.y_v;
         n.pose.capture_tick = self.capture_tick;
         n.pose.frame = self.frame;

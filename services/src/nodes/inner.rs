@@ -11,6 +11,7 @@ use crate::node::BatchIo;
 use crate::node::InLanes;
 use crate::node::Node;
 use crate::node::NodeError;
+use crate::node::NodeState;
 use crate::node::RunArgs;
 use crate::scenario::Scenario;
 use bytemuck::Pod;
@@ -129,14 +130,6 @@ impl Node for InnerNode {
     fn step_batch(nodes: &mut [Self], ctx: &TickCtx<'_>, io: &mut BatchIo<'_, Self>) {
         step_in_lanes(nodes, ctx, io)
     }
-
-    fn snapshot(&self) -> Self::State {
-        InnerState::of(self)
-    }
-
-    fn restore(&mut self, s: &Self::State) {
-        s.restore_into(self);
-    }
 }
 
 #[repr(C)]
@@ -148,8 +141,8 @@ pub struct InnerState {
     pub gap: u64,
 }
 
-impl InnerState {
-    pub fn of(n: &InnerNode) -> Self {
+impl NodeState<InnerNode> for InnerState {
+    fn of(n: &InnerNode) -> Self {
         Self {
             y_prev: n.pi.y_prev,
             integral: n.pi.integral,
@@ -158,7 +151,7 @@ impl InnerState {
         }
     }
 
-    pub fn restore_into(&self, n: &mut InnerNode) {
+    fn restore_into(&self, n: &mut InnerNode) {
         n.pi.y_prev = self.y_prev;
         n.pi.integral = self.integral;
         n.rejected = self.rejected;

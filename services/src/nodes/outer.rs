@@ -15,6 +15,7 @@ use crate::node::BatchIo;
 use crate::node::InLanes;
 use crate::node::Node;
 use crate::node::NodeError;
+use crate::node::NodeState;
 use crate::node::RunArgs;
 use crate::scenario::Scenario;
 use bytemuck::Pod;
@@ -184,14 +185,6 @@ impl Node for OuterNode {
     fn step_batch(nodes: &mut [Self], ctx: &TickCtx<'_>, io: &mut BatchIo<'_, Self>) {
         step_in_lanes(nodes, ctx, io)
     }
-
-    fn snapshot(&self) -> Self::State {
-        OuterState::of(self)
-    }
-
-    fn restore(&mut self, s: &Self::State) {
-        s.restore_into(self);
-    }
 }
 
 #[repr(C)]
@@ -204,8 +197,8 @@ pub struct OuterState {
     pub last_good: [f64; 3],
 }
 
-impl OuterState {
-    pub fn of(n: &OuterNode) -> Self {
+impl NodeState<OuterNode> for OuterState {
+    fn of(n: &OuterNode) -> Self {
         let l = &n.law;
         Self {
             has_last: l.last_tick.is_some() as u64,
@@ -216,7 +209,7 @@ impl OuterState {
         }
     }
 
-    pub fn restore_into(&self, n: &mut OuterNode) {
+    fn restore_into(&self, n: &mut OuterNode) {
         let l = &mut n.law;
         l.last_tick = (self.has_last != 0).then_some(self.last_tick);
         l.e_prev = self.e_prev;

@@ -7,6 +7,7 @@ use crate::degraded::plant_command;
 use crate::node::BatchIo;
 use crate::node::Node;
 use crate::node::NodeError;
+use crate::node::NodeState;
 use crate::node::RunArgs;
 use crate::plant::CommandPath;
 use crate::plant::Plant;
@@ -71,13 +72,14 @@ impl Node for Plant {
             }
         }
     }
+}
 
-    fn snapshot(&self) -> Self::State {
-        PlantNodeState::of(&self.state())
+impl NodeState<Plant> for PlantNodeState {
+    fn of(p: &Plant) -> Self {
+        Self::of_state(&p.state())
     }
-
-    fn restore(&mut self, s: &Self::State) {
-        self.set_state(s.get());
+    fn restore_into(&self, p: &mut Plant) {
+        p.set_state(self.get());
     }
 }
 
@@ -113,7 +115,7 @@ pub struct PlantNodeState {
 }
 
 impl PlantNodeState {
-    pub fn of(s: &PlantState) -> Self {
+    pub fn of_state(s: &PlantState) -> Self {
         Self {
             z: s.z,
             v: s.v,

@@ -7,6 +7,7 @@ use crate::faults::FaultModel;
 use crate::faults::Target;
 use crate::node::Node;
 use crate::node::NodeError;
+use crate::node::NodeState;
 use crate::node::RunArgs;
 use crate::scenario::Scenario;
 use crate::slam::Slam;
@@ -69,15 +70,16 @@ impl Node for ReplaySlamNode {
         }
         publish(&self.pose, p);
     }
+}
 
-    fn snapshot(&self) -> Self::State {
-        let mut st = SlamState::of_parts(&self.slam, &self.faults);
-        st.set_pose(&self.pose);
+impl NodeState<ReplaySlamNode> for SlamState {
+    fn of(n: &ReplaySlamNode) -> Self {
+        let mut st = SlamState::of_parts(&n.slam, &n.faults);
+        st.set_pose(&n.pose);
         st
     }
-
-    fn restore(&mut self, s: &Self::State) {
-        s.restore_parts(&mut self.slam, &mut self.faults);
-        publish(&s.pose(), &mut self.pose);
+    fn restore_into(&self, n: &mut ReplaySlamNode) {
+        self.restore_parts(&mut n.slam, &mut n.faults);
+        publish(&self.pose(), &mut n.pose);
     }
 }

@@ -8,6 +8,7 @@ use crate::faults::Target;
 use crate::faults::MAX_FAULTS;
 use crate::node::Node;
 use crate::node::NodeError;
+use crate::node::NodeState;
 use crate::node::RunArgs;
 use crate::rng::Pcg64;
 use crate::scenario::Scenario;
@@ -116,13 +117,14 @@ impl Node for SensorsNode {
             SENSOR_RANGE_NONFINITE
         };
     }
+}
 
-    fn snapshot(&self) -> Self::State {
-        SensorsState::of(&self.sensors, &self.shared)
+impl NodeState<SensorsNode> for SensorsState {
+    fn of(n: &SensorsNode) -> Self {
+        Self::of_parts(&n.sensors, &n.shared)
     }
-
-    fn restore(&mut self, s: &Self::State) {
-        self.shared = s.restore_into(&mut self.sensors);
+    fn restore_into(&self, n: &mut SensorsNode) {
+        n.shared = self.restore_parts(&mut n.sensors);
     }
 }
 
@@ -175,7 +177,7 @@ pub struct SensorsState {
 }
 
 impl SensorsState {
-    pub fn of(s: &Sensors, held: &SharedAltimeter) -> Self {
+    pub fn of_parts(s: &Sensors, held: &SharedAltimeter) -> Self {
         let st: SensorState = s.state();
         Self {
             rng: st.rng.words(),
@@ -189,7 +191,7 @@ impl SensorsState {
     }
 
     /// Restores the sensors and returns the held shared sample.
-    pub fn restore_into(&self, s: &mut Sensors) -> SharedAltimeter {
+    pub fn restore_parts(&self, s: &mut Sensors) -> SharedAltimeter {
         s.set_state(SensorState {
             rng: Pcg64::from_words(self.rng),
             last_range: self.last_range,

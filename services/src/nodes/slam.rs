@@ -8,6 +8,7 @@ use crate::faults::Target;
 use crate::faults::MAX_FAULTS;
 use crate::node::Node;
 use crate::node::NodeError;
+use crate::node::NodeState;
 use crate::node::RunArgs;
 use crate::rng::Pcg64;
 use crate::scenario::Scenario;
@@ -48,14 +49,6 @@ impl Node for SlamNode {
         p.frame = pose.frame;
         p.tracking = pose.tracking as u8;
     }
-
-    fn snapshot(&self) -> Self::State {
-        SlamState::of(self)
-    }
-
-    fn restore(&mut self, s: &Self::State) {
-        s.restore_into(self);
-    }
 }
 
 #[repr(C)]
@@ -81,15 +74,17 @@ impl Default for SlamState {
     }
 }
 
-impl SlamState {
-    pub fn of(n: &SlamNode) -> Self {
+impl NodeState<SlamNode> for SlamState {
+    fn of(n: &SlamNode) -> Self {
         Self::of_parts(&n.slam, &n.faults)
     }
 
-    pub fn restore_into(&self, n: &mut SlamNode) {
+    fn restore_into(&self, n: &mut SlamNode) {
         self.restore_parts(&mut n.slam, &mut n.faults);
     }
+}
 
+impl SlamState {
     pub(crate) fn of_parts(s: &crate::slam::Slam, faults: &FaultModel) -> Self {
         let mut st = Self {
             rng: s.rng.words(),

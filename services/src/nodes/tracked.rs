@@ -3,6 +3,7 @@
 use super::shared::*;
 use crate::node::Node;
 use crate::node::NodeError;
+use crate::node::NodeState;
 use crate::node::RunArgs;
 use crate::scenario::Scenario;
 #[allow(unused_imports)]
@@ -135,14 +136,6 @@ impl Node for TrackedSlamNode {
         publish(&self.pose, p);
     }
 
-    fn snapshot(&self) -> Self::State {
-        TrackedSlamState::of(self)
-    }
-
-    fn restore(&mut self, s: &Self::State) {
-        s.restore_into(self);
-    }
-
     // the map, the last frame and the keyframe it is tracked from (or, with
     // no map yet, the frame kept for its depth): a restarted tracker goes on
     // with its map, as every node with its state. Two frames at most: a
@@ -208,8 +201,8 @@ impl Default for TrackedSlamState {
     }
 }
 
-impl TrackedSlamState {
-    pub fn of(n: &TrackedSlamNode) -> Self {
+impl NodeState<TrackedSlamNode> for TrackedSlamState {
+    fn of(n: &TrackedSlamNode) -> Self {
         Self {
             y_v: n.pose.y_v,
             capture_tick: n.pose.capture_tick,
@@ -220,7 +213,7 @@ impl TrackedSlamState {
         }
     }
 
-    pub fn restore_into(&self, n: &mut TrackedSlamNode) {
+    fn restore_into(&self, n: &mut TrackedSlamNode) {
         n.pose.y_v = self.y_v;
         n.pose.capture_tick = self.capture_tick;
         n.pose.frame = self.frame;
