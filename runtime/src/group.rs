@@ -49,6 +49,19 @@ struct Member {
     sent: Option<i32>,
 }
 
+impl Member {
+    /// Its end: kept, and reported with the signal the group last sent it.
+    fn ended(&mut self, st: ExitStatus) -> Exit {
+        self.status = Some(st);
+        Exit {
+            name: self.name.clone(),
+            pid: self.child.id(),
+            status: st,
+            sent: self.sent,
+        }
+    }
+}
+
 /// How a member ended.
 #[derive(Clone, Debug)]
 pub struct Exit {
@@ -278,13 +291,7 @@ impl ProcessGroup {
         for m in &mut self.members {
             if m.status.is_none() {
                 if let Ok(Some(st)) = m.child.try_wait() {
-                    m.status = Some(st);
-                    out.push(Exit {
-                        name: m.name.clone(),
-                        pid: m.child.id(),
-                        status: st,
-                        sent: m.sent,
-                    });
+                    out.push(m.ended(st));
                 }
             }
         }
@@ -330,13 +337,7 @@ impl ProcessGroup {
             let t0 = Instant::now();
             while t0.elapsed() < grace {
                 if let Ok(Some(st)) = self.members[i].child.try_wait() {
-                    self.members[i].status = Some(st);
-                    out.push(Exit {
-                        name: self.members[i].name.clone(),
-                        pid,
-                        status: st,
-                        sent: Some(Signal::TERM.as_raw()),
-                    });
+                    out.push(self.members[i].ended(st));
                     break;
                 }
                 std::thread::sleep(Duration::from_millis(1));
@@ -352,13 +353,7 @@ impl ProcessGroup {
                 let _ = m.child.kill();
                 m.sent = Some(Signal::KILL.as_raw());
                 if let Ok(st) = m.child.wait() {
-                    m.status = Some(st);
-                    out.push(Exit {
-                        name: m.name.clone(),
-                        pid: m.child.id(),
-                        status: st,
-                        sent: m.sent,
-                    });
+                    out.push(m.ended(st));
                 }
             }
         }
