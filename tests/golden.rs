@@ -11,6 +11,8 @@ use serde_json::Value;
 use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
 use std::process::Command;
+mod common;
+use common::TABLE_1;
 
 fn golden_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/golden")
@@ -81,17 +83,6 @@ fn json_hash(args: &[&str]) -> String {
     let text = serde_json::to_string(&v).unwrap();
     format!("{:x}\n", Sha256::digest(text.as_bytes()))
 }
-
-/// Table 1's flight: paper-sim, seed 0, Simulink's generator.
-const TABLE_1: [&str; 7] = [
-    "sim",
-    "--scenario",
-    "paper-sim",
-    "--seed",
-    "0",
-    "--rng",
-    "simulink",
-];
 
 #[test]
 fn table_1_prints_the_same_digits() {

@@ -14,6 +14,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
+mod common;
 
 /// One group at a time: they share the CPUs and the shared-memory folders.
 static SERIAL: Mutex<()> = Mutex::new(());
@@ -366,15 +367,7 @@ fn paper_sim_as_five_processes_equals_the_lockstep_run_and_table_1() {
         "FTC1 as five processes: {rmse} vs Table 1 0.0172"
     );
     let sim = Command::new(runtime_bin())
-        .args([
-            "sim",
-            "--scenario",
-            "paper-sim",
-            "--controller",
-            "ftc1",
-            "--out",
-            cwd.join("sim").to_str().unwrap(),
-        ])
+        .args(common::paper_ftc1_into(cwd.join("sim").to_str().unwrap()))
         .output()
         .unwrap();
     assert!(sim.status.success());

@@ -152,6 +152,50 @@ fn any_sharding_merges_to_exactly_the_unsharded_campaign() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// One shard of a campaign of SCENARIO (per seed, or `sums` only), its
+/// summary on stdout as JSON.
+fn shard_run(seeds: &str, shard: &str, out: &str, sums: bool, extra: &[&str]) -> Output {
+    let mut a = vec!["sim", "--scenario", SCENARIO, "--seeds", seeds];
+    if sums {
+        a.push("--sums-only");
+    }
+    a.extend_from_slice(&["--shard", shard, "--out", out, "--json"]);
+    a.extend_from_slice(extra);
+    runtime(&a)
+}
+
+/// Three shards of SEEDS in `d` (per seed, or as `sums`), and what a merge
+/// of a wrong set of them says: a missing shard, an overlap, a shard of
+/// another scenario. Returns the path of shard `i`.
+fn assert_wrong_sets_refused(d: &str, sums: bool) -> impl Fn(u64) -> String + '_ {
+    for i in 0..3 {
+        ok(
+            &shard_run(SEEDS, &format!("{i}/3"), d, sums, &[]),
+            "a shard",
+        );
+    }
+    let f = move |i: u64| format!("{d}/shard-{i}-of-3.json");
+    // missing: shard 1 holds 8..14
+    assert_usage(&merge(&[f(0), f(2)]), &["8..14", "in no file"]);
+    // overlapping
+    assert_usage(
+        &merge(&[f(0), f(1), f(1), f(2)]),
+        &["8..14", "in both", "shard-1-of-3.json"],
+    );
+    // another scenario: a --set changes its hash
+    let other = format!("{d}/other");
+    let set = ["--set", "outer.kp1=0.7"];
+    ok(
+        &shard_run(SEEDS, "1/3", &other, sums, &set),
+        "another scenario",
+    );
+    assert_usage(
+        &merge(&[f(0), format!("{other}/shard-1-of-3.json"), f(2)]),
+        &["other/shard-1-of-3.json", "scenario hash"],
+    );
+    f
+}
+
 fn assert_usage(out: &Output, needles: &[&str]) {
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "exit 2 expected: {err}");
@@ -164,52 +208,7 @@ fn assert_usage(out: &Output, needles: &[&str]) {
 fn bad_shard_sets_are_refused_naming_the_seeds_or_the_files() {
     let dir = tmp("bad");
     let d = dir.display().to_string();
-    for i in 0..3 {
-        let out = runtime(&[
-            "sim",
-            "--scenario",
-            SCENARIO,
-            "--seeds",
-            SEEDS,
-            "--shard",
-            &format!("{i}/3"),
-            "--out",
-            &d,
-        ]);
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-    }
-    let f = |i: u64| format!("{d}/shard-{i}-of-3.json");
-    // missing: shard 1 holds 8..14
-    assert_usage(&merge(&[f(0), f(2)]), &["8..14", "in no file"]);
-    // overlapping
-    assert_usage(
-        &merge(&[f(0), f(1), f(1), f(2)]),
-        &["8..14", "in both", "shard-1-of-3.json"],
-    );
-    // another scenario: a --set changes its hash
-    let other = format!("{d}/other");
-    let out = runtime(&[
-        "sim",
-        "--scenario",
-        SCENARIO,
-        "--seeds",
-        SEEDS,
-        "--set",
-        "outer.kp1=0.7",
-        "--shard",
-        "1/3",
-        "--out",
-        &other,
-    ]);
-    assert!(out.status.success());
-    assert_usage(
-        &merge(&[f(0), format!("{other}/shard-1-of-3.json"), f(2)]),
-        &["other/shard-1-of-3.json", "scenario hash"],
-    );
+    let _ = assert_wrong_sets_refused(&d, false);
     // not a campaign's file
     let junk = format!("{d}/junk.json");
     std::fs::write(&junk, "{\"seeds\": 3}").unwrap();
@@ -437,21 +436,7 @@ fn every_simd_level_flies_the_same_campaign_and_a_missing_one_is_refused() {
 }
 
 fn sums_shard(seeds: &str, shard: &str, out: &str, extra: &[&str]) -> Output {
-    let mut a = vec![
-        "sim",
-        "--scenario",
-        SCENARIO,
-        "--seeds",
-        seeds,
-        "--sums-only",
-        "--shard",
-        shard,
-        "--out",
-        out,
-        "--json",
-    ];
-    a.extend_from_slice(extra);
-    runtime(&a)
+    shard_run(seeds, shard, out, true, extra)
 }
 
 /// A campaign kept as sums: any sharding merges to the unsharded sums run
@@ -525,41 +510,12 @@ fn sums_merge_to_exactly_the_unsharded_sums_run_and_agree_with_the_per_seed_one(
     // missing, overlapping, another scenario, mixed kinds, a tampered sum
     let dir = tmp("sums-bad");
     let d = dir.display().to_string();
-    for i in 0..3 {
-        ok(
-            &sums_shard(SEEDS, &format!("{i}/3"), &d, &[]),
-            "a sums shard",
-        );
-    }
-    let f = |i: u64| format!("{d}/shard-{i}-of-3.json");
-    assert_usage(&merge(&[f(0), f(2)]), &["8..14", "in no file"]);
-    assert_usage(
-        &merge(&[f(0), f(1), f(1), f(2)]),
-        &["8..14", "in both", "shard-1-of-3.json"],
-    );
-    let other = format!("{d}/other");
-    ok(
-        &sums_shard(SEEDS, "1/3", &other, &["--set", "outer.kp1=0.7"]),
-        "another scenario",
-    );
-    assert_usage(
-        &merge(&[f(0), format!("{other}/shard-1-of-3.json"), f(2)]),
-        &["other/shard-1-of-3.json", "scenario hash"],
-    );
+    let f = assert_wrong_sets_refused(&d, true);
     let per = format!("{d}/per-seed");
-    assert!(runtime(&[
-        "sim",
-        "--scenario",
-        SCENARIO,
-        "--seeds",
-        SEEDS,
-        "--shard",
-        "1/3",
-        "--out",
-        &per
-    ])
-    .status
-    .success());
+    ok(
+        &shard_run(SEEDS, "1/3", &per, false, &[]),
+        "a per-seed shard",
+    );
     assert_usage(
         &merge(&[f(0), format!("{per}/shard-1-of-3.json"), f(2)]),
         &["shard-1-of-3.json", "not a campaign's sums"],

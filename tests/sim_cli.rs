@@ -3,6 +3,7 @@
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
+mod common;
 
 fn runtime(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_runtime"))
@@ -11,16 +12,22 @@ fn runtime(args: &[&str]) -> Output {
         .expect("run the runtime binary")
 }
 
+/// A run that had to succeed (its stderr shown otherwise).
+fn runtime_ok(args: &[&str]) -> Output {
+    let out = runtime(args);
+    assert!(
+        out.status.success(),
+        "runtime {}: {}",
+        args.join(" "),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
 fn json(args: &[&str]) -> Value {
     let mut a = args.to_vec();
     a.push("--json");
-    let out = runtime(&a);
-    assert!(
-        out.status.success(),
-        "{:?}: {}",
-        args,
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = runtime_ok(&a);
     serde_json::from_slice(&out.stdout).expect("stdout is the JSON summary")
 }
 
@@ -37,15 +44,7 @@ fn tmp(name: &str) -> PathBuf {
 
 #[test]
 fn table_1_within_tolerance() {
-    let v = json(&[
-        "sim",
-        "--scenario",
-        "paper-sim",
-        "--seed",
-        "0",
-        "--rng",
-        "simulink",
-    ]);
+    let v = json(&common::TABLE_1);
     for (law, paper, tol) in [
         ("pd", 0.0214, 0.02),
         ("ftc1", 0.0172, 0.02),
@@ -104,7 +103,7 @@ fn campaign_summary_shape() {
     assert!((0.0..=1.0).contains(&b));
     assert!(v["controllers"]["pd"].get("beats_pd").is_none());
     let d = tmp("campaign");
-    let out = runtime(&[
+    runtime_ok(&[
         "sim",
         "--seeds",
         "0..4",
@@ -113,11 +112,6 @@ fn campaign_summary_shape() {
         "--out",
         d.to_str().unwrap(),
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
     assert_eq!(
         &std::fs::read(d.join("campaign_rmse.png")).unwrap()[..4],
         b"\x89PNG"
@@ -144,20 +138,7 @@ fn campaign_summary_shape() {
 #[test]
 fn out_dir_has_trace_summary_and_figures() {
     let d = tmp("out");
-    let out = runtime(&[
-        "sim",
-        "--scenario",
-        "paper-sim",
-        "--controller",
-        "ftc1",
-        "--out",
-        d.to_str().unwrap(),
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    runtime_ok(&common::paper_ftc1_into(d.to_str().unwrap()));
     let trace = std::fs::read_to_string(d.join("trace.csv")).unwrap();
     let mut lines = trace.lines();
     assert_eq!(
@@ -530,18 +511,13 @@ fn process_faults_are_skipped_by_the_lockstep_run_and_it_says_so() {
         format!("{base}\n[[faults]]\nkind = \"kill\"\ntarget = \"ftc_control\"\nat = 2.0\n"),
     )
     .unwrap();
-    let out = runtime(&[
+    let out = runtime_ok(&[
         "sim",
         "--scenario",
         f.to_str().unwrap(),
         "--set",
         "duration_s=3",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
         err.contains("skipped faults.3 (kill of ftc_control)"),
@@ -604,7 +580,7 @@ fn a_sweep_flies_one_campaign_per_value_with_transport_faults_in_lockstep() {
         .count();
     assert_eq!(differ, 20);
     let dir = tmp("sweep");
-    let out = runtime(&[
+    runtime_ok(&[
         "sim",
         "--scenario",
         f,
@@ -615,11 +591,6 @@ fn a_sweep_flies_one_campaign_per_value_with_transport_faults_in_lockstep() {
         "--out",
         dir.to_str().unwrap(),
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
     for n in ["sweep.json", "sweep.md", "sweep.png", "sweep.svg"] {
         assert!(dir.join(n).is_file(), "{n}");
     }

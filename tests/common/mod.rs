@@ -1,0 +1,26 @@
+#![allow(dead_code)] // each test binary uses a part
+//! What several test binaries fly alike.
+
+/// Table 1's flight: paper-sim, seed 0, Simulink's generator.
+pub const TABLE_1: [&str; 7] = [
+    "sim",
+    "--scenario",
+    "paper-sim",
+    "--seed",
+    "0",
+    "--rng",
+    "simulink",
+];
+
+/// `runtime sim` of paper-sim's FTC1 flight into `out`.
+pub fn paper_ftc1_into(out: &str) -> [&str; 7] {
+    [
+        "sim",
+        "--scenario",
+        "paper-sim",
+        "--controller",
+        "ftc1",
+        "--out",
+        out,
+    ]
+}
