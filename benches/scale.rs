@@ -191,19 +191,17 @@ fn main() {
         .unwrap_or(1_000_000);
     let seeds = flights.div_ceil(3);
     let range = format!("0..{seeds}");
-    let (wall, inside, rss) = timed(
-        &bin,
-        &[
-            "sim",
-            "--scenario",
-            "paper-sim",
-            "--seeds",
-            &range,
-            "--controller",
-            "all",
-            "--json",
-        ],
-    );
+    let campaign = [
+        "sim",
+        "--scenario",
+        "paper-sim",
+        "--seeds",
+        &range,
+        "--controller",
+        "all",
+        "--json",
+    ];
+    let (wall, inside, rss) = timed(&bin, &campaign);
     println!(
         "\n{} flights (paper-sim, {seeds} seeds × 3 laws): {inside:.1} s inside the run, {wall:.1} s wall, peak RSS {:.0} MiB",
         seeds * 3,
@@ -211,20 +209,7 @@ fn main() {
     );
     let big_rate = (seeds * 3) as f64 / inside / threads as f64;
     // the same campaign kept as sums: no per-seed values held or written
-    let (s_wall, s_inside, s_rss) = timed(
-        &bin,
-        &[
-            "sim",
-            "--scenario",
-            "paper-sim",
-            "--seeds",
-            &range,
-            "--controller",
-            "all",
-            "--sums-only",
-            "--json",
-        ],
-    );
+    let (s_wall, s_inside, s_rss) = timed(&bin, &[&campaign[..], &["--sums-only"]].concat());
     println!(
         "the same as sums (--sums-only): {s_inside:.1} s inside the run, {s_wall:.1} s wall, peak RSS {:.1} MiB",
         s_rss as f64 / 1024.0

@@ -131,8 +131,7 @@ impl Transport {
         let verifier = self.version_verifier(stream)?;
         let lim = limits_of(stream);
 
-        let mut last = None;
-        for _ in 0..50 {
+        open_retrying(stream, || {
             let r = self
                 .node
                 .service_builder(&service)
@@ -146,34 +145,22 @@ impl Transport {
                 .enable_safe_overflow(true)
                 .open_or_create_with_attributes(&verifier);
             match r {
-                Ok(f) => return Ok(f),
+                Ok(f) => Ok(f),
                 Err(PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
                     PublishSubscribeOpenError::IncompatibleAttributes,
-                )) => {
-                    return Err(TransportError::SchemaMismatch {
-                        stream,
-                        ours: self.schema_version,
-                        theirs: self.existing_version(&service),
-                    })
-                }
+                )) => Err(Retry::No(TransportError::SchemaMismatch {
+                    stream,
+                    ours: self.schema_version,
+                    theirs: self.existing_version(&service),
+                })),
                 Err(PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
                     PublishSubscribeOpenError::IncompatibleTypes,
-                )) => {
-                    return Err(TransportError::TypeMismatch {
-                        stream,
-                        ours: self.schema_version,
-                    })
-                }
-                // another process is creating or removing the service right now
-                Err(e) => {
-                    last = Some(Source::from(e));
-                    std::thread::sleep(Duration::from_millis(10));
-                }
+                )) => Err(Retry::No(TransportError::TypeMismatch {
+                    stream,
+                    ours: self.schema_version,
+                })),
+                Err(e) => Err(Retry::Again(e.into())),
             }
-        }
-        Err(TransportError::Open {
-            stream,
-            source: last.unwrap_or_else(|| "no attempt was made".into()),
         })
     }
 
@@ -187,27 +174,15 @@ impl Transport {
             stream,
             name: name.to_string(),
         })?;
-        let mut last = None;
-        for _ in 0..50 {
-            match self
-                .node
+        open_retrying(stream, || {
+            self.node
                 .service_builder(&service)
                 .event()
                 .max_listeners(LIMITS.max_listeners)
                 .max_notifiers(LIMITS.max_notifiers)
                 .max_nodes(LIMITS.max_nodes)
                 .open_or_create()
-            {
-                Ok(f) => return Ok(f),
-                Err(e) => {
-                    last = Some(Source::from(e));
-                    std::thread::sleep(Duration::from_millis(10));
-                }
-            }
-        }
-        Err(TransportError::Open {
-            stream,
-            source: last.unwrap_or_else(|| "no attempt was made".into()),
+                .map_err(|e| Retry::Again(e.into()))
         })
     }
 
@@ -321,4 +296,33 @@ impl Transport {
             wait: LatencyHist::new(),
         })
     }
+}
+
+/// Why an open failed: worth another try, or not.
+enum Retry {
+    /// Another process is creating or removing the service right now.
+    Again(Source),
+    No(TransportError),
+}
+
+/// `open`, tried 50 times 10 ms apart while it says [`Retry::Again`].
+fn open_retrying<T>(
+    stream: &'static str,
+    mut open: impl FnMut() -> Result<T, Retry>,
+) -> Result<T, TransportError> {
+    let mut last = None;
+    for _ in 0..50 {
+        match open() {
+            Ok(f) => return Ok(f),
+            Err(Retry::No(e)) => return Err(e),
+            Err(Retry::Again(e)) => {
+                last = Some(e);
+                std::thread::sleep(Duration::from_millis(10));
+            }
+        }
+    }
+    Err(TransportError::Open {
+        stream,
+        source: last.unwrap_or_else(|| "no attempt was made".into()),
+    })
 }

@@ -617,6 +617,22 @@ mod tests {
         }
     }
 
+    /// Timer `a` armed to expire at `expires_ns`.
+    fn arm(expires_ns: u64) -> Kind {
+        Kind::TimerStart {
+            timer: "a".into(),
+            expires_ns,
+        }
+    }
+
+    /// Timer `a` expired at `now_ns`.
+    fn fire(now_ns: u64) -> Kind {
+        Kind::TimerExpire {
+            timer: "a".into(),
+            now_ns,
+        }
+    }
+
     fn sw(prev: u32, next: u32) -> Kind {
         Kind::Switch {
             prev_pid: prev,
@@ -656,37 +672,13 @@ mod tests {
         // 990..1500; 11 runs at 1500
         let e = vec![
             ev(0, 1, 0, sw(0, 11)),
-            ev(
-                10,
-                1,
-                11,
-                Kind::TimerStart {
-                    timer: "a".into(),
-                    expires_ns: 1_000_000,
-                },
-            ),
+            ev(10, 1, 11, arm(1_000_000)),
             ev(11, 1, 11, sw(11, 0)),
             ev(990, 1, 0, sw(0, 12)),
-            ev(
-                1000,
-                1,
-                12,
-                Kind::TimerExpire {
-                    timer: "a".into(),
-                    now_ns: 1_000_500,
-                },
-            ),
+            ev(1000, 1, 12, fire(1_000_500)),
             ev(1500, 1, 12, sw(12, 11)),
             // then a wake on an idle CPU, 40 µs late, nothing else running
-            ev(
-                1510,
-                1,
-                11,
-                Kind::TimerStart {
-                    timer: "a".into(),
-                    expires_ns: 3_000_000,
-                },
-            ),
+            ev(1510, 1, 11, arm(3_000_000)),
             ev(1511, 1, 11, sw(11, 0)),
             ev(3040, 1, 0, sw(0, 11)),
             ev(4000, 1, 11, sw(11, 0)),

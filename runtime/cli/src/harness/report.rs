@@ -175,23 +175,17 @@ fn process_checks(e: &Expect, m: &Measured, add: &mut Add<'_>) {
             m.deadline_miss_share.is_some_and(|x| x <= b),
         );
     }
+    // a list that must be empty: `want` when it is, else what it holds
+    let mut none_of = |name: &str, want: &str, list: &[String], sep: &str| {
+        let ok = list.is_empty();
+        let got = if ok { want.to_string() } else { list.join(sep) };
+        add(name, want.into(), got, ok);
+    };
     if e.no_shm_left == Some(true) {
-        let ok = m.shm_left.is_empty();
-        let got = if ok {
-            "none".to_string()
-        } else {
-            m.shm_left.join(" ")
-        };
-        add("left in shared memory", "none".into(), got, ok);
+        none_of("left in shared memory", "none", &m.shm_left, " ");
     }
     if e.events_logged == Some(true) {
-        let ok = m.unlogged.is_empty();
-        let got = if ok {
-            "all".to_string()
-        } else {
-            m.unlogged.join("; ")
-        };
-        add("faults and recoveries logged", "all".into(), got, ok);
+        none_of("faults and recoveries logged", "all", &m.unlogged, "; ");
     }
 }
 
