@@ -96,18 +96,7 @@ fn any_sharding_merges_to_exactly_the_unsharded_campaign() {
         let dir = tmp(name);
         for i in 0..n {
             let d = dir.display().to_string();
-            let out = runtime(&[
-                "sim",
-                "--scenario",
-                SCENARIO,
-                "--seeds",
-                SEEDS,
-                "--shard",
-                &format!("{i}/{n}"),
-                "--out",
-                &d,
-                "--json",
-            ]);
+            let out = shard_run(SEEDS, &format!("{i}/{n}"), &d, false, &[]);
             let shard = ok(&out, "a shard");
             assert_eq!(shard["shard"]["index"], i);
             assert_eq!(
@@ -125,18 +114,7 @@ fn any_sharding_merges_to_exactly_the_unsharded_campaign() {
         let d = dir.display().to_string();
         let id = id.to_string();
         let out = runtime_env(
-            &[
-                "sim",
-                "--scenario",
-                SCENARIO,
-                "--seeds",
-                SEEDS,
-                "--shard",
-                "auto",
-                "--out",
-                &d,
-                "--json",
-            ],
+            &shard_args(SEEDS, "auto", &d, false),
             &[
                 ("SLURM_ARRAY_TASK_ID", &id),
                 ("SLURM_ARRAY_TASK_MIN", "1"),
@@ -155,13 +133,16 @@ fn any_sharding_merges_to_exactly_the_unsharded_campaign() {
 /// One shard of a campaign of SCENARIO (per seed, or `sums` only), its
 /// summary on stdout as JSON.
 fn shard_run(seeds: &str, shard: &str, out: &str, sums: bool, extra: &[&str]) -> Output {
+    runtime(&[&shard_args(seeds, shard, out, sums)[..], extra].concat())
+}
+
+fn shard_args<'a>(seeds: &'a str, shard: &'a str, out: &'a str, sums: bool) -> Vec<&'a str> {
     let mut a = vec!["sim", "--scenario", SCENARIO, "--seeds", seeds];
     if sums {
         a.push("--sums-only");
     }
     a.extend_from_slice(&["--shard", shard, "--out", out, "--json"]);
-    a.extend_from_slice(extra);
-    runtime(&a)
+    a
 }
 
 /// Three shards of SEEDS in `d` (per seed, or as `sums`), and what a merge

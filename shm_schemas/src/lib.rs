@@ -335,6 +335,20 @@ pub trait Sample:
     }
 }
 
+/// [`Sample::header`] and [`Sample::header_mut`] of a type whose header is
+/// its `header` field.
+#[macro_export]
+macro_rules! header_field {
+    () => {
+        fn header(&self) -> &$crate::Header {
+            &self.header
+        }
+        fn header_mut(&mut self) -> &mut $crate::Header {
+            &mut self.header
+        }
+    };
+}
+
 /// Implements [`Sample`] for a `#[repr(C)]` type with a `header` field:
 /// `sample!(Type, "stream_name", [finite fields], arrays [finite array fields])`.
 #[macro_export]
@@ -343,8 +357,7 @@ macro_rules! sample {
         impl $crate::Sample for $t {
             const NAME: &'static str = $stream;
             $(fn link_key(&self, _tick: u64) -> u64 { self.$k })?
-            fn header(&self) -> &$crate::Header { &self.header }
-            fn header_mut(&mut self) -> &mut $crate::Header { &mut self.header }
+            $crate::header_field!();
             fn validate(&self) -> Result<(), &'static str> {
                 $( if !self.$f.is_finite() { return Err(stringify!($f)); } )*
                 $($( if !self.$a.iter().all(|x| x.is_finite()) { return Err(stringify!($a)); } )*)?
@@ -409,12 +422,7 @@ pub const SENSOR_SHARED_REJECT: u8 = SENSOR_SHARED_NONFINITE | SENSOR_SHARED_NO_
 
 impl Sample for AltimeterSample {
     const NAME: &'static str = Stream::Altimeter.name();
-    fn header(&self) -> &Header {
-        &self.header
-    }
-    fn header_mut(&mut self) -> &mut Header {
-        &mut self.header
-    }
+    header_field!();
     /// A non-finite reading must be flagged; an unflagged one is a fault of
     /// the producer and refused.
     fn validate(&self) -> Result<(), &'static str> {
@@ -445,12 +453,7 @@ pub struct ImuSample {
 
 impl Sample for ImuSample {
     const NAME: &'static str = Stream::Imu.name();
-    fn header(&self) -> &Header {
-        &self.header
-    }
-    fn header_mut(&mut self) -> &mut Header {
-        &mut self.header
-    }
+    header_field!();
     fn validate(&self) -> Result<(), &'static str> {
         if !self.y_i.is_finite() && self.flags & SENSOR_RANGE_NONFINITE == 0 {
             return Err("y_i");
@@ -543,12 +546,7 @@ impl Sample for CameraFrame {
     // a frame's integrity is its header and sequence: 300 KiB are not
     // hashed at 15 Hz (the bench measures what that would cost)
     const CHECKED_BYTES: usize = core::mem::size_of::<Header>() + 32;
-    fn header(&self) -> &Header {
-        &self.header
-    }
-    fn header_mut(&mut self) -> &mut Header {
-        &mut self.header
-    }
+    header_field!();
     fn validate(&self) -> Result<(), &'static str> {
         if self.width as usize * self.height as usize > FRAME_MAX_PIXELS {
             return Err("width");
@@ -597,12 +595,7 @@ impl Sample for BulkSnapshot {
     const NAME: &'static str = "bulk/state";
     // as a frame's: the header and the sequence, not the megabyte
     const CHECKED_BYTES: usize = core::mem::size_of::<Header>() + 16;
-    fn header(&self) -> &Header {
-        &self.header
-    }
-    fn header_mut(&mut self) -> &mut Header {
-        &mut self.header
-    }
+    header_field!();
     fn validate(&self) -> Result<(), &'static str> {
         if self.len as usize > MAX_BULK_STATE_BYTES {
             return Err("len");
@@ -622,12 +615,7 @@ impl Sample for DepthImage {
     const NAME: &'static str = Stream::Depth.name();
     // as a frame's: the header and the metadata, not 1.2 MiB
     const CHECKED_BYTES: usize = core::mem::size_of::<Header>() + 40;
-    fn header(&self) -> &Header {
-        &self.header
-    }
-    fn header_mut(&mut self) -> &mut Header {
-        &mut self.header
-    }
+    header_field!();
     fn validate(&self) -> Result<(), &'static str> {
         if self.width as usize * self.height as usize > FRAME_MAX_PIXELS {
             return Err("width");

@@ -198,13 +198,7 @@ impl Transport {
     ) -> Result<Publisher<T>, TransportError> {
         let ps = self.open_pubsub::<T>(stream)?;
         let ev = self.open_event(stream, &hoverguard_schemas::event_name(&self.run, stream))?;
-        let port = |port: &'static str| {
-            move |source: Source| TransportError::Port {
-                stream,
-                port,
-                source,
-            }
-        };
+        let port = |port: &'static str| port_error(stream, port);
         // a restarted node may find its dead predecessor's slot still taken
         // for a moment: the launcher frees it while this process sets up
         let patience_ns = if self.incarnation > 0 {
@@ -257,13 +251,7 @@ impl Transport {
     ) -> Result<Subscriber<T>, TransportError> {
         let ps = self.open_pubsub::<T>(stream)?;
         let ev = self.open_event(stream, &hoverguard_schemas::event_name(&self.run, stream))?;
-        let port = |port: &'static str| {
-            move |source: Source| TransportError::Port {
-                stream,
-                port,
-                source,
-            }
-        };
+        let port = |port: &'static str| port_error(stream, port);
         let subscriber = ps
             .subscriber_builder()
             .buffer_size(buffer.min(limits_of(stream).subscriber_max_buffer))
@@ -325,4 +313,13 @@ fn open_retrying<T>(
         stream,
         source: last.unwrap_or_else(|| "no attempt was made".into()),
     })
+}
+
+/// The error of making port `port` of `stream`, of its source.
+fn port_error(stream: &'static str, port: &'static str) -> impl Fn(Source) -> TransportError {
+    move |source| TransportError::Port {
+        stream,
+        port,
+        source,
+    }
 }

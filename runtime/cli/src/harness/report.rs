@@ -275,26 +275,11 @@ impl Report {
             "verdict".into(),
         ]];
         for c in &self.cases {
-            if let Some(why) = &c.skipped {
-                rows.push([
-                    c.name.clone(),
-                    "—".into(),
-                    "—".into(),
-                    "—".into(),
-                    "—".into(),
-                    format!("SKIPPED: {why}"),
-                ]);
-                continue;
-            }
-            if let Some(e) = &c.error {
-                rows.push([
-                    c.name.clone(),
-                    "—".into(),
-                    "—".into(),
-                    "—".into(),
-                    "—".into(),
-                    format!("ERROR: {e}"),
-                ]);
+            let unflown = (c.skipped.as_ref().map(|why| format!("SKIPPED: {why}")))
+                .or_else(|| c.error.as_ref().map(|e| format!("ERROR: {e}")));
+            if let Some(verdict) = unflown {
+                let dash = || "—".to_string();
+                rows.push([c.name.clone(), dash(), dash(), dash(), dash(), verdict]);
                 continue;
             }
             for (i, x) in c.checks.iter().enumerate() {

@@ -62,12 +62,7 @@ impl<const W: usize> Default for Bulk<W> {
 impl<const W: usize> Sample for Bulk<W> {
     const NAME: &'static str = "bulk/bench";
     const CHECKED_BYTES: usize = core::mem::size_of::<Header>();
-    fn header(&self) -> &Header {
-        &self.header
-    }
-    fn header_mut(&mut self) -> &mut Header {
-        &mut self.header
-    }
+    hoverguard_schemas::header_field!();
     fn validate(&self) -> Result<(), &'static str> {
         Ok(())
     }
