@@ -239,6 +239,8 @@ struct File {
     /// Inline paths as written: `crate::…`, `super::…`, `self::…`,
     /// `child::…`, with the inline modules they are written in.
     inline: Vec<(Vec<String>, Vec<String>)>,
+    /// The code, stripped, its test modules left out.
+    code: String,
 }
 
 /// (start, end, name) of each inline `mod name { … }` in stripped code.
@@ -428,6 +430,7 @@ fn read_crate(src: &Path) -> Vec<File> {
                 children,
                 uses,
                 inline,
+                code,
             }
         })
         .collect()
@@ -873,4 +876,96 @@ fn libc_is_called_from_one_audited_module_alone() {
         let t = std::fs::read_to_string(root.join(m).join("Cargo.toml")).unwrap();
         assert!(!t.contains("libc"), "{m}/Cargo.toml depends on libc");
     }
+}
+
+/// (lines from `fn` to its closing brace, name) of every function with a
+/// body in stripped `code`.
+fn function_lengths(code: &str) -> Vec<(usize, String)> {
+    let mut out = Vec::new();
+    let mut from = 0;
+    while let Some(at) = find_keyword(&code[from..], "fn").map(|p| from + p) {
+        from = at + 2;
+        let rest = &code[from..];
+        let name: String = rest
+            .trim_start()
+            .chars()
+            .take_while(|c| is_ident(*c))
+            .collect();
+        // the body's `{`: the first at no bracket depth; `<{ N }>` in a
+        // signature is a const generic, not a body
+        let (mut depth, mut body) = (0i32, None);
+        let b = rest.as_bytes();
+        for (k, &c) in b.iter().enumerate() {
+            match c {
+                b'(' | b'[' => depth += 1,
+                b')' | b']' => depth -= 1,
+                b';' if depth == 0 => break,
+                b'{' if depth == 0 => {
+                    let prev = rest[..k].trim_end().chars().next_back();
+                    if matches!(prev, Some('<' | ',')) {
+                        depth += 1;
+                        continue;
+                    }
+                    body = Some(k);
+                    break;
+                }
+                b'}' if depth > 0 => depth -= 1,
+                _ => {}
+            }
+        }
+        let Some(open) = body else { continue };
+        let mut d = 0;
+        let mut close = rest.len();
+        for (k, c) in rest[open..].char_indices() {
+            match c {
+                '{' => d += 1,
+                '}' => {
+                    d -= 1;
+                    if d == 0 {
+                        close = open + k;
+                        break;
+                    }
+                }
+                _ => {}
+            }
+        }
+        let lines = code[at..from + close + 1].lines().count();
+        out.push((lines, name));
+    }
+    out
+}
+
+#[test]
+fn no_file_over_800_lines_and_no_function_over_120() {
+    let root = repo();
+    let t = table(&root.join("tests/layers.toml"));
+    let mut big = Vec::new();
+    for c in t["crates"].as_array().unwrap() {
+        let dir = c["dir"].as_str().unwrap();
+        for f in read_crate(&root.join(dir).join("src")) {
+            let n = f.code.lines().count();
+            if n > 800 {
+                big.push(format!("{dir}/src/{}: {n} lines", f.rel));
+            }
+            for (n, name) in function_lengths(&f.code) {
+                if n > 120 {
+                    big.push(format!("{dir}/src/{}: fn {name}, {n} lines", f.rel));
+                }
+            }
+        }
+    }
+    assert!(
+        big.is_empty(),
+        "too long (test modules aside):\n{}",
+        big.join("\n")
+    );
+}
+
+#[test]
+fn a_function_s_length_is_read_from_fn_to_its_brace() {
+    let code = "fn a() {\n    x;\n}\ntrait T {\n    fn d(&self);\n}\nfn b<const N: usize>(v: [u8; 2]) -> P<{ N }> {\n    if x { y }\n    z\n}\n";
+    assert_eq!(
+        function_lengths(code),
+        [(3, "a".to_string()), (4, "b".to_string())]
+    );
 }

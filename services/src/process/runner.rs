@@ -172,6 +172,31 @@ fn open_ingress<N: Node>(node: &N, name: &'static str) -> Result<Option<UdpIngre
     Ok(Some(i))
 }
 
+/// The datagrams come since the last release, offered to the node before
+/// its step of tick `k`: the lines taken and the datagrams with a rejected
+/// line counted, the first five of those named.
+fn offer_datagrams<N: Node>(
+    node: &mut N,
+    i: &mut UdpIngress,
+    name: &'static str,
+    k: u64,
+    lines: &mut u64,
+    bad: &mut u64,
+) -> Result<(), ProcessError> {
+    i.drain(|d| {
+        let (n, e) = node.offer(d);
+        *lines += n as u64;
+        if let Some(e) = e {
+            *bad += 1;
+            if *bad <= 5 {
+                eprintln!("{name}: a datagram before tick {k} was partly rejected: {e}");
+            }
+        }
+    })
+    .map(|_| ())
+    .map_err(|source| ProcessError::Ingress { node: name, source })
+}
+
 /// A process fault of the test harness, acted out here (`runtime inject`).
 fn act_injected(name: &str, k: u64) -> Result<(), ProcessError> {
     match signals::injected() {
@@ -272,23 +297,7 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<(), ProcessError> 
         }
         mark_due(&mut due, &mut cursors, k);
         if let Some(i) = ingress.as_mut() {
-            i.drain(|d| {
-                let (n, e) = node.offer(d);
-                lines += n as u64;
-                if let Some(e) = e {
-                    bad += 1;
-                    if bad <= 5 {
-                        eprintln!(
-                            "{}: a datagram before tick {k} was partly rejected: {e}",
-                            decl.name
-                        );
-                    }
-                }
-            })
-            .map_err(|source| ProcessError::Ingress {
-                node: decl.name,
-                source,
-            })?;
+            offer_datagrams(&mut node, i, decl.name, k, &mut lines, &mut bad)?;
         }
         let ctx = TickCtx::new(k, &due);
         let mut loans = N::Out::loan(&mut outs)?;
