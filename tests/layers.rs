@@ -134,21 +134,7 @@ fn drop_test_modules(s: &str) -> String {
         match (semi, brace) {
             (Some(s), b) if b.is_none_or(|b| s < b) => rest = &after[skip + s + 1..],
             (_, Some(b)) => {
-                let mut depth = 0;
-                let mut end = item.len();
-                for (k, c) in item[b..].char_indices() {
-                    match c {
-                        '{' => depth += 1,
-                        '}' => {
-                            depth -= 1;
-                            if depth == 0 {
-                                end = b + k + 1;
-                                break;
-                            }
-                        }
-                        _ => {}
-                    }
-                }
+                let end = matching_brace(item, b).map_or(item.len(), |c| c + 1);
                 rest = &after[skip + end..];
             }
             _ => rest = "",
@@ -156,6 +142,24 @@ fn drop_test_modules(s: &str) -> String {
     }
     out.push_str(rest);
     out
+}
+
+/// The byte of the `}` that closes the `{` at byte `open` of `s`.
+fn matching_brace(s: &str, open: usize) -> Option<usize> {
+    let mut depth = 0;
+    for (k, c) in s[open..].char_indices() {
+        match c {
+            '{' => depth += 1,
+            '}' => {
+                depth -= 1;
+                if depth == 0 {
+                    return Some(open + k);
+                }
+            }
+            _ => {}
+        }
+    }
+    None
 }
 
 fn is_ident(c: char) -> bool {
@@ -260,19 +264,8 @@ fn inline_modules(code: &str) -> Vec<(usize, usize, String)> {
             continue;
         }
         let open = code.len() - rest.len();
-        let mut depth = 0;
-        for (k, c) in code[open..].char_indices() {
-            match c {
-                '{' => depth += 1,
-                '}' => {
-                    depth -= 1;
-                    if depth == 0 {
-                        out.push((open, open + k, name.clone()));
-                        break;
-                    }
-                }
-                _ => {}
-            }
+        if let Some(close) = matching_brace(code, open) {
+            out.push((open, close, name.clone()));
         }
     }
     out
@@ -914,21 +907,7 @@ fn function_lengths(code: &str) -> Vec<(usize, String)> {
             }
         }
         let Some(open) = body else { continue };
-        let mut d = 0;
-        let mut close = rest.len();
-        for (k, c) in rest[open..].char_indices() {
-            match c {
-                '{' => d += 1,
-                '}' => {
-                    d -= 1;
-                    if d == 0 {
-                        close = open + k;
-                        break;
-                    }
-                }
-                _ => {}
-            }
-        }
+        let close = matching_brace(rest, open).unwrap_or(rest.len() - 1);
         let lines = code[at..from + close + 1].lines().count();
         out.push((lines, name));
     }

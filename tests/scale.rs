@@ -4,6 +4,8 @@
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
+mod common;
+use common::assert_usage;
 
 fn runtime_env(args: &[&str], env: &[(&str, &str)]) -> Output {
     let mut c = Command::new(env!("CARGO_BIN_EXE_runtime"));
@@ -175,14 +177,6 @@ fn assert_wrong_sets_refused(d: &str, sums: bool) -> impl Fn(u64) -> String + '_
         &["other/shard-1-of-3.json", "scenario hash"],
     );
     f
-}
-
-fn assert_usage(out: &Output, needles: &[&str]) {
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "exit 2 expected: {err}");
-    for n in needles {
-        assert!(err.contains(n), "`{n}` not in: {err}");
-    }
 }
 
 #[test]

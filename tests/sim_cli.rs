@@ -4,6 +4,7 @@ use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 mod common;
+use common::assert_usage;
 
 fn runtime(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_runtime"))
@@ -180,14 +181,6 @@ fn out_dir_has_trace_summary_and_figures() {
     }
 }
 
-fn assert_usage_error(out: &Output, needles: &[&str]) {
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "stderr: {err}");
-    for n in needles {
-        assert!(err.contains(n), "`{n}` missing from: {err}");
-    }
-}
-
 #[test]
 fn bad_input_exits_2_and_names_the_problem() {
     let d = tmp("bad");
@@ -195,7 +188,7 @@ fn bad_input_exits_2_and_names_the_problem() {
     let text = String::from_utf8(show.stdout).unwrap();
     let bad = d.join("bad.toml");
     std::fs::write(&bad, text.replace("kp1 = 1.0", "kp1 = \"stiff\"")).unwrap();
-    assert_usage_error(
+    assert_usage(
         &runtime(&["sim", "--scenario", bad.to_str().unwrap()]),
         &["bad.toml", "kp1"],
     );
@@ -208,23 +201,23 @@ fn bad_input_exits_2_and_names_the_problem() {
         ),
     )
     .unwrap();
-    assert_usage_error(
+    assert_usage(
         &runtime(&["sim", "--scenario", neg.to_str().unwrap()]),
         &["neg.toml", "plant.mass", "positive"],
     );
-    assert_usage_error(
+    assert_usage(
         &runtime(&["sim", "--set", "outer.kq1=2"]),
         &["--set outer.kq1", "no field `kq1`"],
     );
-    assert_usage_error(
+    assert_usage(
         &runtime(&["sim", "--set", "outer.kp1=true"]),
         &["--set outer.kp1", "expected a number", "a boolean"],
     );
-    assert_usage_error(
+    assert_usage(
         &runtime(&["sim", "--scenario", "no-such-scenario"]),
         &["no-such-scenario", "paper-sim"],
     );
-    assert_usage_error(&runtime(&["sim", "--seeds", "5..5"]), &["--seeds", "empty"]);
+    assert_usage(&runtime(&["sim", "--seeds", "5..5"]), &["--seeds", "empty"]);
 }
 
 #[test]

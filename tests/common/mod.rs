@@ -24,3 +24,12 @@ pub fn paper_ftc1_into(out: &str) -> [&str; 7] {
         out,
     ]
 }
+
+/// An exit 2 whose stderr names each of `needles`.
+pub fn assert_usage(out: &std::process::Output, needles: &[&str]) {
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "exit 2 expected: {err}");
+    for n in needles {
+        assert!(err.contains(n), "`{n}` not in: {err}");
+    }
+}
