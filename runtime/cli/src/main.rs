@@ -341,6 +341,22 @@ struct Flying<'a> {
     lanes: Lanes,
 }
 
+/// Where a campaign's results go: `--out`'s folder, and `--json` on stdout.
+#[derive(Clone, Copy)]
+struct Out<'a> {
+    out: Option<&'a std::path::Path>,
+    json: bool,
+}
+
+impl<'a> Out<'a> {
+    fn of(a: &'a SimArgs) -> Self {
+        Self {
+            out: a.out.as_deref(),
+            json: a.json,
+        }
+    }
+}
+
 /// `sim --seeds … --sweep KEY=V1,V2,…`: one campaign per value, side by side.
 fn sweep(
     s: &Scenario,
@@ -522,30 +538,20 @@ fn sim(a: SimArgs) -> Result<()> {
     };
     let rng = a.rng.unwrap_or(s.rng);
     let laws = a.controller.list();
+    let how = Flying {
+        laws: &laws,
+        rng,
+        lanes: a.lanes,
+    };
     if a.sums_only {
         let range = a.seeds.clone().expect("clap: --sums-only requires --seeds");
-        let how = Flying {
-            laws: &laws,
-            rng,
-            lanes: a.lanes,
-        };
-        return sim_sums(&s, a.shard.as_ref(), range, &how, a.out.as_deref(), a.json);
+        return sim_sums(&s, a.shard.as_ref(), range, &how, Out::of(&a));
     }
     if let Some(spec) = &a.shard {
         let range = a.seeds.clone().expect("clap: --shard requires --seeds");
-        let how = Flying {
-            laws: &laws,
-            rng,
-            lanes: a.lanes,
-        };
-        return sim_shard(&s, spec, range, &how, a.out.as_deref(), a.json);
+        return sim_shard(&s, spec, range, &how, Out::of(&a));
     }
     if let Some(sw) = &a.sweep {
-        let how = Flying {
-            laws: &laws,
-            rng,
-            lanes: a.lanes,
-        };
         return sweep(&s, sw, &seeds, &how, a.out.as_deref(), a.json);
     }
     let campaign = seeds.len() > 1;
@@ -623,8 +629,7 @@ fn sim_shard(
     spec: &shard::ShardSpec,
     range: std::ops::Range<u64>,
     how: &Flying<'_>,
-    out: Option<&std::path::Path>,
-    json: bool,
+    Out { out, json }: Out<'_>,
 ) -> Result<()> {
     let (laws, rng, lanes) = (how.laws, how.rng, how.lanes);
     let info = shard::resolve(spec, &|k| std::env::var(k).ok())?;
@@ -671,8 +676,7 @@ fn sim_sums(
     spec: Option<&shard::ShardSpec>,
     range: std::ops::Range<u64>,
     how: &Flying<'_>,
-    out: Option<&std::path::Path>,
-    json: bool,
+    Out { out, json }: Out<'_>,
 ) -> Result<()> {
     let (laws, rng, lanes) = (how.laws, how.rng, how.lanes);
     let info = spec
