@@ -8,6 +8,7 @@
 //! timed in the same interleaved rounds. `HOVERGUARD_SCALE_FLIGHTS` sets the
 //! size of the big campaign (default 10⁶).
 
+use hoverguard_runtime::hist::median;
 use hoverguard_runtime::lanes::Lanes;
 use hoverguard_services::plant::{Plant, PlantConfig, PlantInput};
 use std::hint::black_box;
@@ -43,10 +44,6 @@ fn timed(bin: &Path, args: &[&str]) -> (f64, f64, u64) {
         .and_then(|v| v["elapsed_s"].as_f64())
         .unwrap_or(f64::NAN);
     (wall, inside, rss)
-}
-
-fn median(v: Vec<f64>) -> f64 {
-    hoverguard_runtime::hist::median(&v)
 }
 
 /// ns per plant-tick of `Plant::step_many` on 48 plants at `lanes`, best of 20.
@@ -134,10 +131,10 @@ fn main() {
         }
     }
     println!("\npaper-sim, 1000 seeds × 3 laws, {threads} threads, {rounds} interleaved rounds (s inside the run; wall with process start):");
-    let scalar = median(runs.iter().find(|r| r.0 == "scalar").unwrap().2.clone());
+    let scalar = median(&runs.iter().find(|r| r.0 == "scalar").unwrap().2);
     let mut camp = serde_json::Map::new();
     for (name, wall, inside) in &runs {
-        let m = median(inside.clone());
+        let m = median(inside);
         let (lo, hi) = (
             inside.iter().copied().fold(f64::INFINITY, f64::min),
             inside.iter().copied().fold(f64::NEG_INFINITY, f64::max),
@@ -145,13 +142,13 @@ fn main() {
         let per_core = 3000.0 / m / threads as f64;
         println!(
             "  {name:<9} median {m:.3} s (range {lo:.3}–{hi:.3}; wall {:.3}), {:.0} flights/s/core, {:.2}× scalar",
-            median(wall.clone()),
+            median(wall),
             per_core,
             scalar / m
         );
         camp.insert(
             name.clone(),
-            serde_json::json!({"median_s": m, "min_s": lo, "max_s": hi, "wall_median_s": median(wall.clone()),
+            serde_json::json!({"median_s": m, "min_s": lo, "max_s": hi, "wall_median_s": median(wall),
                 "flights_per_s_per_core": per_core, "speedup_over_scalar": scalar / m}),
         );
     }
@@ -174,7 +171,7 @@ fn main() {
                 q.iter().copied().fold(f64::INFINITY, f64::min),
                 q.iter().copied().fold(f64::NEG_INFINITY, f64::max),
             );
-            let m = median(q);
+            let m = median(&q);
             println!("  {name:<7} / {r:<9} {m:.3} ({lo:.3}–{hi:.3})");
             paired.insert(
                 format!("{name}/{r}"),
@@ -255,7 +252,7 @@ fn main() {
         let mut args = vec!["merge"];
         args.extend(files.iter().map(String::as_str));
         args.push("--json");
-        let m = median((0..3).map(|_| timed(&bin, &args).0).collect());
+        let m = median(&(0..3).map(|_| timed(&bin, &args).0).collect::<Vec<_>>());
         let bytes: u64 = files
             .iter()
             .map(|f| std::fs::metadata(f).map_or(0, |m| m.len()))

@@ -18,7 +18,7 @@
 
 use iceoryx2::config::Config;
 use iceoryx2::prelude::{FileName, Path as IoxPath, SemanticString};
-use rustix::fs::FlockOperation;
+use rustix::fs::{flock, FlockOperation};
 use std::fs::File;
 use std::os::unix::fs::{DirBuilderExt, MetadataExt};
 use std::path::{Path, PathBuf};
@@ -207,8 +207,9 @@ pub struct RunSpace {
     lock: Option<File>,
 }
 
-fn flock(f: &File, op: FlockOperation) -> bool {
-    rustix::fs::flock(f, op).is_ok()
+/// Whether this process may take the run's lock alone: no other holds it.
+fn alone(lock: &File) -> bool {
+    flock(lock, FlockOperation::NonBlockingLockExclusive).is_ok()
 }
 
 impl RunSpace {
@@ -235,9 +236,8 @@ impl RunSpace {
             .write(true)
             .open(dir.join(".lock"))
             .map_err(io)?;
-        if !flock(&lock, FlockOperation::LockShared) {
-            return Err(io(std::io::Error::last_os_error()));
-        }
+        // rustix calls the kernel directly: its error is returned, not in errno
+        flock(&lock, FlockOperation::LockShared).map_err(|e| io(e.into()))?;
         let config = run_config(&dir, run)?;
         // the iox2 CLI reads ./config/iceoryx2.toml: a copy lets it see the run
         let cfg_dir = dir.join("config");
@@ -324,7 +324,7 @@ impl Drop for RunSpace {
     /// The last process of a run removes its files.
     fn drop(&mut self) {
         if let Some(lock) = self.lock.take() {
-            if flock(&lock, FlockOperation::NonBlockingLockExclusive) {
+            if alone(&lock) {
                 remove_run(&self.dir, &self.run);
             }
         }
@@ -387,7 +387,7 @@ fn sweep_dead_runs(root: &Path, except: &str) {
             continue;
         }
         let free = match File::options().write(true).open(dir.join(".lock")) {
-            Ok(lock) => flock(&lock, FlockOperation::NonBlockingLockExclusive),
+            Ok(lock) => alone(&lock),
             Err(_) => true,
         };
         if free {
@@ -406,7 +406,7 @@ pub fn runs() -> Vec<(String, bool)> {
             .write(true)
             .open(e.path().join(".lock"))
             .is_ok_and(|f| {
-                let free = flock(&f, FlockOperation::NonBlockingLockExclusive);
+                let free = alone(&f);
                 !free
             });
         v.push((name, held));

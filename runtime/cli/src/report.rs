@@ -206,7 +206,7 @@ pub fn write_trace(path: &Path, rows: &[TraceRow]) -> Result<()> {
     for r in rows {
         w.row(r)?;
     }
-    let bytes = w.into_bytes()?;
+    let bytes = w.into_inner()?;
     hoverguard_runtime::files::write_atomic(path, &bytes)
         .with_context(|| format!("cannot write {}", path.display()))
 }

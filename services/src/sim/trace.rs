@@ -116,6 +116,7 @@ impl<W: std::io::Write> TraceWriter<W> {
         self.0.serialize(r)
     }
 
+    /// Hands what is buffered to the file (the launcher does, mid-flight).
     pub fn flush(&mut self) -> std::io::Result<()> {
         self.0.flush()
     }
@@ -123,13 +124,6 @@ impl<W: std::io::Write> TraceWriter<W> {
     /// The writer, flushed.
     pub fn into_inner(self) -> csv::Result<W> {
         self.0.into_inner().map_err(|e| e.into_error().into())
-    }
-}
-
-impl TraceWriter<Vec<u8>> {
-    /// The whole file, for an atomic write.
-    pub fn into_bytes(self) -> csv::Result<Vec<u8>> {
-        self.into_inner()
     }
 }
 
@@ -161,8 +155,7 @@ mod tests {
         };
         let mut w = TraceWriter::new(Vec::new()).unwrap();
         w.row(&r).unwrap();
-        w.flush().unwrap();
-        let text = String::from_utf8(w.into_bytes().unwrap()).unwrap();
+        let text = String::from_utf8(w.into_inner().unwrap()).unwrap();
         let line = text.lines().nth(1).unwrap();
         assert_eq!(
             line,
