@@ -153,15 +153,38 @@ fn alive(pid: u32) -> bool {
     }
 }
 
-fn spawn_launch(args: &[&str], cwd: &Path) -> Child {
-    Command::new(runtime_bin())
-        .arg("launch")
-        .args(args)
-        .current_dir(cwd)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("start runtime launch")
+/// A running `runtime launch`. Dropped unfinished (a test failed while it
+/// flew), it stops the flight in order, so that nothing of it is left for
+/// the next test to find.
+struct Launched(Option<Child>);
+
+impl Launched {
+    fn id(&self) -> u32 {
+        self.0.as_ref().map_or(0, Child::id)
+    }
+}
+
+impl Drop for Launched {
+    fn drop(&mut self) {
+        if let Some(c) = self.0.take() {
+            signal(c.id() as i32, Signal::TERM);
+            // read its pipes to the end, so that its last words never block it
+            let _ = c.wait_with_output();
+        }
+    }
+}
+
+fn spawn_launch(args: &[&str], cwd: &Path) -> Launched {
+    Launched(Some(
+        Command::new(runtime_bin())
+            .arg("launch")
+            .args(args)
+            .current_dir(cwd)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("start runtime launch"),
+    ))
 }
 
 /// Waits until the launcher has its five children; returns them by name.
@@ -169,11 +192,14 @@ fn wait_for_group(launcher: u32) -> Vec<(u32, String, char)> {
     wait_for_n(launcher, 5)
 }
 
+/// Waits until the launcher has `n` children, each past its exec: a child
+/// still named `runtime` is forked but not yet its service.
 fn wait_for_n(launcher: u32, n: usize) -> Vec<(u32, String, char)> {
     let t0 = Instant::now();
     loop {
         let c = children(launcher);
-        if c.len() == n || t0.elapsed() > Duration::from_secs(10) {
+        let execed = c.iter().all(|k| k.1 != "runtime");
+        if (c.len() == n && execed) || t0.elapsed() > Duration::from_secs(10) {
             return c;
         }
         std::thread::sleep(Duration::from_millis(20));
@@ -207,7 +233,8 @@ fn service_args(
     .to_args()
 }
 
-fn finish(child: Child) -> Output {
+fn finish(mut l: Launched) -> Output {
+    let child = l.0.take().expect("a launcher not yet finished");
     child.wait_with_output().expect("launcher output")
 }
 
