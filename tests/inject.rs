@@ -2,10 +2,12 @@
 //! tests/campaigns/ through `runtime inject`, as real processes; each case
 //! must hold its expectations and its twin (mitigation off) must break one.
 
+use common::named;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::Mutex;
+mod common;
 
 /// Launched flights pin their loops to the control CPU: one campaign at a time.
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
@@ -25,6 +27,18 @@ fn tmp(name: &str) -> PathBuf {
     d
 }
 
+/// The JSON file a run `o` wrote; when there is none, what the run said.
+fn written_json(path: &Path, o: &std::process::Output) -> Value {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| {
+        panic!(
+            "no {} ({e}): {}",
+            path.display(),
+            String::from_utf8_lossy(&o.stderr)
+        )
+    });
+    serde_json::from_str(&text).unwrap()
+}
+
 /// Runs one campaign (with `extra` flags) and returns its report.
 fn inject(file: &str, extra: &[&str]) -> (std::process::Output, Value, PathBuf) {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
@@ -38,15 +52,7 @@ fn inject(file: &str, extra: &[&str]) -> (std::process::Output, Value, PathBuf) 
         .current_dir(&out)
         .output()
         .unwrap();
-    let report: Value = serde_json::from_str(
-        &std::fs::read_to_string(out.join("report.json")).unwrap_or_else(|e| {
-            panic!(
-                "{file}: no report.json ({e}): {}",
-                String::from_utf8_lossy(&o.stderr)
-            )
-        }),
-    )
-    .unwrap();
+    let report = written_json(&out.join("report.json"), &o);
     (o, report, out)
 }
 
@@ -63,12 +69,7 @@ fn assert_cases(file: &str, extra: &[&str], names: &[&str]) -> Value {
         .map(|c| c["name"].as_str().unwrap())
         .collect();
     for n in names {
-        let c = r["cases"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .find(|c| c["name"] == *n)
-            .unwrap_or_else(|| panic!("{file}: no case `{n}`"));
+        let c = named(&r["cases"], n).unwrap_or_else(|| panic!("{file}: no case `{n}`"));
         if fifo_skipped.contains(n) {
             eprintln!("{file}: `{n}` skipped: {}", c["skipped"]);
             continue;
@@ -124,12 +125,7 @@ fn sensor_campaign() {
         &["paper-bursts", "ramp", "negative", "garbage-nan", "spikes"],
     );
     // NaN garbage: flagged and rejected, counted
-    let c = r["cases"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|c| c["name"] == "garbage-nan")
-        .unwrap();
+    let c = named(&r["cases"], "garbage-nan").unwrap();
     assert!(c["case_measured"]["rejected_readings"].as_u64().unwrap() >= 20);
 }
 
@@ -140,12 +136,7 @@ fn transport_campaign_corruption_is_never_acted_on() {
         &[],
         &["vision-drop-20", "altimeter-delay", "thrust-corrupt"],
     );
-    let c = r["cases"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|c| c["name"] == "thrust-corrupt")
-        .unwrap();
+    let c = named(&r["cases"], "thrust-corrupt").unwrap();
     // the injector's (stream, seq) log against the consumers' logs
     let m = &c["case_measured"];
     assert!(m["corrupted"].as_u64().unwrap() >= 50, "{m}");
@@ -245,15 +236,7 @@ fn chaos(seed: u64, extra: &[&str], out: &Path) -> (std::process::Output, Value)
         .current_dir(out.parent().unwrap())
         .output()
         .unwrap();
-    let r: Value = serde_json::from_str(
-        &std::fs::read_to_string(out.join("chaos.json")).unwrap_or_else(|e| {
-            panic!(
-                "no chaos.json ({e}): {}",
-                String::from_utf8_lossy(&o.stderr)
-            )
-        }),
-    )
-    .unwrap();
+    let r = written_json(&out.join("chaos.json"), &o);
     (o, r)
 }
 

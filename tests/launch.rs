@@ -482,12 +482,7 @@ fn sigkill_of_a_child_under_restart_never_is_named_and_stops_the_group() {
     assert!(kids.iter().all(|k| !alive(k.0)), "the group was stopped");
     let summary = summary_of(&cwd.join("run"));
     assert_no_foreign_signal(&summary, &["sensors"]);
-    let sensors = summary["services"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|e| e["name"] == "sensors")
-        .unwrap();
+    let sensors = common::named(&summary["services"], "sensors").unwrap();
     assert_eq!(
         sensors["signal"],
         Signal::KILL.as_raw(),
@@ -599,32 +594,21 @@ fn hold_policy_flies_on_and_counts_held_samples() {
 #[test]
 fn bad_launch_input_exits_2() {
     let cwd = tmp("badlaunch");
-    let out = finish(spawn_launch(
-        &["--set", "timing.phase_inner_us=20000"],
-        &cwd,
-    ));
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "{err}");
+    let refused = |args: &[&str], needles: &[&str]| {
+        common::assert_usage(&finish(spawn_launch(args, &cwd)), needles)
+    };
     // the old path still sets the phase; the error names the new one
-    assert!(
-        err.contains("timing.phase_us.inner") && err.contains("tick"),
-        "{err}"
+    refused(
+        &["--set", "timing.phase_inner_us=20000"],
+        &["timing.phase_us.inner", "tick"],
     );
-    let out = finish(spawn_launch(&["--scenario", "nowhere.toml"], &cwd));
-    assert_eq!(out.status.code(), Some(2));
+    refused(&["--scenario", "nowhere.toml"], &[]);
     // a faster clock only where the flight is data
-    let out = finish(spawn_launch(
+    refused(
         &["--time-scale", "4", "--set", "timing.on_timeout=hold"],
-        &cwd,
-    ));
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "{err}");
-    assert!(
-        err.contains("--time-scale 4") && err.contains("hold"),
-        "{err}"
+        &["--time-scale 4", "hold"],
     );
-    let out = finish(spawn_launch(&["--time-scale", "0"], &cwd));
-    assert_eq!(out.status.code(), Some(2));
+    refused(&["--time-scale", "0"], &[]);
 }
 
 /// A normal user to fly as, from root: `HOVERGUARD_TEST_USER`, by default
@@ -1202,18 +1186,19 @@ fn survival_under_hold_sigkill_of_each_service_mid_flight() {
         "--controller",
         "ftc1",
     ];
-    let (base, out) = fly_and("hold-base", &args, 0, |_| {});
-    succeeded(out, "the run");
     // the first kill comes about 2 s into the flight (1 s start-up, then
     // 3 s), the others every 1.5 s after it
     let kill_t = 2.0;
-    let base_rmse = rmse_from(&trace_tz(&base), kill_t);
     let victims = services();
     let (dir, out) = fly_and("hold-each", &args, 3000, |k| {
         kill_each_in_turn(k, &victims, 1500)
     });
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "kill each: {err}");
+    // without a kill: the lockstep run of the same scenario, which a flight
+    // under `hold` that misses nothing equals
+    sim_trace(&dir, "ftc1");
+    let base_rmse = rmse_from(&trace_tz(&dir.parent().unwrap().join("sim")), kill_t);
     let ev = events_of(&dir);
     for victim in &victims {
         for kind in ["failure", "restart", "rejoined"] {

@@ -134,6 +134,17 @@ fn any_sharding_merges_to_exactly_the_unsharded_campaign() {
 
 /// One shard of a campaign of SCENARIO (per seed, or `sums` only), its
 /// summary on stdout as JSON.
+/// `runtime sim` of the campaign of SEEDS, with `extra`.
+fn campaign(extra: &[&str]) -> Output {
+    runtime(
+        &[
+            &["sim", "--scenario", SCENARIO, "--seeds", SEEDS][..],
+            extra,
+        ]
+        .concat(),
+    )
+}
+
 fn shard_run(seeds: &str, shard: &str, out: &str, sums: bool, extra: &[&str]) -> Output {
     runtime(&[&shard_args(seeds, shard, out, sums)[..], extra].concat())
 }
@@ -235,19 +246,7 @@ fn bad_shard_sets_are_refused_naming_the_seeds_or_the_files() {
 fn an_interrupted_campaign_flies_only_the_missing_shards() {
     let dir = tmp("resume");
     let d = dir.display().to_string();
-    let run = |i: u64| {
-        runtime(&[
-            "sim",
-            "--scenario",
-            SCENARIO,
-            "--seeds",
-            SEEDS,
-            "--shard",
-            &format!("{i}/4"),
-            "--out",
-            &d,
-        ])
-    };
+    let run = |i: u64| campaign(&["--shard", &format!("{i}/4"), "--out", &d]);
     assert!(run(0).status.success() && run(2).status.success());
     let before = std::fs::read(format!("{d}/shard-0-of-4.json")).unwrap();
     // the second pass: 0 and 2 are there and are not flown again
@@ -373,18 +372,7 @@ fn a_sweep_flies_every_point_on_the_same_seeds_and_its_shards_merge_exactly() {
 
 #[test]
 fn every_simd_level_flies_the_same_campaign_and_a_missing_one_is_refused() {
-    let fly = |l: &str| {
-        runtime(&[
-            "sim",
-            "--scenario",
-            SCENARIO,
-            "--seeds",
-            SEEDS,
-            "--lanes",
-            l,
-            "--json",
-        ])
-    };
+    let fly = |l: &str| campaign(&["--lanes", l, "--json"]);
     let at = |l: &str| comparable(ok(&fly(l), l));
     let scalar = at("scalar");
     assert_eq!(at("auto"), scalar);

@@ -60,6 +60,16 @@ fn submit_and_wait(kind: &str, out: &Path, args: &[&str]) -> (Value, u64, u64) {
 }
 
 /// (job name, state) of the jobs from `first` on, as `sacct` reports them.
+/// The merge is what `runtime sim` gives for the campaign unsharded.
+fn assert_equals_unsharded(merged: Value, runtime: &str, campaign: &[&str]) {
+    let whole: Value = serde_json::from_str(&sh(Command::new(runtime)
+        .arg("sim")
+        .args(campaign)
+        .arg("--json")))
+    .unwrap();
+    assert_eq!(comparable(merged), comparable(whole));
+}
+
 fn sacct(first: u64) -> Vec<(String, String)> {
     // jobcomp/filetxt: sacct reads job completions, no database
     let out = Command::new("sacct")
@@ -110,12 +120,7 @@ fn job_arrays_from_1_merge_to_the_unsharded_run_on_a_real_cluster() {
     for i in 0..4 {
         assert!(base.join(format!("campaign/shard-{i}-of-4.json")).is_file());
     }
-    let whole: Value = serde_json::from_str(&sh(Command::new(runtime)
-        .arg("sim")
-        .args(campaign)
-        .arg("--json")))
-    .unwrap();
-    assert_eq!(comparable(merged), comparable(whole));
+    assert_equals_unsharded(merged, runtime, &campaign);
 
     // the same campaign as sums: the shards and the merge hold no per-seed values
     let sums = [
@@ -131,12 +136,7 @@ fn job_arrays_from_1_merge_to_the_unsharded_run_on_a_real_cluster() {
     assert_eq!(completed(&jobs, "hg-merge"), 1, "sacct: {jobs:?}");
     assert_eq!(merged["kind"], "campaign-sums");
     assert_eq!(merged["seed_ranges"], serde_json::json!([[0, 37]]));
-    let whole: Value = serde_json::from_str(&sh(Command::new(runtime)
-        .arg("sim")
-        .args(sums)
-        .arg("--json")))
-    .unwrap();
-    assert_eq!(comparable(merged), comparable(whole));
+    assert_equals_unsharded(merged, runtime, &sums);
 
     let sweep = [
         "--scenario",

@@ -116,6 +116,9 @@ pub struct SubLoop {
     pub owner: &'static str,
 }
 
+/// How a check of the graph names what is wrong: at a field, why.
+type Bad<'a> = &'a dyn Fn(&str, String) -> ScenarioError;
+
 /// The nodes and sub-rates of a flight.
 #[derive(Clone)]
 pub struct Graph {
@@ -420,11 +423,7 @@ impl Graph {
     }
 
     /// Every loop a `timing` table names exists, and priorities are FIFO's.
-    fn check_names(
-        &self,
-        s: &Scenario,
-        bad: &dyn Fn(&str, String) -> ScenarioError,
-    ) -> Result<(), ScenarioError> {
+    fn check_names(&self, s: &Scenario, bad: Bad<'_>) -> Result<(), ScenarioError> {
         let named = s
             .timing
             .phase_us
@@ -460,11 +459,7 @@ impl Graph {
 
     /// One producer a stream, none reading its own output, every input
     /// published, every phase inside the tick.
-    fn check_streams(
-        &self,
-        s: &Scenario,
-        bad: &dyn Fn(&str, String) -> ScenarioError,
-    ) -> Result<(), ScenarioError> {
+    fn check_streams(&self, s: &Scenario, bad: Bad<'_>) -> Result<(), ScenarioError> {
         let mut seen: BTreeMap<&str, &str> = BTreeMap::new();
         for n in &self.nodes {
             let (ins, outs) = (n.inputs(), n.outputs());
@@ -511,11 +506,7 @@ impl Graph {
     }
 
     /// Phases follow every edge: a producer wakes before its consumer.
-    fn check_phases(
-        &self,
-        s: &Scenario,
-        bad: &dyn Fn(&str, String) -> ScenarioError,
-    ) -> Result<(), ScenarioError> {
+    fn check_phases(&self, s: &Scenario, bad: Bad<'_>) -> Result<(), ScenarioError> {
         for e in self.edges() {
             let (p, c) = (&self.nodes[e.producer], &self.nodes[e.consumer]);
             // a leading consumer publishes first and then waits for its input
@@ -541,11 +532,7 @@ impl Graph {
     }
 
     /// A leading node publishes 1 to its releases' spacing in ticks later.
-    fn check_leads(
-        &self,
-        s: &Scenario,
-        bad: &dyn Fn(&str, String) -> ScenarioError,
-    ) -> Result<(), ScenarioError> {
+    fn check_leads(&self, s: &Scenario, bad: Bad<'_>) -> Result<(), ScenarioError> {
         if let Ok(sched) = self.try_schedule(s) {
             for n in self.nodes.iter().filter(|n| n.kind.lead() > 0) {
                 let Ok(id) = sched.id(n.name) else { continue };
@@ -577,10 +564,7 @@ impl Graph {
     }
 
     /// No two nodes feed each other within a tick.
-    fn check_order(
-        &self,
-        bad: &dyn Fn(&str, String) -> ScenarioError,
-    ) -> Result<(), ScenarioError> {
+    fn check_order(&self, bad: Bad<'_>) -> Result<(), ScenarioError> {
         let order = self.lockstep_order(&[]);
         let pos = |i: usize| order.iter().position(|&o| o == i).unwrap_or(0);
         for e in self.edges() {

@@ -165,6 +165,8 @@ pub struct BatchIo<'a, N: Node> {
     pub(crate) wiring: &'a [Wiring<N>],
     /// The tick whose samples the outputs are (stamped into their headers).
     pub(crate) tick: u64,
+    /// The level at which the batch steps in lanes (`crate::lanes`).
+    pub(crate) lanes: hoverguard_runtime::lanes::Lanes,
 }
 
 impl<N: Node> BatchIo<'_, N> {
@@ -192,7 +194,7 @@ impl<N: Node> BatchIo<'_, N> {
 /// A node's whole state as one fixed-size plain sample: random generators,
 /// filters, integrators, queues, open alarm episodes. Restoring it into a
 /// node built from the same scenario continues the flight bit for bit.
-pub trait NodeState<N>: bytemuck::Pod + Default + Send {
+pub trait NodeState<N>: bytemuck::Pod + Send {
     fn of(n: &N) -> Self;
     fn restore_into(&self, n: &mut N);
 }
@@ -206,37 +208,37 @@ impl<N> NodeState<N> for () {
 /// A node whose arithmetic a batch runs in SIMD lanes (`crate::lanes`):
 /// its bookkeeping per flight, its step's one text over the lanes. Each
 /// flight is bit for bit what its lone `step` makes.
-pub(crate) trait InLanes: Node {
+/// Its lanes take their constants from the node (`AsRef`): a PI, a law, a
+/// detector.
+pub(crate) trait InLanes: Node + AsRef<<Self::Lanes as LanesOf>::Consts> {
     /// The step's lanes, of `self`'s constants.
     type Lanes: LanesOf;
     /// What a flight's bookkeeping keeps for its output.
     type Kept: Copy + Default;
-    /// The level this node's batch steps at, and the constants of its lanes.
-    fn consts(
-        &self,
-    ) -> (
-        hoverguard_runtime::lanes::Lanes,
-        &<Self::Lanes as LanesOf>::Consts,
-    );
-    /// The flight's bookkeeping, its inputs into lane `i`.
+    /// The flight's bookkeeping, its inputs into lane `at.i`.
     fn set(
         &mut self,
-        tick: u64,
-        l: &mut Self::Lanes,
-        i: usize,
-        input: <Self::In as Ports>::Refs<'_>,
-        out: <Self::Out as Ports>::Muts<'_>,
+        at: LaneOf<'_, Self>,
+        input: Ins<'_, Self>,
+        out: Outs<'_, Self>,
     ) -> Self::Kept;
-    /// Lane `i`'s result into the flight's state and outputs.
-    fn take(
-        &mut self,
-        tick: u64,
-        l: &Self::Lanes,
-        i: usize,
-        kept: Self::Kept,
-        out: <Self::Out as Ports>::Muts<'_>,
-    );
+    /// Lane `at.i`'s result into the flight's state and outputs.
+    fn take(&mut self, at: LaneOf<'_, Self>, kept: Self::Kept, out: Outs<'_, Self>);
 }
+
+/// Lane `i` of a chunk's lanes, on `tick`.
+pub(crate) struct Lane<'a, L> {
+    pub tick: u64,
+    pub lanes: &'a mut L,
+    pub i: usize,
+}
+
+/// The lane of an [`InLanes`] node's batch.
+pub(crate) type LaneOf<'a, N> = Lane<'a, <N as InLanes>::Lanes>;
+/// A node's inputs as its step borrows them.
+pub(crate) type Ins<'a, N> = <<N as Node>::In as Ports>::Refs<'a>;
+/// A node's outputs as its step borrows them.
+pub(crate) type Outs<'a, N> = <<N as Node>::Out as Ports>::Muts<'a>;
 
 /// [`Node::step_batch`] for an [`InLanes`] node: chunks of
 /// [`WIDTH`](crate::lanes::WIDTH) flights of one set of constants step in
@@ -248,8 +250,8 @@ pub(crate) fn step_in_lanes<N: InLanes>(
 ) {
     use hoverguard_runtime::lanes::Lanes;
     const W: usize = crate::lanes::WIDTH;
-    let lanes = nodes.first().map_or(Lanes::Scalar, |n| n.consts().0);
-    let id_of = |n: &N| N::Lanes::consts_id(n.consts().1);
+    let lanes = io.lanes;
+    let id_of = |n: &N| N::Lanes::consts_id(n.as_ref());
     for (c, chunk) in nodes.chunks_mut(W).enumerate() {
         let id = id_of(&chunk[0]);
         if lanes == Lanes::Scalar || chunk.len() == 1 || chunk.iter().any(|n| id_of(n) != id) {
@@ -259,15 +261,32 @@ pub(crate) fn step_in_lanes<N: InLanes>(
             }
             continue;
         }
-        let mut l = N::Lanes::of(chunk[0].consts().1);
+        let mut l = N::Lanes::of(chunk[0].as_ref());
+        let tick = ctx.tick;
         let mut kept = [N::Kept::default(); W];
         for (i, n) in chunk.iter_mut().enumerate() {
             let (input, out) = io.get(c * W + i);
-            kept[i] = n.set(ctx.tick, &mut l, i, input, out);
+            kept[i] = n.set(
+                Lane {
+                    tick,
+                    lanes: &mut l,
+                    i,
+                },
+                input,
+                out,
+            );
         }
         crate::lanes::run(lanes, &mut l);
         for (i, n) in chunk.iter_mut().enumerate() {
-            n.take(ctx.tick, &l, i, kept[i], io.outs(c * W + i));
+            n.take(
+                Lane {
+                    tick,
+                    lanes: &mut l,
+                    i,
+                },
+                kept[i],
+                io.outs(c * W + i),
+            );
         }
     }
 }

@@ -33,3 +33,8 @@ pub fn assert_usage(out: &std::process::Output, needles: &[&str]) {
         assert!(err.contains(n), "`{n}` not in: {err}");
     }
 }
+
+/// The element of the JSON array `list` whose `name` is `name`.
+pub fn named<'a>(list: &'a serde_json::Value, name: &str) -> Option<&'a serde_json::Value> {
+    list.as_array()?.iter().find(|e| e["name"] == name)
+}

@@ -368,40 +368,19 @@ fn isolation(c: &mut Vec<Check>, cpu: usize) {
     let isolated = cpu_list(&read("/sys/devices/system/cpu/isolated").unwrap_or_default());
     let nohz = cpu_list(&read("/sys/devices/system/cpu/nohz_full").unwrap_or_default());
     let iso_fix = format!("boot with isolcpus={cpu} nohz_full={cpu} rcu_nocbs={cpu} (the loops run on CPU {cpu}: timing.cpu)");
-    c.push(row(
-        "isolated CPUs",
-        if isolated.is_empty() {
+    // a CPU list of the kernel's that should hold the control CPU
+    let holds = |name: &str, list: &[usize]| {
+        let found = if list.is_empty() {
             "none".into()
         } else {
-            format!("{isolated:?}")
-        },
-        if isolated.contains(&cpu) {
-            Verdict::Ok
-        } else {
-            Verdict::Warn
-        },
-        false,
-        if isolated.contains(&cpu) {
-            ""
-        } else {
-            &iso_fix
-        },
-    ));
-    c.push(row(
-        "nohz_full",
-        if nohz.is_empty() {
-            "none".into()
-        } else {
-            format!("{nohz:?}")
-        },
-        if nohz.contains(&cpu) {
-            Verdict::Ok
-        } else {
-            Verdict::Warn
-        },
-        false,
-        if nohz.contains(&cpu) { "" } else { &iso_fix },
-    ));
+            format!("{list:?}")
+        };
+        let ok = list.contains(&cpu);
+        let verdict = if ok { Verdict::Ok } else { Verdict::Warn };
+        row(name, found, verdict, false, if ok { "" } else { &iso_fix })
+    };
+    c.push(holds("isolated CPUs", &isolated));
+    c.push(holds("nohz_full", &nohz));
     let mask = read("/proc/irq/default_smp_affinity").unwrap_or_default();
     let mask_bits = u128::from_str_radix(&mask.replace(',', ""), 16).unwrap_or(0);
     let irq_on_cpu = mask_bits & (1u128 << cpu.min(127)) != 0;

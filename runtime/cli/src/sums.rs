@@ -347,7 +347,6 @@ struct LawFile {
 
 #[derive(Deserialize)]
 pub struct SumsFile {
-    kind: String,
     scenario: String,
     rng: RngKind,
     pub seed_ranges: Vec<[u64; 2]>,
@@ -358,22 +357,11 @@ pub struct SumsFile {
 }
 
 pub fn read_sums(path: &Path) -> Result<SumsFile> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| Usage(format!("{}: cannot read: {e}", path.display())))?;
-    let f: SumsFile = serde_json::from_str(&text).map_err(|e| {
-        Usage(format!(
-            "{}: not a campaign's sums (`runtime sim --seeds … --sums-only --json`): {e}",
-            path.display()
-        ))
-    })?;
-    if f.kind != KIND {
-        return Err(Usage(format!(
-            "{}: kind `{}`, not `{KIND}`",
-            path.display(),
-            f.kind
-        ))
-        .into());
-    }
+    let f: SumsFile = crate::shard::read_result(
+        path,
+        "a campaign's sums (`runtime sim --seeds … --sums-only --json`)",
+        Some(KIND),
+    )?;
     for law in &f.provenance.laws {
         let Some(c) = f.controllers.get(law) else {
             return Err(Usage(format!(

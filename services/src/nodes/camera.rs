@@ -72,12 +72,6 @@ pub struct CameraState {
     pub frames: u64,
 }
 
-impl Default for CameraState {
-    fn default() -> Self {
-        Self::zeroed()
-    }
-}
-
 impl NodeState<CameraNode> for CameraState {
     fn of(n: &CameraNode) -> Self {
         Self {

@@ -117,12 +117,6 @@ pub struct DepthState {
     pub ranges: [[f64; 2]; crate::slam::MAX_JUDGED],
 }
 
-impl Default for DepthState {
-    fn default() -> Self {
-        Self::zeroed()
-    }
-}
-
 impl NodeState<DepthNode> for DepthState {
     fn of(n: &DepthNode) -> Self {
         let (ok_since, queued, ranges) = judge_fields(&n.judge);

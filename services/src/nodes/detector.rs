@@ -10,14 +10,16 @@ use crate::fault_detection::FaultStatus;
 use crate::node::step_in_lanes;
 use crate::node::BatchIo;
 use crate::node::InLanes;
+use crate::node::Ins;
+use crate::node::LaneOf;
 use crate::node::Node;
 use crate::node::NodeError;
 use crate::node::NodeState;
+use crate::node::Outs;
 use crate::node::RunArgs;
 use crate::scenario::Scenario;
 use bytemuck::Pod;
 use bytemuck::Zeroable;
-use hoverguard_runtime::lanes::Lanes;
 use hoverguard_runtime::TickCtx;
 use hoverguard_schemas::AltimeterSample;
 use hoverguard_schemas::FaultStatusSample;
@@ -34,8 +36,6 @@ pub struct DetectorNode {
     pub(crate) rejected: u64,
     pub(crate) rejected_tick: Option<u64>,
     reject: bool,
-    /// The level at which a batch of these evaluates (`crate::lanes`).
-    lanes: Lanes,
 }
 
 impl DetectorNode {
@@ -79,32 +79,21 @@ impl InLanes for DetectorNode {
     type Lanes = DetectorLanes<{ crate::lanes::WIDTH }>;
     /// Whether the shared sample was rejected.
     type Kept = bool;
-    fn consts(&self) -> (Lanes, &FaultDetector) {
-        (self.lanes, &self.det)
-    }
     #[inline(always)]
-    fn set(
-        &mut self,
-        tick: u64,
-        l: &mut Self::Lanes,
-        i: usize,
-        input: (&AltimeterSample, &VisionPose),
-        _: (&mut FaultStatusSample,),
-    ) -> bool {
-        let inp = self.admit(tick, input);
-        l.set(i, &inp);
+    fn set(&mut self, at: LaneOf<'_, Self>, input: Ins<'_, Self>, _: Outs<'_, Self>) -> bool {
+        let inp = self.admit(at.tick, input);
+        at.lanes.set(at.i, &inp);
         inp.rejected
     }
     #[inline(always)]
-    fn take(
-        &mut self,
-        tick: u64,
-        l: &Self::Lanes,
-        i: usize,
-        rejected: bool,
-        (st,): (&mut FaultStatusSample,),
-    ) {
-        write_status(st, &l.take(i, &mut self.det, tick), rejected);
+    fn take(&mut self, at: LaneOf<'_, Self>, rejected: bool, (st,): Outs<'_, Self>) {
+        write_status(st, &at.lanes.take(at.i, &mut self.det, at.tick), rejected);
+    }
+}
+
+impl AsRef<FaultDetector> for DetectorNode {
+    fn as_ref(&self) -> &FaultDetector {
+        &self.det
     }
 }
 
@@ -113,7 +102,7 @@ impl Node for DetectorNode {
     type Out = (FaultStatusSample,);
     type State = DetectorState;
 
-    fn new(s: &Scenario, a: &RunArgs) -> Result<Self, NodeError> {
+    fn new(s: &Scenario, _: &RunArgs) -> Result<Self, NodeError> {
         FaultDetector::new(s.detector.clone())
             .map(|det| Self {
                 det,
@@ -121,7 +110,6 @@ impl Node for DetectorNode {
                 reject: s.mitigation.reject_invalid,
                 rejected: 0,
                 rejected_tick: None,
-                lanes: a.lanes,
             })
             .map_err(|e| NodeError::Config {
                 node: "detector",

@@ -118,12 +118,6 @@ pub struct ExternalSlamState {
     pub draws: [DrawState; MAX_FAULTS],
 }
 
-impl Default for ExternalSlamState {
-    fn default() -> Self {
-        Self::zeroed()
-    }
-}
-
 impl NodeState<ExternalSlamNode> for ExternalSlamState {
     fn of(n: &ExternalSlamNode) -> Self {
         let mut st = Self {

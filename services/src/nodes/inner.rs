@@ -9,14 +9,16 @@ use crate::ftc_control::PiTick;
 use crate::node::step_in_lanes;
 use crate::node::BatchIo;
 use crate::node::InLanes;
+use crate::node::Ins;
+use crate::node::LaneOf;
 use crate::node::Node;
 use crate::node::NodeError;
 use crate::node::NodeState;
+use crate::node::Outs;
 use crate::node::RunArgs;
 use crate::scenario::Scenario;
 use bytemuck::Pod;
 use bytemuck::Zeroable;
-use hoverguard_runtime::lanes::Lanes;
 use hoverguard_runtime::TickCtx;
 use hoverguard_schemas::AltimeterSample;
 use hoverguard_schemas::PlantTruth;
@@ -34,8 +36,6 @@ pub struct InnerNode {
     pub(crate) rejected: u64,
     pub(crate) gap: u64,
     reject: bool,
-    /// The level at which a batch of these steps its PIs (`crate::lanes`).
-    lanes: Lanes,
 }
 
 impl InnerNode {
@@ -74,24 +74,20 @@ impl InnerNode {
 impl InLanes for InnerNode {
     type Lanes = PiLanes<{ crate::lanes::WIDTH }>;
     type Kept = ();
-    fn consts(&self) -> (Lanes, &InnerPi) {
-        (self.lanes, &self.pi)
+    #[inline(always)]
+    fn set(&mut self, at: LaneOf<'_, Self>, input: Ins<'_, Self>, (u,): Outs<'_, Self>) {
+        let t = self.admit(at.tick, input, u);
+        at.lanes.set(at.i, &self.pi, t);
     }
     #[inline(always)]
-    fn set(
-        &mut self,
-        tick: u64,
-        l: &mut Self::Lanes,
-        i: usize,
-        input: (&AltimeterSample, &PlantTruth, &VelocityReference),
-        (u,): (&mut ThrustCommand,),
-    ) {
-        let t = self.admit(tick, input, u);
-        l.set(i, &self.pi, t);
+    fn take(&mut self, at: LaneOf<'_, Self>, _: (), (u,): Outs<'_, Self>) {
+        (u.u_v, u.u_z) = at.lanes.take(at.i, &mut self.pi);
     }
-    #[inline(always)]
-    fn take(&mut self, _: u64, l: &Self::Lanes, i: usize, _: (), (u,): (&mut ThrustCommand,)) {
-        (u.u_v, u.u_z) = l.take(i, &mut self.pi);
+}
+
+impl AsRef<InnerPi> for InnerNode {
+    fn as_ref(&self) -> &InnerPi {
+        &self.pi
     }
 }
 
@@ -100,7 +96,7 @@ impl Node for InnerNode {
     type Out = (ThrustCommand,);
     type State = InnerState;
 
-    fn new(s: &Scenario, a: &RunArgs) -> Result<Self, NodeError> {
+    fn new(s: &Scenario, _: &RunArgs) -> Result<Self, NodeError> {
         Ok(Self {
             pi: InnerPi::new(s.inner.clone(), s.tick_s(), s.plant.z0),
             lowpass: s.plant.vref_filter_tau > 0.0,
@@ -109,7 +105,6 @@ impl Node for InnerNode {
             rejected: 0,
             gap: 0,
             reject: s.mitigation.reject_invalid,
-            lanes: a.lanes,
         })
     }
 

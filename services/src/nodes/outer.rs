@@ -13,14 +13,16 @@ use crate::ftc_control::OuterOutput;
 use crate::node::step_in_lanes;
 use crate::node::BatchIo;
 use crate::node::InLanes;
+use crate::node::Ins;
+use crate::node::LaneOf;
 use crate::node::Node;
 use crate::node::NodeError;
 use crate::node::NodeState;
+use crate::node::Outs;
 use crate::node::RunArgs;
 use crate::scenario::Scenario;
 use bytemuck::Pod;
 use bytemuck::Zeroable;
-use hoverguard_runtime::lanes::Lanes;
 use hoverguard_runtime::TickCtx;
 use hoverguard_schemas::AltimeterSample;
 use hoverguard_schemas::FaultStatusSample;
@@ -37,8 +39,6 @@ pub struct OuterNode {
     /// The last finite shared sample [y_r, dy_r, y_i].
     pub(crate) last_good: [f64; 3],
     reject: bool,
-    /// The level at which a batch of these steps its laws (`crate::lanes`).
-    lanes: Lanes,
 }
 
 impl OuterNode {
@@ -118,32 +118,21 @@ impl InLanes for OuterNode {
     type Lanes = OuterLanes<{ crate::lanes::WIDTH }>;
     /// Whether the altitude came from the altimeter.
     type Kept = bool;
-    fn consts(&self) -> (Lanes, &OuterLaw) {
-        (self.lanes, &self.law)
-    }
     #[inline(always)]
-    fn set(
-        &mut self,
-        tick: u64,
-        l: &mut Self::Lanes,
-        i: usize,
-        input: (&VisionPose, &FaultStatusSample, &AltimeterSample),
-        (out,): (&mut VelocityReference,),
-    ) -> bool {
-        let (inp, altimeter) = self.admit(tick, input, out);
-        l.set(i, &mut self.law, &inp);
+    fn set(&mut self, at: LaneOf<'_, Self>, input: Ins<'_, Self>, (out,): Outs<'_, Self>) -> bool {
+        let (inp, altimeter) = self.admit(at.tick, input, out);
+        at.lanes.set(at.i, &mut self.law, &inp);
         altimeter
     }
     #[inline(always)]
-    fn take(
-        &mut self,
-        _: u64,
-        l: &Self::Lanes,
-        i: usize,
-        altimeter: bool,
-        (out,): (&mut VelocityReference,),
-    ) {
-        write_v_ref(out, &l.take(i, &mut self.law), altimeter);
+    fn take(&mut self, at: LaneOf<'_, Self>, altimeter: bool, (out,): Outs<'_, Self>) {
+        write_v_ref(out, &at.lanes.take(at.i, &mut self.law), altimeter);
+    }
+}
+
+impl AsRef<OuterLaw> for OuterNode {
+    fn as_ref(&self) -> &OuterLaw {
+        &self.law
     }
 }
 
@@ -165,7 +154,6 @@ impl Node for OuterNode {
             vision_hold_s: s.degraded.vision_hold_s.min(s.outer.feedback_timeout_s),
             last_good: [s.plant.z0, 0.0, 0.0],
             reject: s.mitigation.reject_invalid,
-            lanes: a.lanes,
         })
     }
 

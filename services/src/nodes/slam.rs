@@ -68,12 +68,6 @@ pub struct SlamState {
     pub draws: [DrawState; MAX_FAULTS],
 }
 
-impl Default for SlamState {
-    fn default() -> Self {
-        Self::zeroed()
-    }
-}
-
 impl NodeState<SlamNode> for SlamState {
     fn of(n: &SlamNode) -> Self {
         Self::of_parts(&n.slam, &n.faults)

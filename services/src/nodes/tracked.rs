@@ -195,12 +195,6 @@ pub struct TrackedSlamState {
     pub reinits: u64,
 }
 
-impl Default for TrackedSlamState {
-    fn default() -> Self {
-        Self::zeroed()
-    }
-}
-
 impl NodeState<TrackedSlamNode> for TrackedSlamState {
     fn of(n: &TrackedSlamNode) -> Self {
         Self {

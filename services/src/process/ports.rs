@@ -154,6 +154,23 @@ impl<T: Sample> Drop for InPort<T> {
     }
 }
 
+/// A sample that did not come in time: under `hold` the value in force is
+/// kept (counted late and held), under `wait` the flight ends with `e`.
+fn missed(
+    policy: LatePolicy,
+    e: ProcessError,
+    (late, held): (&mut u64, &mut u64),
+) -> Result<(), ProcessError> {
+    match policy {
+        LatePolicy::Hold => {
+            *late += 1;
+            *held += 1;
+            Ok(())
+        }
+        LatePolicy::Wait { .. } => Err(e),
+    }
+}
+
 impl<T: Sample> InPort<T> {
     /// Waits for the sample in force at tick `k`; `between` runs between
     /// waits (heartbeat, connection updates) and returns true to stop.
@@ -210,34 +227,22 @@ impl<T: Sample> InPort<T> {
                         Handoff::Stopped => {
                             return Err(TransportError::Stopped { stream: T::NAME }.into())
                         }
-                        Handoff::Lost { oldest } => match policy {
-                            LatePolicy::Hold => {
-                                self.late += 1;
-                                self.held += 1;
-                            }
-                            LatePolicy::Wait { .. } => {
-                                return Err(ProcessError::Overwritten {
-                                    stream: T::NAME,
-                                    tick: want,
-                                    oldest,
-                                })
-                            }
-                        },
-                        Handoff::TimedOut => match policy {
-                            // keep the value in force and go on
-                            LatePolicy::Hold => {
-                                self.late += 1;
-                                self.held += 1;
-                            }
-                            LatePolicy::Wait { .. } => {
-                                return Err(TransportError::Silent {
-                                    stream: T::NAME,
-                                    tick: want,
-                                    waited_ms: (monotonic_ns() - r.woke_ns) / 1_000_000,
-                                }
-                                .into())
-                            }
-                        },
+                        Handoff::Lost { oldest } => {
+                            let lost = ProcessError::Overwritten {
+                                stream: T::NAME,
+                                tick: want,
+                                oldest,
+                            };
+                            missed(policy, lost, (&mut self.late, &mut self.held))?
+                        }
+                        Handoff::TimedOut => {
+                            let silent = TransportError::Silent {
+                                stream: T::NAME,
+                                tick: want,
+                                waited_ms: (monotonic_ns() - r.woke_ns) / 1_000_000,
+                            };
+                            missed(policy, silent.into(), (&mut self.late, &mut self.held))?
+                        }
                     }
                 }
                 value.header().publish_ns

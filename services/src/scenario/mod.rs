@@ -344,6 +344,11 @@ fn moved_field_hint(key: &str) -> String {
 mod tests {
     use super::*;
 
+    /// What `--set kv` on `s` is refused with.
+    fn refusal(s: &Scenario, kv: &str) -> String {
+        s.clone().with_sets(&[kv.into()]).unwrap_err().to_string()
+    }
+
     #[test]
     fn builtins_parse_and_round_trip() {
         for n in BUILTIN_NAMES {
@@ -408,21 +413,13 @@ mod tests {
             .with_sets(&["timing.phase_us.inner=250".into()])
             .unwrap();
         assert_eq!(g.phase_ns(&t, inner), 250_000);
-        let e = s
-            .clone()
-            .with_sets(&["timing.phase_us.nowhere=5".into()])
-            .unwrap_err()
-            .to_string();
+        let e = refusal(&s, "timing.phase_us.nowhere=5");
         assert!(
             e.contains("timing.phase_us.nowhere") && e.contains("no loop"),
             "{e}"
         );
         // phases must follow the edges: the detector reads sensors' altimeter
-        let e = s
-            .clone()
-            .with_sets(&["timing.phase_us.detector=40".into()])
-            .unwrap_err()
-            .to_string();
+        let e = refusal(&s, "timing.phase_us.detector=40");
         assert!(
             e.contains("timing.phase_us.detector")
                 && e.contains("`sensors` (50 µs) feeds `detector` (40 µs)"),
@@ -451,11 +448,7 @@ mod tests {
             .with_sets(&["timing.cpu_of.plant=1".into()])
             .unwrap();
         assert_eq!(g.cpu(&t0, plant), 1);
-        let e = s
-            .clone()
-            .with_sets(&["timing.priority.slam=100".into()])
-            .unwrap_err()
-            .to_string();
+        let e = refusal(&s, "timing.priority.slam=100");
         assert!(
             e.contains("timing.priority.slam") && e.contains("1..=99"),
             "{e}"
@@ -502,35 +495,19 @@ mod tests {
             .unwrap();
         assert_eq!(f.faults[0].probability, Some(0.5));
         assert_eq!(f.faults[0].target, crate::faults::Target::Altimeter);
-        let e = s
-            .clone()
-            .with_sets(&["faults.0.probability=2".into()])
-            .unwrap_err()
-            .to_string();
+        let e = refusal(&s, "faults.0.probability=2");
         assert!(e.contains("faults.0.probability"), "{e}");
-        let e = s
-            .clone()
-            .with_sets(&["outer.kpp=1".into()])
-            .unwrap_err()
-            .to_string();
+        let e = refusal(&s, "outer.kpp=1");
         assert!(
             e.contains("--set outer.kpp") && e.contains("no field `kpp`"),
             "{e}"
         );
-        let e = s
-            .clone()
-            .with_sets(&["outer.kp1=fast".into()])
-            .unwrap_err()
-            .to_string();
+        let e = refusal(&s, "outer.kp1=fast");
         assert!(
             e.contains("outer.kp1") && e.contains("expected a number"),
             "{e}"
         );
-        let e = s
-            .clone()
-            .with_sets(&["rng=mersenne".into()])
-            .unwrap_err()
-            .to_string();
+        let e = refusal(&s, "rng=mersenne");
         assert!(e.contains("mersenne"), "{e}");
         // infinite or huge values are refused by name, never a panic or an abort
         for (set, field) in [
@@ -538,13 +515,10 @@ mod tests {
             ("slam.noise_std=inf", "slam.noise_std"),
             ("slam.latency_s=1e12", "slam.latency_s"),
         ] {
-            let e = s.clone().with_sets(&[set.into()]).unwrap_err().to_string();
+            let e = refusal(&s, set);
             assert!(e.contains(field), "{set}: {e}");
         }
-        let e = s
-            .with_sets(&["plant.mass=-1".into()])
-            .unwrap_err()
-            .to_string();
+        let e = refusal(&s, "plant.mass=-1");
         assert!(e.contains("plant.mass") && e.contains("positive"), "{e}");
     }
 

@@ -103,19 +103,18 @@ pub fn cyclictest(period_ns: u64, cycles: u64, cpu: usize) -> Result<Lateness> {
     let mut max_us = 0;
     let mut overflow = 0u64;
     for l in text.lines() {
-        if let Some(r) = l.strip_prefix("# Max Latencies:") {
-            max_us = r
-                .split_whitespace()
+        // a summary line's first number
+        let first = |r: &str| {
+            r.split_whitespace()
                 .next()
                 .and_then(|v| v.parse().ok())
-                .unwrap_or(0);
+                .unwrap_or(0)
+        };
+        if let Some(r) = l.strip_prefix("# Max Latencies:") {
+            max_us = first(r);
         }
         if let Some(r) = l.strip_prefix("# Histogram Overflows:") {
-            overflow = r
-                .split_whitespace()
-                .next()
-                .and_then(|v| v.parse().ok())
-                .unwrap_or(0);
+            overflow = first(r);
         }
         if l.starts_with('#') {
             continue;

@@ -117,14 +117,7 @@ fn draw_sweep_lines<DB: DrawingBackend>(
                 Some((xs[index_on(r, x, ax)] + dx, m, a?, b?))
             })
             .collect();
-        chart
-            .draw_series(LineSeries::new(
-                pts.iter().map(|p| (p.0, p.1)),
-                color.stroke_width(2),
-            ))
-            .map_err(err)?
-            .label(law.as_str())
-            .legend(move |(x, y)| PathElement::new([(x, y), (x + 14, y)], color.stroke_width(2)));
+        law_line(&mut chart, pts.iter().map(|p| (p.0, p.1)), color, law)?;
         chart
             .draw_series(
                 pts.iter()
@@ -198,14 +191,7 @@ fn draw_sweep_detection<DB: DrawingBackend>(
     for (k, law) in r.provenance.laws.iter().enumerate() {
         let color = law_color(law);
         let p = pts(law);
-        chart
-            .draw_series(LineSeries::new(
-                p.iter().map(|q| (q.0, q.1)),
-                color.stroke_width(2),
-            ))
-            .map_err(err)?
-            .label(law.as_str())
-            .legend(move |(x, y)| PathElement::new([(x, y), (x + 14, y)], color.stroke_width(2)));
+        law_line(&mut chart, p.iter().map(|q| (q.0, q.1)), color, law)?;
         chart
             .draw_series(p.iter().map(|q| Circle::new((q.0, q.1), 3, color.filled())))
             .map_err(err)?;

@@ -411,23 +411,7 @@ pub fn csv(r: &SweepResult) -> String {
 }
 
 fn read(path: &Path) -> Result<SweepResult> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| Usage(format!("{}: cannot read: {e}", path.display())))?;
-    let r: SweepResult = serde_json::from_str(&text).map_err(|e| {
-        Usage(format!(
-            "{}: not a sweep's JSON (`runtime sweep`): {e}",
-            path.display()
-        ))
-    })?;
-    if r.kind != KIND {
-        return Err(Usage(format!(
-            "{}: kind is `{}`, not sweep",
-            path.display(),
-            r.kind
-        ))
-        .into());
-    }
-    Ok(r)
+    shard::read_result(path, "a sweep's JSON (`runtime sweep`)", Some(KIND))
 }
 
 /// The sweep that `paths` are shards of: exactly the unsharded sweep's

@@ -7,6 +7,21 @@ use anyhow::{Context, Result};
 use hoverguard_runtime::space::RunSpace;
 use iceoryx2::prelude::*;
 
+/// Hoverguard's own transport in `space` (kept open while it is used), for
+/// one end (`tx`, `rx`) of a layer row of `kind`.
+pub(super) fn layer_transport(
+    end: &str,
+    kind: Kind,
+    space: &RunSpace,
+) -> Result<hoverguard_runtime::transport::Transport> {
+    let name = format!("bench-{end}-{}", kind.name());
+    Ok(hoverguard_runtime::transport::Transport::new(
+        &name,
+        space,
+        hoverguard_schemas::SCHEMA_VERSION,
+    )?)
+}
+
 pub(super) fn iox_node(
     space: &RunSpace,
     kind: Kind,

@@ -8,7 +8,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use hoverguard_runtime::clock::monotonic_ns;
 use hoverguard_runtime::space::RunSpace;
 use hoverguard_runtime::sys;
-use hoverguard_runtime::transport::{LatePolicy, Transport};
+use hoverguard_runtime::transport::LatePolicy;
 use rustix::thread::{sched_setaffinity, CpuSet};
 use std::io::Read;
 use std::os::fd::AsRawFd;
@@ -209,11 +209,7 @@ impl Rx {
     fn layer<const W: usize>(&mut self) -> Result<()> {
         let bytes = core::mem::size_of::<Bulk<W>>();
         let space = RunSpace::open(&self.run)?;
-        let t = Transport::new(
-            &format!("bench-rx-{}", self.kind.name()),
-            &space,
-            hoverguard_schemas::SCHEMA_VERSION,
-        )?;
+        let t = layer_transport("rx", self.kind, &space)?;
         let stream = stream_name(self.kind, bytes, self.mode);
         let mut sub = t.subscriber_at::<Bulk<W>>(stream, 2)?;
         let peer = self.peer(bytes, &self.run)?;

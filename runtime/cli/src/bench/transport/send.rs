@@ -6,7 +6,6 @@ use super::spec::*;
 use anyhow::{anyhow, bail, Context, Result};
 use hoverguard_runtime::clock::monotonic_ns;
 use hoverguard_runtime::space::RunSpace;
-use hoverguard_runtime::transport::Transport;
 use hoverguard_schemas::Header;
 use std::io::Write;
 use std::os::fd::FromRawFd;
@@ -82,11 +81,7 @@ pub(super) fn send<const W: usize>(a: &PeerArgs, answer: &UnixDatagram) -> Resul
         }
         Kind::Layer => {
             let space = RunSpace::open(&a.to)?;
-            let t = Transport::new(
-                &format!("bench-tx-{}", a.transport.name()),
-                &space,
-                hoverguard_schemas::SCHEMA_VERSION,
-            )?;
+            let t = layer_transport("tx", a.transport, &space)?;
             let mut publisher =
                 t.publisher_at::<Bulk<W>>(stream_name(a.transport, bytes, a.mode))?;
             ready()?;
