@@ -99,6 +99,9 @@ SelectTypeParameters=CR_Core
 MpiDefault=none
 ReturnToService=2
 SchedulerType=sched/backfill
+# a batch job starts as soon as a CPU is free: by default Slurm may hold it
+# up to 3 s (batch_sched_delay), which only slows a one-node cluster down
+SchedulerParameters=batch_sched_delay=0
 MaxArraySize=10001
 DefMemPerCPU=1024
 NodeName=$host CPUs=$cpus RealMemory=$mem State=UNKNOWN
