@@ -261,8 +261,8 @@ fn json_summary(out: Output) -> Value {
 fn default_launch_flies_five_processes() {
     let (alone, cwd) = Alone::in_tmp("default");
     // the default flight, whose claim is data (the trace under `wait`, the
-    // outputs), on a clock four times real time
-    let child = spawn_launch(&["--time-scale", "4"], &cwd);
+    // outputs), on a clock eight times real time
+    let child = spawn_launch(&["--time-scale", "8"], &cwd);
     let pid = child.id();
     let kids = wait_for_group(pid);
     let mut names: Vec<String> = kids.iter().map(|k| k.1.clone()).collect();
@@ -367,7 +367,7 @@ fn default_launch_flies_five_processes() {
 fn paper_sim_as_five_processes_equals_the_lockstep_run_and_table_1() {
     let _g = serial();
     let cwd = tmp("paper");
-    // the claim is data (under `wait`): on a clock four times real time
+    // the claim is data (under `wait`): on a clock eight times real time
     let s = json_summary(finish(spawn_launch(
         &[
             "--scenario",
@@ -378,12 +378,12 @@ fn paper_sim_as_five_processes_equals_the_lockstep_run_and_table_1() {
             "run",
             "--json",
             "--time-scale",
-            "4",
+            "8",
         ],
         &cwd,
     )));
     assert_eq!(
-        s["time_scale"], 4,
+        s["time_scale"], 8,
         "the summary says its clock was not real time"
     );
     let rmse = s["flight"]["controllers"]["ftc1"]["rmse"]["mean"]
@@ -1116,7 +1116,7 @@ fn rmse_from(rows: &[(f64, f64, f64)], t0: f64) -> f64 {
 /// The lockstep trace of a launch's resolved scenario.
 /// Under `timing.trigger = "event"` only the plant keeps its timer; every
 /// other loop wakes on its inputs. Under `wait` the trace is still the
-/// lockstep run's, line for line.
+/// lockstep run's, line for line: data, so on a clock four times real time.
 #[test]
 fn an_event_triggered_chain_flies_the_lockstep_trace() {
     let _g = serial();
@@ -1133,6 +1133,8 @@ fn an_event_triggered_chain_flies_the_lockstep_trace() {
             "timing.trigger=event",
             "--set",
             "timing.on_timeout=wait",
+            "--time-scale",
+            "4",
             "--out",
             "run",
             "--json",
