@@ -1,22 +1,34 @@
-//! Restart time of a supervised service: death → the replacement's first
-//! published sample, over 20 restarts in one flight, with the deadline
-//! misses of the loops that survive them.
+//! Restart time of each supervised service as a user meets it: from the
+//! SIGKILL to the replacement's first published sample, under the default
+//! supervision (back-off 10 ms, 5 restarts in 60 s).
 //!
-//! One `runtime launch` under `hold` (the flight goes on while the service
-//! is down): `ftc_control` is SIGKILLed every `HOVERGUARD_RESTART_EVERY_MS`
-//! (1500) once it has rejoined, 20 times (`HOVERGUARD_RESTARTS`). The
-//! launcher measures each restart (`events.jsonl`, `rejoined.restart_ms`),
-//! with the phases of the first: spawn, clean-up of the dead nodes, and the
-//! replacement's set-up (its log). Prints the distribution and writes
-//! target/bench-restart.json; it asserts nothing.
+//! A fresh `runtime launch` under `hold` per round (so that each kill is the
+//! first of its service in its restart window): once the group is up, each
+//! of the five services is SIGKILLed in turn, `HOVERGUARD_RESTART_EVERY_MS`
+//! (1500) apart, for `HOVERGUARD_RESTART_ROUNDS` (20) rounds. The bench reads
+//! CLOCK_MONOTONIC just before each `kill()`; the launcher's `rejoined`
+//! event gives the death it detected (`died_ns`) and the replacement's first
+//! sample (`first_sample_ns`, its `publish_ns`), on the same clock. Prints
+//! p50, p95 and max per service, and the detection part apart; writes
+//! target/bench-restart.json. It asserts nothing.
 //!
 //! `cargo bench --bench restart` (the real-time settings where permitted).
 
+use hoverguard_runtime::clock::monotonic_ns;
 use hoverguard_runtime::hist::quantile;
 use serde_json::{json, Value};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
+
+const SERVICES: [&str; 5] = [
+    "plant",
+    "sensors",
+    "slam_bridge",
+    "fault_detection",
+    "ftc_control",
+];
 
 fn env_u64(k: &str, d: u64) -> u64 {
     std::env::var(k)
@@ -25,23 +37,21 @@ fn env_u64(k: &str, d: u64) -> u64 {
         .unwrap_or(d)
 }
 
-/// The live children of `ppid` named `name`.
-fn children_named(ppid: u32, name: &str) -> Vec<u32> {
+/// The live children of `ppid` named `name` (past their exec).
+fn child_named(ppid: u32, name: &str) -> Option<u32> {
     hoverguard_runtime::group::children_of(ppid)
         .into_iter()
-        .filter(|(_, n, state)| n == name && *state != 'Z')
+        .find(|(_, n, state)| n == name && *state != 'Z')
         .map(|(pid, _, _)| pid)
-        .collect()
 }
 
-fn main() {
-    let restarts = env_u64("HOVERGUARD_RESTARTS", 20);
-    let every = env_u64("HOVERGUARD_RESTART_EVERY_MS", 1500);
-    let bin = PathBuf::from(env!("CARGO_BIN_EXE_runtime"));
-    let out = Path::new(env!("CARGO_TARGET_TMPDIR")).join("bench-restart");
-    let _ = std::fs::remove_dir_all(&out);
-    let duration = (restarts * every) as f64 / 1e3 + 6.0;
-    let child = Command::new(&bin)
+/// One restart: (kill → death detected, kill → first sample) in ms.
+type Restart = (f64, f64);
+
+/// One flight that kills each service once; its restarts by service.
+fn round(bin: &Path, out: &Path, every_ms: u64) -> BTreeMap<&'static str, Restart> {
+    let duration = (SERVICES.len() as u64 * every_ms) as f64 / 1e3 + 4.0;
+    let mut child = Command::new(bin)
         .args([
             "launch",
             "--scenario",
@@ -51,136 +61,103 @@ fn main() {
         ])
         .args(["--duration", &format!("{duration}")])
         .args(["--set", "timing.on_timeout=hold"])
-        .args([
-            "--set",
-            &format!("supervision.max_restarts={}", restarts + 1),
-        ])
-        .args(["--set", "supervision.restart_window_s=3600"])
-        // no back-off: the figure is the restart itself, not the policy's delay
-        .args(["--set", "supervision.backoff_initial_ms=0"])
         .arg("--out")
-        .arg(&out)
+        .arg(out)
         .stdout(Stdio::null())
-        .stderr(Stdio::piped())
+        .stderr(Stdio::null())
         .spawn()
         .expect("runtime launch");
     let launcher = child.id();
-    let bar = indicatif::ProgressBar::new(restarts);
-    bar.set_message("restarts of ftc_control");
-    std::thread::sleep(Duration::from_millis(3000));
-    let mut killed = 0;
-    let mut last_pid = 0;
+    // the group up: every service past its exec
     let t0 = Instant::now();
-    while killed < restarts && t0.elapsed() < Duration::from_secs(duration as u64) {
-        let pids = children_named(launcher, "ftc_control");
-        match pids.first() {
-            Some(&p) if p != last_pid => {
-                // a child of the launch this bench started
-                hoverguard_runtime::group::kill(p, hoverguard_runtime::group::Signal::KILL);
-                last_pid = p;
-                killed += 1;
-                bar.inc(1);
-                std::thread::sleep(Duration::from_millis(every));
-            }
-            _ => std::thread::sleep(Duration::from_millis(20)),
-        }
+    while SERVICES.iter().any(|s| child_named(launcher, s).is_none())
+        && t0.elapsed() < Duration::from_secs(10)
+    {
+        std::thread::sleep(Duration::from_millis(20));
     }
-    bar.finish_and_clear();
-    let o = child.wait_with_output().expect("launcher");
+    std::thread::sleep(Duration::from_millis(2000));
+    let mut kills = Vec::new();
+    for s in SERVICES {
+        if let Some(p) = child_named(launcher, s) {
+            let at = monotonic_ns();
+            hoverguard_runtime::group::kill(p, hoverguard_runtime::group::Signal::KILL);
+            kills.push((s, at));
+        }
+        std::thread::sleep(Duration::from_millis(every_ms));
+    }
+    let _ = child.wait();
     let events: Vec<Value> = std::fs::read_to_string(out.join("events.jsonl"))
         .unwrap_or_default()
         .lines()
         .filter_map(|l| serde_json::from_str(l).ok())
         .collect();
-    let mut ms: Vec<f64> = events
-        .iter()
-        .filter(|e| e["event"] == "rejoined")
-        .filter_map(|e| e["restart_ms"].as_f64())
-        .collect();
-    ms.sort_by(f64::total_cmp);
-    let phases: Vec<(f64, f64)> = events
-        .iter()
-        .filter(|e| e["event"] == "restart")
-        .map(|e| {
-            (
-                e["spawn_ms"].as_f64().unwrap_or(f64::NAN),
-                e["clean_ms"].as_f64().unwrap_or(f64::NAN),
-            )
-        })
-        .collect();
-    let med = |mut v: Vec<f64>| {
-        v.sort_by(f64::total_cmp);
-        quantile(&v, 0.5)
-    };
-    let log = std::fs::read_to_string(out.join("logs/ftc_control.log")).unwrap_or_default();
-    let setup: Vec<f64> = log
-        .lines()
-        .filter(|l| l.contains("rejoins at tick"))
-        .filter_map(|l| {
-            l.split(", ")
-                .last()?
-                .split(" ms")
-                .next()?
-                .parse::<f64>()
-                .ok()
-        })
-        .collect();
-    let summary: Value = std::fs::read_to_string(out.join("summary.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok())
-        .unwrap_or(Value::Null);
-    let survivors: Vec<Value> = summary["timing"]
-        .as_array()
-        .into_iter()
-        .flatten()
-        .filter(|t| t["service"] != "ftc_control")
-        .flat_map(|t| t["loops"].as_array().cloned().unwrap_or_default())
-        .map(|l| json!({"loop": l["name"], "jobs": l["jobs"], "deadline_misses": l["deadline_misses"]}))
-        .collect();
-    println!("restart time of ftc_control, death → first sample published again ({} restarts, launcher exit {:?})", ms.len(), o.status.code());
-    println!(
-        "  p50 {:.0} ms  p95 {:.0} ms  max {:.0} ms  min {:.0} ms",
-        quantile(&ms, 0.5),
-        quantile(&ms, 0.95),
-        ms.last().copied().unwrap_or(f64::NAN),
-        ms.first().copied().unwrap_or(f64::NAN)
-    );
-    println!(
-        "  medians of the parts: snapshot choice + restore file + spawn {:.1} ms, dead nodes' clean-up (meanwhile) {:.1} ms, process start → rejoin {:.1} ms",
-        med(phases.iter().map(|p| p.0).collect()),
-        med(phases.iter().map(|p| p.1).collect()),
-        med(setup.clone())
-    );
-    println!(
-        "  all: {}",
-        ms.iter()
-            .map(|m| format!("{m:.0}"))
-            .collect::<Vec<_>>()
-            .join(" ")
-    );
-    println!("surviving loops during the restarts:");
-    for s in &survivors {
-        println!(
-            "  {:<12} {} jobs, {} deadline misses",
-            s["loop"].as_str().unwrap_or("?"),
-            s["jobs"],
-            s["deadline_misses"]
-        );
+    let mut got = BTreeMap::new();
+    for (s, at) in kills {
+        let rejoined = events
+            .iter()
+            .find(|e| e["event"] == "rejoined" && e["service"] == s && e["incarnation"] == 1);
+        let ns = |k: &str| rejoined.and_then(|e| e[k].as_u64());
+        if let (Some(died), Some(first)) = (ns("died_ns"), ns("first_sample_ns")) {
+            let ms = |t: u64| t.saturating_sub(at) as f64 / 1e6;
+            got.insert(s, (ms(died), ms(first)));
+        }
     }
-    let report = json!({
-        "restarts": ms.len(),
-        "restart_ms": ms,
-        "p50_ms": quantile(&ms, 0.5),
-        "p95_ms": quantile(&ms, 0.95),
-        "spawn_ms": phases.iter().map(|p| p.0).collect::<Vec<_>>(),
-        "clean_ms": phases.iter().map(|p| p.1).collect::<Vec<_>>(),
-        "process_start_to_rejoin_ms": setup,
-        "survivors": survivors,
-        "launcher_exit": o.status.code(),
-    });
+    got
+}
+
+fn main() {
+    let rounds = env_u64("HOVERGUARD_RESTART_ROUNDS", 20);
+    let every = env_u64("HOVERGUARD_RESTART_EVERY_MS", 1500);
+    let bin = PathBuf::from(env!("CARGO_BIN_EXE_runtime"));
+    let base = Path::new(env!("CARGO_TARGET_TMPDIR")).join("bench-restart");
+    let bar = indicatif::ProgressBar::new(rounds);
+    bar.set_message("rounds: each service killed once");
+    let mut by: BTreeMap<&str, Vec<Restart>> = BTreeMap::new();
+    for r in 0..rounds {
+        let out = base.join(format!("round-{r}"));
+        let _ = std::fs::remove_dir_all(&out);
+        for (s, x) in round(&bin, &out, every) {
+            by.entry(s).or_default().push(x);
+        }
+        let _ = std::fs::remove_dir_all(&out);
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    println!(
+        "restart time, SIGKILL → the replacement's first published sample, default supervision ({rounds} rounds)"
+    );
+    println!(
+        "  {:<16} {:>5} {:>8} {:>8} {:>8}   {:>14}",
+        "service", "n", "p50", "p95", "max", "detection p50"
+    );
+    let mut rows = Vec::new();
+    for s in SERVICES {
+        let v = by.get(s).cloned().unwrap_or_default();
+        let mut total: Vec<f64> = v.iter().map(|x| x.1).collect();
+        let mut detect: Vec<f64> = v.iter().map(|x| x.0).collect();
+        total.sort_by(f64::total_cmp);
+        detect.sort_by(f64::total_cmp);
+        let max = total.last().copied().unwrap_or(f64::NAN);
+        println!(
+            "  {s:<16} {:>5} {:>5.0} ms {:>5.0} ms {:>5.0} ms   {:>11.1} ms",
+            total.len(),
+            quantile(&total, 0.5),
+            quantile(&total, 0.95),
+            max,
+            quantile(&detect, 0.5)
+        );
+        rows.push(json!({
+            "service": s,
+            "restarts": total.len(),
+            "p50_ms": quantile(&total, 0.5),
+            "p95_ms": quantile(&total, 0.95),
+            "max_ms": max,
+            "detection_p50_ms": quantile(&detect, 0.5),
+            "detection_max_ms": detect.last(),
+            "from_kill_ms": total,
+        }));
+    }
+    let report = json!({"rounds": rounds, "every_ms": every, "services": rows});
     let f = Path::new(env!("CARGO_TARGET_TMPDIR")).join("../bench-restart.json");
     let _ = std::fs::write(&f, serde_json::to_string_pretty(&report).unwrap());
-    if !o.status.success() {
-        eprintln!("{}", String::from_utf8_lossy(&o.stderr));
-    }
 }

@@ -4,6 +4,7 @@
 use serde_json::Value;
 use std::path::PathBuf;
 use std::process::Command;
+mod common;
 
 fn runtime() -> PathBuf {
     PathBuf::from(env!("CARGO_BIN_EXE_runtime"))
@@ -36,15 +37,11 @@ fn proc_first(key: &str) -> String {
 fn a_tiny_bench_writes_a_well_formed_sane_report() {
     let out = std::env::temp_dir().join(format!("hoverguard-bench-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
-    let o = Command::new(runtime())
-        .args(["bench", "--tiny", "--json", "--out"])
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(
-        o.status.success(),
-        "runtime bench --tiny: {}",
-        String::from_utf8_lossy(&o.stderr)
+    let o = common::ran(
+        Command::new(runtime())
+            .args(["bench", "--tiny", "--json", "--out"])
+            .arg(&out),
+        "runtime bench --tiny",
     );
     let r: Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("bench.json")).unwrap()).unwrap();
@@ -177,6 +174,15 @@ fn a_tiny_bench_writes_a_well_formed_sane_report() {
             .map(|v| v.as_f64().unwrap())
             .sum();
         assert!((sum - 1.0).abs() < 1e-9, "shares sum to {sum}");
+    }
+    // the rule's own check, where there is a tracer: a synthetic 15 ms
+    // overrun of a thread of ours on the control CPU must be named the cause
+    // of the wake-ups it delayed, not the host
+    if c["available"] == true {
+        let ck = &c["check"];
+        let delayed = ck["delayed_wakes"].as_array().map_or(0, |d| d.len());
+        assert!(delayed > 0, "the overrun delayed a wake-up: {ck}");
+        assert_eq!(ck["classified_as_ours"], true, "{ck}");
     }
     // the named ratios, each {value, goal, met}
     for k in [

@@ -39,6 +39,17 @@ fn written_json(path: &Path, o: &std::process::Output) -> Value {
     serde_json::from_str(&text).unwrap()
 }
 
+/// `runtime inject` of the campaign file `f` into `out`.
+fn inject_into(f: &Path, out: &Path) -> std::process::Output {
+    Command::new(runtime())
+        .args(["inject", "--campaign"])
+        .arg(f)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap()
+}
+
 /// Runs one campaign (with `extra` flags) and returns its report.
 fn inject(file: &str, extra: &[&str]) -> (std::process::Output, Value, PathBuf) {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
@@ -193,13 +204,7 @@ fn a_bad_campaign_file_is_exit_2_naming_file_line_and_field() {
     for (name, text, line, field) in cases {
         let f = dir.join(name);
         std::fs::write(&f, text).unwrap();
-        let o = Command::new(runtime())
-            .args(["inject", "--campaign"])
-            .arg(&f)
-            .arg("--out")
-            .arg(dir.join("out"))
-            .output()
-            .unwrap();
+        let o = inject_into(&f, &dir.join("out"));
         let err = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(2), "{name}: {err}");
         assert!(
@@ -271,13 +276,7 @@ fn a_chaos_flight_survives_and_a_broken_one_shrinks_to_a_case_that_fails_again()
     let n = r["shrunk_faults"].as_u64().unwrap();
     assert!(n >= 1 && n < r["faults_scheduled"].as_u64().unwrap(), "{r}");
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let o = Command::new(runtime())
-        .args(["inject", "--campaign"])
-        .arg(&case)
-        .arg("--out")
-        .arg(dir.join("replay"))
-        .output()
-        .unwrap();
+    let o = inject_into(&case, &dir.join("replay"));
     assert_eq!(
         o.status.code(),
         Some(1),

@@ -45,8 +45,12 @@ impl Alone {
         (alone, tmp(name))
     }
 
+    /// Nothing of this test's runs is left: no file that was not there
+    /// before. (A run of a dead owner found before may be gone: a launch
+    /// removes those.)
     fn assert_clean(&self, what: &str) {
-        assert_eq!(shm_files(), self.before, "{what}");
+        let left: BTreeSet<String> = shm_files().difference(&self.before).cloned().collect();
+        assert!(left.is_empty(), "{what}: {left:?}");
     }
 }
 
@@ -356,11 +360,7 @@ fn default_launch_flies_five_processes() {
         trace,
         "bebop-hover: processes = lockstep"
     );
-    assert_eq!(
-        shm_files(),
-        alone.before,
-        "nothing of the run is left in shared memory"
-    );
+    alone.assert_clean("nothing of the run is left in shared memory");
 }
 
 #[test]
@@ -433,11 +433,7 @@ fn sigint_stops_every_child_within_a_second_and_leaves_no_shared_memory() {
     );
     assert!(stderr.contains("stopped by SIGINT"), "{stderr}");
     assert_no_foreign_signal(&summary_of(&cwd.join("run")), &[]);
-    assert_eq!(
-        shm_files(),
-        alone.before,
-        "nothing left under /dev/shm or /tmp/iceoryx2"
-    );
+    alone.assert_clean("nothing left under /dev/shm or /tmp/iceoryx2");
 }
 
 #[test]
@@ -488,11 +484,7 @@ fn sigkill_of_a_child_under_restart_never_is_named_and_stops_the_group() {
         Signal::KILL.as_raw(),
         "summary.json names the signal: {sensors}"
     );
-    assert_eq!(
-        shm_files(),
-        alone.before,
-        "the dead node's shared memory was removed"
-    );
+    alone.assert_clean("the dead node's shared memory was removed");
 }
 
 #[test]
@@ -528,67 +520,6 @@ fn a_schema_version_mismatch_is_refused_at_connection() {
     let st = plant.wait().unwrap();
     assert!(st.success(), "the plant stops cleanly on SIGTERM");
     alone.assert_clean("nothing of the run is left");
-}
-
-#[test]
-fn hold_policy_flies_on_and_counts_held_samples() {
-    let _g = serial();
-    let cwd = tmp("hold");
-    let child = spawn_launch(
-        &[
-            "--scenario",
-            "paper-sim",
-            "--duration",
-            "3",
-            "--set",
-            "timing.on_timeout=hold",
-            "--no-rt",
-            "--out",
-            "run",
-            "--json",
-        ],
-        &cwd,
-    );
-    // stall the SLAM bridge for 300 ms mid-flight: its consumers must hold
-    let kids = wait_for_group(child.id());
-    let slam = kids
-        .iter()
-        .find(|k| k.1 == "slam_bridge")
-        .expect("slam_bridge runs")
-        .0 as i32;
-    std::thread::sleep(Duration::from_millis(2000));
-    signal(slam, Signal::STOP);
-    std::thread::sleep(Duration::from_millis(300));
-    signal(slam, Signal::CONT);
-    let s = json_summary(finish(child));
-    assert_eq!(s["realtime"]["mode"], "off");
-    // every consumer reports how many samples came late and how many it held
-    let streams: Vec<&Value> = s["timing"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .flat_map(|t| t["streams"].as_array().unwrap())
-        .collect();
-    assert!(streams.len() >= 10, "{streams:?}");
-    assert!(streams
-        .iter()
-        .all(|st| st["held"].is_u64() && st["late"].is_u64()));
-    let held_pose: u64 = streams
-        .iter()
-        .filter(|st| st["stream"] == "pose")
-        .map(|st| st["held"].as_u64().unwrap())
-        .sum();
-    assert!(
-        held_pose > 0,
-        "a 300 ms stall of slam_bridge made its consumers hold: {streams:?}"
-    );
-    assert_eq!(
-        std::fs::read_to_string(cwd.join("run/trace.csv"))
-            .unwrap()
-            .lines()
-            .count(),
-        302
-    );
 }
 
 #[test]
@@ -1362,7 +1293,8 @@ fn state_really_restored(dir: &Path) {
 }
 
 #[test]
-fn stalls_sigstop_of_the_plant_is_killed_and_restarted_a_short_one_of_slam_is_ridden_through() {
+fn stalls_sigstop_of_the_plant_is_killed_and_restarted_short_ones_of_the_others_are_ridden_through_degraded(
+) {
     let _g = serial();
     // the plant stopped for 2 s under `wait`: a stall, caught below give_up_ms
     let (dir, out) = fly_and("stall-plant", &["--duration", "6"], 2500, |k| {
@@ -1386,31 +1318,134 @@ fn stalls_sigstop_of_the_plant_is_killed_and_restarted_a_short_one_of_slam_is_ri
     assert!(has_event(&ev, "rejoined", "plant"), "{ev:?}");
     assert!(std::fs::read_to_string(dir.join("trace.csv")).unwrap() == sim_trace(&dir, "ftc1"));
 
-    // slam_bridge stopped for 300 ms under `hold`: a degraded mode, no restart
+    every_degraded_mode_is_flown_through_with_its_outcome();
+}
+
+/// The degraded modes, as each defines its outcome (`degraded.rs`): one
+/// flight under `hold` that stops each service but the plant for 350 ms in
+/// turn, below `stall_ms`, so that none restarts.
+fn every_degraded_mode_is_flown_through_with_its_outcome() {
+    const STOP_MS: u64 = 350;
+    let victims = ["slam_bridge", "fault_detection", "sensors", "ftc_control"];
     let (dir, out) = fly_and(
-        "stall-slam",
-        &["--duration", "5", "--set", "timing.on_timeout=hold"],
+        "stall-each",
+        &[
+            "--duration",
+            "7",
+            "--set",
+            "timing.on_timeout=hold",
+            // the command held after 0.1 s of no pose, the altimeter hold
+            // after 0.2 s: both within the stop
+            "--set",
+            "degraded.vision_down_s=0.1",
+            "--set",
+            "degraded.vision_hold_s=0.1",
+            "--json",
+        ],
         2500,
         |k| {
-            let p = pid_of(k, "slam_bridge");
-            signal(p, Signal::STOP);
-            std::thread::sleep(Duration::from_millis(300));
-            signal(p, Signal::CONT);
+            for victim in victims {
+                let p = pid_of(k, victim);
+                signal(p, Signal::STOP);
+                std::thread::sleep(Duration::from_millis(STOP_MS));
+                signal(p, Signal::CONT);
+                std::thread::sleep(Duration::from_millis(600));
+            }
         },
     );
-    succeeded(out, "the run");
+    let s = json_summary(out);
+    assert_eq!(s["realtime"]["mode"], "off");
     let ev = events_of(&dir);
     assert!(
         !ev.iter()
             .any(|e| e["event"] == "restart" || e["event"] == "failure"),
-        "{ev:?}"
+        "a stop below stall_ms is ridden through: {ev:?}"
     );
+    // under `hold` every consumer counts the samples that came late and
+    // those it held; each stopped producer's consumers held
+    let streams: Vec<&Value> = s["timing"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .flat_map(|t| t["streams"].as_array().unwrap())
+        .collect();
+    assert!(streams.len() >= 10, "{streams:?}");
+    assert!(streams
+        .iter()
+        .all(|st| st["held"].is_u64() && st["late"].is_u64()));
+    for stream in ["pose", "fault_status", "altimeter", "thrust"] {
+        let held: u64 = streams
+            .iter()
+            .filter(|st| st["stream"] == stream)
+            .map(|st| st["held"].as_u64().unwrap())
+            .sum();
+        assert!(
+            held > 0,
+            "its producer stopped, `{stream}` was held: {streams:?}"
+        );
+    }
+    // [entered, left) ticks of a mode, once each
+    let window = |mode: &str| -> (usize, usize) {
+        let at = |state: &str| {
+            let e: Vec<&Value> = ev
+                .iter()
+                .filter(|e| {
+                    e["event"] == "degraded_mode" && e["mode"] == mode && e["state"] == state
+                })
+                .collect();
+            assert_eq!(e.len(), 1, "`{mode}` {state} once: {ev:?}");
+            e[0]["tick"].as_u64().unwrap() as usize
+        };
+        let (a, b) = (at("entered"), at("left"));
+        assert!(
+            a < b && b - a <= STOP_MS as usize / 10 + 10,
+            "`{mode}`: ticks {a}..{b}"
+        );
+        (a, b)
+    };
+    let rows: Vec<Vec<f64>> = std::fs::read_to_string(dir.join("trace.csv"))
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| {
+            l.split(',')
+                .map(|x| x.parse().unwrap_or(f64::NAN))
+                .collect()
+        })
+        .collect();
+    assert_eq!(rows.len(), 701, "every tick's row is there");
+    // t, z, v, y_r, dy_r, y_i, y_v, z_ref, r1, r2, j_eval, fault, mode, v_ref, u_v, …
+    let (z, mode, u_v) = (1, 12, 14);
+    // vision down: the command held, then altitude on the altimeter
+    let (held, _) = window("vision down: outer command held");
+    let (alt, alt_end) = window("vision down: altitude held on the altimeter (alarm)");
+    assert!(held <= alt, "the hold comes first (or at the same release)");
     assert!(
-        ev.iter().any(|e| e["event"] == "degraded_mode"
-            && e["mode"].as_str().unwrap().starts_with("vision down")
-            && e["state"] == "entered"),
-        "{ev:?}"
+        rows[alt..alt_end].iter().any(|r| r[mode] == 4.0),
+        "mode 4 (altimeter hold) in the trace"
     );
+    // detector down: the outer law falls back to PD (mode 0, no r2)
+    let (det, det_end) = window("detector down: outer law falls back to PD");
+    assert!(alt_end <= det, "in the order of the stops");
+    assert!(rows[det..det_end].iter().all(|r| r[mode] == 0.0), "PD");
+    // sensors down: the inner loop holds its thrust, without integrating
+    let (sen, sen_end) = window("sensors down: inner loop holds its thrust");
+    assert!(det_end <= sen);
+    let u = rows[sen + 1][u_v];
+    assert!(
+        u.is_finite() && rows[sen + 1..sen_end].iter().all(|r| r[u_v] == u),
+        "the thrust held at {u}"
+    );
+    // controller down: the plant applies the hover thrust, the vehicle hovers
+    let (ctl, ctl_end) = window("controller down: hover thrust");
+    assert!(sen_end <= ctl);
+    let z0 = rows[ctl][z];
+    assert!(
+        rows[ctl..ctl_end].iter().all(|r| (r[z] - z0).abs() < 0.05),
+        "hovers within 5 cm of {z0}"
+    );
+    let z_min = rows.iter().map(|r| r[z]).fold(f64::INFINITY, f64::min);
+    assert!(z_min > 0.1, "z fell to {z_min}");
 }
 
 #[test]

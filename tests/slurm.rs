@@ -87,10 +87,16 @@ fn sacct(first: u64) -> Vec<(String, String)> {
 }
 
 /// How many of `jobs` named `name` ended COMPLETED.
-fn completed(jobs: &[(String, String)], name: &str) -> usize {
-    jobs.iter()
-        .filter(|(n, s)| n == name && s == "COMPLETED")
-        .count()
+/// Of the jobs from `first` on, `n` of each name completed.
+fn assert_completed(first: u64, want: &[(&str, usize)]) {
+    let jobs = sacct(first);
+    for (name, n) in want {
+        let done = jobs
+            .iter()
+            .filter(|(j, s)| j == name && s == "COMPLETED")
+            .count();
+        assert_eq!(done, *n, "{name}: sacct: {jobs:?}");
+    }
 }
 
 #[test]
@@ -106,9 +112,7 @@ fn job_arrays_from_1_merge_to_the_unsharded_run_on_a_real_cluster() {
 
     let campaign = ["--scenario", "bebop-hover", "--seeds", "0..37"];
     let (merged, array, _) = submit_and_wait("campaign", &base.join("campaign"), &campaign);
-    let jobs = sacct(array);
-    assert_eq!(completed(&jobs, "hg-campaign"), 4, "sacct: {jobs:?}");
-    assert_eq!(completed(&jobs, "hg-merge"), 1, "sacct: {jobs:?}");
+    assert_completed(array, &[("hg-campaign", 4), ("hg-merge", 1)]);
     let mut shards: Vec<u64> = merged["seeds"]
         .as_array()
         .unwrap()
@@ -131,9 +135,7 @@ fn job_arrays_from_1_merge_to_the_unsharded_run_on_a_real_cluster() {
         "--sums-only",
     ];
     let (merged, array, _) = submit_and_wait("campaign", &base.join("sums"), &sums);
-    let jobs = sacct(array);
-    assert_eq!(completed(&jobs, "hg-campaign"), 4, "sacct: {jobs:?}");
-    assert_eq!(completed(&jobs, "hg-merge"), 1, "sacct: {jobs:?}");
+    assert_completed(array, &[("hg-campaign", 4), ("hg-merge", 1)]);
     assert_eq!(merged["kind"], "campaign-sums");
     assert_eq!(merged["seed_ranges"], serde_json::json!([[0, 37]]));
     assert_equals_unsharded(merged, runtime, &sums);
@@ -151,8 +153,7 @@ fn job_arrays_from_1_merge_to_the_unsharded_run_on_a_real_cluster() {
         "pd,ftc1",
     ];
     let (merged, array, _) = submit_and_wait("sweep", &base.join("sweep"), &sweep);
-    let jobs = sacct(array);
-    assert_eq!(completed(&jobs, "hg-sweep"), 4, "sacct: {jobs:?}");
+    assert_completed(array, &[("hg-sweep", 4)]);
     let local = base.join("sweep-local");
     let whole: Value = serde_json::from_str(&sh(Command::new(runtime)
         .arg("sweep")

@@ -3,6 +3,7 @@
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
+mod common;
 
 fn runtime() -> PathBuf {
     PathBuf::from(env!("CARGO_BIN_EXE_runtime"))
@@ -290,8 +291,8 @@ fn trace_columns(text: &str) -> (Vec<String>, Vec<Vec<String>>) {
 fn fly_ftc1(d: &Path, cmd: &str, out: &str, secs: u32, sets: &[String]) -> (String, String) {
     let secs = secs.to_string();
     let duration = format!("duration_s={secs}");
-    let o = Command::new(runtime())
-        .current_dir(d)
+    let mut c = Command::new(runtime());
+    c.current_dir(d)
         .args([
             cmd,
             "--scenario",
@@ -306,14 +307,8 @@ fn fly_ftc1(d: &Path, cmd: &str, out: &str, secs: u32, sets: &[String]) -> (Stri
         } else {
             ["--set", duration.as_str()]
         })
-        .args(sets)
-        .output()
-        .unwrap();
-    assert!(
-        o.status.success(),
-        "{cmd}: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+        .args(sets);
+    let o = common::ran(&mut c, cmd);
     (
         std::fs::read_to_string(d.join(out).join("trace.csv")).unwrap(),
         String::from_utf8_lossy(&o.stdout).to_string(),

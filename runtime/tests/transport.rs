@@ -2,7 +2,7 @@
 
 use hoverguard_runtime::clock::monotonic_ns;
 use hoverguard_runtime::space::RunSpace;
-use hoverguard_runtime::transport::{LatePolicy, Transport, TransportError};
+use hoverguard_runtime::transport::{LatePolicy, Publisher, Subscriber, Transport, TransportError};
 use hoverguard_schemas::{PlantTruth, Sample, SCHEMA_VERSION};
 
 fn run_id(tag: &str) -> RunSpace {
@@ -11,13 +11,39 @@ fn run_id(tag: &str) -> RunSpace {
     RunSpace::open(&format!("t{tag}-{id}")).unwrap()
 }
 
+/// A publisher and a subscriber of plant truth, each in a process's
+/// transport of its own, in a fresh run. Bind `run` first, so that it
+/// drops last.
+struct Link {
+    p: Publisher<PlantTruth>,
+    s: Subscriber<PlantTruth>,
+    _a: Transport,
+    _b: Transport,
+    run: RunSpace,
+}
+
+fn link(tag: &str) -> Link {
+    let run = run_id(tag);
+    let a = Transport::new(&format!("{tag}-pub"), &run, SCHEMA_VERSION).unwrap();
+    let b = Transport::new(&format!("{tag}-sub"), &run, SCHEMA_VERSION).unwrap();
+    Link {
+        p: a.publisher::<PlantTruth>().unwrap(),
+        s: b.subscriber::<PlantTruth>(16).unwrap(),
+        _a: a,
+        _b: b,
+        run,
+    }
+}
+
 #[test]
 fn tick_addressed_delivery_and_nan_refusal() {
-    let run = run_id("tx");
-    let a = Transport::new("tx-pub", &run, SCHEMA_VERSION).unwrap();
-    let b = Transport::new("tx-sub", &run, SCHEMA_VERSION).unwrap();
-    let mut p = a.publisher::<PlantTruth>().unwrap();
-    let mut s = b.subscriber::<PlantTruth>(16).unwrap();
+    let Link {
+        run,
+        _a,
+        _b,
+        mut s,
+        mut p,
+    } = link("tx");
     let mut never = || false;
     for k in 0..5u64 {
         p.publish(
@@ -178,11 +204,13 @@ fn a_lost_tick_is_reported_not_skipped() {
 
 #[test]
 fn a_run_of_corrupt_samples_is_dropped_one_borrow_at_a_time() {
-    let run = run_id("cr");
-    let a = Transport::new("cr-pub", &run, SCHEMA_VERSION).unwrap();
-    let b = Transport::new("cr-sub", &run, SCHEMA_VERSION).unwrap();
-    let mut p = a.publisher::<PlantTruth>().unwrap();
-    let mut s = b.subscriber::<PlantTruth>(16).unwrap();
+    let Link {
+        run: _run,
+        _a,
+        _b,
+        mut s,
+        mut p,
+    } = link("cr");
     let mut never = || false;
     // more corrupt samples in a row than a subscriber may borrow at once
     let n = hoverguard_schemas::LIMITS.max_borrowed as u64 * 3;

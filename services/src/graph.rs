@@ -116,6 +116,18 @@ pub struct SubLoop {
     pub owner: &'static str,
 }
 
+/// One node's place in a lockstep batch: the flights, each with its bus,
+/// and how its outputs reach them.
+pub struct BatchOf<'a> {
+    pub s: &'a Scenario,
+    pub flights: &'a [RunArgs],
+    pub buses: &'a [Bus],
+    /// Outputs staged until their tick's release (a leading node slower than the tick).
+    pub staged: bool,
+    /// Ticks from a step to its outputs' tick.
+    pub lead_ticks: u64,
+}
+
 /// How a check of the graph names what is wrong: at a field, why.
 type Bad<'a> = &'a dyn Fn(&str, String) -> ScenarioError;
 
@@ -599,14 +611,7 @@ pub trait NodeKind: Send + Sync {
     /// Adds the node's slots to a lockstep bus.
     fn add_slots(&self, bus: &mut Bus);
     /// The node of every flight of a batch, wired to each flight's bus.
-    fn lockstep(
-        &self,
-        s: &Scenario,
-        flights: &[RunArgs],
-        buses: &[Bus],
-        staged: bool,
-        lead_ticks: u64,
-    ) -> Result<Box<dyn LockstepNode>, NodeError>;
+    fn lockstep(&self, b: BatchOf<'_>) -> Result<Box<dyn LockstepNode>, NodeError>;
     /// Runs the node as one periodic thread of a service process.
     fn run_process(
         &self,

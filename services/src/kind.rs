@@ -4,10 +4,9 @@
 //! ([`crate::process::runner::run_node`]). Above the graph and both
 //! executors, below the flight's table.
 
-use crate::graph::{Class, LockstepNode, NodeDecl, NodeKind, Period};
-use crate::node::{Bus, Node, NodeError, Ports, RunArgs};
+use crate::graph::{BatchOf, Class, LockstepNode, NodeDecl, NodeKind, Period};
+use crate::node::{Bus, Node, NodeError, Ports};
 use crate::process::host::Host;
-use crate::scenario::Scenario;
 use std::marker::PhantomData;
 use std::sync::Arc;
 
@@ -67,17 +66,8 @@ impl<N: Node> NodeKind for KindOf<N> {
         N::Out::add_to(bus);
     }
 
-    fn lockstep(
-        &self,
-        s: &Scenario,
-        flights: &[RunArgs],
-        buses: &[Bus],
-        staged: bool,
-        lead_ticks: u64,
-    ) -> Result<Box<dyn LockstepNode>, NodeError> {
-        Ok(Box::new(crate::sim::batch::NodeBatch::<N>::new(
-            s, flights, buses, staged, lead_ticks,
-        )?))
+    fn lockstep(&self, b: BatchOf<'_>) -> Result<Box<dyn LockstepNode>, NodeError> {
+        Ok(Box::new(crate::sim::batch::NodeBatch::<N>::new(b)?))
     }
 
     fn run_process(

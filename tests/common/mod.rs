@@ -38,3 +38,16 @@ pub fn assert_usage(out: &std::process::Output, needles: &[&str]) {
 pub fn named<'a>(list: &'a serde_json::Value, name: &str) -> Option<&'a serde_json::Value> {
     list.as_array()?.iter().find(|e| e["name"] == name)
 }
+
+/// Runs `c` to its end; it must succeed (else what it said fails the test).
+pub fn ran(c: &mut std::process::Command, what: &str) -> std::process::Output {
+    let o = c
+        .output()
+        .unwrap_or_else(|e| panic!("{what}: cannot start: {e}"));
+    assert!(
+        o.status.success(),
+        "{what}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    o
+}

@@ -48,6 +48,17 @@ fn read(p: &str) -> Option<String> {
         .map(|s| s.trim().to_string())
 }
 
+/// A row that is `Ok` when `ok`; else a failure when `required`, a warning
+/// when not, with its `fix`.
+fn judged(check: &str, value: String, ok: bool, required: bool, fix: &str) -> Check {
+    let verdict = match (ok, required) {
+        (true, _) => Verdict::Ok,
+        (false, true) => Verdict::Fail,
+        (false, false) => Verdict::Warn,
+    };
+    row(check, value, verdict, required, if ok { "" } else { fix })
+}
+
 fn row(check: &str, value: String, verdict: Verdict, required: bool, fix: &str) -> Check {
     Check {
         check: check.into(),
@@ -129,7 +140,7 @@ fn kernel(c: &mut Vec<Check>) {
     let build = read("/proc/sys/kernel/version").unwrap_or_default();
     let is_rt =
         read("/sys/kernel/realtime").as_deref() == Some("1") || build.contains("PREEMPT_RT");
-    c.push(row(
+    c.push(judged(
         "kernel",
         format!(
             "{version}, {}",
@@ -139,13 +150,9 @@ fn kernel(c: &mut Vec<Check>) {
                 "not PREEMPT_RT"
             }
         ),
-        if is_rt { Verdict::Ok } else { Verdict::Warn },
+        is_rt,
         false,
-        if is_rt {
-            ""
-        } else {
-            "boot a PREEMPT_RT kernel (Debian: linux-image-rt-amd64) for bounded wake-up lateness"
-        },
+        "boot a PREEMPT_RT kernel (Debian: linux-image-rt-amd64) for bounded wake-up lateness",
     ));
     let cmdline = read("/proc/cmdline").unwrap_or_default();
     let preempt = read("/sys/kernel/debug/sched/preempt")
@@ -190,19 +197,15 @@ fn real_time(c: &mut Vec<Check>, group: &GroupProbe, prio: i32) {
     let refused = |setting: Setting| group.line(setting).unwrap_or_default();
     let probe = &group.report;
     let rtprio = rt::rtprio_limit().map_or("unlimited".to_string(), |l| l.to_string());
-    c.push(row(
+    c.push(judged(
         &format!("SCHED_FIFO {prio}"),
         match probe.sched_fifo {
             Some(_) => format!("granted to every service (rtprio limit {rtprio})"),
             None => refused(Setting::Fifo),
         },
-        if probe.sched_fifo.is_some() { Verdict::Ok } else { Verdict::Fail },
+        probe.sched_fifo.is_some(),
         true,
-        if probe.sched_fifo.is_some() {
-            ""
-        } else {
-            "sudo scripts/setup.sh --rt $USER (limits.d: rtprio 95 for group realtime; log in again), or sudo setcap cap_sys_nice,cap_ipc_lock+ep on each service binary (five; six with slam.source = tracked, whose camera is one)"
-        },
+        "sudo scripts/setup.sh --rt $USER (limits.d: rtprio 95 for group realtime; log in again), or sudo setcap cap_sys_nice,cap_ipc_lock+ep on each service binary (five; six with slam.source = tracked, whose camera is one)",
     ));
     let rt_runtime = read("/proc/sys/kernel/sched_rt_runtime_us").unwrap_or_default();
     let rt_period = read("/proc/sys/kernel/sched_rt_period_us").unwrap_or_default();
@@ -218,20 +221,16 @@ fn real_time(c: &mut Vec<Check>, group: &GroupProbe, prio: i32) {
         "",
     ));
     let lim = MemlockLimit::current();
-    c.push(row(
+    c.push(judged(
         "memory lock",
         if probe.mlockall {
             format!("granted to every service (memlock limit {}; a service may lock up to {} MiB)", lim.describe(), MEMLOCK_NEEDED_BYTES >> 20)
         } else {
             refused(Setting::MemoryLock)
         },
-        if probe.mlockall { Verdict::Ok } else { Verdict::Fail },
+        probe.mlockall,
         true,
-        if probe.mlockall {
-            ""
-        } else {
-            "sudo scripts/setup.sh --rt $USER (limits.d: memlock unlimited for group realtime; log in again), or sudo setcap cap_sys_nice,cap_ipc_lock+ep on each service binary (five; six with slam.source = tracked, whose camera is one)"
-        },
+        "sudo scripts/setup.sh --rt $USER (limits.d: memlock unlimited for group realtime; log in again), or sudo setcap cap_sys_nice,cap_ipc_lock+ep on each service binary (five; six with slam.source = tracked, whose camera is one)",
     ));
     for (name, bit) in [
         ("CAP_SYS_NICE", rt::CAP_SYS_NICE),
@@ -250,16 +249,12 @@ fn real_time(c: &mut Vec<Check>, group: &GroupProbe, prio: i32) {
             )
         })
         .unwrap_or_else(|_| "absent".into());
-    c.push(row(
+    c.push(judged(
         "/dev/cpu_dma_latency",
         if probe.cpu_dma_latency_zero { format!("writable ({dma})") } else { format!("{} ({dma})", refused(Setting::CpuDmaLatency)) },
-        if probe.cpu_dma_latency_zero { Verdict::Ok } else { Verdict::Fail },
+        probe.cpu_dma_latency_zero,
         true,
-        if probe.cpu_dma_latency_zero {
-            ""
-        } else {
-            "sudo scripts/setup.sh --rt $USER (udev rule: group realtime, mode 0660); it keeps idle CPUs out of deep sleep, the largest cut in lateness on a VM"
-        },
+        "sudo scripts/setup.sh --rt $USER (udev rule: group realtime, mode 0660); it keeps idle CPUs out of deep sleep, the largest cut in lateness on a VM",
     ));
     c.push(row(
         "CPU pinning",
@@ -323,7 +318,7 @@ fn cpus(c: &mut Vec<Check>, cpu: usize, dma_held: bool) {
         };
         states.push(format!("{n} {l} µs"));
     }
-    c.push(row(
+    c.push(judged(
         "idle states",
         format!(
             "{}; {}",
@@ -342,22 +337,18 @@ fn cpus(c: &mut Vec<Check>, cpu: usize, dma_held: bool) {
                 "nothing keeps idle CPUs awake"
             }
         ),
-        if dma_held { Verdict::Ok } else { Verdict::Warn },
+        dma_held,
         false,
-        if dma_held {
-            ""
-        } else {
-            "let the launcher hold /dev/cpu_dma_latency (see that line), or boot with idle=poll"
-        },
+        "let the launcher hold /dev/cpu_dma_latency (see that line), or boot with idle=poll",
     ));
     let smt = read("/sys/devices/system/cpu/smt/control").unwrap_or_else(|| "not exposed".into());
     let smt_on = read("/sys/devices/system/cpu/smt/active").as_deref() == Some("1");
-    c.push(row(
+    c.push(judged(
         "SMT",
         format!("{smt}{}", if smt_on { ", active" } else { "" }),
-        if smt_on { Verdict::Warn } else { Verdict::Ok },
+        !smt_on,
         false,
-        if smt_on { "echo off | sudo tee /sys/devices/system/cpu/smt/control (a sibling thread shares the RT core)" } else { "" },
+        "echo off | sudo tee /sys/devices/system/cpu/smt/control (a sibling thread shares the RT core)",
     ));
     isolation(c, cpu);
 }
@@ -375,9 +366,7 @@ fn isolation(c: &mut Vec<Check>, cpu: usize) {
         } else {
             format!("{list:?}")
         };
-        let ok = list.contains(&cpu);
-        let verdict = if ok { Verdict::Ok } else { Verdict::Warn };
-        row(name, found, verdict, false, if ok { "" } else { &iso_fix })
+        judged(name, found, list.contains(&cpu), false, &iso_fix)
     };
     c.push(holds("isolated CPUs", &isolated));
     c.push(holds("nohz_full", &nohz));
@@ -385,7 +374,7 @@ fn isolation(c: &mut Vec<Check>, cpu: usize) {
     let mask_bits = u128::from_str_radix(&mask.replace(',', ""), 16).unwrap_or(0);
     let irq_on_cpu = mask_bits & (1u128 << cpu.min(127)) != 0;
     let irq_fix = format!("keep interrupts off CPU {cpu}: write a mask without it to /proc/irq/default_smp_affinity and /proc/irq/*/smp_affinity (or irqbalance --banirq)");
-    c.push(row(
+    c.push(judged(
         "IRQ affinity",
         format!(
             "default mask {mask}{}",
@@ -395,13 +384,9 @@ fn isolation(c: &mut Vec<Check>, cpu: usize) {
                 format!(", CPU {cpu} spared")
             }
         ),
-        if irq_on_cpu {
-            Verdict::Warn
-        } else {
-            Verdict::Ok
-        },
+        !irq_on_cpu,
         false,
-        if irq_on_cpu { &irq_fix } else { "" },
+        &irq_fix,
     ));
 }
 

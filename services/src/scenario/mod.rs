@@ -344,6 +344,11 @@ fn moved_field_hint(key: &str) -> String {
 mod tests {
     use super::*;
 
+    /// What the scenario file `text`, named `name`, is refused with.
+    fn file_refusal(text: &str, name: &str) -> String {
+        Scenario::from_toml(text, name).unwrap_err().to_string()
+    }
+
     /// What `--set kv` on `s` is refused with.
     fn refusal(s: &Scenario, kv: &str) -> String {
         s.clone().with_sets(&[kv.into()]).unwrap_err().to_string()
@@ -386,9 +391,7 @@ mod tests {
             .unwrap()
             .replace("# cpu = 1  ", "cpu = -1   ");
         assert!(old.contains("cpu = -1"));
-        let e = Scenario::from_toml(&old, "old.toml")
-            .unwrap_err()
-            .to_string();
+        let e = file_refusal(&old, "old.toml");
         assert!(
             e.contains("field `timing.cpu`") && e.contains("leave `cpu` out"),
             "{e}"
@@ -463,9 +466,7 @@ mod tests {
                 "give_up_ms = 2000",
                 "give_up_ms = 2000\nphase_inner_us = 200",
             );
-        let e = Scenario::from_toml(&old, "old.toml")
-            .unwrap_err()
-            .to_string();
+        let e = file_refusal(&old, "old.toml");
         assert!(
             e.contains("phase_inner_us") && e.contains("timing.phase_us.inner"),
             "{e}"
@@ -527,24 +528,18 @@ mod tests {
         let text = builtin_text("paper-sim")
             .unwrap()
             .replace("kp1 = 1.0", "kp1 = \"one\"");
-        let e = Scenario::from_toml(&text, "my.toml")
-            .unwrap_err()
-            .to_string();
+        let e = file_refusal(&text, "my.toml");
         assert!(e.starts_with("my.toml:") && e.contains("kp1"), "{e}");
         let text = builtin_text("paper-sim")
             .unwrap()
             .replace("kd1 = 0.1", "kd1 = 0.1\nkd9 = 3");
-        let e = Scenario::from_toml(&text, "my.toml")
-            .unwrap_err()
-            .to_string();
+        let e = file_refusal(&text, "my.toml");
         assert!(e.contains("kd9"), "{e}");
         let text = builtin_text("paper-sim").unwrap().replace(
             "w = [[2.0, 0.0], [0.0, 0.5]]",
             "w = [[2.0, 0.0], [0.0, -0.5]]",
         );
-        let e = Scenario::from_toml(&text, "my.toml")
-            .unwrap_err()
-            .to_string();
+        let e = file_refusal(&text, "my.toml");
         assert!(
             e.contains("detector") && e.contains("positive-definite"),
             "{e}"

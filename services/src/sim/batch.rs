@@ -2,9 +2,8 @@
 //! wiring to each flight's bus, and the staging of a leading node's
 //! outputs. Below the graph's kinds; knows no particular node.
 
-use crate::graph::LockstepNode;
-use crate::node::{BatchIo, Bus, Node, NodeError, Ports, RunArgs, Wiring};
-use crate::scenario::Scenario;
+use crate::graph::{BatchOf, LockstepNode};
+use crate::node::{BatchIo, Bus, Node, NodeError, Ports, Wiring};
 use crate::snapshot::SnapshotError;
 use hoverguard_runtime::lanes::Lanes;
 use hoverguard_runtime::{Task, TickCtx};
@@ -34,13 +33,14 @@ pub struct NodeBatch<N: Node> {
 }
 
 impl<N: Node> NodeBatch<N> {
-    pub(crate) fn new(
-        s: &Scenario,
-        flights: &[RunArgs],
-        buses: &[Bus],
-        staged: bool,
-        lead_ticks: u64,
-    ) -> Result<Self, NodeError> {
+    pub(crate) fn new(b: BatchOf<'_>) -> Result<Self, NodeError> {
+        let BatchOf {
+            s,
+            flights,
+            buses,
+            staged,
+            lead_ticks,
+        } = b;
         let staging: Vec<Bus> = if staged {
             buses
                 .iter()

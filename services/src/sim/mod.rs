@@ -5,7 +5,7 @@
 use crate::fault_detection::EpisodeTracker;
 use crate::flight::graph_of;
 use crate::ftc_control::Law;
-use crate::graph::{Graph, LockstepNode};
+use crate::graph::{BatchOf, Graph, LockstepNode};
 use crate::node::{Bus, NodeError, Ports, RunArgs};
 use crate::rng::RngKind;
 use crate::scenario::Scenario;
@@ -142,13 +142,13 @@ impl Flight {
                 // a leading node whose outputs are of its next tick (the
                 // plant) writes the bus directly: the same as staging them
                 let direct = schedule.spec(id).period_ns == schedule.base_ns() && n.lead_ticks == 1;
-                n.kind.lockstep(
+                n.kind.lockstep(BatchOf {
                     s,
-                    &flights,
-                    &buses,
-                    n.lead_ticks > 0 && !direct,
-                    n.lead_ticks,
-                )
+                    flights: &flights,
+                    buses: &buses,
+                    staged: n.lead_ticks > 0 && !direct,
+                    lead_ticks: n.lead_ticks,
+                })
             })
             .collect::<Result<Vec<_>, _>>()?;
         let commits = nodes.iter().map(|n| n.commit()).collect();
@@ -327,11 +327,13 @@ impl Flight {
                 lanes: self.lanes,
             })
             .collect();
-        let staged = self.commits[node].is_some();
-        let lead = graph.nodes[node].lead_ticks;
-        let mut fresh = graph.nodes[node]
-            .kind
-            .lockstep(s, &flights, &self.buses, staged, lead)?;
+        let mut fresh = graph.nodes[node].kind.lockstep(BatchOf {
+            s,
+            flights: &flights,
+            buses: &self.buses,
+            staged: self.commits[node].is_some(),
+            lead_ticks: graph.nodes[node].lead_ticks,
+        })?;
         fresh.take_staged(self.nodes[node].as_mut());
         self.nodes[node] = fresh;
         self.commits[node] = self.nodes[node].commit();

@@ -649,6 +649,9 @@ impl Supervisor {
                     "service": name,
                     "incarnation": inc,
                     "restart_ms": ms,
+                    // CLOCK_MONOTONIC: the death as detected, the first sample's publish_ns
+                    "died_ns": died_ns,
+                    "first_sample_ns": first,
                     "at": ticks,
                     "terminal": true,
                 }),

@@ -42,6 +42,23 @@ pub fn peer(a: PeerArgs) -> Result<()> {
     by_size!(a.bytes, send(&a, &answer))
 }
 
+/// `count` stamped copies of a `bytes` buffer through a socket's `write`,
+/// each answered before the next.
+fn copies(
+    count: u64,
+    bytes: usize,
+    answer: &UnixDatagram,
+    mut write: impl FnMut(&[u8]) -> std::io::Result<()>,
+) -> Result<()> {
+    let mut buf = vec![0u64; bytes / 8];
+    for seq in 0..count {
+        stamp_copy(&mut buf, seq);
+        write(bytemuck::cast_slice(&buf))?;
+        answered(answer)?;
+    }
+    Ok(())
+}
+
 pub(super) fn send<const W: usize>(a: &PeerArgs, answer: &UnixDatagram) -> Result<()> {
     let bytes = core::mem::size_of::<Bulk<W>>();
     let ready = || answer.send(&[0]).map(|_| ()).context("cannot say ready");
@@ -96,23 +113,13 @@ pub(super) fn send<const W: usize>(a: &PeerArgs, answer: &UnixDatagram) -> Resul
             let mut sock =
                 UnixStream::connect(&a.to).with_context(|| format!("connect {}", a.to))?;
             ready()?;
-            let mut buf = vec![0u64; bytes / 8];
-            for seq in 0..a.count {
-                stamp_copy(&mut buf, seq);
-                sock.write_all(bytemuck::cast_slice(&buf))?;
-                answered(answer)?;
-            }
+            copies(a.count, bytes, answer, |b| sock.write_all(b))?;
         }
         Kind::Udp => {
             let sock = std::net::UdpSocket::bind("127.0.0.1:0")?;
             sock.connect(format!("127.0.0.1:{}", a.to))?;
             ready()?;
-            let mut buf = vec![0u64; bytes / 8];
-            for seq in 0..a.count {
-                stamp_copy(&mut buf, seq);
-                sock.send(bytemuck::cast_slice(&buf))?;
-                answered(answer)?;
-            }
+            copies(a.count, bytes, answer, |b| sock.send(b).map(|_| ()))?;
         }
         Kind::Zenoh => {
             #[cfg(feature = "zenoh")]
