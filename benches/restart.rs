@@ -22,13 +22,13 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-const SERVICES: [&str; 5] = [
-    "plant",
-    "sensors",
-    "slam_bridge",
-    "fault_detection",
-    "ftc_control",
-];
+/// The default flight graph's services, plant first (from the graph itself).
+fn services() -> Vec<&'static str> {
+    let s = hoverguard_services::scenario::Scenario::load("bebop-hover").expect("built in");
+    let mut v = hoverguard_services::flight::flight_graph().stop_order(&s);
+    v.reverse();
+    v
+}
 
 fn env_u64(k: &str, d: u64) -> u64 {
     std::env::var(k)
@@ -50,7 +50,8 @@ type Restart = (f64, f64);
 
 /// One flight that kills each service once; its restarts by service.
 fn round(bin: &Path, out: &Path, every_ms: u64) -> BTreeMap<&'static str, Restart> {
-    let duration = (SERVICES.len() as u64 * every_ms) as f64 / 1e3 + 4.0;
+    let services = services();
+    let duration = (services.len() as u64 * every_ms) as f64 / 1e3 + 4.0;
     let mut child = Command::new(bin)
         .args([
             "launch",
@@ -70,14 +71,14 @@ fn round(bin: &Path, out: &Path, every_ms: u64) -> BTreeMap<&'static str, Restar
     let launcher = child.id();
     // the group up: every service past its exec
     let t0 = Instant::now();
-    while SERVICES.iter().any(|s| child_named(launcher, s).is_none())
+    while services.iter().any(|s| child_named(launcher, s).is_none())
         && t0.elapsed() < Duration::from_secs(10)
     {
         std::thread::sleep(Duration::from_millis(20));
     }
     std::thread::sleep(Duration::from_millis(2000));
     let mut kills = Vec::new();
-    for s in SERVICES {
+    for &s in &services {
         if let Some(p) = child_named(launcher, s) {
             let at = monotonic_ns();
             hoverguard_runtime::group::kill(p, hoverguard_runtime::group::Signal::KILL);
@@ -131,7 +132,7 @@ fn main() {
         "service", "n", "p50", "p95", "max", "detection p50"
     );
     let mut rows = Vec::new();
-    for s in SERVICES {
+    for s in services() {
         let v = by.get(s).cloned().unwrap_or_default();
         let mut total: Vec<f64> = v.iter().map(|x| x.1).collect();
         let mut detect: Vec<f64> = v.iter().map(|x| x.0).collect();

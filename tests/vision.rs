@@ -286,6 +286,23 @@ fn trace_columns(text: &str) -> (Vec<String>, Vec<Vec<String>>) {
     (head, rows)
 }
 
+/// The valid rows of `depth.csv`'s `rows`: as many images as `n`, more
+/// than `min_valid` of them valid.
+fn valid_depth(
+    rows: &[Vec<String>],
+    n: std::ops::RangeInclusive<usize>,
+    min_valid: usize,
+) -> Vec<&Vec<String>> {
+    assert!(n.contains(&rows.len()), "{} depth images", rows.len());
+    let valid: Vec<&Vec<String>> = rows.iter().filter(|r| r[3] == "1").collect();
+    assert!(
+        valid.len() > min_valid,
+        "{} valid depth images",
+        valid.len()
+    );
+    valid
+}
+
 /// `runtime launch` or `runtime sim` of bebop-hover with FTC1 for `secs`
 /// seconds in `d`, with `sets`: its trace and its stdout.
 fn fly_ftc1(d: &Path, cmd: &str, out: &str, secs: u32, sets: &[String]) -> (String, String) {
@@ -496,14 +513,8 @@ fn an_external_slam_s_pose_lines_over_udp_give_its_altitude_in_a_launched_flight
     // one depth image per frame, eq. 12 bit for bit once a height is judged
     let depth = std::fs::read_to_string(d.join("run").join("depth.csv")).unwrap();
     let (_, drows) = trace_columns(&depth);
-    assert!(
-        (85..=91).contains(&drows.len()),
-        "{} depth images",
-        drows.len()
-    );
-    let valid: Vec<&Vec<String>> = drows.iter().filter(|r| r[3] == "1").collect();
     // the vehicle flies the fake trajectory: its height is judged steady late
-    assert!(valid.len() > 10, "{} valid depth images", valid.len());
+    let valid = valid_depth(&drows, 85..=91, 10);
     assert!(valid.iter().all(|r| r[5] == "307200" && r[6] == "307200"));
     assert!(lost >= 25, "{lost} rows lost where the SLAM said so");
     assert!(
@@ -557,13 +568,7 @@ fn tracked_from_pixels_as_six_processes_flies_the_lockstep_trace_and_reads_frame
             "eq12_equal"
         ]
     );
-    assert!(
-        (70..=76).contains(&drows.len()),
-        "{} depth images",
-        drows.len()
-    );
-    let valid: Vec<&Vec<String>> = drows.iter().filter(|r| r[3] == "1").collect();
-    assert!(valid.len() > 20, "{} valid depth images", valid.len());
+    let valid = valid_depth(&drows, 70..=76, 20);
     let at = drows.iter().position(|r| r[3] == "1").unwrap();
     assert_eq!(
         drows[at + 1][1],

@@ -111,6 +111,15 @@ impl<'a> Check<'a> {
         Ok(())
     }
 
+    /// A count `v` of at most `max` (`unit` follows the number: " ms", "").
+    pub fn at_most(&self, f: &str, v: u64, max: u64, unit: &str) -> Result<(), ScenarioError> {
+        if v <= max {
+            Ok(())
+        } else {
+            Err(self.bad(f, format!("must be at most {max}{unit}, got {v}")))
+        }
+    }
+
     /// `v > 0`, where infinity means "no limit"; false for NaN.
     pub fn limit(&self, f: &str, v: f64) -> Result<(), ScenarioError> {
         if v > 0.0 {

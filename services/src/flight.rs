@@ -153,9 +153,7 @@ impl Scenario {
             ("outer_period_ns", self.outer_period_ns),
             ("shared_period_ns", self.shared_period_ns),
         ] {
-            if v > MAX_PERIOD_NS {
-                return Err(c.bad(f, format!("must be at most {MAX_PERIOD_NS} ns, got {v}")));
-            }
+            c.at_most(f, v, MAX_PERIOD_NS, " ns")?;
         }
         // a trace row per tick is kept: bound the ticks, not just the seconds
         let ticks = self.duration_s * 1e9 / self.tick_ns as f64;

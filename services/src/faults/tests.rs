@@ -267,6 +267,11 @@ fn targets_and_kinds_that_do_not_fit_are_refused_by_name() {
         .is_ok());
 }
 
+/// One fault of `spec` on the altimeter, always on.
+fn on_altimeter(spec: impl Into<FaultSpec>, seed: u64) -> FaultModel {
+    one(spec, Target::Altimeter, None, seed)
+}
+
 fn one(
     spec: impl Into<FaultSpec>,
     target: Target,
@@ -288,15 +293,13 @@ fn one(
 
 #[test]
 fn garbage_wrong_and_spikes_shape_the_reading() {
-    let mut g = one(
+    let mut g = on_altimeter(
         SensorFault::Garbage {
             start: 1.0,
             end: 2.0,
             values: GarbageValues::NonFinite,
             range: None,
         },
-        Target::Altimeter,
-        None,
         3,
     );
     let r: Vec<Option<f64>> = (0..300)
@@ -307,15 +310,13 @@ fn garbage_wrong_and_spikes_shape_the_reading() {
     assert!(w.iter().all(|x| !x.is_finite()));
     assert!(w.iter().any(|x| x.is_nan()));
     assert!(w.contains(&f64::INFINITY) && w.contains(&f64::NEG_INFINITY));
-    let mut rnd = one(
+    let mut rnd = on_altimeter(
         SensorFault::Garbage {
             start: 0.0,
             end: 1.0,
             values: GarbageValues::Random,
             range: Some([-3.0, 7.0]),
         },
-        Target::Altimeter,
-        None,
         3,
     );
     let v: Vec<f64> = (0..100)
@@ -365,15 +366,13 @@ fn garbage_wrong_and_spikes_shape_the_reading() {
 
 #[test]
 fn drift_walks_from_its_start_and_intermittent_alternates() {
-    let mut d = one(
+    let mut d = on_altimeter(
         SensorFault::Drift {
             start: 1.0,
             end: 3.0,
             rate: 0.1,
             sigma: 0.0,
         },
-        Target::Altimeter,
-        None,
         0,
     );
     let x: Vec<f64> = (0..400)
@@ -386,15 +385,13 @@ fn drift_walks_from_its_start_and_intermittent_alternates() {
     // with σ the walk spreads as σ·√t around the trend
     let spread: Vec<f64> = (0..400)
         .map(|seed| {
-            let mut m = one(
+            let mut m = on_altimeter(
                 SensorFault::Drift {
                     start: 0.0,
                     end: 10.0,
                     rate: 0.0,
                     sigma: 0.5,
                 },
-                Target::Altimeter,
-                None,
                 seed,
             );
             (0..400)
@@ -406,15 +403,13 @@ fn drift_walks_from_its_start_and_intermittent_alternates() {
     let var = spread.iter().map(|x| x * x).sum::<f64>() / spread.len() as f64;
     // σ²·t = 0.25·4 = 1; the sample variance of 400 is within ±25 %
     assert!((0.75..1.25).contains(&var), "variance {var}");
-    let mut i = one(
+    let mut i = on_altimeter(
         SensorFault::Intermittent {
             start: 0.0,
             end: 100.0,
             mean_on_s: 0.5,
             mean_off_s: 0.2,
         },
-        Target::Altimeter,
-        None,
         1,
     );
     let off: Vec<bool> = (0..10_000)

@@ -108,18 +108,8 @@ impl SupervisionConfig {
                 format!("must be in (0, 86400] s, got {}", self.restart_window_s),
             ));
         }
-        if self.max_restarts > 1000 {
-            return Err(c.bad(
-                "max_restarts",
-                format!("must be at most 1000, got {}", self.max_restarts),
-            ));
-        }
-        if self.backoff_max_ms > 60_000 {
-            return Err(c.bad(
-                "backoff_max_ms",
-                format!("must be at most 60000 ms, got {}", self.backoff_max_ms),
-            ));
-        }
+        c.at_most("max_restarts", self.max_restarts as u64, 1000, "")?;
+        c.at_most("backoff_max_ms", self.backoff_max_ms, 60_000, " ms")?;
         if self.backoff_initial_ms > self.backoff_max_ms {
             return Err(c.bad(
                 "backoff_initial_ms",

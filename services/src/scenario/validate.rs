@@ -33,12 +33,7 @@ impl super::TimingConfig {
                 format!("must be in [10, 600000] ms, got {}", self.give_up_ms),
             ));
         }
-        if self.startup_ms > 60_000 {
-            return Err(c.bad(
-                "startup_ms",
-                format!("must be at most 60000 ms, got {}", self.startup_ms),
-            ));
-        }
+        c.at_most("startup_ms", self.startup_ms, 60_000, " ms")?;
         for (f, v) in [
             ("fifo_priority_fast", self.fifo_priority_fast),
             ("fifo_priority_slow", self.fifo_priority_slow),

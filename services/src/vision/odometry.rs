@@ -741,12 +741,19 @@ mod tests {
         d
     }
 
-    #[test]
-    fn a_descent_is_tracked_to_the_millimetre_through_keyframes() {
+    /// The default camera and ground, and an odometry of generator stream
+    /// `seed` that started its map at height `z`.
+    fn started_at(seed: u64, z: f64) -> (CameraConfig, TextureConfig, Odometry) {
         let cam = CameraConfig::default();
         let tex = TextureConfig::default();
-        let mut odo = Odometry::new(&cam, &TrackedConfig::default(), pcg(1, 203));
-        assert!(odo.initialise(&frame(&cam, &tex, 1.0), &depth_at(&cam, 1.0), 1.0));
+        let mut odo = Odometry::new(&cam, &TrackedConfig::default(), pcg(seed, 203));
+        assert!(odo.initialise(&frame(&cam, &tex, z), &depth_at(&cam, z), z));
+        (cam, tex, odo)
+    }
+
+    #[test]
+    fn a_descent_is_tracked_to_the_millimetre_through_keyframes() {
+        let (cam, tex, mut odo) = started_at(1, 1.0);
         let mut sq = 0.0;
         let n = 90;
         for k in 1..=n {
@@ -777,10 +784,7 @@ mod tests {
 
     #[test]
     fn a_loss_on_demand_relocalises_against_the_keyframe() {
-        let cam = CameraConfig::default();
-        let tex = TextureConfig::default();
-        let mut odo = Odometry::new(&cam, &TrackedConfig::default(), pcg(2, 203));
-        assert!(odo.initialise(&frame(&cam, &tex, 0.8), &depth_at(&cam, 0.8), 0.8));
+        let (cam, tex, mut odo) = started_at(2, 0.8);
         assert!(matches!(
             odo.step(&frame(&cam, &tex, 0.79), false),
             Outcome::Tracked { .. }
