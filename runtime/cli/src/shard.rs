@@ -164,40 +164,30 @@ pub fn ranges(items: &[u64]) -> String {
 /// A result file's `kind`: `sweep`, `campaign-sums`, or none (a per-seed
 /// campaign), naming the file when it is no JSON.
 pub fn file_kind(path: &Path) -> Result<Option<String>> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| Usage(format!("{}: cannot read: {e}", path.display())))?;
-    Ok(kind_of(&text).map_err(|e| Usage(format!("{}: not JSON: {e}", path.display())))?)
-}
-
-fn kind_of(text: &str) -> serde_json::Result<Option<String>> {
     #[derive(Deserialize)]
     struct Kind {
         kind: Option<String>,
     }
-    serde_json::from_str::<Kind>(text).map(|k| k.kind)
+    let k: Kind = read_result(path, "JSON")?;
+    Ok(k.kind)
 }
 
-/// A result file, `what` (e.g. "a sweep's JSON"), read and parsed; its
-/// `kind` must be `want` where one is given. Refusals name the file.
-pub fn read_result<T: serde::de::DeserializeOwned>(
-    path: &Path,
-    what: &str,
-    want: Option<&str>,
-) -> Result<T> {
+/// A result file, `what` (e.g. "a sweep's JSON"), read and parsed; a
+/// refusal names the file.
+pub fn read_result<T: serde::de::DeserializeOwned>(path: &Path, what: &str) -> Result<T> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| Usage(format!("{}: cannot read: {e}", path.display())))?;
-    let not = |e: String| Usage(format!("{}: not {what}: {e}", path.display()));
-    let r = serde_json::from_str(&text).map_err(|e| not(e.to_string()))?;
-    if let Some(want) = want {
-        match kind_of(&text).ok().flatten() {
-            Some(k) if k == want => {}
-            k => {
-                let k = k.map_or("none".into(), |k| format!("`{k}`"));
-                return Err(not(format!("its kind is {k}, not `{want}`")).into());
-            }
-        }
+    Ok(serde_json::from_str(&text)
+        .map_err(|e| Usage(format!("{}: not {what}: {e}", path.display())))?)
+}
+
+/// A result file's `kind` is `want`, or the file is refused as not `what`.
+pub fn check_kind(path: &Path, what: &str, kind: &str, want: &str) -> Result<()> {
+    if kind == want {
+        return Ok(());
     }
-    Ok(r)
+    let why = format!("its kind is `{kind}`, not `{want}`");
+    Err(Usage(format!("{}: not {what}: {why}", path.display())).into())
 }
 
 /// A campaign shard's file name in `--out`.
@@ -230,11 +220,7 @@ pub struct CampaignFile {
 
 /// Reads a campaign's JSON, naming the file and what is wrong.
 pub fn read_campaign(path: &Path) -> Result<CampaignFile> {
-    let f: CampaignFile = read_result(
-        path,
-        "a campaign's JSON (`runtime sim --seeds … --json`)",
-        None,
-    )?;
+    let f: CampaignFile = read_result(path, "a campaign's JSON (`runtime sim --seeds … --json`)")?;
     for law in &f.provenance.laws {
         let c = f.controllers.get(law).ok_or_else(|| {
             Usage(format!(

@@ -347,6 +347,7 @@ struct LawFile {
 
 #[derive(Deserialize)]
 pub struct SumsFile {
+    kind: String,
     scenario: String,
     rng: RngKind,
     pub seed_ranges: Vec<[u64; 2]>,
@@ -357,11 +358,9 @@ pub struct SumsFile {
 }
 
 pub fn read_sums(path: &Path) -> Result<SumsFile> {
-    let f: SumsFile = crate::shard::read_result(
-        path,
-        "a campaign's sums (`runtime sim --seeds … --sums-only --json`)",
-        Some(KIND),
-    )?;
+    let what = "a campaign's sums (`runtime sim --seeds … --sums-only --json`)";
+    let f: SumsFile = crate::shard::read_result(path, what)?;
+    crate::shard::check_kind(path, what, &f.kind, KIND)?;
     for law in &f.provenance.laws {
         let Some(c) = f.controllers.get(law) else {
             return Err(Usage(format!(

@@ -155,10 +155,11 @@ impl<T: Sample> Drop for InPort<T> {
 }
 
 /// A sample that did not come in time: under `hold` the value in force is
-/// kept (counted late and held), under `wait` the flight ends with `e`.
+/// kept (counted late and held), under `wait` the flight ends with `e()`,
+/// built only then.
 fn missed(
     policy: LatePolicy,
-    e: ProcessError,
+    e: impl FnOnce() -> ProcessError,
     (late, held): (&mut u64, &mut u64),
 ) -> Result<(), ProcessError> {
     match policy {
@@ -167,7 +168,7 @@ fn missed(
             *held += 1;
             Ok(())
         }
-        LatePolicy::Wait { .. } => Err(e),
+        LatePolicy::Wait { .. } => Err(e()),
     }
 }
 
@@ -228,7 +229,7 @@ impl<T: Sample> InPort<T> {
                             return Err(TransportError::Stopped { stream: T::NAME }.into())
                         }
                         Handoff::Lost { oldest } => {
-                            let lost = ProcessError::Overwritten {
+                            let lost = || ProcessError::Overwritten {
                                 stream: T::NAME,
                                 tick: want,
                                 oldest,
@@ -236,12 +237,15 @@ impl<T: Sample> InPort<T> {
                             missed(policy, lost, (&mut self.late, &mut self.held))?
                         }
                         Handoff::TimedOut => {
-                            let silent = TransportError::Silent {
-                                stream: T::NAME,
-                                tick: want,
-                                waited_ms: (monotonic_ns() - r.woke_ns) / 1_000_000,
+                            let silent = || {
+                                TransportError::Silent {
+                                    stream: T::NAME,
+                                    tick: want,
+                                    waited_ms: (monotonic_ns() - r.woke_ns) / 1_000_000,
+                                }
+                                .into()
                             };
-                            missed(policy, silent.into(), (&mut self.late, &mut self.held))?
+                            missed(policy, silent, (&mut self.late, &mut self.held))?
                         }
                     }
                 }

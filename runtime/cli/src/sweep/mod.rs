@@ -411,7 +411,10 @@ pub fn csv(r: &SweepResult) -> String {
 }
 
 fn read(path: &Path) -> Result<SweepResult> {
-    shard::read_result(path, "a sweep's JSON (`runtime sweep`)", Some(KIND))
+    let what = "a sweep's JSON (`runtime sweep`)";
+    let r: SweepResult = shard::read_result(path, what)?;
+    shard::check_kind(path, what, &r.kind, KIND)?;
+    Ok(r)
 }
 
 /// The sweep that `paths` are shards of: exactly the unsharded sweep's
