@@ -245,6 +245,56 @@ fn chaos(seed: u64, extra: &[&str], out: &Path) -> (std::process::Output, Value)
     (o, r)
 }
 
+/// The seq logs are written as the flight goes: a SIGKILLed consumer's
+/// takes reach to within 0.2 s of its death, each line `inc seq tick
+/// flagged own`, and its replacement's lines follow under its own
+/// incarnation.
+fn killed_consumers_kept_their_takes(run: &Path) {
+    let events = std::fs::read_to_string(run.join("events.jsonl")).unwrap();
+    let mut seen = 0;
+    for e in events
+        .lines()
+        .filter_map(|l| serde_json::from_str::<Value>(l).ok())
+    {
+        // a kill, not a hang the launcher ended (class `stall`)
+        if e["event"] != "failure" || e["class"] != "signal" || e["signal"] != 9 {
+            continue;
+        }
+        let (svc, inc) = (
+            e["service"].as_str().unwrap(),
+            e["incarnation"].as_u64().unwrap(),
+        );
+        let died_tick = e["flight_s"].as_f64().unwrap() * 100.0;
+        for f in std::fs::read_dir(run.join("seqs")).unwrap().flatten() {
+            let name = f.file_name().to_string_lossy().to_string();
+            if !(name.starts_with(&format!("{svc}.")) && name.ends_with(".used")) {
+                continue;
+            }
+            let text = std::fs::read_to_string(f.path()).unwrap();
+            let rows: Vec<Vec<u64>> = text
+                .lines()
+                .map(|l| l.split(' ').map(|x| x.parse().unwrap()).collect())
+                .collect();
+            if rows.is_empty() {
+                continue; // an input on the in-process handoff
+            }
+            assert!(rows.iter().all(|r| r.len() == 5), "{name}: {text}");
+            let last = rows.iter().filter(|r| r[4] == inc).map(|r| r[2]).max();
+            let last = last.unwrap_or_else(|| panic!("{name}: no take of incarnation {inc}"));
+            assert!(
+                last as f64 >= died_tick - 20.0,
+                "{name}: the last take of incarnation {inc} is tick {last}, it died at {died_tick}"
+            );
+            assert!(
+                rows.iter().any(|r| r[4] == inc + 1),
+                "{name}: no take of its replacement"
+            );
+            seen += 1;
+        }
+    }
+    assert!(seen > 0, "seed 3 SIGKILLs a consumer within 20 s");
+}
+
 #[test]
 fn a_chaos_flight_survives_and_a_broken_one_shrinks_to_a_case_that_fails_again() {
     let dir = tmp("chaos");
@@ -260,6 +310,11 @@ fn a_chaos_flight_survives_and_a_broken_one_shrinks_to_a_case_that_fails_again()
     assert!(r["faults_injected"].as_object().unwrap().len() >= 5, "{r}");
     assert_eq!(r["ground_contacts"], 0);
     assert_eq!(r["bad_samples_acted_on"], 0);
+    for k in ["corrupt", "stale", "duplicate", "flagged"] {
+        assert_eq!(r["bad_samples_by_kind"][k], 0, "{k}: {r}");
+    }
+    assert!(r["wrong_readings_after_detection"].is_object(), "{r}");
+    killed_consumers_kept_their_takes(&dir.join("ok/flight/run"));
     assert_eq!(r["unrecovered_services"].as_array().unwrap().len(), 0);
     assert_eq!(r["leaked_files"].as_array().unwrap().len(), 0);
     assert_eq!(r["failures"], r["recoveries"], "{r}");
@@ -271,6 +326,11 @@ fn a_chaos_flight_survives_and_a_broken_one_shrinks_to_a_case_that_fails_again()
         Some(1),
         "{}",
         String::from_utf8_lossy(&o.stdout)
+    );
+    // seed 3 corrupts thrust and altimeter samples: used, with no checksum
+    assert!(
+        r["bad_samples_by_kind"]["corrupt"].as_u64().unwrap() > 0,
+        "{r}"
     );
     let case = PathBuf::from(r["shrunk_case"].as_str().expect("a shrunk case"));
     let n = r["shrunk_faults"].as_u64().unwrap();

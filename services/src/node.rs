@@ -89,6 +89,13 @@ pub trait Node: Send + Sized + 'static {
         s.restore_into(self);
     }
 
+    /// Bit i set: the last step used a reading of input i that its producer
+    /// flagged invalid (`SENSOR_*_REJECT`), as it does with
+    /// `mitigation.reject_invalid` off. The harness's judge counts these.
+    fn used_flagged(&self) -> u64 {
+        0
+    }
+
     /// The most bytes of state beyond [`Node::State`]'s fixed size: a
     /// tracker's map and the frames it tracks from. 0 for most nodes.
     const BULK_STATE_BYTES: usize = 0;
@@ -419,7 +426,10 @@ pub trait Ports: 'static {
     fn loan(p: &mut Self::OutPorts) -> Result<Self::Loans, TransportError>;
     fn loan_muts(l: &mut Self::Loans) -> Self::Muts<'_>;
     /// Sends every loan as the samples of `tick`; the publish time of the first.
-    fn send(p: &mut Self::OutPorts, l: Self::Loans, tick: u64) -> Result<u64, TransportError>;
+    fn send(p: &mut Self::OutPorts, l: Self::Loans, tick: u64) -> Result<u64, ProcessError>;
+    /// Logs each input's take of this release with the step's verdict:
+    /// bit i of `flagged`, [`Node::used_flagged`].
+    fn stepped(p: &mut Self::InPorts, flagged: u64) -> Result<(), ProcessError>;
     fn record_in(p: &Self::InPorts, h: &Host, consumer: &str) -> Result<(), ProcessError>;
 }
 
@@ -510,10 +520,14 @@ macro_rules! ports {
                 ($(&mut *_l.$i,)*)
             }
             #[allow(unused_mut)]
-            fn send(_p: &mut Self::OutPorts, _l: Self::Loans, _tick: u64) -> Result<u64, TransportError> {
+            fn send(_p: &mut Self::OutPorts, _l: Self::Loans, _tick: u64) -> Result<u64, ProcessError> {
                 let mut first = None;
                 $(let t = _p.$i.send(_tick, _l.$i)?; first.get_or_insert(t);)*
                 Ok(first.unwrap_or(0))
+            }
+            fn stepped(_p: &mut Self::InPorts, _flagged: u64) -> Result<(), ProcessError> {
+                $(_p.$i.stepped(_flagged >> $i & 1 != 0)?;)*
+                Ok(())
             }
             fn record_in(_p: &Self::InPorts, _h: &Host, _consumer: &str) -> Result<(), ProcessError> {
                 $(_p.$i.record(_h, _consumer)?;)*

@@ -280,6 +280,7 @@ impl Transport {
             verify: true,
             stale: 0,
             waited: false,
+            takes: 0,
             transport: LatencyHist::new(),
             wait: LatencyHist::new(),
         })

@@ -31,6 +31,9 @@ pub struct Received<'a, T> {
     pub late: bool,
     /// `value` is an older sample held because the wanted one did not come.
     pub held: bool,
+    /// `value` was taken from the queue by this wait, not kept from an
+    /// earlier one: what the harness logs as used, once per take.
+    pub fresh: bool,
 }
 
 enum Drained {
@@ -80,6 +83,8 @@ pub struct Subscriber<T: Sample> {
     /// (a sample already waiting when the consumer looks has an age, not a transport time).
     pub transport: LatencyHist,
     pub(super) waited: bool,
+    /// Samples made current so far (a take of a duplicate counts again).
+    pub(super) takes: u64,
     /// How long each wait for a tick lasted.
     pub wait: LatencyHist,
 }
@@ -185,6 +190,7 @@ impl<T: Sample> Subscriber<T> {
             }
             let h = s.payload().header();
             self.current = Some((h.tick, h.incarnation));
+            self.takes += 1;
             self.retired = self.last.replace(s);
             if t == tick {
                 return Ok(Drained::Found);
@@ -241,20 +247,21 @@ impl<T: Sample> Subscriber<T> {
         self.retired = None;
         let t0 = monotonic_ns();
         self.waited = false;
+        let before = self.takes;
         if self.current_tick() == Some(tick) {
             self.wait.record(1);
-            return Ok(self.received(false, false));
+            return Ok(self.received(false, false, before));
         }
         loop {
             match self.drain_until(tick)? {
                 Drained::Found => {
                     let now = monotonic_ns();
                     self.wait.record(now - t0);
-                    return Ok(self.received(now > deadline_ns, false));
+                    return Ok(self.received(now > deadline_ns, false, before));
                 }
                 Drained::Ahead { got } => {
                     return match (policy, self.last.is_some()) {
-                        (LatePolicy::Hold, true) => Ok(self.received(true, true)),
+                        (LatePolicy::Hold, true) => Ok(self.received(true, true, before)),
                         _ => Err(TransportError::Lost {
                             stream,
                             wanted: tick,
@@ -277,7 +284,7 @@ impl<T: Sample> Subscriber<T> {
                 self.wait.record(now - t0);
                 return match policy {
                     // the last sample, or the default before any came
-                    LatePolicy::Hold => Ok(self.received(true, true)),
+                    LatePolicy::Hold => Ok(self.received(true, true, before)),
                     LatePolicy::Wait { .. } => Err(TransportError::Silent {
                         stream,
                         tick,
@@ -348,11 +355,12 @@ impl<T: Sample> Subscriber<T> {
         stale
     }
 
-    fn received(&self, late: bool, held: bool) -> Received<'_, T> {
+    fn received(&self, late: bool, held: bool, takes_before: u64) -> Received<'_, T> {
         Received {
             value: self.current(),
             late,
             held,
+            fresh: self.takes != takes_before,
         }
     }
 

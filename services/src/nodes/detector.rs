@@ -36,6 +36,8 @@ pub struct DetectorNode {
     pub(crate) rejected: u64,
     pub(crate) rejected_tick: Option<u64>,
     reject: bool,
+    /// The last step used a flagged shared sample (input 0).
+    used_flagged: bool,
 }
 
 impl DetectorNode {
@@ -43,7 +45,8 @@ impl DetectorNode {
     /// counted once), and y_v, or y_r itself before vision's first map.
     #[inline(always)]
     fn admit(&mut self, k: u64, (a, v): (&AltimeterSample, &VisionPose)) -> DetectorInput {
-        let rejected = good_shared(a, &mut self.last_good, self.reject);
+        let rejected;
+        (rejected, self.used_flagged) = good_shared(a, &mut self.last_good, self.reject);
         if rejected && self.rejected_tick != Some(a.shared_tick) {
             // counted once per sample, which is held over several evaluations
             self.rejected += 1;
@@ -110,11 +113,16 @@ impl Node for DetectorNode {
                 reject: s.mitigation.reject_invalid,
                 rejected: 0,
                 rejected_tick: None,
+                used_flagged: false,
             })
             .map_err(|e| NodeError::Config {
                 node: "detector",
                 source: Box::new(e),
             })
+    }
+
+    fn used_flagged(&self) -> u64 {
+        self.used_flagged as u64
     }
 
     fn step(

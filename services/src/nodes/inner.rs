@@ -36,6 +36,8 @@ pub struct InnerNode {
     pub(crate) rejected: u64,
     pub(crate) gap: u64,
     reject: bool,
+    /// The last step used a flagged range reading (input 0).
+    used_flagged: bool,
 }
 
 impl InnerNode {
@@ -53,9 +55,12 @@ impl InnerNode {
         let down = age_s(k, &a.header, self.tick_s) > self.sensors_down_s;
         u.degraded = down as u64;
         u.v_ref = r.v_ref;
-        let garbage = self.reject && a.flags & SENSOR_RANGE_REJECT != 0;
+        let flagged = a.flags & SENSOR_RANGE_REJECT != 0;
+        let garbage = self.reject && flagged;
         self.rejected += garbage as u64;
         let hold = down || garbage;
+        // a hold does not read y (the last good one stays the base)
+        self.used_flagged = flagged && !hold;
         let ticks = if hold {
             self.gap += garbage as u64;
             1
@@ -105,7 +110,12 @@ impl Node for InnerNode {
             rejected: 0,
             gap: 0,
             reject: s.mitigation.reject_invalid,
+            used_flagged: false,
         })
+    }
+
+    fn used_flagged(&self) -> u64 {
+        self.used_flagged as u64
     }
 
     fn step(

@@ -39,6 +39,8 @@ pub struct OuterNode {
     /// The last finite shared sample [y_r, dy_r, y_i].
     pub(crate) last_good: [f64; 3],
     reject: bool,
+    /// The last step used a flagged shared sample (input 2).
+    used_flagged: bool,
 }
 
 impl OuterNode {
@@ -52,7 +54,7 @@ impl OuterNode {
         (v, st, a): (&VisionPose, &FaultStatusSample, &AltimeterSample),
         out: &mut VelocityReference,
     ) -> (OuterInput, bool) {
-        good_shared(a, &mut self.last_good, self.reject);
+        self.used_flagged = good_shared(a, &mut self.last_good, self.reject).1;
         let [good_y_r, good_dy_r, _] = self.last_good;
         let d = &self.degraded;
         let mut status = FaultStatus {
@@ -154,7 +156,12 @@ impl Node for OuterNode {
             vision_hold_s: s.degraded.vision_hold_s.min(s.outer.feedback_timeout_s),
             last_good: [s.plant.z0, 0.0, 0.0],
             reject: s.mitigation.reject_invalid,
+            used_flagged: false,
         })
+    }
+
+    fn used_flagged(&self) -> u64 {
+        (self.used_flagged as u64) << 2
     }
 
     fn step(

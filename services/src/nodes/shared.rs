@@ -14,13 +14,19 @@ use hoverguard_schemas::SENSOR_RANGE_REJECT;
 use hoverguard_schemas::SENSOR_SHARED_REJECT;
 /// The shared sample [y_r, dy_r, y_i] a consumer may act on: this one, or
 /// the last good one when this one is flagged invalid and `reject` is on.
-/// True when rejected.
-pub(super) fn good_shared(a: &AltimeterSample, last_good: &mut [f64; 3], reject: bool) -> bool {
-    if reject && a.flags & SENSOR_SHARED_REJECT != 0 {
-        true
+/// (rejected, a flagged one used: `Node::used_flagged`).
+#[inline(always)]
+pub(super) fn good_shared(
+    a: &AltimeterSample,
+    last_good: &mut [f64; 3],
+    reject: bool,
+) -> (bool, bool) {
+    let flagged = a.flags & SENSOR_SHARED_REJECT != 0;
+    if reject && flagged {
+        (true, false)
     } else {
         *last_good = a.shared;
-        false
+        (false, flagged)
     }
 }
 

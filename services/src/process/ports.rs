@@ -77,7 +77,7 @@ impl PortMaker<'_> {
                     self.node,
                     hoverguard_schemas::file_stem(T::NAME)
                 ),
-            ),
+            )?,
         })
     }
 
@@ -110,7 +110,11 @@ impl PortMaker<'_> {
             corrupted: SeqLog::new(
                 self.host,
                 format!("{}.corrupted", hoverguard_schemas::file_stem(T::NAME)),
-            ),
+            )?,
+            stale: SeqLog::new(
+                self.host,
+                format!("{}.stale", hoverguard_schemas::file_stem(T::NAME)),
+            )?,
         })
     }
 }
@@ -142,16 +146,9 @@ pub struct InPort<T: Sample> {
     pub late: u64,
     /// Ticks on which an older sample was used instead (policy `hold`).
     pub held: u64,
-    /// (incarnation, seq) of every sample from shared memory that a step used.
+    /// Every sample a wait took from shared memory (the in-process handoff
+    /// carries no corrupt, stale or duplicated sample), and its step's verdict.
     used: SeqLog,
-}
-
-impl<T: Sample> Drop for InPort<T> {
-    fn drop(&mut self) {
-        if let Err(e) = self.used.write() {
-            eprintln!("cannot write the used seqs of `{}`: {e}", T::NAME);
-        }
-    }
 }
 
 /// A sample that did not come in time: under `hold` the value in force is
@@ -198,7 +195,9 @@ impl<T: Sample> InPort<T> {
                 let got = sub.wait_tick(want, by, policy, between)?;
                 self.late += got.late as u64;
                 self.held += got.held as u64;
-                self.used.push(got.value.header());
+                if got.fresh {
+                    self.used.took(got.value.header())?;
+                }
                 got.value.header().publish_ns
             }
             Src::Local(l) => {
@@ -254,6 +253,11 @@ impl<T: Sample> InPort<T> {
         };
         self.age.record(monotonic_ns().saturating_sub(publish_ns));
         Ok(())
+    }
+
+    /// Logs this release's take, if any, with the step's verdict.
+    pub fn stepped(&mut self, flagged: bool) -> Result<(), ProcessError> {
+        self.used.stepped(flagged)
     }
 
     /// The sample in use, borrowed.
@@ -330,56 +334,92 @@ pub struct OutPort<T: Sample> {
     /// Samples dropped, corrupted, sent stale, duplicated, delayed and
     /// reordered so far, in [`LINK_KINDS`]' order.
     pub injected: [u64; 6],
-    /// (incarnation, seq) of every corrupted sample, written to
-    /// `seqs/<stream>.corrupted` when the port closes.
+    /// Every corrupted sample (`seqs/<stream>.corrupted`), and every one
+    /// sent stale (`seqs/<stream>.stale`).
     corrupted: SeqLog,
+    stale: SeqLog,
 }
 
 /// The names of [`OutPort::injected`]'s counters.
 const LINK_KINDS: [&str; 6] = ["drop", "corrupt", "stale", "duplicate", "delay", "reorder"];
 
-/// The (incarnation, seq) pairs of one stream that a port saw, for the
-/// harness's check that no corrupt sample is ever used. Only kept when the
-/// scenario injects transport faults.
+/// The (incarnation, seq, tick) of samples one port sent or took, for the
+/// harness's judge of what a consumer acted on (`docs/harness.md`). Each
+/// line is appended as it happens, so that a SIGKILLed process's lines
+/// survive; a restarted port appends to its predecessor's file. Kept only
+/// when the scenario injects faults, whose flights the judge reads.
 pub(crate) struct SeqLog {
-    path: Option<std::path::PathBuf>,
-    seqs: Vec<(u32, u64, u64)>,
+    file: Option<(std::fs::File, std::path::PathBuf)>,
+    /// The logging process's incarnation: a restarted consumer takes again
+    /// what its predecessor took and did not finish, which is no duplicate.
+    own: u32,
+    /// A take waiting for its step's verdict (`used` logs only).
+    pending: Option<(u32, u64, u64)>,
 }
 
 impl SeqLog {
-    fn new(h: &Host, file: String) -> Self {
-        let on = h.scenario.faults.iter().any(|f| f.spec.is_transport());
-        Self {
-            path: on.then(|| h.out.join("seqs").join(file)),
-            seqs: Vec::new(),
-        }
+    fn new(h: &Host, file: String) -> Result<Self, ProcessError> {
+        let file = if h.scenario.faults.is_empty() {
+            None
+        } else {
+            let dir = h.out.join("seqs");
+            let path = dir.join(file);
+            let open = std::fs::create_dir_all(&dir).and_then(|_| {
+                std::fs::OpenOptions::new()
+                    .create(true)
+                    .append(true)
+                    .open(&path)
+            });
+            match open {
+                Ok(f) => Some((f, path)),
+                Err(source) => return Err(ProcessError::Create { path, source }),
+            }
+        };
+        Ok(Self {
+            file,
+            own: h.incarnation,
+            pending: None,
+        })
     }
 
-    fn push(&mut self, h: &hoverguard_schemas::Header) {
-        if self.path.is_some()
-            && self.seqs.last().map(|x| (x.0, x.1)) != Some((h.incarnation, h.seq))
-        {
-            self.seqs.push((h.incarnation, h.seq, h.tick));
-        }
-    }
-
-    /// One `incarnation seq tick` line per sample, appended (a restarted port
-    /// adds to what its predecessor wrote).
-    fn write(&mut self) -> std::io::Result<()> {
-        let Some(p) = &self.path else { return Ok(()) };
+    /// Appends `line` in one write (O_APPEND: whole lines, even across a restart).
+    fn append(&mut self, line: std::fmt::Arguments<'_>) -> Result<(), ProcessError> {
+        let Some((f, path)) = &mut self.file else {
+            return Ok(());
+        };
         use std::io::Write;
-        if let Some(d) = p.parent() {
-            std::fs::create_dir_all(d)?;
-        }
-        let mut f = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(p)?;
-        let mut text = String::new();
-        for (i, q, t) in self.seqs.drain(..) {
-            text.push_str(&format!("{i} {q} {t}\n"));
-        }
+        let text = line.to_string();
         f.write_all(text.as_bytes())
+            .map_err(|source| ProcessError::Write {
+                path: path.clone(),
+                source,
+            })
+    }
+
+    /// A sample sent: `incarnation seq tick`.
+    fn sent(&mut self, h: &hoverguard_schemas::Header) -> Result<(), ProcessError> {
+        self.append(format_args!("{} {} {}\n", h.incarnation, h.seq, h.tick))
+    }
+
+    /// A sample taken by a wait, written once the step says whether it used
+    /// a flagged reading of it ([`SeqLog::stepped`]).
+    fn took(&mut self, h: &hoverguard_schemas::Header) -> Result<(), ProcessError> {
+        self.stepped(false)?;
+        if self.file.is_some() {
+            self.pending = Some((h.incarnation, h.seq, h.tick));
+        }
+        Ok(())
+    }
+
+    /// `incarnation seq tick flagged own` of the take in wait, if any:
+    /// `flagged` is 1 when the step used a reading its producer flagged
+    /// invalid, `own` the consumer's incarnation.
+    fn stepped(&mut self, flagged: bool) -> Result<(), ProcessError> {
+        let own = self.own;
+        match self.pending.take() {
+            Some((i, q, t)) => self.append(format_args!("{i} {q} {t} {} {own}\n", flagged as u8)),
+            None => Ok(()),
+        }
     }
 }
 
@@ -396,9 +436,6 @@ impl<T: Sample> Drop for OutPort<T> {
                 .map(|(k, n)| format!("{k} {n}"))
                 .collect();
             eprintln!("`{}`: transport faults injected: {}", T::NAME, n.join(", "));
-        }
-        if let Err(e) = self.corrupted.write() {
-            eprintln!("cannot write the corrupted seqs of `{}`: {e}", T::NAME);
         }
     }
 }
@@ -426,7 +463,7 @@ impl<T: Sample> OutPort<T> {
 
     /// Stamps and sends a written loan as the sample of `tick`, with the
     /// stream's transport faults.
-    pub fn send(&mut self, tick: u64, mut loan: Loan<T>) -> Result<u64, TransportError> {
+    pub fn send(&mut self, tick: u64, mut loan: Loan<T>) -> Result<u64, ProcessError> {
         if self.faults.is_empty() {
             let now = self.publisher.stamp(tick, &mut loan)?;
             self.deliver(loan, false)?;
@@ -468,6 +505,8 @@ impl<T: Sample> OutPort<T> {
         let now = self.publisher.stamp(t, &mut loan)?;
         if t == tick {
             self.last_tick = Some(tick);
+        } else {
+            self.stale.sent(loan.header())?;
         }
         let corrupt = flip.is_some();
         if let Some((bits, index)) = flip {
@@ -480,7 +519,7 @@ impl<T: Sample> OutPort<T> {
                 bytes[head + i / 8] ^= 1 << (i % 8);
             }
             self.injected[1] += 1;
-            self.corrupted.push(loan.header());
+            self.corrupted.sent(loan.header())?;
         }
         let copy = *loan;
         if let Some(d) = delay {

@@ -302,6 +302,7 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<(), ProcessError> 
         let ctx = TickCtx::new(k, &due);
         let mut loans = N::Out::loan(&mut outs)?;
         node.step(&ctx, N::In::in_refs(&ins), N::Out::loan_muts(&mut loans));
+        N::In::stepped(&mut ins, node.used_flagged())?;
         if N::LEAD == 0 {
             N::Out::send(&mut outs, loans, k)?;
             state.publish(&node, k + 1)?;

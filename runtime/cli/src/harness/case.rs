@@ -104,6 +104,9 @@ pub struct Expect {
     pub corrupted_min: Option<u64>,
     /// At most this many corrupted samples used by a consumer (seq logs).
     pub corrupt_used_max: Option<u64>,
+    /// At most this many corrupt, stale, duplicated or flagged samples acted
+    /// on by a consumer, by (stream, seq) (seq logs; 0 for a launch).
+    pub acted_on_max: Option<u64>,
     /// At most this share of all loop releases missed its deadline.
     pub deadline_miss_share_max: Option<f64>,
     /// Nothing of the run left in /dev/shm or the iceoryx2 root.
@@ -220,6 +223,7 @@ impl Case {
         if self.executor == Executor::Launch {
             e.no_shm_left.get_or_insert(true);
             e.events_logged.get_or_insert(true);
+            e.acted_on_max.get_or_insert(0);
         }
         e
     }
@@ -397,6 +401,7 @@ fn sim_only(
         ("restarts_max", e.restarts_max.is_some()),
         ("corrupted_min", e.corrupted_min.is_some()),
         ("corrupt_used_max", e.corrupt_used_max.is_some()),
+        ("acted_on_max", e.acted_on_max.is_some()),
         (
             "deadline_miss_share_max",
             e.deadline_miss_share_max.is_some(),

@@ -365,8 +365,15 @@ pub struct ChaosReport {
     pub ground_contacts: u64,
     pub worst_z: f64,
     pub unrecovered_services: Vec<String>,
-    /// Corrupt samples a consumer used, and invalid readings acted on.
+    /// Corrupt, stale, duplicated and flagged samples a consumer acted on.
     pub bad_samples_acted_on: u64,
+    /// The same, by kind.
+    pub bad_samples_by_kind: BTreeMap<String, u64>,
+    /// Wrong but valid altimeter samples (bursts, step, ramp, drift, stuck,
+    /// wrong, random garbage) taken past their fault's detection plus the
+    /// grace with no alarm in force, by fault kind: measured, not judged
+    /// (the paper's detector lowers its alarm inside a sustained fault).
+    pub wrong_readings_after_detection: BTreeMap<String, u64>,
     pub leaked_files: Vec<String>,
     pub completed: bool,
     pub passed: bool,
@@ -429,6 +436,64 @@ fn fly(exe: &Path, s: &Scenario, dir: &Path, bar: &ProgressBar) -> Result<Measur
     )
 }
 
+/// Whether `f` makes the altimeter read a wrong but valid value, which its
+/// consumers take by design until the detector flags it. (Spikes read
+/// `max_range` and come flagged; non-finite garbage comes flagged; a
+/// dropout or an intermittent sensor reads nothing new.)
+fn wrong_reading(f: &Fault) -> bool {
+    match &f.spec {
+        FaultSpec::Sensor(sf) => {
+            f.target == Target::Altimeter
+                && !matches!(
+                    sf,
+                    SensorFault::Spikes { .. }
+                        | SensorFault::Dropout { .. }
+                        | SensorFault::Intermittent { .. }
+                        | SensorFault::TrackingLoss { .. }
+                        | SensorFault::Garbage {
+                            values: GarbageValues::Nan
+                                | GarbageValues::Inf
+                                | GarbageValues::NegInf
+                                | GarbageValues::NonFinite,
+                            ..
+                        }
+                )
+        }
+        _ => false,
+    }
+}
+
+/// Altimeter samples of a wrong-reading fault's window that a consumer
+/// took more than the detection grace after the window's first alarm while
+/// no alarm was in force: acted on as if true although the detector had
+/// flagged the fault. A window never detected is the detection rate's to
+/// count, not this. By fault kind; a sample in two windows counts once.
+fn wrong_after_detection(m: &Measured, s: &Scenario) -> BTreeMap<String, u64> {
+    let mut out = BTreeMap::new();
+    let Some(takes) = m.acted_on.as_ref().and_then(|a| a.takes.get("altimeter")) else {
+        return out;
+    };
+    let grace = s.metric.detection_grace_s;
+    let mut hit = std::collections::BTreeSet::new();
+    for f in s.faults.iter().filter(|f| wrong_reading(f)) {
+        for [a, b] in f.spec.intervals() {
+            let inside = || m.trace.iter().filter(move |p| p.t >= a && p.t <= b);
+            let Some(t_d) = inside().find(|p| p.alarm).map(|p| p.t) else {
+                continue;
+            };
+            for p in inside().filter(|p| p.t > t_d + grace && !p.alarm) {
+                let tick = (p.t / s.tick_s()).round() as u64;
+                for q in takes.get(&tick).into_iter().flatten() {
+                    if hit.insert(*q) {
+                        *out.entry(f.spec.kind().to_string()).or_default() += 1;
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
 /// What a chaos flight shows, and the time of its first violation (if any).
 fn judge(m: &Measured, s: &Scenario) -> (ChaosReport, Option<f64>) {
     let events = &m.events;
@@ -472,18 +537,11 @@ fn judge(m: &Measured, s: &Scenario) -> (ChaosReport, Option<f64>) {
         }
         below = b;
     }
-    // invalid readings acted on: flagged ones, when rejection is off
-    let mut acted = m.corrupt_used.unwrap_or(0);
-    if let Some(t) = m.first_corrupt_used_s {
+    // corrupt, stale, duplicated and flagged samples a consumer acted on,
+    // by (stream, seq): never, whatever the policy
+    let acted = m.acted_on.as_ref().map_or(0, |a| a.total());
+    if let Some(t) = m.first_acted_on_s {
         bad_at(t);
-    }
-    if !s.mitigation.reject_invalid {
-        let max = s.sensors.max_range.unwrap_or(f64::INFINITY);
-        let invalid = |p: &&super::Point| !p.y_r.is_finite() || p.y_r >= max;
-        if let Some(p) = m.trace.iter().find(invalid) {
-            bad_at(p.t);
-        }
-        acted += m.trace.iter().filter(invalid).count() as u64;
     }
     if !m.completed {
         let t = m.trace.last().map_or(0.0, |p| p.t);
@@ -511,6 +569,10 @@ fn judge(m: &Measured, s: &Scenario) -> (ChaosReport, Option<f64>) {
             worst_z: m.z_min,
             unrecovered_services: unrecovered,
             bad_samples_acted_on: acted,
+            wrong_readings_after_detection: wrong_after_detection(m, s),
+            bad_samples_by_kind: m.acted_on.as_ref().map_or_else(BTreeMap::new, |a| {
+                a.by_kind.iter().map(|(k, n)| (k.to_string(), *n)).collect()
+            }),
             leaked_files: m.shm_left.clone(),
             completed: m.completed,
             passed,
@@ -685,7 +747,7 @@ fn write_case(
         .collect::<Result<_>>()?;
     case.insert("faults".into(), toml::Value::Array(faults));
     let mut expect = toml::Table::new();
-    expect.insert("corrupt_used_max".into(), 0.into());
+    expect.insert("acted_on_max".into(), 0.into());
     case.insert("expect".into(), expect.into());
     let mut twin = toml::Table::new();
     twin.insert("mitigation".into(), "checksum".into());
@@ -757,9 +819,25 @@ pub fn table(r: &ChaosReport) -> String {
             r.unrecovered_services.join(", ")
         }
     ));
+    let kinds: Vec<String> = r
+        .bad_samples_by_kind
+        .iter()
+        .map(|(k, n)| format!("{k} {n}"))
+        .collect();
     s.push_str(&format!(
-        "bad samples acted on {}\n",
-        r.bad_samples_acted_on
+        "bad samples acted on {} ({})\n",
+        r.bad_samples_acted_on,
+        kinds.join(", ")
+    ));
+    let wrong: Vec<String> = r
+        .wrong_readings_after_detection
+        .iter()
+        .map(|(k, n)| format!("{k} {n}"))
+        .collect();
+    s.push_str(&format!(
+        "wrong readings taken past detection, no alarm {} ({}; measured, not judged)\n",
+        r.wrong_readings_after_detection.values().sum::<u64>(),
+        wrong.join(", ")
     ));
     s.push_str(&format!("leaked files         {}\n", r.leaked_files.len()));
     s.push_str(&format!("completed            {}\n", r.completed));

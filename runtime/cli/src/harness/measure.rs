@@ -57,8 +57,10 @@ pub struct Measured {
     /// Faults without a `fault_injected` event, failures without a recovery.
     pub unlogged: Vec<String>,
     pub faults: Vec<Interval>,
-    /// Flight time of the first corrupt sample a consumer used [s].
-    pub first_corrupt_used_s: Option<f64>,
+    /// What consumers acted on that they must not, by kind (a launch's).
+    pub acted_on: Option<ActedOn>,
+    /// Flight time of the first such sample [s].
+    pub first_acted_on_s: Option<f64>,
     /// (flight time, label): restarts and degraded modes entered.
     pub marks: Vec<(f64, String)>,
     #[serde(skip)]
@@ -97,32 +99,112 @@ fn events_of(p: &Path) -> Vec<Value> {
         .collect()
 }
 
-/// The samples a seq log names: (incarnation, seq) → tick.
-type SeqSet = BTreeMap<(u32, u64), u64>;
+/// One line of a seq log: the sample's (incarnation, seq), its tick, and
+/// for a take, whether the step used a flagged reading of it and the
+/// consumer's incarnation.
+#[derive(Clone, Copy)]
+struct Line {
+    sample: (u32, u64),
+    tick: u64,
+    flagged: bool,
+    own: u32,
+}
 
-/// The `incarnation seq tick` lines of the seq logs whose name ends in
-/// `suffix`, by stream.
-fn seqs(dir: &Path, suffix: &str) -> Vec<(String, SeqSet)> {
+/// The lines of the seq logs whose name ends in `suffix`, by stream:
+/// `<stream>.corrupted`, `<stream>.stale`, `<service>.<node>.<stream>.used`.
+fn seqs(dir: &Path, suffix: &str) -> Vec<(String, Vec<Line>)> {
     let mut out = Vec::new();
     for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
         let name = e.file_name().to_string_lossy().to_string();
         let Some(stem) = name.strip_suffix(suffix) else {
             continue;
         };
-        // `<stream>.corrupted`, or `<service>.<node>.<stream>.used`
         let stream = stem.rsplit('.').next().unwrap_or(stem).to_string();
-        let set = std::fs::read_to_string(e.path())
+        let lines = std::fs::read_to_string(e.path())
             .unwrap_or_default()
             .lines()
             .filter_map(|l| {
-                let mut w = l.split_whitespace().map(|x| x.parse::<u64>().ok());
-                let (i, q, t) = (w.next()??, w.next()??, w.next()??);
-                Some(((i as u32, q), t))
+                let w: Vec<u64> = l
+                    .split_whitespace()
+                    .filter_map(|x| x.parse().ok())
+                    .collect();
+                Some(Line {
+                    sample: (*w.first()? as u32, *w.get(1)?),
+                    tick: *w.get(2)?,
+                    flagged: w.get(3).is_some_and(|&f| f != 0),
+                    own: w.get(4).map_or(0, |&x| x as u32),
+                })
             })
             .collect();
-        out.push((stream, set));
+        out.push((stream, lines));
     }
     out
+}
+
+/// What consumers acted on that no policy lets them, by (stream, seq), from
+/// the seq logs in `dir` (`docs/harness.md`, "Acted on").
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct ActedOn {
+    /// Samples corrupted by the injector.
+    pub corrupted: u64,
+    /// Per kind: corrupt, stale (sent as an older tick), duplicate (one
+    /// sample taken twice by one consumer incarnation), flagged (a reading
+    /// its producer flagged invalid, used).
+    pub by_kind: BTreeMap<&'static str, u64>,
+    /// The tick of the first such sample.
+    pub first_tick: Option<u64>,
+    /// Every take, by stream: tick → the samples taken at it.
+    #[serde(skip)]
+    pub takes: BTreeMap<String, BTreeMap<u64, Vec<(u32, u64)>>>,
+}
+
+impl ActedOn {
+    pub fn total(&self) -> u64 {
+        self.by_kind.values().sum()
+    }
+
+    fn hit(&mut self, kind: &'static str, tick: u64) {
+        *self.by_kind.entry(kind).or_default() += 1;
+        self.first_tick = Some(self.first_tick.map_or(tick, |x| x.min(tick)));
+    }
+
+    fn read(dir: &Path) -> Self {
+        let mut a = ActedOn::default();
+        for k in ["corrupt", "stale", "duplicate", "flagged"] {
+            a.by_kind.insert(k, 0);
+        }
+        let used = seqs(dir, ".used");
+        for (kind, suffix) in [("corrupt", ".corrupted"), ("stale", ".stale")] {
+            for (stream, bad) in seqs(dir, suffix) {
+                if kind == "corrupt" {
+                    a.corrupted += bad.len() as u64;
+                }
+                let bad: std::collections::BTreeSet<(u32, u64)> =
+                    bad.iter().map(|l| l.sample).collect();
+                for (_, takes) in used.iter().filter(|(u, _)| *u == stream) {
+                    for l in takes.iter().filter(|l| bad.contains(&l.sample)) {
+                        a.hit(kind, l.tick);
+                    }
+                }
+            }
+        }
+        for (stream, takes) in &used {
+            let by_tick = a.takes.entry(stream.clone()).or_default();
+            for l in takes {
+                by_tick.entry(l.tick).or_default().push(l.sample);
+            }
+            let mut seen = std::collections::BTreeSet::new();
+            for l in takes {
+                if !seen.insert((l.own, l.sample)) {
+                    a.hit("duplicate", l.tick);
+                }
+                if l.flagged {
+                    a.hit("flagged", l.tick);
+                }
+            }
+        }
+        a
+    }
 }
 
 /// What of run `run` is left in /dev/shm and the iceoryx2 root.
@@ -207,25 +289,6 @@ fn unlogged(s: &Scenario, events: &[Value]) -> Vec<String> {
     unlogged
 }
 
-/// The corrupted samples, those a consumer used, and the first used one's
-/// tick, from the seq logs in `dir`.
-fn corrupt_counts(dir: &Path) -> (u64, u64, Option<u64>) {
-    let mut first_used_corrupt: Option<u64> = None;
-    let bad = seqs(dir, ".corrupted");
-    let used = seqs(dir, ".used");
-    let n: u64 = bad.iter().map(|(_, s)| s.len() as u64).sum();
-    let mut hit = 0u64;
-    for (stream, b) in &bad {
-        for (_, u) in used.iter().filter(|(u, _)| u == stream) {
-            for (_, t) in b.iter().filter(|(k, _)| u.contains_key(k)) {
-                hit += 1;
-                first_used_corrupt = Some(first_used_corrupt.map_or(*t, |x: u64| x.min(*t)));
-            }
-        }
-    }
-    (n, hit, first_used_corrupt)
-}
-
 /// Every fault's windows, labelled for the figure.
 fn fault_intervals(s: &Scenario) -> Vec<Interval> {
     let mut faults = Vec::new();
@@ -282,12 +345,7 @@ pub fn measure(
         Vec::new()
     };
     let restarts = summary["supervision"]["restarts"].as_u64().unwrap_or(0);
-    let (corrupted, corrupt_used, first_used_corrupt) = if executor == Executor::Launch {
-        let (n, hit, first) = corrupt_counts(&run.join("seqs"));
-        (Some(n), Some(hit), first)
-    } else {
-        (None, None, None)
-    };
+    let acted_on = (executor == Executor::Launch).then(|| ActedOn::read(&run.join("seqs")));
     let deadline_miss_share = summary["timing"].as_array().and_then(|ts| {
         let (mut jobs, mut misses) = (0u64, 0u64);
         for t in ts {
@@ -325,8 +383,8 @@ pub fn measure(
         rejected_readings: det["rejected_readings_total"].as_u64().unwrap_or(0),
         restarts,
         restart_ms,
-        corrupted,
-        corrupt_used,
+        corrupted: acted_on.as_ref().map(|a| a.corrupted),
+        corrupt_used: acted_on.as_ref().map(|a| a.by_kind["corrupt"]),
         deadline_miss_share,
         shm_left: if executor == Executor::Launch {
             shm_left(&summary)
@@ -334,10 +392,63 @@ pub fn measure(
             Vec::new()
         },
         unlogged,
-        first_corrupt_used_s: first_used_corrupt.map(|t| t as f64 * s.tick_s()),
+        first_acted_on_s: acted_on
+            .as_ref()
+            .and_then(|a| a.first_tick)
+            .map(|t| t as f64 * s.tick_s()),
+        acted_on,
         faults,
         marks,
         trace,
         events,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::ActedOn;
+
+    /// Each kind of sample no policy lets a consumer act on is counted by
+    /// (stream, seq), and a restarted consumer's second take is no duplicate.
+    #[test]
+    fn what_consumers_acted_on_is_counted_by_stream_and_seq() {
+        let dir = std::env::temp_dir().join(format!("hg-acted-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let w = |f: &str, t: &str| std::fs::write(dir.join(f), t).unwrap();
+        // producer logs: thrust seq 5 corrupted, v_ref seq 8 sent stale
+        w("thrust.corrupted", "0 5 5\n0 6 6\n");
+        w("v_ref.stale", "0 8 7\n");
+        // plant took thrust 4, 5 (corrupt: acted on), 7
+        w(
+            "plant.plant.thrust.used",
+            "0 4 4 0 0\n0 5 5 0 0\n0 7 7 0 0\n",
+        );
+        // inner took v_ref 7, the stale 8, then 9 twice in one incarnation
+        w(
+            "ftc_control.inner.v_ref.used",
+            "0 7 7 0 0\n0 8 7 0 0\n0 9 9 0 0\n0 9 9 0 0\n",
+        );
+        // the detector used a flagged altimeter sample at tick 12; after its
+        // restart (incarnation 1) it took sample 13 again: no duplicate
+        w(
+            "fault_detection.detector.altimeter.used",
+            "0 12 12 1 0\n0 13 13 0 0\n0 13 13 0 1\n",
+        );
+        let a = ActedOn::read(&dir);
+        assert_eq!(a.corrupted, 2);
+        assert_eq!(a.by_kind["corrupt"], 1);
+        assert_eq!(a.by_kind["stale"], 1);
+        assert_eq!(a.by_kind["duplicate"], 1);
+        assert_eq!(a.by_kind["flagged"], 1);
+        assert_eq!(a.total(), 4);
+        assert_eq!(a.first_tick, Some(5));
+        // a clean flight's logs: nothing
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        w("thrust.corrupted", "");
+        w("plant.plant.thrust.used", "0 1 1 0 0\n0 2 2 0 0\n");
+        assert_eq!(ActedOn::read(&dir).total(), 0);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

@@ -166,6 +166,23 @@ fn process_checks(e: &Expect, m: &Measured, add: &mut Add<'_>) {
             n <= b,
         );
     }
+    if let Some(b) = e.acted_on_max {
+        let got = m.acted_on.as_ref().map_or("— (no seq logs)".into(), |a| {
+            let kinds: Vec<String> = a
+                .by_kind
+                .iter()
+                .filter(|(_, n)| **n > 0)
+                .map(|(k, n)| format!("{k} {n}"))
+                .collect();
+            if kinds.is_empty() {
+                a.total().to_string()
+            } else {
+                format!("{} ({})", a.total(), kinds.join(", "))
+            }
+        });
+        let ok = m.acted_on.as_ref().is_some_and(|a| a.total() <= b);
+        add("bad samples acted on", format!("≤ {b}"), got, ok);
+    }
     if let Some(b) = e.deadline_miss_share_max {
         add(
             "deadline misses (share)",
