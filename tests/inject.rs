@@ -161,7 +161,12 @@ fn process_campaign() {
     assert_cases(
         "process.toml",
         &[],
-        &["sigkill-each", "detector-hang", "cpu-hog"],
+        &[
+            "sigkill-each",
+            "kill-at-the-end",
+            "detector-hang",
+            "cpu-hog",
+        ],
     );
 }
 

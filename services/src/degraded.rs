@@ -120,9 +120,14 @@ pub const COMMAND_GUARDED: u64 = 1;
 pub const COMMAND_HOVER_CONTROLLER_DOWN: u64 = 2;
 
 /// The guard and the controller-down mode in the plant's input path:
-/// (u_z, v_ref, what was applied).
+/// (u_z, v_ref, what was applied). A command older than its tick (held
+/// under `hold`: late, lost, or its controller dead) applies its `u_hold`,
+/// the integral's thrust: its proportional part answered one reading and
+/// may be anywhere in ±`u_v_limit` on a noisy one, which held for
+/// `controller_down_s` would leave the vehicle moving at up to
+/// `u_v_limit`·`controller_down_s` (0.25 m/s on bebop-hover).
 pub fn plant_command(
-    u_z: f64,
+    (u_z, u_hold): (f64, f64),
     v_ref: f64,
     age_s: f64,
     hover_n: f64,
@@ -132,6 +137,7 @@ pub fn plant_command(
     if age_s > d.controller_down_s {
         return (hover_n, 0.0, COMMAND_HOVER_CONTROLLER_DOWN);
     }
+    let u_z = if age_s > 0.0 { u_hold } else { u_z };
     let thrust_ok = u_z.is_finite() && (0.0..=g.max_thrust_factor * hover_n).contains(&u_z);
     let v_ok = v_ref.is_finite() && v_ref.abs() <= g.max_v_ref;
     if !g.enabled || (thrust_ok && v_ok) {
@@ -149,17 +155,29 @@ mod tests {
     fn the_guard_replaces_what_no_actuator_can_apply() {
         let (d, g) = (DegradedConfig::default(), GuardConfig::default());
         let hover = 0.5 * 9.81;
-        assert_eq!(plant_command(5.0, 0.1, 0.0, hover, &d, &g), (5.0, 0.1, 0));
+        assert_eq!(
+            plant_command((5.0, 4.9), 0.1, 0.0, hover, &d, &g),
+            (5.0, 0.1, 0)
+        );
         for (u, v) in [(-1.0, 0.0), (3.0 * hover, 0.0), (f64::NAN, 0.0), (5.0, 9.0)] {
             assert_eq!(
-                plant_command(u, v, 0.0, hover, &d, &g),
+                plant_command((u, hover), v, 0.0, hover, &d, &g),
                 (hover, 0.0, COMMAND_GUARDED),
                 "{u} {v}"
             );
         }
+        // a held command: its hold thrust, guarded as any
+        assert_eq!(
+            plant_command((9.0, 4.9), 0.1, 0.02, hover, &d, &g),
+            (4.9, 0.1, 0)
+        );
+        assert_eq!(
+            plant_command((5.0, f64::NAN), 0.1, 0.02, hover, &d, &g),
+            (hover, 0.0, COMMAND_GUARDED)
+        );
         // a command older than controller_down_s: the hover, whatever it says
         assert_eq!(
-            plant_command(5.0, 0.1, 0.06, hover, &d, &g),
+            plant_command((5.0, 4.9), 0.1, 0.06, hover, &d, &g),
             (hover, 0.0, COMMAND_HOVER_CONTROLLER_DOWN)
         );
         // no command yet (a void header) is infinitely old

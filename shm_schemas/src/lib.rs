@@ -10,7 +10,7 @@ use iceoryx2::prelude::ZeroCopySend;
 
 /// Bumped on any change of a sample layout or meaning. Compared when a
 /// process opens a stream; a mismatch is refused with both versions named.
-pub const SCHEMA_VERSION: u32 = 9;
+pub const SCHEMA_VERSION: u32 = 10;
 
 /// Attribute key under which each stream records its schema version.
 pub const SCHEMA_ATTRIBUTE: &str = "hoverguard.schema_version";
@@ -686,8 +686,16 @@ pub struct ThrustCommand {
     pub v_ref: f64,
     /// 1 when the sensors are down and the thrust is held.
     pub degraded: u64,
+    /// The thrust its controller would hold, the integral's (eq. 19 without
+    /// its proportional term): what the plant applies while this command is
+    /// the last one it has.
+    pub u_hold: f64,
 }
-sample!(ThrustCommand, Stream::Thrust.name(), [u_z, u_v, v_ref]);
+sample!(
+    ThrustCommand,
+    Stream::Thrust.name(),
+    [u_z, u_v, v_ref, u_hold]
+);
 
 /// Progress of one periodic loop, every 50 ms and while it waits: the
 /// launcher's heartbeat of each node.

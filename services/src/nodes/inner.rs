@@ -87,6 +87,7 @@ impl InLanes for InnerNode {
     #[inline(always)]
     fn take(&mut self, at: LaneOf<'_, Self>, _: (), (u,): Outs<'_, Self>) {
         (u.u_v, u.u_z) = at.lanes.take(at.i, &mut self.pi);
+        u.u_hold = self.pi.hold_thrust();
     }
 }
 
@@ -128,6 +129,7 @@ impl Node for InnerNode {
         let o = self.pi.apply(t);
         u.u_z = o.u_z;
         u.u_v = o.u_v;
+        u.u_hold = self.pi.hold_thrust();
     }
 
     /// The PIs of a batch in SIMD lanes (`PiLanes`), the bookkeeping per

@@ -83,12 +83,13 @@ impl NodeState<Plant> for PlantNodeState {
     }
 }
 
-/// The plant's input path: the command guard, and the hover thrust while
-/// the controller is down (`crate::degraded`).
+/// The plant's input path: the command guard, a held command's hold
+/// thrust, and the hover thrust while the controller is down
+/// (`crate::degraded`).
 fn command_in(p: &Plant, k: u64, u: &ThrustCommand) -> (PlantInput, u64) {
     let cp = &p.command_path;
     let (u_z, v_ref, command) = plant_command(
-        u.u_z,
+        (u.u_z, u.u_hold),
         u.v_ref,
         age_s(k, &u.header, cp.tick_s),
         p.hover_thrust(),

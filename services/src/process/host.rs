@@ -265,6 +265,11 @@ impl Host {
             );
         }
         let mut last = 0;
+        if self.incarnation > 0 && p.finished() {
+            // the flight ended while it was down: nothing is left to fly,
+            // and its beat says so, so that its exit 0 is a completion
+            progress.flight_passed(self.last_tick)?;
+        }
         let result = (|| -> Result<(), ProcessError> {
             while let Some(r) = p.next_release() {
                 job(&r, &mut progress)?;
@@ -522,6 +527,12 @@ impl Progress {
             return Ok(());
         }
         self.last.max_lateness_ns = p.timing.lateness.max_ns();
+        self.send(0)
+    }
+
+    /// The beat of a replacement that rejoined after the flight's last tick.
+    pub fn flight_passed(&mut self, last_tick: u64) -> Result<(), TransportError> {
+        self.last.last_tick = last_tick;
         self.send(0)
     }
 

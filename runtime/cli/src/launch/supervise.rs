@@ -391,7 +391,24 @@ impl Supervisor {
         let svc = &mut self.svcs[i];
         svc.stall_killed = false;
         if class == Class::Completed {
-            svc.phase = Phase::Completed;
+            if let Phase::Joining { died_ns } = svc.phase {
+                // its replacement came up after the flight's last tick: it
+                // rejoined with nothing left to fly
+                let ms = now.saturating_sub(died_ns) as f64 / 1e6;
+                self.counts.recoveries += 1;
+                self.counts.restart_ms.push(ms);
+                self.events.emit(
+                    "rejoined",
+                    json!({
+                        "service": svc.name,
+                        "incarnation": svc.incarnation,
+                        "restart_ms": ms,
+                        "died_ns": died_ns,
+                        "after_last_tick": true,
+                    }),
+                );
+            }
+            self.svcs[i].phase = Phase::Completed;
             return Ok(());
         }
         if class == Class::Stopped {
