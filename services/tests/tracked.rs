@@ -536,3 +536,81 @@ fn a_tracker_s_snapshot_cut_short_or_of_another_camera_is_refused_naming_why() {
     // and a whole one is taken, after all of these
     f.restore(node, 0, &bytes).unwrap();
 }
+
+/// The streams that `from` reaches in `s`'s flight graph through its nodes,
+/// skipping the vehicle's (the plant's physics and the camera, which close
+/// the loop through the truth, as any sensor does) and those in `skip`.
+fn reached_from(s: &Scenario, from: &str, skip: &[&str]) -> Vec<&'static str> {
+    let g = graph_of(s);
+    let mut reached: Vec<&'static str> = g
+        .nodes
+        .iter()
+        .flat_map(|n| n.outputs())
+        .filter(|x| *x == from)
+        .collect();
+    loop {
+        let before = reached.len();
+        for n in g
+            .nodes
+            .iter()
+            .filter(|n| !n.vehicle && !skip.contains(&n.name))
+        {
+            if n.inputs().iter().any(|i| reached.contains(i)) {
+                for o in n.outputs() {
+                    if !reached.contains(&o) {
+                        reached.push(o);
+                    }
+                }
+            }
+        }
+        if reached.len() == before {
+            return reached;
+        }
+    }
+}
+
+/// Section 3.3's robustness, for every vision source: no path carries the
+/// altimeter into y_v but the tracked source's depth node, which only the
+/// first map reads (the open-loop test above: a fault after it changes no
+/// bit of y_v).
+#[test]
+fn for_every_vision_source_no_path_but_the_first_map_s_carries_the_altimeter_into_y_v() {
+    let trajectory = std::env::temp_dir().join(format!("hg-robust-{}.txt", std::process::id()));
+    std::fs::write(&trajectory, "1.0 0 0 0 0 0 0 1\n1.1 0 0 0.01 0 0 0 1\n").unwrap();
+    let replay = format!("slam.replay_file={}", trajectory.display());
+    for (source, extra) in [
+        ("emulated", vec![]),
+        (
+            "replay",
+            vec![replay.clone(), "slam.replay_height_m=1.0".to_string()],
+        ),
+        ("external", vec!["slam.replay_height_m=1.0".to_string()]),
+        ("tracked", vec![]),
+    ] {
+        let mut sets = extra;
+        sets.push(format!("slam.source={source}"));
+        let s = Scenario::load("bebop-hover")
+            .unwrap()
+            .with_sets(&sets)
+            .unwrap();
+        let pose = hoverguard_schemas::Stream::Pose.name();
+        let all = reached_from(&s, hoverguard_schemas::Stream::Altimeter.name(), &[]);
+        let without_depth =
+            reached_from(&s, hoverguard_schemas::Stream::Altimeter.name(), &["depth"]);
+        assert!(
+            !without_depth.contains(&pose),
+            "{source}: {without_depth:?}"
+        );
+        // the altimeter does reach the controller's streams: the search works
+        assert!(
+            all.contains(&hoverguard_schemas::Stream::Thrust.name()),
+            "{source}: {all:?}"
+        );
+        assert_eq!(
+            all.contains(&pose),
+            source == "tracked",
+            "{source}: {all:?}"
+        );
+    }
+    let _ = std::fs::remove_file(&trajectory);
+}
