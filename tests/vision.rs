@@ -16,12 +16,17 @@ fn dir(tag: &str) -> PathBuf {
     d
 }
 
-fn depth(args: &[&str]) -> std::process::Output {
+/// `runtime <cmd> <args>`, run to its end.
+fn tool(cmd: &str, args: &[&str]) -> std::process::Output {
     Command::new(runtime())
-        .arg("depth")
+        .arg(cmd)
         .args(args)
         .output()
         .unwrap()
+}
+
+fn depth(args: &[&str]) -> std::process::Output {
+    tool("depth", args)
 }
 
 /// Reads a one-channel PFM into rows top to bottom.
@@ -210,11 +215,7 @@ fn tum_file(path: &std::path::Path, dz: f64, dt: f64) {
 }
 
 fn trajectory(args: &[&str]) -> std::process::Output {
-    Command::new(runtime())
-        .arg("trajectory")
-        .args(args)
-        .output()
-        .unwrap()
+    tool("trajectory", args)
 }
 
 #[test]

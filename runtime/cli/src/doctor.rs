@@ -69,24 +69,24 @@ fn row(check: &str, value: String, verdict: Verdict, required: bool, fix: &str) 
     }
 }
 
-fn user_name(uid: u32) -> String {
-    read("/etc/passwd")
+/// The name of id `id` in `file` (`/etc/passwd`, `/etc/group`: the third
+/// field), or `what id`.
+fn name_in(file: &str, id: u32, what: &str) -> String {
+    read(file)
         .and_then(|t| {
             t.lines()
-                .find(|l| l.split(':').nth(2) == Some(&uid.to_string()))
+                .find(|l| l.split(':').nth(2) == Some(&id.to_string()))
                 .map(|l| l.split(':').next().unwrap_or("").to_string())
         })
-        .unwrap_or_else(|| format!("uid {uid}"))
+        .unwrap_or_else(|| format!("{what} {id}"))
+}
+
+fn user_name(uid: u32) -> String {
+    name_in("/etc/passwd", uid, "uid")
 }
 
 fn group_name(gid: u32) -> String {
-    read("/etc/group")
-        .and_then(|t| {
-            t.lines()
-                .find(|l| l.split(':').nth(2) == Some(&gid.to_string()))
-                .map(|l| l.split(':').next().unwrap_or("").to_string())
-        })
-        .unwrap_or_else(|| format!("gid {gid}"))
+    name_in("/etc/group", gid, "gid")
 }
 
 /// Parses a CPU list such as `1,3-5` (sysfs format).

@@ -115,11 +115,9 @@ pub fn campaign_table(s: &Summary) -> String {
         s.threads,
         s.lanes.map_or(String::new(), |l| format!(", {l} lanes"))
     );
-    let rows = s.controllers.iter().map(|(l, c)| LawRow {
-        law: l.name(),
-        rmse: [c.rmse.mean, c.rmse.std, c.rmse.ci95[0], c.rmse.ci95[1]],
-        vs_pd: [c.improvement_over_pd, c.beats_pd],
-        detection: &c.detection,
+    let rows = s.controllers.iter().map(|(l, c)| {
+        let r = [c.rmse.mean, c.rmse.std, c.rmse.ci95[0], c.rmse.ci95[1]];
+        LawRow::of(*l, r, [c.improvement_over_pd, c.beats_pd], &c.detection)
     });
     law_table(&head, rows)
 }
@@ -141,11 +139,9 @@ pub fn sums_table(s: &crate::sums::SumsSummary) -> String {
         s.elapsed_s,
         s.threads,
     );
-    let rows = s.controllers.iter().map(|(l, c)| LawRow {
-        law: l.name(),
-        rmse: [c.rmse.mean, c.rmse.std, c.rmse.ci95[0], c.rmse.ci95[1]],
-        vs_pd: [c.improvement_over_pd, c.beats_pd],
-        detection: &c.detection,
+    let rows = s.controllers.iter().map(|(l, c)| {
+        let r = [c.rmse.mean, c.rmse.std, c.rmse.ci95[0], c.rmse.ci95[1]];
+        LawRow::of(*l, r, [c.improvement_over_pd, c.beats_pd], &c.detection)
     });
     law_table(&head, rows)
 }
@@ -158,6 +154,22 @@ struct LawRow<'a> {
     /// The improvement over PD, and the share of seeds beating it.
     vs_pd: [Option<f64>; 2],
     detection: &'a crate::summary::DetectionSummary,
+}
+
+impl<'a> LawRow<'a> {
+    fn of(
+        law: hoverguard_services::ftc_control::Law,
+        rmse: [f64; 4],
+        vs_pd: [Option<f64>; 2],
+        detection: &'a crate::summary::DetectionSummary,
+    ) -> Self {
+        Self {
+            law: law.name(),
+            rmse,
+            vs_pd,
+            detection,
+        }
+    }
 }
 
 fn law_table<'a>(head: &str, rows: impl Iterator<Item = LawRow<'a>>) -> String {

@@ -366,39 +366,27 @@ fn garbage_wrong_and_spikes_shape_the_reading() {
 
 #[test]
 fn drift_walks_from_its_start_and_intermittent_alternates() {
-    let mut d = on_altimeter(
-        SensorFault::Drift {
-            start: 1.0,
-            end: 3.0,
-            rate: 0.1,
-            sigma: 0.0,
-        },
-        0,
-    );
-    let x: Vec<f64> = (0..400)
-        .map(|k| d.step(at(k, 0.5)).altimeter.delta)
-        .collect();
+    // δ of the first 400 ticks at z = 0.5 under a drift
+    let drift = |(start, end): (f64, f64), rate: f64, sigma: f64, seed: u64| {
+        let spec = SensorFault::Drift {
+            start,
+            end,
+            rate,
+            sigma,
+        };
+        let mut d = on_altimeter(spec, seed);
+        (0..400)
+            .map(|k| d.step(at(k, 0.5)).altimeter.delta)
+            .collect::<Vec<f64>>()
+    };
+    let x = drift((1.0, 3.0), 0.1, 0.0, 0);
     assert_eq!(x[99], 0.0);
     assert!((x[200] - 0.1 * 1.01).abs() < 1e-9, "{}", x[200]);
     assert!((x[300] - 0.1 * 2.01).abs() < 1e-9);
     assert_eq!(x[301], 0.0, "gone at the window's end");
     // with σ the walk spreads as σ·√t around the trend
     let spread: Vec<f64> = (0..400)
-        .map(|seed| {
-            let mut m = on_altimeter(
-                SensorFault::Drift {
-                    start: 0.0,
-                    end: 10.0,
-                    rate: 0.0,
-                    sigma: 0.5,
-                },
-                seed,
-            );
-            (0..400)
-                .map(|k| m.step(at(k, 0.5)).altimeter.delta)
-                .last()
-                .unwrap()
-        })
+        .map(|seed| drift((0.0, 10.0), 0.0, 0.5, seed)[399])
         .collect();
     let var = spread.iter().map(|x| x * x).sum::<f64>() / spread.len() as f64;
     // σ²·t = 0.25·4 = 1; the sample variance of 400 is within ±25 %

@@ -234,6 +234,11 @@ impl Host {
             .time_scale(self.time_scale)
     }
 
+    /// How long ago the process started [ms], for a restart's log.
+    pub fn since_start_ms(&self) -> f64 {
+        monotonic_ns().saturating_sub(self.started_ns) as f64 / 1e6
+    }
+
     /// Runs `job` on every release of `loop_name` until the last tick or a
     /// stop request, publishes its progress, and records its timing. A
     /// restarted loop rejoins at `resume` under `wait` (the first release it
@@ -261,7 +266,7 @@ impl Host {
                 "{}.{loop_name}: incarnation {} rejoins at tick {first} (restored state of tick {resume}), {:.1} ms after the process started",
                 self.service,
                 self.incarnation,
-                monotonic_ns().saturating_sub(self.started_ns) as f64 / 1e6
+                self.since_start_ms()
             );
         }
         let mut last = 0;

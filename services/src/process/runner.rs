@@ -141,11 +141,10 @@ fn new_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<(N, u64), ProcessError
     };
     let mut node = N::new(&h.scenario, &args)?;
     if h.incarnation > 0 {
+        let ms = h.since_start_ms();
         eprintln!(
-            "{}.{}: ports open {:.1} ms after the process started",
-            h.service,
-            decl.name,
-            monotonic_ns().saturating_sub(h.started_ns) as f64 / 1e6
+            "{}.{}: ports open {ms:.1} ms after the process started",
+            h.service, decl.name
         );
     }
     let mut resume = 0;

@@ -781,6 +781,12 @@ fn write_case(
     Ok(file)
 }
 
+/// `kind n, …` of counts by kind.
+fn counts(by: &BTreeMap<String, u64>) -> String {
+    let v: Vec<String> = by.iter().map(|(k, n)| format!("{k} {n}")).collect();
+    v.join(", ")
+}
+
 /// The chaos report as a table.
 pub fn table(r: &ChaosReport) -> String {
     let mut s = format!(
@@ -794,15 +800,10 @@ pub fn table(r: &ChaosReport) -> String {
             ""
         }
     );
-    let kinds: Vec<String> = r
-        .faults_injected
-        .iter()
-        .map(|(k, n)| format!("{k} {n}"))
-        .collect();
     s.push_str(&format!(
         "faults injected      {} ({})\n",
         r.faults_injected_total,
-        kinds.join(", ")
+        counts(&r.faults_injected)
     ));
     s.push_str(&format!(
         "failures detected    {} (alarms raised {})\n",
@@ -819,25 +820,15 @@ pub fn table(r: &ChaosReport) -> String {
             r.unrecovered_services.join(", ")
         }
     ));
-    let kinds: Vec<String> = r
-        .bad_samples_by_kind
-        .iter()
-        .map(|(k, n)| format!("{k} {n}"))
-        .collect();
     s.push_str(&format!(
         "bad samples acted on {} ({})\n",
         r.bad_samples_acted_on,
-        kinds.join(", ")
+        counts(&r.bad_samples_by_kind)
     ));
-    let wrong: Vec<String> = r
-        .wrong_readings_after_detection
-        .iter()
-        .map(|(k, n)| format!("{k} {n}"))
-        .collect();
     s.push_str(&format!(
         "wrong readings taken past detection, no alarm {} ({}; measured, not judged)\n",
         r.wrong_readings_after_detection.values().sum::<u64>(),
-        wrong.join(", ")
+        counts(&r.wrong_readings_after_detection)
     ));
     s.push_str(&format!("leaked files         {}\n", r.leaked_files.len()));
     s.push_str(&format!("completed            {}\n", r.completed));
