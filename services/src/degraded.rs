@@ -122,10 +122,11 @@ pub const COMMAND_HOVER_CONTROLLER_DOWN: u64 = 2;
 /// The guard and the controller-down mode in the plant's input path:
 /// (u_z, v_ref, what was applied). A command older than its tick (held
 /// under `hold`: late, lost, or its controller dead) applies its `u_hold`,
-/// the integral's thrust: its proportional part answered one reading and
-/// may be anywhere in ±`u_v_limit` on a noisy one, which held for
-/// `controller_down_s` would leave the vehicle moving at up to
-/// `u_v_limit`·`controller_down_s` (0.25 m/s on bebop-hover).
+/// the controller's mean thrust of the last `controller_down_s`: its own
+/// u_z answered one reading, and on a noisy one its proportional part may be
+/// anywhere in ±`u_v_limit`, which held for `controller_down_s` would leave
+/// the vehicle moving at up to `u_v_limit`·`controller_down_s` (0.25 m/s on
+/// bebop-hover).
 pub fn plant_command(
     (u_z, u_hold): (f64, f64),
     v_ref: f64,

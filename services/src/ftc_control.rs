@@ -654,7 +654,7 @@ impl InnerPi {
     }
 
     /// The thrust of a hold from here: the integral's, as [`InnerPi::hold`]
-    /// would give it (eq. 19 without the proportional term).
+    /// would give it (eq. 19 without the proportional term); m·g at start.
     pub fn hold_thrust(&self) -> f64 {
         let g = &self.gains;
         let u_v = self.integral.clamp(-g.u_v_limit, g.u_v_limit);

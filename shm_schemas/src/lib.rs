@@ -686,9 +686,9 @@ pub struct ThrustCommand {
     pub v_ref: f64,
     /// 1 when the sensors are down and the thrust is held.
     pub degraded: u64,
-    /// The thrust its controller would hold, the integral's (eq. 19 without
-    /// its proportional term): what the plant applies while this command is
-    /// the last one it has.
+    /// The controller's recent thrust, u_z's mean over about
+    /// `degraded.controller_down_s`: what the plant applies while this
+    /// command is the last one it has.
     pub u_hold: f64,
 }
 sample!(

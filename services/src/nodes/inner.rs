@@ -38,6 +38,22 @@ pub struct InnerNode {
     reject: bool,
     /// The last step used a flagged range reading (input 0).
     used_flagged: bool,
+    /// u_z's mean over about `degraded.controller_down_s` (an EMA of gain
+    /// `hold_gain` a tick): the command's `u_hold`.
+    pub(crate) u_mean: f64,
+    hold_gain: f64,
+}
+
+impl InnerNode {
+    /// Writes `u_hold` once `u_z` is written: what a plant holding this
+    /// command applies. Not the last u_z, whose proportional term answers one
+    /// noisy reading and may sit at ±`u_v_limit`; not the integral alone,
+    /// which drops the braking of a transient.
+    #[inline(always)]
+    fn hold_of(&mut self, u: &mut ThrustCommand) {
+        self.u_mean += self.hold_gain * (u.u_z - self.u_mean);
+        u.u_hold = self.u_mean;
+    }
 }
 
 impl InnerNode {
@@ -87,7 +103,7 @@ impl InLanes for InnerNode {
     #[inline(always)]
     fn take(&mut self, at: LaneOf<'_, Self>, _: (), (u,): Outs<'_, Self>) {
         (u.u_v, u.u_z) = at.lanes.take(at.i, &mut self.pi);
-        u.u_hold = self.pi.hold_thrust();
+        self.hold_of(u);
     }
 }
 
@@ -103,8 +119,11 @@ impl Node for InnerNode {
     type State = InnerState;
 
     fn new(s: &Scenario, _: &RunArgs) -> Result<Self, NodeError> {
+        let pi = InnerPi::new(s.inner.clone(), s.tick_s(), s.plant.z0);
         Ok(Self {
-            pi: InnerPi::new(s.inner.clone(), s.tick_s(), s.plant.z0),
+            u_mean: pi.hold_thrust(),
+            hold_gain: (s.tick_s() / s.degraded.controller_down_s).min(1.0),
+            pi,
             lowpass: s.plant.vref_filter_tau > 0.0,
             tick_s: s.tick_s(),
             sensors_down_s: s.degraded.sensors_down_s,
@@ -129,7 +148,7 @@ impl Node for InnerNode {
         let o = self.pi.apply(t);
         u.u_z = o.u_z;
         u.u_v = o.u_v;
-        u.u_hold = self.pi.hold_thrust();
+        self.hold_of(u);
     }
 
     /// The PIs of a batch in SIMD lanes (`PiLanes`), the bookkeeping per
@@ -146,6 +165,7 @@ pub struct InnerState {
     pub integral: f64,
     pub rejected: u64,
     pub gap: u64,
+    pub u_mean: f64,
 }
 
 impl NodeState<InnerNode> for InnerState {
@@ -155,6 +175,7 @@ impl NodeState<InnerNode> for InnerState {
             integral: n.pi.integral,
             rejected: n.rejected,
             gap: n.gap,
+            u_mean: n.u_mean,
         }
     }
 
@@ -163,5 +184,6 @@ impl NodeState<InnerNode> for InnerState {
         n.pi.integral = self.integral;
         n.rejected = self.rejected;
         n.gap = self.gap;
+        n.u_mean = self.u_mean;
     }
 }
