@@ -349,6 +349,12 @@ mod tests {
         Scenario::from_toml(text, name).unwrap_err().to_string()
     }
 
+    /// An old file's text is refused, its error naming every one of `names`.
+    fn refused_naming(text: &str, names: &[&str]) {
+        let e = file_refusal(text, "old.toml");
+        assert!(names.iter().all(|n| e.contains(n)), "{e}");
+    }
+
     /// What `--set kv` on `s` is refused with.
     fn refusal(s: &Scenario, kv: &str) -> String {
         s.clone().with_sets(&[kv.into()]).unwrap_err().to_string()
@@ -391,11 +397,7 @@ mod tests {
             .unwrap()
             .replace("# cpu = 1  ", "cpu = -1   ");
         assert!(old.contains("cpu = -1"));
-        let e = file_refusal(&old, "old.toml");
-        assert!(
-            e.contains("field `timing.cpu`") && e.contains("leave `cpu` out"),
-            "{e}"
-        );
+        refused_naming(&old, &["field `timing.cpu`", "leave `cpu` out"]);
     }
 
     #[test]
@@ -466,11 +468,7 @@ mod tests {
                 "give_up_ms = 2000",
                 "give_up_ms = 2000\nphase_inner_us = 200",
             );
-        let e = file_refusal(&old, "old.toml");
-        assert!(
-            e.contains("phase_inner_us") && e.contains("timing.phase_us.inner"),
-            "{e}"
-        );
+        refused_naming(&old, &["phase_inner_us", "timing.phase_us.inner"]);
     }
 
     #[test]

@@ -10,6 +10,7 @@ mod case;
 pub mod chaos;
 pub mod figure;
 mod measure;
+mod nemesis;
 mod report;
 
 pub use case::{fifo_permitted, load_campaign, Campaign, Case, Role};
