@@ -1011,6 +1011,8 @@ mod layout {
         (8, 0xc5972abcca7b6eab),
         // 9: a node's snapshot too large for 4 KiB, `bulk/state/<node>`
         (9, 0x822b8383f34d8526),
+        // 10: `ThrustCommand::u_hold`, what a plant holding the command applies
+        (10, 0xa648f90e777e3e35),
     ];
 
     #[test]
