@@ -653,14 +653,6 @@ impl InnerPi {
         self.integral
     }
 
-    /// The thrust of a hold from here: the integral's, as [`InnerPi::hold`]
-    /// would give it (eq. 19 without the proportional term); m·g at start.
-    pub fn hold_thrust(&self) -> f64 {
-        let g = &self.gains;
-        let u_v = self.integral.clamp(-g.u_v_limit, g.u_v_limit);
-        g.mass * (g.gravity + u_v)
-    }
-
     /// Its thrust while its range input is down: the integral's, without
     /// integrating or differentiating a reading that does not change.
     pub fn hold(&mut self) -> InnerOutput {

@@ -54,9 +54,7 @@ impl InnerNode {
         self.u_mean += self.hold_gain * (u.u_z - self.u_mean);
         u.u_hold = self.u_mean;
     }
-}
 
-impl InnerNode {
     /// The tick's bookkeeping, before the PI's arithmetic: the sensors-down
     /// mode and the rejection of a flagged reading (both a hold: the thrust
     /// of the integral, the last good reading kept as the derivative's base).
@@ -119,11 +117,11 @@ impl Node for InnerNode {
     type State = InnerState;
 
     fn new(s: &Scenario, _: &RunArgs) -> Result<Self, NodeError> {
-        let pi = InnerPi::new(s.inner.clone(), s.tick_s(), s.plant.z0);
         Ok(Self {
-            u_mean: pi.hold_thrust(),
+            // the hover, m·g, before any command
+            u_mean: s.inner.mass * s.inner.gravity,
             hold_gain: (s.tick_s() / s.degraded.controller_down_s).min(1.0),
-            pi,
+            pi: InnerPi::new(s.inner.clone(), s.tick_s(), s.plant.z0),
             lowpass: s.plant.vref_filter_tau > 0.0,
             tick_s: s.tick_s(),
             sensors_down_s: s.degraded.sensors_down_s,

@@ -355,6 +355,8 @@ pub(crate) struct SeqLog {
     own: u32,
     /// A take waiting for its step's verdict (`used` logs only).
     pending: Option<(u32, u64, u64)>,
+    /// The line being written, kept: no allocation a line on the loop's thread.
+    line: String,
 }
 
 impl SeqLog {
@@ -379,6 +381,7 @@ impl SeqLog {
             file,
             own: h.incarnation,
             pending: None,
+            line: String::new(),
         })
     }
 
@@ -387,9 +390,12 @@ impl SeqLog {
         let Some((f, path)) = &mut self.file else {
             return Ok(());
         };
-        use std::io::Write;
-        let text = line.to_string();
-        f.write_all(text.as_bytes())
+        use std::fmt::Write as _;
+        use std::io::Write as _;
+        self.line.clear();
+        // a String's fmt::Write cannot fail
+        let _ = self.line.write_fmt(line);
+        f.write_all(self.line.as_bytes())
             .map_err(|source| ProcessError::Write {
                 path: path.clone(),
                 source,
