@@ -37,9 +37,9 @@ fn env_u64(k: &str, d: u64) -> u64 {
         .unwrap_or(d)
 }
 
-/// The live children of `ppid` named `name` (past their exec).
+/// The live service named `name` (past its exec) of launcher `ppid`.
 fn child_named(ppid: u32, name: &str) -> Option<u32> {
-    hoverguard_runtime::group::children_of(ppid)
+    hoverguard_runtime::group::services_of(ppid)
         .into_iter()
         .find(|(_, n, state)| n == name && *state != 'Z')
         .map(|(pid, _, _)| pid)

@@ -33,6 +33,10 @@ fi
 if ! command -v cyclictest >/dev/null; then
   need+=(rt-tests)
 fi
+# the launch tests close a tmux session under a flight
+if ! command -v tmux >/dev/null; then
+  need+=(tmux)
+fi
 if [ ${#need[@]} -gt 0 ]; then
   echo "setup: installing ${need[*]}" >&2
   $sudo apt-get update -qq

@@ -145,9 +145,10 @@ fn summary_of(dir: &Path) -> Value {
     .unwrap()
 }
 
-/// (pid, name, state) of the children of `ppid`.
-fn children(ppid: u32) -> Vec<(u32, String, char)> {
-    hoverguard_runtime::group::children_of(ppid)
+/// (pid, name, state) of the services of launcher `launcher` (the
+/// children of its keeper).
+fn children(launcher: u32) -> Vec<(u32, String, char)> {
+    hoverguard_runtime::group::services_of(launcher)
 }
 
 fn alive(pid: u32) -> bool {
@@ -925,38 +926,352 @@ fn the_iceoryx2_root_follows_xdg_runtime_dir() {
     let _ = std::fs::remove_dir_all(&xdg);
 }
 
-/// A launcher killed outright (SIGKILL, no handler runs): its children get
-/// SIGTERM as their parent-death signal, stop, and the last of them removes
-/// the run's files.
+// ---- the keeper: a flight that outlives its launcher ----
+
+/// `runtime ps --json`: this user's live flights.
+fn flights() -> Vec<Value> {
+    let o = common::ran(
+        Command::new(runtime_bin()).args(["ps", "--json"]),
+        "runtime ps --json",
+    );
+    serde_json::from_slice::<Value>(&o.stdout)
+        .expect("ps --json")
+        .as_array()
+        .cloned()
+        .unwrap_or_default()
+}
+
+/// The registry of the flight kept by `keeper`, as `runtime ps` shows it.
+fn flight_of(keeper: u32) -> Value {
+    let ps = flights();
+    ps.into_iter()
+        .find(|f| f["keeper_pid"] == keeper)
+        .unwrap_or_else(|| panic!("keeper {keeper} not in `runtime ps`"))
+}
+
+/// Waits up to `within` for `pids` to end; true if they did.
+fn all_end(pids: &[u32], within: Duration) -> bool {
+    let t0 = Instant::now();
+    while pids.iter().any(|p| alive(*p)) && t0.elapsed() < within {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    !pids.iter().any(|p| alive(*p))
+}
+
+/// The keeper and the services of a group up under `launcher`.
+fn keeper_and_services(launcher: u32) -> (u32, Vec<u32>) {
+    let kids = wait_for_group(launcher);
+    assert_eq!(kids.len(), 5, "{kids:?}");
+    let keeper = hoverguard_runtime::group::keeper_of(launcher).expect("a keeper");
+    (keeper, kids.iter().map(|k| k.0).collect())
+}
+
+/// Each loop of each service ran releases to the flight's end.
+fn every_loop_flew_to(dir: &Path, duration_s: f64) {
+    for n in services() {
+        let f = dir.join("timing").join(format!("{n}.json"));
+        let t: Value = serde_json::from_str(&std::fs::read_to_string(&f).unwrap()).unwrap();
+        for l in t["loops"].as_array().unwrap() {
+            let covered = l["jobs"].as_f64().unwrap() * l["period_ns"].as_f64().unwrap() / 1e9;
+            assert!(covered >= duration_s - 0.1, "{n}: {l}");
+        }
+    }
+}
+
+/// A launcher killed outright (SIGKILL, no handler runs) detaches: the
+/// keeper flies the flight to its end, each service ends as it would, and
+/// the keeper removes the run's files.
 #[test]
-fn a_killed_launcher_leaves_no_process_and_no_shared_memory() {
+fn a_killed_launcher_leaves_the_flight_to_its_keeper() {
     let (alone, cwd) = Alone::in_tmp("killed-launcher");
-    let child = spawn_launch(&["--out", "run"], &cwd);
+    let child = spawn_launch(&["--out", "run", "--duration", "8"], &cwd);
     let pid = child.id();
-    let kids = wait_for_group(pid);
-    assert_eq!(kids.len(), 5);
+    let (keeper, kids) = keeper_and_services(pid);
     std::thread::sleep(Duration::from_millis(2500));
     signal(pid as i32, Signal::KILL);
     let _ = finish(child);
-    let t0 = Instant::now();
-    while (kids.iter().any(|k| alive(k.0)) || shm_files() != alone.before)
-        && t0.elapsed() < Duration::from_secs(5)
-    {
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    assert!(
-        kids.iter().all(|k| !alive(k.0)),
-        "every service ended after its launcher was killed"
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(kids.iter().all(|k| alive(*k)), "the services fly on");
+    let f = flight_of(keeper);
+    assert_eq!(
+        (f["attached"].clone(), f["scenario"].clone()),
+        (false.into(), "bebop-hover".into()),
+        "{f}"
     );
-    alone.assert_clean("the services removed the run's files");
-    // each stopped by the SIGTERM of its parent-death signal: cleanly, with its log
+    let table = common::ran(Command::new(runtime_bin()).arg("ps"), "runtime ps");
+    let line = String::from_utf8_lossy(&table.stdout)
+        .lines()
+        .find(|l| f["run"].as_str().is_some_and(|r| l.starts_with(r)))
+        .map(str::to_string);
+    assert!(
+        line.as_deref().is_some_and(|l| l.ends_with(" no")),
+        "{line:?}"
+    );
+    assert!(
+        all_end(&[keeper], Duration::from_secs(15)),
+        "the keeper ends with the flight"
+    );
+    assert!(kids.iter().all(|k| !alive(*k)));
+    alone.assert_clean("the keeper removed the run's files");
+    let dir = cwd.join("run");
+    let ev = events_of(&dir);
+    assert!(ev.iter().any(|e| e["event"] == "detached"), "{ev:?}");
     for n in services() {
-        let log = std::fs::read_to_string(cwd.join("run/logs").join(format!("{n}.log"))).unwrap();
-        assert!(
-            log.contains("stopped by request") || log.contains("done"),
-            "{n}: {log}"
+        let end = ev
+            .iter()
+            .find(|e| e["event"] == "exit_while_detached" && e["service"] == n);
+        assert_eq!(
+            end.map(|e| e["code"].clone()),
+            Some(0.into()),
+            "{n}: {ev:?}"
         );
     }
+    assert_eq!(ev.last().unwrap()["event"], "keeper_end");
+    every_loop_flew_to(&dir, 8.0);
+}
+
+/// SIGHUP (a closed terminal) detaches the launcher; `runtime stop` ends the
+/// detached flight through its keeper, and refuses a run that is not flying.
+#[test]
+fn sighup_detaches_and_runtime_stop_ends_the_flight() {
+    let (alone, cwd) = Alone::in_tmp("sighup-stop");
+    let child = spawn_launch(&["--out", "run", "--duration", "60", "--no-rt"], &cwd);
+    let pid = child.id();
+    let (keeper, kids) = keeper_and_services(pid);
+    std::thread::sleep(Duration::from_millis(500));
+    signal(pid as i32, Signal::HUP);
+    let out = finish(child);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(0), "{err}");
+    assert!(err.contains("detached (SIGHUP)"), "{err}");
+    let f = flight_of(keeper);
+    assert_eq!(f["attached"], false, "{f}");
+    let refused = Command::new(runtime_bin())
+        .args(["stop", "no-such-run"])
+        .output()
+        .unwrap();
+    common::assert_usage(&refused, &["no-such-run", f["run"].as_str().unwrap()]);
+    common::ran(
+        Command::new(runtime_bin()).args(["stop", f["run"].as_str().unwrap()]),
+        "runtime stop",
+    );
+    assert!(all_end(&kids, Duration::from_secs(1)) && !alive(keeper));
+    alone.assert_clean("stopped: nothing left");
+    let ev = events_of(&cwd.join("run"));
+    assert!(ev
+        .iter()
+        .any(|e| e["event"] == "supervisor_leaves" && e["how"] == "SIGHUP"));
+    assert!(ev.iter().any(|e| e["event"] == "keeper_stop"), "{ev:?}");
+    let stopped = ev
+        .iter()
+        .filter(|e| {
+            e["event"] == "exit_while_detached" && e["signal"].is_null() | (e["signal"] == 15)
+        })
+        .count();
+    assert_eq!(
+        stopped, 5,
+        "each service ended by the keeper's stop: {ev:?}"
+    );
+}
+
+/// `runtime stop` of an attached flight is SIGINT on its launcher: the
+/// launcher stops the group in order and writes its summary.
+#[test]
+fn runtime_stop_of_an_attached_flight_is_its_launchers_sigint() {
+    let (alone, cwd) = Alone::in_tmp("stop-attached");
+    let child = spawn_launch(&["--out", "run", "--duration", "60", "--no-rt"], &cwd);
+    let (keeper, _) = keeper_and_services(child.id());
+    std::thread::sleep(Duration::from_millis(300));
+    let f = flight_of(keeper);
+    assert_eq!(f["attached"], true, "{f}");
+    assert_eq!(f["supervisor_pid"], child.id(), "{f}");
+    common::ran(
+        Command::new(runtime_bin()).args(["stop", f["run"].as_str().unwrap()]),
+        "runtime stop",
+    );
+    let out = finish(child);
+    assert_eq!(
+        out.status.code(),
+        Some(130),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(summary_of(&cwd.join("run"))["outcome"], "stopped by SIGINT");
+    alone.assert_clean("stopped: nothing left");
+}
+
+/// A keeper killed outright ends the flight: its services get their
+/// parent-death signal, the launcher reports the keeper gone (exit 1), and
+/// nothing is left behind.
+#[test]
+fn a_killed_keeper_ends_the_flight_with_nothing_left() {
+    let (alone, cwd) = Alone::in_tmp("killed-keeper");
+    let child = spawn_launch(&["--out", "run", "--duration", "30", "--no-rt"], &cwd);
+    let (keeper, kids) = keeper_and_services(child.id());
+    std::thread::sleep(Duration::from_millis(800));
+    signal(keeper as i32, Signal::KILL);
+    let out = finish(child);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.contains("keeper"), "{err}");
+    assert!(
+        all_end(&kids, Duration::from_secs(5)),
+        "the services ended with their keeper"
+    );
+    let t0 = Instant::now();
+    while shm_files() != alone.before && t0.elapsed() < Duration::from_secs(5) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    alone.assert_clean("the last service removed the run's files");
+}
+
+/// `launch --detach` returns once the flight is up; the keeper flies it to
+/// its end.
+#[test]
+fn launch_detach_returns_and_the_flight_flies_to_its_end() {
+    let (alone, cwd) = Alone::in_tmp("detach");
+    let out = common::ran(
+        Command::new(runtime_bin())
+            .args([
+                "launch",
+                "--detach",
+                "--duration",
+                "4",
+                "--out",
+                "run",
+                "--no-rt",
+            ])
+            .current_dir(&cwd),
+        "launch --detach",
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("detached (launch --detach)"), "{err}");
+    let run = cwd.join("run").canonicalize().unwrap();
+    let f = flights()
+        .into_iter()
+        .find(|f| f["out"] == run.display().to_string())
+        .unwrap_or_else(|| panic!("the detached flight is in `runtime ps`: {err}"));
+    assert_eq!(f["attached"], false);
+    let keeper = f["keeper_pid"].as_u64().unwrap() as u32;
+    assert!(all_end(&[keeper], Duration::from_secs(10)));
+    alone.assert_clean("over: nothing left");
+    let ev = events_of(&run);
+    assert!(
+        ev.iter()
+            .any(|e| e["event"] == "detached" && e["how"] == "launch --detach"),
+        "{ev:?}"
+    );
+    every_loop_flew_to(&run, 4.0);
+}
+
+/// Under `hold`, a service killed while no launcher is attached is held
+/// for `timing.give_up_ms` (no supervisor can come yet: there is no
+/// `attach`), then the keeper stops the flight in order; all of it logged.
+#[test]
+fn under_hold_a_service_dead_while_detached_is_held_then_the_flight_stops() {
+    let (alone, cwd) = Alone::in_tmp("held");
+    let args = [
+        "--out",
+        "run",
+        "--duration",
+        "30",
+        "--no-rt",
+        "--set",
+        "timing.on_timeout=hold",
+    ];
+    let child = spawn_launch(&args, &cwd);
+    let pid = child.id();
+    let (keeper, kids) = keeper_and_services(pid);
+    let plant = kids[0];
+    std::thread::sleep(Duration::from_millis(800));
+    signal(pid as i32, Signal::KILL);
+    let _ = finish(child);
+    std::thread::sleep(Duration::from_millis(300));
+    signal(plant as i32, Signal::KILL);
+    std::thread::sleep(Duration::from_millis(300));
+    assert_eq!(flight_of(keeper)["held"], true);
+    assert!(
+        kids[1..].iter().all(|k| alive(*k)),
+        "the others fly on, held"
+    );
+    assert!(all_end(&[keeper], Duration::from_secs(8)));
+    alone.assert_clean("stopped: nothing left");
+    let ev = events_of(&cwd.join("run"));
+    let at = |kind: &str| {
+        ev.iter()
+            .find(|e| e["event"] == kind)
+            .and_then(|e| e["t_ns"].as_u64())
+            .unwrap_or_else(|| panic!("no {kind}: {ev:?}"))
+    };
+    assert!(ev
+        .iter()
+        .any(|e| e["event"] == "held" && e["service"] == "plant"));
+    let held_ms = (at("keeper_stop") - at("held")) as f64 / 1e6;
+    assert!(
+        (2000.0..3000.0).contains(&held_ms),
+        "held {held_ms} ms, give_up_ms 2000"
+    );
+}
+
+/// Closing the tmux session a launcher runs in (SIGHUP from its terminal)
+/// leaves the flight flying to its end.
+#[test]
+fn closing_the_launchers_tmux_session_leaves_the_flight_flying() {
+    let (alone, cwd) = Alone::in_tmp("tmux");
+    let sock = format!("hg-test-{}", std::process::id());
+    let cmd = format!(
+        "exec {} launch --duration 5 --out run --no-rt",
+        runtime_bin().display()
+    );
+    let tmux = |args: &[&str]| {
+        common::ran(
+            Command::new("tmux")
+                .arg("-L")
+                .arg(&sock)
+                .args(args)
+                .current_dir(&cwd),
+            "tmux",
+        )
+    };
+    tmux(&[
+        "new-session",
+        "-d",
+        "-s",
+        "flight",
+        "-x",
+        "120",
+        "-y",
+        "30",
+        &cmd,
+    ]);
+    let run = cwd.join("run");
+    let t0 = Instant::now();
+    let f = loop {
+        let abs = run.canonicalize().ok().map(|p| p.display().to_string());
+        let found = flights()
+            .into_iter()
+            .find(|f| abs.as_ref().is_some_and(|a| f["out"] == *a.as_str()));
+        match found {
+            Some(f) if f["attached"] == true && f["flight_s"].as_f64().is_some_and(|t| t > 0.5) => {
+                break f
+            }
+            _ if t0.elapsed() > Duration::from_secs(10) => panic!("no flight under tmux"),
+            _ => std::thread::sleep(Duration::from_millis(100)),
+        }
+    };
+    tmux(&["kill-server"]);
+    let keeper = f["keeper_pid"].as_u64().unwrap() as u32;
+    std::thread::sleep(Duration::from_millis(500));
+    assert_eq!(flight_of(keeper)["attached"], false);
+    assert!(all_end(&[keeper], Duration::from_secs(10)));
+    alone.assert_clean("over: nothing left");
+    let ev = events_of(&run);
+    assert!(
+        ev.iter()
+            .any(|e| e["event"] == "supervisor_leaves" && e["how"] == "SIGHUP"),
+        "{ev:?}"
+    );
+    every_loop_flew_to(&run, 5.0);
 }
 
 // ---- supervision: restarts with state, stalls, degraded modes, nothing lost ----
@@ -1477,7 +1792,7 @@ fn a_restart_loop_past_max_restarts_stops_the_group_with_a_terminal_event() {
                 if !rejoined() {
                     continue;
                 }
-                let again = children(std::process::id())
+                let again = hoverguard_runtime::group::children_of(std::process::id())
                     .into_iter()
                     .flat_map(|c| children(c.0))
                     .find(|c| c.1 == "sensors" && c.0 != pid_of(k, "sensors") as u32);

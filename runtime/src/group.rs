@@ -31,6 +31,7 @@ pub enum GroupError {
     },
 }
 
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct ChildSpec {
     pub name: String,
     pub program: PathBuf,
@@ -149,6 +150,20 @@ pub fn children_of(ppid: u32) -> Vec<(u32, String, char)> {
         }
     }
     v
+}
+
+/// The keeper of launcher `launcher` (its one live `runtime` child), whose
+/// children are the flight's services.
+pub fn keeper_of(launcher: u32) -> Option<u32> {
+    children_of(launcher)
+        .into_iter()
+        .find(|(_, n, state)| n == "runtime" && *state != 'Z')
+        .map(|(pid, _, _)| pid)
+}
+
+/// The services of launcher `launcher`, through its keeper.
+pub fn services_of(launcher: u32) -> Vec<(u32, String, char)> {
+    keeper_of(launcher).map(children_of).unwrap_or_default()
 }
 
 pub struct ProcessGroup {

@@ -6,11 +6,13 @@
 
 pub mod clock;
 pub mod errors;
+pub mod events;
 pub mod files;
 pub mod group;
 pub mod handoff;
 pub mod hist;
 pub mod ingress;
+pub mod keeper;
 pub mod lanes;
 pub mod lockstep;
 pub mod periodic;

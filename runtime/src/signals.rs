@@ -18,6 +18,28 @@ pub fn install() {
     sys::on_signals(&[Signal::INT, Signal::TERM], on_signal);
 }
 
+static HANGUP: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_hangup(_sig: i32) {
+    HANGUP.store(true, Ordering::SeqCst);
+}
+
+/// SIGHUP (a closed terminal) as a flag of its own: a supervisor leaves the
+/// flight flying.
+pub fn install_hangup() {
+    sys::on_signals(&[Signal::HUP], on_hangup);
+}
+
+/// True once SIGHUP arrived after [`install_hangup`].
+pub fn hangup() -> bool {
+    HANGUP.load(Ordering::Relaxed)
+}
+
+/// SIGHUP is not this process's end (the keeper).
+pub fn ignore_hangup() {
+    sys::ignore_signals(&[Signal::HUP]);
+}
+
 /// True once SIGINT or SIGTERM arrived (or [`request_stop`] was called).
 #[inline]
 pub fn stop_requested() -> bool {

@@ -22,6 +22,16 @@ pub fn on_signals(signals: &[Signal], handler: extern "C" fn(i32)) {
     }
 }
 
+/// Sets `signals` to be ignored (SIG_IGN).
+pub fn ignore_signals(signals: &[Signal]) {
+    // SAFETY: SIG_IGN is a valid disposition for any catchable signal.
+    unsafe {
+        for s in signals {
+            libc::signal(s.as_raw(), libc::SIG_IGN);
+        }
+    }
+}
+
 /// Where the value of the last `sig` of [`store_values_of`] goes.
 static VALUE_SLOT: AtomicPtr<AtomicI32> = AtomicPtr::new(std::ptr::null_mut());
 

@@ -141,6 +141,8 @@ enum Cmd {
     /// groundtruth.txt, ORB-SLAM2 settings), the depth eq. 12 at the height
     /// --depth-height names.
     DumpRgbd(dump::DumpArgs),
+    #[command(flatten)]
+    Flights(launch::flights::FlightCmd),
     /// List or print built-in scenarios.
     Scenario {
         #[command(subcommand)]
@@ -254,6 +256,9 @@ struct LaunchArgs {
     /// at any scale; the timing is then not the vehicle's.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=64))]
     time_scale: u64,
+    /// Return once the flight is up; its keeper flies it on (`runtime ps`).
+    #[arg(long)]
+    detach: bool,
 }
 
 fn launch_cmd(a: LaunchArgs) -> Result<ExitCode> {
@@ -277,6 +282,7 @@ fn launch_cmd(a: LaunchArgs) -> Result<ExitCode> {
         rt,
         json: a.json,
         time_scale: a.time_scale,
+        detach: a.detach,
     })?;
     Ok(ExitCode::from(code.clamp(0, 255) as u8))
 }
@@ -286,6 +292,7 @@ fn main() -> ExitCode {
     let r = match cli.cmd {
         Cmd::Sim(a) => sim(a).map(|()| ExitCode::SUCCESS),
         Cmd::Launch(a) => launch_cmd(a),
+        Cmd::Flights(c) => launch::flights::run(c),
         Cmd::Merge { files, out, json } => merge_cmd(&files, out.as_deref(), json),
         Cmd::Sweep(a) => sweep::run(&a).map(|()| ExitCode::SUCCESS),
         Cmd::Scenario { cmd } => scenario(cmd).map(|()| ExitCode::SUCCESS),
@@ -355,75 +362,6 @@ impl<'a> Out<'a> {
             json: a.json,
         }
     }
-}
-
-/// `sim --seeds … --sweep KEY=V1,V2,…`: one campaign per value, side by side.
-fn sweep(
-    s: &Scenario,
-    spec: &str,
-    seeds: &[u64],
-    how: &Flying<'_>,
-    out: Option<&std::path::Path>,
-    json: bool,
-) -> Result<()> {
-    let (laws, rng, lanes) = (how.laws, how.rng, how.lanes);
-    let (key, values) = spec
-        .split_once('=')
-        .ok_or_else(|| Usage(format!("--sweep {spec}: expected KEY=V1,V2,...")))?;
-    let values: Vec<&str> = values
-        .split(',')
-        .map(str::trim)
-        .filter(|v| !v.is_empty())
-        .collect();
-    if values.len() < 2 {
-        return Err(Usage(format!("--sweep {spec}: give at least two values")).into());
-    }
-    let mut points = Vec::new();
-    for v in &values {
-        let sv = s
-            .clone()
-            .with_sets(&[format!("{key}={v}")])
-            .map_err(|e| Usage(format!("--sweep {key}={v}: {e}")))?;
-        if !json {
-            eprintln!("sweep: {key} = {v}");
-        }
-        let o = campaign::run(&sv, laws, seeds, rng, false, !json, lanes);
-        points.push((v.to_string(), o.summary));
-    }
-    let table = report::sweep_table(key, &points);
-    if json {
-        let j: Vec<serde_json::Value> = points
-            .iter()
-            .map(|(v, sm)| serde_json::json!({"value": v, "summary": sm}))
-            .collect();
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&serde_json::json!({"key": key, "points": j}))?
-        );
-    } else {
-        print!("{table}");
-    }
-    if let Some(dir) = out {
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("cannot create --out {}", dir.display()))?;
-        let j: Vec<serde_json::Value> = points
-            .iter()
-            .map(|(v, sm)| serde_json::json!({"value": v, "summary": sm}))
-            .collect();
-        report::write_json(
-            &dir.join("sweep.json"),
-            &serde_json::json!({"key": key, "points": j}),
-        )?;
-        hoverguard_runtime::files::write_atomic(&dir.join("sweep.md"), table.as_bytes())
-            .with_context(|| format!("cannot write {}", dir.join("sweep.md").display()))?;
-        if let Some(r) = sweep::of_campaigns(key, &points) {
-            sweep::figure::write_grid_figures(dir, &r)?;
-        }
-        if !json {
-            eprintln!("wrote {}", dir.display());
-        }
-    }
-    Ok(())
 }
 
 fn chaos_cmd(a: harness::chaos::ChaosArgs) -> Result<ExitCode> {
@@ -552,7 +490,14 @@ fn sim(a: SimArgs) -> Result<()> {
         return sim_shard(&s, spec, range, &how, Out::of(&a));
     }
     if let Some(sw) = &a.sweep {
-        return sweep(&s, sw, &seeds, &how, a.out.as_deref(), a.json);
+        return sweep::of_values(
+            &s,
+            sw,
+            &seeds,
+            (how.laws, how.rng, how.lanes),
+            a.out.as_deref(),
+            a.json,
+        );
     }
     let campaign = seeds.len() > 1;
     let out = campaign::run(

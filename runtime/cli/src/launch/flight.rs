@@ -4,20 +4,22 @@
 //! stopped or waited for, what dead nodes left removed) and the report.
 
 use super::inject::Injector;
+use super::keep;
 use super::monitor::Monitor;
 use super::probe::probe_group;
 use super::results::{
-    clear_results, log_tail, read_timing, EndedSummary, LaunchSummary, OutLock, ServiceEntry,
-    SupervisionSummary,
+    clear_results, log_tail, print_results, read_timing, EndedSummary, LaunchSummary, OutLock,
+    ServiceEntry, SupervisionSummary,
 };
 use super::supervise::{self, EventLog, FlightClock, GiveUp, Restart, Snapshots, Supervisor};
 use crate::args::Usage;
-use crate::report::{timing_table, verdicts, RealtimeSummary};
+use crate::report::{verdicts, RealtimeSummary};
 use crate::{campaign, plots, report};
 use anyhow::{Context, Result};
 use hoverguard_runtime::clock::monotonic_ns;
 use hoverguard_runtime::errors::chain;
-use hoverguard_runtime::group::{self, ChildSpec, Exit, ProcessGroup, Signal};
+use hoverguard_runtime::group::{self, ChildSpec, Exit, Signal};
+use hoverguard_runtime::keeper::KeeperClient;
 use hoverguard_runtime::restore::RestoreFile;
 use hoverguard_runtime::rt::{DmaLatencyGuard, Setting};
 use hoverguard_runtime::signals;
@@ -47,6 +49,8 @@ pub struct LaunchArgs {
     pub json: bool,
     /// The flight's clock against real time (1: real time).
     pub time_scale: u64,
+    /// Return once the flight is up, leaving it to its keeper.
+    pub detach: bool,
 }
 
 /// What the set-up holds for the whole launch.
@@ -74,6 +78,8 @@ struct Io {
 struct Ended {
     failure: Option<GiveUp>,
     stopped_by: Option<i32>,
+    /// The launcher left (SIGHUP, `--detach`): the flight flies on.
+    detached: Option<&'static str>,
 }
 
 /// A launch: the graph built once, and what each phase hands the next.
@@ -86,7 +92,8 @@ pub struct Launch<'a> {
     setup: SetUp,
     io: Option<Io>,
     sup: Supervisor,
-    group: ProcessGroup,
+    /// The keeper that holds the services; taken by the report.
+    keeper: Option<KeeperClient>,
     service_args: ServiceArgs,
     clock: FlightClock,
     exits: Vec<Exit>,
@@ -95,6 +102,7 @@ pub struct Launch<'a> {
 /// Flies `a` and returns the launcher's exit code.
 pub fn launch(a: &LaunchArgs) -> Result<i32> {
     signals::install();
+    signals::install_hangup();
     if a.time_scale > 1 && a.scenario.timing.on_timeout != OnTimeout::Wait {
         return Err(Usage(format!(
             "--time-scale {}: the scenario's timing.on_timeout is \"hold\", whose flight depends on real time; a faster clock flies only under \"wait\"",
@@ -107,6 +115,9 @@ pub fn launch(a: &LaunchArgs) -> Result<i32> {
     let mut l = Launch::start(a, graph, setup)?;
     let mut inj = Injector::new(&a.scenario, a.scenario.timing.pin_cpu());
     let ended = l.fly(&mut inj);
+    if let Some(how) = ended.detached {
+        return Ok(l.detach(how, &mut inj));
+    }
     l.tear_down(&ended, &mut inj);
     l.report(ended)
 }
@@ -174,7 +185,9 @@ impl<'a> Launch<'a> {
             epoch_ns,
             scale: a.time_scale,
         };
-        let events = EventLog::create(&out.join("events.jsonl"), clock)?;
+        let events_file = out.join("events.jsonl");
+        let events = EventLog::create(&events_file, clock)
+            .with_context(|| format!("cannot create {}", events_file.display()))?;
         let sup = Supervisor::new(&graph, s, epoch_ns, events);
         let service_args = ServiceArgs {
             scenario: setup.scenario_file.clone(),
@@ -191,13 +204,13 @@ impl<'a> Launch<'a> {
             time_scale: a.time_scale,
         };
         let services = graph.stop_order(s);
-        // start in chain order: the plant first
         let specs: Vec<ChildSpec> = services
             .iter()
             .rev()
             .map(|n| spec(out, n, &service_args, false))
             .collect();
-        let group = ProcessGroup::spawn(specs, setup.space.config())?;
+        let lock_fd = setup._lock.raw_fd();
+        let keeper = keep::start(s, &setup.run, out, &services, lock_fd, setup.dma_held)?;
         let mut l = Self {
             a,
             graph,
@@ -210,13 +223,77 @@ impl<'a> Launch<'a> {
                 _transport: transport,
             }),
             sup,
-            group,
+            keeper: Some(keeper),
             service_args,
             clock,
             exits: Vec::new(),
         };
+        l.send_status(true);
+        // start in chain order: the plant first
+        for spec in specs {
+            if let Err(e) = l.k().spawn(spec) {
+                let order = l.services.clone();
+                let _ = l
+                    .k()
+                    .stop_in_order(&order, Duration::from_millis(keep::GRACE_MS));
+                l.keeper.take().map(KeeperClient::done);
+                return Err(e.into());
+            }
+        }
         l.announce();
         Ok(l)
+    }
+
+    fn k(&mut self) -> &mut KeeperClient {
+        self.keeper
+            .as_mut()
+            .expect("the keeper is held until the report")
+    }
+
+    /// What `runtime ps` shows, through the keeper; `first`: who flies what.
+    fn send_status(&mut self, first: bool) {
+        let (a, s) = (self.a, &self.a.scenario);
+        let mut v = match &self.io {
+            Some(io) => serde_json::json!({
+                "t_s": io.mon.done_ticks as f64 * s.tick_s(),
+                "mode": Mode::try_from(io.mon.mode).map_or("unknown", Mode::label),
+                "alarms": io.mon.episodes.episodes().len(),
+                "misses": io.mon.misses(),
+                "restarts": self.sup.counts.restarts,
+            }),
+            None => serde_json::json!({}),
+        };
+        if first {
+            v["supervisor_pid"] = std::process::id().into();
+            v["scenario"] = s.name.clone().into();
+            v["controller"] = a.law.name().into();
+            v["seed"] = a.seed.into();
+            v["duration_s"] = s.duration_s.into();
+            v["epoch_ns"] = self.clock.epoch_ns.into();
+            v["time_scale"] = a.time_scale.into();
+        }
+        let _ = self.k().status(v);
+    }
+
+    /// The launcher leaves; the keeper flies the flight on.
+    fn detach(mut self, how: &'static str, inj: &mut Injector) -> i32 {
+        inj.finish(self.k());
+        self.sup
+            .events
+            .emit("supervisor_leaves", serde_json::json!({"how": how}));
+        let keeper_pid = self.k().keeper_pid();
+        if let Some(k) = self.keeper.take() {
+            let _ = k.detach();
+        }
+        // after SIGHUP the terminal may be gone: a failed write is no panic
+        use std::io::Write;
+        let _ = writeln!(
+            std::io::stderr(),
+            "launch: detached ({how}); run {} flies on under its keeper (pid {keeper_pid}): `runtime ps`, `runtime stop {}`",
+            self.setup.run,
+            self.setup.run
+        );
+        0
     }
 
     fn io(&mut self) -> &mut Io {
@@ -228,7 +305,9 @@ impl<'a> Launch<'a> {
     /// The `launch` event, and the header lines.
     fn announce(&mut self) {
         let (a, s) = (self.a, &self.a.scenario);
-        let pids = self.group.pids();
+        let pids: Vec<(String, u32)> = (self.k().pids().unwrap_or_default().into_iter())
+            .map(|(n, p, _)| (n, p))
+            .collect();
         let run = self.setup.run.clone();
         self.sup.events.emit(
             "launch",
@@ -270,8 +349,10 @@ impl<'a> Launch<'a> {
         let mut nodes_checked = false;
         let mut next_line_tick = (5.0 / tick_s) as u64;
         let mut ended = Ended::default();
+        let mut round = 0u64;
         loop {
             std::thread::sleep(Duration::from_millis(5));
+            round += 1;
             // the data first: what a dying service sent is read before it is judged
             if let Err(g) = self.poll_data() {
                 ended.failure = Some(g);
@@ -283,11 +364,12 @@ impl<'a> Launch<'a> {
             }
             if !inj.is_empty() {
                 let flight_s = self.clock.flight_s(monotonic_ns());
-                inj.poll(flight_s, &mut self.group, &mut self.sup.events);
+                let k = self.keeper.as_mut().expect("held");
+                inj.poll(flight_s, k, &mut self.sup.events);
             }
             let (sup, group, io) = (
                 &mut self.sup,
-                &mut self.group,
+                self.keeper.as_mut().expect("held"),
                 self.io.as_ref().expect("open"),
             );
             sup.check_stalls(&io.mon, &mut |name| group.signal(name, Signal::KILL));
@@ -304,13 +386,25 @@ impl<'a> Launch<'a> {
             if !nodes_checked && monotonic_ns() >= self.clock.epoch_ns {
                 nodes_checked = true;
                 self.check_nodes(&bar);
+                if a.detach {
+                    ended.detached = Some("launch --detach");
+                    break;
+                }
+            }
+            if signals::hangup() {
+                ended.detached = Some("SIGHUP");
+                break;
+            }
+            if round.is_multiple_of(100) {
+                self.send_status(false);
             }
             if signals::stop_requested() {
                 ended.stopped_by = signals::stop_signal();
                 break;
             }
             self.show_progress(&bar, &mut next_line_tick);
-            if self.sup.all_completed() || (self.group.running() == 0 && !self.sup.restarting()) {
+            let idle = self.k().running().is_ok_and(|n| n == 0);
+            if self.sup.all_completed() || (idle && !self.sup.restarting()) {
                 break;
             }
         }
@@ -339,7 +433,11 @@ impl<'a> Launch<'a> {
     /// Judges each service that ended; the first failure past the policy.
     fn reap(&mut self) -> Option<GiveUp> {
         let mut failure = None;
-        for e in self.group.poll() {
+        let exits = match self.k().poll() {
+            Ok(v) => v,
+            Err(e) => return Some(keep::lost(e)),
+        };
+        for e in exits {
             let io = self.io.as_mut().expect("open");
             io.mon.poll().ok();
             io.snaps.poll().ok();
@@ -376,8 +474,8 @@ impl<'a> Launch<'a> {
                 restore: Some(file.clone()),
                 ..self.service_args.clone()
             };
-            self.group
-                .respawn(spec(out, r.service, &again, true))
+            let k = self.keeper.as_mut().expect("held");
+            k.spawn(spec(out, r.service, &again, true))
                 .map_err(|e| chain(&e))
         });
         // the replacement sets up meanwhile, and waits for its publisher slots
@@ -448,7 +546,7 @@ impl<'a> Launch<'a> {
     /// Ends the faults, stops (or waits for) the group, removes what dead
     /// nodes left, reads the last data, and lets go of `/dev/cpu_dma_latency`.
     fn tear_down(&mut self, ended: &Ended, inj: &mut Injector) {
-        inj.finish(&mut self.group);
+        inj.finish(self.keeper.as_mut().expect("held"));
         if ended.failure.is_some() || ended.stopped_by.is_some() {
             let why = ended
                 .failure
@@ -462,13 +560,16 @@ impl<'a> Launch<'a> {
                 });
             self.sup.close(&why);
             eprintln!("launch: {why}; stopping the group");
+            let grace = Duration::from_millis(keep::GRACE_MS);
             let stopped = self
-                .group
-                .stop_in_order(&self.services, Duration::from_millis(500));
-            self.exits.extend(stopped);
+                .keeper
+                .as_mut()
+                .expect("held")
+                .stop_in_order(&self.services, grace);
+            self.keep_exits(stopped);
         } else {
-            let waited = self.group.wait_all(Duration::from_secs(2));
-            self.exits.extend(waited);
+            let waited = self.k().wait_all(Duration::from_secs(2));
+            self.keep_exits(waited);
         }
         let cleaned = group::remove_dead_nodes(self.setup.space.config());
         if cleaned > 0 {
@@ -476,6 +577,13 @@ impl<'a> Launch<'a> {
         }
         self.io().mon.poll().ok();
         self.setup.dma = None;
+    }
+
+    fn keep_exits(&mut self, r: Result<Vec<Exit>, hoverguard_runtime::keeper::KeeperError>) {
+        match r {
+            Ok(v) => self.exits.extend(v),
+            Err(e) => eprintln!("launch: {}", keep::lost(e).why),
+        }
     }
 
     /// Each service's entry in `summary.json`: its last incarnation's end.
@@ -517,6 +625,16 @@ impl<'a> Launch<'a> {
     /// The report: a failed or stopped flight's summary and exit code, or
     /// the flight's timing, verdicts, results and figures.
     fn report(mut self, ended: Ended) -> Result<i32> {
+        let keeper = self.keeper.take();
+        let r = self.report_ended(ended);
+        // the keeper lets go of the lock and the run's memory only now
+        if let Some(k) = keeper {
+            let _ = k.done();
+        }
+        r
+    }
+
+    fn report_ended(mut self, ended: Ended) -> Result<i32> {
         let entries = self.entries();
         let supervision = SupervisionSummary::of(&self.sup.counts, &[]);
         if let Some(f) = ended.failure {
@@ -625,44 +743,10 @@ impl<'a> Launch<'a> {
         if a.json {
             println!("{}", serde_json::to_string_pretty(&launch_summary)?);
         } else {
-            print_results(a, &launch_summary, &verdict, &summary);
+            print_results(a.time_scale, out, &launch_summary, &verdict, &summary);
         }
         Ok(0)
     }
-}
-
-/// The timing table, the flight's result and the supervision's counts.
-fn print_results(
-    a: &LaunchArgs,
-    l: &LaunchSummary<'_>,
-    verdict: &[crate::report::Verdict],
-    summary: &crate::summary::Summary,
-) {
-    print!("{}", timing_table(&l.timing, verdict, &l.realtime));
-    if a.time_scale > 1 {
-        println!(
-            "time scale {}: the flight's clock ran {} times faster than real time; the periods and deadlines above are the schedule's over {}",
-            a.time_scale, a.time_scale, a.time_scale
-        );
-    }
-    println!();
-    print!("{}", report::single_seed_table(summary));
-    let sv = &l.supervision;
-    if sv.restarts > 0 || sv.failures > 0 {
-        println!(
-            "\nsupervision: {} failures, {} restarts ({} after a stall), {} rejoined; restart time {}",
-            sv.failures,
-            sv.restarts,
-            sv.stalls_killed,
-            sv.recoveries,
-            sv.restart_ms
-                .iter()
-                .map(|m| format!("{m:.0} ms"))
-                .collect::<Vec<_>>()
-                .join(", ")
-        );
-    }
-    eprintln!("wrote {}", a.out.display());
 }
 
 /// A service's child: its binary beside `runtime`, its log under `out`.

@@ -5,7 +5,8 @@
 //! and each end is an event.
 
 use super::supervise::EventLog;
-use hoverguard_runtime::group::{ProcessGroup, Signal};
+use hoverguard_runtime::group::Signal;
+use hoverguard_runtime::keeper::KeeperClient;
 use hoverguard_runtime::rt;
 use hoverguard_runtime::signals::{self, Injected};
 use hoverguard_services::faults::{CpuFault, FaultSpec, ProcessFault, Target};
@@ -119,7 +120,7 @@ impl Injector {
     }
 
     /// Injects what is due at flight time `flight_s`.
-    pub fn poll(&mut self, flight_s: f64, group: &mut ProcessGroup, ev: &mut EventLog) {
+    pub fn poll(&mut self, flight_s: f64, group: &mut KeeperClient, ev: &mut EventLog) {
         while self.actions.front().is_some_and(|a| a.t_s <= flight_s) {
             let Some(a) = self.actions.pop_front() else {
                 break;
@@ -132,16 +133,15 @@ impl Injector {
                 }
                 ev.emit(kind, v);
             };
-            let pid_of = |n: &str| group.pid_of(n).ok_or(format!("`{n}` is not running"));
             match &a.what {
                 What::Kill(n) => {
-                    let r = pid_of(n).map(|_| {
+                    let r = running_pid(group, n).map(|_| {
                         group.signal_from_outside(n, Signal::KILL);
                     });
                     note("fault_injected", "kill", n, r)
                 }
                 What::Stop(n) => {
-                    let r = pid_of(n).map(|pid| {
+                    let r = running_pid(group, n).map(|pid| {
                         group.signal_from_outside(n, Signal::STOP);
                         self.stopped.push((n.clone(), pid));
                     });
@@ -152,13 +152,13 @@ impl Injector {
                     note("fault_cleared", "stall", n, r)
                 }
                 What::Exit(n, code) => {
-                    let r = pid_of(n).and_then(|pid| {
+                    let r = running_pid(group, n).and_then(|pid| {
                         signals::inject(pid, Injected::Exit(*code)).map_err(|e| e.to_string())
                     });
                     note("fault_injected", "exit", n, r)
                 }
                 What::Hang(n) => {
-                    let r = pid_of(n).and_then(|pid| {
+                    let r = running_pid(group, n).and_then(|pid| {
                         signals::inject(pid, Injected::Hang).map_err(|e| e.to_string())
                     });
                     note("fault_injected", "hang", n, r)
@@ -193,7 +193,7 @@ impl Injector {
 
     /// SIGCONT to the pid a stall stopped, if it is still that service's
     /// process (the stall detector may have replaced it meanwhile).
-    fn resume(&mut self, n: &str, group: &mut ProcessGroup) -> Result<(), String> {
+    fn resume(&mut self, n: &str, group: &mut KeeperClient) -> Result<(), String> {
         let Some(i) = self.stopped.iter().position(|(s, _)| s == n) else {
             return Err(format!("`{n}` was not stopped"));
         };
@@ -263,7 +263,7 @@ impl Injector {
 
     /// Ends every fault still in force: hogs stop, stopped services resume
     /// (so that they can be stopped in order and leave nothing behind).
-    pub fn finish(&mut self, group: &mut ProcessGroup) {
+    pub fn finish(&mut self, group: &mut KeeperClient) {
         for h in self.hogs.drain(..) {
             h.stop.store(true, Ordering::Relaxed);
             let _ = h.thread.join();
@@ -274,6 +274,11 @@ impl Injector {
             }
         }
     }
+}
+
+/// The pid of the running service `n`, or why there is none.
+fn running_pid(group: &mut KeeperClient, n: &str) -> Result<u32, String> {
+    group.pid_of(n).ok_or(format!("`{n}` is not running"))
 }
 
 #[cfg(test)]

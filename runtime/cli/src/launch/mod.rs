@@ -4,7 +4,9 @@
 //! `results`'.
 
 mod flight;
+pub mod flights;
 mod inject;
+mod keep;
 mod monitor;
 mod probe;
 mod results;

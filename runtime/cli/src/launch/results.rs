@@ -77,9 +77,16 @@ pub(super) const RESULT_FILES: &[&str] = &[
 
 /// An exclusive `flock` on `<out>/.launch.lock`, held for the whole launch:
 /// a second launch into the same `--out` is refused and the first undisturbed.
-pub(super) struct OutLock(#[allow(dead_code)] std::fs::File);
+pub(super) struct OutLock(std::fs::File);
 
 impl OutLock {
+    /// Its descriptor, for the keeper to inherit (the lock then lasts as
+    /// long as either holds it).
+    pub(super) fn raw_fd(&self) -> std::os::fd::RawFd {
+        use std::os::fd::AsRawFd;
+        self.0.as_raw_fd()
+    }
+
     pub(super) fn take(out: &Path) -> Result<Self> {
         let p = out.join(".launch.lock");
         let f = std::fs::OpenOptions::new()
@@ -186,4 +193,42 @@ pub(super) fn read_timing(out: &Path, services: &[&str]) -> Result<Vec<ServiceTi
         );
     }
     Ok(v)
+}
+
+/// The timing table, the flight's result and the supervision's counts.
+pub(super) fn print_results(
+    time_scale: u64,
+    out: &Path,
+    l: &LaunchSummary<'_>,
+    verdict: &[crate::report::Verdict],
+    summary: &crate::summary::Summary,
+) {
+    print!(
+        "{}",
+        crate::report::timing_table(&l.timing, verdict, &l.realtime)
+    );
+    if time_scale > 1 {
+        println!(
+            "time scale {}: the flight's clock ran {} times faster than real time; the periods and deadlines above are the schedule's over {}",
+            time_scale, time_scale, time_scale
+        );
+    }
+    println!();
+    print!("{}", crate::report::single_seed_table(summary));
+    let sv = &l.supervision;
+    if sv.restarts > 0 || sv.failures > 0 {
+        println!(
+            "\nsupervision: {} failures, {} restarts ({} after a stall), {} rejoined; restart time {}",
+            sv.failures,
+            sv.restarts,
+            sv.stalls_killed,
+            sv.recoveries,
+            sv.restart_ms
+                .iter()
+                .map(|m| format!("{m:.0} ms"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
+    eprintln!("wrote {}", out.display());
 }

@@ -3,8 +3,9 @@
 //! published, and logs every step to `events.jsonl` as it happens.
 
 use super::monitor::Monitor;
-use anyhow::{Context, Result};
+use anyhow::Result;
 use hoverguard_runtime::clock::monotonic_ns;
+pub use hoverguard_runtime::events::{EventLog, FlightClock};
 use hoverguard_runtime::group::{self, Exit};
 use hoverguard_runtime::restore::NodeRestore;
 use hoverguard_runtime::tick_in_force;
@@ -16,57 +17,6 @@ use hoverguard_services::scenario::{OnTimeout, RestartPolicy, Scenario, Supervis
 use serde::Serialize;
 use serde_json::{json, Value};
 use std::collections::{BTreeMap, VecDeque};
-use std::io::Write;
-use std::path::Path;
-
-/// The flight's time from the wall clock: since the epoch, times the
-/// time scale (`launch --time-scale`; 1 in real time).
-#[derive(Clone, Copy, Debug)]
-pub struct FlightClock {
-    pub epoch_ns: u64,
-    pub scale: u64,
-}
-
-impl FlightClock {
-    /// Flight time [s] at CLOCK_MONOTONIC `now_ns` (negative before the epoch).
-    pub fn flight_s(&self, now_ns: u64) -> f64 {
-        (now_ns as i128 - self.epoch_ns as i128) as f64 * self.scale as f64 / 1e9
-    }
-}
-
-/// `events.jsonl`: one JSON object per line, written and flushed as it happens.
-pub struct EventLog {
-    file: std::fs::File,
-    clock: FlightClock,
-}
-
-impl EventLog {
-    pub fn create(path: &Path, clock: FlightClock) -> Result<Self> {
-        Ok(Self {
-            file: std::fs::File::create(path)
-                .with_context(|| format!("cannot create {}", path.display()))?,
-            clock,
-        })
-    }
-
-    /// Appends `{"event": kind, "t_ns": …, "flight_s": …, …fields}`. An I/O
-    /// error is reported once on stderr and never ends the flight.
-    pub fn emit(&mut self, kind: &str, fields: Value) {
-        let now = monotonic_ns();
-        let mut m = serde_json::Map::new();
-        m.insert("event".into(), kind.into());
-        m.insert("t_ns".into(), now.into());
-        let flight_s = self.clock.flight_s(now);
-        m.insert("flight_s".into(), json!((flight_s * 1e3).round() / 1e3));
-        if let Value::Object(f) = fields {
-            m.extend(f);
-        }
-        let line = Value::Object(m).to_string() + "\n";
-        if let Err(e) = self.file.write_all(line.as_bytes()) {
-            eprintln!("warning: cannot append to events.jsonl: {e}");
-        }
-    }
-}
 
 /// How a service ended or hung.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]

@@ -468,6 +468,74 @@ pub fn merge(paths: &[PathBuf]) -> Result<SweepResult> {
     })
 }
 
+/// `sim --seeds … --sweep KEY=V1,V2,…`: one campaign per value, side by side.
+pub fn of_values(
+    s: &Scenario,
+    spec: &str,
+    seeds: &[u64],
+    (laws, rng, lanes): (&[Law], RngKind, Lanes),
+    out: Option<&std::path::Path>,
+    json: bool,
+) -> Result<()> {
+    let (key, values) = spec
+        .split_once('=')
+        .ok_or_else(|| Usage(format!("--sweep {spec}: expected KEY=V1,V2,...")))?;
+    let values: Vec<&str> = values
+        .split(',')
+        .map(str::trim)
+        .filter(|v| !v.is_empty())
+        .collect();
+    if values.len() < 2 {
+        return Err(Usage(format!("--sweep {spec}: give at least two values")).into());
+    }
+    let mut points = Vec::new();
+    for v in &values {
+        let sv = s
+            .clone()
+            .with_sets(&[format!("{key}={v}")])
+            .map_err(|e| Usage(format!("--sweep {key}={v}: {e}")))?;
+        if !json {
+            eprintln!("sweep: {key} = {v}");
+        }
+        let o = campaign::run(&sv, laws, seeds, rng, false, !json, lanes);
+        points.push((v.to_string(), o.summary));
+    }
+    let table = crate::report::sweep_table(key, &points);
+    if json {
+        let j: Vec<serde_json::Value> = points
+            .iter()
+            .map(|(v, sm)| serde_json::json!({"value": v, "summary": sm}))
+            .collect();
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&serde_json::json!({"key": key, "points": j}))?
+        );
+    } else {
+        print!("{table}");
+    }
+    if let Some(dir) = out {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("cannot create --out {}", dir.display()))?;
+        let j: Vec<serde_json::Value> = points
+            .iter()
+            .map(|(v, sm)| serde_json::json!({"value": v, "summary": sm}))
+            .collect();
+        crate::report::write_json(
+            &dir.join("sweep.json"),
+            &serde_json::json!({"key": key, "points": j}),
+        )?;
+        hoverguard_runtime::files::write_atomic(&dir.join("sweep.md"), table.as_bytes())
+            .with_context(|| format!("cannot write {}", dir.join("sweep.md").display()))?;
+        if let Some(r) = of_campaigns(key, &points) {
+            figure::write_grid_figures(dir, &r)?;
+        }
+        if !json {
+            eprintln!("wrote {}", dir.display());
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

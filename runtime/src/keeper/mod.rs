@@ -1,0 +1,12 @@
+//! A flight that outlives its supervisor: the keeper process, which spawns
+//! and holds the services, and the supervisor's client of it.
+
+pub mod client;
+pub mod error;
+pub mod proto;
+pub mod serve;
+
+pub use client::KeeperClient;
+pub use error::{registry_path, socket_path, KeeperError};
+pub use proto::KeeperConfig;
+pub use serve::{read_registry, serve};
