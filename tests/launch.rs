@@ -978,6 +978,26 @@ fn every_loop_flew_to(dir: &Path, duration_s: f64) {
     }
 }
 
+/// A detached flight's end: its keeper gone within 10 s, nothing left,
+/// the event `kind` logged with `how`, and every loop flown to `duration_s`.
+fn flew_to_its_end_detached(
+    alone: &Alone,
+    keeper: u32,
+    run: &Path,
+    (kind, how): (&str, &str),
+    duration_s: f64,
+) {
+    assert!(
+        all_end(&[keeper], Duration::from_secs(10)),
+        "the keeper ends with the flight"
+    );
+    alone.assert_clean("over: nothing left");
+    let ev = events_of(run);
+    let logged = ev.iter().any(|e| e["event"] == kind && e["how"] == how);
+    assert!(logged, "no `{kind}` by {how}: {ev:?}");
+    every_loop_flew_to(run, duration_s);
+}
+
 /// A launcher killed outright (SIGKILL, no handler runs) detaches: the
 /// keeper flies the flight to its end, each service ends as it would, and
 /// the keeper removes the run's files.
@@ -1153,15 +1173,7 @@ fn launch_detach_returns_and_the_flight_flies_to_its_end() {
         .unwrap_or_else(|| panic!("the detached flight is in `runtime ps`: {err}"));
     assert_eq!(f["attached"], false);
     let keeper = f["keeper_pid"].as_u64().unwrap() as u32;
-    assert!(all_end(&[keeper], Duration::from_secs(10)));
-    alone.assert_clean("over: nothing left");
-    let ev = events_of(&run);
-    assert!(
-        ev.iter()
-            .any(|e| e["event"] == "detached" && e["how"] == "launch --detach"),
-        "{ev:?}"
-    );
-    every_loop_flew_to(&run, 4.0);
+    flew_to_its_end_detached(&alone, keeper, &run, ("detached", "launch --detach"), 4.0);
 }
 
 /// Under `hold`, a service killed while no launcher is attached is held
@@ -1226,6 +1238,7 @@ fn closing_the_launchers_tmux_session_leaves_the_flight_flying() {
     let tmux = |args: &[&str]| {
         common::ran(
             Command::new("tmux")
+                .env("SHELL", "/bin/sh")
                 .arg("-L")
                 .arg(&sock)
                 .args(args)
@@ -1263,15 +1276,131 @@ fn closing_the_launchers_tmux_session_leaves_the_flight_flying() {
     let keeper = f["keeper_pid"].as_u64().unwrap() as u32;
     std::thread::sleep(Duration::from_millis(500));
     assert_eq!(flight_of(keeper)["attached"], false);
-    assert!(all_end(&[keeper], Duration::from_secs(10)));
-    alone.assert_clean("over: nothing left");
-    let ev = events_of(&run);
-    assert!(
-        ev.iter()
-            .any(|e| e["event"] == "supervisor_leaves" && e["how"] == "SIGHUP"),
-        "{ev:?}"
+    flew_to_its_end_detached(&alone, keeper, &run, ("supervisor_leaves", "SIGHUP"), 5.0);
+}
+
+/// `runtime top` against a live flight under tmux: its frame names every
+/// loop with its misses and lateness; q quits it and the flight flies on.
+/// A run that is not flying, or a stdout that is no terminal, is exit 2.
+#[test]
+fn runtime_top_shows_a_live_flight_under_tmux() {
+    let (alone, cwd) = Alone::in_tmp("top");
+    let refused = Command::new(runtime_bin())
+        .args(["top", "no-such-run"])
+        .output()
+        .unwrap();
+    common::assert_usage(&refused, &["RUN no-such-run"]);
+    common::ran(
+        Command::new(runtime_bin())
+            .args([
+                "launch",
+                "--detach",
+                "--duration",
+                "30",
+                "--out",
+                "run",
+                "--no-rt",
+            ])
+            .current_dir(&cwd),
+        "launch --detach",
     );
-    every_loop_flew_to(&run, 5.0);
+    let abs = cwd
+        .join("run")
+        .canonicalize()
+        .unwrap()
+        .display()
+        .to_string();
+    let f = flights()
+        .into_iter()
+        .find(|f| f["out"] == abs.as_str())
+        .expect("in ps");
+    let run = f["run"].as_str().unwrap().to_string();
+    let piped = Command::new(runtime_bin())
+        .args(["top", &run])
+        .output()
+        .unwrap();
+    common::assert_usage(&piped, &["terminal"]);
+    let sock = format!("hg-top-{}", std::process::id());
+    let tmux = |args: &[&str]| {
+        Command::new("tmux")
+            .env("SHELL", "/bin/sh")
+            .arg("-L")
+            .arg(&sock)
+            .args(args)
+            .output()
+            .expect("tmux")
+    };
+    let top = format!("exec {} top {run}", runtime_bin().display());
+    assert!(tmux(&[
+        "new-session",
+        "-d",
+        "-s",
+        "top",
+        "-x",
+        "130",
+        "-y",
+        "42",
+        &top
+    ])
+    .status
+    .success());
+    std::thread::sleep(Duration::from_millis(2500));
+    let frame =
+        String::from_utf8_lossy(&tmux(&["capture-pane", "-p", "-t", "top"]).stdout).to_string();
+    let _ = tmux(&["send-keys", "-t", "top", "q"]);
+    for needle in [
+        run.as_str(),
+        "detached (keeper only)",
+        "misses",
+        "late p99",
+        "exec p99",
+        "restarts",
+        "stream age",
+        "last events",
+        "z and z_ref",
+    ] {
+        assert!(
+            frame.contains(needle),
+            "`{needle}` not in the frame:\n{frame}"
+        );
+    }
+    for l in ["plant", "sensors", "slam", "detector", "outer", "inner"] {
+        let row = frame
+            .lines()
+            .find(|r| r.trim_start_matches('│').starts_with(l));
+        // loop, service, period, jobs, misses: a loop's row names its misses
+        let cols: Vec<&str> = row
+            .unwrap_or_else(|| panic!("no row for {l}:\n{frame}"))
+            .trim_matches('│')
+            .split_whitespace()
+            .collect();
+        assert!(
+            cols.len() >= 5 && cols[4].parse::<u64>().is_ok(),
+            "{l}: {cols:?}"
+        );
+    }
+    let t0 = Instant::now();
+    while tmux(&["has-session", "-t", "top"]).status.success()
+        && t0.elapsed() < Duration::from_secs(3)
+    {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert!(
+        !tmux(&["has-session", "-t", "top"]).status.success(),
+        "q ends top"
+    );
+    let _ = tmux(&["kill-server"]);
+    let keeper = f["keeper_pid"].as_u64().unwrap() as u32;
+    assert_eq!(
+        flight_of(keeper)["attached"],
+        false,
+        "the flight flies on, undisturbed"
+    );
+    common::ran(
+        Command::new(runtime_bin()).args(["stop", &run]),
+        "runtime stop",
+    );
+    alone.assert_clean("stopped: nothing left");
 }
 
 // ---- supervision: restarts with state, stalls, degraded modes, nothing lost ----

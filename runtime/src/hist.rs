@@ -60,6 +60,14 @@ impl LatencyHist {
         self.h.max()
     }
 
+    /// The value at quantile `q` (0 when empty): one walk of the buckets.
+    pub fn quantile_ns(&self, q: f64) -> u64 {
+        match self.h.is_empty() {
+            true => 0,
+            false => self.h.value_at_quantile(q),
+        }
+    }
+
     pub fn summary(&self) -> HistSummary {
         if self.h.is_empty() {
             return HistSummary::default();

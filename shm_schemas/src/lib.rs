@@ -10,7 +10,7 @@ use iceoryx2::prelude::ZeroCopySend;
 
 /// Bumped on any change of a sample layout or meaning. Compared when a
 /// process opens a stream; a mismatch is refused with both versions named.
-pub const SCHEMA_VERSION: u32 = 10;
+pub const SCHEMA_VERSION: u32 = 11;
 
 /// Attribute key under which each stream records its schema version.
 pub const SCHEMA_ATTRIBUTE: &str = "hoverguard.schema_version";
@@ -711,6 +711,11 @@ pub struct LoopStats {
     pub last_tick: u64,
     /// 1 while it waits on an input, 0 while it runs its releases.
     pub waiting: u64,
+    /// Wake-up lateness p50 and p99, and exec p99, over the loop's life so
+    /// far (brought up to date every few beats): what `runtime top` shows.
+    pub lateness_p50_ns: u64,
+    pub lateness_p99_ns: u64,
+    pub exec_p99_ns: u64,
     /// Loop name, NUL-padded.
     pub name: [u8; 24],
 }
@@ -946,6 +951,9 @@ mod layout {
                 max_lateness_ns,
                 last_tick,
                 waiting,
+                lateness_p50_ns,
+                lateness_p99_ns,
+                exec_p99_ns,
                 name
             }),
             layout!(CameraFrame {
@@ -1013,6 +1021,8 @@ mod layout {
         (9, 0x822b8383f34d8526),
         // 10: `ThrustCommand::u_hold`, what a plant holding the command applies
         (10, 0xa648f90e777e3e35),
+        // 11: `LoopStats` carries lateness p50/p99 and exec p99, for `runtime top`
+        (11, 0xef73ba4f860e8598),
     ];
 
     #[test]

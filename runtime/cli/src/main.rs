@@ -16,6 +16,7 @@ mod stats;
 mod summary;
 mod sums;
 mod sweep;
+mod top;
 mod trajectory;
 
 use anyhow::{Context, Result};
@@ -143,6 +144,10 @@ enum Cmd {
     DumpRgbd(dump::DumpArgs),
     #[command(flatten)]
     Flights(launch::flights::FlightCmd),
+    /// A live view of a running flight: each loop's period, lateness p50
+    /// and p99, exec p99, misses and restarts; each stream's age; the mode,
+    /// the law and the alarms; the last events; z against z_ref. q quits.
+    Top(top::TopArgs),
     /// List or print built-in scenarios.
     Scenario {
         #[command(subcommand)]
@@ -293,6 +298,7 @@ fn main() -> ExitCode {
         Cmd::Sim(a) => sim(a).map(|()| ExitCode::SUCCESS),
         Cmd::Launch(a) => launch_cmd(a),
         Cmd::Flights(c) => launch::flights::run(c),
+        Cmd::Top(a) => top::run(&a),
         Cmd::Merge { files, out, json } => merge_cmd(&files, out.as_deref(), json),
         Cmd::Sweep(a) => sweep::run(&a).map(|()| ExitCode::SUCCESS),
         Cmd::Scenario { cmd } => scenario(cmd).map(|()| ExitCode::SUCCESS),

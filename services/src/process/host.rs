@@ -496,6 +496,8 @@ pub struct Progress {
     publisher: Publisher<LoopStats>,
     last: LoopStats,
     last_ns: u64,
+    /// Beats sent after a release: the quantiles are walked every tenth.
+    ticks_sent: u64,
 }
 
 impl Progress {
@@ -508,6 +510,7 @@ impl Progress {
             publisher: t.publisher::<LoopStats>()?,
             last,
             last_ns: 0,
+            ticks_sent: 0,
         };
         // the first heartbeat says the loop is set up
         p.send(1)?;
@@ -532,6 +535,13 @@ impl Progress {
             return Ok(());
         }
         self.last.max_lateness_ns = p.timing.lateness.max_ns();
+        // a quantile walks the histogram's buckets: every ~200 ms, not every beat
+        if self.ticks_sent.is_multiple_of(10) {
+            self.last.lateness_p50_ns = p.timing.lateness.quantile_ns(0.5);
+            self.last.lateness_p99_ns = p.timing.lateness.quantile_ns(0.99);
+            self.last.exec_p99_ns = p.timing.exec.quantile_ns(0.99);
+        }
+        self.ticks_sent += 1;
         self.send(0)
     }
 

@@ -498,42 +498,54 @@ pub fn table(r: &ChaosReport) -> String {
             ""
         }
     );
-    s.push_str(&format!(
-        "faults injected      {} ({})\n",
-        r.faults_injected_total,
-        counts(&r.faults_injected)
-    ));
-    s.push_str(&format!(
-        "failures detected    {} (alarms raised {})\n",
-        r.failures, r.alarms_raised
-    ));
-    s.push_str(&format!("recoveries           {}\n", r.recoveries));
-    s.push_str(&format!("ground contacts      {}\n", r.ground_contacts));
-    s.push_str(&format!("worst z              {:.3} m\n", r.worst_z));
-    s.push_str(&format!(
-        "unrecovered services {}\n",
-        if r.unrecovered_services.is_empty() {
-            "0".to_string()
-        } else {
-            r.unrecovered_services.join(", ")
-        }
-    ));
-    s.push_str(&format!(
-        "bad samples acted on {} ({})\n",
-        r.bad_samples_acted_on,
-        counts(&r.bad_samples_by_kind)
-    ));
-    s.push_str(&format!(
-        "wrong readings taken past detection, no alarm {} ({}; measured, not judged)\n",
-        r.wrong_readings_after_detection.values().sum::<u64>(),
-        counts(&r.wrong_readings_after_detection)
-    ));
-    s.push_str(&format!("leaked files         {}\n", r.leaked_files.len()));
-    s.push_str(&format!("completed            {}\n", r.completed));
-    s.push_str(&format!(
-        "verdict              {}\n",
-        if r.passed { "PASS" } else { "FAIL" }
-    ));
+    let unrecovered = match r.unrecovered_services.is_empty() {
+        true => "0".to_string(),
+        false => r.unrecovered_services.join(", "),
+    };
+    let wrong = &r.wrong_readings_after_detection;
+    let rows = [
+        (
+            "faults injected",
+            format!(
+                "{} ({})",
+                r.faults_injected_total,
+                counts(&r.faults_injected)
+            ),
+        ),
+        (
+            "failures detected",
+            format!("{} (alarms raised {})", r.failures, r.alarms_raised),
+        ),
+        ("recoveries", r.recoveries.to_string()),
+        ("ground contacts", r.ground_contacts.to_string()),
+        ("worst z", format!("{:.3} m", r.worst_z)),
+        ("unrecovered services", unrecovered),
+        (
+            "bad samples acted on",
+            format!(
+                "{} ({})",
+                r.bad_samples_acted_on,
+                counts(&r.bad_samples_by_kind)
+            ),
+        ),
+        (
+            "wrong readings taken past detection, no alarm",
+            format!(
+                "{} ({}; measured, not judged)",
+                wrong.values().sum::<u64>(),
+                counts(wrong)
+            ),
+        ),
+        ("leaked files", r.leaked_files.len().to_string()),
+        ("completed", r.completed.to_string()),
+        (
+            "verdict",
+            if r.passed { "PASS" } else { "FAIL" }.to_string(),
+        ),
+    ];
+    for (label, value) in rows {
+        s.push_str(&format!("{label:<20} {value}\n"));
+    }
     if let Some(c) = &r.shrunk_case {
         s.push_str(&format!(
             "shrunk to {} faults: runtime inject --campaign {c}\n",
