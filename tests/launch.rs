@@ -1066,6 +1066,13 @@ fn sighup_detaches_and_runtime_stop_ends_the_flight() {
     assert!(err.contains("detached (SIGHUP)"), "{err}");
     let f = flight_of(keeper);
     assert_eq!(f["attached"], false, "{f}");
+    // the keeper holds the --out lock: a second launch there is refused
+    let second = Command::new(runtime_bin())
+        .args(["launch", "--out", "run", "--duration", "1"])
+        .current_dir(&cwd)
+        .output()
+        .unwrap();
+    common::assert_usage(&second, &["--out", &format!("the keeper, pid {keeper}")]);
     let refused = Command::new(runtime_bin())
         .args(["stop", "no-such-run"])
         .output()

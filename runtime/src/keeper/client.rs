@@ -21,6 +21,8 @@ pub struct KeeperClient {
     keeper_pid: u32,
     /// The keeper, when this process started it: waited for after `done`.
     child: Option<Child>,
+    /// Services running as of the last exits taken, plus those spawned since.
+    running: usize,
 }
 
 impl KeeperClient {
@@ -91,6 +93,7 @@ impl KeeperClient {
             reader,
             keeper_pid,
             child: None,
+            running: 0,
         })
     }
 
@@ -121,7 +124,10 @@ impl KeeperClient {
     /// Starts (or starts again) a service; its pid.
     pub fn spawn(&mut self, spec: ChildSpec) -> Result<u32, KeeperError> {
         match self.call(&Request::Spawn(spec))? {
-            Reply::Pid(p) => Ok(p),
+            Reply::Pid(p) => {
+                self.running += 1;
+                Ok(p)
+            }
             Reply::Failed(why) => Err(KeeperError::Spawn(why)),
             r => Err(Self::unexpected(r)),
         }
@@ -148,7 +154,10 @@ impl KeeperClient {
 
     fn exits(&mut self, r: &Request) -> Result<Vec<Exit>, KeeperError> {
         match self.call(r)? {
-            Reply::Exits(v) => Ok(v.into_iter().map(Exit::from).collect()),
+            Reply::Exits { exits, running } => {
+                self.running = running;
+                Ok(exits.into_iter().map(Exit::from).collect())
+            }
             r => Err(Self::unexpected(r)),
         }
     }
@@ -174,9 +183,9 @@ impl KeeperClient {
             .map(|(_, p, _)| p)
     }
 
-    /// How many services run.
-    pub fn running(&mut self) -> Result<usize, KeeperError> {
-        Ok(self.pids()?.iter().filter(|s| s.2).count())
+    /// How many services run, as of the last exits taken (no request).
+    pub fn running(&self) -> usize {
+        self.running
     }
 
     pub fn stop_in_order(

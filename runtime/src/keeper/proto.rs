@@ -61,7 +61,11 @@ pub enum Reply {
     Ok,
     Pid(u32),
     Sent(bool),
-    Exits(Vec<ExitRecord>),
+    /// The exits not yet taken, and how many services run now.
+    Exits {
+        exits: Vec<ExitRecord>,
+        running: usize,
+    },
     /// (name, pid, running) of every service started.
     Pids(Vec<(String, u32, bool)>),
     /// A spawn the keeper could not make, in the group's own words.
@@ -116,10 +120,15 @@ mod tests {
                 status: ExitStatus::from_raw(raw),
                 sent,
             };
-            let line = serde_json::to_string(&Reply::Exits(vec![(&e).into()])).unwrap();
-            let Reply::Exits(v) = serde_json::from_str(&line).unwrap() else {
+            let r = Reply::Exits {
+                exits: vec![(&e).into()],
+                running: 4,
+            };
+            let line = serde_json::to_string(&r).unwrap();
+            let Reply::Exits { exits: v, running } = serde_json::from_str(&line).unwrap() else {
                 panic!("{line}")
             };
+            assert_eq!(running, 4);
             let back: Exit = v[0].clone().into();
             assert_eq!(back.status, e.status);
             assert_eq!(

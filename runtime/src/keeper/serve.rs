@@ -57,7 +57,18 @@ struct Keeper {
 pub fn serve(cfg: KeeperConfig) -> Result<i32, KeeperError> {
     signals::install();
     signals::ignore_hangup();
-    let _lock = cfg.lock_fd.and_then(adopt_fd);
+    let _lock = cfg.lock_fd.and_then(adopt_fd).inspect(|f| {
+        // a launch refused by the lock names its holder from the file
+        use std::os::unix::fs::FileExt;
+        let who = format!(
+            "the keeper, pid {}, of run {}\n",
+            std::process::id(),
+            cfg.run
+        );
+        let _ = f
+            .set_len(0)
+            .and_then(|()| f.write_all_at(who.as_bytes(), 0));
+    });
     let _dma = cfg
         .hold_dma
         .then(DmaLatencyGuard::hold_zero)
@@ -137,7 +148,8 @@ impl Keeper {
         }
     }
 
-    /// Waits up to 5 ms for a connection or a request.
+    /// Waits up to 10 ms for a connection or a request (a supervisor's
+    /// `Poll` reaps at once; alone, exits wait at most this long).
     fn wait(&self, listener: &UnixListener) -> (bool, bool) {
         let mut fds = vec![PollFd::new(listener, PollFlags::IN)];
         if let Some(c) = &self.client {
@@ -145,7 +157,7 @@ impl Keeper {
         }
         let timeout = rustix::event::Timespec {
             tv_sec: 0,
-            tv_nsec: 5_000_000,
+            tv_nsec: 10_000_000,
         };
         if poll(&mut fds, Some(&timeout)).is_err() {
             return (false, false);
@@ -224,7 +236,7 @@ impl Keeper {
             }
             Request::Poll => {
                 self.reap();
-                Reply::Exits(self.pending.drain(..).map(|e| (&e).into()).collect())
+                self.take_with_pending(Vec::new())
             }
             Request::Pids => Reply::Pids(self.services()),
             Request::StopInOrder { order, grace_ms } => {
@@ -271,7 +283,10 @@ impl Keeper {
 
     fn take_with_pending(&mut self, v: Vec<Exit>) -> Reply {
         self.pending.extend(v);
-        Reply::Exits(self.pending.drain(..).map(|e| (&e).into()).collect())
+        Reply::Exits {
+            exits: self.pending.drain(..).map(|e| (&e).into()).collect(),
+            running: self.group.running(),
+        }
     }
 
     /// The supervisor is gone: the flight flies on without it.

@@ -403,7 +403,7 @@ impl<'a> Launch<'a> {
                 break;
             }
             self.show_progress(&bar, &mut next_line_tick);
-            let idle = self.k().running().is_ok_and(|n| n == 0);
+            let idle = self.k().running() == 0;
             if self.sup.all_completed() || (idle && !self.sup.restarting()) {
                 break;
             }
