@@ -958,6 +958,22 @@ fn all_end(pids: &[u32], within: Duration) -> bool {
     !pids.iter().any(|p| alive(*p))
 }
 
+/// A detached flight's keeper, stopped if a test fails while it flies, so
+/// that the next test finds nothing of it.
+struct StopOnDrop(u32);
+
+impl Drop for StopOnDrop {
+    fn drop(&mut self) {
+        // still that keeper (its pid not reused since)
+        let cmdline = std::fs::read(format!("/proc/{}/cmdline", self.0)).unwrap_or_default();
+        let keeper = String::from_utf8_lossy(&cmdline).contains("\0keep\0");
+        if keeper && alive(self.0) {
+            signal(self.0 as i32, Signal::TERM);
+            all_end(&[self.0], Duration::from_secs(5));
+        }
+    }
+}
+
 /// The keeper and the services of a group up under `launcher`.
 fn keeper_and_services(launcher: u32) -> (u32, Vec<u32>) {
     let kids = wait_for_group(launcher);
@@ -1007,6 +1023,7 @@ fn a_killed_launcher_leaves_the_flight_to_its_keeper() {
     let child = spawn_launch(&["--out", "run", "--duration", "8"], &cwd);
     let pid = child.id();
     let (keeper, kids) = keeper_and_services(pid);
+    let _flying = StopOnDrop(keeper);
     std::thread::sleep(Duration::from_millis(2500));
     signal(pid as i32, Signal::KILL);
     let _ = finish(child);
@@ -1058,6 +1075,7 @@ fn sighup_detaches_and_runtime_stop_ends_the_flight() {
     let child = spawn_launch(&["--out", "run", "--duration", "60", "--no-rt"], &cwd);
     let pid = child.id();
     let (keeper, kids) = keeper_and_services(pid);
+    let _flying = StopOnDrop(keeper);
     std::thread::sleep(Duration::from_millis(500));
     signal(pid as i32, Signal::HUP);
     let out = finish(child);
@@ -1180,6 +1198,7 @@ fn launch_detach_returns_and_the_flight_flies_to_its_end() {
         .unwrap_or_else(|| panic!("the detached flight is in `runtime ps`: {err}"));
     assert_eq!(f["attached"], false);
     let keeper = f["keeper_pid"].as_u64().unwrap() as u32;
+    let _flying = StopOnDrop(keeper);
     flew_to_its_end_detached(&alone, keeper, &run, ("detached", "launch --detach"), 4.0);
 }
 
@@ -1201,6 +1220,7 @@ fn under_hold_a_service_dead_while_detached_is_held_then_the_flight_stops() {
     let child = spawn_launch(&args, &cwd);
     let pid = child.id();
     let (keeper, kids) = keeper_and_services(pid);
+    let _flying = StopOnDrop(keeper);
     let plant = kids[0];
     std::thread::sleep(Duration::from_millis(800));
     signal(pid as i32, Signal::KILL);
@@ -1281,6 +1301,7 @@ fn closing_the_launchers_tmux_session_leaves_the_flight_flying() {
     };
     tmux(&["kill-server"]);
     let keeper = f["keeper_pid"].as_u64().unwrap() as u32;
+    let _flying = StopOnDrop(keeper);
     std::thread::sleep(Duration::from_millis(500));
     assert_eq!(flight_of(keeper)["attached"], false);
     flew_to_its_end_detached(&alone, keeper, &run, ("supervisor_leaves", "SIGHUP"), 5.0);
@@ -1398,6 +1419,7 @@ fn runtime_top_shows_a_live_flight_under_tmux() {
     );
     let _ = tmux(&["kill-server"]);
     let keeper = f["keeper_pid"].as_u64().unwrap() as u32;
+    let _flying = StopOnDrop(keeper);
     assert_eq!(
         flight_of(keeper)["attached"],
         false,
