@@ -41,16 +41,20 @@ fn registry(bin: &Path, out: &Path) -> Option<Value> {
 fn fly(bin: &Path, out: &Path, duration_s: f64, detach_at_s: Option<f64>) -> Value {
     let _ = std::fs::remove_dir_all(out);
     std::fs::create_dir_all(out).expect("out");
+    let duration = duration_s.to_string();
+    let flight = [
+        "launch",
+        "--scenario",
+        "bebop-hover",
+        "--controller",
+        "ftc1",
+    ];
     let mut child = Command::new(bin)
-        .args([
-            "launch",
-            "--scenario",
-            "bebop-hover",
-            "--controller",
-            "ftc1",
-        ])
-        .args(["--duration", &duration_s.to_string()])
-        .arg("--out")
+        .args(
+            flight
+                .iter()
+                .chain(&["--duration", duration.as_str(), "--out"]),
+        )
         .arg(out)
         .stdout(Stdio::null())
         .stderr(Stdio::null())
