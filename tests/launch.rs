@@ -152,10 +152,7 @@ fn children(launcher: u32) -> Vec<(u32, String, char)> {
 }
 
 fn alive(pid: u32) -> bool {
-    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
-        Ok(s) => !s[s.rfind(')').unwrap() + 2..].starts_with('Z'),
-        Err(_) => false,
-    }
+    hoverguard_runtime::group::alive(pid)
 }
 
 /// A running `runtime launch`. Dropped unfinished (a test failed while it
@@ -965,9 +962,7 @@ struct StopOnDrop(u32);
 impl Drop for StopOnDrop {
     fn drop(&mut self) {
         // still that keeper (its pid not reused since)
-        let cmdline = std::fs::read(format!("/proc/{}/cmdline", self.0)).unwrap_or_default();
-        let keeper = String::from_utf8_lossy(&cmdline).contains("\0keep\0");
-        if keeper && alive(self.0) {
+        if hoverguard_runtime::keeper::is_keeper(self.0, None) {
             signal(self.0 as i32, Signal::TERM);
             all_end(&[self.0], Duration::from_secs(5));
         }

@@ -128,6 +128,18 @@ pub fn kill(pid: u32, sig: Signal) {
     }
 }
 
+/// Whether `pid` is a live process (not gone, not a zombie), from /proc/<pid>/stat.
+pub fn alive(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .ok()
+        .and_then(|s| {
+            s.rfind(')')
+                .and_then(|i| s.get(i + 2..i + 3))
+                .map(|st| st != "Z")
+        })
+        .unwrap_or(false)
+}
+
 /// (pid, name, state) of the processes whose parent is `ppid`, from
 /// /proc/*/stat: a group as a test or a bench sees it from outside.
 pub fn children_of(ppid: u32) -> Vec<(u32, String, char)> {

@@ -9,4 +9,4 @@ pub mod serve;
 pub use client::KeeperClient;
 pub use error::{registry_path, socket_path, KeeperError};
 pub use proto::KeeperConfig;
-pub use serve::{read_registry, serve};
+pub use serve::{is_keeper, read_registry, serve};

@@ -437,10 +437,18 @@ fn send(s: &mut UnixStream, r: &Reply) -> std::io::Result<()> {
 /// process whose command line is a keeper's of that run (not a reused pid).
 pub fn read_registry(path: &Path) -> Option<Value> {
     let v: Value = serde_json::from_str(&std::fs::read_to_string(path).ok()?).ok()?;
-    let pid = v.get("keeper_pid")?.as_u64()?;
+    let pid = v.get("keeper_pid")?.as_u64()? as u32;
     let run = v.get("run")?.as_str()?;
-    let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).ok()?;
+    is_keeper(pid, Some(run)).then_some(v)
+}
+
+/// Whether `pid` is a live keeper (of run `run`, if given): its command
+/// line is checked, so a reused pid does not count.
+pub fn is_keeper(pid: u32, run: Option<&str>) -> bool {
+    let Ok(cmdline) = std::fs::read(format!("/proc/{pid}/cmdline")) else {
+        return false;
+    };
     let cmdline = String::from_utf8_lossy(&cmdline);
-    let ours = cmdline.contains("\0keep\0") && cmdline.contains(&format!("\"run\":\"{run}\""));
-    ours.then_some(v)
+    let of_run = run.is_none_or(|r| cmdline.contains(&format!("\"run\":\"{r}\"")));
+    cmdline.contains("\0keep\0") && of_run && crate::group::alive(pid)
 }

@@ -3,7 +3,7 @@
 
 use crate::args::Usage;
 use anyhow::{Context, Result};
-use hoverguard_runtime::group::{kill, Signal};
+use hoverguard_runtime::group::{alive, kill, Signal};
 use hoverguard_runtime::keeper::{self, read_registry, registry_path, KeeperConfig};
 use serde_json::Value;
 use std::process::ExitCode;
@@ -125,16 +125,4 @@ fn stop(run: &str, timeout_s: f64) -> Result<ExitCode> {
     }
     eprintln!("stop: {run} is over");
     Ok(ExitCode::SUCCESS)
-}
-
-/// Whether `pid` is a live process (not a zombie).
-fn alive(pid: u32) -> bool {
-    std::fs::read_to_string(format!("/proc/{pid}/stat"))
-        .ok()
-        .and_then(|s| {
-            s.rfind(')')
-                .and_then(|i| s.get(i + 2..i + 3))
-                .map(|st| st != "Z")
-        })
-        .unwrap_or(false)
 }
