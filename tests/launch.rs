@@ -1062,6 +1062,190 @@ fn a_killed_launcher_leaves_the_flight_to_its_keeper() {
     every_loop_flew_to(&dir, 8.0);
 }
 
+/// `runtime attach RUN` in `cwd`, started (it flies to the flight's end).
+fn spawn_attach(run: &str, cwd: &Path) -> Launched {
+    Launched(Some(
+        Command::new(runtime_bin())
+            .args(["attach", run, "--json"])
+            .current_dir(cwd)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("runtime attach"),
+    ))
+}
+
+/// Deadline misses of every budget in a launch's summary.
+fn misses_of(summary: &Value) -> u64 {
+    (summary["verdict"].as_array().unwrap().iter())
+        .map(|b| b["deadline_misses"].as_u64().unwrap())
+        .sum()
+}
+
+/// The test: the launcher SIGKILLed 7 s into a 20 s flight under
+/// `wait`; the loops keep their deadlines detached; after 5.5 s alone
+/// `runtime attach` adopts the flight (a second attach is refused, naming
+/// it) and exits 0 at its end. The trace equals the lockstep run's byte
+/// for byte, though the kill left a cut last line; the summary's flight
+/// is the lockstep run's; the events hold the detach and the attach.
+#[test]
+fn a_flight_whose_launcher_was_killed_is_attached_and_loses_nothing() {
+    let (alone, cwd) = Alone::in_tmp("attach-wait");
+    let flight = ["--controller", "ftc1", "--duration", "20"];
+    let child = spawn_launch(&[&flight[..], &["--out", "run"]].concat(), &cwd);
+    let pid = child.id();
+    let (keeper, _) = keeper_and_services(pid);
+    let _flying = StopOnDrop(keeper);
+    let epoch = Instant::now();
+    std::thread::sleep(Duration::from_millis(7000));
+    signal(pid as i32, Signal::KILL);
+    let _ = finish(child);
+    let dir = cwd.join("run");
+    // a kill in the middle of a row's write leaves a cut line
+    std::fs::OpenOptions::new()
+        .append(true)
+        .open(dir.join("trace.csv"))
+        .and_then(|mut f| std::io::Write::write_all(&mut f, b"7.03,0.98"))
+        .unwrap();
+    let f = flight_of(keeper);
+    assert_eq!(f["attached"], false, "{f}");
+    let run = f["run"].as_str().unwrap().to_string();
+    // detached for at least 5 s
+    std::thread::sleep(Duration::from_millis(12_500).saturating_sub(epoch.elapsed()));
+    let attached = spawn_attach(&run, &cwd);
+    let t0 = Instant::now();
+    while flight_of(keeper)["attached"] != true && t0.elapsed() < Duration::from_secs(5) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let second = Command::new(runtime_bin())
+        .args(["attach", &run])
+        .output()
+        .unwrap();
+    common::assert_usage(&second, &[&run, &attached.id().to_string()]);
+    let s = json_summary(finish(attached));
+    assert!(all_end(&[keeper], Duration::from_secs(10)));
+    alone.assert_clean("over: nothing left");
+    assert_eq!(
+        misses_of(&s),
+        0,
+        "deadlines kept, detached too: {}",
+        s["verdict"]
+    );
+    let sim = common::ran(
+        Command::new(runtime_bin())
+            .args(["sim", "--scenario", "bebop-hover", "--json", "--out", "sim"])
+            .args(flight)
+            .current_dir(&cwd),
+        "runtime sim",
+    );
+    let a = std::fs::read(dir.join("trace.csv")).unwrap();
+    let b = std::fs::read(cwd.join("sim/trace.csv")).unwrap();
+    assert_eq!(
+        a.len(),
+        b.len(),
+        "trace.csv: {} bytes, the lockstep's {}",
+        a.len(),
+        b.len()
+    );
+    assert!(a == b, "trace.csv differs from the lockstep run's");
+    let lockstep: Value = serde_json::from_slice(&sim.stdout).unwrap();
+    assert_eq!(s["flight"]["controllers"], lockstep["controllers"]);
+    let sup = &s["supervision"];
+    assert_eq!(
+        (sup["failures"].as_u64(), sup["restarts"].as_u64()),
+        (Some(0), Some(0))
+    );
+    let ev = events_of(&dir);
+    let kinds: Vec<&str> = ev.iter().filter_map(|e| e["event"].as_str()).collect();
+    let at = |k: &str| {
+        kinds
+            .iter()
+            .position(|x| *x == k)
+            .unwrap_or_else(|| panic!("no {k}: {kinds:?}"))
+    };
+    assert!(at("launch") < at("detached") && at("detached") < at("attached"));
+    let alarms: Vec<_> = ev
+        .iter()
+        .filter(|e| e["event"] == "alarm")
+        .map(|e| e["tick"].clone())
+        .collect();
+    let mut once = alarms.clone();
+    once.dedup();
+    assert_eq!(alarms, once, "every alarm logged once");
+}
+
+/// Under `hold`, a service SIGKILLed while no supervisor is attached is
+/// held (`timing.give_up_ms`, here 8 s); `runtime attach` takes it up and
+/// restarts it by its policy from the keeper's snapshots, all logged.
+#[test]
+fn under_hold_a_service_dead_while_detached_is_restarted_by_the_attaching_supervisor() {
+    let (alone, cwd) = Alone::in_tmp("attach-hold");
+    let args = [
+        "--out",
+        "run",
+        "--duration",
+        "12",
+        "--no-rt",
+        "--set",
+        "timing.on_timeout=hold",
+        "--set",
+        "timing.give_up_ms=8000",
+    ];
+    let child = spawn_launch(&args, &cwd);
+    let pid = child.id();
+    let (keeper, kids) = keeper_and_services(pid);
+    let _flying = StopOnDrop(keeper);
+    std::thread::sleep(Duration::from_millis(2000));
+    signal(pid as i32, Signal::KILL);
+    let _ = finish(child);
+    std::thread::sleep(Duration::from_millis(500));
+    let ftc = (flight_of(keeper)["services"].as_array().unwrap().iter())
+        .find(|s| s["name"] == "ftc_control")
+        .and_then(|s| s["pid"].as_u64())
+        .expect("ftc_control in the registry");
+    assert!(kids.contains(&(ftc as u32)));
+    signal(ftc as i32, Signal::KILL);
+    std::thread::sleep(Duration::from_millis(500));
+    let f = flight_of(keeper);
+    assert_eq!(f["held"], true, "{f}");
+    let s = json_summary(finish(spawn_attach(f["run"].as_str().unwrap(), &cwd)));
+    assert!(all_end(&[keeper], Duration::from_secs(10)));
+    alone.assert_clean("over: nothing left");
+    let ev = events_of(&cwd.join("run"));
+    let killed = ev
+        .iter()
+        .find(|e| e["event"] == "exit_while_detached" && e["signal"] == 9)
+        .unwrap_or_else(|| panic!("{ev:?}"));
+    let svc = killed["service"].as_str().unwrap();
+    assert!(ev
+        .iter()
+        .any(|e| e["event"] == "held" && e["service"] == svc));
+    let kinds: Vec<&str> = ev.iter().filter_map(|e| e["event"].as_str()).collect();
+    let after = |k: &str| {
+        kinds
+            .iter()
+            .position(|x| *x == k)
+            .unwrap_or_else(|| panic!("no {k}: {kinds:?}"))
+    };
+    assert!(after("held") < after("attached") && after("attached") < after("failure"));
+    assert!(
+        has_event(&ev, "restart", svc) && has_event(&ev, "rejoined", svc),
+        "{kinds:?}"
+    );
+    let sup = &s["supervision"];
+    assert_eq!(
+        (sup["failures"].as_u64(), sup["recoveries"].as_u64()),
+        (Some(1), Some(1))
+    );
+    // the restarted service's timing covers its incarnation; the trace, the flight
+    let trace = std::fs::read_to_string(cwd.join("run/trace.csv")).unwrap();
+    assert_eq!(
+        trace.lines().count(),
+        1 + 1201,
+        "every tick of 12 s has its row"
+    );
+}
+
 /// SIGHUP (a closed terminal) detaches the launcher; `runtime stop` ends the
 /// detached flight through its keeper, and refuses a run that is not flying.
 #[test]
@@ -1198,8 +1382,8 @@ fn launch_detach_returns_and_the_flight_flies_to_its_end() {
 }
 
 /// Under `hold`, a service killed while no launcher is attached is held
-/// for `timing.give_up_ms` (no supervisor can come yet: there is no
-/// `attach`), then the keeper stops the flight in order; all of it logged.
+/// for `timing.give_up_ms`; when no supervisor attaches within it, the
+/// keeper stops the flight in order; all of it logged.
 #[test]
 fn under_hold_a_service_dead_while_detached_is_held_then_the_flight_stops() {
     let (alone, cwd) = Alone::in_tmp("held");

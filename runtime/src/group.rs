@@ -59,6 +59,7 @@ impl Member {
             pid: self.child.id(),
             status: st,
             sent: self.sent,
+            reaped_ns: crate::clock::monotonic_ns(),
         }
     }
 }
@@ -72,6 +73,9 @@ pub struct Exit {
     /// The signal the group sent this member before it ended, if any: a death
     /// by that signal is the group's own shutdown, not a failure of the member.
     pub sent: Option<i32>,
+    /// When the group reaped it (CLOCK_MONOTONIC): its death as seen
+    /// first, also while no supervisor was attached.
+    pub reaped_ns: u64,
 }
 
 impl Exit {

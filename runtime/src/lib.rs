@@ -21,6 +21,7 @@ pub mod rt;
 pub mod schedule;
 pub mod signals;
 pub mod space;
+pub mod spool;
 pub mod sys;
 pub mod transport;
 

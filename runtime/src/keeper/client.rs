@@ -4,6 +4,7 @@
 use super::error::{socket_path, KeeperError};
 use super::proto::{KeeperConfig, Reply, Request};
 use crate::group::{ChildSpec, Exit, Signal};
+use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader, Write};
 use std::os::fd::RawFd;
 use std::os::unix::net::UnixStream;
@@ -181,6 +182,42 @@ impl KeeperClient {
         pids.into_iter()
             .find(|(n, _, running)| n == name && *running)
             .map(|(_, p, _)| p)
+    }
+
+    /// The exits earlier supervisors took, for one that adopts the flight.
+    pub fn taken(&mut self) -> Result<Vec<Exit>, KeeperError> {
+        self.exits(&Request::Taken)
+    }
+
+    /// The resume ticks of the snapshots the keeper keeps of `nodes`.
+    pub fn kept(&mut self, nodes: &[&str]) -> Result<BTreeMap<String, Vec<u64>>, KeeperError> {
+        let nodes = nodes.iter().map(|n| n.to_string()).collect();
+        match self.call(&Request::Kept { nodes })? {
+            Reply::Kept(m) => Ok(m),
+            r => Err(Self::unexpected(r)),
+        }
+    }
+
+    /// Has the keeper write restore file `path` of the picked (node,
+    /// resume tick) snapshots; (node, resume tick, bytes) of each written.
+    pub fn restore(
+        &mut self,
+        path: &Path,
+        service: &str,
+        incarnation: u32,
+        picks: Vec<(String, u64)>,
+    ) -> Result<Vec<(String, u64, usize)>, KeeperError> {
+        let r = Request::Restore {
+            path: path.to_path_buf(),
+            service: service.to_string(),
+            incarnation,
+            picks,
+        };
+        match self.call(&r)? {
+            Reply::Restored(v) => Ok(v),
+            Reply::Failed(why) => Err(KeeperError::Spawn(why)),
+            r => Err(Self::unexpected(r)),
+        }
     }
 
     /// How many services run, as of the last exits taken (no request).

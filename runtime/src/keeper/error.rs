@@ -19,6 +19,10 @@ pub enum KeeperError {
     },
     #[error("the keeper's run space")]
     Space(#[source] crate::space::SpaceError),
+    #[error("the keeper's streams")]
+    Transport(#[source] crate::transport::TransportError),
+    #[error("the keeper's spool")]
+    Spool(#[from] crate::spool::SpoolError),
     #[error("the keeper's process group")]
     Group(#[source] crate::group::GroupError),
     #[error("the keeper is gone")]

@@ -3,6 +3,7 @@
 
 pub mod client;
 pub mod error;
+pub mod kept;
 pub mod proto;
 pub mod serve;
 

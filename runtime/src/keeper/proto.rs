@@ -3,6 +3,7 @@
 
 use crate::group::{ChildSpec, Exit};
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 use std::os::unix::process::ExitStatusExt;
 use std::path::PathBuf;
 use std::process::ExitStatus;
@@ -23,6 +24,10 @@ pub struct KeeperConfig {
     /// A service that fails while no supervisor is attached is held this
     /// long for the next one; then the keeper stops the flight.
     pub give_up_ms: u64,
+    /// The streams drained raw to `<out>/spool/` (see [`crate::spool`]).
+    pub spool: Vec<String>,
+    /// Every node whose snapshots the keeper keeps: (name, bulk state).
+    pub snapshots: Vec<(String, bool)>,
 }
 
 #[derive(Debug, Serialize, Deserialize)]
@@ -41,6 +46,18 @@ pub enum Request {
     Poll,
     /// `Pids`.
     Pids,
+    /// The exits earlier supervisors took (an adopting one's record): `Exits`.
+    Taken,
+    /// The resume ticks of the snapshots kept of `nodes`: `Kept`.
+    Kept { nodes: Vec<String> },
+    /// Write the restore file `path` of the picked (node, resume tick)
+    /// snapshots: `Restored`, or `Failed`.
+    Restore {
+        path: PathBuf,
+        service: String,
+        incarnation: u32,
+        picks: Vec<(String, u64)>,
+    },
     /// SIGTERM in `order`, `grace_ms` each, then SIGKILL: `Exits`.
     StopInOrder { order: Vec<String>, grace_ms: u64 },
     /// Wait up to `timeout_ms` for every service to end by itself: `Exits`.
@@ -68,6 +85,10 @@ pub enum Reply {
     },
     /// (name, pid, running) of every service started.
     Pids(Vec<(String, u32, bool)>),
+    /// The resume ticks kept of each node asked for, oldest first.
+    Kept(BTreeMap<String, Vec<u64>>),
+    /// (node, resume tick, bytes) of each snapshot written.
+    Restored(Vec<(String, u64, usize)>),
     /// A spawn the keeper could not make, in the group's own words.
     Failed(String),
     /// The request is not taken: another supervisor is attached, or the
@@ -82,6 +103,7 @@ pub struct ExitRecord {
     pub pid: u32,
     pub wait_status: i32,
     pub sent: Option<i32>,
+    pub reaped_ns: u64,
 }
 
 impl From<&Exit> for ExitRecord {
@@ -91,6 +113,7 @@ impl From<&Exit> for ExitRecord {
             pid: e.pid,
             wait_status: e.status.into_raw(),
             sent: e.sent,
+            reaped_ns: e.reaped_ns,
         }
     }
 }
@@ -102,6 +125,7 @@ impl From<ExitRecord> for Exit {
             pid: r.pid,
             status: ExitStatus::from_raw(r.wait_status),
             sent: r.sent,
+            reaped_ns: r.reaped_ns,
         }
     }
 }
@@ -119,6 +143,7 @@ mod tests {
                 pid: 42,
                 status: ExitStatus::from_raw(raw),
                 sent,
+                reaped_ns: 7,
             };
             let r = Reply::Exits {
                 exits: vec![(&e).into()],

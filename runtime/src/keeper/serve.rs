@@ -8,6 +8,7 @@
 //! when its last service has.
 
 use super::error::{registry_path, socket_path, KeeperError};
+use super::kept::Kept;
 use super::proto::{ExitRecord, KeeperConfig, Reply, Request};
 use crate::clock::monotonic_ns;
 use crate::events::{EventLog, FlightClock};
@@ -15,6 +16,8 @@ use crate::group::{self, Exit, ProcessGroup, Signal};
 use crate::rt::DmaLatencyGuard;
 use crate::signals;
 use crate::space::RunSpace;
+use crate::spool::{spool, Spooled};
+use crate::transport::Transport;
 use rustix::event::{poll, PollFd, PollFlags};
 use serde_json::{json, Map, Value};
 use std::io::{Read, Write};
@@ -37,8 +40,15 @@ struct Keeper {
     cfg: KeeperConfig,
     group: ProcessGroup,
     client: Option<Attached>,
-    /// Exits not yet taken by a supervisor's `Poll`.
+    /// Exits not yet taken by a supervisor's `Poll`, kept across a detach.
     pending: Vec<Exit>,
+    /// Exits supervisors took, for one that adopts the flight.
+    taken: Vec<ExitRecord>,
+    /// The streams drained raw to `<out>/spool/`, and whether each failed.
+    spool: Vec<(String, Box<dyn Spooled>, bool)>,
+    /// Every node's last snapshots.
+    kept: Kept,
+    kept_failed: bool,
     /// What the supervisor last said of the flight (`Status`), for `ps`.
     info: Map<String, Value>,
     ever_attached: bool,
@@ -82,6 +92,18 @@ pub fn serve(cfg: KeeperConfig) -> Result<i32, KeeperError> {
     })?;
     use std::os::unix::fs::PermissionsExt;
     let _ = std::fs::set_permissions(&sock, std::fs::Permissions::from_mode(0o600));
+    // the spool's subscribers exist before any service publishes
+    let transport = Transport::new(
+        "hoverguard.keeper",
+        &space,
+        hoverguard_schemas::SCHEMA_VERSION,
+    )
+    .map_err(KeeperError::Transport)?;
+    let mut spooled = Vec::new();
+    for stream in &cfg.spool {
+        spooled.push((stream.clone(), spool(&transport, &cfg.out, stream)?, false));
+    }
+    let kept = Kept::new(&transport, &cfg.snapshots).map_err(KeeperError::Transport)?;
     let group = ProcessGroup::spawn(Vec::new(), space.config()).map_err(KeeperError::Group)?;
     let mut k = Keeper {
         registry: registry_path(&cfg.run),
@@ -89,6 +111,10 @@ pub fn serve(cfg: KeeperConfig) -> Result<i32, KeeperError> {
         group,
         client: None,
         pending: Vec::new(),
+        taken: Vec::new(),
+        spool: spooled,
+        kept,
+        kept_failed: false,
         info: Map::new(),
         ever_attached: false,
         done: false,
@@ -103,6 +129,8 @@ pub fn serve(cfg: KeeperConfig) -> Result<i32, KeeperError> {
     println!("ready {}", std::process::id());
     let _ = std::io::stdout().flush();
     k.run(&listener);
+    k.drain();
+    drop(k.spool.drain(..));
     let cleaned = group::remove_dead_nodes(space.config());
     if !k.done {
         // no supervisor saw the end: the keeper's line is the flight's last
@@ -133,6 +161,7 @@ impl Keeper {
             if read {
                 self.read();
             }
+            self.drain();
             self.reap();
             if signals::stop_requested() && !self.stopping {
                 self.stop("stopped by signal");
@@ -185,6 +214,8 @@ impl Keeper {
             buf: Vec::new(),
         });
         self.ever_attached = true;
+        // a failure held for the next supervisor is now its to judge
+        self.held_since = None;
         self.registry_ns = 0;
     }
 
@@ -235,10 +266,32 @@ impl Keeper {
                 })
             }
             Request::Poll => {
+                // what a service sent is spooled before its exit is told
+                self.drain();
                 self.reap();
                 self.take_with_pending(Vec::new())
             }
             Request::Pids => Reply::Pids(self.services()),
+            Request::Taken => Reply::Exits {
+                exits: self.taken.clone(),
+                running: self.group.running(),
+            },
+            Request::Kept { nodes } => {
+                self.drain();
+                Reply::Kept(self.kept.ticks(&nodes))
+            }
+            Request::Restore {
+                path,
+                service,
+                incarnation,
+                picks,
+            } => match self
+                .kept
+                .write_restore(&path, &service, incarnation, &picks)
+            {
+                Ok(v) => Reply::Restored(v),
+                Err(e) => Reply::Failed(crate::errors::chain(&e)),
+            },
             Request::StopInOrder { order, grace_ms } => {
                 let order: Vec<&str> = order.iter().map(String::as_str).collect();
                 let v = self
@@ -283,9 +336,34 @@ impl Keeper {
 
     fn take_with_pending(&mut self, v: Vec<Exit>) -> Reply {
         self.pending.extend(v);
+        let exits: Vec<ExitRecord> = self.pending.drain(..).map(|e| (&e).into()).collect();
+        self.taken.extend(exits.iter().cloned());
         Reply::Exits {
-            exits: self.pending.drain(..).map(|e| (&e).into()).collect(),
+            exits,
             running: self.group.running(),
+        }
+    }
+
+    /// Spools what every stream brought and keeps the new snapshots. A
+    /// failure is logged once per stream; the flight flies on.
+    fn drain(&mut self) {
+        let mut failed = Vec::new();
+        for (stream, s, told) in &mut self.spool {
+            if let Err(e) = s.drain() {
+                if !*told {
+                    *told = true;
+                    failed.push((stream.clone(), crate::errors::chain(&e)));
+                }
+            }
+        }
+        if let Err(e) = self.kept.poll() {
+            if !self.kept_failed {
+                self.kept_failed = true;
+                failed.push(("snapshots".into(), crate::errors::chain(&e)));
+            }
+        }
+        for (stream, why) in failed {
+            self.event("spool_failed", json!({"stream": stream, "why": why}));
         }
     }
 
@@ -298,8 +376,8 @@ impl Keeper {
         self.event("detached", json!({"how": how, "supervisor_pid": pid}));
         self.info.remove("supervisor_pid");
         self.registry_ns = 0;
-        // what it had not taken yet is the flight's record of these exits
-        let exits = std::mem::take(&mut self.pending);
+        // what it had not taken yet waits for the next supervisor
+        let exits = self.pending.clone();
         for e in &exits {
             self.exit_while_detached(e);
         }
@@ -311,10 +389,10 @@ impl Keeper {
             return;
         }
         self.registry_ns = 0;
-        match self.client {
-            Some(_) => self.pending.extend(exits),
-            None => exits.iter().for_each(|e| self.exit_while_detached(e)),
+        if self.client.is_none() {
+            exits.iter().for_each(|e| self.exit_while_detached(e));
         }
+        self.pending.extend(exits);
     }
 
     /// Logs an exit no supervisor saw; a failure is held for `give_up_ms`.
@@ -355,10 +433,10 @@ impl Keeper {
         let v = self
             .group
             .stop_in_order(&order, Duration::from_millis(self.cfg.grace_ms));
-        match self.client {
-            Some(_) => self.pending.extend(v),
-            None => v.iter().for_each(|e| self.exit_while_detached(e)),
+        if self.client.is_none() {
+            v.iter().for_each(|e| self.exit_while_detached(e));
         }
+        self.pending.extend(v);
     }
 
     fn over(&self) -> bool {

@@ -389,6 +389,26 @@ impl<T: Sample> Subscriber<T> {
         Ok(n)
     }
 
+    /// Hands every received sample to `f` unchecked and releases it at once:
+    /// the keeper's spool copies the bytes, and its reader judges them.
+    pub fn drain_raw(&mut self, mut f: impl FnMut(&T)) -> Result<usize, TransportError> {
+        let _ = self.listener.try_wait(|_| {});
+        let mut n = 0;
+        while let Some(s) = self
+            .subscriber
+            .receive()
+            .map_err(|e| TransportError::Receive {
+                stream: self.stream,
+                what: "receive",
+                source: e.into(),
+            })?
+        {
+            f(s.payload());
+            n += 1;
+        }
+        Ok(n)
+    }
+
     /// Copies of every sample received since the last call (for monitors,
     /// which keep a log); the last one stays current.
     pub fn drain(&mut self, out: &mut Vec<T>) -> Result<(), TransportError> {

@@ -112,6 +112,11 @@ impl<W: std::io::Write> TraceWriter<W> {
         Ok(Self(c))
     }
 
+    /// A writer that goes on after the rows `w` holds: no header.
+    pub fn resume(w: W) -> Self {
+        Self(csv::WriterBuilder::new().has_headers(false).from_writer(w))
+    }
+
     pub fn row(&mut self, r: &TraceRow) -> csv::Result<()> {
         self.0.serialize(r)
     }

@@ -11,7 +11,7 @@ use super::results::{
     clear_results, log_tail, print_results, read_timing, EndedSummary, LaunchSummary, OutLock,
     ServiceEntry, SupervisionSummary,
 };
-use super::supervise::{self, EventLog, FlightClock, GiveUp, Restart, Snapshots, Supervisor};
+use super::supervise::{self, EventLog, FlightClock, GiveUp, Restart, Supervisor};
 use crate::args::Usage;
 use crate::report::{verdicts, RealtimeSummary};
 use crate::{campaign, plots, report};
@@ -20,7 +20,6 @@ use hoverguard_runtime::clock::monotonic_ns;
 use hoverguard_runtime::errors::chain;
 use hoverguard_runtime::group::{self, ChildSpec, Exit, Signal};
 use hoverguard_runtime::keeper::KeeperClient;
-use hoverguard_runtime::restore::RestoreFile;
 use hoverguard_runtime::rt::{DmaLatencyGuard, Setting};
 use hoverguard_runtime::signals;
 use hoverguard_runtime::space::RunSpace;
@@ -54,23 +53,23 @@ pub struct LaunchArgs {
 }
 
 /// What the set-up holds for the whole launch.
-struct SetUp {
-    _lock: OutLock,
-    scenario_file: PathBuf,
+pub(super) struct SetUp {
+    /// The `--out` lock, until the keeper holds it (an adopted flight's is).
+    pub lock: Option<OutLock>,
+    pub scenario_file: PathBuf,
     /// Real-time settings the system refuses, one line each.
-    warnings: Vec<String>,
-    dma: Option<DmaLatencyGuard>,
-    dma_held: bool,
-    run: String,
+    pub warnings: Vec<String>,
+    pub dma: Option<DmaLatencyGuard>,
+    pub dma_held: bool,
+    pub run: String,
     /// The run's iceoryx2 files; removed when the last of its processes ends.
-    space: RunSpace,
+    pub space: RunSpace,
 }
 
-/// The launcher's own view of the streams, dropped in this order.
-struct Io {
-    mon: Monitor,
-    snaps: Snapshots,
-    _transport: Transport,
+/// The supervisor's own view of the streams, dropped in this order.
+pub(super) struct Io {
+    pub mon: Monitor,
+    pub _transport: Transport,
 }
 
 /// How the flight ended: a failure, a stop request, or neither.
@@ -84,19 +83,19 @@ struct Ended {
 
 /// A launch: the graph built once, and what each phase hands the next.
 pub struct Launch<'a> {
-    a: &'a LaunchArgs,
-    graph: Graph,
-    sched: Schedule,
+    pub(super) a: &'a LaunchArgs,
+    pub(super) graph: Graph,
+    pub(super) sched: Schedule,
     /// The services, in the graph's stop order (consumers first).
-    services: Vec<&'static str>,
-    setup: SetUp,
-    io: Option<Io>,
-    sup: Supervisor,
+    pub(super) services: Vec<&'static str>,
+    pub(super) setup: SetUp,
+    pub(super) io: Option<Io>,
+    pub(super) sup: Supervisor,
     /// The keeper that holds the services; taken by the report.
-    keeper: Option<KeeperClient>,
-    service_args: ServiceArgs,
-    clock: FlightClock,
-    exits: Vec<Exit>,
+    pub(super) keeper: Option<KeeperClient>,
+    pub(super) service_args: ServiceArgs,
+    pub(super) clock: FlightClock,
+    pub(super) exits: Vec<Exit>,
 }
 
 /// Flies `a` and returns the launcher's exit code.
@@ -112,14 +111,28 @@ pub fn launch(a: &LaunchArgs) -> Result<i32> {
     }
     let graph = graph_of(&a.scenario);
     let setup = set_up(a, &graph)?;
-    let mut l = Launch::start(a, graph, setup)?;
-    let mut inj = Injector::new(&a.scenario, a.scenario.timing.pin_cpu());
-    let ended = l.fly(&mut inj);
-    if let Some(how) = ended.detached {
-        return Ok(l.detach(how, &mut inj));
+    let l = Launch::start(a, graph, setup)?;
+    let inj = Injector::new(&a.scenario, a.scenario.timing.pin_cpu());
+    l.fly_to_end(inj)
+}
+
+/// What a service is started with (a replacement changes its incarnation
+/// and restore file).
+pub(super) fn service_args(a: &LaunchArgs, setup: &SetUp, epoch_ns: u64) -> ServiceArgs {
+    ServiceArgs {
+        scenario: setup.scenario_file.clone(),
+        controller: a.law,
+        seed: a.seed,
+        rng: a.rng,
+        epoch_ns,
+        run: setup.run.clone(),
+        out: a.out.clone(),
+        rt: a.rt,
+        schema_version: SCHEMA_VERSION,
+        incarnation: 0,
+        restore: None,
+        time_scale: a.time_scale,
     }
-    l.tear_down(&ended, &mut inj);
-    l.report(ended)
 }
 
 /// The `--out` folder, the real-time settings and the run's shared memory.
@@ -161,7 +174,7 @@ fn set_up(a: &LaunchArgs, graph: &Graph) -> Result<SetUp> {
         ))
     })?;
     Ok(SetUp {
-        _lock: lock,
+        lock: Some(lock),
         scenario_file,
         warnings,
         dma_held: dma.is_some(),
@@ -177,9 +190,7 @@ impl<'a> Launch<'a> {
         let (s, out) = (&a.scenario, &a.out);
         let sched = graph.schedule(s);
         let transport = Transport::new("hoverguard.launcher", &setup.space, SCHEMA_VERSION)?;
-        let ticks = s.last_tick() as usize + 1;
-        let mon = Monitor::new(&transport, &graph, s, ticks, &out.join("trace.csv"))?;
-        let snaps = Snapshots::new(&transport, &graph)?;
+        let mon = Monitor::new(&transport, &graph, s, out, None)?;
         let epoch_ns = monotonic_ns() + s.timing.startup_ms * 1_000_000;
         let clock = FlightClock {
             epoch_ns,
@@ -189,28 +200,23 @@ impl<'a> Launch<'a> {
         let events = EventLog::create(&events_file, clock)
             .with_context(|| format!("cannot create {}", events_file.display()))?;
         let sup = Supervisor::new(&graph, s, epoch_ns, events);
-        let service_args = ServiceArgs {
-            scenario: setup.scenario_file.clone(),
-            controller: a.law,
-            seed: a.seed,
-            rng: a.rng,
-            epoch_ns,
-            run: setup.run.clone(),
-            out: out.clone(),
-            rt: a.rt,
-            schema_version: SCHEMA_VERSION,
-            incarnation: 0,
-            restore: None,
-            time_scale: a.time_scale,
-        };
+        let service_args = service_args(a, &setup, epoch_ns);
         let services = graph.stop_order(s);
         let specs: Vec<ChildSpec> = services
             .iter()
             .rev()
             .map(|n| spec(out, n, &service_args, false))
             .collect();
-        let lock_fd = setup._lock.raw_fd();
-        let keeper = keep::start(s, &setup.run, out, &services, lock_fd, setup.dma_held)?;
+        let lock_fd = setup.lock.as_ref().expect("a launch's own").raw_fd();
+        let keeper = keep::start(
+            s,
+            &graph,
+            &setup.run,
+            out,
+            &services,
+            lock_fd,
+            setup.dma_held,
+        )?;
         let mut l = Self {
             a,
             graph,
@@ -219,7 +225,6 @@ impl<'a> Launch<'a> {
             setup,
             io: Some(Io {
                 mon,
-                snaps,
                 _transport: transport,
             }),
             sup,
@@ -244,14 +249,25 @@ impl<'a> Launch<'a> {
         Ok(l)
     }
 
+    /// Flies to the end: detached, or torn down and reported.
+    pub(super) fn fly_to_end(mut self, mut inj: Injector) -> Result<i32> {
+        let ended = self.fly(&mut inj);
+        if let Some(how) = ended.detached {
+            return Ok(self.detach(how, &mut inj));
+        }
+        self.tear_down(&ended, &mut inj);
+        self.report(ended)
+    }
+
     fn k(&mut self) -> &mut KeeperClient {
         self.keeper
             .as_mut()
             .expect("the keeper is held until the report")
     }
 
-    /// What `runtime ps` shows, through the keeper; `first`: who flies what.
-    fn send_status(&mut self, first: bool) {
+    /// What `runtime ps` shows, through the keeper; `first`: who flies
+    /// what, and what `runtime attach` rebuilds the supervisor from.
+    pub(super) fn send_status(&mut self, first: bool) {
         let (a, s) = (self.a, &self.a.scenario);
         let mut v = match &self.io {
             Some(io) => serde_json::json!({
@@ -271,6 +287,13 @@ impl<'a> Launch<'a> {
             v["duration_s"] = s.duration_s.into();
             v["epoch_ns"] = self.clock.epoch_ns.into();
             v["time_scale"] = a.time_scale.into();
+            v["launch"] = serde_json::json!({
+                "controller": a.law, "seed": a.seed, "rng": a.rng, "rt": a.rt,
+                "time_scale": a.time_scale,
+            });
+            v["realtime"] = serde_json::json!({
+                "warnings": self.setup.warnings, "dma_held": self.setup.dma_held,
+            });
         }
         let _ = self.k().status(v);
     }
@@ -296,7 +319,7 @@ impl<'a> Launch<'a> {
         0
     }
 
-    fn io(&mut self) -> &mut Io {
+    pub(super) fn io(&mut self) -> &mut Io {
         self.io
             .as_mut()
             .expect("the streams are open until the report")
@@ -415,9 +438,7 @@ impl<'a> Launch<'a> {
     /// Reads what the streams brought; a sample the monitor cannot accept
     /// (NaN, another schema version) ends the run cleanly.
     fn poll_data(&mut self) -> Result<(), GiveUp> {
-        let io = self.io();
-        let polled = io.mon.poll().and_then(|()| io.snaps.poll());
-        if let Err(e) = polled {
+        if let Err(e) = self.io().mon.poll() {
             return Err(GiveUp {
                 why: format!("monitor: {e:#}"),
                 code: 1,
@@ -440,7 +461,6 @@ impl<'a> Launch<'a> {
         for e in exits {
             let io = self.io.as_mut().expect("open");
             io.mon.poll().ok();
-            io.snaps.poll().ok();
             if let Err(g) = self.sup.on_exit(&e, &io.mon) {
                 failure = failure.or(Some(g));
             }
@@ -454,27 +474,28 @@ impl<'a> Launch<'a> {
         let out = &self.a.out;
         // read what the dead node sent, then free its port slots
         let prep0 = monotonic_ns();
-        let io = self.io.as_mut().expect("open");
-        io.mon.poll().ok();
-        io.snaps.poll().ok();
-        let restore = io
-            .snaps
-            .choose(&self.graph, &self.sched, &self.a.scenario, r.service);
+        self.io().mon.poll().ok();
         let file = out
             .join("restore")
             .join(format!("{}.{}.json", r.service, r.incarnation));
-        let rf = RestoreFile {
-            service: r.service.to_string(),
-            incarnation: r.incarnation,
-            nodes: restore.clone(),
-        };
-        let started = rf.write(&file).map_err(|e| chain(&e)).and_then(|()| {
+        let nodes: Vec<&str> = (self.graph.nodes.iter())
+            .filter(|n| n.service == r.service)
+            .map(|n| n.name)
+            .collect();
+        let (g, sched, s) = (&self.graph, &self.sched, &self.a.scenario);
+        let k = self.keeper.as_mut().expect("held");
+        // the keeper holds the snapshots; the supervisor picks, the keeper writes
+        let restored = (k.kept(&nodes))
+            .map(|kept| supervise::choose(&kept, g, sched, s, r.service))
+            .and_then(|picks| k.restore(&file, r.service, r.incarnation, picks));
+        let mut restore = Vec::new();
+        let started = restored.map_err(|e| chain(&e)).and_then(|made| {
+            restore = made;
             let again = ServiceArgs {
                 incarnation: r.incarnation,
                 restore: Some(file.clone()),
                 ..self.service_args.clone()
             };
-            let k = self.keeper.as_mut().expect("held");
             k.spawn(spec(out, r.service, &again, true))
                 .map_err(|e| chain(&e))
         });

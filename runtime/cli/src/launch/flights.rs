@@ -1,11 +1,11 @@
 //! The flights of this user that outlive their launcher: `runtime ps`,
-//! `runtime stop`, and the keeper's own entry, `runtime keep`.
+//! `runtime attach`, `runtime stop`, and the keeper's own entry, `runtime keep`.
 
+use super::keep::{flights, registry_of};
 use crate::args::Usage;
 use anyhow::{Context, Result};
 use hoverguard_runtime::group::{alive, kill, Signal};
 use hoverguard_runtime::keeper::{self, read_registry, registry_path, KeeperConfig};
-use serde_json::Value;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
@@ -15,6 +15,16 @@ pub enum FlightCmd {
     /// mode, restarts, and whether a launcher is attached.
     Ps {
         /// Print the flights' registries as JSON on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Adopt flight RUN, whose launcher left, in the foreground: its trace,
+    /// events and report go on from the keeper's spool as an unbroken run's,
+    /// and it exits as `launch` would. Refused (exit 2) while another
+    /// supervisor is attached.
+    Attach {
+        run: String,
+        /// Print the summary as JSON on stdout, as `launch --json`.
         #[arg(long)]
         json: bool,
     },
@@ -38,6 +48,10 @@ pub fn run(cmd: FlightCmd) -> Result<ExitCode> {
     match cmd {
         FlightCmd::Ps { json } => ps(json),
         FlightCmd::Stop { run, timeout } => stop(&run, timeout),
+        FlightCmd::Attach { run, json } => {
+            let code = super::attach::attach(&run, json)?;
+            Ok(ExitCode::from(code.clamp(0, 255) as u8))
+        }
         FlightCmd::Keep { config } => {
             let cfg: KeeperConfig = serde_json::from_str(&config)
                 .map_err(|e| Usage(format!("--config: not a keeper's config: {e}")))?;
@@ -45,15 +59,6 @@ pub fn run(cmd: FlightCmd) -> Result<ExitCode> {
             Ok(ExitCode::from(code.clamp(0, 255) as u8))
         }
     }
-}
-
-/// The registries of this user's live flights, by run id.
-pub fn flights() -> Vec<Value> {
-    hoverguard_runtime::space::runs()
-        .into_iter()
-        .filter(|(_, held)| *held)
-        .filter_map(|(run, _)| read_registry(&registry_path(&run)))
-        .collect()
 }
 
 fn ps(json: bool) -> Result<ExitCode> {
@@ -91,21 +96,7 @@ fn ps(json: bool) -> Result<ExitCode> {
 }
 
 fn stop(run: &str, timeout_s: f64) -> Result<ExitCode> {
-    let Some(f) = read_registry(&registry_path(run)) else {
-        let live: Vec<String> = flights()
-            .iter()
-            .filter_map(|f| f["run"].as_str().map(str::to_string))
-            .collect();
-        return Err(Usage(format!(
-            "RUN {run}: no such flight of this user is running (running: {})",
-            if live.is_empty() {
-                "none".into()
-            } else {
-                live.join(", ")
-            }
-        ))
-        .into());
-    };
+    let f = registry_of(run)?;
     let keeper_pid = f["keeper_pid"]
         .as_u64()
         .context("registry: no keeper_pid")? as u32;

@@ -191,6 +191,47 @@ impl Injector {
         }
     }
 
+    /// A supervisor that adopts a flight at `flight_s`: what was due while
+    /// none was attached is not injected late. What an earlier supervisor
+    /// logged (`logged`, events.jsonl) stays as it is; a window is named
+    /// late, a process or CPU fault is logged as skipped.
+    pub fn skip_past(&mut self, flight_s: f64, logged: &[serde_json::Value], ev: &mut EventLog) {
+        let done = |kind: &str, fault: usize| {
+            logged.iter().any(|v| {
+                v["event"].as_str() == Some(kind) && v["fault"].as_u64() == Some(fault as u64)
+            })
+        };
+        while self.actions.front().is_some_and(|a| a.t_s <= flight_s) {
+            let Some(a) = self.actions.pop_front() else {
+                break;
+            };
+            let opens = !matches!(
+                a.what,
+                What::Cont(_) | What::HogEnd | What::Window(false, ..)
+            );
+            let kind = if opens {
+                "fault_injected"
+            } else {
+                "fault_cleared"
+            };
+            if done(kind, a.fault) {
+                continue;
+            }
+            match &a.what {
+                What::Window(_, name, target) => ev.emit(
+                    kind,
+                    json!({"fault": a.fault, "kind": name, "target": target, "due_s": a.t_s,
+                           "named_late": "due while no supervisor was attached"}),
+                ),
+                w => ev.emit(
+                    "fault_skipped",
+                    json!({"fault": a.fault, "action": format!("{w:?}"), "due_s": a.t_s,
+                           "why": "due while no supervisor was attached"}),
+                ),
+            }
+        }
+    }
+
     /// SIGCONT to the pid a stall stopped, if it is still that service's
     /// process (the stall detector may have replaced it meanwhile).
     fn resume(&mut self, n: &str, group: &mut KeeperClient) -> Result<(), String> {

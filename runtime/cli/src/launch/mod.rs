@@ -3,6 +3,7 @@
 //! The phases are `flight::Launch`'s; what it writes and reads back is
 //! `results`'.
 
+mod attach;
 mod flight;
 pub mod flights;
 mod inject;
@@ -16,6 +17,7 @@ use anyhow::{bail, Result};
 use std::path::Path;
 
 pub use flight::{launch, LaunchArgs};
+pub use keep::flights;
 pub use probe::{probe_group, GroupProbe};
 
 /// Errors of a launch that are the user's input.

@@ -1,13 +1,17 @@
-//! The launcher's monitor: every stream of the trace by tick, the heartbeat
-//! of every loop, and the trace rebuilt from them with the same row function
-//! as the lockstep recorder, streamed to `trace.csv` as the flight goes.
+//! The supervisor's monitor: every stream of the trace by tick, the
+//! heartbeat of every loop, and the trace rebuilt from them with the same
+//! row function as the lockstep recorder, streamed to `trace.csv` as the
+//! flight goes. It reads the keeper's spool, from the flight's start, so a
+//! supervisor that adopts a flight rebuilds what an unbroken one had.
 
 use anyhow::{anyhow, Context, Result};
+use hoverguard_runtime::spool::SpoolReader;
 use hoverguard_runtime::tick_in_force;
 use hoverguard_runtime::transport::{Subscriber, Transport};
 use hoverguard_runtime::Schedule;
 use hoverguard_schemas::{
-    AltimeterSample, FaultStatusSample, LoopStats, Sample, ThrustCommand, VelocityReference, LIMITS,
+    AltimeterSample, FaultStatusSample, LoopStats, PlantTruth, Sample, ThrustCommand,
+    VelocityReference, VisionPose, SCHEMA_VERSION,
 };
 use hoverguard_services::fault_detection::EpisodeTracker;
 use hoverguard_services::graph::Graph;
@@ -19,7 +23,7 @@ use std::path::Path;
 
 /// One stream's samples, by tick, and when each tick's sample is in force.
 pub(super) struct TickLog<T: Sample> {
-    sub: Subscriber<T>,
+    sub: SpoolReader<T>,
     by_tick: Vec<Option<T>>,
     /// (producer loop, lead) in the flight's schedule.
     source: (hoverguard_runtime::LoopId, u64),
@@ -31,9 +35,9 @@ pub(super) struct TickLog<T: Sample> {
 }
 
 impl<T: Sample> TickLog<T> {
-    fn new(t: &Transport, g: &Graph, sched: &Schedule, ticks: usize) -> Result<Self> {
+    fn new(out: &Path, g: &Graph, sched: &Schedule, ticks: usize) -> Result<Self> {
         Ok(Self {
-            sub: t.subscriber(LIMITS.monitor_buffer)?,
+            sub: SpoolReader::new(out, SCHEMA_VERSION),
             by_tick: vec![None; ticks],
             source: g
                 .source(sched, T::NAME)
@@ -150,15 +154,27 @@ struct DepthCheck {
 }
 
 impl DepthCheck {
-    fn new(t: &Transport, s: &Scenario, path: std::path::PathBuf) -> Result<Self> {
-        let f = std::fs::File::create(&path)
+    /// `adopt`: go on after what an earlier supervisor wrote. The images
+    /// are not spooled (a megabyte each): those of a detach go unchecked.
+    fn new(t: &Transport, s: &Scenario, path: std::path::PathBuf, adopt: bool) -> Result<Self> {
+        let f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .truncate(false)
+            .open(&path)
+            .and_then(|f| {
+                f.set_len(if adopt { f.metadata()?.len() } else { 0 })
+                    .map(|()| f)
+            })
             .with_context(|| format!("cannot create {}", path.display()))?;
         let mut out = std::io::BufWriter::new(f);
-        writeln!(
-            out,
-            "tick,capture_tick,frame,valid,height_m,pixels,eq12_equal"
-        )
-        .with_context(|| format!("cannot write {}", path.display()))?;
+        if !adopt {
+            writeln!(
+                out,
+                "tick,capture_tick,frame,valid,height_m,pixels,eq12_equal"
+            )
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        }
         let cam = s.slam.camera.clone();
         Ok(Self {
             sub: t.subscriber(2)?,
@@ -210,17 +226,28 @@ impl DepthCheck {
     }
 }
 
-/// Tick-indexed samples seen by the launcher's monitor.
+/// The streams the keeper spools for the monitor.
+pub const SPOOLED: [&str; 7] = [
+    PlantTruth::NAME,
+    AltimeterSample::NAME,
+    VisionPose::NAME,
+    FaultStatusSample::NAME,
+    VelocityReference::NAME,
+    ThrustCommand::NAME,
+    LoopStats::NAME,
+];
+
+/// Tick-indexed samples seen by the supervisor's monitor.
 pub struct Monitor {
     schedule: Schedule,
     hold: bool,
-    truth: TickLog<hoverguard_schemas::PlantTruth>,
+    truth: TickLog<PlantTruth>,
     alt: TickLog<AltimeterSample>,
-    pose: TickLog<hoverguard_schemas::VisionPose>,
+    pose: TickLog<VisionPose>,
     status: TickLog<FaultStatusSample>,
     vref: TickLog<VelocityReference>,
     thrust: TickLog<ThrustCommand>,
-    stats: Subscriber<LoopStats>,
+    stats: SpoolReader<LoopStats>,
     /// With a depth stream in the graph: its check, `depth.csv`.
     depth: Option<DepthCheck>,
     pub(super) beats: BTreeMap<String, Beat>,
@@ -238,27 +265,49 @@ pub struct Monitor {
     pub(super) rows: Vec<TraceRow>,
     scores: Vec<Score>,
     trace: Option<TraceWriter<std::fs::File>>,
+    /// Rows an earlier supervisor wrote: rebuilt, not written again.
+    pub(super) written: u64,
+    /// Notes an earlier supervisor logged, as their canonical lines.
+    logged: Vec<String>,
     z_ref: f64,
     tick_s: f64,
     last_tick: u64,
 }
 
 impl Monitor {
-    pub fn new(t: &Transport, g: &Graph, s: &Scenario, ticks: usize, trace: &Path) -> Result<Self> {
+    /// The monitor of the flight in `out`. `adopt`: the events of a flight
+    /// an earlier supervisor left; its `trace.csv` and notes go on after
+    /// what it wrote.
+    pub fn new(
+        t: &Transport,
+        g: &Graph,
+        s: &Scenario,
+        out: &Path,
+        adopt: Option<&[serde_json::Value]>,
+    ) -> Result<Self> {
         let sched = g.schedule(s);
-        let f = std::fs::File::create(trace)
-            .with_context(|| format!("cannot create {}", trace.display()))?;
-        let w = TraceWriter::new(f).with_context(|| format!("cannot write {}", trace.display()))?;
+        let ticks = s.last_tick() as usize + 1;
+        let trace = out.join("trace.csv");
+        let (w, written) = match adopt {
+            None => (new_trace(&trace)?, 0),
+            Some(_) => resume_trace(&trace)?,
+        };
+        let logged = adopt.map(logged_notes).unwrap_or_default();
         Ok(Self {
-            truth: TickLog::new(t, g, &sched, ticks)?,
-            alt: TickLog::new(t, g, &sched, ticks)?,
-            pose: TickLog::new(t, g, &sched, ticks)?,
-            status: TickLog::new(t, g, &sched, ticks)?,
-            vref: TickLog::new(t, g, &sched, ticks)?,
-            thrust: TickLog::new(t, g, &sched, ticks)?,
-            stats: t.subscriber(LIMITS.monitor_buffer)?,
+            truth: TickLog::new(out, g, &sched, ticks)?,
+            alt: TickLog::new(out, g, &sched, ticks)?,
+            pose: TickLog::new(out, g, &sched, ticks)?,
+            status: TickLog::new(out, g, &sched, ticks)?,
+            vref: TickLog::new(out, g, &sched, ticks)?,
+            thrust: TickLog::new(out, g, &sched, ticks)?,
+            stats: SpoolReader::new(out, SCHEMA_VERSION),
             depth: match g.producer(hoverguard_schemas::DepthImage::NAME) {
-                Some(_) => Some(DepthCheck::new(t, s, trace.with_file_name("depth.csv"))?),
+                Some(_) => Some(DepthCheck::new(
+                    t,
+                    s,
+                    out.join("depth.csv"),
+                    adopt.is_some(),
+                )?),
                 None => None,
             },
             schedule: sched,
@@ -275,6 +324,8 @@ impl Monitor {
             rows: Vec::new(),
             scores: Vec::new(),
             trace: Some(w),
+            written,
+            logged,
             z_ref: s.outer.z_ref,
             tick_s: s.tick_s(),
             last_tick: s.last_tick(),
@@ -350,6 +401,7 @@ impl Monitor {
         }
         let mut ls = Vec::new();
         self.stats.drain(&mut ls)?;
+        self.drop_logged_notes();
         for l in ls {
             self.beats.insert(
                 l.name_str().to_string(),
@@ -390,8 +442,11 @@ impl Monitor {
             let k = self.rows.len() as u64;
             match self.row_at(k, ended)? {
                 Some((r, score)) => {
-                    if let Some(w) = &mut self.trace {
-                        w.row(&r).context("cannot write trace.csv")?;
+                    match &mut self.trace {
+                        Some(w) if k >= self.written => {
+                            w.row(&r).context("cannot write trace.csv")?
+                        }
+                        _ => {}
                     }
                     self.rows.push(r);
                     self.scores.push(score);
@@ -449,6 +504,24 @@ impl Monitor {
         .min()
     }
 
+    /// Notes an earlier supervisor already logged are not logged twice.
+    fn drop_logged_notes(&mut self) {
+        if self.logged.is_empty() {
+            return;
+        }
+        let logged = &mut self.logged;
+        self.notes.retain(|(kind, v)| {
+            let line = note_line(kind, v);
+            match logged.iter().position(|l| *l == line) {
+                Some(i) => {
+                    logged.remove(i);
+                    false
+                }
+                None => true,
+            }
+        });
+    }
+
     pub fn misses(&self) -> u64 {
         self.beats.values().map(|b| b.stats.deadline_misses).sum()
     }
@@ -457,4 +530,60 @@ impl Monitor {
     pub fn score_inputs(&self, k: u64) -> Option<Score> {
         self.scores.get(k as usize).copied()
     }
+}
+
+/// The kinds of event the monitor notes from the samples.
+const NOTE_KINDS: [&str; 3] = ["alarm", "degraded_mode", "guard"];
+
+/// A note as one canonical line: its kind and fields, without its times.
+fn note_line(kind: &str, v: &serde_json::Value) -> String {
+    let mut m = v.as_object().cloned().unwrap_or_default();
+    m.insert("event".into(), kind.into());
+    serde_json::Value::Object(m).to_string()
+}
+
+/// The notes among `events`, as [`note_line`]s.
+fn logged_notes(events: &[serde_json::Value]) -> Vec<String> {
+    let mut v = Vec::new();
+    for e in events {
+        let Some(mut m) = e.as_object().cloned() else {
+            continue;
+        };
+        let kind = m.get("event").and_then(|k| k.as_str()).unwrap_or("");
+        if NOTE_KINDS.contains(&kind) {
+            m.remove("t_ns");
+            m.remove("flight_s");
+            v.push(serde_json::Value::Object(m).to_string());
+        }
+    }
+    v
+}
+
+fn new_trace(path: &Path) -> Result<TraceWriter<std::fs::File>> {
+    let f =
+        std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+    TraceWriter::new(f).with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// `trace.csv` as an earlier supervisor left it, cut after its last whole
+/// line, open for its next row; and how many rows it holds.
+fn resume_trace(path: &Path) -> Result<(TraceWriter<std::fs::File>, u64)> {
+    let text = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let whole = text.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
+    let lines = text[..whole].iter().filter(|&&b| b == b'\n').count() as u64;
+    let f = std::fs::OpenOptions::new()
+        .write(true)
+        .open(path)
+        .with_context(|| format!("cannot open {}", path.display()))?;
+    f.set_len(whole as u64)
+        .with_context(|| format!("cannot cut {}", path.display()))?;
+    if lines == 0 {
+        return Ok((new_trace(path)?, 0));
+    }
+    let mut f = f;
+    use std::io::Seek;
+    f.seek(std::io::SeekFrom::End(0))
+        .with_context(|| format!("cannot open {}", path.display()))?;
+    // the header is the first line
+    Ok((TraceWriter::resume(f), lines - 1))
 }

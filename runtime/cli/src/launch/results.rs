@@ -127,7 +127,7 @@ pub(super) fn clear_results(out: &Path) -> Result<()> {
             Err(e) => return Err(e).with_context(|| format!("cannot remove {}", p.display())),
         }
     }
-    for d in ["timing", "logs", "restore"] {
+    for d in ["timing", "logs", "restore", "spool"] {
         let dir = out.join(d);
         std::fs::create_dir_all(&dir)
             .with_context(|| format!("cannot create {}", dir.display()))?;

@@ -7,11 +7,8 @@ use anyhow::Result;
 use hoverguard_runtime::clock::monotonic_ns;
 pub use hoverguard_runtime::events::{EventLog, FlightClock};
 use hoverguard_runtime::group::{self, Exit};
-use hoverguard_runtime::restore::NodeRestore;
 use hoverguard_runtime::tick_in_force;
-use hoverguard_runtime::transport::{Subscriber, Transport};
 use hoverguard_runtime::Schedule;
-use hoverguard_schemas::{bulk_state_stream, state_stream, BulkSnapshot, NodeSnapshot};
 use hoverguard_services::graph::Graph;
 use hoverguard_services::scenario::{OnTimeout, RestartPolicy, Scenario, SupervisionConfig};
 use serde::Serialize;
@@ -49,144 +46,70 @@ impl Class {
     }
 }
 
-/// The last snapshots of every node, kept by the launcher so that they
-/// outlive the node.
-pub struct Snapshots {
-    subs: Vec<(&'static str, StateSub)>,
-    kept: BTreeMap<&'static str, VecDeque<(u64, Vec<u8>)>>,
+/// The resume ticks of the snapshots the keeper keeps, per node, oldest first.
+pub type KeptTicks = BTreeMap<String, Vec<u64>>;
+
+/// The latest kept snapshot of `node` that resumes at or before `tick`.
+fn at_or_before(kept: &KeptTicks, node: &str, tick: u64) -> Option<u64> {
+    kept.get(node)?.iter().rev().find(|r| **r <= tick).copied()
 }
 
-/// A node's snapshot stream, by the size of its state.
-enum StateSub {
-    Fixed(Subscriber<NodeSnapshot>),
-    Bulk(Subscriber<BulkSnapshot>),
-}
-
-/// Snapshots kept per node: enough to go back past a slow loop's release.
-const KEPT: usize = 32;
-/// Bulk snapshots kept (the tracker's, 0.8 MiB each, at 15 Hz): 0.5 s of them.
-const KEPT_BULK: usize = 8;
-
-/// Appends one snapshot to a node's queue of kept ones.
-fn keep(q: &mut VecDeque<(u64, Vec<u8>)>, resume_tick: u64, state: &[u8], cap: usize) {
-    // a redo after a restart publishes older ticks again: keep them in order
-    while q.back().is_some_and(|(r, _)| *r >= resume_tick) {
-        q.pop_back();
+/// What each node of `service` restores: (node, resume tick). Under `hold`
+/// the last snapshot. Under `wait` the one before it, so that the
+/// replacement redoes the last release: its samples may have died unread
+/// with the process. Then every node in the service goes back far enough
+/// to make again the sample in force at its in-service consumers' resume
+/// ticks.
+pub fn choose(
+    kept: &KeptTicks,
+    g: &Graph,
+    sched: &Schedule,
+    s: &Scenario,
+    service: &str,
+) -> Vec<(String, u64)> {
+    let nodes: Vec<usize> = (0..g.nodes.len())
+        .filter(|&i| g.nodes[i].service == service)
+        .collect();
+    let mut resume: BTreeMap<usize, Option<u64>> = BTreeMap::new();
+    for &i in &nodes {
+        let q = kept.get(g.nodes[i].name).filter(|q| !q.is_empty());
+        let pick = match (s.timing.on_timeout, q) {
+            (_, None) => None,
+            (OnTimeout::Hold, Some(q)) => q.last().copied(),
+            (OnTimeout::Wait, Some(q)) => q.iter().rev().nth(1).or(q.last()).copied(),
+        };
+        resume.insert(i, pick);
     }
-    q.push_back((resume_tick, state.to_vec()));
-    if q.len() > cap {
-        q.pop_front();
-    }
-}
-
-impl Snapshots {
-    pub fn new(t: &Transport, g: &Graph) -> Result<Self> {
-        let mut subs = Vec::new();
-        for n in &g.nodes {
-            let sub = if n.kind.bulk_state() {
-                let stream: &'static str = Box::leak(bulk_state_stream(n.name).into_boxed_str());
-                let buffer = hoverguard_schemas::limits_of(stream).subscriber_max_buffer;
-                StateSub::Bulk(t.subscriber_at::<BulkSnapshot>(stream, buffer)?)
-            } else {
-                let stream: &'static str = Box::leak(state_stream(n.name).into_boxed_str());
-                StateSub::Fixed(
-                    t.subscriber_at::<NodeSnapshot>(stream, hoverguard_schemas::STATE_BUFFER)?,
-                )
-            };
-            subs.push((n.name, sub));
-        }
-        Ok(Self {
-            subs,
-            kept: BTreeMap::new(),
-        })
-    }
-
-    pub fn poll(&mut self) -> Result<()> {
-        for (node, sub) in &mut self.subs {
-            let q = self.kept.entry(node).or_default();
-            // read in place: a bulk snapshot is copied once, into the queue
-            match sub {
-                StateSub::Fixed(sub) => sub.drain_with(|s| {
-                    let len = (s.len as usize).min(s.state.len());
-                    keep(q, s.resume_tick, &s.state[..len], KEPT)
-                })?,
-                StateSub::Bulk(sub) => sub.drain_with(|s| {
-                    let len = (s.len as usize).min(s.state.len());
-                    keep(q, s.resume_tick, &s.state[..len], KEPT_BULK)
-                })?,
-            };
-        }
-        Ok(())
-    }
-
-    /// The latest snapshot of `node` that resumes at or before `tick`.
-    fn at_or_before(&self, node: &str, tick: u64) -> Option<&(u64, Vec<u8>)> {
-        self.kept.get(node)?.iter().rev().find(|(r, _)| *r <= tick)
-    }
-
-    /// What each node of `service` restores. Under `hold` the last snapshot.
-    /// Under `wait` the one before it, so that the replacement redoes the
-    /// last release: its samples may have died unread with the process.
-    /// Then every node in the service goes back far enough to make again the
-    /// sample in force at its in-service consumers' resume ticks.
-    pub fn choose(
-        &self,
-        g: &Graph,
-        sched: &Schedule,
-        s: &Scenario,
-        service: &str,
-    ) -> Vec<NodeRestore> {
-        let nodes: Vec<usize> = (0..g.nodes.len())
-            .filter(|&i| g.nodes[i].service == service)
-            .collect();
-        let mut resume: BTreeMap<usize, Option<u64>> = BTreeMap::new();
-        for &i in &nodes {
-            let q = self.kept.get(g.nodes[i].name);
-            let pick = match (s.timing.on_timeout, q) {
-                (_, None) => None,
-                (OnTimeout::Hold, Some(q)) => q.back().map(|(r, _)| *r),
-                (OnTimeout::Wait, Some(q)) => q.iter().rev().nth(1).or(q.back()).map(|(r, _)| *r),
-            };
-            resume.insert(i, pick);
-        }
-        if s.timing.on_timeout == OnTimeout::Wait {
-            loop {
-                let mut changed = false;
-                for e in g.edges() {
-                    if !(nodes.contains(&e.producer) && nodes.contains(&e.consumer)) {
-                        continue;
-                    }
-                    let p = &g.nodes[e.producer];
-                    let Ok(id) = sched.id(p.name) else { continue };
-                    let c_resume = resume[&e.consumer].unwrap_or(0);
-                    let need = tick_in_force(sched, id, p.lead_ticks, c_resume);
-                    if let Some(r) = resume[&e.producer] {
-                        if r > need {
-                            let back = self.at_or_before(p.name, need).map(|(r, _)| *r);
-                            resume.insert(e.producer, back);
-                            changed = true;
-                        }
-                    }
+    if s.timing.on_timeout == OnTimeout::Wait {
+        loop {
+            let mut changed = false;
+            for e in g.edges() {
+                if !(nodes.contains(&e.producer) && nodes.contains(&e.consumer)) {
+                    continue;
                 }
-                if !changed {
-                    break;
+                let p = &g.nodes[e.producer];
+                let Ok(id) = sched.id(p.name) else { continue };
+                let c_resume = resume[&e.consumer].unwrap_or(0);
+                let need = tick_in_force(sched, id, p.lead_ticks, c_resume);
+                if let Some(r) = resume[&e.producer] {
+                    if r > need {
+                        resume.insert(e.producer, at_or_before(kept, p.name, need));
+                        changed = true;
+                    }
                 }
             }
+            if !changed {
+                break;
+            }
         }
-        nodes
-            .iter()
-            .filter_map(|&i| {
-                let name = g.nodes[i].name;
-                let r = resume[&i]?;
-                let (r, state) = self.at_or_before(name, r)?;
-                Some(NodeRestore {
-                    node: name.to_string(),
-                    resume_tick: *r,
-                    state: state.clone(),
-                })
-            })
-            .collect()
     }
+    nodes
+        .iter()
+        .filter_map(|&i| {
+            let name = g.nodes[i].name;
+            Some((name.to_string(), resume[&i]?))
+        })
+        .collect()
 }
 
 /// Where one service stands.
@@ -293,6 +216,64 @@ impl Supervisor {
         }
     }
 
+    /// Takes up a flight an earlier supervisor left: the counts, each
+    /// service's incarnation, restarts within the window and phase, from
+    /// the events it logged; `taken`: the exits it took, a clean one a
+    /// service that completed unless it runs again (`running`).
+    pub fn adopt(&mut self, logged: &[Value], taken: &[Exit], running: &[String]) {
+        let now = monotonic_ns();
+        for v in logged {
+            let at = v["t_ns"].as_u64().unwrap_or(now);
+            let Some(i) =
+                (v["service"].as_str()).and_then(|n| self.svcs.iter().position(|s| s.name == n))
+            else {
+                continue;
+            };
+            let c = &mut self.counts;
+            let svc = &mut self.svcs[i];
+            match v["event"].as_str().unwrap_or("") {
+                "failure" => {
+                    c.failures += 1;
+                    // due at once if its restart was not made
+                    svc.phase = Phase::Down {
+                        died_ns: at,
+                        at_ns: now,
+                    };
+                }
+                "restart" => {
+                    c.restarts += 1;
+                    svc.incarnation = v["incarnation"].as_u64().unwrap_or(0) as u32;
+                    svc.restarts.push_back(at);
+                    svc.spawned_ns = now;
+                    let died_ns = match svc.phase {
+                        Phase::Down { died_ns, .. } => died_ns,
+                        _ => at,
+                    };
+                    svc.phase = Phase::Joining { died_ns };
+                }
+                "rejoined" => {
+                    c.recoveries += 1;
+                    c.restart_ms.extend(v["restart_ms"].as_f64());
+                    svc.phase = Phase::Running;
+                }
+                "stall" => c.stalls_killed += 1,
+                "gave_up" => {
+                    c.given_up += 1;
+                    svc.phase = Phase::GivenUp;
+                }
+                _ => {}
+            }
+        }
+        for svc in &mut self.svcs {
+            let last = taken.iter().rev().find(|e| e.name == svc.name);
+            let ended_clean = last.is_some_and(|e| e.code() == Some(0));
+            let runs = running.iter().any(|r| r == svc.name);
+            if ended_clean && !runs && matches!(svc.phase, Phase::Running) {
+                svc.phase = Phase::Completed;
+            }
+        }
+    }
+
     /// Every service has completed its flight.
     pub fn all_completed(&self) -> bool {
         self.svcs
@@ -333,6 +314,7 @@ impl Supervisor {
     /// Handles one member's end; an error when the group must stop.
     pub fn on_exit(&mut self, e: &Exit, mon: &Monitor) -> Result<(), GiveUp> {
         let now = monotonic_ns();
+        let died = e.reaped_ns.min(now);
         let Some(i) = self.svcs.iter().position(|s| s.name == e.name) else {
             return Ok(());
         };
@@ -384,7 +366,9 @@ impl Supervisor {
                 "signal": e.signal(),
                 "exit": e.describe(),
                 // the last sign of life → detection: an upper bound of the detection latency
-                "detection_latency_ms": last_beat.map(|b| now.saturating_sub(b) as f64 / 1e6),
+                "detection_latency_ms": last_beat.map(|b| died.saturating_sub(b) as f64 / 1e6),
+                // reaped by the keeper, before this supervisor saw it if detached
+                "reaped_ms_before": now.saturating_sub(died) as f64 / 1e6,
             }),
         );
         for s in &streams {
@@ -436,9 +420,10 @@ impl Supervisor {
             ));
         }
         let delay_ms = cfg.backoff_ms(svc.restarts.len() as u32 + 1);
+        // the back-off counts from the death: one seen late is due sooner
         svc.phase = Phase::Down {
-            died_ns: now,
-            at_ns: now + delay_ms * 1_000_000,
+            died_ns: died,
+            at_ns: died + delay_ms * 1_000_000,
         };
         let inc = svc.incarnation + 1;
         self.events.emit(
@@ -541,7 +526,7 @@ impl Supervisor {
         &mut self,
         r: &Restart,
         pid: u32,
-        restore: &[NodeRestore],
+        restore: &[(String, u64, usize)],
         cleaned: usize,
         (clean_ms, prep_ms): (f64, f64),
     ) {
@@ -553,7 +538,7 @@ impl Supervisor {
         }
         let nodes: Vec<Value> = restore
             .iter()
-            .map(|n| json!({"node": n.node, "resume_tick": n.resume_tick, "bytes": n.state.len()}))
+            .map(|(node, tick, bytes)| json!({"node": node, "resume_tick": tick, "bytes": bytes}))
             .collect();
         self.events.emit(
             "restart",

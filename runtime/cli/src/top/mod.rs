@@ -87,7 +87,7 @@ fn quit_pressed(every: Duration) -> Result<bool> {
 
 /// The registry of flight `run`, or of the only one flying.
 fn pick(run: Option<&str>) -> Result<Value> {
-    let all = crate::launch::flights::flights();
+    let all = crate::launch::flights();
     let names = || {
         let v: Vec<&str> = all.iter().filter_map(|f| f["run"].as_str()).collect();
         if v.is_empty() {
