@@ -168,6 +168,49 @@ pub fn children_of(ppid: u32) -> Vec<(u32, String, char)> {
     v
 }
 
+/// Checks that `pid` is the process a supervisor was told: a live child of
+/// `parent` whose command line holds each of `args` as one argument. Held
+/// by a pidfd across the check, so a pid reused meanwhile cannot pass.
+pub fn identify(pid: u32, parent: u32, args: &[&str]) -> Result<(), String> {
+    use rustix::process::{pidfd_open, PidfdFlags};
+    let p = Pid::from_raw(pid as i32).ok_or_else(|| format!("pid {pid} is no process"))?;
+    let fd = pidfd_open(p, PidfdFlags::empty()).map_err(|e| format!("pid {pid}: {e}"))?;
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    let ppid = stat
+        .rfind(')')
+        .and_then(|b| stat.get(b + 2..))
+        .and_then(|rest| rest.split(' ').nth(1))
+        .and_then(|p| p.parse::<u32>().ok());
+    if ppid != Some(parent) {
+        return Err(format!(
+            "pid {pid} is not a child of {parent} (parent {ppid:?})"
+        ));
+    }
+    let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
+    let argv: Vec<&[u8]> = cmdline.split(|&b| b == 0).collect();
+    for a in args {
+        if !argv
+            .iter()
+            .any(|x| *x == a.as_bytes() || x.ends_with(format!("/{a}").as_bytes()))
+        {
+            return Err(format!("pid {pid}'s command line has no `{a}`"));
+        }
+    }
+    // a pidfd turns readable when its process ends: still the same one
+    let mut fds = [rustix::event::PollFd::new(
+        &fd,
+        rustix::event::PollFlags::IN,
+    )];
+    let zero = rustix::event::Timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    match rustix::event::poll(&mut fds, Some(&zero)) {
+        Ok(0) => Ok(()),
+        _ => Err(format!("pid {pid} ended while it was checked")),
+    }
+}
+
 /// The keeper of launcher `launcher` (its one live `runtime` child), whose
 /// children are the flight's services.
 pub fn keeper_of(launcher: u32) -> Option<u32> {
@@ -465,6 +508,22 @@ pub fn live_node_names(config: &Config) -> Vec<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_process_is_identified_by_parent_and_arguments() {
+        let mut c = Command::new("sleep").arg("5").spawn().unwrap();
+        let me = std::process::id();
+        let ok = identify(c.id(), me, &["sleep", "5"]);
+        let wrong_arg = identify(c.id(), me, &["sleep", "6"]);
+        let wrong_parent = identify(c.id(), 1, &["sleep"]);
+        let _ = c.kill();
+        let _ = c.wait();
+        let gone = identify(c.id(), me, &["sleep"]);
+        assert_eq!(ok, Ok(()));
+        assert!(wrong_arg.is_err_and(|e| e.contains("`6`")));
+        assert!(wrong_parent.is_err_and(|e| e.contains("not a child of 1")));
+        assert!(gone.is_err());
+    }
 
     #[test]
     fn a_child_is_seen_from_outside_by_name_and_state() {

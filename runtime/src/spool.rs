@@ -153,19 +153,20 @@ impl<T: Sample> SpoolReader<T> {
         f.read_to_end(&mut self.tail).map_err(io)?;
         let size = std::mem::size_of::<T>();
         let whole = self.tail.len() / size * size;
+        let mut taken = 0;
+        let mut refused = None;
         for rec in self.tail[..whole].chunks_exact(size) {
+            taken += size;
             let v: T = bytemuck::pod_read_unaligned(rec);
             let h = *v.header();
             if h.schema_version != self.version {
-                return Err(SpoolError::Transport {
-                    stream: T::NAME.to_string(),
-                    source: TransportError::SampleVersion {
-                        stream: T::NAME,
-                        tick: h.tick,
-                        got: h.schema_version,
-                        want: self.version,
-                    },
+                refused = Some(TransportError::SampleVersion {
+                    stream: T::NAME,
+                    tick: h.tick,
+                    got: h.schema_version,
+                    want: self.version,
                 });
+                break;
             }
             if h.checksum != hoverguard_schemas::checksum(&v) {
                 self.corrupt += 1;
@@ -173,7 +174,82 @@ impl<T: Sample> SpoolReader<T> {
             }
             out.push(v);
         }
-        self.tail.drain(..whole);
-        Ok(())
+        // each record is read once, the refused one too
+        self.tail.drain(..taken);
+        match refused {
+            Some(source) => Err(SpoolError::Transport {
+                stream: T::NAME.to_string(),
+                source,
+            }),
+            None => Ok(()),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hoverguard_schemas::{checksum, SCHEMA_VERSION};
+
+    fn truth(tick: u64, version: u32) -> PlantTruth {
+        let mut v = PlantTruth {
+            z: tick as f64 / 100.0,
+            ..Default::default()
+        };
+        v.header.tick = tick;
+        v.header.schema_version = version;
+        v.header.checksum = checksum(&v);
+        v
+    }
+
+    #[test]
+    fn a_reader_takes_whole_records_drops_corrupt_ones_and_refuses_another_version() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = spool_path(dir.path(), PlantTruth::NAME);
+        assert!(path.ends_with("spool/truth.bin"));
+        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        let mut corrupt = truth(1, SCHEMA_VERSION);
+        corrupt.z += 1.0;
+        let mut bytes = Vec::new();
+        for v in [truth(0, SCHEMA_VERSION), corrupt, truth(2, SCHEMA_VERSION)] {
+            bytes.extend_from_slice(bytemuck::bytes_of(&v));
+        }
+        let cut = bytemuck::bytes_of(&truth(3, SCHEMA_VERSION)).to_vec();
+        // the next record half written: it waits for its other half
+        bytes.extend_from_slice(&cut[..20]);
+        std::fs::write(&path, &bytes).unwrap();
+        let mut r = SpoolReader::<PlantTruth>::new(dir.path(), SCHEMA_VERSION);
+        let mut got = Vec::new();
+        r.drain(&mut got).unwrap();
+        assert_eq!(
+            got.iter().map(|v| v.header.tick).collect::<Vec<_>>(),
+            [0, 2]
+        );
+        assert_eq!(r.corrupt, 1);
+        let mut f = std::fs::OpenOptions::new()
+            .append(true)
+            .open(&path)
+            .unwrap();
+        f.write_all(&cut[20..]).unwrap();
+        f.write_all(bytemuck::bytes_of(&truth(4, SCHEMA_VERSION + 1)))
+            .unwrap();
+        got.clear();
+        let e = r.drain(&mut got).unwrap_err();
+        assert_eq!(got.iter().map(|v| v.header.tick).collect::<Vec<_>>(), [3]);
+        assert!(
+            format!("{:?}", e).contains("SampleVersion"),
+            "another version is refused: {e:?}"
+        );
+    }
+
+    #[test]
+    fn a_spool_not_yet_made_reads_as_empty_and_an_unknown_stream_is_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut r = SpoolReader::<PlantTruth>::new(dir.path(), SCHEMA_VERSION);
+        let mut got = Vec::new();
+        r.drain(&mut got).unwrap();
+        assert!(got.is_empty());
+        let e = SpoolError::Unknown("bulk/frame".into()).to_string();
+        assert!(e.contains("`bulk/frame`"), "{e}");
     }
 }

@@ -22,6 +22,7 @@ use hoverguard_services::flight::graph_of;
 use hoverguard_services::graph::Graph;
 use hoverguard_services::scenario::Scenario;
 use serde_json::{json, Value};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 /// Adopts flight `run` in the foreground; its exit code, as `launch`'s.
@@ -99,11 +100,13 @@ impl<'a> Launch<'a> {
             Err(KeeperError::Refused(why)) => return Err(Usage(format!("RUN {run}: {why}")).into()),
             r => r?,
         };
-        let running: Vec<String> = (keeper.pids()?.into_iter())
+        let pids: Vec<(String, u32)> = (keeper.pids()?.into_iter())
             .filter(|(_, _, running)| *running)
-            .map(|(n, _, _)| n)
+            .map(|(n, p, _)| (n, p))
             .collect();
         let space = RunSpace::open(&run)?;
+        check_services(&pids, keeper_pid, &run, &space)?;
+        let running: Vec<String> = pids.iter().map(|(n, _)| n.clone()).collect();
         // a dead launcher's ports hold their slots until removed
         let cleaned = group::remove_dead_nodes_named(space.config(), "hoverguard.launcher");
         let transport = Transport::new("hoverguard.launcher", &space, SCHEMA_VERSION)?;
@@ -149,7 +152,8 @@ impl<'a> Launch<'a> {
         l.sup.events.emit(
             "attached",
             json!({"supervisor_pid": std::process::id(), "trace_rows_before": written,
-                   "exits_before": l.exits.len(), "dead_nodes_cleaned": cleaned}),
+                   "exits_before": l.exits.len(), "dead_nodes_cleaned": cleaned,
+                   "services_checked": pids.iter().cloned().collect::<BTreeMap<_, _>>()}),
         );
         if !a.json {
             eprintln!(
@@ -161,4 +165,31 @@ impl<'a> Launch<'a> {
         }
         Ok(l)
     }
+}
+
+/// Each running service the keeper names is that service: its keeper's
+/// child, running its binary for this run (through a pidfd), with a live
+/// iceoryx2 node. A flight whose processes are not what its keeper says is
+/// not adopted.
+fn check_services(pids: &[(String, u32)], keeper: u32, run: &str, space: &RunSpace) -> Result<()> {
+    let t0 = std::time::Instant::now();
+    for (name, pid) in pids {
+        group::identify(*pid, keeper, &[name, "--run", run])
+            .map_err(|why| anyhow!("service `{name}` of run {run}: {why}; not adopted"))?;
+        let prefix = format!("hoverguard.{name}.");
+        let has_node = || {
+            let nodes = group::live_node_names(space.config());
+            nodes.iter().any(|n| n.starts_with(&prefix))
+        };
+        // a replacement spawned just before the launcher left sets up still
+        while !has_node() && t0.elapsed() < std::time::Duration::from_secs(2) {
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+        if !has_node() {
+            return Err(anyhow!(
+                "service `{name}` (pid {pid}) of run {run} has no live iceoryx2 node; not adopted"
+            ));
+        }
+    }
+    Ok(())
 }

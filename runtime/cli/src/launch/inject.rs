@@ -382,4 +382,57 @@ mod tests {
             assert_eq!(got, want, "`{k}`");
         }
     }
+
+    #[test]
+    fn an_adopting_supervisor_skips_what_fell_due_while_none_was_attached() {
+        #[derive(serde::Deserialize)]
+        struct List {
+            faults: Vec<Fault>,
+        }
+        let l: List = toml::from_str(
+            r#"
+[[faults]]
+target = "ftc_control"
+kind = "kill"
+at = 2.0
+
+[[faults]]
+target = "plant"
+kind = "kill"
+at = 4.0
+
+[[faults]]
+target = "sensors"
+kind = "kill"
+at = 9.0
+"#,
+        )
+        .unwrap();
+        let mut s = Scenario::load("bebop-hover").unwrap();
+        s.faults = l.faults;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("events.jsonl");
+        let clock = hoverguard_runtime::events::FlightClock {
+            epoch_ns: 0,
+            scale: 1,
+        };
+        let mut ev = EventLog::create(&path, clock).unwrap();
+        let mut inj = Injector::new(&s, 0);
+        // the earlier supervisor injected the first; the second fell due detached
+        let logged = [json!({"event": "fault_injected", "fault": 0, "kind": "kill"})];
+        inj.skip_past(5.0, &logged, &mut ev);
+        let text = std::fs::read_to_string(&path).unwrap();
+        let lines: Vec<serde_json::Value> = text
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert_eq!(lines.len(), 1, "{text}");
+        assert_eq!(
+            (lines[0]["event"].as_str(), lines[0]["fault"].as_u64()),
+            (Some("fault_skipped"), Some(1))
+        );
+        // the one still ahead stays to be injected
+        assert_eq!(inj.actions.len(), 1);
+        assert_eq!(inj.actions[0].t_s, 9.0);
+    }
 }

@@ -632,3 +632,68 @@ impl Supervisor {
 pub fn clean_dead(space: &hoverguard_runtime::space::RunSpace, service: &str) -> usize {
     group::remove_dead_nodes_named(space.config(), &format!("hoverguard.{service}."))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hoverguard_services::flight::graph_of;
+    use std::os::unix::process::ExitStatusExt;
+
+    fn supervisor(dir: &std::path::Path) -> Supervisor {
+        let s = Scenario::load("bebop-hover").unwrap();
+        let clock = FlightClock {
+            epoch_ns: 0,
+            scale: 1,
+        };
+        let events = EventLog::create(&dir.join("events.jsonl"), clock).unwrap();
+        Supervisor::new(&graph_of(&s), &s, 0, events)
+    }
+
+    fn exit(name: &str, raw: i32) -> Exit {
+        Exit {
+            name: name.into(),
+            pid: 7,
+            status: std::process::ExitStatus::from_raw(raw),
+            sent: None,
+            reaped_ns: 1,
+        }
+    }
+
+    #[test]
+    fn an_adopting_supervisor_takes_up_counts_incarnations_and_phases_from_the_events() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut sup = supervisor(dir.path());
+        let ev = |v: Value| v;
+        let logged = [
+            ev(json!({"event": "failure", "service": "ftc_control", "t_ns": 10})),
+            ev(json!({"event": "restart", "service": "ftc_control", "incarnation": 1, "t_ns": 20})),
+            ev(json!({"event": "rejoined", "service": "ftc_control", "restart_ms": 80.5})),
+            // its restart not yet made when the supervisor left
+            ev(json!({"event": "failure", "service": "sensors", "t_ns": 30})),
+            ev(json!({"event": "alarm", "tick": 5})),
+        ];
+        // the plant ended cleanly and is not running again
+        let running =
+            ["ftc_control", "sensors", "slam_bridge", "fault_detection"].map(String::from);
+        sup.adopt(&logged, &[exit("plant", 0)], &running);
+        let c = &sup.counts;
+        assert_eq!((c.failures, c.restarts, c.recoveries), (2, 1, 1));
+        assert_eq!(c.restart_ms, [80.5]);
+        let svc = |n: &str| sup.svcs.iter().find(|s| s.name == n).unwrap();
+        assert_eq!(svc("ftc_control").incarnation, 1);
+        assert_eq!(svc("ftc_control").restarts.len(), 1);
+        assert!(matches!(svc("ftc_control").phase, Phase::Running));
+        assert!(matches!(
+            svc("sensors").phase,
+            Phase::Down { died_ns: 30, .. }
+        ));
+        assert!(matches!(svc("plant").phase, Phase::Completed));
+        assert!(matches!(svc("slam_bridge").phase, Phase::Running));
+        assert!(sup.restarting());
+        // the restart left undone is due at once
+        assert_eq!(
+            sup.due().iter().map(|r| r.service).collect::<Vec<_>>(),
+            ["sensors"]
+        );
+    }
+}
