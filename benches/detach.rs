@@ -2,14 +2,18 @@
 //! an unbroken flight of the same build: per round, one default flight
 //! (`bebop-hover`, FTC1, real-time settings where permitted) flown whole, and
 //! one whose launcher is SIGKILLed `HOVERGUARD_DETACH_AT_S` (7) s into it, so
-//! that its keeper flies the rest alone. `HOVERGUARD_DETACH_S` (20) s
+//! that its keeper flies on alone, and which `runtime attach` adopts
+//! `HOVERGUARD_DETACH_FOR_S` (5.5) s later. `HOVERGUARD_DETACH_S` (20) s
 //! flights, `HOVERGUARD_DETACH_ROUNDS` (3) rounds, the two kinds alternating.
 //!
 //! For each flight it reads every service's own `timing/<service>.json`
 //! (the services write their timing themselves, so it covers a detached
 //! flight whole): deadline misses, those at or after the detach, the worst
-//! wake-up lateness and the inner loop's p99. Prints a row per flight and
-//! writes target/bench-detach.json. It asserts nothing.
+//! wake-up lateness and the inner loop's p99; the guest's steal time over
+//! the flight (`/proc/stat`, each CPU), the host's share of the tails; and,
+//! for an adopted flight, attach's exit and whether its `trace.csv` is the
+//! unbroken flight's byte for byte. Prints a row per flight and writes
+//! target/bench-detach.json. It asserts nothing.
 //!
 //! `cargo bench --bench detach`.
 
@@ -36,9 +40,32 @@ fn registry(bin: &Path, out: &Path) -> Option<Value> {
         .cloned()
 }
 
-/// One flight; with `detach_at_s`, its launcher is SIGKILLed then and the
-/// bench waits for the keeper to end the flight.
-fn fly(bin: &Path, out: &Path, duration_s: f64, detach_at_s: Option<f64>) -> Value {
+/// Steal time of each CPU so far [ms], from `/proc/stat` (USER_HZ ticks).
+fn steal_ms() -> Vec<f64> {
+    let stat = std::fs::read_to_string("/proc/stat").unwrap_or_default();
+    stat.lines()
+        .filter(|l| l.starts_with("cpu") && l.as_bytes().get(3).is_some_and(u8::is_ascii_digit))
+        .map(|l| {
+            l.split_whitespace()
+                .nth(8)
+                .and_then(|v| v.parse::<f64>().ok())
+                .unwrap_or(0.0)
+                * 10.0
+        })
+        .collect()
+}
+
+/// One flight; with `detach`, (at, for): its launcher is SIGKILLed at
+/// flight time `at`, and `runtime attach` adopts it `for` seconds later.
+fn fly(bin: &Path, out: &Path, duration_s: f64, detach: Option<(f64, f64)>) -> Value {
+    let steal0 = steal_ms();
+    let mut v = fly_once(bin, out, duration_s, detach);
+    let stolen: Vec<f64> = steal_ms().iter().zip(&steal0).map(|(a, b)| a - b).collect();
+    v["steal_ms"] = json!(stolen);
+    v
+}
+
+fn fly_once(bin: &Path, out: &Path, duration_s: f64, detach: Option<(f64, f64)>) -> Value {
     let _ = std::fs::remove_dir_all(out);
     std::fs::create_dir_all(out).expect("out");
     let duration = duration_s.to_string();
@@ -60,15 +87,18 @@ fn fly(bin: &Path, out: &Path, duration_s: f64, detach_at_s: Option<f64>) -> Val
         .stderr(Stdio::null())
         .spawn()
         .expect("runtime launch");
-    let Some(at) = detach_at_s else {
+    let Some((at, alone_s)) = detach else {
         let _ = child.wait();
         return timing(out, None);
     };
     let t0 = Instant::now();
-    let keeper = loop {
+    let (keeper, run) = loop {
         match registry(bin, out) {
             Some(f) if f["flight_s"].as_f64().is_some_and(|t| t >= at) => {
-                break f["keeper_pid"].as_u64().unwrap_or(0) as u32
+                break (
+                    f["keeper_pid"].as_u64().unwrap_or(0) as u32,
+                    f["run"].as_str().unwrap_or("").to_string(),
+                )
             }
             _ if t0.elapsed() > Duration::from_secs_f64(at + 10.0) => {
                 let _ = child.kill();
@@ -79,12 +109,23 @@ fn fly(bin: &Path, out: &Path, duration_s: f64, detach_at_s: Option<f64>) -> Val
     };
     let _ = child.kill();
     let _ = child.wait();
+    std::thread::sleep(Duration::from_secs_f64(alone_s));
+    let attach = Command::new(bin)
+        .args(["attach", &run, "--json"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .ok()
+        .and_then(|s| s.code());
     while Path::new(&format!("/proc/{keeper}")).exists()
         && t0.elapsed() < Duration::from_secs_f64(duration_s + 20.0)
     {
         std::thread::sleep(Duration::from_millis(50));
     }
-    timing(out, Some(at))
+    let mut v = timing(out, Some(at));
+    v["attach_exit"] = json!(attach);
+    v["detached_s"] = json!(alone_s);
+    v
 }
 
 /// Misses (all, and at or after `from_s`), worst lateness, inner p99.
@@ -145,15 +186,17 @@ fn main() {
     let rounds = env_f64("HOVERGUARD_DETACH_ROUNDS", 3.0) as u64;
     let duration = env_f64("HOVERGUARD_DETACH_S", 20.0);
     let at = env_f64("HOVERGUARD_DETACH_AT_S", 7.0);
+    let alone = env_f64("HOVERGUARD_DETACH_FOR_S", 5.5);
     let bin = PathBuf::from(env!("CARGO_BIN_EXE_runtime"));
     let base = Path::new(env!("CARGO_TARGET_TMPDIR")).join("bench-detach");
     let bar = indicatif::ProgressBar::new(rounds * 2);
     let mut rows = Vec::new();
+    let mut whole_trace = Vec::new();
     for r in 0..rounds {
-        for detach in [None, Some(at)] {
+        for detach in [None, Some((at, alone))] {
             bar.set_message(match detach {
                 None => "an unbroken flight",
-                Some(_) => "a flight whose launcher is SIGKILLed",
+                Some(_) => "a flight whose launcher is SIGKILLed, then attached",
             });
             let out = base.join(format!(
                 "round-{r}-{}",
@@ -161,20 +204,38 @@ fn main() {
             ));
             let mut v = fly(&bin, &out, duration, detach);
             v["round"] = r.into();
+            let trace = std::fs::read(out.join("trace.csv")).unwrap_or_default();
+            match detach {
+                None => whole_trace = trace,
+                Some(_) => {
+                    v["trace_equals_whole"] = json!(!trace.is_empty() && trace == whole_trace)
+                }
+            }
             rows.push(v);
             let _ = std::fs::remove_dir_all(&out);
             bar.inc(1);
         }
     }
     bar.finish_and_clear();
-    println!("deadlines with and without a launcher: {rounds} rounds of {duration} s flights, the launcher SIGKILLed at {at} s in the second of each");
+    println!("deadlines with and without a launcher: {rounds} rounds of {duration} s flights, the launcher SIGKILLed at {at} s in the second of each, attached {alone} s later");
     println!(
-        "  {:<5} {:<10} {:>7} {:>16} {:>14} {:>12}",
-        "round", "flight", "misses", "after detach", "worst late µs", "inner p99 µs"
+        "  {:<5} {:<10} {:>7} {:>16} {:>14} {:>12} {:>10} {:>8} {:>12}",
+        "round",
+        "flight",
+        "misses",
+        "after detach",
+        "worst late µs",
+        "inner p99 µs",
+        "steal ms",
+        "attach",
+        "trace = whole"
     );
     for v in &rows {
+        let steal: f64 = (v["steal_ms"].as_array().into_iter().flatten())
+            .filter_map(Value::as_f64)
+            .sum();
         println!(
-            "  {:<5} {:<10} {:>7} {:>16} {:>14.1} {:>12.1}",
+            "  {:<5} {:<10} {:>7} {:>16} {:>14.1} {:>12.1} {:>10.0} {:>8} {:>12}",
             v["round"],
             if v["detach_at_s"].is_null() {
                 "whole"
@@ -187,10 +248,17 @@ fn main() {
                 .map_or("—".into(), |n| n.to_string()),
             v["worst_lateness_us"].as_f64().unwrap_or(f64::NAN),
             v["inner_p99_us"].as_f64().unwrap_or(f64::NAN),
+            steal,
+            v["attach_exit"]
+                .as_i64()
+                .map_or("—".into(), |c| format!("exit {c}")),
+            v["trace_equals_whole"]
+                .as_bool()
+                .map_or("—", |b| if b { "yes" } else { "NO" }),
         );
     }
-    let report =
-        json!({"rounds": rounds, "duration_s": duration, "detach_at_s": at, "flights": rows});
+    let report = json!({"rounds": rounds, "duration_s": duration, "detach_at_s": at,
+        "detached_s": alone, "flights": rows});
     let f = Path::new(env!("CARGO_TARGET_TMPDIR")).join("../bench-detach.json");
     let _ = std::fs::write(&f, serde_json::to_string_pretty(&report).unwrap());
 }

@@ -95,18 +95,21 @@ impl<T: Sample> Subscriber<T> {
         self.last.as_ref().map_or(&self.fallback, |s| s.payload())
     }
 
+    /// The next sample in the queue, unchecked.
+    fn receive_raw(&mut self) -> Result<Option<IoxSample<T>>, TransportError> {
+        self.subscriber
+            .receive()
+            .map_err(|e| TransportError::Receive {
+                stream: self.stream,
+                what: "receive",
+                source: e.into(),
+            })
+    }
+
     /// The next received sample, if any, still in shared memory.
     fn receive_one(&mut self) -> Result<Option<IoxSample<T>>, TransportError> {
         loop {
-            let Some(s) = self
-                .subscriber
-                .receive()
-                .map_err(|e| TransportError::Receive {
-                    stream: self.stream,
-                    what: "receive",
-                    source: e.into(),
-                })?
-            else {
+            let Some(s) = self.receive_raw()? else {
                 return Ok(None);
             };
             let h = *s.payload().header();
@@ -394,15 +397,7 @@ impl<T: Sample> Subscriber<T> {
     pub fn drain_raw(&mut self, mut f: impl FnMut(&T)) -> Result<usize, TransportError> {
         let _ = self.listener.try_wait(|_| {});
         let mut n = 0;
-        while let Some(s) = self
-            .subscriber
-            .receive()
-            .map_err(|e| TransportError::Receive {
-                stream: self.stream,
-                what: "receive",
-                source: e.into(),
-            })?
-        {
+        while let Some(s) = self.receive_raw()? {
             f(s.payload());
             n += 1;
         }

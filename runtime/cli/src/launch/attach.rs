@@ -4,7 +4,7 @@
 //! are those of an unbroken run, and then supervises and reports as
 //! `launch` does.
 
-use super::flight::{service_args, Io, Launch, LaunchArgs, SetUp};
+use super::flight::{Io, Launch, LaunchArgs, SetUp};
 use super::inject::Injector;
 use super::keep::registry_of;
 use super::monitor::Monitor;
@@ -130,22 +130,12 @@ impl<'a> Launch<'a> {
             run: run.clone(),
             space,
         };
-        let mut l = Self {
-            a,
-            sched: graph.schedule(s),
-            services: graph.stop_order(s),
-            graph,
-            service_args: service_args(a, &setup, clock.epoch_ns),
-            setup,
-            io: Some(Io {
-                mon,
-                _transport: transport,
-            }),
-            sup,
-            keeper: Some(keeper),
-            clock,
-            exits: taken,
+        let io = Io {
+            mon,
+            _transport: transport,
         };
+        let mut l = Self::assemble(a, graph, setup, io, sup, keeper, clock);
+        l.exits = taken;
         l.send_status(true);
         let written = l.io().mon.written;
         let at_s = clock.flight_s(monotonic_ns());

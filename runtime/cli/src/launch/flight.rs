@@ -188,7 +188,6 @@ impl<'a> Launch<'a> {
     /// The monitor, the supervisor and the services, started on one epoch.
     fn start(a: &'a LaunchArgs, graph: Graph, setup: SetUp) -> Result<Self> {
         let (s, out) = (&a.scenario, &a.out);
-        let sched = graph.schedule(s);
         let transport = Transport::new("hoverguard.launcher", &setup.space, SCHEMA_VERSION)?;
         let mon = Monitor::new(&transport, &graph, s, out, None)?;
         let epoch_ns = monotonic_ns() + s.timing.startup_ms * 1_000_000;
@@ -217,22 +216,11 @@ impl<'a> Launch<'a> {
             lock_fd,
             setup.dma_held,
         )?;
-        let mut l = Self {
-            a,
-            graph,
-            sched,
-            services,
-            setup,
-            io: Some(Io {
-                mon,
-                _transport: transport,
-            }),
-            sup,
-            keeper: Some(keeper),
-            service_args,
-            clock,
-            exits: Vec::new(),
+        let io = Io {
+            mon,
+            _transport: transport,
         };
+        let mut l = Self::assemble(a, graph, setup, io, sup, keeper, clock);
         l.send_status(true);
         // start in chain order: the plant first
         for spec in specs {
@@ -247,6 +235,32 @@ impl<'a> Launch<'a> {
         }
         l.announce();
         Ok(l)
+    }
+
+    /// A launch of its parts; the services of `graph`, in its stop order.
+    pub(super) fn assemble(
+        a: &'a LaunchArgs,
+        graph: Graph,
+        setup: SetUp,
+        io: Io,
+        sup: Supervisor,
+        keeper: KeeperClient,
+        clock: FlightClock,
+    ) -> Self {
+        let s = &a.scenario;
+        Self {
+            a,
+            sched: graph.schedule(s),
+            services: graph.stop_order(s),
+            graph,
+            service_args: service_args(a, &setup, clock.epoch_ns),
+            setup,
+            io: Some(io),
+            sup,
+            keeper: Some(keeper),
+            clock,
+            exits: Vec::new(),
+        }
     }
 
     /// Flies to the end: detached, or torn down and reported.
