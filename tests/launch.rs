@@ -1148,8 +1148,13 @@ fn a_flight_whose_launcher_was_killed_is_attached_and_loses_nothing() {
         b.len()
     );
     assert!(a == b, "trace.csv differs from the lockstep run's");
-    let lockstep: Value = serde_json::from_slice(&sim.stdout).unwrap();
-    assert_eq!(s["flight"]["controllers"], lockstep["controllers"]);
+    // the flight's summary is the lockstep run's, its time apart
+    let mut lockstep: Value = serde_json::from_slice(&sim.stdout).unwrap();
+    let mut flown = s["flight"].clone();
+    for v in [&mut lockstep, &mut flown] {
+        v.as_object_mut().unwrap().remove("elapsed_s");
+    }
+    assert_eq!(flown, lockstep);
     let sup = &s["supervision"];
     assert_eq!(
         (sup["failures"].as_u64(), sup["restarts"].as_u64()),
