@@ -40,18 +40,10 @@ fn registry(bin: &Path, out: &Path) -> Option<Value> {
         .cloned()
 }
 
-/// Steal time of each CPU so far [ms], from `/proc/stat` (USER_HZ ticks).
+/// Steal time of each CPU so far [ms] (USER_HZ is 100 on Linux).
 fn steal_ms() -> Vec<f64> {
-    let stat = std::fs::read_to_string("/proc/stat").unwrap_or_default();
-    stat.lines()
-        .filter(|l| l.starts_with("cpu") && l.as_bytes().get(3).is_some_and(u8::is_ascii_digit))
-        .map(|l| {
-            l.split_whitespace()
-                .nth(8)
-                .and_then(|v| v.parse::<f64>().ok())
-                .unwrap_or(0.0)
-                * 10.0
-        })
+    (hoverguard_runtime::rt::steal_ticks().into_iter())
+        .map(|t| t as f64 * 10.0)
         .collect()
 }
 

@@ -7,8 +7,9 @@
 //! of the five services is SIGKILLed in turn, `HOVERGUARD_RESTART_EVERY_MS`
 //! (1500) apart, for `HOVERGUARD_RESTART_ROUNDS` (20) rounds. The bench reads
 //! CLOCK_MONOTONIC just before each `kill()`; the launcher's `rejoined`
-//! event gives the death it detected (`died_ns`) and the replacement's first
-//! sample (`first_sample_ns`, its `publish_ns`), on the same clock. Prints
+//! event gives the death as the keeper reaped it (`died_ns`) and the
+//! replacement's first sample (`first_sample_ns`, its `publish_ns`), on the
+//! same clock. Prints
 //! p50, p95 and max per service, and the detection part apart; writes
 //! target/bench-restart.json. It asserts nothing.
 //!

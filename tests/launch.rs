@@ -1189,7 +1189,7 @@ fn under_hold_a_service_dead_while_detached_is_restarted_by_the_attaching_superv
         "--out",
         "run",
         "--duration",
-        "12",
+        "8",
         "--no-rt",
         "--set",
         "timing.on_timeout=hold",
@@ -1246,8 +1246,8 @@ fn under_hold_a_service_dead_while_detached_is_restarted_by_the_attaching_superv
     let trace = std::fs::read_to_string(cwd.join("run/trace.csv")).unwrap();
     assert_eq!(
         trace.lines().count(),
-        1 + 1201,
-        "every tick of 12 s has its row"
+        1 + 801,
+        "every tick of 8 s has its row"
     );
 }
 

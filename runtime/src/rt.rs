@@ -303,6 +303,21 @@ pub fn avoid_cpus(busy: &[usize]) -> Option<usize> {
 }
 
 /// Number of CPUs this process may run on (as started).
+/// Each CPU's steal time so far [USER_HZ ticks], from `/proc/stat`: the
+/// time a guest's CPU was runnable but the host ran something else.
+pub fn steal_ticks() -> Vec<u64> {
+    let text = std::fs::read_to_string("/proc/stat").unwrap_or_default();
+    text.lines()
+        .filter(|l| l.starts_with("cpu") && l.as_bytes().get(3).is_some_and(u8::is_ascii_digit))
+        .map(|l| {
+            l.split_whitespace()
+                .nth(8)
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(0)
+        })
+        .collect()
+}
+
 pub fn cpu_count() -> usize {
     process_cpus().len().max(1)
 }

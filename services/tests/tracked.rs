@@ -14,6 +14,7 @@ use hoverguard_services::nodes::{CameraNode, DepthNode, TrackedSlamNode};
 use hoverguard_services::rng::RngKind;
 use hoverguard_services::scenario::Scenario;
 use hoverguard_services::sim::{fly, Flight};
+use hoverguard_services::vision::tum::{self, StampedPose};
 
 const SEED: u64 = 0;
 
@@ -30,77 +31,135 @@ fn rms(e: &[f64]) -> f64 {
     (e.iter().map(|x| x * x).sum::<f64>() / e.len().max(1) as f64).sqrt()
 }
 
-#[test]
-fn tracked_vision_is_within_millimetres_at_capture_and_at_use_and_ftc1_still_wins() {
-    let s = tracked(&[]);
-    let jobs = [(Law::Pd, SEED), (Law::Ftc1, SEED)];
-    let mut f = Flight::new(&graph_of(&s), &s, &jobs, RngKind::Pcg, true).unwrap();
-    let last = f.last_tick();
+/// One tracked flight as the test reads it.
+struct Tracked {
+    /// y_v − z at its capture tick, for each tracked frame.
+    capture_err: Vec<f64>,
+    first_ok: Option<u64>,
+    /// (capture time, y_v) of each tracked frame, and (t, z) of each tick.
+    estimate: Vec<StampedPose>,
+    reference: Vec<StampedPose>,
+    /// Its score and trace, once flown.
+    result: Option<hoverguard_services::sim::FlightResult>,
+}
+
+fn at(t: f64, z: f64) -> StampedPose {
+    StampedPose {
+        t,
+        pose: nalgebra::Isometry3::translation(0.0, 0.0, z),
+    }
+}
+
+/// Flies `jobs` with vision from pixels, in one lockstep batch.
+fn fly_tracked(s: &Scenario, jobs: &[(Law, u64)]) -> Vec<Tracked> {
+    let mut f = Flight::new(&graph_of(s), s, jobs, RngKind::Pcg, true).unwrap();
+    let (last, tick_s) = (f.last_tick(), s.tick_s());
+    let mut out: Vec<Tracked> = (0..jobs.len())
+        .map(|_| Tracked {
+            capture_err: Vec::new(),
+            first_ok: None,
+            estimate: Vec::new(),
+            reference: Vec::new(),
+            result: None,
+        })
+        .collect();
     let mut z = vec![vec![f64::NAN; last as usize + 2]; jobs.len()];
-    let mut capture_err = vec![Vec::new(); jobs.len()];
     let mut frame = vec![0u64; jobs.len()];
-    let mut first_ok = vec![None; jobs.len()];
     for k in 0..=last {
         f.run(k, k);
-        for i in 0..jobs.len() {
+        for (i, t) in out.iter_mut().enumerate() {
             let x = f.sample::<PlantTruth>(i);
             z[i][x.header.tick as usize] = x.z;
+            t.reference.push(at(x.header.tick as f64 * tick_s, x.z));
             let p = f.sample::<VisionPose>(i);
             if p.frame != frame[i] {
                 frame[i] = p.frame;
                 if p.tracking == TRACKING_OK {
-                    first_ok[i].get_or_insert(k);
-                    capture_err[i].push(p.y_v - z[i][p.capture_tick as usize]);
+                    t.first_ok.get_or_insert(k);
+                    t.capture_err.push(p.y_v - z[i][p.capture_tick as usize]);
+                    t.estimate.push(at(p.capture_tick as f64 * tick_s, p.y_v));
                 }
             }
         }
     }
-    let results = f.finish();
-    for i in 0..jobs.len() {
-        let ok = first_ok[i].expect("vision initialised");
+    for (t, r) in out.iter_mut().zip(f.finish()) {
+        t.result = Some(r);
+    }
+    out
+}
+
+/// Vision from pixels over ten seeds, PD and FTC1 each, two batches on two
+/// threads: every flight within millimetres at capture and at use (against
+/// the emulated source's own error on its seed), the ATE and RPE of its
+/// poses against the truth present and finite, and FTC1's mean RMSE below
+/// PD's, paired by seed.
+#[test]
+fn over_ten_seeds_tracked_vision_is_within_millimetres_and_ftc1_beats_pd_paired_by_seed() {
+    let s = tracked(&[]);
+    let jobs: Vec<(Law, u64)> = (0..10u64)
+        .flat_map(|seed| [(Law::Pd, seed), (Law::Ftc1, seed)])
+        .collect();
+    let (a, b) = jobs.split_at(jobs.len() / 2);
+    let flights: Vec<Tracked> = std::thread::scope(|sc| {
+        let h = sc.spawn(|| fly_tracked(&s, b));
+        let mut v = fly_tracked(&s, a);
+        v.extend(h.join().unwrap());
+        v
+    });
+    let emulated = Scenario::load("bebop-hover").unwrap();
+    let at_use = |rows: &[hoverguard_services::sim::TraceRow]| {
+        rms(&rows
+            .iter()
+            .filter(|r| r.t >= s.metric.rmse_from_s)
+            .map(|r| r.y_v - r.z)
+            .collect::<Vec<_>>())
+    };
+    for (t, &(law, seed)) in flights.iter().zip(&jobs) {
+        let ok = t.first_ok.expect("vision initialised");
         // the vehicle starts descending from 1 m: the first map waits for a hover
-        assert!(ok > 0, "initialised at tick {ok}");
-        let e = rms(&capture_err[i]);
+        assert!(ok > 0, "{law:?} seed {seed}: initialised at tick {ok}");
+        let e = rms(&t.capture_err);
+        let n = t.capture_err.len();
         assert!(
             e < 3e-3,
-            "{:?}: {e} m at capture over {} frames",
-            jobs[i].0,
-            capture_err[i].len()
+            "{law:?} seed {seed}: {e} m at capture over {n} frames"
         );
-        assert!(
-            capture_err[i].len() > 300,
-            "{} tracked frames",
-            capture_err[i].len()
-        );
-        // at use, against the emulated source's own error on the same seed
-        let emulated = fly(
-            &Scenario::load("bebop-hover").unwrap(),
-            jobs[i].0,
-            SEED,
-            RngKind::Pcg,
-            true,
-        );
-        let at_use = |rows: &[hoverguard_services::sim::TraceRow]| {
-            rms(&rows
-                .iter()
-                .filter(|r| r.t >= s.metric.rmse_from_s)
-                .map(|r| r.y_v - r.z)
-                .collect::<Vec<_>>())
-        };
-        let mine = at_use(results[i].trace.as_ref().unwrap());
-        let theirs = at_use(emulated.trace.as_ref().unwrap());
+        assert!(n > 300, "{law:?} seed {seed}: {n} tracked frames");
+        let theirs = fly(&emulated, law, seed, RngKind::Pcg, true);
+        let result = t.result.as_ref().unwrap();
+        let mine = at_use(result.trace.as_ref().unwrap());
+        let theirs = at_use(theirs.trace.as_ref().unwrap());
         assert!(
             mine <= theirs + 3e-3,
-            "{:?}: at use {mine} m against emulated {theirs} m",
-            jobs[i].0
+            "{law:?} seed {seed}: at use {mine} m against emulated {theirs} m"
         );
+        let ate = tum::ate(&t.reference, &t.estimate, 0.005, tum::Align::None);
+        let rpe = tum::rpe(&t.reference, &t.estimate, 0.005, 1);
+        for (what, st) in [("ATE", &ate.stats), ("RPE", &rpe.stats)] {
+            let st = st
+                .as_ref()
+                .unwrap_or_else(|| panic!("{law:?} seed {seed}: no {what}"));
+            assert!(
+                st.count > 300 && st.rmse.is_finite() && st.max.is_finite(),
+                "{law:?} seed {seed}: {what} {st:?}"
+            );
+        }
+        // the poses' ATE is the capture error, as evo would read it
+        assert!((ate_rmse(&ate) - e).abs() < 1e-9, "{law:?} seed {seed}");
     }
+    let paired: Vec<f64> = flights
+        .chunks(2)
+        .map(|p| p[1].result.as_ref().unwrap().rmse - p[0].result.as_ref().unwrap().rmse)
+        .collect();
+    let mean = paired.iter().sum::<f64>() / paired.len() as f64;
     assert!(
-        results[1].rmse < results[0].rmse,
-        "FTC1 {} against PD {}",
-        results[1].rmse,
-        results[0].rmse
+        mean < 0.0,
+        "FTC1 − PD, paired by seed: mean {mean} m over {paired:?}"
     );
+}
+
+fn ate_rmse(a: &tum::Ate) -> f64 {
+    a.stats.as_ref().map_or(f64::NAN, |s| s.rmse)
 }
 
 #[test]

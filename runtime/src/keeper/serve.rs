@@ -209,6 +209,14 @@ impl Keeper {
             let _ = send(&mut stream, &Reply::Refused(why));
             return;
         }
+        // who connected, from the kernel: `ps` and a refusal name it at once
+        let peer = rustix::net::sockopt::socket_peercred(&stream).ok();
+        match peer {
+            Some(c) => self
+                .info
+                .insert("supervisor_pid".into(), c.pid.as_raw_nonzero().get().into()),
+            None => self.info.remove("supervisor_pid"),
+        };
         self.client = Some(Attached {
             stream,
             buf: Vec::new(),

@@ -74,19 +74,6 @@ pub struct StealSample {
     pub steal: Vec<u64>,
 }
 
-fn steal_now() -> Vec<u64> {
-    let text = std::fs::read_to_string("/proc/stat").unwrap_or_default();
-    text.lines()
-        .filter(|l| l.starts_with("cpu") && l.as_bytes().get(3).is_some_and(u8::is_ascii_digit))
-        .map(|l| {
-            l.split_whitespace()
-                .nth(8)
-                .and_then(|v| v.parse().ok())
-                .unwrap_or(0)
-        })
-        .collect()
-}
-
 impl Tracer {
     pub fn start(tag: &str, buffer_kb: u64) -> Result<Self> {
         let dir = PathBuf::from(ROOT)
@@ -117,7 +104,7 @@ impl Tracer {
                 while !s2.load(Ordering::Relaxed) {
                     v.push(StealSample {
                         t_ns: hoverguard_runtime::clock::monotonic_ns(),
-                        steal: steal_now(),
+                        steal: hoverguard_runtime::rt::steal_ticks(),
                     });
                     std::thread::sleep(std::time::Duration::from_millis(10));
                 }
