@@ -1062,6 +1062,29 @@ fn a_killed_launcher_leaves_the_flight_to_its_keeper() {
     every_loop_flew_to(&dir, 8.0);
 }
 
+/// A flight of `duration` s under `hold` (and `sets`) in `cwd`, whose
+/// launcher is SIGKILLed `after_ms` after its group is up: its keeper, its
+/// services, and the guard that stops the keeper if the test fails.
+fn left_under_hold(
+    cwd: &Path,
+    duration: &str,
+    sets: &[&str],
+    after_ms: u64,
+) -> (u32, Vec<u32>, StopOnDrop) {
+    let mut args = vec!["--out", "run", "--duration", duration, "--no-rt"];
+    for s in ["timing.on_timeout=hold"].iter().chain(sets) {
+        args.extend(["--set", s]);
+    }
+    let child = spawn_launch(&args, cwd);
+    let pid = child.id();
+    let (keeper, kids) = keeper_and_services(pid);
+    let guard = StopOnDrop(keeper);
+    std::thread::sleep(Duration::from_millis(after_ms));
+    signal(pid as i32, Signal::KILL);
+    let _ = finish(child);
+    (keeper, kids, guard)
+}
+
 /// `runtime attach RUN` in `cwd`, started (it flies to the flight's end).
 fn spawn_attach(run: &str, cwd: &Path) -> Launched {
     Launched(Some(
@@ -1185,24 +1208,7 @@ fn a_flight_whose_launcher_was_killed_is_attached_and_loses_nothing() {
 #[test]
 fn under_hold_a_service_dead_while_detached_is_restarted_by_the_attaching_supervisor() {
     let (alone, cwd) = Alone::in_tmp("attach-hold");
-    let args = [
-        "--out",
-        "run",
-        "--duration",
-        "8",
-        "--no-rt",
-        "--set",
-        "timing.on_timeout=hold",
-        "--set",
-        "timing.give_up_ms=8000",
-    ];
-    let child = spawn_launch(&args, &cwd);
-    let pid = child.id();
-    let (keeper, kids) = keeper_and_services(pid);
-    let _flying = StopOnDrop(keeper);
-    std::thread::sleep(Duration::from_millis(2000));
-    signal(pid as i32, Signal::KILL);
-    let _ = finish(child);
+    let (keeper, kids, _flying) = left_under_hold(&cwd, "8", &["timing.give_up_ms=8000"], 2000);
     std::thread::sleep(Duration::from_millis(500));
     let ftc = (flight_of(keeper)["services"].as_array().unwrap().iter())
         .find(|s| s["name"] == "ftc_control")
@@ -1392,23 +1398,8 @@ fn launch_detach_returns_and_the_flight_flies_to_its_end() {
 #[test]
 fn under_hold_a_service_dead_while_detached_is_held_then_the_flight_stops() {
     let (alone, cwd) = Alone::in_tmp("held");
-    let args = [
-        "--out",
-        "run",
-        "--duration",
-        "30",
-        "--no-rt",
-        "--set",
-        "timing.on_timeout=hold",
-    ];
-    let child = spawn_launch(&args, &cwd);
-    let pid = child.id();
-    let (keeper, kids) = keeper_and_services(pid);
-    let _flying = StopOnDrop(keeper);
+    let (keeper, kids, _flying) = left_under_hold(&cwd, "30", &[], 800);
     let plant = kids[0];
-    std::thread::sleep(Duration::from_millis(800));
-    signal(pid as i32, Signal::KILL);
-    let _ = finish(child);
     std::thread::sleep(Duration::from_millis(300));
     signal(plant as i32, Signal::KILL);
     std::thread::sleep(Duration::from_millis(300));

@@ -6,7 +6,7 @@
 
 use super::flight::{Io, Launch, LaunchArgs, SetUp};
 use super::inject::Injector;
-use super::keep::registry_of;
+use super::keep::{self, registry_of};
 use super::monitor::Monitor;
 use super::supervise::{EventLog, FlightClock, Supervisor};
 use crate::args::Usage;
@@ -166,11 +166,7 @@ fn check_services(pids: &[(String, u32)], keeper: u32, run: &str, space: &RunSpa
     for (name, pid) in pids {
         group::identify(*pid, keeper, &[name, "--run", run])
             .map_err(|why| anyhow!("service `{name}` of run {run}: {why}; not adopted"))?;
-        let prefix = format!("hoverguard.{name}.");
-        let has_node = || {
-            let nodes = group::live_node_names(space.config());
-            nodes.iter().any(|n| n.starts_with(&prefix))
-        };
+        let has_node = || keep::without_node(space, &[name.as_str()]).is_empty();
         // a replacement spawned just before the launcher left sets up still
         while !has_node() && t0.elapsed() < std::time::Duration::from_secs(2) {
             std::thread::sleep(std::time::Duration::from_millis(20));

@@ -29,7 +29,6 @@ use hoverguard_schemas::SCHEMA_VERSION;
 use hoverguard_services::flight::graph_of;
 use hoverguard_services::ftc_control::{Law, Mode};
 use hoverguard_services::graph::Graph;
-use hoverguard_services::process::binary_dir;
 use hoverguard_services::process::host::{RtMode, ServiceArgs};
 use hoverguard_services::rng::RngKind;
 use hoverguard_services::scenario::{OnTimeout, Scenario};
@@ -204,7 +203,7 @@ impl<'a> Launch<'a> {
         let specs: Vec<ChildSpec> = services
             .iter()
             .rev()
-            .map(|n| spec(out, n, &service_args, false))
+            .map(|n| keep::spec(out, n, &service_args, false))
             .collect();
         let lock_fd = setup.lock.as_ref().expect("a launch's own").raw_fd();
         let keeper = keep::start(
@@ -510,7 +509,7 @@ impl<'a> Launch<'a> {
                 restore: Some(file.clone()),
                 ..self.service_args.clone()
             };
-            k.spawn(spec(out, r.service, &again, true))
+            k.spawn(keep::spec(out, r.service, &again, true))
                 .map_err(|e| chain(&e))
         });
         // the replacement sets up meanwhile, and waits for its publisher slots
@@ -535,16 +534,7 @@ impl<'a> Launch<'a> {
 
     /// Liveness through iceoryx2: every service has a node by the epoch.
     fn check_nodes(&self, bar: &ProgressBar) {
-        let live = group::live_node_names(self.setup.space.config());
-        let missing: Vec<&str> = self
-            .services
-            .iter()
-            .copied()
-            .filter(|n| {
-                let prefix = format!("hoverguard.{n}.");
-                !live.iter().any(|l| l.starts_with(&prefix))
-            })
-            .collect();
+        let missing = keep::without_node(&self.setup.space, &self.services);
         if !missing.is_empty() && !self.a.json {
             bar.println(format!(
                 "warning: no iceoryx2 node yet at the epoch for: {}",
@@ -781,17 +771,6 @@ impl<'a> Launch<'a> {
             print_results(a.time_scale, out, &launch_summary, &verdict, &summary);
         }
         Ok(0)
-    }
-}
-
-/// A service's child: its binary beside `runtime`, its log under `out`.
-fn spec(out: &std::path::Path, n: &str, args: &ServiceArgs, append: bool) -> ChildSpec {
-    ChildSpec {
-        name: n.to_string(),
-        program: binary_dir().join(n),
-        args: args.to_args(),
-        log: out.join("logs").join(format!("{n}.log")),
-        append,
     }
 }
 

@@ -7,10 +7,14 @@ use super::supervise::GiveUp;
 use crate::args::Usage;
 use anyhow::{Context, Result};
 use hoverguard_runtime::errors::chain;
+use hoverguard_runtime::group::{self, ChildSpec};
 use hoverguard_runtime::keeper::{
     read_registry, registry_path, KeeperClient, KeeperConfig, KeeperError,
 };
+use hoverguard_runtime::space::RunSpace;
 use hoverguard_services::graph::Graph;
+use hoverguard_services::process::binary_dir;
+use hoverguard_services::process::host::ServiceArgs;
 use hoverguard_services::scenario::Scenario;
 use serde_json::Value;
 use std::path::Path;
@@ -46,6 +50,29 @@ pub fn start(
     };
     let log = out.join("logs").join("keeper.log");
     Ok(KeeperClient::start(&exe, &cfg, &log, Some(lock_fd))?)
+}
+
+/// A service's child: its binary beside `runtime`, its log under `out`.
+pub fn spec(out: &Path, n: &str, args: &ServiceArgs, append: bool) -> ChildSpec {
+    ChildSpec {
+        name: n.to_string(),
+        program: binary_dir().join(n),
+        args: args.to_args(),
+        log: out.join("logs").join(format!("{n}.log")),
+        append,
+    }
+}
+
+/// Those of `services` without a live iceoryx2 node in `space` (a service
+/// `n` names its nodes `hoverguard.n.…`).
+pub fn without_node<'s>(space: &RunSpace, services: &[&'s str]) -> Vec<&'s str> {
+    let live = group::live_node_names(space.config());
+    (services.iter().copied())
+        .filter(|n| {
+            let prefix = format!("hoverguard.{n}.");
+            !live.iter().any(|l| l.starts_with(&prefix))
+        })
+        .collect()
 }
 
 /// A keeper that stopped answering ends the flight as a failure.
