@@ -1085,6 +1085,20 @@ fn left_under_hold(
     (keeper, kids, guard)
 }
 
+/// The first event of each of `kinds` is logged, in this order.
+fn logged_in_order(ev: &[Value], kinds: &[&str]) {
+    let logged: Vec<&str> = ev.iter().filter_map(|e| e["event"].as_str()).collect();
+    let at: Vec<usize> = (kinds.iter())
+        .map(|k| {
+            (logged.iter().position(|x| x == k)).unwrap_or_else(|| panic!("no {k}: {logged:?}"))
+        })
+        .collect();
+    assert!(
+        at.windows(2).all(|w| w[0] < w[1]),
+        "{kinds:?} out of order: {logged:?}"
+    );
+}
+
 /// `runtime attach RUN` in `cwd`, started (it flies to the flight's end).
 fn spawn_attach(run: &str, cwd: &Path) -> Launched {
     Launched(Some(
@@ -1184,14 +1198,7 @@ fn a_flight_whose_launcher_was_killed_is_attached_and_loses_nothing() {
         (Some(0), Some(0))
     );
     let ev = events_of(&dir);
-    let kinds: Vec<&str> = ev.iter().filter_map(|e| e["event"].as_str()).collect();
-    let at = |k: &str| {
-        kinds
-            .iter()
-            .position(|x| *x == k)
-            .unwrap_or_else(|| panic!("no {k}: {kinds:?}"))
-    };
-    assert!(at("launch") < at("detached") && at("detached") < at("attached"));
+    logged_in_order(&ev, &["launch", "detached", "attached"]);
     let alarms: Vec<_> = ev
         .iter()
         .filter(|e| e["event"] == "alarm")
@@ -1231,17 +1238,10 @@ fn under_hold_a_service_dead_while_detached_is_restarted_by_the_attaching_superv
     assert!(ev
         .iter()
         .any(|e| e["event"] == "held" && e["service"] == svc));
-    let kinds: Vec<&str> = ev.iter().filter_map(|e| e["event"].as_str()).collect();
-    let after = |k: &str| {
-        kinds
-            .iter()
-            .position(|x| *x == k)
-            .unwrap_or_else(|| panic!("no {k}: {kinds:?}"))
-    };
-    assert!(after("held") < after("attached") && after("attached") < after("failure"));
+    logged_in_order(&ev, &["held", "attached", "failure", "restart", "rejoined"]);
     assert!(
         has_event(&ev, "restart", svc) && has_event(&ev, "rejoined", svc),
-        "{kinds:?}"
+        "{ev:?}"
     );
     let sup = &s["supervision"];
     assert_eq!(

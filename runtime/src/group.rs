@@ -513,7 +513,13 @@ mod tests {
     fn a_process_is_identified_by_parent_and_arguments() {
         let mut c = Command::new("sleep").arg("5").spawn().unwrap();
         let me = std::process::id();
-        let ok = identify(c.id(), me, &["sleep", "5"]);
+        // a child just spawned may not have exec'd yet: its command line is ours
+        let t0 = std::time::Instant::now();
+        let mut ok = identify(c.id(), me, &["sleep", "5"]);
+        while ok.is_err() && t0.elapsed() < Duration::from_secs(5) {
+            std::thread::sleep(Duration::from_millis(5));
+            ok = identify(c.id(), me, &["sleep", "5"]);
+        }
         let wrong_arg = identify(c.id(), me, &["sleep", "6"]);
         let wrong_parent = identify(c.id(), 1, &["sleep"]);
         let _ = c.kill();

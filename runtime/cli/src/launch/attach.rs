@@ -164,18 +164,21 @@ impl<'a> Launch<'a> {
 fn check_services(pids: &[(String, u32)], keeper: u32, run: &str, space: &RunSpace) -> Result<()> {
     let t0 = std::time::Instant::now();
     for (name, pid) in pids {
-        group::identify(*pid, keeper, &[name, "--run", run])
-            .map_err(|why| anyhow!("service `{name}` of run {run}: {why}; not adopted"))?;
-        let has_node = || keep::without_node(space, &[name.as_str()]).is_empty();
-        // a replacement spawned just before the launcher left sets up still
-        while !has_node() && t0.elapsed() < std::time::Duration::from_secs(2) {
+        let check = || -> Result<(), String> {
+            group::identify(*pid, keeper, &[name, "--run", run])?;
+            match keep::without_node(space, &[name.as_str()]).is_empty() {
+                true => Ok(()),
+                false => Err(format!("pid {pid} has no live iceoryx2 node")),
+            }
+        };
+        // a replacement spawned just before the launcher left may not have
+        // exec'd or set up yet: up to 2 s for all
+        let mut r = check();
+        while r.is_err() && t0.elapsed() < std::time::Duration::from_secs(2) {
             std::thread::sleep(std::time::Duration::from_millis(20));
+            r = check();
         }
-        if !has_node() {
-            return Err(anyhow!(
-                "service `{name}` (pid {pid}) of run {run} has no live iceoryx2 node; not adopted"
-            ));
-        }
+        r.map_err(|why| anyhow!("service `{name}` of run {run}: {why}; not adopted"))?;
     }
     Ok(())
 }
