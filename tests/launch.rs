@@ -1665,6 +1665,12 @@ fn signal(pid: i32, sig: Signal) {
     hoverguard_runtime::group::kill(pid as u32, sig);
 }
 
+/// The vehicle stayed above 10 cm over `rows` (t, z, z_ref).
+fn assert_aloft(rows: &[(f64, f64, f64)], what: &str) {
+    let z_min = rows.iter().map(|r| r.1).fold(f64::INFINITY, f64::min);
+    assert!(z_min > 0.1, "{what}z fell to {z_min}");
+}
+
 /// `trace.csv` as (t, z, z_ref) rows.
 fn trace_tz(dir: &Path) -> Vec<(f64, f64, f64)> {
     std::fs::read_to_string(dir.join("trace.csv"))
@@ -1803,8 +1809,7 @@ fn survival_under_hold_sigkill_of_each_service_mid_flight() {
         base_rmse > 0.0 && rmse <= 1.25 * base_rmse,
         "kill each: RMSE after the first kill {rmse} vs {base_rmse} without"
     );
-    let z_min = rows.iter().map(|r| r.1).fold(f64::INFINITY, f64::min);
-    assert!(z_min > 0.1, "kill each: z fell to {z_min}");
+    assert_aloft(&rows, "kill each: ");
     let s = summary_of(&dir);
     let n = victims.len() as u64;
     assert_eq!(s["supervision"]["restarts"], n, "{}", s["supervision"]);
@@ -2382,6 +2387,14 @@ fn fly_bebop_with(name: &str, faults: &str, args: &[&str], why: &str) -> (PathBu
     (cwd, out)
 }
 
+/// A bebop flight of `secs` with `faults` under `hold`, ridden through: its
+/// run folder.
+fn fly_held(name: &str, faults: &str, secs: &str) -> PathBuf {
+    let args = ["--duration", secs, "--set", "timing.on_timeout=hold"];
+    let why = format!("{name} are ridden through");
+    fly_bebop_with(name, faults, &args, &why).0.join("run")
+}
+
 /// Sensor faults of every new kind, on three targets, as the test harness
 /// writes them: the altimeter's NaN/±inf bursts, spikes at the maximum
 /// range, a wrong IMU and a tracking loss on demand.
@@ -2406,9 +2419,7 @@ fn non_finite_sensor_readings_are_data_rejected_alike_by_five_processes_and_the_
         "the detector rejected the shared samples: {det}"
     );
     let dir = cwd.join("run");
-    let rows = trace_tz(&dir);
-    let z_min = rows.iter().map(|r| r.1).fold(f64::INFINITY, f64::min);
-    assert!(z_min > 0.1, "z fell to {z_min}");
+    assert_aloft(&trace_tz(&dir), "");
     let a = std::fs::read_to_string(dir.join("trace.csv")).unwrap();
     let garbage_rows = a
         .lines()
@@ -2446,13 +2457,7 @@ const PROCESS_FAULTS: &str = include_str!("faults/process.toml");
 #[test]
 fn process_faults_of_the_scenario_are_injected_named_and_recovered() {
     let alone = Alone::new();
-    let (cwd, _) = fly_bebop_with(
-        "process-faults",
-        PROCESS_FAULTS,
-        &["--duration", "9", "--set", "timing.on_timeout=hold"],
-        "process faults are ridden through",
-    );
-    let dir = cwd.join("run");
+    let dir = fly_held("process-faults", PROCESS_FAULTS, "9");
     let ev = events_of(&dir);
     let injected = |kind: &str, target: &str| {
         ev.iter().any(|e| {
@@ -2509,8 +2514,7 @@ fn process_faults_of_the_scenario_are_injected_named_and_recovered() {
     );
     let rows = trace_tz(&dir);
     assert_eq!(rows.len(), 901, "every row is there");
-    let z_min = rows.iter().map(|r| r.1).fold(f64::INFINITY, f64::min);
-    assert!(z_min > 0.1, "z fell to {z_min}");
+    assert_aloft(&rows, "");
     alone.assert_clean("nothing of the run is left");
 }
 
@@ -2529,13 +2533,7 @@ fn stream_report<'a>(t: &'a Value, stream: &str, consumer: &str) -> &'a Value {
 #[test]
 fn transport_faults_corrupt_and_stale_samples_are_never_used_and_the_flight_completes() {
     let alone = Alone::new();
-    let (cwd, _) = fly_bebop_with(
-        "transport-faults",
-        TRANSPORT_FAULTS,
-        &["--duration", "8", "--set", "timing.on_timeout=hold"],
-        "transport faults are ridden through",
-    );
-    let dir = cwd.join("run");
+    let dir = fly_held("transport-faults", TRANSPORT_FAULTS, "8");
     let timing = |svc: &str| -> Value {
         serde_json::from_str(
             &std::fs::read_to_string(dir.join(format!("timing/{svc}.json"))).unwrap(),
@@ -2560,7 +2558,6 @@ fn transport_faults_corrupt_and_stale_samples_are_never_used_and_the_flight_comp
     assert!(pose["seq_gaps"].as_u64().unwrap() > 0, "{pose}");
     let rows = trace_tz(&dir);
     assert_eq!(rows.len(), 801, "every row is there");
-    let z_min = rows.iter().map(|r| r.1).fold(f64::INFINITY, f64::min);
-    assert!(z_min > 0.1, "z fell to {z_min}");
+    assert_aloft(&rows, "");
     alone.assert_clean("nothing of the run is left");
 }

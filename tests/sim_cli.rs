@@ -229,13 +229,8 @@ fn shown_scenarios_fly_like_the_built_ins() {
         let f = d.join(format!("{name}.toml"));
         std::fs::write(&f, &out.stdout).unwrap();
         let a = json(&["sim", "--scenario", name, "--controller", "ftc2"]);
-        let b = json(&[
-            "sim",
-            "--scenario",
-            f.to_str().unwrap(),
-            "--controller",
-            "ftc2",
-        ]);
+        let shown = f.to_str().unwrap();
+        let b = json(&["sim", "--scenario", shown, "--controller", "ftc2"]);
         assert_eq!(a["controllers"], b["controllers"], "{name}");
     }
     let _ = Path::new(&d);

@@ -12,38 +12,27 @@ fn run_id(tag: &str) -> RunSpace {
 }
 
 /// A publisher and a subscriber of plant truth, each in a process's
-/// transport of its own, in a fresh run. Bind `run` first, so that it
-/// drops last.
-struct Link {
-    p: Publisher<PlantTruth>,
-    s: Subscriber<PlantTruth>,
-    _a: Transport,
-    _b: Transport,
-    run: RunSpace,
-}
+/// transport of its own, in a fresh run: (run, transports, subscriber,
+/// publisher). Bound in that order, the run drops last.
+type Link = (
+    RunSpace,
+    [Transport; 2],
+    Subscriber<PlantTruth>,
+    Publisher<PlantTruth>,
+);
 
 fn link(tag: &str) -> Link {
     let run = run_id(tag);
     let a = Transport::new(&format!("{tag}-pub"), &run, SCHEMA_VERSION).unwrap();
     let b = Transport::new(&format!("{tag}-sub"), &run, SCHEMA_VERSION).unwrap();
-    Link {
-        p: a.publisher::<PlantTruth>().unwrap(),
-        s: b.subscriber::<PlantTruth>(16).unwrap(),
-        _a: a,
-        _b: b,
-        run,
-    }
+    let p = a.publisher::<PlantTruth>().unwrap();
+    let s = b.subscriber::<PlantTruth>(16).unwrap();
+    (run, [a, b], s, p)
 }
 
 #[test]
 fn tick_addressed_delivery_and_nan_refusal() {
-    let Link {
-        run,
-        _a,
-        _b,
-        mut s,
-        mut p,
-    } = link("tx");
+    let (run, _ends, mut s, mut p) = link("tx");
     let mut never = || false;
     for k in 0..5u64 {
         p.publish(
@@ -204,13 +193,7 @@ fn a_lost_tick_is_reported_not_skipped() {
 
 #[test]
 fn a_run_of_corrupt_samples_is_dropped_one_borrow_at_a_time() {
-    let Link {
-        run: _run,
-        _a,
-        _b,
-        mut s,
-        mut p,
-    } = link("cr");
+    let (_run, _ends, mut s, mut p) = link("cr");
     let mut never = || false;
     // more corrupt samples in a row than a subscriber may borrow at once
     let n = hoverguard_schemas::LIMITS.max_borrowed as u64 * 3;

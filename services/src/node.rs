@@ -215,11 +215,11 @@ impl<N> NodeState<N> for () {
 /// A node whose arithmetic a batch runs in SIMD lanes (`crate::lanes`):
 /// its bookkeeping per flight, its step's one text over the lanes. Each
 /// flight is bit for bit what its lone `step` makes.
-/// Its lanes take their constants from the node (`AsRef`): a PI, a law, a
-/// detector.
-pub(crate) trait InLanes: Node + AsRef<<Self::Lanes as LanesOf>::Consts> {
+pub(crate) trait InLanes: Node {
     /// The step's lanes, of `self`'s constants.
     type Lanes: LanesOf;
+    /// The constants its lanes take: a PI, a law, a detector.
+    fn consts(&self) -> &<Self::Lanes as LanesOf>::Consts;
     /// What a flight's bookkeeping keeps for its output.
     type Kept: Copy + Default;
     /// The flight's bookkeeping, its inputs into lane `at.i`.
@@ -258,7 +258,7 @@ pub(crate) fn step_in_lanes<N: InLanes>(
     use hoverguard_runtime::lanes::Lanes;
     const W: usize = crate::lanes::WIDTH;
     let lanes = io.lanes;
-    let id_of = |n: &N| N::Lanes::consts_id(n.as_ref());
+    let id_of = |n: &N| N::Lanes::consts_id(n.consts());
     for (c, chunk) in nodes.chunks_mut(W).enumerate() {
         let id = id_of(&chunk[0]);
         if lanes == Lanes::Scalar || chunk.len() == 1 || chunk.iter().any(|n| id_of(n) != id) {
@@ -268,7 +268,7 @@ pub(crate) fn step_in_lanes<N: InLanes>(
             }
             continue;
         }
-        let mut l = N::Lanes::of(chunk[0].as_ref());
+        let mut l = N::Lanes::of(chunk[0].consts());
         let tick = ctx.tick;
         let mut kept = [N::Kept::default(); W];
         for (i, n) in chunk.iter_mut().enumerate() {

@@ -82,6 +82,9 @@ impl InLanes for DetectorNode {
     type Lanes = DetectorLanes<{ crate::lanes::WIDTH }>;
     /// Whether the shared sample was rejected.
     type Kept = bool;
+    fn consts(&self) -> &FaultDetector {
+        &self.det
+    }
     #[inline(always)]
     fn set(&mut self, at: LaneOf<'_, Self>, input: Ins<'_, Self>, _: Outs<'_, Self>) -> bool {
         let inp = self.admit(at.tick, input);
@@ -91,12 +94,6 @@ impl InLanes for DetectorNode {
     #[inline(always)]
     fn take(&mut self, at: LaneOf<'_, Self>, rejected: bool, (st,): Outs<'_, Self>) {
         write_status(st, &at.lanes.take(at.i, &mut self.det, at.tick), rejected);
-    }
-}
-
-impl AsRef<FaultDetector> for DetectorNode {
-    fn as_ref(&self) -> &FaultDetector {
-        &self.det
     }
 }
 

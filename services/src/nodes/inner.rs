@@ -93,6 +93,9 @@ impl InnerNode {
 impl InLanes for InnerNode {
     type Lanes = PiLanes<{ crate::lanes::WIDTH }>;
     type Kept = ();
+    fn consts(&self) -> &InnerPi {
+        &self.pi
+    }
     #[inline(always)]
     fn set(&mut self, at: LaneOf<'_, Self>, input: Ins<'_, Self>, (u,): Outs<'_, Self>) {
         let t = self.admit(at.tick, input, u);
@@ -102,12 +105,6 @@ impl InLanes for InnerNode {
     fn take(&mut self, at: LaneOf<'_, Self>, _: (), (u,): Outs<'_, Self>) {
         (u.u_v, u.u_z) = at.lanes.take(at.i, &mut self.pi);
         self.hold_of(u);
-    }
-}
-
-impl AsRef<InnerPi> for InnerNode {
-    fn as_ref(&self) -> &InnerPi {
-        &self.pi
     }
 }
 

@@ -120,6 +120,9 @@ impl InLanes for OuterNode {
     type Lanes = OuterLanes<{ crate::lanes::WIDTH }>;
     /// Whether the altitude came from the altimeter.
     type Kept = bool;
+    fn consts(&self) -> &OuterLaw {
+        &self.law
+    }
     #[inline(always)]
     fn set(&mut self, at: LaneOf<'_, Self>, input: Ins<'_, Self>, (out,): Outs<'_, Self>) -> bool {
         let (inp, altimeter) = self.admit(at.tick, input, out);
@@ -129,12 +132,6 @@ impl InLanes for OuterNode {
     #[inline(always)]
     fn take(&mut self, at: LaneOf<'_, Self>, altimeter: bool, (out,): Outs<'_, Self>) {
         write_v_ref(out, &at.lanes.take(at.i, &mut self.law), altimeter);
-    }
-}
-
-impl AsRef<OuterLaw> for OuterNode {
-    fn as_ref(&self) -> &OuterLaw {
-        &self.law
     }
 }
 

@@ -75,11 +75,17 @@ pub struct ChaosReport {
     pub leaked_files: Vec<String>,
     pub completed: bool,
     pub passed: bool,
-    /// When it failed: the shrunk case, as `runtime inject` replays it.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub shrunk_case: Option<String>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub shrunk_faults: Option<usize>,
+    /// When it failed: the shrunk case (its fields in the report's object).
+    #[serde(flatten, skip_serializing_if = "Option::is_none")]
+    pub shrunk: Option<Shrunk>,
+}
+
+/// A failed flight's faults shrunk to a case that still fails.
+#[derive(Clone, Debug, Serialize)]
+pub struct Shrunk {
+    /// The case file, as `runtime inject --campaign` replays it.
+    pub shrunk_case: String,
+    pub shrunk_faults: usize,
 }
 
 fn scenario_with(base: &Scenario, faults: Vec<Fault>, duration_s: f64) -> Result<Scenario> {
@@ -274,8 +280,7 @@ fn judge(m: &Measured, s: &Scenario) -> (ChaosReport, Option<f64>) {
             leaked_files: m.shm_left.clone(),
             completed: m.completed,
             passed,
-            shrunk_case: None,
-            shrunk_faults: None,
+            shrunk: None,
         },
         first_bad,
     )
@@ -334,8 +339,10 @@ pub fn run(a: &ChaosArgs) -> Result<ChaosReport> {
         bar.set_prefix("shrinking");
         let (kept, dur) = shrink(&exe, &base, &faults, t_fail, a, &bar)?;
         let file = write_case(&a.out, &base, &kept, dur, a)?;
-        r.shrunk_faults = Some(kept.len());
-        r.shrunk_case = Some(file.display().to_string());
+        r.shrunk = Some(Shrunk {
+            shrunk_case: file.display().to_string(),
+            shrunk_faults: kept.len(),
+        });
     }
     bar.finish_and_clear();
     crate::report::write_json(&a.out.join("chaos.json"), &r)?;
@@ -546,10 +553,10 @@ pub fn table(r: &ChaosReport) -> String {
     for (label, value) in rows {
         s.push_str(&format!("{label:<20} {value}\n"));
     }
-    if let Some(c) = &r.shrunk_case {
+    if let Some(k) = &r.shrunk {
         s.push_str(&format!(
-            "shrunk to {} faults: runtime inject --campaign {c}\n",
-            r.shrunk_faults.unwrap_or(0)
+            "shrunk to {} faults: runtime inject --campaign {}\n",
+            k.shrunk_faults, k.shrunk_case
         ));
     }
     s

@@ -7,21 +7,15 @@ use hoverguard_runtime::clock::monotonic_ns;
 use hoverguard_runtime::rt;
 
 /// Two threads of this process; the buffer goes back as the answer.
-pub(super) fn crossbeam_pair(
-    bytes: usize,
-    mode: Mode,
-    count: u64,
-    warmup: u64,
-    (tx_cpu, rx_cpu): (usize, usize),
-) -> Result<(Tally, bool)> {
+pub(super) fn crossbeam_pair(leg: Leg) -> Result<(Tally, bool)> {
     let (to_rx, rx) = crossbeam::channel::bounded::<Box<[u64]>>(1);
     let (to_tx, back) = crossbeam::channel::bounded::<Box<[u64]>>(1);
     let tx = std::thread::Builder::new()
         .name("bench-tx".into())
         .spawn(move || -> Result<()> {
-            real_time(tx_cpu);
-            let mut buf = vec![0u64; bytes / 8].into_boxed_slice();
-            for seq in 0..count {
+            real_time(leg.tx_cpu);
+            let mut buf = vec![0u64; leg.bytes / 8].into_boxed_slice();
+            for seq in 0..leg.count {
                 stamp_copy(&mut buf, seq);
                 to_rx
                     .send(buf)
@@ -34,11 +28,11 @@ pub(super) fn crossbeam_pair(
             rt::set_other();
             Ok(())
         })?;
-    let fifo = real_time(rx_cpu);
+    let fifo = real_time(leg.rx_cpu);
     let mut tally = Tally::new();
-    for seq in 0..count {
+    for seq in 0..leg.count {
         let t0 = monotonic_ns();
-        let buf = if mode.polls() {
+        let buf = if leg.mode.polls() {
             loop {
                 match rx.try_recv() {
                     Ok(b) => break b,
@@ -52,7 +46,7 @@ pub(super) fn crossbeam_pair(
         };
         let got = monotonic_ns();
         let ok = buf[0] == seq && check(&buf[HEADER_WORDS..], seq);
-        tally.take(seq, warmup, buf[1], got, ok);
+        tally.take(seq, leg.warmup, buf[1], got, ok);
         to_tx
             .send(buf)
             .map_err(|_| anyhow!("crossbeam: the sender is gone"))?;

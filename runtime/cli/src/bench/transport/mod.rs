@@ -27,6 +27,7 @@ use hoverguard_runtime::hist::HistSummary;
 use hoverguard_runtime::rt;
 use receive::receive;
 use sample::*;
+use spec::Leg;
 use std::path::Path;
 
 /// Measures one row: `samples` after `warmup`.
@@ -40,6 +41,14 @@ pub fn measure(
 ) -> Result<Row> {
     let (tx_cpu, rx_cpu) = cpus(mode).ok_or_else(|| anyhow!("one CPU: no other CPU"))?;
     let count = samples + warmup;
+    let leg = Leg {
+        bytes,
+        mode,
+        count,
+        warmup,
+        tx_cpu,
+        rx_cpu,
+    };
     // a receiver thread with room for a megabyte value on its stack
     let t = std::thread::Builder::new()
         .name("bench-rx".into())
@@ -48,11 +57,11 @@ pub fn measure(
             // crossbeam's sender thread starts first: started from a FIFO
             // thread spinning on its CPU it would never run
             let (tally, fifo) = match kind {
-                Kind::Crossbeam => crossbeam_pair(bytes, mode, count, warmup, (tx_cpu, rx_cpu))?,
+                Kind::Crossbeam => crossbeam_pair(leg)?,
                 // zenoh's runtime threads start with its session, and would
                 // inherit a real-time thread's class and CPU: it goes first
                 #[cfg(feature = "zenoh")]
-                Kind::Zenoh => zenoh_rows::receive(bytes, mode, count, warmup, (tx_cpu, rx_cpu))?,
+                Kind::Zenoh => zenoh_rows::receive(leg)?,
                 _ => {
                     let fifo = real_time(rx_cpu);
                     (

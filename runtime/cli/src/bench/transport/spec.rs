@@ -98,6 +98,21 @@ impl Mode {
     }
 }
 
+/// One row's run as its receiver sees it.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Leg {
+    /// The payload [B].
+    pub bytes: usize,
+    pub mode: Mode,
+    /// Samples sent, the warm-up's first.
+    pub count: u64,
+    /// Samples sent before the first one measured.
+    pub warmup: u64,
+    /// The sender's CPU, then the receiver's.
+    pub tx_cpu: usize,
+    pub rx_cpu: usize,
+}
+
 /// One measured row.
 #[derive(Clone, Debug, Serialize)]
 pub struct Row {

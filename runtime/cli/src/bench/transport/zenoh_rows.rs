@@ -32,13 +32,7 @@ pub(super) fn session(endpoint: &str, listen: bool) -> Result<zenoh::Session> {
 
 pub(super) const KEY: &str = "hoverguard/bench";
 
-pub fn receive(
-    bytes: usize,
-    mode: Mode,
-    count: u64,
-    warmup: u64,
-    (tx_cpu, rx_cpu): (usize, usize),
-) -> Result<(Tally, bool)> {
+pub fn receive(leg: Leg) -> Result<(Tally, bool)> {
     let mut tally = Tally::new();
     // a free port: taken, then given back for zenoh to listen on
     let port = std::net::TcpListener::bind("127.0.0.1:0")?
@@ -50,13 +44,20 @@ pub fn receive(
         .declare_subscriber(KEY)
         .wait()
         .map_err(|e| anyhow!("zenoh subscriber: {e}"))?;
-    let peer = Peer::spawn(Kind::Zenoh, bytes, mode, count, tx_cpu, &endpoint)?;
-    let fifo = real_time(rx_cpu);
-    let mut buf = vec![0u64; bytes / 8];
+    let peer = Peer::spawn(
+        Kind::Zenoh,
+        leg.bytes,
+        leg.mode,
+        leg.count,
+        leg.tx_cpu,
+        &endpoint,
+    )?;
+    let fifo = real_time(leg.rx_cpu);
+    let mut buf = vec![0u64; leg.bytes / 8];
     let mut seq = 0;
-    while seq < count {
+    while seq < leg.count {
         let t0 = monotonic_ns();
-        let sample = if mode.polls() {
+        let sample = if leg.mode.polls() {
             loop {
                 match sub.try_recv() {
                     Ok(Some(x)) => break x,
@@ -72,14 +73,14 @@ pub fn receive(
         };
         let got = monotonic_ns();
         let p = sample.payload().to_bytes();
-        let n = p.len().min(bytes);
+        let n = p.len().min(leg.bytes);
         bytemuck::cast_slice_mut::<u64, u8>(&mut buf)[..n].copy_from_slice(&p[..n]);
         // the sender repeats sample 0 until the route exists: repeats are dropped
         if buf[0] < seq {
             continue;
         }
-        let ok = n == bytes && buf[0] == seq && check(&buf[HEADER_WORDS..], seq);
-        tally.take(seq, warmup, buf[1], got, ok);
+        let ok = n == leg.bytes && buf[0] == seq && check(&buf[HEADER_WORDS..], seq);
+        tally.take(seq, leg.warmup, buf[1], got, ok);
         peer.answer()?;
         seq += 1;
     }
