@@ -81,14 +81,28 @@ impl Layer {
     }
 
     /// The layer's gray at (x, y): between the centres of four tiles,
-    /// edges blended over the blur 1/`inv_blur`; the four are looked up only
-    /// when they change. Products, not quotients: a frame is 300 000 of these.
+    /// edges blended over the blur 1/`inv_blur`. Products, not quotients: a
+    /// frame is 300 000 of these.
     #[inline]
     fn gray(&mut self, x: f64, y: f64, inv_blur: f64) -> f64 {
         let gx = x * self.inv_side - 0.5;
         let gy = y * self.inv_side - 0.5;
-        let (i, j) = (floor(gx), floor(gy));
-        let (fi, fj) = (i as f64, j as f64);
+        let f = self.tiles_at(gx, gy, floor(gx) as f64, floor(gy) as f64);
+        blend(self.gray, (gx, gy), f, self.side * inv_blur)
+    }
+
+    /// The four tiles around (gx, gy) in tiles into `self.gray`, looked up
+    /// only when they change. `fi`, `fj` are the caller's floors of gx, gy,
+    /// mended where they may differ from [`floor`]'s (|x| ≥ 2⁶², NaN):
+    /// returns the floors in use.
+    #[inline(always)]
+    fn tiles_at(&mut self, gx: f64, gy: f64, fi: f64, fj: f64) -> (f64, f64) {
+        const EXACT: f64 = 4.6e18;
+        let (i, j) = if fi.abs() < EXACT && fj.abs() < EXACT {
+            (fi as i64, fj as i64)
+        } else {
+            (floor(gx), floor(gy))
+        };
         if (i, j) != self.at {
             let s = self.seed;
             self.gray = [
@@ -99,14 +113,19 @@ impl Layer {
             ];
             self.at = (i, j);
         }
-        let w = self.side * inv_blur;
-        let sx = step((gx - fi - 0.5) * w);
-        let sy = step((gy - fj - 0.5) * w);
-        let [a, b, c, d] = self.gray;
-        let top = a + (b - a) * sx;
-        let bottom = c + (d - c) * sx;
-        top + (bottom - top) * sy
+        (i as f64, j as f64)
     }
+}
+
+/// Four tiles' grays [a, b; c, d] at (gx, gy) in tiles, floors (fi, fj):
+/// each edge a smooth step `w` tiles⁻¹ wide.
+#[inline(always)]
+fn blend([a, b, c, d]: [f64; 4], (gx, gy): (f64, f64), (fi, fj): (f64, f64), w: f64) -> f64 {
+    let sx = step((gx - fi - 0.5) * w);
+    let sy = step((gy - fj - 0.5) * w);
+    let top = a + (b - a) * sx;
+    let bottom = c + (d - c) * sx;
+    top + (bottom - top) * sy
 }
 
 /// ⌊x⌋ by truncation: a default x86-64 build has no SSE4.1 `roundsd`, and
@@ -168,13 +187,236 @@ impl<'a> Sampler<'a> {
 }
 
 /// Renders the frame a camera at `pose` sees into `out` (row-major u8,
-/// width × height), in place: the loan of a frame sample.
+/// width × height), in place: the loan of a frame sample. Row by row, one
+/// array per variable ([`Rows`]): LLVM vectorises the arithmetic, compiled
+/// for AVX2 where the CPU has it; each pixel is the same IEEE operations in
+/// the same order at every level, so the frame is bit for bit the same.
 pub fn render(cfg: &CameraConfig, pose: &CameraPose, tex: &TextureConfig, out: &mut [u8]) {
+    #[cfg(target_arch = "x86_64")]
+    if hoverguard_runtime::lanes::Lanes::Avx2.supported() {
+        // SAFETY: the CPU has AVX2, checked on the line above
+        return unsafe { render_avx2(cfg, pose, tex, out) };
+    }
+    Rows::new(cfg, pose, tex).render::<false>(out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn render_avx2(cfg: &CameraConfig, pose: &CameraPose, tex: &TextureConfig, out: &mut [u8]) {
+    Rows::new(cfg, pose, tex).render::<true>(out)
+}
+
+/// One frame's rays and one row's pixels, one array per variable.
+struct Rows<'a> {
+    pose: &'a CameraPose,
+    tex: &'a TextureConfig,
+    h: f64,
+    /// A ray's world direction and lᵀ(down), affine in the pixel (u, v).
+    w0: Vector3<f64>,
+    wu: Vector3<f64>,
+    wv: Vector3<f64>,
+    n: [f64; 3],
+    inv_f: f64,
+    /// The row's pixels as f64 (u).
+    us: Vec<f64>,
+    /// Where each ray meets the ground, and the inverse of its blur.
+    px: Vec<f64>,
+    py: Vec<f64>,
+    inv_blur: Vec<f64>,
+    /// Whether the ray meets the ground (else the sky).
+    ground: Vec<bool>,
+    /// One layer's coordinates in tiles, their floors, and the four tiles.
+    gx: Vec<f64>,
+    gy: Vec<f64>,
+    fi: Vec<f64>,
+    fj: Vec<f64>,
+    tiles: Vec<[f64; 4]>,
+    /// The coarse layer's gray, then the fine one's.
+    gray: [Vec<f64>; 2],
+    coarse: Layer,
+    fine: Layer,
+}
+
+impl<'a> Rows<'a> {
+    fn new(cfg: &CameraConfig, pose: &'a CameraPose, tex: &'a TextureConfig) -> Self {
+        let w = cfg.width as usize;
+        let down = pose.down_in_camera();
+        let r = &pose.r_wc;
+        // l = l0 + u·du + v·dv; its world direction and lᵀ(down) are affine too
+        let l0 = Vector3::new(-cfg.cx / cfg.fx, -cfg.cy / cfg.fy, 1.0);
+        let (du, dv) = (
+            Vector3::new(1.0 / cfg.fx, 0.0, 0.0),
+            Vector3::new(0.0, 1.0 / cfg.fy, 0.0),
+        );
+        let z = || vec![0.0; w];
+        Self {
+            pose,
+            tex,
+            h: pose.height(),
+            w0: r * l0,
+            wu: r * du,
+            wv: r * dv,
+            n: [l0.dot(&down), du.dot(&down), dv.dot(&down)],
+            inv_f: 1.0 / cfg.fx.min(cfg.fy),
+            us: (0..w).map(|i| i as f64).collect(),
+            px: z(),
+            py: z(),
+            inv_blur: z(),
+            ground: vec![false; w],
+            gx: z(),
+            gy: z(),
+            fi: z(),
+            fj: z(),
+            tiles: vec![[0.0; 4]; w],
+            gray: [z(), z()],
+            coarse: Layer::new(tex.seed, tex.tile_m),
+            fine: Layer::new(tex.seed ^ FINE_SEED, tex.tile_m * FINE_SIDE),
+        }
+    }
+
+    #[inline(always)]
+    fn render<const ROUND: bool>(mut self, out: &mut [u8]) {
+        let w = self.us.len();
+        for (j, row) in out.chunks_exact_mut(w).enumerate() {
+            self.rays(j as f64);
+            if self.tex.kind == TextureKind::Flat {
+                for (o, &g) in row.iter_mut().zip(&self.ground) {
+                    *o = to_u8(if g { FLAT_GRAY } else { SKY_GRAY });
+                }
+                continue;
+            }
+            self.layer::<ROUND>(0);
+            self.layer::<ROUND>(1);
+            let [coarse, fine] = &self.gray;
+            for i in 0..w {
+                let g = 0.7 * coarse[i] + 0.3 * fine[i];
+                row[i] = to_u8(if self.ground[i] { g } else { SKY_GRAY });
+            }
+        }
+    }
+
+    /// Row `v`'s rays: where each meets the ground, and its blur.
+    #[inline(always)]
+    fn rays(&mut self, v: f64) {
+        let ray = Ray {
+            row_w: self.w0 + self.wv * v,
+            wu: self.wu,
+            row_n: self.n[0] + self.n[2] * v,
+            nu: self.n[1],
+            h: self.h,
+            centre: (self.pose.centre.x, self.pose.centre.y),
+            inv_f: self.inv_f,
+            edge_m: self.tex.edge_m,
+        };
+        let n = self.us.len();
+        let (px, py) = (&mut self.px[..n], &mut self.py[..n]);
+        let (inv_blur, ground) = (&mut self.inv_blur[..n], &mut self.ground[..n]);
+        for (i, &u) in self.us.iter().enumerate() {
+            (ground[i], px[i], py[i], inv_blur[i]) = ray.at(u);
+        }
+    }
+
+    /// Layer `k`'s gray (0 the coarse one, 1 the fine one turned 30°) of
+    /// the row's ground pixels, as [`Layer::gray`] makes it.
+    #[inline(always)]
+    fn layer<const ROUND: bool>(&mut self, k: usize) {
+        let n = self.us.len();
+        let layer = if k == 0 {
+            &mut self.coarse
+        } else {
+            &mut self.fine
+        };
+        let (px, py) = (&self.px[..n], &self.py[..n]);
+        let (gx, gy) = (&mut self.gx[..n], &mut self.gy[..n]);
+        let (fi, fj) = (&mut self.fi[..n], &mut self.fj[..n]);
+        let inv_side = layer.inv_side;
+        let (s, c) = TURN;
+        for i in 0..n {
+            let (x, y) = (px[i], py[i]);
+            let (x, y) = if k == 0 {
+                (x, y)
+            } else {
+                (c * x - s * y, s * x + c * y)
+            };
+            gx[i] = x * inv_side - 0.5;
+            gy[i] = y * inv_side - 0.5;
+            fi[i] = floor_of::<ROUND>(gx[i]);
+            fj[i] = floor_of::<ROUND>(gy[i]);
+        }
+        let (ground, tiles) = (&self.ground[..n], &mut self.tiles[..n]);
+        for i in 0..n {
+            if ground[i] {
+                (fi[i], fj[i]) = layer.tiles_at(gx[i], gy[i], fi[i], fj[i]);
+                tiles[i] = layer.gray;
+            }
+        }
+        let (inv_blur, out) = (&self.inv_blur[..n], &mut self.gray[k][..n]);
+        for i in 0..n {
+            let w = layer.side * inv_blur[i];
+            out[i] = blend(tiles[i], (gx[i], gy[i]), (fi[i], fj[i]), w);
+        }
+    }
+}
+
+/// One row's rays: pixel u's direction `row_w + wu·u`, lᵀ(down)
+/// `row_n + nu·u`.
+struct Ray {
+    row_w: Vector3<f64>,
+    wu: Vector3<f64>,
+    row_n: f64,
+    nu: f64,
+    h: f64,
+    centre: (f64, f64),
+    inv_f: f64,
+    edge_m: f64,
+}
+
+impl Ray {
+    /// Pixel u's ray: whether it meets the ground, where, and the inverse
+    /// of the blur there.
+    #[inline(always)]
+    fn at(&self, u: f64) -> (bool, f64, f64, f64) {
+        let ln = self.row_n + self.nu * u;
+        let dir = self.row_w + self.wu * u;
+        let inv_ln = 1.0 / ln;
+        let d = self.h * inv_ln;
+        // a pixel's footprint on the ground, at most: d/f across the ray,
+        // stretched by the incidence |l|/lᵀ(down)
+        let footprint = d * dir.norm() * inv_ln * self.inv_f;
+        (
+            self.h > 0.0 && ln > 0.0,
+            self.centre.0 + dir.x * d,
+            self.centre.1 + dir.y * d,
+            1.0 / footprint.max(self.edge_m),
+        )
+    }
+}
+
+/// ⌊x⌋ as f64: by `roundpd` where the caller was compiled for it (`ROUND`),
+/// else by truncation ([`floor`]); the two differ only where |x| ≥ 2⁶²
+/// or x is NaN, which [`Layer::tiles_at`] mends.
+#[inline(always)]
+fn floor_of<const ROUND: bool>(x: f64) -> f64 {
+    if ROUND {
+        x.floor()
+    } else {
+        floor(x) as f64
+    }
+}
+
+/// A gray in [0, 1] as a pixel: rounds half up; `as` saturates to [0, 255].
+#[inline(always)]
+fn to_u8(g: f64) -> u8 {
+    (g * 255.0 + 0.5) as u8
+}
+
+#[cfg(test)]
+/// The frame pixel by pixel, as before [`Rows`]: the reference it must equal.
+fn render_by_pixel(cfg: &CameraConfig, pose: &CameraPose, tex: &TextureConfig, out: &mut [u8]) {
     let (w, rows) = (cfg.width as usize, cfg.height as usize);
     let down = pose.down_in_camera();
     let h = pose.height();
     let r = &pose.r_wc;
-    // l = l0 + u·du + v·dv; its world direction and lᵀ(down) are affine too
     let l0 = Vector3::new(-cfg.cx / cfg.fx, -cfg.cy / cfg.fy, 1.0);
     let (du, dv) = (
         Vector3::new(1.0 / cfg.fx, 0.0, 0.0),
@@ -193,14 +435,11 @@ pub fn render(cfg: &CameraConfig, pose: &CameraPose, tex: &TextureConfig, out: &
                 let inv_ln = 1.0 / ln;
                 let d = h * inv_ln;
                 let (px, py) = (pose.centre.x + dir.x * d, pose.centre.y + dir.y * d);
-                // a pixel's footprint on the ground, at most: d/f across
-                // the ray, stretched by the incidence |l|/lᵀ(down)
                 let footprint = d * dir.norm() * inv_ln * inv_f;
                 tx.gray(px, py, footprint)
             } else {
                 SKY_GRAY
             };
-            // rounds half up; `as` saturates to [0, 255]
             out[j * w + i] = (g * 255.0 + 0.5) as u8;
         }
     }
@@ -225,6 +464,52 @@ mod tests {
                 tex.gray(x, y, blur).to_bits(),
                 "at {k}"
             );
+        }
+    }
+
+    /// Frames of tilted cameras at heights from 2 cm to 40 m (the horizon
+    /// and the sky in some, a camera below the ground in one), over both
+    /// textures: every pixel as the pixel-by-pixel reference makes it, at
+    /// every level this CPU has.
+    #[test]
+    fn frames_row_by_row_are_the_pixel_by_pixel_reference_bit_for_bit() {
+        use nalgebra::{Rotation3, Vector3};
+        let cfg = CameraConfig {
+            width: 96,
+            height: 64,
+            ..CameraConfig::default()
+        };
+        let mut gen = crate::rng::splitmix64(7);
+        let mut draw = |lo: f64, hi: f64| {
+            gen = crate::rng::splitmix64(gen);
+            lo + (hi - lo) * crate::rng::unit_f64(gen)
+        };
+        let tiles = TextureConfig::default();
+        let flat = TextureConfig {
+            kind: TextureKind::Flat,
+            ..TextureConfig::default()
+        };
+        let n = (cfg.width * cfg.height) as usize;
+        for k in 0..60 {
+            let z = if k == 0 { -0.3 } else { draw(0.02, 40.0) };
+            let body = Vector3::new(draw(-50.0, 50.0), draw(-50.0, 50.0), z);
+            let tilt = if k % 3 == 0 { 1.6 } else { 0.4 };
+            let r =
+                Rotation3::from_euler_angles(draw(-tilt, tilt), draw(-tilt, tilt), draw(-3.2, 3.2));
+            let pose = CameraPose::of_body(&cfg, body, r.matrix());
+            for tex in [&tiles, &flat] {
+                let (mut want, mut rows) = (vec![0u8; n], vec![0u8; n]);
+                render_by_pixel(&cfg, &pose, tex, &mut want);
+                Rows::new(&cfg, &pose, tex).render::<false>(&mut rows);
+                assert_eq!(rows, want, "pose {k}, by truncation");
+                #[cfg(target_arch = "x86_64")]
+                if hoverguard_runtime::lanes::Lanes::Avx2.supported() {
+                    let mut avx2 = vec![0u8; n];
+                    // SAFETY: the CPU has AVX2
+                    unsafe { render_avx2(&cfg, &pose, tex, &mut avx2) };
+                    assert_eq!(avx2, want, "pose {k}, AVX2");
+                }
+            }
         }
     }
 }
