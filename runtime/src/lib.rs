@@ -16,6 +16,7 @@ pub mod keeper;
 pub mod lanes;
 pub mod lockstep;
 pub mod periodic;
+pub mod record;
 pub mod restore;
 pub mod rt;
 pub mod schedule;

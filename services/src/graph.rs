@@ -626,7 +626,12 @@ pub trait LockstepNode: Task<()> {
     /// samples at its releases (see `sim::NodeBatch`), if it is staged.
     fn commit(&self) -> Option<Box<dyn Task<()>>>;
     /// Writes the outputs of tick 0 of a leading node.
-    fn initial(&mut self);
+    fn initial(&mut self) {
+        self.initial_at(0)
+    }
+    /// Writes a leading node's outputs from its state as the samples of
+    /// `tick` (a restarted process's first release, in a replay).
+    fn initial_at(&mut self, tick: u64);
     /// Each flight's snapshot, as bytes.
     fn snapshots(&self) -> Vec<Vec<u8>>;
     /// Restores flight `i` from bytes of [`LockstepNode::snapshots`].

@@ -10,6 +10,7 @@ mod exact;
 mod harness;
 mod launch;
 mod plots;
+mod replay;
 mod report;
 mod shard;
 mod stats;
@@ -144,6 +145,12 @@ enum Cmd {
     DumpRgbd(dump::DumpArgs),
     #[command(flatten)]
     Flights(launch::flights::FlightCmd),
+    /// Fly a launched flight again in lockstep from its record, and compare
+    /// every sample its services published with the lockstep run's: exit 0
+    /// when identical, 1 at the first divergence (tick, stream, field, both
+    /// values), 2 when the folder cannot be replayed (a missing or cut
+    /// record, another version), naming why.
+    Replay(replay::ReplayArgs),
     /// A live view of a running flight: each loop's period, lateness p50
     /// and p99, exec p99, misses and restarts; each stream's age; the mode,
     /// the law and the alarms; the last events; z against z_ref. q quits.
@@ -299,6 +306,7 @@ fn main() -> ExitCode {
         Cmd::Launch(a) => launch_cmd(a),
         Cmd::Flights(c) => launch::flights::run(c),
         Cmd::Top(a) => top::run(&a),
+        Cmd::Replay(a) => replay::run(&a),
         Cmd::Merge { files, out, json } => merge_cmd(&files, out.as_deref(), json),
         Cmd::Sweep(a) => sweep::run(&a).map(|()| ExitCode::SUCCESS),
         Cmd::Scenario { cmd } => scenario(cmd).map(|()| ExitCode::SUCCESS),

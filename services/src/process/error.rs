@@ -65,6 +65,8 @@ pub enum ProcessError {
     Timing(#[source] serde_json::Error),
     #[error("stopped while hung by an injected fault")]
     HungStopped,
+    #[error(transparent)]
+    Record(#[from] hoverguard_runtime::record::RecordError),
 }
 
 impl ProcessError {

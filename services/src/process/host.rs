@@ -143,6 +143,8 @@ pub struct Host {
     pub(crate) cells: Cells,
     /// A restart's memory lock, made after the rejoin.
     pub(crate) late_lock: Mutex<Option<LateLock>>,
+    /// The flight's record of this incarnation (`hoverguard_runtime::record`).
+    pub record: Option<hoverguard_runtime::record::Recorder>,
 }
 
 type LateLock = std::thread::JoinHandle<(Result<(), rt::Refusal>, u64)>;

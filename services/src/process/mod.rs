@@ -21,6 +21,7 @@ use host::Cells;
 use host::{Host, RtMode, ServiceArgs, ServiceTiming};
 use hoverguard_runtime::clock::monotonic_ns;
 use hoverguard_runtime::errors::Chain;
+use hoverguard_runtime::record::{record_path, RecordWriter};
 use hoverguard_runtime::restore::{RestoreError, RestoreFile};
 use hoverguard_runtime::rt::{self};
 use hoverguard_runtime::signals;
@@ -110,6 +111,7 @@ fn load(
         space,
         loops_pending: AtomicUsize::new(loops),
         late_lock: Mutex::new(None),
+        record: None,
         timing: Mutex::new(ServiceTiming {
             service: service.to_string(),
             pid: std::process::id(),
@@ -145,7 +147,7 @@ pub fn main_with(service: &'static str, graph: Graph) -> ExitCode {
     signals::install_injection();
     signals::die_with_parent();
     let args = ServiceArgs::parse();
-    let (ctx, graph) = match load(service, graph, &args, started_ns) {
+    let (mut ctx, graph) = match load(service, graph, &args, started_ns) {
         Ok(c) => c,
         Err(e) => {
             eprintln!("{service}: error: {}", Chain(&e));
@@ -181,9 +183,21 @@ pub fn main_with(service: &'static str, graph: Graph) -> ExitCode {
             eprintln!("{service}: restart sets up on CPU {c}, off the real-time chain");
         }
     }
+    let path = record_path(&ctx.out, service, ctx.incarnation);
+    let record = match RecordWriter::create(&path, service, ctx.incarnation) {
+        Ok(w) => w,
+        Err(e) => {
+            eprintln!("{service}: error: {}", Chain(&e));
+            return ExitCode::from(1);
+        }
+    };
+    ctx.record = record.recorder();
     let r = runner::host(&ctx, &graph).and(ctx.join_late_lock());
+    // the end entry once every loop's recorder is gone
+    ctx.record = None;
+    let rec = record.finish().map_err(ProcessError::Record);
     let w = write_timing(&ctx);
-    match r.and(w) {
+    match r.and(w).and(rec) {
         Ok(()) => {
             eprintln!(
                 "{service}: done{}",

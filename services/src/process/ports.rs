@@ -11,6 +11,7 @@ use hoverguard_runtime::clock::monotonic_ns;
 use hoverguard_runtime::handoff::{CellReader, CellWriter, Handoff};
 use hoverguard_runtime::hist::LatencyHist;
 use hoverguard_runtime::periodic::Release;
+use hoverguard_runtime::record::{Entry, NO_SAMPLE};
 use hoverguard_runtime::transport::{
     LatePolicy, Loan, Publisher, Subscriber, Transport, TransportError,
 };
@@ -64,6 +65,7 @@ impl PortMaker<'_> {
         };
         Ok(InPort {
             src,
+            consumer: self.node,
             producer: self.host.schedule.id(producer.producer)?,
             lead: producer.lead,
             age: LatencyHist::new(),
@@ -138,6 +140,8 @@ struct Local<T> {
 /// with misses and data age recorded.
 pub struct InPort<T: Sample> {
     src: Src<T>,
+    /// The node that reads it.
+    consumer: &'static str,
     producer: LoopId,
     lead: u64,
     /// Publish → use.
@@ -252,7 +256,28 @@ impl<T: Sample> InPort<T> {
             }
         };
         self.age.record(monotonic_ns().saturating_sub(publish_ns));
+        self.record_hold(h, k, want);
         Ok(())
+    }
+
+    /// Tells the flight's record when release `k` uses another sample than
+    /// the one in force, `want` (policy `hold`), or none yet.
+    fn record_hold(&self, h: &Host, k: u64, want: u64) {
+        let Some(rec) = &h.record else { return };
+        let used = match &self.src {
+            Src::Shm(sub) if sub.has_sample() => sub.current().header().tick,
+            Src::Shm(_) => NO_SAMPLE,
+            Src::Local(l) => l.tick.unwrap_or(NO_SAMPLE),
+        };
+        if used != want {
+            rec.put(&Entry::Held {
+                node: self.consumer.to_string(),
+                stream: T::NAME.to_string(),
+                release: k,
+                want,
+                used,
+            });
+        }
     }
 
     /// Logs this release's take, if any, with the step's verdict.

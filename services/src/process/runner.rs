@@ -9,6 +9,7 @@ use crate::node::{Node, Ports, RunArgs};
 use hoverguard_runtime::clock::monotonic_ns;
 use hoverguard_runtime::hist::LatencyHist;
 use hoverguard_runtime::ingress::UdpIngress;
+use hoverguard_runtime::record::Entry;
 use hoverguard_runtime::transport::{Publisher, TransportError};
 use hoverguard_runtime::{signals, LoopId, Releases, TickCtx};
 use hoverguard_schemas::{
@@ -175,6 +176,7 @@ fn open_ingress<N: Node>(node: &N, name: &'static str) -> Result<Option<UdpIngre
 /// its step of tick `k`: the lines taken and the datagrams with a rejected
 /// line counted, the first five of those named.
 fn offer_datagrams<N: Node>(
+    h: &Host,
     node: &mut N,
     i: &mut UdpIngress,
     name: &'static str,
@@ -183,6 +185,13 @@ fn offer_datagrams<N: Node>(
     bad: &mut u64,
 ) -> Result<(), ProcessError> {
     i.drain(|d| {
+        if let Some(rec) = &h.record {
+            rec.put(&Entry::Ingress {
+                node: name.to_string(),
+                tick: k,
+                bytes: d.to_vec(),
+            });
+        }
         let (n, e) = node.offer(d);
         *lines += n as u64;
         if let Some(e) = e {
@@ -196,9 +205,22 @@ fn offer_datagrams<N: Node>(
     .map_err(|source| ProcessError::Ingress { node: name, source })
 }
 
-/// A process fault of the test harness, acted out here (`runtime inject`).
-fn act_injected(name: &str, k: u64) -> Result<(), ProcessError> {
-    match signals::injected() {
+/// A process fault of the test harness, acted out here (`runtime inject`),
+/// and told to the flight's record.
+fn act_injected(h: &Host, name: &str, k: u64) -> Result<(), ProcessError> {
+    let fault = signals::injected();
+    if let (Some(f), Some(rec)) = (&fault, &h.record) {
+        rec.put(&Entry::Fault {
+            node: name.to_string(),
+            kind: match f {
+                signals::Injected::Exit(_) => "exit",
+                signals::Injected::Hang => "hang",
+            }
+            .to_string(),
+            tick: k,
+        });
+    }
+    match fault {
         Some(signals::Injected::Exit(code)) => {
             eprintln!("{name}: injected fault: exit {code} at tick {k}");
             std::process::exit(code);
@@ -211,6 +233,19 @@ fn act_injected(name: &str, k: u64) -> Result<(), ProcessError> {
             Err(ProcessError::HungStopped)
         }
         None => Ok(()),
+    }
+}
+
+/// Tells the flight's record that a node restored from its snapshot of
+/// resume tick `resume` began at release `first`.
+fn record_restart(h: &Host, (node, resume, state): (&str, u64, Vec<u8>), first: u64) {
+    if let Some(rec) = &h.record {
+        rec.put(&Entry::Restart {
+            node: node.to_string(),
+            resume,
+            first,
+            state,
+        });
     }
 }
 
@@ -239,6 +274,10 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<(), ProcessError> 
     let mut outs = N::Out::open_out(&maker)?;
     let mut state = StatePort::open::<N>(&t, decl.name)?;
     let (mut node, resume) = new_node::<N>(h, decl)?;
+    // a restart's snapshot, for the record at its first release
+    let mut restarted = h
+        .restore_of(decl.name)
+        .map(|r| (decl.name, r.resume_tick, r.state.clone()));
     let mut ingress = open_ingress(&node, decl.name)?;
     let (mut lines, mut bad) = (0u64, 0u64);
     // a leading node's outputs of its step at release k are the samples of
@@ -260,7 +299,10 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<(), ProcessError> 
     let mut first = true;
     let result = h.run_loop(progress, decl.name, resume, |r, progress| {
         let k = r.tick;
-        act_injected(decl.name, k)?;
+        act_injected(h, decl.name, k)?;
+        if let Some(e) = restarted.take() {
+            record_restart(h, e, k);
+        }
         if N::LEAD > 0 && std::mem::take(&mut first) {
             let mut l = N::Out::loan(&mut outs)?;
             node.initial(N::Out::loan_muts(&mut l));
@@ -296,7 +338,7 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<(), ProcessError> 
         }
         mark_due(&mut due, &mut cursors, k);
         if let Some(i) = ingress.as_mut() {
-            offer_datagrams(&mut node, i, decl.name, k, &mut lines, &mut bad)?;
+            offer_datagrams(h, &mut node, i, decl.name, k, &mut lines, &mut bad)?;
         }
         let ctx = TickCtx::new(k, &due);
         let mut loans = N::Out::loan(&mut outs)?;

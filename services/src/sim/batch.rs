@@ -145,10 +145,10 @@ impl<N: Node> LockstepNode for NodeBatch<N> {
         })
     }
 
-    fn initial(&mut self) {
+    fn initial_at(&mut self, tick: u64) {
         let mut io = BatchIo {
             wiring: &self.wiring,
-            tick: 0,
+            tick,
             lanes: self.lanes,
         };
         for (i, n) in self.nodes.iter().enumerate() {
@@ -156,7 +156,7 @@ impl<N: Node> LockstepNode for NodeBatch<N> {
             n.initial(out);
         }
         if !self.pairs.is_empty() {
-            self.due.store(0, std::sync::atomic::Ordering::Relaxed);
+            self.due.store(tick, std::sync::atomic::Ordering::Relaxed);
         }
     }
 

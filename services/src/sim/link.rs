@@ -74,7 +74,7 @@ impl Gate {
         gates
     }
 
-    fn save(&mut self) {
+    pub(super) fn save(&mut self) {
         for g in &mut self.streams {
             for f in &mut g.flights {
                 // SAFETY: between steps nothing borrows the slot; the bus
@@ -85,7 +85,7 @@ impl Gate {
         }
     }
 
-    fn apply(&mut self) {
+    pub(super) fn apply(&mut self) {
         for g in &mut self.streams {
             for f in &mut g.flights {
                 // SAFETY: as in `save`

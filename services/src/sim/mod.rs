@@ -14,6 +14,7 @@ use hoverguard_runtime::{Lockstep, LoopId, Schedule, Slot, Task, TickCtx};
 use hoverguard_schemas::{FaultStatusSample, Sample};
 pub mod batch;
 mod link;
+pub mod replay;
 mod scoring;
 mod trace;
 pub use scoring::{Detection, Scorer, TickScore};
@@ -66,6 +67,7 @@ impl Task<()> for Recorder {
 enum Gated<'a> {
     Plain(&'a mut dyn LockstepNode),
     Gate(link::WithGate<'a>),
+    Replay(replay::WithReplay<'a>),
 }
 /// A lockstep run of a graph over a batch of flights, built and ready.
 pub struct Flight {
@@ -85,6 +87,8 @@ pub struct Flight {
     names: Vec<&'static str>,
     /// The commit of each staged node (by graph index).
     commits: Vec<Option<Box<dyn Task<()>>>>,
+    /// A launched flight's record, flown again (one flight only).
+    replay: Option<(std::cell::RefCell<replay::Replay>, Vec<replay::NodePorts>)>,
 }
 impl Flight {
     fn node_name(&self, i: usize) -> String {
@@ -189,7 +193,25 @@ impl Flight {
             buses,
             names: graph.nodes.iter().map(|n| n.name).collect(),
             commits,
+            replay: None,
         })
+    }
+
+    /// Flies a record's holds and restarts ([`replay`]) on the first
+    /// flight, and keeps every sample made. The lockstep's own model of
+    /// transport faults gives way to the record, unless `links` (a replay
+    /// with no record: the lockstep run as `runtime sim` flies it).
+    pub fn with_replay(mut self, r: replay::Replay, graph: &Graph, links: bool) -> Self {
+        if !links {
+            self.gates.iter_mut().for_each(|g| *g = None);
+        }
+        self.replay = Some((std::cell::RefCell::new(r), replay::NodePorts::of(graph)));
+        self
+    }
+
+    /// The replay, once flown.
+    pub fn replayed(self) -> Option<replay::Replay> {
+        self.replay.map(|(r, _)| r.into_inner())
     }
 
     /// Runs ticks `from..=to` (0 writes the leading nodes' tick-0 outputs first).
@@ -220,6 +242,11 @@ impl Flight {
             for n in &mut self.nodes {
                 n.initial();
             }
+            if let Some((r, ports)) = &self.replay {
+                for p in ports.iter().filter(|p| p.lead_ticks > 0) {
+                    r.borrow_mut().keep(&self.buses[0], &p.outputs);
+                }
+            }
         }
         let n = self.nodes.len();
         let (nodes, recorder, commits) = (&mut self.nodes, &mut self.recorder, &mut self.commits);
@@ -249,15 +276,25 @@ impl Flight {
                 task: w,
             });
         }
+        let (replay, bus0) = (&self.replay, &self.buses[0]);
         let mut tasks: Vec<Gated<'_>> = nodes
             .iter_mut()
             .zip(gates)
-            .map(|(node, g)| match g {
-                Some(gate) => Gated::Gate(link::WithGate {
+            .enumerate()
+            .map(|(i, (node, g))| match (g, replay) {
+                (g, Some((r, ports))) => Gated::Replay(replay::WithReplay::new(
+                    node.as_mut(),
+                    i,
+                    &ports[i],
+                    bus0,
+                    r,
+                    g,
+                )),
+                (Some(gate), None) => Gated::Gate(link::WithGate {
                     node: node.as_mut(),
                     gate,
                 }),
-                None => Gated::Plain(node.as_mut()),
+                (None, None) => Gated::Plain(node.as_mut()),
             })
             .collect();
         // the recorder runs every tick, on the first node's loop rate
@@ -273,6 +310,7 @@ impl Flight {
             } else {
                 let task: &mut dyn Task<()> = match by_index[i].take().expect("each node once") {
                     Gated::Gate(w) => w,
+                    Gated::Replay(w) => w,
                     Gated::Plain(t) => *t,
                 };
                 slots.push(Slot {

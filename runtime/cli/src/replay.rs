@@ -1,0 +1,336 @@
+//! `runtime replay DIR`: a launched flight flown again in lockstep from its
+//! record (`records/`, written by the services as they flew), and every
+//! sample the services published (the keeper's `spool/`) compared with the
+//! lockstep run's of the same tick. Exit 0 when identical, 1 on a
+//! divergence (the first, by tick), 2 when DIR cannot be replayed.
+
+use crate::args::Usage;
+use anyhow::{Context, Result};
+use hoverguard_runtime::record::Record;
+use hoverguard_runtime::spool::SpoolReader;
+use hoverguard_schemas::{
+    AltimeterSample, FaultStatusSample, PlantTruth, Sample, ThrustCommand, VelocityReference,
+    VisionPose,
+};
+use hoverguard_services::flight::graph_of;
+use hoverguard_services::ftc_control::Law;
+use hoverguard_services::rng::RngKind;
+use hoverguard_services::scenario::Scenario;
+use hoverguard_services::sim::replay::Replay;
+use hoverguard_services::sim::Flight;
+use serde_json::{json, Value};
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+#[derive(clap::Args, Debug)]
+pub struct ReplayArgs {
+    /// A launch's `--out` folder.
+    pub dir: PathBuf,
+    /// Fly the lockstep run alone, as `runtime sim` does, without the
+    /// record: what the record changes.
+    #[arg(long)]
+    pub ignore_record: bool,
+    /// Print the report as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The first sample unlike the lockstep's.
+#[derive(Clone, Debug)]
+struct Divergence {
+    tick: u64,
+    stream: &'static str,
+    field: String,
+    recorded: String,
+    replayed: String,
+}
+
+/// What a launch's folder gives a replay.
+struct Flown {
+    scenario: Scenario,
+    law: Law,
+    seed: u64,
+    rng: RngKind,
+    version: u32,
+    records: Vec<Record>,
+}
+
+pub fn run(a: &ReplayArgs) -> Result<ExitCode> {
+    let f = load(&a.dir)?;
+    let graph = graph_of(&f.scenario);
+    let replay = if a.ignore_record {
+        Replay::default()
+    } else {
+        Replay::of(&f.records, &graph).map_err(|e| Usage(format!("{}: {e}", a.dir.display())))?
+    };
+    let (holds, restarts) = replay.counts();
+    let mut flight = Flight::new(&graph, &f.scenario, &[(f.law, f.seed)], f.rng, false)
+        .context("cannot build the lockstep flight")?
+        .with_replay(replay, &graph, a.ignore_record);
+    flight.run(0, flight.last_tick());
+    let r = flight.replayed().expect("a replay");
+    let (first, compared) = compare(&a.dir, f.version, &r)?;
+    let first = first_of(first, &r);
+    let report = json!({
+        "dir": a.dir.display().to_string(),
+        "record": !a.ignore_record,
+        "holds": holds,
+        "restarts": restarts,
+        "samples_compared": compared,
+        "identical": first.is_none(),
+        "first_divergence": first.as_ref().map(|d| json!({
+            "tick": d.tick, "stream": d.stream, "field": d.field,
+            "recorded": d.recorded, "replayed": d.replayed,
+        })),
+    });
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print_report(&report, &first);
+    }
+    Ok(ExitCode::from(if first.is_none() { 0 } else { 1 }))
+}
+
+fn print_report(r: &Value, first: &Option<Divergence>) {
+    let what = if r["record"] == true {
+        format!(
+            "{} holds and {} restarts replayed",
+            r["holds"], r["restarts"]
+        )
+    } else {
+        "without the record".to_string()
+    };
+    match first {
+        None => println!(
+            "identical: {} samples of 6 streams, each the lockstep run's ({what})",
+            r["samples_compared"]
+        ),
+        Some(d) => println!(
+            "diverged at tick {}: {} {}: recorded {}, replayed {} ({what})",
+            d.tick, d.stream, d.field, d.recorded, d.replayed
+        ),
+    }
+}
+
+/// A restored snapshot unlike the lockstep's state is a divergence too, at
+/// its resume tick.
+fn first_of(first: Option<Divergence>, r: &Replay) -> Option<Divergence> {
+    let m = r
+        .mismatched
+        .iter()
+        .min_by_key(|m| m.resume)
+        .map(|m| Divergence {
+            tick: m.resume,
+            stream: "state",
+            field: m.node.to_string(),
+            recorded: format!("the snapshot restored at release {}", m.first),
+            replayed: "another state".into(),
+        });
+    match (first, m) {
+        (Some(a), Some(b)) => Some(if b.tick < a.tick { b } else { a }),
+        (a, b) => a.or(b),
+    }
+}
+
+fn usage(dir: &Path, what: impl std::fmt::Display) -> anyhow::Error {
+    Usage(format!("{}: {what}", dir.display())).into()
+}
+
+fn load(dir: &Path) -> Result<Flown> {
+    let summary: Value = std::fs::read_to_string(dir.join("summary.json"))
+        .map_err(|e| {
+            usage(
+                dir,
+                format!("no summary.json ({e}): not a finished launch's --out"),
+            )
+        })
+        .and_then(|t| {
+            serde_json::from_str(&t).map_err(|e| usage(dir, format!("summary.json: {e}")))
+        })?;
+    let field = |k: &str| -> Result<Value> {
+        summary
+            .get(k)
+            .cloned()
+            .ok_or_else(|| usage(dir, format!("summary.json has no `{k}`")))
+    };
+    let law: Law = serde_json::from_value(field("controller")?)
+        .map_err(|e| usage(dir, format!("summary.json `controller`: {e}")))?;
+    let rng: RngKind = serde_json::from_value(field("rng")?)
+        .map_err(|e| usage(dir, format!("summary.json `rng`: {e}")))?;
+    let seed = field("seed")?
+        .as_u64()
+        .ok_or_else(|| usage(dir, "summary.json `seed`: not a whole number"))?;
+    let version = field("schema_version")?
+        .as_u64()
+        .ok_or_else(|| usage(dir, "summary.json `schema_version`: not a whole number"))?
+        as u32;
+    let path = dir.join("scenario.toml");
+    let scenario = Scenario::load(&path.display().to_string())
+        .map_err(|e| usage(dir, format!("scenario.toml: {e}")))?;
+    let records = records(dir)?;
+    Ok(Flown {
+        scenario,
+        law,
+        seed,
+        rng,
+        version,
+        records,
+    })
+}
+
+/// Every record of `dir`, each checked whole: an incarnation that did not
+/// close its record must have died (a `failure` event names it).
+fn records(dir: &Path) -> Result<Vec<Record>> {
+    let rdir = dir.join("records");
+    let entries = std::fs::read_dir(&rdir).map_err(|e| {
+        usage(
+            dir,
+            format!("records/: {e} (a flight launched before hoverguard recorded its flights?)"),
+        )
+    })?;
+    let died = deaths(dir)?;
+    let mut out = Vec::new();
+    for e in entries {
+        let p = e
+            .with_context(|| format!("cannot list {}", rdir.display()))?
+            .path();
+        let r = Record::read(&p).map_err(|e| usage(dir, e))?;
+        match r.end {
+            Some(0) => {}
+            Some(n) => return Err(usage(dir, format!("{}: {n} entries were lost in flight", p.display()))),
+            None if died.contains(&(r.service.clone(), r.incarnation)) => {}
+            None => {
+                return Err(usage(
+                    dir,
+                    format!(
+                        "{}: cut short (no end entry), and the flight's events name no death of {} incarnation {}",
+                        p.display(),
+                        r.service,
+                        r.incarnation
+                    ),
+                ))
+            }
+        }
+        out.push(r);
+    }
+    let have: BTreeSet<(String, u32)> = out
+        .iter()
+        .map(|r| (r.service.clone(), r.incarnation))
+        .collect();
+    for (svc, inc) in &died {
+        // a dead incarnation's successor ran unless the supervisor gave up
+        if !have.contains(&(svc.clone(), *inc)) {
+            return Err(usage(dir, format!("records/{svc}.{inc}: missing")));
+        }
+    }
+    if out.is_empty() {
+        return Err(usage(dir, "records/: empty"));
+    }
+    out.sort_by(|a, b| (&a.service, a.incarnation).cmp(&(&b.service, b.incarnation)));
+    Ok(out)
+}
+
+/// (service, incarnation) of every death `events.jsonl` names.
+fn deaths(dir: &Path) -> Result<BTreeSet<(String, u32)>> {
+    let text = std::fs::read_to_string(dir.join("events.jsonl"))
+        .map_err(|e| usage(dir, format!("events.jsonl: {e}")))?;
+    Ok(text
+        .lines()
+        .filter_map(|l| serde_json::from_str::<Value>(l).ok())
+        .filter(|e| e["event"] == "failure")
+        .filter_map(|e| {
+            Some((
+                e["service"].as_str()?.to_string(),
+                e["incarnation"].as_u64()? as u32,
+            ))
+        })
+        .collect())
+}
+
+/// Compares every spooled sample of the six control streams with the
+/// lockstep's: the first divergence, by tick, and how many were compared.
+fn compare(dir: &Path, version: u32, r: &Replay) -> Result<(Option<Divergence>, u64)> {
+    let mut first: Option<Divergence> = None;
+    let mut n = 0;
+    stream::<PlantTruth>(dir, version, r, &mut first, &mut n)?;
+    stream::<AltimeterSample>(dir, version, r, &mut first, &mut n)?;
+    stream::<VisionPose>(dir, version, r, &mut first, &mut n)?;
+    stream::<FaultStatusSample>(dir, version, r, &mut first, &mut n)?;
+    stream::<VelocityReference>(dir, version, r, &mut first, &mut n)?;
+    stream::<ThrustCommand>(dir, version, r, &mut first, &mut n)?;
+    Ok((first, n))
+}
+
+const HEADER: usize = std::mem::size_of::<hoverguard_schemas::Header>();
+
+fn stream<T: Sample + std::fmt::Debug>(
+    dir: &Path,
+    version: u32,
+    r: &Replay,
+    first: &mut Option<Divergence>,
+    n: &mut u64,
+) -> Result<()> {
+    let mut v: Vec<T> = Vec::new();
+    SpoolReader::<T>::new(dir, version)
+        .drain(&mut v)
+        .map_err(|e| usage(dir, e))?;
+    for s in &v {
+        let tick = s.header().tick;
+        if first.as_ref().is_some_and(|d| d.tick <= tick) {
+            continue;
+        }
+        *n += 1;
+        let d = match r.sample(T::NAME, tick) {
+            None => Some(Divergence {
+                tick,
+                stream: T::NAME,
+                field: "sample".into(),
+                recorded: "published".into(),
+                replayed: "none".into(),
+            }),
+            Some(b) => {
+                let w: T = bytemuck::pod_read_unaligned(b);
+                let (x, y) = (bytemuck::bytes_of(s), bytemuck::bytes_of(&w));
+                (x[HEADER..] != y[HEADER..]).then(|| field_diff(tick, s, &w))
+            }
+        };
+        if d.is_some() {
+            *first = d;
+        }
+    }
+    Ok(())
+}
+
+/// The first field whose value differs, read off both samples' `Debug`
+/// (headers aside).
+fn field_diff<T: Sample + std::fmt::Debug>(tick: u64, a: &T, b: &T) -> Divergence {
+    let (mut a, mut b) = (*a, *b);
+    *a.header_mut() = Default::default();
+    *b.header_mut() = Default::default();
+    let (fa, fb) = (format!("{a:?}"), format!("{b:?}"));
+    let split = |s: &str| -> Vec<String> {
+        s.split([',', '{', '}'])
+            .map(|x| x.trim().to_string())
+            .filter(|x| x.contains(": "))
+            .collect()
+    };
+    let (ta, tb) = (split(&fa), split(&fb));
+    let (field, recorded, replayed) = ta
+        .iter()
+        .zip(&tb)
+        .find(|(x, y)| x != y)
+        .map(|(x, y)| {
+            let (k, va) = x.split_once(": ").unwrap_or(("?", x));
+            let vb = y.split_once(": ").map_or(y.as_str(), |p| p.1);
+            (k.to_string(), va.to_string(), vb.to_string())
+        })
+        .unwrap_or(("bytes".into(), fa.clone(), fb.clone()));
+    Divergence {
+        tick,
+        stream: T::NAME,
+        field,
+        recorded,
+        replayed,
+    }
+}

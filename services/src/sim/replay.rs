@@ -1,0 +1,331 @@
+//! A launched flight flown again in lockstep from its record
+//! (`hoverguard_runtime::record`): each input a release took from another
+//! tick than the one in force (a hold), and each restart from its snapshot,
+//! as the services recorded them. Every sample the services published is
+//! then the lockstep run's of the same tick; [`Replay::samples`] gives the
+//! lockstep's, by stream and tick, for the comparison.
+//!
+//! How each part maps:
+//! - a hold: the consumer's step sees the sample of the tick it used (none:
+//!   a zeroed sample, as a subscriber's before any came), then its slot
+//!   again;
+//! - a restart: the node's state before its first release is the snapshot
+//!   it restored (checked against the lockstep's own state at the
+//!   snapshot's resume tick); a leading node (the plant) writes its outputs
+//!   of the first release from that state, as the process sends them;
+//! - transport faults: every loss, delay and reorder reached the consumers
+//!   as holds, so the lockstep's own model of them is off.
+
+use crate::graph::{Graph, LockstepNode};
+use crate::node::{Bus, RawSlot};
+use hoverguard_runtime::record::{Entry, Record, NO_SAMPLE};
+use hoverguard_runtime::{Task, TickCtx};
+use std::cell::RefCell;
+use std::collections::{BTreeMap, HashMap};
+
+/// Why a record cannot be replayed on this graph.
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    #[error("{service}.{incarnation}: node `{node}` is not in the flight graph")]
+    NoNode {
+        service: String,
+        incarnation: u32,
+        node: String,
+    },
+    #[error("{service}.{incarnation}: node `{node}` takes no stream `{stream}`")]
+    NoInput {
+        service: String,
+        incarnation: u32,
+        node: String,
+        stream: String,
+    },
+    #[error("node `{0}` was restarted, and a restart of a leading node on a loop slower than the tick is not replayed yet")]
+    StagedRestart(String),
+}
+
+/// A record's holds and restarts, laid out for the lockstep run, and the
+/// lockstep's samples as they are made.
+#[derive(Default)]
+pub struct Replay {
+    /// (node, stream, release) → the tick whose sample it used.
+    held: HashMap<(usize, &'static str, u64), u64>,
+    /// node → (first release, resume tick, the snapshot it restored).
+    restarts: HashMap<usize, Vec<(u64, u64, Vec<u8>)>>,
+    /// The lockstep's samples by stream and tick, as their producers made them.
+    samples: HashMap<&'static str, BTreeMap<u64, Vec<u8>>>,
+    /// Restarts whose snapshot is not the lockstep's state at its resume tick.
+    pub mismatched: Vec<Mismatch>,
+}
+
+/// A restored snapshot unlike the lockstep's state it should be.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Mismatch {
+    pub node: &'static str,
+    pub resume: u64,
+    pub first: u64,
+}
+
+impl Replay {
+    /// The holds and restarts of `records` on `graph`.
+    pub fn of(records: &[Record], graph: &Graph) -> Result<Self, ReplayError> {
+        let mut r = Replay::default();
+        for rec in records {
+            for e in &rec.entries {
+                let node_of = |node: &str| {
+                    graph
+                        .nodes
+                        .iter()
+                        .position(|n| n.name == node)
+                        .ok_or_else(|| ReplayError::NoNode {
+                            service: rec.service.clone(),
+                            incarnation: rec.incarnation,
+                            node: node.to_string(),
+                        })
+                };
+                match e {
+                    Entry::Held {
+                        node,
+                        stream,
+                        release,
+                        used,
+                        ..
+                    } => {
+                        let i = node_of(node)?;
+                        let s = graph.nodes[i]
+                            .inputs()
+                            .into_iter()
+                            .find(|s| s == stream)
+                            .ok_or_else(|| ReplayError::NoInput {
+                                service: rec.service.clone(),
+                                incarnation: rec.incarnation,
+                                node: node.clone(),
+                                stream: stream.clone(),
+                            })?;
+                        r.held.insert((i, s, *release), *used);
+                    }
+                    Entry::Restart {
+                        node,
+                        resume,
+                        first,
+                        state,
+                    } => {
+                        let i = node_of(node)?;
+                        let d = &graph.nodes[i];
+                        if d.lead_ticks > 0 && d.lead_ticks != 1 {
+                            return Err(ReplayError::StagedRestart(node.clone()));
+                        }
+                        r.restarts
+                            .entry(i)
+                            .or_default()
+                            .push((*first, *resume, state.clone()));
+                    }
+                    Entry::Ingress { .. } | Entry::Fault { .. } | Entry::End { .. } => {}
+                }
+            }
+        }
+        Ok(r)
+    }
+
+    /// The lockstep's sample of `stream` at `tick`, as its producer made it.
+    pub fn sample(&self, stream: &str, tick: u64) -> Option<&[u8]> {
+        self.samples.get(stream)?.get(&tick).map(Vec::as_slice)
+    }
+
+    /// Keeps the samples of `streams` as they stand in `bus` (a leading
+    /// node's tick-0 outputs, written before any step).
+    pub(super) fn keep(&mut self, bus: &Bus, streams: &[&'static str]) {
+        for s in streams.iter().filter_map(|n| bus.raw(n)) {
+            // SAFETY: between steps nothing borrows a slot
+            let (tick, _) = unsafe { (s.key)(s.ptr.0) };
+            let b = unsafe { std::slice::from_raw_parts(s.ptr.0, s.size) };
+            self.samples
+                .entry(s.name)
+                .or_default()
+                .insert(tick, b.to_vec());
+        }
+    }
+
+    /// How many holds and restarts the record gave.
+    pub fn counts(&self) -> (usize, usize) {
+        (self.held.len(), self.restarts.values().map(Vec::len).sum())
+    }
+}
+
+/// What a replay needs of a node's declaration.
+pub(super) struct NodePorts {
+    pub name: &'static str,
+    pub inputs: Vec<&'static str>,
+    pub outputs: Vec<&'static str>,
+    pub lead_ticks: u64,
+}
+
+impl NodePorts {
+    pub fn of(graph: &Graph) -> Vec<Self> {
+        graph
+            .nodes
+            .iter()
+            .map(|d| NodePorts {
+                name: d.name,
+                inputs: d.inputs(),
+                outputs: d.outputs(),
+                lead_ticks: d.lead_ticks,
+            })
+            .collect()
+    }
+}
+
+/// One node's lockstep step under a replay: its restarts, its inputs' holds,
+/// its outputs kept.
+pub(super) struct WithReplay<'a> {
+    pub node: &'a mut dyn LockstepNode,
+    pub index: usize,
+    pub name: &'static str,
+    pub lead_ticks: u64,
+    pub ins: Vec<RawSlot>,
+    pub outs: Vec<RawSlot>,
+    pub replay: &'a RefCell<Replay>,
+    /// An input's bytes while a hold stands in for them.
+    pub saved: Vec<Vec<u8>>,
+    /// The lockstep's transport faults on its outputs, when kept.
+    pub gate: Option<&'a mut super::link::Gate>,
+}
+
+impl<'a> WithReplay<'a> {
+    /// Node `index` (`p`: its name, streams and lead) over flight bus `bus`.
+    pub fn new(
+        node: &'a mut dyn LockstepNode,
+        index: usize,
+        p: &NodePorts,
+        bus: &Bus,
+        replay: &'a RefCell<Replay>,
+        gate: Option<&'a mut super::link::Gate>,
+    ) -> Self {
+        let slots = |names: &[&'static str]| -> Vec<RawSlot> {
+            names.iter().filter_map(|n| bus.raw(n)).collect()
+        };
+        let ins = slots(&p.inputs);
+        Self {
+            node,
+            index,
+            name: p.name,
+            lead_ticks: p.lead_ticks,
+            saved: ins.iter().map(|s| vec![0; s.size]).collect(),
+            ins,
+            outs: slots(&p.outputs),
+            replay,
+            gate,
+        }
+    }
+
+    /// Before the step of tick `k`: true when a restart of a leading node
+    /// takes the step's place (its outputs of `k + lead` from its snapshot).
+    fn restart(&mut self, r: &mut Replay, k: u64) -> bool {
+        let Some(list) = r.restarts.get(&self.index) else {
+            return false;
+        };
+        // a leading node's first release's samples are written by its step
+        // before it (the plant's step of k makes the samples of k + 1)
+        let at = k + self.lead_ticks;
+        let Some((first, resume, state)) = list.iter().find(|x| x.0 == at).cloned() else {
+            return false;
+        };
+        if self.node.restore(0, &state).is_err() {
+            r.mismatched.push(Mismatch {
+                node: self.name,
+                resume,
+                first,
+            });
+        }
+        if self.lead_ticks > 0 {
+            self.node.initial_at(at);
+            return true;
+        }
+        false
+    }
+
+    /// Checks each restart's snapshot against the lockstep's state at its
+    /// resume tick, before that tick's step.
+    fn check_resume(&self, r: &mut Replay, k: u64) {
+        let Some(list) = r.restarts.get(&self.index) else {
+            return;
+        };
+        let due: Vec<(u64, u64)> = list
+            .iter()
+            .filter(|x| x.1 == k && self.node.snapshots()[0] != x.2)
+            .map(|x| (x.0, x.1))
+            .collect();
+        for (first, resume) in due {
+            r.mismatched.push(Mismatch {
+                node: self.name,
+                resume,
+                first,
+            });
+        }
+    }
+
+    /// Puts the samples the record says the step of `k` used in its input
+    /// slots, the slots' own kept aside.
+    fn hold_inputs(&mut self, r: &Replay, k: u64) -> Vec<usize> {
+        let mut held = Vec::new();
+        for (j, s) in self.ins.iter().enumerate() {
+            let Some(&used) = r.held.get(&(self.index, s.name, k)) else {
+                continue;
+            };
+            // SAFETY: between steps nothing borrows a slot; the bus
+            // outlives the flight
+            let slot = unsafe { std::slice::from_raw_parts_mut(s.ptr.0, s.size) };
+            self.saved[j].copy_from_slice(slot);
+            match (used != NO_SAMPLE)
+                .then(|| r.sample(s.name, used))
+                .flatten()
+            {
+                Some(b) => slot.copy_from_slice(b),
+                None => slot.fill(0),
+            }
+            held.push(j);
+        }
+        held
+    }
+
+    fn keep_outputs(&self, r: &mut Replay) {
+        for s in &self.outs {
+            // SAFETY: as in `hold_inputs`
+            let (tick, _) = unsafe { (s.key)(s.ptr.0) };
+            let b = unsafe { std::slice::from_raw_parts(s.ptr.0, s.size) };
+            r.samples
+                .entry(s.name)
+                .or_default()
+                .insert(tick, b.to_vec());
+        }
+    }
+}
+
+impl Task<()> for WithReplay<'_> {
+    fn run(&mut self, ctx: &TickCtx<'_>, bus: &mut ()) {
+        let k = ctx.tick;
+        let replay = self.replay;
+        let mut r = replay.borrow_mut();
+        self.check_resume(&mut r, k);
+        if self.restart(&mut r, k) {
+            self.keep_outputs(&mut r);
+            return;
+        }
+        let held = self.hold_inputs(&r, k);
+        drop(r);
+        if let Some(g) = self.gate.as_mut() {
+            g.save();
+        }
+        self.node.run(ctx, bus);
+        if let Some(g) = self.gate.as_mut() {
+            g.apply();
+        }
+        let mut r = replay.borrow_mut();
+        for j in held {
+            let s = &self.ins[j];
+            // SAFETY: as in `hold_inputs`
+            let slot = unsafe { std::slice::from_raw_parts_mut(s.ptr.0, s.size) };
+            slot.copy_from_slice(&self.saved[j]);
+        }
+        self.keep_outputs(&mut r);
+    }
+}
