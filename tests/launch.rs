@@ -1671,6 +1671,90 @@ fn assert_aloft(rows: &[(f64, f64, f64)], what: &str) {
     assert!(z_min > 0.1, "{what}z fell to {z_min}");
 }
 
+/// `runtime replay` of a flight under `hold`: identical with its record,
+/// and diverged without it (the record was needed); the report of each.
+fn assert_replays(dir: &Path, what: &str) -> (Value, Value) {
+    let replay = |extra: &[&str]| {
+        let out = Command::new(runtime_bin())
+            .arg("replay")
+            .arg(dir)
+            .args(["--json"])
+            .args(extra)
+            .output()
+            .unwrap();
+        let v: Value = serde_json::from_slice(&out.stdout)
+            .unwrap_or_else(|_| panic!("{what}: replay: {}", String::from_utf8_lossy(&out.stderr)));
+        (out.status.code(), v)
+    };
+    let (code, with) = replay(&[]);
+    assert_eq!(code, Some(0), "{what}: replayed with its record: {with}");
+    assert_eq!(with["identical"], true, "{what}: {with}");
+    assert!(
+        with["samples_compared"].as_u64().unwrap() > 1000,
+        "{what}: {with}"
+    );
+    let (code, without) = replay(&["--ignore-record"]);
+    assert_eq!(code, Some(1), "{what}: the lockstep run alone: {without}");
+    assert_eq!(without["identical"], false, "{what}: {without}");
+    (with, without)
+}
+
+/// A copy of `dir`'s files, one level of folders deep, beside it as `name`.
+fn copy_run(dir: &Path, name: &str) -> PathBuf {
+    let to = dir.with_file_name(name);
+    let _ = std::fs::remove_dir_all(&to);
+    for e in walk(dir) {
+        let rel = e.strip_prefix(dir).unwrap();
+        let t = to.join(rel);
+        std::fs::create_dir_all(t.parent().unwrap()).unwrap();
+        std::fs::copy(&e, &t).unwrap();
+    }
+    to
+}
+
+fn walk(d: &Path) -> Vec<PathBuf> {
+    let mut v = Vec::new();
+    for e in std::fs::read_dir(d).unwrap().flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            v.extend(walk(&p));
+        } else {
+            v.push(p);
+        }
+    }
+    v
+}
+
+/// `runtime replay` refuses, exit 2 naming why, a record cut short, one of
+/// another version and a missing one (copies of `dir`'s).
+fn assert_replay_refuses(dir: &Path, restarted: &str) {
+    let copy = copy_run(dir, "refused");
+    let refused = |why: &str| {
+        let out = Command::new(runtime_bin())
+            .arg("replay")
+            .arg(&copy)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{why}: {err}");
+        assert!(err.contains(why), "{why}: {err}");
+    };
+    let plant = copy.join("records/plant.0");
+    let whole = std::fs::read(&plant).unwrap();
+    std::fs::write(&plant, &whole[..whole.len() - 3]).unwrap();
+    refused("cut short");
+    let mut other = whole.clone();
+    other[8] = 9;
+    std::fs::write(&plant, &other).unwrap();
+    refused("version 9");
+    std::fs::write(&plant, &whole).unwrap();
+    std::fs::remove_file(copy.join(format!("records/{restarted}.1"))).unwrap();
+    refused(&format!("records/{restarted}.1: missing"));
+    std::fs::remove_dir_all(copy.join("records")).unwrap();
+    refused("records/");
+    let _ = std::fs::remove_dir_all(&copy);
+}
+
 /// `trace.csv` as (t, z, z_ref) rows.
 fn trace_tz(dir: &Path) -> Vec<(f64, f64, f64)> {
     std::fs::read_to_string(dir.join("trace.csv"))
@@ -1814,6 +1898,8 @@ fn survival_under_hold_sigkill_of_each_service_mid_flight() {
     let n = victims.len() as u64;
     assert_eq!(s["supervision"]["restarts"], n, "{}", s["supervision"]);
     assert_eq!(s["supervision"]["recoveries"], n, "{}", s["supervision"]);
+    let (with, _) = assert_replays(&dir, "kill each");
+    assert!(with["restarts"].as_u64().unwrap() >= n, "kill each: {with}");
     alone.assert_clean("kill each: nothing of the run is left");
 }
 
@@ -2515,6 +2601,8 @@ fn process_faults_of_the_scenario_are_injected_named_and_recovered() {
     let rows = trace_tz(&dir);
     assert_eq!(rows.len(), 901, "every row is there");
     assert_aloft(&rows, "");
+    assert_replays(&dir, "process faults");
+    assert_replay_refuses(&dir, "ftc_control");
     alone.assert_clean("nothing of the run is left");
 }
 
@@ -2559,5 +2647,6 @@ fn transport_faults_corrupt_and_stale_samples_are_never_used_and_the_flight_comp
     let rows = trace_tz(&dir);
     assert_eq!(rows.len(), 801, "every row is there");
     assert_aloft(&rows, "");
+    assert_replays(&dir, "transport faults");
     alone.assert_clean("nothing of the run is left");
 }

@@ -189,7 +189,7 @@ fn records(dir: &Path) -> Result<Vec<Record>> {
             format!("records/: {e} (a flight launched before hoverguard recorded its flights?)"),
         )
     })?;
-    let died = deaths(dir)?;
+    let (died, ran) = lives(dir)?;
     let mut out = Vec::new();
     for e in entries {
         let p = e
@@ -218,11 +218,11 @@ fn records(dir: &Path) -> Result<Vec<Record>> {
         .iter()
         .map(|r| (r.service.clone(), r.incarnation))
         .collect();
-    for (svc, inc) in &died {
-        // a dead incarnation's successor ran unless the supervisor gave up
-        if !have.contains(&(svc.clone(), *inc)) {
-            return Err(usage(dir, format!("records/{svc}.{inc}: missing")));
-        }
+    if let Some((svc, inc)) = ran.difference(&have).next() {
+        return Err(usage(
+            dir,
+            format!("records/{svc}.{inc}: missing (the events name its process)"),
+        ));
     }
     if out.is_empty() {
         return Err(usage(dir, "records/: empty"));
@@ -231,21 +231,34 @@ fn records(dir: &Path) -> Result<Vec<Record>> {
     Ok(out)
 }
 
-/// (service, incarnation) of every death `events.jsonl` names.
-fn deaths(dir: &Path) -> Result<BTreeSet<(String, u32)>> {
+/// From `events.jsonl`: (service, incarnation) of every death, and of
+/// every process that ran (each service's first, and each restart's).
+fn lives(dir: &Path) -> Result<(BTreeSet<(String, u32)>, BTreeSet<(String, u32)>)> {
     let text = std::fs::read_to_string(dir.join("events.jsonl"))
         .map_err(|e| usage(dir, format!("events.jsonl: {e}")))?;
-    Ok(text
+    let events: Vec<Value> = text
         .lines()
         .filter_map(|l| serde_json::from_str::<Value>(l).ok())
-        .filter(|e| e["event"] == "failure")
-        .filter_map(|e| {
-            Some((
-                e["service"].as_str()?.to_string(),
-                e["incarnation"].as_u64()? as u32,
-            ))
-        })
-        .collect())
+        .collect();
+    let named = |kind: &str| -> BTreeSet<(String, u32)> {
+        events
+            .iter()
+            .filter(|e| e["event"] == kind)
+            .filter_map(|e| {
+                Some((
+                    e["service"].as_str()?.to_string(),
+                    e["incarnation"].as_u64()? as u32,
+                ))
+            })
+            .collect()
+    };
+    let mut ran = named("restart");
+    for e in events.iter().filter(|e| e["event"] == "launch") {
+        if let Some(p) = e["pids"].as_object() {
+            ran.extend(p.keys().map(|s| (s.clone(), 0)));
+        }
+    }
+    Ok((named("failure"), ran))
 }
 
 /// Compares every spooled sample of the six control streams with the
@@ -275,8 +288,16 @@ fn stream<T: Sample + std::fmt::Debug>(
     SpoolReader::<T>::new(dir, version)
         .drain(&mut v)
         .map_err(|e| usage(dir, e))?;
+    // a sample no newer than its publisher's last (a transport fault's
+    // stale copy, a duplicate, a delayed one overtaken) is refused by every
+    // consumer as stale: no sample of the flight
+    let mut last: std::collections::HashMap<u32, u64> = Default::default();
     for s in &v {
-        let tick = s.header().tick;
+        let (tick, inc) = (s.header().tick, s.header().incarnation);
+        if last.get(&inc).is_some_and(|&l| tick <= l) {
+            continue;
+        }
+        last.insert(inc, tick);
         if first.as_ref().is_some_and(|d| d.tick <= tick) {
             continue;
         }
