@@ -231,16 +231,19 @@ fn records(dir: &Path) -> Result<Vec<Record>> {
     Ok(out)
 }
 
-/// From `events.jsonl`: (service, incarnation) of every death, and of
-/// every process that ran (each service's first, and each restart's).
-fn lives(dir: &Path) -> Result<(BTreeSet<(String, u32)>, BTreeSet<(String, u32)>)> {
+/// Processes of a flight, as (service, incarnation).
+type Processes = BTreeSet<(String, u32)>;
+
+/// From `events.jsonl`: every process that died, and every one that ran
+/// (each service's first, and each restart's).
+fn lives(dir: &Path) -> Result<(Processes, Processes)> {
     let text = std::fs::read_to_string(dir.join("events.jsonl"))
         .map_err(|e| usage(dir, format!("events.jsonl: {e}")))?;
     let events: Vec<Value> = text
         .lines()
         .filter_map(|l| serde_json::from_str::<Value>(l).ok())
         .collect();
-    let named = |kind: &str| -> BTreeSet<(String, u32)> {
+    let named = |kind: &str| -> Processes {
         events
             .iter()
             .filter(|e| e["event"] == kind)
