@@ -358,7 +358,82 @@ fn default_launch_flies_five_processes() {
         trace,
         "bebop-hover: processes = lockstep"
     );
+    counterfactual_is_the_other_law_s_lockstep_run(&dir, &cwd, &trace);
     alone.assert_clean("nothing of the run is left in shared memory");
+}
+
+/// `runtime replay --controller ftc2` of an FTC1 flight first diverges
+/// where the two laws' lockstep runs first differ (v_ref), and flies
+/// FTC2's RMSE; the same law replays identical.
+fn counterfactual_is_the_other_law_s_lockstep_run(dir: &Path, cwd: &Path, ftc1: &str) {
+    let other = cwd.join("sim-ftc2");
+    let o = Command::new(runtime_bin())
+        .args([
+            "sim",
+            "--scenario",
+            "bebop-hover",
+            "--controller",
+            "ftc2",
+            "--out",
+        ])
+        .arg(&other)
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    let ftc2 = std::fs::read_to_string(other.join("trace.csv")).unwrap();
+    let col = ftc1
+        .lines()
+        .next()
+        .unwrap()
+        .split(',')
+        .position(|c| c == "v_ref")
+        .unwrap();
+    let v_ref = |l: &str| l.split(',').nth(col).unwrap().to_string();
+    let first = ftc1
+        .lines()
+        .skip(1)
+        .zip(ftc2.lines().skip(1))
+        .position(|(a, b)| v_ref(a) != v_ref(b))
+        .expect("FTC1 and FTC2 differ somewhere") as u64;
+    let replay = |extra: &[&str]| -> (Option<i32>, Value) {
+        let out = Command::new(runtime_bin())
+            .arg("replay")
+            .arg(dir)
+            .arg("--json")
+            .args(extra)
+            .output()
+            .unwrap();
+        // a refusal prints its reason on stderr, no report
+        let v = serde_json::from_slice(&out.stdout)
+            .unwrap_or_else(|_| Value::String(String::from_utf8_lossy(&out.stderr).into()));
+        (out.status.code(), v)
+    };
+    let (code, same) = replay(&[]);
+    assert_eq!(
+        (code, &same["identical"]),
+        (Some(0), &Value::Bool(true)),
+        "{same}"
+    );
+    let (code, r) = replay(&["--controller", "ftc2"]);
+    assert_eq!(code, Some(0), "{r}");
+    let d = &r["first_divergence"];
+    assert_eq!(
+        (d["tick"].as_u64(), d["stream"].as_str()),
+        (Some(first), Some("v_ref")),
+        "{r}"
+    );
+    let s: Value =
+        serde_json::from_str(&std::fs::read_to_string(other.join("summary.json")).unwrap())
+            .unwrap();
+    let c = &r["counterfactual"];
+    assert_eq!(
+        c["replayed"]["rmse"], s["controllers"]["ftc2"]["rmse"]["mean"],
+        "{r}"
+    );
+    assert_eq!(c["recorded"]["law"], "ftc1", "{r}");
+    let (code, why) = replay(&["--set", "plant.mass=2"]);
+    assert_eq!(code, Some(2), "the plant is the recorded world: {why}");
+    assert!(why.to_string().contains("`plant.mass` changes the recorded world"), "{why}");
 }
 
 #[test]

@@ -31,9 +31,36 @@ pub struct ReplayArgs {
     /// record: what the record changes.
     #[arg(long)]
     pub ignore_record: bool,
+    /// A counterfactual: the recorded world (faults, noises, holds,
+    /// restarts) flown closed loop with this law instead.
+    #[arg(long, value_enum)]
+    pub controller: Option<Law>,
+    /// A counterfactual: a key of the laws or the detector changed
+    /// (`outer.`, `inner.`, `detector.`), e.g. --set outer.kp1=0.8; repeatable.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
     /// Print the report as JSON.
     #[arg(long)]
     pub json: bool,
+}
+
+/// The tables a counterfactual may change: the flight computer's, not the
+/// world's (plant, sensors, faults, timing).
+const COUNTERFACTUAL: [&str; 3] = ["outer.", "inner.", "detector."];
+
+/// A counterfactual's scenario: `sets` on the laws' and detector's keys.
+fn counterfactual(s: Scenario, sets: &[String]) -> Result<Scenario> {
+    for kv in sets {
+        let key = kv.split_once('=').map_or(kv.as_str(), |p| p.0).trim();
+        if !COUNTERFACTUAL.iter().any(|p| key.starts_with(p)) {
+            return Err(Usage(format!(
+                "--set {kv}: `{key}` changes the recorded world; a replay may change only the laws' and the detector's keys (outer., inner., detector.)"
+            ))
+            .into());
+        }
+    }
+    s.apply_sets(sets)
+        .map_err(|e| Usage(format!("--set: {e}")).into())
 }
 
 /// The first sample unlike the lockstep's.
@@ -58,21 +85,26 @@ struct Flown {
 
 pub fn run(a: &ReplayArgs) -> Result<ExitCode> {
     let f = load(&a.dir)?;
-    let graph = graph_of(&f.scenario);
-    let replay = if a.ignore_record {
+    let what_if = a.controller.is_some() || !a.sets.is_empty();
+    let scenario = counterfactual(f.scenario.clone(), &a.sets)?;
+    let law = a.controller.unwrap_or(f.law);
+    let graph = graph_of(&scenario);
+    let mut replay = if a.ignore_record {
         Replay::default()
     } else {
         Replay::of(&f.records, &graph).map_err(|e| Usage(format!("{}: {e}", a.dir.display())))?
     };
+    replay.own_state = what_if;
     let (holds, restarts) = replay.counts();
-    let mut flight = Flight::new(&graph, &f.scenario, &[(f.law, f.seed)], f.rng, false)
+    let mut flight = Flight::new(&graph, &scenario, &[(law, f.seed)], f.rng, false)
         .context("cannot build the lockstep flight")?
         .with_replay(replay, &graph, a.ignore_record);
     flight.run(0, flight.last_tick());
-    let r = flight.replayed().expect("a replay");
+    let (results, r) = flight.finish_replay();
+    let r = r.expect("a replay");
     let (first, compared) = compare(&a.dir, f.version, &r)?;
     let first = first_of(first, &r);
-    let report = json!({
+    let mut report = json!({
         "dir": a.dir.display().to_string(),
         "record": !a.ignore_record,
         "holds": holds,
@@ -84,15 +116,86 @@ pub fn run(a: &ReplayArgs) -> Result<ExitCode> {
             "recorded": d.recorded, "replayed": d.replayed,
         })),
     });
+    if what_if {
+        report["counterfactual"] = side_by_side(&a.dir, f.law, law, &a.sets, &results[0])?;
+    }
     if a.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
         print_report(&report, &first);
     }
-    Ok(ExitCode::from(if first.is_none() { 0 } else { 1 }))
+    // a counterfactual is meant to differ: its report is the answer
+    Ok(ExitCode::from(if first.is_none() || what_if {
+        0
+    } else {
+        1
+    }))
+}
+
+/// The recorded flight's RMSE, detections and alarms (its `summary.json`)
+/// beside the counterfactual's.
+fn side_by_side(
+    dir: &Path,
+    was: Law,
+    law: Law,
+    sets: &[String],
+    r: &hoverguard_services::sim::FlightResult,
+) -> Result<Value> {
+    let summary: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json"))?)?;
+    let name = |l: Law| {
+        serde_json::to_value(l)
+            .ok()
+            .and_then(|v| v.as_str().map(String::from))
+    };
+    let rec = &summary["flight"]["controllers"][name(was).unwrap_or_default()];
+    let d = &r.detection;
+    Ok(json!({
+        "law": name(law),
+        "sets": sets,
+        "recorded": {
+            "law": name(was),
+            "rmse": rec["rmse"]["mean"],
+            "detected": rec["detection"]["detected"],
+            "bursts": rec["detection"]["bursts"],
+            "alarm_episodes": rec["detection"]["alarm_episodes_per_flight"],
+        },
+        "replayed": {
+            "law": name(law),
+            "rmse": r.rmse,
+            "detected": d.latency_s.iter().filter(|x| x.is_some()).count(),
+            "bursts": d.bursts,
+            "alarm_episodes": d.alarm_episodes,
+        },
+    }))
 }
 
 fn print_report(r: &Value, first: &Option<Divergence>) {
+    if let Some(c) = r.get("counterfactual") {
+        let (a, b) = (&c["recorded"], &c["replayed"]);
+        println!(
+            "{:<16}{:>14}{:>14}",
+            "",
+            a["law"].as_str().unwrap_or("?"),
+            b["law"].as_str().unwrap_or("?")
+        );
+        println!(
+            "{:<16}{:>14.5}{:>14.5}",
+            "RMSE [m]",
+            a["rmse"].as_f64().unwrap_or(f64::NAN),
+            b["rmse"].as_f64().unwrap_or(f64::NAN)
+        );
+        for (k, label) in [
+            ("detected", "bursts detected"),
+            ("alarm_episodes", "alarm episodes"),
+        ] {
+            println!(
+                "{:<16}{:>14}{:>14}",
+                label,
+                a[k].to_string(),
+                b[k].to_string()
+            );
+        }
+    }
     let what = if r["record"] == true {
         format!(
             "{} holds and {} restarts replayed",

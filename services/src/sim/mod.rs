@@ -209,9 +209,10 @@ impl Flight {
         self
     }
 
-    /// The replay, once flown.
-    pub fn replayed(self) -> Option<replay::Replay> {
-        self.replay.map(|(r, _)| r.into_inner())
+    /// The flights' results and the replay, once flown.
+    pub fn finish_replay(mut self) -> (Vec<FlightResult>, Option<replay::Replay>) {
+        let r = self.replay.take().map(|(r, _)| r.into_inner());
+        (self.finish(), r)
     }
 
     /// Runs ticks `from..=to` (0 writes the leading nodes' tick-0 outputs first).

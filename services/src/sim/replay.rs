@@ -55,6 +55,12 @@ pub struct Replay {
     samples: HashMap<&'static str, BTreeMap<u64, Vec<u8>>>,
     /// Restarts whose snapshot is not the lockstep's state at its resume tick.
     pub mismatched: Vec<Mismatch>,
+    /// A counterfactual (another law or gains): a restart restores the
+    /// replayed node's own state at its snapshot's resume tick, not the
+    /// recorded bytes, and no state is compared.
+    pub own_state: bool,
+    /// The replayed nodes' states at the resume ticks restarts name.
+    own: HashMap<(usize, u64), Vec<u8>>,
 }
 
 /// A restored snapshot unlike the lockstep's state it should be.
@@ -226,9 +232,12 @@ impl<'a> WithReplay<'a> {
         // a leading node's first release's samples are written by its step
         // before it (the plant's step of k makes the samples of k + 1)
         let at = k + self.lead_ticks;
-        let Some((first, resume, state)) = list.iter().find(|x| x.0 == at).cloned() else {
+        let Some((first, resume, mut state)) = list.iter().find(|x| x.0 == at).cloned() else {
             return false;
         };
+        if r.own_state {
+            state = r.own.get(&(self.index, resume)).cloned().unwrap_or(state);
+        }
         if self.node.restore(0, &state).is_err() {
             r.mismatched.push(Mismatch {
                 node: self.name,
@@ -249,6 +258,13 @@ impl<'a> WithReplay<'a> {
         let Some(list) = r.restarts.get(&self.index) else {
             return;
         };
+        if r.own_state {
+            if list.iter().any(|x| x.1 == k) {
+                let own = self.node.snapshots().swap_remove(0);
+                r.own.insert((self.index, k), own);
+            }
+            return;
+        }
         let due: Vec<(u64, u64)> = list
             .iter()
             .filter(|x| x.1 == k && self.node.snapshots()[0] != x.2)
