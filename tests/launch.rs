@@ -433,7 +433,11 @@ fn counterfactual_is_the_other_law_s_lockstep_run(dir: &Path, cwd: &Path, ftc1: 
     assert_eq!(c["recorded"]["law"], "ftc1", "{r}");
     let (code, why) = replay(&["--set", "plant.mass=2"]);
     assert_eq!(code, Some(2), "the plant is the recorded world: {why}");
-    assert!(why.to_string().contains("`plant.mass` changes the recorded world"), "{why}");
+    assert!(
+        why.to_string()
+            .contains("`plant.mass` changes the recorded world"),
+        "{why}"
+    );
 }
 
 #[test]
@@ -1771,6 +1775,14 @@ fn assert_replays(dir: &Path, what: &str) -> (Value, Value) {
     let (code, without) = replay(&["--ignore-record"]);
     assert_eq!(code, Some(1), "{what}: the lockstep run alone: {without}");
     assert_eq!(without["identical"], false, "{what}: {without}");
+    // open loop: the recorded world fed to the flight computer's nodes
+    // gives back every output they published
+    let (code, open) = replay(&["--open-loop"]);
+    assert_eq!(
+        (code, &open["identical"]),
+        (Some(0), &Value::Bool(true)),
+        "{what}: {open}"
+    );
     (with, without)
 }
 
@@ -2677,6 +2689,21 @@ fn process_faults_of_the_scenario_are_injected_named_and_recovered() {
     assert_eq!(rows.len(), 901, "every row is there");
     assert_aloft(&rows, "");
     assert_replays(&dir, "process faults");
+    // a changed gain of the outer law, open loop: its first release differs
+    let out = Command::new(runtime_bin())
+        .arg("replay")
+        .arg(&dir)
+        .args(["--open-loop", "--set", "outer.kp1=0.9", "--json"])
+        .output()
+        .unwrap();
+    let r: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let d = &r["first_divergence"];
+    assert_eq!(out.status.code(), Some(0), "{r}");
+    assert_eq!(
+        (d["tick"].as_u64(), d["stream"].as_str()),
+        (Some(0), Some("v_ref")),
+        "{r}"
+    );
     assert_replay_refuses(&dir, "ftc_control");
     alone.assert_clean("nothing of the run is left");
 }

@@ -39,6 +39,11 @@ pub struct ReplayArgs {
     /// (`outer.`, `inner.`, `detector.`), e.g. --set outer.kp1=0.8; repeatable.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub sets: Vec<String>,
+    /// Open loop: the recorded world's samples (truth, altimeter, pose)
+    /// fed to the flight computer's nodes in place of the lockstep's, and
+    /// only its outputs (fault_status, v_ref, thrust) compared.
+    #[arg(long, conflicts_with = "ignore_record")]
+    pub open_loop: bool,
     /// Print the report as JSON.
     #[arg(long)]
     pub json: bool,
@@ -95,6 +100,11 @@ pub fn run(a: &ReplayArgs) -> Result<ExitCode> {
         Replay::of(&f.records, &graph).map_err(|e| Usage(format!("{}: {e}", a.dir.display())))?
     };
     replay.own_state = what_if;
+    if a.open_loop {
+        feed::<PlantTruth>(&a.dir, f.version, &mut replay)?;
+        feed::<AltimeterSample>(&a.dir, f.version, &mut replay)?;
+        feed::<VisionPose>(&a.dir, f.version, &mut replay)?;
+    }
     let (holds, restarts) = replay.counts();
     let mut flight = Flight::new(&graph, &scenario, &[(law, f.seed)], f.rng, false)
         .context("cannot build the lockstep flight")?
@@ -102,11 +112,12 @@ pub fn run(a: &ReplayArgs) -> Result<ExitCode> {
     flight.run(0, flight.last_tick());
     let (results, r) = flight.finish_replay();
     let r = r.expect("a replay");
-    let (first, compared) = compare(&a.dir, f.version, &r)?;
+    let (first, compared) = compare(&a.dir, f.version, &r, a.open_loop)?;
     let first = first_of(first, &r);
     let mut report = json!({
         "dir": a.dir.display().to_string(),
         "record": !a.ignore_record,
+        "open_loop": a.open_loop,
         "holds": holds,
         "restarts": restarts,
         "samples_compared": compared,
@@ -116,7 +127,9 @@ pub fn run(a: &ReplayArgs) -> Result<ExitCode> {
             "recorded": d.recorded, "replayed": d.replayed,
         })),
     });
-    if what_if {
+    // the open loop's world is no flight (its plant's inputs came from a
+    // flight computer that saw the recorded world): no score to set beside
+    if what_if && !a.open_loop {
         report["counterfactual"] = side_by_side(&a.dir, f.law, law, &a.sets, &results[0])?;
     }
     if a.json {
@@ -206,8 +219,13 @@ fn print_report(r: &Value, first: &Option<Divergence>) {
     };
     match first {
         None => println!(
-            "identical: {} samples of 6 streams, each the lockstep run's ({what})",
-            r["samples_compared"]
+            "identical: {} samples of {} streams, each the lockstep run's ({what})",
+            r["samples_compared"],
+            if r["open_loop"] == true {
+                "the flight computer's 3"
+            } else {
+                "6"
+            }
         ),
         Some(d) => println!(
             "diverged at tick {}: {} {}: recorded {}, replayed {} ({what})",
@@ -271,6 +289,12 @@ fn load(dir: &Path) -> Result<Flown> {
     let path = dir.join("scenario.toml");
     let scenario = Scenario::load(&path.display().to_string())
         .map_err(|e| usage(dir, format!("scenario.toml: {e}")))?;
+    if scenario.slam.source == hoverguard_services::slam::SlamSource::External {
+        return Err(usage(
+            dir,
+            "an `external`-source flight: its datagrams are recorded, but the lockstep run has no outside source to feed them to yet",
+        ));
+    }
     let records = records(dir)?;
     Ok(Flown {
         scenario,
@@ -369,12 +393,19 @@ fn lives(dir: &Path) -> Result<(Processes, Processes)> {
 
 /// Compares every spooled sample of the six control streams with the
 /// lockstep's: the first divergence, by tick, and how many were compared.
-fn compare(dir: &Path, version: u32, r: &Replay) -> Result<(Option<Divergence>, u64)> {
+fn compare(
+    dir: &Path,
+    version: u32,
+    r: &Replay,
+    open_loop: bool,
+) -> Result<(Option<Divergence>, u64)> {
     let mut first: Option<Divergence> = None;
     let mut n = 0;
-    stream::<PlantTruth>(dir, version, r, &mut first, &mut n)?;
-    stream::<AltimeterSample>(dir, version, r, &mut first, &mut n)?;
-    stream::<VisionPose>(dir, version, r, &mut first, &mut n)?;
+    if !open_loop {
+        stream::<PlantTruth>(dir, version, r, &mut first, &mut n)?;
+        stream::<AltimeterSample>(dir, version, r, &mut first, &mut n)?;
+        stream::<VisionPose>(dir, version, r, &mut first, &mut n)?;
+    }
     stream::<FaultStatusSample>(dir, version, r, &mut first, &mut n)?;
     stream::<VelocityReference>(dir, version, r, &mut first, &mut n)?;
     stream::<ThrustCommand>(dir, version, r, &mut first, &mut n)?;
@@ -383,13 +414,9 @@ fn compare(dir: &Path, version: u32, r: &Replay) -> Result<(Option<Divergence>, 
 
 const HEADER: usize = std::mem::size_of::<hoverguard_schemas::Header>();
 
-fn stream<T: Sample + std::fmt::Debug>(
-    dir: &Path,
-    version: u32,
-    r: &Replay,
-    first: &mut Option<Divergence>,
-    n: &mut u64,
-) -> Result<()> {
+/// Stream `T`'s spooled samples in force (the stale ones skipped): what
+/// its consumers could take.
+fn in_force<T: Sample>(dir: &Path, version: u32) -> Result<Vec<T>> {
     let mut v: Vec<T> = Vec::new();
     SpoolReader::<T>::new(dir, version)
         .drain(&mut v)
@@ -398,12 +425,37 @@ fn stream<T: Sample + std::fmt::Debug>(
     // stale copy, a duplicate, a delayed one overtaken) is refused by every
     // consumer as stale: no sample of the flight
     let mut last: std::collections::HashMap<u32, u64> = Default::default();
-    for s in &v {
+    v.retain(|s| {
         let (tick, inc) = (s.header().tick, s.header().incarnation);
-        if last.get(&inc).is_some_and(|&l| tick <= l) {
-            continue;
+        let fresh = last.get(&inc).is_none_or(|&l| tick > l);
+        if fresh {
+            last.insert(inc, tick);
         }
-        last.insert(inc, tick);
+        fresh
+    });
+    Ok(v)
+}
+
+/// The open loop's input: stream `T` as the flight recorded it.
+fn feed<T: Sample>(dir: &Path, version: u32, r: &mut Replay) -> Result<()> {
+    let v = in_force::<T>(dir, version)?;
+    r.feed(
+        T::NAME,
+        v.iter()
+            .map(|s| (s.header().tick, bytemuck::bytes_of(s).to_vec())),
+    );
+    Ok(())
+}
+
+fn stream<T: Sample + std::fmt::Debug>(
+    dir: &Path,
+    version: u32,
+    r: &Replay,
+    first: &mut Option<Divergence>,
+    n: &mut u64,
+) -> Result<()> {
+    for s in &in_force::<T>(dir, version)? {
+        let tick = s.header().tick;
         if first.as_ref().is_some_and(|d| d.tick <= tick) {
             continue;
         }

@@ -61,6 +61,10 @@ pub struct Replay {
     pub own_state: bool,
     /// The replayed nodes' states at the resume ticks restarts name.
     own: HashMap<(usize, u64), Vec<u8>>,
+    /// Open loop: the world's samples (these streams') as recorded, by
+    /// tick, fed to every node that consumes them in place of the
+    /// lockstep's; the flight computer's own streams flow between its nodes.
+    pub recorded: HashMap<&'static str, BTreeMap<u64, Vec<u8>>>,
 }
 
 /// A restored snapshot unlike the lockstep's state it should be.
@@ -130,6 +134,16 @@ impl Replay {
             }
         }
         Ok(r)
+    }
+
+    /// Feeds `stream`'s recorded samples (`(tick, bytes)`) to its consumers
+    /// in place of the lockstep's: the open loop.
+    pub fn feed(
+        &mut self,
+        stream: &'static str,
+        samples: impl IntoIterator<Item = (u64, Vec<u8>)>,
+    ) {
+        self.recorded.entry(stream).or_default().extend(samples);
     }
 
     /// The lockstep's sample of `stream` at `tick`, as its producer made it.
@@ -284,17 +298,23 @@ impl<'a> WithReplay<'a> {
     fn hold_inputs(&mut self, r: &Replay, k: u64) -> Vec<usize> {
         let mut held = Vec::new();
         for (j, s) in self.ins.iter().enumerate() {
-            let Some(&used) = r.held.get(&(self.index, s.name, k)) else {
+            let hold = r.held.get(&(self.index, s.name, k)).copied();
+            let open = r.recorded.get(s.name);
+            if hold.is_none() && open.is_none() {
                 continue;
-            };
+            }
             // SAFETY: between steps nothing borrows a slot; the bus
             // outlives the flight
             let slot = unsafe { std::slice::from_raw_parts_mut(s.ptr.0, s.size) };
             self.saved[j].copy_from_slice(slot);
-            match (used != NO_SAMPLE)
-                .then(|| r.sample(s.name, used))
-                .flatten()
-            {
+            // the tick the step takes: the record's, else the one in force
+            let (want, _) = unsafe { (s.key)(s.ptr.0) };
+            let used = hold.unwrap_or(want);
+            let sample = match open {
+                Some(rec) => rec.get(&used).map(Vec::as_slice),
+                None => r.sample(s.name, used),
+            };
+            match sample.filter(|_| used != NO_SAMPLE) {
                 Some(b) => slot.copy_from_slice(b),
                 None => slot.fill(0),
             }
