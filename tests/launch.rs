@@ -339,22 +339,8 @@ fn default_launch_flies_five_processes() {
     assert!(dir.join("timing/plant.end_to_end.hgrm").is_file());
     assert!(dir.join("fig7_detection.png").is_file() && dir.join("fig8_control.svg").is_file());
     // the flight is the lockstep flight: same scenario, law and seed
-    let sim_dir = cwd.join("sim");
-    let sim = Command::new(runtime_bin())
-        .args([
-            "sim",
-            "--scenario",
-            "bebop-hover",
-            "--controller",
-            "ftc1",
-            "--out",
-            sim_dir.to_str().unwrap(),
-        ])
-        .output()
-        .unwrap();
-    assert!(sim.status.success());
     assert_eq!(
-        std::fs::read_to_string(sim_dir.join("trace.csv")).unwrap(),
+        sim_bebop("ftc1", &cwd.join("sim")),
         trace,
         "bebop-hover: processes = lockstep"
     );
@@ -362,25 +348,30 @@ fn default_launch_flies_five_processes() {
     alone.assert_clean("nothing of the run is left in shared memory");
 }
 
-/// `runtime replay --controller ftc2` of an FTC1 flight first diverges
-/// where the two laws' lockstep runs first differ (v_ref), and flies
-/// FTC2's RMSE; the same law replays identical.
-fn counterfactual_is_the_other_law_s_lockstep_run(dir: &Path, cwd: &Path, ftc1: &str) {
-    let other = cwd.join("sim-ftc2");
+/// `runtime sim` of bebop-hover with `law`, written to `out`: its trace.
+fn sim_bebop(law: &str, out: &Path) -> String {
     let o = Command::new(runtime_bin())
         .args([
             "sim",
             "--scenario",
             "bebop-hover",
             "--controller",
-            "ftc2",
+            law,
             "--out",
         ])
-        .arg(&other)
+        .arg(out)
         .output()
         .unwrap();
-    assert!(o.status.success());
-    let ftc2 = std::fs::read_to_string(other.join("trace.csv")).unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    std::fs::read_to_string(out.join("trace.csv")).unwrap()
+}
+
+/// `runtime replay --controller ftc2` of an FTC1 flight first diverges
+/// where the two laws' lockstep runs first differ (v_ref), and flies
+/// FTC2's RMSE; the same law replays identical.
+fn counterfactual_is_the_other_law_s_lockstep_run(dir: &Path, cwd: &Path, ftc1: &str) {
+    let other = cwd.join("sim-ftc2");
+    let ftc2 = sim_bebop("ftc2", &other);
     let col = ftc1
         .lines()
         .next()

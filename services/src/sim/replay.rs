@@ -154,8 +154,15 @@ impl Replay {
     /// Keeps the samples of `streams` as they stand in `bus` (a leading
     /// node's tick-0 outputs, written before any step).
     pub(super) fn keep(&mut self, bus: &Bus, streams: &[&'static str]) {
-        for s in streams.iter().filter_map(|n| bus.raw(n)) {
-            // SAFETY: between steps nothing borrows a slot
+        let slots: Vec<RawSlot> = streams.iter().filter_map(|n| bus.raw(n)).collect();
+        self.keep_slots(&slots);
+    }
+
+    /// Keeps the samples that `slots` hold, by stream and tick.
+    fn keep_slots(&mut self, slots: &[RawSlot]) {
+        for s in slots {
+            // SAFETY: between steps nothing borrows a slot; the bus
+            // outlives the flight
             let (tick, _) = unsafe { (s.key)(s.ptr.0) };
             let b = unsafe { std::slice::from_raw_parts(s.ptr.0, s.size) };
             self.samples
@@ -322,18 +329,6 @@ impl<'a> WithReplay<'a> {
         }
         held
     }
-
-    fn keep_outputs(&self, r: &mut Replay) {
-        for s in &self.outs {
-            // SAFETY: as in `hold_inputs`
-            let (tick, _) = unsafe { (s.key)(s.ptr.0) };
-            let b = unsafe { std::slice::from_raw_parts(s.ptr.0, s.size) };
-            r.samples
-                .entry(s.name)
-                .or_default()
-                .insert(tick, b.to_vec());
-        }
-    }
 }
 
 impl Task<()> for WithReplay<'_> {
@@ -343,7 +338,7 @@ impl Task<()> for WithReplay<'_> {
         let mut r = replay.borrow_mut();
         self.check_resume(&mut r, k);
         if self.restart(&mut r, k) {
-            self.keep_outputs(&mut r);
+            r.keep_slots(&self.outs);
             return;
         }
         let held = self.hold_inputs(&r, k);
@@ -362,6 +357,6 @@ impl Task<()> for WithReplay<'_> {
             let slot = unsafe { std::slice::from_raw_parts_mut(s.ptr.0, s.size) };
             slot.copy_from_slice(&self.saved[j]);
         }
-        self.keep_outputs(&mut r);
+        r.keep_slots(&self.outs);
     }
 }

@@ -240,23 +240,16 @@ struct Rows<'a> {
 impl<'a> Rows<'a> {
     fn new(cfg: &CameraConfig, pose: &'a CameraPose, tex: &'a TextureConfig) -> Self {
         let w = cfg.width as usize;
-        let down = pose.down_in_camera();
-        let r = &pose.r_wc;
-        // l = l0 + u·du + v·dv; its world direction and lᵀ(down) are affine too
-        let l0 = Vector3::new(-cfg.cx / cfg.fx, -cfg.cy / cfg.fy, 1.0);
-        let (du, dv) = (
-            Vector3::new(1.0 / cfg.fx, 0.0, 0.0),
-            Vector3::new(0.0, 1.0 / cfg.fy, 0.0),
-        );
+        let ([w0, wu, wv], n) = ray_terms(cfg, pose);
         let z = || vec![0.0; w];
         Self {
             pose,
             tex,
             h: pose.height(),
-            w0: r * l0,
-            wu: r * du,
-            wv: r * dv,
-            n: [l0.dot(&down), du.dot(&down), dv.dot(&down)],
+            w0,
+            wu,
+            wv,
+            n,
             inv_f: 1.0 / cfg.fx.min(cfg.fy),
             us: (0..w).map(|i| i as f64).collect(),
             px: z(),
@@ -358,6 +351,20 @@ impl<'a> Rows<'a> {
     }
 }
 
+/// A ray through pixel (u, v) is l = l0 + u·du + v·dv: its world direction
+/// ([w0, wu, wv]) and lᵀ(down) ([n0, nu, nv]) are affine in (u, v) too.
+fn ray_terms(cfg: &CameraConfig, pose: &CameraPose) -> ([Vector3<f64>; 3], [f64; 3]) {
+    let down = pose.down_in_camera();
+    let r = &pose.r_wc;
+    let l0 = Vector3::new(-cfg.cx / cfg.fx, -cfg.cy / cfg.fy, 1.0);
+    let du = Vector3::new(1.0 / cfg.fx, 0.0, 0.0);
+    let dv = Vector3::new(0.0, 1.0 / cfg.fy, 0.0);
+    (
+        [r * l0, r * du, r * dv],
+        [l0.dot(&down), du.dot(&down), dv.dot(&down)],
+    )
+}
+
 /// One row's rays: pixel u's direction `row_w + wu·u`, lᵀ(down)
 /// `row_n + nu·u`.
 struct Ray {
@@ -414,16 +421,8 @@ fn to_u8(g: f64) -> u8 {
 /// The frame pixel by pixel, as before [`Rows`]: the reference it must equal.
 fn render_by_pixel(cfg: &CameraConfig, pose: &CameraPose, tex: &TextureConfig, out: &mut [u8]) {
     let (w, rows) = (cfg.width as usize, cfg.height as usize);
-    let down = pose.down_in_camera();
     let h = pose.height();
-    let r = &pose.r_wc;
-    let l0 = Vector3::new(-cfg.cx / cfg.fx, -cfg.cy / cfg.fy, 1.0);
-    let (du, dv) = (
-        Vector3::new(1.0 / cfg.fx, 0.0, 0.0),
-        Vector3::new(0.0, 1.0 / cfg.fy, 0.0),
-    );
-    let (w0, wu, wv) = (r * l0, r * du, r * dv);
-    let (n0, nu, nv) = (l0.dot(&down), du.dot(&down), dv.dot(&down));
+    let ([w0, wu, wv], [n0, nu, nv]) = ray_terms(cfg, pose);
     let inv_f = 1.0 / cfg.fx.min(cfg.fy);
     let mut tx = Sampler::new(tex);
     for j in 0..rows {
