@@ -80,6 +80,7 @@ struct Divergence {
 
 /// What a launch's folder gives a replay.
 struct Flown {
+    summary: Value,
     scenario: Scenario,
     law: Law,
     seed: u64,
@@ -130,7 +131,7 @@ pub fn run(a: &ReplayArgs) -> Result<ExitCode> {
     // the open loop's world is no flight (its plant's inputs came from a
     // flight computer that saw the recorded world): no score to set beside
     if what_if && !a.open_loop {
-        report["counterfactual"] = side_by_side(&a.dir, f.law, law, &a.sets, &results[0])?;
+        report["counterfactual"] = side_by_side(&f.summary, f.law, law, &a.sets, &results[0]);
     }
     if a.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
@@ -148,13 +149,12 @@ pub fn run(a: &ReplayArgs) -> Result<ExitCode> {
 /// The recorded flight's RMSE, detections and alarms (its `summary.json`)
 /// beside the counterfactual's.
 fn side_by_side(
-    dir: &Path,
+    summary: &Value,
     was: Law,
     law: Law,
     sets: &[String],
     r: &hoverguard_services::sim::FlightResult,
-) -> Result<Value> {
-    let summary: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json"))?)?;
+) -> Value {
     let name = |l: Law| {
         serde_json::to_value(l)
             .ok()
@@ -162,7 +162,7 @@ fn side_by_side(
     };
     let rec = &summary["flight"]["controllers"][name(was).unwrap_or_default()];
     let d = &r.detection;
-    Ok(json!({
+    json!({
         "law": name(law),
         "sets": sets,
         "recorded": {
@@ -179,7 +179,7 @@ fn side_by_side(
             "bursts": d.bursts,
             "alarm_episodes": d.alarm_episodes,
         },
-    }))
+    })
 }
 
 fn print_report(r: &Value, first: &Option<Divergence>) {
@@ -297,6 +297,7 @@ fn load(dir: &Path) -> Result<Flown> {
     }
     let records = records(dir)?;
     Ok(Flown {
+        summary,
         scenario,
         law,
         seed,

@@ -90,12 +90,12 @@ pub struct Subscriber<T: Sample> {
 }
 
 impl<T: Sample> Subscriber<T> {
-    /// The sample in use: the last one received, borrowed.
     /// Whether any sample came yet (else [`Subscriber::current`] is zeroed).
     pub fn has_sample(&self) -> bool {
         self.last.is_some()
     }
 
+    /// The sample in use: the last one received, borrowed.
     pub fn current(&self) -> &T {
         self.last.as_ref().map_or(&self.fallback, |s| s.payload())
     }
