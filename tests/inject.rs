@@ -67,10 +67,42 @@ fn inject(file: &str, extra: &[&str]) -> (std::process::Output, Value, PathBuf) 
     (o, report, out)
 }
 
+/// The first and last `t_ns` of a flight's events.
+fn span(flight: &Path) -> (u64, u64) {
+    let text = std::fs::read_to_string(flight.join("run/events.jsonl"))
+        .unwrap_or_else(|e| panic!("{}: {e}", flight.display()));
+    let t: Vec<u64> = text
+        .lines()
+        .filter_map(|l| serde_json::from_str::<Value>(l).ok())
+        .filter_map(|e| e["t_ns"].as_u64())
+        .collect();
+    (*t.iter().min().unwrap(), *t.iter().max().unwrap())
+}
+
+/// The flights of the cases `alone` (and their twins) overlap no other
+/// flight of the campaign in `out`.
+fn assert_flown_alone(out: &Path, alone: &[&str]) {
+    let flights: Vec<(String, (u64, u64))> = std::fs::read_dir(out)
+        .unwrap()
+        .flatten()
+        .filter(|e| e.path().join("run/events.jsonl").is_file())
+        .map(|e| (e.file_name().to_string_lossy().to_string(), span(&e.path())))
+        .collect();
+    for (a, (s0, e0)) in flights
+        .iter()
+        .filter(|f| alone.iter().any(|n| f.0.starts_with(n)))
+    {
+        for (b, (s1, e1)) in flights.iter().filter(|f| &f.0 != a) {
+            assert!(e0 < s1 || e1 < s0, "`{a}` flew beside `{b}`");
+        }
+    }
+}
+
 /// Every case named held every expectation, and its twin broke at least
-/// one; each flight has its figure.
-fn assert_cases(file: &str, extra: &[&str], names: &[&str]) -> Value {
+/// one; each flight has its figure. The cases `alone` flew alone.
+fn assert_cases(file: &str, extra: &[&str], names: &[&str], alone: &[&str]) -> Value {
     let (o, r, out) = inject(file, extra);
+    assert_flown_alone(&out, alone);
     let table = String::from_utf8_lossy(&o.stdout);
     let fifo_skipped: Vec<&str> = r["cases"]
         .as_array()
@@ -134,6 +166,7 @@ fn sensor_campaign() {
         "sensor.toml",
         &["--time-scale", "4", "--jobs", "2"],
         &["paper-bursts", "ramp", "negative", "garbage-nan", "spikes"],
+        &[],
     );
     // NaN garbage: flagged and rejected, counted
     let c = named(&r["cases"], "garbage-nan").unwrap();
@@ -142,10 +175,14 @@ fn sensor_campaign() {
 
 #[test]
 fn transport_campaign_corruption_is_never_acted_on() {
+    // each case's twin flies beside it (`--jobs 2`): the case's timing
+    // claims hold with a second flight's loops on the same CPUs, a harder
+    // condition than alone; the restart bench gives the figures alone
     let r = assert_cases(
         "transport.toml",
-        &[],
+        &["--jobs", "2"],
         &["vision-drop-20", "altimeter-delay", "thrust-corrupt"],
+        &[],
     );
     let c = named(&r["cases"], "thrust-corrupt").unwrap();
     // the injector's (stream, seq) log against the consumers' logs
@@ -158,15 +195,18 @@ fn transport_campaign_corruption_is_never_acted_on() {
 
 #[test]
 fn process_campaign() {
+    // two flights at a time, as the transport campaign; the CPU hog's case
+    // and twin alone (a hog acts on the CPU, and would reach a flight beside)
     assert_cases(
         "process.toml",
-        &[],
+        &["--jobs", "2"],
         &[
             "sigkill-each",
             "kill-at-the-end",
             "detector-hang",
             "cpu-hog",
         ],
+        &["cpu-hog"],
     );
 }
 
@@ -230,8 +270,8 @@ fn a_bad_campaign_file_is_exit_2_naming_file_line_and_field() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// One chaos flight of 20 s (the caller holds `ONE_AT_A_TIME`).
 fn chaos(seed: u64, extra: &[&str], out: &Path) -> (std::process::Output, Value) {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let o = Command::new(runtime())
         .args([
             "chaos",
@@ -303,6 +343,8 @@ fn killed_consumers_kept_their_takes(run: &Path) {
 #[test]
 fn a_chaos_flight_survives_and_a_broken_one_shrinks_to_a_case_that_fails_again() {
     let dir = tmp("chaos");
+    // one at a time: a chaos flight's CPU hogs would reach a flight beside it
+    let one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let (o, r) = chaos(3, &[], &dir.join("ok"));
     let table = String::from_utf8_lossy(&o.stdout);
     assert_eq!(
@@ -338,6 +380,7 @@ fn a_chaos_flight_survives_and_a_broken_one_shrinks_to_a_case_that_fails_again()
     assert!(dir.join("ok/flight/figure.png").is_file());
     // mitigation off (a test-only flag): the same seed fails, and is shrunk
     let (o, r) = chaos(3, &["--break-mitigation"], &dir.join("broken"));
+    drop(one);
     assert_eq!(
         o.status.code(),
         Some(1),

@@ -422,6 +422,15 @@ fn counterfactual_is_the_other_law_s_lockstep_run(dir: &Path, cwd: &Path, ftc1: 
         "{r}"
     );
     assert_eq!(c["recorded"]["law"], "ftc1", "{r}");
+    // its figures of both traces, and its trace: FTC2's lockstep run's
+    let figs = PathBuf::from(c["figures"].as_str().unwrap());
+    for f in ["fig7_detection.png", "fig8_control.png", "fig8_control.svg"] {
+        assert!(std::fs::metadata(figs.join(f)).unwrap().len() > 1000, "{f}");
+    }
+    assert_eq!(
+        std::fs::read_to_string(figs.join("trace.csv")).unwrap(),
+        ftc2
+    );
     let (code, why) = replay(&["--set", "plant.mass=2"]);
     assert_eq!(code, Some(2), "the plant is the recorded world: {why}");
     assert!(
@@ -2617,6 +2626,75 @@ fn non_finite_sensor_readings_are_data_rejected_alike_by_five_processes_and_the_
 
 /// Process faults as the scenario's data, injected by the launcher.
 const PROCESS_FAULTS: &str = include_str!("faults/process.toml");
+
+/// Seeded SIGSTOPs of the plant and the controller in turn (each
+/// service's stalls 0.4 s apart): 16 of 2–8 ms every 0.2 s from 1 s, then
+/// 4 of 15–25 ms from 4.5 s. (fault TOML, each stall's length in ms).
+fn random_stalls() -> (String, Vec<u64>) {
+    let mut rng = hoverguard_services::rng::XorShift64(0x5eed_0002);
+    let (mut toml, mut ms) = (String::new(), Vec::new());
+    for i in 0..20u64 {
+        let svc = ["plant", "ftc_control"][i as usize % 2];
+        let jitter = (rng.next_u64() % 1000) as f64 * 1e-4;
+        let (start, len) = if i < 16 {
+            (1.0 + 0.2 * i as f64, 2 + rng.next_u64() % 7)
+        } else {
+            (4.5 + 0.4 * (i - 16) as f64, 15 + rng.next_u64() % 11)
+        };
+        let start = start + jitter;
+        toml += &format!(
+            "[[faults]]\nkind = \"stall\"\ntarget = \"{svc}\"\nstart = {start:.4}\nend = {:.4}\n\n",
+            start + len as f64 * 1e-3
+        );
+        ms.push(len);
+    }
+    (toml, ms)
+}
+
+/// Random SIGSTOPs under `hold`, each as long as asked (from the events).
+/// Those of 2–8 ms change no value: a held release waits until a tenth of
+/// a tick before its deadline, so the chain's slack takes them, and the
+/// lockstep run alone flies their part of the flight. Those of 15–25 ms
+/// make holds: the flight replayed from its record is identical, and
+/// without it diverges only after they began.
+#[test]
+fn random_stalls_of_two_services_are_as_long_as_asked_and_replay_identical() {
+    let alone = Alone::new();
+    let (faults, ms) = random_stalls();
+    let dir = fly_held("stalls", &faults, "7");
+    let ev = events_of(&dir);
+    let at = |event: &str, fault: usize| -> u64 {
+        ev.iter()
+            .find(|e| e["event"] == event && e["kind"] == "stall" && e["fault"] == fault)
+            .and_then(|e| e["t_ns"].as_u64())
+            .unwrap_or_else(|| panic!("no {event} of stall {fault}"))
+    };
+    // the scenario's own faults come first: the stalls are the last ones
+    let first = ev
+        .iter()
+        .filter(|e| e["kind"] == "stall")
+        .filter_map(|e| e["fault"].as_u64())
+        .min()
+        .unwrap() as usize;
+    let mut lasted = Vec::new();
+    for (j, want) in ms.iter().enumerate() {
+        let got = (at("fault_cleared", first + j) - at("fault_injected", first + j)) as f64 / 1e6;
+        lasted.push(got);
+        assert!(
+            got >= *want as f64 - 0.2 && got <= *want as f64 + 5.0,
+            "stall {j}: {got:.2} ms, asked {want} ms ({lasted:?})"
+        );
+    }
+    eprintln!("stalls [ms]: asked {ms:?}, lasted {lasted:.2?}");
+    let (with, without) = assert_replays(&dir, "random stalls");
+    assert!(with["holds"].as_u64().unwrap() > 0, "{with}");
+    let diverged = without["first_divergence"]["tick"].as_u64().unwrap();
+    assert!(
+        diverged >= 450,
+        "the short stalls changed a value: {without}"
+    );
+    alone.assert_clean("nothing of the run is left");
+}
 
 #[test]
 fn process_faults_of_the_scenario_are_injected_named_and_recovered() {

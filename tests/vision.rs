@@ -405,6 +405,98 @@ fn a_replayed_orb_slam_trajectory_gives_its_altitude_as_five_processes_and_in_lo
     assert_eq!(launched, run("sim", "sim"));
 }
 
+/// A SLAM beside the flight: it resends its pose lines (`lines`) until
+/// stopped, as a file sent early, every 50–150 ms (seeded), in datagrams of
+/// 16 lines, each round after a garbage datagram.
+struct Sender {
+    done: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: std::thread::JoinHandle<()>,
+}
+
+impl Sender {
+    fn start(port: u16, lines: String, seed: u64) -> Self {
+        let done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let stop = done.clone();
+        let thread = std::thread::spawn(move || {
+            let tx = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+            let to = ("127.0.0.1", port);
+            let mut rng = hoverguard_services::rng::XorShift64(0x9e37_79b9 ^ seed);
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                let _ = tx.send_to(b"not a pose\n", to);
+                for chunk in lines.lines().collect::<Vec<_>>().chunks(16) {
+                    let _ = tx.send_to(chunk.join("\n").as_bytes(), to);
+                }
+                let ms = 50 + rng.next_u64() % 101;
+                std::thread::sleep(std::time::Duration::from_millis(ms));
+            }
+        });
+        Self { done, thread }
+    }
+
+    fn stop(self) {
+        self.done.store(true, std::sync::atomic::Ordering::Relaxed);
+        self.thread.join().unwrap();
+    }
+}
+
+/// `runtime replay DIR --json` (with `extra`): its report, after checking
+/// that it says identical (exit 0), or with `--ignore-record` that it
+/// diverged (exit 1).
+fn replayed(dir: &Path, extra: &[&str]) -> serde_json::Value {
+    let o = Command::new(runtime())
+        .arg("replay")
+        .arg(dir)
+        .arg("--json")
+        .args(extra)
+        .output()
+        .unwrap();
+    let r: serde_json::Value = serde_json::from_slice(&o.stdout)
+        .unwrap_or_else(|_| panic!("replay: {}", String::from_utf8_lossy(&o.stderr)));
+    let alone = extra.contains(&"--ignore-record");
+    assert_eq!(o.status.code(), Some(if alone { 1 } else { 0 }), "{r}");
+    assert_eq!(r["identical"], !alone, "{r}");
+    r
+}
+
+/// The external source under `hold`, its SLAM resending with jitter: the
+/// flight replayed from its record (the datagrams as taken, and the holds)
+/// is identical; the lockstep run alone is not.
+#[test]
+fn a_held_external_flight_fed_with_jitter_replays_identical_from_its_record() {
+    let d = dir("external-held");
+    let port = free_port();
+    let mut lines = String::new();
+    for k in (100..=400).step_by(7) {
+        let t = k as f64 * 0.01;
+        lines.push_str(&format!("{t:.6} 0 0 {:.6} 0 0 0 1 ok\n", 0.05 * (t - 1.0)));
+    }
+    let sender = Sender::start(port, lines, 2);
+    let sets = [
+        "--set".to_string(),
+        "slam.source=external".to_string(),
+        "--set".to_string(),
+        format!("slam.external_listen=127.0.0.1:{port}"),
+        "--set".to_string(),
+        "slam.replay_height_m=1".to_string(),
+        "--set".to_string(),
+        "timing.on_timeout=hold".to_string(),
+    ];
+    fly_ftc1(&d, "launch", "run", 4, &sets);
+    sender.stop();
+    let r = replayed(&d.join("run"), &[]);
+    assert!(r["datagrams"].as_u64().unwrap() > 20, "{r}");
+    replayed(&d.join("run"), &["--ignore-record"]);
+}
+
+/// A free loopback UDP port.
+fn free_port() -> u16 {
+    std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
 #[test]
 fn an_external_slam_s_pose_lines_over_udp_give_its_altitude_in_a_launched_flight() {
     use hoverguard_services::vision::camera::{CameraConfig, CameraPose};
@@ -429,11 +521,7 @@ fn an_external_slam_s_pose_lines_over_udp_give_its_altitude_in_a_launched_flight
         "{err}"
     );
     // a free loopback port for the flight to listen on
-    let port = std::net::UdpSocket::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
+    let port = free_port();
     // a known trajectory from 1 s to 5 s, about 14 Hz, lost from 3.0 to 3.3 s
     let z = |t: f64| 0.9 + 0.15 * (0.8 * t).sin();
     let cam = CameraConfig::default();
@@ -453,23 +541,7 @@ fn an_external_slam_s_pose_lines_over_udp_give_its_altitude_in_a_launched_flight
             tr.x, tr.y, tr.z
         ));
     }
-    // the SLAM resends its poses until the flight ends, as a file sent early
-    // (a garbage datagram among them is rejected, and the flight goes on)
-    let done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let sender = {
-        let done = done.clone();
-        std::thread::spawn(move || {
-            let tx = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
-            let to = ("127.0.0.1", port);
-            while !done.load(std::sync::atomic::Ordering::Relaxed) {
-                let _ = tx.send_to(b"not a pose\n", to);
-                for chunk in lines.lines().collect::<Vec<_>>().chunks(16) {
-                    let _ = tx.send_to(chunk.join("\n").as_bytes(), to);
-                }
-                std::thread::sleep(std::time::Duration::from_millis(100));
-            }
-        })
-    };
+    let sender = Sender::start(port, lines.clone(), 1);
     let sets = [
         "--set".to_string(),
         "slam.source=external".to_string(),
@@ -482,8 +554,14 @@ fn an_external_slam_s_pose_lines_over_udp_give_its_altitude_in_a_launched_flight
         "slam.external_frames=true".to_string(),
     ];
     let (launched, _) = fly_ftc1(&d, "launch", "run", 6, &sets);
-    done.store(true, std::sync::atomic::Ordering::Relaxed);
-    sender.join().unwrap();
+    sender.stop();
+    // the lockstep run fed the datagrams the flight took flies its trace,
+    // byte for byte; replayed from its record, identical; without, not
+    let mut fed = sets.to_vec();
+    fed.extend(["--inputs".to_string(), d.join("run").display().to_string()]);
+    assert_eq!(fly_ftc1(&d, "sim", "sim", 6, &fed).0, launched);
+    let r = replayed(&d.join("run"), &[]);
+    assert!(r["datagrams"].as_u64().unwrap() > 20, "{r}");
     let (head, rows) = trace_columns(&launched);
     let col = |name: &str| head.iter().position(|h| h == name).unwrap();
     let (y_v, cap, trk) = (col("y_v"), col("capture_tick"), col("tracking"));

@@ -57,6 +57,16 @@ pub enum RecordError {
     },
 }
 
+/// `node` began from its snapshot of resume tick `resume` (its bytes),
+/// its first release `first`.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Restart {
+    pub node: String,
+    pub resume: u64,
+    pub first: u64,
+    pub state: Vec<u8>,
+}
+
 /// One entry of a record.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum Entry {
@@ -69,14 +79,8 @@ pub enum Entry {
         want: u64,
         used: u64,
     },
-    /// `node` began from its snapshot of resume tick `resume` (its bytes),
-    /// its first release `first`.
-    Restart {
-        node: String,
-        resume: u64,
-        first: u64,
-        state: Vec<u8>,
-    },
+    /// A node began again from its snapshot.
+    Restart(Restart),
     /// An outside datagram that `node` took before its release `tick`.
     Ingress {
         node: String,
@@ -110,21 +114,11 @@ impl Entry {
                 release,
                 want,
                 used,
-            } => {
-                put_str(&mut p, node);
-                put_str(&mut p, stream);
-                put_u64s(&mut p, &[*release, *want, *used]);
-                HELD
-            }
-            Entry::Restart {
-                node,
-                resume,
-                first,
-                state,
-            } => {
-                put_str(&mut p, node);
-                put_u64s(&mut p, &[*resume, *first]);
-                p.extend_from_slice(state);
+            } => return held_bytes(node, stream, [*release, *want, *used]),
+            Entry::Restart(r) => {
+                put_str(&mut p, &r.node);
+                put_u64s(&mut p, &[r.resume, r.first]);
+                p.extend_from_slice(&r.state);
                 RESTART
             }
             Entry::Ingress { node, tick, bytes } => {
@@ -148,12 +142,37 @@ impl Entry {
                 END
             }
         };
-        let mut e = Vec::with_capacity(5 + p.len());
-        e.push(kind);
-        e.extend_from_slice(&(p.len() as u32).to_le_bytes());
-        e.extend_from_slice(&p);
-        e
+        framed(kind, &p)
     }
+}
+
+/// An entry's bytes: its kind, its payload's length, the payload.
+fn framed(kind: u8, p: &[u8]) -> Vec<u8> {
+    let mut e = Vec::with_capacity(5 + p.len());
+    e.push(kind);
+    e.extend_from_slice(&(p.len() as u32).to_le_bytes());
+    e.extend_from_slice(p);
+    e
+}
+
+/// A hold's bytes: `[release, want, used]`.
+fn held_bytes(node: &str, stream: &str, ticks: [u64; 3]) -> Vec<u8> {
+    let mut p = Vec::with_capacity(2 + node.len() + stream.len() + 24);
+    put_str(&mut p, node);
+    put_str(&mut p, stream);
+    put_u64s(&mut p, &ticks);
+    framed(HELD, &p)
+}
+
+/// What a loop hands the writer: a hold as names and ticks (no allocation
+/// on a real-time thread), any other entry as its bytes.
+enum Put {
+    Held {
+        node: &'static str,
+        stream: &'static str,
+        ticks: [u64; 3],
+    },
+    Bytes(Vec<u8>),
 }
 
 fn put_str(p: &mut Vec<u8>, s: &str) {
@@ -189,7 +208,7 @@ pub fn record_path(out: &Path, service: &str, incarnation: u32) -> PathBuf {
 /// A service's record as it flies: [`Recorder`]s for its loops, a writer
 /// thread that appends what they hand over.
 pub struct RecordWriter {
-    tx: Option<SyncSender<Vec<u8>>>,
+    tx: Option<SyncSender<Put>>,
     lost: Arc<AtomicU64>,
     thread: Option<std::thread::JoinHandle<Result<(), RecordError>>>,
 }
@@ -198,14 +217,35 @@ pub struct RecordWriter {
 /// waited on.
 #[derive(Clone)]
 pub struct Recorder {
-    tx: SyncSender<Vec<u8>>,
+    tx: SyncSender<Put>,
     lost: Arc<AtomicU64>,
 }
 
 impl Recorder {
     /// Hands `e` to the writer; a full channel counts it lost.
     pub fn put(&self, e: &Entry) {
-        match self.tx.try_send(e.encode()) {
+        self.send(Put::Bytes(e.encode()));
+    }
+
+    /// Hands over a hold: release `release` of `node` took from `stream`
+    /// the sample of tick `used`, not `want` (see [`Entry::Held`]).
+    pub fn held(
+        &self,
+        node: &'static str,
+        stream: &'static str,
+        release: u64,
+        want: u64,
+        used: u64,
+    ) {
+        self.send(Put::Held {
+            node,
+            stream,
+            ticks: [release, want, used],
+        });
+    }
+
+    fn send(&self, p: Put) {
+        match self.tx.try_send(p) {
             Ok(()) => {}
             Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
                 self.lost.fetch_add(1, Ordering::Relaxed);
@@ -231,7 +271,7 @@ impl RecordWriter {
         head.extend_from_slice(&incarnation.to_le_bytes());
         put_str(&mut head, service);
         f.write_all(&head).map_err(io)?;
-        let (tx, rx) = sync_channel::<Vec<u8>>(CHANNEL);
+        let (tx, rx) = sync_channel::<Put>(CHANNEL);
         let lost = Arc::new(AtomicU64::new(0));
         let (path, lost2) = (path.to_path_buf(), lost.clone());
         let thread = std::thread::Builder::new()
@@ -242,7 +282,15 @@ impl RecordWriter {
                     source,
                 };
                 let (mut n, mut hash) = (0u64, FNV_START);
-                for e in rx {
+                for put in rx {
+                    let e = match put {
+                        Put::Held {
+                            node,
+                            stream,
+                            ticks,
+                        } => held_bytes(node, stream, ticks),
+                        Put::Bytes(e) => e,
+                    };
                     f.write_all(&e).map_err(io)?;
                     n += 1;
                     hash = fnv1a(hash, &e);
@@ -273,7 +321,7 @@ impl RecordWriter {
     /// Writes `e` and waits until it is handed over (set-up, not a loop).
     pub fn put_now(&self, e: &Entry) {
         if let Some(tx) = &self.tx {
-            if tx.send(e.encode()).is_err() {
+            if tx.send(Put::Bytes(e.encode())).is_err() {
                 self.lost.fetch_add(1, Ordering::Relaxed);
             }
         }
@@ -380,12 +428,12 @@ fn decode(kind: u8, payload: &[u8], path: &Path) -> Result<Entry, RecordError> {
             want: p.u64("a hold's tick in force")?,
             used: p.u64("a hold's tick used")?,
         },
-        RESTART => Entry::Restart {
+        RESTART => Entry::Restart(Restart {
             node: p.str("a restart's node")?,
             resume: p.u64("a restart's resume tick")?,
             first: p.u64("a restart's first release")?,
             state: p.rest(),
-        },
+        }),
         INGRESS => Entry::Ingress {
             node: p.str("a datagram's node")?,
             tick: p.u64("a datagram's tick")?,
@@ -480,12 +528,12 @@ mod tests {
                 want: 0,
                 used: NO_SAMPLE,
             },
-            Entry::Restart {
+            Entry::Restart(Restart {
                 node: "inner".into(),
                 resume: 400,
                 first: 415,
                 state: vec![1, 2, 3, 250],
-            },
+            }),
             Entry::Ingress {
                 node: "slam".into(),
                 tick: 77,
@@ -505,8 +553,11 @@ mod tests {
         let path = record_path(dir.path(), "ftc_control", 2);
         let w = RecordWriter::create(&path, "ftc_control", 2).unwrap();
         let rec = w.recorder().unwrap();
-        for e in entries() {
-            rec.put(&e);
+        // the first hold as a loop hands it over (names and ticks), the rest
+        // as entries: one file either way
+        rec.held("plant", "thrust", 412, 412, 409);
+        for e in &entries()[1..] {
+            rec.put(e);
         }
         drop(rec);
         w.finish().unwrap();

@@ -145,7 +145,7 @@ pub enum NodeError {
         node: &'static str,
         source: hoverguard_runtime::ScheduleError,
     },
-    #[error("node `{node}`: it listens on UDP {addr} (slam.source = \"external\"), an outside input that only `runtime launch` has; record the poses and fly them in lockstep with slam.source = \"replay\"")]
+    #[error("node `{node}`: it listens on UDP {addr} (slam.source = \"external\"), an outside input that only `runtime launch` has; fly a launch's recorded datagrams with `runtime sim --inputs DIR` or `runtime replay DIR`, or record the poses and fly them with slam.source = \"replay\"")]
     OutsideInput {
         node: &'static str,
         addr: std::net::SocketAddr,

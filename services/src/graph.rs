@@ -640,5 +640,11 @@ pub trait LockstepNode: Task<()> {
     /// this one) made and that are not yet due: once made, a sample is the
     /// transport's, and outlives its maker, as it does between processes.
     fn take_staged(&mut self, old: &mut dyn LockstepNode);
+    /// The outside input the node listens to in a process (see
+    /// [`crate::node::Node::ingress`]), if any.
+    fn ingress(&self) -> Option<std::net::SocketAddr>;
+    /// Hands a recorded outside datagram to every flight's node, before
+    /// the step of the release the process took it at.
+    fn offer(&mut self, datagram: &[u8]);
     fn as_any_mut(&mut self) -> &mut dyn std::any::Any;
 }

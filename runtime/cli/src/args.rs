@@ -82,6 +82,7 @@ pub(crate) fn refuse_outside(s: &Scenario, origin: &str, cmd: &str) -> Result<()
                 format!(
                     "\"external\" takes poses from a SLAM running beside the flight, \
                      which `{cmd}` (lockstep) does not have: fly it with `runtime launch`, \
+                     fly a launch's recorded datagrams with `--inputs DIR`, \
                      or record its poses and use \"replay\""
                 ),
             ));

@@ -1,13 +1,16 @@
 //! Running flights: one seed, or a Monte-Carlo campaign on all cores.
 
+use crate::args::Usage;
 use crate::summary::{summarise_meta, Meta, Summary};
+use anyhow::Context;
 use crossbeam::channel;
 use hoverguard_runtime::lanes::Lanes;
 use hoverguard_services::ftc_control::Law;
 use hoverguard_services::plant::Plant;
 use hoverguard_services::rng::RngKind;
 use hoverguard_services::scenario::Scenario;
-use hoverguard_services::sim::{fly_batch_at, FlightResult};
+use hoverguard_services::sim::replay::Replay;
+use hoverguard_services::sim::{fly_batch_at, Flight, FlightResult};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
@@ -99,6 +102,41 @@ pub fn run_with(
         summary,
         first_seed,
     }
+}
+
+/// One seed's flights, one a law, fed the outside inputs of the launch
+/// whose `--out` is `dir` (`runtime sim --inputs`): each datagram its
+/// record holds, before the release its process took it at.
+pub fn run_fed(
+    s: &Scenario,
+    laws: &[Law],
+    seed: u64,
+    rng: RngKind,
+    dir: &std::path::Path,
+) -> anyhow::Result<Outcome> {
+    let t0 = Instant::now();
+    let bad = |e: &dyn std::fmt::Display| Usage(format!("--inputs {}: {e}", dir.display()));
+    let records = crate::replay::records(dir).map_err(|e| bad(&e))?;
+    let graph = hoverguard_services::flight::graph_of(s);
+    let inputs = Replay::inputs_of(&records, &graph).map_err(|e| bad(&e))?;
+    if inputs.datagrams() == 0 {
+        eprintln!(
+            "warning: --inputs {}: no outside datagrams recorded",
+            dir.display()
+        );
+    }
+    let jobs: Vec<(Law, u64)> = laws.iter().map(|&l| (l, seed)).collect();
+    let mut f = Flight::fed(&graph, s, &jobs, rng, true, (inputs, true))
+        .context("cannot build the lockstep flight")?;
+    f.run(0, f.last_tick());
+    let first_seed = f.finish();
+    let mut summary = summarise(s, laws, &[seed], rng, vec![first_seed.clone()]);
+    summary.threads = 1;
+    summary.elapsed_s = t0.elapsed().as_secs_f64();
+    Ok(Outcome {
+        summary,
+        first_seed,
+    })
 }
 
 /// A campaign over the seeds `seeds` (a range: no list is kept) folded into

@@ -88,7 +88,8 @@ enum Cmd {
         #[arg(long, default_value = "out/inject")]
         out: PathBuf,
         /// Flights at a time. Launched flights pin real-time threads to the
-        /// control CPU, so more than one at a time changes their timing.
+        /// control CPU, so more than one at a time changes their timing; a
+        /// case with a CPU fault (and its twin) flies alone, after the others.
         #[arg(long, default_value_t = 1)]
         jobs: usize,
         /// Print the report as JSON on stdout.
@@ -223,6 +224,11 @@ struct SimArgs {
     /// flights, bit for bit.
     #[arg(long, default_value = "auto", value_parser = parse_lanes)]
     lanes: Lanes,
+    /// Fly one seed with the outside inputs a launch recorded (DIR is its
+    /// `--out`): each datagram of an `external` source before the release
+    /// its process took it at.
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["seeds", "sweep", "shard", "sums_only"])]
+    inputs: Option<PathBuf>,
     /// Write trace.csv, summary.json and figures here.
     #[arg(long)]
     out: Option<PathBuf>,
@@ -468,7 +474,9 @@ fn load_scenario(
 
 fn sim(a: SimArgs) -> Result<()> {
     let s = load_scenario(&a.scenario, &a.sets, a.duration)?;
-    refuse_outside(&s, &a.scenario, "runtime sim")?;
+    if a.inputs.is_none() {
+        refuse_outside(&s, &a.scenario, "runtime sim")?;
+    }
     // process and CPU faults need processes: `runtime launch` injects them
     let skipped: Vec<String> = s
         .faults
@@ -514,15 +522,18 @@ fn sim(a: SimArgs) -> Result<()> {
         );
     }
     let campaign = seeds.len() > 1;
-    let out = campaign::run(
-        &s,
-        &laws,
-        &seeds,
-        rng,
-        a.out.is_some() && !campaign,
-        !a.json,
-        a.lanes,
-    );
+    let out = match &a.inputs {
+        Some(dir) => campaign::run_fed(&s, &laws, seeds[0], rng, dir)?,
+        None => campaign::run(
+            &s,
+            &laws,
+            &seeds,
+            rng,
+            a.out.is_some() && !campaign,
+            !a.json,
+            a.lanes,
+        ),
+    };
     if a.json {
         println!("{}", serde_json::to_string_pretty(&out.summary)?);
     } else if campaign {

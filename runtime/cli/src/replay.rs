@@ -107,9 +107,18 @@ pub fn run(a: &ReplayArgs) -> Result<ExitCode> {
         feed::<VisionPose>(&a.dir, f.version, &mut replay)?;
     }
     let (holds, restarts) = replay.counts();
-    let mut flight = Flight::new(&graph, &scenario, &[(law, f.seed)], f.rng, false)
-        .context("cannot build the lockstep flight")?
-        .with_replay(replay, &graph, a.ignore_record);
+    let datagrams = replay.datagrams();
+    let jobs = [(law, f.seed)];
+    let counter = what_if && !a.open_loop;
+    let mut flight = Flight::fed(
+        &graph,
+        &scenario,
+        &jobs,
+        f.rng,
+        counter,
+        (replay, a.ignore_record),
+    )
+    .context("cannot build the lockstep flight")?;
     flight.run(0, flight.last_tick());
     let (results, r) = flight.finish_replay();
     let r = r.expect("a replay");
@@ -121,6 +130,7 @@ pub fn run(a: &ReplayArgs) -> Result<ExitCode> {
         "open_loop": a.open_loop,
         "holds": holds,
         "restarts": restarts,
+        "datagrams": datagrams,
         "samples_compared": compared,
         "identical": first.is_none(),
         "first_divergence": first.as_ref().map(|d| json!({
@@ -130,8 +140,10 @@ pub fn run(a: &ReplayArgs) -> Result<ExitCode> {
     });
     // the open loop's world is no flight (its plant's inputs came from a
     // flight computer that saw the recorded world): no score to set beside
-    if what_if && !a.open_loop {
+    if counter {
         report["counterfactual"] = side_by_side(&f.summary, f.law, law, &a.sets, &results[0]);
+        let fig = both_traces(&a.dir, (f.law, law), &results[0], scenario.detector.j_th)?;
+        report["counterfactual"]["figures"] = fig.display().to_string().into();
     }
     if a.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
@@ -144,6 +156,34 @@ pub fn run(a: &ReplayArgs) -> Result<ExitCode> {
     } else {
         1
     }))
+}
+
+/// Figures 7 and 8 of the recorded flight (its `trace.csv`) beside the
+/// counterfactual's, and the counterfactual's `trace.csv`, in
+/// `dir/counterfactual/` (the launch's own files stay as they are): the
+/// folder.
+fn both_traces(
+    dir: &Path,
+    (was, law): (Law, Law),
+    r: &hoverguard_services::sim::FlightResult,
+    j_th: f64,
+) -> Result<PathBuf> {
+    let t = dir.join("trace.csv");
+    let file = std::fs::File::open(&t).map_err(|e| usage(dir, format!("trace.csv: {e}")))?;
+    let recorded = hoverguard_services::sim::read_trace(file);
+    let replayed = r.trace.as_deref().unwrap_or_default();
+    let out = dir.join("counterfactual");
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    let names = (
+        format!("{} (recorded)", was.name()),
+        format!("{} (replayed)", law.name()),
+    );
+    crate::plots::paper::write_figures(&out, &[(&names.0, &recorded), (&names.1, replayed)], j_th)?;
+    let t = out.join("trace.csv");
+    let bytes = hoverguard_services::sim::trace_bytes(replayed)?;
+    hoverguard_runtime::files::write_atomic(&t, &bytes)
+        .with_context(|| format!("cannot write {}", t.display()))?;
+    Ok(out)
 }
 
 /// The recorded flight's RMSE, detections and alarms (its `summary.json`)
@@ -208,11 +248,14 @@ fn print_report(r: &Value, first: &Option<Divergence>) {
                 b[k].to_string()
             );
         }
+        if let Some(f) = c["figures"].as_str() {
+            println!("both traces: {f}/fig7_detection.png, {f}/fig8_control.png");
+        }
     }
     let what = if r["record"] == true {
         format!(
-            "{} holds and {} restarts replayed",
-            r["holds"], r["restarts"]
+            "{} holds, {} restarts and {} outside datagrams replayed",
+            r["holds"], r["restarts"], r["datagrams"]
         )
     } else {
         "without the record".to_string()
@@ -289,12 +332,6 @@ fn load(dir: &Path) -> Result<Flown> {
     let path = dir.join("scenario.toml");
     let scenario = Scenario::load(&path.display().to_string())
         .map_err(|e| usage(dir, format!("scenario.toml: {e}")))?;
-    if scenario.slam.source == hoverguard_services::slam::SlamSource::External {
-        return Err(usage(
-            dir,
-            "an `external`-source flight: its datagrams are recorded, but the lockstep run has no outside source to feed them to yet",
-        ));
-    }
     let records = records(dir)?;
     Ok(Flown {
         summary,
@@ -309,7 +346,7 @@ fn load(dir: &Path) -> Result<Flown> {
 
 /// Every record of `dir`, each checked whole: an incarnation that did not
 /// close its record must have died (a `failure` event names it).
-fn records(dir: &Path) -> Result<Vec<Record>> {
+pub(crate) fn records(dir: &Path) -> Result<Vec<Record>> {
     let rdir = dir.join("records");
     let entries = std::fs::read_dir(&rdir).map_err(|e| {
         usage(

@@ -5,7 +5,7 @@ use anyhow::{Context, Result};
 use hoverguard_runtime::hist::HistSummary;
 use hoverguard_services::ftc_control::Law;
 use hoverguard_services::process::host::{RtMode, ServiceTiming};
-use hoverguard_services::sim::{TraceRow, TraceWriter};
+use hoverguard_services::sim::TraceRow;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -214,11 +214,7 @@ fn law_table<'a>(head: &str, rows: impl Iterator<Item = LawRow<'a>>) -> String {
 }
 
 pub fn write_trace(path: &Path, rows: &[TraceRow]) -> Result<()> {
-    let mut w = TraceWriter::new(Vec::new())?;
-    for r in rows {
-        w.row(r)?;
-    }
-    let bytes = w.into_inner()?;
+    let bytes = hoverguard_services::sim::trace_bytes(rows)?;
     hoverguard_runtime::files::write_atomic(path, &bytes)
         .with_context(|| format!("cannot write {}", path.display()))
 }

@@ -11,7 +11,7 @@ use hoverguard_runtime::clock::monotonic_ns;
 use hoverguard_runtime::handoff::{CellReader, CellWriter, Handoff};
 use hoverguard_runtime::hist::LatencyHist;
 use hoverguard_runtime::periodic::Release;
-use hoverguard_runtime::record::{Entry, NO_SAMPLE};
+use hoverguard_runtime::record::NO_SAMPLE;
 use hoverguard_runtime::transport::{
     LatePolicy, Loan, Publisher, Subscriber, Transport, TransportError,
 };
@@ -270,13 +270,7 @@ impl<T: Sample> InPort<T> {
             Src::Local(l) => l.tick.unwrap_or(NO_SAMPLE),
         };
         if used != want {
-            rec.put(&Entry::Held {
-                node: self.consumer.to_string(),
-                stream: T::NAME.to_string(),
-                release: k,
-                want,
-                used,
-            });
+            rec.held(self.consumer, T::NAME, k, want, used);
         }
     }
 

@@ -9,7 +9,7 @@ use crate::node::{Node, Ports, RunArgs};
 use hoverguard_runtime::clock::monotonic_ns;
 use hoverguard_runtime::hist::LatencyHist;
 use hoverguard_runtime::ingress::UdpIngress;
-use hoverguard_runtime::record::Entry;
+use hoverguard_runtime::record::{Entry, Restart};
 use hoverguard_runtime::transport::{Publisher, TransportError};
 use hoverguard_runtime::{signals, LoopId, Releases, TickCtx};
 use hoverguard_schemas::{
@@ -240,12 +240,12 @@ fn act_injected(h: &Host, name: &str, k: u64) -> Result<(), ProcessError> {
 /// resume tick `resume` began at release `first`.
 fn record_restart(h: &Host, (node, resume, state): (&str, u64, Vec<u8>), first: u64) {
     if let Some(rec) = &h.record {
-        rec.put(&Entry::Restart {
+        rec.put(&Entry::Restart(Restart {
             node: node.to_string(),
             resume,
             first,
             state,
-        });
+        }));
     }
 }
 

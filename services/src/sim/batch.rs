@@ -62,15 +62,6 @@ impl<N: Node> NodeBatch<N> {
             .iter()
             .map(|a| N::new(s, a))
             .collect::<Result<_, _>>()?;
-        if let Some(a) = nodes.first().and_then(|n| n.ingress()) {
-            return Err(NodeError::OutsideInput {
-                node: std::any::type_name::<N>()
-                    .rsplit("::")
-                    .next()
-                    .unwrap_or("node"),
-                addr: a,
-            });
-        }
         Ok(Self {
             nodes,
             wiring: buses
@@ -183,6 +174,16 @@ impl<N: Node> LockstepNode for NodeBatch<N> {
             unsafe { N::Out::copy(o.0, n.0) };
         }
         self.due.store(old.due.load(Relaxed), Relaxed);
+    }
+
+    fn ingress(&self) -> Option<std::net::SocketAddr> {
+        self.nodes.first().and_then(|n| n.ingress())
+    }
+
+    fn offer(&mut self, datagram: &[u8]) {
+        for n in &mut self.nodes {
+            n.offer(datagram);
+        }
     }
 
     fn as_any_mut(&mut self) -> &mut dyn std::any::Any {

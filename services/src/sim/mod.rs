@@ -18,7 +18,7 @@ pub mod replay;
 mod scoring;
 mod trace;
 pub use scoring::{Detection, Scorer, TickScore};
-pub use trace::{read_trace, row, TraceRow, TraceStreams, TraceWriter, TRACE_HEADER};
+pub use trace::{read_trace, row, trace_bytes, TraceRow, TraceStreams, TraceWriter, TRACE_HEADER};
 /// The schedule of the built-in flight graph.
 pub fn flight_schedule(s: &Scenario) -> Schedule {
     graph_of(s).schedule(s)
@@ -107,8 +107,47 @@ impl Flight {
         Self::new_at(graph, s, jobs, rng, record, Lanes::detect())
     }
 
-    /// As [`Flight::new`], stepping the batch at SIMD level `lanes`.
+    /// As [`Flight::new`], stepping the batch at SIMD level `lanes`. A node
+    /// with an outside input (the `external` source) is refused: only a
+    /// record gives its inputs ([`Flight::fed`]).
     pub fn new_at(
+        graph: &Graph,
+        s: &Scenario,
+        jobs: &[(Law, u64)],
+        rng: RngKind,
+        record: bool,
+        lanes: Lanes,
+    ) -> Result<Self, NodeError> {
+        let f = Self::build(graph, s, jobs, rng, record, lanes)?;
+        if let Some((i, addr)) = f
+            .nodes
+            .iter()
+            .enumerate()
+            .find_map(|(i, n)| n.ingress().map(|a| (i, a)))
+        {
+            return Err(NodeError::OutsideInput {
+                node: f.names[i],
+                addr,
+            });
+        }
+        Ok(f)
+    }
+
+    /// A flight fed from a launch's record ([`replay`]): its outside
+    /// inputs, and its holds and restarts if `r` holds them; the lockstep's
+    /// own transport faults stay when `links` (see [`Flight::with_replay`]).
+    pub fn fed(
+        graph: &Graph,
+        s: &Scenario,
+        jobs: &[(Law, u64)],
+        rng: RngKind,
+        record: bool,
+        (r, links): (replay::Replay, bool),
+    ) -> Result<Self, NodeError> {
+        Ok(Self::build(graph, s, jobs, rng, record, Lanes::detect())?.with_replay(r, graph, links))
+    }
+
+    fn build(
         graph: &Graph,
         s: &Scenario,
         jobs: &[(Law, u64)],

@@ -14,7 +14,10 @@
 //!   snapshot's resume tick); a leading node (the plant) writes its outputs
 //!   of the first release from that state, as the process sends them;
 //! - transport faults: every loss, delay and reorder reached the consumers
-//!   as holds, so the lockstep's own model of them is off.
+//!   as holds, so the lockstep's own model of them is off;
+//! - an outside datagram (the `external` source's): handed to the node
+//!   before its step of the release the process took it at, in the order
+//!   taken ([`Replay::inputs_of`] keeps only these: `runtime sim --inputs`).
 
 use crate::graph::{Graph, LockstepNode};
 use crate::node::{Bus, RawSlot};
@@ -51,6 +54,8 @@ pub struct Replay {
     held: HashMap<(usize, &'static str, u64), u64>,
     /// node → (first release, resume tick, the snapshot it restored).
     restarts: HashMap<usize, Vec<(u64, u64, Vec<u8>)>>,
+    /// node → release → the outside datagrams taken before it, in order.
+    ingress: HashMap<usize, BTreeMap<u64, Vec<Vec<u8>>>>,
     /// The lockstep's samples by stream and tick, as their producers made them.
     samples: HashMap<&'static str, BTreeMap<u64, Vec<u8>>>,
     /// Restarts whose snapshot is not the lockstep's state at its resume tick.
@@ -113,27 +118,37 @@ impl Replay {
                             })?;
                         r.held.insert((i, s, *release), *used);
                     }
-                    Entry::Restart {
-                        node,
-                        resume,
-                        first,
-                        state,
-                    } => {
-                        let i = node_of(node)?;
+                    Entry::Restart(x) => {
+                        let i = node_of(&x.node)?;
                         let d = &graph.nodes[i];
                         if d.lead_ticks > 0 && d.lead_ticks != 1 {
-                            return Err(ReplayError::StagedRestart(node.clone()));
+                            return Err(ReplayError::StagedRestart(x.node.clone()));
                         }
                         r.restarts
                             .entry(i)
                             .or_default()
-                            .push((*first, *resume, state.clone()));
+                            .push((x.first, x.resume, x.state.clone()));
                     }
-                    Entry::Ingress { .. } | Entry::Fault { .. } | Entry::End { .. } => {}
+                    Entry::Ingress { node, tick, bytes } => {
+                        let i = node_of(node)?;
+                        let at = r.ingress.entry(i).or_default().entry(*tick);
+                        at.or_default().push(bytes.clone());
+                    }
+                    Entry::Fault { .. } | Entry::End { .. } => {}
                 }
             }
         }
         Ok(r)
+    }
+
+    /// Only the outside inputs of `records`: the lockstep run as `runtime
+    /// sim` flies it, with the datagrams a launch took.
+    pub fn inputs_of(records: &[Record], graph: &Graph) -> Result<Self, ReplayError> {
+        let all = Self::of(records, graph)?;
+        Ok(Replay {
+            ingress: all.ingress,
+            ..Replay::default()
+        })
     }
 
     /// Feeds `stream`'s recorded samples (`(tick, bytes)`) to its consumers
@@ -175,6 +190,15 @@ impl Replay {
     /// How many holds and restarts the record gave.
     pub fn counts(&self) -> (usize, usize) {
         (self.held.len(), self.restarts.values().map(Vec::len).sum())
+    }
+
+    /// How many outside datagrams the record gave.
+    pub fn datagrams(&self) -> usize {
+        self.ingress
+            .values()
+            .flat_map(|m| m.values())
+            .map(Vec::len)
+            .sum()
     }
 }
 
@@ -342,6 +366,11 @@ impl Task<()> for WithReplay<'_> {
             return;
         }
         let held = self.hold_inputs(&r, k);
+        if let Some(ds) = r.ingress.get(&self.index).and_then(|m| m.get(&k)) {
+            for d in ds {
+                self.node.offer(d);
+            }
+        }
         drop(r);
         if let Some(g) = self.gate.as_mut() {
             g.save();

@@ -132,6 +132,15 @@ impl<W: std::io::Write> TraceWriter<W> {
     }
 }
 
+/// A whole `trace.csv` of `rows`, as its bytes.
+pub fn trace_bytes(rows: &[TraceRow]) -> csv::Result<Vec<u8>> {
+    let mut w = TraceWriter::new(Vec::new())?;
+    for r in rows {
+        w.row(r)?;
+    }
+    w.into_inner()
+}
+
 /// The rows of a `trace.csv`; a row that does not read as one is left out,
 /// and a file of other columns has none.
 pub fn read_trace<R: std::io::Read>(r: R) -> Vec<TraceRow> {

@@ -209,6 +209,16 @@ impl Case {
         }
     }
 
+    /// A CPU fault (a hog) acts on a CPU, not on the case's own flight:
+    /// under `--jobs` above 1 such a case and its twin fly alone.
+    pub fn reaches_other_flights(&self) -> bool {
+        [&self.scenario, &self.twin_scenario].iter().any(|s| {
+            s.faults
+                .iter()
+                .any(|f| matches!(f.spec, hoverguard_services::faults::FaultSpec::Cpu(_)))
+        })
+    }
+
     pub fn skip_reason(&self, fifo: bool) -> Option<String> {
         (self.requires.contains(&Require::Fifo) && !fifo).then(|| {
             "needs SCHED_FIFO, which this user may not ask for (see `runtime doctor`)".to_string()

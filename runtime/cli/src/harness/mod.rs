@@ -23,8 +23,6 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::Mutex;
 
-/// Runs every case of the campaign and its twin, `jobs` flights at a time,
-/// and writes `report.json`, `report.md` and a figure per flight into `out`.
 /// How a campaign's flights fly: at a time, and on what clock.
 #[derive(Clone, Copy, Debug)]
 pub struct Pace {
@@ -34,6 +32,9 @@ pub struct Pace {
     pub time_scale: u64,
 }
 
+/// Runs every case of the campaign and its twin, `jobs` flights at a time
+/// (a case with a CPU fault, and its twin, alone after the others), and
+/// writes `report.json`, `report.md` and a figure per flight into `out`.
 pub fn run(c: &Campaign, out: &Path, how: Pace, show: bool) -> Result<Report> {
     let jobs = how.jobs;
     if how.time_scale > 1 {
@@ -68,22 +69,30 @@ pub fn run(c: &Campaign, out: &Path, how: Pace, show: bool) -> Result<Report> {
     );
     bar.set_prefix("inject");
     let results: Mutex<Vec<(usize, Role, Result<measure::Measured>)>> = Mutex::new(Vec::new());
-    let next = Mutex::new(flights.into_iter());
+    let fly_one = |(i, role): (usize, Role)| {
+        let case = &c.cases[i];
+        bar.set_message(format!("{} ({})", case.name, role.label()));
+        let dir = flight_dir(out, case, role);
+        let m = fly(&exe, case, role, &dir, how.time_scale);
+        results.lock().expect("results").push((i, role, m));
+        bar.inc(1);
+    };
+    // `jobs` at a time, but a flight whose fault reaches the others alone
+    let (alone, shared): (Vec<_>, Vec<_>) = flights
+        .into_iter()
+        .partition(|&(i, _)| jobs > 1 && c.cases[i].reaches_other_flights());
+    let next = Mutex::new(shared.into_iter());
     std::thread::scope(|scope| {
         for _ in 0..jobs.max(1) {
             scope.spawn(|| loop {
-                let Some((i, role)) = next.lock().expect("queue").next() else {
+                let Some(f) = next.lock().expect("queue").next() else {
                     break;
                 };
-                let case = &c.cases[i];
-                bar.set_message(format!("{} ({})", case.name, role.label()));
-                let dir = flight_dir(out, case, role);
-                let m = fly(&exe, case, role, &dir, how.time_scale);
-                results.lock().expect("results").push((i, role, m));
-                bar.inc(1);
+                fly_one(f);
             });
         }
     });
+    alone.into_iter().for_each(&fly_one);
     bar.finish_and_clear();
     let mut results: std::collections::BTreeMap<(usize, bool), Result<measure::Measured>> = results
         .into_inner()

@@ -17,6 +17,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 
+/// A stall's end due this soon after a poll is waited for in it [s].
+const SHORT_S: f64 = 0.010;
+
 #[derive(Debug)]
 enum What {
     Kill(String),
@@ -119,9 +122,21 @@ impl Injector {
         self.actions.is_empty()
     }
 
-    /// Injects what is due at flight time `flight_s`.
+    /// Injects what is due at flight time `flight_s`. A stall lasts as long
+    /// as its window, from the SIGSTOP as sent (a poll round, 5 ms or more,
+    /// may delay it); an end due within [`SHORT_S`] is waited for here, so
+    /// that a stall of a few milliseconds is one.
     pub fn poll(&mut self, flight_s: f64, group: &mut KeeperClient, ev: &mut EventLog) {
-        while self.actions.front().is_some_and(|a| a.t_s <= flight_s) {
+        let entered = std::time::Instant::now();
+        let now = || flight_s + entered.elapsed().as_secs_f64();
+        while let Some(next) = self.actions.front() {
+            let wait = next.t_s - now();
+            if wait > 0.0 {
+                if !(matches!(next.what, What::Cont(_)) && wait < SHORT_S) {
+                    break;
+                }
+                std::thread::sleep(std::time::Duration::from_secs_f64(wait));
+            }
             let Some(a) = self.actions.pop_front() else {
                 break;
             };
@@ -188,7 +203,25 @@ impl Injector {
                     Ok(()),
                 ),
             }
+            // timed from the SIGSTOP as sent and logged
+            if matches!(a.what, What::Stop(_)) {
+                self.retime_end(fault, a.t_s, now());
+            }
         }
+    }
+
+    /// The end of the stall of fault `fault`, due `t_s` but begun at
+    /// `begun_s`, moved by as much.
+    fn retime_end(&mut self, fault: usize, t_s: f64, begun_s: f64) {
+        let mut v: Vec<Action> = std::mem::take(&mut self.actions).into();
+        if let Some(c) = v
+            .iter_mut()
+            .find(|x| x.fault == fault && matches!(x.what, What::Cont(_)))
+        {
+            c.t_s += (begun_s - t_s).max(0.0);
+        }
+        v.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
+        self.actions = v.into();
     }
 
     /// A supervisor that adopts a flight at `flight_s`: what was due while

@@ -3,7 +3,7 @@
 
 mod bench;
 pub mod draw;
-mod paper;
+pub mod paper;
 
 pub use bench::write_bench_figure;
 pub use paper::{write_campaign_figure, write_figures};
