@@ -363,15 +363,8 @@ fn a_chaos_flight_survives_and_a_broken_one_shrinks_to_a_case_that_fails_again()
     assert!(r["wrong_readings_after_detection"].is_object(), "{r}");
     killed_consumers_kept_their_takes(&dir.join("ok/flight/run"));
     // the chaos flight (under `hold`) flown again from its record
-    let o = Command::new(runtime())
-        .arg("replay")
-        .arg(dir.join("ok/flight/run"))
-        .arg("--json")
-        .output()
-        .unwrap();
-    let rep: Value = serde_json::from_slice(&o.stdout)
-        .unwrap_or_else(|_| panic!("replay: {}", String::from_utf8_lossy(&o.stderr)));
-    assert_eq!(o.status.code(), Some(0), "replay: {rep}");
+    let (code, rep) = common::replay(&runtime(), &dir.join("ok/flight/run"), &[]);
+    assert_eq!(code, Some(0), "replay: {rep}");
     assert_eq!(rep["identical"], true, "replay: {rep}");
     assert!(rep["holds"].as_u64().unwrap() > 0, "replay: {rep}");
     assert_eq!(r["unrecovered_services"].as_array().unwrap().len(), 0);

@@ -386,19 +386,7 @@ fn counterfactual_is_the_other_law_s_lockstep_run(dir: &Path, cwd: &Path, ftc1: 
         .zip(ftc2.lines().skip(1))
         .position(|(a, b)| v_ref(a) != v_ref(b))
         .expect("FTC1 and FTC2 differ somewhere") as u64;
-    let replay = |extra: &[&str]| -> (Option<i32>, Value) {
-        let out = Command::new(runtime_bin())
-            .arg("replay")
-            .arg(dir)
-            .arg("--json")
-            .args(extra)
-            .output()
-            .unwrap();
-        // a refusal prints its reason on stderr, no report
-        let v = serde_json::from_slice(&out.stdout)
-            .unwrap_or_else(|_| Value::String(String::from_utf8_lossy(&out.stderr).into()));
-        (out.status.code(), v)
-    };
+    let replay = |extra: &[&str]| common::replay(&runtime_bin(), dir, extra);
     let (code, same) = replay(&[]);
     assert_eq!(
         (code, &same["identical"]),
@@ -1753,21 +1741,16 @@ fn assert_aloft(rows: &[(f64, f64, f64)], what: &str) {
 /// `runtime replay` of a flight under `hold`: identical with its record,
 /// and diverged without it (the record was needed); the report of each.
 fn assert_replays(dir: &Path, what: &str) -> (Value, Value) {
-    let replay = |extra: &[&str]| {
-        let out = Command::new(runtime_bin())
-            .arg("replay")
-            .arg(dir)
-            .args(["--json"])
-            .args(extra)
-            .output()
-            .unwrap();
-        let v: Value = serde_json::from_slice(&out.stdout)
-            .unwrap_or_else(|_| panic!("{what}: replay: {}", String::from_utf8_lossy(&out.stderr)));
-        (out.status.code(), v)
-    };
+    let replay = |extra: &[&str]| common::replay(&runtime_bin(), dir, extra);
     let (code, with) = replay(&[]);
     assert_eq!(code, Some(0), "{what}: replayed with its record: {with}");
     assert_eq!(with["identical"], true, "{what}: {with}");
+    // its size, reported: a 30 s flight's under 5 MiB by far
+    let per_s = with["record_bytes_per_flight_s"].as_f64().unwrap();
+    assert!(
+        per_s > 0.0 && per_s * 30.0 < 5.0 * 1048576.0,
+        "{what}: {with}"
+    );
     assert!(
         with["samples_compared"].as_u64().unwrap() > 1000,
         "{what}: {with}"

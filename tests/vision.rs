@@ -443,19 +443,24 @@ impl Sender {
 /// that it says identical (exit 0), or with `--ignore-record` that it
 /// diverged (exit 1).
 fn replayed(dir: &Path, extra: &[&str]) -> serde_json::Value {
-    let o = Command::new(runtime())
-        .arg("replay")
-        .arg(dir)
-        .arg("--json")
-        .args(extra)
-        .output()
-        .unwrap();
-    let r: serde_json::Value = serde_json::from_slice(&o.stdout)
-        .unwrap_or_else(|_| panic!("replay: {}", String::from_utf8_lossy(&o.stderr)));
+    let (code, r) = common::replay(&runtime(), dir, extra);
     let alone = extra.contains(&"--ignore-record");
-    assert_eq!(o.status.code(), Some(if alone { 1 } else { 0 }), "{r}");
+    assert_eq!(code, Some(if alone { 1 } else { 0 }), "{r}");
     assert_eq!(r["identical"], !alone, "{r}");
     r
+}
+
+/// The `external` source listening on 127.0.0.1:`port`, its map's height
+/// `height_m`, as `--set`s.
+fn external_sets(port: u16, height_m: f64) -> Vec<String> {
+    [
+        "slam.source=external".to_string(),
+        format!("slam.external_listen=127.0.0.1:{port}"),
+        format!("slam.replay_height_m={height_m}"),
+    ]
+    .into_iter()
+    .flat_map(|kv| ["--set".to_string(), kv])
+    .collect()
 }
 
 /// The external source under `hold`, its SLAM resending with jitter: the
@@ -471,16 +476,8 @@ fn a_held_external_flight_fed_with_jitter_replays_identical_from_its_record() {
         lines.push_str(&format!("{t:.6} 0 0 {:.6} 0 0 0 1 ok\n", 0.05 * (t - 1.0)));
     }
     let sender = Sender::start(port, lines, 2);
-    let sets = [
-        "--set".to_string(),
-        "slam.source=external".to_string(),
-        "--set".to_string(),
-        format!("slam.external_listen=127.0.0.1:{port}"),
-        "--set".to_string(),
-        "slam.replay_height_m=1".to_string(),
-        "--set".to_string(),
-        "timing.on_timeout=hold".to_string(),
-    ];
+    let mut sets = external_sets(port, 1.0);
+    sets.extend(["--set".to_string(), "timing.on_timeout=hold".to_string()]);
     fly_ftc1(&d, "launch", "run", 4, &sets);
     sender.stop();
     let r = replayed(&d.join("run"), &[]);
@@ -542,22 +539,14 @@ fn an_external_slam_s_pose_lines_over_udp_give_its_altitude_in_a_launched_flight
         ));
     }
     let sender = Sender::start(port, lines.clone(), 1);
-    let sets = [
-        "--set".to_string(),
-        "slam.source=external".to_string(),
-        "--set".to_string(),
-        format!("slam.external_listen=127.0.0.1:{port}"),
-        "--set".to_string(),
-        format!("slam.replay_height_m={}", z(1.0)),
-        // the frames and depth a real SLAM would take, through shared memory
-        "--set".to_string(),
-        "slam.external_frames=true".to_string(),
-    ];
+    let mut sets = external_sets(port, z(1.0));
+    // the frames and depth a real SLAM would take, through shared memory
+    sets.extend(["--set".to_string(), "slam.external_frames=true".to_string()]);
     let (launched, _) = fly_ftc1(&d, "launch", "run", 6, &sets);
     sender.stop();
     // the lockstep run fed the datagrams the flight took flies its trace,
     // byte for byte; replayed from its record, identical; without, not
-    let mut fed = sets.to_vec();
+    let mut fed = sets.clone();
     fed.extend(["--inputs".to_string(), d.join("run").display().to_string()]);
     assert_eq!(fly_ftc1(&d, "sim", "sim", 6, &fed).0, launched);
     let r = replayed(&d.join("run"), &[]);

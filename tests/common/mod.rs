@@ -51,3 +51,23 @@ pub fn ran(c: &mut std::process::Command, what: &str) -> std::process::Output {
     );
     o
 }
+
+/// `runtime replay DIR --json` (with `extra`) of the `runtime` binary
+/// `bin`: its exit code and report (a refusal prints its reason on
+/// stderr, no report: that reason as a JSON string).
+pub fn replay(
+    bin: &std::path::Path,
+    dir: &std::path::Path,
+    extra: &[&str],
+) -> (Option<i32>, serde_json::Value) {
+    let out = std::process::Command::new(bin)
+        .arg("replay")
+        .arg(dir)
+        .arg("--json")
+        .args(extra)
+        .output()
+        .unwrap_or_else(|e| panic!("replay: cannot start: {e}"));
+    let v = serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|_| serde_json::Value::String(String::from_utf8_lossy(&out.stderr).into()));
+    (out.status.code(), v)
+}

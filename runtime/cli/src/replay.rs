@@ -87,6 +87,8 @@ struct Flown {
     rng: RngKind,
     version: u32,
     records: Vec<Record>,
+    /// The records' files together [bytes].
+    record_bytes: u64,
 }
 
 pub fn run(a: &ReplayArgs) -> Result<ExitCode> {
@@ -132,6 +134,8 @@ pub fn run(a: &ReplayArgs) -> Result<ExitCode> {
         "restarts": restarts,
         "datagrams": datagrams,
         "samples_compared": compared,
+        "record_bytes": f.record_bytes,
+        "record_bytes_per_flight_s": f.record_bytes as f64 / scenario.duration_s,
         "identical": first.is_none(),
         "first_divergence": first.as_ref().map(|d| json!({
             "tick": d.tick, "stream": d.stream, "field": d.field,
@@ -254,8 +258,12 @@ fn print_report(r: &Value, first: &Option<Divergence>) {
     }
     let what = if r["record"] == true {
         format!(
-            "{} holds, {} restarts and {} outside datagrams replayed",
-            r["holds"], r["restarts"], r["datagrams"]
+            "{} holds, {} restarts and {} outside datagrams replayed; records {} B, {:.0} B a flight-second",
+            r["holds"],
+            r["restarts"],
+            r["datagrams"],
+            r["record_bytes"],
+            r["record_bytes_per_flight_s"].as_f64().unwrap_or(f64::NAN)
         )
     } else {
         "without the record".to_string()
@@ -333,6 +341,14 @@ fn load(dir: &Path) -> Result<Flown> {
     let scenario = Scenario::load(&path.display().to_string())
         .map_err(|e| usage(dir, format!("scenario.toml: {e}")))?;
     let records = records(dir)?;
+    let record_bytes = std::fs::read_dir(dir.join("records"))
+        .map(|d| {
+            d.flatten()
+                .filter_map(|e| e.metadata().ok())
+                .map(|m| m.len())
+                .sum()
+        })
+        .unwrap_or(0);
     Ok(Flown {
         summary,
         scenario,
@@ -341,6 +357,7 @@ fn load(dir: &Path) -> Result<Flown> {
         rng,
         version,
         records,
+        record_bytes,
     })
 }
 

@@ -118,7 +118,7 @@ impl Flight {
         record: bool,
         lanes: Lanes,
     ) -> Result<Self, NodeError> {
-        let f = Self::build(graph, s, jobs, rng, record, lanes)?;
+        let f = Self::build(graph, s, jobs, (rng, record, lanes))?;
         if let Some((i, addr)) = f
             .nodes
             .iter()
@@ -144,16 +144,17 @@ impl Flight {
         record: bool,
         (r, links): (replay::Replay, bool),
     ) -> Result<Self, NodeError> {
-        Ok(Self::build(graph, s, jobs, rng, record, Lanes::detect())?.with_replay(r, graph, links))
+        let how = (rng, record, Lanes::detect());
+        Ok(Self::build(graph, s, jobs, how)?.with_replay(r, graph, links))
     }
 
+    /// `how`: the faults' generator, whether the traces are kept, the
+    /// batch's SIMD level.
     fn build(
         graph: &Graph,
         s: &Scenario,
         jobs: &[(Law, u64)],
-        rng: RngKind,
-        record: bool,
-        lanes: Lanes,
+        (rng, record, lanes): (RngKind, bool, Lanes),
     ) -> Result<Self, NodeError> {
         let schedule = graph.schedule(s);
         let mut buses: Vec<Bus> = jobs
