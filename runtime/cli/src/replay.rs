@@ -476,15 +476,13 @@ fn in_force<T: Sample>(dir: &Path, version: u32) -> Result<Vec<T>> {
     SpoolReader::<T>::new(dir, version)
         .drain(&mut v)
         .map_err(|e| usage(dir, e))?;
-    // a sample no newer than its publisher's last (a transport fault's
-    // stale copy, a duplicate, a delayed one overtaken) is refused by every
-    // consumer as stale: no sample of the flight
-    let mut last: std::collections::HashMap<u32, u64> = Default::default();
+    // a stale sample is refused by every consumer: no sample of the flight
+    let mut current = None;
     v.retain(|s| {
-        let (tick, inc) = (s.header().tick, s.header().incarnation);
-        let fresh = last.get(&inc).is_none_or(|&l| tick > l);
+        let h = s.header();
+        let fresh = !hoverguard_runtime::transport::is_stale(current, h);
         if fresh {
-            last.insert(inc, tick);
+            current = Some((h.tick, h.incarnation));
         }
         fresh
     });

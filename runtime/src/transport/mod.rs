@@ -13,7 +13,7 @@ mod subscriber;
 
 pub use error::{Source, TransportError};
 pub use publisher::{Loan, Publisher};
-pub use subscriber::{LatePolicy, Received, Subscriber};
+pub use subscriber::{is_stale, LatePolicy, Received, Subscriber};
 
 use crate::clock::monotonic_ns;
 use crate::hist::LatencyHist;

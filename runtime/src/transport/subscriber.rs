@@ -47,6 +47,15 @@ enum Drained {
 
 type IoxSample<T> = iceoryx2::sample::Sample<ipc::Service, T, ()>;
 
+/// Whether a sample of header `h` is stale beside the one in use,
+/// `current` (its tick and incarnation): of the same incarnation of its
+/// publisher and no newer (a transport fault's stale copy, a duplicate, a
+/// delayed one overtaken). Every consumer refuses it; a new incarnation's
+/// sample never is.
+pub fn is_stale(current: Option<(u64, u32)>, h: &hoverguard_schemas::Header) -> bool {
+    current.is_some_and(|(tick, inc)| h.tick <= tick && h.incarnation == inc)
+}
+
 pub struct Subscriber<T: Sample> {
     pub(super) subscriber: IoxSubscriber<ipc::Service, T, ()>,
     pub(super) listener: Listener<ipc::Service>,
@@ -355,10 +364,7 @@ impl<T: Sample> Subscriber<T> {
     /// A tick no newer than the one in use, from the same incarnation, is
     /// stale (a duplicate, a repeated header): counted, never acted on.
     fn drop_if_stale(&mut self, s: &IoxSample<T>) -> bool {
-        let h = s.payload().header();
-        let stale = self
-            .current
-            .is_some_and(|(tick, inc)| h.tick <= tick && h.incarnation == inc);
+        let stale = is_stale(self.current, s.payload().header());
         self.stale += stale as u64;
         stale
     }
