@@ -1769,6 +1769,21 @@ fn assert_replays(dir: &Path, what: &str) -> (Value, Value) {
     (with, without)
 }
 
+/// Every fault entry of `dir`'s records: (service, node, kind, tick).
+fn faults_recorded(dir: &Path) -> Vec<(String, String, String, u64)> {
+    use hoverguard_runtime::record::{Entry, Record};
+    let mut out = Vec::new();
+    for f in std::fs::read_dir(dir.join("records")).unwrap().flatten() {
+        let r = Record::read(&f.path()).unwrap();
+        for e in r.entries {
+            if let Entry::Fault { node, kind, tick } = e {
+                out.push((r.service.clone(), node, kind, tick));
+            }
+        }
+    }
+    out
+}
+
 /// A copy of `dir`'s files, one level of folders deep, beside it as `name`.
 fn copy_run(dir: &Path, name: &str) -> PathBuf {
     let to = dir.with_file_name(name);
@@ -2741,16 +2756,40 @@ fn process_faults_of_the_scenario_are_injected_named_and_recovered() {
     assert_eq!(rows.len(), 901, "every row is there");
     assert_aloft(&rows, "");
     assert_replays(&dir, "process faults");
+    // the launcher's record: each fault at the flight's tick it was injected
+    let hog_refused = ev
+        .iter()
+        .any(|e| e["kind"] == "cpu_hog" && e.get("refused").is_some());
+    let recorded = faults_recorded(&dir);
+    for (kind, node, at_s) in [
+        ("kill", "ftc_control", 2.5),
+        ("hang", "fault_detection", 3.5),
+        ("exit", "sensors", 4.5),
+        ("stall", "slam_bridge", 5.5),
+        ("stall_end", "slam_bridge", 5.8),
+        ("cpu_hog", "cpu", 6.2),
+        ("cpu_hog_end", "cpu", 7.2),
+    ] {
+        if hog_refused && kind.starts_with("cpu_hog") {
+            continue;
+        }
+        let at = (at_s * 100.0) as u64;
+        assert!(
+            recorded.iter().any(|(svc, n, k, t)| svc == "launcher"
+                && n == node
+                && k == kind
+                && (at..at + 10).contains(t)),
+            "no {kind} of {node} near tick {at} in {recorded:?}"
+        );
+    }
     // a changed gain of the outer law, open loop: its first release differs
-    let out = Command::new(runtime_bin())
-        .arg("replay")
-        .arg(&dir)
-        .args(["--open-loop", "--set", "outer.kp1=0.9", "--json"])
-        .output()
-        .unwrap();
-    let r: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let (code, r) = common::replay(
+        &runtime_bin(),
+        &dir,
+        &["--open-loop", "--set", "outer.kp1=0.9"],
+    );
     let d = &r["first_divergence"];
-    assert_eq!(out.status.code(), Some(0), "{r}");
+    assert_eq!(code, Some(0), "{r}");
     assert_eq!(
         (d["tick"].as_u64(), d["stream"].as_str()),
         (Some(0), Some("v_ref")),
@@ -2802,5 +2841,31 @@ fn transport_faults_corrupt_and_stale_samples_are_never_used_and_the_flight_comp
     assert_eq!(rows.len(), 801, "every row is there");
     assert_aloft(&rows, "");
     assert_replays(&dir, "transport faults");
+    // each transport fault, told to the record by its publisher at the
+    // tick of the sample it acted on: as many as it counted, in its window
+    let recorded = faults_recorded(&dir);
+    let log = std::fs::read_to_string(dir.join("logs/ftc_control.log")).unwrap();
+    let sent: u64 = log
+        .lines()
+        .find_map(|l| l.strip_prefix("`thrust`: transport faults injected: "))
+        .and_then(|rest| rest.split(", ").find_map(|kv| kv.strip_prefix("corrupt ")))
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no count of corrupted thrust in {log}"));
+    let corrupt_ticks: Vec<u64> = recorded
+        .iter()
+        .filter(|(_, n, k, _)| n == "inner" && k == "corrupt")
+        .map(|r| r.3)
+        .collect();
+    assert_eq!(corrupt_ticks.len() as u64, sent, "{recorded:?}");
+    assert!(
+        corrupt_ticks.iter().all(|t| (300..=450).contains(t)),
+        "{corrupt_ticks:?}"
+    );
+    assert!(
+        recorded
+            .iter()
+            .any(|(_, n, k, _)| n == "slam" && k == "drop"),
+        "{recorded:?}"
+    );
     alone.assert_clean("nothing of the run is left");
 }

@@ -87,7 +87,10 @@ pub enum Entry {
         tick: u64,
         bytes: Vec<u8>,
     },
-    /// A process fault acted out by `node` at its release `tick`.
+    /// A fault acted out at `tick`: a process fault by `node` itself (exit,
+    /// hang) at its release; a transport fault by the publishing node on
+    /// its sample of `tick`; a launcher's (kill, stall, stall_end,
+    /// cpu_hog, cpu_hog_end; `node` its target) at the flight's tick then.
     Fault {
         node: String,
         kind: String,
@@ -127,12 +130,7 @@ impl Entry {
                 p.extend_from_slice(bytes);
                 INGRESS
             }
-            Entry::Fault { node, kind, tick } => {
-                put_str(&mut p, node);
-                put_str(&mut p, kind);
-                put_u64s(&mut p, &[*tick]);
-                FAULT
-            }
+            Entry::Fault { node, kind, tick } => return fault_bytes(node, kind, *tick),
             Entry::End {
                 entries,
                 lost,
@@ -164,13 +162,27 @@ fn held_bytes(node: &str, stream: &str, ticks: [u64; 3]) -> Vec<u8> {
     framed(HELD, &p)
 }
 
-/// What a loop hands the writer: a hold as names and ticks (no allocation
-/// on a real-time thread), any other entry as its bytes.
+/// A fault's bytes.
+fn fault_bytes(node: &str, kind: &str, tick: u64) -> Vec<u8> {
+    let mut p = Vec::with_capacity(2 + node.len() + kind.len() + 8);
+    put_str(&mut p, node);
+    put_str(&mut p, kind);
+    put_u64s(&mut p, &[tick]);
+    framed(FAULT, &p)
+}
+
+/// What a loop hands the writer: a hold or a fault as names and ticks (no
+/// allocation on a real-time thread), any other entry as its bytes.
 enum Put {
     Held {
         node: &'static str,
         stream: &'static str,
         ticks: [u64; 3],
+    },
+    Fault {
+        node: &'static str,
+        kind: &'static str,
+        tick: u64,
     },
     Bytes(Vec<u8>),
 }
@@ -244,6 +256,12 @@ impl Recorder {
         });
     }
 
+    /// Hands over a fault that `node` acted out at its release `tick`
+    /// (see [`Entry::Fault`]).
+    pub fn fault(&self, node: &'static str, kind: &'static str, tick: u64) {
+        self.send(Put::Fault { node, kind, tick });
+    }
+
     fn send(&self, p: Put) {
         match self.tx.try_send(p) {
             Ok(()) => {}
@@ -289,6 +307,7 @@ impl RecordWriter {
                             stream,
                             ticks,
                         } => held_bytes(node, stream, ticks),
+                        Put::Fault { node, kind, tick } => fault_bytes(node, kind, tick),
                         Put::Bytes(e) => e,
                     };
                     f.write_all(&e).map_err(io)?;
@@ -553,12 +572,13 @@ mod tests {
         let path = record_path(dir.path(), "ftc_control", 2);
         let w = RecordWriter::create(&path, "ftc_control", 2).unwrap();
         let rec = w.recorder().unwrap();
-        // the first hold as a loop hands it over (names and ticks), the rest
-        // as entries: one file either way
+        // the first hold and the fault as a loop hands them over (names
+        // and ticks), the rest as entries: one file either way
         rec.held("plant", "thrust", 412, 412, 409);
-        for e in &entries()[1..] {
+        for e in &entries()[1..4] {
             rec.put(e);
         }
+        rec.fault("sensors", "exit", 201);
         drop(rec);
         w.finish().unwrap();
         let r = Record::read(&path).unwrap();

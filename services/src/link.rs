@@ -31,6 +31,18 @@ pub enum LinkKind {
 }
 
 impl LinkKind {
+    /// The fault's kind, as a scenario names it.
+    pub fn name(self) -> &'static str {
+        match self {
+            LinkKind::Drop => "drop",
+            LinkKind::Corrupt(_) => "corrupt",
+            LinkKind::Stale => "stale",
+            LinkKind::Duplicate => "duplicate",
+            LinkKind::Delay(..) => "delay",
+            LinkKind::Reorder => "reorder",
+        }
+    }
+
     /// A consumer never uses the sample: lost, or rejected on arrival
     /// (checksum, or a tick no newer than the one in use).
     pub fn loses(self) -> bool {

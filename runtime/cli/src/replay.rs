@@ -382,6 +382,8 @@ pub(crate) fn records(dir: &Path) -> Result<Vec<Record>> {
             Some(0) => {}
             Some(n) => return Err(usage(dir, format!("{}: {n} entries were lost in flight", p.display()))),
             None if died.contains(&(r.service.clone(), r.incarnation)) => {}
+            // a launcher that died or detached: the faults it injected till then
+            None if r.service == LAUNCHER => {}
             None => {
                 return Err(usage(
                     dir,
@@ -412,6 +414,9 @@ pub(crate) fn records(dir: &Path) -> Result<Vec<Record>> {
     out.sort_by(|a, b| (&a.service, a.incarnation).cmp(&(&b.service, b.incarnation)));
     Ok(out)
 }
+
+/// The record of what a launcher injected (`launcher.<pid>`): faults alone.
+const LAUNCHER: &str = "launcher";
 
 /// Processes of a flight, as (service, incarnation).
 type Processes = BTreeSet<(String, u32)>;

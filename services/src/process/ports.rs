@@ -103,7 +103,6 @@ impl PortMaker<'_> {
                 .cells
                 .writer(T::NAME)
                 .map(|w| (w, vec![0; sample_words(size_of::<T>())])),
-            faults,
             seed: self.host.seed,
             last_tick: None,
             delayed: Default::default(),
@@ -117,6 +116,8 @@ impl PortMaker<'_> {
                 self.host,
                 format!("{}.stale", hoverguard_schemas::file_stem(T::NAME)),
             )?,
+            record: self.host.record.clone().map(|r| (r, self.node)),
+            faults,
         })
     }
 }
@@ -357,6 +358,9 @@ pub struct OutPort<T: Sample> {
     /// sent stale (`seqs/<stream>.stale`).
     corrupted: SeqLog,
     stale: SeqLog,
+    /// The flight's record, and the publishing node: each fault that acts
+    /// is told to it at its sample's tick.
+    record: Option<(hoverguard_runtime::record::Recorder, &'static str)>,
 }
 
 /// The names of [`OutPort::injected`]'s counters.
@@ -498,6 +502,9 @@ impl<T: Sample> OutPort<T> {
         let (mut delay, mut reorder) = (None, false);
         let key = loan.link_key(tick);
         for f in self.faults_at(tick, key) {
+            if let Some((rec, node)) = &self.record {
+                rec.fault(node, f.kind.name(), tick);
+            }
             match f.kind {
                 LinkKind::Drop => dropped = true,
                 LinkKind::Stale => stale = true,

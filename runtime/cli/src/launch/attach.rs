@@ -46,7 +46,8 @@ pub fn attach(run: &str, json: bool) -> Result<i32> {
     let logged = read_events(&out.join("events.jsonl"))?;
     let graph = graph_of(&a.scenario);
     let mut l = Launch::adopt(&a, graph, &reg, &logged)?;
-    let mut inj = Injector::new(&a.scenario, a.scenario.timing.pin_cpu());
+    let mut inj = Injector::new(&a.scenario, a.scenario.timing.pin_cpu())
+        .recording(&out, a.scenario.tick_s());
     let now_s = l.clock.flight_s(monotonic_ns());
     inj.skip_past(now_s, &logged, &mut l.sup.events);
     l.fly_to_end(inj)

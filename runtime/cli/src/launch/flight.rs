@@ -111,7 +111,8 @@ pub fn launch(a: &LaunchArgs) -> Result<i32> {
     let graph = graph_of(&a.scenario);
     let setup = set_up(a, &graph)?;
     let l = Launch::start(a, graph, setup)?;
-    let inj = Injector::new(&a.scenario, a.scenario.timing.pin_cpu());
+    let inj = Injector::new(&a.scenario, a.scenario.timing.pin_cpu())
+        .recording(&a.out, a.scenario.tick_s());
     l.fly_to_end(inj)
 }
 

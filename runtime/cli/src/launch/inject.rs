@@ -7,6 +7,7 @@
 use super::supervise::EventLog;
 use hoverguard_runtime::group::Signal;
 use hoverguard_runtime::keeper::KeeperClient;
+use hoverguard_runtime::record::{record_path, Entry, RecordWriter};
 use hoverguard_runtime::rt;
 use hoverguard_runtime::signals::{self, Injected};
 use hoverguard_services::faults::{CpuFault, FaultSpec, ProcessFault, Target};
@@ -57,6 +58,19 @@ pub struct Injector {
     hogs: Vec<Hog>,
     /// Services stopped by a `stall`, with the pid that was stopped.
     stopped: Vec<(String, u32)>,
+    /// The flight's record of what this launcher injected
+    /// (`records/launcher.<pid>`), and the tick's length [s].
+    record: Option<(RecordWriter, f64)>,
+}
+
+impl Drop for Injector {
+    fn drop(&mut self) {
+        if let Some((w, _)) = self.record.take() {
+            if let Err(e) = w.finish() {
+                eprintln!("warning: the launcher's record: {e}");
+            }
+        }
+    }
 }
 
 impl Injector {
@@ -115,7 +129,49 @@ impl Injector {
             actions: actions.into(),
             hogs: Vec::new(),
             stopped: Vec::new(),
+            record: None,
         }
+    }
+
+    /// Tells the flight's record in `out` each process and CPU fault as it
+    /// is injected, at the flight's tick then (`tick_s` long); none when
+    /// the scenario has none.
+    pub fn recording(mut self, out: &std::path::Path, tick_s: f64) -> Self {
+        if self
+            .actions
+            .iter()
+            .all(|a| matches!(a.what, What::Window(..)))
+        {
+            return self;
+        }
+        let path = record_path(out, "launcher", std::process::id());
+        match RecordWriter::create(&path, "launcher", std::process::id()) {
+            Ok(w) => self.record = Some((w, tick_s)),
+            Err(e) => eprintln!("warning: the launcher records no faults: {e}"),
+        }
+        self
+    }
+
+    /// The record's entry of an action done at flight time `flight_s`.
+    fn record(&self, what: &What, flight_s: f64) {
+        let Some((w, tick_s)) = &self.record else {
+            return;
+        };
+        let (kind, node) = match what {
+            What::Kill(n) => ("kill", n.as_str()),
+            What::Stop(n) => ("stall", n.as_str()),
+            What::Cont(n) => ("stall_end", n.as_str()),
+            What::Exit(n, _) => ("exit", n.as_str()),
+            What::Hang(n) => ("hang", n.as_str()),
+            What::HogStart { .. } => ("cpu_hog", "cpu"),
+            What::HogEnd => ("cpu_hog_end", "cpu"),
+            What::Window(..) => return,
+        };
+        w.put_now(&Entry::Fault {
+            node: node.to_string(),
+            kind: kind.to_string(),
+            tick: (flight_s.max(0.0) / tick_s) as u64,
+        });
     }
 
     pub fn is_empty(&self) -> bool {
@@ -140,73 +196,89 @@ impl Injector {
             let Some(a) = self.actions.pop_front() else {
                 break;
             };
-            let fault = a.fault;
-            let mut note = |kind: &str, name: &str, target: &str, ok: Result<(), String>| {
-                let mut v = json!({"fault": fault, "kind": name, "target": target});
-                if let Err(e) = ok {
-                    v["not_done"] = e.into();
-                }
-                ev.emit(kind, v);
-            };
-            match &a.what {
-                What::Kill(n) => {
-                    let r = running_pid(group, n).map(|_| {
-                        group.signal_from_outside(n, Signal::KILL);
-                    });
-                    note("fault_injected", "kill", n, r)
-                }
-                What::Stop(n) => {
-                    let r = running_pid(group, n).map(|pid| {
-                        group.signal_from_outside(n, Signal::STOP);
-                        self.stopped.push((n.clone(), pid));
-                    });
-                    note("fault_injected", "stall", n, r)
-                }
-                What::Cont(n) => {
-                    let r = self.resume(n, group);
-                    note("fault_cleared", "stall", n, r)
-                }
-                What::Exit(n, code) => {
-                    let r = running_pid(group, n).and_then(|pid| {
-                        signals::inject(pid, Injected::Exit(*code)).map_err(|e| e.to_string())
-                    });
-                    note("fault_injected", "exit", n, r)
-                }
-                What::Hang(n) => {
-                    let r = running_pid(group, n).and_then(|pid| {
-                        signals::inject(pid, Injected::Hang).map_err(|e| e.to_string())
-                    });
-                    note("fault_injected", "hang", n, r)
-                }
-                What::HogStart { cpu, priority } => {
-                    let mut v = json!({"fault": fault, "kind": "cpu_hog", "target": format!("cpu {cpu}"),
-                        "priority": priority});
-                    match self.start_hog(fault, *cpu, *priority) {
-                        Ok(None) => {}
-                        Ok(Some(refused)) => v["refused"] = refused.into(),
-                        Err(e) => v["not_done"] = e.into(),
-                    }
-                    ev.emit("fault_injected", v);
-                }
-                What::HogEnd => {
-                    let r = self.end_hog(fault);
-                    note("fault_cleared", "cpu_hog", "cpu", r)
-                }
-                What::Window(open, kind, target) => note(
-                    if *open {
-                        "fault_injected"
-                    } else {
-                        "fault_cleared"
-                    },
-                    kind,
-                    target,
-                    Ok(()),
-                ),
+            if self.act(&a, group, ev) {
+                self.record(&a.what, now());
             }
             // timed from the SIGSTOP as sent and logged
             if matches!(a.what, What::Stop(_)) {
-                self.retime_end(fault, a.t_s, now());
+                self.retime_end(a.fault, a.t_s, now());
             }
+        }
+    }
+
+    /// Does action `a` and logs it: whether it was done.
+    fn act(&mut self, a: &Action, group: &mut KeeperClient, ev: &mut EventLog) -> bool {
+        let fault = a.fault;
+        let mut note = |kind: &str, name: &str, target: &str, ok: Result<(), String>| {
+            let mut v = json!({"fault": fault, "kind": name, "target": target});
+            let done = ok.is_ok();
+            if let Err(e) = ok {
+                v["not_done"] = e.into();
+            }
+            ev.emit(kind, v);
+            done
+        };
+        match &a.what {
+            What::Kill(n) => {
+                let r = running_pid(group, n).map(|_| {
+                    group.signal_from_outside(n, Signal::KILL);
+                });
+                note("fault_injected", "kill", n, r)
+            }
+            What::Stop(n) => {
+                let r = running_pid(group, n).map(|pid| {
+                    group.signal_from_outside(n, Signal::STOP);
+                    self.stopped.push((n.clone(), pid));
+                });
+                note("fault_injected", "stall", n, r)
+            }
+            What::Cont(n) => {
+                let r = self.resume(n, group);
+                note("fault_cleared", "stall", n, r)
+            }
+            What::Exit(n, code) => {
+                let r = running_pid(group, n).and_then(|pid| {
+                    signals::inject(pid, Injected::Exit(*code)).map_err(|e| e.to_string())
+                });
+                note("fault_injected", "exit", n, r)
+            }
+            What::Hang(n) => {
+                let r = running_pid(group, n).and_then(|pid| {
+                    signals::inject(pid, Injected::Hang).map_err(|e| e.to_string())
+                });
+                note("fault_injected", "hang", n, r)
+            }
+            What::HogStart { cpu, priority } => {
+                let mut v = json!({"fault": fault, "kind": "cpu_hog", "target": format!("cpu {cpu}"),
+                    "priority": priority});
+                let done = match self.start_hog(fault, *cpu, *priority) {
+                    Ok(None) => true,
+                    Ok(Some(refused)) => {
+                        v["refused"] = refused.into();
+                        false
+                    }
+                    Err(e) => {
+                        v["not_done"] = e.into();
+                        false
+                    }
+                };
+                ev.emit("fault_injected", v);
+                done
+            }
+            What::HogEnd => {
+                let r = self.end_hog(fault);
+                note("fault_cleared", "cpu_hog", "cpu", r)
+            }
+            What::Window(open, kind, target) => note(
+                if *open {
+                    "fault_injected"
+                } else {
+                    "fault_cleared"
+                },
+                kind,
+                target,
+                Ok(()),
+            ),
         }
     }
 
