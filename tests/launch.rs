@@ -2861,11 +2861,11 @@ fn transport_faults_corrupt_and_stale_samples_are_never_used_and_the_flight_comp
         corrupt_ticks.iter().all(|t| (300..=450).contains(t)),
         "{corrupt_ticks:?}"
     );
-    assert!(
-        recorded
-            .iter()
-            .any(|(_, n, k, _)| n == "slam" && k == "drop"),
-        "{recorded:?}"
-    );
+    for (node, kind) in [("slam", "drop"), ("sensors", "delay")] {
+        assert!(
+            recorded.iter().any(|(_, n, k, _)| n == node && k == kind),
+            "no {kind} by {node}: {recorded:?}"
+        );
+    }
     alone.assert_clean("nothing of the run is left");
 }
