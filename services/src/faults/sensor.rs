@@ -204,93 +204,73 @@ impl SensorFault {
     }
 
     pub fn validate(&self, c: &Check) -> Result<(), ScenarioError> {
+        if let SensorFault::UniformBursts {
+            lo,
+            hi,
+            redraw_s,
+            windows,
+            ..
+        } = self
+        {
+            c.finite("lo", *lo)?;
+            c.finite("hi", *hi)?;
+            c.pos("redraw_s", *redraw_s)?;
+            for w in windows {
+                c.window(w[0], w[1]).map_err(|_| {
+                    c.bad(
+                        "windows",
+                        format!("window {w:?} is not an ordered pair of finite times"),
+                    )
+                })?;
+            }
+            return Ok(());
+        }
+        // every other kind acts on one window, checked first
+        for [start, end] in self.intervals() {
+            c.window(start, end)?;
+        }
         match self {
-            SensorFault::UniformBursts {
-                lo,
-                hi,
-                redraw_s,
-                windows,
-                ..
-            } => {
-                c.finite("lo", *lo)?;
-                c.finite("hi", *hi)?;
-                c.pos("redraw_s", *redraw_s)?;
-                for w in windows {
-                    c.window(w[0], w[1]).map_err(|_| {
-                        c.bad(
-                            "windows",
-                            format!("window {w:?} is not an ordered pair of finite times"),
-                        )
-                    })?;
-                }
-                Ok(())
-            }
-            SensorFault::Step {
-                start,
-                end,
-                magnitude: x,
-            }
-            | SensorFault::Ramp {
-                start,
-                end,
-                rate: x,
-            }
-            | SensorFault::StuckAt {
-                start,
-                end,
-                value: x,
-            }
-            | SensorFault::Spikes {
-                start,
-                end,
-                max_range: x,
-            } => {
-                c.window(*start, *end)?;
-                c.finite(self.field(), *x)
-            }
-            SensorFault::Dropout { start, end } | SensorFault::TrackingLoss { start, end } => {
-                c.window(*start, *end)
-            }
-            SensorFault::Garbage {
-                start,
-                end,
-                values,
-                range,
-            } => {
-                c.window(*start, *end)?;
-                validate_garbage(*values, *range, c)
-            }
-            SensorFault::Wrong {
-                start,
-                end,
-                offset,
-                scale,
-            } => {
-                c.window(*start, *end)?;
+            SensorFault::Step { magnitude: x, .. }
+            | SensorFault::Ramp { rate: x, .. }
+            | SensorFault::StuckAt { value: x, .. }
+            | SensorFault::Spikes { max_range: x, .. } => c.finite(self.field(), *x),
+            SensorFault::Garbage { values, range, .. } => validate_garbage(*values, *range, c),
+            SensorFault::Wrong { offset, scale, .. } => {
                 c.finite("offset", *offset)?;
                 c.finite("scale", *scale)
             }
-            SensorFault::Drift {
-                start,
-                end,
-                rate,
-                sigma,
-            } => {
-                c.window(*start, *end)?;
+            SensorFault::Drift { rate, sigma, .. } => {
                 c.finite("rate", *rate)?;
                 c.finite_nonneg("sigma", *sigma)
             }
             SensorFault::Intermittent {
-                start,
-                end,
                 mean_on_s,
                 mean_off_s,
+                ..
             } => {
-                c.window(*start, *end)?;
                 c.pos("mean_on_s", *mean_on_s)?;
                 c.pos("mean_off_s", *mean_off_s)
             }
-            SensorFault::GroundEffect { .. } => self.validate_ground(c),
+            SensorFault::GroundEffect {
+                below_z,
+                gain,
+                exponent,
+                redraw_s,
+                jitter_lo,
+                ..
+            } => {
+                c.pos("below_z", *below_z)?;
+                c.finite("gain", *gain)?;
+                c.pos("exponent", *exponent)?;
+                c.pos("redraw_s", *redraw_s)?;
+                if !(0.0..=1.0).contains(jitter_lo) {
+                    return Err(c.bad("jitter_lo", format!("must be in [0, 1], got {jitter_lo}")));
+                }
+                Ok(())
+            }
+            SensorFault::UniformBursts { .. }
+            | SensorFault::Dropout { .. }
+            | SensorFault::TrackingLoss { .. } => Ok(()),
         }
     }
 
@@ -303,30 +283,6 @@ impl SensorFault {
             SensorFault::Spikes { .. } => "max_range",
             _ => "",
         }
-    }
-
-    fn validate_ground(&self, c: &Check) -> Result<(), ScenarioError> {
-        let SensorFault::GroundEffect {
-            start,
-            end,
-            below_z,
-            gain,
-            exponent,
-            redraw_s,
-            jitter_lo,
-        } = self
-        else {
-            return Ok(());
-        };
-        c.window(*start, *end)?;
-        c.pos("below_z", *below_z)?;
-        c.finite("gain", *gain)?;
-        c.pos("exponent", *exponent)?;
-        c.pos("redraw_s", *redraw_s)?;
-        if !(0.0..=1.0).contains(jitter_lo) {
-            return Err(c.bad("jitter_lo", format!("must be in [0, 1], got {jitter_lo}")));
-        }
-        Ok(())
     }
 }
 

@@ -360,6 +360,20 @@ mod tests {
         s.clone().with_sets(&[kv.into()]).unwrap_err().to_string()
     }
 
+    /// `--set kv` on `s` is refused, naming each of `needles`.
+    fn refused(s: &Scenario, kv: &str, needles: &[&str]) {
+        let e = refusal(s, kv);
+        for n in needles {
+            assert!(e.contains(n), "--set {kv}: `{n}` not in: {e}");
+        }
+    }
+
+    /// `s` with each `--set` of `kvs`.
+    fn with(s: &Scenario, kvs: &[&str]) -> Scenario {
+        let kvs: Vec<String> = kvs.iter().map(|kv| kv.to_string()).collect();
+        s.clone().with_sets(&kvs).unwrap()
+    }
+
     #[test]
     fn builtins_parse_and_round_trip() {
         for n in BUILTIN_NAMES {
@@ -407,37 +421,27 @@ mod tests {
         let inner = g.node("inner").unwrap();
         assert_eq!(g.phase_ns(&s, inner), 200_000);
         // the old --set path still sets it
-        let t = s
-            .clone()
-            .with_sets(&["timing.phase_inner_us=300".into()])
-            .unwrap();
+        let t = with(&s, &["timing.phase_inner_us=300"]);
         assert_eq!(g.phase_ns(&t, inner), 300_000);
         // a loop left out keeps the graph's default; an unknown one is refused
-        let t = s
-            .clone()
-            .with_sets(&["timing.phase_us.inner=250".into()])
-            .unwrap();
+        let t = with(&s, &["timing.phase_us.inner=250"]);
         assert_eq!(g.phase_ns(&t, inner), 250_000);
-        let e = refusal(&s, "timing.phase_us.nowhere=5");
-        assert!(
-            e.contains("timing.phase_us.nowhere") && e.contains("no loop"),
-            "{e}"
+        refused(
+            &s,
+            "timing.phase_us.nowhere=5",
+            &["timing.phase_us.nowhere", "no loop"],
         );
         // phases must follow the edges: the detector reads sensors' altimeter
-        let e = refusal(&s, "timing.phase_us.detector=40");
-        assert!(
-            e.contains("timing.phase_us.detector")
-                && e.contains("`sensors` (50 µs) feeds `detector` (40 µs)"),
-            "{e}"
+        refused(
+            &s,
+            "timing.phase_us.detector=40",
+            &[
+                "timing.phase_us.detector",
+                "`sensors` (50 µs) feeds `detector` (40 µs)",
+            ],
         );
         // priority and CPU per loop, over the class's and `timing.cpu`
-        let t = s
-            .clone()
-            .with_sets(&[
-                "timing.priority.slam=60".into(),
-                "timing.cpu_of.slam=0".into(),
-            ])
-            .unwrap();
+        let t = with(&s, &["timing.priority.slam=60", "timing.cpu_of.slam=0"]);
         let slam = g.node("slam").unwrap();
         assert_eq!((g.priority(&t, slam), g.cpu(&t, slam)), (60, 0));
         assert_eq!(g.priority(&t, inner), t.timing.fifo_priority_fast);
@@ -448,15 +452,12 @@ mod tests {
         if hoverguard_runtime::rt::cpu_count() >= 2 {
             assert_ne!(g.cpu(&s, plant), control);
         }
-        let t0 = s
-            .clone()
-            .with_sets(&["timing.cpu_of.plant=1".into()])
-            .unwrap();
+        let t0 = with(&s, &["timing.cpu_of.plant=1"]);
         assert_eq!(g.cpu(&t0, plant), 1);
-        let e = refusal(&s, "timing.priority.slam=100");
-        assert!(
-            e.contains("timing.priority.slam") && e.contains("1..=99"),
-            "{e}"
+        refused(
+            &s,
+            "timing.priority.slam=100",
+            &["timing.priority.slam", "1..=99"],
         );
         // the resolved file reads back the same
         assert_eq!(Scenario::from_toml(&t.to_toml(), "resolved").unwrap(), t);
@@ -474,40 +475,17 @@ mod tests {
     #[test]
     fn set_overrides_and_errors() {
         let s = Scenario::load("paper-sim").unwrap();
-        let t = s
-            .clone()
-            .with_sets(&[
-                "outer.kp1=2".into(),
-                "faults.0.hi=0.3".into(),
-                "rng=pcg".into(),
-            ])
-            .unwrap();
+        let t = with(&s, &["outer.kp1=2", "faults.0.hi=0.3", "rng=pcg"]);
         assert_eq!(t.outer.kp1, 2.0);
         assert_eq!(t.rng, RngKind::Pcg);
         // a fault's optional fields may be set where they are absent
-        let f = s
-            .clone()
-            .with_sets(&[
-                "faults.0.probability=0.5".into(),
-                "faults.0.target=baro".into(),
-            ])
-            .unwrap();
+        let f = with(&s, &["faults.0.probability=0.5", "faults.0.target=baro"]);
         assert_eq!(f.faults[0].probability, Some(0.5));
         assert_eq!(f.faults[0].target, crate::faults::Target::Altimeter);
-        let e = refusal(&s, "faults.0.probability=2");
-        assert!(e.contains("faults.0.probability"), "{e}");
-        let e = refusal(&s, "outer.kpp=1");
-        assert!(
-            e.contains("--set outer.kpp") && e.contains("no field `kpp`"),
-            "{e}"
-        );
-        let e = refusal(&s, "outer.kp1=fast");
-        assert!(
-            e.contains("outer.kp1") && e.contains("expected a number"),
-            "{e}"
-        );
-        let e = refusal(&s, "rng=mersenne");
-        assert!(e.contains("mersenne"), "{e}");
+        refused(&s, "faults.0.probability=2", &["faults.0.probability"]);
+        refused(&s, "outer.kpp=1", &["--set outer.kpp", "no field `kpp`"]);
+        refused(&s, "outer.kp1=fast", &["outer.kp1", "expected a number"]);
+        refused(&s, "rng=mersenne", &["mersenne"]);
         // infinite or huge values are refused by name, never a panic or an abort
         for (set, field) in [
             ("sensors.range_noise_std=inf", "sensors.range_noise_std"),
@@ -517,8 +495,7 @@ mod tests {
             let e = refusal(&s, set);
             assert!(e.contains(field), "{set}: {e}");
         }
-        let e = refusal(&s, "plant.mass=-1");
-        assert!(e.contains("plant.mass") && e.contains("positive"), "{e}");
+        refused(&s, "plant.mass=-1", &["plant.mass", "positive"]);
     }
 
     #[test]
