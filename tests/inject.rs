@@ -175,12 +175,11 @@ fn sensor_campaign() {
 
 #[test]
 fn transport_campaign_corruption_is_never_acted_on() {
-    // each case's twin flies beside it (`--jobs 2`): the case's timing
-    // claims hold with a second flight's loops on the same CPUs, a harder
-    // condition than alone; the restart bench gives the figures alone
+    // one flight at a time: the twins' services crash and restart up to
+    // their limit, a load that would reach a case flown beside them
     let r = assert_cases(
         "transport.toml",
-        &["--jobs", "2"],
+        &[],
         &["vision-drop-20", "altimeter-delay", "thrust-corrupt"],
         &[],
     );
@@ -195,8 +194,12 @@ fn transport_campaign_corruption_is_never_acted_on() {
 
 #[test]
 fn process_campaign() {
-    // two flights at a time, as the transport campaign; the CPU hog's case
-    // and twin alone (a hog acts on the CPU, and would reach a flight beside)
+    // each case's twin flies beside it (`--jobs 2`): the case's timing
+    // claims hold with a second flight's loops on the same CPUs, a harder
+    // condition than alone (the restart bench gives the figures alone). A
+    // twin here ends at its first fault (no restart), so none of its
+    // faults reaches the case; the CPU hog's case and twin fly alone (a hog
+    // acts on the CPU)
     assert_cases(
         "process.toml",
         &["--jobs", "2"],
