@@ -212,6 +212,10 @@ fn fnv1a(mut h: u64, bytes: &[u8]) -> u64 {
 }
 const FNV_START: u64 = 0xcbf2_9ce4_8422_2325;
 
+/// The service name of a launcher's record (`launcher.<pid>`): the faults
+/// it injected, informational, kept even if cut short.
+pub const LAUNCHER: &str = "launcher";
+
 /// Where incarnation `incarnation` of `service` records the flight in `out`.
 pub fn record_path(out: &Path, service: &str, incarnation: u32) -> PathBuf {
     out.join("records").join(format!("{service}.{incarnation}"))

@@ -6,7 +6,7 @@
 
 use crate::args::Usage;
 use anyhow::{Context, Result};
-use hoverguard_runtime::record::Record;
+use hoverguard_runtime::record::{Record, LAUNCHER};
 use hoverguard_runtime::spool::SpoolReader;
 use hoverguard_schemas::{
     AltimeterSample, FaultStatusSample, PlantTruth, Sample, ThrustCommand, VelocityReference,
@@ -414,9 +414,6 @@ pub(crate) fn records(dir: &Path) -> Result<Vec<Record>> {
     out.sort_by(|a, b| (&a.service, a.incarnation).cmp(&(&b.service, b.incarnation)));
     Ok(out)
 }
-
-/// The record of what a launcher injected (`launcher.<pid>`): faults alone.
-const LAUNCHER: &str = "launcher";
 
 /// Processes of a flight, as (service, incarnation).
 type Processes = BTreeSet<(String, u32)>;

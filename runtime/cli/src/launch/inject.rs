@@ -7,7 +7,7 @@
 use super::supervise::EventLog;
 use hoverguard_runtime::group::Signal;
 use hoverguard_runtime::keeper::KeeperClient;
-use hoverguard_runtime::record::{record_path, Entry, RecordWriter};
+use hoverguard_runtime::record::{record_path, Entry, RecordWriter, LAUNCHER};
 use hoverguard_runtime::rt;
 use hoverguard_runtime::signals::{self, Injected};
 use hoverguard_services::faults::{CpuFault, FaultSpec, ProcessFault, Target};
@@ -144,8 +144,8 @@ impl Injector {
         {
             return self;
         }
-        let path = record_path(out, "launcher", std::process::id());
-        match RecordWriter::create(&path, "launcher", std::process::id()) {
+        let path = record_path(out, LAUNCHER, std::process::id());
+        match RecordWriter::create(&path, LAUNCHER, std::process::id()) {
             Ok(w) => self.record = Some((w, tick_s)),
             Err(e) => eprintln!("warning: the launcher records no faults: {e}"),
         }
