@@ -19,6 +19,12 @@ mod common;
 /// One group at a time: they share the CPUs and the shared-memory folders.
 static SERIAL: Mutex<()> = Mutex::new(());
 
+/// The start-up lead these flights take: the group is ready about 300 ms
+/// after the launcher starts it (each loop logs `ready … before the epoch`),
+/// and a test needs no more than that and a margin; the default's 1 s
+/// would cost half a second a flight.
+const QUICK_START: &str = "timing.startup_ms=500";
+
 /// A launch test's hold on the machine: one flight at a time, and the
 /// shared memory as it was before, to find nothing of the run left after.
 struct Alone {
@@ -179,7 +185,7 @@ impl Drop for Launched {
 fn spawn_launch(args: &[&str], cwd: &Path) -> Launched {
     Launched(Some(
         Command::new(runtime_bin())
-            .arg("launch")
+            .args(["launch", "--set", QUICK_START])
             .args(args)
             .current_dir(cwd)
             .stdout(Stdio::piped())
@@ -739,7 +745,16 @@ fn doctor_predicts_launch_rt() {
             name.as_deref(),
             &bins,
             &cwd,
-            &["launch", "--rt", "--duration", "2", "--out", "run"],
+            &[
+                "launch",
+                "--set",
+                QUICK_START,
+                "--rt",
+                "--duration",
+                "2",
+                "--out",
+                "run",
+            ],
         )
         .output()
         .unwrap();
@@ -825,6 +840,8 @@ fn root_and_a_normal_user_fly_in_turn_and_together() {
             &cwd,
             &[
                 "launch",
+                "--set",
+                QUICK_START,
                 "--scenario",
                 "paper-sim",
                 "--duration",
@@ -931,6 +948,8 @@ fn the_iceoryx2_root_follows_xdg_runtime_dir() {
     let out = Command::new(runtime_bin())
         .args([
             "launch",
+            "--set",
+            QUICK_START,
             "--scenario",
             "paper-sim",
             "--duration",
@@ -976,7 +995,15 @@ fn the_iceoryx2_root_follows_xdg_runtime_dir() {
     std::fs::create_dir_all(&deep).unwrap();
     std::fs::set_permissions(&deep, std::fs::Permissions::from_mode(0o700)).unwrap();
     let out = Command::new(runtime_bin())
-        .args(["launch", "--duration", "1", "--out", "run2"])
+        .args([
+            "launch",
+            "--set",
+            QUICK_START,
+            "--duration",
+            "1",
+            "--out",
+            "run2",
+        ])
         .current_dir(&cwd)
         .env("XDG_RUNTIME_DIR", &deep)
         .output()
@@ -1238,6 +1265,7 @@ fn a_flight_whose_launcher_was_killed_is_attached_and_loses_nothing() {
     let sim = common::ran(
         Command::new(runtime_bin())
             .args(["sim", "--scenario", "bebop-hover", "--json", "--out", "sim"])
+            .args(["--set", QUICK_START])
             .args(flight)
             .current_dir(&cwd),
         "runtime sim",
@@ -1343,7 +1371,15 @@ fn sighup_detaches_and_runtime_stop_ends_the_flight() {
     assert_eq!(f["attached"], false, "{f}");
     // the keeper holds the --out lock: a second launch there is refused
     let second = Command::new(runtime_bin())
-        .args(["launch", "--out", "run", "--duration", "1"])
+        .args([
+            "launch",
+            "--set",
+            QUICK_START,
+            "--out",
+            "run",
+            "--duration",
+            "1",
+        ])
         .current_dir(&cwd)
         .output()
         .unwrap();
@@ -1436,6 +1472,8 @@ fn launch_detach_returns_and_the_flight_flies_to_its_end() {
         Command::new(runtime_bin())
             .args([
                 "launch",
+                "--set",
+                QUICK_START,
                 "--detach",
                 "--duration",
                 "4",
@@ -1564,6 +1602,8 @@ fn runtime_top_shows_a_live_flight_under_tmux() {
         Command::new(runtime_bin())
             .args([
                 "launch",
+                "--set",
+                QUICK_START,
                 "--detach",
                 "--duration",
                 "30",
@@ -2360,7 +2400,16 @@ fn nothing_lost_a_launcher_stall_no_stale_results_default_out_twice_one_launch_p
     let busy = spawn_launch(&["--duration", "4", "--no-rt", "--out", "run"], &cwd);
     wait_for_group(busy.id());
     let second = Command::new(runtime_bin())
-        .args(["launch", "--duration", "1", "--no-rt", "--out", "run"])
+        .args([
+            "launch",
+            "--set",
+            QUICK_START,
+            "--duration",
+            "1",
+            "--no-rt",
+            "--out",
+            "run",
+        ])
         .current_dir(&cwd)
         .output()
         .unwrap();
@@ -2414,7 +2463,7 @@ fn nothing_lost_a_launcher_stall_no_stale_results_default_out_twice_one_launch_p
     let cwd = tmp("default-out");
     for _ in 0..2 {
         let o = Command::new(runtime_bin())
-            .args(["launch", "--duration", "1", "--no-rt"])
+            .args(["launch", "--set", QUICK_START, "--duration", "1", "--no-rt"])
             .current_dir(&cwd)
             .output()
             .unwrap();

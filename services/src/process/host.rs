@@ -255,6 +255,15 @@ impl Host {
     ) -> Result<(), ProcessError> {
         let mut p = self.periodic(loop_name);
         self.loop_ready()?;
+        if self.incarnation == 0 {
+            // the start-up lead left: what `timing.startup_ms` could lose
+            let spare_ns = self.epoch_ns as i64 - monotonic_ns() as i64;
+            eprintln!(
+                "{}.{loop_name}: ready {:.1} ms before the epoch",
+                self.service,
+                spare_ns as f64 / 1e6
+            );
+        }
         if self.incarnation > 0 {
             let first = match self.scenario.timing.on_timeout {
                 OnTimeout::Wait => {

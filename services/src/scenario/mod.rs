@@ -426,20 +426,27 @@ mod tests {
         // a loop left out keeps the graph's default; an unknown one is refused
         let t = with(&s, &["timing.phase_us.inner=250"]);
         assert_eq!(g.phase_ns(&t, inner), 250_000);
-        refused(
-            &s,
-            "timing.phase_us.nowhere=5",
-            &["timing.phase_us.nowhere", "no loop"],
-        );
-        // phases must follow the edges: the detector reads sensors' altimeter
-        refused(
-            &s,
-            "timing.phase_us.detector=40",
-            &[
-                "timing.phase_us.detector",
-                "`sensors` (50 µs) feeds `detector` (40 µs)",
-            ],
-        );
+        // an unknown loop; phases against the edges (the detector reads
+        // sensors' altimeter); a priority out of range
+        for (kv, needles) in [
+            (
+                "timing.phase_us.nowhere=5",
+                &["timing.phase_us.nowhere", "no loop"][..],
+            ),
+            (
+                "timing.phase_us.detector=40",
+                &[
+                    "timing.phase_us.detector",
+                    "`sensors` (50 µs) feeds `detector` (40 µs)",
+                ],
+            ),
+            (
+                "timing.priority.slam=100",
+                &["timing.priority.slam", "1..=99"],
+            ),
+        ] {
+            refused(&s, kv, needles);
+        }
         // priority and CPU per loop, over the class's and `timing.cpu`
         let t = with(&s, &["timing.priority.slam=60", "timing.cpu_of.slam=0"]);
         let slam = g.node("slam").unwrap();
@@ -454,11 +461,6 @@ mod tests {
         }
         let t0 = with(&s, &["timing.cpu_of.plant=1"]);
         assert_eq!(g.cpu(&t0, plant), 1);
-        refused(
-            &s,
-            "timing.priority.slam=100",
-            &["timing.priority.slam", "1..=99"],
-        );
         // the resolved file reads back the same
         assert_eq!(Scenario::from_toml(&t.to_toml(), "resolved").unwrap(), t);
         // a file of the old form names the new path

@@ -346,20 +346,17 @@ pub fn table(r: &SweepResult) -> String {
         "{:>6}{:>10}{:>22}{:>10}{:>10}{:>12}{:>9}",
         "law", "RMSE", "95 % CI", "beats PD", "detected", "latency p50", "FA/flt"
     );
+    let pct = |x: Option<f64>| x.map_or("—".into(), |b| format!("{:.1} %", 100.0 * b));
     for x in &r.rows {
-        for v in &x.values {
-            let _ = write!(o, "{v:>14}");
-        }
+        let point: String = x.values.iter().map(|v| format!("{v:>14}")).collect();
         let _ = writeln!(
             o,
-            "{:>6}{:>10}{:>22}{:>10}{:>10}{:>12}{:>9}",
+            "{point}{:>6}{:>10}{:>22}{:>10}{:>10}{:>12}{:>9}",
             x.law,
             cell(x.rmse_mean, 5),
             format!("[{}, {}]", cell(x.rmse_ci95[0], 5), cell(x.rmse_ci95[1], 5)),
-            x.beats_pd
-                .map_or("—".into(), |b| format!("{:.1} %", 100.0 * b)),
-            x.detection_rate
-                .map_or("—".into(), |b| format!("{:.1} %", 100.0 * b)),
+            pct(x.beats_pd),
+            pct(x.detection_rate),
             x.detection_latency_p50_s
                 .map_or("—".into(), |v| format!("{v:.3} s")),
             cell(x.false_alarms_per_flight, 3),
@@ -385,12 +382,10 @@ pub fn csv(r: &SweepResult) -> String {
     );
     let f = |x: Option<f64>| x.map_or(String::new(), |v| format!("{v}"));
     for x in &r.rows {
-        for v in &x.values {
-            let _ = write!(o, "{v},");
-        }
+        let point: String = x.values.iter().map(|v| format!("{v},")).collect();
         let _ = writeln!(
             o,
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{point}{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             x.law,
             x.seeds,
             f(x.rmse_mean),
