@@ -2918,3 +2918,66 @@ fn transport_faults_corrupt_and_stale_samples_are_never_used_and_the_flight_comp
     }
     alone.assert_clean("nothing of the run is left");
 }
+
+/// `--trace`: each deadline miss gets its cause by the bench's rule. A FIFO
+/// 90 hog (the launcher's, above every loop) takes the control CPU for
+/// 0.3 s: the loops there miss, and every miss in its window is another
+/// process's (the plant's too, which waited for its thrust), none the
+/// host's, so the 100 Hz budget fails. Without root,
+/// `--trace` is refused before anything flies.
+#[test]
+fn a_traced_launch_gives_each_miss_its_cause() {
+    let alone = Alone::new();
+    let cwd = tmp("traced");
+    let scenario = cwd.join("hog.toml");
+    let text = hoverguard_services::scenario::builtin_text("bebop-hover").unwrap();
+    let hog =
+        "[[faults]]\nkind = \"cpu_hog\"\ntarget = \"cpu\"\nstart = 1.0\nend = 1.3\npriority = 90\n";
+    std::fs::write(&scenario, format!("{text}\n{hog}")).unwrap();
+    let args = [
+        "--scenario",
+        scenario.to_str().unwrap(),
+        "--duration",
+        "3",
+        "--out",
+        "run",
+        "--trace",
+        "--json",
+    ];
+    let out = finish(spawn_launch(&args, &cwd));
+    if euid() != 0 {
+        common::assert_usage(&out, &["--trace"]);
+        alone.assert_clean("refused: nothing flew");
+        return;
+    }
+    let s = json_summary(out);
+    alone.assert_clean("over: nothing left");
+    let m = &s["misses"];
+    assert_eq!(m["method"], "trace", "{m}");
+    assert_eq!(m["lost_events"], false, "{m}");
+    let misses = m["misses"].as_array().unwrap();
+    let in_hog: Vec<&Value> = misses
+        .iter()
+        .filter(|x| (1.0..1.29).contains(&x["t_s"].as_f64().unwrap()))
+        .collect();
+    assert!(!in_hog.is_empty(), "the hog made no miss: {m}");
+    // the control CPU: unset, the last
+    let control = std::thread::available_parallelism().unwrap().get() - 1;
+    for x in &in_hog {
+        assert_eq!(x["cause"], "other_process", "{x}");
+        // on the control CPU, or waiting there (the plant, for its thrust)
+        if x["via"].is_null() {
+            assert_eq!(x["cpu"], control, "on the control CPU: {x}");
+        } else {
+            assert_ne!(x["via"], x["looped"], "{x}");
+        }
+    }
+    let fast = s["verdict"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|v| v["period_ns"] == 10_000_000)
+        .unwrap();
+    assert_eq!(fast["host_misses"], 0, "{fast}");
+    assert_eq!(fast["pass"], false, "{fast}");
+}

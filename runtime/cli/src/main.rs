@@ -277,6 +277,12 @@ struct LaunchArgs {
     /// Return once the flight is up; its keeper flies it on (`runtime ps`).
     #[arg(long)]
     detach: bool,
+    /// Trace the flight with the kernel's tracepoints (root, tracefs) and
+    /// give each deadline miss its cause by the bench's rule, in
+    /// summary.json's `misses`. Without it, a miss is the host's only when
+    /// its CPU's steal time rose.
+    #[arg(long)]
+    trace: bool,
 }
 
 fn launch_cmd(a: LaunchArgs) -> Result<ExitCode> {
@@ -301,6 +307,7 @@ fn launch_cmd(a: LaunchArgs) -> Result<ExitCode> {
         json: a.json,
         time_scale: a.time_scale,
         detach: a.detach,
+        trace: a.trace,
     })?;
     Ok(ExitCode::from(code.clamp(0, 255) as u8))
 }

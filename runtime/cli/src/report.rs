@@ -267,12 +267,16 @@ pub struct Verdict {
     pub loops: Vec<String>,
     pub jobs: u64,
     pub deadline_misses: u64,
+    /// Misses the attribution gives to the host (a stall of the VM).
+    pub host_misses: u64,
     pub worst_lateness_ns: u64,
     pub worst_lateness_plus_exec_ns: u64,
     pub pass: bool,
 }
 
-pub fn verdicts(timing: &[ServiceTiming]) -> Vec<Verdict> {
+/// A verdict per rate; `host(period_ns)` counts the rate's misses that are
+/// the host's, which do not fail it.
+pub fn verdicts(timing: &[ServiceTiming], host: &dyn Fn(u64) -> u64) -> Vec<Verdict> {
     let mut by_period: BTreeMap<u64, Verdict> = BTreeMap::new();
     for t in timing {
         for l in &t.loops {
@@ -282,6 +286,7 @@ pub fn verdicts(timing: &[ServiceTiming]) -> Vec<Verdict> {
                 loops: Vec::new(),
                 jobs: 0,
                 deadline_misses: 0,
+                host_misses: 0,
                 worst_lateness_ns: 0,
                 worst_lateness_plus_exec_ns: 0,
                 pass: true,
@@ -297,8 +302,9 @@ pub fn verdicts(timing: &[ServiceTiming]) -> Vec<Verdict> {
     }
     let mut out: Vec<Verdict> = by_period.into_values().collect();
     for v in &mut out {
-        // every job of the rate ended within its tick
-        v.pass = v.deadline_misses == 0;
+        // every job of the rate ended within its tick, but for the host's
+        v.host_misses = host(v.period_ns).min(v.deadline_misses);
+        v.pass = v.deadline_misses == v.host_misses;
     }
     out
 }
@@ -420,12 +426,17 @@ pub fn timing_table(timing: &[ServiceTiming], verdict: &[Verdict], rt: &Realtime
     for v in verdict {
         let _ = writeln!(
             o,
-            "{:>6} budget {:>6.2} ms: {} — {} jobs, {} deadline misses, worst wake-up lateness {}, worst lateness + worst exec {} ({})",
+            "{:>6} budget {:>6.2} ms: {} — {} jobs, {} deadline misses{}, worst wake-up lateness {}, worst lateness + worst exec {} ({})",
             v.budget,
             v.period_ns as f64 / 1e6,
             if v.pass { "PASS" } else { "FAIL" },
             v.jobs,
             v.deadline_misses,
+            if v.host_misses > 0 {
+                format!(" ({} the host's: its steal time rose)", v.host_misses)
+            } else {
+                String::new()
+            },
             dur(v.worst_lateness_ns),
             dur(v.worst_lateness_plus_exec_ns),
             v.loops.join(", ")
@@ -533,4 +544,50 @@ pub fn sweep_table(key: &str, points: &[(String, Summary)]) -> String {
     }
     s.push_str(&format!("{n} seeds per point\n"));
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hoverguard_runtime::periodic::LoopReport;
+
+    fn timing(misses: [u64; 2]) -> Vec<ServiceTiming> {
+        let l = |name: &str, period_ns: u64, deadline_misses: u64| LoopReport {
+            name: name.into(),
+            period_ns,
+            jobs: 100,
+            deadline_misses,
+            ..LoopReport::default()
+        };
+        vec![ServiceTiming {
+            service: "ftc_control".into(),
+            loops: vec![
+                l("inner", 10_000_000, misses[0]),
+                l("outer", 66_666_667, misses[1]),
+            ],
+            ..ServiceTiming::default()
+        }]
+    }
+
+    #[test]
+    fn a_rate_passes_when_each_of_its_misses_is_the_host_s() {
+        let t = timing([3, 1]);
+        // the host's: every miss of the fast rate, none of the slow one
+        let v = verdicts(&t, &|p| if p == 10_000_000 { 3 } else { 0 });
+        assert_eq!(
+            (v[0].deadline_misses, v[0].host_misses, v[0].pass),
+            (3, 3, true)
+        );
+        assert_eq!(
+            (v[1].deadline_misses, v[1].host_misses, v[1].pass),
+            (1, 0, false)
+        );
+        // one of ours among the host's: it fails; never more host's than misses
+        let v = verdicts(&t, &|p| if p == 10_000_000 { 2 } else { 5 });
+        assert!(!v[0].pass);
+        assert_eq!((v[1].host_misses, v[1].pass), (1, true));
+        // no misses: a pass, with or without an attribution
+        let v = verdicts(&timing([0, 0]), &|_| 0);
+        assert!(v.iter().all(|v| v.pass && v.host_misses == 0));
+    }
 }

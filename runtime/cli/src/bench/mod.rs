@@ -16,7 +16,7 @@ mod chain;
 mod compute;
 mod periodic;
 mod report;
-mod trace;
+pub(crate) mod trace;
 pub mod transport;
 
 use anyhow::{Context, Result};
@@ -527,7 +527,7 @@ fn chain_part(
         "layout": run.layout,
         "threshold_ns": threshold,
         "threshold_rule": rule,
-        "rule": "the activity that takes most of [timer expiry, thread running] on the thread's CPU: another flight thread, another process, an interrupt; the CPU idle is a host stall when that CPU's steal counter rose within 10 ms, else an idle exit",
+        "rule": "the activity that takes most of [timer expiry, thread running] on the thread's CPU: another flight thread, another process, an interrupt; the CPU idle is a host stall when that CPU's steal counter rose within 10 ms, else an idle exit; SCHED_OTHER tasks run over a real-time thread are the kernel's real-time bandwidth control (rt_bandwidth)",
         "tails": tails,
         "shares": shares,
         "counts": counts,

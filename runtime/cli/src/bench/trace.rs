@@ -14,6 +14,10 @@
 //! - an interrupt (hard or soft);
 //! - the CPU idle: a host stall when the steal counter of that CPU rose
 //!   within 10 ms of the interval, else the exit from an idle state;
+//! - SCHED_OTHER tasks run over a runnable real-time thread: the kernel's
+//!   real-time bandwidth control (`sched_rt_runtime_us` throttling, or the
+//!   fair server that gives starved tasks 50 ms a second), since nothing
+//!   else lets them ahead of it;
 //! - unattributed when nothing was traced there.
 //!
 //! A wake-up by another thread (an input's notification) runs from the
@@ -63,8 +67,55 @@ pub fn unavailable() -> Option<String> {
 /// A tracefs instance recording our events, and a steal-time sampler.
 pub struct Tracer {
     dir: PathBuf,
+    steal: Option<StealSampler>,
+}
+
+/// Every CPU's steal time, sampled every 10 ms by a thread at normal
+/// priority: what tells a host stall.
+pub struct StealSampler {
     stop: Arc<AtomicBool>,
-    steal: Option<std::thread::JoinHandle<Vec<StealSample>>>,
+    thread: Option<std::thread::JoinHandle<Vec<StealSample>>>,
+}
+
+impl StealSampler {
+    /// Samples on `cpu` (any, if `None`).
+    pub fn start(cpu: Option<usize>) -> Self {
+        let stop = Arc::new(AtomicBool::new(false));
+        let s2 = stop.clone();
+        let thread = std::thread::Builder::new()
+            .name("steal-time".into())
+            .spawn(move || {
+                if let Some(c) = cpu {
+                    let _ = hoverguard_runtime::rt::pin(c);
+                }
+                let mut v = Vec::new();
+                while !s2.load(Ordering::Relaxed) {
+                    v.push(StealSample {
+                        t_ns: hoverguard_runtime::clock::monotonic_ns(),
+                        steal: hoverguard_runtime::rt::steal_ticks(),
+                    });
+                    std::thread::sleep(std::time::Duration::from_millis(10));
+                }
+                v
+            })
+            .ok();
+        Self { stop, thread }
+    }
+
+    /// Stops sampling; the samples so far.
+    pub fn finish(mut self) -> Vec<StealSample> {
+        self.stop.store(true, Ordering::Relaxed);
+        self.thread
+            .take()
+            .and_then(|h| h.join().ok())
+            .unwrap_or_default()
+    }
+}
+
+impl Drop for StealSampler {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+    }
 }
 
 /// Steal time per CPU [USER_HZ ticks] at a CLOCK_MONOTONIC time.
@@ -94,34 +145,19 @@ impl Tracer {
             w(&format!("events/{e}/enable"), "1")?;
         }
         w("tracing_on", "1")?;
-        let stop = Arc::new(AtomicBool::new(false));
-        let s2 = stop.clone();
-        let steal = std::thread::Builder::new()
-            .name("bench-steal".into())
-            .spawn(move || {
-                let _ = hoverguard_runtime::rt::pin(0);
-                let mut v = Vec::new();
-                while !s2.load(Ordering::Relaxed) {
-                    v.push(StealSample {
-                        t_ns: hoverguard_runtime::clock::monotonic_ns(),
-                        steal: hoverguard_runtime::rt::steal_ticks(),
-                    });
-                    std::thread::sleep(std::time::Duration::from_millis(10));
-                }
-                v
-            })
-            .ok();
-        Ok(Self { dir, stop, steal })
+        Ok(Self {
+            dir,
+            steal: Some(StealSampler::start(Some(0))),
+        })
     }
 
     /// Stops recording; returns the parsed trace and the steal samples.
     pub fn finish(mut self) -> Result<(Vec<Event>, Vec<StealSample>, bool)> {
         let _ = std::fs::write(self.dir.join("tracing_on"), "0");
-        self.stop.store(true, Ordering::Relaxed);
         let steal = self
             .steal
             .take()
-            .and_then(|h| h.join().ok())
+            .map(StealSampler::finish)
             .unwrap_or_default();
         let text = std::fs::read_to_string(self.dir.join("trace"))
             .with_context(|| format!("cannot read {}/trace", self.dir.display()))?;
@@ -144,7 +180,6 @@ impl Tracer {
 
 impl Drop for Tracer {
     fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
         let _ = std::fs::write(self.dir.join("tracing_on"), "0");
         for e in EVENTS {
             let _ = std::fs::write(self.dir.join(format!("events/{e}/enable")), "0");
@@ -161,6 +196,9 @@ pub enum Kind {
         prev_sleeps: bool,
         next_pid: u32,
         next_comm: String,
+        /// The kernel's priority of the thread switched in: below 100 real
+        /// time (99 − its FIFO priority), 100 and above SCHED_OTHER.
+        next_prio: i32,
     },
     TimerStart {
         timer: String,
@@ -226,6 +264,7 @@ pub fn parse_line(l: &str) -> Option<Event> {
             prev_sleeps: !field(fields, "prev_state=")?.starts_with('R'),
             next_pid: field(fields, "next_pid=")?.parse().ok()?,
             next_comm: field(fields, "next_comm=")?.to_string(),
+            next_prio: field(fields, "next_prio=")?.parse().ok()?,
         },
         "hrtimer_start" if field(fields, "function=") == Some("hrtimer_wakeup") => {
             Kind::TimerStart {
@@ -292,10 +331,11 @@ impl InputWake {
     }
 }
 
-/// What a CPU did, as intervals: (start, end, pid) of tasks, (start, end) of interrupts.
+/// What a CPU did, as intervals: (start, end, pid, priority) of tasks
+/// (priority −1: not traced), (start, end) of interrupts.
 #[derive(Default)]
 struct Cpu {
-    runs: Vec<(u64, u64, u32)>,
+    runs: Vec<(u64, u64, u32, i32)>,
     irqs: Vec<(u64, u64)>,
 }
 
@@ -305,6 +345,7 @@ pub struct Timeline {
     cpus: Vec<Cpu>,
     tgid_of: HashMap<u32, u32>,
     comm_of: HashMap<u32, String>,
+    prio_of: HashMap<u32, i32>,
     pub wakes: Vec<Wake>,
     pub input_wakes: Vec<InputWake>,
     first_ns: u64,
@@ -315,7 +356,7 @@ impl Timeline {
     pub fn build(events: &[Event], want: &dyn Fn(u32, Option<u32>) -> bool) -> Self {
         let ncpu = events.iter().map(|e| e.cpu + 1).max().unwrap_or(0);
         let mut cpus: Vec<Cpu> = (0..ncpu).map(|_| Cpu::default()).collect();
-        let mut current: Vec<Option<(u64, u32)>> = vec![None; ncpu];
+        let mut current: Vec<Option<(u64, u32, i32)>> = vec![None; ncpu];
         let mut irq_open: Vec<Option<u64>> = vec![None; ncpu];
         let mut tgid_of = HashMap::new();
         let mut pending: HashMap<u32, (String, u64, Option<u64>)> = HashMap::new();
@@ -324,6 +365,7 @@ impl Timeline {
         let mut woken: HashMap<u32, (u64, u32)> = HashMap::new();
         let mut input_wakes = Vec::new();
         let mut comm_of = HashMap::new();
+        let mut prio_of = HashMap::new();
         let mut ev: Vec<&Event> = events.iter().collect();
         ev.sort_by_key(|e| e.ts_ns);
         for e in &ev {
@@ -336,17 +378,19 @@ impl Timeline {
                     prev_sleeps,
                     next_pid,
                     next_comm,
+                    next_prio,
                 } => {
                     // a wake-up while it still ran is not one it waits for
                     if *prev_sleeps {
                         woken.remove(prev_pid);
                     }
-                    if let Some((from, pid)) = current[e.cpu].take() {
-                        cpus[e.cpu].runs.push((from, e.ts_ns, pid));
+                    if let Some((from, pid, prio)) = current[e.cpu].take() {
+                        cpus[e.cpu].runs.push((from, e.ts_ns, pid, prio));
                     } else if let Some(first) = ev.first() {
-                        cpus[e.cpu].runs.push((first.ts_ns, e.ts_ns, *prev_pid));
+                        cpus[e.cpu].runs.push((first.ts_ns, e.ts_ns, *prev_pid, -1));
                     }
-                    current[e.cpu] = Some((e.ts_ns, *next_pid));
+                    current[e.cpu] = Some((e.ts_ns, *next_pid, *next_prio));
+                    prio_of.insert(*next_pid, *next_prio);
                     comm_of
                         .entry(*next_pid)
                         .or_insert_with(|| next_comm.clone());
@@ -405,14 +449,15 @@ impl Timeline {
         }
         let last_ns = ev.last().map_or(0, |e| e.ts_ns);
         for (c, cur) in current.iter().enumerate() {
-            if let Some((from, pid)) = cur {
-                cpus[c].runs.push((*from, last_ns, *pid));
+            if let Some((from, pid, prio)) = cur {
+                cpus[c].runs.push((*from, last_ns, *pid, *prio));
             }
         }
         Self {
             cpus,
             tgid_of,
             comm_of,
+            prio_of,
             wakes,
             input_wakes,
             first_ns: ev.first().map_or(0, |e| e.ts_ns),
@@ -429,37 +474,48 @@ impl Timeline {
         self.comm_of.get(&pid).map(String::as_str)
     }
 
-    /// Time [ns] of [from, to] on `cpu` spent: (in interrupts, in each
-    /// other pid, idle). The thread `me` itself is left out.
-    fn split(&self, cpu: usize, from: u64, to: u64, me: u32) -> (u64, BTreeMap<u32, u64>, u64) {
+    /// Whether thread `pid` ran under a real-time class when last switched in.
+    pub fn real_time(&self, pid: u32) -> bool {
+        self.prio_of.get(&pid).is_some_and(|p| (0..100).contains(p))
+    }
+
+    /// Time [ns] of [from, to] on `cpu` spent: in interrupts, in each other
+    /// pid, idle, and in SCHED_OTHER tasks. The thread `me` is left out.
+    fn split(&self, cpu: usize, from: u64, to: u64, me: u32) -> Split {
         let Some(c) = self.cpus.get(cpu) else {
-            return (0, BTreeMap::new(), 0);
+            return Split::default();
         };
         let ov = |a: u64, b: u64| b.min(to).saturating_sub(a.max(from));
         let irq: u64 = c.irqs.iter().map(|&(a, b)| ov(a, b)).sum();
-        let mut tasks = BTreeMap::new();
-        let mut idle = 0;
+        let mut s = Split {
+            irq,
+            ..Split::default()
+        };
         // runs are in time order: start from the first that may overlap
         let start = c.runs.partition_point(|r| r.1 < from);
-        for &(a, b, pid) in &c.runs[start..] {
+        for &(a, b, pid, prio) in &c.runs[start..] {
             if a > to {
                 break;
             }
             let t = ov(a, b);
             if pid == 0 {
-                idle += t;
+                s.idle += t;
             } else if pid != me {
-                *tasks.entry(pid).or_insert(0) += t;
+                *s.tasks.entry(pid).or_insert(0) += t;
+                if prio >= 100 {
+                    s.other_class += t;
+                }
             }
         }
         // interrupts interrupt the task or the idle loop: not counted twice
-        (irq, tasks, idle.saturating_sub(irq))
+        s.idle = s.idle.saturating_sub(irq);
+        s
     }
 
     /// Time [ns] that thread `pid` ran on `cpu` within [from, to].
     pub fn ran(&self, cpu: usize, from: u64, to: u64, pid: u32) -> u64 {
         self.split(cpu, from, to, 0)
-            .1
+            .tasks
             .get(&pid)
             .copied()
             .unwrap_or(0)
@@ -470,6 +526,16 @@ impl Timeline {
     }
 }
 
+/// What a CPU did in an interval [ns].
+#[derive(Default)]
+struct Split {
+    irq: u64,
+    tasks: BTreeMap<u32, u64>,
+    idle: u64,
+    /// The part of `tasks` that ran under SCHED_OTHER.
+    other_class: u64,
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Cause {
@@ -478,16 +544,18 @@ pub enum Cause {
     Interrupt,
     IdleExit,
     HostStall,
+    RtBandwidth,
     Unattributed,
 }
 
 impl Cause {
-    pub const ALL: [Cause; 6] = [
+    pub const ALL: [Cause; 7] = [
         Cause::FlightThread,
         Cause::OtherProcess,
         Cause::Interrupt,
         Cause::IdleExit,
         Cause::HostStall,
+        Cause::RtBandwidth,
         Cause::Unattributed,
     ];
     pub fn name(self) -> &'static str {
@@ -497,6 +565,7 @@ impl Cause {
             Cause::Interrupt => "interrupt",
             Cause::IdleExit => "idle_exit",
             Cause::HostStall => "host_stall",
+            Cause::RtBandwidth => "rt_bandwidth",
             Cause::Unattributed => "unattributed",
         }
     }
@@ -531,18 +600,26 @@ pub fn attribute(
     if to <= from || !tl.covers(from, to) {
         return (Cause::Unattributed, 0);
     }
-    let (irq, tasks, idle) = tl.split(cpu, from, to, me);
-    let flight: u64 = tasks.iter().filter(|(p, _)| ours(**p)).map(|x| x.1).sum();
-    let other: u64 = tasks.iter().filter(|(p, _)| !ours(**p)).map(|x| x.1).sum();
+    let s = tl.split(cpu, from, to, me);
+    let flight: u64 = s.tasks.iter().filter(|(p, _)| ours(**p)).map(|x| x.1).sum();
+    let other: u64 = s
+        .tasks
+        .iter()
+        .filter(|(p, _)| !ours(**p))
+        .map(|x| x.1)
+        .sum();
+    // over a real-time thread, SCHED_OTHER time is the bandwidth control's
+    let bandwidth = if tl.real_time(me) { s.other_class } else { 0 };
     let best = [
         (flight, Cause::FlightThread),
         (other, Cause::OtherProcess),
-        (irq, Cause::Interrupt),
-        (idle, Cause::IdleExit),
+        (bandwidth, Cause::RtBandwidth),
+        (s.irq, Cause::Interrupt),
+        (s.idle, Cause::IdleExit),
     ]
     .into_iter()
     .max_by_key(|x| x.0)
-    .expect("four");
+    .expect("five");
     let cause = match best {
         (0, _) => Cause::Unattributed,
         (_, Cause::IdleExit) if stole(steal, cpu, from, to) => Cause::HostStall,
@@ -569,7 +646,8 @@ mod tests {
                 prev_pid: 0,
                 prev_sleeps: false,
                 next_pid: 4242,
-                next_comm: "inner".into()
+                next_comm: "inner".into(),
+                next_prio: 19,
             }
         );
         let l = "          <idle>-0       (-------) [000] d.h1. 23527.236015: hrtimer_expire_entry: hrtimer=00000000ab26fac1 function=hrtimer_wakeup now=23527236013991";
@@ -626,6 +704,7 @@ mod tests {
             prev_sleeps: true,
             next_pid: next,
             next_comm: format!("t{next}"),
+            next_prio: 120,
         }
     }
 
@@ -695,6 +774,56 @@ mod tests {
         assert_eq!(c, Cause::HostStall);
         // another process instead of a flight thread
         let (c, _) = attribute(&tl, &[], 1, 990_000, 1_500_000, 11, &|p| p == 11);
+        assert_eq!(c, Cause::OtherProcess);
+    }
+
+    #[test]
+    fn a_sched_other_task_run_over_a_real_time_thread_is_the_bandwidth_control() {
+        let rt = |prev: u32, next: u32| match sw(prev, next) {
+            Kind::Switch {
+                prev_pid,
+                prev_sleeps,
+                next_pid,
+                next_comm,
+                ..
+            } => Kind::Switch {
+                prev_pid,
+                prev_sleeps,
+                next_pid,
+                next_comm,
+                next_prio: 19,
+            },
+            k => k,
+        };
+        // FIFO thread 11 is due at 1000 µs; SCHED_OTHER 31 (another
+        // process) runs 990..1500 all the same: only the kernel lets it
+        let e = vec![
+            ev(0, 1, 0, rt(0, 11)),
+            ev(10, 1, 11, arm(1_000_000)),
+            ev(11, 1, 11, sw(11, 0)),
+            ev(990, 1, 0, sw(0, 31)),
+            ev(1000, 1, 31, fire(1_000_500)),
+            ev(1500, 1, 31, rt(31, 11)),
+            ev(1600, 1, 11, sw(11, 0)),
+        ];
+        let tl = Timeline::build(&e, &|pid, _| pid == 11);
+        let w = &tl.wakes[0];
+        let ours = |p: u32| (11..20).contains(&p);
+        let (c, _) = attribute(&tl, &[], w.cpu, w.expires_ns, w.running_ns, w.pid, &ours);
+        assert_eq!(c, Cause::RtBandwidth);
+        // a thread that is not real time waits its turn: another process
+        let e: Vec<Event> = e
+            .into_iter()
+            .map(|mut x| {
+                if let Kind::Switch { next_prio, .. } = &mut x.kind {
+                    *next_prio = 120;
+                }
+                x
+            })
+            .collect();
+        let tl = Timeline::build(&e, &|pid, _| pid == 11);
+        let w = &tl.wakes[0];
+        let (c, _) = attribute(&tl, &[], w.cpu, w.expires_ns, w.running_ns, w.pid, &ours);
         assert_eq!(c, Cause::OtherProcess);
     }
 }

@@ -74,6 +74,7 @@ fn args_of(reg: &Value, out: &Path, json: bool) -> Result<LaunchArgs> {
         out: out.to_path_buf(),
         json,
         detach: false,
+        trace: false,
     })
 }
 

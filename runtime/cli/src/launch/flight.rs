@@ -3,13 +3,14 @@
 //! (data, exits, faults, stalls and restarts, progress), teardown (the group
 //! stopped or waited for, what dead nodes left removed) and the report.
 
+use super::attribution::{Flown, Watch};
 use super::inject::Injector;
 use super::keep;
 use super::monitor::Monitor;
 use super::probe::probe_group;
 use super::results::{
-    clear_results, log_tail, print_results, read_timing, EndedSummary, LaunchSummary, OutLock,
-    ServiceEntry, SupervisionSummary,
+    clear_results, log_tail, print_results, progress_bar, read_timing, EndedSummary, LaunchSummary,
+    OutLock, ServiceEntry, SupervisionSummary,
 };
 use super::supervise::{self, EventLog, FlightClock, GiveUp, Restart, Supervisor};
 use crate::args::Usage;
@@ -33,7 +34,7 @@ use hoverguard_services::process::host::{RtMode, ServiceArgs};
 use hoverguard_services::rng::RngKind;
 use hoverguard_services::scenario::{OnTimeout, Scenario};
 use hoverguard_services::sim::{FlightResult, Scorer};
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::ProgressBar;
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -49,6 +50,8 @@ pub struct LaunchArgs {
     pub time_scale: u64,
     /// Return once the flight is up, leaving it to its keeper.
     pub detach: bool,
+    /// Trace the flight and attribute each miss (`--trace`).
+    pub trace: bool,
 }
 
 /// What the set-up holds for the whole launch.
@@ -95,6 +98,8 @@ pub struct Launch<'a> {
     pub(super) service_args: ServiceArgs,
     pub(super) clock: FlightClock,
     pub(super) exits: Vec<Exit>,
+    /// What attributes the misses, from the start.
+    pub(super) watch: Option<Watch>,
 }
 
 /// Flies `a` and returns the launcher's exit code.
@@ -110,7 +115,9 @@ pub fn launch(a: &LaunchArgs) -> Result<i32> {
     }
     let graph = graph_of(&a.scenario);
     let setup = set_up(a, &graph)?;
-    let l = Launch::start(a, graph, setup)?;
+    let watch = Watch::start(a.trace, a.scenario.duration_s)?;
+    let mut l = Launch::start(a, graph, setup)?;
+    l.watch = Some(watch);
     let inj = Injector::new(&a.scenario, a.scenario.timing.pin_cpu())
         .recording(&a.out, a.scenario.tick_s());
     l.fly_to_end(inj)
@@ -260,6 +267,7 @@ impl<'a> Launch<'a> {
             keeper: Some(keeper),
             clock,
             exits: Vec::new(),
+            watch: None,
         }
     }
 
@@ -724,7 +732,15 @@ impl<'a> Launch<'a> {
         let (a, s, out) = (self.a, &self.a.scenario, &self.a.out);
         let timing = read_timing(out, &self.services)?;
         let supervision = SupervisionSummary::of(&self.sup.counts, &timing);
-        let verdict = verdicts(&timing);
+        let flown = Flown::new(&self.sched, self.clock.epoch_ns, a.time_scale);
+        let misses = self.watch.take().map(|w| w.finish(&flown, &timing));
+        let misses = misses.transpose()?;
+        let host = |period| {
+            misses
+                .as_ref()
+                .map_or(0, |m| m.host_misses(&timing, period))
+        };
+        let verdict = verdicts(&timing, &host);
         let mut io = self.io.take().expect("open");
         let rows = io.mon.finish()?.to_vec();
         let mut scorer = Scorer::new(s);
@@ -762,6 +778,7 @@ impl<'a> Launch<'a> {
             supervision,
             timing,
             verdict: verdict.clone(),
+            misses,
             flight: &summary,
         };
         report::write_json(&out.join("summary.json"), &launch_summary)?;
@@ -773,19 +790,4 @@ impl<'a> Launch<'a> {
         }
         Ok(0)
     }
-}
-
-fn progress_bar(hidden: bool, len: u64) -> ProgressBar {
-    let bar = if hidden {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::new(len)
-    };
-    bar.set_style(
-        ProgressStyle::with_template("{prefix} [{bar:30}] {msg}")
-            .expect("template")
-            .progress_chars("=> "),
-    );
-    bar.set_prefix("flying");
-    bar
 }

@@ -4,6 +4,7 @@
 //! `results`'.
 
 mod attach;
+mod attribution;
 mod flight;
 pub mod flights;
 mod inject;

@@ -6,6 +6,7 @@ use crate::summary::Summary;
 use anyhow::{Context, Result};
 use hoverguard_services::process::host::ServiceTiming;
 use hoverguard_services::rng::RngKind;
+use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use std::path::Path;
 
@@ -60,6 +61,10 @@ pub(super) struct LaunchSummary<'a> {
     pub(super) supervision: SupervisionSummary,
     pub(super) timing: Vec<ServiceTiming>,
     pub(super) verdict: Vec<Verdict>,
+    /// Each deadline miss and its cause (`--trace`: the bench's rule;
+    /// else a host stall by the steal time, or unattributed).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(super) misses: Option<super::attribution::Attribution>,
     pub(super) flight: &'a Summary,
 }
 
@@ -231,4 +236,20 @@ pub(super) fn print_results(
         );
     }
     eprintln!("wrote {}", out.display());
+}
+
+/// The launch's progress bar (hidden under `--json`).
+pub(super) fn progress_bar(hidden: bool, len: u64) -> ProgressBar {
+    let bar = if hidden {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(len)
+    };
+    bar.set_style(
+        ProgressStyle::with_template("{prefix} [{bar:30}] {msg}")
+            .expect("template")
+            .progress_chars("=> "),
+    );
+    bar.set_prefix("flying");
+    bar
 }

@@ -1,0 +1,286 @@
+//! Each deadline miss of a launch and its cause, by the bench's rule
+//! (`bench::trace`): with `--trace`, from the kernel's tracepoints; without,
+//! from the steal time alone, which can tell a host stall and nothing else.
+//! A miss the rule gives to the host is the host's in the budget's verdict.
+//!
+//! A job that waited for an input (its CPU idle, or untraced and nothing
+//! found) and missed while a producer's job missed in an overlapping
+//! window has that miss's cause, `via` its loop: under `wait` a late
+//! truth makes every consumer of the tick late.
+
+use crate::args::Usage;
+use crate::bench::trace::{self, Cause, StealSample, StealSampler, Timeline, Tracer};
+use anyhow::Result;
+use hoverguard_runtime::schedule::Schedule;
+use hoverguard_services::process::host::ServiceTiming;
+use serde::Serialize;
+use std::collections::{BTreeMap, HashSet};
+
+/// What watches a flight for the attribution: a tracer, or a steal sampler.
+pub struct Watch {
+    tracer: Option<Tracer>,
+    steal: Option<StealSampler>,
+}
+
+/// One deadline miss and its cause.
+#[derive(Clone, Debug, Serialize)]
+pub struct Miss {
+    /// `service.loop`.
+    pub looped: String,
+    pub tick: u64,
+    /// Its release, in flight seconds.
+    pub t_s: f64,
+    pub cpu: Option<usize>,
+    pub cause: &'static str,
+    /// The traced wake-up lateness of the release, where the trace has it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub lateness_ns: Option<u64>,
+    /// The loop whose miss this one waited on, when it has that miss's cause.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub via: Option<String>,
+    /// [release, deadline] in CLOCK_MONOTONIC ns.
+    #[serde(skip)]
+    window: Option<(u64, u64)>,
+}
+
+/// Whether a miss's own CPU shows nothing that made it late: it waited.
+fn waited(m: &Miss) -> bool {
+    m.cause == Cause::IdleExit.name() || m.cause == Cause::Unattributed.name()
+}
+
+/// Gives each miss that waited the cause of the earliest miss with a cause
+/// of its own in an overlapping window of another loop.
+fn propagate(misses: &mut [Miss]) {
+    let roots: Vec<(u64, u64, &'static str, String)> = misses
+        .iter()
+        .filter(|m| !waited(m))
+        .filter_map(|m| m.window.map(|(a, b)| (a, b, m.cause, m.looped.clone())))
+        .collect();
+    for m in misses.iter_mut().filter(|m| waited(m)) {
+        let Some((a, b)) = m.window else { continue };
+        let root = roots
+            .iter()
+            .filter(|r| r.3 != m.looped && r.0 < b && a < r.1)
+            .min_by_key(|r| r.0);
+        if let Some(r) = root {
+            m.cause = r.2;
+            m.via = Some(r.3.clone());
+        }
+    }
+}
+
+/// Every listed miss, attributed.
+#[derive(Clone, Debug, Serialize)]
+pub struct Attribution {
+    /// `trace` (the whole rule) or `steal time` (a host stall or unattributed).
+    pub method: &'static str,
+    pub misses: Vec<Miss>,
+    /// Misses past the 32 a loop lists: never the host's.
+    pub unlisted: u64,
+    /// The trace's ring buffer overwrote its oldest events.
+    pub lost_events: bool,
+    /// Misses by cause.
+    pub causes: BTreeMap<&'static str, u64>,
+}
+
+impl Attribution {
+    /// Misses of loops of period `period_ns` that the rule gives the host.
+    pub fn host_misses(&self, timing: &[ServiceTiming], period_ns: u64) -> u64 {
+        let of_period: HashSet<String> = timing
+            .iter()
+            .flat_map(|t| {
+                t.loops
+                    .iter()
+                    .filter(|l| l.period_ns == period_ns)
+                    .map(move |l| format!("{}.{}", t.service, l.name))
+            })
+            .collect();
+        self.misses
+            .iter()
+            .filter(|m| m.cause == Cause::HostStall.name() && of_period.contains(&m.looped))
+            .count() as u64
+    }
+}
+
+impl Watch {
+    /// Starts watching; `trace` asks for the tracepoints (root and tracefs).
+    pub fn start(trace: bool, duration_s: f64) -> Result<Self> {
+        if !trace {
+            return Ok(Self {
+                tracer: None,
+                steal: Some(StealSampler::start(None)),
+            });
+        }
+        if let Some(why) = trace::unavailable() {
+            return Err(Usage(format!("--trace: {why}")).into());
+        }
+        // about 1 MiB a CPU and second of a flight's events
+        let kb = ((duration_s + 3.0) as u64 * 1024).clamp(8192, 98304);
+        // a tracefs that this user may not write to is refused as input
+        let tracer = Tracer::start("launch", kb).map_err(|e| Usage(format!("--trace: {e:#}")))?;
+        Ok(Self {
+            tracer: Some(tracer),
+            steal: None,
+        })
+    }
+
+    /// Stops watching and attributes every miss of `timing`.
+    pub fn finish(self, flight: &Flown, timing: &[ServiceTiming]) -> Result<Attribution> {
+        let (events, steal, lost, method) = match (self.tracer, self.steal) {
+            (Some(t), _) => {
+                let (e, s, lost) = t.finish()?;
+                (e, s, lost, "trace")
+            }
+            (None, s) => (
+                Vec::new(),
+                s.map(StealSampler::finish).unwrap_or_default(),
+                false,
+                "steal time",
+            ),
+        };
+        let pids: HashSet<u32> = timing.iter().map(|t| t.pid).collect();
+        let tl = (method == "trace")
+            .then(|| Timeline::build(&events, &|_, tgid| tgid.is_some_and(|t| pids.contains(&t))));
+        let mut a = Attribution {
+            method,
+            misses: Vec::new(),
+            unlisted: 0,
+            lost_events: lost,
+            causes: BTreeMap::new(),
+        };
+        for t in timing {
+            for l in &t.loops {
+                a.unlisted += l.deadline_misses.saturating_sub(l.miss_ticks.len() as u64);
+                let cpu = t
+                    .threads
+                    .iter()
+                    .find(|(n, _)| *n == l.name)
+                    .and_then(|(_, r)| r.cpu);
+                for &tick in &l.miss_ticks {
+                    let m = flight.attribute(tl.as_ref(), &steal, &pids, (t, &l.name), cpu, tick);
+                    a.misses.push(m);
+                }
+            }
+        }
+        propagate(&mut a.misses);
+        for m in &a.misses {
+            *a.causes.entry(m.cause).or_default() += 1;
+        }
+        Ok(a)
+    }
+}
+
+/// The flight's clock and schedule: where each release lies in real time.
+pub struct Flown<'a> {
+    pub schedule: &'a Schedule,
+    pub epoch_ns: u64,
+    pub time_scale: u64,
+}
+
+impl<'a> Flown<'a> {
+    pub fn new(schedule: &'a Schedule, epoch_ns: u64, time_scale: u64) -> Self {
+        Self {
+            schedule,
+            epoch_ns,
+            time_scale,
+        }
+    }
+
+    /// Release `tick` of loop `name` and its deadline, in CLOCK_MONOTONIC ns.
+    fn window(&self, name: &str, tick: u64) -> Option<(u64, u64)> {
+        let id = self.schedule.id(name).ok()?;
+        let period = self.schedule.spec(id).period_ns;
+        let at = |ns: u64| self.epoch_ns + ns / self.time_scale;
+        let release = self.schedule.wake_ns(id, tick);
+        Some((at(release), at(release + period)))
+    }
+
+    fn attribute(
+        &self,
+        tl: Option<&Timeline>,
+        steal: &[StealSample],
+        pids: &HashSet<u32>,
+        (t, name): (&ServiceTiming, &str),
+        cpu: Option<usize>,
+        tick: u64,
+    ) -> Miss {
+        let mut m = Miss {
+            looped: format!("{}.{name}", t.service),
+            tick,
+            t_s: self.schedule.tick_s(tick),
+            cpu,
+            cause: Cause::Unattributed.name(),
+            lateness_ns: None,
+            via: None,
+            window: self.window(name, tick),
+        };
+        let (Some((from, to)), Some(cpu)) = (m.window, cpu) else {
+            return m;
+        };
+        let Some(tl) = tl else {
+            if trace::stole(steal, cpu, from, to) {
+                m.cause = Cause::HostStall.name();
+            }
+            return m;
+        };
+        // the loop's own thread: the wake of this release, by its name
+        let wake = tl
+            .wakes
+            .iter()
+            .find(|w| w.comm == name && w.expires_ns == from && tl.tgid(w.pid) == Some(t.pid));
+        m.lateness_ns = wake.map(|w| w.lateness_ns());
+        let me = wake.map_or(0, |w| w.pid);
+        let ours = |pid: u32| tl.tgid(pid).is_some_and(|g| pids.contains(&g));
+        m.cause = trace::attribute(tl, steal, cpu, from, to, me, &ours)
+            .0
+            .name();
+        m
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn miss(looped: &str, cause: Cause, window: (u64, u64)) -> Miss {
+        Miss {
+            looped: looped.into(),
+            tick: 0,
+            t_s: 0.0,
+            cpu: Some(0),
+            cause: cause.name(),
+            lateness_ns: None,
+            via: None,
+            window: Some(window),
+        }
+    }
+
+    #[test]
+    fn a_miss_that_waited_has_the_cause_of_the_producer_s_miss_beside_it() {
+        let mut m = vec![
+            miss("plant.plant", Cause::HostStall, (100, 200)),
+            // waited on the plant's truth, in its window: the host's
+            miss("sensors.sensors", Cause::IdleExit, (150, 250)),
+            // its own cause stays
+            miss("ftc_control.inner", Cause::FlightThread, (150, 250)),
+            // later, nothing beside it: unattributed stays
+            miss("ftc_control.outer", Cause::Unattributed, (300, 400)),
+            // a miss of the same loop is never its own cause
+            miss("plant.plant", Cause::IdleExit, (180, 280)),
+        ];
+        propagate(&mut m);
+        let got: Vec<(&str, Option<&str>)> =
+            m.iter().map(|x| (x.cause, x.via.as_deref())).collect();
+        assert_eq!(
+            got,
+            vec![
+                ("host_stall", None),
+                ("host_stall", Some("plant.plant")),
+                ("flight_thread", None),
+                ("unattributed", None),
+                // the earliest root beside it that is not its own loop
+                ("flight_thread", Some("ftc_control.inner")),
+            ]
+        );
+    }
+}
