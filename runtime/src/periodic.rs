@@ -38,6 +38,8 @@ pub struct LoopTiming {
     /// Tick of the largest wake-up lateness.
     pub worst_lateness_tick: u64,
     worst_lateness_ns: u64,
+    /// Page faults the loop's thread took from its first release on.
+    pub page_faults: u64,
 }
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -48,6 +50,9 @@ pub struct LoopReport {
     pub deadline_misses: u64,
     pub miss_ticks: Vec<u64>,
     pub worst_lateness_tick: u64,
+    /// Page faults of the loop's thread from its first release on.
+    #[serde(default)]
+    pub page_faults: u64,
     pub lateness: HistSummary,
     pub period: HistSummary,
     pub exec: HistSummary,
@@ -62,6 +67,7 @@ impl LoopTiming {
             deadline_misses: self.deadline_misses,
             miss_ticks: self.miss_ticks.clone(),
             worst_lateness_tick: self.worst_lateness_tick,
+            page_faults: self.page_faults,
             lateness: self.lateness.summary(),
             period: self.period.summary(),
             exec: self.exec.summary(),

@@ -318,6 +318,18 @@ pub fn steal_ticks() -> Vec<u64> {
         .collect()
 }
 
+/// The calling thread's page faults so far, minor and major
+/// (`/proc/thread-self/stat`, fields 10 and 12); 0 where unreadable.
+pub fn thread_page_faults() -> u64 {
+    let text = std::fs::read_to_string("/proc/thread-self/stat").unwrap_or_default();
+    // the fields after the command name, which may hold spaces: field 3 on
+    let fields: Vec<&str> = text
+        .rsplit_once(')')
+        .map_or(vec![], |(_, r)| r.split_whitespace().collect());
+    let field = |n: usize| fields.get(n - 3).and_then(|v| v.parse::<u64>().ok());
+    field(10).unwrap_or(0) + field(12).unwrap_or(0)
+}
+
 pub fn cpu_count() -> usize {
     process_cpus().len().max(1)
 }

@@ -115,10 +115,17 @@ pub fn dup_onto(fd: i32, target: i32) -> io::Result<()> {
 
 /// One malloc arena for all threads: glibc otherwise reserves 64 MiB of
 /// address space per thread arena, which a memory lock would have to cover.
+/// Blocks of up to 64 MiB come from that heap, and freed memory stays in
+/// it: a job's buffers freed and made again (a frame's pyramid) reuse
+/// pages already faulted in and locked, where glibc would unmap them and
+/// fault them in again each time (2 700 faults a 30 s flight in the
+/// tracker, measured).
 pub fn single_malloc_arena() {
-    // SAFETY: mallopt with a constant parameter, before other threads exist.
+    // SAFETY: mallopt with constant parameters, before other threads exist.
     unsafe {
         libc::mallopt(libc::M_ARENA_MAX, 1);
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 64 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
     }
 }
 

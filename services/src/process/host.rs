@@ -286,6 +286,7 @@ impl Host {
             // and its beat says so, so that its exit 0 is a completion
             progress.flight_passed(self.last_tick)?;
         }
+        let faults_before = rt::thread_page_faults();
         let result = (|| -> Result<(), ProcessError> {
             while let Some(r) = p.next_release() {
                 job(&r, &mut progress)?;
@@ -295,6 +296,7 @@ impl Host {
             }
             Ok(())
         })();
+        p.timing.page_faults = rt::thread_page_faults().saturating_sub(faults_before);
         self.record_loop(loop_name, &p, last)?;
         result
     }
@@ -424,13 +426,14 @@ impl Host {
         rt::set_other();
         let rep = p.timing.report(name, p.period_ns());
         eprintln!(
-            "{}.{name}: {} jobs to tick {last_tick}, {} deadline misses, lateness p50 {:.1} µs p99 {:.1} µs max {:.1} µs",
+            "{}.{name}: {} jobs to tick {last_tick}, {} deadline misses, lateness p50 {:.1} µs p99 {:.1} µs max {:.1} µs, {} page faults",
             self.service,
             rep.jobs,
             rep.deadline_misses,
             rep.lateness.p50_ns as f64 / 1e3,
             rep.lateness.p99_ns as f64 / 1e3,
-            rep.lateness.max_ns as f64 / 1e3
+            rep.lateness.max_ns as f64 / 1e3,
+            rep.page_faults
         );
         let dir = self.timing_dir()?;
         for (what, h) in [

@@ -110,7 +110,8 @@ const CIRCLE: [(i32, i32); 16] = [
 /// FAST-9: nine contiguous circle pixels all brighter than p + t, or all darker than p − t.
 fn is_fast9(img: &[u8], w: usize, x: usize, y: usize, t: i16) -> bool {
     let p = img[y * w + x] as i16;
-    let at = |(dx, dy): (i32, i32)| img[(y as i32 + dy) as usize * w + (x as i32 + dx) as usize] as i16;
+    let at =
+        |(dx, dy): (i32, i32)| img[(y as i32 + dy) as usize * w + (x as i32 + dx) as usize] as i16;
     // 9 contiguous of the 16 hold at least 2 of the 4 compass points
     // (0, 4, 8, 12): with fewer than 2 brighter and 2 darker there, the
     // pixel is no corner. An exact test, and most pixels end here.

@@ -527,7 +527,7 @@ fn chain_part(
         "layout": run.layout,
         "threshold_ns": threshold,
         "threshold_rule": rule,
-        "rule": "the activity that takes most of [timer expiry, thread running] on the thread's CPU: another flight thread, another process, an interrupt; the CPU idle is a host stall when that CPU's steal counter rose within 10 ms, else an idle exit; SCHED_OTHER tasks run over a real-time thread are the kernel's real-time bandwidth control (rt_bandwidth)",
+        "rule": "the activity that takes most of [timer expiry, thread running] on the thread's CPU: another flight thread, another process, an interrupt; the CPU idle is a host stall when that CPU's steal counter rose within 10 ms, else an idle exit; whatever ran, a host stall when that counter rose by half the interval or more (the host took the vCPU from the thread that had it); SCHED_OTHER tasks run over a real-time thread are the kernel's real-time bandwidth control (rt_bandwidth)",
         "tails": tails,
         "shares": shares,
         "counts": counts,

@@ -14,6 +14,9 @@
 //! - an interrupt (hard or soft);
 //! - the CPU idle: a host stall when the steal counter of that CPU rose
 //!   within 10 ms of the interval, else the exit from an idle state;
+//! - whatever ran, a host stall when that steal counter rose by half the
+//!   interval or more: the host took the vCPU from the thread that had it,
+//!   which the guest sees run on;
 //! - SCHED_OTHER tasks run over a runnable real-time thread: the kernel's
 //!   real-time bandwidth control (`sched_rt_runtime_us` throttling, or the
 //!   fair server that gives starved tasks 50 ms a second), since nothing
@@ -573,6 +576,12 @@ impl Cause {
 
 /// Did the steal counter of `cpu` rise within 10 ms of [from, to]?
 pub fn stole(steal: &[StealSample], cpu: usize, from: u64, to: u64) -> bool {
+    stolen_ns(steal, cpu, from, to) > 0
+}
+
+/// How far the steal counter of `cpu` rose within 10 ms of [from, to] [ns]:
+/// its USER_HZ ticks of 10 ms.
+pub fn stolen_ns(steal: &[StealSample], cpu: usize, from: u64, to: u64) -> u64 {
     let margin = 10_000_000;
     let before = steal
         .iter()
@@ -580,8 +589,11 @@ pub fn stole(steal: &[StealSample], cpu: usize, from: u64, to: u64) -> bool {
         .find(|s| s.t_ns <= from.saturating_sub(margin));
     let after = steal.iter().find(|s| s.t_ns >= to + margin);
     match (before, after) {
-        (Some(a), Some(b)) => b.steal.get(cpu) > a.steal.get(cpu),
-        _ => false,
+        (Some(a), Some(b)) => {
+            let at = |s: &StealSample| s.steal.get(cpu).copied().unwrap_or(0);
+            at(b).saturating_sub(at(a)) * 10_000_000
+        }
+        _ => 0,
     }
 }
 
@@ -623,6 +635,9 @@ pub fn attribute(
     let cause = match best {
         (0, _) => Cause::Unattributed,
         (_, Cause::IdleExit) if stole(steal, cpu, from, to) => Cause::HostStall,
+        // the host took the vCPU while a thread had it: the guest sees that
+        // thread run on, and the steal counter rise by half the interval
+        (_, _) if 2 * stolen_ns(steal, cpu, from, to) >= to - from => Cause::HostStall,
         (_, c) => c,
     };
     (cause, flight)
@@ -772,6 +787,43 @@ mod tests {
         ];
         let (c, _) = attribute(&tl, &steal, w.cpu, w.expires_ns, w.running_ns, w.pid, &ours);
         assert_eq!(c, Cause::HostStall);
+        // the flight thread's 500 µs with a steal tick (10 ms) beside it:
+        // the host took the vCPU from the thread that seemed to run
+        let w0 = &tl.wakes[0];
+        let (c, _) = attribute(
+            &tl,
+            &steal,
+            w0.cpu,
+            w0.expires_ns,
+            w0.running_ns,
+            w0.pid,
+            &ours,
+        );
+        assert_eq!(c, Cause::HostStall);
+        // 12 ran 50 ms over 11's wake, one steal tick beside: less than
+        // half, its cause stays
+        let e = vec![
+            ev(0, 1, 0, sw(0, 11)),
+            ev(10, 1, 11, arm(1_000_000)),
+            ev(11, 1, 11, sw(11, 12)),
+            ev(51_000, 1, 12, sw(12, 11)),
+            ev(52_000, 1, 11, sw(11, 0)),
+        ];
+        let tl = Timeline::build(&e, &|pid, _| pid == 11);
+        let w = &tl.wakes[0];
+        assert_eq!(w.lateness_ns(), 50_000_000);
+        let steal = vec![
+            StealSample {
+                t_ns: 0,
+                steal: vec![0, 5],
+            },
+            StealSample {
+                t_ns: 70_000_000,
+                steal: vec![0, 6],
+            },
+        ];
+        let (c, _) = attribute(&tl, &steal, w.cpu, w.expires_ns, w.running_ns, w.pid, &ours);
+        assert_eq!(c, Cause::FlightThread);
         // another process instead of a flight thread
         let (c, _) = attribute(&tl, &[], 1, 990_000, 1_500_000, 11, &|p| p == 11);
         assert_eq!(c, Cause::OtherProcess);

@@ -35,6 +35,8 @@ pub struct Miss {
     /// The traced wake-up lateness of the release, where the trace has it.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub lateness_ns: Option<u64>,
+    /// What its CPU's steal counter rose by within 10 ms of its window [ms].
+    pub steal_ms: u64,
     /// The loop whose miss this one waited on, when it has that miss's cause.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub via: Option<String>,
@@ -81,6 +83,67 @@ pub struct Attribution {
     pub lost_events: bool,
     /// Misses by cause.
     pub causes: BTreeMap<&'static str, u64>,
+    /// Traced: each loop's wake-ups later than 1 ms, by cause.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub tails: Vec<Tails>,
+}
+
+/// A loop's late wake-ups (over [`TAIL_NS`]) in the trace, by cause.
+#[derive(Clone, Debug, Serialize)]
+pub struct Tails {
+    pub looped: String,
+    pub wakes: u64,
+    pub late: u64,
+    pub max_ns: u64,
+    pub causes: BTreeMap<&'static str, u64>,
+}
+
+/// A wake-up later than this is a tail [ns].
+pub const TAIL_NS: u64 = 1_000_000;
+
+/// Each loop's traced wake-ups later than [`TAIL_NS`], attributed.
+fn tails(
+    tl: &Timeline,
+    steal: &[StealSample],
+    pids: &HashSet<u32>,
+    timing: &[ServiceTiming],
+) -> Vec<Tails> {
+    let ours = |pid: u32| tl.tgid(pid).is_some_and(|g| pids.contains(&g));
+    let mut out = Vec::new();
+    for t in timing {
+        for l in &t.loops {
+            let mine = tl
+                .wakes
+                .iter()
+                .filter(|w| w.comm == l.name && tl.tgid(w.pid) == Some(t.pid));
+            let mut row = Tails {
+                looped: format!("{}.{}", t.service, l.name),
+                wakes: 0,
+                late: 0,
+                max_ns: 0,
+                causes: BTreeMap::new(),
+            };
+            for w in mine {
+                row.wakes += 1;
+                row.max_ns = row.max_ns.max(w.lateness_ns());
+                if w.lateness_ns() > TAIL_NS {
+                    let (c, _) = trace::attribute(
+                        tl,
+                        steal,
+                        w.cpu,
+                        w.expires_ns,
+                        w.running_ns,
+                        w.pid,
+                        &ours,
+                    );
+                    row.late += 1;
+                    *row.causes.entry(c.name()).or_default() += 1;
+                }
+            }
+            out.push(row);
+        }
+    }
+    out
 }
 
 impl Attribution {
@@ -147,6 +210,9 @@ impl Watch {
             unlisted: 0,
             lost_events: lost,
             causes: BTreeMap::new(),
+            tails: tl
+                .as_ref()
+                .map_or(Vec::new(), |tl| tails(tl, &steal, &pids, timing)),
         };
         for t in timing {
             for l in &t.loops {
@@ -211,12 +277,14 @@ impl<'a> Flown<'a> {
             cpu,
             cause: Cause::Unattributed.name(),
             lateness_ns: None,
+            steal_ms: 0,
             via: None,
             window: self.window(name, tick),
         };
         let (Some((from, to)), Some(cpu)) = (m.window, cpu) else {
             return m;
         };
+        m.steal_ms = trace::stolen_ns(steal, cpu, from, to) / 1_000_000;
         let Some(tl) = tl else {
             if trace::stole(steal, cpu, from, to) {
                 m.cause = Cause::HostStall.name();
@@ -250,6 +318,7 @@ mod tests {
             cpu: Some(0),
             cause: cause.name(),
             lateness_ns: None,
+            steal_ms: 0,
             via: None,
             window: Some(window),
         }
