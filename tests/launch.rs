@@ -85,6 +85,13 @@ fn bin(name: &str) -> PathBuf {
     bin_dir().join(name)
 }
 
+/// `runtime launch` with the tests' start-up lead.
+fn launch_cmd() -> Command {
+    let mut c = Command::new(runtime_bin());
+    c.args(["launch", "--set", QUICK_START]);
+    c
+}
+
 fn runtime_bin() -> PathBuf {
     bin("runtime")
 }
@@ -184,8 +191,7 @@ impl Drop for Launched {
 
 fn spawn_launch(args: &[&str], cwd: &Path) -> Launched {
     Launched(Some(
-        Command::new(runtime_bin())
-            .args(["launch", "--set", QUICK_START])
+        launch_cmd()
             .args(args)
             .current_dir(cwd)
             .stdout(Stdio::piped())
@@ -945,11 +951,8 @@ fn the_iceoryx2_root_follows_xdg_runtime_dir() {
         )),
         "{line}"
     );
-    let out = Command::new(runtime_bin())
+    let out = launch_cmd()
         .args([
-            "launch",
-            "--set",
-            QUICK_START,
             "--scenario",
             "paper-sim",
             "--duration",
@@ -994,16 +997,8 @@ fn the_iceoryx2_root_follows_xdg_runtime_dir() {
     let deep = cwd.join("d".repeat(60));
     std::fs::create_dir_all(&deep).unwrap();
     std::fs::set_permissions(&deep, std::fs::Permissions::from_mode(0o700)).unwrap();
-    let out = Command::new(runtime_bin())
-        .args([
-            "launch",
-            "--set",
-            QUICK_START,
-            "--duration",
-            "1",
-            "--out",
-            "run2",
-        ])
+    let out = launch_cmd()
+        .args(["--duration", "1", "--out", "run2"])
         .current_dir(&cwd)
         .env("XDG_RUNTIME_DIR", &deep)
         .output()
@@ -1370,16 +1365,8 @@ fn sighup_detaches_and_runtime_stop_ends_the_flight() {
     let f = flight_of(keeper);
     assert_eq!(f["attached"], false, "{f}");
     // the keeper holds the --out lock: a second launch there is refused
-    let second = Command::new(runtime_bin())
-        .args([
-            "launch",
-            "--set",
-            QUICK_START,
-            "--out",
-            "run",
-            "--duration",
-            "1",
-        ])
+    let second = launch_cmd()
+        .args(["--out", "run", "--duration", "1"])
         .current_dir(&cwd)
         .output()
         .unwrap();
@@ -1469,18 +1456,8 @@ fn a_killed_keeper_ends_the_flight_with_nothing_left() {
 fn launch_detach_returns_and_the_flight_flies_to_its_end() {
     let (alone, cwd) = Alone::in_tmp("detach");
     let out = common::ran(
-        Command::new(runtime_bin())
-            .args([
-                "launch",
-                "--set",
-                QUICK_START,
-                "--detach",
-                "--duration",
-                "4",
-                "--out",
-                "run",
-                "--no-rt",
-            ])
+        launch_cmd()
+            .args(["--detach", "--duration", "4", "--out", "run", "--no-rt"])
             .current_dir(&cwd),
         "launch --detach",
     );
@@ -1599,18 +1576,8 @@ fn runtime_top_shows_a_live_flight_under_tmux() {
         .unwrap();
     common::assert_usage(&refused, &["RUN no-such-run"]);
     common::ran(
-        Command::new(runtime_bin())
-            .args([
-                "launch",
-                "--set",
-                QUICK_START,
-                "--detach",
-                "--duration",
-                "30",
-                "--out",
-                "run",
-                "--no-rt",
-            ])
+        launch_cmd()
+            .args(["--detach", "--duration", "30", "--out", "run", "--no-rt"])
             .current_dir(&cwd),
         "launch --detach",
     );
@@ -2399,17 +2366,8 @@ fn nothing_lost_a_launcher_stall_no_stale_results_default_out_twice_one_launch_p
     // a second launch into the --out of a running one is refused, exit 2
     let busy = spawn_launch(&["--duration", "4", "--no-rt", "--out", "run"], &cwd);
     wait_for_group(busy.id());
-    let second = Command::new(runtime_bin())
-        .args([
-            "launch",
-            "--set",
-            QUICK_START,
-            "--duration",
-            "1",
-            "--no-rt",
-            "--out",
-            "run",
-        ])
+    let second = launch_cmd()
+        .args(["--duration", "1", "--no-rt", "--out", "run"])
         .current_dir(&cwd)
         .output()
         .unwrap();
@@ -2462,8 +2420,8 @@ fn nothing_lost_a_launcher_stall_no_stale_results_default_out_twice_one_launch_p
     // the README's default --out, twice in a row
     let cwd = tmp("default-out");
     for _ in 0..2 {
-        let o = Command::new(runtime_bin())
-            .args(["launch", "--set", QUICK_START, "--duration", "1", "--no-rt"])
+        let o = launch_cmd()
+            .args(["--duration", "1", "--no-rt"])
             .current_dir(&cwd)
             .output()
             .unwrap();
@@ -2583,11 +2541,17 @@ fn the_guard_replaces_an_out_of_range_thrust_from_a_test_publisher_with_the_hove
 /// Flies bebop-hover with `faults` appended, FTC1, into `run` under a
 /// fresh folder, which must succeed (`why` says why it should); returns the
 /// folder and the launcher's output.
-fn fly_bebop_with(name: &str, faults: &str, args: &[&str], why: &str) -> (PathBuf, Output) {
-    let cwd = tmp(name);
+/// `cwd/name.toml`: bebop-hover with `faults` after it.
+fn bebop_with(cwd: &Path, name: &str, faults: &str) -> PathBuf {
     let scenario = cwd.join(format!("{name}.toml"));
     let text = hoverguard_services::scenario::builtin_text("bebop-hover").unwrap();
     std::fs::write(&scenario, format!("{text}\n{faults}")).unwrap();
+    scenario
+}
+
+fn fly_bebop_with(name: &str, faults: &str, args: &[&str], why: &str) -> (PathBuf, Output) {
+    let cwd = tmp(name);
+    let scenario = bebop_with(&cwd, name, faults);
     let mut a = vec![
         "--scenario",
         scenario.to_str().unwrap(),
@@ -2927,13 +2891,10 @@ fn transport_faults_corrupt_and_stale_samples_are_never_used_and_the_flight_comp
 /// `--trace` is refused before anything flies.
 #[test]
 fn a_traced_launch_gives_each_miss_its_cause() {
-    let alone = Alone::new();
-    let cwd = tmp("traced");
-    let scenario = cwd.join("hog.toml");
-    let text = hoverguard_services::scenario::builtin_text("bebop-hover").unwrap();
+    let (alone, cwd) = Alone::in_tmp("traced");
     let hog =
         "[[faults]]\nkind = \"cpu_hog\"\ntarget = \"cpu\"\nstart = 1.0\nend = 1.3\npriority = 90\n";
-    std::fs::write(&scenario, format!("{text}\n{hog}")).unwrap();
+    let scenario = bebop_with(&cwd, "hog", hog);
     let args = [
         "--scenario",
         scenario.to_str().unwrap(),

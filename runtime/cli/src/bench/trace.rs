@@ -713,6 +713,45 @@ mod tests {
         }
     }
 
+    /// Thread 11 (switched in at priority `prio`) sleeps until 1000 µs;
+    /// `other` runs 990..1500 on its CPU; 11 runs at 1500.
+    fn behind(other: u32, prio: i32) -> Vec<Event> {
+        let at = |prev: u32, next: u32| match sw(prev, next) {
+            Kind::Switch {
+                prev_pid,
+                prev_sleeps,
+                next_pid,
+                next_comm,
+                ..
+            } => Kind::Switch {
+                prev_pid,
+                prev_sleeps,
+                next_pid,
+                next_comm,
+                next_prio: if next == 11 { prio } else { 120 },
+            },
+            k => k,
+        };
+        vec![
+            ev(0, 1, 0, at(0, 11)),
+            ev(10, 1, 11, arm(1_000_000)),
+            ev(11, 1, 11, at(11, 0)),
+            ev(990, 1, 0, at(0, other)),
+            ev(1000, 1, other, fire(1_000_500)),
+            ev(1500, 1, other, at(other, 11)),
+        ]
+    }
+
+    /// CPU 1's steal counter up one tick (10 ms) between 0 and `by_ns`.
+    fn one_steal_tick(by_ns: u64) -> Vec<StealSample> {
+        [(0, 5), (by_ns, 6)]
+            .map(|(t_ns, s)| StealSample {
+                t_ns,
+                steal: vec![0, s],
+            })
+            .to_vec()
+    }
+
     fn sw(prev: u32, next: u32) -> Kind {
         Kind::Switch {
             prev_pid: prev,
@@ -751,19 +790,14 @@ mod tests {
     fn a_wake_behind_another_flight_thread_is_queueing_and_one_on_an_idle_cpu_is_not() {
         // thread 11 sleeps until 1000 µs; thread 12 (the same flight) runs
         // 990..1500; 11 runs at 1500
-        let e = vec![
-            ev(0, 1, 0, sw(0, 11)),
-            ev(10, 1, 11, arm(1_000_000)),
-            ev(11, 1, 11, sw(11, 0)),
-            ev(990, 1, 0, sw(0, 12)),
-            ev(1000, 1, 12, fire(1_000_500)),
-            ev(1500, 1, 12, sw(12, 11)),
-            // then a wake on an idle CPU, 40 µs late, nothing else running
+        let mut e = behind(12, 120);
+        // then a wake on an idle CPU, 40 µs late, nothing else running
+        e.extend([
             ev(1510, 1, 11, arm(3_000_000)),
             ev(1511, 1, 11, sw(11, 0)),
             ev(3040, 1, 0, sw(0, 11)),
             ev(4000, 1, 11, sw(11, 0)),
-        ];
+        ]);
         let tl = Timeline::build(&e, &|pid, _| pid == 11);
         assert_eq!(tl.wakes.len(), 2);
         let w = &tl.wakes[0];
@@ -775,16 +809,7 @@ mod tests {
         let (c, _) = attribute(&tl, &[], w.cpu, w.expires_ns, w.running_ns, w.pid, &ours);
         assert_eq!(c, Cause::IdleExit);
         // the same idle interval with the steal counter rising: the host
-        let steal = vec![
-            StealSample {
-                t_ns: 0,
-                steal: vec![0, 5],
-            },
-            StealSample {
-                t_ns: 20_000_000,
-                steal: vec![0, 6],
-            },
-        ];
+        let steal = one_steal_tick(20_000_000);
         let (c, _) = attribute(&tl, &steal, w.cpu, w.expires_ns, w.running_ns, w.pid, &ours);
         assert_eq!(c, Cause::HostStall);
         // the flight thread's 500 µs with a steal tick (10 ms) beside it:
@@ -802,26 +827,20 @@ mod tests {
         assert_eq!(c, Cause::HostStall);
         // 12 ran 50 ms over 11's wake, one steal tick beside: less than
         // half, its cause stays
-        let e = vec![
-            ev(0, 1, 0, sw(0, 11)),
-            ev(10, 1, 11, arm(1_000_000)),
-            ev(11, 1, 11, sw(11, 12)),
-            ev(51_000, 1, 12, sw(12, 11)),
-            ev(52_000, 1, 11, sw(11, 0)),
-        ];
+        let e: Vec<Event> = [
+            (0, 0, sw(0, 11)),
+            (10, 11, arm(1_000_000)),
+            (11, 11, sw(11, 12)),
+            (51_000, 12, sw(12, 11)),
+            (52_000, 11, sw(11, 0)),
+        ]
+        .into_iter()
+        .map(|(us, pid, kind)| ev(us, 1, pid, kind))
+        .collect();
         let tl = Timeline::build(&e, &|pid, _| pid == 11);
         let w = &tl.wakes[0];
         assert_eq!(w.lateness_ns(), 50_000_000);
-        let steal = vec![
-            StealSample {
-                t_ns: 0,
-                steal: vec![0, 5],
-            },
-            StealSample {
-                t_ns: 70_000_000,
-                steal: vec![0, 6],
-            },
-        ];
+        let steal = one_steal_tick(70_000_000);
         let (c, _) = attribute(&tl, &steal, w.cpu, w.expires_ns, w.running_ns, w.pid, &ours);
         assert_eq!(c, Cause::FlightThread);
         // another process instead of a flight thread
@@ -831,49 +850,16 @@ mod tests {
 
     #[test]
     fn a_sched_other_task_run_over_a_real_time_thread_is_the_bandwidth_control() {
-        let rt = |prev: u32, next: u32| match sw(prev, next) {
-            Kind::Switch {
-                prev_pid,
-                prev_sleeps,
-                next_pid,
-                next_comm,
-                ..
-            } => Kind::Switch {
-                prev_pid,
-                prev_sleeps,
-                next_pid,
-                next_comm,
-                next_prio: 19,
-            },
-            k => k,
-        };
         // FIFO thread 11 is due at 1000 µs; SCHED_OTHER 31 (another
         // process) runs 990..1500 all the same: only the kernel lets it
-        let e = vec![
-            ev(0, 1, 0, rt(0, 11)),
-            ev(10, 1, 11, arm(1_000_000)),
-            ev(11, 1, 11, sw(11, 0)),
-            ev(990, 1, 0, sw(0, 31)),
-            ev(1000, 1, 31, fire(1_000_500)),
-            ev(1500, 1, 31, rt(31, 11)),
-            ev(1600, 1, 11, sw(11, 0)),
-        ];
+        let e = behind(31, 19);
         let tl = Timeline::build(&e, &|pid, _| pid == 11);
         let w = &tl.wakes[0];
         let ours = |p: u32| (11..20).contains(&p);
         let (c, _) = attribute(&tl, &[], w.cpu, w.expires_ns, w.running_ns, w.pid, &ours);
         assert_eq!(c, Cause::RtBandwidth);
         // a thread that is not real time waits its turn: another process
-        let e: Vec<Event> = e
-            .into_iter()
-            .map(|mut x| {
-                if let Kind::Switch { next_prio, .. } = &mut x.kind {
-                    *next_prio = 120;
-                }
-                x
-            })
-            .collect();
-        let tl = Timeline::build(&e, &|pid, _| pid == 11);
+        let tl = Timeline::build(&behind(31, 120), &|pid, _| pid == 11);
         let w = &tl.wakes[0];
         let (c, _) = attribute(&tl, &[], w.cpu, w.expires_ns, w.running_ns, w.pid, &ours);
         assert_eq!(c, Cause::OtherProcess);

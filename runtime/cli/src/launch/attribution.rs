@@ -3,10 +3,11 @@
 //! from the steal time alone, which can tell a host stall and nothing else.
 //! A miss the rule gives to the host is the host's in the budget's verdict.
 //!
-//! A job that waited for an input (its CPU idle, or untraced and nothing
-//! found) and missed while a producer's job missed in an overlapping
-//! window has that miss's cause, `via` its loop: under `wait` a late
-//! truth makes every consumer of the tick late.
+//! A job that waited for an input (released on time and run for less than
+//! half its window, or its CPU idle, or untraced and nothing found) and
+//! missed while a producer's job missed in an overlapping window has that
+//! miss's cause, `via` its loop: under `wait` a late truth makes every
+//! consumer of the tick late, whatever its own CPU did meanwhile.
 
 use crate::args::Usage;
 use crate::bench::trace::{self, Cause, StealSample, StealSampler, Timeline, Tracer};
@@ -43,11 +44,14 @@ pub struct Miss {
     /// [release, deadline] in CLOCK_MONOTONIC ns.
     #[serde(skip)]
     window: Option<(u64, u64)>,
+    /// Traced: released on time, and its thread ran less than half the window.
+    #[serde(skip)]
+    blocked: bool,
 }
 
-/// Whether a miss's own CPU shows nothing that made it late: it waited.
+/// Whether the job waited on something, not on its own CPU.
 fn waited(m: &Miss) -> bool {
-    m.cause == Cause::IdleExit.name() || m.cause == Cause::Unattributed.name()
+    m.blocked || m.cause == Cause::IdleExit.name() || m.cause == Cause::Unattributed.name()
 }
 
 /// Gives each miss that waited the cause of the earliest miss with a cause
@@ -280,6 +284,7 @@ impl<'a> Flown<'a> {
             steal_ms: 0,
             via: None,
             window: self.window(name, tick),
+            blocked: false,
         };
         let (Some((from, to)), Some(cpu)) = (m.window, cpu) else {
             return m;
@@ -298,6 +303,9 @@ impl<'a> Flown<'a> {
             .find(|w| w.comm == name && w.expires_ns == from && tl.tgid(w.pid) == Some(t.pid));
         m.lateness_ns = wake.map(|w| w.lateness_ns());
         let me = wake.map_or(0, |w| w.pid);
+        m.blocked = wake.is_some_and(|w| {
+            w.lateness_ns() < TAIL_NS && 2 * tl.ran(cpu, from, to, me) < to - from
+        });
         let ours = |pid: u32| tl.tgid(pid).is_some_and(|g| pids.contains(&g));
         m.cause = trace::attribute(tl, steal, cpu, from, to, me, &ours)
             .0
@@ -321,6 +329,7 @@ mod tests {
             steal_ms: 0,
             via: None,
             window: Some(window),
+            blocked: false,
         }
     }
 
@@ -336,6 +345,11 @@ mod tests {
             miss("ftc_control.outer", Cause::Unattributed, (300, 400)),
             // a miss of the same loop is never its own cause
             miss("plant.plant", Cause::IdleExit, (180, 280)),
+            // blocked on its input while other processes ran on its CPU
+            Miss {
+                blocked: true,
+                ..miss("sensors.sensors", Cause::OtherProcess, (120, 220))
+            },
         ];
         propagate(&mut m);
         let got: Vec<(&str, Option<&str>)> =
@@ -349,6 +363,7 @@ mod tests {
                 ("unattributed", None),
                 // the earliest root beside it that is not its own loop
                 ("flight_thread", Some("ftc_control.inner")),
+                ("host_stall", Some("plant.plant")),
             ]
         );
     }

@@ -88,6 +88,8 @@ pub struct Launch<'a> {
     pub(super) a: &'a LaunchArgs,
     pub(super) graph: Graph,
     pub(super) sched: Schedule,
+    /// What attributes the misses, from the start.
+    pub(super) watch: Option<Watch>,
     /// The services, in the graph's stop order (consumers first).
     pub(super) services: Vec<&'static str>,
     pub(super) setup: SetUp,
@@ -98,8 +100,6 @@ pub struct Launch<'a> {
     pub(super) service_args: ServiceArgs,
     pub(super) clock: FlightClock,
     pub(super) exits: Vec<Exit>,
-    /// What attributes the misses, from the start.
-    pub(super) watch: Option<Watch>,
 }
 
 /// Flies `a` and returns the launcher's exit code.
