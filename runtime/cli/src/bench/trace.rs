@@ -74,7 +74,8 @@ pub struct Tracer {
 }
 
 /// Every CPU's steal time, sampled every 10 ms by a thread at normal
-/// priority: what tells a host stall.
+/// priority: what tells a host stall. Only the samples around a change are
+/// kept, so that a long flight's samples stay few.
 pub struct StealSampler {
     stop: Arc<AtomicBool>,
     thread: Option<std::thread::JoinHandle<Vec<StealSample>>>,
@@ -91,14 +92,16 @@ impl StealSampler {
                 if let Some(c) = cpu {
                     let _ = hoverguard_runtime::rt::pin(c);
                 }
-                let mut v = Vec::new();
+                let (mut v, mut held) = (Vec::new(), None);
                 while !s2.load(Ordering::Relaxed) {
-                    v.push(StealSample {
+                    let s = StealSample {
                         t_ns: hoverguard_runtime::clock::monotonic_ns(),
                         steal: hoverguard_runtime::rt::steal_ticks(),
-                    });
+                    };
+                    keep(&mut v, &mut held, s);
                     std::thread::sleep(std::time::Duration::from_millis(10));
                 }
+                v.extend(held);
                 v
             })
             .ok();
@@ -112,6 +115,19 @@ impl StealSampler {
             .take()
             .and_then(|h| h.join().ok())
             .unwrap_or_default()
+    }
+}
+
+/// Adds sample `s` to `kept`: a sample whose counters equal the last kept
+/// one's is held back, and kept only if a change follows it. Between two
+/// kept samples the counters are then flat or step once, so a lookup by
+/// time ([`stolen_ns`]) reads the same values as in every sample.
+fn keep(kept: &mut Vec<StealSample>, held: &mut Option<StealSample>, s: StealSample) {
+    if kept.last().is_some_and(|k| k.steal == s.steal) {
+        *held = Some(s);
+    } else {
+        kept.extend(held.take());
+        kept.push(s);
     }
 }
 
@@ -716,22 +732,7 @@ mod tests {
     /// Thread 11 (switched in at priority `prio`) sleeps until 1000 µs;
     /// `other` runs 990..1500 on its CPU; 11 runs at 1500.
     fn behind(other: u32, prio: i32) -> Vec<Event> {
-        let at = |prev: u32, next: u32| match sw(prev, next) {
-            Kind::Switch {
-                prev_pid,
-                prev_sleeps,
-                next_pid,
-                next_comm,
-                ..
-            } => Kind::Switch {
-                prev_pid,
-                prev_sleeps,
-                next_pid,
-                next_comm,
-                next_prio: if next == 11 { prio } else { 120 },
-            },
-            k => k,
-        };
+        let at = |prev: u32, next: u32| sw_at(prev, next, if next == 11 { prio } else { 120 });
         vec![
             ev(0, 1, 0, at(0, 11)),
             ev(10, 1, 11, arm(1_000_000)),
@@ -753,12 +754,47 @@ mod tests {
     }
 
     fn sw(prev: u32, next: u32) -> Kind {
+        sw_at(prev, next, 120)
+    }
+
+    /// `next` switched in at kernel priority `prio` (below 100: real time).
+    fn sw_at(prev: u32, next: u32, prio: i32) -> Kind {
         Kind::Switch {
             prev_pid: prev,
             prev_sleeps: true,
             next_pid: next,
             next_comm: format!("t{next}"),
-            next_prio: 120,
+            next_prio: prio,
+        }
+    }
+
+    #[test]
+    fn the_steal_samples_kept_read_as_every_sample_does() {
+        // CPU 0's counter: flat, a step, flat, two steps in a row, flat
+        let counts = [3, 3, 3, 4, 4, 4, 4, 6, 7, 7, 7, 7];
+        let all: Vec<StealSample> = counts
+            .iter()
+            .enumerate()
+            .map(|(i, &c)| StealSample {
+                t_ns: i as u64 * 10_000_000,
+                steal: vec![c],
+            })
+            .collect();
+        let (mut kept, mut held) = (Vec::new(), None);
+        for s in all.iter().cloned() {
+            keep(&mut kept, &mut held, s);
+        }
+        kept.extend(held);
+        assert!(kept.len() < all.len(), "{} of {}", kept.len(), all.len());
+        for from in (0..120).step_by(5) {
+            for to in (from..130).step_by(5) {
+                let (a, b) = (from * 1_000_000, to * 1_000_000);
+                assert_eq!(
+                    stolen_ns(&kept, 0, a, b),
+                    stolen_ns(&all, 0, a, b),
+                    "{from}..{to} ms"
+                );
+            }
         }
     }
 

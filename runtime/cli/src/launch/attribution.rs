@@ -17,10 +17,11 @@ use hoverguard_services::process::host::ServiceTiming;
 use serde::Serialize;
 use std::collections::{BTreeMap, HashSet};
 
-/// What watches a flight for the attribution: a tracer, or a steal sampler.
-pub struct Watch {
-    tracer: Option<Tracer>,
-    steal: Option<StealSampler>,
+/// What watches a flight for the attribution: a tracer (which samples the
+/// steal time too), or a steal sampler alone.
+pub enum Watch {
+    Trace(Tracer),
+    Steal(StealSampler),
 }
 
 /// One deadline miss and its cause.
@@ -173,10 +174,7 @@ impl Watch {
     /// Starts watching; `trace` asks for the tracepoints (root and tracefs).
     pub fn start(trace: bool, duration_s: f64) -> Result<Self> {
         if !trace {
-            return Ok(Self {
-                tracer: None,
-                steal: Some(StealSampler::start(None)),
-            });
+            return Ok(Self::Steal(StealSampler::start(None)));
         }
         if let Some(why) = trace::unavailable() {
             return Err(Usage(format!("--trace: {why}")).into());
@@ -185,29 +183,20 @@ impl Watch {
         let kb = ((duration_s + 3.0) as u64 * 1024).clamp(8192, 98304);
         // a tracefs that this user may not write to is refused as input
         let tracer = Tracer::start("launch", kb).map_err(|e| Usage(format!("--trace: {e:#}")))?;
-        Ok(Self {
-            tracer: Some(tracer),
-            steal: None,
-        })
+        Ok(Self::Trace(tracer))
     }
 
     /// Stops watching and attributes every miss of `timing`.
     pub fn finish(self, flight: &Flown, timing: &[ServiceTiming]) -> Result<Attribution> {
-        let (events, steal, lost, method) = match (self.tracer, self.steal) {
-            (Some(t), _) => {
-                let (e, s, lost) = t.finish()?;
-                (e, s, lost, "trace")
-            }
-            (None, s) => (
-                Vec::new(),
-                s.map(StealSampler::finish).unwrap_or_default(),
-                false,
-                "steal time",
-            ),
-        };
         let pids: HashSet<u32> = timing.iter().map(|t| t.pid).collect();
-        let tl = (method == "trace")
-            .then(|| Timeline::build(&events, &|_, tgid| tgid.is_some_and(|t| pids.contains(&t))));
+        let (tl, steal, lost, method) = match self {
+            Self::Trace(t) => {
+                let (events, steal, lost) = t.finish()?;
+                let ours = |_, tgid: Option<u32>| tgid.is_some_and(|t| pids.contains(&t));
+                (Some(Timeline::build(&events, &ours)), steal, lost, "trace")
+            }
+            Self::Steal(s) => (None, s.finish(), false, "steal time"),
+        };
         let mut a = Attribution {
             method,
             misses: Vec::new(),
