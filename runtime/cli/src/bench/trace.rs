@@ -320,6 +320,8 @@ pub struct Wake {
     pub comm: String,
     pub cpu: usize,
     pub expires_ns: u64,
+    /// When the thread armed the timer: the end of its job before.
+    pub armed_ns: u64,
     /// When the timer's interrupt ran its callback.
     pub expired_ns: Option<u64>,
     pub running_ns: u64,
@@ -378,7 +380,7 @@ impl Timeline {
         let mut current: Vec<Option<(u64, u32, i32)>> = vec![None; ncpu];
         let mut irq_open: Vec<Option<u64>> = vec![None; ncpu];
         let mut tgid_of = HashMap::new();
-        let mut pending: HashMap<u32, (String, u64, Option<u64>)> = HashMap::new();
+        let mut pending: HashMap<u32, (String, u64, Option<u64>, u64)> = HashMap::new();
         let mut by_timer: HashMap<String, u32> = HashMap::new();
         let mut wakes = Vec::new();
         let mut woken: HashMap<u32, (u64, u32)> = HashMap::new();
@@ -415,7 +417,7 @@ impl Timeline {
                         .or_insert_with(|| next_comm.clone());
                     let by_input = woken.remove(next_pid);
                     let mut timed = false;
-                    if let Some((timer, exp, expired)) = pending.remove(next_pid) {
+                    if let Some((timer, exp, expired, armed)) = pending.remove(next_pid) {
                         by_timer.remove(&timer);
                         if e.ts_ns >= exp {
                             timed = true;
@@ -424,6 +426,7 @@ impl Timeline {
                                 comm: next_comm.clone(),
                                 cpu: e.cpu,
                                 expires_ns: exp,
+                                armed_ns: armed,
                                 expired_ns: expired,
                                 running_ns: e.ts_ns,
                             });
@@ -447,7 +450,7 @@ impl Timeline {
                     woken.entry(*pid).or_insert((e.ts_ns, e.pid));
                 }
                 Kind::TimerStart { timer, expires_ns } if want(e.pid, e.tgid) => {
-                    pending.insert(e.pid, (timer.clone(), *expires_ns, None));
+                    pending.insert(e.pid, (timer.clone(), *expires_ns, None, e.ts_ns));
                     by_timer.insert(timer.clone(), e.pid);
                 }
                 Kind::TimerExpire { timer, now_ns } => {

@@ -3,8 +3,9 @@
 //! from the steal time alone, which can tell a host stall and nothing else.
 //! A miss the rule gives to the host is the host's in the budget's verdict.
 //!
-//! A job that waited for an input (released on time and run for less than
-//! half its window, or its CPU idle, or untraced and nothing found) and
+//! A job that waited for an input (released on time, or still in the last
+//! job, and run for less than half its window; or its CPU idle; or
+//! untraced and nothing found) and
 //! missed while a producer's job missed in an overlapping window has that
 //! miss's cause, `via` its loop: under `wait` a late truth makes every
 //! consumer of the tick late, whatever its own CPU did meanwhile.
@@ -45,7 +46,12 @@ pub struct Miss {
     /// [release, deadline] in CLOCK_MONOTONIC ns.
     #[serde(skip)]
     window: Option<(u64, u64)>,
-    /// Traced: released on time, and its thread ran less than half the window.
+    /// Traced: when its job ended (its thread's next sleep), past the
+    /// deadline for a job that overran several releases.
+    #[serde(skip)]
+    ended_ns: Option<u64>,
+    /// Traced: released on time (or still in its last job), and its thread
+    /// ran less than half the window.
     #[serde(skip)]
     blocked: bool,
 }
@@ -56,12 +62,16 @@ fn waited(m: &Miss) -> bool {
 }
 
 /// Gives each miss that waited the cause of the earliest miss with a cause
-/// of its own in an overlapping window of another loop.
+/// of its own in an overlapping window of another loop (that miss's window
+/// running on to the end of its job).
 fn propagate(misses: &mut [Miss]) {
     let roots: Vec<(u64, u64, &'static str, String)> = misses
         .iter()
         .filter(|m| !waited(m))
-        .filter_map(|m| m.window.map(|(a, b)| (a, b, m.cause, m.looped.clone())))
+        .filter_map(|m| {
+            let (a, b) = m.window?;
+            Some((a, b.max(m.ended_ns.unwrap_or(0)), m.cause, m.looped.clone()))
+        })
         .collect();
     for m in misses.iter_mut().filter(|m| waited(m)) {
         let Some((a, b)) = m.window else { continue };
@@ -273,6 +283,7 @@ impl<'a> Flown<'a> {
             steal_ms: 0,
             via: None,
             window: self.window(name, tick),
+            ended_ns: None,
             blocked: false,
         };
         let (Some((from, to)), Some(cpu)) = (m.window, cpu) else {
@@ -285,16 +296,24 @@ impl<'a> Flown<'a> {
             }
             return m;
         };
-        // the loop's own thread: the wake of this release, by its name
-        let wake = tl
+        // the loop's own thread, by its name; the wake of this release, if
+        // it slept until it (a job still waiting from the last has none)
+        let mine = |w: &&trace::Wake| w.comm == name && tl.tgid(w.pid) == Some(t.pid);
+        let wake = tl.wakes.iter().filter(mine).find(|w| w.expires_ns == from);
+        let me = wake
+            .or_else(|| tl.wakes.iter().find(mine))
+            .map_or(0, |w| w.pid);
+        m.lateness_ns = wake.map(|w| w.lateness_ns());
+        m.ended_ns = tl
             .wakes
             .iter()
-            .find(|w| w.comm == name && w.expires_ns == from && tl.tgid(w.pid) == Some(t.pid));
-        m.lateness_ns = wake.map(|w| w.lateness_ns());
-        let me = wake.map_or(0, |w| w.pid);
-        m.blocked = wake.is_some_and(|w| {
-            w.lateness_ns() < TAIL_NS && 2 * tl.ran(cpu, from, to, me) < to - from
-        });
+            .filter(mine)
+            .find(|w| w.armed_ns > from)
+            .map(|w| w.armed_ns);
+        // on time (or still waiting) and hardly run: it waited on an input
+        m.blocked = me != 0
+            && wake.is_none_or(|w| w.lateness_ns() < TAIL_NS)
+            && 2 * tl.ran(cpu, from, to, me) < to - from;
         let ours = |pid: u32| tl.tgid(pid).is_some_and(|g| pids.contains(&g));
         m.cause = trace::attribute(tl, steal, cpu, from, to, me, &ours)
             .0
@@ -318,8 +337,30 @@ mod tests {
             steal_ms: 0,
             via: None,
             window: Some(window),
+            ended_ns: None,
             blocked: false,
         }
+    }
+
+    #[test]
+    fn a_job_that_overran_is_the_cause_of_misses_to_its_end() {
+        // the inner loop's job of release 100 ran to 300 (a hog's doing):
+        // the plant, waiting for its thrust at 250, missed by it
+        let mut m = vec![
+            Miss {
+                ended_ns: Some(300),
+                ..miss("ftc_control.inner", Cause::OtherProcess, (100, 110))
+            },
+            miss("plant.plant", Cause::IdleExit, (250, 260)),
+            // after that job's end: nothing beside it
+            miss("sensors.sensors", Cause::IdleExit, (310, 320)),
+        ];
+        propagate(&mut m);
+        assert_eq!(
+            (m[1].cause, m[1].via.as_deref()),
+            ("other_process", Some("ftc_control.inner"))
+        );
+        assert_eq!((m[2].cause, m[2].via.as_deref()), ("idle_exit", None));
     }
 
     #[test]
