@@ -654,7 +654,34 @@ fn tracked_from_pixels_as_six_processes_flies_the_lockstep_trace_and_reads_frame
             "{r:?}"
         );
     }
+    no_page_faults_once_flying(&d.join("run"));
     assert_eq!(launched, run("sim", "sim").0);
+}
+
+/// Every loop of a process that locked its memory faults no page in from
+/// its first release on: its heap and its segments were mapped and locked
+/// before the epoch. Where the lock was refused (a small RLIMIT_MEMLOCK)
+/// there is nothing to hold it to, and the refusal must be the reason.
+fn no_page_faults_once_flying(run: &Path) {
+    let text = std::fs::read_to_string(run.join("summary.json")).unwrap();
+    let s: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let services = s["timing"].as_array().expect("timing per service");
+    assert!(services.len() >= 6, "{services:?}");
+    for t in services {
+        let loops = t["loops"].as_array().expect("loops");
+        assert!(!loops.is_empty(), "{t}");
+        if t["mlockall"] != true {
+            assert!(
+                !hoverguard_runtime::rt::MemlockLimit::current().covers(1 << 30),
+                "{} ran unlocked under a memlock limit that covers it",
+                t["service"]
+            );
+            continue;
+        }
+        for l in loops {
+            assert_eq!(l["page_faults"], 0, "{}.{}", t["service"], l["name"]);
+        }
+    }
 }
 
 /// A 16-bit gray PNG's samples.

@@ -227,7 +227,15 @@ pub fn lock_memory_for_run(fp: &Footprint) -> Result<(), Refusal> {
             limit,
         });
     }
-    if let Err(e) = mlockall(MlockAllFlags::CURRENT) {
+    lock_current_pages()
+}
+
+/// Faults in and locks every page mapped now, and keeps later mappings
+/// locked as their pages are touched: after [`lock_memory_for_run`], again
+/// once the ports have connected, for the segments mapped since.
+pub fn lock_current_pages() -> Result<(), Refusal> {
+    // FUTURE kept throughout: a mapping another thread makes meanwhile is locked
+    if let Err(e) = mlockall(MlockAllFlags::CURRENT | MlockAllFlags::FUTURE) {
         return Err(Refusal::MemoryLock {
             reason: e.to_string(),
         });
@@ -246,7 +254,7 @@ pub fn lock_memory_for_run(fp: &Footprint) -> Result<(), Refusal> {
         })
 }
 
-pub use crate::sys::single_malloc_arena;
+pub use crate::sys::{grow_heap, single_malloc_arena};
 
 /// Puts the calling thread under SCHED_FIFO at `priority`.
 pub fn set_fifo(priority: i32) -> Result<(), Refusal> {

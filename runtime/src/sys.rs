@@ -129,6 +129,19 @@ pub fn single_malloc_arena() {
     }
 }
 
+/// Grows the malloc heap by at least `bytes` and leaves it free: under
+/// [`single_malloc_arena`] the heap is never trimmed, so a later
+/// `mlockall(MCL_CURRENT)` faults these pages in and the blocks a job makes
+/// come from them. Taken in 1 MiB blocks, under the mmap threshold, so that
+/// each comes from the heap and not from a mapping of its own.
+pub fn grow_heap(bytes: usize) {
+    const BLOCK: usize = 1 << 20;
+    let blocks: Vec<Vec<u8>> = (0..bytes.div_ceil(BLOCK))
+        .map(|_| std::hint::black_box(Vec::with_capacity(BLOCK)))
+        .collect();
+    drop(std::hint::black_box(blocks));
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

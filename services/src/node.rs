@@ -96,6 +96,13 @@ pub trait Node: Send + Sized + 'static {
         0
     }
 
+    /// The most heap its steps hold at once beyond what [`Node::new`] made
+    /// (a tracker's pyramids): the process grows its heap by this before
+    /// the memory lock, so that no step faults a page in. 0 for most nodes.
+    fn heap_bytes(&self) -> usize {
+        0
+    }
+
     /// The most bytes of state beyond [`Node::State`]'s fixed size: a
     /// tracker's map and the frames it tracks from. 0 for most nodes.
     const BULK_STATE_BYTES: usize = 0;
@@ -422,6 +429,8 @@ pub trait Ports: 'static {
     ) -> Result<(), ProcessError>;
     /// Delivers history to subscribers that connected since the last send.
     fn refresh(p: &Self::OutPorts);
+    /// Connects each input to the publishers that came since its last receive.
+    fn connect_in(p: &Self::InPorts);
     fn in_refs(p: &Self::InPorts) -> Self::Refs<'_>;
     fn loan(p: &mut Self::OutPorts) -> Result<Self::Loans, TransportError>;
     fn loan_muts(l: &mut Self::Loans) -> Self::Muts<'_>;
@@ -506,6 +515,9 @@ macro_rules! ports {
                 Ok(())
             }
             fn refresh(_p: &Self::OutPorts) {
+                $(_p.$i.update_connections();)*
+            }
+            fn connect_in(_p: &Self::InPorts) {
                 $(_p.$i.update_connections();)*
             }
             #[allow(clippy::unused_unit)]

@@ -106,6 +106,7 @@ impl<T: Sample> Publisher<T> {
     /// samples it must redo while nothing is being sent.
     pub fn update_connections(&self) {
         let _ = self.publisher.update_connections();
+        let _ = self.notifier.update_connections();
     }
 
     pub fn stream(&self) -> &'static str {

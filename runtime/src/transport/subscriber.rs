@@ -6,6 +6,7 @@ use crate::hist::LatencyHist;
 use hoverguard_schemas::Sample;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber as IoxSubscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use rustix::event::{PollFd, PollFlags, Timespec};
 use rustix::io::Errno;
@@ -107,6 +108,12 @@ impl<T: Sample> Subscriber<T> {
     /// The sample in use: the last one received, borrowed.
     pub fn current(&self) -> &T {
         self.last.as_ref().map_or(&self.fallback, |s| s.payload())
+    }
+
+    /// Connects to the publishers that came since the last receive, so that
+    /// the first receive maps no segment (done before the epoch).
+    pub fn update_connections(&self) {
+        let _ = self.subscriber.update_connections();
     }
 
     /// The next sample in the queue, unchecked.

@@ -47,6 +47,10 @@ impl Node for CameraNode {
         })
     }
 
+    fn heap_bytes(&self) -> usize {
+        crate::vision::render::scratch_bytes(&self.cam)
+    }
+
     fn step(&mut self, ctx: &TickCtx<'_>, (x,): (&PlantTruth,), (f,): (&mut CameraFrame,)) {
         let k = ctx.tick;
         let lost = vision_input(&mut self.faults, k, x).lost;

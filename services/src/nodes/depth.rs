@@ -50,6 +50,11 @@ impl Node for DepthNode {
         })
     }
 
+    /// The depth image, twice: a new height's is made before the old one goes.
+    fn heap_bytes(&self) -> usize {
+        2 * (self.cam.width * self.cam.height) as usize * size_of::<f32>()
+    }
+
     fn initial(&self, (d,): (&mut hoverguard_schemas::DepthImage,)) {
         // tick 0's image pairs with no frame yet: no depth
         d.capture_tick = 0;

@@ -80,6 +80,11 @@ impl Node for TrackedSlamNode {
         })
     }
 
+    /// The odometry's, and the frame kept until the first map.
+    fn heap_bytes(&self) -> usize {
+        self.odo.heap_bytes() + self.pixels()
+    }
+
     fn initial(&self, (p,): (&mut VisionPose,)) {
         publish(&self.pose, p);
     }

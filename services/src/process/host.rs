@@ -8,7 +8,7 @@ use crate::ftc_control::Law;
 use crate::rng::RngKind;
 use crate::scenario::{OnTimeout, Scenario};
 use clap::{Parser, ValueEnum};
-use hoverguard_runtime::clock::monotonic_ns;
+use hoverguard_runtime::clock::{monotonic_ns, sleep_until};
 use hoverguard_runtime::handoff::{tick_cell_of, CellReader, CellWriter};
 use hoverguard_runtime::hist::{HistSummary, LatencyHist};
 use hoverguard_runtime::periodic::{LoopReport, Periodic, Release};
@@ -138,6 +138,8 @@ pub struct Host {
     pub space: RunSpace,
     /// Loops not yet set up; the memory lock waits for all of them.
     pub(crate) loops_pending: AtomicUsize,
+    /// The heap the nodes set up so far will hold ([`Node::heap_bytes`]).
+    pub(crate) heap_bytes: AtomicUsize,
     pub(crate) timing: Mutex<ServiceTiming>,
     /// In-process handoffs between this service's nodes, taken by their ports.
     pub(crate) cells: Cells,
@@ -148,6 +150,14 @@ pub struct Host {
 }
 
 type LateLock = std::thread::JoinHandle<(Result<(), rt::Refusal>, u64)>;
+
+/// How long before the epoch a loop connects its ports: after every
+/// process of a launch has set up (their `ready` lines), before any release.
+const CONNECT_LEAD_NS: u64 = 20_000_000;
+
+/// Heap grown for any process before its memory lock, beyond what its nodes
+/// declare: the small blocks of first steps (formatting, a queue's growth).
+const HEAP_FLOOR_BYTES: usize = 1 << 20;
 
 /// Timing of one consumer of one stream.
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
@@ -254,16 +264,6 @@ impl Host {
         mut job: impl FnMut(&Release, &mut Progress) -> Result<(), ProcessError>,
     ) -> Result<(), ProcessError> {
         let mut p = self.periodic(loop_name);
-        self.loop_ready()?;
-        if self.incarnation == 0 {
-            // the start-up lead left: what `timing.startup_ms` could lose
-            let spare_ns = self.epoch_ns as i64 - monotonic_ns() as i64;
-            eprintln!(
-                "{}.{loop_name}: ready {:.1} ms before the epoch",
-                self.service,
-                spare_ns as f64 / 1e6
-            );
-        }
         if self.incarnation > 0 {
             let first = match self.scenario.timing.on_timeout {
                 OnTimeout::Wait => {
@@ -301,12 +301,48 @@ impl Host {
         result
     }
 
-    /// Marks one loop set up; the last one decides the memory lock, since only
-    /// then is the process's whole footprint mapped.
-    fn loop_ready(&self) -> Result<(), ProcessError> {
+    /// Marks loop `loop_name` set up, its node's steps to hold `heap_bytes`
+    /// of heap ([`crate::node::Node::heap_bytes`]); the last loop of the
+    /// process takes the memory lock. A launch's first incarnation then
+    /// waits until just before the epoch, when every process has set up,
+    /// and returns true: the caller connects its ports and calls
+    /// [`Host::connected`], since iceoryx2 connects a port on its first use,
+    /// which would map segments in the first job.
+    pub fn loop_ready(&self, loop_name: &str, heap_bytes: usize) -> Result<bool, ProcessError> {
+        self.heap_bytes.fetch_add(heap_bytes, Ordering::AcqRel);
+        self.lock_when_all_ready()?;
+        if self.incarnation > 0 {
+            return Ok(false);
+        }
+        // the start-up lead left: what `timing.startup_ms` could lose
+        let spare_ns = self.epoch_ns as i64 - monotonic_ns() as i64;
+        eprintln!(
+            "{}.{loop_name}: ready {:.1} ms before the epoch",
+            self.service,
+            spare_ns as f64 / 1e6
+        );
+        sleep_until(self.epoch_ns.saturating_sub(CONNECT_LEAD_NS));
+        Ok(true)
+    }
+
+    /// A loop's ports are connected: its progress beat's too, and the
+    /// segments they mapped are faulted in and locked.
+    pub fn connected(&self, progress: &Progress) {
+        progress.update_connections();
+        if self.timing.lock().expect("timing lock").mlockall {
+            // locked once already: a refusal now leaves that lock as it was
+            let _ = rt::lock_current_pages();
+        }
+    }
+
+    /// Counts one loop set up; the last one decides the memory lock, since
+    /// only then is the process's whole footprint mapped.
+    fn lock_when_all_ready(&self) -> Result<(), ProcessError> {
         if self.loops_pending.fetch_sub(1, Ordering::AcqRel) != 1 || self.rt == RtMode::Off {
             return Ok(());
         }
+        // the heap its steps will hold, mapped now: the lock faults it in
+        rt::grow_heap(self.heap_bytes.load(Ordering::Acquire) + HEAP_FLOOR_BYTES);
         let fp = rt::Footprint::now(&self.space.shm_prefix());
         self.timing.lock().expect("timing lock").footprint = fp;
         if self.incarnation > 0 {
@@ -574,6 +610,10 @@ impl Progress {
         let _ = self.send(1);
         self.publisher.update_connections();
         true
+    }
+
+    pub fn update_connections(&self) {
+        self.publisher.update_connections();
     }
 }
 

@@ -110,6 +110,7 @@ fn load(
         scenario,
         space,
         loops_pending: AtomicUsize::new(loops),
+        heap_bytes: AtomicUsize::new(0),
         late_lock: Mutex::new(None),
         record: None,
         timing: Mutex::new(ServiceTiming {

@@ -175,6 +175,13 @@ fn missed(
 }
 
 impl<T: Sample> InPort<T> {
+    /// Connects to its publishers now (shared memory only).
+    pub fn update_connections(&self) {
+        if let Src::Shm(sub) = &self.src {
+            sub.update_connections();
+        }
+    }
+
     /// Waits for the sample in force at tick `k`; `between` runs between
     /// waits (heartbeat, connection updates) and returns true to stop.
     pub fn wait(

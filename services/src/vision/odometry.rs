@@ -368,6 +368,21 @@ impl Odometry {
         (self.cam.width * self.cam.height) as usize
     }
 
+    /// The most heap a step holds at once: four pyramids (the keyframe's,
+    /// the last frame's, this frame's and its copy for a new keyframe) and
+    /// the map's points four times over (map, keyframe, tracked, kept),
+    /// with a quarter more for the allocator's gaps.
+    pub fn heap_bytes(&self) -> usize {
+        let (mut w, mut h) = (self.cam.width as usize, self.cam.height as usize);
+        let mut pyramid = 0;
+        for _ in 0..self.cfg.pyramid_levels.max(1) {
+            pyramid += w * h * size_of::<f32>();
+            (w, h) = (w / 2, h / 2);
+        }
+        let points = self.cfg.max_points * size_of::<MapPoint>();
+        (4 * pyramid + 4 * points) * 5 / 4
+    }
+
     /// Writes the whole state (the map, the last frame and the keyframe's
     /// pixels, the poses, the generator and the counts) into `out`, at
     /// least [`snapshot_bytes`] long for this camera; returns the bytes used.

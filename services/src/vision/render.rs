@@ -237,6 +237,12 @@ struct Rows<'a> {
     fine: Layer,
 }
 
+/// The heap a frame's render holds: [`Rows`]' ten f64 columns, four tiles
+/// and a flag per pixel column.
+pub fn scratch_bytes(cfg: &CameraConfig) -> usize {
+    cfg.width as usize * (10 * size_of::<f64>() + size_of::<[f64; 4]>() + size_of::<bool>())
+}
+
 impl<'a> Rows<'a> {
     fn new(cfg: &CameraConfig, pose: &'a CameraPose, tex: &'a TextureConfig) -> Self {
         let w = cfg.width as usize;
