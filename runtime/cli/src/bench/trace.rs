@@ -546,6 +546,36 @@ impl Timeline {
     pub fn covers(&self, from: u64, to: u64) -> bool {
         from >= self.first_ns && to <= self.last_ns
     }
+
+    /// The threads that ran longest on `cpu` within [from, to] (a
+    /// microsecond or more; idle time is no thread's), at most `n`, longest
+    /// first: the evidence behind a cause.
+    pub fn busiest(&self, cpu: usize, from: u64, to: u64, n: usize) -> Vec<Ran> {
+        let mut v: Vec<Ran> = self
+            .split(cpu, from, to, 0)
+            .tasks
+            .into_iter()
+            .filter(|&(_, ns)| ns >= 1000)
+            .map(|(pid, ns)| Ran {
+                comm: self.comm(pid).unwrap_or("?").to_string(),
+                pid,
+                real_time: self.real_time(pid),
+                ran_us: ns / 1000,
+            })
+            .collect();
+        v.sort_by(|a, b| b.ran_us.cmp(&a.ran_us).then(a.pid.cmp(&b.pid)));
+        v.truncate(n);
+        v
+    }
+}
+
+/// A thread that ran in an interval: its name, pid, class and time.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+pub struct Ran {
+    pub comm: String,
+    pub pid: u32,
+    pub real_time: bool,
+    pub ran_us: u64,
 }
 
 /// What a CPU did in an interval [ns].
@@ -902,5 +932,10 @@ mod tests {
         let w = &tl.wakes[0];
         let (c, _) = attribute(&tl, &[], w.cpu, w.expires_ns, w.running_ns, w.pid, &ours);
         assert_eq!(c, Cause::OtherProcess);
+        // the evidence: who ran in the window, longest first
+        let ran = tl.busiest(1, 900_000, 1_500_000, 4);
+        let ran: Vec<(u32, u64, bool)> =
+            ran.iter().map(|r| (r.pid, r.ran_us, r.real_time)).collect();
+        assert_eq!(ran, [(31, 510, false)]);
     }
 }

@@ -43,6 +43,10 @@ pub struct Miss {
     /// The loop whose miss this one waited on, when it has that miss's cause.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub via: Option<String>,
+    /// Traced: the threads that ran longest on its CPU in its window, so
+    /// that a cause can be checked and named.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub ran: Vec<trace::Ran>,
     /// [release, deadline] in CLOCK_MONOTONIC ns.
     #[serde(skip)]
     window: Option<(u64, u64)>,
@@ -198,7 +202,9 @@ impl Watch {
 
     /// Stops watching and attributes every miss of `timing`.
     pub fn finish(self, flight: &Flown, timing: &[ServiceTiming]) -> Result<Attribution> {
-        let pids: HashSet<u32> = timing.iter().map(|t| t.pid).collect();
+        // the flight's services and the launcher, which receives every sample
+        let mut pids: HashSet<u32> = timing.iter().map(|t| t.pid).collect();
+        pids.insert(std::process::id());
         let (tl, steal, lost, method) = match self {
             Self::Trace(t) => {
                 let (events, steal, lost) = t.finish()?;
@@ -282,6 +288,7 @@ impl<'a> Flown<'a> {
             lateness_ns: None,
             steal_ms: 0,
             via: None,
+            ran: Vec::new(),
             window: self.window(name, tick),
             ended_ns: None,
             blocked: false,
@@ -318,6 +325,7 @@ impl<'a> Flown<'a> {
         m.cause = trace::attribute(tl, steal, cpu, from, to, me, &ours)
             .0
             .name();
+        m.ran = tl.busiest(cpu, from, to, 4);
         m
     }
 }
@@ -336,6 +344,7 @@ mod tests {
             lateness_ns: None,
             steal_ms: 0,
             via: None,
+            ran: Vec::new(),
             window: Some(window),
             ended_ns: None,
             blocked: false,
