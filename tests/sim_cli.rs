@@ -311,10 +311,9 @@ fn set_paths(v: &toml::Value, prefix: &str, out: &mut Vec<String>) {
     }
 }
 
-/// Random values of every type to every `--set` path: the answer is a
-/// flight (exit 0) or a named refusal (exit 2), never a panic, an abort or
-/// a hang. Bounded in time (HOVERGUARD_FUZZ_S, 45 s on two workers, as
-/// many cases as 90 s on one); the cases are seeded.
+/// Values of every type to every `--set` path, each pair once: the answer
+/// is a flight (exit 0) or a named refusal (exit 2), never a panic, an
+/// abort or a hang. Two workers (both cores) take the cases in order.
 #[test]
 fn fuzz_every_set_path_exits_0_or_2() {
     use std::time::{Duration, Instant};
@@ -361,39 +360,15 @@ fn fuzz_every_set_path_exits_0_or_2() {
         "[[0.0, 1.0]]",
         "{}",
     ];
-    let budget = Duration::from_secs(
-        std::env::var("HOVERGUARD_FUZZ_S")
-            .ok()
-            .and_then(|s| s.parse().ok())
-            .unwrap_or(45),
-    );
     let dir = tmp("fuzz");
-    let t0 = Instant::now();
-    // the cases in their seeded order, taken by two workers (both cores)
-    struct Draw {
-        rng: hoverguard_services::rng::XorShift64,
-        i: usize,
-    }
-    let draw = std::sync::Mutex::new(Draw {
-        rng: hoverguard_services::rng::XorShift64(0x9e37_79b9_7f4a_7c15),
-        i: 0,
-    });
+    let all: Vec<String> = paths
+        .iter()
+        .flat_map(|p| VALUES.iter().map(move |v| format!("{p}={v}")))
+        .collect();
+    let taken = std::sync::atomic::AtomicUsize::new(0);
     let next_case = || -> Option<String> {
-        if t0.elapsed() >= budget {
-            return None;
-        }
-        let mut d = draw.lock().unwrap();
-        let i = d.i;
-        let mut next = |n: usize| (d.rng.next_u64() % n as u64) as usize;
-        // every path once with a random value, then random pairs until the budget
-        let p = if i < paths.len() {
-            paths[i].clone()
-        } else {
-            paths[next(paths.len())].clone()
-        };
-        let v = VALUES[next(VALUES.len())];
-        d.i += 1;
-        Some(format!("{p}={v}"))
+        let i = taken.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        all.get(i).cloned()
     };
     let one = |kv: &str, out: &Path| -> bool {
         let mut child = Command::new(env!("CARGO_BIN_EXE_runtime"))
@@ -456,9 +431,10 @@ fn fuzz_every_set_path_exits_0_or_2() {
         "fuzz: {cases} cases over {} paths, {flown} flew",
         paths.len()
     );
-    assert!(
-        cases >= paths.len(),
-        "every path was tried once ({cases} cases)"
+    assert_eq!(
+        cases,
+        paths.len() * VALUES.len(),
+        "every path was tried with every value"
     );
 }
 

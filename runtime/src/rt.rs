@@ -170,6 +170,48 @@ pub fn rtprio_limit() -> Option<u64> {
     getrlimit(Resource::Rtprio).current
 }
 
+/// The process's mappings now: (start, end, path) of each line of
+/// /proc/self/maps (an empty path for anonymous memory).
+fn maps() -> Vec<(u64, u64, String)> {
+    let Ok(text) = std::fs::read_to_string("/proc/self/maps") else {
+        return Vec::new();
+    };
+    text.lines()
+        .filter_map(|l| {
+            let mut it = l.split_whitespace();
+            let (a, b) = it.next()?.split_once('-')?;
+            let (a, b) = (
+                u64::from_str_radix(a, 16).ok()?,
+                u64::from_str_radix(b, 16).ok()?,
+            );
+            Some((a, b, it.nth(4).unwrap_or("").to_string()))
+        })
+        .collect()
+}
+
+/// The address ranges mapped now, to tell later mappings by.
+pub fn mapped_ranges() -> Vec<(u64, u64)> {
+    maps().into_iter().map(|(a, b, _)| (a, b)).collect()
+}
+
+/// Faults in and locks the ranges mapped since `before` ([`mapped_ranges`]):
+/// what a port's first connection maps after the memory lock, whose later
+/// mappings lock only as their pages are touched. Only those ranges, not
+/// every mapping again (`mlockall(MCL_CURRENT)` walks the whole process,
+/// milliseconds for the tracker's). Returns the bytes locked.
+pub fn lock_mapped_since(before: &[(u64, u64)]) -> u64 {
+    let old: std::collections::HashSet<(u64, u64)> = before.iter().copied().collect();
+    let mut locked = 0;
+    for (a, b) in mapped_ranges().into_iter().filter(|r| !old.contains(r)) {
+        // SAFETY: mlock only faults in and pins pages of a live mapping; a
+        // range unmapped meanwhile is an error (ENOMEM), not undefined.
+        if unsafe { rustix::mm::mlock(a as *mut _, (b - a) as usize) }.is_ok() {
+            locked += b - a;
+        }
+    }
+    locked
+}
+
 /// What the process maps now: all of it, and the part that is shared memory
 /// whose name starts with `shm_prefix`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -181,22 +223,11 @@ pub struct Footprint {
 impl Footprint {
     pub fn now(shm_prefix: &str) -> Self {
         let mut f = Footprint::default();
-        let Ok(maps) = std::fs::read_to_string("/proc/self/maps") else {
-            return f;
-        };
         let shm = format!("/dev/shm/{shm_prefix}");
-        for l in maps.lines() {
-            let mut it = l.split_whitespace();
-            let Some((a, b)) = it.next().and_then(|r| r.split_once('-')) else {
-                continue;
-            };
-            let (Ok(a), Ok(b)) = (u64::from_str_radix(a, 16), u64::from_str_radix(b, 16)) else {
-                continue;
-            };
-            let size = b.saturating_sub(a);
-            f.mapped_bytes += size;
-            if it.nth(4).is_some_and(|path| path.starts_with(&shm)) {
-                f.shm_bytes += size;
+        for (a, b, path) in maps() {
+            f.mapped_bytes += b.saturating_sub(a);
+            if path.starts_with(&shm) {
+                f.shm_bytes += b.saturating_sub(a);
             }
         }
         f
@@ -227,15 +258,7 @@ pub fn lock_memory_for_run(fp: &Footprint) -> Result<(), Refusal> {
             limit,
         });
     }
-    lock_current_pages()
-}
-
-/// Faults in and locks every page mapped now, and keeps later mappings
-/// locked as their pages are touched: after [`lock_memory_for_run`], again
-/// once the ports have connected, for the segments mapped since.
-pub fn lock_current_pages() -> Result<(), Refusal> {
-    // FUTURE kept throughout: a mapping another thread makes meanwhile is locked
-    if let Err(e) = mlockall(MlockAllFlags::CURRENT | MlockAllFlags::FUTURE) {
+    if let Err(e) = mlockall(MlockAllFlags::CURRENT) {
         return Err(Refusal::MemoryLock {
             reason: e.to_string(),
         });

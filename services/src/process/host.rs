@@ -152,8 +152,15 @@ pub struct Host {
 type LateLock = std::thread::JoinHandle<(Result<(), rt::Refusal>, u64)>;
 
 /// How long before the epoch a loop connects its ports: after every
-/// process of a launch has set up (their `ready` lines), before any release.
-const CONNECT_LEAD_NS: u64 = 20_000_000;
+/// process of a launch has set up (their `ready` lines, 250 ms or more
+/// before it), before any release.
+const CONNECT_LEAD_NS: u64 = 50_000_000;
+
+/// A loop between its set-up and its connections: what was mapped before
+/// them, where the memory is locked.
+pub struct Connecting {
+    before: Option<Vec<(u64, u64)>>,
+}
 
 /// Heap grown for any process before its memory lock, beyond what its nodes
 /// declare: the small blocks of first steps (formatting, a queue's growth).
@@ -305,14 +312,18 @@ impl Host {
     /// of heap ([`crate::node::Node::heap_bytes`]); the last loop of the
     /// process takes the memory lock. A launch's first incarnation then
     /// waits until just before the epoch, when every process has set up,
-    /// and returns true: the caller connects its ports and calls
-    /// [`Host::connected`], since iceoryx2 connects a port on its first use,
-    /// which would map segments in the first job.
-    pub fn loop_ready(&self, loop_name: &str, heap_bytes: usize) -> Result<bool, ProcessError> {
+    /// and returns `Some`: the caller connects its ports and hands it to
+    /// [`Host::connected`], since iceoryx2 connects a port on its first
+    /// use, which would map segments in the first job.
+    pub fn loop_ready(
+        &self,
+        loop_name: &str,
+        heap_bytes: usize,
+    ) -> Result<Option<Connecting>, ProcessError> {
         self.heap_bytes.fetch_add(heap_bytes, Ordering::AcqRel);
         self.lock_when_all_ready()?;
         if self.incarnation > 0 {
-            return Ok(false);
+            return Ok(None);
         }
         // the start-up lead left: what `timing.startup_ms` could lose
         let spare_ns = self.epoch_ns as i64 - monotonic_ns() as i64;
@@ -322,17 +333,24 @@ impl Host {
             spare_ns as f64 / 1e6
         );
         sleep_until(self.epoch_ns.saturating_sub(CONNECT_LEAD_NS));
-        Ok(true)
+        let locked = self.timing.lock().expect("timing lock").mlockall;
+        Ok(Some(Connecting {
+            before: locked.then(rt::mapped_ranges),
+        }))
     }
 
     /// A loop's ports are connected: its progress beat's too, and the
     /// segments they mapped are faulted in and locked.
-    pub fn connected(&self, progress: &Progress) {
+    pub fn connected(&self, loop_name: &str, progress: &Progress, c: Connecting) {
         progress.update_connections();
-        if self.timing.lock().expect("timing lock").mlockall {
-            // locked once already: a refusal now leaves that lock as it was
-            let _ = rt::lock_current_pages();
-        }
+        let locked = c.before.map_or(0, |b| rt::lock_mapped_since(&b));
+        let spare_ns = self.epoch_ns as i64 - monotonic_ns() as i64;
+        eprintln!(
+            "{}.{loop_name}: connected {:.1} ms before the epoch ({} KiB mapped and locked)",
+            self.service,
+            spare_ns as f64 / 1e6,
+            locked / 1024
+        );
     }
 
     /// Counts one loop set up; the last one decides the memory lock, since

@@ -297,11 +297,11 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<(), ProcessError> 
     // a leading node's round trip: its output of tick k sent → its input of k received
     let mut round_trip = LatencyHist::new();
     let mut first = true;
-    if h.loop_ready(decl.name, node.heap_bytes())? {
+    if let Some(c) = h.loop_ready(decl.name, node.heap_bytes())? {
         N::In::connect_in(&ins);
         N::Out::refresh(&outs);
         state.update_connections();
-        h.connected(&progress);
+        h.connected(decl.name, &progress, c);
     }
     let result = h.run_loop(progress, decl.name, resume, |r, progress| {
         let k = r.tick;
