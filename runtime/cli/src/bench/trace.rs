@@ -412,9 +412,10 @@ impl Timeline {
                     }
                     current[e.cpu] = Some((e.ts_ns, *next_pid, *next_prio));
                     prio_of.insert(*next_pid, *next_prio);
-                    comm_of
-                        .entry(*next_pid)
-                        .or_insert_with(|| next_comm.clone());
+                    // the last name: a new thread runs first under its parent's
+                    if comm_of.get(next_pid) != Some(next_comm) {
+                        comm_of.insert(*next_pid, next_comm.clone());
+                    }
                     let by_input = woken.remove(next_pid);
                     let mut timed = false;
                     if let Some((timer, exp, expired, armed)) = pending.remove(next_pid) {

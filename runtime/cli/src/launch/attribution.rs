@@ -10,6 +10,7 @@
 //! miss's cause, `via` its loop: under `wait` a late truth makes every
 //! consumer of the tick late, whatever its own CPU did meanwhile.
 
+use super::inject::HOG_THREAD;
 use crate::args::Usage;
 use crate::bench::trace::{self, Cause, StealSample, StealSampler, Timeline, Tracer};
 use anyhow::Result;
@@ -117,6 +118,12 @@ pub struct Tails {
     pub causes: BTreeMap<&'static str, u64>,
 }
 
+/// Whether thread `pid` is the flight's own: of a service or of the
+/// launcher, but not an injected CPU hog, which stands for another load.
+fn flight_thread(tl: &Timeline, pids: &HashSet<u32>, pid: u32) -> bool {
+    tl.tgid(pid).is_some_and(|g| pids.contains(&g)) && tl.comm(pid) != Some(HOG_THREAD)
+}
+
 /// A wake-up later than this is a tail [ns].
 pub const TAIL_NS: u64 = 1_000_000;
 
@@ -127,7 +134,7 @@ fn tails(
     pids: &HashSet<u32>,
     timing: &[ServiceTiming],
 ) -> Vec<Tails> {
-    let ours = |pid: u32| tl.tgid(pid).is_some_and(|g| pids.contains(&g));
+    let ours = |pid: u32| flight_thread(tl, pids, pid);
     let mut out = Vec::new();
     for t in timing {
         for l in &t.loops {
@@ -202,7 +209,8 @@ impl Watch {
 
     /// Stops watching and attributes every miss of `timing`.
     pub fn finish(self, flight: &Flown, timing: &[ServiceTiming]) -> Result<Attribution> {
-        // the flight's services and the launcher, which receives every sample
+        // the flight's services and the launcher, which receives every
+        // sample (its injected hogs apart: `flight_thread`)
         let mut pids: HashSet<u32> = timing.iter().map(|t| t.pid).collect();
         pids.insert(std::process::id());
         let (tl, steal, lost, method) = match self {
@@ -321,7 +329,7 @@ impl<'a> Flown<'a> {
         m.blocked = me != 0
             && wake.is_none_or(|w| w.lateness_ns() < TAIL_NS)
             && 2 * tl.ran(cpu, from, to, me) < to - from;
-        let ours = |pid: u32| tl.tgid(pid).is_some_and(|g| pids.contains(&g));
+        let ours = |pid: u32| flight_thread(tl, pids, pid);
         m.cause = trace::attribute(tl, steal, cpu, from, to, me, &ours)
             .0
             .name();

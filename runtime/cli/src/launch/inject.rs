@@ -46,6 +46,10 @@ struct Action {
     what: What,
 }
 
+/// The name of an injected hog's thread, by which a trace leaves it out
+/// of the flight's own threads.
+pub const HOG_THREAD: &str = "cpu-hog";
+
 struct Hog {
     fault: usize,
     stop: Arc<AtomicBool>,
@@ -354,7 +358,7 @@ impl Injector {
         }
     }
 
-    /// Starts a busy thread on `cpu`. Ok(None) when it runs as asked,
+    /// Starts a busy thread ([`HOG_THREAD`]) on `cpu`. Ok(None) when it runs as asked,
     /// Ok(Some(why)) when it runs under SCHED_OTHER because the FIFO priority
     /// was refused (a normal user without RLIMIT_RTPRIO).
     fn start_hog(
@@ -367,7 +371,7 @@ impl Injector {
         let s2 = stop.clone();
         let (tx, rx) = std::sync::mpsc::channel();
         let thread = std::thread::Builder::new()
-            .name("cpu-hog".into())
+            .name(HOG_THREAD.into())
             .spawn(move || {
                 let placed = rt::pin(cpu).map_err(|e| e.to_string()).map(|()| {
                     priority.and_then(|p| {
