@@ -160,11 +160,11 @@ fn assert_cases(file: &str, extra: &[&str], names: &[&str], alone: &[&str]) -> V
 
 #[test]
 fn sensor_campaign() {
-    // its results are data (every case flies under `wait`): a clock four
+    // its results are data (every case flies under `wait`): a clock eight
     // times real time, two flights at a time, flies the same flights
     let r = assert_cases(
         "sensor.toml",
-        &["--time-scale", "4", "--jobs", "2"],
+        &["--time-scale", "8", "--jobs", "2"],
         &["paper-bursts", "ramp", "negative", "garbage-nan", "spikes"],
         &[],
     );
@@ -273,15 +273,15 @@ fn a_bad_campaign_file_is_exit_2_naming_file_line_and_field() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// One chaos flight of 20 s (the caller holds `ONE_AT_A_TIME`).
-fn chaos(seed: u64, extra: &[&str], out: &Path) -> (std::process::Output, Value) {
+/// One chaos flight of `secs` (the caller holds `ONE_AT_A_TIME`).
+fn chaos(seed: u64, secs: &str, extra: &[&str], out: &Path) -> (std::process::Output, Value) {
     let o = Command::new(runtime())
         .args([
             "chaos",
             "--seed",
             &seed.to_string(),
             "--duration",
-            "20",
+            secs,
             "--out",
         ])
         .arg(out)
@@ -348,7 +348,7 @@ fn a_chaos_flight_survives_and_a_broken_one_shrinks_to_a_case_that_fails_again()
     let dir = tmp("chaos");
     // one at a time: a chaos flight's CPU hogs would reach a flight beside it
     let one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let (o, r) = chaos(3, &[], &dir.join("ok"));
+    let (o, r) = chaos(3, "20", &[], &dir.join("ok"));
     let table = String::from_utf8_lossy(&o.stdout);
     assert_eq!(
         o.status.code(),
@@ -374,8 +374,10 @@ fn a_chaos_flight_survives_and_a_broken_one_shrinks_to_a_case_that_fails_again()
     assert_eq!(r["leaked_files"].as_array().unwrap().len(), 0);
     assert_eq!(r["failures"], r["recoveries"], "{r}");
     assert!(dir.join("ok/flight/figure.png").is_file());
-    // mitigation off (a test-only flag): the same seed fails, and is shrunk
-    let (o, r) = chaos(3, &["--break-mitigation"], &dir.join("broken"));
+    // mitigation off (a test-only flag): the same seed fails, and is
+    // shrunk; its first 10 s are enough (7 faults, the first corruption
+    // acted on at 4.8 s), and the shrinking flies only up to the failure
+    let (o, r) = chaos(3, "10", &["--break-mitigation"], &dir.join("broken"));
     drop(one);
     assert_eq!(
         o.status.code(),

@@ -1104,7 +1104,7 @@ fn flew_to_its_end_detached(
 #[test]
 fn a_killed_launcher_leaves_the_flight_to_its_keeper() {
     let (alone, cwd) = Alone::in_tmp("killed-launcher");
-    let child = spawn_launch(&["--out", "run", "--duration", "8"], &cwd);
+    let child = spawn_launch(&["--out", "run", "--duration", "5"], &cwd);
     let pid = child.id();
     let (keeper, kids) = keeper_and_services(pid);
     let _flying = StopOnDrop(keeper);
@@ -1148,7 +1148,7 @@ fn a_killed_launcher_leaves_the_flight_to_its_keeper() {
         );
     }
     assert_eq!(ev.last().unwrap()["event"], "keeper_end");
-    every_loop_flew_to(&dir, 8.0);
+    every_loop_flew_to(&dir, 5.0);
 }
 
 /// A flight of `duration` s under `hold` (and `sets`) in `cwd`, whose
@@ -1217,13 +1217,13 @@ fn misses_of(summary: &Value) -> u64 {
 #[test]
 fn a_flight_whose_launcher_was_killed_is_attached_and_loses_nothing() {
     let (alone, cwd) = Alone::in_tmp("attach-wait");
-    let flight = ["--controller", "ftc1", "--duration", "20"];
+    let flight = ["--controller", "ftc1", "--duration", "14"];
     let child = spawn_launch(&[&flight[..], &["--out", "run"]].concat(), &cwd);
     let pid = child.id();
     let (keeper, _) = keeper_and_services(pid);
     let _flying = StopOnDrop(keeper);
     let epoch = Instant::now();
-    std::thread::sleep(Duration::from_millis(7000));
+    std::thread::sleep(Duration::from_millis(4000));
     signal(pid as i32, Signal::KILL);
     let _ = finish(child);
     let dir = cwd.join("run");
@@ -1231,13 +1231,13 @@ fn a_flight_whose_launcher_was_killed_is_attached_and_loses_nothing() {
     std::fs::OpenOptions::new()
         .append(true)
         .open(dir.join("trace.csv"))
-        .and_then(|mut f| std::io::Write::write_all(&mut f, b"7.03,0.98"))
+        .and_then(|mut f| std::io::Write::write_all(&mut f, b"4.03,0.98"))
         .unwrap();
     let f = flight_of(keeper);
     assert_eq!(f["attached"], false, "{f}");
     let run = f["run"].as_str().unwrap().to_string();
     // detached for at least 5 s
-    std::thread::sleep(Duration::from_millis(12_500).saturating_sub(epoch.elapsed()));
+    std::thread::sleep(Duration::from_millis(9_500).saturating_sub(epoch.elapsed()));
     let attached = spawn_attach(&run, &cwd);
     let t0 = Instant::now();
     while flight_of(keeper)["attached"] != true && t0.elapsed() < Duration::from_secs(5) {
@@ -1294,6 +1294,7 @@ fn a_flight_whose_launcher_was_killed_is_attached_and_loses_nothing() {
         .filter(|e| e["event"] == "alarm")
         .map(|e| e["tick"].clone())
         .collect();
+    assert!(!alarms.is_empty(), "the flight's faults raise alarms");
     let mut once = alarms.clone();
     once.dedup();
     assert_eq!(alarms, once, "every alarm logged once");
@@ -2364,7 +2365,7 @@ fn nothing_lost_a_launcher_stall_no_stale_results_default_out_twice_one_launch_p
     );
 
     // a second launch into the --out of a running one is refused, exit 2
-    let busy = spawn_launch(&["--duration", "4", "--no-rt", "--out", "run"], &cwd);
+    let busy = spawn_launch(&["--duration", "2", "--no-rt", "--out", "run"], &cwd);
     wait_for_group(busy.id());
     let second = launch_cmd()
         .args(["--duration", "1", "--no-rt", "--out", "run"])
