@@ -1449,6 +1449,14 @@ fn a_killed_keeper_ends_the_flight_with_nothing_left() {
         std::thread::sleep(Duration::from_millis(20));
     }
     alone.assert_clean("the last service removed the run's files");
+    // each stopped by the SIGTERM of its parent-death signal: cleanly, with its log
+    for n in services() {
+        let log = std::fs::read_to_string(cwd.join("run/logs").join(format!("{n}.log"))).unwrap();
+        assert!(
+            log.contains("stopped by request") || log.contains("done"),
+            "{n}: {log}"
+        );
+    }
 }
 
 /// `launch --detach` returns once the flight is up; the keeper flies it to
@@ -2186,6 +2194,7 @@ fn every_degraded_mode_is_flown_through_with_its_outcome() {
         },
     );
     let s = json_summary(out);
+    assert_no_foreign_signal(&s, &[]);
     assert_eq!(s["realtime"]["mode"], "off");
     let ev = events_of(&dir);
     assert!(

@@ -156,6 +156,9 @@ fn over_ten_seeds_tracked_vision_is_within_millimetres_and_ftc1_beats_pd_paired_
         mean < 0.0,
         "FTC1 − PD, paired by seed: mean {mean} m over {paired:?}"
     );
+    // and on the seed of the one-seed test this one replaced
+    let one = paired[SEED as usize];
+    assert!(one < 0.0, "seed {SEED}: FTC1 − PD {one} m");
 }
 
 fn ate_rmse(a: &tum::Ate) -> f64 {
