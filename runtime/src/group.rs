@@ -168,13 +168,37 @@ pub fn children_of(ppid: u32) -> Vec<(u32, String, char)> {
     v
 }
 
+/// Why a pid is not the process a supervisor was told.
+#[derive(Debug, Error, PartialEq, Eq)]
+pub enum NotIdentified {
+    #[error("pid {0} is no process")]
+    NoProcess(u32),
+    #[error("pid {pid}: {source}")]
+    Pidfd {
+        pid: u32,
+        #[source]
+        source: rustix::io::Errno,
+    },
+    #[error("pid {pid} is not a child of {parent} (parent {ppid:?})")]
+    NotAChild {
+        pid: u32,
+        parent: u32,
+        ppid: Option<u32>,
+    },
+    #[error("pid {pid}'s command line has no `{arg}`")]
+    NoArgument { pid: u32, arg: String },
+    #[error("pid {0} ended while it was checked")]
+    Ended(u32),
+}
+
 /// Checks that `pid` is the process a supervisor was told: a live child of
 /// `parent` whose command line holds each of `args` as one argument. Held
 /// by a pidfd across the check, so a pid reused meanwhile cannot pass.
-pub fn identify(pid: u32, parent: u32, args: &[&str]) -> Result<(), String> {
+pub fn identify(pid: u32, parent: u32, args: &[&str]) -> Result<(), NotIdentified> {
     use rustix::process::{pidfd_open, PidfdFlags};
-    let p = Pid::from_raw(pid as i32).ok_or_else(|| format!("pid {pid} is no process"))?;
-    let fd = pidfd_open(p, PidfdFlags::empty()).map_err(|e| format!("pid {pid}: {e}"))?;
+    let p = Pid::from_raw(pid as i32).ok_or(NotIdentified::NoProcess(pid))?;
+    let fd = pidfd_open(p, PidfdFlags::empty())
+        .map_err(|source| NotIdentified::Pidfd { pid, source })?;
     let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
     let ppid = stat
         .rfind(')')
@@ -182,9 +206,7 @@ pub fn identify(pid: u32, parent: u32, args: &[&str]) -> Result<(), String> {
         .and_then(|rest| rest.split(' ').nth(1))
         .and_then(|p| p.parse::<u32>().ok());
     if ppid != Some(parent) {
-        return Err(format!(
-            "pid {pid} is not a child of {parent} (parent {ppid:?})"
-        ));
+        return Err(NotIdentified::NotAChild { pid, parent, ppid });
     }
     let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
     let argv: Vec<&[u8]> = cmdline.split(|&b| b == 0).collect();
@@ -193,7 +215,10 @@ pub fn identify(pid: u32, parent: u32, args: &[&str]) -> Result<(), String> {
             .iter()
             .any(|x| *x == a.as_bytes() || x.ends_with(format!("/{a}").as_bytes()))
         {
-            return Err(format!("pid {pid}'s command line has no `{a}`"));
+            return Err(NotIdentified::NoArgument {
+                pid,
+                arg: a.to_string(),
+            });
         }
     }
     // a pidfd turns readable when its process ends: still the same one
@@ -207,7 +232,7 @@ pub fn identify(pid: u32, parent: u32, args: &[&str]) -> Result<(), String> {
     };
     match rustix::event::poll(&mut fds, Some(&zero)) {
         Ok(0) => Ok(()),
-        _ => Err(format!("pid {pid} ended while it was checked")),
+        _ => Err(NotIdentified::Ended(pid)),
     }
 }
 
@@ -526,8 +551,8 @@ mod tests {
         let _ = c.wait();
         let gone = identify(c.id(), me, &["sleep"]);
         assert_eq!(ok, Ok(()));
-        assert!(wrong_arg.is_err_and(|e| e.contains("`6`")));
-        assert!(wrong_parent.is_err_and(|e| e.contains("not a child of 1")));
+        assert!(wrong_arg.is_err_and(|e| e.to_string().contains("`6`")));
+        assert!(wrong_parent.is_err_and(|e| e.to_string().contains("not a child of 1")));
         assert!(gone.is_err());
     }
 

@@ -167,7 +167,7 @@ fn check_services(pids: &[(String, u32)], keeper: u32, run: &str, space: &RunSpa
     let t0 = std::time::Instant::now();
     for (name, pid) in pids {
         let check = || -> Result<(), String> {
-            group::identify(*pid, keeper, &[name, "--run", run])?;
+            group::identify(*pid, keeper, &[name, "--run", run]).map_err(|e| e.to_string())?;
             match keep::without_node(space, &[name.as_str()]).is_empty() {
                 true => Ok(()),
                 false => Err(format!("pid {pid} has no live iceoryx2 node")),
