@@ -156,12 +156,6 @@ type LateLock = std::thread::JoinHandle<(Result<(), rt::Refusal>, u64)>;
 /// before it), before any release.
 const CONNECT_LEAD_NS: u64 = 50_000_000;
 
-/// A loop between its set-up and its connections: what was mapped before
-/// them, where the memory is locked.
-pub struct Connecting {
-    before: Option<Vec<(u64, u64)>>,
-}
-
 /// Heap grown for any process before its memory lock, beyond what its nodes
 /// declare: the small blocks of first steps (formatting, a queue's growth).
 const HEAP_FLOOR_BYTES: usize = 1 << 20;
@@ -312,45 +306,41 @@ impl Host {
     /// of heap ([`crate::node::Node::heap_bytes`]); the last loop of the
     /// process takes the memory lock. A launch's first incarnation then
     /// waits until just before the epoch, when every process has set up,
-    /// and returns `Some`: the caller connects its ports and hands it to
-    /// [`Host::connected`], since iceoryx2 connects a port on its first
-    /// use, which would map segments in the first job.
+    /// runs `connect` (the loop's ports) and connects its progress beat,
+    /// and locks the segments that mapped: iceoryx2 connects a port on its
+    /// first use, which would map them in the first job.
     pub fn loop_ready(
         &self,
         loop_name: &str,
         heap_bytes: usize,
-    ) -> Result<Option<Connecting>, ProcessError> {
+        connect: impl FnOnce(),
+        progress: &Progress,
+    ) -> Result<(), ProcessError> {
         self.heap_bytes.fetch_add(heap_bytes, Ordering::AcqRel);
         self.lock_when_all_ready()?;
         if self.incarnation > 0 {
-            return Ok(None);
+            return Ok(());
         }
         // the start-up lead left: what `timing.startup_ms` could lose
-        let spare_ns = self.epoch_ns as i64 - monotonic_ns() as i64;
+        let spare_ms = |now: u64| (self.epoch_ns as i64 - now as i64) as f64 / 1e6;
         eprintln!(
             "{}.{loop_name}: ready {:.1} ms before the epoch",
             self.service,
-            spare_ns as f64 / 1e6
+            spare_ms(monotonic_ns())
         );
         sleep_until(self.epoch_ns.saturating_sub(CONNECT_LEAD_NS));
         let locked = self.timing.lock().expect("timing lock").mlockall;
-        Ok(Some(Connecting {
-            before: locked.then(rt::mapped_ranges),
-        }))
-    }
-
-    /// A loop's ports are connected: its progress beat's too, and the
-    /// segments they mapped are faulted in and locked.
-    pub fn connected(&self, loop_name: &str, progress: &Progress, c: Connecting) {
+        let before = locked.then(rt::mapped_ranges);
+        connect();
         progress.update_connections();
-        let locked = c.before.map_or(0, |b| rt::lock_mapped_since(&b));
-        let spare_ns = self.epoch_ns as i64 - monotonic_ns() as i64;
+        let bytes = before.map_or(0, |b| rt::lock_mapped_since(&b));
         eprintln!(
             "{}.{loop_name}: connected {:.1} ms before the epoch ({} KiB mapped and locked)",
             self.service,
-            spare_ns as f64 / 1e6,
-            locked / 1024
+            spare_ms(monotonic_ns()),
+            bytes / 1024
         );
+        Ok(())
     }
 
     /// Counts one loop set up; the last one decides the memory lock, since
@@ -626,7 +616,7 @@ impl Progress {
             return false;
         }
         let _ = self.send(1);
-        self.publisher.update_connections();
+        self.update_connections();
         true
     }
 

@@ -297,12 +297,12 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<(), ProcessError> 
     // a leading node's round trip: its output of tick k sent → its input of k received
     let mut round_trip = LatencyHist::new();
     let mut first = true;
-    if let Some(c) = h.loop_ready(decl.name, node.heap_bytes())? {
+    let connect = || {
         N::In::connect_in(&ins);
         N::Out::refresh(&outs);
         state.update_connections();
-        h.connected(decl.name, &progress, c);
-    }
+    };
+    h.loop_ready(decl.name, node.heap_bytes(), connect, &progress)?;
     let result = h.run_loop(progress, decl.name, resume, |r, progress| {
         let k = r.tick;
         act_injected(h, decl.name, k)?;
