@@ -37,10 +37,25 @@ fi
 if ! command -v tmux >/dev/null; then
   need+=(tmux)
 fi
+# the MAVLink test's ground station runs in a venv (target/pyenv)
+if ! command -v python3 >/dev/null || ! python3 -c 'import venv, ensurepip' >/dev/null 2>&1; then
+  need+=(python3 python3-venv)
+fi
 if [ ${#need[@]} -gt 0 ]; then
   echo "setup: installing ${need[*]}" >&2
   $sudo apt-get update -qq
   DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq --no-install-recommends "${need[@]}"
+fi
+
+# pymavlink, pinned, for tests/mavlink.rs
+here="$(cd "$(dirname "$0")/.." && pwd)"
+req="$here/scripts/requirements-gcs.txt"
+venv="$here/target/pyenv"
+if ! cmp -s "$req" "$venv/requirements-gcs.txt" 2>/dev/null; then
+  echo "setup: installing the ground station's Python packages into $venv" >&2
+  python3 -m venv "$venv"
+  "$venv/bin/pip" install -q --disable-pip-version-check -r "$req"
+  cp "$req" "$venv/requirements-gcs.txt"
 fi
 
 if [ "$rt" = 1 ]; then

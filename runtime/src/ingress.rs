@@ -51,6 +51,13 @@ impl UdpIngress {
         self.addr
     }
 
+    /// Sends `bytes` to `to` from the bound socket, without blocking: a
+    /// full socket buffer or no listener drops it (false), which telemetry
+    /// may be.
+    pub fn send_to(&self, bytes: &[u8], to: SocketAddr) -> bool {
+        self.socket.send_to(bytes, to).is_ok()
+    }
+
     /// Hands each datagram waiting, up to [`MAX_PER_RELEASE`], to `f`;
     /// returns how many.
     pub fn drain(&mut self, mut f: impl FnMut(&[u8])) -> Result<usize, IngressError> {

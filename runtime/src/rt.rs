@@ -371,9 +371,14 @@ pub fn apply_thread(req: &RtRequest) -> RtReport {
     if !req.enabled {
         return rep;
     }
-    match set_fifo(req.fifo_priority) {
-        Ok(()) => rep.sched_fifo = Some(req.fifo_priority),
-        Err(e) => rep.refused.push(e),
+    // priority 0: a thread of no deadline (SCHED_OTHER), pinned all the same
+    if req.fifo_priority == 0 {
+        set_other();
+    } else {
+        match set_fifo(req.fifo_priority) {
+            Ok(()) => rep.sched_fifo = Some(req.fifo_priority),
+            Err(e) => rep.refused.push(e),
+        }
     }
     if let Some(c) = req.cpu {
         match pin(c) {

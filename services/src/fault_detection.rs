@@ -186,6 +186,16 @@ impl FaultDetector {
         })
     }
 
+    pub fn j_th(&self) -> f64 {
+        self.consts.j_th
+    }
+
+    /// A new threshold J_th of eq. 16 (a ground station's parameter).
+    pub fn set_j_th(&mut self, j_th: f64) {
+        self.consts.j_th = j_th;
+        self.consts_id = crate::lanes::intern(&self.consts.words());
+    }
+
     pub fn step(&mut self, inp: DetectorInput) -> FaultStatus {
         let ([r1, r2, j_eval], fault) = detector_text(
             &self.consts,

@@ -8,7 +8,7 @@ use crate::faults::validate_faults;
 use crate::graph::{Class, Graph, NodeDecl, Period, SubLoop};
 use crate::kind::KindOf;
 use crate::nodes::{
-    CameraNode, DepthNode, DetectorNode, ExternalSlamNode, InnerNode, OuterNode, ReplaySlamNode,
+    CameraNode, DepthNode, DetectorNode, ExternalSlamNode, InnerNode, MavlinkNode, OuterNode, ReplaySlamNode,
     SensorsNode, SlamNode, TrackedSlamNode, LOOP_ALTIMETER,
 };
 use crate::plant::Plant;
@@ -98,7 +98,23 @@ impl Graph {
             depth.lead_ticks = s.slam.latency_ticks(s.tick_ns) as u64;
             self.nodes.insert(at + 2, depth);
         }
+        if s.mavlink.enabled {
+            // last: the lockstep graph, without it, keeps every index
+            self.nodes.push(
+                NodeDecl::of::<MavlinkNode>("mavlink", "mavlink", Period::Outer, 5000, Class::Background)
+                    .for_outside(),
+            );
+        }
         self
+    }
+
+    /// The graph the lockstep executor flies: without the nodes that serve
+    /// the outside (always last, so every other node keeps its index).
+    pub fn lockstep(&self) -> Graph {
+        Graph {
+            nodes: self.nodes.iter().filter(|n| !n.outside).cloned().collect(),
+            sub_loops: self.sub_loops.clone(),
+        }
     }
 }
 
@@ -184,6 +200,7 @@ impl Scenario {
             &g.stop_order(self),
             self.timing.give_up_ms,
         )?;
+        self.mavlink.validate(&c.at("mavlink"))?;
         validate_faults(&self.faults, &g.service_names(), &c.at("faults"))?;
         g.validate(self, origin)
     }

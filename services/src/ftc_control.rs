@@ -267,6 +267,23 @@ impl OuterLaw {
         self.law
     }
 
+    pub fn z_ref(&self) -> f64 {
+        self.cfg.z_ref
+    }
+
+    /// A new height reference: the error's memory carries over, so that
+    /// the PD's derivative sees the step in z_ref once, as eq. 18 would.
+    pub fn set_z_ref(&mut self, z_ref: f64) {
+        self.cfg.z_ref = z_ref;
+    }
+
+    /// Another law of eq. 17 in flight. Every state carries over: the last
+    /// tick and both error memories (e_prev of eq. 18, of eq. 26) are of the
+    /// same error whatever the law; only the FTC term in force changes.
+    pub fn set_law(&mut self, law: Law) {
+        self.law = law;
+    }
+
     pub fn step(&mut self, inp: OuterInput) -> OuterOutput {
         let t = self.admit(&inp);
         let [v_ref, u_pd, s] = outer_text(&self.gains, t);

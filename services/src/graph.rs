@@ -56,6 +56,9 @@ impl Period {
 pub enum Class {
     Fast,
     Slow,
+    /// Not the flight's control: SCHED_OTHER, off the control CPU where
+    /// there is another (the `mavlink` endpoint).
+    Background,
 }
 
 /// One entry of the graph: a node, its loop and its host.
@@ -82,6 +85,9 @@ pub struct NodeDecl {
     /// vision node's `slam.latency_s`, set by [`Graph::for_scenario`]). At
     /// most the spacing of its loop's releases.
     pub lead_ticks: u64,
+    /// It serves the outside (a ground station) and makes no sample of
+    /// the flight: only the processes run it, never the lockstep.
+    pub outside: bool,
     pub kind: Arc<dyn NodeKind>,
 }
 
@@ -89,6 +95,12 @@ impl NodeDecl {
     /// Marks the node as the vehicle's (see [`NodeDecl::vehicle`]).
     pub fn on_vehicle(mut self) -> Self {
         self.vehicle = true;
+        self
+    }
+
+    /// Marks the node as the outside's (see [`NodeDecl::outside`]).
+    pub fn for_outside(mut self) -> Self {
+        self.outside = true;
         self
     }
 
@@ -261,6 +273,7 @@ impl Graph {
             .unwrap_or(match n.class {
                 Class::Fast => s.timing.fifo_priority_fast,
                 Class::Slow => s.timing.fifo_priority_slow,
+                Class::Background => 0,
             })
     }
 
@@ -271,7 +284,7 @@ impl Graph {
         s.timing.cpu_of.get(n.name).copied().unwrap_or_else(|| {
             let control = s.timing.pin_cpu();
             let cpus = hoverguard_runtime::rt::cpu_count();
-            if n.vehicle && cpus >= 2 {
+            if (n.vehicle || n.class == Class::Background) && cpus >= 2 {
                 (control + cpus - 1) % cpus
             } else {
                 control
@@ -642,7 +655,7 @@ pub trait LockstepNode: Task<()> {
     fn take_staged(&mut self, old: &mut dyn LockstepNode);
     /// The outside input the node listens to in a process (see
     /// [`crate::node::Node::ingress`]), if any.
-    fn ingress(&self) -> Option<std::net::SocketAddr>;
+    fn ingress(&self) -> Option<crate::node::Ingress>;
     /// Hands a recorded outside datagram to every flight's node, before
     /// the step of the release the process took it at.
     fn offer(&mut self, datagram: &[u8]);

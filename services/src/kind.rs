@@ -28,6 +28,7 @@ impl NodeDecl {
             vehicle: false,
             due_at_next_release: N::LEAD > 0,
             lead_ticks: N::LEAD,
+            outside: false,
             kind: Arc::new(KindOf::<N>(PhantomData)),
         }
     }

@@ -13,6 +13,7 @@ pub mod ftc_control;
 pub mod graph;
 pub mod kind;
 pub mod lanes;
+pub mod mavlink;
 pub mod link;
 pub mod node;
 pub mod nodes;

@@ -23,6 +23,20 @@ use std::cell::UnsafeCell;
 /// checks it wraps.
 pub use crate::check::NodeError;
 
+/// A node's outside input ([`Node::ingress`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Ingress {
+    Udp(std::net::SocketAddr),
+    Commands,
+}
+
+/// What a node's step made for the outside ([`Node::take_outbox`]).
+#[derive(Default)]
+pub struct Outbox {
+    pub datagrams: Vec<Vec<u8>>,
+    pub commands: Vec<hoverguard_schemas::CommandSample>,
+}
+
 /// What a node knows of its flight beyond the scenario.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct RunArgs {
@@ -57,18 +71,36 @@ pub trait Node: Send + Sized + 'static {
         out: <Self::Out as Ports>::Muts<'_>,
     );
 
-    /// An outside input it listens to, a loopback UDP address (the
-    /// `external` vision source's), or None. Only the processes have an
-    /// outside: the lockstep executor refuses such a node.
-    fn ingress(&self) -> Option<std::net::SocketAddr> {
+    /// An outside input it reads without blocking, or None: a UDP socket
+    /// (the `external` vision source's, the `mavlink` endpoint's), or the
+    /// `commands` stream a ground station's commands come on. Only the
+    /// processes have an outside: the lockstep executor refuses a UDP one,
+    /// and gives the commands a launch recorded (`runtime sim --inputs`).
+    fn ingress(&self) -> Option<Ingress> {
         None
     }
 
-    /// One datagram of the ingress, handed in before the step of the first
-    /// release after it arrived: the lines taken, and the first bad line's
-    /// problem. Pure: the executor does the I/O.
+    /// One datagram of the ingress (for `commands`, one sample's bytes),
+    /// handed in before the step of the first release after it arrived:
+    /// the items taken, and the first bad one's problem. Pure: the
+    /// executor does the I/O, and records each for the lockstep replay.
     fn offer(&mut self, _datagram: &[u8]) -> (usize, Option<String>) {
         (0, None)
+    }
+
+    /// Where its outbox's datagrams go (the ground station), or None.
+    fn egress(&self) -> Option<std::net::SocketAddr> {
+        None
+    }
+
+    /// What its last step made for the outside, taken by the process
+    /// executor after the step: datagrams for [`Node::egress`], commands
+    /// for the `commands` stream. The lockstep executor has no outside.
+    fn take_outbox(&mut self, _out: &mut Outbox) {}
+
+    /// It publishes on `commands` (through its outbox).
+    fn publishes_commands(&self) -> bool {
+        false
     }
 
     /// Outputs of tick 0, for a node whose outputs lead its inputs by a

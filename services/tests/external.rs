@@ -56,7 +56,12 @@ fn a_snapshot_with_poses_held_ahead_resumes_bit_for_bit() {
     let s = external();
     let a = args(&s);
     let mut node = ExternalSlamNode::new(&s, &a).unwrap();
-    assert_eq!(node.ingress().unwrap().port(), 14660);
+    assert_eq!(
+        node.ingress(),
+        Some(hoverguard_services::node::Ingress::Udp(
+            "127.0.0.1:14660".parse().unwrap()
+        ))
+    );
     // 40 poses 70 ms apart from 0.5 s, four lost; at the snapshot (1.5 s)
     // 25 of them are still ahead
     let mut lines = String::new();

@@ -10,7 +10,7 @@ use iceoryx2::prelude::ZeroCopySend;
 
 /// Bumped on any change of a sample layout or meaning. Compared when a
 /// process opens a stream; a mismatch is refused with both versions named.
-pub const SCHEMA_VERSION: u32 = 11;
+pub const SCHEMA_VERSION: u32 = 12;
 
 /// Attribute key under which each stream records its schema version.
 pub const SCHEMA_ATTRIBUTE: &str = "hoverguard.schema_version";
@@ -153,6 +153,7 @@ streams! {
     VelocityRef = "v_ref": VelocityReference,
     Thrust = "thrust": ThrustCommand,
     LoopStats = "loop_stats": LoopStats,
+    Commands = "commands": CommandSample,
     Frame = "bulk/frame": CameraFrame,
     Depth = "bulk/depth": DepthImage,
 }
@@ -167,6 +168,7 @@ pub const CONTROL_STREAMS: &[Stream] = &[
     Stream::FaultStatus,
     Stream::VelocityRef,
     Stream::Thrust,
+    Stream::Commands,
 ];
 
 /// Stream `stream`'s name as a part of a file name: `/` (of `bulk/` and
@@ -661,6 +663,9 @@ pub struct VelocityReference {
     pub u_pd: f64,
     pub e: f64,
     pub sliding_surface: f64,
+    /// The height reference in force [m]: the scenario's, or the last
+    /// setpoint a ground station sent.
+    pub z_ref: f64,
     /// 0 nominal, 1 FTC1, 2 FTC2, 3 stopped, 4 altimeter hold.
     pub mode: u8,
     /// Degraded inputs, by bit: 1 the detector is down (PD), 2 the vision
@@ -671,8 +676,53 @@ pub struct VelocityReference {
 sample!(
     VelocityReference,
     Stream::VelocityRef.name(),
-    [v_ref, u_pd, e, sliding_surface]
+    [v_ref, u_pd, e, sliding_surface, z_ref]
 );
+
+/// A command from outside the flight (a ground station, through the
+/// `mavlink` service), published once; each consumer reads them without
+/// blocking and applies its own at its next release.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
+#[repr(C)]
+#[type_name("hoverguard::Command")]
+pub struct CommandSample {
+    pub header: Header,
+    /// One of the `COMMAND_*` codes.
+    pub kind: u32,
+    /// The sensor of a fault command (`COMMAND_TARGET_*`), or the law
+    /// (0 PD, 1 FTC1, 2 FTC2) of [`COMMAND_SET_LAW`].
+    pub target: u32,
+    /// A fault command's `FAULT_*` type.
+    pub fault: u32,
+    pub _pad: u32,
+    /// z_ref [m], J_th, or a fault's value (an offset, a mean time).
+    pub value: f64,
+    pub value2: f64,
+}
+sample!(CommandSample, Stream::Commands.name(), [value, value2]);
+
+/// z_ref = `value` (SET_POSITION_TARGET_LOCAL_NED).
+pub const COMMAND_SET_Z_REF: u32 = 1;
+/// The outer law = `target` (DO_SET_MODE).
+pub const COMMAND_SET_LAW: u32 = 2;
+/// The detector's threshold J_th = `value` (PARAM_SET).
+pub const COMMAND_SET_J_TH: u32 = 3;
+/// A fault of type `fault` on sensor `target` (MAV_CMD_INJECT_FAILURE).
+pub const COMMAND_FAULT: u32 = 4;
+/// Clears the faults of sensor `target` (failure type OK).
+pub const COMMAND_CLEAR_FAULT: u32 = 5;
+/// Sensors a fault command names.
+pub const COMMAND_TARGET_ALTIMETER: u32 = 1;
+pub const COMMAND_TARGET_IMU: u32 = 2;
+pub const COMMAND_TARGET_VISION: u32 = 4;
+/// Fault types of [`COMMAND_FAULT`]: no new reading, the reading held,
+/// NaN, an offset of `value`, off and on with mean times `value` (on) and
+/// `value2` (off).
+pub const FAULT_OFF: u32 = 1;
+pub const FAULT_STUCK: u32 = 2;
+pub const FAULT_GARBAGE: u32 = 3;
+pub const FAULT_WRONG: u32 = 4;
+pub const FAULT_INTERMITTENT: u32 = 7;
 
 /// Inner-loop output of tick k, published by `ftc_control` for `plant`; it
 /// carries the v_ref in force so the plant can integrate its low-pass.
@@ -933,9 +983,19 @@ mod layout {
                 u_pd,
                 e,
                 sliding_surface,
+                z_ref,
                 mode,
                 degraded,
                 _pad
+            }),
+            layout!(CommandSample {
+                header,
+                kind,
+                target,
+                fault,
+                _pad,
+                value,
+                value2
             }),
             layout!(ThrustCommand {
                 header,

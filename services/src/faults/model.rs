@@ -43,11 +43,30 @@ impl Entry {
 pub struct FaultModel {
     faults: Vec<Entry>,
     tick_s: f64,
+    rng: RngKind,
+    seed: u64,
+    /// Faults a ground station injected, as commanded (kept for a restart).
+    injected: Vec<Injected>,
     /// No fault acts before this tick, and none need step until then: the
     /// effects are none without a look at the faults (most ticks of a
     /// flight are outside every window).
     quiet_until: u64,
 }
+
+/// A fault a ground station injected: its sensor, its `FAULT_*` type,
+/// its values and its first tick.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Injected {
+    /// `COMMAND_TARGET_*`.
+    pub target: u32,
+    pub kind: u32,
+    pub value: f64,
+    pub value2: f64,
+    pub from_tick: u64,
+}
+
+/// Injected faults a model holds at once; more are refused.
+pub const MAX_INJECTED: usize = 4;
 
 /// Inputs of one evaluation: the tick, the true height and vertical velocity.
 #[derive(Clone, Copy, Debug)]
@@ -61,7 +80,7 @@ impl FaultModel {
     /// The random draws' states, by fault index.
     pub fn draws(&self) -> [DrawState; MAX_FAULTS] {
         let mut d = [DrawState::default(); MAX_FAULTS];
-        for e in &self.faults {
+        for e in self.faults.iter().filter(|e| e.slot != usize::MAX) {
             let o = &mut d[e.slot];
             e.kind.save(o);
             if let Some((_, g)) = &e.gate {
@@ -74,7 +93,7 @@ impl FaultModel {
     pub fn set_draws(&mut self, d: &[DrawState; MAX_FAULTS]) {
         // judged again at the next step
         self.quiet_until = 0;
-        for e in &mut self.faults {
+        for e in self.faults.iter_mut().filter(|e| e.slot != usize::MAX) {
             let s = &d[e.slot];
             e.kind.restore(s);
             if let Some((_, g)) = &mut e.gate {
@@ -122,8 +141,78 @@ impl FaultModel {
         Self {
             faults,
             tick_s,
+            rng,
+            seed,
+            injected: Vec::new(),
             quiet_until: 0,
         }
+    }
+
+    /// Faults injected so far and not cleared, oldest first.
+    pub fn injected(&self) -> &[Injected] {
+        &self.injected
+    }
+
+    /// Injects `f` from its first tick until [`FaultModel::clear`] (PX4's
+    /// failure types on the harness's faults: OFF a dropout, STUCK stuck at
+    /// `value`, GARBAGE NaN, WRONG an offset, INTERMITTENT off and on).
+    pub fn inject(&mut self, f: Injected) -> Result<(), String> {
+        use super::sensor::SensorFault as F;
+        use hoverguard_schemas::*;
+        if self.injected.len() >= MAX_INJECTED {
+            return Err(format!("{MAX_INJECTED} injected faults are already in force"));
+        }
+        let reading = match f.target {
+            COMMAND_TARGET_ALTIMETER => Reading::Altimeter,
+            COMMAND_TARGET_IMU => Reading::Imu,
+            COMMAND_TARGET_VISION => Reading::Vision,
+            t => return Err(format!("no sensor {t}")),
+        };
+        let (start, end) = (f.from_tick as f64 * self.tick_s, 1e9);
+        let spec = match f.kind {
+            FAULT_OFF => F::Dropout { start, end },
+            FAULT_STUCK => F::StuckAt { start, end, value: f.value },
+            FAULT_GARBAGE => F::Garbage { start, end, values: Default::default(), range: None },
+            FAULT_WRONG => F::Wrong { start, end, offset: f.value, scale: 1.0 },
+            FAULT_INTERMITTENT => F::Intermittent {
+                start,
+                end,
+                mean_on_s: f.value,
+                mean_off_s: f.value2,
+            },
+            k => return Err(format!("no fault type {k}")),
+        };
+        // streams apart from every scenario fault's
+        let stream = 1 << 20 | (self.injected.len() as u64) << 8 | f.kind as u64;
+        self.faults.push(Entry {
+            slot: usize::MAX,
+            reading,
+            gate: None,
+            kind: Active::new(&spec, Uniform::new(self.rng, self.seed, stream), self.tick_s),
+        });
+        self.injected.push(f);
+        self.quiet_until = 0;
+        Ok(())
+    }
+
+    /// Clears every injected fault of `target`.
+    pub fn clear(&mut self, target: u32) {
+        let mut i = 0;
+        let mut keep = Vec::new();
+        self.faults.retain(|e| {
+            if e.slot != usize::MAX {
+                return true;
+            }
+            let f = self.injected[i];
+            i += 1;
+            let k = f.target != target;
+            if k {
+                keep.push(f);
+            }
+            k
+        });
+        self.injected = keep;
+        self.quiet_until = 0;
     }
 
     /// Fault effects at tick k. Must be called once per tick in order: random

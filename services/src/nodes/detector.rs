@@ -38,6 +38,8 @@ pub struct DetectorNode {
     reject: bool,
     /// The last step used a flagged shared sample (input 0).
     used_flagged: bool,
+    /// A ground station sets its J_th (`mavlink.enabled`).
+    commanded: bool,
 }
 
 impl DetectorNode {
@@ -111,6 +113,7 @@ impl Node for DetectorNode {
                 rejected: 0,
                 rejected_tick: None,
                 used_flagged: false,
+                commanded: s.mavlink.enabled,
             })
             .map_err(|e| NodeError::Config {
                 node: "detector",
@@ -120,6 +123,25 @@ impl Node for DetectorNode {
 
     fn used_flagged(&self) -> u64 {
         self.used_flagged as u64
+    }
+
+    fn ingress(&self) -> Option<crate::node::Ingress> {
+        self.commanded.then_some(crate::node::Ingress::Commands)
+    }
+
+    /// A ground station's J_th (eq. 16), from the next evaluation on.
+    fn offer(&mut self, bytes: &[u8]) -> (usize, Option<String>) {
+        match command_of(bytes) {
+            Ok(c) if c.kind == hoverguard_schemas::COMMAND_SET_J_TH => {
+                if !(c.value.is_finite() && c.value >= 0.0) {
+                    return (0, Some(format!("J_th {} refused", c.value)));
+                }
+                self.det.set_j_th(c.value);
+                (1, None)
+            }
+            Ok(_) => (0, None),
+            Err(e) => (0, Some(e)),
+        }
     }
 
     fn step(
@@ -153,6 +175,8 @@ pub struct DetectorState {
     pub rejected: u64,
     pub has_rejected_tick: u64,
     pub rejected_tick: u64,
+    /// J_th in force (a ground station may have set it).
+    pub j_th: f64,
 }
 
 impl NodeState<DetectorNode> for DetectorState {
@@ -170,6 +194,7 @@ impl NodeState<DetectorNode> for DetectorState {
             rejected: n.rejected,
             has_rejected_tick: n.rejected_tick.is_some() as u64,
             rejected_tick: n.rejected_tick.unwrap_or(0),
+            j_th: n.det.j_th(),
         }
     }
 
@@ -182,5 +207,8 @@ impl NodeState<DetectorNode> for DetectorState {
         n.last_good = self.last_good;
         n.rejected = self.rejected;
         n.rejected_tick = (self.has_rejected_tick != 0).then_some(self.rejected_tick);
+        if self.j_th != n.det.j_th() {
+            n.det.set_j_th(self.j_th);
+        }
     }
 }

@@ -64,8 +64,8 @@ impl Node for ExternalSlamNode {
         })
     }
 
-    fn ingress(&self) -> Option<std::net::SocketAddr> {
-        Some(self.listen)
+    fn ingress(&self) -> Option<crate::node::Ingress> {
+        Some(crate::node::Ingress::Udp(self.listen))
     }
 
     fn offer(&mut self, datagram: &[u8]) -> (usize, Option<String>) {

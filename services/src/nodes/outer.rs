@@ -41,6 +41,12 @@ pub struct OuterNode {
     reject: bool,
     /// The last step used a flagged shared sample (input 2).
     used_flagged: bool,
+    /// A ground station commands it (`mavlink.enabled`).
+    commanded: bool,
+    /// The tick of the last setpoint taken, and the ticks after which a
+    /// setpoint stream counts as stopped (z_ref is held all the same).
+    pub(crate) setpoint_tick: Option<u64>,
+    setpoint_timeout_ticks: u64,
 }
 
 impl OuterNode {
@@ -92,7 +98,15 @@ impl OuterNode {
         if altimeter {
             status = FaultStatus::default();
         }
+        if self
+            .setpoint_tick
+            .is_some_and(|t| k.saturating_sub(t) > self.setpoint_timeout_ticks)
+        {
+            // the stream stopped: the last z_ref holds, never an estimate
+            degraded |= 8;
+        }
         out.degraded = degraded;
+        out.z_ref = self.law.z_ref();
         let inp = OuterInput {
             tick: k,
             y_v,
@@ -154,7 +168,36 @@ impl Node for OuterNode {
             last_good: [s.plant.z0, 0.0, 0.0],
             reject: s.mitigation.reject_invalid,
             used_flagged: false,
+            commanded: s.mavlink.enabled,
+            setpoint_tick: None,
+            // 0.5 s, judged in ticks
+            setpoint_timeout_ticks: (0.5 / s.tick_s()).round() as u64,
         })
+    }
+
+    fn ingress(&self) -> Option<crate::node::Ingress> {
+        self.commanded.then_some(crate::node::Ingress::Commands)
+    }
+
+    /// A ground station's setpoint or law, applied at the next step.
+    fn offer(&mut self, bytes: &[u8]) -> (usize, Option<String>) {
+        use hoverguard_schemas::{COMMAND_SET_LAW, COMMAND_SET_Z_REF};
+        let c = match command_of(bytes) {
+            Ok(c) => c,
+            Err(e) => return (0, Some(e)),
+        };
+        match c.kind {
+            COMMAND_SET_Z_REF => {
+                self.law.set_z_ref(c.value);
+                self.setpoint_tick = Some(c.header.tick);
+            }
+            COMMAND_SET_LAW => match crate::ftc_control::Law::ALL.get(c.target as usize) {
+                Some(l) => self.law.set_law(*l),
+                None => return (0, Some(format!("no law {}", c.target))),
+            },
+            _ => return (0, None),
+        }
+        (1, None)
     }
 
     fn used_flagged(&self) -> u64 {
@@ -187,6 +230,10 @@ pub struct OuterState {
     pub e_prev: f64,
     pub e_prev_smc: f64,
     pub last_good: [f64; 3],
+    /// What a ground station set: z_ref, the law, 1 + the last setpoint's tick.
+    pub z_ref: f64,
+    pub law: u64,
+    pub setpoint_tick: u64,
 }
 
 impl NodeState<OuterNode> for OuterState {
@@ -198,6 +245,9 @@ impl NodeState<OuterNode> for OuterState {
             e_prev: l.e_prev,
             e_prev_smc: l.e_prev_smc,
             last_good: n.last_good,
+            z_ref: l.z_ref(),
+            law: l.law() as u64,
+            setpoint_tick: n.setpoint_tick.map_or(0, |t| t + 1),
         }
     }
 
@@ -206,6 +256,11 @@ impl NodeState<OuterNode> for OuterState {
         l.last_tick = (self.has_last != 0).then_some(self.last_tick);
         l.e_prev = self.e_prev;
         l.e_prev_smc = self.e_prev_smc;
+        l.set_z_ref(self.z_ref);
+        if let Some(law) = crate::ftc_control::Law::ALL.get(self.law as usize) {
+            l.set_law(*law);
+        }
         n.last_good = self.last_good;
+        n.setpoint_tick = self.setpoint_tick.checked_sub(1);
     }
 }

@@ -20,7 +20,12 @@ use bytemuck::Pod;
 use bytemuck::Zeroable;
 use hoverguard_runtime::LoopId;
 use hoverguard_runtime::TickCtx;
+use crate::faults::Injected;
+use crate::faults::MAX_INJECTED;
 use hoverguard_schemas::AltimeterSample;
+use hoverguard_schemas::{
+    COMMAND_CLEAR_FAULT, COMMAND_FAULT, COMMAND_TARGET_ALTIMETER, COMMAND_TARGET_IMU, FAULT_STUCK,
+};
 use hoverguard_schemas::ImuSample;
 use hoverguard_schemas::PlantTruth;
 use hoverguard_schemas::SENSOR_RANGE_NONFINITE;
@@ -36,6 +41,10 @@ pub struct SensorsNode {
     /// The shared sample in force, held between shares.
     shared: SharedAltimeter,
     altimeter: LoopId,
+    /// A ground station injects its faults (`mavlink.enabled`).
+    commanded: bool,
+    /// The tick of the next step, at which an injected fault begins.
+    next_tick: u64,
 }
 
 impl Node for SensorsNode {
@@ -67,7 +76,50 @@ impl Node for SensorsNode {
                     node: "sensors",
                     source,
                 })?,
+            commanded: s.mavlink.enabled,
+            next_tick: 0,
         })
+    }
+
+    fn ingress(&self) -> Option<crate::node::Ingress> {
+        self.commanded.then_some(crate::node::Ingress::Commands)
+    }
+
+    /// A ground station's fault on the altimeter or the IMU (MAV_CMD_INJECT_FAILURE),
+    /// from the next step until cleared.
+    fn offer(&mut self, bytes: &[u8]) -> (usize, Option<String>) {
+        let c = match command_of(bytes) {
+            Ok(c) => c,
+            Err(e) => return (0, Some(e)),
+        };
+        if c.target != COMMAND_TARGET_ALTIMETER && c.target != COMMAND_TARGET_IMU {
+            return (0, None);
+        }
+        let st = self.sensors.state();
+        let current = if c.target == COMMAND_TARGET_IMU {
+            st.last_y_i
+        } else {
+            st.last_range
+        };
+        let faults = &mut self.sensors.faults;
+        match c.kind {
+            COMMAND_CLEAR_FAULT => faults.clear(c.target),
+            COMMAND_FAULT => {
+                let f = Injected {
+                    target: c.target,
+                    kind: c.fault,
+                    // STUCK holds the reading of the moment
+                    value: if c.fault == FAULT_STUCK { current } else { c.value },
+                    value2: c.value2,
+                    from_tick: self.next_tick,
+                };
+                if let Err(e) = faults.inject(f) {
+                    return (0, Some(e));
+                }
+            }
+            _ => return (0, None),
+        }
+        (1, None)
     }
 
     fn step(
@@ -76,6 +128,7 @@ impl Node for SensorsNode {
         (x,): (&PlantTruth,),
         (alt, imu): (&mut AltimeterSample, &mut ImuSample),
     ) {
+        self.next_tick = ctx.tick + 1;
         let o = self.sensors.step(SensorInput {
             tick: ctx.tick,
             z: x.z,
@@ -121,11 +174,50 @@ impl Node for SensorsNode {
 
 impl NodeState<SensorsNode> for SensorsState {
     fn of(n: &SensorsNode) -> Self {
-        Self::of_parts(&n.sensors, &n.shared)
+        let mut s = Self::of_parts(&n.sensors, &n.shared);
+        s.next_tick = n.next_tick;
+        for (o, f) in s.injected.iter_mut().zip(n.sensors.faults.injected()) {
+            *o = InjectedState {
+                present: 1,
+                target: f.target as u64,
+                kind: f.kind as u64,
+                from_tick: f.from_tick,
+                value: f.value,
+                value2: f.value2,
+            };
+        }
+        s
     }
     fn restore_into(&self, n: &mut SensorsNode) {
         n.shared = self.restore_parts(&mut n.sensors);
+        n.next_tick = self.next_tick;
+        for t in [COMMAND_TARGET_ALTIMETER, COMMAND_TARGET_IMU] {
+            n.sensors.faults.clear(t);
+        }
+        // an intermittent fault's draws start again: its on and off times
+        // after a restart are not the ones it would have drawn
+        for f in self.injected.iter().filter(|f| f.present != 0) {
+            let _ = n.sensors.faults.inject(Injected {
+                target: f.target as u32,
+                kind: f.kind as u32,
+                value: f.value,
+                value2: f.value2,
+                from_tick: f.from_tick,
+            });
+        }
     }
+}
+
+/// An injected fault in a snapshot.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct InjectedState {
+    pub present: u64,
+    pub target: u64,
+    pub kind: u64,
+    pub from_tick: u64,
+    pub value: f64,
+    pub value2: f64,
 }
 
 /// A shared altimeter sample, with a presence flag where it is optional.
@@ -174,6 +266,9 @@ pub struct SensorsState {
     pub held: SharedState,
     /// Each fault's random draw, by fault index (MAX_FAULTS).
     pub draws: [DrawState; MAX_FAULTS],
+    /// The faults a ground station injected, and the next step's tick.
+    pub injected: [InjectedState; MAX_INJECTED],
+    pub next_tick: u64,
 }
 
 impl SensorsState {
@@ -187,6 +282,8 @@ impl SensorsState {
             last_shared: SharedState::of(st.last_shared.as_ref()),
             held: SharedState::of(Some(held)),
             draws: s.faults.draws(),
+            injected: [InjectedState::default(); MAX_INJECTED],
+            next_tick: 0,
         }
     }
 

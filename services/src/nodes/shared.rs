@@ -12,6 +12,17 @@ use hoverguard_schemas::PlantTruth;
 use hoverguard_schemas::VisionPose;
 use hoverguard_schemas::SENSOR_RANGE_REJECT;
 use hoverguard_schemas::SENSOR_SHARED_REJECT;
+/// One `commands` sample offered to a node (its bytes, as recorded), or
+/// why it is none.
+pub(super) fn command_of(bytes: &[u8]) -> Result<hoverguard_schemas::CommandSample, String> {
+    use hoverguard_schemas::Sample;
+    let c: hoverguard_schemas::CommandSample =
+        bytemuck::try_pod_read_unaligned(bytes).map_err(|e| format!("not a command: {e}"))?;
+    c.validate()
+        .map_err(|f| format!("command {}: `{f}` is not finite", c.kind))?;
+    Ok(c)
+}
+
 /// The shared sample [y_r, dy_r, y_i] a consumer may act on: this one, or
 /// the last good one when this one is flagged invalid and `reject` is on.
 /// (rejected, a flagged one used: `Node::used_flagged`).

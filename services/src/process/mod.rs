@@ -8,6 +8,7 @@
 
 pub mod error;
 pub mod host;
+mod outside;
 pub mod ports;
 pub mod runner;
 

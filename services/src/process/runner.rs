@@ -8,7 +8,6 @@ use crate::graph::{Graph, NodeDecl};
 use crate::node::{Node, Ports, RunArgs};
 use hoverguard_runtime::clock::monotonic_ns;
 use hoverguard_runtime::hist::LatencyHist;
-use hoverguard_runtime::ingress::UdpIngress;
 use hoverguard_runtime::record::{Entry, Restart};
 use hoverguard_runtime::transport::{Publisher, TransportError};
 use hoverguard_runtime::{signals, LoopId, Releases, TickCtx};
@@ -161,50 +160,6 @@ fn new_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<(N, u64), ProcessError
     Ok((node, resume))
 }
 
-/// An outside input (a real SLAM's poses): read at each release without
-/// blocking, handed to the node before its step.
-fn open_ingress<N: Node>(node: &N, name: &'static str) -> Result<Option<UdpIngress>, ProcessError> {
-    let Some(a) = node.ingress() else {
-        return Ok(None);
-    };
-    let i = UdpIngress::bind(a).map_err(|source| ProcessError::Ingress { node: name, source })?;
-    eprintln!("{name}: listening for pose lines on UDP {a}");
-    Ok(Some(i))
-}
-
-/// The datagrams come since the last release, offered to the node before
-/// its step of tick `k`: the lines taken and the datagrams with a rejected
-/// line counted, the first five of those named.
-fn offer_datagrams<N: Node>(
-    h: &Host,
-    node: &mut N,
-    i: &mut UdpIngress,
-    name: &'static str,
-    k: u64,
-    lines: &mut u64,
-    bad: &mut u64,
-) -> Result<(), ProcessError> {
-    i.drain(|d| {
-        if let Some(rec) = &h.record {
-            rec.put(&Entry::Ingress {
-                node: name.to_string(),
-                tick: k,
-                bytes: d.to_vec(),
-            });
-        }
-        let (n, e) = node.offer(d);
-        *lines += n as u64;
-        if let Some(e) = e {
-            *bad += 1;
-            if *bad <= 5 {
-                eprintln!("{name}: a datagram before tick {k} was partly rejected: {e}");
-            }
-        }
-    })
-    .map(|_| ())
-    .map_err(|source| ProcessError::Ingress { node: name, source })
-}
-
 /// A process fault of the test harness, acted out here (`runtime inject`),
 /// and told to the flight's record.
 fn act_injected(h: &Host, name: &str, k: u64) -> Result<(), ProcessError> {
@@ -278,8 +233,7 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<(), ProcessError> 
     let mut restarted = h
         .restore_of(decl.name)
         .map(|r| (decl.name, r.resume_tick, r.state.clone()));
-    let mut ingress = open_ingress(&node, decl.name)?;
-    let (mut lines, mut bad) = (0u64, 0u64);
+    let mut outside = super::outside::Outside::open(&node, &t, decl.name)?;
     // a leading node's outputs of its step at release k are the samples of
     // tick k + lead: sent when its next release comes if that is the tick
     // (the plant), else as soon as they are made (the tracker, whose next
@@ -301,6 +255,7 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<(), ProcessError> 
         N::In::connect_in(&ins);
         N::Out::refresh(&outs);
         state.update_connections();
+        outside.connect();
     };
     h.loop_ready(decl.name, node.heap_bytes(), connect, &progress)?;
     let result = h.run_loop(progress, decl.name, resume, |r, progress| {
@@ -343,13 +298,12 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<(), ProcessError> 
             round_trip.record(monotonic_ns().saturating_sub(s));
         }
         mark_due(&mut due, &mut cursors, k);
-        if let Some(i) = ingress.as_mut() {
-            offer_datagrams(h, &mut node, i, decl.name, k, &mut lines, &mut bad)?;
-        }
+        outside.offer(h, &mut node, k)?;
         let ctx = TickCtx::new(k, &due);
         let mut loans = N::Out::loan(&mut outs)?;
         node.step(&ctx, N::In::in_refs(&ins), N::Out::loan_muts(&mut loans));
         N::In::stepped(&mut ins, node.used_flagged())?;
+        outside.deliver(&mut node, k)?;
         if N::LEAD == 0 {
             N::Out::send(&mut outs, loans, k)?;
             state.publish(&node, k + 1)?;
@@ -366,14 +320,7 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<(), ProcessError> 
         }
         Ok(())
     });
-    if let Some(i) = &ingress {
-        eprintln!(
-            "{}: UDP {}: {} datagrams, {lines} pose lines taken, {bad} datagrams with a rejected line",
-            decl.name,
-            i.addr(),
-            i.datagrams
-        );
-    }
+    outside.report();
     N::In::record_in(&ins, h, decl.name)?;
     // the vehicle's round trip is the chain's end to end: truth(k) → thrust(k)
     if N::LEAD > 0 && decl.vehicle {

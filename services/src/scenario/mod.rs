@@ -12,6 +12,7 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::Path;
 
+pub mod mavlink;
 mod overrides;
 mod supervision;
 pub mod validate;
@@ -217,6 +218,8 @@ pub struct Scenario {
     pub mitigation: MitigationConfig,
     #[serde(default)]
     pub faults: Vec<Fault>,
+    #[serde(default, skip_serializing_if = "mavlink::MavlinkConfig::is_default")]
+    pub mavlink: mavlink::MavlinkConfig,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub paper_rmse: Option<PaperRmse>,
 }

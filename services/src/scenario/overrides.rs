@@ -15,6 +15,12 @@ impl Scenario {
     /// in `crate::flight`, checks the result).
     pub fn apply_sets(self, sets: &[String]) -> Result<Self, ScenarioError> {
         let mut root = toml::Value::try_from(&self).expect("a scenario always serialises");
+        // a default table is left out of the text, but is there to set
+        if let toml::Value::Table(t) = &mut root {
+            t.entry("mavlink").or_insert_with(|| {
+                toml::Value::try_from(&self.mavlink).expect("a table always serialises")
+            });
+        }
         for kv in sets {
             let (key, raw) = kv.split_once('=').ok_or_else(|| ScenarioError::Set {
                 key: kv.clone(),

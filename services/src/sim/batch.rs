@@ -176,7 +176,7 @@ impl<N: Node> LockstepNode for NodeBatch<N> {
         self.due.store(old.due.load(Relaxed), Relaxed);
     }
 
-    fn ingress(&self) -> Option<std::net::SocketAddr> {
+    fn ingress(&self) -> Option<crate::node::Ingress> {
         self.nodes.first().and_then(|n| n.ingress())
     }
 

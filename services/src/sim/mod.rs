@@ -35,7 +35,6 @@ pub struct FlightResult {
 /// same row function as the launcher's monitor.
 struct Recorder {
     tick_s: f64,
-    z_ref: f64,
     detector: Option<LoopId>,
     flights: Vec<Record>,
 }
@@ -59,7 +58,7 @@ impl Task<()> for Recorder {
                 f.episodes.update(k, st.fault != 0);
             }
             if let Some(tr) = &mut f.trace {
-                tr.push(row(k, self.tick_s, self.z_ref, samples));
+                tr.push(row(k, self.tick_s, samples));
             }
         }
     }
@@ -118,12 +117,16 @@ impl Flight {
         record: bool,
         lanes: Lanes,
     ) -> Result<Self, NodeError> {
+        let graph = &graph.lockstep();
         let f = Self::build(graph, s, jobs, (rng, record, lanes))?;
         if let Some((i, addr)) = f
             .nodes
             .iter()
             .enumerate()
-            .find_map(|(i, n)| n.ingress().map(|a| (i, a)))
+            .find_map(|(i, n)| match n.ingress() {
+                Some(crate::node::Ingress::Udp(a)) => Some((i, a)),
+                _ => None,
+            })
         {
             return Err(NodeError::OutsideInput {
                 node: f.names[i],
@@ -145,6 +148,7 @@ impl Flight {
         (r, links): (replay::Replay, bool),
     ) -> Result<Self, NodeError> {
         let how = (rng, record, Lanes::detect());
+        let graph = &graph.lockstep();
         Ok(Self::build(graph, s, jobs, how)?.with_replay(r, graph, links))
     }
 
@@ -199,7 +203,6 @@ impl Flight {
         let last_tick = s.last_tick();
         let recorder = Recorder {
             tick_s: s.tick_s(),
-            z_ref: s.outer.z_ref,
             detector: graph
                 .producer(FaultStatusSample::NAME)
                 .and_then(|d| schedule.id(graph.nodes[d].name).ok()),

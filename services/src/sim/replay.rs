@@ -85,7 +85,17 @@ impl Replay {
     pub fn of(records: &[Record], graph: &Graph) -> Result<Self, ReplayError> {
         let mut r = Replay::default();
         for rec in records {
+            // the outside's nodes (the `mavlink` endpoint) are no lockstep node
+            let outside = |node: &str| graph.nodes.iter().any(|n| n.name == node && n.outside);
             for e in &rec.entries {
+                let named = match e {
+                    Entry::Held { node, .. } | Entry::Ingress { node, .. } => Some(node.as_str()),
+                    Entry::Restart(x) => Some(x.node.as_str()),
+                    _ => None,
+                };
+                if named.is_some_and(outside) {
+                    continue;
+                }
                 let node_of = |node: &str| {
                     graph
                         .nodes

@@ -20,7 +20,6 @@ pub type TraceStreams = (
 pub fn row(
     k: u64,
     tick_s: f64,
-    z_ref: f64,
     (x, a, p, st, vr, th): (
         &PlantTruth,
         &AltimeterSample,
@@ -38,7 +37,8 @@ pub fn row(
         dy_r: a.shared[1],
         y_i: a.shared[2],
         y_v: p.y_v,
-        z_ref,
+        // the reference in force: the scenario's, or a ground station's
+        z_ref: vr.z_ref,
         r1: st.r1,
         r2: st.r2,
         j_eval: st.j_eval,

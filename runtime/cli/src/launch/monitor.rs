@@ -269,7 +269,6 @@ pub struct Monitor {
     pub(super) written: u64,
     /// Notes an earlier supervisor logged, as their canonical lines.
     logged: Vec<String>,
-    z_ref: f64,
     tick_s: f64,
     last_tick: u64,
 }
@@ -326,7 +325,6 @@ impl Monitor {
             trace: Some(w),
             written,
             logged,
-            z_ref: s.outer.z_ref,
             tick_s: s.tick_s(),
             last_tick: s.last_tick(),
         })
@@ -429,7 +427,7 @@ impl Monitor {
             return Ok(None);
         };
         Ok(Some((
-            row(k, self.tick_s, self.z_ref, (x, a, p, st, v, u)),
+            row(k, self.tick_s, (x, a, p, st, v, u)),
             Score::of(x, a, st),
         )))
     }

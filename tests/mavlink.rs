@@ -1,0 +1,121 @@
+//! The `mavlink` endpoint of a real `runtime launch`, with pymavlink as the
+//! ground station (`tests/gcs/ground_station.py`, pinned in
+//! `scripts/requirements-gcs.txt`, installed by `scripts/setup.sh`).
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+
+fn runtime() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_runtime"))
+}
+
+/// The ground station's Python: `HOVERGUARD_PYTHON`, else setup.sh's venv.
+fn python() -> PathBuf {
+    let p = std::env::var_os("HOVERGUARD_PYTHON").map_or_else(
+        || Path::new(env!("CARGO_MANIFEST_DIR")).join("../../target/pyenv/bin/python"),
+        PathBuf::from,
+    );
+    assert!(
+        p.exists(),
+        "{}: no Python with pymavlink; run ./scripts/setup.sh",
+        p.display()
+    );
+    p
+}
+
+fn script() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/gcs/ground_station.py")
+}
+
+/// bebop-hover with FTC1, no scenario faults, the endpoint on.
+const SETS: [&str; 6] = [
+    "--set",
+    "mavlink.enabled=true",
+    "--set",
+    "faults=[]",
+    "--set",
+    "outer.z_ref=0.48",
+];
+
+fn columns(trace: &str) -> (Vec<String>, Vec<Vec<f64>>) {
+    let mut l = trace.lines();
+    let head = l.next().unwrap().split(',').map(String::from).collect();
+    let rows = l
+        .map(|r| r.split(',').map(|v| v.parse().unwrap()).collect())
+        .collect();
+    (head, rows)
+}
+
+#[test]
+fn a_pymavlink_ground_station_sees_moves_and_injects_a_launched_flight() {
+    let py = python();
+    let d = std::env::temp_dir().join(format!("hoverguard-mavlink-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    let mut launch = Command::new(runtime())
+        .current_dir(&d)
+        .args(["launch", "--scenario", "bebop-hover", "--controller", "ftc1"])
+        .args(["--duration", "42", "--out", "run"])
+        .args(SETS)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(d.join("launch.err")).unwrap())
+        .spawn()
+        .unwrap();
+    let gcs = Command::new(&py)
+        .arg(script())
+        .arg("0.8")
+        .output()
+        .unwrap();
+    let status = launch.wait().unwrap();
+    let report = String::from_utf8_lossy(&gcs.stdout).to_string();
+    assert!(
+        gcs.status.success(),
+        "ground station: {report}\n{}",
+        String::from_utf8_lossy(&gcs.stderr)
+    );
+    let err = std::fs::read_to_string(d.join("launch.err")).unwrap();
+    assert!(status.success(), "launch: {err}");
+    let r: serde_json::Value = serde_json::from_str(report.trim()).unwrap();
+    assert_eq!(r["inject_denied"], 2, "{r}");
+    assert_eq!(r["custom_mode"].as_u64().unwrap() & 0xff, 2, "{r}");
+
+    // the trace: z_ref moved to 0.8 (as f32), z within 2 cm of it 10 s later
+    let run = d.join("run");
+    let trace = std::fs::read_to_string(run.join("trace.csv")).unwrap();
+    let (head, rows) = columns(&trace);
+    let col = |n: &str| head.iter().position(|h| h == n).unwrap();
+    let (t, z, z_ref) = (col("t"), col("z"), col("z_ref"));
+    let moved = rows
+        .iter()
+        .find(|r| (r[z_ref] - 0.8).abs() < 1e-6)
+        .expect("z_ref never moved to 0.8");
+    let settled = rows
+        .iter()
+        .find(|r| r[t] >= moved[t] + 10.0)
+        .expect("the flight ended within 10 s of the setpoint");
+    assert!(
+        (settled[z] - 0.8).abs() < 0.02,
+        "z {} at {} s",
+        settled[z],
+        settled[t]
+    );
+    // held after the stream stopped, to the end
+    assert!(rows.last().unwrap()[z_ref] == moved[z_ref]);
+
+    // under `wait`, the lockstep run given the recorded commands flies the
+    // trace byte for byte, and the replay of the record agrees
+    let mut sim = Command::new(runtime());
+    sim.current_dir(&d)
+        .args(["sim", "--scenario", "bebop-hover", "--controller", "ftc1"])
+        .args(["--set", "duration_s=42", "--out", "sim", "--inputs", "run"])
+        .args(SETS);
+    common::ran(&mut sim, "sim --inputs");
+    let fed = std::fs::read_to_string(d.join("sim/trace.csv")).unwrap();
+    assert!(fed == trace, "the lockstep run fed the commands differs");
+    let (code, rep) = common::replay(&runtime(), &run, &[]);
+    assert_eq!(code, Some(0), "{rep}");
+    assert_eq!(rep["identical"], true, "{rep}");
+    let _ = std::fs::remove_dir_all(&d);
+}
