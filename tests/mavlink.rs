@@ -39,6 +39,20 @@ const SETS: [&str; 6] = [
     "outer.z_ref=0.48",
 ];
 
+/// Every file under `dir`.
+fn walk(dir: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(dir).unwrap().flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            out.extend(walk(&p));
+        } else {
+            out.push(p);
+        }
+    }
+    out
+}
+
 fn columns(trace: &str) -> (Vec<String>, Vec<Vec<f64>>) {
     let mut l = trace.lines();
     let head = l.next().unwrap().split(',').map(String::from).collect();
@@ -54,18 +68,28 @@ fn a_pymavlink_ground_station_sees_moves_and_injects_a_launched_flight() {
     let d = std::env::temp_dir().join(format!("hoverguard-mavlink-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
+    // a MAVLink 2 signing key in a 0600 file
+    let key: String = (0..32).map(|i| format!("{:02x}", (i * 37 + 11) % 256)).collect();
+    let key_file = d.join("signing.key");
+    std::fs::write(&key_file, &key).unwrap();
+    std::fs::set_permissions(&key_file, std::os::unix::fs::PermissionsExt::from_mode(0o600))
+        .unwrap();
+    let key_set = format!("mavlink.key_file={}", key_file.display());
     let mut launch = Command::new(runtime())
         .current_dir(&d)
         .args(["launch", "--scenario", "bebop-hover", "--controller", "ftc1"])
-        .args(["--duration", "42", "--out", "run"])
+        .args(["--duration", "42", "--out"])
+        .arg(d.join("run"))
         .args(SETS)
+        .args(["--set", &key_set])
         .stdout(Stdio::null())
         .stderr(std::fs::File::create(d.join("launch.err")).unwrap())
         .spawn()
         .unwrap();
     let gcs = Command::new(&py)
         .arg(script())
-        .arg("0.8")
+        .args(["0.8", &key])
+        .arg(d.join("run"))
         .output()
         .unwrap();
     let status = launch.wait().unwrap();
@@ -80,9 +104,28 @@ fn a_pymavlink_ground_station_sees_moves_and_injects_a_launched_flight() {
     let r: serde_json::Value = serde_json::from_str(report.trim()).unwrap();
     assert_eq!(r["inject_denied"], 2, "{r}");
     assert_eq!(r["custom_mode"].as_u64().unwrap() & 0xff, 2, "{r}");
+    // the endpoint's SIGKILL and the flood cost no loop a deadline (but
+    // for the host's stalls, by the bench's rule), and it came back once
+    let run = d.join("run");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["supervision"]["restarts"], 1, "{}", summary["supervision"]);
+    for v in summary["verdict"].as_array().unwrap() {
+        assert_eq!(v["deadline_misses"], v["host_misses"], "{v}");
+    }
+    let log = std::fs::read_to_string(run.join("logs/mavlink.log")).unwrap();
+    assert!(log.contains("with a refused part"), "{log}");
+    // the key is in no file of the run, only its file's name
+    for e in walk(&run) {
+        let bytes = std::fs::read(&e).unwrap();
+        assert!(
+            !bytes.windows(key.len()).any(|w| w == key.as_bytes()),
+            "the key is in {}",
+            e.display()
+        );
+    }
 
     // the trace: z_ref moved to 0.8 (as f32), z within 2 cm of it 10 s later
-    let run = d.join("run");
     let trace = std::fs::read_to_string(run.join("trace.csv")).unwrap();
     let (head, rows) = columns(&trace);
     let col = |n: &str| head.iter().position(|h| h == n).unwrap();
@@ -110,7 +153,8 @@ fn a_pymavlink_ground_station_sees_moves_and_injects_a_launched_flight() {
     sim.current_dir(&d)
         .args(["sim", "--scenario", "bebop-hover", "--controller", "ftc1"])
         .args(["--set", "duration_s=42", "--out", "sim", "--inputs", "run"])
-        .args(SETS);
+        .args(SETS)
+        .args(["--set", &key_set]);
     common::ran(&mut sim, "sim --inputs");
     let fed = std::fs::read_to_string(d.join("sim/trace.csv")).unwrap();
     assert!(fed == trace, "the lockstep run fed the commands differs");

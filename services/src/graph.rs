@@ -219,6 +219,7 @@ impl Graph {
             .map(|n| LoopFacts {
                 name: n.name,
                 vehicle: n.vehicle,
+                outside: n.outside,
                 due_at_next_release: n.due_at_next_release,
                 priority: self.priority(s, n),
                 cpu: self.cpu(s, n),

@@ -1083,6 +1083,8 @@ mod layout {
         (10, 0xa648f90e777e3e35),
         // 11: `LoopStats` carries lateness p50/p99 and exec p99, for `runtime top`
         (11, 0xef73ba4f860e8598),
+        // 12: `VelocityReference::z_ref`, the `commands` stream (`CommandSample`)
+        (12, 0x631100f49859ab5f),
     ];
 
     #[test]

@@ -4,16 +4,20 @@
 It binds udpin:127.0.0.1:14550 as ground stations do, and checks what
 issue 32 asks of the endpoint, in order. It prints one JSON object of what
 it measured on stdout, and exits 1 naming the first check that failed.
-Usage: ground_station.py Z_NEW [KEYHEX]
+Usage: ground_station.py Z_NEW KEYHEX RUN_DIR
 """
 import json
+import os
+import signal
+import socket
 import sys
 import time
 
 from pymavlink import mavutil
 
 Z_NEW = float(sys.argv[1])
-KEY = bytes.fromhex(sys.argv[2]) if len(sys.argv) > 2 else None
+KEY = bytes.fromhex(sys.argv[2])
+RUN = os.path.realpath(sys.argv[3])
 report = {}
 
 
@@ -50,9 +54,18 @@ def pump(seconds, want=None):
     return got
 
 
-def command(cmd, *params, wait=3.0):
+def command(cmd, *params, wait=1.0, tries=3):
+    """COMMAND_LONG, sent again up to `tries` times as ground stations do."""
+    for i in range(tries):
+        r = command_once(cmd, params, i, wait)
+        if r is not None:
+            return r
+    return None
+
+
+def command_once(cmd, params, confirmation, wait):
     p = list(params) + [0] * (7 - len(params))
-    m.mav.command_long_send(sysid, compid, cmd, 0, *p)
+    m.mav.command_long_send(sysid, compid, cmd, confirmation, *p)
     end = time.monotonic() + wait
     while time.monotonic() < end:
         a = m.recv_match(blocking=True, timeout=0.05)
@@ -71,6 +84,12 @@ def need_ack(name, cmd, want, *params):
     if r != want:
         fail(f"{name}: COMMAND_ACK {r}, wanted {want}")
 
+
+# the vehicle has a key: unsigned commands get no answer, signed ones do
+report["unsigned_ack"] = command(511, 141, 200000)
+if report["unsigned_ack"] is not None:
+    fail(f"an unsigned command was answered: {report['unsigned_ack']}")
+m.setup_signing(KEY, sign_outgoing=True)
 
 # 511 on ALTITUDE at 5 Hz, then HEARTBEAT and ALTITUDE counted over 5 s
 need_ack("interval_ack", 511, 0, 141, 200000)
@@ -121,6 +140,65 @@ pv = m.recv_match(type="PARAM_VALUE", blocking=True, timeout=3)
 report["sys_failure_en"] = None if pv is None else pv.param_value
 if pv is None or pv.param_value != 1.0:
     fail("SYS_FAILURE_EN not set to 1")
+
+
+
+def mavlink_pid():
+    """The `mavlink` service of this run, from /proc."""
+    for p in os.listdir("/proc"):
+        if not p.isdigit():
+            continue
+        try:
+            argv = open(f"/proc/{p}/cmdline", "rb").read().split(b"\0")
+        except OSError:
+            continue
+        if argv and argv[0].endswith(b"/mavlink") and RUN.encode() in b" ".join(argv):
+            return int(p)
+    return None
+
+
+# SIGKILL the endpoint: it restarts with its parameters and intervals
+pid = mavlink_pid()
+if pid is None:
+    fail("no mavlink process of this run")
+os.kill(pid, signal.SIGKILL)
+time.sleep(0.3)
+hb = m.recv_match(type="HEARTBEAT", blocking=True, timeout=10)
+report["restarted"] = mavlink_pid() not in (None, pid) and hb is not None
+if not report["restarted"]:
+    fail("the endpoint did not come back after SIGKILL")
+m.mav.param_request_read_send(sysid, compid, b"SYS_FAILURE_EN", -1)
+pv = m.recv_match(type="PARAM_VALUE", blocking=True, timeout=3)
+report["sys_failure_en_after_restart"] = None if pv is None else pv.param_value
+if pv is None or pv.param_value != 1.0:
+    fail("SYS_FAILURE_EN lost in the restart")
+got = pump(3.0, {"ALTITUDE"})
+report["altitude_hz_after_restart"] = rate("ALTITUDE")
+if not 4.5 <= report["altitude_hz_after_restart"] <= 5.5:
+    fail(f"ALTITUDE's interval lost in the restart: {report['altitude_hz_after_restart']} Hz")
+
+# 10 000 garbage datagrams a second for 2 s on the endpoint's port, from
+# another socket: the telemetry keeps coming here
+flood = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+flood.setblocking(False)
+sent, t0, beats = 0, time.monotonic(), 0
+while time.monotonic() - t0 < 2.0:
+    for _ in range(100):
+        try:
+            flood.sendto(os.urandom(40), ("127.0.0.1", 14580))
+            sent += 1
+        except BlockingIOError:
+            pass
+    while True:
+        msg = m.recv_match(blocking=False)
+        if msg is None:
+            break
+        beats += msg.get_type() == "HEARTBEAT"
+    while time.monotonic() - t0 < sent / 10000.0:
+        time.sleep(0.001)
+report["flood"] = {"sent": sent, "heartbeats_meanwhile": beats}
+if sent < 19000 or beats < 1:
+    fail(f"flood: {report['flood']}")
 
 # DISTANCE_SENSOR WRONG: ACK, alarm, health bit dropped, STATUSTEXT; OK clears
 need_ack("inject_wrong", 420, 0, 7, 4, 0)

@@ -79,7 +79,10 @@ impl Node for MavlinkNode {
         let bind = m.bind_addr(&c).map_err(|e| config(e.into()))?;
         let gcs = m.gcs_addr(&c).map_err(|e| config(e.into()))?;
         let key = match m.key_file.as_str() {
-            "" => None,
+            "" => {
+                eprintln!("mavlink: no signing key (mavlink.key_file): anyone who can reach {bind} can command the vehicle");
+                None
+            }
             p => Some(read_key(p).map_err(|e| config(e.into()))?),
         };
         let params = Params {

@@ -266,13 +266,14 @@ impl Host {
     ) -> Result<(), ProcessError> {
         let mut p = self.periodic(loop_name);
         if self.incarnation > 0 {
+            let outside = self.loop_facts(loop_name).is_some_and(|f| f.outside);
             let first = match self.scenario.timing.on_timeout {
-                OnTimeout::Wait => {
+                OnTimeout::Wait if !outside => {
                     p.skip_before(resume);
                     resume
                 }
                 // a margin past now, so that the first release is not late
-                OnTimeout::Hold => p.skip_past(monotonic_ns() + 2_000_000),
+                _ => p.skip_past(monotonic_ns() + 2_000_000),
             };
             eprintln!(
                 "{}.{loop_name}: incarnation {} rejoins at tick {first} (restored state of tick {resume}), {:.1} ms after the process started",
@@ -693,6 +694,9 @@ pub struct LoopFacts {
     pub due_at_next_release: bool,
     pub priority: i32,
     pub cpu: usize,
+    /// It serves the outside (`NodeDecl::outside`): a restart joins the
+    /// flight at its next release, never redoes one.
+    pub outside: bool,
 }
 
 /// The producer of one stream of the flight graph.

@@ -303,7 +303,6 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<(), ProcessError> 
         let mut loans = N::Out::loan(&mut outs)?;
         node.step(&ctx, N::In::in_refs(&ins), N::Out::loan_muts(&mut loans));
         N::In::stepped(&mut ins, node.used_flagged())?;
-        outside.deliver(&mut node, k)?;
         if N::LEAD == 0 {
             N::Out::send(&mut outs, loans, k)?;
             state.publish(&node, k + 1)?;
@@ -318,6 +317,9 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<(), ProcessError> 
                 state.publish(&node, next)?;
             }
         }
+        // after the snapshot that holds what it answers (a parameter set):
+        // a ground station never hears of a change a restart would lose
+        outside.deliver(&mut node, k)?;
         Ok(())
     });
     outside.report();

@@ -73,10 +73,13 @@ pub fn choose(
     let mut resume: BTreeMap<usize, Option<u64>> = BTreeMap::new();
     for &i in &nodes {
         let q = kept.get(g.nodes[i].name).filter(|q| !q.is_empty());
-        let pick = match (s.timing.on_timeout, q) {
+        // the outside's node (the MAVLink endpoint) makes no flight sample
+        // to redo, and its datagrams cannot be had again: its last snapshot
+        let last = s.timing.on_timeout == OnTimeout::Hold || g.nodes[i].outside;
+        let pick = match (last, q) {
             (_, None) => None,
-            (OnTimeout::Hold, Some(q)) => q.last().copied(),
-            (OnTimeout::Wait, Some(q)) => q.iter().rev().nth(1).or(q.last()).copied(),
+            (true, Some(q)) => q.last().copied(),
+            (false, Some(q)) => q.iter().rev().nth(1).or(q.last()).copied(),
         };
         resume.insert(i, pick);
     }
