@@ -69,15 +69,26 @@ fn a_pymavlink_ground_station_sees_moves_and_injects_a_launched_flight() {
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
     // a MAVLink 2 signing key in a 0600 file
-    let key: String = (0..32).map(|i| format!("{:02x}", (i * 37 + 11) % 256)).collect();
+    let key: String = (0..32)
+        .map(|i| format!("{:02x}", (i * 37 + 11) % 256))
+        .collect();
     let key_file = d.join("signing.key");
     std::fs::write(&key_file, &key).unwrap();
-    std::fs::set_permissions(&key_file, std::os::unix::fs::PermissionsExt::from_mode(0o600))
-        .unwrap();
+    std::fs::set_permissions(
+        &key_file,
+        std::os::unix::fs::PermissionsExt::from_mode(0o600),
+    )
+    .unwrap();
     let key_set = format!("mavlink.key_file={}", key_file.display());
     let mut launch = Command::new(runtime())
         .current_dir(&d)
-        .args(["launch", "--scenario", "bebop-hover", "--controller", "ftc1"])
+        .args([
+            "launch",
+            "--scenario",
+            "bebop-hover",
+            "--controller",
+            "ftc1",
+        ])
         .args(["--duration", "42", "--out"])
         .arg(d.join("run"))
         .args(SETS)
@@ -109,7 +120,11 @@ fn a_pymavlink_ground_station_sees_moves_and_injects_a_launched_flight() {
     let run = d.join("run");
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
-    assert_eq!(summary["supervision"]["restarts"], 1, "{}", summary["supervision"]);
+    assert_eq!(
+        summary["supervision"]["restarts"], 1,
+        "{}",
+        summary["supervision"]
+    );
     for v in summary["verdict"].as_array().unwrap() {
         assert_eq!(v["deadline_misses"], v["host_misses"], "{v}");
     }

@@ -8,8 +8,8 @@ use crate::faults::validate_faults;
 use crate::graph::{Class, Graph, NodeDecl, Period, SubLoop};
 use crate::kind::KindOf;
 use crate::nodes::{
-    CameraNode, DepthNode, DetectorNode, ExternalSlamNode, InnerNode, MavlinkNode, OuterNode, ReplaySlamNode,
-    SensorsNode, SlamNode, TrackedSlamNode, LOOP_ALTIMETER,
+    CameraNode, DepthNode, DetectorNode, ExternalSlamNode, InnerNode, MavlinkNode, OuterNode,
+    ReplaySlamNode, SensorsNode, SlamNode, TrackedSlamNode, LOOP_ALTIMETER,
 };
 use crate::plant::Plant;
 use crate::scenario::validate::{MAX_DURATION_S, MAX_PERIOD_NS, MAX_TICKS, MIN_TICK_NS};
@@ -101,8 +101,14 @@ impl Graph {
         if s.mavlink.enabled {
             // last: the lockstep graph, without it, keeps every index
             self.nodes.push(
-                NodeDecl::of::<MavlinkNode>("mavlink", "mavlink", Period::Outer, 5000, Class::Background)
-                    .for_outside(),
+                NodeDecl::of::<MavlinkNode>(
+                    "mavlink",
+                    "mavlink",
+                    Period::Outer,
+                    5000,
+                    Class::Background,
+                )
+                .for_outside(),
             );
         }
         self

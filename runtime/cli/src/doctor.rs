@@ -122,6 +122,7 @@ pub fn run(s: &Scenario) -> Report {
     real_time(&mut c, &group, prio);
     cpus(&mut c, cpu, group.report.cpu_dma_latency_zero);
     shared_memory(&mut c);
+    mavlink(&mut c, s);
     let rt_ready = c
         .iter()
         .all(|x| !(x.required && x.verdict == Verdict::Fail));
@@ -132,6 +133,43 @@ pub fn run(s: &Scenario) -> Report {
         rt_ready,
         checks: c,
     }
+}
+
+/// The MAVLink endpoint: who can reach it, and whether they must sign.
+fn mavlink(c: &mut Vec<Check>, s: &Scenario) {
+    let m = &s.mavlink;
+    if !m.enabled {
+        c.push(row(
+            "MAVLink endpoint",
+            "off (mavlink.enabled = false)".into(),
+            Verdict::Info,
+            false,
+            "",
+        ));
+        return;
+    }
+    let loopback = m
+        .bind
+        .parse::<std::net::SocketAddr>()
+        .is_ok_and(|a| a.ip().is_loopback());
+    c.push(judged(
+        "MAVLink endpoint",
+        format!("bind {}, ground station {}", m.bind, m.gcs),
+        loopback,
+        false,
+        "it binds beyond loopback (mavlink.allow_remote): every machine that reaches it may command the vehicle; set mavlink.key_file",
+    ));
+    c.push(judged(
+        "MAVLink signing",
+        if m.key_file.is_empty() {
+            "no key: unsigned commands are taken".into()
+        } else {
+            format!("key in {}", m.key_file)
+        },
+        !m.key_file.is_empty(),
+        false,
+        "write a 64-hex-digit key to a 0600 file and name it in mavlink.key_file",
+    ));
 }
 
 /// The kernel: PREEMPT_RT and the preemption mode.

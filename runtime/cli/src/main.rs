@@ -72,6 +72,9 @@ enum Cmd {
         /// The scenario whose priorities and CPU to check.
         #[arg(long, default_value = "bebop-hover")]
         scenario: String,
+        /// Override a scenario field (repeatable), as `launch --set` does.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        sets: Vec<String>,
         /// Print the checks as JSON on stdout.
         #[arg(long)]
         json: bool,
@@ -323,7 +326,11 @@ fn main() -> ExitCode {
         Cmd::Merge { files, out, json } => merge_cmd(&files, out.as_deref(), json),
         Cmd::Sweep(a) => sweep::run(&a).map(|()| ExitCode::SUCCESS),
         Cmd::Scenario { cmd } => scenario(cmd).map(|()| ExitCode::SUCCESS),
-        Cmd::Doctor { scenario, json } => doctor_cmd(&scenario, json),
+        Cmd::Doctor {
+            scenario,
+            sets,
+            json,
+        } => doctor_cmd(&scenario, &sets, json),
         Cmd::Bench(a) => bench_cmd(&a),
         Cmd::Depth(a) => depth::run(&a).map(|()| ExitCode::SUCCESS),
         Cmd::Trajectory(a) => trajectory::run(&a).map(|()| ExitCode::SUCCESS),
@@ -430,8 +437,8 @@ fn inject_cmd(
     })
 }
 
-fn doctor_cmd(scenario: &str, json: bool) -> Result<ExitCode> {
-    let s = Scenario::load(scenario)?;
+fn doctor_cmd(scenario: &str, sets: &[String], json: bool) -> Result<ExitCode> {
+    let s = Scenario::load(scenario)?.with_sets(sets)?;
     let r = doctor::run(&s);
     if json {
         println!("{}", serde_json::to_string_pretty(&r)?);

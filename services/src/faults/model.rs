@@ -160,7 +160,9 @@ impl FaultModel {
         use super::sensor::SensorFault as F;
         use hoverguard_schemas::*;
         if self.injected.len() >= MAX_INJECTED {
-            return Err(format!("{MAX_INJECTED} injected faults are already in force"));
+            return Err(format!(
+                "{MAX_INJECTED} injected faults are already in force"
+            ));
         }
         let reading = match f.target {
             COMMAND_TARGET_ALTIMETER => Reading::Altimeter,
@@ -171,9 +173,23 @@ impl FaultModel {
         let (start, end) = (f.from_tick as f64 * self.tick_s, 1e9);
         let spec = match f.kind {
             FAULT_OFF => F::Dropout { start, end },
-            FAULT_STUCK => F::StuckAt { start, end, value: f.value },
-            FAULT_GARBAGE => F::Garbage { start, end, values: Default::default(), range: None },
-            FAULT_WRONG => F::Wrong { start, end, offset: f.value, scale: 1.0 },
+            FAULT_STUCK => F::StuckAt {
+                start,
+                end,
+                value: f.value,
+            },
+            FAULT_GARBAGE => F::Garbage {
+                start,
+                end,
+                values: Default::default(),
+                range: None,
+            },
+            FAULT_WRONG => F::Wrong {
+                start,
+                end,
+                offset: f.value,
+                scale: 1.0,
+            },
             FAULT_INTERMITTENT => F::Intermittent {
                 start,
                 end,
@@ -188,7 +204,11 @@ impl FaultModel {
             slot: usize::MAX,
             reading,
             gate: None,
-            kind: Active::new(&spec, Uniform::new(self.rng, self.seed, stream), self.tick_s),
+            kind: Active::new(
+                &spec,
+                Uniform::new(self.rng, self.seed, stream),
+                self.tick_s,
+            ),
         });
         self.injected.push(f);
         self.quiet_until = 0;

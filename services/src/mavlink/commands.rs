@@ -21,10 +21,14 @@ const TYPE_SLOW: u32 = 5;
 const TYPE_DELAYED: u32 = 6;
 
 impl Endpoint {
-    pub(super) fn setpoint(&mut self, m: &SET_POSITION_TARGET_LOCAL_NED_DATA) -> Result<(), String> {
+    pub(super) fn setpoint(
+        &mut self,
+        m: &SET_POSITION_TARGET_LOCAL_NED_DATA,
+    ) -> Result<(), String> {
         if !self.for_us(m.target_system, m.target_component)
             || m.coordinate_frame != MavFrame::MAV_FRAME_LOCAL_NED
-            || m.type_mask.contains(PositionTargetTypemask::POSITION_TARGET_TYPEMASK_Z_IGNORE)
+            || m.type_mask
+                .contains(PositionTargetTypemask::POSITION_TARGET_TYPEMASK_Z_IGNORE)
         {
             return Ok(());
         }
@@ -40,7 +44,11 @@ impl Endpoint {
         Ok(())
     }
 
-    pub(super) fn command(&mut self, from: &MavHeader, m: &COMMAND_LONG_DATA) -> Result<(), String> {
+    pub(super) fn command(
+        &mut self,
+        from: &MavHeader,
+        m: &COMMAND_LONG_DATA,
+    ) -> Result<(), String> {
         if !self.for_us(m.target_system, m.target_component) {
             return Ok(());
         }
@@ -71,7 +79,8 @@ impl Endpoint {
         let target = match unit {
             UNIT_BARO | UNIT_DISTANCE => COMMAND_TARGET_ALTIMETER,
             UNIT_ACCEL => COMMAND_TARGET_IMU,
-            UNIT_VIO => COMMAND_TARGET_VISION,
+            // an emulated SLAM loses tracking; no other source takes faults here
+            UNIT_VIO if self.vision_faults => COMMAND_TARGET_VISION,
             UNIT_GYRO => return MavResult::MAV_RESULT_UNSUPPORTED,
             _ => return MavResult::MAV_RESULT_UNSUPPORTED,
         };
@@ -80,8 +89,16 @@ impl Endpoint {
             return MavResult::MAV_RESULT_DENIED;
         }
         if !self.params.sys_failure_en {
-            self.text(Severity::MAV_SEVERITY_WARNING, "failure injection denied: SYS_FAILURE_EN 0");
+            self.text(
+                Severity::MAV_SEVERITY_WARNING,
+                "failure injection denied: SYS_FAILURE_EN 0",
+            );
             return MavResult::MAV_RESULT_DENIED;
+        }
+        // a vision fault acts as a loss of tracking only
+        let lost = [TYPE_OK, FAULT_OFF, FAULT_INTERMITTENT];
+        if target == COMMAND_TARGET_VISION && !lost.contains(&kind) {
+            return MavResult::MAV_RESULT_UNSUPPORTED;
         }
         let (c, what) = match kind {
             TYPE_OK => (command(COMMAND_CLEAR_FAULT, target, 0, 0.0, 0.0), "cleared"),
@@ -94,7 +111,10 @@ impl Endpoint {
             }
             FAULT_INTERMITTENT => {
                 let (on, off) = (self.cfg.intermittent_on_s, self.cfg.intermittent_off_s);
-                (command(COMMAND_FAULT, target, kind, on, off), "INTERMITTENT")
+                (
+                    command(COMMAND_FAULT, target, kind, on, off),
+                    "INTERMITTENT",
+                )
             }
             TYPE_SLOW | TYPE_DELAYED => return MavResult::MAV_RESULT_UNSUPPORTED,
             _ => return MavResult::MAV_RESULT_UNSUPPORTED,
@@ -224,7 +244,9 @@ impl Endpoint {
 }
 
 fn param_index(name: &str) -> Option<usize> {
-    PARAMS.iter().position(|p| *p == name.trim_end_matches('\0'))
+    PARAMS
+        .iter()
+        .position(|p| *p == name.trim_end_matches('\0'))
 }
 
 fn command(kind: u32, target: u32, fault: u32, value: f64, value2: f64) -> CommandSample {

@@ -11,6 +11,9 @@ pub mod commands;
 pub mod telemetry;
 pub mod wire;
 
+#[cfg(test)]
+mod tests;
+
 use crate::scenario::mavlink::MavlinkConfig;
 use hoverguard_schemas::CommandSample;
 use mavlink::dialects::common::*;
@@ -52,6 +55,8 @@ pub struct Endpoint {
     once: Vec<u32>,
     cfg: MavlinkConfig,
     max_range_m: f64,
+    /// The vision source takes injected faults (the emulated SLAM).
+    pub vision_faults: bool,
     pub refused: Refused,
     /// The last telemetry read, for changes worth a STATUSTEXT.
     last: Option<Telemetry>,
@@ -71,6 +76,7 @@ impl Endpoint {
             once: Vec::new(),
             cfg: cfg.clone(),
             max_range_m,
+            vision_faults: false,
             refused: Refused::default(),
             last: None,
             out: Vec::new(),
@@ -101,24 +107,32 @@ impl Endpoint {
         let id = wire::id_of(&f.msg);
         if self.wire.signing() && !f.signed && wire::COMMANDING.contains(&id) {
             self.refused.unsigned += 1;
-            return Err(format!("message {id} refused: not signed with the vehicle's key"));
+            return Err(format!(
+                "message {id} refused: not signed with the vehicle's key"
+            ));
         }
         match f.msg {
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(m) => self.setpoint(&m),
             MavMessage::COMMAND_LONG(m) => self.command(&f.header, &m),
-            MavMessage::PARAM_REQUEST_LIST(m) if self.for_us(m.target_system, m.target_component) => {
+            MavMessage::PARAM_REQUEST_LIST(m)
+                if self.for_us(m.target_system, m.target_component) =>
+            {
                 for i in 0..commands::PARAMS.len() {
                     self.param_value(i);
                 }
                 Ok(())
             }
-            MavMessage::PARAM_REQUEST_READ(m) if self.for_us(m.target_system, m.target_component) => {
+            MavMessage::PARAM_REQUEST_READ(m)
+                if self.for_us(m.target_system, m.target_component) =>
+            {
                 self.param_read(&m)
             }
             MavMessage::PARAM_SET(m) if self.for_us(m.target_system, m.target_component) => {
                 self.param_set(&m)
             }
-            MavMessage::MISSION_REQUEST_LIST(m) if self.for_us(m.target_system, m.target_component) => {
+            MavMessage::MISSION_REQUEST_LIST(m)
+                if self.for_us(m.target_system, m.target_component) =>
+            {
                 self.send(&MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
                     count: 0,
                     target_system: f.header.system_id as u8,
@@ -171,7 +185,10 @@ impl Endpoint {
         };
         if t.alarm != was.alarm {
             let m = if t.alarm {
-                format!("alarm: J_eval {:.3} > J_th {:.3}", t.j_eval, self.params.j_th)
+                format!(
+                    "alarm: J_eval {:.3} > J_th {:.3}",
+                    t.j_eval, self.params.j_th
+                )
             } else {
                 "alarm cleared".to_string()
             };
@@ -190,7 +207,10 @@ impl Endpoint {
         }
         for (i, s) in INPUTS.iter().enumerate() {
             if t.incarnations[i] > was.incarnations[i] {
-                let m = format!("restart: {s}'s publisher, incarnation {}", t.incarnations[i]);
+                let m = format!(
+                    "restart: {s}'s publisher, incarnation {}",
+                    t.incarnations[i]
+                );
                 self.text(Severity::MAV_SEVERITY_NOTICE, &m);
             }
         }

@@ -5,12 +5,12 @@ use mavlink::dialects::common::*;
 
 /// The periodic streams, by MAVLink message id, with their first intervals [ms].
 pub const STREAMS: [(u32, u32); 6] = [
-    (0, 1000),   // HEARTBEAT
-    (1, 1000),   // SYS_STATUS
-    (141, 200),  // ALTITUDE
-    (132, 200),  // DISTANCE_SENSOR
-    (32, 200),   // LOCAL_POSITION_NED
-    (251, 500),  // NAMED_VALUE_FLOAT (r1, r2, J_eval)
+    (0, 1000),  // HEARTBEAT
+    (1, 1000),  // SYS_STATUS
+    (141, 200), // ALTITUDE
+    (132, 200), // DISTANCE_SENSOR
+    (32, 200),  // LOCAL_POSITION_NED
+    (251, 500), // NAMED_VALUE_FLOAT (r1, r2, J_eval)
 ];
 
 /// AUTOPILOT_VERSION: only asked for (MAV_CMD_REQUEST_MESSAGE).

@@ -5,8 +5,8 @@
 use mavlink::dialects::common::MavMessage;
 use mavlink::error::MessageReadError;
 use mavlink::{
-    MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavHeader, MavlinkReader, Message,
-    SigningConfig, SigningData,
+    MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavHeader, MavlinkReader, Message, SigningConfig,
+    SigningData,
 };
 
 /// Messages that command the vehicle: refused unsigned while a key is set.

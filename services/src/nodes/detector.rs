@@ -40,6 +40,7 @@ pub struct DetectorNode {
     used_flagged: bool,
     /// A ground station sets its J_th (`mavlink.enabled`).
     commanded: bool,
+    cursor: CommandCursor,
 }
 
 impl DetectorNode {
@@ -114,6 +115,7 @@ impl Node for DetectorNode {
                 rejected_tick: None,
                 used_flagged: false,
                 commanded: s.mavlink.enabled,
+                cursor: CommandCursor::default(),
             })
             .map_err(|e| NodeError::Config {
                 node: "detector",
@@ -131,8 +133,8 @@ impl Node for DetectorNode {
 
     /// A ground station's J_th (eq. 16), from the next evaluation on.
     fn offer(&mut self, bytes: &[u8]) -> (usize, Option<String>) {
-        match command_of(bytes) {
-            Ok(c) if c.kind == hoverguard_schemas::COMMAND_SET_J_TH => {
+        match command_of(bytes, &mut self.cursor) {
+            Ok(Some(c)) if c.kind == hoverguard_schemas::COMMAND_SET_J_TH => {
                 if !(c.value.is_finite() && c.value >= 0.0) {
                     return (0, Some(format!("J_th {} refused", c.value)));
                 }
@@ -177,6 +179,7 @@ pub struct DetectorState {
     pub rejected_tick: u64,
     /// J_th in force (a ground station may have set it).
     pub j_th: f64,
+    pub cursor: CommandCursor,
 }
 
 impl NodeState<DetectorNode> for DetectorState {
@@ -195,6 +198,7 @@ impl NodeState<DetectorNode> for DetectorState {
             has_rejected_tick: n.rejected_tick.is_some() as u64,
             rejected_tick: n.rejected_tick.unwrap_or(0),
             j_th: n.det.j_th(),
+            cursor: n.cursor,
         }
     }
 
@@ -207,6 +211,7 @@ impl NodeState<DetectorNode> for DetectorState {
         n.last_good = self.last_good;
         n.rejected = self.rejected;
         n.rejected_tick = (self.has_rejected_tick != 0).then_some(self.rejected_tick);
+        n.cursor = self.cursor;
         if self.j_th != n.det.j_th() {
             n.det.set_j_th(self.j_th);
         }

@@ -91,8 +91,10 @@ impl Node for MavlinkNode {
             law: a.law as u8,
         };
         let range = s.sensors.max_range.unwrap_or(f64::INFINITY).min(650.0);
+        let mut endpoint = Endpoint::new(m, key.as_ref(), params, range);
+        endpoint.vision_faults = s.slam.source == crate::slam::SlamSource::Emulated;
         Ok(Self {
-            endpoint: Endpoint::new(m, key.as_ref(), params, range),
+            endpoint,
             bind,
             gcs,
             tick_s: s.tick_s(),

@@ -26,5 +26,6 @@ pub use outer::{OuterNode, OuterState};
 pub use plant::PlantNodeState;
 pub use replay::ReplaySlamNode;
 pub use sensors::{SensorsNode, SensorsState, SharedState, LOOP_ALTIMETER};
+pub use shared::{CommandCursor, InjectedState};
 pub use slam::{SlamNode, SlamState};
 pub use tracked::{TrackedSlamNode, TrackedSlamState};

@@ -47,6 +47,7 @@ pub struct OuterNode {
     /// setpoint stream counts as stopped (z_ref is held all the same).
     pub(crate) setpoint_tick: Option<u64>,
     setpoint_timeout_ticks: u64,
+    pub(crate) cursor: CommandCursor,
 }
 
 impl OuterNode {
@@ -172,6 +173,7 @@ impl Node for OuterNode {
             setpoint_tick: None,
             // 0.5 s, judged in ticks
             setpoint_timeout_ticks: (0.5 / s.tick_s()).round() as u64,
+            cursor: CommandCursor::default(),
         })
     }
 
@@ -182,8 +184,9 @@ impl Node for OuterNode {
     /// A ground station's setpoint or law, applied at the next step.
     fn offer(&mut self, bytes: &[u8]) -> (usize, Option<String>) {
         use hoverguard_schemas::{COMMAND_SET_LAW, COMMAND_SET_Z_REF};
-        let c = match command_of(bytes) {
-            Ok(c) => c,
+        let c = match command_of(bytes, &mut self.cursor) {
+            Ok(Some(c)) => c,
+            Ok(None) => return (0, None),
             Err(e) => return (0, Some(e)),
         };
         match c.kind {
@@ -234,6 +237,7 @@ pub struct OuterState {
     pub z_ref: f64,
     pub law: u64,
     pub setpoint_tick: u64,
+    pub cursor: CommandCursor,
 }
 
 impl NodeState<OuterNode> for OuterState {
@@ -248,6 +252,7 @@ impl NodeState<OuterNode> for OuterState {
             z_ref: l.z_ref(),
             law: l.law() as u64,
             setpoint_tick: n.setpoint_tick.map_or(0, |t| t + 1),
+            cursor: n.cursor,
         }
     }
 
@@ -262,5 +267,6 @@ impl NodeState<OuterNode> for OuterState {
         }
         n.last_good = self.last_good;
         n.setpoint_tick = self.setpoint_tick.checked_sub(1);
+        n.cursor = self.cursor;
     }
 }

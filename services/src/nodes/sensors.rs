@@ -6,6 +6,7 @@ use crate::faults::DrawState;
 use crate::faults::FaultModel;
 use crate::faults::Target;
 use crate::faults::MAX_FAULTS;
+use crate::faults::MAX_INJECTED;
 use crate::node::Node;
 use crate::node::NodeError;
 use crate::node::NodeState;
@@ -20,18 +21,14 @@ use bytemuck::Pod;
 use bytemuck::Zeroable;
 use hoverguard_runtime::LoopId;
 use hoverguard_runtime::TickCtx;
-use crate::faults::Injected;
-use crate::faults::MAX_INJECTED;
 use hoverguard_schemas::AltimeterSample;
-use hoverguard_schemas::{
-    COMMAND_CLEAR_FAULT, COMMAND_FAULT, COMMAND_TARGET_ALTIMETER, COMMAND_TARGET_IMU, FAULT_STUCK,
-};
 use hoverguard_schemas::ImuSample;
 use hoverguard_schemas::PlantTruth;
 use hoverguard_schemas::SENSOR_RANGE_NONFINITE;
 use hoverguard_schemas::SENSOR_RANGE_NO_ECHO;
 use hoverguard_schemas::SENSOR_SHARED_NONFINITE;
 use hoverguard_schemas::SENSOR_SHARED_NO_ECHO;
+use hoverguard_schemas::{COMMAND_TARGET_ALTIMETER, COMMAND_TARGET_IMU};
 /// The sub-rate of the sensors node: the shared altimeter sample (0.2 s).
 pub const LOOP_ALTIMETER: &str = "altimeter";
 
@@ -45,6 +42,7 @@ pub struct SensorsNode {
     commanded: bool,
     /// The tick of the next step, at which an injected fault begins.
     next_tick: u64,
+    cursor: CommandCursor,
 }
 
 impl Node for SensorsNode {
@@ -78,6 +76,7 @@ impl Node for SensorsNode {
                 })?,
             commanded: s.mavlink.enabled,
             next_tick: 0,
+            cursor: CommandCursor::default(),
         })
     }
 
@@ -85,41 +84,28 @@ impl Node for SensorsNode {
         self.commanded.then_some(crate::node::Ingress::Commands)
     }
 
-    /// A ground station's fault on the altimeter or the IMU (MAV_CMD_INJECT_FAILURE),
-    /// from the next step until cleared.
+    /// A ground station's fault on the altimeter or the IMU
+    /// (MAV_CMD_INJECT_FAILURE), from the next step until cleared.
     fn offer(&mut self, bytes: &[u8]) -> (usize, Option<String>) {
-        let c = match command_of(bytes) {
-            Ok(c) => c,
+        let c = match command_of(bytes, &mut self.cursor) {
+            Ok(Some(c)) => c,
+            Ok(None) => return (0, None),
             Err(e) => return (0, Some(e)),
         };
-        if c.target != COMMAND_TARGET_ALTIMETER && c.target != COMMAND_TARGET_IMU {
-            return (0, None);
-        }
         let st = self.sensors.state();
         let current = if c.target == COMMAND_TARGET_IMU {
             st.last_y_i
         } else {
             st.last_range
         };
-        let faults = &mut self.sensors.faults;
-        match c.kind {
-            COMMAND_CLEAR_FAULT => faults.clear(c.target),
-            COMMAND_FAULT => {
-                let f = Injected {
-                    target: c.target,
-                    kind: c.fault,
-                    // STUCK holds the reading of the moment
-                    value: if c.fault == FAULT_STUCK { current } else { c.value },
-                    value2: c.value2,
-                    from_tick: self.next_tick,
-                };
-                if let Err(e) = faults.inject(f) {
-                    return (0, Some(e));
-                }
-            }
-            _ => return (0, None),
-        }
-        (1, None)
+        let targets = [COMMAND_TARGET_ALTIMETER, COMMAND_TARGET_IMU];
+        fault_command(
+            &mut self.sensors.faults,
+            &c,
+            &targets,
+            self.next_tick,
+            current,
+        )
     }
 
     fn step(
@@ -176,48 +162,17 @@ impl NodeState<SensorsNode> for SensorsState {
     fn of(n: &SensorsNode) -> Self {
         let mut s = Self::of_parts(&n.sensors, &n.shared);
         s.next_tick = n.next_tick;
-        for (o, f) in s.injected.iter_mut().zip(n.sensors.faults.injected()) {
-            *o = InjectedState {
-                present: 1,
-                target: f.target as u64,
-                kind: f.kind as u64,
-                from_tick: f.from_tick,
-                value: f.value,
-                value2: f.value2,
-            };
-        }
+        s.injected = injected_of(&n.sensors.faults);
+        s.cursor = n.cursor;
         s
     }
     fn restore_into(&self, n: &mut SensorsNode) {
         n.shared = self.restore_parts(&mut n.sensors);
         n.next_tick = self.next_tick;
-        for t in [COMMAND_TARGET_ALTIMETER, COMMAND_TARGET_IMU] {
-            n.sensors.faults.clear(t);
-        }
-        // an intermittent fault's draws start again: its on and off times
-        // after a restart are not the ones it would have drawn
-        for f in self.injected.iter().filter(|f| f.present != 0) {
-            let _ = n.sensors.faults.inject(Injected {
-                target: f.target as u32,
-                kind: f.kind as u32,
-                value: f.value,
-                value2: f.value2,
-                from_tick: f.from_tick,
-            });
-        }
+        n.cursor = self.cursor;
+        let targets = [COMMAND_TARGET_ALTIMETER, COMMAND_TARGET_IMU];
+        restore_injected(&mut n.sensors.faults, &self.injected, &targets);
     }
-}
-
-/// An injected fault in a snapshot.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
-pub struct InjectedState {
-    pub present: u64,
-    pub target: u64,
-    pub kind: u64,
-    pub from_tick: u64,
-    pub value: f64,
-    pub value2: f64,
 }
 
 /// A shared altimeter sample, with a presence flag where it is optional.
@@ -269,6 +224,7 @@ pub struct SensorsState {
     /// The faults a ground station injected, and the next step's tick.
     pub injected: [InjectedState; MAX_INJECTED],
     pub next_tick: u64,
+    pub cursor: CommandCursor,
 }
 
 impl SensorsState {
@@ -284,6 +240,7 @@ impl SensorsState {
             draws: s.faults.draws(),
             injected: [InjectedState::default(); MAX_INJECTED],
             next_tick: 0,
+            cursor: CommandCursor::default(),
         }
     }
 

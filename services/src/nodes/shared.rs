@@ -12,15 +12,122 @@ use hoverguard_schemas::PlantTruth;
 use hoverguard_schemas::VisionPose;
 use hoverguard_schemas::SENSOR_RANGE_REJECT;
 use hoverguard_schemas::SENSOR_SHARED_REJECT;
-/// One `commands` sample offered to a node (its bytes, as recorded), or
-/// why it is none.
-pub(super) fn command_of(bytes: &[u8]) -> Result<hoverguard_schemas::CommandSample, String> {
+/// One `commands` sample offered to a node (its bytes, as recorded), if
+/// it is newer than the last one `cursor` took (a restarted consumer gets
+/// the stream's history again), or why it is none.
+pub(super) fn command_of(
+    bytes: &[u8],
+    cursor: &mut CommandCursor,
+) -> Result<Option<hoverguard_schemas::CommandSample>, String> {
     use hoverguard_schemas::Sample;
     let c: hoverguard_schemas::CommandSample =
         bytemuck::try_pod_read_unaligned(bytes).map_err(|e| format!("not a command: {e}"))?;
     c.validate()
         .map_err(|f| format!("command {}: `{f}` is not finite", c.kind))?;
-    Ok(c)
+    Ok(cursor.take(&c.header).then_some(c))
+}
+
+/// The last command a consumer took: (its publisher's incarnation, its
+/// seq) + 1 as one word each, 0 for none; every command is taken once.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct CommandCursor {
+    pub incarnation: u64,
+    pub seq: u64,
+}
+
+impl CommandCursor {
+    fn take(&mut self, h: &hoverguard_schemas::Header) -> bool {
+        let at = (h.incarnation as u64 + 1, h.seq + 1);
+        if at <= (self.incarnation, self.seq) {
+            return false;
+        }
+        (self.incarnation, self.seq) = at;
+        true
+    }
+}
+
+/// A ground station's fault command (MAV_CMD_INJECT_FAILURE) on `faults`
+/// if its sensor is one of `targets`: injected from tick `from_tick`
+/// (STUCK at `current`, the reading of the moment), or cleared.
+pub(super) fn fault_command(
+    faults: &mut FaultModel,
+    c: &hoverguard_schemas::CommandSample,
+    targets: &[u32],
+    from_tick: u64,
+    current: f64,
+) -> (usize, Option<String>) {
+    use hoverguard_schemas::{COMMAND_CLEAR_FAULT, COMMAND_FAULT, FAULT_STUCK};
+    if !targets.contains(&c.target) {
+        return (0, None);
+    }
+    match c.kind {
+        COMMAND_CLEAR_FAULT => faults.clear(c.target),
+        COMMAND_FAULT => {
+            let f = crate::faults::Injected {
+                target: c.target,
+                kind: c.fault,
+                value: if c.fault == FAULT_STUCK {
+                    current
+                } else {
+                    c.value
+                },
+                value2: c.value2,
+                from_tick,
+            };
+            if let Err(e) = faults.inject(f) {
+                return (0, Some(e));
+            }
+        }
+        _ => return (0, None),
+    }
+    (1, None)
+}
+
+/// An injected fault in a snapshot.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct InjectedState {
+    pub present: u64,
+    pub target: u64,
+    pub kind: u64,
+    pub from_tick: u64,
+    pub value: f64,
+    pub value2: f64,
+}
+
+/// The injected faults of `faults`, for a snapshot.
+pub(super) fn injected_of(faults: &FaultModel) -> [InjectedState; crate::faults::MAX_INJECTED] {
+    let mut out = [InjectedState::default(); crate::faults::MAX_INJECTED];
+    for (o, f) in out.iter_mut().zip(faults.injected()) {
+        *o = InjectedState {
+            present: 1,
+            target: f.target as u64,
+            kind: f.kind as u64,
+            from_tick: f.from_tick,
+            value: f.value,
+            value2: f.value2,
+        };
+    }
+    out
+}
+
+/// Puts back the injected faults of a snapshot. An intermittent fault's
+/// draws start again: its times after a restart are not the ones it would
+/// have drawn.
+pub(super) fn restore_injected(faults: &mut FaultModel, st: &[InjectedState], targets: &[u32]) {
+    for t in targets {
+        faults.clear(*t);
+    }
+    for f in st.iter().filter(|f| f.present != 0) {
+        let _ = faults.inject(crate::faults::Injected {
+            target: f.target as u32,
+            kind: f.kind as u32,
+            value: f.value,
+            value2: f.value2,
+            from_tick: f.from_tick,
+        });
+    }
 }
 
 /// The shared sample [y_r, dy_r, y_i] a consumer may act on: this one, or

@@ -26,6 +26,10 @@ use std::collections::VecDeque;
 pub struct SlamNode {
     pub(crate) slam: Slam,
     pub(crate) faults: FaultModel,
+    /// A ground station injects its faults (`mavlink.enabled`).
+    commanded: bool,
+    next_tick: u64,
+    cursor: CommandCursor,
 }
 
 impl Node for SlamNode {
@@ -37,10 +41,32 @@ impl Node for SlamNode {
         Ok(Self {
             slam: Slam::new(s.slam.clone(), s.tick_ns, a.seed, s.plant.z0),
             faults: FaultModel::new(&s.faults, &[Target::Vision], a.rng, a.seed, s.tick_s()),
+            commanded: s.mavlink.enabled,
+            next_tick: 0,
+            cursor: CommandCursor::default(),
         })
     }
 
+    fn ingress(&self) -> Option<crate::node::Ingress> {
+        self.commanded.then_some(crate::node::Ingress::Commands)
+    }
+
+    /// A ground station's vision fault: OFF and INTERMITTENT lose tracking
+    /// (a vision fault acts on this node only as a loss of tracking).
+    fn offer(&mut self, bytes: &[u8]) -> (usize, Option<String>) {
+        match command_of(bytes, &mut self.cursor) {
+            Ok(None) => (0, None),
+            Ok(Some(c)) => {
+                let y_v = self.slam.pose.y_v;
+                let vision = [hoverguard_schemas::COMMAND_TARGET_VISION];
+                fault_command(&mut self.faults, &c, &vision, self.next_tick, y_v)
+            }
+            Err(e) => (0, Some(e)),
+        }
+    }
+
     fn step(&mut self, ctx: &TickCtx<'_>, (x,): (&PlantTruth,), (p,): (&mut VisionPose,)) {
+        self.next_tick = ctx.tick + 1;
         let inp = vision_input(&mut self.faults, ctx.tick, x);
         self.slam.step(inp);
         let pose: &Pose = &self.slam.pose;
@@ -66,15 +92,27 @@ pub struct SlamState {
     pub history: [[f64; 2]; MAX_SLAM_LATENCY_TICKS + 1],
     /// The vision faults' draws, by fault index.
     pub draws: [DrawState; MAX_FAULTS],
+    /// The vision faults a ground station injected, and the next step's tick.
+    pub injected: [InjectedState; crate::faults::MAX_INJECTED],
+    pub next_tick: u64,
+    pub cursor: CommandCursor,
 }
 
 impl NodeState<SlamNode> for SlamState {
     fn of(n: &SlamNode) -> Self {
-        Self::of_parts(&n.slam, &n.faults)
+        let mut s = Self::of_parts(&n.slam, &n.faults);
+        s.injected = injected_of(&n.faults);
+        s.next_tick = n.next_tick;
+        s.cursor = n.cursor;
+        s
     }
 
     fn restore_into(&self, n: &mut SlamNode) {
         self.restore_parts(&mut n.slam, &mut n.faults);
+        n.next_tick = self.next_tick;
+        n.cursor = self.cursor;
+        let vision = [hoverguard_schemas::COMMAND_TARGET_VISION];
+        restore_injected(&mut n.faults, &self.injected, &vision);
     }
 }
 

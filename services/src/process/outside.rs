@@ -17,7 +17,7 @@ const COMMAND_BUFFER: usize = 64;
 
 enum Input {
     Udp(UdpIngress),
-    Commands(Subscriber<CommandSample>),
+    Commands(Box<Subscriber<CommandSample>>),
 }
 
 pub(super) struct Outside {
@@ -34,7 +34,11 @@ pub(super) struct Outside {
 }
 
 impl Outside {
-    pub fn open<N: Node>(node: &N, t: &Transport, name: &'static str) -> Result<Self, ProcessError> {
+    pub fn open<N: Node>(
+        node: &N,
+        t: &Transport,
+        name: &'static str,
+    ) -> Result<Self, ProcessError> {
         let input = match node.ingress() {
             None => None,
             Some(Ingress::Udp(a)) => {
@@ -43,7 +47,9 @@ impl Outside {
                 eprintln!("{name}: listening on UDP {a}");
                 Some(Input::Udp(i))
             }
-            Some(Ingress::Commands) => Some(Input::Commands(t.subscriber(COMMAND_BUFFER)?)),
+            Some(Ingress::Commands) => {
+                Some(Input::Commands(Box::new(t.subscriber(COMMAND_BUFFER)?)))
+            }
         };
         let commands = if node.publishes_commands() {
             Some(t.publisher::<CommandSample>()?)
@@ -66,9 +72,8 @@ impl Outside {
 
     /// Connects the commands ports before the epoch.
     pub fn connect(&self) {
-        match &self.input {
-            Some(Input::Commands(s)) => s.update_connections(),
-            _ => {}
+        if let Some(Input::Commands(s)) = &self.input {
+            s.update_connections();
         }
         if let Some(p) = &self.commands {
             p.update_connections();
