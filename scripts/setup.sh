@@ -47,15 +47,17 @@ if [ ${#need[@]} -gt 0 ]; then
   DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq --no-install-recommends "${need[@]}"
 fi
 
-# pymavlink, pinned, for tests/mavlink.rs
+# pymavlink and MAVProxy, pinned, for tests/mavlink.rs
 here="$(cd "$(dirname "$0")/.." && pwd)"
-req="$here/scripts/requirements-gcs.txt"
 venv="$here/target/pyenv"
-if ! cmp -s "$req" "$venv/requirements-gcs.txt" 2>/dev/null; then
-  echo "setup: installing the ground station's Python packages into $venv" >&2
+want="$(cat "$here/scripts/requirements-gcs.txt" "$here/scripts/requirements-mavproxy.txt")"
+if [ "$want" != "$(cat "$venv/requirements.stamp" 2>/dev/null)" ]; then
+  echo "setup: installing the ground stations' Python packages into $venv" >&2
   python3 -m venv "$venv"
-  "$venv/bin/pip" install -q --disable-pip-version-check -r "$req"
-  cp "$req" "$venv/requirements-gcs.txt"
+  pip=("$venv/bin/pip" install -q --disable-pip-version-check)
+  "${pip[@]}" -r "$here/scripts/requirements-gcs.txt"
+  "${pip[@]}" --no-deps -r "$here/scripts/requirements-mavproxy.txt"
+  printf '%s' "$want" >"$venv/requirements.stamp"
 fi
 
 if [ "$rt" = 1 ]; then

@@ -62,8 +62,12 @@ fn columns(trace: &str) -> (Vec<String>, Vec<Vec<f64>>) {
     (head, rows)
 }
 
+/// One flight at a time: both tests fly on the machine's two CPUs.
+static ONE_FLIGHT: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 #[test]
 fn a_pymavlink_ground_station_sees_moves_and_injects_a_launched_flight() {
+    let _one = ONE_FLIGHT.lock().unwrap_or_else(|e| e.into_inner());
     let py = python();
     let d = std::env::temp_dir().join(format!("hoverguard-mavlink-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
@@ -176,5 +180,65 @@ fn a_pymavlink_ground_station_sees_moves_and_injects_a_launched_flight() {
     let (code, rep) = common::replay(&runtime(), &run, &[]);
     assert_eq!(code, Some(0), "{rep}");
     assert_eq!(rep["identical"], true, "{rep}");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// MAVProxy, from the registry (`scripts/requirements-gcs.txt`), as the
+/// ground station of a launch without a key: it finds the vehicle and
+/// shows its STATUSTEXT, the warning that anyone may command it first.
+#[test]
+fn mavproxy_sees_the_vehicle() {
+    let _one = ONE_FLIGHT.lock().unwrap_or_else(|e| e.into_inner());
+    let mavproxy = python().with_file_name("mavproxy.py");
+    assert!(
+        mavproxy.exists(),
+        "{}: run ./scripts/setup.sh",
+        mavproxy.display()
+    );
+    let d = std::env::temp_dir().join(format!("hoverguard-mavproxy-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    let mut launch = Command::new(runtime())
+        .current_dir(&d)
+        .args(["launch", "--duration", "8", "--out"])
+        .arg(d.join("run"))
+        .args(["--set", "mavlink.enabled=true"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let o = Command::new(python())
+        .arg(&mavproxy)
+        .args(["--master=udpin:127.0.0.1:14550", "--non-interactive"])
+        .arg(format!("--state-basedir={}", d.join("mavproxy").display()))
+        .stdin(Stdio::null())
+        .stderr(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let status = launch.wait().unwrap();
+    // the flight is over: MAVProxy has seen all it will
+    let _ = rustix::process::kill_process(
+        rustix::process::Pid::from_raw(o.id() as i32).unwrap(),
+        rustix::process::Signal::TERM,
+    );
+    let out = o.wait_with_output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(status.success());
+    for want in [
+        "Detected vehicle 1:1",
+        "online system 1",
+        "AP: no signing key",
+    ] {
+        assert!(
+            text.contains(want),
+            "`{want}` not in MAVProxy's output:\n{text}"
+        );
+    }
+    let log = std::fs::read_to_string(d.join("run/logs/mavlink.log")).unwrap();
+    assert!(
+        log.contains("anyone who can reach 127.0.0.1:14580"),
+        "{log}"
+    );
     let _ = std::fs::remove_dir_all(&d);
 }

@@ -99,7 +99,7 @@ fn an_injected_fault_acts_from_the_next_step_until_cleared() {
         z: 1.0,
         ..Default::default()
     };
-    let mut step = |n: &mut SensorsNode, k: u64| {
+    let step = |n: &mut SensorsNode, k: u64| {
         let (mut a, mut i) = (AltimeterSample::default(), ImuSample::default());
         n.step(&TickCtx::new(k, &[false; 8]), (&truth,), (&mut a, &mut i));
         a
