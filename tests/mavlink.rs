@@ -242,3 +242,78 @@ fn mavproxy_sees_the_vehicle() {
     );
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// A bind beyond loopback must be asked for; asked for, `runtime doctor`
+/// warns of it, and of an endpoint without a key; a key others may read
+/// is refused, naming its file.
+#[test]
+fn beyond_loopback_is_opt_in_and_doctor_warns() {
+    let d = std::env::temp_dir().join(format!("hoverguard-mavlink-cfg-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    let sim = |sets: &[&str]| {
+        let mut c = Command::new(runtime());
+        c.current_dir(&d)
+            .args([
+                "sim",
+                "--scenario",
+                "bebop-hover",
+                "--set",
+                "duration_s=0.1",
+            ])
+            .args(["--set", "mavlink.enabled=true"]);
+        for s in sets {
+            c.args(["--set", s]);
+        }
+        c.output().unwrap()
+    };
+    common::assert_usage(
+        &sim(&["mavlink.bind=0.0.0.0:14580"]),
+        &["mavlink", "bind", "allow_remote"],
+    );
+    common::assert_usage(&sim(&["mavlink.z_ref_max=0"]), &["mavlink", "z_ref_max"]);
+    let o = Command::new(runtime())
+        .args(["doctor", "--json", "--set", "mavlink.enabled=true"])
+        .args([
+            "--set",
+            "mavlink.allow_remote=true",
+            "--set",
+            "mavlink.bind=0.0.0.0:14580",
+        ])
+        .output()
+        .unwrap();
+    let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    for check in ["MAVLink endpoint", "MAVLink signing"] {
+        let c = r["checks"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|c| c["check"] == check)
+            .unwrap_or_else(|| panic!("no `{check}` in {r}"));
+        assert_eq!(c["verdict"], "warn", "{c}");
+    }
+    // a readable key file: the service refuses to start, naming it
+    let key = d.join("open.key");
+    std::fs::write(&key, "ab".repeat(32)).unwrap();
+    std::fs::set_permissions(&key, std::os::unix::fs::PermissionsExt::from_mode(0o644)).unwrap();
+    let o = Command::new(runtime())
+        .current_dir(&d)
+        .args(["launch", "--duration", "1", "--out"])
+        .arg(d.join("run"))
+        .args(["--set", "mavlink.enabled=true"])
+        .arg("--set")
+        .arg(format!("mavlink.key_file={}", key.display()))
+        .output()
+        .unwrap();
+    assert_eq!(
+        o.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("open.key") && err.contains("chmod 600"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&d);
+}

@@ -8,32 +8,17 @@
 use bytemuck::{Pod, Zeroable};
 use iceoryx2::prelude::ZeroCopySend;
 
+mod header;
+mod names;
+pub use header::Header;
+pub use names::*;
+
 /// Bumped on any change of a sample layout or meaning. Compared when a
 /// process opens a stream; a mismatch is refused with both versions named.
 pub const SCHEMA_VERSION: u32 = 12;
 
 /// Attribute key under which each stream records its schema version.
 pub const SCHEMA_ATTRIBUTE: &str = "hoverguard.schema_version";
-
-/// Carried by every sample.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
-#[repr(C)]
-pub struct Header {
-    /// Logical tick k of the 10 ms base grid that this sample belongs to.
-    pub tick: u64,
-    /// Publish time, CLOCK_MONOTONIC nanoseconds.
-    pub publish_ns: u64,
-    /// Per-publisher sequence number, from 0.
-    pub seq: u64,
-    pub schema_version: u32,
-    /// How many times the publishing service was restarted: `seq` starts
-    /// again at 0 in each incarnation, which is no replay and no gap.
-    pub incarnation: u32,
-    /// FNV-1a of the whole sample with this field zero ([`checksum`]),
-    /// written last by the publisher and checked by every consumer: a sample
-    /// that fails it is corrupt, never acted on.
-    pub checksum: u64,
-}
 
 /// The checksum of a sample: an FNV-1a-style hash over its first
 /// [`Sample::CHECKED_BYTES`] bytes in 64-bit words, four independent lanes so
@@ -78,23 +63,6 @@ pub fn checksum<T: Sample>(s: &T) -> u64 {
     h.iter().fold(len as u64, |acc, x| {
         (acc ^ x).wrapping_mul(P).rotate_left(29)
     })
-}
-
-impl Header {
-    /// No sample ever came: a consumer's placeholder, never to be used as data.
-    pub fn is_void(&self) -> bool {
-        self.schema_version == 0
-    }
-}
-
-/// The service name of stream `name` in run `run`.
-pub fn service_name(run: &str, name: &str) -> String {
-    format!("hoverguard/{run}/{name}")
-}
-
-/// The event service that pairs with stream `name` and wakes its subscribers.
-pub fn event_name(run: &str, name: &str) -> String {
-    format!("hoverguard/{run}/{name}/notify")
 }
 
 /// Declares the built-in streams, one entry each: variant, name, sample type.
@@ -170,26 +138,6 @@ pub const CONTROL_STREAMS: &[Stream] = &[
     Stream::Thrust,
     Stream::Commands,
 ];
-
-/// Stream `stream`'s name as a part of a file name: `/` (of `bulk/` and
-/// `state/`) becomes `+`.
-pub fn file_stem(stream: &str) -> String {
-    stream.replace('/', "+")
-}
-
-/// The stream on which node `node` publishes its snapshot every tick.
-pub fn state_stream(node: &str) -> String {
-    format!("state/{node}")
-}
-
-/// The stream of node `node`'s snapshots when they are [`BulkSnapshot`]s:
-/// a `bulk/` stream, whose few chunks keep its segment small.
-pub fn bulk_state_stream(node: &str) -> String {
-    format!("{BULK_STATE_PREFIX}{node}")
-}
-
-/// The prefix of [`bulk_state_stream`]s.
-pub const BULK_STATE_PREFIX: &str = "bulk/state/";
 
 /// The iceoryx2 limits of one stream that differ between streams.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -270,10 +218,6 @@ pub fn limits_of(stream: &str) -> StreamLimits {
         }
     }
 }
-
-/// Streams of bulk samples (images, the benchmark's payloads) are named
-/// under this prefix: one publisher, two subscribers, no history.
-pub const BULK_PREFIX: &str = "bulk/";
 
 /// iceoryx2 limits of every stream. Whoever creates a service first fixes its
 /// limits, so every process opens every stream with these.

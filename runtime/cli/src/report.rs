@@ -275,11 +275,20 @@ pub struct Verdict {
 }
 
 /// A verdict per rate; `host(period_ns)` counts the rate's misses that are
-/// the host's, which do not fail it.
-pub fn verdicts(timing: &[ServiceTiming], host: &dyn Fn(u64) -> u64) -> Vec<Verdict> {
+/// the host's, which do not fail it. The loops of `outside` (the MAVLink
+/// endpoint, SCHED_OTHER) have no deadline of the flight: left out.
+pub fn verdicts(
+    timing: &[ServiceTiming],
+    host: &dyn Fn(u64) -> u64,
+    outside: &[&str],
+) -> Vec<Verdict> {
     let mut by_period: BTreeMap<u64, Verdict> = BTreeMap::new();
     for t in timing {
-        for l in &t.loops {
+        for l in t
+            .loops
+            .iter()
+            .filter(|l| !outside.contains(&l.name.as_str()))
+        {
             let v = by_period.entry(l.period_ns).or_insert_with(|| Verdict {
                 budget: format!("{:.0} Hz", 1e9 / l.period_ns as f64),
                 period_ns: l.period_ns,
@@ -573,7 +582,7 @@ mod tests {
     fn a_rate_passes_when_each_of_its_misses_is_the_host_s() {
         let t = timing([3, 1]);
         // the host's: every miss of the fast rate, none of the slow one
-        let v = verdicts(&t, &|p| if p == 10_000_000 { 3 } else { 0 });
+        let v = verdicts(&t, &|p| if p == 10_000_000 { 3 } else { 0 }, &[]);
         assert_eq!(
             (v[0].deadline_misses, v[0].host_misses, v[0].pass),
             (3, 3, true)
@@ -583,11 +592,18 @@ mod tests {
             (1, 0, false)
         );
         // one of ours among the host's: it fails; never more host's than misses
-        let v = verdicts(&t, &|p| if p == 10_000_000 { 2 } else { 5 });
+        let v = verdicts(&t, &|p| if p == 10_000_000 { 2 } else { 5 }, &[]);
         assert!(!v[0].pass);
         assert_eq!((v[1].host_misses, v[1].pass), (1, true));
         // no misses: a pass, with or without an attribution
-        let v = verdicts(&timing([0, 0]), &|_| 0);
+        let v = verdicts(&timing([0, 0]), &|_| 0, &[]);
         assert!(v.iter().all(|v| v.pass && v.host_misses == 0));
+        // a loop of the outside (the MAVLink endpoint) has no deadline here
+        let v = verdicts(&t, &|_| 0, &["outer"]);
+        assert_eq!(v.len(), 1);
+        assert_eq!(
+            (v[0].loops.clone(), v[0].deadline_misses),
+            (vec!["ftc_control.inner".to_string()], 3)
+        );
     }
 }

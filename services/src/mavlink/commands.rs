@@ -2,13 +2,10 @@
 //! COMMAND_ACK) and the parameter protocol.
 
 use super::telemetry::{AUTOPILOT_VERSION, STREAMS};
-use super::{Endpoint, Severity};
+use super::{Endpoint, Severity, PARAMS};
 use hoverguard_schemas::*;
 use mavlink::dialects::common::*;
 use mavlink::MavHeader;
-
-/// The parameters, in their index order (values as C casts to float).
-pub const PARAMS: [&str; 3] = ["SYS_FAILURE_EN", "FD_J_TH", "FTC_LAW"];
 
 /// MAV_CMD_INJECT_FAILURE's units and types (PX4's FAILURE_UNIT, FAILURE_TYPE).
 const UNIT_GYRO: u32 = 0;

@@ -23,6 +23,9 @@ use wire::{Frame, Key, Wire};
 /// STATUSTEXT severities used.
 pub use mavlink::dialects::common::MavSeverity as Severity;
 
+/// The parameters, in their index order (values as C casts to float).
+pub const PARAMS: [&str; 3] = ["SYS_FAILURE_EN", "FD_J_TH", "FTC_LAW"];
+
 /// The parameters a ground station reads and sets.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Params {
@@ -117,7 +120,7 @@ impl Endpoint {
             MavMessage::PARAM_REQUEST_LIST(m)
                 if self.for_us(m.target_system, m.target_component) =>
             {
-                for i in 0..commands::PARAMS.len() {
+                for i in 0..PARAMS.len() {
                     self.param_value(i);
                 }
                 Ok(())

@@ -50,6 +50,40 @@ impl Key {
     }
 }
 
+#[derive(Debug, thiserror::Error)]
+pub enum KeyError {
+    #[error("mavlink.key_file {path}: cannot read")]
+    Read {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("mavlink.key_file {path}: mode {mode:o}, others may read it; chmod 600 it")]
+    Open { path: String, mode: u32 },
+    #[error("mavlink.key_file {path}: {problem}")]
+    Bad { path: String, problem: String },
+}
+
+/// The signing key of `path`, a 0600 file; never printed.
+pub fn read_key(path: &str) -> Result<Key, KeyError> {
+    use std::os::unix::fs::PermissionsExt;
+    let read = |source| KeyError::Read {
+        path: path.to_string(),
+        source,
+    };
+    let mode = std::fs::metadata(path).map_err(read)?.permissions().mode() & 0o777;
+    if mode & 0o077 != 0 {
+        return Err(KeyError::Open {
+            path: path.to_string(),
+            mode,
+        });
+    }
+    let text = std::fs::read_to_string(path).map_err(read)?;
+    Key::parse(&text).map_err(|problem| KeyError::Bad {
+        path: path.to_string(),
+        problem,
+    })
+}
+
 /// Decodes and signs frames for one endpoint.
 pub struct Wire {
     signing: Option<SigningData>,

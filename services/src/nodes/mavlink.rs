@@ -4,7 +4,7 @@
 
 use crate::check::Check;
 use crate::mavlink::telemetry::{Telemetry, STREAMS};
-use crate::mavlink::wire::Key;
+use crate::mavlink::wire::read_key;
 use crate::mavlink::{Endpoint, Params, Severity, INPUTS};
 use crate::node::{Ingress, Node, NodeError, NodeState, Outbox, RunArgs};
 use crate::scenario::Scenario;
@@ -22,40 +22,6 @@ pub struct MavlinkNode {
     tick_s: f64,
     /// The warning of an endpoint without a key, sent with its first step.
     warned: bool,
-}
-
-#[derive(Debug, thiserror::Error)]
-pub enum KeyError {
-    #[error("mavlink.key_file {path}: cannot read")]
-    Read {
-        path: String,
-        source: std::io::Error,
-    },
-    #[error("mavlink.key_file {path}: mode {mode:o}, others may read it; chmod 600 it")]
-    Open { path: String, mode: u32 },
-    #[error("mavlink.key_file {path}: {problem}")]
-    Bad { path: String, problem: String },
-}
-
-/// The signing key of `path`, a 0600 file; never printed.
-pub fn read_key(path: &str) -> Result<Key, KeyError> {
-    use std::os::unix::fs::PermissionsExt;
-    let read = |source| KeyError::Read {
-        path: path.to_string(),
-        source,
-    };
-    let mode = std::fs::metadata(path).map_err(read)?.permissions().mode() & 0o777;
-    if mode & 0o077 != 0 {
-        return Err(KeyError::Open {
-            path: path.to_string(),
-            mode,
-        });
-    }
-    let text = std::fs::read_to_string(path).map_err(read)?;
-    Key::parse(&text).map_err(|problem| KeyError::Bad {
-        path: path.to_string(),
-        problem,
-    })
 }
 
 impl Node for MavlinkNode {

@@ -21,7 +21,7 @@ pub use depth::{DepthNode, DepthState};
 pub use detector::{DetectorNode, DetectorState};
 pub use external::{ExternalSlamNode, ExternalSlamState, MAX_EXTERNAL_HELD};
 pub use inner::{InnerNode, InnerState};
-pub use mavlink::{read_key, KeyError, MavlinkNode, MavlinkState};
+pub use mavlink::{MavlinkNode, MavlinkState};
 pub use outer::{OuterNode, OuterState};
 pub use plant::PlantNodeState;
 pub use replay::ReplaySlamNode;

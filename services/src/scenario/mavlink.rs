@@ -19,8 +19,7 @@ pub struct MavlinkConfig {
     pub allow_remote: bool,
     pub system_id: u8,
     pub component_id: u8,
-    /// A 0600 file holding the MAVLink 2 signing key (64 hex digits, or the
-    /// passphrase whose SHA-256 is the key, as MAVProxy's `signing setup`);
+    /// A 0600 file holding the MAVLink 2 signing key, 64 hex digits;
     /// empty: no signing, and a warning that anyone on `bind` commands.
     pub key_file: String,
     /// `SYS_FAILURE_EN`'s first value: 0 refuses every injection.
@@ -100,6 +99,11 @@ impl MavlinkConfig {
         }
         c.pos("intermittent_on_s", self.intermittent_on_s)?;
         c.pos("intermittent_off_s", self.intermittent_off_s)?;
+        if !self.key_file.is_empty() {
+            // its problem names the file, never the key
+            crate::mavlink::wire::read_key(&self.key_file)
+                .map_err(|e| c.bad("key_file", e.to_string()))?;
+        }
         if self.system_id == 0 {
             return Err(c.bad("system_id", "0 is the broadcast id, not a vehicle's"));
         }

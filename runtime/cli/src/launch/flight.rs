@@ -740,19 +740,9 @@ impl<'a> Launch<'a> {
                 .as_ref()
                 .map_or(0, |m| m.host_misses(&timing, period))
         };
-        // the outside's loops (the MAVLink endpoint, SCHED_OTHER) have no
-        // deadline of the flight: they are reported, not budgeted
-        let outside: Vec<&str> = (self.graph.nodes.iter())
-            .filter(|n| n.outside)
-            .map(|n| n.name)
-            .collect();
-        let budgeted: Vec<_> = (timing.iter().cloned())
-            .map(|mut t| {
-                t.loops.retain(|l| !outside.contains(&l.name.as_str()));
-                t
-            })
-            .collect();
-        let verdict = verdicts(&budgeted, &host);
+        let outside = self.graph.nodes.iter().filter(|n| n.outside);
+        let outside: Vec<&str> = outside.map(|n| n.name).collect();
+        let verdict = verdicts(&timing, &host, &outside);
         let mut io = self.io.take().expect("open");
         let rows = io.mon.finish()?.to_vec();
         let mut scorer = Scorer::new(s);
