@@ -86,14 +86,9 @@ fn a_pymavlink_ground_station_sees_moves_and_injects_a_launched_flight() {
     let key_set = format!("mavlink.key_file={}", key_file.display());
     let mut launch = Command::new(runtime())
         .current_dir(&d)
-        .args([
-            "launch",
-            "--scenario",
-            "bebop-hover",
-            "--controller",
-            "ftc1",
-        ])
-        .args(["--duration", "42", "--out"])
+        // --trace: each miss judged by the bench's rule, from the kernel's trace
+        .args(["launch", "--trace", "--scenario", "bebop-hover"])
+        .args(["--controller", "ftc1", "--duration", "42", "--out"])
         .arg(d.join("run"))
         .args(SETS)
         .args(["--set", &key_set])
