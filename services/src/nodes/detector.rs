@@ -39,8 +39,7 @@ pub struct DetectorNode {
     /// The last step used a flagged shared sample (input 0).
     used_flagged: bool,
     /// A ground station sets its J_th (`mavlink.enabled`).
-    commanded: bool,
-    cursor: CommandCursor,
+    commands: Commands,
 }
 
 impl DetectorNode {
@@ -114,8 +113,7 @@ impl Node for DetectorNode {
                 rejected: 0,
                 rejected_tick: None,
                 used_flagged: false,
-                commanded: s.mavlink.enabled,
-                cursor: CommandCursor::default(),
+                commands: Commands::of(s),
             })
             .map_err(|e| NodeError::Config {
                 node: "detector",
@@ -128,22 +126,21 @@ impl Node for DetectorNode {
     }
 
     fn ingress(&self) -> Option<crate::node::Ingress> {
-        self.commanded.then_some(crate::node::Ingress::Commands)
+        self.commands.ingress()
     }
 
     /// A ground station's J_th (eq. 16), from the next evaluation on.
     fn offer(&mut self, bytes: &[u8]) -> (usize, Option<String>) {
-        match command_of(bytes, &mut self.cursor) {
-            Ok(Some(c)) if c.kind == hoverguard_schemas::COMMAND_SET_J_TH => {
-                if !(c.value.is_finite() && c.value >= 0.0) {
-                    return (0, Some(format!("J_th {} refused", c.value)));
-                }
-                self.det.set_j_th(c.value);
-                (1, None)
-            }
-            Ok(_) => (0, None),
-            Err(e) => (0, Some(e)),
+        let c = match self.commands.take(bytes) {
+            Ok(c) if c.kind == hoverguard_schemas::COMMAND_SET_J_TH => c,
+            Ok(_) => return (0, None),
+            Err(none) => return none,
+        };
+        if !(c.value.is_finite() && c.value >= 0.0) {
+            return (0, Some(format!("J_th {} refused", c.value)));
         }
+        self.det.set_j_th(c.value);
+        (1, None)
     }
 
     fn step(
@@ -198,7 +195,7 @@ impl NodeState<DetectorNode> for DetectorState {
             has_rejected_tick: n.rejected_tick.is_some() as u64,
             rejected_tick: n.rejected_tick.unwrap_or(0),
             j_th: n.det.j_th(),
-            cursor: n.cursor,
+            cursor: n.commands.cursor,
         }
     }
 
@@ -211,7 +208,7 @@ impl NodeState<DetectorNode> for DetectorState {
         n.last_good = self.last_good;
         n.rejected = self.rejected;
         n.rejected_tick = (self.has_rejected_tick != 0).then_some(self.rejected_tick);
-        n.cursor = self.cursor;
+        n.commands.cursor = self.cursor;
         if self.j_th != n.det.j_th() {
             n.det.set_j_th(self.j_th);
         }

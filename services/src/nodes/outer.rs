@@ -41,13 +41,12 @@ pub struct OuterNode {
     reject: bool,
     /// The last step used a flagged shared sample (input 2).
     used_flagged: bool,
-    /// A ground station commands it (`mavlink.enabled`).
-    commanded: bool,
+    /// A ground station's setpoints and law (`mavlink.enabled`).
+    commands: Commands,
     /// The tick of the last setpoint taken, and the ticks after which a
     /// setpoint stream counts as stopped (z_ref is held all the same).
     pub(crate) setpoint_tick: Option<u64>,
     setpoint_timeout_ticks: u64,
-    pub(crate) cursor: CommandCursor,
 }
 
 impl OuterNode {
@@ -169,25 +168,23 @@ impl Node for OuterNode {
             last_good: [s.plant.z0, 0.0, 0.0],
             reject: s.mitigation.reject_invalid,
             used_flagged: false,
-            commanded: s.mavlink.enabled,
+            commands: Commands::of(s),
             setpoint_tick: None,
             // 0.5 s, judged in ticks
             setpoint_timeout_ticks: (0.5 / s.tick_s()).round() as u64,
-            cursor: CommandCursor::default(),
         })
     }
 
     fn ingress(&self) -> Option<crate::node::Ingress> {
-        self.commanded.then_some(crate::node::Ingress::Commands)
+        self.commands.ingress()
     }
 
     /// A ground station's setpoint or law, applied at the next step.
     fn offer(&mut self, bytes: &[u8]) -> (usize, Option<String>) {
         use hoverguard_schemas::{COMMAND_SET_LAW, COMMAND_SET_Z_REF};
-        let c = match command_of(bytes, &mut self.cursor) {
-            Ok(Some(c)) => c,
-            Ok(None) => return (0, None),
-            Err(e) => return (0, Some(e)),
+        let c = match self.commands.take(bytes) {
+            Ok(c) => c,
+            Err(none) => return none,
         };
         match c.kind {
             COMMAND_SET_Z_REF => {
@@ -252,7 +249,7 @@ impl NodeState<OuterNode> for OuterState {
             z_ref: l.z_ref(),
             law: l.law() as u64,
             setpoint_tick: n.setpoint_tick.map_or(0, |t| t + 1),
-            cursor: n.cursor,
+            cursor: n.commands.cursor,
         }
     }
 
@@ -267,6 +264,6 @@ impl NodeState<OuterNode> for OuterState {
         }
         n.last_good = self.last_good;
         n.setpoint_tick = self.setpoint_tick.checked_sub(1);
-        n.cursor = self.cursor;
+        n.commands.cursor = self.cursor;
     }
 }

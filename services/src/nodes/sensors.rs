@@ -39,10 +39,9 @@ pub struct SensorsNode {
     shared: SharedAltimeter,
     altimeter: LoopId,
     /// A ground station injects its faults (`mavlink.enabled`).
-    commanded: bool,
+    commands: Commands,
     /// The tick of the next step, at which an injected fault begins.
     next_tick: u64,
-    cursor: CommandCursor,
 }
 
 impl Node for SensorsNode {
@@ -74,23 +73,21 @@ impl Node for SensorsNode {
                     node: "sensors",
                     source,
                 })?,
-            commanded: s.mavlink.enabled,
+            commands: Commands::of(s),
             next_tick: 0,
-            cursor: CommandCursor::default(),
         })
     }
 
     fn ingress(&self) -> Option<crate::node::Ingress> {
-        self.commanded.then_some(crate::node::Ingress::Commands)
+        self.commands.ingress()
     }
 
     /// A ground station's fault on the altimeter or the IMU
     /// (MAV_CMD_INJECT_FAILURE), from the next step until cleared.
     fn offer(&mut self, bytes: &[u8]) -> (usize, Option<String>) {
-        let c = match command_of(bytes, &mut self.cursor) {
-            Ok(Some(c)) => c,
-            Ok(None) => return (0, None),
-            Err(e) => return (0, Some(e)),
+        let c = match self.commands.take(bytes) {
+            Ok(c) => c,
+            Err(none) => return none,
         };
         let st = self.sensors.state();
         let current = if c.target == COMMAND_TARGET_IMU {
@@ -163,13 +160,13 @@ impl NodeState<SensorsNode> for SensorsState {
         let mut s = Self::of_parts(&n.sensors, &n.shared);
         s.next_tick = n.next_tick;
         s.injected = injected_of(&n.sensors.faults);
-        s.cursor = n.cursor;
+        s.cursor = n.commands.cursor;
         s
     }
     fn restore_into(&self, n: &mut SensorsNode) {
         n.shared = self.restore_parts(&mut n.sensors);
         n.next_tick = self.next_tick;
-        n.cursor = self.cursor;
+        n.commands.cursor = self.cursor;
         let targets = [COMMAND_TARGET_ALTIMETER, COMMAND_TARGET_IMU];
         restore_injected(&mut n.sensors.faults, &self.injected, &targets);
     }

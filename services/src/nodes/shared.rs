@@ -12,19 +12,44 @@ use hoverguard_schemas::PlantTruth;
 use hoverguard_schemas::VisionPose;
 use hoverguard_schemas::SENSOR_RANGE_REJECT;
 use hoverguard_schemas::SENSOR_SHARED_REJECT;
-/// One `commands` sample offered to a node (its bytes, as recorded), if
-/// it is newer than the last one `cursor` took (a restarted consumer gets
-/// the stream's history again), or why it is none.
-pub(super) fn command_of(
-    bytes: &[u8],
-    cursor: &mut CommandCursor,
-) -> Result<Option<hoverguard_schemas::CommandSample>, String> {
-    use hoverguard_schemas::Sample;
-    let c: hoverguard_schemas::CommandSample =
-        bytemuck::try_pod_read_unaligned(bytes).map_err(|e| format!("not a command: {e}"))?;
-    c.validate()
-        .map_err(|f| format!("command {}: `{f}` is not finite", c.kind))?;
-    Ok(cursor.take(&c.header).then_some(c))
+/// A consumer's side of the `commands` stream: whether it reads it
+/// (`mavlink.enabled`), and the last command it took.
+pub(super) struct Commands {
+    on: bool,
+    pub cursor: CommandCursor,
+}
+
+impl Commands {
+    pub fn of(s: &Scenario) -> Self {
+        Self {
+            on: s.mavlink.enabled,
+            cursor: CommandCursor::default(),
+        }
+    }
+
+    pub fn ingress(&self) -> Option<crate::node::Ingress> {
+        self.on.then_some(crate::node::Ingress::Commands)
+    }
+
+    /// The command of `bytes` (one sample, as recorded) if it is newer
+    /// than the last one taken (a restarted consumer gets the stream's
+    /// history again); else what `Node::offer` answers: none taken, and
+    /// why when it is no command.
+    pub fn take(
+        &mut self,
+        bytes: &[u8],
+    ) -> Result<hoverguard_schemas::CommandSample, (usize, Option<String>)> {
+        use hoverguard_schemas::Sample;
+        let c: hoverguard_schemas::CommandSample = bytemuck::try_pod_read_unaligned(bytes)
+            .map_err(|e| (0, Some(format!("not a command: {e}"))))?;
+        c.validate()
+            .map_err(|f| (0, Some(format!("command {}: `{f}` is not finite", c.kind))))?;
+        if self.cursor.take(&c.header) {
+            Ok(c)
+        } else {
+            Err((0, None))
+        }
+    }
 }
 
 /// The last command a consumer took: (its publisher's incarnation, its

@@ -27,9 +27,8 @@ pub struct SlamNode {
     pub(crate) slam: Slam,
     pub(crate) faults: FaultModel,
     /// A ground station injects its faults (`mavlink.enabled`).
-    commanded: bool,
+    commands: Commands,
     next_tick: u64,
-    cursor: CommandCursor,
 }
 
 impl Node for SlamNode {
@@ -41,28 +40,30 @@ impl Node for SlamNode {
         Ok(Self {
             slam: Slam::new(s.slam.clone(), s.tick_ns, a.seed, s.plant.z0),
             faults: FaultModel::new(&s.faults, &[Target::Vision], a.rng, a.seed, s.tick_s()),
-            commanded: s.mavlink.enabled,
+            commands: Commands::of(s),
             next_tick: 0,
-            cursor: CommandCursor::default(),
         })
     }
 
     fn ingress(&self) -> Option<crate::node::Ingress> {
-        self.commanded.then_some(crate::node::Ingress::Commands)
+        self.commands.ingress()
     }
 
     /// A ground station's vision fault: OFF and INTERMITTENT lose tracking
     /// (a vision fault acts on this node only as a loss of tracking).
     fn offer(&mut self, bytes: &[u8]) -> (usize, Option<String>) {
-        match command_of(bytes, &mut self.cursor) {
-            Ok(None) => (0, None),
-            Ok(Some(c)) => {
-                let y_v = self.slam.pose.y_v;
-                let vision = [hoverguard_schemas::COMMAND_TARGET_VISION];
-                fault_command(&mut self.faults, &c, &vision, self.next_tick, y_v)
-            }
-            Err(e) => (0, Some(e)),
-        }
+        let c = match self.commands.take(bytes) {
+            Ok(c) => c,
+            Err(none) => return none,
+        };
+        let vision = [hoverguard_schemas::COMMAND_TARGET_VISION];
+        fault_command(
+            &mut self.faults,
+            &c,
+            &vision,
+            self.next_tick,
+            self.slam.pose.y_v,
+        )
     }
 
     fn step(&mut self, ctx: &TickCtx<'_>, (x,): (&PlantTruth,), (p,): (&mut VisionPose,)) {
@@ -103,14 +104,14 @@ impl NodeState<SlamNode> for SlamState {
         let mut s = Self::of_parts(&n.slam, &n.faults);
         s.injected = injected_of(&n.faults);
         s.next_tick = n.next_tick;
-        s.cursor = n.cursor;
+        s.cursor = n.commands.cursor;
         s
     }
 
     fn restore_into(&self, n: &mut SlamNode) {
         self.restore_parts(&mut n.slam, &mut n.faults);
         n.next_tick = self.next_tick;
-        n.cursor = self.cursor;
+        n.commands.cursor = self.cursor;
         let vision = [hoverguard_schemas::COMMAND_TARGET_VISION];
         restore_injected(&mut n.faults, &self.injected, &vision);
     }
