@@ -88,7 +88,7 @@ fn a_pymavlink_ground_station_sees_moves_and_injects_a_launched_flight() {
         .current_dir(&d)
         // --trace: each miss judged by the bench's rule, from the kernel's trace
         .args(["launch", "--trace", "--scenario", "bebop-hover"])
-        .args(["--controller", "ftc1", "--duration", "42", "--out"])
+        .args(["--controller", "ftc1", "--duration", "32", "--out"])
         .arg(d.join("run"))
         .args(SETS)
         .args(["--set", &key_set])
@@ -166,7 +166,7 @@ fn a_pymavlink_ground_station_sees_moves_and_injects_a_launched_flight() {
     let mut sim = Command::new(runtime());
     sim.current_dir(&d)
         .args(["sim", "--scenario", "bebop-hover", "--controller", "ftc1"])
-        .args(["--set", "duration_s=42", "--out", "sim", "--inputs", "run"])
+        .args(["--set", "duration_s=32", "--out", "sim", "--inputs", "run"])
         .args(SETS)
         .args(["--set", &key_set]);
     common::ran(&mut sim, "sim --inputs");

@@ -1027,8 +1027,9 @@ mod layout {
         (10, 0xa648f90e777e3e35),
         // 11: `LoopStats` carries lateness p50/p99 and exec p99, for `runtime top`
         (11, 0xef73ba4f860e8598),
-        // 12: `VelocityReference::z_ref`, the `commands` stream (`CommandSample`)
-        (12, 0x631100f49859ab5f),
+        // 12: `VelocityReference::z_ref`, the `commands` stream (`CommandSample`);
+        // `Header` in a module of its own, which its path in the text names
+        (12, 0x896b0ab367d881ca),
     ];
 
     #[test]

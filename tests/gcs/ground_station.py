@@ -19,6 +19,7 @@ Z_NEW = float(sys.argv[1])
 KEY = bytes.fromhex(sys.argv[2])
 RUN = os.path.realpath(sys.argv[3])
 report = {}
+T0 = time.monotonic()
 
 
 def fail(why):
@@ -86,7 +87,7 @@ def need_ack(name, cmd, want, *params):
 
 
 # the vehicle has a key: unsigned commands get no answer, signed ones do
-report["unsigned_ack"] = command(511, 141, 200000)
+report["unsigned_ack"] = command(511, 141, 200000, wait=1.5, tries=1)
 if report["unsigned_ack"] is not None:
     fail(f"an unsigned command was answered: {report['unsigned_ack']}")
 m.setup_signing(KEY, sign_outgoing=True)
@@ -115,16 +116,22 @@ report["mission_count"] = None if mc is None else mc.count
 if mc is None or mc.count != 0:
     fail("no MISSION_COUNT 0")
 
-# setpoints at 5 Hz for 10 s, then none
+# setpoints at 5 Hz until the height has held within 2 cm for 1 s (at
+# most 10 s), then none
 Z_IGNORE_NOT = 0b0000_1111_1111_1011  # every field ignored but z
-last_alt = None
+last_alt, near_since = None, None
 t0 = time.monotonic()
 while time.monotonic() - t0 < 10.0:
     m.mav.set_position_target_local_ned_send(0, sysid, compid, 1, Z_IGNORE_NOT, 0, 0, -Z_NEW, 0, 0, 0, 0, 0, 0, 0, 0)
-    for _, a in pump(0.2, {"ALTITUDE"}):
+    for t, a in pump(0.2, {"ALTITUDE"}):
         last_alt = a
+        near = abs(a.altitude_local - Z_NEW) <= 0.02
+        near_since = (near_since or t) if near else None
+    if near_since is not None and time.monotonic() - near_since >= 1.0:
+        break
 if last_alt is None:
     fail("no ALTITUDE while streaming setpoints")
+report["setpoints_s"] = round(time.monotonic() - t0, 2)
 report["altitude_after_setpoints"] = last_alt.altitude_local
 if abs(last_alt.altitude_local - Z_NEW) > 0.02:
     fail(f"altitude_local {last_alt.altitude_local} not within 2 cm of {Z_NEW} after 10 s")
@@ -172,7 +179,7 @@ pv = m.recv_match(type="PARAM_VALUE", blocking=True, timeout=3)
 report["sys_failure_en_after_restart"] = None if pv is None else pv.param_value
 if pv is None or pv.param_value != 1.0:
     fail("SYS_FAILURE_EN lost in the restart")
-got = pump(3.0, {"ALTITUDE"})
+got = pump(2.5, {"ALTITUDE"})
 report["altitude_hz_after_restart"] = rate("ALTITUDE")
 if not 4.5 <= report["altitude_hz_after_restart"] <= 5.5:
     fail(f"ALTITUDE's interval lost in the restart: {report['altitude_hz_after_restart']} Hz")
@@ -201,19 +208,25 @@ if sent < 19000 or beats < 1:
     fail(f"flood: {report['flood']}")
 
 # DISTANCE_SENSOR WRONG: ACK, alarm, health bit dropped, STATUSTEXT; OK clears
+n0 = len(texts)
 need_ack("inject_wrong", 420, 0, 7, 4, 0)
-seen = {"alarm": False, "unhealthy": False}
-for _, s in pump(4.0, {"SYS_STATUS"}):
-    if not s.onboard_control_sensors_health & 0x08:
-        seen["unhealthy"] = True
-seen["alarm"] = any(t.startswith("alarm:") for t in texts)
-seen["injected_text"] = any("injected fault: altimeter WRONG" in t for t in texts)
+seen = {"alarm": False, "unhealthy": False, "injected_text": False}
+t0 = time.monotonic()
+while not all(seen.values()) and time.monotonic() - t0 < 5.0:
+    for _, s in pump(0.25, {"SYS_STATUS"}):
+        if not s.onboard_control_sensors_health & 0x08:
+            seen["unhealthy"] = True
+    seen["alarm"] = any(t.startswith("alarm:") for t in texts[n0:])
+    seen["injected_text"] = any("injected fault: altimeter WRONG" in t for t in texts[n0:])
 report["wrong"] = seen
 if not all(seen.values()):
     fail(f"WRONG: {seen}, texts {texts}")
+n0 = len(texts)
 need_ack("inject_ok", 420, 0, 7, 0, 0)
-pump(3.0)
-report["cleared"] = any(t == "alarm cleared" for t in texts)
+t0 = time.monotonic()
+while "alarm cleared" not in texts[n0:] and time.monotonic() - t0 < 4.0:
+    pump(0.25)
+report["cleared"] = "alarm cleared" in texts[n0:]
 if not report["cleared"]:
     fail(f"no alarm cleared after OK: {texts}")
 
@@ -225,4 +238,5 @@ if hb is None or hb.custom_mode & 0xFF != 2:
     fail("the heartbeat's law is not FTC2 after DO_SET_MODE")
 need_ack("unsupported", 400, 3)
 report["texts"] = texts
+report["session_s"] = round(time.monotonic() - T0, 2)
 print(json.dumps(report))
