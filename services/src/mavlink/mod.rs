@@ -107,7 +107,7 @@ impl Endpoint {
     }
 
     fn handle(&mut self, f: Frame) -> Result<(), String> {
-        let id = wire::id_of(&f.msg);
+        let id = mavlink::Message::message_id(&f.msg);
         if self.wire.signing() && !f.signed && wire::COMMANDING.contains(&id) {
             self.refused.unsigned += 1;
             return Err(format!(

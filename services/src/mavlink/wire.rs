@@ -171,8 +171,3 @@ impl Decoded {
         self.why.get_or_insert(why);
     }
 }
-
-/// The message's id, for the refusal counts.
-pub fn id_of(m: &MavMessage) -> u32 {
-    m.message_id()
-}

@@ -122,22 +122,21 @@ impl Outside {
     /// Sends what the node's step of tick `k` made for the outside.
     pub fn deliver<N: Node>(&mut self, node: &mut N, k: u64) -> Result<(), ProcessError> {
         node.take_outbox(&mut self.outbox);
-        if let (Some(Input::Udp(i)), Some(to)) = (&self.input, self.egress) {
-            for d in self.outbox.datagrams.drain(..) {
-                if i.send_to(&d, to) {
-                    self.sent += 1;
-                } else {
-                    self.dropped += 1;
-                }
+        let socket = match (&self.input, self.egress) {
+            (Some(Input::Udp(i)), Some(to)) => Some((i, to)),
+            _ => None,
+        };
+        for d in self.outbox.datagrams.drain(..) {
+            match socket {
+                Some((i, to)) if i.send_to(&d, to) => self.sent += 1,
+                _ => self.dropped += 1,
             }
         }
-        self.outbox.datagrams.clear();
-        if let Some(p) = &mut self.commands {
-            for c in self.outbox.commands.drain(..) {
+        for c in self.outbox.commands.drain(..) {
+            if let Some(p) = &mut self.commands {
                 p.publish(k, c)?;
             }
         }
-        self.outbox.commands.clear();
         Ok(())
     }
 
