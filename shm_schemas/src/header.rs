@@ -5,6 +5,7 @@ use iceoryx2::prelude::ZeroCopySend;
 
 /// Carried by every sample.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize))]
 #[repr(C)]
 pub struct Header {
     /// Logical tick k of the 10 ms base grid that this sample belongs to.

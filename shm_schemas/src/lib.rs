@@ -315,6 +315,7 @@ macro_rules! sample {
 
 /// Plant state at t_k, published by `plant`: [z, v, thrust T, x_f].
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize))]
 #[repr(C)]
 #[type_name("hoverguard::PlantTruth")]
 pub struct PlantTruth {
@@ -334,6 +335,7 @@ sample!(PlantTruth, Stream::Truth.name(), [z, v, thrust, x_f]);
 /// Altimeter reading of tick k, published by `sensors` every tick, with the
 /// held shared sample (y_r, dy_r, y_i) of the last 0.2 s share.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize))]
 #[repr(C)]
 #[type_name("hoverguard::AltimeterSample")]
 pub struct AltimeterSample {
@@ -350,6 +352,7 @@ pub struct AltimeterSample {
     /// Which readings are not finite (a sensor fault, `SENSOR_*` bits): data
     /// for the consumers to reject, not a transport error.
     pub flags: u8,
+    #[cfg_attr(feature = "serde", serde(skip))]
     pub _pad: [u8; 5],
 }
 
@@ -387,6 +390,7 @@ impl Sample for AltimeterSample {
 
 /// IMU velocity y_i of tick k.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize))]
 #[repr(C)]
 #[type_name("hoverguard::ImuSample")]
 pub struct ImuSample {
@@ -394,6 +398,7 @@ pub struct ImuSample {
     pub y_i: f64,
     /// `SENSOR_RANGE_NONFINITE` when y_i is not finite (a sensor fault).
     pub flags: u8,
+    #[cfg_attr(feature = "serde", serde(skip))]
     pub _pad: [u8; 7],
 }
 
@@ -411,6 +416,7 @@ impl Sample for ImuSample {
 /// Latest SLAM pose as of tick k, published by `slam_bridge` every tick;
 /// `frame` counts camera frames (15 Hz in bebop-hover).
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize))]
 #[repr(C)]
 #[type_name("hoverguard::VisionPose")]
 pub struct VisionPose {
@@ -420,6 +426,7 @@ pub struct VisionPose {
     pub frame: u64,
     /// `TRACKING_LOST`, `TRACKING_OK` or `TRACKING_UNINITIALISED`.
     pub tracking: u8,
+    #[cfg_attr(feature = "serde", serde(skip))]
     pub _pad: [u8; 7],
 }
 sample!(VisionPose, Stream::Pose.name(), [y_v], key frame);
@@ -578,6 +585,7 @@ impl Sample for DepthImage {
 
 /// Output of eqs. 14–16 at an outer tick, published by `fault_detection`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize))]
 #[repr(C)]
 #[type_name("hoverguard::FaultStatus")]
 pub struct FaultStatusSample {
@@ -589,6 +597,7 @@ pub struct FaultStatusSample {
     /// This evaluation rejected a non-finite altimeter sample and raised the
     /// alarm on it (the residual used the last good one).
     pub rejected: u8,
+    #[cfg_attr(feature = "serde", serde(skip))]
     pub _pad: [u8; 6],
 }
 sample!(
@@ -599,6 +608,7 @@ sample!(
 
 /// Outer-law output at an outer tick, published by `ftc_control`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize))]
 #[repr(C)]
 #[type_name("hoverguard::VelocityReference")]
 pub struct VelocityReference {
@@ -615,6 +625,7 @@ pub struct VelocityReference {
     /// Degraded inputs, by bit: 1 the detector is down (PD), 2 the vision
     /// service is down (command held), 4 altitude on the altimeter.
     pub degraded: u8,
+    #[cfg_attr(feature = "serde", serde(skip))]
     pub _pad: [u8; 6],
 }
 sample!(
@@ -627,6 +638,7 @@ sample!(
 /// `mavlink` service), published once; each consumer reads them without
 /// blocking and applies its own at its next release.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize))]
 #[repr(C)]
 #[type_name("hoverguard::Command")]
 pub struct CommandSample {
@@ -638,6 +650,7 @@ pub struct CommandSample {
     pub target: u32,
     /// A fault command's `FAULT_*` type.
     pub fault: u32,
+    #[cfg_attr(feature = "serde", serde(skip))]
     pub _pad: u32,
     /// z_ref [m], J_th, or a fault's value (an offset, a mean time).
     pub value: f64,
@@ -671,6 +684,7 @@ pub const FAULT_INTERMITTENT: u32 = 7;
 /// Inner-loop output of tick k, published by `ftc_control` for `plant`; it
 /// carries the v_ref in force so the plant can integrate its low-pass.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize))]
 #[repr(C)]
 #[type_name("hoverguard::ThrustCommand")]
 pub struct ThrustCommand {
@@ -694,6 +708,7 @@ sample!(
 /// Progress of one periodic loop, every 50 ms and while it waits: the
 /// launcher's heartbeat of each node.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize))]
 #[repr(C)]
 #[type_name("hoverguard::LoopStats")]
 pub struct LoopStats {
@@ -711,6 +726,7 @@ pub struct LoopStats {
     pub lateness_p99_ns: u64,
     pub exec_p99_ns: u64,
     /// Loop name, NUL-padded.
+    #[cfg_attr(feature = "serde", serde(serialize_with = "name_text"))]
     pub name: [u8; 24],
 }
 sample!(LoopStats, Stream::LoopStats.name(), []);
@@ -759,6 +775,13 @@ pub struct BulkSnapshot {
     pub len: u32,
     pub _pad: u32,
     pub state: [u8; MAX_BULK_STATE_BYTES],
+}
+
+/// A NUL-padded name as its text, in a sample's JSON.
+#[cfg(feature = "serde")]
+fn name_text<S: serde::Serializer>(n: &[u8; 24], s: S) -> Result<S::Ok, S::Error> {
+    let end = n.iter().position(|&b| b == 0).unwrap_or(n.len());
+    s.serialize_str(&String::from_utf8_lossy(&n[..end]))
 }
 
 impl LoopStats {

@@ -7,6 +7,7 @@ mod depth;
 mod doctor;
 mod dump;
 mod exact;
+mod flight_mcap;
 mod harness;
 mod launch;
 mod plots;
@@ -232,9 +233,12 @@ struct SimArgs {
     /// its process took it at.
     #[arg(long, value_name = "DIR", conflicts_with_all = ["seeds", "sweep", "shard", "sums_only"])]
     inputs: Option<PathBuf>,
-    /// Write trace.csv, summary.json and figures here.
+    /// Write trace.csv, flight.mcap, summary.json and figures here.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// With --out: write no flight.mcap.
+    #[arg(long, requires = "out")]
+    no_mcap: bool,
     /// Print the summary as JSON on stdout.
     #[arg(long)]
     json: bool,
@@ -286,6 +290,9 @@ struct LaunchArgs {
     /// its CPU's steal time rose.
     #[arg(long)]
     trace: bool,
+    /// Write no flight.mcap (trace.csv and events.jsonl are written still).
+    #[arg(long)]
+    no_mcap: bool,
 }
 
 fn launch_cmd(a: LaunchArgs) -> Result<ExitCode> {
@@ -311,6 +318,7 @@ fn launch_cmd(a: LaunchArgs) -> Result<ExitCode> {
         time_scale: a.time_scale,
         detach: a.detach,
         trace: a.trace,
+        mcap: !a.no_mcap,
     })?;
     Ok(ExitCode::from(code.clamp(0, 255) as u8))
 }
@@ -598,10 +606,30 @@ fn sim(a: SimArgs) -> Result<()> {
                 }
             }
             plots::write_figures(dir, &flights, s.detector.j_th)?;
+            if !a.no_mcap {
+                write_sim_mcaps(dir, &s, &out.first_seed)?;
+            }
         }
         if !a.json {
             eprintln!("wrote {}", dir.display());
         }
+    }
+    Ok(())
+}
+
+/// `flight.mcap` of each flight of a single seed (`flight-LAW.mcap` for
+/// several laws), with `summary.json` attached.
+fn write_sim_mcaps(
+    dir: &std::path::Path,
+    s: &Scenario,
+    flights: &[hoverguard_services::sim::FlightResult],
+) -> Result<()> {
+    for f in flights {
+        let name = match flights.len() {
+            1 => "flight.mcap".to_string(),
+            _ => format!("flight-{}.mcap", f.law.name()),
+        };
+        flight_mcap::write_sim(&dir.join(name), s, f, &[dir.join("summary.json")])?;
     }
     Ok(())
 }

@@ -392,6 +392,7 @@ pub fn merge_campaign(paths: &[PathBuf]) -> Result<Summary> {
                         rmse: c.rmse.per_seed[pos].unwrap_or(f64::NAN),
                         detection: c.per_seed_detection[pos].clone(),
                         trace: None,
+                        published: None,
                     }
                 })
                 .collect(),

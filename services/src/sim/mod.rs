@@ -18,7 +18,9 @@ pub mod replay;
 mod scoring;
 mod trace;
 pub use scoring::{Detection, Scorer, TickScore};
-pub use trace::{read_trace, row, trace_bytes, TraceRow, TraceStreams, TraceWriter, TRACE_HEADER};
+pub use trace::{
+    read_trace, row, trace_bytes, Published, TraceRow, TraceStreams, TraceWriter, TRACE_HEADER,
+};
 /// The schedule of the built-in flight graph.
 pub fn flight_schedule(s: &Scenario) -> Schedule {
     graph_of(s).schedule(s)
@@ -30,6 +32,8 @@ pub struct FlightResult {
     pub rmse: f64,
     pub detection: Detection,
     pub trace: Option<Vec<TraceRow>>,
+    /// With the trace: every sample of its streams as published.
+    pub published: Option<Box<Published>>,
 }
 /// Logs and scores every flight of a batch from its bus, each tick, with the
 /// same row function as the launcher's monitor.
@@ -43,6 +47,7 @@ struct Record {
     score: Scorer,
     episodes: EpisodeTracker,
     trace: Option<Vec<TraceRow>>,
+    published: Option<Box<Published>>,
 }
 impl Task<()> for Recorder {
     fn run(&mut self, ctx: &TickCtx<'_>, _: &mut ()) {
@@ -59,6 +64,9 @@ impl Task<()> for Recorder {
             }
             if let Some(tr) = &mut f.trace {
                 tr.push(row(k, self.tick_s, samples));
+            }
+            if let Some(p) = &mut f.published {
+                p.look(samples);
             }
         }
     }
@@ -213,6 +221,7 @@ impl Flight {
                     score: Scorer::new(s),
                     episodes: EpisodeTracker::default(),
                     trace: record.then(|| Vec::with_capacity(last_tick as usize + 1)),
+                    published: record.then(Box::default),
                 })
                 .collect(),
         };
@@ -445,6 +454,7 @@ impl Flight {
                     rmse,
                     detection,
                     trace: r.trace,
+                    published: r.published,
                 }
             })
             .collect()

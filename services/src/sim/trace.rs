@@ -15,6 +15,47 @@ pub type TraceStreams = (
     ThrustCommand,
 );
 
+/// Every sample of the trace's streams as the lockstep recorder saw it
+/// published, each once, in order: what a launch's monitor receives.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Published {
+    pub truth: Vec<PlantTruth>,
+    pub altimeter: Vec<AltimeterSample>,
+    pub pose: Vec<VisionPose>,
+    pub fault_status: Vec<FaultStatusSample>,
+    pub v_ref: Vec<VelocityReference>,
+    pub thrust: Vec<ThrustCommand>,
+}
+
+impl Published {
+    /// Takes each sample that is new since the last look: a tick its
+    /// stream has not had (a slot keeps its sample between releases).
+    pub fn look(
+        &mut self,
+        (x, a, p, st, vr, th): (
+            &PlantTruth,
+            &AltimeterSample,
+            &VisionPose,
+            &FaultStatusSample,
+            &VelocityReference,
+            &ThrustCommand,
+        ),
+    ) {
+        fn take<T: hoverguard_schemas::Sample>(to: &mut Vec<T>, v: &T) {
+            let h = v.header();
+            if !h.is_void() && to.last().is_none_or(|l| l.header().tick != h.tick) {
+                to.push(*v);
+            }
+        }
+        take(&mut self.truth, x);
+        take(&mut self.altimeter, a);
+        take(&mut self.pose, p);
+        take(&mut self.fault_status, st);
+        take(&mut self.v_ref, vr);
+        take(&mut self.thrust, th);
+    }
+}
+
 /// The row of tick `k` from the samples in force at k: the one function by
 /// which the lockstep recorder and the launcher's monitor log a flight.
 pub fn row(

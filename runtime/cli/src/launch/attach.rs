@@ -75,6 +75,8 @@ fn args_of(reg: &Value, out: &Path, json: bool) -> Result<LaunchArgs> {
         json,
         detach: false,
         trace: false,
+        // a registry from before the MCAP: written, as by a launch of today
+        mcap: l.get("mcap").and_then(Value::as_bool).unwrap_or(true),
     })
 }
 
@@ -112,7 +114,8 @@ impl<'a> Launch<'a> {
         // a dead launcher's ports hold their slots until removed
         let cleaned = group::remove_dead_nodes_named(space.config(), "hoverguard.launcher");
         let transport = Transport::new("hoverguard.launcher", &space, SCHEMA_VERSION)?;
-        let mon = Monitor::new(&transport, &graph, s, out, Some(logged))?;
+        let mcap = super::flight::open_mcap(a, &run)?;
+        let mon = Monitor::new(&transport, &graph, s, out, Some(logged), mcap)?;
         let clock = FlightClock {
             epoch_ns: reg["epoch_ns"].as_u64().unwrap_or(0),
             scale: a.time_scale,

@@ -9,11 +9,12 @@ use super::keep;
 use super::monitor::Monitor;
 use super::probe::probe_group;
 use super::results::{
-    clear_results, log_tail, print_results, progress_bar, read_timing, EndedSummary, LaunchSummary,
-    OutLock, ServiceEntry, SupervisionSummary,
+    clear_results, log_tail, mcap_attachments, print_results, progress_bar, read_timing,
+    EndedSummary, LaunchSummary, OutLock, ServiceEntry, SupervisionSummary,
 };
 use super::supervise::{self, EventLog, FlightClock, GiveUp, Restart, Supervisor};
 use crate::args::Usage;
+use crate::flight_mcap::{self, FlightMcap};
 use crate::report::{verdicts, RealtimeSummary};
 use crate::{campaign, plots, report};
 use anyhow::{Context, Result};
@@ -52,6 +53,8 @@ pub struct LaunchArgs {
     pub detach: bool,
     /// Trace the flight and attribute each miss (`--trace`).
     pub trace: bool,
+    /// Write `flight.mcap` beside `trace.csv` (no `--no-mcap`).
+    pub mcap: bool,
 }
 
 /// What the set-up holds for the whole launch.
@@ -196,7 +199,7 @@ impl<'a> Launch<'a> {
     fn start(a: &'a LaunchArgs, graph: Graph, setup: SetUp) -> Result<Self> {
         let (s, out) = (&a.scenario, &a.out);
         let transport = Transport::new("hoverguard.launcher", &setup.space, SCHEMA_VERSION)?;
-        let mon = Monitor::new(&transport, &graph, s, out, None)?;
+        let mon = Monitor::new(&transport, &graph, s, out, None, open_mcap(a, &setup.run)?)?;
         let epoch_ns = monotonic_ns() + s.timing.startup_ms * 1_000_000;
         let clock = FlightClock {
             epoch_ns,
@@ -311,7 +314,7 @@ impl<'a> Launch<'a> {
             v["time_scale"] = a.time_scale.into();
             v["launch"] = serde_json::json!({
                 "controller": a.law, "seed": a.seed, "rng": a.rng, "rt": a.rt,
-                "time_scale": a.time_scale,
+                "time_scale": a.time_scale, "mcap": a.mcap,
             });
             v["realtime"] = serde_json::json!({
                 "warnings": self.setup.warnings, "dma_held": self.setup.dma_held,
@@ -701,10 +704,13 @@ impl<'a> Launch<'a> {
         self.report_results(entries)
     }
 
-    /// Ends the trace and drops the launcher's subscribers.
+    /// Ends the trace and the MCAP, and drops the launcher's subscribers.
     fn close_streams(&mut self) {
         if let Some(mut io) = self.io.take() {
             let _ = io.mon.finish();
+            if let Err(e) = io.mon.close_mcap(&self.a.out, &[]) {
+                eprintln!("error: {e:#}");
+            }
         }
     }
 
@@ -760,6 +766,7 @@ impl<'a> Launch<'a> {
             rmse,
             detection,
             trace: None,
+            published: None,
         };
         let mut summary = campaign::summarise(s, &[a.law], &[a.seed], a.rng, vec![vec![flight]]);
         summary.elapsed_s = s.duration_s;
@@ -781,15 +788,48 @@ impl<'a> Launch<'a> {
             timing,
             verdict: verdict.clone(),
             misses,
+            received: io.mon.received(),
+            mcap: a.mcap.then_some("flight.mcap"),
             flight: &summary,
         };
         report::write_json(&out.join("summary.json"), &launch_summary)?;
+        let mcap_bytes = io.mon.close_mcap(out, &mcap_attachments(out))?;
         drop(io);
         if a.json {
             println!("{}", serde_json::to_string_pretty(&launch_summary)?);
         } else {
             print_results(a.time_scale, out, &launch_summary, &verdict, &summary);
+            if let Some(b) = mcap_bytes {
+                eprintln!("flight.mcap: {:.2} MB", b as f64 / 1e6);
+            }
         }
         Ok(0)
     }
+}
+
+/// `flight.mcap` of a launch (or of an adopted flight, written anew from
+/// the spool's start), its scenario and flight as metadata; `None` under
+/// `--no-mcap`.
+pub(super) fn open_mcap(a: &LaunchArgs, run: &str) -> Result<Option<FlightMcap>> {
+    if !a.mcap {
+        return Ok(None);
+    }
+    let s = &a.scenario;
+    let flight = [
+        ("source", "launch".to_string()),
+        ("controller", a.law.name().to_string()),
+        ("seed", a.seed.to_string()),
+        ("rng", format!("{:?}", a.rng).to_lowercase()),
+        ("run", run.to_string()),
+        ("time_scale", a.time_scale.to_string()),
+        (
+            "log_time",
+            "publish_ns: CLOCK_MONOTONIC of the publisher".to_string(),
+        ),
+    ];
+    let m = FlightMcap::create(
+        &a.out.join("flight.mcap"),
+        &flight_mcap::metadata(s, &flight),
+    )?;
+    Ok(Some(m))
 }

@@ -4,6 +4,7 @@
 //! flight goes. It reads the keeper's spool, from the flight's start, so a
 //! supervisor that adopts a flight rebuilds what an unbroken one had.
 
+use crate::flight_mcap::{EventTail, FlightMcap};
 use anyhow::{anyhow, Context, Result};
 use hoverguard_runtime::spool::SpoolReader;
 use hoverguard_runtime::tick_in_force;
@@ -32,6 +33,8 @@ pub(super) struct TickLog<T: Sample> {
     newest: Option<u64>,
     /// (incarnation, publish time) of the first sample of each incarnation.
     firsts: Vec<(u32, u64)>,
+    /// Samples received, a restarted producer's redone ticks included.
+    received: u64,
 }
 
 impl<T: Sample> TickLog<T> {
@@ -45,6 +48,7 @@ impl<T: Sample> TickLog<T> {
             buf: Vec::new(),
             newest: None,
             firsts: Vec::new(),
+            received: 0,
         })
     }
 
@@ -54,6 +58,7 @@ impl<T: Sample> TickLog<T> {
     fn poll(&mut self) -> Result<&[T]> {
         self.buf.clear();
         self.sub.drain(&mut self.buf)?;
+        self.received += self.buf.len() as u64;
         for v in &self.buf {
             let t = v.header().tick;
             if let Some(slot @ None) = self.by_tick.get_mut(t as usize) {
@@ -102,6 +107,19 @@ impl<T: Sample> TickLog<T> {
         }
         Ok(None)
     }
+}
+
+/// Each of `vs` into the flight's MCAP as published, at its `publish_ns`.
+fn log_all<T>(mcap: &mut Option<FlightMcap>, vs: &[T]) -> Result<()>
+where
+    T: Sample + serde::Serialize + Default,
+{
+    if let Some(m) = mcap {
+        for v in vs {
+            m.sample(v, v.header().publish_ns)?;
+        }
+    }
+    Ok(())
 }
 
 /// Notes a degraded mode (`bit` of `bits`) entered or left at `tick`.
@@ -248,6 +266,10 @@ pub struct Monitor {
     vref: TickLog<VelocityReference>,
     thrust: TickLog<ThrustCommand>,
     stats: SpoolReader<LoopStats>,
+    stats_received: u64,
+    /// `flight.mcap` and the events it follows, unless `--no-mcap`.
+    mcap: Option<FlightMcap>,
+    tail: EventTail,
     /// With a depth stream in the graph: its check, `depth.csv`.
     depth: Option<DepthCheck>,
     pub(super) beats: BTreeMap<String, Beat>,
@@ -283,6 +305,7 @@ impl Monitor {
         s: &Scenario,
         out: &Path,
         adopt: Option<&[serde_json::Value]>,
+        mcap: Option<FlightMcap>,
     ) -> Result<Self> {
         let sched = g.schedule(s);
         let ticks = s.last_tick() as usize + 1;
@@ -300,6 +323,9 @@ impl Monitor {
             vref: TickLog::new(out, g, &sched, ticks)?,
             thrust: TickLog::new(out, g, &sched, ticks)?,
             stats: SpoolReader::new(out, SCHEMA_VERSION),
+            stats_received: 0,
+            mcap,
+            tail: EventTail::new(&out.join("events.jsonl")),
             depth: match g.producer(hoverguard_schemas::DepthImage::NAME) {
                 Some(_) => Some(DepthCheck::new(
                     t,
@@ -332,7 +358,14 @@ impl Monitor {
 
     /// Takes what arrived and appends the rows it completed to `trace.csv`.
     pub fn poll(&mut self) -> Result<()> {
-        for x in self.truth.poll()? {
+        let m = &mut self.mcap;
+        log_all(m, self.truth.poll()?)?;
+        log_all(m, self.alt.poll()?)?;
+        log_all(m, self.pose.poll()?)?;
+        log_all(m, self.status.poll()?)?;
+        log_all(m, self.vref.poll()?)?;
+        log_all(m, self.thrust.poll()?)?;
+        for x in &self.truth.buf {
             // truth(k+1) says what the actuators applied at step k
             let tick = x.header.tick.saturating_sub(1);
             for (bit, mode) in [
@@ -349,12 +382,10 @@ impl Monitor {
                 );
             }
         }
-        self.alt.poll()?;
-        self.pose.poll()?;
         if let Some(d) = &mut self.depth {
             d.poll()?;
         }
-        for s in self.status.poll()? {
+        for s in &self.status.buf {
             self.episodes.update(s.header.tick, s.fault != 0);
             if (s.fault != 0) != self.alarm_on {
                 // the detector's verdict: a sensor fault found, or gone
@@ -369,7 +400,7 @@ impl Monitor {
                 ));
             }
         }
-        for v in self.vref.poll()? {
+        for v in &self.vref.buf {
             self.mode = v.mode;
             for (bit, mode) in [
                 (1, "detector down: outer law falls back to PD"),
@@ -386,7 +417,7 @@ impl Monitor {
                 );
             }
         }
-        for t in self.thrust.poll()? {
+        for t in &self.thrust.buf {
             self.done_ticks = self.done_ticks.max(t.header.tick + 1);
             note_bit(
                 &mut self.notes,
@@ -399,6 +430,12 @@ impl Monitor {
         }
         let mut ls = Vec::new();
         self.stats.drain(&mut ls)?;
+        self.stats_received += ls.len() as u64;
+        log_all(&mut self.mcap, &ls)?;
+        if let Some(m) = &mut self.mcap {
+            self.tail.follow(m)?;
+            m.flush_now_and_then()?;
+        }
         self.drop_logged_notes();
         for l in ls {
             self.beats.insert(
@@ -478,6 +515,31 @@ impl Monitor {
                 .with_context(|| format!("cannot write {}", d.path.display()))?;
         }
         Ok(&self.rows)
+    }
+
+    /// Samples received of each spooled stream: what `flight.mcap` holds.
+    pub fn received(&self) -> BTreeMap<&'static str, u64> {
+        BTreeMap::from([
+            (PlantTruth::NAME, self.truth.received),
+            (AltimeterSample::NAME, self.alt.received),
+            (VisionPose::NAME, self.pose.received),
+            (FaultStatusSample::NAME, self.status.received),
+            (VelocityReference::NAME, self.vref.received),
+            (ThrustCommand::NAME, self.thrust.received),
+            (LoopStats::NAME, self.stats_received),
+        ])
+    }
+
+    /// Ends `flight.mcap`, if written: what arrived since the last poll,
+    /// the rest of the events, `files` attached (named under `out`), the
+    /// indexes and the summary. Its size in bytes.
+    pub fn close_mcap(&mut self, out: &Path, files: &[std::path::PathBuf]) -> Result<Option<u64>> {
+        let Some(mut m) = self.mcap.take() else {
+            return Ok(None);
+        };
+        self.tail.follow(&mut m)?;
+        let now = hoverguard_runtime::clock::monotonic_ns();
+        Ok(Some(m.finish(out, files, now)?))
     }
 
     /// When the first sample of incarnation `inc` was published on any of

@@ -65,13 +65,36 @@ pub(super) struct LaunchSummary<'a> {
     /// else a host stall by the steal time, or unattributed).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub(super) misses: Option<super::attribution::Attribution>,
+    /// Samples the supervisor's monitor received of each stream it logs:
+    /// the messages of each channel of `flight.mcap`.
+    pub(super) received: std::collections::BTreeMap<&'static str, u64>,
+    /// `flight.mcap`, unless `--no-mcap`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(super) mcap: Option<&'static str>,
     pub(super) flight: &'a Summary,
+}
+
+/// The files `flight.mcap` takes as attachments once the flight is over:
+/// every `.hgrm` of `timing/`, and `summary.json`.
+pub(super) fn mcap_attachments(out: &Path) -> Vec<std::path::PathBuf> {
+    let mut v: Vec<std::path::PathBuf> = std::fs::read_dir(out.join("timing"))
+        .into_iter()
+        .flatten()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|e| e == "hgrm"))
+        .collect();
+    v.sort();
+    v.push(out.join("summary.json"));
+    v.retain(|p| p.is_file());
+    v
 }
 
 /// Files of a finished run that a new run into the same `--out` replaces.
 pub(super) const RESULT_FILES: &[&str] = &[
     "summary.json",
     "trace.csv",
+    "flight.mcap",
     "events.jsonl",
     "scenario.toml",
     "fig7_detection.png",
