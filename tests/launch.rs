@@ -1233,6 +1233,8 @@ fn a_flight_whose_launcher_was_killed_is_attached_and_loses_nothing() {
         .open(dir.join("trace.csv"))
         .and_then(|mut f| std::io::Write::write_all(&mut f, b"4.03,0.98"))
         .unwrap();
+    // flight.mcap as the kill cut it, before the attach writes it anew
+    std::fs::copy(dir.join("flight.mcap"), cwd.join("cut.mcap")).unwrap();
     let f = flight_of(keeper);
     assert_eq!(f["attached"], false, "{f}");
     let run = f["run"].as_str().unwrap().to_string();
@@ -1298,6 +1300,51 @@ fn a_flight_whose_launcher_was_killed_is_attached_and_loses_nothing() {
     let mut once = alarms.clone();
     once.dedup();
     assert_eq!(alarms, once, "every alarm logged once");
+    flight_mcaps_are_the_traces(&cwd, &s);
+}
+
+/// The MCAPs of the attach test, read by the registry's Python reader: the
+/// attached supervisor's, whole and indexed, every sample its monitor
+/// received (the spool's, from the start) and each tick's first its trace
+/// row, every event, the scenario; the file the kill cut, repaired, a
+/// prefix of the same flight; the lockstep run's, every sample published.
+fn flight_mcaps_are_the_traces(cwd: &Path, s: &Value) {
+    let (dir, sim) = (cwd.join("run"), cwd.join("sim"));
+    let rows = std::fs::read_to_string(dir.join("trace.csv")).unwrap().lines().count() - 1;
+    let events = dir.join("events.jsonl");
+    let named = ["--scenario".as_ref(), "bebop-hover".as_ref()];
+    let whole = common::check_mcap(
+        &dir.join("flight.mcap"),
+        &dir.join("trace.csv"),
+        &s["received"],
+        &[&["--events".as_ref(), events.as_os_str()][..], &named].concat(),
+    );
+    for stream in ["truth", "altimeter", "pose", "thrust"] {
+        assert_eq!(whole["ticks_checked"][stream], rows, "{stream}: {whole}");
+    }
+    assert!(whole["events"].as_u64().unwrap() >= 3, "{whole}");
+    let hgrm = whole["attachments"].as_array().unwrap().iter();
+    assert!(hgrm.filter(|a| a.as_str().unwrap().ends_with(".hgrm")).count() > 10);
+    let cut = cwd.join("cut.mcap");
+    let repaired = common::check_mcap(
+        &cwd.join("repaired.mcap"),
+        &dir.join("trace.csv"),
+        &s["received"],
+        &[&["--repair-from".as_ref(), cut.as_os_str()][..], &named].concat(),
+    );
+    assert!(repaired["repaired"]["cut_by"].is_string(), "the kill cut it: {repaired}");
+    // chunks are flushed each second: ~3.4 s of flight before the kill
+    let kept = repaired["ticks_checked"]["truth"].as_u64().unwrap();
+    assert!(kept >= 150, "{kept} ticks of truth kept: {repaired}");
+    let mut sc = hoverguard_services::scenario::Scenario::load("bebop-hover").unwrap();
+    sc.duration_s = 14.0;
+    let lockstep = common::check_mcap(
+        &sim.join("flight.mcap"),
+        &sim.join("trace.csv"),
+        &common::published_counts(&sc),
+        &named,
+    );
+    assert_eq!(lockstep["ticks_checked"]["truth"], rows, "{lockstep}");
 }
 
 /// Under `hold`, a service SIGKILLed while no supervisor is attached is

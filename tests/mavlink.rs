@@ -11,20 +11,6 @@ fn runtime() -> PathBuf {
     PathBuf::from(env!("CARGO_BIN_EXE_runtime"))
 }
 
-/// The ground station's Python: `HOVERGUARD_PYTHON`, else setup.sh's venv.
-fn python() -> PathBuf {
-    let p = std::env::var_os("HOVERGUARD_PYTHON").map_or_else(
-        || Path::new(env!("CARGO_MANIFEST_DIR")).join("../../target/pyenv/bin/python"),
-        PathBuf::from,
-    );
-    assert!(
-        p.exists(),
-        "{}: no Python with pymavlink; run ./scripts/setup.sh",
-        p.display()
-    );
-    p
-}
-
 fn script() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/gcs/ground_station.py")
 }
@@ -68,7 +54,7 @@ static ONE_FLIGHT: std::sync::Mutex<()> = std::sync::Mutex::new(());
 #[test]
 fn a_pymavlink_ground_station_sees_moves_and_injects_a_launched_flight() {
     let _one = ONE_FLIGHT.lock().unwrap_or_else(|e| e.into_inner());
-    let py = python();
+    let py = common::python();
     let d = std::env::temp_dir().join(format!("hoverguard-mavlink-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
@@ -184,7 +170,7 @@ fn a_pymavlink_ground_station_sees_moves_and_injects_a_launched_flight() {
 #[test]
 fn mavproxy_sees_the_vehicle() {
     let _one = ONE_FLIGHT.lock().unwrap_or_else(|e| e.into_inner());
-    let mavproxy = python().with_file_name("mavproxy.py");
+    let mavproxy = common::python().with_file_name("mavproxy.py");
     assert!(
         mavproxy.exists(),
         "{}: run ./scripts/setup.sh",
@@ -202,7 +188,7 @@ fn mavproxy_sees_the_vehicle() {
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    let o = Command::new(python())
+    let o = Command::new(common::python())
         .arg(&mavproxy)
         .args(["--master=udpin:127.0.0.1:14550", "--non-interactive"])
         .arg(format!("--state-basedir={}", d.join("mavproxy").display()))

@@ -71,3 +71,61 @@ pub fn replay(
         .unwrap_or_else(|_| serde_json::Value::String(String::from_utf8_lossy(&out.stderr).into()));
     (out.status.code(), v)
 }
+
+/// The tests' Python (pymavlink, MAVProxy, mcap): `HOVERGUARD_PYTHON`, else
+/// setup.sh's venv.
+pub fn python() -> std::path::PathBuf {
+    let p = std::env::var_os("HOVERGUARD_PYTHON").map_or_else(
+        || std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../target/pyenv/bin/python"),
+        std::path::PathBuf::from,
+    );
+    assert!(
+        p.exists(),
+        "{}: no Python with the tests' packages; run ./scripts/setup.sh",
+        p.display()
+    );
+    p
+}
+
+/// `flight` (an MCAP) read by the registry's Python `mcap` reader
+/// (`tests/mcap/check_flight.py`) against `trace` and `expect`, the
+/// messages of each stream, with `extra` arguments; what it checked.
+pub fn check_mcap(
+    flight: &std::path::Path,
+    trace: &std::path::Path,
+    expect: &serde_json::Value,
+    extra: &[&std::ffi::OsStr],
+) -> serde_json::Value {
+    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/mcap/check_flight.py");
+    let e = flight.with_extension("expect.json");
+    std::fs::write(&e, expect.to_string()).unwrap();
+    let o = ran(
+        std::process::Command::new(python())
+            .arg(script)
+            .arg(flight)
+            .arg("--trace")
+            .arg(trace)
+            .arg("--expect")
+            .arg(&e)
+            .args(extra),
+        &format!("check_flight.py {}", flight.display()),
+    );
+    serde_json::from_slice(&o.stdout).expect("check_flight.py prints JSON")
+}
+
+/// The samples a lockstep flight of `s` publishes on each stream its
+/// trace is made of: each release of its producer, a leading producer's
+/// first tick included, up to the last tick.
+pub fn published_counts(s: &hoverguard_services::scenario::Scenario) -> serde_json::Value {
+    let g = hoverguard_services::flight::graph_of(s);
+    let sched = g.schedule(s);
+    let mut m = serde_json::Map::new();
+    for stream in ["truth", "altimeter", "pose", "fault_status", "v_ref", "thrust"] {
+        let (id, lead) = g.source(&sched, stream).expect("a producer");
+        let n = (0..=s.last_tick())
+            .filter(|&k| k < lead || sched.is_due(id, k - lead))
+            .count();
+        m.insert(stream.into(), n.into());
+    }
+    serde_json::Value::Object(m)
+}
