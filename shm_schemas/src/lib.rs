@@ -15,7 +15,7 @@ pub use names::*;
 
 /// Bumped on any change of a sample layout or meaning. Compared when a
 /// process opens a stream; a mismatch is refused with both versions named.
-pub const SCHEMA_VERSION: u32 = 12;
+pub const SCHEMA_VERSION: u32 = 13;
 
 /// Attribute key under which each stream records its schema version.
 pub const SCHEMA_ATTRIBUTE: &str = "hoverguard.schema_version";
@@ -593,6 +593,9 @@ pub struct FaultStatusSample {
     pub r1: f64,
     pub r2: f64,
     pub j_eval: f64,
+    /// The threshold J_th in force (the scenario's, or a ground station's):
+    /// `fault` is j_eval > j_th (eq. 16) or a rejected sample.
+    pub j_th: f64,
     pub fault: u8,
     /// This evaluation rejected a non-finite altimeter sample and raised the
     /// alarm on it (the residual used the last good one).
@@ -603,7 +606,7 @@ pub struct FaultStatusSample {
 sample!(
     FaultStatusSample,
     Stream::FaultStatus.name(),
-    [r1, r2, j_eval]
+    [r1, r2, j_eval, j_th]
 );
 
 /// Outer-law output at an outer tick, published by `ftc_control`.
@@ -940,6 +943,7 @@ mod layout {
                 r1,
                 r2,
                 j_eval,
+                j_th,
                 fault,
                 rejected,
                 _pad
@@ -1053,6 +1057,9 @@ mod layout {
         // 12: `VelocityReference::z_ref`, the `commands` stream (`CommandSample`);
         // `Header` in a module of its own, which its path in the text names
         (12, 0x896b0ab367d881ca),
+        // 13: `FaultStatusSample::j_th`, the threshold in force (a flight's
+        // MCAP plots J_eval against it)
+        (13, 0x6ca83f846685e272),
     ];
 
     #[test]

@@ -72,10 +72,11 @@ impl DetectorNode {
     }
 }
 
-fn write_status(st: &mut FaultStatusSample, o: &FaultStatus, rejected: bool) {
+fn write_status(st: &mut FaultStatusSample, o: &FaultStatus, rejected: bool, j_th: f64) {
     st.r1 = o.r1;
     st.r2 = o.r2;
     st.j_eval = o.j_eval;
+    st.j_th = j_th;
     st.fault = o.fault as u8;
     st.rejected = rejected as u8;
 }
@@ -95,7 +96,8 @@ impl InLanes for DetectorNode {
     }
     #[inline(always)]
     fn take(&mut self, at: LaneOf<'_, Self>, rejected: bool, (st,): Outs<'_, Self>) {
-        write_status(st, &at.lanes.take(at.i, &mut self.det, at.tick), rejected);
+        let o = at.lanes.take(at.i, &mut self.det, at.tick);
+        write_status(st, &o, rejected, self.det.j_th());
     }
 }
 
@@ -151,7 +153,7 @@ impl Node for DetectorNode {
     ) {
         let inp = self.admit(ctx.tick, input);
         let o = self.det.step(inp);
-        write_status(st, &o, inp.rejected);
+        write_status(st, &o, inp.rejected, self.det.j_th());
     }
 
     /// The detectors of a batch in SIMD lanes (`DetectorLanes`), the

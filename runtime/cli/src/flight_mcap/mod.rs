@@ -8,6 +8,8 @@
 
 mod events;
 mod json;
+#[cfg(test)]
+mod layout_tests;
 
 pub use events::EventTail;
 use hoverguard_schemas::Sample;
