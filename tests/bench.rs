@@ -160,6 +160,16 @@ fn a_tiny_bench_writes_a_well_formed_sane_report() {
     assert_eq!(hops.len(), 3, "{ev}");
     let sum: u64 = hops.iter().map(|h| h["hop_p50_ns"].as_u64().unwrap()).sum();
     assert!(sum > 0 && ev["floor_ns"] == sum, "{ev}");
+    // what flight.mcap costs: the default's misses with it, beside its pair's without
+    let w = &r["chain"]["mcap_writer"];
+    let rounds = |k: &str| w[k].as_array().map(Vec::len);
+    assert_eq!(rounds("misses_with_mcap"), Some(1), "{w}");
+    assert_eq!(rounds("misses_without_mcap"), Some(1), "{w}");
+    let no_mcap = layouts
+        .iter()
+        .find(|l| l["layout"] == "plant_off_chain_no_mcap");
+    assert!(no_mcap.is_some(), "the writer's pair is a layout");
+    assert!(w["mcap_bytes"].as_u64().unwrap() > 10_000, "{w}");
     // what each part took
     for k in ["transport", "periodic", "chain", "compute"] {
         assert!(r["parts_s"][k].as_f64().unwrap() > 0.0, "parts_s.{k}");

@@ -1310,7 +1310,11 @@ fn a_flight_whose_launcher_was_killed_is_attached_and_loses_nothing() {
 /// prefix of the same flight; the lockstep run's, every sample published.
 fn flight_mcaps_are_the_traces(cwd: &Path, s: &Value) {
     let (dir, sim) = (cwd.join("run"), cwd.join("sim"));
-    let rows = std::fs::read_to_string(dir.join("trace.csv")).unwrap().lines().count() - 1;
+    let rows = std::fs::read_to_string(dir.join("trace.csv"))
+        .unwrap()
+        .lines()
+        .count()
+        - 1;
     let events = dir.join("events.jsonl");
     let named = ["--scenario".as_ref(), "bebop-hover".as_ref()];
     let whole = common::check_mcap(
@@ -1324,7 +1328,11 @@ fn flight_mcaps_are_the_traces(cwd: &Path, s: &Value) {
     }
     assert!(whole["events"].as_u64().unwrap() >= 3, "{whole}");
     let hgrm = whole["attachments"].as_array().unwrap().iter();
-    assert!(hgrm.filter(|a| a.as_str().unwrap().ends_with(".hgrm")).count() > 10);
+    assert!(
+        hgrm.filter(|a| a.as_str().unwrap().ends_with(".hgrm"))
+            .count()
+            > 10
+    );
     let cut = cwd.join("cut.mcap");
     let repaired = common::check_mcap(
         &cwd.join("repaired.mcap"),
@@ -1332,7 +1340,10 @@ fn flight_mcaps_are_the_traces(cwd: &Path, s: &Value) {
         &s["received"],
         &[&["--repair-from".as_ref(), cut.as_os_str()][..], &named].concat(),
     );
-    assert!(repaired["repaired"]["cut_by"].is_string(), "the kill cut it: {repaired}");
+    assert!(
+        repaired["repaired"]["cut_by"].is_string(),
+        "the kill cut it: {repaired}"
+    );
     // chunks are flushed each second: ~3.4 s of flight before the kill
     let kept = repaired["ticks_checked"]["truth"].as_u64().unwrap();
     assert!(kept >= 150, "{kept} ticks of truth kept: {repaired}");

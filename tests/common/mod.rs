@@ -96,7 +96,8 @@ pub fn check_mcap(
     expect: &serde_json::Value,
     extra: &[&std::ffi::OsStr],
 ) -> serde_json::Value {
-    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/mcap/check_flight.py");
+    let script =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/mcap/check_flight.py");
     let e = flight.with_extension("expect.json");
     std::fs::write(&e, expect.to_string()).unwrap();
     let o = ran(
@@ -120,7 +121,14 @@ pub fn published_counts(s: &hoverguard_services::scenario::Scenario) -> serde_js
     let g = hoverguard_services::flight::graph_of(s);
     let sched = g.schedule(s);
     let mut m = serde_json::Map::new();
-    for stream in ["truth", "altimeter", "pose", "fault_status", "v_ref", "thrust"] {
+    for stream in [
+        "truth",
+        "altimeter",
+        "pose",
+        "fault_status",
+        "v_ref",
+        "thrust",
+    ] {
         let (id, lead) = g.source(&sched, stream).expect("a producer");
         let n = (0..=s.last_tick())
             .filter(|&k| k < lead || sched.is_due(id, k - lead))

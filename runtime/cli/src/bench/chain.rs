@@ -18,6 +18,8 @@ pub struct Layout {
     pub name: &'static str,
     pub about: &'static str,
     sets: fn() -> Vec<String>,
+    /// `runtime launch`'s own arguments beyond the scenario's.
+    pub args: &'static [&'static str],
 }
 
 impl Layout {
@@ -31,16 +33,18 @@ fn control_cpu() -> usize {
     hoverguard_runtime::rt::cpu_count() - 1
 }
 
-pub const LAYOUTS: [Layout; 4] = [
+pub const LAYOUTS: [Layout; 5] = [
     Layout {
         name: "plant_off_chain",
         about: "the default: the plant (the vehicle's side) on CPU 0, the 100 Hz chain's other loops on the control CPU",
         sets: Vec::new,
+        args: &[],
     },
     Layout {
         name: "one_cpu",
         about: "every loop on the control CPU",
         sets: || vec![format!("timing.cpu_of.plant={}", control_cpu())],
+        args: &[],
     },
     Layout {
         name: "tight_phases",
@@ -51,25 +55,37 @@ pub const LAYOUTS: [Layout; 4] = [
                 .map(|(n, us)| format!("timing.phase_us.{n}={us}"))
                 .collect()
         },
+        args: &[],
     },
     Layout {
         name: "event_triggered",
         about: "as the default, but only the plant wakes on its timer; every other loop wakes on its inputs of the tick (its lateness is then mostly 0: compare end to end)",
         sets: || vec!["timing.trigger=event".to_string()],
+        args: &[],
+    },
+    Layout {
+        name: NO_MCAP,
+        about: "as the default, without flight.mcap (`--no-mcap`): the default's deadlines without the writer and with it, flown in turns",
+        sets: Vec::new,
+        args: &["--no-mcap"],
     },
 ];
 
+/// The layout that writes no MCAP: the default's pair.
+pub const NO_MCAP: &str = "plant_off_chain_no_mcap";
+
 /// Flies one `runtime launch` of `secs` with `sets`, traced when `tracer` is
 /// given; returns the summary.
-fn launch(secs: f64, sets: &[String], out: &Path, rt: bool) -> Result<Value> {
+fn launch(secs: f64, l: &Layout, out: &Path, rt: bool) -> Result<Value> {
     let exe = std::env::current_exe()?;
     let mut cmd = Command::new(exe);
     cmd.args(["launch", "--json", "--duration", &secs.to_string(), "--out"])
-        .arg(out);
+        .arg(out)
+        .args(l.args);
     if rt {
         cmd.arg("--rt");
     }
-    for s in sets {
+    for s in l.sets() {
         cmd.arg("--set").arg(s);
     }
     let o = cmd.output().context("cannot run runtime launch")?;
@@ -147,7 +163,7 @@ pub fn fly(
     } else {
         None
     };
-    let summary = launch(secs, &layout.sets(), &dir, rt)?;
+    let summary = launch(secs, layout, &dir, rt)?;
     let traced = match tracer {
         Some(t) => {
             let (events, steal, lost) = t.finish()?;

@@ -506,6 +506,7 @@ fn chain_part(
         "flight": layout_row(&chain::LAYOUTS[0], flight_s, &run)?,
         "realtime": rt,
         "layouts": layouts,
+        "mcap_writer": writer_cost(&per_layout, &out.join(format!("launch-{}", chain::LAYOUTS[0].name)), flight_s),
     });
     let (shares, counts, tails, lost) = match &run.traced {
         Some(t) => {
@@ -574,6 +575,34 @@ fn deadline_misses(run: &chain::ChainRun, flight_s: f64, rt: bool) -> Value {
 
 /// A layout over its rounds: each round's row, and the medians of what
 /// decides between layouts.
+/// What `flight.mcap` costs the flight: the deadline misses of the default
+/// layout's rounds (the writer on) beside those of its pair without it,
+/// flown in turns, and the size of the default's last file.
+fn writer_cost(per_layout: &[Vec<Value>], default_dir: &Path, flight_s: f64) -> Value {
+    let misses = |rounds: &[Value]| -> Vec<u64> {
+        let loops = |r: &Value| r["loops"].as_array().cloned().unwrap_or_default();
+        let sum = |r: &Value| {
+            loops(r)
+                .iter()
+                .filter_map(|l| l["deadline_misses"].as_u64())
+                .sum()
+        };
+        rounds.iter().map(sum).collect()
+    };
+    let off = chain::LAYOUTS.iter().position(|l| l.name == chain::NO_MCAP);
+    let bytes = std::fs::metadata(default_dir.join("flight.mcap"))
+        .map(|m| m.len())
+        .ok();
+    let per_s = bytes.map(|b| b as f64 / flight_s);
+    json!({
+        "misses_with_mcap": misses(&per_layout[0]),
+        "misses_without_mcap": off.map(|i| misses(&per_layout[i])),
+        "mcap_bytes": bytes,
+        "mcap_flight_s": flight_s,
+        "mcap_bytes_per_flight_s": per_s,
+    })
+}
+
 fn layout_summary(l: &chain::Layout, rounds: &[Value]) -> Value {
     let med = |f: &dyn Fn(&Value) -> Option<f64>| {
         let v: Vec<f64> = rounds.iter().filter_map(f).collect();

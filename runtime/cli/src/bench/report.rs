@@ -368,6 +368,7 @@ pub fn markdown(r: &Value) -> String {
     md_causes(&mut s, r);
     md_end_to_end(&mut s, r);
     md_misses(&mut s, r);
+    md_writer(&mut s, r);
     md_compute(&mut s, r);
     md_ratios(&mut s, r);
     s
@@ -667,6 +668,23 @@ fn md_end_to_end(s: &mut String, r: &Value) {
 }
 
 /// Each deadline miss.
+/// The flight's MCAP writer: the misses with it and without, its size.
+fn md_writer(s: &mut String, r: &Value) {
+    let w = &r["chain"]["mcap_writer"];
+    if w.is_null() {
+        return;
+    }
+    let _ = writeln!(
+        s,
+        "## flight.mcap\n\nDeadline misses of the default layout by round, with the writer: {}; without it (`--no-mcap`), flown in turns: {}. The default's last file: {} bytes for {} s of flight ({:.0} bytes a second).\n",
+        w["misses_with_mcap"],
+        w["misses_without_mcap"],
+        w["mcap_bytes"],
+        w["mcap_flight_s"],
+        w["mcap_bytes_per_flight_s"].as_f64().unwrap_or(0.0)
+    );
+}
+
 fn md_misses(s: &mut String, r: &Value) {
     let d = &r["deadline_misses"];
     if d.is_object() {

@@ -10,7 +10,10 @@ use std::collections::BTreeMap;
 
 fn schemas() -> BTreeMap<String, Value> {
     fn of<T: Sample + serde::Serialize + Default>() -> (String, Value) {
-        (topic(T::NAME), serde_json::from_str(&schema_of::<T>().1).unwrap())
+        (
+            topic(T::NAME),
+            serde_json::from_str(&schema_of::<T>().1).unwrap(),
+        )
     }
     let mut m: BTreeMap<String, Value> = [
         of::<PlantTruth>(),
@@ -56,7 +59,10 @@ fn step<'a>(s: &'a Value, field: &str, path: &str) -> &'a Value {
     assert!(!f.is_null(), "{path}: no field `{name}`");
     match index {
         Some(i) => {
-            assert!(i < f["maxItems"].as_u64().unwrap_or(0), "{path}: [{i}] out of range");
+            assert!(
+                i < f["maxItems"].as_u64().unwrap_or(0),
+                "{path}: [{i}] out of range"
+            );
             &f["items"]
         }
         None => f,
@@ -65,7 +71,10 @@ fn step<'a>(s: &'a Value, field: &str, path: &str) -> &'a Value {
 
 #[test]
 fn the_foxglove_layout_names_only_what_a_flight_s_mcap_has() {
-    let file = concat!(env!("CARGO_MANIFEST_DIR"), "/../../docs/foxglove/hoverguard.json");
+    let file = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../docs/foxglove/hoverguard.json"
+    );
     let layout: Value = serde_json::from_str(&std::fs::read_to_string(file).unwrap()).unwrap();
     let loops: Vec<&str> = hoverguard_services::flight::flight_graph()
         .nodes
@@ -79,13 +88,18 @@ fn the_foxglove_layout_names_only_what_a_flight_s_mcap_has() {
     for path in &all {
         let end = path.find(['.', '{']).unwrap_or(path.len());
         let (t, mut rest) = path.split_at(end);
-        let s = schemas.get(t).unwrap_or_else(|| panic!("{path}: no topic {t}"));
+        let s = schemas
+            .get(t)
+            .unwrap_or_else(|| panic!("{path}: no topic {t}"));
         if let Some(f) = rest.strip_prefix('{') {
             let (filter, after) = f.split_once('}').unwrap();
             let (field, want) = filter.split_once("==").unwrap();
             assert_eq!(step(s, field, path)["type"], "string", "{path}");
             let want = want.trim_matches('"');
-            assert!(loops.contains(&want), "{path}: no loop `{want}` in {loops:?}");
+            assert!(
+                loops.contains(&want),
+                "{path}: no loop `{want}` in {loops:?}"
+            );
             rest = after;
         }
         let mut at = s;
