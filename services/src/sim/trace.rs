@@ -15,6 +15,16 @@ pub type TraceStreams = (
     ThrustCommand,
 );
 
+/// One sample of each of the [`TraceStreams`], borrowed.
+pub type TraceRefs<'a> = (
+    &'a PlantTruth,
+    &'a AltimeterSample,
+    &'a VisionPose,
+    &'a FaultStatusSample,
+    &'a VelocityReference,
+    &'a ThrustCommand,
+);
+
 /// Every sample of the trace's streams as the lockstep recorder saw it
 /// published, each once, in order: what a launch's monitor receives.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -30,17 +40,7 @@ pub struct Published {
 impl Published {
     /// Takes each sample that is new since the last look: a tick its
     /// stream has not had (a slot keeps its sample between releases).
-    pub fn look(
-        &mut self,
-        (x, a, p, st, vr, th): (
-            &PlantTruth,
-            &AltimeterSample,
-            &VisionPose,
-            &FaultStatusSample,
-            &VelocityReference,
-            &ThrustCommand,
-        ),
-    ) {
+    pub fn look(&mut self, (x, a, p, st, vr, th): TraceRefs<'_>) {
         fn take<T: hoverguard_schemas::Sample>(to: &mut Vec<T>, v: &T) {
             let h = v.header();
             if !h.is_void() && to.last().is_none_or(|l| l.header().tick != h.tick) {
@@ -58,18 +58,7 @@ impl Published {
 
 /// The row of tick `k` from the samples in force at k: the one function by
 /// which the lockstep recorder and the launcher's monitor log a flight.
-pub fn row(
-    k: u64,
-    tick_s: f64,
-    (x, a, p, st, vr, th): (
-        &PlantTruth,
-        &AltimeterSample,
-        &VisionPose,
-        &FaultStatusSample,
-        &VelocityReference,
-        &ThrustCommand,
-    ),
-) -> TraceRow {
+pub fn row(k: u64, tick_s: f64, (x, a, p, st, vr, th): TraceRefs<'_>) -> TraceRow {
     TraceRow {
         t: k as f64 * tick_s,
         z: x.z,

@@ -10,29 +10,31 @@ mod events;
 mod json;
 #[cfg(test)]
 mod layout_tests;
+mod sink;
 
 pub use events::EventTail;
 use hoverguard_schemas::Sample;
+pub use sink::Sink;
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::BufWriter;
+use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 /// What went wrong with a flight's MCAP: the file, and the writer's error.
 #[derive(Debug, thiserror::Error)]
 pub enum McapFileError {
-    #[error("cannot create {path}: {source}")]
+    #[error("cannot create {path}")]
     Create {
         path: PathBuf,
         source: std::io::Error,
     },
-    #[error("cannot write {path}: {source}")]
+    #[error("cannot write {path}")]
     Write {
         path: PathBuf,
         source: mcap::McapError,
     },
-    #[error("cannot read {path} for {file}: {source}")]
+    #[error("cannot read {file} for {path}")]
     Read {
         path: PathBuf,
         file: PathBuf,
@@ -52,9 +54,15 @@ pub fn topic(stream: &str) -> String {
 /// can lose.
 const FLUSH_EVERY: Duration = Duration::from_secs(1);
 
+/// Where the bytes go: a file, or what a test makes fail.
+trait Out: std::io::Write + std::io::Seek + Send {}
+impl<T: std::io::Write + std::io::Seek + Send> Out for T {}
+
 /// A flight's MCAP, being written.
 pub struct FlightMcap {
-    w: mcap::Writer<BufWriter<File>>,
+    w: mcap::Writer<Box<dyn Out>>,
+    /// The file, to sync and size once whole.
+    file: Option<File>,
     path: PathBuf,
     /// Channel id and next sequence of each stream, by name.
     channels: BTreeMap<&'static str, (u16, u32)>,
@@ -70,10 +78,22 @@ impl FlightMcap {
         path: &Path,
         metadata: &[(&str, BTreeMap<String, String>)],
     ) -> Result<Self, McapFileError> {
-        let f = File::create(path).map_err(|source| McapFileError::Create {
+        let create = |source| McapFileError::Create {
             path: path.to_path_buf(),
             source,
-        })?;
+        };
+        let f = File::create(path).map_err(create)?;
+        let file = f.try_clone().map_err(create)?;
+        Self::over(Box::new(BufWriter::new(f)), Some(file), path, metadata)
+    }
+
+    /// As [`FlightMcap::create`], into `out`; `path` names it in errors.
+    fn over(
+        out: Box<dyn Out>,
+        file: Option<File>,
+        path: &Path,
+        metadata: &[(&str, BTreeMap<String, String>)],
+    ) -> Result<Self, McapFileError> {
         let opts = mcap::WriteOptions::new()
             .compression(None)
             .profile("")
@@ -82,7 +102,7 @@ impl FlightMcap {
             path: path.to_path_buf(),
             source,
         };
-        let mut w = opts.create(BufWriter::new(f)).map_err(err)?;
+        let mut w = opts.create(out).map_err(err)?;
         for (name, fields) in metadata {
             w.write_metadata(&mcap::records::Metadata {
                 name: name.to_string(),
@@ -99,6 +119,7 @@ impl FlightMcap {
             .map_err(err)?;
         Ok(Self {
             w,
+            file,
             path: path.to_path_buf(),
             channels: BTreeMap::new(),
             log: (log, 0),
@@ -218,19 +239,19 @@ impl FlightMcap {
             self.w.attach(&a).map_err(|e| self.err(e))?;
         }
         self.w.finish().map_err(|e| self.err(e))?;
-        let path = self.path.clone();
-        let file = self
-            .w
-            .into_inner()
-            .into_inner()
-            .map_err(|e| McapFileError::Create {
-                path: path.clone(),
-                source: e.into_error(),
-            })?;
-        file.sync_all()
-            .and_then(|()| file.metadata())
-            .map(|m| m.len())
-            .map_err(|source| McapFileError::Create { path, source })
+        let create = |source| McapFileError::Create {
+            path: self.path.clone(),
+            source,
+        };
+        self.w.into_inner().flush().map_err(create)?;
+        match self.file.take() {
+            Some(f) => f
+                .sync_all()
+                .and_then(|()| f.metadata())
+                .map(|m| m.len())
+                .map_err(create),
+            None => Ok(0),
+        }
     }
 }
 

@@ -708,9 +708,7 @@ impl<'a> Launch<'a> {
     fn close_streams(&mut self) {
         if let Some(mut io) = self.io.take() {
             let _ = io.mon.finish();
-            if let Err(e) = io.mon.close_mcap(&self.a.out, &[]) {
-                eprintln!("error: {e:#}");
-            }
+            io.mon.close_mcap(&self.a.out, &[]);
         }
     }
 
@@ -790,10 +788,11 @@ impl<'a> Launch<'a> {
             misses,
             received: io.mon.received(),
             mcap: a.mcap.then_some("flight.mcap"),
+            mcap_failed: io.mon.mcap_failed().map(str::to_string),
             flight: &summary,
         };
         report::write_json(&out.join("summary.json"), &launch_summary)?;
-        let mcap_bytes = io.mon.close_mcap(out, &mcap_attachments(out))?;
+        let mcap_bytes = io.mon.close_mcap(out, &mcap_attachments(out));
         drop(io);
         if a.json {
             println!("{}", serde_json::to_string_pretty(&launch_summary)?);

@@ -4,7 +4,7 @@
 //! flight goes. It reads the keeper's spool, from the flight's start, so a
 //! supervisor that adopts a flight rebuilds what an unbroken one had.
 
-use crate::flight_mcap::{EventTail, FlightMcap};
+use crate::flight_mcap::{FlightMcap, Sink};
 use anyhow::{anyhow, Context, Result};
 use hoverguard_runtime::spool::SpoolReader;
 use hoverguard_runtime::tick_in_force;
@@ -107,19 +107,6 @@ impl<T: Sample> TickLog<T> {
         }
         Ok(None)
     }
-}
-
-/// Each of `vs` into the flight's MCAP as published, at its `publish_ns`.
-fn log_all<T>(mcap: &mut Option<FlightMcap>, vs: &[T]) -> Result<()>
-where
-    T: Sample + serde::Serialize + Default,
-{
-    if let Some(m) = mcap {
-        for v in vs {
-            m.sample(v, v.header().publish_ns)?;
-        }
-    }
-    Ok(())
 }
 
 /// Notes a degraded mode (`bit` of `bits`) entered or left at `tick`.
@@ -268,8 +255,7 @@ pub struct Monitor {
     stats: SpoolReader<LoopStats>,
     stats_received: u64,
     /// `flight.mcap` and the events it follows, unless `--no-mcap`.
-    mcap: Option<FlightMcap>,
-    tail: EventTail,
+    mcap: Sink,
     /// With a depth stream in the graph: its check, `depth.csv`.
     depth: Option<DepthCheck>,
     pub(super) beats: BTreeMap<String, Beat>,
@@ -324,8 +310,7 @@ impl Monitor {
             thrust: TickLog::new(out, g, &sched, ticks)?,
             stats: SpoolReader::new(out, SCHEMA_VERSION),
             stats_received: 0,
-            mcap,
-            tail: EventTail::new(&out.join("events.jsonl")),
+            mcap: Sink::new(mcap, &out.join("events.jsonl")),
             depth: match g.producer(hoverguard_schemas::DepthImage::NAME) {
                 Some(_) => Some(DepthCheck::new(
                     t,
@@ -359,12 +344,12 @@ impl Monitor {
     /// Takes what arrived and appends the rows it completed to `trace.csv`.
     pub fn poll(&mut self) -> Result<()> {
         let m = &mut self.mcap;
-        log_all(m, self.truth.poll()?)?;
-        log_all(m, self.alt.poll()?)?;
-        log_all(m, self.pose.poll()?)?;
-        log_all(m, self.status.poll()?)?;
-        log_all(m, self.vref.poll()?)?;
-        log_all(m, self.thrust.poll()?)?;
+        m.samples(self.truth.poll()?);
+        m.samples(self.alt.poll()?);
+        m.samples(self.pose.poll()?);
+        m.samples(self.status.poll()?);
+        m.samples(self.vref.poll()?);
+        m.samples(self.thrust.poll()?);
         for x in &self.truth.buf {
             // truth(k+1) says what the actuators applied at step k
             let tick = x.header.tick.saturating_sub(1);
@@ -431,11 +416,8 @@ impl Monitor {
         let mut ls = Vec::new();
         self.stats.drain(&mut ls)?;
         self.stats_received += ls.len() as u64;
-        log_all(&mut self.mcap, &ls)?;
-        if let Some(m) = &mut self.mcap {
-            self.tail.follow(m)?;
-            m.flush_now_and_then()?;
-        }
+        self.mcap.samples(&ls);
+        self.mcap.events_and_flush();
         self.drop_logged_notes();
         for l in ls {
             self.beats.insert(
@@ -530,16 +512,16 @@ impl Monitor {
         ])
     }
 
-    /// Ends `flight.mcap`, if written: what arrived since the last poll,
-    /// the rest of the events, `files` attached (named under `out`), the
-    /// indexes and the summary. Its size in bytes.
-    pub fn close_mcap(&mut self, out: &Path, files: &[std::path::PathBuf]) -> Result<Option<u64>> {
-        let Some(mut m) = self.mcap.take() else {
-            return Ok(None);
-        };
-        self.tail.follow(&mut m)?;
-        let now = hoverguard_runtime::clock::monotonic_ns();
-        Ok(Some(m.finish(out, files, now)?))
+    /// Ends `flight.mcap`, if written: the rest of the events, `files`
+    /// attached (named under `out`), the indexes and the summary. Its size
+    /// in bytes; `None` under `--no-mcap` or once a write failed.
+    pub fn close_mcap(&mut self, out: &Path, files: &[std::path::PathBuf]) -> Option<u64> {
+        self.mcap.close(out, files)
+    }
+
+    /// Why `flight.mcap` ended before the flight, if it did.
+    pub fn mcap_failed(&self) -> Option<&str> {
+        self.mcap.failed()
     }
 
     /// When the first sample of incarnation `inc` was published on any of

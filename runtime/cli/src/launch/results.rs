@@ -71,6 +71,10 @@ pub(super) struct LaunchSummary<'a> {
     /// `flight.mcap`, unless `--no-mcap`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub(super) mcap: Option<&'static str>,
+    /// Why `flight.mcap` ended before the flight (a write failed): it
+    /// holds what was flushed before.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(super) mcap_failed: Option<String>,
     pub(super) flight: &'a Summary,
 }
 
