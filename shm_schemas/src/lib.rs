@@ -10,8 +10,14 @@ use iceoryx2::prelude::ZeroCopySend;
 
 mod header;
 mod names;
+// its macros, textually, for the modules below
+#[macro_use]
+pub mod sample;
+mod bulk;
+pub use bulk::*;
 pub use header::Header;
 pub use names::*;
+pub use sample::{checksum, Sample};
 
 /// Bumped on any change of a sample layout or meaning. Compared when a
 /// process opens a stream; a mismatch is refused with both versions named.
@@ -19,51 +25,6 @@ pub const SCHEMA_VERSION: u32 = 13;
 
 /// Attribute key under which each stream records its schema version.
 pub const SCHEMA_ATTRIBUTE: &str = "hoverguard.schema_version";
-
-/// The checksum of a sample: an FNV-1a-style hash over its first
-/// [`Sample::CHECKED_BYTES`] bytes in 64-bit words, four independent lanes so
-/// that it is not one serial multiply chain, with the header's `checksum`
-/// taken as zero. Read in place: a megabyte sample is never copied.
-pub fn checksum<T: Sample>(s: &T) -> u64 {
-    const P: u64 = 0x0100_0000_01b3;
-    let bytes = bytemuck::bytes_of(s);
-    let len = bytes.len().min(T::CHECKED_BYTES);
-    // the word that holds the checksum, counted as zero
-    let at = (s.header() as *const Header as usize - s as *const T as usize)
-        + core::mem::offset_of!(Header, checksum);
-    let mut h = [
-        0xcbf2_9ce4_8422_2325u64,
-        0x8422_2325_cbf2_9ce4,
-        0x9ce4_8422_2325_cbf2,
-        0x2325_cbf2_9ce4_8422,
-    ];
-    let word = |i: usize| {
-        if i == at {
-            0
-        } else {
-            let mut w = [0u8; 8];
-            let end = (i + 8).min(len);
-            w[..end - i].copy_from_slice(&bytes[i..end]);
-            u64::from_le_bytes(w)
-        }
-    };
-    let mut i = 0;
-    while i + 32 <= len {
-        for (l, h) in h.iter_mut().enumerate() {
-            *h = (*h ^ word(i + 8 * l)).wrapping_mul(P);
-        }
-        i += 32;
-    }
-    let mut l = 0;
-    while i < len {
-        h[l] = (h[l] ^ word(i)).wrapping_mul(P);
-        i += 8;
-        l += 1;
-    }
-    h.iter().fold(len as u64, |acc, x| {
-        (acc ^ x).wrapping_mul(P).rotate_left(29)
-    })
-}
 
 /// Declares the built-in streams, one entry each: variant, name, sample type.
 macro_rules! streams {
@@ -254,65 +215,6 @@ pub const LIMITS: Limits = Limits {
     max_notifiers: 8,
 };
 
-/// Every sample type: its stream, its header, and what a consumer checks.
-///
-/// `Pod` (no padding, every bit pattern valid) lets a sample cross a thread
-/// as plain words and be borrowed straight from shared memory.
-pub trait Sample:
-    Copy + core::fmt::Debug + Default + ZeroCopySend + bytemuck::Pod + Send + Sync + 'static
-{
-    /// The stream's name, unique in a run.
-    const NAME: &'static str;
-    /// Bytes from the start that [`checksum`] covers: all of a control
-    /// sample. A bulk sample (an image) starts with its header and covers
-    /// only that: its integrity is the header and `seq`, so that a megabyte
-    /// is not hashed twice a frame.
-    const CHECKED_BYTES: usize = usize::MAX;
-    fn header(&self) -> &Header;
-    fn header_mut(&mut self) -> &mut Header;
-    /// The first field a consumer reads that is not a finite number, if any.
-    fn validate(&self) -> Result<(), &'static str>;
-    /// What one measurement of the stream is, for a transport fault's draw:
-    /// the tick, or a field the stream names (the pose's `frame`, which is
-    /// sent again every tick until the next one), so that a lost measurement
-    /// stays lost in every copy.
-    fn link_key(&self, tick: u64) -> u64 {
-        tick
-    }
-}
-
-/// [`Sample::header`] and [`Sample::header_mut`] of a type whose header is
-/// its `header` field.
-#[macro_export]
-macro_rules! header_field {
-    () => {
-        fn header(&self) -> &$crate::Header {
-            &self.header
-        }
-        fn header_mut(&mut self) -> &mut $crate::Header {
-            &mut self.header
-        }
-    };
-}
-
-/// Implements [`Sample`] for a `#[repr(C)]` type with a `header` field:
-/// `sample!(Type, "stream_name", [finite fields], arrays [finite array fields])`.
-#[macro_export]
-macro_rules! sample {
-    ($t:ty, $stream:expr, [$($f:ident),*] $(, arrays [$($a:ident),*])? $(, key $k:ident)?) => {
-        impl $crate::Sample for $t {
-            const NAME: &'static str = $stream;
-            $(fn link_key(&self, _tick: u64) -> u64 { self.$k })?
-            $crate::header_field!();
-            fn validate(&self) -> Result<(), &'static str> {
-                $( if !self.$f.is_finite() { return Err(stringify!($f)); } )*
-                $($( if !self.$a.iter().all(|x| x.is_finite()) { return Err(stringify!($a)); } )*)?
-                Ok(())
-            }
-        }
-    };
-}
-
 /// Plant state at t_k, published by `plant`: [z, v, thrust T, x_f].
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize))]
@@ -438,150 +340,6 @@ pub const TRACKING_OK: u8 = 1;
 /// `VisionPose::tracking`: vision waits for a height judged fault-free to
 /// start its map; y_v means nothing, and consumers fly on the altimeter.
 pub const TRACKING_UNINITIALISED: u8 = 2;
-
-/// Pixels of the largest camera frame: 640×480, the default.
-pub const FRAME_MAX_PIXELS: usize = 640 * 480;
-
-/// One grayscale camera frame, published by `camera` at each frame release
-/// and read in place by the vision node: rendered straight into the loan,
-/// never copied. Row-major, `width`×`height` u8 pixels from `pixels[0]`;
-/// the rest of `pixels` is unused.
-#[derive(Clone, Copy, Debug)]
-#[repr(C)]
-pub struct CameraFrame {
-    pub header: Header,
-    /// The tick of the exposure (the truth the frame shows).
-    pub capture_tick: u64,
-    /// Frames the camera has produced, this one included.
-    pub frame: u64,
-    pub width: u32,
-    pub height: u32,
-    /// 1 when the frame cannot be tracked (a vision fault: the camera too
-    /// close, too fast or blinded); the vision node reports tracking loss.
-    pub unusable: u8,
-    pub _pad: [u8; 7],
-    pub pixels: [u8; FRAME_MAX_PIXELS],
-}
-
-/// The traits a bulk sample's array too long for the derives needs, and a
-/// zeroed `Default`.
-macro_rules! bulk_sample {
-    ($t:ty, $name:literal) => {
-        // SAFETY (every use): repr(C) and no padding, asserted beside each
-        // use; any bit pattern is a valid sample
-        unsafe impl Zeroable for $t {}
-        // SAFETY: as above.
-        unsafe impl Pod for $t {}
-        // SAFETY: plain data with no pointers, one layout in every process.
-        unsafe impl ZeroCopySend for $t {
-            unsafe fn type_name() -> &'static str {
-                $name
-            }
-        }
-
-        impl Default for $t {
-            fn default() -> Self {
-                Zeroable::zeroed()
-            }
-        }
-    };
-}
-
-// a Pod header, u64s, u32s, then u8s summing to a multiple of 8
-bulk_sample!(CameraFrame, "hoverguard::CameraFrame");
-const _: () = assert!(
-    core::mem::size_of::<CameraFrame>()
-        == core::mem::size_of::<Header>() + 8 + 8 + 4 + 4 + 1 + 7 + FRAME_MAX_PIXELS
-);
-
-impl Sample for CameraFrame {
-    const NAME: &'static str = Stream::Frame.name();
-    // a frame's integrity is its header and sequence: 300 KiB are not
-    // hashed at 15 Hz (the bench measures what that would cost)
-    const CHECKED_BYTES: usize = core::mem::size_of::<Header>() + 32;
-    header_field!();
-    fn validate(&self) -> Result<(), &'static str> {
-        if self.width as usize * self.height as usize > FRAME_MAX_PIXELS {
-            return Err("width");
-        }
-        Ok(())
-    }
-    fn link_key(&self, _tick: u64) -> u64 {
-        self.frame
-    }
-}
-
-/// The synthetic depth image of eq. 12 paired with one camera frame,
-/// published by `slam_bridge` for an RGB-D SLAM: z-depth in metres, f32,
-/// row-major like the frame; NaN where a pixel's ray misses the ground.
-/// Written in place into the loan and read in place.
-#[derive(Clone, Copy, Debug)]
-#[repr(C)]
-pub struct DepthImage {
-    pub header: Header,
-    /// The capture tick of the frame it pairs with.
-    pub capture_tick: u64,
-    /// That frame's number (`CameraFrame::frame`).
-    pub frame: u64,
-    /// The height it was made from [m] (the height judged fault-free).
-    pub height_m: f64,
-    pub width: u32,
-    pub height: u32,
-    /// 1 once a height is judged fault-free; 0 before (no depth yet: the
-    /// pixels mean nothing).
-    pub valid: u8,
-    pub _pad: [u8; 7],
-    pub depth: [f32; FRAME_MAX_PIXELS],
-}
-
-// a Pod header, u64s, an f64, u32s, 8 u8s, then f32s
-bulk_sample!(DepthImage, "hoverguard::DepthImage");
-// a Pod header, a u64, two u32s, then u8s summing to a multiple of 8
-bulk_sample!(BulkSnapshot, "hoverguard::BulkSnapshot");
-const _: () = assert!(
-    core::mem::size_of::<BulkSnapshot>()
-        == core::mem::size_of::<Header>() + 8 + 4 + 4 + MAX_BULK_STATE_BYTES
-        && MAX_BULK_STATE_BYTES.is_multiple_of(8)
-);
-
-impl Sample for BulkSnapshot {
-    const NAME: &'static str = "bulk/state";
-    // as a frame's: the header and the sequence, not the megabyte
-    const CHECKED_BYTES: usize = core::mem::size_of::<Header>() + 16;
-    header_field!();
-    fn validate(&self) -> Result<(), &'static str> {
-        if self.len as usize > MAX_BULK_STATE_BYTES {
-            return Err("len");
-        }
-        Ok(())
-    }
-    fn link_key(&self, _tick: u64) -> u64 {
-        self.resume_tick
-    }
-}
-const _: () = assert!(
-    core::mem::size_of::<DepthImage>()
-        == core::mem::size_of::<Header>() + 8 + 8 + 8 + 4 + 4 + 1 + 7 + 4 * FRAME_MAX_PIXELS
-);
-
-impl Sample for DepthImage {
-    const NAME: &'static str = Stream::Depth.name();
-    // as a frame's: the header and the metadata, not 1.2 MiB
-    const CHECKED_BYTES: usize = core::mem::size_of::<Header>() + 40;
-    header_field!();
-    fn validate(&self) -> Result<(), &'static str> {
-        if self.width as usize * self.height as usize > FRAME_MAX_PIXELS {
-            return Err("width");
-        }
-        if self.valid != 0 && !(self.height_m.is_finite() && self.height_m > 0.0) {
-            return Err("height_m");
-        }
-        Ok(())
-    }
-    fn link_key(&self, _tick: u64) -> u64 {
-        self.frame
-    }
-}
 
 /// Output of eqs. 14–16 at an outer tick, published by `fault_detection`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
@@ -733,52 +491,6 @@ pub struct LoopStats {
     pub name: [u8; 24],
 }
 sample!(LoopStats, Stream::LoopStats.name(), []);
-
-/// Largest node state a snapshot carries.
-pub const MAX_STATE_BYTES: usize = 4096;
-
-/// A node's whole state, published after each of its releases on
-/// [`state_stream`]: restoring it and running from `resume_tick` continues
-/// the node bit for bit (the launcher keeps the last few for a restart).
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Pod, Zeroable)]
-#[repr(C)]
-#[type_name("hoverguard::NodeSnapshot")]
-pub struct NodeSnapshot {
-    pub header: Header,
-    /// The first release the node has not run.
-    pub resume_tick: u64,
-    /// Bytes of `state` in use.
-    pub len: u32,
-    pub _pad: u32,
-    pub state: [u8; MAX_STATE_BYTES],
-}
-
-impl Default for NodeSnapshot {
-    fn default() -> Self {
-        Zeroable::zeroed()
-    }
-}
-sample!(NodeSnapshot, "state", []);
-
-/// Largest state a bulk snapshot carries: two frames' pixels (a tracker's
-/// last frame and its keyframe's, or with no map the frame kept for its
-/// depth) and 192 KiB for its map and the rest.
-pub const MAX_BULK_STATE_BYTES: usize = 2 * FRAME_MAX_PIXELS + 192 * 1024;
-
-/// The snapshot of a node whose state outgrows [`NodeSnapshot`] (the
-/// tracked vision source's map and frames), on [`bulk_state_stream`]: the
-/// same meaning, written in place into the loan.
-#[derive(Clone, Copy, Debug)]
-#[repr(C)]
-pub struct BulkSnapshot {
-    pub header: Header,
-    /// The first release the node has not run.
-    pub resume_tick: u64,
-    /// Bytes of `state` in use.
-    pub len: u32,
-    pub _pad: u32,
-    pub state: [u8; MAX_BULK_STATE_BYTES],
-}
 
 /// A NUL-padded name as its text, in a sample's JSON.
 #[cfg(feature = "serde")]

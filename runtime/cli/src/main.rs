@@ -564,72 +564,10 @@ fn sim(a: SimArgs) -> Result<()> {
         print!("{}", report::single_seed_table(&out.summary));
     }
     if let Some(dir) = &a.out {
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("cannot create --out {}", dir.display()))?;
-        report::write_json(&dir.join("summary.json"), &out.summary)?;
-        if campaign {
-            let per: Vec<(&str, &[f64])> = out
-                .summary
-                .controllers
-                .iter()
-                .map(|(k, c)| (k.name(), c.rmse.per_seed.as_slice()))
-                .collect();
-            plots::write_campaign_figure(dir, &per)?;
-        } else {
-            let flights: Vec<(&str, &[hoverguard_services::sim::TraceRow])> = out
-                .first_seed
-                .iter()
-                .map(|f| {
-                    (
-                        f.law.name(),
-                        f.trace.as_deref().expect("trace recorded with --out"),
-                    )
-                })
-                .collect();
-            for (law, rows) in &flights {
-                let name = if flights.len() == 1 {
-                    "trace.csv".to_string()
-                } else {
-                    format!("trace-{law}.csv")
-                };
-                report::write_trace(&dir.join(name), rows)?;
-                let suffix = if flights.len() == 1 {
-                    String::new()
-                } else {
-                    format!("-{law}")
-                };
-                let (vision, truth) = report::vision_tum(rows, s.tick_s());
-                for (file, text) in [("vision", vision), ("groundtruth", truth)] {
-                    let f = dir.join(format!("{file}{suffix}.tum"));
-                    hoverguard_runtime::files::write_atomic(&f, text.as_bytes())
-                        .with_context(|| format!("cannot write {}", f.display()))?;
-                }
-            }
-            plots::write_figures(dir, &flights, s.detector.j_th)?;
-            if !a.no_mcap {
-                write_sim_mcaps(dir, &s, &out.first_seed)?;
-            }
-        }
+        report::write_sim_out(dir, &s, &out, campaign, !a.no_mcap)?;
         if !a.json {
             eprintln!("wrote {}", dir.display());
         }
-    }
-    Ok(())
-}
-
-/// `flight.mcap` of each flight of a single seed (`flight-LAW.mcap` for
-/// several laws), with `summary.json` attached.
-fn write_sim_mcaps(
-    dir: &std::path::Path,
-    s: &Scenario,
-    flights: &[hoverguard_services::sim::FlightResult],
-) -> Result<()> {
-    for f in flights {
-        let name = match flights.len() {
-            1 => "flight.mcap".to_string(),
-            _ => format!("flight-{}.mcap", f.law.name()),
-        };
-        flight_mcap::write_sim(&dir.join(name), s, f, &[dir.join("summary.json")])?;
     }
     Ok(())
 }

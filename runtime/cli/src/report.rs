@@ -555,6 +555,64 @@ pub fn sweep_table(key: &str, points: &[(String, Summary)]) -> String {
     s
 }
 
+/// `sim --out DIR`: the summary; a campaign's figure, or each flight's
+/// trace, TUM files, figures and (unless `--no-mcap`) `flight.mcap`.
+pub fn write_sim_out(
+    dir: &std::path::Path,
+    s: &hoverguard_services::scenario::Scenario,
+    out: &crate::campaign::Outcome,
+    campaign: bool,
+    mcap: bool,
+) -> Result<()> {
+    std::fs::create_dir_all(dir)
+        .with_context(|| format!("cannot create --out {}", dir.display()))?;
+    write_json(&dir.join("summary.json"), &out.summary)?;
+    if campaign {
+        let per: Vec<(&str, &[f64])> = out
+            .summary
+            .controllers
+            .iter()
+            .map(|(k, c)| (k.name(), c.rmse.per_seed.as_slice()))
+            .collect();
+        crate::plots::write_campaign_figure(dir, &per)?;
+    } else {
+        let flights: Vec<(&str, &[hoverguard_services::sim::TraceRow])> = out
+            .first_seed
+            .iter()
+            .map(|f| {
+                (
+                    f.law.name(),
+                    f.trace.as_deref().expect("trace recorded with --out"),
+                )
+            })
+            .collect();
+        for (law, rows) in &flights {
+            let name = if flights.len() == 1 {
+                "trace.csv".to_string()
+            } else {
+                format!("trace-{law}.csv")
+            };
+            write_trace(&dir.join(name), rows)?;
+            let suffix = if flights.len() == 1 {
+                String::new()
+            } else {
+                format!("-{law}")
+            };
+            let (vision, truth) = vision_tum(rows, s.tick_s());
+            for (file, text) in [("vision", vision), ("groundtruth", truth)] {
+                let f = dir.join(format!("{file}{suffix}.tum"));
+                hoverguard_runtime::files::write_atomic(&f, text.as_bytes())
+                    .with_context(|| format!("cannot write {}", f.display()))?;
+            }
+        }
+        crate::plots::write_figures(dir, &flights, s.detector.j_th)?;
+        if mcap {
+            crate::flight_mcap::write_sims(dir, s, &out.first_seed)?;
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

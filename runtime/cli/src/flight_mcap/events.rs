@@ -1,7 +1,7 @@
 //! `events.jsonl` followed as it grows: the supervisor and the keeper both
 //! append to it, so the file, not either writer, is where every event is.
 
-use super::{FlightMcap, McapFileError};
+use super::writer::{FlightMcap, McapFileError};
 use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 
@@ -28,7 +28,7 @@ impl EventTail {
     /// being written waits for its newline. No file yet: nothing.
     pub fn follow(&mut self, to: &mut FlightMcap) -> Result<(), McapFileError> {
         let err = |source| McapFileError::Read {
-            path: to.path.clone(),
+            path: to.path().to_path_buf(),
             file: self.path.clone(),
             source,
         };

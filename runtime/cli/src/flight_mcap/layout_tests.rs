@@ -3,7 +3,7 @@
 //! field of that topic's schema, and each filter a loop of the graph.
 
 use super::json::{foxglove_log_schema, schema_of};
-use super::{topic, EVENTS_TOPIC};
+use super::writer::{topic, EVENTS_TOPIC};
 use hoverguard_schemas::*;
 use serde_json::Value;
 use std::collections::BTreeMap;

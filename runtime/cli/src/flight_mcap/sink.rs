@@ -2,7 +2,8 @@
 //! (a full disk) ends the file, never the flight. The file keeps what was
 //! flushed before, `trace.csv` goes on, and the summary says why.
 
-use super::{EventTail, FlightMcap, McapFileError};
+use super::events::EventTail;
+use super::writer::{FlightMcap, McapFileError};
 use hoverguard_schemas::Sample;
 use std::path::{Path, PathBuf};
 
@@ -116,7 +117,7 @@ mod tests {
         let t = PlantTruth::default();
         s.samples(&[t; 100]);
         assert!(s.failed().is_none(), "nothing written out yet");
-        s.file.as_mut().unwrap().flushed -= super::super::FLUSH_EVERY;
+        s.file.as_mut().unwrap().flushed -= super::super::writer::FLUSH_EVERY;
         s.events_and_flush();
         let why = s.failed().expect("the flush fails").to_string();
         assert!(

@@ -5,6 +5,7 @@
 
 mod attach;
 mod attribution;
+mod ending;
 mod flight;
 pub mod flights;
 mod inject;
