@@ -1309,6 +1309,12 @@ fn a_flight_whose_launcher_was_killed_is_attached_and_loses_nothing() {
 /// row, every event, the scenario; the file the kill cut, repaired, a
 /// prefix of the same flight; the lockstep run's, every sample published.
 fn flight_mcaps_are_the_traces(cwd: &Path, s: &Value) {
+    // .ci/run's second pass, as a user who cannot reach root's venv: the
+    // reading is the same for any user, and root's pass did it
+    if std::env::var_os("HOVERGUARD_MCAP_READ_BY_ROOT").is_some() {
+        eprintln!("flight.mcap not read: HOVERGUARD_MCAP_READ_BY_ROOT (root's pass reads it)");
+        return;
+    }
     let (dir, sim) = (cwd.join("run"), cwd.join("sim"));
     let rows = std::fs::read_to_string(dir.join("trace.csv"))
         .unwrap()

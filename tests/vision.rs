@@ -277,6 +277,54 @@ fn trajectory_errors_are_evo_s_and_bad_files_are_named() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("--reference /nonexistent.txt"));
 }
 
+/// hoverguard's own TUM files hold heights alone: an alignment of them is
+/// refused with evo's words, exit 2; unaligned, the ATE and the RPE are
+/// given as before.
+#[test]
+fn a_height_only_trajectory_refuses_alignment_with_evo_s_message() {
+    let d = dir("height-only");
+    let out = d.join("sim");
+    let o = tool(
+        "sim",
+        &[
+            "--scenario",
+            "bebop-hover",
+            "--controller",
+            "ftc1",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (r, e) = (out.join("groundtruth.tum"), out.join("vision.tum"));
+    let files = [
+        "--reference",
+        r.to_str().unwrap(),
+        "--estimate",
+        e.to_str().unwrap(),
+    ];
+    for align in ["se3", "sim3"] {
+        let o = trajectory(&[&files[..], &["--align", align]].concat());
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{align}: {err}");
+        assert!(
+            err.contains(&format!("--align {align}"))
+                && err.contains("Degenerate covariance rank, Umeyama alignment is not possible")
+                && err.contains("rank 1"),
+            "{err}"
+        );
+    }
+    let o = trajectory(&[&files[..], &["--align", "none", "--json"]].concat());
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let (ate, rpe) = (&v["ate_m"]["stats"], &v["rpe_m"]["stats"]);
+    assert!(
+        ate["rmse"].as_f64().unwrap() > 0.0 && ate["rmse"].as_f64().unwrap() < 0.01,
+        "{v}"
+    );
+    assert!(rpe["count"].as_u64().unwrap() > 100, "{v}");
+}
+
 /// The columns of a trace.csv by name.
 fn trace_columns(text: &str) -> (Vec<String>, Vec<Vec<String>>) {
     let mut lines = text.lines();

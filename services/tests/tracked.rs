@@ -133,7 +133,7 @@ fn over_ten_seeds_tracked_vision_is_within_millimetres_and_ftc1_beats_pd_paired_
             mine <= theirs + 3e-3,
             "{law:?} seed {seed}: at use {mine} m against emulated {theirs} m"
         );
-        let ate = tum::ate(&t.reference, &t.estimate, 0.005, tum::Align::None);
+        let ate = tum::ate(&t.reference, &t.estimate, 0.005, tum::Align::None).unwrap();
         let rpe = tum::rpe(&t.reference, &t.estimate, 0.005, 1);
         for (what, st) in [("ATE", &ate.stats), ("RPE", &rpe.stats)] {
             let st = st

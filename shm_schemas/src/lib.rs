@@ -5,16 +5,16 @@
 //! [`Header`] on every sample. Every service name and every iceoryx2 limit
 //! is defined in this crate, in [`Stream`] and [`LIMITS`].
 
-use bytemuck::{Pod, Zeroable};
-use iceoryx2::prelude::ZeroCopySend;
-
 mod header;
 mod names;
 // its macros, textually, for the modules below
 #[macro_use]
 pub mod sample;
 mod bulk;
+mod control;
+pub mod table;
 pub use bulk::*;
+pub use control::*;
 pub use header::Header;
 pub use names::*;
 pub use sample::{checksum, Sample};
@@ -36,6 +36,11 @@ macro_rules! streams {
         pub enum Stream { $($v),* }
 
         impl Stream {
+            /// The Rust name of its sample type, as [`table::LAYOUTS`] has it.
+            pub const fn sample_type(self) -> &'static str {
+                match self { $(Stream::$v => stringify!($t)),* }
+            }
+
             pub const ALL: &'static [Stream] = &[$(Stream::$v),*];
 
             pub const fn name(self) -> &'static str {
@@ -215,307 +220,6 @@ pub const LIMITS: Limits = Limits {
     max_notifiers: 8,
 };
 
-/// Plant state at t_k, published by `plant`: [z, v, thrust T, x_f].
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
-#[cfg_attr(feature = "serde", derive(serde::Serialize))]
-#[repr(C)]
-#[type_name("hoverguard::PlantTruth")]
-pub struct PlantTruth {
-    pub header: Header,
-    pub z: f64,
-    pub v: f64,
-    pub thrust: f64,
-    /// The v_ref low-pass state x_f, owned by the plant.
-    pub x_f: f64,
-    /// What reached the actuators at this tick's step: 0 the command as
-    /// sent, 1 the hover, by the command guard, 2 the hover, the controller
-    /// being down.
-    pub command: u64,
-}
-sample!(PlantTruth, Stream::Truth.name(), [z, v, thrust, x_f]);
-
-/// Altimeter reading of tick k, published by `sensors` every tick, with the
-/// held shared sample (y_r, dy_r, y_i) of the last 0.2 s share.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
-#[cfg_attr(feature = "serde", derive(serde::Serialize))]
-#[repr(C)]
-#[type_name("hoverguard::AltimeterSample")]
-pub struct AltimeterSample {
-    pub header: Header,
-    /// Range reading y = z + δ for the inner loop.
-    pub y_range: f64,
-    /// [y_r, dy_r, y_i] of the shared sample.
-    pub shared: [f64; 3],
-    pub shared_tick: u64,
-    /// Injected fault δ (known only in simulation; for logs and scoring).
-    pub delta: f64,
-    pub range_valid: u8,
-    pub fault_active: u8,
-    /// Which readings are not finite (a sensor fault, `SENSOR_*` bits): data
-    /// for the consumers to reject, not a transport error.
-    pub flags: u8,
-    #[cfg_attr(feature = "serde", serde(skip))]
-    pub _pad: [u8; 5],
-}
-
-/// `flags` bit: `y_range` is not finite.
-pub const SENSOR_RANGE_NONFINITE: u8 = 1;
-/// `flags` bit: a value of the shared sample is not finite.
-pub const SENSOR_SHARED_NONFINITE: u8 = 2;
-/// `flags` bit: `y_range` is at the sensor's maximum range: no echo.
-pub const SENSOR_RANGE_NO_ECHO: u8 = 4;
-/// `flags` bit: the shared y_r is at the sensor's maximum range.
-pub const SENSOR_SHARED_NO_ECHO: u8 = 8;
-/// The bits of a range reading its consumers reject.
-pub const SENSOR_RANGE_REJECT: u8 = SENSOR_RANGE_NONFINITE | SENSOR_RANGE_NO_ECHO;
-/// The bits of a shared sample its consumers reject.
-pub const SENSOR_SHARED_REJECT: u8 = SENSOR_SHARED_NONFINITE | SENSOR_SHARED_NO_ECHO;
-
-impl Sample for AltimeterSample {
-    const NAME: &'static str = Stream::Altimeter.name();
-    header_field!();
-    /// A non-finite reading must be flagged; an unflagged one is a fault of
-    /// the producer and refused.
-    fn validate(&self) -> Result<(), &'static str> {
-        if !self.delta.is_finite() {
-            return Err("delta");
-        }
-        if !self.y_range.is_finite() && self.flags & SENSOR_RANGE_NONFINITE == 0 {
-            return Err("y_range");
-        }
-        if !self.shared.iter().all(|x| x.is_finite()) && self.flags & SENSOR_SHARED_NONFINITE == 0 {
-            return Err("shared");
-        }
-        Ok(())
-    }
-}
-
-/// IMU velocity y_i of tick k.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
-#[cfg_attr(feature = "serde", derive(serde::Serialize))]
-#[repr(C)]
-#[type_name("hoverguard::ImuSample")]
-pub struct ImuSample {
-    pub header: Header,
-    pub y_i: f64,
-    /// `SENSOR_RANGE_NONFINITE` when y_i is not finite (a sensor fault).
-    pub flags: u8,
-    #[cfg_attr(feature = "serde", serde(skip))]
-    pub _pad: [u8; 7],
-}
-
-impl Sample for ImuSample {
-    const NAME: &'static str = Stream::Imu.name();
-    header_field!();
-    fn validate(&self) -> Result<(), &'static str> {
-        if !self.y_i.is_finite() && self.flags & SENSOR_RANGE_NONFINITE == 0 {
-            return Err("y_i");
-        }
-        Ok(())
-    }
-}
-
-/// Latest SLAM pose as of tick k, published by `slam_bridge` every tick;
-/// `frame` counts camera frames (15 Hz in bebop-hover).
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
-#[cfg_attr(feature = "serde", derive(serde::Serialize))]
-#[repr(C)]
-#[type_name("hoverguard::VisionPose")]
-pub struct VisionPose {
-    pub header: Header,
-    pub y_v: f64,
-    pub capture_tick: u64,
-    pub frame: u64,
-    /// `TRACKING_LOST`, `TRACKING_OK` or `TRACKING_UNINITIALISED`.
-    pub tracking: u8,
-    #[cfg_attr(feature = "serde", serde(skip))]
-    pub _pad: [u8; 7],
-}
-sample!(VisionPose, Stream::Pose.name(), [y_v], key frame);
-
-/// `VisionPose::tracking`: lost; y_v is the last tracked value.
-pub const TRACKING_LOST: u8 = 0;
-/// `VisionPose::tracking`: y_v is of `capture_tick`'s frame.
-pub const TRACKING_OK: u8 = 1;
-/// `VisionPose::tracking`: vision waits for a height judged fault-free to
-/// start its map; y_v means nothing, and consumers fly on the altimeter.
-pub const TRACKING_UNINITIALISED: u8 = 2;
-
-/// Output of eqs. 14–16 at an outer tick, published by `fault_detection`.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
-#[cfg_attr(feature = "serde", derive(serde::Serialize))]
-#[repr(C)]
-#[type_name("hoverguard::FaultStatus")]
-pub struct FaultStatusSample {
-    pub header: Header,
-    pub r1: f64,
-    pub r2: f64,
-    pub j_eval: f64,
-    /// The threshold J_th in force (the scenario's, or a ground station's):
-    /// `fault` is j_eval > j_th (eq. 16) or a rejected sample.
-    pub j_th: f64,
-    pub fault: u8,
-    /// This evaluation rejected a non-finite altimeter sample and raised the
-    /// alarm on it (the residual used the last good one).
-    pub rejected: u8,
-    #[cfg_attr(feature = "serde", serde(skip))]
-    pub _pad: [u8; 6],
-}
-sample!(
-    FaultStatusSample,
-    Stream::FaultStatus.name(),
-    [r1, r2, j_eval, j_th]
-);
-
-/// Outer-law output at an outer tick, published by `ftc_control`.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
-#[cfg_attr(feature = "serde", derive(serde::Serialize))]
-#[repr(C)]
-#[type_name("hoverguard::VelocityReference")]
-pub struct VelocityReference {
-    pub header: Header,
-    pub v_ref: f64,
-    pub u_pd: f64,
-    pub e: f64,
-    pub sliding_surface: f64,
-    /// The height reference in force [m]: the scenario's, or the last
-    /// setpoint a ground station sent.
-    pub z_ref: f64,
-    /// 0 nominal, 1 FTC1, 2 FTC2, 3 stopped, 4 altimeter hold.
-    pub mode: u8,
-    /// Degraded inputs, by bit: 1 the detector is down (PD), 2 the vision
-    /// service is down (command held), 4 altitude on the altimeter.
-    pub degraded: u8,
-    #[cfg_attr(feature = "serde", serde(skip))]
-    pub _pad: [u8; 6],
-}
-sample!(
-    VelocityReference,
-    Stream::VelocityRef.name(),
-    [v_ref, u_pd, e, sliding_surface, z_ref]
-);
-
-/// A command from outside the flight (a ground station, through the
-/// `mavlink` service), published once; each consumer reads them without
-/// blocking and applies its own at its next release.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
-#[cfg_attr(feature = "serde", derive(serde::Serialize))]
-#[repr(C)]
-#[type_name("hoverguard::Command")]
-pub struct CommandSample {
-    pub header: Header,
-    /// One of the `COMMAND_*` codes.
-    pub kind: u32,
-    /// The sensor of a fault command (`COMMAND_TARGET_*`), or the law
-    /// (0 PD, 1 FTC1, 2 FTC2) of [`COMMAND_SET_LAW`].
-    pub target: u32,
-    /// A fault command's `FAULT_*` type.
-    pub fault: u32,
-    #[cfg_attr(feature = "serde", serde(skip))]
-    pub _pad: u32,
-    /// z_ref [m], J_th, or a fault's value (an offset, a mean time).
-    pub value: f64,
-    pub value2: f64,
-}
-sample!(CommandSample, Stream::Commands.name(), [value, value2]);
-
-/// z_ref = `value` (SET_POSITION_TARGET_LOCAL_NED).
-pub const COMMAND_SET_Z_REF: u32 = 1;
-/// The outer law = `target` (DO_SET_MODE).
-pub const COMMAND_SET_LAW: u32 = 2;
-/// The detector's threshold J_th = `value` (PARAM_SET).
-pub const COMMAND_SET_J_TH: u32 = 3;
-/// A fault of type `fault` on sensor `target` (MAV_CMD_INJECT_FAILURE).
-pub const COMMAND_FAULT: u32 = 4;
-/// Clears the faults of sensor `target` (failure type OK).
-pub const COMMAND_CLEAR_FAULT: u32 = 5;
-/// Sensors a fault command names.
-pub const COMMAND_TARGET_ALTIMETER: u32 = 1;
-pub const COMMAND_TARGET_IMU: u32 = 2;
-pub const COMMAND_TARGET_VISION: u32 = 4;
-/// Fault types of [`COMMAND_FAULT`]: no new reading, the reading held,
-/// NaN, an offset of `value`, off and on with mean times `value` (on) and
-/// `value2` (off).
-pub const FAULT_OFF: u32 = 1;
-pub const FAULT_STUCK: u32 = 2;
-pub const FAULT_GARBAGE: u32 = 3;
-pub const FAULT_WRONG: u32 = 4;
-pub const FAULT_INTERMITTENT: u32 = 7;
-
-/// Inner-loop output of tick k, published by `ftc_control` for `plant`; it
-/// carries the v_ref in force so the plant can integrate its low-pass.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
-#[cfg_attr(feature = "serde", derive(serde::Serialize))]
-#[repr(C)]
-#[type_name("hoverguard::ThrustCommand")]
-pub struct ThrustCommand {
-    pub header: Header,
-    pub u_z: f64,
-    pub u_v: f64,
-    pub v_ref: f64,
-    /// 1 when the sensors are down and the thrust is held.
-    pub degraded: u64,
-    /// The controller's recent thrust, u_z's mean over about
-    /// `degraded.controller_down_s`: what the plant applies while this
-    /// command is the last one it has.
-    pub u_hold: f64,
-}
-sample!(
-    ThrustCommand,
-    Stream::Thrust.name(),
-    [u_z, u_v, v_ref, u_hold]
-);
-
-/// Progress of one periodic loop, every 50 ms and while it waits: the
-/// launcher's heartbeat of each node.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
-#[cfg_attr(feature = "serde", derive(serde::Serialize))]
-#[repr(C)]
-#[type_name("hoverguard::LoopStats")]
-pub struct LoopStats {
-    pub header: Header,
-    pub jobs: u64,
-    pub deadline_misses: u64,
-    pub max_lateness_ns: u64,
-    /// The tick of its last release (a heartbeat repeats it while it waits).
-    pub last_tick: u64,
-    /// 1 while it waits on an input, 0 while it runs its releases.
-    pub waiting: u64,
-    /// Wake-up lateness p50 and p99, and exec p99, over the loop's life so
-    /// far (brought up to date every few beats): what `runtime top` shows.
-    pub lateness_p50_ns: u64,
-    pub lateness_p99_ns: u64,
-    pub exec_p99_ns: u64,
-    /// Loop name, NUL-padded.
-    #[cfg_attr(feature = "serde", serde(serialize_with = "name_text"))]
-    pub name: [u8; 24],
-}
-sample!(LoopStats, Stream::LoopStats.name(), []);
-
-/// A NUL-padded name as its text, in a sample's JSON.
-#[cfg(feature = "serde")]
-fn name_text<S: serde::Serializer>(n: &[u8; 24], s: S) -> Result<S::Ok, S::Error> {
-    let end = n.iter().position(|&b| b == 0).unwrap_or(n.len());
-    s.serialize_str(&String::from_utf8_lossy(&n[..end]))
-}
-
-impl LoopStats {
-    pub fn set_name(&mut self, s: &str) {
-        self.name = [0; 24];
-        for (d, b) in self.name.iter_mut().zip(s.bytes()) {
-            *d = b;
-        }
-    }
-    pub fn name_str(&self) -> &str {
-        let n = self
-            .name
-            .iter()
-            .position(|&b| b == 0)
-            .unwrap_or(self.name.len());
-        core::str::from_utf8(&self.name[..n]).unwrap_or("?")
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -593,148 +297,22 @@ mod layout {
     //! of any field's offset, size or type, or of a type's size, changes the
     //! fingerprint, and must come with a new schema version.
     use super::*;
+    use iceoryx2::prelude::ZeroCopySend;
 
-    fn type_of<T>(_: &T) -> &'static str {
-        core::any::type_name::<T>()
+    /// A type as text: its size, each field's offset, size and type.
+    fn text(name: &str, size: usize, fields: &[table::Field]) -> String {
+        let mut s = format!("{name} {size}:");
+        for f in fields {
+            s += &format!(" {}@{}+{}:{}", f.name, f.offset, f.size, (f.rust_type)());
+        }
+        s
     }
 
-    macro_rules! layout {
-        ($t:ty { $($f:ident),* }) => {{
-            let v = <$t>::default();
-            let mut s = format!("{} {}:", stringify!($t), core::mem::size_of::<$t>());
-            $( s += &format!(" {}@{}+{}:{}", stringify!($f), core::mem::offset_of!($t, $f), core::mem::size_of_val(&v.$f), type_of(&v.$f)); )*
-            s
-        }};
-    }
-
+    /// The table as text.
     fn layouts() -> Vec<String> {
-        vec![
-            layout!(Header {
-                tick,
-                publish_ns,
-                seq,
-                schema_version,
-                incarnation,
-                checksum
-            }),
-            layout!(PlantTruth {
-                header,
-                z,
-                v,
-                thrust,
-                x_f,
-                command
-            }),
-            layout!(AltimeterSample {
-                header,
-                y_range,
-                shared,
-                shared_tick,
-                delta,
-                range_valid,
-                fault_active,
-                flags,
-                _pad
-            }),
-            layout!(ImuSample {
-                header,
-                y_i,
-                flags,
-                _pad
-            }),
-            layout!(VisionPose {
-                header,
-                y_v,
-                capture_tick,
-                frame,
-                tracking,
-                _pad
-            }),
-            layout!(FaultStatusSample {
-                header,
-                r1,
-                r2,
-                j_eval,
-                j_th,
-                fault,
-                rejected,
-                _pad
-            }),
-            layout!(VelocityReference {
-                header,
-                v_ref,
-                u_pd,
-                e,
-                sliding_surface,
-                z_ref,
-                mode,
-                degraded,
-                _pad
-            }),
-            layout!(CommandSample {
-                header,
-                kind,
-                target,
-                fault,
-                _pad,
-                value,
-                value2
-            }),
-            layout!(ThrustCommand {
-                header,
-                u_z,
-                u_v,
-                v_ref,
-                degraded
-            }),
-            layout!(LoopStats {
-                header,
-                jobs,
-                deadline_misses,
-                max_lateness_ns,
-                last_tick,
-                waiting,
-                lateness_p50_ns,
-                lateness_p99_ns,
-                exec_p99_ns,
-                name
-            }),
-            layout!(CameraFrame {
-                header,
-                capture_tick,
-                frame,
-                width,
-                height,
-                unusable,
-                _pad,
-                pixels
-            }),
-            layout!(DepthImage {
-                header,
-                capture_tick,
-                frame,
-                height_m,
-                width,
-                height,
-                valid,
-                _pad,
-                depth
-            }),
-            layout!(NodeSnapshot {
-                header,
-                resume_tick,
-                len,
-                _pad,
-                state
-            }),
-            layout!(BulkSnapshot {
-                header,
-                resume_tick,
-                len,
-                _pad,
-                state
-            }),
-        ]
+        (table::LAYOUTS.iter())
+            .map(|t| text(t.name, t.size, t.fields))
+            .collect()
     }
 
     /// FNV-1a over the layout text: stable across builds and platforms of one
@@ -770,9 +348,42 @@ mod layout {
         // `Header` in a module of its own, which its path in the text names
         (12, 0x896b0ab367d881ca),
         // 13: `FaultStatusSample::j_th`, the threshold in force (a flight's
-        // MCAP plots J_eval against it)
-        (13, 0x6ca83f846685e272),
+        // MCAP plots J_eval against it). Pinned first as 0x6ca83f846685e272,
+        // then re-pinned, layouts unchanged, when the text came from the
+        // public table, which names `ThrustCommand::u_hold` (the test's own
+        // list had left it out since 10)
+        (13, 0xfee0d23ab65827fd),
     ];
+
+    /// Each sample type's iceoryx2 name, as its `ZeroCopySend` gives it,
+    /// and the bytes its checksum covers, as its `Sample` does.
+    fn named<T: Sample>() -> (&'static str, usize) {
+        // SAFETY: a type name is a constant of the type, read only
+        let n = unsafe { <T as ZeroCopySend>::type_name() };
+        (n, T::CHECKED_BYTES.min(core::mem::size_of::<T>()))
+    }
+
+    #[test]
+    fn the_table_names_each_type_as_iceoryx2_and_the_checksum_do() {
+        let of = |name: &str| table::layout_of(name).unwrap_or_else(|| panic!("no {name}"));
+        let t = |l: &table::TypeLayout| (l.type_name.unwrap(), l.checked_bytes);
+        assert_eq!(t(of("PlantTruth")), named::<PlantTruth>());
+        assert_eq!(t(of("AltimeterSample")), named::<AltimeterSample>());
+        assert_eq!(t(of("ImuSample")), named::<ImuSample>());
+        assert_eq!(t(of("VisionPose")), named::<VisionPose>());
+        assert_eq!(t(of("FaultStatusSample")), named::<FaultStatusSample>());
+        assert_eq!(t(of("VelocityReference")), named::<VelocityReference>());
+        assert_eq!(t(of("CommandSample")), named::<CommandSample>());
+        assert_eq!(t(of("ThrustCommand")), named::<ThrustCommand>());
+        assert_eq!(t(of("LoopStats")), named::<LoopStats>());
+        assert_eq!(t(of("CameraFrame")), named::<CameraFrame>());
+        assert_eq!(t(of("DepthImage")), named::<DepthImage>());
+        assert_eq!(t(of("NodeSnapshot")), named::<NodeSnapshot>());
+        assert_eq!(t(of("BulkSnapshot")), named::<BulkSnapshot>());
+        for s in Stream::ALL {
+            assert!(table::layout_of(s.sample_type()).is_some(), "{s:?}");
+        }
+    }
 
     #[test]
     fn every_sample_layout_is_pinned_to_the_schema_version() {
@@ -803,8 +414,23 @@ mod layout {
             y: f64,
             x: f64,
         }
-        let a = layout!(A { x, y }).replace("A ", "T ");
-        let b = layout!(B { x, y }).replace("B ", "T ");
+        use core::mem::offset_of;
+        let a = text(
+            "T",
+            16,
+            &[
+                table::field::<A, _>("x", offset_of!(A, x), |s: &A| &s.x),
+                table::field::<A, _>("y", offset_of!(A, y), |s: &A| &s.y),
+            ],
+        );
+        let b = text(
+            "T",
+            16,
+            &[
+                table::field::<B, _>("x", offset_of!(B, x), |s: &B| &s.x),
+                table::field::<B, _>("y", offset_of!(B, y), |s: &B| &s.y),
+            ],
+        );
         assert_ne!(fingerprint(&a), fingerprint(&b), "{a} / {b}");
     }
 }

@@ -13,6 +13,7 @@ mod launch;
 mod plots;
 mod replay;
 mod report;
+mod schemas;
 mod shard;
 mod stats;
 mod summary;
@@ -143,6 +144,13 @@ enum Cmd {
     /// an estimated TUM trajectory against a reference, as evo computes
     /// them on the translation part.
     Trajectory(trajectory::TrajectoryArgs),
+    /// Write the samples' C header and Python module (`hoverguard_schemas.h`,
+    /// `hoverguard_schemas.py`), for nodes in other languages.
+    Schemas {
+        /// Folder to write them into.
+        #[arg(long, default_value = ".")]
+        out: PathBuf,
+    },
     /// Fly one lockstep flight and write it as a TUM RGB-D folder (rgb/,
     /// depth/ at 5000 = 1 m, rgb.txt, depth.txt, associations.txt,
     /// groundtruth.txt, ORB-SLAM2 settings), the depth eq. 12 at the height
@@ -342,6 +350,7 @@ fn main() -> ExitCode {
         Cmd::Bench(a) => bench_cmd(&a),
         Cmd::Depth(a) => depth::run(&a).map(|()| ExitCode::SUCCESS),
         Cmd::Trajectory(a) => trajectory::run(&a).map(|()| ExitCode::SUCCESS),
+        Cmd::Schemas { out } => schemas::write(&out).map(|()| ExitCode::SUCCESS),
         Cmd::DumpRgbd(a) => dump::run(&a).map(|()| ExitCode::SUCCESS),
         Cmd::BenchPeer(a) => bench::transport::peer(a).map(|()| ExitCode::SUCCESS),
         Cmd::Inject {

@@ -69,7 +69,13 @@ pub fn run(a: &TrajectoryArgs) -> Result<()> {
         AlignArg::Se3 => Align::Se3,
         AlignArg::Sim3 => Align::Sim3,
     };
-    let ate = tum::ate(&r, &e, a.max_diff, align);
+    let ate = tum::ate(&r, &e, a.max_diff, align).map_err(|d| {
+        Usage(format!(
+            "--align {}: {d} (the associated positions' covariance has rank {}, below 2: a trajectory along one line, as every height-only one, has no rotation to find; use --align none)",
+            format!("{:?}", a.align).to_lowercase(),
+            d.rank
+        ))
+    })?;
     let rpe = tum::rpe(&r, &e, a.max_diff, a.delta);
     if ate.pairs == 0 {
         return Err(Usage(format!(

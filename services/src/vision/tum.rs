@@ -210,13 +210,16 @@ impl Stats {
     }
 }
 
-/// The similarity (s, R, t) that takes `from` onto `to` in the least-squares
-/// sense (Umeyama 1991, eqs. 40–42), with s = 1 unless `scale`.
-pub fn umeyama(
-    from: &[Vector3<f64>],
-    to: &[Vector3<f64>],
-    scale: bool,
-) -> (f64, Matrix3<f64>, Vector3<f64>) {
+/// The means of two point sets, their cross-covariance and the variance
+/// of `from` (Umeyama 1991, eqs. 34–38).
+struct Moments {
+    mx: Vector3<f64>,
+    my: Vector3<f64>,
+    cov: Matrix3<f64>,
+    var: f64,
+}
+
+fn moments(from: &[Vector3<f64>], to: &[Vector3<f64>]) -> Moments {
     let n = from.len().max(1) as f64;
     let mx = from.iter().sum::<Vector3<f64>>() / n;
     let my = to.iter().sum::<Vector3<f64>>() / n;
@@ -226,22 +229,71 @@ pub fn umeyama(
         cov += (y - my) * (x - mx).transpose();
         var += (x - mx).norm_squared();
     }
-    cov /= n;
-    var /= n;
-    let svd = cov.svd(true, true);
+    Moments {
+        mx,
+        my,
+        cov: cov / n,
+        var: var / n,
+    }
+}
+
+type Similarity = (f64, Matrix3<f64>, Vector3<f64>);
+
+fn solve(
+    m: &Moments,
+    svd: &nalgebra::SVD<f64, nalgebra::U3, nalgebra::U3>,
+    scale: bool,
+) -> Similarity {
     let (u, vt) = (svd.u.expect("asked for U"), svd.v_t.expect("asked for Vᵀ"));
     let mut s_mat = Matrix3::identity();
     if (u.determinant() * vt.determinant()) < 0.0 {
         s_mat[(2, 2)] = -1.0;
     }
     let r = u * s_mat * vt;
-    let c = if scale && var > 0.0 {
-        (svd.singular_values.component_mul(&s_mat.diagonal())).sum() / var
+    let c = if scale && m.var > 0.0 {
+        (svd.singular_values.component_mul(&s_mat.diagonal())).sum() / m.var
     } else {
         1.0
     };
-    let t = my - c * r * mx;
+    let t = m.my - c * r * m.mx;
     (c, r, t)
+}
+
+/// The similarity (s, R, t) that takes `from` onto `to` in the least-squares
+/// sense (Umeyama 1991, eqs. 40–42), with s = 1 unless `scale`.
+pub fn umeyama(from: &[Vector3<f64>], to: &[Vector3<f64>], scale: bool) -> Similarity {
+    let m = moments(from, to);
+    let svd = m.cov.svd(true, true);
+    solve(&m, &svd, scale)
+}
+
+/// An alignment asked of positions that span fewer than two dimensions
+/// (every height-only trajectory): its rotation about their line is any.
+#[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
+#[error("Degenerate covariance rank, Umeyama alignment is not possible")]
+pub struct DegenerateAlignment {
+    /// The cross-covariance's singular values above machine epsilon.
+    pub rank: usize,
+}
+
+/// [`umeyama`], refused as evo refuses it: when fewer than two singular
+/// values of the cross-covariance exceed machine epsilon.
+pub fn umeyama_checked(
+    from: &[Vector3<f64>],
+    to: &[Vector3<f64>],
+    scale: bool,
+) -> Result<Similarity, DegenerateAlignment> {
+    let m = moments(from, to);
+    let svd = m.cov.svd(true, true);
+    let rank = svd
+        .singular_values
+        .iter()
+        .filter(|&&d| d > f64::EPSILON)
+        .count();
+    if rank < 2 {
+        return Err(DegenerateAlignment { rank });
+    }
+    Ok(solve(&m, &svd, scale))
 }
 
 /// The ATE: after association and alignment, the distance between each
@@ -254,12 +306,14 @@ pub struct Ate {
     pub stats: Option<Stats>,
 }
 
+/// The ATE after `align`; an alignment of positions that span fewer than
+/// two dimensions is refused, as evo refuses it.
 pub fn ate(
     reference: &[StampedPose],
     estimate: &[StampedPose],
     max_diff: f64,
     align: Align,
-) -> Ate {
+) -> Result<Ate, DegenerateAlignment> {
     let pairs = associate(reference, estimate, max_diff);
     let r: Vec<Vector3<f64>> = pairs
         .iter()
@@ -271,20 +325,20 @@ pub fn ate(
         .collect();
     let (s, rot, t) = match align {
         Align::None => (1.0, Matrix3::identity(), Vector3::zeros()),
-        Align::Se3 => umeyama(&e, &r, false),
-        Align::Sim3 => umeyama(&e, &r, true),
+        Align::Se3 => umeyama_checked(&e, &r, false)?,
+        Align::Sim3 => umeyama_checked(&e, &r, true)?,
     };
     let err: Vec<f64> = r
         .iter()
         .zip(&e)
         .map(|(r, e)| (r - (s * rot * e + t)).norm())
         .collect();
-    Ate {
+    Ok(Ate {
         align,
         scale: s,
         pairs: pairs.len(),
         stats: Stats::of(&err),
-    }
+    })
 }
 
 /// The RPE over `delta` associated poses: for each pair (i, i + delta), the
@@ -420,19 +474,49 @@ mod tests {
             UnitQuaternion::from_euler_angles(0.2, -0.1, 0.7),
         );
         let moved = mapped(&r, |p| g * p);
-        let a = ate(&r, &moved, 0.01, Align::Se3);
+        let a = ate(&r, &moved, 0.01, Align::Se3).unwrap();
         assert_eq!(a.pairs, 120);
         assert!(a.stats.unwrap().rmse < 1e-9);
         // a pure shift, unaligned: every error is the shift
         let shift = Vector3::new(0.0, 0.0, 0.03);
         let up = mapped(&r, |p| moved_by(p, |v| v + shift));
-        let s = ate(&r, &up, 0.01, Align::None).stats.unwrap();
+        let s = ate(&r, &up, 0.01, Align::None).unwrap().stats.unwrap();
         assert!((s.rmse - 0.03).abs() < 1e-12 && (s.max - s.min).abs() < 1e-12);
         // a scaled copy: Sim3 finds the scale, SE3 cannot
         let half = mapped(&r, |p| moved_by(p, |v| v * 0.5));
-        let sim = ate(&r, &half, 0.01, Align::Sim3);
+        let sim = ate(&r, &half, 0.01, Align::Sim3).unwrap();
         assert!((sim.scale - 2.0).abs() < 1e-9 && sim.stats.unwrap().rmse < 1e-9);
-        assert!(ate(&r, &half, 0.01, Align::Se3).stats.unwrap().rmse > 0.01);
+        assert!(
+            ate(&r, &half, 0.01, Align::Se3)
+                .unwrap()
+                .stats
+                .unwrap()
+                .rmse
+                > 0.01
+        );
+    }
+
+    #[test]
+    fn a_height_only_trajectory_refuses_alignment_as_evo_does() {
+        let up = |t: f64| Isometry3::translation(0.0, 0.0, 0.4 + 0.1 * t.sin());
+        let r = traj(80, up);
+        let e = mapped(&r, |p| moved_by(p, |v| v + Vector3::new(0.0, 0.0, 0.02)));
+        for align in [Align::Se3, Align::Sim3] {
+            let err = ate(&r, &e, 0.01, align).unwrap_err();
+            assert_eq!(err.rank, 1, "{align:?}");
+            assert_eq!(
+                err.to_string(),
+                "Degenerate covariance rank, Umeyama alignment is not possible"
+            );
+        }
+        // unaligned, the ATE is the offset; the RPE needs no alignment
+        let a = ate(&r, &e, 0.01, Align::None).unwrap().stats.unwrap();
+        assert!((a.rmse - 0.02).abs() < 1e-12);
+        assert!(rpe(&r, &e, 0.01, 1).stats.unwrap().max < 1e-12);
+        // a plane (rank 2) aligns
+        let flat = |t: f64| Isometry3::translation(t.cos(), 0.0, 0.4 + 0.1 * t.sin());
+        let r = traj(80, flat);
+        assert!(ate(&r, &r, 0.01, Align::Se3).is_ok());
     }
 
     #[test]
