@@ -47,10 +47,11 @@ if [ ${#need[@]} -gt 0 ]; then
   DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq --no-install-recommends "${need[@]}"
 fi
 
-# pymavlink and MAVProxy, pinned, for tests/mavlink.rs; the mcap reader for tests/mcap.rs
+# pymavlink and MAVProxy, pinned, for tests/mavlink.rs; the mcap reader for
+# tests/launch.rs; iceoryx2's Python package for examples/python/
 here="$(cd "$(dirname "$0")/.." && pwd)"
 venv="$here/target/pyenv"
-want="$(cat "$here/scripts/requirements-gcs.txt" "$here/scripts/requirements-mavproxy.txt" "$here/scripts/requirements-mcap.txt")"
+want="$(cat "$here/scripts/requirements-gcs.txt" "$here/scripts/requirements-mavproxy.txt" "$here/scripts/requirements-mcap.txt" "$here/scripts/requirements-nodes.txt")"
 if [ "$want" != "$(cat "$venv/requirements.stamp" 2>/dev/null)" ]; then
   echo "setup: installing the ground stations' Python packages into $venv" >&2
   python3 -m venv "$venv"
@@ -58,6 +59,7 @@ if [ "$want" != "$(cat "$venv/requirements.stamp" 2>/dev/null)" ]; then
   "${pip[@]}" -r "$here/scripts/requirements-gcs.txt"
   "${pip[@]}" --no-deps -r "$here/scripts/requirements-mavproxy.txt"
   "${pip[@]}" -r "$here/scripts/requirements-mcap.txt"
+  "${pip[@]}" -r "$here/scripts/requirements-nodes.txt"
   printf '%s' "$want" >"$venv/requirements.stamp"
 fi
 
