@@ -47,6 +47,15 @@ fn the_checked_in_files_are_what_the_table_generates() {
     }
 }
 
+#[test]
+fn an_out_folder_it_cannot_make_is_exit_2_naming_the_flag() {
+    let o = Command::new(runtime())
+        .args(["schemas", "--out", "/proc/hoverguard-schemas"])
+        .output()
+        .unwrap();
+    common::assert_usage(&o, &["--out /proc/hoverguard-schemas", "cannot create it"]);
+}
+
 /// The samples both other languages seal: a control sample whose size is
 /// no multiple of 32 bytes, and a bulk one whose checksum covers its start.
 fn vectors() -> (PlantTruth, AltimeterSample, Box<DepthImage>) {

@@ -6,7 +6,7 @@
 //! service-name rule, the limits a client must open a stream with, and the
 //! checksum an outside publisher seals its samples with.
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use hoverguard_schemas::table::{TypeLayout, LAYOUTS};
 use hoverguard_schemas::{limits_of, Stream, LIMITS, SCHEMA_ATTRIBUTE, SCHEMA_VERSION};
 use std::fmt::Write;
@@ -15,14 +15,15 @@ use std::path::Path;
 /// The generated files, by name.
 pub const FILES: [&str; 2] = ["hoverguard_schemas.h", "hoverguard_schemas.py"];
 
-/// Writes both files into `dir`.
+/// Writes both files into `dir`; a folder it cannot make or write is the
+/// flag's fault (exit 2).
 pub fn write(dir: &Path) -> Result<()> {
-    std::fs::create_dir_all(dir)
-        .with_context(|| format!("--out {}: cannot create it", dir.display()))?;
+    let usage = |what: String| crate::args::Usage(format!("--out {}: {what}", dir.display()));
+    std::fs::create_dir_all(dir).map_err(|e| usage(format!("cannot create it: {e}")))?;
     for (name, text) in FILES.iter().zip([c_header(), python_module()]) {
         let p = dir.join(name);
         hoverguard_runtime::files::write_atomic(&p, text.as_bytes())
-            .with_context(|| format!("cannot write {}", p.display()))?;
+            .map_err(|e| usage(format!("cannot write {name} in it: {e}")))?;
     }
     Ok(())
 }
