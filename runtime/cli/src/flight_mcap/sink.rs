@@ -51,12 +51,15 @@ impl Sink {
         });
     }
 
-    /// The events logged since the last call, and the chunk written out
-    /// once a second.
+    /// Once a second: the events logged since, and the chunk written out
+    /// (the monitor polls far more often; `events.jsonl` is read then only).
     pub fn events_and_flush(&mut self) {
         self.run(|m, t| {
+            if !m.flush_due() {
+                return Ok(());
+            }
             t.follow(m)?;
-            m.flush_now_and_then()
+            m.flush()
         });
     }
 

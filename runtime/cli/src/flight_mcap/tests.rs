@@ -79,7 +79,9 @@ fn a_file_cut_after_a_flush_keeps_every_message_before_it() {
         m.sample(&truth(k), k).unwrap();
     }
     m.flushed -= FLUSH_EVERY;
-    m.flush_now_and_then().unwrap();
+    assert!(m.flush_due());
+    m.flush().unwrap();
+    assert!(!m.flush_due(), "written out: the next is a second away");
     for k in 100..150 {
         m.sample(&truth(k), k).unwrap();
     }

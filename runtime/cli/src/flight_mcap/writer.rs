@@ -192,13 +192,16 @@ impl FlightMcap {
         Ok(())
     }
 
-    /// Writes the chunk in progress out, once a second at most: a file cut
-    /// after this keeps all before it.
-    pub fn flush_now_and_then(&mut self) -> Result<(), McapFileError> {
-        if self.flushed.elapsed() >= FLUSH_EVERY {
-            self.w.flush().map_err(|e| self.err(e))?;
-            self.flushed = Instant::now();
-        }
+    /// A second since the chunk in progress was last written out.
+    pub fn flush_due(&self) -> bool {
+        self.flushed.elapsed() >= FLUSH_EVERY
+    }
+
+    /// Writes the chunk in progress out: a file cut after this keeps all
+    /// before it.
+    pub fn flush(&mut self) -> Result<(), McapFileError> {
+        self.w.flush().map_err(|e| self.err(e))?;
+        self.flushed = Instant::now();
         Ok(())
     }
 
