@@ -45,6 +45,25 @@ def subscriber(node, run, stream):
     return sample_type, service.subscriber_builder().buffer_size(lim.subscriber_max_buffer).create()
 
 
+def open_flight(config_path, run, streams, seconds=20.0):
+    """An iceoryx2 node on the run's config and a subscriber to each of
+    `streams` (a dict of name → (sample type, subscriber)), once the flight
+    has made them. Each try takes a fresh node: a node whose open failed
+    while the flight was starting did not open the service later, in 2 of 5
+    tries here (iceoryx2 0.10); a fresh one each time did in 6 of 6."""
+    config = iox2.config.from_file(iox2.FilePath.new(config_path))
+    end = time.monotonic() + seconds
+    while True:
+        node = iox2.NodeBuilder.new().config(config).create(iox2.ServiceType.Ipc)
+        try:
+            return node, {s: subscriber(node, run, s) for s in streams}
+        except Exception as e:  # iceoryx2's own error types: "not yet"
+            del node
+            if time.monotonic() > end:
+                raise TimeoutError(f"flight {run}: cannot open {', '.join(streams)} after {seconds} s: {e!r}")
+            time.sleep(0.05)
+
+
 def fields(sample):
     """Every scalar field but the padding, and the header's."""
     out = {}
@@ -71,9 +90,11 @@ def main():
     if not os.path.isfile(a.config):
         print(f"flight_client: --config {a.config}: no such file", file=sys.stderr)
         return 2
-    config = iox2.config.from_file(iox2.FilePath.new(a.config))
-    node = iox2.NodeBuilder.new().config(config).create(iox2.ServiceType.Ipc)
-    subs = {s: subscriber(node, a.run, s) for s in a.streams}
+    try:
+        node, subs = open_flight(a.config, a.run, a.streams)
+    except TimeoutError as e:
+        print(f"flight_client: {e}", file=sys.stderr)
+        return 1
     newest = {s: -1 for s in a.streams}
     refused = 0
     t_end = time.monotonic() + a.seconds

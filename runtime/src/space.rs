@@ -24,6 +24,9 @@ use std::os::unix::fs::{DirBuilderExt, MetadataExt};
 use std::path::{Path, PathBuf};
 use thiserror::Error;
 
+/// The run's iceoryx2 config, under its folder (`RunSpace::config_file`).
+pub const CONFIG_FILE: &str = "config/iceoryx2.toml";
+
 #[derive(Debug, Error)]
 pub enum SpaceError {
     #[error("run id `{0}`: use 1 to 40 letters, digits, `-` or `_`")]
@@ -240,10 +243,11 @@ impl RunSpace {
         flock(&lock, FlockOperation::LockShared).map_err(|e| io(e.into()))?;
         let config = run_config(&dir, run)?;
         // the iox2 CLI reads ./config/iceoryx2.toml: a copy lets it see the run
-        let cfg_dir = dir.join("config");
-        let _ = std::fs::DirBuilder::new().mode(0o700).create(&cfg_dir);
+        let _ = std::fs::DirBuilder::new()
+            .mode(0o700)
+            .create(dir.join("config"));
         if let Ok(text) = toml::to_string(&config) {
-            let _ = std::fs::write(cfg_dir.join("iceoryx2.toml"), text);
+            let _ = std::fs::write(dir.join(CONFIG_FILE), text);
         }
         Ok(Self {
             run: run.to_string(),
@@ -296,6 +300,12 @@ impl RunSpace {
     /// The iceoryx2 config of every node of the run.
     pub fn config(&self) -> &Config {
         &self.config
+    }
+
+    /// The copy of the run's iceoryx2 config that outside clients (the
+    /// iox2 CLI, a node in Python or C++) open the run's services with.
+    pub fn config_file(&self) -> PathBuf {
+        self.dir.join(CONFIG_FILE)
     }
 
     /// The run's files that exist now: its `/dev/shm` segments and the files
@@ -459,10 +469,7 @@ mod tests {
         );
         assert_eq!(shm_prefix(&run).len(), 13);
         assert_ne!(shm_prefix(&run), shm_prefix("another"));
-        assert!(
-            a.dir().join("config/iceoryx2.toml").is_file(),
-            "a config for the iox2 CLI"
-        );
+        assert!(a.config_file().is_file(), "a config for the iox2 CLI");
         let b = RunSpace::open(&run).unwrap();
         // a stand-in for a segment that iceoryx2 left half-made
         let seg = PathBuf::from(format!("/dev/shm/{}half.data", shm_prefix(&run)));

@@ -319,7 +319,8 @@ def checksum(sample) -> int:
     """`hoverguard_schemas::checksum` of a sample: an FNV-1a-style hash over
     its first CHECKED_BYTES bytes in little-endian 64-bit words, four lanes,
     the header's checksum word taken as zero."""
-    b = bytes(sample)[: type(sample).CHECKED_BYTES]
+    # read in place: a bulk sample is not copied whole for its first bytes
+    b = ctypes.string_at(ctypes.addressof(sample), type(sample).CHECKED_BYTES)
     n, at = len(b), CHECKSUM_OFFSET
     h = [0xCBF29CE484222325, 0x84222325CBF29CE4, 0x9CE484222325CBF2, 0x2325CBF29CE48422]
 

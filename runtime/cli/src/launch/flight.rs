@@ -306,6 +306,8 @@ impl<'a> Launch<'a> {
             v["seed"] = a.seed.into();
             v["duration_s"] = s.duration_s.into();
             v["epoch_ns"] = self.clock.epoch_ns.into();
+            // what a node in another language opens the flight with
+            v["iceoryx2_config"] = self.setup.space.config_file().display().to_string().into();
             v["time_scale"] = a.time_scale.into();
             v["launch"] = serde_json::json!({
                 "controller": a.law, "seed": a.seed, "rng": a.rng, "rt": a.rt,
