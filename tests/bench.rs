@@ -231,3 +231,75 @@ fn a_tiny_bench_writes_a_well_formed_sane_report() {
     assert!(out.join("latency_vs_payload.svg").is_file());
     let _ = std::fs::remove_dir_all(&out);
 }
+
+#[test]
+fn the_paired_layer_rows_give_each_cell_ten_rounds_and_intervals() {
+    let out = std::env::temp_dir().join(format!("hoverguard-paired-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    common::ran(
+        Command::new(runtime())
+            .args(["bench", "--tiny", "--only", "paired", "--out"])
+            .arg(&out),
+        "runtime bench --tiny --only paired",
+    );
+    let r: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("bench.json")).unwrap()).unwrap();
+    let p = &r["paired"];
+    assert_eq!(p["rounds"], 10);
+    let cells = p["cells"].as_array().unwrap();
+    // five payloads × the modes this machine has CPUs for
+    assert_eq!(cells.len() % 5, 0, "{}", cells.len());
+    for c in cells {
+        let what = format!("{} {}", c["payload_bytes"], c["mode"]);
+        assert_eq!(c["pattern_verified"], true, "{what}");
+        let base = if c["mode"] == "poll_other_cpu" {
+            "iceoryx2-header"
+        } else {
+            "iceoryx2"
+        };
+        assert_eq!(c["base"], base, "{what}");
+        // each variant measured in every round, its p99 over its p50
+        for (p50, p99) in
+            (c["p50_ns"].as_array().unwrap().iter()).zip(c["p99_ns"].as_array().unwrap())
+        {
+            assert_eq!(p50.as_array().unwrap().len(), 10, "{what}");
+            for (a, b) in p50.as_array().unwrap().iter().zip(p99.as_array().unwrap()) {
+                assert!(
+                    a.as_u64().unwrap() > 0 && a.as_u64() <= b.as_u64(),
+                    "{what}"
+                );
+            }
+        }
+        for k in ["layer_vs_base_p50", "layer_vs_base_p99", "layer_vs_raw_p50"] {
+            let x = &c[k];
+            let (lo, m, hi) = (
+                x["low"].as_f64().unwrap(),
+                x["median"].as_f64().unwrap(),
+                x["high"].as_f64().unwrap(),
+            );
+            assert!(lo <= m && m <= hi && lo > 0.0, "{what} {k}: {x}");
+            assert!(x["coverage"].as_f64().unwrap() >= 0.95, "{what} {k}");
+            assert_eq!(x["per_round"].as_array().unwrap().len(), 10);
+        }
+        // the parts are the differences of the medians' rounds: they sum to the gap, round by round
+        let parts = &c["parts_p50_ns"];
+        let round = |k: &str, i: usize| parts[k]["per_round"][i].as_f64().unwrap();
+        for i in 0..10 {
+            let named = ["checksum", "validation", "layer_rest"]
+                .iter()
+                .map(|k| round(k, i))
+                .sum::<f64>()
+                + if base == "iceoryx2" {
+                    round("header_read", i)
+                } else {
+                    0.0
+                };
+            assert!((named - round("gap", i)).abs() < 1e-6, "{what} round {i}");
+        }
+    }
+    for k in ["layer_paired_p50", "layer_paired_p99"] {
+        assert!(r["ratios"][k]["value"].as_f64().is_some(), "{k}");
+    }
+    let md = std::fs::read_to_string(out.join("bench.md")).unwrap();
+    assert!(md.contains("## The layer, paired with raw iceoryx2"));
+}

@@ -48,17 +48,14 @@ def subscriber(node, run, stream):
 def open_flight(config_path, run, streams, seconds=20.0):
     """An iceoryx2 node on the run's config and a subscriber to each of
     `streams` (a dict of name → (sample type, subscriber)), once the flight
-    has made them. Each try takes a fresh node: a node whose open failed
-    while the flight was starting did not open the service later, in 2 of 5
-    tries here (iceoryx2 0.10); a fresh one each time did in 6 of 6."""
+    has made them."""
     config = iox2.config.from_file(iox2.FilePath.new(config_path))
+    node = iox2.NodeBuilder.new().config(config).create(iox2.ServiceType.Ipc)
     end = time.monotonic() + seconds
     while True:
-        node = iox2.NodeBuilder.new().config(config).create(iox2.ServiceType.Ipc)
         try:
             return node, {s: subscriber(node, run, s) for s in streams}
         except Exception as e:  # iceoryx2's own error types: "not yet"
-            del node
             if time.monotonic() > end:
                 raise TimeoutError(f"flight {run}: cannot open {', '.join(streams)} after {seconds} s: {e!r}")
             time.sleep(0.05)

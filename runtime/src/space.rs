@@ -247,7 +247,14 @@ impl RunSpace {
             .mode(0o700)
             .create(dir.join("config"));
         if let Ok(text) = toml::to_string(&config) {
-            let _ = std::fs::write(dir.join(CONFIG_FILE), text);
+            // every process of the run joins here: written whole, by rename,
+            // and only when it differs, or a client reading it while another
+            // service starts would parse half a file (and iceoryx2's defaults
+            // for the rest: another root, where no service is found)
+            let path = dir.join(CONFIG_FILE);
+            if std::fs::read(&path).ok().as_deref() != Some(text.as_bytes()) {
+                let _ = crate::files::write_atomic_unsynced(&path, text.as_bytes());
+            }
         }
         Ok(Self {
             run: run.to_string(),
@@ -470,7 +477,19 @@ mod tests {
         assert_eq!(shm_prefix(&run).len(), 13);
         assert_ne!(shm_prefix(&run), shm_prefix("another"));
         assert!(a.config_file().is_file(), "a config for the iox2 CLI");
+        let inode = |p: &Path| std::fs::metadata(p).unwrap().ino();
+        let before = inode(&a.config_file());
         let b = RunSpace::open(&run).unwrap();
+        // a process joining leaves a client's config whole: not rewritten
+        // when it is right, and replaced by a rename (a new file, never a
+        // truncated one a reader could catch half written) when it is not
+        assert_eq!(inode(&b.config_file()), before);
+        std::fs::write(b.config_file(), "# stale\n").unwrap();
+        let c = RunSpace::open(&run).unwrap();
+        assert_ne!(inode(&c.config_file()), before);
+        let text = std::fs::read_to_string(c.config_file()).unwrap();
+        assert_eq!(text, toml::to_string(c.config()).unwrap());
+        drop(c);
         // a stand-in for a segment that iceoryx2 left half-made
         let seg = PathBuf::from(format!("/dev/shm/{}half.data", shm_prefix(&run)));
         std::fs::write(&seg, b"x").unwrap();

@@ -7,13 +7,16 @@
 //! 3. chain: the five services in a real launch, traced, per CPU layout;
 //!    each tail's cause, the loop end to end, the deadline misses;
 //! 4. compute: each step's cost, lockstep throughput, a campaign against
-//!    its floor.
+//!    its floor;
+//! 5. paired (full runs, or `--only paired`): the layer against raw
+//!    iceoryx2 in alternating rounds, each ratio with its interval.
 //!
 //! It writes bench.json, bench.md, the .hgrm files and a figure, and asserts
 //! nothing: it reports.
 
 mod chain;
 mod compute;
+mod paired;
 mod periodic;
 mod report;
 pub(crate) mod trace;
@@ -32,6 +35,9 @@ pub enum Part {
     Periodic,
     Chain,
     Compute,
+    /// The layer against raw iceoryx2 in alternating rounds: in full runs,
+    /// else only when named.
+    Paired,
 }
 
 #[derive(clap::Args, Debug)]
@@ -77,6 +83,7 @@ struct Plan {
     layout_s: f64,
     campaign_seeds: u64,
     step_flights: u64,
+    paired: paired::PairedPlan,
 }
 
 impl Plan {
@@ -93,6 +100,10 @@ impl Plan {
                 layout_s: 1.5,
                 campaign_seeds: 20,
                 step_flights: 3,
+                paired: paired::PairedPlan {
+                    rounds: 10,
+                    per_round: 20,
+                },
             }
         } else if a.quick {
             Plan {
@@ -106,6 +117,10 @@ impl Plan {
                 layout_s: 6.0,
                 campaign_seeds: 300,
                 step_flights: 30,
+                paired: paired::PairedPlan {
+                    rounds: 10,
+                    per_round: 1000,
+                },
             }
         } else {
             Plan {
@@ -119,6 +134,10 @@ impl Plan {
                 layout_s: 15.0,
                 campaign_seeds: 1000,
                 step_flights: 200,
+                paired: paired::PairedPlan {
+                    rounds: 12,
+                    per_round: 2000,
+                },
             }
         }
     }
@@ -270,6 +289,11 @@ pub fn run(a: &BenchArgs) -> Result<Value> {
             "tracked_frame": compute::tracked_frame_ns(if plan.mode == "tiny" { 2.0 } else { 30.0 })?,
         });
         took("compute");
+    }
+    // its own mode in quick runs, which stay under 3 minutes without it
+    if a.only.contains(&Part::Paired) || (a.only.is_empty() && plan.mode == "full") {
+        r["paired"] = paired::part(&plan.paired, show)?;
+        took("paired");
     }
     r["parts_s"] = json!(parts_s);
     r["ratios"] = report::ratios(&r);

@@ -191,6 +191,8 @@ pub fn ratios(r: &Value) -> Value {
     json!({
         "layer_vs_raw_p50": ratio(l50, 1.1, true, json!({"worst_at": w50, "poll_vs_header_read": lh50, "poll_vs_header_read_worst_at": wh50})),
         "layer_vs_raw_p99": ratio(l99, 1.3, true, json!({"worst_at": w99})),
+        "layer_paired_p50": super::paired::ratio(r, "p50", 1.1),
+        "layer_paired_p99": super::paired::ratio(r, "p99", 1.3),
         "iceoryx2_vs_uds_1p2mib_p50": ratio(uds_min, 20.0, false, json!({"per_mode": uds})),
         "iceoryx2_flatness_64b_to_1p2mib": ratio(flat, 1.5, true, json!({"worst_at": wflat})),
         "layer_frame_300kib_vs_64b_p50": ratio(fr300, 1.5, true, json!({"worst_at": wfr300})),
@@ -348,9 +350,11 @@ fn num(v: &Value, digits: usize) -> String {
 }
 
 /// What each ratio means, in one sentence.
-const MEANING: [(&str, &str); 8] = [
+const MEANING: [(&str, &str); 10] = [
     ("layer_vs_raw_p50", "what hoverguard's typed layer (header, checksum, sequence and staleness checks) adds to raw iceoryx2 at the median, worst row"),
     ("layer_vs_raw_p99", "the same at p99"),
+    ("layer_paired_p50", "the layer over raw iceoryx2 (event rows) or `iceoryx2-header` (poll rows), paired by round, median over rounds, worst cell (`--only paired`)"),
+    ("layer_paired_p99", "the same at p99"),
     ("iceoryx2_vs_uds_1p2mib_p50", "how many times faster iceoryx2 moves a 1.2 MiB depth image than a Unix socket, least over the modes"),
     ("iceoryx2_flatness_64b_to_1p2mib", "iceoryx2's median at 1.2 MiB over its median at 64 B: zero copy means the size costs nothing"),
     ("layer_frame_300kib_vs_64b_p50", "hoverguard's layer: a 300 KiB camera frame's median over a 64 B sample's, worst over the modes (the issue's goal: within 1.5×)"),
@@ -370,6 +374,7 @@ pub fn markdown(r: &Value) -> String {
     md_misses(&mut s, r);
     md_writer(&mut s, r);
     md_compute(&mut s, r);
+    super::paired::markdown(&mut s, r);
     md_ratios(&mut s, r);
     s
 }

@@ -10,6 +10,7 @@
 
 mod crossbeam;
 mod iox;
+mod paired;
 mod receive;
 mod sample;
 mod send;
@@ -17,6 +18,7 @@ mod spec;
 #[cfg(feature = "zenoh")]
 mod zenoh_rows;
 
+pub use paired::{measure_paired, PairedCell, Variant};
 pub use sample::{words, Bulk};
 pub use send::{peer, PeerArgs};
 pub use spec::{cpus, Kind, Mode, Row, Skipped, PAYLOADS, UDP_MAX};

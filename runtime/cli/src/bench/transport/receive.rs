@@ -25,13 +25,15 @@ pub(super) struct Peer {
 }
 
 impl Peer {
-    fn spawn(
+    /// The sender of a row (`extra`: more `bench-peer` flags).
+    pub(super) fn spawn(
         kind: Kind,
         bytes: usize,
         mode: Mode,
         count: u64,
         cpu: usize,
         to: &str,
+        extra: &[String],
     ) -> Result<Self> {
         let (mine, theirs) = UnixDatagram::pair()?;
         let fd = theirs.as_raw_fd();
@@ -52,6 +54,7 @@ impl Peer {
             "--to",
             to,
         ]);
+        cmd.args(extra);
         // the child would inherit this thread's FIFO class and single CPU,
         // and its own pinning could not leave that CPU: it starts plain
         let mut all = CpuSet::new();
@@ -84,13 +87,13 @@ impl Peer {
         }
         Ok(p)
     }
-    fn answer(&self) -> Result<()> {
+    pub(super) fn answer(&self) -> Result<()> {
         self.answer
             .send(&[1])
             .map(|_| ())
             .map_err(|e| anyhow!("the sender is gone: {e}"))
     }
-    fn finish(mut self) -> Result<()> {
+    pub(super) fn finish(mut self) -> Result<()> {
         let t0 = monotonic_ns();
         loop {
             if let Some(st) = self.child.try_wait()? {
@@ -159,7 +162,15 @@ struct Rx {
 impl Rx {
     /// Starts this row's sender, to send to `to`.
     fn peer(&self, bytes: usize, to: &str) -> Result<Peer> {
-        Peer::spawn(self.kind, bytes, self.mode, self.count, self.tx_cpu, to)
+        Peer::spawn(
+            self.kind,
+            bytes,
+            self.mode,
+            self.count,
+            self.tx_cpu,
+            to,
+            &[],
+        )
     }
 
     /// Raw iceoryx2, with or without a look at the header first.

@@ -1,6 +1,7 @@
 //! `runtime bench-peer`: the sending process of one row.
 
 use super::iox::*;
+use super::paired::send_paired;
 use super::sample::*;
 use super::spec::*;
 use anyhow::{anyhow, bail, Context, Result};
@@ -28,6 +29,9 @@ pub struct PeerArgs {
     /// iceoryx2: the run; uds: the socket path; udp: the port.
     #[arg(long)]
     pub to: String,
+    /// A paired cell's sender (`transport::paired`): samples a variant a round.
+    #[arg(long)]
+    pub paired_round: Option<u64>,
 }
 
 /// `runtime bench-peer`: the sending process of one row.
@@ -38,6 +42,9 @@ pub fn peer(a: PeerArgs) -> Result<()> {
     // zenoh goes real time once its session (and its threads) exist
     if a.transport != Kind::Zenoh {
         real_time(a.cpu);
+    }
+    if let Some(n) = a.paired_round {
+        return by_size!(a.bytes, send_paired(&a, n, &answer));
     }
     by_size!(a.bytes, send(&a, &answer))
 }
