@@ -47,17 +47,9 @@ fn run_of(out: &Path) -> (String, PathBuf) {
     panic!("no flight writing {} in `runtime ps`", out.display());
 }
 
-fn column<'a>(head: &[&str], row: &'a [&'a str], name: &str) -> &'a str {
-    row[head.iter().position(|h| *h == name).unwrap()]
-}
-
-#[test]
-fn a_python_node_reads_a_live_flight_as_its_trace_has_it() {
-    let d = std::env::temp_dir().join(format!("hoverguard-outside-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    let out = d.join("run");
-    let launch = Command::new(runtime())
+/// A real 6 s launch of FTC1 writing to `out`, its output piped.
+fn launch_6s(out: &Path) -> std::process::Child {
+    Command::new(runtime())
         .args([
             "launch",
             "--controller",
@@ -68,11 +60,24 @@ fn a_python_node_reads_a_live_flight_as_its_trace_has_it() {
             "--no-mcap",
         ])
         .args(["--set", "timing.startup_ms=500", "--out"])
-        .arg(&out)
+        .arg(out)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
-        .unwrap();
+        .unwrap()
+}
+
+fn column<'a>(head: &[&str], row: &'a [&'a str], name: &str) -> &'a str {
+    row[head.iter().position(|h| *h == name).unwrap()]
+}
+
+#[test]
+fn a_python_node_reads_a_live_flight_as_its_trace_has_it() {
+    let d = std::env::temp_dir().join(format!("hoverguard-outside-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    let out = d.join("run");
+    let launch = launch_6s(&out);
     let (run, config) = run_of(&out);
     let received = d.join("received.jsonl");
     let client = common::ran(
@@ -217,21 +222,7 @@ fn a_c_program_on_the_generated_header_follows_a_live_stream() {
     assert_eq!(bad.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("stream `thrust`"));
     let out = d.join("run");
-    let launch = Command::new(runtime())
-        .args([
-            "launch",
-            "--controller",
-            "ftc1",
-            "--duration",
-            "6",
-            "--no-mcap",
-        ])
-        .args(["--set", "timing.startup_ms=500", "--out"])
-        .arg(&out)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let launch = launch_6s(&out);
     // while the flight flies: it ends at tick 600
     let tails: Vec<_> = ["truth", "pose"]
         .iter()

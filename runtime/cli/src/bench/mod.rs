@@ -292,7 +292,9 @@ pub fn run(a: &BenchArgs) -> Result<Value> {
     }
     // its own mode in quick runs, which stay under 3 minutes without it
     if a.only.contains(&Part::Paired) || (a.only.is_empty() && plan.mode == "full") {
-        r["paired"] = paired::part(&plan.paired, show)?;
+        let b = bar(show, paired::cells().len() as u64, "paired");
+        r["paired"] = paired::part(&plan.paired, &b)?;
+        b.finish_and_clear();
         took("paired");
     }
     r["parts_s"] = json!(parts_s);

@@ -12,27 +12,36 @@ use anyhow::{Context, Result};
 use serde_json::{json, Value};
 use std::fmt::Write;
 
+/// What the paired ratios mean, for `bench.md`'s table of ratios.
+pub const MEANING: [(&str, &str); 2] = [
+    ("layer_paired_p50", "the layer over raw iceoryx2 (event rows) or `iceoryx2-header` (poll rows), paired by round, median over rounds, worst cell (`--only paired`)"),
+    ("layer_paired_p99", "the same at p99"),
+];
+
 /// Rounds measured (after one warm-up round) and samples a variant a round.
 pub struct PairedPlan {
     pub rounds: u64,
     pub per_round: u64,
 }
 
-pub fn part(plan: &PairedPlan, show: bool) -> Result<Value> {
-    let cells: Vec<(usize, Mode)> = (PAYLOADS.iter())
+/// The cells this machine can measure: every payload × mode with its CPUs.
+pub fn cells() -> Vec<(usize, Mode)> {
+    (PAYLOADS.iter())
         .flat_map(|&b| Mode::ALL.iter().map(move |&m| (b, m)))
         .filter(|&(_, m)| cpus(m).is_some())
-        .collect();
-    let b = super::bar(show, cells.len() as u64, "paired");
+        .collect()
+}
+
+/// Measures every cell, `b` showing the progress.
+pub fn part(plan: &PairedPlan, b: &indicatif::ProgressBar) -> Result<Value> {
     let mut out = Vec::new();
-    for (bytes, mode) in cells {
+    for (bytes, mode) in cells() {
         b.set_message(format!("{bytes} B {}", mode.name()));
         let c = measure_paired(bytes, mode, plan.rounds, plan.per_round)
             .with_context(|| format!("paired {bytes} B {}", mode.name()))?;
         out.push(analyse(&c));
         b.inc(1);
     }
-    b.finish_and_clear();
     Ok(json!({
         "rounds": plan.rounds,
         "samples_per_variant_per_round": plan.per_round,

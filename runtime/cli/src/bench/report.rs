@@ -350,11 +350,9 @@ fn num(v: &Value, digits: usize) -> String {
 }
 
 /// What each ratio means, in one sentence.
-const MEANING: [(&str, &str); 10] = [
+const MEANING: [(&str, &str); 8] = [
     ("layer_vs_raw_p50", "what hoverguard's typed layer (header, checksum, sequence and staleness checks) adds to raw iceoryx2 at the median, worst row"),
     ("layer_vs_raw_p99", "the same at p99"),
-    ("layer_paired_p50", "the layer over raw iceoryx2 (event rows) or `iceoryx2-header` (poll rows), paired by round, median over rounds, worst cell (`--only paired`)"),
-    ("layer_paired_p99", "the same at p99"),
     ("iceoryx2_vs_uds_1p2mib_p50", "how many times faster iceoryx2 moves a 1.2 MiB depth image than a Unix socket, least over the modes"),
     ("iceoryx2_flatness_64b_to_1p2mib", "iceoryx2's median at 1.2 MiB over its median at 64 B: zero copy means the size costs nothing"),
     ("layer_frame_300kib_vs_64b_p50", "hoverguard's layer: a 300 KiB camera frame's median over a 64 B sample's, worst over the modes (the issue's goal: within 1.5×)"),
@@ -760,7 +758,7 @@ fn md_ratios(s: &mut String, r: &Value) {
         s,
         "## Ratios\n\n| ratio | value | goal | met | meaning |\n|---|---:|---:|---|---|"
     );
-    for (name, meaning) in MEANING {
+    for &(name, meaning) in MEANING.iter().chain(&super::paired::MEANING) {
         let x = &r["ratios"][name];
         let _ = writeln!(
             s,
@@ -783,7 +781,7 @@ fn md_ratios(s: &mut String, r: &Value) {
         );
     }
     let mut missed = String::new();
-    for (name, _) in MEANING {
+    for &(name, _) in MEANING.iter().chain(&super::paired::MEANING) {
         if let Some(w) = r["ratios"][name]["why"].as_str() {
             let _ = writeln!(missed, "- `{name}`: {w}.");
         }

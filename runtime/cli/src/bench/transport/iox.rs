@@ -68,3 +68,41 @@ pub(super) fn iox_event(
         .open_or_create()
         .with_context(|| format!("iceoryx2 event {e}"))
 }
+
+/// Sends sample `seq` through raw iceoryx2: the pattern written straight
+/// into the loan, then the header; `sealed`: with the schema version and
+/// the checksum, last, after the send time, as the layer's publisher does.
+pub(super) fn send_raw<const W: usize>(
+    publisher: &iceoryx2::port::publisher::Publisher<ipc::Service, Bulk<W>, ()>,
+    seq: u64,
+    sealed: bool,
+) -> Result<()> {
+    let mut s = publisher.loan_uninit().context("loan")?;
+    let p = s.payload_mut().as_mut_ptr();
+    // SAFETY: the chunk is mapped shared memory of size_of::<Bulk<W>>();
+    // every word is written here before the sample is sent.
+    let s = unsafe {
+        let data = core::ptr::addr_of_mut!((*p).data) as *mut u64;
+        for j in 0..W {
+            data.add(j).write(pattern(seq, j));
+        }
+        let h = core::ptr::addr_of_mut!((*p).header);
+        h.write(hoverguard_schemas::Header {
+            tick: seq,
+            publish_ns: hoverguard_runtime::clock::monotonic_ns(),
+            seq,
+            schema_version: if sealed {
+                hoverguard_schemas::SCHEMA_VERSION
+            } else {
+                0
+            },
+            ..Default::default()
+        });
+        if sealed {
+            (*h).checksum = hoverguard_schemas::checksum(&*p.cast::<Bulk<W>>());
+        }
+        s.assume_init()
+    };
+    s.send().context("send")?;
+    Ok(())
+}

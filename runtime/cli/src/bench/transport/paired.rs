@@ -14,7 +14,7 @@ use hoverguard_runtime::clock::monotonic_ns;
 use hoverguard_runtime::hist::LatencyHist;
 use hoverguard_runtime::space::RunSpace;
 use hoverguard_runtime::transport::{is_stale, LatePolicy};
-use hoverguard_schemas::{checksum, Header, Sample, SCHEMA_VERSION};
+use hoverguard_schemas::{checksum, Sample, SCHEMA_VERSION};
 use iceoryx2::prelude::*;
 use serde::Serialize;
 use std::os::unix::net::UnixDatagram;
@@ -248,22 +248,23 @@ impl<const W: usize> Ports<W> {
     }
 }
 
-/// `runtime bench-peer --paired-round N`: the sender of a paired cell.
+/// `runtime bench-peer --paired-round N`: the sender of a paired cell, in
+/// run `run`: `count` samples.
 pub(super) fn send_paired<const W: usize>(
-    a: &super::PeerArgs,
+    (run, mode, count): (&str, Mode, u64),
     per_round: u64,
     answer: &UnixDatagram,
 ) -> Result<()> {
     let bytes = core::mem::size_of::<Bulk<W>>();
-    let space = RunSpace::open(&a.to)?;
-    let (node, stream) = iox_node(&space, Kind::Iceoryx2, bytes, a.mode)?;
+    let space = RunSpace::open(run)?;
+    let (node, stream) = iox_node(&space, Kind::Iceoryx2, bytes, mode)?;
     let ps = iox_service::<W>(&node, &stream)?;
     let raw = ps.publisher_builder().create().context("publisher")?;
     let notifier = (iox_event(&node, &stream)?.notifier_builder().create()).context("notifier")?;
     let t = layer_transport("tx", Kind::Layer, &space)?;
-    let mut layer = t.publisher_at::<Bulk<W>>(stream_name(Kind::Layer, bytes, a.mode))?;
+    let mut layer = t.publisher_at::<Bulk<W>>(stream_name(Kind::Layer, bytes, mode))?;
     answer.send(&[0]).context("cannot say ready")?;
-    for i in 0..a.count {
+    for i in 0..count {
         match schedule(i, per_round).1 {
             Variant::Layer => {
                 let mut l = layer.loan_in_place()?;
@@ -271,31 +272,8 @@ pub(super) fn send_paired<const W: usize>(
                 layer.send(i, l)?;
             }
             v => {
-                let mut s = raw.loan_uninit().context("loan")?;
-                let p = s.payload_mut().as_mut_ptr();
-                // SAFETY: the chunk is mapped shared memory of size_of::<Bulk<W>>();
-                // every word is written here before the sample is sent.
-                let s = unsafe {
-                    let data = core::ptr::addr_of_mut!((*p).data) as *mut u64;
-                    for j in 0..W {
-                        data.add(j).write(pattern(i, j));
-                    }
-                    let h = core::ptr::addr_of_mut!((*p).header);
-                    h.write(Header {
-                        tick: i,
-                        publish_ns: monotonic_ns(),
-                        seq: i,
-                        schema_version: SCHEMA_VERSION,
-                        ..Header::default()
-                    });
-                    if v.sealed() {
-                        // as the layer's publisher: last, after the send time
-                        (*h).checksum = checksum(&*p.cast::<Bulk<W>>());
-                    }
-                    s.assume_init()
-                };
-                s.send().context("send")?;
-                if !a.mode.polls() {
+                send_raw(&raw, i, v.sealed())?;
+                if !mode.polls() {
                     notifier.notify().context("notify")?;
                 }
             }

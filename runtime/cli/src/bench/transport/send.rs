@@ -5,9 +5,7 @@ use super::paired::send_paired;
 use super::sample::*;
 use super::spec::*;
 use anyhow::{anyhow, bail, Context, Result};
-use hoverguard_runtime::clock::monotonic_ns;
 use hoverguard_runtime::space::RunSpace;
-use hoverguard_schemas::Header;
 use std::io::Write;
 use std::os::fd::FromRawFd;
 use std::os::unix::net::{UnixDatagram, UnixStream};
@@ -44,7 +42,7 @@ pub fn peer(a: PeerArgs) -> Result<()> {
         real_time(a.cpu);
     }
     if let Some(n) = a.paired_round {
-        return by_size!(a.bytes, send_paired(&a, n, &answer));
+        return by_size!(a.bytes, send_paired((&a.to, a.mode, a.count), n, &answer));
     }
     by_size!(a.bytes, send(&a, &answer))
 }
@@ -79,24 +77,7 @@ pub(super) fn send<const W: usize>(a: &PeerArgs, answer: &UnixDatagram) -> Resul
             let notifier = ev.notifier_builder().create().context("notifier")?;
             ready()?;
             for seq in 0..a.count {
-                let mut s = publisher.loan_uninit().context("loan")?;
-                let p = s.payload_mut().as_mut_ptr();
-                // SAFETY: the chunk is mapped shared memory of size_of::<Bulk<W>>();
-                // every word is written here before the sample is sent.
-                let s = unsafe {
-                    let data = core::ptr::addr_of_mut!((*p).data) as *mut u64;
-                    for j in 0..W {
-                        data.add(j).write(pattern(seq, j));
-                    }
-                    core::ptr::addr_of_mut!((*p).header).write(Header {
-                        tick: seq,
-                        publish_ns: monotonic_ns(),
-                        seq,
-                        ..Header::default()
-                    });
-                    s.assume_init()
-                };
-                s.send().context("send")?;
+                send_raw(&publisher, seq, false)?;
                 if !a.mode.polls() {
                     notifier.notify().context("notify")?;
                 }
