@@ -152,6 +152,43 @@ fn num(v: &Value, key: &str) -> f64 {
 fn opencv_s_orb_odometry_flies_an_external_flight_to_its_end_on_its_own_poses() {
     let d = std::env::temp_dir().join(format!("hoverguard-orb-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
+    // bad input is exit 2, naming the flag
+    let node = repo().join("examples/python/orb_odometry.py");
+    let bad = Command::new(common::python())
+        .arg(&node)
+        .args([
+            "--run",
+            "r",
+            "--config",
+            "/nonexistent.toml",
+            "--scenario",
+            "/nonexistent.toml",
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--config /nonexistent.toml"));
+    std::fs::create_dir_all(&d).unwrap();
+    let emulated = d.join("emulated.toml");
+    std::fs::write(
+        &emulated,
+        "tick_ns = 10000000\n[slam]\nsource = \"emulated\"\n",
+    )
+    .unwrap();
+    let bad = Command::new(common::python())
+        .arg(&node)
+        .args(["--run", "r", "--config"])
+        .arg(&emulated)
+        .arg("--scenario")
+        .arg(&emulated)
+        .output()
+        .unwrap();
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&bad.stderr).contains("--scenario"),
+        "{}",
+        String::from_utf8_lossy(&bad.stderr)
+    );
     let o = common::ran(
         Command::new(common::python())
             .arg(repo().join("examples/python/orb_flight.py"))

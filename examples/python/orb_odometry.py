@@ -43,15 +43,23 @@ class Flight:
     def __init__(self, path):
         with open(path, "rb") as f:
             s = tomllib.load(f)
-        cam = s["slam"]["camera"]
-        self.K = intrinsics(cam["fx"], cam["fy"], cam["cx"], cam["cy"])
-        self.tick_s = s["tick_ns"] / 1e9
-        self.duration_s = s["duration_s"]
-        self.height_m = s["slam"]["replay_height_m"]
-        host, port = s["slam"]["external_listen"].rsplit(":", 1)
+
+        def need(key):
+            v = s
+            for k in key.split("."):
+                if not isinstance(v, dict) or k not in v:
+                    raise ValueError(f"no field `{key}` (the flight's own OUT/scenario.toml has every field)")
+                v = v[k]
+            return v
+
+        if need("slam.source") != "external" or not need("slam.external_frames"):
+            raise ValueError("slam.source must be `external` with slam.external_frames = true")
+        self.K = intrinsics(*(need(f"slam.camera.{k}") for k in ("fx", "fy", "cx", "cy")))
+        self.tick_s = need("tick_ns") / 1e9
+        self.duration_s = need("duration_s")
+        self.height_m = need("slam.replay_height_m")
+        host, port = need("slam.external_listen").rsplit(":", 1)
         self.listen = (host, int(port))
-        if s["slam"]["source"] != "external" or not s["slam"]["external_frames"]:
-            raise ValueError(f"{path}: slam.source must be `external` with slam.external_frames = true")
 
 
 def sound(v):
