@@ -2736,10 +2736,14 @@ fn random_stalls() -> (String, Vec<u64>) {
     (toml, ms)
 }
 
+/// A stall this long [ms] or shorter is taken by the chain's slack under
+/// `hold`: a held release waits until a tenth of a tick before its deadline.
+const SLACK_MS: f64 = 9.0;
+
 /// Random SIGSTOPs under `hold`, each as long as asked (from the events).
-/// Those of 2–8 ms change no value: a held release waits until a tenth of
-/// a tick before its deadline, so the chain's slack takes them, and the
-/// lockstep run alone flies their part of the flight. Those of 15–25 ms
+/// Those of 2–8 ms change no value while they last no longer than the
+/// slack (`SLACK_MS`): a held release waits until a tenth of a tick before
+/// its deadline, and the lockstep run alone flies their part of the flight. Those of 15–25 ms
 /// make holds: the flight replayed from its record is identical, and
 /// without it diverges only after they began.
 #[test]
@@ -2773,10 +2777,22 @@ fn random_stalls_of_two_services_are_as_long_as_asked_and_replay_identical() {
     eprintln!("stalls [ms]: asked {ms:?}, lasted {lasted:.2?}");
     let (with, without) = assert_replays(&dir, "random stalls");
     assert!(with["holds"].as_u64().unwrap() > 0, "{with}");
+    // no value changes before the first stall that outlasted the slack (a
+    // tick less the tenth a held wait leaves): the long ones from 4.5 s, or
+    // a short one the host drew out (one asked 8 ms lasted 10.03 in a CI run)
+    let first_over = (lasted.iter().enumerate())
+        .find(|(_, ms)| **ms > SLACK_MS)
+        .map(|(j, _)| {
+            let e = ev.iter().find(|e| {
+                e["event"] == "fault_injected" && e["kind"] == "stall" && e["fault"] == first + j
+            });
+            (e.unwrap()["flight_s"].as_f64().unwrap() * 100.0).floor() as u64
+        })
+        .unwrap();
     let diverged = without["first_divergence"]["tick"].as_u64().unwrap();
     assert!(
-        diverged >= 450,
-        "the short stalls changed a value: {without}"
+        diverged >= first_over,
+        "a stall within the slack changed a value (first over it at tick {first_over}): {without}"
     );
     alone.assert_clean("nothing of the run is left");
 }
