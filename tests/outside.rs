@@ -47,6 +47,14 @@ fn run_of(out: &Path) -> (String, PathBuf) {
     panic!("no flight writing {} in `runtime ps`", out.display());
 }
 
+/// An empty folder of this test run's own under the temporary one.
+fn fresh(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("hoverguard-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
 /// A real 6 s launch of FTC1 writing to `out`, its output piped.
 fn launch_6s(out: &Path) -> std::process::Child {
     Command::new(runtime())
@@ -67,15 +75,27 @@ fn launch_6s(out: &Path) -> std::process::Child {
         .unwrap()
 }
 
+/// The trace of the launch writing to `out`, once it ended well.
+fn flown(launch: std::process::Child, out: &Path) -> String {
+    let l = launch.wait_with_output().unwrap();
+    assert!(l.status.success(), "{}", String::from_utf8_lossy(&l.stderr));
+    std::fs::read_to_string(out.join("trace.csv")).unwrap()
+}
+
+/// A trace's header and rows.
+fn table(trace: &str) -> (Vec<&str>, Vec<Vec<&str>>) {
+    let mut lines = trace.lines();
+    let head = lines.next().unwrap().split(',').collect();
+    (head, lines.map(|l| l.split(',').collect()).collect())
+}
+
 fn column<'a>(head: &[&str], row: &'a [&'a str], name: &str) -> &'a str {
     row[head.iter().position(|h| *h == name).unwrap()]
 }
 
 #[test]
 fn a_python_node_reads_a_live_flight_as_its_trace_has_it() {
-    let d = std::env::temp_dir().join(format!("hoverguard-outside-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
+    let d = fresh("outside");
     let out = d.join("run");
     let launch = launch_6s(&out);
     let (run, config) = run_of(&out);
@@ -92,12 +112,8 @@ fn a_python_node_reads_a_live_flight_as_its_trace_has_it() {
     );
     let report: Value = serde_json::from_slice(&client.stdout).unwrap();
     assert_eq!(report["refused"], 0, "{report}");
-    let l = launch.wait_with_output().unwrap();
-    assert!(l.status.success(), "{}", String::from_utf8_lossy(&l.stderr));
-    let trace = std::fs::read_to_string(out.join("trace.csv")).unwrap();
-    let mut lines = trace.lines();
-    let head: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    let trace = flown(launch, &out);
+    let (head, rows) = table(&trace);
     let mut seen = std::collections::BTreeMap::<&str, Vec<u64>>::new();
     let text = std::fs::read_to_string(&received).unwrap();
     for line in text.lines() {
@@ -150,8 +166,7 @@ fn num(v: &Value, key: &str) -> f64 {
 
 #[test]
 fn opencv_s_orb_odometry_flies_an_external_flight_to_its_end_on_its_own_poses() {
-    let d = std::env::temp_dir().join(format!("hoverguard-orb-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
+    let d = fresh("orb");
     // bad input is exit 2, naming the flag
     let node = repo().join("examples/python/orb_odometry.py");
     let bad = Command::new(common::python())
@@ -168,7 +183,6 @@ fn opencv_s_orb_odometry_flies_an_external_flight_to_its_end_on_its_own_poses() 
         .unwrap();
     assert_eq!(bad.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("--config /nonexistent.toml"));
-    std::fs::create_dir_all(&d).unwrap();
     let emulated = d.join("emulated.toml");
     std::fs::write(
         &emulated,
@@ -238,9 +252,7 @@ fn opencv_s_orb_odometry_flies_an_external_flight_to_its_end_on_its_own_poses() 
 
 #[test]
 fn a_c_program_on_the_generated_header_follows_a_live_stream() {
-    let d = std::env::temp_dir().join(format!("hoverguard-c-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
+    let d = fresh("c");
     let exe = d.join("spool_tail");
     common::ran(
         Command::new("cc")
@@ -277,12 +289,8 @@ fn a_c_program_on_the_generated_header_follows_a_live_stream() {
         .into_iter()
         .map(|c| c.wait_with_output().unwrap())
         .collect();
-    let l = launch.wait_with_output().unwrap();
-    assert!(l.status.success(), "{}", String::from_utf8_lossy(&l.stderr));
-    let trace = std::fs::read_to_string(out.join("trace.csv")).unwrap();
-    let mut lines = trace.lines();
-    let head: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    let trace = flown(launch, &out);
+    let (head, rows) = table(&trace);
     for (t, cols) in tails
         .iter()
         .zip([&["z", "v"][..], &["y_v", "capture_tick", "tracking"]])

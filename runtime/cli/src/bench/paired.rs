@@ -131,16 +131,10 @@ pub fn ratio(r: &Value, q: &str, goal: f64) -> Value {
     })
 }
 
-fn ns(v: &Value) -> String {
+/// `median [low, high]` of an interval, to `digits` decimals.
+fn ci(v: &Value, digits: usize) -> String {
     match (v["median"].as_f64(), v["low"].as_f64(), v["high"].as_f64()) {
-        (Some(m), Some(l), Some(h)) => format!("{m:.0} [{l:.0}, {h:.0}]"),
-        _ => "–".into(),
-    }
-}
-
-fn times(v: &Value) -> String {
-    match (v["median"].as_f64(), v["low"].as_f64(), v["high"].as_f64()) {
-        (Some(m), Some(l), Some(h)) => format!("{m:.2} [{l:.2}, {h:.2}]"),
+        (Some(m), Some(l), Some(h)) => format!("{m:.digits$} [{l:.digits$}, {h:.digits$}]"),
         _ => "–".into(),
     }
 }
@@ -173,13 +167,13 @@ pub fn markdown(s: &mut String, r: &Value) {
             c["payload_bytes"],
             c["mode"].as_str().unwrap_or(""),
             c["base"].as_str().unwrap_or(""),
-            times(&c["layer_vs_base_p50"]),
-            times(&c["layer_vs_base_p99"]),
-            ns(&parts["header_read"]),
-            ns(&parts["checksum"]),
-            ns(&parts["validation"]),
-            ns(&parts["layer_rest"]),
-            ns(&parts["gap"]),
+            ci(&c["layer_vs_base_p50"], 2),
+            ci(&c["layer_vs_base_p99"], 2),
+            ci(&parts["header_read"], 0),
+            ci(&parts["checksum"], 0),
+            ci(&parts["validation"], 0),
+            ci(&parts["layer_rest"], 0),
+            ci(&parts["gap"], 0),
             if c["parts_explain_gap"] == true {
                 "yes"
             } else {

@@ -6,19 +6,18 @@
 //! of the host and a round's ratio compares neighbours, not rows seconds apart.
 
 use super::iox::*;
-use super::receive::Peer;
+use super::receive::{layer_sample, raw_sample, Peer};
 use super::sample::*;
 use super::spec::*;
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{anyhow, Context, Result};
 use hoverguard_runtime::clock::monotonic_ns;
 use hoverguard_runtime::hist::LatencyHist;
 use hoverguard_runtime::space::RunSpace;
-use hoverguard_runtime::transport::{is_stale, LatePolicy};
+use hoverguard_runtime::transport::is_stale;
 use hoverguard_schemas::{checksum, Sample, SCHEMA_VERSION};
 use iceoryx2::prelude::*;
 use serde::Serialize;
 use std::os::unix::net::UnixDatagram;
-use std::time::Duration;
 
 /// What the receiver does between holding a sample and taking the time.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -165,7 +164,7 @@ fn receive_paired<const W: usize>(
     for i in 0..count {
         let (round, v) = schedule(i, per_round);
         let (sent, got, ok) = match v {
-            Variant::Layer => p.layer_take(mode, i)?,
+            Variant::Layer => layer_sample(&mut p.layer, mode, i)?,
             _ => p.raw_take(mode, v, i)?,
         };
         if round > 0 {
@@ -182,20 +181,7 @@ fn receive_paired<const W: usize>(
 impl<const W: usize> Ports<W> {
     /// Raw iceoryx2, with what `v` checks before the time is taken.
     fn raw_take(&mut self, mode: Mode, v: Variant, i: u64) -> Result<(u64, u64, bool)> {
-        let t0 = monotonic_ns();
-        let s = loop {
-            if let Some(s) = self.sub.receive().context("receive")? {
-                break s;
-            }
-            if expired(t0) {
-                bail!("iceoryx2: sample {i} never came");
-            }
-            if !mode.polls() {
-                (self.listener)
-                    .timed_wait(|_| {}, Duration::from_millis(100))
-                    .context("listener")?;
-            }
-        };
+        let s = raw_sample(&self.sub, &self.listener, mode, i)?;
         let x = s.payload();
         let h = &x.header;
         let fine = match v {
@@ -215,36 +201,6 @@ impl<const W: usize> Ports<W> {
             self.current = Some((h.tick, h.incarnation));
         }
         Ok((h.publish_ns, got, fine && h.tick == i && check(&x.data, i)))
-    }
-
-    /// The layer, as in its own rows: polled with `try_tick`, else `wait_tick`.
-    fn layer_take(&mut self, mode: Mode, i: u64) -> Result<(u64, u64, bool)> {
-        let t0 = monotonic_ns();
-        let r = if mode.polls() {
-            loop {
-                if let Some(x) = self.layer.try_tick(i)? {
-                    let got = monotonic_ns();
-                    break (x.header.publish_ns, got, check(&x.data, i));
-                }
-                if expired(t0) {
-                    bail!("layer: sample {i} never came");
-                }
-            }
-        } else {
-            let limit = t0 + PATIENCE.as_nanos() as u64;
-            let w = (self.layer).wait_tick(
-                i,
-                limit,
-                LatePolicy::Wait { give_up_ns: limit },
-                &mut || false,
-            )?;
-            let got = monotonic_ns();
-            (w.value.header.publish_ns, got, check(&w.value.data, i))
-        };
-        if mode.polls() {
-            self.layer.clear_notifications()?;
-        }
-        Ok(r)
     }
 }
 

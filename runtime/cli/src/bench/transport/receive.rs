@@ -188,20 +188,7 @@ impl Rx {
         let listener = ev.listener_builder().create().context("listener")?;
         let peer = self.peer(bytes, &self.run)?;
         for seq in 0..self.count {
-            let t0 = monotonic_ns();
-            let s = loop {
-                if let Some(s) = sub.receive().context("receive")? {
-                    break s;
-                }
-                if expired(t0) {
-                    bail!("iceoryx2: sample {seq} never came");
-                }
-                if !self.mode.polls() {
-                    listener
-                        .timed_wait(|_| {}, Duration::from_millis(100))
-                        .context("listener")?;
-                }
-            };
+            let s = raw_sample(&sub, &listener, self.mode, seq)?;
             let p = s.payload();
             let early = self.kind == Kind::Iceoryx2Header
                 && std::hint::black_box(p.header.tick) != std::hint::black_box(seq);
@@ -225,32 +212,8 @@ impl Rx {
         let mut sub = t.subscriber_at::<Bulk<W>>(stream, 2)?;
         let peer = self.peer(bytes, &self.run)?;
         for seq in 0..self.count {
-            let t0 = monotonic_ns();
-            let (got, sent, ok) = if self.mode.polls() {
-                loop {
-                    if let Some(p) = sub.try_tick(seq)? {
-                        let got = monotonic_ns();
-                        break (got, p.header.publish_ns, check(&p.data, seq));
-                    }
-                    if expired(t0) {
-                        bail!("layer: sample {seq} never came");
-                    }
-                }
-            } else {
-                let limit = t0 + PATIENCE.as_nanos() as u64;
-                let r = sub.wait_tick(
-                    seq,
-                    limit,
-                    LatePolicy::Wait { give_up_ns: limit },
-                    &mut || false,
-                )?;
-                let got = monotonic_ns();
-                (got, r.value.header.publish_ns, check(&r.value.data, seq))
-            };
+            let (sent, got, ok) = layer_sample(&mut sub, self.mode, seq)?;
             self.tally.take(seq, self.warmup, sent, got, ok);
-            if self.mode.polls() {
-                sub.clear_notifications()?;
-            }
             peer.answer()?;
         }
         peer.finish()?;
@@ -319,6 +282,66 @@ impl Rx {
         peer.finish()?;
         Ok(())
     }
+}
+
+/// Raw iceoryx2's sample `seq`: spun for (poll) or slept for on the
+/// listener (event), an error after `PATIENCE`.
+pub(super) fn raw_sample<const W: usize>(
+    sub: &iceoryx2::port::subscriber::Subscriber<iceoryx2::service::ipc::Service, Bulk<W>, ()>,
+    listener: &iceoryx2::port::listener::Listener<iceoryx2::service::ipc::Service>,
+    mode: Mode,
+    seq: u64,
+) -> Result<iceoryx2::sample::Sample<iceoryx2::service::ipc::Service, Bulk<W>, ()>> {
+    let t0 = monotonic_ns();
+    loop {
+        if let Some(s) = sub.receive().context("receive")? {
+            return Ok(s);
+        }
+        if expired(t0) {
+            bail!("iceoryx2: sample {seq} never came");
+        }
+        if !mode.polls() {
+            listener
+                .timed_wait(|_| {}, Duration::from_millis(100))
+                .context("listener")?;
+        }
+    }
+}
+
+/// The layer's sample `seq` as a node takes it (`try_tick` polled, else
+/// `wait_tick`): its send time, the time it was held, whether its pattern held.
+pub(super) fn layer_sample<const W: usize>(
+    sub: &mut hoverguard_runtime::transport::Subscriber<Bulk<W>>,
+    mode: Mode,
+    seq: u64,
+) -> Result<(u64, u64, bool)> {
+    let t0 = monotonic_ns();
+    let r = if mode.polls() {
+        loop {
+            if let Some(p) = sub.try_tick(seq)? {
+                let got = monotonic_ns();
+                break (p.header.publish_ns, got, check(&p.data, seq));
+            }
+            if expired(t0) {
+                bail!("layer: sample {seq} never came");
+            }
+        }
+    } else {
+        let limit = t0 + PATIENCE.as_nanos() as u64;
+        let w = sub.wait_tick(
+            seq,
+            limit,
+            LatePolicy::Wait { give_up_ns: limit },
+            &mut || false,
+        )?;
+        let got = monotonic_ns();
+        (w.value.header.publish_ns, got, check(&w.value.data, seq))
+    };
+    if mode.polls() {
+        // off the timed path: the wake-ups a poller never slept on
+        sub.clear_notifications()?;
+    }
+    Ok(r)
 }
 
 pub(super) fn read_all(sock: &mut UnixStream, buf: &mut [u8]) -> Result<()> {
