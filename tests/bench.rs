@@ -303,3 +303,65 @@ fn the_paired_layer_rows_give_each_cell_ten_rounds_and_intervals() {
     let md = std::fs::read_to_string(out.join("bench.md")).unwrap();
     assert!(md.contains("## The layer, paired with raw iceoryx2"));
 }
+
+/// The spin part in its tiny mode: every layout flown, its end to end
+/// merged from the flight's buckets, its ticks split by class, and each
+/// spun hop's waits counted once. No timing is asserted.
+#[test]
+fn the_spin_part_flies_each_layout_and_counts_each_spun_wait_once() {
+    let out = std::env::temp_dir().join(format!("hoverguard-spin-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    common::ran(
+        Command::new(runtime())
+            .args(["bench", "--tiny", "--only", "spin", "--out"])
+            .arg(&out),
+        "runtime bench --tiny --only spin",
+    );
+    let r: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("bench.json")).unwrap()).unwrap();
+    let sp = &r["spin"];
+    let names: Vec<&str> = (sp["layouts"].as_array().unwrap().iter())
+        .map(|l| l["layout"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        names,
+        ["event_triggered", "event_spin", "event_spin_inner_first"]
+    );
+    for l in sp["layouts"].as_array().unwrap() {
+        let what = l["layout"].as_str().unwrap();
+        let e = &l["end_to_end"];
+        // 1.5 s at 100 Hz: one sample a tick, ordered quantiles
+        assert_eq!(e["count"], 150, "{what}");
+        let q = |k: &str| e[k].as_u64().unwrap();
+        assert!(
+            q("p50_ns") > 0 && q("p50_ns") <= q("p99_ns") && q("p999_ns") <= q("max_ns"),
+            "{what}"
+        );
+        let bt = &l["by_tick"];
+        let n = bt["outer_ticks"]["count"].as_u64().unwrap()
+            + bt["other_ticks"]["count"].as_u64().unwrap();
+        // thrust(0..=150), each tick in one class
+        assert_eq!(n, 151, "{what}");
+        // the outer loop's 15 Hz ticks among them: 0, 7, 14, 21, 27, … 147
+        assert_eq!(bt["outer_ticks"]["count"], 23, "{what}");
+        for h in l["hops"].as_array().unwrap() {
+            assert_eq!(h["spun"], what != "event_triggered", "{what} {h}");
+            if let Some(x) = h.get("spin") {
+                let c = |k: &str| x[k].as_u64().unwrap();
+                let parts = c("hits")
+                    + c("at_start")
+                    + c("early")
+                    + c("fallback")
+                    + c("learning")
+                    + c("over_budget");
+                assert_eq!(parts, h["waits"].as_u64().unwrap(), "{what} {h}");
+                let cpu = x["cpu_share"].as_f64().unwrap();
+                assert!(cpu > 0.0 && cpu < 1.0, "{what} {h}");
+            }
+        }
+    }
+    assert_eq!(sp["ratios"].as_array().unwrap().len(), 2);
+    let md = std::fs::read_to_string(out.join("bench.md")).unwrap();
+    assert!(md.contains("## The spin chain"));
+    let _ = std::fs::remove_dir_all(&out);
+}

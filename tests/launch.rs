@@ -1954,27 +1954,63 @@ fn rmse_from(rows: &[(f64, f64, f64)], t0: f64) -> f64 {
 #[test]
 fn an_event_triggered_chain_flies_the_lockstep_trace() {
     let _g = serial();
-    let cwd = tmp("event");
-    json_summary(finish(spawn_launch(
-        &[
-            "--scenario",
-            "paper-sim",
-            "--controller",
-            "ftc2",
-            "--duration",
-            "4",
-            "--set",
-            "timing.trigger=event",
-            "--set",
-            "timing.on_timeout=wait",
-            "--time-scale",
-            "4",
-            "--out",
-            "run",
-            "--json",
-        ],
-        &cwd,
-    )));
+    event_chain_trace("event", &["--time-scale", "4"]);
+}
+
+/// With spin windows (`timing.spin_us`), in real time so that they are
+/// learnt and used: the same trace. Only the loops whose every input comes
+/// from another CPU spin (sensors on `truth`, the plant on `thrust`), and
+/// each spun wait is counted once.
+#[test]
+fn a_spinning_event_chain_flies_the_lockstep_trace() {
+    let _g = serial();
+    let sum = event_chain_trace("spin", &["--set", "timing.spin_us=200"]);
+    let mut spun = Vec::new();
+    for t in sum["timing"].as_array().unwrap() {
+        for st in t["streams"].as_array().unwrap() {
+            let Some(x) = st.get("spin") else { continue };
+            spun.push(
+                st["consumer"].as_str().unwrap().to_string() + ":" + st["stream"].as_str().unwrap(),
+            );
+            let n = |k: &str| x[k].as_u64().unwrap();
+            assert_eq!(n("max_window_ns"), 200_000, "{x}");
+            assert!(n("waits") > 0 && n("waits") <= 401, "{x}");
+            let parts = [
+                "hits",
+                "at_start",
+                "early",
+                "fallback",
+                "learning",
+                "over_budget",
+            ];
+            assert_eq!(parts.iter().map(|k| n(k)).sum::<u64>(), n("waits"), "{x}");
+        }
+    }
+    spun.sort();
+    assert_eq!(spun, ["plant.plant:thrust", "sensors.sensors:truth"]);
+}
+
+/// Flies paper-sim FTC2 for 4 s event-triggered under `wait` with `extra`
+/// arguments, checks its trace against the lockstep run's; its summary.
+fn event_chain_trace(dir: &str, extra: &[&str]) -> serde_json::Value {
+    let cwd = tmp(dir);
+    let mut args = vec![
+        "--scenario",
+        "paper-sim",
+        "--controller",
+        "ftc2",
+        "--duration",
+        "4",
+        "--set",
+        "timing.trigger=event",
+        "--set",
+        "timing.on_timeout=wait",
+        "--out",
+        "run",
+        "--json",
+    ];
+    args.extend(extra);
+    let sum = json_summary(finish(spawn_launch(&args, &cwd)));
     let scenario = std::fs::read_to_string(cwd.join("run/scenario.toml")).unwrap();
     assert!(scenario.contains("trigger = \"event\""), "{scenario}");
     let a = std::fs::read_to_string(cwd.join("run/trace.csv")).unwrap();
@@ -1983,6 +2019,7 @@ fn an_event_triggered_chain_flies_the_lockstep_trace() {
     for (i, (x, y)) in a.lines().zip(b.lines()).enumerate() {
         assert_eq!(x, y, "trace.csv differs at line {i}");
     }
+    sum
 }
 
 fn sim_trace(dir: &Path, law: &str) -> String {

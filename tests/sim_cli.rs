@@ -218,6 +218,10 @@ fn bad_input_exits_2_and_names_the_problem() {
         &["no-such-scenario", "paper-sim"],
     );
     assert_usage(&runtime(&["sim", "--seeds", "5..5"]), &["--seeds", "empty"]);
+    assert_usage(
+        &runtime(&["sim", "--set", "timing.spin_us=6000"]),
+        &["timing.spin_us", "at most 5000", "half the tick"],
+    );
 }
 
 #[test]

@@ -127,6 +127,58 @@ impl LatencyHist {
     }
 }
 
+/// The first line of a histogram's counts file.
+const COUNTS_HEAD: &str = "# hoverguard histogram counts v1: value_ns count";
+
+impl LatencyHist {
+    /// Writes every recorded bucket as `value_ns count` lines: lossless at
+    /// the histogram's precision, so that flights' histograms merge
+    /// (`.hgrm` is a percentile table, which does not).
+    pub fn write_counts(&self, path: &Path) -> std::io::Result<()> {
+        let mut f: Vec<u8> = Vec::new();
+        writeln!(f, "{COUNTS_HEAD}")?;
+        for v in self.h.iter_recorded() {
+            writeln!(f, "{} {}", v.value_iterated_to(), v.count_at_value())?;
+        }
+        if self.overflow > 0 {
+            writeln!(f, "overflow {}", self.overflow)?;
+        }
+        crate::files::write_atomic(path, &f)
+    }
+
+    /// Adds every value of `o`.
+    pub fn add(&mut self, o: &LatencyHist) {
+        // the same bounds: an add never fails
+        let _ = self.h.add(&o.h);
+        self.overflow += o.overflow;
+    }
+
+    /// Adds the counts of a file [`LatencyHist::write_counts`] wrote; the
+    /// error names the line that is wrong.
+    pub fn add_counts(&mut self, text: &str) -> Result<(), String> {
+        let mut lines = text.lines();
+        if lines.next() != Some(COUNTS_HEAD) {
+            return Err(format!(
+                "not a counts file (its first line is not `{COUNTS_HEAD}`)"
+            ));
+        }
+        for (i, l) in lines.enumerate() {
+            let bad = || format!("line {}: expected `value_ns count`, got `{l}`", i + 2);
+            let (v, n) = l.split_once(' ').ok_or_else(bad)?;
+            let n: u64 = n.parse().map_err(|_| bad())?;
+            if v == "overflow" {
+                self.overflow += n;
+                continue;
+            }
+            let v: u64 = v.parse().map_err(|_| bad())?;
+            if self.h.record_n(v.max(1), n).is_err() {
+                self.overflow += n;
+            }
+        }
+        Ok(())
+    }
+}
+
 /// The quantile `q` of sorted samples by R-7 (Hyndman and Fan's type 7,
 /// numpy's and R's default): the one definition for samples outside a
 /// histogram; every campaign's JSON depends on its bits. NaN when empty.
@@ -194,5 +246,35 @@ mod tests {
             .collect();
         assert!(last.last().unwrap().contains("1000"));
         std::fs::remove_file(p).ok();
+    }
+
+    #[test]
+    fn counts_files_merge_into_the_histogram_of_all_values() {
+        let (mut a, mut b, mut all) = (LatencyHist::new(), LatencyHist::new(), LatencyHist::new());
+        for v in 1..=5000u64 {
+            let x = v * 37 % 100_003 + 1;
+            [&mut a, &mut b][(v % 2) as usize].record(x);
+            all.record(x);
+        }
+        a.record(200_000_000_000);
+        all.record(200_000_000_000);
+        let dir = std::env::temp_dir().join(format!("hg-counts-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut merged = LatencyHist::new();
+        for (h, n) in [(&a, "a"), (&b, "b")] {
+            let p = dir.join(n);
+            h.write_counts(&p).unwrap();
+            merged
+                .add_counts(&std::fs::read_to_string(&p).unwrap())
+                .unwrap();
+        }
+        assert_eq!(merged.summary(), all.summary());
+        assert_eq!(merged.len(), 5001);
+        let e = merged
+            .add_counts("# hoverguard histogram counts v1: value_ns count\n12 x")
+            .unwrap_err();
+        assert!(e.contains("line 2"), "{e}");
+        assert!(merged.add_counts("12 3").is_err());
+        std::fs::remove_dir_all(dir).ok();
     }
 }

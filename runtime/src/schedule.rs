@@ -112,6 +112,16 @@ impl Schedule {
         (k * b) / p != ((k - 1) * b) / p
     }
 
+    /// The slower loops released on `tick`, as bits by loop index (the
+    /// first 64 loops; a loop of the base period is due on every tick and
+    /// sets none): ticks of one mask see the same jobs, so the same
+    /// arrivals (a spin window is learnt per mask).
+    pub fn due_mask(&self, tick: u64) -> u64 {
+        (self.loops.iter().enumerate().take(64))
+            .filter(|(i, l)| l.period_ns > self.base_ns && self.is_due(LoopId(*i), tick))
+            .fold(0, |m, (i, _)| m | 1 << i)
+    }
+
     /// The base tick that serves release `n` of loop `id`.
     pub fn release_tick(&self, id: LoopId, n: u64) -> u64 {
         let p = self.loops[id.0].period_ns as u128;
@@ -273,6 +283,18 @@ mod tests {
         let alt = s.id("alt").unwrap();
         let ticks: Vec<u64> = (0..61).filter(|&k| s.is_due(alt, k)).collect();
         assert_eq!(ticks, vec![0, 20, 40, 60]);
+    }
+
+    #[test]
+    fn a_due_mask_names_the_slower_loops_of_its_tick() {
+        let s = sched();
+        // bits: outer15 = 2, alt = 4, outer20 = 8; inner (the base) never
+        assert_eq!(s.due_mask(0), 2 | 4 | 8);
+        assert_eq!(s.due_mask(1), 0);
+        assert_eq!(s.due_mask(5), 8);
+        assert_eq!(s.due_mask(7), 2);
+        assert_eq!(s.due_mask(20), 4 | 8);
+        assert_eq!(s.due_mask(21), 2);
     }
 
     #[test]

@@ -198,7 +198,7 @@ impl Scenario {
         self.detector.validate(&c.at("detector"))?;
         self.outer.validate(&c.at("outer"))?;
         self.inner.validate(&c.at("inner"))?;
-        self.timing.validate(&c.at("timing"))?;
+        self.timing.validate(&c.at("timing"), self.tick_ns)?;
         self.degraded.validate(&c.at("degraded"))?;
         self.guard.validate(&c.at("guard"))?;
         self.supervision.validate(

@@ -61,6 +61,9 @@ pub enum Class {
     Background,
 }
 
+/// The CPU a spinning loop may spend polling, in millionths: 2 %.
+pub const SPIN_SHARE_PPM: u64 = 20_000;
+
 /// One entry of the graph: a node, its loop and its host.
 #[derive(Clone)]
 pub struct NodeDecl {
@@ -223,8 +226,35 @@ impl Graph {
                 due_at_next_release: n.due_at_next_release,
                 priority: self.priority(s, n),
                 cpu: self.cpu(s, n),
+                spin_ns: if self.spins(s, n) {
+                    s.timing.spin_us * 1000
+                } else {
+                    0
+                },
+                // the loop's 2 % shared by its inputs
+                spin_share_ppm: SPIN_SHARE_PPM / n.inputs().len().max(1) as u64,
             })
             .collect()
+    }
+
+    /// Whether node `n` polls for its inputs in a learnt window
+    /// (`timing.spin_us` > 0): a loop of the 100 Hz chain whose every input
+    /// comes from another CPU. A SCHED_FIFO thread that polls holds its CPU
+    /// from every thread of its priority and lower, so a loop with a producer
+    /// on its own CPU (the inner loop: the sensors' altimeter) would delay
+    /// that producer by its window; and a hop on one CPU has no halted vCPU
+    /// to wake.
+    pub fn spins(&self, s: &Scenario, n: &NodeDecl) -> bool {
+        let cpu = self.cpu(s, n);
+        let inputs = n.inputs();
+        s.timing.spin_us > 0
+            && n.class == Class::Fast
+            && !n.outside
+            && !inputs.is_empty()
+            && inputs.iter().all(|i| {
+                self.producer(i)
+                    .is_some_and(|p| self.cpu(s, &self.nodes[p]) != cpu)
+            })
     }
 
     /// Every stream with its producer (see [`StreamFacts`]).
@@ -332,6 +362,20 @@ impl Graph {
                 l.name,
                 l.owner,
                 l.period.ns(s) as f64 / 1e6
+            );
+        }
+        if s.timing.spin_us > 0 {
+            let spin: Vec<&str> = self
+                .nodes
+                .iter()
+                .filter(|n| self.spins(s, n))
+                .map(|n| n.name)
+                .collect();
+            let _ = writeln!(
+                o,
+                "spin windows of up to {} µs, polling at most 2 % of a CPU, on the inputs of: {} (100 Hz loops whose every input comes from another CPU)",
+                s.timing.spin_us,
+                if spin.is_empty() { "none".to_string() } else { spin.join(", ") }
             );
         }
         o

@@ -9,10 +9,12 @@
 
 mod error;
 mod publisher;
+mod spin;
 mod subscriber;
 
 pub use error::{Source, TransportError};
 pub use publisher::{Loan, Publisher};
+pub use spin::{SpinBudget, SpinLearner, SpinStats};
 pub use subscriber::{is_stale, LatePolicy, Received, Subscriber};
 
 use crate::clock::monotonic_ns;
@@ -283,6 +285,7 @@ impl Transport {
             takes: 0,
             transport: LatencyHist::new(),
             wait: LatencyHist::new(),
+            spin: None,
         })
     }
 }

@@ -13,6 +13,7 @@ use rustix::io::Errno;
 use std::os::fd::BorrowedFd;
 
 use super::error::*;
+use super::spin::{SpinBudget, SpinLearner, SpinStats};
 
 /// What to do when the sample of a tick is late.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -35,6 +36,21 @@ pub struct Received<'a, T> {
     /// `value` was taken from the queue by this wait, not kept from an
     /// earlier one: what the harness logs as used, once per take.
     pub fresh: bool,
+}
+
+/// How a spinning consumer's wait went so far (see [`SpinStats`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum How {
+    /// Not yet slept: the sample was there at the first look.
+    There,
+    Learning,
+    /// Asleep to the window's start.
+    ToWindow,
+    Early,
+    AtStart,
+    Hit,
+    Fallback,
+    OverBudget,
 }
 
 enum Drained {
@@ -97,7 +113,20 @@ pub struct Subscriber<T: Sample> {
     pub(super) takes: u64,
     /// How long each wait for a tick lasted.
     pub wait: LatencyHist,
+    /// The spin windows' learners and their counts, when spinning is on.
+    pub(super) spin: Option<Box<Spin>>,
 }
+
+/// A spinning subscriber's learners, one per class of tick, and its counts.
+pub(super) struct Spin {
+    max_ns: u64,
+    classes: Vec<(u64, SpinLearner)>,
+    budget: SpinBudget,
+    stats: SpinStats,
+}
+
+/// Classes of tick learnt at most (a flight graph has a handful).
+const MAX_CLASSES: usize = 16;
 
 impl<T: Sample> Subscriber<T> {
     /// Whether any sample came yet (else [`Subscriber::current`] is zeroed).
@@ -267,6 +296,22 @@ impl<T: Sample> Subscriber<T> {
         policy: LatePolicy,
         between: &mut dyn FnMut() -> bool,
     ) -> Result<Received<'_, T>, TransportError> {
+        self.wait_tick_after(tick, None, deadline_ns, policy, between)
+    }
+
+    /// As [`Subscriber::wait_tick`], for a consumer released at `release`'s
+    /// time (its planned wake-up), on a tick of its class (the slower loops
+    /// due then, [`crate::Schedule::due_mask`]): with spinning on
+    /// ([`Subscriber::spin_up_to`]), it sleeps to the window learnt for that
+    /// class, polls the queue inside it, and past it sleeps on the event.
+    pub fn wait_tick_after(
+        &mut self,
+        tick: u64,
+        release: Option<(u64, u64)>,
+        deadline_ns: u64,
+        policy: LatePolicy,
+        between: &mut dyn FnMut() -> bool,
+    ) -> Result<Received<'_, T>, TransportError> {
         let stream = self.stream;
         self.retired = None;
         let t0 = monotonic_ns();
@@ -276,11 +321,23 @@ impl<T: Sample> Subscriber<T> {
             self.wait.record(1);
             return Ok(self.received(false, false, before));
         }
+        let mut window = self.window_at(release);
+        let mut how = How::There;
         loop {
-            match self.drain_until(tick)? {
+            let spin_end = window.filter(|&(s, e)| (s..e).contains(&monotonic_ns()));
+            let found = match spin_end {
+                Some((_, end)) => self.spin_until(tick, end.min(deadline_ns), &mut how)?,
+                None => self.drain_until(tick)?,
+            };
+            if how == How::OverBudget {
+                // the rest of this wait sleeps on the event
+                window = None;
+            }
+            match found {
                 Drained::Found => {
                     let now = monotonic_ns();
                     self.wait.record(now - t0);
+                    self.learn(release, how);
                     return Ok(self.received(now > deadline_ns, false, before));
                 }
                 Drained::Ahead { got } => {
@@ -316,11 +373,147 @@ impl<T: Sample> Subscriber<T> {
                     }),
                 };
             }
-            // sleep on the event until a notification, at most 10 ms at a time
-            let slice = (limit - now).min(10_000_000);
-            self.sleep_on_listener(slice)?;
+            // sleep on the event until a notification, at most 10 ms at a
+            // time, and no later than the window's start
+            let mut slice = (limit - now).min(10_000_000);
+            let start = window.map(|w| w.0).filter(|&s| now < s);
+            how = match (window, start) {
+                (None, _) if how == How::OverBudget => How::OverBudget,
+                (None, _) => How::Learning,
+                (_, Some(s)) => {
+                    slice = slice.min(s - now);
+                    How::ToWindow
+                }
+                (Some(_), None) => How::Fallback,
+            };
+            let notified = self.sleep_on_listener(slice)?;
             self.waited = true;
+            match (start, notified) {
+                (Some(_), true) => how = How::Early,
+                (Some(s), false) => self.woke_to_window(s),
+                _ => {}
+            }
         }
+    }
+
+    /// Spin windows of at most `max_ns` (0: never spin), learnt from this
+    /// stream's arrivals, polling at most `share_ppm` millionths of the time
+    /// ([`SpinBudget`], saved up to one window): for a consumer on another
+    /// CPU than its producer.
+    pub fn spin_up_to(&mut self, max_ns: u64, share_ppm: u64) {
+        let stats = SpinStats {
+            max_window_ns: max_ns,
+            ..SpinStats::default()
+        };
+        self.spin = (max_ns > 0).then(|| {
+            Box::new(Spin {
+                max_ns,
+                classes: Vec::new(),
+                budget: SpinBudget::new(share_ppm, max_ns),
+                stats,
+            })
+        });
+    }
+
+    /// What the spinning did so far (`None`: it is off).
+    pub fn spin_stats(&self) -> Option<SpinStats> {
+        self.spin.as_ref().map(|b| b.stats)
+    }
+
+    /// The learnt window of a release at `release` (time, class), absolute.
+    fn window_at(&self, release: Option<(u64, u64)>) -> Option<(u64, u64)> {
+        let (r, class) = release?;
+        let spin = self.spin.as_ref()?;
+        let learner = spin.classes.iter().find(|c| c.0 == class)?;
+        let (s, e) = learner.1.window()?;
+        Some((r.saturating_add_signed(s), r.saturating_add_signed(e)))
+    }
+
+    /// Polls the queue until the sample of `tick` or something else came,
+    /// or `end_ns` passed; its time counts as spun.
+    fn spin_until(
+        &mut self,
+        tick: u64,
+        end_ns: u64,
+        how: &mut How,
+    ) -> Result<Drained, TransportError> {
+        let t0 = monotonic_ns();
+        let want = end_ns.saturating_sub(t0);
+        let granted = self.spin.as_mut().map_or(0, |b| b.budget.grant(t0, want));
+        let end_ns = t0 + granted;
+        // it arrives while we wait: its publish → receive is a transport time
+        self.waited = true;
+        let mut first = true;
+        let r = loop {
+            let d = self.drain_until(tick)?;
+            if !matches!(d, Drained::Empty) || monotonic_ns() >= end_ns {
+                break d;
+            }
+            first = false;
+            std::hint::spin_loop();
+        };
+        if let Some(b) = &mut self.spin {
+            let spun = monotonic_ns() - t0;
+            b.stats.spun_ns += spun;
+            b.budget.spent(spun);
+        }
+        *how = match (&r, first, *how) {
+            (Drained::Empty, ..) if granted < want => How::OverBudget,
+            (Drained::Empty, ..) => How::Fallback,
+            (_, true, How::ToWindow | How::There) => How::AtStart,
+            (_, true, h) => h,
+            (_, false, _) => How::Hit,
+        };
+        Ok(r)
+    }
+
+    /// A sleep to the window starting at `start_ns` has ended: how late
+    /// (not one cut short by the 10 ms slice or a signal). One lateness
+    /// for every class: it is the CPU's, not the tick's.
+    fn woke_to_window(&mut self, start_ns: u64) {
+        let now = monotonic_ns();
+        if let (Some(b), true) = (&mut self.spin, now >= start_ns) {
+            b.classes
+                .iter_mut()
+                .for_each(|c| c.1.observe_wake(now - start_ns));
+        }
+    }
+
+    /// Counts how the wait that found its sample went, and learns its arrival.
+    fn learn(&mut self, release: Option<(u64, u64)>, how: How) {
+        let publish = self.current().header().publish_ns;
+        let Some(b) = &mut self.spin else { return };
+        let Spin {
+            max_ns,
+            classes,
+            stats: st,
+            ..
+        } = &mut **b;
+        if let Some((r, class)) = release {
+            let i = match classes.iter().position(|c| c.0 == class) {
+                Some(i) => Some(i),
+                None if classes.len() < MAX_CLASSES => {
+                    classes.push((class, SpinLearner::new(*max_ns)));
+                    Some(classes.len() - 1)
+                }
+                // more kinds of tick than kept: those never spin
+                None => None,
+            };
+            if let Some(i) = i {
+                classes[i].1.observe(publish as i64 - r as i64);
+            }
+        }
+        let n = match how {
+            How::There => return,
+            How::Hit => &mut st.hits,
+            How::AtStart => &mut st.at_start,
+            How::Early | How::ToWindow => &mut st.early,
+            How::Fallback => &mut st.fallback,
+            How::Learning => &mut st.learning,
+            How::OverBudget => &mut st.over_budget,
+        };
+        *n += 1;
+        st.waits += 1;
     }
 
     /// Sleeps until the listener is notified or `slice_ns` passed, to the
@@ -328,7 +521,7 @@ impl<T: Sample> Subscriber<T> {
     /// time-out, which the kernel rounds up to whole jiffies (up to 4 ms late
     /// at HZ=250), so a `hold` wait meant to end before its deadline ended
     /// past it. `ppoll` sleeps on an hrtimer.
-    fn sleep_on_listener(&self, slice_ns: u64) -> Result<(), TransportError> {
+    fn sleep_on_listener(&self, slice_ns: u64) -> Result<bool, TransportError> {
         let stream = self.stream;
         // SAFETY: the descriptor lives as long as the listener and is only polled
         let fd = unsafe { self.listener.file_descriptor().native_handle() };
@@ -361,7 +554,7 @@ impl<T: Sample> Subscriber<T> {
                     source: e.into(),
                 })?;
         }
-        Ok(())
+        Ok(r > 0)
     }
 
     fn current_tick(&self) -> Option<u64> {

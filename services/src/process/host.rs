@@ -187,6 +187,9 @@ pub struct StreamReport {
     /// Samples of a tick no newer than the one in use, dropped unused.
     #[serde(default)]
     pub stale_rejected: u64,
+    /// How its waits went when it spins (`timing.spin_us`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spin: Option<hoverguard_runtime::transport::SpinStats>,
 }
 
 /// What a service writes to `timing/<service>.json`.
@@ -534,6 +537,12 @@ impl Host {
             path: f.clone(),
             source,
         })?;
+        // its buckets too: the bench merges flights' end to end
+        let f = f.with_extension("counts");
+        h.write_counts(&f).map_err(|source| ProcessError::Write {
+            path: f.clone(),
+            source,
+        })?;
         self.timing.lock().expect("timing lock").end_to_end = Some(h.summary());
         Ok(())
     }
@@ -694,6 +703,11 @@ pub struct LoopFacts {
     pub due_at_next_release: bool,
     pub priority: i32,
     pub cpu: usize,
+    /// The longest spin window of its inputs [ns] (0: it sleeps on their
+    /// events; see `Graph::spins`).
+    pub spin_ns: u64,
+    /// The CPU its polling of each input may take, in millionths.
+    pub spin_share_ppm: u64,
     /// It serves the outside (`NodeDecl::outside`): a restart joins the
     /// flight at its next release, never redoes one.
     pub outside: bool,

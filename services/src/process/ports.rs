@@ -60,6 +60,9 @@ impl PortMaker<'_> {
             None => {
                 let mut sub = self.transport.subscriber::<T>(LIMITS.control_buffer)?;
                 sub.verify = self.host.scenario.mitigation.verify_checksum;
+                if let Some(l) = self.host.loop_facts(self.node) {
+                    sub.spin_up_to(l.spin_ns, l.spin_share_ppm);
+                }
                 Src::Shm(Box::new(sub))
             }
         };
@@ -204,7 +207,9 @@ impl<T: Sample> InPort<T> {
         };
         let publish_ns = match &mut self.src {
             Src::Shm(sub) => {
-                let got = sub.wait_tick(want, by, policy, between)?;
+                let class = h.schedule.due_mask(k);
+                let got =
+                    sub.wait_tick_after(want, Some((r.wake_ns, class)), by, policy, between)?;
                 self.late += got.late as u64;
                 self.held += got.held as u64;
                 if got.fresh {
@@ -327,6 +332,10 @@ impl<T: Sample> InPort<T> {
             seq_gaps: self.restarts_and_gaps().1,
             corrupt_rejected: self.rejected().0,
             stale_rejected: self.rejected().1,
+            spin: match &self.src {
+                Src::Shm(sub) => sub.spin_stats(),
+                Src::Local(_) => None,
+            },
         };
         h.record_stream(
             consumer,

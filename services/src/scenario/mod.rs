@@ -62,6 +62,10 @@ pub enum Trigger {
     Event,
 }
 
+fn is_zero(x: &u64) -> bool {
+    *x == 0
+}
+
 impl Trigger {
     fn is_time(&self) -> bool {
         *self == Trigger::Time
@@ -76,6 +80,12 @@ pub struct TimingConfig {
     /// `time` (default) or `event`: see [`Trigger`].
     #[serde(default, skip_serializing_if = "Trigger::is_time")]
     pub trigger: Trigger,
+    /// The longest window [µs] in which a loop of the 100 Hz chain polls for
+    /// an input from another CPU instead of sleeping on its event (0: never;
+    /// at most half the tick); its polling takes at most 2 % of a CPU
+    /// whatever the window. Which loops spin: [`crate::graph::Graph::spins`].
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub spin_us: u64,
     /// With `wait`, a stream silent this long past its deadline ends the run [ms].
     pub give_up_ms: u64,
     /// The launcher sets the epoch this far after it starts the group [ms].
@@ -127,6 +137,7 @@ impl Default for TimingConfig {
         Self {
             on_timeout: OnTimeout::Wait,
             trigger: Trigger::Time,
+            spin_us: 0,
             give_up_ms: 2000,
             startup_ms: 1000,
             phase_us: BTreeMap::new(),

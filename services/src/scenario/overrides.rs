@@ -5,7 +5,12 @@ use crate::check::ScenarioError;
 use serde::Deserialize;
 
 /// Fields that may be unset (absent from the TOML), and so set by `--set`.
-const OPTIONAL_FIELDS: &[&str] = &["timing.cpu", "timing.trigger", "sensors.max_range"];
+const OPTIONAL_FIELDS: &[&str] = &[
+    "timing.cpu",
+    "timing.trigger",
+    "timing.spin_us",
+    "sensors.max_range",
+];
 
 /// Tables keyed by loop name, whose entries `--set` may add.
 const LOOP_MAPS: &[&str] = &["timing.phase_us", "timing.priority", "timing.cpu_of"];

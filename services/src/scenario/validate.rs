@@ -26,7 +26,14 @@ pub const MIN_TICK_NS: u64 = 100_000;
 pub const MAX_PERIOD_NS: u64 = 60_000_000_000;
 
 impl super::TimingConfig {
-    pub fn validate(&self, c: &Check) -> Result<(), ScenarioError> {
+    /// `tick_ns`: the base tick, whose half bounds a spin window.
+    pub fn validate(&self, c: &Check, tick_ns: u64) -> Result<(), ScenarioError> {
+        c.at_most(
+            "spin_us",
+            self.spin_us,
+            tick_ns / 2000,
+            " µs (half the tick)",
+        )?;
         if !(10..=600_000).contains(&self.give_up_ms) {
             return Err(c.bad(
                 "give_up_ms",

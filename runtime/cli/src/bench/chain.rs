@@ -71,12 +71,47 @@ pub const LAYOUTS: [Layout; 5] = [
     },
 ];
 
+/// The spin chain's comparison (`--only spin`): the event chain, the same
+/// with spin windows, with them and the inner loop one priority above the
+/// sensors (so that the altimeter's wake-up preempts its producer).
+pub const SPIN_LAYOUTS: [Layout; 3] = [
+    Layout {
+        name: "event_triggered",
+        about: "every loop but the plant wakes on its inputs' events",
+        sets: || vec!["timing.trigger=event".to_string()],
+        args: &[],
+    },
+    Layout {
+        name: "event_spin",
+        about: "as event_triggered, with spin windows of up to 600 µs, polling at most 2 % of a CPU, on the inputs of the loops whose every input comes from another CPU (sensors on truth, the plant on thrust)",
+        sets: || vec!["timing.trigger=event".to_string(), format!("timing.spin_us={SPIN_US}")],
+        args: &[],
+    },
+    Layout {
+        name: "event_spin_inner_first",
+        about: "as event_spin, with the inner loop at FIFO 81 over the sensors' 80: the altimeter's notification preempts the sensors' rest of release",
+        sets: || {
+            vec![
+                "timing.trigger=event".to_string(),
+                format!("timing.spin_us={SPIN_US}"),
+                "timing.priority.inner=81".to_string(),
+            ]
+        },
+        args: &[],
+    },
+];
+
+/// The spin layouts' window bound [µs]: the thrust's arrivals at the plant
+/// spread over 400–600 µs (the chain's same-CPU hops); the 2 % budget, not
+/// the window, bounds the CPU.
+pub const SPIN_US: u64 = 600;
+
 /// The layout that writes no MCAP: the default's pair.
 pub const NO_MCAP: &str = "plant_off_chain_no_mcap";
 
 /// Flies one `runtime launch` of `secs` with `sets`, traced when `tracer` is
 /// given; returns the summary.
-fn launch(secs: f64, l: &Layout, out: &Path, rt: bool) -> Result<Value> {
+pub fn launch(secs: f64, l: &Layout, out: &Path, rt: bool) -> Result<Value> {
     let exe = std::env::current_exe()?;
     let mut cmd = Command::new(exe);
     cmd.args(["launch", "--json", "--duration", &secs.to_string(), "--out"])
@@ -292,6 +327,7 @@ fn input_wakes(
     let (mut iq, mut itotal, mut by_waker) = (0u64, 0u64, 0u64);
     let mut icauses: BTreeMap<Cause, u64> = BTreeMap::new();
     let mut wakers: BTreeMap<String, u64> = BTreeMap::new();
+    let mut idle_by: BTreeMap<String, u64> = BTreeMap::new();
     for w in iw {
         let (c, flight) = trace::attribute(tl, steal, w.cpu, w.woken_ns, w.running_ns, w.pid, ours);
         iq += flight;
@@ -306,6 +342,9 @@ fn input_wakes(
             0 => "an interrupt".to_string(),
             p => tl.comm(p).unwrap_or("unknown").to_string(),
         };
+        if c == Cause::IdleExit {
+            *idle_by.entry(who.clone()).or_default() += 1;
+        }
         *wakers.entry(who).or_default() += 1;
     }
     json!({
@@ -317,6 +356,7 @@ fn input_wakes(
         "waker_share": if itotal > 0 { by_waker as f64 / itotal as f64 } else { 0.0 },
         "causes": icauses.iter().map(|(c, n)| (c.name().to_string(), json!(n))).collect::<serde_json::Map<_, _>>(),
         "wakers": wakers,
+        "idle_exits_by_waker": idle_by,
     })
 }
 

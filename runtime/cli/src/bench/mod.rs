@@ -19,6 +19,7 @@ mod compute;
 mod paired;
 mod periodic;
 mod report;
+mod spin;
 pub(crate) mod trace;
 pub mod transport;
 
@@ -38,6 +39,9 @@ pub enum Part {
     /// The layer against raw iceoryx2 in alternating rounds: in full runs,
     /// else only when named.
     Paired,
+    /// The event chain against the spin chain, in turns: in full runs,
+    /// else only when named.
+    Spin,
 }
 
 #[derive(clap::Args, Debug)]
@@ -84,6 +88,7 @@ struct Plan {
     campaign_seeds: u64,
     step_flights: u64,
     paired: paired::PairedPlan,
+    spin: spin::SpinPlan,
 }
 
 impl Plan {
@@ -104,6 +109,10 @@ impl Plan {
                     rounds: 10,
                     per_round: 20,
                 },
+                spin: spin::SpinPlan {
+                    rounds: 1,
+                    secs: 1.5,
+                },
             }
         } else if a.quick {
             Plan {
@@ -121,6 +130,11 @@ impl Plan {
                     rounds: 10,
                     per_round: 1000,
                 },
+                // 10 400 ticks a layout: p99.9 from over 10 000
+                spin: spin::SpinPlan {
+                    rounds: 4,
+                    secs: 26.0,
+                },
             }
         } else {
             Plan {
@@ -137,6 +151,10 @@ impl Plan {
                 paired: paired::PairedPlan {
                     rounds: 12,
                     per_round: 2000,
+                },
+                spin: spin::SpinPlan {
+                    rounds: 4,
+                    secs: 26.0,
                 },
             }
         }
@@ -297,6 +315,13 @@ pub fn run(a: &BenchArgs) -> Result<Value> {
         b.finish_and_clear();
         took("paired");
     }
+    if a.only.contains(&Part::Spin) || (a.only.is_empty() && plan.mode == "full") {
+        let n = plan.spin.rounds * chain::SPIN_LAYOUTS.len();
+        let b = bar(show, n as u64, "spin");
+        r["spin"] = spin::part(&plan.spin, out, &b)?;
+        b.finish_and_clear();
+        took("spin");
+    }
     r["parts_s"] = json!(parts_s);
     r["ratios"] = report::ratios(&r);
     r["goals"] = report::goals(&r);
@@ -305,7 +330,8 @@ pub fn run(a: &BenchArgs) -> Result<Value> {
     let text = serde_json::to_string_pretty(&r)?;
     hoverguard_runtime::files::write_atomic(&out.join("bench.json"), text.as_bytes())
         .with_context(|| format!("cannot write {}", out.join("bench.json").display()))?;
-    let md = report::markdown(&r);
+    let mut md = report::markdown(&r);
+    spin::markdown(&mut md, &r);
     hoverguard_runtime::files::write_atomic(&out.join("bench.md"), md.as_bytes())?;
     if r.get("transport").is_some() {
         crate::plots::write_bench_figure(out, &r["transport"]["rows"])?;
