@@ -31,9 +31,9 @@ const HOPS: [(&str, &str, &str); 2] = [("truth", "sensors", "plant"), ("thrust",
 struct Flight {
     e2e: LatencyHist,
     p99_ns: f64,
-    /// truth(k) → thrust(k) publish [ns], by tick: the outer loop's, the rest.
-    outer_ticks: Vec<f64>,
-    other_ticks: Vec<f64>,
+    /// Each cascade stream's publish(k) − truth(k) [ns], by tick: the outer
+    /// loop's, the rest (the last, thrust, is end to end at its publish).
+    stages: Vec<(Vec<f64>, Vec<f64>)>,
     hops: Vec<Value>,
     misses: u64,
 }
@@ -114,7 +114,7 @@ fn flight(run: &ChainRun, dir: &Path) -> Result<Flight> {
                 .map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
         }
     }
-    let (outer_ticks, other_ticks) = by_tick(&dir.join("spool"))?;
+    let stages = by_tick(&dir.join("spool"))?;
     let streams: Vec<&Value> = (run.summary["timing"].as_array().into_iter().flatten())
         .flat_map(|t| t["streams"].as_array().into_iter().flatten())
         .collect();
@@ -146,8 +146,7 @@ fn flight(run: &ChainRun, dir: &Path) -> Result<Flight> {
     Ok(Flight {
         p99_ns: e2e.quantile_ns(0.99) as f64,
         e2e,
-        outer_ticks,
-        other_ticks,
+        stages,
         hops,
         misses,
     })
@@ -162,10 +161,23 @@ fn spooled(path: &Path, record: usize) -> Result<Vec<(u64, u64)>> {
         .collect())
 }
 
-/// truth(k) → thrust(k) publish [ns] of the outer loop's ticks (those with
-/// a `v_ref` sample) and of the others.
-fn by_tick(spool: &Path) -> Result<(Vec<f64>, Vec<f64>)> {
-    use hoverguard_schemas::{PlantTruth, ThrustCommand, VelocityReference};
+/// The streams of the cascade, in its order, with their sample sizes.
+fn cascade() -> [(&'static str, usize); 5] {
+    use hoverguard_schemas::*;
+    [
+        ("altimeter", size_of::<AltimeterSample>()),
+        ("pose", size_of::<VisionPose>()),
+        ("fault_status", size_of::<FaultStatusSample>()),
+        ("v_ref", size_of::<VelocityReference>()),
+        ("thrust", size_of::<ThrustCommand>()),
+    ]
+}
+
+/// Publish(k) − truth(k) publish [ns] of each cascade stream (the last is
+/// thrust: end to end at its publish), on the outer loop's ticks (those
+/// with a `v_ref` sample) and on the others.
+fn by_tick(spool: &Path) -> Result<Vec<(Vec<f64>, Vec<f64>)>> {
+    use hoverguard_schemas::{PlantTruth, VelocityReference};
     let truth: std::collections::BTreeMap<u64, u64> =
         spooled(&spool.join("truth.bin"), size_of::<PlantTruth>())?
             .into_iter()
@@ -174,14 +186,18 @@ fn by_tick(spool: &Path) -> Result<(Vec<f64>, Vec<f64>)> {
         .into_iter()
         .map(|x| x.0)
         .collect();
-    let (mut o, mut r) = (Vec::new(), Vec::new());
-    for (k, p) in spooled(&spool.join("thrust.bin"), size_of::<ThrustCommand>())? {
-        if let Some(&t) = truth.get(&k) {
-            let d = p.saturating_sub(t) as f64;
-            if outer.contains(&k) { &mut o } else { &mut r }.push(d);
+    let mut stages = Vec::new();
+    for (stream, size) in cascade() {
+        let (mut o, mut r) = (Vec::new(), Vec::new());
+        for (k, p) in spooled(&spool.join(format!("{stream}.bin")), size)? {
+            if let Some(&t) = truth.get(&k) {
+                let d = p as f64 - t as f64;
+                if outer.contains(&k) { &mut o } else { &mut r }.push(d);
+            }
         }
+        stages.push((o, r));
     }
-    Ok((o, r))
+    Ok(stages)
 }
 
 fn q(v: &[f64], p: f64) -> Value {
@@ -193,12 +209,24 @@ fn q(v: &[f64], p: f64) -> Value {
 /// A layout's rounds summed: end to end merged, by tick, per hop.
 fn layout_row(l: &Layout, fs: &[Flight], plan: &SpinPlan) -> Value {
     let mut e2e = LatencyHist::new();
-    let (mut outer, mut other) = (Vec::new(), Vec::new());
+    let n = cascade().len();
+    let (mut outer, mut other) = (vec![Vec::new(); n], vec![Vec::new(); n]);
     for f in fs {
         e2e.add(&f.e2e);
-        outer.extend(&f.outer_ticks);
-        other.extend(&f.other_ticks);
+        for (i, (o, r)) in f.stages.iter().enumerate() {
+            outer[i].extend(o);
+            other[i].extend(r);
+        }
     }
+    // the cascade's timeline: each stream's publish after truth(k)
+    let stages: Vec<Value> = (cascade().iter().enumerate())
+        .map(|(i, (stream, _))| {
+            json!({"stream": stream,
+                "outer_ticks": {"count": outer[i].len(), "p50_ns": q(&outer[i], 0.5), "p99_ns": q(&outer[i], 0.99)},
+                "other_ticks": {"count": other[i].len(), "p50_ns": q(&other[i], 0.5), "p99_ns": q(&other[i], 0.99)}})
+        })
+        .collect();
+    let (outer, other) = (&outer[n - 1], &other[n - 1]);
     let s = e2e.summary();
     let hops: Vec<Value> = (0..HOPS.len()).map(|h| hop_sum(fs, h, plan)).collect();
     json!({
@@ -208,8 +236,9 @@ fn layout_row(l: &Layout, fs: &[Flight], plan: &SpinPlan) -> Value {
         "end_to_end": {"count": s.count, "p50_ns": s.p50_ns, "p99_ns": s.p99_ns, "p999_ns": s.p999_ns, "max_ns": s.max_ns},
         "rounds_p99_ns": fs.iter().map(|f| f.p99_ns).collect::<Vec<_>>(),
         "by_tick": {
-            "outer_ticks": {"count": outer.len(), "p50_ns": q(&outer, 0.5), "p99_ns": q(&outer, 0.99)},
-            "other_ticks": {"count": other.len(), "p50_ns": q(&other, 0.5), "p99_ns": q(&other, 0.99)},
+            "outer_ticks": {"count": outer.len(), "p50_ns": q(outer, 0.5), "p99_ns": q(outer, 0.99)},
+            "other_ticks": {"count": other.len(), "p50_ns": q(other, 0.5), "p99_ns": q(other, 0.99)},
+            "stages": stages,
         },
         "hops": hops,
         "deadline_misses": fs.iter().map(|f| f.misses).sum::<u64>(),
@@ -306,6 +335,14 @@ pub fn markdown(s: &mut String, r: &Value) {
             us(&t["p99_ns"]),
             l["deadline_misses"]
         );
+    }
+    let _ = writeln!(s, "\nThe cascade on the outer loop's ticks: each stream published after truth(k), p50 (p99).\n");
+    let _ = writeln!(s, "| layout | altimeter | pose | fault_status | v_ref | thrust |\n|---|---:|---:|---:|---:|---:|");
+    for l in sp["layouts"].as_array().into_iter().flatten() {
+        let st: Vec<String> = (l["by_tick"]["stages"].as_array().into_iter().flatten())
+            .map(|x| format!("{} ({})", us(&x["outer_ticks"]["p50_ns"]), us(&x["outer_ticks"]["p99_ns"])))
+            .collect();
+        let _ = writeln!(s, "| {} | {} |", l["layout"].as_str().unwrap_or(""), st.join(" | "));
     }
     let _ = writeln!(s, "\n| against event_triggered | p50 | p99 | p99.9 | p99 by round (median, range) |\n|---|---:|---:|---:|---:|");
     for x in sp["ratios"].as_array().into_iter().flatten() {
