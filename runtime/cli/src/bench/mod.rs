@@ -48,7 +48,7 @@ pub enum Part {
 pub struct BenchArgs {
     /// Under 3 minutes: 20 000 samples a transport row, 3 periodic rounds,
     /// 6 s flights. Without it, the full run: 100 000 samples, 10 rounds,
-    /// a 60 s flight (under 20 minutes).
+    /// a 60 s flight, the paired layer and the spin chain (about 26 minutes).
     #[arg(long)]
     pub quick: bool,
     /// Test only: a few hundred samples, one short round.

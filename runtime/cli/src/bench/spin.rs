@@ -340,9 +340,20 @@ pub fn markdown(s: &mut String, r: &Value) {
     let _ = writeln!(s, "| layout | altimeter | pose | fault_status | v_ref | thrust |\n|---|---:|---:|---:|---:|---:|");
     for l in sp["layouts"].as_array().into_iter().flatten() {
         let st: Vec<String> = (l["by_tick"]["stages"].as_array().into_iter().flatten())
-            .map(|x| format!("{} ({})", us(&x["outer_ticks"]["p50_ns"]), us(&x["outer_ticks"]["p99_ns"])))
+            .map(|x| {
+                format!(
+                    "{} ({})",
+                    us(&x["outer_ticks"]["p50_ns"]),
+                    us(&x["outer_ticks"]["p99_ns"])
+                )
+            })
             .collect();
-        let _ = writeln!(s, "| {} | {} |", l["layout"].as_str().unwrap_or(""), st.join(" | "));
+        let _ = writeln!(
+            s,
+            "| {} | {} |",
+            l["layout"].as_str().unwrap_or(""),
+            st.join(" | ")
+        );
     }
     let _ = writeln!(s, "\n| against event_triggered | p50 | p99 | p99.9 | p99 by round (median, range) |\n|---|---:|---:|---:|---:|");
     for x in sp["ratios"].as_array().into_iter().flatten() {
