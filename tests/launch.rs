@@ -1208,6 +1208,28 @@ fn misses_of(summary: &Value) -> u64 {
         .sum()
 }
 
+/// Under SCHED_FIFO no deadline is missed. Without it (a user with no
+/// rtprio, as CI's second pass) the kernel promises none: a loop may wait
+/// a CFS slice behind the attaching supervisor (6.9 ms once in CI), so
+/// each miss must be listed, with its cause, instead.
+fn assert_deadlines_kept(s: &Value, what: &str) {
+    let fifo = !(s["realtime"]["warnings"].as_array().unwrap().iter())
+        .any(|w| w.as_str().unwrap().contains("SCHED_FIFO"));
+    let n = misses_of(s);
+    if fifo {
+        assert_eq!(n, 0, "deadlines kept, {what}: {}", s["verdict"]);
+        return;
+    }
+    let m = &s["misses"];
+    let listed = m["misses"].as_array().unwrap();
+    assert_eq!(
+        listed.len() as u64 + m["unlisted"].as_u64().unwrap(),
+        n,
+        "{m}"
+    );
+    assert!(listed.iter().all(|x| x["cause"].is_string()), "{m}");
+}
+
 /// The test: the launcher SIGKILLed 7 s into a 20 s flight under
 /// `wait`; the loops keep their deadlines detached; after 5.5 s alone
 /// `runtime attach` adopts the flight (a second attach is refused, naming
@@ -1253,12 +1275,7 @@ fn a_flight_whose_launcher_was_killed_is_attached_and_loses_nothing() {
     let s = json_summary(finish(attached));
     assert!(all_end(&[keeper], Duration::from_secs(10)));
     alone.assert_clean("over: nothing left");
-    assert_eq!(
-        misses_of(&s),
-        0,
-        "deadlines kept, detached too: {}",
-        s["verdict"]
-    );
+    assert_deadlines_kept(&s, "detached too");
     let sim = common::ran(
         Command::new(runtime_bin())
             .args(["sim", "--scenario", "bebop-hover", "--json", "--out", "sim"])
@@ -2018,6 +2035,11 @@ fn event_chain_trace(dir: &str, extra: &[&str]) -> serde_json::Value {
     assert_eq!(a.lines().count(), 402);
     for (i, (x, y)) in a.lines().zip(b.lines()).enumerate() {
         assert_eq!(x, y, "trace.csv differs at line {i}");
+    }
+    // the launch writes the TUM trajectories as the lockstep run does
+    for f in ["vision.tum", "groundtruth.tum"] {
+        let read = |d: &str| std::fs::read_to_string(cwd.join(d).join(f)).unwrap();
+        assert_eq!(read("run"), read("sim"), "{f}");
     }
     sum
 }

@@ -90,29 +90,15 @@ def fly_plain(a, source, out):
     return p.returncode, err, None
 
 
-def tum(rows, tick_s):
-    """y_v at each new tracked frame's capture, and z at every tick, as sim's
-    vision.tum and groundtruth.tum are made."""
-    est, ref, last = [], [], None
-    for r in rows:
-        ref.append(f"{float(r['t']):.6f} 0 0 {r['z']} 0 0 0 1")
-        if r["tracking"] == "1" and r["capture_tick"] != last:
-            last = r["capture_tick"]
-            est.append(f"{int(r['capture_tick']) * tick_s:.6f} 0 0 {r['y_v']} 0 0 0 1")
-    return "\n".join(est) + "\n", "\n".join(ref) + "\n", len(est)
-
-
 def accuracy(runtime, out):
     with open(os.path.join(out, "scenario.toml"), "rb") as f:
         s = tomllib.load(f)
     with open(os.path.join(out, "trace.csv")) as f:
         rows = list(csv.DictReader(f))
-    est, ref, frames = tum(rows, s["tick_ns"] / 1e9)
-    paths = {}
-    for name, text in (("vision.tum", est), ("groundtruth.tum", ref)):
-        paths[name] = os.path.join(out, name)
-        with open(paths[name], "w") as f:
-            f.write(text)
+    # the launch writes both, as `runtime sim --out` does
+    paths = {name: os.path.join(out, name) for name in ("vision.tum", "groundtruth.tum")}
+    with open(paths["vision.tum"]) as f:
+        frames = sum(1 for line in f if line.strip() and not line.startswith("#"))
     ate = json.loads(
         subprocess.run(
             [runtime, "trajectory", "--reference", paths["groundtruth.tum"], "--estimate", paths["vision.tum"], "--json"],

@@ -244,6 +244,18 @@ pub fn vision_tum(rows: &[TraceRow], tick_s: f64) -> (String, String) {
     )
 }
 
+/// Writes `vision<suffix>.tum` and `groundtruth<suffix>.tum` ([`vision_tum`])
+/// into `dir`: a lockstep flight's and a launched one's alike.
+pub fn write_tum(dir: &Path, suffix: &str, rows: &[TraceRow], tick_s: f64) -> Result<()> {
+    let (vision, truth) = vision_tum(rows, tick_s);
+    for (file, text) in [("vision", vision), ("groundtruth", truth)] {
+        let f = dir.join(format!("{file}{suffix}.tum"));
+        hoverguard_runtime::files::write_atomic(&f, text.as_bytes())
+            .with_context(|| format!("cannot write {}", f.display()))?;
+    }
+    Ok(())
+}
+
 pub fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
     // a temporary name, then a rename: a crash never leaves half a result
     let text = serde_json::to_string_pretty(value)? + "\n";
@@ -598,12 +610,7 @@ pub fn write_sim_out(
             } else {
                 format!("-{law}")
             };
-            let (vision, truth) = vision_tum(rows, s.tick_s());
-            for (file, text) in [("vision", vision), ("groundtruth", truth)] {
-                let f = dir.join(format!("{file}{suffix}.tum"));
-                hoverguard_runtime::files::write_atomic(&f, text.as_bytes())
-                    .with_context(|| format!("cannot write {}", f.display()))?;
-            }
+            write_tum(dir, &suffix, rows, s.tick_s())?;
         }
         crate::plots::write_figures(dir, &flights, s.detector.j_th)?;
         if mcap {

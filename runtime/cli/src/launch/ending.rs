@@ -126,6 +126,7 @@ impl Launch<'_> {
         let mut summary = campaign::summarise(s, &[a.law], &[a.seed], a.rng, vec![vec![flight]]);
         summary.elapsed_s = s.duration_s;
         plots::write_figures(out, &[(a.law.name(), &rows)], s.detector.j_th)?;
+        crate::report::write_tum(out, "", &rows, s.tick_s())?;
         let launch_summary = LaunchSummary {
             scenario: &s.name,
             controller: a.law.name(),

@@ -105,6 +105,8 @@ pub(super) const RESULT_FILES: &[&str] = &[
     "fig7_detection.svg",
     "fig8_control.png",
     "fig8_control.svg",
+    "vision.tum",
+    "groundtruth.tum",
 ];
 
 /// An exclusive `flock` on `<out>/.launch.lock`, held for the whole launch:
