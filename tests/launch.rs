@@ -1211,7 +1211,9 @@ fn misses_of(summary: &Value) -> u64 {
 /// Under SCHED_FIFO no deadline is missed. Without it (a user with no
 /// rtprio, as CI's second pass) the kernel promises none: a loop may wait
 /// a CFS slice behind the attaching supervisor (6.9 ms once in CI), so
-/// each miss must be listed, with its cause, instead.
+/// each miss must be accounted for instead: the verdict's count is every
+/// loop's, and where the supervisor watched from the start (not an
+/// attaching one) each is listed with its cause.
 fn assert_deadlines_kept(s: &Value, what: &str) {
     let fifo = !(s["realtime"]["warnings"].as_array().unwrap().iter())
         .any(|w| w.as_str().unwrap().contains("SCHED_FIFO"));
@@ -1220,8 +1222,15 @@ fn assert_deadlines_kept(s: &Value, what: &str) {
         assert_eq!(n, 0, "deadlines kept, {what}: {}", s["verdict"]);
         return;
     }
+    let loops: u64 = (s["timing"].as_array().unwrap().iter())
+        .flat_map(|t| t["loops"].as_array().unwrap())
+        .map(|l| l["deadline_misses"].as_u64().unwrap())
+        .sum();
+    assert_eq!(loops, n, "{}", s["verdict"]);
     let m = &s["misses"];
-    let listed = m["misses"].as_array().unwrap();
+    let Some(listed) = m["misses"].as_array() else {
+        return;
+    };
     assert_eq!(
         listed.len() as u64 + m["unlisted"].as_u64().unwrap(),
         n,
