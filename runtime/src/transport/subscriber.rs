@@ -415,6 +415,11 @@ impl<T: Sample> Subscriber<T> {
         });
     }
 
+    /// Whether spinning is on ([`Subscriber::spin_up_to`]).
+    pub fn spins(&self) -> bool {
+        self.spin.is_some()
+    }
+
     /// What the spinning did so far (`None`: it is off).
     pub fn spin_stats(&self) -> Option<SpinStats> {
         self.spin.as_ref().map(|b| b.stats)
@@ -481,6 +486,9 @@ impl<T: Sample> Subscriber<T> {
 
     /// Counts how the wait that found its sample went, and learns its arrival.
     fn learn(&mut self, release: Option<(u64, u64)>, how: How) {
+        if self.spin.is_none() {
+            return;
+        }
         let publish = self.current().header().publish_ns;
         let Some(b) = &mut self.spin else { return };
         let Spin {

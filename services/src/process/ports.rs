@@ -207,9 +207,9 @@ impl<T: Sample> InPort<T> {
         };
         let publish_ns = match &mut self.src {
             Src::Shm(sub) => {
-                let class = h.schedule.due_mask(k);
-                let got =
-                    sub.wait_tick_after(want, Some((r.wake_ns, class)), by, policy, between)?;
+                // the tick's class only for a spinning port: off the plain wait
+                let release = sub.spins().then(|| (r.wake_ns, h.schedule.due_mask(k)));
+                let got = sub.wait_tick_after(want, release, by, policy, between)?;
                 self.late += got.late as u64;
                 self.held += got.held as u64;
                 if got.fresh {
