@@ -108,9 +108,13 @@ impl GuardConfig {
 /// How old an input is at tick `k` [s]: infinite before any sample came.
 pub fn age_s(k: u64, h: &Header, tick_s: f64) -> f64 {
     if h.is_void() {
-        f64::INFINITY
-    } else {
-        k.saturating_sub(h.tick) as f64 * tick_s
+        return f64::INFINITY;
+    }
+    // the sample of its tick, most ticks: 0 × tick_s without the u64 → f64
+    // conversion (no one instruction for it below AVX-512)
+    match k.saturating_sub(h.tick) {
+        0 => 0.0 * tick_s,
+        d => d as f64 * tick_s,
     }
 }
 

@@ -305,7 +305,12 @@ impl OuterLaw {
         let c = &self.cfg;
         let e = c.z_ref - inp.y_v;
         let dt = match self.last_tick {
-            Some(t) => ((inp.tick - t) as u128 * self.tick_ns as u128) as f64 / 1e9,
+            // in u64 when it fits: the same integer, so the same f64, without
+            // the u128 conversion's library call
+            Some(t) => match (inp.tick - t).checked_mul(self.tick_ns) {
+                Some(ns) => ns as f64 / 1e9,
+                None => ((inp.tick - t) as u128 * self.tick_ns as u128) as f64 / 1e9,
+            },
             None => {
                 // e_prev starts at e(0): the first PD derivative is 0
                 self.e_prev = e;

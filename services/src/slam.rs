@@ -442,6 +442,63 @@ pub struct Pose {
     pub frame: u64,
 }
 
+/// The capture queue: (z, v) of the last ticks, oldest first, in a ring
+/// of fixed size: no allocation, and a mask for the wrap.
+#[derive(Clone, Debug)]
+pub(crate) struct Queue {
+    ring: [(f64, f64); QUEUE_CAP],
+    head: usize,
+    len: usize,
+}
+
+const QUEUE_CAP: usize = (MAX_SLAM_LATENCY_TICKS + 1).next_power_of_two();
+
+impl Queue {
+    /// A queue of `items`, oldest first (the newest `QUEUE_CAP` kept).
+    pub(crate) fn of(items: impl IntoIterator<Item = (f64, f64)>) -> Self {
+        let mut q = Self {
+            ring: [(0.0, 0.0); QUEUE_CAP],
+            head: 0,
+            len: 0,
+        };
+        for it in items {
+            q.push_keeping(it, QUEUE_CAP);
+        }
+        q
+    }
+
+    pub(crate) fn len(&self) -> usize {
+        self.len
+    }
+
+    #[inline]
+    fn front(&self) -> (f64, f64) {
+        self.ring[self.head]
+    }
+
+    #[inline]
+    fn set_front(&mut self, it: (f64, f64)) {
+        self.ring[self.head] = it;
+        self.len = self.len.max(1);
+    }
+
+    /// Appends `it`, dropping the oldest first if `keep` are held.
+    #[inline]
+    fn push_keeping(&mut self, it: (f64, f64), keep: usize) {
+        if self.len >= keep.min(QUEUE_CAP) {
+            self.head = (self.head + 1) & (QUEUE_CAP - 1);
+            self.len -= 1;
+        }
+        self.ring[(self.head + self.len) & (QUEUE_CAP - 1)] = it;
+        self.len += 1;
+    }
+
+    /// The entries, oldest first.
+    pub(crate) fn iter(&self) -> impl Iterator<Item = (f64, f64)> + '_ {
+        (0..self.len).map(|i| self.ring[(self.head + i) & (QUEUE_CAP - 1)])
+    }
+}
+
 pub struct Slam {
     cfg: SlamConfig,
     tick_ns: u64,
@@ -450,7 +507,7 @@ pub struct Slam {
     period_step_ns: u64,
     pub(crate) next_frame_ns: u64,
     /// (z, v) of the last latency_ticks + 1 ticks, oldest first.
-    pub(crate) history: VecDeque<(f64, f64)>,
+    pub(crate) history: Queue,
     pub(crate) latency_ticks: usize,
     pub(crate) rng: Pcg64,
     noise: Option<Normal<f64>>,
@@ -459,9 +516,9 @@ pub struct Slam {
 
 impl Slam {
     pub fn new(cfg: SlamConfig, tick_ns: u64, seed: u64, z0: f64) -> Self {
-        let latency_ticks = cfg.latency_ticks(tick_ns);
-        let mut history = VecDeque::with_capacity(latency_ticks + 1);
-        history.push_back((z0, 0.0));
+        // validated to at most MAX_SLAM_LATENCY_TICKS; held to it regardless
+        let latency_ticks = cfg.latency_ticks(tick_ns).min(MAX_SLAM_LATENCY_TICKS);
+        let history = Queue::of([(z0, 0.0)]);
         Self {
             period_ns: 1e9 / cfg.rate_hz,
             period_step_ns: (1e9 / cfg.rate_hz).round().max(1.0) as u64,
@@ -503,19 +560,13 @@ impl Slam {
     #[inline]
     pub fn capture(&mut self, inp: &SlamInput) -> Option<Capture> {
         // no latency: the one entry is this tick's
-        let now = match self.history.front_mut() {
-            Some(h) if self.latency_ticks == 0 => {
-                *h = (inp.z, inp.v);
-                true
-            }
-            _ => {
-                if self.history.len() > self.latency_ticks {
-                    self.history.pop_front();
-                }
-                self.history.push_back((inp.z, inp.v));
-                false
-            }
-        };
+        let now = self.latency_ticks == 0;
+        if now {
+            self.history.set_front((inp.z, inp.v));
+        } else {
+            self.history
+                .push_keeping((inp.z, inp.v), self.latency_ticks + 1);
+        }
         let now_ns = inp.tick * self.tick_ns;
         if now_ns < self.next_frame_ns {
             return None;
@@ -534,7 +585,7 @@ impl Slam {
                 v: inp.v,
             });
         }
-        let (z, v) = *self.history.front().expect("history is never empty");
+        let (z, v) = self.history.front();
         Some(Capture {
             tick: inp.tick.saturating_sub((self.history.len() - 1) as u64),
             z,
@@ -546,6 +597,32 @@ impl Slam {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The ring keeps what a deque of `keep` would, through many wraps,
+    /// and rebuilds from its own entries.
+    #[test]
+    fn the_capture_queue_is_a_deque_of_fixed_length() {
+        for keep in [1, 2, 6, MAX_SLAM_LATENCY_TICKS + 1] {
+            let mut q = Queue::of([(1.0, 0.0)]);
+            let mut d = VecDeque::from([(1.0, 0.0)]);
+            for k in 0..300 {
+                let it = (k as f64, -(k as f64));
+                q.push_keeping(it, keep);
+                if d.len() >= keep {
+                    d.pop_front();
+                }
+                d.push_back(it);
+                assert_eq!(
+                    q.iter().collect::<Vec<_>>(),
+                    Vec::from(d.clone()),
+                    "{keep} {k}"
+                );
+                assert_eq!(q.front(), d[0]);
+                let again = Queue::of(q.iter());
+                assert_eq!(again.iter().collect::<Vec<_>>(), Vec::from(d.clone()));
+            }
+        }
+    }
 
     #[test]
     fn noiseless_pose_is_the_height() {

@@ -66,7 +66,7 @@ impl Node for Plant {
             }
             Plant::step_many(plants, &u[..plants.len()]);
             for (i, p) in plants.iter().enumerate() {
-                let (_, (truth,)) = io.get(c * chunk + i);
+                let (truth,) = io.outs(c * chunk + i);
                 write_truth(truth, &p.state());
                 truth.command = cmd[i];
             }

@@ -20,7 +20,6 @@ use bytemuck::Zeroable;
 use hoverguard_runtime::TickCtx;
 use hoverguard_schemas::PlantTruth;
 use hoverguard_schemas::VisionPose;
-use std::collections::VecDeque;
 /// The metric monocular SLAM pose: its latest pose every tick, a new frame
 /// at the scenario's rate; tracking lost on demand by vision faults.
 pub struct SlamNode {
@@ -130,8 +129,8 @@ impl SlamState {
             draws: faults.draws(),
             ..Self::zeroed()
         };
-        for (o, (z, v)) in st.history.iter_mut().zip(&s.history) {
-            *o = [*z, *v];
+        for (o, (z, v)) in st.history.iter_mut().zip(s.history.iter()) {
+            *o = [z, v];
         }
         st
     }
@@ -165,9 +164,6 @@ impl SlamState {
             tracking: self.tracking != 0,
         };
         let n = (self.queued as usize).min(self.history.len());
-        s.history = self.history[..n]
-            .iter()
-            .map(|h| (h[0], h[1]))
-            .collect::<VecDeque<_>>();
+        s.history = crate::slam::Queue::of(self.history[..n].iter().map(|h| (h[0], h[1])));
     }
 }
