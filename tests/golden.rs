@@ -103,6 +103,28 @@ fn one_trace_csv_is_the_same_bytes() {
     finish();
 }
 
+/// The same flight under Logical Execution Time (`timing.semantics =
+/// "let"`): its own golden, taken when LET came in.
+#[test]
+fn the_let_trace_csv_is_the_same_bytes() {
+    let dir = std::env::temp_dir().join(format!("hoverguard-golden-let-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let d = dir.to_str().unwrap();
+    let args = [
+        "--controller",
+        "ftc1",
+        "--set",
+        "timing.semantics=let",
+        "--out",
+        d,
+    ];
+    runtime(&[&TABLE_1[..], &args].concat());
+    let trace = std::fs::read(dir.join("trace.csv")).unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+    check("trace-paper-sim-ftc1-let.csv", &trace);
+    finish();
+}
+
 #[test]
 fn every_builtin_scenario_shows_the_same_text() {
     for name in ["paper-sim", "paper-literal", "bebop-hover"] {

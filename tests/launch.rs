@@ -2053,6 +2053,93 @@ fn event_chain_trace(dir: &str, extra: &[&str]) -> serde_json::Value {
     sum
 }
 
+/// Under `timing.semantics = "let"` a node's outputs are the samples of
+/// its release plus its LET, so values are the schedule's alone: the
+/// default flight's five processes compute the lockstep LET trace line for
+/// line under `wait` and under `hold`.
+#[test]
+fn under_let_the_default_launch_flies_the_lockstep_trace_under_wait_and_hold() {
+    let _g = serial();
+    for policy in ["wait", "hold"] {
+        let cwd = tmp(&format!("let-{policy}"));
+        let on_timeout = format!("timing.on_timeout={policy}");
+        let args = [
+            "--controller",
+            "ftc1",
+            "--duration",
+            "4",
+            "--set",
+            "timing.semantics=let",
+            "--set",
+            &on_timeout,
+            "--out",
+            "run",
+            "--json",
+        ];
+        json_summary(finish(spawn_launch(&args, &cwd)));
+        let scenario = std::fs::read_to_string(cwd.join("run/scenario.toml")).unwrap();
+        assert!(scenario.contains("semantics = \"let\""), "{scenario}");
+        assert_same_trace(&cwd, "ftc1", policy);
+    }
+}
+
+/// What LET buys: every service's jobs wait a seeded share of up to half
+/// their period (their LET) after the step and before the send
+/// (`job_delay`), under `hold`; the five processes still compute the
+/// lockstep LET trace, in which no job waits.
+#[test]
+fn under_let_and_hold_jobs_slowed_by_half_their_let_fly_the_lockstep_trace() {
+    let _g = serial();
+    let cwd = tmp("let-delay");
+    let text = hoverguard_services::scenario::builtin_text("paper-sim").unwrap();
+    let mut faults = String::new();
+    for svc in [
+        "plant",
+        "sensors",
+        "slam_bridge",
+        "fault_detection",
+        "ftc_control",
+    ] {
+        faults += &format!(
+            "\n[[faults]]\nkind = \"job_delay\"\ntarget = \"{svc}\"\nstart = 0.0\nend = 10.0\nmax_share = 0.5\n"
+        );
+    }
+    let scenario = cwd.join("delay.toml");
+    std::fs::write(&scenario, format!("{text}\n{faults}")).unwrap();
+    let args = [
+        "--scenario",
+        scenario.to_str().unwrap(),
+        "--controller",
+        "ftc2",
+        "--duration",
+        "3",
+        "--set",
+        "timing.semantics=let",
+        "--set",
+        "timing.on_timeout=hold",
+        "--out",
+        "run",
+        "--json",
+    ];
+    json_summary(finish(spawn_launch(&args, &cwd)));
+    assert_same_trace(&cwd, "ftc2", "hold, jobs delayed");
+}
+
+/// The launch's `run/trace.csv` in `cwd` is the lockstep run's, line for line.
+fn assert_same_trace(cwd: &Path, law: &str, what: &str) {
+    let a = std::fs::read_to_string(cwd.join("run/trace.csv")).unwrap();
+    let b = sim_trace(&cwd.join("run"), law);
+    assert!(
+        a.lines().count() > 300,
+        "{what}: {} lines",
+        a.lines().count()
+    );
+    assert_eq!(a.lines().count(), b.lines().count(), "{what}");
+    for (i, (x, y)) in a.lines().zip(b.lines()).enumerate() {
+        assert_eq!(x, y, "{what}: trace.csv differs at line {i}");
+    }
+}
+
 fn sim_trace(dir: &Path, law: &str) -> String {
     let out = dir.parent().unwrap().join("sim");
     let o = Command::new(runtime_bin())

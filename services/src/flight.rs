@@ -98,6 +98,9 @@ impl Graph {
             depth.lead_ticks = s.slam.latency_ticks(s.tick_ns) as u64;
             self.nodes.insert(at + 2, depth);
         }
+        if s.timing.semantics == crate::scenario::Semantics::Let {
+            self.set_let(s);
+        }
         if s.mavlink.enabled {
             // last: the lockstep graph, without it, keeps every index
             self.nodes.push(
@@ -112,6 +115,19 @@ impl Graph {
             );
         }
         self
+    }
+
+    /// Logical Execution Time on every node: a step's outputs are the
+    /// samples of tick release + LET, due by its next release.
+    fn set_let(&mut self, s: &Scenario) {
+        for n in &mut self.nodes {
+            n.under_let = true;
+            n.due_at_next_release = true;
+            if n.lead_ticks == 0 {
+                let spacing = (n.period.ns(s) / s.tick_ns).max(1);
+                n.lead_ticks = n.let_ticks.unwrap_or(spacing);
+            }
+        }
     }
 
     /// The graph the lockstep executor flies: without the nodes that serve
@@ -239,5 +255,65 @@ fn schedule_error(c: &Check, g: &Graph, e: ScheduleError) -> ScenarioError {
             c.bad(&format!("timing.phase_us.{name}"), e.to_string())
         }
         ScheduleError::Duplicate(_) | ScheduleError::Unknown(_) => c.bad("graph", e.to_string()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Under LET every node leads by its loop's spacing in whole ticks (a
+    /// node that leads of itself keeps its own lead), is due at its next
+    /// release and is staged; a declared LET is kept; the graph is valid.
+    #[test]
+    fn under_let_every_node_leads_by_its_let() {
+        let sets = ["timing.semantics=let".to_string()];
+        let s = Scenario::load("paper-sim").unwrap();
+        let l = s.clone().with_sets(&sets).unwrap();
+        let (sync, g) = (graph_of(&s), graph_of(&l));
+        assert_eq!(sync.nodes.len(), g.nodes.len());
+        for (a, b) in sync.nodes.iter().zip(&g.nodes) {
+            assert!(!a.under_let, "{}", a.name);
+            assert!(b.under_let && b.due_at_next_release, "{}", b.name);
+            let spacing = (b.period.ns(&l) / l.tick_ns).max(1);
+            let want = if a.lead_ticks > 0 {
+                a.lead_ticks
+            } else {
+                spacing
+            };
+            assert_eq!(b.lead_ticks, want, "{}", b.name);
+        }
+        let lead = |g: &Graph, n: &str| g.nodes.iter().find(|d| d.name == n).unwrap().lead_ticks;
+        // 50 ms loops on the 10 ms tick
+        assert_eq!((lead(&g, "outer"), lead(&g, "detector")), (5, 5));
+        assert_eq!((lead(&g, "plant"), lead(&g, "inner")), (1, 1));
+        g.validate(&l, "test").unwrap();
+        let mut declared = flight_graph();
+        let at = declared
+            .nodes
+            .iter()
+            .position(|n| n.name == "outer")
+            .unwrap();
+        declared.nodes[at] = declared.nodes[at].clone().with_let_ticks(2);
+        assert_eq!(lead(&declared.for_scenario(&l), "outer"), 2);
+    }
+
+    /// `semantics` takes its two names and refuses others, naming the field.
+    #[test]
+    fn semantics_is_checked_by_name() {
+        let s = Scenario::load("paper-sim").unwrap();
+        let e = s
+            .with_sets(&["timing.semantics=logical".to_string()])
+            .unwrap_err();
+        let msg = format!("{e}");
+        assert!(msg.contains("timing.semantics"), "{msg}");
+        let text = crate::scenario::builtin_text("paper-sim").unwrap().to_string()
+            + "\n[[faults]]\nkind = \"job_delay\"\ntarget = \"plant\"\nstart = 0.0\nend = 1.0\nmax_share = 1.5\n";
+        let e = Scenario::from_toml(&text, "bad.toml").unwrap_err();
+        let msg = format!("{e}");
+        assert!(
+            msg.contains("max_share") && msg.contains("bad.toml"),
+            "{msg}"
+        );
     }
 }

@@ -88,6 +88,15 @@ pub struct NodeDecl {
     /// vision node's `slam.latency_s`, set by [`Graph::for_scenario`]). At
     /// most the spacing of its loop's releases.
     pub lead_ticks: u64,
+    /// Its Logical Execution Time in whole ticks under `timing.semantics =
+    /// "let"`; None: the spacing of its loop's releases (one period,
+    /// rounded down to whole ticks). A node that leads of itself (the plant,
+    /// the tracker) keeps its own lead as its LET.
+    pub let_ticks: Option<u64>,
+    /// Under LET (set by `Graph::for_scenario`): its outputs wait in a
+    /// stage for their tick in lockstep, and a process sends them as soon
+    /// as they are made, stamped with their tick.
+    pub under_let: bool,
     /// It serves the outside (a ground station) and makes no sample of
     /// the flight: only the processes run it, never the lockstep.
     pub outside: bool,
@@ -104,6 +113,12 @@ impl NodeDecl {
     /// Marks the node as the outside's (see [`NodeDecl::outside`]).
     pub fn for_outside(mut self) -> Self {
         self.outside = true;
+        self
+    }
+
+    /// Declares its LET in whole ticks (see [`NodeDecl::let_ticks`]).
+    pub fn with_let_ticks(mut self, ticks: u64) -> Self {
+        self.let_ticks = Some(ticks);
         self
     }
 
@@ -456,9 +471,11 @@ impl Graph {
                     if p == c {
                         continue;
                     }
-                    if self.nodes[p].kind.lead() == 0 {
+                    // a staged output (LET) is of a later tick: no order
+                    let pn = &self.nodes[p];
+                    if pn.lead_ticks == 0 {
                         before[c].push(p);
-                    } else {
+                    } else if !pn.under_let {
                         before[p].push(c);
                     }
                 }
@@ -580,7 +597,7 @@ impl Graph {
         for e in self.edges() {
             let (p, c) = (&self.nodes[e.producer], &self.nodes[e.consumer]);
             // a leading consumer publishes first and then waits for its input
-            if c.kind.lead() > 0 {
+            if c.lead_ticks > 0 {
                 continue;
             }
             let (pp, cp) = (self.phase_ns(s, p), self.phase_ns(s, c));
@@ -604,7 +621,7 @@ impl Graph {
     /// A leading node publishes 1 to its releases' spacing in ticks later.
     fn check_leads(&self, s: &Scenario, bad: Bad<'_>) -> Result<(), ScenarioError> {
         if let Ok(sched) = self.try_schedule(s) {
-            for n in self.nodes.iter().filter(|n| n.kind.lead() > 0) {
+            for n in self.nodes.iter().filter(|n| n.lead_ticks > 0) {
                 let Ok(id) = sched.id(n.name) else { continue };
                 // the closest two releases: at most one output may be pending
                 let p = sched.spec(id).period_ns;
@@ -638,7 +655,7 @@ impl Graph {
         let order = self.lockstep_order(&[]);
         let pos = |i: usize| order.iter().position(|&o| o == i).unwrap_or(0);
         for e in self.edges() {
-            let lead = self.nodes[e.producer].kind.lead() > 0;
+            let lead = self.nodes[e.producer].lead_ticks > 0;
             if !lead && pos(e.producer) > pos(e.consumer) {
                 return Err(bad(
                 "graph",

@@ -28,6 +28,8 @@ impl NodeDecl {
             vehicle: false,
             due_at_next_release: N::LEAD > 0,
             lead_ticks: N::LEAD,
+            let_ticks: None,
+            under_let: false,
             outside: false,
             kind: Arc::new(KindOf::<N>(PhantomData)),
         }

@@ -21,7 +21,7 @@ pub use active::DrawState;
 pub use cpu::CpuFault;
 pub use effect::{FaultEffect, FaultEffects};
 pub use model::{FaultInput, FaultModel, Injected, MAX_INJECTED};
-pub use process::ProcessFault;
+pub use process::{job_delay_ns, ProcessFault};
 pub use sensor::{GarbageValues, SensorFault};
 pub use spec::{validate_faults, Fault, FaultSpec, MAX_FAULTS, MAX_LIST};
 pub use target::Target;

@@ -17,10 +17,18 @@ pub enum ProcessFault {
     Exit { at: f64, code: i32 },
     /// The target service's nodes stop stepping at `at`, alive.
     Hang { at: f64 },
+    /// Each job of the target service's nodes on the window waits a
+    /// seeded share in [0, `max_share`) of its loop's period after its
+    /// step, before its send: a slow job, done by the service itself.
+    JobDelay {
+        start: f64,
+        end: f64,
+        max_share: f64,
+    },
 }
 
 /// The names a scenario may write for a process fault.
-pub const KINDS: &[&str] = &["kill", "stall", "exit", "hang"];
+pub const KINDS: &[&str] = &["kill", "stall", "exit", "hang", "job_delay"];
 
 impl ProcessFault {
     pub fn kind(&self) -> &'static str {
@@ -29,6 +37,7 @@ impl ProcessFault {
             ProcessFault::Stall { .. } => "stall",
             ProcessFault::Exit { .. } => "exit",
             ProcessFault::Hang { .. } => "hang",
+            ProcessFault::JobDelay { .. } => "job_delay",
         }
     }
 
@@ -38,13 +47,29 @@ impl ProcessFault {
             ProcessFault::Kill { at }
             | ProcessFault::Exit { at, .. }
             | ProcessFault::Hang { at } => [*at, *at],
-            ProcessFault::Stall { start, end } => [*start, *end],
+            ProcessFault::Stall { start, end } | ProcessFault::JobDelay { start, end, .. } => {
+                [*start, *end]
+            }
         }
     }
 
     pub fn validate(&self, c: &Check) -> Result<(), ScenarioError> {
         match self {
             ProcessFault::Stall { start, end } => c.window(*start, *end),
+            ProcessFault::JobDelay {
+                start,
+                end,
+                max_share,
+            } => {
+                c.window(*start, *end)?;
+                if !(*max_share > 0.0 && *max_share <= 1.0) {
+                    return Err(c.bad(
+                        "max_share",
+                        format!("must be a share of the period in (0, 1], got {max_share}"),
+                    ));
+                }
+                Ok(())
+            }
             ProcessFault::Kill { at } | ProcessFault::Hang { at } => c.finite_nonneg("at", *at),
             ProcessFault::Exit { at, code } => {
                 c.finite_nonneg("at", *at)?;
@@ -55,4 +80,15 @@ impl ProcessFault {
             }
         }
     }
+}
+
+/// The seeded wait of job `tick` of node `node` under a `job_delay` of
+/// `max_share` on a loop of `period_ns` [ns]: the same in every run of the
+/// flight's seed.
+pub fn job_delay_ns(seed: u64, node: &str, tick: u64, max_share: f64, period_ns: u64) -> u64 {
+    let key = node.bytes().fold(0xcbf2_9ce4_8422_2325_u64, |h, b| {
+        (h ^ b as u64).wrapping_mul(0x100_0000_01b3)
+    });
+    let u = crate::rng::draw(seed, key, tick, 0);
+    (u * max_share * period_ns as f64) as u64
 }

@@ -133,6 +133,16 @@ impl Node for InnerNode {
         self.used_flagged as u64
     }
 
+    /// Tick 0's command under LET, before any step: the hover it starts
+    /// from, held alike.
+    fn initial(&self, (u,): (&mut ThrustCommand,)) {
+        u.u_z = self.u_mean;
+        u.u_v = 0.0;
+        u.v_ref = 0.0;
+        u.degraded = 0;
+        u.u_hold = self.u_mean;
+    }
+
     fn step(
         &mut self,
         ctx: &TickCtx<'_>,

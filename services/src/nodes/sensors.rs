@@ -105,6 +105,26 @@ impl Node for SensorsNode {
         )
     }
 
+    /// Tick 0's readings under LET, before any step: the start's height
+    /// as the range and the shared sample, at rest.
+    fn initial(&self, (alt, imu): (&mut AltimeterSample, &mut ImuSample)) {
+        let st = self.sensors.state();
+        let y = st.last_range;
+        alt.y_range = y;
+        alt.shared = [y, 0.0, st.last_y_i];
+        alt.shared_tick = 0;
+        alt.delta = 0.0;
+        alt.range_valid = 1;
+        alt.fault_active = 0;
+        alt.flags = if y.is_finite() {
+            0
+        } else {
+            SENSOR_RANGE_NONFINITE | SENSOR_SHARED_NONFINITE
+        };
+        imu.y_i = st.last_y_i;
+        imu.flags = 0;
+    }
+
     fn step(
         &mut self,
         ctx: &TickCtx<'_>,

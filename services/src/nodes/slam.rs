@@ -65,16 +65,24 @@ impl Node for SlamNode {
         )
     }
 
+    /// Tick 0's pose under LET, before any frame: the start's, z0 and tracking.
+    fn initial(&self, (p,): (&mut VisionPose,)) {
+        write_pose(p, &self.slam.pose);
+    }
+
     fn step(&mut self, ctx: &TickCtx<'_>, (x,): (&PlantTruth,), (p,): (&mut VisionPose,)) {
         self.next_tick = ctx.tick + 1;
         let inp = vision_input(&mut self.faults, ctx.tick, x);
         self.slam.step(inp);
-        let pose: &Pose = &self.slam.pose;
-        p.y_v = pose.y_v;
-        p.capture_tick = pose.capture_tick;
-        p.frame = pose.frame;
-        p.tracking = pose.tracking as u8;
+        write_pose(p, &self.slam.pose);
     }
+}
+
+fn write_pose(p: &mut VisionPose, pose: &Pose) {
+    p.y_v = pose.y_v;
+    p.capture_tick = pose.capture_tick;
+    p.frame = pose.frame;
+    p.tracking = pose.tracking as u8;
 }
 
 #[repr(C)]

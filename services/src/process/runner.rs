@@ -205,6 +205,53 @@ fn record_restart(h: &Host, (node, resume, state): (&str, u64, Vec<u8>), first: 
 }
 
 /// Which loops are due at release `k`; releases a loop passed over are not.
+/// A `job_delay` fault on this node's service: its windows in ticks, and
+/// the loop's period that its shares are of.
+struct JobDelay {
+    windows: Vec<(u64, u64, f64)>,
+    period_ns: u64,
+    seed: u64,
+    node: &'static str,
+    time_scale: u64,
+}
+
+impl JobDelay {
+    fn of(h: &Host, decl: &NodeDecl) -> Self {
+        use crate::faults::{FaultSpec, ProcessFault, Target};
+        let s = &h.scenario;
+        let tick = |t: f64| (t * 1e9 / s.tick_ns as f64).round() as u64;
+        let windows = s
+            .faults
+            .iter()
+            .filter(|f| f.target == Target::Service(h.service.to_string()))
+            .filter_map(|f| match f.spec {
+                FaultSpec::Process(ProcessFault::JobDelay {
+                    start,
+                    end,
+                    max_share,
+                }) => Some((tick(start), tick(end), max_share)),
+                _ => None,
+            })
+            .collect();
+        Self {
+            windows,
+            period_ns: decl.period.ns(s),
+            seed: h.seed,
+            node: decl.name,
+            time_scale: h.time_scale.max(1),
+        }
+    }
+
+    /// Waits job `k`'s seeded time, if a window holds it.
+    fn wait(&self, k: u64) {
+        let Some(&(_, _, share)) = self.windows.iter().find(|w| (w.0..=w.1).contains(&k)) else {
+            return;
+        };
+        let ns = crate::faults::job_delay_ns(self.seed, self.node, k, share, self.period_ns);
+        std::thread::sleep(std::time::Duration::from_nanos(ns / self.time_scale));
+    }
+}
+
 fn mark_due(due: &mut [bool], cursors: &mut [Releases], k: u64) {
     for (d, c) in due.iter_mut().zip(cursors.iter_mut()) {
         while c.next_tick() < k {
@@ -233,14 +280,18 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<(), ProcessError> 
     let mut restarted = h
         .restore_of(decl.name)
         .map(|r| (decl.name, r.resume_tick, r.state.clone()));
+    let fresh_start = restarted.is_none();
     let mut outside = super::outside::Outside::open(&node, &t, decl.name)?;
     // a leading node's outputs of its step at release k are the samples of
     // tick k + lead: sent when its next release comes if that is the tick
     // (the plant), else as soon as they are made (the tracker, whose next
-    // consumers wake at its next release); the first from `initial`, which
-    // writes them from the node's state, restored or new
+    // consumers wake at its next release; every node under LET); the first
+    // from `initial`, which writes them from the node's state, restored or
+    // new (under LET only at a fresh start: a restarted node's dead self
+    // sent its last before it died)
     let lead = decl.lead_ticks;
     let mut pending = None;
+    let delay = JobDelay::of(h, decl);
     let own = h.schedule.id(decl.name)?.0;
     let progress = Progress::new(&t, decl.name)?;
     h.apply_rt(decl.name)?;
@@ -264,7 +315,7 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<(), ProcessError> 
         if let Some(e) = restarted.take() {
             record_restart(h, e, k);
         }
-        if N::LEAD > 0 && std::mem::take(&mut first) {
+        if lead > 0 && std::mem::take(&mut first) && (!decl.under_let || fresh_start) {
             let mut l = N::Out::loan(&mut outs)?;
             node.initial(N::Out::loan_muts(&mut l));
             pending = Some((k, l));
@@ -275,7 +326,7 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<(), ProcessError> 
             // sent tick k, has not stepped release k: it resumes there
             state.publish(&node, k)?;
         }
-        if N::LEAD > 0 && k + lead > h.last_tick {
+        if lead > 0 && k + lead > h.last_tick {
             // its step would only make samples past the flight
             return Ok(());
         }
@@ -303,14 +354,15 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<(), ProcessError> 
         let mut loans = N::Out::loan(&mut outs)?;
         node.step(&ctx, N::In::in_refs(&ins), N::Out::loan_muts(&mut loans));
         N::In::stepped(&mut ins, node.used_flagged())?;
-        if N::LEAD == 0 {
+        delay.wait(k);
+        if lead == 0 {
             N::Out::send(&mut outs, loans, k)?;
             state.publish(&node, k + 1)?;
         } else {
             // the own loop's cursor, past release k: its next release
             let next = cursors[own].next_tick();
             let at = k + lead;
-            if at == next {
+            if at == next && !decl.under_let {
                 pending = Some((at, loans));
             } else {
                 N::Out::send(&mut outs, loans, at)?;
@@ -325,7 +377,7 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<(), ProcessError> 
     outside.report();
     N::In::record_in(&ins, h, decl.name)?;
     // the vehicle's round trip is the chain's end to end: truth(k) → thrust(k)
-    if N::LEAD > 0 && decl.vehicle {
+    if lead > 0 && decl.vehicle {
         h.record_end_to_end(&round_trip)?;
     }
     result

@@ -62,6 +62,28 @@ pub enum Trigger {
     Event,
 }
 
+/// When a node's outputs are the flight's samples.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Semantics {
+    /// A step's outputs are the samples of its own release's tick (the
+    /// plant's of the next): the paper's model, a chain within one tick.
+    #[default]
+    Synchronous,
+    /// Logical Execution Time: a step at release k reads the samples of
+    /// tick k, and its outputs are the samples of tick k + its LET (by
+    /// default the spacing of its loop's releases in whole ticks,
+    /// [`crate::graph::NodeDecl::let_ticks`]). Values are a function of the
+    /// schedule: under `hold` they equal `wait`'s while no job overruns.
+    Let,
+}
+
+impl Semantics {
+    fn is_synchronous(&self) -> bool {
+        *self == Semantics::Synchronous
+    }
+}
+
 fn is_zero(x: &u64) -> bool {
     *x == 0
 }
@@ -80,6 +102,9 @@ pub struct TimingConfig {
     /// `time` (default) or `event`: see [`Trigger`].
     #[serde(default, skip_serializing_if = "Trigger::is_time")]
     pub trigger: Trigger,
+    /// `synchronous` (default) or `let`: see [`Semantics`].
+    #[serde(default, skip_serializing_if = "Semantics::is_synchronous")]
+    pub semantics: Semantics,
     /// The longest window [µs] in which a loop of the 100 Hz chain polls for
     /// an input from another CPU instead of sleeping on its event (0: never;
     /// at most half the tick); its polling takes at most 2 % of a CPU
@@ -137,6 +162,7 @@ impl Default for TimingConfig {
         Self {
             on_timeout: OnTimeout::Wait,
             trigger: Trigger::Time,
+            semantics: Semantics::Synchronous,
             spin_us: 0,
             give_up_ms: 2000,
             startup_ms: 1000,

@@ -8,6 +8,7 @@ use serde::Deserialize;
 const OPTIONAL_FIELDS: &[&str] = &[
     "timing.cpu",
     "timing.trigger",
+    "timing.semantics",
     "timing.spin_us",
     "sensors.max_range",
 ];

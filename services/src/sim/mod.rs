@@ -197,7 +197,10 @@ impl Flight {
                 let id = schedule.id(n.name).expect("a loop per node");
                 // a leading node whose outputs are of its next tick (the
                 // plant) writes the bus directly: the same as staging them
-                let direct = schedule.spec(id).period_ns == schedule.base_ns() && n.lead_ticks == 1;
+                // (under LET none: no order within a tick is kept for it)
+                let direct = schedule.spec(id).period_ns == schedule.base_ns()
+                    && n.lead_ticks == 1
+                    && !n.under_let;
                 n.kind.lockstep(BatchOf {
                     s,
                     flights: &flights,

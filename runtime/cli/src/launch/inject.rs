@@ -99,6 +99,8 @@ impl Injector {
                     }
                     ProcessFault::Exit { at: t, code } => at(t, What::Exit(svc(), code)),
                     ProcessFault::Hang { at: t } => at(t, What::Hang(svc())),
+                    // the service slows its own jobs (`process::runner`)
+                    ProcessFault::JobDelay { .. } => {}
                 },
                 (
                     Target::Cpu,
@@ -467,6 +469,7 @@ mod tests {
                 FaultSpec::Process(ProcessFault::Exit { at, code }) => {
                     vec![(*at, format!("Exit({svc:?}, {code})"))]
                 }
+                FaultSpec::Process(ProcessFault::JobDelay { .. }) => vec![],
                 FaultSpec::Process(ProcessFault::Stall { start, end }) => vec![
                     (*start, format!("Stop({svc:?})")),
                     (*end, format!("Cont({svc:?})")),
