@@ -305,8 +305,7 @@ impl OuterLaw {
         let c = &self.cfg;
         let e = c.z_ref - inp.y_v;
         let dt = match self.last_tick {
-            // in u64 when it fits: the same integer, so the same f64, without
-            // the u128 conversion's library call
+            // a u64 product when it fits: the same f64, without u128's library call
             Some(t) => match (inp.tick - t).checked_mul(self.tick_ns) {
                 Some(ns) => ns as f64 / 1e9,
                 None => ((inp.tick - t) as u128 * self.tick_ns as u128) as f64 / 1e9,
