@@ -5,7 +5,7 @@ standard library alone."""
 import struct
 import sys
 
-KINDS = {1: "held", 2: "restart", 3: "ingress", 4: "fault", 255: "end"}
+KINDS = {1: "held", 2: "restart", 3: "ingress", 4: "fault", 5: "let_overrun", 255: "end"}
 
 
 def read(path):
@@ -49,6 +49,9 @@ def fields(kind, p):
         what, i = s(i)
         (tick,) = struct.unpack_from("<Q", p, i)
         return {"node": node, "kind": what, "tick": tick}
+    if kind == 5:
+        tick, by_ns = struct.unpack_from("<QQ", p, i)
+        return {"node": node, "tick": tick, "by_ns": by_ns}
     return {"payload": p}
 
 

@@ -2125,6 +2125,55 @@ fn under_let_and_hold_jobs_slowed_by_half_their_let_fly_the_lockstep_trace() {
     assert_same_trace(&cwd, "ftc2", "hold, jobs delayed");
 }
 
+/// A job longer than its LET is an overrun, and its producer decides it:
+/// the detector's jobs wait up to two periods (its LET is one), under
+/// `hold`. Each overrun's outputs are not sent, its consumers hold after
+/// the LET's end and a margin, the record names the overrun with how late,
+/// and `runtime replay` flies the flight again, overruns included: identical.
+#[test]
+fn under_let_an_overrun_is_the_producers_and_its_flight_replays_identical() {
+    let _g = serial();
+    let cwd = tmp("let-overrun");
+    let text = hoverguard_services::scenario::builtin_text("paper-sim").unwrap();
+    let slow = "\n[[faults]]\nkind = \"job_delay\"\ntarget = \"fault_detection\"\nstart = 0.0\nend = 10.0\nmax_share = 2.0\n";
+    let scenario = cwd.join("overrun.toml");
+    std::fs::write(&scenario, format!("{text}\n{slow}")).unwrap();
+    let args = [
+        "--scenario",
+        scenario.to_str().unwrap(),
+        "--controller",
+        "ftc1",
+        "--duration",
+        "3",
+        "--set",
+        "timing.semantics=let",
+        "--set",
+        "timing.on_timeout=hold",
+        "--out",
+        "run",
+        "--json",
+    ];
+    json_summary(finish(spawn_launch(&args, &cwd)));
+    let out = Command::new(runtime_bin())
+        .args(["replay", "run", "--json"])
+        .current_dir(&cwd)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let n = |k: &str| r[k].as_u64().unwrap();
+    // a job that waits past its LET delays the loop's next ones too, so
+    // most of its 60 overrun; each a hold of its consumer (the outer law)
+    // but one past the flight's end
+    assert!(n("let_overruns") >= 5, "{r}");
+    assert!(n("holds") + 1 >= n("let_overruns"), "{r}");
+    assert_eq!(r["identical"], true, "{r}");
+}
+
 /// The launch's `run/trace.csv` in `cwd` is the lockstep run's, line for line.
 fn assert_same_trace(cwd: &Path, law: &str, what: &str) {
     let a = std::fs::read_to_string(cwd.join("run/trace.csv")).unwrap();

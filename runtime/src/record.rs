@@ -96,6 +96,9 @@ pub enum Entry {
         kind: String,
         tick: u64,
     },
+    /// Under LET, `node`'s job of release `tick` ended `by_ns` past its
+    /// LET's end: its outputs were not sent (its consumers held).
+    LetOverrun { node: String, tick: u64, by_ns: u64 },
     /// The incarnation's end: entries before it, entries lost, their hash.
     End { entries: u64, lost: u64, hash: u64 },
 }
@@ -104,6 +107,7 @@ const HELD: u8 = 1;
 const RESTART: u8 = 2;
 const INGRESS: u8 = 3;
 const FAULT: u8 = 4;
+const LET_OVERRUN: u8 = 5;
 const END: u8 = 255;
 
 impl Entry {
@@ -131,6 +135,11 @@ impl Entry {
                 INGRESS
             }
             Entry::Fault { node, kind, tick } => return fault_bytes(node, kind, *tick),
+            Entry::LetOverrun { node, tick, by_ns } => {
+                put_str(&mut p, node);
+                put_u64s(&mut p, &[*tick, *by_ns]);
+                LET_OVERRUN
+            }
             Entry::End {
                 entries,
                 lost,
@@ -467,6 +476,11 @@ fn decode(kind: u8, payload: &[u8], path: &Path) -> Result<Entry, RecordError> {
             kind: p.str("a fault's kind")?,
             tick: p.u64("a fault's tick")?,
         },
+        LET_OVERRUN => Entry::LetOverrun {
+            node: p.str("an overrun's node")?,
+            tick: p.u64("an overrun's release")?,
+            by_ns: p.u64("an overrun's lateness")?,
+        },
         _ => {
             return Err(RecordError::Truncated {
                 path: path.to_path_buf(),
@@ -567,6 +581,11 @@ mod tests {
                 kind: "exit".into(),
                 tick: 201,
             },
+            Entry::LetOverrun {
+                node: "detector".into(),
+                tick: 305,
+                by_ns: 1_234_567,
+            },
         ]
     }
 
@@ -583,6 +602,7 @@ mod tests {
             rec.put(e);
         }
         rec.fault("sensors", "exit", 201);
+        rec.put(&entries()[5]);
         drop(rec);
         w.finish().unwrap();
         let r = Record::read(&path).unwrap();
@@ -606,7 +626,7 @@ mod tests {
             .len();
         std::fs::write(&cut, &b[..whole]).unwrap();
         let r = Record::read(&cut).unwrap();
-        assert_eq!((r.entries.len(), r.end), (5, None));
+        assert_eq!((r.entries.len(), r.end), (6, None));
         // an entry changed under its end's hash
         let mut bad = b.clone();
         bad[whole - 1] ^= 1;

@@ -308,7 +308,7 @@ mod tests {
         let msg = format!("{e}");
         assert!(msg.contains("timing.semantics"), "{msg}");
         let text = crate::scenario::builtin_text("paper-sim").unwrap().to_string()
-            + "\n[[faults]]\nkind = \"job_delay\"\ntarget = \"plant\"\nstart = 0.0\nend = 1.0\nmax_share = 1.5\n";
+            + "\n[[faults]]\nkind = \"job_delay\"\ntarget = \"plant\"\nstart = 0.0\nend = 1.0\nmax_share = 2.5\n";
         let e = Scenario::from_toml(&text, "bad.toml").unwrap_err();
         let msg = format!("{e}");
         assert!(

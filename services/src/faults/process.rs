@@ -62,10 +62,10 @@ impl ProcessFault {
                 max_share,
             } => {
                 c.window(*start, *end)?;
-                if !(*max_share > 0.0 && *max_share <= 1.0) {
+                if !(*max_share > 0.0 && *max_share <= 2.0) {
                     return Err(c.bad(
                         "max_share",
-                        format!("must be a share of the period in (0, 1], got {max_share}"),
+                        format!("must be a share of the period in (0, 2], got {max_share}"),
                     ));
                 }
                 Ok(())

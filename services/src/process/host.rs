@@ -213,6 +213,17 @@ pub struct ServiceTiming {
 
 impl Host {
     /// The late-sample policy for a release.
+    /// Under LET, the end of the LET in which a producer on loop `id` that
+    /// leads by `lead` makes its sample of `tick` (at its release `tick` −
+    /// `lead`): the instant of `tick` at its phase. Else never.
+    pub fn let_end_ns(&self, id: hoverguard_runtime::LoopId, lead: u64, tick: u64) -> u64 {
+        if lead == 0 || self.scenario.timing.semantics != crate::scenario::Semantics::Let {
+            return u64::MAX;
+        }
+        let at = self.schedule.wake_ns(id, tick) / self.time_scale.max(1);
+        self.epoch_ns.saturating_add(at)
+    }
+
     pub fn policy(&self, r: &Release) -> LatePolicy {
         match self.scenario.timing.on_timeout {
             OnTimeout::Hold => LatePolicy::Hold,

@@ -199,10 +199,18 @@ impl<T: Sample> InPort<T> {
         // under `hold` a wait ends a tenth of a tick before the deadline, so
         // that the release still makes it with the held value
         let by = match policy {
-            LatePolicy::Hold => r
-                .deadline_ns
-                .saturating_sub(h.schedule.base_ns() / 10)
-                .max(r.woke_ns),
+            // under LET no later than the producer's LET's end and a margin
+            // of a tenth of a tick: a sample not made by then is absent
+            // (its producer sends none), and waiting past it would carry
+            // the overrun on
+            LatePolicy::Hold => {
+                let tenth = h.schedule.base_ns() / 10;
+                let let_by = h.let_end_ns(self.producer, self.lead, want);
+                r.deadline_ns
+                    .saturating_sub(tenth)
+                    .min(let_by.saturating_add(tenth))
+                    .max(r.woke_ns)
+            }
             LatePolicy::Wait { .. } => r.deadline_ns,
         };
         let publish_ns = match &mut self.src {

@@ -252,6 +252,33 @@ impl JobDelay {
     }
 }
 
+/// Under LET, whether the job of release `k` ended past its LET's end (the
+/// instant of tick k + LET at its phase) and so sends nothing, under
+/// `hold`: its consumers hold, as for a lost sample. The producer's clock
+/// decides, and the record says so with how late; under `wait` it sends.
+fn let_overrun(
+    h: &Host,
+    decl: &NodeDecl,
+    r: &hoverguard_runtime::periodic::Release,
+    k: u64,
+) -> bool {
+    let now = monotonic_ns();
+    // its LET's end: the instant of tick k + lead at its phase
+    let id = h.schedule.id(decl.name).unwrap_or(LoopId(0));
+    let end = h.let_end_ns(id, decl.lead_ticks, k + decl.lead_ticks);
+    if !decl.under_let || now <= end {
+        return false;
+    }
+    if let Some(rec) = &h.record {
+        rec.put(&Entry::LetOverrun {
+            node: decl.name.to_string(),
+            tick: k,
+            by_ns: now - end,
+        });
+    }
+    matches!(h.policy(r), hoverguard_runtime::transport::LatePolicy::Hold)
+}
+
 fn mark_due(due: &mut [bool], cursors: &mut [Releases], k: u64) {
     for (d, c) in due.iter_mut().zip(cursors.iter_mut()) {
         while c.next_tick() < k {
@@ -282,13 +309,11 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<(), ProcessError> 
         .map(|r| (decl.name, r.resume_tick, r.state.clone()));
     let fresh_start = restarted.is_none();
     let mut outside = super::outside::Outside::open(&node, &t, decl.name)?;
-    // a leading node's outputs of its step at release k are the samples of
-    // tick k + lead: sent when its next release comes if that is the tick
-    // (the plant), else as soon as they are made (the tracker, whose next
-    // consumers wake at its next release; every node under LET); the first
-    // from `initial`, which writes them from the node's state, restored or
-    // new (under LET only at a fresh start: a restarted node's dead self
-    // sent its last before it died)
+    // a leading node's outputs of release k are the samples of tick k + lead:
+    // sent at its next release if that is the tick (the plant), else when
+    // made (the tracker; every node under LET, unless past its LET's end
+    // under `hold`); the first from `initial`, of its state (under LET only
+    // at a fresh start: a restarted node's dead self sent its last)
     let lead = decl.lead_ticks;
     let mut pending = None;
     let delay = JobDelay::of(h, decl);
@@ -364,6 +389,8 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<(), ProcessError> 
             let at = k + lead;
             if at == next && !decl.under_let {
                 pending = Some((at, loans));
+            } else if let_overrun(h, decl, r, k) {
+                state.publish(&node, next)?;
             } else {
                 N::Out::send(&mut outs, loans, at)?;
                 state.publish(&node, next)?;

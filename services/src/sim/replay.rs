@@ -58,6 +58,8 @@ pub struct Replay {
     ingress: HashMap<usize, BTreeMap<u64, Vec<Vec<u8>>>>,
     /// The lockstep's samples by stream and tick, as their producers made them.
     samples: HashMap<&'static str, BTreeMap<u64, Vec<u8>>>,
+    /// LET overruns the record names (their outputs were never sent).
+    pub overruns: usize,
     /// Restarts whose snapshot is not the lockstep's state at its resume tick.
     pub mismatched: Vec<Mismatch>,
     /// A counterfactual (another law or gains): a restart restores the
@@ -144,6 +146,8 @@ impl Replay {
                         let at = r.ingress.entry(i).or_default().entry(*tick);
                         at.or_default().push(bytes.clone());
                     }
+                    // its consumers' holds, recorded apart, carry its effect
+                    Entry::LetOverrun { .. } => r.overruns += 1,
                     Entry::Fault { .. } | Entry::End { .. } => {}
                 }
             }
