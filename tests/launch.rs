@@ -2091,7 +2091,6 @@ fn under_let_the_default_launch_flies_the_lockstep_trace_under_wait_and_hold() {
 fn under_let_and_hold_jobs_slowed_by_half_their_let_fly_the_lockstep_trace() {
     let _g = serial();
     let cwd = tmp("let-delay");
-    let text = hoverguard_services::scenario::builtin_text("paper-sim").unwrap();
     let mut faults = String::new();
     for svc in [
         "plant",
@@ -2104,24 +2103,7 @@ fn under_let_and_hold_jobs_slowed_by_half_their_let_fly_the_lockstep_trace() {
             "\n[[faults]]\nkind = \"job_delay\"\ntarget = \"{svc}\"\nstart = 0.0\nend = 10.0\nmax_share = 0.5\n"
         );
     }
-    let scenario = cwd.join("delay.toml");
-    std::fs::write(&scenario, format!("{text}\n{faults}")).unwrap();
-    let args = [
-        "--scenario",
-        scenario.to_str().unwrap(),
-        "--controller",
-        "ftc2",
-        "--duration",
-        "3",
-        "--set",
-        "timing.semantics=let",
-        "--set",
-        "timing.on_timeout=hold",
-        "--out",
-        "run",
-        "--json",
-    ];
-    json_summary(finish(spawn_launch(&args, &cwd)));
+    fly_paper_sim_under_let_and_hold(&cwd, &faults, "ftc2");
     assert_same_trace(&cwd, "ftc2", "hold, jobs delayed");
 }
 
@@ -2134,26 +2116,8 @@ fn under_let_and_hold_jobs_slowed_by_half_their_let_fly_the_lockstep_trace() {
 fn under_let_an_overrun_is_the_producers_and_its_flight_replays_identical() {
     let _g = serial();
     let cwd = tmp("let-overrun");
-    let text = hoverguard_services::scenario::builtin_text("paper-sim").unwrap();
     let slow = "\n[[faults]]\nkind = \"job_delay\"\ntarget = \"fault_detection\"\nstart = 0.0\nend = 10.0\nmax_share = 2.0\n";
-    let scenario = cwd.join("overrun.toml");
-    std::fs::write(&scenario, format!("{text}\n{slow}")).unwrap();
-    let args = [
-        "--scenario",
-        scenario.to_str().unwrap(),
-        "--controller",
-        "ftc1",
-        "--duration",
-        "3",
-        "--set",
-        "timing.semantics=let",
-        "--set",
-        "timing.on_timeout=hold",
-        "--out",
-        "run",
-        "--json",
-    ];
-    json_summary(finish(spawn_launch(&args, &cwd)));
+    fly_paper_sim_under_let_and_hold(&cwd, slow, "ftc1");
     let out = Command::new(runtime_bin())
         .args(["replay", "run", "--json"])
         .current_dir(&cwd)
@@ -2172,6 +2136,30 @@ fn under_let_an_overrun_is_the_producers_and_its_flight_replays_identical() {
     assert!(n("let_overruns") >= 5, "{r}");
     assert!(n("holds") + 1 >= n("let_overruns"), "{r}");
     assert_eq!(r["identical"], true, "{r}");
+}
+
+/// Flies paper-sim with `faults` appended, 3 s under LET and `hold`, into
+/// `cwd/run`.
+fn fly_paper_sim_under_let_and_hold(cwd: &Path, faults: &str, law: &str) {
+    let text = hoverguard_services::scenario::builtin_text("paper-sim").unwrap();
+    let scenario = cwd.join("faulty.toml");
+    std::fs::write(&scenario, format!("{text}\n{faults}")).unwrap();
+    let args = [
+        "--scenario",
+        scenario.to_str().unwrap(),
+        "--controller",
+        law,
+        "--duration",
+        "3",
+        "--set",
+        "timing.semantics=let",
+        "--set",
+        "timing.on_timeout=hold",
+        "--out",
+        "run",
+        "--json",
+    ];
+    json_summary(finish(spawn_launch(&args, cwd)));
 }
 
 /// The launch's `run/trace.csv` in `cwd` is the lockstep run's, line for line.
