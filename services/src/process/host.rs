@@ -212,7 +212,6 @@ pub struct ServiceTiming {
 }
 
 impl Host {
-    /// The late-sample policy for a release.
     /// Under LET, the end of the LET in which a producer on loop `id` that
     /// leads by `lead` makes its sample of `tick` (at its release `tick` −
     /// `lead`): the instant of `tick` at its phase. Else never.
@@ -224,6 +223,7 @@ impl Host {
         self.epoch_ns.saturating_add(at)
     }
 
+    /// The late-sample policy for a release.
     pub fn policy(&self, r: &Release) -> LatePolicy {
         match self.scenario.timing.on_timeout {
             OnTimeout::Hold => LatePolicy::Hold,

@@ -204,7 +204,6 @@ fn record_restart(h: &Host, (node, resume, state): (&str, u64, Vec<u8>), first: 
     }
 }
 
-/// Which loops are due at release `k`; releases a loop passed over are not.
 /// A `job_delay` fault on this node's service: its windows in ticks, and
 /// the loop's period that its shares are of.
 struct JobDelay {
@@ -258,15 +257,16 @@ impl JobDelay {
 /// decides, and the record says so with how late; under `wait` it sends.
 fn let_overrun(
     h: &Host,
-    decl: &NodeDecl,
+    (decl, own): (&NodeDecl, LoopId),
     r: &hoverguard_runtime::periodic::Release,
     k: u64,
 ) -> bool {
+    if !decl.under_let {
+        return false;
+    }
     let now = monotonic_ns();
-    // its LET's end: the instant of tick k + lead at its phase
-    let id = h.schedule.id(decl.name).unwrap_or(LoopId(0));
-    let end = h.let_end_ns(id, decl.lead_ticks, k + decl.lead_ticks);
-    if !decl.under_let || now <= end {
+    let end = h.let_end_ns(own, decl.lead_ticks, k + decl.lead_ticks);
+    if now <= end {
         return false;
     }
     if let Some(rec) = &h.record {
@@ -279,6 +279,7 @@ fn let_overrun(
     matches!(h.policy(r), hoverguard_runtime::transport::LatePolicy::Hold)
 }
 
+/// Which loops are due at release `k`; releases a loop passed over are not.
 fn mark_due(due: &mut [bool], cursors: &mut [Releases], k: u64) {
     for (d, c) in due.iter_mut().zip(cursors.iter_mut()) {
         while c.next_tick() < k {
@@ -389,7 +390,7 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<(), ProcessError> 
             let at = k + lead;
             if at == next && !decl.under_let {
                 pending = Some((at, loans));
-            } else if let_overrun(h, decl, r, k) {
+            } else if let_overrun(h, (decl, LoopId(own)), r, k) {
                 state.publish(&node, next)?;
             } else {
                 N::Out::send(&mut outs, loans, at)?;
