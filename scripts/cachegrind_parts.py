@@ -6,8 +6,9 @@ cachegrind (exact, whatever the host's noise): the table issue 35 works from.
 
 It runs `runtime sim --scenario S --controller all --seeds 0..N --json`
 under `valgrind --tool=cachegrind --cache-sim=no`, sums each function's
-own instructions (inlined code counts where it was inlined), and groups
-the functions by the part of the flight they belong to. A flight-tick is
+own instructions (inlined code counts where it was inlined, under its
+source file), and groups them by the part of the flight they belong to,
+matching each "file:function". A flight-tick is
 one tick of one flight: seeds × 3 laws × (duration / tick + 1).
 """
 
@@ -24,14 +25,15 @@ import tomllib
 HERE = os.path.dirname(os.path.abspath(__file__))
 REPO = os.path.join(HERE, "..")
 
-# (part, pattern on the function's name), first match wins
+# (part, pattern on "file:function"), first match wins
 PARTS = [
     ("plant kernel (soa_*)", r"plant::soa_"),
     ("plant batch plumbing (step_many, step_batch)", r"Plant::step_many|Node for hoverguard_services::plant::Plant>::step_batch"),
     ("SLAM capture queue (Slam::capture)", r"Slam::capture"),
     ("SLAM step", r"SlamNode"),
     ("sensors (SensorsNode::step)", r"SensorsNode"),
-    ("laws and detector (step_batch, lanes)", r"InnerNode|OuterNode|Detector|lanes::on_"),
+    # the laws' steps are inlined into the batch's loop: their code by its file
+    ("laws and detector (inner, outer, detector)", r"InnerNode|OuterNode|Detector|OuterLaw|InnerPi|/ftc_control\.rs:|/fault_detection\.rs:|/nodes/(inner|outer|detector)\.rs:"),
     ("recorder and scoring (Recorder::run)", r"sim::Recorder"),
     ("dispatch (NodeBatch::run)", r"NodeBatch"),
     ("Lockstep::run_inner", r"Lockstep::run_inner"),
@@ -65,7 +67,7 @@ def count(runtime, scenario, seeds):
         if what == "PROGRAM TOTALS":
             total = n
         elif ":" in what:
-            by_fn[what.split(":", 1)[1]] += n
+            by_fn[what] += n
     return total, by_fn
 
 

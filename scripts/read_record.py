@@ -5,7 +5,7 @@ standard library alone."""
 import struct
 import sys
 
-KINDS = {1: "held", 2: "restart", 3: "ingress", 4: "fault", 5: "let_overrun", 255: "end"}
+KINDS = {1: "held", 2: "restart", 3: "ingress", 4: "fault", 5: "let_overrun", 6: "skipped", 255: "end"}
 
 
 def read(path):
@@ -52,6 +52,9 @@ def fields(kind, p):
     if kind == 5:
         tick, by_ns = struct.unpack_from("<QQ", p, i)
         return {"node": node, "tick": tick, "by_ns": by_ns}
+    if kind == 6:
+        (release,) = struct.unpack_from("<Q", p, i)
+        return {"node": node, "release": release}
     return {"payload": p}
 
 

@@ -6,6 +6,12 @@ use std::path::PathBuf;
 use std::process::Command;
 mod common;
 
+/// Each bench pins its loops to the control CPU and some spin there under
+/// SCHED_FIFO: one at a time (a spinner's starved SCHED_OTHER tasks, run by
+/// the kernel's fair server over the tracer check's victim, were once its
+/// delay's cause).
+use common::one_at_a_time;
+
 fn runtime() -> PathBuf {
     PathBuf::from(env!("CARGO_BIN_EXE_runtime"))
 }
@@ -35,6 +41,7 @@ fn proc_first(key: &str) -> String {
 
 #[test]
 fn a_tiny_bench_writes_a_well_formed_sane_report() {
+    let _one = one_at_a_time();
     let out = std::env::temp_dir().join(format!("hoverguard-bench-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
     let o = common::ran(
@@ -234,6 +241,7 @@ fn a_tiny_bench_writes_a_well_formed_sane_report() {
 
 #[test]
 fn the_paired_layer_rows_give_each_cell_ten_rounds_and_intervals() {
+    let _one = one_at_a_time();
     let out = std::env::temp_dir().join(format!("hoverguard-paired-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
     common::ran(
@@ -309,6 +317,7 @@ fn the_paired_layer_rows_give_each_cell_ten_rounds_and_intervals() {
 /// spun hop's waits counted once. No timing is asserted.
 #[test]
 fn the_spin_part_flies_each_layout_and_counts_each_spun_wait_once() {
+    let _one = one_at_a_time();
     let out = std::env::temp_dir().join(format!("hoverguard-spin-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
     common::ran(

@@ -6,11 +6,10 @@ use common::named;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::sync::Mutex;
 mod common;
 
 /// Launched flights pin their loops to the control CPU: one campaign at a time.
-static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+use common::one_at_a_time;
 
 fn runtime() -> PathBuf {
     PathBuf::from(env!("CARGO_BIN_EXE_runtime"))
@@ -52,7 +51,7 @@ fn inject_into(f: &Path, out: &Path) -> std::process::Output {
 
 /// Runs one campaign (with `extra` flags) and returns its report.
 fn inject(file: &str, extra: &[&str]) -> (std::process::Output, Value, PathBuf) {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _one = one_at_a_time();
     let out = tmp(file.trim_end_matches(".toml"));
     let o = Command::new(runtime())
         .args(["inject", "--campaign"])
@@ -273,7 +272,7 @@ fn a_bad_campaign_file_is_exit_2_naming_file_line_and_field() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// One chaos flight of `secs` (the caller holds `ONE_AT_A_TIME`).
+/// One chaos flight of `secs` (the caller holds `one_at_a_time`).
 fn chaos(seed: u64, secs: &str, extra: &[&str], out: &Path) -> (std::process::Output, Value) {
     let o = Command::new(runtime())
         .args([
@@ -347,7 +346,7 @@ fn killed_consumers_kept_their_takes(run: &Path) {
 fn a_chaos_flight_survives_and_a_broken_one_shrinks_to_a_case_that_fails_again() {
     let dir = tmp("chaos");
     // one at a time: a chaos flight's CPU hogs would reach a flight beside it
-    let one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let one = one_at_a_time();
     let (o, r) = chaos(3, "20", &[], &dir.join("ok"));
     let table = String::from_utf8_lossy(&o.stdout);
     assert_eq!(
@@ -393,7 +392,7 @@ fn a_chaos_flight_survives_and_a_broken_one_shrinks_to_a_case_that_fails_again()
     let case = PathBuf::from(r["shrunk_case"].as_str().expect("a shrunk case"));
     let n = r["shrunk_faults"].as_u64().unwrap();
     assert!(n >= 1 && n < r["faults_scheduled"].as_u64().unwrap(), "{r}");
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _one = one_at_a_time();
     let o = inject_into(&case, &dir.join("replay"));
     assert_eq!(
         o.status.code(),

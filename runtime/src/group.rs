@@ -64,6 +64,11 @@ impl Member {
     }
 }
 
+/// A member's exit status when a node's LET overrun stopped the flight by
+/// its own rule (`timing.on_overrun.<node> = "stop"`): the launcher
+/// restarts nothing, logs `let_stop` and exits with it.
+pub const EXIT_LET_STOP: u8 = 3;
+
 /// How a member ended.
 #[derive(Clone, Debug)]
 pub struct Exit {

@@ -35,6 +35,8 @@ pub struct LoopTiming {
     pub deadline_misses: u64,
     /// Ticks of the first misses (at most 32), to find them in the trace.
     pub miss_ticks: Vec<u64>,
+    /// The wake-up lateness of each of `miss_ticks` [ns].
+    pub miss_lateness_ns: Vec<u64>,
     /// Tick of the largest wake-up lateness.
     pub worst_lateness_tick: u64,
     worst_lateness_ns: u64,
@@ -49,6 +51,9 @@ pub struct LoopReport {
     pub jobs: u64,
     pub deadline_misses: u64,
     pub miss_ticks: Vec<u64>,
+    /// The wake-up lateness of each of `miss_ticks` [ns].
+    #[serde(default)]
+    pub miss_lateness_ns: Vec<u64>,
     pub worst_lateness_tick: u64,
     /// Page faults of the loop's thread from its first release on.
     #[serde(default)]
@@ -66,6 +71,7 @@ impl LoopTiming {
             jobs: self.jobs,
             deadline_misses: self.deadline_misses,
             miss_ticks: self.miss_ticks.clone(),
+            miss_lateness_ns: self.miss_lateness_ns.clone(),
             worst_lateness_tick: self.worst_lateness_tick,
             page_faults: self.page_faults,
             lateness: self.lateness.summary(),
@@ -219,6 +225,7 @@ impl Periodic {
         self.timing.deadline_misses += miss as u64;
         if miss && self.timing.miss_ticks.len() < 32 {
             self.timing.miss_ticks.push(r.tick);
+            (self.timing.miss_lateness_ns).push(r.woke_ns.saturating_sub(r.wake_ns));
         }
         miss
     }

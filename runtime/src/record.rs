@@ -99,6 +99,9 @@ pub enum Entry {
     /// Under LET, `node`'s job of release `tick` ended `by_ns` past its
     /// LET's end: its outputs were not sent (its consumers held).
     LetOverrun { node: String, tick: u64, by_ns: u64 },
+    /// Under LET, `node` skipped its release `release` (no step, no
+    /// output), after an overrun, by its `on_overrun = "skip"`.
+    Skipped { node: String, release: u64 },
     /// The incarnation's end: entries before it, entries lost, their hash.
     End { entries: u64, lost: u64, hash: u64 },
 }
@@ -108,6 +111,7 @@ const RESTART: u8 = 2;
 const INGRESS: u8 = 3;
 const FAULT: u8 = 4;
 const LET_OVERRUN: u8 = 5;
+const SKIPPED: u8 = 6;
 const END: u8 = 255;
 
 impl Entry {
@@ -139,6 +143,11 @@ impl Entry {
                 put_str(&mut p, node);
                 put_u64s(&mut p, &[*tick, *by_ns]);
                 LET_OVERRUN
+            }
+            Entry::Skipped { node, release } => {
+                put_str(&mut p, node);
+                put_u64s(&mut p, &[*release]);
+                SKIPPED
             }
             Entry::End {
                 entries,
@@ -212,14 +221,16 @@ fn put_u64s(p: &mut Vec<u8>, xs: &[u64]) {
     }
 }
 
-/// FNV-1a over `bytes`, from `h`.
-fn fnv1a(mut h: u64, bytes: &[u8]) -> u64 {
+/// FNV-1a over `bytes`, from `h` ([`FNV_START`] for a fresh hash): the
+/// record's hash of its entries, and the one string hash of the tree.
+pub fn fnv1a(mut h: u64, bytes: &[u8]) -> u64 {
     for &b in bytes {
         h = (h ^ b as u64).wrapping_mul(0x0100_0000_01b3);
     }
     h
 }
-const FNV_START: u64 = 0xcbf2_9ce4_8422_2325;
+/// FNV-1a's offset basis.
+pub const FNV_START: u64 = 0xcbf2_9ce4_8422_2325;
 
 /// The service name of a launcher's record (`launcher.<pid>`): the faults
 /// it injected, informational, kept even if cut short.
@@ -481,6 +492,10 @@ fn decode(kind: u8, payload: &[u8], path: &Path) -> Result<Entry, RecordError> {
             tick: p.u64("an overrun's release")?,
             by_ns: p.u64("an overrun's lateness")?,
         },
+        SKIPPED => Entry::Skipped {
+            node: p.str("a skip's node")?,
+            release: p.u64("a skip's release")?,
+        },
         _ => {
             return Err(RecordError::Truncated {
                 path: path.to_path_buf(),
@@ -586,6 +601,10 @@ mod tests {
                 tick: 305,
                 by_ns: 1_234_567,
             },
+            Entry::Skipped {
+                node: "detector".into(),
+                release: 310,
+            },
         ]
     }
 
@@ -602,7 +621,9 @@ mod tests {
             rec.put(e);
         }
         rec.fault("sensors", "exit", 201);
-        rec.put(&entries()[5]);
+        for e in &entries()[5..] {
+            rec.put(e);
+        }
         drop(rec);
         w.finish().unwrap();
         let r = Record::read(&path).unwrap();
@@ -626,7 +647,7 @@ mod tests {
             .len();
         std::fs::write(&cut, &b[..whole]).unwrap();
         let r = Record::read(&cut).unwrap();
-        assert_eq!((r.entries.len(), r.end), (6, None));
+        assert_eq!((r.entries.len(), r.end), (entries().len(), None));
         // an entry changed under its end's hash
         let mut bad = b.clone();
         bad[whole - 1] ^= 1;

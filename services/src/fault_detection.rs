@@ -118,8 +118,6 @@ impl DetectorConfig {
 
 pub struct FaultDetector {
     consts: DetectorConsts,
-    /// Equal for detectors of equal constants (`crate::lanes::intern`).
-    pub(crate) consts_id: u32,
     pub(crate) episodes: EpisodeTracker,
 }
 
@@ -133,16 +131,9 @@ struct DetectorConsts {
     derivative: u64,
 }
 
-impl DetectorConsts {
-    fn words(&self) -> [u64; 6] {
-        let [a, b, c, d] = self.w.map(f64::to_bits);
-        [a, b, c, d, self.j_th.to_bits(), self.derivative]
-    }
-}
-
 /// One evaluation for one flight: r (eq. 14), J_eval = √(rᵀ W r) (eq. 15)
-/// and d_tp (eq. 16, or a rejected sample). The one text of the lone step
-/// and of every SIMD level, its operations in nalgebra's order for
+/// and d_tp (eq. 16, or a rejected sample), without branches, its
+/// operations in nalgebra's order for
 /// `r.dot(&(W * r))` (W·r row by row, then r₀·(Wr)₀ + r₁·(Wr)₁); returns
 /// (r1, r2, J_eval, fault).
 #[inline(always)]
@@ -180,7 +171,6 @@ impl FaultDetector {
             derivative: (cfg.r2_form == R2Form::Derivative) as u64,
         };
         Ok(Self {
-            consts_id: crate::lanes::intern(&consts.words()),
             consts,
             episodes: EpisodeTracker::default(),
         })
@@ -193,7 +183,6 @@ impl FaultDetector {
     /// A new threshold J_th of eq. 16 (a ground station's parameter).
     pub fn set_j_th(&mut self, j_th: f64) {
         self.consts.j_th = j_th;
-        self.consts_id = crate::lanes::intern(&self.consts.words());
     }
 
     pub fn step(&mut self, inp: DetectorInput) -> FaultStatus {
@@ -202,13 +191,9 @@ impl FaultDetector {
             [inp.y_r, inp.dy_r, inp.y_i, inp.y_v],
             inp.rejected as u64,
         );
-        self.finish(inp.tick, [r1, r2, j_eval], fault)
-    }
-
-    /// An evaluation's status, its alarm counted into the episodes.
-    fn finish(&mut self, tick: u64, [r1, r2, j_eval]: [f64; 3], fault: u64) -> FaultStatus {
+        // the alarm counted into the episodes
         let fault = fault != 0;
-        self.episodes.update(tick, fault);
+        self.episodes.update(inp.tick, fault);
         FaultStatus {
             r1,
             r2,
@@ -220,71 +205,6 @@ impl FaultDetector {
     /// Alarm episodes so far, the open one included.
     pub fn episodes(&self) -> Vec<AlarmEpisode> {
         self.episodes.episodes()
-    }
-}
-
-/// The detectors of up to [`WIDTH`](crate::lanes::WIDTH) flights of one
-/// evaluation and one set of constants, for [`crate::lanes::run`].
-pub(crate) struct DetectorLanes<const N: usize> {
-    consts: DetectorConsts,
-    /// y_r, dy_r, y_i, y_v.
-    inp: [[f64; N]; 4],
-    rejected: [u64; N],
-    out: [[f64; N]; 3],
-    fault: [u64; N],
-}
-
-impl<const N: usize> crate::lanes::LanesOf for DetectorLanes<N> {
-    type Consts = FaultDetector;
-    fn of(d: &FaultDetector) -> Self {
-        Self {
-            consts: d.consts,
-            inp: [[0.0; N]; 4],
-            rejected: [0; N],
-            out: [[0.0; N]; 3],
-            fault: [0; N],
-        }
-    }
-    fn consts_id(d: &FaultDetector) -> u32 {
-        d.consts_id
-    }
-}
-
-impl<const N: usize> DetectorLanes<N> {
-    /// Lane `i` to evaluate `inp` (for a detector of the lanes' constants).
-    pub(crate) fn set(&mut self, i: usize, inp: &DetectorInput) {
-        for (x, v) in self
-            .inp
-            .iter_mut()
-            .zip([inp.y_r, inp.dy_r, inp.y_i, inp.y_v])
-        {
-            x[i] = v;
-        }
-        self.rejected[i] = inp.rejected as u64;
-    }
-
-    /// Lane `i`'s status, counted into `d`'s episodes at `tick`.
-    pub(crate) fn take(&self, i: usize, d: &mut FaultDetector, tick: u64) -> FaultStatus {
-        debug_assert_eq!(d.consts, self.consts);
-        let [r1, r2, j] = &self.out;
-        d.finish(tick, [r1[i], r2[i], j[i]], self.fault[i])
-    }
-}
-
-impl<const N: usize> crate::lanes::Kernel for DetectorLanes<N> {
-    #[inline(always)]
-    fn run(&mut self) {
-        for p in 0..N {
-            let (out, fault) = detector_text(
-                &self.consts,
-                std::array::from_fn(|j| self.inp[j][p]),
-                self.rejected[p],
-            );
-            for (o, v) in self.out.iter_mut().zip(out) {
-                o[p] = v;
-            }
-            self.fault[p] = fault;
-        }
     }
 }
 
@@ -371,7 +291,7 @@ mod tests {
     }
 
     /// Eqs. 14–16 as they were written before the one text: nalgebra's
-    /// `r.dot(&(W * r))` and branches; the reference of the lanes.
+    /// `r.dot(&(W * r))` and branches; the reference of the step.
     fn by_nalgebra(cfg: &DetectorConfig, inp: &DetectorInput) -> ([u64; 3], bool) {
         use nalgebra::Vector2;
         let [[a, b], [c, d]] = cfg.w;
@@ -387,13 +307,12 @@ mod tests {
     }
 
     #[test]
-    fn detector_lanes_equal_nalgebra_s_eq15_bit_for_bit_at_every_level() {
-        use crate::lanes::{run, LanesOf, WIDTH};
-        use hoverguard_runtime::lanes::Lanes;
+    fn the_detector_equals_nalgebra_s_eq15_bit_for_bit() {
+        const WIDTH: usize = 8;
         let mut g = crate::rng::XorShift64(0x5851_f42d_4c95_7f2d);
         let mut draw = move || g.next_f64();
         let mut alarms = [0usize; 2];
-        for lanes in Lanes::ALL.into_iter().filter(|l| l.supported()) {
+        {
             for (w, r2_form) in [
                 ([[2.0, 0.0], [0.0, 0.5]], R2Form::Derivative),
                 ([[2.0, 0.5], [0.5, 1.0]], R2Form::AsPrinted),
@@ -404,9 +323,6 @@ mod tests {
                     j_th: 0.2,
                     r2_form,
                 };
-                let mut dets: Vec<FaultDetector> = (0..WIDTH)
-                    .map(|_| FaultDetector::new(cfg.clone()).unwrap())
-                    .collect();
                 let mut alone: Vec<FaultDetector> = (0..WIDTH)
                     .map(|_| FaultDetector::new(cfg.clone()).unwrap())
                     .collect();
@@ -434,27 +350,13 @@ mod tests {
                             }
                         })
                         .collect();
-                    let mut l = DetectorLanes::<WIDTH>::of(&dets[0]);
-                    for (i, inp) in inps.iter().enumerate() {
-                        l.set(i, inp);
-                    }
-                    run(lanes, &mut l);
                     for (i, inp) in inps.iter().enumerate() {
                         let (want, fault) = by_nalgebra(&cfg, inp);
-                        let got = l.take(i, &mut dets[i], inp.tick);
                         let lone = alone[i].step(*inp);
                         let bits = |s: &FaultStatus| [s.r1, s.r2, s.j_eval].map(f64::to_bits);
-                        assert_eq!(
-                            (bits(&got), got.fault),
-                            (want, fault),
-                            "{lanes} {k} {i}: {inp:?}"
-                        );
-                        assert_eq!((bits(&lone), lone.fault), (want, fault), "alone {k} {i}");
+                        assert_eq!((bits(&lone), lone.fault), (want, fault), "{k} {i}: {inp:?}");
                         alarms[fault as usize] += 1;
                     }
-                }
-                for (d, a) in dets.iter().zip(&alone) {
-                    assert_eq!(d.episodes(), a.episodes());
                 }
             }
         }

@@ -123,6 +123,7 @@ impl Graph {
         for n in &mut self.nodes {
             n.under_let = true;
             n.due_at_next_release = true;
+            n.on_overrun = s.timing.on_overrun.get(n.name).copied().unwrap_or_default();
             if n.lead_ticks == 0 {
                 let spacing = (n.period.ns(s) / s.tick_ns).max(1);
                 n.lead_ticks = n.let_ticks.unwrap_or(spacing);
@@ -261,6 +262,69 @@ fn schedule_error(c: &Check, g: &Graph, e: ScheduleError) -> ScenarioError {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The plant's output is answered in its own tick under synchronous
+    /// semantics, and 2 ticks later under LET (the sensors' LET and the
+    /// inner loop's, on the altimeter's path; the inner loop's own read of
+    /// truth is 1); the slow loops' paths are not the plant's rate.
+    #[test]
+    fn the_plants_output_is_answered_in_its_tick_and_under_let_two_later() {
+        let s = Scenario::load("paper-sim").unwrap();
+        let l = s
+            .clone()
+            .with_sets(&["timing.semantics=let".into()])
+            .unwrap();
+        assert_eq!(graph_of(&s).answer_ticks("plant"), Some(0));
+        assert_eq!(graph_of(&l).answer_ticks("plant"), Some(2));
+        assert_eq!(graph_of(&l).answer_ticks("nowhere"), None);
+    }
+
+    /// `timing.on_overrun.<node>` reaches its node under LET, and is refused
+    /// naming the field without LET, for a node not in the graph or of the
+    /// outside (no LET), and for an outcome that is not one.
+    #[test]
+    fn on_overrun_reaches_its_node_and_a_bad_one_is_refused_naming_it() {
+        use crate::scenario::Overrun;
+        let s = Scenario::load("paper-sim").unwrap();
+        let set = |kvs: &[&str]| {
+            let kvs: Vec<String> = kvs.iter().map(|k| k.to_string()).collect();
+            s.clone().with_sets(&kvs)
+        };
+        let refused = |kvs: &[&str], needles: &[&str]| {
+            let e = set(kvs).unwrap_err().to_string();
+            assert!(needles.iter().all(|n| e.contains(n)), "{kvs:?}: {e}");
+        };
+        refused(
+            &["timing.on_overrun.outer=stop"],
+            &["timing.on_overrun.outer", "only under LET"],
+        );
+        let let_ = "timing.semantics=let";
+        refused(
+            &[let_, "timing.on_overrun.nowhere=skip"],
+            &["timing.on_overrun.nowhere", "no loop"],
+        );
+        refused(
+            &[let_, "timing.on_overrun.outer=later"],
+            &["later", "`hold`, `skip`, `stop`", "timing.on_overrun.outer"],
+        );
+        refused(
+            &[
+                let_,
+                "mavlink.enabled=true",
+                "timing.on_overrun.mavlink=skip",
+            ],
+            &["timing.on_overrun.mavlink", "serves the outside"],
+        );
+        let l = set(&[let_, "timing.on_overrun.outer=stop"]).unwrap();
+        let g = graph_of(&l);
+        let of = |n: &str| g.nodes.iter().find(|d| d.name == n).unwrap().on_overrun;
+        assert_eq!(
+            (of("outer"), of("detector")),
+            (Overrun::Stop, Overrun::Hold)
+        );
+        let back = Scenario::from_toml(&l.to_toml(), "round trip").unwrap();
+        assert_eq!(back, l);
+    }
 
     /// Under LET every node leads by its loop's spacing in whole ticks (a
     /// node that leads of itself keeps its own lead), is due at its next

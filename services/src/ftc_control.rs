@@ -176,7 +176,7 @@ pub struct OuterOutput {
     pub sliding_surface: f64,
 }
 
-/// Simulink's sign: −1, 0 or +1 (0 for NaN); two selects in lanes.
+/// Simulink's sign: −1, 0 or +1 (0 for NaN), as two selects.
 #[inline(always)]
 pub fn sign(x: f64) -> f64 {
     if x > 0.0 {
@@ -236,8 +236,6 @@ impl InnerConfig {
 pub struct OuterLaw {
     cfg: OuterConfig,
     gains: OuterGains,
-    /// Equal for laws of equal gains (`crate::lanes::intern`).
-    pub(crate) gains_id: u32,
     law: Law,
     tick_ns: u64,
     nominal_dt: f64,
@@ -251,7 +249,6 @@ impl OuterLaw {
     pub fn new(cfg: OuterConfig, law: Law, tick_ns: u64, period_s: f64) -> Self {
         let gains = OuterGains::of(&cfg);
         Self {
-            gains_id: crate::lanes::intern(&gains.words()),
             gains,
             cfg,
             law,
@@ -364,20 +361,6 @@ impl OuterGains {
             v_ref_limit_ftc: c.v_ref_limit_ftc,
         }
     }
-
-    fn words(&self) -> [u64; 8] {
-        [
-            self.kp1,
-            self.kd1,
-            self.ka_pos,
-            self.ka_neg,
-            self.k_e,
-            self.ks,
-            self.v_ref_limit,
-            self.v_ref_limit_ftc,
-        ]
-        .map(f64::to_bits)
-    }
 }
 
 /// What one release gives the outer law's arithmetic.
@@ -398,8 +381,7 @@ struct OuterTick {
 
 /// One release of the outer law for one flight: PD (eq. 18), FTC1 (eqs.
 /// 23–24), FTC2 (eqs. 26–27) and the switch of eq. 17, every branch a
-/// select. The one text of the lone step and of every SIMD level; returns
-/// [v_ref, u_pd, s].
+/// select; returns [v_ref, u_pd, s].
 #[inline(always)]
 fn outer_text(g: &OuterGains, t: OuterTick) -> [f64; 3] {
     use crate::lanes::{clamp, select};
@@ -434,97 +416,6 @@ fn mode_of(stopped: u64, in_force: u64, law: Law) -> Mode {
         Mode::Ftc1
     } else {
         Mode::Ftc2
-    }
-}
-
-/// The outer laws of up to [`WIDTH`](crate::lanes::WIDTH) flights of one
-/// release and one set of gains (their laws may differ), for
-/// [`crate::lanes::run`].
-pub(crate) struct OuterLanes<const N: usize> {
-    gains: OuterGains,
-    e: [f64; N],
-    e_prev: [f64; N],
-    e_prev_smc: [f64; N],
-    dt: [f64; N],
-    stopped: [u64; N],
-    law: [u64; N],
-    sel: [f64; N],
-    r2: [f64; N],
-    v_ref: [f64; N],
-    u_pd: [f64; N],
-    s: [f64; N],
-}
-
-impl<const N: usize> crate::lanes::LanesOf for OuterLanes<N> {
-    type Consts = OuterLaw;
-    fn of(o: &OuterLaw) -> Self {
-        // an unused lane steps harmlessly: an interval of 1 s
-        Self {
-            gains: o.gains,
-            e: [0.0; N],
-            e_prev: [0.0; N],
-            e_prev_smc: [0.0; N],
-            dt: [1.0; N],
-            stopped: [0; N],
-            law: [0; N],
-            sel: [0.0; N],
-            r2: [0.0; N],
-            v_ref: [0.0; N],
-            u_pd: [0.0; N],
-            s: [0.0; N],
-        }
-    }
-    fn consts_id(o: &OuterLaw) -> u32 {
-        o.gains_id
-    }
-}
-
-impl<const N: usize> OuterLanes<N> {
-    /// Lane `i` to step `o` (of the lanes' gains: the same `gains_id`).
-    pub(crate) fn set(&mut self, i: usize, o: &mut OuterLaw, inp: &OuterInput) {
-        debug_assert_eq!(o.gains, self.gains);
-        let t = o.admit(inp);
-        self.e[i] = t.e;
-        self.e_prev[i] = t.e_prev;
-        self.e_prev_smc[i] = t.e_prev_smc;
-        self.dt[i] = t.dt;
-        self.stopped[i] = t.stopped;
-        self.law[i] = t.law;
-        self.sel[i] = t.sel;
-        self.r2[i] = t.r2;
-    }
-
-    /// Lane `i`'s output, its state put back into `o`.
-    pub(crate) fn take(&self, i: usize, o: &mut OuterLaw) -> OuterOutput {
-        let e = self.e[i];
-        o.e_prev = e;
-        o.e_prev_smc = e;
-        OuterOutput {
-            v_ref: self.v_ref[i],
-            mode: mode_of(self.stopped[i], self.law[i], o.law),
-            e,
-            u_pd: self.u_pd[i],
-            sliding_surface: self.s[i],
-        }
-    }
-}
-
-impl<const N: usize> crate::lanes::Kernel for OuterLanes<N> {
-    #[inline(always)]
-    fn run(&mut self) {
-        for p in 0..N {
-            let t = OuterTick {
-                e: self.e[p],
-                e_prev: self.e_prev[p],
-                e_prev_smc: self.e_prev_smc[p],
-                dt: self.dt[p],
-                stopped: self.stopped[p],
-                law: self.law[p],
-                sel: self.sel[p],
-                r2: self.r2[p],
-            };
-            [self.v_ref[p], self.u_pd[p], self.s[p]] = outer_text(&self.gains, t);
-        }
     }
 }
 
@@ -576,8 +467,6 @@ pub struct InnerOutput {
 /// Inner velocity PI of eq. 19 on the differentiated range reading.
 pub struct InnerPi {
     gains: PiGains,
-    /// Equal for PIs of equal gains (`crate::lanes::intern`).
-    pub(crate) gains_id: u32,
     dt: f64,
     pub(crate) y_prev: f64,
     pub(crate) integral: f64,
@@ -585,7 +474,7 @@ pub struct InnerPi {
 
 /// Eq. 19's constants as its one text reads them.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
-pub(crate) struct PiGains {
+struct PiGains {
     kp2: f64,
     /// k_i2·T_v, the integral's increment per unit of e_v.
     ki2_dt: f64,
@@ -595,24 +484,10 @@ pub(crate) struct PiGains {
     gravity: f64,
 }
 
-impl PiGains {
-    #[inline(always)]
-    fn words(&self) -> [f64; 6] {
-        [
-            self.kp2,
-            self.ki2_dt,
-            self.u_v_limit,
-            self.v_cmd_limit,
-            self.mass,
-            self.gravity,
-        ]
-    }
-}
-
 /// One tick of the PI for one flight: a step over `span` seconds since the
 /// last reading used, or (`hold`) the thrust of the integral alone, without
-/// integrating or differentiating. The one text of the lone step, the hold
-/// and every SIMD level; returns [u_v, u_z, dy, y_prev, integral].
+/// integrating or differentiating. The one text of the step and the hold;
+/// returns [u_v, u_z, dy, y_prev, integral].
 #[inline(always)]
 fn pi_text(
     g: &PiGains,
@@ -662,7 +537,6 @@ impl InnerPi {
             gravity: c.gravity,
         };
         Self {
-            gains_id: crate::lanes::intern(&gains.words().map(f64::to_bits)),
             gains,
             dt: tick_s,
             y_prev: y0,
@@ -721,79 +595,6 @@ impl InnerPi {
         self.y_prev = y_prev;
         self.integral = integral;
         InnerOutput { u_v, u_z, dy }
-    }
-}
-
-/// The PIs of up to [`WIDTH`](crate::lanes::WIDTH) flights of one tick and
-/// one set of gains, one array per variable, for [`crate::lanes::run`].
-pub(crate) struct PiLanes<const N: usize> {
-    gains: PiGains,
-    y_prev: [f64; N],
-    integral: [f64; N],
-    y: [f64; N],
-    v_cmd: [f64; N],
-    span: [f64; N],
-    hold: [u64; N],
-    u_v: [f64; N],
-    u_z: [f64; N],
-}
-
-impl<const N: usize> crate::lanes::LanesOf for PiLanes<N> {
-    type Consts = InnerPi;
-    /// Lanes for PIs of `pi`'s gains.
-    fn of(pi: &InnerPi) -> Self {
-        // an unused lane steps harmlessly: a span of 1 s, no NaN
-        Self {
-            gains: pi.gains,
-            y_prev: [0.0; N],
-            integral: [0.0; N],
-            y: [0.0; N],
-            v_cmd: [0.0; N],
-            span: [1.0; N],
-            hold: [0; N],
-            u_v: [0.0; N],
-            u_z: [0.0; N],
-        }
-    }
-    fn consts_id(pi: &InnerPi) -> u32 {
-        pi.gains_id
-    }
-}
-
-impl<const N: usize> PiLanes<N> {
-    /// Lane `i` to step `pi` (of the lanes' gains: the same `gains_id`).
-    pub(crate) fn set(&mut self, i: usize, pi: &InnerPi, t: PiTick) {
-        debug_assert_eq!(pi.gains, self.gains);
-        self.y_prev[i] = pi.y_prev;
-        self.integral[i] = pi.integral;
-        self.y[i] = t.y;
-        self.v_cmd[i] = t.v_cmd;
-        self.span[i] = pi.span(t.ticks);
-        self.hold[i] = t.hold as u64;
-    }
-
-    /// Lane `i`'s (u_v, u_z), its new state put back into `pi`.
-    pub(crate) fn take(&self, i: usize, pi: &mut InnerPi) -> (f64, f64) {
-        pi.y_prev = self.y_prev[i];
-        pi.integral = self.integral[i];
-        (self.u_v[i], self.u_z[i])
-    }
-}
-
-impl<const N: usize> crate::lanes::Kernel for PiLanes<N> {
-    #[inline(always)]
-    fn run(&mut self) {
-        for p in 0..N {
-            let [u_v, u_z, _, y_prev, integral] = pi_text(
-                &self.gains,
-                self.y_prev[p],
-                self.integral[p],
-                (self.y[p], self.v_cmd[p], self.span[p]),
-                self.hold[p],
-            );
-            (self.u_v[p], self.u_z[p]) = (u_v, u_z);
-            (self.y_prev[p], self.integral[p]) = (y_prev, integral);
-        }
     }
 }
 
@@ -968,7 +769,7 @@ mod tests {
     }
 
     /// Eq. 19 as it was written before the one text: branches and
-    /// `f64::clamp`, the reference the lanes must equal.
+    /// `f64::clamp`, the reference the step must equal.
     fn pi_by_branches(c: &InnerConfig, dt: f64, st: &mut (f64, f64), t: PiTick) -> (f64, f64) {
         let (y_prev, integral) = st;
         if t.hold {
@@ -989,15 +790,14 @@ mod tests {
     }
 
     #[test]
-    fn pi_lanes_equal_eq19_by_branches_bit_for_bit_at_every_level() {
-        use crate::lanes::{run, LanesOf, WIDTH};
-        use hoverguard_runtime::lanes::Lanes;
+    fn the_pi_equals_eq19_by_branches_bit_for_bit() {
+        const WIDTH: usize = 8;
         let mut g = crate::rng::XorShift64(0x2545_f491_4f6c_dd1d);
         let mut draw = move || g.next_f64();
         let bits = |x: f64| if x.is_nan() { u64::MAX } else { x.to_bits() };
-        for lanes in Lanes::ALL.into_iter().filter(|l| l.supported()) {
+        {
             for inf in [false, true] {
-                // one set of gains (a batch's lanes share them), finite or not
+                // one set of gains, finite or not
                 let cfg = InnerConfig {
                     kp2: 20.0 * draw(),
                     ki2: 20.0 * draw(),
@@ -1007,17 +807,12 @@ mod tests {
                     gravity: 9.81,
                 };
                 let cfgs = vec![cfg; WIDTH];
-                let mut pis: Vec<InnerPi> = cfgs
-                    .iter()
-                    .map(|c| InnerPi::new(c.clone(), 0.01, 0.5))
-                    .collect();
                 let mut alone: Vec<InnerPi> = cfgs
                     .iter()
                     .map(|c| InnerPi::new(c.clone(), 0.01, 0.5))
                     .collect();
                 let mut refs: Vec<(f64, f64)> = vec![(0.5, 0.0); WIDTH];
                 for k in 0..400usize {
-                    let mut l = PiLanes::<WIDTH>::of(&pis[0]);
                     let ticks: Vec<PiTick> = (0..WIDTH)
                         .map(|i| PiTick {
                             y: match (k + 3 * i) % 29 {
@@ -1031,24 +826,15 @@ mod tests {
                             hold: (k * 7 + i) % 11 == 0,
                         })
                         .collect();
-                    for (i, t) in ticks.iter().enumerate() {
-                        l.set(i, &pis[i], *t);
-                    }
-                    run(lanes, &mut l);
                     for (i, t) in ticks.into_iter().enumerate() {
-                        let (u_v, u_z) = l.take(i, &mut pis[i]);
                         let (ru_v, ru_z) = pi_by_branches(&cfgs[i], 0.01, &mut refs[i], t);
-                        let got = [u_v, u_z, pis[i].y_prev, pis[i].integral].map(bits);
                         let want = [ru_v, ru_z, refs[i].0, refs[i].1].map(bits);
-                        assert_eq!(got, want, "{lanes}, tick {k}, lane {i}: {t:?}");
-                        // a lone step is the same text
                         let o = alone[i].apply(t);
                         let lone = [o.u_v, o.u_z, alone[i].y_prev, alone[i].integral].map(bits);
-                        assert_eq!(lone, want, "alone, tick {k}, lane {i}: {t:?}");
-                        // a state gone non-finite stays so: start that lane afresh
+                        assert_eq!(lone, want, "tick {k}, flight {i}: {t:?}");
+                        // a state gone non-finite stays so: start that flight afresh
                         if !(refs[i].0.is_finite() && refs[i].1.is_finite()) {
                             refs[i] = (0.5, 0.0);
-                            pis[i] = InnerPi::new(cfgs[i].clone(), 0.01, 0.5);
                             alone[i] = InnerPi::new(cfgs[i].clone(), 0.01, 0.5);
                         }
                     }
@@ -1058,7 +844,7 @@ mod tests {
     }
 
     /// Eq. 17's law as it was written before the one text: branches,
-    /// `f64::clamp`, `sign` and `ka_select`; the reference of the lanes.
+    /// `f64::clamp`, `sign` and `ka_select`; the reference of the step.
     /// `st` is (last tick, e_prev, e_prev_smc).
     fn outer_by_branches(
         c: &OuterConfig,
@@ -1115,9 +901,8 @@ mod tests {
     }
 
     #[test]
-    fn outer_lanes_of_mixed_laws_equal_eq17_by_branches_bit_for_bit_at_every_level() {
-        use crate::lanes::{run, LanesOf, WIDTH};
-        use hoverguard_runtime::lanes::Lanes;
+    fn the_outer_laws_equal_eq17_by_branches_bit_for_bit() {
+        const WIDTH: usize = 8;
         let mut g = crate::rng::XorShift64(0x9e37_79b9_7f4a_7c15);
         let mut draw = move || g.next_f64();
         let bits = |o: &OuterOutput| {
@@ -1130,7 +915,7 @@ mod tests {
             })
         };
         let mut switched = [0usize; 5];
-        for lanes in Lanes::ALL.into_iter().filter(|l| l.supported()) {
+        {
             for (ka_sign, smc_sign, limited) in [
                 (KaSign::R2, SmcSign::Minus, false),
                 (KaSign::DyR, SmcSign::Plus, true),
@@ -1144,12 +929,7 @@ mod tests {
                     feedback_timeout_s: 0.5,
                     ..Default::default()
                 };
-                // every lane a law of its own, as a campaign's group has them
                 let laws: Vec<Law> = (0..WIDTH).map(|i| Law::ALL[i % 3]).collect();
-                let mut lanes_of: Vec<OuterLaw> = laws
-                    .iter()
-                    .map(|&l| OuterLaw::new(cfg.clone(), l, 10_000_000, 0.05))
-                    .collect();
                 let mut alone: Vec<OuterLaw> = laws
                     .iter()
                     .map(|&l| OuterLaw::new(cfg.clone(), l, 10_000_000, 0.05))
@@ -1176,27 +956,15 @@ mod tests {
                             dy_r: draw() - 0.5,
                         })
                         .collect();
-                    let mut l = OuterLanes::<WIDTH>::of(&lanes_of[0]);
-                    for (i, inp) in inps.iter().enumerate() {
-                        l.set(i, &mut lanes_of[i], inp);
-                    }
-                    run(lanes, &mut l);
                     for (i, inp) in inps.into_iter().enumerate() {
-                        let got = l.take(i, &mut lanes_of[i]);
                         let want = outer_by_branches(&cfg, laws[i], &mut refs[i], inp);
                         let lone = alone[i].step(inp);
-                        let at = format!("{lanes}, release {k}, lane {i} ({:?}): {inp:?}", laws[i]);
-                        assert_eq!((bits(&got), got.mode), (bits(&want), want.mode), "{at}");
-                        assert_eq!(
-                            (bits(&lone), lone.mode),
-                            (bits(&want), want.mode),
-                            "alone, {at}"
-                        );
+                        let at = format!("release {k}, flight {i} ({:?}): {inp:?}", laws[i]);
+                        assert_eq!((bits(&lone), lone.mode), (bits(&want), want.mode), "{at}");
                         switched[want.mode as usize] += 1;
-                        // a state gone non-finite stays so: start that lane afresh
+                        // a state gone non-finite stays so: start that flight afresh
                         if !(refs[i].1.is_finite() && refs[i].2.is_finite()) {
                             refs[i] = (None, 0.0, 0.0);
-                            lanes_of[i] = OuterLaw::new(cfg.clone(), laws[i], 10_000_000, 0.05);
                             alone[i] = OuterLaw::new(cfg.clone(), laws[i], 10_000_000, 0.05);
                         }
                     }

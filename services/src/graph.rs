@@ -97,6 +97,8 @@ pub struct NodeDecl {
     /// stage for their tick in lockstep, and a process sends them as soon
     /// as they are made, stamped with their tick.
     pub under_let: bool,
+    /// Under LET, what it does on an overrun (`timing.on_overrun.<name>`).
+    pub on_overrun: crate::scenario::Overrun,
     /// It serves the outside (a ground station) and makes no sample of
     /// the flight: only the processes run it, never the lockstep.
     pub outside: bool,
@@ -206,6 +208,40 @@ impl Graph {
         self.nodes.iter().find(|n| n.name == name)
     }
 
+    /// The ticks between node `from`'s output of tick k and its input of
+    /// tick k + d that has seen it on every path through the nodes of its
+    /// own period: the longest sum of leads along such a path back (0 under
+    /// synchronous semantics; for the plant under LET 2, the sensors' and the
+    /// inner loop's, where the inner loop's own read of truth takes 1). None
+    /// when no path returns.
+    pub fn answer_ticks(&self, from: &str) -> Option<u64> {
+        let start = self.nodes.iter().position(|n| n.name == from)?;
+        // depth first over simple paths: the graph has a few nodes
+        fn walk(g: &Graph, start: usize, at: usize, d: u64, seen: &mut Vec<usize>) -> Option<u64> {
+            let mut back = None::<u64>;
+            for o in g.nodes[at].outputs() {
+                for (c, n) in g.nodes.iter().enumerate() {
+                    if !n.inputs().contains(&o) || seen.contains(&c) {
+                        continue;
+                    }
+                    let found = if c == start {
+                        Some(d)
+                    } else if n.period == g.nodes[start].period {
+                        seen.push(c);
+                        let f = walk(g, start, c, d + n.lead_ticks, seen);
+                        seen.pop();
+                        f
+                    } else {
+                        None
+                    };
+                    back = back.max(found);
+                }
+            }
+            back
+        }
+        walk(self, start, start, 0, &mut vec![])
+    }
+
     /// The node that publishes `stream`.
     pub fn producer(&self, stream: &str) -> Option<usize> {
         self.nodes
@@ -248,6 +284,7 @@ impl Graph {
                 },
                 // the loop's 2 % shared by its inputs
                 spin_share_ppm: SPIN_SHARE_PPM / n.inputs().len().max(1) as u64,
+                answer_ticks: n.vehicle.then(|| self.answer_ticks(n.name)).flatten(),
             })
             .collect()
     }
@@ -356,6 +393,12 @@ impl Graph {
                 )
             } else {
                 String::new()
+            };
+            let on = n.on_overrun;
+            let lead = if on != crate::scenario::Overrun::Hold {
+                format!("{lead}, on overrun: {}", on.label())
+            } else {
+                lead
             };
             let _ = writeln!(
                 o,
@@ -517,7 +560,8 @@ impl Graph {
             .keys()
             .map(|k| ("phase_us", k))
             .chain(s.timing.priority.keys().map(|k| ("priority", k)))
-            .chain(s.timing.cpu_of.keys().map(|k| ("cpu_of", k)));
+            .chain(s.timing.cpu_of.keys().map(|k| ("cpu_of", k)))
+            .chain(s.timing.on_overrun.keys().map(|k| ("on_overrun", k)));
         for (table, name) in named {
             if self.node(name).is_none() {
                 return Err(bad(
@@ -532,6 +576,25 @@ impl Graph {
                     ),
                 ));
             }
+        }
+        let under_let = s.timing.semantics == crate::scenario::Semantics::Let;
+        if let Some(name) = s.timing.on_overrun.keys().next().filter(|_| !under_let) {
+            return Err(bad(
+                &format!("timing.on_overrun.{name}"),
+                "an overrun exists only under LET: set timing.semantics = \"let\"".into(),
+            ));
+        }
+        // a node of the outside keeps no LET, so it has no overrun to act on
+        let outside = s
+            .timing
+            .on_overrun
+            .keys()
+            .find(|k| self.node(k).is_some_and(|n| n.outside));
+        if let Some(name) = outside {
+            return Err(bad(
+                &format!("timing.on_overrun.{name}"),
+                format!("`{name}` serves the outside and keeps no LET, so it has no overrun"),
+            ));
         }
         for (name, p) in &s.timing.priority {
             if !(1..=99).contains(p) {

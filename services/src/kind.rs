@@ -30,6 +30,7 @@ impl NodeDecl {
             lead_ticks: N::LEAD,
             let_ticks: None,
             under_let: false,
+            on_overrun: Default::default(),
             outside: false,
             kind: Arc::new(KindOf::<N>(PhantomData)),
         }

@@ -1,63 +1,12 @@
-//! A pure step's arithmetic over the flights of a batch, in SIMD lanes.
+//! Branch-free pieces of a pure step's arithmetic, and the ids by which a
+//! batch of plants checks that its flights share constants.
 //!
-//! A step is written once, as the text of one flight (`#[inline(always)]`,
-//! branches as selects). A [`Kernel`] lays W flights out one array per
-//! variable and runs that text over them in a loop; [`run`] calls the loop
-//! compiled for the level's registers, so LLVM turns it into vector
-//! instructions. Each flight is the same IEEE operations in the same order
-//! as alone (Rust never contracts a multiply-add), so it is bit for bit what
-//! it is alone, at every level.
-
-use hoverguard_runtime::lanes::Lanes;
-
-/// Flights a kernel carries at once: one AVX-512 vector, two AVX2, four SSE2.
-pub const WIDTH: usize = 8;
-
-/// The lanes of one step: inputs gathered, `run` over every lane, outputs
-/// scattered by the caller.
-pub trait Kernel {
-    /// The step's text over every lane; `#[inline(always)]`, so that it is
-    /// compiled into each level's copy of [`run`].
-    fn run(&mut self);
-}
-
-/// Lanes made of one set of constants: a batch fills one only with flights
-/// whose constants are equal (the same [`LanesOf::consts_id`]).
-pub trait LanesOf: Kernel {
-    /// A law, a PI, a detector: what the lanes take their constants from.
-    type Consts;
-    fn of(c: &Self::Consts) -> Self;
-    /// Equal for equal constants.
-    fn consts_id(c: &Self::Consts) -> u32;
-}
-
-/// Runs `k` at level `l` (one the CPU supports: `Lanes::supported`).
-#[inline]
-pub fn run<K: Kernel>(l: Lanes, k: &mut K) {
-    match l {
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: a level is set only when the CPU has it (`Lanes::parse`,
-        // `Lanes::detect`, `Plant::set_lanes`); checked again here
-        Lanes::Avx2 if l.supported() => unsafe { on_avx2(k) },
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: as above
-        Lanes::Avx512 if l.supported() => unsafe { on_avx512(k) },
-        // x86-64's baseline has SSE2
-        _ => k.run(),
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn on_avx2<K: Kernel>(k: &mut K) {
-    k.run()
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-fn on_avx512<K: Kernel>(k: &mut K) {
-    k.run()
-}
+//! The laws' and the detector's texts use [`clamp`] and [`select`] (a
+//! compare and a select each) in place of branches: the same result for
+//! every input, NaN included. Those texts once ran in SIMD lanes too; the
+//! gathers around them cost more instructions than the lanes saved
+//! (1002 against 971 a flight-tick, `docs/campaigns.md`), so they run per
+//! flight.
 
 /// A number for each distinct list of words met in this process, equal
 /// exactly when the words are: a batch checks that its flights share the

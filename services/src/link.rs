@@ -71,6 +71,14 @@ impl LinkFault {
             _ => 0,
         }
     }
+
+    /// The tick at which a delayed sample of `tick` is due: its delay in
+    /// whole ticks, rounded up, after the sample's own tick, and never before
+    /// `after`, the one delayed before it (in order). Both executors release
+    /// it at their first send at or past it, so a busy host cannot move it.
+    pub fn due_tick(delay_ns: u64, tick_ns: u64, tick: u64, after: u64) -> u64 {
+        after.max(tick + delay_ns.div_ceil(tick_ns))
+    }
 }
 
 /// The transport faults of `stream` in the scenario.
@@ -135,5 +143,16 @@ mod tests {
         assert!(ns.iter().all(|&x| (20_000_000..=40_000_000).contains(&x)));
         let mean = ns.iter().sum::<u64>() as f64 / 1000.0;
         assert!((mean - 30e6).abs() < 1e6, "{mean}");
+    }
+
+    #[test]
+    fn a_delay_is_due_in_whole_ticks_after_its_sample_and_in_order() {
+        let ms = 1_000_000;
+        // 20 ms late at 10 ms ticks: due two ticks on; 20.5 ms: three
+        assert_eq!(LinkFault::due_tick(20 * ms, 10 * ms, 100, 0), 102);
+        assert_eq!(LinkFault::due_tick(20 * ms + ms / 2, 10 * ms, 100, 0), 103);
+        assert_eq!(LinkFault::due_tick(0, 10 * ms, 100, 0), 100);
+        // never before the sample delayed before it
+        assert_eq!(LinkFault::due_tick(10 * ms, 10 * ms, 101, 104), 104);
     }
 }

@@ -5,7 +5,6 @@
 //! borrowed from received samples and the outputs are the loans themselves.
 
 use crate::ftc_control::Law;
-use crate::lanes::LanesOf;
 use crate::process::error::ProcessError;
 use crate::process::host::Host;
 use crate::process::ports::{InPort, OutPort, PortMaker};
@@ -211,8 +210,6 @@ pub struct BatchIo<'a, N: Node> {
     pub(crate) wiring: &'a [Wiring<N>],
     /// The tick whose samples the outputs are (stamped into their headers).
     pub(crate) tick: u64,
-    /// The level at which the batch steps in lanes (`crate::lanes`).
-    pub(crate) lanes: hoverguard_runtime::lanes::Lanes,
 }
 
 impl<N: Node> BatchIo<'_, N> {
@@ -249,92 +246,6 @@ pub trait NodeState<N>: bytemuck::Pod + Send {
 impl<N> NodeState<N> for () {
     fn of(_: &N) -> Self {}
     fn restore_into(&self, _: &mut N) {}
-}
-
-/// A node whose arithmetic a batch runs in SIMD lanes (`crate::lanes`):
-/// its bookkeeping per flight, its step's one text over the lanes. Each
-/// flight is bit for bit what its lone `step` makes.
-pub(crate) trait InLanes: Node {
-    /// The step's lanes, of `self`'s constants.
-    type Lanes: LanesOf;
-    /// The constants its lanes take: a PI, a law, a detector.
-    fn consts(&self) -> &<Self::Lanes as LanesOf>::Consts;
-    /// What a flight's bookkeeping keeps for its output.
-    type Kept: Copy + Default;
-    /// The flight's bookkeeping, its inputs into lane `at.i`.
-    fn set(
-        &mut self,
-        at: LaneOf<'_, Self>,
-        input: Ins<'_, Self>,
-        out: Outs<'_, Self>,
-    ) -> Self::Kept;
-    /// Lane `at.i`'s result into the flight's state and outputs.
-    fn take(&mut self, at: LaneOf<'_, Self>, kept: Self::Kept, out: Outs<'_, Self>);
-}
-
-/// Lane `i` of a chunk's lanes, on `tick`.
-pub(crate) struct Lane<'a, L> {
-    pub tick: u64,
-    pub lanes: &'a mut L,
-    pub i: usize,
-}
-
-/// The lane of an [`InLanes`] node's batch.
-pub(crate) type LaneOf<'a, N> = Lane<'a, <N as InLanes>::Lanes>;
-/// A node's inputs as its step borrows them.
-pub(crate) type Ins<'a, N> = <<N as Node>::In as Ports>::Refs<'a>;
-/// A node's outputs as its step borrows them.
-pub(crate) type Outs<'a, N> = <<N as Node>::Out as Ports>::Muts<'a>;
-
-/// [`Node::step_batch`] for an [`InLanes`] node: chunks of
-/// [`WIDTH`](crate::lanes::WIDTH) flights of one set of constants step in
-/// lanes, the rest (a lone flight, mixed constants, the scalar level) alone.
-pub(crate) fn step_in_lanes<N: InLanes>(
-    nodes: &mut [N],
-    ctx: &TickCtx<'_>,
-    io: &mut BatchIo<'_, N>,
-) {
-    use hoverguard_runtime::lanes::Lanes;
-    const W: usize = crate::lanes::WIDTH;
-    let lanes = io.lanes;
-    let id_of = |n: &N| N::Lanes::consts_id(n.consts());
-    for (c, chunk) in nodes.chunks_mut(W).enumerate() {
-        let id = id_of(&chunk[0]);
-        if lanes == Lanes::Scalar || chunk.len() == 1 || chunk.iter().any(|n| id_of(n) != id) {
-            for (i, n) in chunk.iter_mut().enumerate() {
-                let (input, out) = io.get(c * W + i);
-                n.step(ctx, input, out);
-            }
-            continue;
-        }
-        let mut l = N::Lanes::of(chunk[0].consts());
-        let tick = ctx.tick;
-        let mut kept = [N::Kept::default(); W];
-        for (i, n) in chunk.iter_mut().enumerate() {
-            let (input, out) = io.get(c * W + i);
-            kept[i] = n.set(
-                Lane {
-                    tick,
-                    lanes: &mut l,
-                    i,
-                },
-                input,
-                out,
-            );
-        }
-        crate::lanes::run(lanes, &mut l);
-        for (i, n) in chunk.iter_mut().enumerate() {
-            n.take(
-                Lane {
-                    tick,
-                    lanes: &mut l,
-                    i,
-                },
-                kept[i],
-                io.outs(c * W + i),
-            );
-        }
-    }
 }
 
 /// One flight's samples in lockstep: a slot per stream of the graph, each in

@@ -557,7 +557,7 @@ impl Slam {
 
     /// The frame timing alone: every base tick, `Some` on a tick whose frame
     /// is ready, with the capture `latency_s` earlier.
-    #[inline]
+    #[inline(always)]
     pub fn capture(&mut self, inp: &SlamInput) -> Option<Capture> {
         // no latency: the one entry is this tick's
         let now = self.latency_ticks == 0;

@@ -1,6 +1,14 @@
 #![allow(dead_code)] // each test binary uses a part
 //! What several test binaries fly alike.
 
+/// The turn of one run that pins loops to the control CPU (a launch, a
+/// campaign, a bench): one at a time within a test binary, or one's loops
+/// are the other's host. A test that fails leaves its turn.
+pub fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    static ONE: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    ONE.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 /// Table 1's flight: paper-sim, seed 0, Simulink's generator.
 pub const TABLE_1: [&str; 7] = [
     "sim",

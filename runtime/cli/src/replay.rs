@@ -110,7 +110,7 @@ pub fn run(a: &ReplayArgs) -> Result<ExitCode> {
     }
     let (holds, restarts) = replay.counts();
     let datagrams = replay.datagrams();
-    let let_overruns = replay.overruns;
+    let (let_overruns, skipped) = (replay.overruns, replay.skips());
     let jobs = [(law, f.seed)];
     let counter = what_if && !a.open_loop;
     let mut flight = Flight::fed(
@@ -135,6 +135,7 @@ pub fn run(a: &ReplayArgs) -> Result<ExitCode> {
         "restarts": restarts,
         "datagrams": datagrams,
         "let_overruns": let_overruns,
+        "skipped_releases": skipped,
         "samples_compared": compared,
         "record_bytes": f.record_bytes,
         "record_bytes_per_flight_s": f.record_bytes as f64 / scenario.duration_s,
@@ -260,11 +261,12 @@ fn print_report(r: &Value, first: &Option<Divergence>) {
     }
     let what = if r["record"] == true {
         format!(
-            "{} holds, {} restarts and {} outside datagrams replayed, {} LET overruns; records {} B, {:.0} B a flight-second",
+            "{} holds, {} restarts and {} outside datagrams replayed, {} LET overruns, {} releases skipped; records {} B, {:.0} B a flight-second",
             r["holds"],
             r["restarts"],
             r["datagrams"],
             r["let_overruns"],
+            r["skipped_releases"],
             r["record_bytes"],
             r["record_bytes_per_flight_s"].as_f64().unwrap_or(f64::NAN)
         )

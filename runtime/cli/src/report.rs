@@ -454,7 +454,10 @@ pub fn timing_table(timing: &[ServiceTiming], verdict: &[Verdict], rt: &Realtime
             v.jobs,
             v.deadline_misses,
             if v.host_misses > 0 {
-                format!(" ({} the host's: its steal time rose)", v.host_misses)
+                format!(
+                    " ({} the host's: its steal time rose, or every CPU stopped at once)",
+                    v.host_misses
+                )
             } else {
                 String::new()
             },

@@ -1,8 +1,8 @@
 //! What the sensor faults do to one tick's readings.
 
 /// What the fault model does to one reading. 24 bytes: every sensor node
-/// resets and reads three of them a tick.
-#[derive(Clone, Copy, Debug, PartialEq, Default)]
+/// resets and reads three of them a tick. All zeros is none (`Default`).
+#[derive(Clone, Copy, Debug, PartialEq, Default, bytemuck::Zeroable)]
 pub struct FaultEffect {
     /// Additive fault δ [m].
     pub delta: f64,
@@ -22,7 +22,8 @@ const HOLD_REPLACE: u8 = 2;
 
 impl FaultEffect {
     pub fn active(&self) -> bool {
-        self.delta != 0.0 || self.holds != HOLD_NONE || self.dropout
+        // `|`, not `||`: three compares, no branch
+        (self.delta != 0.0) | (self.holds != HOLD_NONE) | self.dropout
     }
 
     /// The value a `stuck_at` fault holds the reading at, unless a
@@ -53,7 +54,7 @@ impl FaultEffect {
 }
 
 /// The effects of one tick, by target.
-#[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[derive(Clone, Copy, Debug, PartialEq, Default, bytemuck::Zeroable)]
 pub struct FaultEffects {
     pub altimeter: FaultEffect,
     pub imu: FaultEffect,

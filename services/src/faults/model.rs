@@ -248,7 +248,8 @@ impl FaultModel {
     /// at a tenth of a campaign's time).
     #[inline]
     pub fn step_into(&mut self, inp: FaultInput, out: &mut FaultEffects) {
-        *out = FaultEffects::default();
+        // all zeros, as `Default`, in a few wide stores, not a store a field
+        *out = bytemuck::Zeroable::zeroed();
         // inline: a quiet tick costs its caller a compare, not a call
         if inp.tick >= self.quiet_until {
             self.step_faults(inp, out);

@@ -76,6 +76,12 @@ impl ProcessFault {
                 if !(1..=255).contains(code) {
                     return Err(c.bad("code", format!("an error exit is 1..=255, got {code}")));
                 }
+                if *code == i32::from(hoverguard_runtime::group::EXIT_LET_STOP) {
+                    return Err(c.bad(
+                        "code",
+                        format!("{code} is the exit of a LET overrun's stop; choose another"),
+                    ));
+                }
                 Ok(())
             }
         }
@@ -86,9 +92,8 @@ impl ProcessFault {
 /// `max_share` on a loop of `period_ns` [ns]: the same in every run of the
 /// flight's seed.
 pub fn job_delay_ns(seed: u64, node: &str, tick: u64, max_share: f64, period_ns: u64) -> u64 {
-    let key = node.bytes().fold(0xcbf2_9ce4_8422_2325_u64, |h, b| {
-        (h ^ b as u64).wrapping_mul(0x100_0000_01b3)
-    });
+    use hoverguard_runtime::record::{fnv1a, FNV_START};
+    let key = fnv1a(FNV_START, node.as_bytes());
     let u = crate::rng::draw(seed, key, tick, 0);
     (u * max_share * period_ns as f64) as u64
 }

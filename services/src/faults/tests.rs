@@ -519,6 +519,9 @@ fn transport_and_process_faults_need_a_stream_a_service_or_the_cpu() {
     assert!(e.contains("faults.0.target"), "{e}");
     let e = ok("kind = \"exit\"\ntarget = \"sensors\"\nat = 1.0\ncode = 0").unwrap_err();
     assert!(e.contains("faults.0.code"), "{e}");
+    // 3 is a LET overrun's stop: the launcher would restart nothing
+    let e = ok("kind = \"exit\"\ntarget = \"sensors\"\nat = 1.0\ncode = 3").unwrap_err();
+    assert!(e.contains("faults.0.code") && e.contains("LET"), "{e}");
     let e = ok("kind = \"step\"\ntarget = \"plant\"\nstart = 0.0\nend = 1.0\nmagnitude = 0.1")
         .unwrap_err();
     assert!(e.contains("acts on a sensor"), "{e}");

@@ -4,18 +4,11 @@
 use super::shared::*;
 use crate::fault_detection::AlarmEpisode;
 use crate::fault_detection::DetectorInput;
-use crate::fault_detection::DetectorLanes;
 use crate::fault_detection::FaultDetector;
 use crate::fault_detection::FaultStatus;
-use crate::node::step_in_lanes;
-use crate::node::BatchIo;
-use crate::node::InLanes;
-use crate::node::Ins;
-use crate::node::LaneOf;
 use crate::node::Node;
 use crate::node::NodeError;
 use crate::node::NodeState;
-use crate::node::Outs;
 use crate::node::RunArgs;
 use crate::scenario::Scenario;
 use bytemuck::Pod;
@@ -81,26 +74,6 @@ fn write_status(st: &mut FaultStatusSample, o: &FaultStatus, rejected: bool, j_t
     st.rejected = rejected as u8;
 }
 
-impl InLanes for DetectorNode {
-    type Lanes = DetectorLanes<{ crate::lanes::WIDTH }>;
-    /// Whether the shared sample was rejected.
-    type Kept = bool;
-    fn consts(&self) -> &FaultDetector {
-        &self.det
-    }
-    #[inline(always)]
-    fn set(&mut self, at: LaneOf<'_, Self>, input: Ins<'_, Self>, _: Outs<'_, Self>) -> bool {
-        let inp = self.admit(at.tick, input);
-        at.lanes.set(at.i, &inp);
-        inp.rejected
-    }
-    #[inline(always)]
-    fn take(&mut self, at: LaneOf<'_, Self>, rejected: bool, (st,): Outs<'_, Self>) {
-        let o = at.lanes.take(at.i, &mut self.det, at.tick);
-        write_status(st, &o, rejected, self.det.j_th());
-    }
-}
-
 impl Node for DetectorNode {
     type In = (AltimeterSample, VisionPose);
     type Out = (FaultStatusSample,);
@@ -145,6 +118,8 @@ impl Node for DetectorNode {
         (1, None)
     }
 
+    // into the batch's loop: a call a flight cost more than inlining (cachegrind)
+    #[inline(always)]
     fn step(
         &mut self,
         ctx: &TickCtx<'_>,
@@ -154,12 +129,6 @@ impl Node for DetectorNode {
         let inp = self.admit(ctx.tick, input);
         let o = self.det.step(inp);
         write_status(st, &o, inp.rejected, self.det.j_th());
-    }
-
-    /// The detectors of a batch in SIMD lanes (`DetectorLanes`), the
-    /// rejections and alarm episodes per flight; each flight bit for bit as alone.
-    fn step_batch(nodes: &mut [Self], ctx: &TickCtx<'_>, io: &mut BatchIo<'_, Self>) {
-        step_in_lanes(nodes, ctx, io)
     }
 }
 

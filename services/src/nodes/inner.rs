@@ -4,17 +4,10 @@
 use super::shared::*;
 use crate::degraded::age_s;
 use crate::ftc_control::InnerPi;
-use crate::ftc_control::PiLanes;
 use crate::ftc_control::PiTick;
-use crate::node::step_in_lanes;
-use crate::node::BatchIo;
-use crate::node::InLanes;
-use crate::node::Ins;
-use crate::node::LaneOf;
 use crate::node::Node;
 use crate::node::NodeError;
 use crate::node::NodeState;
-use crate::node::Outs;
 use crate::node::RunArgs;
 use crate::scenario::Scenario;
 use bytemuck::Pod;
@@ -90,24 +83,6 @@ impl InnerNode {
     }
 }
 
-impl InLanes for InnerNode {
-    type Lanes = PiLanes<{ crate::lanes::WIDTH }>;
-    type Kept = ();
-    fn consts(&self) -> &InnerPi {
-        &self.pi
-    }
-    #[inline(always)]
-    fn set(&mut self, at: LaneOf<'_, Self>, input: Ins<'_, Self>, (u,): Outs<'_, Self>) {
-        let t = self.admit(at.tick, input, u);
-        at.lanes.set(at.i, &self.pi, t);
-    }
-    #[inline(always)]
-    fn take(&mut self, at: LaneOf<'_, Self>, _: (), (u,): Outs<'_, Self>) {
-        (u.u_v, u.u_z) = at.lanes.take(at.i, &mut self.pi);
-        self.hold_of(u);
-    }
-}
-
 impl Node for InnerNode {
     type In = (AltimeterSample, PlantTruth, VelocityReference);
     type Out = (ThrustCommand,);
@@ -143,6 +118,8 @@ impl Node for InnerNode {
         u.u_hold = self.u_mean;
     }
 
+    // into the batch's loop: a call a flight cost more than inlining (cachegrind)
+    #[inline(always)]
     fn step(
         &mut self,
         ctx: &TickCtx<'_>,
@@ -154,12 +131,6 @@ impl Node for InnerNode {
         u.u_z = o.u_z;
         u.u_v = o.u_v;
         self.hold_of(u);
-    }
-
-    /// The PIs of a batch in SIMD lanes (`PiLanes`), the bookkeeping per
-    /// flight; each flight bit for bit as alone.
-    fn step_batch(nodes: &mut [Self], ctx: &TickCtx<'_>, io: &mut BatchIo<'_, Self>) {
-        step_in_lanes(nodes, ctx, io)
     }
 }
 

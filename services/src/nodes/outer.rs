@@ -7,18 +7,11 @@ use crate::degraded::DegradedConfig;
 use crate::fault_detection::FaultStatus;
 use crate::ftc_control::Mode;
 use crate::ftc_control::OuterInput;
-use crate::ftc_control::OuterLanes;
 use crate::ftc_control::OuterLaw;
 use crate::ftc_control::OuterOutput;
-use crate::node::step_in_lanes;
-use crate::node::BatchIo;
-use crate::node::InLanes;
-use crate::node::Ins;
-use crate::node::LaneOf;
 use crate::node::Node;
 use crate::node::NodeError;
 use crate::node::NodeState;
-use crate::node::Outs;
 use crate::node::RunArgs;
 use crate::scenario::Scenario;
 use bytemuck::Pod;
@@ -130,25 +123,6 @@ fn write_v_ref(out: &mut VelocityReference, o: &OuterOutput, altimeter: bool) {
     };
 }
 
-impl InLanes for OuterNode {
-    type Lanes = OuterLanes<{ crate::lanes::WIDTH }>;
-    /// Whether the altitude came from the altimeter.
-    type Kept = bool;
-    fn consts(&self) -> &OuterLaw {
-        &self.law
-    }
-    #[inline(always)]
-    fn set(&mut self, at: LaneOf<'_, Self>, input: Ins<'_, Self>, (out,): Outs<'_, Self>) -> bool {
-        let (inp, altimeter) = self.admit(at.tick, input, out);
-        at.lanes.set(at.i, &mut self.law, &inp);
-        altimeter
-    }
-    #[inline(always)]
-    fn take(&mut self, at: LaneOf<'_, Self>, altimeter: bool, (out,): Outs<'_, Self>) {
-        write_v_ref(out, &at.lanes.take(at.i, &mut self.law), altimeter);
-    }
-}
-
 impl Node for OuterNode {
     type In = (VisionPose, FaultStatusSample, AltimeterSample);
     type Out = (VelocityReference,);
@@ -204,6 +178,8 @@ impl Node for OuterNode {
         (self.used_flagged as u64) << 2
     }
 
+    // into the batch's loop: a call a flight cost more than inlining (cachegrind)
+    #[inline(always)]
     fn step(
         &mut self,
         ctx: &TickCtx<'_>,
@@ -213,12 +189,6 @@ impl Node for OuterNode {
         let (inp, altimeter) = self.admit(ctx.tick, input, out);
         let o = self.law.step(inp);
         write_v_ref(out, &o, altimeter);
-    }
-
-    /// The laws of a batch in SIMD lanes (`OuterLanes`, eq. 17's switch a
-    /// mask), the degraded modes per flight; each flight bit for bit as alone.
-    fn step_batch(nodes: &mut [Self], ctx: &TickCtx<'_>, io: &mut BatchIo<'_, Self>) {
-        step_in_lanes(nodes, ctx, io)
     }
 }
 

@@ -63,6 +63,12 @@ pub enum ProcessError {
     },
     #[error("cannot write the service's timing as JSON")]
     Timing(#[source] serde_json::Error),
+    #[error("node `{node}`: its job of release {tick} ended {by_ns} ns past its LET's end, and its timing.on_overrun is `stop`")]
+    LetStop {
+        node: &'static str,
+        tick: u64,
+        by_ns: u64,
+    },
     #[error("stopped while hung by an injected fault")]
     HungStopped,
     #[error(transparent)]

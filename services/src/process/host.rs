@@ -719,6 +719,9 @@ pub struct LoopFacts {
     pub spin_ns: u64,
     /// The CPU its polling of each input may take, in millionths.
     pub spin_share_ppm: u64,
+    /// The vehicle's: the ticks from its output to the input that answers
+    /// it (`Graph::answer_ticks`), for its end to end.
+    pub answer_ticks: Option<u64>,
     /// It serves the outside (`NodeDecl::outside`): a restart joins the
     /// flight at its next release, never redoes one.
     pub outside: bool,

@@ -22,6 +22,7 @@ use host::Cells;
 use host::{Host, RtMode, ServiceArgs, ServiceTiming};
 use hoverguard_runtime::clock::monotonic_ns;
 use hoverguard_runtime::errors::Chain;
+use hoverguard_runtime::group::EXIT_LET_STOP;
 use hoverguard_runtime::record::{record_path, RecordWriter};
 use hoverguard_runtime::restore::{RestoreError, RestoreFile};
 use hoverguard_runtime::rt::{self};
@@ -214,6 +215,10 @@ pub fn main_with(service: &'static str, graph: Graph) -> ExitCode {
         Err(e) if e.is_stop() => {
             eprintln!("{service}: stopped by request");
             ExitCode::SUCCESS
+        }
+        Err(e @ ProcessError::LetStop { .. }) => {
+            eprintln!("{service}: stopped: {}", Chain(&e));
+            ExitCode::from(EXIT_LET_STOP)
         }
         Err(e) => {
             eprintln!("{service}: error: {}", Chain(&e));

@@ -109,6 +109,7 @@ impl PortMaker<'_> {
             seed: self.host.seed,
             last_tick: None,
             delayed: Default::default(),
+            tick_ns: self.host.scenario.tick_ns,
             held_back: None,
             injected: [0; 6],
             corrupted: SeqLog::new(
@@ -371,8 +372,10 @@ pub struct OutPort<T: Sample> {
     seed: u64,
     /// The tick last sent, which a `stale` fault repeats.
     last_tick: Option<u64>,
-    /// Samples a `delay` holds, stamped, in order: (due ns, sample, corrupt).
+    /// Samples a `delay` holds, stamped, in order: (due tick, sample,
+    /// corrupt), due as in the lockstep run ([`LinkFault::due_tick`]).
     delayed: std::collections::VecDeque<(u64, T, bool)>,
+    tick_ns: u64,
     /// The sample a `reorder` holds back until the next one is sent.
     held_back: Option<T>,
     /// Samples dropped, corrupted, sent stale, duplicated, delayed and
@@ -547,7 +550,7 @@ impl<T: Sample> OutPort<T> {
             self.injected[0] += 1;
             self.last_tick = Some(tick);
             let now = self.publisher.stamp(tick, &mut loan)?;
-            self.release_delayed(now, false)?;
+            self.release_delayed(tick, false)?;
             return Ok(now);
         }
         // stale: the previous tick's header again, which no consumer takes
@@ -581,14 +584,15 @@ impl<T: Sample> OutPort<T> {
         if let Some(d) = delay {
             // in order: never due before what is already held
             self.injected[4] += 1;
-            let due = self.delayed.back().map_or(0, |x| x.0).max(now + d);
+            let after = self.delayed.back().map_or(0, |x| x.0);
+            let due = LinkFault::due_tick(d, self.tick_ns, tick, after);
             self.delayed.push_back((due, copy, corrupt));
             drop(loan);
-            self.release_delayed(monotonic_ns(), false)?;
+            self.release_delayed(tick, false)?;
             return Ok(now);
         }
         // what was delayed and is due goes first
-        self.release_delayed(now, false)?;
+        self.release_delayed(tick, false)?;
         if reorder && self.held_back.is_none() {
             self.injected[5] += 1;
             self.held_back = Some(copy);
@@ -622,9 +626,9 @@ impl<T: Sample> OutPort<T> {
         self.publisher.transmit(loan)
     }
 
-    /// Sends the delayed samples due by `now` (all of them with `all`).
-    fn release_delayed(&mut self, now: u64, all: bool) -> Result<(), TransportError> {
-        while self.delayed.front().is_some_and(|x| all || x.0 <= now) {
+    /// Sends the delayed samples due by `tick` (all of them with `all`).
+    fn release_delayed(&mut self, tick: u64, all: bool) -> Result<(), TransportError> {
+        while self.delayed.front().is_some_and(|x| all || x.0 <= tick) {
             let Some((_, s, corrupt)) = self.delayed.pop_front() else {
                 break;
             };

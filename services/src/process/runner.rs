@@ -251,32 +251,56 @@ impl JobDelay {
     }
 }
 
+/// What a job's end under LET says of its outputs.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+enum Late {
+    /// Within its LET (or under `wait`): sent.
+    Send,
+    /// Past it, under `hold`: not sent; its consumers hold, as for a lost sample.
+    Drop,
+    /// As `Drop`, and the node's next release is skipped (`on_overrun = "skip"`).
+    Skip,
+}
+
 /// Under LET, whether the job of release `k` ended past its LET's end (the
-/// instant of tick k + LET at its phase) and so sends nothing, under
-/// `hold`: its consumers hold, as for a lost sample. The producer's clock
-/// decides, and the record says so with how late; under `wait` it sends.
+/// instant of tick k + LET at its phase), by the producer's own clock: the
+/// record says so with how late, and the node's `on_overrun` decides.
 fn let_overrun(
     h: &Host,
     (decl, own): (&NodeDecl, LoopId),
     r: &hoverguard_runtime::periodic::Release,
     k: u64,
-) -> bool {
+) -> Result<Late, ProcessError> {
+    use crate::scenario::Overrun;
     if !decl.under_let {
-        return false;
+        return Ok(Late::Send);
     }
     let now = monotonic_ns();
     let end = h.let_end_ns(own, decl.lead_ticks, k + decl.lead_ticks);
     if now <= end {
-        return false;
+        return Ok(Late::Send);
     }
+    let by_ns = now - end;
     if let Some(rec) = &h.record {
         rec.put(&Entry::LetOverrun {
             node: decl.name.to_string(),
             tick: k,
-            by_ns: now - end,
+            by_ns,
         });
     }
-    matches!(h.policy(r), hoverguard_runtime::transport::LatePolicy::Hold)
+    let hold = matches!(h.policy(r), hoverguard_runtime::transport::LatePolicy::Hold);
+    Ok(match decl.on_overrun {
+        Overrun::Stop => {
+            return Err(ProcessError::LetStop {
+                node: decl.name,
+                tick: k,
+                by_ns,
+            })
+        }
+        _ if !hold => Late::Send,
+        Overrun::Hold => Late::Drop,
+        Overrun::Skip => Late::Skip,
+    })
 }
 
 /// Which loops are due at release `k`; releases a loop passed over are not.
@@ -286,6 +310,133 @@ fn mark_due(due: &mut [bool], cursors: &mut [Releases], k: u64) {
             c.take(c.next_tick());
         }
         *d = c.next_tick() == k && c.take(k);
+    }
+}
+
+/// A node's outputs on their way. A leading node's outputs of release k
+/// are the samples of tick k + lead: sent at its next release if that is
+/// the tick (the plant), else when made (the tracker; every node under LET,
+/// unless past its LET's end under `hold`); its first from `initial`, of
+/// its state (under LET only at a fresh start: a restarted node's dead self
+/// sent its last).
+struct Sends<N: Node> {
+    pending: Option<(u64, <N::Out as Ports>::Loans)>,
+    first: bool,
+    /// The release an overrun's `skip` passes over.
+    skip: Option<u64>,
+    /// The vehicle's end to end: when each of its last outputs was sent,
+    /// (tick, ns) by tick mod 64, and the ticks from its output to the
+    /// input that answers it ([`Graph::answer_ticks`]).
+    sent: Vec<(u64, u64)>,
+    answer_ticks: u64,
+    /// truth(k) sent → thrust(k + answer_ticks) received, the vehicle's.
+    round_trip: Option<LatencyHist>,
+}
+
+impl<N: Node> Sends<N> {
+    fn new(h: &Host, decl: &NodeDecl, fresh_start: bool) -> Self {
+        let facts = h.loops.iter().find(|l| l.name == decl.name);
+        let answer = facts.and_then(|l| l.answer_ticks);
+        let answer = answer.filter(|_| decl.lead_ticks > 0);
+        Self {
+            pending: None,
+            first: decl.lead_ticks > 0 && (!decl.under_let || fresh_start),
+            skip: None,
+            sent: vec![(u64::MAX, 0); if answer.is_some() { 64 } else { 0 }],
+            answer_ticks: answer.unwrap_or(0),
+            round_trip: answer.map(|_| LatencyHist::new()),
+        }
+    }
+
+    /// At release `k`, before the inputs: the first outputs from `initial`,
+    /// and the kept ones sent (the node resumes at `k`: it has not stepped it).
+    fn begin(
+        &mut self,
+        node: &mut N,
+        outs: &mut <N::Out as Ports>::OutPorts,
+        state: &mut StatePort,
+        k: u64,
+    ) -> Result<(), ProcessError> {
+        if std::mem::take(&mut self.first) {
+            let mut l = N::Out::loan(outs)?;
+            node.initial(N::Out::loan_muts(&mut l));
+            self.pending = Some((k, l));
+        }
+        if let Some((tick, l)) = self.pending.take() {
+            let ns = N::Out::send(outs, l, tick)?;
+            self.note_sent(tick, ns);
+            state.publish(node, k)?;
+        }
+        Ok(())
+    }
+
+    fn note_sent(&mut self, tick: u64, ns: u64) {
+        if let Some(slot) = self.sent.get_mut((tick % 64) as usize) {
+            *slot = (tick, ns);
+        }
+    }
+
+    /// Release `k`'s inputs are in: the vehicle's answer to its output of
+    /// tick k − answer_ticks, timed.
+    fn answered(&mut self, k: u64) {
+        let Some(rt) = self.round_trip.as_mut() else {
+            return;
+        };
+        let Some(of) = k.checked_sub(self.answer_ticks) else {
+            return;
+        };
+        let (tick, ns) = self.sent[(of % 64) as usize];
+        if tick == of {
+            rt.record(monotonic_ns().saturating_sub(ns));
+        }
+    }
+
+    /// Whether release `k` is the one an overrun's `skip` passes over: it
+    /// is recorded, and the node's state resumes at its next release.
+    fn skipped(&mut self, h: &Host, decl: &NodeDecl, k: u64) -> bool {
+        let Some(s) = self.skip.take_if(|s| *s <= k) else {
+            return false;
+        };
+        if s < k {
+            // the loop passed over it already
+            return false;
+        }
+        if let Some(rec) = &h.record {
+            rec.put(&Entry::Skipped {
+                node: decl.name.to_string(),
+                release: k,
+            });
+        }
+        true
+    }
+
+    /// Release `r`'s outputs, made: sent for their tick, or kept for the
+    /// next release (`next`) when that is their tick (then true: its state
+    /// is published once they are sent), or, past their LET's end, as the
+    /// node's `on_overrun` says.
+    fn made(
+        &mut self,
+        (h, decl, own): (&Host, &NodeDecl, LoopId),
+        r: &hoverguard_runtime::periodic::Release,
+        next: u64,
+        (outs, loans): (&mut <N::Out as Ports>::OutPorts, <N::Out as Ports>::Loans),
+    ) -> Result<bool, ProcessError> {
+        let at = r.tick + decl.lead_ticks;
+        if decl.lead_ticks > 0 && at == next && !decl.under_let {
+            self.pending = Some((at, loans));
+            return Ok(true);
+        }
+        let late = if decl.lead_ticks == 0 {
+            Late::Send
+        } else {
+            let_overrun(h, (decl, own), r, r.tick)?
+        };
+        if late == Late::Send {
+            let ns = N::Out::send(outs, loans, at)?;
+            self.note_sent(at, ns);
+        }
+        self.skip = (late == Late::Skip).then_some(next);
+        Ok(false)
     }
 }
 
@@ -310,13 +461,7 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<(), ProcessError> 
         .map(|r| (decl.name, r.resume_tick, r.state.clone()));
     let fresh_start = restarted.is_none();
     let mut outside = super::outside::Outside::open(&node, &t, decl.name)?;
-    // a leading node's outputs of release k are the samples of tick k + lead:
-    // sent at its next release if that is the tick (the plant), else when
-    // made (the tracker; every node under LET, unless past its LET's end
-    // under `hold`); the first from `initial`, of its state (under LET only
-    // at a fresh start: a restarted node's dead self sent its last)
-    let lead = decl.lead_ticks;
-    let mut pending = None;
+    let mut sends = Sends::<N>::new(h, decl, fresh_start);
     let delay = JobDelay::of(h, decl);
     let own = h.schedule.id(decl.name)?.0;
     let progress = Progress::new(&t, decl.name)?;
@@ -325,9 +470,6 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<(), ProcessError> 
     let loops = h.schedule.loops().len();
     let mut due = vec![false; loops];
     let mut cursors: Vec<Releases> = (0..loops).map(|l| h.schedule.releases(LoopId(l))).collect();
-    // a leading node's round trip: its output of tick k sent → its input of k received
-    let mut round_trip = LatencyHist::new();
-    let mut first = true;
     let connect = || {
         N::In::connect_in(&ins);
         N::Out::refresh(&outs);
@@ -341,20 +483,14 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<(), ProcessError> 
         if let Some(e) = restarted.take() {
             record_restart(h, e, k);
         }
-        if lead > 0 && std::mem::take(&mut first) && (!decl.under_let || fresh_start) {
-            let mut l = N::Out::loan(&mut outs)?;
-            node.initial(N::Out::loan_muts(&mut l));
-            pending = Some((k, l));
-        }
-        let mut sent_ns = None;
-        if let Some((tick, l)) = pending.take() {
-            sent_ns = Some(N::Out::send(&mut outs, l, tick)?);
-            // sent tick k, has not stepped release k: it resumes there
-            state.publish(&node, k)?;
-        }
-        if lead > 0 && k + lead > h.last_tick {
+        sends.begin(&mut node, &mut outs, &mut state, k)?;
+        if decl.lead_ticks > 0 && k + decl.lead_ticks > h.last_tick {
             // its step would only make samples past the flight
             return Ok(());
+        }
+        if sends.skipped(h, decl, k) {
+            mark_due(&mut due, &mut cursors, k);
+            return Ok(state.publish(&node, cursors[own].next_tick())?);
         }
         {
             let outs = &outs;
@@ -371,9 +507,7 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<(), ProcessError> 
             };
             N::In::wait_in(&mut ins, h, r, k, &mut between)?;
         }
-        if let Some(s) = sent_ns {
-            round_trip.record(monotonic_ns().saturating_sub(s));
-        }
+        sends.answered(k);
         mark_due(&mut due, &mut cursors, k);
         outside.offer(h, &mut node, k)?;
         let ctx = TickCtx::new(k, &due);
@@ -381,21 +515,9 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<(), ProcessError> 
         node.step(&ctx, N::In::in_refs(&ins), N::Out::loan_muts(&mut loans));
         N::In::stepped(&mut ins, node.used_flagged())?;
         delay.wait(k);
-        if lead == 0 {
-            N::Out::send(&mut outs, loans, k)?;
-            state.publish(&node, k + 1)?;
-        } else {
-            // the own loop's cursor, past release k: its next release
-            let next = cursors[own].next_tick();
-            let at = k + lead;
-            if at == next && !decl.under_let {
-                pending = Some((at, loans));
-            } else if let_overrun(h, (decl, LoopId(own)), r, k) {
-                state.publish(&node, next)?;
-            } else {
-                N::Out::send(&mut outs, loans, at)?;
-                state.publish(&node, next)?;
-            }
+        let next = cursors[own].next_tick();
+        if !sends.made((h, decl, LoopId(own)), r, next, (&mut outs, loans))? {
+            state.publish(&node, if decl.lead_ticks == 0 { k + 1 } else { next })?;
         }
         // after the snapshot that holds what it answers (a parameter set):
         // a ground station never hears of a change a restart would lose
@@ -404,9 +526,8 @@ pub fn run_node<N: Node>(h: &Host, decl: &NodeDecl) -> Result<(), ProcessError> 
     });
     outside.report();
     N::In::record_in(&ins, h, decl.name)?;
-    // the vehicle's round trip is the chain's end to end: truth(k) → thrust(k)
-    if lead > 0 && decl.vehicle {
-        h.record_end_to_end(&round_trip)?;
+    if let Some(rt) = sends.round_trip {
+        h.record_end_to_end(&rt)?;
     }
     result
 }

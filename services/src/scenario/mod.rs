@@ -78,6 +78,34 @@ pub enum Semantics {
     Let,
 }
 
+/// What a node under LET does when a job ends past its LET's end (an
+/// overrun, recorded either way). Under `wait` a late output is always
+/// sent, as `wait` gives no sample up: only `stop` acts there.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Overrun {
+    /// Under `hold`, the late outputs are not sent: the last ones stand.
+    #[default]
+    Hold,
+    /// Under `hold`, as `hold`, and the node's next release is skipped
+    /// (no step, no output), so that a late job does not make the next one
+    /// late as well.
+    Skip,
+    /// The flight stops: the service exits with [`hoverguard_runtime::group::EXIT_LET_STOP`]
+    /// and the launcher logs a final `let_stop` event.
+    Stop,
+}
+
+impl Overrun {
+    pub fn label(self) -> &'static str {
+        match self {
+            Overrun::Hold => "hold",
+            Overrun::Skip => "skip",
+            Overrun::Stop => "stop",
+        }
+    }
+}
+
 impl Semantics {
     fn is_synchronous(&self) -> bool {
         *self == Semantics::Synchronous
@@ -105,6 +133,10 @@ pub struct TimingConfig {
     /// `synchronous` (default) or `let`: see [`Semantics`].
     #[serde(default, skip_serializing_if = "Semantics::is_synchronous")]
     pub semantics: Semantics,
+    /// Under LET, what a node does on an overrun, by node name (a node left
+    /// out: `hold`): see [`Overrun`].
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub on_overrun: BTreeMap<String, Overrun>,
     /// The longest window [µs] in which a loop of the 100 Hz chain polls for
     /// an input from another CPU instead of sleeping on its event (0: never;
     /// at most half the tick); its polling takes at most 2 % of a CPU
@@ -163,6 +195,7 @@ impl Default for TimingConfig {
             on_timeout: OnTimeout::Wait,
             trigger: Trigger::Time,
             semantics: Semantics::Synchronous,
+            on_overrun: BTreeMap::new(),
             spin_us: 0,
             give_up_ms: 2000,
             startup_ms: 1000,

@@ -14,7 +14,12 @@ const OPTIONAL_FIELDS: &[&str] = &[
 ];
 
 /// Tables keyed by loop name, whose entries `--set` may add.
-const LOOP_MAPS: &[&str] = &["timing.phase_us", "timing.priority", "timing.cpu_of"];
+const LOOP_MAPS: &[&str] = &[
+    "timing.phase_us",
+    "timing.priority",
+    "timing.cpu_of",
+    "timing.on_overrun",
+];
 
 impl Scenario {
     /// Applies `key=value` overrides, unchecked (`Scenario::with_sets`,

@@ -5,7 +5,6 @@
 use crate::graph::{BatchOf, LockstepNode};
 use crate::node::{BatchIo, Bus, Node, NodeError, Ports, Wiring};
 use crate::snapshot::SnapshotError;
-use hoverguard_runtime::lanes::Lanes;
 use hoverguard_runtime::{Task, TickCtx};
 
 /// One node type across the flights of a batch.
@@ -28,8 +27,6 @@ pub struct NodeBatch<N: Node> {
     lead_ticks: u64,
     /// The tick the staged outputs are of (u64::MAX: none pending).
     due: std::sync::Arc<std::sync::atomic::AtomicU64>,
-    /// The flights' level of SIMD lanes (the first's: a batch has one).
-    lanes: Lanes,
 }
 
 impl<N: Node> NodeBatch<N> {
@@ -78,7 +75,6 @@ impl<N: Node> NodeBatch<N> {
             pairs,
             lead_ticks,
             due: std::sync::Arc::new(std::sync::atomic::AtomicU64::new(u64::MAX)),
-            lanes: flights.first().map_or(Lanes::Scalar, |a| a.lanes),
         })
     }
 }
@@ -114,7 +110,6 @@ impl<N: Node> Task<()> for NodeBatch<N> {
             &mut BatchIo {
                 wiring: &self.wiring,
                 tick: ctx.tick + self.lead_ticks,
-                lanes: self.lanes,
             },
         );
         if !self.pairs.is_empty() {
@@ -140,7 +135,6 @@ impl<N: Node> LockstepNode for NodeBatch<N> {
         let mut io = BatchIo {
             wiring: &self.wiring,
             tick,
-            lanes: self.lanes,
         };
         for (i, n) in self.nodes.iter().enumerate() {
             let (_, out) = io.get(i);

@@ -108,11 +108,8 @@ impl Gate {
                 if lost {
                     slot.copy_from_slice(&f.saved);
                 } else if let Some(d) = delay {
-                    let due = f
-                        .delayed
-                        .back()
-                        .map_or(0, |x| x.0)
-                        .max(tick + d.div_ceil(self.tick_ns));
+                    let after = f.delayed.back().map_or(0, |x| x.0);
+                    let due = LinkFault::due_tick(d, self.tick_ns, tick, after);
                     f.delayed.push_back((due, slot.to_vec()));
                     slot.copy_from_slice(&f.saved);
                 } else {

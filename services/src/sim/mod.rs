@@ -380,6 +380,15 @@ impl Flight {
             None => ls.run_range(from, to.min(self.last_tick), &mut (), &mut slots),
             Some(c) => ls.run_range_timed(from, to.min(self.last_tick), &mut (), &mut slots, c),
         }
+        drop(slots);
+        if let Some((r, ports)) = replay {
+            // a staged node's sample is kept at its next step; the last one
+            // committed has none within the flight when its node's next
+            // release is past the end (a LET shorter than the spacing)
+            for p in ports.iter().filter(|p| p.lead_ticks > 0) {
+                r.borrow_mut().keep(bus0, &p.outputs);
+            }
+        }
     }
 
     pub fn last_tick(&self) -> u64 {

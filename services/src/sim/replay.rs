@@ -42,7 +42,7 @@ pub enum ReplayError {
         node: String,
         stream: String,
     },
-    #[error("node `{0}` was restarted, and a restart of a leading node on a loop slower than the tick is not replayed yet")]
+    #[error("node `{0}` was restarted, and a restart of a leading node on a loop slower than the tick (the tracker) is not replayed yet")]
     StagedRestart(String),
 }
 
@@ -60,6 +60,8 @@ pub struct Replay {
     samples: HashMap<&'static str, BTreeMap<u64, Vec<u8>>>,
     /// LET overruns the record names (their outputs were never sent).
     pub overruns: usize,
+    /// (node, release) it skipped after an overrun: no step.
+    skipped: std::collections::HashSet<(usize, u64)>,
     /// Restarts whose snapshot is not the lockstep's state at its resume tick.
     pub mismatched: Vec<Mismatch>,
     /// A counterfactual (another law or gains): a restart restores the
@@ -91,7 +93,9 @@ impl Replay {
             let outside = |node: &str| graph.nodes.iter().any(|n| n.name == node && n.outside);
             for e in &rec.entries {
                 let named = match e {
-                    Entry::Held { node, .. } | Entry::Ingress { node, .. } => Some(node.as_str()),
+                    Entry::Held { node, .. }
+                    | Entry::Ingress { node, .. }
+                    | Entry::Skipped { node, .. } => Some(node.as_str()),
                     Entry::Restart(x) => Some(x.node.as_str()),
                     _ => None,
                 };
@@ -133,7 +137,7 @@ impl Replay {
                     Entry::Restart(x) => {
                         let i = node_of(&x.node)?;
                         let d = &graph.nodes[i];
-                        if d.lead_ticks > 0 && d.lead_ticks != 1 {
+                        if d.lead_ticks > 1 && !d.under_let {
                             return Err(ReplayError::StagedRestart(x.node.clone()));
                         }
                         r.restarts
@@ -148,6 +152,10 @@ impl Replay {
                     }
                     // its consumers' holds, recorded apart, carry its effect
                     Entry::LetOverrun { .. } => r.overruns += 1,
+                    Entry::Skipped { node, release } => {
+                        let i = node_of(node)?;
+                        r.skipped.insert((i, *release));
+                    }
                     Entry::Fault { .. } | Entry::End { .. } => {}
                 }
             }
@@ -206,6 +214,11 @@ impl Replay {
         (self.held.len(), self.restarts.values().map(Vec::len).sum())
     }
 
+    /// How many releases the record says a node skipped after an overrun.
+    pub fn skips(&self) -> usize {
+        self.skipped.len()
+    }
+
     /// How many outside datagrams the record gave.
     pub fn datagrams(&self) -> usize {
         self.ingress
@@ -222,6 +235,8 @@ pub(super) struct NodePorts {
     pub inputs: Vec<&'static str>,
     pub outputs: Vec<&'static str>,
     pub lead_ticks: u64,
+    /// Under LET: a restart writes no first outputs ([`WithReplay::restart`]).
+    pub under_let: bool,
 }
 
 impl NodePorts {
@@ -234,6 +249,7 @@ impl NodePorts {
                 inputs: d.inputs(),
                 outputs: d.outputs(),
                 lead_ticks: d.lead_ticks,
+                under_let: d.under_let,
             })
             .collect()
     }
@@ -246,6 +262,7 @@ pub(super) struct WithReplay<'a> {
     pub index: usize,
     pub name: &'static str,
     pub lead_ticks: u64,
+    pub under_let: bool,
     pub ins: Vec<RawSlot>,
     pub outs: Vec<RawSlot>,
     pub replay: &'a RefCell<Replay>,
@@ -274,6 +291,7 @@ impl<'a> WithReplay<'a> {
             index,
             name: p.name,
             lead_ticks: p.lead_ticks,
+            under_let: p.under_let,
             saved: ins.iter().map(|s| vec![0; s.size]).collect(),
             ins,
             outs: slots(&p.outputs),
@@ -284,13 +302,16 @@ impl<'a> WithReplay<'a> {
 
     /// Before the step of tick `k`: true when a restart of a leading node
     /// takes the step's place (its outputs of `k + lead` from its snapshot).
+    /// Under LET a restarted node writes no first outputs (its dead self
+    /// sent them): its snapshot is restored before its first release's step.
     fn restart(&mut self, r: &mut Replay, k: u64) -> bool {
         let Some(list) = r.restarts.get(&self.index) else {
             return false;
         };
         // a leading node's first release's samples are written by its step
         // before it (the plant's step of k makes the samples of k + 1)
-        let at = k + self.lead_ticks;
+        let writes_first = self.lead_ticks > 0 && !self.under_let;
+        let at = if writes_first { k + self.lead_ticks } else { k };
         let Some((first, resume, mut state)) = list.iter().find(|x| x.0 == at).cloned() else {
             return false;
         };
@@ -304,7 +325,7 @@ impl<'a> WithReplay<'a> {
                 first,
             });
         }
-        if self.lead_ticks > 0 {
+        if writes_first {
             self.node.initial_at(at);
             return true;
         }
@@ -377,6 +398,10 @@ impl Task<()> for WithReplay<'_> {
         self.check_resume(&mut r, k);
         if self.restart(&mut r, k) {
             r.keep_slots(&self.outs);
+            return;
+        }
+        if r.skipped.contains(&(self.index, k)) {
+            // as the process: its state stays, it makes no sample
             return;
         }
         let held = self.hold_inputs(&r, k);

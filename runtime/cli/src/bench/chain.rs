@@ -33,7 +33,7 @@ fn control_cpu() -> usize {
     hoverguard_runtime::rt::cpu_count() - 1
 }
 
-pub const LAYOUTS: [Layout; 5] = [
+pub const LAYOUTS: [Layout; 6] = [
     Layout {
         name: "plant_off_chain",
         about: "the default: the plant (the vehicle's side) on CPU 0, the 100 Hz chain's other loops on the control CPU",
@@ -61,6 +61,12 @@ pub const LAYOUTS: [Layout; 5] = [
         name: "event_triggered",
         about: "as the default, but only the plant wakes on its timer; every other loop wakes on its inputs of the tick (its lateness is then mostly 0: compare end to end)",
         sets: || vec!["timing.trigger=event".to_string()],
+        args: &[],
+    },
+    Layout {
+        name: "let",
+        about: "as the default, under Logical Execution Time (`timing.semantics = \"let\"`): each node's outputs are the samples of its release plus its LET; end to end pairs truth(k) with thrust(k + the path's LETs)",
+        sets: || vec!["timing.semantics=let".to_string()],
         args: &[],
     },
     Layout {
@@ -437,14 +443,16 @@ pub fn overrun_check(cpu: usize) -> Result<Value> {
         if w.lateness_ns() > 1_000_000 {
             let (c, _) =
                 trace::attribute(&tl, &steal, w.cpu, w.expires_ns, w.running_ns, w.pid, &ours);
-            delayed.push((w.lateness_ns(), c));
+            // the evidence: who had the CPU while the victim waited
+            let ran = tl.busiest(w.cpu, w.expires_ns, w.running_ns, 4);
+            delayed.push((w.lateness_ns(), c, ran));
         }
     }
     let met = !delayed.is_empty() && delayed.iter().all(|d| d.1 == Cause::FlightThread);
     Ok(json!({
         "rule": "a wake-up late by more than 1 ms while a thread of ours spins 15 ms on its CPU",
         "overrun_ms": OVERRUN_NS / 1_000_000,
-        "delayed_wakes": delayed.iter().map(|d| json!({"lateness_ns": d.0, "cause": d.1.name()})).collect::<Vec<_>>(),
+        "delayed_wakes": delayed.iter().map(|d| json!({"lateness_ns": d.0, "cause": d.1.name(), "ran": d.2})).collect::<Vec<_>>(),
         "classified_as_ours": met,
     }))
 }

@@ -46,9 +46,10 @@ pub enum Part {
 
 #[derive(clap::Args, Debug)]
 pub struct BenchArgs {
-    /// Under 3 minutes: 20 000 samples a transport row, 3 periodic rounds,
-    /// 6 s flights. Without it, the full run: 100 000 samples, 10 rounds,
-    /// a 60 s flight, the paired layer and the spin chain (about 26 minutes).
+    /// Under 3 minutes: 15 000 samples a transport row (3000 for a socket's
+    /// of 300 KiB or more), 3 periodic rounds, 6 s flights. Without it, the
+    /// full run: 100 000 samples, 10 rounds, a 60 s flight, the paired layer
+    /// and the spin chain (about 26 minutes).
     #[arg(long)]
     pub quick: bool,
     /// Test only: a few hundred samples, one short round.
@@ -75,7 +76,8 @@ pub struct BenchArgs {
 /// How much of everything a mode measures.
 struct Plan {
     mode: &'static str,
-    samples: u64,
+    /// Samples a transport row, and a socket's row of 300 KiB or more.
+    samples: (u64, u64),
     warmup: u64,
     rounds: usize,
     /// Seconds of each periodic rate per round: 1 kHz, 100 Hz, 15 Hz.
@@ -96,7 +98,7 @@ impl Plan {
         if a.tiny {
             Plan {
                 mode: "tiny",
-                samples: 400,
+                samples: (400, 400),
                 warmup: 100,
                 rounds: 1,
                 periodic_s: [0.2, 0.3, 0.5],
@@ -117,7 +119,7 @@ impl Plan {
         } else if a.quick {
             Plan {
                 mode: "quick",
-                samples: 20_000,
+                samples: (15_000, 3000),
                 warmup: 1000,
                 rounds: 3,
                 periodic_s: [2.0, 2.5, 2.0],
@@ -139,7 +141,7 @@ impl Plan {
         } else {
             Plan {
                 mode: "full",
-                samples: 100_000,
+                samples: (100_000, 100_000),
                 warmup: 2000,
                 rounds: 10,
                 periodic_s: [4.0, 8.0, 10.0],
@@ -391,7 +393,7 @@ fn transport_part(plan: &Plan, only: &[transport::Kind], out: &Path, show: bool)
             kind,
             bytes,
             mode,
-            plan.samples,
+            transport::row_samples(plan.samples, kind, bytes),
             plan.warmup,
             &out.join("transport"),
         )
@@ -402,7 +404,8 @@ fn transport_part(plan: &Plan, only: &[transport::Kind], out: &Path, show: bool)
     }
     b.finish_and_clear();
     Ok(json!({
-        "samples_per_row": plan.samples,
+        "samples_per_row": plan.samples.0,
+        "samples_socket_large": plan.samples.1,
         "warmup": plan.warmup,
         "method": "one way, from the send time written into the payload to the receiver holding the sample; the sender writes every byte of the payload each send and waits for the receiver's answer plus 20 µs (spinning) before the next",
         "rows": rows,
@@ -677,6 +680,7 @@ fn layout_summary(l: &chain::Layout, rounds: &[Value]) -> Value {
         "median_end_to_end_p99_ns": med(&|r| r["end_to_end"]["p99_ns"].as_f64()),
         "median_end_to_end_p50_ns": med(&|r| r["end_to_end"]["p50_ns"].as_f64()),
         "median_floor_ns": med(&|r| r["floor"]["floor_ns"].as_f64()),
+        "logical_ticks": rounds.first().map(|r| r["logical_ticks"].clone()),
         "median_worst_loop_p99_ns": med(&|r| {
             r["loops"].as_array()?.iter().filter_map(|x| x["lateness"]["p99_ns"].as_f64()).reduce(f64::max)
         }),
@@ -698,6 +702,12 @@ const CRITICAL_PATH: [(&str, &str); 3] = [
 fn floor(l: &chain::Layout, run: &chain::ChainRun) -> Result<Value> {
     let sets = l.sets();
     let s = hoverguard_services::scenario::Scenario::load("bebop-hover")?.with_sets(&sets)?;
+    if let Some(d) = logical_ticks(l)?.filter(|d| *d > 0) {
+        return Ok(json!({
+            "rule": "LET: truth(k) leaves the plant at its release k − 1 (its lead), and thrust(k + the path's LETs) is taken at its release k + those: that many ticks and one",
+            "floor_ns": (d + 1) * s.tick_ns,
+        }));
+    }
     if s.timing.trigger == hoverguard_services::scenario::Trigger::Time {
         let g = hoverguard_services::flight::flight_graph();
         let ph = |n: &str| g.node(n).map_or(0, |d| g.phase_ns(&s, d));
@@ -740,6 +750,15 @@ fn floor(l: &chain::Layout, run: &chain::ChainRun) -> Result<Value> {
     }))
 }
 
+/// The ticks from the plant's truth(k) to the thrust that answers it on
+/// every path of its rate, in layout `l` ([`Graph::answer_ticks`]).
+///
+/// [`Graph::answer_ticks`]: hoverguard_services::graph::Graph::answer_ticks
+fn logical_ticks(l: &chain::Layout) -> Result<Option<u64>> {
+    let s = hoverguard_services::scenario::Scenario::load("bebop-hover")?.with_sets(&l.sets())?;
+    Ok(hoverguard_services::flight::graph_of(&s).answer_ticks("plant"))
+}
+
 fn layout_row(l: &chain::Layout, secs: f64, run: &chain::ChainRun) -> Result<Value> {
     let mut loops = Vec::new();
     for t in run.summary["timing"].as_array().into_iter().flatten() {
@@ -774,6 +793,7 @@ fn layout_row(l: &chain::Layout, secs: f64, run: &chain::ChainRun) -> Result<Val
         "flight_s": secs,
         "loops": loops,
         "end_to_end": e2e,
+        "logical_ticks": logical_ticks(l)?,
         "floor": floor(l, run)?,
         "realtime": run.summary["realtime"],
     }))

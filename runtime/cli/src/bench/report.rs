@@ -212,8 +212,7 @@ fn missed(ratios: &Value, k: &str) -> bool {
     ratios[k]["met"] == false && !ratios[k]["value"].is_null()
 }
 
-/// For each missed goal, why, in this run's own measurements: filled into
-/// `why` beside the ratio or goal.
+/// Each missed goal's `why`, in this run's own measurements.
 pub fn explain(r: &mut Value) {
     let rows = rows(r);
     let at = |w: &Value| -> Option<(u64, String)> {
@@ -409,18 +408,16 @@ fn md_machine(s: &mut String, r: &Value) {
 
 /// One way between two processes.
 fn md_transport(s: &mut String, r: &Value) {
-    if let Some(rows) = r["transport"]["rows"].as_array() {
+    let t = &r["transport"];
+    if let Some(rows) = t["rows"].as_array() {
         let _ = writeln!(s, "## Transport, one way between two processes [µs]\n");
         let _ = writeln!(
             s,
-            "{} samples a row after {} of warm-up.\n",
-            r["transport"]["samples_per_row"], r["transport"]["warmup"]
+            "{} samples a row ({} a socket's of 300 KiB or more) after {} of warm-up.\n",
+            t["samples_per_row"], t["samples_socket_large"], t["warmup"]
         );
-        let _ = writeln!(
-            s,
-            "| transport | payload | mode | p50 | p99 | p99.9 | max | pattern |"
-        );
-        let _ = writeln!(s, "|---|---:|---|---:|---:|---:|---:|---|");
+        let head = "| transport | payload | mode | p50 | p99 | p99.9 | max | pattern |";
+        let _ = writeln!(s, "{head}\n|---|---:|---|---:|---:|---:|---:|---|");
         for x in rows {
             let _ = writeln!(
                 s,
@@ -439,7 +436,7 @@ fn md_transport(s: &mut String, r: &Value) {
                 }
             );
         }
-        for x in r["transport"]["skipped"].as_array().into_iter().flatten() {
+        for x in t["skipped"].as_array().into_iter().flatten() {
             let _ = writeln!(
                 s,
                 "\nNot measured: {} {} B {}: {}.",
@@ -541,11 +538,11 @@ fn md_chain(s: &mut String, r: &Value) {
                 .and_then(|l| l["rounds"].as_array())
                 .map_or(0, |v| v.len())
         );
-        let _ = writeln!(s, "| layout | inner p99 | inner queued | worst loop p99 | end to end p50 | p99 | floor |\n|---|---:|---:|---:|---:|---:|---:|");
+        let _ = writeln!(s, "| layout | inner p99 | inner queued | worst loop p99 | end to end: ticks | p50 | p99 | floor |\n|---|---:|---:|---:|---:|---:|---:|---:|");
         for l in ls {
             let _ = writeln!(
                 s,
-                "| {} ({}) | {} | {} | {} | {} | {} | {} |",
+                "| {} ({}) | {} | {} | {} | {} | {} | {} | {} |",
                 l["layout"].as_str().unwrap_or(""),
                 l["about"].as_str().unwrap_or(""),
                 us(&l["median_inner_p99_ns"]),
@@ -553,6 +550,7 @@ fn md_chain(s: &mut String, r: &Value) {
                     .as_f64()
                     .map_or("–".into(), |q| format!("{:.0} %", q * 100.0)),
                 us(&l["median_worst_loop_p99_ns"]),
+                l["logical_ticks"],
                 us(&l["median_end_to_end_p50_ns"]),
                 us(&l["median_end_to_end_p99_ns"]),
                 us(&l["median_floor_ns"])

@@ -597,17 +597,20 @@ pub enum Cause {
     Interrupt,
     IdleExit,
     HostStall,
+    /// Every CPU stopped at once (a launch's rule, from the loops' records).
+    MachineStall,
     RtBandwidth,
     Unattributed,
 }
 
 impl Cause {
-    pub const ALL: [Cause; 7] = [
+    pub const ALL: [Cause; 8] = [
         Cause::FlightThread,
         Cause::OtherProcess,
         Cause::Interrupt,
         Cause::IdleExit,
         Cause::HostStall,
+        Cause::MachineStall,
         Cause::RtBandwidth,
         Cause::Unattributed,
     ];
@@ -618,6 +621,7 @@ impl Cause {
             Cause::Interrupt => "interrupt",
             Cause::IdleExit => "idle_exit",
             Cause::HostStall => "host_stall",
+            Cause::MachineStall => "machine_stall",
             Cause::RtBandwidth => "rt_bandwidth",
             Cause::Unattributed => "unattributed",
         }

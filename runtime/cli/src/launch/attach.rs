@@ -123,7 +123,7 @@ impl<'a> Launch<'a> {
         let events_file = out.join("events.jsonl");
         let events = EventLog::append(&events_file, clock)
             .with_context(|| format!("cannot append to {}", events_file.display()))?;
-        let mut sup = Supervisor::new(&graph, s, clock.epoch_ns, events);
+        let mut sup = Supervisor::new(&graph, s, (clock.epoch_ns, out), events);
         sup.adopt(logged, &taken, &running);
         let rt = &reg["realtime"];
         let setup = SetUp {

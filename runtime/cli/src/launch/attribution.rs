@@ -186,7 +186,10 @@ impl Attribution {
             .collect();
         self.misses
             .iter()
-            .filter(|m| m.cause == Cause::HostStall.name() && of_period.contains(&m.looped))
+            .filter(|m| {
+                let host = [Cause::HostStall.name(), Cause::MachineStall.name()];
+                host.contains(&m.cause) && of_period.contains(&m.looped)
+            })
             .count() as u64
     }
 }
@@ -221,35 +224,89 @@ impl Watch {
             }
             Self::Steal(s) => (None, s.finish(), false, "steal time"),
         };
-        let mut a = Attribution {
-            method,
-            misses: Vec::new(),
-            unlisted: 0,
-            lost_events: lost,
-            causes: BTreeMap::new(),
-            tails: tl
-                .as_ref()
-                .map_or(Vec::new(), |tl| tails(tl, &steal, &pids, timing)),
-        };
-        for t in timing {
-            for l in &t.loops {
-                a.unlisted += l.deadline_misses.saturating_sub(l.miss_ticks.len() as u64);
-                let cpu = t
-                    .threads
-                    .iter()
-                    .find(|(n, _)| *n == l.name)
-                    .and_then(|(_, r)| r.cpu);
-                for &tick in &l.miss_ticks {
-                    let m = flight.attribute(tl.as_ref(), &steal, &pids, (t, &l.name), cpu, tick);
-                    a.misses.push(m);
-                }
+        let tails = tl
+            .as_ref()
+            .map_or(Vec::new(), |tl| tails(tl, &steal, &pids, timing));
+        let mut a = attribute_all(flight, (tl.as_ref(), &steal, &pids), timing, method);
+        (a.lost_events, a.tails) = (lost, tails);
+        Ok(a)
+    }
+}
+
+impl Attribution {
+    /// A supervisor that attached watched nothing before: each miss from
+    /// the loops' own records alone (a machine stall or unattributed).
+    pub fn of_records(flight: &Flown, timing: &[ServiceTiming]) -> Attribution {
+        let pids: HashSet<u32> = timing.iter().map(|t| t.pid).collect();
+        attribute_all(flight, (None, &[], &pids), timing, "loop records")
+    }
+}
+
+/// Every listed miss of `timing`, attributed from what was watched.
+fn attribute_all(
+    flight: &Flown,
+    (tl, steal, pids): (Option<&Timeline>, &[StealSample], &HashSet<u32>),
+    timing: &[ServiceTiming],
+    method: &'static str,
+) -> Attribution {
+    let mut a = Attribution {
+        method,
+        misses: Vec::new(),
+        unlisted: 0,
+        lost_events: false,
+        causes: BTreeMap::new(),
+        tails: Vec::new(),
+    };
+    let cpu_of = |t: &ServiceTiming, name: &str| {
+        (t.threads.iter().find(|(n, _)| *n == name)).and_then(|(_, r)| r.cpu)
+    };
+    let mut cpus = std::collections::BTreeSet::new();
+    for t in timing {
+        for l in &t.loops {
+            a.unlisted += l.deadline_misses.saturating_sub(l.miss_ticks.len() as u64);
+            let cpu = cpu_of(t, &l.name);
+            cpus.extend(cpu);
+            for (j, &tick) in l.miss_ticks.iter().enumerate() {
+                let mut m = flight.attribute(tl, steal, pids, (t, &l.name), cpu, tick);
+                // untraced, the loop's own record of its wake-up
+                m.lateness_ns = m.lateness_ns.or(l.miss_lateness_ns.get(j).copied());
+                a.misses.push(m);
             }
         }
-        propagate(&mut a.misses);
-        for m in &a.misses {
-            *a.causes.entry(m.cause).or_default() += 1;
+    }
+    machine_stalls(&mut a.misses, &cpus);
+    propagate(&mut a.misses);
+    for m in &a.misses {
+        *a.causes.entry(m.cause).or_default() += 1;
+    }
+    a
+}
+
+/// An unattributed miss whose wake-up was late while a loop on every other
+/// CPU of the flight woke late too, in an overlapping window: every CPU's
+/// loops stopped at once. A VM paused without steal time (this Firecracker
+/// guest's counter did not rise over a 96 ms stall) shows so, as would a
+/// stop of the whole group; the flight's own threads would have to hold
+/// every CPU at once, which a trace tells.
+fn machine_stalls(misses: &mut [Miss], cpus: &std::collections::BTreeSet<usize>) {
+    if cpus.len() < 2 {
+        return;
+    }
+    let late: Vec<(usize, u64, u64)> = misses
+        .iter()
+        .filter(|m| m.lateness_ns.is_some_and(|l| l > TAIL_NS))
+        .filter_map(|m| Some((m.cpu?, m.window?.0, m.window?.1)))
+        .collect();
+    for m in misses.iter_mut() {
+        let (Some((a, b)), Some(l)) = (m.window, m.lateness_ns) else {
+            continue;
+        };
+        let every = cpus
+            .iter()
+            .all(|c| late.iter().any(|x| x.0 == *c && x.1 < b && a < x.2));
+        if m.cause == Cause::Unattributed.name() && l > TAIL_NS && every {
+            m.cause = Cause::MachineStall.name();
         }
-        Ok(a)
     }
 }
 
@@ -357,6 +414,41 @@ mod tests {
             ended_ns: None,
             blocked: false,
         }
+    }
+
+    #[test]
+    fn loops_late_on_every_cpu_at_once_are_a_machine_stall() {
+        let late = |looped: &str, cpu: usize, window: (u64, u64), ns: u64| Miss {
+            cpu: Some(cpu),
+            lateness_ns: Some(ns),
+            ..miss(looped, Cause::Unattributed, window)
+        };
+        let ms = 1_000_000;
+        let mut m = vec![
+            // a CI run's: both CPUs' loops woke 96 ms late, 10 s in
+            late("plant.plant", 0, (100 * ms, 110 * ms), 96 * ms),
+            late("ftc_control.inner", 1, (100 * ms, 110 * ms), 95 * ms),
+            // later, on one CPU alone: not the machine's
+            late("plant.plant", 0, (300 * ms, 310 * ms), 20 * ms),
+            // on time, though it missed (it waited on an input)
+            late("sensors.sensors", 1, (100 * ms, 110 * ms), ms / 10),
+        ];
+        let cpus = [0, 1].into_iter().collect();
+        machine_stalls(&mut m, &cpus);
+        let got: Vec<&str> = m.iter().map(|x| x.cause).collect();
+        assert_eq!(
+            got,
+            [
+                "machine_stall",
+                "machine_stall",
+                "unattributed",
+                "unattributed"
+            ]
+        );
+        // the flight on one CPU: no machine to tell from a loop
+        let mut one = vec![late("plant.plant", 0, (0, 10 * ms), 50 * ms)];
+        machine_stalls(&mut one, &[0].into_iter().collect());
+        assert_eq!(one[0].cause, "unattributed");
     }
 
     #[test]

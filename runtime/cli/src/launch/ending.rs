@@ -78,6 +78,9 @@ impl Launch<'_> {
         let e = EndedSummary {
             scenario: &self.a.scenario.name,
             controller: self.a.law.name(),
+            seed: self.a.seed,
+            rng: self.a.rng,
+            schema_version: SCHEMA_VERSION,
             run: &self.setup.run,
             outcome,
             iceoryx2_root: self.setup.space.dir().display().to_string(),
@@ -94,8 +97,11 @@ impl Launch<'_> {
         let timing = read_timing(out, &self.services)?;
         let supervision = SupervisionSummary::of(&self.sup.counts, &timing);
         let flown = Flown::new(&self.sched, self.clock.epoch_ns, a.time_scale);
-        let misses = self.watch.take().map(|w| w.finish(&flown, &timing));
-        let misses = misses.transpose()?;
+        // an attaching supervisor watched nothing: the loops' records alone
+        let misses = Some(match self.watch.take() {
+            Some(w) => w.finish(&flown, &timing)?,
+            None => super::attribution::Attribution::of_records(&flown, &timing),
+        });
         let host = |period| {
             misses
                 .as_ref()

@@ -203,7 +203,7 @@ impl<'a> Launch<'a> {
         let events_file = out.join("events.jsonl");
         let events = EventLog::create(&events_file, clock)
             .with_context(|| format!("cannot create {}", events_file.display()))?;
-        let sup = Supervisor::new(&graph, s, epoch_ns, events);
+        let sup = Supervisor::new(&graph, s, (epoch_ns, out), events);
         let service_args = service_args(a, &setup, epoch_ns);
         let services = graph.stop_order(s);
         let specs: Vec<ChildSpec> = services

@@ -29,6 +29,10 @@ pub(super) struct ServiceEntry {
 pub(super) struct EndedSummary<'a> {
     pub(super) scenario: &'a str,
     pub(super) controller: &'a str,
+    // what `runtime replay` needs to fly the part that was flown
+    pub(super) seed: u64,
+    pub(super) rng: RngKind,
+    pub(super) schema_version: u32,
     pub(super) run: &'a str,
     pub(super) outcome: String,
     pub(super) iceoryx2_root: String,

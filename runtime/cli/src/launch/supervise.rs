@@ -6,7 +6,7 @@ use super::monitor::Monitor;
 use anyhow::Result;
 use hoverguard_runtime::clock::monotonic_ns;
 pub use hoverguard_runtime::events::{EventLog, FlightClock};
-use hoverguard_runtime::group::{self, Exit};
+use hoverguard_runtime::group::{self, Exit, EXIT_LET_STOP};
 use hoverguard_runtime::tick_in_force;
 use hoverguard_runtime::Schedule;
 use hoverguard_services::graph::Graph;
@@ -25,6 +25,9 @@ pub enum Class {
     EarlyExit,
     /// Exit with a status other than 0.
     Error,
+    /// Exit with [`EXIT_LET_STOP`]: a node's LET overrun stopped the flight
+    /// by its `timing.on_overrun`, deliberately; never restarted.
+    LetStop,
     /// Killed by a signal the launcher did not send.
     Signal,
     /// No heartbeat for `stall_ms`: killed by the launcher.
@@ -39,6 +42,7 @@ impl Class {
             Class::Completed => "completed",
             Class::EarlyExit => "early_exit",
             Class::Error => "error",
+            Class::LetStop => "let_stop",
             Class::Signal => "signal",
             Class::Stall => "stall",
             Class::Stopped => "stopped",
@@ -59,7 +63,7 @@ fn at_or_before(kept: &KeptTicks, node: &str, tick: u64) -> Option<u64> {
 /// replacement redoes the last release: its samples may have died unread
 /// with the process. Then every node in the service goes back far enough
 /// to make again the sample in force at its in-service consumers' resume
-/// ticks.
+/// ticks (under LET, to the release that made it).
 pub fn choose(
     kept: &KeptTicks,
     g: &Graph,
@@ -94,6 +98,13 @@ pub fn choose(
                 let Ok(id) = sched.id(p.name) else { continue };
                 let c_resume = resume[&e.consumer].unwrap_or(0);
                 let need = tick_in_force(sched, id, p.lead_ticks, c_resume);
+                // under LET a restarted node writes no first outputs: the
+                // sample of tick T is made again by its release T − LET
+                let need = if p.under_let {
+                    need.saturating_sub(p.lead_ticks)
+                } else {
+                    need
+                };
                 if let Some(r) = resume[&e.producer] {
                     if r > need {
                         resume.insert(e.producer, at_or_before(kept, p.name, need));
@@ -166,6 +177,8 @@ pub struct GiveUp {
 
 pub struct Supervisor {
     cfg: SupervisionConfig,
+    /// The flight's folder: the services' records.
+    out: std::path::PathBuf,
     epoch_ns: u64,
     svcs: Vec<Svc>,
     pub counts: Counts,
@@ -180,7 +193,12 @@ pub struct Restart {
 }
 
 impl Supervisor {
-    pub fn new(g: &Graph, s: &Scenario, epoch_ns: u64, events: EventLog) -> Self {
+    pub fn new(
+        g: &Graph,
+        s: &Scenario,
+        (epoch_ns, out): (u64, &std::path::Path),
+        events: EventLog,
+    ) -> Self {
         let sched = g.schedule(s);
         let last = s.last_tick();
         let svcs = g
@@ -211,6 +229,7 @@ impl Supervisor {
             .collect();
         Self {
             cfg: s.supervision.clone(),
+            out: out.to_path_buf(),
             epoch_ns,
             svcs,
             counts: Counts::default(),
@@ -308,6 +327,7 @@ impl Supervisor {
                     Class::EarlyExit
                 }
             }
+            (Some(c), _) if c == i32::from(EXIT_LET_STOP) => Class::LetStop,
             (Some(_), _) => Class::Error,
             (None, Some(s)) if e.sent == Some(s) => Class::Stopped,
             _ => Class::Signal,
@@ -349,6 +369,9 @@ impl Supervisor {
         if class == Class::Stopped {
             return Ok(());
         }
+        if class == Class::LetStop {
+            return Err(self.let_stop(i, e, now));
+        }
         let last_beat = svc
             .nodes
             .iter()
@@ -379,15 +402,8 @@ impl Supervisor {
                 .emit("stream_missing", json!({"stream": s, "producer": name}));
         }
         let policy = cfg.policy(name);
-        let restart = match (policy, class) {
-            (RestartPolicy::Never, _) => false,
-            (RestartPolicy::Always, _) => true,
-            (RestartPolicy::OnFailure, Class::EarlyExit) => false,
-            (RestartPolicy::OnFailure, Class::Error) => e.code() != Some(2),
-            (RestartPolicy::OnFailure, _) => true,
-        };
         let code = if e.code() == Some(2) { 2 } else { 1 };
-        if !restart {
+        if !Self::restarts(policy, class, e) {
             return Err(self.give_up(
                 i,
                 format!(
@@ -434,6 +450,61 @@ impl Supervisor {
             json!({"service": name, "incarnation": inc, "delay_ms": delay_ms}),
         );
         Ok(())
+    }
+
+    /// Whether `policy` restarts a service that ended as `class` (`e`): bad
+    /// input (exit 2) is never restarted under `on-failure`.
+    fn restarts(policy: RestartPolicy, class: Class, e: &Exit) -> bool {
+        match (policy, class) {
+            (RestartPolicy::Never, _) => false,
+            (RestartPolicy::Always, _) => true,
+            (RestartPolicy::OnFailure, Class::EarlyExit) => false,
+            (RestartPolicy::OnFailure, Class::Error) => e.code() != Some(2),
+            (RestartPolicy::OnFailure, _) => true,
+        }
+    }
+
+    /// The flight's stop by a LET overrun: the final event, with the node,
+    /// its release and how late it was from the service's record, then the
+    /// group stops and the launcher exits with the service's status.
+    fn let_stop(&mut self, i: usize, e: &Exit, now: u64) -> GiveUp {
+        use hoverguard_runtime::record::{record_path, Entry, Record};
+        let (name, inc) = (self.svcs[i].name, self.svcs[i].incarnation);
+        let rec = Record::read(&record_path(&self.out, name, inc));
+        let last = rec.ok().and_then(|r| {
+            r.entries.into_iter().rev().find_map(|x| match x {
+                Entry::LetOverrun { node, tick, by_ns } => Some((node, tick, by_ns)),
+                _ => None,
+            })
+        });
+        let (node, release, by_ns) =
+            last.map_or((None, None, None), |(n, t, b)| (Some(n), Some(t), Some(b)));
+        self.events.emit(
+            "let_stop",
+            json!({
+                "service": name,
+                "incarnation": inc,
+                "pid": e.pid,
+                "code": e.code(),
+                "node": node,
+                "release": release,
+                "by_ns": by_ns,
+                "rule": "a node's job ended past its LET's end, and its timing.on_overrun is `stop`",
+                "terminal": true,
+            }),
+        );
+        let what = node.map_or("a node".to_string(), |n| {
+            format!(
+                "node `{n}` (release {}, {} ns late)",
+                release.unwrap_or(0),
+                by_ns.unwrap_or(0)
+            )
+        });
+        let why = format!(
+            "service {} at CLOCK_MONOTONIC {now} ns: a LET overrun of {what} stopped the flight (timing.on_overrun = \"stop\")",
+            e.describe()
+        );
+        self.give_up(i, why, i32::from(EXIT_LET_STOP))
     }
 
     fn give_up(&mut self, i: usize, why: String, code: i32) -> GiveUp {
@@ -649,7 +720,7 @@ mod tests {
             scale: 1,
         };
         let events = EventLog::create(&dir.join("events.jsonl"), clock).unwrap();
-        Supervisor::new(&graph_of(&s), &s, 0, events)
+        Supervisor::new(&graph_of(&s), &s, (0, dir), events)
     }
 
     fn exit(name: &str, raw: i32) -> Exit {
@@ -659,6 +730,30 @@ mod tests {
             status: std::process::ExitStatus::from_raw(raw),
             sent: None,
             reaped_ns: 1,
+        }
+    }
+
+    /// Under `wait` the inner loop redoes its last release; the outer loop
+    /// goes back to the release that made the v_ref in force there: its own
+    /// release under synchronous semantics, one LET earlier under LET.
+    #[test]
+    fn under_wait_a_restart_goes_back_to_the_release_that_made_each_sample_in_force() {
+        let kept: KeptTicks = [
+            ("outer".to_string(), vec![140, 145, 150]),
+            ("inner".to_string(), vec![148, 149, 150]),
+        ]
+        .into_iter()
+        .collect();
+        let wait = Scenario::load("paper-sim").unwrap();
+        for (sets, outer) in [
+            (vec![], 145),
+            (vec!["timing.semantics=let".to_string()], 140),
+        ] {
+            let s = wait.clone().with_sets(&sets).unwrap();
+            let g = graph_of(&s);
+            let got = choose(&kept, &g, &g.schedule(&s), &s, "ftc_control");
+            let want = vec![("outer".to_string(), outer), ("inner".to_string(), 149)];
+            assert_eq!(got, want, "{sets:?}");
         }
     }
 

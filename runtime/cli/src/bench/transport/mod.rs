@@ -21,7 +21,7 @@ mod zenoh_rows;
 pub use paired::{measure_paired, PairedCell, Variant};
 pub use sample::{words, Bulk};
 pub use send::{peer, PeerArgs};
-pub use spec::{cpus, Kind, Mode, Row, Skipped, PAYLOADS, UDP_MAX};
+pub use spec::{cpus, row_samples, Kind, Mode, Row, Skipped, PAYLOADS, UDP_MAX};
 
 use anyhow::{anyhow, Context, Result};
 use crossbeam::crossbeam_pair;

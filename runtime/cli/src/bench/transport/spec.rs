@@ -21,6 +21,18 @@ pub(super) const GAP_NS: u64 = 20_000;
 pub(super) const PATIENCE: Duration = Duration::from_secs(5);
 pub(super) const FIFO: i32 = 80;
 
+/// A row's samples, of (every row's, a socket row's of a camera frame or
+/// more): quick mode takes fewer of the latter, whose copies took 18 s of
+/// the part's 100, a baseline read at p50.
+pub fn row_samples((all, large_socket): (u64, u64), kind: Kind, bytes: usize) -> u64 {
+    let socket = matches!(kind, Kind::Uds | Kind::Udp);
+    if socket && bytes >= PAYLOADS[3] {
+        large_socket
+    } else {
+        all
+    }
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum Kind {
