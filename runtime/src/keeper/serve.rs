@@ -274,8 +274,6 @@ impl Keeper {
                 })
             }
             Request::Poll => {
-                // what a service sent is spooled before its exit is told
-                self.drain();
                 self.reap();
                 self.take_with_pending(Vec::new())
             }
@@ -342,7 +340,11 @@ impl Keeper {
             .collect()
     }
 
+    /// The exits not yet taken, after a drain: what a service sent before
+    /// its exit is spooled before the exit is told (a drain before the reap
+    /// would miss a last beat sent between the two).
     fn take_with_pending(&mut self, v: Vec<Exit>) -> Reply {
+        self.drain();
         self.pending.extend(v);
         let exits: Vec<ExitRecord> = self.pending.drain(..).map(|e| (&e).into()).collect();
         self.taken.extend(exits.iter().cloned());
