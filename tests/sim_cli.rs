@@ -64,6 +64,51 @@ fn table_1_within_tolerance() {
     assert_eq!(d["controllers"], v["controllers"]);
 }
 
+/// An independent implementation of REFERENCE-MODEL.md in numpy
+/// (`scripts/numpy_reference.py`, none of hoverguard's code) flies the
+/// campaign's seeds under the three laws: every seed's RMSE agrees with
+/// `runtime sim`'s to 1e-12 m (on 1000 seeds the largest difference
+/// measured was 1.4e-15), and seed 0 is the page's own check values.
+#[test]
+fn a_campaign_agrees_seed_by_seed_with_the_independent_numpy_reference() {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scripts/numpy_reference.py");
+    let out = Command::new(common::python())
+        .arg(&script)
+        .args(["--against", env!("CARGO_BIN_EXE_runtime")])
+        .args(["--seeds", "0..48", "--rounds", "1", "--tolerance", "1e-12"])
+        .output()
+        .expect("run the numpy reference");
+    let r: Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|_| {
+        panic!(
+            "no report from the numpy reference: {}",
+            String::from_utf8_lossy(&out.stderr)
+        )
+    });
+    assert_eq!(r["flights"], 144, "{r}");
+    for law in ["pd", "ftc1", "ftc2"] {
+        let w = &r["worst_rmse_difference"][law];
+        let d = w["abs_diff"].as_f64().unwrap();
+        assert!(d <= 1e-12, "{law}: numpy and runtime differ by {d} m: {w}");
+    }
+    assert_eq!(
+        (out.status.code(), &r["agree"]),
+        (Some(0), &Value::Bool(true))
+    );
+    // the page's independent implementation: PD 0.02149, FTC1 0.01727, FTC2 0.01473
+    let seed0 = Command::new(common::python())
+        .arg(&script)
+        .args(["--seeds", "0..1", "--json"])
+        .output()
+        .unwrap();
+    let s: Value = serde_json::from_slice(&seed0.stdout).unwrap();
+    for (law, page) in [("pd", 0.02149), ("ftc1", 0.01727), ("ftc2", 0.01473)] {
+        let got = s["rmse"][law][0].as_f64().unwrap();
+        assert!(
+            (got - page).abs() < 5e-6,
+            "{law}: {got} against the page's {page}"
+        );
+    }
+}
 #[test]
 fn paper_literal_makes_ftc1_worse_than_pd() {
     let v = json(&["sim", "--scenario", "paper-literal"]);
