@@ -1352,6 +1352,12 @@ fn flight_mcaps_are_the_traces(cwd: &Path, s: &Value) {
     for stream in ["truth", "altimeter", "pose", "thrust"] {
         assert_eq!(whole["ticks_checked"][stream], rows, "{stream}: {whole}");
     }
+    // the IMU's readings, held against each 0.2 s shared altimeter sample
+    let imu = whole["ticks_checked"]["imu"].as_u64().unwrap();
+    assert!(
+        imu as usize >= rows / 20,
+        "{imu} IMU readings checked: {whole}"
+    );
     assert!(whole["events"].as_u64().unwrap() >= 3, "{whole}");
     let hgrm = whole["attachments"].as_array().unwrap().iter();
     assert!(
@@ -1382,6 +1388,10 @@ fn flight_mcaps_are_the_traces(cwd: &Path, s: &Value) {
         &named,
     );
     assert_eq!(lockstep["ticks_checked"]["truth"], rows, "{lockstep}");
+    assert_eq!(
+        lockstep["ticks_checked"]["imu"], whole["ticks_checked"]["imu"],
+        "{lockstep}"
+    );
 }
 
 /// Under `hold`, a service SIGKILLed while no supervisor is attached is

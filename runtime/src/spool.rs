@@ -6,7 +6,7 @@
 
 use crate::transport::{Subscriber, Transport, TransportError};
 use hoverguard_schemas::{
-    AltimeterSample, FaultStatusSample, LoopStats, PlantTruth, Sample, ThrustCommand,
+    AltimeterSample, FaultStatusSample, ImuSample, LoopStats, PlantTruth, Sample, ThrustCommand,
     VelocityReference, VisionPose, LIMITS,
 };
 use std::fs::File;
@@ -21,7 +21,7 @@ pub enum SpoolError {
         path: String,
         source: std::io::Error,
     },
-    #[error("spool of `{0}`: not a stream the keeper spools (truth, altimeter, pose, fault_status, v_ref, thrust, loop_stats)")]
+    #[error("spool of `{0}`: not a stream the keeper spools (truth, altimeter, imu, pose, fault_status, v_ref, thrust, loop_stats)")]
     Unknown(String),
     #[error("spool of `{stream}`")]
     Transport {
@@ -100,6 +100,7 @@ pub fn spool(t: &Transport, out: &Path, stream: &str) -> Result<Box<dyn Spooled>
     match stream {
         PlantTruth::NAME => writer::<PlantTruth>(t, out),
         AltimeterSample::NAME => writer::<AltimeterSample>(t, out),
+        ImuSample::NAME => writer::<ImuSample>(t, out),
         VisionPose::NAME => writer::<VisionPose>(t, out),
         FaultStatusSample::NAME => writer::<FaultStatusSample>(t, out),
         VelocityReference::NAME => writer::<VelocityReference>(t, out),

@@ -132,6 +132,7 @@ pub fn published_counts(s: &hoverguard_services::scenario::Scenario) -> serde_js
     for stream in [
         "truth",
         "altimeter",
+        "imu",
         "pose",
         "fault_status",
         "v_ref",

@@ -5,7 +5,8 @@ scripts/requirements-mcap.txt), held against the flight's own files.
         [--events events.jsonl] [--scenario NAME] [--repair-from CUT.mcap]
 
 --expect: the messages each stream must have (a launch's: what its monitor
-received, summary.json's `received`). --repair-from: FLIGHT.mcap is first
+received, summary.json's `received`). /imu is in no trace column: its y_i
+is held against the shared altimeter samples of its ticks. --repair-from: FLIGHT.mcap is first
 written from CUT.mcap, a file cut by a crash, as `mcap recover` does: every
 record read in order until the cut, into a new, indexed file; then the
 repaired file is checked as a prefix of the flight (at most the counts,
@@ -109,7 +110,7 @@ def check(args):
             counts[topic] = counts.get(topic, 0) + 1
             if schema.encoding != "jsonschema" or channel.message_encoding != "json":
                 fail(f"{channel.topic}: encoded {channel.message_encoding}/{schema.encoding}")
-            if topic in COLUMNS:
+            if topic in COLUMNS or topic == "imu":
                 m = json.loads(message.data)
                 first.setdefault(topic, {}).setdefault(m["header"]["tick"], m)
             elif topic == "events":
@@ -130,6 +131,17 @@ def check(args):
                         fail(f"/{stream} tick {tick}: {col} {field(m, f)!r}, trace.csv {rows[tick][col]}")
                 checked += 1
             out["ticks_checked"][stream] = checked
+        # the IMU is in no trace column, but each shared altimeter sample
+        # carries the IMU's reading of its tick (eq. 13's y_i)
+        checked = 0
+        for tick, m in first.get("imu", {}).items():
+            a = first.get("altimeter", {}).get(tick)
+            if a is None or a["shared_tick"] != tick:
+                continue
+            if a["shared"][2] != m["y_i"]:  # null (non-finite) equals null
+                fail(f"/imu tick {tick}: y_i {m['y_i']!r}, /altimeter's shared y_i {a['shared'][2]!r}")
+            checked += 1
+        out["ticks_checked"]["imu"] = checked
         metadata = {m.name: dict(m.metadata) for m in r.iter_metadata()}
         out["attachments"] = sorted(a.name for a in r.iter_attachments())
     if args.scenario is not None:

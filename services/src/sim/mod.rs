@@ -44,6 +44,8 @@ struct Recorder {
 }
 struct Record {
     ptrs: <TraceStreams as Ports>::Ptrs,
+    /// The IMU's slot, where the graph has one and the flight is recorded.
+    imu: Option<crate::node::SlotPtr<hoverguard_schemas::ImuSample>>,
     score: Scorer,
     episodes: EpisodeTracker,
     trace: Option<Vec<TraceRow>>,
@@ -66,7 +68,8 @@ impl Task<()> for Recorder {
                 tr.push(row(k, self.tick_s, samples));
             }
             if let Some(p) = &mut f.published {
-                p.look(samples);
+                // SAFETY: as the trace's slots above
+                p.look(samples, f.imu.map(|i| unsafe { &*i.0 }));
             }
         }
     }
@@ -221,6 +224,11 @@ impl Flight {
                 .iter_mut()
                 .map(|b| Record {
                     ptrs: TraceStreams::resolve(b),
+                    imu: (record
+                        && graph
+                            .producer(hoverguard_schemas::ImuSample::NAME)
+                            .is_some())
+                    .then(|| crate::node::SlotPtr(b.ptr())),
                     score: Scorer::new(s),
                     episodes: EpisodeTracker::default(),
                     trace: record.then(|| Vec::with_capacity(last_tick as usize + 1)),

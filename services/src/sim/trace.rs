@@ -1,7 +1,8 @@
 //! The trace of a flight: one row per tick, as `trace.csv` holds it.
 
 use hoverguard_schemas::{
-    AltimeterSample, FaultStatusSample, PlantTruth, ThrustCommand, VelocityReference, VisionPose,
+    AltimeterSample, FaultStatusSample, ImuSample, PlantTruth, ThrustCommand, VelocityReference,
+    VisionPose,
 };
 use serde::{Deserialize, Serialize};
 
@@ -35,17 +36,22 @@ pub struct Published {
     pub fault_status: Vec<FaultStatusSample>,
     pub v_ref: Vec<VelocityReference>,
     pub thrust: Vec<ThrustCommand>,
+    /// The IMU's readings (in no trace row: `flight.mcap` only).
+    pub imu: Vec<ImuSample>,
 }
 
 impl Published {
     /// Takes each sample that is new since the last look: a tick its
     /// stream has not had (a slot keeps its sample between releases).
-    pub fn look(&mut self, (x, a, p, st, vr, th): TraceRefs<'_>) {
+    pub fn look(&mut self, (x, a, p, st, vr, th): TraceRefs<'_>, imu: Option<&ImuSample>) {
         fn take<T: hoverguard_schemas::Sample>(to: &mut Vec<T>, v: &T) {
             let h = v.header();
             if !h.is_void() && to.last().is_none_or(|l| l.header().tick != h.tick) {
                 to.push(*v);
             }
+        }
+        if let Some(i) = imu {
+            take(&mut self.imu, i);
         }
         take(&mut self.truth, x);
         take(&mut self.altimeter, a);

@@ -76,6 +76,7 @@ pub fn write_sim(
         }
         all(&mut m, &p.truth, tick_ns)?;
         all(&mut m, &p.altimeter, tick_ns)?;
+        all(&mut m, &p.imu, tick_ns)?;
         all(&mut m, &p.pose, tick_ns)?;
         all(&mut m, &p.fault_status, tick_ns)?;
         all(&mut m, &p.v_ref, tick_ns)?;

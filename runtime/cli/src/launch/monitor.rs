@@ -11,7 +11,7 @@ use hoverguard_runtime::tick_in_force;
 use hoverguard_runtime::transport::{Subscriber, Transport};
 use hoverguard_runtime::Schedule;
 use hoverguard_schemas::{
-    AltimeterSample, FaultStatusSample, LoopStats, PlantTruth, Sample, ThrustCommand,
+    AltimeterSample, FaultStatusSample, ImuSample, LoopStats, PlantTruth, Sample, ThrustCommand,
     VelocityReference, VisionPose, SCHEMA_VERSION,
 };
 use hoverguard_services::fault_detection::EpisodeTracker;
@@ -232,9 +232,10 @@ impl DepthCheck {
 }
 
 /// The streams the keeper spools for the monitor.
-pub const SPOOLED: [&str; 7] = [
+pub const SPOOLED: [&str; 8] = [
     PlantTruth::NAME,
     AltimeterSample::NAME,
+    ImuSample::NAME,
     VisionPose::NAME,
     FaultStatusSample::NAME,
     VelocityReference::NAME,
@@ -254,6 +255,9 @@ pub struct Monitor {
     thrust: TickLog<ThrustCommand>,
     stats: SpoolReader<LoopStats>,
     stats_received: u64,
+    /// The IMU's readings: for `flight.mcap` only (not in `trace.csv`).
+    imu: SpoolReader<ImuSample>,
+    imu_received: u64,
     /// `flight.mcap` and the events it follows, unless `--no-mcap`.
     mcap: Sink,
     /// With a depth stream in the graph: its check, `depth.csv`.
@@ -310,6 +314,8 @@ impl Monitor {
             thrust: TickLog::new(out, g, &sched, ticks)?,
             stats: SpoolReader::new(out, SCHEMA_VERSION),
             stats_received: 0,
+            imu: SpoolReader::new(out, SCHEMA_VERSION),
+            imu_received: 0,
             mcap: Sink::new(mcap, &out.join("events.jsonl")),
             depth: match g.producer(hoverguard_schemas::DepthImage::NAME) {
                 Some(_) => Some(DepthCheck::new(
@@ -346,6 +352,10 @@ impl Monitor {
         let m = &mut self.mcap;
         m.samples(self.truth.poll()?);
         m.samples(self.alt.poll()?);
+        let mut imu = Vec::new();
+        self.imu.drain(&mut imu)?;
+        self.imu_received += imu.len() as u64;
+        m.samples(&imu);
         m.samples(self.pose.poll()?);
         m.samples(self.status.poll()?);
         m.samples(self.vref.poll()?);
@@ -504,6 +514,7 @@ impl Monitor {
         BTreeMap::from([
             (PlantTruth::NAME, self.truth.received),
             (AltimeterSample::NAME, self.alt.received),
+            (ImuSample::NAME, self.imu_received),
             (VisionPose::NAME, self.pose.received),
             (FaultStatusSample::NAME, self.status.received),
             (VelocityReference::NAME, self.vref.received),
