@@ -9,8 +9,8 @@ use anyhow::{Context, Result};
 use hoverguard_runtime::record::{Record, LAUNCHER};
 use hoverguard_runtime::spool::SpoolReader;
 use hoverguard_schemas::{
-    AltimeterSample, FaultStatusSample, PlantTruth, Sample, ThrustCommand, VelocityReference,
-    VisionPose,
+    AltimeterSample, FaultStatusSample, ImuSample, PlantTruth, Sample, ThrustCommand,
+    VelocityReference, VisionPose,
 };
 use hoverguard_services::flight::graph_of;
 use hoverguard_services::ftc_control::Law;
@@ -453,7 +453,7 @@ fn lives(dir: &Path) -> Result<(Processes, Processes)> {
     Ok((named("failure"), ran))
 }
 
-/// Compares every spooled sample of the six control streams with the
+/// Compares every spooled sample of the seven control streams with the
 /// lockstep's: the first divergence, by tick, and how many were compared.
 fn compare(
     dir: &Path,
@@ -466,6 +466,7 @@ fn compare(
     if !open_loop {
         stream::<PlantTruth>(dir, version, r, &mut first, &mut n)?;
         stream::<AltimeterSample>(dir, version, r, &mut first, &mut n)?;
+        stream::<ImuSample>(dir, version, r, &mut first, &mut n)?;
         stream::<VisionPose>(dir, version, r, &mut first, &mut n)?;
     }
     stream::<FaultStatusSample>(dir, version, r, &mut first, &mut n)?;
