@@ -97,11 +97,8 @@ fn assert_flown_alone(out: &Path, alone: &[&str]) {
     }
 }
 
-/// The expectations that bound the host's timing, not the flight's values.
-const TIMING_BOUNDS: [&str; 2] = ["restart within [ms]", "deadline misses (share)"];
-
 /// Every case named held every expectation but those on the host's timing
-/// ([`TIMING_BOUNDS`], printed when broken), and its twin broke at least
+/// (the report's `host_timing`, printed when broken), and its twin broke at least
 /// one; each flight has its figure. The cases `alone` flew alone.
 fn assert_cases(file: &str, extra: &[&str], names: &[&str], alone: &[&str]) -> Value {
     let (o, r, out) = inject(file, extra);
@@ -123,15 +120,14 @@ fn assert_cases(file: &str, extra: &[&str], names: &[&str], alone: &[&str]) -> V
         // a bound on the host's timing is the report's, not the test's
         // (a restart of 264 ms against 200 once in CI): it may break, and
         // is printed; every other expectation must hold
-        let broken: Vec<&str> = (c["checks"].as_array().unwrap().iter())
+        let broken: Vec<&Value> = (c["checks"].as_array().unwrap().iter())
             .filter(|x| x["case_ok"] == false)
-            .map(|x| x["expectation"].as_str().unwrap())
             .collect();
         if !broken.is_empty() {
-            eprintln!("{file}: `{n}` broke timing bounds {broken:?}:\n{table}");
+            eprintln!("{file}: `{n}` broke timing bounds:\n{table}");
         }
         assert!(
-            broken.iter().all(|e| TIMING_BOUNDS.contains(e)),
+            broken.iter().all(|x| x["host_timing"] == true),
             "{file}: `{n}` broke an expectation:\n{table}"
         );
         assert_eq!(

@@ -14,7 +14,13 @@ pub struct Check {
     pub case_ok: bool,
     pub twin: String,
     pub twin_ok: bool,
+    /// The bound is on the host's timing (a restart's latency, the share
+    /// of deadlines missed), not on the flight's values.
+    pub host_timing: bool,
 }
+
+/// The expectations that bound the host's timing ([`Check::host_timing`]).
+const HOST_TIMING: [&str; 2] = ["restart within [ms]", "deadline misses (share)"];
 
 #[derive(Clone, Debug, Serialize)]
 pub struct CaseReport {
@@ -246,12 +252,13 @@ impl CaseReport {
             .into_iter()
             .zip(tm)
             .map(|((n, bound, got, ok), (_, _, tgot, tok))| Check {
-                expectation: n,
                 bound,
                 case: got,
                 case_ok: ok,
                 twin: tgot,
                 twin_ok: tok,
+                host_timing: HOST_TIMING.contains(&n.as_str()),
+                expectation: n,
             })
             .collect();
         r.case_passed = r.checks.iter().all(|x| x.case_ok);

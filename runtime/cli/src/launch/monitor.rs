@@ -257,6 +257,7 @@ pub struct Monitor {
     stats_received: u64,
     /// The IMU's readings: for `flight.mcap` only (not in `trace.csv`).
     imu: SpoolReader<ImuSample>,
+    imu_buf: Vec<ImuSample>,
     imu_received: u64,
     /// `flight.mcap` and the events it follows, unless `--no-mcap`.
     mcap: Sink,
@@ -315,6 +316,7 @@ impl Monitor {
             stats: SpoolReader::new(out, SCHEMA_VERSION),
             stats_received: 0,
             imu: SpoolReader::new(out, SCHEMA_VERSION),
+            imu_buf: Vec::new(),
             imu_received: 0,
             mcap: Sink::new(mcap, &out.join("events.jsonl")),
             depth: match g.producer(hoverguard_schemas::DepthImage::NAME) {
@@ -352,10 +354,10 @@ impl Monitor {
         let m = &mut self.mcap;
         m.samples(self.truth.poll()?);
         m.samples(self.alt.poll()?);
-        let mut imu = Vec::new();
-        self.imu.drain(&mut imu)?;
-        self.imu_received += imu.len() as u64;
-        m.samples(&imu);
+        self.imu_buf.clear();
+        self.imu.drain(&mut self.imu_buf)?;
+        self.imu_received += self.imu_buf.len() as u64;
+        m.samples(&self.imu_buf);
         m.samples(self.pose.poll()?);
         m.samples(self.status.poll()?);
         m.samples(self.vref.poll()?);
